@@ -1,0 +1,1 @@
+"""Cell calibration: F/T sensor bias and tool gravity, tool-tip offset, workpiece frame."""

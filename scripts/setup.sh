@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# Set up everything lfd-deburr needs on a fresh Debian machine, idempotently:
+#   system libraries (Open3D needs libusb-1.0-0; the browser tests need chromium),
+#   a virtual environment in .venv installed from requirements.lock, the project itself.
+# Usage: scripts/setup.sh [--test]     (--test adds what only the test suite needs)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+want_test=0
+[[ "${1:-}" == "--test" ]] && want_test=1
+
+log() { printf '\033[1m[setup]\033[0m %s\n' "$*" >&2; }
+
+# --- system packages -------------------------------------------------------
+need_apt=()
+ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0' || need_apt+=(libusb-1.0-0)
+if (( want_test )); then
+  command -v chromium >/dev/null 2>&1 || need_apt+=(chromium)
+fi
+if (( ${#need_apt[@]} )); then
+  if [[ $(id -u) -ne 0 ]]; then
+    log "missing system packages: ${need_apt[*]} (run as root, or install them with apt-get)"; exit 1
+  fi
+  log "installing system packages: ${need_apt[*]}"
+  export DEBIAN_FRONTEND=noninteractive
+  apt-get update -qq >/dev/null
+  apt-get install -y -qq --no-install-recommends "${need_apt[@]}" >/dev/null
+fi
+
+# --- Python environment ----------------------------------------------------
+PY=${PYTHON:-python3}
+"$PY" -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else 1)' \
+  || { log "Python >= 3.11 is required (found $("$PY" --version 2>&1))"; exit 1; }
+[[ -x .venv/bin/python ]] || { log "creating .venv"; "$PY" -m venv .venv; }
+
+# Reinstall only when the lock or the project metadata changed.
+stamp=.venv/.lfd-deburr-installed
+digest=$(cat requirements.lock pyproject.toml | sha256sum | cut -d' ' -f1)
+if [[ ! -f $stamp || $(cat "$stamp") != "$digest" ]]; then
+  log "installing dependencies from requirements.lock"
+  .venv/bin/python -m pip install -q --upgrade pip >/dev/null
+  .venv/bin/python -m pip install -q -r requirements.lock
+  .venv/bin/python -m pip install -q --no-deps -e .
+  echo "$digest" > "$stamp"
+fi

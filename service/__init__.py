@@ -1,0 +1,1 @@
+"""The lfd-deburr HTTP/WebSocket service (DESIGN §7)."""
