@@ -1,0 +1,10 @@
+"""Control policies: DMP-L/DMP-AL compensators and baselines behind one interface.
+
+    from lfd_deburr.control import Measurement, load_policy
+    policy = load_policy("model.json", policy="dmp-al", dt=0.004)
+    c = policy.step(Measurement(t=0.004, fn=20.0, ft=7.0))    # c.dz, c.dv, c.dx, c.flags
+"""
+
+from lfd_deburr.control.base import Correction, Flag, Measurement, NullPolicy, Policy, flag_names
+
+__all__ = ["Correction", "Flag", "Measurement", "NullPolicy", "Policy", "flag_names"]
