@@ -1,0 +1,508 @@
+"""Form error of a scan against a reference surface (DESIGN §4.7, thesis 6.1.1, 7.1–7.2).
+
+Frame (DESIGN §3): y is the scanning (feed) direction, z the outward normal, x = y × z the
+direction across the cut. Units: mm and deg.
+
+- Per point: e_i = z_i − z_ref(x_i, y_i) (mm), from the :mod:`reference` object.
+- Linear error: MEAN, STD (population, eq. 7.1) and RMS (eq. 7.2) of e_i.
+- Angular error: a line e = a·x + b is fitted to each scan line across the scanning
+  direction (Fig. 6.4); its angle is atan(a) − desired angle (deg; positive when the
+  surface rises toward +x). For the reference z = z_ref this is DESIGN's fit z = a·x + b.
+  MEAN / STD / RMS are taken over the lines.
+- Profiles on y bins: δ(y) = mean of e in the bin, θ(y) = angle of the bin's line fit.
+- Flatness: peak-to-valley of e about its least-squares plane, and the minimum-zone width
+  (the narrowest pair of parallel planes holding every e_i, a linear programme); both are
+  measured along z. Sa, Sq: mean absolute and RMS height about the least-squares plane.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linprog
+
+from lfd_deburr._validation import finite_float, positive_float, positive_int
+from lfd_deburr.errors import InputError
+from lfd_deburr.metrology.io import check_points
+from lfd_deburr.metrology.preprocess import unit_vector
+from lfd_deburr.metrology.reference import PlaneReference, Reference, fit_plane_lstsq
+
+#: Points whose y values differ by more than this (mm) start a new scan line.
+SCAN_LINE_GAP_MM = 1e-3
+#: Most y bins a profile may have (guards against a bin width given in metres).
+MAX_BINS = 1_000_000
+#: The thesis's reference floor, "almost flat surface" (Table 7.1): STD in mm and deg.
+ALMOST_FLAT_FLOOR = {"linear_std_mm": 0.0096, "angular_std_deg": 0.0172}
+
+
+@dataclass(frozen=True)
+class ErrorStats:
+    """MEAN, population STD (eq. 7.1) and RMS (eq. 7.2) of a set of errors.
+
+    Attributes
+    ----------
+    mean, std, rms : float
+        In the unit of the errors (mm for linear, deg for angular).
+    n : int
+        Number of errors (points or lines).
+    """
+
+    mean: float
+    std: float
+    rms: float
+    n: int
+
+    def to_dict(self) -> dict:
+        return {"mean": self.mean, "std": self.std, "rms": self.rms, "n": self.n}
+
+
+def error_stats(errors) -> ErrorStats:
+    """MEAN, STD = sqrt(Σ(e_i − μ)²/n) (7.1) and RMS = sqrt(Σ e_i²/n) (7.2) of ``errors``.
+
+    Parameters
+    ----------
+    errors : array_like, shape (n,)
+        Errors in any unit; n >= 1.
+
+    Returns
+    -------
+    ErrorStats
+        So that RMS² = MEAN² + STD² (up to rounding).
+    """
+    e = np.asarray(errors, dtype=np.float64).ravel()
+    if e.size == 0:
+        raise InputError("errors", "no errors to summarise")
+    mean = float(e.mean())
+    std = float(np.sqrt(np.mean((e - mean) ** 2)))
+    rms = float(np.sqrt(np.mean(e * e)))
+    return ErrorStats(mean=mean, std=std, rms=rms, n=int(e.size))
+
+
+@dataclass(frozen=True)
+class Profile:
+    """δ(y) and θ(y) on y bins of equal width (bins with too few points are left out).
+
+    Attributes
+    ----------
+    y : numpy.ndarray, shape (B,)
+        Bin centres along the scanning direction (mm), increasing.
+    delta : numpy.ndarray, shape (B,)
+        Mean error e in the bin (mm); > 0 is material left above the desired surface.
+    theta : numpy.ndarray, shape (B,)
+        Angle of the bin's line fit across x minus the desired angle (deg); > 0 when the
+        surface rises toward +x, i.e. atan(dz/dx).
+    count : numpy.ndarray of int, shape (B,)
+        Points in the bin.
+    bin_width : float
+        Bin width (mm); bin k spans [origin + k·w, origin + (k+1)·w).
+    bin_origin : float
+        y (mm) of a bin edge; equal origins and widths give aligned bins across scans.
+    """
+
+    y: np.ndarray
+    delta: np.ndarray
+    theta: np.ndarray
+    count: np.ndarray
+    bin_width: float
+    bin_origin: float
+
+    def to_dict(self) -> dict:
+        return {
+            "y": self.y.tolist(),
+            "delta": self.delta.tolist(),
+            "theta": self.theta.tolist(),
+            "count": self.count.tolist(),
+            "bin_width": self.bin_width,
+            "bin_origin": self.bin_origin,
+        }
+
+
+@dataclass(frozen=True)
+class Flatness:
+    """Flatness of the scanned surface (mm, measured along z).
+
+    Attributes
+    ----------
+    least_squares : float
+        Peak-to-valley of e about its least-squares plane.
+    minimum_zone : float
+        Width of the narrowest zone between two parallel planes holding every point;
+        never more than ``least_squares``. NaN when not computed.
+    """
+
+    least_squares: float
+    minimum_zone: float
+
+    def to_dict(self) -> dict:
+        mz = None if np.isnan(self.minimum_zone) else self.minimum_zone
+        return {"least_squares": self.least_squares, "minimum_zone": mz}
+
+
+@dataclass(frozen=True)
+class FormError:
+    """Every form-error metric of one scan (mm, deg).
+
+    Attributes
+    ----------
+    linear : ErrorStats
+        MEAN/STD/RMS of the per-point errors e_i (mm).
+    angular : ErrorStats
+        MEAN/STD/RMS of the scan-line angles minus the desired angle (deg).
+    profile : Profile
+        δ(y) and θ(y) on y bins.
+    flatness : Flatness
+        Least-squares and minimum-zone flatness (mm).
+    sa, sq : float
+        Areal mean absolute and RMS height about the least-squares plane (mm).
+    line_y, line_angle : numpy.ndarray, shape (L,)
+        Mean y (mm) and angle error (deg) of each scan line used for ``angular``.
+    line_mode : str
+        ``"scan-lines"`` when the cloud came as distinct lines, else ``"bins"``.
+    x, y, e : numpy.ndarray, shape (N,)
+        Process-frame x, y (mm) and error e (mm) per point; not in :meth:`to_dict`.
+    """
+
+    linear: ErrorStats
+    angular: ErrorStats
+    profile: Profile
+    flatness: Flatness
+    sa: float
+    sq: float
+    line_y: np.ndarray
+    line_angle: np.ndarray
+    line_mode: str
+    desired_angle: float
+    x: np.ndarray = field(repr=False)
+    y: np.ndarray = field(repr=False)
+    e: np.ndarray = field(repr=False)
+
+    @property
+    def n_points(self) -> int:
+        return int(self.e.size)
+
+    def to_dict(self, include_profile: bool = True) -> dict:
+        """JSON-ready metrics (mm, deg); per-point arrays are left out."""
+        out = {
+            "units": {"length": "mm", "angle": "deg"},
+            "n_points": self.n_points,
+            "linear": self.linear.to_dict(),
+            "angular": self.angular.to_dict(),
+            "flatness": self.flatness.to_dict(),
+            "sa": self.sa,
+            "sq": self.sq,
+            "desired_angle": self.desired_angle,
+            "line_mode": self.line_mode,
+            "n_lines": int(self.line_angle.size),
+        }
+        if include_profile:
+            out["profile"] = self.profile.to_dict()
+        return out
+
+
+@dataclass(frozen=True)
+class LineFits:
+    """Least-squares lines e = slope·(x − mean_x) + mean_e, one per group of points."""
+
+    count: np.ndarray
+    mean_x: np.ndarray
+    mean_y: np.ndarray
+    mean_e: np.ndarray
+    slope: np.ndarray
+    valid: np.ndarray
+
+    @property
+    def angle_deg(self) -> np.ndarray:
+        """atan(slope) in deg: positive when e rises toward +x (DESIGN §3)."""
+        return np.degrees(np.arctan(self.slope))
+
+
+def fit_lines(group, n_groups: int, x, y, e, min_points: int = 3) -> LineFits:
+    """Fit a line e = a·x + b to the points of each group, vectorised with ``np.bincount``.
+
+    Parameters
+    ----------
+    group : numpy.ndarray of int, shape (N,)
+        Group index 0..n_groups-1 of each point.
+    n_groups : int
+        Number of groups.
+    x, y, e : numpy.ndarray, shape (N,)
+        Across coordinate (mm), along coordinate (mm) and error (mm).
+    min_points : int
+        Groups with fewer points, or no spread in x, are marked invalid.
+
+    Returns
+    -------
+    LineFits
+        Arrays of shape (n_groups,); slope and means are NaN for empty groups.
+    """
+    count = np.bincount(group, minlength=n_groups).astype(np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean_x = np.bincount(group, x, n_groups) / count
+        mean_y = np.bincount(group, y, n_groups) / count
+        mean_e = np.bincount(group, e, n_groups) / count
+        # Centre within each group before the sums of squares: keeps precision for lines
+        # far from x = 0 (a one-pass Σx² − (Σx)²/n would cancel catastrophically).
+        dx = x - mean_x[group]
+        sxx = np.bincount(group, dx * dx, n_groups)
+        sxe = np.bincount(group, dx * (e - mean_e[group]), n_groups)
+        slope = sxe / sxx
+    spread = np.sqrt(sxx / np.maximum(count, 1.0))
+    valid = (count >= min_points) & (spread > 1e-9)
+    slope = np.where(valid, slope, np.nan)
+    return LineFits(count.astype(np.int64), mean_x, mean_y, mean_e, slope, valid)
+
+
+def scan_line_ids(y: np.ndarray) -> tuple[np.ndarray, int] | None:
+    """Group points into the scanner's lines when the cloud came as distinct lines.
+
+    A cloud is taken to be line-structured when sorting y and cutting at gaps larger than
+    ``SCAN_LINE_GAP_MM`` gives at least two groups, each narrower than a quarter of the
+    smallest gap between groups (so a dense unstructured cloud is never cut by chance).
+
+    Parameters
+    ----------
+    y : numpy.ndarray, shape (N,)
+        Along coordinate (mm).
+
+    Returns
+    -------
+    (ids, n_lines) or None
+        Line index (N,) of each point in order of increasing y, or None when unstructured.
+    """
+    order = np.argsort(y, kind="stable")
+    ys = y[order]
+    gaps = np.diff(ys)
+    cut = gaps > SCAN_LINE_GAP_MM
+    n_lines = int(cut.sum()) + 1
+    if n_lines < 2 or n_lines > ys.size // 2:
+        return None
+    starts = np.concatenate([[0], np.flatnonzero(cut) + 1])
+    ends = np.concatenate([starts[1:], [ys.size]]) - 1
+    widest_line = float((ys[ends] - ys[starts]).max())
+    smallest_gap = float(gaps[cut].min())
+    if widest_line > 0.25 * smallest_gap:
+        return None
+    ids_sorted = np.cumsum(np.concatenate([[False], cut])).astype(np.int64)
+    ids = np.empty_like(ids_sorted)
+    ids[order] = ids_sorted
+    return ids, n_lines
+
+
+def bin_ids(y: np.ndarray, width: float, origin: float) -> tuple[np.ndarray, int, int]:
+    """Bin index of each y for bins [origin + k·width, origin + (k+1)·width).
+
+    Returns
+    -------
+    (ids, n_bins, k_first)
+        ids (N,) counted from the first occupied bin, the number of bins spanned, and the
+        absolute index k of the first one.
+    """
+    k = np.floor((y - origin) / width).astype(np.int64)
+    k_first = int(k.min())
+    n_bins = int(k.max()) - k_first + 1
+    if n_bins > MAX_BINS:
+        raise InputError(
+            "bin_width", f"{width} mm gives {n_bins} bins over the scan (max {MAX_BINS})"
+        )
+    return k - k_first, n_bins, k_first
+
+
+def minimum_zone_flatness(x, y, r, max_rounds: int = 50, batch: int = 256) -> float:
+    """Minimum-zone flatness (mm) of heights ``r`` over (x, y): min over planes of PV.
+
+    Solves ``min t s.t. |r_i − (a·x_i + b·y_i + c)| ≤ t`` with HiGHS (``linprog``) on an
+    active set: start from the most extreme points, add the worst violators, repeat until
+    no point lies outside the zone. The answer is the exact optimum over all points.
+
+    Parameters
+    ----------
+    x, y, r : numpy.ndarray, shape (N,)
+        Coordinates and heights in mm (best given about a least-squares plane).
+
+    Returns
+    -------
+    float
+        Zone width 2t (mm), measured along z.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    r = np.asarray(r, dtype=np.float64)
+    n = r.size
+    if n <= 3:
+        return 0.0
+    # Centre and scale x, y so the LP is well conditioned whatever the part's size.
+    sx = max(float(np.ptp(x)), 1e-12)
+    sy = max(float(np.ptp(y)), 1e-12)
+    u = (x - x.mean()) / sx
+    v = (y - y.mean()) / sy
+    k = min(batch, n)
+    active = np.unique(np.concatenate([np.argpartition(r, -k)[-k:], np.argpartition(r, k - 1)[:k]]))
+    for _ in range(max_rounds):
+        ua, va, ra = u[active], v[active], r[active]
+        ones = np.ones_like(ua)
+        # Variables (a, b, c, t); rows: r − plane ≤ t and plane − r ≤ t.
+        A = np.vstack(
+            [
+                np.column_stack([-ua, -va, -ones, -ones]),
+                np.column_stack([ua, va, ones, -ones]),
+            ]
+        )
+        rhs = np.concatenate([-ra, ra])
+        res = linprog(
+            c=[0.0, 0.0, 0.0, 1.0],
+            A_ub=A,
+            b_ub=rhs,
+            bounds=[(None, None), (None, None), (None, None), (0.0, None)],
+            method="highs",
+        )
+        if not res.success:  # pragma: no cover - HiGHS solves every bounded instance
+            return float("nan")
+        a, b, c, t = res.x
+        d = r - (a * u + b * v + c)
+        tol = 1e-12 + 1e-9 * max(abs(t), 1e-12)
+        over = np.flatnonzero(np.abs(d) > t + tol)
+        if over.size == 0:
+            return float(2.0 * t)
+        worst = over[np.argsort(-np.abs(d[over]))[:k]]
+        active = np.union1d(active, worst)
+    return float(np.ptp(r - (a * u + b * v + c)))
+
+
+def _process_frame(scan_direction, normal) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    along = unit_vector(scan_direction, "scan_direction")
+    up = unit_vector(normal, "normal")
+    up = up - (up @ along) * along
+    if np.linalg.norm(up) < 1e-9:
+        raise InputError("scan_direction", "is parallel to the surface normal")
+    up = up / np.linalg.norm(up)
+    across = np.cross(along, up)
+    return across, along, up
+
+
+def form_error(
+    points,
+    reference: Reference | None = None,
+    *,
+    scan_direction=(0.0, 1.0, 0.0),
+    normal=(0.0, 0.0, 1.0),
+    bin_width: float = 0.5,
+    bin_origin: float = 0.0,
+    line_width: float | None = None,
+    desired_angle: float = 0.0,
+    min_points_per_line: int = 3,
+    minimum_zone: bool = True,
+) -> FormError:
+    """All form-error metrics of a scan against a reference (DESIGN §4.7).
+
+    Parameters
+    ----------
+    points : array_like, shape (N, 3)
+        Scan in mm, in the frame of ``reference`` (the process frame, DESIGN §3).
+    reference : Reference, optional
+        Desired surface; the plane z = 0 by default.
+    scan_direction : array_like, shape (3,)
+        Process y: the scanning (feed) direction, e.g. r2 − r4 of thesis 6.1.1.
+    normal : array_like, shape (3,)
+        Process z (outward normal); made orthogonal to ``scan_direction``. x = y × z.
+    bin_width : float
+        Width (mm) of the y bins of δ(y), θ(y).
+    bin_origin : float
+        y (mm) of one bin edge, so bins of several scans line up.
+    line_width : float, optional
+        Width (mm) of the y bins used as lines for the angular error. By default the
+        scanner's own lines when the cloud came as distinct lines across x, else
+        ``bin_width``.
+    desired_angle : float
+        Desired surface angle across x relative to the reference (deg).
+    min_points_per_line : int
+        Lines and bins with fewer points are left out of the angular error and profiles.
+    minimum_zone : bool
+        Also compute the minimum-zone flatness (a linear programme).
+
+    Returns
+    -------
+    FormError
+
+    Raises
+    ------
+    InputError
+        Bad arguments, an empty cloud, or no line with enough points to fit.
+    """
+    pts = check_points(points, "points", check_extent=False)
+    ref = PlaneReference() if reference is None else reference
+    if not isinstance(ref, Reference):
+        raise InputError("reference", "must be a PlaneReference or MeshReference")
+    width = positive_float(bin_width, "bin_width")
+    origin = finite_float(bin_origin, "bin_origin")
+    desired = finite_float(desired_angle, "desired_angle")
+    min_pts = positive_int(min_points_per_line, "min_points_per_line", minimum=2)
+    across, along, _ = _process_frame(scan_direction, normal)
+
+    pts = ref.register(pts)
+    e = np.ascontiguousarray(ref.residuals(pts), dtype=np.float64)
+    x = pts @ across
+    y = pts @ along
+    linear = error_stats(e)
+
+    # Angular error over the scan lines across x (Fig. 6.4).
+    structured = scan_line_ids(y) if line_width is None else None
+    if structured is not None:
+        line_group, n_lines = structured
+        line_mode = "scan-lines"
+    else:
+        lw = width if line_width is None else positive_float(line_width, "line_width")
+        line_group, n_lines, _ = bin_ids(y, lw, origin)
+        line_mode = "bins"
+    lines = fit_lines(line_group, n_lines, x, y, e, min_pts)
+    if not lines.valid.any():
+        raise InputError(
+            "line_width",
+            f"no scan line has {min_pts} or more points spread across x; "
+            "give a wider line_width or a denser scan",
+        )
+    line_angle = lines.angle_deg[lines.valid] - desired
+    line_y = lines.mean_y[lines.valid]
+    angular = error_stats(line_angle)
+
+    # δ(y), θ(y) on aligned bins: the same line fit, grouped by bin.
+    group, n_bins, k_first = bin_ids(y, width, origin)
+    bins = fit_lines(group, n_bins, x, y, e, min_pts)
+    keep = bins.valid
+    centres = origin + (k_first + np.flatnonzero(keep) + 0.5) * width
+    profile = Profile(
+        y=centres,
+        delta=bins.mean_e[keep],
+        theta=bins.angle_deg[keep] - desired,
+        count=bins.count[keep],
+        bin_width=width,
+        bin_origin=origin,
+    )
+
+    # Flatness and areal parameters about the least-squares plane of e over (x, y).
+    if pts.shape[0] >= 3 and np.ptp(x) > 0 and np.ptp(y) > 0:
+        a, b, c = fit_plane_lstsq(np.column_stack([x, y, e]))
+        r = e - (a * x + b * y + c)
+    else:
+        r = e - e.mean()
+    flat_ls = float(np.ptp(r))
+    flat_mz = minimum_zone_flatness(x, y, r) if minimum_zone else float("nan")
+    flatness = Flatness(least_squares=flat_ls, minimum_zone=flat_mz)
+    sa = float(np.mean(np.abs(r)))
+    sq = float(np.sqrt(np.mean(r * r)))
+
+    return FormError(
+        linear=linear,
+        angular=angular,
+        profile=profile,
+        flatness=flatness,
+        sa=sa,
+        sq=sq,
+        line_y=line_y,
+        line_angle=line_angle,
+        line_mode=line_mode,
+        desired_angle=desired,
+        x=x,
+        y=y,
+        e=e,
+    )
