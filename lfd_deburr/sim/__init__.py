@@ -1,0 +1,33 @@
+"""Process simulator: a synthetic non-stiff grinding cell calibrated to the thesis (DESIGN §5).
+
+    from lfd_deburr.sim import SimConfig, run_pass, straight, plane_form_error
+    result = run_pass(straight(0.45), policy=None, config=SimConfig(), seed=0)
+    result.log.fn, result.log.y           # force log (N, mm), one entry per control cycle
+    plane_form_error(result.scan)         # mean/std/rms of e = z and of the line angles
+"""
+
+from lfd_deburr.sim.config import SimConfig, cutting_stiffness
+from lfd_deburr.sim.oracle import IdealCompensator
+from lfd_deburr.sim.plant import DeflectionLaw, Plant, SimulationError, machined_height
+from lfd_deburr.sim.profiles import (
+    PROFILES,
+    Profile,
+    large_upsets,
+    make_profile,
+    ramped,
+    random_burrs,
+    scallops,
+    sinusoidal,
+    straight,
+    trapezoidal,
+)
+from lfd_deburr.sim.runner import FORCE_COLUMNS, ForceLog, PassResult, run_pass
+from lfd_deburr.sim.scanner import Scan, plane_form_error, scan_surface, write_csv, write_ply
+
+__all__ = [
+    "FORCE_COLUMNS", "PROFILES", "DeflectionLaw", "ForceLog", "IdealCompensator", "PassResult",
+    "Plant", "Profile", "Scan", "SimConfig", "SimulationError", "cutting_stiffness",
+    "large_upsets", "machined_height", "make_profile", "plane_form_error", "ramped",
+    "random_burrs", "run_pass", "scallops", "scan_surface", "sinusoidal", "straight",
+    "trapezoidal", "write_csv", "write_ply",
+]

@@ -1,0 +1,179 @@
+"""The simulator's parameters: one validated, immutable object (DESIGN §5).
+
+Defaults reproduce the thesis's standard process (source 003 Table 7.2): with them an
+uncompensated straight 450 µm pass leaves ≈ 0.07 mm and ≈ 0.2° at Fn ≈ 21 N.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+from lfd_deburr._validation import finite_float, nonnegative_float, positive_float, positive_int
+from lfd_deburr.errors import InputError
+
+__all__ = ["SimConfig", "cutting_stiffness"]
+
+
+def cutting_stiffness(feed: float, width: float, removal_parameter: float) -> float:
+    """Force per mm of engaged depth, k_c (N/mm), from the grinding force model.
+
+    Source 000 eq. 2.21 (Hahn–Lindsay, after Hong): ``Fn = [v_t + (0.285 D/d + 1) v_n] d b / Λ_m``.
+    Along a pass the tool moves tangentially (v_n = 0), so ``Fn = v_t d b / Λ_m``: the normal
+    force is the material-removal rate Z_w = v_t d b over the removal parameter, linear in
+    the depth d with slope ``k_c = v_t b / Λ_m``.
+
+    Parameters
+    ----------
+    feed : float
+        Tangential (feed) speed v_t (mm/s), > 0.
+    width : float
+        Width of cut b (mm), > 0.
+    removal_parameter : float
+        Metal-removal parameter Λ_m (mm³/(s·N)), > 0. The default k_c = 55 N/mm at
+        0.5 mm/s and 8 mm corresponds to Λ_m ≈ 0.0727 mm³/(s·N) (7.3e-11 m³/(s·N)),
+        between source 000's DTG (1.23e-10) and the hardest M4 values it quotes.
+
+    Returns
+    -------
+    float
+        k_c (N/mm).
+    """
+    feed = positive_float(feed, "feed")
+    width = positive_float(width, "width")
+    removal_parameter = positive_float(removal_parameter, "removal_parameter")
+    return feed * width / removal_parameter
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Every parameter of the simulated cell. Invalid values raise :class:`InputError`.
+
+    Attributes
+    ----------
+    feed : float
+        Feed speed along y (mm/s), > 0. Thesis: 0.5 mm/s.
+    dt : float
+        Control period (s), > 0; must be shorter than one pass (checked per pass).
+    k_c : float
+        Cutting stiffness (N/mm): Fn = k_c · mean engaged depth (source 000 eq. 2.21).
+        Ignored when ``removal_parameter`` is given.
+    removal_parameter : float or None
+        Λ_m (mm³/(s·N)); when set, k_c = feed · width / Λ_m (:func:`cutting_stiffness`).
+    friction : float
+        Grinding friction coefficient μ, Ft = μ Fn, >= 0. Default 0.35, the ratio of the
+        DESIGN's example measurement (Fn 20 N, Ft 7 N); source 000 uses 0.7 dry.
+    stiffness : float
+        Normal stiffness K_z of the robot + tool (N/mm), > 0: deflection δ = Fn / K_z.
+    stiffness_quadratic : float
+        Optional non-linearity q (mm/N²), >= 0: δ = Fn / K_z + q Fn² (off by default).
+    angular_compliance : float
+        c_θ (deg/N): angular deviation θ = c_θ Fn, a tilt in the x–z plane (DESIGN §3).
+    force_noise : float
+        Standard deviation of the force sensor's noise on Fn and Ft (N), >= 0.
+    sensor_lag : float
+        Time constant of a first-order force-sensor lag (s), >= 0 (0 = off).
+    wear_rate : float
+        Tool-wear drift of k_c (1/s): k_c(t) = k_c (1 + wear_rate · t); a dulling wheel
+        needs more force for the same removal (Λ_m falls). >= 0, 0 = off.
+    n_x : int
+        Points across the width the plant resolves (>= 3; odd keeps x = 0 on the grid).
+    lead_in : float
+        Air travel before the tool reaches the material at y = 0 (mm), >= 0.
+    tool_offset_x, tool_offset_z : float
+        Tool-tip offset (d_x, d_z) from the robot's rotation origin (mm). A commanded tilt
+        dv rotates the robot about its origin and so moves the tip (DESIGN §4.4); zero by
+        default, so a tilt then turns the tool about its own tip.
+    roughness : float
+        Standard deviation of the surface roughness the scanner sees (mm), >= 0.
+    scanner_noise : float
+        Standard deviation of the laser scanner's own noise (mm), >= 0.
+    scan_line_spacing : float
+        Distance between scan lines along y (mm), > 0.
+    scan_point_spacing : float
+        Distance between points on a scan line, along x (mm), > 0.
+    fixed_point_tol : float
+        Convergence tolerance of the per-cycle force/deflection fixed point (N), > 0.
+    """
+
+    feed: float = 0.5
+    dt: float = 0.004
+    k_c: float = 55.0
+    removal_parameter: float | None = None
+    friction: float = 0.35
+    stiffness: float = 290.0
+    stiffness_quadratic: float = 0.0
+    angular_compliance: float = 0.01
+    force_noise: float = 0.2
+    sensor_lag: float = 0.0
+    wear_rate: float = 0.0
+    n_x: int = 81
+    lead_in: float = 1.0
+    tool_offset_x: float = 0.0
+    tool_offset_z: float = 0.0
+    roughness: float = 0.008
+    scanner_noise: float = 0.002
+    scan_line_spacing: float = 0.2
+    scan_point_spacing: float = 0.1
+    fixed_point_tol: float = 1e-9
+
+    def __post_init__(self) -> None:
+        checks = {
+            "feed": positive_float, "dt": positive_float, "k_c": positive_float,
+            "friction": nonnegative_float, "stiffness": positive_float,
+            "stiffness_quadratic": nonnegative_float, "angular_compliance": finite_float,
+            "force_noise": nonnegative_float, "sensor_lag": nonnegative_float,
+            "wear_rate": nonnegative_float, "lead_in": nonnegative_float,
+            "tool_offset_x": finite_float, "tool_offset_z": finite_float,
+            "roughness": nonnegative_float, "scanner_noise": nonnegative_float,
+            "scan_line_spacing": positive_float, "scan_point_spacing": positive_float,
+            "fixed_point_tol": positive_float,
+        }
+        for name, check in checks.items():
+            object.__setattr__(self, name, check(getattr(self, name), name))
+        object.__setattr__(self, "n_x", positive_int(self.n_x, "n_x", minimum=3))
+        if self.removal_parameter is not None:
+            object.__setattr__(self, "removal_parameter",
+                               positive_float(self.removal_parameter, "removal_parameter"))
+        if abs(self.angular_compliance) * 1000.0 >= 45.0:
+            # 1 kN would tilt the tool by 45°: not a compliance, a typo (rad vs deg?)
+            raise InputError("angular_compliance",
+                             f"{self.angular_compliance} deg/N is implausibly large")
+
+    # -- derived -----------------------------------------------------------------------
+    def cutting_stiffness(self, width: float) -> float:
+        """k_c (N/mm) for a cut ``width`` mm wide: the explicit ``k_c`` or eq. 2.21."""
+        if self.removal_parameter is None:
+            return self.k_c
+        return cutting_stiffness(self.feed, width, self.removal_parameter)
+
+    def check_pass(self, length: float) -> None:
+        """Raise unless a pass of ``length`` mm (plus lead-in) lasts more than one cycle."""
+        duration = (length + self.lead_in) / self.feed
+        if self.dt >= duration:
+            raise InputError("dt", f"must be shorter than one pass: dt = {self.dt} s but "
+                             f"(length + lead_in) / feed = {duration:g} s")
+
+    def n_cycles(self, length: float) -> int:
+        """Control cycles of one pass over ``length`` mm after the lead-in."""
+        self.check_pass(length)
+        return int(math.floor((length + self.lead_in) / (self.feed * self.dt) + 1e-9)) + 1
+
+    # -- conversions -------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        """All parameters as a JSON-serialisable dict (units as in the attribute docs)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict) -> SimConfig:
+        """Build from a dict; an unknown key raises :class:`InputError` naming it."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        for key in values:
+            if key not in known:
+                raise InputError(str(key), "unknown simulator parameter")
+        return cls(**values)
+
+    def replace(self, **changes) -> SimConfig:
+        """A copy with ``changes`` applied (validated again)."""
+        return SimConfig.from_dict({**self.to_dict(), **changes})
