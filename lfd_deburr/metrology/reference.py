@@ -225,6 +225,10 @@ class MeshReference(Reference):
         removes real tilt and offset errors: use it to correct fixturing, not for Table 7.x.
     icp_max_distance : float
         ICP correspondence distance (mm).
+    icp_method : {"point-to-point", "point-to-plane"}
+        Point-to-point (default) stays put along a flat face, where point-to-plane ICP is
+        unconstrained and may slide the scan off the part; point-to-plane converges faster
+        on curved parts.
     flip_normals : bool
         Use when the mesh's triangles face into the material.
     """
@@ -237,6 +241,7 @@ class MeshReference(Reference):
         icp: bool = False,
         icp_max_distance: float = 1.0,
         flip_normals: bool = False,
+        icp_method: str = "point-to-point",
     ):
         import open3d as o3d
 
@@ -261,11 +266,17 @@ class MeshReference(Reference):
         self.icp = bool(icp)
         self.icp_max_distance = positive_float(icp_max_distance, "icp_max_distance")
         self.flip_normals = bool(flip_normals)
+        if icp_method not in ("point-to-point", "point-to-plane"):
+            raise InputError(
+                "icp_method", f"must be 'point-to-point' or 'point-to-plane', got {icp_method!r}"
+            )
+        self.icp_method = icp_method
         # RaycastingScene works in float32: centre the mesh so µm survive at large coordinates.
         self._centre = vertices.mean(axis=0)
         centred = o3d.geometry.TriangleMesh(legacy)
         centred.translate(-self._centre)
         centred.compute_triangle_normals()
+        centred.compute_vertex_normals()  # ICP's point-to-plane target samples need normals
         self._legacy = centred
         self._scene = o3d.t.geometry.RaycastingScene()
         self._scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(centred))
@@ -284,12 +295,19 @@ class MeshReference(Reference):
             np.asarray(target.normals) * (-1.0 if self.flip_normals else 1.0)
         )
         source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-        result = o3d.pipelines.registration.registration_icp(
+        reg = o3d.pipelines.registration
+        estimation = (
+            reg.TransformationEstimationPointToPlane()
+            if self.icp_method == "point-to-plane"
+            else reg.TransformationEstimationPointToPoint()
+        )
+        result = reg.registration_icp(
             source,
             target,
             self.icp_max_distance,
             np.eye(4),
-            o3d.pipelines.registration.TransformationEstimationPointToPlane(),
+            estimation,
+            reg.ICPConvergenceCriteria(max_iteration=100),
         )
         if result.fitness == 0.0:
             raise InputError(
@@ -323,6 +341,7 @@ class MeshReference(Reference):
             "path": self.source,
             "icp": self.icp,
             "icp_max_distance": self.icp_max_distance,
+            "icp_method": self.icp_method,
             "flip_normals": self.flip_normals,
             "icp_transform": self.last_transform.tolist(),
         }
