@@ -22,5 +22,16 @@ def _main() -> None:
     """Units everywhere: mm, deg, N, N·m, s (DESIGN §3)."""
 
 
+def _register_calibrate() -> None:
+    # `calibrate` lives in the calibration package, which depends on lfd_deburr (DESIGN §6).
+    # Only this app-layer module imports it, inside a function, never the library proper.
+    from calibration.cli import app as calibrate_app
+
+    app.add_typer(calibrate_app, name="calibrate")
+
+
+_register_calibrate()
+
+
 def main() -> None:  # pragma: no cover - console entry point
     app()
