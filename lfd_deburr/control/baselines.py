@@ -1,0 +1,403 @@
+"""Force-control baselines behind the :class:`~lfd_deburr.control.base.Policy` interface.
+
+The processes the DMP compensators are compared against (DESIGN §5): PID normal-force
+control and linear ADRC (thesis 7.3, after Donder), switching position/force control
+(source 000, eqs. 3.21–3.25) and position-based impedance, i.e. admittance, control
+(source 001, eqs. 15–18). Each turns the measured normal force into a normal offset
+``dz`` (mm); ``dv = dx = 0``.
+
+Conventions shared by all of them (DESIGN §3): z is the outward normal, so a force above
+its reference must *raise* the tool (dz > 0) and a force below it must push the tool into
+the material (dz < 0). The sources write their laws along the inward normal (the direction
+the tool pushes); every law below is restated in this frame.
+
+Two safeguards every baseline has, because a force loop is blind before contact (a force
+reference in air would drive the tool down without end):
+
+- ``contact_force`` (N): below it the tool is taken to be in air; the controller's
+  integrators are frozen and it holds its last offset (approach phase);
+- ``max_offset`` (mm): |dz| is clamped to it and the correction flagged ``CLAMPED``.
+
+Default force reference: **24.75 N** = k_c · h0 for the standard 450 µm profile with the
+simulator's default cell (k_c = 55 N/mm): the force at which a force-held pass leaves the
+straight 450 µm surface at z = 0, i.e. the force the ideal compensator holds there (thesis
+Table 7.2: 24.67 N with DMP). Thesis 7.3 used 7.5 N and 10 N on Donder's cell; against
+this plant 7.5 N would remove only 7.5 / 55 = 0.14 mm of the 0.45 mm.
+
+The plant seen by these loops is, to first order, static: Fn ≈ k_eff (h − dz) with
+k_eff = k_c K_z / (k_c + K_z) ≈ 46 N/mm by default, acted on one cycle late. Default gains
+are chosen against it at dt = 4 ms (see each class).
+"""
+
+from __future__ import annotations
+
+import math
+
+from lfd_deburr._validation import finite_float, nonnegative_float, positive_float
+from lfd_deburr.control.base import Correction, Flag, Policy
+from lfd_deburr.errors import InputError
+
+__all__ = ["PIDForceControl", "ADRCForceControl", "SwitchingControl", "AdmittanceControl",
+           "BASELINES", "DEFAULT_FORCE_REF", "DEFAULT_PLANT_GAIN"]
+
+#: Default normal-force reference (N): k_c · h0 = 55 N/mm × 0.45 mm (see the module doc).
+DEFAULT_FORCE_REF = 24.75
+#: Default force-per-offset gain of the plant (N/mm): k_c K_z / (k_c + K_z), 55 and 290 N/mm.
+DEFAULT_PLANT_GAIN = 55.0 * 290.0 / (55.0 + 290.0)
+
+_NONE = Flag.NONE
+_CLAMPED = Flag.CLAMPED
+
+
+class _ForceBaseline(Policy):
+    """Shared parameters and safeguards of the force-control baselines.
+
+    Parameters
+    ----------
+    dt : float
+        Control period (s), > 0.
+    force_ref : float
+        Normal-force reference (N), > 0.
+    contact_force : float
+        Below this measured Fn (N) the tool is in air: hold, do not integrate. >= 0.
+    max_offset : float
+        Limit of |dz| (mm), > 0.
+    """
+
+    def __init__(self, dt: float, force_ref: float = DEFAULT_FORCE_REF,
+                 contact_force: float = 2.0, max_offset: float = 1.0):
+        super().__init__(dt)
+        self.force_ref = positive_float(force_ref, "force_ref")
+        self.contact_force = nonnegative_float(contact_force, "contact_force")
+        self.max_offset = positive_float(max_offset, "max_offset")
+        if self.contact_force >= self.force_ref:
+            raise InputError("contact_force",
+                             f"must be below force_ref ({self.force_ref} N), got {contact_force}")
+
+    def _clamp(self, dz: float) -> tuple[float, Flag]:
+        limit = self.max_offset
+        if dz > limit:
+            return limit, _CLAMPED
+        if dz < -limit:
+            return -limit, _CLAMPED
+        return dz, _NONE
+
+    def get_params(self) -> dict:
+        """The constructor's parameters (for manifests and the service)."""
+        return {k: getattr(self, k) for k in self._param_names}
+
+    _param_names: tuple[str, ...] = ("dt", "force_ref", "contact_force", "max_offset")
+
+
+class PIDForceControl(_ForceBaseline):
+    """PID control of the normal force through the normal offset (thesis 7.3, Donder).
+
+    With the force error ``e = F_ref − Fn`` (N)::
+
+        u(t) = K_p e + K_i ∫ e dt + K_d de_f/dt,        dz = −u
+
+    where ``e_f`` is e through a first-order filter of time constant ``tau_d`` (a raw force
+    derivative is mostly sensor noise). The integral is frozen in air (Fn < contact_force)
+    and while the output is clamped (anti-windup).
+
+    Default gains against the default plant (k_eff ≈ 46 N/mm, one cycle of delay):
+    k_eff K_i dt ≈ 0.1 (a closed-loop time constant of ≈ 10 cycles, 40 ms) and
+    k_eff K_p ≈ 0.09 (well inside the delay's stability margin); no derivative.
+
+    Parameters
+    ----------
+    dt : float
+        Control period (s).
+    force_ref : float
+        F_ref (N).
+    kp : float
+        K_p (mm/N), >= 0.
+    ki : float
+        K_i (mm/(N·s)), >= 0.
+    kd : float
+        K_d (mm·s/N), >= 0.
+    tau_d : float
+        Derivative filter time constant (s), > 0.
+    contact_force, max_offset : float
+        See the module doc (N, mm).
+    """
+
+    name = "pid"
+    _param_names = _ForceBaseline._param_names + ("kp", "ki", "kd", "tau_d")
+
+    def __init__(self, dt: float = 0.004, force_ref: float = DEFAULT_FORCE_REF,
+                 kp: float = 0.002, ki: float = 0.54, kd: float = 0.0, tau_d: float = 0.02,
+                 contact_force: float = 2.0, max_offset: float = 1.0):
+        super().__init__(dt, force_ref, contact_force, max_offset)
+        self.kp = nonnegative_float(kp, "kp")
+        self.ki = nonnegative_float(ki, "ki")
+        self.kd = nonnegative_float(kd, "kd")
+        self.tau_d = positive_float(tau_d, "tau_d")
+        self._reset()
+
+    def _reset(self) -> None:
+        self._integral = 0.0  # ∫ e dt (N·s)
+        self._e_filtered = math.nan  # filtered error (N); NaN until the first contact
+        self._dz = 0.0
+
+    def _step(self, elapsed: float, fn: float, ft: float) -> Correction:
+        if fn < self.contact_force:
+            self._e_filtered = math.nan  # the derivative restarts on the next contact
+            return Correction(self._dz, 0.0, 0.0, _NONE)
+        e = self.force_ref - fn
+        prev = self._e_filtered
+        if prev != prev:
+            prev = e
+        keep = math.exp(-elapsed / self.tau_d)
+        e_f = keep * prev + (1.0 - keep) * e
+        de = (e_f - prev) / elapsed
+        self._e_filtered = e_f
+        integral = self._integral + e * elapsed
+        dz, flags = self._clamp(-(self.kp * e + self.ki * integral + self.kd * de))
+        if not flags:  # anti-windup: integrate only while the output is free
+            self._integral = integral
+        self._dz = dz
+        return Correction(dz, 0.0, 0.0, flags)
+
+
+class ADRCForceControl(_ForceBaseline):
+    """Linear active disturbance rejection control of the normal force (thesis 7.3).
+
+    Gao's first-order linear ADRC. The controller commands the *rate* of the offset,
+    ``u = d(dz)/dt`` (mm/s), so the force obeys ``dFn/dt = b0 u + f`` with b0 ≈ −k_eff
+    (N/mm) and f the total disturbance (the surface's slope times the feed, model error).
+    A linear extended state observer (ESO) estimates z1 ≈ Fn and z2 ≈ f::
+
+        ż1 = z2 + b0 u + 2 ω_o (Fn − z1)
+        ż2 = ω_o² (Fn − z1)
+        u  = (ω_c (F_ref − z1) − z2) / b0,          d(dz)/dt = u
+
+    (observer gains β1 = 2ω_o, β2 = ω_o²: both observer poles at −ω_o; the closed loop is
+    then ``dFn/dt = ω_c (F_ref − Fn)``). Integrated with the elapsed time each cycle.
+    In air the offset is held and the observer only tracks.
+
+    Defaults: ω_c = 15 rad/s, ω_o = 4 ω_c = 60 rad/s (ω_o dt = 0.24 at 4 ms, stable with
+    the one-cycle delay), b0 = −46.2 N/mm (the default plant's k_eff).
+
+    Parameters
+    ----------
+    dt : float
+        Control period (s).
+    force_ref : float
+        F_ref (N).
+    omega_c : float
+        Controller bandwidth ω_c (rad/s), > 0.
+    omega_o : float
+        Observer bandwidth ω_o (rad/s), > 0.
+    b0 : float
+        Estimated input gain b0 (N/mm), non-zero; negative in this frame (raising the tool
+        lowers the force).
+    contact_force, max_offset : float
+        See the module doc (N, mm).
+    """
+
+    name = "adrc"
+    _param_names = _ForceBaseline._param_names + ("omega_c", "omega_o", "b0")
+
+    def __init__(self, dt: float = 0.004, force_ref: float = DEFAULT_FORCE_REF,
+                 omega_c: float = 15.0, omega_o: float = 60.0,
+                 b0: float = -DEFAULT_PLANT_GAIN, contact_force: float = 2.0,
+                 max_offset: float = 1.0):
+        super().__init__(dt, force_ref, contact_force, max_offset)
+        self.omega_c = positive_float(omega_c, "omega_c")
+        self.omega_o = positive_float(omega_o, "omega_o")
+        self.b0 = finite_float(b0, "b0")
+        if self.b0 == 0.0:
+            raise InputError("b0", "must be non-zero")
+        self._reset()
+
+    def _reset(self) -> None:
+        self._z1 = 0.0  # force estimate (N)
+        self._z2 = 0.0  # total disturbance estimate (N/s)
+        self._u = 0.0  # last commanded rate (mm/s)
+        self._dz = 0.0
+
+    def _step(self, elapsed: float, fn: float, ft: float) -> Correction:
+        wo = self.omega_o
+        err = fn - self._z1
+        # observer over the elapsed interval, driven by the input that was applied
+        self._z1 += elapsed * (self._z2 + self.b0 * self._u + 2.0 * wo * err)
+        self._z2 += elapsed * (wo * wo * err)
+        if fn < self.contact_force:
+            self._u = 0.0
+            return Correction(self._dz, 0.0, 0.0, _NONE)
+        u = (self.omega_c * (self.force_ref - self._z1) - self._z2) / self.b0
+        dz, flags = self._clamp(self._dz + u * elapsed)
+        self._u = (dz - self._dz) / elapsed  # the rate actually applied (after clamping)
+        self._dz = dz
+        return Correction(dz, 0.0, 0.0, flags)
+
+
+class SwitchingControl(_ForceBaseline):
+    """Switching position/force control (source 000, eqs. 3.21–3.25).
+
+    Position control follows the nominal path while the force is below its limit;
+    once Fn reaches the limit F_lim, PI force control holds it there (source 000 ch. III).
+    Restated for a normal offset dz from the nominal path (so X_d − X = −dz):
+
+    - position mode, PD (3.21, 3.22 with 3.22a): ``dz̈ = −K_d ḋz − K_p dz``;
+    - force mode, PI without acceleration feedback (3.25), e_f = F_lim − Fn (3.24)::
+
+          dz̈ = −K_v ḋz − (K_f e_f + K_fi ∫ e_f dt)
+
+      The source's force axis points into the workpiece, hence the minus; K_v ḋz is the
+      inner loop's velocity damping (the source's computed-torque inner loop, 3.4, which
+      a position offset has no other way to express). Routh: stable with the plant's
+      k_eff when K_v K_f > K_fi.
+
+    Switching: position → force when Fn >= F_lim; force → position once the force loop
+    has brought the tool back to the nominal path (dz <= 0) with Fn below the limit, so the
+    modes do not chatter around F_lim. In force mode e_f may be positive (3.24 writes
+    e_f <= 0, true at the switch); the PI needs both signs to hold the limit. Integrated
+    semi-implicitly (velocity first) with the elapsed time.
+
+    Default F_lim = 20 N: just below the 20.8 N the standard process reaches on the 450 µm
+    profiles, so the baseline actually switches on them (the thesis cell's 40 N limit would
+    never trigger). Gains: position ω = 20 rad/s critically damped (K_p = 400 s⁻²,
+    K_d = 40 s⁻¹); force K_v = 40 s⁻¹, K_f = 8 mm/(N·s²), K_fi = 40 mm/(N·s³)
+    (k_eff K_f ≈ 370 s⁻², k_eff K_fi ≈ 1850 s⁻³).
+
+    Parameters
+    ----------
+    dt : float
+        Control period (s).
+    force_limit : float
+        F_lim (N), > contact_force.
+    kp, kd : float
+        Position gains K_p (1/s²), K_d (1/s), >= 0.
+    kf, kfi : float
+        Force gains K_f (mm/(N·s²)), K_fi (mm/(N·s³)), >= 0.
+    kv : float
+        Force-mode velocity damping K_v (1/s), >= 0.
+    contact_force, max_offset : float
+        See the module doc (N, mm).
+    """
+
+    name = "switching"
+    _param_names = _ForceBaseline._param_names + ("kp", "kd", "kf", "kfi", "kv")
+
+    def __init__(self, dt: float = 0.004, force_limit: float = 20.0, kp: float = 400.0,
+                 kd: float = 40.0, kf: float = 8.0, kfi: float = 40.0, kv: float = 40.0,
+                 contact_force: float = 2.0, max_offset: float = 1.0):
+        super().__init__(dt, force_limit, contact_force, max_offset)
+        self.kp = nonnegative_float(kp, "kp")
+        self.kd = nonnegative_float(kd, "kd")
+        self.kf = nonnegative_float(kf, "kf")
+        self.kfi = nonnegative_float(kfi, "kfi")
+        self.kv = nonnegative_float(kv, "kv")
+        self._reset()
+
+    @property
+    def force_limit(self) -> float:
+        """F_lim (N) (stored as the shared ``force_ref``)."""
+        return self.force_ref
+
+    @property
+    def in_force_mode(self) -> bool:
+        """True while the PI force law is active."""
+        return self._force_mode
+
+    def _reset(self) -> None:
+        self._dz = 0.0  # offset (mm)
+        self._vz = 0.0  # its rate (mm/s)
+        self._integral = 0.0  # ∫ e_f dt (N·s)
+        self._force_mode = False
+
+    def _step(self, elapsed: float, fn: float, ft: float) -> Correction:
+        if not self._force_mode and fn >= self.force_ref:
+            self._force_mode = True
+            self._integral = 0.0
+        elif self._force_mode and fn < self.force_ref and self._dz <= 0.0:
+            self._force_mode = False
+        if self._force_mode:
+            e_f = self.force_ref - fn
+            self._integral += e_f * elapsed
+            accel = -self.kv * self._vz - (self.kf * e_f + self.kfi * self._integral)
+        else:
+            accel = -self.kd * self._vz - self.kp * self._dz
+        self._vz += accel * elapsed
+        dz, flags = self._clamp(self._dz + self._vz * elapsed)
+        if flags:
+            self._vz = 0.0
+        self._dz = dz
+        return Correction(dz, 0.0, 0.0, flags)
+
+
+class AdmittanceControl(_ForceBaseline):
+    """Position-based impedance (admittance) control (source 001, eqs. 15–18).
+
+    The target impedance (15) ``M_d ẍ_e + B_d ẋ_e + K_d x_e = −E_f`` with
+    ``E_f = f_d − f_e`` turns the force error into a compliant correction x_e; (16)
+    ``x_d = x_d⁰ + η x_e`` feeds a fraction η of it back into the reference, so the
+    commanded (compliant) position is ``x_c = x_d − x_e = x_d⁰ + (η − 1) x_e`` and (17)
+    ``ẋ_e = ẋ_c / (η − 1)``. Restated along the outward normal, the offset from the nominal
+    path is::
+
+        M_d ẍ_e + B_d ẋ_e + K_d x_e = Fn − f_d,        dz = (1 − η) x_e
+
+    so a force above f_d raises the tool. At rest ``dz = (1 − η)(Fn − f_d) / K_d``: a
+    stiffness, so the force settles between f_d and the uncompensated force; η < 1 (η < 0
+    lowers the effective stiffness K_d / (1 − η)). In air (Fn < contact_force) the
+    reference force is zero, so the correction relaxes to the nominal path instead of
+    diving. Integrated semi-implicitly with the elapsed time.
+
+    Defaults: f_d = 24.75 N, K_d = 10 N/mm (about a fifth of the plant's k_eff, so ≈ 80 %
+    of the force error is removed), B_d = 2 N·s/mm, M_d = 0.02 N·s²/mm (with the plant:
+    ω ≈ 53 rad/s, ζ ≈ 0.94), η = 0.
+
+    Parameters
+    ----------
+    dt : float
+        Control period (s).
+    force_ref : float
+        f_d (N).
+    mass, damping, stiffness : float
+        M_d (N·s²/mm) > 0, B_d (N·s/mm) >= 0, K_d (N/mm) >= 0.
+    eta : float
+        Compensation coefficient η (eq. 16), < 1.
+    contact_force, max_offset : float
+        See the module doc (N, mm).
+    """
+
+    name = "admittance"
+    _param_names = _ForceBaseline._param_names + ("mass", "damping", "stiffness", "eta")
+
+    def __init__(self, dt: float = 0.004, force_ref: float = DEFAULT_FORCE_REF,
+                 mass: float = 0.02, damping: float = 2.0, stiffness: float = 10.0,
+                 eta: float = 0.0, contact_force: float = 2.0, max_offset: float = 1.0):
+        super().__init__(dt, force_ref, contact_force, max_offset)
+        self.mass = positive_float(mass, "mass")
+        self.damping = nonnegative_float(damping, "damping")
+        self.stiffness = nonnegative_float(stiffness, "stiffness")
+        self.eta = finite_float(eta, "eta")
+        if self.eta >= 1.0:
+            raise InputError("eta", f"must be < 1 (η = 1 freezes the correction), got {eta}")
+        self._reset()
+
+    def _reset(self) -> None:
+        self._x = 0.0  # x_e (mm)
+        self._v = 0.0  # ẋ_e (mm/s)
+
+    def _step(self, elapsed: float, fn: float, ft: float) -> Correction:
+        force_error = fn - self.force_ref if fn >= self.contact_force else 0.0
+        accel = (force_error - self.damping * self._v - self.stiffness * self._x) / self.mass
+        self._v += accel * elapsed
+        self._x += self._v * elapsed
+        scale = 1.0 - self.eta
+        dz, flags = self._clamp(scale * self._x)
+        if flags:
+            self._x = dz / scale
+            self._v = 0.0
+        return Correction(dz, 0.0, 0.0, flags)
+
+
+#: The baselines by wire name (the factory and the service look them up here).
+BASELINES: dict[str, type[Policy]] = {
+    cls.name: cls
+    for cls in (PIDForceControl, ADRCForceControl, SwitchingControl, AdmittanceControl)
+}
