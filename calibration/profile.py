@@ -133,6 +133,15 @@ class FTSensor(_Strict):
         _check_rotation(_square(value, 3))
         return value
 
+    @field_validator("bias", "tool_com", mode="before")
+    @classmethod
+    def _vector_length(cls, value: Any, info) -> Any:
+        # Without this a short list reports "bias.3: Field required", which reads oddly.
+        n = 6 if info.field_name == "bias" else 3
+        if isinstance(value, (list, tuple)) and len(value) != n:
+            raise ValueError(f"must have {n} values, got {len(value)}")
+        return value
+
 
 class Scanner(_Strict):
     """Laser scanner: where its points land in the process frame, and how densely it scans."""
