@@ -32,6 +32,10 @@ def _register_calibrate() -> None:
 
 _register_calibrate()
 
+from lfd_deburr.sim.cli import simulate  # noqa: E402  (sub-commands register after the app)
+
+app.command("simulate")(simulate)
+
 
 def main() -> None:  # pragma: no cover - console entry point
     app()
