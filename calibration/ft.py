@@ -264,7 +264,10 @@ def identify_ft(
     spread = _spread_deg(down)
     spans = int(np.sum(spread >= min_spread))
     if spans < 2:
-        described = {0: "all the same direction", 1: "a single line (e.g. only up and down)"}[spans]
+        described = {
+            0: "(nearly) the same direction",
+            1: "(nearly) a single line (e.g. only up and down)",
+        }[spans]
         raise InputError(
             "orientation",
             f"needs readings at >= 3 orientations whose gravity directions differ by >= "
