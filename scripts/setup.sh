@@ -27,10 +27,22 @@ if (( ${#need_apt[@]} )); then
 fi
 
 # --- Python environment ----------------------------------------------------
-PY=${PYTHON:-python3}
-"$PY" -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else 1)' \
-  || { log "Python >= 3.11 is required (found $("$PY" --version 2>&1))"; exit 1; }
-[[ -x .venv/bin/python ]] || { log "creating .venv"; "$PY" -m venv .venv; }
+# Prefer the distribution's Python: Debian builds it with PGO and LTO, which runs the
+# per-cycle control code about 1.8x faster than a plain source build (benchmarks/README.md).
+ok_python() { "$1" -c 'import sys, venv, ensurepip; sys.exit(sys.version_info < (3, 11))' 2>/dev/null; }
+PY=${PYTHON:-}
+if [[ -z $PY ]]; then
+  for candidate in /usr/bin/python3.11 /usr/bin/python3 python3; do
+    if ok_python "$candidate"; then PY=$candidate; break; fi
+  done
+fi
+[[ -n $PY ]] && ok_python "$PY" \
+  || { log "Python >= 3.11 with venv is required (set PYTHON=/path/to/python3.11)"; exit 1; }
+PY=$("$PY" -c "import sys; print(sys.executable)")
+if [[ -x .venv/bin/python && $(readlink -f .venv/bin/python) != $(readlink -f "$PY") ]]; then
+  log "rebuilding .venv on $PY"; rm -rf .venv
+fi
+[[ -x .venv/bin/python ]] || { log "creating .venv with $PY"; "$PY" -m venv .venv; }
 
 # Reinstall only when the lock or the project metadata changed.
 stamp=.venv/.lfd-deburr-installed

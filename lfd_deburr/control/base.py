@@ -129,7 +129,8 @@ class Policy(ABC):
             ``dz`` (mm), ``dv`` (deg), ``dx`` (mm) and flags.
         """
         t, fn, ft = m
-        if not (math.isfinite(t) and math.isfinite(fn) and math.isfinite(ft)):
+        # x − x is 0.0 for a finite float and NaN for NaN/±inf: one test for all three.
+        if (t - t) + (fn - fn) + (ft - ft) != 0.0:
             last = self._last
             return Correction(last.dz, last.dv, last.dx, _FLAG_BY_BITS[Flag.INVALID_INPUT])
         t_prev = self._t_prev

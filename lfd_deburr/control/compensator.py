@@ -1,0 +1,243 @@
+"""DMP-L and DMP-AL: first-order force-driven deflection compensators (thesis 3.19, 6.4–6.9).
+
+Per control cycle, with the measured normal force Fn (N):
+
+    τ_z ż0 = α_z (g_z − z0) + f_grind,z(Fn)          (deflection state z0, mm)
+    τ_v v̇  = α_v (g_v − v)  + f_grind,v(Fn)          (deviation state v, deg; DMP-AL only)
+
+integrated *exactly* with the force held over the cycle (zero-order hold):
+``s ← s_ss + (s − s_ss) · exp(−α dt / τ)``, ``s_ss = g + f / α``, stable for any dt. With
+``α = 1, g = 0`` the steady state is the predicted deflection δ̂ (deviation θ̂) and the tool-tip
+correction is ``dz_tip = −z0``, ``dv = −v`` (DESIGN §3–4.4).
+
+Tilting the robot by ``dv`` about its own origin moves the tool tip, which sits at
+``p = (d_x, d_z)`` (mm) from that origin. With ``R(a)`` the rotation by ``a`` in the x–z
+plane positive from +x toward +z (DESIGN §3; about +y by the right-hand rule this is −a),
+``R(a) p = (d_x cos a − d_z sin a, d_x sin a + d_z cos a)``, and the translation that keeps
+the tip in place is ``p − R(a) p``:
+
+    Δx = d_x (1 − cos a) + d_z sin a         Δz = −d_x sin a + d_z (1 − cos a)
+
+(:func:`tip_compensation`; the test ``test_pure_rotation_keeps_tool_tip`` proves it). The
+correction sent is ``dz = dz_tip + Δz``, ``dx = Δx``, ``dv = a``. Limits apply to the tool-tip
+correction (how deep the tip may go), before the kinematic term.
+
+The exact first-order step is :func:`first_order_step`; the per-cycle law of
+:class:`DeflectionCompensator` is that same step specialised once per policy into a closure
+over local constants, because every attribute look-up and call counts when the whole cycle
+has a budget of a few microseconds. ``test_compensator_matches_first_order_step`` holds the
+two together.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+from lfd_deburr._validation import finite_float, positive_float
+from lfd_deburr.control.base import _FLAG_BY_BITS as _FLAGS
+from lfd_deburr.control.base import Correction, Flag, Policy
+from lfd_deburr.errors import InputError
+from lfd_deburr.force_models.table import ForceTable
+
+__all__ = ["Limits", "DeflectionCompensator", "first_order_step", "tip_compensation"]
+
+_INF = float("inf")
+# Plain ints: IntFlag arithmetic costs microseconds, too much for the per-cycle path.
+_FORCE_LIMIT = int(Flag.FORCE_LIMIT)
+_EXTRAPOLATING = int(Flag.EXTRAPOLATING)
+_UNCERTAIN = int(Flag.UNCERTAIN)
+_CLAMPED = int(Flag.CLAMPED)
+# NamedTuple's generated __new__ costs ~0.5 µs; tuple.__new__ builds the same object.
+_new_correction = functools.partial(tuple.__new__, Correction)
+
+
+def tip_compensation(dv: float, d_x: float, d_z: float, _rad=math.pi / 180.0,
+                     _cos=math.cos, _sin=math.sin) -> tuple[float, float]:
+    """Translation (Δx, Δz) in mm that keeps the tool tip fixed when the robot tilts by dv.
+
+    Parameters
+    ----------
+    dv : float
+        Tilt (deg), positive from +x toward +z.
+    d_x, d_z : float
+        Tool-tip offset from the robot's rotation origin (mm), process frame.
+    """
+    a = dv * _rad
+    c, s = _cos(a), _sin(a)
+    return d_x * (1.0 - c) + d_z * s, -d_x * s + d_z * (1.0 - c)
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Safety limits of a correction; ``inf`` disables one.
+
+    Attributes
+    ----------
+    max_dz : float
+        Largest |dz_tip| (mm).
+    max_rate : float
+        Largest |d(dz_tip)/dt| (mm/s).
+    max_dv : float
+        Largest |dv| (deg).
+    max_dv_rate : float
+        Largest |d(dv)/dt| (deg/s).
+    """
+
+    max_dz: float = 1.0
+    max_rate: float = _INF
+    max_dv: float = 2.0
+    max_dv_rate: float = _INF
+
+    def __post_init__(self):
+        for name in ("max_dz", "max_rate", "max_dv", "max_dv_rate"):
+            value = getattr(self, name)
+            if value != _INF:
+                positive_float(value, name)
+
+
+def first_order_step(state: float, f: float, elapsed: float, tau: float, alpha: float = 1.0,
+                     goal: float = 0.0) -> float:
+    """One exact step of ``τ ṡ = α (g − s) + f`` with ``f`` held over ``elapsed`` (s).
+
+    ``s ← s_ss + (s − s_ss) exp(−α elapsed / τ)`` with ``s_ss = g + f / α``; stable for any
+    step length. Units: ``s``, ``g`` and ``f / α`` share one unit (mm or deg), τ in s.
+    """
+    target = goal + f / alpha
+    return target + (state - target) * math.exp(-alpha * elapsed / tau)
+
+
+class DeflectionCompensator(Policy):
+    """DMP-L (``angular=False``) or DMP-AL (``angular=True``) as a :class:`Policy`.
+
+    Parameters
+    ----------
+    deflection : ForceTable
+        f_grind,z: predicted deflection δ̂ (mm) from force (N).
+    dt : float
+        Nominal control period (s).
+    tau_z, alpha_z : float
+        Time constant (s) and gain of the deflection system; steady state ``f / α_z``.
+    deviation : ForceTable, optional
+        f_grind,v: predicted deviation θ̂ (deg) from force (N); required for DMP-AL.
+    tau_v, alpha_v : float
+        Time constant (s, ``tau_z`` by default) and gain of the deviation system.
+    tool_offset : (float, float)
+        Tool-tip offset (d_x, d_z) from the robot's rotation origin (mm).
+    limits : Limits
+        Clamping limits of the tool-tip correction.
+    angular : bool
+        Compensate the angular deviation too (DMP-AL).
+
+    Attributes
+    ----------
+    state : tuple[float, float]
+        The deflection state z0 (mm) and deviation state v (deg) now.
+    """
+
+    def __init__(self, deflection: ForceTable, dt: float, tau_z: float, alpha_z: float = 1.0,
+                 deviation: ForceTable | None = None, tau_v: float | None = None,
+                 alpha_v: float = 1.0, tool_offset=(0.0, 0.0), limits: Limits | None = None,
+                 angular: bool = True):
+        super().__init__(dt)
+        if angular and deviation is None:
+            raise InputError("deviation", "DMP-AL needs a deviation model (f_grind,v)")
+        self.name = "dmp-al" if angular else "dmp-l"
+        self.deflection = deflection
+        self.deviation = deviation if angular else None
+        self.tau_z = positive_float(tau_z, "tau_z")
+        self.alpha_z = positive_float(alpha_z, "alpha_z")
+        self.tau_v = positive_float(tau_z if tau_v is None else tau_v, "tau_v")
+        self.alpha_v = positive_float(alpha_v, "alpha_v")
+        d_x, d_z = tool_offset
+        self.d_x = finite_float(d_x, "tool_offset.dx")
+        self.d_z = finite_float(d_z, "tool_offset.dz")
+        self.limits = limits or Limits()
+        self._reset()
+
+    @property
+    def state(self) -> tuple[float, float]:
+        return self._read_state()
+
+    def _reset(self) -> None:
+        self._step, self._read_state = self._compile()
+
+    def _compile(self):
+        """Build the per-cycle law as a closure over local constants and state cells."""
+        table_z, table_v = self.deflection, self.deviation
+        f_z = table_z.evaluate
+        f_v = table_v.evaluate if table_v is not None else None
+        angular = table_v is not None
+        dt = self.dt
+        rate_z, rate_v = self.alpha_z / self.tau_z, self.alpha_v / self.tau_v
+        inv_alpha_z, inv_alpha_v = 1.0 / self.alpha_z, 1.0 / self.alpha_v
+        decay_z, decay_v = math.exp(-rate_z * dt), math.exp(-rate_v * dt)
+        d_x, d_z = self.d_x, self.d_z
+        has_offset = d_x != 0.0 or d_z != 0.0
+        lim = self.limits
+        max_dz, max_rate, max_dv, max_dv_rate = lim.max_dz, lim.max_rate, lim.max_dv, \
+            lim.max_dv_rate
+        fn_lo, fn_hi = table_z.valid_fn_range
+        force_limit = table_z.force_limit
+        ft_hi = table_z.valid_ft_hi if table_z.two_inputs else _INF
+        std_threshold, std_z = table_z.std_threshold, table_z.std
+        has_std = std_threshold != _INF
+        exp, flags_by_bits, new, tip = math.exp, _FLAGS, _new_correction, tip_compensation
+        z0 = v = 0.0  # deflection (mm) and deviation (deg) states, g = 0
+        dz_prev = dv_prev = 0.0  # last tool-tip corrections, for the rate limits
+
+        def step(elapsed: float, fn: float, ft: float) -> Correction:
+            nonlocal z0, v, dz_prev, dv_prev
+            if fn >= force_limit:
+                flags = _FORCE_LIMIT
+            elif fn < fn_lo or fn > fn_hi or ft > ft_hi:
+                flags = _EXTRAPOLATING
+            else:
+                flags = 0
+            if has_std and std_z(fn, ft) > std_threshold:
+                flags |= _UNCERTAIN
+            nominal = elapsed == dt
+            # first_order_step, specialised: target = f/α, decay = exp(−α elapsed / τ).
+            target = f_z(fn, ft) * inv_alpha_z
+            z0 = target + (z0 - target) * (decay_z if nominal else exp(-rate_z * elapsed))
+            dz, bits = _clamp(-z0, dz_prev, max_dz, max_rate * elapsed)
+            dz_prev = dz
+            if not angular:
+                return new((dz, 0.0, 0.0, flags_by_bits[flags | bits]))
+            target = f_v(fn, ft) * inv_alpha_v
+            v = target + (v - target) * (decay_v if nominal else exp(-rate_v * elapsed))
+            dv, bits_v = _clamp(-v, dv_prev, max_dv, max_dv_rate * elapsed)
+            dv_prev = dv
+            flags |= bits | bits_v
+            if not has_offset:
+                return new((dz, dv, 0.0, flags_by_bits[flags]))
+            shift_x, shift_z = tip(dv, d_x, d_z)
+            return new((dz + shift_z, dv, shift_x, flags_by_bits[flags]))
+
+        def read_state() -> tuple[float, float]:
+            return z0, v
+
+        return step, read_state
+
+    def _step(self, elapsed: float, fn: float, ft: float) -> Correction:
+        # Shadowed per instance by the closure that _reset() compiles; kept so the class
+        # satisfies the Policy interface and reads as one.
+        return self._step(elapsed, fn, ft)
+
+
+def _clamp(value: float, previous: float, max_abs: float, max_step: float):
+    """Limit ``value`` to ±max_abs and to ±max_step from ``previous``.
+
+    Returns ``(value, bits)`` with ``bits`` the CLAMPED flag when a limit acted, else 0.
+    """
+    bits = 0
+    if value - previous > max_step:
+        value, bits = previous + max_step, _CLAMPED
+    elif previous - value > max_step:
+        value, bits = previous - max_step, _CLAMPED
+    if value > max_abs:
+        value, bits = max_abs, _CLAMPED
+    elif value < -max_abs:
+        value, bits = -max_abs, _CLAMPED
+    return value, bits

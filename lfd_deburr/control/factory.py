@@ -1,0 +1,72 @@
+"""Policies by name: the one place that maps ``"dmp-al"``, ``"none"``, ... to objects."""
+
+from __future__ import annotations
+
+from lfd_deburr.control.base import NullPolicy, Policy
+from lfd_deburr.control.compensator import Limits
+from lfd_deburr.errors import InputError
+
+__all__ = ["MODEL_POLICIES", "policy_names", "make_policy", "load_policy"]
+
+#: policies that run a trained compensation model
+MODEL_POLICIES = ("dmp-l", "dmp-al")
+
+
+def _baselines() -> dict[str, type[Policy]]:
+    return {"none": NullPolicy}
+
+
+def policy_names() -> list[str]:
+    """Every policy name :func:`make_policy` accepts."""
+    return [*MODEL_POLICIES, *_baselines()]
+
+
+def make_policy(name: str, dt: float = 0.004, model=None, tool_offset=(0.0, 0.0),
+                limits: Limits | None = None, **params) -> Policy:
+    """Build a policy by name.
+
+    Parameters
+    ----------
+    name : str
+        ``"dmp-l"``, ``"dmp-al"`` (need ``model``) or a baseline (``"none"``, ...).
+    dt : float
+        Control period (s).
+    model : CompensationModel, optional
+        The trained model, for the DMP policies.
+    tool_offset : (float, float)
+        Tool-tip offset (d_x, d_z) in mm, for DMP-AL.
+    limits : Limits, optional
+        Clamping limits, for the DMP policies.
+    **params
+        Gains of a baseline.
+    """
+    if name in MODEL_POLICIES:
+        if model is None:
+            raise InputError("model", f"policy {name!r} needs a trained model")
+        if params:
+            raise InputError("params", f"policy {name!r} takes no parameters {sorted(params)}")
+        return model.policy(name, dt=dt, tool_offset=tool_offset, limits=limits)
+    baselines = _baselines()
+    if name not in baselines:
+        raise InputError("policy", f"unknown policy {name!r}; choose one of {policy_names()}")
+    try:
+        return baselines[name](dt=dt, **params)
+    except TypeError as exc:
+        raise InputError("params", f"bad parameters for {name!r}: {exc}") from None
+
+
+def load_policy(source, policy: str = "dmp-al", dt: float = 0.004, tool_offset=(0.0, 0.0),
+                limits: Limits | None = None) -> Policy:
+    """Load a model artifact (path or dict) and make one policy from it.
+
+    Examples
+    --------
+    >>> policy = load_policy("model.json", policy="dmp-al", dt=0.004)   # doctest: +SKIP
+    >>> c = policy.step(Measurement(t=0.004, fn=20.0, ft=7.0))           # doctest: +SKIP
+    """
+    from lfd_deburr.training.artifact import CompensationModel
+
+    if policy not in MODEL_POLICIES:
+        return make_policy(policy, dt=dt)
+    return make_policy(policy, dt=dt, model=CompensationModel.load(source),
+                       tool_offset=tool_offset, limits=limits)

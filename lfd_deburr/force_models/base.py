@@ -1,0 +1,198 @@
+"""What every f_grind estimator shares: input checks, the anchors of thesis 7.1, the range.
+
+A force model maps grinding forces to a deflection (mm) or a deviation (deg):
+``X`` has one column (Fn, N) or two (Fn, Ft, N). Subclasses fit a raw function ``h`` on
+forces scaled by the force limit L; this base then enforces the anchors of thesis §7.1
+*exactly*:
+
+    f(Fn, Ft) = h(Fn, Ft) − (1 − u) h(a0) − u h(a1),     u = Fn / L
+    f = 0 for Fn ≤ 0 and for Fn ≥ L
+
+with the anchor points a0 = (0, 0) and a1 = (L, r L), r the median Ft/Fn of the data (just
+0 and L for Fn alone). So f(0) = 0 (no force, no deflection) and the correction tapers to
+0 at the force limit, so a high force never drives the tool deeper. The anchors also enter
+the fit as pseudo samples (as in the thesis), which keeps the end-point correction small.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from sklearn.base import BaseEstimator, RegressorMixin
+from sklearn.utils.validation import check_is_fitted
+
+from lfd_deburr._validation import finite_array
+from lfd_deburr.errors import InputError, OutOfRangeError
+
+__all__ = ["ForceModel", "check_forces"]
+
+FEATURE_NAMES = ("fn", "ft")
+
+
+def check_forces(X, n_features: int | None = None) -> np.ndarray:
+    """``X`` as a float array (n, 1 | 2) of forces (N); raise naming the bad row/column."""
+    X = finite_array(X, "X")
+    if X.ndim == 1:
+        X = X[:, None]
+    if X.ndim != 2 or X.shape[1] not in (1, 2):
+        raise InputError("X", f"must have shape (n, 1) [Fn] or (n, 2) [Fn, Ft], got {X.shape}")
+    if n_features is not None and X.shape[1] != n_features:
+        raise InputError("X", f"has {X.shape[1]} columns; the model was fitted on {n_features}")
+    return X
+
+
+class ForceModel(RegressorMixin, BaseEstimator):
+    """Base class of the f_grind estimators (see module docstring).
+
+    Subclasses define ``__init__`` (parameters only, scikit-learn style), ``_fit_raw``,
+    ``_predict_raw`` and the JSON state hooks ``_state`` / ``_load_state``.
+    """
+
+    kind = "base"
+
+    # -- fitting ------------------------------------------------------------------------
+    def fit(self, X, y):
+        """Fit on forces ``X`` (n, 1 | 2) in N and targets ``y`` (n,) in mm or deg.
+
+        Returns
+        -------
+        self
+        """
+        X = check_forces(X)
+        y = finite_array(y, "y", ndim=1)
+        if y.shape[0] != X.shape[0]:
+            raise InputError("y", f"has {y.shape[0]} values but X has {X.shape[0]} rows")
+        if X.shape[0] < 3:
+            raise InputError("X", f"needs at least 3 samples, got {X.shape[0]}")
+        limit = float(self.force_limit)
+        if not limit > 0:
+            raise InputError("force_limit", f"must be > 0 N, got {limit}")
+        if X[:, 0].max() >= limit:
+            raise InputError("X", f"training forces reach the force limit {limit} N "
+                                  f"(max Fn = {X[:, 0].max():.3g} N): raise force_limit")
+        self.n_features_in_ = X.shape[1]
+        self.fn_range_ = (float(X[:, 0].min()), float(X[:, 0].max()))
+        self.ft_range_ = (float(X[:, 1].min()), float(X[:, 1].max())) if X.shape[1] == 2 \
+            else None
+        self.ft_ratio_ = self._ft_ratio(X)
+        if self.anchors:
+            X, y = self._with_anchors(X, y)
+        self._fit_raw(X / limit, y)
+        self._set_anchor_values()
+        return self
+
+    def _anchor_points(self) -> np.ndarray:
+        """Anchor forces a0, a1 scaled by the limit, shape (2, n_features)."""
+        pts = np.zeros((2, self.n_features_in_))
+        pts[1, 0] = 1.0
+        if self.n_features_in_ == 2:
+            pts[1, 1] = self.ft_ratio_
+        return pts
+
+    def _set_anchor_values(self) -> None:
+        """Raw h at the anchors, subtracted by :meth:`predict` (derived, not stored)."""
+        self.anchor_values_ = tuple(float(v) for v in self._predict_raw(self._anchor_points()))
+
+    @staticmethod
+    def _ft_ratio(X: np.ndarray) -> float:
+        """Median Ft/Fn of the samples in contact (used to place the 2-D anchor)."""
+        if X.shape[1] == 1:
+            return 0.0
+        contact = X[:, 0] > 1e-6 * max(1.0, X[:, 0].max())
+        return float(np.median(X[contact, 1] / X[contact, 0])) if contact.any() else 0.0
+
+    def _with_anchors(self, X: np.ndarray, y: np.ndarray):
+        """Append pseudo samples f(0) = 0 and f(L) = 0 (thesis §7.1), ~2 % of n each."""
+        k = max(1, int(round(0.02 * X.shape[0])))
+        limit = float(self.force_limit)
+        rows = np.zeros((2 * k, X.shape[1]))
+        rows[k:, 0] = limit
+        if X.shape[1] == 2:
+            rows[k:, 1] = self.ft_ratio_ * limit
+        return np.vstack([X, rows]), np.concatenate([y, np.zeros(2 * k)])
+
+    # -- prediction ---------------------------------------------------------------------
+    def predict(self, X, return_std: bool = False, strict: bool = False):
+        """Predicted deflection (mm) or deviation (deg) for forces ``X`` (n, 1 | 2) in N.
+
+        Parameters
+        ----------
+        X : array_like, shape (n, 1) or (n, 2)
+            Fn (and Ft), N.
+        return_std : bool
+            Also return the predictive standard deviation (``bayes`` only).
+        strict : bool
+            Raise :class:`OutOfRangeError` for a force outside the training range instead
+            of extrapolating (see :meth:`extrapolating`).
+
+        Returns
+        -------
+        y : ndarray, shape (n,)
+        std : ndarray, shape (n,), only with ``return_std``
+        """
+        check_is_fitted(self, "fn_range_")
+        X = check_forces(X, self.n_features_in_)
+        if strict:
+            out = self.extrapolating(X)
+            if out.any():
+                i = int(np.argmax(out))
+                lo, hi = self.valid_fn_range
+                raise OutOfRangeError(
+                    f"X[{i}, 0]", f"Fn = {X[i, 0]:.4g} N is outside the training range "
+                                  f"[{lo:.4g}, {hi:.4g}] N")
+        limit = float(self.force_limit)
+        Xs = X / limit
+        u = Xs[:, 0]
+        f = self._predict_raw(Xs)
+        if self.anchors:
+            h0, h1 = self.anchor_values_
+            f -= (1.0 - u) * h0 + u * h1
+            f[(u <= 0.0) | (u >= 1.0)] = 0.0
+        if return_std:
+            return f, self._predict_std(Xs)
+        return f
+
+    def _predict_std(self, Xs: np.ndarray) -> np.ndarray:
+        raise InputError("return_std", f"the {self.kind!r} model has no predictive std")
+
+    @property
+    def valid_fn_range(self) -> tuple[float, float]:
+        """Fn range (N) the model knows: the data's, down to 0 when anchored at f(0) = 0."""
+        lo, hi = self.fn_range_
+        return (min(0.0, lo) if self.anchors else lo), hi
+
+    def extrapolating(self, X) -> np.ndarray:
+        """Boolean mask (n,): the force lies outside the training range."""
+        check_is_fitted(self, "fn_range_")
+        X = check_forces(X, self.n_features_in_)
+        lo, hi = self.valid_fn_range
+        out = (X[:, 0] < lo) | (X[:, 0] > hi)
+        if self.ft_range_ is not None:
+            out |= (X[:, 1] < min(0.0, self.ft_range_[0])) | (X[:, 1] > self.ft_range_[1])
+        return out
+
+    # -- hooks ---------------------------------------------------------------------------
+    def _fit_raw(self, Xs: np.ndarray, y: np.ndarray) -> None:  # pragma: no cover - abstract
+        raise TypeError(f"{type(self).__name__} must implement _fit_raw")
+
+    def _predict_raw(self, Xs: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+        raise TypeError(f"{type(self).__name__} must implement _predict_raw")
+
+    def _state(self) -> dict:
+        """Fitted attributes as JSON-ready values (see :mod:`lfd_deburr.force_models.codec`)."""
+        return {
+            "n_features_in": self.n_features_in_,
+            "fn_range": list(self.fn_range_),
+            "ft_range": None if self.ft_range_ is None else list(self.ft_range_),
+            "ft_ratio": self.ft_ratio_,
+        }
+
+    def _load_state(self, state: dict) -> None:
+        self.n_features_in_ = int(state["n_features_in"])
+        self.fn_range_ = tuple(float(v) for v in state["fn_range"])
+        self.ft_range_ = None if state["ft_range"] is None else tuple(
+            float(v) for v in state["ft_range"])
+        self.ft_ratio_ = float(state["ft_ratio"])
+
+    def _finish_load(self) -> None:
+        """Recompute derived attributes once the subclass state is loaded."""
+        self._set_anchor_values()

@@ -1,0 +1,173 @@
+"""The model artifact: everything a compensator needs, as versioned JSON (never pickle).
+
+    {"format": "lfd-deburr/model@1", "library_version": "...", "created": "...",
+     "force_limit": 40.0,
+     "deflection": {"model": {force-model JSON}, "tau": 0.05, "alpha": 1.0},   # mm
+     "deviation":  {"model": {...}, "tau": 0.05, "alpha": 1.0} | null,         # deg
+     "training": {"datasets": [{"id", "sha256", "name"}], "fn_range": [lo, hi], ...},
+     "metrics": {...}}
+
+:class:`CompensationModel` turns an artifact into the per-cycle objects (force tables) once
+and makes any number of policies from it, so sessions on one model share the tables.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from lfd_deburr import __version__
+from lfd_deburr.errors import InputError
+from lfd_deburr.force_models.base import ForceModel
+from lfd_deburr.force_models.codec import model_from_dict, model_to_dict
+from lfd_deburr.force_models.table import ForceTable
+
+__all__ = ["ARTIFACT_FORMAT", "CompensatorSpec", "DatasetRef", "ModelArtifact",
+           "CompensationModel", "build_artifact", "read_artifact"]
+
+ARTIFACT_FORMAT = "lfd-deburr/model@1"
+
+
+class CompensatorSpec(BaseModel):
+    """One first-order system of DESIGN §4.4 with its learned forcing term."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    model: dict[str, Any] = Field(description="force model JSON (lfd-deburr/force-model@1)")
+    tau: float = Field(gt=0, description="time constant τ (s)")
+    alpha: float = Field(1.0, gt=0, description="gain α (1); steady state = f/α")
+
+
+class DatasetRef(BaseModel):
+    """Provenance of one training dataset."""
+
+    id: str
+    sha256: str
+    name: str = ""
+
+
+class ModelArtifact(BaseModel):
+    """Schema of a model artifact (JSON); validated on every load."""
+
+    model_config = ConfigDict(extra="allow")
+
+    format: Literal["lfd-deburr/model@1"] = ARTIFACT_FORMAT
+    library_version: str = __version__
+    created: str = Field(default_factory=lambda: _dt.datetime.now(_dt.timezone.utc).isoformat())
+    force_limit: float = Field(40.0, gt=0, description="cell force limit (N)")
+    deflection: CompensatorSpec = Field(description="f_grind,z: deflection δ (mm) from force")
+    deviation: CompensatorSpec | None = Field(None, description="f_grind,v: deviation θ (deg)")
+    training: dict[str, Any] = Field(default_factory=dict,
+                                     description="datasets, force ranges, hyper-parameters")
+    metrics: dict[str, Any] = Field(default_factory=dict, description="CV and replay scores")
+
+    @field_validator("deflection", "deviation")
+    @classmethod
+    def _decodable(cls, spec):
+        if spec is not None:
+            model_from_dict(spec.model)  # raises InputError naming the bad field
+        return spec
+
+
+def build_artifact(deflection: ForceModel, tau_z: float, deviation: ForceModel | None = None,
+                   tau_v: float | None = None, alpha_z: float = 1.0, alpha_v: float = 1.0,
+                   datasets=(), training: dict | None = None,
+                   metrics: dict | None = None) -> dict[str, Any]:
+    """Assemble an artifact dict from fitted force models and compensator constants.
+
+    Parameters
+    ----------
+    deflection : ForceModel
+        Fitted model of δ (mm) from force (N).
+    tau_z : float
+        Time constant of the deflection system (s).
+    deviation : ForceModel, optional
+        Fitted model of θ (deg) from force (N), for DMP-AL.
+    tau_v : float, optional
+        Time constant of the deviation system (s); ``tau_z`` by default.
+    alpha_z, alpha_v : float
+        Gains of the two systems.
+    datasets : iterable of dict
+        ``{"id", "sha256", "name"}`` of each training dataset.
+    training, metrics : dict, optional
+        Extra provenance and scores.
+    """
+    spec_v = None
+    if deviation is not None:
+        spec_v = CompensatorSpec(model=model_to_dict(deviation),
+                                 tau=tau_z if tau_v is None else tau_v, alpha=alpha_v)
+    info = {"datasets": [DatasetRef(**d).model_dump() for d in datasets],
+            "fn_range": list(deflection.fn_range_), **(training or {})}
+    art = ModelArtifact(force_limit=float(deflection.force_limit),
+                        deflection=CompensatorSpec(model=model_to_dict(deflection), tau=tau_z,
+                                                   alpha=alpha_z),
+                        deviation=spec_v, training=info, metrics=metrics or {})
+    return art.model_dump(mode="json")
+
+
+def read_artifact(source) -> ModelArtifact:
+    """Validate an artifact given as a path (str/Path) to a JSON file, or as a dict."""
+    if isinstance(source, (str, Path)):
+        path = Path(source)
+        try:
+            data = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise InputError("artifact", f"no such file: {path}") from None
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise InputError("artifact", f"{path} is not readable JSON ({exc})") from None
+    elif isinstance(source, dict):
+        data = source
+    else:
+        raise InputError("artifact", f"must be a path or a dict, got {type(source).__name__}")
+    try:
+        return ModelArtifact.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        field = ".".join(str(p) for p in err["loc"]) or "artifact"
+        raise InputError(field, err["msg"]) from None
+
+
+class CompensationModel:
+    """A loaded artifact: decoded force models and their real-time tables.
+
+    Build it once per model; :meth:`policy` makes independent policies that share the
+    tables (one per robot session).
+    """
+
+    def __init__(self, artifact: ModelArtifact):
+        self.artifact = artifact
+        self.deflection_model = model_from_dict(artifact.deflection.model)
+        self.deflection_table = ForceTable(self.deflection_model)
+        self.deviation_model = None
+        self.deviation_table = None
+        if artifact.deviation is not None:
+            self.deviation_model = model_from_dict(artifact.deviation.model)
+            self.deviation_table = ForceTable(self.deviation_model)
+
+    @classmethod
+    def load(cls, source) -> "CompensationModel":
+        """From a path to an artifact JSON file, or an artifact dict."""
+        return cls(read_artifact(source))
+
+    def policy(self, name: str = "dmp-al", dt: float = 0.004, tool_offset=(0.0, 0.0),
+               limits=None):
+        """A fresh DMP-L (``"dmp-l"``) or DMP-AL (``"dmp-al"``) policy on this model."""
+        from lfd_deburr.control.compensator import DeflectionCompensator
+
+        if name not in ("dmp-l", "dmp-al"):
+            raise InputError("policy", f"a model drives 'dmp-l' or 'dmp-al', got {name!r}")
+        angular = name == "dmp-al"
+        if angular and self.deviation_table is None:
+            raise InputError("policy", "'dmp-al' needs a model trained with a deviation "
+                                       "(angular) term; this one has none: use 'dmp-l'")
+        art = self.artifact
+        return DeflectionCompensator(
+            self.deflection_table, dt, tau_z=art.deflection.tau, alpha_z=art.deflection.alpha,
+            deviation=self.deviation_table if angular else None,
+            tau_v=art.deviation.tau if angular else None,
+            alpha_v=art.deviation.alpha if angular else 1.0,
+            tool_offset=tool_offset, limits=limits, angular=angular)
