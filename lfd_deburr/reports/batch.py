@@ -1,0 +1,214 @@
+"""Batch form-error reports: many scans in, report.json / report.csv / report.html out.
+
+Scans are analysed in a process pool (``workers`` > 1) or in-process. The report is written
+into a temporary directory next to ``out`` and renamed into place at the end, so a failed
+run never leaves a partial report under the real name.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import re
+import shutil
+import tempfile
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Callable
+
+from lfd_deburr import __version__
+from lfd_deburr._validation import positive_int
+from lfd_deburr.errors import InputError
+from lfd_deburr.reports.analysis import AnalysisConfig, ScanSummary, analyse_scan_safely
+from lfd_deburr.reports.html import render_html
+from lfd_deburr.reports.plots import height_map_png, histogram_png, profiles_png
+from lfd_deburr.reports.tables import ComparisonTable, comparison_table
+
+REPORT_FORMAT = "lfd-deburr/report@1"
+_LABEL_OK = re.compile(r"^[^\x00-\x1f\x7f]{1,64}$")
+
+
+def default_label(path: Path) -> str:
+    """A label from a scan path: the file's stem, or its folder's name for ``…/name/scan.*``."""
+    return path.parent.name if path.stem == "scan" and path.parent.name else path.stem
+
+
+def check_scans(scans) -> list[tuple[str, Path]]:
+    """Validate (label, path) pairs: unique printable labels, existing files.
+
+    Parameters
+    ----------
+    scans : iterable of (str, path-like)
+
+    Returns
+    -------
+    list of (label, Path)
+    """
+    out, seen = [], set()
+    for label, path in scans:
+        p = Path(path)
+        if not isinstance(label, str) or not _LABEL_OK.match(label) or not label.strip():
+            raise InputError("label", f"must be 1-64 printable characters, got {label!r}")
+        if label in seen:
+            raise InputError("label", f"{label!r} is used twice; each process needs its own label")
+        if not p.is_file():
+            raise InputError(str(p), "no such scan file")
+        seen.add(label)
+        out.append((label, p))
+    if not out:
+        raise InputError("scans", "give at least one scan")
+    return out
+
+
+@dataclass
+class Report:
+    """A finished report: where it is and what it says."""
+
+    out_dir: Path
+    table: ComparisonTable
+    scans: list[ScanSummary]
+    document: dict
+
+
+def _run(scans, config: AnalysisConfig, workers: int, on_done: Callable[[str], None] | None):
+    results: dict[str, ScanSummary] = {}
+    errors: list[tuple[str, str]] = []
+
+    def take(label, outcome):
+        status, value = outcome
+        if status == "ok":
+            results[label] = value
+        else:
+            errors.append(value)
+        if on_done is not None:
+            on_done(label)
+
+    if workers == 1 or len(scans) == 1:
+        for label, path in scans:
+            take(label, analyse_scan_safely(str(path), label, config))
+    else:
+        # spawn, not fork: Open3D and BLAS start threads that a forked child would inherit
+        # in an undefined state.
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=min(workers, len(scans)), mp_context=ctx) as pool:
+            futures = {
+                pool.submit(analyse_scan_safely, str(path), label, config): label
+                for label, path in scans
+            }
+            for future in as_completed(futures):
+                take(futures[future], future.result())
+    if errors:
+        field, message = errors[0]
+        more = f" (and {len(errors) - 1} more scan(s) failed)" if len(errors) > 1 else ""
+        raise InputError(field, message + more)
+    return [results[label] for label, _ in scans]
+
+
+def _atomic_write_dir(out: Path, files: dict[str, bytes], overwrite: bool) -> None:
+    out = out.absolute()
+    if out.exists() and not out.is_dir():
+        raise InputError(str(out), "exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()) and not overwrite:
+        raise InputError(str(out), "already exists and is not empty (use --overwrite)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    try:
+        # mkdtemp makes the directory private (0700); a report is an ordinary directory.
+        umask = os.umask(0)
+        os.umask(umask)
+        tmp.chmod(0o777 & ~umask)
+        for name, data in files.items():
+            (tmp / name).write_bytes(data)
+        if out.exists():
+            old = out.with_name(f".{out.name}.old-{os.getpid()}")
+            os.replace(out, old)
+            os.replace(tmp, out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def build_report(
+    scans,
+    out_dir,
+    config: AnalysisConfig | None = None,
+    *,
+    title: str = "",
+    workers: int = 1,
+    overwrite: bool = False,
+    on_scan_done: Callable[[str], None] | None = None,
+) -> Report:
+    """Analyse labelled scans and write the report directory.
+
+    Parameters
+    ----------
+    scans : iterable of (label, path)
+        One scan per process; the first is the baseline of the % reductions.
+    out_dir : path-like
+        Report directory; gets ``report.json``, ``report.csv`` and ``report.html``.
+    config : AnalysisConfig, optional
+        Pipeline settings (plane z = 0 reference, whole scan, by default).
+    title : str
+        Profile name shown in the table (e.g. "Straight 450 µm").
+    workers : int
+        Processes analysing scans in parallel (1 = in this process).
+    overwrite : bool
+        Replace an existing non-empty ``out_dir``.
+    on_scan_done : callable(label), optional
+        Called as each scan finishes (for progress bars).
+
+    Returns
+    -------
+    Report
+
+    Raises
+    ------
+    InputError
+        Any bad scan or setting; nothing is written then.
+    """
+    checked = check_scans(scans)
+    cfg = (config or AnalysisConfig()).validated()
+    workers = positive_int(workers, "workers")
+    out = Path(out_dir)
+    if out.is_dir() and any(out.iterdir()) and not overwrite:
+        raise InputError(str(out), "already exists and is not empty (use --overwrite)")
+    if len(title) > 200:
+        raise InputError("title", "must be at most 200 characters")
+
+    summaries = _run(checked, cfg, workers, on_scan_done)
+    labels = [s.label for s in summaries]
+    table = comparison_table(labels, [s.metrics for s in summaries], title)
+    created = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    document = {
+        "format": REPORT_FORMAT,
+        "title": title,
+        "created": created,
+        "library_version": __version__,
+        "units": {"length": "mm", "angle": "deg"},
+        "settings": cfg.to_dict(),
+        "table": table.to_dict(),
+        "scans": [s.to_dict() for s in summaries],
+    }
+    images = {
+        "height_maps": [
+            (s.label, height_map_png(s.height_map, s.height_map_extent, s.label)) for s in summaries
+        ],
+        "profiles": profiles_png([(s.label, s.metrics["profile"]) for s in summaries]),
+        "histogram": histogram_png(
+            [(s.label, s.histogram_counts, s.histogram_edges) for s in summaries]
+        ),
+    }
+    page = render_html(table, document["scans"], images, cfg.to_dict(), created, __version__)
+    files = {
+        "report.json": (json.dumps(document, indent=2, allow_nan=False) + "\n").encode(),
+        "report.csv": table.to_csv().encode(),
+        "report.html": page.encode(),
+    }
+    _atomic_write_dir(out, files, overwrite)
+    return Report(out_dir=out, table=table, scans=summaries, document=document)

@@ -1,0 +1,204 @@
+"""``lfd-deburr report``: batch form-error report of labelled scans (DESIGN §2.3).
+
+Bad input ends with one line ``error: <field>: <message>`` on stderr and exit code 2;
+nothing is left behind in ``--out`` then.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+from lfd_deburr.errors import InputError
+
+REFERENCE_HELP = (
+    "Desired surface: 'plane:z=0' (default), 'plane:a=A,b=B,c=C' (z = A·x + B·y + C), "
+    "'fit:lsq' or 'fit:ransac[,region=X0:X1:Y0:Y1][,threshold=MM]' (plane fitted to a "
+    "reference region of each scan), or 'mesh:PATH' (CAD mesh, STL/PLY)."
+)
+
+
+def _floats(text: str, field: str, count: int | None = None, sep: str = ",") -> list[float]:
+    try:
+        values = [float(v) for v in text.split(sep) if v.strip() != ""]
+    except ValueError:
+        raise InputError(field, f"expected numbers separated by '{sep}', got {text!r}") from None
+    if count is not None and len(values) != count:
+        raise InputError(field, f"expected {count} numbers, got {len(values)} in {text!r}")
+    return values
+
+
+def parse_reference(text: str, icp: bool = False) -> dict:
+    """Turn a ``--reference`` string into a reference spec (see :data:`REFERENCE_HELP`)."""
+    kind, _, rest = text.partition(":")
+    kind = kind.strip().lower()
+    if kind == "mesh":
+        if not rest:
+            raise InputError("--reference", "give the mesh file as mesh:PATH")
+        return {"type": "mesh", "path": rest, "icp": icp}
+    if icp:
+        raise InputError("--icp", "ICP needs a mesh reference (--reference mesh:PATH)")
+    spec: dict = {"type": kind}
+    for i, item in enumerate(p for p in rest.split(",") if p.strip()):
+        key, eq, value = item.partition("=")
+        key = key.strip()
+        if kind == "fit" and i == 0 and not eq:
+            spec["method"] = key
+        elif not eq:
+            raise InputError("--reference", f"expected key=value, got {item!r}")
+        elif key == "region":
+            spec["region"] = _floats(value, "--reference region", 4, sep=":")
+        else:
+            spec[key] = _floats(value, f"--reference {key}", 1)[0]
+    if kind not in ("plane", "fit"):
+        raise InputError("--reference", f"must start with plane:, fit: or mesh:, got {text!r}")
+    return spec
+
+
+def parse_corners(text: str) -> list[list[float]]:
+    """``'x,y,z;x,y,z;x,y,z;x,y,z'`` (mm, r1..r4; z may be left out) as a 4 x 3 list."""
+    points = [p for p in text.split(";") if p.strip()]
+    if len(points) != 4:
+        raise InputError("--corners", f"needs 4 points r1..r4 separated by ';', got {len(points)}")
+    out = []
+    for p in points:
+        values = _floats(p, "--corners")
+        if len(values) not in (2, 3):
+            raise InputError("--corners", f"each corner needs x,y or x,y,z, got {p!r}")
+        out.append(values + [0.0] * (3 - len(values)))
+    return out
+
+
+def _labelled_scans(scans: list[Path], labels: list[str]) -> list[tuple[str, Path]]:
+    from lfd_deburr.reports.batch import default_label
+
+    pairs = [(default_label(p), p) for p in scans]
+    for item in labels:
+        name, eq, path = item.partition("=")
+        if not eq or not name.strip() or not path.strip():
+            raise InputError("--label", f"expected NAME=SCAN, got {item!r}")
+        pairs.append((name.strip(), Path(path.strip())))
+    if not pairs:
+        raise InputError("SCAN", "give at least one scan (as SCAN or --label NAME=SCAN)")
+    return pairs
+
+
+def report(
+    scans: Optional[List[Path]] = typer.Argument(
+        None, help="Scan files (PLY, PCD, XYZ, CSV, NPY; mm). Label: the file stem, or the "
+        "folder name for …/NAME/scan.ply. Listed before the --label scans."
+    ),
+    label: List[str] = typer.Option(
+        [], "--label", "-l", help="A labelled scan NAME=SCAN (repeatable); the first column "
+        "is the baseline of the % reductions."
+    ),
+    out: Path = typer.Option(..., "--out", "-o", help="Report directory (created)."),
+    reference: str = typer.Option("plane:z=0", "--reference", "-r", help=REFERENCE_HELP),
+    icp: bool = typer.Option(False, "--icp", help="Register each scan to the mesh by ICP first."),
+    corners: Optional[str] = typer.Option(
+        None, help="ROI corners r1..r4 (thesis 6.1.1) as 'x,y,z;x,y,z;x,y,z;x,y,z' in mm; "
+        "r4 -> r2 is the scanning direction."
+    ),
+    scan_direction: Optional[str] = typer.Option(
+        None, help="Scanning direction 'x,y,z' (default: r4 -> r2, or +y without corners)."
+    ),
+    z_margin: Optional[float] = typer.Option(None, help="ROI half-height about the corners' plane (mm)."),
+    outliers: Optional[str] = typer.Option(
+        None, help="Statistical outlier removal 'NEIGHBOURS,STD_RATIO', e.g. '20,2.0'."
+    ),
+    voxel: Optional[float] = typer.Option(None, help="Voxel down-sampling edge (mm)."),
+    bin_width: float = typer.Option(0.5, help="y-bin width of the δ(y), θ(y) profiles (mm)."),
+    line_width: Optional[float] = typer.Option(
+        None, help="y-bin width used as lines for the angular error (default: the scanner's lines)."
+    ),
+    desired_angle: float = typer.Option(0.0, help="Desired surface angle across x (deg)."),
+    minimum_zone: bool = typer.Option(True, help="Compute the minimum-zone flatness."),
+    units: str = typer.Option("mm", help="Units of the scan files (only mm)."),
+    title: str = typer.Option("", help="Profile name for the table, e.g. 'Straight 450 µm'."),
+    workers: int = typer.Option(1, "--workers", "-w", help="Scans analysed in parallel (processes)."),
+    overwrite: bool = typer.Option(False, help="Replace an existing report directory."),
+) -> None:
+    """Form-error report of labelled scans: report.html, report.json, report.csv (mm, deg)."""
+    try:
+        _report(
+            scans or [], label, out, reference, icp, corners, scan_direction, z_margin,
+            outliers, voxel, bin_width, line_width, desired_angle, minimum_zone, units, title,
+            workers, overwrite,
+        )
+    except InputError as exc:
+        print(f"error: {exc}".replace("\n", " "), file=sys.stderr)
+        raise typer.Exit(2) from None
+
+
+def _report(
+    scans, label, out, reference, icp, corners, scan_direction, z_margin, outliers, voxel,
+    bin_width, line_width, desired_angle, minimum_zone, units, title, workers, overwrite,
+) -> None:
+    from concurrent.futures.process import BrokenProcessPool
+
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.table import Table
+
+    from lfd_deburr.reports.analysis import AnalysisConfig
+    from lfd_deburr.reports.batch import build_report, check_scans
+
+    pairs = _labelled_scans(scans, label)
+    neighbours, ratio = None, 2.0
+    if outliers is not None:
+        values = _floats(outliers, "--outliers", 2)
+        if not float(values[0]).is_integer():
+            raise InputError("--outliers", "NEIGHBOURS must be a whole number")
+        neighbours, ratio = int(values[0]), values[1]
+    config = AnalysisConfig(
+        reference=parse_reference(reference, icp),
+        corners=None if corners is None else parse_corners(corners),
+        scan_direction=None if scan_direction is None else _floats(scan_direction, "--scan-direction", 3),
+        z_margin=z_margin,
+        outlier_neighbours=neighbours,
+        outlier_std_ratio=ratio,
+        voxel_size=voxel,
+        bin_width=bin_width,
+        line_width=line_width,
+        desired_angle=desired_angle,
+        minimum_zone=minimum_zone,
+        units=units,
+    )
+    # Check everything before the progress bar starts, so bad input is one clean line.
+    check_scans(pairs)
+    config = config.validated()
+    err = Console(stderr=True)
+    with Progress(
+        TextColumn("[bold]analysing scans"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("{task.description}"),
+        console=err,
+        transient=False,
+    ) as progress:
+        task = progress.add_task("", total=len(pairs))
+        try:
+            result = build_report(
+                pairs,
+                out,
+                config,
+                title=title,
+                workers=workers,
+                overwrite=overwrite,
+                on_scan_done=lambda name: progress.update(task, advance=1, description=name),
+            )
+        except BrokenProcessPool:
+            raise InputError("--workers", "a worker process died (out of memory?); try fewer workers") from None
+
+    table = Table(title=f"form error{(' — ' + title) if title else ''}")
+    table.add_column("error")
+    for name in result.table.labels:
+        table.add_column(name, justify="right")
+    for row in result.table.rows:
+        table.add_row(f"{row.group} {row.statistic} [{row.unit}]", *(f"{v:.4f}" for v in row.values))
+    Console().print(table)
+    print(f"report written to {result.out_dir}/ (report.html, report.json, report.csv)")

@@ -1,0 +1,99 @@
+"""Report figures as PNG bytes, drawn with matplotlib's Agg backend (no display needed)."""
+
+from __future__ import annotations
+
+import io
+
+import matplotlib
+
+matplotlib.use("Agg")  # before pyplot: reports are rendered headless, in worker processes too
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+DPI = 110
+
+
+def _png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=DPI, bbox_inches="tight")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def height_map_png(grid: np.ndarray, extent, label: str) -> bytes:
+    """Residual height map e(x, y) of one scan (mm), y (feed) horizontal.
+
+    Parameters
+    ----------
+    grid : numpy.ndarray, shape (nx, ny)
+        Mean e per cell (mm), NaN where empty.
+    extent : tuple
+        (y_min, y_max, x_min, x_max) in mm.
+    label : str
+        Process label for the title.
+    """
+    fig, ax = plt.subplots(figsize=(7.5, 2.6))
+    finite = grid[np.isfinite(grid)]
+    vmax = float(np.max(np.abs(finite))) if finite.size else 1.0
+    vmax = vmax if vmax > 0 else 1e-3
+    image = ax.imshow(
+        grid,
+        origin="lower",
+        extent=extent,
+        aspect="auto",
+        cmap="RdBu_r",
+        vmin=-vmax,
+        vmax=vmax,
+        interpolation="nearest",
+    )
+    ax.set_xlabel("y (feed) [mm]")
+    ax.set_ylabel("x [mm]")
+    ax.set_title(f"{label}: residual e = z − z_ref")
+    fig.colorbar(image, ax=ax, label="e [mm]", pad=0.01)
+    return _png(fig)
+
+
+def profiles_png(profiles: list[tuple[str, dict]]) -> bytes:
+    """δ(y) (mm) and θ(y) (deg) of every scan, overlaid.
+
+    Parameters
+    ----------
+    profiles : list of (label, profile dict)
+        ``profile`` as in :meth:`Profile.to_dict` (keys y, delta, theta).
+    """
+    fig, (ax_d, ax_t) = plt.subplots(2, 1, figsize=(7.5, 5.2), sharex=True)
+    for label, prof in profiles:
+        ax_d.plot(prof["y"], prof["delta"], lw=1.3, label=label)
+        ax_t.plot(prof["y"], prof["theta"], lw=1.3, label=label)
+    for ax in (ax_d, ax_t):
+        ax.axhline(0.0, color="0.4", lw=0.8)
+        ax.grid(alpha=0.3)
+    ax_d.set_ylabel("δ(y) [mm]")
+    ax_t.set_ylabel("θ(y) [deg]")
+    ax_t.set_xlabel("y (feed) [mm]")
+    ax_d.set_title("Linear error δ(y) and angular error θ(y) per y bin")
+    ax_d.legend(loc="best", fontsize="small")
+    return _png(fig)
+
+
+def histogram_png(histograms: list[tuple[str, np.ndarray, np.ndarray]]) -> bytes:
+    """Error histograms (density) of every scan, overlaid.
+
+    Parameters
+    ----------
+    histograms : list of (label, counts (B,), edges (B+1,))
+        Counts and edges (mm).
+    """
+    fig, ax = plt.subplots(figsize=(7.5, 3.2))
+    for label, counts, edges in histograms:
+        counts = np.asarray(counts, dtype=float)
+        widths = np.diff(edges)
+        density = counts / max(counts.sum(), 1.0) / widths
+        ax.stairs(density, edges, label=label, lw=1.4)
+    ax.axvline(0.0, color="0.4", lw=0.8)
+    ax.set_xlabel("e [mm]")
+    ax.set_ylabel("density [1/mm]")
+    ax.set_title("Distribution of the per-point error e")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    return _png(fig)
