@@ -36,6 +36,10 @@ from lfd_deburr.sim.cli import simulate  # noqa: E402  (sub-commands register af
 
 app.command("simulate")(simulate)
 
+from lfd_deburr.reports.cli import report  # noqa: E402
+
+app.command("report")(report)
+
 
 def main() -> None:  # pragma: no cover - console entry point
     app()
