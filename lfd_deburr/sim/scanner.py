@@ -123,19 +123,19 @@ def write_csv(scan: Scan | np.ndarray, path: str | os.PathLike) -> Path:
 
 
 def plane_form_error(scan: Scan, z_ref: float = 0.0, angle_ref: float = 0.0) -> dict:
-    """Form error of a line scan against the plane ``z = z_ref`` (DESIGN §4.7), quickly.
+    """Form error of a line scan against the plane ``z = z_ref`` (DESIGN §4.7), as a dict.
 
-    A self-contained check for the simulator's tests and the CLI summary; the full
-    metrology (regions, references, flatness) is :mod:`lfd_deburr.metrology`.
+    A thin summary over :func:`lfd_deburr.metrology.form_error` (the one implementation of
+    the metrics), for the simulator's tests and the CLI table.
 
     Parameters
     ----------
     scan : Scan
-        The scan.
+        The scan (process frame, mm; lines across x, scanned along +y).
     z_ref : float
         Height of the reference plane (mm).
     angle_ref : float
-        Desired surface angle (deg).
+        Desired surface angle across x (deg).
 
     Returns
     -------
@@ -144,16 +144,14 @@ def plane_form_error(scan: Scan, z_ref: float = 0.0, angle_ref: float = 0.0) -> 
         points; ``angle_mean``, ``angle_std``, ``angle_rms`` (deg) of the per-line angle
         atan(a) − angle_ref of a least-squares fit z = a x + b (population statistics).
     """
-    e = scan.points[:, 2] - z_ref
-    lines = scan.lines()
-    x = lines[:, :, 0]
-    z = lines[:, :, 2]
-    xc = x - x.mean(axis=1, keepdims=True)
-    slope = (xc * (z - z.mean(axis=1, keepdims=True))).sum(axis=1) / (xc * xc).sum(axis=1)
-    angle = np.degrees(np.arctan(slope)) - angle_ref
+    from lfd_deburr.metrology import PlaneReference, form_error
+
+    fe = form_error(scan.points, PlaneReference.at_height(z_ref), desired_angle=angle_ref,
+                    minimum_zone=False)
+    lin, ang = fe.linear, fe.angular
     return {
-        "linear_mean": float(e.mean()), "linear_std": float(e.std()),
-        "linear_rms": float(np.sqrt(np.mean(e * e))),
-        "angle_mean": float(angle.mean()), "angle_std": float(angle.std()),
-        "angle_rms": float(np.sqrt(np.mean(angle * angle))),
+        "linear_mean": float(lin.mean), "linear_std": float(lin.std),
+        "linear_rms": float(lin.rms),
+        "angle_mean": float(ang.mean), "angle_std": float(ang.std),
+        "angle_rms": float(ang.rms),
     }
