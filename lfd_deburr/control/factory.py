@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from lfd_deburr.control.base import NullPolicy, Policy
+from lfd_deburr.control.baselines import BASELINES
 from lfd_deburr.control.compensator import Limits
 from lfd_deburr.errors import InputError
 
@@ -13,7 +14,8 @@ MODEL_POLICIES = ("dmp-l", "dmp-al")
 
 
 def _baselines() -> dict[str, type[Policy]]:
-    return {"none": NullPolicy}
+    """Policies that need no model: the standard process and the force-control baselines."""
+    return {"none": NullPolicy, **BASELINES}
 
 
 def policy_names() -> list[str]:

@@ -9,10 +9,11 @@
 from lfd_deburr.dmp.basis import GaussianBasis, VonMisesBasis, lwr_weights
 from lfd_deburr.dmp.canonical import CanonicalSystem, PhaseOscillator
 from lfd_deburr.dmp.discrete import DiscreteDMP
+from lfd_deburr.dmp.force_coupled import ForceCoupledDMP
 from lfd_deburr.dmp.rhythmic import RhythmicDMP
-from lfd_deburr.dmp.transformation import TransformationSystem
+from lfd_deburr.dmp.transformation import TransformationSystem, integrate
 
 __all__ = [
-    "CanonicalSystem", "DiscreteDMP", "GaussianBasis", "PhaseOscillator", "RhythmicDMP",
-    "TransformationSystem", "VonMisesBasis", "lwr_weights",
+    "CanonicalSystem", "DiscreteDMP", "ForceCoupledDMP", "GaussianBasis", "PhaseOscillator", "RhythmicDMP",
+    "TransformationSystem", "VonMisesBasis", "integrate", "lwr_weights",
 ]

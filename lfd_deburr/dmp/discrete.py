@@ -13,7 +13,7 @@ import numpy as np
 from lfd_deburr._validation import finite_array, positive_float, positive_int, trajectory
 from lfd_deburr.dmp.basis import GaussianBasis, lwr_weights
 from lfd_deburr.dmp.canonical import CanonicalSystem
-from lfd_deburr.dmp.transformation import TransformationSystem
+from lfd_deburr.dmp.transformation import TransformationSystem, integrate
 from lfd_deburr.errors import InputError
 
 __all__ = ["DiscreteDMP"]
@@ -185,10 +185,4 @@ class DiscreteDMP:
         """
         dt = positive_float(dt, "dt")
         self.reset(start, goal, duration)
-        n = int(round(self._tau_run / dt))
-        t = np.arange(n + 1) * dt
-        Y = np.empty((n + 1, self.n_dims))
-        Y[0] = self._y
-        for k in range(1, n + 1):
-            Y[k] = self.step(dt)[0]
-        return t, Y
+        return integrate(lambda t, y: self.step(dt)[0], self._y, self._tau_run, dt)

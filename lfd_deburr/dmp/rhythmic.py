@@ -15,7 +15,7 @@ import numpy as np
 from lfd_deburr._validation import finite_array, positive_float, positive_int, trajectory
 from lfd_deburr.dmp.basis import VonMisesBasis, lwr_weights
 from lfd_deburr.dmp.canonical import PhaseOscillator
-from lfd_deburr.dmp.transformation import TransformationSystem
+from lfd_deburr.dmp.transformation import TransformationSystem, integrate
 from lfd_deburr.errors import InputError
 
 __all__ = ["RhythmicDMP"]
@@ -122,7 +122,8 @@ class RhythmicDMP:
         self._y[:] = (self._y_start + shift) if start is None else finite_array(start, "start")
         self._tau_run = self.tau if period is None else positive_float(period, "period") / (
             2.0 * math.pi)
-        self._z[:] = self._z_start * (self._tau_run / self.tau) if start is None else 0.0
+        # z = τ ẏ is invariant under temporal scaling: the same z starts a slower cycle.
+        self._z[:] = self._z_start if start is None else 0.0
         self._r = float(amplitude)
         self.oscillator.reset(0.0)
 
@@ -146,10 +147,4 @@ class RhythmicDMP:
         self.reset(**reset_kwargs)
         duration = 2.0 * math.pi * self._tau_run if duration is None else positive_float(
             duration, "duration")
-        n = int(round(duration / dt))
-        t = np.arange(n + 1) * dt
-        Y = np.empty((n + 1, self.n_dims))
-        Y[0] = self._y
-        for k in range(1, n + 1):
-            Y[k] = self.step(dt)[0]
-        return t, Y
+        return integrate(lambda t, y: self.step(dt)[0], self._y, duration, dt)

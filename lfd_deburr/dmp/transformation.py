@@ -14,7 +14,7 @@ from scipy.linalg import expm
 
 from lfd_deburr._validation import positive_float
 
-__all__ = ["TransformationSystem"]
+__all__ = ["TransformationSystem", "integrate"]
 
 
 class TransformationSystem:
@@ -86,3 +86,22 @@ class TransformationSystem:
         z *= p11
         z += p10 * e
         np.add(e_new, y_eq, out=y)
+
+
+def integrate(advance, y_first: np.ndarray, duration: float, dt: float):
+    """Run ``advance(t, y) -> y_next`` from ``y_first`` for ``duration`` (s) in steps ``dt``.
+
+    Returns
+    -------
+    t : ndarray, shape (T,)
+        Times (s) from 0, T = round(duration / dt) + 1.
+    Y : ndarray, shape (T, n_dims)
+        ``Y[0] = y_first``, then each step's output.
+    """
+    n = int(round(duration / dt))
+    t = np.arange(n + 1) * dt
+    Y = np.empty((n + 1, y_first.shape[0]))
+    Y[0] = y_first
+    for k in range(1, n + 1):
+        Y[k] = advance(t[k - 1], Y[k - 1])
+    return t, Y

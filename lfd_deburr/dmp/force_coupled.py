@@ -1,0 +1,119 @@
+"""Force-coupled discrete DMP (thesis 3.15–3.16).
+
+    τ ż = α_z (β_z (g − y) − z) + f(x) + f_grind(Fn, Ft)
+
+``f_grind`` maps the measured grinding forces to an extra forcing term per DoF: a callable
+``(fn, ft) -> array (n_dims,)``, a fitted force model (any estimator with ``predict``), or a
+sequence with one callable / estimator / ``None`` per DoF.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from lfd_deburr._validation import finite_float, positive_float
+from lfd_deburr.dmp.discrete import DiscreteDMP
+from lfd_deburr.dmp.transformation import integrate
+from lfd_deburr.errors import InputError
+
+__all__ = ["ForceCoupledDMP"]
+
+
+def _as_scalar_term(term, dof: int) -> Callable[[float, float], float]:
+    """One DoF's coupling as ``(fn, ft) -> float``."""
+    if term is None:
+        return lambda fn, ft: 0.0
+    if hasattr(term, "predict"):
+        n_features = getattr(term, "n_features_in_", 1)
+
+        def from_estimator(fn, ft, _m=term, _two=n_features == 2):
+            X = np.array([[fn, ft]]) if _two else np.array([[fn]])
+            return float(np.ravel(_m.predict(X))[0])
+        return from_estimator
+    if callable(term):
+        return lambda fn, ft: float(term(fn, ft))
+    raise InputError(f"f_grind[{dof}]", f"must be a callable, an estimator or None, "
+                                        f"got {type(term).__name__}")
+
+
+class ForceCoupledDMP(DiscreteDMP):
+    """A :class:`DiscreteDMP` whose transformation systems also feel the grinding force.
+
+    Parameters
+    ----------
+    f_grind : callable, estimator or sequence
+        The force term (3.16): ``(fn, ft) -> (n_dims,)`` (N in, forcing units out), one
+        estimator with ``predict`` for a single DoF, or one entry per DoF.
+    **dmp_params
+        Passed to :class:`DiscreteDMP` (``n_dims``, ``n_basis``, ``alpha_z``, ...).
+    """
+
+    def __init__(self, f_grind, **dmp_params):
+        super().__init__(**dmp_params)
+        if isinstance(f_grind, Sequence) and not isinstance(f_grind, (str, bytes)):
+            if len(f_grind) != self.n_dims:
+                raise InputError("f_grind", f"has {len(f_grind)} entries for n_dims={self.n_dims}")
+            terms = [_as_scalar_term(term, i) for i, term in enumerate(f_grind)]
+            self._grind = lambda fn, ft: np.array([term(fn, ft) for term in terms])
+        elif hasattr(f_grind, "predict"):
+            if self.n_dims != 1:
+                raise InputError("f_grind", "one estimator couples one DoF; pass a sequence "
+                                            f"of {self.n_dims} entries")
+            term = _as_scalar_term(f_grind, 0)
+            self._grind = lambda fn, ft: np.array([term(fn, ft)])
+        elif callable(f_grind):
+            def vector(fn, ft):
+                out = np.asarray(f_grind(fn, ft), dtype=float).reshape(-1)
+                if out.shape != (self.n_dims,):
+                    raise InputError("f_grind", f"returned shape {out.shape}, expected "
+                                                f"({self.n_dims},)")
+                return out
+            self._grind = vector
+        else:
+            raise InputError("f_grind", f"must be a callable, an estimator or a sequence, "
+                                        f"got {type(f_grind).__name__}")
+
+    def grind_term(self, fn: float, ft: float = 0.0) -> np.ndarray:
+        """f_grind(Fn, Ft) (n_dims,) for forces in N; 0 for a non-finite force."""
+        fn = finite_float(fn, "fn")
+        ft = finite_float(ft, "ft")
+        return self._grind(fn, ft)
+
+    def step(self, dt: float, fn: float = 0.0, ft: float = 0.0, coupling=None):
+        """Advance one control cycle of ``dt`` (s) with the measured forces (N).
+
+        Returns
+        -------
+        y, yd : ndarray, shape (n_dims,)
+            Position and velocity after the step (views of the state: copy to keep them).
+        """
+        term = self.grind_term(fn, ft)
+        if coupling is not None:
+            term = term + coupling
+        return super().step(dt, coupling=term)
+
+    def rollout(self, dt: float = 0.001, start=None, goal=None, duration=None, forces=None):
+        """Integrate a whole movement under a force signal.
+
+        Parameters
+        ----------
+        dt : float
+            Time step (s).
+        start, goal, duration
+            As for :meth:`DiscreteDMP.rollout`.
+        forces : callable, optional
+            ``forces(t, y) -> (fn, ft)`` in N, called each step with the time (s) and the
+            current position; no force by default.
+
+        Returns
+        -------
+        t : ndarray (T,), Y : ndarray (T, n_dims)
+        """
+        dt = positive_float(dt, "dt")
+        self.reset(start, goal, duration)
+        if forces is None:
+            return integrate(lambda t, y: self.step(dt)[0], self._y, self._tau_run, dt)
+        return integrate(lambda t, y: self.step(dt, *forces(t, y))[0], self._y,
+                         self._tau_run, dt)
