@@ -268,15 +268,20 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def residual_height_map(x, y, e, cells: int = HEIGHT_MAP_CELLS):
+def residual_height_map(x, y, e, cells: int = HEIGHT_MAP_CELLS, max_empty: float = 0.05):
     """Mean error per (x, y) cell: a coarse image of the residual surface.
+
+    The grid is coarsened (halving the cell count) until at most ``max_empty`` of the cells
+    inside the scan are empty, so the scanner's line spacing does not show as stripes.
 
     Parameters
     ----------
     x, y, e : numpy.ndarray, shape (N,)
         Across, along (mm) and error (mm).
     cells : int
-        Cells along the longer side; the shorter side gets square cells (at least 2).
+        Most cells along the longer side; the shorter side gets square cells (at least 2).
+    max_empty : float
+        Largest tolerated fraction of empty cells.
 
     Returns
     -------
@@ -287,13 +292,17 @@ def residual_height_map(x, y, e, cells: int = HEIGHT_MAP_CELLS):
     """
     x0, x1, y0, y1 = float(x.min()), float(x.max()), float(y.min()), float(y.max())
     wx, wy = max(x1 - x0, 1e-9), max(y1 - y0, 1e-9)
-    cell = max(wx, wy) / cells
-    nx = int(min(cells, max(2, math.ceil(wx / cell))))
-    ny = int(min(cells, max(2, math.ceil(wy / cell))))
-    ix = np.minimum(((x - x0) / wx * nx).astype(np.int64), nx - 1)
-    iy = np.minimum(((y - y0) / wy * ny).astype(np.int64), ny - 1)
-    flat = ix * ny + iy
-    count = np.bincount(flat, minlength=nx * ny)
+    while True:
+        cell = max(wx, wy) / cells
+        nx = int(min(cells, max(2, math.ceil(wx / cell))))
+        ny = int(min(cells, max(2, math.ceil(wy / cell))))
+        ix = np.minimum(((x - x0) / wx * nx).astype(np.int64), nx - 1)
+        iy = np.minimum(((y - y0) / wy * ny).astype(np.int64), ny - 1)
+        flat = ix * ny + iy
+        count = np.bincount(flat, minlength=nx * ny)
+        if (count == 0).mean() <= max_empty or cells <= 8:
+            break
+        cells //= 2
     total = np.bincount(flat, e, minlength=nx * ny)
     with np.errstate(invalid="ignore", divide="ignore"):
         grid = np.where(count > 0, total / count, np.nan).reshape(nx, ny)

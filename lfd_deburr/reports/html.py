@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import json
 import html
 import math
 
@@ -134,7 +135,7 @@ def render_html(
 <body>
 <h1>Form-error report{(' — ' + e(table.title)) if table.title else ''}</h1>
 <p class="meta">lfd-deburr {e(version)} · {e(created)} · units mm and degrees ·
-reference: <code>{e(str(ref))}</code></p>
+reference: <code>{e(json.dumps(ref))}</code></p>
 <h2>Linear and angular error</h2>
 {_table_html(table)}
 <p class="meta">MEAN, population STD (eq. 7.1) and RMS (eq. 7.2). Angular error: lines
@@ -160,6 +161,4 @@ Reductions: 100·(|first| − |value|)/|first|, positive is better. For comparis
 
 
 def _pretty(settings: dict) -> str:
-    import json
-
     return json.dumps(settings, indent=2, sort_keys=True)

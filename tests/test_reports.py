@@ -1,0 +1,167 @@
+"""Batch reports: the Tables 7.2–7.6 layout, JSON/CSV content, atomic output, Chromium."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lfd_deburr.errors import InputError
+from lfd_deburr.metrology import write_scan
+from lfd_deburr.reports import AnalysisConfig, build_report, comparison_table, reduction_percent
+
+REPO = Path(__file__).resolve().parents[1]
+SAMPLE_SCANS = sorted(REPO.glob("data/samples/*/scan.ply"))
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+def tilted_scan(path, offset, angle_deg, seed, n_lines=120, per_line=60):
+    """A noisy plane z = offset + tan(angle)·(x − 4) on scan lines across x."""
+    rng = np.random.default_rng(seed)
+    y = np.repeat(np.linspace(0.0, 40.0, n_lines), per_line)
+    x = np.tile(np.linspace(0.0, 8.0, per_line), n_lines)
+    z = offset + math.tan(math.radians(angle_deg)) * (x - 4.0) + rng.normal(0, 0.008, x.size)
+    return write_scan(path, np.column_stack([x, y, z]))
+
+
+@pytest.fixture(scope="module")
+def process_scans(tmp_path_factory):
+    d = tmp_path_factory.mktemp("scans")
+    spec = {"SGP": (0.07, 0.2), "DMP-L": (0.009, 0.21), "DMP-AL": (0.004, 0.034)}
+    return [(name, tilted_scan(d / f"{name}.ply", o, a, i)) for i, (name, (o, a)) in enumerate(spec.items())]
+
+
+@pytest.fixture(scope="module")
+def report(process_scans, tmp_path_factory):
+    out = tmp_path_factory.mktemp("rep") / "report"
+    return build_report(process_scans, out, AnalysisConfig(), title="Straight 450 µm")
+
+
+def test_reduction_is_against_the_first_column_in_absolute_value():
+    assert reduction_percent(0.0701, 0.0091) == pytest.approx(87.0, abs=0.05)  # Table 7.2
+    assert reduction_percent(-0.2, 0.1) == pytest.approx(50.0)
+    assert reduction_percent(0.1, 0.2) == pytest.approx(-100.0)
+    assert reduction_percent(0.0, 0.1) is None
+
+
+def test_table_has_the_thesis_rows_and_one_column_per_process(report):
+    t = report.table
+    assert t.labels == ["SGP", "DMP-L", "DMP-AL"]
+    assert [(r.group, r.statistic, r.unit) for r in t.rows] == [
+        ("Linear Error", "MEAN", "mm"), ("Linear Error", "STD", "mm"), ("Linear Error", "RMS", "mm"),
+        ("Angular Error", "MEAN", "deg"), ("Angular Error", "STD", "deg"), ("Angular Error", "RMS", "deg"),
+    ]
+    mean = t.rows[0].values
+    assert mean == pytest.approx([0.07, 0.009, 0.004], abs=0.002)
+    assert t.rows[3].values == pytest.approx([0.2, 0.21, 0.034], abs=0.01)  # 0.0023° noise
+    for row in t.rows:
+        assert row.reductions[0] is None
+        for v, r in zip(row.values[1:], row.reductions[1:]):
+            assert r == pytest.approx(100 * (abs(row.values[0]) - abs(v)) / abs(row.values[0]))
+
+
+def test_report_files_agree_with_each_other(report):
+    out = report.out_dir
+    assert sorted(p.name for p in out.iterdir()) == ["report.csv", "report.html", "report.json"]
+    doc = json.loads((out / "report.json").read_text())
+    assert doc["format"] == "lfd-deburr/report@1" and doc["units"] == {"length": "mm", "angle": "deg"}
+    assert [s["label"] for s in doc["scans"]] == ["SGP", "DMP-L", "DMP-AL"]
+    sgp = doc["scans"][0]["metrics"]
+    assert sgp["linear"]["rms"] ** 2 == pytest.approx(sgp["linear"]["mean"] ** 2 + sgp["linear"]["std"] ** 2)
+    assert len(doc["scans"][0]["sha256"]) == 64
+    # 0.5 mm bins from y = 0; the line at y = 40 opens bin [40, 40.5): 81 bins.
+    assert len(sgp["profile"]["y"]) == 81 and sgp["flatness"]["minimum_zone"] <= sgp["flatness"]["least_squares"]
+    rows = list(csv.reader(io.StringIO((out / "report.csv").read_text())))
+    assert rows[0] == ["group", "statistic", "unit", "SGP", "DMP-L", "DMP-AL",
+                       "reduction_DMP-L_vs_SGP_pct", "reduction_DMP-AL_vs_SGP_pct"]
+    assert rows[1][:3] == ["Linear Error", "MEAN", "mm"]
+    assert float(rows[1][3]) == sgp["linear"]["mean"]
+    assert float(rows[6][5]) == doc["scans"][2]["metrics"]["angular"]["rms"]
+    page = (out / "report.html").read_text()
+    assert page.count('src="data:image/png;base64,') == 3 + 2  # 3 height maps, profiles, histogram
+    assert "Straight 450 µm" in page and "http://" not in page and "https://" not in page
+
+
+def test_labels_are_escaped_in_html(tmp_path, process_scans):
+    scans = [("<b>SGP</b>", process_scans[0][1]), ("A&B", process_scans[1][1])]
+    rep = build_report(scans, tmp_path / "r", AnalysisConfig())
+    page = (tmp_path / "r" / "report.html").read_text()
+    assert "&lt;b&gt;SGP&lt;/b&gt;" in page and "<b>SGP</b>" not in page
+    assert rep.table.labels == ["<b>SGP</b>", "A&B"]
+
+
+def test_bad_input_leaves_no_partial_report(tmp_path, process_scans):
+    metres = tmp_path / "metres.ply"
+    write_scan(metres, np.column_stack([np.linspace(0, 0.008, 50), np.linspace(0, 0.04, 50), np.zeros(50)]))
+    scans = [process_scans[0], ("m", metres)]
+    out = tmp_path / "out"
+    with pytest.raises(InputError, match="looks like metres"):
+        build_report(scans, out, AnalysisConfig())
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == [metres]  # no temp directory left either
+    with pytest.raises(InputError, match="used twice"):
+        build_report([process_scans[0], ("SGP", process_scans[1][1])], out)
+    with pytest.raises(InputError, match="reference.type"):
+        build_report(process_scans[:1], out, AnalysisConfig(reference={"type": "cone"}))
+    assert not out.exists()
+
+
+def test_existing_report_is_only_replaced_on_request(tmp_path, process_scans):
+    out = tmp_path / "out"
+    build_report(process_scans[:1], out)
+    stamp = (out / "report.json").read_text()
+    with pytest.raises(InputError, match="--overwrite"):
+        build_report(process_scans[1:2], out)
+    assert (out / "report.json").read_text() == stamp
+    build_report(process_scans[1:2], out, overwrite=True)
+    assert json.loads((out / "report.json").read_text())["scans"][0]["label"] == "DMP-L"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_corners_and_fitted_reference_are_applied(tmp_path, process_scans):
+    corners = [[8, 0, 0], [0, 30, 0], [8, 30, 0], [0, 0, 0]]  # r4 -> r2 along +y, 30 mm
+    cfg = AnalysisConfig(reference={"type": "fit", "method": "lsq", "region": [0, 8, 30, 40]}, corners=corners)
+    rep = build_report(process_scans[:1], tmp_path / "r", cfg)
+    scan = rep.document["scans"][0]
+    assert scan["roi"]["length"] == pytest.approx(30.0)
+    assert scan["n_points_used"] < scan["n_points_read"]
+    assert abs(scan["metrics"]["linear"]["mean"]) < 0.005  # reference fitted on the same plane
+    assert max(scan["metrics"]["profile"]["y"]) < 30
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium is installed by scripts/setup.sh --test")
+def test_sample_scan_report_renders_in_headless_chromium(tmp_path, process_scans):
+    # The simulator's sample scans when they are in the checkout, else the synthetic ones.
+    scans = [(p.parent.name, p) for p in SAMPLE_SCANS] or process_scans
+    out = tmp_path / "report"
+    build_report(scans, out, AnalysisConfig(), title="samples", workers=2)
+    # Let the page report how its images decoded: naturalWidth is 0 for a broken image.
+    probe = tmp_path / "probe.html"
+    probe.write_text((out / "report.html").read_text().replace(
+        "</body>",
+        "<script>window.addEventListener('load',()=>{document.body.setAttribute('data-widths',"
+        "Array.from(document.images).map(i=>i.naturalWidth).join(','))});</script></body>"))
+    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+             "--disable-background-networking", "--disable-component-update", "--disable-sync",
+             f"--user-data-dir={tmp_path / 'profile'}"]
+    dom = subprocess.run([CHROMIUM, *flags, "--dump-dom", probe.as_uri()],
+                         capture_output=True, text=True, timeout=90).stdout
+    assert 'id="comparison"' in dom and "Linear Error" in dom and "Angular Error" in dom
+    for label, _ in scans:
+        assert f"<th>{label}</th>" in dom
+    widths = [int(w) for w in dom.split('data-widths="')[1].split('"')[0].split(",")]
+    assert len(widths) == len(scans) + 2 and min(widths) > 100
+    shot = tmp_path / "shot.png"
+    subprocess.run([CHROMIUM, *flags, "--window-size=1100,1400", f"--screenshot={shot}",
+                    (out / "report.html").as_uri()], capture_output=True, timeout=90)
+    import matplotlib.image
+
+    pixels = matplotlib.image.imread(shot)[..., :3]
+    assert pixels.shape[0] > 1000 and pixels.std() > 0.05  # not a blank page
