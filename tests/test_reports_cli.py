@@ -1,0 +1,131 @@
+"""``lfd-deburr report``: happy path, and bad input -> one-line error, exit 2, nothing written."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from lfd_deburr.cli import app
+from lfd_deburr.metrology import write_scan
+from lfd_deburr.reports.cli import parse_corners, parse_reference
+
+runner = CliRunner()
+
+
+def plane_scan(path, offset=0.05, angle=0.2, seed=0):
+    rng = np.random.default_rng(seed)
+    y = np.repeat(np.linspace(0, 40, 81), 41)
+    x = np.tile(np.linspace(0, 8, 41), 81)
+    z = offset + math.tan(math.radians(angle)) * x + rng.normal(0, 0.005, x.size)
+    return write_scan(path, np.column_stack([x, y, z]))
+
+
+@pytest.fixture
+def scans(tmp_path):
+    (tmp_path / "sgp").mkdir()
+    a = plane_scan(tmp_path / "sgp" / "scan.ply", 0.07, 0.2, 1)
+    b = plane_scan(tmp_path / "dmpl.csv", 0.01, 0.2, 2)
+    return a, b
+
+
+def run(*args):
+    result = runner.invoke(app, ["report", *map(str, args)])
+    return result.exit_code, result.stdout, result.stderr
+
+
+def test_report_command_writes_the_report(tmp_path, scans):
+    out = tmp_path / "out"
+    code, stdout, _ = run(scans[0], "--label", f"DMP-L={scans[1]}", "--out", out,
+                          "--title", "Straight", "--bin-width", "1.0", "--corners",
+                          "8,0;0,40;8,40;0,0", "--outliers", "20,3.0")
+    assert code == 0, stdout
+    assert "report written to" in stdout
+    doc = json.loads((out / "report.json").read_text())
+    assert doc["table"]["labels"] == ["sgp", "DMP-L"]  # folder name for …/sgp/scan.ply
+    assert doc["settings"]["bin_width"] == 1.0 and doc["settings"]["outlier_neighbours"] == 20
+    mean = doc["table"]["rows"][0]["values"]
+    assert mean == pytest.approx([0.07 + math.tan(math.radians(0.2)) * 4, 0.01 + math.tan(math.radians(0.2)) * 4], abs=0.002)
+    assert doc["table"]["rows"][0]["reduction_pct"][1] > 50
+
+
+def test_mesh_reference_with_icp_flag_is_parsed():
+    assert parse_reference("mesh:/a/b:c.stl", icp=True) == {"type": "mesh", "path": "/a/b:c.stl", "icp": True}
+    assert parse_reference("plane:z=0.1") == {"type": "plane", "z": 0.1}
+    assert parse_reference("fit:ransac,region=0:2:0:40,threshold=0.01") == {
+        "type": "fit", "method": "ransac", "region": [0, 2, 0, 40], "threshold": 0.01}
+    assert parse_corners("1,2;3,4,5;6,7;8,9")[1] == [3, 4, 5]
+
+
+def _assert_clean_failure(tmp_path, code, stderr, needle, out):
+    assert code == 2
+    lines = [ln for ln in stderr.splitlines() if ln.strip()]
+    assert lines[-1].startswith("error: ") and needle in lines[-1], stderr
+    assert "Traceback" not in stderr
+    assert not out.exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out")]
+
+
+def test_empty_cloud(tmp_path, scans):
+    empty = tmp_path / "empty.csv"
+    empty.write_text("x,y,z\n")
+    out = tmp_path / "out"
+    _assert_clean_failure(tmp_path, *run(scans[0], empty, "--out", out)[::2], "no points", out)
+
+
+def test_all_points_outside_the_roi(tmp_path, scans):
+    out = tmp_path / "out"
+    code, _, err = run(scans[0], "--out", out, "--corners", "108,100;100,140;108,140;100,100")
+    _assert_clean_failure(tmp_path, code, err, "inside the ROI", out)
+
+
+def test_unreadable_file(tmp_path, scans):
+    bad = tmp_path / "broken.ply"
+    bad.write_bytes(b"\x00garbage")
+    out = tmp_path / "out"
+    _assert_clean_failure(tmp_path, *run(scans[0], bad, "--out", out)[::2], "unreadable", out)
+
+
+def test_mixed_units(tmp_path, scans):
+    metres = tmp_path / "metres.npy"
+    np.save(metres, np.column_stack([np.linspace(0, 0.008, 99), np.linspace(0, 0.04, 99), np.zeros(99)]))
+    out = tmp_path / "out"
+    _assert_clean_failure(tmp_path, *run(scans[0], metres, "--out", out, "--workers", "2")[::2],
+                          "looks like metres", out)
+    code, _, err = run(scans[0], "--out", out, "--units", "m")
+    _assert_clean_failure(tmp_path, code, err, "only 'mm'", out)
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--reference", "cone:r=1"], "plane:, fit: or mesh:"),
+        (["--reference", "mesh:/no/such.stl"], "mesh file not found"),
+        (["--corners", "1,2;3,4"], "needs 4 points"),
+        (["--label", "novalue"], "NAME=SCAN"),
+        (["--bin-width", "0"], "bin_width"),
+        (["--workers", "0"], "workers"),
+        (["--icp"], "--icp"),
+    ],
+)
+def test_bad_options(tmp_path, scans, args, needle):
+    out = tmp_path / "out"
+    code, _, err = run(scans[0], "--out", out, *args)
+    _assert_clean_failure(tmp_path, code, err, needle, out)
+
+
+def test_console_script_exit_code_in_a_real_process(tmp_path):
+    out = tmp_path / "out"
+    proc = subprocess.run(
+        [str(Path(sys.executable).parent / "lfd-deburr"), "report", str(tmp_path / "missing.ply"), "--out", str(out)],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines()[-1].startswith("error: ") and "no such scan file" in proc.stderr
+    assert not out.exists()
