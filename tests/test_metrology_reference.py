@@ -121,3 +121,28 @@ def test_bad_meshes_are_refused(tmp_path):
         MeshReference(junk)
     with pytest.raises(InputError, match="mesh"):
         MeshReference(tmp_path / "cad.step")
+
+
+def test_reference_specs_as_in_dataset_manifests(tmp_path):
+    from lfd_deburr.metrology import build_reference, validate_reference_spec
+
+    plane = build_reference({"type": "plane", "z": 0.25})
+    assert isinstance(plane, PlaneReference) and (plane.a, plane.b, plane.c) == (0.0, 0.0, 0.25)
+    norm = validate_reference_spec({"type": "plane", "a": 0.01})
+    assert validate_reference_spec(norm) == norm == {"type": "plane", "a": 0.01, "b": 0.0, "c": 0.0}
+    assert o3d.io.write_triangle_mesh(str(tmp_path / "cad.stl"), planar_mesh())
+    mesh = build_reference({"type": "mesh", "path": "cad.stl"}, base_dir=tmp_path)
+    assert isinstance(mesh, MeshReference) and mesh.residuals(np.array([[1.0, 1.0, 0.5]])) == pytest.approx([0.5], abs=1e-6)
+    fitted = build_reference({"type": "fit", "method": "lsq"}, scan(tilt_deg=0.0, offset=0.1, noise=0.0))
+    assert fitted.c == pytest.approx(0.1)
+    for bad, field in [
+        ({"type": "plane", "z": 0, "c": 1}, "reference"),
+        ({"type": "plane", "zz": 0}, "reference"),
+        ({"type": "mesh", "path": "missing.stl"}, "reference.path"),
+        ({"type": "fit", "region": [1, 0, 0, 1]}, "reference.region"),
+        ({"type": "fit"}, "reference"),
+        ("plane", "reference"),
+    ]:
+        with pytest.raises(InputError) as info:
+            build_reference(bad, base_dir=tmp_path)
+        assert info.value.field == field

@@ -36,7 +36,9 @@ from lfd_deburr.metrology.reference import (
     MeshReference,
     PlaneReference,
     Reference,
+    build_reference,
     fit_plane_lstsq,
+    validate_reference_spec,
 )
 
 __all__ = [
@@ -50,6 +52,7 @@ __all__ = [
     "Profile",
     "Reference",
     "RegionOfInterest",
+    "build_reference",
     "check_points",
     "check_units",
     "crop_to_corners",
@@ -60,6 +63,7 @@ __all__ = [
     "minimum_zone_flatness",
     "read_scan",
     "remove_statistical_outliers",
+    "validate_reference_spec",
     "voxel_down_sample",
     "write_scan",
 ]

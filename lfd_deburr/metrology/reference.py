@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lfd_deburr._validation import finite_float, positive_float, positive_int
+from lfd_deburr._validation import finite_array, finite_float, positive_float, positive_int
 from lfd_deburr.errors import InputError
 from lfd_deburr.metrology.io import check_points
 from lfd_deburr.metrology.preprocess import RegionOfInterest, unit_vector
@@ -345,3 +345,121 @@ class MeshReference(Reference):
             "flip_normals": self.flip_normals,
             "icp_transform": self.last_transform.tolist(),
         }
+
+
+def _spec_number(spec: dict, key: str, default=None):
+    if key not in spec or spec[key] is None:
+        return default
+    return finite_float(spec[key], f"reference.{key}")
+
+
+def validate_reference_spec(spec, base_dir=None) -> dict:
+    """Check a reference description (as in a dataset manifest, DESIGN §7) and normalise it.
+
+    Parameters
+    ----------
+    spec : dict
+        ``{"type": "plane", "z": 0.0}`` or ``{"type": "plane", "a", "b", "c"}`` (plane
+        z = a·x + b·y + c, mm); ``{"type": "fit", "method": "lsq" | "ransac",
+        "region": [x0, x1, y0, y1] (mm, optional), "threshold": mm}``;
+        ``{"type": "mesh", "path": "part.stl", "icp": false, "icp_max_distance": 1.0}``.
+    base_dir : path-like, optional
+        Directory that a relative mesh path is relative to (e.g. the dataset's folder).
+
+    Returns
+    -------
+    dict
+        Normalised spec (planes as a, b, c; absolute mesh path); validating it again
+        returns it unchanged.
+    """
+    if not isinstance(spec, dict) or "type" not in spec:
+        raise InputError("reference", "must be an object with a 'type' (plane, fit or mesh)")
+    kind = spec["type"]
+    if kind == "plane":
+        allowed = {"type", "z", "a", "b", "c"}
+        if "z" in spec and any(k in spec for k in ("a", "b", "c")):
+            raise InputError("reference", "give either z or a, b, c for a plane, not both")
+        out = {
+            "type": "plane",
+            "a": _spec_number(spec, "a", 0.0),
+            "b": _spec_number(spec, "b", 0.0),
+            "c": _spec_number(spec, "c", _spec_number(spec, "z", 0.0)),
+        }
+    elif kind == "fit":
+        allowed = {"type", "method", "region", "threshold"}
+        method = spec.get("method", "lsq")
+        if method not in ("lsq", "ransac"):
+            raise InputError("reference.method", f"must be 'lsq' or 'ransac', got {method!r}")
+        region = spec.get("region")
+        if region is not None:
+            region = finite_array(region, "reference.region", ndim=1)
+            if region.shape != (4,) or region[1] <= region[0] or region[3] <= region[2]:
+                raise InputError(
+                    "reference.region", "must be [x_min, x_max, y_min, y_max] in mm, min < max"
+                )
+            region = region.tolist()
+        threshold = spec.get("threshold", 0.02)
+        out = {
+            "type": "fit",
+            "method": method,
+            "region": region,
+            "threshold": positive_float(threshold, "reference.threshold"),
+        }
+    elif kind == "mesh":
+        allowed = {"type", "path", "icp", "icp_max_distance", "icp_method", "flip_normals"}
+        path = spec.get("path")
+        resolved = Path(str(path)) if path else None
+        if resolved is not None and base_dir is not None and not resolved.is_absolute():
+            resolved = Path(base_dir) / resolved
+        if resolved is None or not resolved.is_file():
+            raise InputError("reference.path", f"mesh file not found: {path!r}")
+        out = {
+            "type": "mesh",
+            "path": str(resolved.resolve()),
+            "icp": bool(spec.get("icp", False)),
+            "icp_max_distance": positive_float(
+                spec.get("icp_max_distance", 1.0), "reference.icp_max_distance"
+            ),
+            "icp_method": str(spec.get("icp_method", "point-to-point")),
+            "flip_normals": bool(spec.get("flip_normals", False)),
+        }
+    else:
+        raise InputError("reference.type", f"must be 'plane', 'fit' or 'mesh', got {kind!r}")
+    unknown = set(spec) - allowed
+    if unknown:
+        raise InputError("reference", f"unknown key(s) for type {kind!r}: {sorted(unknown)}")
+    return out
+
+
+def build_reference(spec: dict, points=None, base_dir=None) -> Reference:
+    """The :class:`Reference` described by ``spec`` (see :func:`validate_reference_spec`).
+
+    Parameters
+    ----------
+    spec : dict
+        Reference description, validated here.
+    points : array_like, shape (N, 3), optional
+        The scan (mm); needed by ``{"type": "fit"}``, which fits its plane to it.
+    base_dir : path-like, optional
+        Directory a relative mesh path is relative to.
+
+    Returns
+    -------
+    PlaneReference or MeshReference
+    """
+    spec = validate_reference_spec(spec, base_dir)
+    if spec["type"] == "fit" and points is None:
+        raise InputError("reference", "a fitted plane needs the scan's points")
+    if spec["type"] == "plane":
+        return PlaneReference(spec["a"], spec["b"], spec["c"])
+    if spec["type"] == "fit":
+        return PlaneReference.fit(
+            points, spec["method"], region=spec["region"], ransac_threshold=spec["threshold"]
+        )
+    return MeshReference(
+        spec["path"],
+        icp=spec["icp"],
+        icp_max_distance=spec["icp_max_distance"],
+        icp_method=spec["icp_method"],
+        flip_normals=spec["flip_normals"],
+    )
