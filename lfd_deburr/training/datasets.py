@@ -1,0 +1,862 @@
+"""Datasets ``lfd-deburr/dataset@1``: manifest schemas, safe unpacking, validated loading.
+
+A dataset is a folder (or a ``.zip`` of one) holding ``manifest.json`` and the files it
+names (``data/README.md`` documents the format). Three kinds:
+
+- ``deflection``: a force log (``forces``, CSV) and the scan of the machined surface
+  (``scan``), optional ``pre_scan``, a reference surface, ROI corners, the scanning
+  direction and the process parameters (DESIGN §7);
+- ``demonstration``: a haptic demonstration, one CSV (``trajectory``) with ``t, p, dc, fn,
+  ft`` (s, mm, mm, N, N) for the human-skill DMP (DESIGN §4.6);
+- ``scan``: a point cloud only (``scan``, optional ``pre_scan``), for form-error reports.
+
+Units are fixed (DESIGN §3) and the manifest must say so: ``{"length": "mm", "angle":
+"deg", "force": "N", "time": "s"}``; anything else is refused, never converted.
+
+Every problem is an :class:`~lfd_deburr.errors.InputError` whose field names the file and
+the place: ``"manifest.json:process.feed_mm_s"``, ``"forces.csv:header"``,
+``"forces.csv:row 12:t"`` (rows count the file's lines, the header is row 1, so the number
+is the line an editor shows), ``"scan.ply"``, ``"bundle.zip:../x"``.
+
+Nothing in a dataset is executed: CSV is parsed as numbers, scans are read by Open3D or
+numpy (never with pickle), and zip members are written only below the extraction folder.
+
+    from lfd_deburr.training.datasets import read_dataset
+    ds = read_dataset("data/samples/ramp-450")         # or "bundle.zip"
+    ds.kind, ds.name, ds.sha256, ds.summary()
+    ds.forces["fn"], ds.scan_points                    # (n,) N, (N, 3) mm
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import io
+import json
+import math
+import os
+import shutil
+import stat
+import tempfile
+import zipfile
+from pathlib import Path, PurePosixPath
+from typing import Annotated, Any, Literal, Union
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator
+
+from lfd_deburr.errors import InputError
+
+__all__ = [
+    "DATASET_FORMAT", "MANIFEST_NAME", "FORCE_REQUIRED", "FORCE_OPTIONAL",
+    "TRAJECTORY_REQUIRED", "Units", "Process", "PlaneReferenceSpec", "MeshReferenceSpec",
+    "DeflectionManifest", "DemonstrationManifest", "ScanManifest", "Manifest",
+    "Dataset", "read_dataset", "read_manifest", "read_table", "safe_extract_zip",
+    "manifest_json_schema", "export_json_schemas", "canonical_json",
+]
+
+DATASET_FORMAT = "lfd-deburr/dataset@1"
+MANIFEST_NAME = "manifest.json"
+#: Columns every force log has: time (s), feed position (mm), normal and tangential force (N).
+FORCE_REQUIRED = ("t", "y", "fn", "ft")
+#: Known optional columns: the raw wrench (N, N·m), pose (mm, deg), correction in force
+#: (mm, deg, mm) and, for demonstrations, depth and position (mm).
+FORCE_OPTIONAL = ("fx", "fy", "fz", "tx", "ty", "tz", "z", "v", "dz", "dv", "dx")
+#: Columns of a demonstration trajectory: s, mm (tangential position), mm (depth of cut), N, N.
+TRAJECTORY_REQUIRED = ("t", "p", "dc", "fn", "ft")
+
+#: Default limits of :func:`safe_extract_zip` (bytes, count).
+MAX_MEMBER_BYTES = 512 * 1024 * 1024
+MAX_TOTAL_BYTES = 1024 * 1024 * 1024
+MAX_MEMBERS = 64
+#: Largest manifest.json accepted (bytes): a manifest is a few kB.
+MAX_MANIFEST_BYTES = 1024 * 1024
+
+SCAN_SUFFIXES = (".ply", ".pcd", ".xyz", ".xyzn", ".xyzrgb", ".pts", ".csv", ".npy")
+TABLE_SUFFIXES = (".csv", ".parquet")
+MESH_SUFFIXES = (".stl", ".ply", ".obj", ".off")
+
+
+# -- manifest schema -------------------------------------------------------------------------
+def _check_member_name(value: str, suffixes: tuple[str, ...]) -> str:
+    """A file name inside the dataset: relative, POSIX, no ``..``, a known suffix."""
+    if not isinstance(value, str) or not value.strip():
+        raise ValueError("must be a non-empty file name")
+    if "\\" in value or value.startswith("/") or (len(value) > 1 and value[1] == ":"):
+        raise ValueError(f"must be a relative path with '/' separators, got {value!r}")
+    parts = PurePosixPath(value).parts
+    if any(p in ("..", ".") for p in parts) or not parts:
+        raise ValueError(f"must stay inside the dataset folder, got {value!r}")
+    if value == MANIFEST_NAME:
+        raise ValueError("cannot be the manifest itself")
+    if not value.lower().endswith(suffixes):
+        raise ValueError(f"must end with one of {', '.join(suffixes)}, got {value!r}")
+    return value
+
+
+class Units(BaseModel):
+    """The units the files are in; only DESIGN §3's are accepted (no conversion)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    length: Literal["mm"] = Field(description="length unit: mm")
+    angle: Literal["deg"] = Field(description="angle unit: deg")
+    force: Literal["N"] = Field(description="force unit: N")
+    time: Literal["s"] = Field(description="time unit: s")
+
+
+class Process(BaseModel):
+    """Process parameters of the run (documentation and provenance; the fit does not use them)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    feed_mm_s: float | None = Field(None, gt=0, description="feed speed (mm/s)")
+    set_depth_mm: float | None = Field(None, ge=0, description="set depth of cut (mm)")
+    spindle_rpm: float | None = Field(None, ge=0, description="spindle speed (1/min)")
+    tool: str = Field("", description="tool description")
+    material: str = Field("", description="workpiece material")
+
+
+class PlaneReferenceSpec(BaseModel):
+    """The desired surface is the plane z = a·x + b·y + z (mm, process frame)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    type: Literal["plane"] = "plane"
+    z: float = Field(0.0, allow_inf_nan=False, description="height at x = y = 0 (mm)")
+    a: float = Field(0.0, allow_inf_nan=False, description="slope dz/dx (mm/mm)")
+    b: float = Field(0.0, allow_inf_nan=False, description="slope dz/dy (mm/mm)")
+
+
+class MeshReferenceSpec(BaseModel):
+    """The desired surface is a CAD mesh (STL/PLY/OBJ/OFF, mm) shipped in the dataset."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    type: Literal["mesh"]
+    file: str = Field(description="mesh file inside the dataset")
+    icp: bool = Field(False, description="register the scan to the mesh by ICP first")
+
+    @field_validator("file")
+    @classmethod
+    def _file(cls, v):
+        return _check_member_name(v, MESH_SUFFIXES)
+
+
+ReferenceSpec = Annotated[Union[PlaneReferenceSpec, MeshReferenceSpec],
+                          Field(discriminator="type")]
+
+
+class _ManifestBase(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    format: Literal["lfd-deburr/dataset@1"] = Field(description="format tag and version")
+    name: str = Field(min_length=1, max_length=200, description="human-readable name")
+    units: Units
+    description: str = Field("", max_length=10_000)
+    meta: dict[str, Any] = Field(default_factory=dict, description="free-form metadata")
+    simulator: dict[str, Any] | None = Field(
+        None, description="simulator parameters and seed, when the data is simulated")
+
+    def file_fields(self) -> dict[str, str]:
+        """Role → file name of every file the manifest names."""
+        raise NotImplementedError
+
+
+class _ScanFields(BaseModel):
+    scan: str = Field(description="point cloud of the (machined) surface, process frame, mm")
+    pre_scan: str | None = Field(None, description="point cloud before machining")
+    scan_direction: tuple[float, float, float] = Field(
+        (0.0, 1.0, 0.0), description="process y (feed/scanning direction) in scan coordinates")
+    normal: tuple[float, float, float] = Field(
+        (0.0, 0.0, 1.0), description="process z (outward normal) in scan coordinates")
+    reference: ReferenceSpec = Field(default_factory=PlaneReferenceSpec,
+                                     description="desired surface")
+    roi: list[tuple[float, float, float]] | None = Field(
+        None, min_length=4, max_length=4,
+        description="corners r1..r4 (mm) of the region to evaluate (thesis 6.1.1)")
+
+    @field_validator("scan", "pre_scan")
+    @classmethod
+    def _scan_name(cls, v):
+        return None if v is None else _check_member_name(v, SCAN_SUFFIXES)
+
+    @field_validator("scan_direction", "normal")
+    @classmethod
+    def _direction(cls, v):
+        if not all(math.isfinite(c) for c in v) or math.hypot(*v) < 1e-9:
+            raise ValueError("must be a finite, non-zero 3-vector")
+        return v
+
+    def _scan_files(self) -> dict[str, str]:
+        out = {"scan": self.scan}
+        if self.pre_scan:
+            out["pre_scan"] = self.pre_scan
+        if isinstance(self.reference, MeshReferenceSpec):
+            out["reference"] = self.reference.file
+        return out
+
+
+class DeflectionManifest(_ManifestBase, _ScanFields):
+    """A calibration run machined without (or with a logged) compensation: forces + scan."""
+
+    kind: Literal["deflection"]
+    process: Process = Field(default_factory=Process)
+    forces: str = Field(description="force log, CSV with t,y,fn,ft (+ optional columns)")
+
+    @field_validator("forces")
+    @classmethod
+    def _forces_name(cls, v):
+        return _check_member_name(v, TABLE_SUFFIXES)
+
+    def file_fields(self) -> dict[str, str]:
+        return {"forces": self.forces, **self._scan_files()}
+
+
+class DemonstrationManifest(_ManifestBase):
+    """A haptic human demonstration: one table with t, p, dc, fn, ft (s, mm, mm, N, N)."""
+
+    kind: Literal["demonstration"]
+    process: Process = Field(default_factory=Process)
+    trajectory: str = Field(description="CSV with t,p,dc,fn,ft (+ optional columns)")
+
+    @field_validator("trajectory")
+    @classmethod
+    def _trajectory_name(cls, v):
+        return _check_member_name(v, TABLE_SUFFIXES)
+
+    def file_fields(self) -> dict[str, str]:
+        return {"trajectory": self.trajectory}
+
+
+class ScanManifest(_ManifestBase, _ScanFields):
+    """Point clouds only (form-error reports)."""
+
+    kind: Literal["scan"]
+    process: Process | None = None
+
+    def file_fields(self) -> dict[str, str]:
+        return self._scan_files()
+
+
+Manifest = Annotated[Union[DeflectionManifest, DemonstrationManifest, ScanManifest],
+                     Field(discriminator="kind")]
+_MANIFEST_ADAPTER = TypeAdapter(Manifest)
+_KINDS = {"deflection": DeflectionManifest, "demonstration": DemonstrationManifest,
+          "scan": ScanManifest}
+
+
+def manifest_json_schema(kind: str | None = None) -> dict:
+    """JSON Schema of a manifest of ``kind`` (or of any kind, a ``oneOf``)."""
+    if kind is None:
+        schema = _MANIFEST_ADAPTER.json_schema()
+        schema["title"] = "lfd-deburr dataset manifest (lfd-deburr/dataset@1)"
+    else:
+        if kind not in _KINDS:
+            raise InputError("kind", f"must be one of {sorted(_KINDS)}, got {kind!r}")
+        schema = _KINDS[kind].model_json_schema()
+    schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
+    return schema
+
+
+def export_json_schemas(folder: str | os.PathLike) -> list[Path]:
+    """Write ``manifest.schema.json`` and ``manifest-<kind>.schema.json`` into ``folder``."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    out = []
+    for kind in (None, *_KINDS):
+        name = "manifest.schema.json" if kind is None else f"manifest-{kind}.schema.json"
+        path = folder / name
+        path.write_text(json.dumps(manifest_json_schema(kind), indent=2, sort_keys=True) + "\n")
+        out.append(path)
+    return out
+
+
+def canonical_json(data: Any) -> bytes:
+    """Deterministic JSON bytes (sorted keys, no spaces): equal content, equal bytes."""
+    return json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=False,
+                      allow_nan=False).encode("utf-8")
+
+
+def _pydantic_field(exc: ValidationError, prefix: str) -> InputError:
+    err = exc.errors()[0]
+    loc = [str(p) for p in err["loc"]]
+    # drop the discriminator tag pydantic puts in front ("deflection.process.feed_mm_s")
+    if loc and loc[0] in _KINDS:
+        loc = loc[1:]
+    where = ".".join(loc) or "manifest"
+    msg = err["msg"]
+    if err["type"] == "literal_error" and loc and loc[0] == "units":
+        msg = (f"{msg}, got {err.get('input')!r}: units are fixed to mm, deg, N, s "
+               "(DESIGN §3); convert the data, the library does not")
+    elif err["type"] == "extra_forbidden":
+        msg = "unknown field (put free-form data under 'meta')"
+    elif err["type"] == "union_tag_invalid" or (err["type"] == "union_tag_not_found"):
+        msg = f"{msg} (one of {sorted(_KINDS)})"
+    return InputError(f"{prefix}:{where}", msg)
+
+
+def read_manifest(source) -> DeflectionManifest | DemonstrationManifest | ScanManifest:
+    """Parse and validate a manifest from a path, JSON text/bytes or a dict.
+
+    Raises
+    ------
+    InputError
+        ``"manifest.json"`` for unreadable JSON, ``"manifest.json:<field>"`` for a bad field.
+    """
+    prefix = MANIFEST_NAME
+    if isinstance(source, os.PathLike) or (isinstance(source, str) and not
+                                           source.lstrip().startswith("{")):
+        path = Path(source)
+        if not path.is_file():
+            raise InputError(prefix, f"missing: no {MANIFEST_NAME} in the dataset ({path})")
+        if path.stat().st_size > MAX_MANIFEST_BYTES:
+            raise InputError(prefix, f"larger than {MAX_MANIFEST_BYTES} bytes")
+        source = path.read_bytes()
+    if isinstance(source, (bytes, bytearray, str)):
+        try:
+            data = json.loads(source)
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise InputError(prefix, f"not valid JSON ({exc})") from None
+    else:
+        data = source
+    if not isinstance(data, dict):
+        raise InputError(prefix, "must be a JSON object")
+    if "kind" not in data:
+        raise InputError(f"{prefix}:kind", f"missing (one of {sorted(_KINDS)})")
+    try:
+        return _MANIFEST_ADAPTER.validate_python(data)
+    except ValidationError as exc:
+        raise _pydantic_field(exc, prefix) from None
+
+
+# -- tables (forces, trajectories) ----------------------------------------------------------
+def read_table(path: str | os.PathLike, required: tuple[str, ...] = FORCE_REQUIRED,
+               label: str | None = None, increasing: str | None = "t",
+               min_rows: int = 2) -> dict[str, np.ndarray]:
+    """Read a numeric table with a header row (CSV; Parquet when pyarrow is installed).
+
+    Parameters
+    ----------
+    path : path-like
+        The file.
+    required : tuple of str
+        Columns that must be present (any order; more columns are allowed).
+    label : str, optional
+        Name used in errors (default: the file name).
+    increasing : str or None
+        A column that must increase strictly (time), or None.
+    min_rows : int
+        Fewest data rows accepted.
+
+    Returns
+    -------
+    dict[str, numpy.ndarray]
+        Column name → float64 array, shape (n_rows,), in the file's units.
+
+    Raises
+    ------
+    InputError
+        ``"<file>:header"`` for missing/duplicate columns, ``"<file>:row R:<column>"`` for
+        a non-numeric, NaN/inf or non-increasing value (R counts file lines, header = 1).
+    """
+    path = Path(path)
+    label = label or path.name
+    if not path.is_file():
+        raise InputError(label, "missing: the manifest names it but the dataset has no such file")
+    if path.suffix.lower() == ".parquet":
+        names, data, first_row = _read_parquet(path, label)
+    else:
+        names, data, first_row = _read_csv_table(path, label)
+    missing = [c for c in required if c not in names]
+    if missing:
+        raise InputError(f"{label}:header", f"missing column(s) {', '.join(missing)}; "
+                         f"required: {','.join(required)}; found: {','.join(names)}")
+    if data.shape[0] < min_rows:
+        raise InputError(label, f"needs at least {min_rows} data rows, got {data.shape[0]}")
+    bad = ~np.isfinite(data)
+    if bad.any():
+        r, c = (int(i) for i in np.argwhere(bad)[0])
+        raise InputError(f"{label}:row {r + first_row}:{names[c]}",
+                         f"must be a finite number, got {data[r, c]}")
+    cols = {n: np.ascontiguousarray(data[:, i]) for i, n in enumerate(names)}
+    if increasing is not None and increasing in cols:
+        steps = np.diff(cols[increasing])
+        if (steps <= 0).any():
+            i = int(np.argmax(steps <= 0)) + 1
+            raise InputError(f"{label}:row {i + first_row}:{increasing}",
+                             f"must increase strictly; {cols[increasing][i]:.9g} follows "
+                             f"{cols[increasing][i - 1]:.9g}")
+    return cols
+
+
+def _check_header(names: list[str], label: str) -> list[str]:
+    names = [n.strip().lower() for n in names]
+    if any(not n for n in names):
+        raise InputError(f"{label}:header", "has an empty column name")
+    seen = set()
+    for n in names:
+        if n in seen:
+            raise InputError(f"{label}:header", f"column {n!r} appears twice")
+        seen.add(n)
+    return names
+
+
+def _read_csv_table(path: Path, label: str):
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError:
+        raise InputError(label, "not a UTF-8 text CSV file") from None
+    except OSError as exc:
+        raise InputError(label, f"cannot read: {exc}") from None
+    lines = text.splitlines()
+    if not lines or not lines[0].strip():
+        raise InputError(f"{label}:header", "the file is empty or has no header row")
+    names = _check_header(lines[0].split(","), label)
+    try:
+        float(names[0])
+        numeric_header = True
+    except ValueError:
+        numeric_header = False
+    if numeric_header:
+        raise InputError(f"{label}:header", "the first row must name the columns "
+                         f"(e.g. {','.join(FORCE_REQUIRED)}), got numbers")
+    # drop trailing blank lines only; a blank line inside the data is an error of its row
+    n = len(lines)
+    while n > 1 and not lines[n - 1].strip():
+        n -= 1
+    body = lines[1:n]
+    if not body:
+        return names, np.empty((0, len(names))), 2
+    try:
+        data = np.loadtxt(io.StringIO("\n".join(body)), delimiter=",", ndmin=2,
+                          dtype=np.float64, comments=None)
+        if data.shape[1] != len(names):
+            raise ValueError("column count")
+    except ValueError:
+        data = _parse_rows(body, names, label)
+    return names, data, 2
+
+
+def _parse_rows(body: list[str], names: list[str], label: str) -> np.ndarray:
+    """Slow path: parse row by row to name the first bad row and column."""
+    out = np.empty((len(body), len(names)))
+    for i, line in enumerate(body):
+        row = i + 2
+        cells = line.split(",")
+        if len(cells) != len(names):
+            raise InputError(f"{label}:row {row}", f"has {len(cells)} values, the header "
+                             f"has {len(names)} columns")
+        for j, cell in enumerate(cells):
+            try:
+                out[i, j] = float(cell)
+            except ValueError:
+                raise InputError(f"{label}:row {row}:{names[j]}",
+                                 f"not a number: {cell.strip()!r}") from None
+    return out
+
+
+def _read_parquet(path: Path, label: str):
+    # Parquet is optional: the project does not depend on pyarrow; CSV is the format.
+    if importlib.util.find_spec("pyarrow") is None:
+        raise InputError(label, "Parquet needs the 'pyarrow' package, which is not installed; "
+                         "give the table as CSV")
+    import pyarrow.parquet as pq  # pragma: no cover - not installed in this project
+
+    try:  # pragma: no cover
+        table = pq.read_table(path)
+    except Exception as exc:  # pragma: no cover
+        raise InputError(label, f"not a readable Parquet file: {exc}") from None
+    names = _check_header(list(table.column_names), label)  # pragma: no cover
+    try:  # pragma: no cover
+        data = np.column_stack([np.asarray(table.column(i).to_numpy(), dtype=np.float64)
+                                for i in range(table.num_columns)])
+    except (TypeError, ValueError) as exc:  # pragma: no cover
+        raise InputError(label, f"has a non-numeric column: {exc}") from None
+    return names, data, 2  # pragma: no cover
+
+
+# -- zip bundles ---------------------------------------------------------------------------
+def _member_problem(name: str) -> str | None:
+    if not name:
+        return "empty name"
+    if "\\" in name:
+        return "backslash in the path (use '/')"
+    if name.startswith("/") or (len(name) > 1 and name[1] == ":"):
+        return "absolute path"
+    if any(p == ".." for p in PurePosixPath(name).parts):
+        return "path escapes the folder ('..')"
+    if "\x00" in name:
+        return "NUL in the name"
+    return None
+
+
+def safe_extract_zip(zip_path: str | os.PathLike, dest_dir: str | os.PathLike,
+                     max_member_bytes: int = MAX_MEMBER_BYTES,
+                     max_total_bytes: int = MAX_TOTAL_BYTES,
+                     max_members: int = MAX_MEMBERS) -> list[Path]:
+    """Extract a zip bundle into ``dest_dir`` without trusting anything in it.
+
+    Refused: absolute paths, ``..`` components, backslashes, symlinks and other special
+    files, encrypted members, duplicate names, more than ``max_members`` members, and
+    members (or a total) larger than the limits — checked on the declared sizes first and
+    again on the bytes actually decompressed (a zip bomb can lie in its header).
+
+    Parameters
+    ----------
+    zip_path : path-like
+        The ``.zip`` file.
+    dest_dir : path-like
+        Destination folder (created); members land only below it.
+    max_member_bytes, max_total_bytes : int
+        Largest uncompressed member and total (bytes).
+    max_members : int
+        Most entries (files and folders).
+
+    Returns
+    -------
+    list of Path
+        The extracted files.
+
+    Raises
+    ------
+    InputError
+        Field ``"<zip name>"`` or ``"<zip name>:<member>"``; nothing is left half-written
+        (a failed member is removed).
+    """
+    zip_path = Path(zip_path)
+    label = zip_path.name
+    dest = Path(dest_dir)
+    dest.mkdir(parents=True, exist_ok=True)
+    root = dest.resolve()
+    try:
+        zf = zipfile.ZipFile(zip_path)
+    except FileNotFoundError:
+        raise InputError(label, "no such file") from None
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise InputError(label, f"not a readable zip file ({exc})") from None
+    written: list[Path] = []
+    with zf:
+        infos = zf.infolist()
+        if len(infos) > max_members:
+            raise InputError(label, f"has {len(infos)} entries, at most {max_members} allowed")
+        seen: set[str] = set()
+        declared = 0
+        for info in infos:
+            name = info.filename
+            problem = _member_problem(name)
+            if problem:
+                raise InputError(f"{label}:{name}", f"refused: {problem}")
+            mode = (info.external_attr >> 16) & 0xFFFF
+            if mode and stat.S_ISLNK(mode):
+                raise InputError(f"{label}:{name}", "refused: symbolic link")
+            if mode and not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+                raise InputError(f"{label}:{name}", "refused: not a regular file")
+            if info.flag_bits & 0x1:
+                raise InputError(f"{label}:{name}", "refused: encrypted member")
+            key = str(PurePosixPath(name)).rstrip("/").lower()
+            if key in seen:
+                raise InputError(f"{label}:{name}", "refused: duplicate member name")
+            seen.add(key)
+            if info.file_size > max_member_bytes:
+                raise InputError(f"{label}:{name}", f"refused: {info.file_size} bytes "
+                                 f"uncompressed, at most {max_member_bytes} per member")
+            declared += info.file_size
+            if declared > max_total_bytes:
+                raise InputError(label, f"refused: more than {max_total_bytes} bytes "
+                                 "uncompressed in total")
+        total = 0
+        for info in infos:
+            target = (root / info.filename).resolve()
+            if target != root and root not in target.parents:
+                raise InputError(f"{label}:{info.filename}", "refused: path escapes the folder")
+            if info.is_dir():
+                target.mkdir(parents=True, exist_ok=True)
+                continue
+            target.parent.mkdir(parents=True, exist_ok=True)
+            size = 0
+            try:
+                with zf.open(info) as src, open(target, "xb") as dst:
+                    while True:
+                        chunk = src.read(1 << 20)
+                        if not chunk:
+                            break
+                        size += len(chunk)
+                        total += len(chunk)
+                        # the declared size may lie: count what actually comes out
+                        if size > max_member_bytes or size > info.file_size:
+                            raise InputError(f"{label}:{info.filename}", "refused: "
+                                             "decompresses to more bytes than declared or "
+                                             f"allowed ({max_member_bytes})")
+                        if total > max_total_bytes:
+                            raise InputError(label, f"refused: more than {max_total_bytes} "
+                                             "bytes uncompressed in total")
+                        dst.write(chunk)
+            except InputError:
+                target.unlink(missing_ok=True)
+                raise
+            except FileExistsError:
+                raise InputError(f"{label}:{info.filename}",
+                                 "refused: the destination already has this file") from None
+            except (zipfile.BadZipFile, OSError, EOFError, RuntimeError,
+                    NotImplementedError) as exc:
+                target.unlink(missing_ok=True)
+                raise InputError(f"{label}:{info.filename}", f"cannot extract: {exc}") from None
+            written.append(target)
+    return written
+
+
+# -- the dataset -------------------------------------------------------------------------------
+class Dataset:
+    """A validated dataset: its manifest, files, content hash and loaded arrays.
+
+    Attributes
+    ----------
+    manifest : DeflectionManifest | DemonstrationManifest | ScanManifest
+        The validated manifest.
+    root : Path
+        The folder holding ``manifest.json``.
+    files : dict[str, Path]
+        Every file the manifest names: file name (as in the manifest) → path.
+    sha256 : str
+        Hex digest over the canonical manifest JSON and the named files' bytes: the same
+        content (wherever it lives, zipped or not) gives the same hash.
+    forces : dict[str, numpy.ndarray] or None
+        ``deflection``: the force log, column → (n,) array (s, mm, N, ...).
+    trajectory : dict[str, numpy.ndarray] or None
+        ``demonstration``: t (s), p (mm), dc (mm), fn, ft (N), ...
+    scan_points, pre_scan_points : numpy.ndarray, shape (N, 3), or None
+        The scans (mm, scan coordinates).
+    """
+
+    def __init__(self, manifest, root: Path, files: dict[str, Path], sha256: str,
+                 forces=None, trajectory=None, scan_points=None, pre_scan_points=None,
+                 owned_dir: Path | None = None):
+        self.manifest = manifest
+        self.root = root
+        self.files = files
+        self.sha256 = sha256
+        self.forces = forces
+        self.trajectory = trajectory
+        self.scan_points = scan_points
+        self.pre_scan_points = pre_scan_points
+        self._owned_dir = owned_dir
+
+    @property
+    def kind(self) -> str:
+        return self.manifest.kind
+
+    @property
+    def name(self) -> str:
+        return self.manifest.name
+
+    @property
+    def id(self) -> str:
+        """Short content id: the first 16 hex digits of :attr:`sha256`."""
+        return self.sha256[:16]
+
+    def __repr__(self) -> str:
+        return f"Dataset(kind={self.kind!r}, name={self.name!r}, sha256={self.sha256[:12]}…)"
+
+    def close(self) -> None:
+        """Remove the temporary folder a ``.zip`` was extracted into (no-op for folders)."""
+        if self._owned_dir is not None:
+            shutil.rmtree(self._owned_dir, ignore_errors=True)
+            self._owned_dir = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def scan_frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Unit vectors (across x, along y, normal z) of the process frame in scan coordinates."""
+        along = np.asarray(self.manifest.scan_direction, dtype=np.float64)
+        along /= np.linalg.norm(along)
+        up = np.asarray(self.manifest.normal, dtype=np.float64)
+        up = up - (up @ along) * along
+        up /= np.linalg.norm(up)
+        return np.cross(along, up), along, up
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready facts about the dataset (counts, ranges in mm, N, s; file sizes)."""
+        out: dict[str, Any] = {
+            "format": DATASET_FORMAT, "kind": self.kind, "name": self.name,
+            "sha256": self.sha256, "id": self.id,
+            "files": {n: {"bytes": p.stat().st_size} for n, p in self.files.items()},
+        }
+        proc = getattr(self.manifest, "process", None)
+        if proc is not None:
+            out["process"] = proc.model_dump(exclude_none=True)
+
+        def rng(a):
+            return [float(np.min(a)), float(np.max(a))]
+
+        if self.forces is not None:
+            f = self.forces
+            out.update({"n_force_samples": int(f["t"].size), "t_range_s": rng(f["t"]),
+                        "y_range_mm": rng(f["y"]), "fn_range_n": rng(f["fn"]),
+                        "ft_range_n": rng(f["ft"]), "force_columns": list(f)})
+        if self.trajectory is not None:
+            f = self.trajectory
+            out.update({"n_samples": int(f["t"].size), "t_range_s": rng(f["t"]),
+                        "p_range_mm": rng(f["p"]), "dc_range_mm": rng(f["dc"]),
+                        "fn_range_n": rng(f["fn"]), "ft_range_n": rng(f["ft"]),
+                        "columns": list(f)})
+        if self.scan_points is not None:
+            across, along, _ = self.scan_frame()
+            out.update({"n_scan_points": int(self.scan_points.shape[0]),
+                        "scan_y_range_mm": rng(self.scan_points @ along),
+                        "scan_x_range_mm": rng(self.scan_points @ across)})
+        if self.pre_scan_points is not None:
+            out["n_pre_scan_points"] = int(self.pre_scan_points.shape[0])
+        return out
+
+
+def _find_root(folder: Path) -> Path:
+    """The folder holding manifest.json: ``folder`` itself or its single sub-folder."""
+    if (folder / MANIFEST_NAME).is_file():
+        return folder
+    subs = [p for p in folder.iterdir() if p.is_dir() and not p.name.startswith("__MACOSX")]
+    if len(subs) == 1 and (subs[0] / MANIFEST_NAME).is_file():
+        return subs[0]
+    raise InputError(MANIFEST_NAME, "missing: the dataset has no manifest.json at its top "
+                     "level (or in its only folder)")
+
+
+def _content_hash(manifest_data: dict, files: dict[str, Path]) -> str:
+    h = hashlib.sha256()
+    h.update(b"lfd-deburr/dataset@1\0manifest\0")
+    h.update(canonical_json(manifest_data))
+    for name in sorted(files):
+        fh = hashlib.sha256()
+        with open(files[name], "rb") as f:
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                fh.update(chunk)
+        h.update(b"\0file\0" + name.encode("utf-8") + b"\0" + fh.digest())
+    return h.hexdigest()
+
+
+def _read_points(path: Path, label: str) -> np.ndarray:
+    from lfd_deburr.metrology.io import read_scan
+
+    if not path.is_file():
+        raise InputError(label, "missing: the manifest names it but the dataset has no such file")
+    try:
+        return read_scan(path)
+    except InputError as exc:
+        # name the file as the manifest does, not by its temporary absolute path
+        raise InputError(label, exc.message) from None
+
+
+def _check_overlap(forces: dict, points: np.ndarray, along: np.ndarray, forces_name: str,
+                   scan_name: str) -> None:
+    y_f = forces["y"]
+    y_s = points @ along
+    lo, hi = max(y_f.min(), y_s.min()), min(y_f.max(), y_s.max())
+    if not hi > lo:
+        raise InputError(f"{forces_name}:y", f"the force log (y {y_f.min():.6g} .. "
+                         f"{y_f.max():.6g} mm) and {scan_name} (y {y_s.min():.6g} .. "
+                         f"{y_s.max():.6g} mm along the scan direction) do not overlap in y")
+
+
+def read_dataset(path: str | os.PathLike, extract_to: str | os.PathLike | None = None,
+                 **zip_limits) -> Dataset:
+    """Read and validate a dataset folder or ``.zip`` bundle.
+
+    Parameters
+    ----------
+    path : path-like
+        A folder with ``manifest.json``, or a ``.zip`` holding one (at its top level or in
+        its only folder).
+    extract_to : path-like, optional
+        Where to unpack a zip (must be empty or missing). By default a temporary folder
+        that :meth:`Dataset.close` removes.
+    **zip_limits
+        ``max_member_bytes``, ``max_total_bytes``, ``max_members`` for
+        :func:`safe_extract_zip`.
+
+    Returns
+    -------
+    Dataset
+        With every named file checked and its arrays loaded.
+
+    Raises
+    ------
+    InputError
+        Naming the file and field or row (see the module docstring).
+    """
+    path = Path(path)
+    owned = None
+    if path.is_file() and path.suffix.lower() == ".zip":
+        if extract_to is None:
+            owned = Path(tempfile.mkdtemp(prefix="lfd-dataset-"))
+            dest = owned
+        else:
+            dest = Path(extract_to)
+        try:
+            safe_extract_zip(path, dest, **zip_limits)
+            ds = _read_folder(dest, owned)
+        except BaseException:
+            if owned is not None:
+                shutil.rmtree(owned, ignore_errors=True)
+            raise
+        return ds
+    if path.is_dir():
+        return _read_folder(path, None)
+    if path.is_file() and path.name == MANIFEST_NAME:
+        return _read_folder(path.parent, None)
+    if not path.exists():
+        raise InputError(str(path), "no such dataset folder or .zip file")
+    raise InputError(str(path), "a dataset is a folder with manifest.json or a .zip bundle")
+
+
+def _read_folder(folder: Path, owned: Path | None) -> Dataset:
+    root = _find_root(folder)
+    manifest = read_manifest(root / MANIFEST_NAME)
+    names = manifest.file_fields()
+    files: dict[str, Path] = {}
+    resolved_root = root.resolve()
+    for role, name in names.items():
+        p = root / name
+        if not p.is_file():
+            raise InputError(name, f"missing: the manifest's {role!r} names it but the "
+                             "dataset has no such file")
+        rp = p.resolve()
+        if resolved_root not in rp.parents:  # a symlink inside a plain folder
+            raise InputError(name, "refused: resolves outside the dataset folder")
+        files[name] = p
+    forces = trajectory = scan_points = pre_points = None
+    if manifest.kind == "deflection":
+        forces = read_table(files[manifest.forces], FORCE_REQUIRED, label=manifest.forces)
+    elif manifest.kind == "demonstration":
+        trajectory = read_table(files[manifest.trajectory], TRAJECTORY_REQUIRED,
+                                label=manifest.trajectory, min_rows=3)
+    if manifest.kind in ("deflection", "scan"):
+        scan_points = _read_points(files[manifest.scan], manifest.scan)
+        if manifest.pre_scan:
+            pre_points = _read_points(files[manifest.pre_scan], manifest.pre_scan)
+    manifest_data = manifest.model_dump(mode="json")
+    ds = Dataset(manifest, root, files, _content_hash(manifest_data, files), forces=forces,
+                 trajectory=trajectory, scan_points=scan_points, pre_scan_points=pre_points,
+                 owned_dir=owned)
+    if forces is not None:
+        _, along, _ = ds.scan_frame()
+        _check_overlap(forces, scan_points, along, manifest.forces, manifest.scan)
+    return ds
+
+
+def _main(argv: list[str] | None = None) -> int:  # pragma: no cover - thin script entry
+    """``python -m lfd_deburr.training.datasets [FOLDER]``: write the JSON Schemas."""
+    import sys
+
+    args = sys.argv[1:] if argv is None else argv
+    folder = Path(args[0]) if args else Path(__file__).resolve().parents[2] / "data" / "schema"
+    for p in export_json_schemas(folder):
+        print(p)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(_main())
