@@ -19,7 +19,8 @@ table{border-collapse:collapse;margin:.8rem 0;font-size:.92rem}
 th,td{border:1px solid #c4cad6;padding:.3rem .6rem;text-align:right}
 th{background:#eef1f6} td.group,td.stat,th.left{text-align:left}
 td.profile{text-align:center;font-weight:600;background:#f7f8fb}
-td.better{color:#146c2e} td.worse{color:#a4221b}
+span.red{display:block;font-size:.78rem;color:#5a6272}
+span.better{color:#146c2e} span.worse{color:#a4221b} div.scroll{overflow-x:auto}
 figure{margin:1rem 0} figure img{max-width:100%;border:1px solid #e1e5ec}
 figcaption{font-size:.85rem;color:#5a6272}
 code{font-size:.85rem}
@@ -40,12 +41,11 @@ def _img(png: bytes, alt: str) -> str:
 
 
 def _table_html(table: ComparisonTable) -> str:
+    """Thesis layout: one column per process; each later column shows its % reduction."""
     e = html.escape
-    first = table.labels[0]
     head = (
         '<tr><th class="left">Profile</th><th class="left" colspan="2">Error Type</th>'
         + "".join(f"<th>{e(label)}</th>" for label in table.labels)
-        + "".join(f"<th>{e(label)} vs {e(first)} [%]</th>" for label in table.labels[1:])
         + "</tr>"
     )
     body = []
@@ -58,12 +58,20 @@ def _table_html(table: ComparisonTable) -> str:
             unit = "°" if row.unit == "deg" else row.unit
             cells.append(f'<td class="group" rowspan="3">{e(row.group)} [{e(unit)}]</td>')
         cells.append(f'<td class="stat">{e(row.statistic)}</td>')
-        cells += [f"<td>{_fmt(v)}</td>" for v in row.values]
-        for r in row.reductions[1:]:
-            css = "" if r is None else (' class="better"' if r > 0 else ' class="worse"')
-            cells.append(f"<td{css}>{_fmt(r, 1)}</td>")
+        for j, (v, r) in enumerate(zip(row.values, row.reductions)):
+            if j == 0:
+                cells.append(f"<td>{_fmt(v)}</td>")
+                continue
+            css = "" if r is None else ("better" if r > 0 else "worse")
+            sign = "" if r is None or r < 0 else "+"
+            cells.append(
+                f'<td>{_fmt(v)}<span class="red {css}">{sign}{_fmt(r, 1)} %</span></td>'
+            )
         body.append("<tr>" + "".join(cells) + "</tr>")
-    return f'<table id="comparison"><thead>{head}</thead><tbody>{"".join(body)}</tbody></table>'
+    return (
+        '<div class="scroll"><table id="comparison">'
+        f'<thead>{head}</thead><tbody>{"".join(body)}</tbody></table></div>'
+    )
 
 
 def _extra_html(table: ComparisonTable) -> str:
@@ -82,7 +90,10 @@ def _extra_html(table: ComparisonTable) -> str:
             + "".join(f"<td>{_fmt(v, digits)}</td>" for v in row.values)
             + "</tr>"
         )
-    return f'<table id="extra"><thead>{head}</thead><tbody>{"".join(rows)}</tbody></table>'
+    return (
+        f'<div class="scroll"><table id="extra"><thead>{head}</thead>'
+        f'<tbody>{"".join(rows)}</tbody></table></div>'
+    )
 
 
 def render_html(
@@ -140,7 +151,7 @@ reference: <code>{e(json.dumps(ref))}</code></p>
 {_table_html(table)}
 <p class="meta">MEAN, population STD (eq. 7.1) and RMS (eq. 7.2). Angular error: lines
 fitted across the scanning direction; positive when the surface rises toward +x.
-Reductions: 100·(|first| − |value|)/|first|, positive is better. For comparison, {floor}.</p>
+Under each value: its reduction against the first column, 100·(|first| − |value|)/|first| (positive is better). For comparison, {floor}.</p>
 <h2>Flatness and areal parameters</h2>
 {_extra_html(table)}
 <h2>Profiles</h2>
