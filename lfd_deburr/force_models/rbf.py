@@ -60,7 +60,8 @@ class RBFForceModel(ForceModel):
     width : float
         Kernel σ in units of the centre spacing, > 0.
     alpha : float
-        Ridge penalty on the weights (mm² or deg²), ≥ 0.
+        Ridge penalty on the weights of the standardised target (1), ≥ 0; it shrinks the
+        curve toward the mean of the data.
     force_limit : float
         The cell's force limit L (N): f tapers to 0 there.
     anchors : bool
@@ -82,9 +83,12 @@ class RBFForceModel(ForceModel):
                             positive_float(self.width, "width"))
 
     def _fit_raw(self, Xs, y):
+        # Ridge on standardised targets, so alpha means the same for mm and deg. The
+        # features sum to 1, so un-standardising is exact: coef = w · scale + mean.
+        mean, scale = float(y.mean()), float(y.std()) or 1.0
         ridge = Ridge(alpha=float(self.alpha), fit_intercept=False)
-        ridge.fit(self._features(Xs), y)
-        self.coef_ = ridge.coef_.astype(float)
+        ridge.fit(self._features(Xs), (y - mean) / scale)
+        self.coef_ = ridge.coef_.astype(float) * scale + mean
 
     def _predict_raw(self, Xs):
         return self._features(Xs) @ self.coef_
@@ -113,6 +117,8 @@ class BayesForceModel(RBFForceModel):
         Posterior covariance of the weights.
     noise_precision_ : float
         Estimated precision of the noise (1 / mm² or 1 / deg²).
+    training_std_ : float
+        95th percentile of the predictive std over the training samples (target unit).
     """
 
     kind = "bayes"
@@ -130,6 +136,8 @@ class BayesForceModel(RBFForceModel):
         self.coef_ = br.coef_.astype(float)
         self.sigma_ = br.sigma_.astype(float)
         self.noise_precision_ = float(br.alpha_)
+        # Predictive std where the data are: the yardstick of "uncertain" elsewhere.
+        self.training_std_ = float(np.quantile(self._predict_std(Xs), 0.95))
 
     def _predict_std(self, Xs):
         phi = self._features(Xs)
@@ -138,9 +146,10 @@ class BayesForceModel(RBFForceModel):
 
     def _state(self):
         return {**super()._state(), "sigma": self.sigma_.tolist(),
-                "noise_precision": self.noise_precision_}
+                "noise_precision": self.noise_precision_, "training_std": self.training_std_}
 
     def _load_state(self, state):
         super()._load_state(state)
         self.sigma_ = np.asarray(state["sigma"], dtype=float)
         self.noise_precision_ = float(state["noise_precision"])
+        self.training_std_ = float(state["training_std"])

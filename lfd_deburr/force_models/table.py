@@ -37,8 +37,8 @@ class ForceTable:
     valid_fn_range : tuple[float, float]
         Fn range (N) the model was trained on (anchors included).
     std_threshold : float
-        Predictive std (model unit) above which a value is flagged uncertain; inf when the
-        model has no predictive std.
+        Predictive std (model unit) above which a value is flagged uncertain: 3× the std
+        over the training samples; inf when the model has no predictive std.
     """
 
     def __init__(self, model: ForceModel, nodes: int | None = None):
@@ -60,10 +60,9 @@ class ForceTable:
         has_std = hasattr(model, "sigma_")
         if has_std:
             values, std = model.predict(X, return_std=True)
-            # Flag a query whose predictive std exceeds twice the largest std seen on the
-            # training range: the model is guessing there.
-            inside = ~model.extrapolating(X)
-            self.std_threshold = 2.0 * float(std[inside].max()) if inside.any() else np.inf
+            # A query whose predictive std exceeds 3× the std where the data were is a guess
+            # (a gap in the training forces, or beyond them).
+            self.std_threshold = 3.0 * model.training_std_
             self._std = array("d", std)
         else:
             values = model.predict(X)
@@ -120,9 +119,16 @@ class ForceTable:
         return self._std[int(u) * self._n + int(w)]
 
     def max_error(self, n_samples: int = 2000, seed: int = 0) -> float:
-        """Largest |table − predict| (model unit) at random forces in [0, L] (× [0, L])."""
+        """Largest |table − predict| (model unit) at random forces inside the grid.
+
+        Fn is drawn between the first and the last grid cell: a two-input model steps to 0
+        at Fn = 0 and Fn = L for Ft ≠ 0 (the hard anchor), which the table spreads over one
+        cell (L / (nodes − 1) N) by design.
+        """
         rng = np.random.default_rng(seed)
+        cell = self.force_limit / (self._n - 1)
         X = rng.uniform(0.0, self.force_limit, size=(n_samples, 2 if self.two_inputs else 1))
+        X[:, 0] = rng.uniform(cell, self.force_limit - cell, n_samples)
         exact = self.model.predict(X)
         approx = np.array([self(*row) for row in X])
         return float(np.abs(exact - approx).max())
