@@ -43,13 +43,15 @@ from pathlib import Path, PurePosixPath
 from typing import Annotated, Any, Literal, Union
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator
+from pydantic import (BaseModel, ConfigDict, Field, TypeAdapter, ValidationError,
+                      field_validator, model_validator)
 
 from lfd_deburr.errors import InputError
 
 __all__ = [
     "DATASET_FORMAT", "MANIFEST_NAME", "FORCE_REQUIRED", "FORCE_OPTIONAL",
-    "TRAJECTORY_REQUIRED", "Units", "Process", "PlaneReferenceSpec", "MeshReferenceSpec",
+    "TRAJECTORY_REQUIRED", "Units", "Process", "PlaneReferenceSpec", "FitReferenceSpec",
+    "MeshReferenceSpec",
     "DeflectionManifest", "DemonstrationManifest", "ScanManifest", "Manifest",
     "Dataset", "read_dataset", "read_manifest", "read_table", "safe_extract_zip",
     "manifest_json_schema", "export_json_schemas", "canonical_json",
@@ -118,14 +120,38 @@ class Process(BaseModel):
 
 
 class PlaneReferenceSpec(BaseModel):
-    """The desired surface is the plane z = a·x + b·y + z (mm, process frame)."""
+    """The desired surface is a plane: ``z = c`` given as ``z``, or ``z = a·x + b·y + c`` (mm).
+
+    The same description :func:`lfd_deburr.metrology.reference.build_reference` builds.
+    """
 
     model_config = ConfigDict(extra="forbid")
 
     type: Literal["plane"] = "plane"
-    z: float = Field(0.0, allow_inf_nan=False, description="height at x = y = 0 (mm)")
-    a: float = Field(0.0, allow_inf_nan=False, description="slope dz/dx (mm/mm)")
-    b: float = Field(0.0, allow_inf_nan=False, description="slope dz/dy (mm/mm)")
+    z: float | None = Field(None, allow_inf_nan=False, description="height of z = const (mm)")
+    a: float | None = Field(None, allow_inf_nan=False, description="slope dz/dx (mm/mm)")
+    b: float | None = Field(None, allow_inf_nan=False, description="slope dz/dy (mm/mm)")
+    c: float | None = Field(None, allow_inf_nan=False, description="height at x = y = 0 (mm)")
+
+    @model_validator(mode="after")
+    def _z_or_abc(self):
+        if self.z is not None and any(v is not None for v in (self.a, self.b, self.c)):
+            raise ValueError("give either z or a, b, c for a plane, not both")
+        if self.z is None and all(v is None for v in (self.a, self.b, self.c)):
+            self.z = 0.0
+        return self
+
+
+class FitReferenceSpec(BaseModel):
+    """The desired surface is the plane fitted to the scan (optionally to a region of it)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    type: Literal["fit"]
+    method: Literal["lsq", "ransac"] = "lsq"
+    region: tuple[float, float, float, float] | None = Field(
+        None, description="[x_min, x_max, y_min, y_max] (mm) of the points to fit")
+    threshold: float = Field(0.02, gt=0, description="RANSAC inlier distance (mm)")
 
 
 class MeshReferenceSpec(BaseModel):
@@ -134,16 +160,19 @@ class MeshReferenceSpec(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     type: Literal["mesh"]
-    file: str = Field(description="mesh file inside the dataset")
+    path: str = Field(description="mesh file inside the dataset")
     icp: bool = Field(False, description="register the scan to the mesh by ICP first")
+    icp_max_distance: float = Field(1.0, gt=0, description="ICP correspondence distance (mm)")
+    icp_method: Literal["point-to-point", "point-to-plane"] = "point-to-point"
+    flip_normals: bool = False
 
-    @field_validator("file")
+    @field_validator("path")
     @classmethod
     def _file(cls, v):
         return _check_member_name(v, MESH_SUFFIXES)
 
 
-ReferenceSpec = Annotated[Union[PlaneReferenceSpec, MeshReferenceSpec],
+ReferenceSpec = Annotated[Union[PlaneReferenceSpec, FitReferenceSpec, MeshReferenceSpec],
                           Field(discriminator="type")]
 
 
@@ -193,7 +222,7 @@ class _ScanFields(BaseModel):
         if self.pre_scan:
             out["pre_scan"] = self.pre_scan
         if isinstance(self.reference, MeshReferenceSpec):
-            out["reference"] = self.reference.file
+            out["reference"] = self.reference.path
         return out
 
 
@@ -550,7 +579,8 @@ def safe_extract_zip(zip_path: str | os.PathLike, dest_dir: str | os.PathLike,
             mode = (info.external_attr >> 16) & 0xFFFF
             if mode and stat.S_ISLNK(mode):
                 raise InputError(f"{label}:{name}", "refused: symbolic link")
-            if mode and not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+            # many writers store permission bits only (no file type): that is a plain file
+            if stat.S_IFMT(mode) not in (0, stat.S_IFREG, stat.S_IFDIR):
                 raise InputError(f"{label}:{name}", "refused: not a regular file")
             if info.flag_bits & 0x1:
                 raise InputError(f"{label}:{name}", "refused: encrypted member")
@@ -678,6 +708,19 @@ class Dataset:
         up = up - (up @ along) * along
         up /= np.linalg.norm(up)
         return np.cross(along, up), along, up
+
+    def reference(self):
+        """The desired surface (:class:`~lfd_deburr.metrology.Reference`) of a scan dataset.
+
+        Built by :func:`lfd_deburr.metrology.reference.build_reference` from the manifest's
+        ``reference`` (a mesh path is taken relative to :attr:`root`).
+        """
+        from lfd_deburr.metrology.reference import build_reference
+
+        if self.scan_points is None:
+            raise InputError("kind", f"a {self.kind!r} dataset has no scan")
+        spec = self.manifest.reference.model_dump(exclude_none=True)
+        return build_reference(spec, points=self.scan_points, base_dir=self.root)
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready facts about the dataset (counts, ranges in mm, N, s; file sizes)."""
