@@ -6,6 +6,8 @@ it is small) and is registered on :data:`app` below.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
 
 app = typer.Typer(
@@ -20,6 +22,17 @@ app = typer.Typer(
 @app.callback()
 def _main() -> None:
     """Units everywhere: mm, deg, N, N·m, s (DESIGN §3)."""
+
+
+@app.command("demo")
+def demo(
+    out: Path = typer.Option(None, help="folder for demo.json (the figures per process)"),
+    seed: int = typer.Option(0, help="simulator seed"),
+) -> None:
+    """Run the demo: DMP, force model and DMP-L/DMP-AL closing the loop in the simulator."""
+    from lfd_deburr.demo import run_demo
+
+    run_demo(out=out, seed=seed)
 
 
 def _register_calibrate() -> None:
