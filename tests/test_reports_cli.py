@@ -129,3 +129,23 @@ def test_console_script_exit_code_in_a_real_process(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines()[-1].startswith("error: ") and "no such scan file" in proc.stderr
     assert not out.exists()
+
+
+def test_mesh_reference_and_voxel_down_sampling(tmp_path, scans):
+    import open3d as o3d
+
+    mesh = o3d.geometry.TriangleMesh.create_box(10.0, 42.0, 1.0).translate((-1.0, -1.0, -1.0))
+    mesh.compute_triangle_normals()  # STL stores face normals
+    assert o3d.io.write_triangle_mesh(str(tmp_path / "cad.stl"), mesh)  # top face at z = 0
+    out = tmp_path / "out"
+    code, stdout, err = run(scans[1], "--out", out, "--reference", f"mesh:{tmp_path / 'cad.stl'}",
+                            "--voxel", "1.0")
+    assert code == 0, err
+    doc = json.loads((out / "report.json").read_text())
+    scan = doc["scans"][0]
+    assert scan["reference"]["type"] == "mesh"
+    assert scan["n_points_used"] < scan["n_points_read"]
+    # 1 mm voxels merge pairs of the 0.5 mm-spaced lines; their centroids form new lines.
+    assert scan["metrics"]["line_mode"] == "scan-lines"
+    assert 38 <= scan["metrics"]["n_lines"] <= 42
+    assert scan["metrics"]["linear"]["mean"] == pytest.approx(0.01 + math.tan(math.radians(0.2)) * 4, abs=0.002)

@@ -283,7 +283,7 @@ class MeshReference(Reference):
         self.last_transform = np.eye(4)
 
     def register(self, points) -> np.ndarray:
-        """With ``icp=True``, the points (N, 3) moved onto the mesh by point-to-plane ICP."""
+        """With ``icp=True``, the points (N, 3) in mm moved onto the mesh by ICP (``icp_method``)."""
         if not self.icp:
             return points
         import open3d as o3d
