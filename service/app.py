@@ -1,0 +1,131 @@
+"""The FastAPI application factory (DESIGN §7).
+
+    from service.app import create_app
+    from service.settings import Settings
+    app = create_app(Settings(data_dir="lfd-data"))
+
+Start-up (the lifespan): migrate the database, register the bootstrap admin key, clean the
+blob store's temporary files, fail jobs a dead server left running, start the job pool and
+the idle-session sweeper. Shut-down stops them.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fastapi import FastAPI
+from starlette.concurrency import run_in_threadpool
+
+from lfd_deburr import __version__
+from service.auth import KeyRing, bootstrap_admin
+from service.problems import install as install_problems
+from service.settings import Settings
+from service.storage import BlobStore, make_engine, make_sessionmaker, migrate
+
+__all__ = ["create_app", "AppState"]
+
+log = logging.getLogger("service")
+
+
+@dataclass
+class AppState:
+    """Everything the routers share (``app.state.lfd``)."""
+
+    settings: Settings
+    engine: object
+    db: object
+    blobs: BlobStore
+    keys: KeyRing
+    sessions: object
+    jobs: object
+    models: dict = field(default_factory=dict)
+    admin_key_file: Path | None = None
+
+
+def create_app(settings: Settings) -> FastAPI:
+    """Build the app for ``settings`` (nothing starts until the lifespan runs).
+
+    Parameters
+    ----------
+    settings : Settings
+        Data directory, database URL, limits.
+
+    Returns
+    -------
+    FastAPI
+    """
+    from service.jobs import JobPool
+    from service.sessions import SessionRegistry
+
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    engine = make_engine(settings.url)
+    db = make_sessionmaker(engine)
+    state = AppState(settings=settings, engine=engine, db=db, blobs=BlobStore(settings.blob_dir),
+                     keys=KeyRing(db), sessions=SessionRegistry(settings.session_idle_s,
+                                                               settings.max_sessions),
+                     jobs=JobPool(settings))
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI):
+        await run_in_threadpool(_start, state)
+        sweeper = asyncio.create_task(_sweep(state))
+        try:
+            yield
+        finally:
+            sweeper.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await sweeper
+            await state.sessions.close_all(state, "server stopped")
+            await run_in_threadpool(state.jobs.stop)
+            engine.dispose()
+
+    app = FastAPI(
+        title="lfd-deburr",
+        version=__version__,
+        summary="Learning-from-demonstration trajectory compensation for robotic deburring",
+        description="Datasets, training, per-cycle correction sessions and form-error reports. "
+                    "Units: mm, deg, N, N·m, s. Errors are RFC 9457 problem+json.",
+        lifespan=lifespan,
+    )
+    app.state.lfd = state
+    app.state.db = db
+    app.state.keys = state.keys
+    install_problems(app)
+
+    from service.routers import calibrations, datasets, health, models, reports, sessions
+
+    for module in (health, datasets, models, sessions, reports, calibrations):
+        app.include_router(module.router)
+    return app
+
+
+def _start(state: AppState) -> None:
+    migrate(state.engine)
+    state.admin_key_file = bootstrap_admin(state.db, state.settings.admin_key,
+                                           state.settings.admin_key_file)
+    n = state.blobs.clean_temp()
+    scratch = state.settings.scratch_dir
+    if scratch.exists():
+        shutil.rmtree(scratch, ignore_errors=True)
+    scratch.mkdir(parents=True, exist_ok=True)
+    if n:
+        log.warning("removed %d partial blob(s) left by a crash", n)
+    from service.sessions import mark_lost_sessions
+
+    mark_lost_sessions(state)
+    state.jobs.start(state)
+
+
+async def _sweep(state: AppState) -> None:
+    period = max(0.05, min(5.0, state.settings.session_idle_s / 4))
+    while True:
+        await asyncio.sleep(period)
+        try:
+            await state.sessions.expire(state)
+        except Exception:  # the sweeper must keep running
+            log.exception("session sweeper")

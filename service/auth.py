@@ -1,0 +1,173 @@
+"""Bearer API keys with roles ``admin``, ``engineer`` and ``controller`` (DESIGN §7).
+
+Keys are random tokens (``lfd_<43 url-safe chars>``); the database holds only their sha256.
+A request names its key in ``Authorization: Bearer <key>``. Roles:
+
+- ``admin``: everything;
+- ``engineer``: datasets, models, reports, calibrations (and sessions);
+- ``controller``: sessions only (and reading calibrations).
+
+Known keys are cached in memory by hash (a key created by ``lfd-deburr keys create`` while
+the server runs is found in the database on first use), so the per-cycle path never
+touches the database.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import secrets
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+from fastapi import Request
+from sqlalchemy import select
+from sqlalchemy.orm import Session, sessionmaker
+
+from service.problems import Problem
+from service.storage.models import ApiKey
+
+__all__ = ["ROLES", "Principal", "KeyRing", "hash_key", "new_key", "create_key",
+           "require", "bootstrap_admin"]
+
+ROLES = ("admin", "engineer", "controller")
+
+
+def hash_key(key: str) -> str:
+    """sha256 (hex) of a key's UTF-8 text: what the database stores."""
+    return hashlib.sha256(key.encode("utf-8", "surrogatepass")).hexdigest()
+
+
+def new_key() -> str:
+    """A fresh random key (256 bits)."""
+    return "lfd_" + secrets.token_urlsafe(32)
+
+
+@dataclass(frozen=True)
+class Principal:
+    """Who is calling: the key's id, its hash and role."""
+
+    key_id: str
+    key_hash: str
+    role: str
+
+
+def create_key(db: Session, role: str, name: str = "", key: str | None = None) -> tuple[str, ApiKey]:
+    """Store a new key (hashed) and return (the key text, its row).
+
+    Parameters
+    ----------
+    db : Session
+        Open database session; committed here.
+    role : str
+        ``admin``, ``engineer`` or ``controller``.
+    name : str
+        A label for people.
+    key : str, optional
+        Use this key text (e.g. ``LFD_ADMIN_KEY``) instead of a random one.
+    """
+    if role not in ROLES:
+        raise ValueError(f"role must be one of {ROLES}, got {role!r}")
+    key = key or new_key()
+    digest = hash_key(key)
+    row = db.scalar(select(ApiKey).where(ApiKey.key_hash == digest))
+    if row is None:
+        row = ApiKey(id="key_" + secrets.token_hex(8), key_hash=digest, role=role, name=name)
+        db.add(row)
+        db.commit()
+    return key, row
+
+
+def bootstrap_admin(db_factory: sessionmaker, admin_key: str | None, key_file: Path) -> Path | None:
+    """Make sure an admin key exists.
+
+    With ``admin_key`` (``LFD_ADMIN_KEY``) that key is registered as an admin key. Without
+    it, and when the database holds no admin key yet, a random one is created and written
+    to ``key_file`` with mode 0600; its path is returned (``serve`` prints it).
+    """
+    with db_factory() as db:
+        if admin_key:
+            create_key(db, "admin", "LFD_ADMIN_KEY", key=admin_key)
+            return None
+        if db.scalar(select(ApiKey).where(ApiKey.role == "admin", ApiKey.revoked.is_(False))):
+            return key_file if key_file.is_file() else None
+        key, _ = create_key(db, "admin", "bootstrap")
+    key_file.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(key_file, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as fh:
+        fh.write(key + "\n")
+    os.chmod(key_file, 0o600)
+    return key_file
+
+
+class KeyRing:
+    """Key hash → :class:`Principal`, cached; misses are looked up in the database."""
+
+    def __init__(self, db_factory: sessionmaker):
+        self._db_factory = db_factory
+        self._cache: dict[str, Principal] = {}
+        self._lock = threading.Lock()
+
+    def lookup_hash(self, digest: str) -> Principal | None:
+        """The principal for a key hash, or None if unknown or revoked."""
+        hit = self._cache.get(digest)
+        if hit is not None:
+            return hit
+        with self._db_factory() as db:
+            row = db.scalar(select(ApiKey).where(ApiKey.key_hash == digest))
+        if row is None or row.revoked:
+            return None
+        principal = Principal(row.id, digest, row.role)
+        with self._lock:
+            self._cache[digest] = principal
+        return principal
+
+    def lookup(self, key: str) -> Principal | None:
+        """The principal for a key's text."""
+        return self.lookup_hash(hash_key(key))
+
+
+def bearer_key(header: str | None) -> str | None:
+    """The key in an ``Authorization: Bearer <key>`` header value, or None."""
+    if not header:
+        return None
+    scheme, _, value = header.partition(" ")
+    if scheme.lower() != "bearer" or not value.strip():
+        return None
+    return value.strip()
+
+
+_CHALLENGE = {"WWW-Authenticate": 'Bearer realm="lfd-deburr"'}
+
+
+def authenticate(request: Request) -> Principal:
+    """The caller of ``request``; 401 problem when the key is missing or unknown."""
+    key = bearer_key(request.headers.get("authorization"))
+    if key is None:
+        raise Problem(401, "missing 'Authorization: Bearer <key>' header", "Authorization",
+                      headers=_CHALLENGE)
+    principal = request.app.state.keys.lookup(key)
+    if principal is None:
+        raise Problem(401, "unknown or revoked API key", "Authorization", headers=_CHALLENGE)
+    return principal
+
+
+def require(*roles: str):
+    """A FastAPI dependency admitting callers with one of ``roles`` (admin always).
+
+    Examples
+    --------
+    >>> @router.get("/v1/datasets")                                    # doctest: +SKIP
+    ... def list_datasets(who: Principal = Depends(require("engineer"))): ...
+    """
+    allowed = frozenset(roles) | {"admin"}
+
+    def dependency(request: Request) -> Principal:
+        principal = authenticate(request)
+        if principal.role not in allowed:
+            raise Problem(403, f"a {principal.role!r} key may not do this; needs one of "
+                               f"{sorted(allowed)}", "Authorization")
+        return principal
+
+    return dependency

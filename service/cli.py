@@ -1,0 +1,100 @@
+"""``lfd-deburr serve`` and ``lfd-deburr keys``: run the service, manage API keys.
+
+Registered on the root command by :mod:`lfd_deburr.cli` (inside a function: only the app
+layer imports the service). Both honour ``LFD_DATABASE_URL`` and ``LFD_ADMIN_KEY``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+__all__ = ["serve", "keys_app"]
+
+keys_app = typer.Typer(name="keys", help="Create and list API keys (stored hashed).",
+                       no_args_is_help=True, add_completion=False,
+                       pretty_exceptions_enable=False)
+
+_DATA_DIR = typer.Option(Path("./lfd-data"), "--data-dir",
+                         help="data directory (SQLite database unless LFD_DATABASE_URL, blobs)")
+
+
+def _prepare(settings):
+    from service.auth import bootstrap_admin
+    from service.storage import make_engine, make_sessionmaker, migrate
+
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    engine = make_engine(settings.url)
+    migrate(engine)
+    return engine, make_sessionmaker(engine), bootstrap_admin
+
+
+def serve(host: str = typer.Option("127.0.0.1", help="address to listen on"),
+          port: int = typer.Option(8000, min=0, max=65535, help="TCP port (0: any free port)"),
+          data_dir: Path = _DATA_DIR,
+          session_idle: float = typer.Option(300.0, "--session-idle", min=0.01,
+                                             help="close sessions idle this long (s)"),
+          max_upload_mb: float = typer.Option(256.0, "--max-upload-mb", min=0.001,
+                                              help="largest upload (MiB)"),
+          job_workers: int = typer.Option(1, "--job-workers", min=1, max=8,
+                                          help="training/report worker processes"),
+          log_level: str = typer.Option("info", help="uvicorn log level")) -> None:
+    """Run the HTTP/WebSocket service (uvicorn; uvloop and httptools where available)."""
+    import uvicorn
+
+    from service.app import create_app
+    from service.settings import Settings
+
+    settings = Settings.from_env(data_dir, session_idle_s=session_idle,
+                                 max_upload_bytes=int(max_upload_mb * 1024 * 1024),
+                                 job_workers=job_workers)
+    engine, db, bootstrap_admin = _prepare(settings)
+    key_file = bootstrap_admin(db, settings.admin_key, settings.admin_key_file)
+    engine.dispose()
+    if settings.admin_key:
+        typer.echo("admin key: from LFD_ADMIN_KEY")
+    elif key_file is not None:
+        typer.echo(f"admin key file: {key_file}")
+    else:
+        typer.echo("admin key: already registered (its key file is gone; "
+                   "use 'lfd-deburr keys create --role admin')")
+    typer.echo(f"database: {settings.url.split('@')[-1] if '@' in settings.url else settings.url}")
+    config = uvicorn.Config(create_app(settings), host=host, port=port, log_level=log_level,
+                            loop="auto", http="auto", ws="auto", lifespan="on",
+                            timeout_graceful_shutdown=5)
+    uvicorn.Server(config).run()
+
+
+@keys_app.command("create")
+def create(role: str = typer.Option(..., help="admin, engineer or controller"),
+           name: str = typer.Option("", help="a label for people"),
+           data_dir: Path = _DATA_DIR) -> None:
+    """Create a key and print it (it is stored hashed and cannot be shown again)."""
+    from service.auth import ROLES, create_key
+    from service.settings import Settings
+
+    if role not in ROLES:
+        typer.echo(f"error: --role must be one of {', '.join(ROLES)}", err=True)
+        raise typer.Exit(2)
+    engine, db, _ = _prepare(Settings.from_env(data_dir))
+    with db() as session:
+        key, _row = create_key(session, role, name)
+    engine.dispose()
+    typer.echo(key)
+
+
+@keys_app.command("list")
+def list_keys(data_dir: Path = _DATA_DIR) -> None:
+    """List key ids, roles and names (never the keys)."""
+    from sqlalchemy import select
+
+    from service.settings import Settings
+    from service.storage.models import ApiKey
+
+    engine, db, _ = _prepare(Settings.from_env(data_dir))
+    with db() as session:
+        for row in session.scalars(select(ApiKey).order_by(ApiKey.created)):
+            state = "revoked" if row.revoked else "active"
+            typer.echo(f"{row.id}\t{row.role}\t{state}\t{row.name}")
+    engine.dispose()

@@ -1,0 +1,140 @@
+"""RFC 9457 problem+json answers for every error the service gives.
+
+Raise :class:`Problem` anywhere in a request; :func:`install` registers handlers that turn
+it, FastAPI's validation errors, :class:`lfd_deburr.errors.InputError`, Starlette's HTTP
+errors and anything unexpected into ``application/problem+json`` bodies::
+
+    {"type": "about:blank", "title": "Unprocessable Content", "status": 422,
+     "detail": "must be finite", "field": "fn", "errors": [...]}
+"""
+
+from __future__ import annotations
+
+import http
+import json
+import logging
+import math
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError, WebSocketRequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from lfd_deburr.errors import InputError
+
+__all__ = ["Problem", "problem_body", "problem_response", "install", "PROBLEM_TYPE"]
+
+log = logging.getLogger("service")
+
+PROBLEM_TYPE = "application/problem+json"
+
+
+class Problem(Exception):
+    """An error answer: HTTP ``status``, ``detail`` text and optionally the ``field``.
+
+    Parameters
+    ----------
+    status : int
+        HTTP status code.
+    detail : str
+        What went wrong, for a person.
+    field : str, optional
+        The offending request field (dotted path), when there is one.
+    headers : dict, optional
+        Extra response headers (e.g. ``WWW-Authenticate``).
+    """
+
+    def __init__(self, status: int, detail: str, field: str | None = None,
+                 headers: dict | None = None, **extra):
+        self.status = status
+        self.detail = detail
+        self.field = field
+        self.headers = headers
+        self.extra = extra
+        super().__init__(detail)
+
+
+def _title(status: int) -> str:
+    try:
+        return http.HTTPStatus(status).phrase
+    except ValueError:
+        return "Error"
+
+
+def _jsonable(value):
+    """Make validation-error details JSON-safe (no NaN, no bytes, no exceptions)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else str(value)
+    if isinstance(value, (str, int, bool)) or value is None:
+        return value
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    text = repr(value) if not isinstance(value, (bytes, bytearray)) else value[:200].decode("utf-8", "replace")
+    return text[:200]
+
+
+def problem_body(status: int, detail: str, field: str | None = None, instance: str | None = None,
+                 **extra) -> dict:
+    """The problem+json document (a dict)."""
+    body = {"type": "about:blank", "title": _title(status), "status": status, "detail": detail}
+    if field is not None:
+        body["field"] = field
+    if instance is not None:
+        body["instance"] = instance
+    body.update({k: _jsonable(v) for k, v in extra.items()})
+    return body
+
+
+def problem_response(status: int, detail: str, field: str | None = None,
+                     instance: str | None = None, headers: dict | None = None,
+                     **extra) -> JSONResponse:
+    """A ``JSONResponse`` with the problem document and ``application/problem+json``."""
+    return JSONResponse(problem_body(status, detail, field, instance, **extra), status_code=status,
+                        media_type=PROBLEM_TYPE, headers=headers)
+
+
+def _loc_field(loc) -> str:
+    parts = [str(p) for p in loc]
+    if parts and parts[0] in ("body", "query", "path", "header", "cookie"):
+        parts = parts[1:] or parts
+    return ".".join(parts) or "body"
+
+
+async def _problem_handler(request: Request, exc: Problem):
+    return problem_response(exc.status, exc.detail, exc.field, request.url.path, exc.headers,
+                            **exc.extra)
+
+
+async def _validation_handler(request: Request, exc: RequestValidationError):
+    errors = [{"field": _loc_field(e.get("loc", ())), "message": e.get("msg", ""),
+               "type": e.get("type", "")} for e in exc.errors()]
+    first = errors[0] if errors else {"field": "body", "message": "invalid request"}
+    return problem_response(422, f"{first['field']}: {first['message']}", first["field"],
+                            request.url.path, errors=errors)
+
+
+async def _input_handler(request: Request, exc: InputError):
+    return problem_response(422, exc.message, exc.field, request.url.path)
+
+
+async def _http_handler(request: Request, exc: StarletteHTTPException):
+    detail = exc.detail if isinstance(exc.detail, str) else json.dumps(_jsonable(exc.detail))
+    return problem_response(exc.status_code, detail, None, request.url.path,
+                            getattr(exc, "headers", None))
+
+
+async def _unexpected_handler(request: Request, exc: Exception):
+    log.exception("unexpected error on %s %s", request.method, request.url.path)
+    return problem_response(500, "internal error (logged on the server)", None, request.url.path)
+
+
+def install(app: FastAPI) -> None:
+    """Register the problem+json handlers on ``app``."""
+    app.add_exception_handler(Problem, _problem_handler)
+    app.add_exception_handler(RequestValidationError, _validation_handler)
+    app.add_exception_handler(WebSocketRequestValidationError, _validation_handler)
+    app.add_exception_handler(InputError, _input_handler)
+    app.add_exception_handler(StarletteHTTPException, _http_handler)
+    app.add_exception_handler(Exception, _unexpected_handler)

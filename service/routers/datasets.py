@@ -1,0 +1,212 @@
+"""``/v1/datasets``: upload (a zip bundle, or a manifest plus files), list, get, delete.
+
+An upload is streamed to a scratch folder in the data directory (size-limited), validated
+by :func:`lfd_deburr.training.datasets.read_dataset`, and stored as one canonical zip blob
+(manifest.json and the files it names, in name order). The dataset id is the content id
+of the dataset, so the same content uploaded twice — zipped or as files — has one id.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+import zipfile
+from pathlib import Path
+
+from fastapi import APIRouter, Depends, Request, Response
+from fastapi.responses import JSONResponse
+from sqlalchemy import select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
+
+from service.auth import Principal, require
+from service.deps import get_db
+from service.problems import Problem
+from service.routers._common import check_id, iso
+from service.schemas import PROBLEM_RESPONSES, DatasetList, DatasetOut
+from service.storage.models import DatasetRow, ModelRow
+from service.uploads import Upload, receive_multipart, safe_relative_name
+
+_SAFE_LABEL = re.compile(r"^[A-Za-z0-9._ -]{1,100}$")
+
+router = APIRouter(tags=["datasets"], responses=PROBLEM_RESPONSES)
+
+_UPLOAD_BODY = {
+    "required": True,
+    "content": {"multipart/form-data": {"schema": {
+        "type": "object",
+        "properties": {
+            "bundle": {"type": "string", "format": "binary",
+                       "description": "a .zip holding manifest.json and the files it names"},
+            "manifest": {"type": "string",
+                         "description": "manifest.json text (instead of bundle)"},
+            "files": {"type": "array", "items": {"type": "string", "format": "binary"},
+                      "description": "one part per file the manifest names (file name as in the manifest)"},
+        },
+    }}},
+}
+
+
+def _out(row: DatasetRow) -> DatasetOut:
+    return DatasetOut(id=row.id, kind=row.kind, name=row.name, sha256=row.sha256,
+                      summary=row.summary, size=row.size, created=iso(row.created))
+
+
+def _assemble(upload: Upload, state) -> Path:
+    """The dataset folder (or zip path) inside the upload's scratch folder."""
+    settings = state.settings
+    bundles = [p for p in upload.files if p.field == "bundle"]
+    if bundles:
+        if len(bundles) > 1 or "manifest" in upload.fields or any(p.field == "files" for p in upload.files):
+            raise Problem(422, "give one 'bundle', or 'manifest' + 'files', not both", "bundle")
+        from lfd_deburr.training.datasets import safe_extract_zip
+
+        # name the zip as the client did, so errors read "ramp.zip:member"
+        label = bundles[0].filename.replace("\\", "/").rsplit("/", 1)[-1] or "bundle.zip"
+        if not _SAFE_LABEL.match(label):
+            label = "bundle.zip"
+        zip_path = upload.folder / "bundle" / label
+        zip_path.parent.mkdir()
+        os.replace(bundles[0].path, zip_path)
+        dest = upload.folder / "dataset"
+        safe_extract_zip(zip_path, dest, max_member_bytes=settings.max_unpacked_bytes,
+                         max_total_bytes=settings.max_unpacked_bytes,
+                         max_members=settings.max_zip_members)
+        return dest
+    manifest_parts = [p for p in upload.files if p.field == "manifest"]
+    if "manifest" not in upload.fields and not manifest_parts:
+        raise Problem(422, "multipart field 'bundle' (a .zip) or 'manifest' (+ 'files') is required",
+                      "bundle")
+    if len(manifest_parts) + ("manifest" in upload.fields) > 1:
+        raise Problem(422, "'manifest' given twice", "manifest")
+    dest = upload.folder / "dataset"
+    dest.mkdir()
+    if manifest_parts:
+        os.replace(manifest_parts[0].path, dest / "manifest.json")
+    else:
+        (dest / "manifest.json").write_text(upload.fields["manifest"], encoding="utf-8")
+    unknown = sorted(set(upload.fields) - {"manifest"}) + sorted(
+        {p.field for p in upload.files} - {"files", "manifest"})
+    if unknown:
+        raise Problem(422, f"unknown multipart field {unknown[0]!r}", unknown[0])
+    for part in upload.files:
+        if part.field != "files":
+            continue
+        name = safe_relative_name(part.filename, "files")
+        if name == "manifest.json":
+            raise Problem(422, "manifest.json goes in the 'manifest' field", "files")
+        target = dest / name
+        if target.exists():
+            raise Problem(422, f"file {name!r} given twice", "files")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(part.path, target)
+    return dest
+
+
+def _store(upload: Upload, state) -> tuple[DatasetRow, bool]:
+    """Validate and store an upload; (row, created)."""
+    from lfd_deburr.training.datasets import read_dataset
+
+    folder = _assemble(upload, state)
+    ds = read_dataset(folder)
+    try:
+        with state.db() as db:
+            row = db.scalar(select(DatasetRow).where(DatasetRow.sha256 == ds.sha256))
+            if row is not None:
+                return row, False
+        summary = ds.summary()
+        # canonical bundle: manifest + named files, sorted, fixed times, written to a temp
+        # file in the blob store and renamed into place under its sha256
+        fd, tmp = state.blobs.new_temp()
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                with zipfile.ZipFile(fh, "w", zipfile.ZIP_DEFLATED) as zf:
+                    members = {"manifest.json": ds.root / "manifest.json",
+                               **{name: Path(p) for name, p in ds.files.items()}}
+                    for name in sorted(members):
+                        info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
+                        info.compress_type = zipfile.ZIP_DEFLATED
+                        info.external_attr = 0o644 << 16
+                        with zf.open(info, "w") as out, open(members[name], "rb") as src:
+                            while chunk := src.read(1 << 20):
+                                out.write(chunk)
+            digest = hashlib.sha256()
+            with open(tmp, "rb") as fh:
+                while chunk := fh.read(1 << 20):
+                    digest.update(chunk)
+            blob_sha = digest.hexdigest()
+            size = tmp.stat().st_size
+            state.blobs.commit_temp(tmp, blob_sha)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
+        row = DatasetRow(id=ds.id, sha256=ds.sha256, kind=ds.kind, name=ds.name,
+                         summary=summary, blob_sha256=blob_sha, size=size)
+        with state.db() as db:
+            db.add(row)
+            try:
+                db.commit()
+            except IntegrityError:  # the same content uploaded concurrently
+                db.rollback()
+                return db.scalar(select(DatasetRow).where(DatasetRow.sha256 == ds.sha256)), False
+        return row, True
+    finally:
+        ds.close()
+
+
+@router.post("/v1/datasets", status_code=201, response_model=DatasetOut,
+             openapi_extra={"requestBody": _UPLOAD_BODY}, summary="Upload a dataset")
+async def upload_dataset(request: Request,
+                         _: Principal = Depends(require("engineer"))) -> Response:
+    """Multipart: ``bundle`` (a .zip), or ``manifest`` (JSON text) plus one ``files`` part
+    per file it names. 201 with the new dataset; 200 if the same content is stored already;
+    413 over the size limit (nothing stored); 422 naming the bad file, member or field."""
+    state = request.app.state.lfd
+    upload = await receive_multipart(request, state.settings.scratch_dir,
+                                     state.settings.max_upload_bytes)
+    try:
+        row, created = await run_in_threadpool(_store, upload, state)
+    finally:
+        await run_in_threadpool(upload.discard)
+    return JSONResponse(_out(row).model_dump(mode="json"), status_code=201 if created else 200)
+
+
+@router.get("/v1/datasets", response_model=DatasetList, summary="List datasets")
+def list_datasets(_: Principal = Depends(require("engineer")),
+                  db: Session = Depends(get_db)) -> DatasetList:
+    """Every dataset, newest first."""
+    rows = db.scalars(select(DatasetRow).order_by(DatasetRow.created.desc()))
+    return DatasetList(datasets=[_out(r) for r in rows])
+
+
+@router.get("/v1/datasets/{dataset_id}", response_model=DatasetOut, summary="Get a dataset")
+def get_dataset(dataset_id: str, _: Principal = Depends(require("engineer")),
+                db: Session = Depends(get_db)) -> DatasetOut:
+    """One dataset by id."""
+    row = db.get(DatasetRow, check_id(dataset_id, "dataset"))
+    if row is None:
+        raise Problem(404, f"no dataset {dataset_id!r}", "dataset_id")
+    return _out(row)
+
+
+@router.delete("/v1/datasets/{dataset_id}", status_code=204, summary="Delete a dataset")
+def delete_dataset(request: Request, dataset_id: str, _: Principal = Depends(require("engineer")),
+                   db: Session = Depends(get_db)) -> Response:
+    """Remove a dataset and its bundle (models trained on it keep their artifacts)."""
+    row = db.get(DatasetRow, check_id(dataset_id, "dataset"))
+    if row is None:
+        raise Problem(404, f"no dataset {dataset_id!r}", "dataset_id")
+    busy = [m.id for m in db.scalars(select(ModelRow).where(ModelRow.status.in_(("queued", "running"))))
+            if dataset_id in (m.dataset_ids or [])]
+    if busy:
+        raise Problem(409, f"model {busy[0]} is training on this dataset", "dataset_id")
+    blob = row.blob_sha256
+    db.delete(row)
+    db.commit()
+    if db.scalar(select(DatasetRow).where(DatasetRow.blob_sha256 == blob)) is None:
+        request.app.state.lfd.blobs.delete(blob)
+    return Response(status_code=204)
+
+

@@ -1,0 +1,109 @@
+"""``/v1/models``: train a compensation model (a job), poll it, fetch its JSON artifact."""
+
+from __future__ import annotations
+
+import json
+import secrets
+
+from fastapi import APIRouter, Depends, Request, Response
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from lfd_deburr.errors import InputError
+from service.auth import Principal, require
+from service.deps import get_db
+from service.problems import Problem
+from service.routers._common import check_id, iso
+from service.schemas import PROBLEM_RESPONSES, ModelIn, ModelList, ModelOut
+from service.storage.models import DatasetRow, ModelRow
+
+router = APIRouter(tags=["models"], responses=PROBLEM_RESPONSES)
+
+
+def _out(row: ModelRow) -> ModelOut:
+    return ModelOut(id=row.id, name=row.name, status=row.status, stage=row.stage or "",
+                    progress=row.progress or 0.0, error=row.error, metrics=row.metrics or {},
+                    dataset_ids=row.dataset_ids, config=row.config or {}, created=iso(row.created))
+
+
+def check_config(config: dict) -> dict:
+    """Validate training settings with the library's ``TrainConfig``; JSON-ready dict."""
+    from lfd_deburr.training.fitting import TrainConfig
+
+    try:
+        if hasattr(TrainConfig, "model_validate"):
+            checked = TrainConfig.model_validate(config)
+            return json.loads(checked.model_dump_json())
+        import dataclasses
+
+        checked = TrainConfig(**config)
+        return json.loads(json.dumps(dataclasses.asdict(checked), allow_nan=False))
+    except InputError as exc:
+        raise Problem(422, exc.message, f"config.{exc.field}") from None
+    except TypeError as exc:
+        raise Problem(422, f"bad training settings: {exc}", "config") from None
+    except ValueError as exc:  # pydantic ValidationError is a ValueError
+        errors = getattr(exc, "errors", None)
+        if callable(errors):
+            first = errors()[0]
+            field = ".".join(str(p) for p in first.get("loc", ())) or "config"
+            raise Problem(422, first.get("msg", str(exc)), f"config.{field}") from None
+        raise Problem(422, str(exc), "config") from None
+
+
+@router.post("/v1/models", status_code=202, response_model=ModelOut,
+             summary="Train a model (a job)")
+def create_model(request: Request, body: ModelIn, _: Principal = Depends(require("engineer")),
+                 db: Session = Depends(get_db)) -> ModelOut:
+    """Queue a training job on deflection datasets; poll ``GET /v1/models/{id}``."""
+    for i, dataset_id in enumerate(body.dataset_ids):
+        row = db.get(DatasetRow, dataset_id)
+        if row is None:
+            raise Problem(404, f"no dataset {dataset_id!r}", f"dataset_ids.{i}")
+        if row.kind != "deflection":
+            raise Problem(422, f"dataset {dataset_id!r} is a {row.kind!r} dataset; training "
+                               "needs 'deflection' datasets", f"dataset_ids.{i}")
+    if len(set(body.dataset_ids)) != len(body.dataset_ids):
+        raise Problem(422, "a dataset is listed twice", "dataset_ids")
+    config = check_config(body.config.model_dump())
+    row = ModelRow(id="md_" + secrets.token_hex(8), name=body.name,
+                   dataset_ids=list(body.dataset_ids), config=config, status="queued",
+                   stage="queued", progress=0.0, metrics={})
+    db.add(row)
+    db.commit()
+    request.app.state.lfd.jobs.submit("train", row.id)
+    return _out(row)
+
+
+@router.get("/v1/models", response_model=ModelList, summary="List models")
+def list_models(_: Principal = Depends(require("engineer")),
+                db: Session = Depends(get_db)) -> ModelList:
+    """Every model, newest first."""
+    rows = db.scalars(select(ModelRow).order_by(ModelRow.created.desc()))
+    return ModelList(models=[_out(r) for r in rows])
+
+
+@router.get("/v1/models/{model_id}", response_model=ModelOut, summary="Model and job status")
+def get_model(model_id: str, _: Principal = Depends(require("engineer")),
+              db: Session = Depends(get_db)) -> ModelOut:
+    """Status queued / running / ready / failed, progress, metrics, and why it failed."""
+    row = db.get(ModelRow, check_id(model_id, "model"))
+    if row is None:
+        raise Problem(404, f"no model {model_id!r}", "model_id")
+    return _out(row)
+
+
+@router.get("/v1/models/{model_id}/artifact", summary="The model artifact (JSON)",
+            responses={200: {"content": {"application/json": {}},
+                             "description": "lfd-deburr/model@1 artifact"}})
+def get_artifact(request: Request, model_id: str, _: Principal = Depends(require("engineer")),
+                 db: Session = Depends(get_db)) -> Response:
+    """The JSON artifact of a ready model (409 until it is ready)."""
+    row = db.get(ModelRow, check_id(model_id, "model"))
+    if row is None:
+        raise Problem(404, f"no model {model_id!r}", "model_id")
+    if row.status != "ready" or not row.artifact_sha256:
+        raise Problem(409, f"model {model_id} is {row.status}, not ready", "model_id")
+    data = request.app.state.lfd.blobs.read(row.artifact_sha256)
+    return Response(data, media_type="application/json",
+                    headers={"ETag": f'"{row.artifact_sha256}"'})

@@ -1,0 +1,226 @@
+"""``/v1/sessions``: open a correction session, step it (HTTP or WebSocket), close it.
+
+The step routes are the per-cycle path: no database, no disk, no thread hop. The caller's
+key is checked by comparing its sha256 with the one that opened the session.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import threading
+
+from fastapi import APIRouter, Depends, Request, Response, WebSocket, WebSocketDisconnect
+from starlette.concurrency import run_in_threadpool
+
+from calibration.profile import default_profile, profile_from_dict
+from lfd_deburr.control import Limits, make_policy, policy_names
+from lfd_deburr.control.factory import MODEL_POLICIES
+from lfd_deburr.errors import InputError
+from service.auth import Principal, authenticate, bearer_key, hash_key, require
+from service.problems import Problem, problem_response
+from service.routers._common import check_id
+from service.schemas import PROBLEM_RESPONSES, SessionIn, SessionOut, SessionSummary, StepIn, StepOut
+from service.sessions import LiveSession, StepError
+from service.storage.models import CalibrationRow, ModelRow, SessionRow
+
+router = APIRouter(tags=["sessions"], responses=PROBLEM_RESPONSES)
+
+_MODEL_LOCK = threading.Lock()
+_STEP_BODY = {"required": True,
+              "content": {"application/json": {"schema": StepIn.model_json_schema()}}}
+_JSON = "application/json"
+AUTH_TIMEOUT_S = 10.0
+
+
+def _compensation_model(state, row: ModelRow):
+    """The loaded model for ``row`` (one per model id, shared by its sessions)."""
+    from lfd_deburr.training.artifact import CompensationModel
+
+    with _MODEL_LOCK:
+        model = state.models.get(row.id)
+        if model is None:
+            model = CompensationModel.load(json.loads(state.blobs.read(row.artifact_sha256)))
+            state.models[row.id] = model
+        return model
+
+
+def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSession:
+    if body.policy not in policy_names():
+        raise Problem(422, f"unknown policy {body.policy!r}; choose one of {policy_names()}",
+                      "policy")
+    model = None
+    with state.db() as db:
+        if body.policy in MODEL_POLICIES:
+            if not body.model_id:
+                raise Problem(422, f"policy {body.policy!r} needs a model_id", "model_id")
+            row = db.get(ModelRow, check_id(body.model_id, "model"))
+            if row is None:
+                raise Problem(404, f"no model {body.model_id!r}", "model_id")
+            if row.status != "ready":
+                raise Problem(409, f"model {body.model_id} is {row.status}, not ready", "model_id")
+            model = _compensation_model(state, row)
+        if body.calibration_id:
+            cal = db.get(CalibrationRow, check_id(body.calibration_id, "calibration"))
+            if cal is None:
+                raise Problem(404, f"no calibration {body.calibration_id!r}", "calibration_id")
+            profile = profile_from_dict(cal.profile, "calibration")
+        else:
+            profile = default_profile()
+        if body.tool_offset is not None:
+            offset = (body.tool_offset.dx, body.tool_offset.dz)
+        else:
+            offset = (profile.d_x, profile.d_z)
+        limits = None
+        if body.limits is not None:
+            given = {k: v for k, v in body.limits.model_dump().items() if v is not None}
+            try:
+                limits = Limits(**given)
+            except InputError as exc:
+                raise Problem(422, exc.message, f"limits.{exc.field}") from None
+        try:
+            policy = make_policy(body.policy, dt=body.dt, model=model, tool_offset=offset,
+                                 limits=limits, **body.params)
+        except InputError as exc:
+            field = exc.field if exc.field in ("policy", "model", "dt") else f"params.{exc.field}"
+            raise Problem(422, exc.message, field) from None
+        info = {"policy": body.policy, "model_id": body.model_id if model is not None else None,
+                "dt": body.dt, "tool_offset": {"dx": offset[0], "dz": offset[1]},
+                "calibration_hash": profile.content_hash(),
+                "idle_timeout_s": state.settings.session_idle_s}
+        db.add(SessionRow(id=session_id, key_id=who.key_id, model_id=info["model_id"],
+                          policy=body.policy, dt=body.dt, calibration_hash=info["calibration_hash"],
+                          settings={"tool_offset": info["tool_offset"],
+                                    "limits": body.limits.model_dump() if body.limits else None,
+                                    "calibration_id": body.calibration_id,
+                                    "params": body.params},
+                          status="open", cycles=0))
+        db.commit()
+    return LiveSession(session_id, policy, who.key_hash, who.key_id, profile, info)
+
+
+@router.post("/v1/sessions", status_code=201, response_model=SessionOut,
+             summary="Open a correction session")
+async def create_session(request: Request, body: SessionIn,
+                         who: Principal = Depends(require("controller", "engineer"))) -> SessionOut:
+    """Load a ready model into a DMP-L/DMP-AL policy (or a baseline by name) for one robot."""
+    state = request.app.state.lfd
+    registry = state.sessions
+    if len(registry) >= registry.max_sessions:
+        raise Problem(409, f"{registry.max_sessions} sessions are open already; close one first")
+    session = await run_in_threadpool(_prepare, state, body, who, registry.new_id())
+    registry.add(session)
+    return SessionOut(id=session.id, **session.info)
+
+
+async def owned_session(session_id: str, request: Request) -> LiveSession:
+    """The open session ``session_id`` if the caller's key opened it (no database I/O).
+
+    401 without a key or with an unknown key; 404 when the session does not exist or
+    belongs to another key (a key cannot learn about other keys' sessions).
+    """
+    key = bearer_key(request.headers.get("authorization"))
+    if key is None:
+        raise Problem(401, "missing 'Authorization: Bearer <key>' header", "Authorization",
+                      headers={"WWW-Authenticate": "Bearer"})
+    session = request.app.state.lfd.sessions.owned(session_id, hash_key(key))
+    if session is None:
+        await run_in_threadpool(authenticate, request)  # 401 for an unknown key
+        raise Problem(404, f"no open session {session_id!r} for this key", "session_id")
+    return session
+
+
+@router.post("/v1/sessions/{session_id}/step", response_model=StepOut,
+             openapi_extra={"requestBody": _STEP_BODY}, summary="One control cycle")
+async def step(request: Request, session: LiveSession = Depends(owned_session)) -> Response:
+    """``{seq, t, fn, ft}`` (or ``wrench`` + ``orientation``) in, ``{seq, dz, dv, dx, flags}``
+    out. A repeated ``seq`` is answered from cache; an older one is flagged ``stale``."""
+    body = await request.body()
+    try:
+        text = session.handle(body)
+    except StepError as exc:
+        return problem_response(422, exc.detail, exc.field, request.url.path)
+    return Response(text, media_type=_JSON)
+
+
+@router.get("/v1/sessions/{session_id}", response_model=SessionSummary,
+            summary="Live statistics of an open session")
+async def get_session(session: LiveSession = Depends(owned_session)) -> dict:
+    """Cycles, flag counts and latency so far."""
+    return session.summary()
+
+
+@router.delete("/v1/sessions/{session_id}", response_model=SessionSummary,
+               summary="Close a session; its summary")
+async def delete_session(request: Request, session: LiveSession = Depends(owned_session)) -> dict:
+    """Close the session: cycles, flag counts, policy-step latency p50/p99/max (µs)."""
+    return await request.app.state.lfd.sessions.close(request.app.state.lfd, session, "closed")
+
+
+def _ws_error(status: int, detail: str, field: str | None = None, seq=None) -> str:
+    return json.dumps({"type": "error", "seq": seq, "status": status, "detail": detail,
+                       "field": field})
+
+
+@router.websocket("/v1/sessions/{session_id}/stream")
+async def stream(websocket: WebSocket, session_id: str) -> None:
+    """The step messages over one WebSocket, one per cycle, answered in order.
+
+    Authenticate with the ``Authorization: Bearer`` header, or send
+    ``{"type": "auth", "key": "..."}`` first (answered ``{"type": "auth", "ok": true}``).
+    A bad message is answered ``{"type": "error", "status": 422, "field", "detail", "seq"}``
+    and the stream goes on. Closes with 1008 for a bad key, 4404 for no such session.
+    """
+    state = websocket.app.state.lfd
+    key = bearer_key(websocket.headers.get("authorization"))
+    await websocket.accept()
+    by_message = key is None
+    try:
+        if by_message:
+            try:
+                first = await asyncio.wait_for(websocket.receive_text(), AUTH_TIMEOUT_S)
+                msg = json.loads(first)
+                key = msg.get("key") if isinstance(msg, dict) and msg.get("type") == "auth" else None
+            except (asyncio.TimeoutError, ValueError, KeyError, TypeError):
+                key = None
+            if not isinstance(key, str) or not key:
+                await websocket.send_text(_ws_error(401, "send {\"type\": \"auth\", \"key\": ...} "
+                                                         "first or use the Authorization header",
+                                                    "key"))
+                await websocket.close(code=1008)
+                return
+        session = state.sessions.owned(session_id, hash_key(key))
+        if session is None:
+            known = await run_in_threadpool(state.keys.lookup, key)
+            if known is None:
+                await websocket.send_text(_ws_error(401, "unknown or revoked API key", "key"))
+                await websocket.close(code=1008)
+            else:
+                await websocket.send_text(_ws_error(404, f"no open session {session_id!r} for "
+                                                         "this key", "session_id"))
+                await websocket.close(code=4404)
+            return
+        if by_message:
+            await websocket.send_text('{"type":"auth","ok":true}')
+        receive = websocket.receive
+        send = websocket.send
+        handle = session.handle
+        while True:
+            message = await receive()
+            if message["type"] == "websocket.disconnect":
+                return
+            raw = message.get("text")
+            if raw is None:
+                raw = message.get("bytes") or b""
+            if not session.open:
+                await websocket.send_text(_ws_error(404, f"session {session_id} is {session.status}",
+                                                    "session_id"))
+                await websocket.close(code=4404)
+                return
+            try:
+                answer = handle(raw)
+            except StepError as exc:
+                answer = exc.as_json()
+            await send({"type": "websocket.send", "text": answer})
+    except WebSocketDisconnect:
+        return

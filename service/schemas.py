@@ -1,0 +1,277 @@
+"""Request and response bodies of the v1 API (DESIGN §7), with the unit of every field.
+
+Every model forbids unknown fields and non-finite numbers, so malformed input is a 422
+problem naming the field rather than something the library has to survive.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+__all__ = [
+    "ProblemDetail", "PROBLEM_RESPONSES", "Health", "DatasetOut", "DatasetList",
+    "TrainConfigIn", "ModelIn", "ModelOut", "ModelList", "LimitsIn", "ToolOffsetIn",
+    "SessionIn", "SessionOut", "StepIn", "StepOut", "SessionSummary", "ScanIn", "ReportIn",
+    "ReportOut", "CalibrationOut", "CalibrationList",
+]
+
+MAX_SEQ = 2**63 - 1
+ID = Field(pattern=r"^[A-Za-z0-9_-]{1,40}$", description="resource id")
+
+
+class _In(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class _Out(BaseModel):
+    model_config = ConfigDict(allow_inf_nan=False)
+
+
+class ProblemDetail(BaseModel):
+    """An RFC 9457 problem document (``application/problem+json``)."""
+
+    type: str = Field("about:blank", description="problem type URI")
+    title: str = Field(description="HTTP status phrase")
+    status: int = Field(description="HTTP status code")
+    detail: str = Field(description="what went wrong")
+    field: str | None = Field(None, description="the offending request field (dotted path)")
+    instance: str | None = Field(None, description="request path")
+    errors: list[dict[str, Any]] | None = Field(None, description="every validation problem")
+
+
+#: ``responses=`` for route decorators: error statuses documented as problem+json
+PROBLEM_RESPONSES: dict[int | str, dict[str, Any]] = {
+    code: {"model": ProblemDetail, "description": desc,
+           "content": {"application/problem+json": {"schema": {"$ref": "#/components/schemas/ProblemDetail"}}}}
+    for code, desc in ((401, "no or unknown API key"), (403, "the key's role may not do this"),
+                       (404, "no such resource"), (409, "conflict with the resource's state"),
+                       (413, "upload too large"), (422, "invalid request (see `field`)"))
+}
+
+
+class Health(_Out):
+    """Service liveness."""
+
+    status: Literal["ok"] = Field(description="always 'ok' when the service answers")
+    version: str = Field(description="lfd-deburr version")
+    database: str = Field(description="database dialect (sqlite or postgresql)")
+    sessions: int = Field(description="open correction sessions (count)")
+
+
+# -- datasets -----------------------------------------------------------------------------
+class DatasetOut(_Out):
+    """A stored dataset."""
+
+    id: str = Field(description="dataset id (derived from the content hash: same content, same id)")
+    kind: str = Field(description="'deflection', 'demonstration' or 'scan'")
+    name: str = Field(description="name from the manifest")
+    sha256: str = Field(description="content hash of the dataset (hex)")
+    summary: dict[str, Any] = Field(description="kind-specific summary; lengths in mm, forces in N, "
+                                                "times in s, angles in deg")
+    size: int = Field(description="stored bundle size (bytes)")
+    created: str = Field(description="upload time (ISO 8601, UTC)")
+
+
+class DatasetList(_Out):
+    """All datasets, newest first."""
+
+    datasets: list[DatasetOut]
+
+
+# -- models -------------------------------------------------------------------------------
+class TrainConfigIn(BaseModel):
+    """Training settings (see ``lfd_deburr.training.fitting.TrainConfig``)."""
+
+    model_config = ConfigDict(extra="allow", allow_inf_nan=False)
+
+    estimator: Literal["auto", "rbf", "bayes", "mlp"] = Field(
+        "auto", description="f_grind estimator; 'auto' picks by cross-validation")
+    angular: bool = Field(True, description="also learn the deviation θ (deg) for DMP-AL")
+
+
+class ModelIn(_In):
+    """Train a compensation model from deflection datasets."""
+
+    name: str = Field(min_length=1, max_length=200, description="a name for people")
+    dataset_ids: list[str] = Field(min_length=1, max_length=64,
+                                   description="ids of 'deflection' datasets to train on")
+    config: TrainConfigIn = Field(default_factory=TrainConfigIn, description="training settings")
+
+    @field_validator("dataset_ids")
+    @classmethod
+    def _ids(cls, ids):
+        for i, value in enumerate(ids):
+            if not (0 < len(value) <= 40):
+                raise ValueError(f"dataset_ids[{i}] is not an id")
+        return ids
+
+
+class ModelOut(_Out):
+    """A model and its training job."""
+
+    id: str = Field(description="model id")
+    name: str = Field(description="model name")
+    status: Literal["queued", "running", "ready", "failed"] = Field(description="job status")
+    stage: str = Field("", description="current training stage")
+    progress: float = Field(description="job progress, 0–1 (fraction)")
+    error: str | None = Field(None, description="why the job failed")
+    metrics: dict[str, Any] = Field(description="cross-validation and replay scores; "
+                                                "RMSE in mm (deflection) and deg (deviation)")
+    dataset_ids: list[str] = Field(description="training datasets")
+    config: dict[str, Any] = Field(description="training settings")
+    created: str = Field(description="time the job was queued (ISO 8601, UTC)")
+
+
+class ModelList(_Out):
+    """All models, newest first."""
+
+    models: list[ModelOut]
+
+
+# -- calibrations -------------------------------------------------------------------------
+class CalibrationOut(_Out):
+    """A stored cell calibration profile."""
+
+    id: str = Field(description="calibration id (derived from the content hash)")
+    content_hash: str = Field(description="'sha256:<hex>' of the profile's canonical JSON")
+    cell_name: str = Field(description="cell the profile belongs to")
+    profile: dict[str, Any] = Field(description="the profile (see calibration/profiles/default.toml; "
+                                                "mm, deg, N, N·m, kg)")
+    created: str = Field(description="upload time (ISO 8601, UTC)")
+
+
+class CalibrationList(_Out):
+    """All calibration profiles."""
+
+    calibrations: list[CalibrationOut]
+
+
+# -- sessions -----------------------------------------------------------------------------
+class LimitsIn(_In):
+    """Safety limits of a session's corrections (omit a field for the library default)."""
+
+    max_dz: float | None = Field(None, gt=0, description="largest |dz| (mm)")
+    max_rate: float | None = Field(None, gt=0, description="largest |d(dz)/dt| (mm/s)")
+    max_dv: float | None = Field(None, gt=0, description="largest |dv| (deg)")
+    max_dv_rate: float | None = Field(None, gt=0, description="largest |d(dv)/dt| (deg/s)")
+
+
+class ToolOffsetIn(_In):
+    """Tool-tip offset from the robot's rotation origin (DESIGN §4.4)."""
+
+    dx: float = Field(0.0, ge=-1e4, le=1e4, description="offset across the cut, process x (mm)")
+    dz: float = Field(0.0, ge=-1e4, le=1e4, description="offset along the outward normal, process z (mm)")
+
+
+class SessionIn(_In):
+    """Open a correction session."""
+
+    model_id: str | None = Field(None, max_length=40,
+                                 description="a ready model (needed for 'dmp-l' and 'dmp-al')")
+    policy: str = Field("dmp-al", max_length=32,
+                        description="'dmp-l', 'dmp-al' or a baseline ('none', 'pid', ...)")
+    dt: float = Field(0.004, gt=0, le=1.0, description="control period (s)")
+    limits: LimitsIn | None = Field(None, description="clamping limits (mm, mm/s, deg, deg/s)")
+    tool_offset: ToolOffsetIn | None = Field(
+        None, description="tool-tip offset (mm); default: the calibration profile's, else zero")
+    calibration_id: str | None = Field(None, max_length=40,
+                                       description="calibration profile (tool offset, F/T sensor)")
+    params: dict[str, float] = Field(default_factory=dict,
+                                     description="gains of a baseline policy (units per baseline)")
+
+
+class SessionOut(_Out):
+    """An open session."""
+
+    id: str = Field(description="session id")
+    policy: str = Field(description="policy name")
+    model_id: str | None = Field(None, description="model driving the policy")
+    dt: float = Field(description="control period (s)")
+    tool_offset: ToolOffsetIn = Field(description="tool-tip offset in use (mm)")
+    calibration_hash: str = Field(description="content hash of the calibration profile in use")
+    idle_timeout_s: float = Field(description="the session closes after this long without a step (s)")
+
+
+class StepIn(_In):
+    """One control cycle's measurement: ``fn``/``ft``, or a raw ``wrench`` + ``orientation``."""
+
+    seq: int = Field(ge=0, le=MAX_SEQ, description="cycle number; must increase")
+    t: float = Field(description="controller time of the sample (s)")
+    fn: float | None = Field(None, description="normal force (N), positive pressing on the material")
+    ft: float | None = Field(None, description="tangential force (N), along the feed")
+    wrench: list[float] | None = Field(None, min_length=6, max_length=6,
+                                       description="raw F/T reading fx, fy, fz (N), tx, ty, tz (N·m), sensor frame")
+    orientation: list[float] | list[list[float]] | None = Field(
+        None, description="sensor-to-world rotation (3×3) or gravity direction in the sensor frame (3)")
+
+
+class StepOut(_Out):
+    """The pose correction for this cycle, added to the nominal pose."""
+
+    seq: int = Field(description="the request's cycle number")
+    dz: float = Field(description="offset along the surface normal (mm); negative moves into the material")
+    dv: float = Field(description="tilt in the x–z plane (deg), positive from +x toward +z")
+    dx: float = Field(description="offset across the cut (mm) keeping the tool tip in place")
+    flags: list[str] = Field(description="why the correction is not the plain control law: "
+                                         "force_limit, extrapolating, clamped, stale, invalid_input, "
+                                         "uncertain, model_error")
+
+
+class SessionSummary(_Out):
+    """What a session did."""
+
+    id: str = Field(description="session id")
+    status: str = Field(description="'open', 'closed' or 'expired'")
+    cycles: int = Field(description="integrated control cycles (count)")
+    repeats: int = Field(description="repeated seq answered from cache (count)")
+    flags: dict[str, int] = Field(description="cycles carrying each flag (count)")
+    latency_us: dict[str, float] = Field(description="policy step time measured on the server: "
+                                                     "p50, p99, max (µs)")
+    duration_s: float = Field(description="time from open to close (s)")
+
+
+# -- reports ------------------------------------------------------------------------------
+class ScanIn(_In):
+    """One scan of a report: a dataset holding a scan, and its process label."""
+
+    dataset_id: str = Field(max_length=40, description="a 'scan' or 'deflection' dataset")
+    label: str = Field(min_length=1, max_length=64, description="process label, e.g. 'SGP', 'DMP-L'")
+
+
+class ReportIn(_In):
+    """A batch form-error report; the first scan is the baseline of the reductions."""
+
+    scans: list[ScanIn] = Field(min_length=1, max_length=32, description="scans to compare")
+    reference: dict[str, Any] = Field(default_factory=lambda: {"type": "plane", "z": 0.0},
+                                      description="reference surface, e.g. {'type': 'plane', 'z': 0.0} (mm)")
+    title: str = Field("", max_length=200, description="profile name shown in the table")
+
+    @field_validator("reference")
+    @classmethod
+    def _finite(cls, value):
+        def walk(v):
+            if isinstance(v, float) and not math.isfinite(v):
+                raise ValueError("numbers must be finite")
+            if isinstance(v, dict):
+                for x in v.values():
+                    walk(x)
+            if isinstance(v, list):
+                for x in v:
+                    walk(x)
+        walk(value)
+        return value
+
+
+class ReportOut(_Out):
+    """A report job; ``result`` (the report.json document: mm, deg) once ready."""
+
+    id: str = Field(description="report id")
+    status: Literal["queued", "running", "ready", "failed"] = Field(description="job status")
+    stage: str = Field("", description="current stage")
+    progress: float = Field(description="job progress, 0–1 (fraction)")
+    error: str | None = Field(None, description="why the job failed")
+    result: dict[str, Any] | None = Field(None, description="report.json (lengths mm, angles deg)")
+    created: str = Field(description="time the job was queued (ISO 8601, UTC)")

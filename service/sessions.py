@@ -1,0 +1,362 @@
+"""Correction sessions: one policy per robot, stepped once per control cycle (DESIGN §7).
+
+The registry lives in memory in the event loop's thread; a step touches no database, no
+disk and no lock. Per cycle:
+
+- ``seq`` must increase. A repeat of the last ``seq`` is answered again from a cache and
+  not integrated twice; an older ``seq`` gets the last correction flagged ``stale``.
+- A gap (missed cycles) is integrated over the elapsed ``t`` by the policy itself.
+- Corrections are clamped to the session's limits by the policy (flag ``clamped``).
+- Never crash: any exception in the policy gives the last correction flagged
+  ``model_error`` (the policy already does this; the session adds a second guard).
+
+Answers are pre-shaped JSON text (floats as ``repr``: they round-trip exactly).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import secrets
+import time
+from array import array
+
+from starlette.concurrency import run_in_threadpool
+
+from lfd_deburr.control import Flag, Measurement, flag_names
+from service.problems import Problem
+
+__all__ = ["LiveSession", "SessionRegistry", "StepError", "parse_step", "mark_lost_sessions"]
+
+log = logging.getLogger("service")
+
+MAX_SEQ = 2**63 - 1
+#: latency samples kept per session (a ring: percentiles are over the newest this many)
+LATENCY_RING = 1 << 18
+_MASK = LATENCY_RING - 1
+_FLAGS_JSON = tuple(json.dumps(flag_names(bits)) for bits in range(128))
+_STALE = int(Flag.STALE)
+_MODEL_ERROR = int(Flag.MODEL_ERROR)
+_FLAG_BITS = [(f.name.lower(), int(f)) for f in Flag if f]
+_ALLOWED = frozenset(("seq", "t", "fn", "ft", "wrench", "orientation", "type"))
+_frepr = float.__repr__
+_perf_ns = time.perf_counter_ns
+_monotonic = time.monotonic
+
+
+class StepError(Exception):
+    """A step message that cannot be used: 422 with the offending field."""
+
+    def __init__(self, field: str, detail: str, seq=None):
+        self.field = field
+        self.detail = detail
+        self.seq = seq
+        super().__init__(detail)
+
+    def as_json(self) -> str:
+        """The error as a stream message (problem fields plus ``type`` and ``seq``)."""
+        return json.dumps({"type": "error", "seq": self.seq, "status": 422,
+                           "title": "Unprocessable Content", "field": self.field,
+                           "detail": self.detail})
+
+
+def _reject_constant(name: str):
+    raise StepError("body", f"{name} is not valid JSON (numbers must be finite)")
+
+
+_decode = json.JSONDecoder(parse_constant=_reject_constant).decode
+
+
+def _number(d: dict, key: str, seq) -> float:
+    v = d[key]
+    tv = type(v)
+    if tv is float:
+        if v - v != 0.0:  # inf (NaN cannot come from strict JSON)
+            raise StepError(key, "must be a finite number", seq)
+        return v
+    if tv is int:
+        try:
+            return float(v)
+        except OverflowError:
+            raise StepError(key, "is too large", seq) from None
+    raise StepError(key, f"must be a number, got {tv.__name__ if v is not None else 'null'}", seq)
+
+
+def parse_step(raw) -> tuple:
+    """Check one step message (JSON text or bytes).
+
+    Returns
+    -------
+    (seq, t, fn, ft, wrench, orientation)
+        ``fn``/``ft`` (N) or ``wrench`` (6 numbers) + ``orientation``; ``t`` in s.
+
+    Raises
+    ------
+    StepError
+        Naming the field.
+    """
+    try:
+        if type(raw) is not str:
+            raw = raw.decode("utf-8")
+        d = _decode(raw)
+    except StepError:
+        raise
+    except (ValueError, UnicodeDecodeError, RecursionError) as exc:
+        raise StepError("body", f"malformed JSON ({exc})") from None
+    if type(d) is not dict:
+        raise StepError("body", "must be a JSON object {seq, t, fn, ft}")
+    if not d.keys() <= _ALLOWED:
+        extra = sorted(set(d) - _ALLOWED)[0]
+        raise StepError(extra, "unknown field")
+    seq = d.get("seq")
+    if type(seq) is not int or seq < 0 or seq > MAX_SEQ:
+        raise StepError("seq", "must be an integer 0 .. 2^63-1", seq if type(seq) is int and abs(seq) < 2**64 else None)
+    if "t" not in d:
+        raise StepError("t", "field required", seq)
+    t = _number(d, "t", seq)
+    if "fn" in d:
+        fn = _number(d, "fn", seq)
+        ft = _number(d, "ft", seq) if "ft" in d else 0.0
+        if "wrench" in d or "orientation" in d:
+            raise StepError("wrench", "give fn/ft or wrench + orientation, not both", seq)
+        return seq, t, fn, ft, None, None
+    if "wrench" not in d:
+        raise StepError("fn", "field required (or wrench + orientation)", seq)
+    if "orientation" not in d:
+        raise StepError("orientation", "field required with wrench", seq)
+    wrench = d["wrench"]
+    if type(wrench) is not list or len(wrench) != 6:
+        raise StepError("wrench", "must be 6 numbers fx, fy, fz (N), tx, ty, tz (N·m)", seq)
+    for i in range(6):
+        _check_finite(wrench[i], f"wrench[{i}]", seq)
+    orientation = d["orientation"]
+    if type(orientation) is not list or len(orientation) != 3:
+        raise StepError("orientation", "must be a 3×3 rotation or a 3-vector", seq)
+    for i, row in enumerate(orientation):
+        if type(row) is list:
+            if len(row) != 3:
+                raise StepError(f"orientation[{i}]", "must have 3 numbers", seq)
+            for j in range(3):
+                _check_finite(row[j], f"orientation[{i}][{j}]", seq)
+        else:
+            _check_finite(row, f"orientation[{i}]", seq)
+    return seq, t, None, None, wrench, orientation
+
+
+def _check_finite(v, field: str, seq) -> None:
+    if type(v) not in (int, float) or (type(v) is float and v - v != 0.0):
+        raise StepError(field, "must be a finite number", seq)
+    if type(v) is int and abs(v) > 1e300:
+        raise StepError(field, "is too large", seq)
+
+
+class LiveSession:
+    """One open session: its policy, owner and per-cycle bookkeeping.
+
+    Parameters
+    ----------
+    session_id : str
+    policy : lfd_deburr.control.Policy
+    key_hash, key_id : str
+        The key that opened the session; only it may step or close it.
+    profile : calibration.profile.CalibrationProfile
+        For ``wrench`` + ``orientation`` steps.
+    info : dict
+        Set-up facts returned to the client (policy, dt, tool offset, ...).
+    """
+
+    __slots__ = ("id", "policy", "key_hash", "key_id", "profile", "info", "last_seq",
+                 "last_answer", "last", "cycles", "repeats", "stale", "flag_counts",
+                 "latency", "max_ns", "opened", "last_active", "open", "status")
+
+    def __init__(self, session_id, policy, key_hash, key_id, profile, info):
+        self.id = session_id
+        self.policy = policy
+        self.key_hash = key_hash
+        self.key_id = key_id
+        self.profile = profile
+        self.info = info
+        self.last_seq = -1
+        self.last_answer = ""
+        self.last = (0.0, 0.0, 0.0)
+        self.cycles = 0
+        self.repeats = 0
+        self.stale = 0
+        self.flag_counts = [0] * 128
+        self.latency = array("q", bytes(8 * LATENCY_RING))
+        self.max_ns = 0
+        self.opened = time.time()
+        self.last_active = _monotonic()
+        self.open = True
+        self.status = "open"
+
+    def handle(self, raw) -> str:
+        """One step message in (JSON text/bytes), the answer out (JSON text).
+
+        Raises
+        ------
+        StepError
+            For a message that cannot be used (422).
+        """
+        seq, t, fn, ft, wrench, orientation = parse_step(raw)
+        if wrench is not None:
+            fn, ft = self._forces(wrench, orientation, seq)
+        return self.step(seq, t, fn, ft)
+
+    def _forces(self, wrench, orientation, seq):
+        from calibration.ft import process_forces_from_raw
+        from lfd_deburr.errors import InputError
+
+        try:
+            fn, ft = process_forces_from_raw(wrench, orientation, self.profile)
+            return float(fn), float(ft)
+        except InputError as exc:
+            raise StepError(exc.field if exc.field in ("wrench", "orientation") else "orientation",
+                            exc.message, seq) from None
+        except (ValueError, TypeError, ArithmeticError) as exc:
+            raise StepError("orientation", f"cannot use wrench/orientation ({exc})", seq) from None
+
+    def step(self, seq: int, t: float, fn: float, ft: float) -> str:
+        """Advance one cycle (or answer a repeat / stale ``seq``); the answer's JSON text."""
+        self.last_active = _monotonic()
+        if seq <= self.last_seq:
+            if seq == self.last_seq:
+                self.repeats += 1
+                return self.last_answer
+            self.stale += 1
+            self.flag_counts[_STALE] += 1
+            dz, dv, dx = self.last
+            return (f'{{"seq":{seq},"dz":{_frepr(dz)},"dv":{_frepr(dv)},"dx":{_frepr(dx)},'
+                    f'"flags":{_FLAGS_JSON[_STALE]}}}')
+        t0 = _perf_ns()
+        try:
+            c = self.policy.step(Measurement(t, fn, ft))
+            dz = c[0]
+            dv = c[1]
+            dx = c[2]
+            bits = int(c[3]) & 127
+            if dz - dz != 0.0 or dv - dv != 0.0 or dx - dx != 0.0:
+                raise ArithmeticError("non-finite correction")
+        except Exception:  # never kill the loop (DESIGN §7): hold the last correction
+            dz, dv, dx = self.last
+            bits = _MODEL_ERROR
+        elapsed = _perf_ns() - t0
+        n = self.cycles
+        self.latency[n & _MASK] = elapsed
+        if elapsed > self.max_ns:
+            self.max_ns = elapsed
+        self.cycles = n + 1
+        self.flag_counts[bits] += 1
+        self.last = (dz, dv, dx)
+        self.last_seq = seq
+        answer = (f'{{"seq":{seq},"dz":{_frepr(dz)},"dv":{_frepr(dv)},"dx":{_frepr(dx)},'
+                  f'"flags":{_FLAGS_JSON[bits]}}}')
+        self.last_answer = answer
+        return answer
+
+    def summary(self) -> dict:
+        """Cycles, repeats, flag counts and policy-step latency p50/p99/max (µs)."""
+        n = min(self.cycles, LATENCY_RING)
+        if n:
+            samples = sorted(self.latency[:n])
+            p50 = samples[min(n - 1, int(math.ceil(0.50 * n)) - 1)] / 1000.0
+            p99 = samples[min(n - 1, int(math.ceil(0.99 * n)) - 1)] / 1000.0
+            latency = {"p50": p50, "p99": p99, "max": self.max_ns / 1000.0, "samples": n}
+        else:
+            latency = {"p50": 0.0, "p99": 0.0, "max": 0.0, "samples": 0}
+        flags = {}
+        for name, bit in _FLAG_BITS:
+            count = sum(c for bits, c in enumerate(self.flag_counts) if bits & bit)
+            if count:
+                flags[name] = count
+        return {"id": self.id, "status": self.status, "cycles": self.cycles,
+                "repeats": self.repeats, "flags": flags, "latency_us": latency,
+                "duration_s": time.time() - self.opened, **self.info}
+
+
+class SessionRegistry:
+    """Open sessions by id (event-loop thread only).
+
+    Parameters
+    ----------
+    idle_s : float
+        Idle time (s) after which a session expires.
+    max_sessions : int
+        Most sessions open at once.
+    """
+
+    def __init__(self, idle_s: float, max_sessions: int):
+        self.idle_s = idle_s
+        self.max_sessions = max_sessions
+        self.sessions: dict[str, LiveSession] = {}
+
+    def __len__(self) -> int:
+        return len(self.sessions)
+
+    @staticmethod
+    def new_id() -> str:
+        """A fresh unguessable session id."""
+        return "ss_" + secrets.token_hex(12)
+
+    def add(self, session: LiveSession) -> None:
+        """Register an open session (409 when the registry is full)."""
+        if len(self.sessions) >= self.max_sessions:
+            raise Problem(409, f"{self.max_sessions} sessions are open already; close one first")
+        self.sessions[session.id] = session
+
+    def owned(self, session_id: str, key_hash: str) -> LiveSession | None:
+        """The open session if ``key_hash`` opened it, else None."""
+        s = self.sessions.get(session_id)
+        if s is None or s.key_hash != key_hash:
+            return None
+        return s
+
+    async def close(self, state, session: LiveSession, status: str) -> dict:
+        """Close ``session``; store and return its summary."""
+        self.sessions.pop(session.id, None)
+        session.open = False
+        session.status = status
+        summary = session.summary()
+        await run_in_threadpool(_store_summary, state, session.id, status, summary)
+        return summary
+
+    async def expire(self, state) -> None:
+        """Close sessions idle for longer than ``idle_s``."""
+        now = _monotonic()
+        for s in [s for s in self.sessions.values() if now - s.last_active > self.idle_s]:
+            log.info("session %s expired after %.1f s idle", s.id, now - s.last_active)
+            await self.close(state, s, "expired")
+
+    async def close_all(self, state, reason: str) -> None:
+        """Close every session (at shut-down)."""
+        for s in list(self.sessions.values()):
+            try:
+                await self.close(state, s, "closed")
+            except Exception:
+                log.exception("closing session %s (%s)", s.id, reason)
+
+
+def _store_summary(state, session_id: str, status: str, summary: dict) -> None:
+    from service.storage.models import SessionRow, utcnow
+
+    with state.db() as db:
+        row = db.get(SessionRow, session_id)
+        if row is not None:
+            row.status = status
+            row.summary = summary
+            row.cycles = summary["cycles"]
+            row.closed = utcnow()
+            db.commit()
+
+
+def mark_lost_sessions(state) -> None:
+    """At start-up: sessions a previous server left open are gone; say so in the DB."""
+    from sqlalchemy import update
+
+    from service.storage.models import SessionRow, utcnow
+
+    with state.db() as db:
+        db.execute(update(SessionRow).where(SessionRow.status == "open")
+                   .values(status="lost", closed=utcnow()))
+        db.commit()

@@ -1,0 +1,93 @@
+"""Service settings: where the data lives, which database, limits and timeouts.
+
+Built once by ``lfd-deburr serve`` (or a test) and handed to :func:`service.app.create_app`.
+Environment variables honoured by :meth:`Settings.from_env`: ``LFD_DATABASE_URL`` (default:
+SQLite in the data directory) and ``LFD_ADMIN_KEY`` (a bootstrap admin key).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+__all__ = ["Settings"]
+
+MIB = 1024 * 1024
+
+
+@dataclass
+class Settings:
+    """Everything :func:`service.app.create_app` needs to know.
+
+    Attributes
+    ----------
+    data_dir : Path
+        Data directory: the SQLite database (unless ``database_url``), the blob store,
+        job scratch space and the bootstrap admin key file.
+    database_url : str, optional
+        SQLAlchemy URL, e.g. ``postgresql+psycopg://postgres@127.0.0.1:5432/test``;
+        ``sqlite:///<data_dir>/lfd.sqlite3`` when None.
+    admin_key : str, optional
+        A bootstrap admin key (from ``LFD_ADMIN_KEY``); stored hashed at start-up.
+    max_upload_bytes : int
+        Largest accepted upload body (bytes); larger → 413 and nothing stored.
+    max_zip_members : int
+        Largest number of members in an uploaded zip bundle.
+    max_unpacked_bytes : int
+        Largest total unpacked size of a zip bundle (bytes).
+    session_idle_s : float
+        A session with no step for this long (s) is closed and its summary stored.
+    max_sessions : int
+        Largest number of open sessions (over it, ``POST /v1/sessions`` answers 409).
+    job_workers : int
+        Worker processes for training and report jobs (1–2 on a small machine).
+    """
+
+    data_dir: Path
+    database_url: str | None = None
+    admin_key: str | None = None
+    max_upload_bytes: int = 256 * MIB
+    max_zip_members: int = 64
+    max_unpacked_bytes: int = 1024 * MIB
+    session_idle_s: float = 300.0
+    max_sessions: int = 256
+    job_workers: int = 1
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.data_dir = Path(self.data_dir).absolute()
+        if self.job_workers < 1:
+            raise ValueError("job_workers must be >= 1")
+
+    @classmethod
+    def from_env(cls, data_dir, **overrides) -> "Settings":
+        """Settings for ``data_dir`` with ``LFD_DATABASE_URL`` / ``LFD_ADMIN_KEY`` applied."""
+        env = {"database_url": os.environ.get("LFD_DATABASE_URL") or None,
+               "admin_key": os.environ.get("LFD_ADMIN_KEY") or None}
+        for name in ("max_upload_bytes", "session_idle_s", "job_workers"):
+            value = os.environ.get(f"LFD_{name.upper()}")
+            if value:
+                env[name] = float(value) if name == "session_idle_s" else int(value)
+        env.update({k: v for k, v in overrides.items() if v is not None})
+        return cls(data_dir=data_dir, **env)
+
+    @property
+    def url(self) -> str:
+        """The effective database URL."""
+        return self.database_url or f"sqlite:///{self.data_dir / 'lfd.sqlite3'}"
+
+    @property
+    def blob_dir(self) -> Path:
+        """Root of the content-addressed blob store."""
+        return self.data_dir / "blobs"
+
+    @property
+    def scratch_dir(self) -> Path:
+        """Temporary upload and job directories (same filesystem as the blobs)."""
+        return self.data_dir / "tmp"
+
+    @property
+    def admin_key_file(self) -> Path:
+        """Where ``serve`` writes a generated admin key (mode 0600)."""
+        return self.data_dir / "admin.key"

@@ -1,0 +1,152 @@
+"""Content-addressed blob store: ``<root>/<sha[:2]>/<sha>``, written atomically.
+
+A blob is written to a temporary file *in the store's own directory* (``.tmp-*``), flushed
+and fsync'ed, then renamed into place with :func:`os.replace`, so a crash never leaves a
+half-written file under a real name. Leftover ``.tmp-*`` files are removed by
+:meth:`BlobStore.clean_temp` at start-up.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+import tempfile
+from pathlib import Path
+from typing import BinaryIO
+
+__all__ = ["BlobStore", "TooLarge"]
+
+_SHA = re.compile(r"^[0-9a-f]{64}$")
+CHUNK = 1024 * 1024
+
+
+class TooLarge(Exception):
+    """The content exceeded the size limit (bytes); nothing was stored."""
+
+    def __init__(self, limit: int):
+        self.limit = limit
+        super().__init__(f"larger than {limit} bytes")
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:  # pragma: no cover - platforms without directory fds
+        return
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+class BlobStore:
+    """Blobs by sha256 (hex) under ``root``.
+
+    Parameters
+    ----------
+    root : Path
+        Store directory (created if missing).
+    """
+
+    def __init__(self, root: Path):
+        self.root = Path(root)
+        self.root.mkdir(parents=True, exist_ok=True)
+
+    def path(self, sha256: str) -> Path:
+        """Where blob ``sha256`` lives (whether or not it exists)."""
+        if not _SHA.match(sha256):
+            raise ValueError(f"not a sha256 hex digest: {sha256!r}")
+        return self.root / sha256[:2] / sha256
+
+    def exists(self, sha256: str) -> bool:
+        """True if the blob is stored."""
+        return self.path(sha256).is_file()
+
+    def open(self, sha256: str) -> BinaryIO:
+        """Open a stored blob for reading (binary)."""
+        return self.path(sha256).open("rb")
+
+    def read(self, sha256: str) -> bytes:
+        """A stored blob's bytes (use for small blobs only)."""
+        return self.path(sha256).read_bytes()
+
+    def new_temp(self) -> tuple[int, Path]:
+        """A fresh temporary file in the store (fd, path), for :meth:`commit_temp`."""
+        fd, name = tempfile.mkstemp(prefix=".tmp-", dir=self.root)
+        return fd, Path(name)
+
+    def commit_temp(self, tmp: Path, sha256: str) -> Path:
+        """fsync ``tmp`` (already fully written) and rename it to blob ``sha256``.
+
+        If the blob already exists the temp file is removed instead (same content).
+        """
+        final = self.path(sha256)
+        if final.is_file():
+            tmp.unlink(missing_ok=True)
+            return final
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        final.parent.mkdir(exist_ok=True)
+        os.replace(tmp, final)
+        _fsync_dir(final.parent)
+        return final
+
+    def put_bytes(self, data: bytes) -> str:
+        """Store ``data``; returns its sha256 (hex)."""
+        sha = hashlib.sha256(data).hexdigest()
+        if self.exists(sha):
+            return sha
+        fd, tmp = self.new_temp()
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(data)
+            self.commit_temp(tmp, sha)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
+        return sha
+
+    def put_file(self, src: Path, max_bytes: int | None = None) -> tuple[str, int]:
+        """Copy file ``src`` into the store; returns (sha256, size in bytes)."""
+        fd, tmp = self.new_temp()
+        digest = hashlib.sha256()
+        size = 0
+        try:
+            with os.fdopen(fd, "wb") as out, open(src, "rb") as fh:
+                while chunk := fh.read(CHUNK):
+                    size += len(chunk)
+                    if max_bytes is not None and size > max_bytes:
+                        raise TooLarge(max_bytes)
+                    digest.update(chunk)
+                    out.write(chunk)
+            sha = digest.hexdigest()
+            self.commit_temp(tmp, sha)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
+        return sha, size
+
+    def delete(self, sha256: str) -> None:
+        """Remove a blob if present."""
+        self.path(sha256).unlink(missing_ok=True)
+
+    def verify(self, sha256: str) -> bool:
+        """True if the stored blob's content hashes to its name."""
+        digest = hashlib.sha256()
+        with self.open(sha256) as fh:
+            while chunk := fh.read(CHUNK):
+                digest.update(chunk)
+        return digest.hexdigest() == sha256
+
+    def clean_temp(self) -> int:
+        """Remove leftover temporary files (from a crash); returns how many."""
+        n = 0
+        for tmp in self.root.glob(".tmp-*"):
+            tmp.unlink(missing_ok=True)
+            n += 1
+        return n
+
+    def names(self) -> list[str]:
+        """Every stored blob's sha256."""
+        return sorted(p.name for p in self.root.glob("??/*") if _SHA.match(p.name))

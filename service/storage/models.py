@@ -1,0 +1,120 @@
+"""SQLAlchemy 2 tables of the service (the Alembic migrations create exactly these).
+
+Large content (dataset bundles, model artifacts, report files) lives in the blob store;
+rows hold its sha256. API keys are stored as the sha256 of the key, never the key.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+from typing import Any
+
+from sqlalchemy import JSON, BigInteger, DateTime, Float, ForeignKey, Integer, String, Text
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+
+__all__ = ["Base", "ApiKey", "DatasetRow", "ModelRow", "ReportRow", "CalibrationRow",
+           "SessionRow", "utcnow"]
+
+
+def utcnow() -> _dt.datetime:
+    """Now, timezone-aware UTC."""
+    return _dt.datetime.now(_dt.timezone.utc)
+
+
+class Base(DeclarativeBase):
+    """Declarative base of every service table."""
+
+
+_TS = DateTime(timezone=True)
+
+
+class ApiKey(Base):
+    """A bearer key: its sha256 (hex) and role; the key itself is never stored."""
+
+    __tablename__ = "api_keys"
+    id: Mapped[str] = mapped_column(String(40), primary_key=True)
+    key_hash: Mapped[str] = mapped_column(String(64), unique=True, index=True)
+    role: Mapped[str] = mapped_column(String(16))
+    name: Mapped[str] = mapped_column(String(200), default="")
+    created: Mapped[_dt.datetime] = mapped_column(_TS, default=utcnow)
+    revoked: Mapped[bool] = mapped_column(default=False)
+
+
+class DatasetRow(Base):
+    """An uploaded dataset; the bundle (a zip) is blob ``blob_sha256``."""
+
+    __tablename__ = "datasets"
+    id: Mapped[str] = mapped_column(String(40), primary_key=True)
+    sha256: Mapped[str] = mapped_column(String(64), unique=True, index=True)
+    kind: Mapped[str] = mapped_column(String(32))
+    name: Mapped[str] = mapped_column(String(200))
+    summary: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    blob_sha256: Mapped[str] = mapped_column(String(64))
+    size: Mapped[int] = mapped_column(BigInteger)
+    created: Mapped[_dt.datetime] = mapped_column(_TS, default=utcnow)
+
+
+class ModelRow(Base):
+    """A model and its training job (status queued/running/ready/failed)."""
+
+    __tablename__ = "models"
+    id: Mapped[str] = mapped_column(String(40), primary_key=True)
+    name: Mapped[str] = mapped_column(String(200))
+    dataset_ids: Mapped[list[str]] = mapped_column(JSON)
+    config: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    status: Mapped[str] = mapped_column(String(16), default="queued", index=True)
+    stage: Mapped[str] = mapped_column(String(64), default="")
+    progress: Mapped[float] = mapped_column(Float, default=0.0)
+    error: Mapped[str | None] = mapped_column(Text, nullable=True)
+    metrics: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    artifact_sha256: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    created: Mapped[_dt.datetime] = mapped_column(_TS, default=utcnow)
+    started: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
+    finished: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
+
+
+class ReportRow(Base):
+    """A batch form-error report and its job; files are blobs once ready."""
+
+    __tablename__ = "reports"
+    id: Mapped[str] = mapped_column(String(40), primary_key=True)
+    request: Mapped[dict[str, Any]] = mapped_column(JSON)
+    status: Mapped[str] = mapped_column(String(16), default="queued", index=True)
+    stage: Mapped[str] = mapped_column(String(64), default="")
+    progress: Mapped[float] = mapped_column(Float, default=0.0)
+    error: Mapped[str | None] = mapped_column(Text, nullable=True)
+    json_sha256: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    csv_sha256: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    html_sha256: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    created: Mapped[_dt.datetime] = mapped_column(_TS, default=utcnow)
+    started: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
+    finished: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
+
+
+class CalibrationRow(Base):
+    """A validated calibration profile, addressed by its content hash."""
+
+    __tablename__ = "calibrations"
+    id: Mapped[str] = mapped_column(String(40), primary_key=True)
+    content_hash: Mapped[str] = mapped_column(String(80), unique=True)
+    cell_name: Mapped[str] = mapped_column(String(200))
+    profile: Mapped[dict[str, Any]] = mapped_column(JSON)
+    created: Mapped[_dt.datetime] = mapped_column(_TS, default=utcnow)
+
+
+class SessionRow(Base):
+    """What is kept of a correction session: its set-up and, once closed, its summary."""
+
+    __tablename__ = "sessions"
+    id: Mapped[str] = mapped_column(String(40), primary_key=True)
+    key_id: Mapped[str] = mapped_column(String(40), ForeignKey("api_keys.id"))
+    model_id: Mapped[str | None] = mapped_column(String(40), nullable=True)
+    policy: Mapped[str] = mapped_column(String(32))
+    dt: Mapped[float] = mapped_column(Float)
+    calibration_hash: Mapped[str] = mapped_column(String(80))
+    settings: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    status: Mapped[str] = mapped_column(String(16), default="open")
+    summary: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    cycles: Mapped[int] = mapped_column(Integer, default=0)
+    created: Mapped[_dt.datetime] = mapped_column(_TS, default=utcnow)
+    closed: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
