@@ -110,6 +110,9 @@ def simulate(
     calibration_set: bool = typer.Option(False, "--calibration-set", help="Write the "
                                          "standard sample set (ramp-450, straight-450, "
                                          "ramped-450, trapezoidal-450, sinusoidal-400)."),
+    calibration: Path = typer.Option(None, help="Cell calibration profile (TOML): the "
+                                     "simulated cell takes its tool offset and scan line "
+                                     "spacing (--param still overrides)."),
 ) -> None:
     """Machine a profile in the simulated cell and write a deflection dataset folder."""
     from rich.console import Console
@@ -121,7 +124,15 @@ def simulate(
 
     console = Console(stderr=True)
     try:
-        config = SimConfig.from_dict(parse_assignments(param, "param"))
+        overrides = parse_assignments(param, "param")
+        if calibration is not None:
+            # App layer only: the library proper never imports the calibration package.
+            from calibration.profile import load_profile
+            from calibration.sim import sim_config_from_profile
+
+            config = sim_config_from_profile(load_profile(calibration)).replace(**overrides)
+        else:
+            config = SimConfig.from_dict(overrides)
         policy_params = parse_assignments(policy_param, "policy_param")
         if log_every < 1:
             raise InputError("log_every", f"must be >= 1, got {log_every}")

@@ -24,6 +24,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from lfd_deburr.control.compensator import tip_compensation
 from lfd_deburr.errors import LfdDeburrError
 from lfd_deburr.sim.config import SimConfig
 from lfd_deburr.sim.profiles import Profile
@@ -104,9 +105,10 @@ def tool_tip(dz: float, dv: float, dx: float, offset_x: float, offset_z: float
     """
     if offset_x == 0.0 and offset_z == 0.0:
         return dx, dz
-    c, s = math.cos(dv * _DEG), math.sin(dv * _DEG)
-    return (dx + offset_x * (c - 1.0) - offset_z * s,
-            dz + offset_x * s + offset_z * (c - 1.0))
+    # The rotation moves the tip by R(v) d − d, the opposite of the translation that
+    # would keep it in place (one implementation of the kinematics: control.compensator).
+    keep_x, keep_z = tip_compensation(dv, offset_x, offset_z)
+    return dx - keep_x, dz - keep_z
 
 
 class ToolState(NamedTuple):
