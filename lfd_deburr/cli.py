@@ -54,5 +54,17 @@ from lfd_deburr.reports.cli import report  # noqa: E402
 app.command("report")(report)
 
 
+def _register_service() -> None:
+    # `serve` and `keys` live in the service package, which sits above the library
+    # (DESIGN §6): imported here, inside a function, never by the library proper.
+    from service.cli import keys_app, serve
+
+    app.command("serve")(serve)
+    app.add_typer(keys_app, name="keys")
+
+
+_register_service()
+
+
 def main() -> None:  # pragma: no cover - console entry point
     app()
