@@ -1,0 +1,428 @@
+"""Training: deflection datasets → a model artifact (DESIGN §4.4–4.5, thesis 6.1–6.2, 7.1).
+
+    from lfd_deburr.training import TrainConfig, train
+    artifact = train(["data/samples/ramp-450", "data/samples/straight-450"], TrainConfig())
+
+Stages (each reported to ``progress(stage, fraction)``):
+
+1. ``read``: each dataset read and validated (:func:`~lfd_deburr.training.datasets.read_dataset`).
+2. ``align``: (Fn, Ft) ↔ (δ, θ) pairs per dataset (:mod:`~lfd_deburr.training.alignment`).
+3. ``fit deflection`` / ``fit deviation``: f_grind,z and f_grind,v by
+   :func:`~lfd_deburr.force_models.select_force_model`, grouped cross-validation with one
+   group per dataset (scores on unseen runs); with a single dataset plain k-fold over its
+   bins (said so in the metrics: the score is then on held-out stretches of the same run).
+4. ``tau replay`` (6.2.1): for each τ of a log-spaced grid a candidate artifact is built and
+   loaded into the same :class:`~lfd_deburr.control.DeflectionCompensator` the service runs
+   (``CompensationModel(...).policy``); the recorded Fn(t) of every training run is stepped
+   through it and its state z0(t) (v(t)) is compared with the measured δ(y(t)) (θ(y(t))),
+   δ interpolated from the bins at the log's y(t), over the kept span of each run. The τ
+   with the lowest pooled RMSE is kept, separately for τ_z and τ_v; the whole curve goes into
+   the metrics. α_z = α_v = 1 (thesis 6.2.1: the steady state is then f_grind itself).
+
+DESIGN §4.4 compares the state z0 (steady state g + f/α = δ̂ with g = 0) with δ; the thesis
+writes "(g − z)" for the same comparison, a sign slip under DESIGN's convention (δ > 0 is
+material left, the correction is dz = −z0). This module follows DESIGN.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from pathlib import Path
+from typing import Any, Callable, Literal, Sequence
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from lfd_deburr import __version__
+from lfd_deburr.errors import InputError
+from lfd_deburr.training.alignment import (
+    TRIM_RULE, RunPairs, TrainingPairs, align_dataset, pool_pairs)
+
+__all__ = ["TrainConfig", "train", "replay_rmse", "tau_grid", "fit_models", "FitResult",
+           "MAX_STORED_PAIRS"]
+
+#: Estimators compared by ``estimator="auto"``. The MLP is left out of "auto" because its
+#: L-BFGS fits take 1–4.5 s each on ~200 pairs (measured on this 2-core machine), so its
+#: grid alone takes ~65 s per target against ~1.5 s for rbf + bayes; "all" includes it.
+AUTO_ESTIMATORS = ("rbf", "bayes")
+ALL_ESTIMATORS = ("rbf", "bayes", "mlp")
+
+#: Training pairs stored in the artifact for ``inspect --plot`` (evenly subsampled beyond).
+MAX_STORED_PAIRS = 2000
+
+Progress = Callable[[str, float], None]
+
+
+class TrainConfig(BaseModel):
+    """Training options (units: mm, N, s)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    estimator: Literal["auto", "all", "rbf", "bayes", "mlp"] = Field(
+        "auto", description="force model: one estimator, 'auto' (rbf and bayes compared by "
+        "cross-validation) or 'all' (rbf, bayes and mlp compared; the MLP's L-BFGS fits "
+        "take seconds each, so 'all' is ~20x slower)")
+    angular: bool = Field(True, description="also learn f_grind,v (deviation, for DMP-AL)")
+    inputs: Literal["fn", "fn_ft"] = Field(
+        "fn", description="force inputs: Fn alone (thesis 6.2) or (Fn, Ft)")
+    force_limit: float = Field(40.0, gt=0, description="cell force limit L (N): f(L) = 0")
+    bin_width: float = Field(0.5, gt=0, le=50, description="y bin width of δ(y), θ(y) (mm)")
+    trim_mm: float = Field(1.0, ge=0, description="trimmed inside each end of contact (mm)")
+    contact_fn: float = Field(1.0, gt=0, description="force from which the tool is in contact (N)")
+    min_force_samples: int = Field(1, ge=1, description="fewest force samples per bin")
+    cv_folds: int = Field(5, ge=2, le=20, description="cross-validation folds (at most the "
+                          "number of datasets when grouped)")
+    tau_min: float = Field(0.005, gt=0, description="smallest τ of the replay grid (s)")
+    tau_max: float = Field(5.0, gt=0, description="largest τ of the replay grid (s)")
+    tau_count: int = Field(16, ge=2, le=400, description="τ values, log-spaced (16 over "
+                           "3 decades: a factor 1.58 between neighbours)")
+    alpha_z: float = Field(1.0, gt=0, description="gain α_z (1: steady state = δ̂)")
+    alpha_v: float = Field(1.0, gt=0, description="gain α_v")
+    dt: float | None = Field(None, gt=0, description="nominal control period of the replay "
+                             "(s); the median step of each force log by default")
+    max_pairs: int = Field(20_000, ge=10, description="pairs used for fitting (evenly "
+                           "subsampled beyond; bins are few, this guards huge bin counts)")
+    random_state: int = 0
+
+    @model_validator(mode="after")
+    def _grid(self):
+        if self.tau_max <= self.tau_min:
+            raise ValueError("tau_max must be greater than tau_min")
+        return self
+
+
+def _config(config) -> TrainConfig:
+    if config is None:
+        return TrainConfig()
+    if isinstance(config, TrainConfig):
+        return config
+    if isinstance(config, dict):
+        try:
+            return TrainConfig.model_validate(config)
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            field = ".".join(str(p) for p in err["loc"]) or "config"
+            raise InputError(f"config.{field}", err["msg"]) from None
+    raise InputError("config", f"must be a TrainConfig or a dict, got {type(config).__name__}")
+
+
+def tau_grid(config: TrainConfig) -> np.ndarray:
+    """The log-spaced τ grid (s), shape (tau_count,)."""
+    return np.geomspace(config.tau_min, config.tau_max, config.tau_count)
+
+
+class FitResult:
+    """Outcome of :func:`fit_models`: selections for δ and θ and the CV description."""
+
+    def __init__(self, z, v, cv_info: dict):
+        self.z, self.v, self.cv_info = z, v, cv_info
+
+
+def _subsample(n: int, cap: int) -> np.ndarray:
+    return np.arange(n) if n <= cap else np.unique(np.linspace(0, n - 1, cap).astype(int))
+
+
+def fit_models(pairs: TrainingPairs, config: TrainConfig,
+               progress: Progress | None = None) -> FitResult:
+    """Select and fit f_grind,z (and f_grind,v if ``config.angular``) on pooled pairs.
+
+    Parameters
+    ----------
+    pairs : TrainingPairs
+        Pooled pairs; ``pairs.group`` labels the dataset of each.
+    config : TrainConfig
+
+    Returns
+    -------
+    FitResult
+        ``z`` and ``v`` (None unless angular) are :class:`~lfd_deburr.force_models.Selection`.
+    """
+    from lfd_deburr.force_models import select_force_model
+
+    idx = _subsample(pairs.fn.size, config.max_pairs)
+    X = pairs.X(config.inputs)[idx]
+    n_groups = len(pairs.runs)
+    groups = pairs.group[idx] if n_groups >= 2 else None
+    if groups is not None:
+        cv_info = {"method": "group-kfold", "groups": "dataset", "n_groups": n_groups,
+                   "n_splits": min(config.cv_folds, n_groups),
+                   "note": "scores are on datasets left out of the fit"}
+    else:
+        cv_info = {"method": "kfold", "n_splits": config.cv_folds,
+                   "note": "single dataset: grouped cross-validation needs 2 or more "
+                           "datasets, so the folds are shuffled bins of the one run and "
+                           "the scores are optimistic (not on an unseen run)"}
+    if X[:, 0].max() >= config.force_limit:
+        raise InputError("config.force_limit", f"training forces reach {X[:, 0].max():.4g} N, "
+                         f"at or above the force limit {config.force_limit} N")
+
+    kinds = AUTO_ESTIMATORS if config.estimator == "auto" else \
+        ALL_ESTIMATORS if config.estimator == "all" else (config.estimator,)
+    cv_info["estimators_compared"] = list(kinds)
+
+    def select(y, stage):
+        best = None
+        for j, kind in enumerate(kinds):
+            if progress:
+                progress(stage, j / len(kinds))
+            try:
+                sel = select_force_model(X, y[idx], groups=groups, estimator=kind,
+                                         force_limit=config.force_limit, cv=config.cv_folds,
+                                         random_state=config.random_state)
+            except InputError as exc:
+                raise InputError(f"{stage}:{exc.field}", exc.message) from None
+            if best is None:
+                best = sel
+            else:
+                best.cv_rmse.update(sel.cv_rmse)
+                if sel.cv_rmse[kind] < best.cv_rmse[best.kind]:
+                    sel.cv_rmse = best.cv_rmse
+                    best = sel
+        if progress:
+            progress(stage, 1.0)
+        return best
+
+    z = select(pairs.delta, "fit deflection")
+    v = select(pairs.theta, "fit deviation") if config.angular else None
+    return FitResult(z, v, cv_info)
+
+
+def _candidate(fit: FitResult, tau_z: float, tau_v: float, config: TrainConfig) -> dict:
+    from lfd_deburr.training.artifact import build_artifact
+
+    return build_artifact(fit.z.model, tau_z, fit.v.model if fit.v else None, tau_v,
+                          alpha_z=config.alpha_z, alpha_v=config.alpha_v)
+
+
+def _replay_window(run: RunPairs) -> np.ndarray:
+    """Log samples compared in the replay: y within the run's kept bins."""
+    return (run.log_y >= run.y[0]) & (run.log_y <= run.y[-1])
+
+
+def replay_rmse(artifact: dict, runs: Sequence[RunPairs], dt: float | None = None,
+                angular: bool | None = None) -> tuple[float, float | None]:
+    """Replay each run's recorded force log through the compensator of ``artifact``.
+
+    The policy is built as the service builds it (``CompensationModel(...).policy``,
+    limits off) and stepped with ``Measurement(t, fn, ft)`` for every logged sample; its
+    state z0 = −dz (mm) and v = −dv (deg) are compared with δ(y(t)), θ(y(t)) interpolated
+    from the run's bins, over the samples with y(t) in the kept span.
+
+    Parameters
+    ----------
+    artifact : dict
+        A model artifact (``tau`` of each system set to the candidate).
+    runs : sequence of RunPairs
+        Aligned runs with their force logs.
+    dt : float, optional
+        Nominal period of the policy (s); the run's median log step by default.
+    angular : bool, optional
+        Replay DMP-AL (also θ); default: when the artifact has a deviation model.
+
+    Returns
+    -------
+    (rmse_z, rmse_v) : (float, float or None)
+        Pooled RMSE of z0 − δ (mm) and v − θ (deg).
+    """
+    from lfd_deburr.control import Limits, Measurement
+    from lfd_deburr.training.artifact import CompensationModel
+
+    model = CompensationModel.load(artifact)
+    if angular is None:
+        angular = model.deviation_table is not None
+    off = float("inf")
+    limits = Limits(max_dz=off, max_rate=off, max_dv=off, max_dv_rate=off)
+    sq_z = sq_v = 0.0
+    n = 0
+    for run in runs:
+        step_dt = dt or float(np.median(np.diff(run.t)))
+        policy = model.policy("dmp-al" if angular else "dmp-l", dt=step_dt, limits=limits)
+        window = _replay_window(run)
+        last = int(np.flatnonzero(window)[-1]) + 1  # nothing after the window matters
+        t, fn, ft = run.t[:last].tolist(), run.log_fn[:last].tolist(), run.log_ft[:last].tolist()
+        step = policy.step
+        out = list(map(step, map(Measurement._make, zip(t, fn, ft))))
+        w = window[:last]
+        y = run.log_y[:last][w]
+        z0 = -np.fromiter((c.dz for c in out), float, last)[w]
+        sq_z += float(np.sum((z0 - np.interp(y, run.y, run.delta)) ** 2))
+        if angular:
+            v = -np.fromiter((c.dv for c in out), float, last)[w]
+            sq_v += float(np.sum((v - np.interp(y, run.y, run.theta)) ** 2))
+        n += int(w.sum())
+    return math.sqrt(sq_z / n), (math.sqrt(sq_v / n) if angular else None)
+
+
+def _read(item, i: int):
+    from lfd_deburr.training.datasets import Dataset, read_dataset
+
+    if isinstance(item, Dataset):
+        return item
+    if isinstance(item, (str, os.PathLike)):
+        try:
+            return read_dataset(item)
+        except InputError as exc:
+            raise InputError(f"{Path(item).name}:{exc.field}" if not
+                             exc.field.startswith(Path(item).name) else exc.field,
+                             exc.message) from None
+    raise InputError(f"datasets[{i}]", f"must be a Dataset or a path, got {type(item).__name__}")
+
+
+def _stored_pairs(pairs: TrainingPairs) -> dict:
+    idx = _subsample(pairs.fn.size, MAX_STORED_PAIRS)
+    r = lambda a: [round(float(x), 7) for x in a[idx]]  # noqa: E731
+    return {"units": {"fn": "N", "ft": "N", "delta": "mm", "theta": "deg"},
+            "fn": r(pairs.fn), "ft": r(pairs.ft), "delta": r(pairs.delta),
+            "theta": r(pairs.theta), "dataset": [int(g) for g in pairs.group[idx]]}
+
+
+def _selection_metrics(sel, pairs_y, X, unit: str) -> dict:
+    pred = sel.model.predict(X)
+    return {"estimator": sel.kind, "params": {k: (v if isinstance(v, (int, float, str, bool))
+                                                  else str(v)) for k, v in sel.params.items()},
+            f"cv_rmse_{unit}": sel.cv_rmse, "n_splits": sel.n_splits, "grouped": sel.grouped,
+            f"train_rmse_{unit}": float(np.sqrt(np.mean((pred - pairs_y) ** 2)))}
+
+
+def train(datasets: Sequence, config: TrainConfig | dict | None = None,
+          progress: Progress | None = None, dataset_ids: Sequence[str] | None = None,
+          timings: dict | None = None) -> dict[str, Any]:
+    """Train a compensation model artifact from deflection datasets.
+
+    Parameters
+    ----------
+    datasets : sequence of Dataset or path-like
+        One or more ``deflection`` datasets (folders or ``.zip``, read and validated here).
+    config : TrainConfig or dict, optional
+        Options; defaults of :class:`TrainConfig`.
+    progress : callable, optional
+        ``progress(stage, fraction)``, fraction in [0, 1] of the whole job, stages ``read``,
+        ``align``, ``fit deflection``, ``fit deviation``, ``tau replay``, ``done``.
+    dataset_ids : sequence of str, optional
+        Ids to record (e.g. the service's); ``Dataset.id`` (sha256[:16]) by default.
+    timings : dict, optional
+        Filled with seconds per stage (for benchmarks).
+
+    Returns
+    -------
+    dict
+        The artifact (JSON-ready, format ``lfd-deburr/model@1``) with provenance
+        (datasets, force ranges, config, library version) and metrics (CV scores, the τ
+        replay curve).
+
+    Raises
+    ------
+    InputError
+        Bad config or dataset (field names the file and place), no usable pairs.
+    """
+    cfg = _config(config)
+    if isinstance(datasets, (str, os.PathLike)) or not len(datasets):
+        raise InputError("datasets", "give a non-empty list of deflection datasets")
+    if dataset_ids is not None and len(dataset_ids) != len(datasets):
+        raise InputError("dataset_ids", f"has {len(dataset_ids)} ids for {len(datasets)} datasets")
+    timings = {} if timings is None else timings
+    n_ds = len(datasets)
+
+    def report(stage: str, fraction: float) -> None:
+        if progress is not None:
+            progress(stage, float(min(max(fraction, 0.0), 1.0)))
+
+    # weights of the stages in the job's overall fraction (fits dominate)
+    t0 = time.perf_counter()
+    loaded, opened = [], []
+    try:
+        for i, item in enumerate(datasets):
+            report("read", 0.1 * i / n_ds)
+            loaded.append(_read(item, i))
+            if loaded[-1] is not item:
+                opened.append(loaded[-1])
+        timings["read"] = time.perf_counter() - t0
+        return _train_loaded(loaded, cfg, report, dataset_ids, timings, t0)
+    finally:
+        for ds in opened:  # temporary extractions of zips this call read
+            ds.close()
+
+
+def _train_loaded(loaded, cfg: TrainConfig, report, dataset_ids, timings: dict,
+                  t0: float) -> dict[str, Any]:
+    from lfd_deburr.training.artifact import build_artifact
+
+    n_ds = len(loaded)
+
+    t1 = time.perf_counter()
+    runs = []
+    for i, ds in enumerate(loaded):
+        report("align", 0.1 + 0.1 * i / n_ds)
+        label = dataset_ids[i] if dataset_ids is not None else ds.id
+        try:
+            runs.append(align_dataset(ds, cfg.bin_width, cfg.trim_mm, cfg.contact_fn,
+                                      cfg.min_force_samples, dataset_id=label))
+        except InputError as exc:
+            raise InputError(f"{ds.name}:{exc.field}", exc.message) from None
+    pairs = pool_pairs(runs)
+    if pairs.fn.size < 2 * cfg.cv_folds:
+        raise InputError("datasets", f"only {pairs.fn.size} training pairs after alignment; "
+                         f"need at least {2 * cfg.cv_folds} (longer runs or a finer bin_width)")
+    timings["align"] = time.perf_counter() - t1
+
+    def fit_progress(stage, frac):
+        base = 0.2 if stage == "fit deflection" else 0.5
+        report(stage, base + 0.3 * frac)
+
+    t2 = time.perf_counter()
+    fit = fit_models(pairs, cfg, fit_progress)
+    timings["fit"] = time.perf_counter() - t2
+
+    t3 = time.perf_counter()
+    taus = tau_grid(cfg)
+    rmse_z, rmse_v = [], []
+    for j, tau in enumerate(taus):
+        report("tau replay", 0.8 + 0.19 * j / len(taus))
+        rz, rv = replay_rmse(_candidate(fit, float(tau), float(tau), cfg), runs, dt=cfg.dt)
+        rmse_z.append(rz)
+        rmse_v.append(rv)
+    jz = int(np.argmin(rmse_z))
+    tau_z = float(taus[jz])
+    tau_v = float(taus[int(np.argmin(rmse_v))]) if cfg.angular else None
+    timings["tau"] = time.perf_counter() - t3
+
+    X = pairs.X(cfg.inputs)
+    metrics: dict[str, Any] = {
+        "cv": fit.cv_info,
+        "deflection": _selection_metrics(fit.z, pairs.delta, X, "mm"),
+        "tau_replay": {
+            "method": "replay of the recorded Fn(t) through the compensator, RMSE of the "
+                      "state against the measured δ(y(t)), θ(y(t)) (thesis 6.2.1)",
+            "tau_s": [float(t) for t in taus], "rmse_z_mm": rmse_z,
+            "tau_z": tau_z, "rmse_z_at_tau_mm": rmse_z[jz],
+            "at_grid_edge_z": jz in (0, len(taus) - 1)},
+    }
+    if cfg.angular:
+        jv = int(np.argmin(rmse_v))
+        metrics["deviation"] = _selection_metrics(fit.v, pairs.theta, X, "deg")
+        metrics["tau_replay"].update({"rmse_v_deg": rmse_v, "tau_v": tau_v,
+                                      "rmse_v_at_tau_deg": rmse_v[jv],
+                                      "at_grid_edge_v": jv in (0, len(taus) - 1)})
+    training = {
+        "config": cfg.model_dump(mode="json"),
+        "inputs": ["fn"] if cfg.inputs == "fn" else ["fn", "ft"],
+        "ft_range": [float(pairs.ft.min()), float(pairs.ft.max())],
+        "delta_range_mm": [float(pairs.delta.min()), float(pairs.delta.max())],
+        "theta_range_deg": [float(pairs.theta.min()), float(pairs.theta.max())],
+        "n_pairs": int(pairs.fn.size),
+        "alignment": {"rule": TRIM_RULE, "bin_width_mm": cfg.bin_width,
+                      "trim_mm": cfg.trim_mm, "contact_fn_n": cfg.contact_fn,
+                      "runs": [r.summary() for r in runs]},
+        "pairs": _stored_pairs(pairs),
+        "library_version": __version__,
+    }
+    refs = [{"id": run.dataset_id, "sha256": ds.sha256, "name": ds.name}
+            for run, ds in zip(runs, loaded)]
+    artifact = build_artifact(fit.z.model, tau_z, fit.v.model if fit.v else None, tau_v,
+                              alpha_z=cfg.alpha_z, alpha_v=cfg.alpha_v, datasets=refs,
+                              training=training, metrics=metrics)
+    timings["total"] = time.perf_counter() - t0
+    report("done", 1.0)
+    return artifact
