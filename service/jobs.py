@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import logging
 import multiprocessing
+import os
 import shutil
 import tempfile
 import threading
@@ -47,10 +48,12 @@ def _db(url: str):
     return _WORKER_ENGINES[url]
 
 
-def _update(url: str, table, row_id: str, **values) -> None:
+def _update(url: str, table, row_id: str, only_if_running: bool = True, **values) -> None:
+    """Write job fields; skipped once the row is no longer running (e.g. a restarted server
+    failed it: an orphaned worker's late result must not overwrite that)."""
     with _db(url)() as db:
         row = db.get(table, row_id)
-        if row is None:
+        if row is None or (only_if_running and row.status != "running"):
             return
         for k, v in values.items():
             setattr(row, k, v)
@@ -118,7 +121,7 @@ def run_training(settings: Settings, model_id: str) -> str:
 
         datasets = [_open_dataset(blobs, rows[i], work) for i in ids]
         progress = _Progress(url, ModelRow, model_id)
-        artifact = train(datasets, config, progress=progress)
+        artifact = train(datasets, config, progress=progress, dataset_ids=ids)
         text = json.dumps(artifact, sort_keys=True, allow_nan=False).encode()
         sha = blobs.put_bytes(text)
         _update(url, ModelRow, model_id, status="ready", progress=1.0, stage="done",
@@ -187,6 +190,20 @@ def run_report(settings: Settings, report_id: str) -> str:
         shutil.rmtree(work, ignore_errors=True)
 
 
+def _watch_parent(parent_pid: int) -> None:
+    """Exit this worker soon after the server process is gone (even after SIGKILL)."""
+    while True:
+        time.sleep(0.5)
+        if os.getppid() != parent_pid:
+            os._exit(3)
+
+
+def _worker_init(parent_pid: int) -> None:
+    threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True,
+                     name="lfd-parent-watch").start()
+    _warm_up()
+
+
 def _warm_up() -> None:
     """Import the heavy libraries once per worker, so the first job does not pay for it."""
     import lfd_deburr.reports.analysis  # noqa: F401
@@ -218,7 +235,8 @@ class JobPool:
             if self._pool is None:
                 ctx = multiprocessing.get_context("spawn")
                 self._pool = ProcessPoolExecutor(max_workers=self.settings.job_workers,
-                                                 mp_context=ctx, initializer=_warm_up)
+                                                 mp_context=ctx, initializer=_worker_init,
+                                                 initargs=(os.getpid(),))
             return self._pool
 
     def start(self, state) -> None:

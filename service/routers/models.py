@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import secrets
 
 from fastapi import APIRouter, Depends, Request, Response
@@ -30,6 +31,9 @@ def check_config(config: dict) -> dict:
     """Validate training settings with the library's ``TrainConfig``; JSON-ready dict."""
     from lfd_deburr.training.fitting import TrainConfig
 
+    for key, value in config.items():
+        if isinstance(value, float) and not math.isfinite(value):
+            raise Problem(422, "must be a finite number", f"config.{key}")
     try:
         if hasattr(TrainConfig, "model_validate"):
             checked = TrainConfig.model_validate(config)

@@ -1,0 +1,188 @@
+"""Helpers for the service tests: a real uvicorn server on a free loopback port.
+
+:class:`ThreadServer` runs ``uvicorn.Server`` in a thread of the test process (cheap to
+start: the app's imports are already loaded); :class:`ProcessServer` runs
+``lfd-deburr serve`` as a subprocess (for SIGKILL and restart tests). Both wait for
+``GET /v1/health``. :func:`database_urls` gives SQLite and, when it answers, the
+PostgreSQL on 127.0.0.1:5432 in a fresh schema that :func:`drop_schema` removes.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import secrets
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import zipfile
+from pathlib import Path
+
+import httpx
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLES = ROOT / "data" / "samples"
+PG_BASE = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
+ADMIN_KEY = "lfd_test_admin_" + secrets.token_hex(8)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def postgres_available() -> bool:
+    try:
+        with socket.create_connection(("127.0.0.1", 5432), timeout=1):
+            return True
+    except OSError:
+        return False
+
+
+def new_pg_schema() -> tuple[str, str]:
+    """(url, schema): a fresh schema on the test PostgreSQL, as the url's search_path."""
+    import psycopg
+
+    schema = "lfd_test_" + secrets.token_hex(6)
+    with psycopg.connect("host=127.0.0.1 port=5432 user=postgres dbname=test", autocommit=True) as c:
+        c.execute(f"CREATE SCHEMA {schema}")
+    return f"{PG_BASE}?options=-csearch_path%3D{schema}", schema
+
+
+def drop_schema(schema: str) -> None:
+    import psycopg
+
+    with psycopg.connect("host=127.0.0.1 port=5432 user=postgres dbname=test", autocommit=True) as c:
+        c.execute(f"DROP SCHEMA IF EXISTS {schema} CASCADE")
+
+
+def wait_health(base: str, timeout: float = 120.0, proc: subprocess.Popen | None = None) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc is not None and proc.poll() is not None:
+            raise RuntimeError(f"server exited with {proc.returncode}")
+        try:
+            if httpx.get(f"{base}/v1/health", timeout=2).status_code == 200:
+                return
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.1)
+    raise TimeoutError(f"{base} did not become healthy in {timeout} s")
+
+
+class ThreadServer:
+    """uvicorn serving :func:`service.app.create_app` in a thread of this process."""
+
+    def __init__(self, data_dir: Path, database_url: str | None = None, **settings):
+        self.data_dir = Path(data_dir)
+        self.database_url = database_url
+        self.settings_kw = settings
+        self.port = free_port()
+        self.base = f"http://127.0.0.1:{self.port}"
+        self.ws_base = f"ws://127.0.0.1:{self.port}"
+        self.thread = None
+        self.server = None
+
+    def start(self) -> "ThreadServer":
+        import uvicorn
+
+        from service.app import create_app
+        from service.settings import Settings
+
+        settings = Settings(data_dir=self.data_dir, database_url=self.database_url,
+                            admin_key=ADMIN_KEY, **self.settings_kw)
+        self.app = create_app(settings)
+        config = uvicorn.Config(self.app, host="127.0.0.1", port=self.port, log_level="warning",
+                                lifespan="on", timeout_graceful_shutdown=2)
+        self.server = uvicorn.Server(config)
+        self.thread = threading.Thread(target=self.server.run, daemon=True)
+        self.thread.start()
+        wait_health(self.base)
+        return self
+
+    def stop(self) -> None:
+        if self.server is not None:
+            self.server.should_exit = True
+            self.thread.join(timeout=30)
+            self.server = None
+
+
+class ProcessServer:
+    """``lfd-deburr serve`` in a subprocess."""
+
+    def __init__(self, data_dir: Path, database_url: str | None = None, extra_args=()):
+        self.data_dir = Path(data_dir)
+        self.database_url = database_url
+        self.extra_args = list(extra_args)
+        self.port = free_port()
+        self.base = f"http://127.0.0.1:{self.port}"
+        self.proc = None
+
+    def start(self) -> "ProcessServer":
+        env = dict(os.environ, LFD_ADMIN_KEY=ADMIN_KEY)
+        env.pop("LFD_DATABASE_URL", None)
+        if self.database_url:
+            env["LFD_DATABASE_URL"] = self.database_url
+        self.log = open(self.data_dir.parent / f"server-{self.port}.log", "wb")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "lfd_deburr.cli", "serve", "--host", "127.0.0.1", "--port",
+             str(self.port), "--data-dir", str(self.data_dir), "--log-level", "warning",
+             *self.extra_args], env=env, cwd=ROOT, stdout=self.log, stderr=subprocess.STDOUT)
+        wait_health(self.base, proc=self.proc)
+        return self
+
+    def kill(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGKILL)
+            self.proc.wait(timeout=30)
+
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                self.kill()
+        self.log.close()
+
+
+def auth(key: str = ADMIN_KEY) -> dict:
+    return {"Authorization": f"Bearer {key}"}
+
+
+def zip_dataset(folder: Path, arc_prefix: str | None = None) -> bytes:
+    """A dataset folder as zip bytes (members under ``arc_prefix/`` or at the top)."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
+        for p in sorted(folder.iterdir()):
+            name = f"{arc_prefix}/{p.name}" if arc_prefix else p.name
+            zf.write(p, name)
+    return buf.getvalue()
+
+
+def make_key(base: str, role: str, data_dir: Path, database_url: str | None) -> str:
+    """A new key of ``role`` in the server's database (like ``lfd-deburr keys create``)."""
+    from service.auth import create_key
+    from service.settings import Settings
+    from service.storage import make_engine, make_sessionmaker
+
+    url = Settings(data_dir=data_dir, database_url=database_url).url
+    engine = make_engine(url)
+    with make_sessionmaker(engine)() as db:
+        key, _ = create_key(db, role, f"test {role}")
+    engine.dispose()
+    return key
+
+
+def wait_job(client: httpx.Client, path: str, timeout: float = 180.0) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        doc = client.get(path).json()
+        if doc["status"] in ("ready", "failed"):
+            return doc
+        time.sleep(0.25)
+    raise TimeoutError(f"{path} still {doc['status']} after {timeout} s")
