@@ -56,7 +56,7 @@ class Selection:
 
 def select_force_model(X, y, groups=None, estimator: str = "auto", force_limit: float = 40.0,
                        cv: int = 5, grids: dict | None = None,
-                       random_state: int = 0) -> Selection:
+                       random_state: int = 0, scoring=None) -> Selection:
     """Pick the estimator and hyper-parameters with the lowest cross-validated RMSE.
 
     Parameters
@@ -77,6 +77,9 @@ def select_force_model(X, y, groups=None, estimator: str = "auto", force_limit: 
         Override :data:`DEFAULT_GRIDS` per estimator.
     random_state : int
         Seed of the fold shuffling and of the MLP initialisation.
+    scoring : callable, optional
+        ``scoring(estimator, X, y) -> score`` (greater is better, the negated RMSE in the
+        target unit), as scikit-learn scorers; the plain negated RMSE by default.
 
     Returns
     -------
@@ -112,7 +115,8 @@ def select_force_model(X, y, groups=None, estimator: str = "auto", force_limit: 
         if "random_state" in base.get_params():
             base.set_params(random_state=random_state)
         search = GridSearchCV(base, grids[kind], cv=splitter,
-                              scoring="neg_root_mean_squared_error", error_score="raise")
+                              scoring=scoring or "neg_root_mean_squared_error",
+                              error_score="raise")
         search.fit(X, y, groups=groups)
         scores[kind] = float(-search.best_score_)
         if best is None or scores[kind] < scores[best[0]]:
