@@ -41,7 +41,7 @@ from lfd_deburr.training.alignment import (
     TRIM_RULE, RunPairs, TrainingPairs, align_dataset, pool_pairs)
 
 __all__ = ["TrainConfig", "train", "replay_rmse", "tau_grid", "fit_models", "FitResult",
-           "MAX_STORED_PAIRS"]
+           "interpolation_rmse_score", "AUTO_ESTIMATORS", "MAX_STORED_PAIRS"]
 
 #: Estimators compared by ``estimator="auto"``. The MLP is left out of "auto" because its
 #: L-BFGS fits take 1–4.5 s each on ~200 pairs (measured on this 2-core machine), so its
@@ -113,6 +113,35 @@ def tau_grid(config: TrainConfig) -> np.ndarray:
     return np.geomspace(config.tau_min, config.tau_max, config.tau_count)
 
 
+def interpolation_rmse_score(estimator, X, y) -> float:
+    """Negated RMSE of ``estimator`` on the held-out samples inside its training force range.
+
+    A scikit-learn scorer for :func:`~lfd_deburr.force_models.select_force_model`. With a
+    dataset per fold, a held-out run may reach forces the other runs never did (a ramp
+    beside straight runs); there the model extrapolates, which the compensator flags at run
+    time rather than trusts. Scoring those samples would reward the stiffest model on the
+    extrapolation instead of the most accurate one where it is used, so they are left out.
+    A fold with no held-out sample in range falls back to all its samples.
+
+    Parameters
+    ----------
+    estimator : ForceModel
+        Fitted on the training folds (its ``fn_range_`` is their Fn range, N).
+    X : numpy.ndarray, shape (n, 1) or (n, 2)
+        Held-out forces (N).
+    y : numpy.ndarray, shape (n,)
+        Held-out targets (mm or deg).
+    """
+    X = np.asarray(X, dtype=float)
+    y = np.asarray(y, dtype=float)
+    lo, hi = estimator.fn_range_
+    inside = (X[:, 0] >= lo) & (X[:, 0] <= hi)
+    if not inside.any():
+        inside = np.ones_like(inside)
+    err = estimator.predict(X[inside]) - y[inside]
+    return -float(np.sqrt(np.mean(err * err)))
+
+
 class FitResult:
     """Outcome of :func:`fit_models`: selections for δ and θ and the CV description."""
 
@@ -148,12 +177,15 @@ def fit_models(pairs: TrainingPairs, config: TrainConfig,
     if groups is not None:
         cv_info = {"method": "group-kfold", "groups": "dataset", "n_groups": n_groups,
                    "n_splits": min(config.cv_folds, n_groups),
+                   "scoring": "RMSE on the held-out datasets' pairs inside the fold's "
+                              "training force range (interpolation_rmse_score)",
                    "note": "scores are on datasets left out of the fit"}
     else:
         cv_info = {"method": "kfold", "n_splits": config.cv_folds,
                    "note": "single dataset: grouped cross-validation needs 2 or more "
                            "datasets, so the folds are shuffled bins of the one run and "
-                           "the scores are optimistic (not on an unseen run)"}
+                           "the scores are optimistic (not on an unseen run)",
+                   "scoring": "RMSE"}
     if X[:, 0].max() >= config.force_limit:
         raise InputError("config.force_limit", f"training forces reach {X[:, 0].max():.4g} N, "
                          f"at or above the force limit {config.force_limit} N")
@@ -170,7 +202,9 @@ def fit_models(pairs: TrainingPairs, config: TrainConfig,
             try:
                 sel = select_force_model(X, y[idx], groups=groups, estimator=kind,
                                          force_limit=config.force_limit, cv=config.cv_folds,
-                                         random_state=config.random_state)
+                                         random_state=config.random_state,
+                                         scoring=interpolation_rmse_score if groups is not None
+                                         else None)
             except InputError as exc:
                 raise InputError(f"{stage}:{exc.field}", exc.message) from None
             if best is None:

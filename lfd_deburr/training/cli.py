@@ -1,0 +1,226 @@
+"""``lfd-deburr train`` and ``lfd-deburr inspect``: model artifacts from deflection datasets.
+
+    lfd-deburr train data/samples/ramp-450 data/samples/straight-450 --out model.json
+    lfd-deburr inspect model.json --plot fit.png
+
+Bad input ends with one line ``error: <field>: <message>`` on stderr and exit code 2, never a
+traceback; the output file is written to a temporary name and renamed, so a failed run
+leaves no partial file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import List, Optional
+
+import numpy as np
+import typer
+
+from lfd_deburr.errors import InputError
+
+__all__ = ["train", "inspect", "write_atomic", "plot_artifact"]
+
+
+def write_atomic(path: Path, data: bytes, field: str = "--out") -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename."""
+    path = Path(path)
+    if not path.parent.is_dir():
+        raise InputError(field, f"the folder {path.parent} does not exist")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent or ".")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _fail(console, exc: InputError):
+    console.print(f"error: {exc.field}: {exc.message}", markup=False, highlight=False,
+                  soft_wrap=True)
+    raise typer.Exit(2)
+
+
+def train(
+    datasets: List[Path] = typer.Argument(..., help="Deflection datasets: folders or .zip."),
+    out: Path = typer.Option(..., "--out", "-o", help="Model artifact to write (JSON)."),
+    estimator: str = typer.Option("auto", help="auto (rbf and bayes compared by grouped "
+                                  "CV), all (also mlp; slow), rbf, bayes or mlp."),
+    angular: bool = typer.Option(True, "--angular/--no-angular",
+                                 help="Also learn the angular deviation (DMP-AL)."),
+    force_limit: float = typer.Option(40.0, help="Cell force limit L (N): f(0) = f(L) = 0."),
+    bin_width: float = typer.Option(0.5, help="y bin width of δ(y), θ(y) (mm)."),
+    trim: float = typer.Option(1.0, help="Trim inside each end of the contact span (mm)."),
+    inputs: str = typer.Option("fn", help="Force inputs: fn (thesis 6.2) or fn_ft."),
+    config: Optional[Path] = typer.Option(None, help="JSON file with more TrainConfig "
+                                          "fields (overridden by the options above)."),
+) -> None:
+    """Train DMP-L/DMP-AL compensation models from deflection datasets (DESIGN §4.4–4.5)."""
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.table import Table
+
+    from lfd_deburr.training.fitting import TrainConfig, _config
+    from lfd_deburr.training.fitting import train as train_model
+
+    err = Console(stderr=True)
+    console = Console()
+    try:
+        options = {}
+        if config is not None:
+            try:
+                options = json.loads(Path(config).read_text())
+            except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+                raise InputError("--config", f"{config} is not readable JSON ({exc})") from None
+            if not isinstance(options, dict):
+                raise InputError("--config", "must hold a JSON object of TrainConfig fields")
+        options.update(estimator=estimator, angular=angular, force_limit=force_limit,
+                       bin_width=bin_width, trim_mm=trim, inputs=inputs)
+        cfg: TrainConfig = _config(options)
+        if out.exists() and out.is_dir():
+            raise InputError("--out", f"{out} is a folder; give a file name like model.json")
+        timings: dict = {}
+        with Progress(TextColumn("{task.description:<16}"), BarColumn(),
+                      TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(),
+                      console=err, transient=True) as bar:
+            task = bar.add_task("read", total=1.0)
+
+            def progress(stage: str, fraction: float) -> None:
+                bar.update(task, description=stage, completed=fraction)
+
+            artifact = train_model([Path(d) for d in datasets], cfg, progress=progress,
+                                   timings=timings)
+        write_atomic(out, (json.dumps(artifact, indent=1) + "\n").encode())
+    except InputError as exc:
+        _fail(err, exc)
+    console.print(_summary_table(artifact, Table))
+    console.print(f"wrote {out} ({timings.get('total', 0.0):.1f} s)", markup=False)
+
+
+def _fmt(x, digits=4) -> str:
+    return "—" if x is None else f"{x:.{digits}g}"
+
+
+def _summary_table(artifact: dict, Table):
+    tr = artifact.get("training", {})
+    m = artifact.get("metrics", {})
+    table = Table(title=f"model artifact ({artifact['format']}, lfd-deburr "
+                        f"{artifact.get('library_version', '?')})", show_header=True)
+    table.add_column("")
+    table.add_column("deflection f_grind,z (mm)")
+    table.add_column("deviation f_grind,v (deg)")
+    dz, dv = m.get("deflection", {}), m.get("deviation") or {}
+    tau = m.get("tau_replay", {})
+    dev = artifact.get("deviation")
+
+    def cv(d, unit):
+        scores = d.get(f"cv_rmse_{unit}", {})
+        return ", ".join(f"{k} {_fmt(v)}" for k, v in scores.items()) or "—"
+
+    table.add_row("estimator", f"{dz.get('estimator', '?')} {dz.get('params', '')}",
+                  f"{dv.get('estimator')} {dv.get('params', '')}" if dv else "—")
+    table.add_row("CV RMSE", cv(dz, "mm"), cv(dv, "deg") if dv else "—")
+    table.add_row("train RMSE", _fmt(dz.get("train_rmse_mm")), _fmt(dv.get("train_rmse_deg")))
+    table.add_row("τ (s)", _fmt(artifact["deflection"]["tau"]),
+                  _fmt(dev["tau"]) if dev else "—")
+    table.add_row("replay RMSE at τ", _fmt(tau.get("rmse_z_at_tau_mm")),
+                  _fmt(tau.get("rmse_v_at_tau_deg")))
+    table.add_row("α", _fmt(artifact["deflection"]["alpha"]), _fmt(dev["alpha"]) if dev else "—")
+    fn = tr.get("fn_range", [None, None])
+    table.add_row("training Fn (N)", f"{_fmt(fn[0])} … {_fmt(fn[1])}", "")
+    table.add_row("force limit (N)", _fmt(artifact.get("force_limit")), "")
+    cvi = m.get("cv", {})
+    table.add_row("cross-validation", f"{cvi.get('method', '?')}, {cvi.get('n_splits', '?')} "
+                  "folds", cvi.get("note", ""))
+    for d in tr.get("datasets", []):
+        table.add_row("dataset", f"{d.get('name', '')} ({d.get('id', '')})",
+                      f"sha256 {d.get('sha256', '')[:16]}…")
+    table.add_row("pairs", str(tr.get("n_pairs", "?")), "")
+    return table
+
+
+def plot_artifact(artifact: dict, path: Path) -> None:
+    """PNG of the fitted curves over the training pairs (thesis Figs. 7.1 and 7.2).
+
+    Left: δ (mm) against Fn (N); right: θ (deg) against Fn. Dots are the stored training
+    pairs, the line the model over [0, L], crosses the anchors f(0) = f(L) = 0.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from lfd_deburr.training.artifact import CompensationModel
+
+    model = CompensationModel.load(artifact)
+    pairs = artifact.get("training", {}).get("pairs") or {}
+    limit = float(artifact["force_limit"])
+    grid = np.linspace(0.0, limit, 401)
+    two = model.deflection_model.n_features_in_ == 2
+    ratio = getattr(model.deflection_model, "ft_ratio_", 0.0)
+    X = np.column_stack([grid, ratio * grid]) if two else grid[:, None]
+    panels = [("deflection δ (mm)", model.deflection_model, "delta")]
+    if model.deviation_model is not None:
+        panels.append(("angular deviation θ (deg)", model.deviation_model, "theta"))
+    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4.2), squeeze=False)
+    lo, hi = artifact.get("training", {}).get("fn_range", [0.0, limit])
+    for ax, (label, m, key) in zip(axes[0], panels):
+        if pairs.get(key):
+            ax.scatter(pairs["fn"], pairs[key], s=8, c="tab:red", alpha=0.6,
+                       label="training data")
+        ax.plot(grid, m.predict(X), color="tab:blue", lw=2, label="f_grind")
+        ax.plot([0.0, limit], [0.0, 0.0], "kx", ms=9, mew=2, label="anchors f(0)=f(L)=0")
+        ax.axvspan(lo, hi, color="0.9", zorder=0, label="training force range")
+        ax.set_xlabel("normal force Fn (N)")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    write_atomic(Path(path), buf.getvalue(), field="--plot")
+
+
+def inspect(
+    model: Path = typer.Argument(..., help="Model artifact (JSON)."),
+    plot: Optional[Path] = typer.Option(None, help="Write the fitted curves over the "
+                                        "training pairs to this PNG."),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+) -> None:
+    """Print a model artifact's summary; optionally plot its curves (thesis Figs. 7.1/7.2)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from lfd_deburr.training.artifact import read_artifact
+
+    err = Console(stderr=True)
+    console = Console()
+    try:
+        artifact = read_artifact(model).model_dump(mode="json")
+        if plot is not None:
+            plot_artifact(artifact, plot)
+    except InputError as exc:
+        _fail(err, exc)
+    if as_json:
+        summary = {k: artifact[k] for k in ("format", "library_version", "created",
+                                            "force_limit")}
+        summary["deflection"] = {k: artifact["deflection"][k] for k in ("tau", "alpha")}
+        if artifact.get("deviation"):
+            summary["deviation"] = {k: artifact["deviation"][k] for k in ("tau", "alpha")}
+        tr = dict(artifact.get("training", {}))
+        tr.pop("pairs", None)
+        summary["training"] = tr
+        met = dict(artifact.get("metrics", {}))
+        summary["metrics"] = met
+        console.print_json(json.dumps(summary))
+    else:
+        console.print(_summary_table(artifact, Table))
+    if plot is not None:
+        console.print(f"wrote {plot}", markup=False)
