@@ -53,6 +53,11 @@ from lfd_deburr.reports.cli import report  # noqa: E402
 
 app.command("report")(report)
 
+from lfd_deburr.training.cli import inspect, train  # noqa: E402
+
+app.command("train")(train)
+app.command("inspect")(inspect)
+
 
 def _register_service() -> None:
     # `serve` and `keys` live in the service package, which sits above the library
