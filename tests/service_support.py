@@ -129,7 +129,7 @@ class ProcessServer:
             env["LFD_DATABASE_URL"] = self.database_url
         self.log = open(self.data_dir.parent / f"server-{self.port}.log", "wb")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "lfd_deburr.cli", "serve", "--host", "127.0.0.1", "--port",
+            [sys.executable, "-c", "from lfd_deburr.cli import main; main()", "serve", "--host", "127.0.0.1", "--port",
              str(self.port), "--data-dir", str(self.data_dir), "--log-level", "warning",
              *self.extra_args], env=env, cwd=ROOT, stdout=self.log, stderr=subprocess.STDOUT)
         wait_health(self.base, proc=self.proc)
