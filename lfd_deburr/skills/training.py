@@ -1,0 +1,121 @@
+"""Entry points for the service: train a skill artifact from demonstrations, load a policy.
+
+    artifact = train_skill(["data/samples/demo-1", ...], {"n_basis": 60})   # JSON-ready dict
+    policy = load_skill(artifact, dt=0.004)                                  # SkillPolicy
+    ref = policy.step(t, fn, ft)                                             # ref.p, ref.dc, ...
+
+The artifact is the skill's JSON (``lfd-deburr/skill@1``, :meth:`SkillDMP.to_dict`) plus
+provenance (``training``: demonstrations, sample counts, force range) and ``metrics``:
+leave-one-demonstration-out reproduction MSE (mm²) of the phase-only DMP and of the
+force-coupled skill per system — the numbers the thesis reports in §5.3.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+from typing import Any
+
+import numpy as np
+
+from lfd_deburr.errors import InputError
+from lfd_deburr.skills.demonstration import as_demonstration
+from lfd_deburr.skills.policy import SkillPolicy
+from lfd_deburr.skills.skill import SYSTEMS, SkillDMP, config_from
+
+__all__ = ["train_skill", "load_skill", "holdout_metrics"]
+
+
+def holdout_metrics(demos, config) -> dict[str, Any]:
+    """Leave-one-demonstration-out reproduction MSE (mm²), phase-only vs force-coupled.
+
+    The network's hyper-parameters are those chosen on all demonstrations (refitting the
+    cross-validation per fold would cost n× more for little change).
+
+    Parameters
+    ----------
+    demos : list of Demonstration
+        Validated, at least 2.
+    config : SkillConfig
+        With ``n_hidden`` and ``mlp_alpha`` fixed.
+
+    Returns
+    -------
+    dict
+        ``{"normal": {"dmp", "coupled", "change"}, "tangential": {...}, "folds": n}``;
+        ``change`` is the relative change of the mean MSE (negative = the force term helps).
+    """
+    per = {name: {"dmp": [], "coupled": []} for name in SYSTEMS}
+    for k, held in enumerate(demos):
+        rest = demos[:k] + demos[k + 1:]
+        skill = SkillDMP(config).fit(rest)
+        mse = skill.reproduction_mse(held)
+        for name in SYSTEMS:
+            for label in ("dmp", "coupled"):
+                per[name][label].append(mse[name][label])
+    out: dict[str, Any] = {"folds": len(demos), "unit": "mm^2"}
+    for name in SYSTEMS:
+        dmp, coupled = float(np.mean(per[name]["dmp"])), float(np.mean(per[name]["coupled"]))
+        out[name] = {"dmp": dmp, "coupled": coupled,
+                     "change": (coupled - dmp) / dmp if dmp > 0 else 0.0,
+                     "per_fold": {key: [float(v) for v in vals]
+                                  for key, vals in per[name].items()}}
+    return out
+
+
+def train_skill(datasets_or_demos, config=None, dataset_refs=()) -> dict[str, Any]:
+    """Fit a skill on demonstrations and return its JSON artifact.
+
+    Parameters
+    ----------
+    datasets_or_demos : sequence
+        Demonstrations: :class:`~lfd_deburr.skills.Demonstration` objects, mappings of the
+        columns ``t, p, dc, fn, ft``, or demonstration dataset folders.
+    config : dict or SkillConfig, optional
+        Hyper-parameters (:class:`~lfd_deburr.skills.SkillConfig`); an unknown or invalid
+        key raises :class:`InputError` naming ``config.<key>``.
+    dataset_refs : sequence of dict, optional
+        Provenance (``{"id", "sha256", "name"}`` per dataset) recorded in ``training``.
+
+    Returns
+    -------
+    dict
+        JSON-ready: the skill (``format`` ``lfd-deburr/skill@1``), ``created``,
+        ``training`` and ``metrics``.
+    """
+    config = config_from(config)
+    demos = [as_demonstration(d, i) for i, d in enumerate(datasets_or_demos)]
+    if not demos:
+        raise InputError("datasets", "needs at least one demonstration")
+    skill = SkillDMP(config).fit(demos)
+    artifact = skill.to_dict()
+    artifact["created"] = _dt.datetime.now(_dt.timezone.utc).isoformat()
+    artifact["training"] = {
+        "demonstrations": [{"name": d.name, "samples": int(d.t.size),
+                            "duration_s": d.duration} for d in demos],
+        "datasets": [dict(r) for r in dataset_refs],
+        "fn_range": list(skill.fn_range), "ft_range": list(skill.ft_range),
+    }
+    metrics: dict[str, Any] = {"selection": skill.selection}
+    if config.evaluate and len(demos) >= 2:
+        fixed = config.model_copy(update={
+            "n_hidden": config.n_hidden or skill.selection["tangential"]["n_hidden"],
+            "mlp_alpha": config.mlp_alpha or skill.selection["tangential"]["alpha"]})
+        metrics["holdout"] = holdout_metrics(demos, fixed)
+    artifact["metrics"] = metrics
+    return artifact
+
+
+def load_skill(artifact: dict[str, Any], dt: float = 0.004, **targets) -> SkillPolicy:
+    """A :class:`SkillPolicy` from a :func:`train_skill` artifact (or ``SkillDMP.to_dict``).
+
+    Parameters
+    ----------
+    artifact : dict
+        The JSON artifact; validated (:class:`InputError` names a bad field).
+    dt : float
+        Control period (s).
+    **targets
+        ``start``, ``goal``, ``depth_start``, ``set_depth`` (mm), ``duration`` (s),
+        ``coupled``; see :class:`SkillPolicy`.
+    """
+    return SkillPolicy(SkillDMP.from_dict(artifact), dt, **targets)
