@@ -140,19 +140,25 @@ class RegionOfInterest:
     def to_local(self, points) -> np.ndarray:
         """Coordinates (N, 3) of ``points`` in the box frame: (across, along, normal) in mm."""
         pts = np.asarray(points, dtype=np.float64)
-        return (pts - self.origin) @ np.column_stack([self.across, self.along, self.normal])
+        axes = np.column_stack([self.across, self.along, self.normal])
+        # einsum, not ``@``: an (N, 3) x (3, 3) matmul goes through a slow BLAS path.
+        return np.einsum("ij,jk->ik", pts, axes) - self.origin @ axes
 
     def contains(self, points) -> np.ndarray:
         """Boolean mask (N,) of the points inside the box (boundary included)."""
-        local = self.to_local(points)
-        return (
-            (local[:, 0] >= 0.0)
-            & (local[:, 0] <= self.width)
-            & (local[:, 1] >= 0.0)
-            & (local[:, 1] <= self.length)
-            & (local[:, 2] >= self.z_min)
-            & (local[:, 2] <= self.z_max)
+        pts = np.asarray(points, dtype=np.float64)
+        inside = np.ones(pts.shape[0], dtype=bool)
+        limits = (
+            (self.across, 0.0, self.width),
+            (self.along, 0.0, self.length),
+            (self.normal, self.z_min, self.z_max),
         )
+        for axis, lo, hi in limits:
+            if np.isinf(lo) and np.isinf(hi):
+                continue  # unbounded along the normal: skip a pass over the cloud
+            coord = pts @ axis - self.origin @ axis
+            inside &= (coord >= lo) & (coord <= hi)
+        return inside
 
     def to_dict(self) -> dict:
         """JSON-ready description (mm); infinite z limits become ``None``."""
