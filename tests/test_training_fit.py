@@ -89,7 +89,7 @@ def test_provenance_and_metrics(sim_runs, trained):
     m = artifact["metrics"]
     assert m["cv"]["method"] == "group-kfold" and m["deflection"]["grouped"]
     assert set(m["deflection"]["cv_rmse_mm"]) == {"rbf", "bayes"}
-    assert len(m["tau_replay"]["tau_s"]) == len(m["tau_replay"]["rmse_z_mm"]) == 16
+    assert len(m["tau_replay"]["tau_s"]) == len(m["tau_replay"]["rmse_z_mm"]) == 12
     assert artifact["deflection"]["tau"] == m["tau_replay"]["tau_z"]
     assert artifact["deviation"]["tau"] == m["tau_replay"]["tau_v"]
     assert artifact["training"]["library_version"] == artifact["library_version"]

@@ -74,10 +74,13 @@ class TrainConfig(BaseModel):
     min_force_samples: int = Field(1, ge=1, description="fewest force samples per bin")
     cv_folds: int = Field(5, ge=2, le=20, description="cross-validation folds (at most the "
                           "number of datasets when grouped)")
-    tau_min: float = Field(0.005, gt=0, description="smallest τ of the replay grid (s)")
+    # Each τ costs one replay of every log through the compensator (~3–10 µs per sample on
+    # this machine, idle to loaded), the largest stage of a training job; 12 values over
+    # 2.7 decades (a factor 1.76 between neighbours) keep 3 × 10,000 samples to a few
+    # seconds. Below 2.5 control periods (4 ms) τ only follows the force noise.
+    tau_min: float = Field(0.01, gt=0, description="smallest τ of the replay grid (s)")
     tau_max: float = Field(5.0, gt=0, description="largest τ of the replay grid (s)")
-    tau_count: int = Field(16, ge=2, le=400, description="τ values, log-spaced (16 over "
-                           "3 decades: a factor 1.58 between neighbours)")
+    tau_count: int = Field(12, ge=2, le=400, description="τ values, log-spaced")
     alpha_z: float = Field(1.0, gt=0, description="gain α_z (1: steady state = δ̂)")
     alpha_v: float = Field(1.0, gt=0, description="gain α_v")
     dt: float | None = Field(None, gt=0, description="nominal control period of the replay "
@@ -154,7 +157,7 @@ def _subsample(n: int, cap: int) -> np.ndarray:
 
 
 def fit_models(pairs: TrainingPairs, config: TrainConfig,
-               progress: Progress | None = None) -> FitResult:
+               progress: Progress | None = None, timings: dict | None = None) -> FitResult:
     """Select and fit f_grind,z (and f_grind,v if ``config.angular``) on pooled pairs.
 
     Parameters
@@ -218,8 +221,15 @@ def fit_models(pairs: TrainingPairs, config: TrainConfig,
             progress(stage, 1.0)
         return best
 
+    timings = {} if timings is None else timings
+    t0 = time.perf_counter()
     z = select(pairs.delta, "fit deflection")
-    v = select(pairs.theta, "fit deviation") if config.angular else None
+    timings["fit deflection"] = time.perf_counter() - t0
+    v = None
+    if config.angular:
+        t0 = time.perf_counter()
+        v = select(pairs.theta, "fit deviation")
+        timings["fit deviation"] = time.perf_counter() - t0
     return FitResult(z, v, cv_info)
 
 
@@ -337,7 +347,8 @@ def train(datasets: Sequence, config: TrainConfig | dict | None = None,
     dataset_ids : sequence of str, optional
         Ids to record (e.g. the service's); ``Dataset.id`` (sha256[:16]) by default.
     timings : dict, optional
-        Filled with seconds per stage (for benchmarks).
+        Filled with seconds per stage (for benchmarks): ``read``, ``align``, ``fit``
+        (``fit deflection`` + ``fit deviation``), ``tau``, ``total``.
 
     Returns
     -------
@@ -406,7 +417,7 @@ def _train_loaded(loaded, cfg: TrainConfig, report, dataset_ids, timings: dict,
         report(stage, base + 0.3 * frac)
 
     t2 = time.perf_counter()
-    fit = fit_models(pairs, cfg, fit_progress)
+    fit = fit_models(pairs, cfg, fit_progress, timings)
     timings["fit"] = time.perf_counter() - t2
 
     t3 = time.perf_counter()
