@@ -180,9 +180,9 @@ class SkillPolicy:
                 sh_t = shape_t[i] + (shape_t[i + 1] - shape_t[i]) * a
                 ga_n = gate_n[i] + (gate_n[i + 1] - gate_n[i]) * a
                 ga_t = gate_t[i] + (gate_t[i + 1] - gate_t[i]) * a
-            else:  # past s_max the phase forcing is < 1e-8 of its peak and γ_t = 0
-                sh_n = sh_t = ga_t = 0.0
-                ga_n = gate_n[s_last]
+            else:  # past s_max the phase forcing is < 1e-8 of its peak
+                sh_n = sh_t = ga_t = 0.0  # and γ = 0
+                ga_n = 0.0
             f_n = sh_n * amp_n
             f_t = sh_t * amp_t
             flags = 0

@@ -5,6 +5,8 @@ Two transformation systems share one canonical system ``τ ẋ = −α_x x``:
     normal (5.1–5.2):      τ ż = α (β (D_c^set − D_c) − z) + f_D^DMP(x) + f_D^Deb(Fn, Ft),  τ Ḋ_c = z
     tangential (5.3–5.4):  τ ḟ_R = α (β (g − p) − f_R) + f_f^DMP(x) + γ(x) f_f^Deb(Fn, Ft),  τ ṗ = f_R
 
+(with the same γ(x) on the normal force term, see below)
+
 (so ``f_R = τ ṗ``; the feed rate in mm/s is ``ṗ = f_R / τ``). They are the columns
 ``[D_c, p]`` of one 2-DoF :class:`~lfd_deburr.dmp.DiscreteDMP` — its exact ZOH step is the
 one implementation of the equations — with the force term passed in as its ``coupling``.
@@ -36,12 +38,13 @@ no extrapolation, and the step is flagged ``extrapolating``.
 
 Two deliberate departures from the literal text, both documented where they act:
 
-- ``γ(x)``: the tangential force term fades out over the last ``tangential_fade`` of the
-  movement's duration (a smooth step in normalised time). The thesis leaves it ungated;
-  but the tool still cuts at the goal, and a persistent term shifts the tangential
-  equilibrium to ``g + f / (α β)``, i.e. the skill would stop short of or beyond g. The
-  normal term stays ungated on purpose: a depth eased under a high force at the end is the
-  behaviour the expert shows.
+- ``γ(x)``: both force terms fade out over the last ``force_fade`` of the movement's
+  duration (a smooth step in normalised time). The thesis leaves them ungated; but the
+  tool still cuts at the goal, and a persistent term shifts the equilibrium to
+  ``g + f / (α β)``: measured on the synthetic demonstrations, ungated, the skill stopped
+  0.1–0.25 mm short of g and left D_c at 0.18 mm for a set depth of 0.30 mm (the low
+  force of the slow final approach had been learned as "ease the depth"). Gated, the
+  skill keeps the DMP's guarantee: it converges to (D_c^set, g).
 - demonstrations are resampled on a uniform time grid and smoothed (Savitzky–Golay,
   ``smoothing`` seconds) before differentiating twice; a raw haptic recording's encoder
   noise would dominate ÿ otherwise.
@@ -95,8 +98,8 @@ class SkillConfig(BaseModel):
     cv_folds: int = Field(5, ge=2, description="folds (≤ number of demonstrations)")
     contact_force: float = Field(2.0, ge=0, description="Fn (N) below which the tool is not "
                                  "in contact: f^Deb fades to 0 and is not fitted there")
-    tangential_fade: float = Field(0.15, ge=0, le=1,
-                                   description="fraction of τ over which γ fades to 0")
+    force_fade: float = Field(0.15, ge=0, le=1,
+                              description="fraction of τ over which γ fades to 0")
     random_state: int = Field(0, description="seed of the network initialisation")
     evaluate: bool = Field(True, description="train_skill: leave-one-demo-out metrics")
     eval_dt: float = Field(0.01, gt=0, description="rollout step of the metrics (s)")
@@ -303,17 +306,17 @@ class SkillDMP:
         return _smoothstep(fn / c) if c > 0 else np.ones_like(fn)
 
     def gate(self, x) -> np.ndarray:
-        """γ per system at phase ``x``: (…, 2); normal 1, tangential fading to 0 at the end.
+        """γ per system at phase ``x``: (…, 2), fading from 1 to 0 at the end of the movement.
 
         The fade is a smooth step in normalised time ``s = −ln(x)/α_x`` from 1 at
-        ``s = 1 − tangential_fade`` to 0 at ``s = 1`` (and 0 beyond).
+        ``s = 1 − force_fade`` to 0 at ``s = 1`` (and 0 beyond).
         """
         x = np.asarray(x, dtype=float)
         out = np.ones(x.shape + (2,))
-        fade = self.config.tangential_fade
+        fade = self.config.force_fade
         if fade > 0:
             s = -np.log(np.maximum(x, 1e-300)) / self.dmp.canonical.alpha_x
-            out[..., TANGENTIAL] = _smoothstep((1.0 - s) / fade)
+            out[...] = _smoothstep((1.0 - s) / fade)[..., None]
         return out
 
     # -- execution --------------------------------------------------------------------------
