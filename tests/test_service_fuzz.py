@@ -29,7 +29,7 @@ def test_schemathesis_finds_no_server_error(tmp_path):
              "--max-examples", "15", "--max-time", "30", "--request-timeout", "10",
              "--generation-deterministic", "--header", f"Authorization: Bearer {ADMIN_KEY}",
              "--workers", "1"],
-            capture_output=True, text=True, timeout=150)
+            capture_output=True, text=True, timeout=150, cwd=tmp_path)
     finally:
         srv.stop()
     out = proc.stdout + proc.stderr
