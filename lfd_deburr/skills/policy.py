@@ -249,7 +249,7 @@ class SkillPolicy:
         try:  # plain floats: a numpy scalar would make every later operation 10× slower
             t, fn, ft = float(t), float(fn), float(ft)
         except (TypeError, ValueError):
-            t = math.nan
+            t = fn = ft = math.nan
         # x − x is 0.0 for a finite float and NaN for NaN/±inf (as in Policy.step)
         if (t - t) + (fn - fn) + (ft - ft) != 0.0:
             last = self._last
