@@ -122,3 +122,13 @@ def test_bad_config_and_artifact_name_the_field():
     with pytest.raises(InputError) as err:
         SkillDMP.from_dict({"format": "nope"})
     assert err.value.field == "skill.format"
+
+
+def test_written_dataset_passes_the_dataset_schema(tmp_path, demos):
+    from lfd_deburr.training.datasets import read_dataset
+
+    folder = write_demonstration(demos[0], tmp_path / "d")
+    dataset = read_dataset(folder)
+    assert dataset.manifest.kind == "demonstration"
+    back = SkillDMP(CONFIG).fit([dataset, demos[1]])  # a loaded Dataset is accepted too
+    assert back.demos[0]["name"] == demos[0].name

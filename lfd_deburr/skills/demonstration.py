@@ -6,10 +6,11 @@ the stock surface, so *into* the material along −z) and the grinding forces ``
 (N). Several demonstrations of one task train one skill.
 
 On disk a demonstration is a dataset folder in the style of DESIGN §7: ``manifest.json``
-with ``"kind": "demonstration"`` naming a CSV (``"forces": "forces.csv"``) whose header
-starts ``t,p,dc,fn,ft`` (more columns allowed). :func:`read_demonstration` and
-:func:`write_demonstration` are the one reader and writer used by the library; the
-service's dataset layer can call them.
+with ``"kind": "demonstration"`` naming a CSV (``"trajectory": "trajectory.csv"``) with the
+columns ``t,p,dc,fn,ft`` (more columns allowed) — the schema of
+:class:`lfd_deburr.training.datasets.DemonstrationManifest`, which validates what
+:func:`write_demonstration` writes. :func:`as_demonstration` also takes a loaded
+:class:`lfd_deburr.training.datasets.Dataset` (its ``trajectory`` arrays).
 """
 
 from __future__ import annotations
@@ -123,9 +124,10 @@ def as_demonstration(item, index: int = 0) -> Demonstration:
 
     Parameters
     ----------
-    item : Demonstration, dict or path-like
-        ``{"t", "p", "dc", "fn", "ft"}`` arrays (optional ``"name"``), or a folder holding
-        ``manifest.json``.
+    item : Demonstration, dict, Dataset or path-like
+        ``{"t", "p", "dc", "fn", "ft"}`` arrays (optional ``"name"``), a loaded
+        ``demonstration`` :class:`~lfd_deburr.training.datasets.Dataset`, or a folder
+        holding ``manifest.json``.
     index : int
         Position in the caller's list, for the default name ``demo[index]``.
 
@@ -142,6 +144,10 @@ def as_demonstration(item, index: int = 0) -> Demonstration:
                              meta=dict(item.get("meta") or {}))
     elif isinstance(item, (str, os.PathLike)):
         demo = read_demonstration(item)
+    elif isinstance(getattr(item, "trajectory", None), dict):  # a training.datasets.Dataset
+        columns = item.trajectory
+        demo = Demonstration(*(columns.get(c) for c in COLUMNS),
+                             name=str(getattr(item.manifest, "name", "") or f"demo[{index}]"))
     else:
         raise InputError(f"demos[{index}]", "must be a Demonstration, a mapping of columns or "
                                             f"a dataset folder, got {type(item).__name__}")
@@ -149,7 +155,7 @@ def as_demonstration(item, index: int = 0) -> Demonstration:
 
 
 def write_demonstration(demo: Demonstration, folder, decimals: int = 6) -> Path:
-    """Write ``manifest.json`` + ``forces.csv`` (atomically, via temp files and rename).
+    """Write ``manifest.json`` + ``trajectory.csv`` (atomically, via temp files and rename).
 
     Parameters
     ----------
@@ -179,13 +185,12 @@ def write_demonstration(demo: Demonstration, folder, decimals: int = 6) -> Path:
         "kind": "demonstration",
         "name": demo.name,
         "units": {"length": "mm", "angle": "deg", "force": "N", "time": "s"},
-        "forces": "forces.csv",
-        "columns": {"t": "time (s)", "p": "tool position along the feed y (mm)",
-                    "dc": "depth of cut D_c into the material (mm)",
-                    "fn": "normal grinding force (N)", "ft": "tangential grinding force (N)"},
+        "description": "haptic demonstration: t (s), p = tool position along the feed y "
+                       "(mm), dc = depth of cut into the material (mm), fn, ft (N)",
+        "trajectory": "trajectory.csv",
         **({"simulator": demo.meta["simulator"]} if "simulator" in demo.meta else {}),
     }
-    for fname, text in (("forces.csv", buf.getvalue()),
+    for fname, text in (("trajectory.csv", buf.getvalue()),
                         ("manifest.json", json.dumps(manifest, indent=2) + "\n")):
         tmp = folder / f".{fname}.tmp"
         tmp.write_text(text)
@@ -218,11 +223,12 @@ def read_demonstration(folder) -> Demonstration:
     if manifest.get("kind") != "demonstration":
         raise InputError(f"{path}:kind", f"must be 'demonstration', got {manifest.get('kind')!r}")
     name = str(manifest.get("name") or folder.name)
-    csv_path = folder / str(manifest.get("forces", "forces.csv"))
+    csv_path = folder / str(manifest.get("trajectory", "trajectory.csv"))
     try:
         text = csv_path.read_text()
     except FileNotFoundError:
-        raise InputError(str(csv_path), "not found (named by the manifest's 'forces')") from None
+        raise InputError(str(csv_path), "not found (named by the manifest's 'trajectory')") \
+            from None
     rows = list(csv.reader(io.StringIO(text)))
     if not rows:
         raise InputError(str(csv_path), "is empty")
