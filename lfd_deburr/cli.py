@@ -26,13 +26,32 @@ def _main() -> None:
 
 @app.command("demo")
 def demo(
-    out: Path = typer.Option(None, help="folder for demo.json (the figures per process)"),
+    out: Path = typer.Option(Path("demo-out"), help="output folder: index.html, reports/, "
+                             "demo.json (replaced on every run)"),
+    workpiece: list[str] = typer.Option(None, "--workpiece", help="workpiece(s) to machine "
+                                        "(default: all five of thesis ch. 7)"),
+    process: list[str] = typer.Option(None, "--process", help="process(es), by policy name "
+                                      "(default: none, dmp-l, dmp-al and the baselines)"),
+    length: float = typer.Option(None, min=2.0, max=200.0,
+                                 help="shorten every workpiece to this length (mm)"),
     seed: int = typer.Option(0, help="simulator seed"),
 ) -> None:
-    """Run the demo: DMP, force model and DMP-L/DMP-AL closing the loop in the simulator."""
-    from lfd_deburr.demo import run_demo
+    """The end-to-end demo: service, uploads, training, WebSocket sessions, batch reports."""
+    # App layer: the demo drives the service, which the library proper never imports.
+    from service.demo import run_demo
+    from lfd_deburr.sim.experiment import PROCESSES, WORKPIECES
 
-    run_demo(out=out, seed=seed)
+    workpieces = workpiece or list(WORKPIECES)
+    processes = process or list(PROCESSES)
+    for field, names, known in (("--workpiece", workpieces, WORKPIECES),
+                                ("--process", processes, PROCESSES)):
+        unknown = [n for n in names if n not in known]
+        if unknown:
+            typer.echo(f"error: {field}: unknown {', '.join(unknown)}; choose from "
+                       f"{', '.join(known)}", err=True)
+            raise typer.Exit(2)
+    processes = ["none", *[p for p in processes if p != "none"]]  # SGP is the base column
+    run_demo(out=out, workpieces=workpieces, processes=processes, length=length, seed=seed)
 
 
 def _register_calibrate() -> None:

@@ -1,0 +1,263 @@
+"""``lfd-deburr demo``: the whole product, end to end, on the simulated cell (issue 7).
+
+1. start the service on a free loopback port with a fresh data directory;
+2. upload calibration runs (``data/samples`` when present, else simulated) over HTTP;
+3. train a DMP-L/DMP-AL model through the API;
+4. machine the thesis's workpieces with every process — SGP, DMP-L, DMP-AL and the
+   baselines — the simulated controller asking the service for each cycle's correction
+   over a WebSocket (:class:`service.client.RemotePolicy`);
+5. upload every machined part and run one batch report per workpiece through the API;
+6. write ``index.html`` (our figures beside the thesis's Tables 7.2–7.8, with reductions
+   against SGP and against the best baseline), the service's reports, and ``demo.json``.
+
+The service runs in its own process (one core for it, one for the simulated cell); several
+passes run at once so the two overlap.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
+from pathlib import Path
+
+import httpx
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from lfd_deburr.reports.experiment import experiment_rows, render_experiment_html
+from lfd_deburr.sim import SimConfig, run_pass
+from lfd_deburr.sim.dataset import STANDARD_SET, write_deflection_dataset
+from lfd_deburr.sim.experiment import PROCESSES, WORKPIECES, workpiece
+from lfd_deburr.sim.profiles import make_profile
+from lfd_deburr.sim.scanner import plane_form_error
+from service.client import Client, RemotePolicy
+
+__all__ = ["CALIBRATION_RUNS", "run_demo", "service_process"]
+
+SAMPLES = Path(__file__).resolve().parent.parent / "data" / "samples"
+#: calibration runs the model is trained on (names of :data:`STANDARD_SET`)
+CALIBRATION_RUNS = ("ramp-450", "straight-450")
+#: passes machined at once (each one WebSocket session)
+PARALLEL_PASSES = 3
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextmanager
+def service_process(data_dir: Path, admin_key: str, timeout: float = 60.0):
+    """Run ``lfd-deburr serve`` in a child process; yield its base URL; stop it after."""
+    port = _free_port()
+    env = {**os.environ, "LFD_ADMIN_KEY": admin_key}
+    env.pop("LFD_DATABASE_URL", None)  # the demo's data stay in its own directory
+    log = open(data_dir.parent / "service.log", "wb")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "lfd_deburr", "serve", "--host", "127.0.0.1", "--port",
+         str(port), "--data-dir", str(data_dir), "--log-level", "warning"],
+        env=env, stdout=log, stderr=subprocess.STDOUT)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + timeout
+        while True:
+            if proc.poll() is not None:
+                raise RuntimeError(f"the service exited (code {proc.returncode}); see "
+                                   f"{data_dir.parent / 'service.log'}")
+            try:
+                if httpx.get(f"{url}/v1/health", timeout=1.0).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"the service did not answer within {timeout} s")
+            time.sleep(0.2)
+        yield url
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        log.close()
+
+
+def _calibration_folders(work: Path, seed: int) -> list[Path]:
+    """The committed samples when this is a checkout; otherwise simulate them."""
+    folders = []
+    for name in CALIBRATION_RUNS:
+        sample = SAMPLES / name
+        if (sample / "manifest.json").is_file():
+            folders.append(sample)
+            continue
+        kind, params, run_seed = STANDARD_SET[name]
+        result = run_pass(make_profile(kind, **params), None, SimConfig(), seed=run_seed + seed)
+        folders.append(write_deflection_dataset(result, work / "calibration" / name, name,
+                                                log_every=10))
+    return folders
+
+
+def _machine(client: Client, model_id: str, name: str, process: str, seed: int,
+             length: float | None, config: SimConfig, parts_dir: Path) -> dict:
+    """One pass through a WebSocket session; the part uploaded as a dataset."""
+    body = {"policy": process, "dt": config.dt}
+    if process.startswith("dmp"):
+        body["model_id"] = model_id
+    session = client.open_session(**body)
+    policy = RemotePolicy(client, session)
+    try:
+        result = run_pass(workpiece(name, length), policy, config, seed=seed)
+    finally:
+        policy.close()
+        summary = client.close_session(session["id"])
+    label = PROCESSES[process]
+    folder = write_deflection_dataset(result, parts_dir / f"{name}-{process}",
+                                      f"{name} {label}", log_every=10)
+    uploaded = client.upload_dataset(folder)
+    on = result.on_material()
+    return {"workpiece": name, "process": process, "label": label,
+            "dataset_id": uploaded["id"], "cycles": summary["cycles"],
+            "flags": summary["flags"], "server_step_us": summary["latency_us"],
+            "mean_fn": float(result.log.fn[on].mean()),
+            "local_metrics": plane_form_error(result.scan)}
+
+
+def run_demo(out: Path = Path("demo-out"), workpieces=tuple(WORKPIECES),
+             processes=tuple(PROCESSES), length: float | None = None, seed: int = 0,
+             console: Console | None = None) -> dict:
+    """Run the end-to-end demo; return ``demo.json``'s content.
+
+    Parameters
+    ----------
+    out : Path
+        Output folder (created; an earlier demo's files in it are replaced).
+    workpieces, processes : sequence of str
+        Keys of :data:`~lfd_deburr.sim.experiment.WORKPIECES` / ``PROCESSES``; SGP
+        (``"none"``) first so reductions are against it.
+    length : float, optional
+        Shorten the workpieces (mm) for a quick run; the thesis's 40 mm by default.
+    seed : int
+        Simulator seed.
+    """
+    console = console or Console()
+    started = time.monotonic()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    work = out / "work"  # the service's data directory and scratch: fresh every run
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir()
+    data_dir = work / "service-data"
+    admin_key = secrets.token_urlsafe(24)
+    config = SimConfig()
+    timings: dict[str, float] = {}
+
+    def lap(stage: str, since: float) -> float:
+        now = time.monotonic()
+        timings[stage] = round(now - since, 2)
+        return now
+
+    with service_process(data_dir, admin_key) as url:
+        console.print(f"service on {url} (data in {data_dir})")
+        client = Client(url, admin_key)
+        t = time.monotonic()
+        calib = [client.upload_dataset(f) for f in _calibration_folders(work, seed)]
+        console.print(f"uploaded calibration runs {[c['id'] for c in calib]} over HTTP")
+        t = lap("upload calibration", t)
+
+        job = client.train("demo", [c["id"] for c in calib], {"estimator": "auto"})
+        with Progress(TextColumn("training {task.fields[stage]}"), BarColumn(),
+                      TimeElapsedColumn(), console=console, transient=True) as bar:
+            task = bar.add_task("train", total=1.0, stage="queued")
+            model = client.wait(f"/v1/models/{job['id']}", on_status=lambda b: bar.update(
+                task, completed=b.get("progress", 0.0), stage=b.get("stage", "")))
+        console.print(f"model {model['id']} ready")
+        t = lap("train", t)
+
+        jobs = [(name, process) for name in workpieces for process in processes]
+        parts = work / "parts"
+        with Progress(TextColumn("machining over WebSocket"), BarColumn(),
+                      MofNCompleteColumn(), TimeElapsedColumn(), console=console) as bar, \
+                ThreadPoolExecutor(PARALLEL_PASSES) as pool:
+            task = bar.add_task("passes", total=len(jobs))
+            futures = [pool.submit(_machine, client, model["id"], name, process, seed, length,
+                                   config, parts) for name, process in jobs]
+            for f in futures:
+                f.add_done_callback(lambda _: bar.advance(task))
+            passes = [f.result() for f in futures]
+        t = lap("machine and upload parts", t)
+
+        reports_dir = out / "reports"
+        reports_dir.mkdir(exist_ok=True)
+        results: dict[str, dict] = {}
+        report_ids = {}
+        for name in workpieces:
+            mine = [p for p in passes if p["workpiece"] == name]
+            job = client.report([{"dataset_id": p["dataset_id"], "label": p["label"]}
+                                 for p in mine], title=name)
+            report_ids[name] = job["id"]
+        for name in workpieces:
+            done = client.wait(f"/v1/reports/{report_ids[name]}")
+            for ext in ("html", "csv"):
+                (reports_dir / f"{name}.{ext}").write_text(
+                    client.get_text(f"/v1/reports/{report_ids[name]}.{ext}"))
+            (reports_dir / f"{name}.json").write_text(json.dumps(done["result"], indent=2))
+            fn = {p["label"]: p["mean_fn"] for p in passes if p["workpiece"] == name}
+            results[name] = {s["label"]: {"linear": s["metrics"]["linear"],
+                                          "angular": s["metrics"]["angular"],
+                                          "mean_fn": fn[s["label"]]}
+                             for s in done["result"]["scans"]}
+        lap("reports", t)
+        client.close()
+
+    rows = experiment_rows(results)
+    notes = [f"Model trained through the API on {', '.join(CALIBRATION_RUNS)}; every pass's "
+             f"corrections came from the service over a WebSocket, one message per "
+             f"{config.dt * 1000:.0f} ms control cycle ({sum(p['cycles'] for p in passes)} "
+             "cycles in all).",
+             "Baselines hold 24.75 N (PID, ADRC, admittance): the force that leaves a straight "
+             "450 µm part flat, i.e. tuned on the straight workpiece; on the others the "
+             "excess material differs and force control cuts too deep or too little."]
+    page = render_experiment_html(rows, {n: f"reports/{n}.html" for n in workpieces},
+                                  notes=notes)
+    (out / "index.html").write_text(page)
+    document = {"timings_s": timings, "total_s": round(time.monotonic() - started, 1),
+                "model": {"id": model["id"], "metrics": model.get("metrics", {})},
+                "passes": passes, "rows": [r.to_dict() for r in rows]}
+    (out / "demo.json").write_text(json.dumps(document, indent=2, default=str))
+    shutil.rmtree(work / "parts", ignore_errors=True)
+    _print_summary(console, rows)
+    console.print(f"\nreport: {(out / 'index.html').resolve()}  "
+                  f"(total {document['total_s']} s)")
+    return document
+
+
+def _print_summary(console: Console, rows) -> None:
+    by_piece: dict[str, list] = {}
+    for r in rows:
+        by_piece.setdefault(r.workpiece, []).append(r)
+    for name, piece_rows in by_piece.items():
+        table = Table(title=f"{name} (thesis in brackets)")
+        for col in ("process", "lin. MEAN mm", "lin. RMS mm", "ang. MEAN °", "vs SGP",
+                    "Fn N"):
+            table.add_column(col, justify="right")
+        for r in piece_rows:
+            def both(group, stat):
+                theirs = (r.thesis or {}).get(group, {}).get(stat)
+                ours = r.ours[group][stat]
+                return f"{ours:.4f}" + (f" [{theirs:.4f}]" if theirs is not None else "")
+            cut = r.vs_sgp.get("linear_mean_pct")
+            table.add_row(r.label, both("linear", "mean"), both("linear", "rms"),
+                          both("angular", "mean"), "" if cut is None else f"{cut:+.0f} %",
+                          f"{r.mean_fn:.1f}")
+        console.print(table)
