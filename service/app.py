@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import logging
 import shutil
 from dataclasses import dataclass, field
@@ -73,6 +74,11 @@ def create_app(settings: Settings) -> FastAPI:
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):
         await run_in_threadpool(_start, state)
+        # Everything loaded so far (NumPy, scikit-learn, SQLAlchemy, ...) lives for the
+        # server's life: move it out of the collector's reach so a full collection during
+        # a 1 kHz session scans only what the requests allocate (shorter p99 pauses).
+        gc.collect()
+        gc.freeze()
         sweeper = asyncio.create_task(_sweep(state))
         try:
             yield
