@@ -107,12 +107,21 @@ def test_dataset_round_trip_and_train_load(tmp_path, demos):
     assert math.isfinite(ref.p) and ref.flags == Flag.NONE
 
 
-def test_cross_validated_network_and_holdout_metrics(demos):
-    artifact = train_skill(demos, {"n_samples": 150, "cv_hidden": [4], "cv_alpha": [0.1, 10.0]})
+def test_cross_validated_network(demos):
+    artifact = train_skill(demos, {"n_samples": 100, "cv_hidden": [4], "cv_alpha": [0.1, 10.0],
+                                   "evaluate": False})
     sel = artifact["metrics"]["selection"]
     assert sel["tangential"]["alpha"] in (0.1, 10.0) and sel["tangential"]["grouped"]
-    hold = artifact["metrics"]["holdout"]
+    assert sel["normal"]["cv_rmse"] > 0
+
+
+def test_holdout_metrics_leave_one_demo_out(demos):
+    from lfd_deburr.skills import holdout_metrics
+    from lfd_deburr.skills.skill import config_from
+
+    hold = holdout_metrics(demos, config_from({**CONFIG, "n_samples": 100}))
     assert hold["folds"] == 3 and hold["tangential"]["dmp"] > 0
+    assert len(hold["normal"]["per_fold"]["coupled"]) == 3
 
 
 def test_bad_config_and_artifact_name_the_field():

@@ -102,7 +102,7 @@ class SkillConfig(BaseModel):
                               description="fraction of τ over which γ fades to 0")
     random_state: int = Field(0, description="seed of the network initialisation")
     evaluate: bool = Field(True, description="train_skill: leave-one-demo-out metrics")
-    eval_dt: float = Field(0.01, gt=0, description="rollout step of the metrics (s)")
+    eval_dt: float = Field(0.02, gt=0, description="rollout step of the metrics (s)")
 
 
 def config_from(config) -> SkillConfig:
