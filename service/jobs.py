@@ -114,6 +114,7 @@ def run_training(settings: Settings, model_id: str) -> str:
             rows = {r.id: r for r in db.scalars(select(DatasetRow).where(
                 DatasetRow.id.in_(model.dataset_ids)))}
             ids, config = list(model.dataset_ids), dict(model.config)
+            calibration = model.calibration
         missing = [i for i in ids if i not in rows]
         if missing:
             raise LookupError(f"dataset {missing[0]} was deleted before training started")
@@ -121,7 +122,8 @@ def run_training(settings: Settings, model_id: str) -> str:
 
         datasets = [_open_dataset(blobs, rows[i], work) for i in ids]
         progress = _Progress(url, ModelRow, model_id)
-        artifact = train(datasets, config, progress=progress, dataset_ids=ids)
+        artifact = train(datasets, config, progress=progress, dataset_ids=ids,
+                         calibration=calibration)
         text = json.dumps(artifact, sort_keys=True, allow_nan=False).encode()
         sha = blobs.put_bytes(text)
         _update(url, ModelRow, model_id, status="ready", progress=1.0, stage="done",

@@ -99,6 +99,10 @@ class ModelIn(_In):
     dataset_ids: list[str] = Field(min_length=1, max_length=64,
                                    description="ids of 'deflection' datasets to train on")
     config: TrainConfigIn = Field(default_factory=TrainConfigIn, description="training settings")
+    calibration_id: str | None = Field(
+        None, max_length=40, description="calibration profile of the cell the data were "
+                                         "recorded on: its force limit (N) is used unless "
+                                         "config.force_limit is given; recorded in the artifact")
 
     @field_validator("dataset_ids")
     @classmethod
@@ -122,6 +126,8 @@ class ModelOut(_Out):
                                                 "RMSE in mm (deflection) and deg (deviation)")
     dataset_ids: list[str] = Field(description="training datasets")
     config: dict[str, Any] = Field(description="training settings")
+    calibration: dict[str, Any] | None = Field(
+        None, description="calibration profile used: id, content hash, cell name")
     created: str = Field(description="time the job was queued (ISO 8601, UTC)")
 
 

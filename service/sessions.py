@@ -231,11 +231,8 @@ class LiveSession:
                     f'"flags":{_FLAGS_JSON[_STALE]}}}')
         t0 = _perf_ns()
         try:
-            c = self.policy.step(Measurement(t, fn, ft))
-            dz = c[0]
-            dv = c[1]
-            dx = c[2]
-            bits = int(c[3]) & 127
+            dz, dv, dx, flags = self.policy.step(Measurement(t, fn, ft))
+            bits = int(flags) & 127
             if dz - dz != 0.0 or dv - dv != 0.0 or dx - dx != 0.0:
                 raise ArithmeticError("non-finite correction")
         except Exception:  # never kill the loop (DESIGN §7): hold the last correction

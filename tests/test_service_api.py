@@ -15,7 +15,7 @@ import httpx
 import pytest
 from websockets.sync.client import connect
 
-from lfd_deburr.control import Limits, Measurement, flag_names
+from lfd_deburr.control import Limits, Measurement, flag_names, tip_compensation
 from lfd_deburr.training.artifact import CompensationModel
 from service_support import (
     ADMIN_KEY, SAMPLES, ThreadServer, auth, drop_schema, make_key, new_pg_schema,
@@ -110,8 +110,13 @@ def test_upload_zip_and_multipart_give_one_id(server, client):
 
 
 def test_train_model(server, client):
+    # Trained for a calibrated cell: its force limit is used, its hash recorded (issue 8).
+    cal = client.post("/v1/calibrations", json={"cell_name": "cell-7", "force_limit": 45.0})
+    assert cal.status_code == 201, cal.text
+    cal = cal.json()
     r = client.post("/v1/models", json={"name": "ramp", "dataset_ids": [server.state["ramp"]],
-                                        "config": {"estimator": "rbf", "angular": True}})
+                                        "config": {"estimator": "rbf", "angular": True},
+                                        "calibration_id": cal["id"]})
     assert r.status_code == 202, r.text
     assert r.json()["status"] in ("queued", "running")
     model_id = r.json()["id"]
@@ -124,6 +129,12 @@ def test_train_model(server, client):
     artifact = art.json()
     assert artifact["format"] == "lfd-deburr/model@1"
     assert artifact["training"]["datasets"][0]["id"] == server.state["ramp"]
+    assert artifact["training"]["calibration"] == {"hash": cal["content_hash"],
+                                                   "cell_name": "cell-7"}
+    assert artifact["force_limit"] == 45.0 and doc["calibration"]["id"] == cal["id"]
+    missing = client.post("/v1/models", json={"name": "x", "dataset_ids": [server.state["ramp"]],
+                                              "calibration_id": "cal_nope"})
+    assert missing.status_code == 404 and missing.json()["field"] == "calibration_id"
     server.state["model"] = model_id
     server.state["artifact"] = artifact
     # a failing job says why
@@ -230,6 +241,21 @@ def test_calibration_profile_sets_tool_offset(server, client):
     _check(answers, expected)
     assert any(a["dx"] != 0.0 for a in answers)
     client.delete(f"/v1/sessions/{sid}")
+    # Another profile: same tilt, and dx/dz move exactly by the change of the tip
+    # kinematics (6.7/6.9 as derived in lfd_deburr.control.compensator).
+    other = client.post("/v1/calibrations", json={"cell_name": "long-tool",
+                                                  "tool_offset": {"dx": 0.0, "dz": 120.0}})
+    sid2 = _open(client, server, calibration_id=other.json()["id"])["id"]
+    answers2 = [client.post(f"/v1/sessions/{sid2}/step",
+                            json={"seq": s, "t": t, "fn": fn, "ft": ft}).json()
+                for s, t, fn, ft in _measurements()[:200]]
+    client.delete(f"/v1/sessions/{sid2}")
+    for a1, a2 in zip(answers, answers2):
+        assert a2["dv"] == a1["dv"]
+        x1, z1 = tip_compensation(a1["dv"], 2.0, -35.0)
+        x2, z2 = tip_compensation(a1["dv"], 0.0, 120.0)
+        assert a2["dx"] == pytest.approx(a1["dx"] - x1 + x2, abs=1e-12)
+        assert a2["dz"] == pytest.approx(a1["dz"] - z1 + z2, abs=1e-12)
 
 
 def test_baseline_session_needs_no_model(client):

@@ -73,6 +73,28 @@ def test_no_angular(tmp_path):
     assert art["deviation"] is None and art["metrics"]["cv"]["method"] == "kfold"
 
 
+def test_calibration_profile_sets_the_force_limit_and_is_recorded(tmp_path):
+    from calibration.profile import default_profile, save_profile
+
+    profile = default_profile().updated(cell_name="cell-7", force_limit=45.0)
+    path = save_profile(profile, tmp_path / "cell.toml")
+    out = tmp_path / "m.json"
+    code, _, stderr = _run("train", SAMPLES / "ramp-450", "--out", out, "--no-angular",
+                           "--estimator", "rbf", "--calibration", path)
+    assert code == 0, stderr
+    art = json.loads(out.read_text())
+    assert art["force_limit"] == 45.0
+    assert art["training"]["calibration"] == {"hash": profile.content_hash(),
+                                              "cell_name": "cell-7"}
+    # An explicit --force-limit wins over the profile's.
+    code, _, stderr = _run("train", SAMPLES / "ramp-450", "--out", out, "--no-angular",
+                           "--estimator", "rbf", "--calibration", path, "--force-limit", 42)
+    assert code == 0, stderr
+    assert json.loads(out.read_text())["force_limit"] == 42.0
+    _one_line_error(*_run("train", SAMPLES / "ramp-450", "--out", out, "--calibration",
+                          tmp_path / "nope.toml"), "nope.toml")
+
+
 def _one_line_error(code, stdout, stderr, *words):
     assert code == 2
     lines = [ln for ln in stderr.splitlines() if ln.strip()]

@@ -52,12 +52,17 @@ def train(
                                   "CV), all (also mlp; slow), rbf, bayes or mlp."),
     angular: bool = typer.Option(True, "--angular/--no-angular",
                                  help="Also learn the angular deviation (DMP-AL)."),
-    force_limit: float = typer.Option(40.0, help="Cell force limit L (N): f(0) = f(L) = 0."),
+    force_limit: Optional[float] = typer.Option(
+        None, help="Cell force limit L (N): f(0) = f(L) = 0 (default: the calibration "
+                   "profile's, else 40)."),
     bin_width: float = typer.Option(0.5, help="y bin width of δ(y), θ(y) (mm)."),
     trim: float = typer.Option(1.0, help="Trim inside each end of the contact span (mm)."),
     inputs: str = typer.Option("fn", help="Force inputs: fn (thesis 6.2) or fn_ft."),
     config: Optional[Path] = typer.Option(None, help="JSON file with more TrainConfig "
                                           "fields (overridden by the options above)."),
+    calibration: Optional[Path] = typer.Option(
+        None, help="Cell calibration profile (TOML) the data were recorded with: its "
+                   "force limit is used and its content hash recorded in the artifact."),
 ) -> None:
     """Train DMP-L/DMP-AL compensation models from deflection datasets (DESIGN §4.4–4.5)."""
     from rich.console import Console
@@ -78,8 +83,19 @@ def train(
                 raise InputError("--config", f"{config} is not readable JSON ({exc})") from None
             if not isinstance(options, dict):
                 raise InputError("--config", "must hold a JSON object of TrainConfig fields")
-        options.update(estimator=estimator, angular=angular, force_limit=force_limit,
-                       bin_width=bin_width, trim_mm=trim, inputs=inputs)
+        calibration_ref = None
+        if calibration is not None:
+            # App layer only: the library proper never imports the calibration package.
+            from calibration.profile import load_profile
+
+            profile = load_profile(calibration)
+            calibration_ref = {"hash": profile.content_hash(), "cell_name": profile.cell_name}
+            if force_limit is None:
+                force_limit = profile.force_limit
+        options.update(estimator=estimator, angular=angular, bin_width=bin_width,
+                       trim_mm=trim, inputs=inputs)
+        if force_limit is not None:
+            options["force_limit"] = force_limit
         cfg: TrainConfig = _config(options)
         if out.exists() and out.is_dir():
             raise InputError("--out", f"{out} is a folder; give a file name like model.json")
@@ -93,7 +109,7 @@ def train(
                 bar.update(task, description=stage, completed=fraction)
 
             artifact = train_model([Path(d) for d in datasets], cfg, progress=progress,
-                                   timings=timings)
+                                   timings=timings, calibration=calibration_ref)
         write_atomic(out, (json.dumps(artifact, indent=1) + "\n").encode())
     except InputError as exc:
         _fail(err, exc)

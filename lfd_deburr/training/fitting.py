@@ -332,7 +332,7 @@ def _selection_metrics(sel, pairs_y, X, unit: str) -> dict:
 
 def train(datasets: Sequence, config: TrainConfig | dict | None = None,
           progress: Progress | None = None, dataset_ids: Sequence[str] | None = None,
-          timings: dict | None = None) -> dict[str, Any]:
+          timings: dict | None = None, calibration: dict | None = None) -> dict[str, Any]:
     """Train a compensation model artifact from deflection datasets.
 
     Parameters
@@ -349,6 +349,10 @@ def train(datasets: Sequence, config: TrainConfig | dict | None = None,
     timings : dict, optional
         Filled with seconds per stage (for benchmarks): ``read``, ``align``, ``fit``
         (``fit deflection`` + ``fit deviation``), ``tau``, ``total``.
+    calibration : dict, optional
+        The cell calibration profile the data came from, recorded in the artifact's
+        provenance: ``{"hash": profile.content_hash(), "cell_name": ...}`` (the library
+        does not read profiles; ``calibration`` and the service do).
 
     Returns
     -------
@@ -384,14 +388,23 @@ def train(datasets: Sequence, config: TrainConfig | dict | None = None,
             if loaded[-1] is not item:
                 opened.append(loaded[-1])
         timings["read"] = time.perf_counter() - t0
-        return _train_loaded(loaded, cfg, report, dataset_ids, timings, t0)
+        return _train_loaded(loaded, cfg, report, dataset_ids, timings, t0, calibration)
     finally:
         for ds in opened:  # temporary extractions of zips this call read
             ds.close()
 
 
+def _calibration_ref(calibration: dict | None) -> dict | None:
+    """The provenance record of a calibration profile: its content hash and cell name."""
+    if calibration is None:
+        return None
+    if not isinstance(calibration, dict) or not isinstance(calibration.get("hash"), str):
+        raise InputError("calibration", 'must be {"hash": <profile content hash>, ...}')
+    return {"hash": calibration["hash"], "cell_name": str(calibration.get("cell_name", ""))}
+
+
 def _train_loaded(loaded, cfg: TrainConfig, report, dataset_ids, timings: dict,
-                  t0: float) -> dict[str, Any]:
+                  t0: float, calibration: dict | None = None) -> dict[str, Any]:
     from lfd_deburr.training.artifact import build_artifact
 
     n_ds = len(loaded)
@@ -462,6 +475,7 @@ def _train_loaded(loaded, cfg: TrainConfig, report, dataset_ids, timings: dict,
                       "runs": [r.summary() for r in runs]},
         "pairs": _stored_pairs(pairs),
         "library_version": __version__,
+        "calibration": _calibration_ref(calibration),
     }
     refs = [{"id": run.dataset_id, "sha256": ds.sha256, "name": ds.name}
             for run, ds in zip(runs, loaded)]

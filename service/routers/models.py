@@ -16,7 +16,7 @@ from service.deps import get_db
 from service.problems import Problem
 from service.routers._common import check_id, iso
 from service.schemas import PROBLEM_RESPONSES, ModelIn, ModelList, ModelOut
-from service.storage.models import DatasetRow, ModelRow
+from service.storage.models import CalibrationRow, DatasetRow, ModelRow
 
 router = APIRouter(tags=["models"], responses=PROBLEM_RESPONSES)
 
@@ -24,7 +24,8 @@ router = APIRouter(tags=["models"], responses=PROBLEM_RESPONSES)
 def _out(row: ModelRow) -> ModelOut:
     return ModelOut(id=row.id, name=row.name, status=row.status, stage=row.stage or "",
                     progress=row.progress or 0.0, error=row.error, metrics=row.metrics or {},
-                    dataset_ids=row.dataset_ids, config=row.config or {}, created=iso(row.created))
+                    dataset_ids=row.dataset_ids, config=row.config or {},
+                    calibration=row.calibration, created=iso(row.created))
 
 
 def check_config(config: dict) -> dict:
@@ -69,10 +70,19 @@ def create_model(request: Request, body: ModelIn, _: Principal = Depends(require
                                "needs 'deflection' datasets", f"dataset_ids.{i}")
     if len(set(body.dataset_ids)) != len(body.dataset_ids):
         raise Problem(422, "a dataset is listed twice", "dataset_ids")
-    config = check_config(body.config.model_dump())
+    config = body.config.model_dump()
+    calibration = None
+    if body.calibration_id is not None:
+        cal = db.get(CalibrationRow, check_id(body.calibration_id, "calibration"))
+        if cal is None:
+            raise Problem(404, f"no calibration {body.calibration_id!r}", "calibration_id")
+        calibration = {"id": cal.id, "hash": cal.content_hash, "cell_name": cal.cell_name}
+        if "force_limit" not in config and "force_limit" in cal.profile:
+            config["force_limit"] = float(cal.profile["force_limit"])
+    config = check_config(config)
     row = ModelRow(id="md_" + secrets.token_hex(8), name=body.name,
                    dataset_ids=list(body.dataset_ids), config=config, status="queued",
-                   stage="queued", progress=0.0, metrics={})
+                   stage="queued", progress=0.0, metrics={}, calibration=calibration)
     db.add(row)
     db.commit()
     request.app.state.lfd.jobs.submit("train", row.id)

@@ -202,8 +202,11 @@ async def stream(websocket: WebSocket, session_id: str) -> None:
             return
         if by_message:
             await websocket.send_text('{"type":"auth","ok":true}')
-        receive = websocket.receive
-        send = websocket.send
+        # The raw ASGI callables: Starlette's wrappers re-check the connection state on
+        # every message, which the per-cycle path pays 1 kHz × sessions times; this loop
+        # keeps the state itself (it returns on disconnect and after any close).
+        receive = websocket._receive
+        send = websocket._send
         handle = session.handle
         while True:
             message = await receive()

@@ -68,6 +68,8 @@ class ModelRow(Base):
     error: Mapped[str | None] = mapped_column(Text, nullable=True)
     metrics: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     artifact_sha256: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    #: {"id", "hash", "cell_name"} of the calibration profile, or None
+    calibration: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     created: Mapped[_dt.datetime] = mapped_column(_TS, default=utcnow)
     started: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
     finished: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
