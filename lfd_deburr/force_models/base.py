@@ -23,7 +23,7 @@ from sklearn.utils.validation import check_is_fitted
 from lfd_deburr._validation import finite_array
 from lfd_deburr.errors import InputError, OutOfRangeError
 
-__all__ = ["ForceModel", "check_forces"]
+__all__ = ["ForceModel", "check_forces", "check_training_pairs"]
 
 FEATURE_NAMES = ("fn", "ft")
 
@@ -38,6 +38,15 @@ def check_forces(X, n_features: int | None = None) -> np.ndarray:
     if n_features is not None and X.shape[1] != n_features:
         raise InputError("X", f"has {X.shape[1]} columns; the model was fitted on {n_features}")
     return X
+
+
+def check_training_pairs(X, y) -> tuple[np.ndarray, np.ndarray]:
+    """Forces ``X`` (n, 1 | 2) in N and targets ``y`` (n,), checked to match row for row."""
+    X = check_forces(X)
+    y = finite_array(y, "y", ndim=1)
+    if y.shape[0] != X.shape[0]:
+        raise InputError("y", f"has {y.shape[0]} values but X has {X.shape[0]} rows")
+    return X, y
 
 
 class ForceModel(RegressorMixin, BaseEstimator):
@@ -57,10 +66,7 @@ class ForceModel(RegressorMixin, BaseEstimator):
         -------
         self
         """
-        X = check_forces(X)
-        y = finite_array(y, "y", ndim=1)
-        if y.shape[0] != X.shape[0]:
-            raise InputError("y", f"has {y.shape[0]} values but X has {X.shape[0]} rows")
+        X, y = check_training_pairs(X, y)
         if X.shape[0] < 3:
             raise InputError("X", f"needs at least 3 samples, got {X.shape[0]}")
         limit = float(self.force_limit)

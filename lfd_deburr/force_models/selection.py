@@ -11,9 +11,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from sklearn.model_selection import GridSearchCV, GroupKFold, KFold
 
-from lfd_deburr._validation import finite_array, positive_int
+from lfd_deburr._validation import positive_int
 from lfd_deburr.errors import InputError
-from lfd_deburr.force_models.base import ForceModel, check_forces
+from lfd_deburr.force_models.base import ForceModel, check_training_pairs
 from lfd_deburr.force_models.codec import FORCE_MODELS
 
 __all__ = ["DEFAULT_GRIDS", "Selection", "select_force_model"]
@@ -85,10 +85,7 @@ def select_force_model(X, y, groups=None, estimator: str = "auto", force_limit: 
     -------
     Selection
     """
-    X = check_forces(X)
-    y = finite_array(y, "y", ndim=1)
-    if y.shape[0] != X.shape[0]:
-        raise InputError("y", f"has {y.shape[0]} values but X has {X.shape[0]} rows")
+    X, y = check_training_pairs(X, y)
     cv = positive_int(cv, "cv", minimum=2)
     kinds = list(FORCE_MODELS) if estimator == "auto" else [estimator]
     if any(k not in FORCE_MODELS for k in kinds):
