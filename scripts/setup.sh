@@ -49,8 +49,13 @@ stamp=.venv/.lfd-deburr-installed
 digest=$(cat requirements.lock pyproject.toml | sha256sum | cut -d' ' -f1)
 if [[ ! -f $stamp || $(cat "$stamp") != "$digest" ]]; then
   log "installing dependencies from requirements.lock"
-  .venv/bin/python -m pip install -q --upgrade pip >/dev/null
-  .venv/bin/python -m pip install -q -r requirements.lock
-  .venv/bin/python -m pip install -q --no-deps -e .
+  # pip's own notices about this machine's optional local package mirrors are noise here;
+  # with pipefail a failing pip still fails the script.
+  quiet() { "$@" 2>&1 | { grep -v -e 'is ignored: it is neither a file nor a directory' \
+                                  -e 'BuildBackendWarning: Editable installation' \
+                                  -e 'with strategy, WheelFile' || true; }; }
+  quiet .venv/bin/python -m pip install -q --upgrade pip
+  quiet .venv/bin/python -m pip install -q -r requirements.lock
+  quiet .venv/bin/python -m pip install -q --no-deps -e .
   echo "$digest" > "$stamp"
 fi
