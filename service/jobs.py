@@ -96,8 +96,25 @@ def _open_dataset(blobs, row, work: Path):
     return read_dataset(dest)
 
 
+def _train_skill(datasets, rows, ids, config, calibration, progress) -> dict:
+    """The human-skill DMP of demonstration ``datasets`` (``lfd-deburr/skill@1`` artifact)."""
+    from lfd_deburr.skills import train_skill
+
+    progress("fitting skill", 0.1)
+    refs = [{"id": i, "sha256": rows[i].sha256, "name": rows[i].name} for i in ids]
+    artifact = train_skill(datasets, config, dataset_refs=refs)
+    if calibration is not None:
+        artifact["training"]["calibration"] = {"hash": calibration["hash"],
+                                               "cell_name": calibration["cell_name"]}
+    return artifact
+
+
 def run_training(settings: Settings, model_id: str) -> str:
-    """Train model ``model_id`` (a ``models`` row); returns its final status."""
+    """Train model ``model_id`` (a ``models`` row) of its kind; returns its final status.
+
+    Kind ``compensation``: :func:`lfd_deburr.training.fitting.train`; kind ``skill``:
+    :func:`lfd_deburr.skills.train_skill`.
+    """
     from service.storage.blobs import BlobStore
     from service.storage.models import DatasetRow, ModelRow, utcnow
 
@@ -115,15 +132,19 @@ def run_training(settings: Settings, model_id: str) -> str:
                 DatasetRow.id.in_(model.dataset_ids)))}
             ids, config = list(model.dataset_ids), dict(model.config)
             calibration = model.calibration
+            kind = model.kind or "compensation"
         missing = [i for i in ids if i not in rows]
         if missing:
             raise LookupError(f"dataset {missing[0]} was deleted before training started")
-        from lfd_deburr.training.fitting import train
-
         datasets = [_open_dataset(blobs, rows[i], work) for i in ids]
         progress = _Progress(url, ModelRow, model_id)
-        artifact = train(datasets, config, progress=progress, dataset_ids=ids,
-                         calibration=calibration)
+        if kind == "skill":
+            artifact = _train_skill(datasets, rows, ids, config, calibration, progress)
+        else:
+            from lfd_deburr.training.fitting import train
+
+            artifact = train(datasets, config, progress=progress, dataset_ids=ids,
+                             calibration=calibration)
         text = json.dumps(artifact, sort_keys=True, allow_nan=False).encode()
         sha = blobs.put_bytes(text)
         _update(url, ModelRow, model_id, status="ready", progress=1.0, stage="done",
@@ -211,6 +232,7 @@ def _warm_up() -> None:
     import lfd_deburr.reports.analysis  # noqa: F401
     import lfd_deburr.training.datasets  # noqa: F401
     try:
+        import lfd_deburr.skills  # noqa: F401
         import lfd_deburr.training.fitting  # noqa: F401
     except ImportError:
         pass

@@ -14,7 +14,8 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 __all__ = [
     "ProblemDetail", "PROBLEM_RESPONSES", "Health", "DatasetOut", "DatasetList",
     "TrainConfigIn", "ModelIn", "ModelOut", "ModelList", "LimitsIn", "ToolOffsetIn",
-    "SessionIn", "SessionOut", "StepIn", "StepOut", "SessionSummary", "ScanIn", "ReportIn",
+    "SessionIn", "SessionOut", "SkillTargetsOut", "StepIn", "StepOut", "SkillStepOut",
+    "SessionSummary", "ScanIn", "ReportIn",
     "ReportOut", "CalibrationOut", "CalibrationList",
 ]
 
@@ -82,8 +83,17 @@ class DatasetList(_Out):
 
 
 # -- models -------------------------------------------------------------------------------
+MODEL_KINDS = ("compensation", "skill")
+
+
 class TrainConfigIn(BaseModel):
-    """Training settings (see ``lfd_deburr.training.fitting.TrainConfig``)."""
+    """Training settings. For a ``compensation`` model: ``lfd_deburr.training.fitting.TrainConfig``
+    (``estimator``, ``angular``, ``force_limit`` (N), ...). For a ``skill`` model:
+    ``lfd_deburr.skills.SkillConfig`` (``n_basis``, ``alpha_z``, ``n_samples``,
+    ``smoothing`` (s), ``force_limit`` (N), ``n_hidden``, ``mlp_alpha``, ``cv_hidden``,
+    ``cv_alpha``, ``cv_folds``, ``contact_force`` (N), ``force_fade``, ``random_state``,
+    ``evaluate``, ``eval_dt`` (s)); ``estimator``/``angular`` do not apply there and only
+    the fields given are used."""
 
     model_config = ConfigDict(extra="allow", allow_inf_nan=False)
 
@@ -93,12 +103,22 @@ class TrainConfigIn(BaseModel):
 
 
 class ModelIn(_In):
-    """Train a compensation model from deflection datasets."""
+    """Train a model: a compensation model from deflection datasets, or a human-skill DMP
+    from demonstration datasets."""
 
     name: str = Field(min_length=1, max_length=200, description="a name for people")
+    kind: Literal["compensation", "skill"] = Field(
+        "compensation", description="'compensation': a deflection model for the 'dmp-l' / "
+                                    "'dmp-al' policies, trained on 'deflection' datasets; "
+                                    "'skill': a human-skill DMP for the 'skill' policy, "
+                                    "trained on 'demonstration' datasets")
     dataset_ids: list[str] = Field(min_length=1, max_length=64,
-                                   description="ids of 'deflection' datasets to train on")
-    config: TrainConfigIn = Field(default_factory=TrainConfigIn, description="training settings")
+                                   description="ids of the datasets to train on: 'deflection' "
+                                               "datasets for kind 'compensation', "
+                                               "'demonstration' datasets for kind 'skill'")
+    config: TrainConfigIn = Field(default_factory=TrainConfigIn,
+                                  description="training settings of the model's kind "
+                                              "(see TrainConfigIn)")
     calibration_id: str | None = Field(
         None, max_length=40, description="calibration profile of the cell the data were "
                                          "recorded on: its force limit (N) is used unless "
@@ -117,13 +137,18 @@ class ModelOut(_Out):
     """A model and its training job."""
 
     id: str = Field(description="model id")
+    kind: Literal["compensation", "skill"] = Field(
+        "compensation", description="'compensation' (policies 'dmp-l', 'dmp-al') or 'skill' "
+                                    "(policy 'skill')")
     name: str = Field(description="model name")
     status: Literal["queued", "running", "ready", "failed"] = Field(description="job status")
     stage: str = Field("", description="current training stage")
     progress: float = Field(description="job progress, 0–1 (fraction)")
     error: str | None = Field(None, description="why the job failed")
     metrics: dict[str, Any] = Field(description="cross-validation and replay scores; "
-                                                "RMSE in mm (deflection) and deg (deviation)")
+                                                "compensation: RMSE in mm (deflection) and deg "
+                                                "(deviation); skill: network selection and "
+                                                "hold-out MSE of p and D_c (mm²)")
     dataset_ids: list[str] = Field(description="training datasets")
     config: dict[str, Any] = Field(description="training settings")
     calibration: dict[str, Any] | None = Field(
@@ -172,13 +197,19 @@ class ToolOffsetIn(_In):
     dz: float = Field(0.0, ge=-1e4, le=1e4, description="offset along the outward normal, process z (mm)")
 
 
+_COORD = 1e4  # mm: bound of positions along the feed
+_DEPTH = 50.0  # mm: bound of depths of cut
+
+
 class SessionIn(_In):
-    """Open a correction session."""
+    """Open a session: a correction policy ('dmp-l', 'dmp-al', a baseline), or the
+    human-skill policy 'skill', which answers the next reference (p, D_c) instead."""
 
     model_id: str | None = Field(None, max_length=40,
-                                 description="a ready model (needed for 'dmp-l' and 'dmp-al')")
+                                 description="a ready model: a 'compensation' model for "
+                                             "'dmp-l' and 'dmp-al', a 'skill' model for 'skill'")
     policy: str = Field("dmp-al", max_length=32,
-                        description="'dmp-l', 'dmp-al' or a baseline ('none', 'pid', ...)")
+                        description="'dmp-l', 'dmp-al', 'skill' or a baseline ('none', 'pid', ...)")
     dt: float = Field(0.004, gt=0, le=1.0, description="control period (s)")
     limits: LimitsIn | None = Field(None, description="clamping limits (mm, mm/s, deg, deg/s)")
     tool_offset: ToolOffsetIn | None = Field(
@@ -187,6 +218,34 @@ class SessionIn(_In):
                                        description="calibration profile (tool offset, F/T sensor)")
     params: dict[str, float] = Field(default_factory=dict,
                                      description="gains of a baseline policy (units per baseline)")
+    goal: float | None = Field(None, ge=-_COORD, le=_COORD,
+                               description="policy 'skill' (required): goal g of the feed "
+                                           "position p (mm)")
+    set_depth: float | None = Field(None, gt=0, le=_DEPTH,
+                                    description="policy 'skill' (required): set depth of cut "
+                                                "D_c^set (mm), > 0 into the material")
+    duration: float | None = Field(None, ge=0.01, le=86400.0,
+                                   description="policy 'skill' (required): duration τ of the "
+                                               "movement (s)")
+    start: float | None = Field(None, ge=-_COORD, le=_COORD,
+                                description="policy 'skill': start p0 of the feed position (mm); "
+                                            "default the demonstrations' mean")
+    depth_start: float | None = Field(None, ge=-_DEPTH, le=_DEPTH,
+                                      description="policy 'skill': depth of cut D_c(0) at the "
+                                                  "start (mm); default the demonstrations' mean")
+    coupled: bool = Field(True, description="policy 'skill': feel the measured forces "
+                                            "(false: the phase-only DMP)")
+
+
+class SkillTargetsOut(_Out):
+    """The execution a 'skill' session runs (defaults filled in)."""
+
+    start: float = Field(description="start p0 of the feed position (mm)")
+    goal: float = Field(description="goal g of the feed position (mm)")
+    depth_start: float = Field(description="depth of cut D_c(0) at the start (mm)")
+    set_depth: float = Field(description="set depth of cut D_c^set (mm)")
+    duration: float = Field(description="duration τ of the movement (s)")
+    coupled: bool = Field(description="whether the measured forces couple in")
 
 
 class SessionOut(_Out):
@@ -199,6 +258,8 @@ class SessionOut(_Out):
     tool_offset: ToolOffsetIn = Field(description="tool-tip offset in use (mm)")
     calibration_hash: str = Field(description="content hash of the calibration profile in use")
     idle_timeout_s: float = Field(description="the session closes after this long without a step (s)")
+    skill: SkillTargetsOut | None = Field(None, description="policy 'skill': the execution's "
+                                                            "start, goal and duration in use")
 
 
 class StepIn(_In):
@@ -224,6 +285,19 @@ class StepOut(_Out):
     flags: list[str] = Field(description="why the correction is not the plain control law: "
                                          "force_limit, extrapolating, clamped, stale, invalid_input, "
                                          "uncertain, model_error")
+
+
+class SkillStepOut(_Out):
+    """A 'skill' session's answer: the reference for the next control cycle."""
+
+    seq: int = Field(description="the request's cycle number")
+    p: float = Field(description="tool position along the feed (mm)")
+    dc: float = Field(description="depth of cut D_c (mm), positive into the material")
+    p_rate: float = Field(description="feed rate dp/dt (mm/s)")
+    dc_rate: float = Field(description="rate of the depth of cut dD_c/dt (mm/s)")
+    flags: list[str] = Field(description="why the reference is not the plain skill: "
+                                         "force_limit, extrapolating (forces outside the "
+                                         "training range), stale, invalid_input, model_error")
 
 
 class SessionSummary(_Out):

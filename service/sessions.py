@@ -1,4 +1,8 @@
-"""Correction sessions: one policy per robot, stepped once per control cycle (DESIGN §7).
+"""Sessions: one policy per robot, stepped once per control cycle (DESIGN §7).
+
+Two kinds of answer, chosen at session creation (:class:`CorrectionAnswers` for the
+correction policies, :class:`SkillAnswers` for the human-skill policy); everything else —
+the seq rules, the never-crash rule, latency — is the one :meth:`LiveSession.step`.
 
 The registry lives in memory in the event loop's thread; a step touches no database, no
 disk and no lock. Per cycle:
@@ -7,7 +11,7 @@ disk and no lock. Per cycle:
   not integrated twice; an older ``seq`` gets the last correction flagged ``stale``.
 - A gap (missed cycles) is integrated over the elapsed ``t`` by the policy itself.
 - Corrections are clamped to the session's limits by the policy (flag ``clamped``).
-- Never crash: any exception in the policy gives the last correction flagged
+- Never crash: any exception in the policy gives the last answer flagged
   ``model_error`` (the policy already does this; the session adds a second guard).
 
 Answers are pre-shaped JSON text (floats as ``repr``: they round-trip exactly).
@@ -27,7 +31,8 @@ from starlette.concurrency import run_in_threadpool
 from lfd_deburr.control import Flag, Measurement, flag_names
 from service.problems import Problem
 
-__all__ = ["LiveSession", "SessionRegistry", "StepError", "parse_step", "mark_lost_sessions"]
+__all__ = ["LiveSession", "SessionRegistry", "StepError", "parse_step", "mark_lost_sessions",
+           "CorrectionAnswers", "SkillAnswers"]
 
 log = logging.getLogger("service")
 
@@ -151,35 +156,103 @@ def _check_finite(v, field: str, seq) -> None:
         raise StepError(field, "is too large", seq)
 
 
+class CorrectionAnswers:
+    """Answers of a correction policy (:class:`lfd_deburr.control.Policy`).
+
+    ``advance(t, fn, ft)`` steps the policy (t in s, forces in N) and returns
+    ``((dz, dv, dx), flag bits)``; ``render(seq, values, flags_json)`` is the answer text
+    ``{seq, dz, dv, dx, flags}`` (dz, dx in mm, dv in deg). A non-finite correction raises.
+    """
+
+    __slots__ = ("advance", "initial")
+
+    def __init__(self, policy):
+        policy_step = policy.step
+
+        def advance(t, fn, ft):
+            dz, dv, dx, flags = policy_step(Measurement(t, fn, ft))
+            if dz - dz != 0.0 or dv - dv != 0.0 or dx - dx != 0.0:
+                raise ArithmeticError("non-finite correction")
+            return (dz, dv, dx), int(flags) & 127
+
+        self.advance = advance
+        #: held before the first cycle: no correction
+        self.initial = (0.0, 0.0, 0.0)
+
+    @staticmethod
+    def render(seq: int, values: tuple, flags_json: str) -> str:
+        dz, dv, dx = values
+        return (f'{{"seq":{seq},"dz":{_frepr(dz)},"dv":{_frepr(dv)},"dx":{_frepr(dx)},'
+                f'"flags":{flags_json}}}')
+
+
+class SkillAnswers:
+    """Answers of the human-skill policy (:class:`lfd_deburr.skills.SkillPolicy`).
+
+    ``advance(t, fn, ft)`` steps the skill (t in s, forces in N) and returns
+    ``((p, dc, p_rate, dc_rate), flag bits)``; ``render`` gives ``{seq, p, dc, p_rate,
+    dc_rate, flags}`` (p, dc in mm; rates in mm/s). A non-finite reference raises.
+    """
+
+    __slots__ = ("advance", "initial")
+
+    def __init__(self, policy):
+        policy_step = policy.step
+
+        def advance(t, fn, ft):
+            p, dc, p_rate, dc_rate, flags, _phase = policy_step(t, fn, ft)
+            if p - p != 0.0 or dc - dc != 0.0 or p_rate - p_rate != 0.0 or dc_rate - dc_rate != 0.0:
+                raise ArithmeticError("non-finite reference")
+            return (p, dc, p_rate, dc_rate), int(flags) & 127
+
+        self.advance = advance
+        #: held before the first cycle: the start of the movement, at rest
+        self.initial = (float(policy.position), float(policy.depth), 0.0, 0.0)
+
+    @staticmethod
+    def render(seq: int, values: tuple, flags_json: str) -> str:
+        p, dc, p_rate, dc_rate = values
+        return (f'{{"seq":{seq},"p":{_frepr(p)},"dc":{_frepr(dc)},"p_rate":{_frepr(p_rate)},'
+                f'"dc_rate":{_frepr(dc_rate)},"flags":{flags_json}}}')
+
+
 class LiveSession:
     """One open session: its policy, owner and per-cycle bookkeeping.
 
     Parameters
     ----------
     session_id : str
-    policy : lfd_deburr.control.Policy
+    policy : lfd_deburr.control.Policy or lfd_deburr.skills.SkillPolicy
     key_hash, key_id : str
         The key that opened the session; only it may step or close it.
     profile : calibration.profile.CalibrationProfile
         For ``wrench`` + ``orientation`` steps.
     info : dict
         Set-up facts returned to the client (policy, dt, tool offset, ...).
+    answers : CorrectionAnswers or SkillAnswers, optional
+        How the policy is stepped and its answer shaped; default
+        ``CorrectionAnswers(policy)``.
     """
 
     __slots__ = ("id", "policy", "key_hash", "key_id", "profile", "info", "last_seq",
                  "last_answer", "last", "cycles", "repeats", "stale", "flag_counts",
-                 "latency", "max_ns", "opened", "last_active", "open", "status")
+                 "latency", "max_ns", "opened", "last_active", "open", "status",
+                 "_advance", "_render")
 
-    def __init__(self, session_id, policy, key_hash, key_id, profile, info):
+    def __init__(self, session_id, policy, key_hash, key_id, profile, info, answers=None):
         self.id = session_id
         self.policy = policy
         self.key_hash = key_hash
         self.key_id = key_id
         self.profile = profile
         self.info = info
+        if answers is None:
+            answers = CorrectionAnswers(policy)
+        self._advance = answers.advance
+        self._render = answers.render
         self.last_seq = -1
         self.last_answer = ""
-        self.last = (0.0, 0.0, 0.0)
+        self.last = answers.initial
         self.cycles = 0
         self.repeats = 0
         self.stale = 0
@@ -218,7 +291,9 @@ class LiveSession:
             raise StepError("orientation", f"cannot use wrench/orientation ({exc})", seq) from None
 
     def step(self, seq: int, t: float, fn: float, ft: float) -> str:
-        """Advance one cycle (or answer a repeat / stale ``seq``); the answer's JSON text."""
+        """Advance one cycle (or answer a repeat / stale ``seq``); the answer's JSON text.
+
+        ``t`` in s, ``fn``/``ft`` in N."""
         self.last_active = _monotonic()
         if seq <= self.last_seq:
             if seq == self.last_seq:
@@ -226,17 +301,12 @@ class LiveSession:
                 return self.last_answer
             self.stale += 1
             self.flag_counts[_STALE] += 1
-            dz, dv, dx = self.last
-            return (f'{{"seq":{seq},"dz":{_frepr(dz)},"dv":{_frepr(dv)},"dx":{_frepr(dx)},'
-                    f'"flags":{_FLAGS_JSON[_STALE]}}}')
+            return self._render(seq, self.last, _FLAGS_JSON[_STALE])
         t0 = _perf_ns()
         try:
-            dz, dv, dx, flags = self.policy.step(Measurement(t, fn, ft))
-            bits = int(flags) & 127
-            if dz - dz != 0.0 or dv - dv != 0.0 or dx - dx != 0.0:
-                raise ArithmeticError("non-finite correction")
-        except Exception:  # never kill the loop (DESIGN §7): hold the last correction
-            dz, dv, dx = self.last
+            values, bits = self._advance(t, fn, ft)
+        except Exception:  # never kill the loop (DESIGN §7): hold the last answer
+            values = self.last
             bits = _MODEL_ERROR
         elapsed = _perf_ns() - t0
         n = self.cycles
@@ -245,10 +315,9 @@ class LiveSession:
             self.max_ns = elapsed
         self.cycles = n + 1
         self.flag_counts[bits] += 1
-        self.last = (dz, dv, dx)
+        self.last = values
         self.last_seq = seq
-        answer = (f'{{"seq":{seq},"dz":{_frepr(dz)},"dv":{_frepr(dv)},"dx":{_frepr(dx)},'
-                  f'"flags":{_FLAGS_JSON[bits]}}}')
+        answer = self._render(seq, values, _FLAGS_JSON[bits])
         self.last_answer = answer
         return answer
 

@@ -1,4 +1,8 @@
-"""``/v1/sessions``: open a correction session, step it (HTTP or WebSocket), close it.
+"""``/v1/sessions``: open a session, step it (HTTP or WebSocket), close it.
+
+A correction policy (``dmp-l``, ``dmp-al`` with a ``compensation`` model, or a baseline)
+answers ``{seq, dz, dv, dx, flags}``; the human-skill policy ``skill`` (with a ``skill``
+model) answers the next reference ``{seq, p, dc, p_rate, dc_rate, flags}``.
 
 The step routes are the per-cycle path: no database, no disk, no thread hop. The caller's
 key is checked by comparing its sha256 with the one that opened the session.
@@ -20,8 +24,9 @@ from lfd_deburr.errors import InputError
 from service.auth import Principal, authenticate, bearer_key, hash_key, require
 from service.problems import Problem, problem_response
 from service.routers._common import check_id
-from service.schemas import PROBLEM_RESPONSES, SessionIn, SessionOut, SessionSummary, StepIn, StepOut
-from service.sessions import LiveSession, StepError
+from service.schemas import (
+    PROBLEM_RESPONSES, SessionIn, SessionOut, SessionSummary, SkillStepOut, StepIn, StepOut)
+from service.sessions import CorrectionAnswers, LiveSession, SkillAnswers, StepError
 from service.storage.models import CalibrationRow, ModelRow, SessionRow
 
 router = APIRouter(tags=["sessions"], responses=PROBLEM_RESPONSES)
@@ -31,35 +36,97 @@ _STEP_BODY = {"required": True,
               "content": {"application/json": {"schema": StepIn.model_json_schema()}}}
 _JSON = "application/json"
 AUTH_TIMEOUT_S = 10.0
+SKILL_POLICY = "skill"
+#: body fields that only the skill policy takes
+SKILL_FIELDS = ("goal", "set_depth", "duration", "start", "depth_start")
+#: ... and of those, the ones it needs
+SKILL_REQUIRED = ("goal", "set_depth", "duration")
+#: body fields that only correction policies take
+CORRECTION_FIELDS = ("limits", "tool_offset", "params")
 
 
-def _compensation_model(state, row: ModelRow):
-    """The loaded model for ``row`` (one per model id, shared by its sessions)."""
-    from lfd_deburr.training.artifact import CompensationModel
-
+def _loaded_model(state, row: ModelRow):
+    """The loaded model for ``row`` (one per model id, shared by its sessions): a
+    ``CompensationModel`` or, for kind ``skill``, a fitted ``SkillDMP``."""
     with _MODEL_LOCK:
         model = state.models.get(row.id)
         if model is None:
-            model = CompensationModel.load(json.loads(state.blobs.read(row.artifact_sha256)))
+            artifact = json.loads(state.blobs.read(row.artifact_sha256))
+            if row.kind == "skill":
+                from lfd_deburr.skills import SkillDMP
+
+                model = SkillDMP.from_dict(artifact)
+            else:
+                from lfd_deburr.training.artifact import CompensationModel
+
+                model = CompensationModel.load(artifact)
             state.models[row.id] = model
         return model
 
 
+def _ready_model(db, body: SessionIn, kind: str) -> ModelRow:
+    """The ready model row of ``body.model_id``, of ``kind`` (422 naming ``policy`` if not)."""
+    if not body.model_id:
+        raise Problem(422, f"policy {body.policy!r} needs a model_id", "model_id")
+    row = db.get(ModelRow, check_id(body.model_id, "model"))
+    if row is None:
+        raise Problem(404, f"no model {body.model_id!r}", "model_id")
+    row_kind = row.kind or "compensation"
+    if row_kind != kind:
+        fits = "'skill'" if row_kind == "skill" else "'dmp-l' or 'dmp-al'"
+        raise Problem(422, f"model {body.model_id} is a {row_kind!r} model: it drives policy "
+                           f"{fits}, not {body.policy!r}", "policy")
+    if row.status != "ready":
+        raise Problem(409, f"model {body.model_id} is {row.status}, not ready", "model_id")
+    return row
+
+
+def _check_fields(body: SessionIn) -> None:
+    """422 for a field the policy does not take, or a skill field it needs and lacks."""
+    given = body.model_fields_set
+    if body.policy == SKILL_POLICY:
+        for name in CORRECTION_FIELDS:
+            if name in given:
+                raise Problem(422, f"{name} applies to correction policies, not 'skill'", name)
+        for name in SKILL_REQUIRED:
+            if getattr(body, name) is None:
+                raise Problem(422, f"policy 'skill' needs {name}", name)
+    else:
+        for name in (*SKILL_FIELDS, "coupled"):
+            if name in given:
+                raise Problem(422, f"{name} applies to policy 'skill' only", name)
+
+
+def _skill_policy(state, db, body: SessionIn):
+    """The :class:`SkillPolicy` of a ready skill model for this session's execution."""
+    from lfd_deburr.skills import SkillPolicy
+
+    skill = _loaded_model(state, _ready_model(db, body, "skill"))
+    try:
+        with _MODEL_LOCK:  # builds (and caches) the skill's tables once
+            policy = SkillPolicy(skill, body.dt, start=body.start, goal=body.goal,
+                                 depth_start=body.depth_start, set_depth=body.set_depth,
+                                 duration=body.duration, coupled=body.coupled)
+    except InputError as exc:
+        raise Problem(422, exc.message, exc.field) from None
+    targets = {"start": policy.position, "goal": body.goal, "depth_start": policy.depth,
+               "set_depth": body.set_depth, "duration": policy.duration,
+               "coupled": body.coupled}
+    return policy, targets
+
+
 def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSession:
-    if body.policy not in policy_names():
-        raise Problem(422, f"unknown policy {body.policy!r}; choose one of {policy_names()}",
-                      "policy")
+    if body.policy != SKILL_POLICY and body.policy not in policy_names():
+        raise Problem(422, f"unknown policy {body.policy!r}; choose one of "
+                           f"{[*policy_names(), SKILL_POLICY]}", "policy")
+    _check_fields(body)
     model = None
+    skill_targets = None
     with state.db() as db:
-        if body.policy in MODEL_POLICIES:
-            if not body.model_id:
-                raise Problem(422, f"policy {body.policy!r} needs a model_id", "model_id")
-            row = db.get(ModelRow, check_id(body.model_id, "model"))
-            if row is None:
-                raise Problem(404, f"no model {body.model_id!r}", "model_id")
-            if row.status != "ready":
-                raise Problem(409, f"model {body.model_id} is {row.status}, not ready", "model_id")
-            model = _compensation_model(state, row)
+        if body.policy == SKILL_POLICY:
+            policy, skill_targets = _skill_policy(state, db, body)
+        elif body.policy in MODEL_POLICIES:
+            model = _loaded_model(state, _ready_model(db, body, "compensation"))
         if body.calibration_id:
             cal = db.get(CalibrationRow, check_id(body.calibration_id, "calibration"))
             if cal is None:
@@ -71,39 +138,48 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
             offset = (body.tool_offset.dx, body.tool_offset.dz)
         else:
             offset = (profile.d_x, profile.d_z)
-        limits = None
-        if body.limits is not None:
-            given = {k: v for k, v in body.limits.model_dump().items() if v is not None}
+        if skill_targets is None:
+            limits = None
+            if body.limits is not None:
+                given = {k: v for k, v in body.limits.model_dump().items() if v is not None}
+                try:
+                    limits = Limits(**given)
+                except InputError as exc:
+                    raise Problem(422, exc.message, f"limits.{exc.field}") from None
             try:
-                limits = Limits(**given)
+                policy = make_policy(body.policy, dt=body.dt, model=model, tool_offset=offset,
+                                     limits=limits, **body.params)
             except InputError as exc:
-                raise Problem(422, exc.message, f"limits.{exc.field}") from None
-        try:
-            policy = make_policy(body.policy, dt=body.dt, model=model, tool_offset=offset,
-                                 limits=limits, **body.params)
-        except InputError as exc:
-            field = exc.field if exc.field in ("policy", "model", "dt") else f"params.{exc.field}"
-            raise Problem(422, exc.message, field) from None
-        info = {"policy": body.policy, "model_id": body.model_id if model is not None else None,
+                field = exc.field if exc.field in ("policy", "model", "dt") else f"params.{exc.field}"
+                raise Problem(422, exc.message, field) from None
+            answers = CorrectionAnswers(policy)
+        else:
+            answers = SkillAnswers(policy)
+        uses_model = model is not None or skill_targets is not None
+        info = {"policy": body.policy, "model_id": body.model_id if uses_model else None,
                 "dt": body.dt, "tool_offset": {"dx": offset[0], "dz": offset[1]},
                 "calibration_hash": profile.content_hash(),
-                "idle_timeout_s": state.settings.session_idle_s}
+                "idle_timeout_s": state.settings.session_idle_s, "skill": skill_targets}
         db.add(SessionRow(id=session_id, key_id=who.key_id, model_id=info["model_id"],
                           policy=body.policy, dt=body.dt, calibration_hash=info["calibration_hash"],
                           settings={"tool_offset": info["tool_offset"],
                                     "limits": body.limits.model_dump() if body.limits else None,
                                     "calibration_id": body.calibration_id,
-                                    "params": body.params},
+                                    "params": body.params, "skill": skill_targets},
                           status="open", cycles=0))
         db.commit()
-    return LiveSession(session_id, policy, who.key_hash, who.key_id, profile, info)
+    return LiveSession(session_id, policy, who.key_hash, who.key_id, profile, info, answers)
 
 
 @router.post("/v1/sessions", status_code=201, response_model=SessionOut,
-             summary="Open a correction session")
+             summary="Open a session (correction or skill policy)")
 async def create_session(request: Request, body: SessionIn,
                          who: Principal = Depends(require("controller", "engineer"))) -> SessionOut:
-    """Load a ready model into a DMP-L/DMP-AL policy (or a baseline by name) for one robot."""
+    """Load a ready model into a policy for one robot: a ``compensation`` model into
+    ``dmp-l``/``dmp-al`` (or a baseline by name, no model), or a ``skill`` model into
+    ``skill`` with the execution's ``goal`` (mm), ``set_depth`` (mm), ``duration`` (s) and
+    optionally ``start``, ``depth_start`` (mm), ``coupled``. A model of the other kind is a
+    422 naming ``policy``."""
     state = request.app.state.lfd
     registry = state.sessions
     if len(registry) >= registry.max_sessions:
@@ -130,11 +206,13 @@ async def owned_session(session_id: str, request: Request) -> LiveSession:
     return session
 
 
-@router.post("/v1/sessions/{session_id}/step", response_model=StepOut,
+@router.post("/v1/sessions/{session_id}/step", response_model=StepOut | SkillStepOut,
              openapi_extra={"requestBody": _STEP_BODY}, summary="One control cycle")
 async def step(request: Request, session: LiveSession = Depends(owned_session)) -> Response:
-    """``{seq, t, fn, ft}`` (or ``wrench`` + ``orientation``) in, ``{seq, dz, dv, dx, flags}``
-    out. A repeated ``seq`` is answered from cache; an older one is flagged ``stale``."""
+    """``{seq, t, fn, ft}`` (t in s, forces in N; or ``wrench`` + ``orientation``) in;
+    out ``{seq, dz, dv, dx, flags}`` (mm, deg, mm) for a correction policy, or the next
+    reference ``{seq, p, dc, p_rate, dc_rate, flags}`` (mm, mm/s) for ``skill``. A repeated
+    ``seq`` is answered from cache; an older one is flagged ``stale``."""
     body = await request.body()
     try:
         text = session.handle(body)

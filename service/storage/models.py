@@ -55,10 +55,14 @@ class DatasetRow(Base):
 
 
 class ModelRow(Base):
-    """A model and its training job (status queued/running/ready/failed)."""
+    """A model of either kind and its training job (status queued/running/ready/failed)."""
 
     __tablename__ = "models"
     id: Mapped[str] = mapped_column(String(40), primary_key=True)
+    #: "compensation" (deflection datasets → DMP-L/AL policies) or "skill" (demonstration
+    #: datasets → the human-skill DMP, session policy "skill")
+    kind: Mapped[str] = mapped_column(String(16), default="compensation",
+                                      server_default="compensation")
     name: Mapped[str] = mapped_column(String(200))
     dataset_ids: Mapped[list[str]] = mapped_column(JSON)
     config: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
