@@ -60,6 +60,19 @@ def test_json_round_trip_gives_identical_predictions(skill, demos):
     np.testing.assert_array_equal(skill.reproduce(d), again.reproduce(d))
 
 
+def test_a_decoupled_system_has_no_force_term_and_survives_json(skill, demos):
+    data = skill.to_dict()
+    assert data["coupled_systems"] == [True, True]
+    decoupled = SkillDMP.from_dict({**data, "coupled_systems": [False, True]})
+    term = decoupled.force_term(15.0, 5.0)
+    assert term[0] == 0.0 and term[1] == skill.force_term(15.0, 5.0)[1] != 0.0
+    again = SkillDMP.from_dict(json.loads(json.dumps(decoupled.to_dict())))
+    assert again.coupled_systems == [False, True]
+    for bad in ([True], [1, 0], "yes"):
+        with pytest.raises(InputError, match="coupled_systems"):
+            SkillDMP.from_dict({**data, "coupled_systems": bad})
+
+
 def test_fit_is_deterministic_for_a_seed(demos):
     assert SkillDMP(CONFIG).fit(demos).to_dict() == SkillDMP(CONFIG).fit(demos).to_dict()
     again = demonstration_set(3, seed=5)

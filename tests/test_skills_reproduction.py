@@ -6,18 +6,20 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from lfd_deburr.sim.demonstrator import bumpy_stock, demonstration_set, execute_skill
-from lfd_deburr.skills import SkillDMP
+from lfd_deburr.skills import SkillDMP, select_coupling
 
 # The network's hyper-parameters fixed at what grouped CV picks on these demonstrations, so
 # the module fits once in a few seconds (the CV path is tested in test_skills_api.py).
 CONFIG = {"n_hidden": 8, "mlp_alpha": 1.0}
-#: normal direction: the force-coupled MSE may exceed the phase-only one by at most this (mm²)
-NORMAL_TOLERANCE = 5e-4
 
 
 @pytest.fixture(scope="module")
 def skill():
-    return SkillDMP(CONFIG).fit(demonstration_set(8, seed=1))
+    demos = demonstration_set(8, seed=1)
+    skill = SkillDMP(CONFIG).fit(demos)
+    # Which systems keep their force term is decided on the training demonstrations only.
+    skill.selection_metrics = select_coupling(skill, demos)
+    return skill
 
 
 @pytest.fixture(scope="module")
@@ -37,8 +39,9 @@ def test_heldout_reproduction_tangential_better_normal_within_tolerance(skill, h
     print(f"\nheld-out MSE (mm²)  tangential {t_dmp:.4f} -> {t_cpl:.4f} ({t_cpl / t_dmp - 1:+.0%})"
           f"  [thesis 0.4154 -> 0.2783, -33%]\n"
           f"                    normal     {n_dmp:.6f} -> {n_cpl:.6f}  [thesis 0.0532 -> 0.0512]")
+    assert skill.coupled_systems[1]  # the force term earns its place in the feed
     assert t_cpl < 0.9 * t_dmp  # at least 10 % lower on held-out demonstrations
-    assert n_cpl <= n_dmp + NORMAL_TOLERANCE
+    assert n_cpl <= n_dmp * (1 + 1e-9)  # and no worse in depth
 
 
 def test_skill_reacts_to_the_force_it_meets(skill):

@@ -16,10 +16,11 @@ from lfd_deburr.skills.demonstration import (
 )
 from lfd_deburr.skills.policy import SkillPolicy, SkillReference
 from lfd_deburr.skills.skill import NORMAL, SKILL_FORMAT, SYSTEMS, TANGENTIAL, SkillConfig, SkillDMP
-from lfd_deburr.skills.training import holdout_metrics, load_skill, train_skill
+from lfd_deburr.skills.training import holdout_metrics, load_skill, select_coupling, train_skill
 
 __all__ = [
     "COLUMNS", "Demonstration", "NORMAL", "SKILL_FORMAT", "SYSTEMS", "SkillConfig", "SkillDMP",
     "SkillPolicy", "SkillReference", "TANGENTIAL", "as_demonstration", "holdout_metrics",
+    "select_coupling",
     "load_skill", "read_demonstration", "train_skill", "write_demonstration",
 ]

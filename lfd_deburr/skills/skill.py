@@ -100,6 +100,8 @@ class SkillConfig(BaseModel):
                                  "in contact: f^Deb fades to 0 and is not fitted there")
     force_fade: float = Field(0.15, ge=0, le=1,
                               description="fraction of τ over which γ fades to 0")
+    select_coupling: bool = Field(True, description="train_skill: keep a system's force term "
+                                  "only where it lowers the leave-one-demo-out MSE")
     random_state: int = Field(0, description="seed of the network initialisation")
     evaluate: bool = Field(True, description="train_skill: leave-one-demo-out metrics")
     eval_dt: float = Field(0.02, gt=0, description="rollout step of the metrics (s)")
@@ -160,6 +162,8 @@ class SkillDMP:
         self.fn_range = self.ft_range = None
         self.demos: list[dict] = []
         self.selection: dict = {}
+        #: per system (normal, tangential): is f^Deb applied? (see skills.training.select_coupling)
+        self.coupled_systems = [True, True]
         self._table = None
 
     # -- learning -------------------------------------------------------------------------
@@ -295,7 +299,8 @@ class SkillDMP:
         scalar = np.ndim(fn) == 0 and np.ndim(ft) == 0
         fc, tc, _ = self.clamp_forces(np.atleast_1d(fn), np.atleast_1d(ft))
         X = np.column_stack([fc.ravel(), tc.ravel()])
-        out = np.column_stack([m.predict(X) for m in self.force_models])
+        out = np.column_stack([m.predict(X) if on else np.zeros(X.shape[0])
+                               for m, on in zip(self.force_models, self.coupled_systems)])
         out *= self.contact_weight(np.atleast_1d(fn).ravel())[:, None]
         return out[0] if scalar else out
 
@@ -471,6 +476,7 @@ class SkillDMP:
             "ft_range": list(self.ft_range),
             "force_models": [model_to_dict(m) for m in self.force_models],
             "selection": self.selection,
+            "coupled_systems": list(self.coupled_systems),
             "demos": self.demos,
         }
 
@@ -500,6 +506,12 @@ class SkillDMP:
                 raise InputError("skill.force_models", "must be a list of 2 force models")
             skill.force_models = [model_from_dict(m) for m in models]
             skill.selection = dict(data.get("selection") or {})
+            coupled = data.get("coupled_systems", [True, True])
+            if (not isinstance(coupled, list) or len(coupled) != 2
+                    or not all(isinstance(v, bool) for v in coupled)):
+                raise InputError("skill.coupled_systems", "must be 2 booleans (normal, "
+                                                          "tangential)")
+            skill.coupled_systems = coupled
             skill.demos = list(data.get("demos") or [])
         except KeyError as exc:
             raise InputError(f"skill.{exc.args[0]}", "is missing") from None

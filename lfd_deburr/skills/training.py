@@ -22,7 +22,7 @@ from lfd_deburr.skills.demonstration import as_demonstration
 from lfd_deburr.skills.policy import SkillPolicy
 from lfd_deburr.skills.skill import SYSTEMS, SkillDMP, config_from
 
-__all__ = ["train_skill", "load_skill", "holdout_metrics"]
+__all__ = ["train_skill", "load_skill", "holdout_metrics", "select_coupling"]
 
 
 def holdout_metrics(demos, config) -> dict[str, Any]:
@@ -62,6 +62,38 @@ def holdout_metrics(demos, config) -> dict[str, Any]:
     return out
 
 
+def _fixed(config, skill: SkillDMP):
+    """The config with the network's hyper-parameters fixed at what ``skill`` chose."""
+    return config.model_copy(update={
+        "n_hidden": config.n_hidden or skill.selection["tangential"]["n_hidden"],
+        "mlp_alpha": config.mlp_alpha or skill.selection["tangential"]["alpha"]})
+
+
+def select_coupling(skill: SkillDMP, demos) -> dict[str, Any]:
+    """Keep each system's force term only where it improves reproduction on unseen demos.
+
+    Leave-one-demonstration-out over ``demos`` (the ones ``skill`` was fitted on): a
+    system stays force-coupled when its mean held-out MSE with f^Deb is lower than without.
+    In the thesis the force term helps both systems; on data where the force follows the
+    motion instead of causing it (a deeper cut raises the force), the network learns the
+    wrong direction of cause, and this keeps it from making the skill worse.
+
+    Returns
+    -------
+    dict
+        :func:`holdout_metrics` of the selection, plus ``coupled_systems``.
+    """
+    demos = [as_demonstration(d, i) for i, d in enumerate(demos)]
+    if len(demos) < 3:
+        raise InputError("demos", "selecting the coupling needs at least 3 demonstrations")
+    metrics = holdout_metrics(demos, _fixed(skill.config, skill))
+    skill.coupled_systems = [metrics[name]["coupled"] < metrics[name]["dmp"]
+                             for name in SYSTEMS]
+    skill._table = None
+    skill.reset()
+    return {**metrics, "coupled_systems": list(skill.coupled_systems)}
+
+
 def train_skill(datasets_or_demos, config=None, dataset_refs=()) -> dict[str, Any]:
     """Fit a skill on demonstrations and return its JSON artifact.
 
@@ -87,6 +119,9 @@ def train_skill(datasets_or_demos, config=None, dataset_refs=()) -> dict[str, An
     if not demos:
         raise InputError("datasets", "needs at least one demonstration")
     skill = SkillDMP(config).fit(demos)
+    metrics: dict[str, Any] = {"selection": skill.selection}
+    if config.select_coupling and len(demos) >= 3:
+        metrics["coupling_selection"] = select_coupling(skill, demos)
     artifact = skill.to_dict()
     artifact["created"] = _dt.datetime.now(_dt.timezone.utc).isoformat()
     artifact["training"] = {
@@ -95,12 +130,9 @@ def train_skill(datasets_or_demos, config=None, dataset_refs=()) -> dict[str, An
         "datasets": [dict(r) for r in dataset_refs],
         "fn_range": list(skill.fn_range), "ft_range": list(skill.ft_range),
     }
-    metrics: dict[str, Any] = {"selection": skill.selection}
     if config.evaluate and len(demos) >= 2:
-        fixed = config.model_copy(update={
-            "n_hidden": config.n_hidden or skill.selection["tangential"]["n_hidden"],
-            "mlp_alpha": config.mlp_alpha or skill.selection["tangential"]["alpha"]})
-        metrics["holdout"] = holdout_metrics(demos, fixed)
+        metrics["holdout"] = metrics.get("coupling_selection") or holdout_metrics(
+            demos, _fixed(config, skill))
     artifact["metrics"] = metrics
     return artifact
 
