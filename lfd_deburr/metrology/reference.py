@@ -13,6 +13,7 @@ material is left above the desired surface (DESIGN §3: z points out of the mate
 from __future__ import annotations
 
 import os
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,7 +25,7 @@ from lfd_deburr.metrology.io import check_points
 from lfd_deburr.metrology.preprocess import RegionOfInterest, unit_vector
 
 
-class Reference:
+class Reference(ABC):
     """Interface of a reference surface."""
 
     kind = "reference"
@@ -33,13 +34,13 @@ class Reference:
         """Points (N, 3) moved into the reference's frame; unchanged unless overridden."""
         return points
 
+    @abstractmethod
     def residuals(self, points: np.ndarray) -> np.ndarray:
         """Per-point error e (N,) in mm of ``points`` (N, 3) in mm."""
-        raise NotImplementedError
 
+    @abstractmethod
     def to_dict(self) -> dict:
         """JSON-ready description."""
-        raise NotImplementedError
 
 
 def fit_plane_lstsq(points) -> tuple[float, float, float]:

@@ -38,6 +38,7 @@ import os
 import shutil
 import stat
 import tempfile
+from abc import abstractmethod
 import zipfile
 from pathlib import Path, PurePosixPath
 from typing import Annotated, Any, Literal, Union
@@ -187,9 +188,9 @@ class _ManifestBase(BaseModel):
     simulator: dict[str, Any] | None = Field(
         None, description="simulator parameters and seed, when the data is simulated")
 
+    @abstractmethod
     def file_fields(self) -> dict[str, str]:
         """Role → file name of every file the manifest names."""
-        raise NotImplementedError
 
 
 class _ScanFields(BaseModel):

@@ -20,8 +20,10 @@ def iso(value: _dt.datetime | None) -> str:
     return value.isoformat()
 
 
-def check_id(value: str, what: str) -> str:
-    """404 for anything that cannot be an id (no database query for it)."""
-    if not _ID.match(value):
-        raise Problem(404, f"no {what} {value!r}", f"{what}_id")
-    return value
+def get_or_404(db, row_type, value: str, what: str, field: str | None = None):
+    """The ``row_type`` row with id ``value``, or 404 naming ``field`` (``<what>_id``)."""
+    # No query for anything that cannot be an id.
+    row = db.get(row_type, value) if isinstance(value, str) and _ID.match(value) else None
+    if row is None:
+        raise Problem(404, f"no {what} {value!r}", field or f"{what}_id")
+    return row

@@ -12,7 +12,7 @@ from calibration.profile import profile_from_dict
 from service.auth import Principal, require
 from service.deps import get_db
 from service.problems import Problem
-from service.routers._common import check_id, iso
+from service.routers._common import get_or_404, iso
 from service.schemas import PROBLEM_RESPONSES, CalibrationList, CalibrationOut
 from service.storage.models import CalibrationRow
 
@@ -58,7 +58,5 @@ def list_calibrations(_: Principal = Depends(require("engineer", "controller")),
 def get_calibration(calibration_id: str, _: Principal = Depends(require("engineer", "controller")),
                     db: Session = Depends(get_db)) -> CalibrationOut:
     """One profile by id."""
-    row = db.get(CalibrationRow, check_id(calibration_id, "calibration"))
-    if row is None:
-        raise Problem(404, f"no calibration {calibration_id!r}", "calibration_id")
+    row = get_or_404(db, CalibrationRow, calibration_id, "calibration")
     return _out(row)

@@ -24,7 +24,7 @@ from starlette.concurrency import run_in_threadpool
 from service.auth import Principal, require
 from service.deps import get_db
 from service.problems import Problem
-from service.routers._common import check_id, iso
+from service.routers._common import get_or_404, iso
 from service.schemas import PROBLEM_RESPONSES, DatasetList, DatasetOut
 from service.storage.models import DatasetRow, ModelRow
 from service.uploads import Upload, receive_multipart, safe_relative_name
@@ -185,9 +185,7 @@ def list_datasets(_: Principal = Depends(require("engineer")),
 def get_dataset(dataset_id: str, _: Principal = Depends(require("engineer")),
                 db: Session = Depends(get_db)) -> DatasetOut:
     """One dataset by id."""
-    row = db.get(DatasetRow, check_id(dataset_id, "dataset"))
-    if row is None:
-        raise Problem(404, f"no dataset {dataset_id!r}", "dataset_id")
+    row = get_or_404(db, DatasetRow, dataset_id, "dataset")
     return _out(row)
 
 
@@ -195,9 +193,7 @@ def get_dataset(dataset_id: str, _: Principal = Depends(require("engineer")),
 def delete_dataset(request: Request, dataset_id: str, _: Principal = Depends(require("engineer")),
                    db: Session = Depends(get_db)) -> Response:
     """Remove a dataset and its bundle (models trained on it keep their artifacts)."""
-    row = db.get(DatasetRow, check_id(dataset_id, "dataset"))
-    if row is None:
-        raise Problem(404, f"no dataset {dataset_id!r}", "dataset_id")
+    row = get_or_404(db, DatasetRow, dataset_id, "dataset")
     busy = [m.id for m in db.scalars(select(ModelRow).where(ModelRow.status.in_(("queued", "running"))))
             if dataset_id in (m.dataset_ids or [])]
     if busy:

@@ -19,7 +19,7 @@ from lfd_deburr.errors import InputError
 from service.auth import Principal, require
 from service.deps import get_db
 from service.problems import Problem
-from service.routers._common import check_id, iso
+from service.routers._common import get_or_404, iso
 from service.schemas import PROBLEM_RESPONSES, ModelIn, ModelList, ModelOut
 from service.storage.models import CalibrationRow, DatasetRow, ModelRow
 
@@ -111,9 +111,7 @@ def create_model(request: Request, body: ModelIn, _: Principal = Depends(require
         config = body.config.model_dump()
     calibration = None
     if body.calibration_id is not None:
-        cal = db.get(CalibrationRow, check_id(body.calibration_id, "calibration"))
-        if cal is None:
-            raise Problem(404, f"no calibration {body.calibration_id!r}", "calibration_id")
+        cal = get_or_404(db, CalibrationRow, body.calibration_id, "calibration")
         calibration = {"id": cal.id, "hash": cal.content_hash, "cell_name": cal.cell_name}
         if "force_limit" not in config and "force_limit" in cal.profile:
             config["force_limit"] = float(cal.profile["force_limit"])
@@ -139,9 +137,7 @@ def list_models(_: Principal = Depends(require("engineer")),
 def get_model(model_id: str, _: Principal = Depends(require("engineer")),
               db: Session = Depends(get_db)) -> ModelOut:
     """Status queued / running / ready / failed, progress, metrics, and why it failed."""
-    row = db.get(ModelRow, check_id(model_id, "model"))
-    if row is None:
-        raise Problem(404, f"no model {model_id!r}", "model_id")
+    row = get_or_404(db, ModelRow, model_id, "model")
     return _out(row)
 
 
@@ -152,9 +148,7 @@ def get_model(model_id: str, _: Principal = Depends(require("engineer")),
 def get_artifact(request: Request, model_id: str, _: Principal = Depends(require("engineer")),
                  db: Session = Depends(get_db)) -> Response:
     """The JSON artifact of a ready model (409 until it is ready)."""
-    row = db.get(ModelRow, check_id(model_id, "model"))
-    if row is None:
-        raise Problem(404, f"no model {model_id!r}", "model_id")
+    row = get_or_404(db, ModelRow, model_id, "model")
     if row.status != "ready" or not row.artifact_sha256:
         raise Problem(409, f"model {model_id} is {row.status}, not ready", "model_id")
     data = request.app.state.lfd.blobs.read(row.artifact_sha256)

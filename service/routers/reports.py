@@ -12,7 +12,7 @@ from lfd_deburr.errors import InputError
 from service.auth import Principal, require
 from service.deps import get_db
 from service.problems import Problem
-from service.routers._common import check_id, iso
+from service.routers._common import get_or_404, iso
 from service.schemas import PROBLEM_RESPONSES, ReportIn, ReportOut
 from service.storage.models import DatasetRow, ReportRow
 
@@ -23,9 +23,7 @@ _MEDIA = {"json": "application/json", "csv": "text/csv; charset=utf-8",
 
 
 def _row(db: Session, report_id: str) -> ReportRow:
-    row = db.get(ReportRow, check_id(report_id, "report"))
-    if row is None:
-        raise Problem(404, f"no report {report_id!r}", "report_id")
+    row = get_or_404(db, ReportRow, report_id, "report")
     return row
 
 
@@ -47,9 +45,7 @@ def create_report(request: Request, body: ReportIn, _: Principal = Depends(requi
 
     labels = set()
     for i, scan in enumerate(body.scans):
-        row = db.get(DatasetRow, check_id(scan.dataset_id, "dataset"))
-        if row is None:
-            raise Problem(404, f"no dataset {scan.dataset_id!r}", f"scans.{i}.dataset_id")
+        row = get_or_404(db, DatasetRow, scan.dataset_id, "dataset", f"scans.{i}.dataset_id")
         if row.kind not in ("deflection", "scan"):
             raise Problem(422, f"dataset {scan.dataset_id!r} ({row.kind}) holds no scan",
                           f"scans.{i}.dataset_id")

@@ -23,7 +23,7 @@ from lfd_deburr.control.factory import MODEL_POLICIES
 from lfd_deburr.errors import InputError
 from service.auth import Principal, authenticate, bearer_key, hash_key, require
 from service.problems import Problem, problem_response
-from service.routers._common import check_id
+from service.routers._common import get_or_404
 from service.schemas import (
     PROBLEM_RESPONSES, SessionIn, SessionOut, SessionSummary, SkillStepOut, StepIn, StepOut)
 from service.sessions import CorrectionAnswers, LiveSession, SkillAnswers, StepError
@@ -68,9 +68,7 @@ def _ready_model(db, body: SessionIn, kind: str) -> ModelRow:
     """The ready model row of ``body.model_id``, of ``kind`` (422 naming ``policy`` if not)."""
     if not body.model_id:
         raise Problem(422, f"policy {body.policy!r} needs a model_id", "model_id")
-    row = db.get(ModelRow, check_id(body.model_id, "model"))
-    if row is None:
-        raise Problem(404, f"no model {body.model_id!r}", "model_id")
+    row = get_or_404(db, ModelRow, body.model_id, "model")
     row_kind = row.kind or "compensation"
     if row_kind != kind:
         fits = "'skill'" if row_kind == "skill" else "'dmp-l' or 'dmp-al'"
@@ -128,9 +126,7 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
         elif body.policy in MODEL_POLICIES:
             model = _loaded_model(state, _ready_model(db, body, "compensation"))
         if body.calibration_id:
-            cal = db.get(CalibrationRow, check_id(body.calibration_id, "calibration"))
-            if cal is None:
-                raise Problem(404, f"no calibration {body.calibration_id!r}", "calibration_id")
+            cal = get_or_404(db, CalibrationRow, body.calibration_id, "calibration")
             profile = profile_from_dict(cal.profile, "calibration")
         else:
             profile = default_profile()
