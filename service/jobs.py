@@ -109,108 +109,119 @@ def _train_skill(datasets, rows, ids, config, calibration, progress) -> dict:
     return artifact
 
 
+def _run_job(settings: Settings, row_type, job_id: str, stage: str, load, work) -> str:
+    """Claim a queued job row, run it, record ``ready`` (with ``work``'s fields) or why it
+    failed; returns the final status (``skipped`` when the row is gone or not queued).
+
+    ``load(db, row)`` reads what the job needs while the row is claimed (plain values);
+    ``work(loaded, blobs, scratch, progress)`` does the job in a scratch directory (removed
+    afterwards) and returns the row fields to store.
+    """
+    from service.storage.blobs import BlobStore
+    from service.storage.models import utcnow
+
+    url = settings.url
+    what = row_type.__tablename__
+    scratch = Path(tempfile.mkdtemp(prefix=f"{what}-{job_id}-", dir=settings.scratch_dir))
+    try:
+        with _db(url)() as db:
+            row = db.get(row_type, job_id)
+            if row is None or row.status != "queued":
+                return "skipped"
+            row.status, row.started, row.stage = "running", utcnow(), stage
+            db.commit()
+            loaded = load(db, row)
+        fields = work(loaded, BlobStore(settings.blob_dir), scratch,
+                      _Progress(url, row_type, job_id))
+        _update(url, row_type, job_id, status="ready", progress=1.0, stage="done",
+                finished=utcnow(), **fields)
+        return "ready"
+    except BaseException as exc:  # noqa: BLE001 - a failed job says why
+        log.info("%s %s failed: %s", what, job_id, traceback.format_exc())
+        _update(url, row_type, job_id, status="failed", error=_error_text(exc)[:4000],
+                finished=utcnow())
+        return "failed"
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _datasets_by_id(db, ids) -> dict:
+    from service.storage.models import DatasetRow
+
+    return {r.id: r for r in db.scalars(select(DatasetRow).where(DatasetRow.id.in_(ids)))}
+
+
 def run_training(settings: Settings, model_id: str) -> str:
     """Train model ``model_id`` (a ``models`` row) of its kind; returns its final status.
 
     Kind ``compensation``: :func:`lfd_deburr.training.fitting.train`; kind ``skill``:
     :func:`lfd_deburr.skills.train_skill`.
     """
-    from service.storage.blobs import BlobStore
-    from service.storage.models import DatasetRow, ModelRow, utcnow
+    from service.storage.models import ModelRow
 
-    url = settings.url
-    blobs = BlobStore(settings.blob_dir)
-    work = Path(tempfile.mkdtemp(prefix=f"train-{model_id}-", dir=settings.scratch_dir))
-    try:
-        with _db(url)() as db:
-            model = db.get(ModelRow, model_id)
-            if model is None or model.status != "queued":
-                return "skipped"
-            model.status, model.started, model.stage = "running", utcnow(), "loading datasets"
-            db.commit()
-            rows = {r.id: r for r in db.scalars(select(DatasetRow).where(
-                DatasetRow.id.in_(model.dataset_ids)))}
-            ids, config = list(model.dataset_ids), dict(model.config)
-            calibration = model.calibration
-            kind = model.kind or "compensation"
+    def load(db, model):
+        return {"rows": _datasets_by_id(db, model.dataset_ids), "ids": list(model.dataset_ids),
+                "config": dict(model.config), "calibration": model.calibration,
+                "kind": model.kind or "compensation"}
+
+    def work(job, blobs, scratch, progress):
+        rows, ids = job["rows"], job["ids"]
         missing = [i for i in ids if i not in rows]
         if missing:
             raise LookupError(f"dataset {missing[0]} was deleted before training started")
-        datasets = [_open_dataset(blobs, rows[i], work) for i in ids]
-        progress = _Progress(url, ModelRow, model_id)
-        if kind == "skill":
-            artifact = _train_skill(datasets, rows, ids, config, calibration, progress)
+        datasets = [_open_dataset(blobs, rows[i], scratch) for i in ids]
+        if job["kind"] == "skill":
+            artifact = _train_skill(datasets, rows, ids, job["config"], job["calibration"],
+                                    progress)
         else:
             from lfd_deburr.training.fitting import train
 
-            artifact = train(datasets, config, progress=progress, dataset_ids=ids,
-                             calibration=calibration)
+            artifact = train(datasets, job["config"], progress=progress, dataset_ids=ids,
+                             calibration=job["calibration"])
         text = json.dumps(artifact, sort_keys=True, allow_nan=False).encode()
-        sha = blobs.put_bytes(text)
-        _update(url, ModelRow, model_id, status="ready", progress=1.0, stage="done",
-                artifact_sha256=sha, metrics=artifact.get("metrics", {}), finished=utcnow())
-        return "ready"
-    except BaseException as exc:  # noqa: BLE001 - a failed job says why
-        log.info("training %s failed: %s", model_id, traceback.format_exc())
-        _update(url, ModelRow, model_id, status="failed", error=_error_text(exc)[:4000],
-                finished=utcnow())
-        return "failed"
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
+        return {"artifact_sha256": blobs.put_bytes(text),
+                "metrics": artifact.get("metrics", {})}
+
+    return _run_job(settings, ModelRow, model_id, "loading datasets", load, work)
 
 
 def run_report(settings: Settings, report_id: str) -> str:
     """Build report ``report_id`` (a ``reports`` row); returns its final status."""
     from lfd_deburr.reports import AnalysisConfig, build_report
-    from service.storage.blobs import BlobStore
-    from service.storage.models import DatasetRow, ReportRow, utcnow
+    from service.storage.models import ReportRow
 
-    url = settings.url
-    blobs = BlobStore(settings.blob_dir)
-    work = Path(tempfile.mkdtemp(prefix=f"report-{report_id}-", dir=settings.scratch_dir))
-    try:
-        with _db(url)() as db:
-            report = db.get(ReportRow, report_id)
-            if report is None or report.status != "queued":
-                return "skipped"
-            report.status, report.started, report.stage = "running", utcnow(), "loading scans"
-            db.commit()
-            request = dict(report.request)
-            ids = [s["dataset_id"] for s in request["scans"]]
-            rows = {r.id: r for r in db.scalars(select(DatasetRow).where(DatasetRow.id.in_(ids)))}
+    def load(db, report):
+        request = dict(report.request)
+        return {"request": request,
+                "rows": _datasets_by_id(db, [s["dataset_id"] for s in request["scans"]])}
+
+    def work(job, blobs, scratch, progress):
+        request, rows = job["request"], job["rows"]
         scans = []
         for i, scan in enumerate(request["scans"]):
             row = rows.get(scan["dataset_id"])
             if row is None:
                 raise LookupError(f"dataset {scan['dataset_id']} was deleted before the report ran")
-            ds = _open_dataset(blobs, row, work / f"s{i}")
+            ds = _open_dataset(blobs, row, scratch / f"s{i}")
             name = getattr(ds.manifest, "scan", None)
             if not name:
                 raise ValueError(f"dataset {row.id} ({row.kind}) holds no scan")
             scans.append((scan["label"], ds.files[name]))
         done = []
-        progress = _Progress(url, ReportRow, report_id)
 
         def on_done(label):
             done.append(label)
             progress("analysing scans", 0.9 * len(done) / len(scans))
 
-        out = work / "report"
+        out = scratch / "report"
         build_report(scans, out, AnalysisConfig(reference=request.get("reference")
                                                 or {"type": "plane", "z": 0.0}),
                      title=request.get("title", ""), workers=1, on_scan_done=on_done)
         shas = {ext: blobs.put_file(out / f"report.{ext}")[0] for ext in ("json", "csv", "html")}
-        _update(url, ReportRow, report_id, status="ready", progress=1.0, stage="done",
-                json_sha256=shas["json"], csv_sha256=shas["csv"], html_sha256=shas["html"],
-                finished=utcnow())
-        return "ready"
-    except BaseException as exc:  # noqa: BLE001
-        log.info("report %s failed: %s", report_id, traceback.format_exc())
-        _update(url, ReportRow, report_id, status="failed", error=_error_text(exc)[:4000],
-                finished=utcnow())
-        return "failed"
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
+        return {"json_sha256": shas["json"], "csv_sha256": shas["csv"],
+                "html_sha256": shas["html"]}
+
+    return _run_job(settings, ReportRow, report_id, "loading scans", load, work)
 
 
 def _watch_parent(parent_pid: int) -> None:
