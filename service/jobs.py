@@ -100,13 +100,9 @@ def _train_skill(datasets, rows, ids, config, calibration, progress) -> dict:
     """The human-skill DMP of demonstration ``datasets`` (``lfd-deburr/skill@1`` artifact)."""
     from lfd_deburr.skills import train_skill
 
-    progress("fitting skill", 0.1)
     refs = [{"id": i, "sha256": rows[i].sha256, "name": rows[i].name} for i in ids]
-    artifact = train_skill(datasets, config, dataset_refs=refs)
-    if calibration is not None:
-        artifact["training"]["calibration"] = {"hash": calibration["hash"],
-                                               "cell_name": calibration["cell_name"]}
-    return artifact
+    return train_skill(datasets, config, dataset_refs=refs, progress=progress,
+                       calibration=calibration)
 
 
 def _run_job(settings: Settings, row_type, job_id: str, stage: str, load, work) -> str:

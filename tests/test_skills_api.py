@@ -114,7 +114,15 @@ def test_dataset_round_trip_and_train_load(tmp_path, demos):
     back = read_demonstration(folders[0])
     np.testing.assert_allclose(back.p, demos[0].p, atol=1e-6)
     assert json.loads((folders[0] / "manifest.json").read_text())["kind"] == "demonstration"
-    artifact = train_skill(folders, {**CONFIG, "evaluate": False})
+    stages = []
+    artifact = train_skill(folders, {**CONFIG, "evaluate": False},
+                           progress=lambda stage, f: stages.append((stage, f)),
+                           calibration={"hash": "sha256:abc", "cell_name": "cell-7"})
+    assert [s for s, _ in stages] == ["fit", "select coupling", "done"]
+    assert [f for _, f in stages] == sorted(f for _, f in stages) and stages[-1][1] == 1.0
+    assert artifact["training"]["calibration"] == {"hash": "sha256:abc", "cell_name": "cell-7"}
+    assert artifact["metrics"]["coupling_selection"]["coupled_systems"] == \
+        artifact["coupled_systems"]
     policy = load_skill(json.loads(json.dumps(artifact)), dt=0.004)
     ref = policy.step(0.004, 10.0, 3.5)
     assert math.isfinite(ref.p) and ref.flags == Flag.NONE

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from lfd_deburr.errors import InputError
+from lfd_deburr.training.artifact import calibration_ref
 from lfd_deburr.skills.demonstration import as_demonstration
 from lfd_deburr.skills.policy import SkillPolicy
 from lfd_deburr.skills.skill import SYSTEMS, SkillDMP, config_from
@@ -94,7 +95,8 @@ def select_coupling(skill: SkillDMP, demos) -> dict[str, Any]:
     return {**metrics, "coupled_systems": list(skill.coupled_systems)}
 
 
-def train_skill(datasets_or_demos, config=None, dataset_refs=()) -> dict[str, Any]:
+def train_skill(datasets_or_demos, config=None, dataset_refs=(), progress=None,
+                calibration: dict | None = None) -> dict[str, Any]:
     """Fit a skill on demonstrations and return its JSON artifact.
 
     Parameters
@@ -107,6 +109,12 @@ def train_skill(datasets_or_demos, config=None, dataset_refs=()) -> dict[str, An
         key raises :class:`InputError` naming ``config.<key>``.
     dataset_refs : sequence of dict, optional
         Provenance (``{"id", "sha256", "name"}`` per dataset) recorded in ``training``.
+    progress : callable, optional
+        ``progress(stage, fraction)``: stages ``fit``, ``select coupling``, ``hold-out``,
+        ``done``, fraction of the whole job in [0, 1].
+    calibration : dict, optional
+        ``{"hash", "cell_name"}`` of the cell's calibration profile, recorded in
+        ``training`` (see :func:`lfd_deburr.training.artifact.calibration_ref`).
 
     Returns
     -------
@@ -114,13 +122,19 @@ def train_skill(datasets_or_demos, config=None, dataset_refs=()) -> dict[str, An
         JSON-ready: the skill (``format`` ``lfd-deburr/skill@1``), ``created``,
         ``training`` and ``metrics``.
     """
+    def report(stage: str, fraction: float) -> None:
+        if progress is not None:
+            progress(stage, fraction)
+
     config = config_from(config)
     demos = [as_demonstration(d, i) for i, d in enumerate(datasets_or_demos)]
     if not demos:
         raise InputError("datasets", "needs at least one demonstration")
+    report("fit", 0.05)
     skill = SkillDMP(config).fit(demos)
     metrics: dict[str, Any] = {"selection": skill.selection}
     if config.select_coupling and len(demos) >= 3:
+        report("select coupling", 0.4)
         metrics["coupling_selection"] = select_coupling(skill, demos)
     artifact = skill.to_dict()
     artifact["created"] = _dt.datetime.now(_dt.timezone.utc).isoformat()
@@ -129,11 +143,14 @@ def train_skill(datasets_or_demos, config=None, dataset_refs=()) -> dict[str, An
                             "duration_s": d.duration} for d in demos],
         "datasets": [dict(r) for r in dataset_refs],
         "fn_range": list(skill.fn_range), "ft_range": list(skill.ft_range),
+        "calibration": calibration_ref(calibration),
     }
     if config.evaluate and len(demos) >= 2:
+        report("hold-out", 0.7)
         metrics["holdout"] = metrics.get("coupling_selection") or holdout_metrics(
             demos, _fixed(config, skill))
     artifact["metrics"] = metrics
+    report("done", 1.0)
     return artifact
 
 

@@ -27,7 +27,7 @@ from lfd_deburr.force_models.codec import model_from_dict, model_to_dict
 from lfd_deburr.force_models.table import ForceTable
 
 __all__ = ["ARTIFACT_FORMAT", "CompensatorSpec", "DatasetRef", "ModelArtifact",
-           "CompensationModel", "build_artifact", "read_artifact"]
+           "CompensationModel", "build_artifact", "calibration_ref", "read_artifact"]
 
 ARTIFACT_FORMAT = "lfd-deburr/model@1"
 
@@ -71,6 +71,19 @@ class ModelArtifact(BaseModel):
         if spec is not None:
             model_from_dict(spec.model)  # raises InputError naming the bad field
         return spec
+
+
+def calibration_ref(calibration: dict | None) -> dict | None:
+    """Provenance record of the cell calibration profile a model was trained for.
+
+    ``calibration`` is ``{"hash": profile.content_hash(), "cell_name": ...}`` (the library
+    does not read profiles; the ``calibration`` package and the service do), or None.
+    """
+    if calibration is None:
+        return None
+    if not isinstance(calibration, dict) or not isinstance(calibration.get("hash"), str):
+        raise InputError("calibration", 'must be {"hash": <profile content hash>, ...}')
+    return {"hash": calibration["hash"], "cell_name": str(calibration.get("cell_name", ""))}
 
 
 def build_artifact(deflection: ForceModel, tau_z: float, deviation: ForceModel | None = None,

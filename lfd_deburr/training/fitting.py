@@ -394,18 +394,9 @@ def train(datasets: Sequence, config: TrainConfig | dict | None = None,
             ds.close()
 
 
-def _calibration_ref(calibration: dict | None) -> dict | None:
-    """The provenance record of a calibration profile: its content hash and cell name."""
-    if calibration is None:
-        return None
-    if not isinstance(calibration, dict) or not isinstance(calibration.get("hash"), str):
-        raise InputError("calibration", 'must be {"hash": <profile content hash>, ...}')
-    return {"hash": calibration["hash"], "cell_name": str(calibration.get("cell_name", ""))}
-
-
 def _train_loaded(loaded, cfg: TrainConfig, report, dataset_ids, timings: dict,
                   t0: float, calibration: dict | None = None) -> dict[str, Any]:
-    from lfd_deburr.training.artifact import build_artifact
+    from lfd_deburr.training.artifact import build_artifact, calibration_ref
 
     n_ds = len(loaded)
 
@@ -475,7 +466,7 @@ def _train_loaded(loaded, cfg: TrainConfig, report, dataset_ids, timings: dict,
                       "runs": [r.summary() for r in runs]},
         "pairs": _stored_pairs(pairs),
         "library_version": __version__,
-        "calibration": _calibration_ref(calibration),
+        "calibration": calibration_ref(calibration),
     }
     refs = [{"id": run.dataset_id, "sha256": ds.sha256, "name": ds.name}
             for run, ds in zip(runs, loaded)]
