@@ -1,6 +1,6 @@
 """Correction sessions driven like robot controllers (DESIGN §8).
 
-    .venv/bin/python benchmarks/bench_service.py [--seconds 30] [--sessions 4] [--rate 1000]
+    .venv/bin/python benchmarks/bench_service.py [--seconds 30] [--rounds 3] [--sessions 4] [--rate 1000]
 
 Starts, on loopback ports of this machine:
 
@@ -9,9 +9,11 @@ Starts, on loopback ports of this machine:
 2. a bare uvicorn WebSocket echo app (raw ASGI, same uvicorn settings: uvloop, httptools,
    the same WebSocket implementation), which answers each message with itself.
 
-Then, for each server in turn, ``--sessions`` client *processes* (one per robot) each send
-one step message per cycle, paced to the cycle with the deadline clock (not back to back),
-for ``--seconds``, and measure the round trip send → answer. A cycle whose answer arrives
+Then, alternating between the two servers for ``--rounds`` rounds (so a change in the
+machine's background load falls on both alike), ``--sessions`` client *processes* (one per
+robot) each send one step message per cycle, paced to the cycle with the deadline clock
+(not back to back), for ``--seconds`` in all per server, and measure the round trip
+send → answer; the percentiles pool the rounds. A cycle whose answer arrives
 after the next cycle's deadline is a missed deadline. Answers must come back in order and
 complete (``seq`` checked). Last, one client steps over HTTP at 250 Hz.
 
@@ -125,9 +127,16 @@ def _run_clients(urls: list[str], headers: dict, rate: float, seconds: float) ->
     results = [q.get(timeout=seconds + 120) for _ in procs]
     for p in procs:
         p.join(timeout=30)
-    rtts = sorted(x for r in results for x in r[0])
-    return {"n": len(rtts), "p50": _pct(rtts, 50), "p99": _pct(rtts, 99), "max": rtts[-1],
+    return {"rtts": [x for r in results for x in r[0]],
             "missed": sum(r[1] for r in results), "disorder": sum(r[2] for r in results)}
+
+
+def _pooled(rounds: list[dict]) -> dict:
+    """Round trips of several rounds, pooled: n, p50, p99, max (s), missed, disorder."""
+    rtts = sorted(x for r in rounds for x in r["rtts"])
+    return {"n": len(rtts), "p50": _pct(rtts, 50), "p99": _pct(rtts, 99), "max": rtts[-1],
+            "missed": sum(r["missed"] for r in rounds),
+            "disorder": sum(r["disorder"] for r in rounds)}
 
 
 def _pct(sorted_values, q):
@@ -178,6 +187,8 @@ def main() -> int:
     ap.add_argument("--sessions", type=int, default=4, help="concurrent robot clients")
     ap.add_argument("--rate", type=float, default=1000.0, help="WebSocket cycle rate (Hz)")
     ap.add_argument("--http-rate", type=float, default=250.0, help="HTTP step rate (Hz)")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="alternate echo and service this many times (the load is split)")
     args = ap.parse_args()
 
     import httpx
@@ -216,22 +227,32 @@ def main() -> int:
                 time.sleep(0.5)
             if doc["status"] != "ready":
                 raise SystemExit(f"training failed: {doc['error']}")
-            sids = [c.post("/v1/sessions", json={"model_id": model["id"], "policy": "dmp-al",
-                                                 "dt": 1.0 / args.rate}).json()["id"]
-                    for _ in range(args.sessions)]
             print(f"{args.sessions} sessions at {args.rate:g} Hz for {args.seconds:g} s each "
-                  f"(one client process per session, paced), loopback, {os.cpu_count()} CPUs")
-            echo_r = _run_clients([f"ws://127.0.0.1:{echo_port}/"] * args.sessions, {},
-                                  args.rate, args.seconds)
+                  f"(one client process per session, paced), loopback, {os.cpu_count()} CPUs; "
+                  f"echo and service alternate in {args.rounds} rounds so drift in the "
+                  "machine's load falls on both alike")
+            share = args.seconds / args.rounds
+            echo_rounds, svc_rounds = [], []
+            for k in range(args.rounds):
+                echo_rounds.append(_run_clients([f"ws://127.0.0.1:{echo_port}/"] * args.sessions,
+                                                {}, args.rate, share))
+                sids = [c.post("/v1/sessions", json={"model_id": model["id"], "policy": "dmp-al",
+                                                     "dt": 1.0 / args.rate}).json()["id"]
+                        for _ in range(args.sessions)]
+                svc_rounds.append(_run_clients(
+                    [f"ws://127.0.0.1:{svc_port}/v1/sessions/{s}/stream" for s in sids],
+                    headers, args.rate, share))
+                for s in sids:
+                    summary = c.delete(f"/v1/sessions/{s}").json()
+                e, v = _pooled(echo_rounds[-1:]), _pooled(svc_rounds[-1:])
+                print(f"  round {k + 1}: echo p99 {e['p99'] * 1e3:.3f} ms, service p99 "
+                      f"{v['p99'] * 1e3:.3f} ms, ratio {v['p99'] / e['p99']:.2f}")
+            echo_r, svc_r = _pooled(echo_rounds), _pooled(svc_rounds)
             print(_fmt("bare uvicorn WS echo", echo_r))
-            svc_r = _run_clients([f"ws://127.0.0.1:{svc_port}/v1/sessions/{s}/stream" for s in sids],
-                                 headers, args.rate, args.seconds)
             print(_fmt("service WS step (dmp-al)", svc_r))
             ratio = svc_r["p99"] / echo_r["p99"]
             ok = "meets" if ratio <= 1.3 and svc_r["disorder"] == 0 else "MISSES"
             print(f"p99 ratio service/echo: {ratio:.2f} (target <= 1.3: {ok})")
-            for s in sids:
-                summary = c.delete(f"/v1/sessions/{s}").json()
             lat = summary["latency_us"]
             print(f"server-side policy step (last session): p50 {lat['p50']:.1f} us  "
                   f"p99 {lat['p99']:.1f} us  max {lat['max']:.1f} us")

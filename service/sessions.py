@@ -111,6 +111,16 @@ def parse_step(raw) -> tuple:
         raise StepError("body", f"malformed JSON ({exc})") from None
     if type(d) is not dict:
         raise StepError("body", "must be a JSON object {seq, t, fn, ft}")
+    # Fast path for the message every cycle sends: exactly seq, t, fn (and ft), an int and
+    # finite floats. Anything else takes the full checks below, which name the field.
+    seq = d.get("seq")
+    t = d.get("t")
+    fn = d.get("fn")
+    ft = d.get("ft", 0.0)
+    if (type(seq) is int and type(t) is float and type(fn) is float and type(ft) is float
+            and len(d) == (4 if "ft" in d else 3) and 0 <= seq <= MAX_SEQ
+            and (t - t) + (fn - fn) + (ft - ft) == 0.0):
+        return seq, t, fn, ft, None, None
     if not d.keys() <= _ALLOWED:
         extra = sorted(set(d) - _ALLOWED)[0]
         raise StepError(extra, "unknown field")
