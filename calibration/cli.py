@@ -97,6 +97,22 @@ def _write(profile: CalibrationProfile, out: Path, console: Console) -> None:
     console.print(f"wrote {out}  ({profile.content_hash()})", soft_wrap=True)
 
 
+def _parameter_table(title: str) -> Table:
+    """The identified parameters: name, value, unit."""
+    table = Table(title=title)
+    table.add_column("parameter")
+    table.add_column("value", justify="right")
+    table.add_column("unit")
+    return table
+
+
+def _save_or_fail(profile: CalibrationProfile, out: Path, console: Console) -> None:
+    try:
+        _write(profile, out, console)
+    except InputError as error:
+        _fail(error)
+
+
 def _fmt(value: float, digits: int = 4) -> str:
     return f"{value:.{digits}g}"
 
@@ -135,10 +151,7 @@ def ft_command(
         _fail(error)
 
     p = fit.params
-    params = Table(title=f"F/T calibration from {input_csv.name} ({len(wrenches)} readings)")
-    params.add_column("parameter")
-    params.add_column("value", justify="right")
-    params.add_column("unit")
+    params = _parameter_table(f"F/T calibration from {input_csv.name} ({len(wrenches)} readings)")
     for name, value in zip(("fx", "fy", "fz"), p.bias[:3]):
         params.add_row(f"bias {name}", _fmt(value), "N")
     for name, value in zip(("tx", "ty", "tz"), p.bias[3:]):
@@ -164,10 +177,7 @@ def ft_command(
     ):
         residuals.add_row(str(line), _fmt(df, 3), _fmt(dt, 3))
     console.print(residuals)
-    try:
-        _write(updated, out, console)
-    except InputError as error:
-        _fail(error)
+    _save_or_fail(updated, out, console)
 
 
 @app.command("tool", help=_TOOL_HELP)
@@ -195,10 +205,7 @@ def tool_command(
         _fail(error)
 
     se = fit.std_error
-    params = Table(title=f"tool-tip offset from {input_csv.name} ({len(poses)} poses)")
-    params.add_column("parameter")
-    params.add_column("value", justify="right")
-    params.add_column("unit")
+    params = _parameter_table(f"tool-tip offset from {input_csv.name} ({len(poses)} poses)")
     params.add_row("d_x", _fmt(fit.d_x) + (f" ± {_fmt(se[0], 2)}" if se else ""), "mm")
     params.add_row("d_z", _fmt(fit.d_z) + (f" ± {_fmt(se[1], 2)}" if se else ""), "mm")
     for name, point in zip(fit.group_names, fit.points):
@@ -217,10 +224,7 @@ def tool_command(
     for line, (dx, dz) in zip(table.line_numbers, fit.residuals):
         residuals.add_row(str(line), _fmt(dx, 3), _fmt(dz, 3))
     console.print(residuals)
-    try:
-        _write(updated, out, console)
-    except InputError as error:
-        _fail(error)
+    _save_or_fail(updated, out, console)
 
 
 def _parse_vector(text: str, field: str) -> np.ndarray:
@@ -288,7 +292,4 @@ def frame_command(
     for i, (px, py, pz) in enumerate(frame.corners_process, start=1):
         corners.add_row(f"r{i}", _fmt(px), _fmt(py), _fmt(pz, 3))
     console.print(corners)
-    try:
-        _write(updated, out, console)
-    except InputError as error:
-        _fail(error)
+    _save_or_fail(updated, out, console)

@@ -186,3 +186,23 @@ def wait_job(client: httpx.Client, path: str, timeout: float = 180.0) -> dict:
             return doc
         time.sleep(0.25)
     raise TimeoutError(f"{path} still {doc['status']} after {timeout} s")
+
+
+def serve_for_module(database: str, tmp_path_factory, prefix: str):
+    """Generator body of a module-scoped fixture: a live server on SQLite or on a fresh
+    PostgreSQL schema (dropped afterwards); yields the started :class:`ThreadServer`."""
+    import pytest
+
+    url = schema = None
+    if database == "postgres":
+        if not postgres_available():
+            pytest.skip("no PostgreSQL on 127.0.0.1:5432")
+        url, schema = new_pg_schema()
+    srv = ThreadServer(tmp_path_factory.mktemp(f"{prefix}-{database}"), url).start()
+    srv.state = {}
+    try:
+        yield srv
+    finally:
+        srv.stop()
+        if schema:
+            drop_schema(schema)

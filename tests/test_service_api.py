@@ -18,27 +18,14 @@ from websockets.sync.client import connect
 from lfd_deburr.control import Limits, Measurement, flag_names, tip_compensation
 from lfd_deburr.training.artifact import CompensationModel
 from service_support import (
-    ADMIN_KEY, SAMPLES, ThreadServer, auth, drop_schema, make_key, new_pg_schema,
-    postgres_available, wait_job, zip_dataset)
+    ADMIN_KEY, SAMPLES, auth, make_key, serve_for_module, wait_job, zip_dataset)
 
 DT = 0.004
 
 
 @pytest.fixture(scope="module", params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
 def server(request, tmp_path_factory):
-    schema = None
-    url = None
-    if request.param == "postgres":
-        if not postgres_available():
-            pytest.skip("no PostgreSQL on 127.0.0.1:5432")
-        url, schema = new_pg_schema()
-    data_dir = tmp_path_factory.mktemp(f"lfd-{request.param}")
-    srv = ThreadServer(data_dir, url).start()
-    srv.state = {}
-    yield srv
-    srv.stop()
-    if schema:
-        drop_schema(schema)
+    yield from serve_for_module(request.param, tmp_path_factory, "lfd")
 
 
 @pytest.fixture(scope="module")

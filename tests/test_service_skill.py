@@ -20,8 +20,7 @@ from lfd_deburr.control import Flag, flag_names
 from lfd_deburr.skills import load_skill
 from service.sessions import LiveSession, SkillAnswers
 from service_support import (
-    SAMPLES, ThreadServer, auth, drop_schema, new_pg_schema, postgres_available, wait_job,
-    zip_dataset)
+    SAMPLES, auth, serve_for_module, wait_job, zip_dataset)
 
 DT = 0.004
 #: fixed network settings and no hold-out metrics: a fit of a few seconds
@@ -31,17 +30,7 @@ EXECUTION = {"goal": 15.0, "set_depth": 0.25, "duration": 30.0}
 
 @pytest.fixture(scope="module", params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
 def server(request, tmp_path_factory):
-    schema = url = None
-    if request.param == "postgres":
-        if not postgres_available():
-            pytest.skip("no PostgreSQL on 127.0.0.1:5432")
-        url, schema = new_pg_schema()
-    srv = ThreadServer(tmp_path_factory.mktemp(f"lfd-skill-{request.param}"), url).start()
-    srv.state = {}
-    yield srv
-    srv.stop()
-    if schema:
-        drop_schema(schema)
+    yield from serve_for_module(request.param, tmp_path_factory, "lfd-skill")
 
 
 @pytest.fixture(scope="module")
