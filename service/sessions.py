@@ -14,11 +14,14 @@ disk and no lock. Per cycle:
 - Never crash: any exception in the policy gives the last answer flagged
   ``model_error`` (the policy already does this; the session adds a second guard).
 
-Answers are pre-shaped JSON text (floats as ``repr``: they round-trip exactly).
+Messages are read and answers written with orjson (C, shortest round-trip floats: the
+numbers a client reads back are the policy's, bit for bit); a message orjson refuses is read
+again by the standard library, whose errors name what is wrong.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import math
@@ -26,6 +29,7 @@ import secrets
 import time
 from array import array
 
+import orjson
 from starlette.concurrency import run_in_threadpool
 
 from lfd_deburr.control import Flag, Measurement, flag_names
@@ -40,12 +44,17 @@ MAX_SEQ = 2**63 - 1
 #: latency samples kept per session (a ring: percentiles are over the newest this many)
 LATENCY_RING = 1 << 18
 _MASK = LATENCY_RING - 1
-_FLAGS_JSON = tuple(json.dumps(flag_names(bits)) for bits in range(128))
+#: flag names by bit set (the answers' ``flags``)
+_FLAG_NAMES = tuple(flag_names(bits) for bits in range(128))
 _STALE = int(Flag.STALE)
 _MODEL_ERROR = int(Flag.MODEL_ERROR)
 _FLAG_BITS = [(f.name.lower(), int(f)) for f in Flag if f]
 _ALLOWED = frozenset(("seq", "t", "fn", "ft", "wrench", "orientation", "type"))
-_frepr = float.__repr__
+_loads = orjson.loads
+_dumps = orjson.dumps
+_JSONDecodeError = orjson.JSONDecodeError
+# NamedTuple's generated __new__ costs ~0.5 µs; tuple.__new__ builds the same object.
+_new_measurement = functools.partial(tuple.__new__, Measurement)
 _perf_ns = time.perf_counter_ns
 _monotonic = time.monotonic
 
@@ -102,13 +111,9 @@ def parse_step(raw) -> tuple:
         Naming the field.
     """
     try:
-        if type(raw) is not str:
-            raw = raw.decode("utf-8")
-        d = _decode(raw)
-    except StepError:
-        raise
-    except (ValueError, UnicodeDecodeError, RecursionError) as exc:
-        raise StepError("body", f"malformed JSON ({exc})") from None
+        d = _loads(raw)
+    except _JSONDecodeError:  # read again for an error that says what is wrong
+        d = _strict_decode(raw)
     if type(d) is not dict:
         raise StepError("body", "must be a JSON object {seq, t, fn, ft}")
     # Fast path for the message every cycle sends: exactly seq, t, fn (and ft), an int and
@@ -159,6 +164,19 @@ def parse_step(raw) -> tuple:
     return seq, t, None, None, wrench, orientation
 
 
+def _strict_decode(raw):
+    """The standard library's reading of a message orjson refused (its error is clearer;
+    it also takes integers beyond 64 bits, which the field checks then refuse by name)."""
+    try:
+        if type(raw) is not str:
+            raw = raw.decode("utf-8")
+        return _decode(raw)
+    except StepError:
+        raise
+    except (ValueError, UnicodeDecodeError, RecursionError) as exc:
+        raise StepError("body", f"malformed JSON ({exc})") from None
+
+
 def _check_finite(v, field: str, seq) -> None:
     if type(v) not in (int, float) or (type(v) is float and v - v != 0.0):
         raise StepError(field, "must be a finite number", seq)
@@ -170,8 +188,9 @@ class CorrectionAnswers:
     """Answers of a correction policy (:class:`lfd_deburr.control.Policy`).
 
     ``advance(t, fn, ft)`` steps the policy (t in s, forces in N) and returns
-    ``((dz, dv, dx), flag bits)``; ``render(seq, values, flags_json)`` is the answer text
-    ``{seq, dz, dv, dx, flags}`` (dz, dx in mm, dv in deg). A non-finite correction raises.
+    ``(values, flag bits)``, ``values[:3]`` being ``(dz, dv, dx)``; ``render(seq, values,
+    bits)`` is the answer text ``{seq, dz, dv, dx, flags}`` (dz, dx in mm, dv in deg). A
+    non-finite correction raises.
     """
 
     __slots__ = ("advance", "initial")
@@ -180,20 +199,20 @@ class CorrectionAnswers:
         policy_step = policy.step
 
         def advance(t, fn, ft):
-            dz, dv, dx, flags = policy_step(Measurement(t, fn, ft))
-            if dz - dz != 0.0 or dv - dv != 0.0 or dx - dx != 0.0:
+            c = policy_step(_new_measurement((t, fn, ft)))
+            dz, dv, dx, flags = c
+            if (dz - dz) + (dv - dv) + (dx - dx) != 0.0:
                 raise ArithmeticError("non-finite correction")
-            return (dz, dv, dx), int(flags) & 127
+            return c, flags  # an IntFlag of the 7 bits: indexes like its int
 
         self.advance = advance
         #: held before the first cycle: no correction
         self.initial = (0.0, 0.0, 0.0)
 
     @staticmethod
-    def render(seq: int, values: tuple, flags_json: str) -> str:
-        dz, dv, dx = values
-        return (f'{{"seq":{seq},"dz":{_frepr(dz)},"dv":{_frepr(dv)},"dx":{_frepr(dx)},'
-                f'"flags":{flags_json}}}')
+    def render(seq: int, values: tuple, bits: int) -> str:
+        return _dumps({"seq": seq, "dz": values[0], "dv": values[1], "dx": values[2],
+                       "flags": _FLAG_NAMES[bits]}).decode()
 
 
 class SkillAnswers:
@@ -211,7 +230,7 @@ class SkillAnswers:
 
         def advance(t, fn, ft):
             p, dc, p_rate, dc_rate, flags, _phase = policy_step(t, fn, ft)
-            if p - p != 0.0 or dc - dc != 0.0 or p_rate - p_rate != 0.0 or dc_rate - dc_rate != 0.0:
+            if (p - p) + (dc - dc) + (p_rate - p_rate) + (dc_rate - dc_rate) != 0.0:
                 raise ArithmeticError("non-finite reference")
             return (p, dc, p_rate, dc_rate), int(flags) & 127
 
@@ -220,10 +239,9 @@ class SkillAnswers:
         self.initial = (float(policy.position), float(policy.depth), 0.0, 0.0)
 
     @staticmethod
-    def render(seq: int, values: tuple, flags_json: str) -> str:
-        p, dc, p_rate, dc_rate = values
-        return (f'{{"seq":{seq},"p":{_frepr(p)},"dc":{_frepr(dc)},"p_rate":{_frepr(p_rate)},'
-                f'"dc_rate":{_frepr(dc_rate)},"flags":{flags_json}}}')
+    def render(seq: int, values: tuple, bits: int) -> str:
+        return _dumps({"seq": seq, "p": values[0], "dc": values[1], "p_rate": values[2],
+                       "dc_rate": values[3], "flags": _FLAG_NAMES[bits]}).decode()
 
 
 class LiveSession:
@@ -311,7 +329,7 @@ class LiveSession:
                 return self.last_answer
             self.stale += 1
             self.flag_counts[_STALE] += 1
-            return self._render(seq, self.last, _FLAGS_JSON[_STALE])
+            return self._render(seq, self.last, _STALE)
         t0 = _perf_ns()
         try:
             values, bits = self._advance(t, fn, ft)
@@ -327,7 +345,7 @@ class LiveSession:
         self.flag_counts[bits] += 1
         self.last = values
         self.last_seq = seq
-        answer = self._render(seq, values, _FLAGS_JSON[bits])
+        answer = self._render(seq, values, bits)
         self.last_answer = answer
         return answer
 
