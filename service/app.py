@@ -98,6 +98,9 @@ def create_app(settings: Settings) -> FastAPI:
                     "Units: mm, deg, N, N·m, s. Errors are RFC 9457 problem+json.",
         lifespan=lifespan,
     )
+    from service.routers.sessions import StepFastLane
+
+    app.add_middleware(StepFastLane)
     app.state.lfd = state
     app.state.db = db
     app.state.keys = state.keys

@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
+import time
 
 import httpx
 import pytest
@@ -17,6 +18,7 @@ from websockets.sync.client import connect
 
 from lfd_deburr.control import Limits, Measurement, flag_names, tip_compensation
 from lfd_deburr.training.artifact import CompensationModel
+from service.routers.sessions import StepFastLane
 from service_support import (
     ADMIN_KEY, SAMPLES, auth, make_key, serve_for_module, wait_job, zip_dataset)
 
@@ -205,6 +207,34 @@ def test_seq_repeat_stale_gap(server, client):
     assert bad.status_code == 422 and bad.json()["field"] == "fn"
     summary = client.delete(f"/v1/sessions/{sid}").json()
     assert summary["cycles"] == 2 and summary["repeats"] == 1 and summary["flags"]["stale"] == 1
+
+
+def _in_pieces(body: bytes, size: int):
+    """``body`` as a chunked upload, a pause between pieces so they arrive apart."""
+    for i in range(0, len(body), size):
+        yield body[i:i + size]
+        time.sleep(0.002)
+
+
+def test_http_step_bodies_the_fast_lane_hands_on(server, client):
+    """StepFastLane answers plain steps and hands everything else to the route: a body in
+    pieces, one larger than the lane reads, and a refused one are all answered as the
+    route documents, and the refused one leaves the session's state alone."""
+    sid = _open(client, server)["id"]
+    url = f"/v1/sessions/{sid}/step"
+    expected = _expected(server.state["artifact"])[:3]
+    msgs = [json.dumps({"seq": s, "t": t, "fn": fn, "ft": ft}).encode()
+            for s, t, fn, ft in _measurements()[:3]]
+    json_type = {"content-type": "application/json"}
+    answers = [client.post(url, content=_in_pieces(msgs[0], 7), headers=json_type).json()]
+    padded = msgs[1] + b" " * (StepFastLane.MAX_BODY + 5000)
+    answers.append(client.post(url, content=_in_pieces(padded, 16384), headers=json_type).json())
+    refused = client.post(url, content=b'{"seq": 3, "t": 9.0, "fn": "x"}', headers=json_type)
+    assert refused.status_code == 422 and refused.json()["field"] == "fn"
+    assert refused.headers["content-type"].startswith("application/problem+json")
+    answers.append(client.post(url, content=msgs[2], headers=json_type).json())
+    _check(answers, expected)
+    assert client.delete(f"/v1/sessions/{sid}").json()["cycles"] == 3
 
 
 def test_calibration_profile_sets_tool_offset(server, client):
