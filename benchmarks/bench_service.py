@@ -1,6 +1,6 @@
 """Correction sessions driven like robot controllers (DESIGN §8).
 
-    .venv/bin/python benchmarks/bench_service.py [--seconds 30] [--rounds 3] [--sessions 4] [--rate 1000]
+    .venv/bin/python benchmarks/bench_service.py [--seconds 30] [--sessions 4] [--rate 1000] [--block-ms 250]
 
 Starts, on loopback ports of this machine:
 
@@ -9,13 +9,16 @@ Starts, on loopback ports of this machine:
 2. a bare uvicorn WebSocket echo app (raw ASGI, same uvicorn settings: uvloop, httptools,
    the same WebSocket implementation), which answers each message with itself.
 
-Then, alternating between the two servers for ``--rounds`` rounds (so a change in the
-machine's background load falls on both alike), ``--sessions`` client *processes* (one per
-robot) each send one step message per cycle, paced to the cycle with the deadline clock
-(not back to back), for ``--seconds`` in all per server, and measure the round trip
-send → answer; the percentiles pool the rounds. A cycle whose answer arrives
-after the next cycle's deadline is a missed deadline. Answers must come back in order and
-complete (``seq`` checked). Last, one client steps over HTTP at 250 Hz.
+``--sessions`` client *processes* (one per robot) each send one step message per cycle,
+paced to the cycle with the deadline clock (not back to back), and measure the round trip
+send → answer. Each client holds a connection to both servers and the clients switch
+between them together, in blocks of ``--block-ms``: at any moment all of them load one
+server, 4 sessions at 1 kHz, and whatever else the machine does in those ``2 × --seconds``
+falls on both alike (a paired, interleaved comparison: a hiccup of the host lands in one
+block of one server, not in a whole run). Each server gets ``--seconds`` of cycles. A cycle
+whose answer arrives after the next cycle's deadline is a missed deadline. Answers must
+come back in order and complete (``seq`` checked). Last, one client steps over HTTP at
+250 Hz in the same way, against the service and the echo server's HTTP answer.
 
 Targets: WebSocket p99 ≤ 1.3 × the echo's p99, nothing out of order; HTTP p99 ≤ 3 ms.
 """
@@ -41,7 +44,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 # -- the echo server -------------------------------------------------------------------------
 async def echo_app(scope, receive, send):
-    """A bare ASGI WebSocket echo (and a 200 for any HTTP request, for the health wait)."""
+    """A bare ASGI WebSocket echo, and a fixed 200 for any HTTP request (the health wait and
+    the HTTP comparison)."""
     if scope["type"] == "websocket":
         await receive()  # websocket.connect
         await send({"type": "websocket.accept"})
@@ -51,6 +55,8 @@ async def echo_app(scope, receive, send):
                 return
             await send({"type": "websocket.send", "text": message.get("text")})
     elif scope["type"] == "http":
+        while (await receive()).get("more_body"):  # read the request body, as a server must
+            pass
         await send({"type": "http.response.start", "status": 200,
                     "headers": [(b"content-type", b"application/json")]})
         await send({"type": "http.response.body", "body": b'{"status":"ok"}'})
@@ -87,56 +93,110 @@ def _wait(url: str, proc: subprocess.Popen, timeout: float = 180.0) -> None:
 
 
 # -- a robot controller ----------------------------------------------------------------------
-def _client(url: str, headers: dict, rate: float, seconds: float, warmup: int, out) -> None:
-    """One controller: paced WebSocket steps; puts (round trips in s, missed, disorder)."""
+def _drive(steppers: list, rate: float, seconds: float, block: int, start: float,
+           warmup: int) -> list[dict]:
+    """Step ``steppers`` in turn, ``block`` cycles each, paced at ``rate`` (Hz) from ``start``
+    (a ``perf_counter`` time, the same clock in every process), ``seconds`` of cycles each.
+
+    A stepper takes ``(seq, message)`` and returns the answer's ``seq`` (None: unchecked).
+    Returns per stepper: round trips (s) with their cycle index, missed deadlines, disorder.
+    """
+    period = 1.0 / rate
+    k_count = len(steppers)
+    total = warmup + k_count * int(seconds * rate)
+    results = [{"rtts": [], "cycles": [], "missed": 0, "disorder": 0} for _ in steppers]
+    seqs = [0] * k_count
+    for i in range(total):
+        deadline = start + i * period
+        delay = deadline - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+        k = (i // block) % k_count
+        seq = seqs[k] = seqs[k] + 1
+        fn = 15.0 + 10.0 * ((seq % 1000) / 1000.0)
+        msg = f'{{"seq":{seq},"t":{seq * period!r},"fn":{fn!r},"ft":{0.35 * fn!r}}}'
+        t0 = time.perf_counter()
+        answered = steppers[k](seq, msg)
+        t1 = time.perf_counter()
+        r = results[k]
+        if answered is not None and answered != seq:
+            r["disorder"] += 1
+        if i >= warmup:
+            r["rtts"].append(t1 - t0)
+            r["cycles"].append(i)
+            if t1 > deadline + period:
+                r["missed"] += 1
+    return results
+
+
+def _ws_stepper(ws):
+    def step(seq, msg):
+        ws.send(msg)
+        return json.loads(ws.recv(timeout=5))["seq"]
+    return step
+
+
+def _ws_client(urls: list[str], headers: list[dict], rate: float, seconds: float, block: int,
+               ready, go, start, out) -> None:
+    """One controller process: a WebSocket to each server, driven by :func:`_drive`."""
+    import contextlib
+
     from websockets.sync.client import connect
 
-    period = 1.0 / rate
-    n = int(seconds * rate)
-    rtts = []
-    missed = disorder = 0
-    with connect(url, additional_headers=headers, compression=None, max_queue=None) as ws:
-        start = time.perf_counter() + 0.05
-        for i in range(warmup + n):
-            deadline = start + i * period
-            delay = deadline - time.perf_counter()
-            if delay > 0:
-                time.sleep(delay)
-            fn = 15.0 + 10.0 * ((i % 1000) / 1000.0)
-            msg = f'{{"seq":{i + 1},"t":{(i + 1) * 0.001!r},"fn":{fn!r},"ft":{0.35 * fn!r}}}'
-            t0 = time.perf_counter()
-            ws.send(msg)
-            answer = ws.recv(timeout=5)
-            t1 = time.perf_counter()
-            if json.loads(answer)["seq"] != i + 1:
-                disorder += 1
-            if i >= warmup:
-                rtts.append(t1 - t0)
-                if t1 > deadline + period:
-                    missed += 1
-    out.put((rtts, missed, disorder))
+    with contextlib.ExitStack() as stack:
+        conns = [stack.enter_context(connect(u, additional_headers=h, compression=None,
+                                             max_queue=None)) for u, h in zip(urls, headers)]
+        ready.put(True)
+        go.wait()
+        out.put(_drive([_ws_stepper(ws) for ws in conns], rate, seconds, block, start.value,
+                       warmup=int(rate * 0.5)))
 
 
-def _run_clients(urls: list[str], headers: dict, rate: float, seconds: float) -> dict:
+def _run_ws_clients(per_client: list[tuple[list[str], list[dict]]], rate: float,
+                    seconds: float, block: int) -> list[dict]:
+    """One process per client, all started on the same cycle grid; results per server."""
     ctx = mp.get_context("spawn")
-    q = ctx.Queue()
-    procs = [ctx.Process(target=_client, args=(u, headers, rate, seconds, int(rate * 0.5), q))
-             for u in urls]
+    ready, out, go, start = ctx.Queue(), ctx.Queue(), ctx.Event(), ctx.Value("d", 0.0)
+    procs = [ctx.Process(target=_ws_client, args=(urls, hdrs, rate, seconds, block, ready, go,
+                                                  start, out))
+             for urls, hdrs in per_client]
     for p in procs:
         p.start()
-    results = [q.get(timeout=seconds + 120) for _ in procs]
+    for _ in procs:
+        ready.get(timeout=120)
+    start.value = time.perf_counter() + 0.2
+    go.set()
+    results = [out.get(timeout=2 * seconds + 120) for _ in procs]
     for p in procs:
         p.join(timeout=30)
-    return {"rtts": [x for r in results for x in r[0]],
-            "missed": sum(r[1] for r in results), "disorder": sum(r[2] for r in results)}
+    return [_merge([r[k] for r in results]) for k in range(len(per_client[0][0]))]
 
 
-def _pooled(rounds: list[dict]) -> dict:
-    """Round trips of several rounds, pooled: n, p50, p99, max (s), missed, disorder."""
-    rtts = sorted(x for r in rounds for x in r["rtts"])
+def _merge(parts: list[dict]) -> dict:
+    return {"rtts": [x for r in parts for x in r["rtts"]],
+            "cycles": [x for r in parts for x in r["cycles"]],
+            "missed": sum(r["missed"] for r in parts),
+            "disorder": sum(r["disorder"] for r in parts)}
+
+
+def _windows(echo: dict, svc: dict, count: int) -> list[float]:
+    """The p99 ratio service/echo in ``count`` consecutive stretches of the run."""
+    last = max(echo["cycles"][-1], svc["cycles"][-1]) + 1
+    ratios = []
+    for w in range(count):
+        lo, hi = last * w // count, last * (w + 1) // count
+        e = sorted(x for x, i in zip(echo["rtts"], echo["cycles"]) if lo <= i < hi)
+        v = sorted(x for x, i in zip(svc["rtts"], svc["cycles"]) if lo <= i < hi)
+        if e and v:
+            ratios.append(_pct(v, 99) / _pct(e, 99))
+    return ratios
+
+
+def _stats(r: dict) -> dict:
+    """n, p50, p99, max (s), missed deadlines and disorder of one server's round trips."""
+    rtts = sorted(r["rtts"])
     return {"n": len(rtts), "p50": _pct(rtts, 50), "p99": _pct(rtts, 99), "max": rtts[-1],
-            "missed": sum(r["missed"] for r in rounds),
-            "disorder": sum(r["disorder"] for r in rounds)}
+            "missed": r["missed"], "disorder": r["disorder"]}
 
 
 def _pct(sorted_values, q):
@@ -144,33 +204,13 @@ def _pct(sorted_values, q):
     return sorted_values[k]
 
 
-def _http(base: str, sid: str, headers: dict, rate: float, seconds: float) -> dict:
-    import httpx
-
-    period = 1.0 / rate
-    n = int(seconds * rate)
-    rtts = []
-    missed = 0
-    with httpx.Client(base_url=base, headers=headers, timeout=5) as c:
-        start = time.perf_counter() + 0.05
-        for i in range(n):
-            deadline = start + i * period
-            delay = deadline - time.perf_counter()
-            if delay > 0:
-                time.sleep(delay)
-            body = f'{{"seq":{i + 1},"t":{(i + 1) * period!r},"fn":20.0,"ft":7.0}}'
-            t0 = time.perf_counter()
-            r = c.post(f"/v1/sessions/{sid}/step", content=body,
-                       headers={"content-type": "application/json"})
-            t1 = time.perf_counter()
-            assert r.status_code == 200, r.text
-            if i >= rate * 0.5:
-                rtts.append(t1 - t0)
-                if t1 > deadline + period:
-                    missed += 1
-    rtts.sort()
-    return {"n": len(rtts), "p50": _pct(rtts, 50), "p99": _pct(rtts, 99), "max": rtts[-1],
-            "missed": missed}
+def _http_stepper(client, url: str):
+    def step(seq, msg):
+        r = client.post(url, content=msg, headers={"content-type": "application/json"})
+        if r.status_code != 200:
+            raise SystemExit(f"HTTP step {seq}: {r.status_code} {r.text}")
+        return r.json().get("seq")
+    return step
 
 
 def _fmt(name: str, r: dict) -> str:
@@ -183,12 +223,13 @@ def _fmt(name: str, r: dict) -> str:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--seconds", type=float, default=30.0, help="duration of each load (s)")
+    ap.add_argument("--seconds", type=float, default=30.0,
+                    help="cycles on each server (s); the run takes twice this")
     ap.add_argument("--sessions", type=int, default=4, help="concurrent robot clients")
     ap.add_argument("--rate", type=float, default=1000.0, help="WebSocket cycle rate (Hz)")
     ap.add_argument("--http-rate", type=float, default=250.0, help="HTTP step rate (Hz)")
-    ap.add_argument("--rounds", type=int, default=3,
-                    help="alternate echo and service this many times (the load is split)")
+    ap.add_argument("--block-ms", type=float, default=250.0,
+                    help="the clients switch between the servers this often (ms)")
     args = ap.parse_args()
 
     import httpx
@@ -227,41 +268,45 @@ def main() -> int:
                 time.sleep(0.5)
             if doc["status"] != "ready":
                 raise SystemExit(f"training failed: {doc['error']}")
-            print(f"{args.sessions} sessions at {args.rate:g} Hz for {args.seconds:g} s each "
-                  f"(one client process per session, paced), loopback, {os.cpu_count()} CPUs; "
-                  f"echo and service alternate in {args.rounds} rounds so drift in the "
-                  "machine's load falls on both alike")
-            share = args.seconds / args.rounds
-            echo_rounds, svc_rounds = [], []
-            for k in range(args.rounds):
-                echo_rounds.append(_run_clients([f"ws://127.0.0.1:{echo_port}/"] * args.sessions,
-                                                {}, args.rate, share))
-                sids = [c.post("/v1/sessions", json={"model_id": model["id"], "policy": "dmp-al",
-                                                     "dt": 1.0 / args.rate}).json()["id"]
-                        for _ in range(args.sessions)]
-                svc_rounds.append(_run_clients(
-                    [f"ws://127.0.0.1:{svc_port}/v1/sessions/{s}/stream" for s in sids],
-                    headers, args.rate, share))
-                for s in sids:
-                    summary = c.delete(f"/v1/sessions/{s}").json()
-                e, v = _pooled(echo_rounds[-1:]), _pooled(svc_rounds[-1:])
-                print(f"  round {k + 1}: echo p99 {e['p99'] * 1e3:.3f} ms, service p99 "
-                      f"{v['p99'] * 1e3:.3f} ms, ratio {v['p99'] / e['p99']:.2f}")
-            echo_r, svc_r = _pooled(echo_rounds), _pooled(svc_rounds)
+            block = max(1, round(args.block_ms * 1e-3 * args.rate))
+            print(f"{args.sessions} sessions at {args.rate:g} Hz, {args.seconds:g} s on each "
+                  f"server (one client process per session, paced; the clients switch "
+                  f"servers together every {block} cycles), loopback, {os.cpu_count()} CPUs")
+            sids = [c.post("/v1/sessions", json={"model_id": model["id"], "policy": "dmp-al",
+                                                 "dt": 1.0 / args.rate}).json()["id"]
+                    for _ in range(args.sessions)]
+            echo_url = f"ws://127.0.0.1:{echo_port}/"
+            echo_ws, svc_ws = _run_ws_clients(
+                [([echo_url, f"ws://127.0.0.1:{svc_port}/v1/sessions/{s}/stream"], [{}, headers])
+                 for s in sids], args.rate, args.seconds, block)
+            summary = [c.delete(f"/v1/sessions/{s}").json() for s in sids][-1]
+            echo_r, svc_r = _stats(echo_ws), _stats(svc_ws)
             print(_fmt("bare uvicorn WS echo", echo_r))
             print(_fmt("service WS step (dmp-al)", svc_r))
             ratio = svc_r["p99"] / echo_r["p99"]
             ok = "meets" if ratio <= 1.3 and svc_r["disorder"] == 0 else "MISSES"
             print(f"p99 ratio service/echo: {ratio:.2f} (target <= 1.3: {ok})")
+            spread = _windows(echo_ws, svc_ws, 6)
+            print("  the same ratio in 6 stretches of the run: "
+                  + ", ".join(f"{x:.2f}" for x in spread))
             lat = summary["latency_us"]
             print(f"server-side policy step (last session): p50 {lat['p50']:.1f} us  "
                   f"p99 {lat['p99']:.1f} us  max {lat['max']:.1f} us")
             sid = c.post("/v1/sessions", json={"model_id": model["id"], "policy": "dmp-al",
                                                "dt": 1.0 / args.http_rate}).json()["id"]
-            http_r = _http(base, sid, headers, args.http_rate, args.seconds)
-            ok = "meets" if http_r["p99"] <= 0.003 else "MISSES"
+            http_block = max(1, round(args.block_ms * 1e-3 * args.http_rate))
+            with httpx.Client(timeout=5) as echo_c, httpx.Client(headers=headers, timeout=5) as svc_c:
+                echo_h, svc_h = _drive(
+                    [_http_stepper(echo_c, f"http://127.0.0.1:{echo_port}/v1/sessions/echo/step"),
+                     _http_stepper(svc_c, f"{base}/v1/sessions/{sid}/step")],
+                    args.http_rate, args.seconds, http_block, time.perf_counter() + 0.05,
+                    warmup=int(args.http_rate * 0.5))
+            c.delete(f"/v1/sessions/{sid}")
+            echo_r, http_r = _stats(echo_h), _stats(svc_h)
+            print(_fmt(f"bare uvicorn HTTP {args.http_rate:g} Hz", echo_r))
+            ok = "meets" if http_r["p99"] <= 0.003 and http_r["disorder"] == 0 else "MISSES"
             print(_fmt(f"service HTTP step {args.http_rate:g} Hz", http_r)
-                  + f"  (target p99 <= 3 ms: {ok})")
+                  + f"  (target p99 <= 3 ms: {ok}; {http_r['p99'] / echo_r['p99']:.2f} x echo)")
     finally:
         for p in (svc, echo):
             if p.poll() is None:
