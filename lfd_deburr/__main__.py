@@ -2,4 +2,5 @@
 
 from lfd_deburr.cli import app
 
-app()
+if __name__ == "__main__":  # not when a spawned worker process imports this module
+    app()

@@ -68,6 +68,12 @@ class Client:
     def close(self) -> None:
         self.http.close()
 
+    def __enter__(self) -> "Client":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
     def _json(self, response: httpx.Response):
         if response.status_code >= 400:
             try:

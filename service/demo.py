@@ -10,8 +10,10 @@
 6. write ``index.html`` (our figures beside the thesis's Tables 7.2–7.8, with reductions
    against SGP and against the best baseline), the service's reports, and ``demo.json``.
 
-The service runs in its own process (one core for it, one for the simulated cell); several
-passes run at once so the two overlap.
+The service runs in its own process; the passes run :data:`PARALLEL_PASSES` at a time, each
+in a worker process of its own, so the cells' simulation and client code overlap with the
+service and with each other instead of taking turns on one interpreter lock (threads made
+the machining stage twice as long).
 """
 
 from __future__ import annotations
@@ -25,7 +27,8 @@ import socket
 import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
+from multiprocessing import get_context
+from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -108,9 +111,17 @@ def _calibration_folders(work: Path, seed: int) -> list[Path]:
     return folders
 
 
-def _machine(client: Client, model_id: str, name: str, process: str, seed: int,
+def _machine(url: str, key: str, model_id: str, name: str, process: str, seed: int,
              length: float | None, config: SimConfig, parts_dir: Path) -> dict:
-    """One pass through a WebSocket session; the part uploaded as a dataset."""
+    """One pass through a WebSocket session; the part uploaded as a dataset (runs in a
+    worker process of its own: the simulated cell and the service's client code of several
+    passes then run side by side instead of taking turns on one interpreter lock)."""
+    with Client(url, key) as client:
+        return _machine_with(client, model_id, name, process, seed, length, config, parts_dir)
+
+
+def _machine_with(client: Client, model_id: str, name: str, process: str, seed: int,
+                  length: float | None, config: SimConfig, parts_dir: Path) -> dict:
     body = {"policy": process, "dt": config.dt}
     if process.startswith("dmp"):
         body["model_id"] = model_id
@@ -188,10 +199,10 @@ def run_demo(out: Path = Path("demo-out"), workpieces=tuple(WORKPIECES),
         parts = work / "parts"
         with Progress(TextColumn("machining over WebSocket"), BarColumn(),
                       MofNCompleteColumn(), TimeElapsedColumn(), console=console) as bar, \
-                ThreadPoolExecutor(PARALLEL_PASSES) as pool:
+                ProcessPoolExecutor(PARALLEL_PASSES, mp_context=get_context("spawn")) as pool:
             task = bar.add_task("passes", total=len(jobs))
-            futures = [pool.submit(_machine, client, model["id"], name, process, seed, length,
-                                   config, parts) for name, process in jobs]
+            futures = [pool.submit(_machine, url, admin_key, model["id"], name, process, seed,
+                                   length, config, parts) for name, process in jobs]
             for f in futures:
                 f.add_done_callback(lambda _: bar.advance(task))
             passes = [f.result() for f in futures]
