@@ -70,6 +70,15 @@ async def echo_app(scope, receive, send):
                 return
 
 
+def _cpu_s(pid: int) -> float:
+    """CPU time (user + system, s) a process has used so far (Linux ``/proc``; NaN elsewhere)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -276,9 +285,11 @@ def main() -> int:
                                                  "dt": 1.0 / args.rate}).json()["id"]
                     for _ in range(args.sessions)]
             echo_url = f"ws://127.0.0.1:{echo_port}/"
+            cpu0 = _cpu_s(echo.pid), _cpu_s(svc.pid)
             echo_ws, svc_ws = _run_ws_clients(
                 [([echo_url, f"ws://127.0.0.1:{svc_port}/v1/sessions/{s}/stream"], [{}, headers])
                  for s in sids], args.rate, args.seconds, block)
+            cpu1 = _cpu_s(echo.pid), _cpu_s(svc.pid)
             summary = [c.delete(f"/v1/sessions/{s}").json() for s in sids][-1]
             echo_r, svc_r = _stats(echo_ws), _stats(svc_ws)
             print(_fmt("bare uvicorn WS echo", echo_r))
@@ -289,6 +300,9 @@ def main() -> int:
             spread = _windows(echo_ws, svc_ws, 6)
             print("  the same ratio in 6 stretches of the run: "
                   + ", ".join(f"{x:.2f}" for x in spread))
+            n_total = args.sessions * args.seconds * args.rate
+            print(f"server CPU per message: echo {(cpu1[0] - cpu0[0]) / n_total * 1e6:.1f} us, "
+                  f"service {(cpu1[1] - cpu0[1]) / n_total * 1e6:.1f} us")
             lat = summary["latency_us"]
             print(f"server-side policy step (last session): p50 {lat['p50']:.1f} us  "
                   f"p99 {lat['p99']:.1f} us  max {lat['max']:.1f} us")
