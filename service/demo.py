@@ -12,8 +12,8 @@
 
 The service runs in its own process; the passes run :data:`PARALLEL_PASSES` at a time, each
 in a worker process of its own, so the cells' simulation and client code overlap with the
-service and with each other instead of taking turns on one interpreter lock (threads made
-the machining stage twice as long).
+service and with each other instead of taking turns on one interpreter lock (measured
+side by side on this 2-core machine: 4–15 % less machining time than threads).
 """
 
 from __future__ import annotations
@@ -113,9 +113,8 @@ def _calibration_folders(work: Path, seed: int) -> list[Path]:
 
 def _machine(url: str, key: str, model_id: str, name: str, process: str, seed: int,
              length: float | None, config: SimConfig, parts_dir: Path) -> dict:
-    """One pass through a WebSocket session; the part uploaded as a dataset (runs in a
-    worker process of its own: the simulated cell and the service's client code of several
-    passes then run side by side instead of taking turns on one interpreter lock)."""
+    """One pass through a WebSocket session; the part uploaded as a dataset (in a worker
+    process of its own, see the module's note)."""
     with Client(url, key) as client:
         return _machine_with(client, model_id, name, process, seed, length, config, parts_dir)
 
