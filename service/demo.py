@@ -116,31 +116,26 @@ def _machine(url: str, key: str, model_id: str, name: str, process: str, seed: i
     """One pass through a WebSocket session; the part uploaded as a dataset (in a worker
     process of its own, see the module's note)."""
     with Client(url, key) as client:
-        return _machine_with(client, model_id, name, process, seed, length, config, parts_dir)
-
-
-def _machine_with(client: Client, model_id: str, name: str, process: str, seed: int,
-                  length: float | None, config: SimConfig, parts_dir: Path) -> dict:
-    body = {"policy": process, "dt": config.dt}
-    if process.startswith("dmp"):
-        body["model_id"] = model_id
-    session = client.open_session(**body)
-    policy = RemotePolicy(client, session)
-    try:
-        result = run_pass(workpiece(name, length), policy, config, seed=seed)
-    finally:
-        policy.close()
-        summary = client.close_session(session["id"])
-    label = PROCESSES[process]
-    folder = write_deflection_dataset(result, parts_dir / f"{name}-{process}",
-                                      f"{name} {label}", log_every=10)
-    uploaded = client.upload_dataset(folder)
-    on = result.on_material()
-    return {"workpiece": name, "process": process, "label": label,
-            "dataset_id": uploaded["id"], "cycles": summary["cycles"],
-            "flags": summary["flags"], "server_step_us": summary["latency_us"],
-            "mean_fn": float(result.log.fn[on].mean()),
-            "local_metrics": plane_form_error(result.scan)}
+        body = {"policy": process, "dt": config.dt}
+        if process.startswith("dmp"):
+            body["model_id"] = model_id
+        session = client.open_session(**body)
+        policy = RemotePolicy(client, session)
+        try:
+            result = run_pass(workpiece(name, length), policy, config, seed=seed)
+        finally:
+            policy.close()
+            summary = client.close_session(session["id"])
+        label = PROCESSES[process]
+        folder = write_deflection_dataset(result, parts_dir / f"{name}-{process}",
+                                          f"{name} {label}", log_every=10)
+        uploaded = client.upload_dataset(folder)
+        on = result.on_material()
+        return {"workpiece": name, "process": process, "label": label,
+                "dataset_id": uploaded["id"], "cycles": summary["cycles"],
+                "flags": summary["flags"], "server_step_us": summary["latency_us"],
+                "mean_fn": float(result.log.fn[on].mean()),
+                "local_metrics": plane_form_error(result.scan)}
 
 
 def run_demo(out: Path = Path("demo-out"), workpieces=tuple(WORKPIECES),
