@@ -68,7 +68,8 @@ def create_app(settings: Settings) -> FastAPI:
     db = make_sessionmaker(engine)
     state = AppState(settings=settings, engine=engine, db=db, blobs=BlobStore(settings.blob_dir),
                      keys=KeyRing(db), sessions=SessionRegistry(settings.session_idle_s,
-                                                               settings.max_sessions),
+                                                               settings.max_sessions,
+                                                               settings.max_sessions_per_key),
                      jobs=JobPool(settings))
 
     @contextlib.asynccontextmanager

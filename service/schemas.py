@@ -11,6 +11,9 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from lfd_deburr.control.compensator import MAX_TOOL_OFFSET
+from lfd_deburr.control.limits import LIMIT_CEILINGS
+
 __all__ = [
     "ProblemDetail", "PROBLEM_RESPONSES", "Health", "DatasetOut", "DatasetList",
     "TrainConfigIn", "ModelIn", "ModelOut", "ModelList", "LimitsIn", "ToolOffsetIn",
@@ -24,7 +27,9 @@ ID = Field(pattern=r"^[A-Za-z0-9_-]{1,40}$", description="resource id")
 
 
 class _In(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    # strict: "0.004" is not a number and "true" is not a boolean; a controller that sends
+    # strings has a bug worth hearing about before it drives a robot
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
 
 
 class _Out(BaseModel):
@@ -182,19 +187,33 @@ class CalibrationList(_Out):
 
 # -- sessions -----------------------------------------------------------------------------
 class LimitsIn(_In):
-    """Safety limits of a session's corrections (omit a field for the library default)."""
+    """Bounds of every correction the session sends, for every correction policy (omit a
+    field for the default: 1 mm, 2 mm/s, 2 deg, 5 deg/s, 10 cycles). Applied to the values
+    on the wire — dz and dx after the tool-tip kinematics — per answer: the change from one
+    answer to the next is at most rate × dt, dt the session's nominal period."""
 
-    max_dz: float | None = Field(None, gt=0, description="largest |dz| (mm)")
-    max_rate: float | None = Field(None, gt=0, description="largest |d(dz)/dt| (mm/s)")
-    max_dv: float | None = Field(None, gt=0, description="largest |dv| (deg)")
-    max_dv_rate: float | None = Field(None, gt=0, description="largest |d(dv)/dt| (deg/s)")
+    max_dz: float | None = Field(None, gt=0, le=LIMIT_CEILINGS["max_dz"],
+                                 description="largest |dz| and |dx| sent (mm)")
+    max_rate: float | None = Field(None, gt=0, le=LIMIT_CEILINGS["max_rate"],
+                                   description="largest change of dz and dx per second of "
+                                               "nominal period (mm/s)")
+    max_dv: float | None = Field(None, gt=0, le=LIMIT_CEILINGS["max_dv"],
+                                 description="largest |dv| sent (deg)")
+    max_dv_rate: float | None = Field(None, gt=0, le=LIMIT_CEILINGS["max_dv_rate"],
+                                      description="largest change of dv per second of nominal "
+                                                  "period (deg/s)")
+    max_gap_cycles: int | None = Field(None, ge=1, le=LIMIT_CEILINGS["max_gap_cycles"],
+                                       description="a gap between steps is integrated over at "
+                                                   "most this many periods (flag 'gap')")
 
 
 class ToolOffsetIn(_In):
-    """Tool-tip offset from the robot's rotation origin (DESIGN §4.4)."""
+    """Tool-tip offset from the robot's rotation origin (mm, process frame)."""
 
-    dx: float = Field(0.0, ge=-1e4, le=1e4, description="offset across the cut, process x (mm)")
-    dz: float = Field(0.0, ge=-1e4, le=1e4, description="offset along the outward normal, process z (mm)")
+    dx: float = Field(0.0, ge=-MAX_TOOL_OFFSET, le=MAX_TOOL_OFFSET,
+                      description="offset across the cut, process x (mm)")
+    dz: float = Field(0.0, ge=-MAX_TOOL_OFFSET, le=MAX_TOOL_OFFSET,
+                      description="offset along the outward normal, process z (mm)")
 
 
 _COORD = 1e4  # mm: bound of positions along the feed
@@ -258,6 +277,10 @@ class SessionOut(_Out):
     tool_offset: ToolOffsetIn = Field(description="tool-tip offset in use (mm)")
     calibration_hash: str = Field(description="content hash of the calibration profile in use")
     idle_timeout_s: float = Field(description="the session closes after this long without a step (s)")
+    limits: dict[str, float] = Field(
+        description="the bounds every answer passes: max_dz (mm), max_rate (mm/s), max_dv "
+                    "(deg), max_dv_rate (deg/s), max_gap_cycles; for 'skill' skill_max_depth "
+                    "(mm), skill_max_depth_rate, skill_max_feed_rate (mm/s), skill_max_gap_cycles")
     skill: SkillTargetsOut | None = Field(None, description="policy 'skill': the execution's "
                                                             "start, goal and duration in use")
 

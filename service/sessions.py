@@ -9,8 +9,13 @@ disk and no lock. Per cycle:
 
 - ``seq`` must increase. A repeat of the last ``seq`` is answered again from a cache and
   not integrated twice; an older ``seq`` gets the last correction flagged ``stale``.
-- A gap (missed cycles) is integrated over the elapsed ``t`` by the policy itself.
-- Corrections are clamped to the session's limits by the policy (flag ``clamped``).
+- A gap (missed cycles) is integrated over the elapsed ``t`` by the policy itself, up to
+  its ``limits.max_gap_cycles`` (flag ``gap`` beyond).
+- A ``t`` more than :attr:`LiveSession.max_time_jump` s after the last cycle's is refused
+  (422 naming ``t``) and changes nothing: one bad clock value cannot leave the session
+  answering ``stale`` for ever.
+- Corrections are bounded by the policy's output clamp (flag ``clamped``), whatever the
+  policy: :mod:`lfd_deburr.control.limits`.
 - Never crash: any exception in the policy gives the last answer flagged
   ``model_error`` (the policy already does this; the session adds a second guard).
 
@@ -33,6 +38,7 @@ import orjson
 from starlette.concurrency import run_in_threadpool
 
 from lfd_deburr.control import Flag, Measurement, flag_names
+from lfd_deburr.control.base import FLAG_SETS
 from service.problems import Problem
 
 __all__ = ["LiveSession", "SessionRegistry", "StepError", "parse_step", "mark_lost_sessions",
@@ -45,7 +51,7 @@ MAX_SEQ = 2**63 - 1
 LATENCY_RING = 1 << 18
 _MASK = LATENCY_RING - 1
 #: flag names by bit set (the answers' ``flags``)
-_FLAG_NAMES = tuple(flag_names(bits) for bits in range(128))
+_FLAG_NAMES = tuple(flag_names(bits) for bits in range(FLAG_SETS))
 _STALE = int(Flag.STALE)
 _MODEL_ERROR = int(Flag.MODEL_ERROR)
 _FLAG_BITS = [(f.name.lower(), int(f)) for f in Flag if f]
@@ -232,7 +238,7 @@ class SkillAnswers:
             p, dc, p_rate, dc_rate, flags, _phase = policy_step(t, fn, ft)
             if (p - p) + (dc - dc) + (p_rate - p_rate) + (dc_rate - dc_rate) != 0.0:
                 raise ArithmeticError("non-finite reference")
-            return (p, dc, p_rate, dc_rate), int(flags) & 127
+            return (p, dc, p_rate, dc_rate), int(flags) & (FLAG_SETS - 1)
 
         self.advance = advance
         #: held before the first cycle: the start of the movement, at rest
@@ -265,7 +271,10 @@ class LiveSession:
     __slots__ = ("id", "policy", "key_hash", "key_id", "profile", "info", "last_seq",
                  "last_answer", "last", "cycles", "repeats", "stale", "flag_counts",
                  "latency", "max_ns", "opened", "last_active", "open", "status",
-                 "_advance", "_render")
+                 "_advance", "_render", "t_last", "max_time_jump", "streaming")
+
+    #: default for :attr:`max_time_jump` (s): a pause longer than this is a new pass
+    MAX_TIME_JUMP_S = 60.0
 
     def __init__(self, session_id, policy, key_hash, key_id, profile, info, answers=None):
         self.id = session_id
@@ -284,13 +293,19 @@ class LiveSession:
         self.cycles = 0
         self.repeats = 0
         self.stale = 0
-        self.flag_counts = [0] * 128
+        self.flag_counts = [0] * FLAG_SETS
         self.latency = array("q", bytes(8 * LATENCY_RING))
         self.max_ns = 0
         self.opened = time.time()
         self.last_active = _monotonic()
         self.open = True
         self.status = "open"
+        #: t (s) of the newest cycle the policy advanced to; NaN before the first
+        self.t_last = math.nan
+        #: largest accepted step of t ahead of :attr:`t_last` (s)
+        self.max_time_jump = self.MAX_TIME_JUMP_S
+        #: a WebSocket stream drives the session now (one at a time; HTTP steps refused)
+        self.streaming = False
 
     def handle(self, raw) -> str:
         """One step message in (JSON text/bytes), the answer out (JSON text).
@@ -330,6 +345,11 @@ class LiveSession:
             self.stale += 1
             self.flag_counts[_STALE] += 1
             return self._render(seq, self.last, _STALE)
+        t_last = self.t_last
+        if t - t_last > self.max_time_jump:  # False while t_last is NaN (first cycle)
+            raise StepError("t", f"is {t - t_last:.6g} s after the last cycle's t = {t_last!r} "
+                                 f"s; more than {self.max_time_jump:g} s ahead is refused "
+                                 "(a clock fault?): open a new session for a new pass", seq)
         t0 = _perf_ns()
         try:
             values, bits = self._advance(t, fn, ft)
@@ -345,6 +365,8 @@ class LiveSession:
         self.flag_counts[bits] += 1
         self.last = values
         self.last_seq = seq
+        if not t <= t_last:  # advanced (or the first cycle: t_last is NaN)
+            self.t_last = t
         answer = self._render(seq, values, bits)
         self.last_answer = answer
         return answer
@@ -378,12 +400,17 @@ class SessionRegistry:
         Idle time (s) after which a session expires.
     max_sessions : int
         Most sessions open at once.
+    max_per_key : int
+        Most sessions one key may have open at once (one cell cannot lock out the others).
     """
 
-    def __init__(self, idle_s: float, max_sessions: int):
+    def __init__(self, idle_s: float, max_sessions: int, max_per_key: int | None = None):
         self.idle_s = idle_s
         self.max_sessions = max_sessions
+        self.max_per_key = max_sessions if max_per_key is None else max_per_key
         self.sessions: dict[str, LiveSession] = {}
+        #: summaries of closed sessions not stored yet (database down): id -> (status, summary)
+        self.unsaved: dict[str, tuple[str, dict]] = {}
 
     def __len__(self) -> int:
         return len(self.sessions)
@@ -393,10 +420,18 @@ class SessionRegistry:
         """A fresh unguessable session id."""
         return "ss_" + secrets.token_hex(12)
 
-    def add(self, session: LiveSession) -> None:
-        """Register an open session (409 when the registry is full)."""
+    def check_room(self, key_hash: str) -> None:
+        """409 when the registry is full, 429 when this key has its quota open."""
         if len(self.sessions) >= self.max_sessions:
             raise Problem(409, f"{self.max_sessions} sessions are open already; close one first")
+        mine = sum(1 for s in self.sessions.values() if s.key_hash == key_hash)
+        if mine >= self.max_per_key:
+            raise Problem(429, f"this key has {mine} sessions open, its quota is "
+                               f"{self.max_per_key}; close one first", "Authorization")
+
+    def add(self, session: LiveSession) -> None:
+        """Register an open session (409/429 when there is no room, see :meth:`check_room`)."""
+        self.check_room(session.key_hash)
         self.sessions[session.id] = session
 
     def owned(self, session_id: str, key_hash: str) -> LiveSession | None:
@@ -407,20 +442,37 @@ class SessionRegistry:
         return s
 
     async def close(self, state, session: LiveSession, status: str) -> dict:
-        """Close ``session``; store and return its summary."""
+        """Close ``session``; store and return its summary.
+
+        The summary is returned even when the database cannot take it now: it is kept in
+        :attr:`unsaved` and stored by :meth:`flush` (the sweeper retries)."""
         self.sessions.pop(session.id, None)
         session.open = False
         session.status = status
         summary = session.summary()
-        await run_in_threadpool(_store_summary, state, session.id, status, summary)
+        self.unsaved[session.id] = (status, summary)
+        await self.flush(state)
         return summary
 
+    async def flush(self, state) -> None:
+        """Store the summaries kept in :attr:`unsaved`; those that fail stay for later."""
+        for session_id, (status, summary) in list(self.unsaved.items()):
+            try:
+                await run_in_threadpool(_store_summary, state, session_id, status, summary)
+            except Exception as exc:  # database down: keep it, say so once per attempt
+                log.warning("session %s summary not stored yet (%s); will retry",
+                            session_id, type(exc).__name__)
+                return
+            self.unsaved.pop(session_id, None)
+
     async def expire(self, state) -> None:
-        """Close sessions idle for longer than ``idle_s``."""
+        """Close sessions idle for longer than ``idle_s``; retry unsaved summaries."""
         now = _monotonic()
         for s in [s for s in self.sessions.values() if now - s.last_active > self.idle_s]:
             log.info("session %s expired after %.1f s idle", s.id, now - s.last_active)
             await self.close(state, s, "expired")
+        if self.unsaved:
+            await self.flush(state)
 
     async def close_all(self, state, reason: str) -> None:
         """Close every session (at shut-down)."""

@@ -42,6 +42,12 @@ class Settings:
         Largest number of open sessions (over it, ``POST /v1/sessions`` answers 409).
     job_workers : int
         Worker processes for training and report jobs (1–2 on a small machine).
+    max_sessions_per_key : int
+        Largest number of sessions one key may have open at once (over it, 429), so one
+        cell's key cannot lock the others out.
+    step_time_window_s : float
+        A step whose ``t`` is more than this (s) after the session's last cycle is refused
+        (422 naming ``t``); the session is unchanged.
     """
 
     data_dir: Path
@@ -53,19 +59,26 @@ class Settings:
     session_idle_s: float = 300.0
     max_sessions: int = 256
     job_workers: int = 1
+    # -- correction sessions: quotas and clocks
+    max_sessions_per_key: int = 8
+    step_time_window_s: float = 60.0
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
         self.data_dir = Path(self.data_dir).absolute()
         if self.job_workers < 1:
             raise ValueError("job_workers must be >= 1")
+        if self.max_sessions_per_key < 1:
+            raise ValueError("max_sessions_per_key must be >= 1")
+        if not self.step_time_window_s > 0:
+            raise ValueError("step_time_window_s must be > 0")
 
     @classmethod
     def from_env(cls, data_dir, **overrides) -> "Settings":
         """Settings for ``data_dir`` with ``LFD_DATABASE_URL`` / ``LFD_ADMIN_KEY`` applied."""
         env = {"database_url": os.environ.get("LFD_DATABASE_URL") or None,
                "admin_key": os.environ.get("LFD_ADMIN_KEY") or None}
-        for name in ("max_upload_bytes", "session_idle_s", "job_workers"):
+        for name in ("max_upload_bytes", "session_idle_s", "job_workers", "max_sessions_per_key"):
             value = os.environ.get(f"LFD_{name.upper()}")
             if value:
                 env[name] = float(value) if name == "session_idle_s" else int(value)

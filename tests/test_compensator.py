@@ -71,7 +71,8 @@ def test_compensator_reaches_the_predicted_deflection(models):
 
 def test_compensator_matches_first_order_step(models):
     table = ForceTable(models[0])
-    policy = DeflectionCompensator(table, DT, tau_z=0.03, angular=False)
+    policy = DeflectionCompensator(table, DT, tau_z=0.03, angular=False,
+                                   limits=Limits.unbounded())
     rng = np.random.default_rng(3)
     t, state = 0.0, 0.0
     for k in range(500):
@@ -144,7 +145,7 @@ def test_bounded_force_gives_bounded_correction(models, forces, max_dz, max_dv, 
                                    deviation=ForceTable(deviation), limits=limits)
     free = DeflectionCompensator(ForceTable(deflection), DT, tau_z=0.05,
                                  deviation=ForceTable(deviation),
-                                 limits=Limits(max_dz=math.inf, max_dv=math.inf))
+                                 limits=Limits.unbounded())
     bound_z = ForceTable(deflection).model.predict(np.linspace(0, 40, 4001)[:, None]).max()
     previous = 0.0
     for c, c_free in zip(run(policy, forces), run(free, forces)):

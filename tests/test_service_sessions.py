@@ -9,7 +9,7 @@ import math
 import pytest
 
 from calibration.profile import default_profile
-from lfd_deburr.control import Correction, Flag, make_policy
+from lfd_deburr.control import Correction, Flag, Limits, make_policy
 from lfd_deburr.control.base import Policy
 from service.sessions import LiveSession, StepError, parse_step
 from service.storage.blobs import BlobStore, TooLarge
@@ -55,7 +55,7 @@ def test_good_step_messages():
 
 
 def test_never_crash_holds_the_last_correction():
-    s = _session(Exploding(0.004))
+    s = _session(Exploding(0.004, Limits(max_rate=100.0)))  # 0.4 mm per answer
     first = json.loads(s.step(1, 0.004, 10.0, 1.0))
     boom = json.loads(s.step(2, 0.008, 35.0, 1.0))
     assert boom["flags"] == ["model_error"]

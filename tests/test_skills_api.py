@@ -104,9 +104,14 @@ def test_policy_never_raises_on_bad_measurements(skill):
         assert ref.flags == Flag.INVALID_INPUT and ref.p == first.p and ref.dc == first.dc
     assert policy.step(0.004, 12.0, 4.0).flags == Flag.STALE
     assert policy.step(0.008, 1e3, 4.0).flags & Flag.EXTRAPOLATING
-    gap = policy.step(0.1, 12.0, 4.0)  # a gap is integrated over the elapsed time
+    gap = policy.step(0.028, 12.0, 4.0)  # a gap is integrated over the elapsed time
     assert gap.flags in (Flag.NONE, Flag.EXTRAPOLATING)
-    assert gap.phase == pytest.approx(0.1 / policy.duration)  # 0.004 + 0.004 + 0.092 s
+    assert gap.phase == pytest.approx(0.028 / policy.duration)  # 0.004 + 0.004 + 0.020 s
+    # ... up to limits.max_gap_cycles periods; a longer one is clipped and flagged
+    long_gap = policy.step(1.0, 12.0, 4.0)
+    assert long_gap.flags & Flag.GAP
+    max_gap = policy.limits.max_gap_cycles * 0.004
+    assert long_gap.phase == pytest.approx((0.028 + max_gap) / policy.duration)
 
 
 def test_dataset_round_trip_and_train_load(tmp_path, demos):

@@ -7,11 +7,12 @@
 
 from lfd_deburr.control.base import Correction, Flag, Measurement, NullPolicy, Policy, flag_names
 from lfd_deburr.control.compensator import (
-    DeflectionCompensator, Limits, first_order_step, tip_compensation)
+    DeflectionCompensator, first_order_step, tip_compensation)
+from lfd_deburr.control.limits import DEFAULT_LIMITS, Limits, OutputClamp
 from lfd_deburr.control.factory import load_policy, make_policy, policy_names
 
 __all__ = [
-    "Correction", "DeflectionCompensator", "Flag", "Limits", "Measurement",
+    "Correction", "DEFAULT_LIMITS", "DeflectionCompensator", "OutputClamp", "Flag", "Limits", "Measurement",
     "NullPolicy", "Policy", "flag_names", "load_policy", "make_policy", "policy_names",
     "first_order_step", "tip_compensation",
 ]

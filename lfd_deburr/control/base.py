@@ -12,6 +12,7 @@ from +x toward +z.
 from __future__ import annotations
 
 import enum
+import functools
 import math
 from abc import ABC, abstractmethod
 from typing import NamedTuple
@@ -30,10 +31,13 @@ class Flag(enum.IntFlag):
     INVALID_INPUT = 16  #: NaN/inf or otherwise unusable measurement: previous correction held
     UNCERTAIN = 32  #: the model's predictive std is large (Bayesian model only)
     MODEL_ERROR = 64  #: the model failed to evaluate: previous correction held
+    GAP = 128  #: a gap between measurements was longer than the limit: integrated over less
 
 
+#: number of distinct flag sets (all bits of :class:`Flag`)
+FLAG_SETS = 256
 #: Flag values indexed by their bits, so the per-cycle path builds no enum member.
-_FLAG_BY_BITS: tuple[Flag, ...] = tuple(Flag(bits) for bits in range(128))
+_FLAG_BY_BITS: tuple[Flag, ...] = tuple(Flag(bits) for bits in range(FLAG_SETS))
 
 
 def flag_names(flags: int) -> list[str]:
@@ -82,30 +86,58 @@ class Correction(NamedTuple):
 
 
 ZERO_CORRECTION = Correction()
+# NamedTuple's generated __new__ costs ~0.5 µs; tuple.__new__ builds the same object.
+_new_correction = functools.partial(tuple.__new__, Correction)
+_INVALID = _FLAG_BY_BITS[Flag.INVALID_INPUT]
+_STALE = _FLAG_BY_BITS[Flag.STALE]
+_MODEL_ERROR = int(Flag.MODEL_ERROR)
+_GAP = int(Flag.GAP)
 
 
 class Policy(ABC):
     """A control law run once per control cycle.
 
     Subclasses implement :meth:`_step`; :meth:`step` adds the guarantees every policy
-    shares: a measurement with a non-finite value, or whose time does not advance, never
-    reaches the control law and never raises — the previous correction is repeated with
-    :attr:`Flag.INVALID_INPUT` or :attr:`Flag.STALE`.
+    shares:
+
+    - a measurement with a non-finite value, or whose time does not advance, never reaches
+      the control law and never raises — the previous correction is repeated with
+      :attr:`Flag.INVALID_INPUT` or :attr:`Flag.STALE`;
+    - a gap between measurements is integrated over at most ``limits.max_gap_cycles``
+      nominal periods (flag :attr:`Flag.GAP` when it was longer);
+    - a law that raises, or returns a non-finite value, is answered with the previous
+      correction and :attr:`Flag.MODEL_ERROR`;
+    - what is returned has passed the :class:`~lfd_deburr.control.limits.OutputClamp` of
+      ``limits``: bounded in magnitude and in change per answer, whatever the law did.
 
     Parameters
     ----------
     dt : float
         Nominal control period (s), > 0. The elapsed time between measurements is used when
         it differs (a missed cycle is integrated over the gap).
+    limits : Limits, optional
+        Bounds of the corrections sent; :data:`~lfd_deburr.control.limits.DEFAULT_LIMITS`
+        when None.
     """
 
     #: name used by :func:`lfd_deburr.control.make_policy` and on the wire
     name: str = "policy"
 
-    def __init__(self, dt: float):
+    def __init__(self, dt: float, limits=None):
         from lfd_deburr._validation import positive_float
+        from lfd_deburr.control.limits import DEFAULT_LIMITS, Limits, OutputClamp
 
         self.dt = positive_float(dt, "dt")
+        if limits is None:
+            limits = DEFAULT_LIMITS
+        elif not isinstance(limits, Limits):
+            from lfd_deburr.errors import InputError
+
+            raise InputError("limits", f"must be a Limits, got {type(limits).__name__}")
+        self.limits = limits
+        self._max_elapsed = limits.max_gap_cycles * self.dt
+        self._output_clamp = OutputClamp(limits, self.dt)
+        self._send = self._output_clamp.apply
         self._last = ZERO_CORRECTION
         self._t_prev = math.nan
 
@@ -113,6 +145,7 @@ class Policy(ABC):
         """Forget all state: the next step is the first of a new pass."""
         self._last = ZERO_CORRECTION
         self._t_prev = math.nan
+        self._output_clamp.reset()
         self._reset()
 
     def step(self, m: Measurement) -> Correction:
@@ -126,27 +159,35 @@ class Policy(ABC):
         Returns
         -------
         Correction
-            ``dz`` (mm), ``dv`` (deg), ``dx`` (mm) and flags.
+            ``dz`` (mm), ``dv`` (deg), ``dx`` (mm) and flags, within ``limits``.
         """
         t, fn, ft = m
-        # x − x is 0.0 for a finite float and NaN for NaN/±inf: one test for all three.
-        if (t - t) + (fn - fn) + (ft - ft) != 0.0:
+        try:
+            # x − x is 0.0 for a finite float and NaN for NaN/±inf: one test for all three.
+            bad = (t - t) + (fn - fn) + (ft - ft) != 0.0
+        except TypeError:  # not a number at all
+            bad = True
+        if bad:
             last = self._last
-            return Correction(last.dz, last.dv, last.dx, _FLAG_BY_BITS[Flag.INVALID_INPUT])
+            return _new_correction((last.dz, last.dv, last.dx, _INVALID))
         t_prev = self._t_prev
+        gap = 0
         if t_prev != t_prev:  # first cycle (NaN): integrate over one nominal period
             elapsed = self.dt
         else:
             elapsed = t - t_prev
             if elapsed <= 0.0:
                 last = self._last
-                return Correction(last.dz, last.dv, last.dx, _FLAG_BY_BITS[Flag.STALE])
+                return _new_correction((last.dz, last.dv, last.dx, _STALE))
+            if elapsed > self._max_elapsed:
+                elapsed, gap = self._max_elapsed, _GAP
         self._t_prev = t
         try:
             c = self._step(elapsed, fn, ft)
-        except Exception:  # never kill the control loop (DESIGN §7)
+        except Exception:  # never kill the control loop
             last = self._last
-            return Correction(last.dz, last.dv, last.dx, _FLAG_BY_BITS[Flag.MODEL_ERROR])
+            return _new_correction((last.dz, last.dv, last.dx, _FLAG_BY_BITS[_MODEL_ERROR | gap]))
+        c = self._send(c, gap)
         self._last = c
         return c
 

@@ -16,7 +16,12 @@ reference in air would drive the tool down without end):
 
 - ``contact_force`` (N): below it the tool is taken to be in air; the controller's
   integrators are frozen and it holds its last offset (approach phase);
-- ``max_offset`` (mm): |dz| is clamped to it and the correction flagged ``CLAMPED``.
+- ``max_offset`` (mm): |dz| is clamped to it (and to the session's ``limits.max_dz``, so
+  the anti-windup acts at the bound the robot really gets) and flagged ``CLAMPED``.
+
+Like every policy, what a baseline sends passes the output clamp of its ``limits``
+(:mod:`lfd_deburr.control.limits`). Every parameter has a plausible range
+(``_ranges``, units as in each class's doc); a value outside it is refused by name.
 
 Default force reference: **24.75 N** = k_c · h0 for the standard 450 µm profile with the
 simulator's default cell (k_c = 55 N/mm): the force at which a force-held pass leaves the
@@ -35,6 +40,7 @@ import math
 
 from lfd_deburr._validation import finite_float, nonnegative_float, positive_float
 from lfd_deburr.control.base import Correction, Flag, Policy
+from lfd_deburr.control.limits import bound
 from lfd_deburr.errors import InputError
 
 __all__ = ["PIDForceControl", "ADRCForceControl", "SwitchingControl", "AdmittanceControl",
@@ -62,25 +68,39 @@ class _ForceBaseline(Policy):
         Below this measured Fn (N) the tool is in air: hold, do not integrate. >= 0.
     max_offset : float
         Limit of |dz| (mm), > 0.
+    limits : Limits, optional
+        Bounds of the corrections sent (default: the library's defaults).
     """
 
+    #: plausible range (lo, hi) of each parameter, in the unit of the class's doc
+    _ranges: dict[str, tuple[float, float]] = {
+        "force_ref": (0.0, 500.0), "contact_force": (0.0, 100.0), "max_offset": (0.0, 5.0)}
+
     def __init__(self, dt: float, force_ref: float = DEFAULT_FORCE_REF,
-                 contact_force: float = 2.0, max_offset: float = 1.0):
-        super().__init__(dt)
+                 contact_force: float = 2.0, max_offset: float = 1.0, limits=None):
+        super().__init__(dt, limits)
         self.force_ref = positive_float(force_ref, "force_ref")
         self.contact_force = nonnegative_float(contact_force, "contact_force")
         self.max_offset = positive_float(max_offset, "max_offset")
         if self.contact_force >= self.force_ref:
             raise InputError("contact_force",
                              f"must be below force_ref ({self.force_ref} N), got {contact_force}")
+        self._offset_limit = min(self.max_offset, self.limits.max_dz)
+        self._rate_step = self.limits.max_rate * self.dt  # mm per answer
+
+    def _check_ranges(self) -> None:
+        """Refuse a parameter outside its plausible range (InputError naming it)."""
+        for name, (lo, hi) in self._ranges.items():
+            value = getattr(self, name)
+            if not lo <= value <= hi:
+                raise InputError(name, f"must be within [{lo:g}, {hi:g}], got {value:g}")
 
     def _clamp(self, dz: float) -> tuple[float, Flag]:
-        limit = self.max_offset
-        if dz > limit:
-            return limit, _CLAMPED
-        if dz < -limit:
-            return -limit, _CLAMPED
-        return dz, _NONE
+        """``dz`` (mm) within ±max_offset (and ±limits.max_dz) and within one answer's rate
+        step of the offset sent last: the same bounds as the output clamp, applied here so
+        the law's anti-windup knows what the robot really got."""
+        dz, bits = bound(dz, self._last.dz, self._offset_limit, self._rate_step)
+        return dz, (_CLAMPED if bits else _NONE)
 
     def get_params(self) -> dict:
         """The constructor's parameters (for manifests and the service)."""
@@ -124,15 +144,18 @@ class PIDForceControl(_ForceBaseline):
 
     name = "pid"
     _param_names = _ForceBaseline._param_names + ("kp", "ki", "kd", "tau_d")
+    _ranges = {**_ForceBaseline._ranges, "kp": (0.0, 1.0), "ki": (0.0, 100.0),
+               "kd": (0.0, 1.0), "tau_d": (1e-4, 10.0)}
 
     def __init__(self, dt: float = 0.004, force_ref: float = DEFAULT_FORCE_REF,
                  kp: float = 0.002, ki: float = 0.54, kd: float = 0.0, tau_d: float = 0.02,
-                 contact_force: float = 2.0, max_offset: float = 1.0):
-        super().__init__(dt, force_ref, contact_force, max_offset)
+                 contact_force: float = 2.0, max_offset: float = 1.0, limits=None):
+        super().__init__(dt, force_ref, contact_force, max_offset, limits)
         self.kp = nonnegative_float(kp, "kp")
         self.ki = nonnegative_float(ki, "ki")
         self.kd = nonnegative_float(kd, "kd")
         self.tau_d = positive_float(tau_d, "tau_d")
+        self._check_ranges()
         self._reset()
 
     def _reset(self) -> None:
@@ -198,17 +221,20 @@ class ADRCForceControl(_ForceBaseline):
 
     name = "adrc"
     _param_names = _ForceBaseline._param_names + ("omega_c", "omega_o", "b0")
+    _ranges = {**_ForceBaseline._ranges, "omega_c": (0.0, 1e3), "omega_o": (0.0, 1e4),
+               "b0": (-1e5, 1e5)}
 
     def __init__(self, dt: float = 0.004, force_ref: float = DEFAULT_FORCE_REF,
                  omega_c: float = 15.0, omega_o: float = 60.0,
                  b0: float = -DEFAULT_PLANT_GAIN, contact_force: float = 2.0,
-                 max_offset: float = 1.0):
-        super().__init__(dt, force_ref, contact_force, max_offset)
+                 max_offset: float = 1.0, limits=None):
+        super().__init__(dt, force_ref, contact_force, max_offset, limits)
         self.omega_c = positive_float(omega_c, "omega_c")
         self.omega_o = positive_float(omega_o, "omega_o")
         self.b0 = finite_float(b0, "b0")
-        if self.b0 == 0.0:
-            raise InputError("b0", "must be non-zero")
+        if abs(self.b0) < 1e-3:
+            raise InputError("b0", f"must be non-zero (|b0| >= 0.001 N/mm), got {b0}")
+        self._check_ranges()
         self._reset()
 
     def _reset(self) -> None:
@@ -280,16 +306,19 @@ class SwitchingControl(_ForceBaseline):
 
     name = "switching"
     _param_names = _ForceBaseline._param_names + ("kp", "kd", "kf", "kfi", "kv")
+    _ranges = {**_ForceBaseline._ranges, "kp": (0.0, 1e6), "kd": (0.0, 1e4),
+               "kf": (0.0, 1e4), "kfi": (0.0, 1e5), "kv": (0.0, 1e4)}
 
     def __init__(self, dt: float = 0.004, force_limit: float = 20.0, kp: float = 400.0,
                  kd: float = 40.0, kf: float = 8.0, kfi: float = 40.0, kv: float = 40.0,
-                 contact_force: float = 2.0, max_offset: float = 1.0):
-        super().__init__(dt, force_limit, contact_force, max_offset)
+                 contact_force: float = 2.0, max_offset: float = 1.0, limits=None):
+        super().__init__(dt, force_limit, contact_force, max_offset, limits)
         self.kp = nonnegative_float(kp, "kp")
         self.kd = nonnegative_float(kd, "kd")
         self.kf = nonnegative_float(kf, "kf")
         self.kfi = nonnegative_float(kfi, "kfi")
         self.kv = nonnegative_float(kv, "kv")
+        self._check_ranges()
         self._reset()
 
     @property
@@ -366,17 +395,21 @@ class AdmittanceControl(_ForceBaseline):
 
     name = "admittance"
     _param_names = _ForceBaseline._param_names + ("mass", "damping", "stiffness", "eta")
+    _ranges = {**_ForceBaseline._ranges, "mass": (1e-6, 1e3), "damping": (0.0, 1e4),
+               "stiffness": (0.0, 1e5), "eta": (-100.0, 1.0)}
 
     def __init__(self, dt: float = 0.004, force_ref: float = DEFAULT_FORCE_REF,
                  mass: float = 0.02, damping: float = 2.0, stiffness: float = 10.0,
-                 eta: float = 0.0, contact_force: float = 2.0, max_offset: float = 1.0):
-        super().__init__(dt, force_ref, contact_force, max_offset)
+                 eta: float = 0.0, contact_force: float = 2.0, max_offset: float = 1.0,
+                 limits=None):
+        super().__init__(dt, force_ref, contact_force, max_offset, limits)
         self.mass = positive_float(mass, "mass")
         self.damping = nonnegative_float(damping, "damping")
         self.stiffness = nonnegative_float(stiffness, "stiffness")
         self.eta = finite_float(eta, "eta")
         if self.eta >= 1.0:
             raise InputError("eta", f"must be < 1 (η = 1 freezes the correction), got {eta}")
+        self._check_ranges()
         self._reset()
 
     def _reset(self) -> None:

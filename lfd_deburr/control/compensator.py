@@ -19,8 +19,10 @@ the tip in place is ``p − R(a) p``:
     Δx = d_x (1 − cos a) + d_z sin a         Δz = −d_x sin a + d_z (1 − cos a)
 
 (:func:`tip_compensation`; the test ``test_pure_rotation_keeps_tool_tip`` proves it). The
-correction sent is ``dz = dz_tip + Δz``, ``dx = Δx``, ``dv = a``. Limits apply to the tool-tip
-correction (how deep the tip may go), before the kinematic term.
+correction sent is ``dz = dz_tip + Δz``, ``dx = Δx``, ``dv = a``. The session's limits bound
+the values *sent* (:mod:`lfd_deburr.control.limits`, applied by :meth:`Policy.step`); the
+tilt is limited here first, by the same rule, so that the kinematic term is computed for the
+tilt the robot actually receives.
 
 The exact first-order step is :func:`first_order_step`; the per-cycle law of
 :class:`DeflectionCompensator` is that same step specialised once per policy into a closure
@@ -33,22 +35,25 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
 
 from lfd_deburr._validation import finite_float, positive_float
 from lfd_deburr.control.base import _FLAG_BY_BITS as _FLAGS
 from lfd_deburr.control.base import Correction, Flag, Policy
+from lfd_deburr.control.limits import Limits, bound
 from lfd_deburr.errors import InputError
 from lfd_deburr.force_models.table import ForceTable
 
 __all__ = ["Limits", "DeflectionCompensator", "first_order_step", "tip_compensation"]
+
+#: Largest plausible tool-tip offset from the robot's rotation origin (mm): a spindle on a
+#: flange sits well inside a metre; 2 m catches a unit mistake (m for mm) and typos.
+MAX_TOOL_OFFSET = 2000.0
 
 _INF = float("inf")
 # Plain ints: IntFlag arithmetic costs microseconds, too much for the per-cycle path.
 _FORCE_LIMIT = int(Flag.FORCE_LIMIT)
 _EXTRAPOLATING = int(Flag.EXTRAPOLATING)
 _UNCERTAIN = int(Flag.UNCERTAIN)
-_CLAMPED = int(Flag.CLAMPED)
 # NamedTuple's generated __new__ costs ~0.5 µs; tuple.__new__ builds the same object.
 _new_correction = functools.partial(tuple.__new__, Correction)
 
@@ -67,34 +72,6 @@ def tip_compensation(dv: float, d_x: float, d_z: float, _rad=math.pi / 180.0,
     a = dv * _rad
     c, s = _cos(a), _sin(a)
     return d_x * (1.0 - c) + d_z * s, -d_x * s + d_z * (1.0 - c)
-
-
-@dataclass(frozen=True)
-class Limits:
-    """Safety limits of a correction; ``inf`` disables one.
-
-    Attributes
-    ----------
-    max_dz : float
-        Largest |dz_tip| (mm).
-    max_rate : float
-        Largest |d(dz_tip)/dt| (mm/s).
-    max_dv : float
-        Largest |dv| (deg).
-    max_dv_rate : float
-        Largest |d(dv)/dt| (deg/s).
-    """
-
-    max_dz: float = 1.0
-    max_rate: float = _INF
-    max_dv: float = 2.0
-    max_dv_rate: float = _INF
-
-    def __post_init__(self):
-        for name in ("max_dz", "max_rate", "max_dv", "max_dv_rate"):
-            value = getattr(self, name)
-            if value != _INF:
-                positive_float(value, name)
 
 
 def first_order_step(state: float, f: float, elapsed: float, tau: float, alpha: float = 1.0,
@@ -125,8 +102,8 @@ class DeflectionCompensator(Policy):
         Time constant (s, ``tau_z`` by default) and gain of the deviation system.
     tool_offset : (float, float)
         Tool-tip offset (d_x, d_z) from the robot's rotation origin (mm).
-    limits : Limits
-        Clamping limits of the tool-tip correction.
+    limits : Limits, optional
+        Bounds of the corrections sent (:mod:`lfd_deburr.control.limits`).
     angular : bool
         Compensate the angular deviation too (DMP-AL).
 
@@ -140,7 +117,7 @@ class DeflectionCompensator(Policy):
                  deviation: ForceTable | None = None, tau_v: float | None = None,
                  alpha_v: float = 1.0, tool_offset=(0.0, 0.0), limits: Limits | None = None,
                  angular: bool = True):
-        super().__init__(dt)
+        super().__init__(dt, limits)
         if angular and deviation is None:
             raise InputError("deviation", "DMP-AL needs a deviation model (f_grind,v)")
         self.name = "dmp-al" if angular else "dmp-l"
@@ -151,9 +128,8 @@ class DeflectionCompensator(Policy):
         self.tau_v = positive_float(tau_z if tau_v is None else tau_v, "tau_v")
         self.alpha_v = positive_float(alpha_v, "alpha_v")
         d_x, d_z = tool_offset
-        self.d_x = finite_float(d_x, "tool_offset.dx")
-        self.d_z = finite_float(d_z, "tool_offset.dz")
-        self.limits = limits or Limits()
+        self.d_x = _tool_offset(d_x, "tool_offset.dx")
+        self.d_z = _tool_offset(d_z, "tool_offset.dz")
         self._reset()
 
     @property
@@ -176,8 +152,7 @@ class DeflectionCompensator(Policy):
         d_x, d_z = self.d_x, self.d_z
         has_offset = d_x != 0.0 or d_z != 0.0
         lim = self.limits
-        max_dz, max_rate, max_dv, max_dv_rate = lim.max_dz, lim.max_rate, lim.max_dv, \
-            lim.max_dv_rate
+        max_dv, step_v = lim.max_dv, lim.max_dv_rate * dt  # the tilt's bounds per answer
         fn_lo, fn_hi = table_z.valid_fn_range
         force_limit = table_z.force_limit
         ft_hi = table_z.valid_ft_hi if table_z.two_inputs else _INF
@@ -185,10 +160,10 @@ class DeflectionCompensator(Policy):
         has_std = std_threshold != _INF
         exp, flags_by_bits, new, tip = math.exp, _FLAGS, _new_correction, tip_compensation
         z0 = v = 0.0  # deflection (mm) and deviation (deg) states, g = 0
-        dz_prev = dv_prev = 0.0  # last tool-tip corrections, for the rate limits
+        dv_prev = 0.0  # the tilt sent last (deg), for its rate bound
 
         def step(elapsed: float, fn: float, ft: float) -> Correction:
-            nonlocal z0, v, dz_prev, dv_prev
+            nonlocal z0, v, dv_prev
             if fn >= force_limit:
                 flags = _FORCE_LIMIT
             elif fn < fn_lo or fn > fn_hi or ft > ft_hi:
@@ -201,15 +176,14 @@ class DeflectionCompensator(Policy):
             # first_order_step, specialised: target = f/α, decay = exp(−α elapsed / τ).
             target = f_z(fn, ft) * inv_alpha_z
             z0 = target + (z0 - target) * (decay_z if nominal else exp(-rate_z * elapsed))
-            dz, bits = _clamp(-z0, dz_prev, max_dz, max_rate * elapsed)
-            dz_prev = dz
+            dz = -z0
             if not angular:
-                return new((dz, 0.0, 0.0, flags_by_bits[flags | bits]))
+                return new((dz, 0.0, 0.0, flags_by_bits[flags]))
             target = f_v(fn, ft) * inv_alpha_v
             v = target + (v - target) * (decay_v if nominal else exp(-rate_v * elapsed))
-            dv, bits_v = _clamp(-v, dv_prev, max_dv, max_dv_rate * elapsed)
+            dv, bits_v = bound(-v, dv_prev, max_dv, step_v)
             dv_prev = dv
-            flags |= bits | bits_v
+            flags |= bits_v
             if not has_offset:
                 return new((dz, dv, 0.0, flags_by_bits[flags]))
             shift_x, shift_z = tip(dv, d_x, d_z)
@@ -226,18 +200,9 @@ class DeflectionCompensator(Policy):
         return self._step(elapsed, fn, ft)
 
 
-def _clamp(value: float, previous: float, max_abs: float, max_step: float):
-    """Limit ``value`` to ±max_abs and to ±max_step from ``previous``.
-
-    Returns ``(value, bits)`` with ``bits`` the CLAMPED flag when a limit acted, else 0.
-    """
-    bits = 0
-    if value - previous > max_step:
-        value, bits = previous + max_step, _CLAMPED
-    elif previous - value > max_step:
-        value, bits = previous - max_step, _CLAMPED
-    if value > max_abs:
-        value, bits = max_abs, _CLAMPED
-    elif value < -max_abs:
-        value, bits = -max_abs, _CLAMPED
-    return value, bits
+def _tool_offset(value, field: str) -> float:
+    """A tool-tip offset coordinate (mm), finite and within ±:data:`MAX_TOOL_OFFSET`."""
+    out = finite_float(value, field)
+    if abs(out) > MAX_TOOL_OFFSET:
+        raise InputError(field, f"must be within ±{MAX_TOOL_OFFSET:g} mm, got {out:g}")
+    return out

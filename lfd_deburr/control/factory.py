@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from lfd_deburr.control.base import NullPolicy, Policy
 from lfd_deburr.control.baselines import BASELINES
-from lfd_deburr.control.compensator import Limits
+from lfd_deburr.control.limits import Limits
 from lfd_deburr.errors import InputError
 
 __all__ = ["MODEL_POLICIES", "policy_names", "make_policy", "load_policy"]
@@ -38,7 +38,7 @@ def make_policy(name: str, dt: float = 0.004, model=None, tool_offset=(0.0, 0.0)
     tool_offset : (float, float)
         Tool-tip offset (d_x, d_z) in mm, for DMP-AL.
     limits : Limits, optional
-        Clamping limits, for the DMP policies.
+        Bounds of the corrections sent (every policy; the library defaults when None).
     **params
         Gains of a baseline.
     """
@@ -51,8 +51,10 @@ def make_policy(name: str, dt: float = 0.004, model=None, tool_offset=(0.0, 0.0)
     baselines = _baselines()
     if name not in baselines:
         raise InputError("policy", f"unknown policy {name!r}; choose one of {policy_names()}")
+    if "limits" in params:
+        raise InputError("params", "give limits as the 'limits' argument, not a parameter")
     try:
-        return baselines[name](dt=dt, **params)
+        return baselines[name](dt=dt, limits=limits, **params)
     except TypeError as exc:
         raise InputError("params", f"bad parameters for {name!r}: {exc}") from None
 
@@ -69,6 +71,6 @@ def load_policy(source, policy: str = "dmp-al", dt: float = 0.004, tool_offset=(
     from lfd_deburr.training.artifact import CompensationModel
 
     if policy not in MODEL_POLICIES:
-        return make_policy(policy, dt=dt)
+        return make_policy(policy, dt=dt, limits=limits)
     return make_policy(policy, dt=dt, model=CompensationModel.load(source),
                        tool_offset=tool_offset, limits=limits)

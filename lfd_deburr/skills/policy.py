@@ -30,6 +30,8 @@ from typing import NamedTuple
 
 from lfd_deburr._validation import finite_float, positive_float
 from lfd_deburr.control.base import _FLAG_BY_BITS, Flag
+from lfd_deburr.control.limits import SkillLimits, bound
+from lfd_deburr.errors import InputError
 from lfd_deburr.dmp.transformation import TransformationSystem
 
 __all__ = ["SkillReference", "SkillPolicy"]
@@ -39,6 +41,8 @@ _STALE = _FLAG_BY_BITS[Flag.STALE]
 _MODEL_ERROR = _FLAG_BY_BITS[Flag.MODEL_ERROR]
 _EXTRAPOLATING = int(Flag.EXTRAPOLATING)
 _FORCE_LIMIT = int(Flag.FORCE_LIMIT)
+_GAP = int(Flag.GAP)
+_MODEL_ERROR_BIT = int(Flag.MODEL_ERROR)
 
 
 class SkillReference(NamedTuple):
@@ -90,6 +94,9 @@ class SkillPolicy:
         τ (s).
     coupled : bool
         Feel the force (False: the phase-only DMP, for comparison).
+    limits : SkillLimits, optional
+        Bounds of the reference sent (:class:`~lfd_deburr.control.limits.SkillLimits`):
+        every answer has passed them, flagged ``clamped`` where they acted.
 
     Attributes
     ----------
@@ -102,10 +109,15 @@ class SkillPolicy:
     name = "skill"
 
     def __init__(self, skill, dt: float, start=None, goal=None, depth_start=None,
-                 set_depth=None, duration=None, coupled: bool = True):
+                 set_depth=None, duration=None, coupled: bool = True, limits=None):
         skill._check_fitted()
         self.skill = skill
         self.dt = positive_float(dt, "dt")
+        if limits is None:
+            limits = SkillLimits()
+        elif not isinstance(limits, SkillLimits):
+            raise InputError("limits", f"must be a SkillLimits, got {type(limits).__name__}")
+        self.limits = limits
         self.coupled = bool(coupled)
         self._phase = skill.phase_table()
         self._forces = skill.force_table()
@@ -248,7 +260,7 @@ class SkillPolicy:
         """
         try:  # plain floats: a numpy scalar would make every later operation 10× slower
             t, fn, ft = float(t), float(fn), float(ft)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             t = fn = ft = math.nan
         # x − x is 0.0 for a finite float and NaN for NaN/±inf (as in Policy.step)
         if (t - t) + (fn - fn) + (ft - ft) != 0.0:
@@ -264,15 +276,36 @@ class SkillPolicy:
                 last = self._last
                 return _new_reference((last.p, last.dc, last.p_rate, last.dc_rate, _STALE,
                                        last.phase))
+        gap = 0
+        max_elapsed = self.limits.max_gap_cycles * self.dt
+        if elapsed > max_elapsed:
+            elapsed, gap = max_elapsed, _GAP
         self._t_prev = t
+        last = self._last
         try:
             ref = self._step(elapsed, fn, ft)
-        except Exception:  # never kill the control loop (DESIGN §7)
-            last = self._last
-            return _new_reference((last.p, last.dc, last.p_rate, last.dc_rate, _MODEL_ERROR,
-                                   last.phase))
+            p, dc, p_rate, dc_rate, flags, phase = ref
+            if (p - p) + (dc - dc) + (p_rate - p_rate) + (dc_rate - dc_rate) != 0.0:
+                raise ArithmeticError("non-finite reference")
+        except Exception:  # never kill the control loop
+            return _new_reference((last.p, last.dc, last.p_rate, last.dc_rate,
+                                   _FLAG_BY_BITS[_MODEL_ERROR_BIT | gap], last.phase))
+        ref = self._bound(ref, last, gap)
         self._last = ref
         return ref
+
+    def _bound(self, ref: SkillReference, last: SkillReference, gap: int) -> SkillReference:
+        """The reference within :attr:`limits` (change per answer, |D_c|, |rates|)."""
+        lim, dt = self.limits, self.dt
+        p, dc, p_rate, dc_rate, flags, phase = ref
+        p, b_p = bound(p, last.p, math.inf, lim.max_feed_rate * dt)
+        dc, b_dc = bound(dc, last.dc, lim.max_depth, lim.max_depth_rate * dt)
+        p_rate, b_pr = bound(p_rate, 0.0, lim.max_feed_rate, math.inf)
+        dc_rate, b_dr = bound(dc_rate, 0.0, lim.max_depth_rate, math.inf)
+        bits = gap | b_p | b_dc | b_pr | b_dr
+        if not bits:
+            return ref
+        return _new_reference((p, dc, p_rate, dc_rate, _FLAG_BY_BITS[int(flags) | bits], phase))
 
     def run(self, times, fn, ft):
         """Step through arrays of times (s) and forces (N); list of :class:`SkillReference`."""

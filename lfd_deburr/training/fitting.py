@@ -276,8 +276,7 @@ def replay_rmse(artifact: dict, runs: Sequence[RunPairs], dt: float | None = Non
     model = CompensationModel.load(artifact)
     if angular is None:
         angular = model.deviation_table is not None
-    off = float("inf")
-    limits = Limits(max_dz=off, max_rate=off, max_dv=off, max_dv_rate=off)
+    limits = Limits.unbounded()  # an offline replay: nothing here reaches a robot
     sq_z = sq_v = 0.0
     n = 0
     for run in runs:

@@ -13,6 +13,7 @@ dependency machinery (most of an HTTP step's server time); the route answers the
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
 import threading
 
@@ -38,6 +39,8 @@ _STEP_BODY = {"required": True,
               "content": {"application/json": {"schema": StepIn.model_json_schema()}}}
 _JSON = "application/json"
 AUTH_TIMEOUT_S = 10.0
+#: close code for a second stream on a session that one drives already
+STREAM_BUSY_CODE = 4409
 SKILL_POLICY = "skill"
 #: body fields that only the skill policy takes
 SKILL_FIELDS = ("goal", "set_depth", "duration", "start", "depth_start")
@@ -154,7 +157,10 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
         else:
             answers = SkillAnswers(policy)
         uses_model = model is not None or skill_targets is not None
+        limits_used = (dataclasses.asdict(policy.limits) if skill_targets is None
+                       else {f"skill_{k}": v for k, v in dataclasses.asdict(policy.limits).items()})
         info = {"policy": body.policy, "model_id": body.model_id if uses_model else None,
+                "limits": limits_used,
                 "dt": body.dt, "tool_offset": {"dx": offset[0], "dz": offset[1]},
                 "calibration_hash": profile.content_hash(),
                 "idle_timeout_s": state.settings.session_idle_s, "skill": skill_targets}
@@ -166,7 +172,9 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
                                     "params": body.params, "skill": skill_targets},
                           status="open", cycles=0))
         db.commit()
-    return LiveSession(session_id, policy, who.key_hash, who.key_id, profile, info, answers)
+    session = LiveSession(session_id, policy, who.key_hash, who.key_id, profile, info, answers)
+    session.max_time_jump = state.settings.step_time_window_s
+    return session
 
 
 @router.post("/v1/sessions", status_code=201, response_model=SessionOut,
@@ -180,8 +188,7 @@ async def create_session(request: Request, body: SessionIn,
     422 naming ``policy``."""
     state = request.app.state.lfd
     registry = state.sessions
-    if len(registry) >= registry.max_sessions:
-        raise Problem(409, f"{registry.max_sessions} sessions are open already; close one first")
+    registry.check_room(who.key_hash)
     session = await run_in_threadpool(_prepare, state, body, who, registry.new_id())
     registry.add(session)
     return SessionOut(id=session.id, **session.info)
@@ -211,6 +218,9 @@ async def step(request: Request, session: LiveSession = Depends(owned_session)) 
     out ``{seq, dz, dv, dx, flags}`` (mm, deg, mm) for a correction policy, or the next
     reference ``{seq, p, dc, p_rate, dc_rate, flags}`` (mm, mm/s) for ``skill``. A repeated
     ``seq`` is answered from cache; an older one is flagged ``stale``."""
+    if session.streaming:
+        raise Problem(409, f"session {session.id} is driven by its WebSocket stream; "
+                           "one driver at a time", "session_id")
     body = await request.body()
     try:
         text = session.handle(body)
@@ -255,7 +265,7 @@ class StepFastLane:
                 if key is not None:
                     session = scope["app"].state.lfd.sessions.owned(session_id, hash_key(key))
                 break
-        if session is None:
+        if session is None or session.streaming:
             return await self.app(scope, receive, send)
         chunks = []
         size = 0
@@ -306,10 +316,28 @@ async def get_session(session: LiveSession = Depends(owned_session)) -> dict:
     return session.summary()
 
 
+async def closable_session(session_id: str, request: Request) -> LiveSession:
+    """The open session ``session_id`` if the caller's key opened it, or any open session
+    for an admin key (an admin can free a cell's sessions); 401/404 as
+    :func:`owned_session`."""
+    try:
+        return await owned_session(session_id, request)
+    except Problem as exc:
+        if exc.status != 404:
+            raise
+        who = await run_in_threadpool(authenticate, request)
+        session = request.app.state.lfd.sessions.sessions.get(session_id)
+        if who.role == "admin" and session is not None:
+            return session
+        raise
+
+
 @router.delete("/v1/sessions/{session_id}", response_model=SessionSummary,
                summary="Close a session; its summary")
-async def delete_session(request: Request, session: LiveSession = Depends(owned_session)) -> dict:
-    """Close the session: cycles, flag counts, policy-step latency p50/p99/max (µs)."""
+async def delete_session(request: Request,
+                         session: LiveSession = Depends(closable_session)) -> dict:
+    """Close the session (its own key, or an admin key for any session): cycles, flag
+    counts, policy-step latency p50/p99/max (µs). A stream driving it is closed with 4404."""
     return await request.app.state.lfd.sessions.close(request.app.state.lfd, session, "closed")
 
 
@@ -356,30 +384,46 @@ async def stream(websocket: WebSocket, session_id: str) -> None:
                                                          "this key", "session_id"))
                 await websocket.close(code=4404)
             return
-        if by_message:
-            await websocket.send_text('{"type":"auth","ok":true}')
-        # The raw ASGI callables: Starlette's wrappers re-check the connection state on
-        # every message, which the per-cycle path pays 1 kHz × sessions times; this loop
-        # keeps the state itself (it returns on disconnect and after any close).
-        receive = websocket._receive
-        send = websocket._send
-        handle = session.handle
-        while True:
-            message = await receive()
-            if message["type"] == "websocket.disconnect":
-                return
-            raw = message.get("text")
-            if raw is None:
-                raw = message.get("bytes") or b""
-            if not session.open:
-                await websocket.send_text(_ws_error(404, f"session {session_id} is {session.status}",
-                                                    "session_id"))
-                await websocket.close(code=4404)
-                return
-            try:
-                answer = handle(raw)
-            except StepError as exc:
-                answer = exc.as_json()
-            await send({"type": "websocket.send", "text": answer})
+        if session.streaming:
+            await websocket.send_text(_ws_error(409, f"session {session_id} is driven by "
+                                                     "another stream; one at a time",
+                                                "session_id"))
+            await websocket.close(code=STREAM_BUSY_CODE)
+            return
+        session.streaming = True
+        try:
+            await _drive(websocket, session, session_id, by_message)
+        finally:
+            session.streaming = False
     except WebSocketDisconnect:
         return
+
+
+async def _drive(websocket: WebSocket, session: LiveSession, session_id: str,
+                 by_message: bool) -> None:
+    """The per-cycle loop of one stream (it alone drives ``session`` meanwhile)."""
+    if by_message:
+        await websocket.send_text('{"type":"auth","ok":true}')
+    # The raw ASGI callables: Starlette's wrappers re-check the connection state on every
+    # message, which the per-cycle path pays 1 kHz × sessions times; this loop keeps the
+    # state itself (it returns on disconnect and after any close).
+    receive = websocket._receive
+    send = websocket._send
+    handle = session.handle
+    while True:
+        message = await receive()
+        if message["type"] == "websocket.disconnect":
+            return
+        raw = message.get("text")
+        if raw is None:
+            raw = message.get("bytes") or b""
+        if not session.open:
+            await websocket.send_text(_ws_error(404, f"session {session_id} is {session.status}",
+                                                "session_id"))
+            await websocket.close(code=4404)
+            return
+        try:
+            answer = handle(raw)
+        except StepError as exc:
+            answer = exc.as_json()
+        await send({"type": "websocket.send", "text": answer})

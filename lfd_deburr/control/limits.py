@@ -1,0 +1,220 @@
+"""Safety limits on what a policy sends, and the one clamp that enforces them.
+
+Every value a policy hands to a robot controller passes :class:`OutputClamp` as the last
+thing :meth:`Policy.step <lfd_deburr.control.base.Policy.step>` does, whatever the control
+law: DMP-L, DMP-AL, the force-control baselines (the human-skill policy clamps its reference
+with the same :func:`bound`). The bounds are on the *values sent*, after every kinematic
+term, and per answer:
+
+- ``|dz| <= max_dz`` and ``|dx| <= max_dz`` (mm);
+- ``|dv| <= max_dv`` (deg);
+- from one answer to the next, ``|Δdz|, |Δdx| <= max_rate · dt`` (mm) and
+  ``|Δdv| <= max_dv_rate · dt`` (deg), with ``dt`` the session's *nominal* period: a
+  controller applies one answer per cycle, so the client's clock cannot widen the step.
+
+A clamped value is flagged ``clamped``. A law that returns a non-finite value is answered
+with the previous correction and ``model_error``.
+
+Defaults (finite: a session that states no limits is still bounded): 1 mm, 2 mm/s, 2 deg,
+5 deg/s. The thesis's corrections are ≈ 0.1 mm and ≈ 0.3 deg, reached in tens of ms at
+0.5 mm/s feed; 2 mm/s moves 8 µm per 4 ms cycle, enough to follow the force onto a part
+and slow enough that a bad cycle cannot gouge it.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+from lfd_deburr._validation import positive_float
+from lfd_deburr.control.base import _FLAG_BY_BITS, Correction, Flag
+from lfd_deburr.errors import InputError
+
+__all__ = ["Limits", "SkillLimits", "OutputClamp", "bound", "DEFAULT_LIMITS", "LIMIT_CEILINGS"]
+
+#: Largest value each limit may be set to (a typo must not disable a limit): mm, mm/s,
+#: deg, deg/s, cycles. ``inf`` is allowed only through :meth:`Limits.unbounded`.
+LIMIT_CEILINGS = {"max_dz": 10.0, "max_rate": 100.0, "max_dv": 10.0, "max_dv_rate": 100.0,
+                  "max_gap_cycles": 1000}
+
+_CLAMPED = int(Flag.CLAMPED)
+_MODEL_ERROR = int(Flag.MODEL_ERROR)
+_new_correction = functools.partial(tuple.__new__, Correction)
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Safety limits of the corrections a policy sends.
+
+    Attributes
+    ----------
+    max_dz : float
+        Largest |dz| and |dx| sent (mm), > 0.
+    max_rate : float
+        Largest change of dz and of dx per second of nominal period (mm/s), > 0.
+    max_dv : float
+        Largest |dv| sent (deg), > 0.
+    max_dv_rate : float
+        Largest change of dv per second of nominal period (deg/s), > 0.
+    max_gap_cycles : int
+        A gap between measurements is integrated over at most this many nominal periods
+        (the rest is dropped and the answer flagged ``gap``), >= 1.
+    """
+
+    max_dz: float = 1.0
+    max_rate: float = 2.0
+    max_dv: float = 2.0
+    max_dv_rate: float = 5.0
+    max_gap_cycles: int = 10
+
+    def __post_init__(self):
+        unbounded = getattr(self, "_unbounded", False)
+        for name in ("max_dz", "max_rate", "max_dv", "max_dv_rate"):
+            value = getattr(self, name)
+            if unbounded and value == math.inf:
+                continue
+            value = positive_float(value, name)
+            if value > LIMIT_CEILINGS[name]:
+                raise InputError(name, f"must be <= {LIMIT_CEILINGS[name]}, got {value}")
+            object.__setattr__(self, name, value)
+        gap = self.max_gap_cycles
+        if isinstance(gap, bool) or not isinstance(gap, int) or not (
+                1 <= gap <= LIMIT_CEILINGS["max_gap_cycles"]):
+            raise InputError("max_gap_cycles", f"must be an integer 1 .. "
+                                               f"{LIMIT_CEILINGS['max_gap_cycles']}, got {gap!r}")
+
+    @classmethod
+    def unbounded(cls) -> "Limits":
+        """No magnitude or rate limit: for offline replay of recorded runs only, never for
+        a policy whose answers reach a robot."""
+        obj = cls.__new__(cls)
+        object.__setattr__(obj, "_unbounded", True)
+        for name in ("max_dz", "max_rate", "max_dv", "max_dv_rate"):
+            object.__setattr__(obj, name, math.inf)
+        object.__setattr__(obj, "max_gap_cycles", LIMIT_CEILINGS["max_gap_cycles"])
+        obj.__post_init__()
+        return obj
+
+
+DEFAULT_LIMITS = Limits()
+
+
+def bound(value: float, previous: float, max_abs: float, max_step: float):
+    """``value`` limited to ±max_step from ``previous``, then to ±max_abs.
+
+    With ``|previous| <= max_abs`` both hold afterwards (the second clip moves the value
+    toward ``previous``). Returns ``(value, bits)``, ``bits`` the ``clamped`` flag when a
+    limit acted, else 0. Units: any one unit for all four arguments.
+    """
+    bits = 0
+    if value - previous > max_step:
+        value, bits = previous + max_step, _CLAMPED
+    elif previous - value > max_step:
+        value, bits = previous - max_step, _CLAMPED
+    if value > max_abs:
+        value, bits = max_abs, _CLAMPED
+    elif value < -max_abs:
+        value, bits = -max_abs, _CLAMPED
+    return value, bits
+
+
+class OutputClamp:
+    """The last stage of every policy: bounds the corrections it sends (see module doc).
+
+    Parameters
+    ----------
+    limits : Limits
+        The bounds.
+    dt : float
+        Nominal control period (s): the per-answer steps are ``max_rate · dt`` (mm) and
+        ``max_dv_rate · dt`` (deg).
+
+    ``apply(c, extra_bits)`` takes the law's :class:`Correction` and flag bits to add (int)
+    and returns the correction to send; the clamp remembers what it sent (``last()``).
+    """
+
+    __slots__ = ("limits", "dt", "apply", "reset", "last")
+
+    def __init__(self, limits: Limits, dt: float):
+        self.limits = limits
+        self.dt = positive_float(dt, "dt")
+        self._compile()
+
+    def _compile(self) -> None:
+        lim = self.limits
+        max_dz, max_dv = lim.max_dz, lim.max_dv
+        step_z, step_v = lim.max_rate * self.dt, lim.max_dv_rate * self.dt
+        new, flags_by_bits, bound_ = _new_correction, _FLAG_BY_BITS, bound
+        pz = pv = px = 0.0  # what was sent last (mm, deg, mm)
+        sent = Correction()
+
+        def clamp(c: Correction, extra: int) -> Correction:
+            nonlocal pz, pv, px, sent
+            dz, dv, dx, flags = c
+            # x − x is 0.0 for a finite float, NaN for NaN/±inf: one test for all three
+            if (dz - dz) + (dv - dv) + (dx - dx) != 0.0:
+                return new((pz, pv, px, flags_by_bits[_MODEL_ERROR | extra]))
+            bits = extra
+            if not (-max_dz <= dz <= max_dz and pz - step_z <= dz <= pz + step_z):
+                dz, b = bound_(dz, pz, max_dz, step_z)
+                bits |= b
+            if not (-max_dv <= dv <= max_dv and pv - step_v <= dv <= pv + step_v):
+                dv, b = bound_(dv, pv, max_dv, step_v)
+                bits |= b
+            if not (-max_dz <= dx <= max_dz and px - step_z <= dx <= px + step_z):
+                dx, b = bound_(dx, px, max_dz, step_z)
+                bits |= b
+            pz, pv, px = dz, dv, dx
+            if bits:
+                c = new((dz, dv, dx, flags_by_bits[int(flags) | bits]))
+            sent = c
+            return c
+
+        def reset() -> None:
+            nonlocal pz, pv, px, sent
+            pz = pv = px = 0.0
+            sent = Correction()
+
+        def last() -> Correction:
+            return sent
+
+        self.apply = clamp
+        self.reset = reset
+        self.last = last
+
+
+@dataclass(frozen=True)
+class SkillLimits:
+    """Bounds of the reference the human-skill policy sends (its p and D_c are positions,
+    not offsets: they are bounded in change per answer, D_c also in magnitude).
+
+    Attributes
+    ----------
+    max_depth : float
+        Largest |D_c| (mm), > 0.
+    max_depth_rate : float
+        Largest change of D_c per second of nominal period, and largest |Ḋ_c| (mm/s), > 0.
+    max_feed_rate : float
+        Largest change of p per second of nominal period, and largest |ṗ| (mm/s), > 0.
+    max_gap_cycles : int
+        A gap between measurements is integrated over at most this many nominal periods.
+    """
+
+    max_depth: float = 2.0
+    max_depth_rate: float = 5.0
+    max_feed_rate: float = 50.0
+    max_gap_cycles: int = 10
+
+    def __post_init__(self):
+        ceilings = {"max_depth": 10.0, "max_depth_rate": 100.0, "max_feed_rate": 1000.0}
+        for name, ceiling in ceilings.items():
+            value = positive_float(getattr(self, name), name)
+            if value > ceiling:
+                raise InputError(name, f"must be <= {ceiling:g}, got {value:g}")
+            object.__setattr__(self, name, value)
+        gap = self.max_gap_cycles
+        if isinstance(gap, bool) or not isinstance(gap, int) or not (
+                1 <= gap <= LIMIT_CEILINGS["max_gap_cycles"]):
+            raise InputError("max_gap_cycles", f"must be an integer 1 .. "
+                                               f"{LIMIT_CEILINGS['max_gap_cycles']}, got {gap!r}")
