@@ -98,9 +98,12 @@ def create_app(settings: Settings) -> FastAPI:
                     "Units: mm, deg, N, N·m, s. Errors are RFC 9457 problem+json.",
         lifespan=lifespan,
     )
+    from service.edge import RequestEdge
     from service.routers.sessions import StepFastLane
 
     app.add_middleware(StepFastLane)
+    # added last, so it runs first: body limits and upload auth before anything reads a body
+    app.add_middleware(RequestEdge, settings=settings)
     app.state.lfd = state
     app.state.db = db
     app.state.keys = state.keys

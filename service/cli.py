@@ -39,6 +39,14 @@ def serve(host: str = typer.Option("127.0.0.1", help="address to listen on"),
                                               help="largest upload (MiB)"),
           job_workers: int = typer.Option(1, "--job-workers", min=1, max=8,
                                           help="training/report worker processes"),
+          max_body_kib: float = typer.Option(64.0, "--max-body-kib", min=1.0,
+                                             help="largest request body but uploads (KiB)"),
+          body_timeout: float = typer.Option(10.0, "--body-timeout", min=0.1,
+                                             help="a request body must arrive within this "
+                                                  "(s, plus 1 s per 64 KiB)"),
+          header_timeout: float = typer.Option(10.0, "--header-timeout", min=0.1,
+                                               help="request line and headers must arrive "
+                                                    "within this (s)"),
           log_level: str = typer.Option("info", help="uvicorn log level")) -> None:
     """Run the HTTP/WebSocket service (uvicorn; uvloop and httptools where available)."""
     import uvicorn
@@ -48,7 +56,9 @@ def serve(host: str = typer.Option("127.0.0.1", help="address to listen on"),
 
     settings = Settings.from_env(data_dir, session_idle_s=session_idle,
                                  max_upload_bytes=int(max_upload_mb * 1024 * 1024),
-                                 job_workers=job_workers)
+                                 job_workers=job_workers,
+                                 max_body_bytes=int(max_body_kib * 1024),
+                                 body_timeout_s=body_timeout, header_timeout_s=header_timeout)
     engine, db, bootstrap_admin = _prepare(settings)
     key_file = bootstrap_admin(db, settings.admin_key, settings.admin_key_file)
     engine.dispose()
@@ -60,8 +70,14 @@ def serve(host: str = typer.Option("127.0.0.1", help="address to listen on"),
         typer.echo("admin key: already registered (its key file is gone; "
                    "use 'lfd-deburr keys create --role admin')")
     typer.echo(f"database: {settings.url.split('@')[-1] if '@' in settings.url else settings.url}")
+    from uvicorn.protocols.http.auto import AutoHTTPProtocol
+
+    from service.edge import header_timeout_protocol
+
+    # uvicorn has no timeout for a request's headers: its protocol class, wrapped with one
+    http = header_timeout_protocol(AutoHTTPProtocol, settings.header_timeout_s)
     config = uvicorn.Config(create_app(settings), host=host, port=port, log_level=log_level,
-                            loop="auto", http="auto", ws="auto", lifespan="on",
+                            loop="auto", http=http, ws="auto", lifespan="on",
                             timeout_graceful_shutdown=5)
     uvicorn.Server(config).run()
 

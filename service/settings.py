@@ -42,6 +42,17 @@ class Settings:
         Largest number of open sessions (over it, ``POST /v1/sessions`` answers 409).
     job_workers : int
         Worker processes for training and report jobs (1–2 on a small machine).
+    max_body_bytes : int
+        Largest request body (bytes) of every route but the uploads (which have
+        ``max_upload_bytes``); larger → 413 before it is read.
+    body_timeout_s : float
+        A request body must arrive within this (s) plus its size over ``min_body_rate``;
+        later → 408 and the connection closes.
+    min_body_rate : float
+        Slowest accepted average body rate (bytes/s) after the first ``body_timeout_s``.
+    header_timeout_s : float
+        A request's line and headers must arrive within this (s) of its first byte;
+        later → 408 and close (applied by ``lfd-deburr serve``'s uvicorn protocol).
     """
 
     data_dir: Path
@@ -53,6 +64,10 @@ class Settings:
     session_idle_s: float = 300.0
     max_sessions: int = 256
     job_workers: int = 1
+    max_body_bytes: int = 64 * 1024
+    body_timeout_s: float = 10.0
+    min_body_rate: float = 64 * 1024
+    header_timeout_s: float = 10.0
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):

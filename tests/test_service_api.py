@@ -218,8 +218,9 @@ def _in_pieces(body: bytes, size: int):
 
 def test_http_step_bodies_the_fast_lane_hands_on(server, client):
     """StepFastLane answers plain steps and hands everything else to the route: a body in
-    pieces, one larger than the lane reads, and a refused one are all answered as the
-    route documents, and the refused one leaves the session's state alone."""
+    pieces and a refused one are answered as the route documents; one larger than the lane
+    reads is over the service's body cap (413 at the edge). Neither refusal changes the
+    session's state."""
     sid = _open(client, server)["id"]
     url = f"/v1/sessions/{sid}/step"
     expected = _expected(server.state["artifact"])[:3]
@@ -228,7 +229,9 @@ def test_http_step_bodies_the_fast_lane_hands_on(server, client):
     json_type = {"content-type": "application/json"}
     answers = [client.post(url, content=_in_pieces(msgs[0], 7), headers=json_type).json()]
     padded = msgs[1] + b" " * (StepFastLane.MAX_BODY + 5000)
-    answers.append(client.post(url, content=_in_pieces(padded, 16384), headers=json_type).json())
+    over = client.post(url, content=_in_pieces(padded, 16384), headers=json_type)
+    assert over.status_code == 413 and over.json()["field"] == "body"
+    answers.append(client.post(url, content=msgs[1], headers=json_type).json())
     refused = client.post(url, content=b'{"seq": 3, "t": 9.0, "fn": "x"}', headers=json_type)
     assert refused.status_code == 422 and refused.json()["field"] == "fn"
     assert refused.headers["content-type"].startswith("application/problem+json")
