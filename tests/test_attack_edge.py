@@ -313,14 +313,78 @@ def test_serve_keeps_uploads_and_the_stream_working(served):
         for seq in (1, 2, 3):
             ws.send(json.dumps({**STEP, "seq": seq, "t": seq * 0.004}))
             assert json.loads(ws.recv(timeout=5))["seq"] == seq
-    # keep-alive still works, and a kept-alive connection that starts a request and
-    # stalls in its headers is closed in time
-    with socket.create_connection(("127.0.0.1", _port(served))) as sock:
-        for _ in range(3):
-            sock.sendall(_head("GET", "/v1/health", {}))
+
+
+class _ProtocolServer(ThreadServer):
+    """A :class:`ThreadServer` whose uvicorn runs ``base`` wrapped with the header timeout."""
+
+    def __init__(self, data_dir, base):
+        super().__init__(data_dir)
+        self.protocol = base
+
+    def start(self):
+        import uvicorn
+
+        from service.app import create_app
+        from service.edge import header_timeout_protocol
+        from service.settings import Settings
+
+        self.app = create_app(Settings(data_dir=self.data_dir, admin_key=ADMIN_KEY))
+        config = uvicorn.Config(self.app, host="127.0.0.1", port=self.port, log_level="warning",
+                                lifespan="on", timeout_graceful_shutdown=2,
+                                http=header_timeout_protocol(self.protocol, TIMEOUT, 16 * 1024))
+        self.server = uvicorn.Server(config)
+        self.thread = threading.Thread(target=self.server.run, daemon=True)
+        self.thread.start()
+        from service_support import wait_health
+
+        wait_health(self.base)
+        return self
+
+
+@pytest.fixture(scope="module", params=["h11", "httptools"])
+def wrapped(request, tmp_path_factory):
+    if request.param == "h11":
+        from uvicorn.protocols.http.h11_impl import H11Protocol as base
+    else:
+        from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol as base
+    srv = _ProtocolServer(tmp_path_factory.mktemp(f"lfd-edge-{request.param}"), base).start()
+    yield srv
+    srv.stop()
+
+
+def test_header_timeout_protocol(wrapped):
+    """Both uvicorn HTTP protocols, wrapped: silent and stalled connections get 408 in time,
+    an endless header block 431; keep-alive, pipelining and WebSocket upgrades work."""
+    port = _port(wrapped)
+    with socket.create_connection(("127.0.0.1", port)) as silent, \
+            socket.create_connection(("127.0.0.1", port)) as stalled, \
+            socket.create_connection(("127.0.0.1", port)) as endless:
+        t0 = time.monotonic()
+        stalled.sendall(b"GET /v1/health HTTP/1.1\r\nHost: 127")
+        endless.sendall(b"GET /v1/health HTTP/1.1\r\nX-Pad: " + b"p" * (20 * 1024))
+        status, _, _ = _read_answer(endless, 2.0)
+        # h11 has a 16 KiB cap of its own (400); httptools none (the wrapper's 431)
+        assert status == (400 if "H11" in wrapped.protocol.__name__ else 431)
+        assert _closed_soon(endless, 2.0)
+        assert _closed_soon(silent, TIMEOUT + 1.5)
+        status, _, body = _read_answer(stalled, 1.5)
+        assert status == 408 and json.loads(body)["status"] == 408
+        assert time.monotonic() - t0 < TIMEOUT + 1.5
+    with socket.create_connection(("127.0.0.1", port)) as sock:
+        sock.sendall(_head("GET", "/v1/health", {}) * 2)  # pipelined
+        for _ in range(2):
             status, _, body = _read_answer(sock, 5.0)
             assert status == 200 and json.loads(body)["status"] == "ok"
+        time.sleep(TIMEOUT + 0.5)  # idle between requests longer than the header timeout
+        sock.sendall(_head("GET", "/v1/health", {}))
+        assert _read_answer(sock, 5.0)[0] == 200
         t0 = time.monotonic()
-        sock.sendall(b"GET /v1/health HTTP/1.1\r\nHost: 127")
-        status, _, _ = _read_answer(sock, TIMEOUT + 3)
-        assert status == 408 and time.monotonic() - t0 < TIMEOUT + 1.5
+        sock.sendall(b"GET /v1/health HTTP/1.1\r\nHost: 127")  # a kept-alive request stalls
+        assert _read_answer(sock, TIMEOUT + 3)[0] == 408
+        assert time.monotonic() - t0 < TIMEOUT + 1.5
+    sid = _session(wrapped.base)
+    with ws_connect(f"{wrapped.ws_base}/v1/sessions/{sid}/stream", additional_headers=auth()) as ws:
+        time.sleep(TIMEOUT + 0.5)  # the upgraded connection is not the header timer's
+        ws.send(json.dumps(STEP))
+        assert json.loads(ws.recv(timeout=5))["seq"] == 1
