@@ -100,7 +100,8 @@ class RequestEdge:
                 await run_in_threadpool(check, Request(scope))
                 limit = self.max_upload
             else:
-                if has_body and not has_auth and path.startswith("/v1/") and path not in _OPEN_PATHS:
+                if (has_body and not has_auth and path.startswith("/v1/")
+                        and path not in _OPEN_PATHS):
                     authenticate(Request(scope))  # raises the route's own 401
                 limit = self.max_body
         except Problem as exc:

@@ -52,7 +52,8 @@ def _port(srv) -> int:
 
 
 def _head(method: str, path: str, headers: dict) -> bytes:
-    lines = [f"{method} {path} HTTP/1.1", "Host: 127.0.0.1", *(f"{k}: {v}" for k, v in headers.items())]
+    lines = [f"{method} {path} HTTP/1.1", "Host: 127.0.0.1",
+             *(f"{k}: {v}" for k, v in headers.items())]
     return ("\r\n".join(lines) + "\r\n\r\n").encode()
 
 
@@ -61,17 +62,18 @@ def _read_answer(sock: socket.socket, timeout: float) -> tuple[int, dict, bytes]
     sock.settimeout(timeout)
     data = b""
     try:
-        while b"\r\n\r\n" not in data:
-            chunk = sock.recv(65536)
+        while not data.endswith(b"\r\n\r\n"):  # byte by byte: leave a pipelined answer
+            chunk = sock.recv(1)
             if not chunk:
                 break
             data += chunk
         head, _, body = data.partition(b"\r\n\r\n")
         lines = head.decode("latin-1").split("\r\n")
-        headers = {k.strip().lower(): v.strip() for k, _, v in (h.partition(":") for h in lines[1:])}
+        headers = {k.strip().lower(): v.strip()
+                   for k, _, v in (h.partition(":") for h in lines[1:])}
         want = int(headers.get("content-length", 0))
         while len(body) < want:
-            chunk = sock.recv(65536)
+            chunk = sock.recv(want - len(body))
             if not chunk:
                 break
             body += chunk
