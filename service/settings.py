@@ -48,6 +48,17 @@ class Settings:
     step_time_window_s : float
         A step whose ``t`` is more than this (s) after the session's last cycle is refused
         (422 naming ``t``); the session is unchanged.
+    max_body_bytes : int
+        Largest request body (bytes) of every route but the uploads (which have
+        ``max_upload_bytes``); larger → 413 before it is read.
+    body_timeout_s : float
+        A request body must arrive within this (s) plus its size over ``min_body_rate``;
+        later → 408 and the connection closes.
+    min_body_rate : float
+        Slowest accepted average body rate (bytes/s) after the first ``body_timeout_s``.
+    header_timeout_s : float
+        A request's line and headers must arrive within this (s) of its first byte;
+        later → 408 and close (applied by ``lfd-deburr serve``'s uvicorn protocol).
     """
 
     data_dir: Path
@@ -62,6 +73,11 @@ class Settings:
     # -- correction sessions: quotas and clocks
     max_sessions_per_key: int = 8
     step_time_window_s: float = 60.0
+    # -- the HTTP edge: body caps and slow clients
+    max_body_bytes: int = 64 * 1024
+    body_timeout_s: float = 10.0
+    min_body_rate: float = 64 * 1024
+    header_timeout_s: float = 10.0
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
