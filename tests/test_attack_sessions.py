@@ -246,30 +246,39 @@ def test_one_stream_at_a_time_drives_a_session(server, client):
     _close(client, sid)
 
 
-def test_a_summary_closed_during_a_database_outage_is_stored_later(server, client):
+def _sql(server, statement: str, params=()):
+    """Run one statement on the server's own database, beside the server (autocommit)."""
     if server.schema is None:
-        pytest.skip("the outage is staged on the PostgreSQL schema")
+        import sqlite3
+
+        with sqlite3.connect(server.data_dir / "lfd.sqlite3", timeout=10) as c:
+            return c.execute(statement.replace("{schema}.", ""), params).fetchone()
     import psycopg
 
+    with psycopg.connect("host=127.0.0.1 port=5432 user=postgres dbname=test",
+                         autocommit=True) as c:
+        cur = c.execute(statement.replace("{schema}", server.schema).replace("?", "%s"), params)
+        return cur.fetchone() if cur.description else None
+
+
+def test_a_summary_closed_during_a_database_outage_is_stored_later(server, client):
     sid = _open(client, policy="none")
     for k in range(1, 6):
         client.post(f"/v1/sessions/{sid}/step", json={"seq": k, "t": DT * k, "fn": 1.0})
-    conninfo = "host=127.0.0.1 port=5432 user=postgres dbname=test"
-    with psycopg.connect(conninfo, autocommit=True) as c:
-        c.execute(f"ALTER TABLE {server.schema}.sessions RENAME TO sessions_away")
+    # the outage: the sessions table is gone for the server
+    _sql(server, "ALTER TABLE {schema}.sessions RENAME TO sessions_away")
     try:
         r = client.delete(f"/v1/sessions/{sid}")
         assert r.status_code == 200 and r.json()["cycles"] == 5  # the summary is not lost
+        assert sid in server.app.state.lfd.sessions.unsaved
     finally:
-        with psycopg.connect(conninfo, autocommit=True) as c:
-            c.execute(f"ALTER TABLE {server.schema}.sessions_away RENAME TO sessions")
+        _sql(server, "ALTER TABLE {schema}.sessions_away RENAME TO sessions")
     deadline = time.monotonic() + 20
     stored = None
     while time.monotonic() < deadline:
-        with psycopg.connect(conninfo, autocommit=True) as c:
-            stored = c.execute(f"SELECT status, cycles FROM {server.schema}.sessions "
-                               "WHERE id = %s", (sid,)).fetchone()
+        stored = _sql(server, "SELECT status, cycles FROM {schema}.sessions WHERE id = ?", (sid,))
         if stored and stored[0] == "closed":
             break
         time.sleep(0.25)
-    assert stored == ("closed", 5)
+    assert tuple(stored) == ("closed", 5)
+    assert sid not in server.app.state.lfd.sessions.unsaved
