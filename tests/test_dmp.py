@@ -15,6 +15,127 @@ from lfd_deburr.errors import InputError
 REPRODUCTION_BOUND = 0.03
 
 
+def minimum_jerk(s):
+    return 10 * s**3 - 15 * s**4 + 6 * s**5
+
+
+def imitation_demos(n=1001):
+    """The benchmark's three demonstrations (benchmarks/bench_dmp.py): 1 s, 2 DoF."""
+    t = np.linspace(0.0, 1.0, n)
+    s = minimum_jerk(t)
+
+    def settling(decay, omega):  # step response of an underdamped system: rest to rest-ish
+        return 1.0 - np.exp(-decay * t) * (np.cos(omega * t) + decay / omega * np.sin(omega * t))
+
+    return {
+        "minimum-jerk": (t, np.c_[s, -0.5 * s]),
+        "s-curve": (t, np.c_[s, 0.4 * s + 0.25 * np.sin(2 * np.pi * s)]),
+        "decaying-oscillation": (t, np.c_[settling(5.0, 6 * np.pi), -0.5 * settling(6.0, 4 * np.pi)]),
+    }
+
+
+#: imitation RMSE bounds (units of the demo, range ≈ 1) with 20 kernels, rollout at the
+#: demo's dt: measured 4.7e-4, 6.0e-4, 1.38e-3 with ~30 % margin. movement_primitives'
+#: DMP (20 weights per DoF, its RK4) reaches 9.4e-4, 1.2e-3, 3.8e-3 on the same demos, so
+#: these bounds also hold us below the peer; the LWR fit this replaced was at 7.9e-3, 9.5e-3.
+IMITATION_BOUND = {"minimum-jerk": 6e-4, "s-curve": 8e-4, "decaying-oscillation": 1.8e-3}
+
+
+@pytest.mark.parametrize("name", list(IMITATION_BOUND))
+def test_imitation_rmse_with_20_kernels(name):
+    t, Y = imitation_demos()[name]
+    dmp = DiscreteDMP(n_dims=2, n_basis=20).fit(t, Y)
+    _, Y2 = dmp.rollout(dt=t[1] - t[0])
+    rmse = float(np.sqrt(np.mean((Y2 - Y) ** 2)))
+    assert rmse < IMITATION_BOUND[name], rmse
+
+
+def test_kernels_are_evenly_spaced_in_time():
+    dmp = DiscreteDMP(n_dims=1, n_basis=11)
+    t_centres = dmp.canonical.time_of_phase(dmp.basis.centres, 1.0)
+    np.testing.assert_allclose(t_centres, np.linspace(0.0, 1.0, 11), atol=1e-12)
+    # each kernel falls to `overlap` at its right neighbour
+    c, h = dmp.basis.centres, dmp.basis.widths
+    np.testing.assert_allclose(np.exp(-h[:-1] * (c[1:] - c[:-1]) ** 2), 0.5)
+
+
+def _run(dmp, stepper, dts, couplings):
+    out = []
+    for dt, c in zip(dts, couplings):
+        y, yd = stepper(dt, c)
+        out.append(np.r_[y, yd])
+    return np.array(out)
+
+
+@pytest.mark.parametrize("n_dims", [1, 2, 3, 4, 5, 6])
+def test_compiled_step_matches_reference(n_dims):
+    rng = np.random.default_rng(n_dims)
+    t = np.linspace(0.0, 1.5, 601)
+    Y = rng.normal(0, 3, n_dims) + np.outer(minimum_jerk(t / 1.5), rng.normal(0, 5, n_dims)) \
+        + np.outer(np.sin(np.pi * t / 1.5) ** 2, rng.normal(0, 1, n_dims))
+    dmp = DiscreteDMP(n_dims=n_dims, n_basis=20).fit(t, Y)
+    # nominal cycles, a few late and long ones (each a new transition), a coupling on some
+    dts = [0.002] * 600
+    for k in range(7, 600, 60):
+        dts[k], dts[k + 1] = 0.0021, 0.02
+    couplings = [rng.normal(0, 20, n_dims) if k % 3 == 0 else None for k in range(600)]
+    for kwargs in ({}, {"start": Y[0] + 1.0, "goal": -Y[-1], "duration": 0.7}):
+        dmp.reset(**kwargs)
+        fast = _run(dmp, dmp.step, dts, couplings)
+        dmp.reset(**kwargs)
+        ref = _run(dmp, dmp.step_reference, dts, couplings)
+        np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-12)
+        # interleaved: both continue the same state
+        dmp.reset(**kwargs)
+        mixed = _run(dmp, lambda dt, c, k=iter(range(600)): (
+            dmp.step if next(k) % 2 else dmp.step_reference)(dt, c), dts, couplings)
+        np.testing.assert_allclose(mixed, ref, rtol=0, atol=1e-12)
+    assert dmp.canonical.x == pytest.approx(dmp.canonical.phase(sum(dts), 0.7), rel=1e-9)
+
+
+def test_compiled_step_allocates_nothing_but_reuses_its_arrays():
+    t, Y = imitation_demos()["s-curve"]
+    dmp = DiscreteDMP(n_dims=2).fit(t, Y)
+    y1, yd1 = dmp.step(0.001)
+    y2, yd2 = dmp.step(0.001)
+    assert y1 is y2 and yd1 is yd2 and y1 is dmp._y
+
+
+def test_force_coupled_compiled_step_matches_reference():
+    t, Y = rest_to_rest_demo(np.array([0.0, 1.0]), np.array([2.0, -1.0]), np.array([0.3, 0.1]))
+    dmp = ForceCoupledDMP([lambda fn, ft: 0.1 * fn - ft, None], n_dims=2).fit(t, Y)
+    rng = np.random.default_rng(3)
+    forces = rng.uniform(0, 30, (700, 2))
+    dmp.reset()
+    fast = np.array([np.r_[dmp.step(0.002, fn, ft, coupling=[1.0, -2.0])] for fn, ft in forces])
+    dmp.reset()
+    ref = np.array([np.r_[dmp.step_reference(0.002, fn, ft, coupling=np.array([1.0, -2.0]))]
+                    for fn, ft in forces])
+    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-12)
+    for bad in (float("nan"), float("inf"), "x"):
+        with pytest.raises(InputError, match="fn"):
+            dmp.step(0.002, bad, 0.0)
+        with pytest.raises(InputError, match="ft"):
+            dmp.step(0.002, 1.0, bad)
+
+
+def test_rhythmic_compiled_step_matches_reference():
+    t = np.linspace(0.0, 2.0, 2001)
+    Y = np.c_[np.sin(2 * math.pi * t) + 0.2 * np.cos(6 * math.pi * t), np.cos(2 * math.pi * t)]
+    dmp = RhythmicDMP(n_dims=2, n_basis=25).fit(t, Y, period=1.0)
+    rng = np.random.default_rng(4)
+    dts = [0.001] * 1500
+    for k in range(5, 1500, 100):
+        dts[k] = 0.0137
+    couplings = [rng.normal(0, 5, 2) if k % 4 == 0 else None for k in range(1500)]
+    for kwargs in ({}, {"anchor": [1.0, 2.0], "period": 0.6, "amplitude": 1.5}):
+        dmp.reset(**kwargs)
+        fast = _run(dmp, dmp.step, dts, couplings)
+        dmp.reset(**kwargs)
+        ref = _run(dmp, dmp.step_reference, dts, couplings)
+        np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-12)
+
+
 def rest_to_rest_demo(start, goal, bump, n=1001, duration=1.0):
     """A smooth demo from rest to rest: minimum jerk plus a bump (positions in mm)."""
     t = np.linspace(0.0, duration, n)
@@ -186,6 +307,8 @@ def test_bad_arguments_name_the_argument():
     for bad in (0.0, -0.001, float("nan")):
         with pytest.raises(InputError, match="dt"):
             dmp.step(bad)
+        with pytest.raises(InputError, match="dt"):
+            dmp.step_reference(bad)
         with pytest.raises(InputError, match="dt"):
             dmp.rollout(dt=bad)
     with pytest.raises(InputError, match="duration"):

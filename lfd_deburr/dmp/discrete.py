@@ -4,14 +4,30 @@
     f(x) = (Σ ψ_i(x) w_i / Σ ψ_i(x)) · x · (g − y0)
 
 Multi-DoF (3.1.2): one canonical system shared by one transformation system per DoF.
+
+The weights are fitted by least squares on the normalised mixture
+(:func:`~lfd_deburr.dmp.basis.least_squares_weights`; why not LWR: see
+:mod:`lfd_deburr.dmp.basis`), over the kernels of :class:`~lfd_deburr.dmp.basis.GaussianBasis`.
+
+:meth:`DiscreteDMP.step` is :meth:`DiscreteDMP.step_reference` (the numpy statement of the
+equations) specialised at :meth:`~DiscreteDMP.reset` into a closure over plain-float
+constants and state cells, because a numpy call costs about a microsecond and a control
+cycle has a budget of a few; ``test_compiled_step_matches_reference`` holds the two together
+to 1e-12.
+
+Where the product uses it: the human-skill DMP (:mod:`lfd_deburr.skills.skill`) is one
+2-DoF ``DiscreteDMP`` (``[D_c, p]``) stepped with its force term as ``coupling``.
 """
 
 from __future__ import annotations
 
+import math
+from operator import mul
+
 import numpy as np
 
 from lfd_deburr._validation import finite_array, positive_float, positive_int, trajectory
-from lfd_deburr.dmp.basis import GaussianBasis, lwr_weights
+from lfd_deburr.dmp.basis import GaussianBasis, least_squares_weights
 from lfd_deburr.dmp.canonical import CanonicalSystem
 from lfd_deburr.dmp.transformation import TransformationSystem, integrate
 from lfd_deburr.errors import InputError
@@ -27,7 +43,8 @@ class DiscreteDMP:
     n_dims : int
         Degrees of freedom.
     n_basis : int
-        Gaussian kernels per DoF.
+        Gaussian kernels per DoF, centres evenly spaced in time (the one knob a user needs;
+        see :class:`~lfd_deburr.dmp.basis.GaussianBasis` for the rule).
     alpha_z : float
         Damping gain of the transformation systems.
     beta_z : float or None
@@ -35,9 +52,11 @@ class DiscreteDMP:
     alpha_x : float or None
         Canonical decay rate; ``alpha_z / 3`` by default (x(τ) ≈ 2.4e-4).
     overlap : float
-        Height of a kernel at its neighbour's centre (0–1). LWR fits one constant per
-        kernel, so narrow kernels (0.1) reproduce a demonstration more closely than the
-        customary 0.5 (measured: RMSE 1–1.5 % of the range against 3.5–5.5 % with 20 kernels).
+        Height of a kernel at its neighbour's centre (0–1); sets the widths. With the
+        least-squares fit any value in 0.3–0.8 imitates alike (measured with 20 kernels:
+        RMSE within 10 % of each other on minimum-jerk, S-curve and decaying-oscillation
+        demonstrations); 0.1 is slightly better on minimum jerk and 50 % worse on the
+        oscillation, so the default is the customary 0.5.
 
     Attributes
     ----------
@@ -56,7 +75,7 @@ class DiscreteDMP:
 
     def __init__(self, n_dims: int = 1, n_basis: int = 20, alpha_z: float = 25.0,
                  beta_z: float | None = None, alpha_x: float | None = None,
-                 overlap: float = 0.1):
+                 overlap: float = 0.5):
         self.n_dims = positive_int(n_dims, "n_dims")
         self.n_basis = positive_int(n_basis, "n_basis", minimum=2)
         self.system = TransformationSystem(alpha_z, beta_z)
@@ -68,9 +87,11 @@ class DiscreteDMP:
         # Run-time state (reset() sets it).
         self._y = np.zeros(self.n_dims)
         self._z = np.zeros(self.n_dims)
+        self._yd = np.zeros(self.n_dims)
         self._y0 = np.zeros(self.n_dims)
         self._g = np.zeros(self.n_dims)
         self._tau_run = 1.0
+        self._step = self._sync = None
 
     # -- learning ---------------------------------------------------------------------
     def fit(self, t, Y) -> "DiscreteDMP":
@@ -94,7 +115,7 @@ class DiscreteDMP:
         f_target, _ = self.system.forcing_target(t, Y, g, tau)
         x = self.canonical.phase(t, tau)
         s = x[:, None] * (g - y0)
-        self.weights = lwr_weights(self.basis(x), s, f_target)
+        self.weights = least_squares_weights(self.basis(x), s, f_target)
         self.start, self.goal, self.tau = y0, g, tau
         self.reset()
         return self
@@ -130,7 +151,68 @@ class DiscreteDMP:
         self._tau_run = self.tau if duration is None else positive_float(duration, "duration")
         self._y[:] = self._y0
         self._z[:] = 0.0
+        self._yd[:] = 0.0
         self.canonical.reset()
+        self._step, self._sync = self._compile()
+
+    def _compile(self):
+        """The per-cycle law of :meth:`step_reference` as a closure over plain floats.
+
+        Constants: kernel centres and negated widths, one weight column per DoF, the goal,
+        ``(g − y0) / (α_z β_z)`` per DoF, and the transition of the last ``dt`` (a new
+        ``dt`` recomputes it through :meth:`TransformationSystem._transition`, cached).
+        State cells: the phase and ``y, z`` per DoF, read from the current state, so a
+        compile resumes where :meth:`step_reference` left off. Each step writes ``y`` and
+        ``ẏ`` into the two arrays it returns and the phase into ``canonical.x``;
+        ``sync()`` writes ``z`` back (only :meth:`step_reference` needs it).
+        """
+        n = self.n_dims
+        kernels = tuple(zip(self.basis.centres.tolist(), (-self.basis.widths).tolist()))
+        columns = tuple(tuple(self.weights[:, j].tolist()) for j in range(n))
+        system, canonical = self.system, self.canonical
+        inv_ab = 1.0 / (system.alpha_z * system.beta_z)
+        goal = self._g.tolist()
+        scale = ((self._g - self._y0) * inv_ab).tolist()
+        tau = self._tau_run
+        inv_tau = 1.0 / tau
+        alpha_x = canonical.alpha_x
+        transition = system._transition
+        y = self._y.tolist()
+        z = self._z.tolist()
+        y_out, yd_out = self._y, self._yd
+        z_arr = self._z
+        dims = tuple(zip(range(n), goal, scale, columns))
+        exp, total = math.exp, sum
+        x = canonical.x
+        cached = [math.nan, 1.0, (1.0, 0.0, 0.0, 1.0)]  # dt, phase decay, transition
+
+        def step(dt, coupling=None):
+            nonlocal x
+            if dt != cached[0]:
+                if not dt > 0.0:  # also NaN
+                    raise InputError("dt", f"must be > 0, got {dt}")
+                cached[:] = dt, exp(-alpha_x * dt / tau), transition(dt, tau)
+            p00, p01, p10, p11 = cached[2]
+            psi = [exp(h * (x - c) * (x - c)) for c, h in kernels]
+            k = x / total(psi)
+            for j, g, a, w in dims:
+                eq = g + total(map(mul, psi, w)) * k * a  # y* = g + f / (α_z β_z)
+                if coupling is not None:
+                    eq += float(coupling[j]) * inv_ab
+                e = y[j] - eq
+                zj = z[j]
+                y[j] = yj = p00 * e + p01 * zj + eq
+                z[j] = zj = p10 * e + p11 * zj
+                y_out[j] = yj
+                yd_out[j] = zj * inv_tau
+            x *= cached[1]
+            canonical.x = x
+            return y_out, yd_out
+
+        def sync():
+            z_arr[:] = z
+
+        return step, sync
 
     def _forcing_now(self) -> np.ndarray:
         x = self.canonical.x
@@ -138,7 +220,7 @@ class DiscreteDMP:
         return (psi @ self.weights) * (x / psi.sum()) * (self._g - self._y0)
 
     def step(self, dt: float, coupling=None):
-        """Advance one control cycle.
+        """Advance one control cycle (the compiled form of :meth:`step_reference`).
 
         Parameters
         ----------
@@ -150,10 +232,31 @@ class DiscreteDMP:
         Returns
         -------
         y : ndarray, shape (n_dims,)
-            Position after the step (a view of the internal state: copy to keep it).
+            Position after the step.
         yd : ndarray, shape (n_dims,)
             Velocity (unit/s).
+
+        Both are the same two arrays every cycle, overwritten by the next step (copy them
+        to keep them); no other allocation per step. The weights, start and goal are
+        those of the last :meth:`reset` (:meth:`fit` resets): reset after changing them.
         """
+        step = self._step
+        if step is None:
+            self._check_fitted()
+            self.reset()
+            step = self._step
+        return step(dt, coupling)
+
+    def step_reference(self, dt: float, coupling=None):
+        """:meth:`step` as numpy equations: the reference the compiled step is held to.
+
+        Same arguments; returns ``y`` (a view of the state) and a new ``yd`` array.
+        Interleaving with :meth:`step` is allowed (both continue the same state).
+        """
+        self._check_fitted()
+        if self._step is None:
+            self.reset()
+        self._sync()
         if not dt > 0.0:
             raise InputError("dt", f"must be > 0, got {dt}")
         f = self._forcing_now()
@@ -162,6 +265,8 @@ class DiscreteDMP:
         tau = self._tau_run
         self.system.step(self._y, self._z, self._g, f, dt, tau)
         self.canonical.step(dt, tau)
+        self._yd[:] = self._z / tau
+        self._step, self._sync = self._compile()
         return self._y, self._z / tau
 
     def rollout(self, dt: float = 0.001, start=None, goal=None, duration=None):

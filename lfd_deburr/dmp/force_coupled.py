@@ -5,6 +5,19 @@
 ``f_grind`` maps the measured grinding forces to an extra forcing term per DoF: a callable
 ``(fn, ft) -> array (n_dims,)``, a fitted force model (any estimator with ``predict``), or a
 sequence with one callable / estimator / ``None`` per DoF.
+
+:meth:`ForceCoupledDMP.step` evaluates the force term as a list of plain floats (one call
+per DoF, no array) and hands it to the compiled :meth:`DiscreteDMP.step
+<lfd_deburr.dmp.DiscreteDMP.step>` as its coupling; :meth:`ForceCoupledDMP.step_reference`
+is the numpy statement (``grind_term`` + :meth:`DiscreteDMP.step_reference`), and
+``test_force_coupled_compiled_step_matches_reference`` holds the two together.
+
+Where the product uses it: nowhere on the control path. The deflection compensators that
+run on the cell (:mod:`lfd_deburr.control.compensator`, DMP-L/DMP-AL) are the *first-order*
+systems of thesis 3.19/6.4–6.9, not this second-order DMP, and the human skill couples its
+forces through :class:`~lfd_deburr.dmp.DiscreteDMP`'s ``coupling`` with its own gated term
+(:mod:`lfd_deburr.skills.skill`). ``ForceCoupledDMP`` is the library form of 3.15–3.16 for
+users who learn a motion *and* its force reaction per DoF.
 """
 
 from __future__ import annotations
@@ -56,13 +69,13 @@ class ForceCoupledDMP(DiscreteDMP):
             if len(f_grind) != self.n_dims:
                 raise InputError("f_grind", f"has {len(f_grind)} entries for n_dims={self.n_dims}")
             terms = [_as_scalar_term(term, i) for i, term in enumerate(f_grind)]
-            self._grind = lambda fn, ft: np.array([term(fn, ft) for term in terms])
+            self._grind_list = lambda fn, ft: [term(fn, ft) for term in terms]
         elif hasattr(f_grind, "predict"):
             if self.n_dims != 1:
                 raise InputError("f_grind", "one estimator couples one DoF; pass a sequence "
                                             f"of {self.n_dims} entries")
             term = _as_scalar_term(f_grind, 0)
-            self._grind = lambda fn, ft: np.array([term(fn, ft)])
+            self._grind_list = lambda fn, ft: [term(fn, ft)]
         elif callable(f_grind):
             def vector(fn, ft):
                 out = np.asarray(f_grind(fn, ft), dtype=float).reshape(-1)
@@ -70,29 +83,58 @@ class ForceCoupledDMP(DiscreteDMP):
                     raise InputError("f_grind", f"returned shape {out.shape}, expected "
                                                 f"({self.n_dims},)")
                 return out
-            self._grind = vector
+            self._grind_list = lambda fn, ft: vector(fn, ft).tolist()
         else:
             raise InputError("f_grind", f"must be a callable, an estimator or a sequence, "
                                         f"got {type(f_grind).__name__}")
 
     def grind_term(self, fn: float, ft: float = 0.0) -> np.ndarray:
-        """f_grind(Fn, Ft) (n_dims,) for forces in N; 0 for a non-finite force."""
+        """f_grind(Fn, Ft) (n_dims,) for forces in N; InputError names a non-finite force."""
         fn = finite_float(fn, "fn")
         ft = finite_float(ft, "ft")
-        return self._grind(fn, ft)
+        return np.array(self._grind_list(fn, ft), dtype=float)
 
     def step(self, dt: float, fn: float = 0.0, ft: float = 0.0, coupling=None):
         """Advance one control cycle of ``dt`` (s) with the measured forces (N).
 
+        Parameters
+        ----------
+        dt : float
+            Cycle length (s), > 0.
+        fn, ft : float
+            Normal and tangential force (N), finite.
+        coupling : sequence of float, shape (n_dims,), optional
+            Extra forcing added to the force term.
+
         Returns
         -------
         y, yd : ndarray, shape (n_dims,)
-            Position and velocity after the step (views of the state: copy to keep them).
+            Position and velocity after the step (the same two arrays every cycle: copy
+            them to keep them).
         """
+        try:  # x − x is 0.0 for a finite number, NaN for NaN/±inf
+            bad = (fn - fn) + (ft - ft) != 0.0
+        except TypeError:
+            bad = True
+        if bad:
+            finite_float(fn, "fn")  # raises, naming the force
+            finite_float(ft, "ft")
+        term = self._grind_list(fn, ft)
+        if coupling is not None:
+            term = [a + float(b) for a, b in zip(term, coupling)]
+        step = self._step
+        if step is None:
+            self._check_fitted()
+            self.reset()
+            step = self._step
+        return step(dt, term)
+
+    def step_reference(self, dt: float, fn: float = 0.0, ft: float = 0.0, coupling=None):
+        """:meth:`step` as numpy equations (the reference the compiled path is held to)."""
         term = self.grind_term(fn, ft)
         if coupling is not None:
             term = term + coupling
-        return super().step(dt, coupling=term)
+        return DiscreteDMP.step_reference(self, dt, coupling=term)
 
     def rollout(self, dt: float = 0.001, start=None, goal=None, duration=None, forces=None):
         """Integrate a whole movement under a force signal.

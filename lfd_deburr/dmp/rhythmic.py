@@ -4,16 +4,28 @@
     f(φ, r) = (Σ ψ_i w_i / Σ ψ_i) · r,        ψ_i = exp(h_i (cos(φ − c_i) − 1))
 
 ``g`` is the anchor (mid-position), ``τ = period / 2π``, ``r`` the amplitude (1 by default).
+
+:meth:`RhythmicDMP.step` is :meth:`RhythmicDMP.step_reference` compiled at
+:meth:`~RhythmicDMP.reset` into a closure over plain floats, as for
+:class:`~lfd_deburr.dmp.DiscreteDMP`; ``cos(φ − c_i) = cos φ cos c_i + sin φ sin c_i`` makes it
+one cosine and one sine per step instead of one per kernel.
+``test_rhythmic_compiled_step_matches_reference`` holds the two together.
+
+Where the product uses it: nowhere yet. Deburring passes are point-to-point (the
+compensators and the human skill are discrete); the rhythmic DMP is the library form of
+thesis 3.9–3.11 for periodic motions (e.g. an oscillating tool path), kept with the same
+step guarantees.
 """
 
 from __future__ import annotations
 
 import math
+from operator import mul
 
 import numpy as np
 
 from lfd_deburr._validation import finite_array, positive_float, positive_int, trajectory
-from lfd_deburr.dmp.basis import VonMisesBasis, lwr_weights
+from lfd_deburr.dmp.basis import VonMisesBasis, least_squares_weights
 from lfd_deburr.dmp.canonical import PhaseOscillator
 from lfd_deburr.dmp.transformation import TransformationSystem, integrate
 from lfd_deburr.errors import InputError
@@ -29,7 +41,11 @@ class RhythmicDMP:
     n_dims : int
         Degrees of freedom.
     n_basis : int
-        Von Mises kernels per period.
+        Von Mises kernels per period, evenly spaced in phase (the one knob a user needs).
+        Their weights are fitted by least squares on the normalised mixture
+        (:func:`~lfd_deburr.dmp.basis.least_squares_weights`): measured on a two-harmonic,
+        2-DoF demonstration over three periods, RMSE 3.8e-3 with 20 kernels against 2.3e-2
+        for LWR.
     alpha_z, beta_z : float
         Gains of the transformation systems (``beta_z = alpha_z / 4`` by default).
 
@@ -59,6 +75,8 @@ class RhythmicDMP:
         self._tau_run = 1.0
         self._y_start = None
         self._z_start = None
+        self._yd = np.zeros(self.n_dims)
+        self._step = self._sync = None
 
     @property
     def tau(self) -> float:
@@ -91,7 +109,7 @@ class RhythmicDMP:
         g = 0.5 * (Y.max(axis=0) + Y.min(axis=0))
         f_target, Yd = self.system.forcing_target(t, Y, g, tau)
         phi = self.oscillator.phase(t, tau) % (2.0 * math.pi)
-        self.weights = lwr_weights(self.basis(phi), np.ones(t.shape[0]), f_target)
+        self.weights = least_squares_weights(self.basis(phi), np.ones(t.shape[0]), f_target)
         self.anchor, self.period = g, period
         self._y_start, self._z_start = Y[0].copy(), tau * Yd[0]
         self.reset()
@@ -125,10 +143,95 @@ class RhythmicDMP:
         # z = τ ẏ is invariant under temporal scaling: the same z starts a slower cycle.
         self._z[:] = self._z_start if start is None else 0.0
         self._r = float(amplitude)
+        self._yd[:] = self._z / self._tau_run
         self.oscillator.reset(0.0)
+        self._step, self._sync = self._compile()
+
+    def _compile(self):
+        """The per-cycle law of :meth:`step_reference` as a closure over plain floats.
+
+        Constants: ``cos c_i``, ``sin c_i`` and the concentration per kernel, one weight
+        column per DoF scaled by ``r / (α_z β_z)``, the anchor, and the transition of the
+        last ``dt``; state cells: the phase and ``y, z`` per DoF, read from the current
+        state (so a compile resumes where :meth:`step_reference` left off).
+        """
+        n = self.n_dims
+        system, oscillator = self.system, self.oscillator
+        inv_ab = 1.0 / (system.alpha_z * system.beta_z)
+        kernels = tuple(zip(np.cos(self.basis.centres).tolist(),
+                            np.sin(self.basis.centres).tolist(), self.basis.widths.tolist()))
+        columns = tuple(tuple(self.weights[:, j].tolist()) for j in range(n))
+        r_ab = self._r * inv_ab
+        tau = self._tau_run
+        inv_tau = 1.0 / tau
+        transition = system._transition
+        y = self._y.tolist()
+        z = self._z.tolist()
+        y_out, yd_out, z_arr = self._y, self._yd, self._z
+        dims = tuple(zip(range(n), self._g.tolist(), columns))
+        exp, cos, sin, total = math.exp, math.cos, math.sin, sum
+        two_pi = 2.0 * math.pi
+        phi = oscillator.phi
+        cached = [math.nan, (1.0, 0.0, 0.0, 1.0)]  # dt, transition
+
+        def step(dt, coupling=None):
+            nonlocal phi
+            if dt != cached[0]:
+                if not dt > 0.0:  # also NaN
+                    raise InputError("dt", f"must be > 0, got {dt}")
+                cached[:] = dt, transition(dt, tau)
+            p00, p01, p10, p11 = cached[1]
+            cp, sp = cos(phi), sin(phi)
+            psi = [exp(h * (cp * cc + sp * sc - 1.0)) for cc, sc, h in kernels]
+            k = r_ab / total(psi)
+            for j, g, w in dims:
+                eq = g + total(map(mul, psi, w)) * k  # y* = g + f / (α_z β_z)
+                if coupling is not None:
+                    eq += float(coupling[j]) * inv_ab
+                e = y[j] - eq
+                zj = z[j]
+                y[j] = yj = p00 * e + p01 * zj + eq
+                z[j] = zj = p10 * e + p11 * zj
+                y_out[j] = yj
+                yd_out[j] = zj * inv_tau
+            phi = (phi + dt / tau) % two_pi
+            oscillator.phi = phi
+            return y_out, yd_out
+
+        def sync():
+            z_arr[:] = z
+
+        return step, sync
 
     def step(self, dt: float, coupling=None):
-        """Advance one cycle of ``dt`` (s); returns ``(y, yd)`` (n_dims,) (views: copy them)."""
+        """Advance one cycle of ``dt`` (s) (the compiled form of :meth:`step_reference`).
+
+        Parameters
+        ----------
+        dt : float
+            Cycle length (s), > 0.
+        coupling : sequence of float, shape (n_dims,), optional
+            Extra forcing added to f(φ, r) this cycle.
+
+        Returns
+        -------
+        y, yd : ndarray, shape (n_dims,)
+            Position and velocity (unit/s) after the step: the same two arrays every cycle
+            (copy them to keep them); no other allocation per step.
+        """
+        step = self._step
+        if step is None:
+            self._check_fitted()
+            self.reset()
+            step = self._step
+        return step(dt, coupling)
+
+    def step_reference(self, dt: float, coupling=None):
+        """:meth:`step` as numpy equations; returns ``(y, yd)`` (y a view of the state)."""
+        self._check_fitted()
+        if self._step is None:
+            self.reset()
+        self._sync()
         if not dt > 0.0:
             raise InputError("dt", f"must be > 0, got {dt}")
         phi = self.oscillator.phi
@@ -139,6 +242,8 @@ class RhythmicDMP:
         tau = self._tau_run
         self.system.step(self._y, self._z, self._g, f, dt, tau)
         self.oscillator.step(dt, tau)
+        self._yd[:] = self._z / tau
+        self._step, self._sync = self._compile()
         return self._y, self._z / tau
 
     def rollout(self, dt: float = 0.001, duration: float | None = None, **reset_kwargs):
