@@ -4,9 +4,10 @@
 
 Prints, per policy, the median and p99 of one ``Policy.step`` call (µs, timed call by call
 with ``perf_counter_ns``; the timer's own cost is printed and subtracted), the ratio to the
-standard process (``none``: the interface's own overhead), and the DMP figures: our
-``DiscreteDMP.step`` and fit (1,000 samples × 2 DoF × 20 kernels) beside movement_primitives'
-``DMP`` when it is installed (``pip install -e '.[bench]'``; optional, never needed by tests).
+standard process (``none``: the interface's own overhead), and, for scale, one step of our
+``DiscreteDMP`` (2 DoF × 20 kernels) beside movement_primitives' ``DMP.step`` when it is
+installed (``pip install -e '.[bench]'``; optional, never needed by tests). The DMP
+comparison itself (imitation RMSE and step) is ``benchmarks/bench_dmp.py``.
 
 Target (DESIGN §8): compensator step median ≤ 5 µs.
 """
@@ -22,7 +23,6 @@ import time
 import numpy as np
 
 from lfd_deburr.control import Measurement, load_policy
-from lfd_deburr.dmp import DiscreteDMP
 from lfd_deburr.force_models import RBFForceModel
 from lfd_deburr.training import build_artifact
 
@@ -93,49 +93,6 @@ def bench_policies(cycles: int, repeats: int, overhead: float) -> dict[str, tupl
     return results
 
 
-def demo_trajectory(n: int = 1000):
-    t = np.linspace(0.0, 1.0, n)
-    s = 10 * t**3 - 15 * t**4 + 6 * t**5
-    return t, np.c_[2.0 * s + 0.3 * np.sin(np.pi * t) ** 2, -1.0 * s]
-
-
-def bench_dmp(repeats: int, overhead: float) -> dict[str, tuple[float, float]]:
-    t, Y = demo_trajectory()
-    out = {}
-    fits = []
-    for _ in range(repeats):
-        a = time.perf_counter()
-        dmp = DiscreteDMP(n_dims=2, n_basis=20).fit(t, Y)
-        fits.append((time.perf_counter() - a) * 1e3)
-    out["lfd_deburr DiscreteDMP.fit (ms)"] = summarise(np.array(fits))
-    dmp.reset()
-    steps = time_calls(dmp.step, [(0.001,)] * 1000, overhead)
-    out["lfd_deburr DiscreteDMP.step (µs)"] = summarise(steps)
-    try:
-        from movement_primitives.dmp import DMP
-    except ImportError:
-        print("movement_primitives not installed: pip install -e '.[bench]' to compare",
-              file=sys.stderr)
-        return out
-    fits = []
-    for _ in range(repeats):
-        ref = DMP(n_dims=2, execution_time=1.0, dt=0.001, n_weights_per_dim=20)
-        a = time.perf_counter()
-        ref.imitate(t, Y)
-        fits.append((time.perf_counter() - a) * 1e3)
-    out["movement_primitives DMP.imitate (ms)"] = summarise(np.array(fits))
-    ref.configure(start_y=Y[0], goal_y=Y[-1])
-    y, yd = Y[0].copy(), np.zeros(2)
-    clock = time.perf_counter_ns
-    samples = np.empty(1000)
-    for k in range(1000):
-        a = clock()
-        y, yd = ref.step(y, yd)
-        samples[k] = clock() - a
-    out["movement_primitives DMP.step (µs)"] = summarise((samples - overhead) / 1e3)
-    return out
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cycles", type=int, default=100_000)
@@ -154,18 +111,23 @@ def main() -> None:
     verdict = "meets" if worst <= TARGET_MEDIAN_US else "MISSES"
     print(f"slowest compensator median {worst:.2f} µs: {verdict} the ≤ {TARGET_MEDIAN_US} µs target")
 
-    print("\nDMP, 1,000 samples × 2 DoF × 20 kernels")
-    dmp = bench_dmp(args.repeats, overhead)
-    print(f"{'measure':40s} {'median':>10s} {'p99':>10s}")
-    for label, (med, p99) in dmp.items():
-        print(f"{label:40s} {med:10.2f} {p99:10.2f}")
-    ours = dmp["lfd_deburr DiscreteDMP.step (µs)"][0]
-    ref = dmp.get("movement_primitives DMP.step (µs)")
-    if ref:
-        print(f"compensator (dmp-al) / movement_primitives DMP.step: "
-              f"{results['dmp-al'][0] / ref[0]:.3f}; DiscreteDMP.step / DMP.step: "
-              f"{ours / ref[0]:.2f}")
+    # The DMP figures (imitation and step against movement_primitives) are bench_dmp.py's;
+    # here only the step, to put the compensator beside a whole DMP cycle in one run.
+    from bench_dmp import step_timings
 
+    print("\nDMP step, 2 DoF × 20 kernels (benchmarks/bench_dmp.py for the full comparison)")
+    timings = step_timings(1000, args.repeats, overhead)
+    print(f"{'step':40s} {'median µs':>10s} {'p99 µs':>10s}")
+    for label, us in timings.items():
+        med, p99 = summarise(us)
+        print(f"{label:40s} {med:10.2f} {p99:10.2f}")
+    ref = timings.get("movement_primitives DMP.step")
+    if ref is not None:
+        ref_med = summarise(ref)[0]
+        ours = summarise(timings["lfd_deburr DiscreteDMP.step"])[0]
+        print(f"compensator (dmp-al) / movement_primitives DMP.step: "
+              f"{results['dmp-al'][0] / ref_med:.3f}; DiscreteDMP.step / DMP.step: "
+              f"{ours / ref_med:.2f}")
 
 if __name__ == "__main__":
     main()
