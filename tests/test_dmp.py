@@ -11,8 +11,9 @@ from lfd_deburr.dmp import DiscreteDMP, ForceCoupledDMP, RhythmicDMP
 from lfd_deburr.errors import InputError
 
 #: reproduction bound: RMSE of the rollout against the demo, as a fraction of its range,
-#: with the default 20 kernels (measured 1–2 % on these demos)
-REPRODUCTION_BOUND = 0.03
+#: with the default 20 kernels (measured ≤ 0.21 % discrete, 0.16 % rhythmic on these demos
+#: with the least-squares fit; the LWR fit it replaced was at 1–2 %)
+REPRODUCTION_BOUND = 0.005
 
 
 def minimum_jerk(s):
