@@ -31,7 +31,8 @@ def imitation_demos(n=1001):
     return {
         "minimum-jerk": (t, np.c_[s, -0.5 * s]),
         "s-curve": (t, np.c_[s, 0.4 * s + 0.25 * np.sin(2 * np.pi * s)]),
-        "decaying-oscillation": (t, np.c_[settling(5.0, 6 * np.pi), -0.5 * settling(6.0, 4 * np.pi)]),
+        "decaying-oscillation": (t, np.c_[settling(5.0, 6 * np.pi),
+                                          -0.5 * settling(6.0, 4 * np.pi)]),
     }
 
 

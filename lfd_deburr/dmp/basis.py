@@ -35,11 +35,12 @@ class GaussianBasis:
     """Gaussian kernels over the phase of a discrete canonical system.
 
     The rule (centres evenly spaced in time, widths from the neighbour spacing): kernel
-    ``i`` of ``n`` sits at the phase the canonical system reaches at normalised time ``s_i = i / (n − 1)``, i.e. ``c_i = exp(−α_x s_i)``, so the kernels
-    share the movement's *duration* equally although they crowd toward x = 0; its width
-    makes it fall to ``overlap`` at the next centre, ``h_i = −ln(overlap) / (c_{i+1} − c_i)²``
-    (the last kernel takes its left neighbour's gap). ``n_basis`` is the only knob a user
-    needs: more kernels, finer detail.
+    ``i`` of ``n`` sits at the phase the canonical system reaches at normalised time
+    ``s_i = i / (n − 1)``, i.e. ``c_i = exp(−α_x s_i)``, so the kernels share the movement's
+    *duration* equally although they crowd toward x = 0; its width makes it fall to
+    ``overlap`` at the next centre, ``h_i = −ln(overlap) / (c_{i+1} − c_i)²`` (the last
+    kernel takes its left neighbour's gap). ``n_basis`` is the only knob a user needs:
+    more kernels, finer detail.
 
     Parameters
     ----------
