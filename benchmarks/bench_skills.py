@@ -1,7 +1,8 @@
 """Benchmark: per-cycle latency of the skill policy in-process (target median ≤ 20 µs).
 
-Baseline in the same run: ``DiscreteDMP.step`` (2 DoF, the same 60 kernels), the numpy
-reference step the skill's closure is specialised from, and the skill's reference step
+Baselines in the same run: ``DiscreteDMP.step_reference`` (2 DoF, the same 60 kernels), the
+numpy step the skill's closure is specialised from, ``DiscreteDMP.step`` (its compiled
+closure), and the skill's reference step
 ``SkillDMP.step`` (numpy + the network's predict).
 
     .venv/bin/python benchmarks/bench_skills.py [--cycles 20000]
@@ -52,6 +53,8 @@ def main() -> None:
     dmp = DiscreteDMP(n_dims=2, n_basis=skill.config.n_basis).fit(d.t, np.c_[d.dc, d.p])
     dmp.reset()
     dmp_us = latencies(lambda k: dmp.step(dt), args.cycles)
+    dmp.reset()
+    dmp_ref_us = latencies(lambda k: dmp.step_reference(dt), min(args.cycles, 3000))
 
     skill.reset()
     n_ref = min(args.cycles, 3000)
@@ -59,7 +62,8 @@ def main() -> None:
 
     print(f"{'step':38s} {'median µs':>10s} {'p99 µs':>10s}")
     for label, us in (("SkillPolicy.step (compiled)", skill_us),
-                      ("DiscreteDMP.step (baseline, 2 DoF)", dmp_us),
+                      ("DiscreteDMP.step (compiled, 2 DoF)", dmp_us),
+                      ("DiscreteDMP.step_reference (numpy)", dmp_ref_us),
                       ("SkillDMP.step (reference, numpy+MLP)", ref_us)):
         print(f"{label:38s} {np.median(us):10.2f} {np.percentile(us, 99):10.2f}")
     verdict = "OK" if np.median(skill_us) <= 20.0 else "ABOVE TARGET"
