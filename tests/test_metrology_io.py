@@ -41,7 +41,7 @@ def test_missing_unreadable_and_unsupported_files(tmp_path):
         read_scan(tmp_path / "nope.ply")
     garbage = tmp_path / "garbage.ply"
     garbage.write_bytes(b"this is not a ply file\x00\x01")
-    with pytest.raises(InputError, match="unreadable or empty") as info:
+    with pytest.raises(InputError, match="not a PLY file") as info:
         read_scan(garbage)
     assert info.value.field == str(garbage)
     other = tmp_path / "scan.stp"

@@ -21,7 +21,7 @@ import numpy as np
 
 from lfd_deburr._validation import finite_array, finite_float, positive_float, positive_int
 from lfd_deburr.errors import InputError
-from lfd_deburr.metrology.io import check_points
+from lfd_deburr.metrology.io import check_ply, check_points
 from lfd_deburr.metrology.preprocess import RegionOfInterest, unit_vector
 
 
@@ -252,6 +252,10 @@ class MeshReference(Reference):
                 raise InputError(str(path), "no such mesh file")
             if path.suffix.lower() not in (".stl", ".ply", ".obj", ".off"):
                 raise InputError(str(path), "mesh must be .stl, .ply, .obj or .off")
+            if path.suffix.lower() == ".ply":
+                # Open3D's PLY reader aborts the process on a long header line and pads a
+                # short body: the header and length are checked first
+                check_ply(path, str(path))
             legacy = o3d.io.read_triangle_mesh(str(path))
             self.source = str(path)
         elif isinstance(mesh, o3d.geometry.TriangleMesh):
