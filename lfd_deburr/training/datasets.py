@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import hashlib
 import importlib.util
-import io
 import json
 import math
 import os
@@ -55,7 +54,8 @@ __all__ = [
     "MeshReferenceSpec",
     "DeflectionManifest", "DemonstrationManifest", "ScanManifest", "Manifest",
     "Dataset", "read_dataset", "read_manifest", "read_table", "safe_extract_zip",
-    "manifest_json_schema", "export_json_schemas", "canonical_json",
+    "manifest_json_schema", "export_json_schemas", "canonical_json", "parse_json",
+    "check_json_value",
 ]
 
 DATASET_FORMAT = "lfd-deburr/dataset@1"
@@ -74,6 +74,15 @@ MAX_TOTAL_BYTES = 1024 * 1024 * 1024
 MAX_MEMBERS = 64
 #: Largest manifest.json accepted (bytes): a manifest is a few kB.
 MAX_MANIFEST_BYTES = 1024 * 1024
+#: Largest compression ratio of a zip member (uncompressed / compressed bytes) bigger than
+#: :data:`RATIO_FLOOR_BYTES`: numeric data deflates 2-10:1, a zip bomb 1000:1.
+MAX_RATIO = 200.0
+RATIO_FLOOR_BYTES = 1024 * 1024
+#: Most values (rows x columns) a table may hold: 40 M float64 are 320 MB.
+MAX_TABLE_CELLS = 40_000_000
+#: JSON limits of a manifest: nesting depth, digits of an integer.
+MAX_JSON_DEPTH = 32
+MAX_JSON_INT_DIGITS = 30
 
 SCAN_SUFFIXES = (".ply", ".pcd", ".xyz", ".xyzn", ".xyzrgb", ".pts", ".csv", ".npy")
 TABLE_SUFFIXES = (".csv", ".parquet")
@@ -344,11 +353,9 @@ def read_manifest(source) -> DeflectionManifest | DemonstrationManifest | ScanMa
             raise InputError(prefix, f"larger than {MAX_MANIFEST_BYTES} bytes")
         source = path.read_bytes()
     if isinstance(source, (bytes, bytearray, str)):
-        try:
-            data = json.loads(source)
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise InputError(prefix, f"not valid JSON ({exc})") from None
+        data = parse_json(source, prefix)
     else:
+        check_json_value(source, prefix)
         data = source
     if not isinstance(data, dict):
         raise InputError(prefix, "must be a JSON object")
@@ -358,6 +365,111 @@ def read_manifest(source) -> DeflectionManifest | DemonstrationManifest | ScanMa
         return _MANIFEST_ADAPTER.validate_python(data)
     except ValidationError as exc:
         raise _pydantic_field(exc, prefix) from None
+
+
+# -- JSON with limits ------------------------------------------------------------------------
+class _Bad:
+    """A refused JSON literal, kept in place so its path can be named."""
+
+    def __init__(self, message: str):
+        self.message = message
+
+
+def _bad_constant(name: str):
+    return _Bad(f"{name} is not a number JSON allows (finite numbers only)")
+
+
+def _checked_float(text: str):
+    value = float(text)
+    if not math.isfinite(value):
+        return _Bad(f"{text[:40]} overflows to infinity (largest is about 1.8e308)")
+    return value
+
+
+def _checked_int(text: str):
+    digits = len(text.lstrip("-"))
+    if digits > MAX_JSON_INT_DIGITS:
+        return _Bad(f"an integer of {digits} digits (at most {MAX_JSON_INT_DIGITS})")
+    return int(text)
+
+
+def _json_depth(text: str) -> int:
+    """Deepest nesting of ``[`` / ``{`` outside strings (no recursion, so no RecursionError)."""
+    import re
+
+    depth = deepest = 0
+    for m in re.finditer(r'"(?:[^"\\]|\\.)*"|[\[\]{}]', text):
+        c = m.group()
+        if c in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif c in "]}":
+            depth -= 1
+    return deepest
+
+
+def _where(path: list) -> str:
+    return ".".join(str(p) for p in path)
+
+
+def check_json_value(data: Any, label: str, max_depth: int = MAX_JSON_DEPTH) -> None:
+    """Refuse a parsed JSON-like value that nests deeper than ``max_depth``, holds a
+    non-finite float, an integer of more than :data:`MAX_JSON_INT_DIGITS` digits or a
+    refused literal.
+
+    Raises
+    ------
+    InputError
+        Field ``"<label>:<path.to.value>"``.
+    """
+    stack = [(data, [], 1)]
+    while stack:
+        value, path, depth = stack.pop()
+        if isinstance(value, (dict, list)):
+            if depth > max_depth:
+                raise InputError(f"{label}:{_where(path)}" if path else label,
+                                 f"nested deeper than {max_depth} levels")
+            items = value.items() if isinstance(value, dict) else enumerate(value)
+            for k, v in items:
+                stack.append((v, path + [k], depth + 1))
+        elif isinstance(value, _Bad):
+            raise InputError(f"{label}:{_where(path)}" if path else label, value.message)
+        elif isinstance(value, float) and not math.isfinite(value):
+            raise InputError(f"{label}:{_where(path)}" if path else label,
+                             f"must be a finite number, got {value}")
+        elif isinstance(value, int) and not isinstance(value, bool) and \
+                abs(value) >= 10 ** MAX_JSON_INT_DIGITS:
+            raise InputError(f"{label}:{_where(path)}" if path else label,
+                             f"an integer of more than {MAX_JSON_INT_DIGITS} digits")
+
+
+def parse_json(source: str | bytes, label: str, max_depth: int = MAX_JSON_DEPTH) -> Any:
+    """Parse untrusted JSON text with limits.
+
+    Refused, naming the place (``"<label>:meta.a.b"``): nesting deeper than ``max_depth``,
+    ``NaN`` / ``Infinity`` literals, numbers that overflow to infinity (``1e309``) and
+    integers of more than :data:`MAX_JSON_INT_DIGITS` digits.
+
+    Raises
+    ------
+    InputError
+        Field ``label`` for text that is not JSON or nests too deep, else the value's path.
+    """
+    if isinstance(source, (bytes, bytearray)):
+        try:
+            source = bytes(source).decode("utf-8-sig")
+        except UnicodeDecodeError as exc:
+            raise InputError(label, f"not valid JSON ({exc})") from None
+    depth = _json_depth(source)
+    if depth > max_depth:
+        raise InputError(label, f"nested {depth} levels deep, at most {max_depth}")
+    try:
+        data = json.loads(source, parse_constant=_bad_constant, parse_float=_checked_float,
+                          parse_int=_checked_int)
+    except (json.JSONDecodeError, RecursionError, ValueError) as exc:
+        raise InputError(label, f"not valid JSON ({exc})") from None
+    check_json_value(data, label, max_depth)
+    return data
 
 
 # -- tables (forces, trajectories) ----------------------------------------------------------
@@ -433,57 +545,47 @@ def _check_header(names: list[str], label: str) -> list[str]:
 
 
 def _read_csv_table(path: Path, label: str):
+    # streamed line by line: memory is bounded by the rows kept, not by the file
+    from lfd_deburr.metrology.io import MAX_COLUMNS, MAX_LINE_CHARS, RowProblem, read_rows
+
     try:
-        text = path.read_text(encoding="utf-8-sig")
+        with open(path, encoding="utf-8-sig", errors="strict", newline=None) as fh:
+            header = fh.readline(MAX_LINE_CHARS + 2)
+            if len(header.rstrip("\r\n")) > MAX_LINE_CHARS:
+                raise InputError(f"{label}:header", f"longer than {MAX_LINE_CHARS} characters")
+            if not header.strip():
+                raise InputError(f"{label}:header", "the file is empty or has no header row")
+            names = _check_header(header.rstrip("\r\n").split(","), label)
+            if len(names) > MAX_COLUMNS:
+                raise InputError(f"{label}:header", f"has {len(names)} columns, at most "
+                                 f"{MAX_COLUMNS}")
+            try:
+                float(names[0])
+                numeric_header = True
+            except ValueError:
+                numeric_header = False
+            if numeric_header:
+                raise InputError(f"{label}:header", "the first row must name the columns "
+                                 f"(e.g. {','.join(FORCE_REQUIRED)}), got numbers")
+            # trailing blank lines are allowed; a blank line inside the data is an error
+            # of its row
+            try:
+                data = read_rows(fh, first_line=2, delimiter=",", ncols=len(names),
+                                 max_rows=max(1, MAX_TABLE_CELLS // len(names)),
+                                 blank="trailing")
+            except RowProblem as exc:
+                where = f"{label}:row {exc.line}"
+                if exc.column is not None and exc.column >= 0:
+                    raise InputError(f"{where}:{names[exc.column]}", exc.message) from None
+                if exc.message.startswith("has "):
+                    raise InputError(where, f"{exc.message.split(', expected')[0]}, the header "
+                                     f"has {len(names)} columns") from None
+                raise InputError(where, exc.message) from None
     except UnicodeDecodeError:
         raise InputError(label, "not a UTF-8 text CSV file") from None
     except OSError as exc:
         raise InputError(label, f"cannot read: {exc}") from None
-    lines = text.splitlines()
-    if not lines or not lines[0].strip():
-        raise InputError(f"{label}:header", "the file is empty or has no header row")
-    names = _check_header(lines[0].split(","), label)
-    try:
-        float(names[0])
-        numeric_header = True
-    except ValueError:
-        numeric_header = False
-    if numeric_header:
-        raise InputError(f"{label}:header", "the first row must name the columns "
-                         f"(e.g. {','.join(FORCE_REQUIRED)}), got numbers")
-    # drop trailing blank lines only; a blank line inside the data is an error of its row
-    n = len(lines)
-    while n > 1 and not lines[n - 1].strip():
-        n -= 1
-    body = lines[1:n]
-    if not body:
-        return names, np.empty((0, len(names))), 2
-    try:
-        data = np.loadtxt(io.StringIO("\n".join(body)), delimiter=",", ndmin=2,
-                          dtype=np.float64, comments=None)
-        if data.shape[1] != len(names):
-            raise ValueError("column count")
-    except ValueError:
-        data = _parse_rows(body, names, label)
-    return names, data, 2
-
-
-def _parse_rows(body: list[str], names: list[str], label: str) -> np.ndarray:
-    """Slow path: parse row by row to name the first bad row and column."""
-    out = np.empty((len(body), len(names)))
-    for i, line in enumerate(body):
-        row = i + 2
-        cells = line.split(",")
-        if len(cells) != len(names):
-            raise InputError(f"{label}:row {row}", f"has {len(cells)} values, the header "
-                             f"has {len(names)} columns")
-        for j, cell in enumerate(cells):
-            try:
-                out[i, j] = float(cell)
-            except ValueError:
-                raise InputError(f"{label}:row {row}:{names[j]}",
-                                 f"not a number: {cell.strip()!r}") from None
-    return out
+    return names, data.reshape(-1, len(names)), 2
 
 
 def _read_parquet(path: Path, label: str):
@@ -521,16 +623,28 @@ def _member_problem(name: str) -> str | None:
     return None
 
 
+def _over_ratio(size: int, packed: int, max_ratio: float | None) -> bool:
+    return max_ratio is not None and size > RATIO_FLOOR_BYTES and size > max_ratio * max(packed, 1)
+
+
+def _ratio_message(size: int, packed: int, max_ratio: float) -> str:
+    return (f"refused: {size} bytes from {packed} compressed bytes is a ratio over "
+            f"{max_ratio:g}:1 (a zip bomb?); at most {max_ratio:g}:1 per member")
+
+
 def safe_extract_zip(zip_path: str | os.PathLike, dest_dir: str | os.PathLike,
                      max_member_bytes: int = MAX_MEMBER_BYTES,
                      max_total_bytes: int = MAX_TOTAL_BYTES,
-                     max_members: int = MAX_MEMBERS) -> list[Path]:
+                     max_members: int = MAX_MEMBERS,
+                     max_ratio: float | None = MAX_RATIO) -> list[Path]:
     """Extract a zip bundle into ``dest_dir`` without trusting anything in it.
 
     Refused: absolute paths, ``..`` components, backslashes, symlinks and other special
-    files, encrypted members, duplicate names, more than ``max_members`` members, and
-    members (or a total) larger than the limits — checked on the declared sizes first and
-    again on the bytes actually decompressed (a zip bomb can lie in its header).
+    files, encrypted members, duplicate names, more than ``max_members`` members, members
+    (or a total) larger than the limits, and members over :data:`RATIO_FLOOR_BYTES` that
+    inflate more than ``max_ratio`` times their compressed size — checked on the declared
+    sizes first and again on the bytes actually decompressed (a zip bomb can lie in its
+    header).
 
     Parameters
     ----------
@@ -542,6 +656,9 @@ def safe_extract_zip(zip_path: str | os.PathLike, dest_dir: str | os.PathLike,
         Largest uncompressed member and total (bytes).
     max_members : int
         Most entries (files and folders).
+    max_ratio : float or None
+        Largest uncompressed / compressed size of a member bigger than
+        :data:`RATIO_FLOOR_BYTES` (None: no ratio limit).
 
     Returns
     -------
@@ -596,6 +713,9 @@ def safe_extract_zip(zip_path: str | os.PathLike, dest_dir: str | os.PathLike,
             if declared > max_total_bytes:
                 raise InputError(label, f"refused: more than {max_total_bytes} bytes "
                                  "uncompressed in total")
+            if _over_ratio(info.file_size, info.compress_size, max_ratio):
+                raise InputError(f"{label}:{name}", _ratio_message(
+                    info.file_size, info.compress_size, max_ratio))
         total = 0
         for info in infos:
             target = (root / info.filename).resolve()
@@ -622,6 +742,9 @@ def safe_extract_zip(zip_path: str | os.PathLike, dest_dir: str | os.PathLike,
                         if total > max_total_bytes:
                             raise InputError(label, f"refused: more than {max_total_bytes} "
                                              "bytes uncompressed in total")
+                        if _over_ratio(size, info.compress_size, max_ratio):
+                            raise InputError(f"{label}:{info.filename}", _ratio_message(
+                                size, info.compress_size, max_ratio))
                         dst.write(chunk)
             except InputError:
                 target.unlink(missing_ok=True)
@@ -806,7 +929,7 @@ def _check_overlap(forces: dict, points: np.ndarray, along: np.ndarray, forces_n
 
 
 def read_dataset(path: str | os.PathLike, extract_to: str | os.PathLike | None = None,
-                 **zip_limits) -> Dataset:
+                 on_read=None, **zip_limits) -> Dataset:
     """Read and validate a dataset folder or ``.zip`` bundle.
 
     Parameters
@@ -817,8 +940,11 @@ def read_dataset(path: str | os.PathLike, extract_to: str | os.PathLike | None =
     extract_to : path-like, optional
         Where to unpack a zip (must be empty or missing). By default a temporary folder
         that :meth:`Dataset.close` removes.
+    on_read : callable, optional
+        Called with each file's name (as in the manifest) before it is read, e.g. to say
+        which file a crashed reader was reading.
     **zip_limits
-        ``max_member_bytes``, ``max_total_bytes``, ``max_members`` for
+        ``max_member_bytes``, ``max_total_bytes``, ``max_members``, ``max_ratio`` for
         :func:`safe_extract_zip`.
 
     Returns
@@ -841,23 +967,28 @@ def read_dataset(path: str | os.PathLike, extract_to: str | os.PathLike | None =
             dest = Path(extract_to)
         try:
             safe_extract_zip(path, dest, **zip_limits)
-            ds = _read_folder(dest, owned)
+            ds = _read_folder(dest, owned, on_read)
         except BaseException:
             if owned is not None:
                 shutil.rmtree(owned, ignore_errors=True)
             raise
         return ds
     if path.is_dir():
-        return _read_folder(path, None)
+        return _read_folder(path, None, on_read)
     if path.is_file() and path.name == MANIFEST_NAME:
-        return _read_folder(path.parent, None)
+        return _read_folder(path.parent, None, on_read)
     if not path.exists():
         raise InputError(str(path), "no such dataset folder or .zip file")
     raise InputError(str(path), "a dataset is a folder with manifest.json or a .zip bundle")
 
 
-def _read_folder(folder: Path, owned: Path | None) -> Dataset:
+def _read_folder(folder: Path, owned: Path | None, on_read=None) -> Dataset:
+    def reading(name: str) -> None:
+        if on_read is not None:
+            on_read(name)
+
     root = _find_root(folder)
+    reading(MANIFEST_NAME)
     manifest = read_manifest(root / MANIFEST_NAME)
     names = manifest.file_fields()
     files: dict[str, Path] = {}
@@ -873,13 +1004,17 @@ def _read_folder(folder: Path, owned: Path | None) -> Dataset:
         files[name] = p
     forces = trajectory = scan_points = pre_points = None
     if manifest.kind == "deflection":
+        reading(manifest.forces)
         forces = read_table(files[manifest.forces], FORCE_REQUIRED, label=manifest.forces)
     elif manifest.kind == "demonstration":
+        reading(manifest.trajectory)
         trajectory = read_table(files[manifest.trajectory], TRAJECTORY_REQUIRED,
                                 label=manifest.trajectory, min_rows=3)
     if manifest.kind in ("deflection", "scan"):
+        reading(manifest.scan)
         scan_points = _read_points(files[manifest.scan], manifest.scan)
         if manifest.pre_scan:
+            reading(manifest.pre_scan)
             pre_points = _read_points(files[manifest.pre_scan], manifest.pre_scan)
     manifest_data = manifest.model_dump(mode="json")
     ds = Dataset(manifest, root, files, _content_hash(manifest_data, files), forces=forces,
