@@ -2,7 +2,8 @@
 
 Built once by ``lfd-deburr serve`` (or a test) and handed to :func:`service.app.create_app`.
 Environment variables honoured by :meth:`Settings.from_env`: ``LFD_DATABASE_URL`` (default:
-SQLite in the data directory) and ``LFD_ADMIN_KEY`` (a bootstrap admin key).
+SQLite in the data directory) and ``LFD_ADMIN_KEY`` (a bootstrap admin key); limits as
+``LFD_<SETTING>`` (e.g. ``LFD_MAX_UNPACKED_BYTES``, ``LFD_VALIDATE_MEMORY_BYTES``).
 """
 
 from __future__ import annotations
@@ -35,13 +36,23 @@ class Settings:
     max_zip_members : int
         Largest number of members in an uploaded zip bundle.
     max_unpacked_bytes : int
-        Largest total unpacked size of a zip bundle (bytes).
+        Largest total unpacked size of a zip bundle, and of any member (bytes).
     session_idle_s : float
         A session with no step for this long (s) is closed and its summary stored.
     max_sessions : int
         Largest number of open sessions (over it, ``POST /v1/sessions`` answers 409).
     job_workers : int
         Worker processes for training and report jobs (1–2 on a small machine).
+    max_zip_ratio : float
+        Largest compression ratio (unpacked / packed bytes) of a zip member over 1 MiB;
+        a zip bomb inflates about 1000:1, numeric data 2–10:1.
+    validate_memory_bytes : int
+        Address-space limit (bytes) of the subprocess that unpacks and validates an
+        upload; over it the upload is refused (422), the server is untouched.
+    validate_timeout_s : float
+        Wall-time (and CPU-time) limit (s) of that subprocess; over it, it is killed, 422.
+    validate_workers : int
+        Most uploads validated at once (each in its own subprocess); more wait their turn.
     """
 
     data_dir: Path
@@ -49,10 +60,15 @@ class Settings:
     admin_key: str | None = None
     max_upload_bytes: int = 256 * MIB
     max_zip_members: int = 64
-    max_unpacked_bytes: int = 1024 * MIB
+    max_unpacked_bytes: int = 256 * MIB
     session_idle_s: float = 300.0
     max_sessions: int = 256
     job_workers: int = 1
+    # -- untrusted uploads: zip limits and the validating subprocess
+    max_zip_ratio: float = 200.0
+    validate_memory_bytes: int = 2048 * MIB
+    validate_timeout_s: float = 120.0
+    validate_workers: int = 2
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -69,6 +85,12 @@ class Settings:
             value = os.environ.get(f"LFD_{name.upper()}")
             if value:
                 env[name] = float(value) if name == "session_idle_s" else int(value)
+        for name, kind in (("max_unpacked_bytes", int), ("max_zip_ratio", float),
+                           ("validate_memory_bytes", int), ("validate_timeout_s", float),
+                           ("validate_workers", int)):
+            value = os.environ.get(f"LFD_{name.upper()}")
+            if value:
+                env[name] = kind(value)
         env.update({k: v for k, v in overrides.items() if v is not None})
         return cls(data_dir=data_dir, **env)
 

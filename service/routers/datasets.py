@@ -1,8 +1,10 @@
 """``/v1/datasets``: upload (a zip bundle, or a manifest plus files), list, get, delete.
 
-An upload is streamed to a scratch folder in the data directory (size-limited), validated
-by :func:`lfd_deburr.training.datasets.read_dataset`, and stored as one canonical zip blob
-(manifest.json and the files it names, in name order). The dataset id is the content id
+An upload is streamed to a scratch folder in the data directory (size-limited), unpacked
+and validated by :func:`lfd_deburr.training.datasets.read_dataset` in a throw-away
+subprocess with memory and time limits (:mod:`service.validation`: a reader that crashes
+costs that process, not the server), and stored as one canonical zip blob (manifest.json
+and the files it names, in name order). The dataset id is the content id
 of the dataset, so the same content uploaded twice — zipped or as files — has one id.
 """
 
@@ -28,6 +30,7 @@ from service.routers._common import get_or_404, iso
 from service.schemas import PROBLEM_RESPONSES, DatasetList, DatasetOut
 from service.storage.models import DatasetRow, ModelRow
 from service.uploads import Upload, receive_multipart, safe_relative_name
+from service.validation import validate_upload
 
 _SAFE_LABEL = re.compile(r"^[A-Za-z0-9._ -]{1,100}$")
 
@@ -54,15 +57,13 @@ def _out(row: DatasetRow) -> DatasetOut:
                       summary=row.summary, size=row.size, created=iso(row.created))
 
 
-def _assemble(upload: Upload, state) -> Path:
-    """The dataset folder (or zip path) inside the upload's scratch folder."""
-    settings = state.settings
+def _assemble(upload: Upload, state) -> tuple[Path, Path | None, str]:
+    """(dataset folder, zip bundle or None, bundle label) inside the upload's scratch
+    folder; a bundle is unpacked into the folder by the validating subprocess."""
     bundles = [p for p in upload.files if p.field == "bundle"]
     if bundles:
         if len(bundles) > 1 or "manifest" in upload.fields or any(p.field == "files" for p in upload.files):
             raise Problem(422, "give one 'bundle', or 'manifest' + 'files', not both", "bundle")
-        from lfd_deburr.training.datasets import safe_extract_zip
-
         # name the zip as the client did, so errors read "ramp.zip:member"
         label = bundles[0].filename.replace("\\", "/").rsplit("/", 1)[-1] or "bundle.zip"
         if not _SAFE_LABEL.match(label):
@@ -70,11 +71,7 @@ def _assemble(upload: Upload, state) -> Path:
         zip_path = upload.folder / "bundle" / label
         zip_path.parent.mkdir()
         os.replace(bundles[0].path, zip_path)
-        dest = upload.folder / "dataset"
-        safe_extract_zip(zip_path, dest, max_member_bytes=settings.max_unpacked_bytes,
-                         max_total_bytes=settings.max_unpacked_bytes,
-                         max_members=settings.max_zip_members)
-        return dest
+        return upload.folder / "dataset", zip_path, label
     manifest_parts = [p for p in upload.files if p.field == "manifest"]
     if "manifest" not in upload.fields and not manifest_parts:
         raise Problem(422, "multipart field 'bundle' (a .zip) or 'manifest' (+ 'files') is required",
@@ -102,58 +99,53 @@ def _assemble(upload: Upload, state) -> Path:
             raise Problem(422, f"file {name!r} given twice", "files")
         target.parent.mkdir(parents=True, exist_ok=True)
         os.replace(part.path, target)
-    return dest
+    return dest, None, ""
 
 
 def _store(upload: Upload, state) -> tuple[DatasetRow, bool]:
     """Validate and store an upload; (row, created)."""
-    from lfd_deburr.training.datasets import read_dataset
-
-    folder = _assemble(upload, state)
-    ds = read_dataset(folder)
+    folder, zip_path, label = _assemble(upload, state)
+    ds = validate_upload(folder, upload.folder, state.settings, zip_path, label)
+    with state.db() as db:
+        row = db.scalar(select(DatasetRow).where(DatasetRow.sha256 == ds["sha256"]))
+        if row is not None:
+            return row, False
+    summary = ds["summary"]
+    # canonical bundle: manifest + named files, sorted, fixed times, written to a temp
+    # file in the blob store and renamed into place under its sha256
+    fd, tmp = state.blobs.new_temp()
     try:
-        with state.db() as db:
-            row = db.scalar(select(DatasetRow).where(DatasetRow.sha256 == ds.sha256))
-            if row is not None:
-                return row, False
-        summary = ds.summary()
-        # canonical bundle: manifest + named files, sorted, fixed times, written to a temp
-        # file in the blob store and renamed into place under its sha256
-        fd, tmp = state.blobs.new_temp()
+        with os.fdopen(fd, "wb") as fh:
+            with zipfile.ZipFile(fh, "w", zipfile.ZIP_DEFLATED) as zf:
+                members = {"manifest.json": ds["root"] / "manifest.json",
+                           **{name: Path(p) for name, p in ds["files"].items()}}
+                for name in sorted(members):
+                    info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
+                    info.compress_type = zipfile.ZIP_DEFLATED
+                    info.external_attr = 0o644 << 16
+                    with zf.open(info, "w") as out, open(members[name], "rb") as src:
+                        while chunk := src.read(1 << 20):
+                            out.write(chunk)
+        digest = hashlib.sha256()
+        with open(tmp, "rb") as fh:
+            while chunk := fh.read(1 << 20):
+                digest.update(chunk)
+        blob_sha = digest.hexdigest()
+        size = tmp.stat().st_size
+        state.blobs.commit_temp(tmp, blob_sha)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    row = DatasetRow(id=ds["id"], sha256=ds["sha256"], kind=ds["kind"], name=ds["name"],
+                     summary=summary, blob_sha256=blob_sha, size=size)
+    with state.db() as db:
+        db.add(row)
         try:
-            with os.fdopen(fd, "wb") as fh:
-                with zipfile.ZipFile(fh, "w", zipfile.ZIP_DEFLATED) as zf:
-                    members = {"manifest.json": ds.root / "manifest.json",
-                               **{name: Path(p) for name, p in ds.files.items()}}
-                    for name in sorted(members):
-                        info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
-                        info.compress_type = zipfile.ZIP_DEFLATED
-                        info.external_attr = 0o644 << 16
-                        with zf.open(info, "w") as out, open(members[name], "rb") as src:
-                            while chunk := src.read(1 << 20):
-                                out.write(chunk)
-            digest = hashlib.sha256()
-            with open(tmp, "rb") as fh:
-                while chunk := fh.read(1 << 20):
-                    digest.update(chunk)
-            blob_sha = digest.hexdigest()
-            size = tmp.stat().st_size
-            state.blobs.commit_temp(tmp, blob_sha)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
-        row = DatasetRow(id=ds.id, sha256=ds.sha256, kind=ds.kind, name=ds.name,
-                         summary=summary, blob_sha256=blob_sha, size=size)
-        with state.db() as db:
-            db.add(row)
-            try:
-                db.commit()
-            except IntegrityError:  # the same content uploaded concurrently
-                db.rollback()
-                return db.scalar(select(DatasetRow).where(DatasetRow.sha256 == ds.sha256)), False
-        return row, True
-    finally:
-        ds.close()
+            db.commit()
+        except IntegrityError:  # the same content uploaded concurrently
+            db.rollback()
+            return db.scalar(select(DatasetRow).where(DatasetRow.sha256 == ds["sha256"])), False
+    return row, True
 
 
 @router.post("/v1/datasets", status_code=201, response_model=DatasetOut,

@@ -1,0 +1,245 @@
+"""Validate an uploaded dataset in a throw-away subprocess, never in the server.
+
+A dataset is untrusted input for third-party readers (Open3D's, numpy's). A reader that
+aborts (SIGABRT), crashes (SIGSEGV), runs out of memory or loops must take down only a
+process made for this one upload, never the server and its live correction sessions. So
+:func:`validate_upload` starts ``python -m service.validation`` with a JSON request on
+stdin (paths and limits: no untrusted data crosses the pipe, and nothing is pickled). The
+child limits itself (address space, CPU time, file size, no core dump) before it opens
+anything, unpacks the bundle with :func:`~lfd_deburr.training.datasets.safe_extract_zip`,
+validates it with :func:`~lfd_deburr.training.datasets.read_dataset`, and writes the
+summary as JSON to a result file. The parent waits with a wall-time limit and turns every
+way the child can fail into a 422 problem naming the file it was reading.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+from service.problems import Problem
+
+__all__ = ["validate_upload", "main"]
+
+_ROOT = Path(__file__).resolve().parents[1]  # the folder holding the service package
+_SLOTS: dict[int, threading.BoundedSemaphore] = {}
+_SLOTS_LOCK = threading.Lock()
+_STDERR_TAIL = 4096
+_MARK = "lfd-validate: reading "
+
+
+def _slots(n: int) -> threading.BoundedSemaphore:
+    with _SLOTS_LOCK:
+        if n not in _SLOTS:
+            _SLOTS[n] = threading.BoundedSemaphore(n)
+        return _SLOTS[n]
+
+
+def _signal_name(number: int) -> str:
+    try:
+        return signal.Signals(number).name
+    except ValueError:
+        return f"signal {number}"
+
+
+def _tail(path: Path) -> str:
+    try:
+        with open(path, "rb") as fh:
+            fh.seek(0, os.SEEK_END)
+            fh.seek(max(0, fh.tell() - _STDERR_TAIL))
+            return fh.read().decode("utf-8", "replace")
+    except OSError:
+        return ""
+
+
+def _last_file(stderr: str, default: str) -> str:
+    names = [ln[len(_MARK):].strip() for ln in stderr.splitlines() if ln.startswith(_MARK)]
+    return names[-1] if names else default
+
+
+def _reason(stderr: str) -> str:
+    """The reader's own last words, if it left any (e.g. glibc's "buffer overflow
+    detected", RPly's "Line too long"), shortened."""
+    lines = [ln.strip() for ln in stderr.splitlines()
+             if ln.strip() and not ln.startswith(_MARK) and not ln.startswith("Traceback")]
+    text = "; ".join(lines[-2:])
+    return text[:200]
+
+
+def validate_upload(folder: Path, scratch: Path, settings, zip_path: Path | None = None,
+                    zip_label: str = "bundle.zip") -> dict:
+    """Unpack (a bundle) and validate a dataset in a subprocess; its facts as a dict.
+
+    Parameters
+    ----------
+    folder : Path
+        The dataset folder (for a bundle: where it is unpacked; must not exist yet).
+    scratch : Path
+        The upload's scratch folder (request, result and log files go here).
+    settings : service.settings.Settings
+        Limits: ``validate_memory_bytes``, ``validate_timeout_s``, ``validate_workers``,
+        ``max_unpacked_bytes``, ``max_zip_members``, ``max_zip_ratio``.
+    zip_path : Path, optional
+        A zip bundle to unpack into ``folder`` first.
+    zip_label : str
+        The bundle's name in errors (``"ramp.zip:member"``).
+
+    Returns
+    -------
+    dict
+        ``id``, ``sha256``, ``kind``, ``name``, ``summary``, ``root`` (the folder holding
+        manifest.json) and ``files`` (manifest name → path), paths inside ``folder``.
+
+    Raises
+    ------
+    Problem
+        422 naming the file and field for invalid data, and for a reader that crashed,
+        ran out of memory or time (the child is killed; the caller removes ``scratch``).
+    """
+    request = {
+        "folder": str(folder), "zip": None if zip_path is None else str(zip_path),
+        "result": str(scratch / "validation.json"),
+        "memory_bytes": int(settings.validate_memory_bytes),
+        "cpu_s": float(settings.validate_timeout_s),
+        "limits": {"max_member_bytes": int(settings.max_unpacked_bytes),
+                   "max_total_bytes": int(settings.max_unpacked_bytes),
+                   "max_members": int(settings.max_zip_members),
+                   "max_ratio": float(settings.max_zip_ratio)},
+    }
+    default_name = zip_label if zip_path is not None else "the dataset"
+    log_path = scratch / "validation.log"
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(_ROOT), *filter(None, [env.get("PYTHONPATH")])])
+    # -P: the scratch folder (the working directory) must not be on the child's path;
+    # one thread per library: thread pools reserve address space the limit would count
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        env[name] = "1"
+    timeout = float(settings.validate_timeout_s)
+    with _slots(max(1, int(settings.validate_workers))):
+        with open(log_path, "wb") as log:
+            proc = subprocess.Popen(
+                [sys.executable, "-P", "-m", "service.validation"], stdin=subprocess.PIPE,
+                stdout=log, stderr=log, env=env, cwd=str(scratch), close_fds=True,
+                start_new_session=True)
+            try:
+                proc.stdin.write(json.dumps(request).encode())
+                proc.stdin.close()
+            except BrokenPipeError:
+                pass
+            try:
+                rc = proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+                name = _last_file(_tail(log_path), default_name)
+                raise Problem(422, f"could not read {name}: reading took longer than "
+                              f"{timeout:g} s and was stopped; nothing was stored", name) from None
+    stderr = _tail(log_path)
+    name = _last_file(stderr, default_name)
+    result = None
+    try:
+        result = json.loads(Path(request["result"]).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        pass
+    if rc != 0 or not isinstance(result, dict):
+        if rc < 0:
+            why = f"the reader crashed ({_signal_name(-rc)}, signal {-rc})"
+        elif rc == 0:
+            why = "the reader gave no result"
+        else:
+            why = f"the reader exited with status {rc}"
+        detail = _reason(stderr)
+        raise Problem(422, f"could not read {name}: {why}{': ' + detail if detail else ''}; "
+                      "nothing was stored", name)
+    if not result.get("ok"):
+        raise Problem(422, str(result.get("message", "invalid dataset")),
+                      str(result.get("field", name)))
+    base = Path(folder).resolve()
+    root = Path(result["root"]).resolve()
+    files = {n: Path(p).resolve() for n, p in result["files"].items()}
+    for p in (root, *files.values()):
+        if p != base and base not in p.parents:  # the child names only its own files
+            raise Problem(422, "the dataset names a file outside its folder", name)
+    result["root"], result["files"] = root, files
+    return result
+
+
+# -- in the child ------------------------------------------------------------------------------
+def _limit(memory_bytes: int, cpu_s: float, file_bytes: int) -> None:
+    import resource
+
+    def cap(which, value):
+        _, hard = resource.getrlimit(which)
+        if hard != resource.RLIM_INFINITY:
+            value = min(value, hard)
+        resource.setrlimit(which, (value, hard))
+
+    cap(resource.RLIMIT_CORE, 0)
+    if memory_bytes > 0:
+        cap(resource.RLIMIT_AS, int(memory_bytes))
+    if cpu_s > 0:
+        cap(resource.RLIMIT_CPU, int(cpu_s) + 1)
+    cap(resource.RLIMIT_FSIZE, int(file_bytes))
+
+
+def _run(request: dict) -> dict:
+    from lfd_deburr.errors import InputError
+    from lfd_deburr.training.datasets import read_dataset, safe_extract_zip
+
+    current = ["dataset"]
+
+    def reading(name: str) -> None:
+        current[0] = name
+        sys.stderr.write(f"{_MARK}{name}\n")
+        sys.stderr.flush()
+
+    folder = Path(request["folder"])
+    try:
+        if request.get("zip"):
+            reading(Path(request["zip"]).name)
+            safe_extract_zip(request["zip"], folder, **request["limits"])
+        ds = read_dataset(folder, on_read=reading)
+        try:
+            reference = ds.manifest.reference if ds.kind != "demonstration" else None
+            if reference is not None and reference.type == "mesh":
+                # the mesh is read (by Open3D) here, where a crash costs only this process
+                from lfd_deburr.metrology.reference import MeshReference
+
+                reading(reference.path)
+                try:
+                    MeshReference(ds.root / reference.path)
+                except InputError as exc:
+                    raise InputError(reference.path, exc.message) from None
+            return {"ok": True, "id": ds.id, "sha256": ds.sha256, "kind": ds.kind,
+                    "name": ds.name, "summary": ds.summary(), "root": str(ds.root),
+                    "files": {n: str(p) for n, p in ds.files.items()}}
+        finally:
+            ds.close()
+    except InputError as exc:
+        return {"ok": False, "field": exc.field, "message": exc.message}
+    except MemoryError:
+        limit = request.get("memory_bytes", 0) / 2**20
+        return {"ok": False, "field": current[0], "message": f"could not read {current[0]}: "
+                f"reading needs more memory than the limit of {limit:.0f} MiB; nothing was stored"}
+
+
+def main() -> int:
+    """Child entry point: a JSON request on stdin, the result in its ``result`` file."""
+    request = json.loads(sys.stdin.read())
+    limits = request["limits"]
+    _limit(request["memory_bytes"], request["cpu_s"], limits["max_member_bytes"] + 2**20)
+    result = _run(request)
+    out = Path(request["result"])
+    tmp = out.with_suffix(".tmp")
+    tmp.write_text(json.dumps(result, allow_nan=False), encoding="utf-8")
+    os.replace(tmp, out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
