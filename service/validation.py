@@ -22,8 +22,6 @@ import sys
 import threading
 from pathlib import Path
 
-from service.problems import Problem
-
 __all__ = ["validate_upload", "main"]
 
 _ROOT = Path(__file__).resolve().parents[1]  # the folder holding the service package
@@ -101,6 +99,8 @@ def validate_upload(folder: Path, scratch: Path, settings, zip_path: Path | None
         422 naming the file and field for invalid data, and for a reader that crashed,
         ran out of memory or time (the child is killed; the caller removes ``scratch``).
     """
+    from service.problems import Problem  # here: the child need not import FastAPI
+
     request = {
         "folder": str(folder), "zip": None if zip_path is None else str(zip_path),
         "result": str(scratch / "validation.json"),

@@ -3,22 +3,21 @@
     from lfd_deburr.training import read_dataset, train, TrainConfig
     artifact = train(["data/samples/ramp-450", "data/samples/straight-450"], TrainConfig())
 
-Only the artifact module is imported eagerly (the control package imports it); the rest is
-loaded on first use, so importing this package stays light and free of cycles.
+Every module is loaded on first use, so importing this package stays light and free of
+cycles: reading a dataset (:mod:`~lfd_deburr.training.datasets`, e.g. in the service's
+validating subprocess) does not load scikit-learn.
 """
 
-from lfd_deburr.training.artifact import (
-    ARTIFACT_FORMAT, CompensationModel, ModelArtifact, build_artifact, read_artifact)
-
 _LAZY = {
+    "ARTIFACT_FORMAT": "artifact", "CompensationModel": "artifact", "ModelArtifact": "artifact",
+    "build_artifact": "artifact", "read_artifact": "artifact",
     "Dataset": "datasets", "read_dataset": "datasets", "safe_extract_zip": "datasets",
     "read_manifest": "datasets", "DATASET_FORMAT": "datasets",
     "align_dataset": "alignment", "pool_pairs": "alignment",
     "TrainConfig": "fitting", "train": "fitting", "replay_rmse": "fitting",
 }
 
-__all__ = ["ARTIFACT_FORMAT", "CompensationModel", "ModelArtifact", "build_artifact",
-           "read_artifact", *_LAZY]
+__all__ = list(_LAZY)
 
 
 def __getattr__(name):
