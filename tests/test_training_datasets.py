@@ -322,3 +322,96 @@ def test_table_round_trip_and_increasing_check(tmp_path_factory, values):
             read_table(path)
         first = int(np.argmax(steps <= 0)) + 1
         assert info.value.field == f"f.csv:row {first + 2}:t"
+
+
+# -- untrusted files: limits ----------------------------------------------------------------------
+def test_blank_line_inside_the_data_is_an_error_of_its_row(sample):
+    csv = sample / "forces.csv"
+    lines = csv.read_text().splitlines()
+    lines.insert(29, "")  # line 30 of the file
+    csv.write_text("\n".join(lines) + "\n\n\n")
+    e = _error(sample)
+    assert e.field == "forces.csv:row 30" and "blank line" in e.message
+    del lines[29]
+    csv.write_text("\n".join(lines) + "\n\n\n")  # trailing blank lines are fine
+    assert read_dataset(sample).summary()["n_force_samples"] == 2051
+
+
+def test_csv_line_too_long_is_refused(sample):
+    csv = sample / "forces.csv"
+    lines = csv.read_text().splitlines()
+    lines[4] = lines[4] + "," + "9" * 70_000
+    csv.write_text("\n".join(lines) + "\n")
+    e = _error(sample)
+    assert e.field == "forces.csv:row 5" and "longer than 65536" in e.message
+
+
+@pytest.mark.parametrize("meta, field, phrase", [
+    ('{"a": 1e309}', "manifest.json:meta.a", "overflows to infinity"),
+    ('{"a": [0, -1e999]}', "manifest.json:meta.a.1", "overflows to infinity"),
+    ('{"a": Infinity}', "manifest.json:meta.a", "Infinity"),
+    ('{"a": NaN}', "manifest.json:meta.a", "NaN"),
+    ('{"n": ' + "1" * 5000 + "}", "manifest.json:meta.n", "5000 digits"),
+    ('{"n": -' + "1" * 31 + "}", "manifest.json:meta.n", "31 digits"),
+    ("[" * 100_000 + "]" * 100_000, "manifest.json", "nested 100001 levels deep"),
+    ('{"a": ' * 40 + "1" + "}" * 40, "manifest.json", "at most 32"),
+])
+def test_manifest_json_limits(sample, meta, field, phrase):
+    text = (sample / "manifest.json").read_text().rstrip()
+    (sample / "manifest.json").write_text(text[:-1] + f', "meta": {meta}}}')
+    e = _error(sample)
+    assert e.field == field and phrase in e.message, e
+
+
+def test_manifest_json_limits_on_a_dict_and_in_range_values_kept(sample):
+    m = _manifest(sample)
+    m["meta"] = {"gain": float("inf")}
+    with pytest.raises(InputError) as info:
+        read_manifest(m)
+    assert info.value.field == "manifest.json:meta.gain"
+    m["meta"] = {"gain": 1.7e308, "n": 10 ** 29, "deep": [[[[1]]]], "s": "[[[[{{{{"}
+    assert read_manifest(m).meta["n"] == 10 ** 29
+    assert read_manifest(json.dumps(m)).meta == m["meta"]
+
+
+def test_zip_bomb_refused_on_the_ratio_declared_or_actual(tmp_path):
+    z = _zip_with(tmp_path / "bomb.zip", {"manifest.json": b"{}", "big.csv": b"0" * 8_000_000})
+    with pytest.raises(InputError) as info:
+        safe_extract_zip(z, tmp_path / "o1")
+    assert info.value.field == "bomb.zip:big.csv" and "ratio over 200:1" in info.value.message
+    assert not (tmp_path / "o1" / "big.csv").exists()
+    # allowed when asked for, and small members are not held to the ratio
+    safe_extract_zip(z, tmp_path / "o2", max_ratio=None)
+    assert (tmp_path / "o2" / "big.csv").stat().st_size == 8_000_000
+    small = _zip_with(tmp_path / "small.zip", {"zeros.csv": b"0" * 500_000})
+    safe_extract_zip(small, tmp_path / "o3")
+    # a header that lies about the size is caught on the bytes actually inflated
+    raw = bytearray(z.read_bytes())
+    cd = raw.rfind(b"PK\x01\x02")
+    at = raw.find(b"big.csv") - 30  # the member's local header
+    packed = int.from_bytes(raw[at + 18:at + 22], "little")
+    for pos in (at + 22, cd + 24):
+        raw[pos:pos + 4] = (packed * 2).to_bytes(4, "little")  # "2:1"
+    z.write_bytes(bytes(raw))
+    with pytest.raises(InputError) as info:
+        safe_extract_zip(z, tmp_path / "o4")
+    assert info.value.field == "bomb.zip:big.csv"
+    assert not (tmp_path / "o4" / "big.csv").exists()
+
+
+def test_truncated_scan_in_a_dataset_names_the_file(tmp_path):
+    d = tmp_path / "s"
+    d.mkdir()
+    (d / "manifest.json").write_text(json.dumps({
+        "format": "lfd-deburr/dataset@1", "kind": "scan", "name": "s",
+        "units": {"length": "mm", "angle": "deg", "force": "N", "time": "s"}, "scan": "scan.ply"}))
+    pts = np.column_stack([np.linspace(0, 8, 600), np.linspace(0, 40, 600), np.zeros(600)])
+    (d / "scan.ply").write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 1000\n"
+                                 b"property double x\nproperty double y\nproperty double z\n"
+                                 b"end_header\n" + pts.tobytes())
+    seen = []
+    with pytest.raises(InputError) as info:
+        read_dataset(d, on_read=seen.append)
+    assert info.value.field == "scan.ply"
+    assert "declares 1000 vertices, holds 600" in info.value.message
+    assert seen == ["manifest.json", "scan.ply"]
