@@ -21,6 +21,7 @@ from __future__ import annotations
 import csv
 import io as _io
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -50,8 +51,8 @@ MAX_POINTS = 20_000_000
 #: Most values per data line / properties per element.
 MAX_COLUMNS = 64
 
-# Rows are parsed in blocks of this many lines: numpy speed, bounded memory.
-_BLOCK_LINES = 32_768
+# Text is parsed in blocks of about this many bytes: numpy speed, bounded memory.
+_BLOCK_BYTES = 1 << 20
 
 _PLY_TYPES = {
     "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
@@ -144,21 +145,24 @@ def read_rows(fh, *, first_line: int = 1, delimiter: str | None = None,
               ncols: int | None = None, count: int | None = None,
               max_rows: int = MAX_POINTS, blank: str = "error", comment: str | None = None,
               max_line: int = MAX_LINE_CHARS) -> np.ndarray:
-    """Parse numeric text rows from an open text file, streaming, with bounded memory.
+    """Parse numeric text rows from an open binary file, streaming, with bounded memory.
+
+    The file is read in blocks of about 1 MiB cut at line ends; a block with no blank or
+    comment line is parsed by numpy in one go, so memory is the rows kept plus one block.
 
     Parameters
     ----------
-    fh : text file
-        Positioned at the first data line.
+    fh : binary file
+        Positioned at the first data line (UTF-8 text).
     first_line : int
         Line number (1-based, of the whole file) of that first line, for messages.
     delimiter : str or None
-        Value separator; None splits on whitespace.
+        Value separator; None splits on white space.
     ncols : int, optional
         Values each row must have (default: as many as the first row has).
     count : int, optional
-        Rows to read exactly (a declared count); fewer lines before the end of the file
-        raise ``RowProblem`` with ``column=-1`` ("holds only M").
+        Rows to read exactly (a declared count); the file ending before raises
+        ``RowProblem`` with ``column=-1`` ("holds only M"). Lines after them are not read.
     max_rows : int
         Most rows accepted.
     blank : {"error", "trailing", "skip"}
@@ -177,66 +181,102 @@ def read_rows(fh, *, first_line: int = 1, delimiter: str | None = None,
     RowProblem
         The first bad line: too long, blank inside the data, a wrong number of values,
         a value that is not a number, too many rows, or fewer rows than ``count``.
+    UnicodeDecodeError
+        The text is not UTF-8.
     """
+    state = {"ncols": ncols, "rows": 0, "line": first_line - 1, "blank_at": None}
     blocks: list[np.ndarray] = []
-    lines: list[str] = []
-    numbers: list[int] = []
-    line_no = first_line - 1
-    rows = 0
-    blank_at = None
-
-    def flush():
-        nonlocal ncols
-        if not lines:
-            return
-        if ncols is None:
-            ncols = len(_split(lines[0], delimiter))
-            if ncols > MAX_COLUMNS:
-                raise RowProblem(numbers[0], None, f"has {ncols} values, at most {MAX_COLUMNS}")
-        try:
-            block = np.loadtxt(lines, delimiter=delimiter, dtype=np.float64, ndmin=2,
-                               comments=None)
-            if block.shape[1] != ncols:
-                raise ValueError("column count")
-        except ValueError:
-            block = _parse_slowly(lines, numbers, delimiter, ncols)
-        blocks.append(block)
-        lines.clear()
-        numbers.clear()
-
-    while count is None or rows < count:
-        text = fh.readline(max_line + 2)
-        if not text:
-            break
-        line_no += 1
-        s = text.rstrip("\r\n")
-        if len(s) > max_line:
-            raise RowProblem(line_no, None, f"is longer than {max_line} characters")
-        if not s.strip():
-            if blank == "skip":
+    tail = b""
+    while count is None or state["rows"] < count:
+        data = fh.read(_BLOCK_BYTES)
+        if not data:
+            if not tail:
+                break
+            body, tail = tail, b""
+        else:
+            buf = tail + data
+            cut = buf.rfind(b"\n")
+            if cut < 0:
+                if len(buf) > max_line + 1:
+                    raise RowProblem(state["line"] + 1, None,
+                                     f"is longer than {max_line} characters")
+                tail = buf
                 continue
-            if blank == "error":
-                raise RowProblem(line_no, None, "blank line inside the data")
-            if blank_at is None:
-                blank_at = line_no
-            continue
-        if comment is not None and s.lstrip().startswith(comment):
-            continue
-        if blank_at is not None:
-            raise RowProblem(blank_at, None, "blank line inside the data")
-        rows += 1
-        if rows > max_rows:
-            raise RowProblem(line_no, None, f"more than {max_rows} rows")
-        lines.append(s)
-        numbers.append(line_no)
-        if len(lines) >= _BLOCK_LINES:
-            flush()
-    flush()
-    if count is not None and rows < count:
-        raise RowProblem(line_no + 1, -1, f"holds only {rows}")
+            body, tail = buf[:cut], buf[cut + 1:]
+            if len(tail) > max_line + 1:
+                raise RowProblem(state["line"] + body.count(b"\n") + 2, None,
+                                 f"is longer than {max_line} characters")
+        if b"\r" in body:
+            body = body.replace(b"\r\n", b"\n").removesuffix(b"\r")
+        _rows_block(body, blocks, state, delimiter, count, max_rows, blank, comment, max_line)
+    if count is not None and state["rows"] < count:
+        raise RowProblem(state["line"] + 1, -1, f"holds only {state['rows']}")
     if not blocks:
-        return np.empty((0, ncols or 0))
+        return np.empty((0, state["ncols"] or 0))
     return blocks[0] if len(blocks) == 1 else np.concatenate(blocks)
+
+
+def _rows_block(body: bytes, blocks, state, delimiter, count, max_rows, blank, comment,
+                max_line) -> None:
+    """Parse one block of whole lines (``body``, no final line end) into ``blocks``."""
+    first = state["line"] + 1
+    ends = np.flatnonzero(np.frombuffer(body, np.uint8) == 10)
+    n = ends.size + 1
+    if count is not None and state["rows"] + n > count:
+        # the declared rows end inside this block: what follows is not ours to read
+        n = count - state["rows"]
+        body = body[:ends[n - 1]]
+        ends = ends[:n - 1]
+    lengths = np.diff(ends, prepend=-1, append=len(body)) - 1
+    if lengths.size and lengths.max() > max_line:
+        i = int(np.argmax(lengths > max_line))
+        raise RowProblem(first + i, None, f"is longer than {max_line} characters")
+    if state["rows"] + n > max_rows:
+        raise RowProblem(first + max_rows - state["rows"], None, f"more than {max_rows} rows")
+    text = body.decode("utf-8")
+    block = None
+    if state["blank_at"] is None:
+        # the fast lane: numpy parses the block at once; a blank or comment line (numpy
+        # would skip it) or a bad value sends it down the slow lane, which names the line
+        try:
+            with warnings.catch_warnings():  # an empty block is the slow lane's to name
+                warnings.simplefilter("ignore")
+                block = np.loadtxt(_io.StringIO(text), delimiter=delimiter, dtype=np.float64,
+                                   ndmin=2, comments=None)
+            if block.shape[0] != n or (state["ncols"] is not None
+                                       and block.shape[1] != state["ncols"]):
+                block = None
+        except ValueError:
+            block = None
+    if block is None:
+        lines = text.split("\n")
+        kept, numbers = [], []
+        for line, row in enumerate(lines, start=first):
+            if not row.strip():
+                if blank == "error":
+                    raise RowProblem(line, None, "blank line inside the data")
+                if blank == "trailing" and state["blank_at"] is None:
+                    state["blank_at"] = line
+                continue
+            if comment is not None and row.lstrip().startswith(comment):
+                continue
+            if state["blank_at"] is not None:
+                raise RowProblem(state["blank_at"], None, "blank line inside the data")
+            kept.append(row)
+            numbers.append(line)
+        if kept:
+            if state["ncols"] is None:
+                state["ncols"] = len(_split(kept[0], delimiter))
+            block = _parse_slowly(kept, numbers, delimiter, state["ncols"])
+    state["line"] += n
+    if block is None:
+        return
+    if state["ncols"] is None:
+        state["ncols"] = block.shape[1]
+    if block.shape[1] > MAX_COLUMNS:
+        raise RowProblem(first, None, f"has {block.shape[1]} values, at most {MAX_COLUMNS}")
+    state["rows"] += block.shape[0]
+    blocks.append(block)
 
 
 def _parse_slowly(lines, numbers, delimiter, ncols) -> np.ndarray:
@@ -254,24 +294,23 @@ def _parse_slowly(lines, numbers, delimiter, ncols) -> np.ndarray:
     return out
 
 
-def _open_text(path: Path, label: str, offset: int = 0):
+def open_data_file(path: Path, label: str, offset: int = 0):
+    """The file as binary, at ``offset`` (at 0: after a UTF-8 byte-order mark)."""
     try:
-        raw = open(path, "rb")
+        fh = open(path, "rb")
     except OSError as exc:
         raise InputError(label, f"cannot read: {exc}") from None
-    raw.seek(offset)
-    return _io.TextIOWrapper(raw, encoding="utf-8-sig" if offset == 0 else "utf-8",
-                             errors="strict", newline=None)
+    fh.seek(offset)
+    if offset == 0 and fh.read(3) != b"\xef\xbb\xbf":
+        fh.seek(0)
+    return fh
 
 
-def _text_points(path: Path, label: str, **kw) -> np.ndarray:
-    try:
-        with _open_text(path, label) as fh:
-            return read_rows(fh, **kw)
-    except UnicodeDecodeError:
-        raise InputError(label, "not a text file (not UTF-8)") from None
-    except RowProblem as exc:
-        raise InputError(label, f"corrupt data at line {exc.line}: {exc.message}") from None
+def read_line(fh, max_line: int = MAX_LINE_CHARS) -> str | None:
+    """The next line as text without its end, or None at the end of the file; a line over
+    ``max_line`` characters comes back longer than that (the caller refuses it)."""
+    raw = fh.readline(max_line + 2)
+    return None if not raw else raw.decode("utf-8").rstrip("\r\n")
 
 
 # -- PLY -------------------------------------------------------------------------------------
@@ -454,10 +493,11 @@ def _read_ply(path: Path, label: str) -> np.ndarray:
     if fmt == "ascii":
         skip = sum(c for _, c, _ in before)
         try:
-            with _open_text(path, label, info["header_bytes"]) as fh:
+            with open_data_file(path, label, info["header_bytes"]) as fh:
                 first = _count_header_lines(path, info["header_bytes"]) + 1
                 for _ in range(skip):  # items of earlier elements, one line each
-                    if len(fh.readline(MAX_LINE_CHARS + 2)) > MAX_LINE_CHARS:
+                    text = read_line(fh)
+                    if text is not None and len(text) > MAX_LINE_CHARS:
                         raise RowProblem(first, None, f"is longer than {MAX_LINE_CHARS} characters")
                     first += 1
                 data = read_rows(fh, first_line=first, ncols=len(props), count=count,
@@ -480,7 +520,10 @@ def _read_ply(path: Path, label: str) -> np.ndarray:
         raise InputError(label, f"cannot read the vertex data: {exc}") from None
     if data.shape[0] != count:  # check_ply saw the length; the file changed since
         raise InputError(label, f"truncated: declares {count} vertices, holds {data.shape[0]}")
-    return np.column_stack([data[f"p{c}"].astype(np.float64) for c in cols])
+    out = np.empty((count, 3))
+    for j, c in enumerate(cols):
+        out[:, j] = data[f"p{c}"]
+    return out
 
 
 def _count_header_lines(path: Path, size: int) -> int:
@@ -571,7 +614,7 @@ def _read_pcd(path: Path, label: str) -> np.ndarray:
         at += c
     if info["data"] == "ascii":
         try:
-            with _open_text(path, label, info["header_bytes"]) as fh:
+            with open_data_file(path, label, info["header_bytes"]) as fh:
                 data = read_rows(fh, first_line=info["header_lines"] + 1, ncols=at,
                                  count=points, blank="error")
         except UnicodeDecodeError:
@@ -622,9 +665,9 @@ def _read_xyz_family(path: Path, label: str) -> np.ndarray:
     count = None
     first = 1
     try:
-        with _open_text(path, label) as fh:
+        with open_data_file(path, label) as fh:
             if suffix == ".pts":
-                head = fh.readline(MAX_LINE_CHARS + 2).strip()
+                head = (read_line(fh) or "").strip()
                 first = 2
                 if not head.isdigit() or len(head) > 12:
                     raise InputError(label, "corrupt data at line 1: a PTS file starts with "
@@ -633,8 +676,13 @@ def _read_xyz_family(path: Path, label: str) -> np.ndarray:
                 if count > MAX_POINTS:
                     raise InputError(label, f"declares {count} points, at most {MAX_POINTS} "
                                      "are accepted")
-            data = read_rows(fh, first_line=first, count=count, blank="trailing",
-                             comment="#")
+            # comment and trailing blank lines are allowed, so the count is checked after
+            data = read_rows(fh, first_line=first, blank="trailing", comment="#")
+            if count is not None:
+                if data.shape[0] < count:
+                    raise InputError(label, f"truncated: declares {count} points, holds only "
+                                     f"{data.shape[0]}")
+                data = data[:count]
     except UnicodeDecodeError:
         raise InputError(label, "not a text file (not UTF-8)") from None
     except RowProblem as exc:
@@ -651,19 +699,19 @@ def _read_xyz_family(path: Path, label: str) -> np.ndarray:
 def _read_csv(path: Path, label: str | None = None) -> np.ndarray:
     label = str(path) if label is None else label
     try:
-        with _open_text(path, label) as fh:
+        with open_data_file(path, label) as fh:
             header = None
             line_no = 0
             while True:  # the first line that is not blank or a comment
-                text = fh.readline(MAX_LINE_CHARS + 2)
-                if not text:
+                text = read_line(fh)
+                if text is None:
                     raise InputError(label, "the CSV file has no points")
                 line_no += 1
-                if len(text.rstrip("\r\n")) > MAX_LINE_CHARS:
+                if len(text) > MAX_LINE_CHARS:
                     raise InputError(label, f"corrupt data at line {line_no}: longer than "
                                      f"{MAX_LINE_CHARS} characters")
                 if text.strip() and not text.lstrip().startswith("#"):
-                    header = text.rstrip("\r\n")
+                    header = text
                     break
             delim = ";" if header.count(";") > header.count(",") else ","
             first = next(csv.reader([header], delimiter=delim))

@@ -546,16 +546,17 @@ def _check_header(names: list[str], label: str) -> list[str]:
 
 def _read_csv_table(path: Path, label: str):
     # streamed line by line: memory is bounded by the rows kept, not by the file
-    from lfd_deburr.metrology.io import MAX_COLUMNS, MAX_LINE_CHARS, RowProblem, read_rows
+    from lfd_deburr.metrology.io import (MAX_COLUMNS, MAX_LINE_CHARS, RowProblem, read_line,
+                                         open_data_file, read_rows)
 
     try:
-        with open(path, encoding="utf-8-sig", errors="strict", newline=None) as fh:
-            header = fh.readline(MAX_LINE_CHARS + 2)
-            if len(header.rstrip("\r\n")) > MAX_LINE_CHARS:
+        with open_data_file(path, label) as fh:
+            header = read_line(fh) or ""
+            if len(header) > MAX_LINE_CHARS:
                 raise InputError(f"{label}:header", f"longer than {MAX_LINE_CHARS} characters")
             if not header.strip():
                 raise InputError(f"{label}:header", "the file is empty or has no header row")
-            names = _check_header(header.rstrip("\r\n").split(","), label)
+            names = _check_header(header.split(","), label)
             if len(names) > MAX_COLUMNS:
                 raise InputError(f"{label}:header", f"has {len(names)} columns, at most "
                                  f"{MAX_COLUMNS}")
