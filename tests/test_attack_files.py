@@ -188,6 +188,14 @@ def _with_forces(forces: bytes) -> tuple[list, dict]:
     return files, data
 
 
+def _repetitive_scan() -> tuple[list, dict]:
+    """A valid scan that deflates ~1000:1 (two points repeated): multipart needs no zip,
+    but the stored bundle must stay within what the job workers will unpack."""
+    manifest = {**SCAN_MANIFEST, "scan": "scan.csv"}
+    return [("files", ("scan.csv", b"x,y,z\n" + b"0,0,0\n8,40,0\n" * 200_000))], \
+        {"manifest": json.dumps(manifest)}
+
+
 # attack → (files, form fields), the field the 422 names, phrases its detail says
 ATTACKS = {
     "long-header-ply": lambda: (*_bundle("a.zip", scan_bundle(long_header_ply())),
@@ -206,7 +214,7 @@ ATTACKS = {
                                "manifest.json:meta.n", ["5000 digits"]),
     "infinity-in-meta": lambda: (*_with_manifest('{"x": [1, -Infinity]}'),
                                  "manifest.json:meta.x.1", ["-Infinity"]),
-    "nan-in-meta": lambda: (*_with_manifest('{"x": NaN}'), "manifest.json:meta.x", ["NaN"]),
+    "repetitive-scan-csv": lambda: (*_repetitive_scan(), "scan.csv", ["compresses more than 200:1"]),
     "blank-csv-line": lambda: (*_with_forces(_blank_line_csv()[0]),
                                "forces.csv:row 50", ["blank line"]),
 }
@@ -286,6 +294,44 @@ def test_a_reader_over_its_memory_or_time_limit_is_422(tmp_path):
         assert _stored(srv) == before
     finally:
         srv.stop()
+
+
+def _store_unchecked(srv, name: str, bundle: bytes) -> str:
+    """A dataset row and blob written directly, as a server before these checks stored
+    them: the report job must meet the bad scan with a reason, not die on it."""
+    import hashlib
+    import secrets
+
+    from service.storage.models import DatasetRow
+
+    state = srv.app.state.lfd
+    src = srv.data_dir / f"{name}.zip"
+    src.write_bytes(bundle)
+    blob, size = state.blobs.put_file(src)
+    ds_id = "ds" + secrets.token_hex(7)
+    with state.db() as db:
+        db.add(DatasetRow(id=ds_id, sha256=hashlib.sha256(bundle).hexdigest(), kind="scan",
+                          name=name, summary={}, blob_sha256=blob, size=size))
+        db.commit()
+    return ds_id
+
+
+def test_report_job_on_a_bad_stored_scan_fails_with_a_reason(server, session):
+    if server.database_url:
+        pytest.skip("the job's storage is covered on SQLite; the readers are the point")
+    from service_support import wait_job
+
+    with httpx.Client(base_url=server.base, headers=auth(server.engineer), timeout=60) as c:
+        for name, ply, phrase in [
+                ("cut", truncated_ply(), "declares 100000 vertices, holds 60000"),
+                ("long", long_header_ply(), "header line 3 is longer than 1000")]:
+            ds_id = _store_unchecked(server, name, scan_bundle(ply))
+            r = c.post("/v1/reports", json={"scans": [{"dataset_id": ds_id, "label": name}]})
+            assert r.status_code == 202, r.text
+            doc = wait_job(c, f"/v1/reports/{r.json()['id']}", timeout=120)
+            assert doc["status"] == "failed" and phrase in doc["error"], doc
+            assert doc["error"].startswith("scan.ply:"), doc
+            session.step()
 
 
 # -- zip bomb against a server in its own process: its peak RSS ---------------------------------

@@ -102,6 +102,20 @@ def _assemble(upload: Upload, state) -> tuple[Path, Path | None, str]:
     return dest, None, ""
 
 
+def _check_ratio(bundle: Path) -> None:
+    """Refuse content the job workers would refuse to unpack: a stored member over the
+    library's compression-ratio limit (only a multipart upload can get here with one)."""
+    from lfd_deburr.training.datasets import MAX_RATIO, RATIO_FLOOR_BYTES
+
+    with zipfile.ZipFile(bundle) as zf:
+        for info in zf.infolist():
+            if info.file_size > RATIO_FLOOR_BYTES and \
+                    info.file_size > MAX_RATIO * max(info.compress_size, 1):
+                raise Problem(422, f"{info.filename} compresses more than {MAX_RATIO:g}:1 "
+                              "(repeated content?); stored bundles are held to that limit",
+                              info.filename)
+
+
 def _store(upload: Upload, state) -> tuple[DatasetRow, bool]:
     """Validate and store an upload; (row, created)."""
     folder, zip_path, label = _assemble(upload, state)
@@ -126,6 +140,7 @@ def _store(upload: Upload, state) -> tuple[DatasetRow, bool]:
                     with zf.open(info, "w") as out, open(members[name], "rb") as src:
                         while chunk := src.read(1 << 20):
                             out.write(chunk)
+        _check_ratio(tmp)
         digest = hashlib.sha256()
         with open(tmp, "rb") as fh:
             while chunk := fh.read(1 << 20):
@@ -154,7 +169,8 @@ async def upload_dataset(request: Request,
                          _: Principal = Depends(require("engineer"))) -> Response:
     """Multipart: ``bundle`` (a .zip), or ``manifest`` (JSON text) plus one ``files`` part
     per file it names. 201 with the new dataset; 200 if the same content is stored already;
-    413 over the size limit (nothing stored); 422 naming the bad file, member or field."""
+    413 over the size limit (nothing stored); 422 naming the bad file, member or field,
+    also when a reader crashed or ran out of memory or time in the validating subprocess."""
     state = request.app.state.lfd
     upload = await receive_multipart(request, state.settings.scratch_dir,
                                      state.settings.max_upload_bytes)
