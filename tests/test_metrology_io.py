@@ -232,3 +232,17 @@ def test_point_count_over_the_limit_refused_from_the_header(tmp_path):
     path.write_bytes(_ply("binary_little_endian", io.MAX_POINTS + 1))
     with pytest.raises(InputError, match=f"declares {io.MAX_POINTS + 1} vertices, at most"):
         read_scan(path)
+
+
+def test_ascii_ply_with_faces_before_the_vertices(tmp_path, cloud):
+    """In ASCII every item is one line, so elements before the vertices are skipped."""
+    head = (f"ply\nformat ascii 1.0\nelement face 2\nproperty list uchar int vertex_indices\n"
+            f"element vertex {len(cloud)}\nproperty double x\nproperty double y\n"
+            "property double z\nend_header\n")
+    body = "3 0 1 2\n4 0 1 2 3\n" + "\n".join(f"{x!r} {y!r} {z!r}" for x, y, z in cloud.tolist())
+    path = tmp_path / "faces-first.ply"
+    path.write_text(head + body + "\n")
+    assert np.array_equal(read_scan(path), cloud)
+    path.write_text(head + body.replace(repr(cloud.tolist()[3][1]), "y?", 1) + "\n")
+    with pytest.raises(InputError, match="corrupt data at line 15"):  # 9 + 2 faces + row 4
+        read_scan(path)

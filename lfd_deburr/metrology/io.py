@@ -485,10 +485,10 @@ def _read_ply(path: Path, label: str) -> np.ndarray:
     names = [n for n, _ in props]
     cols = [names.index(c) for c in "xyz"]
     before = elements[:k]
-    if any(isinstance(t, tuple) for _, _, ps in before for _, t in ps) or any(
-            isinstance(t, tuple) for _, t in props):
-        # variable-length items before or inside the vertices: numpy cannot seek to them;
-        # Open3D reads it, now that header and length are checked
+    lists_before = any(isinstance(t, tuple) for _, _, ps in before for _, t in ps)
+    if any(isinstance(t, tuple) for _, t in props) or (lists_before and fmt != "ascii"):
+        # variable-length items inside the vertices, or (binary) before them: numpy cannot
+        # find the values; Open3D reads it, now that header and length are checked
         return _read_with_open3d(path, label)
     if fmt == "ascii":
         skip = sum(c for _, c, _ in before)
