@@ -250,6 +250,8 @@ def test_a_crashing_reader_costs_only_its_subprocess(server, session, monkeypatc
     monkeypatch.setenv("LFD_UNSAFE_OPEN3D_PLY", "1")  # the subprocess inherits it
     before = _stored(server)
     r = _post(server, {"bundle": ("a.zip", scan_bundle(long_header_ply()))})
+    # Open3D's own last words prove it was the reader, not the start-up, that died
+    assert "buffer overflow" in r.json()["detail"] or "Line too long" in r.json()["detail"]
     _refused(server, session, r, "scan.ply", "could not read scan.ply", "the reader crashed",
              "SIGABRT", "nothing was stored")
     assert _stored(server) == before
