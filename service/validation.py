@@ -63,8 +63,12 @@ def _last_file(stderr: str, default: str) -> str:
 def _reason(stderr: str) -> str:
     """The reader's own last words, if it left any (e.g. glibc's "buffer overflow
     detected", RPly's "Line too long"), shortened."""
+    import re
+
+    stderr = re.sub(r"\x1b\[[0-9;]*m", "", stderr)  # Open3D colours its warnings
+    # a traceback's indented frame lines name server code: not for the client
     lines = [ln.strip() for ln in stderr.splitlines()
-             if ln.strip() and not ln.startswith(_MARK) and not ln.startswith("Traceback")]
+             if ln.strip() and not ln[0].isspace() and not ln.startswith((_MARK, "Traceback"))]
     text = "; ".join(lines[-2:])
     return text[:200]
 
