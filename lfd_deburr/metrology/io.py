@@ -334,9 +334,10 @@ def _header_lines(path: Path, label: str, magic: bytes | None, end: bytes | None
         nl = head.find(b"\n", pos)
         stop = nl if nl >= 0 else len(head)
         if stop - pos > MAX_HEADER_LINE_CHARS:
+            length = f"{stop - pos}{'' if nl >= 0 else ' or more'}"
             raise InputError(label, f"header line {len(lines) + 1} is longer than "
-                             f"{MAX_HEADER_LINE_CHARS} characters ({stop - pos} or more); "
-                             "refused before any reader sees it")
+                             f"{MAX_HEADER_LINE_CHARS} characters ({length}); refused before "
+                             "any reader sees it")
         if nl < 0:
             what = "end_header" if end is not None else "DATA line"
             raise InputError(label, f"no {what} in the first {MAX_HEADER_BYTES} bytes: "
