@@ -5,8 +5,9 @@
     app = create_app(Settings(data_dir="lfd-data"))
 
 Start-up (the lifespan): migrate the database, register the bootstrap admin key, clean the
-blob store's temporary files, fail jobs a dead server left running, start the job pool and
-the idle-session sweeper. Shut-down stops them.
+blob store's temporary files, fail jobs a dead server left running, pin the server to
+``event_loop_cpus`` if set, start the job pool's workers (their heavy imports done before the
+first session), and start the idle-session and stale-job sweepers. Shut-down stops them.
 """
 
 from __future__ import annotations
@@ -79,13 +80,14 @@ def create_app(settings: Settings) -> FastAPI:
         # a 1 kHz session scans only what the requests allocate (shorter p99 pauses).
         gc.collect()
         gc.freeze()
-        sweeper = asyncio.create_task(_sweep(state))
+        sweepers = [asyncio.create_task(_sweep(state)), asyncio.create_task(_sweep_jobs(state))]
         try:
             yield
         finally:
-            sweeper.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await sweeper
+            for sweeper in sweepers:
+                sweeper.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await sweeper
             await state.sessions.close_all(state, "server stopped")
             await run_in_threadpool(state.jobs.stop)
             engine.dispose()
@@ -127,7 +129,28 @@ def _start(state: AppState) -> None:
     from service.sessions import mark_lost_sessions
 
     mark_lost_sessions(state)
+    if state.settings.event_loop_cpus:
+        from service.jobs import pin_threads
+
+        pin_threads(state.settings.event_loop_cpus)
+    if state.settings.job_warm_up:
+        state.jobs.warm_up()
     state.jobs.start(state)
+
+
+async def _sweep_jobs(state: AppState) -> None:
+    """Fail running jobs whose worker stopped beating (see :meth:`service.jobs.JobPool.sweep`)."""
+    period = max(0.2, min(10.0, state.settings.job_lease_s / 4))
+    failing = False
+    while True:
+        await asyncio.sleep(period)
+        try:
+            await run_in_threadpool(state.jobs.sweep, state)
+            failing = False
+        except Exception:  # e.g. the database is away: say so once, keep trying
+            if not failing:
+                log.exception("job sweeper")
+            failing = True
 
 
 async def _sweep(state: AppState) -> None:

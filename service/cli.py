@@ -39,16 +39,34 @@ def serve(host: str = typer.Option("127.0.0.1", help="address to listen on"),
                                               help="largest upload (MiB)"),
           job_workers: int = typer.Option(1, "--job-workers", min=1, max=8,
                                           help="training/report worker processes"),
+          job_blas_threads: int = typer.Option(None, "--job-blas-threads", min=1, max=64,
+                                               help="BLAS/OpenMP threads per job worker "
+                                                    "(default 1)"),
+          event_loop_cpus: str = typer.Option(None, "--event-loop-cpus",
+                                              help="pin the server to these CPUs, e.g. '1' "
+                                                   "or '0,1'"),
+          worker_cpus: str = typer.Option(None, "--worker-cpus",
+                                          help="pin the job workers to these CPUs (default: "
+                                               "all but --event-loop-cpus)"),
+          job_lease: float = typer.Option(None, "--job-lease", min=1.0,
+                                          help="fail a running job whose worker sent no "
+                                               "heartbeat for this long (s; default 60)"),
           log_level: str = typer.Option("info", help="uvicorn log level")) -> None:
     """Run the HTTP/WebSocket service (uvicorn; uvloop and httptools where available)."""
     import uvicorn
 
     from service.app import create_app
-    from service.settings import Settings
+    from service.settings import Settings, parse_cpus
 
+    try:
+        cpus = {name: parse_cpus(text) for name, text in (("event_loop_cpus", event_loop_cpus),
+                                                           ("worker_cpus", worker_cpus)) if text}
+    except ValueError as exc:
+        raise typer.BadParameter(f"a CPU list such as '1' or '0,1': {exc}") from None
     settings = Settings.from_env(data_dir, session_idle_s=session_idle,
                                  max_upload_bytes=int(max_upload_mb * 1024 * 1024),
-                                 job_workers=job_workers)
+                                 job_workers=job_workers, job_blas_threads=job_blas_threads,
+                                 job_lease_s=job_lease, **cpus)
     engine, db, bootstrap_admin = _prepare(settings)
     key_file = bootstrap_admin(db, settings.admin_key, settings.admin_key_file)
     engine.dispose()

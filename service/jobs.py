@@ -9,32 +9,52 @@ Job state lives in the database (``models`` and ``reports`` rows: status queued 
 ready / failed, stage, progress 0–1, error), written by the worker itself, so it survives
 polling, the worker and the server. At start-up a job a dead server left ``running`` is
 failed with a reason, and ``queued`` jobs are submitted again.
+
+Workers must not starve the control loop: each runs at the lowest CPU priority (nice 19 and
+``SCHED_IDLE`` where the kernel allows), with ``job_blas_threads`` BLAS/OpenMP threads
+(default 1), optionally pinned to ``worker_cpus``; the pool is started and its heavy imports
+done during the server's start-up. A running job's worker writes a heartbeat every
+``job_heartbeat_s``; :meth:`JobPool.sweep` fails a job whose heartbeat is older than
+``job_lease_s`` (the worker was killed, frozen, or lost the database) and kills that worker.
 """
 
 from __future__ import annotations
 
+import contextlib
+import datetime as _dt
+import errno
 import json
 import logging
 import multiprocessing
 import os
 import shutil
+import signal
 import tempfile
 import threading
 import time
 import traceback
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
-from sqlalchemy import select
+from sqlalchemy import and_, or_, select, update
 
 from service.settings import Settings
 
-__all__ = ["JobPool", "run_training", "run_report", "RESTART_REASON"]
+__all__ = ["JobPool", "run_training", "run_report", "RESTART_REASON", "STALE_REASON",
+           "pin_threads", "worker_info"]
 
 log = logging.getLogger("service")
 
 RESTART_REASON = "the server stopped while this job was running; submit it again"
+#: why :meth:`JobPool.sweep` failed a job (formatted with the lease, s)
+STALE_REASON = "the worker stopped answering (no heartbeat for {lease:g} s)"
+
+#: thread-count variables of the BLAS and OpenMP runtimes NumPy, SciPy, scikit-learn and
+#: Open3D load; read once, when the library loads
+BLAS_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+             "BLIS_NUM_THREADS", "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
+_DISK_FULL = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG}
 
 _WORKER_ENGINES: dict[str, object] = {}
 
@@ -76,7 +96,44 @@ class _Progress:
             fraction = min(1.0, max(0.0, float(fraction)))
         except (TypeError, ValueError):
             fraction = 0.0
-        _update(self.url, self.table, self.row_id, stage=str(stage)[:64], progress=fraction)
+        _update(self.url, self.table, self.row_id, stage=str(stage)[:64], progress=fraction,
+                heartbeat=_now())
+
+
+def _now():
+    from service.storage.models import utcnow
+
+    return utcnow()
+
+
+class _Heartbeat:
+    """A thread that writes the running job's ``heartbeat`` every ``period`` (s), so the
+    server can tell a long fit from a dead or frozen worker."""
+
+    def __init__(self, url, table, row_id, period):
+        self.url, self.table, self.row_id, self.period = url, table, row_id, period
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True, name="lfd-heartbeat")
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join(timeout=5)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period):
+            try:
+                with _db(self.url)() as db:
+                    db.execute(update(self.table)
+                               .where(self.table.id == self.row_id,
+                                      self.table.status == "running")
+                               .values(heartbeat=_now()))
+                    db.commit()
+            except Exception:  # a database hiccup: the next beat tries again
+                log.debug("heartbeat of %s failed", self.row_id, exc_info=True)
 
 
 def _error_text(exc: BaseException) -> str:
@@ -84,6 +141,8 @@ def _error_text(exc: BaseException) -> str:
 
     if isinstance(exc, InputError):
         return f"{exc.field}: {exc.message}"
+    if isinstance(exc, OSError) and exc.errno in _DISK_FULL:
+        return f"the server's disk is full: {exc}"
     return f"{type(exc).__name__}: {exc}"
 
 
@@ -125,10 +184,13 @@ def _run_job(settings: Settings, row_type, job_id: str, stage: str, load, work) 
             if row is None or row.status != "queued":
                 return "skipped"
             row.status, row.started, row.stage = "running", utcnow(), stage
+            row.heartbeat, row.worker_pid = row.started, os.getpid()
             db.commit()
             loaded = load(db, row)
-        fields = work(loaded, BlobStore(settings.blob_dir), scratch,
-                      _Progress(url, row_type, job_id))
+        _limit_threads(settings.job_blas_threads)  # libraries a job loaded late included
+        with _Heartbeat(url, row_type, job_id, settings.job_heartbeat_s):
+            fields = work(loaded, BlobStore(settings.blob_dir), scratch,
+                          _Progress(url, row_type, job_id))
         _update(url, row_type, job_id, status="ready", progress=1.0, stage="done",
                 finished=utcnow(), **fields)
         return "ready"
@@ -228,10 +290,91 @@ def _watch_parent(parent_pid: int) -> None:
             os._exit(3)
 
 
-def _worker_init(parent_pid: int) -> None:
+def _thread_ids() -> list[int]:
+    try:
+        return [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:  # no /proc: the calling thread only
+        return [0]
+
+
+def pin_threads(cpus) -> bool:
+    """Pin every thread of this process (and the threads they start) to ``cpus``.
+
+    ``sched_setaffinity`` acts on one thread on Linux, so each is set; True if it worked.
+    """
+    if not cpus or not hasattr(os, "sched_setaffinity"):
+        return False
+    try:
+        for tid in _thread_ids():
+            with contextlib.suppress(ProcessLookupError):  # a thread that just ended
+                os.sched_setaffinity(tid, cpus)
+    except OSError as exc:
+        log.warning("could not pin to CPUs %s: %s", sorted(cpus), exc)
+        return False
+    return True
+
+
+def _lowest_priority(sched_idle: bool) -> None:
+    """nice 19 and, where allowed, SCHED_IDLE for every thread of this process; quietly
+    keeps what the kernel refuses (both are per thread on Linux)."""
+    for tid in _thread_ids():
+        with contextlib.suppress(OSError):
+            if tid:
+                os.setpriority(os.PRIO_PROCESS, tid, 19)
+            else:
+                os.nice(19)
+        if sched_idle and hasattr(os, "SCHED_IDLE"):
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
+
+
+def _limit_threads(n: int) -> None:
+    """At most ``n`` threads in every BLAS/OpenMP pool loaded so far (threadpoolctl)."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - comes with scikit-learn
+        return
+    threadpool_limits(limits=n)
+
+
+def _worker_init(parent_pid: int, blas_threads: int = 1, sched_idle: bool = True,
+                 cpus=None, ready=None) -> None:
+    """Set up a worker: lowest priority first (the imports below already run at it), its
+    CPUs, the thread-count variables (for libraries not loaded yet; the parent sets them
+    for the spawn too), the heavy imports, then threadpoolctl's limit for what is loaded."""
+    _lowest_priority(sched_idle)
+    if cpus:
+        pin_threads(cpus)
+    for name in BLAS_VARS:
+        os.environ[name] = str(blas_threads)
     threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True,
                      name="lfd-parent-watch").start()
     _warm_up()
+    _limit_threads(blas_threads)
+    if ready is not None:
+        with ready.get_lock():
+            ready.value += 1
+
+
+def worker_info() -> dict:
+    """What a worker runs with (run it in one with :meth:`JobPool.call`): pid, nice value,
+    whether ``SCHED_IDLE``, allowed CPUs, and each loaded BLAS/OpenMP pool's threads."""
+    try:
+        from threadpoolctl import threadpool_info
+
+        pools = [{"api": p.get("internal_api"), "threads": p.get("num_threads")}
+                 for p in threadpool_info()]
+    except ImportError:  # pragma: no cover
+        pools = []
+    idle = hasattr(os, "SCHED_IDLE") and os.sched_getscheduler(0) == os.SCHED_IDLE
+    return {"pid": os.getpid(), "nice": os.getpriority(os.PRIO_PROCESS, 0), "sched_idle": idle,
+            "cpus": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [],
+            "blas": pools}
+
+
+def _ready() -> int:
+    """A no-op job: makes the pool start a worker."""
+    return os.getpid()
 
 
 def _warm_up() -> None:
@@ -246,6 +389,27 @@ def _warm_up() -> None:
 
 
 # -- in the server process -----------------------------------------------------------------
+_ENV_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _spawn_env(blas_threads: int):
+    """The thread-count variables set while a worker may be spawned (it inherits them and
+    reads them when its NumPy loads, before any code of ours runs there), then restored:
+    the server's own libraries are loaded already and keep theirs."""
+    with _ENV_LOCK:
+        saved = {name: os.environ.get(name) for name in BLAS_VARS}
+        os.environ.update({name: str(blas_threads) for name in BLAS_VARS})
+        try:
+            yield
+        finally:
+            for name, value in saved.items():
+                if value is None:
+                    os.environ.pop(name, None)
+                else:
+                    os.environ[name] = value
+
+
 class JobPool:
     """The worker pool and the bookkeeping of submitted jobs.
 
@@ -258,17 +422,95 @@ class JobPool:
     def __init__(self, settings: Settings):
         self.settings = settings
         self._pool: ProcessPoolExecutor | None = None
+        self._ready = None
         self._lock = threading.Lock()
         self._stopped = False
+        self._requeued: dict[str, int] = {}
+        self.worker_cpus = settings.worker_cpus
+        if self.worker_cpus is None and settings.event_loop_cpus and hasattr(os, "sched_getaffinity"):
+            # the loop's CPUs are its own: the workers get the rest (all, if none is left)
+            rest = os.sched_getaffinity(0) - set(settings.event_loop_cpus)
+            self.worker_cpus = sorted(rest) or None
 
     def _executor(self) -> ProcessPoolExecutor:
         with self._lock:
             if self._pool is None:
                 ctx = multiprocessing.get_context("spawn")
-                self._pool = ProcessPoolExecutor(max_workers=self.settings.job_workers,
-                                                 mp_context=ctx, initializer=_worker_init,
-                                                 initargs=(os.getpid(),))
+                self._ready = ctx.Value("i", 0)
+                s = self.settings
+                self._pool = ProcessPoolExecutor(
+                    max_workers=s.job_workers, mp_context=ctx, initializer=_worker_init,
+                    initargs=(os.getpid(), s.job_blas_threads, s.job_sched_idle,
+                              self.worker_cpus, self._ready))
             return self._pool
+
+    def _submit(self, fn, *args) -> Future:
+        """Submit to the pool (which may start a worker now: with the thread-count
+        variables set, so they hold before the worker imports NumPy)."""
+        with _spawn_env(self.settings.job_blas_threads):
+            return self._executor().submit(fn, *args)
+
+    def warm_up(self, timeout: float = 120.0) -> int:
+        """Start every worker now and wait (at most ``timeout`` s) until each has done its
+        heavy imports; returns how many are ready."""
+        n = self.settings.job_workers
+        futures = [self._submit(_ready) for _ in range(n)]
+        deadline = time.monotonic() + timeout
+        ready = self._ready
+        while ready is not None and ready.value < n and time.monotonic() < deadline:
+            time.sleep(0.05)
+        for f in futures:
+            with contextlib.suppress(Exception):
+                f.result(timeout=max(0.0, deadline - time.monotonic()))
+        done = ready.value if ready is not None else 0
+        if done < n:
+            log.warning("only %d of %d job workers ready after %g s", done, n, timeout)
+        return done
+
+    def worker_pids(self) -> list[int]:
+        """Process ids of the live workers."""
+        pool = self._pool
+        processes = list(getattr(pool, "_processes", {}).values()) if pool else []
+        return sorted(p.pid for p in processes if p.is_alive())
+
+    def call(self, fn, *args) -> Future:
+        """Run ``fn(*args)`` (an importable function) in a worker; its future."""
+        return self._submit(fn, *args)
+
+    def sweep(self, state) -> list[str]:
+        """Fail every running job whose heartbeat is older than ``job_lease_s``, with the
+        reason, and kill its worker if it is one of ours (a frozen worker would hold its
+        place in the pool for good); returns the ids failed.
+
+        Each failure is one conditional ``UPDATE ... WHERE status = 'running' AND
+        heartbeat < cutoff``: a job that finished or beat meanwhile is left alone.
+        """
+        from service.storage.models import ModelRow, ReportRow, utcnow
+
+        lease = self.settings.job_lease_s
+        now = utcnow()
+        cutoff = now - _dt.timedelta(seconds=lease)
+        reason = STALE_REASON.format(lease=lease)
+        failed, kill = [], []
+        with state.db() as db:
+            for table in (ModelRow, ReportRow):
+                stale = and_(table.status == "running",
+                             or_(table.heartbeat < cutoff,
+                                 and_(table.heartbeat.is_(None), table.started < cutoff)))
+                for row_id, pid in db.execute(select(table.id, table.worker_pid).where(stale)).all():
+                    done = db.execute(update(table).where(table.id == row_id, stale)
+                                      .values(status="failed", error=reason, finished=now))
+                    db.commit()
+                    if done.rowcount:
+                        log.warning("%s %s failed: %s", table.__tablename__, row_id, reason)
+                        failed.append(row_id)
+                        kill.append(pid)
+        ours = set(self.worker_pids())
+        for pid in kill:
+            if pid in ours:
+                with contextlib.suppress(OSError):
+                    os.kill(pid, signal.SIGKILL)
+        return failed
 
     def start(self, state) -> None:
         """Recover after a restart: fail jobs left running, resubmit queued ones."""
@@ -291,11 +533,11 @@ class JobPool:
             return
         fn = run_training if kind == "train" else run_report
         try:
-            future = self._executor().submit(fn, self.settings, job_id)
+            future = self._submit(fn, self.settings, job_id)
         except (BrokenProcessPool, RuntimeError):
             with self._lock:
                 self._pool = None
-            future = self._executor().submit(fn, self.settings, job_id)
+            future = self._submit(fn, self.settings, job_id)
         future.add_done_callback(lambda f: self._done(kind, job_id, f))
 
     def _done(self, kind: str, job_id: str, future) -> None:
@@ -309,21 +551,30 @@ class JobPool:
         from service.storage.db import make_engine, make_sessionmaker
 
         if isinstance(exc, BrokenProcessPool):
-            with self._lock:
-                self._pool = None
+            with self._lock:  # the broken pool only: a resubmit may have made a new one
+                if self._pool is not None and getattr(self._pool, "_broken", False):
+                    self._pool = None
         reason = RESTART_REASON if self._stopped else f"the worker process died ({exc})"
         table = ModelRow if kind == "train" else ReportRow
+        resubmit = False
         try:
             engine = make_engine(self.settings.url)
             with make_sessionmaker(engine)() as db:
                 row = db.get(table, job_id)
+                # never started: another job broke the pool, it runs in the new one (once:
+                # a worker that dies before it claims anything must not loop forever)
+                resubmit = (row is not None and row.status == "queued" and not self._stopped
+                            and self._requeued.get(job_id, 0) < 1)
                 statuses = ("running",) if self._stopped else ("queued", "running")
-                if row is not None and row.status in statuses:
+                if row is not None and not resubmit and row.status in statuses:
                     row.status, row.error, row.finished = "failed", reason, utcnow()
                     db.commit()
             engine.dispose()
         except Exception:
             log.exception("recording the failure of job %s", job_id)
+        if resubmit:
+            self._requeued[job_id] = self._requeued.get(job_id, 0) + 1
+            self.submit(kind, job_id)
 
     def stop(self) -> None:
         """Stop the pool (running jobs are abandoned; a restart fails them with a reason)."""

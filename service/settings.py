@@ -2,7 +2,10 @@
 
 Built once by ``lfd-deburr serve`` (or a test) and handed to :func:`service.app.create_app`.
 Environment variables honoured by :meth:`Settings.from_env`: ``LFD_DATABASE_URL`` (default:
-SQLite in the data directory) and ``LFD_ADMIN_KEY`` (a bootstrap admin key).
+SQLite in the data directory) and ``LFD_ADMIN_KEY`` (a bootstrap admin key); the job-worker
+settings as ``LFD_JOB_BLAS_THREADS``, ``LFD_JOB_SCHED_IDLE``, ``LFD_JOB_WARM_UP``,
+``LFD_JOB_HEARTBEAT_S``, ``LFD_JOB_LEASE_S``, ``LFD_EVENT_LOOP_CPUS`` and ``LFD_WORKER_CPUS``
+(CPU lists as ``0,1`` or ``0-3``).
 """
 
 from __future__ import annotations
@@ -11,9 +14,38 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-__all__ = ["Settings"]
+__all__ = ["Settings", "parse_cpus"]
 
 MIB = 1024 * 1024
+
+
+def parse_cpus(text: str) -> list[int]:
+    """CPU numbers from ``"0"``, ``"0,1"`` or ``"0-3"`` (as ``taskset -c`` takes them)."""
+    cpus: set[int] = set()
+    for part in text.replace(" ", "").split(","):
+        if not part:
+            continue
+        lo, _, hi = part.partition("-")
+        cpus.update(range(int(lo), int(hi or lo) + 1))
+    if not cpus:
+        raise ValueError(f"no CPU numbers in {text!r}")
+    return sorted(cpus)
+
+
+def _job_env() -> dict:
+    """The job-worker settings given as ``LFD_JOB_*`` / ``LFD_*_CPUS`` variables."""
+    out: dict = {}
+    for name, kind in (("job_blas_threads", int), ("job_heartbeat_s", float),
+                       ("job_lease_s", float), ("event_loop_cpus", parse_cpus),
+                       ("worker_cpus", parse_cpus)):
+        value = os.environ.get(f"LFD_{name.upper()}")
+        if value:
+            out[name] = kind(value)
+    for name in ("job_sched_idle", "job_warm_up"):
+        value = os.environ.get(f"LFD_{name.upper()}")
+        if value:
+            out[name] = value.strip().lower() not in ("0", "false", "no", "off")
+    return out
 
 
 @dataclass
@@ -42,6 +74,26 @@ class Settings:
         Largest number of open sessions (over it, ``POST /v1/sessions`` answers 409).
     job_workers : int
         Worker processes for training and report jobs (1–2 on a small machine).
+    job_blas_threads : int
+        BLAS/OpenMP threads in each job worker (``OMP_NUM_THREADS`` & co. and threadpoolctl);
+        1 keeps a fit from spreading over the cores the control loop needs.
+    job_sched_idle : bool
+        Run job workers at the lowest CPU priority: nice 19 and, where the kernel allows,
+        ``SCHED_IDLE`` (they get a core only when nothing else wants it).
+    event_loop_cpus : list of int, optional
+        CPUs the server process (its event loop and threads) is pinned to; None: all.
+    worker_cpus : list of int, optional
+        CPUs the job workers are pinned to; None: all, less ``event_loop_cpus`` when that
+        leaves any.
+    job_warm_up : bool
+        Start the workers and import their heavy libraries during start-up, so the first job
+        after a restart does not compete with live sessions for it.
+    job_heartbeat_s : float, optional
+        A running job's worker writes its heartbeat this often (s); None: a quarter of
+        ``job_lease_s``, at most 5 s.
+    job_lease_s : float
+        A running job whose heartbeat is older than this (s) is failed: its worker stopped
+        answering (killed, frozen, or it lost the database).
     """
 
     data_dir: Path
@@ -53,12 +105,33 @@ class Settings:
     session_idle_s: float = 300.0
     max_sessions: int = 256
     job_workers: int = 1
+    # -- job workers: CPU priority, threads, placement, liveness --------------------------
+    job_blas_threads: int = 1
+    job_sched_idle: bool = True
+    event_loop_cpus: list[int] | None = None
+    worker_cpus: list[int] | None = None
+    job_warm_up: bool = True
+    job_heartbeat_s: float | None = None
+    job_lease_s: float = 60.0
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
         self.data_dir = Path(self.data_dir).absolute()
         if self.job_workers < 1:
             raise ValueError("job_workers must be >= 1")
+        if self.job_blas_threads < 1:
+            raise ValueError("job_blas_threads must be >= 1")
+        if self.job_heartbeat_s is None:
+            self.job_heartbeat_s = min(5.0, self.job_lease_s / 4)
+        if not 0 < self.job_heartbeat_s < self.job_lease_s:
+            raise ValueError("need 0 < job_heartbeat_s < job_lease_s")
+        for name in ("event_loop_cpus", "worker_cpus"):
+            cpus = getattr(self, name)
+            if cpus is not None:
+                cpus = sorted({int(c) for c in cpus})
+                if not cpus or cpus[0] < 0:
+                    raise ValueError(f"{name} must list CPU numbers >= 0")
+                setattr(self, name, cpus)
 
     @classmethod
     def from_env(cls, data_dir, **overrides) -> "Settings":
@@ -69,6 +142,7 @@ class Settings:
             value = os.environ.get(f"LFD_{name.upper()}")
             if value:
                 env[name] = float(value) if name == "session_idle_s" else int(value)
+        env.update(_job_env())
         env.update({k: v for k, v in overrides.items() if v is not None})
         return cls(data_dir=data_dir, **env)
 

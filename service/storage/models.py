@@ -77,6 +77,10 @@ class ModelRow(Base):
     created: Mapped[_dt.datetime] = mapped_column(_TS, default=utcnow)
     started: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
     finished: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
+    #: last sign of life of the worker running the job (written every few seconds)
+    heartbeat: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
+    #: process id of the worker that claimed the job
+    worker_pid: Mapped[int | None] = mapped_column(Integer, nullable=True)
 
 
 class ReportRow(Base):
@@ -95,6 +99,10 @@ class ReportRow(Base):
     created: Mapped[_dt.datetime] = mapped_column(_TS, default=utcnow)
     started: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
     finished: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
+    #: last sign of life of the worker running the job (written every few seconds)
+    heartbeat: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
+    #: process id of the worker that claimed the job
+    worker_pid: Mapped[int | None] = mapped_column(Integer, nullable=True)
 
 
 class CalibrationRow(Base):
