@@ -358,7 +358,10 @@ def _worker_init(parent_pid: int, blas_threads: int = 1, sched_idle: bool = True
 
 def worker_info() -> dict:
     """What a worker runs with (run it in one with :meth:`JobPool.call`): pid, nice value,
-    whether ``SCHED_IDLE``, allowed CPUs, and each loaded BLAS/OpenMP pool's threads."""
+    whether ``SCHED_IDLE``, allowed CPUs, whether the heavy libraries are imported (``warm``)
+    and each loaded BLAS/OpenMP pool's threads."""
+    import sys
+
     try:
         from threadpoolctl import threadpool_info
 
@@ -369,12 +372,16 @@ def worker_info() -> dict:
     idle = hasattr(os, "SCHED_IDLE") and os.sched_getscheduler(0) == os.SCHED_IDLE
     return {"pid": os.getpid(), "nice": os.getpriority(os.PRIO_PROCESS, 0), "sched_idle": idle,
             "cpus": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [],
-            "blas": pools}
+            "warm": all(m in sys.modules for m in _HEAVY), "blas": pools}
 
 
 def _ready() -> int:
     """A no-op job: makes the pool start a worker."""
     return os.getpid()
+
+
+#: what :func:`_warm_up` imports (Open3D, scikit-learn, SciPy come with them)
+_HEAVY = ("lfd_deburr.reports.analysis", "lfd_deburr.training.datasets")
 
 
 def _warm_up() -> None:

@@ -2,7 +2,8 @@
 
 Raise :class:`Problem` anywhere in a request; :func:`install` registers handlers that turn
 it, FastAPI's validation errors, :class:`lfd_deburr.errors.InputError`, Starlette's HTTP
-errors and anything unexpected into ``application/problem+json`` bodies::
+errors and anything unexpected into ``application/problem+json`` bodies (a full disk, from
+anywhere, is 507 Insufficient Storage: the server's condition, not the client's)::
 
     {"type": "about:blank", "title": "Unprocessable Content", "status": 422,
      "detail": "must be finite", "field": "fn", "errors": [...]}
@@ -10,6 +11,8 @@ errors and anything unexpected into ``application/problem+json`` bodies::
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import http
 import json
 import logging
@@ -22,7 +25,8 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from lfd_deburr.errors import InputError
 
-__all__ = ["Problem", "problem_body", "problem_response", "install", "PROBLEM_TYPE"]
+__all__ = ["Problem", "problem_body", "problem_response", "install", "PROBLEM_TYPE",
+           "disk_full", "storage_problem", "DISK_FULL_ERRNOS"]
 
 log = logging.getLogger("service")
 
@@ -52,6 +56,40 @@ class Problem(Exception):
         self.headers = headers
         self.extra = extra
         super().__init__(detail)
+
+
+#: errno values that mean "no room to write" (disk full, quota, file-size limit): the
+#: server's condition, not the client's fault
+DISK_FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG})
+
+
+def disk_full(exc: BaseException | None) -> OSError | None:
+    """The disk-full :class:`OSError` behind ``exc`` (itself, or in its cause/context
+    chain, e.g. a library's ``InputError`` raised while handling one), or None."""
+    seen = 0
+    while exc is not None and seen < 16:
+        if isinstance(exc, OSError) and exc.errno in DISK_FULL_ERRNOS:
+            return exc
+        exc = exc.__cause__ or exc.__context__
+        seen += 1
+    return None
+
+
+def _disk_full_problem(what: str = "the upload") -> Problem:
+    return Problem(507, f"the server has no room to store {what} (its disk is full); "
+                        "nothing was stored, try again later")
+
+
+@contextlib.contextmanager
+def storage_problem(what: str = "the upload"):
+    """Around writes to the data directory: a disk-full error becomes a 507 problem (the
+    caller's ``except``/``finally`` still removes what was half written)."""
+    try:
+        yield
+    except OSError as exc:
+        if exc.errno in DISK_FULL_ERRNOS:
+            raise _disk_full_problem(what) from exc
+        raise
 
 
 def _title(status: int) -> str:
@@ -116,7 +154,21 @@ async def _validation_handler(request: Request, exc: RequestValidationError):
 
 
 async def _input_handler(request: Request, exc: InputError):
+    if disk_full(exc) is not None:  # e.g. "cannot extract: [Errno 28] No space left"
+        return _disk_full_response(request, exc)
     return problem_response(422, exc.message, exc.field, request.url.path)
+
+
+def _disk_full_response(request: Request, exc: BaseException):
+    log.error("disk full on %s %s: %s", request.method, request.url.path, disk_full(exc))
+    p = _disk_full_problem()
+    return problem_response(p.status, p.detail, None, request.url.path)
+
+
+async def _os_handler(request: Request, exc: OSError):
+    if disk_full(exc) is not None:
+        return _disk_full_response(request, exc)
+    return await _unexpected_handler(request, exc)
 
 
 async def _http_handler(request: Request, exc: StarletteHTTPException):
@@ -126,6 +178,8 @@ async def _http_handler(request: Request, exc: StarletteHTTPException):
 
 
 async def _unexpected_handler(request: Request, exc: Exception):
+    if disk_full(exc) is not None:
+        return _disk_full_response(request, exc)
     log.exception("unexpected error on %s %s", request.method, request.url.path)
     return problem_response(500, "internal error (logged on the server)", None, request.url.path)
 
@@ -136,5 +190,6 @@ def install(app: FastAPI) -> None:
     app.add_exception_handler(RequestValidationError, _validation_handler)
     app.add_exception_handler(WebSocketRequestValidationError, _validation_handler)
     app.add_exception_handler(InputError, _input_handler)
+    app.add_exception_handler(OSError, _os_handler)
     app.add_exception_handler(StarletteHTTPException, _http_handler)
     app.add_exception_handler(Exception, _unexpected_handler)

@@ -54,12 +54,14 @@ PROBLEM_RESPONSES: dict[int | str, dict[str, Any]] = {
 
 
 class Health(_Out):
-    """Service liveness."""
+    """Service status: ``ok`` (HTTP 200), or ``degraded`` (HTTP 503) with the reason."""
 
-    status: Literal["ok"] = Field(description="always 'ok' when the service answers")
+    status: Literal["ok", "degraded"] = Field(
+        description="'ok', or 'degraded' when a dependency (the database) does not answer")
     version: str = Field(description="lfd-deburr version")
     database: str = Field(description="database dialect (sqlite or postgresql)")
     sessions: int = Field(description="open correction sessions (count)")
+    reason: str | None = Field(default=None, description="why the service is degraded")
 
 
 # -- datasets -----------------------------------------------------------------------------

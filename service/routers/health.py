@@ -1,18 +1,78 @@
-"""``GET /v1/health``: liveness and version (no auth)."""
+"""``GET /v1/health``: liveness, version and whether the database answers (no auth)."""
 
 from __future__ import annotations
 
+import asyncio
+import os
+import time
+
 from fastapi import APIRouter, Request
+from fastapi.responses import JSONResponse
+from sqlalchemy import text
+from starlette.concurrency import run_in_threadpool
 
 from lfd_deburr import __version__
 from service.schemas import Health
 
 router = APIRouter(tags=["health"])
 
+#: longest wait for the database's answer (s); longer is an outage for a 1 kHz service
+DB_TIMEOUT_S = 2.0
+#: a check's answer is reused this long (s): a tight polling loop costs one query a second
+CACHE_S = 1.0
 
-@router.get("/v1/health", response_model=Health, summary="Service status and version")
-async def health(request: Request) -> Health:
-    """Always answers while the service runs; no key needed."""
+
+def _check_database(state) -> str | None:
+    """None if the database answers ``SELECT 1``, else why not (text for people)."""
+    url = state.engine.url
+    if url.get_backend_name() == "sqlite" and url.database not in (None, "", ":memory:"):
+        # an open SQLite connection keeps answering from a deleted file: what it writes
+        # then is lost, so a missing file is an outage too
+        if not os.path.isfile(url.database):
+            return f"the database file {os.path.basename(url.database)} is missing"
+    try:
+        with state.engine.connect() as connection:
+            connection.execute(text("SELECT 1")).scalar_one()
+    except Exception as exc:  # any failure to answer is the reason
+        first = (str(exc).strip().splitlines() or [""])[0]
+        return f"the database does not answer: {type(exc).__name__}: {first}"[:300]
+    return None
+
+
+class _Probe:
+    """One database check at a time, its answer shared for :data:`CACHE_S`."""
+
+    def __init__(self):
+        self.lock = asyncio.Lock()
+        self.at = -1e9
+        self.reason: str | None = None
+
+    async def reason_for(self, state) -> str | None:
+        async with self.lock:
+            if time.monotonic() - self.at > CACHE_S:
+                try:
+                    self.reason = await asyncio.wait_for(
+                        run_in_threadpool(_check_database, state), DB_TIMEOUT_S)
+                except asyncio.TimeoutError:
+                    self.reason = f"the database did not answer within {DB_TIMEOUT_S:g} s"
+                self.at = time.monotonic()
+            return self.reason
+
+
+@router.get("/v1/health", response_model=Health, summary="Service status and version",
+            responses={503: {"model": Health, "description": "degraded: the database does "
+                                                              "not answer (see reason)"}})
+async def health(request: Request):
+    """``ok`` (200) while the service and its database answer; ``degraded`` (503) with the
+    reason when the database does not. No key needed."""
     state = request.app.state.lfd
-    return Health(status="ok", version=__version__, database=state.engine.dialect.name,
-                  sessions=len(state.sessions))
+    probe = getattr(request.app.state, "health_probe", None)
+    if probe is None:
+        probe = request.app.state.health_probe = _Probe()
+    reason = await probe.reason_for(state)
+    body = Health(status="degraded" if reason else "ok", version=__version__,
+                  database=state.engine.dialect.name, sessions=len(state.sessions),
+                  reason=reason)
+    if reason:
+        return JSONResponse(body.model_dump(mode="json"), status_code=503)
+    return body

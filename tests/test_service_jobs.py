@@ -1,0 +1,123 @@
+"""Job workers cannot starve the control loop, and a job whose worker stops answering does
+not stay ``running``: workers start with the server at the lowest CPU priority with one
+BLAS thread; a frozen worker's job is failed within the lease and the pool recovers."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import httpx
+import psutil
+import pytest
+
+from service.jobs import STALE_REASON, worker_info
+from service_support import (
+    SAMPLES, ProcessServer, ThreadServer, auth, drop_schema, new_pg_schema, postgres_available,
+    wait_job, zip_dataset)
+
+
+def test_workers_are_warm_low_priority_and_single_threaded_before_any_job(tmp_path):
+    cpus = sorted(os.sched_getaffinity(0))
+    pinned = cpus[-1:] if len(cpus) > 1 else None
+    srv = ThreadServer(tmp_path / "data", worker_cpus=pinned).start()
+    try:
+        jobs = srv.app.state.lfd.jobs
+        pids = jobs.worker_pids()  # started by the lifespan: no job was ever submitted
+        assert len(pids) == srv.app.state.lfd.settings.job_workers
+        for pid in pids:
+            assert os.getpriority(os.PRIO_PROCESS, pid) == 19
+            assert os.sched_getscheduler(pid) == os.SCHED_IDLE
+            # the thread-count variables were there when the worker's NumPy loaded
+            environ = open(f"/proc/{pid}/environ", "rb").read().split(b"\0")
+            assert b"OPENBLAS_NUM_THREADS=1" in environ and b"OMP_NUM_THREADS=1" in environ
+        info = jobs.call(worker_info).result(timeout=60)
+        assert info["pid"] in pids and info["warm"]  # heavy imports done at start-up
+        assert info["nice"] == 19 and info["sched_idle"]
+        assert info["blas"] and all(p["threads"] == 1 for p in info["blas"]), info["blas"]
+        if pinned:
+            assert info["cpus"] == pinned
+        # the server itself keeps normal priority
+        assert os.getpriority(os.PRIO_PROCESS, 0) == 0
+    finally:
+        srv.stop()
+
+
+def _train(c: httpx.Client) -> str:
+    ds = c.post("/v1/datasets", files={"bundle": ("r.zip", zip_dataset(SAMPLES / "ramp-450"))})
+    assert ds.status_code in (200, 201), ds.text
+    r = c.post("/v1/models", json={"name": "m", "dataset_ids": [ds.json()["id"]],
+                                   "config": {"estimator": "rbf"}})
+    assert r.status_code == 202, r.text
+    return r.json()["id"]
+
+
+@pytest.mark.parametrize("database", ["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
+def test_a_frozen_worker_fails_its_job_within_the_lease(tmp_path, database):
+    url = schema = None
+    if database == "postgres":
+        if not postgres_available():
+            pytest.skip("no PostgreSQL on 127.0.0.1:5432")
+        url, schema = new_pg_schema()
+    lease = 4.0
+    (tmp_path / "data").mkdir()
+    srv = ProcessServer(tmp_path / "data", url, extra_args=["--job-lease", str(lease)]).start()
+    stopped = []
+    try:
+        workers = [p for p in psutil.Process(srv.proc.pid).children()
+                   if "spawn_main" in " ".join(p.cmdline())]  # not the resource tracker
+        assert workers, "the pool starts its worker with the server"
+        with httpx.Client(base_url=srv.base, headers=auth(), timeout=60) as c:
+            model = _train(c)
+            deadline = time.monotonic() + 60
+            while (doc := c.get(f"/v1/models/{model}").json())["status"] == "queued":
+                assert time.monotonic() < deadline
+                time.sleep(0.02)
+            assert doc["status"] == "running", doc
+            for w in workers:  # frozen: neither the job nor the heartbeat thread can write
+                w.send_signal(signal.SIGSTOP)
+                stopped.append(w)
+            frozen_at = time.monotonic()
+            doc = wait_job(c, f"/v1/models/{model}", timeout=4 * lease + 30)
+            took = time.monotonic() - frozen_at
+            assert doc["status"] == "failed"
+            assert doc["error"] == STALE_REASON.format(lease=lease)
+            assert took < lease + 10, took
+            # the frozen worker was killed and the pool recovered: the next job runs
+            for w in workers:
+                w.wait(timeout=30)
+            again = wait_job(c, f"/v1/models/{_train(c)}", timeout=180)
+            assert again["status"] == "ready", again
+    finally:
+        for w in stopped:
+            if w.is_running():
+                w.send_signal(signal.SIGKILL)
+        srv.stop()
+        if schema:
+            drop_schema(schema)
+
+
+def test_kill_9_of_a_worker_fails_its_job_only(tmp_path):
+    """The job that was running fails with the reason; the one queued behind it had not
+    started and runs in the new pool (it used to be failed with the same reason)."""
+    (tmp_path / "data").mkdir()
+    srv = ProcessServer(tmp_path / "data").start()
+    try:
+        with httpx.Client(base_url=srv.base, headers=auth(), timeout=60) as c:
+            first, second = _train(c), _train(c)
+            deadline = time.monotonic() + 60
+            while (doc := c.get(f"/v1/models/{first}").json())["status"] == "queued":
+                assert time.monotonic() < deadline
+                time.sleep(0.02)
+            assert doc["status"] == "running", doc
+            assert c.get(f"/v1/models/{second}").json()["status"] == "queued"
+            for w in psutil.Process(srv.proc.pid).children():
+                if "spawn_main" in " ".join(w.cmdline()):
+                    w.send_signal(signal.SIGKILL)
+            doc = wait_job(c, f"/v1/models/{first}", timeout=30)
+            assert doc["status"] == "failed" and "worker process died" in doc["error"], doc
+            doc = wait_job(c, f"/v1/models/{second}", timeout=180)
+            assert doc["status"] == "ready", doc
+    finally:
+        srv.stop()
