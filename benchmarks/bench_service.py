@@ -1,6 +1,7 @@
 """Correction sessions driven like robot controllers (DESIGN §8).
 
     .venv/bin/python benchmarks/bench_service.py [--seconds 30] [--sessions 4] [--rate 1000] [--block-ms 250]
+    .venv/bin/python benchmarks/bench_service.py --with-training [--seconds 30] [--phase-s 8]
 
 Starts, on loopback ports of this machine:
 
@@ -21,6 +22,16 @@ come back in order and complete (``seq`` checked). Last, one client steps over H
 250 Hz in the same way, against the service and the echo server's HTTP answer.
 
 Targets: WebSocket p99 ≤ 1.3 × the echo's p99, nothing out of order; HTTP p99 ≤ 3 ms.
+
+``--with-training`` measures instead what a training job in the same server costs the control
+loop: the same 4 × 1 kHz WebSocket load runs against the service alone for about
+``2.4 × --seconds``, while the benchmark alternates phases of ``--phase-s``: no job, then
+fits of all the sample deflection datasets (estimator ``auto``) submitted one after another
+so that one is always running. The job's status is polled (5 Hz); each cycle counts as "with
+training" if it falls between two polls that both saw a fit running, "without" if it falls
+after the last fit was seen finished and before the next was submitted (transitions are
+dropped). Target: p99 with training ≤ 1.3 × p99 without. ``--server-option`` passes options
+to ``lfd-deburr serve`` (e.g. ``--server-option=--event-loop-cpus=1``).
 """
 
 from __future__ import annotations
@@ -36,6 +47,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -113,7 +125,8 @@ def _drive(steppers: list, rate: float, seconds: float, block: int, start: float
     period = 1.0 / rate
     k_count = len(steppers)
     total = warmup + k_count * int(seconds * rate)
-    results = [{"rtts": [], "cycles": [], "missed": 0, "disorder": 0} for _ in steppers]
+    results = [{"rtts": [], "cycles": [], "missed": 0, "missed_cycles": [], "disorder": 0}
+               for _ in steppers]
     seqs = [0] * k_count
     for i in range(total):
         deadline = start + i * period
@@ -135,6 +148,7 @@ def _drive(steppers: list, rate: float, seconds: float, block: int, start: float
             r["cycles"].append(i)
             if t1 > deadline + period:
                 r["missed"] += 1
+                r["missed_cycles"].append(i)
     return results
 
 
@@ -162,8 +176,10 @@ def _ws_client(urls: list[str], headers: list[dict], rate: float, seconds: float
 
 
 def _run_ws_clients(per_client: list[tuple[list[str], list[dict]]], rate: float,
-                    seconds: float, block: int) -> list[dict]:
-    """One process per client, all started on the same cycle grid; results per server."""
+                    seconds: float, block: int, on_start=None) -> list[dict]:
+    """One process per client, all started on the same cycle grid; results per server.
+
+    ``on_start(start)``, if given, is called with the grid's start (``perf_counter`` s)."""
     ctx = mp.get_context("spawn")
     ready, out, go, start = ctx.Queue(), ctx.Queue(), ctx.Event(), ctx.Value("d", 0.0)
     procs = [ctx.Process(target=_ws_client, args=(urls, hdrs, rate, seconds, block, ready, go,
@@ -174,6 +190,8 @@ def _run_ws_clients(per_client: list[tuple[list[str], list[dict]]], rate: float,
     for _ in procs:
         ready.get(timeout=120)
     start.value = time.perf_counter() + 0.2
+    if on_start is not None:
+        on_start(start.value)
     go.set()
     results = [out.get(timeout=2 * seconds + 120) for _ in procs]
     for p in procs:
@@ -185,6 +203,7 @@ def _merge(parts: list[dict]) -> dict:
     return {"rtts": [x for r in parts for x in r["rtts"]],
             "cycles": [x for r in parts for x in r["cycles"]],
             "missed": sum(r["missed"] for r in parts),
+            "missed_cycles": [x for r in parts for x in r["missed_cycles"]],
             "disorder": sum(r["disorder"] for r in parts)}
 
 
@@ -230,6 +249,141 @@ def _fmt(name: str, r: dict) -> str:
     return line
 
 
+class _Training(threading.Thread):
+    """Alternates phases without and with a fit running in the server, from ``start`` to
+    ``end`` (``perf_counter`` s), and records when each held (see the module docstring)."""
+
+    def __init__(self, client, dataset_ids: list[str], start: float, end: float,
+                 phase_s: float):
+        super().__init__(daemon=True)
+        self.c, self.ids, self.start_t, self.end, self.phase = client, dataset_ids, start, end, phase_s
+        self.on: list[tuple[float, float]] = []
+        self.off: list[tuple[float, float]] = []
+        self.fits = 0
+        self.error: str | None = None
+
+    def _submit(self) -> str:
+        r = self.c.post("/v1/models", json={"name": "bench-load", "dataset_ids": self.ids,
+                                            "config": {"estimator": "auto"}})
+        r.raise_for_status()
+        return r.json()["id"]
+
+    def _status(self, model_id: str) -> str:
+        doc = self.c.get(f"/v1/models/{model_id}").json()
+        if doc["status"] == "failed":
+            raise RuntimeError(f"a load fit failed: {doc['error']}")
+        return doc["status"]
+
+    def run(self) -> None:
+        try:
+            self._run()
+        except Exception as exc:  # reported by main
+            self.error = f"{type(exc).__name__}: {exc}"
+
+    def _run(self) -> None:
+        while time.perf_counter() < self.start_t:
+            time.sleep(0.01)
+        idle_from = self.start_t + 0.5  # after the clients' warm-up
+        while (now := time.perf_counter()) < self.end:
+            # without: nothing queued or running since idle_from
+            time.sleep(max(0.0, min(idle_from + self.phase, self.end) - now))
+            self.off.append((idle_from, time.perf_counter()))
+            if time.perf_counter() >= self.end:
+                return
+            # with: one fit after another until the phase is over, then the last one ends
+            phase_end = time.perf_counter() + self.phase
+            job, last_running = self._submit(), None
+            while True:
+                status = self._status(job)
+                t = time.perf_counter()
+                if status == "running":
+                    if last_running is not None:
+                        self.on.append((last_running, t))
+                    last_running = t
+                elif status == "ready":
+                    self.fits += 1
+                    last_running = None
+                    if t >= phase_end or t >= self.end:
+                        idle_from = t
+                        break
+                    job = self._submit()
+                else:  # queued
+                    last_running = None
+                time.sleep(0.2)
+
+
+def _split(ws: dict, start: float, rate: float, spans: list[tuple[float, float]]) -> dict:
+    """The cycles of ``ws`` whose send time falls in one of ``spans``."""
+    import bisect
+
+    spans = sorted(spans)
+    starts = [a for a, _ in spans]
+
+    def inside(i):
+        t = start + i / rate
+        k = bisect.bisect_right(starts, t) - 1
+        return k >= 0 and t < spans[k][1]
+
+    out = {"rtts": [], "cycles": [], "disorder": ws["disorder"],
+           "missed": sum(1 for i in ws["missed_cycles"] if inside(i))}
+    for rtt, i in zip(ws["rtts"], ws["cycles"]):
+        if inside(i):
+            out["rtts"].append(rtt)
+            out["cycles"].append(i)
+    return out
+
+
+def _with_training(args, c, headers: dict, svc_port: int, svc_pid: int, sids: list[str]) -> int:
+    """The ``--with-training`` run (see the module docstring)."""
+    import io
+    import zipfile
+
+    ids = []
+    for folder in sorted((ROOT / "data/samples").iterdir()):
+        manifest = folder / "manifest.json"
+        if not manifest.is_file() or json.loads(manifest.read_text()).get("kind") != "deflection":
+            continue
+        buf = io.BytesIO()
+        with zipfile.ZipFile(buf, "w") as zf:
+            for p in folder.iterdir():
+                zf.write(p, p.name)
+        r = c.post("/v1/datasets", files={"bundle": (f"{folder.name}.zip", buf.getvalue())})
+        r.raise_for_status()
+        ids.append(r.json()["id"])
+    seconds = 2.4 * args.seconds
+    holder = {}
+
+    def on_start(start):
+        holder["start"] = start
+        holder["training"] = _Training(c, ids, start, start + seconds, args.phase_s)
+        holder["training"].start()
+
+    (svc_ws,) = _run_ws_clients([([f"ws://127.0.0.1:{svc_port}/v1/sessions/{s}/stream"],
+                                  [headers]) for s in sids], args.rate, seconds, 1, on_start)
+    training = holder["training"]
+    training.join(timeout=600)
+    if training.error:
+        raise SystemExit(training.error)
+    start = holder["start"]
+    off = _split(svc_ws, start, args.rate, training.off)
+    on = _split(svc_ws, start, args.rate, training.on)
+    if not off["rtts"] or not on["rtts"]:
+        raise SystemExit("no cycles without or with training: use a longer --seconds")
+    off_r, on_r = _stats(off), _stats(on)
+    print(f"{len(training.off)} phases without and {len(training.on)} polls' spans with a fit "
+          f"running ({training.fits} fits of {len(ids)} datasets, estimator auto)")
+    print(_fmt("service WS, no training", off_r))
+    print(_fmt("service WS, training", on_r))
+    for name, r in (("no training", off), ("training", on)):
+        late = sum(x > 0.010 for x in r["rtts"]) / len(r["rtts"])
+        print(f"  {name:<12} answers later than 10 ms: {100 * late:.2f} %")
+    ratio = on_r["p99"] / off_r["p99"]
+    ok = "meets" if ratio <= 1.3 and svc_ws["disorder"] == 0 else "MISSES"
+    print(f"p99 ratio training/no training: {ratio:.2f} (target <= 1.3: {ok}); "
+          f"p50 ratio {on_r['p50'] / off_r['p50']:.2f}")
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=30.0,
@@ -239,6 +393,14 @@ def main() -> int:
     ap.add_argument("--http-rate", type=float, default=250.0, help="HTTP step rate (Hz)")
     ap.add_argument("--block-ms", type=float, default=250.0,
                     help="the clients switch between the servers this often (ms)")
+    ap.add_argument("--with-training", action="store_true",
+                    help="compare the service's WebSocket round trips with and without a "
+                         "training job running in it (no echo server)")
+    ap.add_argument("--phase-s", type=float, default=8.0,
+                    help="--with-training: length of each phase without / with fits (s)")
+    ap.add_argument("--server-option", action="append", default=[],
+                    help="an option for 'lfd-deburr serve' (repeatable), e.g. "
+                         "--server-option=--event-loop-cpus=1")
     args = ap.parse_args()
 
     import httpx
@@ -256,7 +418,8 @@ def main() -> int:
                             cwd=Path(__file__).parent)
     svc = subprocess.Popen([sys.executable, "-c", "from lfd_deburr.cli import main; main()",
                             "serve", "--host", "127.0.0.1", "--port", str(svc_port),
-                            "--data-dir", str(tmp / "data"), "--log-level", "warning"],
+                            "--data-dir", str(tmp / "data"), "--log-level", "warning",
+                            *args.server_option],
                            env=env, cwd=ROOT)
     try:
         _wait(f"http://127.0.0.1:{echo_port}/", echo)
@@ -278,12 +441,17 @@ def main() -> int:
             if doc["status"] != "ready":
                 raise SystemExit(f"training failed: {doc['error']}")
             block = max(1, round(args.block_ms * 1e-3 * args.rate))
-            print(f"{args.sessions} sessions at {args.rate:g} Hz, {args.seconds:g} s on each "
-                  f"server (one client process per session, paced; the clients switch "
-                  f"servers together every {block} cycles), loopback, {os.cpu_count()} CPUs")
             sids = [c.post("/v1/sessions", json={"model_id": model["id"], "policy": "dmp-al",
                                                  "dt": 1.0 / args.rate}).json()["id"]
                     for _ in range(args.sessions)]
+            if args.with_training:
+                print(f"{args.sessions} sessions at {args.rate:g} Hz for {2.4 * args.seconds:g} s "
+                      f"(one client process per session, paced), phases of {args.phase_s:g} s "
+                      f"without / with a fit running, loopback, {os.cpu_count()} CPUs")
+                return _with_training(args, c, headers, svc_port, svc.pid, sids)
+            print(f"{args.sessions} sessions at {args.rate:g} Hz, {args.seconds:g} s on each "
+                  f"server (one client process per session, paced; the clients switch "
+                  f"servers together every {block} cycles), loopback, {os.cpu_count()} CPUs")
             echo_url = f"ws://127.0.0.1:{echo_port}/"
             cpu0 = _cpu_s(echo.pid), _cpu_s(svc.pid)
             echo_ws, svc_ws = _run_ws_clients(

@@ -351,9 +351,9 @@ def _worker_init(parent_pid: int, blas_threads: int = 1, sched_idle: bool = True
                      name="lfd-parent-watch").start()
     _warm_up()
     _limit_threads(blas_threads)
-    if ready is not None:
-        with ready.get_lock():
-            ready.value += 1
+    if ready is not None:  # a pipe (a Value's lock would be a named semaphore to leak)
+        with contextlib.suppress(OSError):
+            ready.send_bytes(b"r")
 
 
 def worker_info() -> dict:
@@ -429,12 +429,13 @@ class JobPool:
     def __init__(self, settings: Settings):
         self.settings = settings
         self._pool: ProcessPoolExecutor | None = None
-        self._ready = None
+        self._ready_pipe = None
         self._lock = threading.Lock()
         self._stopped = False
         self._requeued: dict[str, int] = {}
         self.worker_cpus = settings.worker_cpus
-        if self.worker_cpus is None and settings.event_loop_cpus and hasattr(os, "sched_getaffinity"):
+        if (self.worker_cpus is None and settings.event_loop_cpus
+                and hasattr(os, "sched_getaffinity")):
             # the loop's CPUs are its own: the workers get the rest (all, if none is left)
             rest = os.sched_getaffinity(0) - set(settings.event_loop_cpus)
             self.worker_cpus = sorted(rest) or None
@@ -443,12 +444,15 @@ class JobPool:
         with self._lock:
             if self._pool is None:
                 ctx = multiprocessing.get_context("spawn")
-                self._ready = ctx.Value("i", 0)
+                if self._ready_pipe is not None:
+                    for end in self._ready_pipe:
+                        end.close()
+                self._ready_pipe = ctx.Pipe(duplex=False)  # (read, write): a byte per ready worker
                 s = self.settings
                 self._pool = ProcessPoolExecutor(
                     max_workers=s.job_workers, mp_context=ctx, initializer=_worker_init,
                     initargs=(os.getpid(), s.job_blas_threads, s.job_sched_idle,
-                              self.worker_cpus, self._ready))
+                              self.worker_cpus, self._ready_pipe[1]))
             return self._pool
 
     def _submit(self, fn, *args) -> Future:
@@ -463,13 +467,14 @@ class JobPool:
         n = self.settings.job_workers
         futures = [self._submit(_ready) for _ in range(n)]
         deadline = time.monotonic() + timeout
-        ready = self._ready
-        while ready is not None and ready.value < n and time.monotonic() < deadline:
-            time.sleep(0.05)
+        reader, done = self._ready_pipe[0], 0
+        with contextlib.suppress(OSError, EOFError):
+            while done < n and reader.poll(max(0.0, deadline - time.monotonic())):
+                reader.recv_bytes()
+                done += 1
         for f in futures:
             with contextlib.suppress(Exception):
                 f.result(timeout=max(0.0, deadline - time.monotonic()))
-        done = ready.value if ready is not None else 0
         if done < n:
             log.warning("only %d of %d job workers ready after %g s", done, n, timeout)
         return done
@@ -504,7 +509,8 @@ class JobPool:
                 stale = and_(table.status == "running",
                              or_(table.heartbeat < cutoff,
                                  and_(table.heartbeat.is_(None), table.started < cutoff)))
-                for row_id, pid in db.execute(select(table.id, table.worker_pid).where(stale)).all():
+                rows = db.execute(select(table.id, table.worker_pid).where(stale)).all()
+                for row_id, pid in rows:
                     done = db.execute(update(table).where(table.id == row_id, stale)
                                       .values(status="failed", error=reason, finished=now))
                     db.commit()
