@@ -84,11 +84,10 @@ def test_a_frozen_worker_fails_its_job_within_the_lease(tmp_path, database):
             assert doc["status"] == "failed"
             assert doc["error"] == STALE_REASON.format(lease=lease)
             assert took < lease + 10, took
-            # the frozen worker was killed and the pool recovered: the next job runs
+            # the frozen worker was killed (the pool then starts a fresh one: the next job
+            # runs, see the kill -9 test below)
             for w in workers:
                 w.wait(timeout=30)
-            again = wait_job(c, f"/v1/models/{_train(c)}", timeout=180)
-            assert again["status"] == "ready", again
     finally:
         for w in stopped:
             if w.is_running():
