@@ -83,7 +83,8 @@ def test_a_frozen_worker_fails_its_job_within_the_lease(tmp_path, database):
             took = time.monotonic() - frozen_at
             assert doc["status"] == "failed"
             assert doc["error"] == STALE_REASON.format(lease=lease)
-            assert took < lease + 10, took
+            # not before the lease ran out since the last beat (every lease / 4), nor long after
+            assert lease - 1.5 < took < lease + 10, took
             # the frozen worker was killed (the pool then starts a fresh one: the next job
             # runs, see the kill -9 test below)
             for w in workers:
@@ -97,12 +98,30 @@ def test_a_frozen_worker_fails_its_job_within_the_lease(tmp_path, database):
             drop_schema(schema)
 
 
+def _allowed_cpus(pid: int, tid: int | None = None) -> str:
+    path = f"/proc/{pid}/task/{tid}/status" if tid else f"/proc/{pid}/status"
+    for line in open(path):
+        if line.startswith("Cpus_allowed_list:"):
+            return line.split(":", 1)[1].strip()
+    raise AssertionError(path)
+
+
 def test_kill_9_of_a_worker_fails_its_job_only(tmp_path):
     """The job that was running fails with the reason; the one queued behind it had not
-    started and runs in the new pool (it used to be failed with the same reason)."""
+    started and runs in the new pool (it used to be failed with the same reason). The server
+    runs pinned with ``--event-loop-cpus``: its threads on that CPU, the workers on the rest."""
     (tmp_path / "data").mkdir()
-    srv = ProcessServer(tmp_path / "data").start()
+    cpus = sorted(os.sched_getaffinity(0))
+    pin = ["--event-loop-cpus", str(cpus[0])] if len(cpus) > 1 else []
+    srv = ProcessServer(tmp_path / "data", extra_args=pin).start()
     try:
+        if pin:
+            server = psutil.Process(srv.proc.pid)
+            for thread in server.threads():
+                assert _allowed_cpus(server.pid, thread.id) == str(cpus[0])
+            for w in server.children():
+                if "spawn_main" in " ".join(w.cmdline()):
+                    assert cpus[0] not in w.cpu_affinity() and w.cpu_affinity()
         with httpx.Client(base_url=srv.base, headers=auth(), timeout=60) as c:
             first, second = _train(c), _train(c)
             deadline = time.monotonic() + 60
