@@ -11,7 +11,6 @@ anywhere, is 507 Insufficient Storage: the server's condition, not the client's)
 
 from __future__ import annotations
 
-import contextlib
 import errno
 import http
 import json
@@ -26,7 +25,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from lfd_deburr.errors import InputError
 
 __all__ = ["Problem", "problem_body", "problem_response", "install", "PROBLEM_TYPE",
-           "disk_full", "storage_problem", "DISK_FULL_ERRNOS"]
+           "disk_full", "DISK_FULL_ERRNOS"]
 
 log = logging.getLogger("service")
 
@@ -75,21 +74,10 @@ def disk_full(exc: BaseException | None) -> OSError | None:
     return None
 
 
-def _disk_full_problem(what: str = "the upload") -> Problem:
-    return Problem(507, f"the server has no room to store {what} (its disk is full); "
+def _disk_full_problem() -> Problem:
+    # the writers remove what they half wrote (temp files, scratch folders) on any error
+    return Problem(507, "the server has no room to store this (its disk is full); "
                         "nothing was stored, try again later")
-
-
-@contextlib.contextmanager
-def storage_problem(what: str = "the upload"):
-    """Around writes to the data directory: a disk-full error becomes a 507 problem (the
-    caller's ``except``/``finally`` still removes what was half written)."""
-    try:
-        yield
-    except OSError as exc:
-        if exc.errno in DISK_FULL_ERRNOS:
-            raise _disk_full_problem(what) from exc
-        raise
 
 
 def _title(status: int) -> str:
