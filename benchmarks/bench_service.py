@@ -24,8 +24,9 @@ come back in order and complete (``seq`` checked). Last, one client steps over H
 Targets: WebSocket p99 ≤ 1.3 × the echo's p99, nothing out of order; HTTP p99 ≤ 3 ms.
 
 ``--with-training`` measures instead what a training job in the same server costs the control
-loop: the same 4 × 1 kHz WebSocket load runs against the service alone for about
-``2.4 × --seconds``, while the benchmark alternates phases of ``--phase-s``: no job, then
+loop. The server is restarted first (so the first fit of the run is the first after a
+restart, shown on its own line); the same 4 × 1 kHz WebSocket load runs against it alone
+for about ``2.4 × --seconds``, while the benchmark alternates phases of ``--phase-s``: no job, then
 fits of all the sample deflection datasets (estimator ``auto``) submitted one after another
 so that one is always running. The job's status is polled (5 Hz); each cycle counts as "with
 training" if it falls between two polls that both saw a fit running, "without" if it falls
@@ -258,6 +259,7 @@ class _Training(threading.Thread):
         super().__init__(daemon=True)
         self.c, self.ids, self.start_t, self.end, self.phase = client, dataset_ids, start, end, phase_s
         self.on: list[tuple[float, float]] = []
+        self.first: list[tuple[float, float]] = []  # the first fit's spans (after a restart)
         self.off: list[tuple[float, float]] = []
         self.fits = 0
         self.error: str | None = None
@@ -299,6 +301,8 @@ class _Training(threading.Thread):
                 if status == "running":
                     if last_running is not None:
                         self.on.append((last_running, t))
+                        if self.fits == 0:
+                            self.first.append((last_running, t))
                     last_running = t
                 elif status == "ready":
                     self.fits += 1
@@ -333,11 +337,14 @@ def _split(ws: dict, start: float, rate: float, spans: list[tuple[float, float]]
     return out
 
 
-def _with_training(args, c, headers: dict, svc_port: int, svc_pid: int, sids: list[str]) -> int:
+def _with_training(args, c, headers: dict, svc_port: int, model_id: str) -> int:
     """The ``--with-training`` run (see the module docstring)."""
     import io
     import zipfile
 
+    sids = [c.post("/v1/sessions", json={"model_id": model_id, "policy": "dmp-al",
+                                         "dt": 1.0 / args.rate}).json()["id"]
+            for _ in range(args.sessions)]
     ids = []
     for folder in sorted((ROOT / "data/samples").iterdir()):
         manifest = folder / "manifest.json"
@@ -374,6 +381,9 @@ def _with_training(args, c, headers: dict, svc_port: int, svc_pid: int, sids: li
           f"running ({training.fits} fits of {len(ids)} datasets, estimator auto)")
     print(_fmt("service WS, no training", off_r))
     print(_fmt("service WS, training", on_r))
+    first = _split(svc_ws, start, args.rate, training.first)
+    if first["rtts"]:
+        print(_fmt("  of which the first fit", _stats(first)) + "  (the first after a restart)")
     for name, r in (("no training", off), ("training", on)):
         late = sum(x > 0.010 for x in r["rtts"]) / len(r["rtts"])
         print(f"  {name:<12} answers later than 10 ms: {100 * late:.2f} %")
@@ -416,11 +426,10 @@ def main() -> int:
     echo = subprocess.Popen([sys.executable, "-m", "uvicorn", "bench_service:echo_app",
                              "--host", "127.0.0.1", "--port", str(echo_port), *uv_opts],
                             cwd=Path(__file__).parent)
-    svc = subprocess.Popen([sys.executable, "-c", "from lfd_deburr.cli import main; main()",
-                            "serve", "--host", "127.0.0.1", "--port", str(svc_port),
-                            "--data-dir", str(tmp / "data"), "--log-level", "warning",
-                            *args.server_option],
-                           env=env, cwd=ROOT)
+    serve_cmd = [sys.executable, "-c", "from lfd_deburr.cli import main; main()",
+                 "serve", "--host", "127.0.0.1", "--port", str(svc_port),
+                 "--data-dir", str(tmp / "data"), "--log-level", "warning", *args.server_option]
+    svc = subprocess.Popen(serve_cmd, env=env, cwd=ROOT)
     try:
         _wait(f"http://127.0.0.1:{echo_port}/", echo)
         _wait(f"http://127.0.0.1:{svc_port}/v1/health", svc)
@@ -441,14 +450,21 @@ def main() -> int:
             if doc["status"] != "ready":
                 raise SystemExit(f"training failed: {doc['error']}")
             block = max(1, round(args.block_ms * 1e-3 * args.rate))
+            if args.with_training:
+                # restart the server: the load's first fit is then the first after a restart
+                svc.send_signal(signal.SIGTERM)
+                svc.wait(timeout=60)
+                svc = subprocess.Popen(serve_cmd, env=env, cwd=ROOT)
+                _wait(f"{base}/v1/health", svc)
+                print(f"{args.sessions} sessions at {args.rate:g} Hz for {2.4 * args.seconds:g} s "
+                      f"(one client process per session, paced), phases of {args.phase_s:g} s "
+                      f"without / with a fit running, loopback, {os.cpu_count()} CPUs; the "
+                      f"server restarted just before")
+                with httpx.Client(base_url=base, headers=headers, timeout=120) as c2:
+                    return _with_training(args, c2, headers, svc_port, model["id"])
             sids = [c.post("/v1/sessions", json={"model_id": model["id"], "policy": "dmp-al",
                                                  "dt": 1.0 / args.rate}).json()["id"]
                     for _ in range(args.sessions)]
-            if args.with_training:
-                print(f"{args.sessions} sessions at {args.rate:g} Hz for {2.4 * args.seconds:g} s "
-                      f"(one client process per session, paced), phases of {args.phase_s:g} s "
-                      f"without / with a fit running, loopback, {os.cpu_count()} CPUs")
-                return _with_training(args, c, headers, svc_port, svc.pid, sids)
             print(f"{args.sessions} sessions at {args.rate:g} Hz, {args.seconds:g} s on each "
                   f"server (one client process per session, paced; the clients switch "
                   f"servers together every {block} cycles), loopback, {os.cpu_count()} CPUs")
