@@ -433,6 +433,7 @@ class JobPool:
         self._lock = threading.Lock()
         self._stopped = False
         self._requeued: dict[str, int] = {}
+        self._db_ok_since: float | None = None  # monotonic s: the sweeper's database answers
         self.worker_cpus = settings.worker_cpus
         if (self.worker_cpus is None and settings.event_loop_cpus
                 and hasattr(os, "sched_getaffinity")):
@@ -509,7 +510,17 @@ class JobPool:
                 stale = and_(table.status == "running",
                              or_(table.heartbeat < cutoff,
                                  and_(table.heartbeat.is_(None), table.started < cutoff)))
-                rows = db.execute(select(table.id, table.worker_pid).where(stale)).all()
+                try:
+                    rows = db.execute(select(table.id, table.worker_pid).where(stale)).all()
+                except Exception:
+                    self._db_ok_since = None
+                    raise
+                # the workers could not beat while the database was away either: give them
+                # two beats after it is back before judging them
+                if self._db_ok_since is None:
+                    self._db_ok_since = time.monotonic()
+                if time.monotonic() - self._db_ok_since < 2 * self.settings.job_heartbeat_s:
+                    return []
                 for row_id, pid in rows:
                     done = db.execute(update(table).where(table.id == row_id, stale)
                                       .values(status="failed", error=reason, finished=now))
