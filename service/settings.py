@@ -78,8 +78,8 @@ class Settings:
         BLAS/OpenMP threads in each job worker (``OMP_NUM_THREADS`` & co. and threadpoolctl);
         1 keeps a fit from spreading over the cores the control loop needs.
     job_sched_idle : bool
-        Run job workers at the lowest CPU priority: nice 19 and, where the kernel allows,
-        ``SCHED_IDLE`` (they get a core only when nothing else wants it).
+        Job workers always run at nice 19; with this also under ``SCHED_IDLE`` where the
+        kernel allows (they get a core only when nothing else wants it).
     event_loop_cpus : list of int, optional
         CPUs the server process (its event loop and threads) is pinned to; None: all.
     worker_cpus : list of int, optional
