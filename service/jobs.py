@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
-import errno
 import json
 import logging
 import multiprocessing
@@ -54,7 +53,6 @@ STALE_REASON = "the worker stopped answering (no heartbeat for {lease:g} s)"
 #: Open3D load; read once, when the library loads
 BLAS_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
              "BLIS_NUM_THREADS", "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
-_DISK_FULL = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG}
 
 _WORKER_ENGINES: dict[str, object] = {}
 
@@ -138,11 +136,13 @@ class _Heartbeat:
 
 def _error_text(exc: BaseException) -> str:
     from lfd_deburr.errors import InputError
+    from service.storage.blobs import disk_full
 
+    full = disk_full(exc)
+    if full is not None:  # the server's condition, whatever the job was doing
+        return f"the server's disk is full ({full.strerror}); submit the job again later"
     if isinstance(exc, InputError):
         return f"{exc.field}: {exc.message}"
-    if isinstance(exc, OSError) and exc.errno in _DISK_FULL:
-        return f"the server's disk is full: {exc}"
     return f"{type(exc).__name__}: {exc}"
 
 

@@ -11,7 +11,6 @@ anywhere, is 507 Insufficient Storage: the server's condition, not the client's)
 
 from __future__ import annotations
 
-import errno
 import http
 import json
 import logging
@@ -23,6 +22,7 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from lfd_deburr.errors import InputError
+from service.storage.blobs import DISK_FULL_ERRNOS, disk_full
 
 __all__ = ["Problem", "problem_body", "problem_response", "install", "PROBLEM_TYPE",
            "disk_full", "DISK_FULL_ERRNOS"]
@@ -55,23 +55,6 @@ class Problem(Exception):
         self.headers = headers
         self.extra = extra
         super().__init__(detail)
-
-
-#: errno values that mean "no room to write" (disk full, quota, file-size limit): the
-#: server's condition, not the client's fault
-DISK_FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG})
-
-
-def disk_full(exc: BaseException | None) -> OSError | None:
-    """The disk-full :class:`OSError` behind ``exc`` (itself, or in its cause/context
-    chain, e.g. a library's ``InputError`` raised while handling one), or None."""
-    seen = 0
-    while exc is not None and seen < 16:
-        if isinstance(exc, OSError) and exc.errno in DISK_FULL_ERRNOS:
-            return exc
-        exc = exc.__cause__ or exc.__context__
-        seen += 1
-    return None
 
 
 def _disk_full_problem() -> Problem:

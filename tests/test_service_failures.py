@@ -14,7 +14,8 @@ import zipfile
 import httpx
 import pytest
 
-from service_support import SAMPLES, ThreadServer, auth, postgres_available, zip_dataset
+from service_support import (
+    SAMPLES, ThreadServer, auth, postgres_available, wait_job, zip_dataset)
 
 TMPFS_BYTES = 4 * 1024 * 1024
 
@@ -71,6 +72,15 @@ def test_a_full_disk_is_507_and_leaves_nothing(tmp_path, small_disk):
             # room again: the same server stores a real dataset
             r = c.post("/v1/datasets", files={"bundle": ("r.zip", zip_dataset(folder))})
             assert r.status_code == 201, r.text
+            # 3. a training job on a full disk fails saying so (not as the dataset's fault)
+            free = os.statvfs(small_disk).f_bavail * os.statvfs(small_disk).f_frsize
+            (small_disk / "filler").write_bytes(b"\0" * max(0, free - 16 * 1024))
+            job = c.post("/v1/models", json={"name": "m", "dataset_ids": [r.json()["id"]],
+                                             "config": {"estimator": "rbf"}}).json()
+            doc = wait_job(c, f"/v1/models/{job['id']}", timeout=120)
+            assert doc["status"] == "failed"
+            assert doc["error"].startswith("the server's disk is full"), doc["error"]
+            assert list((srv.data_dir / "tmp").iterdir()) == []  # its scratch removed
     finally:
         srv.stop()
 

@@ -8,6 +8,7 @@ half-written file under a real name. Leftover ``.tmp-*`` files are removed by
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import os
 import re
@@ -15,7 +16,7 @@ import tempfile
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["BlobStore", "TooLarge"]
+__all__ = ["BlobStore", "TooLarge", "disk_full", "DISK_FULL_ERRNOS"]
 
 _SHA = re.compile(r"^[0-9a-f]{64}$")
 CHUNK = 1024 * 1024
@@ -27,6 +28,23 @@ class TooLarge(Exception):
     def __init__(self, limit: int):
         self.limit = limit
         super().__init__(f"larger than {limit} bytes")
+
+
+#: errno values that mean "no room to write" (disk full, quota, file-size limit): the
+#: server's condition, never the client's fault
+DISK_FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG})
+
+
+def disk_full(exc: BaseException | None) -> OSError | None:
+    """The disk-full :class:`OSError` behind ``exc`` (itself, or in its cause/context
+    chain, e.g. a library's ``InputError`` raised while handling one), or None."""
+    seen = 0
+    while exc is not None and seen < 16:
+        if isinstance(exc, OSError) and exc.errno in DISK_FULL_ERRNOS:
+            return exc
+        exc = exc.__cause__ or exc.__context__
+        seen += 1
+    return None
 
 
 def _fsync_dir(path: Path) -> None:
