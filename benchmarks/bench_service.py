@@ -257,7 +257,8 @@ class _Training(threading.Thread):
     def __init__(self, client, dataset_ids: list[str], start: float, end: float,
                  phase_s: float):
         super().__init__(daemon=True)
-        self.c, self.ids, self.start_t, self.end, self.phase = client, dataset_ids, start, end, phase_s
+        self.c, self.ids, self.phase = client, dataset_ids, phase_s
+        self.start_t, self.end = start, end
         self.on: list[tuple[float, float]] = []
         self.first: list[tuple[float, float]] = []  # the first fit's spans (after a restart)
         self.off: list[tuple[float, float]] = []
@@ -405,7 +406,7 @@ def main() -> int:
                     help="the clients switch between the servers this often (ms)")
     ap.add_argument("--with-training", action="store_true",
                     help="compare the service's WebSocket round trips with and without a "
-                         "training job running in it (no echo server)")
+                         "training job running in it (the echo server is not driven)")
     ap.add_argument("--phase-s", type=float, default=8.0,
                     help="--with-training: length of each phase without / with fits (s)")
     ap.add_argument("--server-option", action="append", default=[],
