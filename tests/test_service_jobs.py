@@ -9,13 +9,41 @@ import signal
 import time
 
 import httpx
-import psutil
 import pytest
 
 from service.jobs import STALE_REASON, worker_info
 from service_support import (
     SAMPLES, ProcessServer, ThreadServer, auth, drop_schema, new_pg_schema, postgres_available,
     wait_job, zip_dataset)
+
+
+def _workers(server_pid: int) -> list[int]:
+    """The pool's worker processes of a server (not multiprocessing's resource tracker)."""
+    out = []
+    for tid in os.listdir(f"/proc/{server_pid}/task"):
+        for pid in open(f"/proc/{server_pid}/task/{tid}/children").read().split():
+            try:
+                cmdline = open(f"/proc/{pid}/cmdline", "rb").read()
+            except OSError:
+                continue
+            if b"spawn_main" in cmdline:
+                out.append(int(pid))
+    return sorted(out)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def _wait_gone(pid: int, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while _alive(pid):
+        assert time.monotonic() < deadline, f"process {pid} still alive"
+        time.sleep(0.05)
 
 
 def test_workers_are_warm_low_priority_and_single_threaded_before_any_job(tmp_path):
@@ -65,8 +93,7 @@ def test_a_frozen_worker_fails_its_job_within_the_lease(tmp_path, database):
     srv = ProcessServer(tmp_path / "data", url, extra_args=["--job-lease", str(lease)]).start()
     stopped = []
     try:
-        workers = [p for p in psutil.Process(srv.proc.pid).children()
-                   if "spawn_main" in " ".join(p.cmdline())]  # not the resource tracker
+        workers = _workers(srv.proc.pid)
         assert workers, "the pool starts its worker with the server"
         with httpx.Client(base_url=srv.base, headers=auth(), timeout=60) as c:
             model = _train(c)
@@ -76,7 +103,7 @@ def test_a_frozen_worker_fails_its_job_within_the_lease(tmp_path, database):
                 time.sleep(0.02)
             assert doc["status"] == "running", doc
             for w in workers:  # frozen: neither the job nor the heartbeat thread can write
-                w.send_signal(signal.SIGSTOP)
+                os.kill(w, signal.SIGSTOP)
                 stopped.append(w)
             frozen_at = time.monotonic()
             doc = wait_job(c, f"/v1/models/{model}", timeout=4 * lease + 30)
@@ -88,11 +115,11 @@ def test_a_frozen_worker_fails_its_job_within_the_lease(tmp_path, database):
             # the frozen worker was killed (the pool then starts a fresh one: the next job
             # runs, see the kill -9 test below)
             for w in workers:
-                w.wait(timeout=30)
+                _wait_gone(w, timeout=30)
     finally:
         for w in stopped:
-            if w.is_running():
-                w.send_signal(signal.SIGKILL)
+            if _alive(w):
+                os.kill(w, signal.SIGKILL)
         srv.stop()
         if schema:
             drop_schema(schema)
@@ -116,12 +143,12 @@ def test_kill_9_of_a_worker_fails_its_job_only(tmp_path):
     srv = ProcessServer(tmp_path / "data", extra_args=pin).start()
     try:
         if pin:
-            server = psutil.Process(srv.proc.pid)
-            for thread in server.threads():
-                assert _allowed_cpus(server.pid, thread.id) == str(cpus[0])
-            for w in server.children():
-                if "spawn_main" in " ".join(w.cmdline()):
-                    assert cpus[0] not in w.cpu_affinity() and w.cpu_affinity()
+            for tid in os.listdir(f"/proc/{srv.proc.pid}/task"):
+                assert _allowed_cpus(srv.proc.pid, int(tid)) == str(cpus[0])
+            workers = _workers(srv.proc.pid)
+            assert workers
+            for w in workers:
+                assert os.sched_getaffinity(w) and cpus[0] not in os.sched_getaffinity(w)
         with httpx.Client(base_url=srv.base, headers=auth(), timeout=60) as c:
             first, second = _train(c), _train(c)
             deadline = time.monotonic() + 60
@@ -130,9 +157,8 @@ def test_kill_9_of_a_worker_fails_its_job_only(tmp_path):
                 time.sleep(0.02)
             assert doc["status"] == "running", doc
             assert c.get(f"/v1/models/{second}").json()["status"] == "queued"
-            for w in psutil.Process(srv.proc.pid).children():
-                if "spawn_main" in " ".join(w.cmdline()):
-                    w.send_signal(signal.SIGKILL)
+            for w in _workers(srv.proc.pid):
+                os.kill(w, signal.SIGKILL)
             doc = wait_job(c, f"/v1/models/{first}", timeout=30)
             assert doc["status"] == "failed" and "worker process died" in doc["error"], doc
             doc = wait_job(c, f"/v1/models/{second}", timeout=180)
