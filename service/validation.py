@@ -14,6 +14,7 @@ way the child can fail into a 422 problem naming the file it was reading.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import signal
@@ -160,6 +161,8 @@ def validate_upload(folder: Path, scratch: Path, settings, zip_path: Path | None
         detail = _reason(stderr)
         raise Problem(422, f"could not read {name}: {why}{': ' + detail if detail else ''}; "
                       "nothing was stored", name)
+    if result.get("disk_full"):  # the server's condition, not the client's: 507
+        raise OSError(errno.ENOSPC, f"No space left on device (unpacking {name})")
     if not result.get("ok"):
         raise Problem(422, str(result.get("message", "invalid dataset")),
                       str(result.get("field", name)))
@@ -224,8 +227,19 @@ def _run(request: dict) -> dict:
                     "files": {n: str(p) for n, p in ds.files.items()}}
         finally:
             ds.close()
-    except InputError as exc:
-        return {"ok": False, "field": exc.field, "message": exc.message}
+    except (InputError, OSError) as exc:
+        # a full disk (also behind a library's "cannot extract" InputError) is reported as
+        # such; EFBIG is left out: here it is this process's own file-size limit
+        cause = exc
+        while cause is not None:
+            if isinstance(cause, OSError) and cause.errno in (errno.ENOSPC, errno.EDQUOT):
+                return {"ok": False, "disk_full": True, "field": current[0],
+                        "message": str(cause)}
+            cause = cause.__cause__ or cause.__context__
+        if isinstance(exc, InputError):
+            return {"ok": False, "field": exc.field, "message": exc.message}
+        return {"ok": False, "field": current[0],
+                "message": f"could not read {current[0]}: {exc.strerror or exc}"}
     except MemoryError:
         limit = request.get("memory_bytes", 0) / 2**20
         return {"ok": False, "field": current[0], "message": f"could not read {current[0]}: "

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import io
 import os
+import random
 import secrets
 import subprocess
 import time
@@ -58,11 +59,15 @@ def test_a_full_disk_is_507_and_leaves_nothing(tmp_path, small_disk):
             # 2. a small zip whose member does not fit once unpacked (was a 422 "cannot
             # extract" blaming the file)
             folder = SAMPLES / "ramp-450"
+            # rows drawn from a few distinct lines: ~25:1, below the zip-bomb ratio limit
+            rng = random.Random(0)
+            rows = [("%d,%d,%d,%d\n" % tuple(rng.randrange(10**6) for _ in range(4))).encode()
+                    for _ in range(16)]
+            filler = b"".join(rng.choice(rows) for _ in range(2 * TMPFS_BYTES // 26))
             buf = io.BytesIO()
             with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
                 zf.writestr("manifest.json", (folder / "manifest.json").read_bytes())
-                zf.writestr("forces.csv", (folder / "forces.csv").read_bytes()
-                            + b"\n" * (2 * TMPFS_BYTES))
+                zf.writestr("forces.csv", (folder / "forces.csv").read_bytes() + filler)
                 zf.writestr("scan.ply", (folder / "scan.ply").read_bytes())
             assert len(buf.getvalue()) < TMPFS_BYTES // 4
             r = c.post("/v1/datasets", files={"bundle": ("ramp.zip", buf.getvalue())})
