@@ -319,8 +319,6 @@ def _store_unchecked(srv, name: str, bundle: bytes) -> str:
 
 
 def test_report_job_on_a_bad_stored_scan_fails_with_a_reason(server, session):
-    if server.database_url:
-        pytest.skip("the job's storage is covered on SQLite; the readers are the point")
     from service_support import wait_job
 
     with httpx.Client(base_url=server.base, headers=auth(server.engineer), timeout=60) as c:
