@@ -51,27 +51,28 @@ def test_learns_the_deflection_law_within_5_percent(fitted):
 
 
 @given(fn=st.floats(-1e6, 1e6))
-def test_anchors_hold_exactly(fn):
+def test_zero_force_anchor_holds_exactly(fn):
     # Fitted once per example would be slow: one shared model per estimator kind.
     for model in _ANCHOR_MODELS:
         f = model.predict([[fn]])[0]
-        if fn <= 0.0 or fn >= model.force_limit:
+        if fn <= 0.0:
             assert f == 0.0
         assert np.isfinite(f)
     for model in _ANCHOR_MODELS:
         assert model.predict([[0.0]])[0] == 0.0
-        assert model.predict([[model.force_limit]])[0] == 0.0
 
 
 _ANCHOR_MODELS = [cls().fit(*deflection_pairs(n=120)) for cls in FORCE_MODELS.values()]
 
 
-def test_correction_tapers_toward_the_force_limit():
+def test_no_pull_to_zero_at_the_force_limit():
+    # The fit has no f(L) = 0 pseudo samples: between the data (≤ 30 N) and L the curve
+    # is not bent down, so the model's correction at 35 N is not below the one at 30 N.
     model = RBFForceModel().fit(*deflection_pairs())
-    fn = np.linspace(30.0, 40.0, 50)
-    f = model.predict(fn[:, None])
-    assert f[-1] == 0.0
-    assert f[-2] < 0.3 * f[0]  # well on its way to 0 just below L
+    f30, f35, f39 = model.predict(np.array([[30.0], [35.0], [39.0]]))
+    assert f35 > 0.8 * f30 and f39 > 0.6 * f30
+    table = ForceTable(model)
+    assert table(35.0) == pytest.approx(table(30.0)) == pytest.approx(table(39.9))
 
 
 def test_json_round_trip_is_exact(fitted):

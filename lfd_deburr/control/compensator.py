@@ -10,6 +10,12 @@ integrated *exactly* with the force held over the cycle (zero-order hold):
 ``α = 1, g = 0`` the steady state is the predicted deflection δ̂ (deviation θ̂) and the tool-tip
 correction is ``dz_tip = −z0``, ``dv = −v`` (DESIGN §3–4.4).
 
+Forces outside the training range follow the rule in the force tables
+(:mod:`lfd_deburr.force_models.table`: hold or extrapolate up to the force limit, flagged
+``extrapolating``). At or above the force limit the law asks for zero correction — the
+states are set to 0, not decayed with τ — and is flagged ``force_limit``; the output clamp
+then brings the values sent back to zero at the session's rate limit.
+
 Tilting the robot by ``dv`` about its own origin moves the tool tip, which sits at
 ``p = (d_x, d_z)`` (mm) from that origin. With ``R(a)`` the rotation by ``a`` in the x–z
 plane positive from +x toward +z (DESIGN §3; about +y by the right-hand rule this is −a),
@@ -165,22 +171,29 @@ class DeflectionCompensator(Policy):
         def step(elapsed: float, fn: float, ft: float) -> Correction:
             nonlocal z0, v, dv_prev
             if fn >= force_limit:
+                # The law asks for no correction at all (the state restarts from 0): the
+                # output clamp brings what is sent back to 0 at the session's rate limit,
+                # within max_dz / max_rate (max_dv / max_dv_rate for the tilt).
+                z0 = v = 0.0
+                if not angular:
+                    return new((0.0, 0.0, 0.0, flags_by_bits[_FORCE_LIMIT]))
                 flags = _FORCE_LIMIT
-            elif fn < fn_lo or fn > fn_hi or ft > ft_hi:
-                flags = _EXTRAPOLATING
             else:
-                flags = 0
-            if has_std and std_z(fn, ft) > std_threshold:
-                flags |= _UNCERTAIN
-            nominal = elapsed == dt
-            # first_order_step, specialised: target = f/α, decay = exp(−α elapsed / τ).
-            target = f_z(fn, ft) * inv_alpha_z
-            z0 = target + (z0 - target) * (decay_z if nominal else exp(-rate_z * elapsed))
+                if fn < fn_lo or fn > fn_hi or ft > ft_hi:
+                    flags = _EXTRAPOLATING
+                else:
+                    flags = 0
+                if has_std and std_z(fn, ft) > std_threshold:
+                    flags |= _UNCERTAIN
+                nominal = elapsed == dt
+                # first_order_step, specialised: target = f/α, decay = exp(−α elapsed / τ).
+                target = f_z(fn, ft) * inv_alpha_z
+                z0 = target + (z0 - target) * (decay_z if nominal else exp(-rate_z * elapsed))
+                if not angular:
+                    return new((-z0, 0.0, 0.0, flags_by_bits[flags]))
+                target = f_v(fn, ft) * inv_alpha_v
+                v = target + (v - target) * (decay_v if nominal else exp(-rate_v * elapsed))
             dz = -z0
-            if not angular:
-                return new((dz, 0.0, 0.0, flags_by_bits[flags]))
-            target = f_v(fn, ft) * inv_alpha_v
-            v = target + (v - target) * (decay_v if nominal else exp(-rate_v * elapsed))
             dv, bits_v = bound(-v, dv_prev, max_dv, step_v)
             dv_prev = dv
             flags |= bits_v

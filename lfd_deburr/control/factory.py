@@ -24,7 +24,8 @@ def policy_names() -> list[str]:
 
 
 def make_policy(name: str, dt: float = 0.004, model=None, tool_offset=(0.0, 0.0),
-                limits: Limits | None = None, **params) -> Policy:
+                limits: Limits | None = None, beyond_range: str | None = None,
+                **params) -> Policy:
     """Build a policy by name.
 
     Parameters
@@ -39,6 +40,9 @@ def make_policy(name: str, dt: float = 0.004, model=None, tool_offset=(0.0, 0.0)
         Tool-tip offset (d_x, d_z) in mm, for DMP-AL.
     limits : Limits, optional
         Bounds of the corrections sent (every policy; the library defaults when None).
+    beyond_range : {"hold", "extrapolate"}, optional
+        For the DMP policies: what the correction does between the top of the model's
+        training force range and the force limit; the model's own setting when None.
     **params
         Gains of a baseline.
     """
@@ -47,7 +51,11 @@ def make_policy(name: str, dt: float = 0.004, model=None, tool_offset=(0.0, 0.0)
             raise InputError("model", f"policy {name!r} needs a trained model")
         if params:
             raise InputError("params", f"policy {name!r} takes no parameters {sorted(params)}")
-        return model.policy(name, dt=dt, tool_offset=tool_offset, limits=limits)
+        return model.policy(name, dt=dt, tool_offset=tool_offset, limits=limits,
+                            beyond_range=beyond_range)
+    if beyond_range is not None:
+        raise InputError("beyond_range", f"applies to the model policies {list(MODEL_POLICIES)}, "
+                                         f"not {name!r}")
     baselines = _baselines()
     if name not in baselines:
         raise InputError("policy", f"unknown policy {name!r}; choose one of {policy_names()}")
@@ -60,8 +68,11 @@ def make_policy(name: str, dt: float = 0.004, model=None, tool_offset=(0.0, 0.0)
 
 
 def load_policy(source, policy: str = "dmp-al", dt: float = 0.004, tool_offset=(0.0, 0.0),
-                limits: Limits | None = None) -> Policy:
+                limits: Limits | None = None, beyond_range: str | None = None) -> Policy:
     """Load a model artifact (path or dict) and make one policy from it.
+
+    ``beyond_range`` (``"hold"``, ``"extrapolate"``) overrides the artifact's rule between
+    the top of the training force range and the force limit (see :func:`make_policy`).
 
     Examples
     --------
@@ -71,6 +82,6 @@ def load_policy(source, policy: str = "dmp-al", dt: float = 0.004, tool_offset=(
     from lfd_deburr.training.artifact import CompensationModel
 
     if policy not in MODEL_POLICIES:
-        return make_policy(policy, dt=dt, limits=limits)
+        return make_policy(policy, dt=dt, limits=limits, beyond_range=beyond_range)
     return make_policy(policy, dt=dt, model=CompensationModel.load(source),
-                       tool_offset=tool_offset, limits=limits)
+                       tool_offset=tool_offset, limits=limits, beyond_range=beyond_range)

@@ -1,17 +1,19 @@
-"""What every f_grind estimator shares: input checks, the anchors of thesis 7.1, the range.
+"""What every f_grind estimator shares: input checks, the anchor f(0) = 0, the range.
 
 A force model maps grinding forces to a deflection (mm) or a deviation (deg):
 ``X`` has one column (Fn, N) or two (Fn, Ft, N). Subclasses fit a raw function ``h`` on
-forces scaled by the force limit L; this base then enforces the anchors of thesis §7.1
+forces scaled by the force limit L; this base then enforces the anchor of thesis §7.1
 *exactly*:
 
-    f(Fn, Ft) = h(Fn, Ft) − (1 − u) h(a0) − u h(a1),     u = Fn / L
-    f = 0 for Fn ≤ 0 and for Fn ≥ L
+    f(Fn, Ft) = h(Fn, Ft) − h(0, 0),     f = 0 for Fn ≤ 0
 
-with the anchor points a0 = (0, 0) and a1 = (L, r L), r the median Ft/Fn of the data (just
-0 and L for Fn alone). So f(0) = 0 (no force, no deflection) and the correction tapers to
-0 at the force limit, so a high force never drives the tool deeper. The anchors also enter
-the fit as pseudo samples (as in the thesis), which keeps the end-point correction small.
+so no force means no deflection. The anchor also enters the fit as pseudo samples (as in
+the thesis). The thesis's second anchor, f = 0 at the force limit, is *not* fitted: it
+bends the curve down between the highest trained force and L, so the correction would
+shrink as the force grows. What happens beyond the training range (hold the edge value or
+extrapolate, and no correction at or above L) is a run-time rule, applied by
+:class:`~lfd_deburr.force_models.table.ForceTable`; :meth:`ForceModel.predict` is the
+fitted curve itself.
 """
 
 from __future__ import annotations
@@ -86,39 +88,29 @@ class ForceModel(RegressorMixin, BaseEstimator):
         self._set_anchor_values()
         return self
 
-    def _anchor_points(self) -> np.ndarray:
-        """Anchor forces a0, a1 scaled by the limit, shape (2, n_features)."""
-        pts = np.zeros((2, self.n_features_in_))
-        pts[1, 0] = 1.0
-        if self.n_features_in_ == 2:
-            pts[1, 1] = self.ft_ratio_
-        return pts
-
     def _set_anchor_values(self) -> None:
-        """Raw h at the anchors, subtracted by :meth:`predict` (derived, not stored)."""
-        self.anchor_values_ = tuple(float(v) for v in self._predict_raw(self._anchor_points()))
+        """Raw h at zero force, subtracted by :meth:`predict` (derived, not stored)."""
+        self.anchor_value_ = float(self._predict_raw(np.zeros((1, self.n_features_in_)))[0])
 
     @staticmethod
     def _ft_ratio(X: np.ndarray) -> float:
-        """Median Ft/Fn of the samples in contact (used to place the 2-D anchor)."""
+        """Median Ft/Fn of the samples in contact (the path Ft = r Fn of plots and tables)."""
         if X.shape[1] == 1:
             return 0.0
         contact = X[:, 0] > 1e-6 * max(1.0, X[:, 0].max())
         return float(np.median(X[contact, 1] / X[contact, 0])) if contact.any() else 0.0
 
     def _with_anchors(self, X: np.ndarray, y: np.ndarray):
-        """Append pseudo samples f(0) = 0 and f(L) = 0 (thesis §7.1), ~2 % of n each."""
+        """Append pseudo samples f(0) = 0 (thesis §7.1), ~2 % of n."""
         k = max(1, int(round(0.02 * X.shape[0])))
-        limit = float(self.force_limit)
-        rows = np.zeros((2 * k, X.shape[1]))
-        rows[k:, 0] = limit
-        if X.shape[1] == 2:
-            rows[k:, 1] = self.ft_ratio_ * limit
-        return np.vstack([X, rows]), np.concatenate([y, np.zeros(2 * k)])
+        return np.vstack([X, np.zeros((k, X.shape[1]))]), np.concatenate([y, np.zeros(k)])
 
     # -- prediction ---------------------------------------------------------------------
     def predict(self, X, return_std: bool = False, strict: bool = False):
         """Predicted deflection (mm) or deviation (deg) for forces ``X`` (n, 1 | 2) in N.
+
+        The fitted curve, also beyond the training range (the run-time rule for forces
+        there is :class:`~lfd_deburr.force_models.table.ForceTable`'s).
 
         Parameters
         ----------
@@ -147,12 +139,10 @@ class ForceModel(RegressorMixin, BaseEstimator):
                                   f"[{lo:.4g}, {hi:.4g}] N")
         limit = float(self.force_limit)
         Xs = X / limit
-        u = Xs[:, 0]
         f = self._predict_raw(Xs)
         if self.anchors:
-            h0, h1 = self.anchor_values_
-            f -= (1.0 - u) * h0 + u * h1
-            f[(u <= 0.0) | (u >= 1.0)] = 0.0
+            f -= self.anchor_value_
+            f[Xs[:, 0] <= 0.0] = 0.0
         if return_std:
             return f, self._predict_std(Xs)
         return f

@@ -50,9 +50,9 @@ class MLPForceModel(ForceModel):
     random_state : int
         Seed of the weight initialisation (the fit is deterministic for a seed).
     force_limit : float
-        The cell's force limit L (N).
+        The cell's force limit L (N): the scale of the forces.
     anchors : bool
-        Enforce f(0) = 0 and f(L) = 0 (thesis §7.1).
+        Enforce f(0) = 0 (thesis §7.1): a pseudo sample in the fit, exact in predict.
     """
 
     kind = "mlp"

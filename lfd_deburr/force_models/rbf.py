@@ -63,9 +63,10 @@ class RBFForceModel(ForceModel):
         Ridge penalty on the weights of the standardised target (1), ≥ 0; it shrinks the
         curve toward the mean of the data.
     force_limit : float
-        The cell's force limit L (N): f tapers to 0 there.
+        The cell's force limit L (N): the scale of the forces (no correction at or above
+        it, a run-time rule of :class:`~lfd_deburr.force_models.table.ForceTable`).
     anchors : bool
-        Enforce f(0) = 0 and f(L) = 0 (thesis §7.1).
+        Enforce f(0) = 0 (thesis §7.1): a pseudo sample in the fit, exact in predict.
     """
 
     kind = "rbf"

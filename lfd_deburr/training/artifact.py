@@ -1,7 +1,7 @@
 """The model artifact: everything a compensator needs, as versioned JSON (never pickle).
 
     {"format": "lfd-deburr/model@1", "library_version": "...", "created": "...",
-     "force_limit": 40.0,
+     "force_limit": 40.0, "beyond_range": "hold",
      "deflection": {"model": {force-model JSON}, "tau": 0.05, "alpha": 1.0},   # mm
      "deviation":  {"model": {...}, "tau": 0.05, "alpha": 1.0} | null,         # deg
      "training": {"datasets": [{"id", "sha256", "name"}], "fn_range": [lo, hi], ...},
@@ -9,6 +9,10 @@
 
 :class:`CompensationModel` turns an artifact into the per-cycle objects (force tables) once
 and makes any number of policies from it, so sessions on one model share the tables.
+
+``beyond_range`` (``"hold"`` by default, also for artifacts written before the field
+existed) says what the correction does between the top of the training force range and the
+force limit (:mod:`lfd_deburr.force_models.table`); a policy may override it.
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ from lfd_deburr import __version__
 from lfd_deburr.errors import InputError
 from lfd_deburr.force_models.base import ForceModel
 from lfd_deburr.force_models.codec import model_from_dict, model_to_dict
-from lfd_deburr.force_models.table import ForceTable
+from lfd_deburr.force_models.table import ForceTable, check_beyond_range
 
 __all__ = ["ARTIFACT_FORMAT", "CompensatorSpec", "DatasetRef", "ModelArtifact",
            "CompensationModel", "build_artifact", "calibration_ref", "read_artifact"]
@@ -59,6 +63,10 @@ class ModelArtifact(BaseModel):
     library_version: str = __version__
     created: str = Field(default_factory=lambda: _dt.datetime.now(_dt.timezone.utc).isoformat())
     force_limit: float = Field(40.0, gt=0, description="cell force limit (N)")
+    beyond_range: Literal["hold", "extrapolate"] = Field(
+        "hold", description="between the top of the training force range and the force "
+        "limit: hold the value at the top ('hold') or follow the fitted curve "
+        "('extrapolate'); no correction at or above the limit")
     deflection: CompensatorSpec = Field(description="f_grind,z: deflection δ (mm) from force")
     deviation: CompensatorSpec | None = Field(None, description="f_grind,v: deviation θ (deg)")
     training: dict[str, Any] = Field(default_factory=dict,
@@ -89,7 +97,7 @@ def calibration_ref(calibration: dict | None) -> dict | None:
 def build_artifact(deflection: ForceModel, tau_z: float, deviation: ForceModel | None = None,
                    tau_v: float | None = None, alpha_z: float = 1.0, alpha_v: float = 1.0,
                    datasets=(), training: dict | None = None,
-                   metrics: dict | None = None) -> dict[str, Any]:
+                   metrics: dict | None = None, beyond_range: str = "hold") -> dict[str, Any]:
     """Assemble an artifact dict from fitted force models and compensator constants.
 
     Parameters
@@ -108,6 +116,8 @@ def build_artifact(deflection: ForceModel, tau_z: float, deviation: ForceModel |
         ``{"id", "sha256", "name"}`` of each training dataset.
     training, metrics : dict, optional
         Extra provenance and scores.
+    beyond_range : {"hold", "extrapolate"}
+        The model's default rule between the training range and the force limit.
     """
     spec_v = None
     if deviation is not None:
@@ -116,6 +126,7 @@ def build_artifact(deflection: ForceModel, tau_z: float, deviation: ForceModel |
     info = {"datasets": [DatasetRef(**d).model_dump() for d in datasets],
             "fn_range": list(deflection.fn_range_), **(training or {})}
     art = ModelArtifact(force_limit=float(deflection.force_limit),
+                        beyond_range=check_beyond_range(beyond_range),
                         deflection=CompensatorSpec(model=model_to_dict(deflection), tau=tau_z,
                                                    alpha=alpha_z),
                         deviation=spec_v, training=info, metrics=metrics or {})
@@ -153,13 +164,25 @@ class CompensationModel:
 
     def __init__(self, artifact: ModelArtifact):
         self.artifact = artifact
+        self.beyond_range = artifact.beyond_range
         self.deflection_model = model_from_dict(artifact.deflection.model)
-        self.deflection_table = ForceTable(self.deflection_model)
         self.deviation_model = None
-        self.deviation_table = None
         if artifact.deviation is not None:
             self.deviation_model = model_from_dict(artifact.deviation.model)
-            self.deviation_table = ForceTable(self.deviation_model)
+        self._tables: dict[str, tuple] = {}
+        self.deflection_table, self.deviation_table = self.tables()
+
+    def tables(self, beyond_range: str | None = None) -> tuple:
+        """``(deflection, deviation)`` :class:`ForceTable` for a ``beyond_range`` rule (the
+        artifact's by default), built once per rule and shared; deviation None without."""
+        rule = self.beyond_range if beyond_range is None else check_beyond_range(beyond_range)
+        pair = self._tables.get(rule)
+        if pair is None:
+            pair = (ForceTable(self.deflection_model, beyond_range=rule),
+                    None if self.deviation_model is None else
+                    ForceTable(self.deviation_model, beyond_range=rule))
+            self._tables[rule] = pair  # one dict store: safe if two threads race here
+        return pair
 
     @classmethod
     def load(cls, source) -> "CompensationModel":
@@ -167,8 +190,12 @@ class CompensationModel:
         return cls(read_artifact(source))
 
     def policy(self, name: str = "dmp-al", dt: float = 0.004, tool_offset=(0.0, 0.0),
-               limits=None):
-        """A fresh DMP-L (``"dmp-l"``) or DMP-AL (``"dmp-al"``) policy on this model."""
+               limits=None, beyond_range: str | None = None):
+        """A fresh DMP-L (``"dmp-l"``) or DMP-AL (``"dmp-al"``) policy on this model.
+
+        ``beyond_range`` overrides the artifact's rule (``"hold"`` or ``"extrapolate"``)
+        between the top of the training force range and the force limit.
+        """
         from lfd_deburr.control.compensator import DeflectionCompensator
 
         if name not in ("dmp-l", "dmp-al"):
@@ -177,10 +204,11 @@ class CompensationModel:
         if angular and self.deviation_table is None:
             raise InputError("policy", "'dmp-al' needs a model trained with a deviation "
                                        "(angular) term; this one has none: use 'dmp-l'")
+        table_z, table_v = self.tables(beyond_range)
         art = self.artifact
         return DeflectionCompensator(
-            self.deflection_table, dt, tau_z=art.deflection.tau, alpha_z=art.deflection.alpha,
-            deviation=self.deviation_table if angular else None,
+            table_z, dt, tau_z=art.deflection.tau, alpha_z=art.deflection.alpha,
+            deviation=table_v if angular else None,
             tau_v=art.deviation.tau if angular else None,
             alpha_v=art.deviation.alpha if angular else 1.0,
             tool_offset=tool_offset, limits=limits, angular=angular)

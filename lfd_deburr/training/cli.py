@@ -53,8 +53,13 @@ def train(
     angular: bool = typer.Option(True, "--angular/--no-angular",
                                  help="Also learn the angular deviation (DMP-AL)."),
     force_limit: Optional[float] = typer.Option(
-        None, help="Cell force limit L (N): f(0) = f(L) = 0 (default: the calibration "
-                   "profile's, else 40)."),
+        None, help="Cell force limit L (N): no correction at or above it (default: the "
+                   "calibration profile's, else 40)."),
+    beyond_range: Optional[str] = typer.Option(
+        None, help="Between the top of the training force range and L: hold (default) "
+                   "or extrapolate."),
+    force: bool = typer.Option(False, "--force", help="Train even when the loop gain "
+                               "k_c·dδ̂/dFn is above 0.9."),
     bin_width: float = typer.Option(0.5, help="y bin width of δ(y), θ(y) (mm)."),
     trim: float = typer.Option(1.0, help="Trim inside each end of the contact span (mm)."),
     inputs: str = typer.Option("fn", help="Force inputs: fn (thesis 6.2) or fn_ft."),
@@ -96,6 +101,10 @@ def train(
                        trim_mm=trim, inputs=inputs)
         if force_limit is not None:
             options["force_limit"] = force_limit
+        if beyond_range is not None:
+            options["beyond_range"] = beyond_range
+        if force:
+            options["force"] = True
         cfg: TrainConfig = _config(options)
         if out.exists() and out.is_dir():
             raise InputError("--out", f"{out} is a folder; give a file name like model.json")
@@ -114,6 +123,8 @@ def train(
     except InputError as exc:
         _fail(err, exc)
     console.print(_summary_table(artifact, Table))
+    for text in artifact.get("metrics", {}).get("warnings", []):
+        err.print(f"warning: {text}", markup=False, highlight=False, soft_wrap=True)
     console.print(f"wrote {out} ({timings.get('total', 0.0):.1f} s)", markup=False)
 
 
@@ -149,6 +160,14 @@ def _summary_table(artifact: dict, Table):
     fn = tr.get("fn_range", [None, None])
     table.add_row("training Fn (N)", f"{_fmt(fn[0])} … {_fmt(fn[1])}", "")
     table.add_row("force limit (N)", _fmt(artifact.get("force_limit")), "")
+    table.add_row("beyond the range", artifact.get("beyond_range", "hold"),
+                  "up to the force limit; 0 at and above it")
+    gain = m.get("loop_gain") or {}
+    if gain:
+        table.add_row("loop gain k_c·dδ̂/dFn", f"{_fmt(gain.get('value'), 3)} "
+                      f"({gain.get('status', '?')})",
+                      f"k_c {_fmt(gain.get('k_c_n_per_mm'), 3)} N/mm, dδ̂/dFn ≤ "
+                      f"{_fmt(gain.get('max_slope_mm_per_n'), 3)} mm/N")
     cvi = m.get("cv", {})
     table.add_row("cross-validation", f"{cvi.get('method', '?')}, {cvi.get('n_splits', '?')} "
                   "folds", cvi.get("note", ""))
@@ -160,10 +179,13 @@ def _summary_table(artifact: dict, Table):
 
 
 def plot_artifact(artifact: dict, path: Path) -> None:
-    """PNG of the fitted curves over the training pairs (thesis Figs. 7.1 and 7.2).
+    """PNG of the curves over the training pairs (thesis Figs. 7.1 and 7.2), with the range rule.
 
     Left: δ (mm) against Fn (N); right: θ (deg) against Fn. Dots are the stored training
-    pairs, the line the model over [0, L], crosses the anchors f(0) = f(L) = 0.
+    pairs; the solid line is what the compensator uses (the run-time table: the model in
+    the shaded training force range, the artifact's ``beyond_range`` rule up to the force
+    limit L, 0 at and above L); the dashed line is the fitted curve itself beyond the range
+    (what ``extrapolate`` follows); the cross is the anchor f(0) = 0.
     """
     import matplotlib
 
@@ -175,26 +197,41 @@ def plot_artifact(artifact: dict, path: Path) -> None:
     model = CompensationModel.load(artifact)
     pairs = artifact.get("training", {}).get("pairs") or {}
     limit = float(artifact["force_limit"])
-    grid = np.linspace(0.0, limit, 401)
+    rule = model.beyond_range
+    grid = np.linspace(0.0, limit, 801)[:-1]  # up to just below L; L itself drawn apart
     two = model.deflection_model.n_features_in_ == 2
     ratio = getattr(model.deflection_model, "ft_ratio_", 0.0)
     X = np.column_stack([grid, ratio * grid]) if two else grid[:, None]
-    panels = [("deflection δ (mm)", model.deflection_model, "delta")]
+    table_z, table_v = model.tables()
+    panels = [("deflection δ (mm)", model.deflection_model, table_z, "delta")]
     if model.deviation_model is not None:
-        panels.append(("angular deviation θ (deg)", model.deviation_model, "theta"))
-    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4.2), squeeze=False)
-    lo, hi = artifact.get("training", {}).get("fn_range", [0.0, limit])
-    for ax, (label, m, key) in zip(axes[0], panels):
+        panels.append(("angular deviation θ (deg)", model.deviation_model, table_v, "theta"))
+    fig, axes = plt.subplots(1, len(panels), figsize=(6.5 * len(panels), 4.4), squeeze=False)
+    lo, hi = model.deflection_model.fn_range_
+    for ax, (label, m, table, key) in zip(axes[0], panels):
         if pairs.get(key):
             ax.scatter(pairs["fn"], pairs[key], s=8, c="tab:red", alpha=0.6,
                        label="training data")
-        ax.plot(grid, m.predict(X), color="tab:blue", lw=2, label="f_grind")
-        ax.plot([0.0, limit], [0.0, 0.0], "kx", ms=9, mew=2, label="anchors f(0)=f(L)=0")
-        ax.axvspan(lo, hi, color="0.9", zorder=0, label="training force range")
+        ax.axvspan(lo, hi, color="0.9", zorder=0,
+                   label=f"training force range {lo:.3g}–{hi:.3g} N")
+        beyond = grid >= hi
+        ax.plot(grid[beyond], m.predict(X[beyond]), color="tab:blue", lw=1, ls="--",
+                label="fitted curve beyond the range (extrapolate)")
+        used = table.curve(grid, ratio * grid if two else None)
+        ax.plot(np.r_[grid, limit, limit, 1.08 * limit], np.r_[used, used[-1], 0.0, 0.0],
+                color="tab:blue", lw=2, label=f"used by the compensator (beyond_range={rule})")
+        if rule == "hold":
+            top = float(table.curve([hi], [ratio * hi] if two else None)[0])
+            ax.annotate("hold", (0.5 * (hi + limit), top), textcoords="offset points",
+                        xytext=(0, 6), ha="center", fontsize=8, color="tab:blue")
+        ax.axvline(limit, color="tab:orange", lw=1.5,
+                   label=f"force limit L = {limit:g} N: correction → 0")
+        ax.plot([0.0], [0.0], "kx", ms=9, mew=2, label="anchor f(0) = 0")
+        ax.set_xlim(0.0, 1.08 * limit)
         ax.set_xlabel("normal force Fn (N)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, loc="upper left")
+        ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
     import io
 
@@ -226,7 +263,7 @@ def inspect(
         _fail(err, exc)
     if as_json:
         summary = {k: artifact[k] for k in ("format", "library_version", "created",
-                                            "force_limit")}
+                                            "force_limit", "beyond_range")}
         summary["deflection"] = {k: artifact["deflection"][k] for k in ("tau", "alpha")}
         if artifact.get("deviation"):
             summary["deviation"] = {k: artifact["deviation"][k] for k in ("tau", "alpha")}

@@ -19,6 +19,13 @@ Stages (each reported to ``progress(stage, fraction)``):
    with the lowest pooled RMSE is kept, separately for τ_z and τ_v; the whole curve goes into
    the metrics. α_z = α_v = 1 (thesis 6.2.1: the steady state is then f_grind itself).
 
+Between 3 and 4, the **loop gain** (:func:`loop_gain`): the correction feeds back into the
+force (a deeper tool cuts more, the force rises, δ̂ rises), and the pass converges only while
+``k_c · dδ̂/dFn < 1``, with k_c = dFn/dh the cutting stiffness (N/mm) and dδ̂/dFn the largest
+slope of the run-time deflection curve over the training force range. Above
+:data:`LOOP_GAIN_WARN` the metrics carry a warning; above :data:`LOOP_GAIN_REFUSE` training
+stops with an error on ``config.force`` unless ``force: true``.
+
 DESIGN §4.4 compares the state z0 (steady state g + f/α = δ̂ with g = 0) with δ; the thesis
 writes "(g − z)" for the same comparison, a sign slip under DESIGN's convention (δ > 0 is
 material left, the correction is dz = −z0). This module follows DESIGN.
@@ -41,7 +48,8 @@ from lfd_deburr.training.alignment import (
     TRIM_RULE, RunPairs, TrainingPairs, align_dataset, pool_pairs)
 
 __all__ = ["TrainConfig", "train", "replay_rmse", "tau_grid", "fit_models", "FitResult",
-           "interpolation_rmse_score", "AUTO_ESTIMATORS", "MAX_STORED_PAIRS"]
+           "interpolation_rmse_score", "AUTO_ESTIMATORS", "MAX_STORED_PAIRS", "loop_gain",
+           "cutting_stiffness", "LOOP_GAIN_WARN", "LOOP_GAIN_REFUSE"]
 
 #: Estimators compared by ``estimator="auto"``. The MLP is left out of "auto" because its
 #: L-BFGS fits take 1–4.5 s each on ~200 pairs (measured on this 2-core machine), so its
@@ -51,6 +59,13 @@ ALL_ESTIMATORS = ("rbf", "bayes", "mlp")
 
 #: Training pairs stored in the artifact for ``inspect --plot`` (evenly subsampled beyond).
 MAX_STORED_PAIRS = 2000
+
+#: Loop gain k_c·dδ̂/dFn above which training warns, and above which it refuses unless
+#: ``force``: at 1 the correction's extra cut adds as much deflection as it removes.
+LOOP_GAIN_WARN = 0.5
+LOOP_GAIN_REFUSE = 0.9
+#: Bins at or above this quantile of a run's force estimate its cutting stiffness.
+KC_TOP_QUANTILE = 0.9
 
 Progress = Callable[[str, float], None]
 
@@ -67,7 +82,14 @@ class TrainConfig(BaseModel):
     angular: bool = Field(True, description="also learn f_grind,v (deviation, for DMP-AL)")
     inputs: Literal["fn", "fn_ft"] = Field(
         "fn", description="force inputs: Fn alone (thesis 6.2) or (Fn, Ft)")
-    force_limit: float = Field(40.0, gt=0, description="cell force limit L (N): f(L) = 0")
+    force_limit: float = Field(40.0, gt=0, description="cell force limit L (N): no "
+                               "correction at or above it; training forces must stay below")
+    beyond_range: Literal["hold", "extrapolate"] = Field(
+        "hold", description="between the top of the training force range and the force "
+        "limit: hold the correction at its value at the top ('hold') or follow the fitted "
+        "curve ('extrapolate'); a session may override it")
+    force: bool = Field(False, description="train even when the loop gain k_c·dδ̂/dFn "
+                        "exceeds 0.9 (the compensated pass may not converge)")
     bin_width: float = Field(0.5, gt=0, le=50, description="y bin width of δ(y), θ(y) (mm)")
     trim_mm: float = Field(1.0, ge=0, description="trimmed inside each end of contact (mm)")
     contact_fn: float = Field(1.0, gt=0, description="force from which the tool is in contact (N)")
@@ -237,7 +259,114 @@ def _candidate(fit: FitResult, tau_z: float, tau_v: float, config: TrainConfig) 
     from lfd_deburr.training.artifact import build_artifact
 
     return build_artifact(fit.z.model, tau_z, fit.v.model if fit.v else None, tau_v,
-                          alpha_z=config.alpha_z, alpha_v=config.alpha_v)
+                          alpha_z=config.alpha_z, alpha_v=config.alpha_v,
+                          beyond_range=config.beyond_range)
+
+
+def cutting_stiffness(runs: Sequence[RunPairs], loaded: Sequence) -> dict:
+    """Cutting stiffness k_c = dFn/dh (N/mm) estimated from the training runs.
+
+    What a cell's deflection dataset holds: the force log, the scan of the machined surface
+    and, in the manifest, the set depth D (``process.set_depth_mm``: the excess material
+    over the desired surface). The engaged depth in a bin is then ``D − e``, with ``e``
+    the machined height over the reference (``e = δ + dz``, the correction in force added
+    back), and ``Fn = k_c (D − e)`` (force ∝ removal rate). The set depth is the excess
+    where the profile is at its full height, which is where the force peaks, so each run's
+    estimate uses only its bins with Fn at or above the run's 90th percentile:
+    ``k_c = Σ Fn / Σ (D − e)`` over them. Where the excess there is below D (a ramp's top
+    bins lie a little below its end) this under-estimates k_c by a few per cent. The
+    stiffest run's value is used (the conservative one for the loop gain); a run without
+    a set depth is skipped.
+
+    Returns
+    -------
+    dict
+        ``{"k_c_n_per_mm": float | None, "method": str, "runs": [{"dataset", "k_c_n_per_mm",
+        "set_depth_mm", "n_bins"}]}``; ``k_c_n_per_mm`` is None when no run had a set depth.
+    """
+    per_run = []
+    for run, ds in zip(runs, loaded):
+        process = getattr(ds.manifest, "process", None)
+        depth = getattr(process, "set_depth_mm", None)
+        if not depth or run.fn.size == 0:
+            per_run.append({"dataset": run.dataset_id, "k_c_n_per_mm": None,
+                            "set_depth_mm": depth, "n_bins": 0})
+            continue
+        dz_bin = np.zeros_like(run.y)
+        forces = ds.forces or {}
+        if "dz" in forces and forces["dz"].size:
+            # bin-mean commanded dz: bins have edges at multiples of the bin width
+            w = run.bin_width
+            idx = np.floor(np.asarray(forces["y"], float) / w).astype(np.int64)
+            want = np.floor(run.y / w).astype(np.int64)
+            pos = np.searchsorted(want, idx).clip(0, want.size - 1)
+            hit = want[pos] == idx  # samples in a kept bin
+            sums = np.bincount(pos[hit], weights=np.asarray(forces["dz"], float)[hit],
+                               minlength=want.size)
+            counts = np.bincount(pos[hit], minlength=want.size).astype(float)
+            dz_bin = np.divide(sums, counts, out=np.zeros_like(sums), where=counts > 0)
+        engaged = depth - (run.delta + dz_bin)
+        top = (run.fn >= np.quantile(run.fn, KC_TOP_QUANTILE)) & (engaged > 0.0)
+        k_c = float(run.fn[top].sum() / engaged[top].sum()) if top.any() else None
+        per_run.append({"dataset": run.dataset_id, "k_c_n_per_mm": k_c,
+                        "set_depth_mm": float(depth), "n_bins": int(top.sum())})
+    values = [r["k_c_n_per_mm"] for r in per_run if r["k_c_n_per_mm"] is not None]
+    return {"k_c_n_per_mm": max(values) if values else None,
+            "method": "per run: sum Fn / sum (set depth - machined height) over the bins "
+                      f"with Fn >= the run's {KC_TOP_QUANTILE:.0%} quantile; the largest run "
+                      "value", "runs": per_run}
+
+
+def loop_gain(deflection_table, k_c: float | None) -> dict:
+    """Loop gain k_c · max dδ̂/dFn of a run-time deflection table over its training range.
+
+    The slope is taken over 0.25 N steps of the table (what the compensator evaluates,
+    range rule and monotone envelope included) from 0 to the top of the training range.
+
+    Returns
+    -------
+    dict
+        ``{"value", "k_c_n_per_mm", "max_slope_mm_per_n", "at_fn_n", "warn_above",
+        "refuse_above"}``; ``value`` is None when ``k_c`` is unknown.
+    """
+    hi = float(deflection_table.valid_fn_range[1])
+    fn = np.linspace(0.0, hi, max(2, int(math.ceil(hi / 0.25)) + 1))
+    curve = deflection_table.curve(fn)
+    slopes = np.diff(curve) / np.diff(fn)
+    j = int(np.argmax(slopes))
+    slope = float(slopes[j])
+    return {"value": None if k_c is None else float(k_c * slope),
+            "k_c_n_per_mm": k_c, "max_slope_mm_per_n": slope,
+            "at_fn_n": float(0.5 * (fn[j] + fn[j + 1])),
+            "warn_above": LOOP_GAIN_WARN, "refuse_above": LOOP_GAIN_REFUSE}
+
+
+def _check_loop_gain(fit: FitResult, runs, loaded, config: TrainConfig) -> tuple[dict, list]:
+    """The loop-gain record for the metrics and warnings; refuses above the bar."""
+    from lfd_deburr.force_models.table import ForceTable
+
+    kc = cutting_stiffness(runs, loaded)
+    table = ForceTable(fit.z.model, beyond_range=config.beyond_range)
+    gain = loop_gain(table, kc["k_c_n_per_mm"])
+    gain["k_c"] = kc
+    warnings = []
+    value = gain["value"]
+    if value is None:
+        warnings.append("loop gain unknown: no dataset states process.set_depth_mm, so the "
+                        "cutting stiffness k_c could not be estimated")
+    elif value > LOOP_GAIN_REFUSE and not config.force:
+        raise InputError("config.force", f"loop gain k_c·dδ̂/dFn = {value:.2f} (k_c = "
+                         f"{gain['k_c_n_per_mm']:.3g} N/mm, dδ̂/dFn up to "
+                         f"{gain['max_slope_mm_per_n']:.3g} mm/N) is above "
+                         f"{LOOP_GAIN_REFUSE}: the compensated pass may not converge. Check "
+                         "the data (set depth, units), or set force: true to train anyway")
+    elif value > LOOP_GAIN_WARN:
+        warnings.append(f"loop gain k_c·dδ̂/dFn = {value:.2f} is above {LOOP_GAIN_WARN}: "
+                        "the compensated pass converges slowly and amplifies force noise"
+                        + (" (trained with force: true)" if value > LOOP_GAIN_REFUSE else ""))
+    gain["status"] = ("unknown" if value is None else "forced" if value > LOOP_GAIN_REFUSE
+                      else "warning" if value > LOOP_GAIN_WARN else "ok")
+    return gain, warnings
 
 
 def _replay_window(run: RunPairs) -> np.ndarray:
@@ -423,6 +552,11 @@ def _train_loaded(loaded, cfg: TrainConfig, report, dataset_ids, timings: dict,
     fit = fit_models(pairs, cfg, fit_progress, timings)
     timings["fit"] = time.perf_counter() - t2
 
+    gain, warnings = _check_loop_gain(fit, runs, loaded, cfg)
+    if warnings:  # a short stage (the service keeps 64 characters); the text is in metrics
+        report("warning: loop gain unknown" if gain["value"] is None else
+               f"warning: loop gain {gain['value']:.2f} > {LOOP_GAIN_WARN}", 0.8)
+
     t3 = time.perf_counter()
     taus = tau_grid(cfg)
     rmse_z, rmse_v = [], []
@@ -446,6 +580,8 @@ def _train_loaded(loaded, cfg: TrainConfig, report, dataset_ids, timings: dict,
             "tau_s": [float(t) for t in taus], "rmse_z_mm": rmse_z,
             "tau_z": tau_z, "rmse_z_at_tau_mm": rmse_z[jz],
             "at_grid_edge_z": jz in (0, len(taus) - 1)},
+        "loop_gain": gain,
+        "warnings": warnings,
     }
     if cfg.angular:
         jv = int(np.argmin(rmse_v))
@@ -471,7 +607,8 @@ def _train_loaded(loaded, cfg: TrainConfig, report, dataset_ids, timings: dict,
             for run, ds in zip(runs, loaded)]
     artifact = build_artifact(fit.z.model, tau_z, fit.v.model if fit.v else None, tau_v,
                               alpha_z=cfg.alpha_z, alpha_v=cfg.alpha_v, datasets=refs,
-                              training=training, metrics=metrics)
+                              training=training, metrics=metrics,
+                              beyond_range=cfg.beyond_range)
     timings["total"] = time.perf_counter() - t0
     report("done", 1.0)
     return artifact
