@@ -237,6 +237,12 @@ class SessionIn(_In):
                                        description="calibration profile (tool offset, F/T sensor)")
     params: dict[str, float] = Field(default_factory=dict,
                                      description="gains of a baseline policy (units per baseline)")
+    beyond_range: Literal["hold", "extrapolate"] | None = Field(
+        None, description="'dmp-l'/'dmp-al': between the top of the model's training force "
+                          "range and the force limit, hold the correction at its value at the "
+                          "top ('hold') or follow the fitted curve ('extrapolate'), flagged "
+                          "'extrapolating'; default: the model's setting. At or above the "
+                          "force limit the correction returns to 0 at the rate limit")
     goal: float | None = Field(None, ge=-_COORD, le=_COORD,
                                description="policy 'skill' (required): goal g of the feed "
                                            "position p (mm)")

@@ -123,6 +123,9 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
         raise Problem(422, f"unknown policy {body.policy!r}; choose one of "
                            f"{[*policy_names(), SKILL_POLICY]}", "policy")
     _check_fields(body)
+    if body.beyond_range is not None and body.policy not in MODEL_POLICIES:
+        raise Problem(422, f"beyond_range applies to {list(MODEL_POLICIES)}, not "
+                           f"{body.policy!r}", "beyond_range")
     model = None
     skill_targets = None
     with state.db() as db:
@@ -149,9 +152,11 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
                     raise Problem(422, exc.message, f"limits.{exc.field}") from None
             try:
                 policy = make_policy(body.policy, dt=body.dt, model=model, tool_offset=offset,
-                                     limits=limits, **body.params)
+                                     limits=limits, beyond_range=body.beyond_range,
+                                     **body.params)
             except InputError as exc:
-                field = exc.field if exc.field in ("policy", "model", "dt") else f"params.{exc.field}"
+                field = exc.field if exc.field in ("policy", "model", "dt", "beyond_range") \
+                    else f"params.{exc.field}"
                 raise Problem(422, exc.message, field) from None
             answers = CorrectionAnswers(policy)
         else:
@@ -169,7 +174,8 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
                           settings={"tool_offset": info["tool_offset"],
                                     "limits": body.limits.model_dump() if body.limits else None,
                                     "calibration_id": body.calibration_id,
-                                    "params": body.params, "skill": skill_targets},
+                                    "params": body.params, "skill": skill_targets,
+                                    "beyond_range": body.beyond_range},
                           status="open", cycles=0))
         db.commit()
     session = LiveSession(session_id, policy, who.key_hash, who.key_id, profile, info, answers)
