@@ -19,12 +19,15 @@ training force range [Fn_lo, Fn_max] and the force limit L:
   then asks for zero and the output clamp brings the correction there at the rate limit).
 
 Monotone envelope (``monotone=True``, the default): a deflection or deviation grows with
-the force (a compliance does not push back harder under less load), but a curve fitted to
+the force (a compliance does not give way less under more load), but a curve fitted to
 noisy data can wiggle, and a wiggle would make the correction *shrink* as the force rises.
-So along Fn (per Ft column for a two-input model) the magnitude is replaced by its running
-maximum, with the sign the model has at Fn_max: ``s·f ← max_{Fn' <= Fn} max(0, s·f(Fn'))``.
-Where the model already rises (the usual case) this changes nothing; a fitted dip is filled
-up to the level before it, and a wrong-signed stretch near Fn = 0 is set to 0.
+So the magnitude is replaced by its running maximum along Fn, with the sign s the model has
+at Fn_max: ``s·f ← max_{Fn' <= Fn} max(0, s·f(Fn'))``; for a two-input model the running
+maximum is taken over Fn' <= Fn and Ft' <= Ft, so the correction never shrinks along any
+path on which both forces rise (Ft = μ Fn in a pass). Where the model already rises (the
+usual case) this changes nothing; a fitted dip is filled up to the level before it, and a
+wrong-signed stretch near Fn = 0 is set to 0. Linear interpolation between monotone nodes
+is monotone, so the per-cycle value is too.
 """
 
 from __future__ import annotations
@@ -88,8 +91,12 @@ def shape_along_fn(values: np.ndarray, fn: np.ndarray, fn_range: tuple[float, fl
     if beyond_range == "hold":
         col[fn > hi] = top
     if monotone:
-        sign = np.where(top < 0.0, -1.0, 1.0)
-        col[:] = sign * np.maximum.accumulate(np.maximum(sign * col, 0.0), axis=0)
+        # one sign for the whole table: that of the value at the top of the range
+        sign = -1.0 if top.mean() < 0.0 else 1.0
+        env = np.maximum.accumulate(np.maximum(sign * col, 0.0), axis=0)
+        if col.shape[1] > 1:  # (Fn, Ft): also along Ft, so any path on which both rise
+            env = np.maximum.accumulate(env, axis=1)
+        col[:] = sign * env
     # f(0) = 0. A node at L keeps its value: it only shapes the interpolation just below
     # L (so the last cell does not dip); at L itself the evaluator answers 0.
     col[(fn <= 0.0) | (fn > force_limit)] = 0.0
