@@ -158,6 +158,33 @@ def test_http_session_matches_in_process_policy(server, client):
     assert client.post(f"/v1/sessions/{sid}/step", json={"seq": 2000, "t": 9.0, "fn": 1.0}).status_code == 404
 
 
+def test_session_beyond_range_overrides_the_model(server, client):
+    # Above the model's training range (≤ 27 N) and below the 40 N limit: 'hold' (the
+    # model's default) keeps the correction at its top-of-range value, 'extrapolate'
+    # follows the fitted curve; both answer as the in-process policy does.
+    steps = [(k + 1, (k + 1) * DT, 34.0, 12.0) for k in range(150)]
+    last = {}
+    for rule in (None, "extrapolate"):
+        body = {} if rule is None else {"beyond_range": rule}
+        sid = _open(client, server, policy="dmp-l", **body)["id"]
+        answers = [client.post(f"/v1/sessions/{sid}/step", json={"seq": s, "t": t, "fn": fn,
+                                                                  "ft": ft}).json()
+                   for s, t, fn, ft in steps]
+        client.delete(f"/v1/sessions/{sid}")
+        p = CompensationModel.load(server.state["artifact"]).policy("dmp-l", dt=DT,
+                                                                    beyond_range=rule)
+        expected = [(s, *p.step(Measurement(t, fn, ft))) for s, t, fn, ft in steps]
+        _check(answers, expected)
+        assert "extrapolating" in answers[-1]["flags"]
+        last[rule] = answers[-1]["dz"]
+    assert last["extrapolate"] < last[None] - 0.005  # deeper: the curve goes on rising
+    for body, field in (({"beyond_range": "clip"}, "beyond_range"),
+                        ({"policy": "pid", "beyond_range": "hold"}, "beyond_range")):
+        r = client.post("/v1/sessions", json={"model_id": server.state["model"],
+                                              "policy": "dmp-l", "dt": DT, **body})
+        assert r.status_code == 422 and r.json()["field"] == field, r.text
+
+
 def test_websocket_session_matches_in_process_policy(server, client):
     sid = _open(client, server)["id"]
     answers = []
