@@ -88,8 +88,8 @@ def models():
     return RBFForceModel().fit(X, y), RBFForceModel().fit(X, theta)
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow,
-                                                                HealthCheck.function_scoped_fixture])
+@settings(max_examples=25, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(max_dz=st.floats(0.01, 1.0), max_rate=st.floats(0.1, 20.0),
        max_dv=st.floats(0.01, 2.0), max_dv_rate=st.floats(0.5, 50.0),
        fn_before=st.floats(5.0, 39.9), fn_over=st.floats(L, 1e4),

@@ -49,7 +49,7 @@ from lfd_deburr.training.alignment import (
 
 __all__ = ["TrainConfig", "train", "replay_rmse", "tau_grid", "fit_models", "FitResult",
            "interpolation_rmse_score", "AUTO_ESTIMATORS", "MAX_STORED_PAIRS", "loop_gain",
-           "cutting_stiffness", "LOOP_GAIN_WARN", "LOOP_GAIN_REFUSE"]
+           "estimate_cutting_stiffness", "LOOP_GAIN_WARN", "LOOP_GAIN_REFUSE"]
 
 #: Estimators compared by ``estimator="auto"``. The MLP is left out of "auto" because its
 #: L-BFGS fits take 1–4.5 s each on ~200 pairs (measured on this 2-core machine), so its
@@ -263,7 +263,7 @@ def _candidate(fit: FitResult, tau_z: float, tau_v: float, config: TrainConfig) 
                           beyond_range=config.beyond_range)
 
 
-def cutting_stiffness(runs: Sequence[RunPairs], loaded: Sequence) -> dict:
+def estimate_cutting_stiffness(runs: Sequence[RunPairs], loaded: Sequence) -> dict:
     """Cutting stiffness k_c = dFn/dh (N/mm) estimated from the training runs.
 
     What a cell's deflection dataset holds: the force log, the scan of the machined surface
@@ -345,7 +345,7 @@ def _check_loop_gain(fit: FitResult, runs, loaded, config: TrainConfig) -> tuple
     """The loop-gain record for the metrics and warnings; refuses above the bar."""
     from lfd_deburr.force_models.table import ForceTable
 
-    kc = cutting_stiffness(runs, loaded)
+    kc = estimate_cutting_stiffness(runs, loaded)
     table = ForceTable(fit.z.model, beyond_range=config.beyond_range)
     gain = loop_gain(table, kc["k_c_n_per_mm"])
     gain["k_c"] = kc
@@ -487,12 +487,14 @@ def train(datasets: Sequence, config: TrainConfig | dict | None = None,
     dict
         The artifact (JSON-ready, format ``lfd-deburr/model@1``) with provenance
         (datasets, force ranges, config, library version) and metrics (CV scores, the τ
-        replay curve).
+        replay curve, ``loop_gain`` and ``warnings``: a list of texts, e.g. a loop gain
+        above 0.5).
 
     Raises
     ------
     InputError
-        Bad config or dataset (field names the file and place), no usable pairs.
+        Bad config or dataset (field names the file and place), no usable pairs; a loop
+        gain above 0.9 without ``force`` (field ``config.force``).
     """
     cfg = _config(config)
     if isinstance(datasets, (str, os.PathLike)) or not len(datasets):
