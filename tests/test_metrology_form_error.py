@@ -177,7 +177,21 @@ def test_bad_arguments_are_named():
         form_error(pts, scan_direction=(0, 0, 1))
     with pytest.raises(InputError, match="points"):
         form_error(np.empty((0, 3)))
+    rng = np.random.default_rng(0)
+    loose = np.column_stack([rng.uniform(0, 8, 30), rng.uniform(0, 40, 30), np.zeros(30)])
     with pytest.raises(InputError, match="line_width"):
-        form_error(pts[::60])  # one point per line: nothing to fit
+        form_error(loose, line_width=0.01)  # an area, but bins too thin to hold 3 points
     with pytest.raises(InputError, match="reference"):
         form_error(pts, reference="plane")
+
+
+@pytest.mark.parametrize("pts, needle", [
+    (np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 0.0]]), "2 point"),
+    (np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 0.0], [2.0, 2.0, 0.1], [3.0, 3.0, 0.0]]), "collinear"),
+    (grid_scan()[::60], "collinear"),  # one point per scan line, all at x = 0
+    (np.zeros((5, 3)), "coincide"),
+])
+def test_degenerate_geometry_is_named_not_line_width(pts, needle):
+    with pytest.raises(InputError, match=needle) as err:
+        form_error(pts)
+    assert err.value.field == "points" and "line_width" not in err.value.message

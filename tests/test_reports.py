@@ -57,6 +57,8 @@ def test_table_has_the_thesis_rows_and_one_column_per_process(report):
     assert [(r.group, r.statistic, r.unit) for r in t.rows] == [
         ("Linear Error", "MEAN", "mm"), ("Linear Error", "STD", "mm"), ("Linear Error", "RMS", "mm"),
         ("Angular Error", "MEAN", "deg"), ("Angular Error", "STD", "deg"), ("Angular Error", "RMS", "deg"),
+        ("Angular Error along feed", "MEAN", "deg"), ("Angular Error along feed", "STD", "deg"),
+        ("Angular Error along feed", "RMS", "deg"),
     ]
     mean = t.rows[0].values
     assert mean == pytest.approx([0.07, 0.009, 0.004], abs=0.002)
@@ -69,7 +71,9 @@ def test_table_has_the_thesis_rows_and_one_column_per_process(report):
 
 def test_report_files_agree_with_each_other(report):
     out = report.out_dir
-    assert sorted(p.name for p in out.iterdir()) == ["report.csv", "report.html", "report.json"]
+    assert sorted(p.name for p in out.iterdir()) == [
+        "deviation-01-SGP.ply", "deviation-02-DMP-L.ply", "deviation-03-DMP-AL.ply",
+        "report.csv", "report.html", "report.json"]
     doc = json.loads((out / "report.json").read_text())
     assert doc["format"] == "lfd-deburr/report@1" and doc["units"] == {"length": "mm", "angle": "deg"}
     assert [s["label"] for s in doc["scans"]] == ["SGP", "DMP-L", "DMP-AL"]
@@ -127,7 +131,8 @@ def test_existing_report_is_only_replaced_on_request(tmp_path, process_scans):
 
 def test_corners_and_fitted_reference_are_applied(tmp_path, process_scans):
     corners = [[8, 0, 0], [0, 30, 0], [8, 30, 0], [0, 0, 0]]  # r4 -> r2 along +y, 30 mm
-    cfg = AnalysisConfig(reference={"type": "fit", "method": "lsq", "region": [0, 8, 30, 40]}, corners=corners)
+    # The reference region is looked up among the points left after the ROI crop.
+    cfg = AnalysisConfig(reference={"type": "fit", "method": "lsq", "region": [0, 8, 20, 30]}, corners=corners)
     rep = build_report(process_scans[:1], tmp_path / "r", cfg)
     scan = rep.document["scans"][0]
     assert scan["roi"]["length"] == pytest.approx(30.0)

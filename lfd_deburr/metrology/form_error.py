@@ -9,6 +9,12 @@ direction across the cut. Units: mm and deg.
   direction (Fig. 6.4); its angle is atan(a) − desired angle (deg; positive when the
   surface rises toward +x). For the reference z = z_ref this is DESIGN's fit z = a·x + b.
   MEAN / STD / RMS are taken over the lines.
+- Angular error along the feed: a line e = a·y + b is fitted to each column of points
+  along the scanning direction (the scanner's own columns when its points repeat at the
+  same x, else x bins); its angle atan(a) is positive when the surface rises toward +y
+  (the same rule as across, DESIGN §3: from +y toward +z). MEAN / STD / RMS over columns.
+- Extremes of e: signed max and min, and the percentiles P0.1, P1, P99, P99.9 (linear
+  interpolation between order statistics, numpy's default and CloudCompare's).
 - Profiles on y bins: δ(y) = mean of e in the bin, θ(y) = angle of the bin's line fit.
 - Flatness: peak-to-valley of e about its least-squares plane, and the minimum-zone width
   (the narrowest pair of parallel planes holding every e_i, a linear programme); both are
@@ -32,6 +38,8 @@ from lfd_deburr.metrology.reference import PlaneReference, Reference, fit_plane_
 SCAN_LINE_GAP_MM = 1e-3
 #: Most y bins a profile may have (guards against a bin width given in metres).
 MAX_BINS = 1_000_000
+#: Percentiles of e reported beside its signed max and min (%), with their JSON keys.
+PERCENTILES = ((0.1, "p0_1"), (1.0, "p1"), (99.0, "p99"), (99.9, "p99_9"))
 #: The thesis's reference floor, "almost flat surface" (Table 7.1): STD in mm and deg.
 ALMOST_FLAT_FLOOR = {"linear_std_mm": 0.0096, "angular_std_deg": 0.0172}
 
@@ -159,6 +167,17 @@ class FormError:
         Mean y (mm) and angle error (deg) of each scan line used for ``angular``.
     line_mode : str
         ``"scan-lines"`` when the cloud came as distinct lines, else ``"bins"``.
+    desired_angle : float
+        Desired angle across x (deg), subtracted from the line angles.
+    angular_along : ErrorStats or None
+        MEAN/STD/RMS of the column angles along the feed, atan(de/dy) (deg, tilt about x;
+        positive when the surface rises toward +y); None when no column spans y.
+    extremes : dict
+        ``max``, ``min`` (signed) and ``p0_1``, ``p1``, ``p99``, ``p99_9`` of e (mm).
+    column_x, column_angle : numpy.ndarray, shape (C,)
+        Mean x (mm) and angle along the feed (deg) of each column used for ``angular_along``.
+    column_mode : str
+        ``"scan-columns"`` when the points repeat at the same x values, else ``"bins"``.
     x, y, e : numpy.ndarray, shape (N,)
         Process-frame x, y (mm) and error e (mm) per point; not in :meth:`to_dict`.
     """
@@ -173,9 +192,14 @@ class FormError:
     line_angle: np.ndarray
     line_mode: str
     desired_angle: float
-    x: np.ndarray = field(repr=False)
-    y: np.ndarray = field(repr=False)
-    e: np.ndarray = field(repr=False)
+    angular_along: ErrorStats | None = None
+    extremes: dict = field(default_factory=dict)
+    column_x: np.ndarray = field(default_factory=lambda: np.empty(0), repr=False)
+    column_angle: np.ndarray = field(default_factory=lambda: np.empty(0), repr=False)
+    column_mode: str = ""
+    x: np.ndarray = field(default=None, repr=False)
+    y: np.ndarray = field(default=None, repr=False)
+    e: np.ndarray = field(default=None, repr=False)
 
     @property
     def n_points(self) -> int:
@@ -186,14 +210,21 @@ class FormError:
         out = {
             "units": {"length": "mm", "angle": "deg"},
             "n_points": self.n_points,
-            "linear": self.linear.to_dict(),
+            "linear": {**self.linear.to_dict(), **self.extremes},
             "angular": self.angular.to_dict(),
+            "angular_along": (
+                self.angular_along.to_dict()
+                if self.angular_along is not None
+                else {"mean": None, "std": None, "rms": None, "n": 0}
+            ),
             "flatness": self.flatness.to_dict(),
             "sa": self.sa,
             "sq": self.sq,
             "desired_angle": self.desired_angle,
             "line_mode": self.line_mode,
             "n_lines": int(self.line_angle.size),
+            "column_mode": self.column_mode,
+            "n_columns": int(self.column_angle.size),
         }
         if include_profile:
             out["profile"] = self.profile.to_dict()
@@ -389,6 +420,7 @@ def form_error(
     bin_width: float = 0.5,
     bin_origin: float = 0.0,
     line_width: float | None = None,
+    column_width: float | None = None,
     desired_angle: float = 0.0,
     min_points_per_line: int = 3,
     minimum_zone: bool = True,
@@ -413,6 +445,10 @@ def form_error(
         Width (mm) of the y bins used as lines for the angular error. By default the
         scanner's own lines when the cloud came as distinct lines across x, else
         ``bin_width``.
+    column_width : float, optional
+        Width (mm) of the x bins used as columns for the angle along the feed. By default
+        the scanner's own columns when its points repeat at the same x values, else
+        ``bin_width``.
     desired_angle : float
         Desired surface angle across x relative to the reference (deg).
     min_points_per_line : int
@@ -427,7 +463,8 @@ def form_error(
     Raises
     ------
     InputError
-        Bad arguments, an empty cloud, or no line with enough points to fit.
+        Bad arguments; fewer than 3 points, or points that are coincident or collinear
+        (no area to measure); no line with enough points to fit.
     """
     pts = check_points(points, "points", check_extent=False)
     ref = PlaneReference() if reference is None else reference
@@ -439,11 +476,13 @@ def form_error(
     min_pts = positive_int(min_points_per_line, "min_points_per_line", minimum=2)
     across, along, _ = _process_frame(scan_direction, normal)
 
+    check_geometry(pts @ across, pts @ along)
     pts = ref.register(pts)
     e = np.ascontiguousarray(ref.residuals(pts), dtype=np.float64)
     x = pts @ across
     y = pts @ along
     linear = error_stats(e)
+    extremes = error_extremes(e)
 
     # Angular error over the scan lines across x (Fig. 6.4).
     structured = scan_line_ids(y) if line_width is None else None
@@ -464,6 +503,21 @@ def form_error(
     line_angle = lines.angle_deg[lines.valid] - desired
     line_y = lines.mean_y[lines.valid]
     angular = error_stats(line_angle)
+
+    # Angle along the feed: the same fit on columns of points along y (tilt about x).
+    structured_x = scan_line_ids(x) if column_width is None else None
+    if structured_x is not None:
+        column_group, n_columns = structured_x
+        column_mode = "scan-columns"
+    else:
+        cw = width if column_width is None else positive_float(column_width, "column_width")
+        column_group, n_columns, _ = bin_ids(x, cw, float(x.min()))
+        column_mode = "bins"
+    # fit_lines regresses e on its 4th argument: pass y there, x as the group's position.
+    columns = fit_lines(column_group, n_columns, y, x, e, min_pts)
+    column_angle = columns.angle_deg[columns.valid]
+    column_x = columns.mean_y[columns.valid]
+    angular_along = error_stats(column_angle) if column_angle.size else None
 
     # δ(y), θ(y) on aligned bins: the same line fit, grouped by bin.
     group, n_bins, k_first = bin_ids(y, width, origin)
@@ -502,7 +556,53 @@ def form_error(
         line_angle=line_angle,
         line_mode=line_mode,
         desired_angle=desired,
+        angular_along=angular_along,
+        extremes=extremes,
+        column_x=column_x,
+        column_angle=column_angle,
+        column_mode=column_mode,
         x=x,
         y=y,
         e=e,
     )
+
+
+def error_extremes(e) -> dict:
+    """Signed max and min of ``e`` and its percentiles P0.1, P1, P99, P99.9 (same unit).
+
+    Percentiles interpolate linearly between order statistics (numpy's default).
+    """
+    e = np.asarray(e, dtype=np.float64)
+    values = np.percentile(e, [q for q, _ in PERCENTILES])
+    out = {"max": float(e.max()), "min": float(e.min())}
+    out.update({key: float(v) for (_, key), v in zip(PERCENTILES, values)})
+    return out
+
+
+def check_geometry(x, y, field: str = "points") -> None:
+    """Raise unless the points (x, y in mm, process frame) span an area.
+
+    Form error needs a surface: at least 3 points, not all on one line in x–y. A message
+    about the geometry beats one about a setting that cannot fix it.
+    """
+    n = int(np.size(x))
+    if n < 3:
+        raise InputError(
+            field,
+            f"{n} point(s) cannot describe a surface; form error needs at least 3 points "
+            "spread over an area",
+        )
+    dx, dy = x - x.mean(), y - y.mean()
+    sxx, syy, sxy = float(dx @ dx) / n, float(dy @ dy) / n, float(dx @ dy) / n
+    spread = sxx + syy
+    # Smaller eigenvalue of the 2x2 covariance: the variance across the best-fit line.
+    minor = 0.5 * (spread - np.sqrt(max((sxx - syy) ** 2 + 4.0 * sxy * sxy, 0.0)))
+    if spread <= 1e-24:
+        raise InputError(field, f"all {n} points coincide in x-y; they span no surface")
+    if minor <= 1e-12 * spread:
+        raise InputError(
+            field,
+            f"all {n} points lie on one straight line in x-y (collinear), so they span no "
+            "surface: no angle across or along the feed and no flatness can be measured; "
+            "scan an area, with several points per scan line",
+        )

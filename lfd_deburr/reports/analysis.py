@@ -1,14 +1,20 @@
-"""One scan through the whole pipeline: read, reference, ROI, clean-up, form error.
+"""One scan through the whole pipeline, in the order fixed by DESIGN §4.7.
 
-:func:`analyse_scan` is what each worker of a batch report runs. Its settings come as an
-:class:`AnalysisConfig` (plain data, so it crosses process boundaries and JSON alike) and
-its result is a small :class:`ScanSummary` (metrics, profiles, a coarse residual height
-map and a histogram) rather than the full cloud.
+read and validate → crop to the ROI → drop non-finite points (counted, reported; refused
+with ``strict``) → statistical outlier removal → voxel down-sample → reference (given, or
+fitted on the points that survive the steps before) → metrics → tolerances.
+
+:func:`analyse_scan` is what each worker of a batch report runs; :func:`analyse_points`
+runs the same pipeline on an array. Settings come as an :class:`AnalysisConfig` (plain
+data, so it crosses process boundaries and JSON alike) and the result is a small
+:class:`ScanSummary` (metrics, profiles, a coarse deviation map, a histogram and the
+per-point deviation PLY as bytes) rather than the full cloud.
 """
 
 from __future__ import annotations
 
 import hashlib
+import inspect
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -20,6 +26,7 @@ from lfd_deburr.errors import InputError
 from lfd_deburr.metrology import (
     RegionOfInterest,
     build_reference,
+    check_points,
     check_units,
     form_error,
     read_scan,
@@ -27,11 +34,78 @@ from lfd_deburr.metrology import (
     validate_reference_spec,
     voxel_down_sample,
 )
+from lfd_deburr.metrology.deviations import deviation_ply_bytes
 
 #: Cells of the residual height map along its longer side.
 HEIGHT_MAP_CELLS = 240
 #: Bins of the per-scan error histogram.
 HISTOGRAM_BINS = 80
+
+#: Tolerances a report can check: key -> (what is compared with the limit, unit).
+TOLERANCES = {
+    "mean": ("|MEAN| of the linear error e (mean material left or over-cut)", "mm"),
+    "max_abs": ("largest |e| (max of |signed max|, |signed min|)", "mm"),
+    "flatness": ("flatness (minimum zone; least squares when minimum zone is off)", "mm"),
+    "angle_across": ("|MEAN| of the angle across the feed", "deg"),
+    "angle_along": ("|MEAN| of the angle along the feed", "deg"),
+}
+
+# The reader learns to hand back NaN/inf rows (so that they are dropped after the ROI crop)
+# through this keyword; an older reader refuses them, which is what ``strict`` asks for.
+_READER_KEEPS_NONFINITE = "allow_nonfinite" in inspect.signature(read_scan).parameters
+
+
+def validate_tolerances(tolerances) -> dict | None:
+    """Check ``{key: limit}`` (keys of :data:`TOLERANCES`, limits > 0 in mm/deg)."""
+    if tolerances is None:
+        return None
+    if not isinstance(tolerances, dict):
+        raise InputError("tolerances", "must be a mapping of tolerance name to limit")
+    out = {}
+    for key, limit in tolerances.items():
+        if key not in TOLERANCES:
+            raise InputError(
+                "tolerances", f"unknown tolerance {key!r}; use {', '.join(TOLERANCES)}"
+            )
+        out[key] = positive_float(limit, f"tolerances.{key}")
+    return out or None
+
+
+def tolerance_value(key: str, metrics: dict) -> float | None:
+    """The measured quantity that tolerance ``key`` limits, from :meth:`FormError.to_dict`."""
+    lin = metrics["linear"]
+    if key == "mean":
+        return abs(lin["mean"])
+    if key == "max_abs":
+        return max(abs(lin["max"]), abs(lin["min"]))
+    if key == "flatness":
+        f = metrics["flatness"]
+        return f["minimum_zone"] if f["minimum_zone"] is not None else f["least_squares"]
+    if key == "angle_across":
+        return abs(metrics["angular"]["mean"])
+    if key == "angle_along":
+        m = metrics["angular_along"]["mean"]
+        return None if m is None else abs(m)
+    raise KeyError(key)
+
+
+def check_tolerances(metrics: dict, tolerances: dict | None) -> dict | None:
+    """PASS/FAIL of every tolerance and overall.
+
+    Returns
+    -------
+    dict or None
+        ``{"checks": {key: {"value", "limit", "unit", "pass"}}, "pass": bool}``; a value
+        that cannot be measured (None) fails. None when no tolerance is given.
+    """
+    if not tolerances:
+        return None
+    checks = {}
+    for key, limit in tolerances.items():
+        value = tolerance_value(key, metrics)
+        ok = value is not None and value <= limit
+        checks[key] = {"value": value, "limit": limit, "unit": TOLERANCES[key][1], "pass": ok}
+    return {"checks": checks, "pass": all(c["pass"] for c in checks.values())}
 
 
 @dataclass(frozen=True)
@@ -41,7 +115,9 @@ class AnalysisConfig:
     Attributes
     ----------
     reference : dict
-        See :func:`validate_reference_spec`; the plane z = 0 by default.
+        See :func:`validate_reference_spec`; the plane z = 0 by default. A fitted plane
+        (``{"type": "fit"}``) is fitted on the points left after ROI, non-finite and
+        outlier removal and down-sampling.
     corners : list of 4 [x, y, z], optional
         ROI corners r1..r4 (thesis 6.1.1); the whole scan when omitted.
     scan_direction : [x, y, z], optional
@@ -56,12 +132,23 @@ class AnalysisConfig:
         y bins of δ(y), θ(y) (mm).
     line_width : float, optional
         Width of the y bins used as lines for the angular error; scanner lines by default.
+    column_width : float, optional
+        Width of the x bins used as columns for the angle along the feed; the scanner's
+        columns by default when its points repeat at the same x, else ``bin_width``.
     desired_angle : float
-        Desired surface angle (deg).
+        Desired surface angle across the feed (deg).
     minimum_zone : bool
         Compute the minimum-zone flatness.
     units : str
         Units of the scan files; only ``"mm"``.
+    strict : bool
+        Refuse a scan holding NaN/inf points instead of dropping them (the default drops
+        and counts them, with a warning).
+    tolerances : dict, optional
+        Limits (mm, deg) by name, see :data:`TOLERANCES`; each scan gets PASS/FAIL per
+        limit and overall.
+    export_deviations : bool
+        Write the per-point deviation PLY of each scan into the report.
     """
 
     reference: dict = field(default_factory=lambda: {"type": "plane", "z": 0.0})
@@ -74,9 +161,13 @@ class AnalysisConfig:
     bin_width: float = 0.5
     bin_origin: float = 0.0
     line_width: float | None = None
+    column_width: float | None = None
     desired_angle: float = 0.0
     minimum_zone: bool = True
     units: str = "mm"
+    strict: bool = False
+    tolerances: dict | None = None
+    export_deviations: bool = True
 
     def validated(self) -> "AnalysisConfig":
         """A copy with every field checked and normalised; raises :class:`InputError`."""
@@ -103,9 +194,15 @@ class AnalysisConfig:
             bin_width=positive_float(self.bin_width, "bin_width"),
             bin_origin=finite_float(self.bin_origin, "bin_origin"),
             line_width=None if self.line_width is None else positive_float(self.line_width, "line_width"),
+            column_width=None
+            if self.column_width is None
+            else positive_float(self.column_width, "column_width"),
             desired_angle=finite_float(self.desired_angle, "desired_angle"),
             minimum_zone=bool(self.minimum_zone),
             units=check_units(self.units),
+            strict=bool(self.strict),
+            tolerances=validate_tolerances(self.tolerances),
+            export_deviations=bool(self.export_deviations),
         )
 
     def to_dict(self) -> dict:
@@ -118,12 +215,24 @@ class ScanSummary:
 
     Attributes
     ----------
-    label, path, sha256 : str
-        Process label, scan file and its SHA-256.
+    label : str
+        Process label.
+    source : str
+        What the scan is, for a reader: the file's own name, or a dataset's name and id;
+        never a temporary path.
+    sha256 : str
+        SHA-256 of the scan file ("" for an array).
     n_points_read, n_points_used : int
-        Points in the file and after ROI / outlier removal / down-sampling.
+        Points in the file and after every pipeline step.
+    counts : dict
+        Points at each step: ``read``, ``non_finite`` (dropped), ``outside_roi``,
+        ``outliers`` (removed), ``merged_by_voxel``, ``used``.
+    warnings : list of str
+        Things the reader should know (e.g. non-finite points dropped).
     metrics : dict
         :meth:`FormError.to_dict` (mm, deg), profile included.
+    tolerance : dict or None
+        :func:`check_tolerances` of the metrics.
     reference : dict
         The reference actually used (fitted coefficients for ``fit``).
     roi : dict or None
@@ -135,29 +244,38 @@ class ScanSummary:
     histogram_counts : numpy.ndarray, shape (HISTOGRAM_BINS,)
     histogram_edges : numpy.ndarray, shape (HISTOGRAM_BINS + 1,)
         Error histogram (mm) between the 0.05th and 99.95th percentiles.
+    deviation_ply : bytes or None
+        The per-point deviation PLY (see :mod:`lfd_deburr.metrology.deviations`).
     """
 
     label: str
-    path: str
+    source: str
     sha256: str
     n_points_read: int
     n_points_used: int
+    counts: dict
+    warnings: list
     metrics: dict
+    tolerance: dict | None
     reference: dict
     roi: dict | None
     height_map: np.ndarray
     height_map_extent: tuple
     histogram_counts: np.ndarray
     histogram_edges: np.ndarray
+    deviation_ply: bytes | None = field(default=None, repr=False)
 
     def to_dict(self) -> dict:
-        """JSON-ready record (the height map and histogram are left to the plots)."""
+        """JSON-ready record (the height map, histogram and PLY are left to the files)."""
         return {
             "label": self.label,
-            "path": self.path,
+            "source": self.source,
             "sha256": self.sha256,
             "n_points_read": self.n_points_read,
             "n_points_used": self.n_points_used,
+            "counts": self.counts,
+            "warnings": self.warnings,
+            "tolerance": self.tolerance,
             "reference": self.reference,
             "roi": self.roi,
             "metrics": self.metrics,
@@ -213,7 +331,173 @@ def residual_height_map(x, y, e, cells: int = HEIGHT_MAP_CELLS, max_empty: float
     return grid, (y0, y1, x0, x1)
 
 
-def analyse_scan(path, label: str, config: AnalysisConfig) -> ScanSummary:
+def prepare_points(points, config: AnalysisConfig, field: str = "points"):
+    """Crop → drop non-finite → outliers → voxel, in that order (DESIGN §4.7).
+
+    Parameters
+    ----------
+    points : array_like, shape (N, 3)
+        Scan in mm; may hold NaN/inf rows.
+    config : AnalysisConfig
+        Already :meth:`~AnalysisConfig.validated`.
+    field : str
+        Name in errors (the scan's name).
+
+    Returns
+    -------
+    points : numpy.ndarray, shape (M, 3)
+        The surviving points, in input order (voxel centroids after down-sampling).
+    roi : RegionOfInterest or None
+    counts : dict
+        Points read, dropped as non-finite, outside the ROI, removed as outliers, merged
+        by the voxel grid, and used.
+    warnings : list of str
+    """
+    try:
+        pts = np.asarray(points, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(field, "must be an array of numbers with shape (N, 3)") from None
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise InputError(field, f"must have shape (N, 3), got {pts.shape}")
+    n_read = int(pts.shape[0])
+    finite = np.isfinite(pts).all(axis=1)
+    n_bad = int(n_read - finite.sum())
+    warnings = []
+    if n_bad:
+        first = int(np.argmin(finite))
+        if config.strict:
+            raise InputError(
+                field,
+                f"{n_bad} of {n_read} point(s) have NaN/inf coordinates (first: point "
+                f"{first}); strict mode refuses such a scan",
+            )
+        warnings.append(
+            f"{n_bad} of {n_read} point(s) had NaN/inf coordinates and were dropped "
+            f"(first: point {first})"
+        )
+    if not finite.any():
+        raise InputError(field, f"all {n_read} point(s) have NaN/inf coordinates")
+    # Units and plausibility on the finite points (a NaN row says nothing about units).
+    check_points(pts[finite], field)
+    roi = None
+    keep = finite
+    if config.corners is not None:
+        roi = RegionOfInterest.from_corners(config.corners, config.scan_direction, config.z_margin)
+        with np.errstate(invalid="ignore"):
+            inside = roi.contains(np.where(finite[:, None], pts, 0.0))
+        keep = finite & inside
+        if not keep.any():
+            raise InputError(
+                field,
+                "no scan point lies inside the ROI given by the corners; check that corners "
+                "and scan are in the same frame and both in mm",
+            )
+    # A non-finite point cannot be placed in or out of the ROI: it is counted once, as
+    # non-finite, and the crop counts only the finite points it leaves out.
+    n_outside = int(finite.sum() - keep.sum())
+    pts = pts[keep]
+    n_outliers = 0
+    if config.outlier_neighbours is not None:
+        before = pts.shape[0]
+        pts = remove_statistical_outliers(pts, config.outlier_neighbours, config.outlier_std_ratio)
+        n_outliers = before - int(pts.shape[0])
+    n_merged = 0
+    if config.voxel_size is not None:
+        before = pts.shape[0]
+        pts = voxel_down_sample(pts, config.voxel_size)
+        n_merged = before - int(pts.shape[0])
+    counts = {
+        "read": n_read,
+        "non_finite": n_bad,
+        "outside_roi": n_outside,
+        "outliers": n_outliers,
+        "merged_by_voxel": n_merged,
+        "used": int(pts.shape[0]),
+    }
+    return pts, roi, counts, warnings
+
+
+def analyse_points(points, label: str, config: AnalysisConfig, *, source: str = "points",
+                   sha256: str = "") -> ScanSummary:
+    """Run an array through the pipeline (see the module docstring for the order).
+
+    Parameters
+    ----------
+    points : array_like, shape (N, 3)
+        x, y, z in mm (NaN/inf rows are dropped, or refused with ``config.strict``).
+    label : str
+        Process label.
+    config : AnalysisConfig
+        Already :meth:`~AnalysisConfig.validated`.
+    source : str
+        Name shown for the scan and used in errors.
+    sha256 : str
+        Digest of the file the points came from, if any.
+
+    Returns
+    -------
+    ScanSummary
+    """
+    pts, roi, counts, warnings = prepare_points(points, config, source)
+    scan_direction = roi.along.tolist() if roi is not None else (config.scan_direction or [0.0, 1.0, 0.0])
+    try:
+        # The reference comes after the clean-up: a plane fitted to stock outside the ROI,
+        # spatter or outliers would tilt and shift every metric.
+        reference = build_reference(config.reference, pts)
+        fe = form_error(
+            pts,
+            reference,
+            scan_direction=scan_direction,
+            bin_width=config.bin_width,
+            bin_origin=config.bin_origin,
+            line_width=config.line_width,
+            column_width=config.column_width,
+            desired_angle=config.desired_angle,
+            minimum_zone=config.minimum_zone,
+        )
+    except InputError as exc:
+        steps = (
+            f" ({counts['used']} of {counts['read']} points left after the ROI, non-finite, "
+            "outlier and voxel steps)"
+            if counts["used"] != counts["read"]
+            else ""
+        )
+        raise InputError(source, f"{exc.field}: {exc.message}{steps}") from None
+    grid, extent = residual_height_map(fe.x, fe.y, fe.e)
+    lo, hi = np.percentile(fe.e, [0.05, 99.95])
+    if hi <= lo:
+        lo, hi = lo - 1e-3, hi + 1e-3
+    counts_h, edges = np.histogram(np.clip(fe.e, lo, hi), bins=HISTOGRAM_BINS, range=(lo, hi))
+    metrics = fe.to_dict()
+    ply = deviation_ply_bytes(pts, fe.e, f"{label}: {source}") if config.export_deviations else None
+    return ScanSummary(
+        label=label,
+        source=source,
+        sha256=sha256,
+        n_points_read=counts["read"],
+        n_points_used=fe.n_points,
+        counts=counts,
+        warnings=warnings,
+        metrics=metrics,
+        tolerance=check_tolerances(metrics, config.tolerances),
+        reference=reference.to_dict(),
+        roi=None if roi is None else roi.to_dict(),
+        height_map=grid,
+        height_map_extent=extent,
+        histogram_counts=counts_h,
+        histogram_edges=edges,
+        deviation_ply=ply,
+    )
+
+
+def read_points(path, units: str = "mm") -> np.ndarray:
+    """Read a scan for the pipeline, NaN/inf rows kept when the reader can (dropped later)."""
+    if _READER_KEEPS_NONFINITE:
+        return read_scan(path, units=units, allow_nonfinite=True)
+    return read_scan(path, units=units)
+
+
+def analyse_scan(path, label: str, config: AnalysisConfig, source: str | None = None) -> ScanSummary:
     """Run one scan file through the pipeline.
 
     Parameters
@@ -224,6 +508,9 @@ def analyse_scan(path, label: str, config: AnalysisConfig) -> ScanSummary:
         Process label (a column of the comparison table).
     config : AnalysisConfig
         Already :meth:`~AnalysisConfig.validated`.
+    source : str, optional
+        What to call the scan in the report (e.g. a dataset's name and id); the file's own
+        name by default.
 
     Returns
     -------
@@ -235,63 +522,16 @@ def analyse_scan(path, label: str, config: AnalysisConfig) -> ScanSummary:
         Unreadable file, implausible units, no point in the ROI, too few points, ...
     """
     p = Path(path)
-    points = read_scan(p, units=config.units)
-    n_read = int(points.shape[0])
-    reference = build_reference(config.reference, points)
-    roi = None
-    scan_direction = config.scan_direction or [0.0, 1.0, 0.0]
-    if config.corners is not None:
-        roi = RegionOfInterest.from_corners(config.corners, config.scan_direction, config.z_margin)
-        inside = roi.contains(points)
-        if not inside.any():
-            raise InputError(
-                str(p),
-                "no scan point lies inside the ROI given by the corners; check that corners "
-                "and scan are in the same frame and both in mm",
-            )
-        points = points[inside]
-        scan_direction = roi.along.tolist()
-    if config.outlier_neighbours is not None:
-        points = remove_statistical_outliers(
-            points, config.outlier_neighbours, config.outlier_std_ratio
-        )
-    if config.voxel_size is not None:
-        points = voxel_down_sample(points, config.voxel_size)
+    name = source or p.name
     try:
-        fe = form_error(
-            points,
-            reference,
-            scan_direction=scan_direction,
-            bin_width=config.bin_width,
-            bin_origin=config.bin_origin,
-            line_width=config.line_width,
-            desired_angle=config.desired_angle,
-            minimum_zone=config.minimum_zone,
-        )
+        points = read_points(p, units=config.units)
     except InputError as exc:
-        raise InputError(str(p), f"{exc.field}: {exc.message}") from None
-    grid, extent = residual_height_map(fe.x, fe.y, fe.e)
-    lo, hi = np.percentile(fe.e, [0.05, 99.95])
-    if hi <= lo:
-        lo, hi = lo - 1e-3, hi + 1e-3
-    counts, edges = np.histogram(np.clip(fe.e, lo, hi), bins=HISTOGRAM_BINS, range=(lo, hi))
-    return ScanSummary(
-        label=label,
-        path=str(p),
-        sha256=_sha256(p),
-        n_points_read=n_read,
-        n_points_used=fe.n_points,
-        metrics=fe.to_dict(),
-        reference=reference.to_dict(),
-        roi=None if roi is None else roi.to_dict(),
-        height_map=grid,
-        height_map_extent=extent,
-        histogram_counts=counts,
-        histogram_edges=edges,
-    )
+        # Name the scan as the user knows it, not by a path they may never have seen.
+        raise InputError(name if source else exc.field, exc.message) from None
+    return analyse_points(points, label, config, source=name, sha256=_sha256(p))
 
 
-def analyse_scan_safely(path: str, label: str, config: AnalysisConfig):
+def analyse_scan_safely(path: str, label: str, config: AnalysisConfig, source: str | None = None):
     """:func:`analyse_scan` for a worker process: an InputError comes back as data.
 
     ``InputError`` takes two constructor arguments, so it does not survive the trip back
@@ -302,8 +542,8 @@ def analyse_scan_safely(path: str, label: str, config: AnalysisConfig):
     ("ok", ScanSummary) or ("error", (field, message))
     """
     try:
-        return "ok", analyse_scan(path, label, config)
+        return "ok", analyse_scan(path, label, config, source)
     except InputError as exc:
         return "error", (exc.field, exc.message)
     except (OSError, RuntimeError, MemoryError) as exc:  # e.g. Open3D failing on a file
-        return "error", (str(path), f"could not be processed: {exc}")
+        return "error", (source or Path(path).name, f"could not be processed: {exc}")

@@ -1,4 +1,5 @@
-"""Batch form-error reports: many scans in, report.json / report.csv / report.html out.
+"""Batch form-error reports: many scans in, report.json / report.csv / report.html out,
+and one per-point deviation PLY per scan (scalar field ``deviation``, mm).
 
 Scans are analysed in a process pool (``workers`` > 1) or in-process. The report is written
 into a temporary directory next to ``out`` and renamed into place at the end, so a failed
@@ -24,11 +25,18 @@ from lfd_deburr._validation import positive_int
 from lfd_deburr.errors import InputError
 from lfd_deburr.reports.analysis import AnalysisConfig, ScanSummary, analyse_scan_safely
 from lfd_deburr.reports.html import render_html
-from lfd_deburr.reports.plots import height_map_png, histogram_png, profiles_png
+from lfd_deburr.reports.plots import deviation_scale, height_map_png, histogram_png, profiles_png
 from lfd_deburr.reports.tables import ComparisonTable, comparison_table
 
 REPORT_FORMAT = "lfd-deburr/report@1"
 _LABEL_OK = re.compile(r"^[^\x00-\x1f\x7f]{1,64}$")
+_SLUG_BAD = re.compile(r"[^A-Za-z0-9._-]+")
+
+
+def deviation_file_name(index: int, label: str) -> str:
+    """``deviation-<n>-<label>.ply``: a safe file name for scan ``index`` (0-based)."""
+    slug = _SLUG_BAD.sub("_", label).strip("._") or "scan"
+    return f"deviation-{index + 1:02d}-{slug[:40]}.ply"
 
 
 def default_label(path: Path) -> str:
@@ -36,28 +44,36 @@ def default_label(path: Path) -> str:
     return path.parent.name if path.stem == "scan" and path.parent.name else path.stem
 
 
-def check_scans(scans) -> list[tuple[str, Path]]:
-    """Validate (label, path) pairs: unique printable labels, existing files.
+def check_scans(scans) -> list[tuple[str, Path, str]]:
+    """Validate (label, path[, source]) entries: unique printable labels, existing files.
 
     Parameters
     ----------
-    scans : iterable of (str, path-like)
+    scans : iterable of (str, path-like) or (str, path-like, str)
+        ``source`` names the scan for a reader (e.g. ``"dataset 'run-3' (ds_12ab)"``);
+        the file's own name by default, never its directory.
 
     Returns
     -------
-    list of (label, Path)
+    list of (label, Path, source)
     """
     out, seen = [], set()
-    for label, path in scans:
+    for entry in scans:
+        if not isinstance(entry, (tuple, list)) or len(entry) not in (2, 3):
+            raise InputError("scans", "each scan is (label, path) or (label, path, source)")
+        label, path = entry[0], entry[1]
         p = Path(path)
+        source = str(entry[2]) if len(entry) == 3 and entry[2] else p.name
+        if not _LABEL_OK.match(source):
+            raise InputError("source", f"must be 1-64 printable characters, got {source!r}")
         if not isinstance(label, str) or not _LABEL_OK.match(label) or not label.strip():
             raise InputError("label", f"must be 1-64 printable characters, got {label!r}")
         if label in seen:
             raise InputError("label", f"{label!r} is used twice; each process needs its own label")
         if not p.is_file():
-            raise InputError(str(p), "no such scan file")
+            raise InputError(source if len(entry) == 3 else str(p), "no such scan file")
         seen.add(label)
-        out.append((label, p))
+        out.append((label, p, source))
     if not out:
         raise InputError("scans", "give at least one scan")
     return out
@@ -87,16 +103,16 @@ def _run(scans, config: AnalysisConfig, workers: int, on_done: Callable[[str], N
             on_done(label)
 
     if workers == 1 or len(scans) == 1:
-        for label, path in scans:
-            take(label, analyse_scan_safely(str(path), label, config))
+        for label, path, source in scans:
+            take(label, analyse_scan_safely(str(path), label, config, source))
     else:
         # spawn, not fork: Open3D and BLAS start threads that a forked child would inherit
         # in an undefined state.
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=min(workers, len(scans)), mp_context=ctx) as pool:
             futures = {
-                pool.submit(analyse_scan_safely, str(path), label, config): label
-                for label, path in scans
+                pool.submit(analyse_scan_safely, str(path), label, config, source): label
+                for label, path, source in scans
             }
             for future in as_completed(futures):
                 take(futures[future], future.result())
@@ -104,7 +120,7 @@ def _run(scans, config: AnalysisConfig, workers: int, on_done: Callable[[str], N
         field, message = errors[0]
         more = f" (and {len(errors) - 1} more scan(s) failed)" if len(errors) > 1 else ""
         raise InputError(field, message + more)
-    return [results[label] for label, _ in scans]
+    return [results[label] for label, _, _ in scans]
 
 
 def _atomic_write_dir(out: Path, files: dict[str, bytes], overwrite: bool) -> None:
@@ -148,10 +164,12 @@ def build_report(
 
     Parameters
     ----------
-    scans : iterable of (label, path)
-        One scan per process; the first is the baseline of the % reductions.
+    scans : iterable of (label, path) or (label, path, source)
+        One scan per process; the first is the baseline of the % reductions. ``source``
+        names the scan in the report (default: the file's own name).
     out_dir : path-like
-        Report directory; gets ``report.json``, ``report.csv`` and ``report.html``.
+        Report directory; gets ``report.json``, ``report.csv``, ``report.html`` and, with
+        ``config.export_deviations``, ``deviation-NN-<label>.ply`` per scan.
     config : AnalysisConfig, optional
         Pipeline settings (plane z = 0 reference, whole scan, by default).
     title : str
@@ -183,7 +201,14 @@ def build_report(
 
     summaries = _run(checked, cfg, workers, on_scan_done)
     labels = [s.label for s in summaries]
-    table = comparison_table(labels, [s.metrics for s in summaries], title)
+    table = comparison_table(
+        labels, [s.metrics for s in summaries], title, [s.tolerance for s in summaries]
+    )
+    scan_docs = []
+    for i, s in enumerate(summaries):
+        d = s.to_dict()
+        d["deviation_file"] = deviation_file_name(i, s.label) if s.deviation_ply else None
+        scan_docs.append(d)
     created = datetime.now(timezone.utc).isoformat(timespec="seconds")
     document = {
         "format": REPORT_FORMAT,
@@ -192,23 +217,33 @@ def build_report(
         "library_version": __version__,
         "units": {"length": "mm", "angle": "deg"},
         "settings": cfg.to_dict(),
+        "tolerances": cfg.tolerances,
+        "pass": None if cfg.tolerances is None else all(s.tolerance["pass"] for s in summaries),
         "table": table.to_dict(),
-        "scans": [s.to_dict() for s in summaries],
+        "scans": scan_docs,
+        "warnings": [f"{s.label}: {w}" for s in summaries for w in s.warnings],
     }
+    scale = deviation_scale([s.height_map for s in summaries])
     images = {
+        "deviation_scale": scale,
         "height_maps": [
-            (s.label, height_map_png(s.height_map, s.height_map_extent, s.label)) for s in summaries
+            (s.label, height_map_png(s.height_map, s.height_map_extent, s.label, scale))
+            for s in summaries
         ],
         "profiles": profiles_png([(s.label, s.metrics["profile"]) for s in summaries]),
         "histogram": histogram_png(
             [(s.label, s.histogram_counts, s.histogram_edges) for s in summaries]
         ),
     }
-    page = render_html(table, document["scans"], images, cfg.to_dict(), created, __version__)
+    page = render_html(table, document["scans"], images, cfg.to_dict(), created, __version__,
+                       document["warnings"])
     files = {
         "report.json": (json.dumps(document, indent=2, allow_nan=False) + "\n").encode(),
         "report.csv": table.to_csv().encode(),
         "report.html": page.encode(),
     }
+    for doc, s in zip(scan_docs, summaries):
+        if doc["deviation_file"]:
+            files[doc["deviation_file"]] = s.deviation_ply
     _atomic_write_dir(out, files, overwrite)
     return Report(out_dir=out, table=table, scans=summaries, document=document)

@@ -72,6 +72,25 @@ def parse_corners(text: str) -> list[list[float]]:
     return out
 
 
+TOLERANCE_HELP = (
+    "A tolerance NAME=LIMIT (repeatable): mean (|MEAN| of e, mm), max_abs (largest |e|, mm), "
+    "flatness (minimum zone, mm), angle_across, angle_along (|MEAN| angle, deg). Each scan "
+    "gets PASS/FAIL per tolerance and overall."
+)
+
+
+def parse_tolerances(items: list[str]) -> dict | None:
+    """``["mean=0.02", "angle_across=0.1"]`` as ``{"mean": 0.02, "angle_across": 0.1}``."""
+    out: dict = {}
+    for item in items:
+        for part in (p for p in item.split(",") if p.strip()):
+            name, eq, value = part.partition("=")
+            if not eq:
+                raise InputError("--tolerance", f"expected NAME=LIMIT, got {part!r}")
+            out[name.strip()] = _floats(value, f"--tolerance {name.strip()}", 1)[0]
+    return out or None
+
+
 def _labelled_scans(scans: list[Path], labels: list[str]) -> list[tuple[str, Path]]:
     from lfd_deburr.reports.batch import default_label
 
@@ -114,9 +133,20 @@ def report(
     line_width: Optional[float] = typer.Option(
         None, help="y-bin width used as lines for the angular error (default: the scanner's lines)."
     ),
+    column_width: Optional[float] = typer.Option(
+        None, help="x-bin width used as columns for the angle along the feed (default: the "
+        "scanner's columns, else --bin-width)."
+    ),
     desired_angle: float = typer.Option(0.0, help="Desired surface angle across x (deg)."),
     minimum_zone: bool = typer.Option(True, help="Compute the minimum-zone flatness."),
     units: str = typer.Option("mm", help="Units of the scan files (only mm)."),
+    strict: bool = typer.Option(
+        False, "--strict", help="Refuse a scan holding NaN/inf points (default: drop and count them)."
+    ),
+    tolerance: List[str] = typer.Option([], "--tolerance", "-t", help=TOLERANCE_HELP),
+    deviations: bool = typer.Option(
+        True, help="Write deviation-NN-LABEL.ply per scan (scalar field 'deviation', mm)."
+    ),
     title: str = typer.Option("", help="Profile name for the table, e.g. 'Straight 450 µm'."),
     workers: int = typer.Option(1, "--workers", "-w", help="Scans analysed in parallel (processes)."),
     overwrite: bool = typer.Option(False, help="Replace an existing report directory."),
@@ -125,8 +155,8 @@ def report(
     try:
         _report(
             scans or [], label, out, reference, icp, corners, scan_direction, z_margin,
-            outliers, voxel, bin_width, line_width, desired_angle, minimum_zone, units, title,
-            workers, overwrite,
+            outliers, voxel, bin_width, line_width, column_width, desired_angle, minimum_zone,
+            units, strict, tolerance, deviations, title, workers, overwrite,
         )
     except InputError as exc:
         print(f"error: {exc}".replace("\n", " "), file=sys.stderr)
@@ -135,7 +165,8 @@ def report(
 
 def _report(
     scans, label, out, reference, icp, corners, scan_direction, z_margin, outliers, voxel,
-    bin_width, line_width, desired_angle, minimum_zone, units, title, workers, overwrite,
+    bin_width, line_width, column_width, desired_angle, minimum_zone, units, strict, tolerance,
+    deviations, title, workers, overwrite,
 ) -> None:
     from concurrent.futures.process import BrokenProcessPool
 
@@ -163,9 +194,13 @@ def _report(
         voxel_size=voxel,
         bin_width=bin_width,
         line_width=line_width,
+        column_width=column_width,
         desired_angle=desired_angle,
         minimum_zone=minimum_zone,
         units=units,
+        strict=strict,
+        tolerances=parse_tolerances(tolerance),
+        export_deviations=deviations,
     )
     # Check everything before the progress bar starts, so bad input is one clean line.
     check_scans(pairs)
@@ -194,11 +229,22 @@ def _report(
         except BrokenProcessPool:
             raise InputError("--workers", "a worker process died (out of memory?); try fewer workers") from None
 
+    for line in result.document["warnings"]:
+        print(f"warning: {line}", file=sys.stderr)
     table = Table(title=f"form error{(' — ' + title) if title else ''}")
     table.add_column("error")
     for name in result.table.labels:
         table.add_column(name, justify="right")
     for row in result.table.rows:
-        table.add_row(f"{row.group} {row.statistic} [{row.unit}]", *(f"{v:.4f}" for v in row.values))
+        table.add_row(f"{row.group} {row.statistic} [{row.unit}]",
+                      *("—" if v is None else f"{v:.4g}" for v in row.values))
+    for row in result.table.extra_rows:
+        if row.unit:
+            table.add_row(f"{row.group} {row.statistic} [{row.unit}]",
+                          *("—" if v is None else f"{v:.4g}" for v in row.values))
+    for row in result.table.tolerance_rows:
+        name = "PASS/FAIL overall" if row.limit is None else f"{row.key} ≤ {row.limit:g} [{row.unit}]"
+        table.add_row(name, *("PASS" if ok else "FAIL" for ok in row.passes))
     Console().print(table)
-    print(f"report written to {result.out_dir}/ (report.html, report.json, report.csv)")
+    print(f"report written to {result.out_dir}/ (report.html, report.json, report.csv"
+          f"{', deviation PLYs' if deviations else ''})")

@@ -20,8 +20,23 @@ def _png(fig) -> bytes:
     return buf.getvalue()
 
 
-def height_map_png(grid: np.ndarray, extent, label: str) -> bytes:
-    """Residual height map e(x, y) of one scan (mm), y (feed) horizontal.
+#: Colour map of the deviation maps: blue below the reference, white on it, red above.
+DEVIATION_CMAP = "RdBu_r"
+
+
+def deviation_scale(grids) -> float:
+    """One symmetric colour limit (mm) for every deviation map of a report: the largest
+    |mean e| of any cell, so equal colours mean equal deviations across scans."""
+    vmax = 0.0
+    for grid in grids:
+        finite = np.abs(grid[np.isfinite(grid)])
+        if finite.size:
+            vmax = max(vmax, float(finite.max()))
+    return vmax if vmax > 0 else 1e-3
+
+
+def height_map_png(grid: np.ndarray, extent, label: str, vmax: float | None = None) -> bytes:
+    """Deviation map: mean e(x, y) per cell of one scan (mm), y (feed) horizontal.
 
     Parameters
     ----------
@@ -31,24 +46,26 @@ def height_map_png(grid: np.ndarray, extent, label: str) -> bytes:
         (y_min, y_max, x_min, x_max) in mm.
     label : str
         Process label for the title.
+    vmax : float, optional
+        Colour limit (mm): the scale runs from −vmax (blue) through 0 (white) to +vmax
+        (red); the map's own largest |e| by default.
     """
     fig, ax = plt.subplots(figsize=(7.5, 2.6))
-    finite = grid[np.isfinite(grid)]
-    vmax = float(np.max(np.abs(finite))) if finite.size else 1.0
-    vmax = vmax if vmax > 0 else 1e-3
+    if vmax is None:
+        vmax = deviation_scale([grid])
     image = ax.imshow(
         grid,
         origin="lower",
         extent=extent,
         aspect="auto",
-        cmap="RdBu_r",
+        cmap=DEVIATION_CMAP,
         vmin=-vmax,
         vmax=vmax,
         interpolation="nearest",
     )
     ax.set_xlabel("y (feed) [mm]")
     ax.set_ylabel("x [mm]")
-    ax.set_title(f"{label}: residual e = z − z_ref")
+    ax.set_title(f"{label}: deviation e = z − z_ref")
     fig.colorbar(image, ax=ax, label="e [mm]", pad=0.01)
     return _png(fig)
 

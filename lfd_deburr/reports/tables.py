@@ -1,9 +1,11 @@
 """The comparison table in the layout of the thesis's Tables 7.2–7.6.
 
-Rows: MEAN, STD, RMS of the linear error (mm) and of the angular error (deg); one column
-per labelled process, in the order given; then, for every column after the first, the
-% reduction against the first: 100·(|v_first| − |v|)/|v_first| (positive = better). The
-absolute values matter because a MEAN error may be signed.
+Rows: MEAN, STD, RMS of the linear error (mm), of the angular error across the feed (deg)
+— the thesis's six rows — and of the angle along the feed (deg); one column per labelled
+process, in the order given; then, for every column after the first, the % reduction
+against the first: 100·(|v_first| − |v|)/|v_first| (positive = better). The absolute values
+matter because a MEAN error may be signed. Extra rows: extremes and percentiles of e,
+flatness, Sa/Sq, counts; with tolerances, PASS/FAIL per tolerance and overall.
 """
 
 from __future__ import annotations
@@ -22,13 +24,25 @@ THESIS_ROWS = (
     ("angular.std", "Angular Error", "STD", "deg"),
     ("angular.rms", "Angular Error", "RMS", "deg"),
 )
+ALONG_ROWS = (
+    ("angular_along.mean", "Angular Error along feed", "MEAN", "deg"),
+    ("angular_along.std", "Angular Error along feed", "STD", "deg"),
+    ("angular_along.rms", "Angular Error along feed", "RMS", "deg"),
+)
 EXTRA_ROWS = (
+    ("linear.max", "Linear Error", "max (signed)", "mm"),
+    ("linear.min", "Linear Error", "min (signed)", "mm"),
+    ("linear.p0_1", "Linear Error", "P0.1", "mm"),
+    ("linear.p1", "Linear Error", "P1", "mm"),
+    ("linear.p99", "Linear Error", "P99", "mm"),
+    ("linear.p99_9", "Linear Error", "P99.9", "mm"),
     ("flatness.least_squares", "Flatness", "least squares", "mm"),
     ("flatness.minimum_zone", "Flatness", "minimum zone", "mm"),
     ("sa", "Areal", "Sa", "mm"),
     ("sq", "Areal", "Sq", "mm"),
     ("n_points", "Points", "used", ""),
     ("n_lines", "Lines", "fitted", ""),
+    ("n_columns", "Columns", "fitted", ""),
 )
 
 
@@ -71,6 +85,28 @@ class TableRow:
 
 
 @dataclass(frozen=True)
+class ToleranceRow:
+    """One tolerance over the processes: its limit, the measured values and PASS/FAIL."""
+
+    key: str
+    description: str
+    unit: str
+    limit: float | None  # None for the overall row
+    values: list
+    passes: list
+
+    def to_dict(self) -> dict:
+        return {
+            "key": self.key,
+            "description": self.description,
+            "unit": self.unit,
+            "limit": self.limit,
+            "values": self.values,
+            "pass": self.passes,
+        }
+
+
+@dataclass(frozen=True)
 class ComparisonTable:
     """Tables 7.2–7.6 for a set of labelled scans.
 
@@ -79,15 +115,18 @@ class ComparisonTable:
     labels : list of str
         Column labels (processes), first = baseline of the reductions.
     rows : list of TableRow
-        The six thesis rows.
+        The six thesis rows, then MEAN/STD/RMS of the angle along the feed.
     extra_rows : list of TableRow
-        Flatness, Sa, Sq, counts.
+        Extremes and percentiles of e, flatness, Sa, Sq, counts.
+    tolerance_rows : list of ToleranceRow
+        One per tolerance, then the overall result (empty without tolerances).
     """
 
     title: str
     labels: list
     rows: list
     extra_rows: list
+    tolerance_rows: list = ()
 
     def to_dict(self) -> dict:
         return {
@@ -95,6 +134,7 @@ class ComparisonTable:
             "labels": self.labels,
             "rows": [r.to_dict() for r in self.rows],
             "extra_rows": [r.to_dict() for r in self.extra_rows],
+            "tolerance_rows": [r.to_dict() for r in self.tolerance_rows],
         }
 
     def to_csv(self) -> str:
@@ -112,6 +152,11 @@ class ComparisonTable:
                 + ["" if v is None else repr(float(v)) for v in row.values]
                 + ["" if r is None else f"{r:.6g}" for r in row.reductions[1:]]
             )
+        for row in self.tolerance_rows:
+            what = "overall" if row.limit is None else f"{row.key} <= {row.limit:g}"
+            writer.writerow(
+                ["Tolerance", what, row.unit] + ["PASS" if ok else "FAIL" for ok in row.passes]
+            )
         return buf.getvalue()
 
 
@@ -125,7 +170,25 @@ def _make_row(spec, metrics_by_label: list[dict], with_reduction: bool) -> Table
     return TableRow(key, group, stat, unit, values, reductions)
 
 
-def comparison_table(labels: list[str], metrics: list[dict], title: str = "") -> ComparisonTable:
+def _tolerance_rows(tolerances: list) -> list:
+    if not tolerances or any(t is None for t in tolerances):
+        return []
+    from lfd_deburr.reports.analysis import TOLERANCES
+
+    rows = []
+    for key in tolerances[0]["checks"]:
+        checks = [t["checks"][key] for t in tolerances]
+        rows.append(ToleranceRow(
+            key, TOLERANCES[key][0], checks[0]["unit"], checks[0]["limit"],
+            [c["value"] for c in checks], [c["pass"] for c in checks],
+        ))
+    rows.append(ToleranceRow("overall", "every tolerance met", "", None,
+                             [None] * len(tolerances), [t["pass"] for t in tolerances]))
+    return rows
+
+
+def comparison_table(labels: list[str], metrics: list[dict], title: str = "",
+                     tolerances: list | None = None) -> ComparisonTable:
     """Build the comparison table.
 
     Parameters
@@ -136,11 +199,14 @@ def comparison_table(labels: list[str], metrics: list[dict], title: str = "") ->
         :meth:`FormError.to_dict` of each process's scan.
     title : str
         Profile name for the first column (e.g. "Straight 450 µm").
+    tolerances : list of dict, optional
+        :func:`~lfd_deburr.reports.analysis.check_tolerances` of each process's scan.
 
     Returns
     -------
     ComparisonTable
     """
-    rows = [_make_row(s, metrics, True) for s in THESIS_ROWS]
+    rows = [_make_row(s, metrics, True) for s in THESIS_ROWS + ALONG_ROWS]
     extra = [_make_row(s, metrics, s[3] != "") for s in EXTRA_ROWS]
-    return ComparisonTable(title=title, labels=list(labels), rows=rows, extra_rows=extra)
+    return ComparisonTable(title=title, labels=list(labels), rows=rows, extra_rows=extra,
+                           tolerance_rows=_tolerance_rows(tolerances or []))
