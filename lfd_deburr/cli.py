@@ -1,16 +1,80 @@
 """The ``lfd-deburr`` command.
 
 Each sub-command lives beside the code it drives (``lfd_deburr/<part>/cli.py`` or here when
-it is small) and is registered on :data:`app` below.
+it is small) and is registered on :data:`app` below, by module name: a sub-command's module
+(and whatever it pulls in: scikit-learn, SciPy, Open3D, the service) is imported only when
+that sub-command runs or prints its own help, so ``lfd-deburr --help`` starts at once.
 """
 
 from __future__ import annotations
 
+import importlib
 from pathlib import Path
 
+import click
 import typer
+from typer.core import TyperGroup
+
+#: Lazily loaded sub-commands: name -> (module, attribute, "command" | "group", short help).
+#: The short help is what ``lfd-deburr --help`` lists without importing the module; a test
+#: keeps it equal to the command's own.
+LAZY_COMMANDS = {
+    "simulate": ("lfd_deburr.sim.cli", "simulate", "command",
+                 "Machine a profile in the simulated cell and write a deflection dataset folder."),
+    "report": ("lfd_deburr.reports.cli", "report", "command",
+               "Form-error report of labelled scans: report.html, report.json, report.csv "
+               "(mm, deg)."),
+    "train": ("lfd_deburr.training.cli", "train", "command",
+              "Train DMP-L/DMP-AL compensation models from deflection datasets (DESIGN §4.4–4.5)."),
+    "inspect": ("lfd_deburr.training.cli", "inspect", "command",
+                "Print a model artifact's summary; optionally plot its curves (thesis Figs. "
+                "7.1/7.2)."),
+    # `serve`, `keys` and `calibrate` live in the service and calibration packages, which
+    # sit above the library (DESIGN §6): named here, imported only when run.
+    "serve": ("service.cli", "serve", "command",
+              "Run the HTTP/WebSocket service (uvicorn; uvloop and httptools where available)."),
+    "calibrate": ("calibration.cli", "app", "group",
+                  "Cell calibration: F/T bias and tool gravity, tool-tip offset, workpiece frame. "
+                  "Writes a calibration profile (TOML). Units: mm, deg, N, N·m, kg."),
+    "keys": ("service.cli", "keys_app", "group", "Create and list API keys (stored hashed)."),
+}
+
+
+def load_command(name: str) -> click.Command:
+    """The real click command of lazy sub-command ``name`` (imports its module)."""
+    module, attr, kind, _ = LAZY_COMMANDS[name]
+    target = getattr(importlib.import_module(module), attr)
+    if kind == "group":
+        cmd = typer.main.get_command(target)
+    else:
+        holder = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
+        holder.command(name)(target)
+        cmd = typer.main.get_command(holder)
+    cmd.name = name
+    return cmd
+
+
+class _LazyCommand(click.Command):
+    """A placeholder listed by the root help; it becomes the real command when invoked."""
+
+    def __init__(self, name: str, short_help: str):
+        super().__init__(name, short_help=short_help, help=short_help, add_help_option=False,
+                         context_settings={"ignore_unknown_options": True})
+
+    def make_context(self, info_name, args, parent=None, **extra):
+        # click's Group.invoke runs ``sub_ctx.command``: hand it the real command's context.
+        return load_command(self.name).make_context(info_name, args, parent=parent, **extra)
+
+
+class _LazyGroup(TyperGroup):
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        for name, (_, _, _, short_help) in LAZY_COMMANDS.items():
+            self.add_command(_LazyCommand(name, short_help), name)
+
 
 app = typer.Typer(
+    cls=_LazyGroup,
     name="lfd-deburr",
     help="Learning-from-demonstration trajectory compensation for robotic deburring.",
     no_args_is_help=True,
@@ -52,42 +116,6 @@ def demo(
             raise typer.Exit(2)
     processes = ["none", *[p for p in processes if p != "none"]]  # SGP is the base column
     run_demo(out=out, workpieces=workpieces, processes=processes, length=length, seed=seed)
-
-
-def _register_calibrate() -> None:
-    # `calibrate` lives in the calibration package, which depends on lfd_deburr (DESIGN §6).
-    # Only this app-layer module imports it, inside a function, never the library proper.
-    from calibration.cli import app as calibrate_app
-
-    app.add_typer(calibrate_app, name="calibrate")
-
-
-_register_calibrate()
-
-from lfd_deburr.sim.cli import simulate  # noqa: E402  (sub-commands register after the app)
-
-app.command("simulate")(simulate)
-
-from lfd_deburr.reports.cli import report  # noqa: E402
-
-app.command("report")(report)
-
-from lfd_deburr.training.cli import inspect, train  # noqa: E402
-
-app.command("train")(train)
-app.command("inspect")(inspect)
-
-
-def _register_service() -> None:
-    # `serve` and `keys` live in the service package, which sits above the library
-    # (DESIGN §6): imported here, inside a function, never by the library proper.
-    from service.cli import keys_app, serve
-
-    app.command("serve")(serve)
-    app.add_typer(keys_app, name="keys")
-
-
-_register_service()
 
 
 def main() -> None:  # pragma: no cover - console entry point

@@ -149,3 +149,35 @@ def test_mesh_reference_and_voxel_down_sampling(tmp_path, scans):
     assert scan["metrics"]["line_mode"] == "scan-lines"
     assert 38 <= scan["metrics"]["n_lines"] <= 42
     assert scan["metrics"]["linear"]["mean"] == pytest.approx(0.01 + math.tan(math.radians(0.2)) * 4, abs=0.002)
+
+
+HEAVY = ("sklearn", "scipy", "open3d", "matplotlib", "service", "calibration", "fastapi")
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["report", "--help"]])
+def test_help_imports_no_heavy_library(argv):
+    code = ("import sys\nfrom lfd_deburr.cli import app\ntry:\n    app(%r)\nexcept SystemExit:\n"
+            "    pass\nprint(sorted({m.split('.')[0] for m in sys.modules} & set(%r)))" % (argv, HEAVY))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         cwd=Path(__file__).resolve().parents[1])
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "[]"
+    if argv == ["--help"]:
+        for name in ("demo", "simulate", "report", "train", "inspect", "serve", "calibrate", "keys"):
+            assert name in out.stdout
+
+
+def test_lazy_short_help_is_the_commands_own():
+    from lfd_deburr.cli import LAZY_COMMANDS, load_command
+
+    for name, (_, _, _, short) in LAZY_COMMANDS.items():
+        cmd = load_command(name)
+        own = (cmd.help or "").strip().split("\n\n")[0].replace("\n", " ")
+        assert own == short, name
+
+
+def test_lazy_commands_run_and_fail_cleanly():
+    result = runner.invoke(app, ["calibrate", "--help"])
+    assert result.exit_code == 0 and "tool" in result.stdout
+    result = runner.invoke(app, ["no-such-command"])
+    assert result.exit_code == 2
