@@ -170,3 +170,89 @@ def test_sample_scan_report_renders_in_headless_chromium(tmp_path, process_scans
 
     pixels = matplotlib.image.imread(shot)[..., :3]
     assert pixels.shape[0] > 1000 and pixels.std() > 0.05  # not a blank page
+
+
+def read_ply_vertices(path):
+    """Parse a binary little-endian PLY's header and vertices with numpy (independent reader)."""
+    data = path.read_bytes()
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    header = data[:end].decode("ascii").splitlines()
+    assert header[:2] == ["ply", "format binary_little_endian 1.0"]
+    n = int(next(h for h in header if h.startswith("element vertex")).split()[-1])
+    types = {"double": "<f8", "float": "<f4"}
+    props = [(h.split()[2], types[h.split()[1]]) for h in header if h.startswith("property")]
+    return np.frombuffer(data, dtype=np.dtype(props), count=n, offset=end)
+
+
+def test_deviation_ply_holds_every_used_point_with_its_deviation(tmp_path, process_scans):
+    from lfd_deburr.metrology import PlaneReference, form_error, read_scan
+
+    rep = build_report(process_scans[:1], tmp_path / "r", AnalysisConfig(
+        reference={"type": "plane", "z": 0.01}))
+    scan = rep.document["scans"][0]
+    path = tmp_path / "r" / scan["deviation_file"]
+    vertices = read_ply_vertices(path)
+    assert vertices.dtype.names == ("x", "y", "z", "deviation")
+    assert len(vertices) == scan["n_points_used"]
+    pts = read_scan(process_scans[0][1])
+    fe = form_error(pts, PlaneReference.at_height(0.01))
+    assert np.allclose(vertices["deviation"], fe.e, atol=1e-6)  # float32 scalar field
+    assert np.array_equal(np.column_stack([vertices["x"], vertices["y"], vertices["z"]]), pts)
+    # Open3D's tensor reader sees the extra property as a per-point attribute, as CloudCompare
+    # sees it as a scalar field.
+    import open3d as o3d
+
+    cloud = o3d.t.io.read_point_cloud(str(path))
+    assert np.allclose(cloud.point["deviation"].numpy().ravel(), fe.e, atol=1e-6)
+
+
+def test_tolerances_give_pass_fail_in_json_csv_and_html(tmp_path, process_scans):
+    tol = {"mean": 0.02, "angle_across": 0.1, "max_abs": 0.2, "flatness": 0.2, "angle_along": 0.01}
+    rep = build_report(process_scans, tmp_path / "r", AnalysisConfig(tolerances=tol))
+    doc = json.loads((tmp_path / "r" / "report.json").read_text())
+    verdicts = [s["tolerance"]["pass"] for s in doc["scans"]]
+    # SGP leaves 0.07 mm and 0.2°, DMP-L 0.21°; DMP-AL meets every limit.
+    assert verdicts == [False, False, True] and doc["pass"] is False
+    sgp = doc["scans"][0]["tolerance"]["checks"]
+    assert sgp["mean"]["pass"] is False and sgp["mean"]["value"] == pytest.approx(0.07, abs=0.002)
+    assert sgp["angle_along"]["pass"] is True
+    rows = list(csv.reader(io.StringIO((tmp_path / "r" / "report.csv").read_text())))
+    tol_rows = {r[1]: r[3:6] for r in rows if r[0] == "Tolerance"}
+    assert tol_rows["mean <= 0.02"] == ["FAIL", "PASS", "PASS"]
+    assert tol_rows["angle_across <= 0.1"] == ["FAIL", "FAIL", "PASS"]
+    assert tol_rows["overall"] == ["FAIL", "FAIL", "PASS"]
+    page = (tmp_path / "r" / "report.html").read_text()
+    assert 'id="tolerances"' in page and "<th>Result</th>" in page
+    assert page.count("<td class='verdict'><b class=\"fail\">FAIL</b>") == 2
+    assert page.count("<td class='verdict'><b class=\"pass\">PASS</b>") == 1
+    with pytest.raises(InputError, match="unknown tolerance"):
+        AnalysisConfig(tolerances={"flat": 1.0}).validated()
+    with pytest.raises(InputError, match="tolerances.mean"):
+        AnalysisConfig(tolerances={"mean": -1.0}).validated()
+
+
+def test_html_holds_the_deviation_map_with_its_scale_and_reads_like_a_report(tmp_path, process_scans):
+    scans = [("SGP", process_scans[0][1], "dataset 'sgp-run' (ds_0001)"), process_scans[1]]
+    build_report(scans, tmp_path / "r", AnalysisConfig(corners=[[8, 0, 0], [0, 40, 0], [8, 40, 0], [0, 0, 0]]))
+    page = (tmp_path / "r" / "report.html").read_text()
+    doc = json.loads((tmp_path / "r" / "report.json").read_text())
+    assert page.count("<figure class='deviation-map'>") == 2
+    assert "Colour scale (the same for every scan): blue −" in page and "red +" in page
+    assert [s["source"] for s in doc["scans"]] == ["dataset 'sgp-run' (ds_0001)", "DMP-L.ply"]
+    assert "dataset &#x27;sgp-run&#x27; (ds_0001)" in page
+    for text in (page, json.dumps(doc)):
+        assert str(process_scans[0][1].parent) not in text  # no directory of the server's
+    assert 'id="settings"' in page and '"bin_width"' not in page  # a table, not raw JSON
+    assert "y-bin width of δ(y), θ(y)</td><td class=\"stat\">0.5</td>" in page
+    assert "published reference values" in page
+    assert "Table 7" not in page and "thesis" not in page.lower() and "eq. 7" not in page
+    # 4 significant digits in the tables; the JSON keeps full precision.
+    mean = doc["scans"][0]["metrics"]["linear"]["mean"]
+    assert f"<td>{float(f'{mean:.4g}'):g}</td>" in page or f"<td>{mean:.4g}</td>" in page
+    assert len(repr(mean)) > 8
+    assert "7\u202f200" in page or "7200" not in page  # counts as grouped integers
+
+
+def test_source_names_are_checked(tmp_path, process_scans):
+    with pytest.raises(InputError, match="source"):
+        build_report([("A", process_scans[0][1], "bad\nname")], tmp_path / "r")

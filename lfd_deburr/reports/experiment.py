@@ -111,9 +111,11 @@ def render_experiment_html(rows: list[ExperimentRow], links: dict[str, str] | No
              "padding:3px 7px;text-align:right}th{background:#eee}td.l{text-align:left}"
              ".t{color:#777;font-size:85%}</style></head><body>",
              f"<h1>{html.escape(title)}</h1>",
-             "<p>Form error of the simulated cell's workpieces (thesis Fig. 6.5) under each "
-             "process; <span class='t'>[grey: the thesis's Tables 7.2–7.8]</span>. Linear "
-             "error in mm, angular error in deg (population STD, eq. 7.1; RMS, eq. 7.2). "
+             "<p>Form error of the simulated cell's workpieces (straight, ramped, trapezoidal "
+             "and sinusoidal excess-material profiles) under each process; <span class='t'>"
+             "[grey: published reference values measured on the original cell with the same "
+             "processes and profiles]</span>. Linear error in mm, angular error in deg "
+             "(population STD; RMS). "
              "Reductions are 100·(|base| − |ours|)/|base|: positive is better.</p>"]
     for note in notes or []:
         parts.append(f"<p>{html.escape(note)}</p>")
