@@ -1,16 +1,25 @@
 """Benchmark: full form-error metrics of a 1,000,000-point scan (DESIGN §8: ≤ 2 s, 2 cores).
 
 Prints median and p99 wall time over repeats, points/s, and as a yardstick a plain numpy
-least-squares plane fit (``np.linalg.lstsq`` on [x, y, 1]) of the same cloud.
+least-squares plane fit (``np.linalg.lstsq`` on [x, y, 1]) of the same cloud. Then the
+whole command: ``lfd-deburr report`` on the same cloud written as a binary PLY, timed from
+process start to report written (target ≤ 2.5 s; analysis ≤ 1 s), beside a numpy read of
+that file plus an SVD plane fit measured in the same run.
 
     .venv/bin/python benchmarks/bench_metrology.py [--points 1000000] [--repeats 7]
+        [--cli-repeats 3] [--skip-cli]
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -29,6 +38,38 @@ def make_scan(n_points: int, seed: int = 0) -> np.ndarray:
     return np.column_stack([x, y, z])
 
 
+def write_binary_ply(path: Path, pts: np.ndarray) -> None:
+    """x, y, z as binary little-endian doubles (what a laser scanner's software exports)."""
+    header = (f"ply\nformat binary_little_endian 1.0\nelement vertex {len(pts)}\n"
+              "property double x\nproperty double y\nproperty double z\nend_header\n")
+    with path.open("wb") as f:
+        f.write(header.encode("ascii"))
+        f.write(np.ascontiguousarray(pts, dtype="<f8").tobytes())
+
+
+def numpy_read_and_svd_fit(path: Path) -> np.ndarray:
+    """The yardstick: read the PLY with numpy and fit a plane by SVD; returns the normal."""
+    data = path.read_bytes()
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    pts = np.frombuffer(data, dtype="<f8", offset=end).reshape(-1, 3)
+    centred = pts - pts.mean(axis=0)
+    return np.linalg.svd(centred, full_matrices=False)[2][2]
+
+
+def cli_run(ply: Path, out: Path, extra: list[str]) -> float:
+    """Seconds from process start to report written for ``lfd-deburr report``."""
+    t0 = time.perf_counter()
+    proc = subprocess.run(
+        [sys.executable, "-m", "lfd_deburr", "report", str(ply), "--out", str(out),
+         "--overwrite", *extra],
+        capture_output=True, text=True,
+    )
+    elapsed = time.perf_counter() - t0
+    if proc.returncode != 0 or not (out / "report.html").is_file():
+        raise SystemExit(f"lfd-deburr report failed:\n{proc.stderr}")
+    return elapsed
+
+
 def timed(fn, repeats: int) -> np.ndarray:
     out = []
     for _ in range(repeats):
@@ -42,7 +83,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--points", type=int, default=1_000_000)
     parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--cli-repeats", type=int, default=3)
+    parser.add_argument("--skip-cli", action="store_true")
     args = parser.parse_args()
+    print(f"load average at start: {' '.join(f'{v:.2f}' for v in os.getloadavg())} "
+          f"({os.cpu_count()} CPUs)")
 
     pts = make_scan(args.points)
     n = len(pts)
@@ -81,6 +126,25 @@ def main() -> None:
     print(f"CAD mesh reference (RaycastingScene): median {np.median(t_mesh) * 1e3:8.1f} ms")
     print(f"result: linear mean {fe.linear.mean:.4f} mm, rms {fe.linear.rms:.4f} mm; angular mean {fe.angular.mean:.4f} deg; "
           f"flatness LSQ {fe.flatness.least_squares:.4f} / min-zone {fe.flatness.minimum_zone:.4f} mm")
+    if args.skip_cli:
+        return
+    with tempfile.TemporaryDirectory() as tmp:
+        ply = Path(tmp) / "scan.ply"
+        write_binary_ply(ply, pts)
+        numpy_read_and_svd_fit(ply)  # warm the page cache for both contenders alike
+        t_np = timed(lambda: numpy_read_and_svd_fit(ply), args.repeats)
+        runs = {
+            "defaults (deviation PLY, minimum zone)": [],
+            "--no-deviations --no-minimum-zone": ["--no-deviations", "--no-minimum-zone"],
+        }
+        print(f"whole CLI run, lfd-deburr report on a {ply.stat().st_size / 1e6:.0f} MB binary PLY "
+              f"(process start -> report written; target ≤ 2500 ms):")
+        for name, extra in runs.items():
+            t = np.array([cli_run(ply, Path(tmp) / "out", extra) for _ in range(args.cli_repeats)])
+            print(f"  {name:40s} median {np.median(t) * 1e3:8.1f} ms   min {t.min() * 1e3:8.1f} ms")
+        print(f"numpy read + SVD plane fit of the same file (same run): median "
+              f"{np.median(t_np) * 1e3:8.1f} ms")
+    print(f"load average at end: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
 
 
 if __name__ == "__main__":

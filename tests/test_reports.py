@@ -192,7 +192,8 @@ def test_deviation_ply_holds_every_used_point_with_its_deviation(tmp_path, proce
     scan = rep.document["scans"][0]
     path = tmp_path / "r" / scan["deviation_file"]
     vertices = read_ply_vertices(path)
-    assert vertices.dtype.names == ("x", "y", "z", "deviation")
+    assert vertices.dtype.names == ("x", "y", "z", "deviation", "scalar_deviation")
+    assert np.array_equal(vertices["deviation"], vertices["scalar_deviation"])
     assert len(vertices) == scan["n_points_used"]
     pts = read_scan(process_scans[0][1])
     fe = form_error(pts, PlaneReference.at_height(0.01))

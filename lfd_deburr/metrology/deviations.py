@@ -1,9 +1,10 @@
 """Per-point deviations as a PLY point cloud with a scalar field (CloudCompare-readable).
 
 The file is binary little-endian PLY 1.0 with one ``vertex`` element: ``double x, y, z``
-(mm, the scan's own frame) and ``float deviation`` (mm, e = z − z_ref, DESIGN §4.7).
-CloudCompare loads every extra vertex property as a scalar field, so ``deviation`` can be
-coloured, thresholded and compared there like its own C2M distances.
+(mm, the scan's own frame), ``float deviation`` (mm, e = z − z_ref, DESIGN §4.7) and the
+same values again as ``float scalar_deviation``. CloudCompare (2.11, also with ``-SILENT``)
+loads a ``scalar_<name>`` property as the scalar field ``<name>`` without asking, while a
+plain extra property only appears after its import dialog; other readers find ``deviation``.
 """
 
 from __future__ import annotations
@@ -16,7 +17,8 @@ import numpy as np
 from lfd_deburr.errors import InputError
 
 #: The vertex record of a deviation PLY (little-endian, no padding).
-DEVIATION_DTYPE = np.dtype([("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("deviation", "<f4")])
+DEVIATION_DTYPE = np.dtype([("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("deviation", "<f4"),
+                            ("scalar_deviation", "<f4")])
 
 
 def deviation_ply_bytes(points, deviation, comment: str = "") -> bytes:
@@ -43,6 +45,7 @@ def deviation_ply_bytes(points, deviation, comment: str = "") -> bytes:
     record = np.empty(pts.shape[0], dtype=DEVIATION_DTYPE)
     record["x"], record["y"], record["z"] = pts[:, 0], pts[:, 1], pts[:, 2]
     record["deviation"] = dev
+    record["scalar_deviation"] = record["deviation"]
     safe = "".join(c for c in comment if c.isprintable())[:200]
     header = (
         "ply\nformat binary_little_endian 1.0\n"
@@ -50,7 +53,7 @@ def deviation_ply_bytes(points, deviation, comment: str = "") -> bytes:
         + (f"comment {safe}\n" if safe else "")
         + f"element vertex {pts.shape[0]}\n"
         "property double x\nproperty double y\nproperty double z\n"
-        "property float deviation\nend_header\n"
+        "property float deviation\nproperty float scalar_deviation\nend_header\n"
     )
     return header.encode("ascii", errors="replace") + record.tobytes()
 

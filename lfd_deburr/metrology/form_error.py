@@ -26,7 +26,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import linprog
 
 from lfd_deburr._validation import finite_float, positive_float, positive_int
 from lfd_deburr.errors import InputError
@@ -356,6 +355,8 @@ def minimum_zone_flatness(x, y, r, max_rounds: int = 50, batch: int = 256) -> fl
     float
         Zone width 2t (mm), measured along z.
     """
+    from scipy.optimize import linprog  # SciPy loads only when a minimum zone is asked for
+
     x = np.asarray(x, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
     r = np.asarray(r, dtype=np.float64)

@@ -378,13 +378,12 @@ def prepare_points(points, config: AnalysisConfig, field: str = "points"):
     if not finite.any():
         raise InputError(field, f"all {n_read} point(s) have NaN/inf coordinates")
     # Units and plausibility on the finite points (a NaN row says nothing about units).
-    check_points(pts[finite], field)
+    check_points(pts[finite] if n_bad else pts, field)
     roi = None
     keep = finite
     if config.corners is not None:
         roi = RegionOfInterest.from_corners(config.corners, config.scan_direction, config.z_margin)
-        with np.errstate(invalid="ignore"):
-            inside = roi.contains(np.where(finite[:, None], pts, 0.0))
+        inside = roi.contains(np.where(finite[:, None], pts, 0.0) if n_bad else pts)
         keep = finite & inside
         if not keep.any():
             raise InputError(
@@ -395,7 +394,8 @@ def prepare_points(points, config: AnalysisConfig, field: str = "points"):
     # A non-finite point cannot be placed in or out of the ROI: it is counted once, as
     # non-finite, and the crop counts only the finite points it leaves out.
     n_outside = int(finite.sum() - keep.sum())
-    pts = pts[keep]
+    if n_bad or n_outside:
+        pts = pts[keep]
     n_outliers = 0
     if config.outlier_neighbours is not None:
         before = pts.shape[0]
