@@ -120,3 +120,12 @@ def test_degenerate_clouds_name_the_geometry_through_the_report(tmp_path):
     result = CliRunner().invoke(app, ["report", str(path), "--out", str(tmp_path / "o")])
     assert result.exit_code == 2
     assert "collinear" in result.stderr and "line_width" not in result.stderr
+
+
+def test_unsupported_format_lists_the_supported_ones(tmp_path):
+    path = tmp_path / "scan.stp"
+    path.write_text("ISO-10303-21;")
+    result = CliRunner().invoke(app, ["report", str(path), "--out", str(tmp_path / "o")])
+    assert result.exit_code == 2
+    for suffix in (".ply", ".pcd", ".xyz", ".csv", ".npy", ".e57", ".las", ".laz"):
+        assert suffix in result.stderr

@@ -107,7 +107,7 @@ def _labelled_scans(scans: list[Path], labels: list[str]) -> list[tuple[str, Pat
 
 def report(
     scans: Optional[List[Path]] = typer.Argument(
-        None, help="Scan files (PLY, PCD, XYZ, CSV, NPY; mm). Label: the file stem, or the "
+        None, help="Scan files (PLY, PCD, XYZ, CSV, NPY, E57, LAS/LAZ; mm; E57 in m is scaled). Label: the file stem, or the "
         "folder name for …/NAME/scan.ply. Listed before the --label scans."
     ),
     label: List[str] = typer.Option(
