@@ -248,6 +248,9 @@ class ScanSummary:
         Error histogram (mm) between the 0.05th and 99.95th percentiles.
     deviation_ply : bytes or None
         The per-point deviation PLY (see :mod:`lfd_deburr.metrology.deviations`).
+    removal_map : tuple or None
+        (grid, extent) of the material removed since the before scan (mm), when one was
+        given; its statistics are ``metrics["material_removed"]``.
     """
 
     label: str
@@ -266,12 +269,15 @@ class ScanSummary:
     histogram_counts: np.ndarray
     histogram_edges: np.ndarray
     deviation_ply: bytes | None = field(default=None, repr=False)
+    removal_map: tuple | None = field(default=None, repr=False)
+    before_source: str | None = None
 
     def to_dict(self) -> dict:
         """JSON-ready record (the height map, histogram and PLY are left to the files)."""
         return {
             "label": self.label,
             "source": self.source,
+            "before_source": self.before_source,
             "sha256": self.sha256,
             "n_points_read": self.n_points_read,
             "n_points_used": self.n_points_used,
@@ -524,7 +530,8 @@ def read_points(path, units: str = "mm") -> np.ndarray:
     return read_scan(p, units=units)
 
 
-def analyse_scan(path, label: str, config: AnalysisConfig, source: str | None = None) -> ScanSummary:
+def analyse_scan(path, label: str, config: AnalysisConfig, source: str | None = None,
+                 before=None, before_source: str | None = None) -> ScanSummary:
     """Run one scan file through the pipeline.
 
     Parameters
@@ -538,6 +545,12 @@ def analyse_scan(path, label: str, config: AnalysisConfig, source: str | None = 
     source : str, optional
         What to call the scan in the report (e.g. a dataset's name and id); the file's own
         name by default.
+    before : str or path-like, optional
+        A scan of the same part before the pass: the report then holds the material
+        removed (:func:`lfd_deburr.metrology.compare.material_removed`), both scans cleaned
+        by the same ROI, non-finite, outlier and voxel steps.
+    before_source : str, optional
+        What to call the before scan (default: its file name).
 
     Returns
     -------
@@ -555,10 +568,42 @@ def analyse_scan(path, label: str, config: AnalysisConfig, source: str | None = 
     except InputError as exc:
         # Name the scan as the user knows it, not by a path they may never have seen.
         raise InputError(name if source else exc.field, exc.message) from None
-    return analyse_points(points, label, config, source=name, sha256=_sha256(p))
+    summary = analyse_points(points, label, config, source=name, sha256=_sha256(p))
+    if before is not None:
+        add_material_removed(summary, points, before, config, before_source)
+    return summary
 
 
-def analyse_scan_safely(path: str, label: str, config: AnalysisConfig, source: str | None = None):
+def add_material_removed(summary: ScanSummary, after_points, before, config: AnalysisConfig,
+                         before_source: str | None = None) -> None:
+    """Put the material removed since scan ``before`` (a path) into ``summary``."""
+    from lfd_deburr.metrology.compare import material_removed
+
+    bp = Path(before)
+    bname = before_source or bp.name
+    try:
+        before_raw = read_points(bp, units=config.units)
+    except InputError as exc:
+        raise InputError(bname if before_source else exc.field, exc.message) from None
+    before_pts, _, _, before_warn = prepare_points(before_raw, config, bname)
+    after_pts, _, _, _ = prepare_points(after_points, config, summary.source)
+    try:
+        mr = material_removed(before_pts, after_pts)
+    except InputError as exc:
+        raise InputError(f"{bname} -> {summary.source}", f"{exc.field}: {exc.message}") from None
+    summary.metrics["material_removed"] = mr.to_dict()
+    summary.removal_map = residual_height_map(mr.x, mr.y, mr.removed)
+    summary.before_source = bname
+    summary.warnings.extend(f"before scan {bname}: {w}" for w in before_warn)
+    if mr.n_unmatched:
+        summary.warnings.append(
+            f"{mr.n_unmatched} point(s) have no point of the before scan {bname} within "
+            f"{mr.max_distance:g} mm and are left out of the material removed"
+        )
+
+
+def analyse_scan_safely(path: str, label: str, config: AnalysisConfig, source: str | None = None,
+                        before=None, before_source: str | None = None):
     """:func:`analyse_scan` for a worker process: an InputError comes back as data.
 
     ``InputError`` takes two constructor arguments, so it does not survive the trip back
@@ -569,7 +614,7 @@ def analyse_scan_safely(path: str, label: str, config: AnalysisConfig, source: s
     ("ok", ScanSummary) or ("error", (field, message))
     """
     try:
-        return "ok", analyse_scan(path, label, config, source)
+        return "ok", analyse_scan(path, label, config, source, before, before_source)
     except InputError as exc:
         return "error", (exc.field, exc.message)
     except (OSError, RuntimeError, MemoryError) as exc:  # e.g. Open3D failing on a file

@@ -89,7 +89,23 @@ class Report:
     document: dict
 
 
-def _run(scans, config: AnalysisConfig, workers: int, on_done: Callable[[str], None] | None):
+def _check_before(before, labels) -> dict:
+    """``{label: path | (path, source)}`` as ``{label: (Path, source)}``, checked."""
+    out = {}
+    for label, item in (before or {}).items():
+        path, source = (item if isinstance(item, (tuple, list)) else (item, None))
+        p = Path(path)
+        if label not in labels:
+            raise InputError("before", f"{label!r} is not the label of a scan in this report")
+        if not p.is_file():
+            raise InputError(source or str(p), "no such scan file (before scan)")
+        out[label] = (p, source or p.name)
+    return out
+
+
+def _run(scans, config: AnalysisConfig, workers: int, on_done: Callable[[str], None] | None,
+         before: dict | None = None):
+    before = before or {}
     results: dict[str, ScanSummary] = {}
     errors: list[tuple[str, str]] = []
 
@@ -104,14 +120,16 @@ def _run(scans, config: AnalysisConfig, workers: int, on_done: Callable[[str], N
 
     if workers == 1 or len(scans) == 1:
         for label, path, source in scans:
-            take(label, analyse_scan_safely(str(path), label, config, source))
+            b, bs = before.get(label, (None, None))
+            take(label, analyse_scan_safely(str(path), label, config, source, b, bs))
     else:
         # spawn, not fork: Open3D and BLAS start threads that a forked child would inherit
         # in an undefined state.
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=min(workers, len(scans)), mp_context=ctx) as pool:
             futures = {
-                pool.submit(analyse_scan_safely, str(path), label, config, source): label
+                pool.submit(analyse_scan_safely, str(path), label, config, source,
+                            *before.get(label, (None, None))): label
                 for label, path, source in scans
             }
             for future in as_completed(futures):
@@ -159,6 +177,7 @@ def build_report(
     workers: int = 1,
     overwrite: bool = False,
     on_scan_done: Callable[[str], None] | None = None,
+    before: dict | None = None,
 ) -> Report:
     """Analyse labelled scans and write the report directory.
 
@@ -180,6 +199,9 @@ def build_report(
         Replace an existing non-empty ``out_dir``.
     on_scan_done : callable(label), optional
         Called as each scan finishes (for progress bars).
+    before : dict, optional
+        ``{label: path}`` or ``{label: (path, source)}``: the scan of that label's part
+        before its pass; the report adds the material removed (map and statistics).
 
     Returns
     -------
@@ -199,7 +221,8 @@ def build_report(
     if len(title) > 200:
         raise InputError("title", "must be at most 200 characters")
 
-    summaries = _run(checked, cfg, workers, on_scan_done)
+    befores = _check_before(before, [c[0] for c in checked])
+    summaries = _run(checked, cfg, workers, on_scan_done, befores)
     labels = [s.label for s in summaries]
     table = comparison_table(
         labels, [s.metrics for s in summaries], title, [s.tolerance for s in summaries]
@@ -224,11 +247,18 @@ def build_report(
         "warnings": [f"{s.label}: {w}" for s in summaries for w in s.warnings],
     }
     scale = deviation_scale([s.height_map for s in summaries])
+    rscale = deviation_scale([s.removal_map[0] for s in summaries if s.removal_map])
     images = {
         "deviation_scale": scale,
         "height_maps": [
             (s.label, height_map_png(s.height_map, s.height_map_extent, s.label, scale))
             for s in summaries
+        ],
+        "removal_scale": rscale,
+        "removal_maps": [
+            (s.label, s.before_source,
+             height_map_png(s.removal_map[0], s.removal_map[1], s.label, rscale, removal=True))
+            for s in summaries if s.removal_map
         ],
         "profiles": profiles_png([(s.label, s.metrics["profile"]) for s in summaries]),
         "histogram": histogram_png(

@@ -115,6 +115,10 @@ def report(
         "is the baseline of the % reductions."
     ),
     out: Path = typer.Option(..., "--out", "-o", help="Report directory (created)."),
+    before: List[str] = typer.Option(
+        [], "--before", help="LABEL=SCAN: the scan of LABEL's part before its pass "
+        "(repeatable); the report adds the material removed (map and statistics)."
+    ),
     reference: str = typer.Option("plane:z=0", "--reference", "-r", help=REFERENCE_HELP),
     icp: bool = typer.Option(False, "--icp", help="Register each scan to the mesh by ICP first."),
     corners: Optional[str] = typer.Option(
@@ -154,7 +158,7 @@ def report(
     """Form-error report of labelled scans: report.html, report.json, report.csv (mm, deg)."""
     try:
         _report(
-            scans or [], label, out, reference, icp, corners, scan_direction, z_margin,
+            scans or [], label, out, before, reference, icp, corners, scan_direction, z_margin,
             outliers, voxel, bin_width, line_width, column_width, desired_angle, minimum_zone,
             units, strict, tolerance, deviations, title, workers, overwrite,
         )
@@ -164,7 +168,7 @@ def report(
 
 
 def _report(
-    scans, label, out, reference, icp, corners, scan_direction, z_margin, outliers, voxel,
+    scans, label, out, before, reference, icp, corners, scan_direction, z_margin, outliers, voxel,
     bin_width, line_width, column_width, desired_angle, minimum_zone, units, strict, tolerance,
     deviations, title, workers, overwrite,
 ) -> None:
@@ -202,6 +206,12 @@ def _report(
         tolerances=parse_tolerances(tolerance),
         export_deviations=deviations,
     )
+    befores = {}
+    for item in before:
+        name, eq, path = item.partition("=")
+        if not eq or not name.strip() or not path.strip():
+            raise InputError("--before", f"expected LABEL=SCAN, got {item!r}")
+        befores[name.strip()] = Path(path.strip())
     # Check everything before the progress bar starts, so bad input is one clean line.
     check_scans(pairs)
     config = config.validated()
@@ -224,6 +234,7 @@ def _report(
                 title=title,
                 workers=workers,
                 overwrite=overwrite,
+                before=befores,
                 on_scan_done=lambda name: progress.update(task, advance=1, description=name),
             )
         except BrokenProcessPool:

@@ -283,6 +283,20 @@ def render_html(
         "</figure>"
         for label, png in images["height_maps"]
     )
+    removal = ""
+    if images.get("removal_maps"):
+        rmax = images.get("removal_scale", 0.0)
+        rscale = (f"Colour scale (the same for every comparison): red +{_fmt(rmax)} mm "
+                  f"(material removed) — white 0 — blue −{_fmt(rmax)} mm (surface higher "
+                  "after than before); each cell the mean r of its points.")
+        removal = "<h2>Material removed (before → after)</h2>" + "".join(
+            f"<figure class='removal-map'>{_img(png, f'material removed {label}')}"
+            f"<figcaption>Material removed, {e(label)}: r = z_before − z_after (mm), "
+            f"before scan {e(bsrc)}, height of the before surface from a least-squares "
+            f"plane through its 8 nearest points. {e(rscale)}</figcaption></figure>"
+            for label, bsrc, png in images["removal_maps"]
+        ) + ('<p class="meta">Its statistics are the "Material removed" rows of the table '
+             "above.</p>")
     warn = ""
     if warnings:
         warn = ('<div class="warn" id="warnings"><b>Warnings</b><ul>'
@@ -316,6 +330,7 @@ interpolation. Flatness is measured along z: peak-to-valley about the least-squa
 and the minimum zone (narrowest pair of parallel planes holding every point).</p>
 <h2>Deviation maps</h2>
 {maps}
+{removal}
 <h2>Profiles</h2>
 <figure>{_img(images["profiles"], "delta and theta profiles")}
 <figcaption>δ(y): mean error per y bin; θ(y): angle of that bin's line fit.</figcaption></figure>

@@ -35,7 +35,8 @@ def deviation_scale(grids) -> float:
     return vmax if vmax > 0 else 1e-3
 
 
-def height_map_png(grid: np.ndarray, extent, label: str, vmax: float | None = None) -> bytes:
+def height_map_png(grid: np.ndarray, extent, label: str, vmax: float | None = None,
+                   removal: bool = False) -> bytes:
     """Deviation map: mean e(x, y) per cell of one scan (mm), y (feed) horizontal.
 
     Parameters
@@ -49,6 +50,8 @@ def height_map_png(grid: np.ndarray, extent, label: str, vmax: float | None = No
     vmax : float, optional
         Colour limit (mm): the scale runs from −vmax (blue) through 0 (white) to +vmax
         (red); the map's own largest |e| by default.
+    removal : bool
+        The grid is material removed since a before scan (red: removed), not e.
     """
     fig, ax = plt.subplots(figsize=(7.5, 2.6))
     if vmax is None:
@@ -65,8 +68,12 @@ def height_map_png(grid: np.ndarray, extent, label: str, vmax: float | None = No
     )
     ax.set_xlabel("y (feed) [mm]")
     ax.set_ylabel("x [mm]")
-    ax.set_title(f"{label}: deviation e = z − z_ref")
-    fig.colorbar(image, ax=ax, label="e [mm]", pad=0.01)
+    if removal:
+        ax.set_title(f"{label}: material removed r = z_before − z_after")
+        fig.colorbar(image, ax=ax, label="r [mm]", pad=0.01)
+    else:
+        ax.set_title(f"{label}: deviation e = z − z_ref")
+        fig.colorbar(image, ax=ax, label="e [mm]", pad=0.01)
     return _png(fig)
 
 

@@ -43,7 +43,16 @@ EXTRA_ROWS = (
     ("n_points", "Points", "used", ""),
     ("n_lines", "Lines", "fitted", ""),
     ("n_columns", "Columns", "fitted", ""),
+    ("material_removed.mean", "Material removed", "MEAN", "mm"),
+    ("material_removed.std", "Material removed", "STD", "mm"),
+    ("material_removed.rms", "Material removed", "RMS", "mm"),
+    ("material_removed.max", "Material removed", "max (signed)", "mm"),
+    ("material_removed.min", "Material removed", "min (signed)", "mm"),
+    ("material_removed.p1", "Material removed", "P1", "mm"),
+    ("material_removed.p99", "Material removed", "P99", "mm"),
 )
+#: Extra rows shown only when some scan has a value (a before/after comparison).
+_OPTIONAL_GROUPS = ("Material removed",)
 
 
 def reduction_percent(first: float | None, value: float | None) -> float | None:
@@ -208,5 +217,7 @@ def comparison_table(labels: list[str], metrics: list[dict], title: str = "",
     """
     rows = [_make_row(s, metrics, True) for s in THESIS_ROWS + ALONG_ROWS]
     extra = [_make_row(s, metrics, s[3] != "") for s in EXTRA_ROWS]
+    extra = [r for r in extra
+             if r.group not in _OPTIONAL_GROUPS or any(v is not None for v in r.values)]
     return ComparisonTable(title=title, labels=list(labels), rows=rows, extra_rows=extra,
                            tolerance_rows=_tolerance_rows(tolerances or []))
