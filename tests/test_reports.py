@@ -146,7 +146,8 @@ def test_sample_scan_report_renders_in_headless_chromium(tmp_path, process_scans
     # The simulator's sample scans when they are in the checkout, else the synthetic ones.
     scans = [(p.parent.name, p) for p in SAMPLE_SCANS] or process_scans
     out = tmp_path / "report"
-    build_report(scans, out, AnalysisConfig(), title="samples", workers=2)
+    build_report(scans, out, AnalysisConfig(tolerances={"mean": 0.05, "angle_across": 0.3}),
+                 title="samples", workers=2)
     # Let the page report how its images decoded: naturalWidth is 0 for a broken image.
     probe = tmp_path / "probe.html"
     probe.write_text((out / "report.html").read_text().replace(
@@ -163,6 +164,10 @@ def test_sample_scan_report_renders_in_headless_chromium(tmp_path, process_scans
         assert f"<th>{label}</th>" in dom
     widths = [int(w) for w in dom.split('data-widths="')[1].split('"')[0].split(",")]
     assert len(widths) == len(scans) + 2 and min(widths) > 100
+    # The deviation maps (decoded, above) with their stated scale, and the PASS/FAIL column.
+    assert dom.count('class="deviation-map"') == len(scans) and "Colour scale" in dom
+    assert 'id="tolerances"' in dom and "<th>Result</th>" in dom
+    assert dom.count('class="verdict"') == len(scans)
     shot = tmp_path / "shot.png"
     subprocess.run([CHROMIUM, *flags, "--window-size=1100,1400", f"--screenshot={shot}",
                     (out / "report.html").as_uri()], capture_output=True, timeout=90)

@@ -562,7 +562,7 @@ def analyse_scan(path, label: str, config: AnalysisConfig, source: str | None = 
         Unreadable file, implausible units, no point in the ROI, too few points, ...
     """
     p = Path(path)
-    name = source or p.name
+    name = source or display_name(p)
     try:
         points = read_points(p, units=config.units)
     except InputError as exc:
@@ -574,13 +574,19 @@ def analyse_scan(path, label: str, config: AnalysisConfig, source: str | None = 
     return summary
 
 
+def display_name(path: Path) -> str:
+    """The file's own name; ``folder/scan.ply`` for a dataset's generic ``scan.*`` file."""
+    p = Path(path)
+    return f"{p.parent.name}/{p.name}" if p.stem == "scan" and p.parent.name else p.name
+
+
 def add_material_removed(summary: ScanSummary, after_points, before, config: AnalysisConfig,
                          before_source: str | None = None) -> None:
     """Put the material removed since scan ``before`` (a path) into ``summary``."""
     from lfd_deburr.metrology.compare import material_removed
 
     bp = Path(before)
-    bname = before_source or bp.name
+    bname = before_source or display_name(bp)
     try:
         before_raw = read_points(bp, units=config.units)
     except InputError as exc:

@@ -23,7 +23,12 @@ from typing import Callable
 from lfd_deburr import __version__
 from lfd_deburr._validation import positive_int
 from lfd_deburr.errors import InputError
-from lfd_deburr.reports.analysis import AnalysisConfig, ScanSummary, analyse_scan_safely
+from lfd_deburr.reports.analysis import (
+    AnalysisConfig,
+    ScanSummary,
+    analyse_scan_safely,
+    display_name,
+)
 from lfd_deburr.reports.html import render_html
 from lfd_deburr.reports.plots import deviation_scale, height_map_png, histogram_png, profiles_png
 from lfd_deburr.reports.tables import ComparisonTable, comparison_table
@@ -63,7 +68,7 @@ def check_scans(scans) -> list[tuple[str, Path, str]]:
             raise InputError("scans", "each scan is (label, path) or (label, path, source)")
         label, path = entry[0], entry[1]
         p = Path(path)
-        source = str(entry[2]) if len(entry) == 3 and entry[2] else p.name
+        source = str(entry[2]) if len(entry) == 3 and entry[2] else display_name(p)
         if not _LABEL_OK.match(source):
             raise InputError("source", f"must be 1-64 printable characters, got {source!r}")
         if not isinstance(label, str) or not _LABEL_OK.match(label) or not label.strip():
@@ -99,7 +104,7 @@ def _check_before(before, labels) -> dict:
             raise InputError("before", f"{label!r} is not the label of a scan in this report")
         if not p.is_file():
             raise InputError(source or str(p), "no such scan file (before scan)")
-        out[label] = (p, source or p.name)
+        out[label] = (p, source or display_name(p))
     return out
 
 

@@ -171,8 +171,12 @@ def _reference_text(ref: dict) -> str:
         src = ref.get("source", "given")
         how = {"given": "given", "lsq": "least-squares fit to the cleaned scan",
                "ransac": "RANSAC fit to the cleaned scan"}.get(src, src)
-        return (f"plane z = {_fmt(ref['a'])}·x + {_fmt(ref['b'])}·y + {_fmt(ref['c'])} mm "
-                f"({how})")
+        def term(v, suffix):
+            sign = "−" if v < 0 else "+"
+            return f" {sign} {_fmt(abs(v))}{suffix}"
+
+        return (f"plane z = {_fmt(ref['a'])}·x{term(ref['b'], '·y')}{term(ref['c'], '')} mm "
+                f"({how})").replace("= -", "= −")
     if kind == "fit":
         region = ref.get("region")
         where = "the whole cleaned scan" if region is None else (

@@ -24,6 +24,12 @@ def _png(fig) -> bytes:
 DEVIATION_CMAP = "RdBu_r"
 
 
+def _deviation_cmap():
+    cmap = matplotlib.colormaps[DEVIATION_CMAP].copy()
+    cmap.set_bad("0.7")  # empty cells grey, as the caption says, not white like e = 0
+    return cmap
+
+
 def deviation_scale(grids) -> float:
     """One symmetric colour limit (mm) for every deviation map of a report: the largest
     |mean e| of any cell, so equal colours mean equal deviations across scans."""
@@ -61,7 +67,7 @@ def height_map_png(grid: np.ndarray, extent, label: str, vmax: float | None = No
         origin="lower",
         extent=extent,
         aspect="auto",
-        cmap=DEVIATION_CMAP,
+        cmap=_deviation_cmap(),
         vmin=-vmax,
         vmax=vmax,
         interpolation="nearest",
