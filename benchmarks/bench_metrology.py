@@ -144,6 +144,19 @@ def main() -> None:
             print(f"  {name:40s} median {np.median(t) * 1e3:8.1f} ms   min {t.min() * 1e3:8.1f} ms")
         print(f"numpy read + SVD plane fit of the same file (same run): median "
               f"{np.median(t_np) * 1e3:8.1f} ms")
+        # Where the CLI's time goes, in this process (imports already paid).
+        from lfd_deburr.reports import AnalysisConfig, build_report
+        from lfd_deburr.reports.analysis import analyse_points, read_points
+
+        cfg = AnalysisConfig().validated()
+        t_read = timed(lambda: read_points(ply), 1)[0]
+        cloud = read_points(ply)
+        t_an = timed(lambda: analyse_points(cloud, "scan", cfg), 1)[0]
+        t_all = timed(lambda: build_report([("scan", ply)], Path(tmp) / "inproc", cfg,
+                                           overwrite=True), 1)[0]
+        print(f"  in-process breakdown: read {t_read * 1e3:.0f} ms (lfd_deburr.metrology.read_scan), "
+              f"analysis {t_an * 1e3:.0f} ms (target ≤ 1000 ms), plots + files "
+              f"{(t_all - t_read - t_an) * 1e3:.0f} ms, whole build_report {t_all * 1e3:.0f} ms")
     print(f"load average at end: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
 
 

@@ -35,6 +35,7 @@ from lfd_deburr.reports.tables import ComparisonTable, comparison_table
 
 REPORT_FORMAT = "lfd-deburr/report@1"
 _LABEL_OK = re.compile(r"^[^\x00-\x1f\x7f]{1,64}$")
+_SOURCE_OK = re.compile(r"^[^\x00-\x1f\x7f]{1,300}$")
 _SLUG_BAD = re.compile(r"[^A-Za-z0-9._-]+")
 
 
@@ -69,8 +70,8 @@ def check_scans(scans) -> list[tuple[str, Path, str]]:
         label, path = entry[0], entry[1]
         p = Path(path)
         source = str(entry[2]) if len(entry) == 3 and entry[2] else display_name(p)
-        if not _LABEL_OK.match(source):
-            raise InputError("source", f"must be 1-64 printable characters, got {source!r}")
+        if not _SOURCE_OK.match(source):
+            raise InputError("source", f"must be 1-300 printable characters, got {source!r}")
         if not isinstance(label, str) or not _LABEL_OK.match(label) or not label.strip():
             raise InputError("label", f"must be 1-64 printable characters, got {label!r}")
         if label in seen:
