@@ -97,3 +97,16 @@ def test_report_and_cli_show_the_material_removed(tmp_path):
     # Without a before scan the report has no material-removed rows at all.
     plain = build_report([("x", a)], tmp_path / "p", AnalysisConfig())
     assert all(r.group != "Material removed" for r in plain.table.extra_rows)
+
+
+def test_cli_prints_a_warning_line_for_points_left_out(tmp_path):
+    before, after = scans()
+    b = write_scan(tmp_path / "before.ply", before[before[:, 1] < 30.0])  # covers y < 30 only
+    a = write_scan(tmp_path / "after.ply", after)
+    result = CliRunner().invoke(app, ["report", str(a), "--before", f"after={b}",
+                                      "--out", str(tmp_path / "o")])
+    assert result.exit_code == 0, result.stderr
+    lines = [ln for ln in result.stderr.splitlines() if ln.startswith("warning: after: ")]
+    assert len(lines) == 1 and "no point of the before scan before.ply" in lines[0]
+    doc = json.loads((tmp_path / "o" / "report.json").read_text())
+    assert doc["warnings"] and "warnings" in (tmp_path / "o" / "report.html").read_text()

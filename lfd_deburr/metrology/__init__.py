@@ -11,8 +11,13 @@ Typical use::
     fe = form_error(points, PlaneReference.at_height(0.0), scan_direction=roi.along,
                     bin_width=0.5)
     fe.linear.mean, fe.angular.rms, fe.profile.y, fe.profile.delta, fe.profile.theta
+    fe.angular_along.mean, fe.extremes["p99_9"], fe.flatness.minimum_zone
+    write_deviation_ply("deviation.ply", points, fe.e)       # scalar field for CloudCompare
+    material_removed(before_points, points).stats.mean      # before/after comparison (mm)
 """
 
+from lfd_deburr.metrology.compare import MaterialRemoved, material_removed
+from lfd_deburr.metrology.deviations import deviation_ply_bytes, write_deviation_ply
 from lfd_deburr.metrology.form_error import (
     ALMOST_FLAT_FLOOR,
     ErrorStats,
@@ -20,6 +25,8 @@ from lfd_deburr.metrology.form_error import (
     FormError,
     LineFits,
     Profile,
+    check_geometry,
+    error_extremes,
     error_stats,
     fit_lines,
     form_error,
@@ -47,23 +54,29 @@ __all__ = [
     "Flatness",
     "FormError",
     "LineFits",
+    "MaterialRemoved",
     "MeshReference",
     "PlaneReference",
     "Profile",
     "Reference",
     "RegionOfInterest",
     "build_reference",
+    "check_geometry",
     "check_points",
     "check_units",
     "crop_to_corners",
+    "deviation_ply_bytes",
+    "error_extremes",
     "error_stats",
     "fit_lines",
     "fit_plane_lstsq",
     "form_error",
+    "material_removed",
     "minimum_zone_flatness",
     "read_scan",
     "remove_statistical_outliers",
     "validate_reference_spec",
     "voxel_down_sample",
+    "write_deviation_ply",
     "write_scan",
 ]

@@ -19,6 +19,8 @@ _EXPORTS = {
     "AnalysisConfig": "lfd_deburr.reports.analysis",
     "ScanSummary": "lfd_deburr.reports.analysis",
     "analyse_scan": "lfd_deburr.reports.analysis",
+    "analyse_points": "lfd_deburr.reports.analysis",
+    "TOLERANCES": "lfd_deburr.reports.analysis",
     "validate_reference_spec": "lfd_deburr.reports.analysis",
     "REPORT_FORMAT": "lfd_deburr.reports.batch",
     "Report": "lfd_deburr.reports.batch",

@@ -25,9 +25,8 @@ DEVIATION_CMAP = "RdBu_r"
 
 
 def _deviation_cmap():
-    cmap = matplotlib.colormaps[DEVIATION_CMAP].copy()
-    cmap.set_bad("0.7")  # empty cells grey, as the caption says, not white like e = 0
-    return cmap
+    # Empty cells grey, as the caption says, not white like e = 0.
+    return matplotlib.colormaps[DEVIATION_CMAP].with_extremes(bad="0.7")
 
 
 def deviation_scale(grids) -> float:
