@@ -181,3 +181,18 @@ def test_lazy_commands_run_and_fail_cleanly():
     assert result.exit_code == 0 and "tool" in result.stdout
     result = runner.invoke(app, ["no-such-command"])
     assert result.exit_code == 2
+
+
+def test_tolerances_on_the_command_line_and_the_exit_code(tmp_path, scans):
+    out = tmp_path / "out"
+    code, stdout, _ = run(scans[0], scans[1], "--out", out, "-t", "mean=0.05", "--tolerance",
+                          "angle_across=0.3,flatness=0.1")
+    assert code == 1  # sgp leaves 0.084 mm: FAIL; the report is written all the same
+    doc = json.loads((out / "report.json").read_text())
+    assert doc["tolerances"] == {"mean": 0.05, "angle_across": 0.3, "flatness": 0.1}
+    assert [s["tolerance"]["pass"] for s in doc["scans"]] == [False, True]
+    assert "tolerance mean ≤ 0.05 [mm]" in stdout and "Linear Error MEAN [mm]" in stdout
+    code, _, _ = run(scans[1], "--out", tmp_path / "ok", "-t", "mean=0.05")
+    assert code == 0
+    code, _, stderr = run(scans[1], "--out", tmp_path / "bad", "-t", "mean")
+    assert code == 2 and "NAME=LIMIT" in stderr

@@ -75,7 +75,7 @@ def parse_corners(text: str) -> list[list[float]]:
 TOLERANCE_HELP = (
     "A tolerance NAME=LIMIT (repeatable): mean (|MEAN| of e, mm), max_abs (largest |e|, mm), "
     "flatness (minimum zone, mm), angle_across, angle_along (|MEAN| angle, deg). Each scan "
-    "gets PASS/FAIL per tolerance and overall."
+    "gets PASS/FAIL per tolerance and overall; the exit code is 1 when a scan fails."
 )
 
 
@@ -157,7 +157,7 @@ def report(
 ) -> None:
     """Form-error report of labelled scans: report.html, report.json, report.csv (mm, deg)."""
     try:
-        _report(
+        passed = _report(
             scans or [], label, out, before, reference, icp, corners, scan_direction, z_margin,
             outliers, voxel, bin_width, line_width, column_width, desired_angle, minimum_zone,
             units, strict, tolerance, deviations, title, workers, overwrite,
@@ -165,6 +165,8 @@ def report(
     except InputError as exc:
         print(f"error: {exc}".replace("\n", " "), file=sys.stderr)
         raise typer.Exit(2) from None
+    if passed is False:
+        raise typer.Exit(1)
 
 
 def _report(
@@ -175,6 +177,7 @@ def _report(
     from concurrent.futures.process import BrokenProcessPool
 
     from rich.console import Console
+    from rich.markup import escape
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
     from rich.table import Table
 
@@ -247,15 +250,18 @@ def _report(
     for name in result.table.labels:
         table.add_column(name, justify="right")
     for row in result.table.rows:
-        table.add_row(f"{row.group} {row.statistic} [{row.unit}]",
+        # escape(): rich would take "[mm]" for a style tag and print nothing.
+        table.add_row(escape(f"{row.group} {row.statistic} [{row.unit}]"),
                       *("—" if v is None else f"{v:.4g}" for v in row.values))
     for row in result.table.extra_rows:
         if row.unit:
-            table.add_row(f"{row.group} {row.statistic} [{row.unit}]",
+            table.add_row(escape(f"{row.group} {row.statistic} [{row.unit}]"),
                           *("—" if v is None else f"{v:.4g}" for v in row.values))
     for row in result.table.tolerance_rows:
-        name = "PASS/FAIL overall" if row.limit is None else f"{row.key} ≤ {row.limit:g} [{row.unit}]"
-        table.add_row(name, *("PASS" if ok else "FAIL" for ok in row.passes))
+        name = ("PASS/FAIL overall" if row.limit is None
+                else f"tolerance {row.key} ≤ {row.limit:g} [{row.unit}]")
+        table.add_row(escape(name), *("PASS" if ok else "FAIL" for ok in row.passes))
     Console().print(table)
     print(f"report written to {result.out_dir}/ (report.html, report.json, report.csv"
           f"{', deviation PLYs' if deviations else ''})")
+    return result.document["pass"]
