@@ -86,6 +86,17 @@ def check_all(pts, fe, mz=True):
     assert d["sa"] == pytest.approx(want["sa"], abs=MM) and d["sq"] == pytest.approx(want["sq"], abs=MM)
     if mz:
         assert d["flatness"]["minimum_zone"] == pytest.approx(minimum_zone_lp(pts), abs=MM)
+    # δ(y), θ(y) on 0.5 mm bins from y = 0.
+    x, y, e = pts.T
+    k = np.floor(y / 0.5)
+    delta, theta = [], []
+    for kk in np.unique(k):
+        sel = k == kk
+        delta.append(e[sel].mean())
+        theta.append(np.degrees(np.arctan(np.polyfit(x[sel], e[sel], 1)[0])))
+    assert np.allclose(fe.profile.delta, delta, atol=MM)
+    assert np.allclose(fe.profile.theta, theta, atol=DEG)
+    assert np.allclose(fe.profile.y, (np.unique(k) + 0.5) * 0.5)
     return want
 
 
