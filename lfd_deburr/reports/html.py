@@ -153,7 +153,7 @@ _SETTING_NAMES = {
 
 def _value_text(value) -> str:
     if value is None:
-        return "off" if value is None else ""
+        return "off"
     if isinstance(value, bool):
         return "yes" if value else "no"
     if isinstance(value, (int, float)):
