@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Set up everything lfd-deburr needs on a fresh Debian machine, idempotently:
-#   system libraries (Open3D needs libusb-1.0-0; the browser tests need chromium),
+#   system libraries (Open3D needs libusb-1.0-0; the tests need chromium and CloudCompare),
 #   a virtual environment in .venv installed from requirements.lock, the project itself.
 # Usage: scripts/setup.sh [--test]     (--test adds what only the test suite needs)
 set -euo pipefail
@@ -15,6 +15,8 @@ need_apt=()
 ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0' || need_apt+=(libusb-1.0-0)
 if (( want_test )); then
   command -v chromium >/dev/null 2>&1 || need_apt+=(chromium)
+  # the reference tool the metrology is checked against (runs headless, offscreen Qt)
+  command -v CloudCompare >/dev/null 2>&1 || need_apt+=(cloudcompare)
 fi
 if (( ${#need_apt[@]} )); then
   if [[ $(id -u) -ne 0 ]]; then
