@@ -16,7 +16,7 @@ from lfd_deburr.cli import app
 from lfd_deburr.errors import InputError
 from lfd_deburr.metrology import write_scan
 from lfd_deburr.reports import AnalysisConfig, build_report
-from lfd_deburr.reports.analysis import _READER_KEEPS_NONFINITE, analyse_points
+from lfd_deburr.reports.analysis import analyse_points
 
 FIT = {"type": "fit", "method": "lsq"}
 CORNERS = [[8, 0, 0], [0, 40, 0], [8, 40, 0], [0, 0, 0]]  # x 0..8, y 0..40; r4 -> r2 = +y
@@ -99,8 +99,6 @@ def test_non_finite_points_are_dropped_counted_and_warned_or_refused_when_strict
         analyse_points(np.full((3, 3), np.nan), "nan", AnalysisConfig().validated())
 
 
-@pytest.mark.skipif(not _READER_KEEPS_NONFINITE,
-                    reason="the scan reader does not yet hand back NaN/inf rows")
 def test_non_finite_points_in_a_file_through_the_cli(tmp_path):
     pts = flat_scan()
     pts[[3, 9], 2] = np.nan

@@ -89,7 +89,7 @@ def test_unreadable_file(tmp_path, scans):
     bad = tmp_path / "broken.ply"
     bad.write_bytes(b"\x00garbage")
     out = tmp_path / "out"
-    _assert_clean_failure(tmp_path, *run(scans[0], bad, "--out", out)[::2], "unreadable", out)
+    _assert_clean_failure(tmp_path, *run(scans[0], bad, "--out", out)[::2], "not a PLY file", out)
 
 
 def test_mixed_units(tmp_path, scans):

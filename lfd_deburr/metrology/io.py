@@ -28,9 +28,12 @@ import numpy as np
 
 from lfd_deburr.errors import InputError
 
+from lfd_deburr.metrology import formats
+
 OPEN3D_SUFFIXES = (".ply", ".pcd", ".xyz", ".xyzn", ".xyzrgb", ".pts")
 NUMPY_SUFFIXES = (".csv", ".npy")
-SUPPORTED_SUFFIXES = OPEN3D_SUFFIXES + NUMPY_SUFFIXES
+#: every suffix :func:`read_scan` reads (E57 and LAS/LAZ through optional packages)
+SUPPORTED_SUFFIXES = OPEN3D_SUFFIXES + NUMPY_SUFFIXES + formats.SUFFIXES
 
 #: A scan narrower than this (mm, largest in-plane extent) is taken to be in metres.
 MIN_PLAUSIBLE_EXTENT_MM = 0.5
@@ -77,7 +80,8 @@ def check_units(units: str, field: str = "units") -> str:
     return units
 
 
-def check_points(points, field: str = "points", *, check_extent: bool = True) -> np.ndarray:
+def check_points(points, field: str = "points", *, check_extent: bool = True,
+                 allow_nonfinite: bool = False) -> np.ndarray:
     """Validate a point cloud and return it as a C-contiguous ``(N, 3)`` float64 array.
 
     Parameters
@@ -89,6 +93,9 @@ def check_points(points, field: str = "points", *, check_extent: bool = True) ->
     check_extent : bool
         Refuse clouds whose largest x/y extent is below ``MIN_PLAUSIBLE_EXTENT_MM``
         (metres passed as mm) or above ``MAX_PLAUSIBLE_EXTENT_MM``.
+    allow_nonfinite : bool
+        Keep points with NaN/inf coordinates (a scanner's no-return points) for the caller
+        to drop and count; the extent is then judged on the finite points.
 
     Returns
     -------
@@ -103,7 +110,10 @@ def check_points(points, field: str = "points", *, check_extent: bool = True) ->
     if arr.shape[0] == 0:
         raise InputError(field, "the point cloud has no points")
     finite = np.isfinite(arr).all(axis=1)
-    if not finite.all():
+    if not finite.all() and allow_nonfinite:
+        if not finite.any():
+            raise InputError(field, "no point of the cloud has finite coordinates")
+    elif not finite.all():
         i = int(np.argmin(finite))
         raise InputError(
             field,
@@ -111,7 +121,8 @@ def check_points(points, field: str = "points", *, check_extent: bool = True) ->
             f"{arr[i].tolist()})",
         )
     if check_extent:
-        extent = float(np.ptp(arr[:, :2], axis=0).max()) if arr.shape[0] > 1 else 0.0
+        xy = arr[finite, :2] if allow_nonfinite else arr[:, :2]
+        extent = float(np.ptp(xy, axis=0).max()) if xy.shape[0] > 1 else 0.0
         if extent < MIN_PLAUSIBLE_EXTENT_MM:
             raise InputError(
                 field,
@@ -772,7 +783,8 @@ def _precheck_enabled() -> bool:
     return os.environ.get("LFD_UNSAFE_OPEN3D_PLY") != "1"
 
 
-def read_scan(path: str | os.PathLike, units: str = "mm") -> np.ndarray:
+def read_scan(path: str | os.PathLike, units: str = "mm", *,
+              allow_nonfinite: bool = False) -> np.ndarray:
     """Read a scan file as an ``(N, 3)`` array of x, y, z in mm.
 
     Parameters
@@ -780,9 +792,13 @@ def read_scan(path: str | os.PathLike, units: str = "mm") -> np.ndarray:
     path : str or path-like
         A ``.ply`` or ``.pcd`` (ASCII or binary), ``.xyz``, ``.xyzn``, ``.xyzrgb`` (x y z
         first on each line), ``.pts`` (a count line, then points), ``.csv`` (columns
-        ``x, y, z`` by header, else the first three) or ``.npy`` file.
+        ``x, y, z`` by header, else the first three) or ``.npy`` file; ``.e57``,
+        ``.las``, ``.laz`` with the optional readers (:mod:`lfd_deburr.metrology.formats`).
     units : str
         Unit of the coordinates in the file; only ``"mm"`` is accepted.
+    allow_nonfinite : bool
+        Hand back NaN/inf points instead of refusing the file (the report pipeline drops
+        and counts them after the ROI crop).
 
     Returns
     -------
@@ -813,11 +829,13 @@ def read_scan(path: str | os.PathLike, units: str = "mm") -> np.ndarray:
         pts = _read_csv(p, label)
     elif suffix == ".npy":
         pts = _read_npy(p, label)
+    elif suffix in formats.SUFFIXES:
+        pts = formats.read_points(p)
     else:
         raise InputError(
             label, f"unsupported scan format {suffix!r}; use one of {', '.join(SUPPORTED_SUFFIXES)}"
         )
-    return check_points(pts, label)
+    return check_points(pts, label, allow_nonfinite=allow_nonfinite)
 
 
 def write_scan(path: str | os.PathLike, points) -> Path:

@@ -14,7 +14,6 @@ per-point deviation PLY as bytes) rather than the full cloud.
 from __future__ import annotations
 
 import hashlib
-import inspect
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -34,8 +33,6 @@ from lfd_deburr.metrology import (
     validate_reference_spec,
     voxel_down_sample,
 )
-from lfd_deburr.metrology import formats
-from lfd_deburr.metrology import io as scan_io
 from lfd_deburr.metrology.deviations import deviation_ply_bytes
 
 #: Cells of the residual height map along its longer side.
@@ -51,11 +48,6 @@ TOLERANCES = {
     "angle_across": ("|MEAN| of the angle across the feed", "deg"),
     "angle_along": ("|MEAN| of the angle along the feed", "deg"),
 }
-
-# The reader learns to hand back NaN/inf rows (so that they are dropped after the ROI crop)
-# through this keyword; an older reader refuses them, which is what ``strict`` asks for.
-_READER_KEEPS_NONFINITE = "allow_nonfinite" in inspect.signature(read_scan).parameters
-
 
 def validate_tolerances(tolerances) -> dict | None:
     """Check ``{key: limit}`` (keys of :data:`TOLERANCES`, limits > 0 in mm/deg)."""
@@ -498,36 +490,10 @@ def analyse_points(points, label: str, config: AnalysisConfig, *, source: str = 
     )
 
 
-def supported_suffixes() -> tuple[str, ...]:
-    """Every scan file suffix the pipeline reads."""
-    base = tuple(getattr(scan_io, "SUPPORTED_SUFFIXES", ()))
-    return base + tuple(s for s in formats.SUFFIXES if s not in base)
-
-
 def read_points(path, units: str = "mm") -> np.ndarray:
-    """Read a scan for the pipeline, NaN/inf rows kept when the reader can (dropped later).
-
-    PLY, PCD, XYZ, CSV, NPY through :func:`~lfd_deburr.metrology.read_scan`; E57 and
-    LAS/LAZ through :mod:`lfd_deburr.metrology.formats`. Any other suffix is an error that
-    lists the supported ones.
-    """
-    p = Path(path)
-    suffix = p.suffix.lower()
-    supported = supported_suffixes()
-    if suffix not in supported:
-        raise InputError(
-            str(p), f"unsupported scan format {suffix or '(no suffix)'!r}; supported: "
-            f"{', '.join(supported)}"
-        )
-    # Until read_scan dispatches these suffixes itself, the pipeline does.
-    if suffix in formats.SUFFIXES and suffix not in getattr(scan_io, "SUPPORTED_SUFFIXES", ()):
-        check_units(units)
-        if not p.is_file():
-            raise InputError(str(p), "no such file")
-        return formats.read_points(p)
-    if _READER_KEEPS_NONFINITE:
-        return read_scan(p, units=units, allow_nonfinite=True)
-    return read_scan(p, units=units)
+    """Read a scan for the pipeline (:func:`~lfd_deburr.metrology.read_scan`), NaN/inf
+    points kept: they are dropped and counted after the ROI crop."""
+    return read_scan(path, units=units, allow_nonfinite=True)
 
 
 def analyse_scan(path, label: str, config: AnalysisConfig, source: str | None = None,
