@@ -264,7 +264,8 @@ def run_report(settings: Settings, report_id: str) -> str:
             name = getattr(ds.manifest, "scan", None)
             if not name:
                 raise ValueError(f"dataset {row.id} ({row.kind}) holds no scan")
-            scans.append((scan["label"], ds.files[name]))
+            # rows name the dataset, never the job's scratch path
+            scans.append((scan["label"], ds.files[name], f"dataset '{row.name}' ({row.id})"))
         done = []
 
         def on_done(label):
@@ -272,9 +273,14 @@ def run_report(settings: Settings, report_id: str) -> str:
             progress("analysing scans", 0.9 * len(done) / len(scans))
 
         out = scratch / "report"
-        build_report(scans, out, AnalysisConfig(reference=request.get("reference")
-                                                or {"type": "plane", "z": 0.0}),
-                     title=request.get("title", ""), workers=1, on_scan_done=on_done)
+        config = AnalysisConfig(reference=request.get("reference") or {"type": "plane", "z": 0.0},
+                                tolerances=request.get("tolerances"),
+                                strict=bool(request.get("strict", False)),
+                                # the per-point PLYs are for the CLI; the service keeps the
+                                # report's JSON, CSV and HTML (with the deviation maps)
+                                export_deviations=False)
+        build_report(scans, out, config, title=request.get("title", ""), workers=1,
+                     on_scan_done=on_done)
         shas = {ext: blobs.put_file(out / f"report.{ext}")[0] for ext in ("json", "csv", "html")}
         return {"json_sha256": shas["json"], "csv_sha256": shas["csv"],
                 "html_sha256": shas["html"]}

@@ -359,6 +359,12 @@ class ReportIn(_In):
     reference: dict[str, Any] = Field(default_factory=lambda: {"type": "plane", "z": 0.0},
                                       description="reference surface, e.g. {'type': 'plane', 'z': 0.0} (mm)")
     title: str = Field("", max_length=200, description="profile name shown in the table")
+    tolerances: dict[str, float] | None = Field(
+        None, description="limits > 0 checked per scan (PASS/FAIL per limit and overall): "
+                          "'mean' (|MEAN| of e, mm), 'max_abs' (largest |e|, mm), 'flatness' "
+                          "(mm), 'angle_across' and 'angle_along' (|MEAN| angle, deg)")
+    strict: bool = Field(False, description="refuse a scan holding NaN/inf points instead of "
+                                            "dropping and counting them")
 
     @field_validator("reference")
     @classmethod

@@ -320,13 +320,25 @@ def test_report_job(server, client):
     r = client.post("/v1/reports", json={
         "scans": [{"dataset_id": server.state["straight"], "label": "SGP"},
                   {"dataset_id": server.state["ramp"], "label": "ramp"}],
-        "reference": {"type": "plane", "z": 0.0}, "title": "Straight 450 µm"})
+        "reference": {"type": "plane", "z": 0.0}, "title": "Straight 450 µm",
+        "tolerances": {"mean": 0.05, "angle_across": 5.0}})
     assert r.status_code == 202, r.text
     rid = r.json()["id"]
     doc = wait_job(client, f"/v1/reports/{rid}")
     assert doc["status"] == "ready", doc
     assert doc["result"]["format"] == "lfd-deburr/report@1"
-    assert [s["label"] for s in doc["result"]["scans"]] == ["SGP", "ramp"]
+    scans = doc["result"]["scans"]
+    assert [s["label"] for s in scans] == ["SGP", "ramp"]
+    # rows name the dataset, never the job's scratch folder
+    assert scans[0]["source"] == f"dataset 'straight-450' ({server.state['straight']})"
+    assert all("tmp" not in s["source"] and "/" not in s["source"] for s in scans)
+    # the tolerances are checked per scan: SGP leaves ≈ 0.07 mm, over the 0.05 mm limit
+    assert scans[0]["tolerance"]["checks"]["mean"]["pass"] is False, scans[0]["tolerance"]
+    assert scans[0]["tolerance"]["pass"] is False
+    refused = client.post("/v1/reports", json={
+        "scans": [{"dataset_id": server.state["straight"], "label": "SGP"}],
+        "tolerances": {"roughness": 1.0}})
+    assert refused.status_code == 422 and refused.json()["field"] == "tolerances"
     csv_text = client.get(f"/v1/reports/{rid}.csv")
     assert csv_text.status_code == 200 and csv_text.headers["content-type"].startswith("text/csv")
     assert "SGP" in csv_text.text

@@ -42,6 +42,7 @@ def create_report(request: Request, body: ReportIn, _: Principal = Depends(requi
                   db: Session = Depends(get_db)) -> ReportOut:
     """Queue a report over scans of stored datasets; the first scan is the baseline."""
     from lfd_deburr.reports import validate_reference_spec
+    from lfd_deburr.reports.analysis import validate_tolerances
 
     labels = set()
     for i, scan in enumerate(body.scans):
@@ -60,8 +61,12 @@ def create_report(request: Request, body: ReportIn, _: Principal = Depends(requi
     except InputError as exc:
         field = exc.field if exc.field.startswith("reference") else f"reference.{exc.field}"
         raise Problem(422, exc.message, field) from None
+    try:
+        tolerances = validate_tolerances(body.tolerances)
+    except InputError as exc:
+        raise Problem(422, exc.message, "tolerances") from None
     request_doc = {"scans": [s.model_dump() for s in body.scans], "reference": reference,
-                   "title": body.title}
+                   "title": body.title, "tolerances": tolerances, "strict": body.strict}
     row = ReportRow(id="rp_" + secrets.token_hex(8), request=request_doc, status="queued",
                     stage="queued", progress=0.0)
     db.add(row)
