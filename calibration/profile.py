@@ -187,8 +187,8 @@ class CalibrationProfile(_Strict):
     notes : str
         Free text: who calibrated, when, with what.
     force_limit : float
-        Normal force (N) at which compensation tapers to zero (DESIGN §4.5; 40 N in the
-        thesis).
+        Normal force (N) at and above which the correction goes back to zero at the rate
+        limit (flag ``force_limit``; 40 N in the thesis).
     tool_offset : ToolOffset
         (dx, dz) in mm.
     ft_sensor : FTSensor
@@ -201,7 +201,7 @@ class CalibrationProfile(_Strict):
     cell_name: str = Field("default", min_length=1, description="name of the cell")
     notes: str = Field("", description="free text: who calibrated, when, how")
     force_limit: float = Field(
-        40.0, gt=0.0, description="normal force at which compensation tapers to 0 (N)"
+        40.0, gt=0.0, description="normal force at and above which the correction returns to 0 (N)"
     )
     tool_offset: ToolOffset = Field(default_factory=ToolOffset)
     ft_sensor: FTSensor = Field(default_factory=FTSensor)

@@ -28,8 +28,9 @@ duration τ_k, so ``x_k(t) = exp(−α_x t / τ_k)``):
    (:func:`~lfd_deburr.force_models.select_force_model` with ``groups`` = demonstration),
    i.e. the weight decay that best predicts the residual of demonstrations it never saw.
 
-The force models run with ``anchors=False``: the anchors f(0) = 0, f(L) = 0 of thesis §7.1
-describe a *deflection* (no force, no deflection; taper at the force limit). The residual
+The force models run with ``anchors=False``: the anchor f(0) = 0 of thesis §7.1 and the
+force-limit rule describe a *deflection* (no force, no deflection; back to zero at the
+force limit). The residual
 forcing here is a change of the expert's motion, which is not zero at zero force (the
 expert may move faster than the average before the tool bites) and must not taper at high
 force — easing off when the force is high is exactly what the term has to learn. Forces
