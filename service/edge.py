@@ -53,7 +53,8 @@ _CLOSE = {"Connection": "close"}
 
 
 class _Answered(Exception):
-    """Raised into the app once the edge has answered: unwinds it (its answer is dropped)."""
+    """Raised into the app when the edge answers instead (413, 408): unwinds it; the edge
+    sends its answer once the app has returned."""
 
 
 class RequestEdge:
@@ -131,7 +132,7 @@ class _Body:
     """
 
     __slots__ = ("edge", "scope", "receive", "send", "limit", "size", "done", "started",
-                 "answered", "start", "task", "waiting", "expired")
+                 "answered", "start", "task", "waiting", "expired", "pending")
 
     def __init__(self, edge: RequestEdge, scope, receive, send, limit: int):
         self.edge = edge
@@ -143,6 +144,7 @@ class _Body:
         self.done = self.started = self.answered = self.waiting = self.expired = False
         self.start = 0.0
         self.task = None
+        self.pending = None  # the edge's own answer, sent once the app has let go
 
     def deadline(self) -> float:
         """Loop time by which the next body bytes must be in."""
@@ -160,11 +162,18 @@ class _Body:
         except Exception:
             if not self.answered:
                 raise
-            # the app failed on the body the edge cut short; the client has its answer
+            # the app failed on the body the edge cut short; it gets the edge's answer
         finally:
             watch.discard(self)
+        if self.pending is not None:
+            # only now: the app has cleaned up (e.g. removed an upload's scratch folder),
+            # so a client that reads the answer sees the server as it will stay
+            status, detail, extra = self.pending
+            await self.edge._answer(self.scope, self.send, status, detail, "body", **extra)
 
     async def receive_limited(self):
+        if self.answered:  # cut already: the app gets nothing more
+            raise _Answered
         if self.done:  # the body is in: what follows is a wait for the disconnect
             return await self.receive()
         if self.expired or self.edge.watch.loop.time() > self.deadline():
@@ -199,7 +208,7 @@ class _Body:
     async def _cut(self, status: int, detail: str, **extra):
         if not self.started:
             self.started = self.answered = True
-            await self.edge._answer(self.scope, self.send, status, detail, "body", **extra)
+            self.pending = (status, detail, extra)
         raise _Answered
 
     async def send_checked(self, message) -> None:

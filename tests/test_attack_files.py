@@ -268,9 +268,9 @@ def test_a_reader_over_its_memory_or_time_limit_is_422(tmp_path):
         srv.engineer = make_key(srv.base, "engineer", srv.data_dir, None)
         srv.controller = make_key(srv.base, "controller", srv.data_dir, None)
         session = _Session(srv.base, srv.controller)
-        # 6 M points as float32: 72 MB on disk, 144 MB as float64 and more while
-        # converting; with the imports (~300 MB of address space) over 420 MiB
-        n = 6_000_000
+        # 14 M points as float32: 168 MB on disk and 336 MB as float64, over the 420 MiB
+        # limit whatever the imports take
+        n = 14_000_000
         body = np.zeros((n, 3), "<f4")
         body[:, 0] = np.linspace(0, 8, n, dtype=np.float32)
         body[:, 1] = np.linspace(0, 40, n, dtype=np.float32)
@@ -398,5 +398,5 @@ def test_cli_report_refuses_a_truncated_scan(tmp_path):
                           env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert proc.returncode == 2, proc.stderr
     assert "declares 100000 vertices, holds 60000" in proc.stderr
-    assert str(scan) in proc.stderr
+    assert f"{scan.parent.name}/{scan.name}" in proc.stderr  # the file, without temp paths
     assert not out.exists() or not any(out.iterdir())
