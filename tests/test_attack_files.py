@@ -112,6 +112,18 @@ def _blank_line_csv() -> tuple[bytes, int]:
     return ("\n".join(lines) + "\n").encode(), 50
 
 
+def _kilonewton_csv() -> bytes:
+    """The sample force log with fn written in kN (a unit mistake, not an attack)."""
+    lines = (SAMPLES / "ramp-450" / "forces.csv").read_text().splitlines()
+    i = lines[0].split(",").index("fn")
+    rows = []
+    for line in lines[1:]:
+        cells = line.split(",")
+        cells[i] = repr(float(cells[i]) / 1000.0)
+        rows.append(",".join(cells))
+    return ("\n".join([lines[0], *rows]) + "\n").encode()
+
+
 # -- the live servers --------------------------------------------------------------------------
 @pytest.fixture(scope="module", params=["sqlite", "postgres"])
 def server(request, tmp_path_factory):
@@ -217,6 +229,8 @@ ATTACKS = {
     "repetitive-scan-csv": lambda: (*_repetitive_scan(), "scan.csv", ["compresses more than 200:1"]),
     "blank-csv-line": lambda: (*_with_forces(_blank_line_csv()[0]),
                                "forces.csv:row 50", ["blank line"]),
+    "forces-in-kN": lambda: (*_with_forces(_kilonewton_csv()), "forces.csv:fn",
+                             ["is it in kN?"]),
 }
 
 

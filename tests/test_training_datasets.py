@@ -415,3 +415,64 @@ def test_truncated_scan_in_a_dataset_names_the_file(tmp_path):
     assert info.value.field == "scan.ply"
     assert "declares 1000 vertices, holds 600" in info.value.message
     assert seen == ["manifest.json", "scan.ply"]
+
+
+def _rewrite_forces(folder: Path, transform) -> None:
+    """Rewrite forces.csv with ``transform(header, rows)`` -> (header, rows) (text)."""
+    lines = (folder / "forces.csv").read_text().splitlines()
+    header, rows = transform(lines[0], lines[1:])
+    (folder / "forces.csv").write_text("\n".join([header, *rows]) + "\n")
+
+
+def _scale_fn(factor: float):
+    def transform(header, rows):
+        names = header.split(",")
+        i = names.index("fn")
+        out = []
+        for row in rows:
+            cells = row.split(",")
+            cells[i] = repr(float(cells[i]) * factor)
+            out.append(",".join(cells))
+        return header, out
+    return transform
+
+
+def test_forces_in_kilonewton_are_named_as_such(sample):
+    _rewrite_forces(sample, _scale_fn(1e-3))
+    err = _error(sample)
+    assert err.field == "forces.csv:fn" and "is it in kN?" in err.message
+
+
+def test_a_flipped_force_sign_is_named_as_such(sample):
+    _rewrite_forces(sample, _scale_fn(-1.0))
+    err = _error(sample)
+    assert err.field == "forces.csv:fn" and "sign flipped" in err.message
+    assert "%" in err.message
+
+
+def test_semicolon_and_decimal_comma_csv_are_named_as_such(sample, tmp_path):
+    def semicolons(header, rows):
+        return header.replace(",", ";"), [r.replace(",", ";") for r in rows]
+
+    _rewrite_forces(sample, semicolons)
+    err = _error(sample)
+    assert err.field == "forces.csv:header" and "';'-separated" in err.message
+
+    other = tmp_path / "comma"
+    shutil.copytree(SAMPLES / "ramp-450", other)
+
+    def decimal_commas(header, rows):
+        # a locale export that kept ',' as the separator and wrote 0,25 for 0.25
+        return header, [r.replace(".", ",") for r in rows]
+
+    _rewrite_forces(other, decimal_commas)
+    err = _error(other)
+    assert err.field.startswith("forces.csv:row 2") and "decimal commas" in err.message
+
+
+def test_the_sample_forces_pass_the_plausibility_checks():
+    from lfd_deburr.training.datasets import check_force_plausibility
+
+    for name in ("ramp-450", "straight-450"):
+        ds = read_dataset(SAMPLES / name)
+        check_force_plausibility(ds.forces, "forces.csv")  # no error: N, positive

@@ -556,6 +556,7 @@ def _read_csv_table(path: Path, label: str):
                 raise InputError(f"{label}:header", f"longer than {MAX_LINE_CHARS} characters")
             if not header.strip():
                 raise InputError(f"{label}:header", "the file is empty or has no header row")
+            _check_separator(header, label)
             names = _check_header(header.split(","), label)
             if len(names) > MAX_COLUMNS:
                 raise InputError(f"{label}:header", f"has {len(names)} columns, at most "
@@ -579,14 +580,70 @@ def _read_csv_table(path: Path, label: str):
                 if exc.column is not None and exc.column >= 0:
                     raise InputError(f"{where}:{names[exc.column]}", exc.message) from None
                 if exc.message.startswith("has "):
-                    raise InputError(where, f"{exc.message.split(', expected')[0]}, the header "
-                                     f"has {len(names)} columns") from None
+                    count = exc.message.split(', expected')[0]
+                    hint = ""
+                    if _value_count(count) > len(names):
+                        hint = ("; decimal commas (0,25) split a number in two: write "
+                                "decimals with '.'")
+                    raise InputError(where, f"{count}, the header has {len(names)} "
+                                     f"columns{hint}") from None
                 raise InputError(where, exc.message) from None
     except UnicodeDecodeError:
         raise InputError(label, "not a UTF-8 text CSV file") from None
     except OSError as exc:
         raise InputError(label, f"cannot read: {exc}") from None
     return names, data.reshape(-1, len(names)), 2
+
+
+def _check_separator(header: str, label: str) -> None:
+    """Name a ';'- or tab-separated export (a spreadsheet's "CSV" in many locales)."""
+    if "," in header:
+        return
+    for sep, name in ((";", "';'"), ("\t", "tab")):
+        if sep in header:
+            raise InputError(f"{label}:header", f"the file is {name}-separated; lfd-deburr "
+                             "reads comma-separated CSV with '.' decimals (export as "
+                             "'CSV, comma-delimited')")
+
+
+def _value_count(text: str) -> int:
+    """The N of a ``"has N values"`` row problem (0 when it cannot be read)."""
+    try:
+        return int(text.split()[1])
+    except (IndexError, ValueError):
+        return 0
+
+
+#: Forces whose largest |fn| stays below this (N) were most likely logged in kN.
+KILONEWTON_HINT_N = 1.0
+#: Share of rows with fn below −NEGATIVE_FN_NOISE_N from which the sign is taken as flipped.
+NEGATIVE_FN_SHARE = 0.8
+NEGATIVE_FN_NOISE_N = 0.5
+
+
+def check_force_plausibility(table: dict, label: str) -> None:
+    """Refuse forces whose unit or sign is implausible, with the likely cause.
+
+    The normal force ``fn`` (N) is positive while the tool presses on the material. A log
+    whose |fn| never reaches :data:`KILONEWTON_HINT_N` was most likely written in kN; one
+    whose fn is clearly negative in :data:`NEGATIVE_FN_SHARE` of its rows has its sign
+    flipped (a sensor axis pointing the other way).
+
+    Raises
+    ------
+    InputError
+        ``"<file>:fn"`` with the hint.
+    """
+    fn = table["fn"]
+    peak = float(np.abs(fn).max()) if fn.size else 0.0
+    if 0.0 < peak < KILONEWTON_HINT_N:
+        raise InputError(f"{label}:fn", f"fn never exceeds {KILONEWTON_HINT_N:g} N (largest "
+                         f"|fn| = {peak:.4g}): is it in kN? Forces are in N")
+    negative = float(np.mean(fn < -NEGATIVE_FN_NOISE_N)) if fn.size else 0.0
+    if negative >= NEGATIVE_FN_SHARE:
+        raise InputError(f"{label}:fn", f"fn is negative in {100 * negative:.0f} % of rows: "
+                         "is the sign flipped? fn is positive (N) while the tool presses on "
+                         "the material")
 
 
 def _read_parquet(path: Path, label: str):
@@ -1007,10 +1064,12 @@ def _read_folder(folder: Path, owned: Path | None, on_read=None) -> Dataset:
     if manifest.kind == "deflection":
         reading(manifest.forces)
         forces = read_table(files[manifest.forces], FORCE_REQUIRED, label=manifest.forces)
+        check_force_plausibility(forces, manifest.forces)
     elif manifest.kind == "demonstration":
         reading(manifest.trajectory)
         trajectory = read_table(files[manifest.trajectory], TRAJECTORY_REQUIRED,
                                 label=manifest.trajectory, min_rows=3)
+        check_force_plausibility(trajectory, manifest.trajectory)
     if manifest.kind in ("deflection", "scan"):
         reading(manifest.scan)
         scan_points = _read_points(files[manifest.scan], manifest.scan)
