@@ -5,18 +5,23 @@ from __future__ import annotations
 import io
 
 import matplotlib
-
-matplotlib.use("Agg")  # before pyplot: reports are rendered headless, in worker processes too
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
+# Figures are made directly, not through pyplot: no global figure registry to close, no
+# backend to select (savefig renders PNG with Agg), and ~0.3 s less start-up for the CLI.
+from matplotlib.figure import Figure
 
 DPI = 110
+
+
+def _subplots(figsize, *args, **kwargs):
+    """A new figure and its axes (as ``pyplot.subplots``, without pyplot)."""
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(*args, **kwargs)
 
 
 def _png(fig) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=DPI, bbox_inches="tight")
-    plt.close(fig)
     return buf.getvalue()
 
 
@@ -58,7 +63,7 @@ def height_map_png(grid: np.ndarray, extent, label: str, vmax: float | None = No
     removal : bool
         The grid is material removed since a before scan (red: removed), not e.
     """
-    fig, ax = plt.subplots(figsize=(7.5, 2.6))
+    fig, ax = _subplots((7.5, 2.6))
     if vmax is None:
         vmax = deviation_scale([grid])
     image = ax.imshow(
@@ -90,7 +95,7 @@ def profiles_png(profiles: list[tuple[str, dict]]) -> bytes:
     profiles : list of (label, profile dict)
         ``profile`` as in :meth:`Profile.to_dict` (keys y, delta, theta).
     """
-    fig, (ax_d, ax_t) = plt.subplots(2, 1, figsize=(7.5, 5.2), sharex=True)
+    fig, (ax_d, ax_t) = _subplots((7.5, 5.2), 2, 1, sharex=True)
     for label, prof in profiles:
         ax_d.plot(prof["y"], prof["delta"], lw=1.3, label=label)
         ax_t.plot(prof["y"], prof["theta"], lw=1.3, label=label)
@@ -113,7 +118,7 @@ def histogram_png(histograms: list[tuple[str, np.ndarray, np.ndarray]]) -> bytes
     histograms : list of (label, counts (B,), edges (B+1,))
         Counts and edges (mm).
     """
-    fig, ax = plt.subplots(figsize=(7.5, 3.2))
+    fig, ax = _subplots((7.5, 3.2))
     for label, counts, edges in histograms:
         counts = np.asarray(counts, dtype=float)
         widths = np.diff(edges)
