@@ -188,9 +188,10 @@ def wait_job(client: httpx.Client, path: str, timeout: float = 180.0) -> dict:
     raise TimeoutError(f"{path} still {doc['status']} after {timeout} s")
 
 
-def serve_for_module(database: str, tmp_path_factory, prefix: str):
+def serve_for_module(database: str, tmp_path_factory, prefix: str, **settings):
     """Generator body of a module-scoped fixture: a live server on SQLite or on a fresh
-    PostgreSQL schema (dropped afterwards); yields the started :class:`ThreadServer`."""
+    PostgreSQL schema (dropped afterwards, name in ``srv.schema``), with ``settings``
+    (:class:`service.settings.Settings` fields); yields the started :class:`ThreadServer`."""
     import pytest
 
     url = schema = None
@@ -198,8 +199,9 @@ def serve_for_module(database: str, tmp_path_factory, prefix: str):
         if not postgres_available():
             pytest.skip("no PostgreSQL on 127.0.0.1:5432")
         url, schema = new_pg_schema()
-    srv = ThreadServer(tmp_path_factory.mktemp(f"{prefix}-{database}"), url).start()
+    srv = ThreadServer(tmp_path_factory.mktemp(f"{prefix}-{database}"), url, **settings).start()
     srv.state = {}
+    srv.schema = schema
     try:
         yield srv
     finally:

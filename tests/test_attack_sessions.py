@@ -21,8 +21,7 @@ from websockets.sync.client import connect
 
 from lfd_deburr.force_models import RBFForceModel
 from lfd_deburr.training import build_artifact
-from service_support import (
-    ThreadServer, auth, drop_schema, make_key, new_pg_schema, postgres_available)
+from service_support import auth, make_key, serve_for_module
 
 DT = 0.004
 
@@ -30,22 +29,12 @@ DT = 0.004
 @pytest.fixture(scope="module", params=["sqlite", pytest.param("postgres",
                                                                marks=pytest.mark.postgres)])
 def server(request, tmp_path_factory):
-    url = schema = None
-    if request.param == "postgres":
-        if not postgres_available():
-            pytest.skip("no PostgreSQL on 127.0.0.1:5432")
-        url, schema = new_pg_schema()
-    srv = ThreadServer(tmp_path_factory.mktemp(f"attack-{request.param}"), url,
-                       max_sessions_per_key=3, step_time_window_s=5.0).start()
-    srv.schema = schema
-    srv.controller = make_key(srv.base, "controller", srv.data_dir, url)
-    srv.model_id = _register_model(srv)
-    try:
+    for srv in serve_for_module(request.param, tmp_path_factory, "attack",
+                                max_sessions_per_key=3, step_time_window_s=5.0,
+                                job_warm_up=False):
+        srv.controller = make_key(srv.base, "controller", srv.data_dir, srv.database_url)
+        srv.model_id = _register_model(srv)
         yield srv
-    finally:
-        srv.stop()
-        if schema:
-            drop_schema(schema)
 
 
 def _register_model(srv) -> str:

@@ -43,6 +43,13 @@ _MODEL_ERROR = int(Flag.MODEL_ERROR)
 _new_correction = functools.partial(tuple.__new__, Correction)
 
 
+def _check_gap_cycles(gap) -> None:
+    """``max_gap_cycles`` must be an integer 1 .. its ceiling (InputError naming it)."""
+    top = LIMIT_CEILINGS["max_gap_cycles"]
+    if isinstance(gap, bool) or not isinstance(gap, int) or not 1 <= gap <= top:
+        raise InputError("max_gap_cycles", f"must be an integer 1 .. {top}, got {gap!r}")
+
+
 @dataclass(frozen=True)
 class Limits:
     """Safety limits of the corrections a policy sends.
@@ -78,11 +85,7 @@ class Limits:
             if value > LIMIT_CEILINGS[name]:
                 raise InputError(name, f"must be <= {LIMIT_CEILINGS[name]}, got {value}")
             object.__setattr__(self, name, value)
-        gap = self.max_gap_cycles
-        if isinstance(gap, bool) or not isinstance(gap, int) or not (
-                1 <= gap <= LIMIT_CEILINGS["max_gap_cycles"]):
-            raise InputError("max_gap_cycles", f"must be an integer 1 .. "
-                                               f"{LIMIT_CEILINGS['max_gap_cycles']}, got {gap!r}")
+        _check_gap_cycles(self.max_gap_cycles)
 
     @classmethod
     def unbounded(cls) -> "Limits":
@@ -213,8 +216,4 @@ class SkillLimits:
             if value > ceiling:
                 raise InputError(name, f"must be <= {ceiling:g}, got {value:g}")
             object.__setattr__(self, name, value)
-        gap = self.max_gap_cycles
-        if isinstance(gap, bool) or not isinstance(gap, int) or not (
-                1 <= gap <= LIMIT_CEILINGS["max_gap_cycles"]):
-            raise InputError("max_gap_cycles", f"must be an integer 1 .. "
-                                               f"{LIMIT_CEILINGS['max_gap_cycles']}, got {gap!r}")
+        _check_gap_cycles(self.max_gap_cycles)

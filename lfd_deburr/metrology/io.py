@@ -138,6 +138,16 @@ def check_points(points, field: str = "points", *, check_extent: bool = True,
     return np.ascontiguousarray(arr)
 
 
+def _ascii_body_error(exc: Exception, label: str, declared: str) -> InputError:
+    """The error of an ASCII PLY/PCD body that :func:`read_rows` refused: not text, short
+    of what the header ``declared`` ("100000 vertices"), or a corrupt line."""
+    if isinstance(exc, UnicodeDecodeError):
+        return InputError(label, "corrupt data: the body is not ASCII text")
+    if exc.column == -1:
+        return InputError(label, f"truncated: declares {declared}, {exc.message}")
+    return InputError(label, f"corrupt data at line {exc.line}: {exc.message}")
+
+
 # -- numeric text rows, streamed -------------------------------------------------------------
 class RowProblem(Exception):
     """A bad data line met by :func:`read_rows`: ``line`` (1-based line of the file),
@@ -514,13 +524,8 @@ def _read_ply(path: Path, label: str) -> np.ndarray:
                     first += 1
                 data = read_rows(fh, first_line=first, ncols=len(props), count=count,
                                  blank="error")
-        except UnicodeDecodeError:
-            raise InputError(label, "corrupt data: the body is not ASCII text") from None
-        except RowProblem as exc:
-            if exc.column == -1:
-                raise InputError(label, f"truncated: declares {count} vertices, "
-                                 f"{exc.message}") from None
-            raise InputError(label, f"corrupt data at line {exc.line}: {exc.message}") from None
+        except (UnicodeDecodeError, RowProblem) as exc:
+            raise _ascii_body_error(exc, label, f"{count} vertices") from None
         return data[:, cols]
     endian = "<" if fmt == "binary_little_endian" else ">"
     offset = info["header_bytes"] + sum(c * _ply_dtype(ps, endian).itemsize
@@ -629,13 +634,8 @@ def _read_pcd(path: Path, label: str) -> np.ndarray:
             with open_data_file(path, label, info["header_bytes"]) as fh:
                 data = read_rows(fh, first_line=info["header_lines"] + 1, ncols=at,
                                  count=points, blank="error")
-        except UnicodeDecodeError:
-            raise InputError(label, "corrupt data: the body is not ASCII text") from None
-        except RowProblem as exc:
-            if exc.column == -1:
-                raise InputError(label, f"truncated: declares {points} points, "
-                                 f"{exc.message}") from None
-            raise InputError(label, f"corrupt data at line {exc.line}: {exc.message}") from None
+        except (UnicodeDecodeError, RowProblem) as exc:
+            raise _ascii_body_error(exc, label, f"{points} points") from None
         return data[:, [starts[c] for c in "xyz"]]
     if info["data"] == "binary":
         dtype = np.dtype([(f"f{i}", "<" + t, (c,)) if c > 1 else (f"f{i}", "<" + t)

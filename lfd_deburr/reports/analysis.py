@@ -529,15 +529,20 @@ def analyse_scan(path, label: str, config: AnalysisConfig, source: str | None = 
     """
     p = Path(path)
     name = source or display_name(p)
-    try:
-        points = read_points(p, units=config.units)
-    except InputError as exc:
-        # Name the scan as the user knows it, not by a path they may never have seen.
-        raise InputError(name if source else exc.field, exc.message) from None
+    points = _read_named(p, config.units, name, named=source is not None)
     summary = analyse_points(points, label, config, source=name, sha256=_sha256(p))
     if before is not None:
         add_material_removed(summary, points, before, config, before_source)
     return summary
+
+
+def _read_named(path: Path, units: str, name: str, named: bool) -> np.ndarray:
+    """:func:`read_points`, its errors naming the scan as the user knows it (``name`` when
+    the caller gave one, else the reader's own file label), not by a temp path."""
+    try:
+        return read_points(path, units=units)
+    except InputError as exc:
+        raise InputError(name if named else exc.field, exc.message) from None
 
 
 def display_name(path: Path) -> str:
@@ -553,10 +558,7 @@ def add_material_removed(summary: ScanSummary, after_points, before, config: Ana
 
     bp = Path(before)
     bname = before_source or display_name(bp)
-    try:
-        before_raw = read_points(bp, units=config.units)
-    except InputError as exc:
-        raise InputError(bname if before_source else exc.field, exc.message) from None
+    before_raw = _read_named(bp, config.units, bname, named=before_source is not None)
     before_pts, _, _, before_warn = prepare_points(before_raw, config, bname)
     after_pts, _, _, _ = prepare_points(after_points, config, summary.source)
     try:
