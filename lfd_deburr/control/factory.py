@@ -15,7 +15,9 @@ MODEL_POLICIES = ("dmp-l", "dmp-al")
 
 def _baselines() -> dict[str, type[Policy]]:
     """Policies that need no model: the standard process and the force-control baselines."""
-    return {"none": NullPolicy, **BASELINES}
+    from lfd_deburr.control.force_control import FORCE_CONTROL
+
+    return {"none": NullPolicy, **BASELINES, **FORCE_CONTROL}
 
 
 def policy_names() -> list[str]:
