@@ -64,7 +64,7 @@ from lfd_deburr.errors import InputError
 
 __all__ = ["DynamicCellConfig", "DynamicCell", "DynamicTrace", "FrictionJointConfig",
            "FrictionJoint", "JointTrace", "force_metrics", "quintic_segments",
-           "PAPER_001", "PAPER_000"]
+           "PAPER_001", "PAPER_002", "PAPER_000"]
 
 
 @dataclass(frozen=True)
@@ -134,6 +134,9 @@ class DynamicCellConfig:
 
 #: Source 001's experiment: wall K_ext = 20 N/mm, 10 ms sampling.
 PAPER_001 = DynamicCellConfig(dt=0.01, substeps=20, mode="wall", env_stiffness=20.0,
+                              noise_std=0.2)
+#: Source 002's case study in our units: a compliant surface (wall mode) of 20 N/mm, 4 ms.
+PAPER_002 = DynamicCellConfig(dt=0.004, substeps=8, mode="wall", env_stiffness=20.0,
                               noise_std=0.2)
 #: Source 000's ETG grinding (v_t = 12 mm/s, b = 10 mm, Λ_m = 0.535 mm³/(s·N)).
 PAPER_000 = DynamicCellConfig(dt=0.004, substeps=8, mode="grind", feed=12.0, width=10.0,
@@ -232,6 +235,7 @@ class DynamicCell:
             ys = profile.ys
             top = profile.heights.astype(float).copy()  # current (partly cut) surface
             dy = ys[1] - ys[0]
+            n_top = len(top)
         out = {k: np.empty(n) for k in ("t", "fn", "fm", "z", "dz", "y")}
         if policy is not None:
             policy.reset()
@@ -245,23 +249,28 @@ class DynamicCell:
             zc = znom(t) + dz
             for _ in range(cfg.substeps):
                 y = y0 + cfg.feed * t
+                c_plunge = 0.0  # N·s/mm of eq. 2.21's v_n term, integrated implicitly
+                fn = 0.0
                 if grind:
-                    i = int(round(y / dy))
-                    if 0 <= i < len(top):
-                        depth = top[i] - z
+                    i = int(y / dy)
+                    if 0 <= i < n_top - 1:
+                        if top[i] > z:
+                            top[i] = z  # the wheel has passed sample i: cut down to it
+                        depth = top[i + 1] - z  # uncut material just ahead of the wheel
                         if depth > 0.0:
-                            vn = max(-v, 0.0)
-                            fn = (cfg.feed * depth + (plunge + depth) * vn) * b_over_lam
-                            top[i] = z  # the wheel cuts the surface down to the tool
-                        else:
-                            fn = 0.0
-                    else:
-                        fn = 0.0
+                            fn = cfg.feed * depth * b_over_lam
+                            c_plunge = (plunge + depth) * b_over_lam
                 else:
                     depth = wall(t, y) - z
-                    fn = cfg.env_stiffness * depth if depth > 0.0 else 0.0
-                a = (ks * (zc - z) - (cs + c) * v + fn) / m
-                v += a * h
+                    if depth > 0.0:
+                        fn = cfg.env_stiffness * depth
+                # semi-implicit: the plunge term only acts on inward motion (v < 0)
+                v_free = (v + h * (ks * (zc - z) + fn) / m) / (1.0 + h * (cs + c) / m)
+                if c_plunge and v_free < 0.0:
+                    v = v_free / (1.0 + h * c_plunge / (m + h * (cs + c)))
+                    fn += c_plunge * (-v)
+                else:
+                    v = v_free
                 z += v * h
                 t += h
             out["t"][k], out["fn"][k], out["fm"][k] = t, fn, fm
