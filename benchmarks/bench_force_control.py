@@ -167,6 +167,34 @@ def experiment_000(length: float = 60.0, seed: int = 0) -> dict:
     return out
 
 
+NOTES = """
+Notes (why ours differs from the papers):
+- 001: the paper's gains (M_d = 1 kg, B_d = 20 N·s/m, K_d0 = 1000 N/m against K_ext =
+  20 000 N/m) give ζ ≈ 0.07 at ω ≈ 145 rad/s, which a 10 ms loop cannot integrate; ours keep
+  K_d0 = 1 N/mm and K_ext = 20 N/mm but use M_d = 0.005 N·s²/mm, B_d = 0.6 N·s/mm (ζ ≈ 0.95).
+  Fixed impedance then settles only as far as its stiffness lets it (steady error
+  K_d/(K_d + k_eff) of the path's excess force, ≈ 4.5 % here, at the band's edge), MPO
+  drives K_d toward K_min and removes it: the gain is larger than the paper's 28 %, whose
+  settling was dominated by a slow floating base. The 20 mm base step is a 0.2 mm step of
+  our 20 N/mm wall.
+- 004: our friction values are assumed (the paper does not identify them). TDE+IVF has the
+  smallest free-space error; the impact torque is set mostly by the contact damping
+  B_d = 120 and the wall, so TDE+IVF, IFBIC and SVF are within ≈ 1 % of each other (NAC,
+  with no TDE, is clearly worse); which of the three is lowest depends on the seed and the
+  approach speed.
+- 002: the survey's steady-state ordering holds (integral schemes ≈ 0, stiffness/impedance
+  leave an error that moves with the surface). Overshoot: the survey's claim that dynamic
+  compensation limits the transient does not carry over — on a position-controlled axis
+  every scheme already has the servo as its inner loop; our force-with-inner-loop
+  overshoots more than the parallel regulator at the gains used.
+- 000: F_ref is the force the standard process holds on the smooth edge. Hybrid impedance
+  cuts the RMS force error on every burr model; switching helps on sinusoidal burrs and
+  large upsets but not on scallops (it only acts above F_lim). Holding the force does not
+  reduce the form error here: the servo's compliance (290 N/mm at 60–110 N) leaves
+  0.2–0.7 mm, and a constant force leaves a constant deflection.
+"""
+
+
 def _fmt(v):
     return "inf" if v == math.inf else f"{v:.3g}"
 
@@ -226,6 +254,7 @@ def main(argv=None) -> int:
         for name, m in row.items():
             print(f"| {burr} | {name} | {_fmt(m['rms_force_error'])} | "
                   f"{_fmt(m['peak_force'])} | {_fmt(m['form_error'])} |")
+    print(NOTES)
     return 0
 
 

@@ -193,9 +193,11 @@ class MPOImpedanceControl(AdmittanceControl):
     [K_min, K_max] (the paper used a QP solver; a 1-D grid finds the same minimiser to
     the grid's resolution and cannot fail). K_min > −(1 − η) K_ext keeps eq. 24 stable.
 
-    Defaults (source 001, in mm): M_d = 0.001 N·s²/mm (1 kg), B_d = 0.02 N·s/mm
-    (20 N·s/m), K_d0 = 1 N/mm (1000 N/m), K_ext = 20 N/mm, f_d = 20 N, N = 20,
-    K_d ∈ [0.05, 5] N/mm.
+    Defaults: source 001's K_d0 = 1 N/mm (1000 N/m), K_ext = 20 N/mm (20 000 N/m),
+    f_d = 20 N, N = 20, 10 ms; K_d ∈ [0.05, 5] N/mm. Its M_d = 1 kg, B_d = 20 N·s/m
+    (0.001 N·s²/mm, 0.02 N·s/mm) give ζ ≈ 0.07 at ω ≈ 145 rad/s against K_ext, which a
+    10 ms loop cannot integrate (it oscillates); the defaults keep the stiffnesses and use
+    M_d = 0.005 N·s²/mm, B_d = 0.6 N·s/mm (ζ ≈ 0.95 with K_d0 + K_ext).
 
     Parameters
     ----------
@@ -225,8 +227,8 @@ class MPOImpedanceControl(AdmittanceControl):
     _ranges = {**AdmittanceControl._ranges, "horizon": (1, 200), "k_env": (1e-3, 1e6),
                "k_min": (0.0, 1e5), "k_max": (0.0, 1e5), "candidates": (3, 200)}
 
-    def __init__(self, dt: float = 0.01, force_ref: float = 20.0, mass: float = 0.001,
-                 damping: float = 0.02, stiffness: float = 1.0, eta: float = 0.0,
+    def __init__(self, dt: float = 0.01, force_ref: float = 20.0, mass: float = 0.005,
+                 damping: float = 0.6, stiffness: float = 1.0, eta: float = 0.0,
                  horizon: int = 20, k_env: float = 20.0, k_min: float = 0.05,
                  k_max: float = 5.0, candidates: int = 24, contact_force: float = 2.0,
                  max_offset: float = 1.0, limits=None):

@@ -232,9 +232,11 @@ class DynamicCell:
         b_over_lam = cfg.width / cfg.removal_parameter
         plunge = 0.285 * cfg.wheel_diameter
         if grind:
-            ys = profile.ys
-            top = profile.heights.astype(float).copy()  # current (partly cut) surface
-            dy = ys[1] - ys[0]
+            # the profile's own samples may be coarse (a straight part has two): resample
+            dy = min(0.01, max(cfg.feed * h, 1e-4))  # mm, finer than one cycle's feed
+            ys = np.arange(0.0, profile.length + dy, dy)
+            top = np.asarray(profile.height(ys), dtype=float)  # current (partly cut) surface
+            top[~np.isfinite(top)] = -np.inf
             n_top = len(top)
         out = {k: np.empty(n) for k in ("t", "fn", "fm", "z", "dz", "y")}
         if policy is not None:

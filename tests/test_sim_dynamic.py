@@ -1,0 +1,174 @@
+"""The dynamic cell and source 004's friction joint; each paper's claim in direction."""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lfd_deburr.control.force_control import IFBICControl, TDEIVFControl
+from lfd_deburr.errors import InputError
+from lfd_deburr.sim import SimConfig, run_pass, straight
+from lfd_deburr.sim.dynamic import (
+    PAPER_001,
+    DynamicCell,
+    DynamicCellConfig,
+    FrictionJoint,
+    FrictionJointConfig,
+    force_metrics,
+    quintic_segments,
+)
+
+_BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_force_control.py"
+
+
+@pytest.fixture(scope="module")
+def bench():
+    spec = importlib.util.spec_from_file_location("bench_force_control", _BENCH)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_config_refuses_bad_values():
+    with pytest.raises(InputError) as exc:
+        DynamicCellConfig(mode="soup")
+    assert exc.value.field == "mode"
+    with pytest.raises(InputError):
+        DynamicCellConfig(mass=0.0)
+    with pytest.raises(InputError):
+        FrictionJointConfig(coulomb=5.0, stiction=1.0)
+    with pytest.raises(InputError):
+        DynamicCell().run(None, 1.0)  # grind mode needs a profile
+
+
+def test_wall_contact_settles_at_the_series_stiffness():
+    # nominal path 1 mm into a 20 N/mm wall through a 290 N/mm servo: 20·290/310 N
+    cfg = DynamicCellConfig(mode="wall", noise_std=0.0)
+    tr = DynamicCell(cfg).run(None, 0.5, z_nominal=-1.0, z0=0.0)
+    assert tr.fn[-1] == pytest.approx(20.0 * 290.0 / 310.0, rel=0.01)
+    assert np.isnan(tr.form_error())
+
+
+def test_grinding_matches_the_static_plant_at_rest():
+    """Standard process on straight 450 µm: the quasi-static force of the static plant
+    (≈ 20.8 N) and its material left (Fn / K_z)."""
+    prof = straight(0.45, length=6.0)
+    tr = DynamicCell(DynamicCellConfig(noise_std=0.0)).run(None, 8.0, profile=prof,
+                                                         z_nominal=0.0, z0=0.0, y0=-0.1)
+    static = run_pass(straight(0.45, length=6.0), None, SimConfig(), seed=0)
+    steady = tr.fn[(tr.y > 2.0) & (tr.y < 5.0)]
+    assert np.mean(steady) == pytest.approx(np.mean(static.log.fn[static.log.fn > 5]), rel=0.05)
+    left = tr.left[(tr.y > 2.0) & (tr.y < 5.0)]
+    assert np.mean(left) == pytest.approx(np.mean(steady) / 290.0, rel=0.1)  # δ = Fn / K_z
+
+
+def test_plunging_costs_force_eq_2_21():
+    # the v_n term: plunging into the material needs far more force than the cutting term
+    # k_c · depth alone (the wheel starts on the surface, the servo pulls it 0.45 mm down)
+    cfg = DynamicCellConfig(noise_std=0.0)
+    tr = DynamicCell(cfg).run(None, 0.2, profile=straight(0.45, length=6.0), z_nominal=0.0,
+                              z0=0.45, y0=1.0)
+    cutting = cfg.k_c * (0.45 - tr.z[5:])
+    assert np.all(tr.fn[5:] > 2.0 * cutting)
+
+
+def test_quintic_segments_rest_at_the_points():
+    f = quintic_segments([(0, 0.0), (1, 1.0), (2, 0.0)])
+    assert f(0.0) == (0.0, 0.0, 0.0) and f(1.0)[0] == pytest.approx(1.0)
+    assert f(1.0)[1] == pytest.approx(0.0, abs=1e-12)
+    assert f(0.5)[1] > 0 and f(3.0) == (0.0, 0.0, 0.0)
+    with pytest.raises(InputError):
+        quintic_segments([(0, 0.0), (0, 1.0)])
+
+
+def test_stiction_holds_a_small_torque():
+    class Const:
+        def reset(self):
+            pass
+
+        def torque(self, *a):
+            return 10.0  # below the 14 N·m breakaway
+
+    tr = FrictionJoint().run(Const(), lambda t: (0.0, 0.0, 0.0), 0.2)
+    assert np.all(tr.q == 0.0)
+
+
+def test_tde_ivf_realises_the_target_stiffness_and_stays_stable():
+    traj = quintic_segments([(0, 0.0), (1.0, 0.20), (3.0, 0.20)])
+    tr = FrictionJoint().run(TDEIVFControl(), traj, 3.0)
+    hold = tr.t > 2.0
+    k = np.mean(-tr.tau_s[hold]) / np.mean(tr.q_desired[hold] - tr.q[hold])
+    assert k == pytest.approx(100.0, rel=0.01)  # 004: 100.41 vs 100
+    # the contact holds (stiction makes it stick-slip around K_d·0.05 ≈ 5 N·m, no knocking)
+    assert np.all(tr.contact[hold]) and np.all(-tr.tau_s[hold] < 10.0)
+
+
+# ------------------------------------------------------------------ each paper's claim
+
+
+def test_claim_001_mpo_settles_faster_and_overshoots_less(bench):
+    r = bench.experiment_001(3.0)
+    imp, mpo = r["impedance"], r["mpo"]
+    assert mpo["settling"] < 0.8 * imp["settling"]  # paper: 28.1 % faster
+    assert mpo["step_overshoot"] < imp["step_overshoot"]  # paper: 4.34 N lower
+
+
+def test_claim_004_tde_ivf_smallest_free_space_error(bench):
+    r = bench.experiment_004(0.5)
+    best = min(r, key=lambda k: r[k]["free_error"])
+    assert best == "tde-ivf"
+    # smallest impact torque, to within the 1 % the laws differ by on our cell
+    assert r["tde-ivf"]["impact"] <= 1.01 * min(m["impact"] for m in r.values())
+    assert r["tde-ivf"]["impact"] < r["nac"]["impact"]
+    assert r["tde-ivf"]["stiffness"] == pytest.approx(100.0, rel=0.01)
+
+
+def test_claim_004_ivf_helps_against_coulomb_friction():
+    # without the ideal-velocity term (IFBIC) the friction leaves a larger error
+    traj = quintic_segments([(0, 0.0), (0.5, -0.4), (1.0, 0.0), (1.5, -0.4), (2.0, 0.0)])
+    joint = FrictionJoint()
+    err = {}
+    for law in (TDEIVFControl(), IFBICControl()):
+        tr = joint.run(law, traj, 2.0)
+        err[law.name] = np.max(np.abs(tr.q_desired - tr.q))
+    assert err["tde-ivf"] < err["ifbic"]
+
+
+def test_claim_002_integral_schemes_regulate_the_force(bench):
+    r = bench.experiment_002(1.0)
+    static = ("stiffness", "impedance", "admittance")
+    for integral in ("force-inner", "parallel"):
+        for s in static:
+            for key in ("steady_error", "steady_error_raised"):
+                assert abs(r[integral][key]) < abs(r[s][key]), (integral, s, key)
+    # the static schemes' error moves with the surface; the integral ones' does not
+    for s in ("stiffness", "impedance"):
+        assert abs(r[s]["steady_error"] - r[s]["steady_error_raised"]) > 1.0
+    assert abs(r["parallel"]["steady_error"] - r["parallel"]["steady_error_raised"]) < 0.5
+
+
+def test_claim_000_hybrid_impedance_holds_the_force_on_burrs(bench):
+    r = bench.experiment_000(30.0)
+    for burr, row in r.items():
+        assert row["hybrid-impedance"]["rms_force_error"] < row["impedance"]["rms_force_error"]
+        assert math.isfinite(row["hybrid-impedance"]["form_error"])
+    for burr in ("sinusoidal", "large upset"):
+        assert r[burr]["switching"]["rms_force_error"] < r[burr]["impedance"]["rms_force_error"]
+
+
+def test_force_metrics():
+    t = np.linspace(0, 1, 101)
+    f = np.where(t < 0.5, 30.0, 20.0)
+    m = force_metrics(t, f, 20.0, t_start=0.0)
+    assert m["settling"] == pytest.approx(0.5)
+    assert m["overshoot"] == pytest.approx(10.0)
+    assert m["steady_error"] == pytest.approx(0.0)
+    assert force_metrics(t, np.full(101, 30.0), 20.0)["settling"] == math.inf
+
+
+def test_paper_001_cell_is_the_papers_sampling():
+    assert PAPER_001.dt == 0.01 and PAPER_001.env_stiffness == 20.0
