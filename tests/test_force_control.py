@@ -43,7 +43,7 @@ def test_registered_by_name_in_the_factory():
 @pytest.mark.parametrize("name,field,value", [
     ("impedance", "stiffness", -1.0), ("impedance", "mass", 1e9),
     ("hybrid-impedance", "damping", 0.0), ("mpo-impedance", "horizon", 0),
-    ("mpo-impedance", "k_min", 10.0), ("stiffness", "k_p", 0.0), ("force-inner", "kv", 1e9),
+    ("mpo-impedance", "k_min", 10.0), ("mpo-impedance", "horizon", 200), ("stiffness", "k_p", 0.0), ("force-inner", "kv", 1e9),
     ("parallel", "ki", 1e6),
 ])
 def test_out_of_range_parameter_is_refused_by_name(name, field, value):

@@ -58,6 +58,8 @@ __all__ = ["ImpedanceControl", "HybridImpedanceControl", "MPOImpedanceControl",
            "TORQUE_LAWS"]
 
 _NONE = Flag.NONE
+#: largest horizon × candidates of the MPO law (predicted steps per control cycle)
+_MPO_BUDGET = 2000
 
 
 class _SecondOrder(_ForceBaseline):
@@ -216,7 +218,8 @@ class MPOImpedanceControl(AdmittanceControl):
     k_min, k_max : float
         Bounds of K_d (N/mm).
     candidates : int
-        Grid size of the minimisation (3 .. 200).
+        Grid size of the minimisation (3 .. 200); horizon × candidates <= 2000, so one
+        cycle stays well under a millisecond.
     contact_force, max_offset : float
         As for every baseline (N, mm).
     """
@@ -239,6 +242,10 @@ class MPOImpedanceControl(AdmittanceControl):
         self.candidates = positive_int(candidates, "candidates", minimum=3)
         super().__init__(dt, force_ref, mass, damping, stiffness, eta, contact_force,
                          max_offset, limits)
+        if self.horizon * self.candidates > _MPO_BUDGET:
+            # the prediction runs every cycle: bound its cost (≈ 1 µs per predicted step)
+            raise InputError("horizon", f"horizon × candidates must be <= {_MPO_BUDGET}, got "
+                                        f"{self.horizon} × {self.candidates}")
         if self.k_min >= self.k_max:
             raise InputError("k_min", f"must be below k_max ({self.k_max}), got {k_min}")
         ratio = (self.k_max / self.k_min) ** (1.0 / (self.candidates - 1))
