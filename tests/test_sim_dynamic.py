@@ -64,6 +64,11 @@ def test_grinding_matches_the_static_plant_at_rest():
     assert np.mean(steady) == pytest.approx(np.mean(static.log.fn[static.log.fn > 5]), rel=0.05)
     left = tr.left[(tr.y > 2.0) & (tr.y < 5.0)]
     assert np.mean(left) == pytest.approx(np.mean(steady) / 290.0, rel=0.1)  # δ = Fn / K_z
+    # the same scanner as the static plant reads the machined surface
+    scan = tr.scan(rng=np.random.default_rng(0), roughness=0.0, noise=0.0)
+    lines = scan.lines()
+    mid = (scan.line_y > 2.0) & (scan.line_y < 3.5)
+    assert np.mean(lines[mid, :, 2]) == pytest.approx(np.mean(left), rel=0.05)
 
 
 def test_plunging_costs_force_eq_2_21():

@@ -4,9 +4,19 @@
     result = run_pass(straight(0.45), policy=None, config=SimConfig(), seed=0)
     result.log.fn, result.log.y           # force log (N, mm), one entry per control cycle
     plane_form_error(result.scan)         # mean/std/rms of e = z and of the line angles
+
+The dynamic cell (:mod:`lfd_deburr.sim.dynamic`) adds inertia for the force-control
+transients: ``DynamicCell(DynamicCellConfig()).run(policy, 2.0, profile=straight(0.45))``.
 """
 
 from lfd_deburr.sim.config import SimConfig, cutting_stiffness
+from lfd_deburr.sim.dynamic import (
+    DynamicCell,
+    DynamicCellConfig,
+    FrictionJoint,
+    FrictionJointConfig,
+    force_metrics,
+)
 from lfd_deburr.sim.oracle import IdealCompensator
 from lfd_deburr.sim.plant import DeflectionLaw, Plant, SimulationError, machined_height
 from lfd_deburr.sim.profiles import (
@@ -25,6 +35,7 @@ from lfd_deburr.sim.runner import FORCE_COLUMNS, ForceLog, PassResult, run_pass
 from lfd_deburr.sim.scanner import Scan, plane_form_error, scan_surface, write_csv, write_ply
 
 __all__ = [
+    "DynamicCell", "DynamicCellConfig", "FrictionJoint", "FrictionJointConfig", "force_metrics",
     "FORCE_COLUMNS", "PROFILES", "DeflectionLaw", "ForceLog", "IdealCompensator", "PassResult",
     "Plant", "Profile", "Scan", "SimConfig", "SimulationError", "cutting_stiffness",
     "large_upsets", "machined_height", "make_profile", "plane_form_error", "ramped",

@@ -25,7 +25,8 @@ with inertia. This module has two:
 
     Fn is measured with white noise (``noise_std``) and handed to the policy once per
     control period ``dt``; the mechanics are integrated with ``substeps`` per period
-    (semi-implicit Euler).
+    (semi-implicit Euler; the plunge term implicitly, it is stiff). The machined surface
+    goes to the same scanner as the static plant's (:meth:`DynamicTrace.scan`).
 
 :class:`FrictionJoint` (source 004)
     One revolute joint (rad, N·m) driven by *torque*, with viscous + Coulomb friction and
@@ -173,6 +174,27 @@ class DynamicTrace:
     dz: np.ndarray
     y: np.ndarray
     left: np.ndarray
+    cut_y: np.ndarray | None = field(default=None, repr=False)
+    cut_z: np.ndarray | None = field(default=None, repr=False)
+    width: float = 8.0
+
+    def surface(self, x, y) -> np.ndarray:
+        """The machined surface z (mm) at ``(x, y)`` (grind mode; uniform across x, this
+        cell has no tilt axis), ``-inf`` off the part: what the scanner samples."""
+        if self.cut_y is None:
+            raise InputError("mode", "a wall-mode run machines no surface")
+        x, y = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
+        z = np.interp(y, self.cut_y, self.cut_z)
+        off = (y < self.cut_y[0]) | (y > self.cut_y[-1]) | (np.abs(x) > self.width / 2.0)
+        return np.where(off, -np.inf, z)
+
+    def scan(self, rng=None, **scanner):
+        """Scan the machined surface with :func:`~lfd_deburr.sim.scanner.scan_surface`
+        (same scanner as the static plant; ``scanner`` are its keyword arguments)."""
+        from lfd_deburr.sim.scanner import scan_surface
+
+        return scan_surface(self.surface, float(self.cut_y[-1]), self.width, rng=rng,
+                            **scanner)
 
     def form_error(self) -> float:
         """Mean |material left| over the machined span (mm); NaN in wall mode."""
@@ -277,12 +299,16 @@ class DynamicCell:
                 t += h
             out["t"][k], out["fn"][k], out["fm"][k] = t, fn, fm
             out["z"][k], out["dz"][k], out["y"][k] = z, dz, y
+        cut_y = cut_z = None
         if grind:
             left = np.interp(out["y"], ys, top, left=np.nan, right=np.nan)
             left[(out["y"] < 0) | (out["y"] > profile.length)] = np.nan
+            keep = np.isfinite(top) & (ys <= profile.length)
+            cut_y, cut_z = ys[keep], top[keep]
         else:
             left = np.full(n, np.nan)
-        return DynamicTrace(out["t"], out["fn"], out["fm"], out["z"], out["dz"], out["y"], left)
+        return DynamicTrace(out["t"], out["fn"], out["fm"], out["z"], out["dz"], out["y"], left,
+                            cut_y, cut_z, float(profile.width) if grind else cfg.width)
 
 
 def force_metrics(t, f, target: float, t_start: float | None = None, band: float = 0.05,
