@@ -99,8 +99,8 @@ def test_mpo_lowers_the_stiffness_when_the_force_is_off():
     # the path asks for far more force than f_d: the prediction favours the softest K_d
     p = MPOImpedanceControl(limits=WIDE)
     _run(p, [35.0] * 10, dt=0.01)
-    assert p.current_stiffness < p.get_params()["stiffness"] or p.current_stiffness == p.k_min
-    assert p.k_min <= p.current_stiffness <= p.k_max
+    assert p.current_stiffness < 1.0 and p.k_min <= p.current_stiffness <= p.k_max
+    assert p.get_params()["stiffness"] == 1.0  # the manifest names K_d0, not the adapted K_d
     p.reset()
     assert p.current_stiffness == 1.0
 

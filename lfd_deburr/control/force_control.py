@@ -257,6 +257,12 @@ class MPOImpedanceControl(AdmittanceControl):
         if hasattr(self, "_k0"):
             self.stiffness = self._k0
 
+    def get_params(self) -> dict:
+        """The constructor's parameters (``stiffness`` is K_d0, not the adapted K_d)."""
+        params = super().get_params()
+        params["stiffness"] = self._k0
+        return params
+
     @property
     def current_stiffness(self) -> float:
         """K_d chosen in the last cycle (N/mm)."""
@@ -568,8 +574,8 @@ class TorqueImpedance(Policy):
         dt : float
             Period (s).
         """
-        vals = (q, qd, qdd, tau_s, tau_prev, q_d, qd_d, qdd_d)
-        if not all(math.isfinite(v) for v in vals):
+        vals = (q, qd, qdd, tau_s, tau_prev, q_d, qd_d, qdd_d, dt)
+        if not all(math.isfinite(v) for v in vals) or dt <= 0.0:
             return self._tau  # hold: a non-finite sample never reaches the law
         u = self._impedance_accel(q, qd, tau_s, q_d, qd_d, qdd_d)
         self._w_ideal += u * dt
