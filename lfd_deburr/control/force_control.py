@@ -26,9 +26,9 @@ Position-offset laws (they send ``dz``; the robot's joint servo is their inner l
   acceleration of the inner motion loop, ``dz̈ = −K_V dż − (K_F e + K_I ∫e)``,
   e = F_ref − Fn.
 - :class:`ParallelControl` — source 002 §IV-C: parallel force/position regulator. The
-  position action pulls toward the nominal path, the force PI (which dominates at steady
-  state through its integral) toward F_ref: ``dz = −K_P⁻¹·0 − (K_F e + K_I ∫e)`` acting
-  directly on the offset (static compensation: no inner motion dynamics).
+  position action pulls toward the nominal path, the force PI toward F_ref; the integral
+  dominates at steady state. As an offset, ``dz = −(K_F e + K_I ∫e) / (1 + k_p K_F)``,
+  acting directly (static compensation: no inner motion dynamics).
 
 Torque laws of source 004 (a torque-driven joint, rad and N·m; :class:`TorqueImpedance`):
 ``tde-ivf`` (eq. 21), ``nac`` (37), ``ifbic`` (38), ``svf`` (39). Their ``torque`` method

@@ -85,7 +85,8 @@ class DynamicCellConfig:
     servo_stiffness : float
         Position-servo stiffness K_s (N/mm), > 0; 290 N/mm = the static plant's K_z.
     servo_damping : float
-        Position-servo damping C_s (N·s/mm), >= 0.
+        Position-servo damping C_s (N·s/mm), >= 0. With the defaults the servo alone has
+        ω ≈ 240 rad/s and ζ ≈ 0.7 (5 kg, 290 N/mm, 1.6 + 0.1 N·s/mm).
     mode : {"grind", "wall"}
         Contact law (see the module doc).
     env_stiffness : float
