@@ -79,6 +79,11 @@ def test_plunging_costs_force_eq_2_21():
                               z0=0.45, y0=1.0)
     cutting = cfg.k_c * (0.45 - tr.z[5:])
     assert np.all(tr.fn[5:] > 2.0 * cutting)
+    # without the term the wheel sinks in at the servo's own speed
+    cfg0 = DynamicCellConfig(noise_std=0.0, plunge_coefficient=0.0)
+    tr0 = DynamicCell(cfg0).run(None, 0.2, profile=straight(0.45, length=6.0),
+                                z_nominal=0.0, z0=0.45, y0=1.0)
+    assert tr0.z[-1] < 0.5 * tr.z[-1]
 
 
 def test_quintic_segments_rest_at_the_points():

@@ -102,6 +102,11 @@ class DynamicCellConfig:
         plant's default.
     noise_std : float
         Force-sensor noise (N, standard deviation), >= 0.
+    plunge_coefficient : float
+        The 0.285 of eq. 2.21's ``0.285 D/d · v_n`` term, >= 0 (0 drops it). At the thesis's
+        0.5 mm/s feed the term is large: 0.285 D b / Λ_m ≈ 1600 N·s/mm with the defaults,
+        so plunging into the material against K_s = 290 N/mm has a time constant of
+        ≈ 5.5 s (at source 000's 12 mm/s, ≈ 0.9 s).
     """
 
     dt: float = 0.004
@@ -117,12 +122,13 @@ class DynamicCellConfig:
     wheel_diameter: float = 50.8
     removal_parameter: float = 0.5 * 8.0 / 55.0
     noise_std: float = 0.2
+    plunge_coefficient: float = 0.285
 
     def __post_init__(self):
         for name in ("dt", "mass", "servo_stiffness", "env_stiffness", "feed", "width",
                      "wheel_diameter", "removal_parameter"):
             object.__setattr__(self, name, positive_float(getattr(self, name), name))
-        for name in ("damping", "servo_damping", "noise_std"):
+        for name in ("damping", "servo_damping", "noise_std", "plunge_coefficient"):
             object.__setattr__(self, name, nonnegative_float(getattr(self, name), name))
         object.__setattr__(self, "substeps", positive_int(self.substeps, "substeps"))
         if self.mode not in ("grind", "wall"):
@@ -253,7 +259,7 @@ class DynamicCell:
         ks, cs, c = cfg.servo_stiffness, cfg.servo_damping, cfg.damping
         grind = cfg.mode == "grind"
         b_over_lam = cfg.width / cfg.removal_parameter
-        plunge = 0.285 * cfg.wheel_diameter
+        plunge = cfg.plunge_coefficient * cfg.wheel_diameter
         if grind:
             # the profile's own samples may be coarse (a straight part has two): resample
             dy = min(0.01, max(cfg.feed * h, 1e-4))  # mm, finer than one cycle's feed
