@@ -12,7 +12,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from lfd_deburr.control import Correction, Flag, Limits, Measurement, Policy, make_policy
+from lfd_deburr.control import (
+    Correction, Flag, Limits, Measurement, Policy, make_policy, policy_names)
+from lfd_deburr.control.factory import MODEL_POLICIES
 from lfd_deburr.control.limits import SkillLimits
 from lfd_deburr.errors import InputError
 from lfd_deburr.force_models import RBFForceModel
@@ -82,10 +84,18 @@ BASELINE_PARAMS = {
 }
 
 
-@pytest.mark.parametrize("name", sorted(BASELINE_PARAMS))
+#: every policy that needs no model (the baselines and the force-control family)
+MODEL_FREE = sorted(n for n in policy_names() if n not in MODEL_POLICIES)
+
+
+def test_the_suite_covers_every_policy():
+    assert set(BASELINE_PARAMS) <= set(MODEL_FREE) and len(MODEL_FREE) >= 10
+
+
+@pytest.mark.parametrize("name", MODEL_FREE)
 @given(stream=streams, limits=limits_st)
 def test_baselines_answer_within_limits_for_any_measurements(name, stream, limits):
-    policy = make_policy(name, dt=DT, limits=limits, **BASELINE_PARAMS[name])
+    policy = make_policy(name, dt=DT, limits=limits, **BASELINE_PARAMS.get(name, {}))
     assert_within(_drive(policy, stream), limits)
 
 
