@@ -3,12 +3,22 @@
 1. start the service on a free loopback port with a fresh data directory;
 2. upload calibration runs (``data/samples`` when present, else simulated) over HTTP;
 3. train a DMP-L/DMP-AL model through the API;
-4. machine the thesis's workpieces with every process — SGP, DMP-L, DMP-AL and the
-   baselines — the simulated controller asking the service for each cycle's correction
-   over a WebSocket (:class:`service.client.RemotePolicy`);
+4. machine the thesis's workpieces with every process: the product's policies (DMP-L,
+   DMP-AL, :data:`SERVICE_PROCESSES`) over the service, the simulated controller asking for
+   each cycle's correction over a WebSocket (:class:`service.client.RemotePolicy`); the
+   comparison processes (SGP and the force-control baselines) in-process, through the
+   policy objects the service's sessions are built from
+   (:func:`lfd_deburr.control.factory.make_policy`, same settings), which leave the same
+   part to the last bit (measured on all 25 baseline passes; ``tests/test_demo.py``);
 5. upload every machined part and run one batch report per workpiece through the API;
 6. write ``index.html`` (our figures beside the thesis's Tables 7.2–7.8, with reductions
-   against SGP and against the best baseline), the service's reports, and ``demo.json``.
+   against SGP and against the best baseline, the δ(y)/θ(y) overlays of SGP, DMP-L and
+   DMP-AL and a chart of the reductions), the service's reports, and ``demo.json``.
+
+Why the split: a pass over the WebSocket costs ≈ 6 CPU-seconds of client and service
+per 20,000 cycles on this 2-core machine, the same pass in-process ≈ 0.15 s; sending the
+baselines over the socket too made the newcomer's first run two minutes (four on a busy
+host) and showed nothing the service's own policies do not.
 
 The service runs in its own process; the passes run :data:`PARALLEL_PASSES` at a time, each
 in a worker process of its own, so the cells' simulation and client code overlap with the
@@ -28,7 +38,7 @@ import subprocess
 import sys
 import time
 from multiprocessing import get_context
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -37,6 +47,8 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from lfd_deburr.control.base import Flag
+from lfd_deburr.control.factory import MODEL_POLICIES, make_policy
 from lfd_deburr.reports.experiment import experiment_rows, render_experiment_html
 from lfd_deburr.sim import SimConfig, run_pass
 from lfd_deburr.sim.dataset import STANDARD_SET, write_deflection_dataset
@@ -45,13 +57,19 @@ from lfd_deburr.sim.profiles import make_profile
 from lfd_deburr.sim.scanner import plane_form_error
 from service.client import Client, RemotePolicy
 
-__all__ = ["CALIBRATION_RUNS", "run_demo", "service_process"]
+__all__ = ["CALIBRATION_RUNS", "SERVICE_PROCESSES", "run_demo", "service_process"]
 
 SAMPLES = Path(__file__).resolve().parent.parent / "data" / "samples"
 #: calibration runs the model is trained on (names of :data:`STANDARD_SET`)
 CALIBRATION_RUNS = ("ramp-450", "straight-450")
-#: passes machined at once (each one WebSocket session)
+#: passes machined at once (each over the service is one WebSocket session)
 PARALLEL_PASSES = 3
+#: processes whose every cycle is asked of the service; the others run in-process
+SERVICE_PROCESSES = MODEL_POLICIES
+#: what the page and ``demo.json`` call the two ways a pass runs
+WHERE = {True: "service", False: "in-process"}
+#: processes whose δ(y), θ(y) the page overlays per workpiece
+OVERLAID = ("SGP", "DMP-L", "DMP-AL")
 
 
 def _free_port() -> int:
@@ -111,29 +129,52 @@ def _calibration_folders(work: Path, seed: int) -> list[Path]:
     return folders
 
 
+def _flag_counts(flags) -> dict[str, int]:
+    """Cycles per flag (wire names), as a session's summary counts them."""
+    counts = {f.name.lower(): int(((flags & f) != 0).sum()) for f in Flag if f}
+    return {name: n for name, n in counts.items() if n}
+
+
 def _machine(url: str, key: str, model_id: str, name: str, process: str, seed: int,
-             length: float | None, config: SimConfig, parts_dir: Path) -> dict:
-    """One pass through a WebSocket session; the part uploaded as a dataset (in a worker
-    process of its own, see the module's note)."""
+             length: float | None, config: SimConfig, parts_dir: Path,
+             over_service: bool = True) -> dict:
+    """One pass, the part uploaded as a dataset (in a worker process of its own, see the
+    module's note).
+
+    ``over_service``: through a WebSocket session, every cycle's correction from the
+    service; otherwise the policy in this process, built by the factory the service's
+    sessions use with the same settings (default limits; baselines take no tool offset).
+    """
     with Client(url, key) as client:
-        body = {"policy": process, "dt": config.dt}
-        if process.startswith("dmp"):
-            body["model_id"] = model_id
-        session = client.open_session(**body)
-        policy = RemotePolicy(client, session)
-        try:
-            result = run_pass(workpiece(name, length), policy, config, seed=seed)
-        finally:
-            policy.close()
-            summary = client.close_session(session["id"])
+        started, cpu = time.monotonic(), time.process_time()
+        if over_service:
+            body = {"policy": process, "dt": config.dt}
+            if process in MODEL_POLICIES:
+                body["model_id"] = model_id
+            session = client.open_session(**body)
+            policy = RemotePolicy(client, session)
+            try:
+                result = run_pass(workpiece(name, length), policy, config, seed=seed)
+            finally:
+                policy.close()
+                summary = client.close_session(session["id"])
+            cycles, flags, step_us = summary["cycles"], summary["flags"], summary["latency_us"]
+        else:
+            result = run_pass(workpiece(name, length), make_policy(process, dt=config.dt),
+                              config, seed=seed)
+            cycles, flags, step_us = len(result.log.t), _flag_counts(result.log.flags), None
+        machine_s, cpu_s = time.monotonic() - started, time.process_time() - cpu
         label = PROCESSES[process]
         folder = write_deflection_dataset(result, parts_dir / f"{name}-{process}",
                                           f"{name} {label}", log_every=10)
         uploaded = client.upload_dataset(folder)
+        upload_s = time.monotonic() - started - machine_s
         on = result.on_material()
         return {"workpiece": name, "process": process, "label": label,
-                "dataset_id": uploaded["id"], "cycles": summary["cycles"],
-                "flags": summary["flags"], "server_step_us": summary["latency_us"],
+                "where": WHERE[over_service], "dataset_id": uploaded["id"],
+                "cycles": cycles, "log_cycles": len(result.log.t), "flags": flags,
+                "server_step_us": step_us, "machine_s": round(machine_s, 3),
+                "machine_cpu_s": round(cpu_s, 3), "upload_s": round(upload_s, 3),
                 "mean_fn": float(result.log.fn[on].mean()),
                 "local_metrics": plane_form_error(result.scan)}
 
@@ -189,28 +230,55 @@ def run_demo(out: Path = Path("demo-out"), workpieces=tuple(WORKPIECES),
         console.print(f"model {model['id']} ready")
         t = lap("train", t)
 
-        jobs = [(name, process) for name in workpieces for process in processes]
+        # Two stages, one after the other, so each has its own time in demo.json: the
+        # comparison processes in-process (seconds), then the product's policies over the
+        # service, one workpiece after the other. A workpiece's batch report starts as soon
+        # as its last part is uploaded; the service's job worker runs it at idle priority,
+        # in the CPU time the WebSocket round trips leave.
         parts = work / "parts"
-        with Progress(TextColumn("machining over WebSocket"), BarColumn(),
-                      MofNCompleteColumn(), TimeElapsedColumn(), console=console) as bar, \
+        stages = [(False, [(n, p) for n in workpieces for p in processes
+                           if p not in SERVICE_PROCESSES]),
+                  (True, [(n, p) for n in workpieces for p in processes
+                          if p in SERVICE_PROCESSES])]
+        left = {name: len(processes) for name in workpieces}
+        passes: list[dict] = []
+        report_ids: dict[str, str] = {}
+
+        def start_report(name: str) -> None:
+            mine = sorted((p for p in passes if p["workpiece"] == name),
+                          key=lambda p: processes.index(p["process"]))
+            job = client.report([{"dataset_id": p["dataset_id"], "label": p["label"]}
+                                 for p in mine], title=name)
+            report_ids[name] = job["id"]
+
+        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                      TimeElapsedColumn(), console=console) as bar, \
                 ProcessPoolExecutor(PARALLEL_PASSES, mp_context=get_context("spawn")) as pool:
-            task = bar.add_task("passes", total=len(jobs))
-            futures = [pool.submit(_machine, url, admin_key, model["id"], name, process, seed,
-                                   length, config, parts) for name, process in jobs]
-            for f in futures:
-                f.add_done_callback(lambda _: bar.advance(task))
-            passes = [f.result() for f in futures]
-        t = lap("machine and upload parts", t)
+            tasks = {over: bar.add_task(f"machining {'over WebSocket' if over else 'in-process'}",
+                                        total=len(jobs)) for over, jobs in stages if jobs}
+            for over, jobs in stages:
+                if not jobs:
+                    continue
+                futures = [pool.submit(_machine, url, admin_key, model["id"], name, process,
+                                       seed, length, config, parts, over)
+                           for name, process in jobs]
+                for f in as_completed(futures):
+                    done_pass = f.result()
+                    passes.append(done_pass)
+                    bar.advance(tasks[over])
+                    left[done_pass["workpiece"]] -= 1
+                    if left[done_pass["workpiece"]] == 0:
+                        start_report(done_pass["workpiece"])
+                t = lap(f"machine {'over the service' if over else 'in-process'} and "
+                        "upload parts", t)
+        order = {(n, p): i for i, (n, p) in enumerate((n, p) for n in workpieces
+                                                     for p in processes)}
+        passes.sort(key=lambda p: order[p["workpiece"], p["process"]])
 
         reports_dir = out / "reports"
         reports_dir.mkdir(exist_ok=True)
         results: dict[str, dict] = {}
-        report_ids = {}
-        for name in workpieces:
-            mine = [p for p in passes if p["workpiece"] == name]
-            job = client.report([{"dataset_id": p["dataset_id"], "label": p["label"]}
-                                 for p in mine], title=name)
-            report_ids[name] = job["id"]
+        profiles: dict[str, list] = {}
         for name in workpieces:
             done = client.wait(f"/v1/reports/{report_ids[name]}")
             for ext in ("html", "csv"):
@@ -222,37 +290,60 @@ def run_demo(out: Path = Path("demo-out"), workpieces=tuple(WORKPIECES),
                                           "angular": s["metrics"]["angular"],
                                           "mean_fn": fn[s["label"]]}
                              for s in done["result"]["scans"]}
-        lap("reports", t)
+            # The service's own δ(y)/θ(y) bins, for the page's overlays.
+            profiles[name] = [(s["label"], s["metrics"]["profile"])
+                              for s in done["result"]["scans"] if s["label"] in OVERLAID]
+        lap("reports (the rest)", t)
         client.close()
 
     rows = experiment_rows(results)
-    notes = [f"Model trained through the API on {', '.join(CALIBRATION_RUNS)}; every pass's "
-             f"corrections came from the service over a WebSocket, one message per "
-             f"{config.dt * 1000:.0f} ms control cycle ({sum(p['cycles'] for p in passes)} "
-             "cycles in all).",
-             "Baselines hold 24.75 N (PID, ADRC, admittance): the force that leaves a straight "
-             "450 µm part flat, i.e. tuned on the straight workpiece; on the others the "
-             "excess material differs and force control cuts too deep or too little."]
+    remote = [p for p in passes if p["where"] == WHERE[True]]
+    local = [p for p in passes if p["where"] == WHERE[False]]
+    notes = [f"Model trained through the API on {', '.join(CALIBRATION_RUNS)}."]
+    if remote:
+        labels = sorted({p["label"] for p in remote}, key=list(PROCESSES.values()).index)
+        notes.append(f"{' and '.join(labels)} ran over the service: every control cycle's "
+                     f"correction came from it over a WebSocket, one message per "
+                     f"{config.dt * 1000:.0f} ms cycle ({sum(p['cycles'] for p in remote)} "
+                     "cycles in all).")
+    if local:
+        labels = sorted({p["label"] for p in local}, key=list(PROCESSES.values()).index)
+        notes.append(f"{', '.join(labels)} ran in-process (marked so in the tables), through "
+                     "the same policy objects and settings the service builds for a session "
+                     "of that name: over the WebSocket they leave the same part, to the last "
+                     "bit, and only take longer. Every part, wherever it was machined, was "
+                     "uploaded and measured by the service's batch report.")
+    notes.append("Baselines hold 24.75 N (PID, ADRC, admittance): the force that leaves a "
+                 "straight 450 µm part flat, i.e. tuned on the straight workpiece; on the "
+                 "others the excess material differs and force control cuts too deep or too "
+                 "little.")
     page = render_experiment_html(rows, {n: f"reports/{n}.html" for n in workpieces},
-                                  notes=notes)
+                                  notes=notes, profiles=profiles,
+                                  where={p["label"]: p["where"] for p in passes})
     (out / "index.html").write_text(page)
     document = {"timings_s": timings, "total_s": round(time.monotonic() - started, 1),
+                # per way a pass ran: summed over its passes (s), the machining's wall time,
+                # the worker's CPU time for it (not the service's) and the part's upload
+                "machine_s": {WHERE[over]: {k: round(sum(p[k] for p in group), 2)
+                                            for k in ("machine_s", "machine_cpu_s", "upload_s")}
+                              for over, group in ((True, remote), (False, local)) if group},
                 "model": {"id": model["id"], "metrics": model.get("metrics", {})},
                 "passes": passes, "rows": [r.to_dict() for r in rows]}
     (out / "demo.json").write_text(json.dumps(document, indent=2, default=str))
     shutil.rmtree(work / "parts", ignore_errors=True)
-    _print_summary(console, rows)
+    _print_summary(console, rows, {p["label"] for p in local})
+    stages = ", ".join(f"{k}: {v} s" for k, v in timings.items())
     console.print(f"\nreport: {(out / 'index.html').resolve()}  "
-                  f"(total {document['total_s']} s)")
+                  f"(total {document['total_s']} s; {stages})")
     return document
 
 
-def _print_summary(console: Console, rows) -> None:
+def _print_summary(console: Console, rows, in_process=frozenset()) -> None:
     by_piece: dict[str, list] = {}
     for r in rows:
         by_piece.setdefault(r.workpiece, []).append(r)
     for name, piece_rows in by_piece.items():
-        table = Table(title=f"{name} (thesis in brackets)")
+        table = Table(title=f"{name} (thesis in brackets; * in-process)")
         for col in ("process", "lin. MEAN mm", "lin. RMS mm", "ang. MEAN °", "vs SGP",
                     "Fn N"):
             table.add_column(col, justify="right")
@@ -262,7 +353,7 @@ def _print_summary(console: Console, rows) -> None:
                 ours = r.ours[group][stat]
                 return f"{ours:.4f}" + (f" [{theirs:.4f}]" if theirs is not None else "")
             cut = r.vs_sgp.get("linear_mean_pct")
-            table.add_row(r.label, both("linear", "mean"), both("linear", "rms"),
+            table.add_row(r.label + (" *" if r.label in in_process else ""), both("linear", "mean"), both("linear", "rms"),
                           both("angular", "mean"), "" if cut is None else f"{cut:+.0f} %",
                           f"{r.mean_fn:.1f}")
         console.print(table)

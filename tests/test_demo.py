@@ -2,14 +2,22 @@
 
 The command starts the service in a child process on a loopback port, uploads the
 calibration runs over HTTP, trains through the API, machines one workpiece with every
-process — each cycle's correction asked of the service over a WebSocket — uploads the
-parts and runs the batch report through the API.
+process — DMP-L and DMP-AL asking the service for each cycle's correction over a
+WebSocket, SGP and the baselines in-process through the same policy objects — uploads the
+parts and runs the batch report through the API. The page shows the tables, the δ(y)/θ(y)
+overlays and a chart of the reductions.
 """
 
+import base64
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
+
+from tests.service_support import ADMIN_KEY, ThreadServer
 
 LFD = str(Path(sys.executable).with_name("lfd-deburr"))
 
@@ -29,8 +37,20 @@ def test_short_demo_through_the_service_shows_the_method_works(tmp_path):
     doc = json.loads((out / "demo.json").read_text())
     rows = {r["label"]: r for r in doc["rows"]}
     assert list(rows) == ["SGP", "DMP-L", "DMP-AL", "PID", "ADRC", "Switching", "Admittance"]
-    # Every cycle went over the WebSocket and was answered by the service.
     assert all(p["cycles"] > 2500 for p in doc["passes"])
+    # The product's policies ran over the service: every cycle of the pass was answered by
+    # it. The comparison processes ran in-process, and say so.
+    where = {p["label"]: p["where"] for p in doc["passes"]}
+    assert where == {"SGP": "in-process", "DMP-L": "service", "DMP-AL": "service",
+                     "PID": "in-process", "ADRC": "in-process", "Switching": "in-process",
+                     "Admittance": "in-process"}
+    for p in doc["passes"]:
+        if p["where"] == "service":
+            assert p["cycles"] == p["log_cycles"] and p["server_step_us"]["samples"] > 0
+        else:
+            assert p["server_step_us"] is None
+    assert set(doc["machine_s"]) == {"service", "in-process"}
+    assert any("in-process" in stage for stage in doc["timings_s"])
     lin = lambda label, stat="mean": abs(rows[label]["ours"]["linear"][stat])  # noqa: E731
     ang = lambda label: abs(rows[label]["ours"]["angular"]["mean"])  # noqa: E731
     # The method's claims (DESIGN §8), measured by the service's batch report.
@@ -43,6 +63,18 @@ def test_short_demo_through_the_service_shows_the_method_works(tmp_path):
     assert rows["SGP"]["thesis"]["linear"]["mean"] == 0.0256  # Table 7.3
     page = (out / "index.html").read_text()
     assert "ramped-450" in page and "[0.0256]" in page and "reports/ramped-450.html" in page
+    # Each table row says where its process ran; the notes say why the baselines are local.
+    for label, ran in where.items():
+        row = re.search(rf"<tr><td class='l'>{label}</td><td class='[^']*'>([^<]*)</td>", page)
+        assert row and row.group(1) == ran, label
+    assert "ran in-process (marked so in the tables)" in page
+    # The figures beside the tables: the overlay of SGP, DMP-L and DMP-AL, the reductions.
+    images = dict(re.findall(r"<img id='([^']+)' alt='[^']*' "
+                             r"src='data:image/png;base64,([^']+)'>", page))
+    assert set(images) == {"reductions", "overlay-ramped-450"}
+    for data in images.values():
+        assert base64.b64decode(data).startswith(b"\x89PNG\r\n\x1a\n")
+    assert "alt='ramped-450: delta and theta of SGP, DMP-L, DMP-AL'" in page
     report = (out / "reports" / "ramped-450.html").read_text()
     assert "<table" in report and "data:image/png;base64," in report
     assert (out / "reports" / "ramped-450.csv").read_text().startswith("group,statistic")
@@ -53,3 +85,27 @@ def test_bad_arguments_exit_2():
         proc = subprocess.run([LFD, "demo", *args], capture_output=True, text=True)
         assert proc.returncode == 2, args
         assert "Traceback" not in proc.stderr
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    srv = ThreadServer(tmp_path_factory.mktemp("demo-equal"), job_warm_up=False).start()
+    yield srv
+    srv.stop()
+
+
+@pytest.mark.parametrize("process", ["none", "pid", "adrc", "switching", "admittance"])
+def test_in_process_baselines_leave_the_same_part_as_the_service(server, tmp_path, process):
+    """What the page says of the in-process baselines: the same policy and settings as a
+    service session of that name, so the same part to the last bit, only sooner."""
+    from lfd_deburr.sim import SimConfig
+    from service.demo import _machine
+
+    runs = {over: _machine(server.base, ADMIN_KEY, None, "ramped-450", process, 3, 5.0,
+                           SimConfig(), tmp_path / str(over), over_service=over)
+            for over in (True, False)}
+    remote, local = runs[True], runs[False]
+    assert (remote["where"], local["where"]) == ("service", "in-process")
+    assert remote["cycles"] == remote["log_cycles"] == local["cycles"] > 1000
+    assert local["local_metrics"] == remote["local_metrics"]
+    assert local["mean_fn"] == remote["mean_fn"] and local["flags"] == remote["flags"]

@@ -3,21 +3,31 @@
 For each workpiece, one row per process with the MEAN / STD / RMS of the linear (mm) and
 angular (deg) error, the thesis's value for the same workpiece and process where it has
 one, and the reduction of each process against SGP and against the best baseline
-(the force-control baseline with the lowest linear RMS on that workpiece).
+(the force-control baseline with the lowest linear RMS on that workpiece). The page also
+draws, as PNGs embedded like the batch report's: the δ(y)/θ(y) profiles of SGP, DMP-L and
+DMP-AL overlaid per workpiece, and a bar chart of the reductions against SGP.
 """
 
 from __future__ import annotations
 
+import base64
 import html
 from dataclasses import dataclass
 
 from lfd_deburr.reports.tables import reduction_percent
 from lfd_deburr.reports.thesis import thesis_figures
 
-__all__ = ["BASELINE_LABELS", "ExperimentRow", "experiment_rows", "render_experiment_html"]
+__all__ = ["BASELINE_LABELS", "ExperimentRow", "experiment_rows", "overlay_png",
+           "reductions_png", "render_experiment_html"]
 
 #: process labels counted as baselines when picking the best one
 BASELINE_LABELS = ("PID", "ADRC", "Switching", "Admittance")
+#: one colour per process on every figure of the page (matplotlib's tab palette)
+COLOURS = {"SGP": "0.45", "DMP-L": "tab:blue", "DMP-AL": "tab:orange", "PID": "tab:green",
+           "ADRC": "tab:purple", "Switching": "tab:brown", "Admittance": "tab:pink"}
+#: the reductions chart's lower limit (%): a baseline that is 3× worse than SGP would
+#: otherwise squash the bars that matter; clipped bars are hatched and carry their value
+REDUCTION_FLOOR = -100.0
 _STATS = (("linear", "mean"), ("linear", "std"), ("linear", "rms"),
           ("angular", "mean"), ("angular", "std"), ("angular", "rms"))
 
@@ -92,6 +102,94 @@ def experiment_rows(results: dict[str, dict[str, dict]]) -> list[ExperimentRow]:
     return rows
 
 
+def _legend_label(label: str, where: dict[str, str]) -> str:
+    return f"{label} ({where[label]})" if label in where else label
+
+
+def overlay_png(name: str, profiles: list[tuple[str, dict]],
+                where: dict[str, str] | None = None) -> bytes:
+    """δ(y) (mm) and θ(y) (deg) of one workpiece's processes overlaid, as PNG bytes.
+
+    Parameters
+    ----------
+    name : str
+        Workpiece, for the title.
+    profiles : list of (label, profile dict)
+        ``profile`` as in the batch report's scans (``metrics.profile``: y (mm), delta
+        (mm), theta (deg) per y bin).
+    where : dict, optional
+        Label → where it ran (``"service"``, ``"in-process"``), shown in the legend.
+    """
+    from lfd_deburr.reports.plots import _png, plt  # matplotlib only when drawing
+
+    where = where or {}
+    fig, (ax_d, ax_t) = plt.subplots(2, 1, figsize=(6.0, 4.4), sharex=True)
+    for label, prof in profiles:
+        style = {"color": COLOURS.get(label), "lw": 1.4,
+                 "label": _legend_label(label, where)}
+        ax_d.plot(prof["y"], prof["delta"], **style)
+        ax_t.plot(prof["y"], prof["theta"], **style)
+    for ax in (ax_d, ax_t):
+        ax.axhline(0.0, color="0.4", lw=0.8)
+        ax.grid(alpha=0.3)
+    ax_d.set_ylabel("δ(y) [mm]")
+    ax_t.set_ylabel("θ(y) [deg]")
+    ax_t.set_xlabel("y (feed) [mm]")
+    ax_d.set_title(f"{name}: linear error δ(y) and angular error θ(y)")
+    ax_d.legend(loc="best", fontsize="small")
+    return _png(fig)
+
+
+def reductions_png(rows: list[ExperimentRow], where: dict[str, str] | None = None) -> bytes:
+    """Bar chart of every process's reduction against SGP (%) per workpiece, as PNG bytes:
+    |linear mean| above, |angular mean| below; positive is better. Bars below
+    :data:`REDUCTION_FLOOR` are cut there, hatched, and labelled with their value."""
+    from matplotlib.patches import Patch
+
+    from lfd_deburr.reports.plots import _png, plt  # matplotlib only when drawing
+
+    where = where or {}
+    pieces = list(dict.fromkeys(r.workpiece for r in rows))
+    labels = [lb for lb in dict.fromkeys(r.label for r in rows) if lb != "SGP"]
+    by_key = {(r.workpiece, r.label): r for r in rows}
+    width = 0.8 / max(len(labels), 1)
+    fig, axes = plt.subplots(2, 1, figsize=(9.0, 5.6), sharex=True)
+    for ax, key, title in zip(axes, ("linear_mean_pct", "angular_mean_pct"),
+                              ("|linear mean|", "|angular mean|")):
+        for j, label in enumerate(labels):
+            xs, heights, clipped = [], [], []
+            for i, piece in enumerate(pieces):
+                value = by_key.get((piece, label))
+                value = None if value is None else value.vs_sgp.get(key)
+                if value is None:
+                    continue
+                xs.append(i - 0.4 + (j + 0.5) * width)
+                heights.append(max(value, REDUCTION_FLOOR))
+                clipped.append(value if value < REDUCTION_FLOOR else None)
+            bars = ax.bar(xs, heights, width, color=COLOURS.get(label))
+            for bar, value in zip(bars, clipped):
+                if value is not None:
+                    bar.set_hatch("//")
+                    ax.annotate(f"{value:.0f} %", (bar.get_x() + bar.get_width() / 2,
+                                                   REDUCTION_FLOOR), xytext=(0, 3),
+                                textcoords="offset points", ha="center", va="bottom",
+                                fontsize=7, rotation=90,
+                                bbox={"boxstyle": "round,pad=0.15", "fc": "white",
+                                      "ec": "none", "alpha": 0.85})
+        ax.axhline(0.0, color="0.3", lw=0.8)
+        ax.set_ylim(REDUCTION_FLOOR * 1.05, 105)
+        ax.set_ylabel("reduction [%]")
+        ax.set_title(f"Reduction of {title} against SGP (positive is better)")
+        ax.grid(axis="y", alpha=0.3)
+    axes[1].set_xticks(range(len(pieces)), pieces)
+    # plain patches: the first bar of a process may be a hatched (cut) one
+    handles = [Patch(facecolor=COLOURS.get(label), label=_legend_label(label, where))
+               for label in labels]
+    axes[0].legend(handles=handles, loc="upper left", bbox_to_anchor=(1.0, 1.0),
+                   fontsize="small")
+    return _png(fig)
+
+
 def _num(value, digits=4) -> str:
     return "" if value is None else f"{value:.{digits}f}"
 
@@ -100,16 +198,44 @@ def _pct(value) -> str:
     return "" if value is None else f"{value:+.0f} %"
 
 
+def _img(png: bytes, alt: str, ident: str) -> str:
+    data = base64.b64encode(png).decode("ascii")
+    return (f"<img id='{html.escape(ident)}' alt='{html.escape(alt)}' "
+            f"src='data:image/png;base64,{data}'>")
+
+
 def render_experiment_html(rows: list[ExperimentRow], links: dict[str, str] | None = None,
                            title: str = "lfd-deburr closed-loop demo",
-                           notes: list[str] | None = None) -> str:
-    """A self-contained HTML page of the summary; ``links`` maps workpiece → report URL."""
+                           notes: list[str] | None = None,
+                           profiles: dict[str, list[tuple[str, dict]]] | None = None,
+                           where: dict[str, str] | None = None) -> str:
+    """A self-contained HTML page of the summary (figures embedded as data: URIs).
+
+    Parameters
+    ----------
+    rows : list of ExperimentRow
+    links : dict, optional
+        Workpiece → URL of its full report.
+    title : str
+    notes : list of str, optional
+        Paragraphs under the introduction.
+    profiles : dict, optional
+        Workpiece → ``[(label, profile)]`` to overlay beside its table (:func:`overlay_png`).
+    where : dict, optional
+        Label → where its passes ran (``"service"``, ``"in-process"``): a column of the
+        tables and the figures' legends.
+    """
     links = links or {}
+    profiles = profiles or {}
+    where = where or {}
     parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
-             "</title><style>body{font-family:sans-serif;margin:2em;max-width:80em}"
+             "</title><style>body{font-family:sans-serif;margin:2em;max-width:125em}"
              "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;"
              "padding:3px 7px;text-align:right}th{background:#eee}td.l{text-align:left}"
-             ".t{color:#777;font-size:85%}</style></head><body>",
+             ".t{color:#777;font-size:85%}td.local{color:#777;font-style:italic}"
+             ".side{display:flex;flex-wrap:wrap;gap:1.5em;align-items:flex-start}"
+             "figure{margin:1em 0}figure img{max-width:100%;border:1px solid #ddd}"
+             "figcaption{font-size:85%;color:#555;max-width:45em}</style></head><body>",
              f"<h1>{html.escape(title)}</h1>",
              "<p>Form error of the simulated cell's workpieces (straight, ramped, trapezoidal "
              "and sinusoidal excess-material profiles) under each process; <span class='t'>"
@@ -119,6 +245,12 @@ def render_experiment_html(rows: list[ExperimentRow], links: dict[str, str] | No
              "Reductions are 100·(|base| − |ours|)/|base|: positive is better.</p>"]
     for note in notes or []:
         parts.append(f"<p>{html.escape(note)}</p>")
+    if any(r.vs_sgp for r in rows):
+        parts.append("<figure>" + _img(reductions_png(rows, where), "reductions against SGP "
+                                       "per workpiece and process", "reductions")
+                     + "<figcaption>Reduction of |linear mean| and |angular mean| against "
+                     f"SGP, per workpiece; bars below {REDUCTION_FLOOR:.0f} % are cut and "
+                     "hatched, their value written on them.</figcaption></figure>")
     by_piece: dict[str, list[ExperimentRow]] = {}
     for r in rows:
         by_piece.setdefault(r.workpiece, []).append(r)
@@ -126,13 +258,18 @@ def render_experiment_html(rows: list[ExperimentRow], links: dict[str, str] | No
         link = links.get(name)
         head = html.escape(name) + (f" — <a href='{html.escape(link)}'>full report</a>"
                                     if link else "")
-        parts.append(f"<h2>{head}</h2><table><tr><th>process</th>"
-                     "<th>linear MEAN</th><th>STD</th><th>RMS</th>"
+        run_head = "<th>run</th>" if where else ""
+        parts.append(f"<h2>{head}</h2><div class='side'><table><tr><th>process</th>"
+                     f"{run_head}<th>linear MEAN</th><th>STD</th><th>RMS</th>"
                      "<th>angular MEAN</th><th>STD</th><th>RMS</th><th>mean Fn (N)</th>"
                      "<th>vs SGP: lin. mean</th><th>ang. mean</th>"
                      "<th>vs best baseline: lin. RMS</th></tr>")
         for r in piece_rows:
             cells = [f"<td class='l'>{html.escape(r.label)}</td>"]
+            if where:
+                ran = where.get(r.label, "")
+                css = "l local" if ran == "in-process" else "l"
+                cells.append(f"<td class='{css}'>{html.escape(ran)}</td>")
             for group, stat in _STATS:
                 theirs = (r.thesis or {}).get(group, {}).get(stat)
                 extra = f"<br><span class='t'>[{_num(theirs)}]</span>" if theirs is not None \
@@ -146,5 +283,15 @@ def render_experiment_html(rows: list[ExperimentRow], links: dict[str, str] | No
                          f"{' (' + html.escape(best['baseline']) + ')' if best else ''}</td>")
             parts.append("<tr>" + "".join(cells) + "</tr>")
         parts.append("</table>")
+        if profiles.get(name):
+            shown = ", ".join(html.escape(label) for label, _ in profiles[name])
+            bin_width = profiles[name][0][1].get("bin_width")
+            per = f"per {bin_width:g} mm y bin" if bin_width else "per y bin"
+            parts.append("<figure>" + _img(overlay_png(name, profiles[name], where),
+                                           f"{name}: delta and theta of {shown}",
+                                           f"overlay-{name}")
+                         + f"<figcaption>δ(y) and θ(y) of {shown} {per}, from the "
+                         "service's batch report.</figcaption></figure>")
+        parts.append("</div>")
     parts.append("</body></html>")
     return "\n".join(parts)
