@@ -1,4 +1,4 @@
-"""``lfd-deburr demo``: the whole product, end to end, on the simulated cell (issue 7).
+"""``lfd-deburr demo``: the whole product, end to end, on the simulated cell.
 
 1. start the service on a free loopback port with a fresh data directory;
 2. upload calibration runs (``data/samples`` when present, else simulated) over HTTP;
@@ -8,17 +8,17 @@
    each cycle's correction over a WebSocket (:class:`service.client.RemotePolicy`); the
    comparison processes (SGP and the force-control baselines) in-process, through the
    policy objects the service's sessions are built from
-   (:func:`lfd_deburr.control.factory.make_policy`, same settings), which leave the same
-   part to the last bit (measured on all 25 baseline passes; ``tests/test_demo.py``);
+   (:func:`lfd_deburr.control.factory.make_policy`, same settings): they leave the same
+   part as over the WebSocket, to the last bit (``tests/test_demo.py`` checks it);
 5. upload every machined part and run one batch report per workpiece through the API;
 6. write ``index.html`` (our figures beside the thesis's Tables 7.2–7.8, with reductions
    against SGP and against the best baseline, the δ(y)/θ(y) overlays of SGP, DMP-L and
    DMP-AL and a chart of the reductions), the service's reports, and ``demo.json``.
 
-Why the split: a pass over the WebSocket costs ≈ 6 CPU-seconds of client and service
-per 20,000 cycles on this 2-core machine, the same pass in-process ≈ 0.15 s; sending the
-baselines over the socket too made the newcomer's first run two minutes (four on a busy
-host) and showed nothing the service's own policies do not.
+Why the split: a 40 mm pass (20,501 cycles) over the WebSocket costs ≈ 3 CPU-seconds of
+client and service and ≈ 4 s of wall time on a 2-core machine, the same pass in-process
+≈ 0.2 s. All 35 passes over the socket made a newcomer's first run 2–9 minutes, and the
+25 baseline sessions showed nothing about the service that the 10 DMP sessions do not.
 
 The service runs in its own process; the passes run :data:`PARALLEL_PASSES` at a time, each
 in a worker process of its own, so the cells' simulation and client code overlap with the
@@ -353,7 +353,8 @@ def _print_summary(console: Console, rows, in_process=frozenset()) -> None:
                 ours = r.ours[group][stat]
                 return f"{ours:.4f}" + (f" [{theirs:.4f}]" if theirs is not None else "")
             cut = r.vs_sgp.get("linear_mean_pct")
-            table.add_row(r.label + (" *" if r.label in in_process else ""), both("linear", "mean"), both("linear", "rms"),
+            table.add_row(r.label + (" *" if r.label in in_process else ""),
+                          both("linear", "mean"), both("linear", "rms"),
                           both("angular", "mean"), "" if cut is None else f"{cut:+.0f} %",
                           f"{r.mean_fn:.1f}")
         console.print(table)

@@ -230,11 +230,14 @@ def render_experiment_html(rows: list[ExperimentRow], links: dict[str, str] | No
     where = where or {}
     parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
              "</title><style>body{font-family:sans-serif;margin:2em;max-width:125em}"
-             "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;"
-             "padding:3px 7px;text-align:right}th{background:#eee}td.l{text-align:left}"
-             ".t{color:#777;font-size:85%}td.local{color:#777;font-style:italic}"
-             ".side{display:flex;flex-wrap:wrap;gap:1.5em;align-items:flex-start}"
+             "table{border-collapse:collapse;margin:1em 0;font-size:90%}td,th{border:1px "
+             "solid #bbb;padding:3px 6px;text-align:right}th{background:#eee}"
+             "td.l{text-align:left}.t{color:#777;font-size:85%}"
+             "td.local{color:#777;font-style:italic}"
+             # the table and its overlay side by side when the window is wide enough
+             ".side{display:flex;flex-wrap:wrap;column-gap:2em;align-items:flex-start}"
              "figure{margin:1em 0}figure img{max-width:100%;border:1px solid #ddd}"
+             ".side figure img{width:34em}"
              "figcaption{font-size:85%;color:#555;max-width:45em}</style></head><body>",
              f"<h1>{html.escape(title)}</h1>",
              "<p>Form error of the simulated cell's workpieces (straight, ramped, trapezoidal "
@@ -260,10 +263,10 @@ def render_experiment_html(rows: list[ExperimentRow], links: dict[str, str] | No
                                     if link else "")
         run_head = "<th>run</th>" if where else ""
         parts.append(f"<h2>{head}</h2><div class='side'><table><tr><th>process</th>"
-                     f"{run_head}<th>linear MEAN</th><th>STD</th><th>RMS</th>"
-                     "<th>angular MEAN</th><th>STD</th><th>RMS</th><th>mean Fn (N)</th>"
-                     "<th>vs SGP: lin. mean</th><th>ang. mean</th>"
-                     "<th>vs best baseline: lin. RMS</th></tr>")
+                     f"{run_head}<th>linear<br>MEAN</th><th>STD</th><th>RMS</th>"
+                     "<th>angular<br>MEAN</th><th>STD</th><th>RMS</th><th>mean<br>Fn (N)</th>"
+                     "<th>vs SGP:<br>lin. mean</th><th><br>ang. mean</th>"
+                     "<th>vs best baseline:<br>lin. RMS</th></tr>")
         for r in piece_rows:
             cells = [f"<td class='l'>{html.escape(r.label)}</td>"]
             if where:
