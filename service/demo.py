@@ -129,6 +129,10 @@ def _calibration_folders(work: Path, seed: int) -> list[Path]:
     return folders
 
 
+def _warm() -> None:
+    """A pool worker's first task: importing this module is the warm-up."""
+
+
 def _flag_counts(flags) -> dict[str, int]:
     """Cycles per flag (wire names), as a session's summary counts them."""
     counts = {f.name.lower(): int(((flags & f) != 0).sum()) for f in Flag if f}
@@ -213,6 +217,12 @@ def run_demo(out: Path = Path("demo-out"), workpieces=tuple(WORKPIECES),
         timings[stage] = round(now - since, 2)
         return now
 
+    # The pass workers import the simulator (≈ 2 CPU-s each, scikit-learn included) while
+    # the service starts and the model trains, instead of after; entered (and shut down)
+    # with the machining below, or at exit if the demo fails before it.
+    pool = ProcessPoolExecutor(PARALLEL_PASSES, mp_context=get_context("spawn"))
+    for _ in range(PARALLEL_PASSES):
+        pool.submit(_warm)
     with service_process(data_dir, admin_key) as url:
         console.print(f"service on {url} (data in {data_dir})")
         client = Client(url, admin_key)
@@ -253,7 +263,7 @@ def run_demo(out: Path = Path("demo-out"), workpieces=tuple(WORKPIECES),
 
         with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                       TimeElapsedColumn(), console=console) as bar, \
-                ProcessPoolExecutor(PARALLEL_PASSES, mp_context=get_context("spawn")) as pool:
+                pool:
             tasks = {over: bar.add_task(f"machining {'over WebSocket' if over else 'in-process'}",
                                         total=len(jobs)) for over, jobs in stages if jobs}
             for over, jobs in stages:

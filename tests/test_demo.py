@@ -101,7 +101,7 @@ def test_in_process_baselines_leave_the_same_part_as_the_service(server, tmp_pat
     from lfd_deburr.sim import SimConfig
     from service.demo import _machine
 
-    runs = {over: _machine(server.base, ADMIN_KEY, None, "ramped-450", process, 3, 5.0,
+    runs = {over: _machine(server.base, ADMIN_KEY, None, "ramped-450", process, 3, 3.0,
                            SimConfig(), tmp_path / str(over), over_service=over)
             for over in (True, False)}
     remote, local = runs[True], runs[False]
