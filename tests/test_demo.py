@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.service_support import ADMIN_KEY, ThreadServer
+from service_support import ADMIN_KEY, ThreadServer
 
 LFD = str(Path(sys.executable).with_name("lfd-deburr"))
 
