@@ -9,7 +9,11 @@ A request names its key in ``Authorization: Bearer <key>``. Roles:
 
 Known keys are cached in memory by hash (a key created by ``lfd-deburr keys create`` while
 the server runs is found in the database on first use), so the per-cycle path never
-touches the database.
+touches the database. Revoked keys are a set of hashes in memory too: a key revoked through
+this server (``DELETE /v1/keys/{id}``) is refused at once, on every route and on open
+WebSocket streams; one revoked by ``lfd-deburr keys revoke`` (another process, writing the
+database) once :meth:`KeyRing.refresh_revoked` runs (the job sweeper calls it, every
+``min(10, job_lease_s / 4)`` s). ``last_used`` is written at most once a minute per key.
 """
 
 from __future__ import annotations
@@ -29,9 +33,11 @@ from service.problems import Problem
 from service.storage.models import ApiKey
 
 __all__ = ["ROLES", "Principal", "KeyRing", "hash_key", "new_key", "create_key",
-           "require", "bootstrap_admin"]
+           "revoke_key", "require", "bootstrap_admin", "LAST_USED_EVERY_S"]
 
 ROLES = ("admin", "engineer", "controller")
+#: ``api_keys.last_used`` is written at most this often per key (s)
+LAST_USED_EVERY_S = 60.0
 
 
 def hash_key(key: str) -> str:
@@ -79,6 +85,25 @@ def create_key(db: Session, role: str, name: str = "", key: str | None = None) -
     return key, row
 
 
+def revoke_key(db: Session, key_id: str) -> ApiKey | None:
+    """Mark key ``key_id`` revoked (idempotent); its row, or None if there is no such key.
+
+    Parameters
+    ----------
+    db : Session
+        Open database session; committed here.
+    key_id : str
+        The key's id (``key_...``), as ``lfd-deburr keys list`` shows it.
+    """
+    row = db.get(ApiKey, key_id)
+    if row is None:
+        return None
+    if not row.revoked:
+        row.revoked = True
+        db.commit()
+    return row
+
+
 def bootstrap_admin(db_factory: sessionmaker, admin_key: str | None, key_file: Path) -> Path | None:
     """Make sure an admin key exists.
 
@@ -102,30 +127,90 @@ def bootstrap_admin(db_factory: sessionmaker, admin_key: str | None, key_file: P
 
 
 class KeyRing:
-    """Key hash → :class:`Principal`, cached; misses are looked up in the database."""
+    """Key hash → :class:`Principal`, cached; misses are looked up in the database.
+
+    :attr:`revoked` holds the hashes of revoked keys: checking it is a set lookup, cheap
+    enough for the per-message path of a stream.
+    """
 
     def __init__(self, db_factory: sessionmaker):
         self._db_factory = db_factory
         self._cache: dict[str, Principal] = {}
         self._lock = threading.Lock()
+        #: hashes of keys revoked (as far as this process knows)
+        self.revoked: set[str] = set()
+        self._touched: dict[str, float] = {}  # key id -> monotonic s of the last write
 
     def lookup_hash(self, digest: str) -> Principal | None:
         """The principal for a key hash, or None if unknown or revoked."""
+        if digest in self.revoked:
+            return None
         hit = self._cache.get(digest)
         if hit is not None:
+            self._touch(hit.key_id)
             return hit
         with self._db_factory() as db:
             row = db.scalar(select(ApiKey).where(ApiKey.key_hash == digest))
-        if row is None or row.revoked:
+        if row is None:
+            return None
+        if row.revoked:
+            with self._lock:
+                self.revoked.add(digest)
             return None
         principal = Principal(row.id, digest, row.role)
         with self._lock:
             self._cache[digest] = principal
+        self._touch(row.id)
         return principal
 
     def lookup(self, key: str) -> Principal | None:
         """The principal for a key's text."""
         return self.lookup_hash(hash_key(key))
+
+    def _touch(self, key_id: str) -> None:
+        """Write ``last_used`` if this key's last write is over a minute old."""
+        import time
+
+        now = time.monotonic()
+        with self._lock:
+            last = self._touched.get(key_id)
+            if last is not None and now - last < LAST_USED_EVERY_S:
+                return
+            self._touched[key_id] = now
+        from sqlalchemy import update
+
+        from service.storage.models import utcnow
+
+        try:
+            with self._db_factory() as db:
+                db.execute(update(ApiKey).where(ApiKey.id == key_id).values(last_used=utcnow()))
+                db.commit()
+        except Exception:  # bookkeeping only: never fail a request for it
+            with self._lock:
+                self._touched.pop(key_id, None)
+
+    def revoke(self, key_id: str) -> ApiKey | None:
+        """Revoke key ``key_id`` in the database and here (refused from now on); its row."""
+        with self._db_factory() as db:
+            row = revoke_key(db, key_id)
+        if row is not None:
+            self._forget(row.key_hash)
+        return row
+
+    def _forget(self, digest: str) -> None:
+        with self._lock:
+            self.revoked.add(digest)
+            self._cache.pop(digest, None)
+
+    def refresh_revoked(self) -> set[str]:
+        """Read the revoked keys from the database (another process, e.g. ``lfd-deburr keys
+        revoke``, may have revoked some); returns the hashes newly revoked."""
+        with self._db_factory() as db:
+            hashes = set(db.scalars(select(ApiKey.key_hash).where(ApiKey.revoked.is_(True))))
+        new = hashes - self.revoked
+        for digest in new:
+            self._forget(digest)
+        return new
 
 
 def bearer_key(header: str | None) -> str | None:

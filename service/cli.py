@@ -12,7 +12,7 @@ import typer
 
 __all__ = ["serve", "keys_app"]
 
-keys_app = typer.Typer(name="keys", help="Create and list API keys (stored hashed).",
+keys_app = typer.Typer(name="keys", help="Create, list and revoke API keys (stored hashed).",
                        no_args_is_help=True, add_completion=False,
                        pretty_exceptions_enable=False)
 
@@ -121,15 +121,37 @@ def create(role: str = typer.Option(..., help="admin, engineer or controller"),
 
 @keys_app.command("list")
 def list_keys(data_dir: Path = _DATA_DIR) -> None:
-    """List key ids, roles and names (never the keys)."""
+    """List keys (never the keys): id, role, state, name, created, last used (to the minute;
+    '-' if never)."""
     from sqlalchemy import select
 
+    from service.routers._common import iso
     from service.settings import Settings
     from service.storage.models import ApiKey
 
     engine, db, _ = _prepare(Settings.from_env(data_dir))
+    typer.echo("id\trole\tstate\tname\tcreated\tlast_used")
     with db() as session:
-        for row in session.scalars(select(ApiKey).order_by(ApiKey.created)):
+        for row in session.scalars(select(ApiKey).order_by(ApiKey.created, ApiKey.id)):
             state = "revoked" if row.revoked else "active"
-            typer.echo(f"{row.id}\t{row.role}\t{state}\t{row.name}")
+            typer.echo(f"{row.id}\t{row.role}\t{state}\t{row.name}\t{iso(row.created)}\t"
+                       f"{iso(row.last_used) or '-'}")
     engine.dispose()
+
+
+@keys_app.command("revoke")
+def revoke(key_id: str = typer.Argument(..., help="the key's id, as 'keys list' shows it"),
+           data_dir: Path = _DATA_DIR) -> None:
+    """Revoke a key. A running server refuses it (401; its WebSocket streams close with
+    1008) within its job-sweeper period: min(10, job lease / 4) s, 10 s by default."""
+    from service.auth import revoke_key
+    from service.settings import Settings
+
+    engine, db, _ = _prepare(Settings.from_env(data_dir))
+    with db() as session:
+        row = revoke_key(session, key_id)
+    engine.dispose()
+    if row is None:
+        typer.echo(f"error: no key {key_id!r} (see 'lfd-deburr keys list')", err=True)
+        raise typer.Exit(1)
+    typer.echo(f"revoked {row.id} ({row.role}, {row.name or 'no name'})")

@@ -16,6 +16,22 @@ Workers must not starve the control loop: each runs at the lowest CPU priority (
 done during the server's start-up. A running job's worker writes a heartbeat every
 ``job_heartbeat_s``; :meth:`JobPool.sweep` fails a job whose heartbeat is older than
 ``job_lease_s`` (the worker was killed, frozen, or lost the database) and kills that worker.
+
+Training and reports have their own pools (``job_workers`` and ``report_workers``
+processes), so a report starts while a long fit runs.
+
+Cancelling (:meth:`JobPool.cancel`) is one conditional ``UPDATE ... WHERE status IN
+('queued', 'running')`` to ``cancelled``; every later write of the job is conditional on
+``status = 'running'``, so a job finishing at that moment ends either ``ready`` or
+``cancelled``, never both. A running job is then stopped by killing its worker process:
+fitting code does not have to cooperate (an MLP fit does not call back for minutes, and a
+C extension ignores a Python exception raised at it), and a killed process leaves no
+thread behind holding memory or the GIL. The pool the worker belonged to is replaced and
+the jobs queued in it submitted again. Should the kill not reach the worker (it belongs to
+another server process), the worker's own watcher sees the status every
+``job_cancel_poll_s`` and exits. Either way the job's scratch directory is removed, and an
+artifact written by a job that lost the race to a cancel is removed unless another row
+uses it.
 """
 
 from __future__ import annotations
@@ -41,13 +57,16 @@ from sqlalchemy import and_, or_, select, update
 from service.settings import Settings
 
 __all__ = ["JobPool", "run_training", "run_report", "RESTART_REASON", "STALE_REASON",
-           "pin_threads", "worker_info"]
+           "CANCEL_REASON", "pin_threads", "worker_info"]
 
 log = logging.getLogger("service")
 
 RESTART_REASON = "the server stopped while this job was running; submit it again"
 #: why :meth:`JobPool.sweep` failed a job (formatted with the lease, s)
 STALE_REASON = "the worker stopped answering (no heartbeat for {lease:g} s)"
+CANCEL_REASON = "cancelled on request"
+#: job kinds and their pools
+KINDS = ("train", "report")
 
 #: thread-count variables of the BLAS and OpenMP runtimes NumPy, SciPy, scikit-learn and
 #: Open3D load; read once, when the library loads
@@ -66,16 +85,18 @@ def _db(url: str):
     return _WORKER_ENGINES[url]
 
 
-def _update(url: str, table, row_id: str, only_if_running: bool = True, **values) -> None:
-    """Write job fields; skipped once the row is no longer running (e.g. a restarted server
-    failed it: an orphaned worker's late result must not overwrite that)."""
+def _update(url: str, table, row_id: str, only_if_running: bool = True, **values) -> bool:
+    """Write job fields; skipped once the row is no longer running (e.g. cancelled, or a
+    restarted server failed it: an orphaned worker's late result must not overwrite that).
+    One conditional ``UPDATE``, so a concurrent cancel either lands first (nothing written
+    here) or after (it finds the row no longer running). True if the row was written."""
+    stmt = update(table).where(table.id == row_id)
+    if only_if_running:
+        stmt = stmt.where(table.status == "running")
     with _db(url)() as db:
-        row = db.get(table, row_id)
-        if row is None or (only_if_running and row.status != "running"):
-            return
-        for k, v in values.items():
-            setattr(row, k, v)
+        done = db.execute(stmt.values(**values))
         db.commit()
+        return bool(done.rowcount)
 
 
 class _Progress:
@@ -106,10 +127,14 @@ def _now():
 
 class _Heartbeat:
     """A thread that writes the running job's ``heartbeat`` every ``period`` (s), so the
-    server can tell a long fit from a dead or frozen worker."""
+    server can tell a long fit from a dead or frozen worker, and reads its status every
+    ``poll`` (s): once the job is no longer running (cancelled), it removes ``scratch`` and
+    ends this worker process at once (the server replaces it)."""
 
-    def __init__(self, url, table, row_id, period):
+    def __init__(self, url, table, row_id, period, poll=None, scratch=None):
         self.url, self.table, self.row_id, self.period = url, table, row_id, period
+        self.poll = min(period, poll or period)
+        self.scratch = scratch
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True, name="lfd-heartbeat")
 
@@ -122,16 +147,30 @@ class _Heartbeat:
         self._thread.join(timeout=5)
 
     def _run(self) -> None:
-        while not self._stop.wait(self.period):
+        last_beat = time.monotonic()
+        while not self._stop.wait(self.poll):
             try:
                 with _db(self.url)() as db:
-                    db.execute(update(self.table)
-                               .where(self.table.id == self.row_id,
-                                      self.table.status == "running")
-                               .values(heartbeat=_now()))
-                    db.commit()
+                    if time.monotonic() - last_beat >= self.period:
+                        last_beat = time.monotonic()
+                        done = db.execute(update(self.table)
+                                          .where(self.table.id == self.row_id,
+                                                 self.table.status == "running")
+                                          .values(heartbeat=_now()))
+                        db.commit()
+                        running = bool(done.rowcount)
+                    else:
+                        status = db.scalar(select(self.table.status)
+                                           .where(self.table.id == self.row_id))
+                        running = status == "running"
             except Exception:  # a database hiccup: the next beat tries again
                 log.debug("heartbeat of %s failed", self.row_id, exc_info=True)
+                continue
+            if not running and not self._stop.is_set():
+                # cancelled (or failed by the sweeper): stop the job now, whatever it does
+                if self.scratch is not None:
+                    shutil.rmtree(self.scratch, ignore_errors=True)
+                os._exit(0)
 
 
 def _error_text(exc: BaseException) -> str:
@@ -178,22 +217,33 @@ def _run_job(settings: Settings, row_type, job_id: str, stage: str, load, work) 
     url = settings.url
     what = row_type.__tablename__
     scratch = Path(tempfile.mkdtemp(prefix=f"{what}-{job_id}-", dir=settings.scratch_dir))
+    blobs = BlobStore(settings.blob_dir)
     try:
         with _db(url)() as db:
-            row = db.get(row_type, job_id)
-            if row is None or row.status != "queued":
-                return "skipped"
-            row.status, row.started, row.stage = "running", utcnow(), stage
-            row.heartbeat, row.worker_pid = row.started, os.getpid()
+            # the claim is conditional: a cancel of the queued job may land meanwhile
+            started = utcnow()
+            claimed = db.execute(update(row_type)
+                                 .where(row_type.id == job_id, row_type.status == "queued")
+                                 .values(status="running", started=started, stage=stage,
+                                         heartbeat=started, worker_pid=os.getpid()))
             db.commit()
+            row = db.get(row_type, job_id) if claimed.rowcount else None
+            if row is None:
+                return "skipped"
             loaded = load(db, row)
         _limit_threads(settings.job_blas_threads)  # libraries a job loaded late included
-        with _Heartbeat(url, row_type, job_id, settings.job_heartbeat_s):
-            fields = work(loaded, BlobStore(settings.blob_dir), scratch,
-                          _Progress(url, row_type, job_id))
-        _update(url, row_type, job_id, status="ready", progress=1.0, stage="done",
-                finished=utcnow(), **fields)
-        return "ready"
+        with _Heartbeat(url, row_type, job_id, settings.job_heartbeat_s,
+                        settings.job_cancel_poll_s, scratch):
+            fields = work(loaded, blobs, scratch, _Progress(url, row_type, job_id))
+        if _update(url, row_type, job_id, status="ready", progress=1.0, stage="done",
+                   finished=utcnow(), **fields):
+            return "ready"
+        # cancelled (or failed) while finishing: leave no artifact only this job made
+        with _db(url)() as db:
+            for sha in {v for k, v in fields.items() if k.endswith("sha256") and v}:
+                if not blob_in_use(db, sha):
+                    blobs.delete(sha)
+        return "skipped"
     except BaseException as exc:  # noqa: BLE001 - a failed job says why
         log.info("%s %s failed: %s", what, job_id, traceback.format_exc())
         _update(url, row_type, job_id, status="failed", error=_error_text(exc)[:4000],
@@ -201,6 +251,23 @@ def _run_job(settings: Settings, row_type, job_id: str, stage: str, load, work) 
         return "failed"
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
+
+
+def blob_in_use(db, sha256: str, ignore=None) -> bool:
+    """Whether any dataset, model or report row (but ``ignore``, a row object) refers to
+    blob ``sha256``."""
+    from service.storage.models import DatasetRow, ModelRow, ReportRow
+
+    columns = (DatasetRow.blob_sha256, ModelRow.artifact_sha256, ReportRow.json_sha256,
+               ReportRow.csv_sha256, ReportRow.html_sha256)
+    for column in columns:
+        table = column.class_
+        stmt = select(table.id).where(column == sha256)
+        if ignore is not None and isinstance(ignore, table):
+            stmt = stmt.where(table.id != ignore.id)
+        if db.scalar(stmt.limit(1)) is not None:
+            return True
+    return False
 
 
 def _datasets_by_id(db, ids) -> dict:
@@ -344,10 +411,11 @@ def _limit_threads(n: int) -> None:
 
 
 def _worker_init(parent_pid: int, blas_threads: int = 1, sched_idle: bool = True,
-                 cpus=None, ready=None) -> None:
+                 cpus=None, ready=None, url: str | None = None) -> None:
     """Set up a worker: lowest priority first (the imports below already run at it), its
     CPUs, the thread-count variables (for libraries not loaded yet; the parent sets them
-    for the spawn too), the heavy imports, then threadpoolctl's limit for what is loaded."""
+    for the spawn too), the heavy imports and a database connection (``url``), then
+    threadpoolctl's limit for what is loaded."""
     _lowest_priority(sched_idle)
     if cpus:
         pin_threads(cpus)
@@ -356,6 +424,12 @@ def _worker_init(parent_pid: int, blas_threads: int = 1, sched_idle: bool = True
     threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True,
                      name="lfd-parent-watch").start()
     _warm_up()
+    if url:
+        # the first job's claim must not pay for SQLAlchemy, the driver and a connection
+        # (seconds for a worker at SCHED_IDLE on a busy machine)
+        with contextlib.suppress(Exception):
+            with _db(url)() as db:
+                db.connection()
     _limit_threads(blas_threads)
     if ready is not None:  # a pipe (a Value's lock would be a named semaphore to leak)
         with contextlib.suppress(OSError):
@@ -387,13 +461,15 @@ def _ready() -> int:
 
 
 #: what :func:`_warm_up` imports (Open3D, scikit-learn, SciPy come with them)
-_HEAVY = ("lfd_deburr.reports.analysis", "lfd_deburr.training.datasets")
+_HEAVY = ("lfd_deburr.reports", "lfd_deburr.reports.analysis", "lfd_deburr.training.datasets")
 
 
 def _warm_up() -> None:
     """Import the heavy libraries once per worker, so the first job does not pay for it."""
+    import lfd_deburr.reports  # noqa: F401  (build_report: matplotlib included)
     import lfd_deburr.reports.analysis  # noqa: F401
     import lfd_deburr.training.datasets  # noqa: F401
+    import service.storage.blobs  # noqa: F401
     try:
         import lfd_deburr.skills  # noqa: F401
         import lfd_deburr.training.fitting  # noqa: F401
@@ -424,21 +500,25 @@ def _spawn_env(blas_threads: int):
 
 
 class JobPool:
-    """The worker pool and the bookkeeping of submitted jobs.
+    """The worker pools (one for training, one for reports) and the bookkeeping of
+    submitted jobs.
 
     Parameters
     ----------
     settings : Settings
-        ``job_workers`` processes; the database URL and data directory the workers use.
+        ``job_workers`` training and ``report_workers`` report processes (0: reports share
+        the training pool); the database URL and data directory the workers use.
     """
 
     def __init__(self, settings: Settings):
         self.settings = settings
-        self._pool: ProcessPoolExecutor | None = None
-        self._ready_pipe = None
+        self._pools: dict[str, ProcessPoolExecutor | None] = {}
+        self._ready_pipes: dict[str, tuple] = {}
         self._lock = threading.Lock()
         self._stopped = False
         self._requeued: dict[str, int] = {}
+        #: pools whose worker was killed to cancel a job (their other jobs run again)
+        self._cancel_broken: set = set()
         self._db_ok_since: float | None = None  # monotonic s: the sweeper's database answers
         self.worker_cpus = settings.worker_cpus
         if (self.worker_cpus is None and settings.event_loop_cpus
@@ -447,59 +527,131 @@ class JobPool:
             rest = os.sched_getaffinity(0) - set(settings.event_loop_cpus)
             self.worker_cpus = sorted(rest) or None
 
-    def _executor(self) -> ProcessPoolExecutor:
-        with self._lock:
-            if self._pool is None:
-                ctx = multiprocessing.get_context("spawn")
-                if self._ready_pipe is not None:
-                    for end in self._ready_pipe:
-                        end.close()
-                self._ready_pipe = ctx.Pipe(duplex=False)  # (read, write): a byte per ready worker
-                s = self.settings
-                self._pool = ProcessPoolExecutor(
-                    max_workers=s.job_workers, mp_context=ctx, initializer=_worker_init,
-                    initargs=(os.getpid(), s.job_blas_threads, s.job_sched_idle,
-                              self.worker_cpus, self._ready_pipe[1]))
-            return self._pool
+    def _pool_name(self, kind: str) -> str:
+        return "report" if kind == "report" and self.settings.report_workers > 0 else "train"
 
-    def _submit(self, fn, *args) -> Future:
-        """Submit to the pool (which may start a worker now: with the thread-count
+    def _size(self, name: str) -> int:
+        return self.settings.report_workers if name == "report" else self.settings.job_workers
+
+    def _names(self) -> list[str]:
+        return ["train", "report"] if self.settings.report_workers > 0 else ["train"]
+
+    def _executor(self, name: str = "train") -> ProcessPoolExecutor:
+        with self._lock:
+            pool = self._pools.get(name)
+            if pool is None:
+                ctx = multiprocessing.get_context("spawn")
+                for end in self._ready_pipes.pop(name, ()):
+                    end.close()
+                pipe = ctx.Pipe(duplex=False)  # (read, write): a byte per ready worker
+                self._ready_pipes[name] = pipe
+                s = self.settings
+                pool = self._pools[name] = ProcessPoolExecutor(
+                    max_workers=self._size(name), mp_context=ctx, initializer=_worker_init,
+                    initargs=(os.getpid(), s.job_blas_threads, s.job_sched_idle,
+                              self.worker_cpus, pipe[1], s.url))
+            return pool
+
+    def _submit(self, fn, *args, pool: str = "train") -> Future:
+        """Submit to a pool (which may start a worker now: with the thread-count
         variables set, so they hold before the worker imports NumPy)."""
         with _spawn_env(self.settings.job_blas_threads):
-            return self._executor().submit(fn, *args)
+            return self._executor(pool).submit(fn, *args)
 
     def warm_up(self, timeout: float = 120.0) -> int:
-        """Start every worker now and wait (at most ``timeout`` s) until each has done its
-        heavy imports; returns how many are ready."""
-        n = self.settings.job_workers
-        futures = [self._submit(_ready) for _ in range(n)]
+        """Start every worker of every pool now and wait (at most ``timeout`` s) until each
+        has done its heavy imports; returns how many are ready."""
         deadline = time.monotonic() + timeout
-        reader, done = self._ready_pipe[0], 0
-        with contextlib.suppress(OSError, EOFError):
-            while done < n and reader.poll(max(0.0, deadline - time.monotonic())):
-                reader.recv_bytes()
-                done += 1
+        futures, wanted = [], {}
+        for name in self._names():
+            wanted[name] = self._size(name)
+            futures += [self._submit(_ready, pool=name) for _ in range(wanted[name])]
+        done = 0
+        for name, n in wanted.items():
+            reader, got = self._ready_pipes[name][0], 0
+            with contextlib.suppress(OSError, EOFError):
+                while got < n and reader.poll(max(0.0, deadline - time.monotonic())):
+                    reader.recv_bytes()
+                    got += 1
+            done += got
         for f in futures:
             with contextlib.suppress(Exception):
                 f.result(timeout=max(0.0, deadline - time.monotonic()))
-        if done < n:
-            log.warning("only %d of %d job workers ready after %g s", done, n, timeout)
+        total = sum(wanted.values())
+        if done < total:
+            log.warning("only %d of %d job workers ready after %g s", done, total, timeout)
         return done
 
-    def worker_pids(self) -> list[int]:
-        """Process ids of the live workers."""
-        pool = self._pool
-        processes = list(getattr(pool, "_processes", {}).values()) if pool else []
-        return sorted(p.pid for p in processes if p.is_alive())
+    def _processes(self, name: str | None = None) -> list:
+        names = [name] if name else list(self._pools)
+        out = []
+        for n in names:
+            pool = self._pools.get(n)
+            out += list(getattr(pool, "_processes", {}).values()) if pool else []
+        return out
 
-    def call(self, fn, *args) -> Future:
-        """Run ``fn(*args)`` (an importable function) in a worker; its future."""
-        return self._submit(fn, *args)
+    def worker_pids(self, kind: str | None = None) -> list[int]:
+        """Process ids of the live workers (of the pool of ``kind`` only, if given)."""
+        name = self._pool_name(kind) if kind else None
+        return sorted(p.pid for p in self._processes(name) if p.is_alive())
+
+    def call(self, fn, *args, kind: str = "train") -> Future:
+        """Run ``fn(*args)`` (an importable function) in a worker of ``kind``'s pool."""
+        return self._submit(fn, *args, pool=self._pool_name(kind))
+
+    def cancel(self, state, kind: str, job_id: str) -> str | None:
+        """Cancel job ``job_id`` of ``kind`` if it is queued or running; the status it had
+        (``queued``/``running``), or None when it was in neither (it finished meanwhile).
+
+        One conditional ``UPDATE``: whichever of this and the job's own final write comes
+        first wins, the other changes nothing. A running job's worker is killed (when it is
+        one of ours; else it sees the status within ``job_cancel_poll_s`` and exits) and
+        its scratch directory removed.
+        """
+        from service.storage.models import ModelRow, ReportRow, utcnow
+
+        table = ModelRow if kind == "train" else ReportRow
+        with state.db() as db:
+            before = db.execute(select(table.status, table.worker_pid)
+                                .where(table.id == job_id)).first()
+            if before is None:
+                return None
+            for status in ("queued", "running"):
+                done = db.execute(update(table)
+                                  .where(table.id == job_id, table.status == status)
+                                  .values(status="cancelled", stage="cancelled",
+                                          error=CANCEL_REASON, finished=utcnow()))
+                db.commit()
+                if done.rowcount:
+                    break
+            else:
+                return None
+            pid = db.scalar(select(table.worker_pid).where(table.id == job_id))
+        if status == "running":
+            self._kill(kind, pid)
+            what = table.__tablename__
+            for path in self.settings.scratch_dir.glob(f"{what}-{job_id}-*"):
+                shutil.rmtree(path, ignore_errors=True)
+        return status
+
+    def _kill(self, kind: str, pid: int | None) -> None:
+        """SIGKILL worker ``pid`` if it is in ``kind``'s pool; that pool is replaced."""
+        name = self._pool_name(kind)
+        if pid is None or pid not in self.worker_pids(kind):
+            return
+        with self._lock:
+            pool = self._pools.get(name)
+            if pool is not None:
+                self._cancel_broken.add(pool)
+        with contextlib.suppress(OSError):
+            os.kill(pid, signal.SIGKILL)
 
     def sweep(self, state) -> list[str]:
         """Fail every running job whose heartbeat is older than ``job_lease_s``, with the
         reason, and kill its worker if it is one of ours (a frozen worker would hold its
-        place in the pool for good); returns the ids failed.
+        place in the pool for good); returns the ids failed. Also reads the keys revoked
+        by another process (:meth:`service.auth.KeyRing.refresh_revoked`), since this is
+        the server's periodic database task.
 
         Each failure is one conditional ``UPDATE ... WHERE status = 'running' AND
         heartbeat < cutoff``: a job that finished or beat meanwhile is left alone.
@@ -511,6 +663,9 @@ class JobPool:
         cutoff = now - _dt.timedelta(seconds=lease)
         reason = STALE_REASON.format(lease=lease)
         failed, kill = [], []
+        keys = getattr(state, "keys", None)
+        if keys is not None:
+            keys.refresh_revoked()
         with state.db() as db:
             for table in (ModelRow, ReportRow):
                 stale = and_(table.status == "running",
@@ -562,15 +717,19 @@ class JobPool:
         if self._stopped:
             return
         fn = run_training if kind == "train" else run_report
-        try:
-            future = self._submit(fn, self.settings, job_id)
-        except (BrokenProcessPool, RuntimeError):
-            with self._lock:
-                self._pool = None
-            future = self._submit(fn, self.settings, job_id)
-        future.add_done_callback(lambda f: self._done(kind, job_id, f))
+        name = self._pool_name(kind)
+        with _spawn_env(self.settings.job_blas_threads):
+            try:
+                pool = self._executor(name)
+                future = pool.submit(fn, self.settings, job_id)
+            except (BrokenProcessPool, RuntimeError):
+                with self._lock:
+                    self._pools[name] = None
+                pool = self._executor(name)
+                future = pool.submit(fn, self.settings, job_id)
+        future.add_done_callback(lambda f: self._done(kind, job_id, f, pool))
 
-    def _done(self, kind: str, job_id: str, future) -> None:
+    def _done(self, kind: str, job_id: str, future, submitted_to=None) -> None:
         if future.cancelled():  # stopped before it ran: still queued, resubmitted on restart
             return
         exc = future.exception()
@@ -580,10 +739,14 @@ class JobPool:
         from service.storage.models import ModelRow, ReportRow, utcnow
         from service.storage.db import make_engine, make_sessionmaker
 
+        cancel_kill = (isinstance(exc, BrokenProcessPool)
+                       and submitted_to is not None and submitted_to in self._cancel_broken)
         if isinstance(exc, BrokenProcessPool):
+            name = self._pool_name(kind)
             with self._lock:  # the broken pool only: a resubmit may have made a new one
-                if self._pool is not None and getattr(self._pool, "_broken", False):
-                    self._pool = None
+                pool = self._pools.get(name)
+                if pool is not None and getattr(pool, "_broken", False):
+                    self._pools[name] = None
         reason = RESTART_REASON if self._stopped else f"the worker process died ({exc})"
         table = ModelRow if kind == "train" else ReportRow
         resubmit = False
@@ -593,30 +756,36 @@ class JobPool:
                 row = db.get(table, job_id)
                 # never started: another job broke the pool, it runs in the new one (once:
                 # a worker that dies before it claims anything must not loop forever)
+                # (a pool broken by a cancel's kill does not count: that was no fault of
+                # this job)
                 resubmit = (row is not None and row.status == "queued" and not self._stopped
-                            and self._requeued.get(job_id, 0) < 1)
+                            and (cancel_kill or self._requeued.get(job_id, 0) < 1))
                 statuses = ("running",) if self._stopped else ("queued", "running")
-                if row is not None and not resubmit and row.status in statuses:
-                    row.status, row.error, row.finished = "failed", reason, utcnow()
+                if row is not None and not resubmit:  # conditional: a cancel may land first
+                    db.execute(update(table).where(table.id == job_id,
+                                                   table.status.in_(statuses))
+                               .values(status="failed", error=reason, finished=utcnow()))
                     db.commit()
             engine.dispose()
         except Exception:
             log.exception("recording the failure of job %s", job_id)
         if resubmit:
-            self._requeued[job_id] = self._requeued.get(job_id, 0) + 1
+            if not cancel_kill:
+                self._requeued[job_id] = self._requeued.get(job_id, 0) + 1
             self.submit(kind, job_id)
 
     def stop(self) -> None:
         """Stop the pool (running jobs are abandoned; a restart fails them with a reason)."""
         self._stopped = True
         with self._lock:
-            pool, self._pool = self._pool, None
-        if pool is None:
-            return
+            pools = [p for p in self._pools.values() if p is not None]
+            self._pools = {name: None for name in self._pools}
         # A running fit can take minutes; do not wait for it. Terminate the workers (the
         # executor has no public way to), then let the executor tidy up.
-        processes = list(getattr(pool, "_processes", {}).values())
-        pool.shutdown(wait=False, cancel_futures=True)
+        processes = []
+        for pool in pools:
+            processes += list(getattr(pool, "_processes", {}).values())
+            pool.shutdown(wait=False, cancel_futures=True)
         for process in processes:
             if process.is_alive():
                 process.terminate()

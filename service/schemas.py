@@ -19,8 +19,17 @@ __all__ = [
     "TrainConfigIn", "ModelIn", "ModelOut", "ModelList", "LimitsIn", "ToolOffsetIn",
     "SessionIn", "SessionOut", "SkillTargetsOut", "StepIn", "StepOut", "SkillStepOut",
     "SessionSummary", "ScanIn", "ReportIn",
-    "ReportOut", "CalibrationOut", "CalibrationList",
+    "ReportOut", "ReportList", "CalibrationOut", "CalibrationList", "SessionListItem",
+    "SessionList", "KeyOut", "KeyList", "JOB_STATUSES", "SESSION_STATUSES",
 ]
+
+#: states of a training or report job
+JOB_STATUSES = ("queued", "running", "ready", "failed", "cancelled")
+JobStatus = Literal["queued", "running", "ready", "failed", "cancelled"]
+#: states of a correction session: open, closed by a client, closed idle, or lost when the
+#: server stopped
+SESSION_STATUSES = ("open", "closed", "expired", "lost")
+_NEXT = Field(None, description="cursor of the next page (pass as 'cursor'); null on the last")
 
 MAX_SEQ = 2**63 - 1
 ID = Field(pattern=r"^[A-Za-z0-9_-]{1,40}$", description="resource id")
@@ -84,9 +93,10 @@ class DatasetOut(_Out):
 
 
 class DatasetList(_Out):
-    """All datasets, newest first."""
+    """A page of datasets, newest first."""
 
     datasets: list[DatasetOut]
+    next_cursor: str | None = _NEXT
 
 
 # -- models -------------------------------------------------------------------------------
@@ -104,8 +114,9 @@ class TrainConfigIn(BaseModel):
 
     model_config = ConfigDict(extra="allow", allow_inf_nan=False)
 
-    estimator: Literal["auto", "rbf", "bayes", "mlp"] = Field(
-        "auto", description="f_grind estimator; 'auto' picks by cross-validation")
+    estimator: Literal["auto", "all", "rbf", "bayes", "mlp"] = Field(
+        "auto", description="f_grind estimator; 'auto' picks rbf or bayes by "
+                            "cross-validation, 'all' also tries mlp (~20x slower)")
     angular: bool = Field(True, description="also learn the deviation θ (deg) for DMP-AL")
 
 
@@ -148,7 +159,7 @@ class ModelOut(_Out):
         "compensation", description="'compensation' (policies 'dmp-l', 'dmp-al') or 'skill' "
                                     "(policy 'skill')")
     name: str = Field(description="model name")
-    status: Literal["queued", "running", "ready", "failed"] = Field(description="job status")
+    status: JobStatus = Field(description="job status")
     stage: str = Field("", description="current training stage")
     progress: float = Field(description="job progress, 0–1 (fraction)")
     error: str | None = Field(None, description="why the job failed")
@@ -164,9 +175,10 @@ class ModelOut(_Out):
 
 
 class ModelList(_Out):
-    """All models, newest first."""
+    """A page of models, newest first."""
 
     models: list[ModelOut]
+    next_cursor: str | None = _NEXT
 
 
 # -- calibrations -------------------------------------------------------------------------
@@ -182,9 +194,10 @@ class CalibrationOut(_Out):
 
 
 class CalibrationList(_Out):
-    """All calibration profiles."""
+    """A page of calibration profiles, newest first."""
 
     calibrations: list[CalibrationOut]
+    next_cursor: str | None = _NEXT
 
 
 # -- sessions -----------------------------------------------------------------------------
@@ -386,9 +399,61 @@ class ReportOut(_Out):
     """A report job; ``result`` (the report.json document: mm, deg) once ready."""
 
     id: str = Field(description="report id")
-    status: Literal["queued", "running", "ready", "failed"] = Field(description="job status")
+    status: JobStatus = Field(description="job status")
     stage: str = Field("", description="current stage")
     progress: float = Field(description="job progress, 0–1 (fraction)")
     error: str | None = Field(None, description="why the job failed")
     result: dict[str, Any] | None = Field(None, description="report.json (lengths mm, angles deg)")
     created: str = Field(description="time the job was queued (ISO 8601, UTC)")
+
+
+class ReportList(_Out):
+    """A page of reports, newest first (without their ``result``: fetch one for it)."""
+
+    reports: list[ReportOut]
+    next_cursor: str | None = _NEXT
+
+
+class SessionListItem(_Out):
+    """A session, open or closed: its set-up and what it did."""
+
+    id: str = Field(description="session id")
+    status: str = Field(description="'open', 'closed', 'expired' (idle) or 'lost' (the "
+                                    "server stopped while it was open)")
+    policy: str = Field(description="policy name")
+    model_id: str | None = Field(None, description="model driving the policy")
+    key_id: str = Field(description="id of the key that opened it")
+    dt: float = Field(description="control period (s)")
+    created: str = Field(description="open time (ISO 8601, UTC)")
+    closed: str | None = Field(None, description="close time (ISO 8601, UTC); null while open")
+    cycles: int = Field(description="integrated control cycles (count)")
+    summary: dict[str, Any] | None = Field(
+        None, description="what it did (as SessionSummary: cycles, repeats, flags, "
+                          "latency_us (µs), duration_s (s)); live for an open session, null "
+                          "for a lost one")
+
+
+class SessionList(_Out):
+    """A page of sessions, newest first."""
+
+    sessions: list[SessionListItem]
+    next_cursor: str | None = _NEXT
+
+
+class KeyOut(_Out):
+    """An API key (never the key itself)."""
+
+    id: str = Field(description="key id")
+    role: str = Field(description="'admin', 'engineer' or 'controller'")
+    name: str = Field(description="label for people")
+    revoked: bool = Field(description="whether the key is revoked")
+    created: str = Field(description="creation time (ISO 8601, UTC)")
+    last_used: str | None = Field(None, description="last use (ISO 8601, UTC), to the minute: "
+                                                    "written at most once a minute")
+
+
+class KeyList(_Out):
+    """A page of API keys, newest first."""
+
+    keys: list[KeyOut]
+    next_cursor: str | None = _NEXT

@@ -5,7 +5,8 @@ Environment variables honoured by :meth:`Settings.from_env`: ``LFD_DATABASE_URL`
 SQLite in the data directory) and ``LFD_ADMIN_KEY`` (a bootstrap admin key); limits as
 ``LFD_<SETTING>`` (e.g. ``LFD_MAX_UNPACKED_BYTES``, ``LFD_VALIDATE_MEMORY_BYTES``); the
 job-worker settings as ``LFD_JOB_BLAS_THREADS``, ``LFD_JOB_SCHED_IDLE``, ``LFD_JOB_WARM_UP``,
-``LFD_JOB_HEARTBEAT_S``, ``LFD_JOB_LEASE_S``, ``LFD_EVENT_LOOP_CPUS`` and ``LFD_WORKER_CPUS``
+``LFD_JOB_HEARTBEAT_S``, ``LFD_JOB_LEASE_S``, ``LFD_REPORT_WORKERS``, ``LFD_JOB_CANCEL_POLL_S``,
+``LFD_EVENT_LOOP_CPUS`` and ``LFD_WORKER_CPUS``
 (CPU lists as ``0,1`` or ``0-3``).
 """
 
@@ -37,6 +38,7 @@ def _job_env() -> dict:
     """The job-worker settings given as ``LFD_JOB_*`` / ``LFD_*_CPUS`` variables."""
     out: dict = {}
     for name, kind in (("job_blas_threads", int), ("job_heartbeat_s", float),
+                       ("report_workers", int), ("job_cancel_poll_s", float),
                        ("job_lease_s", float), ("event_loop_cpus", parse_cpus),
                        ("worker_cpus", parse_cpus)):
         value = os.environ.get(f"LFD_{name.upper()}")
@@ -122,6 +124,13 @@ class Settings:
     job_lease_s : float
         A running job whose heartbeat is older than this (s) is failed: its worker stopped
         answering (killed, frozen, or it lost the database).
+    report_workers : int
+        Worker processes for report jobs, a pool of their own so a report starts while a
+        long training job runs; 0: reports share the ``job_workers`` pool.
+    job_cancel_poll_s : float
+        A running job's worker reads its status this often (s) and stops once it is
+        cancelled (the server kills its own workers at once; this covers a cancel made
+        through another server process).
     """
 
     data_dir: Path
@@ -154,6 +163,9 @@ class Settings:
     job_warm_up: bool = True
     job_heartbeat_s: float | None = None
     job_lease_s: float = 60.0
+    # -- job queues and cancelling
+    report_workers: int = 1
+    job_cancel_poll_s: float = 0.5
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -164,6 +176,10 @@ class Settings:
             raise ValueError("max_sessions_per_key must be >= 1")
         if not self.step_time_window_s > 0:
             raise ValueError("step_time_window_s must be > 0")
+        if self.report_workers < 0:
+            raise ValueError("report_workers must be >= 0")
+        if not self.job_cancel_poll_s > 0:
+            raise ValueError("job_cancel_poll_s must be > 0")
         if self.job_blas_threads < 1:
             raise ValueError("job_blas_threads must be >= 1")
         if self.job_heartbeat_s is None:

@@ -16,7 +16,9 @@ import re
 import zipfile
 from pathlib import Path
 
-from fastapi import APIRouter, Depends, Request, Response
+from typing import Literal
+
+from fastapi import APIRouter, Depends, Query, Request, Response
 from fastapi.responses import JSONResponse
 from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
@@ -27,6 +29,7 @@ from service.auth import Principal, require
 from service.deps import get_db
 from service.problems import Problem
 from service.routers._common import get_or_404, iso
+from service.routers.paging import CURSOR, LIMIT, page
 from service.schemas import PROBLEM_RESPONSES, DatasetList, DatasetOut
 from service.storage.models import DatasetRow, ModelRow
 from service.uploads import Upload, receive_multipart, safe_relative_name
@@ -182,11 +185,18 @@ async def upload_dataset(request: Request,
 
 
 @router.get("/v1/datasets", response_model=DatasetList, summary="List datasets")
-def list_datasets(_: Principal = Depends(require("engineer")),
+def list_datasets(kind: Literal["deflection", "demonstration", "scan"] | None = Query(
+                      None, description="only datasets of this kind (datasets have no job "
+                                        "status: a stored dataset is complete)"),
+                  limit: int = LIMIT, cursor: str | None = CURSOR,
+                  _: Principal = Depends(require("engineer")),
                   db: Session = Depends(get_db)) -> DatasetList:
-    """Every dataset, newest first."""
-    rows = db.scalars(select(DatasetRow).order_by(DatasetRow.created.desc()))
-    return DatasetList(datasets=[_out(r) for r in rows])
+    """Datasets, newest first, a page at a time (``next_cursor`` for the next)."""
+    stmt = select(DatasetRow)
+    if kind is not None:
+        stmt = stmt.where(DatasetRow.kind == kind)
+    rows, after = page(db, stmt, DatasetRow, limit, cursor)
+    return DatasetList(datasets=[_out(r) for r in rows], next_cursor=after)
 
 
 @router.get("/v1/datasets/{dataset_id}", response_model=DatasetOut, summary="Get a dataset")

@@ -1,4 +1,5 @@
-"""``/v1/models``: train a model (a job), poll it, fetch its JSON artifact.
+"""``/v1/models``: train a model (a job), poll, list, cancel and delete it, fetch its
+JSON artifact.
 
 Two kinds: ``compensation`` (deflection datasets → ``lfd-deburr/model@1``, for the
 ``dmp-l``/``dmp-al`` policies) and ``skill`` (demonstration datasets → the human-skill DMP
@@ -11,7 +12,9 @@ import json
 import math
 import secrets
 
-from fastapi import APIRouter, Depends, Request, Response
+from typing import Literal
+
+from fastapi import APIRouter, Depends, Query, Request, Response
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
@@ -19,11 +22,15 @@ from lfd_deburr.errors import InputError
 from service.auth import Principal, require
 from service.deps import get_db
 from service.problems import Problem
+from service.routers import keys as _keys
 from service.routers._common import get_or_404, iso
-from service.schemas import PROBLEM_RESPONSES, ModelIn, ModelList, ModelOut
+from service.routers.paging import CURSOR, LIMIT, page
+from service.schemas import PROBLEM_RESPONSES, JobStatus, ModelIn, ModelList, ModelOut
 from service.storage.models import CalibrationRow, DatasetRow, ModelRow
 
 router = APIRouter(tags=["models"], responses=PROBLEM_RESPONSES)
+# the key routes (admin) ride on this router so the app needs no new include
+router.include_router(_keys.router)
 
 
 def _out(row: ModelRow) -> ModelOut:
@@ -126,11 +133,73 @@ def create_model(request: Request, body: ModelIn, _: Principal = Depends(require
 
 
 @router.get("/v1/models", response_model=ModelList, summary="List models")
-def list_models(_: Principal = Depends(require("engineer")),
+def list_models(status: JobStatus | None = Query(None, description="only models in this state"),
+                kind: Literal["compensation", "skill"] | None = Query(
+                    None, description="only models of this kind"),
+                limit: int = LIMIT, cursor: str | None = CURSOR,
+                _: Principal = Depends(require("engineer")),
                 db: Session = Depends(get_db)) -> ModelList:
-    """Every model, newest first."""
-    rows = db.scalars(select(ModelRow).order_by(ModelRow.created.desc()))
-    return ModelList(models=[_out(r) for r in rows])
+    """Models, newest first, a page at a time (``next_cursor`` for the next)."""
+    stmt = select(ModelRow)
+    if status is not None:
+        stmt = stmt.where(ModelRow.status == status)
+    if kind is not None:
+        stmt = stmt.where(ModelRow.kind == kind)
+    rows, after = page(db, stmt, ModelRow, limit, cursor)
+    return ModelList(models=[_out(r) for r in rows], next_cursor=after)
+
+
+def cancel_job(request: Request, db: Session, row, kind: str, what: str):
+    """Cancel the queued or running job of ``row``; 409 when it has finished already."""
+    status = row.status
+    if status in ("queued", "running"):
+        if request.app.state.lfd.jobs.cancel(request.app.state.lfd, kind, row.id) is not None:
+            db.expire_all()
+            return db.get(type(row), row.id)
+        db.expire_all()
+        status = db.get(type(row), row.id).status
+    raise Problem(409, f"{what} {row.id} is {status}: only a queued or running job can be "
+                       "cancelled", f"{what}_id")
+
+
+@router.post("/v1/models/{model_id}/cancel", response_model=ModelOut,
+             summary="Cancel a queued or running training job")
+def cancel_model(request: Request, model_id: str, _: Principal = Depends(require("engineer")),
+                 db: Session = Depends(get_db)) -> ModelOut:
+    """Status ``cancelled``; a running fit's worker is stopped at once (within 2 s), no
+    artifact is kept. 409 when the job has ended already (ready, failed, cancelled)."""
+    row = get_or_404(db, ModelRow, model_id, "model")
+    return _out(cancel_job(request, db, row, "train", "model"))
+
+
+def sessions_using(state, model_id: str) -> list[str]:
+    """Ids of the open sessions driven by model ``model_id``."""
+    return [s.id for s in list(state.sessions.sessions.values())
+            if s.info.get("model_id") == model_id]
+
+
+@router.delete("/v1/models/{model_id}", status_code=204, summary="Delete a model")
+def delete_model(request: Request, model_id: str, _: Principal = Depends(require("engineer")),
+                 db: Session = Depends(get_db)) -> Response:
+    """Remove a model and its artifact (unless another row uses the same blob). 409 while
+    its job is queued or running (cancel it first) or an open session uses it."""
+    from service.jobs import blob_in_use
+
+    state = request.app.state.lfd
+    row = get_or_404(db, ModelRow, model_id, "model")
+    if row.status in ("queued", "running"):
+        raise Problem(409, f"model {model_id} is {row.status}; cancel it first", "model_id")
+    busy = sessions_using(state, model_id)
+    if busy:
+        raise Problem(409, f"open session {busy[0]} uses model {model_id}; close it first",
+                      "model_id")
+    sha = row.artifact_sha256
+    db.delete(row)
+    db.commit()
+    state.models.pop(model_id, None)
+    if sha and not blob_in_use(db, sha):
+        state.blobs.delete(sha)
+    return Response(status_code=204)
 
 
 @router.get("/v1/models/{model_id}", response_model=ModelOut, summary="Model and job status")

@@ -1,11 +1,13 @@
-"""``/v1/reports``: batch form-error report jobs (Tables 7.2–7.6, plots, JSON/CSV/HTML)."""
+"""``/v1/reports``: batch form-error report jobs (Tables 7.2–7.6, plots, JSON/CSV/HTML):
+create, poll, list, cancel, delete."""
 
 from __future__ import annotations
 
 import json
 import secrets
 
-from fastapi import APIRouter, Depends, Request, Response
+from fastapi import APIRouter, Depends, Query, Request, Response
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from lfd_deburr.errors import InputError
@@ -13,7 +15,9 @@ from service.auth import Principal, require
 from service.deps import get_db
 from service.problems import Problem
 from service.routers._common import get_or_404, iso
-from service.schemas import PROBLEM_RESPONSES, ReportIn, ReportOut
+from service.routers.models import cancel_job
+from service.routers.paging import CURSOR, LIMIT, page
+from service.schemas import PROBLEM_RESPONSES, JobStatus, ReportIn, ReportList, ReportOut
 from service.storage.models import DatasetRow, ReportRow
 
 router = APIRouter(tags=["reports"], responses=PROBLEM_RESPONSES)
@@ -27,9 +31,9 @@ def _row(db: Session, report_id: str) -> ReportRow:
     return row
 
 
-def _out(state, row: ReportRow) -> ReportOut:
+def _out(state, row: ReportRow, with_result: bool = True) -> ReportOut:
     result = None
-    if row.status == "ready" and row.json_sha256:
+    if with_result and row.status == "ready" and row.json_sha256:
         result = json.loads(state.blobs.read(row.json_sha256))
     return ReportOut(id=row.id, status=row.status, stage=row.stage or "",
                      progress=row.progress or 0.0, error=row.error, result=result,
@@ -112,3 +116,49 @@ def get_report(request: Request, report_id: str, _: Principal = Depends(require(
                db: Session = Depends(get_db)) -> ReportOut:
     """Status, progress, error; ``result`` (report.json) once ready."""
     return _out(request.app.state.lfd, _row(db, report_id))
+
+
+@router.get("/v1/reports", response_model=ReportList, summary="List reports")
+def list_reports(request: Request,
+                 status: JobStatus | None = Query(None, description="only reports in this state"),
+                 limit: int = LIMIT, cursor: str | None = CURSOR,
+                 _: Principal = Depends(require("engineer")),
+                 db: Session = Depends(get_db)) -> ReportList:
+    """Reports, newest first, a page at a time (``next_cursor`` for the next); without
+    ``result`` (``GET /v1/reports/{id}`` has it)."""
+    stmt = select(ReportRow)
+    if status is not None:
+        stmt = stmt.where(ReportRow.status == status)
+    rows, after = page(db, stmt, ReportRow, limit, cursor)
+    state = request.app.state.lfd
+    return ReportList(reports=[_out(state, r, with_result=False) for r in rows],
+                      next_cursor=after)
+
+
+@router.post("/v1/reports/{report_id}/cancel", response_model=ReportOut,
+             summary="Cancel a queued or running report job")
+def cancel_report(request: Request, report_id: str, _: Principal = Depends(require("engineer")),
+                  db: Session = Depends(get_db)) -> ReportOut:
+    """Status ``cancelled``; a running report's worker is stopped at once (within 2 s), no
+    files are kept. 409 when the job has ended already."""
+    row = _row(db, report_id)
+    return _out(request.app.state.lfd, cancel_job(request, db, row, "report", "report"))
+
+
+@router.delete("/v1/reports/{report_id}", status_code=204, summary="Delete a report")
+def delete_report(request: Request, report_id: str, _: Principal = Depends(require("engineer")),
+                  db: Session = Depends(get_db)) -> Response:
+    """Remove a report and its files (those no other row uses). 409 while its job is queued
+    or running (cancel it first)."""
+    from service.jobs import blob_in_use
+
+    row = _row(db, report_id)
+    if row.status in ("queued", "running"):
+        raise Problem(409, f"report {report_id} is {row.status}; cancel it first", "report_id")
+    shas = {row.json_sha256, row.csv_sha256, row.html_sha256} - {None}
+    db.delete(row)
+    db.commit()
+    for sha in shas:
+        if not blob_in_use(db, sha):
+            request.app.state.lfd.blobs.delete(sha)
+    return Response(status_code=204)

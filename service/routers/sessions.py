@@ -17,7 +17,10 @@ import dataclasses
 import json
 import threading
 
-from fastapi import APIRouter, Depends, Request, Response, WebSocket, WebSocketDisconnect
+from typing import Literal
+
+from fastapi import APIRouter, Depends, Query, Request, Response, WebSocket, WebSocketDisconnect
+from sqlalchemy import select
 from starlette.concurrency import run_in_threadpool
 
 from calibration.profile import default_profile, profile_from_dict
@@ -26,9 +29,11 @@ from lfd_deburr.control.factory import MODEL_POLICIES
 from lfd_deburr.errors import InputError
 from service.auth import Principal, authenticate, bearer_key, hash_key, require
 from service.problems import Problem, problem_response
-from service.routers._common import get_or_404
+from service.routers._common import get_or_404, iso
+from service.routers.paging import CURSOR, LIMIT, page
 from service.schemas import (
-    PROBLEM_RESPONSES, SessionIn, SessionOut, SessionSummary, SkillStepOut, StepIn, StepOut)
+    PROBLEM_RESPONSES, SessionIn, SessionList, SessionListItem, SessionOut, SessionSummary,
+    SkillStepOut, StepIn, StepOut)
 from service.sessions import CorrectionAnswers, LiveSession, SkillAnswers, StepError
 from service.storage.models import CalibrationRow, ModelRow, SessionRow
 
@@ -210,9 +215,10 @@ async def owned_session(session_id: str, request: Request) -> LiveSession:
     if key is None:
         raise Problem(401, "missing 'Authorization: Bearer <key>' header", "Authorization",
                       headers={"WWW-Authenticate": "Bearer"})
-    session = request.app.state.lfd.sessions.owned(session_id, hash_key(key))
-    if session is None:
-        await run_in_threadpool(authenticate, request)  # 401 for an unknown key
+    digest = hash_key(key)
+    session = request.app.state.lfd.sessions.owned(session_id, digest)
+    if session is None or digest in request.app.state.keys.revoked:
+        await run_in_threadpool(authenticate, request)  # 401 for an unknown or revoked key
         raise Problem(404, f"no open session {session_id!r} for this key", "session_id")
     return session
 
@@ -271,7 +277,8 @@ class StepFastLane:
                 if key is not None:
                     session = scope["app"].state.lfd.sessions.owned(session_id, hash_key(key))
                 break
-        if session is None or session.streaming:
+        if (session is None or session.streaming
+                or session.key_hash in scope["app"].state.keys.revoked):  # the route: 401
             return await self.app(scope, receive, send)
         chunks = []
         size = 0
@@ -313,6 +320,37 @@ def _replay(body: bytes, more: bool, receive):
         return await receive()
 
     return replay
+
+
+@router.get("/v1/sessions", response_model=SessionList, summary="List sessions")
+def list_sessions(request: Request,
+                  status: Literal["open", "closed", "expired", "lost"] | None = Query(
+                      None, description="only sessions in this state"),
+                  limit: int = LIMIT, cursor: str | None = CURSOR,
+                  who: Principal = Depends(require("controller", "engineer"))) -> SessionList:
+    """Sessions, open and closed, newest first, a page at a time (``next_cursor`` for the
+    next): the caller's own (an admin key: everyone's). An open session's summary is live,
+    a closed one's as stored when it closed."""
+    state = request.app.state.lfd
+    live = dict(state.sessions.sessions)  # a snapshot: the event loop may change it
+    with state.db() as db:
+        stmt = select(SessionRow)
+        if who.role != "admin":
+            stmt = stmt.where(SessionRow.key_id == who.key_id)
+        if status is not None:
+            stmt = stmt.where(SessionRow.status == status)
+        rows, after = page(db, stmt, SessionRow, limit, cursor)
+    items = []
+    for row in rows:
+        session = live.get(row.id)
+        summary = session.summary() if session is not None and row.status == "open" \
+            else row.summary
+        items.append(SessionListItem(
+            id=row.id, status=row.status, policy=row.policy, model_id=row.model_id,
+            key_id=row.key_id, dt=row.dt, created=iso(row.created),
+            closed=iso(row.closed) or None,
+            cycles=summary["cycles"] if summary else row.cycles, summary=summary))
+    return SessionList(sessions=items, next_cursor=after)
 
 
 @router.get("/v1/sessions/{session_id}", response_model=SessionSummary,
@@ -416,6 +454,10 @@ async def _drive(websocket: WebSocket, session: LiveSession, session_id: str,
     receive = websocket._receive
     send = websocket._send
     handle = session.handle
+    # the revoked keys' hashes, kept in memory by the key ring: a set lookup per message,
+    # no database query (a revocation by another process arrives with the job sweeper)
+    revoked = websocket.app.state.keys.revoked
+    key_hash = session.key_hash
     while True:
         message = await receive()
         if message["type"] == "websocket.disconnect":
@@ -423,6 +465,10 @@ async def _drive(websocket: WebSocket, session: LiveSession, session_id: str,
         raw = message.get("text")
         if raw is None:
             raw = message.get("bytes") or b""
+        if key_hash in revoked:
+            await websocket.send_text(_ws_error(401, "unknown or revoked API key", "key"))
+            await websocket.close(code=1008)
+            return
         if not session.open:
             await websocket.send_text(_ws_error(404, f"session {session_id} is {session.status}",
                                                 "session_id"))

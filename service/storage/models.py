@@ -38,6 +38,9 @@ class ApiKey(Base):
     name: Mapped[str] = mapped_column(String(200), default="")
     created: Mapped[_dt.datetime] = mapped_column(_TS, default=utcnow)
     revoked: Mapped[bool] = mapped_column(default=False)
+    #: last time the key authenticated a request (kept to the minute: written at most once
+    #: a minute per key, not per request)
+    last_used: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
 
 
 class DatasetRow(Base):
@@ -55,7 +58,8 @@ class DatasetRow(Base):
 
 
 class ModelRow(Base):
-    """A model of either kind and its training job (status queued/running/ready/failed)."""
+    """A model of either kind and its training job (status queued/running/ready/failed/
+    cancelled)."""
 
     __tablename__ = "models"
     id: Mapped[str] = mapped_column(String(40), primary_key=True)
@@ -84,7 +88,8 @@ class ModelRow(Base):
 
 
 class ReportRow(Base):
-    """A batch form-error report and its job; files are blobs once ready."""
+    """A batch form-error report and its job (status as :class:`ModelRow`); files are blobs
+    once ready."""
 
     __tablename__ = "reports"
     id: Mapped[str] = mapped_column(String(40), primary_key=True)
