@@ -612,10 +612,6 @@ class JobPool:
 
         table = ModelRow if kind == "train" else ReportRow
         with state.db() as db:
-            before = db.execute(select(table.status, table.worker_pid)
-                                .where(table.id == job_id)).first()
-            if before is None:
-                return None
             for status in ("queued", "running"):
                 done = db.execute(update(table)
                                   .where(table.id == job_id, table.status == status)

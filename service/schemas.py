@@ -26,9 +26,9 @@ __all__ = [
 #: states of a training or report job
 JOB_STATUSES = ("queued", "running", "ready", "failed", "cancelled")
 JobStatus = Literal["queued", "running", "ready", "failed", "cancelled"]
-#: states of a correction session: open, closed by a client, closed idle, or lost when the
-#: server stopped
-SESSION_STATUSES = ("open", "closed", "expired", "lost")
+#: states of a correction session: open, closed by a client, closed idle, lost when the
+#: server stopped, or closed because its key was revoked
+SESSION_STATUSES = ("open", "closed", "expired", "lost", "revoked")
 _NEXT = Field(None, description="cursor of the next page (pass as 'cursor'); null on the last")
 
 MAX_SEQ = 2**63 - 1
@@ -418,8 +418,9 @@ class SessionListItem(_Out):
     """A session, open or closed: its set-up and what it did."""
 
     id: str = Field(description="session id")
-    status: str = Field(description="'open', 'closed', 'expired' (idle) or 'lost' (the "
-                                    "server stopped while it was open)")
+    status: str = Field(description="'open', 'closed', 'expired' (idle), 'lost' (the "
+                                    "server stopped while it was open) or 'revoked' (its "
+                                    "key was revoked)")
     policy: str = Field(description="policy name")
     model_id: str | None = Field(None, description="model driving the policy")
     key_id: str = Field(description="id of the key that opened it")

@@ -53,7 +53,8 @@ def test_workers_are_warm_low_priority_and_single_threaded_before_any_job(tmp_pa
     try:
         jobs = srv.app.state.lfd.jobs
         pids = jobs.worker_pids()  # started by the lifespan: no job was ever submitted
-        assert len(pids) == srv.app.state.lfd.settings.job_workers
+        settings = srv.app.state.lfd.settings
+        assert len(pids) == settings.job_workers + settings.report_workers
         for pid in pids:
             assert os.getpriority(os.PRIO_PROCESS, pid) == 19
             assert os.sched_getscheduler(pid) == os.SCHED_IDLE
@@ -90,7 +91,9 @@ def test_a_frozen_worker_fails_its_job_within_the_lease(tmp_path, database):
         url, schema = new_pg_schema()
     lease = 4.0
     (tmp_path / "data").mkdir()
-    srv = ProcessServer(tmp_path / "data", url, extra_args=["--job-lease", str(lease)]).start()
+    # reports share the one worker here: every worker the test freezes holds the job
+    srv = ProcessServer(tmp_path / "data", url, extra_args=["--job-lease", str(lease),
+                                                            "--report-workers", "0"]).start()
     stopped = []
     try:
         workers = _workers(srv.proc.pid)

@@ -276,20 +276,18 @@ def _stream(server, key):
     return sid, ws
 
 
-def _closed_with_1008(ws, seq=2) -> None:
-    ws.send(f'{{"seq": {seq}, "t": 0.004, "fn": 5.0, "ft": 1.0}}')
-    assert '"status": 401' in ws.recv(timeout=5)
-    with pytest.raises(ConnectionClosed):
-        ws.recv(timeout=5)
-    assert ws.close_code == 1008
-
-
 def test_revoked_key_is_refused_at_once_also_on_an_open_stream(server, client):
     key, key_id = _key(server, "controller", "cell R")
     sid, ws = _stream(server, key)
     r = client.delete(f"/v1/keys/{key_id}")
     assert r.status_code == 200 and r.json()["revoked"] is True, r.text
-    _closed_with_1008(ws)
+    # closed at once, without waiting for the next message
+    assert '"status": 401' in ws.recv(timeout=2)
+    with pytest.raises(ConnectionClosed):
+        ws.recv(timeout=2)
+    assert ws.close_code == 1008
+    gone = client.get("/v1/sessions", params={"status": "revoked"}).json()["sessions"]
+    assert sid in {x["id"] for x in gone}
     step = httpx.post(f"{server.base}/v1/sessions/{sid}/step", headers=auth(key),
                       json={"seq": 3, "t": 0.008, "fn": 5.0, "ft": 1.0})
     assert step.status_code == 401

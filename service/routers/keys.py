@@ -8,6 +8,7 @@ from typing import Literal
 from fastapi import APIRouter, Depends, Query, Request
 from sqlalchemy import select
 from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
 
 from service.auth import Principal, require
 from service.deps import get_db
@@ -41,12 +42,16 @@ def list_keys(status: Literal["active", "revoked"] | None = Query(
 
 
 @router.delete("/v1/keys/{key_id}", response_model=KeyOut, summary="Revoke an API key")
-def revoke(request: Request, key_id: str, who: Principal = Depends(require("admin")),
-           db: Session = Depends(get_db)) -> KeyOut:
-    """Revoke a key: from now on it gets 401, and a WebSocket stream it opened closes with
-    1008 at its next message. An admin cannot revoke the key it calls with."""
-    get_or_404(db, ApiKey, key_id, "key")
+async def revoke(request: Request, key_id: str, who: Principal = Depends(require("admin")),
+                 db: Session = Depends(get_db)) -> KeyOut:
+    """Revoke a key: from now on it gets 401; its open sessions close (status
+    ``revoked``) and their WebSocket streams with 1008, at once. An admin cannot revoke
+    the key it calls with."""
+    from service.routers.sessions import close_revoked
+
+    await run_in_threadpool(get_or_404, db, ApiKey, key_id, "key")
     if key_id == who.key_id:
         raise Problem(409, "a key cannot revoke itself; use another admin key", "key_id")
-    row = request.app.state.keys.revoke(key_id)
+    row = await run_in_threadpool(request.app.state.keys.revoke, key_id)
+    await close_revoked(request.app.state.lfd, row.key_hash)
     return key_out(row)

@@ -13,6 +13,7 @@ dependency machinery (most of an HTTP step's server time); the route answers the
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import dataclasses
 import json
 import threading
@@ -46,6 +47,8 @@ _JSON = "application/json"
 AUTH_TIMEOUT_S = 10.0
 #: close code for a second stream on a session that one drives already
 STREAM_BUSY_CODE = 4409
+#: session id -> the WebSocket driving it (so a key's revocation can close its streams)
+_STREAMS: dict[str, WebSocket] = {}
 SKILL_POLICY = "skill"
 #: body fields that only the skill policy takes
 SKILL_FIELDS = ("goal", "set_depth", "duration", "start", "depth_start")
@@ -324,7 +327,7 @@ def _replay(body: bytes, more: bool, receive):
 
 @router.get("/v1/sessions", response_model=SessionList, summary="List sessions")
 def list_sessions(request: Request,
-                  status: Literal["open", "closed", "expired", "lost"] | None = Query(
+                  status: Literal["open", "closed", "expired", "lost", "revoked"] | None = Query(
                       None, description="only sessions in this state"),
                   limit: int = LIMIT, cursor: str | None = CURSOR,
                   who: Principal = Depends(require("controller", "engineer"))) -> SessionList:
@@ -385,6 +388,21 @@ async def delete_session(request: Request,
     return await request.app.state.lfd.sessions.close(request.app.state.lfd, session, "closed")
 
 
+async def close_revoked(state, digest: str) -> list[str]:
+    """Close the open sessions of the revoked key with hash ``digest`` (status
+    ``revoked``), and their streams with 1008 at once; the ids closed."""
+    closed = []
+    for session in [s for s in state.sessions.sessions.values() if s.key_hash == digest]:
+        websocket = _STREAMS.pop(session.id, None)
+        await state.sessions.close(state, session, "revoked")
+        closed.append(session.id)
+        if websocket is not None:
+            with contextlib.suppress(Exception):  # the client may be gone already
+                await websocket.send_text(_ws_error(401, "unknown or revoked API key", "key"))
+                await websocket.close(code=1008)
+    return closed
+
+
 def _ws_error(status: int, detail: str, field: str | None = None, seq=None) -> str:
     return json.dumps({"type": "error", "seq": seq, "status": status, "detail": detail,
                        "field": field})
@@ -435,10 +453,12 @@ async def stream(websocket: WebSocket, session_id: str) -> None:
             await websocket.close(code=STREAM_BUSY_CODE)
             return
         session.streaming = True
+        _STREAMS[session.id] = websocket
         try:
             await _drive(websocket, session, session_id, by_message)
         finally:
             session.streaming = False
+            _STREAMS.pop(session.id, None)
     except WebSocketDisconnect:
         return
 
