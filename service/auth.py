@@ -12,8 +12,8 @@ the server runs is found in the database on first use), so the per-cycle path ne
 touches the database. Revoked keys are a set of hashes in memory too: a key revoked through
 this server (``DELETE /v1/keys/{id}``) is refused at once, on every route and on open
 WebSocket streams; one revoked by ``lfd-deburr keys revoke`` (another process, writing the
-database) once :meth:`KeyRing.refresh_revoked` runs (the job sweeper calls it, every
-``min(10, job_lease_s / 4)`` s). ``last_used`` is written at most once a minute per key.
+database) once :meth:`KeyRing.refresh_revoked` runs (every ``key_refresh_s``, 1 s by
+default). ``last_used`` is written at most once a minute per key.
 """
 
 from __future__ import annotations
@@ -22,11 +22,12 @@ import hashlib
 import os
 import secrets
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
 from fastapi import Request
-from sqlalchemy import select
+from sqlalchemy import select, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.problems import Problem
@@ -169,16 +170,12 @@ class KeyRing:
 
     def _touch(self, key_id: str) -> None:
         """Write ``last_used`` if this key's last write is over a minute old."""
-        import time
-
         now = time.monotonic()
         with self._lock:
             last = self._touched.get(key_id)
             if last is not None and now - last < LAST_USED_EVERY_S:
                 return
             self._touched[key_id] = now
-        from sqlalchemy import update
-
         from service.storage.models import utcnow
 
         try:

@@ -147,7 +147,7 @@ def list_keys(data_dir: Path = _DATA_DIR) -> None:
 def revoke(key_id: str = typer.Argument(..., help="the key's id, as 'keys list' shows it"),
            data_dir: Path = _DATA_DIR) -> None:
     """Revoke a key. A running server refuses it (401; its WebSocket streams close with
-    1008) within its job-sweeper period: min(10, job lease / 4) s, 10 s by default."""
+    1008 at their next message) within its key_refresh_s (1 s by default)."""
     from service.auth import revoke_key
     from service.settings import Settings
 

@@ -520,6 +520,8 @@ class JobPool:
         #: pools whose worker was killed to cancel a job (their other jobs run again)
         self._cancel_broken: set = set()
         self._db_ok_since: float | None = None  # monotonic s: the sweeper's database answers
+        self._stop_event = threading.Event()
+        self._key_watch: threading.Thread | None = None
         self.worker_cpus = settings.worker_cpus
         if (self.worker_cpus is None and settings.event_loop_cpus
                 and hasattr(os, "sched_getaffinity")):
@@ -645,9 +647,7 @@ class JobPool:
     def sweep(self, state) -> list[str]:
         """Fail every running job whose heartbeat is older than ``job_lease_s``, with the
         reason, and kill its worker if it is one of ours (a frozen worker would hold its
-        place in the pool for good); returns the ids failed. Also reads the keys revoked
-        by another process (:meth:`service.auth.KeyRing.refresh_revoked`), since this is
-        the server's periodic database task.
+        place in the pool for good); returns the ids failed.
 
         Each failure is one conditional ``UPDATE ... WHERE status = 'running' AND
         heartbeat < cutoff``: a job that finished or beat meanwhile is left alone.
@@ -659,9 +659,6 @@ class JobPool:
         cutoff = now - _dt.timedelta(seconds=lease)
         reason = STALE_REASON.format(lease=lease)
         failed, kill = [], []
-        keys = getattr(state, "keys", None)
-        if keys is not None:
-            keys.refresh_revoked()
         with state.db() as db:
             for table in (ModelRow, ReportRow):
                 stale = and_(table.status == "running",
@@ -694,8 +691,15 @@ class JobPool:
         return failed
 
     def start(self, state) -> None:
-        """Recover after a restart: fail jobs left running, resubmit queued ones."""
+        """Recover after a restart: fail jobs left running, resubmit queued ones; start the
+        thread that reads keys revoked by another process (:meth:`watch_keys`)."""
         from service.storage.models import ModelRow, ReportRow, utcnow
+
+        keys = getattr(state, "keys", None)
+        if keys is not None and self._key_watch is None:
+            self._key_watch = threading.Thread(target=self.watch_keys, args=(keys,),
+                                               daemon=True, name="lfd-key-watch")
+            self._key_watch.start()
 
         with state.db() as db:
             queued = []
@@ -707,6 +711,21 @@ class JobPool:
             db.commit()
         for kind, job_id in queued:
             self.submit(kind, job_id)
+
+    def watch_keys(self, keys) -> None:
+        """Every ``key_refresh_s`` until :meth:`stop`: read the revoked keys from the
+        database (``lfd-deburr keys revoke`` writes it from another process), so the server
+        refuses them and their open streams close (1008) at their next message. One small
+        query a second, off the event loop and off the per-cycle path."""
+        failing = False
+        while not self._stop_event.wait(self.settings.key_refresh_s):
+            try:
+                keys.refresh_revoked()
+                failing = False
+            except Exception:  # the database is away: say so once, keep trying
+                if not failing:
+                    log.warning("could not read revoked keys", exc_info=True)
+                failing = True
 
     def submit(self, kind: str, job_id: str) -> None:
         """Queue a ``"train"`` or ``"report"`` job for row ``job_id``."""
@@ -773,6 +792,7 @@ class JobPool:
     def stop(self) -> None:
         """Stop the pool (running jobs are abandoned; a restart fails them with a reason)."""
         self._stopped = True
+        self._stop_event.set()
         with self._lock:
             pools = [p for p in self._pools.values() if p is not None]
             self._pools = {name: None for name in self._pools}

@@ -6,7 +6,7 @@ SQLite in the data directory) and ``LFD_ADMIN_KEY`` (a bootstrap admin key); lim
 ``LFD_<SETTING>`` (e.g. ``LFD_MAX_UNPACKED_BYTES``, ``LFD_VALIDATE_MEMORY_BYTES``); the
 job-worker settings as ``LFD_JOB_BLAS_THREADS``, ``LFD_JOB_SCHED_IDLE``, ``LFD_JOB_WARM_UP``,
 ``LFD_JOB_HEARTBEAT_S``, ``LFD_JOB_LEASE_S``, ``LFD_REPORT_WORKERS``, ``LFD_JOB_CANCEL_POLL_S``,
-``LFD_EVENT_LOOP_CPUS`` and ``LFD_WORKER_CPUS``
+``LFD_KEY_REFRESH_S``, ``LFD_EVENT_LOOP_CPUS`` and ``LFD_WORKER_CPUS``
 (CPU lists as ``0,1`` or ``0-3``).
 """
 
@@ -39,6 +39,7 @@ def _job_env() -> dict:
     out: dict = {}
     for name, kind in (("job_blas_threads", int), ("job_heartbeat_s", float),
                        ("report_workers", int), ("job_cancel_poll_s", float),
+                       ("key_refresh_s", float),
                        ("job_lease_s", float), ("event_loop_cpus", parse_cpus),
                        ("worker_cpus", parse_cpus)):
         value = os.environ.get(f"LFD_{name.upper()}")
@@ -131,6 +132,9 @@ class Settings:
         A running job's worker reads its status this often (s) and stops once it is
         cancelled (the server kills its own workers at once; this covers a cancel made
         through another server process).
+    key_refresh_s : float
+        The server reads the keys revoked by another process (``lfd-deburr keys revoke``)
+        this often (s): such a key is refused, and its open streams close, within it.
     """
 
     data_dir: Path
@@ -166,6 +170,7 @@ class Settings:
     # -- job queues and cancelling
     report_workers: int = 1
     job_cancel_poll_s: float = 0.5
+    key_refresh_s: float = 1.0
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -180,6 +185,8 @@ class Settings:
             raise ValueError("report_workers must be >= 0")
         if not self.job_cancel_poll_s > 0:
             raise ValueError("job_cancel_poll_s must be > 0")
+        if not self.key_refresh_s > 0:
+            raise ValueError("key_refresh_s must be > 0")
         if self.job_blas_threads < 1:
             raise ValueError("job_blas_threads must be >= 1")
         if self.job_heartbeat_s is None:

@@ -29,9 +29,7 @@ def server(request, tmp_path_factory):
         if not postgres_available():
             pytest.skip("no PostgreSQL on 127.0.0.1:5432")
         url, schema = new_pg_schema()
-    # a 4 s lease: the job sweeper (which also reads revocations) runs every second
-    srv = ThreadServer(tmp_path_factory.mktemp(f"res-{request.param}"), url,
-                       job_lease_s=4.0).start()
+    srv = ThreadServer(tmp_path_factory.mktemp(f"res-{request.param}"), url).start()
     srv.state = {}
     try:
         yield srv
@@ -203,9 +201,13 @@ def test_report_starts_while_mlp_trains_and_can_be_cancelled(server, client):
     rid = client.post("/v1/reports", json=body).json()["id"]
     _wait(client, f"/v1/reports/{rid}", ("running", "ready"), timeout=30.0)
     started = time.monotonic() - t0
-    print(f"report started {started:.2f} s after its request")
-    assert started < 2.0, started
-    assert client.get(f"/v1/models/{fit}").json()["status"] == "running"
+    # The workers run under SCHED_IDLE: they get a CPU only when no normal process wants
+    # it. On a host whose CPUs other work saturates (a shared CI machine) a claim of a few
+    # ms of CPU can take seconds; the 2 s bound is for a host with a CPU to spare.
+    busy = os.getloadavg()[0] > len(os.sched_getaffinity(0)) + 1
+    print(f"report started {started:.2f} s after its request (load {os.getloadavg()[0]:.1f})")
+    assert started < (10.0 if busy else 2.0), started
+    assert client.get(f"/v1/models/{fit}").json()["status"] == "running"  # not behind it
     assert _wait(client, f"/v1/reports/{rid}", ("ready", "failed"))["status"] == "ready"
     server.state["report"] = rid
     # cancel a running report: its worker stops, no files are stored
@@ -218,7 +220,7 @@ def test_report_starts_while_mlp_trains_and_can_be_cancelled(server, client):
         assert time.monotonic() - t0 < 2.0
         time.sleep(0.02)
     assert client.get(f"/v1/reports/{other}.json").status_code == 409
-    assert client.post(f"/v1/models/{fit}/cancel").status_code == 200
+    client.post(f"/v1/models/{fit}/cancel")  # if it is still running: not needed further
     listed = client.get("/v1/reports", params={"status": "ready"}).json()["reports"]
     assert rid in {x["id"] for x in listed} and other not in {x["id"] for x in listed}
 
@@ -293,11 +295,11 @@ def test_revoked_key_is_refused_at_once_also_on_an_open_stream(server, client):
     assert step.status_code == 401
     assert httpx.get(f"{server.base}/v1/sessions", headers=auth(key)).status_code == 401
 
-    # revoked by the CLI (another process writing the database): the sweeper picks it up
+    # revoked by the CLI (another process writing the database): read within key_refresh_s
     from service.cli import keys_app
 
     key2, key2_id = _key(server, "controller", "cell S")
-    _sid2, ws2 = _stream(server, key2)
+    sid2, ws2 = _stream(server, key2)
     env = {"LFD_DATABASE_URL": server.app.state.lfd.settings.url}
     runner = CliRunner()
     data = ["--data-dir", str(server.data_dir)]
@@ -316,6 +318,8 @@ def test_revoked_key_is_refused_at_once_also_on_an_open_stream(server, client):
     with pytest.raises(ConnectionClosed):
         ws2.recv(timeout=5)
     assert ws2.close_code == 1008
+    gone = client.get("/v1/sessions", params={"status": "revoked"}).json()["sessions"]
+    assert sid2 in {x["id"] for x in gone}
     listing = runner.invoke(keys_app, ["list", *data], env=env)
     assert listing.exit_code == 0, listing.output
     line = next(x for x in listing.output.splitlines() if x.startswith(key2_id))

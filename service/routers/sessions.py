@@ -475,7 +475,7 @@ async def _drive(websocket: WebSocket, session: LiveSession, session_id: str,
     send = websocket._send
     handle = session.handle
     # the revoked keys' hashes, kept in memory by the key ring: a set lookup per message,
-    # no database query (a revocation by another process arrives with the job sweeper)
+    # no database query (a revocation by another process arrives within key_refresh_s)
     revoked = websocket.app.state.keys.revoked
     key_hash = session.key_hash
     while True:
@@ -485,9 +485,13 @@ async def _drive(websocket: WebSocket, session: LiveSession, session_id: str,
         raw = message.get("text")
         if raw is None:
             raw = message.get("bytes") or b""
-        if key_hash in revoked:
-            await websocket.send_text(_ws_error(401, "unknown or revoked API key", "key"))
-            await websocket.close(code=1008)
+        if key_hash in revoked:  # e.g. revoked by another process (the CLI)
+            state = websocket.app.state.lfd
+            if session.open:
+                await state.sessions.close(state, session, "revoked")
+            with contextlib.suppress(RuntimeError):  # closed already by close_revoked
+                await websocket.send_text(_ws_error(401, "unknown or revoked API key", "key"))
+                await websocket.close(code=1008)
             return
         if not session.open:
             await websocket.send_text(_ws_error(404, f"session {session_id} is {session.status}",
