@@ -182,7 +182,7 @@ def wait_job(client: httpx.Client, path: str, timeout: float = 180.0) -> dict:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         doc = client.get(path).json()
-        if doc["status"] in ("ready", "failed"):
+        if doc["status"] in ("ready", "failed", "cancelled"):
             return doc
         time.sleep(0.25)
     raise TimeoutError(f"{path} still {doc['status']} after {timeout} s")
