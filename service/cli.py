@@ -12,7 +12,7 @@ import typer
 
 __all__ = ["serve", "keys_app"]
 
-keys_app = typer.Typer(name="keys", help="Create and list API keys (stored hashed).",
+keys_app = typer.Typer(name="keys", help="Create, list and revoke API keys (stored hashed).",
                        no_args_is_help=True, add_completion=False,
                        pretty_exceptions_enable=False)
 
@@ -38,7 +38,11 @@ def serve(host: str = typer.Option("127.0.0.1", help="address to listen on"),
           max_upload_mb: float = typer.Option(256.0, "--max-upload-mb", min=0.001,
                                               help="largest upload (MiB)"),
           job_workers: int = typer.Option(1, "--job-workers", min=1, max=8,
-                                          help="training/report worker processes"),
+                                          help="training worker processes"),
+          report_workers: int = typer.Option(None, "--report-workers", min=0, max=8,
+                                             help="report worker processes, a queue of their "
+                                                  "own (default 1; 0: reports share the "
+                                                  "training workers)"),
           max_body_kib: float = typer.Option(64.0, "--max-body-kib", min=1.0,
                                              help="largest request body but uploads (KiB)"),
           body_timeout: float = typer.Option(10.0, "--body-timeout", min=0.1,
@@ -73,7 +77,7 @@ def serve(host: str = typer.Option("127.0.0.1", help="address to listen on"),
         raise typer.BadParameter(f"a CPU list such as '1' or '0,1': {exc}") from None
     settings = Settings.from_env(data_dir, session_idle_s=session_idle,
                                  max_upload_bytes=int(max_upload_mb * 1024 * 1024),
-                                 job_workers=job_workers,
+                                 job_workers=job_workers, report_workers=report_workers,
                                  max_body_bytes=int(max_body_kib * 1024),
                                  body_timeout_s=body_timeout, header_timeout_s=header_timeout,
                                  job_blas_threads=job_blas_threads, job_lease_s=job_lease,
@@ -121,15 +125,37 @@ def create(role: str = typer.Option(..., help="admin, engineer or controller"),
 
 @keys_app.command("list")
 def list_keys(data_dir: Path = _DATA_DIR) -> None:
-    """List key ids, roles and names (never the keys)."""
+    """List keys (never the keys): id, role, state, name, created, last used (to the minute;
+    '-' if never)."""
     from sqlalchemy import select
 
+    from service.routers._common import iso
     from service.settings import Settings
     from service.storage.models import ApiKey
 
     engine, db, _ = _prepare(Settings.from_env(data_dir))
+    typer.echo("id\trole\tstate\tname\tcreated\tlast_used")
     with db() as session:
-        for row in session.scalars(select(ApiKey).order_by(ApiKey.created)):
+        for row in session.scalars(select(ApiKey).order_by(ApiKey.created, ApiKey.id)):
             state = "revoked" if row.revoked else "active"
-            typer.echo(f"{row.id}\t{row.role}\t{state}\t{row.name}")
+            typer.echo(f"{row.id}\t{row.role}\t{state}\t{row.name}\t{iso(row.created)}\t"
+                       f"{iso(row.last_used) or '-'}")
     engine.dispose()
+
+
+@keys_app.command("revoke")
+def revoke(key_id: str = typer.Argument(..., help="the key's id, as 'keys list' shows it"),
+           data_dir: Path = _DATA_DIR) -> None:
+    """Revoke a key. A running server refuses it (401; its WebSocket streams close with
+    1008 at their next message) within its key_refresh_s (1 s by default)."""
+    from service.auth import revoke_key
+    from service.settings import Settings
+
+    engine, db, _ = _prepare(Settings.from_env(data_dir))
+    with db() as session:
+        row = revoke_key(session, key_id)
+    engine.dispose()
+    if row is None:
+        typer.echo(f"error: no key {key_id!r} (see 'lfd-deburr keys list')", err=True)
+        raise typer.Exit(1)
+    typer.echo(f"revoked {row.id} ({row.role}, {row.name or 'no name'})")
