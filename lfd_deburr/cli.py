@@ -36,7 +36,7 @@ LAZY_COMMANDS = {
     "calibrate": ("calibration.cli", "app", "group",
                   "Cell calibration: F/T bias and tool gravity, tool-tip offset, workpiece frame. "
                   "Writes a calibration profile (TOML). Units: mm, deg, N, N·m, kg."),
-    "keys": ("service.cli", "keys_app", "group", "Create and list API keys (stored hashed)."),
+    "keys": ("service.cli", "keys_app", "group", "Create, list and revoke API keys (stored hashed)."),
 }
 
 
