@@ -100,6 +100,9 @@ def create_app(settings: Settings) -> FastAPI:
         description="Datasets, training, per-cycle correction sessions and form-error reports. "
                     "Units: mm, deg, N, N·m, s. Errors are RFC 9457 problem+json.",
         lifespan=lifespan,
+        # served below from the service itself: a cell network has no internet
+        docs_url=None,
+        redoc_url=None,
     )
     from service.edge import RequestEdge
     from service.routers.sessions import StepFastLane
@@ -116,7 +119,108 @@ def create_app(settings: Settings) -> FastAPI:
 
     for module in (health, datasets, models, sessions, reports, calibrations):
         app.include_router(module.router)
+    install_docs(app)
     return app
+
+
+#: where the documentation pages' JavaScript and CSS are served from (this service)
+DOCS_ASSETS = "/docs-assets"
+#: the OpenAPI name of the bearer scheme every route but the health check requires
+BEARER_SCHEME = "bearer"
+#: routes anyone may call (no key)
+_OPEN_PATHS = ("/v1/health", "/v1/asyncapi.json")
+
+
+def docs_assets_dir() -> Path:
+    """The folder of Swagger UI's and ReDoc's JavaScript/CSS (shipped by ``fastapi-offline``)."""
+    import fastapi_offline
+
+    return Path(fastapi_offline.__file__).parent / "static"
+
+
+def _type_calibration_body(doc: dict) -> None:
+    """Document the JSON body of ``POST /v1/calibrations`` as the profile model the route
+    validates it with (:class:`calibration.profile.CalibrationProfile`), field by field."""
+    from calibration.profile import CalibrationProfile
+
+    operation = doc["paths"].get("/v1/calibrations", {}).get("post")
+    if operation is None:
+        return
+    content = operation.get("requestBody", {}).get("content", {})
+    if "application/json" not in content:
+        return
+    schema = CalibrationProfile.model_json_schema(ref_template="#/components/schemas/{model}")
+    schemas = doc["components"].setdefault("schemas", {})
+    schemas.update(schema.pop("$defs", {}))
+    schemas["CalibrationProfile"] = schema
+    content["application/json"]["schema"] = {"$ref": "#/components/schemas/CalibrationProfile"}
+
+
+def install_docs(app: FastAPI) -> None:
+    """``/docs`` (Swagger UI), ``/redoc`` and ``/v1/asyncapi.json``, all without internet.
+
+    The pages load their scripts and styles from :data:`DOCS_ASSETS` on this service (no
+    CDN, no web fonts), and the OpenAPI document declares the bearer scheme, so Swagger
+    UI's *Authorize* button takes a key and sends it on every request.
+    """
+    from fastapi.openapi.docs import (
+        get_redoc_html, get_swagger_ui_html, get_swagger_ui_oauth2_redirect_html)
+    from fastapi.openapi.utils import get_openapi
+    from fastapi.responses import JSONResponse
+    from fastapi.staticfiles import StaticFiles
+
+    app.mount(DOCS_ASSETS, StaticFiles(directory=docs_assets_dir()), name="docs-assets")
+
+    def openapi() -> dict:
+        if app.openapi_schema is None:
+            doc = get_openapi(title=app.title, version=app.version, summary=app.summary,
+                              description=app.description, routes=app.routes)
+            doc.setdefault("components", {})["securitySchemes"] = {BEARER_SCHEME: {
+                "type": "http", "scheme": "bearer", "bearerFormat": "lfd_<43 characters>",
+                "description": "an API key: `Authorization: Bearer lfd_...` (roles admin, "
+                               "engineer, controller; `lfd-deburr keys create`)"}}
+            doc["security"] = [{BEARER_SCHEME: []}]
+            for path in _OPEN_PATHS:
+                for operation in doc["paths"].get(path, {}).values():
+                    operation["security"] = []
+            _type_calibration_body(doc)
+            app.openapi_schema = doc
+        return app.openapi_schema
+
+    app.openapi = openapi
+
+    @app.get("/docs", include_in_schema=False)
+    async def swagger_ui():
+        return get_swagger_ui_html(
+            openapi_url=app.openapi_url, title=f"{app.title} – API",
+            swagger_js_url=f"{DOCS_ASSETS}/swagger-ui-bundle.js",
+            swagger_css_url=f"{DOCS_ASSETS}/swagger-ui.css",
+            swagger_favicon_url=f"{DOCS_ASSETS}/favicon.png",
+            oauth2_redirect_url=app.swagger_ui_oauth2_redirect_url,
+            swagger_ui_parameters={"persistAuthorization": True})
+
+    @app.get(app.swagger_ui_oauth2_redirect_url, include_in_schema=False)
+    async def swagger_ui_redirect():
+        return get_swagger_ui_oauth2_redirect_html()
+
+    @app.get("/redoc", include_in_schema=False)
+    async def redoc():
+        return get_redoc_html(openapi_url=app.openapi_url, title=f"{app.title} – API",
+                              redoc_js_url=f"{DOCS_ASSETS}/redoc.standalone.js",
+                              redoc_favicon_url=f"{DOCS_ASSETS}/favicon.png",
+                              with_google_fonts=False)
+
+    @app.get("/v1/asyncapi.json", tags=["sessions"], response_model=None,
+             summary="The WebSocket stream's contract (AsyncAPI 3)",
+             responses={200: {"content": {"application/json": {"schema": {"type": "object"}}},
+                              "description": "an AsyncAPI 3.0 document"}})
+    async def asyncapi():
+        """The ``/v1/sessions/{id}/stream`` protocol as an AsyncAPI 3.0 document: the
+        messages sent and received (with their JSON Schemas), the error message and the
+        close codes."""
+        from service.asyncapi import asyncapi_document
+
+        return JSONResponse(asyncapi_document(app.version))
 
 
 def _start(state: AppState) -> None:

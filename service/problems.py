@@ -24,7 +24,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from lfd_deburr.errors import InputError
 from service.storage.blobs import DISK_FULL_ERRNOS, disk_full
 
-__all__ = ["Problem", "problem_body", "problem_response", "install", "PROBLEM_TYPE",
+__all__ = ["Problem", "title", "problem_body", "problem_response", "install", "PROBLEM_TYPE",
            "disk_full", "DISK_FULL_ERRNOS"]
 
 log = logging.getLogger("service")
@@ -63,7 +63,9 @@ def _disk_full_problem() -> Problem:
                         "nothing was stored, try again later")
 
 
-def _title(status: int) -> str:
+def title(status: int) -> str:
+    """The ``title`` of a problem of HTTP ``status`` (its status phrase), over HTTP and
+    in a WebSocket stream's error messages alike."""
     try:
         return http.HTTPStatus(status).phrase
     except ValueError:
@@ -87,7 +89,7 @@ def _jsonable(value):
 def problem_body(status: int, detail: str, field: str | None = None, instance: str | None = None,
                  **extra) -> dict:
     """The problem+json document (a dict)."""
-    body = {"type": "about:blank", "title": _title(status), "status": status, "detail": detail}
+    body = {"type": "about:blank", "title": title(status), "status": status, "detail": detail}
     if field is not None:
         body["field"] = field
     if instance is not None:

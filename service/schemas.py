@@ -6,19 +6,18 @@ problem naming the field rather than something the library has to survive.
 
 from __future__ import annotations
 
-import math
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from lfd_deburr.control.compensator import MAX_TOOL_OFFSET
 from lfd_deburr.control.limits import LIMIT_CEILINGS
 
 __all__ = [
     "ProblemDetail", "PROBLEM_RESPONSES", "Health", "DatasetOut", "DatasetList",
-    "TrainConfigIn", "ModelIn", "ModelOut", "ModelList", "LimitsIn", "ToolOffsetIn",
+    "TrainConfigIn", "SkillConfigIn", "ModelIn", "ModelOut", "ModelList", "LimitsIn", "ToolOffsetIn",
     "SessionIn", "SessionOut", "SkillTargetsOut", "StepIn", "StepOut", "SkillStepOut",
-    "SessionSummary", "ScanIn", "ReportIn",
+    "StreamAuthIn", "StreamAuthOut", "StreamErrorOut", "SessionSummary", "ScanIn", "PlaneReferenceIn", "FitReferenceIn", "ReportIn",
     "ReportOut", "CalibrationOut", "CalibrationList",
 ]
 
@@ -93,20 +92,62 @@ class DatasetList(_Out):
 MODEL_KINDS = ("compensation", "skill")
 
 
-class TrainConfigIn(BaseModel):
-    """Training settings. For a ``compensation`` model: ``lfd_deburr.training.fitting.TrainConfig``
-    (``estimator``, ``angular``, ``force_limit`` (N), ...). For a ``skill`` model:
-    ``lfd_deburr.skills.SkillConfig`` (``n_basis``, ``alpha_z``, ``n_samples``,
-    ``smoothing`` (s), ``force_limit`` (N), ``n_hidden``, ``mlp_alpha``, ``cv_hidden``,
-    ``cv_alpha``, ``cv_folds``, ``contact_force`` (N), ``force_fade``, ``random_state``,
-    ``evaluate``, ``eval_dt`` (s)); ``estimator``/``angular`` do not apply there and only
-    the fields given are used."""
+class _ConfigIn(_In):
+    # Only the settings the caller gave are handed on: the trainer fills in its defaults
+    # and the rest (a calibration's force limit) — the 202 answer echoes them all.
+    def model_dump(self, **kwargs):
+        kwargs.setdefault("exclude_unset", True)
+        return super().model_dump(**kwargs)
 
-    model_config = ConfigDict(extra="allow", allow_inf_nan=False)
 
-    estimator: Literal["auto", "rbf", "bayes", "mlp"] = Field(
-        "auto", description="f_grind estimator; 'auto' picks by cross-validation")
-    angular: bool = Field(True, description="also learn the deviation θ (deg) for DMP-AL")
+def _copy_config(library_model, name: str, doc: str, units: dict[str, str]):
+    """An API body model with every field of ``library_model`` (a pydantic settings class of
+    the library): same types, bounds and defaults, so the documented settings are the ones
+    the trainer takes; ``units`` completes descriptions that do not state a unit."""
+    from pydantic import create_model
+    from pydantic.fields import FieldInfo
+
+    fields = {}
+    for key, info in library_model.model_fields.items():
+        copy = FieldInfo.merge_field_infos(info)
+        description = info.description or ""
+        if key in units:
+            description = f"{description} ({units[key]})" if description else units[key]
+        copy.description = description
+        fields[key] = (info.annotation, copy)
+    return create_model(name, __base__=_ConfigIn, __doc__=doc, **fields)
+
+
+def _train_config_in():
+    from lfd_deburr.training.fitting import TrainConfig
+
+    return _copy_config(
+        TrainConfig, "TrainConfigIn",
+        "Training settings of a ``compensation`` model (every field optional; the 202 "
+        "answer's ``config`` echoes them all, defaults filled in). Units: mm, N, s.",
+        {"estimator": "name", "angular": "true/false", "inputs": "name",
+         "beyond_range": "name", "force": "true/false",
+         "min_force_samples": "count", "cv_folds": "count", "tau_count": "count",
+         "alpha_z": "dimensionless", "alpha_v": "dimensionless", "max_pairs": "count",
+         "random_state": "seed of the estimators' randomness (integer)"})
+
+
+def _skill_config_in():
+    from lfd_deburr.skills.skill import SkillConfig
+
+    return _copy_config(
+        SkillConfig, "SkillConfigIn",
+        "Training settings of a ``skill`` model (every field optional; only the fields "
+        "given are stored, the trainer's defaults apply to the rest). Units: mm, N, s.",
+        {"n_basis": "count", "alpha_z": "1/s per unit phase, dimensionless",
+         "overlap": "fraction, 0–1", "n_samples": "count", "n_hidden": "count",
+         "mlp_alpha": "dimensionless", "cv_hidden": "counts", "cv_alpha": "dimensionless",
+         "cv_folds": "count", "force_fade": "fraction, 0–1", "select_coupling": "true/false",
+         "random_state": "integer", "evaluate": "true/false"})
+
+
+TrainConfigIn = _train_config_in()
+SkillConfigIn = _skill_config_in()
 
 
 class ModelIn(_In):
@@ -123,13 +164,24 @@ class ModelIn(_In):
                                    description="ids of the datasets to train on: 'deflection' "
                                                "datasets for kind 'compensation', "
                                                "'demonstration' datasets for kind 'skill'")
-    config: TrainConfigIn = Field(default_factory=TrainConfigIn,
-                                  description="training settings of the model's kind "
-                                              "(see TrainConfigIn)")
+    config: TrainConfigIn | SkillConfigIn = Field(
+        default_factory=TrainConfigIn,
+        description="training settings of the model's kind: TrainConfigIn for "
+                    "'compensation', SkillConfigIn for 'skill' (chosen by `kind`)")
     calibration_id: str | None = Field(
         None, max_length=40, description="calibration profile of the cell the data were "
                                          "recorded on: its force limit (N) is used unless "
                                          "config.force_limit is given; recorded in the artifact")
+
+    @field_validator("config", mode="wrap")
+    @classmethod
+    def _config_of_kind(cls, value, handler, info):
+        # the union is documented; the model's kind (validated before, it comes first)
+        # picks the member, so an error names config.<field>, not the union's branch
+        model = SkillConfigIn if info.data.get("kind") == "skill" else TrainConfigIn
+        if isinstance(value, model):
+            return value
+        return model.model_validate(value, strict=True)
 
     @field_validator("dataset_ids")
     @classmethod
@@ -294,16 +346,42 @@ class SessionOut(_Out):
 
 
 class StepIn(_In):
-    """One control cycle's measurement: ``fn``/``ft``, or a raw ``wrench`` + ``orientation``."""
+    """One control cycle's measurement: ``fn`` (and ``ft``), or a raw ``wrench`` +
+    ``orientation``, never both.
 
-    seq: int = Field(ge=0, le=MAX_SEQ, description="cycle number; must increase")
+    This is the one definition of the step message: the session's parser
+    (:func:`service.sessions.parse_step`) accepts exactly these fields, and a test checks
+    that the two agree message by message. The optional fields have no default value on
+    the wire (absent, never null).
+    """
+
+    seq: int = Field(ge=0, le=MAX_SEQ, description="cycle number (count); must increase")
     t: float = Field(description="controller time of the sample (s)")
-    fn: float | None = Field(None, description="normal force (N), positive pressing on the material")
-    ft: float | None = Field(None, description="tangential force (N), along the feed")
-    wrench: list[float] | None = Field(None, min_length=6, max_length=6,
-                                       description="raw F/T reading fx, fy, fz (N), tx, ty, tz (N·m), sensor frame")
-    orientation: list[float] | list[list[float]] | None = Field(
-        None, description="sensor-to-world rotation (3×3) or gravity direction in the sensor frame (3)")
+    fn: float = Field(None, description="normal force (N), positive pressing on the "
+                                               "material")
+    ft: float = Field(None, description="tangential force (N), along the feed; 0 if "
+                                               "omitted; only with fn")
+    wrench: list[float] = Field(
+        None, min_length=6, max_length=6,
+        description="raw F/T reading fx, fy, fz (N), tx, ty, tz (N·m), sensor frame; with "
+                    "orientation, instead of fn/ft")
+    orientation: (list[Annotated[list[float], Field(min_length=3, max_length=3)]]
+                  | list[float]) = Field(
+        None, min_length=3, max_length=3,
+        description="sensor-to-world rotation (3×3, dimensionless) or gravity direction in "
+                    "the sensor frame (3, dimensionless); only with wrench")
+    type: Literal["step"] = Field(None, description="optional message tag: 'step'")
+
+    @model_validator(mode="after")
+    def _one_source(self):
+        if self.fn is not None:
+            if self.wrench is not None or self.orientation is not None:
+                raise ValueError("give fn/ft or wrench + orientation, not both")
+        elif self.wrench is None or self.orientation is None:
+            raise ValueError("give fn (and ft), or wrench + orientation")
+        elif self.ft is not None:
+            raise ValueError("give fn/ft or wrench + orientation, not both")
+        return self
 
 
 class StepOut(_Out):
@@ -331,6 +409,34 @@ class SkillStepOut(_Out):
                                          "training range), stale, invalid_input, model_error")
 
 
+class StreamAuthIn(_In):
+    """The first message of a stream opened without an ``Authorization`` header."""
+
+    type: Literal["auth"] = Field(description="'auth'")
+    key: str = Field(min_length=1, max_length=200, description="the API key")
+
+
+class StreamAuthOut(_Out):
+    """The answer to :class:`StreamAuthIn` when the key may drive the session."""
+
+    type: Literal["auth"] = Field(description="'auth'")
+    ok: Literal[True] = Field(description="true")
+
+
+class StreamErrorOut(_Out):
+    """A stream's error message: the fields of the same error's problem+json over HTTP,
+    plus ``type``. A refused step changes nothing and the stream goes on; an error about
+    the key or the session is followed by the close (1008, 4404, 4409)."""
+
+    type: Literal["error"] = Field(description="'error'")
+    seq: int | None = Field(description="seq of the message refused, null when it could not "
+                                        "be read")
+    status: int = Field(description="the HTTP status of the same error (401, 404, 409, 422)")
+    title: str = Field(description="HTTP status phrase, as in the problem+json answer")
+    field: str | None = Field(description="the offending message field (dotted path)")
+    detail: str = Field(description="what went wrong")
+
+
 class SessionSummary(_Out):
     """What a session did."""
 
@@ -352,12 +458,43 @@ class ScanIn(_In):
     label: str = Field(min_length=1, max_length=64, description="process label, e.g. 'SGP', 'DMP-L'")
 
 
+class PlaneReferenceIn(_In):
+    """A fixed plane: ``z`` (height, mm) or z = a·x + b·y + c."""
+
+    type: Literal["plane"] = Field(description="'plane'")
+    z: float | None = Field(None, ge=-_COORD, le=_COORD,
+                            description="height of a horizontal plane (mm); not with a, b, c")
+    a: float | None = Field(None, ge=-1e3, le=1e3, description="slope along x (mm/mm)")
+    b: float | None = Field(None, ge=-1e3, le=1e3, description="slope along y (mm/mm)")
+    c: float | None = Field(None, ge=-_COORD, le=_COORD, description="height at x = y = 0 (mm)")
+
+
+class FitReferenceIn(_In):
+    """A plane fitted to each scan (least squares or RANSAC), optionally to a region only."""
+
+    type: Literal["fit"] = Field(description="'fit'")
+    method: Literal["lsq", "ransac"] = Field("lsq", description="'lsq' (least squares) or "
+                                                               "'ransac' (robust to burrs)")
+    region: list[float] | None = Field(None, min_length=4, max_length=4,
+                                       description="[x_min, x_max, y_min, y_max] the plane is "
+                                                   "fitted to (mm); default the whole scan")
+    threshold: float = Field(0.02, gt=0, le=_DEPTH,
+                             description="RANSAC inlier distance (mm)")
+
+
+class _ReferenceType(BaseModel):
+    model_config = ConfigDict(extra="allow")
+    type: Literal["plane", "fit"]
+
+
 class ReportIn(_In):
     """A batch form-error report; the first scan is the baseline of the reductions."""
 
     scans: list[ScanIn] = Field(min_length=1, max_length=32, description="scans to compare")
-    reference: dict[str, Any] = Field(default_factory=lambda: {"type": "plane", "z": 0.0},
-                                      description="reference surface, e.g. {'type': 'plane', 'z': 0.0} (mm)")
+    reference: PlaneReferenceIn | FitReferenceIn = Field(
+        default_factory=lambda: {"type": "plane", "z": 0.0},
+        description="reference surface the form error e is measured from (mm): a plane, "
+                    "or a plane fitted to each scan")
     title: str = Field("", max_length=200, description="profile name shown in the table")
     tolerances: dict[str, float] | None = Field(
         None, description="limits > 0 checked per scan (PASS/FAIL per limit and overall): "
@@ -366,20 +503,19 @@ class ReportIn(_In):
     strict: bool = Field(False, description="refuse a scan holding NaN/inf points instead of "
                                             "dropping and counting them")
 
-    @field_validator("reference")
+    @field_validator("reference", mode="wrap")
     @classmethod
-    def _finite(cls, value):
-        def walk(v):
-            if isinstance(v, float) and not math.isfinite(v):
-                raise ValueError("numbers must be finite")
-            if isinstance(v, dict):
-                for x in v.values():
-                    walk(x)
-            if isinstance(v, list):
-                for x in v:
-                    walk(x)
-        walk(value)
-        return value
+    def _reference(cls, value, handler):
+        # picked by `type` (an error names reference.<field>, not the union's branch) and
+        # handed on as the dict the report pipeline reads
+        if isinstance(value, dict) and value.get("type") == "mesh":
+            raise ValueError("a mesh reference is not available over the API; use 'plane' "
+                             "or 'fit'")
+        kind = _ReferenceType.model_validate(value, strict=True).type if isinstance(value, dict) \
+            else _ReferenceType.model_validate({"type": None})
+        model = PlaneReferenceIn if kind == "plane" else FitReferenceIn
+        return model.model_validate(value, strict=True).model_dump(exclude_unset=True) \
+            | {"type": kind}
 
 
 class ReportOut(_Out):

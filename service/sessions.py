@@ -39,14 +39,15 @@ from starlette.concurrency import run_in_threadpool
 
 from lfd_deburr.control import Flag, Measurement, flag_names
 from lfd_deburr.control.base import FLAG_SETS
-from service.problems import Problem
+from service.problems import Problem, title
+from service.schemas import MAX_SEQ, StepIn
 
 __all__ = ["LiveSession", "SessionRegistry", "StepError", "parse_step", "mark_lost_sessions",
+           "error_message", "readable_seq",
            "CorrectionAnswers", "SkillAnswers"]
 
 log = logging.getLogger("service")
 
-MAX_SEQ = 2**63 - 1
 #: latency samples kept per session (a ring: percentiles are over the newest this many)
 LATENCY_RING = 1 << 18
 _MASK = LATENCY_RING - 1
@@ -55,7 +56,10 @@ _FLAG_NAMES = tuple(flag_names(bits) for bits in range(FLAG_SETS))
 _STALE = int(Flag.STALE)
 _MODEL_ERROR = int(Flag.MODEL_ERROR)
 _FLAG_BITS = [(f.name.lower(), int(f)) for f in Flag if f]
-_ALLOWED = frozenset(("seq", "t", "fn", "ft", "wrench", "orientation", "type"))
+#: the step message's fields: those of the documented schema, one definition of both
+_ALLOWED = frozenset(StepIn.model_fields)
+#: the values of the optional message tag ``type``
+_STEP_TYPES = ("step",)
 _loads = orjson.loads
 _dumps = orjson.dumps
 _JSONDecodeError = orjson.JSONDecodeError
@@ -76,9 +80,21 @@ class StepError(Exception):
 
     def as_json(self) -> str:
         """The error as a stream message (problem fields plus ``type`` and ``seq``)."""
-        return json.dumps({"type": "error", "seq": self.seq, "status": 422,
-                           "title": "Unprocessable Content", "field": self.field,
-                           "detail": self.detail})
+        return error_message(422, self.detail, self.field, self.seq)
+
+
+def error_message(status: int, detail: str, field: str | None = None, seq=None) -> str:
+    """A stream's error message: the problem+json fields of the same error over HTTP
+    (``status``, ``title``, ``detail``, ``field``) plus ``type: "error"`` and the ``seq`` of
+    the message refused (null when it could not be read)."""
+    return json.dumps({"type": "error", "seq": seq, "status": status, "title": title(status),
+                       "field": field, "detail": detail})
+
+
+def readable_seq(d) -> int | None:
+    """The ``seq`` of a decoded message when it is a valid one, else None."""
+    seq = d.get("seq") if type(d) is dict else None
+    return seq if type(seq) is int and 0 <= seq <= MAX_SEQ else None
 
 
 def _reject_constant(name: str):
@@ -132,12 +148,14 @@ def parse_step(raw) -> tuple:
             and len(d) == (4 if "ft" in d else 3) and 0 <= seq <= MAX_SEQ
             and (t - t) + (fn - fn) + (ft - ft) == 0.0):
         return seq, t, fn, ft, None, None
+    seq = readable_seq(d)  # named in every error below when it is readable
     if not d.keys() <= _ALLOWED:
         extra = sorted(set(d) - _ALLOWED)[0]
-        raise StepError(extra, "unknown field")
-    seq = d.get("seq")
-    if type(seq) is not int or seq < 0 or seq > MAX_SEQ:
-        raise StepError("seq", "must be an integer 0 .. 2^63-1", seq if type(seq) is int and abs(seq) < 2**64 else None)
+        raise StepError(extra, "unknown field", seq)
+    if seq is None:
+        raise StepError("seq", "must be an integer 0 .. 2^63-1")
+    if "type" in d and d["type"] not in _STEP_TYPES:
+        raise StepError("type", "must be 'step' (or be left out)", seq)
     if "t" not in d:
         raise StepError("t", "field required", seq)
     t = _number(d, "t", seq)
@@ -149,6 +167,8 @@ def parse_step(raw) -> tuple:
         return seq, t, fn, ft, None, None
     if "wrench" not in d:
         raise StepError("fn", "field required (or wrench + orientation)", seq)
+    if "ft" in d:
+        raise StepError("ft", "give fn/ft or wrench + orientation, not both", seq)
     if "orientation" not in d:
         raise StepError("orientation", "field required with wrench", seq)
     wrench = d["wrench"]
@@ -159,6 +179,9 @@ def parse_step(raw) -> tuple:
     orientation = d["orientation"]
     if type(orientation) is not list or len(orientation) != 3:
         raise StepError("orientation", "must be a 3×3 rotation or a 3-vector", seq)
+    rows = [type(row) is list for row in orientation]
+    if any(rows) and not all(rows):
+        raise StepError("orientation", "must be a 3×3 rotation or a 3-vector, not a mix", seq)
     for i, row in enumerate(orientation):
         if type(row) is list:
             if len(row) != 3:

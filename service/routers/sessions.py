@@ -29,7 +29,8 @@ from service.problems import Problem, problem_response
 from service.routers._common import get_or_404
 from service.schemas import (
     PROBLEM_RESPONSES, SessionIn, SessionOut, SessionSummary, SkillStepOut, StepIn, StepOut)
-from service.sessions import CorrectionAnswers, LiveSession, SkillAnswers, StepError
+from service.sessions import (
+    CorrectionAnswers, LiveSession, SkillAnswers, StepError, error_message, readable_seq)
 from service.storage.models import CalibrationRow, ModelRow, SessionRow
 
 router = APIRouter(tags=["sessions"], responses=PROBLEM_RESPONSES)
@@ -230,8 +231,9 @@ async def step(request: Request, session: LiveSession = Depends(owned_session)) 
     body = await request.body()
     try:
         text = session.handle(body)
-    except StepError as exc:
-        return problem_response(422, exc.detail, exc.field, request.url.path)
+    except StepError as exc:  # the same error as a stream's, seq included when readable
+        extra = {} if exc.seq is None else {"seq": exc.seq}
+        return problem_response(422, exc.detail, exc.field, request.url.path, **extra)
     return Response(text, media_type=_JSON)
 
 
@@ -347,9 +349,15 @@ async def delete_session(request: Request,
     return await request.app.state.lfd.sessions.close(request.app.state.lfd, session, "closed")
 
 
-def _ws_error(status: int, detail: str, field: str | None = None, seq=None) -> str:
-    return json.dumps({"type": "error", "seq": seq, "status": status, "detail": detail,
-                       "field": field})
+_ws_error = error_message
+
+
+def _seq_of(raw) -> int | None:
+    """The seq of a message that will not be stepped (the session closed meanwhile)."""
+    try:
+        return readable_seq(json.loads(raw))
+    except (ValueError, TypeError, RecursionError):
+        return None
 
 
 @router.websocket("/v1/sessions/{session_id}/stream")
@@ -425,7 +433,7 @@ async def _drive(websocket: WebSocket, session: LiveSession, session_id: str,
             raw = message.get("bytes") or b""
         if not session.open:
             await websocket.send_text(_ws_error(404, f"session {session_id} is {session.status}",
-                                                "session_id"))
+                                                "session_id", _seq_of(raw)))
             await websocket.close(code=4404)
             return
         try:

@@ -1,0 +1,116 @@
+"""The WebSocket stream's contract as an AsyncAPI 3.0 document (``GET /v1/asyncapi.json``).
+
+The payload schemas are the pydantic models of :mod:`service.schemas` — the very ones the
+HTTP step route documents and the stream's parser is tied to — so the document cannot
+describe another protocol than the one served.
+"""
+
+from __future__ import annotations
+
+import functools
+
+from service.schemas import (
+    SkillStepOut, StepIn, StepOut, StreamAuthIn, StreamAuthOut, StreamErrorOut)
+
+__all__ = ["asyncapi_document", "CLOSE_CODES"]
+
+#: close codes of the stream and when they are sent
+CLOSE_CODES = {
+    1000: "normal close (the client's, or the server stopping)",
+    1008: "no key, an unknown or revoked key, or no auth message within 10 s (policy "
+          "violation); an error message with status 401 comes first",
+    4404: "no open session of this id for this key, or the session was closed or expired "
+          "while streaming; an error message with status 404 comes first",
+    4409: "another stream drives this session already (one driver at a time); an error "
+          "message with status 409 comes first",
+}
+
+_MESSAGES = {
+    "auth": (StreamAuthIn, "Authenticate (first message, when no Authorization header)"),
+    "step": (StepIn, "One control cycle's measurement"),
+    "authOk": (StreamAuthOut, "The key is accepted"),
+    "correction": (StepOut, "A correction policy's answer (dmp-l, dmp-al, baselines)"),
+    "skillReference": (SkillStepOut, "The 'skill' policy's answer: the next reference"),
+    "error": (StreamErrorOut, "A refused message or a refused stream"),
+}
+
+
+@functools.lru_cache(maxsize=4)
+def _document(version: str) -> dict:
+    schemas: dict = {}
+    messages = {}
+    for name, (model, summary) in _MESSAGES.items():
+        schema = model.model_json_schema(ref_template="#/components/schemas/{model}")
+        schemas.update(schema.pop("$defs", {}))
+        schemas[model.__name__] = schema
+        messages[name] = {"name": name, "title": model.__name__, "summary": summary,
+                          "description": (model.__doc__ or "").strip(),
+                          "contentType": "application/json",
+                          "payload": {"$ref": f"#/components/schemas/{model.__name__}"}}
+    close_codes = "\n".join(f"- `{code}`: {text}" for code, text in CLOSE_CODES.items())
+    channel_messages = {name: {"$ref": f"#/components/messages/{name}"} for name in messages}
+
+    def ref(*names):
+        return [{"$ref": f"#/channels/stream/messages/{n}"} for n in names]
+
+    return {
+        "asyncapi": "3.0.0",
+        "info": {
+            "title": "lfd-deburr correction stream",
+            "version": version,
+            "description": (
+                "One WebSocket per session (`POST /v1/sessions` first), one text message per "
+                "control cycle, answered in order. Authenticate with the `Authorization: "
+                "Bearer <key>` header of the upgrade request, or send an `auth` message "
+                "first. A step whose `seq` repeats the last one is answered again from a "
+                "cache; an older `seq` gets the last answer flagged `stale`. A refused step "
+                "is answered with an `error` message and the stream goes on. Units: mm, deg, "
+                "N, N·m, s.\n\nClose codes:\n" + close_codes),
+        },
+        "defaultContentType": "application/json",
+        "channels": {
+            "stream": {
+                "address": "/v1/sessions/{session_id}/stream",
+                "title": "A session's correction stream",
+                "parameters": {"session_id": {"description": "the id of an open session "
+                                                             "(from POST /v1/sessions)"}},
+                "messages": channel_messages,
+                "bindings": {"ws": {"bindingVersion": "0.1.0", "headers": {
+                    "type": "object",
+                    "properties": {"Authorization": {
+                        "type": "string", "description": "Bearer <API key> (or send an "
+                                                         "auth message first)"}}}}},
+                "x-close-codes": {str(k): v for k, v in CLOSE_CODES.items()},
+            },
+        },
+        "operations": {
+            # from the service's side: it receives steps and sends answers
+            "authenticate": {
+                "action": "receive", "channel": {"$ref": "#/channels/stream"},
+                "summary": "The key, when the upgrade request had no Authorization header",
+                "messages": ref("auth"),
+                "reply": {"channel": {"$ref": "#/channels/stream"},
+                          "messages": ref("authOk", "error")},
+            },
+            "step": {
+                "action": "receive", "channel": {"$ref": "#/channels/stream"},
+                "summary": "One control cycle: a measurement in, its answer out",
+                "messages": ref("step"),
+                "reply": {"channel": {"$ref": "#/channels/stream"},
+                          "messages": ref("correction", "skillReference", "error")},
+            },
+            "refuse": {
+                "action": "send", "channel": {"$ref": "#/channels/stream"},
+                "summary": "An error before the close (1008, 4404, 4409)",
+                "messages": ref("error"),
+            },
+        },
+        "components": {"messages": messages, "schemas": schemas},
+    }
+
+
+def asyncapi_document(version: str) -> dict:
+    """The AsyncAPI 3.0 document of the stream (a fresh copy: callers may change it)."""
+    import copy
+
+    return copy.deepcopy(_document(version))
