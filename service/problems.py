@@ -63,9 +63,15 @@ def _disk_full_problem() -> Problem:
                         "nothing was stored, try again later")
 
 
+#: RFC 9110's phrases where Python's (before 3.13) are the older ones
+_RFC9110_TITLES = {413: "Content Too Large", 422: "Unprocessable Content"}
+
+
 def title(status: int) -> str:
-    """The ``title`` of a problem of HTTP ``status`` (its status phrase), over HTTP and
-    in a WebSocket stream's error messages alike."""
+    """The ``title`` of a problem of HTTP ``status`` (its RFC 9110 status phrase), over
+    HTTP and in a WebSocket stream's error messages alike."""
+    if status in _RFC9110_TITLES:
+        return _RFC9110_TITLES[status]
     try:
         return http.HTTPStatus(status).phrase
     except ValueError:

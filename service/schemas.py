@@ -372,6 +372,14 @@ class StepIn(_In):
                     "the sensor frame (3, dimensionless); only with wrench")
     type: Literal["step"] = Field(None, description="optional message tag: 'step'")
 
+    # the rule of _one_source below, for JSON Schema readers (the AsyncAPI document)
+    model_config = ConfigDict(json_schema_extra={"oneOf": [
+        {"required": ["fn"], "not": {"anyOf": [{"required": ["wrench"]},
+                                               {"required": ["orientation"]}]}},
+        {"required": ["wrench", "orientation"], "not": {"anyOf": [{"required": ["fn"]},
+                                                                  {"required": ["ft"]}]}},
+    ]})
+
     @model_validator(mode="after")
     def _one_source(self):
         if self.fn is not None:
