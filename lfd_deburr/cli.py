@@ -99,6 +99,10 @@ def demo(
     length: float = typer.Option(None, min=2.0, max=200.0,
                                  help="shorten every workpiece to this length (mm)"),
     seed: int = typer.Option(0, help="simulator seed"),
+    port: int = typer.Option(None, min=1, max=65535, help="port of the demo's service on "
+                             "127.0.0.1 (default: a free one)"),
+    data_dir: Path = typer.Option(None, "--data-dir", help="the service's data directory, "
+                                  "kept after the run (default: a fresh one in OUT/work)"),
 ) -> None:
     """The end-to-end demo: service, uploads, training, WebSocket sessions, batch reports."""
     # App layer: the demo drives the service, which the library proper never imports.
@@ -115,7 +119,8 @@ def demo(
                        f"{', '.join(known)}", err=True)
             raise typer.Exit(2)
     processes = ["none", *[p for p in processes if p != "none"]]  # SGP is the base column
-    run_demo(out=out, workpieces=workpieces, processes=processes, length=length, seed=seed)
+    run_demo(out=out, workpieces=workpieces, processes=processes, length=length, seed=seed,
+             port=port, data_dir=data_dir)
 
 
 def main() -> None:  # pragma: no cover - console entry point

@@ -61,9 +61,11 @@ def _free_port() -> int:
 
 
 @contextmanager
-def service_process(data_dir: Path, admin_key: str, timeout: float = 60.0):
-    """Run ``lfd-deburr serve`` in a child process; yield its base URL; stop it after."""
-    port = _free_port()
+def service_process(data_dir: Path, admin_key: str, timeout: float = 60.0,
+                    port: int | None = None):
+    """Run ``lfd-deburr serve`` in a child process on ``port`` (default: a free one) of
+    127.0.0.1; yield its base URL; stop it after."""
+    port = port or _free_port()
     env = {**os.environ, "LFD_ADMIN_KEY": admin_key}
     env.pop("LFD_DATABASE_URL", None)  # the demo's data stay in its own directory
     log = open(data_dir.parent / "service.log", "wb")
@@ -140,7 +142,8 @@ def _machine(url: str, key: str, model_id: str, name: str, process: str, seed: i
 
 def run_demo(out: Path = Path("demo-out"), workpieces=tuple(WORKPIECES),
              processes=tuple(PROCESSES), length: float | None = None, seed: int = 0,
-             console: Console | None = None) -> dict:
+             console: Console | None = None, port: int | None = None,
+             data_dir: Path | None = None) -> dict:
     """Run the end-to-end demo; return ``demo.json``'s content.
 
     Parameters
@@ -154,6 +157,12 @@ def run_demo(out: Path = Path("demo-out"), workpieces=tuple(WORKPIECES),
         Shorten the workpieces (mm) for a quick run; the thesis's 40 mm by default.
     seed : int
         Simulator seed.
+    port : int, optional
+        Port of the demo's service on 127.0.0.1 (default: a free one), e.g. to open its
+        ``/docs`` while the demo runs.
+    data_dir : Path, optional
+        The service's data directory, kept after the run (default: a fresh one under
+        ``out/work``, replaced on every run).
     """
     console = console or Console()
     started = time.monotonic()
@@ -162,7 +171,7 @@ def run_demo(out: Path = Path("demo-out"), workpieces=tuple(WORKPIECES),
     work = out / "work"  # the service's data directory and scratch: fresh every run
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir()
-    data_dir = work / "service-data"
+    data_dir = Path(data_dir) if data_dir is not None else work / "service-data"
     admin_key = secrets.token_urlsafe(24)
     config = SimConfig()
     timings: dict[str, float] = {}
@@ -172,7 +181,7 @@ def run_demo(out: Path = Path("demo-out"), workpieces=tuple(WORKPIECES),
         timings[stage] = round(now - since, 2)
         return now
 
-    with service_process(data_dir, admin_key) as url:
+    with service_process(data_dir, admin_key, port=port) as url:
         console.print(f"service on {url} (data in {data_dir})")
         client = Client(url, admin_key)
         t = time.monotonic()

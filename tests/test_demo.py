@@ -53,3 +53,25 @@ def test_bad_arguments_exit_2():
         proc = subprocess.run([LFD, "demo", *args], capture_output=True, text=True)
         assert proc.returncode == 2, args
         assert "Traceback" not in proc.stderr
+
+
+def test_demo_port_and_data_dir(tmp_path):
+    # --port: the demo's service listens there; --data-dir: its data stay after the run.
+    from tests.service_support import free_port
+
+    port = free_port()
+    data_dir = tmp_path / "service-data"
+    proc = subprocess.run([LFD, "demo", "--workpiece", "ramped-450", "--process", "none",
+                           "--length", "4", "--out", str(tmp_path / "demo"), "--port", str(port),
+                           "--data-dir", str(data_dir)], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert f"service on http://127.0.0.1:{port} " in proc.stdout
+    import sqlite3
+
+    with sqlite3.connect(data_dir / "lfd.sqlite3") as db:
+        assert db.execute("SELECT count(*) FROM models WHERE status = 'ready'").fetchone() == (1,)
+        assert db.execute("SELECT count(*) FROM reports").fetchone() == (1,)
+    for bad in (["--port", "0"], ["--port", "70000"]):
+        proc = subprocess.run([LFD, "demo", *bad], capture_output=True, text=True)
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr, bad
