@@ -152,8 +152,10 @@ def parse_step(raw) -> tuple:
     if not d.keys() <= _ALLOWED:
         extra = sorted(set(d) - _ALLOWED)[0]
         raise StepError(extra, "unknown field", seq)
-    if seq is None:
-        raise StepError("seq", "must be an integer 0 .. 2^63-1")
+    if seq is None:  # an out-of-range integer is still named, so the client can match it
+        bad = d.get("seq")
+        raise StepError("seq", "must be an integer 0 .. 2^63-1",
+                        bad if type(bad) is int and abs(bad) < 2**64 else None)
     if "type" in d and d["type"] not in _STEP_TYPES:
         raise StepError("type", "must be 'step' (or be left out)", seq)
     if "t" not in d:

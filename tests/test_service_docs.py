@@ -190,7 +190,8 @@ def test_an_error_names_the_seq_it_refuses_whenever_readable():
     for message, seq in (({"seq": 7, "t": 0.0, "fn": 1.0, "bogus": 1}, 7),
                          ({"seq": 7, "t": "x", "fn": 1.0}, 7),
                          ({"seq": 7, "t": 0.0, "fn": 1.0, "type": "nope"}, 7),
-                         ({"seq": -7, "t": 0.0, "fn": 1.0}, None),
+                         ({"seq": -7, "t": 0.0, "fn": 1.0}, -7),
+                         ({"seq": "7", "t": 0.0, "fn": 1.0}, None),
                          ({"t": 0.0, "fn": 1.0, "bogus": 1}, None)):
         with pytest.raises(StepError) as err:
             parse_step(json.dumps(message))
