@@ -366,8 +366,10 @@ async def stream(websocket: WebSocket, session_id: str) -> None:
 
     Authenticate with the ``Authorization: Bearer`` header, or send
     ``{"type": "auth", "key": "..."}`` first (answered ``{"type": "auth", "ok": true}``).
-    A bad message is answered ``{"type": "error", "status": 422, "field", "detail", "seq"}``
-    and the stream goes on. Closes with 1008 for a bad key, 4404 for no such session.
+    A bad message is answered ``{"type": "error", "seq", "status": 422, "title", "field",
+    "detail"}`` (the fields of the same error over HTTP) and the stream goes on. Closes with
+    1008 for a bad key, 4404 for no such (or a closed) session, 4409 while another stream
+    drives it. The contract: ``GET /v1/asyncapi.json``.
     """
     state = websocket.app.state.lfd
     key = bearer_key(websocket.headers.get("authorization"))
