@@ -45,6 +45,8 @@ class ProblemDetail(BaseModel):
     field: str | None = Field(None, description="the offending request field (dotted path)")
     instance: str | None = Field(None, description="request path")
     errors: list[dict[str, Any]] | None = Field(None, description="every validation problem")
+    seq: int | None = Field(None, description="a refused step: the seq of the message, when "
+                                              "it was readable")
 
 
 #: ``responses=`` for route decorators: error statuses documented as problem+json
@@ -421,7 +423,7 @@ class StreamAuthIn(_In):
     """The first message of a stream opened without an ``Authorization`` header."""
 
     type: Literal["auth"] = Field(description="'auth'")
-    key: str = Field(min_length=1, max_length=200, description="the API key")
+    key: str = Field(min_length=1, description="the API key")
 
 
 class StreamAuthOut(_Out):
