@@ -13,7 +13,7 @@ import time
 import pytest
 
 from service.client import ApiError, AsyncClient, Client
-from tests.service_support import ADMIN_KEY, ROOT, SAMPLES, ThreadServer, free_port
+from service_support import ADMIN_KEY, ROOT, SAMPLES, ThreadServer, free_port
 
 HEAVY = ("numpy", "scipy", "sklearn", "open3d", "matplotlib", "pandas", "lfd_deburr",
          "calibration", "fastapi", "pydantic", "sqlalchemy")

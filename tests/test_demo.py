@@ -57,7 +57,7 @@ def test_bad_arguments_exit_2():
 
 def test_demo_port_and_data_dir(tmp_path):
     # --port: the demo's service listens there; --data-dir: its data stay after the run.
-    from tests.service_support import free_port
+    from service_support import free_port
 
     port = free_port()
     data_dir = tmp_path / "service-data"

@@ -15,7 +15,7 @@ from websockets.sync.client import connect
 
 from service.schemas import StepIn
 from service.sessions import StepError, parse_step
-from tests.service_support import ADMIN_KEY, ThreadServer, auth
+from service_support import ADMIN_KEY, ThreadServer, auth
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
@@ -294,3 +294,32 @@ def test_error_answers_are_the_same_over_http_and_websocket(server):
     for key in ("status", "title", "detail", "field", "seq"):
         assert ws_answer[key] == problem[key], key
     assert problem["seq"] == 5 and problem["field"] == "torque"
+
+
+def test_asyncapi_document_validates_a_skill_sessions_answers(server):
+    from service_support import SAMPLES, wait_job, zip_dataset
+
+    doc = httpx.get(f"{server.base}/v1/asyncapi.json").json()
+    skill_reference, correction = _validator(doc, "skillReference"), _validator(doc, "correction")
+    with httpx.Client(base_url=server.base, headers=auth(), timeout=60) as c:
+        demos = []
+        for name in ("demo-1", "demo-2", "demo-3"):
+            r = c.post("/v1/datasets", files={"bundle": (f"{name}.zip", zip_dataset(SAMPLES / name),
+                                                         "application/zip")})
+            assert r.status_code in (200, 201), r.text
+            demos.append(r.json()["id"])
+        job = c.post("/v1/models", json={"name": "skill", "kind": "skill", "dataset_ids": demos,
+                                         "config": {"n_hidden": 8, "mlp_alpha": 0.1,
+                                                    "evaluate": False}}).json()
+        assert wait_job(c, f"/v1/models/{job['id']}")["status"] == "ready"
+        session = c.post("/v1/sessions", json={"model_id": job["id"], "policy": "skill",
+                                               "dt": 0.004, "goal": 15.0, "set_depth": 0.25,
+                                               "duration": 30.0}).json()
+    with connect(f"{server.ws_base}/v1/sessions/{session['id']}/stream",
+                 additional_headers=auth(), open_timeout=10) as ws:
+        for seq in range(1, 11):
+            ws.send(json.dumps({"seq": seq, "t": seq * 0.004, "fn": 10.0, "ft": 3.0}))
+            answer = json.loads(ws.recv(timeout=10))
+            skill_reference.validate(answer)
+            with pytest.raises(jsonschema.ValidationError):  # the two answers are told apart
+                correction.validate(answer)
