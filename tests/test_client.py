@@ -17,16 +17,25 @@ from service_support import ADMIN_KEY, ROOT, SAMPLES, ThreadServer, free_port
 
 HEAVY = ("numpy", "scipy", "sklearn", "open3d", "matplotlib", "pandas", "lfd_deburr",
          "calibration", "fastapi", "pydantic", "sqlalchemy")
+#: what the client may load besides the standard library: httpx and its helpers (click,
+#: rich and pygments are httpx's command line, loaded when installed), websockets, tenacity
+ALLOWED = {"service", "httpx", "httpcore", "anyio", "sniffio", "certifi", "idna", "h11", "h2",
+           "hpack", "hyperframe", "socksio", "brotli", "zstandard", "websockets", "tenacity",
+           "typing_extensions", "exceptiongroup", "click", "rich", "pygments", "markdown_it",
+           "mdurl"}
 
 
 def test_import_is_light():
-    code = ("import sys, time; t = time.perf_counter(); import service.client; "
-            "print(time.perf_counter() - t); "
-            f"print([m for m in {HEAVY!r} if m in sys.modules])")
+    code = ("import json, sys, time; t = time.perf_counter(); before = set(sys.modules); "
+            "import service.client; print(time.perf_counter() - t); "
+            f"print([m for m in {HEAVY!r} if m in sys.modules]); "
+            "print(json.dumps(sorted({m.split('.')[0] for m in set(sys.modules) - before} "
+            "- set(sys.stdlib_module_names))))")
     out = subprocess.run([sys.executable, "-X", "importtime", "-c", code], capture_output=True,
                          text=True, cwd=ROOT, check=True, env={"PYTHONPATH": str(ROOT)})
-    seconds, heavy = out.stdout.splitlines()
+    seconds, heavy, loaded = out.stdout.splitlines()
     assert heavy == "[]", heavy
+    assert {m for m in json.loads(loaded) if not m.startswith("_")} <= ALLOWED, loaded
     # -X importtime's own figure (µs, cumulative) for the module, on a loaded machine too
     line = [ln for ln in out.stderr.splitlines() if ln.rstrip().endswith("| service.client")][0]
     assert int(line.split("|")[1]) <= 300_000, line
