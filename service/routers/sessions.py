@@ -35,7 +35,8 @@ from service.routers.paging import CURSOR, LIMIT, page
 from service.schemas import (
     PROBLEM_RESPONSES, SessionIn, SessionList, SessionListItem, SessionOut, SessionSummary,
     SkillStepOut, StepIn, StepOut)
-from service.sessions import CorrectionAnswers, LiveSession, SkillAnswers, StepError
+from service.sessions import (
+    CorrectionAnswers, LiveSession, SkillAnswers, StepError, error_message, readable_seq)
 from service.storage.models import CalibrationRow, ModelRow, SessionRow
 
 router = APIRouter(tags=["sessions"], responses=PROBLEM_RESPONSES)
@@ -239,8 +240,9 @@ async def step(request: Request, session: LiveSession = Depends(owned_session)) 
     body = await request.body()
     try:
         text = session.handle(body)
-    except StepError as exc:
-        return problem_response(422, exc.detail, exc.field, request.url.path)
+    except StepError as exc:  # the same error as a stream's, seq included when readable
+        extra = {} if exc.seq is None else {"seq": exc.seq}
+        return problem_response(422, exc.detail, exc.field, request.url.path, **extra)
     return Response(text, media_type=_JSON)
 
 
@@ -403,9 +405,15 @@ async def close_revoked(state, digest: str) -> list[str]:
     return closed
 
 
-def _ws_error(status: int, detail: str, field: str | None = None, seq=None) -> str:
-    return json.dumps({"type": "error", "seq": seq, "status": status, "detail": detail,
-                       "field": field})
+_ws_error = error_message
+
+
+def _seq_of(raw) -> int | None:
+    """The seq of a message that will not be stepped (the session closed meanwhile)."""
+    try:
+        return readable_seq(json.loads(raw))
+    except (ValueError, TypeError, RecursionError):
+        return None
 
 
 @router.websocket("/v1/sessions/{session_id}/stream")
@@ -414,8 +422,10 @@ async def stream(websocket: WebSocket, session_id: str) -> None:
 
     Authenticate with the ``Authorization: Bearer`` header, or send
     ``{"type": "auth", "key": "..."}`` first (answered ``{"type": "auth", "ok": true}``).
-    A bad message is answered ``{"type": "error", "status": 422, "field", "detail", "seq"}``
-    and the stream goes on. Closes with 1008 for a bad key, 4404 for no such session.
+    A bad message is answered ``{"type": "error", "seq", "status": 422, "title", "field",
+    "detail"}`` (the fields of the same error over HTTP) and the stream goes on. Closes with
+    1008 for a bad key, 4404 for no such (or a closed) session, 4409 while another stream
+    drives it. The contract: ``GET /v1/asyncapi.json``.
     """
     state = websocket.app.state.lfd
     key = bearer_key(websocket.headers.get("authorization"))
@@ -495,7 +505,7 @@ async def _drive(websocket: WebSocket, session: LiveSession, session_id: str,
             return
         if not session.open:
             await websocket.send_text(_ws_error(404, f"session {session_id} is {session.status}",
-                                                "session_id"))
+                                                "session_id", _seq_of(raw)))
             await websocket.close(code=4404)
             return
         try:
