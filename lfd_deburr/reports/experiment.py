@@ -120,10 +120,10 @@ def overlay_png(name: str, profiles: list[tuple[str, dict]],
     where : dict, optional
         Label → where it ran (``"service"``, ``"in-process"``), shown in the legend.
     """
-    from lfd_deburr.reports.plots import _png, plt  # matplotlib only when drawing
+    from lfd_deburr.reports.plots import _png, _subplots  # matplotlib only when drawing
 
     where = where or {}
-    fig, (ax_d, ax_t) = plt.subplots(2, 1, figsize=(6.0, 4.4), sharex=True)
+    fig, (ax_d, ax_t) = _subplots((6.0, 4.4), 2, 1, sharex=True)
     for label, prof in profiles:
         style = {"color": COLOURS.get(label), "lw": 1.4,
                  "label": _legend_label(label, where)}
@@ -146,14 +146,14 @@ def reductions_png(rows: list[ExperimentRow], where: dict[str, str] | None = Non
     :data:`REDUCTION_FLOOR` are cut there, hatched, and labelled with their value."""
     from matplotlib.patches import Patch
 
-    from lfd_deburr.reports.plots import _png, plt  # matplotlib only when drawing
+    from lfd_deburr.reports.plots import _png, _subplots  # matplotlib only when drawing
 
     where = where or {}
     pieces = list(dict.fromkeys(r.workpiece for r in rows))
     labels = [lb for lb in dict.fromkeys(r.label for r in rows) if lb != "SGP"]
     by_key = {(r.workpiece, r.label): r for r in rows}
     width = 0.8 / max(len(labels), 1)
-    fig, axes = plt.subplots(2, 1, figsize=(9.0, 5.6), sharex=True)
+    fig, axes = _subplots((9.0, 5.6), 2, 1, sharex=True)
     for ax, key, title in zip(axes, ("linear_mean_pct", "angular_mean_pct"),
                               ("|linear mean|", "|angular mean|")):
         for j, label in enumerate(labels):
