@@ -52,7 +52,8 @@ from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
-from sqlalchemy import and_, or_, select, update
+from sqlalchemy import and_, or_, select, text, update
+from sqlalchemy.exc import OperationalError
 
 from service.settings import Settings
 
@@ -477,6 +478,13 @@ def _warm_up() -> None:
         pass
 
 
+def _bounded_lock_wait(db, seconds: float = 2.0) -> None:
+    """Make the current transaction's lock waits fail after ``seconds`` (PostgreSQL; SQLite
+    has its busy timeout), so a sweep never hangs on a row a frozen process holds."""
+    if db.get_bind().dialect.name == "postgresql":
+        db.execute(text(f"SET LOCAL lock_timeout = '{int(seconds * 1000)}ms'"))
+
+
 # -- in the server process -----------------------------------------------------------------
 _ENV_LOCK = threading.Lock()
 
@@ -675,19 +683,28 @@ class JobPool:
                     self._db_ok_since = time.monotonic()
                 if time.monotonic() - self._db_ok_since < 2 * self.settings.job_heartbeat_s:
                     return []
-                for row_id, pid in rows:
-                    done = db.execute(update(table).where(table.id == row_id, stale)
-                                      .values(status="failed", error=reason, finished=now))
-                    db.commit()
+                # Kill a stale worker of ours first: frozen in the middle of a write, it holds
+                # its row's lock (PostgreSQL waits for it for ever); its death ends that
+                # transaction, and the conditional update below then goes through.
+                ours = set(self.worker_pids())
+                for _, pid in rows:
+                    if pid in ours:
+                        with contextlib.suppress(OSError):
+                            os.kill(pid, signal.SIGKILL)
+                for row_id, _pid in rows:
+                    try:
+                        _bounded_lock_wait(db)
+                        done = db.execute(update(table).where(table.id == row_id, stale)
+                                          .values(status="failed", error=reason, finished=now))
+                        db.commit()
+                    except OperationalError:  # still locked by a worker not ours: next sweep
+                        db.rollback()
+                        log.warning("%s %s is stale but locked; retrying at the next sweep",
+                                    table.__tablename__, row_id)
+                        continue
                     if done.rowcount:
                         log.warning("%s %s failed: %s", table.__tablename__, row_id, reason)
                         failed.append(row_id)
-                        kill.append(pid)
-        ours = set(self.worker_pids())
-        for pid in kill:
-            if pid in ours:
-                with contextlib.suppress(OSError):
-                    os.kill(pid, signal.SIGKILL)
         return failed
 
     def start(self, state) -> None:
