@@ -29,6 +29,11 @@ LAZY_COMMANDS = {
     "inspect": ("lfd_deburr.training.cli", "inspect", "command",
                 "Print a model artifact's summary; optionally plot its curves (thesis Figs. "
                 "7.1/7.2)."),
+    "bridge": ("lfd_deburr.cell.cli", "bridge", "command",
+               "Bridge a robot controller (KUKA RSI, ABB EGM) and an F/T sensor to a policy."),
+    "cell-sim": ("lfd_deburr.cell.cli", "cell_sim", "command",
+                 "Run the simulated plant as a fake controller + fake F/T sensor over loopback "
+                 "UDP."),
     # `serve`, `keys` and `calibrate` live in the service and calibration packages, which
     # sit above the library (DESIGN §6): named here, imported only when run.
     "serve": ("service.cli", "serve", "command",

@@ -1,0 +1,448 @@
+"""The cell bridge: one robot controller (RSI or EGM) + one F/T sensor (Net F/T) over UDP,
+the policy in-process, one pass log.
+
+Per controller packet (the controller's cycle is the bridge's cycle):
+
+1. every F/T datagram waiting is read first (the newest sample wins), so a sample sent
+   before the controller's packet is the one this cycle uses;
+2. the packet is decoded; a malformed one, or one from another address than the
+   controller's first packet, is dropped and counted — never answered;
+3. a repeated counter (IPOC / seqno) is answered again with the same bytes (not stepped
+   twice);
+4. F/T watchdog: a sample older than ``ft_hold_s`` → the last correction is held, flag
+   ``stale``; older than ``ft_ramp_s`` → the correction goes to zero at the rate limit;
+   otherwise the policy steps on (t, fn, ft);
+5. whatever is sent passes the bridge's own :class:`~lfd_deburr.control.OutputClamp` with
+   the policy's limits (the policy's clamp already bounded its own output; this one also
+   bounds holds and ramps);
+6. the correction is mapped into the controller's frame (:class:`CorrectionFrame`), as the
+   full value (absolute) or the increment since the last answer (relative), and sent;
+7. one row of the pass log is written (flushed every ``flush_every`` cycles).
+
+No controller packet for ``controller_timeout_s`` after the first → the pass ends and the
+log is closed. RSI's own ``Timeout`` (late packets the controller tolerates before it stops)
+is on the controller's side: set it so that the controller stops well before the bridge's
+``controller_timeout_s`` would, e.g. a handful of packets at 4 ms against the default 0.5 s.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import selectors
+import socket
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from lfd_deburr.cell import netft
+from lfd_deburr.cell.frames import CorrectionFrame, WrenchToForces
+from lfd_deburr.cell.rsi import RsiConfig, RsiError, format_sen, parse_rob
+from lfd_deburr.control.base import Correction, Flag, Measurement, Policy
+from lfd_deburr.control.limits import OutputClamp
+from lfd_deburr.errors import InputError
+
+__all__ = ["BridgeConfig", "Bridge", "PassLog", "PASS_LOG_COLUMNS", "parse_address",
+           "check_calibration"]
+
+#: Columns of the pass log's CSV (units: s, N, mm, deg, mm, bit set, µs).
+PASS_LOG_COLUMNS = ("counter", "t", "fn", "ft", "dz", "dv", "dx", "flags", "answer_us")
+_STALE = int(Flag.STALE)
+_ZERO = Correction()
+
+
+def parse_address(text: str, scheme: str, default_port: int | None = None,
+                  field_name: str = "address") -> tuple[str, int]:
+    """``"rsi://HOST:PORT"`` → ``(HOST, PORT)``; :class:`InputError` naming ``field_name``."""
+    prefix = f"{scheme}://"
+    if not text.startswith(prefix):
+        raise InputError(field_name, f"must look like {prefix}HOST:PORT, got {text!r}")
+    rest = text[len(prefix):]
+    host, sep, port = rest.rpartition(":")
+    if not sep:
+        host, port = rest, ""
+    if not host:
+        raise InputError(field_name, f"no host in {text!r}")
+    if not port:
+        if default_port is None:
+            raise InputError(field_name, f"no port in {text!r}")
+        return host, default_port
+    if not port.isdigit() or not 0 < int(port) < 65536:
+        raise InputError(field_name, f"port must be 1..65535, got {port!r}")
+    return host, int(port)
+
+
+def check_calibration(model_hash: str | None, profile_hash: str, accept_mismatch: bool) -> str:
+    """Refuse a model trained for another calibration (``InputError``) unless accepted.
+
+    Returns a note for the operator ("" when the hashes agree)."""
+    if model_hash is None:
+        return "note: the model records no calibration profile; its hash cannot be checked"
+    if model_hash == profile_hash:
+        return ""
+    if accept_mismatch:
+        return (f"warning: the model was trained with calibration {model_hash}, the cell "
+                f"runs {profile_hash} (accepted by --accept-calibration-mismatch)")
+    raise InputError("calibration", f"the model was trained with calibration {model_hash} "
+                     f"but --calibration is {profile_hash}; recalibrate, retrain, or pass "
+                     f"--accept-calibration-mismatch")
+
+
+@dataclass
+class BridgeConfig:
+    """Everything one bridge needs about its cell (units: s, mm, deg, N, counts).
+
+    Attributes
+    ----------
+    protocol : {"rsi", "egm"}
+    robot : (host, port)
+        Where the bridge listens for the controller.
+    ft : (host, port) or None
+        The Net F/T sensor (None: ``--ft robot``, forces in the controller's message;
+        EGM's ``measuredForce``).
+    dt : float
+        Nominal controller cycle (s).
+    relative : bool
+        Send per-cycle increments (True) or the full correction (False).
+    frame : CorrectionFrame
+    forces : WrenchToForces
+    counts_per_force, counts_per_torque : float
+        Net F/T counts per N and per N·m.
+    ft_hold_s, ft_ramp_s : float
+        F/T sample age (s) above which the correction is held (``stale``), then ramped to 0.
+    controller_timeout_s : float
+        No controller packet for this long after the first → the pass ends.
+    start_timeout_s : float
+        How long to wait for the first controller packet.
+    rsi : RsiConfig or None
+        The cell's RSI configuration (RSI only).
+    rsi_values : dict
+        Values of the other RECEIVE elements (``{"DiO": 0}``); zero/empty when absent.
+    log_dir : Path
+        Where the pass log goes (``pass.csv`` + ``manifest.json``).
+    flush_every : int
+        Cycles between flushes of the log.
+    meta : dict
+        Recorded in the log's manifest (policy, model, calibration hash, ...).
+    """
+
+    protocol: str
+    robot: tuple
+    ft: tuple | None
+    dt: float = 0.004
+    relative: bool = False
+    frame: CorrectionFrame = field(default_factory=CorrectionFrame)
+    forces: WrenchToForces = field(default_factory=WrenchToForces)
+    counts_per_force: float = 1_000_000.0
+    counts_per_torque: float = 1_000_000.0
+    ft_hold_s: float = 0.012
+    ft_ramp_s: float = 0.1
+    controller_timeout_s: float = 0.5
+    start_timeout_s: float = 60.0
+    rsi: RsiConfig | None = None
+    rsi_values: dict = field(default_factory=dict)
+    log_dir: Path = Path("pass-log")
+    flush_every: int = 25
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.protocol not in ("rsi", "egm"):
+            raise InputError("protocol", f"must be 'rsi' or 'egm', got {self.protocol!r}")
+        if self.protocol == "rsi":
+            if self.rsi is None:
+                raise InputError("rsi-config", "RSI needs the cell's RSI configuration")
+            self.rsi.check(self.relative, self.frame.needed_axes())
+            if self.ft is None:
+                raise InputError("ft", "RSI without an F/T sensor: give --ft netft://HOST")
+        for name in ("ft_hold_s", "ft_ramp_s", "controller_timeout_s", "start_timeout_s",
+                     "counts_per_force", "counts_per_torque"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise InputError(name, f"must be > 0, got {value!r}")
+        if self.ft_ramp_s < self.ft_hold_s:
+            raise InputError("ft_ramp_s", "must be >= ft_hold_s")
+
+
+class PassLog:
+    """The pass log: ``pass.csv`` (one row per answered cycle) + ``manifest.json``
+    (dataset format, kind ``pass-log``). The manifest is written first (``status: open``)
+    and rewritten atomically when the pass ends; the CSV is flushed every few cycles, so a
+    killed bridge leaves a readable log up to its last flushed row."""
+
+    def __init__(self, folder: Path, meta: dict, flush_every: int = 25):
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.meta = dict(meta)
+        self.rows = 0
+        self._flush_every = max(1, int(flush_every))
+        self._csv = open(self.folder / "pass.csv", "w", encoding="ascii", newline="")
+        self._csv.write(",".join(PASS_LOG_COLUMNS) + "\n")
+        self._csv.flush()
+        self._write_manifest({"status": "open"})
+
+    def _write_manifest(self, extra: dict) -> None:
+        manifest = {"format": "lfd-deburr/dataset@1", "kind": "pass-log",
+                    "name": self.meta.get("name", self.folder.name),
+                    "units": {"length": "mm", "angle": "deg", "force": "N", "time": "s"},
+                    "log": "pass.csv", "columns": list(PASS_LOG_COLUMNS),
+                    "meta": {**self.meta, **extra}}
+        tmp = self.folder / ".manifest.json.tmp"
+        tmp.write_text(json.dumps(manifest, indent=2, allow_nan=False), encoding="utf-8")
+        os.replace(tmp, self.folder / "manifest.json")
+
+    def row(self, counter: int, t: float, fn: float, ft: float, c: Correction,
+            answer_us: float) -> None:
+        fn = fn if math.isfinite(fn) else 0.0
+        ft = ft if math.isfinite(ft) else 0.0
+        self._csv.write(f"{counter},{t:.6f},{fn:.5g},{ft:.5g},{c[0]:.7g},{c[1]:.7g},"
+                        f"{c[2]:.7g},{int(c[3])},{answer_us:.0f}\n")
+        self.rows += 1
+        if self.rows % self._flush_every == 0:
+            self._csv.flush()
+
+    def close(self, summary: dict) -> None:
+        if self._csv.closed:
+            return
+        self._csv.flush()
+        os.fsync(self._csv.fileno())
+        self._csv.close()
+        self._write_manifest({"status": "closed", "cycles": self.rows, **summary})
+
+
+class Bridge:
+    """Run one pass between a controller and an F/T sensor (see the module doc).
+
+    Parameters
+    ----------
+    config : BridgeConfig
+    policy : Policy
+        Reset at the start; its limits also bound what the bridge sends.
+    status : callable, optional
+        ``status(counters)`` about 4 times a second (the CLI's live line).
+    """
+
+    def __init__(self, config: BridgeConfig, policy: Policy,
+                 status: Callable[[dict], None] | None = None):
+        self.config = config
+        self.policy = policy
+        self.status = status
+        self.counters = {"cycles": 0, "malformed": 0, "foreign": 0, "repeated": 0,
+                         "stale": 0, "ramped": 0, "ft_samples": 0, "ft_malformed": 0,
+                         "late_answers": 0, "last_fn": 0.0, "flags": 0}
+        self._clamp = OutputClamp(policy.limits, config.dt)
+        self.robot_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.robot_sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.robot_sock.bind(config.robot)
+        self.robot_sock.setblocking(False)
+        self.ft_sock = None
+        if config.ft is not None:
+            self.ft_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.ft_sock.bind((config.robot[0], 0))
+            self.ft_sock.setblocking(False)
+        self.log: PassLog | None = None
+        from lfd_deburr.cell import egm  # protobuf: imported once, not in the first cycle
+
+        self._egm = egm
+        # warm the per-cycle path (first calls allocate), so cycle 0 answers in time
+        self.config.frame.to_frame(0.0, 0.0, 0.0)
+
+    @property
+    def address(self) -> tuple:
+        """The bound controller address (host, port)."""
+        return self.robot_sock.getsockname()
+
+    def close(self) -> None:
+        for sock in (self.robot_sock, self.ft_sock):
+            if sock is not None:
+                sock.close()
+
+    # -- F/T -------------------------------------------------------------------------------
+    def _start_ft(self) -> None:
+        if self.ft_sock is not None:
+            try:
+                self.ft_sock.sendto(netft.encode_request(netft.CMD_START, 0), self.config.ft)
+            except OSError:
+                pass  # the sensor is not up yet: asked again while no sample arrives
+
+    def _drain_ft(self) -> None:
+        sock = self.ft_sock
+        if sock is None:
+            return
+        cfg = self.config
+        while True:
+            try:
+                data, addr = sock.recvfrom(256)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # e.g. ICMP port unreachable while the sensor is down
+                return
+            if addr[1] != cfg.ft[1]:
+                self.counters["foreign"] += 1
+                continue
+            try:
+                rec = netft.decode_record(data)
+            except netft.RdtError:
+                self.counters["ft_malformed"] += 1
+                continue
+            wrench = rec.wrench(cfg.counts_per_force, cfg.counts_per_torque)
+            self._fn, self._ft = cfg.forces(wrench)
+            self._ft_time = time.monotonic()
+            self.counters["ft_samples"] += 1
+
+    # -- the pass ---------------------------------------------------------------------------
+    def run(self) -> dict:
+        """Serve one pass; returns the summary written to the manifest."""
+        cfg = self.config
+        self.policy.reset()
+        self._clamp.reset()
+        self._fn = self._ft = math.nan
+        self._ft_time = -math.inf
+        sel = selectors.DefaultSelector()
+        sel.register(self.robot_sock, selectors.EVENT_READ, "robot")
+        if self.ft_sock is not None:
+            sel.register(self.ft_sock, selectors.EVENT_READ, "ft")
+        self._start_ft()
+        started = time.monotonic()
+        last_packet = None
+        last_ft_request = started
+        last_status = started
+        controller = None
+        self._counter0 = None
+        self._tm0 = None
+        self._last_counter = None
+        self._last_answer = b""
+        self._sent_frame = (0.0,) * 6
+        reason = "controller timeout"
+        # opened before the first packet, so cycle 0 does not wait for the file system
+        self.log = PassLog(cfg.log_dir, {**cfg.meta, "protocol": cfg.protocol,
+                                         "relative": cfg.relative, "dt": cfg.dt},
+                           cfg.flush_every)
+        try:
+            while True:
+                now = time.monotonic()
+                limit = (cfg.start_timeout_s if last_packet is None else cfg.controller_timeout_s)
+                since = now - (started if last_packet is None else last_packet)
+                if since >= limit:
+                    reason = "no controller packet" if last_packet is None else reason
+                    break
+                if self.ft_sock is not None and now - self._ft_time > 1.0 \
+                        and now - last_ft_request > 1.0:
+                    self._start_ft()
+                    last_ft_request = now
+                if self.status is not None and now - last_status > 0.25:
+                    self.status(self.counters)
+                    last_status = now
+                events = sel.select(min(0.05, limit - since))
+                for key, _ in events:
+                    if key.data == "ft":
+                        self._drain_ft()
+                        continue
+                    while True:
+                        try:
+                            data, addr = self.robot_sock.recvfrom(65536)
+                        except (BlockingIOError, InterruptedError):
+                            break
+                        except OSError:
+                            break
+                        t_in = time.perf_counter_ns()
+                        if controller is None:
+                            controller = addr
+                        elif addr != controller:
+                            self.counters["foreign"] += 1
+                            continue
+                        self._drain_ft()
+                        if self._serve(data, addr, t_in):
+                            last_packet = time.monotonic()
+        finally:
+            sel.close()
+            summary = {"end": reason, **{k: v for k, v in self.counters.items()
+                                         if k not in ("last_fn", "flags")}}
+            if self.log is not None:
+                self.log.close(summary)
+        return summary
+
+    def _decode(self, data: bytes):
+        """(counter, t) of a controller packet, or None if it is not one."""
+        if self.config.protocol == "rsi":
+            packet = parse_rob(data)
+            return packet.ipoc, packet
+        msg = self._egm.parse_robot(data)
+        return msg.header.seqno, msg
+
+    def _serve(self, data: bytes, addr, t_in: int) -> bool:
+        cfg = self.config
+        egm = self._egm
+        try:
+            counter, packet = self._decode(data)
+        except (RsiError, egm.EgmError):
+            self.counters["malformed"] += 1
+            return False
+        if counter == self._last_counter:
+            self.counters["repeated"] += 1
+            self._send(self._last_answer, addr)
+            return True
+        if self._counter0 is None:
+            self._counter0 = counter
+        # the controller's clock: IPOC / EGM tm in ms, so t starts at 0 on the first packet
+        if cfg.protocol == "rsi":
+            t = (counter - self._counter0) * 1e-3
+        else:
+            if self._tm0 is None:
+                self._tm0 = packet.header.tm
+            t = ((packet.header.tm - self._tm0) & 0xFFFFFFFF) * 1e-3
+        if cfg.ft is None and cfg.protocol == "egm" and len(packet.measuredForce.force) >= 3:
+            self._fn, self._ft = cfg.forces(list(packet.measuredForce.force) + [0.0] * 3)
+            self._ft_time = time.monotonic()
+        age = time.monotonic() - self._ft_time
+        fn, ft = self._fn, self._ft
+        if age > cfg.ft_ramp_s:
+            c = self._clamp.apply(Correction(0.0, 0.0, 0.0, Flag.STALE), _STALE)
+            self.counters["ramped"] += 1
+            self.counters["stale"] += 1
+        elif age > cfg.ft_hold_s:
+            last = self._clamp.last()
+            c = self._clamp.apply(Correction(last[0], last[1], last[2], Flag.STALE), _STALE)
+            self.counters["stale"] += 1
+        else:
+            c = self.policy.step(Measurement(t, fn, ft))
+            c = self._clamp.apply(c, 0)
+        values = cfg.frame.to_frame(c[0], c[1], c[2])
+        if cfg.relative:
+            prev = self._sent_frame
+            out = tuple(v - p for v, p in zip(values, prev))
+        else:
+            out = values
+        self._sent_frame = values
+        answer = self._encode(counter, packet, out)
+        self._last_counter = counter
+        self._last_answer = answer
+        self._send(answer, addr)
+        answer_us = (time.perf_counter_ns() - t_in) / 1000.0
+        if answer_us > cfg.dt * 1e6:
+            self.counters["late_answers"] += 1
+        self.counters["cycles"] += 1
+        self.counters["last_fn"] = fn
+        self.counters["flags"] = int(c[3])
+        self.log.row(counter, t, fn, ft, c, answer_us)
+        return True
+
+    def _encode(self, counter: int, packet, out: tuple) -> bytes:
+        cfg = self.config
+        if cfg.protocol == "rsi":
+            values = dict.fromkeys((e.tag for e in cfg.rsi.receive), 0)
+            for e in cfg.rsi.receive:
+                if e.type == "STRING":
+                    values[e.tag] = ""
+            values.update(cfg.rsi_values)
+            for axis, v in zip("XYZABC", out):
+                values[f"RKorr.{axis}"] = v
+            return format_sen(cfg.rsi.sentype, counter, values, cfg.rsi.layout())
+        return self._egm.encode_sensor(counter, packet.header.tm, out[:3], (out[5], out[4], out[3]))
+
+    def _send(self, answer: bytes, addr) -> None:
+        try:
+            self.robot_sock.sendto(answer, addr)
+        except OSError:
+            pass  # the controller is gone: the watchdog ends the pass

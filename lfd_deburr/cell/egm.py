@@ -1,0 +1,107 @@
+"""ABB EGM: ``EgmRobot`` from the controller, ``EgmSensor`` back (protobuf proto2).
+
+The messages are declared in ``egm.proto`` beside this file with ABB's field numbers;
+``egm_pb2.py`` is generated from it (the command is in the ``.proto``). A datagram that does
+not parse, or is not an ``EgmRobot`` of type DATA with a sequence number, is an
+:class:`EgmError`: the bridge drops and counts it.
+"""
+
+from __future__ import annotations
+
+import math
+
+from google.protobuf.message import DecodeError
+
+from lfd_deburr.cell import egm_pb2 as pb
+
+__all__ = ["EgmError", "MAX_PACKET", "MSGTYPE_DATA", "MSGTYPE_CORRECTION",
+           "MSGTYPE_PATH_CORRECTION", "parse_robot", "encode_robot", "encode_sensor",
+           "encode_path_correction", "parse_sensor", "pb"]
+
+MAX_PACKET = 16384
+MSGTYPE_DATA = pb.EgmHeader.MSGTYPE_DATA  # 2
+MSGTYPE_CORRECTION = pb.EgmHeader.MSGTYPE_CORRECTION  # 3
+MSGTYPE_PATH_CORRECTION = pb.EgmHeader.MSGTYPE_PATH_CORRECTION  # 4
+
+
+class EgmError(ValueError):
+    """A datagram that is not a usable EGM message."""
+
+
+def parse_robot(data: bytes):
+    """Decode an ``EgmRobot``; :class:`EgmError` unless it has a header with ``seqno`` and
+    ``mtype`` DATA."""
+    if len(data) > MAX_PACKET:
+        raise EgmError(f"packet of {len(data)} bytes (> {MAX_PACKET})")
+    msg = pb.EgmRobot()
+    try:
+        msg.ParseFromString(data)
+    except (DecodeError, RuntimeError, ValueError) as exc:
+        raise EgmError(f"not an EgmRobot: {exc}") from None
+    if not msg.HasField("header") or not msg.header.HasField("seqno"):
+        raise EgmError("no header.seqno")
+    if msg.header.mtype != MSGTYPE_DATA:
+        raise EgmError(f"header.mtype {msg.header.mtype}, not DATA (2)")
+    return msg
+
+
+def _finite(*values: float) -> tuple:
+    return tuple(v if math.isfinite(v) else 0.0 for v in values)
+
+
+def encode_sensor(seqno: int, tm: int, pos, euler) -> bytes:
+    """``EgmSensor`` (mtype CORRECTION) whose planned Cartesian pose is ``pos`` (mm, x y z)
+    and ``euler`` (deg, x y z)."""
+    msg = pb.EgmSensor()
+    h = msg.header
+    h.seqno = seqno & 0xFFFFFFFF
+    h.tm = tm & 0xFFFFFFFF
+    h.mtype = MSGTYPE_CORRECTION
+    c = msg.planned.cartesian
+    c.pos.x, c.pos.y, c.pos.z = _finite(*pos)
+    c.euler.x, c.euler.y, c.euler.z = _finite(*euler)
+    return msg.SerializeToString()
+
+
+def encode_path_correction(seqno: int, tm: int, pos, age_ms: int) -> bytes:
+    """``EgmSensorPathCorr`` (mtype PATH_CORRECTION): ``pos`` (mm) in the path frame."""
+    msg = pb.EgmSensorPathCorr()
+    h = msg.header
+    h.seqno = seqno & 0xFFFFFFFF
+    h.tm = tm & 0xFFFFFFFF
+    h.mtype = MSGTYPE_PATH_CORRECTION
+    p = msg.pathCorr
+    p.pos.x, p.pos.y, p.pos.z = _finite(*pos)
+    p.age = max(0, int(age_ms)) & 0xFFFFFFFF
+    return msg.SerializeToString()
+
+
+def encode_robot(seqno: int, tm: int, pos=(0.0, 0.0, 0.0), force=None) -> bytes:
+    """An ``EgmRobot`` (mtype DATA), as a controller sends it (the fake controller's side);
+    ``force`` (6 values, N and N·m) fills ``measuredForce``."""
+    msg = pb.EgmRobot()
+    h = msg.header
+    h.seqno = seqno & 0xFFFFFFFF
+    h.tm = tm & 0xFFFFFFFF
+    h.mtype = MSGTYPE_DATA
+    fb = msg.feedBack.cartesian
+    fb.pos.x, fb.pos.y, fb.pos.z = pos
+    fb.orient.u0, fb.orient.u1, fb.orient.u2, fb.orient.u3 = 1.0, 0.0, 0.0, 0.0
+    msg.motorState.state = pb.EgmMotorState.MOTORS_ON
+    msg.mciState.state = pb.EgmMCIState.MCI_RUNNING
+    if force is not None:
+        msg.measuredForce.fcActive = True
+        msg.measuredForce.force.extend(float(f) for f in force)
+    return msg.SerializeToString()
+
+
+def parse_sensor(data: bytes):
+    """Decode an ``EgmSensor`` (the fake controller's side); :class:`EgmError` if not one."""
+    msg = pb.EgmSensor()
+    try:
+        msg.ParseFromString(data)
+    except (DecodeError, RuntimeError, ValueError) as exc:
+        raise EgmError(f"not an EgmSensor: {exc}") from None
+    if msg.header.mtype != MSGTYPE_CORRECTION or not msg.planned.HasField("cartesian"):
+        raise EgmError("not a CORRECTION with a planned pose")
+    return msg

@@ -1,0 +1,359 @@
+"""KUKA RSI: the XML packets and the cell's RSI Ethernet configuration file.
+
+The controller sends, once per cycle (4 ms or 12 ms), ``<Rob Type="KUKA">…<IPOC>n</IPOC></Rob>``;
+the sensor answers inside the same cycle ``<Sen Type="…">…<IPOC>n</IPOC></Sen>`` echoing IPOC.
+Which elements each side carries is the cell's ``RSI_EthernetConfig.xml``: ``<CONFIG>`` (with
+``<SENTYPE>``, the answer's ``Type``), ``<SEND>`` (what the controller sends) and ``<RECEIVE>``
+(what it expects back), each a list of ``<ELEMENT TAG TYPE INDX HOLDON>``. A dotted tag
+(``RKorr.X``) is an attribute of an element (``<RKorr X="…"/>``); a plain tag is the element's
+text (``<DiO>0</DiO>``); ``DEF_…`` tags are RSI's predefined ones.
+
+Parsing is expat with every DTD feature refused (a ``<!DOCTYPE``, an entity declaration or a
+reference to an undeclared entity fails the packet), packets over :data:`MAX_PACKET` bytes
+are refused unread, and a packet that is not a ``<Rob>`` with an integer ``IPOC`` is an
+:class:`RsiError`: the bridge drops and counts it, it never answers it.
+
+``Timeout`` of the RSI ETHERNET object counts late packets the controller tolerates before it
+stops the robot; the bridge's own watchdog is separate and in seconds (see
+:class:`lfd_deburr.cell.bridge.BridgeConfig`): a late answer on the controller's side is
+never repaired by the bridge, it only shows as a gap in IPOC.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from xml.parsers import expat
+
+from lfd_deburr.errors import InputError
+
+__all__ = ["MAX_PACKET", "RsiError", "RsiPacket", "RsiElement", "RsiConfig", "parse_xml",
+           "parse_rob", "format_sen", "format_rob", "read_rsi_config", "parse_rsi_config",
+           "CORRECTION_AXES"]
+
+#: Largest packet read (bytes); RSI packets are a few hundred bytes.
+MAX_PACKET = 8192
+#: The six components of an RSI Cartesian correction (mm, mm, mm, deg, deg, deg).
+CORRECTION_AXES = ("X", "Y", "Z", "A", "B", "C")
+_TYPES = ("BOOL", "LONG", "DOUBLE", "STRING")
+
+
+class RsiError(ValueError):
+    """A packet or document that is not well-formed, safe RSI XML."""
+
+
+class _Refused(Exception):
+    pass
+
+
+def _refuse(*_args):
+    raise _Refused("DTD, entity declarations and processing instructions are not accepted")
+
+
+def parse_xml(data: bytes, max_depth: int = 4) -> tuple[str, dict, list]:
+    """Parse a small XML document safely into ``(root tag, root attrs, children)``.
+
+    ``children`` is a list of ``(tag, attrs, text, grandchildren)`` tuples (recursive). Any
+    DOCTYPE, entity declaration, external entity, processing instruction or an element
+    deeper than ``max_depth`` raises :class:`RsiError`.
+    """
+    parser = expat.ParserCreate()
+    parser.StartDoctypeDeclHandler = _refuse
+    parser.EntityDeclHandler = _refuse
+    parser.UnparsedEntityDeclHandler = _refuse
+    parser.ExternalEntityRefHandler = _refuse
+    parser.ProcessingInstructionHandler = _refuse
+    root: list = []
+    stack: list = []
+
+    def start(tag, attrs):
+        if len(stack) >= max_depth:
+            raise _Refused(f"nested deeper than {max_depth}")
+        node = (tag, attrs, [], [])
+        if stack:
+            stack[-1][3].append(node)
+        else:
+            root.append(node)
+        stack.append(node)
+
+    def end(_tag):
+        stack.pop()
+
+    def chars(text):
+        if stack:
+            stack[-1][2].append(text)
+
+    parser.StartElementHandler = start
+    parser.EndElementHandler = end
+    parser.CharacterDataHandler = chars
+    try:
+        parser.Parse(data, True)
+    except expat.ExpatError as exc:
+        raise RsiError(f"not well-formed XML: {exc}") from None
+    except _Refused as exc:
+        raise RsiError(str(exc)) from None
+    if not root:
+        raise RsiError("no root element")
+
+    def freeze(node):
+        tag, attrs, text, kids = node
+        return tag, attrs, "".join(text).strip(), [freeze(k) for k in kids]
+
+    tag, attrs, _, kids = freeze(root[0])
+    return tag, attrs, kids
+
+
+@dataclass(frozen=True)
+class RsiPacket:
+    """One ``<Rob>`` packet: its IPOC and every element (attributes and text)."""
+
+    ipoc: int
+    type: str
+    elements: dict  # tag -> (attrs dict, text)
+
+    def value(self, tag: str) -> float:
+        """The number under ``tag``: ``"RIst.X"`` (an attribute) or ``"DiL"`` (text)."""
+        name, _, attr = tag.partition(".")
+        attrs, text = self.elements[name]
+        return float(attrs[attr] if attr else text)
+
+
+def parse_rob(data: bytes) -> RsiPacket:
+    """Decode a controller packet; raises :class:`RsiError` unless it is a ``<Rob>`` with an
+    integer ``IPOC`` (0 .. 2⁶⁴−1)."""
+    if len(data) > MAX_PACKET:
+        raise RsiError(f"packet of {len(data)} bytes (> {MAX_PACKET})")
+    tag, attrs, kids = parse_xml(data, max_depth=3)
+    if tag != "Rob":
+        raise RsiError(f"root element <{tag}>, not <Rob>")
+    elements = {}
+    for kid_tag, kid_attrs, text, _ in kids:
+        elements[kid_tag] = (kid_attrs, text)
+    if "IPOC" not in elements:
+        raise RsiError("no <IPOC>")
+    text = elements["IPOC"][1]
+    if not text.isdigit() or len(text) > 20 or int(text) >= 2 ** 64:
+        raise RsiError(f"IPOC {text[:30]!r} is not an unsigned integer")
+    return RsiPacket(int(text), attrs.get("Type", ""), elements)
+
+
+def _number(value, type_: str) -> str:
+    if type_ == "DOUBLE":
+        value = float(value)
+        if not math.isfinite(value):  # never put NaN/inf on the wire
+            value = 0.0
+        return f"{value:.6f}"
+    if type_ == "LONG":
+        return str(int(value))
+    if type_ == "BOOL":
+        return "1" if value else "0"
+    return str(value).replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;") \
+        .replace('"', "&quot;")
+
+
+def format_sen(sentype: str, ipoc: int, values: dict, layout: list[tuple[str, list]]) -> bytes:
+    """Encode the answer ``<Sen Type=sentype>…<IPOC>ipoc</IPOC></Sen>``.
+
+    ``layout`` lists ``(element, [(attr or "", TYPE, tag), ...])`` in the order of the
+    configuration; ``values`` maps each tag (``"RKorr.X"``, ``"DiO"``) to its value.
+    """
+    parts = [f'<Sen Type="{_number(sentype, "STRING")}">']
+    for element, attrs in layout:
+        if attrs and attrs[0][0]:
+            inner = " ".join(f'{a}="{_number(values[tag], t)}"' for a, t, tag in attrs)
+            parts.append(f"<{element} {inner} />")
+        else:
+            _, t, tag = attrs[0]
+            parts.append(f"<{element}>{_number(values[tag], t)}</{element}>")
+    parts.append(f"<IPOC>{int(ipoc)}</IPOC></Sen>")
+    return "".join(parts).encode("ascii", "xmlcharrefreplace")
+
+
+def format_rob(ipoc: int, elements: dict, type_: str = "KUKA") -> bytes:
+    """Encode a controller packet (the fake controller's side): ``elements`` maps an element
+    name to a dict of attributes (``{"RIst": {"X": 0.0, ...}}``) or to a text value."""
+    parts = [f'<Rob Type="{type_}">']
+    for name, value in elements.items():
+        if isinstance(value, dict):
+            inner = " ".join(f'{k}="{float(v):.6f}"' for k, v in value.items())
+            parts.append(f"<{name} {inner} />")
+        else:
+            parts.append(f"<{name}>{value}</{name}>")
+    parts.append(f"<IPOC>{int(ipoc)}</IPOC></Rob>")
+    return "".join(parts).encode("ascii")
+
+
+@dataclass(frozen=True)
+class RsiElement:
+    """One ``<ELEMENT>`` of the configuration."""
+
+    tag: str
+    type: str
+    indx: str
+    holdon: int | None
+
+
+@dataclass(frozen=True)
+class RsiConfig:
+    """The cell's RSI Ethernet configuration (see the module doc).
+
+    Attributes
+    ----------
+    sentype : str
+        ``<SENTYPE>``: the ``Type`` of every answer.
+    send : tuple of RsiElement
+        What the controller sends.
+    receive : tuple of RsiElement
+        What the controller expects back (the answer carries exactly these, minus the
+        ``DEF_`` ones it does not need, plus ``IPOC``).
+    source : str
+        The file it came from (for error messages).
+    """
+
+    sentype: str
+    send: tuple
+    receive: tuple
+    source: str = "rsi-config"
+    ip: str = ""
+    port: int | None = None
+
+    def correction_elements(self) -> dict:
+        """``{"X": RsiElement, ...}`` of the ``RKorr.*`` elements in RECEIVE."""
+        return {e.tag.split(".", 1)[1]: e for e in self.receive if e.tag.startswith("RKorr.")}
+
+    def layout(self) -> list[tuple[str, list]]:
+        """The answer's elements in configuration order: ``(element, [(attr, TYPE, tag)])``.
+
+        ``DEF_EStr`` is RSI's message string element, written as ``<EStr>``; the other
+        ``DEF_`` tags name controller-internal data and are not sent.
+        """
+        out: dict[str, list] = {}
+        for e in self.receive:
+            if e.tag == "DEF_EStr":
+                out.setdefault("EStr", []).append(("", "STRING", e.tag))
+                continue
+            if e.tag.startswith("DEF_"):
+                continue
+            name, _, attr = e.tag.partition(".")
+            out.setdefault(name, []).append((attr, e.type, e.tag))
+        return list(out.items())
+
+    def check(self, relative: bool, needed_axes=CORRECTION_AXES) -> None:
+        """Refuse a configuration the bridge cannot serve safely (:class:`InputError`
+        naming the element): no ``RKorr`` element, a correction axis the mapping needs that
+        is missing, or a HOLDON that makes a single late packet move the robot.
+
+        Absolute corrections need ``HOLDON="1"`` (with ``0`` RSI resets the correction to
+        zero on a late packet and the robot jumps back to the nominal path); relative
+        corrections need ``HOLDON="0"`` (with ``1`` RSI applies the last increment again).
+        """
+        korr = self.correction_elements()
+        if not korr:
+            raise InputError(f"{self.source}:RECEIVE", "has no correction element "
+                             "(RKorr.X … RKorr.C): the bridge has nothing to send the robot")
+        for axis in needed_axes:
+            if axis not in korr:
+                raise InputError(f"{self.source}:RKorr.{axis}",
+                                 "missing: the correction frame maps the process-frame "
+                                 "correction onto this axis")
+        for axis, e in korr.items():
+            if e.type != "DOUBLE":
+                raise InputError(f"{self.source}:{e.tag}", f"TYPE must be DOUBLE, got {e.type}")
+            if relative and e.holdon == 1:
+                raise InputError(f"{self.source}:{e.tag}", 'HOLDON="1" with relative '
+                                 "corrections: on a late packet RSI applies the last "
+                                 'increment again; set HOLDON="0"')
+            if not relative and e.holdon != 1:
+                raise InputError(f"{self.source}:{e.tag}", 'HOLDON="0" with absolute '
+                                 "corrections: on a single late packet RSI sets the "
+                                 "correction to zero and the robot jumps back; set "
+                                 'HOLDON="1" or use relative corrections')
+
+
+def _elements(node, source: str, section: str) -> tuple:
+    out = []
+    lists = [k for k in node[3] if k[0] == "ELEMENTS"] or [node]
+    for holder in lists:
+        for tag, attrs, _, _ in holder[3]:
+            if tag != "ELEMENT":
+                raise InputError(f"{source}:{section}", f"unexpected <{tag}>")
+            name = attrs.get("TAG", "")
+            if not name:
+                raise InputError(f"{source}:{section}", "an <ELEMENT> has no TAG")
+            type_ = attrs.get("TYPE", "").upper()
+            if type_ not in _TYPES:
+                raise InputError(f"{source}:{name}", f"unknown TYPE {attrs.get('TYPE')!r}; "
+                                 f"the bridge serves {', '.join(_TYPES)}")
+            holdon = attrs.get("HOLDON")
+            if holdon not in (None, "0", "1"):
+                raise InputError(f"{source}:{name}", f"HOLDON must be 0 or 1, got {holdon!r}")
+            out.append(RsiElement(name, type_, attrs.get("INDX", ""),
+                                  None if holdon is None else int(holdon)))
+    return tuple(out)
+
+
+def parse_rsi_config(data: bytes, source: str = "rsi-config") -> RsiConfig:
+    """Parse an ``RSI_EthernetConfig.xml`` (bytes); :class:`InputError` names the problem."""
+    try:
+        tag, _, kids = parse_xml(data, max_depth=6)
+    except RsiError as exc:
+        raise InputError(source, str(exc)) from None
+    sections = {k[0]: k for k in kids}
+    if "CONFIG" not in sections:
+        raise InputError(f"{source}:CONFIG", f"missing (root <{tag}>)")
+    config = {k[0]: k[2] for k in sections["CONFIG"][3]}
+    sentype = config.get("SENTYPE", "")
+    if not sentype:
+        raise InputError(f"{source}:SENTYPE", "missing or empty")
+    send = _elements(sections["SEND"], source, "SEND") if "SEND" in sections else ()
+    if "RECEIVE" not in sections:
+        raise InputError(f"{source}:RECEIVE", "missing: the bridge must know what to answer")
+    receive = _elements(sections["RECEIVE"], source, "RECEIVE")
+    port = config.get("PORT")
+    return RsiConfig(sentype, send, receive, source, config.get("IP_NUMBER", ""),
+                     int(port) if port and port.isdigit() else None)
+
+
+def read_rsi_config(path) -> RsiConfig:
+    """Read and parse the configuration file at ``path`` (``InputError`` if unreadable)."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise InputError(str(path), f"cannot read the RSI configuration: "
+                         f"{exc.strerror or exc}") from None
+    if len(data) > 1_000_000:
+        raise InputError(str(path), "larger than 1 MB: not an RSI configuration")
+    return parse_rsi_config(data, path.name)
+
+
+#: A minimal configuration for the simulated cell: absolute corrections held on late
+#: packets, the message string and one digital output.
+SIM_RSI_CONFIG = b"""<ROOT>
+  <CONFIG>
+    <IP_NUMBER>127.0.0.1</IP_NUMBER>
+    <PORT>49152</PORT>
+    <SENTYPE>LfdDeburr</SENTYPE>
+    <ONLYSEND>FALSE</ONLYSEND>
+  </CONFIG>
+  <SEND>
+    <ELEMENTS>
+      <ELEMENT TAG="DEF_RIst" TYPE="DOUBLE" INDX="INTERNAL" />
+      <ELEMENT TAG="DEF_Delay" TYPE="LONG" INDX="INTERNAL" />
+    </ELEMENTS>
+  </SEND>
+  <RECEIVE>
+    <ELEMENTS>
+      <ELEMENT TAG="DEF_EStr" TYPE="STRING" INDX="INTERNAL" />
+      <ELEMENT TAG="RKorr.X" TYPE="DOUBLE" INDX="1" HOLDON="1" />
+      <ELEMENT TAG="RKorr.Y" TYPE="DOUBLE" INDX="2" HOLDON="1" />
+      <ELEMENT TAG="RKorr.Z" TYPE="DOUBLE" INDX="3" HOLDON="1" />
+      <ELEMENT TAG="RKorr.A" TYPE="DOUBLE" INDX="4" HOLDON="1" />
+      <ELEMENT TAG="RKorr.B" TYPE="DOUBLE" INDX="5" HOLDON="1" />
+      <ELEMENT TAG="RKorr.C" TYPE="DOUBLE" INDX="6" HOLDON="1" />
+      <ELEMENT TAG="DiO" TYPE="LONG" INDX="7" HOLDON="1" />
+    </ELEMENTS>
+  </RECEIVE>
+</ROOT>
+"""
