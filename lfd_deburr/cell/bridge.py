@@ -168,8 +168,9 @@ class BridgeConfig:
 class PassLog:
     """The pass log: ``pass.csv`` (one row per answered cycle) + ``manifest.json``
     (dataset format, kind ``pass-log``). The manifest is written first (``status: open``)
-    and rewritten atomically when the pass ends; the CSV is flushed every few cycles, so a
-    killed bridge leaves a readable log up to its last flushed row."""
+    and rewritten atomically when the pass ends. Rows are handed to the OS in whole lines
+    (one ``write`` every ``flush_every`` rows), so a killed bridge leaves a readable log up
+    to its last flushed row, never half a row."""
 
     def __init__(self, folder: Path, meta: dict, flush_every: int = 25):
         self.folder = Path(folder)
@@ -177,9 +178,10 @@ class PassLog:
         self.meta = dict(meta)
         self.rows = 0
         self._flush_every = max(1, int(flush_every))
-        self._csv = open(self.folder / "pass.csv", "w", encoding="ascii", newline="")
-        self._csv.write(",".join(PASS_LOG_COLUMNS) + "\n")
-        self._csv.flush()
+        self._pending: list[str] = []
+        self._fd = os.open(self.folder / "pass.csv", os.O_WRONLY | os.O_CREAT | os.O_TRUNC,
+                           0o644)
+        os.write(self._fd, (",".join(PASS_LOG_COLUMNS) + "\n").encode("ascii"))
         self._write_manifest({"status": "open"})
 
     def _write_manifest(self, extra: dict) -> None:
@@ -194,20 +196,27 @@ class PassLog:
 
     def row(self, counter: int, t: float, fn: float, ft: float, c: Correction,
             answer_us: float) -> None:
+        """Append one cycle (s, N, N, correction in mm/deg/mm + flags, µs)."""
         fn = fn if math.isfinite(fn) else 0.0
         ft = ft if math.isfinite(ft) else 0.0
-        self._csv.write(f"{counter},{t:.6f},{fn:.5g},{ft:.5g},{c[0]:.7g},{c[1]:.7g},"
-                        f"{c[2]:.7g},{int(c[3])},{answer_us:.0f}\n")
+        self._pending.append(f"{counter},{t:.6f},{fn:.5g},{ft:.5g},{c[0]:.7g},{c[1]:.7g},"
+                             f"{c[2]:.7g},{int(c[3])},{answer_us:.0f}\n")
         self.rows += 1
-        if self.rows % self._flush_every == 0:
-            self._csv.flush()
+        if len(self._pending) >= self._flush_every:
+            self.flush()
+
+    def flush(self) -> None:
+        if self._pending and self._fd is not None:
+            os.write(self._fd, "".join(self._pending).encode("ascii"))
+            self._pending.clear()
 
     def close(self, summary: dict) -> None:
-        if self._csv.closed:
+        if self._fd is None:
             return
-        self._csv.flush()
-        os.fsync(self._csv.fileno())
-        self._csv.close()
+        self.flush()
+        os.fsync(self._fd)
+        os.close(self._fd)
+        self._fd = None
         self._write_manifest({"status": "closed", "cycles": self.rows, **summary})
 
 

@@ -1,0 +1,267 @@
+"""Cell bridge codecs: RSI XML and configuration, EGM protobuf, Net F/T RDT, frames."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import numpy as np
+import pytest
+
+from lfd_deburr.cell import egm, netft, rsi
+from lfd_deburr.cell.frames import CorrectionFrame, WrenchToForces, euler_zyx, rotation_zyx
+from lfd_deburr.errors import InputError
+
+# -- RSI packets --------------------------------------------------------------------------
+
+
+def test_rob_round_trip_and_sen_answer():
+    data = rsi.format_rob(1234568, {"RIst": {"X": 1.5, "Y": -2.0, "Z": 3.25, "A": 0.0,
+                                              "B": 0.0, "C": 0.0}, "Delay": {"D": 0}})
+    packet = rsi.parse_rob(data)
+    assert packet.ipoc == 1234568 and packet.type == "KUKA"
+    assert packet.value("RIst.Z") == 3.25
+    config = rsi.parse_rsi_config(rsi.SIM_RSI_CONFIG)
+    values = {e.tag: 0 for e in config.receive} | {"DEF_EStr": 'a<b&"c"', "RKorr.Z": -0.0123}
+    answer = rsi.format_sen(config.sentype, packet.ipoc, values, config.layout())
+    tag, attrs, kids = rsi.parse_xml(answer)
+    assert tag == "Sen" and attrs == {"Type": "LfdDeburr"}
+    children = {k[0]: k for k in kids}
+    assert children["IPOC"][2] == "1234568"
+    assert children["RKorr"][1]["Z"] == "-0.012300"
+    assert children["EStr"][2] == 'a<b&"c"'  # escaped on the wire, the same text back
+    assert list(children) == ["EStr", "RKorr", "DiO", "IPOC"]  # the configuration's order
+
+
+BILLION_LAUGHS = (b'<?xml version="1.0"?><!DOCTYPE Rob [<!ENTITY a "aaaaaaaaaa">'
+                  b'<!ENTITY b "&a;&a;&a;&a;&a;&a;&a;&a;&a;&a;">]><Rob><IPOC>1</IPOC>'
+                  b'<X>&b;</X></Rob>')
+EXTERNAL = (b'<?xml version="1.0"?><!DOCTYPE Rob [<!ENTITY x SYSTEM "file:///etc/passwd">]>'
+            b'<Rob><IPOC>1</IPOC><X>&x;</X></Rob>')
+
+
+@pytest.mark.parametrize("data", [
+    b"",
+    b"<Rob><IPOC>12</IPOC>",  # truncated
+    b"<Rob Type='KUKA'><IPOC>12</IPOC></Rob",  # truncated in the last tag
+    b"\x00\xff\x10garbage",
+    b'<Sen Type="x"><IPOC>1</IPOC></Sen>',  # a foreign (answer) packet
+    b"<Rob><RIst X='1'/></Rob>",  # no IPOC
+    b"<Rob><IPOC>-3</IPOC></Rob>",
+    b"<Rob><IPOC>1e3</IPOC></Rob>",
+    b"<Rob><IPOC>99999999999999999999999</IPOC></Rob>",
+    BILLION_LAUGHS,
+    EXTERNAL,
+    b"<?xml-stylesheet href='x'?><Rob><IPOC>1</IPOC></Rob>",
+    b"<Rob><a><b><c><d>1</d></c></b></a><IPOC>1</IPOC></Rob>",  # nested too deep
+    b"<Rob><IPOC>1</IPOC></Rob>" + b" " * rsi.MAX_PACKET,  # oversize
+    b"<Rob><IPOC>&undefined;</IPOC></Rob>",
+])
+def test_malformed_or_foreign_rob_is_refused(data):
+    with pytest.raises(rsi.RsiError):
+        rsi.parse_rob(data)
+
+
+# -- RSI configuration --------------------------------------------------------------------
+
+def _config(receive: str, sentype: str = "ImFree") -> bytes:
+    return (f"<ROOT><CONFIG><IP_NUMBER>127.0.0.1</IP_NUMBER><PORT>49152</PORT>"
+            f"<SENTYPE>{sentype}</SENTYPE></CONFIG><SEND><ELEMENTS>"
+            f'<ELEMENT TAG="DEF_RIst" TYPE="DOUBLE" INDX="INTERNAL" /></ELEMENTS></SEND>'
+            f"<RECEIVE><ELEMENTS>{receive}</ELEMENTS></RECEIVE></ROOT>").encode()
+
+
+def _korr(holdon: str = "1", axes="XYZABC", type_="DOUBLE") -> str:
+    return "".join(f'<ELEMENT TAG="RKorr.{a}" TYPE="{type_}" INDX="{i}" HOLDON="{holdon}" />'
+                   for i, a in enumerate(axes, 1))
+
+
+def test_sim_config_is_served():
+    config = rsi.parse_rsi_config(rsi.SIM_RSI_CONFIG)
+    assert config.sentype == "LfdDeburr" and config.port == 49152
+    assert set(config.correction_elements()) == set("XYZABC")
+    config.check(relative=False)
+
+
+def test_config_without_correction_element_is_refused():
+    config = rsi.parse_rsi_config(_config('<ELEMENT TAG="DiO" TYPE="LONG" INDX="7" />'), "c.xml")
+    with pytest.raises(InputError, match="no correction element") as err:
+        config.check(relative=False)
+    assert err.value.field == "c.xml:RECEIVE"
+
+
+def test_unknown_type_is_refused_naming_the_element():
+    with pytest.raises(InputError, match="unknown TYPE 'FLOAT'") as err:
+        rsi.parse_rsi_config(_config(_korr() + '<ELEMENT TAG="Foo" TYPE="FLOAT" INDX="8" />'),
+                             "c.xml")
+    assert err.value.field == "c.xml:Foo"
+
+
+def test_absolute_with_holdon_0_is_refused_with_the_reason():
+    config = rsi.parse_rsi_config(_config(_korr("0")), "c.xml")
+    with pytest.raises(InputError, match="jumps back") as err:
+        config.check(relative=False)
+    assert err.value.field == "c.xml:RKorr.X"
+    config.check(relative=True)  # relative corrections: a late packet adds nothing
+
+
+def test_relative_with_holdon_1_is_refused():
+    config = rsi.parse_rsi_config(_config(_korr("1")), "c.xml")
+    with pytest.raises(InputError, match="increment again"):
+        config.check(relative=True)
+
+
+def test_missing_axis_the_frame_needs_is_refused():
+    config = rsi.parse_rsi_config(_config(_korr("1", axes="XYZ")), "c.xml")
+    config.check(relative=False, needed_axes=("X", "Z"))  # a frame that needs no rotation
+    needed = CorrectionFrame().needed_axes()  # dv needs a rotation: B
+    with pytest.raises(InputError, match="missing") as err:
+        config.check(relative=False, needed_axes=needed)
+    assert err.value.field == "c.xml:RKorr.B"
+
+
+def test_config_doctype_and_missing_parts_are_refused():
+    with pytest.raises(InputError, match="DTD"):
+        rsi.parse_rsi_config(b"<!DOCTYPE ROOT []>" + _config(_korr()))
+    with pytest.raises(InputError, match="SENTYPE"):
+        rsi.parse_rsi_config(_config(_korr(), sentype=""))
+    with pytest.raises(InputError, match="RECEIVE"):
+        rsi.parse_rsi_config(b"<ROOT><CONFIG><SENTYPE>x</SENTYPE></CONFIG></ROOT>")
+    with pytest.raises(InputError, match="HOLDON"):
+        rsi.parse_rsi_config(_config(_korr("2")))
+
+
+# -- EGM --------------------------------------------------------------------------------------
+
+def test_egm_robot_round_trip_and_abb_field_numbers():
+    data = egm.encode_robot(7, 28, pos=(1.0, 2.0, 3.0), force=(1, 2, 3, 4, 5, 6))
+    msg = egm.parse_robot(data)
+    assert (msg.header.seqno, msg.header.tm, msg.header.mtype) == (7, 28, 2)
+    assert list(msg.measuredForce.force) == [1, 2, 3, 4, 5, 6]
+    # EgmRobot.header is field 1 (length-delimited: 0x0a); EgmHeader: seqno 1 (0x08),
+    # tm 2 (0x10), mtype 3 (0x18) = DATA (2)
+    assert data.startswith(bytes([0x0A, 6, 0x08, 7, 0x10, 28, 0x18, 2]))
+    assert bytes([0x4A]) in data  # measuredForce is field 9
+
+
+def test_egm_sensor_wire_layout():
+    data = egm.encode_sensor(7, 28, (0.5, 0.0, -0.25), (0.0, -0.3, 0.0))
+    msg = egm.parse_sensor(data)
+    c = msg.planned.cartesian
+    assert (msg.header.seqno, msg.header.mtype) == (7, 3)
+    assert (c.pos.x, c.pos.z, c.euler.y) == (0.5, -0.25, -0.3)
+    # EgmSensor: header field 1, planned field 2 (0x12); EgmPlanned.cartesian field 2 (0x12);
+    # EgmPose.pos field 1 (0x0a) of 27 bytes: three doubles x 1, y 2, z 3 (0x09, 0x11, 0x19)
+    header = bytes([0x0A, 6, 0x08, 7, 0x10, 28, 0x18, 3])
+    assert data.startswith(header)
+    rest = data[len(header):]
+    assert rest[0] == 0x12 and rest[2] == 0x12 and rest[4] == 0x0A and rest[5] == 27
+    assert rest[6] == 0x09 and struct.unpack("<d", rest[7:15])[0] == 0.5
+    corr = egm.pb.EgmSensorPathCorr.FromString(egm.encode_path_correction(1, 2, (0, 0, 1), 5))
+    assert corr.header.mtype == 4 and corr.pathCorr.age == 5 and corr.pathCorr.pos.z == 1
+
+
+@pytest.mark.parametrize("data", [
+    b"",  # parses as an empty message: no header
+    egm.encode_robot(7, 28)[:-3],  # truncated
+    b"\xff\xff\xff\xff\xff",
+    egm.encode_sensor(1, 2, (0, 0, 0), (0, 0, 0)),  # a sensor message: mtype CORRECTION
+    b"<Rob><IPOC>1</IPOC></Rob>",  # an RSI packet on the EGM port
+    bytes([0x0A, 2, 0x10, 5]),  # a header without seqno
+])
+def test_malformed_or_foreign_egm_is_refused(data):
+    with pytest.raises(egm.EgmError):
+        egm.parse_robot(data)
+
+
+def test_egm_non_finite_never_reaches_the_wire():
+    msg = egm.parse_sensor(egm.encode_sensor(1, 2, (math.nan, math.inf, 1.0), (0, 0, 0)))
+    assert (msg.planned.cartesian.pos.x, msg.planned.cartesian.pos.y) == (0.0, 0.0)
+
+
+# -- Net F/T RDT ---------------------------------------------------------------------------
+
+def test_rdt_request_bytes():
+    assert netft.encode_request(netft.CMD_START) == bytes.fromhex("1234000200000000")
+    assert netft.encode_request(netft.CMD_BIAS, 0) == bytes.fromhex("1234004200000000")
+    assert netft.decode_request(bytes.fromhex("1234000000000005")) == (netft.CMD_STOP, 5)
+
+
+def test_rdt_record_round_trip_and_scale():
+    data = netft.encode_record(10, 20, 0, (1_000_000, -2_500_000, 21_000_000, 1, 2, 3))
+    assert len(data) == 36 and data[:4] == b"\x00\x00\x00\x0a"
+    rec = netft.decode_record(data)
+    assert (rec.rdt_sequence, rec.ft_sequence, rec.status) == (10, 20, 0)
+    assert rec.wrench(1e6, 1e6)[:3] == (1.0, -2.5, 21.0)
+    saturated = netft.decode_record(netft.encode_record(0, 0, 0, (1e12, -1e12, 0, 0, 0, 0)))
+    assert saturated.counts[:2] == (2 ** 31 - 1, -2 ** 31)
+
+
+@pytest.mark.parametrize("data", [b"", b"\x12\x34\x00\x02", bytes(35), bytes(37),
+                                  bytes(8)])
+def test_malformed_rdt_is_refused(data):
+    with pytest.raises(netft.RdtError):
+        netft.decode_record(data)
+    if len(data) != 8 or data[:2] != b"\x12\x34":
+        with pytest.raises(netft.RdtError):
+            netft.decode_request(data)
+
+
+# -- frames ---------------------------------------------------------------------------------
+
+def test_known_tilt_and_offset_give_the_expected_rkorr():
+    # tool tip 40 mm across the cut from the rotation origin; the controller's TCP is the
+    # tip; tilt +0.5 deg (from +x toward +z: a rotation of -0.5 deg about +y)
+    frame = CorrectionFrame(tcp="tip", tool_offset=(40.0, 0.0))
+    x, y, z, a, b, c = frame.to_frame(-0.1, 0.5, 0.0)
+    s = math.sin(math.radians(0.5))
+    assert b == pytest.approx(-0.5) and a == pytest.approx(0.0) and c == pytest.approx(0.0)
+    # the rotation about the origin lifts the tip by 40 sin(0.5°) and pulls it in x
+    assert z == pytest.approx(-0.1 + 40.0 * s)
+    assert x == pytest.approx(-40.0 * (1 - math.cos(math.radians(0.5))))
+    assert y == 0.0
+    # the TCP at the origin: the correction as it is
+    assert CorrectionFrame().to_frame(-0.1, 0.5, 0.02)[:3] == pytest.approx((0.02, 0.0, -0.1))
+    # DMP-AL's own dx keeps the tip in place: then the tip moves only by dz
+    from lfd_deburr.control.compensator import tip_compensation
+
+    keep_x, keep_z = tip_compensation(0.5, 40.0, 0.0)
+    x, _, z, *_ = frame.to_frame(-0.1 + keep_z, 0.5, keep_x)
+    assert (x, z) == pytest.approx((0.0, -0.1))
+
+
+def test_base_frame_rotated_workpiece():
+    # the workpiece's feed y runs along base -x, its normal along base +z
+    # (to_workpiece maps base points into the process frame)
+    r_bp = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # process→base
+    t = np.eye(4)
+    t[:3, :3] = r_bp.T
+    frame = CorrectionFrame.base_from_workpiece(t)
+    x, y, z, a, b, c = frame.to_frame(-0.2, 0.3, 0.05)
+    assert (x, y, z) == pytest.approx((0.0, 0.05, -0.2))  # process x is base +y
+    # the tilt is about process +y = base -x: a rotation of +0.3 deg about base x
+    assert (a, b, c) == pytest.approx((0.0, 0.0, 0.3))
+    assert frame.from_frame(x, y, z, a, b, c) == pytest.approx((-0.2, 0.3, 0.05))
+    assert set(frame.needed_axes()) == {"Y", "Z", "C"}  # nothing moves along base x
+
+
+def test_euler_round_trip_and_frame_inverse():
+    r = rotation_zyx(10.0, -20.0, 30.0)
+    assert euler_zyx(r) == pytest.approx((10.0, -20.0, 30.0))
+    tilted = CorrectionFrame(rotation_zyx(15.0, 5.0, -7.0), tcp="tip", tool_offset=(35, 12))
+    for dz, dv, dx in [(0.0, 0.0, 0.0), (-0.1, 0.3, 0.01), (0.2, -1.5, -0.3)]:
+        assert tilted.from_frame(*tilted.to_frame(dz, dv, dx)) == pytest.approx((dz, dv, dx))
+
+
+def test_wrench_to_forces_equals_the_calibration_package():
+    from calibration.ft import process_forces_from_raw
+    from calibration.profile import default_profile
+
+    rot = rotation_zyx(0.0, 0.0, 180.0)  # sensor mounted upside down
+    profile = default_profile().updated(ft_sensor={
+        "rotation_to_process": rot.tolist(), "bias": [0.5, -0.2, 1.0, 0.01, 0.0, -0.02],
+        "tool_mass": 1.2, "tool_com": [0.0, 3.0, 40.0]})
+    down = (0.0, 0.0, 1.0)  # gravity in the (upside-down) sensor frame
+    convert = WrenchToForces(rot, profile.ft_sensor.bias, 1.2, (0.0, 3.0, 40.0), down)
+    wrench = np.array([1.0, 7.0, -30.0, 0.1, 0.2, 0.3])
+    assert convert(wrench.tolist()) == pytest.approx(process_forces_from_raw(wrench, down, profile))
