@@ -419,11 +419,13 @@ class Bridge:
             c = self._clamp.apply(c, 0)
         values = cfg.frame.to_frame(c[0], c[1], c[2])
         if cfg.relative:
+            # the increment as the wire carries it (1e-6), measured from the sum of what was
+            # sent, so the controller's running sum never drifts from the correction
             prev = self._sent_frame
-            out = tuple(v - p for v, p in zip(values, prev))
+            out = tuple(round(v - p, 6) for v, p in zip(values, prev))
+            self._sent_frame = tuple(p + o for p, o in zip(prev, out))
         else:
             out = values
-        self._sent_frame = values
         answer = self._encode(counter, packet, out)
         self._last_counter = counter
         self._last_answer = answer

@@ -4,8 +4,8 @@ The same plant, sensor and seeds as :func:`lfd_deburr.sim.runner.run_pass`, with
 replaced by whatever answers over UDP. Per cycle k (every ``dt`` of wall-clock time):
 
 1. the answer to packet k−1, if it arrived in time, is applied (absolute: taken as the
-   correction, held when missing, as RSI with ``HOLDON="1"``; relative: added to the
-   accumulated correction, nothing when missing);
+   correction, held when missing, as RSI with ``HOLDON="1"``; relative: added component
+   by component to the accumulated correction, nothing when missing, ``HOLDON="0"``);
 2. the plant cuts; the sensor reads;
 3. the F/T record goes to whoever asked for streaming (RDT), then the controller packet k
    (RSI ``<Rob>`` with IPOC, or EGM ``EgmRobot`` with seqno) to the bridge;
@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from lfd_deburr.cell import egm, netft
-from lfd_deburr.cell.frames import CorrectionFrame, euler_zyx, rotation_zyx
+from lfd_deburr.cell.frames import CorrectionFrame
 from lfd_deburr.cell.rsi import RsiError, format_rob, parse_xml
 from lfd_deburr.sim.config import SimConfig
 from lfd_deburr.sim.plant import ForceSensor, Plant
@@ -48,6 +48,7 @@ class CellRun:
     garbage: int = 0
     echo_mismatch: int = 0
     counters: list = field(default_factory=list)
+    wire: list = field(default_factory=list)  # (k, X, Y, Z, A, B, C) of each answer applied
     max_abs_correction: float = 0.0
 
 
@@ -172,7 +173,7 @@ class FakeCell:
         sel.register(self.ctrl, selectors.EVENT_READ)
         frame = self.frame
         dz = dv = dx = 0.0
-        acc_r, acc_t = np.eye(3), np.zeros(3)  # relative mode: the accumulated correction
+        acc = [0.0] * 6  # relative mode: the accumulated correction (X, Y, Z, A, B, C)
         pending = None  # the answer to apply in the next cycle
         ipoc0 = 1_000_000
         t0 = time.monotonic()
@@ -180,10 +181,9 @@ class FakeCell:
             self._poll_ft_requests()
             if pending is not None:
                 if self.relative:
-                    x, y, z, a, b, c = pending
-                    acc_r = rotation_zyx(a, b, c) @ acc_r
-                    acc_t = acc_t + np.array([x, y, z])
-                    dz, dv, dx = frame.from_frame(*acc_t, *euler_zyx(acc_r))
+                    # RSI adds relative corrections component by component (X … C)
+                    acc = [a + p for a, p in zip(acc, pending)]
+                    dz, dv, dx = frame.from_frame(*acc)
                 else:
                     dz, dv, dx = frame.from_frame(*pending)
                 run.max_abs_correction = max(run.max_abs_correction, abs(dz), abs(dx))
@@ -245,6 +245,7 @@ class FakeCell:
                         run.late += 1
                         continue
                     pending = values
+                    run.wire.append((k, *values))
                     run.answers += 1
                     got = True
             if self.realtime:
