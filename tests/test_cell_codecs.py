@@ -265,3 +265,12 @@ def test_wrench_to_forces_equals_the_calibration_package():
     convert = WrenchToForces(rot, profile.ft_sensor.bias, 1.2, (0.0, 3.0, 40.0), down)
     wrench = np.array([1.0, 7.0, -30.0, 0.1, 0.2, 0.3])
     assert convert(wrench.tolist()) == pytest.approx(process_forces_from_raw(wrench, down, profile))
+
+
+def test_fast_to_frame_equals_the_matrix_pose():
+    frames = [CorrectionFrame(), CorrectionFrame(rotation_zyx(15.0, 5.0, -7.0), "tip", (35, 12)),
+              CorrectionFrame(rotation_zyx(-120.0, 40.0, 170.0), "origin", (0, 0))]
+    for frame in frames:
+        for dz, dv, dx in [(0.0, 0.0, 0.0), (-0.1, 0.3, 0.01), (0.2, -1.5, -0.3)]:
+            rot, t = frame.pose(dz, dv, dx)
+            assert frame.to_frame(dz, dv, dx) == pytest.approx((*t, *euler_zyx(rot)), abs=1e-12)

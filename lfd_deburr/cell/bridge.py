@@ -50,6 +50,7 @@ __all__ = ["BridgeConfig", "Bridge", "PassLog", "PASS_LOG_COLUMNS", "parse_addre
 #: Columns of the pass log's CSV (units: s, N, mm, deg, mm, bit set, µs).
 PASS_LOG_COLUMNS = ("counter", "t", "fn", "ft", "dz", "dv", "dx", "flags", "answer_us")
 _STALE = int(Flag.STALE)
+_KORR_TAGS = tuple(f"RKorr.{axis}" for axis in "XYZABC")
 _ZERO = Correction()
 
 
@@ -254,6 +255,15 @@ class Bridge:
         from lfd_deburr.cell import egm  # protobuf: imported once, not in the first cycle
 
         self._egm = egm
+        if config.rsi is not None:  # the answer's fixed parts, built once
+            self._rsi_layout = config.rsi.layout()
+            values = {e.tag: ("" if e.type == "STRING" else 0) for e in config.rsi.receive}
+            unknown = set(config.rsi_values) - set(values)
+            if unknown:
+                raise InputError(f"rsi.values.{sorted(unknown)[0]}",
+                                 "not a RECEIVE element of the RSI configuration")
+            values.update(config.rsi_values)
+            self._rsi_values = values
         # warm the per-cycle path (first calls allocate), so cycle 0 answers in time
         self.config.frame.to_frame(0.0, 0.0, 0.0)
 
@@ -442,14 +452,10 @@ class Bridge:
     def _encode(self, counter: int, packet, out: tuple) -> bytes:
         cfg = self.config
         if cfg.protocol == "rsi":
-            values = dict.fromkeys((e.tag for e in cfg.rsi.receive), 0)
-            for e in cfg.rsi.receive:
-                if e.type == "STRING":
-                    values[e.tag] = ""
-            values.update(cfg.rsi_values)
-            for axis, v in zip("XYZABC", out):
-                values[f"RKorr.{axis}"] = v
-            return format_sen(cfg.rsi.sentype, counter, values, cfg.rsi.layout())
+            values = self._rsi_values
+            for tag, v in zip(_KORR_TAGS, out):
+                values[tag] = v
+            return format_sen(cfg.rsi.sentype, counter, values, self._rsi_layout)
         return self._egm.encode_sensor(counter, packet.header.tm, out[:3], (out[5], out[4], out[3]))
 
     def _send(self, answer: bytes, addr) -> None:

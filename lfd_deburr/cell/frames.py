@@ -120,11 +120,34 @@ class CorrectionFrame:
         rot = r @ _tilt(dv) @ r.T
         return rot, t
 
-    def to_frame(self, dz: float, dv: float, dx: float) -> tuple:
-        """(X, Y, Z, A, B, C): mm and deg, R = Rz(A)·Ry(B)·Rx(C)."""
-        rot, t = self.pose(dz, dv, dx)
-        a, b, c = euler_zyx(rot)
-        return float(t[0]), float(t[1]), float(t[2]), a, b, c
+    def to_frame(self, dz: float, dv: float, dx: float, _sin=math.sin, _cos=math.cos,
+                 _atan2=math.atan2, _asin=math.asin) -> tuple:
+        """(X, Y, Z, A, B, C): mm and deg, R = Rz(A)·Ry(B)·Rx(C).
+
+        The per-cycle path: plain floats (a 3×3 numpy product costs more than the whole
+        answer); :meth:`pose` is the same in numpy, and a test keeps them equal."""
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self.process_to_frame
+        a = dv * _DEG
+        c, s = _cos(a), _sin(a)
+        if self.tcp == "tip":
+            d_x, d_z = self.tool_offset
+            tx = dx - (d_x * (1.0 - c) + d_z * s)
+            tz = dz - (-d_x * s + d_z * (1.0 - c))
+        else:
+            tx, tz = dx, dz
+        # M = R · T(dv) with T = [[c, 0, -s], [0, 1, 0], [s, 0, c]]; rot = M · Rᵀ
+        m00, m01, m02 = r00 * c + r02 * s, r01, r02 * c - r00 * s
+        m10, m11, m12 = r10 * c + r12 * s, r11, r12 * c - r10 * s
+        m20, m21, m22 = r20 * c + r22 * s, r21, r22 * c - r20 * s
+        q00 = m00 * r00 + m01 * r01 + m02 * r02
+        q10 = m10 * r00 + m11 * r01 + m12 * r02
+        q20 = m20 * r00 + m21 * r01 + m22 * r02
+        q21 = m20 * r10 + m21 * r11 + m22 * r12
+        q22 = m20 * r20 + m21 * r21 + m22 * r22
+        b = -q20
+        b = 1.0 if b > 1.0 else (-1.0 if b < -1.0 else b)
+        return (r00 * tx + r02 * tz, r10 * tx + r12 * tz, r20 * tx + r22 * tz,
+                _atan2(q10, q00) / _DEG, _asin(b) / _DEG, _atan2(q21, q22) / _DEG)
 
     def from_frame(self, x: float, y: float, z: float, a: float, b: float, c: float) -> tuple:
         """The process-frame (dz, dv, dx) of a correction given in the frame (inverse of

@@ -1,0 +1,201 @@
+"""Answer time of the cell bridge over loopback UDP, beside a bare UDP echo (DESIGN §9).
+
+    .venv/bin/python benchmarks/bench_bridge.py [--seconds 60] [--cycles-ms 4,1] [--protocol rsi]
+
+Starts, on loopback ports of this machine:
+
+1. ``lfd-deburr bridge`` (RSI or EGM, DMP-AL with a model fitted to the simulator's law,
+   the default calibration), its F/T from a fake Net F/T sensor in this process;
+2. a bare UDP echo process (non-blocking socket and a selector, as the bridge), which
+   sends each datagram back.
+
+This process is the controller: every cycle it sends one F/T record (the sensor), then the
+controller packet to the bridge and waits for the answer, then the same bytes to the echo
+and waits for them: the answer time is controller send → answer received, the echo's is
+the same for the bare round trip, measured in the same cycle (a paired comparison: a hiccup
+of the host lands on both alike). Cycles are paced by the deadline clock. One bridge per
+cycle time (its ``--dt``), ``--seconds`` each.
+
+Targets: p99 ≤ 1.3 × the echo's p99, and no answer later than 2 ms at the 4 ms cycle.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from lfd_deburr.cell import egm, netft  # noqa: E402
+from lfd_deburr.cell.rsi import SIM_RSI_CONFIG, format_rob  # noqa: E402
+
+ECHO = """
+import selectors, socket, sys
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.bind(("127.0.0.1", 0)); s.setblocking(False)
+print(s.getsockname()[1], flush=True)
+sel = selectors.DefaultSelector(); sel.register(s, selectors.EVENT_READ)
+while True:
+    sel.select(1.0)
+    while True:
+        try:
+            data, addr = s.recvfrom(65536)
+        except BlockingIOError:
+            break
+        s.sendto(data, addr)
+"""
+
+
+def _model(path: Path) -> Path:
+    from lfd_deburr.force_models import RBFForceModel
+    from lfd_deburr.training import build_artifact
+
+    rng = np.random.default_rng(0)
+    fn = rng.uniform(3.0, 30.0, 300)
+    art = build_artifact(RBFForceModel().fit(fn[:, None], fn / 290.0), tau_z=0.05,
+                         deviation=RBFForceModel().fit(fn[:, None], 0.01 * fn), tau_v=0.08)
+    path.write_text(json.dumps(art))
+    return path
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait(sock: socket.socket, deadline: float, match) -> float | None:
+    """Time (perf_counter) the datagram ``match`` accepts arrived, or None by ``deadline``;
+    a late answer to an earlier cycle is read and discarded."""
+    while True:
+        left = deadline - time.perf_counter()
+        if left <= 0:
+            return None
+        sock.settimeout(left)
+        try:
+            data = sock.recv(65536)
+        except socket.timeout:
+            return None
+        if match(data):
+            return time.perf_counter()
+
+
+def run_phase(protocol: str, dt: float, seconds: float, tmp: Path, model: Path) -> dict:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    sensor = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sensor.bind(("127.0.0.1", 0))
+    port = _free_port()
+    cmd = [sys.executable, "-m", "lfd_deburr", "bridge", "--robot",
+           f"{protocol}://127.0.0.1:{port}", "--ft", f"netft://127.0.0.1:{sensor.getsockname()[1]}",
+           "--model", str(model), "--policy", "dmp-al", "--dt", str(dt), "--quiet",
+           "--log-dir", str(tmp / f"log-{protocol}-{dt}")]
+    if protocol == "rsi":
+        (tmp / "rsi.xml").write_bytes(SIM_RSI_CONFIG)
+        cmd += ["--rsi-config", str(tmp / "rsi.xml")]
+    bridge = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+    echo = subprocess.Popen([sys.executable, "-c", ECHO], stdout=subprocess.PIPE, text=True)
+    echo_port = int(echo.stdout.readline())
+    ctrl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # to the bridge
+    ctrl.bind(("127.0.0.1", 0))
+    ectl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # to the echo
+    ectl.bind(("127.0.0.1", 0))
+    try:
+        sensor.settimeout(60)
+        data, ft_client = sensor.recvfrom(64)  # the bridge asks the sensor to stream
+        assert netft.decode_request(data)[0] == netft.CMD_START
+        n = int(seconds / dt)
+        bridge_rt = np.full(n, np.nan)
+        echo_rt = np.full(n, np.nan)
+        t0 = time.perf_counter() + 0.05
+        step_ms = max(1, int(round(dt * 1000)))
+        for k in range(n):
+            due = t0 + k * dt
+            if time.perf_counter() - due > dt:  # this process fell behind: re-anchor
+                t0 += time.perf_counter() - due
+                due = t0 + k * dt
+            while (left := due - time.perf_counter()) > 0:
+                time.sleep(left if left > 0.0005 else 0)
+            fn = 20.0 + np.sin(k * dt)  # a force the policy follows
+            sensor.sendto(netft.encode_record(k, k, 0, (0, -7e6, fn * 1e6, 0, 0, 0)), ft_client)
+            if protocol == "rsi":
+                ipoc = 1_000_000 + k * step_ms
+                packet = format_rob(ipoc, {"RIst": {"X": 0.0, "Y": 0.0, "Z": 0.0}})
+                tail = f"<IPOC>{ipoc}</IPOC></Sen>".encode()
+
+                def answers(data, tail=tail):
+                    return data.endswith(tail)
+            else:
+                packet = egm.encode_robot(k + 1, k * step_ms)
+
+                def answers(data, seqno=k + 1):
+                    try:
+                        return egm.parse_sensor(data).header.seqno == seqno
+                    except egm.EgmError:
+                        return False
+            # an answer later than one cycle after its packet is lost
+            sent = time.perf_counter()
+            ctrl.sendto(packet, ("127.0.0.1", port))
+            got = _wait(ctrl, sent + dt, answers)
+            if got is not None:
+                bridge_rt[k] = got - sent
+            sent = time.perf_counter()
+            ectl.sendto(packet, ("127.0.0.1", echo_port))
+            got = _wait(ectl, sent + dt, packet.__eq__)
+            if got is not None:
+                echo_rt[k] = got - sent
+    finally:
+        ctrl.close()
+        ectl.close()
+        sensor.close()
+        echo.kill()
+        try:
+            bridge.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            bridge.kill()
+
+    def stats(rt):
+        ok = rt[np.isfinite(rt)] * 1e6
+        return {"p50_us": float(np.percentile(ok, 50)), "p99_us": float(np.percentile(ok, 99)),
+                "max_us": float(ok.max()), "lost": int(np.isnan(rt).sum()),
+                "over_2ms": int((rt * 1e3 > 2.0).sum() + np.isnan(rt).sum())}
+
+    b, e = stats(bridge_rt), stats(echo_rt)
+    return {"protocol": protocol, "cycle_ms": dt * 1e3, "cycles": int(len(bridge_rt)),
+            "bridge": b, "echo": e, "p99_ratio": b["p99_us"] / e["p99_us"]}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=60.0, help="per cycle time (s)")
+    ap.add_argument("--cycles-ms", default="4,1", help="cycle times (ms), comma-separated")
+    ap.add_argument("--protocol", default="rsi", choices=("rsi", "egm"))
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp_name:
+        tmp = Path(tmp_name)
+        model = _model(tmp / "model.json")
+        results = []
+        for ms in (float(v) for v in args.cycles_ms.split(",")):
+            r = run_phase(args.protocol, ms / 1000.0, args.seconds, tmp, model)
+            results.append(r)
+            b, e = r["bridge"], r["echo"]
+            print(f"{r['protocol']} {ms:g} ms, {r['cycles']} cycles: bridge p50 "
+                  f"{b['p50_us']:.0f} µs p99 {b['p99_us']:.0f} µs max {b['max_us']:.0f} µs "
+                  f"lost {b['lost']} >2ms {b['over_2ms']} | echo p50 {e['p50_us']:.0f} µs "
+                  f"p99 {e['p99_us']:.0f} µs max {e['max_us']:.0f} µs | p99 ratio "
+                  f"{r['p99_ratio']:.2f} (target <= 1.3)", flush=True)
+        print(json.dumps(results))
+
+
+if __name__ == "__main__":
+    main()
