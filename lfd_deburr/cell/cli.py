@@ -155,6 +155,16 @@ def bridge(
     once: bool = typer.Option(True, "--once/--serve", help="End after one pass (default) or "
                               "serve pass after pass (log folders numbered)."),
     quiet: bool = typer.Option(False, help="No live status line."),
+    service: Optional[str] = typer.Option(None, help="Service URL: the model by --model-id "
+                                          "(fetched once, sha256 checked, cached) and the "
+                                          "pass log uploaded when the pass ends."),
+    model_id: Optional[str] = typer.Option(None, help="Model id on --service."),
+    key: Optional[str] = typer.Option(None, envvar="LFD_KEY", help="API key for --service "
+                                      "(or LFD_KEY)."),
+    cache_dir: Path = typer.Option(Path.home() / ".cache" / "lfd-deburr" / "models",
+                                   help="Where fetched artifacts are kept."),
+    metrics: Optional[str] = typer.Option(None, help="HOST:PORT to serve /metrics "
+                                          "(Prometheus text); off by default."),
 ) -> None:
     """Bridge a robot controller (KUKA RSI, ABB EGM) and an F/T sensor to a policy."""
     from lfd_deburr.cell.bridge import Bridge, BridgeConfig, check_calibration, parse_address
@@ -172,6 +182,16 @@ def bridge(
         lim = _parse_limits(limits)
         source = None
         model_hash = None
+        if service is not None:
+            if model_id is None or key is None:
+                raise InputError("--service", "needs --model-id and --key (or LFD_KEY)")
+            if model is not None:
+                raise InputError("--model", "give --model or --service/--model-id, not both")
+            from lfd_deburr.cell.remote import fetch_artifact
+
+            model, sha, fetched = fetch_artifact(service, model_id, key, cache_dir)
+            typer.echo(f"model {model_id}: {'fetched' if fetched else 'cached'} "
+                       f"(sha256 {sha[:12]}…)", err=True)
         if policy in ("dmp-l", "dmp-al"):
             if model is None:
                 raise InputError("--model", f"policy {policy!r} needs a model artifact")
@@ -205,6 +225,20 @@ def bridge(
                               rsi_values=cell_cfg["rsi"].get("values", {}), log_dir=log_dir,
                               meta=meta, **options)
         bridge_ = Bridge(config, pol, status=None if quiet else _status_line)
+        metrics_server = None
+        if metrics is not None:
+            from lfd_deburr.cell.remote import serve_metrics
+
+            mhost, _, mport = metrics.rpartition(":")
+            if not mport.isdigit():
+                raise InputError("--metrics", f"must be HOST:PORT, got {metrics!r}")
+            try:
+                metrics_server = serve_metrics(bridge_.counters, mhost or "127.0.0.1",
+                                               int(mport))
+            except OSError as exc:
+                bridge_.close()
+                raise InputError("--metrics", f"cannot listen on {metrics}: "
+                                 f"{exc.strerror or exc}") from None
     except InputError as error:
         _fail(error)
     except OSError as exc:
@@ -221,7 +255,16 @@ def bridge(
             summary = bridge_.run()
             if not quiet:
                 sys.stderr.write("\n")
-            typer.echo(json.dumps({"log": str(config.log_dir), **summary}))
+            uploaded = None
+            if service is not None and summary.get("cycles"):
+                from lfd_deburr.cell.remote import upload_pass_log
+
+                try:
+                    uploaded = upload_pass_log(service, key, config.log_dir).get("id")
+                except InputError as error:  # the log stays on disk: say so, do not crash
+                    typer.echo(f"warning: {error}; the log is in {config.log_dir}", err=True)
+            typer.echo(json.dumps({"log": str(config.log_dir), "uploaded": uploaded,
+                                   **summary}))
             n += 1
             if once:
                 break
@@ -229,6 +272,8 @@ def bridge(
         pass
     finally:
         bridge_.close()
+        if metrics_server is not None:
+            metrics_server.shutdown()
 
 
 def cell_sim(
