@@ -42,7 +42,7 @@ def write_model(path: Path, calibration_hash: str | None) -> Path:
 
 
 def write_cell(folder: Path, relative: bool = False, tool_offset=(40.0, 0.0), yaw_deg=30.0,
-               extra: str = "") -> dict:
+               extra: str = "", controller_timeout_s: float = 0.5) -> dict:
     """A calibration profile (tool offset, a workpiece rotated in the base frame), a cell
     file (TOML) and the RSI configuration (HOLDON to suit the mode). Paths by name."""
     from calibration.profile import default_profile, save_profile
@@ -57,7 +57,7 @@ def write_cell(folder: Path, relative: bool = False, tool_offset=(40.0, 0.0), ya
     cal = save_profile(profile, folder / "cell-calibration.toml")
     cell = folder / "cell.toml"
     cell.write_text(f'[bridge]\nrelative = {"true" if relative else "false"}\nframe = "base"\n'
-                    f'tcp = "tip"\ncontroller_timeout_s = 0.5\n{extra}', encoding="utf-8")
+                    f'tcp = "tip"\ncontroller_timeout_s = {controller_timeout_s}\n{extra}', encoding="utf-8")
     xml = SIM_RSI_CONFIG.replace(b'HOLDON="1"', b'HOLDON="0"') if relative else SIM_RSI_CONFIG
     rsi_config = folder / "RSI_EthernetConfig.xml"
     rsi_config.write_bytes(xml)
