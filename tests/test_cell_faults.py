@@ -142,6 +142,8 @@ def test_dropped_malformed_and_foreign_packets(tmp_path, cell_files):
             intruder.sendto(format_rob(10 ** 9 + k, {}), c.bridge)
             intruder.sendto(netft.encode_record(0, 0, 0, (0, 0, 5e8, 0, 0, 0)), ft_port)
 
+    intruder.sendto(b"<Rob>junk", cell.bridge)  # junk first does not become the controller
+    time.sleep(0.05)
     run = cell.run(make_profile("ramped", length=1.0), CONFIG, seed=3, scan=False,
                    on_cycle=on_cycle)
     thread.join(10)
@@ -154,7 +156,7 @@ def test_dropped_malformed_and_foreign_packets(tmp_path, cell_files):
     assert (run.garbage, run.echo_mismatch) == (0, 0)  # every answer parsed and matched
     assert len(rows) == n - dropped
     assert (np.diff(rows[:, 0]) == 8).sum() == dropped  # the lost IPOCs are gaps in the log
-    assert summary["malformed"] == n // 50 + (n % 50 > 10)
+    assert summary["malformed"] == n // 50 + (n % 50 > 10) + 1
     assert summary["foreign"] >= 2 * (n // 50)
     with pytest.raises(BlockingIOError):
         intruder.recv(100)  # never answered

@@ -20,7 +20,10 @@ Per controller packet (the controller's cycle is the bridge's cycle):
 7. one row of the pass log is written (flushed every ``flush_every`` cycles).
 
 No controller packet for ``controller_timeout_s`` after the first → the pass ends and the
-log is closed. RSI's own ``Timeout`` (late packets the controller tolerates before it stops)
+log is closed. A bridge restarted mid-pass starts from a zero correction: with relative
+corrections the controller keeps what it had and only the increments resume; with absolute
+ones the first answers step back to zero (at most ``max_dz``), so cells that must survive a
+bridge restart run relative corrections (or let RSI's ``Timeout`` stop the pass). RSI's own ``Timeout`` (late packets the controller tolerates before it stops)
 is on the controller's side: set it so that the controller stops well before the bridge's
 ``controller_timeout_s`` would, e.g. a handful of packets at 4 ms against the default 0.5 s.
 """
@@ -242,6 +245,21 @@ class Bridge:
                          "stale": 0, "ramped": 0, "ft_samples": 0, "ft_malformed": 0,
                          "late_answers": 0, "last_fn": 0.0, "flags": 0}
         self._clamp = OutputClamp(policy.limits, config.dt)
+        if config.rsi is not None:  # the answer's fixed parts, built once
+            self._rsi_layout = config.rsi.layout()
+            values = {e.tag: ("" if e.type == "STRING" else 0) for e in config.rsi.receive}
+            unknown = set(config.rsi_values) - set(values)
+            if unknown:
+                raise InputError(f"rsi.values.{sorted(unknown)[0]}",
+                                 "not a RECEIVE element of the RSI configuration")
+            values.update(config.rsi_values)
+            self._rsi_values = values
+        self._ft_addr = None
+        if config.ft is not None:
+            try:  # datagrams from the sensor are recognised by address: resolve it once
+                self._ft_addr = (socket.gethostbyname(config.ft[0]), config.ft[1])
+            except OSError as exc:
+                raise InputError("ft", f"cannot resolve {config.ft[0]!r}: {exc}") from None
         self.robot_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.robot_sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.robot_sock.bind(config.robot)
@@ -255,15 +273,6 @@ class Bridge:
         from lfd_deburr.cell import egm  # protobuf: imported once, not in the first cycle
 
         self._egm = egm
-        if config.rsi is not None:  # the answer's fixed parts, built once
-            self._rsi_layout = config.rsi.layout()
-            values = {e.tag: ("" if e.type == "STRING" else 0) for e in config.rsi.receive}
-            unknown = set(config.rsi_values) - set(values)
-            if unknown:
-                raise InputError(f"rsi.values.{sorted(unknown)[0]}",
-                                 "not a RECEIVE element of the RSI configuration")
-            values.update(config.rsi_values)
-            self._rsi_values = values
         # warm the per-cycle path (first calls allocate), so cycle 0 answers in time
         self.config.frame.to_frame(0.0, 0.0, 0.0)
 
@@ -281,7 +290,7 @@ class Bridge:
     def _start_ft(self) -> None:
         if self.ft_sock is not None:
             try:
-                self.ft_sock.sendto(netft.encode_request(netft.CMD_START, 0), self.config.ft)
+                self.ft_sock.sendto(netft.encode_request(netft.CMD_START, 0), self._ft_addr)
             except OSError:
                 pass  # the sensor is not up yet: asked again while no sample arrives
 
@@ -297,7 +306,7 @@ class Bridge:
                 return
             except OSError:  # e.g. ICMP port unreachable while the sensor is down
                 return
-            if addr[1] != cfg.ft[1]:
+            if addr != self._ft_addr:
                 self.counters["foreign"] += 1
                 continue
             try:
@@ -366,13 +375,14 @@ class Bridge:
                         except OSError:
                             break
                         t_in = time.perf_counter_ns()
-                        if controller is None:
-                            controller = addr
-                        elif addr != controller:
+                        if controller is not None and addr != controller:
                             self.counters["foreign"] += 1
                             continue
                         self._drain_ft()
                         if self._serve(data, addr, t_in):
+                            # the first well-formed packet names the controller; junk
+                            # arriving first does not
+                            controller = addr
                             last_packet = time.monotonic()
         finally:
             sel.close()
