@@ -35,6 +35,8 @@ import math
 import os
 import selectors
 import socket
+import struct
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,6 +56,10 @@ __all__ = ["BridgeConfig", "Bridge", "PassLog", "PASS_LOG_COLUMNS", "parse_addre
 PASS_LOG_COLUMNS = ("counter", "t", "fn", "ft", "dz", "dv", "dx", "flags", "answer_us")
 _STALE = int(Flag.STALE)
 _KORR_TAGS = tuple(f"RKorr.{axis}" for axis in "XYZABC")
+# Linux: SO_TIMESTAMPNS (35) stamps each datagram with its arrival (struct timespec)
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform == "linux" else None)
+_TIMESPEC = struct.Struct("@qq")
+_CMSG_SPACE = socket.CMSG_SPACE(_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
 _ZERO = Correction()
 
 
@@ -269,6 +275,18 @@ class Bridge:
             self.ft_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.ft_sock.bind((config.robot[0], 0))
             self.ft_sock.setblocking(False)
+            try:  # a fast sensor between two controller packets must not overflow the buffer
+                self.ft_sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            except OSError:
+                pass
+            # With kernel receive time stamps the sensor's datagrams are read when the
+            # controller's packet comes (one wake-up per cycle, not two) and still aged by
+            # their arrival; without them the socket wakes the loop itself.
+            try:
+                self.ft_sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                self._ft_stamped = True
+            except (OSError, TypeError):
+                self._ft_stamped = False
         self.log: PassLog | None = None
         from lfd_deburr.cell import egm  # protobuf: imported once, not in the first cycle
 
@@ -299,13 +317,26 @@ class Bridge:
         if sock is None:
             return
         cfg = self.config
+        stamped = self._ft_stamped
         while True:
             try:
-                data, addr = sock.recvfrom(256)
+                if stamped:
+                    data, anc, _, addr = sock.recvmsg(256, _CMSG_SPACE)
+                else:
+                    data, addr = sock.recvfrom(256)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:  # e.g. ICMP port unreachable while the sensor is down
                 return
+            arrived = time.monotonic()
+            if stamped:
+                for level, kind, payload in anc:
+                    if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and \
+                            len(payload) >= 16:
+                        sec, nsec = _TIMESPEC.unpack_from(payload)
+                        # the kernel's stamp is wall-clock: carry its age onto the
+                        # monotonic clock (a negative age — a clock step — counts as 0)
+                        arrived -= max(0.0, time.time() - (sec + nsec * 1e-9))
             if addr != self._ft_addr:
                 self.counters["foreign"] += 1
                 continue
@@ -316,7 +347,7 @@ class Bridge:
                 continue
             wrench = rec.wrench(cfg.counts_per_force, cfg.counts_per_torque)
             self._fn, self._ft = cfg.forces(wrench)
-            self._ft_time = time.monotonic()
+            self._ft_time = arrived
             self.counters["ft_samples"] += 1
 
     # -- the pass ---------------------------------------------------------------------------
@@ -330,7 +361,8 @@ class Bridge:
         sel = selectors.DefaultSelector()
         sel.register(self.robot_sock, selectors.EVENT_READ, "robot")
         if self.ft_sock is not None:
-            sel.register(self.ft_sock, selectors.EVENT_READ, "ft")
+            if not self._ft_stamped:
+                sel.register(self.ft_sock, selectors.EVENT_READ, "ft")
         self._start_ft()
         started = time.monotonic()
         last_packet = None
@@ -363,6 +395,8 @@ class Bridge:
                     self.status(self.counters)
                     last_status = now
                 events = sel.select(min(0.05, limit - since))
+                if not events:
+                    self._drain_ft()  # no controller packet: keep the sensor's queue short
                 for key, _ in events:
                     if key.data == "ft":
                         self._drain_ft()
