@@ -230,3 +230,25 @@ def test_unsafe_rsi_config_is_refused_at_start_up(tmp_path, cell_files):
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 2
     assert "RKorr.X" in err and "jumps back" in err
+
+
+def test_egm_with_the_force_in_the_controllers_message(tmp_path, cell_files):
+    files = cell_files[False]
+    model = write_model(tmp_path / "model.json", None)
+    part = make_profile("ramped", length=1.5)
+    cell = FakeCell("egm", (LOOPBACK, 0), frame=_frame(files), answer_timeout=0.5,
+                    realtime=False, ft_in_robot=True)
+    config = BridgeConfig("egm", (LOOPBACK, 0), None, dt=DT, frame=_frame(files),
+                          log_dir=tmp_path / "log", controller_timeout_s=0.3)
+    bridge = Bridge(config, _policy(model))
+    cell.bridge = bridge.address
+    thread = threading.Thread(target=bridge.run, daemon=True)
+    thread.start()
+    run = cell.run(part, CONFIG, seed=6, scan=False)
+    thread.join(10)
+    bridge.close()
+    cell.close()
+    reference = run_pass(part, _policy(model), CONFIG, seed=6)
+    assert (run.missing, run.garbage) == (0, 0) and bridge.counters["stale"] == 0
+    assert np.abs(run.result.log.dz - reference.log.dz).max() < 1e-6  # doubles on the wire
+    assert np.abs(reference.log.dz).max() > 0.05

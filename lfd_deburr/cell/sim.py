@@ -86,12 +86,15 @@ class FakeCell:
     realtime : bool
         Pace the cycles at ``dt`` of wall-clock time (False: the next packet as soon as the
         answer is in).
+    ft_in_robot : bool
+        EGM only: the force goes in the controller's own message (``measuredForce``), as in a
+        cell whose sensor is wired to the controller; no RDT stream.
     """
 
     def __init__(self, protocol: str, bridge, ft_bind=("127.0.0.1", 0), relative=False,
                  frame: CorrectionFrame | None = None, counts_per_force=1_000_000.0,
                  counts_per_torque=1_000_000.0, answer_timeout: float | None = None,
-                 realtime: bool = True):
+                 realtime: bool = True, ft_in_robot: bool = False):
         self.protocol = protocol
         self.bridge = tuple(bridge)
         self.relative = relative
@@ -99,6 +102,7 @@ class FakeCell:
         self.cpf, self.cpt = counts_per_force, counts_per_torque
         self.answer_timeout = answer_timeout
         self.realtime = realtime
+        self.ft_in_robot = ft_in_robot  # EGM: the force in EgmRobot.measuredForce, no RDT
         self.ctrl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.ctrl.bind((self.bridge[0], 0))
         self.ctrl.setblocking(False)
@@ -195,7 +199,7 @@ class FakeCell:
                             ("deflection", st.deflection), ("deviation", st.deviation),
                             ("line_offset", st.line_offset), ("line_slope", st.line_slope)):
                 cols[name][k] = v
-            if self.ft_client is not None and not self.pause_ft:
+            if self.ft_client is not None and not self.pause_ft and not self.ft_in_robot:
                 # the sensor frame is the process frame here: fn = F_z, ft = −F_y
                 record = netft.encode_record(k, k, 0, (0.0, -ft * self.cpf, fn * self.cpf,
                                                        0.0, 0.0, 0.0))
@@ -212,7 +216,9 @@ class FakeCell:
                                               "Delay": {"D": 0}})
             else:
                 counter = k + 1
-                packet = egm.encode_robot(counter, tm, pos=(0.0, float(y_all[k]), 0.0))
+                force = (0.0, -ft, fn, 0.0, 0.0, 0.0) if self.ft_in_robot else None
+                packet = egm.encode_robot(counter, tm, pos=(0.0, float(y_all[k]), 0.0),
+                                          force=force)
             run.counters.append(counter)
             sent_at = time.monotonic()
             if not (self.drop_every and k % self.drop_every == self.drop_every - 1):
