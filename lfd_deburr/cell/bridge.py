@@ -175,6 +175,18 @@ class BridgeConfig:
             raise InputError("ft_ramp_s", "must be >= ft_hold_s")
 
 
+def _arrival(anc) -> float:
+    """Monotonic time a datagram arrived, from its SO_TIMESTAMPNS ancillary data (the
+    kernel's stamp is wall-clock: its age is carried onto the monotonic clock; a negative
+    age, a clock step, counts as 0); now when there is no stamp."""
+    now = time.monotonic()
+    for level, kind, payload in anc:
+        if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(payload) >= 16:
+            sec, nsec = _TIMESPEC.unpack_from(payload)
+            return now - max(0.0, time.time() - (sec + nsec * 1e-9))
+    return now
+
+
 class PassLog:
     """The pass log: ``pass.csv`` (one row per answered cycle) + ``manifest.json``
     (dataset format, kind ``pass-log``). The manifest is written first (``status: open``)
@@ -271,6 +283,8 @@ class Bridge:
         self.robot_sock.bind(config.robot)
         self.robot_sock.setblocking(False)
         self.ft_sock = None
+        self._ft_stamped = False
+        self._packet_time = time.monotonic()
         if config.ft is not None:
             self.ft_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.ft_sock.bind((config.robot[0], 0))
@@ -283,7 +297,8 @@ class Bridge:
             # controller's packet comes (one wake-up per cycle, not two) and still aged by
             # their arrival; without them the socket wakes the loop itself.
             try:
-                self.ft_sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                for sock in (self.ft_sock, self.robot_sock):
+                    sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
                 self._ft_stamped = True
             except (OSError, TypeError):
                 self._ft_stamped = False
@@ -328,15 +343,7 @@ class Bridge:
                 return
             except OSError:  # e.g. ICMP port unreachable while the sensor is down
                 return
-            arrived = time.monotonic()
-            if stamped:
-                for level, kind, payload in anc:
-                    if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and \
-                            len(payload) >= 16:
-                        sec, nsec = _TIMESPEC.unpack_from(payload)
-                        # the kernel's stamp is wall-clock: carry its age onto the
-                        # monotonic clock (a negative age — a clock step — counts as 0)
-                        arrived -= max(0.0, time.time() - (sec + nsec * 1e-9))
+            arrived = _arrival(anc) if stamped else time.monotonic()
             if addr != self._ft_addr:
                 self.counters["foreign"] += 1
                 continue
@@ -403,12 +410,21 @@ class Bridge:
                         continue
                     while True:
                         try:
-                            data, addr = self.robot_sock.recvfrom(65536)
+                            if self._ft_stamped:
+                                data, anc, _, addr = self.robot_sock.recvmsg(65536,
+                                                                             _CMSG_SPACE)
+                            else:
+                                data, addr = self.robot_sock.recvfrom(65536)
                         except (BlockingIOError, InterruptedError):
                             break
                         except OSError:
                             break
                         t_in = time.perf_counter_ns()
+                        # when the packet arrived (monotonic): the F/T sample's age is
+                        # taken against it, so a bridge delayed by its host does not call
+                        # a sample that came with the packet stale
+                        self._packet_time = _arrival(anc) if self._ft_stamped \
+                            else time.monotonic()
                         if controller is not None and addr != controller:
                             self.counters["foreign"] += 1
                             continue
@@ -457,8 +473,8 @@ class Bridge:
             t = ((packet.header.tm - self._tm0) & 0xFFFFFFFF) * 1e-3
         if cfg.ft is None and cfg.protocol == "egm" and len(packet.measuredForce.force) >= 3:
             self._fn, self._ft = cfg.forces(list(packet.measuredForce.force) + [0.0] * 3)
-            self._ft_time = time.monotonic()
-        age = time.monotonic() - self._ft_time
+            self._ft_time = self._packet_time
+        age = self._packet_time - self._ft_time
         fn, ft = self._fn, self._ft
         if age > cfg.ft_ramp_s:
             c = self._clamp.apply(Correction(0.0, 0.0, 0.0, Flag.STALE), _STALE)
