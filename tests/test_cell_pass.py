@@ -72,7 +72,12 @@ def test_whole_part_through_the_bridge_equals_the_in_process_run(tmp_path, proto
     reference = run_pass(part, policy, config, seed=SEED)
     # the bridge's corrections are the in-process policy's: the wire's 1e-6 mm / 1e-6 N
     # resolution, fed back through the plant, leaves differences far below 0.1 µm
-    tolerance = 1e-4 if run.missing == 0 else 1e-3  # a held cycle shifts the pass slightly
+    # a held cycle (an answer the controller missed, or a sample the bridge judged stale
+    # because the fake controller stalled between sending it and its packet) shifts the
+    # pass slightly
+    held = run.missing + summary["stale"]
+    assert held <= n // 500
+    tolerance = 1e-4 if held == 0 else 1e-3
     assert np.abs(run.result.log.dz - reference.log.dz).max() < tolerance
     assert np.abs(run.result.log.dv - reference.log.dv).max() < tolerance
     assert np.abs(reference.log.dv).max() > 0.1  # DMP-AL really tilted the tool

@@ -265,7 +265,7 @@ def bridge(
                     typer.echo(f"warning: {error}; the log is in {config.log_dir}", err=True)
             typer.echo(json.dumps({"log": str(config.log_dir), "uploaded": uploaded,
                                    **summary}))
-            n += 1
+            n += 1 if summary.get("cycles") else 0  # an empty wait reuses its folder
             if once:
                 break
     except KeyboardInterrupt:
