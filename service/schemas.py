@@ -85,7 +85,7 @@ class DatasetOut(_Out):
     """A stored dataset."""
 
     id: str = Field(description="dataset id (derived from the content hash: same content, same id)")
-    kind: str = Field(description="'deflection', 'demonstration' or 'scan'")
+    kind: str = Field(description="'deflection', 'demonstration', 'scan' or 'pass-log'")
     name: str = Field(description="name from the manifest")
     sha256: str = Field(description="content hash of the dataset (hex)")
     summary: dict[str, Any] = Field(description="kind-specific summary; lengths in mm, forces in N, "

@@ -212,7 +212,7 @@ def _run(request: dict) -> dict:
             safe_extract_zip(request["zip"], folder, **request["limits"])
         ds = read_dataset(folder, on_read=reading)
         try:
-            reference = ds.manifest.reference if ds.kind != "demonstration" else None
+            reference = getattr(ds.manifest, "reference", None)  # kinds with a scan
             if reference is not None and reference.type == "mesh":
                 # the mesh is read (by Open3D) here, where a crash costs only this process
                 from lfd_deburr.metrology.reference import MeshReference

@@ -89,9 +89,12 @@ def test_bridge_with_the_service_runs_a_pass_and_hands_over_its_log(service, tmp
     assert "fetched" in err and (tmp_path / "cache" / f"{service.model_id}.json").is_file()
     summary = json.loads(out.splitlines()[-1])
     assert summary["cycles"] == run.answers == len(run.result.log)
-    # handed to the service; a service that does not take pass logs yet refuses it by name,
-    # and the log stays on disk, closed
-    assert summary["uploaded"] is not None or ("refused" in err and "kind" in err), err
+    # handed to the service as a pass-log dataset, and the log stays on disk, closed
+    assert summary["uploaded"] is not None, err
+    with httpx.Client(base_url=service.base, headers={"Authorization": f"Bearer {service.key}"},
+                      timeout=30) as c:
+        doc = c.get(f"/v1/datasets/{summary['uploaded']}").json()
+    assert doc["kind"] == "pass-log" and doc["summary"]["n_cycles"] == summary["cycles"], doc
     manifest = json.loads((tmp_path / "log" / "manifest.json").read_text())
     assert manifest["meta"]["status"] == "closed"
 

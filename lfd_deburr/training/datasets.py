@@ -67,6 +67,7 @@ FORCE_REQUIRED = ("t", "y", "fn", "ft")
 FORCE_OPTIONAL = ("fx", "fy", "fz", "tx", "ty", "tz", "z", "v", "dz", "dv", "dx")
 #: Columns of a demonstration trajectory: s, mm (tangential position), mm (depth of cut), N, N.
 TRAJECTORY_REQUIRED = ("t", "p", "dc", "fn", "ft")
+PASS_LOG_REQUIRED = ("counter", "t", "fn", "ft", "dz", "dv", "dx", "flags")
 
 #: Default limits of :func:`safe_extract_zip` (bytes, count).
 MAX_MEMBER_BYTES = 512 * 1024 * 1024
@@ -278,11 +279,31 @@ class ScanManifest(_ManifestBase, _ScanFields):
         return self._scan_files()
 
 
-Manifest = Annotated[Union[DeflectionManifest, DemonstrationManifest, ScanManifest],
-                     Field(discriminator="kind")]
+class PassLogManifest(_ManifestBase):
+    """The per-cycle log of one production pass (``lfd-deburr bridge``): counter (the
+    controller's IPOC or seqno), t (s), fn, ft (N), dz, dv, dx (mm, deg, mm) as sent, flags
+    (bits), answer time (µs); kept for learning across passes (with the part's scan)."""
+
+    kind: Literal["pass-log"]
+    process: Process | None = None
+    log: str = Field(description="CSV with counter,t,fn,ft,dz,dv,dx,flags (+ answer_us, ...)")
+    columns: list[str] | None = Field(None, max_length=64,
+                                      description="the log's columns, as written (informative)")
+
+    @field_validator("log")
+    @classmethod
+    def _log_name(cls, v):
+        return _check_member_name(v, TABLE_SUFFIXES)
+
+    def file_fields(self) -> dict[str, str]:
+        return {"log": self.log}
+
+
+Manifest = Annotated[Union[DeflectionManifest, DemonstrationManifest, ScanManifest,
+                           PassLogManifest], Field(discriminator="kind")]
 _MANIFEST_ADAPTER = TypeAdapter(Manifest)
 _KINDS = {"deflection": DeflectionManifest, "demonstration": DemonstrationManifest,
-          "scan": ScanManifest}
+          "scan": ScanManifest, "pass-log": PassLogManifest}
 
 
 def manifest_json_schema(kind: str | None = None) -> dict:
@@ -837,19 +858,22 @@ class Dataset:
         ``deflection``: the force log, column → (n,) array (s, mm, N, ...).
     trajectory : dict[str, numpy.ndarray] or None
         ``demonstration``: t (s), p (mm), dc (mm), fn, ft (N), ...
+    log : dict[str, numpy.ndarray] or None
+        ``pass-log``: counter, t (s), fn, ft (N), dz, dv, dx (mm, deg, mm), flags, ...
     scan_points, pre_scan_points : numpy.ndarray, shape (N, 3), or None
         The scans (mm, scan coordinates).
     """
 
     def __init__(self, manifest, root: Path, files: dict[str, Path], sha256: str,
                  forces=None, trajectory=None, scan_points=None, pre_scan_points=None,
-                 owned_dir: Path | None = None):
+                 owned_dir: Path | None = None, log=None):
         self.manifest = manifest
         self.root = root
         self.files = files
         self.sha256 = sha256
         self.forces = forces
         self.trajectory = trajectory
+        self.log = log
         self.scan_points = scan_points
         self.pre_scan_points = pre_scan_points
         self._owned_dir = owned_dir
@@ -929,6 +953,11 @@ class Dataset:
                         "p_range_mm": rng(f["p"]), "dc_range_mm": rng(f["dc"]),
                         "fn_range_n": rng(f["fn"]), "ft_range_n": rng(f["ft"]),
                         "columns": list(f)})
+        if self.log is not None:
+            f = self.log
+            out.update({"n_cycles": int(f["t"].size), "t_range_s": rng(f["t"]),
+                        "fn_range_n": rng(f["fn"]), "dz_range_mm": rng(f["dz"]),
+                        "dv_range_deg": rng(f["dv"]), "columns": list(f)})
         if self.scan_points is not None:
             across, along, _ = self.scan_frame()
             out.update({"n_scan_points": int(self.scan_points.shape[0]),
@@ -1060,7 +1089,7 @@ def _read_folder(folder: Path, owned: Path | None, on_read=None) -> Dataset:
         if resolved_root not in rp.parents:  # a symlink inside a plain folder
             raise InputError(name, "refused: resolves outside the dataset folder")
         files[name] = p
-    forces = trajectory = scan_points = pre_points = None
+    forces = trajectory = scan_points = pre_points = log = None
     if manifest.kind == "deflection":
         reading(manifest.forces)
         forces = read_table(files[manifest.forces], FORCE_REQUIRED, label=manifest.forces)
@@ -1070,6 +1099,10 @@ def _read_folder(folder: Path, owned: Path | None, on_read=None) -> Dataset:
         trajectory = read_table(files[manifest.trajectory], TRAJECTORY_REQUIRED,
                                 label=manifest.trajectory, min_rows=3)
         check_force_plausibility(trajectory, manifest.trajectory)
+    elif manifest.kind == "pass-log":
+        reading(manifest.log)
+        log = read_table(files[manifest.log], PASS_LOG_REQUIRED, label=manifest.log,
+                         increasing=None, min_rows=1)
     if manifest.kind in ("deflection", "scan"):
         reading(manifest.scan)
         scan_points = _read_points(files[manifest.scan], manifest.scan)
@@ -1079,7 +1112,7 @@ def _read_folder(folder: Path, owned: Path | None, on_read=None) -> Dataset:
     manifest_data = manifest.model_dump(mode="json")
     ds = Dataset(manifest, root, files, _content_hash(manifest_data, files), forces=forces,
                  trajectory=trajectory, scan_points=scan_points, pre_scan_points=pre_points,
-                 owned_dir=owned)
+                 owned_dir=owned, log=log)
     if forces is not None:
         _, along, _ = ds.scan_frame()
         _check_overlap(forces, scan_points, along, manifest.forces, manifest.scan)

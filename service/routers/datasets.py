@@ -185,7 +185,7 @@ async def upload_dataset(request: Request,
 
 
 @router.get("/v1/datasets", response_model=DatasetList, summary="List datasets")
-def list_datasets(kind: Literal["deflection", "demonstration", "scan"] | None = Query(
+def list_datasets(kind: Literal["deflection", "demonstration", "scan", "pass-log"] | None = Query(
                       None, description="only datasets of this kind (datasets have no job "
                                         "status: a stored dataset is complete)"),
                   limit: int = LIMIT, cursor: str | None = CURSOR,
