@@ -1,4 +1,4 @@
-"""Answer time of the cell bridge over loopback UDP, beside a bare UDP echo (DESIGN §9).
+"""Answer time of the cell bridge over loopback UDP, beside a bare UDP echo (docs/design.md §9).
 
     .venv/bin/python benchmarks/bench_bridge.py [--seconds 60] [--cycles-ms 4,1] [--protocol rsi]
 

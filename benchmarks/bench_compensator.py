@@ -9,7 +9,7 @@ standard process (``none``: the interface's own overhead), and, for scale, one s
 installed (``pip install -e '.[bench]'``; optional, never needed by tests). The DMP
 comparison itself (imitation RMSE and step) is ``benchmarks/bench_dmp.py``.
 
-Target (DESIGN §8): compensator step median ≤ 5 µs.
+Target (docs/design.md §8): compensator step median ≤ 5 µs.
 """
 
 from __future__ import annotations

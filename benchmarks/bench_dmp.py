@@ -17,7 +17,7 @@ subtracted): our compiled ``DiscreteDMP.step``, its numpy ``step_reference``, an
 movement_primitives' ``DMP.step``, with the ratio measured in this run (the machine may be
 shared: compare ratios, not absolute figures across runs).
 
-Targets (DESIGN §8): RMSE ≤ 1.0× the peer's on every demonstration; step median ≤ 1/3 of
+Targets (docs/design.md §8): RMSE ≤ 1.0× the peer's on every demonstration; step median ≤ 1/3 of
 the peer's. movement_primitives is optional (``pip install -e '.[bench]'``); without it only
 our figures are printed.
 """

@@ -1,4 +1,4 @@
-"""Benchmark: full form-error metrics of a 1,000,000-point scan (DESIGN §8: ≤ 2 s, 2 cores).
+"""Benchmark: full form-error metrics of a 1,000,000-point scan (docs/design.md §8: ≤ 2 s, 2 cores).
 
 Prints median and p99 wall time over repeats, points/s, and as a yardstick a plain numpy
 least-squares plane fit (``np.linalg.lstsq`` on [x, y, 1]) of the same cloud. Then the

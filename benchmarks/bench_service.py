@@ -1,4 +1,4 @@
-"""Correction sessions driven like robot controllers (DESIGN §8).
+"""Correction sessions driven like robot controllers (docs/design.md §8).
 
     .venv/bin/python benchmarks/bench_service.py [--seconds 30] [--sessions 4] [--rate 1000] [--block-ms 250]
     .venv/bin/python benchmarks/bench_service.py --with-training [--seconds 30] [--phase-s 8]

@@ -1,4 +1,4 @@
-"""Wall time of one simulated pass (DESIGN §5 / issue 3: 10,000 cycles in <= 1 s).
+"""Wall time of one simulated pass (docs/design.md §5, §8: 10,000 cycles in <= 1 s).
 
     .venv/bin/python benchmarks/bench_sim.py [--repeats 15]
 

@@ -1,4 +1,4 @@
-"""Wall time of training (issue 5: three datasets of 200,000 points / 10,000 force samples ≤ 10 s).
+"""Wall time of training (docs/design.md §8: three datasets of 200,000 points / 10,000 force samples ≤ 10 s).
 
     .venv/bin/python benchmarks/bench_training.py [--repeats 3] [--estimator auto]
 

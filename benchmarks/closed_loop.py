@@ -1,4 +1,4 @@
-"""The method's quality in the simulated cell, in-process, over several seeds (issue 7).
+"""The method's quality in the simulated cell, in-process, over several seeds (docs/design.md §8).
 
     .venv/bin/python benchmarks/closed_loop.py [--seeds 3] [--length 40]
 
@@ -6,7 +6,7 @@ Trains a model from the committed calibration samples (``data/samples/ramp-450``
 ``straight-450``) with the training pipeline, then machines the five workpieces of thesis
 ch. 7 with every process — SGP, DMP-L, DMP-AL and the baselines — plus the ideal
 compensator (knows the plant: the noise floor), and prints mean ± spread over seeds of each
-metric beside the thesis's figures, and the bars of DESIGN §8:
+metric beside the thesis's figures, and the bars of docs/design.md §8:
 
 - DMP-L cuts the mean linear error ≥ 80 % vs SGP on every workpiece;
 - DMP-AL cuts the mean angular error ≥ 60 % vs DMP-L;
@@ -98,7 +98,7 @@ def main() -> None:
         failures += [f"{name}: {what}" for what, ok in (
             ("DMP-L linear", cut_l >= 80), ("DMP-AL angle", cut_al >= 60),
             ("RMS floor", rms_ratio <= 1.3)) if not ok]
-    console.print("all DESIGN §8 bars met" if not failures else f"bars missed: {failures}")
+    console.print("all docs/design.md §8 bars met" if not failures else f"bars missed: {failures}")
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 
 The thesis measures four points r1..r4 on the edges of the rectangular surface; the scanner
 moves along r4 → r2 and the scan lines' end points come from r1 and r3. The process frame
-(DESIGN §3) built here:
+(docs/design.md §3) built here:
 
 * **z** (outward normal): the normal of the least-squares plane through r1..r4, signed so
   that it points toward ``outward`` (default +z of the measuring frame: the side the

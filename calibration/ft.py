@@ -386,7 +386,7 @@ def compensate(wrench, orientation, params, gravity: float = STANDARD_GRAVITY) -
 
 
 def to_process_forces(contact_wrench, rotation) -> tuple[np.ndarray, np.ndarray] | tuple[float, float]:
-    """Resolve a contact wrench into the normal and tangential grinding forces (DESIGN §3).
+    """Resolve a contact wrench into the normal and tangential grinding forces (docs/design.md §3).
 
     The contact force F acting on the tool is rotated into the process frame,
     ``F_p = R · F`` (y = feed, z = outward normal). Both outputs are components of the

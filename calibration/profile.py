@@ -5,12 +5,12 @@ A profile is a validated pydantic model stored as TOML (``calibration/profiles/*
 profile it used by :meth:`CalibrationProfile.content_hash`, which depends on the values
 only, never on the file's formatting or comments.
 
-Frames and units follow DESIGN §3: process frame y = feed, z = outward surface normal,
+Frames and units follow docs/design.md §3: process frame y = feed, z = outward surface normal,
 x = across the cut; length mm, angle deg, force N, torque N·m, mass kg.
 
     from calibration.profile import load_profile, save_profile
     profile = load_profile("calibration/profiles/default.toml")
-    profile.tool_offset.dx, profile.tool_offset.dz          # mm (DESIGN §4.4)
+    profile.tool_offset.dx, profile.tool_offset.dz          # mm (docs/design.md §4.4)
     profile.content_hash()                                  # "sha256:..."
 """
 
@@ -97,7 +97,7 @@ class _Strict(BaseModel):
 
 
 class ToolOffset(_Strict):
-    """Tool-tip offset from the robot's rotation origin, at tilt v = 0 (DESIGN §4.4).
+    """Tool-tip offset from the robot's rotation origin, at tilt v = 0 (docs/design.md §4.4).
 
     The tool tip is at ``p = O + R(v) · (dx, dz)`` in the process x–z plane, with R(v) from
     :func:`calibration.tool.tilt_rotation`.
@@ -176,7 +176,7 @@ class Scanner(_Strict):
 
 
 class CalibrationProfile(_Strict):
-    """One cell's calibration (DESIGN §3 frames, §4.4 tool offset). See ``default.toml``.
+    """One cell's calibration (docs/design.md §3 frames, §4.4 tool offset). See ``default.toml``.
 
     Attributes
     ----------
@@ -369,7 +369,7 @@ def load_profile(path: str | os.PathLike) -> CalibrationProfile:
 
 _HEADER = """\
 # lfd-deburr calibration profile (schema_version 1).
-# Units: length mm, force N, torque N·m, mass kg. Frames: DESIGN §3 (process frame
+# Units: length mm, force N, torque N·m, mass kg. Frames: docs/design.md §3 (process frame
 # y = feed, z = outward normal, x = across the cut). Every field is documented in
 # calibration/profiles/default.toml.
 # content hash: {hash}

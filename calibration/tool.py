@@ -1,6 +1,6 @@
-"""Tool-tip offset (d_x, d_z) by pivot calibration in the process x–z plane (DESIGN §4.4).
+"""Tool-tip offset (d_x, d_z) by pivot calibration in the process x–z plane (docs/design.md §4.4).
 
-Kinematics (DESIGN §3). The robot's origin is at O = (x, z) (mm) and it is tilted by v
+Kinematics (docs/design.md §3). The robot's origin is at O = (x, z) (mm) and it is tilted by v
 (deg, positive from +x toward +z). The tool tip sits at the fixed offset d = (d_x, d_z) from
 O in the robot's own frame, so in the process frame
 
@@ -50,7 +50,7 @@ MIN_TILT_SPREAD_DEG = 1.0
 
 
 def tilt_rotation(v_deg: float | np.ndarray) -> np.ndarray:
-    """The x–z rotation R(v) of a tilt v, positive from +x toward +z (DESIGN §3).
+    """The x–z rotation R(v) of a tilt v, positive from +x toward +z (docs/design.md §3).
 
     ``R(v) @ (x, z) = (x cos v − z sin v, x sin v + z cos v)``. As a right-hand rotation
     about +y this is a rotation by −v.
@@ -103,7 +103,7 @@ def origin_shift_keeping_tip(v_deg: float | np.ndarray, d_x: float, d_z: float) 
         Δz = −d_x sin v + d_z (1 − cos v)
 
     Δz is thesis eq. 6.9; Δx has the opposite sign to 6.7 as printed, which follows from
-    DESIGN §3's tilt sign (DESIGN: derive the signs from §3, not from the source).
+    docs/design.md §3's tilt sign (the signs are derived from §3, not from the source).
 
     Parameters
     ----------

@@ -25,7 +25,7 @@ LAZY_COMMANDS = {
                "Form-error report of labelled scans: report.html, report.json, report.csv "
                "(mm, deg)."),
     "train": ("lfd_deburr.training.cli", "train", "command",
-              "Train DMP-L/DMP-AL compensation models from deflection datasets (DESIGN §4.4–4.5)."),
+              "Train DMP-L/DMP-AL compensation models from deflection datasets (docs/design.md §4.4–4.5)."),
     "inspect": ("lfd_deburr.training.cli", "inspect", "command",
                 "Print a model artifact's summary; optionally plot its curves (thesis Figs. "
                 "7.1/7.2)."),
@@ -35,7 +35,7 @@ LAZY_COMMANDS = {
                  "Run the simulated plant as a fake controller + fake F/T sensor over loopback "
                  "UDP."),
     # `serve`, `keys` and `calibrate` live in the service and calibration packages, which
-    # sit above the library (DESIGN §6): named here, imported only when run.
+    # sit above the library (docs/design.md §6): named here, imported only when run.
     "serve": ("service.cli", "serve", "command",
               "Run the HTTP/WebSocket service (uvicorn; uvloop and httptools where available)."),
     "calibrate": ("calibration.cli", "app", "group",
@@ -90,7 +90,7 @@ app = typer.Typer(
 
 @app.callback()
 def _main() -> None:
-    """Units everywhere: mm, deg, N, N·m, s (DESIGN §3)."""
+    """Units everywhere: mm, deg, N, N·m, s (docs/design.md §3)."""
 
 
 @app.command("demo")

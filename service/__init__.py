@@ -1,1 +1,1 @@
-"""The lfd-deburr HTTP/WebSocket service (DESIGN §7)."""
+"""The lfd-deburr HTTP/WebSocket service (docs/design.md §7)."""

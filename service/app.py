@@ -1,4 +1,4 @@
-"""The FastAPI application factory (DESIGN §7).
+"""The FastAPI application factory (docs/design.md §7).
 
     from service.app import create_app
     from service.settings import Settings

@@ -1,4 +1,4 @@
-"""Bearer API keys with roles ``admin``, ``engineer`` and ``controller`` (DESIGN §7).
+"""Bearer API keys with roles ``admin``, ``engineer`` and ``controller`` (docs/design.md §7).
 
 Keys are random tokens (``lfd_<43 url-safe chars>``); the database holds only their sha256.
 A request names its key in ``Authorization: Bearer <key>``. Roles:

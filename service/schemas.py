@@ -1,4 +1,4 @@
-"""Request and response bodies of the v1 API (DESIGN §7), with the unit of every field.
+"""Request and response bodies of the v1 API (docs/design.md §7), with the unit of every field.
 
 Every model forbids unknown fields and non-finite numbers, so malformed input is a 422
 problem naming the field rather than something the library has to survive.

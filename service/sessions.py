@@ -1,4 +1,4 @@
-"""Sessions: one policy per robot, stepped once per control cycle (DESIGN §7).
+"""Sessions: one policy per robot, stepped once per control cycle (docs/design.md §7).
 
 Two kinds of answer, chosen at session creation (:class:`CorrectionAnswers` for the
 correction policies, :class:`SkillAnswers` for the human-skill policy); everything else —
@@ -378,7 +378,7 @@ class LiveSession:
         t0 = _perf_ns()
         try:
             values, bits = self._advance(t, fn, ft)
-        except Exception:  # never kill the loop (DESIGN §7): hold the last answer
+        except Exception:  # never kill the loop (docs/design.md §7): hold the last answer
             values = self.last
             bits = _MODEL_ERROR
         elapsed = _perf_ns() - t0

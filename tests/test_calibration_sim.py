@@ -1,4 +1,4 @@
-"""A calibration profile drives the simulated cell (issue 8: one set of numbers end to end)."""
+"""A calibration profile drives the simulated cell (one set of numbers end to end)."""
 
 import subprocess
 import sys

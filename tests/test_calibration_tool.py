@@ -33,7 +33,7 @@ def test_tilt_turns_x_toward_z_and_is_minus_v_about_y():
     for v in (-37.0, 5.0, 120.0):
         about_y = Rotation.from_euler("y", -v, degrees=True).as_matrix()  # right-hand, −v
         np.testing.assert_allclose(tilt_rotation(v), about_y[np.ix_([0, 2], [0, 2])], atol=1e-15)
-    # The tilt has the sign of the slope atan(dz/dx) it cuts (DESIGN §3).
+    # The tilt has the sign of the slope atan(dz/dx) it cuts (docs/design.md §3).
     tool_axis = tilt_rotation(3.0) @ [1.0, 0.0]
     assert np.degrees(np.arctan2(tool_axis[1], tool_axis[0])) == pytest.approx(3.0)
     assert tilt_rotation(np.array([0.0, 10.0])).shape == (2, 2, 2)

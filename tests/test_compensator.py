@@ -104,7 +104,7 @@ def rotation_about_y(angle_rad):
 @given(dv=st.floats(-10, 10), d_x=st.floats(-300, 300), d_z=st.floats(-300, 300),
        origin=st.tuples(st.floats(-500, 500), st.floats(-500, 500)))
 def test_pure_rotation_keeps_tool_tip(dv, d_x, d_z, origin):
-    # DESIGN §3: a tilt v (positive from +x toward +z) is a right-hand rotation about +y
+    # docs/design.md §3: a tilt v (positive from +x toward +z) is a right-hand rotation about +y
     # by −v. The tip sits at origin + R p; after tilting by dv and translating by
     # tip_compensation(dv) it must be where it was.
     R = rotation_about_y(-math.radians(dv))

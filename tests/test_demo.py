@@ -1,4 +1,4 @@
-"""The main job, ``lfd-deburr demo``: a short run through the real service (issue 7).
+"""The main job, ``lfd-deburr demo``: a short run through the real service.
 
 The command starts the service in a child process on a loopback port, uploads the
 calibration runs over HTTP, trains through the API, machines one workpiece with every
@@ -53,7 +53,7 @@ def test_short_demo_through_the_service_shows_the_method_works(tmp_path):
     assert any("in-process" in stage for stage in doc["timings_s"])
     lin = lambda label, stat="mean": abs(rows[label]["ours"]["linear"][stat])  # noqa: E731
     ang = lambda label: abs(rows[label]["ours"]["angular"]["mean"])  # noqa: E731
-    # The method's claims (DESIGN §8), measured by the service's batch report.
+    # The method's claims (docs/design.md §8), measured by the service's batch report.
     assert lin("DMP-L") <= 0.2 * lin("SGP")
     assert ang("DMP-AL") <= 0.4 * ang("DMP-L")
     for baseline in ("PID", "ADRC", "Switching", "Admittance"):

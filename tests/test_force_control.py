@@ -54,7 +54,7 @@ def test_out_of_range_parameter_is_refused_by_name(name, field, value):
 
 @pytest.mark.parametrize("name", sorted(FORCE_CONTROL))
 def test_force_above_reference_raises_the_tool(name):
-    # DESIGN §3: z is the outward normal; too much force must give dz > 0
+    # docs/design.md §3: z is the outward normal; too much force must give dz > 0
     p = make_policy(name, dt=DT, limits=WIDE)
     out = _run(p, [p.force_ref + 15.0] * 100)
     assert out[-1].dz > 0.0

@@ -90,7 +90,7 @@ def test_fitted_plane_tilts_agree_with_cloudcompare_best_fit_plane(tmp_path):
     nx, ny, nz = (float(v) for v in line.split("(")[1].rstrip(")").split(","))
     rms = float(next(ln for ln in info.splitlines() if ln.startswith("Fitting RMS")).split(":")[1])
     plane = PlaneReference.fit(pts, "lsq")
-    # The plane's tilt across (slope dz/dx) and along (dz/dy), DESIGN §3 signs.
+    # The plane's tilt across (slope dz/dx) and along (dz/dy), docs/design.md §3 signs.
     assert math.degrees(math.atan(plane.a)) == pytest.approx(math.degrees(math.atan(-nx / nz)), abs=1e-3)
     assert math.degrees(math.atan(plane.b)) == pytest.approx(math.degrees(math.atan(-ny / nz)), abs=1e-3)
     fe = form_error(pts, plane, minimum_zone=False)

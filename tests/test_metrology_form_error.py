@@ -1,4 +1,4 @@
-"""Form-error metrics on synthetic clouds with known answers (DESIGN §4.7, eq. 7.1/7.2)."""
+"""Form-error metrics on synthetic clouds with known answers (docs/design.md §4.7, eq. 7.1/7.2)."""
 
 from __future__ import annotations
 
@@ -38,7 +38,7 @@ def test_tilted_plane_gives_its_angle(angle_deg):
     assert fe.angular.mean == pytest.approx(angle_deg, abs=1e-3)
     assert fe.angular.std < 1e-9
     assert np.allclose(fe.profile.theta, angle_deg, atol=1e-3)
-    # Positive angle = surface rising toward +x (DESIGN §3).
+    # Positive angle = surface rising toward +x (docs/design.md §3).
     assert math.copysign(1, fe.angular.mean) == math.copysign(1, angle_deg) or angle_deg == 0
 
 

@@ -1,4 +1,4 @@
-"""The pipeline order of DESIGN §4.7 for every entry point: library, CLI, batch report.
+"""The pipeline order of docs/design.md §4.7 for every entry point: library, CLI, batch report.
 
 read → crop to the ROI → drop non-finite (counted) → outliers → voxel → reference (fitted on
 the survivors) → metrics. Clouds are made here, with known truth.

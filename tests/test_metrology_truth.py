@@ -123,7 +123,7 @@ def test_tilted_along_by_a_twentieth_of_a_degree():
     assert fe.angular_along.mean == pytest.approx(0.05, abs=DEG)
     assert fe.angular_along.std < DEG and fe.angular.mean == pytest.approx(0.0, abs=DEG)
     assert fe.column_mode == "scan-columns" and fe.angular_along.n == 61
-    # The sign rule of DESIGN §3 along the feed: rising toward +y is positive.
+    # The sign rule of docs/design.md §3 along the feed: rising toward +y is positive.
     down = grid(surface=lambda x, y: -tan_deg(0.05) * y)
     assert form_error(down).angular_along.mean == pytest.approx(-0.05, abs=1e-9)
 

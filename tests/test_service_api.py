@@ -99,7 +99,7 @@ def test_upload_zip_and_multipart_give_one_id(server, client):
 
 
 def test_train_model(server, client):
-    # Trained for a calibrated cell: its force limit is used, its hash recorded (issue 8).
+    # Trained for a calibrated cell: its force limit is used, its hash recorded.
     cal = client.post("/v1/calibrations", json={"cell_name": "cell-7", "force_limit": 45.0})
     assert cal.status_code == 201, cal.text
     cal = cal.json()

@@ -1,4 +1,4 @@
-"""The human-skill DMP through the service (issue 9): a ``skill`` model trained from
+"""The human-skill DMP through the service: a ``skill`` model trained from
 demonstration datasets over the API, and ``skill`` sessions whose answers (over HTTP and
 WebSocket) are float for float those of an in-process ``load_skill`` policy.
 

@@ -1,4 +1,4 @@
-"""The dynamic cell and source 004's friction joint; each paper's claim in direction."""
+"""The dynamic cell and [5]'s friction joint; each paper's claim in direction."""
 
 from __future__ import annotations
 

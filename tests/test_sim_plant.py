@@ -43,7 +43,7 @@ def _mean_fn(result, skip_mm=1.0):
 def test_defaults_reproduce_thesis_standard_process(sgp_and_ideal):
     sgp, _ = sgp_and_ideal
     err = plane_form_error(sgp.scan)
-    # thesis Table 7.2, SGP straight 450 µm: 0.0701 mm, 0.2005°; DESIGN §5: Fn ≈ 21 N
+    # thesis Table 7.2, SGP straight 450 µm: 0.0701 mm, 0.2005°; docs/design.md §5: Fn ≈ 21 N
     assert 0.05 <= err["linear_mean"] <= 0.09
     assert 0.15 <= err["angle_mean"] <= 0.25
     assert 15.0 <= _mean_fn(sgp) <= 30.0
@@ -71,7 +71,7 @@ def test_standard_process_matches_the_closed_form(sgp_and_ideal):
     # the measurement is the truth plus the sensor noise
     noise = sgp.log.fn - sgp.log.fn_true
     assert abs(noise.std() - cfg.force_noise) < 0.01
-    # the machined surface is the tool line: raised by δ and tilted by +θ (DESIGN §3)
+    # the machined surface is the tool line: raised by δ and tilted by +θ (docs/design.md §3)
     z = sgp.machined_height(np.array([-4.0, 0.0, 4.0]), 20.0)
     theta = math.radians(cfg.angular_compliance * k_eff * 0.45)
     np.testing.assert_allclose(z, k_eff * 0.45 / cfg.stiffness + np.array([-4, 0, 4]) * math.tan(theta))
@@ -170,7 +170,7 @@ def test_force_solves_the_fixed_point(height, z_tip, v_cmd, x_tip, q):
 
 
 def test_rotation_about_the_robot_origin_moves_the_tip():
-    # R(v) rotates from +x toward +z (DESIGN §3); the tip moves by R(v) d − d
+    # R(v) rotates from +x toward +z (docs/design.md §3); the tip moves by R(v) d − d
     d = np.array([3.0, 120.0])
     v = 2.0
     c, s = math.cos(math.radians(v)), math.sin(math.radians(v))

@@ -1,6 +1,6 @@
 """Process-frame corrections ↔ the controller's correction frame; raw wrench → (fn, ft).
 
-A policy's correction (DESIGN §3, §4.4) is ``dz``, ``dx`` (mm) and ``dv`` (deg): the robot's
+A policy's correction (docs/design.md §3, §4.4) is ``dz``, ``dx`` (mm) and ``dv`` (deg): the robot's
 rotation origin O moves by (dx, 0, dz) in the process frame and the tool tilts by dv in the
 x–z plane, positive from +x toward +z — a right-hand rotation about +y by −dv. The
 controller applies a correction as a translation of *its* TCP and a rotation about it:

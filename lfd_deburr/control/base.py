@@ -4,7 +4,7 @@ Every process the project runs — the DMP-L/DMP-AL compensators, the standard p
 force-control baselines — is a :class:`Policy`. The simulator and the service drive the same
 objects through :meth:`Policy.step`, so each control law is written once.
 
-Sign convention (DESIGN §3): a correction is an offset *added to the nominal pose*;
+Sign convention (docs/design.md §3): a correction is an offset *added to the nominal pose*;
 ``dz < 0`` moves the tool into the material; ``dv`` is a tilt in the x–z plane, positive
 from +x toward +z.
 """
@@ -74,7 +74,7 @@ class Correction(NamedTuple):
         Tilt in the x–z plane (deg), positive from +x toward +z.
     dx : float
         Offset across the cut (mm): the translation that keeps the tool tip in place while
-        the robot tilts by ``dv`` about its own origin (DESIGN §4.4).
+        the robot tilts by ``dv`` about its own origin (docs/design.md §4.4).
     flags : Flag
         Why the correction differs from the plain control law (empty when it does not).
     """

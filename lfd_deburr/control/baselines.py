@@ -1,12 +1,14 @@
 """Force-control baselines behind the :class:`~lfd_deburr.control.base.Policy` interface.
 
-The processes the DMP compensators are compared against (DESIGN §5): PID normal-force
+Citations [1]–[5] are the numbered references of docs/design.md (References).
+
+The processes the DMP compensators are compared against (docs/design.md §5): PID normal-force
 control and linear ADRC (thesis 7.3, after Donder), switching position/force control
-(source 000, eqs. 3.21–3.25) and position-based impedance, i.e. admittance, control
-(source 001, eqs. 15–18). Each turns the measured normal force into a normal offset
+([2], eqs. 3.21–3.25) and position-based impedance, i.e. admittance, control
+([3], eqs. 15–18). Each turns the measured normal force into a normal offset
 ``dz`` (mm); ``dv = dx = 0``.
 
-Conventions shared by all of them (DESIGN §3): z is the outward normal, so a force above
+Conventions shared by all of them (docs/design.md §3): z is the outward normal, so a force above
 its reference must *raise* the tool (dz > 0) and a force below it must push the tool into
 the material (dz < 0). The sources write their laws along the inward normal (the direction
 the tool pushes); every law below is restated in this frame.
@@ -260,10 +262,10 @@ class ADRCForceControl(_ForceBaseline):
 
 
 class SwitchingControl(_ForceBaseline):
-    """Switching position/force control (source 000, eqs. 3.21–3.25).
+    """Switching position/force control ([2], eqs. 3.21–3.25).
 
     Position control follows the nominal path while the force is below its limit;
-    once Fn reaches the limit F_lim, PI force control holds it there (source 000 ch. III).
+    once Fn reaches the limit F_lim, PI force control holds it there ([2] ch. III).
     Restated for a normal offset dz from the nominal path (so X_d − X = −dz):
 
     - position mode, PD (3.21, 3.22 with 3.22a): ``dz̈ = −K_d ḋz − K_p dz``;
@@ -358,7 +360,7 @@ class SwitchingControl(_ForceBaseline):
 
 
 class AdmittanceControl(_ForceBaseline):
-    """Position-based impedance (admittance) control (source 001, eqs. 15–18).
+    """Position-based impedance (admittance) control ([3], eqs. 15–18).
 
     The target impedance (15) ``M_d ẍ_e + B_d ẋ_e + K_d x_e = −E_f`` with
     ``E_f = f_d − f_e`` turns the force error into a compliant correction x_e; (16)

@@ -8,7 +8,7 @@ Per control cycle, with the measured normal force Fn (N):
 integrated *exactly* with the force held over the cycle (zero-order hold):
 ``s ← s_ss + (s − s_ss) · exp(−α dt / τ)``, ``s_ss = g + f / α``, stable for any dt. With
 ``α = 1, g = 0`` the steady state is the predicted deflection δ̂ (deviation θ̂) and the tool-tip
-correction is ``dz_tip = −z0``, ``dv = −v`` (DESIGN §3–4.4).
+correction is ``dz_tip = −z0``, ``dv = −v`` (docs/design.md §3–4.4).
 
 Forces outside the training range follow the rule in the force tables
 (:mod:`lfd_deburr.force_models.table`: hold or extrapolate up to the force limit, flagged
@@ -18,7 +18,7 @@ then brings the values sent back to zero at the session's rate limit.
 
 Tilting the robot by ``dv`` about its own origin moves the tool tip, which sits at
 ``p = (d_x, d_z)`` (mm) from that origin. With ``R(a)`` the rotation by ``a`` in the x–z
-plane positive from +x toward +z (DESIGN §3; about +y by the right-hand rule this is −a),
+plane positive from +x toward +z (docs/design.md §3; about +y by the right-hand rule this is −a),
 ``R(a) p = (d_x cos a − d_z sin a, d_x sin a + d_z cos a)``, and the translation that keeps
 the tip in place is ``p − R(a) p``:
 

@@ -1,6 +1,8 @@
 """The force-control family of the source documents, behind the Policy interface.
 
-Each law is restated in DESIGN §3's frame: z is the *outward* normal, a correction ``dz``
+Citations [1]–[5] are the numbered references of docs/design.md (References).
+
+Each law is restated in docs/design.md §3's frame: z is the *outward* normal, a correction ``dz``
 is added to the nominal pose, ``dz < 0`` moves the tool into the material, and the measured
 Fn > 0 pushes the tool out. The sources write their laws along the inward normal (the
 direction the tool pushes), so a source's position error ``X_d − X`` is ``−dz`` here and
@@ -8,29 +10,29 @@ its force error ``f_d − f`` is ``F_ref − Fn``.
 
 Position-offset laws (they send ``dz``; the robot's joint servo is their inner loop):
 
-- :class:`ImpedanceControl` — source 000 ch. III / source 002 §V-A. Target impedance
+- :class:`ImpedanceControl` — [2] ch. III / [4] §V-A. Target impedance
   ``M_d ë + B_d ė + K_d e = −F_e`` with e = X − X_d: here ``M dz̈ + B dż + K dz = Fn``
   (no force reference: the force is whatever the stiffness makes it).
-- :class:`HybridImpedanceControl` — source 000 ch. III: along the force-controlled normal
+- :class:`HybridImpedanceControl` — [2] ch. III: along the force-controlled normal
   the target impedance has no stiffness and tracks F_ref, ``M dz̈ + B dż = Fn − F_ref``
   (an integral on the force error: zero steady-state error); in air it relaxes to the
   nominal path.
-- :class:`MPOImpedanceControl` — source 001 §III-C: the admittance law of eqs. 15–18
+- :class:`MPOImpedanceControl` — [3] §III-C: the admittance law of eqs. 15–18
   (:class:`~lfd_deburr.control.baselines.AdmittanceControl`) whose stiffness K_d(k) is,
   every cycle, the minimiser of ``J = Σ_{i=k}^{k+N} E_f(i)²`` (eq. 19) over
   [K_min, K_max] (eq. 20), E_f predicted N cycles ahead with the contact model of eq. 21
   (``f_e = K_ext (x_c − x_e)``: Fn changes by −K_ext per mm the tool is raised).
-- :class:`StiffnessControl` — source 002 §IV-A: static compensation only, active stiffness
+- :class:`StiffnessControl` — [4] §IV-A: static compensation only, active stiffness
   k_p: at rest ``dz = Fn / k_p`` (the servo's first-order lag ``tau``); no force reference.
-- :class:`ForceInnerLoopControl` — source 002 §V-C: an outer PI on the force error sets the
+- :class:`ForceInnerLoopControl` — [4] §V-C: an outer PI on the force error sets the
   acceleration of the inner motion loop, ``dz̈ = −K_V dż − (K_F e + K_I ∫e)``,
   e = F_ref − Fn.
-- :class:`ParallelControl` — source 002 §IV-C: parallel force/position regulator. The
+- :class:`ParallelControl` — [4] §IV-C: parallel force/position regulator. The
   position action pulls toward the nominal path, the force PI toward F_ref; the integral
   dominates at steady state. As an offset, ``dz = −(K_F e + K_I ∫e) / (1 + k_p K_F)``,
   acting directly (static compensation: no inner motion dynamics).
 
-Torque laws of source 004 (a torque-driven joint, rad and N·m; :class:`TorqueImpedance`):
+Torque laws of [5] (a torque-driven joint, rad and N·m; :class:`TorqueImpedance`):
 ``tde-ivf`` (eq. 21), ``nac`` (37), ``ifbic`` (38), ``svf`` (39). Their ``torque`` method
 is what :class:`~lfd_deburr.sim.dynamic.FrictionJoint` calls. Through the Policy interface
 (pose offsets for a position-controlled robot) all four send the same thing — the target
@@ -97,7 +99,7 @@ class _SecondOrder(_ForceBaseline):
 
 
 class ImpedanceControl(_SecondOrder):
-    """Impedance control (source 000 ch. III; source 002 §V-A): ``M dz̈ + B dż + K dz = Fn``.
+    """Impedance control ([2] ch. III; [4] §V-A): ``M dz̈ + B dż + K dz = Fn``.
 
     The source's target impedance ``M_d(Ẍ − Ẍ_d) + B_d(Ẋ − Ẋ_d) + K_d(X − X_d) = −F_e`` along
     the inward normal is this equation along the outward one. At rest dz = Fn / K: the
@@ -131,7 +133,7 @@ class ImpedanceControl(_SecondOrder):
 
 
 class HybridImpedanceControl(_SecondOrder):
-    """Hybrid impedance control (source 000 ch. III): force tracking along the normal.
+    """Hybrid impedance control ([2] ch. III): force tracking along the normal.
 
     ``M dz̈ + B dż = Fn − F_ref`` in contact (K = 0 in the force-controlled direction:
     the impedance integrates the force error, so Fn → F_ref at rest); in air the target
@@ -178,9 +180,9 @@ class HybridImpedanceControl(_SecondOrder):
 
 
 class MPOImpedanceControl(AdmittanceControl):
-    """Impedance control via model-prediction optimisation of K_d (source 001 §III-C).
+    """Impedance control via model-prediction optimisation of K_d ([3] §III-C).
 
-    The law is source 001's admittance (eqs. 15–18, restated in
+    The law is [3]'s admittance (eqs. 15–18, restated in
     :class:`~lfd_deburr.control.baselines.AdmittanceControl`)::
 
         M_d ẍ_e + B_d ẋ_e + K_d(k) x_e = Fn − f_d,        dz = (1 − η) x_e
@@ -195,7 +197,7 @@ class MPOImpedanceControl(AdmittanceControl):
     [K_min, K_max] (the paper used a QP solver; a 1-D grid finds the same minimiser to
     the grid's resolution and cannot fail). K_min > −(1 − η) K_ext keeps eq. 24 stable.
 
-    Defaults: source 001's K_d0 = 1 N/mm (1000 N/m), K_ext = 20 N/mm (20 000 N/m),
+    Defaults: [3]'s K_d0 = 1 N/mm (1000 N/m), K_ext = 20 N/mm (20 000 N/m),
     f_d = 20 N, N = 20, 10 ms; K_d ∈ [0.05, 5] N/mm. Its M_d = 1 kg, B_d = 20 N·s/m
     (0.001 N·s²/mm, 0.02 N·s/mm) give ζ ≈ 0.07 at ω ≈ 145 rad/s against K_ext, which a
     10 ms loop cannot integrate (it oscillates); the defaults keep the stiffnesses and use
@@ -204,7 +206,7 @@ class MPOImpedanceControl(AdmittanceControl):
     Parameters
     ----------
     dt : float
-        Control period (s) (source 001: 0.01).
+        Control period (s) ([3]: 0.01).
     force_ref : float
         f_d (N).
     mass, damping, stiffness : float
@@ -294,7 +296,7 @@ class MPOImpedanceControl(AdmittanceControl):
 
 
 class StiffnessControl(_ForceBaseline):
-    """Stiffness control (source 002 §IV-A, impedance with static model compensation).
+    """Stiffness control ([4] §IV-A, impedance with static model compensation).
 
     ``u = K_P (x_d − x) − K_D ẋ`` gives at rest ``f = K_P (x_d − x)`` (002 eq. 6–7): the
     robot is a spring of stiffness k_p. As an offset: ``τ ḋz + dz = Fn / k_p`` in contact
@@ -340,7 +342,7 @@ class StiffnessControl(_ForceBaseline):
 
 
 class ForceInnerLoopControl(_ForceBaseline):
-    """Force control with an inner motion loop (source 002 §V-C).
+    """Force control with an inner motion loop ([4] §V-C).
 
     The outer PI on e = F_ref − Fn sets the acceleration of the inner motion loop, whose
     velocity feedback K_V damps it (002 eqs. 21–24, along the outward normal)::
@@ -405,7 +407,7 @@ class ForceInnerLoopControl(_ForceBaseline):
 
 
 class ParallelControl(_ForceBaseline):
-    """Parallel force/position regulator (source 002 §IV-C, static compensation).
+    """Parallel force/position regulator ([4] §IV-C, static compensation).
 
     ``u = K_P (x_d − x) + K_F (f_d − f) + K_I ∫(f_d − f)`` (002 eq. 12): the position
     action (a spring of stiffness k_p toward the nominal path) and the force PI act in
@@ -464,11 +466,11 @@ class ParallelControl(_ForceBaseline):
         return Correction(dz, 0.0, 0.0, flags)
 
 
-# ---------------------------------------------------------------------------- source 004
+# ---------------------------------------------------------------------------- [5]
 
 
 class TorqueImpedance(Policy):
-    """Base of source 004's torque laws (1-DOF joint: θ rad, τ N·m, τ_s the torque the
+    """Base of [5]'s torque laws (1-DOF joint: θ rad, τ N·m, τ_s the torque the
     environment applies to the robot, negative when a wall at larger θ pushes back).
 
     Target impedance (004 eq. 1): ``M_d(θ̈_d − θ̈) + B_d(θ̇_d − θ̇) + K_d(θ_d − θ) + τ_s = 0``;
@@ -594,7 +596,7 @@ class TorqueImpedance(Policy):
 
 
 class TDEIVFControl(TorqueImpedance):
-    """TDE + ideal velocity feedback (source 004 eq. 21, the proposed control)::
+    """TDE + ideal velocity feedback ([5] eq. 21, the proposed control)::
 
         τ = τ_{t−L} − M̄ θ̈_{t−L} + M̄ [u + Γ (θ̇_ideal − θ̇)]
 
@@ -625,7 +627,7 @@ class TDEIVFControl(TorqueImpedance):
 
 
 class IFBICControl(TDEIVFControl):
-    """Internal-force-based impedance control (source 004 eq. 38): TDE without the ideal
+    """Internal-force-based impedance control ([5] eq. 38): TDE without the ideal
     velocity feedback, ``τ = τ_{t−L} − M̄ θ̈_{t−L} + M̄ u``. 004: M̄ = 0.15 kg·m²."""
 
     name = "ifbic"
@@ -635,7 +637,7 @@ class IFBICControl(TDEIVFControl):
 
 
 class NACControl(TorqueImpedance):
-    """Natural admittance control (source 004 eq. 37)::
+    """Natural admittance control ([5] eq. 37)::
 
         τ = K_d(θ_d − θ) + B_d(θ̇_d − θ̇) + G_v(θ̇_cmd − θ̇),
         θ̇_cmd = ∫ M_d⁻¹ [τ_s + K_d(θ_d − θ) + B_d(θ̇_d − θ̇)] dt
@@ -664,7 +666,7 @@ class NACControl(TorqueImpedance):
 
 
 class SVFControl(TorqueImpedance):
-    """Simplified velocity feedback (source 004 eq. 39): ``τ = K_s (θ̇_ideal − θ̇)``.
+    """Simplified velocity feedback ([5] eq. 39): ``τ = K_s (θ̇_ideal − θ̇)``.
     004: K_s = 85 N·m·s/rad.
 
     Parameters

@@ -1,4 +1,4 @@
-"""f_grind estimators: force (N) → deflection (mm) or deviation (deg) (DESIGN §4.5).
+"""f_grind estimators: force (N) → deflection (mm) or deviation (deg) (docs/design.md §4.5).
 
     from lfd_deburr.force_models import RBFForceModel, select_force_model
     model = RBFForceModel(force_limit=40.0).fit(X, delta)     # X (n, 1) Fn or (n, 2) Fn, Ft

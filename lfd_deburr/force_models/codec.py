@@ -18,7 +18,7 @@ __all__ = ["FORCE_MODELS", "FORMAT", "model_to_dict", "model_from_dict"]
 
 FORMAT = "lfd-deburr/force-model@1"
 
-#: estimator name → class; the names are those of DESIGN §4.5 and the API's ``estimator``.
+#: estimator name → class; the names are those of docs/design.md §4.5 and the API's ``estimator``.
 FORCE_MODELS: dict[str, type[ForceModel]] = {
     "rbf": RBFForceModel,
     "bayes": BayesForceModel,

@@ -1,4 +1,4 @@
-"""Cross-validated choice of the force model and its hyper-parameters (DESIGN §4.5).
+"""Cross-validated choice of the force model and its hyper-parameters (docs/design.md §4.5).
 
 With ``groups`` (one label per sample, e.g. the dataset a pair came from) the folds are
 grouped, so the score is measured on runs the model has never seen.

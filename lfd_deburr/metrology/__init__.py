@@ -1,6 +1,6 @@
-"""Form error of laser scans against a desired surface (DESIGN §4.7), with Open3D.
+"""Form error of laser scans against a desired surface (docs/design.md §4.7), with Open3D.
 
-Units mm and deg; frame (DESIGN §3): y scanning (feed) direction, z outward normal,
+Units mm and deg; frame (docs/design.md §3): y scanning (feed) direction, z outward normal,
 x = y × z across the cut.
 
 Typical use::

@@ -4,7 +4,7 @@ For each point i of the *after* scan, the *before* surface's height at (x_i, y_i
 its k nearest before points in x–y (a least-squares plane through them, CloudCompare's
 "local model" of cloud-to-cloud distances; inverse-distance weighting where those points
 are collinear, as on one scan line). Removed material r_i = z_before(x_i, y_i) − z_i (mm,
-> 0 where the pass cut; measured along z, the outward normal of DESIGN §3). After points
+> 0 where the pass cut; measured along z, the outward normal of docs/design.md §3). After points
 with no before point within ``max_distance`` in x–y are left out and counted.
 """
 

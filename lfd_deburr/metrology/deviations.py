@@ -1,7 +1,7 @@
 """Per-point deviations as a PLY point cloud with a scalar field (CloudCompare-readable).
 
 The file is binary little-endian PLY 1.0 with one ``vertex`` element: ``double x, y, z``
-(mm, the scan's own frame), ``float deviation`` (mm, e = z − z_ref, DESIGN §4.7) and the
+(mm, the scan's own frame), ``float deviation`` (mm, e = z − z_ref, docs/design.md §4.7) and the
 same values again as ``float scalar_deviation``. CloudCompare (2.11, also with ``-SILENT``)
 loads a ``scalar_<name>`` property as the scalar field ``<name>`` without asking, while a
 plain extra property only appears after its import dialog; other readers find ``deviation``.

@@ -1,18 +1,18 @@
-"""Form error of a scan against a reference surface (DESIGN §4.7, thesis 6.1.1, 7.1–7.2).
+"""Form error of a scan against a reference surface (docs/design.md §4.7, thesis 6.1.1, 7.1–7.2).
 
-Frame (DESIGN §3): y is the scanning (feed) direction, z the outward normal, x = y × z the
+Frame (docs/design.md §3): y is the scanning (feed) direction, z the outward normal, x = y × z the
 direction across the cut. Units: mm and deg.
 
 - Per point: e_i = z_i − z_ref(x_i, y_i) (mm), from the :mod:`reference` object.
 - Linear error: MEAN, STD (population, eq. 7.1) and RMS (eq. 7.2) of e_i.
 - Angular error: a line e = a·x + b is fitted to each scan line across the scanning
   direction (Fig. 6.4); its angle is atan(a) − desired angle (deg; positive when the
-  surface rises toward +x). For the reference z = z_ref this is DESIGN's fit z = a·x + b.
+  surface rises toward +x). For the reference z = z_ref this is the fit z = a·x + b of docs/design.md §4.7.
   MEAN / STD / RMS are taken over the lines.
 - Angular error along the feed: a line e = a·y + b is fitted to each column of points
   along the scanning direction (the scanner's own columns when its points repeat at the
   same x, else x bins); its angle atan(a) is positive when the surface rises toward +y
-  (the same rule as across, DESIGN §3: from +y toward +z). MEAN / STD / RMS over columns.
+  (the same rule as across, docs/design.md §3: from +y toward +z). MEAN / STD / RMS over columns.
 - Extremes of e: signed max and min, and the percentiles P0.1, P1, P99, P99.9 (linear
   interpolation between order statistics, numpy's default and CloudCompare's).
 - Profiles on y bins: δ(y) = mean of e in the bin, θ(y) = angle of the bin's line fit.
@@ -243,7 +243,7 @@ class LineFits:
 
     @property
     def angle_deg(self) -> np.ndarray:
-        """atan(slope) in deg: positive when e rises toward +x (DESIGN §3)."""
+        """atan(slope) in deg: positive when e rises toward +x (docs/design.md §3)."""
         return np.degrees(np.arctan(self.slope))
 
 
@@ -426,12 +426,12 @@ def form_error(
     min_points_per_line: int = 3,
     minimum_zone: bool = True,
 ) -> FormError:
-    """All form-error metrics of a scan against a reference (DESIGN §4.7).
+    """All form-error metrics of a scan against a reference (docs/design.md §4.7).
 
     Parameters
     ----------
     points : array_like, shape (N, 3)
-        Scan in mm, in the frame of ``reference`` (the process frame, DESIGN §3).
+        Scan in mm, in the frame of ``reference`` (the process frame, docs/design.md §3).
     reference : Reference, optional
         Desired surface; the plane z = 0 by default.
     scan_direction : array_like, shape (3,)

@@ -1,4 +1,4 @@
-"""Reading laser scans into ``(N, 3)`` float64 arrays of x, y, z in mm (DESIGN §3).
+"""Reading laser scans into ``(N, 3)`` float64 arrays of x, y, z in mm (docs/design.md §3).
 
 Every file is untrusted: a scan may come from an upload. So each format is checked before
 anything is allocated for it, and read with bounded memory:

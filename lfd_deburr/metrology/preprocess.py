@@ -1,7 +1,7 @@
 """Pre-processing of scans: region of interest from corner points, outliers, down-sampling.
 
 The region of interest (ROI) follows thesis 6.1.1: four points r1..r4 on the corners of
-the machined rectangle, the scanning direction (process y, DESIGN §3) from r4 to r2, so
+the machined rectangle, the scanning direction (process y, docs/design.md §3) from r4 to r2, so
 r4 and r2 are the two ends of one edge along the feed. The ROI is the oriented box whose
 in-plane sides run along and across that direction and which just holds the four corners;
 its extent along the surface normal is unbounded unless ``z_margin`` is given.
@@ -95,7 +95,7 @@ class RegionOfInterest:
         if span <= 0 or sing[1] < 1e-9 * max(span, 1.0):
             raise InputError("corners", "r1..r4 are coincident or collinear; they span no area")
         normal = vt[2]
-        # The process frame's z points out of the material (DESIGN §3): keep that side up.
+        # The process frame's z points out of the material (docs/design.md §3): keep that side up.
         if normal @ _PROCESS_Z < 0:
             normal = -normal
         if scan_direction is None:

@@ -1,7 +1,7 @@
-"""Reference surfaces: the desired surface that form error is measured from (DESIGN §4.7).
+"""Reference surfaces: the desired surface that form error is measured from (docs/design.md §4.7).
 
 Every reference maps scan points (N, 3) in mm to per-point errors e_i in mm, positive where
-material is left above the desired surface (DESIGN §3: z points out of the material).
+material is left above the desired surface (docs/design.md §3: z points out of the material).
 
 - :class:`PlaneReference` — a given plane ``z = a·x + b·y + c`` (``z = z_ref`` by default),
   from a normal and a point, or fitted (least squares or RANSAC) to a region of a scan;
@@ -136,7 +136,7 @@ class PlaneReference(Reference):
     def from_normal(cls, normal, point) -> "PlaneReference":
         """The plane through ``point`` (3,) mm with normal ``normal`` (3,).
 
-        The plane must not be vertical (the error is measured along z, DESIGN §4.7).
+        The plane must not be vertical (the error is measured along z, docs/design.md §4.7).
         """
         n = unit_vector(normal, "normal")
         p = np.asarray(point, dtype=float)
@@ -359,7 +359,7 @@ def _spec_number(spec: dict, key: str, default=None):
 
 
 def validate_reference_spec(spec, base_dir=None) -> dict:
-    """Check a reference description (as in a dataset manifest, DESIGN §7) and normalise it.
+    """Check a reference description (as in a dataset manifest, docs/design.md §7) and normalise it.
 
     Parameters
     ----------

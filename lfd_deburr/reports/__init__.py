@@ -1,4 +1,4 @@
-"""Batch form-error reports (DESIGN §2.3): the thesis's Tables 7.2–7.6, plots, JSON/CSV.
+"""Batch form-error reports (docs/design.md §2.3): the thesis's Tables 7.2–7.6, plots, JSON/CSV.
 
 Typical use (process pools spawn workers: call it under ``if __name__ == "__main__":``
 in a script)::

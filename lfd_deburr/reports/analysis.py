@@ -1,4 +1,4 @@
-"""One scan through the whole pipeline, in the order fixed by DESIGN §4.7.
+"""One scan through the whole pipeline, in the order fixed by docs/design.md §4.7.
 
 read and validate → crop to the ROI → drop non-finite points (counted, reported; refused
 with ``strict``) → statistical outlier removal → voxel down-sample → reference (given, or
@@ -332,7 +332,7 @@ def residual_height_map(x, y, e, cells: int = HEIGHT_MAP_CELLS, max_empty: float
 
 
 def prepare_points(points, config: AnalysisConfig, field: str = "points"):
-    """Crop → drop non-finite → outliers → voxel, in that order (DESIGN §4.7).
+    """Crop → drop non-finite → outliers → voxel, in that order (docs/design.md §4.7).
 
     Parameters
     ----------

@@ -1,4 +1,4 @@
-"""``lfd-deburr report``: batch form-error report of labelled scans (DESIGN §2.3).
+"""``lfd-deburr report``: batch form-error report of labelled scans (docs/design.md §2.3).
 
 Bad input ends with one line ``error: <field>: <message>`` on stderr and exit code 2;
 nothing is left behind in ``--out`` then.

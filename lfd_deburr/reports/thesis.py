@@ -1,6 +1,8 @@
-"""The thesis's published figures, for placing ours beside them (issue 7).
+"""The thesis's published figures, for placing ours beside them.
 
-Source: the thesis the project follows (see the design notes) — Tables 7.1–7.6 (form error of the
+Citations [1]–[5] are the numbered references of docs/design.md (References).
+
+Source: the thesis [1] — Tables 7.1–7.6 (form error of the
 standard process SGP and of DMP-L / DMP-AL on the profiles of Fig. 6.5; linear error in mm,
 angular error in deg; population STD, eq. 7.1; RMS, eq. 7.2) and Tables 7.7–7.8 (Donder's
 PID and ADRC force control on his cell, 7.5 N and 10 N references: RMS of form and the

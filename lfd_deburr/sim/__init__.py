@@ -1,4 +1,4 @@
-"""Process simulator: a synthetic non-stiff grinding cell calibrated to the thesis (DESIGN §5).
+"""Process simulator: a synthetic non-stiff grinding cell calibrated to the thesis (docs/design.md §5).
 
     from lfd_deburr.sim import SimConfig, run_pass, straight, plane_form_error
     result = run_pass(straight(0.45), policy=None, config=SimConfig(), seed=0)

@@ -1,6 +1,8 @@
-"""The simulator's parameters: one validated, immutable object (DESIGN §5).
+"""The simulator's parameters: one validated, immutable object (docs/design.md §5).
 
-Defaults reproduce the thesis's standard process (source 003 Table 7.2): with them an
+Citations [1]–[5] are the numbered references of docs/design.md (References).
+
+Defaults reproduce the thesis's standard process ([1] Table 7.2): with them an
 uncompensated straight 450 µm pass leaves ≈ 0.07 mm and ≈ 0.2° at Fn ≈ 21 N.
 """
 
@@ -33,7 +35,7 @@ def cutting_stiffness(feed: float, width: float, removal_parameter: float) -> fl
     removal_parameter : float
         Metal-removal parameter Λ_m (mm³/(s·N)), > 0. The default k_c = 55 N/mm at
         0.5 mm/s and 8 mm corresponds to Λ_m ≈ 0.0727 mm³/(s·N) (7.3e-11 m³/(s·N)),
-        between source 000's DTG (1.23e-10) and the hardest M4 values it quotes.
+        between [2]'s DTG (1.23e-10) and the hardest M4 values it quotes.
 
     Returns
     -------
@@ -57,19 +59,19 @@ class SimConfig:
     dt : float
         Control period (s), > 0; must be shorter than one pass (checked per pass).
     k_c : float
-        Cutting stiffness (N/mm): Fn = k_c · mean engaged depth (source 000 eq. 2.21).
+        Cutting stiffness (N/mm): Fn = k_c · mean engaged depth ([2] eq. 2.21).
         Ignored when ``removal_parameter`` is given.
     removal_parameter : float or None
         Λ_m (mm³/(s·N)); when set, k_c = feed · width / Λ_m (:func:`cutting_stiffness`).
     friction : float
         Grinding friction coefficient μ, Ft = μ Fn, >= 0. Default 0.35, the ratio of the
-        DESIGN's example measurement (Fn 20 N, Ft 7 N); source 000 uses 0.7 dry.
+        the example measurement of docs/design.md §6.1 (Fn 20 N, Ft 7 N); [2] uses 0.7 dry.
     stiffness : float
         Normal stiffness K_z of the robot + tool (N/mm), > 0: deflection δ = Fn / K_z.
     stiffness_quadratic : float
         Optional non-linearity q (mm/N²), >= 0: δ = Fn / K_z + q Fn² (off by default).
     angular_compliance : float
-        c_θ (deg/N): angular deviation θ = c_θ Fn, a tilt in the x–z plane (DESIGN §3).
+        c_θ (deg/N): angular deviation θ = c_θ Fn, a tilt in the x–z plane (docs/design.md §3).
     force_noise : float
         Standard deviation of the force sensor's noise on Fn and Ft (N), >= 0.
     sensor_lag : float
@@ -83,7 +85,7 @@ class SimConfig:
         Air travel before the tool reaches the material at y = 0 (mm), >= 0.
     tool_offset_x, tool_offset_z : float
         Tool-tip offset (d_x, d_z) from the robot's rotation origin (mm). A commanded tilt
-        dv rotates the robot about its origin and so moves the tip (DESIGN §4.4); zero by
+        dv rotates the robot about its origin and so moves the tip (docs/design.md §4.4); zero by
         default, so a tilt then turns the tool about its own tip.
     roughness : float
         Standard deviation of the surface roughness the scanner sees (mm), >= 0.

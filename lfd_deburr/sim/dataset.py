@@ -1,4 +1,4 @@
-"""Write a simulated pass as a deflection dataset folder (DESIGN §7).
+"""Write a simulated pass as a deflection dataset folder (docs/design.md §7).
 
 A folder holds ``manifest.json`` (kind ``"deflection"``, plus a ``"simulator"`` block with
 every parameter and the seed, so the folder can be regenerated), ``forces.csv`` (header

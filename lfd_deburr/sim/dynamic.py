@@ -1,12 +1,14 @@
 """A dynamic cell: the tool axis along the surface normal as mass–damper–actuator in contact.
 
+Citations [1]–[5] are the numbered references of docs/design.md (References).
+
 The static plant (:mod:`lfd_deburr.sim.plant`) solves the force/deflection fixed point each
 cycle, right for the form error DMP-L/DMP-AL leave. The force-control papers the baselines
 come from judge *transients* — settling time, overshoot, impact force — so they need a cell
 with inertia. This module has two:
 
 :class:`DynamicCell` (sources 000, 001, 002)
-    One axis along the outward normal z (DESIGN §3: z out of the material, mm). A position
+    One axis along the outward normal z (docs/design.md §3: z out of the material, mm). A position
     servo (the robot's joint loop, stiffness ``servo_stiffness`` ≈ the static plant's
     K_z = 290 N/mm, so the quasi-static deflection Fn/K_z is the same) drives the tool mass::
 
@@ -15,12 +17,12 @@ with inertia. This module has two:
     ``dz`` is the correction the :class:`~lfd_deburr.control.base.Policy` sends (through the
     one output clamp of :mod:`lfd_deburr.control.limits`, like every policy). Contact:
 
-    - ``mode="grind"``: source 000 eq. 2.21 with the tool moving at feed v_t along y and at
+    - ``mode="grind"``: [2] eq. 2.21 with the tool moving at feed v_t along y and at
       v_n = −ż into the material: ``Fn = [v_t + (0.285 D/d + 1) v_n⁺] d b / Λ_m`` with
       d = max(0, s(y) − z) the engaged depth, s(y) the profile (the burr models of 000
       ch. IV are :func:`~lfd_deburr.sim.profiles.random_burrs`, ``large_upsets``,
       ``scallops``). The tool cuts the surface down to z as it passes (form error).
-    - ``mode="wall"``: an elastic environment ``Fn = K_env d`` (source 001's virtual
+    - ``mode="wall"``: an elastic environment ``Fn = K_env d`` ([3]'s virtual
       grinding object, K_ext = 20 000 N/m = 20 N/mm; no material removal).
 
     Fn is measured with white noise (``noise_std``) and handed to the policy once per
@@ -28,7 +30,7 @@ with inertia. This module has two:
     (semi-implicit Euler; the plunge term implicitly, it is stiff). The machined surface
     goes to the same scanner as the static plant's (:meth:`DynamicTrace.scan`).
 
-:class:`FrictionJoint` (source 004)
+:class:`FrictionJoint` ([5])
     One revolute joint (rad, N·m) driven by *torque*, with viscous + Coulomb friction and
     stiction (Karnopp model), against a stiff wall, sampled at 1 kHz with a resolver of the
     paper's resolution. The source's controllers are torque laws
@@ -106,7 +108,7 @@ class DynamicCellConfig:
         The 0.285 of eq. 2.21's ``0.285 D/d · v_n`` term, >= 0 (0 drops it). At the thesis's
         0.5 mm/s feed the term is large: 0.285 D b / Λ_m ≈ 1600 N·s/mm with the defaults,
         so plunging into the material against K_s = 290 N/mm has a time constant of
-        ≈ 5.5 s (at source 000's 12 mm/s, ≈ 0.9 s).
+        ≈ 5.5 s (at [2]'s 12 mm/s, ≈ 0.9 s).
     """
 
     dt: float = 0.004
@@ -234,7 +236,7 @@ class DynamicCell:
             Simulated time (s), > 0.
         surface : callable (t, y) -> float, optional
             Height of the environment under the tool (mm) in wall mode (may move in time:
-            source 001's step disturbance). Default 0.
+            [3]'s step disturbance). Default 0.
         profile : Profile, optional
             Excess material in grind mode (its ``height(y)``); required there.
         z_nominal : callable t -> float, or float
@@ -365,7 +367,7 @@ def force_metrics(t, f, target: float, t_start: float | None = None, band: float
             "impact": float(fs.max())}
 
 
-# ---------------------------------------------------------------------------- source 004
+# ---------------------------------------------------------------------------- [5]
 
 
 @dataclass(frozen=True)

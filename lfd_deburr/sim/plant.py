@@ -1,12 +1,14 @@
 """The simulated non-stiff grinding cell: force, deflection and material removal per cycle.
 
-Per control cycle (DESIGN §5), with the tool at feed position y over unmachined height
+Citations [1]–[5] are the numbered references of docs/design.md (References).
+
+Per control cycle (docs/design.md §5), with the tool at feed position y over unmachined height
 s(x) and the commanded pose (z_cmd, v_cmd, x_cmd):
 
 - the tool line across the cut is ``z_tool(x) = z_tip + δ(Fn) + (x − x_tip) tan(v_cmd + θ(Fn))``
   where δ is the normal deflection and θ the angular deviation (:class:`DeflectionLaw`);
 - the engaged depth is ``d(x) = max(0, s(x) − z_tool(x))`` and the normal force
-  ``Fn = k_c · mean_x d`` (source 000 eq. 2.21: force ∝ removal rate), ``Ft = μ Fn``;
+  ``Fn = k_c · mean_x d`` ([2] eq. 2.21: force ∝ removal rate), ``Ft = μ Fn``;
 - Fn appears on both sides, so each cycle solves the fixed point ``Fn = k_c · mean d(Fn)``
   (:meth:`Plant.solve_force`);
 - the tool leaves the surface at ``min(s(x), z_tool(x))``.
@@ -45,7 +47,7 @@ class DeflectionLaw:
 
     ``δ(Fn) = Fn / K_z + q Fn²`` (mm, along +z, away from the material) and
     ``θ(Fn) = c_θ Fn`` (deg, a tilt in the x–z plane, positive from +x toward +z, so the
-    surface left behind slopes by +θ: DESIGN §3). The plant uses it to deflect the tool; the
+    surface left behind slopes by +θ: docs/design.md §3). The plant uses it to deflect the tool; the
     ideal compensator (:mod:`lfd_deburr.sim.oracle`) uses it to cancel the deflection.
 
     Attributes
@@ -86,7 +88,7 @@ def tool_tip(dz: float, dv: float, dx: float, offset_x: float, offset_z: float
 
     The robot translates by (dx, dz) and rotates by dv about its own origin; the tip sits
     at (offset_x, offset_z) from that origin. The rotation is positive from +x toward +z
-    (DESIGN §3): ``(x, z) → (x cos v − z sin v, x sin v + z cos v)``, i.e. a right-hand
+    (docs/design.md §3): ``(x, z) → (x cos v − z sin v, x sin v + z cos v)``, i.e. a right-hand
     rotation about +y by −v. The rotation moves the tip by ``R(v) d − d``.
 
     Parameters

@@ -1,11 +1,13 @@
 """Workpiece profiles: the excess material h(x, y) over the desired surface z = 0.
 
-Process frame (DESIGN §3): y is the feed direction, x runs across the cut over
+Citations [1]–[5] are the numbered references of docs/design.md (References).
+
+Process frame (docs/design.md §3): y is the feed direction, x runs across the cut over
 ``[-width/2, width/2]`` (the tool axis lies along x), z is the outward normal. A profile
 gives the height of the *unmachined* surface above the desired surface, in mm.
 
-The four validation profiles of the thesis (source 003, Fig. 6.5) — straight, ramped,
-trapezoidal, sinusoidal — plus the rough-edge burr models of source 000 ch. IV
+The four validation profiles of the thesis ([1], Fig. 6.5) — straight, ramped,
+trapezoidal, sinusoidal — plus the rough-edge burr models of [2] ch. IV
 (random-height sinusoidal burrs eq. 4.1, large upset burrs Fig. 4.4, scallops Fig. 4.5).
 """
 
@@ -196,7 +198,7 @@ def sinusoidal(depth: float = 0.40, length: float = 40.0, width: float = 8.0,
 
 def _burr_train(ys: np.ndarray, mean_height: float, frequency: float,
                 rng: np.random.Generator) -> np.ndarray:
-    """Random-height sinusoidal burrs (source 000 eq. 4.1): one hump every 1/f_b mm.
+    """Random-height sinusoidal burrs ([2] eq. 4.1): one hump every 1/f_b mm.
 
     Eq. 4.1 writes ``h_b(rand) sin(2π f_b x_t)`` for ``0 <= x_t <= 0.5 mm`` with
     f_b = 2 burrs/mm, which read literally is a full sine period (a hump and a notch below
@@ -214,7 +216,7 @@ def _burr_train(ys: np.ndarray, mean_height: float, frequency: float,
 def random_burrs(depth: float = 0.5, length: float = 40.0, width: float = 8.0,
                  mean_burr_height: float = 0.05, burr_frequency: float = 2.0,
                  seed: int = 0) -> Profile:
-    """A smooth edge at h_c plus random-height sinusoidal burrs (source 000 eq. 4.1).
+    """A smooth edge at h_c plus random-height sinusoidal burrs ([2] eq. 4.1).
 
     Parameters
     ----------
@@ -246,7 +248,7 @@ def large_upsets(depth: float = 0.4, length: float = 90.0, width: float = 8.0,
                  upset_gap: float = 10.0, n_upsets: int = 3,
                  mean_burr_height: float = 0.04, burr_frequency: float = 2.0,
                  seed: int = 0) -> Profile:
-    """Rough edge with large step-up/step-down upsets (source 000 Fig. 4.4).
+    """Rough edge with large step-up/step-down upsets ([2] Fig. 4.4).
 
     Random-height sinusoidal burrs (h_a = 0.04 mm, 2 burrs/mm) on a base depth of
     0.4 mm, with ``n_upsets`` pulses of +0.6 mm, 20 mm wide, 10 mm apart: the source's
@@ -292,7 +294,7 @@ def large_upsets(depth: float = 0.4, length: float = 90.0, width: float = 8.0,
 
 def scallops(depth: float = 0.3, length: float = 40.0, width: float = 8.0,
              ball_diameter: float = 30.0, pass_span: float = 5.0) -> Profile:
-    """The scallop contour a ball-end mill leaves (source 000 Fig. 4.5), on a base depth.
+    """The scallop contour a ball-end mill leaves ([2] Fig. 4.5), on a base depth.
 
     Each pass of a ball of radius R leaves a circular arc; passes ``pass_span`` apart
     leave cusps of height R − sqrt(R² − (span/2)²): 0.21 mm for the source's 30 mm ball

@@ -29,7 +29,7 @@ from lfd_deburr.sim.scanner import Scan, scan_surface
 
 __all__ = ["ForceLog", "PassResult", "run_pass", "FORCE_COLUMNS", "TRUTH_COLUMNS"]
 
-#: Columns of a deflection dataset's ``forces.csv`` (DESIGN §7: it starts with t,y,fn,ft).
+#: Columns of a deflection dataset's ``forces.csv`` (docs/design.md §7: it starts with t,y,fn,ft).
 FORCE_COLUMNS = ("t", "y", "fn", "ft", "dz", "dv", "dx")
 #: The simulator's ground truth, logged beside the measurement (for tests and plots).
 TRUTH_COLUMNS = ("fn_true", "ft_true", "deflection", "deviation", "line_offset", "line_slope")

@@ -1,6 +1,6 @@
 """The laser line scanner: samples a surface on lines across x, with roughness and noise.
 
-A scan is a set of lines perpendicular to the feed (DESIGN §4.7, thesis Fig. 6.4): line j
+A scan is a set of lines perpendicular to the feed (docs/design.md §4.7, thesis Fig. 6.4): line j
 at y_j, points at x_i across the width, z = surface(x_i, y_j) + roughness + sensor noise.
 Points are in the process frame, mm. Files: PLY through Open3D (binary), or CSV with the
 header ``x,y,z``.
@@ -123,7 +123,7 @@ def write_csv(scan: Scan | np.ndarray, path: str | os.PathLike) -> Path:
 
 
 def plane_form_error(scan: Scan, z_ref: float = 0.0, angle_ref: float = 0.0) -> dict:
-    """Form error of a line scan against the plane ``z = z_ref`` (DESIGN §4.7), as a dict.
+    """Form error of a line scan against the plane ``z = z_ref`` (docs/design.md §4.7), as a dict.
 
     A thin summary over :func:`lfd_deburr.metrology.form_error` (the one implementation of
     the metrics), for the simulator's tests and the CLI table.

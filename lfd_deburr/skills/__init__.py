@@ -1,4 +1,4 @@
-"""The human-skill DMP of thesis ch. 5 (DESIGN §4.6): learn deburring motions from demonstrations.
+"""The human-skill DMP of thesis ch. 5 (docs/design.md §4.6): learn deburring motions from demonstrations.
 
     from lfd_deburr.skills import SkillDMP, train_skill, load_skill
     skill = SkillDMP({"n_basis": 60}).fit(demos)          # demos: t, p, dc, fn, ft

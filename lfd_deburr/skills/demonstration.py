@@ -5,7 +5,7 @@ along the feed ``p`` (mm, process y), the depth of cut ``dc`` (mm, how far the t
 the stock surface, so *into* the material along −z) and the grinding forces ``fn``, ``ft``
 (N). Several demonstrations of one task train one skill.
 
-On disk a demonstration is a dataset folder in the style of DESIGN §7: ``manifest.json``
+On disk a demonstration is a dataset folder in the style of docs/design.md §7: ``manifest.json``
 with ``"kind": "demonstration"`` naming a CSV (``"trajectory": "trajectory.csv"``) with the
 columns ``t,p,dc,fn,ft`` (more columns allowed) — the schema of
 :class:`lfd_deburr.training.datasets.DemonstrationManifest`, which validates what

@@ -1,4 +1,4 @@
-"""The human-skill DMP of thesis ch. 5 (DESIGN §4.6): imitate an expert, forces as perception.
+"""The human-skill DMP of thesis ch. 5 (docs/design.md §4.6): imitate an expert, forces as perception.
 
 Two transformation systems share one canonical system ``τ ẋ = −α_x x``:
 
@@ -15,10 +15,10 @@ Learning, from several demonstrations aligned in phase (each normalised by its o
 duration τ_k, so ``x_k(t) = exp(−α_x t / τ_k)``):
 
 1. f^DMP by LWR (5.7–5.16), pooled over the demonstrations: the target is
-   ``f_target = τ² ÿ − α (β (g − y) − τ ẏ)`` (DESIGN §4.1; 5.7–5.8 print τ² ḟ_R, i.e. τ² p̈
+   ``f_target = τ² ÿ − α (β (g − y) − τ ẏ)`` (docs/design.md §4.1; 5.7–5.8 print τ² ḟ_R, i.e. τ² p̈
    since f_R = τ ṗ) with the demonstration's own goal g_k = y(end) and start y0_k, and the
    regressor ``s = x (g_k − y0_k)`` per system as in 5.15–5.16 (5.13 as extracted swaps
-   the two systems' ξ — (g − p) for the normal one — a typo: we follow 5.15–5.16 and DESIGN);
+   the two systems' ξ — (g − p) for the normal one — a typo: we follow 5.15–5.16 and docs/design.md §4.1);
 2. f^Deb on the residual (5.17–5.18; the text prints τ_D² Ḋ_c for τ_D² D̈_c):
    ``r = f_target − f^DMP(x)``, regressed on (Fn, Ft) by a one-hidden-layer perceptron
    (:class:`~lfd_deburr.force_models.MLPForceModel`, the "two-layer feed-forward network").

@@ -3,13 +3,13 @@
 Per dataset:
 
 1. δ(y), θ(y) come from the scan through the metrology pipeline
-   (:func:`lfd_deburr.metrology.form_error`, DESIGN §4.7): the mean error and the angle of
+   (:func:`lfd_deburr.metrology.form_error`, docs/design.md §4.7): the mean error and the angle of
    the line fit across x in y bins of width ``bin_width`` with edges at multiples of it.
 2. Fn(y), Ft(y) are the force log resampled onto the *same* bins as bin means (each force
    sample counts in the bin its y falls in), so force and deflection average over the same
    stretch of the pass (thesis 6.1: "matching data of F and δ for equal y values").
 3. If the log has the correction that was in force (columns ``dz``, ``dv``), it is added
-   back: the surface is left at ``dz + δ`` and tilted by ``dv + θ`` (DESIGN §3), so
+   back: the surface is left at ``dz + δ`` and tilted by ``dv + θ`` (docs/design.md §3), so
    δ = e − dz and θ = θ_measured − dv. A run machined without compensation has dz = dv = 0.
 4. Entry and exit transients are trimmed by this rule: the *contact span* runs from the
    first to the last force sample with Fn ≥ ``contact_fn``; a bin is kept only when it lies

@@ -37,7 +37,7 @@ ARTIFACT_FORMAT = "lfd-deburr/model@1"
 
 
 class CompensatorSpec(BaseModel):
-    """One first-order system of DESIGN §4.4 with its learned forcing term."""
+    """One first-order system of docs/design.md §4.4 with its learned forcing term."""
 
     model_config = ConfigDict(extra="forbid")
 

@@ -69,7 +69,7 @@ def train(
         None, help="Cell calibration profile (TOML) the data were recorded with: its "
                    "force limit is used and its content hash recorded in the artifact."),
 ) -> None:
-    """Train DMP-L/DMP-AL compensation models from deflection datasets (DESIGN §4.4–4.5)."""
+    """Train DMP-L/DMP-AL compensation models from deflection datasets (docs/design.md §4.4–4.5)."""
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
     from rich.table import Table

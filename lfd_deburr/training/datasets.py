@@ -5,12 +5,12 @@ names (``data/README.md`` documents the format). Three kinds:
 
 - ``deflection``: a force log (``forces``, CSV) and the scan of the machined surface
   (``scan``), optional ``pre_scan``, a reference surface, ROI corners, the scanning
-  direction and the process parameters (DESIGN §7);
+  direction and the process parameters (docs/design.md §7);
 - ``demonstration``: a haptic demonstration, one CSV (``trajectory``) with ``t, p, dc, fn,
-  ft`` (s, mm, mm, N, N) for the human-skill DMP (DESIGN §4.6);
+  ft`` (s, mm, mm, N, N) for the human-skill DMP (docs/design.md §4.6);
 - ``scan``: a point cloud only (``scan``, optional ``pre_scan``), for form-error reports.
 
-Units are fixed (DESIGN §3) and the manifest must say so: ``{"length": "mm", "angle":
+Units are fixed (docs/design.md §3) and the manifest must say so: ``{"length": "mm", "angle":
 "deg", "force": "N", "time": "s"}``; anything else is refused, never converted.
 
 Every problem is an :class:`~lfd_deburr.errors.InputError` whose field names the file and
@@ -108,7 +108,7 @@ def _check_member_name(value: str, suffixes: tuple[str, ...]) -> str:
 
 
 class Units(BaseModel):
-    """The units the files are in; only DESIGN §3's are accepted (no conversion)."""
+    """The units the files are in; only those of docs/design.md §3 are accepted (no conversion)."""
 
     model_config = ConfigDict(extra="forbid")
 
@@ -348,7 +348,7 @@ def _pydantic_field(exc: ValidationError, prefix: str) -> InputError:
     msg = err["msg"]
     if err["type"] == "literal_error" and loc and loc[0] == "units":
         msg = (f"{msg}, got {err.get('input')!r}: units are fixed to mm, deg, N, s "
-               "(DESIGN §3); convert the data, the library does not")
+               "(docs/design.md §3); convert the data, the library does not")
     elif err["type"] == "extra_forbidden":
         msg = "unknown field (put free-form data under 'meta')"
     elif err["type"] == "union_tag_invalid" or (err["type"] == "union_tag_not_found"):

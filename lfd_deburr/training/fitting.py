@@ -1,4 +1,4 @@
-"""Training: deflection datasets → a model artifact (DESIGN §4.4–4.5, thesis 6.1–6.2, 7.1).
+"""Training: deflection datasets → a model artifact (docs/design.md §4.4–4.5, thesis 6.1–6.2, 7.1).
 
     from lfd_deburr.training import TrainConfig, train
     artifact = train(["data/samples/ramp-450", "data/samples/straight-450"], TrainConfig())
@@ -26,9 +26,9 @@ slope of the run-time deflection curve over the training force range. Above
 :data:`LOOP_GAIN_WARN` the metrics carry a warning; above :data:`LOOP_GAIN_REFUSE` training
 stops with an error on ``config.force`` unless ``force: true``.
 
-DESIGN §4.4 compares the state z0 (steady state g + f/α = δ̂ with g = 0) with δ; the thesis
-writes "(g − z)" for the same comparison, a sign slip under DESIGN's convention (δ > 0 is
-material left, the correction is dz = −z0). This module follows DESIGN.
+docs/design.md §4.4 compares the state z0 (steady state g + f/α = δ̂ with g = 0) with δ; the thesis
+writes "(g − z)" for the same comparison, a sign slip under the convention of docs/design.md §3 (δ > 0 is
+material left, the correction is dz = −z0). This module follows docs/design.md §4.4.
 """
 
 from __future__ import annotations

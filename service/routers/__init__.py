@@ -1,2 +1,2 @@
-"""One router per resource (DESIGN §7): health, datasets, models, sessions, reports,
+"""One router per resource (docs/design.md §7): health, datasets, models, sessions, reports,
 calibrations."""

@@ -1,4 +1,4 @@
-"""models.calibration: the calibration profile a model was trained for (issue 8)
+"""models.calibration: the calibration profile a model was trained for
 
 Revision ID: 0002
 Revises: 0001

@@ -1,4 +1,4 @@
-"""models.kind: 'compensation' (deflection model, DMP-L/AL) or 'skill' (human-skill DMP, issue 9)
+"""models.kind: 'compensation' (deflection model, DMP-L/AL) or 'skill' (human-skill DMP, docs/design.md §4.6)
 
 Revision ID: 0003
 Revises: 0002
