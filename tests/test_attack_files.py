@@ -303,10 +303,10 @@ def test_a_reader_over_its_memory_or_time_limit_is_422(tmp_path):
         assert "memory" in r.json()["detail"] or "crashed" in r.json()["detail"], r.json()
         assert _stored(srv) == before
         # the same limits object: a wall-time limit too short for any read
-        srv.app.state.lfd.settings.validate_timeout_s = 0.2
+        srv.app.state.lfd.settings.validate_timeout_s = 0.01  # below a bare interpreter start
         r = _post(srv, {"bundle": ("a.zip", scan_bundle(_ply_header("binary_little_endian", 1000)
                                                         + _points(1000).tobytes()))})
-        _refused(srv, session, r, r.json().get("field"), "took longer than 0.2 s")
+        _refused(srv, session, r, r.json().get("field"), "took longer than 0.01 s")
         assert _stored(srv) == before
     finally:
         srv.stop()
