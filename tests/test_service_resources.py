@@ -15,28 +15,14 @@ from typer.testing import CliRunner
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from service_support import (
-    ADMIN_KEY, SAMPLES, ThreadServer, auth, drop_schema, new_pg_schema, postgres_available,
-    zip_dataset)
+from service_support import ADMIN_KEY, SAMPLES, auth, serve_for_module, zip_dataset
 
 DT = 0.004
 
 
 @pytest.fixture(scope="module", params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
 def server(request, tmp_path_factory):
-    url = schema = None
-    if request.param == "postgres":
-        if not postgres_available():
-            pytest.skip("no PostgreSQL on 127.0.0.1:5432")
-        url, schema = new_pg_schema()
-    srv = ThreadServer(tmp_path_factory.mktemp(f"res-{request.param}"), url).start()
-    srv.state = {}
-    try:
-        yield srv
-    finally:
-        srv.stop()
-        if schema:
-            drop_schema(schema)
+    yield from serve_for_module(request.param, tmp_path_factory, "res")
 
 
 @pytest.fixture(scope="module")
