@@ -414,3 +414,32 @@ def test_cli_report_refuses_a_truncated_scan(tmp_path):
     assert "declares 100000 vertices, holds 60000" in proc.stderr
     assert f"{scan.parent.name}/{scan.name}" in proc.stderr  # the file, without temp paths
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_a_scan_with_no_return_points_is_stored_and_reported(server, session):
+    """A scanner's no-return points (NaN) in a report-only scan: stored, counted in the
+    summary; the report drops and counts them, and refuses the scan when asked strict."""
+    from service_support import wait_job
+
+    pts = _points(2000, seed=4)
+    pts[[5, 17, 1999], 2] = np.nan
+    ply = _ply_header("binary_little_endian", len(pts)) + pts.astype("<f8").tobytes()
+    manifest = {**SCAN_MANIFEST, "name": "no-return"}
+    r = _post(server, {"bundle": ("nan.zip", scan_bundle(ply, manifest=manifest))})
+    assert r.status_code == 201, r.text
+    doc = r.json()
+    assert doc["summary"]["n_nonfinite_points"] == 3 and doc["summary"]["n_scan_points"] == 2000
+    with httpx.Client(base_url=server.base, headers=auth(server.engineer), timeout=60) as c:
+        for strict in (False, True):
+            r = c.post("/v1/reports", json={"scans": [{"dataset_id": doc["id"], "label": "A"}],
+                                            "strict": strict})
+            assert r.status_code == 202, r.text
+            job = wait_job(c, f"/v1/reports/{r.json()['id']}", timeout=120)
+            if strict:
+                assert job["status"] == "failed" and "NaN" in job["error"], job
+            else:
+                assert job["status"] == "ready", job
+                scan = job["result"]["scans"][0]
+                assert scan["counts"]["non_finite"] == 3, scan["counts"]
+                assert any("non-finite" in w or "NaN" in w for w in scan["warnings"]), scan
+    session.step()

@@ -960,9 +960,13 @@ class Dataset:
                         "dv_range_deg": rng(f["dv"]), "columns": list(f)})
         if self.scan_points is not None:
             across, along, _ = self.scan_frame()
+            finite = np.isfinite(self.scan_points).all(axis=1)
+            pts = self.scan_points[finite]
             out.update({"n_scan_points": int(self.scan_points.shape[0]),
-                        "scan_y_range_mm": rng(self.scan_points @ along),
-                        "scan_x_range_mm": rng(self.scan_points @ across)})
+                        "scan_y_range_mm": rng(pts @ along),
+                        "scan_x_range_mm": rng(pts @ across)})
+            if not finite.all():
+                out["n_nonfinite_points"] = int((~finite).sum())
         if self.pre_scan_points is not None:
             out["n_pre_scan_points"] = int(self.pre_scan_points.shape[0])
         return out
@@ -992,13 +996,13 @@ def _content_hash(manifest_data: dict, files: dict[str, Path]) -> str:
     return h.hexdigest()
 
 
-def _read_points(path: Path, label: str) -> np.ndarray:
+def _read_points(path: Path, label: str, allow_nonfinite: bool = False) -> np.ndarray:
     from lfd_deburr.metrology.io import read_scan
 
     if not path.is_file():
         raise InputError(label, "missing: the manifest names it but the dataset has no such file")
     try:
-        return read_scan(path)
+        return read_scan(path, allow_nonfinite=allow_nonfinite)
     except InputError as exc:
         # name the file as the manifest does, not by its temporary absolute path
         raise InputError(label, exc.message) from None
@@ -1105,7 +1109,11 @@ def _read_folder(folder: Path, owned: Path | None, on_read=None) -> Dataset:
                          increasing=None, min_rows=1)
     if manifest.kind in ("deflection", "scan"):
         reading(manifest.scan)
-        scan_points = _read_points(files[manifest.scan], manifest.scan)
+        # a scanner's no-return points (NaN/inf) are kept in a report-only scan: the report
+        # drops and counts them (or refuses the scan when asked to be strict); training
+        # data must be finite
+        scan_points = _read_points(files[manifest.scan], manifest.scan,
+                                   allow_nonfinite=manifest.kind == "scan")
         if manifest.pre_scan:
             reading(manifest.pre_scan)
             pre_points = _read_points(files[manifest.pre_scan], manifest.pre_scan)
