@@ -416,7 +416,7 @@ class StepOut(_Out):
     dx: float = Field(description="offset across the cut (mm) keeping the tool tip in place")
     flags: list[str] = Field(description="why the correction is not the plain control law: "
                                          "force_limit, extrapolating, clamped, stale, invalid_input, "
-                                         "uncertain, model_error")
+                                         "uncertain, model_error, gap")
 
 
 class SkillStepOut(_Out):
@@ -429,7 +429,8 @@ class SkillStepOut(_Out):
     dc_rate: float = Field(description="rate of the depth of cut dD_c/dt (mm/s)")
     flags: list[str] = Field(description="why the reference is not the plain skill: "
                                          "force_limit, extrapolating (forces outside the "
-                                         "training range), stale, invalid_input, model_error")
+                                         "training range), clamped, gap, stale, invalid_input, "
+                                         "model_error")
 
 
 class StreamAuthIn(_In):
