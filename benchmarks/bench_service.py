@@ -28,7 +28,8 @@ loop. The server is restarted first (so the first fit of the run is the first af
 restart, shown on its own line); the same 4 × 1 kHz WebSocket load runs against it alone
 for about ``2.4 × --seconds``, while the benchmark alternates phases of ``--phase-s``: no job, then
 fits of all the sample deflection datasets (estimator ``auto``) submitted one after another
-so that one is always running. The job's status is polled (5 Hz); each cycle counts as "with
+so that one is always running. The job's status is polled (5 Hz, and the server just as
+often between fits, so the phases differ by the fit alone); each cycle counts as "with
 training" if it falls between two polls that both saw a fit running, "without" if it falls
 after the last fit was seen finished and before the next was submitted (transitions are
 dropped). Target: p99 with training ≤ 1.3 × p99 without. ``--server-option`` passes options
@@ -287,9 +288,17 @@ class _Training(threading.Thread):
         while time.perf_counter() < self.start_t:
             time.sleep(0.01)
         idle_from = self.start_t + 0.5  # after the clients' warm-up
-        while (now := time.perf_counter()) < self.end:
-            # without: nothing queued or running since idle_from
-            time.sleep(max(0.0, min(idle_from + self.phase, self.end) - now))
+        probe = None  # the last finished fit: polled in the idle phases too
+        while time.perf_counter() < self.end:
+            # without: nothing queued or running since idle_from; the server is polled at
+            # the same 5 Hz as during a fit, so the two phases differ by the fit alone
+            until = min(idle_from + self.phase, self.end)
+            while time.perf_counter() < until:
+                if probe is None:
+                    self.c.get("/v1/health")
+                else:
+                    self._status(probe)
+                time.sleep(max(0.0, min(0.2, until - time.perf_counter())))
             self.off.append((idle_from, time.perf_counter()))
             if time.perf_counter() >= self.end:
                 return
@@ -308,6 +317,7 @@ class _Training(threading.Thread):
                 elif status == "ready":
                     self.fits += 1
                     last_running = None
+                    probe = job
                     if t >= phase_end or t >= self.end:
                         idle_from = t
                         break
