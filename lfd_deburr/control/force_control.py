@@ -47,6 +47,7 @@ bound their torque to ±``max_torque`` (N·m).
 from __future__ import annotations
 
 import math
+from abc import abstractmethod
 
 from lfd_deburr._validation import nonnegative_float, positive_float, positive_int
 from lfd_deburr.control.base import Correction, Flag, Policy
@@ -84,11 +85,14 @@ class _SecondOrder(_ForceBaseline):
         self._x = 0.0  # dz (mm)
         self._v = 0.0  # dż (mm/s)
 
-    def _drive(self, fn: float) -> float:  # pragma: no cover - abstract
-        raise NotImplementedError
+    @abstractmethod
+    def _target(self, fn: float) -> tuple[float, float]:
+        """``(u, K)`` at measured ``fn`` (N): the force term u (N) that drives the target
+        impedance and the stiffness K (N/mm) in effect."""
 
     def _step(self, elapsed: float, fn: float, ft: float) -> Correction:
-        accel = (self._drive(fn) - self.damping * self._v - self.stiffness * self._x) / self.mass
+        u, k = self._target(fn)
+        accel = (u - self.damping * self._v - k * self._x) / self.mass
         self._v += accel * elapsed
         x = self._x + self._v * elapsed
         dz, flags = self._clamp(x)
@@ -128,8 +132,8 @@ class ImpedanceControl(_SecondOrder):
         super().__init__(dt, force_ref, mass, damping, stiffness, contact_force, max_offset,
                          limits)
 
-    def _drive(self, fn: float) -> float:
-        return fn if fn >= self.contact_force else 0.0
+    def _target(self, fn: float) -> tuple[float, float]:
+        return (fn if fn >= self.contact_force else 0.0), self.stiffness
 
 
 class HybridImpedanceControl(_SecondOrder):
@@ -166,17 +170,10 @@ class HybridImpedanceControl(_SecondOrder):
         if self.damping <= 0.0:
             raise InputError("damping", "must be > 0 (the force loop needs damping)")
 
-    def _step(self, elapsed: float, fn: float, ft: float) -> Correction:
-        if fn >= self.contact_force:
-            accel = (fn - self.force_ref - self.damping * self._v) / self.mass
-        else:
-            accel = (-self.damping * self._v - self.stiffness * self._x) / self.mass
-        self._v += accel * elapsed
-        dz, flags = self._clamp(self._x + self._v * elapsed)
-        if flags:
-            self._v = 0.0
-        self._x = dz
-        return Correction(dz, 0.0, 0.0, flags)
+    def _target(self, fn: float) -> tuple[float, float]:
+        if fn >= self.contact_force:  # K = 0 along the force-controlled normal
+            return fn - self.force_ref, 0.0
+        return 0.0, self.stiffness
 
 
 class MPOImpedanceControl(AdmittanceControl):
@@ -591,8 +588,10 @@ class TorqueImpedance(Policy):
         self._tau = tau
         return tau
 
+    @abstractmethod
     def _law(self, u, q, qd, qdd, tau_s, tau_prev, q_d, qd_d, dt) -> float:
-        raise NotImplementedError
+        """The joint torque (N·m) of this control law for the ideal impedance acceleration
+        ``u`` (rad/s²) and the measured joint state, torque and target of this sample."""
 
 
 class TDEIVFControl(TorqueImpedance):
