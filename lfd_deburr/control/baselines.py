@@ -90,6 +90,19 @@ class _ForceBaseline(Policy):
         self._offset_limit = min(self.max_offset, self.limits.max_dz)
         self._rate_step = self.limits.max_rate * self.dt  # mm per answer
 
+    #: parameters that must be > 0, and those that may be negative (the rest must be >= 0)
+    _positive: tuple[str, ...] = ()
+    _signed: tuple[str, ...] = ()
+
+    def _set_params(self, **values) -> None:
+        """Check and set a subclass's parameters (N, mm, s as in its doc): each finite and
+        of its sign (``_positive``, ``_signed``, else >= 0), then all within ``_ranges``."""
+        for name, value in values.items():
+            check = (positive_float if name in self._positive else
+                     finite_float if name in self._signed else nonnegative_float)
+            setattr(self, name, check(value, name))
+        self._check_ranges()
+
     def _check_ranges(self) -> None:
         """Refuse a parameter outside its plausible range (InputError naming it)."""
         for name, (lo, hi) in self._ranges.items():
@@ -145,6 +158,7 @@ class PIDForceControl(_ForceBaseline):
     """
 
     name = "pid"
+    _positive = ("tau_d",)
     _param_names = _ForceBaseline._param_names + ("kp", "ki", "kd", "tau_d")
     _ranges = {**_ForceBaseline._ranges, "kp": (0.0, 1.0), "ki": (0.0, 100.0),
                "kd": (0.0, 1.0), "tau_d": (1e-4, 10.0)}
@@ -153,11 +167,7 @@ class PIDForceControl(_ForceBaseline):
                  kp: float = 0.002, ki: float = 0.54, kd: float = 0.0, tau_d: float = 0.02,
                  contact_force: float = 2.0, max_offset: float = 1.0, limits=None):
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
-        self.kp = nonnegative_float(kp, "kp")
-        self.ki = nonnegative_float(ki, "ki")
-        self.kd = nonnegative_float(kd, "kd")
-        self.tau_d = positive_float(tau_d, "tau_d")
-        self._check_ranges()
+        self._set_params(kp=kp, ki=ki, kd=kd, tau_d=tau_d)
         self._reset()
 
     def _reset(self) -> None:
@@ -222,6 +232,8 @@ class ADRCForceControl(_ForceBaseline):
     """
 
     name = "adrc"
+    _positive = ("omega_c", "omega_o")
+    _signed = ("b0",)
     _param_names = _ForceBaseline._param_names + ("omega_c", "omega_o", "b0")
     _ranges = {**_ForceBaseline._ranges, "omega_c": (0.0, 1e3), "omega_o": (0.0, 1e4),
                "b0": (-1e5, 1e5)}
@@ -231,12 +243,9 @@ class ADRCForceControl(_ForceBaseline):
                  b0: float = -DEFAULT_PLANT_GAIN, contact_force: float = 2.0,
                  max_offset: float = 1.0, limits=None):
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
-        self.omega_c = positive_float(omega_c, "omega_c")
-        self.omega_o = positive_float(omega_o, "omega_o")
-        self.b0 = finite_float(b0, "b0")
+        self._set_params(omega_c=omega_c, omega_o=omega_o, b0=b0)
         if abs(self.b0) < 1e-3:
             raise InputError("b0", f"must be non-zero (|b0| >= 0.001 N/mm), got {b0}")
-        self._check_ranges()
         self._reset()
 
     def _reset(self) -> None:
@@ -315,12 +324,7 @@ class SwitchingControl(_ForceBaseline):
                  kd: float = 40.0, kf: float = 8.0, kfi: float = 40.0, kv: float = 40.0,
                  contact_force: float = 2.0, max_offset: float = 1.0, limits=None):
         super().__init__(dt, force_limit, contact_force, max_offset, limits)
-        self.kp = nonnegative_float(kp, "kp")
-        self.kd = nonnegative_float(kd, "kd")
-        self.kf = nonnegative_float(kf, "kf")
-        self.kfi = nonnegative_float(kfi, "kfi")
-        self.kv = nonnegative_float(kv, "kv")
-        self._check_ranges()
+        self._set_params(kp=kp, kd=kd, kf=kf, kfi=kfi, kv=kv)
         self._reset()
 
     @property
@@ -396,6 +400,8 @@ class AdmittanceControl(_ForceBaseline):
     """
 
     name = "admittance"
+    _positive = ("mass",)
+    _signed = ("eta",)
     _param_names = _ForceBaseline._param_names + ("mass", "damping", "stiffness", "eta")
     _ranges = {**_ForceBaseline._ranges, "mass": (1e-6, 1e3), "damping": (0.0, 1e4),
                "stiffness": (0.0, 1e5), "eta": (-100.0, 1.0)}
@@ -405,13 +411,9 @@ class AdmittanceControl(_ForceBaseline):
                  eta: float = 0.0, contact_force: float = 2.0, max_offset: float = 1.0,
                  limits=None):
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
-        self.mass = positive_float(mass, "mass")
-        self.damping = nonnegative_float(damping, "damping")
-        self.stiffness = nonnegative_float(stiffness, "stiffness")
-        self.eta = finite_float(eta, "eta")
+        self._set_params(mass=mass, damping=damping, stiffness=stiffness, eta=eta)
         if self.eta >= 1.0:
             raise InputError("eta", f"must be < 1 (η = 1 freezes the correction), got {eta}")
-        self._check_ranges()
         self._reset()
 
     def _reset(self) -> None:

@@ -68,6 +68,7 @@ _MPO_BUDGET = 2000
 class _SecondOrder(_ForceBaseline):
     """A second-order offset law ``M dz̈ + B dż + K dz = u(Fn)`` (semi-implicit Euler)."""
 
+    _positive = ("mass",)
     _param_names = _ForceBaseline._param_names + ("mass", "damping", "stiffness")
     _ranges = {**_ForceBaseline._ranges, "mass": (1e-6, 1e3), "damping": (0.0, 1e4),
                "stiffness": (0.0, 1e5)}
@@ -75,10 +76,7 @@ class _SecondOrder(_ForceBaseline):
     def __init__(self, dt, force_ref, mass, damping, stiffness, contact_force, max_offset,
                  limits):
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
-        self.mass = positive_float(mass, "mass")
-        self.damping = nonnegative_float(damping, "damping")
-        self.stiffness = nonnegative_float(stiffness, "stiffness")
-        self._check_ranges()
+        self._set_params(mass=mass, damping=damping, stiffness=stiffness)
         self._reset()
 
     def _reset(self) -> None:
@@ -315,6 +313,7 @@ class StiffnessControl(_ForceBaseline):
     """
 
     name = "stiffness"
+    _positive = ("k_p", "tau")
     _param_names = _ForceBaseline._param_names + ("k_p", "tau")
     _ranges = {**_ForceBaseline._ranges, "k_p": (1e-3, 1e5), "tau": (1e-4, 10.0)}
 
@@ -322,9 +321,7 @@ class StiffnessControl(_ForceBaseline):
                  k_p: float = 30.0, tau: float = 0.01, contact_force: float = 2.0,
                  max_offset: float = 1.0, limits=None):
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
-        self.k_p = positive_float(k_p, "k_p")
-        self.tau = positive_float(tau, "tau")
-        self._check_ranges()
+        self._set_params(k_p=k_p, tau=tau)
         self._reset()
 
     def _reset(self) -> None:
@@ -376,10 +373,7 @@ class ForceInnerLoopControl(_ForceBaseline):
                  kv: float = 40.0, kf: float = 4.0, ki: float = 20.0,
                  contact_force: float = 2.0, max_offset: float = 1.0, limits=None):
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
-        self.kv = nonnegative_float(kv, "kv")
-        self.kf = nonnegative_float(kf, "kf")
-        self.ki = nonnegative_float(ki, "ki")
-        self._check_ranges()
+        self._set_params(kv=kv, kf=kf, ki=ki)
         self._reset()
 
     def _reset(self) -> None:
@@ -441,10 +435,7 @@ class ParallelControl(_ForceBaseline):
                  kf: float = 0.004, ki: float = 0.4, k_p: float = 0.0,
                  contact_force: float = 2.0, max_offset: float = 1.0, limits=None):
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
-        self.kf = nonnegative_float(kf, "kf")
-        self.ki = nonnegative_float(ki, "ki")
-        self.k_p = nonnegative_float(k_p, "k_p")
-        self._check_ranges()
+        self._set_params(kf=kf, ki=ki, k_p=k_p)
         self._reset()
 
     def _reset(self) -> None:
