@@ -39,6 +39,14 @@ def timer_overhead_ns(n: int) -> float:
     return float(np.median(samples))
 
 
+def measured_overhead_ns() -> float:
+    """The timer's own cost (ns), printed with the interpreter it was measured on."""
+    overhead = timer_overhead_ns(100_000)
+    print(f"Python {platform.python_version()} ({sys.executable}); "
+          f"timer overhead {overhead:.0f} ns (subtracted)")
+    return overhead
+
+
 def time_calls(call, args_list, overhead_ns: float) -> np.ndarray:
     """Per-call wall time (µs) of ``call(*args)`` over ``args_list``."""
     clock = time.perf_counter_ns
@@ -98,9 +106,7 @@ def main() -> None:
     parser.add_argument("--cycles", type=int, default=100_000)
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
-    overhead = timer_overhead_ns(100_000)
-    print(f"Python {platform.python_version()} ({sys.executable}); "
-          f"timer overhead {overhead:.0f} ns (subtracted)")
+    overhead = measured_overhead_ns()
     print(f"\nPolicy.step, {args.cycles} cycles × {args.repeats} runs (median of runs)")
     results = bench_policies(args.cycles, args.repeats, overhead)
     base = results["none (interface only)"][0]

@@ -25,11 +25,10 @@ our figures are printed.
 from __future__ import annotations
 
 import argparse
-import platform
 import sys
 
 import numpy as np
-from bench_compensator import summarise, time_calls, timer_overhead_ns
+from bench_compensator import measured_overhead_ns, summarise, time_calls
 
 from lfd_deburr.dmp import DiscreteDMP
 from lfd_deburr.dmp.basis import lwr_weights
@@ -125,9 +124,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--repeats", type=int, default=20)
     args = parser.parse_args()
-    overhead = timer_overhead_ns(100_000)
-    print(f"Python {platform.python_version()} ({sys.executable}); "
-          f"timer overhead {overhead:.0f} ns (subtracted)")
+    overhead = measured_overhead_ns()
     DMP = peer_class()
 
     print(f"\nImitation RMSE, {N_SAMPLES} samples × 2 DoF × {N_BASIS} kernels, rollout at the "
