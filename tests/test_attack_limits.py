@@ -211,3 +211,20 @@ def test_skill_reference_within_its_limits_for_any_measurements(skill, stream, m
         assert abs(ref.p - prev_p) <= feed_rate * DT + EPS
         assert abs(ref.p_rate) <= feed_rate + EPS and abs(ref.dc_rate) <= depth_rate + EPS
         prev_p, prev_dc = ref.p, ref.dc
+
+
+def test_hold_and_release_pass_the_same_clamp(model):
+    """A lost measurement: held, then taken to zero at the rate limit; the next step resumes
+    from what was sent (one clamp, so never a jump)."""
+    limits = Limits(max_rate=1.0)
+    policy = make_policy("dmp-l", dt=DT, model=model, limits=limits)
+    answers = [policy.step(Measurement(DT * (k + 1), 30.0, 10.0)) for k in range(200)]
+    held = policy.hold()
+    assert held[:3] == answers[-1][:3] and held.flags & Flag.STALE
+    answers.append(held)
+    for _ in range(400):
+        answers.append(policy.release())
+    assert answers[-1].dz == 0.0 and answers[-1].flags & Flag.STALE
+    answers += [policy.step(Measurement(DT * (201 + k), 30.0, 10.0)) for k in range(20)]
+    assert_within(answers, limits)
+    assert answers[-1].dz < 0.0  # compensating again, ramping back up

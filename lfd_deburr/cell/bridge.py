@@ -12,9 +12,8 @@ Per controller packet (the controller's cycle is the bridge's cycle):
 4. F/T watchdog: a sample older than ``ft_hold_s`` → the last correction is held, flag
    ``stale``; older than ``ft_ramp_s`` → the correction goes to zero at the rate limit;
    otherwise the policy steps on (t, fn, ft);
-5. whatever is sent passes the bridge's own :class:`~lfd_deburr.control.OutputClamp` with
-   the policy's limits (the policy's clamp already bounded its own output; this one also
-   bounds holds and ramps);
+5. whatever is sent, holds and ramps included, passes the policy's own output clamp
+   (:meth:`Policy.hold <lfd_deburr.control.Policy.hold>`, :meth:`~lfd_deburr.control.Policy.release`);
 6. the correction is mapped into the controller's frame (:class:`CorrectionFrame`), as the
    full value (absolute) or the increment since the last answer (relative), and sent;
 7. one row of the pass log is written (flushed every ``flush_every`` cycles).
@@ -46,7 +45,6 @@ from lfd_deburr.cell import netft
 from lfd_deburr.cell.frames import CorrectionFrame, WrenchToForces
 from lfd_deburr.cell.rsi import RsiConfig, RsiError, format_sen, parse_rob
 from lfd_deburr.control.base import Correction, Flag, Measurement, Policy
-from lfd_deburr.control.limits import OutputClamp
 from lfd_deburr.errors import InputError
 
 __all__ = ["BridgeConfig", "Bridge", "PassLog", "PASS_LOG_COLUMNS", "parse_address",
@@ -262,7 +260,6 @@ class Bridge:
         self.counters = {"cycles": 0, "malformed": 0, "foreign": 0, "repeated": 0,
                          "stale": 0, "ramped": 0, "ft_samples": 0, "ft_malformed": 0,
                          "late_answers": 0, "last_fn": 0.0, "flags": 0}
-        self._clamp = OutputClamp(policy.limits, config.dt)
         if config.rsi is not None:  # the answer's fixed parts, built once
             self._rsi_layout = config.rsi.layout()
             values = {e.tag: ("" if e.type == "STRING" else 0) for e in config.rsi.receive}
@@ -362,7 +359,6 @@ class Bridge:
         """Serve one pass; returns the summary written to the manifest."""
         cfg = self.config
         self.policy.reset()
-        self._clamp.reset()
         self._fn = self._ft = math.nan
         self._ft_time = -math.inf
         sel = selectors.DefaultSelector()
@@ -477,16 +473,14 @@ class Bridge:
         age = self._packet_time - self._ft_time
         fn, ft = self._fn, self._ft
         if age > cfg.ft_ramp_s:
-            c = self._clamp.apply(Correction(0.0, 0.0, 0.0, Flag.STALE), _STALE)
+            c = self.policy.release()
             self.counters["ramped"] += 1
             self.counters["stale"] += 1
         elif age > cfg.ft_hold_s:
-            last = self._clamp.last()
-            c = self._clamp.apply(Correction(last[0], last[1], last[2], Flag.STALE), _STALE)
+            c = self.policy.hold()
             self.counters["stale"] += 1
         else:
             c = self.policy.step(Measurement(t, fn, ft))
-            c = self._clamp.apply(c, 0)
         values = cfg.frame.to_frame(c[0], c[1], c[2])
         if cfg.relative:
             # the increment as the wire carries it (1e-6), measured from the sum of what was

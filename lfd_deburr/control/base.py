@@ -191,6 +191,20 @@ class Policy(ABC):
         self._last = c
         return c
 
+    def hold(self) -> Correction:
+        """A cycle without a usable measurement (e.g. the F/T sample is too old): the last
+        correction again, flagged ``stale``; the control law does not step."""
+        last = self._last
+        return _new_correction((last.dz, last.dv, last.dx, _STALE))
+
+    def release(self) -> Correction:
+        """A cycle that takes the correction toward zero at the rate limit (the measurement
+        is lost for longer), flagged ``stale``; through the same output clamp as
+        :meth:`step`, so a later step resumes from what was sent, never with a jump."""
+        c = self._send(ZERO_CORRECTION, int(Flag.STALE))
+        self._last = c
+        return c
+
     @abstractmethod
     def _step(self, elapsed: float, fn: float, ft: float) -> Correction:
         """The control law: ``elapsed`` (s) since the last cycle, forces (N), finite."""
