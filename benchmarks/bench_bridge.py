@@ -62,8 +62,12 @@ def _model(path: Path) -> Path:
 
     rng = np.random.default_rng(0)
     fn = rng.uniform(3.0, 30.0, 300)
-    art = build_artifact(RBFForceModel().fit(fn[:, None], fn / 290.0), tau_z=0.05,
-                         deviation=RBFForceModel().fit(fn[:, None], 0.01 * fn), tau_v=0.08)
+    art = build_artifact(
+        RBFForceModel().fit(fn[:, None], fn / 290.0),
+        tau_z=0.05,
+        deviation=RBFForceModel().fit(fn[:, None], 0.01 * fn),
+        tau_v=0.08,
+    )
     path.write_text(json.dumps(art))
     return path
 
@@ -84,7 +88,7 @@ def _wait(sock: socket.socket, deadline: float, match) -> float | None:
         sock.settimeout(left)
         try:
             data = sock.recv(65536)
-        except socket.timeout:
+        except TimeoutError:
             return None
         if match(data):
             return time.perf_counter()
@@ -95,15 +99,31 @@ def run_phase(protocol: str, dt: float, seconds: float, tmp: Path, model: Path) 
     sensor = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sensor.bind(("127.0.0.1", 0))
     port = _free_port()
-    cmd = [sys.executable, "-m", "lfd_deburr", "bridge", "--robot",
-           f"{protocol}://127.0.0.1:{port}", "--ft", f"netft://127.0.0.1:{sensor.getsockname()[1]}",
-           "--model", str(model), "--policy", "dmp-al", "--dt", str(dt), "--quiet",
-           "--log-dir", str(tmp / f"log-{protocol}-{dt}")]
+    cmd = [
+        sys.executable,
+        "-m",
+        "lfd_deburr",
+        "bridge",
+        "--robot",
+        f"{protocol}://127.0.0.1:{port}",
+        "--ft",
+        f"netft://127.0.0.1:{sensor.getsockname()[1]}",
+        "--model",
+        str(model),
+        "--policy",
+        "dmp-al",
+        "--dt",
+        str(dt),
+        "--quiet",
+        "--log-dir",
+        str(tmp / f"log-{protocol}-{dt}"),
+    ]
     if protocol == "rsi":
         (tmp / "rsi.xml").write_bytes(SIM_RSI_CONFIG)
         cmd += ["--rsi-config", str(tmp / "rsi.xml")]
-    bridge = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True)
+    bridge = subprocess.Popen(
+        cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     echo = subprocess.Popen([sys.executable, "-c", ECHO], stdout=subprocess.PIPE, text=True)
     echo_port = int(echo.stdout.readline())
     ctrl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # to the bridge
@@ -143,6 +163,7 @@ def run_phase(protocol: str, dt: float, seconds: float, tmp: Path, model: Path) 
                         return egm.parse_sensor(data).header.seqno == seqno
                     except egm.EgmError:
                         return False
+
             # an answer later than one cycle after its packet is lost
             sent = time.perf_counter()
             ctrl.sendto(packet, ("127.0.0.1", port))
@@ -166,13 +187,23 @@ def run_phase(protocol: str, dt: float, seconds: float, tmp: Path, model: Path) 
 
     def stats(rt):
         ok = rt[np.isfinite(rt)] * 1e6
-        return {"p50_us": float(np.percentile(ok, 50)), "p99_us": float(np.percentile(ok, 99)),
-                "max_us": float(ok.max()), "lost": int(np.isnan(rt).sum()),
-                "over_2ms": int((rt * 1e3 > 2.0).sum() + np.isnan(rt).sum())}
+        return {
+            "p50_us": float(np.percentile(ok, 50)),
+            "p99_us": float(np.percentile(ok, 99)),
+            "max_us": float(ok.max()),
+            "lost": int(np.isnan(rt).sum()),
+            "over_2ms": int((rt * 1e3 > 2.0).sum() + np.isnan(rt).sum()),
+        }
 
     b, e = stats(bridge_rt), stats(echo_rt)
-    return {"protocol": protocol, "cycle_ms": dt * 1e3, "cycles": int(len(bridge_rt)),
-            "bridge": b, "echo": e, "p99_ratio": b["p99_us"] / e["p99_us"]}
+    return {
+        "protocol": protocol,
+        "cycle_ms": dt * 1e3,
+        "cycles": int(len(bridge_rt)),
+        "bridge": b,
+        "echo": e,
+        "p99_ratio": b["p99_us"] / e["p99_us"],
+    }
 
 
 def main() -> None:
@@ -189,11 +220,14 @@ def main() -> None:
             r = run_phase(args.protocol, ms / 1000.0, args.seconds, tmp, model)
             results.append(r)
             b, e = r["bridge"], r["echo"]
-            print(f"{r['protocol']} {ms:g} ms, {r['cycles']} cycles: bridge p50 "
-                  f"{b['p50_us']:.0f} µs p99 {b['p99_us']:.0f} µs max {b['max_us']:.0f} µs "
-                  f"lost {b['lost']} >2ms {b['over_2ms']} | echo p50 {e['p50_us']:.0f} µs "
-                  f"p99 {e['p99_us']:.0f} µs max {e['max_us']:.0f} µs | p99 ratio "
-                  f"{r['p99_ratio']:.2f} (target <= 1.3)", flush=True)
+            print(
+                f"{r['protocol']} {ms:g} ms, {r['cycles']} cycles: bridge p50 "
+                f"{b['p50_us']:.0f} µs p99 {b['p99_us']:.0f} µs max {b['max_us']:.0f} µs "
+                f"lost {b['lost']} >2ms {b['over_2ms']} | echo p50 {e['p50_us']:.0f} µs "
+                f"p99 {e['p99_us']:.0f} µs max {e['max_us']:.0f} µs | p99 ratio "
+                f"{r['p99_ratio']:.2f} (target <= 1.3)",
+                flush=True,
+            )
         print(json.dumps(results))
 
 

@@ -42,8 +42,10 @@ def timer_overhead_ns(n: int) -> float:
 def measured_overhead_ns() -> float:
     """The timer's own cost (ns), printed with the interpreter it was measured on."""
     overhead = timer_overhead_ns(100_000)
-    print(f"Python {platform.python_version()} ({sys.executable}); "
-          f"timer overhead {overhead:.0f} ns (subtracted)")
+    print(
+        f"Python {platform.python_version()} ({sys.executable}); "
+        f"timer overhead {overhead:.0f} ns (subtracted)"
+    )
     return overhead
 
 
@@ -115,7 +117,9 @@ def main() -> None:
         print(f"{label:26s} {med:10.2f} {p99:10.2f} {med / base:8.2f}")
     worst = max(med for label, (med, _) in results.items() if label.startswith("dmp"))
     verdict = "meets" if worst <= TARGET_MEDIAN_US else "MISSES"
-    print(f"slowest compensator median {worst:.2f} µs: {verdict} the ≤ {TARGET_MEDIAN_US} µs target")
+    print(
+        f"slowest compensator median {worst:.2f} µs: {verdict} the ≤ {TARGET_MEDIAN_US} µs target"
+    )
 
     # The DMP figures (imitation and step against movement_primitives) are bench_dmp.py's;
     # here only the step, to put the compensator beside a whole DMP cycle in one run.
@@ -131,9 +135,12 @@ def main() -> None:
     if ref is not None:
         ref_med = summarise(ref)[0]
         ours = summarise(timings["lfd_deburr DiscreteDMP.step"])[0]
-        print(f"compensator (dmp-al) / movement_primitives DMP.step: "
-              f"{results['dmp-al'][0] / ref_med:.3f}; DiscreteDMP.step / DMP.step: "
-              f"{ours / ref_med:.2f}")
+        print(
+            f"compensator (dmp-al) / movement_primitives DMP.step: "
+            f"{results['dmp-al'][0] / ref_med:.3f}; DiscreteDMP.step / DMP.step: "
+            f"{ours / ref_med:.2f}"
+        )
+
 
 if __name__ == "__main__":
     main()

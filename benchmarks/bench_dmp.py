@@ -48,8 +48,10 @@ def demonstrations(n: int = N_SAMPLES) -> dict[str, tuple[np.ndarray, np.ndarray
     return {
         "minimum-jerk rest-to-rest": (t, np.c_[s, -0.5 * s]),
         "S-curve": (t, np.c_[s, 0.4 * s + 0.25 * np.sin(2 * np.pi * s)]),
-        "decaying oscillation": (t, np.c_[settling(5.0, 6 * np.pi),
-                                          -0.5 * settling(6.0, 4 * np.pi)]),
+        "decaying oscillation": (
+            t,
+            np.c_[settling(5.0, 6 * np.pi), -0.5 * settling(6.0, 4 * np.pi)],
+        ),
     }
 
 
@@ -73,15 +75,21 @@ def peer_class():
     try:
         from movement_primitives.dmp import DMP
     except ImportError:
-        print("movement_primitives not installed: pip install -e '.[bench]' to compare",
-              file=sys.stderr)
+        print(
+            "movement_primitives not installed: pip install -e '.[bench]' to compare",
+            file=sys.stderr,
+        )
         return None
     return DMP
 
 
 def peer(DMP, t: np.ndarray, Y: np.ndarray) -> float:
-    ref = DMP(n_dims=Y.shape[1], execution_time=float(t[-1] - t[0]), dt=float(t[1] - t[0]),
-              n_weights_per_dim=N_BASIS)
+    ref = DMP(
+        n_dims=Y.shape[1],
+        execution_time=float(t[-1] - t[0]),
+        dt=float(t[1] - t[0]),
+        n_weights_per_dim=N_BASIS,
+    )
     ref.imitate(t, Y)
     _, Y_hat = ref.open_loop()
     return rmse(Y_hat, Y)
@@ -93,8 +101,10 @@ def step_timings(steps: int, repeats: int, overhead: float) -> dict[str, np.ndar
     dt = float(t[1] - t[0])
     dmp = DiscreteDMP(n_dims=2, n_basis=N_BASIS).fit(t, Y)
     out = {}
-    for label, call in (("lfd_deburr DiscreteDMP.step", dmp.step),
-                        ("lfd_deburr DiscreteDMP.step_reference", dmp.step_reference)):
+    for label, call in (
+        ("lfd_deburr DiscreteDMP.step", dmp.step),
+        ("lfd_deburr DiscreteDMP.step_reference", dmp.step_reference),
+    ):
         runs = []
         for _ in range(repeats):
             dmp.reset()
@@ -127,8 +137,10 @@ def main() -> None:
     overhead = measured_overhead_ns()
     DMP = peer_class()
 
-    print(f"\nImitation RMSE, {N_SAMPLES} samples × 2 DoF × {N_BASIS} kernels, rollout at the "
-          "demonstration's dt")
+    print(
+        f"\nImitation RMSE, {N_SAMPLES} samples × 2 DoF × {N_BASIS} kernels, rollout at the "
+        "demonstration's dt"
+    )
     print(f"{'demonstration':28s} {'ours':>10s} {'ours LWR':>10s} {'peer':>10s} {'ours/peer':>10s}")
     worst = 0.0
     for name, (t, Y) in demonstrations().items():

@@ -34,7 +34,6 @@ from lfd_deburr.sim.dynamic import (
     PAPER_001,
     PAPER_002,
     DynamicCell,
-    DynamicCellConfig,
     FrictionJoint,
     force_metrics,
     quintic_segments,
@@ -61,10 +60,24 @@ def experiment_001(duration: float = 5.0, seed: int = 0) -> dict:
 
     out = {}
     for name, pol in (
-        ("impedance", AdmittanceControl(dt=0.01, force_ref=20.0, mass=0.005, damping=0.6,
-                                        stiffness=1.0, limits=WIDE)),
-        ("mpo", MPOImpedanceControl(dt=0.01, force_ref=20.0, mass=0.005, damping=0.6,
-                                    stiffness=1.0, horizon=20, limits=WIDE)),
+        (
+            "impedance",
+            AdmittanceControl(
+                dt=0.01, force_ref=20.0, mass=0.005, damping=0.6, stiffness=1.0, limits=WIDE
+            ),
+        ),
+        (
+            "mpo",
+            MPOImpedanceControl(
+                dt=0.01,
+                force_ref=20.0,
+                mass=0.005,
+                damping=0.6,
+                stiffness=1.0,
+                horizon=20,
+                limits=WIDE,
+            ),
+        ),
     ):
         tr = cell.run(pol, duration, surface=wall, z_nominal=znom, z0=1.0, seed=seed)
         before = tr.t < t_step
@@ -81,9 +94,21 @@ def _trajectory_004(scale: float = 1.0):
     wall at 0.15 rad to 0.2 rad (impact near 8 s), held there (the realised stiffness is
     read over 17–20 s)."""
     s = scale
-    pts = [(0, 0.0), (1 * s, -0.4), (2 * s, 0.0), (3 * s, -0.4), (4 * s, 0.0),
-           (5 * s, -0.4), (6 * s, 0.0), (7 * s, 0.0), (8.5 * s, 0.20), (12 * s, 0.20),
-           (16 * s, 0.20), (20 * s, 0.20), (21 * s, 0.20)]
+    pts = [
+        (0, 0.0),
+        (1 * s, -0.4),
+        (2 * s, 0.0),
+        (3 * s, -0.4),
+        (4 * s, 0.0),
+        (5 * s, -0.4),
+        (6 * s, 0.0),
+        (7 * s, 0.0),
+        (8.5 * s, 0.20),
+        (12 * s, 0.20),
+        (16 * s, 0.20),
+        (20 * s, 0.20),
+        (21 * s, 0.20),
+    ]
     return quintic_segments(pts), 6 * s, 7 * s, (16 * s, 20 * s), 21 * s
 
 
@@ -98,7 +123,7 @@ def experiment_004(scale: float = 1.0, seed: int = 0) -> dict:
         err = float(np.max(np.abs(tr.q_desired[free] - tr.q[free])))
         hits = np.flatnonzero(tr.contact & (tr.t >= t_contact_from))
         first = hits[0] if hits.size else len(tr.t) - 1
-        impact = float(np.max(-tr.tau_s[first:first + int(1.0 * scale / joint.config.dt)]))
+        impact = float(np.max(-tr.tau_s[first : first + int(1.0 * scale / joint.config.dt)]))
         hold = (tr.t >= t_hold0 + 1.0 * scale) & (tr.t < t_hold1)
         dq = tr.q_desired[hold] - tr.q[hold]
         k_real = float(np.mean(-tr.tau_s[hold]) / np.mean(dq)) if np.mean(dq) > 0 else math.nan
@@ -124,12 +149,20 @@ def experiment_002(duration: float = 1.5, seed: int = 0) -> dict:
     ):
         res = {}
         for label, height in (("nominal", 0.0), ("raised", 0.25)):
-            tr = cell.run(make(), duration, surface=lambda t, y, _h=height: _h,
-                          z_nominal=lambda t: max(0.5 - 10.0 * t, -1.5), z0=0.5, seed=seed)
+            tr = cell.run(
+                make(),
+                duration,
+                surface=lambda t, y, _h=height: _h,
+                z_nominal=lambda t: max(0.5 - 10.0 * t, -1.5),
+                z0=0.5,
+                seed=seed,
+            )
             res[label] = force_metrics(tr.t, tr.fn, 24.75)
-        out[name] = {"steady_error": res["nominal"]["steady_error"],
-                     "steady_error_raised": res["raised"]["steady_error"],
-                     "overshoot": res["nominal"]["overshoot"]}
+        out[name] = {
+            "steady_error": res["nominal"]["steady_error"],
+            "steady_error_raised": res["raised"]["steady_error"],
+            "overshoot": res["nominal"]["overshoot"],
+        }
     return out
 
 
@@ -142,27 +175,36 @@ def experiment_000(length: float = 60.0, seed: int = 0) -> dict:
     kc = PAPER_000.k_c
     k_eff = kc * PAPER_000.servo_stiffness / (kc + PAPER_000.servo_stiffness)
     out = {}
-    burrs = (("sinusoidal", random_burrs(0.5, length=length, seed=seed), 0.5),
-             ("large upset", large_upsets(0.4, length=max(length, 90.0), seed=seed), 0.4),
-             ("scallop", scallops(0.3, length=length), 0.3))
+    burrs = (
+        ("sinusoidal", random_burrs(0.5, length=length, seed=seed), 0.5),
+        ("large upset", large_upsets(0.4, length=max(length, 90.0), seed=seed), 0.4),
+        ("scallop", scallops(0.3, length=length), 0.3),
+    )
     for burr, prof, hc in burrs:
         f_ref = k_eff * hc  # the force the standard process holds on the smooth edge
         duration = prof.length / PAPER_000.feed
         row = {}
         for name, pol in (
             ("none", None),
-            ("impedance", ImpedanceControl(force_ref=f_ref, stiffness=300.0, mass=0.05,
-                                           damping=10.0, limits=WIDE)),
-            ("hybrid-impedance", HybridImpedanceControl(force_ref=f_ref, mass=0.02,
-                                                        damping=4.0, limits=WIDE)),
-            ("switching", SwitchingControl(force_limit=f_ref, kf=2.0, kfi=10.0,
-                                           limits=WIDE)),
+            (
+                "impedance",
+                ImpedanceControl(
+                    force_ref=f_ref, stiffness=300.0, mass=0.05, damping=10.0, limits=WIDE
+                ),
+            ),
+            (
+                "hybrid-impedance",
+                HybridImpedanceControl(force_ref=f_ref, mass=0.02, damping=4.0, limits=WIDE),
+            ),
+            ("switching", SwitchingControl(force_limit=f_ref, kf=2.0, kfi=10.0, limits=WIDE)),
         ):
-            tr = cell.run(pol, duration, profile=prof, z_nominal=0.0, z0=0.0, y0=0.0,
-                          seed=seed)
+            tr = cell.run(pol, duration, profile=prof, z_nominal=0.0, z0=0.0, y0=0.0, seed=seed)
             on = tr.fn > 0
-            row[name] = {"rms_force_error": float(np.sqrt(np.mean((tr.fn[on] - f_ref) ** 2))),
-                         "peak_force": float(tr.fn.max()), "form_error": tr.form_error()}
+            row[name] = {
+                "rms_force_error": float(np.sqrt(np.mean((tr.fn[on] - f_ref) ** 2))),
+                "peak_force": float(tr.fn.max()),
+                "form_error": tr.form_error(),
+            }
         out[burr] = row
     return out
 
@@ -208,43 +250,61 @@ def main(argv=None) -> int:
     print("## 001 — impedance vs impedance via MPO (N = 20), 20 N target, 10 ms")
     r = experiment_001(3.0 if short else 5.0)
     imp, mpo = r["impedance"], r["mpo"]
-    gain = (imp["settling"] - mpo["settling"]) / imp["settling"] if math.isfinite(
-        imp["settling"]) and imp["settling"] > 0 else math.nan
+    gain = (
+        (imp["settling"] - mpo["settling"]) / imp["settling"]
+        if math.isfinite(imp["settling"]) and imp["settling"] > 0
+        else math.nan
+    )
     print("| metric | paper impedance | paper MPO | ours impedance | ours MPO | direction |")
     print("|---|---|---|---|---|---|")
-    print(f"| settling to 5 % (s) | 5.27 | 3.79 (−28.1 %) | {_fmt(imp['settling'])} | "
-          f"{_fmt(mpo['settling'])} ({_fmt(100 * gain)} %) | "
-          f"{'holds' if mpo['settling'] < imp['settling'] else 'DIFFERS'} |")
-    print(f"| overshoot after step (N) | 14.44 | 10.1 (−4.34) | {_fmt(imp['step_overshoot'])} "
-          f"| {_fmt(mpo['step_overshoot'])} | "
-          f"{'holds' if mpo['step_overshoot'] < imp['step_overshoot'] else 'DIFFERS'} |")
-    print(f"| steady error (N) | — | — | {_fmt(imp['steady_error'])} | "
-          f"{_fmt(mpo['steady_error'])} | |")
+    print(
+        f"| settling to 5 % (s) | 5.27 | 3.79 (−28.1 %) | {_fmt(imp['settling'])} | "
+        f"{_fmt(mpo['settling'])} ({_fmt(100 * gain)} %) | "
+        f"{'holds' if mpo['settling'] < imp['settling'] else 'DIFFERS'} |"
+    )
+    print(
+        f"| overshoot after step (N) | 14.44 | 10.1 (−4.34) | {_fmt(imp['step_overshoot'])} "
+        f"| {_fmt(mpo['step_overshoot'])} | "
+        f"{'holds' if mpo['step_overshoot'] < imp['step_overshoot'] else 'DIFFERS'} |"
+    )
+    print(
+        f"| steady error (N) | — | — | {_fmt(imp['steady_error'])} | "
+        f"{_fmt(mpo['steady_error'])} | |"
+    )
 
     print("\n## 004 — TDE+IVF vs NAC, IFBIC, SVF, Coulomb friction + stiction, 1 kHz")
     r = experiment_004(0.5 if short else 1.0)
     print("| law | max free-space error (rad) | impact torque (N·m) | realised K (N·m/rad) |")
     print("|---|---|---|---|")
     for name, m in r.items():
-        print(f"| {name} | {_fmt(m['free_error'])} | {_fmt(m['impact'])} | "
-              f"{_fmt(m['stiffness'])} |")
+        print(
+            f"| {name} | {_fmt(m['free_error'])} | {_fmt(m['impact'])} | {_fmt(m['stiffness'])} |"
+        )
     best_err = min(r, key=lambda k: r[k]["free_error"])
     best_imp = min(r, key=lambda k: r[k]["impact"])
     k = r["tde-ivf"]["stiffness"]
-    print(f"paper: TDE+IVF smallest error and impact, K = 100.41 (target 100). ours: smallest "
-          f"error {best_err}, smallest impact {best_imp}, K = {_fmt(k)} "
-          f"({'within' if abs(k - 100) <= 1 else 'OUTSIDE'} 1 %)")
+    print(
+        f"paper: TDE+IVF smallest error and impact, K = 100.41 (target 100). ours: smallest "
+        f"error {best_err}, smallest impact {best_imp}, K = {_fmt(k)} "
+        f"({'within' if abs(k - 100) <= 1 else 'OUTSIDE'} 1 %)"
+    )
 
     print("\n## 002 — steady-state force error and overshoot, target 24.75 N")
     r = experiment_002(1.0 if short else 1.5)
-    print("| scheme | steady error (N) | steady error, surface 0.25 mm higher (N) | overshoot (N) |")
+    print(
+        "| scheme | steady error (N) | steady error, surface 0.25 mm higher (N) | overshoot (N) |"
+    )
     print("|---|---|---|---|")
     for name, m in r.items():
-        print(f"| {name} | {_fmt(m['steady_error'])} | {_fmt(m['steady_error_raised'])} | "
-              f"{_fmt(m['overshoot'])} |")
-    print("paper: the integral schemes (force with inner loop, parallel) regulate the force "
-          "exactly; stiffness/impedance/admittance leave an error that depends on where the "
-          "surface is; dynamic compensation (inner loop) limits the transient.")
+        print(
+            f"| {name} | {_fmt(m['steady_error'])} | {_fmt(m['steady_error_raised'])} | "
+            f"{_fmt(m['overshoot'])} |"
+        )
+    print(
+        "paper: the integral schemes (force with inner loop, parallel) regulate the force "
+        "exactly; stiffness/impedance/admittance leave an error that depends on where the "
+        "surface is; dynamic compensation (inner loop) limits the transient."
+    )
 
     print("\n## 000 — impedance vs hybrid impedance vs switching on the burr models")
     r = experiment_000(30.0 if short else 60.0)
@@ -252,8 +312,10 @@ def main(argv=None) -> int:
     print("|---|---|---|---|---|")
     for burr, row in r.items():
         for name, m in row.items():
-            print(f"| {burr} | {name} | {_fmt(m['rms_force_error'])} | "
-                  f"{_fmt(m['peak_force'])} | {_fmt(m['form_error'])} |")
+            print(
+                f"| {burr} | {name} | {_fmt(m['rms_force_error'])} | "
+                f"{_fmt(m['peak_force'])} | {_fmt(m['form_error'])} |"
+            )
     print(NOTES)
     return 0
 

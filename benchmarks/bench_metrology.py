@@ -40,8 +40,10 @@ def make_scan(n_points: int, seed: int = 0) -> np.ndarray:
 
 def write_binary_ply(path: Path, pts: np.ndarray) -> None:
     """x, y, z as binary little-endian doubles (what a laser scanner's software exports)."""
-    header = (f"ply\nformat binary_little_endian 1.0\nelement vertex {len(pts)}\n"
-              "property double x\nproperty double y\nproperty double z\nend_header\n")
+    header = (
+        f"ply\nformat binary_little_endian 1.0\nelement vertex {len(pts)}\n"
+        "property double x\nproperty double y\nproperty double z\nend_header\n"
+    )
     with path.open("wb") as f:
         f.write(header.encode("ascii"))
         f.write(np.ascontiguousarray(pts, dtype="<f8").tobytes())
@@ -60,9 +62,19 @@ def cli_run(ply: Path, out: Path, extra: list[str]) -> float:
     """Seconds from process start to report written for ``lfd-deburr report``."""
     t0 = time.perf_counter()
     proc = subprocess.run(
-        [sys.executable, "-m", "lfd_deburr", "report", str(ply), "--out", str(out),
-         "--overwrite", *extra],
-        capture_output=True, text=True,
+        [
+            sys.executable,
+            "-m",
+            "lfd_deburr",
+            "report",
+            str(ply),
+            "--out",
+            str(out),
+            "--overwrite",
+            *extra,
+        ],
+        capture_output=True,
+        text=True,
     )
     elapsed = time.perf_counter() - t0
     if proc.returncode != 0 or not (out / "report.html").is_file():
@@ -86,8 +98,10 @@ def main() -> None:
     parser.add_argument("--cli-repeats", type=int, default=3)
     parser.add_argument("--skip-cli", action="store_true")
     args = parser.parse_args()
-    print(f"load average at start: {' '.join(f'{v:.2f}' for v in os.getloadavg())} "
-          f"({os.cpu_count()} CPUs)")
+    print(
+        f"load average at start: {' '.join(f'{v:.2f}' for v in os.getloadavg())} "
+        f"({os.cpu_count()} CPUs)"
+    )
 
     pts = make_scan(args.points)
     n = len(pts)
@@ -109,9 +123,13 @@ def main() -> None:
     med, p99 = np.median(t_full), np.percentile(t_full, 99)
     med_lsq = np.median(t_lsq)
     print(f"scan: {n:,} points, {fe.angular.n} lines, {fe.profile.y.size} y bins")
-    print(f"full metrics (ROI crop + e_i + linear/angular stats + δ(y), θ(y) + LSQ and minimum-zone flatness + Sa/Sq):")
-    print(f"  median {med * 1e3:8.1f} ms   p99 {p99 * 1e3:8.1f} ms   {n / med / 1e6:6.2f} M points/s   (target ≤ 2000 ms)")
-    print(f"numpy lstsq plane fit (yardstick):")
+    print(
+        "full metrics (ROI crop + e_i + linear/angular stats + δ(y), θ(y) + LSQ and minimum-zone flatness + Sa/Sq):"
+    )
+    print(
+        f"  median {med * 1e3:8.1f} ms   p99 {p99 * 1e3:8.1f} ms   {n / med / 1e6:6.2f} M points/s   (target ≤ 2000 ms)"
+    )
+    print("numpy lstsq plane fit (yardstick):")
     print(f"  median {med_lsq * 1e3:8.1f} ms   ratio full/yardstick = {med / med_lsq:.1f}x")
     # The same metrics on an unstructured cloud (y bins as lines) and against a CAD mesh.
     rng = np.random.default_rng(1)
@@ -124,8 +142,10 @@ def main() -> None:
     t_mesh = timed(lambda: form_error(pts, mesh_ref, bin_width=0.5), max(3, args.repeats // 2))
     print(f"unstructured cloud (bins as lines): median {np.median(t_loose) * 1e3:8.1f} ms")
     print(f"CAD mesh reference (RaycastingScene): median {np.median(t_mesh) * 1e3:8.1f} ms")
-    print(f"result: linear mean {fe.linear.mean:.4f} mm, rms {fe.linear.rms:.4f} mm; angular mean {fe.angular.mean:.4f} deg; "
-          f"flatness LSQ {fe.flatness.least_squares:.4f} / min-zone {fe.flatness.minimum_zone:.4f} mm")
+    print(
+        f"result: linear mean {fe.linear.mean:.4f} mm, rms {fe.linear.rms:.4f} mm; angular mean {fe.angular.mean:.4f} deg; "
+        f"flatness LSQ {fe.flatness.least_squares:.4f} / min-zone {fe.flatness.minimum_zone:.4f} mm"
+    )
     if args.skip_cli:
         return
     with tempfile.TemporaryDirectory() as tmp:
@@ -137,13 +157,17 @@ def main() -> None:
             "defaults (deviation PLY, minimum zone)": [],
             "--no-deviations --no-minimum-zone": ["--no-deviations", "--no-minimum-zone"],
         }
-        print(f"whole CLI run, lfd-deburr report on a {ply.stat().st_size / 1e6:.0f} MB binary PLY "
-              f"(process start -> report written; target ≤ 2500 ms):")
+        print(
+            f"whole CLI run, lfd-deburr report on a {ply.stat().st_size / 1e6:.0f} MB binary PLY "
+            f"(process start -> report written; target ≤ 2500 ms):"
+        )
         for name, extra in runs.items():
             t = np.array([cli_run(ply, Path(tmp) / "out", extra) for _ in range(args.cli_repeats)])
             print(f"  {name:40s} median {np.median(t) * 1e3:8.1f} ms   min {t.min() * 1e3:8.1f} ms")
-        print(f"numpy read + SVD plane fit of the same file (same run): median "
-              f"{np.median(t_np) * 1e3:8.1f} ms")
+        print(
+            f"numpy read + SVD plane fit of the same file (same run): median "
+            f"{np.median(t_np) * 1e3:8.1f} ms"
+        )
         # Where the CLI's time goes, in this process (imports already paid).
         from lfd_deburr.reports import AnalysisConfig, build_report
         from lfd_deburr.reports.analysis import analyse_points, read_points
@@ -152,11 +176,14 @@ def main() -> None:
         t_read = timed(lambda: read_points(ply), 1)[0]
         cloud = read_points(ply)
         t_an = timed(lambda: analyse_points(cloud, "scan", cfg), 1)[0]
-        t_all = timed(lambda: build_report([("scan", ply)], Path(tmp) / "inproc", cfg,
-                                           overwrite=True), 1)[0]
-        print(f"  in-process breakdown: read {t_read * 1e3:.0f} ms (lfd_deburr.metrology.read_scan), "
-              f"analysis {t_an * 1e3:.0f} ms (target ≤ 1000 ms), plots + files "
-              f"{(t_all - t_read - t_an) * 1e3:.0f} ms, whole build_report {t_all * 1e3:.0f} ms")
+        t_all = timed(
+            lambda: build_report([("scan", ply)], Path(tmp) / "inproc", cfg, overwrite=True), 1
+        )[0]
+        print(
+            f"  in-process breakdown: read {t_read * 1e3:.0f} ms (lfd_deburr.metrology.read_scan), "
+            f"analysis {t_an * 1e3:.0f} ms (target ≤ 1000 ms), plots + files "
+            f"{(t_all - t_read - t_an) * 1e3:.0f} ms, whole build_report {t_all * 1e3:.0f} ms"
+        )
     print(f"load average at end: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
 
 

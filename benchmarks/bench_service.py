@@ -45,7 +45,6 @@ import os
 import secrets
 import signal
 import socket
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -71,8 +70,13 @@ async def echo_app(scope, receive, send):
     elif scope["type"] == "http":
         while (await receive()).get("more_body"):  # read the request body, as a server must
             pass
-        await send({"type": "http.response.start", "status": 200,
-                    "headers": [(b"content-type", b"application/json")]})
+        await send(
+            {
+                "type": "http.response.start",
+                "status": 200,
+                "headers": [(b"content-type", b"application/json")],
+            }
+        )
         await send({"type": "http.response.body", "body": b'{"status":"ok"}'})
     elif scope["type"] == "lifespan":
         while True:
@@ -116,8 +120,9 @@ def _wait(url: str, proc: subprocess.Popen, timeout: float = 180.0) -> None:
 
 
 # -- a robot controller ----------------------------------------------------------------------
-def _drive(steppers: list, rate: float, seconds: float, block: int, start: float,
-           warmup: int) -> list[dict]:
+def _drive(
+    steppers: list, rate: float, seconds: float, block: int, start: float, warmup: int
+) -> list[dict]:
     """Step ``steppers`` in turn, ``block`` cycles each, paced at ``rate`` (Hz) from ``start``
     (a ``perf_counter`` time, the same clock in every process), ``seconds`` of cycles each.
 
@@ -127,8 +132,10 @@ def _drive(steppers: list, rate: float, seconds: float, block: int, start: float
     period = 1.0 / rate
     k_count = len(steppers)
     total = warmup + k_count * int(seconds * rate)
-    results = [{"rtts": [], "cycles": [], "missed": 0, "missed_cycles": [], "disorder": 0}
-               for _ in steppers]
+    results = [
+        {"rtts": [], "cycles": [], "missed": 0, "missed_cycles": [], "disorder": 0}
+        for _ in steppers
+    ]
     seqs = [0] * k_count
     for i in range(total):
         deadline = start + i * period
@@ -158,35 +165,63 @@ def _ws_stepper(ws):
     def step(seq, msg):
         ws.send(msg)
         return json.loads(ws.recv(timeout=5))["seq"]
+
     return step
 
 
-def _ws_client(urls: list[str], headers: list[dict], rate: float, seconds: float, block: int,
-               ready, go, start, out) -> None:
+def _ws_client(
+    urls: list[str],
+    headers: list[dict],
+    rate: float,
+    seconds: float,
+    block: int,
+    ready,
+    go,
+    start,
+    out,
+) -> None:
     """One controller process: a WebSocket to each server, driven by :func:`_drive`."""
     import contextlib
 
     from websockets.sync.client import connect
 
     with contextlib.ExitStack() as stack:
-        conns = [stack.enter_context(connect(u, additional_headers=h, compression=None,
-                                             max_queue=None)) for u, h in zip(urls, headers)]
+        conns = [
+            stack.enter_context(connect(u, additional_headers=h, compression=None, max_queue=None))
+            for u, h in zip(urls, headers)
+        ]
         ready.put(True)
         go.wait()
-        out.put(_drive([_ws_stepper(ws) for ws in conns], rate, seconds, block, start.value,
-                       warmup=int(rate * 0.5)))
+        out.put(
+            _drive(
+                [_ws_stepper(ws) for ws in conns],
+                rate,
+                seconds,
+                block,
+                start.value,
+                warmup=int(rate * 0.5),
+            )
+        )
 
 
-def _run_ws_clients(per_client: list[tuple[list[str], list[dict]]], rate: float,
-                    seconds: float, block: int, on_start=None) -> list[dict]:
+def _run_ws_clients(
+    per_client: list[tuple[list[str], list[dict]]],
+    rate: float,
+    seconds: float,
+    block: int,
+    on_start=None,
+) -> list[dict]:
     """One process per client, all started on the same cycle grid; results per server.
 
     ``on_start(start)``, if given, is called with the grid's start (``perf_counter`` s)."""
     ctx = mp.get_context("spawn")
     ready, out, go, start = ctx.Queue(), ctx.Queue(), ctx.Event(), ctx.Value("d", 0.0)
-    procs = [ctx.Process(target=_ws_client, args=(urls, hdrs, rate, seconds, block, ready, go,
-                                                  start, out))
-             for urls, hdrs in per_client]
+    procs = [
+        ctx.Process(
+            target=_ws_client, args=(urls, hdrs, rate, seconds, block, ready, go, start, out)
+        )
+        for urls, hdrs in per_client
+    ]
     for p in procs:
         p.start()
     for _ in procs:
@@ -202,11 +237,13 @@ def _run_ws_clients(per_client: list[tuple[list[str], list[dict]]], rate: float,
 
 
 def _merge(parts: list[dict]) -> dict:
-    return {"rtts": [x for r in parts for x in r["rtts"]],
-            "cycles": [x for r in parts for x in r["cycles"]],
-            "missed": sum(r["missed"] for r in parts),
-            "missed_cycles": [x for r in parts for x in r["missed_cycles"]],
-            "disorder": sum(r["disorder"] for r in parts)}
+    return {
+        "rtts": [x for r in parts for x in r["rtts"]],
+        "cycles": [x for r in parts for x in r["cycles"]],
+        "missed": sum(r["missed"] for r in parts),
+        "missed_cycles": [x for r in parts for x in r["missed_cycles"]],
+        "disorder": sum(r["disorder"] for r in parts),
+    }
 
 
 def _windows(echo: dict, svc: dict, count: int) -> list[float]:
@@ -225,8 +262,14 @@ def _windows(echo: dict, svc: dict, count: int) -> list[float]:
 def _stats(r: dict) -> dict:
     """n, p50, p99, max (s), missed deadlines and disorder of one server's round trips."""
     rtts = sorted(r["rtts"])
-    return {"n": len(rtts), "p50": _pct(rtts, 50), "p99": _pct(rtts, 99), "max": rtts[-1],
-            "missed": r["missed"], "disorder": r["disorder"]}
+    return {
+        "n": len(rtts),
+        "p50": _pct(rtts, 50),
+        "p99": _pct(rtts, 99),
+        "max": rtts[-1],
+        "missed": r["missed"],
+        "disorder": r["disorder"],
+    }
 
 
 def _pct(sorted_values, q):
@@ -240,12 +283,15 @@ def _http_stepper(client, url: str):
         if r.status_code != 200:
             raise SystemExit(f"HTTP step {seq}: {r.status_code} {r.text}")
         return r.json().get("seq")
+
     return step
 
 
 def _fmt(name: str, r: dict) -> str:
-    line = (f"{name:<26} n={r['n']:>7}  p50 {r['p50'] * 1e3:7.3f} ms  p99 {r['p99'] * 1e3:7.3f} ms"
-            f"  max {r['max'] * 1e3:7.3f} ms  missed {r['missed']}")
+    line = (
+        f"{name:<26} n={r['n']:>7}  p50 {r['p50'] * 1e3:7.3f} ms  p99 {r['p99'] * 1e3:7.3f} ms"
+        f"  max {r['max'] * 1e3:7.3f} ms  missed {r['missed']}"
+    )
     if "disorder" in r:
         line += f"  out-of-order {r['disorder']}"
     return line
@@ -255,8 +301,7 @@ class _Training(threading.Thread):
     """Alternates phases without and with a fit running in the server, from ``start`` to
     ``end`` (``perf_counter`` s), and records when each held (see the module docstring)."""
 
-    def __init__(self, client, dataset_ids: list[str], start: float, end: float,
-                 phase_s: float):
+    def __init__(self, client, dataset_ids: list[str], start: float, end: float, phase_s: float):
         super().__init__(daemon=True)
         self.c, self.ids, self.phase = client, dataset_ids, phase_s
         self.start_t, self.end = start, end
@@ -267,8 +312,10 @@ class _Training(threading.Thread):
         self.error: str | None = None
 
     def _submit(self) -> str:
-        r = self.c.post("/v1/models", json={"name": "bench-load", "dataset_ids": self.ids,
-                                            "config": {"estimator": "auto"}})
+        r = self.c.post(
+            "/v1/models",
+            json={"name": "bench-load", "dataset_ids": self.ids, "config": {"estimator": "auto"}},
+        )
         r.raise_for_status()
         return r.json()["id"]
 
@@ -339,8 +386,12 @@ def _split(ws: dict, start: float, rate: float, spans: list[tuple[float, float]]
         k = bisect.bisect_right(starts, t) - 1
         return k >= 0 and t < spans[k][1]
 
-    out = {"rtts": [], "cycles": [], "disorder": ws["disorder"],
-           "missed": sum(1 for i in ws["missed_cycles"] if inside(i))}
+    out = {
+        "rtts": [],
+        "cycles": [],
+        "disorder": ws["disorder"],
+        "missed": sum(1 for i in ws["missed_cycles"] if inside(i)),
+    }
     for rtt, i in zip(ws["rtts"], ws["cycles"]):
         if inside(i):
             out["rtts"].append(rtt)
@@ -353,9 +404,12 @@ def _with_training(args, c, headers: dict, svc_port: int, model_id: str) -> int:
     import io
     import zipfile
 
-    sids = [c.post("/v1/sessions", json={"model_id": model_id, "policy": "dmp-al",
-                                         "dt": 1.0 / args.rate}).json()["id"]
-            for _ in range(args.sessions)]
+    sids = [
+        c.post(
+            "/v1/sessions", json={"model_id": model_id, "policy": "dmp-al", "dt": 1.0 / args.rate}
+        ).json()["id"]
+        for _ in range(args.sessions)
+    ]
     ids = []
     for folder in sorted((ROOT / "data/samples").iterdir()):
         manifest = folder / "manifest.json"
@@ -376,8 +430,13 @@ def _with_training(args, c, headers: dict, svc_port: int, model_id: str) -> int:
         holder["training"] = _Training(c, ids, start, start + seconds, args.phase_s)
         holder["training"].start()
 
-    (svc_ws,) = _run_ws_clients([([f"ws://127.0.0.1:{svc_port}/v1/sessions/{s}/stream"],
-                                  [headers]) for s in sids], args.rate, seconds, 1, on_start)
+    (svc_ws,) = _run_ws_clients(
+        [([f"ws://127.0.0.1:{svc_port}/v1/sessions/{s}/stream"], [headers]) for s in sids],
+        args.rate,
+        seconds,
+        1,
+        on_start,
+    )
     training = holder["training"]
     training.join(timeout=600)
     if training.error:
@@ -388,8 +447,10 @@ def _with_training(args, c, headers: dict, svc_port: int, model_id: str) -> int:
     if not off["rtts"] or not on["rtts"]:
         raise SystemExit("no cycles without or with training: use a longer --seconds")
     off_r, on_r = _stats(off), _stats(on)
-    print(f"{len(training.off)} phases without and {len(training.on)} polls' spans with a fit "
-          f"running ({training.fits} fits of {len(ids)} datasets, estimator auto)")
+    print(
+        f"{len(training.off)} phases without and {len(training.on)} polls' spans with a fit "
+        f"running ({training.fits} fits of {len(ids)} datasets, estimator auto)"
+    )
     print(_fmt("service WS, no training", off_r))
     print(_fmt("service WS, training", on_r))
     first = _split(svc_ws, start, args.rate, training.first)
@@ -400,28 +461,49 @@ def _with_training(args, c, headers: dict, svc_port: int, model_id: str) -> int:
         print(f"  {name:<12} answers later than 10 ms: {100 * late:.2f} %")
     ratio = on_r["p99"] / off_r["p99"]
     ok = "meets" if ratio <= 1.3 and svc_ws["disorder"] == 0 else "MISSES"
-    print(f"p99 ratio training/no training: {ratio:.2f} (target <= 1.3: {ok}); "
-          f"p50 ratio {on_r['p50'] / off_r['p50']:.2f}")
+    print(
+        f"p99 ratio training/no training: {ratio:.2f} (target <= 1.3: {ok}); "
+        f"p50 ratio {on_r['p50'] / off_r['p50']:.2f}"
+    )
     return 0
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--seconds", type=float, default=30.0,
-                    help="cycles on each server (s); the run takes twice this")
+    ap.add_argument(
+        "--seconds",
+        type=float,
+        default=30.0,
+        help="cycles on each server (s); the run takes twice this",
+    )
     ap.add_argument("--sessions", type=int, default=4, help="concurrent robot clients")
     ap.add_argument("--rate", type=float, default=1000.0, help="WebSocket cycle rate (Hz)")
     ap.add_argument("--http-rate", type=float, default=250.0, help="HTTP step rate (Hz)")
-    ap.add_argument("--block-ms", type=float, default=250.0,
-                    help="the clients switch between the servers this often (ms)")
-    ap.add_argument("--with-training", action="store_true",
-                    help="compare the service's WebSocket round trips with and without a "
-                         "training job running in it (the echo server is not driven)")
-    ap.add_argument("--phase-s", type=float, default=8.0,
-                    help="--with-training: length of each phase without / with fits (s)")
-    ap.add_argument("--server-option", action="append", default=[],
-                    help="an option for 'lfd-deburr serve' (repeatable), e.g. "
-                         "--server-option=--event-loop-cpus=1")
+    ap.add_argument(
+        "--block-ms",
+        type=float,
+        default=250.0,
+        help="the clients switch between the servers this often (ms)",
+    )
+    ap.add_argument(
+        "--with-training",
+        action="store_true",
+        help="compare the service's WebSocket round trips with and without a "
+        "training job running in it (the echo server is not driven)",
+    )
+    ap.add_argument(
+        "--phase-s",
+        type=float,
+        default=8.0,
+        help="--with-training: length of each phase without / with fits (s)",
+    )
+    ap.add_argument(
+        "--server-option",
+        action="append",
+        default=[],
+        help="an option for 'lfd-deburr serve' (repeatable), e.g. "
+        "--server-option=--event-loop-cpus=1",
+    )
     args = ap.parse_args()
 
     import httpx
@@ -432,14 +514,46 @@ def main() -> int:
     svc_port, echo_port = _free_port(), _free_port()
     env = dict(os.environ, LFD_ADMIN_KEY=key)
     env.pop("LFD_DATABASE_URL", None)
-    uv_opts = ["--loop", "uvloop", "--http", "httptools", "--ws", "auto",
-               "--log-level", "warning", "--no-access-log"]
-    echo = subprocess.Popen([sys.executable, "-m", "uvicorn", "bench_service:echo_app",
-                             "--host", "127.0.0.1", "--port", str(echo_port), *uv_opts],
-                            cwd=Path(__file__).parent)
-    serve_cmd = [sys.executable, "-c", "from lfd_deburr.cli import main; main()",
-                 "serve", "--host", "127.0.0.1", "--port", str(svc_port),
-                 "--data-dir", str(tmp / "data"), "--log-level", "warning", *args.server_option]
+    uv_opts = [
+        "--loop",
+        "uvloop",
+        "--http",
+        "httptools",
+        "--ws",
+        "auto",
+        "--log-level",
+        "warning",
+        "--no-access-log",
+    ]
+    echo = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "uvicorn",
+            "bench_service:echo_app",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(echo_port),
+            *uv_opts,
+        ],
+        cwd=Path(__file__).parent,
+    )
+    serve_cmd = [
+        sys.executable,
+        "-c",
+        "from lfd_deburr.cli import main; main()",
+        "serve",
+        "--host",
+        "127.0.0.1",
+        "--port",
+        str(svc_port),
+        "--data-dir",
+        str(tmp / "data"),
+        "--log-level",
+        "warning",
+        *args.server_option,
+    ]
     svc = subprocess.Popen(serve_cmd, env=env, cwd=ROOT)
     try:
         _wait(f"http://127.0.0.1:{echo_port}/", echo)
@@ -454,9 +568,14 @@ def main() -> int:
                 for p in (ROOT / "data/samples/ramp-450").iterdir():
                     zf.write(p, p.name)
             ds = c.post("/v1/datasets", files={"bundle": ("ramp-450.zip", buf.getvalue())}).json()
-            model = c.post("/v1/models", json={"name": "bench", "dataset_ids": [ds["id"]],
-                                               "config": {"estimator": "rbf"}}).json()
-            while (doc := c.get(f"/v1/models/{model['id']}").json())["status"] not in ("ready", "failed"):
+            model = c.post(
+                "/v1/models",
+                json={"name": "bench", "dataset_ids": [ds["id"]], "config": {"estimator": "rbf"}},
+            ).json()
+            while (doc := c.get(f"/v1/models/{model['id']}").json())["status"] not in (
+                "ready",
+                "failed",
+            ):
                 time.sleep(0.5)
             if doc["status"] != "ready":
                 raise SystemExit(f"training failed: {doc['error']}")
@@ -467,23 +586,37 @@ def main() -> int:
                 svc.wait(timeout=60)
                 svc = subprocess.Popen(serve_cmd, env=env, cwd=ROOT)
                 _wait(f"{base}/v1/health", svc)
-                print(f"{args.sessions} sessions at {args.rate:g} Hz for {2.4 * args.seconds:g} s "
-                      f"(one client process per session, paced), phases of {args.phase_s:g} s "
-                      f"without / with a fit running, loopback, {os.cpu_count()} CPUs; the "
-                      f"server restarted just before")
+                print(
+                    f"{args.sessions} sessions at {args.rate:g} Hz for {2.4 * args.seconds:g} s "
+                    f"(one client process per session, paced), phases of {args.phase_s:g} s "
+                    f"without / with a fit running, loopback, {os.cpu_count()} CPUs; the "
+                    f"server restarted just before"
+                )
                 with httpx.Client(base_url=base, headers=headers, timeout=120) as c2:
                     return _with_training(args, c2, headers, svc_port, model["id"])
-            sids = [c.post("/v1/sessions", json={"model_id": model["id"], "policy": "dmp-al",
-                                                 "dt": 1.0 / args.rate}).json()["id"]
-                    for _ in range(args.sessions)]
-            print(f"{args.sessions} sessions at {args.rate:g} Hz, {args.seconds:g} s on each "
-                  f"server (one client process per session, paced; the clients switch "
-                  f"servers together every {block} cycles), loopback, {os.cpu_count()} CPUs")
+            sids = [
+                c.post(
+                    "/v1/sessions",
+                    json={"model_id": model["id"], "policy": "dmp-al", "dt": 1.0 / args.rate},
+                ).json()["id"]
+                for _ in range(args.sessions)
+            ]
+            print(
+                f"{args.sessions} sessions at {args.rate:g} Hz, {args.seconds:g} s on each "
+                f"server (one client process per session, paced; the clients switch "
+                f"servers together every {block} cycles), loopback, {os.cpu_count()} CPUs"
+            )
             echo_url = f"ws://127.0.0.1:{echo_port}/"
             cpu0 = _cpu_s(echo.pid), _cpu_s(svc.pid)
             echo_ws, svc_ws = _run_ws_clients(
-                [([echo_url, f"ws://127.0.0.1:{svc_port}/v1/sessions/{s}/stream"], [{}, headers])
-                 for s in sids], args.rate, args.seconds, block)
+                [
+                    ([echo_url, f"ws://127.0.0.1:{svc_port}/v1/sessions/{s}/stream"], [{}, headers])
+                    for s in sids
+                ],
+                args.rate,
+                args.seconds,
+                block,
+            )
             cpu1 = _cpu_s(echo.pid), _cpu_s(svc.pid)
             summary = [c.delete(f"/v1/sessions/{s}").json() for s in sids][-1]
             echo_r, svc_r = _stats(echo_ws), _stats(svc_ws)
@@ -493,29 +626,50 @@ def main() -> int:
             ok = "meets" if ratio <= 1.3 and svc_r["disorder"] == 0 else "MISSES"
             print(f"p99 ratio service/echo: {ratio:.2f} (target <= 1.3: {ok})")
             spread = _windows(echo_ws, svc_ws, 6)
-            print("  the same ratio in 6 stretches of the run: "
-                  + ", ".join(f"{x:.2f}" for x in spread))
+            print(
+                "  the same ratio in 6 stretches of the run: "
+                + ", ".join(f"{x:.2f}" for x in spread)
+            )
             n_total = args.sessions * args.seconds * args.rate
-            print(f"server CPU per message: echo {(cpu1[0] - cpu0[0]) / n_total * 1e6:.1f} us, "
-                  f"service {(cpu1[1] - cpu0[1]) / n_total * 1e6:.1f} us")
+            print(
+                f"server CPU per message: echo {(cpu1[0] - cpu0[0]) / n_total * 1e6:.1f} us, "
+                f"service {(cpu1[1] - cpu0[1]) / n_total * 1e6:.1f} us"
+            )
             lat = summary["latency_us"]
-            print(f"server-side policy step (last session): p50 {lat['p50']:.1f} us  "
-                  f"p99 {lat['p99']:.1f} us  max {lat['max']:.1f} us")
-            sid = c.post("/v1/sessions", json={"model_id": model["id"], "policy": "dmp-al",
-                                               "dt": 1.0 / args.http_rate}).json()["id"]
+            print(
+                f"server-side policy step (last session): p50 {lat['p50']:.1f} us  "
+                f"p99 {lat['p99']:.1f} us  max {lat['max']:.1f} us"
+            )
+            sid = c.post(
+                "/v1/sessions",
+                json={"model_id": model["id"], "policy": "dmp-al", "dt": 1.0 / args.http_rate},
+            ).json()["id"]
             http_block = max(1, round(args.block_ms * 1e-3 * args.http_rate))
-            with httpx.Client(timeout=5) as echo_c, httpx.Client(headers=headers, timeout=5) as svc_c:
+            with (
+                httpx.Client(timeout=5) as echo_c,
+                httpx.Client(headers=headers, timeout=5) as svc_c,
+            ):
                 echo_h, svc_h = _drive(
-                    [_http_stepper(echo_c, f"http://127.0.0.1:{echo_port}/v1/sessions/echo/step"),
-                     _http_stepper(svc_c, f"{base}/v1/sessions/{sid}/step")],
-                    args.http_rate, args.seconds, http_block, time.perf_counter() + 0.05,
-                    warmup=int(args.http_rate * 0.5))
+                    [
+                        _http_stepper(
+                            echo_c, f"http://127.0.0.1:{echo_port}/v1/sessions/echo/step"
+                        ),
+                        _http_stepper(svc_c, f"{base}/v1/sessions/{sid}/step"),
+                    ],
+                    args.http_rate,
+                    args.seconds,
+                    http_block,
+                    time.perf_counter() + 0.05,
+                    warmup=int(args.http_rate * 0.5),
+                )
             c.delete(f"/v1/sessions/{sid}")
             echo_r, http_r = _stats(echo_h), _stats(svc_h)
             print(_fmt(f"bare uvicorn HTTP {args.http_rate:g} Hz", echo_r))
             ok = "meets" if http_r["p99"] <= 0.003 and http_r["disorder"] == 0 else "MISSES"
-            print(_fmt(f"service HTTP step {args.http_rate:g} Hz", http_r)
-                  + f"  (target p99 <= 3 ms: {ok}; {http_r['p99'] / echo_r['p99']:.2f} x echo)")
+            print(
+                _fmt(f"service HTTP step {args.http_rate:g} Hz", http_r)
+                + f"  (target p99 <= 3 ms: {ok}; {http_r['p99'] / echo_r['p99']:.2f} x echo)"
+            )
     finally:
         for p in (svc, echo):
             if p.poll() is None:

@@ -42,8 +42,10 @@ def _time(fn, repeats: int) -> list[float]:
 def _report(label: str, times: list[float], cycles: int) -> None:
     med = statistics.median(times)
     p99 = float(np.percentile(times, 99))
-    print(f"{label:44s} median {med * 1e3:8.1f} ms   p99 {p99 * 1e3:8.1f} ms   "
-          f"{med / cycles * 1e6:6.2f} µs/cycle")
+    print(
+        f"{label:44s} median {med * 1e3:8.1f} ms   p99 {p99 * 1e3:8.1f} ms   "
+        f"{med / cycles * 1e6:6.2f} µs/cycle"
+    )
 
 
 def main() -> None:
@@ -55,22 +57,34 @@ def main() -> None:
         profile = straight(0.45, length=length)
         n = cfg.n_cycles(profile.length)
         print(f"-- straight 450 µm, {profile.length:g} mm, {n} cycles at dt = {cfg.dt} s")
-        _report("baseline: bare Python loop + NullPolicy.step", _time(lambda: _bare_loop(n),
-                args.repeats), n)
-        for label, make in (("pass, standard process (NullPolicy)", lambda: NullPolicy(cfg.dt)),
-                            ("pass, ideal compensator", lambda: IdealCompensator(cfg)),
-                            ("pass, PID baseline", lambda: PIDForceControl(cfg.dt))):
-            times = _time(lambda: run_pass(profile, make(), cfg, seed=0, scan=False),
-                          args.repeats)
+        _report(
+            "baseline: bare Python loop + NullPolicy.step",
+            _time(lambda n=n: _bare_loop(n), args.repeats),
+            n,
+        )
+        for label, make in (
+            ("pass, standard process (NullPolicy)", lambda: NullPolicy(cfg.dt)),
+            ("pass, ideal compensator", lambda: IdealCompensator(cfg)),
+            ("pass, PID baseline", lambda: PIDForceControl(cfg.dt)),
+        ):
+            times = _time(
+                lambda make=make, profile=profile: run_pass(
+                    profile, make(), cfg, seed=0, scan=False
+                ),
+                args.repeats,
+            )
             _report(label, times, n)
     profile = straight(0.45)
     result = run_pass(profile, None, cfg, seed=0, scan=False)
     from lfd_deburr.sim.runner import _scan
 
-    times = _time(lambda: _scan(result.machined_height, profile, cfg,
-                                np.random.default_rng(0)), args.repeats)
-    print(f"scan of the 40 mm pass ({int(40 / cfg.scan_line_spacing) + 1} lines): "
-          f"median {statistics.median(times) * 1e3:.1f} ms")
+    times = _time(
+        lambda: _scan(result.machined_height, profile, cfg, np.random.default_rng(0)), args.repeats
+    )
+    print(
+        f"scan of the 40 mm pass ({int(40 / cfg.scan_line_spacing) + 1} lines): "
+        f"median {statistics.median(times) * 1e3:.1f} ms"
+    )
 
 
 if __name__ == "__main__":

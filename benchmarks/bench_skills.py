@@ -61,10 +61,12 @@ def main() -> None:
     ref_us = latencies(lambda k: skill.step(dt, fn[k], ft[k]), n_ref)
 
     print(f"{'step':38s} {'median µs':>10s} {'p99 µs':>10s}")
-    for label, us in (("SkillPolicy.step (compiled)", skill_us),
-                      ("DiscreteDMP.step (compiled, 2 DoF)", dmp_us),
-                      ("DiscreteDMP.step_reference (numpy)", dmp_ref_us),
-                      ("SkillDMP.step (reference, numpy+MLP)", ref_us)):
+    for label, us in (
+        ("SkillPolicy.step (compiled)", skill_us),
+        ("DiscreteDMP.step (compiled, 2 DoF)", dmp_us),
+        ("DiscreteDMP.step_reference (numpy)", dmp_ref_us),
+        ("SkillDMP.step (reference, numpy+MLP)", ref_us),
+    ):
         print(f"{label:38s} {np.median(us):10.2f} {np.percentile(us, 99):10.2f}")
     verdict = "OK" if np.median(skill_us) <= 20.0 else "ABOVE TARGET"
     print(f"target median ≤ 20 µs: {verdict}")

@@ -52,9 +52,13 @@ def main() -> None:
         t0 = time.perf_counter()
         folders = make_datasets(Path(tmp))
         sizes = [read_dataset(f).summary() for f in folders]  # also imports Open3D
-        print(f"datasets simulated in {time.perf_counter() - t0:.1f} s: " + ", ".join(
-            f"{s['name']} {s['n_scan_points']:,} points / {s['n_force_samples']:,} samples"
-            for s in sizes))
+        print(
+            f"datasets simulated in {time.perf_counter() - t0:.1f} s: "
+            + ", ".join(
+                f"{s['name']} {s['n_scan_points']:,} points / {s['n_force_samples']:,} samples"
+                for s in sizes
+            )
+        )
         stages = ("read", "align", "fit deflection", "fit deviation", "tau", "total")
         runs = {k: [] for k in stages}
         for i in range(args.repeats):
@@ -64,18 +68,28 @@ def main() -> None:
                 runs[k].append(timings[k])
             print(f"  repeat {i + 1}: total {timings['total']:.2f} s")
         print(f"\ntraining, median of {args.repeats} (s), estimator={args.estimator}:")
-        labels = {"read": "read", "align": "align", "fit deflection": "fit z",
-                  "fit deviation": "fit v", "tau": "τ replay", "total": "total"}
+        labels = {
+            "read": "read",
+            "align": "align",
+            "fit deflection": "fit z",
+            "fit deviation": "fit v",
+            "tau": "τ replay",
+            "total": "total",
+        }
         for k in stages:
             print(f"  {labels[k]:<10} {statistics.median(runs[k]):7.2f}")
         total = statistics.median(runs["total"])
         m = art["metrics"]
-        print(f"\nchosen: z {m['deflection']['estimator']} {m['deflection']['params']}, "
-              f"v {m['deviation']['estimator']} {m['deviation']['params']}, "
-              f"τ_z {art['deflection']['tau']:.3g} s, τ_v {art['deviation']['tau']:.3g} s, "
-              f"{art['training']['n_pairs']} pairs")
-        print(f"target: total ≤ {TARGET_S:.0f} s -> {'PASS' if total <= TARGET_S else 'FAIL'} "
-              f"({total:.2f} s)")
+        print(
+            f"\nchosen: z {m['deflection']['estimator']} {m['deflection']['params']}, "
+            f"v {m['deviation']['estimator']} {m['deviation']['params']}, "
+            f"τ_z {art['deflection']['tau']:.3g} s, τ_v {art['deviation']['tau']:.3g} s, "
+            f"{art['training']['n_pairs']} pairs"
+        )
+        print(
+            f"target: total ≤ {TARGET_S:.0f} s -> {'PASS' if total <= TARGET_S else 'FAIL'} "
+            f"({total:.2f} s)"
+        )
 
 
 if __name__ == "__main__":

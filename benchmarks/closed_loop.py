@@ -43,8 +43,7 @@ def main() -> None:
     start = time.perf_counter()
     datasets = [read_dataset(SAMPLES / name) for name in ("ramp-450", "straight-450")]
     model = CompensationModel.load(train(datasets))
-    console.print(f"trained on {[d.name for d in datasets]} in "
-                  f"{time.perf_counter() - start:.1f} s")
+    console.print(f"trained on {[d.name for d in datasets]} in {time.perf_counter() - start:.1f} s")
 
     cfg = SimConfig()
 
@@ -57,8 +56,9 @@ def main() -> None:
     processes = [*labels]
     seeds = range(100, 100 + args.seeds)
     start = time.perf_counter()
-    records = run_experiment(policy_for, WORKPIECES, processes, cfg, seeds, args.length,
-                             labels=labels)
+    records = run_experiment(
+        policy_for, WORKPIECES, processes, cfg, seeds, args.length, labels=labels
+    )
     console.print(f"{len(records)} passes in {time.perf_counter() - start:.1f} s")
     stats = summarise_runs(records)
 
@@ -76,12 +76,16 @@ def main() -> None:
             label = labels[process]
             ref = thesis_figures(name, label) or {}
             row = [label]
-            for metric, (group, stat) in (("linear_mean", ("linear", "mean")),
-                                          ("linear_rms", ("linear", "rms")),
-                                          ("angle_mean", ("angular", "mean"))):
+            for metric, (group, stat) in (
+                ("linear_mean", ("linear", "mean")),
+                ("linear_rms", ("linear", "rms")),
+                ("angle_mean", ("angular", "mean")),
+            ):
                 theirs = ref.get(group, {}).get(stat)
-                row.append(cell((name, process), metric)
-                           + (f" [{theirs:.4f}]" if theirs is not None else ""))
+                row.append(
+                    cell((name, process), metric)
+                    + (f" [{theirs:.4f}]" if theirs is not None else "")
+                )
             row.append(f"{stats[(name, process)]['mean_fn'][0]:.2f}")
             table.add_row(*row)
         console.print(table)
@@ -92,12 +96,20 @@ def main() -> None:
         cut_l = 100 * (1 - abs(dmp_l["linear_mean"][0]) / sgp)
         cut_al = 100 * (1 - abs(dmp_al["angle_mean"][0]) / abs(dmp_l["angle_mean"][0]))
         rms_ratio = dmp_al["linear_rms"][0] / floor
-        console.print(f"  DMP-L vs SGP mean linear error: −{cut_l:.1f} % (bar 80 %); "
-                      f"DMP-AL vs DMP-L mean angle: −{cut_al:.1f} % (bar 60 %); "
-                      f"DMP-AL RMS / floor {rms_ratio:.2f} (bar 1.3)")
-        failures += [f"{name}: {what}" for what, ok in (
-            ("DMP-L linear", cut_l >= 80), ("DMP-AL angle", cut_al >= 60),
-            ("RMS floor", rms_ratio <= 1.3)) if not ok]
+        console.print(
+            f"  DMP-L vs SGP mean linear error: −{cut_l:.1f} % (bar 80 %); "
+            f"DMP-AL vs DMP-L mean angle: −{cut_al:.1f} % (bar 60 %); "
+            f"DMP-AL RMS / floor {rms_ratio:.2f} (bar 1.3)"
+        )
+        failures += [
+            f"{name}: {what}"
+            for what, ok in (
+                ("DMP-L linear", cut_l >= 80),
+                ("DMP-AL angle", cut_al >= 60),
+                ("RMS floor", rms_ratio <= 1.3),
+            )
+            if not ok
+        ]
     console.print("all docs/design.md §8 bars met" if not failures else f"bars missed: {failures}")
 
 

@@ -27,7 +27,9 @@ class CsvTable:
         1-based line number in the file of each data row.
     """
 
-    def __init__(self, path: Path, header: list[str], rows: list[list[str]], line_numbers: list[int]):
+    def __init__(
+        self, path: Path, header: list[str], rows: list[list[str]], line_numbers: list[int]
+    ):
         self.path = path
         self.header = header
         self.rows = rows

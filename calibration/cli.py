@@ -9,7 +9,6 @@ geometry) is one line on stderr and exit code 2, never a traceback.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 import typer
@@ -84,7 +83,7 @@ def _fail(error: InputError) -> None:
     raise typer.Exit(EXIT_BAD_INPUT)
 
 
-def _base_profile(base: Optional[Path]) -> CalibrationProfile:
+def _base_profile(base: Path | None) -> CalibrationProfile:
     return load_profile(base) if base is not None else default_profile()
 
 
@@ -121,7 +120,7 @@ def _fmt(value: float, digits: int = 4) -> str:
 def ft_command(
     input_csv: Path = typer.Argument(..., metavar="INPUT.csv", help="Static F/T readings."),
     out: Path = _OUT,
-    base: Optional[Path] = _BASE,
+    base: Path | None = _BASE,
     gravity: float = typer.Option(STANDARD_GRAVITY, help="Gravitational acceleration (m/s²)."),
     min_spread: float = typer.Option(
         MIN_ORIENTATION_SPREAD_DEG,
@@ -184,7 +183,7 @@ def ft_command(
 def tool_command(
     input_csv: Path = typer.Argument(..., metavar="INPUT.csv", help="Robot poses touching points."),
     out: Path = _OUT,
-    base: Optional[Path] = _BASE,
+    base: Path | None = _BASE,
     min_tilt_spread: float = typer.Option(
         MIN_TILT_SPREAD_DEG, help="Tilt range (deg) the poses of one point must span."
     ),
@@ -198,7 +197,11 @@ def tool_command(
         groups = table.text("point") if table.has("point") else None
         profile = _base_profile(base)
         fit = fit_tool_offset(
-            poses[:, 0], poses[:, 1], poses[:, 2], groups=groups, min_tilt_spread_deg=min_tilt_spread
+            poses[:, 0],
+            poses[:, 1],
+            poses[:, 2],
+            groups=groups,
+            min_tilt_spread_deg=min_tilt_spread,
         )
         updated = profile.updated(tool_offset={"dx": fit.d_x, "dz": fit.d_z})
     except InputError as error:
@@ -241,7 +244,7 @@ def _parse_vector(text: str, field: str) -> np.ndarray:
 def frame_command(
     input_csv: Path = typer.Argument(..., metavar="INPUT.csv", help="The four points r1..r4."),
     out: Path = _OUT,
-    base: Optional[Path] = _BASE,
+    base: Path | None = _BASE,
     outward: str = typer.Option(
         "0,0,1", help="A direction toward the outward side (scanner), measuring frame: 'x,y,z'."
     ),

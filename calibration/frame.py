@@ -156,7 +156,9 @@ def workpiece_frame(
     """
     points = finite_array(corners, "corners")
     if points.shape != (4, 3):
-        raise InputError("corners", f"must be the 4 points r1..r4 as a (4, 3) array; got shape {points.shape}")
+        raise InputError(
+            "corners", f"must be the 4 points r1..r4 as a (4, 3) array; got shape {points.shape}"
+        )
     if origin not in ORIGIN_RULES:
         raise InputError("origin", f"must be one of {', '.join(ORIGIN_RULES)}; got {origin!r}")
     hint = finite_array(outward, "outward", ndim=1)

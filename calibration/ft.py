@@ -72,7 +72,7 @@ class FTParams:
     com: np.ndarray
 
     @classmethod
-    def from_profile(cls, profile) -> "FTParams":
+    def from_profile(cls, profile) -> FTParams:
         """Parameters from a :class:`calibration.profile.CalibrationProfile`."""
         sensor = profile.ft_sensor
         return cls(
@@ -247,7 +247,9 @@ def identify_ft(
     """
     wrench = finite_array(wrenches, "wrench")
     if wrench.ndim != 2 or wrench.shape[1] != 6:
-        raise InputError("wrench", f"must have shape (N, 6) (fx, fy, fz, tx, ty, tz); got {wrench.shape}")
+        raise InputError(
+            "wrench", f"must have shape (N, 6) (fx, fy, fz, tx, ty, tz); got {wrench.shape}"
+        )
     n = wrench.shape[0]
     if n < 3:
         raise InputError(
@@ -257,7 +259,10 @@ def identify_ft(
         )
     down = gravity_directions(orientations, "orientation", per_reading=True)
     if down.ndim != 2 or down.shape[0] != n:
-        raise InputError("orientation", f"needs one orientation per reading ({n}); got shape {np.shape(orientations)}")
+        raise InputError(
+            "orientation",
+            f"needs one orientation per reading ({n}); got shape {np.shape(orientations)}",
+        )
     g = finite_float(gravity, "gravity")
     min_spread = finite_float(min_spread_deg, "min_spread_deg")
 
@@ -341,7 +346,9 @@ def _params(params) -> FTParams:
         return params
     if hasattr(params, "ft_sensor"):
         return FTParams.from_profile(params)
-    raise InputError("params", f"must be FTParams or a CalibrationProfile, got {type(params).__name__}")
+    raise InputError(
+        "params", f"must be FTParams or a CalibrationProfile, got {type(params).__name__}"
+    )
 
 
 def compensate(wrench, orientation, params, gravity: float = STANDARD_GRAVITY) -> np.ndarray:
@@ -378,14 +385,19 @@ def compensate(wrench, orientation, params, gravity: float = STANDARD_GRAVITY) -
         raise InputError("wrench", f"must have shape (6,) or (N, 6); got {raw.shape}")
     down = gravity_directions(orientation, "orientation", per_reading=raw.ndim == 2)
     if down.ndim == 2 and (raw.ndim == 1 or down.shape[0] not in (1, raw.shape[0])):
-        raise InputError("orientation", f"has {down.shape[0]} orientations for {raw.shape[0] if raw.ndim == 2 else 1} reading(s)")
+        raise InputError(
+            "orientation",
+            f"has {down.shape[0]} orientations for {raw.shape[0] if raw.ndim == 2 else 1} reading(s)",
+        )
     weight = p.mass * finite_float(gravity, "gravity") * down  # N, sensor frame
     gravity_torque = np.cross(p.com / 1000.0, weight)  # N·m
     load = np.concatenate([weight, gravity_torque], axis=-1)
     return raw - p.bias - load
 
 
-def to_process_forces(contact_wrench, rotation) -> tuple[np.ndarray, np.ndarray] | tuple[float, float]:
+def to_process_forces(
+    contact_wrench, rotation
+) -> tuple[np.ndarray, np.ndarray] | tuple[float, float]:
     """Resolve a contact wrench into the normal and tangential grinding forces (docs/design.md §3).
 
     The contact force F acting on the tool is rotated into the process frame,
@@ -420,7 +432,9 @@ def to_process_forces(contact_wrench, rotation) -> tuple[np.ndarray, np.ndarray]
     """
     w = finite_array(contact_wrench, "contact_wrench")
     if w.shape[-1] not in (3, 6) or w.ndim not in (1, 2):
-        raise InputError("contact_wrench", f"must have shape (6,), (N, 6), (3,) or (N, 3); got {w.shape}")
+        raise InputError(
+            "contact_wrench", f"must have shape (6,), (N, 6), (3,) or (N, 3); got {w.shape}"
+        )
     r = finite_array(rotation, "rotation")
     if r.shape != (3, 3):
         raise InputError("rotation", f"must be 3×3, got {r.shape}")

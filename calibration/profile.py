@@ -86,7 +86,9 @@ def _square(value: Any, n: int) -> np.ndarray:
     except (TypeError, ValueError):
         raise ValueError(f"must be a {n}×{n} matrix of numbers") from None
     if arr.shape != (n, n):
-        raise ValueError(f"must be a {n}×{n} matrix (a list of {n} rows of {n}), got shape {arr.shape}")
+        raise ValueError(
+            f"must be a {n}×{n} matrix (a list of {n} rows of {n}), got shape {arr.shape}"
+        )
     return arr
 
 
@@ -246,7 +248,7 @@ class CalibrationProfile(_Strict):
         digest = hashlib.sha256(self.canonical_json().encode("utf-8")).hexdigest()
         return f"sha256:{digest}"
 
-    def updated(self, **changes: Any) -> "CalibrationProfile":
+    def updated(self, **changes: Any) -> CalibrationProfile:
         """A validated copy with top-level fields or whole sections replaced.
 
         Sections may be given as models or dicts; a dict is merged into the existing
@@ -315,7 +317,9 @@ def profile_from_dict(data: dict, source: str = "") -> CalibrationProfile:
     version = data.get("schema_version")
     if version is not None and version != SCHEMA_VERSION:
         where = f"{source}:schema_version" if source else "schema_version"
-        raise InputError(where, f"this version reads schema_version {SCHEMA_VERSION}, got {version!r}")
+        raise InputError(
+            where, f"this version reads schema_version {SCHEMA_VERSION}, got {version!r}"
+        )
     try:
         return CalibrationProfile.model_validate(data)
     except ValidationError as exc:
@@ -363,7 +367,9 @@ def load_profile(path: str | os.PathLike) -> CalibrationProfile:
     except tomllib.TOMLDecodeError as exc:
         raise InputError(str(path), f"not valid TOML: {exc}") from None
     if "schema_version" not in data:
-        raise InputError(f"{path}:schema_version", f"missing; expected schema_version = {SCHEMA_VERSION}")
+        raise InputError(
+            f"{path}:schema_version", f"missing; expected schema_version = {SCHEMA_VERSION}"
+        )
     return profile_from_dict(data, source=str(path))
 
 

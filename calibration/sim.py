@@ -6,15 +6,15 @@ depend on ``calibration``); this module maps a profile onto a :class:`SimConfig`
 
 from __future__ import annotations
 
-from lfd_deburr.sim.config import SimConfig
-
 from calibration.profile import CalibrationProfile
+from lfd_deburr.sim.config import SimConfig
 
 __all__ = ["sim_config_from_profile"]
 
 
-def sim_config_from_profile(profile: CalibrationProfile,
-                            base: SimConfig | None = None) -> SimConfig:
+def sim_config_from_profile(
+    profile: CalibrationProfile, base: SimConfig | None = None
+) -> SimConfig:
     """The simulated cell with the profile's geometry.
 
     Parameters

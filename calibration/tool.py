@@ -27,8 +27,8 @@ the robot tilts about its origin.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -196,7 +196,10 @@ def fit_tool_offset(
     min_spread = finite_float(min_tilt_spread_deg, "min_tilt_spread_deg")
     n = x.size
     if z.size != n or v.size != n:
-        raise InputError("z" if z.size != n else "v", f"has {z.size if z.size != n else v.size} values, x has {n}")
+        raise InputError(
+            "z" if z.size != n else "v",
+            f"has {z.size if z.size != n else v.size} values, x has {n}",
+        )
     if n < 2:
         raise InputError(
             "poses", f"needs at least 2 poses touching the same point at different tilts v; got {n}"

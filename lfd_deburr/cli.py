@@ -19,29 +19,63 @@ from typer.core import TyperGroup
 #: The short help is what ``lfd-deburr --help`` lists without importing the module; a test
 #: keeps it equal to the command's own.
 LAZY_COMMANDS = {
-    "simulate": ("lfd_deburr.sim.cli", "simulate", "command",
-                 "Machine a profile in the simulated cell and write a deflection dataset folder."),
-    "report": ("lfd_deburr.reports.cli", "report", "command",
-               "Form-error report of labelled scans: report.html, report.json, report.csv "
-               "(mm, deg)."),
-    "train": ("lfd_deburr.training.cli", "train", "command",
-              "Train DMP-L/DMP-AL compensation models from deflection datasets (docs/design.md §4.4–4.5)."),
-    "inspect": ("lfd_deburr.training.cli", "inspect", "command",
-                "Print a model artifact's summary; optionally plot its curves (thesis Figs. "
-                "7.1/7.2)."),
-    "bridge": ("lfd_deburr.cell.cli", "bridge", "command",
-               "Bridge a robot controller (KUKA RSI, ABB EGM) and an F/T sensor to a policy."),
-    "cell-sim": ("lfd_deburr.cell.cli", "cell_sim", "command",
-                 "Run the simulated plant as a fake controller + fake F/T sensor over loopback "
-                 "UDP."),
+    "simulate": (
+        "lfd_deburr.sim.cli",
+        "simulate",
+        "command",
+        "Machine a profile in the simulated cell and write a deflection dataset folder.",
+    ),
+    "report": (
+        "lfd_deburr.reports.cli",
+        "report",
+        "command",
+        "Form-error report of labelled scans: report.html, report.json, report.csv (mm, deg).",
+    ),
+    "train": (
+        "lfd_deburr.training.cli",
+        "train",
+        "command",
+        "Train DMP-L/DMP-AL compensation models from deflection datasets (docs/design.md §4.4–4.5).",
+    ),
+    "inspect": (
+        "lfd_deburr.training.cli",
+        "inspect",
+        "command",
+        "Print a model artifact's summary; optionally plot its curves (thesis Figs. 7.1/7.2).",
+    ),
+    "bridge": (
+        "lfd_deburr.cell.cli",
+        "bridge",
+        "command",
+        "Bridge a robot controller (KUKA RSI, ABB EGM) and an F/T sensor to a policy.",
+    ),
+    "cell-sim": (
+        "lfd_deburr.cell.cli",
+        "cell_sim",
+        "command",
+        "Run the simulated plant as a fake controller + fake F/T sensor over loopback UDP.",
+    ),
     # `serve`, `keys` and `calibrate` live in the service and calibration packages, which
     # sit above the library (docs/design.md §6): named here, imported only when run.
-    "serve": ("service.cli", "serve", "command",
-              "Run the HTTP/WebSocket service (uvicorn; uvloop and httptools where available)."),
-    "calibrate": ("calibration.cli", "app", "group",
-                  "Cell calibration: F/T bias and tool gravity, tool-tip offset, workpiece frame. "
-                  "Writes a calibration profile (TOML). Units: mm, deg, N, N·m, kg."),
-    "keys": ("service.cli", "keys_app", "group", "Create, list and revoke API keys (stored hashed)."),
+    "serve": (
+        "service.cli",
+        "serve",
+        "command",
+        "Run the HTTP/WebSocket service (uvicorn; uvloop and httptools where available).",
+    ),
+    "calibrate": (
+        "calibration.cli",
+        "app",
+        "group",
+        "Cell calibration: F/T bias and tool gravity, tool-tip offset, workpiece frame. "
+        "Writes a calibration profile (TOML). Units: mm, deg, N, N·m, kg.",
+    ),
+    "keys": (
+        "service.cli",
+        "keys_app",
+        "group",
+        "Create, list and revoke API keys (stored hashed).",
+    ),
 }
 
 
@@ -63,8 +97,13 @@ class _LazyCommand(click.Command):
     """A placeholder listed by the root help; it becomes the real command when invoked."""
 
     def __init__(self, name: str, short_help: str):
-        super().__init__(name, short_help=short_help, help=short_help, add_help_option=False,
-                         context_settings={"ignore_unknown_options": True})
+        super().__init__(
+            name,
+            short_help=short_help,
+            help=short_help,
+            add_help_option=False,
+            context_settings={"ignore_unknown_options": True},
+        )
 
     def make_context(self, info_name, args, parent=None, **extra):
         # click's Group.invoke runs ``sub_ctx.command``: hand it the real command's context.
@@ -95,37 +134,59 @@ def _main() -> None:
 
 @app.command("demo")
 def demo(
-    out: Path = typer.Option(Path("demo-out"), help="output folder: index.html, reports/, "
-                             "demo.json (replaced on every run)"),
-    workpiece: list[str] = typer.Option(None, "--workpiece", help="workpiece(s) to machine "
-                                        "(default: all five of thesis ch. 7)"),
-    process: list[str] = typer.Option(None, "--process", help="process(es), by policy name "
-                                      "(default: none, dmp-l, dmp-al and the baselines)"),
-    length: float = typer.Option(None, min=2.0, max=200.0,
-                                 help="shorten every workpiece to this length (mm)"),
+    out: Path = typer.Option(
+        Path("demo-out"),
+        help="output folder: index.html, reports/, demo.json (replaced on every run)",
+    ),
+    workpiece: list[str] = typer.Option(
+        None, "--workpiece", help="workpiece(s) to machine (default: all five of thesis ch. 7)"
+    ),
+    process: list[str] = typer.Option(
+        None,
+        "--process",
+        help="process(es), by policy name (default: none, dmp-l, dmp-al and the baselines)",
+    ),
+    length: float = typer.Option(
+        None, min=2.0, max=200.0, help="shorten every workpiece to this length (mm)"
+    ),
     seed: int = typer.Option(0, help="simulator seed"),
-    port: int = typer.Option(None, min=1, max=65535, help="port of the demo's service on "
-                             "127.0.0.1 (default: a free one)"),
-    data_dir: Path = typer.Option(None, "--data-dir", help="the service's data directory, "
-                                  "kept after the run (default: a fresh one in OUT/work)"),
+    port: int = typer.Option(
+        None, min=1, max=65535, help="port of the demo's service on 127.0.0.1 (default: a free one)"
+    ),
+    data_dir: Path = typer.Option(
+        None,
+        "--data-dir",
+        help="the service's data directory, kept after the run (default: a fresh one in OUT/work)",
+    ),
 ) -> None:
     """The end-to-end demo: service, uploads, training, WebSocket sessions, batch reports."""
     # App layer: the demo drives the service, which the library proper never imports.
-    from service.demo import run_demo
     from lfd_deburr.sim.experiment import PROCESSES, WORKPIECES
+    from service.demo import run_demo
 
     workpieces = workpiece or list(WORKPIECES)
     processes = process or list(PROCESSES)
-    for field, names, known in (("--workpiece", workpieces, WORKPIECES),
-                                ("--process", processes, PROCESSES)):
+    for field, names, known in (
+        ("--workpiece", workpieces, WORKPIECES),
+        ("--process", processes, PROCESSES),
+    ):
         unknown = [n for n in names if n not in known]
         if unknown:
-            typer.echo(f"error: {field}: unknown {', '.join(unknown)}; choose from "
-                       f"{', '.join(known)}", err=True)
+            typer.echo(
+                f"error: {field}: unknown {', '.join(unknown)}; choose from {', '.join(known)}",
+                err=True,
+            )
             raise typer.Exit(2)
     processes = ["none", *[p for p in processes if p != "none"]]  # SGP is the base column
-    run_demo(out=out, workpieces=workpieces, processes=processes, length=length, seed=seed,
-             port=port, data_dir=data_dir)
+    run_demo(
+        out=out,
+        workpieces=workpieces,
+        processes=processes,
+        length=length,
+        seed=seed,
+        port=port,
+        data_dir=data_dir,
+    )
 
 
 def main() -> None:  # pragma: no cover - console entry point

@@ -67,11 +67,17 @@ def create_app(settings: Settings) -> FastAPI:
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     engine = make_engine(settings.url)
     db = make_sessionmaker(engine)
-    state = AppState(settings=settings, engine=engine, db=db, blobs=BlobStore(settings.blob_dir),
-                     keys=KeyRing(db), sessions=SessionRegistry(settings.session_idle_s,
-                                                               settings.max_sessions,
-                                                               settings.max_sessions_per_key),
-                     jobs=JobPool(settings))
+    state = AppState(
+        settings=settings,
+        engine=engine,
+        db=db,
+        blobs=BlobStore(settings.blob_dir),
+        keys=KeyRing(db),
+        sessions=SessionRegistry(
+            settings.session_idle_s, settings.max_sessions, settings.max_sessions_per_key
+        ),
+        jobs=JobPool(settings),
+    )
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -98,7 +104,7 @@ def create_app(settings: Settings) -> FastAPI:
         version=__version__,
         summary="Learning-from-demonstration trajectory compensation for robotic deburring",
         description="Datasets, training, per-cycle correction sessions and form-error reports. "
-                    "Units: mm, deg, N, N·m, s. Errors are RFC 9457 problem+json.",
+        "Units: mm, deg, N, N·m, s. Errors are RFC 9457 problem+json.",
         lifespan=lifespan,
         # served below from the service itself: a cell network has no internet
         docs_url=None,
@@ -164,7 +170,10 @@ def install_docs(app: FastAPI) -> None:
     UI's *Authorize* button takes a key and sends it on every request.
     """
     from fastapi.openapi.docs import (
-        get_redoc_html, get_swagger_ui_html, get_swagger_ui_oauth2_redirect_html)
+        get_redoc_html,
+        get_swagger_ui_html,
+        get_swagger_ui_oauth2_redirect_html,
+    )
     from fastapi.openapi.utils import get_openapi
     from fastapi.responses import JSONResponse
     from fastapi.staticfiles import StaticFiles
@@ -173,12 +182,22 @@ def install_docs(app: FastAPI) -> None:
 
     def openapi() -> dict:
         if app.openapi_schema is None:
-            doc = get_openapi(title=app.title, version=app.version, summary=app.summary,
-                              description=app.description, routes=app.routes)
-            doc.setdefault("components", {})["securitySchemes"] = {BEARER_SCHEME: {
-                "type": "http", "scheme": "bearer", "bearerFormat": "lfd_<43 characters>",
-                "description": "an API key: `Authorization: Bearer lfd_...` (roles admin, "
-                               "engineer, controller; `lfd-deburr keys create`)"}}
+            doc = get_openapi(
+                title=app.title,
+                version=app.version,
+                summary=app.summary,
+                description=app.description,
+                routes=app.routes,
+            )
+            doc.setdefault("components", {})["securitySchemes"] = {
+                BEARER_SCHEME: {
+                    "type": "http",
+                    "scheme": "bearer",
+                    "bearerFormat": "lfd_<43 characters>",
+                    "description": "an API key: `Authorization: Bearer lfd_...` (roles admin, "
+                    "engineer, controller; `lfd-deburr keys create`)",
+                }
+            }
             doc["security"] = [{BEARER_SCHEME: []}]
             for path in _OPEN_PATHS:
                 for operation in doc["paths"].get(path, {}).values():
@@ -192,12 +211,14 @@ def install_docs(app: FastAPI) -> None:
     @app.get("/docs", include_in_schema=False)
     async def swagger_ui():
         return get_swagger_ui_html(
-            openapi_url=app.openapi_url, title=f"{app.title} – API",
+            openapi_url=app.openapi_url,
+            title=f"{app.title} – API",
             swagger_js_url=f"{DOCS_ASSETS}/swagger-ui-bundle.js",
             swagger_css_url=f"{DOCS_ASSETS}/swagger-ui.css",
             swagger_favicon_url=f"{DOCS_ASSETS}/favicon.png",
             oauth2_redirect_url=app.swagger_ui_oauth2_redirect_url,
-            swagger_ui_parameters={"persistAuthorization": True})
+            swagger_ui_parameters={"persistAuthorization": True},
+        )
 
     @app.get(app.swagger_ui_oauth2_redirect_url, include_in_schema=False)
     async def swagger_ui_redirect():
@@ -205,15 +226,26 @@ def install_docs(app: FastAPI) -> None:
 
     @app.get("/redoc", include_in_schema=False)
     async def redoc():
-        return get_redoc_html(openapi_url=app.openapi_url, title=f"{app.title} – API",
-                              redoc_js_url=f"{DOCS_ASSETS}/redoc.standalone.js",
-                              redoc_favicon_url=f"{DOCS_ASSETS}/favicon.png",
-                              with_google_fonts=False)
+        return get_redoc_html(
+            openapi_url=app.openapi_url,
+            title=f"{app.title} – API",
+            redoc_js_url=f"{DOCS_ASSETS}/redoc.standalone.js",
+            redoc_favicon_url=f"{DOCS_ASSETS}/favicon.png",
+            with_google_fonts=False,
+        )
 
-    @app.get("/v1/asyncapi.json", tags=["sessions"], response_model=None,
-             summary="The WebSocket stream's contract (AsyncAPI 3)",
-             responses={200: {"content": {"application/json": {"schema": {"type": "object"}}},
-                              "description": "an AsyncAPI 3.0 document"}})
+    @app.get(
+        "/v1/asyncapi.json",
+        tags=["sessions"],
+        response_model=None,
+        summary="The WebSocket stream's contract (AsyncAPI 3)",
+        responses={
+            200: {
+                "content": {"application/json": {"schema": {"type": "object"}}},
+                "description": "an AsyncAPI 3.0 document",
+            }
+        },
+    )
     async def asyncapi():
         """The ``/v1/sessions/{id}/stream`` protocol as an AsyncAPI 3.0 document: the
         messages sent and received (with their JSON Schemas), the error message and the
@@ -225,8 +257,9 @@ def install_docs(app: FastAPI) -> None:
 
 def _start(state: AppState) -> None:
     migrate(state.engine)
-    state.admin_key_file = bootstrap_admin(state.db, state.settings.admin_key,
-                                           state.settings.admin_key_file)
+    state.admin_key_file = bootstrap_admin(
+        state.db, state.settings.admin_key, state.settings.admin_key_file
+    )
     n = state.blobs.clean_temp()
     scratch = state.settings.scratch_dir
     if scratch.exists():

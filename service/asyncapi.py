@@ -10,7 +10,13 @@ from __future__ import annotations
 import functools
 
 from service.schemas import (
-    SkillStepOut, StepIn, StepOut, StreamAuthIn, StreamAuthOut, StreamErrorOut)
+    SkillStepOut,
+    StepIn,
+    StepOut,
+    StreamAuthIn,
+    StreamAuthOut,
+    StreamErrorOut,
+)
 
 __all__ = ["asyncapi_document", "CLOSE_CODES"]
 
@@ -18,11 +24,11 @@ __all__ = ["asyncapi_document", "CLOSE_CODES"]
 CLOSE_CODES = {
     1000: "normal close (the client's, or the server stopping)",
     1008: "no key, an unknown or revoked key, or no auth message within 10 s (policy "
-          "violation); an error message with status 401 comes first",
+    "violation); an error message with status 401 comes first",
     4404: "no open session of this id for this key, or the session was closed or expired "
-          "while streaming; an error message with status 404 comes first",
+    "while streaming; an error message with status 404 comes first",
     4409: "another stream drives this session already (one driver at a time); an error "
-          "message with status 409 comes first",
+    "message with status 409 comes first",
 }
 
 _MESSAGES = {
@@ -43,10 +49,14 @@ def _document(version: str) -> dict:
         schema = model.model_json_schema(ref_template="#/components/schemas/{model}")
         schemas.update(schema.pop("$defs", {}))
         schemas[model.__name__] = schema
-        messages[name] = {"name": name, "title": model.__name__, "summary": summary,
-                          "description": (model.__doc__ or "").strip(),
-                          "contentType": "application/json",
-                          "payload": {"$ref": f"#/components/schemas/{model.__name__}"}}
+        messages[name] = {
+            "name": name,
+            "title": model.__name__,
+            "summary": summary,
+            "description": (model.__doc__ or "").strip(),
+            "contentType": "application/json",
+            "payload": {"$ref": f"#/components/schemas/{model.__name__}"},
+        }
     close_codes = "\n".join(f"- `{code}`: {text}" for code, text in CLOSE_CODES.items())
     channel_messages = {name: {"$ref": f"#/components/messages/{name}"} for name in messages}
 
@@ -65,42 +75,63 @@ def _document(version: str) -> dict:
                 "first. A step whose `seq` repeats the last one is answered again from a "
                 "cache; an older `seq` gets the last answer flagged `stale`. A refused step "
                 "is answered with an `error` message and the stream goes on. Units: mm, deg, "
-                "N, N·m, s.\n\nClose codes:\n" + close_codes),
+                "N, N·m, s.\n\nClose codes:\n" + close_codes
+            ),
         },
         "defaultContentType": "application/json",
         "channels": {
             "stream": {
                 "address": "/v1/sessions/{session_id}/stream",
                 "title": "A session's correction stream",
-                "parameters": {"session_id": {"description": "the id of an open session "
-                                                             "(from POST /v1/sessions)"}},
+                "parameters": {
+                    "session_id": {
+                        "description": "the id of an open session (from POST /v1/sessions)"
+                    }
+                },
                 "messages": channel_messages,
-                "bindings": {"ws": {"bindingVersion": "0.1.0", "headers": {
-                    "type": "object",
-                    "properties": {"Authorization": {
-                        "type": "string", "description": "Bearer <API key> (or send an "
-                                                         "auth message first)"}}}}},
+                "bindings": {
+                    "ws": {
+                        "bindingVersion": "0.1.0",
+                        "headers": {
+                            "type": "object",
+                            "properties": {
+                                "Authorization": {
+                                    "type": "string",
+                                    "description": "Bearer <API key> (or send an "
+                                    "auth message first)",
+                                }
+                            },
+                        },
+                    }
+                },
                 "x-close-codes": {str(k): v for k, v in CLOSE_CODES.items()},
             },
         },
         "operations": {
             # from the service's side: it receives steps and sends answers
             "authenticate": {
-                "action": "receive", "channel": {"$ref": "#/channels/stream"},
+                "action": "receive",
+                "channel": {"$ref": "#/channels/stream"},
                 "summary": "The key, when the upgrade request had no Authorization header",
                 "messages": ref("auth"),
-                "reply": {"channel": {"$ref": "#/channels/stream"},
-                          "messages": ref("authOk", "error")},
+                "reply": {
+                    "channel": {"$ref": "#/channels/stream"},
+                    "messages": ref("authOk", "error"),
+                },
             },
             "step": {
-                "action": "receive", "channel": {"$ref": "#/channels/stream"},
+                "action": "receive",
+                "channel": {"$ref": "#/channels/stream"},
                 "summary": "One control cycle: a measurement in, its answer out",
                 "messages": ref("step"),
-                "reply": {"channel": {"$ref": "#/channels/stream"},
-                          "messages": ref("correction", "skillReference", "error")},
+                "reply": {
+                    "channel": {"$ref": "#/channels/stream"},
+                    "messages": ref("correction", "skillReference", "error"),
+                },
             },
             "refuse": {
-                "action": "send", "channel": {"$ref": "#/channels/stream"},
+                "action": "send",
+                "channel": {"$ref": "#/channels/stream"},
                 "summary": "An error before the close (1008, 4404, 4409)",
                 "messages": ref("error"),
             },

@@ -33,8 +33,18 @@ from sqlalchemy.orm import Session, sessionmaker
 from service.problems import Problem
 from service.storage.models import ApiKey
 
-__all__ = ["ROLES", "Principal", "KeyRing", "hash_key", "new_key", "create_key",
-           "revoke_key", "require", "bootstrap_admin", "LAST_USED_EVERY_S"]
+__all__ = [
+    "ROLES",
+    "Principal",
+    "KeyRing",
+    "hash_key",
+    "new_key",
+    "create_key",
+    "revoke_key",
+    "require",
+    "bootstrap_admin",
+    "LAST_USED_EVERY_S",
+]
 
 ROLES = ("admin", "engineer", "controller")
 #: ``api_keys.last_used`` is written at most this often per key (s)
@@ -60,7 +70,9 @@ class Principal:
     role: str
 
 
-def create_key(db: Session, role: str, name: str = "", key: str | None = None) -> tuple[str, ApiKey]:
+def create_key(
+    db: Session, role: str, name: str = "", key: str | None = None
+) -> tuple[str, ApiKey]:
     """Store a new key (hashed) and return (the key text, its row).
 
     Parameters
@@ -227,8 +239,9 @@ def authenticate(request: Request) -> Principal:
     """The caller of ``request``; 401 problem when the key is missing or unknown."""
     key = bearer_key(request.headers.get("authorization"))
     if key is None:
-        raise Problem(401, "missing 'Authorization: Bearer <key>' header", "Authorization",
-                      headers=_CHALLENGE)
+        raise Problem(
+            401, "missing 'Authorization: Bearer <key>' header", "Authorization", headers=_CHALLENGE
+        )
     principal = request.app.state.keys.lookup(key)
     if principal is None:
         raise Problem(401, "unknown or revoked API key", "Authorization", headers=_CHALLENGE)
@@ -248,8 +261,11 @@ def require(*roles: str):
     def dependency(request: Request) -> Principal:
         principal = authenticate(request)
         if principal.role not in allowed:
-            raise Problem(403, f"a {principal.role!r} key may not do this; needs one of "
-                               f"{sorted(allowed)}", "Authorization")
+            raise Problem(
+                403,
+                f"a {principal.role!r} key may not do this; needs one of {sorted(allowed)}",
+                "Authorization",
+            )
         return principal
 
     return dependency

@@ -12,12 +12,19 @@ import typer
 
 __all__ = ["serve", "keys_app"]
 
-keys_app = typer.Typer(name="keys", help="Create, list and revoke API keys (stored hashed).",
-                       no_args_is_help=True, add_completion=False,
-                       pretty_exceptions_enable=False)
+keys_app = typer.Typer(
+    name="keys",
+    help="Create, list and revoke API keys (stored hashed).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
 
-_DATA_DIR = typer.Option(Path("./lfd-data"), "--data-dir",
-                         help="data directory (SQLite database unless LFD_DATABASE_URL, blobs)")
+_DATA_DIR = typer.Option(
+    Path("./lfd-data"),
+    "--data-dir",
+    help="data directory (SQLite database unless LFD_DATABASE_URL, blobs)",
+)
 
 
 def _prepare(settings):
@@ -30,40 +37,66 @@ def _prepare(settings):
     return engine, make_sessionmaker(engine), bootstrap_admin
 
 
-def serve(host: str = typer.Option("127.0.0.1", help="address to listen on"),
-          port: int = typer.Option(8000, min=0, max=65535, help="TCP port (0: any free port)"),
-          data_dir: Path = _DATA_DIR,
-          session_idle: float = typer.Option(300.0, "--session-idle", min=0.01,
-                                             help="close sessions idle this long (s)"),
-          max_upload_mb: float = typer.Option(256.0, "--max-upload-mb", min=0.001,
-                                              help="largest upload (MiB)"),
-          job_workers: int = typer.Option(1, "--job-workers", min=1, max=8,
-                                          help="training worker processes"),
-          report_workers: int = typer.Option(None, "--report-workers", min=0, max=8,
-                                             help="report worker processes, a queue of their "
-                                                  "own (default 1; 0: reports share the "
-                                                  "training workers)"),
-          max_body_kib: float = typer.Option(64.0, "--max-body-kib", min=1.0,
-                                             help="largest request body but uploads (KiB)"),
-          body_timeout: float = typer.Option(10.0, "--body-timeout", min=0.1,
-                                             help="a request body must arrive within this "
-                                                  "(s, plus 1 s per 64 KiB)"),
-          header_timeout: float = typer.Option(10.0, "--header-timeout", min=0.1,
-                                               help="request line and headers must arrive "
-                                                    "within this (s)"),
-          job_blas_threads: int = typer.Option(None, "--job-blas-threads", min=1, max=64,
-                                               help="BLAS/OpenMP threads per job worker "
-                                                    "(default 1)"),
-          event_loop_cpus: str = typer.Option(None, "--event-loop-cpus",
-                                              help="pin the server to these CPUs, e.g. '1' "
-                                                   "or '0,1'"),
-          worker_cpus: str = typer.Option(None, "--worker-cpus",
-                                          help="pin the job workers to these CPUs (default: "
-                                               "all but --event-loop-cpus)"),
-          job_lease: float = typer.Option(None, "--job-lease", min=1.0,
-                                          help="fail a running job whose worker sent no "
-                                               "heartbeat for this long (s; default 60)"),
-          log_level: str = typer.Option("info", help="uvicorn log level")) -> None:
+def serve(
+    host: str = typer.Option("127.0.0.1", help="address to listen on"),
+    port: int = typer.Option(8000, min=0, max=65535, help="TCP port (0: any free port)"),
+    data_dir: Path = _DATA_DIR,
+    session_idle: float = typer.Option(
+        300.0, "--session-idle", min=0.01, help="close sessions idle this long (s)"
+    ),
+    max_upload_mb: float = typer.Option(
+        256.0, "--max-upload-mb", min=0.001, help="largest upload (MiB)"
+    ),
+    job_workers: int = typer.Option(
+        1, "--job-workers", min=1, max=8, help="training worker processes"
+    ),
+    report_workers: int = typer.Option(
+        None,
+        "--report-workers",
+        min=0,
+        max=8,
+        help="report worker processes, a queue of their "
+        "own (default 1; 0: reports share the "
+        "training workers)",
+    ),
+    max_body_kib: float = typer.Option(
+        64.0, "--max-body-kib", min=1.0, help="largest request body but uploads (KiB)"
+    ),
+    body_timeout: float = typer.Option(
+        10.0,
+        "--body-timeout",
+        min=0.1,
+        help="a request body must arrive within this (s, plus 1 s per 64 KiB)",
+    ),
+    header_timeout: float = typer.Option(
+        10.0,
+        "--header-timeout",
+        min=0.1,
+        help="request line and headers must arrive within this (s)",
+    ),
+    job_blas_threads: int = typer.Option(
+        None,
+        "--job-blas-threads",
+        min=1,
+        max=64,
+        help="BLAS/OpenMP threads per job worker (default 1)",
+    ),
+    event_loop_cpus: str = typer.Option(
+        None, "--event-loop-cpus", help="pin the server to these CPUs, e.g. '1' or '0,1'"
+    ),
+    worker_cpus: str = typer.Option(
+        None,
+        "--worker-cpus",
+        help="pin the job workers to these CPUs (default: all but --event-loop-cpus)",
+    ),
+    job_lease: float = typer.Option(
+        None,
+        "--job-lease",
+        min=1.0,
+        help="fail a running job whose worker sent no heartbeat for this long (s; default 60)",
+    ),
+    log_level: str = typer.Option("info", help="uvicorn log level"),
+) -> None:
     """Run the HTTP/WebSocket service (uvicorn; uvloop and httptools where available)."""
     import uvicorn
 
@@ -71,17 +104,26 @@ def serve(host: str = typer.Option("127.0.0.1", help="address to listen on"),
     from service.settings import Settings, parse_cpus
 
     try:
-        cpus = {name: parse_cpus(text) for name, text in (("event_loop_cpus", event_loop_cpus),
-                                                           ("worker_cpus", worker_cpus)) if text}
+        cpus = {
+            name: parse_cpus(text)
+            for name, text in (("event_loop_cpus", event_loop_cpus), ("worker_cpus", worker_cpus))
+            if text
+        }
     except ValueError as exc:
         raise typer.BadParameter(f"a CPU list such as '1' or '0,1': {exc}") from None
-    settings = Settings.from_env(data_dir, session_idle_s=session_idle,
-                                 max_upload_bytes=int(max_upload_mb * 1024 * 1024),
-                                 job_workers=job_workers, report_workers=report_workers,
-                                 max_body_bytes=int(max_body_kib * 1024),
-                                 body_timeout_s=body_timeout, header_timeout_s=header_timeout,
-                                 job_blas_threads=job_blas_threads, job_lease_s=job_lease,
-                                 **cpus)
+    settings = Settings.from_env(
+        data_dir,
+        session_idle_s=session_idle,
+        max_upload_bytes=int(max_upload_mb * 1024 * 1024),
+        job_workers=job_workers,
+        report_workers=report_workers,
+        max_body_bytes=int(max_body_kib * 1024),
+        body_timeout_s=body_timeout,
+        header_timeout_s=header_timeout,
+        job_blas_threads=job_blas_threads,
+        job_lease_s=job_lease,
+        **cpus,
+    )
     engine, db, bootstrap_admin = _prepare(settings)
     key_file = bootstrap_admin(db, settings.admin_key, settings.admin_key_file)
     engine.dispose()
@@ -90,8 +132,10 @@ def serve(host: str = typer.Option("127.0.0.1", help="address to listen on"),
     elif key_file is not None:
         typer.echo(f"admin key file: {key_file}")
     else:
-        typer.echo("admin key: already registered (its key file is gone; "
-                   "use 'lfd-deburr keys create --role admin')")
+        typer.echo(
+            "admin key: already registered (its key file is gone; "
+            "use 'lfd-deburr keys create --role admin')"
+        )
     typer.echo(f"database: {settings.url.split('@')[-1] if '@' in settings.url else settings.url}")
     from uvicorn.protocols.http.auto import AutoHTTPProtocol
 
@@ -99,16 +143,26 @@ def serve(host: str = typer.Option("127.0.0.1", help="address to listen on"),
 
     # uvicorn has no timeout for a request's headers: its protocol class, wrapped with one
     http = header_timeout_protocol(AutoHTTPProtocol, settings.header_timeout_s)
-    config = uvicorn.Config(create_app(settings), host=host, port=port, log_level=log_level,
-                            loop="auto", http=http, ws="auto", lifespan="on",
-                            timeout_graceful_shutdown=5)
+    config = uvicorn.Config(
+        create_app(settings),
+        host=host,
+        port=port,
+        log_level=log_level,
+        loop="auto",
+        http=http,
+        ws="auto",
+        lifespan="on",
+        timeout_graceful_shutdown=5,
+    )
     uvicorn.Server(config).run()
 
 
 @keys_app.command("create")
-def create(role: str = typer.Option(..., help="admin, engineer or controller"),
-           name: str = typer.Option("", help="a label for people"),
-           data_dir: Path = _DATA_DIR) -> None:
+def create(
+    role: str = typer.Option(..., help="admin, engineer or controller"),
+    name: str = typer.Option("", help="a label for people"),
+    data_dir: Path = _DATA_DIR,
+) -> None:
     """Create a key and print it (it is stored hashed and cannot be shown again)."""
     from service.auth import ROLES, create_key
     from service.settings import Settings
@@ -138,14 +192,18 @@ def list_keys(data_dir: Path = _DATA_DIR) -> None:
     with db() as session:
         for row in session.scalars(select(ApiKey).order_by(ApiKey.created, ApiKey.id)):
             state = "revoked" if row.revoked else "active"
-            typer.echo(f"{row.id}\t{row.role}\t{state}\t{row.name}\t{iso(row.created)}\t"
-                       f"{iso(row.last_used) or '-'}")
+            typer.echo(
+                f"{row.id}\t{row.role}\t{state}\t{row.name}\t{iso(row.created)}\t"
+                f"{iso(row.last_used) or '-'}"
+            )
     engine.dispose()
 
 
 @keys_app.command("revoke")
-def revoke(key_id: str = typer.Argument(..., help="the key's id, as 'keys list' shows it"),
-           data_dir: Path = _DATA_DIR) -> None:
+def revoke(
+    key_id: str = typer.Argument(..., help="the key's id, as 'keys list' shows it"),
+    data_dir: Path = _DATA_DIR,
+) -> None:
     """Revoke a key. A running server refuses it (401; its WebSocket streams close with
     1008 at their next message) within its key_refresh_s (1 s by default)."""
     from service.auth import revoke_key

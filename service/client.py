@@ -35,16 +35,31 @@ import json
 import math
 import time
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import httpx
 from tenacity import (
-    AsyncRetrying, Retrying, retry_if_exception_type, retry_if_result, stop_after_attempt,
-    wait_exponential, wait_random)
+    AsyncRetrying,
+    Retrying,
+    retry_if_exception_type,
+    retry_if_result,
+    stop_after_attempt,
+    wait_exponential,
+    wait_random,
+)
 
-__all__ = ["ApiError", "Client", "AsyncClient", "Stream", "AsyncStream", "RemotePolicy",
-           "zip_folder", "DONE", "FAILED"]
+__all__ = [
+    "ApiError",
+    "Client",
+    "AsyncClient",
+    "Stream",
+    "AsyncStream",
+    "RemotePolicy",
+    "zip_folder",
+    "DONE",
+    "FAILED",
+]
 
 #: job statuses after which :meth:`Client.wait` stops waiting
 DONE = "ready"
@@ -59,8 +74,9 @@ class ApiError(RuntimeError):
         self.problem = problem
         self.field = problem.get("field")
         self.detail = problem.get("detail") or problem.get("title")
-        super().__init__(f"HTTP {status}: {self.detail}"
-                         + (f" (field {self.field})" if self.field else ""))
+        super().__init__(
+            f"HTTP {status}: {self.detail}" + (f" (field {self.field})" if self.field else "")
+        )
 
 
 def zip_folder(folder: Path) -> bytes:
@@ -81,10 +97,12 @@ def _retry_kwargs(retries: int, backoff: float, max_backoff: float) -> dict:
     # Connect errors are retried by httpx's transport (with its own back-off), a 503 here;
     # when the service stays 503 the last answer is returned (not raised), so the caller
     # sees its problem+json.
-    return {"retry": retry_if_result(_unavailable),
-            "stop": stop_after_attempt(retries + 1),
-            "wait": _backoff(backoff, max_backoff),
-            "retry_error_callback": _last_outcome}
+    return {
+        "retry": retry_if_result(_unavailable),
+        "stop": stop_after_attempt(retries + 1),
+        "wait": _backoff(backoff, max_backoff),
+        "retry_error_callback": _last_outcome,
+    }
 
 
 def _backoff(first: float, longest: float):
@@ -128,8 +146,11 @@ def _train_body(name, dataset_ids, config, kind, calibration_id) -> dict:
 
 
 def _report_body(scans, title, reference, tolerances) -> dict:
-    body = {"scans": list(scans), "title": title,
-            "reference": reference or {"type": "plane", "z": 0.0}}
+    body = {
+        "scans": list(scans),
+        "title": title,
+        "reference": reference or {"type": "plane", "z": 0.0},
+    }
     if tolerances is not None:
         body["tolerances"] = tolerances
     return body
@@ -140,8 +161,9 @@ def _finished(path: str, body: dict) -> bool:
     if status == DONE:
         return True
     if status in FAILED:
-        raise ApiError(409, {"detail": f"{path} {status}: {body.get('error')}",
-                             "status": 409, "job": body})
+        raise ApiError(
+            409, {"detail": f"{path} {status}: {body.get('error')}", "status": 409, "job": body}
+        )
     return False
 
 
@@ -183,20 +205,30 @@ class Client:
         First and longest wait between attempts (s); doubling, with jitter.
     """
 
-    def __init__(self, base_url: str, key: str, timeout: float = 60.0, retries: int = 5,
-                 backoff: float = 0.2, max_backoff: float = 5.0):
+    def __init__(
+        self,
+        base_url: str,
+        key: str,
+        timeout: float = 60.0,
+        retries: int = 5,
+        backoff: float = 0.2,
+        max_backoff: float = 5.0,
+    ):
         self.base_url = base_url.rstrip("/")
         self.key = key
         self.timeout = timeout
-        self.http = httpx.Client(base_url=self.base_url, timeout=timeout,
-                                 headers={"Authorization": f"Bearer {key}"},
-                                 transport=httpx.HTTPTransport(retries=retries))
+        self.http = httpx.Client(
+            base_url=self.base_url,
+            timeout=timeout,
+            headers={"Authorization": f"Bearer {key}"},
+            transport=httpx.HTTPTransport(retries=retries),
+        )
         self._retrying = Retrying(**_retry_kwargs(retries, backoff, max_backoff))
 
     def close(self) -> None:
         self.http.close()
 
-    def __enter__(self) -> "Client":
+    def __enter__(self) -> Client:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -219,15 +251,31 @@ class Client:
         """Upload a dataset folder as a zip bundle; ``{id, kind, sha256, summary}``."""
         return _answer(self.request("POST", "/v1/datasets", files=_dataset_files(folder)))
 
-    def train(self, name: str, dataset_ids: list[str], config: dict | None = None,
-              kind: str = "compensation", calibration_id: str | None = None) -> dict:
+    def train(
+        self,
+        name: str,
+        dataset_ids: list[str],
+        config: dict | None = None,
+        kind: str = "compensation",
+        calibration_id: str | None = None,
+    ) -> dict:
         """Start a training job; the 202 answer ``{id, status, config, ...}``."""
-        return _answer(self.request("POST", "/v1/models", json=_train_body(
-            name, dataset_ids, config, kind, calibration_id)))
+        return _answer(
+            self.request(
+                "POST",
+                "/v1/models",
+                json=_train_body(name, dataset_ids, config, kind, calibration_id),
+            )
+        )
 
-    def wait(self, path: str, timeout: float = 600.0,
-             on_progress: Callable[[dict], None] | None = None, interval: float = 0.25,
-             on_status: Callable[[dict], None] | None = None) -> dict:
+    def wait(
+        self,
+        path: str,
+        timeout: float = 600.0,
+        on_progress: Callable[[dict], None] | None = None,
+        interval: float = 0.25,
+        on_status: Callable[[dict], None] | None = None,
+    ) -> dict:
         """Poll ``GET path`` (a model or a report) until its job is ``ready``.
 
         Parameters
@@ -276,11 +324,15 @@ class Client:
     def step(self, session_id: str, seq: int, t: float, fn: float, ft: float = 0.0) -> dict:
         """One cycle over HTTP (t in s, forces in N); ``{seq, dz, dv, dx, flags}``. For a
         1 kHz loop use :meth:`stream`."""
-        return _answer(self.http.post(f"/v1/sessions/{session_id}/step",
-                                      content=_step_message(seq, t, fn, ft),
-                                      headers={"Content-Type": "application/json"}))
+        return _answer(
+            self.http.post(
+                f"/v1/sessions/{session_id}/step",
+                content=_step_message(seq, t, fn, ft),
+                headers={"Content-Type": "application/json"},
+            )
+        )
 
-    def stream(self, session_id: str, open_timeout: float = 10.0) -> "Stream":
+    def stream(self, session_id: str, open_timeout: float = 10.0) -> Stream:
         """The session's WebSocket (see :class:`Stream`)."""
         return Stream(self.base_url, self.key, session_id, open_timeout=open_timeout)
 
@@ -288,11 +340,19 @@ class Client:
         """Close a session; its summary (cycles, flags, latency)."""
         return _answer(self.request("DELETE", f"/v1/sessions/{session_id}"))
 
-    def report(self, scans: list[dict], title: str = "", reference: dict | None = None,
-               tolerances: dict | None = None) -> dict:
+    def report(
+        self,
+        scans: list[dict],
+        title: str = "",
+        reference: dict | None = None,
+        tolerances: dict | None = None,
+    ) -> dict:
         """Start a report job on uploaded scans ``[{dataset_id, label}]``; ``{id, status}``."""
-        return _answer(self.request("POST", "/v1/reports", json=_report_body(
-            scans, title, reference, tolerances)))
+        return _answer(
+            self.request(
+                "POST", "/v1/reports", json=_report_body(scans, title, reference, tolerances)
+            )
+        )
 
     def get_text(self, path: str) -> str:
         """A non-JSON resource (``/v1/reports/{id}.html``, ``.csv``)."""
@@ -305,19 +365,29 @@ class AsyncClient:
     Parameters are those of :class:`Client`.
     """
 
-    def __init__(self, base_url: str, key: str, timeout: float = 60.0, retries: int = 5,
-                 backoff: float = 0.2, max_backoff: float = 5.0):
+    def __init__(
+        self,
+        base_url: str,
+        key: str,
+        timeout: float = 60.0,
+        retries: int = 5,
+        backoff: float = 0.2,
+        max_backoff: float = 5.0,
+    ):
         self.base_url = base_url.rstrip("/")
         self.key = key
-        self.http = httpx.AsyncClient(base_url=self.base_url, timeout=timeout,
-                                      headers={"Authorization": f"Bearer {key}"},
-                                      transport=httpx.AsyncHTTPTransport(retries=retries))
+        self.http = httpx.AsyncClient(
+            base_url=self.base_url,
+            timeout=timeout,
+            headers={"Authorization": f"Bearer {key}"},
+            transport=httpx.AsyncHTTPTransport(retries=retries),
+        )
         self._retry = _retry_kwargs(retries, backoff, max_backoff)
 
     async def aclose(self) -> None:
         await self.http.aclose()
 
-    async def __aenter__(self) -> "AsyncClient":
+    async def __aenter__(self) -> AsyncClient:
         return self
 
     async def __aexit__(self, *exc) -> None:
@@ -337,14 +407,29 @@ class AsyncClient:
     async def upload_dataset(self, folder) -> dict:
         return _answer(await self.request("POST", "/v1/datasets", files=_dataset_files(folder)))
 
-    async def train(self, name: str, dataset_ids: list[str], config: dict | None = None,
-                    kind: str = "compensation", calibration_id: str | None = None) -> dict:
-        return _answer(await self.request("POST", "/v1/models", json=_train_body(
-            name, dataset_ids, config, kind, calibration_id)))
+    async def train(
+        self,
+        name: str,
+        dataset_ids: list[str],
+        config: dict | None = None,
+        kind: str = "compensation",
+        calibration_id: str | None = None,
+    ) -> dict:
+        return _answer(
+            await self.request(
+                "POST",
+                "/v1/models",
+                json=_train_body(name, dataset_ids, config, kind, calibration_id),
+            )
+        )
 
-    async def wait(self, path: str, timeout: float = 600.0,
-                   on_progress: Callable[[dict], None] | None = None,
-                   interval: float = 0.25) -> dict:
+    async def wait(
+        self,
+        path: str,
+        timeout: float = 600.0,
+        on_progress: Callable[[dict], None] | None = None,
+        interval: float = 0.25,
+    ) -> dict:
         """As :meth:`Client.wait`."""
         deadline = time.monotonic() + timeout
         while True:
@@ -366,23 +451,34 @@ class AsyncClient:
     async def open_session(self, **body) -> dict:
         return _answer(await self.request("POST", "/v1/sessions", json=body))
 
-    async def step(self, session_id: str, seq: int, t: float, fn: float,
-                   ft: float = 0.0) -> dict:
-        return _answer(await self.http.post(f"/v1/sessions/{session_id}/step",
-                                            content=_step_message(seq, t, fn, ft),
-                                            headers={"Content-Type": "application/json"}))
+    async def step(self, session_id: str, seq: int, t: float, fn: float, ft: float = 0.0) -> dict:
+        return _answer(
+            await self.http.post(
+                f"/v1/sessions/{session_id}/step",
+                content=_step_message(seq, t, fn, ft),
+                headers={"Content-Type": "application/json"},
+            )
+        )
 
-    def stream(self, session_id: str, open_timeout: float = 10.0) -> "AsyncStream":
+    def stream(self, session_id: str, open_timeout: float = 10.0) -> AsyncStream:
         """The session's WebSocket: ``async with client.stream(id) as s: await s.step(...)``."""
         return AsyncStream(self.base_url, self.key, session_id, open_timeout=open_timeout)
 
     async def close_session(self, session_id: str) -> dict:
         return _answer(await self.request("DELETE", f"/v1/sessions/{session_id}"))
 
-    async def report(self, scans: list[dict], title: str = "", reference: dict | None = None,
-                     tolerances: dict | None = None) -> dict:
-        return _answer(await self.request("POST", "/v1/reports", json=_report_body(
-            scans, title, reference, tolerances)))
+    async def report(
+        self,
+        scans: list[dict],
+        title: str = "",
+        reference: dict | None = None,
+        tolerances: dict | None = None,
+    ) -> dict:
+        return _answer(
+            await self.request(
+                "POST", "/v1/reports", json=_report_body(scans, title, reference, tolerances)
+            )
+        )
 
     async def get_text(self, path: str) -> str:
         return _text(await self.request("GET", path))
@@ -396,19 +492,35 @@ class Stream:
     usable). Connecting is retried like the HTTP requests (the service restarting).
     """
 
-    def __init__(self, base_url: str, key: str, session_id: str, open_timeout: float = 10.0,
-                 recv_timeout: float = 10.0, retries: int = 5):
+    def __init__(
+        self,
+        base_url: str,
+        key: str,
+        session_id: str,
+        open_timeout: float = 10.0,
+        recv_timeout: float = 10.0,
+        retries: int = 5,
+    ):
         from websockets.sync.client import connect
 
         self.session_id = session_id
         self.recv_timeout = recv_timeout
         url = _ws_url(base_url, session_id)
         self._stack = contextlib.ExitStack()
-        self.ws = self._stack.enter_context(Retrying(
-            retry=retry_if_exception_type(OSError), stop=stop_after_attempt(retries + 1),
-            wait=_backoff(0.2, 5.0), reraise=True)(
-            connect, url, additional_headers={"Authorization": f"Bearer {key}"},
-            compression=None, open_timeout=open_timeout))
+        self.ws = self._stack.enter_context(
+            Retrying(
+                retry=retry_if_exception_type(OSError),
+                stop=stop_after_attempt(retries + 1),
+                wait=_backoff(0.2, 5.0),
+                reraise=True,
+            )(
+                connect,
+                url,
+                additional_headers={"Authorization": f"Bearer {key}"},
+                compression=None,
+                open_timeout=open_timeout,
+            )
+        )
 
     def step(self, seq: int, t: float, fn: float, ft: float = 0.0) -> dict:
         """Send one cycle's measurement (t in s, forces in N); the answer (a dict)."""
@@ -418,7 +530,7 @@ class Stream:
     def close(self) -> None:
         self._stack.close()
 
-    def __enter__(self) -> "Stream":
+    def __enter__(self) -> Stream:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -428,8 +540,15 @@ class Stream:
 class AsyncStream:
     """:class:`Stream` for ``asyncio`` (``async with``; ``await stream.step(...)``)."""
 
-    def __init__(self, base_url: str, key: str, session_id: str, open_timeout: float = 10.0,
-                 recv_timeout: float = 10.0, retries: int = 5):
+    def __init__(
+        self,
+        base_url: str,
+        key: str,
+        session_id: str,
+        open_timeout: float = 10.0,
+        recv_timeout: float = 10.0,
+        retries: int = 5,
+    ):
         self.session_id = session_id
         self._url = _ws_url(base_url, session_id)
         self._key = key
@@ -438,16 +557,23 @@ class AsyncStream:
         self.recv_timeout = recv_timeout
         self.ws = None
 
-    async def __aenter__(self) -> "AsyncStream":
+    async def __aenter__(self) -> AsyncStream:
         from websockets.asyncio.client import connect
 
         async def open_stream():
-            return await connect(self._url, compression=None, open_timeout=self._open_timeout,
-                                 additional_headers={"Authorization": f"Bearer {self._key}"})
+            return await connect(
+                self._url,
+                compression=None,
+                open_timeout=self._open_timeout,
+                additional_headers={"Authorization": f"Bearer {self._key}"},
+            )
 
         self.ws = await AsyncRetrying(
-            retry=retry_if_exception_type(OSError), stop=stop_after_attempt(self._retries + 1),
-            wait=_backoff(0.2, 5.0), reraise=True)(open_stream)
+            retry=retry_if_exception_type(OSError),
+            stop=stop_after_attempt(self._retries + 1),
+            wait=_backoff(0.2, 5.0),
+            reraise=True,
+        )(open_stream)
         return self
 
     async def step(self, seq: int, t: float, fn: float, ft: float = 0.0) -> dict:

@@ -37,9 +37,9 @@ import socket
 import subprocess
 import sys
 import time
-from multiprocessing import get_context
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
+from multiprocessing import get_context
 from pathlib import Path
 
 import httpx
@@ -79,8 +79,7 @@ def _free_port() -> int:
 
 
 @contextmanager
-def service_process(data_dir: Path, admin_key: str, timeout: float = 60.0,
-                    port: int | None = None):
+def service_process(data_dir: Path, admin_key: str, timeout: float = 60.0, port: int | None = None):
     """Run ``lfd-deburr serve`` in a child process on ``port`` (default: a free one) of
     127.0.0.1; yield its base URL; stop it after."""
     port = port or _free_port()
@@ -88,16 +87,33 @@ def service_process(data_dir: Path, admin_key: str, timeout: float = 60.0,
     env.pop("LFD_DATABASE_URL", None)  # the demo's data stay in its own directory
     log = open(data_dir.parent / "service.log", "wb")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "lfd_deburr", "serve", "--host", "127.0.0.1", "--port",
-         str(port), "--data-dir", str(data_dir), "--log-level", "warning"],
-        env=env, stdout=log, stderr=subprocess.STDOUT)
+        [
+            sys.executable,
+            "-m",
+            "lfd_deburr",
+            "serve",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--data-dir",
+            str(data_dir),
+            "--log-level",
+            "warning",
+        ],
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
     url = f"http://127.0.0.1:{port}"
     try:
         deadline = time.monotonic() + timeout
         while True:
             if proc.poll() is not None:
-                raise RuntimeError(f"the service exited (code {proc.returncode}); see "
-                                   f"{data_dir.parent / 'service.log'}")
+                raise RuntimeError(
+                    f"the service exited (code {proc.returncode}); see "
+                    f"{data_dir.parent / 'service.log'}"
+                )
             try:
                 if httpx.get(f"{url}/v1/health", timeout=1.0).status_code == 200:
                     break
@@ -126,8 +142,9 @@ def _calibration_folders(work: Path, seed: int) -> list[Path]:
             continue
         kind, params, run_seed = STANDARD_SET[name]
         result = run_pass(make_profile(kind, **params), None, SimConfig(), seed=run_seed + seed)
-        folders.append(write_deflection_dataset(result, work / "calibration" / name, name,
-                                                log_every=10))
+        folders.append(
+            write_deflection_dataset(result, work / "calibration" / name, name, log_every=10)
+        )
     return folders
 
 
@@ -141,9 +158,18 @@ def _flag_counts(flags) -> dict[str, int]:
     return {name: n for name, n in counts.items() if n}
 
 
-def _machine(url: str, key: str, model_id: str, name: str, process: str, seed: int,
-             length: float | None, config: SimConfig, parts_dir: Path,
-             over_service: bool = True) -> dict:
+def _machine(
+    url: str,
+    key: str,
+    model_id: str,
+    name: str,
+    process: str,
+    seed: int,
+    length: float | None,
+    config: SimConfig,
+    parts_dir: Path,
+    over_service: bool = True,
+) -> dict:
     """One pass, the part uploaded as a dataset (in a worker process of its own, see the
     module's note).
 
@@ -166,29 +192,46 @@ def _machine(url: str, key: str, model_id: str, name: str, process: str, seed: i
                 summary = client.close_session(session["id"])
             cycles, flags, step_us = summary["cycles"], summary["flags"], summary["latency_us"]
         else:
-            result = run_pass(workpiece(name, length), make_policy(process, dt=config.dt),
-                              config, seed=seed)
+            result = run_pass(
+                workpiece(name, length), make_policy(process, dt=config.dt), config, seed=seed
+            )
             cycles, flags, step_us = len(result.log.t), _flag_counts(result.log.flags), None
         machine_s, cpu_s = time.monotonic() - started, time.process_time() - cpu
         label = PROCESSES[process]
-        folder = write_deflection_dataset(result, parts_dir / f"{name}-{process}",
-                                          f"{name} {label}", log_every=10)
+        folder = write_deflection_dataset(
+            result, parts_dir / f"{name}-{process}", f"{name} {label}", log_every=10
+        )
         uploaded = client.upload_dataset(folder)
         upload_s = time.monotonic() - started - machine_s
         on = result.on_material()
-        return {"workpiece": name, "process": process, "label": label,
-                "where": WHERE[over_service], "dataset_id": uploaded["id"],
-                "cycles": cycles, "log_cycles": len(result.log.t), "flags": flags,
-                "server_step_us": step_us, "machine_s": round(machine_s, 3),
-                "machine_cpu_s": round(cpu_s, 3), "upload_s": round(upload_s, 3),
-                "mean_fn": float(result.log.fn[on].mean()),
-                "local_metrics": plane_form_error(result.scan)}
+        return {
+            "workpiece": name,
+            "process": process,
+            "label": label,
+            "where": WHERE[over_service],
+            "dataset_id": uploaded["id"],
+            "cycles": cycles,
+            "log_cycles": len(result.log.t),
+            "flags": flags,
+            "server_step_us": step_us,
+            "machine_s": round(machine_s, 3),
+            "machine_cpu_s": round(cpu_s, 3),
+            "upload_s": round(upload_s, 3),
+            "mean_fn": float(result.log.fn[on].mean()),
+            "local_metrics": plane_form_error(result.scan),
+        }
 
 
-def run_demo(out: Path = Path("demo-out"), workpieces=tuple(WORKPIECES),
-             processes=tuple(PROCESSES), length: float | None = None, seed: int = 0,
-             console: Console | None = None, port: int | None = None,
-             data_dir: Path | None = None) -> dict:
+def run_demo(
+    out: Path = Path("demo-out"),
+    workpieces=tuple(WORKPIECES),
+    processes=tuple(PROCESSES),
+    length: float | None = None,
+    seed: int = 0,
+    console: Console | None = None,
+    port: int | None = None,
+    data_dir: Path | None = None,
+) -> dict:
     """Run the end-to-end demo; return ``demo.json``'s content.
 
     Parameters
@@ -241,11 +284,20 @@ def run_demo(out: Path = Path("demo-out"), workpieces=tuple(WORKPIECES),
         t = lap("upload calibration", t)
 
         job = client.train("demo", [c["id"] for c in calib], {"estimator": "auto"})
-        with Progress(TextColumn("training {task.fields[stage]}"), BarColumn(),
-                      TimeElapsedColumn(), console=console, transient=True) as bar:
+        with Progress(
+            TextColumn("training {task.fields[stage]}"),
+            BarColumn(),
+            TimeElapsedColumn(),
+            console=console,
+            transient=True,
+        ) as bar:
             task = bar.add_task("train", total=1.0, stage="queued")
-            model = client.wait(f"/v1/models/{job['id']}", on_status=lambda b: bar.update(
-                task, completed=b.get("progress", 0.0), stage=b.get("stage", "")))
+            model = client.wait(
+                f"/v1/models/{job['id']}",
+                on_status=lambda b: bar.update(
+                    task, completed=b.get("progress", 0.0), stage=b.get("stage", "")
+                ),
+            )
         console.print(f"model {model['id']} ready")
         t = lap("train", t)
 
@@ -255,32 +307,60 @@ def run_demo(out: Path = Path("demo-out"), workpieces=tuple(WORKPIECES),
         # as its last part is uploaded; the service's job worker runs it at idle priority,
         # in the CPU time the WebSocket round trips leave.
         parts = work / "parts"
-        stages = [(False, [(n, p) for n in workpieces for p in processes
-                           if p not in SERVICE_PROCESSES]),
-                  (True, [(n, p) for n in workpieces for p in processes
-                          if p in SERVICE_PROCESSES])]
+        stages = [
+            (False, [(n, p) for n in workpieces for p in processes if p not in SERVICE_PROCESSES]),
+            (True, [(n, p) for n in workpieces for p in processes if p in SERVICE_PROCESSES]),
+        ]
         left = {name: len(processes) for name in workpieces}
         passes: list[dict] = []
         report_ids: dict[str, str] = {}
 
         def start_report(name: str) -> None:
-            mine = sorted((p for p in passes if p["workpiece"] == name),
-                          key=lambda p: processes.index(p["process"]))
-            job = client.report([{"dataset_id": p["dataset_id"], "label": p["label"]}
-                                 for p in mine], title=name)
+            mine = sorted(
+                (p for p in passes if p["workpiece"] == name),
+                key=lambda p: processes.index(p["process"]),
+            )
+            job = client.report(
+                [{"dataset_id": p["dataset_id"], "label": p["label"]} for p in mine], title=name
+            )
             report_ids[name] = job["id"]
 
-        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                      TimeElapsedColumn(), console=console) as bar, \
-                pool:
-            tasks = {over: bar.add_task(f"machining {'over WebSocket' if over else 'in-process'}",
-                                        total=len(jobs)) for over, jobs in stages if jobs}
+        with (
+            Progress(
+                TextColumn("{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+                console=console,
+            ) as bar,
+            pool,
+        ):
+            tasks = {
+                over: bar.add_task(
+                    f"machining {'over WebSocket' if over else 'in-process'}", total=len(jobs)
+                )
+                for over, jobs in stages
+                if jobs
+            }
             for over, jobs in stages:
                 if not jobs:
                     continue
-                futures = [pool.submit(_machine, url, admin_key, model["id"], name, process,
-                                       seed, length, config, parts, over)
-                           for name, process in jobs]
+                futures = [
+                    pool.submit(
+                        _machine,
+                        url,
+                        admin_key,
+                        model["id"],
+                        name,
+                        process,
+                        seed,
+                        length,
+                        config,
+                        parts,
+                        over,
+                    )
+                    for name, process in jobs
+                ]
                 for f in as_completed(futures):
                     done_pass = f.result()
                     passes.append(done_pass)
@@ -288,10 +368,12 @@ def run_demo(out: Path = Path("demo-out"), workpieces=tuple(WORKPIECES),
                     left[done_pass["workpiece"]] -= 1
                     if left[done_pass["workpiece"]] == 0:
                         start_report(done_pass["workpiece"])
-                t = lap(f"machine {'over the service' if over else 'in-process'} and "
-                        "upload parts", t)
-        order = {(n, p): i for i, (n, p) in enumerate((n, p) for n in workpieces
-                                                     for p in processes)}
+                t = lap(
+                    f"machine {'over the service' if over else 'in-process'} and upload parts", t
+                )
+        order = {
+            (n, p): i for i, (n, p) in enumerate((n, p) for n in workpieces for p in processes)
+        }
         passes.sort(key=lambda p: order[p["workpiece"], p["process"]])
 
         reports_dir = out / "reports"
@@ -302,16 +384,24 @@ def run_demo(out: Path = Path("demo-out"), workpieces=tuple(WORKPIECES),
             done = client.wait(f"/v1/reports/{report_ids[name]}")
             for ext in ("html", "csv"):
                 (reports_dir / f"{name}.{ext}").write_text(
-                    client.get_text(f"/v1/reports/{report_ids[name]}.{ext}"))
+                    client.get_text(f"/v1/reports/{report_ids[name]}.{ext}")
+                )
             (reports_dir / f"{name}.json").write_text(json.dumps(done["result"], indent=2))
             fn = {p["label"]: p["mean_fn"] for p in passes if p["workpiece"] == name}
-            results[name] = {s["label"]: {"linear": s["metrics"]["linear"],
-                                          "angular": s["metrics"]["angular"],
-                                          "mean_fn": fn[s["label"]]}
-                             for s in done["result"]["scans"]}
+            results[name] = {
+                s["label"]: {
+                    "linear": s["metrics"]["linear"],
+                    "angular": s["metrics"]["angular"],
+                    "mean_fn": fn[s["label"]],
+                }
+                for s in done["result"]["scans"]
+            }
             # The service's own δ(y)/θ(y) bins, for the page's overlays.
-            profiles[name] = [(s["label"], s["metrics"]["profile"])
-                              for s in done["result"]["scans"] if s["label"] in OVERLAID]
+            profiles[name] = [
+                (s["label"], s["metrics"]["profile"])
+                for s in done["result"]["scans"]
+                if s["label"] in OVERLAID
+            ]
         lap("reports (the rest)", t)
         client.close()
 
@@ -321,39 +411,59 @@ def run_demo(out: Path = Path("demo-out"), workpieces=tuple(WORKPIECES),
     notes = [f"Model trained through the API on {', '.join(CALIBRATION_RUNS)}."]
     if remote:
         labels = sorted({p["label"] for p in remote}, key=list(PROCESSES.values()).index)
-        notes.append(f"{' and '.join(labels)} ran over the service: every control cycle's "
-                     f"correction came from it over a WebSocket, one message per "
-                     f"{config.dt * 1000:.0f} ms cycle ({sum(p['cycles'] for p in remote)} "
-                     "cycles in all).")
+        notes.append(
+            f"{' and '.join(labels)} ran over the service: every control cycle's "
+            f"correction came from it over a WebSocket, one message per "
+            f"{config.dt * 1000:.0f} ms cycle ({sum(p['cycles'] for p in remote)} "
+            "cycles in all)."
+        )
     if local:
         labels = sorted({p["label"] for p in local}, key=list(PROCESSES.values()).index)
-        notes.append(f"{', '.join(labels)} ran in-process (marked so in the tables), through "
-                     "the same policy objects and settings the service builds for a session "
-                     "of that name: over the WebSocket they leave the same part, to the last "
-                     "bit, and only take longer. Every part, wherever it was machined, was "
-                     "uploaded and measured by the service's batch report.")
-    notes.append("Baselines hold 24.75 N (PID, ADRC, admittance): the force that leaves a "
-                 "straight 450 µm part flat, i.e. tuned on the straight workpiece; on the "
-                 "others the excess material differs and force control cuts too deep or too "
-                 "little.")
-    page = render_experiment_html(rows, {n: f"reports/{n}.html" for n in workpieces},
-                                  notes=notes, profiles=profiles,
-                                  where={p["label"]: p["where"] for p in passes})
+        notes.append(
+            f"{', '.join(labels)} ran in-process (marked so in the tables), through "
+            "the same policy objects and settings the service builds for a session "
+            "of that name: over the WebSocket they leave the same part, to the last "
+            "bit, and only take longer. Every part, wherever it was machined, was "
+            "uploaded and measured by the service's batch report."
+        )
+    notes.append(
+        "Baselines hold 24.75 N (PID, ADRC, admittance): the force that leaves a "
+        "straight 450 µm part flat, i.e. tuned on the straight workpiece; on the "
+        "others the excess material differs and force control cuts too deep or too "
+        "little."
+    )
+    page = render_experiment_html(
+        rows,
+        {n: f"reports/{n}.html" for n in workpieces},
+        notes=notes,
+        profiles=profiles,
+        where={p["label"]: p["where"] for p in passes},
+    )
     (out / "index.html").write_text(page)
-    document = {"timings_s": timings, "total_s": round(time.monotonic() - started, 1),
-                # per way a pass ran: summed over its passes (s), the machining's wall time,
-                # the worker's CPU time for it (not the service's) and the part's upload
-                "machine_s": {WHERE[over]: {k: round(sum(p[k] for p in group), 2)
-                                            for k in ("machine_s", "machine_cpu_s", "upload_s")}
-                              for over, group in ((True, remote), (False, local)) if group},
-                "model": {"id": model["id"], "metrics": model.get("metrics", {})},
-                "passes": passes, "rows": [r.to_dict() for r in rows]}
+    document = {
+        "timings_s": timings,
+        "total_s": round(time.monotonic() - started, 1),
+        # per way a pass ran: summed over its passes (s), the machining's wall time,
+        # the worker's CPU time for it (not the service's) and the part's upload
+        "machine_s": {
+            WHERE[over]: {
+                k: round(sum(p[k] for p in group), 2)
+                for k in ("machine_s", "machine_cpu_s", "upload_s")
+            }
+            for over, group in ((True, remote), (False, local))
+            if group
+        },
+        "model": {"id": model["id"], "metrics": model.get("metrics", {})},
+        "passes": passes,
+        "rows": [r.to_dict() for r in rows],
+    }
     (out / "demo.json").write_text(json.dumps(document, indent=2, default=str))
     shutil.rmtree(work / "parts", ignore_errors=True)
     _print_summary(console, rows, {p["label"] for p in local})
     stages = ", ".join(f"{k}: {v} s" for k, v in timings.items())
-    console.print(f"\nreport: {(out / 'index.html').resolve()}  "
-                  f"(total {document['total_s']} s; {stages})")
+    console.print(
+        f"\nreport: {(out / 'index.html').resolve()}  (total {document['total_s']} s; {stages})"
+    )
     return document
 
 
@@ -363,17 +473,22 @@ def _print_summary(console: Console, rows, in_process=frozenset()) -> None:
         by_piece.setdefault(r.workpiece, []).append(r)
     for name, piece_rows in by_piece.items():
         table = Table(title=f"{name} (thesis in brackets; * in-process)")
-        for col in ("process", "lin. MEAN mm", "lin. RMS mm", "ang. MEAN °", "vs SGP",
-                    "Fn N"):
+        for col in ("process", "lin. MEAN mm", "lin. RMS mm", "ang. MEAN °", "vs SGP", "Fn N"):
             table.add_column(col, justify="right")
         for r in piece_rows:
-            def both(group, stat):
+
+            def both(group, stat, r=r):
                 theirs = (r.thesis or {}).get(group, {}).get(stat)
                 ours = r.ours[group][stat]
                 return f"{ours:.4f}" + (f" [{theirs:.4f}]" if theirs is not None else "")
+
             cut = r.vs_sgp.get("linear_mean_pct")
-            table.add_row(r.label + (" *" if r.label in in_process else ""),
-                          both("linear", "mean"), both("linear", "rms"),
-                          both("angular", "mean"), "" if cut is None else f"{cut:+.0f} %",
-                          f"{r.mean_fn:.1f}")
+            table.add_row(
+                r.label + (" *" if r.label in in_process else ""),
+                both("linear", "mean"),
+                both("linear", "rms"),
+                both("angular", "mean"),
+                "" if cut is None else f"{cut:+.0f} %",
+                f"{r.mean_fn:.1f}",
+            )
         console.print(table)

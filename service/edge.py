@@ -101,25 +101,34 @@ class RequestEdge:
                 await run_in_threadpool(check, Request(scope))
                 limit = self.max_upload
             else:
-                if (has_body and not has_auth and path.startswith("/v1/")
-                        and path not in _OPEN_PATHS):
+                if (
+                    has_body
+                    and not has_auth
+                    and path.startswith("/v1/")
+                    and path not in _OPEN_PATHS
+                ):
                     authenticate(Request(scope))  # raises the route's own 401
                 limit = self.max_body
         except Problem as exc:
-            return await self._answer(scope, send, exc.status, exc.detail, exc.field,
-                                      exc.headers)
+            return await self._answer(scope, send, exc.status, exc.detail, exc.field, exc.headers)
         if length is not None and length > limit:
-            return await self._answer(scope, send, 413, f"a body of {length} bytes is over the "
-                                      f"limit of {limit} bytes for {path}", "body",
-                                      limit_bytes=limit)
+            return await self._answer(
+                scope,
+                send,
+                413,
+                f"a body of {length} bytes is over the limit of {limit} bytes for {path}",
+                "body",
+                limit_bytes=limit,
+            )
         if not has_body:
             return await self.app(scope, receive, send)
         self.watch.bind()
         await _Body(self, scope, receive, send, limit).run()
 
     async def _answer(self, scope, send, status, detail, field, headers=None, **extra) -> None:
-        response = problem_response(status, detail, field, scope["path"],
-                                    {**(headers or {}), **_CLOSE}, **extra)
+        response = problem_response(
+            status, detail, field, scope["path"], {**(headers or {}), **_CLOSE}, **extra
+        )
         await response(scope, None, send)
 
 
@@ -131,8 +140,22 @@ class _Body:
     cancels a read that is past its deadline.
     """
 
-    __slots__ = ("edge", "scope", "receive", "send", "limit", "size", "done", "started",
-                 "answered", "start", "task", "waiting", "expired", "pending")
+    __slots__ = (
+        "edge",
+        "scope",
+        "receive",
+        "send",
+        "limit",
+        "size",
+        "done",
+        "started",
+        "answered",
+        "start",
+        "task",
+        "waiting",
+        "expired",
+        "pending",
+    )
 
     def __init__(self, edge: RequestEdge, scope, receive, send, limit: int):
         self.edge = edge
@@ -191,8 +214,11 @@ class _Body:
         if message["type"] == "http.request":
             self.size += len(message.get("body", b""))
             if self.size > self.limit:
-                await self._cut(413, f"the body is over the limit of {self.limit} bytes for "
-                                     f"{self.scope['path']}", limit_bytes=self.limit)
+                await self._cut(
+                    413,
+                    f"the body is over the limit of {self.limit} bytes for {self.scope['path']}",
+                    limit_bytes=self.limit,
+                )
             if not message.get("more_body", False):
                 self.done = True
                 self.edge.watch.discard(self)
@@ -201,9 +227,12 @@ class _Body:
         return message
 
     async def _timed_out(self):
-        await self._cut(408, f"the request body did not arrive in time ({self.size} bytes "
-                             f"received; at least {self.edge.min_rate:.0f} bytes/s after the "
-                             f"first {self.edge.body_timeout:g} s)")
+        await self._cut(
+            408,
+            f"the request body did not arrive in time ({self.size} bytes "
+            f"received; at least {self.edge.min_rate:.0f} bytes/s after the "
+            f"first {self.edge.body_timeout:g} s)",
+        )
 
     async def _cut(self, status: int, detail: str, **extra):
         if not self.started:
@@ -219,8 +248,10 @@ class _Body:
             if not self.done:
                 # answered before the body was read (e.g. 404): close rather than read
                 # the rest of a body that may never end
-                message = {**message, "headers": [*message.get("headers", []),
-                                                  (b"connection", b"close")]}
+                message = {
+                    **message,
+                    "headers": [*message.get("headers", []), (b"connection", b"close")],
+                }
         await self.send(message)
 
 
@@ -263,8 +294,10 @@ class _Watch:
 
 def _raw_problem(status: int, reason: str, detail: str) -> bytes:
     body = json.dumps(problem_body(status, detail)).encode()
-    return (f"HTTP/1.1 {status} {reason}\r\ncontent-type: {PROBLEM_TYPE}\r\n"
-            f"content-length: {len(body)}\r\nconnection: close\r\n\r\n").encode() + body
+    return (
+        f"HTTP/1.1 {status} {reason}\r\ncontent-type: {PROBLEM_TYPE}\r\n"
+        f"content-length: {len(body)}\r\nconnection: close\r\n\r\n"
+    ).encode() + body
 
 
 def header_timeout_protocol(base: type, timeout_s: float, max_header_bytes: int = 64 * 1024):
@@ -308,9 +341,13 @@ def header_timeout_protocol(base: type, timeout_s: float, max_header_bytes: int 
                 self._header_bytes += len(data)
                 if self._header_bytes > max_header_bytes:
                     self._cancel_header_timer()
-                    self.transport.write(_raw_problem(
-                        431, "Request Header Fields Too Large",
-                        f"the request line and headers are over {max_header_bytes} bytes"))
+                    self.transport.write(
+                        _raw_problem(
+                            431,
+                            "Request Header Fields Too Large",
+                            f"the request line and headers are over {max_header_bytes} bytes",
+                        )
+                    )
                     self.transport.close()
                     return None
                 if self._header_timer is None:
@@ -337,11 +374,16 @@ def header_timeout_protocol(base: type, timeout_s: float, max_header_bytes: int 
                 return
             if cycle is not None and not cycle.response_complete:
                 return  # a request is being served: the body timeout is the app's
-            self.transport.write(_raw_problem(
-                408, "Request Timeout",
-                f"the request line and headers did not arrive within {timeout_s:g} s"))
+            self.transport.write(
+                _raw_problem(
+                    408,
+                    "Request Timeout",
+                    f"the request line and headers did not arrive within {timeout_s:g} s",
+                )
+            )
             self.transport.close()
 
-    HeaderTimeoutProtocol.__qualname__ = HeaderTimeoutProtocol.__name__ = \
+    HeaderTimeoutProtocol.__qualname__ = HeaderTimeoutProtocol.__name__ = (
         f"HeaderTimeout{base.__name__}"
+    )
     return HeaderTimeoutProtocol

@@ -57,8 +57,16 @@ from sqlalchemy.exc import OperationalError
 
 from service.settings import Settings
 
-__all__ = ["JobPool", "run_training", "run_report", "RESTART_REASON", "STALE_REASON",
-           "CANCEL_REASON", "pin_threads", "worker_info"]
+__all__ = [
+    "JobPool",
+    "run_training",
+    "run_report",
+    "RESTART_REASON",
+    "STALE_REASON",
+    "CANCEL_REASON",
+    "pin_threads",
+    "worker_info",
+]
 
 log = logging.getLogger("service")
 
@@ -71,8 +79,14 @@ KINDS = ("train", "report")
 
 #: thread-count variables of the BLAS and OpenMP runtimes NumPy, SciPy, scikit-learn and
 #: Open3D load; read once, when the library loads
-BLAS_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
-             "BLIS_NUM_THREADS", "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
+BLAS_VARS = (
+    "OMP_NUM_THREADS",
+    "OPENBLAS_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "BLIS_NUM_THREADS",
+    "VECLIB_MAXIMUM_THREADS",
+    "NUMEXPR_NUM_THREADS",
+)
 
 _WORKER_ENGINES: dict[str, object] = {}
 
@@ -116,8 +130,14 @@ class _Progress:
             fraction = min(1.0, max(0.0, float(fraction)))
         except (TypeError, ValueError):
             fraction = 0.0
-        _update(self.url, self.table, self.row_id, stage=str(stage)[:64], progress=fraction,
-                heartbeat=_now())
+        _update(
+            self.url,
+            self.table,
+            self.row_id,
+            stage=str(stage)[:64],
+            progress=fraction,
+            heartbeat=_now(),
+        )
 
 
 def _now():
@@ -154,15 +174,17 @@ class _Heartbeat:
                 with _db(self.url)() as db:
                     if time.monotonic() - last_beat >= self.period:
                         last_beat = time.monotonic()
-                        done = db.execute(update(self.table)
-                                          .where(self.table.id == self.row_id,
-                                                 self.table.status == "running")
-                                          .values(heartbeat=_now()))
+                        done = db.execute(
+                            update(self.table)
+                            .where(self.table.id == self.row_id, self.table.status == "running")
+                            .values(heartbeat=_now())
+                        )
                         db.commit()
                         running = bool(done.rowcount)
                     else:
-                        status = db.scalar(select(self.table.status)
-                                           .where(self.table.id == self.row_id))
+                        status = db.scalar(
+                            select(self.table.status).where(self.table.id == self.row_id)
+                        )
                         running = status == "running"
             except Exception:  # a database hiccup: the next beat tries again
                 log.debug("heartbeat of %s failed", self.row_id, exc_info=True)
@@ -200,8 +222,9 @@ def _train_skill(datasets, rows, ids, config, calibration, progress) -> dict:
     from lfd_deburr.skills import train_skill
 
     refs = [{"id": i, "sha256": rows[i].sha256, "name": rows[i].name} for i in ids]
-    return train_skill(datasets, config, dataset_refs=refs, progress=progress,
-                       calibration=calibration)
+    return train_skill(
+        datasets, config, dataset_refs=refs, progress=progress, calibration=calibration
+    )
 
 
 def _run_job(settings: Settings, row_type, job_id: str, stage: str, load, work) -> str:
@@ -223,21 +246,37 @@ def _run_job(settings: Settings, row_type, job_id: str, stage: str, load, work) 
         with _db(url)() as db:
             # the claim is conditional: a cancel of the queued job may land meanwhile
             started = utcnow()
-            claimed = db.execute(update(row_type)
-                                 .where(row_type.id == job_id, row_type.status == "queued")
-                                 .values(status="running", started=started, stage=stage,
-                                         heartbeat=started, worker_pid=os.getpid()))
+            claimed = db.execute(
+                update(row_type)
+                .where(row_type.id == job_id, row_type.status == "queued")
+                .values(
+                    status="running",
+                    started=started,
+                    stage=stage,
+                    heartbeat=started,
+                    worker_pid=os.getpid(),
+                )
+            )
             db.commit()
             row = db.get(row_type, job_id) if claimed.rowcount else None
             if row is None:
                 return "skipped"
             loaded = load(db, row)
         _limit_threads(settings.job_blas_threads)  # libraries a job loaded late included
-        with _Heartbeat(url, row_type, job_id, settings.job_heartbeat_s,
-                        settings.job_cancel_poll_s, scratch):
+        with _Heartbeat(
+            url, row_type, job_id, settings.job_heartbeat_s, settings.job_cancel_poll_s, scratch
+        ):
             fields = work(loaded, blobs, scratch, _Progress(url, row_type, job_id))
-        if _update(url, row_type, job_id, status="ready", progress=1.0, stage="done",
-                   finished=utcnow(), **fields):
+        if _update(
+            url,
+            row_type,
+            job_id,
+            status="ready",
+            progress=1.0,
+            stage="done",
+            finished=utcnow(),
+            **fields,
+        ):
             return "ready"
         # cancelled (or failed) while finishing: leave no artifact only this job made
         with _db(url)() as db:
@@ -247,8 +286,9 @@ def _run_job(settings: Settings, row_type, job_id: str, stage: str, load, work) 
         return "skipped"
     except BaseException as exc:  # noqa: BLE001 - a failed job says why
         log.info("%s %s failed: %s", what, job_id, traceback.format_exc())
-        _update(url, row_type, job_id, status="failed", error=_error_text(exc)[:4000],
-                finished=utcnow())
+        _update(
+            url, row_type, job_id, status="failed", error=_error_text(exc)[:4000], finished=utcnow()
+        )
         return "failed"
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
@@ -259,8 +299,13 @@ def blob_in_use(db, sha256: str, ignore=None) -> bool:
     blob ``sha256``."""
     from service.storage.models import DatasetRow, ModelRow, ReportRow
 
-    columns = (DatasetRow.blob_sha256, ModelRow.artifact_sha256, ReportRow.json_sha256,
-               ReportRow.csv_sha256, ReportRow.html_sha256)
+    columns = (
+        DatasetRow.blob_sha256,
+        ModelRow.artifact_sha256,
+        ReportRow.json_sha256,
+        ReportRow.csv_sha256,
+        ReportRow.html_sha256,
+    )
     for column in columns:
         table = column.class_
         stmt = select(table.id).where(column == sha256)
@@ -286,9 +331,13 @@ def run_training(settings: Settings, model_id: str) -> str:
     from service.storage.models import ModelRow
 
     def load(db, model):
-        return {"rows": _datasets_by_id(db, model.dataset_ids), "ids": list(model.dataset_ids),
-                "config": dict(model.config), "calibration": model.calibration,
-                "kind": model.kind or "compensation"}
+        return {
+            "rows": _datasets_by_id(db, model.dataset_ids),
+            "ids": list(model.dataset_ids),
+            "config": dict(model.config),
+            "calibration": model.calibration,
+            "kind": model.kind or "compensation",
+        }
 
     def work(job, blobs, scratch, progress):
         rows, ids = job["rows"], job["ids"]
@@ -297,16 +346,21 @@ def run_training(settings: Settings, model_id: str) -> str:
             raise LookupError(f"dataset {missing[0]} was deleted before training started")
         datasets = [_open_dataset(blobs, rows[i], scratch) for i in ids]
         if job["kind"] == "skill":
-            artifact = _train_skill(datasets, rows, ids, job["config"], job["calibration"],
-                                    progress)
+            artifact = _train_skill(
+                datasets, rows, ids, job["config"], job["calibration"], progress
+            )
         else:
             from lfd_deburr.training.fitting import train
 
-            artifact = train(datasets, job["config"], progress=progress, dataset_ids=ids,
-                             calibration=job["calibration"])
+            artifact = train(
+                datasets,
+                job["config"],
+                progress=progress,
+                dataset_ids=ids,
+                calibration=job["calibration"],
+            )
         text = json.dumps(artifact, sort_keys=True, allow_nan=False).encode()
-        return {"artifact_sha256": blobs.put_bytes(text),
-                "metrics": artifact.get("metrics", {})}
+        return {"artifact_sha256": blobs.put_bytes(text), "metrics": artifact.get("metrics", {})}
 
     return _run_job(settings, ModelRow, model_id, "loading datasets", load, work)
 
@@ -318,8 +372,10 @@ def run_report(settings: Settings, report_id: str) -> str:
 
     def load(db, report):
         request = dict(report.request)
-        return {"request": request,
-                "rows": _datasets_by_id(db, [s["dataset_id"] for s in request["scans"]])}
+        return {
+            "request": request,
+            "rows": _datasets_by_id(db, [s["dataset_id"] for s in request["scans"]]),
+        }
 
     def work(job, blobs, scratch, progress):
         request, rows = job["request"], job["rows"]
@@ -341,17 +397,19 @@ def run_report(settings: Settings, report_id: str) -> str:
             progress("analysing scans", 0.9 * len(done) / len(scans))
 
         out = scratch / "report"
-        config = AnalysisConfig(reference=request.get("reference") or {"type": "plane", "z": 0.0},
-                                tolerances=request.get("tolerances"),
-                                strict=bool(request.get("strict", False)),
-                                # the per-point PLYs are for the CLI; the service keeps the
-                                # report's JSON, CSV and HTML (with the deviation maps)
-                                export_deviations=False)
-        build_report(scans, out, config, title=request.get("title", ""), workers=1,
-                     on_scan_done=on_done)
+        config = AnalysisConfig(
+            reference=request.get("reference") or {"type": "plane", "z": 0.0},
+            tolerances=request.get("tolerances"),
+            strict=bool(request.get("strict", False)),
+            # the per-point PLYs are for the CLI; the service keeps the
+            # report's JSON, CSV and HTML (with the deviation maps)
+            export_deviations=False,
+        )
+        build_report(
+            scans, out, config, title=request.get("title", ""), workers=1, on_scan_done=on_done
+        )
         shas = {ext: blobs.put_file(out / f"report.{ext}")[0] for ext in ("json", "csv", "html")}
-        return {"json_sha256": shas["json"], "csv_sha256": shas["csv"],
-                "html_sha256": shas["html"]}
+        return {"json_sha256": shas["json"], "csv_sha256": shas["csv"], "html_sha256": shas["html"]}
 
     return _run_job(settings, ReportRow, report_id, "loading scans", load, work)
 
@@ -411,8 +469,14 @@ def _limit_threads(n: int) -> None:
     threadpool_limits(limits=n)
 
 
-def _worker_init(parent_pid: int, blas_threads: int = 1, sched_idle: bool = True,
-                 cpus=None, ready=None, url: str | None = None) -> None:
+def _worker_init(
+    parent_pid: int,
+    blas_threads: int = 1,
+    sched_idle: bool = True,
+    cpus=None,
+    ready=None,
+    url: str | None = None,
+) -> None:
     """Set up a worker: lowest priority first (the imports below already run at it), its
     CPUs, the thread-count variables (for libraries not loaded yet; the parent sets them
     for the spawn too), the heavy imports and a database connection (``url``), then
@@ -422,8 +486,9 @@ def _worker_init(parent_pid: int, blas_threads: int = 1, sched_idle: bool = True
         pin_threads(cpus)
     for name in BLAS_VARS:
         os.environ[name] = str(blas_threads)
-    threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True,
-                     name="lfd-parent-watch").start()
+    threading.Thread(
+        target=_watch_parent, args=(parent_pid,), daemon=True, name="lfd-parent-watch"
+    ).start()
     _warm_up()
     if url:
         # the first job's claim must not pay for SQLAlchemy, the driver and a connection
@@ -446,14 +511,21 @@ def worker_info() -> dict:
     try:
         from threadpoolctl import threadpool_info
 
-        pools = [{"api": p.get("internal_api"), "threads": p.get("num_threads")}
-                 for p in threadpool_info()]
+        pools = [
+            {"api": p.get("internal_api"), "threads": p.get("num_threads")}
+            for p in threadpool_info()
+        ]
     except ImportError:  # pragma: no cover
         pools = []
     idle = hasattr(os, "SCHED_IDLE") and os.sched_getscheduler(0) == os.SCHED_IDLE
-    return {"pid": os.getpid(), "nice": os.getpriority(os.PRIO_PROCESS, 0), "sched_idle": idle,
-            "cpus": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [],
-            "warm": all(m in sys.modules for m in _HEAVY), "blas": pools}
+    return {
+        "pid": os.getpid(),
+        "nice": os.getpriority(os.PRIO_PROCESS, 0),
+        "sched_idle": idle,
+        "cpus": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [],
+        "warm": all(m in sys.modules for m in _HEAVY),
+        "blas": pools,
+    }
 
 
 def _ready() -> int:
@@ -471,6 +543,7 @@ def _warm_up() -> None:
     import lfd_deburr.reports.analysis  # noqa: F401
     import lfd_deburr.training.datasets  # noqa: F401
     import service.storage.blobs  # noqa: F401
+
     try:
         import lfd_deburr.skills  # noqa: F401
         import lfd_deburr.training.fitting  # noqa: F401
@@ -531,8 +604,11 @@ class JobPool:
         self._stop_event = threading.Event()
         self._key_watch: threading.Thread | None = None
         self.worker_cpus = settings.worker_cpus
-        if (self.worker_cpus is None and settings.event_loop_cpus
-                and hasattr(os, "sched_getaffinity")):
+        if (
+            self.worker_cpus is None
+            and settings.event_loop_cpus
+            and hasattr(os, "sched_getaffinity")
+        ):
             # the loop's CPUs are its own: the workers get the rest (all, if none is left)
             rest = os.sched_getaffinity(0) - set(settings.event_loop_cpus)
             self.worker_cpus = sorted(rest) or None
@@ -557,9 +633,18 @@ class JobPool:
                 self._ready_pipes[name] = pipe
                 s = self.settings
                 pool = self._pools[name] = ProcessPoolExecutor(
-                    max_workers=self._size(name), mp_context=ctx, initializer=_worker_init,
-                    initargs=(os.getpid(), s.job_blas_threads, s.job_sched_idle,
-                              self.worker_cpus, pipe[1], s.url))
+                    max_workers=self._size(name),
+                    mp_context=ctx,
+                    initializer=_worker_init,
+                    initargs=(
+                        os.getpid(),
+                        s.job_blas_threads,
+                        s.job_sched_idle,
+                        self.worker_cpus,
+                        pipe[1],
+                        s.url,
+                    ),
+                )
             return pool
 
     def _submit(self, fn, *args, pool: str = "train") -> Future:
@@ -623,10 +708,16 @@ class JobPool:
         table = ModelRow if kind == "train" else ReportRow
         with state.db() as db:
             for status in ("queued", "running"):
-                done = db.execute(update(table)
-                                  .where(table.id == job_id, table.status == status)
-                                  .values(status="cancelled", stage="cancelled",
-                                          error=CANCEL_REASON, finished=utcnow()))
+                done = db.execute(
+                    update(table)
+                    .where(table.id == job_id, table.status == status)
+                    .values(
+                        status="cancelled",
+                        stage="cancelled",
+                        error=CANCEL_REASON,
+                        finished=utcnow(),
+                    )
+                )
                 db.commit()
                 if done.rowcount:
                     break
@@ -666,12 +757,16 @@ class JobPool:
         now = utcnow()
         cutoff = now - _dt.timedelta(seconds=lease)
         reason = STALE_REASON.format(lease=lease)
-        failed, kill = [], []
+        failed = []
         with state.db() as db:
             for table in (ModelRow, ReportRow):
-                stale = and_(table.status == "running",
-                             or_(table.heartbeat < cutoff,
-                                 and_(table.heartbeat.is_(None), table.started < cutoff)))
+                stale = and_(
+                    table.status == "running",
+                    or_(
+                        table.heartbeat < cutoff,
+                        and_(table.heartbeat.is_(None), table.started < cutoff),
+                    ),
+                )
                 try:
                     rows = db.execute(select(table.id, table.worker_pid).where(stale)).all()
                 except Exception:
@@ -694,13 +789,19 @@ class JobPool:
                 for row_id, _pid in rows:
                     try:
                         _bounded_lock_wait(db)
-                        done = db.execute(update(table).where(table.id == row_id, stale)
-                                          .values(status="failed", error=reason, finished=now))
+                        done = db.execute(
+                            update(table)
+                            .where(table.id == row_id, stale)
+                            .values(status="failed", error=reason, finished=now)
+                        )
                         db.commit()
                     except OperationalError:  # still locked by a worker not ours: next sweep
                         db.rollback()
-                        log.warning("%s %s is stale but locked; retrying at the next sweep",
-                                    table.__tablename__, row_id)
+                        log.warning(
+                            "%s %s is stale but locked; retrying at the next sweep",
+                            table.__tablename__,
+                            row_id,
+                        )
                         continue
                     if done.rowcount:
                         log.warning("%s %s failed: %s", table.__tablename__, row_id, reason)
@@ -714,8 +815,9 @@ class JobPool:
 
         keys = getattr(state, "keys", None)
         if keys is not None and self._key_watch is None:
-            self._key_watch = threading.Thread(target=self.watch_keys, args=(keys,),
-                                               daemon=True, name="lfd-key-watch")
+            self._key_watch = threading.Thread(
+                target=self.watch_keys, args=(keys,), daemon=True, name="lfd-key-watch"
+            )
             self._key_watch.start()
 
         with state.db() as db:
@@ -723,8 +825,10 @@ class JobPool:
             for table, kind in ((ModelRow, "train"), (ReportRow, "report")):
                 for row in db.scalars(select(table).where(table.status == "running")):
                     row.status, row.error, row.finished = "failed", RESTART_REASON, utcnow()
-                queued += [(kind, row.id) for row in
-                           db.scalars(select(table).where(table.status == "queued"))]
+                queued += [
+                    (kind, row.id)
+                    for row in db.scalars(select(table).where(table.status == "queued"))
+                ]
             db.commit()
         for kind, job_id in queued:
             self.submit(kind, job_id)
@@ -768,11 +872,14 @@ class JobPool:
         if exc is None:
             return
         # the worker died (killed, out of memory): it could not write its own failure
-        from service.storage.models import ModelRow, ReportRow, utcnow
         from service.storage.db import make_engine, make_sessionmaker
+        from service.storage.models import ModelRow, ReportRow, utcnow
 
-        cancel_kill = (isinstance(exc, BrokenProcessPool)
-                       and submitted_to is not None and submitted_to in self._cancel_broken)
+        cancel_kill = (
+            isinstance(exc, BrokenProcessPool)
+            and submitted_to is not None
+            and submitted_to in self._cancel_broken
+        )
         if isinstance(exc, BrokenProcessPool):
             name = self._pool_name(kind)
             with self._lock:  # the broken pool only: a resubmit may have made a new one
@@ -790,13 +897,19 @@ class JobPool:
                 # a worker that dies before it claims anything must not loop forever)
                 # (a pool broken by a cancel's kill does not count: that was no fault of
                 # this job)
-                resubmit = (row is not None and row.status == "queued" and not self._stopped
-                            and (cancel_kill or self._requeued.get(job_id, 0) < 1))
+                resubmit = (
+                    row is not None
+                    and row.status == "queued"
+                    and not self._stopped
+                    and (cancel_kill or self._requeued.get(job_id, 0) < 1)
+                )
                 statuses = ("running",) if self._stopped else ("queued", "running")
                 if row is not None and not resubmit:  # conditional: a cancel may land first
-                    db.execute(update(table).where(table.id == job_id,
-                                                   table.status.in_(statuses))
-                               .values(status="failed", error=reason, finished=utcnow()))
+                    db.execute(
+                        update(table)
+                        .where(table.id == job_id, table.status.in_(statuses))
+                        .values(status="failed", error=reason, finished=utcnow())
+                    )
                     db.commit()
             engine.dispose()
         except Exception:

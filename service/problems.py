@@ -24,8 +24,16 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from lfd_deburr.errors import InputError
 from service.storage.blobs import DISK_FULL_ERRNOS, disk_full
 
-__all__ = ["Problem", "title", "problem_body", "problem_response", "install", "PROBLEM_TYPE",
-           "disk_full", "DISK_FULL_ERRNOS"]
+__all__ = [
+    "Problem",
+    "title",
+    "problem_body",
+    "problem_response",
+    "install",
+    "PROBLEM_TYPE",
+    "disk_full",
+    "DISK_FULL_ERRNOS",
+]
 
 log = logging.getLogger("service")
 
@@ -47,8 +55,14 @@ class Problem(Exception):
         Extra response headers (e.g. ``WWW-Authenticate``).
     """
 
-    def __init__(self, status: int, detail: str, field: str | None = None,
-                 headers: dict | None = None, **extra):
+    def __init__(
+        self,
+        status: int,
+        detail: str,
+        field: str | None = None,
+        headers: dict | None = None,
+        **extra,
+    ):
         self.status = status
         self.detail = detail
         self.field = field
@@ -59,8 +73,11 @@ class Problem(Exception):
 
 def _disk_full_problem() -> Problem:
     # the writers remove what they half wrote (temp files, scratch folders) on any error
-    return Problem(507, "the server has no room to store this (its disk is full); "
-                        "nothing was stored, try again later")
+    return Problem(
+        507,
+        "the server has no room to store this (its disk is full); "
+        "nothing was stored, try again later",
+    )
 
 
 #: RFC 9110's phrases where Python's (before 3.13) are the older ones
@@ -88,12 +105,17 @@ def _jsonable(value):
         return {str(k): _jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [_jsonable(v) for v in value]
-    text = repr(value) if not isinstance(value, (bytes, bytearray)) else value[:200].decode("utf-8", "replace")
+    text = (
+        repr(value)
+        if not isinstance(value, (bytes, bytearray))
+        else value[:200].decode("utf-8", "replace")
+    )
     return text[:200]
 
 
-def problem_body(status: int, detail: str, field: str | None = None, instance: str | None = None,
-                 **extra) -> dict:
+def problem_body(
+    status: int, detail: str, field: str | None = None, instance: str | None = None, **extra
+) -> dict:
     """The problem+json document (a dict)."""
     body = {"type": "about:blank", "title": title(status), "status": status, "detail": detail}
     if field is not None:
@@ -104,12 +126,21 @@ def problem_body(status: int, detail: str, field: str | None = None, instance: s
     return body
 
 
-def problem_response(status: int, detail: str, field: str | None = None,
-                     instance: str | None = None, headers: dict | None = None,
-                     **extra) -> JSONResponse:
+def problem_response(
+    status: int,
+    detail: str,
+    field: str | None = None,
+    instance: str | None = None,
+    headers: dict | None = None,
+    **extra,
+) -> JSONResponse:
     """A ``JSONResponse`` with the problem document and ``application/problem+json``."""
-    return JSONResponse(problem_body(status, detail, field, instance, **extra), status_code=status,
-                        media_type=PROBLEM_TYPE, headers=headers)
+    return JSONResponse(
+        problem_body(status, detail, field, instance, **extra),
+        status_code=status,
+        media_type=PROBLEM_TYPE,
+        headers=headers,
+    )
 
 
 def _loc_field(loc) -> str:
@@ -120,16 +151,28 @@ def _loc_field(loc) -> str:
 
 
 async def _problem_handler(request: Request, exc: Problem):
-    return problem_response(exc.status, exc.detail, exc.field, request.url.path, exc.headers,
-                            **exc.extra)
+    return problem_response(
+        exc.status, exc.detail, exc.field, request.url.path, exc.headers, **exc.extra
+    )
 
 
 async def _validation_handler(request: Request, exc: RequestValidationError):
-    errors = [{"field": _loc_field(e.get("loc", ())), "message": e.get("msg", ""),
-               "type": e.get("type", "")} for e in exc.errors()]
+    errors = [
+        {
+            "field": _loc_field(e.get("loc", ())),
+            "message": e.get("msg", ""),
+            "type": e.get("type", ""),
+        }
+        for e in exc.errors()
+    ]
     first = errors[0] if errors else {"field": "body", "message": "invalid request"}
-    return problem_response(422, f"{first['field']}: {first['message']}", first["field"],
-                            request.url.path, errors=errors)
+    return problem_response(
+        422,
+        f"{first['field']}: {first['message']}",
+        first["field"],
+        request.url.path,
+        errors=errors,
+    )
 
 
 async def _input_handler(request: Request, exc: InputError):
@@ -152,8 +195,9 @@ async def _os_handler(request: Request, exc: OSError):
 
 async def _http_handler(request: Request, exc: StarletteHTTPException):
     detail = exc.detail if isinstance(exc.detail, str) else json.dumps(_jsonable(exc.detail))
-    return problem_response(exc.status_code, detail, None, request.url.path,
-                            getattr(exc, "headers", None))
+    return problem_response(
+        exc.status_code, detail, None, request.url.path, getattr(exc, "headers", None)
+    )
 
 
 async def _unexpected_handler(request: Request, exc: Exception):

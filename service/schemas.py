@@ -14,13 +14,42 @@ from lfd_deburr.control.compensator import MAX_TOOL_OFFSET
 from lfd_deburr.control.limits import LIMIT_CEILINGS
 
 __all__ = [
-    "ProblemDetail", "PROBLEM_RESPONSES", "Health", "DatasetOut", "DatasetList",
-    "TrainConfigIn", "SkillConfigIn", "ModelIn", "ModelOut", "ModelList", "LimitsIn", "ToolOffsetIn",
-    "SessionIn", "SessionOut", "SkillTargetsOut", "StepIn", "StepOut", "SkillStepOut",
-    "StreamAuthIn", "StreamAuthOut", "StreamErrorOut", "SessionSummary", "ScanIn",
-    "PlaneReferenceIn", "FitReferenceIn", "ReportIn", "ReportOut", "ReportList",
-    "CalibrationOut", "CalibrationList", "SessionListItem", "SessionList", "KeyOut", "KeyList",
-    "JOB_STATUSES", "SESSION_STATUSES",
+    "ProblemDetail",
+    "PROBLEM_RESPONSES",
+    "Health",
+    "DatasetOut",
+    "DatasetList",
+    "TrainConfigIn",
+    "SkillConfigIn",
+    "ModelIn",
+    "ModelOut",
+    "ModelList",
+    "LimitsIn",
+    "ToolOffsetIn",
+    "SessionIn",
+    "SessionOut",
+    "SkillTargetsOut",
+    "StepIn",
+    "StepOut",
+    "SkillStepOut",
+    "StreamAuthIn",
+    "StreamAuthOut",
+    "StreamErrorOut",
+    "SessionSummary",
+    "ScanIn",
+    "PlaneReferenceIn",
+    "FitReferenceIn",
+    "ReportIn",
+    "ReportOut",
+    "ReportList",
+    "CalibrationOut",
+    "CalibrationList",
+    "SessionListItem",
+    "SessionList",
+    "KeyOut",
+    "KeyList",
+    "JOB_STATUSES",
+    "SESSION_STATUSES",
 ]
 
 #: states of a training or report job
@@ -55,17 +84,28 @@ class ProblemDetail(BaseModel):
     field: str | None = Field(None, description="the offending request field (dotted path)")
     instance: str | None = Field(None, description="request path")
     errors: list[dict[str, Any]] | None = Field(None, description="every validation problem")
-    seq: int | None = Field(None, description="a refused step: the seq of the message, when "
-                                              "it was readable")
+    seq: int | None = Field(
+        None, description="a refused step: the seq of the message, when it was readable"
+    )
 
 
 #: ``responses=`` for route decorators: error statuses documented as problem+json
 PROBLEM_RESPONSES: dict[int | str, dict[str, Any]] = {
-    code: {"model": ProblemDetail, "description": desc,
-           "content": {"application/problem+json": {"schema": {"$ref": "#/components/schemas/ProblemDetail"}}}}
-    for code, desc in ((401, "no or unknown API key"), (403, "the key's role may not do this"),
-                       (404, "no such resource"), (409, "conflict with the resource's state"),
-                       (413, "upload too large"), (422, "invalid request (see `field`)"))
+    code: {
+        "model": ProblemDetail,
+        "description": desc,
+        "content": {
+            "application/problem+json": {"schema": {"$ref": "#/components/schemas/ProblemDetail"}}
+        },
+    }
+    for code, desc in (
+        (401, "no or unknown API key"),
+        (403, "the key's role may not do this"),
+        (404, "no such resource"),
+        (409, "conflict with the resource's state"),
+        (413, "upload too large"),
+        (422, "invalid request (see `field`)"),
+    )
 }
 
 
@@ -73,7 +113,8 @@ class Health(_Out):
     """Service status: ``ok`` (HTTP 200), or ``degraded`` (HTTP 503) with the reason."""
 
     status: Literal["ok", "degraded"] = Field(
-        description="'ok', or 'degraded' when a dependency (the database) does not answer")
+        description="'ok', or 'degraded' when a dependency (the database) does not answer"
+    )
     version: str = Field(description="lfd-deburr version")
     database: str = Field(description="database dialect (sqlite or postgresql)")
     sessions: int = Field(description="open correction sessions (count)")
@@ -88,8 +129,9 @@ class DatasetOut(_Out):
     kind: str = Field(description="'deflection', 'demonstration', 'scan' or 'pass-log'")
     name: str = Field(description="name from the manifest")
     sha256: str = Field(description="content hash of the dataset (hex)")
-    summary: dict[str, Any] = Field(description="kind-specific summary; lengths in mm, forces in N, "
-                                                "times in s, angles in deg")
+    summary: dict[str, Any] = Field(
+        description="kind-specific summary; lengths in mm, forces in N, times in s, angles in deg"
+    )
     size: int = Field(description="stored bundle size (bytes)")
     created: str = Field(description="upload time (ISO 8601, UTC)")
 
@@ -135,28 +177,51 @@ def _train_config_in():
     from lfd_deburr.training.fitting import TrainConfig
 
     return _copy_config(
-        TrainConfig, "TrainConfigIn",
+        TrainConfig,
+        "TrainConfigIn",
         "Training settings of a ``compensation`` model (every field optional; the 202 "
         "answer's ``config`` echoes them all, defaults filled in). Units: mm, N, s.",
-        {"estimator": "name", "angular": "true/false", "inputs": "name",
-         "beyond_range": "name", "force": "true/false",
-         "min_force_samples": "count", "cv_folds": "count", "tau_count": "count",
-         "alpha_z": "dimensionless", "alpha_v": "dimensionless", "max_pairs": "count",
-         "random_state": "seed of the estimators' randomness (integer)"})
+        {
+            "estimator": "name",
+            "angular": "true/false",
+            "inputs": "name",
+            "beyond_range": "name",
+            "force": "true/false",
+            "min_force_samples": "count",
+            "cv_folds": "count",
+            "tau_count": "count",
+            "alpha_z": "dimensionless",
+            "alpha_v": "dimensionless",
+            "max_pairs": "count",
+            "random_state": "seed of the estimators' randomness (integer)",
+        },
+    )
 
 
 def _skill_config_in():
     from lfd_deburr.skills.skill import SkillConfig
 
     return _copy_config(
-        SkillConfig, "SkillConfigIn",
+        SkillConfig,
+        "SkillConfigIn",
         "Training settings of a ``skill`` model (every field optional; only the fields "
         "given are stored, the trainer's defaults apply to the rest). Units: mm, N, s.",
-        {"n_basis": "count", "alpha_z": "1/s per unit phase, dimensionless",
-         "overlap": "fraction, 0–1", "n_samples": "count", "n_hidden": "count",
-         "mlp_alpha": "dimensionless", "cv_hidden": "counts", "cv_alpha": "dimensionless",
-         "cv_folds": "count", "force_fade": "fraction, 0–1", "select_coupling": "true/false",
-         "random_state": "integer", "evaluate": "true/false"})
+        {
+            "n_basis": "count",
+            "alpha_z": "1/s per unit phase, dimensionless",
+            "overlap": "fraction, 0–1",
+            "n_samples": "count",
+            "n_hidden": "count",
+            "mlp_alpha": "dimensionless",
+            "cv_hidden": "counts",
+            "cv_alpha": "dimensionless",
+            "cv_folds": "count",
+            "force_fade": "fraction, 0–1",
+            "select_coupling": "true/false",
+            "random_state": "integer",
+            "evaluate": "true/false",
+        },
+    )
 
 
 TrainConfigIn = _train_config_in()
@@ -169,22 +234,31 @@ class ModelIn(_In):
 
     name: str = Field(min_length=1, max_length=200, description="a name for people")
     kind: Literal["compensation", "skill"] = Field(
-        "compensation", description="'compensation': a deflection model for the 'dmp-l' / "
-                                    "'dmp-al' policies, trained on 'deflection' datasets; "
-                                    "'skill': a human-skill DMP for the 'skill' policy, "
-                                    "trained on 'demonstration' datasets")
-    dataset_ids: list[str] = Field(min_length=1, max_length=64,
-                                   description="ids of the datasets to train on: 'deflection' "
-                                               "datasets for kind 'compensation', "
-                                               "'demonstration' datasets for kind 'skill'")
+        "compensation",
+        description="'compensation': a deflection model for the 'dmp-l' / "
+        "'dmp-al' policies, trained on 'deflection' datasets; "
+        "'skill': a human-skill DMP for the 'skill' policy, "
+        "trained on 'demonstration' datasets",
+    )
+    dataset_ids: list[str] = Field(
+        min_length=1,
+        max_length=64,
+        description="ids of the datasets to train on: 'deflection' "
+        "datasets for kind 'compensation', "
+        "'demonstration' datasets for kind 'skill'",
+    )
     config: TrainConfigIn | SkillConfigIn = Field(
         default_factory=TrainConfigIn,
         description="training settings of the model's kind: TrainConfigIn for "
-                    "'compensation', SkillConfigIn for 'skill' (chosen by `kind`)")
+        "'compensation', SkillConfigIn for 'skill' (chosen by `kind`)",
+    )
     calibration_id: str | None = Field(
-        None, max_length=40, description="calibration profile of the cell the data were "
-                                         "recorded on: its force limit (N) is used unless "
-                                         "config.force_limit is given; recorded in the artifact")
+        None,
+        max_length=40,
+        description="calibration profile of the cell the data were "
+        "recorded on: its force limit (N) is used unless "
+        "config.force_limit is given; recorded in the artifact",
+    )
 
     @field_validator("config", mode="wrap")
     @classmethod
@@ -210,21 +284,25 @@ class ModelOut(_Out):
 
     id: str = Field(description="model id")
     kind: Literal["compensation", "skill"] = Field(
-        "compensation", description="'compensation' (policies 'dmp-l', 'dmp-al') or 'skill' "
-                                    "(policy 'skill')")
+        "compensation",
+        description="'compensation' (policies 'dmp-l', 'dmp-al') or 'skill' (policy 'skill')",
+    )
     name: str = Field(description="model name")
     status: JobStatus = Field(description="job status")
     stage: str = Field("", description="current training stage")
     progress: float = Field(description="job progress, 0–1 (fraction)")
     error: str | None = Field(None, description="why the job failed")
-    metrics: dict[str, Any] = Field(description="cross-validation and replay scores; "
-                                                "compensation: RMSE in mm (deflection) and deg "
-                                                "(deviation); skill: network selection and "
-                                                "hold-out MSE of p and D_c (mm²)")
+    metrics: dict[str, Any] = Field(
+        description="cross-validation and replay scores; "
+        "compensation: RMSE in mm (deflection) and deg "
+        "(deviation); skill: network selection and "
+        "hold-out MSE of p and D_c (mm²)"
+    )
     dataset_ids: list[str] = Field(description="training datasets")
     config: dict[str, Any] = Field(description="training settings")
     calibration: dict[str, Any] | None = Field(
-        None, description="calibration profile used: id, content hash, cell name")
+        None, description="calibration profile used: id, content hash, cell name"
+    )
     created: str = Field(description="time the job was queued (ISO 8601, UTC)")
 
 
@@ -242,8 +320,9 @@ class CalibrationOut(_Out):
     id: str = Field(description="calibration id (derived from the content hash)")
     content_hash: str = Field(description="'sha256:<hex>' of the profile's canonical JSON")
     cell_name: str = Field(description="cell the profile belongs to")
-    profile: dict[str, Any] = Field(description="the profile (see calibration/profiles/default.toml; "
-                                                "mm, deg, N, N·m, kg)")
+    profile: dict[str, Any] = Field(
+        description="the profile (see calibration/profiles/default.toml; mm, deg, N, N·m, kg)"
+    )
     created: str = Field(description="upload time (ISO 8601, UTC)")
 
 
@@ -261,28 +340,47 @@ class LimitsIn(_In):
     on the wire — dz and dx after the tool-tip kinematics — per answer: the change from one
     answer to the next is at most rate × dt, dt the session's nominal period."""
 
-    max_dz: float | None = Field(None, gt=0, le=LIMIT_CEILINGS["max_dz"],
-                                 description="largest |dz| and |dx| sent (mm)")
-    max_rate: float | None = Field(None, gt=0, le=LIMIT_CEILINGS["max_rate"],
-                                   description="largest change of dz and dx per second of "
-                                               "nominal period (mm/s)")
-    max_dv: float | None = Field(None, gt=0, le=LIMIT_CEILINGS["max_dv"],
-                                 description="largest |dv| sent (deg)")
-    max_dv_rate: float | None = Field(None, gt=0, le=LIMIT_CEILINGS["max_dv_rate"],
-                                      description="largest change of dv per second of nominal "
-                                                  "period (deg/s)")
-    max_gap_cycles: int | None = Field(None, ge=1, le=LIMIT_CEILINGS["max_gap_cycles"],
-                                       description="a gap between steps is integrated over at "
-                                                   "most this many periods (flag 'gap')")
+    max_dz: float | None = Field(
+        None, gt=0, le=LIMIT_CEILINGS["max_dz"], description="largest |dz| and |dx| sent (mm)"
+    )
+    max_rate: float | None = Field(
+        None,
+        gt=0,
+        le=LIMIT_CEILINGS["max_rate"],
+        description="largest change of dz and dx per second of nominal period (mm/s)",
+    )
+    max_dv: float | None = Field(
+        None, gt=0, le=LIMIT_CEILINGS["max_dv"], description="largest |dv| sent (deg)"
+    )
+    max_dv_rate: float | None = Field(
+        None,
+        gt=0,
+        le=LIMIT_CEILINGS["max_dv_rate"],
+        description="largest change of dv per second of nominal period (deg/s)",
+    )
+    max_gap_cycles: int | None = Field(
+        None,
+        ge=1,
+        le=LIMIT_CEILINGS["max_gap_cycles"],
+        description="a gap between steps is integrated over at most this many periods (flag 'gap')",
+    )
 
 
 class ToolOffsetIn(_In):
     """Tool-tip offset from the robot's rotation origin (mm, process frame)."""
 
-    dx: float = Field(0.0, ge=-MAX_TOOL_OFFSET, le=MAX_TOOL_OFFSET,
-                      description="offset across the cut, process x (mm)")
-    dz: float = Field(0.0, ge=-MAX_TOOL_OFFSET, le=MAX_TOOL_OFFSET,
-                      description="offset along the outward normal, process z (mm)")
+    dx: float = Field(
+        0.0,
+        ge=-MAX_TOOL_OFFSET,
+        le=MAX_TOOL_OFFSET,
+        description="offset across the cut, process x (mm)",
+    )
+    dz: float = Field(
+        0.0,
+        ge=-MAX_TOOL_OFFSET,
+        le=MAX_TOOL_OFFSET,
+        description="offset along the outward normal, process z (mm)",
+    )
 
 
 _COORD = 1e4  # mm: bound of positions along the feed
@@ -293,42 +391,72 @@ class SessionIn(_In):
     """Open a session: a correction policy ('dmp-l', 'dmp-al', a baseline), or the
     human-skill policy 'skill', which answers the next reference (p, D_c) instead."""
 
-    model_id: str | None = Field(None, max_length=40,
-                                 description="a ready model: a 'compensation' model for "
-                                             "'dmp-l' and 'dmp-al', a 'skill' model for 'skill'")
-    policy: str = Field("dmp-al", max_length=32,
-                        description="'dmp-l', 'dmp-al', 'skill' or a baseline ('none', 'pid', ...)")
+    model_id: str | None = Field(
+        None,
+        max_length=40,
+        description="a ready model: a 'compensation' model for "
+        "'dmp-l' and 'dmp-al', a 'skill' model for 'skill'",
+    )
+    policy: str = Field(
+        "dmp-al",
+        max_length=32,
+        description="'dmp-l', 'dmp-al', 'skill' or a baseline ('none', 'pid', ...)",
+    )
     dt: float = Field(0.004, gt=0, le=1.0, description="control period (s)")
     limits: LimitsIn | None = Field(None, description="clamping limits (mm, mm/s, deg, deg/s)")
     tool_offset: ToolOffsetIn | None = Field(
-        None, description="tool-tip offset (mm); default: the calibration profile's, else zero")
-    calibration_id: str | None = Field(None, max_length=40,
-                                       description="calibration profile (tool offset, F/T sensor)")
-    params: dict[str, float] = Field(default_factory=dict,
-                                     description="gains of a baseline policy (units per baseline)")
+        None, description="tool-tip offset (mm); default: the calibration profile's, else zero"
+    )
+    calibration_id: str | None = Field(
+        None, max_length=40, description="calibration profile (tool offset, F/T sensor)"
+    )
+    params: dict[str, float] = Field(
+        default_factory=dict, description="gains of a baseline policy (units per baseline)"
+    )
     beyond_range: Literal["hold", "extrapolate"] | None = Field(
-        None, description="'dmp-l'/'dmp-al': between the top of the model's training force "
-                          "range and the force limit, hold the correction at its value at the "
-                          "top ('hold') or follow the fitted curve ('extrapolate'), flagged "
-                          "'extrapolating'; default: the model's setting. At or above the "
-                          "force limit the correction returns to 0 at the rate limit")
-    goal: float | None = Field(None, ge=-_COORD, le=_COORD,
-                               description="policy 'skill' (required): goal g of the feed "
-                                           "position p (mm)")
-    set_depth: float | None = Field(None, gt=0, le=_DEPTH,
-                                    description="policy 'skill' (required): set depth of cut "
-                                                "D_c^set (mm), > 0 into the material")
-    duration: float | None = Field(None, ge=0.01, le=86400.0,
-                                   description="policy 'skill' (required): duration τ of the "
-                                               "movement (s)")
-    start: float | None = Field(None, ge=-_COORD, le=_COORD,
-                                description="policy 'skill': start p0 of the feed position (mm); "
-                                            "default the demonstrations' mean")
-    depth_start: float | None = Field(None, ge=-_DEPTH, le=_DEPTH,
-                                      description="policy 'skill': depth of cut D_c(0) at the "
-                                                  "start (mm); default the demonstrations' mean")
-    coupled: bool = Field(True, description="policy 'skill': feel the measured forces "
-                                            "(false: the phase-only DMP)")
+        None,
+        description="'dmp-l'/'dmp-al': between the top of the model's training force "
+        "range and the force limit, hold the correction at its value at the "
+        "top ('hold') or follow the fitted curve ('extrapolate'), flagged "
+        "'extrapolating'; default: the model's setting. At or above the "
+        "force limit the correction returns to 0 at the rate limit",
+    )
+    goal: float | None = Field(
+        None,
+        ge=-_COORD,
+        le=_COORD,
+        description="policy 'skill' (required): goal g of the feed position p (mm)",
+    )
+    set_depth: float | None = Field(
+        None,
+        gt=0,
+        le=_DEPTH,
+        description="policy 'skill' (required): set depth of cut "
+        "D_c^set (mm), > 0 into the material",
+    )
+    duration: float | None = Field(
+        None,
+        ge=0.01,
+        le=86400.0,
+        description="policy 'skill' (required): duration τ of the movement (s)",
+    )
+    start: float | None = Field(
+        None,
+        ge=-_COORD,
+        le=_COORD,
+        description="policy 'skill': start p0 of the feed position (mm); "
+        "default the demonstrations' mean",
+    )
+    depth_start: float | None = Field(
+        None,
+        ge=-_DEPTH,
+        le=_DEPTH,
+        description="policy 'skill': depth of cut D_c(0) at the "
+        "start (mm); default the demonstrations' mean",
+    )
+    coupled: bool = Field(
+        True, description="policy 'skill': feel the measured forces (false: the phase-only DMP)"
+    )
 
 
 class SkillTargetsOut(_Out):
@@ -351,13 +479,17 @@ class SessionOut(_Out):
     dt: float = Field(description="control period (s)")
     tool_offset: ToolOffsetIn = Field(description="tool-tip offset in use (mm)")
     calibration_hash: str = Field(description="content hash of the calibration profile in use")
-    idle_timeout_s: float = Field(description="the session closes after this long without a step (s)")
+    idle_timeout_s: float = Field(
+        description="the session closes after this long without a step (s)"
+    )
     limits: dict[str, float] = Field(
         description="the bounds every answer passes: max_dz (mm), max_rate (mm/s), max_dv "
-                    "(deg), max_dv_rate (deg/s), max_gap_cycles; for 'skill' skill_max_depth "
-                    "(mm), skill_max_depth_rate, skill_max_feed_rate (mm/s), skill_max_gap_cycles")
-    skill: SkillTargetsOut | None = Field(None, description="policy 'skill': the execution's "
-                                                            "start, goal and duration in use")
+        "(deg), max_dv_rate (deg/s), max_gap_cycles; for 'skill' skill_max_depth "
+        "(mm), skill_max_depth_rate, skill_max_feed_rate (mm/s), skill_max_gap_cycles"
+    )
+    skill: SkillTargetsOut | None = Field(
+        None, description="policy 'skill': the execution's start, goal and duration in use"
+    )
 
 
 class StepIn(_In):
@@ -372,28 +504,43 @@ class StepIn(_In):
 
     seq: int = Field(ge=0, le=MAX_SEQ, description="cycle number (count); must increase")
     t: float = Field(description="controller time of the sample (s)")
-    fn: float = Field(None, description="normal force (N), positive pressing on the "
-                                               "material")
-    ft: float = Field(None, description="tangential force (N), along the feed; 0 if "
-                                               "omitted; only with fn")
+    fn: float = Field(None, description="normal force (N), positive pressing on the material")
+    ft: float = Field(
+        None, description="tangential force (N), along the feed; 0 if omitted; only with fn"
+    )
     wrench: list[float] = Field(
-        None, min_length=6, max_length=6,
+        None,
+        min_length=6,
+        max_length=6,
         description="raw F/T reading fx, fy, fz (N), tx, ty, tz (N·m), sensor frame; with "
-                    "orientation, instead of fn/ft")
-    orientation: (list[Annotated[list[float], Field(min_length=3, max_length=3)]]
-                  | list[float]) = Field(
-        None, min_length=3, max_length=3,
-        description="sensor-to-world rotation (3×3, dimensionless) or gravity direction in "
-                    "the sensor frame (3, dimensionless); only with wrench")
+        "orientation, instead of fn/ft",
+    )
+    orientation: list[Annotated[list[float], Field(min_length=3, max_length=3)]] | list[float] = (
+        Field(
+            None,
+            min_length=3,
+            max_length=3,
+            description="sensor-to-world rotation (3×3, dimensionless) or gravity direction in "
+            "the sensor frame (3, dimensionless); only with wrench",
+        )
+    )
     type: Literal["step"] = Field(None, description="optional message tag: 'step'")
 
     # the rule of _one_source below, for JSON Schema readers (the AsyncAPI document)
-    model_config = ConfigDict(json_schema_extra={"oneOf": [
-        {"required": ["fn"], "not": {"anyOf": [{"required": ["wrench"]},
-                                               {"required": ["orientation"]}]}},
-        {"required": ["wrench", "orientation"], "not": {"anyOf": [{"required": ["fn"]},
-                                                                  {"required": ["ft"]}]}},
-    ]})
+    model_config = ConfigDict(
+        json_schema_extra={
+            "oneOf": [
+                {
+                    "required": ["fn"],
+                    "not": {"anyOf": [{"required": ["wrench"]}, {"required": ["orientation"]}]},
+                },
+                {
+                    "required": ["wrench", "orientation"],
+                    "not": {"anyOf": [{"required": ["fn"]}, {"required": ["ft"]}]},
+                },
+            ]
+        }
+    )
 
     @model_validator(mode="after")
     def _one_source(self):
@@ -411,12 +558,16 @@ class StepOut(_Out):
     """The pose correction for this cycle, added to the nominal pose."""
 
     seq: int = Field(description="the request's cycle number")
-    dz: float = Field(description="offset along the surface normal (mm); negative moves into the material")
+    dz: float = Field(
+        description="offset along the surface normal (mm); negative moves into the material"
+    )
     dv: float = Field(description="tilt in the x–z plane (deg), positive from +x toward +z")
     dx: float = Field(description="offset across the cut (mm) keeping the tool tip in place")
-    flags: list[str] = Field(description="why the correction is not the plain control law: "
-                                         "force_limit, extrapolating, clamped, stale, invalid_input, "
-                                         "uncertain, model_error, gap")
+    flags: list[str] = Field(
+        description="why the correction is not the plain control law: "
+        "force_limit, extrapolating, clamped, stale, invalid_input, "
+        "uncertain, model_error, gap"
+    )
 
 
 class SkillStepOut(_Out):
@@ -427,10 +578,12 @@ class SkillStepOut(_Out):
     dc: float = Field(description="depth of cut D_c (mm), positive into the material")
     p_rate: float = Field(description="feed rate dp/dt (mm/s)")
     dc_rate: float = Field(description="rate of the depth of cut dD_c/dt (mm/s)")
-    flags: list[str] = Field(description="why the reference is not the plain skill: "
-                                         "force_limit, extrapolating (forces outside the "
-                                         "training range), clamped, gap, stale, invalid_input, "
-                                         "model_error")
+    flags: list[str] = Field(
+        description="why the reference is not the plain skill: "
+        "force_limit, extrapolating (forces outside the "
+        "training range), clamped, gap, stale, invalid_input, "
+        "model_error"
+    )
 
 
 class StreamAuthIn(_In):
@@ -453,8 +606,9 @@ class StreamErrorOut(_Out):
     the key or the session is followed by the close (1008, 4404, 4409)."""
 
     type: Literal["error"] = Field(description="'error'")
-    seq: int | None = Field(description="seq of the message refused, null when it could not "
-                                        "be read")
+    seq: int | None = Field(
+        description="seq of the message refused, null when it could not be read"
+    )
     status: int = Field(description="the HTTP status of the same error (401, 404, 409, 422)")
     title: str = Field(description="HTTP status phrase, as in the problem+json answer")
     field: str | None = Field(description="the offending message field (dotted path)")
@@ -469,8 +623,9 @@ class SessionSummary(_Out):
     cycles: int = Field(description="integrated control cycles (count)")
     repeats: int = Field(description="repeated seq answered from cache (count)")
     flags: dict[str, int] = Field(description="cycles carrying each flag (count)")
-    latency_us: dict[str, float] = Field(description="policy step time measured on the server: "
-                                                     "p50, p99, max (µs)")
+    latency_us: dict[str, float] = Field(
+        description="policy step time measured on the server: p50, p99, max (µs)"
+    )
     duration_s: float = Field(description="time from open to close (s)")
 
 
@@ -479,15 +634,21 @@ class ScanIn(_In):
     """One scan of a report: a dataset holding a scan, and its process label."""
 
     dataset_id: str = Field(max_length=40, description="a 'scan' or 'deflection' dataset")
-    label: str = Field(min_length=1, max_length=64, description="process label, e.g. 'SGP', 'DMP-L'")
+    label: str = Field(
+        min_length=1, max_length=64, description="process label, e.g. 'SGP', 'DMP-L'"
+    )
 
 
 class PlaneReferenceIn(_In):
     """A fixed plane: ``z`` (height, mm) or z = a·x + b·y + c."""
 
     type: Literal["plane"] = Field(description="'plane'")
-    z: float | None = Field(None, ge=-_COORD, le=_COORD,
-                            description="height of a horizontal plane (mm); not with a, b, c")
+    z: float | None = Field(
+        None,
+        ge=-_COORD,
+        le=_COORD,
+        description="height of a horizontal plane (mm); not with a, b, c",
+    )
     a: float | None = Field(None, ge=-1e3, le=1e3, description="slope along x (mm/mm)")
     b: float | None = Field(None, ge=-1e3, le=1e3, description="slope along y (mm/mm)")
     c: float | None = Field(None, ge=-_COORD, le=_COORD, description="height at x = y = 0 (mm)")
@@ -497,13 +658,17 @@ class FitReferenceIn(_In):
     """A plane fitted to each scan (least squares or RANSAC), optionally to a region only."""
 
     type: Literal["fit"] = Field(description="'fit'")
-    method: Literal["lsq", "ransac"] = Field("lsq", description="'lsq' (least squares) or "
-                                                               "'ransac' (robust to burrs)")
-    region: list[float] | None = Field(None, min_length=4, max_length=4,
-                                       description="[x_min, x_max, y_min, y_max] the plane is "
-                                                   "fitted to (mm); default the whole scan")
-    threshold: float = Field(0.02, gt=0, le=_DEPTH,
-                             description="RANSAC inlier distance (mm)")
+    method: Literal["lsq", "ransac"] = Field(
+        "lsq", description="'lsq' (least squares) or 'ransac' (robust to burrs)"
+    )
+    region: list[float] | None = Field(
+        None,
+        min_length=4,
+        max_length=4,
+        description="[x_min, x_max, y_min, y_max] the plane is "
+        "fitted to (mm); default the whole scan",
+    )
+    threshold: float = Field(0.02, gt=0, le=_DEPTH, description="RANSAC inlier distance (mm)")
 
 
 class _ReferenceType(BaseModel):
@@ -518,14 +683,19 @@ class ReportIn(_In):
     reference: PlaneReferenceIn | FitReferenceIn = Field(
         default_factory=lambda: {"type": "plane", "z": 0.0},
         description="reference surface the form error e is measured from (mm): a plane, "
-                    "or a plane fitted to each scan")
+        "or a plane fitted to each scan",
+    )
     title: str = Field("", max_length=200, description="profile name shown in the table")
     tolerances: dict[str, float] | None = Field(
-        None, description="limits > 0 checked per scan (PASS/FAIL per limit and overall): "
-                          "'mean' (|MEAN| of e, mm), 'max_abs' (largest |e|, mm), 'flatness' "
-                          "(mm), 'angle_across' and 'angle_along' (|MEAN| angle, deg)")
-    strict: bool = Field(False, description="refuse a scan holding NaN/inf points instead of "
-                                            "dropping and counting them")
+        None,
+        description="limits > 0 checked per scan (PASS/FAIL per limit and overall): "
+        "'mean' (|MEAN| of e, mm), 'max_abs' (largest |e|, mm), 'flatness' "
+        "(mm), 'angle_across' and 'angle_along' (|MEAN| angle, deg)",
+    )
+    strict: bool = Field(
+        False,
+        description="refuse a scan holding NaN/inf points instead of dropping and counting them",
+    )
 
     @field_validator("reference", mode="wrap")
     @classmethod
@@ -533,13 +703,16 @@ class ReportIn(_In):
         # picked by `type` (an error names reference.<field>, not the union's branch) and
         # handed on as the dict the report pipeline reads
         if isinstance(value, dict) and value.get("type") == "mesh":
-            raise ValueError("a mesh reference is not available over the API; use 'plane' "
-                             "or 'fit'")
-        kind = _ReferenceType.model_validate(value, strict=True).type if isinstance(value, dict) \
+            raise ValueError("a mesh reference is not available over the API; use 'plane' or 'fit'")
+        kind = (
+            _ReferenceType.model_validate(value, strict=True).type
+            if isinstance(value, dict)
             else _ReferenceType.model_validate({"type": None})
+        )
         model = PlaneReferenceIn if kind == "plane" else FitReferenceIn
-        return model.model_validate(value, strict=True).model_dump(exclude_unset=True) \
-            | {"type": kind}
+        return model.model_validate(value, strict=True).model_dump(exclude_unset=True) | {
+            "type": kind
+        }
 
 
 class ReportOut(_Out):
@@ -565,9 +738,11 @@ class SessionListItem(_Out):
     """A session, open or closed: its set-up and what it did."""
 
     id: str = Field(description="session id")
-    status: str = Field(description="'open', 'closed', 'expired' (idle), 'lost' (the "
-                                    "server stopped while it was open) or 'revoked' (its "
-                                    "key was revoked)")
+    status: str = Field(
+        description="'open', 'closed', 'expired' (idle), 'lost' (the "
+        "server stopped while it was open) or 'revoked' (its "
+        "key was revoked)"
+    )
     policy: str = Field(description="policy name")
     model_id: str | None = Field(None, description="model driving the policy")
     key_id: str = Field(description="id of the key that opened it")
@@ -576,9 +751,11 @@ class SessionListItem(_Out):
     closed: str | None = Field(None, description="close time (ISO 8601, UTC); null while open")
     cycles: int = Field(description="integrated control cycles (count)")
     summary: dict[str, Any] | None = Field(
-        None, description="what it did (as SessionSummary: cycles, repeats, flags, "
-                          "latency_us (µs), duration_s (s)); live for an open session, null "
-                          "for a lost one")
+        None,
+        description="what it did (as SessionSummary: cycles, repeats, flags, "
+        "latency_us (µs), duration_s (s)); live for an open session, null "
+        "for a lost one",
+    )
 
 
 class SessionList(_Out):
@@ -596,8 +773,9 @@ class KeyOut(_Out):
     name: str = Field(description="label for people")
     revoked: bool = Field(description="whether the key is revoked")
     created: str = Field(description="creation time (ISO 8601, UTC)")
-    last_used: str | None = Field(None, description="last use (ISO 8601, UTC), to the minute: "
-                                                    "written at most once a minute")
+    last_used: str | None = Field(
+        None, description="last use (ISO 8601, UTC), to the minute: written at most once a minute"
+    )
 
 
 class KeyList(_Out):

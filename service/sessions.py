@@ -42,9 +42,17 @@ from lfd_deburr.control.base import FLAG_SETS
 from service.problems import Problem, title
 from service.schemas import MAX_SEQ, StepIn
 
-__all__ = ["LiveSession", "SessionRegistry", "StepError", "parse_step", "mark_lost_sessions",
-           "error_message", "readable_seq",
-           "CorrectionAnswers", "SkillAnswers"]
+__all__ = [
+    "LiveSession",
+    "SessionRegistry",
+    "StepError",
+    "parse_step",
+    "mark_lost_sessions",
+    "error_message",
+    "readable_seq",
+    "CorrectionAnswers",
+    "SkillAnswers",
+]
 
 log = logging.getLogger("service")
 
@@ -87,8 +95,16 @@ def error_message(status: int, detail: str, field: str | None = None, seq=None) 
     """A stream's error message: the problem+json fields of the same error over HTTP
     (``status``, ``title``, ``detail``, ``field``) plus ``type: "error"`` and the ``seq`` of
     the message refused (null when it could not be read)."""
-    return json.dumps({"type": "error", "seq": seq, "status": status, "title": title(status),
-                       "field": field, "detail": detail})
+    return json.dumps(
+        {
+            "type": "error",
+            "seq": seq,
+            "status": status,
+            "title": title(status),
+            "field": field,
+            "detail": detail,
+        }
+    )
 
 
 def readable_seq(d) -> int | None:
@@ -144,9 +160,15 @@ def parse_step(raw) -> tuple:
     t = d.get("t")
     fn = d.get("fn")
     ft = d.get("ft", 0.0)
-    if (type(seq) is int and type(t) is float and type(fn) is float and type(ft) is float
-            and len(d) == (4 if "ft" in d else 3) and 0 <= seq <= MAX_SEQ
-            and (t - t) + (fn - fn) + (ft - ft) == 0.0):
+    if (
+        type(seq) is int
+        and type(t) is float
+        and type(fn) is float
+        and type(ft) is float
+        and len(d) == (4 if "ft" in d else 3)
+        and 0 <= seq <= MAX_SEQ
+        and (t - t) + (fn - fn) + (ft - ft) == 0.0
+    ):
         return seq, t, fn, ft, None, None
     seq = readable_seq(d)  # named in every error below when it is readable
     if not d.keys() <= _ALLOWED:
@@ -154,8 +176,11 @@ def parse_step(raw) -> tuple:
         raise StepError(extra, "unknown field", seq)
     if seq is None:  # an out-of-range integer is still named, so the client can match it
         bad = d.get("seq")
-        raise StepError("seq", "must be an integer 0 .. 2^63-1",
-                        bad if type(bad) is int and abs(bad) < 2**64 else None)
+        raise StepError(
+            "seq",
+            "must be an integer 0 .. 2^63-1",
+            bad if type(bad) is int and abs(bad) < 2**64 else None,
+        )
     if "type" in d and d["type"] not in _STEP_TYPES:
         raise StepError("type", "must be 'step' (or be left out)", seq)
     if "t" not in d:
@@ -242,8 +267,15 @@ class CorrectionAnswers:
 
     @staticmethod
     def render(seq: int, values: tuple, bits: int) -> str:
-        return _dumps({"seq": seq, "dz": values[0], "dv": values[1], "dx": values[2],
-                       "flags": _FLAG_NAMES[bits]}).decode()
+        return _dumps(
+            {
+                "seq": seq,
+                "dz": values[0],
+                "dv": values[1],
+                "dx": values[2],
+                "flags": _FLAG_NAMES[bits],
+            }
+        ).decode()
 
 
 class SkillAnswers:
@@ -271,8 +303,16 @@ class SkillAnswers:
 
     @staticmethod
     def render(seq: int, values: tuple, bits: int) -> str:
-        return _dumps({"seq": seq, "p": values[0], "dc": values[1], "p_rate": values[2],
-                       "dc_rate": values[3], "flags": _FLAG_NAMES[bits]}).decode()
+        return _dumps(
+            {
+                "seq": seq,
+                "p": values[0],
+                "dc": values[1],
+                "p_rate": values[2],
+                "dc_rate": values[3],
+                "flags": _FLAG_NAMES[bits],
+            }
+        ).decode()
 
 
 class LiveSession:
@@ -293,10 +333,32 @@ class LiveSession:
         ``CorrectionAnswers(policy)``.
     """
 
-    __slots__ = ("id", "policy", "key_hash", "key_id", "profile", "info", "last_seq",
-                 "last_answer", "last", "cycles", "repeats", "stale", "flag_counts",
-                 "latency", "max_ns", "opened", "last_active", "open", "status",
-                 "_advance", "_render", "t_last", "max_time_jump", "streaming")
+    __slots__ = (
+        "id",
+        "policy",
+        "key_hash",
+        "key_id",
+        "profile",
+        "info",
+        "last_seq",
+        "last_answer",
+        "last",
+        "cycles",
+        "repeats",
+        "stale",
+        "flag_counts",
+        "latency",
+        "max_ns",
+        "opened",
+        "last_active",
+        "open",
+        "status",
+        "_advance",
+        "_render",
+        "t_last",
+        "max_time_jump",
+        "streaming",
+    )
 
     #: default for :attr:`max_time_jump` (s): a pause longer than this is a new pass
     MAX_TIME_JUMP_S = 60.0
@@ -353,8 +415,11 @@ class LiveSession:
             fn, ft = process_forces_from_raw(wrench, orientation, self.profile)
             return float(fn), float(ft)
         except InputError as exc:
-            raise StepError(exc.field if exc.field in ("wrench", "orientation") else "orientation",
-                            exc.message, seq) from None
+            raise StepError(
+                exc.field if exc.field in ("wrench", "orientation") else "orientation",
+                exc.message,
+                seq,
+            ) from None
         except (ValueError, TypeError, ArithmeticError) as exc:
             raise StepError("orientation", f"cannot use wrench/orientation ({exc})", seq) from None
 
@@ -372,9 +437,13 @@ class LiveSession:
             return self._render(seq, self.last, _STALE)
         t_last = self.t_last
         if t - t_last > self.max_time_jump:  # False while t_last is NaN (first cycle)
-            raise StepError("t", f"is {t - t_last:.6g} s after the last cycle's t = {t_last!r} "
-                                 f"s; more than {self.max_time_jump:g} s ahead is refused "
-                                 "(a clock fault?): open a new session for a new pass", seq)
+            raise StepError(
+                "t",
+                f"is {t - t_last:.6g} s after the last cycle's t = {t_last!r} "
+                f"s; more than {self.max_time_jump:g} s ahead is refused "
+                "(a clock fault?): open a new session for a new pass",
+                seq,
+            )
         t0 = _perf_ns()
         try:
             values, bits = self._advance(t, fn, ft)
@@ -411,9 +480,16 @@ class LiveSession:
             count = sum(c for bits, c in enumerate(self.flag_counts) if bits & bit)
             if count:
                 flags[name] = count
-        return {"id": self.id, "status": self.status, "cycles": self.cycles,
-                "repeats": self.repeats, "flags": flags, "latency_us": latency,
-                "duration_s": time.time() - self.opened, **self.info}
+        return {
+            "id": self.id,
+            "status": self.status,
+            "cycles": self.cycles,
+            "repeats": self.repeats,
+            "flags": flags,
+            "latency_us": latency,
+            "duration_s": time.time() - self.opened,
+            **self.info,
+        }
 
 
 class SessionRegistry:
@@ -451,8 +527,12 @@ class SessionRegistry:
             raise Problem(409, f"{self.max_sessions} sessions are open already; close one first")
         mine = sum(1 for s in self.sessions.values() if s.key_hash == key_hash)
         if mine >= self.max_per_key:
-            raise Problem(429, f"this key has {mine} sessions open, its quota is "
-                               f"{self.max_per_key}; close one first", "Authorization")
+            raise Problem(
+                429,
+                f"this key has {mine} sessions open, its quota is "
+                f"{self.max_per_key}; close one first",
+                "Authorization",
+            )
 
     def add(self, session: LiveSession) -> None:
         """Register an open session (409/429 when there is no room, see :meth:`check_room`)."""
@@ -485,8 +565,11 @@ class SessionRegistry:
             try:
                 await run_in_threadpool(_store_summary, state, session_id, status, summary)
             except Exception as exc:  # database down: keep it, say so once per attempt
-                log.warning("session %s summary not stored yet (%s); will retry",
-                            session_id, type(exc).__name__)
+                log.warning(
+                    "session %s summary not stored yet (%s); will retry",
+                    session_id,
+                    type(exc).__name__,
+                )
                 return
             self.unsaved.pop(session_id, None)
 
@@ -528,6 +611,9 @@ def mark_lost_sessions(state) -> None:
     from service.storage.models import SessionRow, utcnow
 
     with state.db() as db:
-        db.execute(update(SessionRow).where(SessionRow.status == "open")
-                   .values(status="lost", closed=utcnow()))
+        db.execute(
+            update(SessionRow)
+            .where(SessionRow.status == "open")
+            .values(status="lost", closed=utcnow())
+        )
         db.commit()

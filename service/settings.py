@@ -37,11 +37,16 @@ def parse_cpus(text: str) -> list[int]:
 def _job_env() -> dict:
     """The job-worker settings given as ``LFD_JOB_*`` / ``LFD_*_CPUS`` variables."""
     out: dict = {}
-    for name, kind in (("job_blas_threads", int), ("job_heartbeat_s", float),
-                       ("report_workers", int), ("job_cancel_poll_s", float),
-                       ("key_refresh_s", float),
-                       ("job_lease_s", float), ("event_loop_cpus", parse_cpus),
-                       ("worker_cpus", parse_cpus)):
+    for name, kind in (
+        ("job_blas_threads", int),
+        ("job_heartbeat_s", float),
+        ("report_workers", int),
+        ("job_cancel_poll_s", float),
+        ("key_refresh_s", float),
+        ("job_lease_s", float),
+        ("event_loop_cpus", parse_cpus),
+        ("worker_cpus", parse_cpus),
+    ):
         value = os.environ.get(f"LFD_{name.upper()}")
         if value:
             out[name] = kind(value)
@@ -202,17 +207,23 @@ class Settings:
                 setattr(self, name, cpus)
 
     @classmethod
-    def from_env(cls, data_dir, **overrides) -> "Settings":
+    def from_env(cls, data_dir, **overrides) -> Settings:
         """Settings for ``data_dir`` with ``LFD_DATABASE_URL`` / ``LFD_ADMIN_KEY`` applied."""
-        env = {"database_url": os.environ.get("LFD_DATABASE_URL") or None,
-               "admin_key": os.environ.get("LFD_ADMIN_KEY") or None}
+        env = {
+            "database_url": os.environ.get("LFD_DATABASE_URL") or None,
+            "admin_key": os.environ.get("LFD_ADMIN_KEY") or None,
+        }
         for name in ("max_upload_bytes", "session_idle_s", "job_workers", "max_sessions_per_key"):
             value = os.environ.get(f"LFD_{name.upper()}")
             if value:
                 env[name] = float(value) if name == "session_idle_s" else int(value)
-        for name, kind in (("max_unpacked_bytes", int), ("max_zip_ratio", float),
-                           ("validate_memory_bytes", int), ("validate_timeout_s", float),
-                           ("validate_workers", int)):
+        for name, kind in (
+            ("max_unpacked_bytes", int),
+            ("max_zip_ratio", float),
+            ("validate_memory_bytes", int),
+            ("validate_timeout_s", float),
+            ("validate_workers", int),
+        ):
             value = os.environ.get(f"LFD_{name.upper()}")
             if value:
                 env[name] = kind(value)

@@ -57,7 +57,9 @@ def safe_relative_name(name: str, field_name: str) -> str:
         raise Problem(422, f"bad file name {name!r}", field_name)
     parts = PurePosixPath(name).parts
     if name.startswith("/") or any(p in ("..", ".") for p in parts) or not parts:
-        raise Problem(422, f"refused file name {name!r}: absolute or escapes the folder", field_name)
+        raise Problem(
+            422, f"refused file name {name!r}: absolute or escapes the folder", field_name
+        )
     return str(PurePosixPath(*parts))
 
 
@@ -113,8 +115,11 @@ class _Parser:
             self.part.size += end - start
         elif self.text is not None:
             if len(self.text) + end - start > MAX_FIELD_BYTES:
-                raise Problem(413, f"form field {self.name!r} is larger than {MAX_FIELD_BYTES} bytes",
-                              self.name)
+                raise Problem(
+                    413,
+                    f"form field {self.name!r} is larger than {MAX_FIELD_BYTES} bytes",
+                    self.name,
+                )
             self.text += data[start:end]
 
     def on_part_end(self):
@@ -128,7 +133,9 @@ class _Parser:
             try:
                 self.upload.fields[self.name] = self.text.decode("utf-8")
             except UnicodeDecodeError:
-                raise Problem(422, f"form field {self.name!r} is not UTF-8 text", self.name) from None
+                raise Problem(
+                    422, f"form field {self.name!r} is not UTF-8 text", self.name
+                ) from None
 
     def close(self):
         if self.fh is not None:
@@ -163,23 +170,40 @@ async def receive_multipart(request: Request, scratch: Path, max_bytes: int) -> 
         except ValueError:
             raise Problem(400, "Content-Length is not a number", "Content-Length") from None
         if declared > max_bytes:
-            raise Problem(413, f"upload of {declared} bytes is over the limit of {max_bytes} bytes",
-                          "body", limit_bytes=max_bytes)
+            raise Problem(
+                413,
+                f"upload of {declared} bytes is over the limit of {max_bytes} bytes",
+                "body",
+                limit_bytes=max_bytes,
+            )
     scratch.mkdir(parents=True, exist_ok=True)
     folder = scratch / f"upload-{secrets.token_hex(8)}"
     folder.mkdir()
     upload = Upload(folder)
     state = _Parser(upload, max_bytes)
-    callbacks = {name: getattr(state, name) for name in (
-        "on_part_begin", "on_part_data", "on_part_end", "on_header_field", "on_header_value",
-        "on_header_end", "on_headers_finished")}
+    callbacks = {
+        name: getattr(state, name)
+        for name in (
+            "on_part_begin",
+            "on_part_data",
+            "on_part_end",
+            "on_header_field",
+            "on_header_value",
+            "on_header_end",
+            "on_headers_finished",
+        )
+    }
     try:
         parser = MultipartParser(params[b"boundary"], callbacks)
         async for chunk in request.stream():
             upload.total += len(chunk)
             if upload.total > max_bytes:
-                raise Problem(413, f"upload is over the limit of {max_bytes} bytes", "body",
-                              limit_bytes=max_bytes)
+                raise Problem(
+                    413,
+                    f"upload is over the limit of {max_bytes} bytes",
+                    "body",
+                    limit_bytes=max_bytes,
+                )
             parser.write(chunk)
         parser.finalize()
     except FormParserError as exc:
@@ -192,5 +216,3 @@ async def receive_multipart(request: Request, scratch: Path, max_bytes: int) -> 
         raise
     state.close()
     return upload
-
-

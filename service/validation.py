@@ -57,7 +57,7 @@ def _tail(path: Path) -> str:
 
 
 def _last_file(stderr: str, default: str) -> str:
-    names = [ln[len(_MARK):].strip() for ln in stderr.splitlines() if ln.startswith(_MARK)]
+    names = [ln[len(_MARK) :].strip() for ln in stderr.splitlines() if ln.startswith(_MARK)]
     return names[-1] if names else default
 
 
@@ -68,14 +68,22 @@ def _reason(stderr: str) -> str:
 
     stderr = re.sub(r"\x1b\[[0-9;]*m", "", stderr)  # Open3D colours its warnings
     # a traceback's indented frame lines name server code: not for the client
-    lines = [ln.strip() for ln in stderr.splitlines()
-             if ln.strip() and not ln[0].isspace() and not ln.startswith((_MARK, "Traceback"))]
+    lines = [
+        ln.strip()
+        for ln in stderr.splitlines()
+        if ln.strip() and not ln[0].isspace() and not ln.startswith((_MARK, "Traceback"))
+    ]
     text = "; ".join(lines[-2:])
     return text[:200]
 
 
-def validate_upload(folder: Path, scratch: Path, settings, zip_path: Path | None = None,
-                    zip_label: str = "bundle.zip") -> dict:
+def validate_upload(
+    folder: Path,
+    scratch: Path,
+    settings,
+    zip_path: Path | None = None,
+    zip_label: str = "bundle.zip",
+) -> dict:
     """Unpack (a bundle) and validate a dataset in a subprocess; its facts as a dict.
 
     Parameters
@@ -107,14 +115,17 @@ def validate_upload(folder: Path, scratch: Path, settings, zip_path: Path | None
     from service.problems import Problem  # here: the child need not import FastAPI
 
     request = {
-        "folder": str(folder), "zip": None if zip_path is None else str(zip_path),
+        "folder": str(folder),
+        "zip": None if zip_path is None else str(zip_path),
         "result": str(scratch / "validation.json"),
         "memory_bytes": int(settings.validate_memory_bytes),
         "cpu_s": float(settings.validate_timeout_s),
-        "limits": {"max_member_bytes": int(settings.max_unpacked_bytes),
-                   "max_total_bytes": int(settings.max_unpacked_bytes),
-                   "max_members": int(settings.max_zip_members),
-                   "max_ratio": float(settings.max_zip_ratio)},
+        "limits": {
+            "max_member_bytes": int(settings.max_unpacked_bytes),
+            "max_total_bytes": int(settings.max_unpacked_bytes),
+            "max_members": int(settings.max_zip_members),
+            "max_ratio": float(settings.max_zip_ratio),
+        },
     }
     default_name = zip_label if zip_path is not None else "the dataset"
     log_path = scratch / "validation.log"
@@ -128,9 +139,15 @@ def validate_upload(folder: Path, scratch: Path, settings, zip_path: Path | None
     with _slots(max(1, int(settings.validate_workers))):
         with open(log_path, "wb") as log:
             proc = subprocess.Popen(
-                [sys.executable, "-P", "-m", "service.validation"], stdin=subprocess.PIPE,
-                stdout=log, stderr=log, env=env, cwd=str(scratch), close_fds=True,
-                start_new_session=True)
+                [sys.executable, "-P", "-m", "service.validation"],
+                stdin=subprocess.PIPE,
+                stdout=log,
+                stderr=log,
+                env=env,
+                cwd=str(scratch),
+                close_fds=True,
+                start_new_session=True,
+            )
             try:
                 proc.stdin.write(json.dumps(request).encode())
                 proc.stdin.close()
@@ -142,8 +159,12 @@ def validate_upload(folder: Path, scratch: Path, settings, zip_path: Path | None
                 proc.kill()
                 proc.wait()
                 name = _last_file(_tail(log_path), default_name)
-                raise Problem(422, f"could not read {name}: reading took longer than "
-                              f"{timeout:g} s and was stopped; nothing was stored", name) from None
+                raise Problem(
+                    422,
+                    f"could not read {name}: reading took longer than "
+                    f"{timeout:g} s and was stopped; nothing was stored",
+                    name,
+                ) from None
     stderr = _tail(log_path)
     name = _last_file(stderr, default_name)
     result = None
@@ -159,13 +180,17 @@ def validate_upload(folder: Path, scratch: Path, settings, zip_path: Path | None
         else:
             why = f"the reader exited with status {rc}"
         detail = _reason(stderr)
-        raise Problem(422, f"could not read {name}: {why}{': ' + detail if detail else ''}; "
-                      "nothing was stored", name)
+        raise Problem(
+            422,
+            f"could not read {name}: {why}{': ' + detail if detail else ''}; nothing was stored",
+            name,
+        )
     if result.get("disk_full"):  # the server's condition, not the client's: 507
         raise OSError(errno.ENOSPC, f"No space left on device (unpacking {name})")
     if not result.get("ok"):
-        raise Problem(422, str(result.get("message", "invalid dataset")),
-                      str(result.get("field", name)))
+        raise Problem(
+            422, str(result.get("message", "invalid dataset")), str(result.get("field", name))
+        )
     base = Path(folder).resolve()
     root = Path(result["root"]).resolve()
     files = {n: Path(p).resolve() for n, p in result["files"].items()}
@@ -222,9 +247,16 @@ def _run(request: dict) -> dict:
                     MeshReference(ds.root / reference.path)
                 except InputError as exc:
                     raise InputError(reference.path, exc.message) from None
-            return {"ok": True, "id": ds.id, "sha256": ds.sha256, "kind": ds.kind,
-                    "name": ds.name, "summary": ds.summary(), "root": str(ds.root),
-                    "files": {n: str(p) for n, p in ds.files.items()}}
+            return {
+                "ok": True,
+                "id": ds.id,
+                "sha256": ds.sha256,
+                "kind": ds.kind,
+                "name": ds.name,
+                "summary": ds.summary(),
+                "root": str(ds.root),
+                "files": {n: str(p) for n, p in ds.files.items()},
+            }
         finally:
             ds.close()
     except (InputError, OSError) as exc:
@@ -233,17 +265,23 @@ def _run(request: dict) -> dict:
         cause = exc
         while cause is not None:
             if isinstance(cause, OSError) and cause.errno in (errno.ENOSPC, errno.EDQUOT):
-                return {"ok": False, "disk_full": True, "field": current[0],
-                        "message": str(cause)}
+                return {"ok": False, "disk_full": True, "field": current[0], "message": str(cause)}
             cause = cause.__cause__ or cause.__context__
         if isinstance(exc, InputError):
             return {"ok": False, "field": exc.field, "message": exc.message}
-        return {"ok": False, "field": current[0],
-                "message": f"could not read {current[0]}: {exc.strerror or exc}"}
+        return {
+            "ok": False,
+            "field": current[0],
+            "message": f"could not read {current[0]}: {exc.strerror or exc}",
+        }
     except MemoryError:
         limit = request.get("memory_bytes", 0) / 2**20
-        return {"ok": False, "field": current[0], "message": f"could not read {current[0]}: "
-                f"reading needs more memory than the limit of {limit:.0f} MiB; nothing was stored"}
+        return {
+            "ok": False,
+            "field": current[0],
+            "message": f"could not read {current[0]}: "
+            f"reading needs more memory than the limit of {limit:.0f} MiB; nothing was stored",
+        }
 
 
 def main() -> int:

@@ -33,16 +33,24 @@ def write_model(path: Path, calibration_hash: str | None) -> Path:
     fn = rng.uniform(3.0, 30.0, 300)
     deflection = RBFForceModel().fit(fn[:, None], fn / 290.0 + rng.normal(0, 0.002, 300))
     deviation = RBFForceModel().fit(fn[:, None], 0.01 * fn + rng.normal(0, 0.005, 300))
-    training = {"calibration": {"hash": calibration_hash, "cell_name": "test"}} \
-        if calibration_hash else None
-    art = build_artifact(deflection, tau_z=0.05, deviation=deviation, tau_v=0.08,
-                         training=training)
+    training = (
+        {"calibration": {"hash": calibration_hash, "cell_name": "test"}}
+        if calibration_hash
+        else None
+    )
+    art = build_artifact(deflection, tau_z=0.05, deviation=deviation, tau_v=0.08, training=training)
     path.write_text(json.dumps(art), encoding="utf-8")
     return path
 
 
-def write_cell(folder: Path, relative: bool = False, tool_offset=(40.0, 0.0), yaw_deg=30.0,
-               extra: str = "", controller_timeout_s: float = 0.5) -> dict:
+def write_cell(
+    folder: Path,
+    relative: bool = False,
+    tool_offset=(40.0, 0.0),
+    yaw_deg=30.0,
+    extra: str = "",
+    controller_timeout_s: float = 0.5,
+) -> dict:
     """A calibration profile (tool offset, a workpiece rotated in the base frame), a cell
     file (TOML) and the RSI configuration (HOLDON to suit the mode). Paths by name."""
     from calibration.profile import default_profile, save_profile
@@ -52,25 +60,52 @@ def write_cell(folder: Path, relative: bool = False, tool_offset=(40.0, 0.0), ya
     to_workpiece[:3, :3] = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
     to_workpiece[:3, 3] = (120.0, -40.0, 5.0)
     profile = default_profile().updated(
-        cell_name="loopback", tool_offset={"dx": tool_offset[0], "dz": tool_offset[1]},
-        scanner={"to_workpiece": to_workpiece.tolist()})
+        cell_name="loopback",
+        tool_offset={"dx": tool_offset[0], "dz": tool_offset[1]},
+        scanner={"to_workpiece": to_workpiece.tolist()},
+    )
     cal = save_profile(profile, folder / "cell-calibration.toml")
     cell = folder / "cell.toml"
-    cell.write_text(f'[bridge]\nrelative = {"true" if relative else "false"}\nframe = "base"\n'
-                    f'tcp = "tip"\ncontroller_timeout_s = {controller_timeout_s}\n{extra}', encoding="utf-8")
+    cell.write_text(
+        f'[bridge]\nrelative = {"true" if relative else "false"}\nframe = "base"\n'
+        f'tcp = "tip"\ncontroller_timeout_s = {controller_timeout_s}\n{extra}',
+        encoding="utf-8",
+    )
     xml = SIM_RSI_CONFIG.replace(b'HOLDON="1"', b'HOLDON="0"') if relative else SIM_RSI_CONFIG
     rsi_config = folder / "RSI_EthernetConfig.xml"
     rsi_config.write_bytes(xml)
     return {"calibration": cal, "cell": cell, "rsi_config": rsi_config, "profile": profile}
 
 
-def bridge_command(protocol: str, port: int, ft_port: int | None, files: dict, model: Path | None,
-                   log_dir: Path, policy: str = "dmp-al", *extra: str) -> list[str]:
-    cmd = [sys.executable, "-m", "lfd_deburr", "bridge", "--robot",
-           f"{protocol}://{LOOPBACK}:{port}",
-           "--ft", f"netft://{LOOPBACK}:{ft_port}" if ft_port else "robot",
-           "--policy", policy, "--calibration", str(files["calibration"]),
-           "--cell", str(files["cell"]), "--log-dir", str(log_dir), "--quiet"]
+def bridge_command(
+    protocol: str,
+    port: int,
+    ft_port: int | None,
+    files: dict,
+    model: Path | None,
+    log_dir: Path,
+    policy: str = "dmp-al",
+    *extra: str,
+) -> list[str]:
+    cmd = [
+        sys.executable,
+        "-m",
+        "lfd_deburr",
+        "bridge",
+        "--robot",
+        f"{protocol}://{LOOPBACK}:{port}",
+        "--ft",
+        f"netft://{LOOPBACK}:{ft_port}" if ft_port else "robot",
+        "--policy",
+        policy,
+        "--calibration",
+        str(files["calibration"]),
+        "--cell",
+        str(files["cell"]),
+        "--log-dir",
+        str(log_dir),
+        "--quiet",
+    ]
     if model is not None:
         cmd += ["--model", str(model)]
     if protocol == "rsi":
@@ -80,8 +115,9 @@ def bridge_command(protocol: str, port: int, ft_port: int | None, files: dict, m
 
 def start_bridge(cmd: list[str]) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
-    return subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
 
 
 def stop(proc: subprocess.Popen, sig=signal.SIGTERM) -> tuple[str, str]:

@@ -48,7 +48,9 @@ def new_pg_schema() -> tuple[str, str]:
     import psycopg
 
     schema = "lfd_test_" + secrets.token_hex(6)
-    with psycopg.connect("host=127.0.0.1 port=5432 user=postgres dbname=test", autocommit=True) as c:
+    with psycopg.connect(
+        "host=127.0.0.1 port=5432 user=postgres dbname=test", autocommit=True
+    ) as c:
         c.execute(f"CREATE SCHEMA {schema}")
     return f"{PG_BASE}?options=-csearch_path%3D{schema}", schema
 
@@ -56,7 +58,9 @@ def new_pg_schema() -> tuple[str, str]:
 def drop_schema(schema: str) -> None:
     import psycopg
 
-    with psycopg.connect("host=127.0.0.1 port=5432 user=postgres dbname=test", autocommit=True) as c:
+    with psycopg.connect(
+        "host=127.0.0.1 port=5432 user=postgres dbname=test", autocommit=True
+    ) as c:
         c.execute(f"DROP SCHEMA IF EXISTS {schema} CASCADE")
 
 
@@ -87,17 +91,27 @@ class ThreadServer:
         self.thread = None
         self.server = None
 
-    def start(self) -> "ThreadServer":
+    def start(self) -> ThreadServer:
         import uvicorn
 
         from service.app import create_app
         from service.settings import Settings
 
-        settings = Settings(data_dir=self.data_dir, database_url=self.database_url,
-                            admin_key=ADMIN_KEY, **self.settings_kw)
+        settings = Settings(
+            data_dir=self.data_dir,
+            database_url=self.database_url,
+            admin_key=ADMIN_KEY,
+            **self.settings_kw,
+        )
         self.app = create_app(settings)
-        config = uvicorn.Config(self.app, host="127.0.0.1", port=self.port, log_level="warning",
-                                lifespan="on", timeout_graceful_shutdown=2)
+        config = uvicorn.Config(
+            self.app,
+            host="127.0.0.1",
+            port=self.port,
+            log_level="warning",
+            lifespan="on",
+            timeout_graceful_shutdown=2,
+        )
         self.server = uvicorn.Server(config)
         self.thread = threading.Thread(target=self.server.run, daemon=True)
         self.thread.start()
@@ -122,16 +136,33 @@ class ProcessServer:
         self.base = f"http://127.0.0.1:{self.port}"
         self.proc = None
 
-    def start(self) -> "ProcessServer":
+    def start(self) -> ProcessServer:
         env = dict(os.environ, LFD_ADMIN_KEY=ADMIN_KEY)
         env.pop("LFD_DATABASE_URL", None)
         if self.database_url:
             env["LFD_DATABASE_URL"] = self.database_url
         self.log = open(self.data_dir.parent / f"server-{self.port}.log", "wb")
         self.proc = subprocess.Popen(
-            [sys.executable, "-c", "from lfd_deburr.cli import main; main()", "serve", "--host", "127.0.0.1", "--port",
-             str(self.port), "--data-dir", str(self.data_dir), "--log-level", "warning",
-             *self.extra_args], env=env, cwd=ROOT, stdout=self.log, stderr=subprocess.STDOUT)
+            [
+                sys.executable,
+                "-c",
+                "from lfd_deburr.cli import main; main()",
+                "serve",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                str(self.port),
+                "--data-dir",
+                str(self.data_dir),
+                "--log-level",
+                "warning",
+                *self.extra_args,
+            ],
+            env=env,
+            cwd=ROOT,
+            stdout=self.log,
+            stderr=subprocess.STDOUT,
+        )
         wait_health(self.base, proc=self.proc)
         return self
 

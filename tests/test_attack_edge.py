@@ -17,14 +17,20 @@ import time
 
 import httpx
 import pytest
-from websockets.sync.client import connect as ws_connect
-
 from service_support import (
-    ADMIN_KEY, SAMPLES, ProcessServer, ThreadServer, auth, make_key, zip_dataset)
+    ADMIN_KEY,
+    SAMPLES,
+    ProcessServer,
+    ThreadServer,
+    auth,
+    make_key,
+    zip_dataset,
+)
+from websockets.sync.client import connect as ws_connect
 
 HUGE = 100 * 1000 * 1000
 FIRST = 64 * 1024
-TIMEOUT = 2.0   # the servers' body (and, for `serve`, header) timeout in these tests (s)
+TIMEOUT = 2.0  # the servers' body (and, for `serve`, header) timeout in these tests (s)
 STEP = {"seq": 1, "t": 0.004, "fn": 1.0, "ft": 0.0}
 
 
@@ -40,9 +46,10 @@ def server(tmp_path_factory):
 @pytest.fixture(scope="module")
 def served(tmp_path_factory):
     """``lfd-deburr serve`` itself: its uvicorn protocol carries the header timeout."""
-    srv = ProcessServer(tmp_path_factory.mktemp("lfd-edge-serve"),
-                        extra_args=["--header-timeout", str(TIMEOUT),
-                                    "--body-timeout", str(TIMEOUT)]).start()
+    srv = ProcessServer(
+        tmp_path_factory.mktemp("lfd-edge-serve"),
+        extra_args=["--header-timeout", str(TIMEOUT), "--body-timeout", str(TIMEOUT)],
+    ).start()
     yield srv
     srv.stop()
 
@@ -52,8 +59,11 @@ def _port(srv) -> int:
 
 
 def _head(method: str, path: str, headers: dict) -> bytes:
-    lines = [f"{method} {path} HTTP/1.1", "Host: 127.0.0.1",
-             *(f"{k}: {v}" for k, v in headers.items())]
+    lines = [
+        f"{method} {path} HTTP/1.1",
+        "Host: 127.0.0.1",
+        *(f"{k}: {v}" for k, v in headers.items()),
+    ]
     return ("\r\n".join(lines) + "\r\n\r\n").encode()
 
 
@@ -69,15 +79,16 @@ def _read_answer(sock: socket.socket, timeout: float) -> tuple[int, dict, bytes]
             data += chunk
         head, _, body = data.partition(b"\r\n\r\n")
         lines = head.decode("latin-1").split("\r\n")
-        headers = {k.strip().lower(): v.strip()
-                   for k, _, v in (h.partition(":") for h in lines[1:])}
+        headers = {
+            k.strip().lower(): v.strip() for k, _, v in (h.partition(":") for h in lines[1:])
+        }
         want = int(headers.get("content-length", 0))
         while len(body) < want:
             chunk = sock.recv(want - len(body))
             if not chunk:
                 break
             body += chunk
-    except socket.timeout:
+    except TimeoutError:
         pytest.fail(f"no answer within {timeout} s (got {data[:200]!r})")
     assert data, "the server closed without an answer"
     return int(lines[0].split()[1]), headers, body
@@ -92,7 +103,7 @@ def _closed_soon(sock: socket.socket, timeout: float) -> bool:
         return True
     except (ConnectionResetError, BrokenPipeError):
         return True
-    except socket.timeout:
+    except TimeoutError:
         return False
 
 
@@ -122,8 +133,12 @@ def _session(base: str, key: str = ADMIN_KEY) -> str:
 
 def test_huge_session_body_without_key_is_401_unread(server):
     status, head, doc, elapsed, closed = _attack(
-        server, "POST", "/v1/sessions",
-        {"Content-Type": "application/json", "Content-Length": HUGE}, b"{" + b" " * (FIRST - 1))
+        server,
+        "POST",
+        "/v1/sessions",
+        {"Content-Type": "application/json", "Content-Length": HUGE},
+        b"{" + b" " * (FIRST - 1),
+    )
     assert status == 401 and doc["field"] == "Authorization"
     assert head["content-type"].startswith("application/problem+json")
     assert "bearer" in head["www-authenticate"].lower()
@@ -132,8 +147,12 @@ def test_huge_session_body_without_key_is_401_unread(server):
 
 def test_huge_session_body_with_key_is_413_unread(server):
     status, _, doc, elapsed, closed = _attack(
-        server, "POST", "/v1/sessions", {"Content-Type": "application/json",
-                                         "Content-Length": HUGE, **auth()}, b" " * FIRST)
+        server,
+        "POST",
+        "/v1/sessions",
+        {"Content-Type": "application/json", "Content-Length": HUGE, **auth()},
+        b" " * FIRST,
+    )
     assert status == 413 and doc["field"] == "body" and doc["limit_bytes"] == 64 * 1024
     assert elapsed < 2.0 and closed
 
@@ -141,8 +160,12 @@ def test_huge_session_body_with_key_is_413_unread(server):
 def test_huge_step_body_is_413_unparsed(server):
     sid = _session(server.base)
     status, _, doc, elapsed, closed = _attack(
-        server, "POST", f"/v1/sessions/{sid}/step",
-        {"Content-Type": "application/json", "Content-Length": HUGE, **auth()}, b"[" * FIRST)
+        server,
+        "POST",
+        f"/v1/sessions/{sid}/step",
+        {"Content-Type": "application/json", "Content-Length": HUGE, **auth()},
+        b"[" * FIRST,
+    )
     assert status == 413 and doc["status"] == 413
     assert elapsed < 2.0 and closed
     # the session was not disturbed
@@ -153,7 +176,7 @@ def test_huge_step_body_is_413_unparsed(server):
 def _chunked(data: bytes, size: int = 8192) -> bytes:
     out = b""
     for i in range(0, len(data), size):
-        part = data[i:i + size]
+        part = data[i : i + size]
         out += f"{len(part):x}\r\n".encode() + part + b"\r\n"
     return out
 
@@ -163,9 +186,12 @@ def test_chunked_body_over_the_cap_is_cut_with_413(server):
     for path in ("/v1/sessions", f"/v1/sessions/{sid}/step"):
         # 72 KiB sent, and the chunked body goes on (no terminating chunk)
         status, _, doc, elapsed, closed = _attack(
-            server, "POST", path, {"Content-Type": "application/json",
-                                   "Transfer-Encoding": "chunked", **auth()},
-            _chunked(b" " * (FIRST + 8192)))
+            server,
+            "POST",
+            path,
+            {"Content-Type": "application/json", "Transfer-Encoding": "chunked", **auth()},
+            _chunked(b" " * (FIRST + 8192)),
+        )
         assert status == 413 and doc["limit_bytes"] == 64 * 1024, path
         assert elapsed < 2.0 and closed
 
@@ -175,8 +201,11 @@ def test_small_chunked_body_still_works(server):
         yield b'{"policy": "none",'
         yield b' "dt": 0.004}'
 
-    r = httpx.post(server.base + "/v1/sessions", content=body(),
-                   headers={"Content-Type": "application/json", **auth()})
+    r = httpx.post(
+        server.base + "/v1/sessions",
+        content=body(),
+        headers={"Content-Type": "application/json", **auth()},
+    )
     assert r.status_code == 201, r.text
 
 
@@ -186,8 +215,9 @@ def test_upload_without_the_right_key_is_refused_unread(server, who, expect):
     headers = {"Content-Type": "multipart/form-data; boundary=xyz", "Content-Length": HUGE}
     if key:
         headers.update(auth(key))
-    status, _, doc, elapsed, closed = _attack(server, "POST", "/v1/datasets", headers,
-                                              b"--xyz\r\n" + b"x" * FIRST)
+    status, _, doc, elapsed, closed = _attack(
+        server, "POST", "/v1/datasets", headers, b"--xyz\r\n" + b"x" * FIRST
+    )
     assert status == expect and doc["field"] == "Authorization"
     # answered from the headers, and the connection closed: the server does not go on
     # swallowing the 100 MB it was offered
@@ -196,9 +226,16 @@ def test_upload_without_the_right_key_is_refused_unread(server, who, expect):
 
 def test_upload_over_its_own_limit_is_413_unread(server):
     status, _, doc, _, closed = _attack(
-        server, "POST", "/v1/datasets", {"Content-Type": "multipart/form-data; boundary=xyz",
-                                         "Content-Length": 300 * 1024 * 1024,
-                                         **auth(server.engineer)}, b"--xyz\r\n")
+        server,
+        "POST",
+        "/v1/datasets",
+        {
+            "Content-Type": "multipart/form-data; boundary=xyz",
+            "Content-Length": 300 * 1024 * 1024,
+            **auth(server.engineer),
+        },
+        b"--xyz\r\n",
+    )
     assert status == 413 and doc["limit_bytes"] == 256 * 1024 * 1024 and closed
 
 
@@ -213,15 +250,20 @@ def test_uploads_keep_their_large_limit(server):
     with zipfile.ZipFile(buf, "a", zipfile.ZIP_STORED) as zf:
         zf.writestr("notes.txt", b"n" * (200 * 1024))
     files = {"bundle": ("ramp.zip", buf.getvalue())}
-    r = httpx.post(server.base + "/v1/datasets", files=files, headers=auth(server.engineer),
-                   timeout=60)
+    r = httpx.post(
+        server.base + "/v1/datasets", files=files, headers=auth(server.engineer), timeout=60
+    )
     assert r.status_code in (200, 201), r.text
 
 
 def test_slow_body_is_timed_out_with_408(server):
     status, _, doc, elapsed, closed = _attack(
-        server, "POST", "/v1/sessions", {"Content-Type": "application/json",
-                                         "Content-Length": 100, **auth()}, b'{"policy"')
+        server,
+        "POST",
+        "/v1/sessions",
+        {"Content-Type": "application/json", "Content-Length": 100, **auth()},
+        b'{"policy"',
+    )
     assert status == 408 and doc["field"] == "body"
     assert TIMEOUT - 0.2 < elapsed < TIMEOUT + 1.5 and closed
 
@@ -238,14 +280,22 @@ def test_slowloris_is_closed_while_a_session_answers(served):
     answering throughout."""
     sid = _session(served.base)
     trickle = {}
-    for i in range(4):
-        trickle[_open(served)] = _head("POST", "/v1/sessions", {
-            "Content-Type": "application/json", "Content-Length": 1000, **auth()})
+    for _ in range(4):
+        trickle[_open(served)] = _head(
+            "POST",
+            "/v1/sessions",
+            {"Content-Type": "application/json", "Content-Length": 1000, **auth()},
+        )
         trickle[_open(served)] = None  # a body that never completes (head sent in full)
     bodies = [s for s, head in trickle.items() if head is None]
     for sock in bodies:
-        sock.sendall(_head("POST", "/v1/sessions", {"Content-Type": "application/json",
-                                                    "Content-Length": 1000, **auth()}))
+        sock.sendall(
+            _head(
+                "POST",
+                "/v1/sessions",
+                {"Content-Type": "application/json", "Content-Length": 1000, **auth()},
+            )
+        )
     silent = _open(served)
     opened = time.monotonic()
     closed_at: dict[socket.socket, float] = {}
@@ -258,8 +308,9 @@ def test_slowloris_is_closed_while_a_session_answers(served):
             while not stop.is_set():
                 seq += 1
                 t0 = time.monotonic()
-                r = client.post(f"/v1/sessions/{sid}/step",
-                                json={**STEP, "seq": seq, "t": seq * 0.004})
+                r = client.post(
+                    f"/v1/sessions/{sid}/step", json={**STEP, "seq": seq, "t": seq * 0.004}
+                )
                 latencies.append((time.monotonic() - t0, r.status_code))
                 time.sleep(0.02)
 
@@ -285,7 +336,7 @@ def test_slowloris_is_closed_while_a_session_answers(served):
                         gone = True
                 if not gone and sock is not silent:
                     head = trickle[sock]
-                    byte = head[sent:sent + 1] if head is not None else b" "
+                    byte = head[sent : sent + 1] if head is not None else b" "
                     try:
                         sock.send(byte or b"x")
                     except OSError:
@@ -332,9 +383,15 @@ class _ProtocolServer(ThreadServer):
         from service.settings import Settings
 
         self.app = create_app(Settings(data_dir=self.data_dir, admin_key=ADMIN_KEY))
-        config = uvicorn.Config(self.app, host="127.0.0.1", port=self.port, log_level="warning",
-                                lifespan="on", timeout_graceful_shutdown=2,
-                                http=header_timeout_protocol(self.protocol, TIMEOUT, 16 * 1024))
+        config = uvicorn.Config(
+            self.app,
+            host="127.0.0.1",
+            port=self.port,
+            log_level="warning",
+            lifespan="on",
+            timeout_graceful_shutdown=2,
+            http=header_timeout_protocol(self.protocol, TIMEOUT, 16 * 1024),
+        )
         self.server = uvicorn.Server(config)
         self.thread = threading.Thread(target=self.server.run, daemon=True)
         self.thread.start()
@@ -359,9 +416,11 @@ def test_header_timeout_protocol(wrapped):
     """Both uvicorn HTTP protocols, wrapped: silent and stalled connections get 408 in time,
     an endless header block 431; keep-alive, pipelining and WebSocket upgrades work."""
     port = _port(wrapped)
-    with socket.create_connection(("127.0.0.1", port)) as silent, \
-            socket.create_connection(("127.0.0.1", port)) as stalled, \
-            socket.create_connection(("127.0.0.1", port)) as endless:
+    with (
+        socket.create_connection(("127.0.0.1", port)) as silent,
+        socket.create_connection(("127.0.0.1", port)) as stalled,
+        socket.create_connection(("127.0.0.1", port)) as endless,
+    ):
         t0 = time.monotonic()
         stalled.sendall(b"GET /v1/health HTTP/1.1\r\nHost: 127")
         endless.sendall(b"GET /v1/health HTTP/1.1\r\nX-Pad: " + b"p" * (20 * 1024))

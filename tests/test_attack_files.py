@@ -12,25 +12,34 @@ from __future__ import annotations
 import io
 import json
 import os
-import shutil
 import subprocess
 import sys
 import threading
 import time
 import zipfile
-import zlib
 from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
-
-from service_support import (ROOT, SAMPLES, ProcessServer, auth, make_key, serve_for_module,
-                             zip_dataset)
+from service_support import (
+    ROOT,
+    SAMPLES,
+    ProcessServer,
+    auth,
+    make_key,
+    serve_for_module,
+    zip_dataset,
+)
 
 UNITS = {"length": "mm", "angle": "deg", "force": "N", "time": "s"}
-SCAN_MANIFEST = {"format": "lfd-deburr/dataset@1", "kind": "scan", "name": "attack",
-                 "units": UNITS, "scan": "scan.ply"}
+SCAN_MANIFEST = {
+    "format": "lfd-deburr/dataset@1",
+    "kind": "scan",
+    "name": "attack",
+    "units": UNITS,
+    "scan": "scan.ply",
+}
 
 
 # -- attack files ------------------------------------------------------------------------------
@@ -41,8 +50,10 @@ def _points(n: int, seed: int = 0) -> np.ndarray:
 
 def _ply_header(fmt: str, n: int, comment: str = "") -> bytes:
     extra = f"comment {comment}\n" if comment else ""
-    return (f"ply\nformat {fmt} 1.0\n{extra}element vertex {n}\nproperty double x\n"
-            "property double y\nproperty double z\nend_header\n").encode()
+    return (
+        f"ply\nformat {fmt} 1.0\n{extra}element vertex {n}\nproperty double x\n"
+        "property double y\nproperty double z\nend_header\n"
+    ).encode()
 
 
 def long_header_ply() -> bytes:
@@ -92,10 +103,16 @@ def zip_bomb(unpacked: int) -> bytes:
 def _deflection_files(forces: bytes | None = None, manifest_text: str | None = None):
     """multipart (data, files) of the ramp-450 sample with ``forces.csv`` / manifest replaced."""
     folder = SAMPLES / "ramp-450"
-    manifest = manifest_text if manifest_text is not None else (folder / "manifest.json").read_text()
-    files = [("files", ("forces.csv", forces if forces is not None else
-                        (folder / "forces.csv").read_bytes())),
-             ("files", ("scan.ply", (folder / "scan.ply").read_bytes()))]
+    manifest = (
+        manifest_text if manifest_text is not None else (folder / "manifest.json").read_text()
+    )
+    files = [
+        (
+            "files",
+            ("forces.csv", forces if forces is not None else (folder / "forces.csv").read_bytes()),
+        ),
+        ("files", ("scan.ply", (folder / "scan.ply").read_bytes())),
+    ]
     return {"manifest": manifest}, files
 
 
@@ -136,12 +153,18 @@ def server(request, tmp_path_factory):
 
 def _stored(srv) -> tuple:
     """(dataset ids over HTTP, blob names, temp blobs, scratch entries)."""
-    ids = sorted(d["id"] for d in httpx.get(srv.base + "/v1/datasets",
-                                            headers=auth(srv.engineer)).json()["datasets"])
+    ids = sorted(
+        d["id"]
+        for d in httpx.get(srv.base + "/v1/datasets", headers=auth(srv.engineer)).json()["datasets"]
+    )
     blobs = srv.app.state.lfd.blobs
     scratch = srv.app.state.lfd.settings.scratch_dir
-    return (ids, sorted(blobs.names()), sorted(p.name for p in blobs.root.glob(".tmp-*")),
-            sorted(p.name for p in scratch.iterdir()) if scratch.exists() else [])
+    return (
+        ids,
+        sorted(blobs.names()),
+        sorted(p.name for p in blobs.root.glob(".tmp-*")),
+        sorted(p.name for p in scratch.iterdir()) if scratch.exists() else [],
+    )
 
 
 class _Session:
@@ -149,17 +172,21 @@ class _Session:
 
     def __init__(self, base: str, key: str):
         self.base, self.headers, self.seq = base, auth(key), 0
-        r = httpx.post(base + "/v1/sessions", json={"policy": "none", "dt": 0.004},
-                       headers=self.headers)
+        r = httpx.post(
+            base + "/v1/sessions", json={"policy": "none", "dt": 0.004}, headers=self.headers
+        )
         assert r.status_code == 201, r.text
         self.id = r.json()["id"]
         self.step()
 
     def step(self) -> dict:
         self.seq += 1
-        r = httpx.post(f"{self.base}/v1/sessions/{self.id}/step", headers=self.headers,
-                       json={"seq": self.seq, "t": 0.004 * self.seq, "fn": 1.0, "ft": 0.0},
-                       timeout=10)
+        r = httpx.post(
+            f"{self.base}/v1/sessions/{self.id}/step",
+            headers=self.headers,
+            json={"seq": self.seq, "t": 0.004 * self.seq, "fn": 1.0, "ft": 0.0},
+            timeout=10,
+        )
         assert r.status_code == 200, r.text
         assert r.json()["seq"] == self.seq
         return r.json()
@@ -171,8 +198,9 @@ def session(server):
 
 
 def _post(srv, files, data=None):
-    return httpx.post(srv.base + "/v1/datasets", files=files, data=data,
-                      headers=auth(srv.engineer), timeout=120)
+    return httpx.post(
+        srv.base + "/v1/datasets", files=files, data=data, headers=auth(srv.engineer), timeout=120
+    )
 
 
 def _refused(srv, session, r, field: str, *phrases: str):
@@ -204,33 +232,64 @@ def _repetitive_scan() -> tuple[list, dict]:
     """A valid scan that deflates ~1000:1 (two points repeated): multipart needs no zip,
     but the stored bundle must stay within what the job workers will unpack."""
     manifest = {**SCAN_MANIFEST, "scan": "scan.csv"}
-    return [("files", ("scan.csv", b"x,y,z\n" + b"0,0,0\n8,40,0\n" * 200_000))], \
-        {"manifest": json.dumps(manifest)}
+    return [("files", ("scan.csv", b"x,y,z\n" + b"0,0,0\n8,40,0\n" * 200_000))], {
+        "manifest": json.dumps(manifest)
+    }
 
 
 # attack → (files, form fields), the field the 422 names, phrases its detail says
 ATTACKS = {
-    "long-header-ply": lambda: (*_bundle("a.zip", scan_bundle(long_header_ply())),
-                                "scan.ply", ["header line 3", "longer than 1000"]),
-    "truncated-binary-ply": lambda: (*_bundle("a.zip", scan_bundle(truncated_ply())),
-                                     "scan.ply", ["declares 100000 vertices, holds 60000"]),
-    "corrupt-ascii-ply": lambda: (*_bundle("a.zip", scan_bundle(corrupt_ascii_ply()[0])),
-                                  "scan.ply", [f"corrupt data at line {corrupt_ascii_ply()[1]}"]),
-    "zip-bomb": lambda: (*_bundle("bomb.zip", zip_bomb(8 << 20)),
-                         "bomb.zip:forces.csv", ["ratio over 200:1"]),
-    "deep-json": lambda: (*_with_manifest("[" * 50_000 + "]" * 50_000),
-                          "manifest.json", ["nested", "at most 32"]),
-    "1e309": lambda: (*_with_manifest('{"gain": 1e309}'),
-                      "manifest.json:meta.gain", ["overflows to infinity"]),
-    "5000-digit-int": lambda: (*_with_manifest('{"n": ' + "7" * 5000 + "}"),
-                               "manifest.json:meta.n", ["5000 digits"]),
-    "infinity-in-meta": lambda: (*_with_manifest('{"x": [1, -Infinity]}'),
-                                 "manifest.json:meta.x.1", ["-Infinity"]),
-    "repetitive-scan-csv": lambda: (*_repetitive_scan(), "scan.csv", ["compresses more than 200:1"]),
-    "blank-csv-line": lambda: (*_with_forces(_blank_line_csv()[0]),
-                               "forces.csv:row 50", ["blank line"]),
-    "forces-in-kN": lambda: (*_with_forces(_kilonewton_csv()), "forces.csv:fn",
-                             ["is it in kN?"]),
+    "long-header-ply": lambda: (
+        *_bundle("a.zip", scan_bundle(long_header_ply())),
+        "scan.ply",
+        ["header line 3", "longer than 1000"],
+    ),
+    "truncated-binary-ply": lambda: (
+        *_bundle("a.zip", scan_bundle(truncated_ply())),
+        "scan.ply",
+        ["declares 100000 vertices, holds 60000"],
+    ),
+    "corrupt-ascii-ply": lambda: (
+        *_bundle("a.zip", scan_bundle(corrupt_ascii_ply()[0])),
+        "scan.ply",
+        [f"corrupt data at line {corrupt_ascii_ply()[1]}"],
+    ),
+    "zip-bomb": lambda: (
+        *_bundle("bomb.zip", zip_bomb(8 << 20)),
+        "bomb.zip:forces.csv",
+        ["ratio over 200:1"],
+    ),
+    "deep-json": lambda: (
+        *_with_manifest("[" * 50_000 + "]" * 50_000),
+        "manifest.json",
+        ["nested", "at most 32"],
+    ),
+    "1e309": lambda: (
+        *_with_manifest('{"gain": 1e309}'),
+        "manifest.json:meta.gain",
+        ["overflows to infinity"],
+    ),
+    "5000-digit-int": lambda: (
+        *_with_manifest('{"n": ' + "7" * 5000 + "}"),
+        "manifest.json:meta.n",
+        ["5000 digits"],
+    ),
+    "infinity-in-meta": lambda: (
+        *_with_manifest('{"x": [1, -Infinity]}'),
+        "manifest.json:meta.x.1",
+        ["-Infinity"],
+    ),
+    "repetitive-scan-csv": lambda: (
+        *_repetitive_scan(),
+        "scan.csv",
+        ["compresses more than 200:1"],
+    ),
+    "blank-csv-line": lambda: (
+        *_with_forces(_blank_line_csv()[0]),
+        "forces.csv:row 50",
+        ["blank line"],
+    ),
+    "forces-in-kN": lambda: (*_with_forces(_kilonewton_csv()), "forces.csv:fn", ["is it in kN?"]),
 }
 
 
@@ -266,8 +325,16 @@ def test_a_crashing_reader_costs_only_its_subprocess(server, session, monkeypatc
     r = _post(server, {"bundle": ("a.zip", scan_bundle(long_header_ply()))})
     # Open3D's own last words prove it was the reader, not the start-up, that died
     assert "buffer overflow" in r.json()["detail"] or "Line too long" in r.json()["detail"]
-    _refused(server, session, r, "scan.ply", "could not read scan.ply", "the reader crashed",
-             "SIGABRT", "nothing was stored")
+    _refused(
+        server,
+        session,
+        r,
+        "scan.ply",
+        "could not read scan.ply",
+        "the reader crashed",
+        "SIGABRT",
+        "nothing was stored",
+    )
     assert _stored(server) == before
     assert httpx.get(server.base + "/v1/health").status_code == 200
 
@@ -288,8 +355,10 @@ def test_a_reader_over_its_memory_or_time_limit_is_422(tmp_path):
         body = np.zeros((n, 3), "<f4")
         body[:, 0] = np.linspace(0, 8, n, dtype=np.float32)
         body[:, 1] = np.linspace(0, 40, n, dtype=np.float32)
-        ply = (b"ply\nformat binary_little_endian 1.0\nelement vertex %d\nproperty float x\n"
-               b"property float y\nproperty float z\nend_header\n" % n) + body.tobytes()
+        ply = (
+            b"ply\nformat binary_little_endian 1.0\nelement vertex %d\nproperty float x\n"
+            b"property float y\nproperty float z\nend_header\n" % n
+        ) + body.tobytes()
         del body
         buf = io.BytesIO()
         with zipfile.ZipFile(buf, "w", zipfile.ZIP_STORED) as zf:
@@ -304,8 +373,17 @@ def test_a_reader_over_its_memory_or_time_limit_is_422(tmp_path):
         assert _stored(srv) == before
         # the same limits object: a wall-time limit too short for any read
         srv.app.state.lfd.settings.validate_timeout_s = 0.01  # below a bare interpreter start
-        r = _post(srv, {"bundle": ("a.zip", scan_bundle(_ply_header("binary_little_endian", 1000)
-                                                        + _points(1000).tobytes()))})
+        r = _post(
+            srv,
+            {
+                "bundle": (
+                    "a.zip",
+                    scan_bundle(
+                        _ply_header("binary_little_endian", 1000) + _points(1000).tobytes()
+                    ),
+                )
+            },
+        )
         _refused(srv, session, r, r.json().get("field"), "took longer than 0.01 s")
         assert _stored(srv) == before
     finally:
@@ -326,8 +404,17 @@ def _store_unchecked(srv, name: str, bundle: bytes) -> str:
     blob, size = state.blobs.put_file(src)
     ds_id = "ds" + secrets.token_hex(7)
     with state.db() as db:
-        db.add(DatasetRow(id=ds_id, sha256=hashlib.sha256(bundle).hexdigest(), kind="scan",
-                          name=name, summary={}, blob_sha256=blob, size=size))
+        db.add(
+            DatasetRow(
+                id=ds_id,
+                sha256=hashlib.sha256(bundle).hexdigest(),
+                kind="scan",
+                name=name,
+                summary={},
+                blob_sha256=blob,
+                size=size,
+            )
+        )
         db.commit()
     return ds_id
 
@@ -337,8 +424,9 @@ def test_report_job_on_a_bad_stored_scan_fails_with_a_reason(server, session):
 
     with httpx.Client(base_url=server.base, headers=auth(server.engineer), timeout=60) as c:
         for name, ply, phrase in [
-                ("cut", truncated_ply(), "declares 100000 vertices, holds 60000"),
-                ("long", long_header_ply(), "header line 3 is longer than 1000")]:
+            ("cut", truncated_ply(), "declares 100000 vertices, holds 60000"),
+            ("long", long_header_ply(), "header line 3 is longer than 1000"),
+        ]:
             ds_id = _store_unchecked(server, name, scan_bundle(ply))
             r = c.post("/v1/reports", json={"scans": [{"dataset_id": ds_id, "label": name}]})
             assert r.status_code == 202, r.text
@@ -380,15 +468,21 @@ def test_zip_bomb_leaves_server_rss_low_and_sessions_answering(tmp_path):
         sampler = threading.Thread(target=sample, daemon=True)
         sampler.start()
         started = time.monotonic()
-        r = httpx.post(srv.base + "/v1/datasets", files={"bundle": ("bomb.zip", bomb)},
-                       headers=auth(), timeout=120)
+        r = httpx.post(
+            srv.base + "/v1/datasets",
+            files={"bundle": ("bomb.zip", bomb)},
+            headers=auth(),
+            timeout=120,
+        )
         elapsed = time.monotonic() - started
         done.set()
         sampler.join(5)
         hwm = _vm(srv.proc.pid, "VmHWM")
-        print(f"zip bomb: {len(bomb)} B zip (forces.csv {ratio:.0f}:1), answered "
-              f"{r.status_code} in {elapsed:.2f} s; server VmRSS peak {max(peak) / 1024:.0f} MB, "
-              f"VmHWM {hwm / 1024:.0f} MB")
+        print(
+            f"zip bomb: {len(bomb)} B zip (forces.csv {ratio:.0f}:1), answered "
+            f"{r.status_code} in {elapsed:.2f} s; server VmRSS peak {max(peak) / 1024:.0f} MB, "
+            f"VmHWM {hwm / 1024:.0f} MB"
+        )
         assert max(peak) < 500 * 1024 and hwm < 500 * 1024
         assert r.status_code == 422, r.text
         assert r.json()["field"] == "bomb.zip:forces.csv" and "ratio" in r.json()["detail"]
@@ -406,10 +500,22 @@ def test_cli_report_refuses_a_truncated_scan(tmp_path):
     scan = tmp_path / "scan.ply"
     scan.write_bytes(truncated_ply())
     out = tmp_path / "out"
-    proc = subprocess.run([sys.executable, "-c", "from lfd_deburr.cli import main; main()",
-                           "report", str(scan), "--out", str(out)], cwd=ROOT,
-                          capture_output=True, text=True, timeout=120,
-                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "from lfd_deburr.cli import main; main()",
+            "report",
+            str(scan),
+            "--out",
+            str(out),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
     assert proc.returncode == 2, proc.stderr
     assert "declares 100000 vertices, holds 60000" in proc.stderr
     assert f"{scan.parent.name}/{scan.name}" in proc.stderr  # the file, without temp paths
@@ -431,8 +537,10 @@ def test_a_scan_with_no_return_points_is_stored_and_reported(server, session):
     assert doc["summary"]["n_nonfinite_points"] == 3 and doc["summary"]["n_scan_points"] == 2000
     with httpx.Client(base_url=server.base, headers=auth(server.engineer), timeout=60) as c:
         for strict in (False, True):
-            r = c.post("/v1/reports", json={"scans": [{"dataset_id": doc["id"], "label": "A"}],
-                                            "strict": strict})
+            r = c.post(
+                "/v1/reports",
+                json={"scans": [{"dataset_id": doc["id"], "label": "A"}], "strict": strict},
+            )
             assert r.status_code == 202, r.text
             job = wait_job(c, f"/v1/reports/{r.json()['id']}", timeout=120)
             if strict:

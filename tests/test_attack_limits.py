@@ -13,7 +13,14 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from lfd_deburr.control import (
-    Correction, Flag, Limits, Measurement, Policy, make_policy, policy_names)
+    Correction,
+    Flag,
+    Limits,
+    Measurement,
+    Policy,
+    make_policy,
+    policy_names,
+)
 from lfd_deburr.control.factory import MODEL_POLICIES
 from lfd_deburr.control.limits import SkillLimits
 from lfd_deburr.errors import InputError
@@ -27,15 +34,24 @@ EPS = 1e-12
 
 # A measurement stream: each item is (time step (s), fn (N), ft (N)); time steps include
 # repeats (0), going back, small and huge jumps; forces include spikes and non-finite values.
-_numbers = st.one_of(st.floats(-1e9, 1e9, allow_nan=False), st.sampled_from(
-    [math.nan, math.inf, -math.inf, 0.0, 20.0, 39.9, 40.0, 1e12]))
-_time_steps = st.one_of(st.just(DT), st.sampled_from([0.0, -DT, -1.0, 2 * DT, 0.05, 3600.0,
-                                                      1e12, math.nan, math.inf]),
-                        st.floats(-1.0, 10.0, allow_nan=False))
+_numbers = st.one_of(
+    st.floats(-1e9, 1e9, allow_nan=False),
+    st.sampled_from([math.nan, math.inf, -math.inf, 0.0, 20.0, 39.9, 40.0, 1e12]),
+)
+_time_steps = st.one_of(
+    st.just(DT),
+    st.sampled_from([0.0, -DT, -1.0, 2 * DT, 0.05, 3600.0, 1e12, math.nan, math.inf]),
+    st.floats(-1.0, 10.0, allow_nan=False),
+)
 streams = st.lists(st.tuples(_time_steps, _numbers, _numbers), min_size=1, max_size=80)
-limits_st = st.builds(Limits, max_dz=st.floats(0.01, 2.0), max_rate=st.floats(0.1, 50.0),
-                      max_dv=st.floats(0.01, 5.0), max_dv_rate=st.floats(0.1, 50.0),
-                      max_gap_cycles=st.integers(1, 50))
+limits_st = st.builds(
+    Limits,
+    max_dz=st.floats(0.01, 2.0),
+    max_rate=st.floats(0.1, 50.0),
+    max_dv=st.floats(0.01, 5.0),
+    max_dv_rate=st.floats(0.1, 50.0),
+    max_gap_cycles=st.integers(1, 50),
+)
 
 
 @pytest.fixture(scope="module")
@@ -46,8 +62,9 @@ def model():
     fn = rng.uniform(3.0, 30.0, 300)
     deflection = RBFForceModel().fit(fn[:, None], fn / 290.0 + rng.normal(0, 0.002, 300))
     deviation = RBFForceModel().fit(fn[:, None], 0.01 * fn + rng.normal(0, 0.005, 300))
-    return CompensationModel.load(build_artifact(deflection, tau_z=0.05, deviation=deviation,
-                                                 tau_v=0.08))
+    return CompensationModel.load(
+        build_artifact(deflection, tau_z=0.05, deviation=deviation, tau_v=0.08)
+    )
 
 
 def _drive(policy, stream):
@@ -79,8 +96,13 @@ BASELINE_PARAMS = {
     "pid": {"kp": 1.0, "ki": 100.0, "kd": 1.0, "max_offset": 5.0},  # the largest accepted
     "adrc": {"omega_c": 1e3, "omega_o": 1e4, "b0": -1e-3, "max_offset": 5.0},
     "switching": {"force_limit": 5.0, "kp": 1e6, "kf": 1e4, "kfi": 1e5, "max_offset": 5.0},
-    "admittance": {"mass": 1e-6, "damping": 0.0, "stiffness": 0.0, "eta": -100.0,
-                   "max_offset": 5.0},
+    "admittance": {
+        "mass": 1e-6,
+        "damping": 0.0,
+        "stiffness": 0.0,
+        "eta": -100.0,
+        "max_offset": 5.0,
+    },
 }
 
 
@@ -100,10 +122,14 @@ def test_baselines_answer_within_limits_for_any_measurements(name, stream, limit
 
 
 @pytest.mark.parametrize("name", ["dmp-l", "dmp-al"])
-@given(stream=streams, limits=limits_st,
-       offset=st.tuples(st.floats(-2000.0, 2000.0), st.floats(-2000.0, 2000.0)))
-def test_compensators_answer_within_limits_for_any_measurements(model, name, stream, limits,
-                                                                offset):
+@given(
+    stream=streams,
+    limits=limits_st,
+    offset=st.tuples(st.floats(-2000.0, 2000.0), st.floats(-2000.0, 2000.0)),
+)
+def test_compensators_answer_within_limits_for_any_measurements(
+    model, name, stream, limits, offset
+):
     policy = make_policy(name, dt=DT, model=model, tool_offset=offset, limits=limits)
     assert_within(_drive(policy, stream), limits)
 
@@ -148,8 +174,14 @@ class _Wild(Policy):
         return Correction(value, value, value, Flag.NONE)
 
 
-@given(values=st.lists(st.one_of(st.none(), st.floats(allow_nan=True, allow_infinity=True)),
-                       min_size=1, max_size=60), limits=limits_st)
+@given(
+    values=st.lists(
+        st.one_of(st.none(), st.floats(allow_nan=True, allow_infinity=True)),
+        min_size=1,
+        max_size=60,
+    ),
+    limits=limits_st,
+)
 def test_any_law_output_is_clamped_and_non_finite_is_held(values, limits):
     policy = _Wild(DT, values, limits)
     answers = [policy.step(Measurement(DT * (k + 1), 10.0, 0.0)) for k in range(len(values))]
@@ -159,11 +191,14 @@ def test_any_law_output_is_clamped_and_non_finite_is_held(values, limits):
             assert c.flags & Flag.MODEL_ERROR
 
 
-@pytest.mark.parametrize("field, kwargs", [
-    ("max_offset", {"max_offset": 86360.0}),
-    ("kp", {"kp": 1e6}),
-    ("force_ref", {"force_ref": 1e9}),
-])
+@pytest.mark.parametrize(
+    "field, kwargs",
+    [
+        ("max_offset", {"max_offset": 86360.0}),
+        ("kp", {"kp": 1e6}),
+        ("force_ref", {"force_ref": 1e9}),
+    ],
+)
 def test_baseline_parameters_outside_their_range_are_refused(field, kwargs):
     with pytest.raises(InputError) as info:
         make_policy("pid", dt=DT, **kwargs)
@@ -171,8 +206,13 @@ def test_baseline_parameters_outside_their_range_are_refused(field, kwargs):
 
 
 def test_limits_cannot_be_disabled_by_a_typo():
-    for bad in ({"max_dz": math.inf}, {"max_rate": 1e9}, {"max_dv": 0.0},
-                {"max_gap_cycles": 0}, {"max_gap_cycles": 2.5}):
+    for bad in (
+        {"max_dz": math.inf},
+        {"max_rate": 1e9},
+        {"max_dv": 0.0},
+        {"max_gap_cycles": 0},
+        {"max_gap_cycles": 2.5},
+    ):
         with pytest.raises(InputError):
             Limits(**bad)
     with pytest.raises(InputError) as info:
@@ -189,17 +229,23 @@ def test_tool_offset_must_be_plausible(model):
 @pytest.fixture(scope="module")
 def skill():
     return SkillDMP({"n_hidden": 4, "mlp_alpha": 1.0, "n_samples": 200}).fit(
-        demonstration_set(3, seed=5))
+        demonstration_set(3, seed=5)
+    )
 
 
-@given(stream=streams, max_depth=st.floats(0.05, 2.0), depth_rate=st.floats(0.1, 10.0),
-       feed_rate=st.floats(0.1, 50.0))
-def test_skill_reference_within_its_limits_for_any_measurements(skill, stream, max_depth,
-                                                                 depth_rate, feed_rate):
-    limits = SkillLimits(max_depth=max_depth, max_depth_rate=depth_rate,
-                         max_feed_rate=feed_rate)
-    policy = SkillPolicy(skill, DT, goal=30.0, set_depth=0.3, duration=10.0, depth_start=0.0,
-                         limits=limits)
+@given(
+    stream=streams,
+    max_depth=st.floats(0.05, 2.0),
+    depth_rate=st.floats(0.1, 10.0),
+    feed_rate=st.floats(0.1, 50.0),
+)
+def test_skill_reference_within_its_limits_for_any_measurements(
+    skill, stream, max_depth, depth_rate, feed_rate
+):
+    limits = SkillLimits(max_depth=max_depth, max_depth_rate=depth_rate, max_feed_rate=feed_rate)
+    policy = SkillPolicy(
+        skill, DT, goal=30.0, set_depth=0.3, duration=10.0, depth_start=0.0, limits=limits
+    )
     prev_p, prev_dc = policy.position, policy.depth
     t = 0.0
     for step, fn, ft in stream:

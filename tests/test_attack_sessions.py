@@ -16,22 +16,28 @@ import time
 import httpx
 import numpy as np
 import pytest
+from service_support import auth, make_key, serve_for_module
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 from lfd_deburr.force_models import RBFForceModel
 from lfd_deburr.training import build_artifact
-from service_support import auth, make_key, serve_for_module
 
 DT = 0.004
 
 
-@pytest.fixture(scope="module", params=["sqlite", pytest.param("postgres",
-                                                               marks=pytest.mark.postgres)])
+@pytest.fixture(
+    scope="module", params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)]
+)
 def server(request, tmp_path_factory):
-    for srv in serve_for_module(request.param, tmp_path_factory, "attack",
-                                max_sessions_per_key=3, step_time_window_s=5.0,
-                                job_warm_up=False):
+    for srv in serve_for_module(
+        request.param,
+        tmp_path_factory,
+        "attack",
+        max_sessions_per_key=3,
+        step_time_window_s=5.0,
+        job_warm_up=False,
+    ):
         srv.controller = make_key(srv.base, "controller", srv.data_dir, srv.database_url)
         srv.model_id = _register_model(srv)
         yield srv
@@ -50,8 +56,17 @@ def _register_model(srv) -> str:
     state = srv.app.state.lfd
     sha = state.blobs.put_bytes(json.dumps(artifact, sort_keys=True).encode())
     with state.db() as db:
-        db.add(ModelRow(id="md_attack", name="attack", dataset_ids=[], config={},
-                        status="ready", artifact_sha256=sha, progress=1.0))
+        db.add(
+            ModelRow(
+                id="md_attack",
+                name="attack",
+                dataset_ids=[],
+                config={},
+                status="ready",
+                artifact_sha256=sha,
+                progress=1.0,
+            )
+        )
         db.commit()
     return "md_attack"
 
@@ -88,15 +103,17 @@ HOSTILE += [(0.04 + DT * k, 35.0) for k in range(60)]
 HOSTILE += [(2.0, 1e9), (2.0, 1e9), (2.004, -1e9), (4.0, 20.0)]
 
 
-@pytest.mark.parametrize("policy, params", [
-    ("pid", {"max_offset": 5.0, "ki": 100.0, "kp": 1.0}),
-    ("adrc", {"max_offset": 5.0, "omega_c": 1000.0}),
-    ("switching", {"max_offset": 5.0, "force_limit": 3.0}),
-    ("admittance", {"max_offset": 5.0, "stiffness": 0.0, "mass": 1e-6}),
-])
+@pytest.mark.parametrize(
+    "policy, params",
+    [
+        ("pid", {"max_offset": 5.0, "ki": 100.0, "kp": 1.0}),
+        ("adrc", {"max_offset": 5.0, "omega_c": 1000.0}),
+        ("switching", {"max_offset": 5.0, "force_limit": 3.0}),
+        ("admittance", {"max_offset": 5.0, "stiffness": 0.0, "mass": 1e-6}),
+    ],
+)
 def test_baselines_keep_the_session_limits_over_http(client, policy, params):
-    sid = _open(client, policy=policy, params=params,
-                limits={"max_dz": 0.05, "max_rate": 1.0})
+    sid = _open(client, policy=policy, params=params, limits={"max_dz": 0.05, "max_rate": 1.0})
     answers = []
     for seq, (t, fn) in enumerate(HOSTILE, 1):
         r = client.post(f"/v1/sessions/{sid}/step", json={"seq": seq, "t": t, "fn": fn, "ft": 0.0})
@@ -108,9 +125,13 @@ def test_baselines_keep_the_session_limits_over_http(client, policy, params):
 
 
 def test_dmp_al_bounds_what_is_sent_after_the_tool_kinematics(server, client):
-    sid = _open(client, policy="dmp-al", model_id=server.model_id,
-                tool_offset={"dx": 2000.0, "dz": 2000.0},
-                limits={"max_dz": 0.1, "max_rate": 1.0, "max_dv": 0.5, "max_dv_rate": 2.0})
+    sid = _open(
+        client,
+        policy="dmp-al",
+        model_id=server.model_id,
+        tool_offset={"dx": 2000.0, "dz": 2000.0},
+        limits={"max_dz": 0.1, "max_rate": 1.0, "max_dv": 0.5, "max_dv_rate": 2.0},
+    )
     url = f"{server.ws_base}/v1/sessions/{sid}/stream"
     answers = []
     with connect(url, additional_headers=auth(server.controller)) as ws:
@@ -123,14 +144,22 @@ def test_dmp_al_bounds_what_is_sent_after_the_tool_kinematics(server, client):
 
 
 def test_a_session_without_limits_is_bounded_by_the_defaults(server, client):
-    r = client.post("/v1/sessions", json={"dt": DT, "policy": "dmp-al",
-                                          "model_id": server.model_id})
+    r = client.post(
+        "/v1/sessions", json={"dt": DT, "policy": "dmp-al", "model_id": server.model_id}
+    )
     assert r.status_code == 201
-    assert r.json()["limits"] == {"max_dz": 1.0, "max_rate": 2.0, "max_dv": 2.0,
-                                  "max_dv_rate": 5.0, "max_gap_cycles": 10}
+    assert r.json()["limits"] == {
+        "max_dz": 1.0,
+        "max_rate": 2.0,
+        "max_dv": 2.0,
+        "max_dv_rate": 5.0,
+        "max_gap_cycles": 10,
+    }
     sid = r.json()["id"]
-    answers = [client.post(f"/v1/sessions/{sid}/step",
-                           json={"seq": k, "t": DT * k, "fn": 39.0}).json() for k in range(1, 40)]
+    answers = [
+        client.post(f"/v1/sessions/{sid}/step", json={"seq": k, "t": DT * k, "fn": 39.0}).json()
+        for k in range(1, 40)
+    ]
     _check(answers, 1.0, 2.0)
     _close(client, sid)
 
@@ -155,8 +184,9 @@ def test_a_clock_far_ahead_is_refused_and_does_not_poison_the_session(client):
 
 def test_a_clock_far_ahead_is_refused_over_the_stream_too(server, client):
     sid = _open(client, policy="none")
-    with connect(f"{server.ws_base}/v1/sessions/{sid}/stream",
-                 additional_headers=auth(server.controller)) as ws:
+    with connect(
+        f"{server.ws_base}/v1/sessions/{sid}/stream", additional_headers=auth(server.controller)
+    ) as ws:
         ws.send(json.dumps({"seq": 1, "t": 0.004, "fn": 1.0}))
         assert json.loads(ws.recv())["seq"] == 1
         ws.send(json.dumps({"seq": 2, "t": 1e12, "fn": 1.0}))
@@ -167,18 +197,23 @@ def test_a_clock_far_ahead_is_refused_over_the_stream_too(server, client):
     _close(client, sid)
 
 
-@pytest.mark.parametrize("body, field", [
-    ({"policy": "pid", "params": {"max_offset": 86360.0}}, "params.max_offset"),
-    ({"policy": "adrc", "params": {"b0": 0.0}}, "params.b0"),
-    ({"policy": "pid", "params": {"kp": 1e9}}, "params.kp"),
-    ({"policy": "dmp-al", "model_id": "md_attack", "tool_offset": {"dx": 1e4, "dz": 0.0}},
-     "tool_offset.dx"),
-    ({"policy": "pid", "limits": {"max_dz": 1e6}}, "limits.max_dz"),
-    ({"policy": "pid", "limits": {"max_rate": math.inf}}, "limits.max_rate"),
-    ({"policy": "pid", "dt": "0.004"}, "dt"),
-    ({"policy": "pid", "limits": {"max_dz": "0.1"}}, "limits.max_dz"),
-    ({"policy": "pid", "params": {"kp": "0.002"}}, "params.kp"),
-])
+@pytest.mark.parametrize(
+    "body, field",
+    [
+        ({"policy": "pid", "params": {"max_offset": 86360.0}}, "params.max_offset"),
+        ({"policy": "adrc", "params": {"b0": 0.0}}, "params.b0"),
+        ({"policy": "pid", "params": {"kp": 1e9}}, "params.kp"),
+        (
+            {"policy": "dmp-al", "model_id": "md_attack", "tool_offset": {"dx": 1e4, "dz": 0.0}},
+            "tool_offset.dx",
+        ),
+        ({"policy": "pid", "limits": {"max_dz": 1e6}}, "limits.max_dz"),
+        ({"policy": "pid", "limits": {"max_rate": math.inf}}, "limits.max_rate"),
+        ({"policy": "pid", "dt": "0.004"}, "dt"),
+        ({"policy": "pid", "limits": {"max_dz": "0.1"}}, "limits.max_dz"),
+        ({"policy": "pid", "params": {"kp": "0.002"}}, "params.kp"),
+    ],
+)
 def test_implausible_settings_are_refused_naming_the_field(client, body, field):
     text = json.dumps({"dt": DT, **body}).replace("Infinity", "1e999")
     r = client.post("/v1/sessions", content=text, headers={"content-type": "application/json"})
@@ -200,8 +235,10 @@ def test_one_key_cannot_take_every_session(server, client):
         assert client.delete(f"/v1/sessions/{sid}").status_code == 404
         r = httpx.delete(f"{server.base}/v1/sessions/{sid}", headers=auth(), timeout=30)
         assert r.status_code == 200 and r.json()["status"] == "closed"
-        assert c2.post(f"/v1/sessions/{sid}/step",
-                       json={"seq": 1, "t": DT, "fn": 1.0}).status_code == 404
+        assert (
+            c2.post(f"/v1/sessions/{sid}/step", json={"seq": 1, "t": DT, "fn": 1.0}).status_code
+            == 404
+        )
     for sid in ids:
         _close(client, sid)
     assert client.post("/v1/sessions", json={"dt": DT, "policy": "none"}).status_code == 201
@@ -244,8 +281,9 @@ def _sql(server, statement: str, params=()):
             return c.execute(statement.replace("{schema}.", ""), params).fetchone()
     import psycopg
 
-    with psycopg.connect("host=127.0.0.1 port=5432 user=postgres dbname=test",
-                         autocommit=True) as c:
+    with psycopg.connect(
+        "host=127.0.0.1 port=5432 user=postgres dbname=test", autocommit=True
+    ) as c:
         cur = c.execute(statement.replace("{schema}", server.schema).replace("?", "%s"), params)
         return cur.fetchone() if cur.description else None
 

@@ -13,8 +13,8 @@ from lfd_deburr.control.base import Flag, Measurement
 from lfd_deburr.control.baselines import (
     BASELINES,
     DEFAULT_FORCE_REF,
-    ADRCForceControl,
     AdmittanceControl,
+    ADRCForceControl,
     PIDForceControl,
     SwitchingControl,
 )
@@ -50,7 +50,7 @@ def test_every_baseline_runs_every_profile_without_diverging(name, profile):
     # bounded force: never beyond what the deepest clamp could cause
     assert log.fn_true.max() < 55.0 * (0.45 + policy.max_offset)
     # settles: the last quarter of the pass has no growing oscillation
-    tail = log.dz[-len(log) // 4:]
+    tail = log.dz[-len(log) // 4 :]
     assert np.abs(np.diff(tail)).max() < 0.01
 
 
@@ -83,8 +83,13 @@ def test_admittance_settles_on_its_target_stiffness():
     fn, dz = r.log.fn_true[k], r.log.dz[k]
     assert dz == pytest.approx((fn - DEFAULT_FORCE_REF) / 10.0, abs=1e-5)  # eq. 15 at rest
     # η < 0 softens the target: the force comes closer to f_d
-    soft = run_pass(PROFILES["straight"], AdmittanceControl(dt=CFG.dt, eta=-3.0),
-                    SimConfig(force_noise=0.0), seed=0, scan=False)
+    soft = run_pass(
+        PROFILES["straight"],
+        AdmittanceControl(dt=CFG.dt, eta=-3.0),
+        SimConfig(force_noise=0.0),
+        seed=0,
+        scan=False,
+    )
     assert abs(soft.log.fn_true[k] - DEFAULT_FORCE_REF) < abs(fn - DEFAULT_FORCE_REF)
 
 
@@ -97,8 +102,10 @@ def test_in_air_the_tool_holds_the_nominal_path(name):
 
 
 @settings(max_examples=60, deadline=None)
-@given(name=st.sampled_from(sorted(BASELINES)),
-       forces=st.lists(st.floats(0.0, 200.0), min_size=1, max_size=300))
+@given(
+    name=st.sampled_from(sorted(BASELINES)),
+    forces=st.lists(st.floats(0.0, 200.0), min_size=1, max_size=300),
+)
 def test_bounded_output_for_bounded_input_and_reset_repeats(name, forces):
     policy = BASELINES[name](dt=0.004)
     first = [policy.step(Measurement(0.004 * k, f, 0.35 * f)) for k, f in enumerate(forces)]

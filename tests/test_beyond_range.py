@@ -13,10 +13,15 @@ from typer.testing import CliRunner
 
 from lfd_deburr.cli import app
 from lfd_deburr.control import (
-    DeflectionCompensator, Flag, Limits, Measurement, load_policy, make_policy)
+    DeflectionCompensator,
+    Flag,
+    Limits,
+    Measurement,
+    load_policy,
+    make_policy,
+)
 from lfd_deburr.errors import InputError
-from lfd_deburr.force_models import (
-    BayesForceModel, ForceTable, MLPForceModel, RBFForceModel)
+from lfd_deburr.force_models import BayesForceModel, ForceTable, MLPForceModel, RBFForceModel
 from lfd_deburr.sim import SimConfig, make_profile, run_pass
 from lfd_deburr.sim.dataset import write_deflection_dataset
 from lfd_deburr.training import build_artifact, read_artifact
@@ -49,18 +54,28 @@ def _steady(policy, fn, ft):
 
 def _forces(hi):
     # dense over [0, L), with the places the rule changes: the range's ends, just below L
-    return np.unique(np.r_[np.linspace(0.0, L, 401)[:-1], hi - 1e-6, hi, hi + 1e-6,
-                           L - 1e-3, L - 1e-9])
+    return np.unique(
+        np.r_[np.linspace(0.0, L, 401)[:-1], hi - 1e-6, hi, hi + 1e-6, L - 1e-3, L - 1e-9]
+    )
 
 
 @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(kind=st.sampled_from(sorted(SMALL)), seed=st.integers(0, 10_000),
-       n=st.integers(20, 120), lo=st.floats(0.2, 10.0), span=st.floats(3.0, 29.0),
-       stiffness=st.floats(100.0, 800.0), quadratic=st.floats(0.0, 5e-5),
-       wiggle=st.sampled_from([0.0, 0.002, 0.01]), noise=st.floats(0.0, 0.01),
-       beyond=st.sampled_from(["hold", "extrapolate"]), two=st.booleans())
-def test_correction_never_decreases_as_the_force_rises(kind, seed, n, lo, span, stiffness,
-                                                       quadratic, wiggle, noise, beyond, two):
+@given(
+    kind=st.sampled_from(sorted(SMALL)),
+    seed=st.integers(0, 10_000),
+    n=st.integers(20, 120),
+    lo=st.floats(0.2, 10.0),
+    span=st.floats(3.0, 29.0),
+    stiffness=st.floats(100.0, 800.0),
+    quadratic=st.floats(0.0, 5e-5),
+    wiggle=st.sampled_from([0.0, 0.002, 0.01]),
+    noise=st.floats(0.0, 0.01),
+    beyond=st.sampled_from(["hold", "extrapolate"]),
+    two=st.booleans(),
+)
+def test_correction_never_decreases_as_the_force_rises(
+    kind, seed, n, lo, span, stiffness, quadratic, wiggle, noise, beyond, two
+):
     hi = min(lo + span, 39.0)
     X, y = _pairs(seed, n, lo, hi, stiffness, quadratic, wiggle, noise, two)
     rng = np.random.default_rng(seed + 1)
@@ -68,8 +83,12 @@ def test_correction_never_decreases_as_the_force_rises(kind, seed, n, lo, span, 
     deflection = SMALL[kind]().fit(X, y)
     deviation = SMALL[kind]().fit(X, theta)
     policy = DeflectionCompensator(
-        ForceTable(deflection, beyond_range=beyond), DT, tau_z=1e-5,
-        deviation=ForceTable(deviation, beyond_range=beyond), limits=Limits.unbounded())
+        ForceTable(deflection, beyond_range=beyond),
+        DT,
+        tau_z=1e-5,
+        deviation=ForceTable(deviation, beyond_range=beyond),
+        limits=Limits.unbounded(),
+    )
     prev_dz = prev_dv = 0.0
     for fn in _forces(deflection.fn_range_[1]):
         c = _steady(policy, float(fn), 0.35 * float(fn) if two else 0.0)
@@ -88,18 +107,32 @@ def models():
     return RBFForceModel().fit(X, y), RBFForceModel().fit(X, theta)
 
 
-@settings(max_examples=25, deadline=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-@given(max_dz=st.floats(0.01, 1.0), max_rate=st.floats(0.1, 20.0),
-       max_dv=st.floats(0.01, 2.0), max_dv_rate=st.floats(0.5, 50.0),
-       fn_before=st.floats(5.0, 39.9), fn_over=st.floats(L, 1e4),
-       offset=st.sampled_from([(0.0, 0.0), (30.0, 250.0)]))
+@settings(
+    max_examples=25,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
+@given(
+    max_dz=st.floats(0.01, 1.0),
+    max_rate=st.floats(0.1, 20.0),
+    max_dv=st.floats(0.01, 2.0),
+    max_dv_rate=st.floats(0.5, 50.0),
+    fn_before=st.floats(5.0, 39.9),
+    fn_over=st.floats(L, 1e4),
+    offset=st.sampled_from([(0.0, 0.0), (30.0, 250.0)]),
+)
 def test_above_the_limit_the_correction_reaches_zero_at_the_rate_limit(
-        models, max_dz, max_rate, max_dv, max_dv_rate, fn_before, fn_over, offset):
+    models, max_dz, max_rate, max_dv, max_dv_rate, fn_before, fn_over, offset
+):
     limits = Limits(max_dz=max_dz, max_rate=max_rate, max_dv=max_dv, max_dv_rate=max_dv_rate)
-    policy = DeflectionCompensator(ForceTable(models[0]), DT, tau_z=0.05,
-                                   deviation=ForceTable(models[1]), tool_offset=offset,
-                                   limits=limits)
+    policy = DeflectionCompensator(
+        ForceTable(models[0]),
+        DT,
+        tau_z=0.05,
+        deviation=ForceTable(models[1]),
+        tool_offset=offset,
+        limits=limits,
+    )
     t = 0.0
     for _ in range(300):  # build up a correction at a force inside [0, L)
         t += DT
@@ -153,8 +186,9 @@ def test_hold_and_extrapolate(models):
         assert -e.dz > -c.dz + 0.001 and -e.dv > -c.dv + 0.005
     # the artifact's setting is the default, a policy overrides it
     art_x = build_artifact(deflection, tau_z=1e-5, beyond_range="extrapolate")
-    assert _steady(load_policy(art_x, "dmp-l", limits=Limits.unbounded()), 36.0, 0.0).dz == \
-        pytest.approx(_steady(free, 36.0, 0.0).dz)
+    assert _steady(
+        load_policy(art_x, "dmp-l", limits=Limits.unbounded()), 36.0, 0.0
+    ).dz == pytest.approx(_steady(free, 36.0, 0.0).dz)
     held_x = load_policy(art_x, "dmp-l", limits=Limits.unbounded(), beyond_range="hold")
     assert _steady(held_x, 36.0, 0.0).dz == pytest.approx(at_top.dz, abs=1e-9)
     with pytest.raises(InputError, match="beyond_range"):
@@ -195,8 +229,9 @@ def _dataset(root, name, stiffness, profile="straight", depth=0.45, seed=1):
     params = {"depth": depth, "length": 16.0}
     if profile == "ramped":
         params["start_depth"] = 0.05
-    result = run_pass(make_profile(profile, **params), config=SimConfig(stiffness=stiffness),
-                      seed=seed)
+    result = run_pass(
+        make_profile(profile, **params), config=SimConfig(stiffness=stiffness), seed=seed
+    )
     return write_deflection_dataset(result, root / name, name, log_every=5)
 
 
@@ -206,9 +241,13 @@ FAST = {"estimator": "rbf", "angular": False, "tau_count": 3, "cv_folds": 2}
 @pytest.fixture(scope="module")
 def cells(tmp_path_factory):
     root = tmp_path_factory.mktemp("cells")
-    return {k: [_dataset(root, f"{k}-ramp", s, "ramped", 0.5, seed=2),
-                _dataset(root, f"{k}-straight", s, seed=3)]
-            for k, s in {"default": 290.0, "soft": 90.0, "very-soft": 50.0}.items()}
+    return {
+        k: [
+            _dataset(root, f"{k}-ramp", s, "ramped", 0.5, seed=2),
+            _dataset(root, f"{k}-straight", s, seed=3),
+        ]
+        for k, s in {"default": 290.0, "soft": 90.0, "very-soft": 50.0}.items()
+    }
 
 
 def test_loop_gain_of_the_default_cell(cells):
@@ -238,11 +277,19 @@ def test_loop_gain_warns_then_refuses_unless_forced(cells, tmp_path):
     # the CLI: exit 2 naming config.force; --force trains and prints the warning
     runner = CliRunner()
     cfg = tmp_path / "cfg.json"
-    cfg.write_text(json.dumps({k: v for k, v in FAST.items() if k not in ("estimator",
-                                                                           "angular")}))
+    cfg.write_text(json.dumps({k: v for k, v in FAST.items() if k not in ("estimator", "angular")}))
     out = tmp_path / "m.json"
-    args = ["train", *map(str, cells["very-soft"]), "--out", str(out), "--estimator", "rbf",
-            "--no-angular", "--config", str(cfg)]
+    args = [
+        "train",
+        *map(str, cells["very-soft"]),
+        "--out",
+        str(out),
+        "--estimator",
+        "rbf",
+        "--no-angular",
+        "--config",
+        str(cfg),
+    ]
     r = runner.invoke(app, args)
     assert r.exit_code == 2 and "config.force" in r.stderr and not out.exists()
     r = runner.invoke(app, [*args, "--force", "--beyond-range", "extrapolate"])

@@ -61,9 +61,7 @@ def test_tool_keeps_the_rest_of_the_base_profile(tmp_path):
     )
     v = np.array([-12.0, -4.0, 4.0, 12.0])
     origins = np.array([0.0, 0.0]) - tilt_rotation(v) @ np.array([1.5, -110.0])
-    csv = _write_csv(
-        tmp_path / "tool.csv", ["x", "z", "v"], np.column_stack([origins, v]).tolist()
-    )
+    csv = _write_csv(tmp_path / "tool.csv", ["x", "z", "v"], np.column_stack([origins, v]).tolist())
     out = tmp_path / "cell.toml"
     result = _run("tool", csv, "--out", out, "--base", base)
     assert result.exit_code == 0, result.output

@@ -86,8 +86,8 @@ def test_hash_ignores_formatting(tmp_path):
     # Other key order, comments, ints for floats, -0.0, inline table, whitespace.
     messy.write_text(
         "# a comment\n\n"
-        'tool_offset = { dz = -0.0, dx = 1.50 }   # mm\n'
-        'force_limit=40\n'
+        "tool_offset = { dz = -0.0, dx = 1.50 }   # mm\n"
+        "force_limit=40\n"
         'cell_name = "c"\n'
         "schema_version = 1\n"
     )

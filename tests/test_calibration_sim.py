@@ -5,7 +5,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from calibration.profile import default_profile, save_profile
 from calibration.sim import sim_config_from_profile
@@ -15,8 +14,9 @@ LFD = str(Path(sys.executable).with_name("lfd-deburr"))
 
 
 def cell_profile():
-    return default_profile().updated(tool_offset={"dx": 4.0, "dz": 120.0},
-                                     scanner={"line_spacing": 0.5})
+    return default_profile().updated(
+        tool_offset={"dx": 4.0, "dz": 120.0}, scanner={"line_spacing": 0.5}
+    )
 
 
 def test_profile_sets_the_cell_geometry():
@@ -35,9 +35,14 @@ def truth_model(cfg):
     log = run_pass(ramped(0.6, length=15.0), None, cfg, seed=1, scan=False).log
     on = log.fn > 1.0
     X = log.fn[on, None]
-    return CompensationModel.load(build_artifact(
-        RBFForceModel().fit(X, log.deflection[on]), 0.02,
-        RBFForceModel().fit(X, log.deviation[on]), 0.02))
+    return CompensationModel.load(
+        build_artifact(
+            RBFForceModel().fit(X, log.deflection[on]),
+            0.02,
+            RBFForceModel().fit(X, log.deviation[on]),
+            0.02,
+        )
+    )
 
 
 def test_offset_from_the_profile_matters_in_the_loop():
@@ -62,9 +67,23 @@ def test_offset_from_the_profile_matters_in_the_loop():
 def test_simulate_cli_takes_a_profile(tmp_path):
     profile = save_profile(cell_profile(), tmp_path / "cell.toml")
     out = tmp_path / "run"
-    proc = subprocess.run([LFD, "simulate", "--profile", "straight", "--length", "5",
-                           "--calibration", str(profile), "--out", str(out)],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [
+            LFD,
+            "simulate",
+            "--profile",
+            "straight",
+            "--length",
+            "5",
+            "--calibration",
+            str(profile),
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     import json
 
@@ -72,7 +91,17 @@ def test_simulate_cli_takes_a_profile(tmp_path):
     sim = manifest["simulator"]
     params = sim.get("config", sim)
     assert params["tool_offset_z"] == 120.0 and params["scan_line_spacing"] == 0.5
-    bad = subprocess.run([LFD, "simulate", "--calibration", str(tmp_path / "nope.toml"),
-                          "--out", str(tmp_path / "x")], capture_output=True, text=True)
+    bad = subprocess.run(
+        [
+            LFD,
+            "simulate",
+            "--calibration",
+            str(tmp_path / "nope.toml"),
+            "--out",
+            str(tmp_path / "x"),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
     assert not np.any([p.name == "x" for p in tmp_path.iterdir()])

@@ -16,8 +16,10 @@ from lfd_deburr.errors import InputError
 
 
 def test_rob_round_trip_and_sen_answer():
-    data = rsi.format_rob(1234568, {"RIst": {"X": 1.5, "Y": -2.0, "Z": 3.25, "A": 0.0,
-                                              "B": 0.0, "C": 0.0}, "Delay": {"D": 0}})
+    data = rsi.format_rob(
+        1234568,
+        {"RIst": {"X": 1.5, "Y": -2.0, "Z": 3.25, "A": 0.0, "B": 0.0, "C": 0.0}, "Delay": {"D": 0}},
+    )
     packet = rsi.parse_rob(data)
     assert packet.ipoc == 1234568 and packet.type == "KUKA"
     assert packet.value("RIst.Z") == 3.25
@@ -33,30 +35,37 @@ def test_rob_round_trip_and_sen_answer():
     assert list(children) == ["EStr", "RKorr", "DiO", "IPOC"]  # the configuration's order
 
 
-BILLION_LAUGHS = (b'<?xml version="1.0"?><!DOCTYPE Rob [<!ENTITY a "aaaaaaaaaa">'
-                  b'<!ENTITY b "&a;&a;&a;&a;&a;&a;&a;&a;&a;&a;">]><Rob><IPOC>1</IPOC>'
-                  b'<X>&b;</X></Rob>')
-EXTERNAL = (b'<?xml version="1.0"?><!DOCTYPE Rob [<!ENTITY x SYSTEM "file:///etc/passwd">]>'
-            b'<Rob><IPOC>1</IPOC><X>&x;</X></Rob>')
+BILLION_LAUGHS = (
+    b'<?xml version="1.0"?><!DOCTYPE Rob [<!ENTITY a "aaaaaaaaaa">'
+    b'<!ENTITY b "&a;&a;&a;&a;&a;&a;&a;&a;&a;&a;">]><Rob><IPOC>1</IPOC>'
+    b"<X>&b;</X></Rob>"
+)
+EXTERNAL = (
+    b'<?xml version="1.0"?><!DOCTYPE Rob [<!ENTITY x SYSTEM "file:///etc/passwd">]>'
+    b"<Rob><IPOC>1</IPOC><X>&x;</X></Rob>"
+)
 
 
-@pytest.mark.parametrize("data", [
-    b"",
-    b"<Rob><IPOC>12</IPOC>",  # truncated
-    b"<Rob Type='KUKA'><IPOC>12</IPOC></Rob",  # truncated in the last tag
-    b"\x00\xff\x10garbage",
-    b'<Sen Type="x"><IPOC>1</IPOC></Sen>',  # a foreign (answer) packet
-    b"<Rob><RIst X='1'/></Rob>",  # no IPOC
-    b"<Rob><IPOC>-3</IPOC></Rob>",
-    b"<Rob><IPOC>1e3</IPOC></Rob>",
-    b"<Rob><IPOC>99999999999999999999999</IPOC></Rob>",
-    BILLION_LAUGHS,
-    EXTERNAL,
-    b"<?xml-stylesheet href='x'?><Rob><IPOC>1</IPOC></Rob>",
-    b"<Rob><a><b><c><d>1</d></c></b></a><IPOC>1</IPOC></Rob>",  # nested too deep
-    b"<Rob><IPOC>1</IPOC></Rob>" + b" " * rsi.MAX_PACKET,  # oversize
-    b"<Rob><IPOC>&undefined;</IPOC></Rob>",
-])
+@pytest.mark.parametrize(
+    "data",
+    [
+        b"",
+        b"<Rob><IPOC>12</IPOC>",  # truncated
+        b"<Rob Type='KUKA'><IPOC>12</IPOC></Rob",  # truncated in the last tag
+        b"\x00\xff\x10garbage",
+        b'<Sen Type="x"><IPOC>1</IPOC></Sen>',  # a foreign (answer) packet
+        b"<Rob><RIst X='1'/></Rob>",  # no IPOC
+        b"<Rob><IPOC>-3</IPOC></Rob>",
+        b"<Rob><IPOC>1e3</IPOC></Rob>",
+        b"<Rob><IPOC>99999999999999999999999</IPOC></Rob>",
+        BILLION_LAUGHS,
+        EXTERNAL,
+        b"<?xml-stylesheet href='x'?><Rob><IPOC>1</IPOC></Rob>",
+        b"<Rob><a><b><c><d>1</d></c></b></a><IPOC>1</IPOC></Rob>",  # nested too deep
+        b"<Rob><IPOC>1</IPOC></Rob>" + b" " * rsi.MAX_PACKET,  # oversize
+        b"<Rob><IPOC>&undefined;</IPOC></Rob>",
+    ],
+)
 def test_malformed_or_foreign_rob_is_refused(data):
     with pytest.raises(rsi.RsiError):
         rsi.parse_rob(data)
@@ -64,16 +73,21 @@ def test_malformed_or_foreign_rob_is_refused(data):
 
 # -- RSI configuration --------------------------------------------------------------------
 
+
 def _config(receive: str, sentype: str = "ImFree") -> bytes:
-    return (f"<ROOT><CONFIG><IP_NUMBER>127.0.0.1</IP_NUMBER><PORT>49152</PORT>"
-            f"<SENTYPE>{sentype}</SENTYPE></CONFIG><SEND><ELEMENTS>"
-            f'<ELEMENT TAG="DEF_RIst" TYPE="DOUBLE" INDX="INTERNAL" /></ELEMENTS></SEND>'
-            f"<RECEIVE><ELEMENTS>{receive}</ELEMENTS></RECEIVE></ROOT>").encode()
+    return (
+        f"<ROOT><CONFIG><IP_NUMBER>127.0.0.1</IP_NUMBER><PORT>49152</PORT>"
+        f"<SENTYPE>{sentype}</SENTYPE></CONFIG><SEND><ELEMENTS>"
+        f'<ELEMENT TAG="DEF_RIst" TYPE="DOUBLE" INDX="INTERNAL" /></ELEMENTS></SEND>'
+        f"<RECEIVE><ELEMENTS>{receive}</ELEMENTS></RECEIVE></ROOT>"
+    ).encode()
 
 
 def _korr(holdon: str = "1", axes="XYZABC", type_="DOUBLE") -> str:
-    return "".join(f'<ELEMENT TAG="RKorr.{a}" TYPE="{type_}" INDX="{i}" HOLDON="{holdon}" />'
-                   for i, a in enumerate(axes, 1))
+    return "".join(
+        f'<ELEMENT TAG="RKorr.{a}" TYPE="{type_}" INDX="{i}" HOLDON="{holdon}" />'
+        for i, a in enumerate(axes, 1)
+    )
 
 
 def test_sim_config_is_served():
@@ -92,8 +106,9 @@ def test_config_without_correction_element_is_refused():
 
 def test_unknown_type_is_refused_naming_the_element():
     with pytest.raises(InputError, match="unknown TYPE 'FLOAT'") as err:
-        rsi.parse_rsi_config(_config(_korr() + '<ELEMENT TAG="Foo" TYPE="FLOAT" INDX="8" />'),
-                             "c.xml")
+        rsi.parse_rsi_config(
+            _config(_korr() + '<ELEMENT TAG="Foo" TYPE="FLOAT" INDX="8" />'), "c.xml"
+        )
     assert err.value.field == "c.xml:Foo"
 
 
@@ -133,6 +148,7 @@ def test_config_doctype_and_missing_parts_are_refused():
 
 # -- EGM --------------------------------------------------------------------------------------
 
+
 def test_egm_robot_round_trip_and_abb_field_numbers():
     data = egm.encode_robot(7, 28, pos=(1.0, 2.0, 3.0), force=(1, 2, 3, 4, 5, 6))
     msg = egm.parse_robot(data)
@@ -154,21 +170,24 @@ def test_egm_sensor_wire_layout():
     # EgmPose.pos field 1 (0x0a) of 27 bytes: three doubles x 1, y 2, z 3 (0x09, 0x11, 0x19)
     header = bytes([0x0A, 6, 0x08, 7, 0x10, 28, 0x18, 3])
     assert data.startswith(header)
-    rest = data[len(header):]
+    rest = data[len(header) :]
     assert rest[0] == 0x12 and rest[2] == 0x12 and rest[4] == 0x0A and rest[5] == 27
     assert rest[6] == 0x09 and struct.unpack("<d", rest[7:15])[0] == 0.5
     corr = egm.pb.EgmSensorPathCorr.FromString(egm.encode_path_correction(1, 2, (0, 0, 1), 5))
     assert corr.header.mtype == 4 and corr.pathCorr.age == 5 and corr.pathCorr.pos.z == 1
 
 
-@pytest.mark.parametrize("data", [
-    b"",  # parses as an empty message: no header
-    egm.encode_robot(7, 28)[:-3],  # truncated
-    b"\xff\xff\xff\xff\xff",
-    egm.encode_sensor(1, 2, (0, 0, 0), (0, 0, 0)),  # a sensor message: mtype CORRECTION
-    b"<Rob><IPOC>1</IPOC></Rob>",  # an RSI packet on the EGM port
-    bytes([0x0A, 2, 0x10, 5]),  # a header without seqno
-])
+@pytest.mark.parametrize(
+    "data",
+    [
+        b"",  # parses as an empty message: no header
+        egm.encode_robot(7, 28)[:-3],  # truncated
+        b"\xff\xff\xff\xff\xff",
+        egm.encode_sensor(1, 2, (0, 0, 0), (0, 0, 0)),  # a sensor message: mtype CORRECTION
+        b"<Rob><IPOC>1</IPOC></Rob>",  # an RSI packet on the EGM port
+        bytes([0x0A, 2, 0x10, 5]),  # a header without seqno
+    ],
+)
 def test_malformed_or_foreign_egm_is_refused(data):
     with pytest.raises(egm.EgmError):
         egm.parse_robot(data)
@@ -180,6 +199,7 @@ def test_egm_non_finite_never_reaches_the_wire():
 
 
 # -- Net F/T RDT ---------------------------------------------------------------------------
+
 
 def test_rdt_request_bytes():
     assert netft.encode_request(netft.CMD_START) == bytes.fromhex("1234000200000000")
@@ -194,11 +214,10 @@ def test_rdt_record_round_trip_and_scale():
     assert (rec.rdt_sequence, rec.ft_sequence, rec.status) == (10, 20, 0)
     assert rec.wrench(1e6, 1e6)[:3] == (1.0, -2.5, 21.0)
     saturated = netft.decode_record(netft.encode_record(0, 0, 0, (1e12, -1e12, 0, 0, 0, 0)))
-    assert saturated.counts[:2] == (2 ** 31 - 1, -2 ** 31)
+    assert saturated.counts[:2] == (2**31 - 1, -(2**31))
 
 
-@pytest.mark.parametrize("data", [b"", b"\x12\x34\x00\x02", bytes(35), bytes(37),
-                                  bytes(8)])
+@pytest.mark.parametrize("data", [b"", b"\x12\x34\x00\x02", bytes(35), bytes(37), bytes(8)])
 def test_malformed_rdt_is_refused(data):
     with pytest.raises(netft.RdtError):
         netft.decode_record(data)
@@ -208,6 +227,7 @@ def test_malformed_rdt_is_refused(data):
 
 
 # -- frames ---------------------------------------------------------------------------------
+
 
 def test_known_tilt_and_offset_give_the_expected_rkorr():
     # tool tip 40 mm across the cut from the rotation origin; the controller's TCP is the
@@ -258,9 +278,14 @@ def test_wrench_to_forces_equals_the_calibration_package():
     from calibration.profile import default_profile
 
     rot = rotation_zyx(0.0, 0.0, 180.0)  # sensor mounted upside down
-    profile = default_profile().updated(ft_sensor={
-        "rotation_to_process": rot.tolist(), "bias": [0.5, -0.2, 1.0, 0.01, 0.0, -0.02],
-        "tool_mass": 1.2, "tool_com": [0.0, 3.0, 40.0]})
+    profile = default_profile().updated(
+        ft_sensor={
+            "rotation_to_process": rot.tolist(),
+            "bias": [0.5, -0.2, 1.0, 0.01, 0.0, -0.02],
+            "tool_mass": 1.2,
+            "tool_com": [0.0, 3.0, 40.0],
+        }
+    )
     down = (0.0, 0.0, 1.0)  # gravity in the (upside-down) sensor frame
     convert = WrenchToForces(rot, profile.ft_sensor.bias, 1.2, (0.0, 3.0, 40.0), down)
     wrench = np.array([1.0, 7.0, -30.0, 0.1, 0.2, 0.3])
@@ -268,8 +293,11 @@ def test_wrench_to_forces_equals_the_calibration_package():
 
 
 def test_fast_to_frame_equals_the_matrix_pose():
-    frames = [CorrectionFrame(), CorrectionFrame(rotation_zyx(15.0, 5.0, -7.0), "tip", (35, 12)),
-              CorrectionFrame(rotation_zyx(-120.0, 40.0, 170.0), "origin", (0, 0))]
+    frames = [
+        CorrectionFrame(),
+        CorrectionFrame(rotation_zyx(15.0, 5.0, -7.0), "tip", (35, 12)),
+        CorrectionFrame(rotation_zyx(-120.0, 40.0, 170.0), "origin", (0, 0)),
+    ]
     for frame in frames:
         for dz, dv, dx in [(0.0, 0.0, 0.0), (-0.1, 0.3, 0.01), (0.2, -1.5, -0.3)]:
             rot, t = frame.pose(dz, dv, dx)

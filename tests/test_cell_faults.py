@@ -13,9 +13,17 @@ import time
 
 import numpy as np
 import pytest
+from cell_support import (
+    LOOPBACK,
+    bridge_command,
+    free_udp_port,
+    read_log,
+    start_bridge,
+    stop,
+    write_cell,
+    write_model,
+)
 
-from cell_support import (LOOPBACK, bridge_command, free_udp_port, read_log, start_bridge,
-                          stop, write_cell, write_model)
 from lfd_deburr.cell import netft
 from lfd_deburr.cell.bridge import Bridge, BridgeConfig
 from lfd_deburr.cell.rsi import format_rob, read_rsi_config
@@ -48,9 +56,17 @@ def _policy(model):
 
 
 def _in_thread_bridge(files, model, protocol, relative, log_dir, cell):
-    config = BridgeConfig(protocol, (LOOPBACK, 0), cell.ft_address, dt=DT, relative=relative,
-                          frame=_frame(files), rsi=read_rsi_config(files["rsi_config"]),
-                          log_dir=log_dir, controller_timeout_s=0.3)
+    config = BridgeConfig(
+        protocol,
+        (LOOPBACK, 0),
+        cell.ft_address,
+        dt=DT,
+        relative=relative,
+        frame=_frame(files),
+        rsi=read_rsi_config(files["rsi_config"]),
+        log_dir=log_dir,
+        controller_timeout_s=0.3,
+    )
     bridge = Bridge(config, _policy(model))
     cell.bridge = bridge.address
     results = {}
@@ -61,18 +77,24 @@ def _in_thread_bridge(files, model, protocol, relative, log_dir, cell):
 
 
 @pytest.mark.parametrize("protocol", ["rsi", "egm"])
-def test_relative_and_absolute_corrections_machine_the_same_part(tmp_path, cell_files,
-                                                                 protocol):
+def test_relative_and_absolute_corrections_machine_the_same_part(tmp_path, cell_files, protocol):
     model = write_model(tmp_path / "model.json", None)
     part = make_profile("ramped", length=2.0)
     reference = run_pass(part, _policy(model), CONFIG, seed=1)
     wires = {}
     for relative in (False, True):
         files = cell_files[relative]
-        cell = FakeCell(protocol, (LOOPBACK, 0), relative=relative, frame=_frame(files),
-                        answer_timeout=0.5, realtime=False)
-        bridge, thread, _ = _in_thread_bridge(files, model, protocol, relative,
-                                              tmp_path / f"log-{relative}", cell)
+        cell = FakeCell(
+            protocol,
+            (LOOPBACK, 0),
+            relative=relative,
+            frame=_frame(files),
+            answer_timeout=0.5,
+            realtime=False,
+        )
+        bridge, thread, _ = _in_thread_bridge(
+            files, model, protocol, relative, tmp_path / f"log-{relative}", cell
+        )
         run = cell.run(part, CONFIG, seed=1, scan=False)
         thread.join(10)
         bridge.close()
@@ -98,10 +120,10 @@ def test_stale_ft_holds_then_ramps_to_zero_at_the_rate_limit(tmp_path, cell_file
     def on_cycle(k, c):
         c.pause_ft = k + 1 in pause
 
-    bridge, thread, summary = _in_thread_bridge(files, model, "rsi", False, tmp_path / "log",
-                                                cell)
-    run = cell.run(make_profile("straight", length=1.5), CONFIG, seed=2, scan=False,
-                   on_cycle=on_cycle)
+    bridge, thread, summary = _in_thread_bridge(files, model, "rsi", False, tmp_path / "log", cell)
+    run = cell.run(
+        make_profile("straight", length=1.5), CONFIG, seed=2, scan=False, on_cycle=on_cycle
+    )
     thread.join(10)
     bridge.close()
     cell.close()
@@ -113,7 +135,7 @@ def test_stale_ft_holds_then_ramps_to_zero_at_the_rate_limit(tmp_path, cell_file
     assert 500 <= first <= 520  # after ft_hold_s = 12 ms of silence (3 cycles + jitter)
     assert abs(dz[first - 1]) > 0.05  # compensating when the sensor went quiet
     assert dz[first] == pytest.approx(dz[first - 1])  # held, not jumped
-    ramp = np.abs(np.diff(dz[first:pause.stop - 5]))
+    ramp = np.abs(np.diff(dz[first : pause.stop - 5]))
     assert ramp.max() <= MAX_STEP + 1e-6  # back toward zero no faster than the rate limit
     assert dz[pause.stop - 5] == 0.0  # and reached it
     assert not stale[-50:].any()  # samples again: the policy runs again
@@ -123,29 +145,32 @@ def test_stale_ft_holds_then_ramps_to_zero_at_the_rate_limit(tmp_path, cell_file
 def test_dropped_malformed_and_foreign_packets(tmp_path, cell_files):
     model = write_model(tmp_path / "model.json", None)
     files = cell_files[False]
-    cell = FakeCell("rsi", (LOOPBACK, 0), frame=_frame(files), answer_timeout=0.05,
-                    realtime=False)
+    cell = FakeCell("rsi", (LOOPBACK, 0), frame=_frame(files), answer_timeout=0.05, realtime=False)
     cell.drop_every = 40
     intruder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     intruder.bind((LOOPBACK, 0))
     intruder.settimeout(0.0)
-    junk = [b"<Rob><IPOC>1", b"\x00" * 50, b"<!DOCTYPE x []><Rob><IPOC>1</IPOC></Rob>",
-            b"<Sen Type='x'><IPOC>5</IPOC></Sen>"]
-    bridge, thread, summary = _in_thread_bridge(files, model, "rsi", False, tmp_path / "log",
-                                                cell)
+    junk = [
+        b"<Rob><IPOC>1",
+        b"\x00" * 50,
+        b"<!DOCTYPE x []><Rob><IPOC>1</IPOC></Rob>",
+        b"<Sen Type='x'><IPOC>5</IPOC></Sen>",
+    ]
+    bridge, thread, summary = _in_thread_bridge(files, model, "rsi", False, tmp_path / "log", cell)
     ft_port = bridge.ft_sock.getsockname()
 
     def on_cycle(k, c):
         if k % 50 == 10:  # malformed packets from the controller's own address
             c.ctrl.sendto(junk[(k // 50) % len(junk)], c.bridge)
         if k % 50 == 30:  # a well-formed packet from another address, and a huge force
-            intruder.sendto(format_rob(10 ** 9 + k, {}), c.bridge)
+            intruder.sendto(format_rob(10**9 + k, {}), c.bridge)
             intruder.sendto(netft.encode_record(0, 0, 0, (0, 0, 5e8, 0, 0, 0)), ft_port)
 
     intruder.sendto(b"<Rob>junk", cell.bridge)  # junk first does not become the controller
     time.sleep(0.05)
-    run = cell.run(make_profile("ramped", length=1.0), CONFIG, seed=3, scan=False,
-                   on_cycle=on_cycle)
+    run = cell.run(
+        make_profile("ramped", length=1.0), CONFIG, seed=3, scan=False, on_cycle=on_cycle
+    )
     thread.join(10)
     bridge.close()
     cell.close()
@@ -171,21 +196,22 @@ def test_bridge_restart_mid_pass_never_sends_garbage(tmp_path, cell_files):
     port = free_udp_port()
     cell = FakeCell("rsi", (LOOPBACK, port), frame=_frame(files), relative=True)
     logs = [tmp_path / "log-1", tmp_path / "log-2"]
-    procs = [start_bridge(bridge_command("rsi", port, cell.ft_address[1], files, model,
-                                         logs[0]))]
+    procs = [start_bridge(bridge_command("rsi", port, cell.ft_address[1], files, model, logs[0]))]
     killed_at = []
 
     def on_cycle(k, c):
         if k == 700:  # 2.8 s into the pass: kill -9, start a fresh bridge on the same port
             os.kill(procs[0].pid, signal.SIGKILL)
             killed_at.append(k)
-            procs.append(start_bridge(bridge_command("rsi", port, c.ft_address[1], files,
-                                                     model, logs[1])))
+            procs.append(
+                start_bridge(bridge_command("rsi", port, c.ft_address[1], files, model, logs[1]))
+            )
 
     try:
         cell.wait_for_bridge(timeout=60)
-        run = cell.run(make_profile("straight", length=6.0), CONFIG, seed=4, scan=False,
-                       on_cycle=on_cycle)
+        run = cell.run(
+            make_profile("straight", length=6.0), CONFIG, seed=4, scan=False, on_cycle=on_cycle
+        )
         procs[1].communicate(timeout=30)
     finally:
         for p in procs:
@@ -207,8 +233,7 @@ def test_bridge_restart_mid_pass_never_sends_garbage(tmp_path, cell_files):
 def test_calibration_mismatch_is_refused_unless_accepted(tmp_path, cell_files):
     files = cell_files[False]
     model = write_model(tmp_path / "model.json", "sha256:" + "0" * 64)
-    cmd = bridge_command("rsi", free_udp_port(), free_udp_port(), files, model,
-                         tmp_path / "log")
+    cmd = bridge_command("rsi", free_udp_port(), free_udp_port(), files, model, tmp_path / "log")
     proc = start_bridge(cmd)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 2
@@ -223,10 +248,14 @@ def test_calibration_mismatch_is_refused_unless_accepted(tmp_path, cell_files):
 
 def test_unsafe_rsi_config_is_refused_at_start_up(tmp_path, cell_files):
     files = cell_files[False]
-    files["rsi_config"].write_bytes(files["rsi_config"].read_bytes().replace(b'HOLDON="1"',
-                                                                            b'HOLDON="0"'))
-    proc = start_bridge(bridge_command("rsi", free_udp_port(), free_udp_port(), files, None,
-                                       tmp_path / "log", "none"))
+    files["rsi_config"].write_bytes(
+        files["rsi_config"].read_bytes().replace(b'HOLDON="1"', b'HOLDON="0"')
+    )
+    proc = start_bridge(
+        bridge_command(
+            "rsi", free_udp_port(), free_udp_port(), files, None, tmp_path / "log", "none"
+        )
+    )
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 2
     assert "RKorr.X" in err and "jumps back" in err
@@ -236,10 +265,23 @@ def test_egm_with_the_force_in_the_controllers_message(tmp_path, cell_files):
     files = cell_files[False]
     model = write_model(tmp_path / "model.json", None)
     part = make_profile("ramped", length=1.5)
-    cell = FakeCell("egm", (LOOPBACK, 0), frame=_frame(files), answer_timeout=0.5,
-                    realtime=False, ft_in_robot=True)
-    config = BridgeConfig("egm", (LOOPBACK, 0), None, dt=DT, frame=_frame(files),
-                          log_dir=tmp_path / "log", controller_timeout_s=0.3)
+    cell = FakeCell(
+        "egm",
+        (LOOPBACK, 0),
+        frame=_frame(files),
+        answer_timeout=0.5,
+        realtime=False,
+        ft_in_robot=True,
+    )
+    config = BridgeConfig(
+        "egm",
+        (LOOPBACK, 0),
+        None,
+        dt=DT,
+        frame=_frame(files),
+        log_dir=tmp_path / "log",
+        controller_timeout_s=0.3,
+    )
     bridge = Bridge(config, _policy(model))
     cell.bridge = bridge.address
     thread = threading.Thread(target=bridge.run, daemon=True)

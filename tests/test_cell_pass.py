@@ -13,9 +13,17 @@ import json
 
 import numpy as np
 import pytest
+from cell_support import (
+    LOOPBACK,
+    bridge_command,
+    free_udp_port,
+    read_log,
+    start_bridge,
+    stop,
+    write_cell,
+    write_model,
+)
 
-from cell_support import (LOOPBACK, bridge_command, free_udp_port, read_log, start_bridge,
-                          stop, write_cell, write_model)
 from lfd_deburr.cell.sim import FakeCell
 from lfd_deburr.control import load_policy
 from lfd_deburr.sim.config import SimConfig
@@ -43,11 +51,17 @@ def test_whole_part_through_the_bridge_equals_the_in_process_run(tmp_path, proto
     config = SimConfig(tool_offset_x=40.0)
     part = make_profile("ramped", length=LENGTH)
 
-    cell = FakeCell(protocol, (LOOPBACK, free_udp_port()), (LOOPBACK, 0), frame=_frame(files),
-                    answer_timeout=1.0)  # lateness is the benchmark's to measure
+    cell = FakeCell(
+        protocol,
+        (LOOPBACK, free_udp_port()),
+        (LOOPBACK, 0),
+        frame=_frame(files),
+        answer_timeout=1.0,
+    )  # lateness is the benchmark's to measure
     log_dir = tmp_path / "log"
-    proc = start_bridge(bridge_command(protocol, cell.bridge[1], cell.ft_address[1], files,
-                                       model, log_dir))
+    proc = start_bridge(
+        bridge_command(protocol, cell.bridge[1], cell.ft_address[1], files, model, log_dir)
+    )
     try:
         cell.wait_for_bridge(timeout=60)
         run = cell.run(part, config, seed=SEED)

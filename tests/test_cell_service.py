@@ -9,10 +9,9 @@ import threading
 
 import httpx
 import pytest
-
-from cell_support import (LOOPBACK, bridge_command, free_udp_port, start_bridge, stop,
-                          write_cell)
+from cell_support import LOOPBACK, bridge_command, free_udp_port, start_bridge, stop, write_cell
 from service_support import SAMPLES, ThreadServer, auth, make_key, wait_job, zip_dataset
+
 from lfd_deburr.cell.bridge import Bridge, BridgeConfig
 from lfd_deburr.cell.remote import fetch_artifact, serve_metrics
 from lfd_deburr.cell.rsi import read_rsi_config
@@ -28,11 +27,19 @@ def service(tmp_path_factory):
     server = ThreadServer(tmp_path_factory.mktemp("cell-service")).start()
     try:
         with httpx.Client(base_url=server.base, headers=auth(), timeout=60) as client:
-            r = client.post("/v1/datasets", files={"bundle": (
-                "ramp.zip", zip_dataset(SAMPLES / "ramp-450", "ramp-450"))})
+            r = client.post(
+                "/v1/datasets",
+                files={"bundle": ("ramp.zip", zip_dataset(SAMPLES / "ramp-450", "ramp-450"))},
+            )
             assert r.status_code == 201, r.text
-            r = client.post("/v1/models", json={"name": "ramp", "dataset_ids": [r.json()["id"]],
-                                                "config": {"estimator": "rbf", "angular": True}})
+            r = client.post(
+                "/v1/models",
+                json={
+                    "name": "ramp",
+                    "dataset_ids": [r.json()["id"]],
+                    "config": {"estimator": "rbf", "angular": True},
+                },
+            )
             assert r.status_code == 202, r.text
             doc = wait_job(client, f"/v1/models/{r.json()['id']}")
             assert doc["status"] == "ready", doc
@@ -70,13 +77,31 @@ def test_bridge_with_the_service_runs_a_pass_and_hands_over_its_log(service, tmp
     files = write_cell(tmp_path / "cell", tool_offset=(0.0, 0.0), yaw_deg=0.0)
     from lfd_deburr.cell.cli import _cell_file, _frame
 
-    cell = FakeCell("rsi", (LOOPBACK, free_udp_port()),
-                    frame=_frame(_cell_file(files["cell"]), files["profile"]),
-                    answer_timeout=0.5, realtime=False)
-    cmd = bridge_command("rsi", cell.bridge[1], cell.ft_address[1], files, None,
-                         tmp_path / "log", "dmp-al", "--service", service.base, "--model-id",
-                         service.model_id, "--key", service.key, "--cache-dir",
-                         str(tmp_path / "cache"), "--accept-calibration-mismatch")
+    cell = FakeCell(
+        "rsi",
+        (LOOPBACK, free_udp_port()),
+        frame=_frame(_cell_file(files["cell"]), files["profile"]),
+        answer_timeout=0.5,
+        realtime=False,
+    )
+    cmd = bridge_command(
+        "rsi",
+        cell.bridge[1],
+        cell.ft_address[1],
+        files,
+        None,
+        tmp_path / "log",
+        "dmp-al",
+        "--service",
+        service.base,
+        "--model-id",
+        service.model_id,
+        "--key",
+        service.key,
+        "--cache-dir",
+        str(tmp_path / "cache"),
+        "--accept-calibration-mismatch",
+    )
     proc = start_bridge(cmd)
     try:
         cell.wait_for_bridge(timeout=60)
@@ -91,8 +116,9 @@ def test_bridge_with_the_service_runs_a_pass_and_hands_over_its_log(service, tmp
     assert summary["cycles"] == run.answers == len(run.result.log)
     # handed to the service as a pass-log dataset, and the log stays on disk, closed
     assert summary["uploaded"] is not None, err
-    with httpx.Client(base_url=service.base, headers={"Authorization": f"Bearer {service.key}"},
-                      timeout=30) as c:
+    with httpx.Client(
+        base_url=service.base, headers={"Authorization": f"Bearer {service.key}"}, timeout=30
+    ) as c:
         doc = c.get(f"/v1/datasets/{summary['uploaded']}").json()
     assert doc["kind"] == "pass-log" and doc["summary"]["n_cycles"] == summary["cycles"], doc
     manifest = json.loads((tmp_path / "log" / "manifest.json").read_text())
@@ -103,9 +129,14 @@ def test_metrics_endpoint_reports_the_counters(tmp_path):
     (tmp_path / "cell").mkdir()
     files = write_cell(tmp_path / "cell")
     cell = FakeCell("rsi", (LOOPBACK, 0), answer_timeout=0.5, realtime=False)
-    config = BridgeConfig("rsi", (LOOPBACK, 0), cell.ft_address,
-                          rsi=read_rsi_config(files["rsi_config"]), log_dir=tmp_path / "log",
-                          controller_timeout_s=0.3)
+    config = BridgeConfig(
+        "rsi",
+        (LOOPBACK, 0),
+        cell.ft_address,
+        rsi=read_rsi_config(files["rsi_config"]),
+        log_dir=tmp_path / "log",
+        controller_timeout_s=0.3,
+    )
     bridge = Bridge(config, NullPolicy(0.004))
     cell.bridge = bridge.address
     server = serve_metrics(bridge.counters, LOOPBACK, 0)
@@ -121,4 +152,6 @@ def test_metrics_endpoint_reports_the_counters(tmp_path):
         bridge.close()
         cell.close()
     assert f"lfd_bridge_cycles_total {run.answers}" in text
-    assert "# TYPE lfd_bridge_malformed_total counter" in text and "lfd_bridge_last_fn_newtons" in text
+    assert (
+        "# TYPE lfd_bridge_malformed_total counter" in text and "lfd_bridge_last_fn_newtons" in text
+    )

@@ -11,28 +11,68 @@ import threading
 import time
 
 import pytest
-
-from service.client import ApiError, AsyncClient, Client
 from service_support import ADMIN_KEY, ROOT, SAMPLES, ThreadServer, free_port
 
-HEAVY = ("numpy", "scipy", "sklearn", "open3d", "matplotlib", "pandas", "lfd_deburr",
-         "calibration", "fastapi", "pydantic", "sqlalchemy")
+from service.client import ApiError, AsyncClient, Client
+
+HEAVY = (
+    "numpy",
+    "scipy",
+    "sklearn",
+    "open3d",
+    "matplotlib",
+    "pandas",
+    "lfd_deburr",
+    "calibration",
+    "fastapi",
+    "pydantic",
+    "sqlalchemy",
+)
 #: what the client may load besides the standard library: httpx and its helpers (click,
 #: rich and pygments are httpx's command line, loaded when installed), websockets, tenacity
-ALLOWED = {"service", "httpx", "httpcore", "anyio", "sniffio", "certifi", "idna", "h11", "h2",
-           "hpack", "hyperframe", "socksio", "brotli", "zstandard", "websockets", "tenacity",
-           "typing_extensions", "exceptiongroup", "click", "rich", "pygments", "markdown_it",
-           "mdurl"}
+ALLOWED = {
+    "service",
+    "httpx",
+    "httpcore",
+    "anyio",
+    "sniffio",
+    "certifi",
+    "idna",
+    "h11",
+    "h2",
+    "hpack",
+    "hyperframe",
+    "socksio",
+    "brotli",
+    "zstandard",
+    "websockets",
+    "tenacity",
+    "typing_extensions",
+    "exceptiongroup",
+    "click",
+    "rich",
+    "pygments",
+    "markdown_it",
+    "mdurl",
+}
 
 
 def test_import_is_light():
-    code = ("import json, sys, time; t = time.perf_counter(); before = set(sys.modules); "
-            "import service.client; print(time.perf_counter() - t); "
-            f"print([m for m in {HEAVY!r} if m in sys.modules]); "
-            "print(json.dumps(sorted({m.split('.')[0] for m in set(sys.modules) - before} "
-            "- set(sys.stdlib_module_names))))")
-    out = subprocess.run([sys.executable, "-X", "importtime", "-c", code], capture_output=True,
-                         text=True, cwd=ROOT, check=True, env={"PYTHONPATH": str(ROOT)})
+    code = (
+        "import json, sys, time; t = time.perf_counter(); before = set(sys.modules); "
+        "import service.client; print(time.perf_counter() - t); "
+        f"print([m for m in {HEAVY!r} if m in sys.modules]); "
+        "print(json.dumps(sorted({m.split('.')[0] for m in set(sys.modules) - before} "
+        "- set(sys.stdlib_module_names))))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-X", "importtime", "-c", code],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        check=True,
+        env={"PYTHONPATH": str(ROOT)},
+    )
     seconds, heavy, loaded = out.stdout.splitlines()
     assert heavy == "[]", heavy
     assert {m for m in json.loads(loaded) if not m.startswith("_")} <= ALLOWED, loaded
@@ -58,8 +98,9 @@ def test_sync_client_trains_waits_with_progress_and_streams(server):
         dataset = api.upload_dataset(SAMPLES / "ramp-450")
         job = api.train("client", [dataset["id"]], {"estimator": "rbf"})
         assert job["status"] in ("queued", "running")
-        model = api.wait(f"/v1/models/{job['id']}", timeout=300, interval=0.05,
-                         on_progress=seen.append)
+        model = api.wait(
+            f"/v1/models/{job['id']}", timeout=300, interval=0.05, on_progress=seen.append
+        )
         assert model["status"] == "ready" and seen[-1] == model
         progress = [m["progress"] for m in seen]
         assert progress == sorted(progress) and len({m["stage"] for m in seen}) >= 2
@@ -102,6 +143,7 @@ def test_async_client_does_the_same(server):
 # -- retries: a stand-in service (a real uvicorn) that is not ready yet --------------------
 def _flaky_app(unavailable: int, hits: list):
     """An ASGI app answering 503 problem+json to the first ``unavailable`` requests."""
+
     async def app(scope, receive, send):
         if scope["type"] == "lifespan":
             while True:
@@ -111,11 +153,20 @@ def _flaky_app(unavailable: int, hits: list):
                     return
         hits.append(time.monotonic())
         busy = len(hits) <= unavailable
-        body = json.dumps({"status": 503, "title": "Service Unavailable", "detail": "starting"}
-                          if busy else {"status": "ok"}).encode()
-        await send({"type": "http.response.start", "status": 503 if busy else 200,
-                    "headers": [(b"content-type", b"application/json")]})
+        body = json.dumps(
+            {"status": 503, "title": "Service Unavailable", "detail": "starting"}
+            if busy
+            else {"status": "ok"}
+        ).encode()
+        await send(
+            {
+                "type": "http.response.start",
+                "status": 503 if busy else 200,
+                "headers": [(b"content-type", b"application/json")],
+            }
+        )
         await send({"type": "http.response.body", "body": body})
+
     return app
 
 
@@ -123,10 +174,12 @@ class _Serve:
     def __init__(self, app, port, delay=0.0):
         import uvicorn
 
-        self.server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port,
-                                                    log_level="warning"))
-        self.thread = threading.Thread(target=lambda: (time.sleep(delay), self.server.run()),
-                                       daemon=True)
+        self.server = uvicorn.Server(
+            uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning")
+        )
+        self.thread = threading.Thread(
+            target=lambda: (time.sleep(delay), self.server.run()), daemon=True
+        )
 
     def __enter__(self):
         self.thread.start()
@@ -140,8 +193,10 @@ class _Serve:
 def test_503_is_retried_with_growing_waits():
     hits = []
     port = free_port()
-    with _Serve(_flaky_app(3, hits), port), \
-            Client(f"http://127.0.0.1:{port}", "k", backoff=0.1, retries=5) as api:
+    with (
+        _Serve(_flaky_app(3, hits), port),
+        Client(f"http://127.0.0.1:{port}", "k", backoff=0.1, retries=5) as api,
+    ):
         time.sleep(0.5)
         assert api.get("/v1/health") == {"status": "ok"}
     assert len(hits) == 4
@@ -152,8 +207,10 @@ def test_503_is_retried_with_growing_waits():
 def test_a_service_that_stays_503_gives_its_problem():
     hits = []
     port = free_port()
-    with _Serve(_flaky_app(100, hits), port), \
-            Client(f"http://127.0.0.1:{port}", "k", backoff=0.01, retries=2) as api:
+    with (
+        _Serve(_flaky_app(100, hits), port),
+        Client(f"http://127.0.0.1:{port}", "k", backoff=0.01, retries=2) as api,
+    ):
         time.sleep(0.5)
         with pytest.raises(ApiError) as err:
             api.get("/v1/models")
@@ -164,7 +221,9 @@ def test_connect_errors_are_retried_until_the_service_is_up():
     hits = []
     port = free_port()
     started = time.monotonic()
-    with Client(f"http://127.0.0.1:{port}", "k", retries=5) as api, \
-            _Serve(_flaky_app(0, hits), port, delay=1.0):
+    with (
+        Client(f"http://127.0.0.1:{port}", "k", retries=5) as api,
+        _Serve(_flaky_app(0, hits), port, delay=1.0),
+    ):
         assert api.get("/v1/health") == {"status": "ok"}
     assert time.monotonic() - started >= 1.0 and len(hits) == 1

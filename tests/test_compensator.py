@@ -9,8 +9,18 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from lfd_deburr.control import (
-    DeflectionCompensator, Flag, Limits, Measurement, NullPolicy, first_order_step,
-    flag_names, load_policy, make_policy, policy_names, tip_compensation)
+    DeflectionCompensator,
+    Flag,
+    Limits,
+    Measurement,
+    NullPolicy,
+    first_order_step,
+    flag_names,
+    load_policy,
+    make_policy,
+    policy_names,
+    tip_compensation,
+)
 from lfd_deburr.errors import InputError
 from lfd_deburr.force_models import BayesForceModel, ForceTable, RBFForceModel
 from lfd_deburr.training import CompensationModel, build_artifact, read_artifact
@@ -34,8 +44,9 @@ def artifact(models):
 
 
 def run(policy, forces, dt=DT, t0=0.0):
-    return [policy.step(Measurement(t0 + dt * (k + 1), fn, 0.35 * fn)) for k, fn in
-            enumerate(forces)]
+    return [
+        policy.step(Measurement(t0 + dt * (k + 1), fn, 0.35 * fn)) for k, fn in enumerate(forces)
+    ]
 
 
 def test_first_order_step_reaches_g_plus_f_over_alpha():
@@ -56,8 +67,14 @@ def test_exact_step_never_overshoots(elapsed, s0, f):
 
 def test_compensator_reaches_the_predicted_deflection(models):
     deflection, deviation = models
-    policy = DeflectionCompensator(ForceTable(deflection), DT, tau_z=0.05,
-                                   deviation=ForceTable(deviation), tau_v=0.08, alpha_v=2.0)
+    policy = DeflectionCompensator(
+        ForceTable(deflection),
+        DT,
+        tau_z=0.05,
+        deviation=ForceTable(deviation),
+        tau_v=0.08,
+        alpha_v=2.0,
+    )
     c = run(policy, [20.0] * 2000)[-1]
     delta = deflection.predict([[20.0]])[0]
     theta = deviation.predict([[20.0]])[0]
@@ -71,8 +88,7 @@ def test_compensator_reaches_the_predicted_deflection(models):
 
 def test_compensator_matches_first_order_step(models):
     table = ForceTable(models[0])
-    policy = DeflectionCompensator(table, DT, tau_z=0.03, angular=False,
-                                   limits=Limits.unbounded())
+    policy = DeflectionCompensator(table, DT, tau_z=0.03, angular=False, limits=Limits.unbounded())
     rng = np.random.default_rng(3)
     t, state = 0.0, 0.0
     for k in range(500):
@@ -89,7 +105,10 @@ def test_time_constant_shapes_the_response(models):
     table = ForceTable(models[0])
     fast = DeflectionCompensator(table, DT, tau_z=0.02, angular=False)
     slow = DeflectionCompensator(table, DT, tau_z=0.2, angular=False)
-    after = lambda p: run(p, [20.0] * 25)[-1].dz  # 0.1 s
+
+    def after(p):
+        return run(p, [20.0] * 25)[-1].dz  # 0.1 s
+
     target = -table(20.0)
     assert abs(after(fast) - target) < 0.01 * abs(target)  # 5 τ: settled
     assert after(slow) == pytest.approx(target * (1 - math.exp(-0.1 / 0.2)), rel=1e-9)
@@ -101,8 +120,12 @@ def rotation_about_y(angle_rad):
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
-@given(dv=st.floats(-10, 10), d_x=st.floats(-300, 300), d_z=st.floats(-300, 300),
-       origin=st.tuples(st.floats(-500, 500), st.floats(-500, 500)))
+@given(
+    dv=st.floats(-10, 10),
+    d_x=st.floats(-300, 300),
+    d_z=st.floats(-300, 300),
+    origin=st.tuples(st.floats(-500, 500), st.floats(-500, 500)),
+)
 def test_pure_rotation_keeps_tool_tip(dv, d_x, d_z, origin):
     # docs/design.md §3: a tilt v (positive from +x toward +z) is a right-hand rotation about +y
     # by −v. The tip sits at origin + R p; after tilting by dv and translating by
@@ -125,10 +148,12 @@ def test_positive_tilt_raises_the_plus_x_side():
 def test_dmp_al_applies_the_tool_offset_kinematics(models):
     deflection, deviation = models
     offset = (12.0, 150.0)
-    policy = DeflectionCompensator(ForceTable(deflection), DT, tau_z=0.05,
-                                   deviation=ForceTable(deviation), tool_offset=offset)
-    plain = DeflectionCompensator(ForceTable(deflection), DT, tau_z=0.05,
-                                  deviation=ForceTable(deviation))
+    policy = DeflectionCompensator(
+        ForceTable(deflection), DT, tau_z=0.05, deviation=ForceTable(deviation), tool_offset=offset
+    )
+    plain = DeflectionCompensator(
+        ForceTable(deflection), DT, tau_z=0.05, deviation=ForceTable(deviation)
+    )
     c, c0 = run(policy, [22.0] * 500)[-1], run(plain, [22.0] * 500)[-1]
     shift_x, shift_z = tip_compensation(c.dv, *offset)
     assert c.dv == c0.dv and c0.dx == 0.0
@@ -136,16 +161,25 @@ def test_dmp_al_applies_the_tool_offset_kinematics(models):
     assert abs(c.dx) > 0.1  # 150 mm lever × 0.2° ≈ 0.5 mm: the coupling matters
 
 
-@given(forces=st.lists(st.floats(-1e9, 1e9, allow_nan=False), min_size=1, max_size=60),
-       max_dz=st.floats(0.01, 2.0), max_dv=st.floats(0.01, 5.0), max_rate=st.floats(0.1, 100.0))
+@given(
+    forces=st.lists(st.floats(-1e9, 1e9, allow_nan=False), min_size=1, max_size=60),
+    max_dz=st.floats(0.01, 2.0),
+    max_dv=st.floats(0.01, 5.0),
+    max_rate=st.floats(0.1, 100.0),
+)
 def test_bounded_force_gives_bounded_correction(models, forces, max_dz, max_dv, max_rate):
     deflection, deviation = models
     limits = Limits(max_dz=max_dz, max_dv=max_dv, max_rate=max_rate)
-    policy = DeflectionCompensator(ForceTable(deflection), DT, tau_z=0.05,
-                                   deviation=ForceTable(deviation), limits=limits)
-    free = DeflectionCompensator(ForceTable(deflection), DT, tau_z=0.05,
-                                 deviation=ForceTable(deviation),
-                                 limits=Limits.unbounded())
+    policy = DeflectionCompensator(
+        ForceTable(deflection), DT, tau_z=0.05, deviation=ForceTable(deviation), limits=limits
+    )
+    free = DeflectionCompensator(
+        ForceTable(deflection),
+        DT,
+        tau_z=0.05,
+        deviation=ForceTable(deviation),
+        limits=Limits.unbounded(),
+    )
     bound_z = ForceTable(deflection).model.predict(np.linspace(0, 40, 4001)[:, None]).max()
     previous = 0.0
     for c, c_free in zip(run(policy, forces), run(free, forces)):
@@ -158,9 +192,13 @@ def test_bounded_force_gives_bounded_correction(models, forces, max_dz, max_dv, 
 
 def test_flags(models):
     deflection, deviation = models
-    policy = DeflectionCompensator(ForceTable(deflection), DT, tau_z=0.05,
-                                   deviation=ForceTable(deviation),
-                                   limits=Limits(max_rate=0.5))
+    policy = DeflectionCompensator(
+        ForceTable(deflection),
+        DT,
+        tau_z=0.05,
+        deviation=ForceTable(deviation),
+        limits=Limits(max_rate=0.5),
+    )
     assert run(policy, [45.0])[0].flags & Flag.FORCE_LIMIT
     policy.reset()
     c = run(policy, [35.0])[0]  # above the 30 N the model was trained to
@@ -184,8 +222,12 @@ def test_bad_measurements_never_raise(models):
     policy = DeflectionCompensator(ForceTable(models[0]), DT, tau_z=0.05, angular=False)
     good = run(policy, [20.0] * 10)[-1]
     t = 10 * DT
-    for bad in (Measurement(t + DT, math.nan, 0.0), Measurement(t + DT, 20.0, math.inf),
-                Measurement(math.nan, 20.0, 0.0), Measurement(t + DT, -math.inf, 0.0)):
+    for bad in (
+        Measurement(t + DT, math.nan, 0.0),
+        Measurement(t + DT, 20.0, math.inf),
+        Measurement(math.nan, 20.0, 0.0),
+        Measurement(t + DT, -math.inf, 0.0),
+    ):
         c = policy.step(bad)
         assert (c.dz, c.dv, c.dx) == (good.dz, good.dv, good.dx)  # zero change
         assert c.flags == Flag.INVALID_INPUT
@@ -206,9 +248,14 @@ def test_model_error_holds_the_last_correction(models):
 def test_artifact_round_trip_gives_identical_corrections(tmp_path, models, artifact):
     path = tmp_path / "model.json"
     path.write_text(json.dumps(artifact))
-    in_memory = DeflectionCompensator(ForceTable(models[0]), DT, tau_z=0.05,
-                                      deviation=ForceTable(models[1]), tau_v=0.08,
-                                      tool_offset=(5.0, 80.0))
+    in_memory = DeflectionCompensator(
+        ForceTable(models[0]),
+        DT,
+        tau_z=0.05,
+        deviation=ForceTable(models[1]),
+        tau_v=0.08,
+        tool_offset=(5.0, 80.0),
+    )
     loaded = load_policy(str(path), policy="dmp-al", dt=DT, tool_offset=(5.0, 80.0))
     forces = np.random.default_rng(5).uniform(0, 42, 1000)
     assert run(loaded, forces) == run(in_memory, forces)  # bit for bit, flags included
@@ -219,27 +266,33 @@ def test_policies_by_name(artifact):
     assert make_policy("dmp-l", DT, model=model).name == "dmp-l"
     assert isinstance(make_policy("none", DT), NullPolicy)
     assert {"dmp-l", "dmp-al", "none", "pid", "adrc", "switching", "admittance"} <= set(
-        policy_names())
+        policy_names()
+    )
     p1, p2 = model.policy("dmp-al", DT), model.policy("dmp-al", DT)
     run(p1, [20.0] * 10)
     assert p2.state == (0.0, 0.0)  # sessions on one model are independent
 
 
-@pytest.mark.parametrize("call, field", [
-    (lambda a: make_policy("dmp-xl", DT), "policy"),
-    (lambda a: make_policy("dmp-l", DT), "model"),
-    (lambda a: make_policy("none", 0.0), "dt"),
-    (lambda a: make_policy("none", -1.0), "dt"),
-    (lambda a: load_policy(a, "dmp-al", dt=math.nan), "dt"),
-    (lambda a: load_policy("/nonexistent/model.json"), "artifact"),
-    (lambda a: load_policy({**a, "format": "other"}), "format"),
-    (lambda a: load_policy({**a, "deflection": {"model": {}, "tau": 0.05}}), "model.format"),
-    (lambda a: load_policy({**a, "deflection": {**a["deflection"], "tau": -1}}),
-     "deflection.tau"),
-    (lambda a: load_policy({**a, "deviation": None}, "dmp-al"), "policy"),
-    (lambda a: load_policy(a, tool_offset=(math.nan, 0.0)), "tool_offset.dx"),
-    (lambda a: Limits(max_dz=-1.0), "max_dz"),
-])
+@pytest.mark.parametrize(
+    "call, field",
+    [
+        (lambda a: make_policy("dmp-xl", DT), "policy"),
+        (lambda a: make_policy("dmp-l", DT), "model"),
+        (lambda a: make_policy("none", 0.0), "dt"),
+        (lambda a: make_policy("none", -1.0), "dt"),
+        (lambda a: load_policy(a, "dmp-al", dt=math.nan), "dt"),
+        (lambda a: load_policy("/nonexistent/model.json"), "artifact"),
+        (lambda a: load_policy({**a, "format": "other"}), "format"),
+        (lambda a: load_policy({**a, "deflection": {"model": {}, "tau": 0.05}}), "model.format"),
+        (
+            lambda a: load_policy({**a, "deflection": {**a["deflection"], "tau": -1}}),
+            "deflection.tau",
+        ),
+        (lambda a: load_policy({**a, "deviation": None}, "dmp-al"), "policy"),
+        (lambda a: load_policy(a, tool_offset=(math.nan, 0.0)), "tool_offset.dx"),
+        (lambda a: Limits(max_dz=-1.0), "max_dz"),
+    ],
+)
 def test_bad_arguments_name_the_field(artifact, call, field):
     with pytest.raises(InputError, match=field):
         call(artifact)

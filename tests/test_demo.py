@@ -16,7 +16,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from service_support import ADMIN_KEY, ThreadServer
 
 LFD = str(Path(sys.executable).with_name("lfd-deburr"))
@@ -24,15 +23,18 @@ LFD = str(Path(sys.executable).with_name("lfd-deburr"))
 
 def test_help_lists_the_commands():
     out = subprocess.run([LFD, "--help"], capture_output=True, text=True, check=True).stdout
-    for command in ("demo", "simulate", "report", "calibrate", "train", "inspect", "serve",
-                    "keys"):
+    for command in ("demo", "simulate", "report", "calibrate", "train", "inspect", "serve", "keys"):
         assert command in out
 
 
 def test_short_demo_through_the_service_shows_the_method_works(tmp_path):
     out = tmp_path / "demo"
-    proc = subprocess.run([LFD, "demo", "--workpiece", "ramped-450", "--length", "12",
-                           "--out", str(out)], capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [LFD, "demo", "--workpiece", "ramped-450", "--length", "12", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     doc = json.loads((out / "demo.json").read_text())
     rows = {r["label"]: r for r in doc["rows"]}
@@ -41,9 +43,15 @@ def test_short_demo_through_the_service_shows_the_method_works(tmp_path):
     # The product's policies ran over the service: every cycle of the pass was answered by
     # it. The comparison processes ran in-process, and say so.
     where = {p["label"]: p["where"] for p in doc["passes"]}
-    assert where == {"SGP": "in-process", "DMP-L": "service", "DMP-AL": "service",
-                     "PID": "in-process", "ADRC": "in-process", "Switching": "in-process",
-                     "Admittance": "in-process"}
+    assert where == {
+        "SGP": "in-process",
+        "DMP-L": "service",
+        "DMP-AL": "service",
+        "PID": "in-process",
+        "ADRC": "in-process",
+        "Switching": "in-process",
+        "Admittance": "in-process",
+    }
     for p in doc["passes"]:
         if p["where"] == "service":
             assert p["cycles"] == p["log_cycles"] and p["server_step_us"]["samples"] > 0
@@ -69,8 +77,13 @@ def test_short_demo_through_the_service_shows_the_method_works(tmp_path):
         assert row and row.group(1) == ran, label
     assert "ran in-process (marked so in the tables)" in page
     # The figures beside the tables: the overlay of SGP, DMP-L and DMP-AL, the reductions.
-    images = dict(re.findall(r"<img id='([^']+)' alt='[^']*' "
-                             r"src='data:image/png;base64,([^']+)'>", page))
+    images = dict(
+        re.findall(
+            r"<img id='([^']+)' alt='[^']*' "
+            r"src='data:image/png;base64,([^']+)'>",
+            page,
+        )
+    )
     assert set(images) == {"reductions", "overlay-ramped-450"}
     for data in images.values():
         assert base64.b64decode(data).startswith(b"\x89PNG\r\n\x1a\n")
@@ -101,9 +114,21 @@ def test_in_process_baselines_leave_the_same_part_as_the_service(server, tmp_pat
     from lfd_deburr.sim import SimConfig
     from service.demo import _machine
 
-    runs = {over: _machine(server.base, ADMIN_KEY, None, "ramped-450", process, 3, 3.0,
-                           SimConfig(), tmp_path / str(over), over_service=over)
-            for over in (True, False)}
+    runs = {
+        over: _machine(
+            server.base,
+            ADMIN_KEY,
+            None,
+            "ramped-450",
+            process,
+            3,
+            3.0,
+            SimConfig(),
+            tmp_path / str(over),
+            over_service=over,
+        )
+        for over in (True, False)
+    }
     remote, local = runs[True], runs[False]
     assert (remote["where"], local["where"]) == ("service", "in-process")
     assert remote["cycles"] == remote["log_cycles"] == local["cycles"] > 1000
@@ -117,10 +142,27 @@ def test_demo_port_and_data_dir(tmp_path):
 
     port = free_port()
     data_dir = tmp_path / "service-data"
-    proc = subprocess.run([LFD, "demo", "--workpiece", "ramped-450", "--process", "none",
-                           "--length", "4", "--out", str(tmp_path / "demo"), "--port", str(port),
-                           "--data-dir", str(data_dir)], capture_output=True, text=True,
-                          timeout=300)
+    proc = subprocess.run(
+        [
+            LFD,
+            "demo",
+            "--workpiece",
+            "ramped-450",
+            "--process",
+            "none",
+            "--length",
+            "4",
+            "--out",
+            str(tmp_path / "demo"),
+            "--port",
+            str(port),
+            "--data-dir",
+            str(data_dir),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     assert f"service on http://127.0.0.1:{port} " in proc.stdout
     import sqlite3

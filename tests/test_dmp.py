@@ -31,8 +31,10 @@ def imitation_demos(n=1001):
     return {
         "minimum-jerk": (t, np.c_[s, -0.5 * s]),
         "s-curve": (t, np.c_[s, 0.4 * s + 0.25 * np.sin(2 * np.pi * s)]),
-        "decaying-oscillation": (t, np.c_[settling(5.0, 6 * np.pi),
-                                          -0.5 * settling(6.0, 4 * np.pi)]),
+        "decaying-oscillation": (
+            t,
+            np.c_[settling(5.0, 6 * np.pi), -0.5 * settling(6.0, 4 * np.pi)],
+        ),
     }
 
 
@@ -73,8 +75,11 @@ def _run(dmp, stepper, dts, couplings):
 def test_compiled_step_matches_reference(n_dims):
     rng = np.random.default_rng(n_dims)
     t = np.linspace(0.0, 1.5, 601)
-    Y = rng.normal(0, 3, n_dims) + np.outer(minimum_jerk(t / 1.5), rng.normal(0, 5, n_dims)) \
+    Y = (
+        rng.normal(0, 3, n_dims)
+        + np.outer(minimum_jerk(t / 1.5), rng.normal(0, 5, n_dims))
         + np.outer(np.sin(np.pi * t / 1.5) ** 2, rng.normal(0, 1, n_dims))
+    )
     dmp = DiscreteDMP(n_dims=n_dims, n_basis=20).fit(t, Y)
     # nominal cycles, a few late and long ones (each a new transition), a coupling on some
     dts = [0.002] * 600
@@ -89,8 +94,14 @@ def test_compiled_step_matches_reference(n_dims):
         np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-12)
         # interleaved: both continue the same state
         dmp.reset(**kwargs)
-        mixed = _run(dmp, lambda dt, c, k=iter(range(600)): (
-            dmp.step if next(k) % 2 else dmp.step_reference)(dt, c), dts, couplings)
+        mixed = _run(
+            dmp,
+            lambda dt, c, k=iter(range(600)): (dmp.step if next(k) % 2 else dmp.step_reference)(
+                dt, c
+            ),
+            dts,
+            couplings,
+        )
         np.testing.assert_allclose(mixed, ref, rtol=0, atol=1e-12)
     assert dmp.canonical.x == pytest.approx(dmp.canonical.phase(sum(dts), 0.7), rel=1e-9)
 
@@ -111,8 +122,12 @@ def test_force_coupled_compiled_step_matches_reference():
     dmp.reset()
     fast = np.array([np.r_[dmp.step(0.002, fn, ft, coupling=[1.0, -2.0])] for fn, ft in forces])
     dmp.reset()
-    ref = np.array([np.r_[dmp.step_reference(0.002, fn, ft, coupling=np.array([1.0, -2.0]))]
-                    for fn, ft in forces])
+    ref = np.array(
+        [
+            np.r_[dmp.step_reference(0.002, fn, ft, coupling=np.array([1.0, -2.0]))]
+            for fn, ft in forces
+        ]
+    )
     np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-12)
     for bad in (float("nan"), float("inf"), "x"):
         with pytest.raises(InputError, match="fn"):
@@ -149,10 +164,12 @@ def rest_to_rest_demo(start, goal, bump, n=1001, duration=1.0):
 
 
 @settings(max_examples=25)
-@given(start=st.lists(st.floats(-10, 10), min_size=2, max_size=2),
-       delta=st.lists(st.floats(1.0, 10.0), min_size=2, max_size=2),
-       sign=st.sampled_from([-1.0, 1.0]),
-       bump=st.lists(st.floats(-3, 3), min_size=2, max_size=2))
+@given(
+    start=st.lists(st.floats(-10, 10), min_size=2, max_size=2),
+    delta=st.lists(st.floats(1.0, 10.0), min_size=2, max_size=2),
+    sign=st.sampled_from([-1.0, 1.0]),
+    bump=st.lists(st.floats(-3, 3), min_size=2, max_size=2),
+)
 def test_reproduces_demonstration(start, delta, sign, bump):
     start = np.array(start)
     goal = start + sign * np.array(delta)
@@ -164,8 +181,12 @@ def test_reproduces_demonstration(start, delta, sign, bump):
     assert (rmse <= REPRODUCTION_BOUND * np.ptp(Y, axis=0)).all(), rmse / np.ptp(Y, axis=0)
 
 
-@given(start=st.floats(-100, 100), goal=st.floats(-100, 100),
-       new_start=st.floats(-100, 100), new_goal=st.floats(-100, 100))
+@given(
+    start=st.floats(-100, 100),
+    goal=st.floats(-100, 100),
+    new_start=st.floats(-100, 100),
+    new_goal=st.floats(-100, 100),
+)
 def test_converges_to_goal_from_any_start(start, goal, new_start, new_goal):
     if abs(goal - start) < 0.5:
         goal = start + 1.0
@@ -284,15 +305,18 @@ def test_force_coupled_dmp_takes_an_estimator_per_dof():
         ForceCoupledDMP([model], n_dims=2)
 
 
-@pytest.mark.parametrize("t, Y, field", [
-    ([0.0, 0.2, 0.1, 0.3], [0, 1, 2, 3], r"t\[2\]"),
-    ([0.0, 0.1, 0.1, 0.3], [0, 1, 2, 3], r"t\[2\]"),
-    ([0.0, 0.1, 0.2, 0.3], [0, np.nan, 2, 3], r"Y\[1\]"),
-    ([0.0, 0.1, 0.2, 0.3], [[0, 1], [1, 2], [2, np.inf], [3, 4]], r"Y\[2, 1\]"),
-    ([0.0, 0.1, 0.2, np.inf], [0, 1, 2, 3], r"t\[3\]"),
-    ([0.0, 0.1, 0.2, 0.3], [0, 1, 2], "Y: has 3 samples"),
-    ([0.0, 0.1], [0, 1], "t: needs at least 3"),
-])
+@pytest.mark.parametrize(
+    "t, Y, field",
+    [
+        ([0.0, 0.2, 0.1, 0.3], [0, 1, 2, 3], r"t\[2\]"),
+        ([0.0, 0.1, 0.1, 0.3], [0, 1, 2, 3], r"t\[2\]"),
+        ([0.0, 0.1, 0.2, 0.3], [0, np.nan, 2, 3], r"Y\[1\]"),
+        ([0.0, 0.1, 0.2, 0.3], [[0, 1], [1, 2], [2, np.inf], [3, 4]], r"Y\[2, 1\]"),
+        ([0.0, 0.1, 0.2, np.inf], [0, 1, 2, 3], r"t\[3\]"),
+        ([0.0, 0.1, 0.2, 0.3], [0, 1, 2], "Y: has 3 samples"),
+        ([0.0, 0.1], [0, 1], "t: needs at least 3"),
+    ],
+)
 def test_bad_demonstrations_name_the_field(t, Y, field):
     n_dims = np.asarray(Y).shape[1] if np.ndim(Y) == 2 else 1
     with pytest.raises(InputError, match=field):

@@ -40,12 +40,20 @@ def test_registered_by_name_in_the_factory():
         assert p.name == name and p.get_params()["dt"] == DT
 
 
-@pytest.mark.parametrize("name,field,value", [
-    ("impedance", "stiffness", -1.0), ("impedance", "mass", 1e9),
-    ("hybrid-impedance", "damping", 0.0), ("mpo-impedance", "horizon", 0),
-    ("mpo-impedance", "k_min", 10.0), ("mpo-impedance", "horizon", 200), ("stiffness", "k_p", 0.0), ("force-inner", "kv", 1e9),
-    ("parallel", "ki", 1e6),
-])
+@pytest.mark.parametrize(
+    "name,field,value",
+    [
+        ("impedance", "stiffness", -1.0),
+        ("impedance", "mass", 1e9),
+        ("hybrid-impedance", "damping", 0.0),
+        ("mpo-impedance", "horizon", 0),
+        ("mpo-impedance", "k_min", 10.0),
+        ("mpo-impedance", "horizon", 200),
+        ("stiffness", "k_p", 0.0),
+        ("force-inner", "kv", 1e9),
+        ("parallel", "ki", 1e6),
+    ],
+)
 def test_out_of_range_parameter_is_refused_by_name(name, field, value):
     with pytest.raises(InputError) as exc:
         make_policy(name, dt=DT, **{field: value})
@@ -125,8 +133,7 @@ def test_bounded_output_for_any_input(name, stream, limits):
 
 @pytest.mark.parametrize("name", sorted(TORQUE_LAWS))
 @settings(max_examples=40, deadline=None)
-@given(samples=st.lists(st.tuples(*[_wild] * 4),
-                        min_size=1, max_size=40))
+@given(samples=st.lists(st.tuples(*[_wild] * 4), min_size=1, max_size=40))
 def test_torque_laws_bounded_for_any_input(name, samples):
     law = TORQUE_LAWS[name](max_torque=50.0, max_torque_rate=1e4)
     law.reset()

@@ -10,8 +10,14 @@ from sklearn.base import clone
 
 from lfd_deburr.errors import InputError, OutOfRangeError
 from lfd_deburr.force_models import (
-    FORCE_MODELS, BayesForceModel, ForceTable, RBFForceModel, model_from_dict, model_to_dict,
-    select_force_model)
+    FORCE_MODELS,
+    BayesForceModel,
+    ForceTable,
+    RBFForceModel,
+    model_from_dict,
+    model_to_dict,
+    select_force_model,
+)
 
 K_Z = 290.0  # N/mm: the simulator's default normal stiffness
 
@@ -30,8 +36,11 @@ def truth(fn):
     return fn / K_Z + 2e-5 * fn**2
 
 
-@pytest.fixture(scope="module", params=[(k, two) for k in FORCE_MODELS for two in (False, True)],
-                ids=lambda p: f"{p[0]}-{'fn_ft' if p[1] else 'fn'}")
+@pytest.fixture(
+    scope="module",
+    params=[(k, two) for k in FORCE_MODELS for two in (False, True)],
+    ids=lambda p: f"{p[0]}-{'fn_ft' if p[1] else 'fn'}",
+)
 def fitted(request):
     kind, two = request.param
     X, y = deflection_pairs(two_inputs=two)
@@ -119,14 +128,17 @@ def test_scikit_learn_estimator_api():
     assert model.fit(X, y).score(X, y) > 0.9
 
 
-@pytest.mark.parametrize("X, y, field", [
-    ([[1.0], [np.nan], [3.0]], [0, 0, 0], r"X\[1, 0\]"),
-    ([[1.0], [2.0], [3.0]], [0, np.inf, 0], r"y\[1\]"),
-    ([[1.0], [2.0], [3.0]], [0, 0], "y: has 2 values"),
-    ([[1.0, 2.0, 3.0]] * 3, [0, 0, 0], r"X: must have shape"),
-    ([[1.0], [2.0]], [0, 0], "at least 3"),
-    ([[10.0], [20.0], [45.0]], [0, 0, 0], "force limit"),
-])
+@pytest.mark.parametrize(
+    "X, y, field",
+    [
+        ([[1.0], [np.nan], [3.0]], [0, 0, 0], r"X\[1, 0\]"),
+        ([[1.0], [2.0], [3.0]], [0, np.inf, 0], r"y\[1\]"),
+        ([[1.0], [2.0], [3.0]], [0, 0], "y: has 2 values"),
+        ([[1.0, 2.0, 3.0]] * 3, [0, 0, 0], r"X: must have shape"),
+        ([[1.0], [2.0]], [0, 0], "at least 3"),
+        ([[10.0], [20.0], [45.0]], [0, 0, 0], "force limit"),
+    ],
+)
 def test_bad_training_input_names_the_field(X, y, field):
     with pytest.raises(InputError, match=field):
         RBFForceModel().fit(X, y)
@@ -140,13 +152,16 @@ def test_predict_checks_its_input():
         model.predict([[1.0, 2.0]])
 
 
-@pytest.mark.parametrize("mutate, field", [
-    (lambda d: d.update(format="other"), "model.format"),
-    (lambda d: d.update(kind="gpr"), "model.kind"),
-    (lambda d: d["params"].update(evil="__import__('os')"), "model.params"),
-    (lambda d: d.pop("state"), "model.state"),
-    (lambda d: d["state"].pop("coef"), "model.state"),
-])
+@pytest.mark.parametrize(
+    "mutate, field",
+    [
+        (lambda d: d.update(format="other"), "model.format"),
+        (lambda d: d.update(kind="gpr"), "model.kind"),
+        (lambda d: d["params"].update(evil="__import__('os')"), "model.params"),
+        (lambda d: d.pop("state"), "model.state"),
+        (lambda d: d["state"].pop("coef"), "model.state"),
+    ],
+)
 def test_decoding_rejects_malformed_json(mutate, field):
     data = model_to_dict(RBFForceModel().fit(*deflection_pairs()))
     mutate(data)

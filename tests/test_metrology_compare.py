@@ -38,8 +38,9 @@ def scans(noise=0.0, seed=0):
     before = np.column_stack([bx, by, surface(bx, by) + rng.normal(0, noise, bx.size)])
     # The after scan samples other positions (half a step off), as a second scan would.
     ax, ay = grid(120, 30, shift=0.1, width=7.8, length=39.8)
-    after = np.column_stack([ax, ay, surface(ax, ay) - removal(ax, ay)
-                             + rng.normal(0, noise, ax.size)])
+    after = np.column_stack(
+        [ax, ay, surface(ax, ay) - removal(ax, ay) + rng.normal(0, noise, ax.size)]
+    )
     return before, after
 
 
@@ -86,13 +87,15 @@ def test_report_and_cli_show_the_material_removed(tmp_path):
     assert page.count("<figure class='removal-map'>") == 1 and "material removed" in page
     rows = list(csv.reader(io.StringIO((tmp_path / "r" / "report.csv").read_text())))
     assert float(next(r for r in rows if r[:2] == ["Material removed", "MEAN"])[3]) == m["mean"]
-    result = CliRunner().invoke(app, ["report", str(a), "--before", f"after={b}",
-                                      "--out", str(tmp_path / "c")])
+    result = CliRunner().invoke(
+        app, ["report", str(a), "--before", f"after={b}", "--out", str(tmp_path / "c")]
+    )
     assert result.exit_code == 0, result.stderr
     doc = json.loads((tmp_path / "c" / "report.json").read_text())
     assert doc["scans"][0]["metrics"]["material_removed"]["mean"] == pytest.approx(m["mean"])
-    bad = CliRunner().invoke(app, ["report", str(a), "--before", f"nope={b}",
-                                   "--out", str(tmp_path / "d")])
+    bad = CliRunner().invoke(
+        app, ["report", str(a), "--before", f"nope={b}", "--out", str(tmp_path / "d")]
+    )
     assert bad.exit_code == 2 and "nope" in bad.stderr
     # Without a before scan the report has no material-removed rows at all.
     plain = build_report([("x", a)], tmp_path / "p", AnalysisConfig())
@@ -103,8 +106,9 @@ def test_cli_prints_a_warning_line_for_points_left_out(tmp_path):
     before, after = scans()
     b = write_scan(tmp_path / "before.ply", before[before[:, 1] < 30.0])  # covers y < 30 only
     a = write_scan(tmp_path / "after.ply", after)
-    result = CliRunner().invoke(app, ["report", str(a), "--before", f"after={b}",
-                                      "--out", str(tmp_path / "o")])
+    result = CliRunner().invoke(
+        app, ["report", str(a), "--before", f"after={b}", "--out", str(tmp_path / "o")]
+    )
     assert result.exit_code == 0, result.stderr
     lines = [ln for ln in result.stderr.splitlines() if ln.startswith("warning: after: ")]
     assert len(lines) == 1 and "no point of the before scan before.ply" in lines[0]

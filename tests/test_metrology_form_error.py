@@ -185,12 +185,18 @@ def test_bad_arguments_are_named():
         form_error(pts, reference="plane")
 
 
-@pytest.mark.parametrize("pts, needle", [
-    (np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 0.0]]), "2 point"),
-    (np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 0.0], [2.0, 2.0, 0.1], [3.0, 3.0, 0.0]]), "collinear"),
-    (grid_scan()[::60], "collinear"),  # one point per scan line, all at x = 0
-    (np.zeros((5, 3)), "coincide"),
-])
+@pytest.mark.parametrize(
+    "pts, needle",
+    [
+        (np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 0.0]]), "2 point"),
+        (
+            np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 0.0], [2.0, 2.0, 0.1], [3.0, 3.0, 0.0]]),
+            "collinear",
+        ),
+        (grid_scan()[::60], "collinear"),  # one point per scan line, all at x = 0
+        (np.zeros((5, 3)), "coincide"),
+    ],
+)
 def test_degenerate_geometry_is_named_not_line_width(pts, needle):
     with pytest.raises(InputError, match=needle) as err:
         form_error(pts)

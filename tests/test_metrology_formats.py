@@ -43,7 +43,8 @@ def test_las_and_laz_round_trip(tmp_path, suffix):
     assert np.allclose(got, pts, atol=1e-6)
     rep = build_report([("A", tmp_path / f"s{suffix}")], tmp_path / "r", AnalysisConfig())
     assert rep.document["scans"][0]["metrics"]["linear"]["mean"] == pytest.approx(
-        (pts[:, 2]).mean(), abs=1e-6)
+        (pts[:, 2]).mean(), abs=1e-6
+    )
 
 
 def test_truncated_and_foreign_las_files_are_errors(tmp_path):
@@ -62,8 +63,13 @@ def test_e57_in_metres_is_read_in_mm(tmp_path):
     pye57 = pytest.importorskip("pye57")
     pts = cloud()
     e57 = pye57.E57(str(tmp_path / "s.e57"), mode="w")
-    e57.write_scan_raw({"cartesianX": pts[:, 0] / 1000, "cartesianY": pts[:, 1] / 1000,
-                        "cartesianZ": pts[:, 2] / 1000})
+    e57.write_scan_raw(
+        {
+            "cartesianX": pts[:, 0] / 1000,
+            "cartesianY": pts[:, 1] / 1000,
+            "cartesianZ": pts[:, 2] / 1000,
+        }
+    )
     e57.close()
     got = formats.read_points(tmp_path / "s.e57")
     assert np.allclose(got, pts, atol=1e-9)

@@ -12,7 +12,9 @@ from lfd_deburr.metrology import read_scan, write_scan
 @pytest.fixture
 def cloud():
     rng = np.random.default_rng(0)
-    return np.column_stack([rng.uniform(0, 8, 500), rng.uniform(0, 40, 500), rng.normal(0, 0.01, 500)])
+    return np.column_stack(
+        [rng.uniform(0, 8, 500), rng.uniform(0, 40, 500), rng.normal(0, 0.01, 500)]
+    )
 
 
 @pytest.mark.parametrize("suffix", [".ply", ".pcd", ".xyz", ".pts", ".csv", ".npy"])
@@ -64,8 +66,10 @@ def test_empty_clouds_are_refused(tmp_path):
     with pytest.raises(InputError, match="no points"):
         read_scan(empty_csv)
     empty_ply = tmp_path / "empty.ply"
-    empty_ply.write_text("ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\n"
-                         "property float y\nproperty float z\nend_header\n")
+    empty_ply.write_text(
+        "ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\n"
+        "property float y\nproperty float z\nend_header\n"
+    )
     with pytest.raises(InputError, match="no points|empty"):
         read_scan(empty_ply)
 
@@ -98,12 +102,15 @@ def test_units_that_look_wrong_are_refused(tmp_path, cloud):
 
 # -- untrusted files: checked before any reader, read with bounded memory ----------------------
 def _ply(fmt: str, n: int, extra_header: str = "", props: str = "double") -> bytes:
-    return (f"ply\nformat {fmt} 1.0\n{extra_header}element vertex {n}\nproperty {props} x\n"
-            f"property {props} y\nproperty {props} z\nend_header\n").encode()
+    return (
+        f"ply\nformat {fmt} 1.0\n{extra_header}element vertex {n}\nproperty {props} x\n"
+        f"property {props} y\nproperty {props} z\nend_header\n"
+    ).encode()
 
 
-@pytest.mark.parametrize("fmt, dtype", [("binary_little_endian", "<f8"),
-                                        ("binary_big_endian", ">f4"), ("ascii", None)])
+@pytest.mark.parametrize(
+    "fmt, dtype", [("binary_little_endian", "<f8"), ("binary_big_endian", ">f4"), ("ascii", None)]
+)
 def test_ply_read_by_numpy_matches_open3d(tmp_path, cloud, fmt, dtype):
     import open3d as o3d
 
@@ -123,9 +130,11 @@ def test_ply_read_by_numpy_matches_open3d(tmp_path, cloud, fmt, dtype):
 def test_ply_with_extra_properties_and_faces(tmp_path, cloud):
     """x, y, z taken by name among other properties; a face list after the vertices."""
     n = len(cloud)
-    head = (f"ply\nformat binary_little_endian 1.0\nelement vertex {n}\nproperty uchar red\n"
-            "property float z\nproperty float y\nproperty float x\nelement face 1\n"
-            "property list uchar int vertex_indices\nend_header\n").encode()
+    head = (
+        f"ply\nformat binary_little_endian 1.0\nelement vertex {n}\nproperty uchar red\n"
+        "property float z\nproperty float y\nproperty float x\nelement face 1\n"
+        "property list uchar int vertex_indices\nend_header\n"
+    ).encode()
     rec = np.zeros(n, dtype=[("r", "u1"), ("z", "<f4"), ("y", "<f4"), ("x", "<f4")])
     rec["x"], rec["y"], rec["z"] = cloud[:, 0], cloud[:, 1], cloud[:, 2]
     face = bytes([3]) + np.array([0, 1, 2], "<i4").tobytes()
@@ -139,14 +148,17 @@ def test_ply_with_extra_properties_and_faces(tmp_path, cloud):
 
 def test_ply_header_line_over_the_limit_refused_before_open3d(tmp_path, cloud):
     path = tmp_path / "long.ply"
-    path.write_bytes(_ply("binary_little_endian", len(cloud), "comment " + "A" * 1092 + "\n")
-                     + cloud.tobytes())
+    path.write_bytes(
+        _ply("binary_little_endian", len(cloud), "comment " + "A" * 1092 + "\n") + cloud.tobytes()
+    )
     with pytest.raises(InputError, match="header line 3 is longer than 1000") as info:
         read_scan(path)
     assert info.value.field == str(path)
     word = tmp_path / "word.ply"
-    word.write_bytes(_ply("ascii", 1).replace(b"property double x", b"property double " + b"x" * 300)
-                     + b"1 2 3\n")
+    word.write_bytes(
+        _ply("ascii", 1).replace(b"property double x", b"property double " + b"x" * 300)
+        + b"1 2 3\n"
+    )
     with pytest.raises(InputError, match="word longer than"):
         read_scan(word)
     endless = tmp_path / "endless.ply"
@@ -183,20 +195,25 @@ def test_ascii_ply_short_or_corrupt(tmp_path, cloud):
 
 
 def test_pcd_checked_and_read_by_numpy(tmp_path, cloud):
-    head = ("# .PCD v0.7\nVERSION 0.7\nFIELDS x y z\nSIZE 8 8 8\nTYPE F F F\nCOUNT 1 1 1\n"
-            "WIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA {d}\n")
+    head = (
+        "# .PCD v0.7\nVERSION 0.7\nFIELDS x y z\nSIZE 8 8 8\nTYPE F F F\nCOUNT 1 1 1\n"
+        "WIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA {d}\n"
+    )
     n = len(cloud)
     binary = tmp_path / "b.pcd"
     binary.write_bytes(head.format(n=n, d="binary").encode() + cloud.tobytes())
     assert np.array_equal(read_scan(binary), cloud)
     ascii_ = tmp_path / "a.pcd"
-    ascii_.write_text(head.format(n=n, d="ascii") + "\n".join(f"{x!r} {y!r} {z!r}" for x, y, z in cloud.tolist()))
+    ascii_.write_text(
+        head.format(n=n, d="ascii") + "\n".join(f"{x!r} {y!r} {z!r}" for x, y, z in cloud.tolist())
+    )
     assert np.array_equal(read_scan(ascii_), cloud)
     binary.write_bytes(head.format(n=n, d="binary").encode() + cloud.tobytes()[: n * 12])
     with pytest.raises(InputError, match=f"declares {n} points, holds {n // 2}"):
         read_scan(binary)
-    binary.write_bytes(("# " + "A" * 3000 + "\n" + head.format(n=n, d="binary")).encode()
-                       + cloud.tobytes())  # Open3D silently misreads this one
+    binary.write_bytes(
+        ("# " + "A" * 3000 + "\n" + head.format(n=n, d="binary")).encode() + cloud.tobytes()
+    )  # Open3D silently misreads this one
     with pytest.raises(InputError, match="header line 1 is longer than 1000"):
         read_scan(binary)
 
@@ -214,7 +231,9 @@ def test_text_scans_name_the_bad_line(tmp_path, cloud):
         read_scan(long)
     pts = tmp_path / "s.pts"
     pts.write_text(f"{len(cloud) + 5}\n" + "\n".join(f"{x} {y} {z}" for x, y, z in cloud))
-    with pytest.raises(InputError, match=f"declares {len(cloud) + 5} points, holds only {len(cloud)}"):
+    with pytest.raises(
+        InputError, match=f"declares {len(cloud) + 5} points, holds only {len(cloud)}"
+    ):
         read_scan(pts)
     pts.write_text(f"{len(cloud)}\n" + "\n".join(f"{x} {y} {z} 7 1 2 3" for x, y, z in cloud))
     assert np.allclose(read_scan(pts), cloud)
@@ -236,9 +255,11 @@ def test_point_count_over_the_limit_refused_from_the_header(tmp_path):
 
 def test_ascii_ply_with_faces_before_the_vertices(tmp_path, cloud):
     """In ASCII every item is one line, so elements before the vertices are skipped."""
-    head = (f"ply\nformat ascii 1.0\nelement face 2\nproperty list uchar int vertex_indices\n"
-            f"element vertex {len(cloud)}\nproperty double x\nproperty double y\n"
-            "property double z\nend_header\n")
+    head = (
+        f"ply\nformat ascii 1.0\nelement face 2\nproperty list uchar int vertex_indices\n"
+        f"element vertex {len(cloud)}\nproperty double x\nproperty double y\n"
+        "property double z\nend_header\n"
+    )
     body = "3 0 1 2\n4 0 1 2 3\n" + "\n".join(f"{x!r} {y!r} {z!r}" for x, y, z in cloud.tolist())
     path = tmp_path / "faces-first.ply"
     path.write_text(head + body + "\n")

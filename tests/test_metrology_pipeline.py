@@ -71,9 +71,22 @@ def test_the_batch_report_and_the_cli_use_the_same_order(tmp_path):
     rep = build_report([("A", spatter), ("B", stock)], tmp_path / "lib", cfg)
     for scan in rep.document["scans"]:
         assert abs(scan["metrics"]["angular"]["mean"]) < 0.001, scan["label"]
-    result = CliRunner().invoke(app, [
-        "report", str(spatter), str(stock), "--out", str(tmp_path / "cli"), "--reference",
-        "fit:lsq", "--outliers", "20,2", "--corners", "8,0;0,40;8,40;0,0"])
+    result = CliRunner().invoke(
+        app,
+        [
+            "report",
+            str(spatter),
+            str(stock),
+            "--out",
+            str(tmp_path / "cli"),
+            "--reference",
+            "fit:lsq",
+            "--outliers",
+            "20,2",
+            "--corners",
+            "8,0;0,40;8,40;0,0",
+        ],
+    )
     assert result.exit_code == 0, result.stderr
     doc = json.loads((tmp_path / "cli" / "report.json").read_text())
     assert [abs(s["metrics"]["angular"]["mean"]) < 0.001 for s in doc["scans"]] == [True, True]
@@ -90,8 +103,9 @@ def test_non_finite_points_are_dropped_counted_and_warned_or_refused_when_strict
     assert s.counts["non_finite"] == 4 and s.counts["outside_roi"] == 0
     assert s.n_points_used == len(pts) - 4
     assert s.warnings and "4 of 7200" in s.warnings[0]
-    clean = analyse_points(np.delete(pts, [5, 17, 40, 300], axis=0), "ok",
-                           AnalysisConfig(corners=CORNERS).validated())
+    clean = analyse_points(
+        np.delete(pts, [5, 17, 40, 300], axis=0), "ok", AnalysisConfig(corners=CORNERS).validated()
+    )
     assert s.metrics["linear"] == clean.metrics["linear"]
     with pytest.raises(InputError, match="strict"):
         analyse_points(pts, "nan", AnalysisConfig(strict=True).validated())
@@ -108,7 +122,9 @@ def test_non_finite_points_in_a_file_through_the_cli(tmp_path):
     assert ok.exit_code == 0 and "warning: nan: 2 of 7200" in ok.stderr
     doc = json.loads((tmp_path / "a" / "report.json").read_text())
     assert doc["scans"][0]["counts"]["non_finite"] == 2 and doc["warnings"]
-    strict = CliRunner().invoke(app, ["report", str(path), "--strict", "--out", str(tmp_path / "b")])
+    strict = CliRunner().invoke(
+        app, ["report", str(path), "--strict", "--out", str(tmp_path / "b")]
+    )
     assert strict.exit_code == 2 and "strict" in strict.stderr and not (tmp_path / "b").exists()
 
 

@@ -38,7 +38,9 @@ def test_roi_keeps_exactly_the_points_inside(angle, seed):
     u = rng.uniform(-4, 12, 4000)  # across, box is [0, 8]
     v = rng.uniform(-10, 50, 4000)  # along, box is [0, 40]
     # Keep clear of the boundary by 1 µm so float rounding cannot decide membership.
-    keep_clear = (np.abs(u) > 1e-3) & (np.abs(u - 8) > 1e-3) & (np.abs(v) > 1e-3) & (np.abs(v - 40) > 1e-3)
+    keep_clear = (
+        (np.abs(u) > 1e-3) & (np.abs(u - 8) > 1e-3) & (np.abs(v) > 1e-3) & (np.abs(v - 40) > 1e-3)
+    )
     u, v = u[keep_clear], v[keep_clear]
     z = rng.normal(0, 0.5, u.size)
     pts = origin + np.outer(u, across) + np.outer(v, along) + np.outer(z, [0, 0, 1])
@@ -97,14 +99,22 @@ def test_no_point_inside_the_roi_is_a_clear_error():
 
 def test_corners_in_metres_against_a_scan_in_mm_find_nothing():
     corners, _, _, _ = rectangle(0, origin=(0, 0))
-    pts = np.column_stack([np.random.default_rng(1).uniform(0, 8, 500), np.random.default_rng(2).uniform(0, 40, 500), np.zeros(500)])
+    pts = np.column_stack(
+        [
+            np.random.default_rng(1).uniform(0, 8, 500),
+            np.random.default_rng(2).uniform(0, 40, 500),
+            np.zeros(500),
+        ]
+    )
     with pytest.raises(InputError, match="in mm"):
         crop_to_corners(pts + [100, 100, 0], corners / 1000.0)
 
 
 def test_statistical_outlier_removal_drops_a_spike_and_keeps_order():
     rng = np.random.default_rng(0)
-    pts = np.column_stack([rng.uniform(0, 8, 3000), rng.uniform(0, 40, 3000), rng.normal(0, 0.005, 3000)])
+    pts = np.column_stack(
+        [rng.uniform(0, 8, 3000), rng.uniform(0, 40, 3000), rng.normal(0, 0.005, 3000)]
+    )
     spiky = np.vstack([pts[:1500], [[4.0, 20.0, 5.0]], pts[1500:]])
     kept = remove_statistical_outliers(spiky, neighbours=20, std_ratio=3.0)
     assert not np.any(kept[:, 2] > 1.0)

@@ -22,7 +22,9 @@ def planar_mesh(z=0.0, x=(-1.0, 9.0), y=(-1.0, 41.0), n=4):
         for i in range(n - 1):
             a, b, c, d = j * n + i, j * n + i + 1, (j + 1) * n + i, (j + 1) * n + i + 1
             tris += [[a, b, d], [a, d, c]]  # counter-clockwise seen from +z
-    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(verts), o3d.utility.Vector3iVector(np.array(tris)))
+    mesh = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(verts), o3d.utility.Vector3iVector(np.array(tris))
+    )
     mesh.compute_triangle_normals()
     return mesh
 
@@ -58,7 +60,9 @@ def test_mesh_sign_is_positive_outside_a_closed_solid_like_open3d():
     scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(box))
     o3d_signed = scene.compute_signed_distance(o3d.core.Tensor(pts[:2].astype(np.float32))).numpy()
     assert np.allclose(e[:2], o3d_signed, atol=1e-5)
-    assert MeshReference(box, flip_normals=True).residuals(pts[:1]) == pytest.approx([-0.3], abs=1e-5)
+    assert MeshReference(box, flip_normals=True).residuals(pts[:1]) == pytest.approx(
+        [-0.3], abs=1e-5
+    )
 
 
 def test_icp_registers_a_shifted_scan_onto_the_mesh():
@@ -132,8 +136,12 @@ def test_reference_specs_as_in_dataset_manifests(tmp_path):
     assert validate_reference_spec(norm) == norm == {"type": "plane", "a": 0.01, "b": 0.0, "c": 0.0}
     assert o3d.io.write_triangle_mesh(str(tmp_path / "cad.stl"), planar_mesh())
     mesh = build_reference({"type": "mesh", "path": "cad.stl"}, base_dir=tmp_path)
-    assert isinstance(mesh, MeshReference) and mesh.residuals(np.array([[1.0, 1.0, 0.5]])) == pytest.approx([0.5], abs=1e-6)
-    fitted = build_reference({"type": "fit", "method": "lsq"}, scan(tilt_deg=0.0, offset=0.1, noise=0.0))
+    assert isinstance(mesh, MeshReference) and mesh.residuals(
+        np.array([[1.0, 1.0, 0.5]])
+    ) == pytest.approx([0.5], abs=1e-6)
+    fitted = build_reference(
+        {"type": "fit", "method": "lsq"}, scan(tilt_deg=0.0, offset=0.1, noise=0.0)
+    )
     assert fitted.c == pytest.approx(0.1)
     for bad, field in [
         ({"type": "plane", "z": 0, "c": 1}, "reference"),

@@ -44,8 +44,11 @@ def numpy_metrics(pts):
     """Every metric of a grid cloud against z = 0, from first principles."""
     x, y, e = pts[:, 0], pts[:, 1], pts[:, 2]
     out = {
-        "mean": e.mean(), "std": np.sqrt(((e - e.mean()) ** 2).mean()), "rms": np.sqrt((e ** 2).mean()),
-        "max": e.max(), "min": e.min(),
+        "mean": e.mean(),
+        "std": np.sqrt(((e - e.mean()) ** 2).mean()),
+        "rms": np.sqrt((e**2).mean()),
+        "max": e.max(),
+        "min": e.min(),
     }
     for q, key in ((0.1, "p0_1"), (1.0, "p1"), (99.0, "p99"), (99.9, "p99_9")):
         out[key] = np.percentile(e, q)
@@ -54,12 +57,12 @@ def numpy_metrics(pts):
     for name, a in (("across", np.array(across)), ("along", np.array(along))):
         out[f"{name}_mean"] = a.mean()
         out[f"{name}_std"] = a.std()
-        out[f"{name}_rms"] = np.sqrt((a ** 2).mean())
+        out[f"{name}_rms"] = np.sqrt((a**2).mean())
     A = np.column_stack([x, y, np.ones_like(x)])
     r = e - A @ np.linalg.lstsq(A, e, rcond=None)[0]
     out["flat_ls"] = np.ptp(r)
     out["sa"] = np.abs(r).mean()
-    out["sq"] = np.sqrt((r ** 2).mean())
+    out["sq"] = np.sqrt((r**2).mean())
     return out
 
 
@@ -68,8 +71,13 @@ def minimum_zone_lp(pts):
     x, y, z = pts.T
     one = np.ones_like(x)
     A = np.vstack([np.column_stack([-x, -y, -one, -one]), np.column_stack([x, y, one, -one])])
-    res = linprog([0, 0, 0, 1], A_ub=A, b_ub=np.concatenate([-z, z]),
-                  bounds=[(None, None)] * 3 + [(0, None)], method="highs")
+    res = linprog(
+        [0, 0, 0, 1],
+        A_ub=A,
+        b_ub=np.concatenate([-z, z]),
+        bounds=[(None, None)] * 3 + [(0, None)],
+        method="highs",
+    )
     return 2 * res.x[3]
 
 
@@ -83,7 +91,9 @@ def check_all(pts, fe, mz=True):
         assert ac[key] == pytest.approx(want[f"across_{key}"], abs=DEG), f"across {key}"
         assert al[key] == pytest.approx(want[f"along_{key}"], abs=DEG), f"along {key}"
     assert d["flatness"]["least_squares"] == pytest.approx(want["flat_ls"], abs=MM)
-    assert d["sa"] == pytest.approx(want["sa"], abs=MM) and d["sq"] == pytest.approx(want["sq"], abs=MM)
+    assert d["sa"] == pytest.approx(want["sa"], abs=MM) and d["sq"] == pytest.approx(
+        want["sq"], abs=MM
+    )
     if mz:
         assert d["flatness"]["minimum_zone"] == pytest.approx(minimum_zone_lp(pts), abs=MM)
     # δ(y), θ(y) on 0.5 mm bins from y = 0.
@@ -139,8 +149,11 @@ def test_step():
 
 
 def test_wave():
-    pts = grid(surface=lambda x, y: 0.02 * np.sin(2 * np.pi * y / 10.0) + tan_deg(0.1) * x,
-               noise=0.001, seed=4)
+    pts = grid(
+        surface=lambda x, y: 0.02 * np.sin(2 * np.pi * y / 10.0) + tan_deg(0.1) * x,
+        noise=0.001,
+        seed=4,
+    )
     fe = form_error(pts)
     want = check_all(pts, fe)
     assert fe.angular.mean == pytest.approx(0.1, abs=DEG)
@@ -168,8 +181,13 @@ def test_reference_plane_other_than_z0():
 
 
 def test_a_million_points():
-    pts = grid(n_lines=1000, per_line=1000, surface=lambda x, y: 0.07 + tan_deg(0.2) * x
-               + tan_deg(0.05) * y, noise=0.008, seed=8)
+    pts = grid(
+        n_lines=1000,
+        per_line=1000,
+        surface=lambda x, y: 0.07 + tan_deg(0.2) * x + tan_deg(0.05) * y,
+        noise=0.008,
+        seed=8,
+    )
     fe = form_error(pts, minimum_zone=False)
     check_all(pts, fe, mz=False)
     assert fe.n_points == 1_000_000

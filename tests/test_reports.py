@@ -15,7 +15,7 @@ import pytest
 
 from lfd_deburr.errors import InputError
 from lfd_deburr.metrology import write_scan
-from lfd_deburr.reports import AnalysisConfig, build_report, comparison_table, reduction_percent
+from lfd_deburr.reports import AnalysisConfig, build_report, reduction_percent
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE_SCANS = sorted(REPO.glob("data/samples/*/scan.ply"))
@@ -35,7 +35,10 @@ def tilted_scan(path, offset, angle_deg, seed, n_lines=120, per_line=60):
 def process_scans(tmp_path_factory):
     d = tmp_path_factory.mktemp("scans")
     spec = {"SGP": (0.07, 0.2), "DMP-L": (0.009, 0.21), "DMP-AL": (0.004, 0.034)}
-    return [(name, tilted_scan(d / f"{name}.ply", o, a, i)) for i, (name, (o, a)) in enumerate(spec.items())]
+    return [
+        (name, tilted_scan(d / f"{name}.ply", o, a, i))
+        for i, (name, (o, a)) in enumerate(spec.items())
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -55,9 +58,14 @@ def test_table_has_the_thesis_rows_and_one_column_per_process(report):
     t = report.table
     assert t.labels == ["SGP", "DMP-L", "DMP-AL"]
     assert [(r.group, r.statistic, r.unit) for r in t.rows] == [
-        ("Linear Error", "MEAN", "mm"), ("Linear Error", "STD", "mm"), ("Linear Error", "RMS", "mm"),
-        ("Angular Error", "MEAN", "deg"), ("Angular Error", "STD", "deg"), ("Angular Error", "RMS", "deg"),
-        ("Angular Error along feed", "MEAN", "deg"), ("Angular Error along feed", "STD", "deg"),
+        ("Linear Error", "MEAN", "mm"),
+        ("Linear Error", "STD", "mm"),
+        ("Linear Error", "RMS", "mm"),
+        ("Angular Error", "MEAN", "deg"),
+        ("Angular Error", "STD", "deg"),
+        ("Angular Error", "RMS", "deg"),
+        ("Angular Error along feed", "MEAN", "deg"),
+        ("Angular Error along feed", "STD", "deg"),
         ("Angular Error along feed", "RMS", "deg"),
     ]
     mean = t.rows[0].values
@@ -72,19 +80,40 @@ def test_table_has_the_thesis_rows_and_one_column_per_process(report):
 def test_report_files_agree_with_each_other(report):
     out = report.out_dir
     assert sorted(p.name for p in out.iterdir()) == [
-        "deviation-01-SGP.ply", "deviation-02-DMP-L.ply", "deviation-03-DMP-AL.ply",
-        "report.csv", "report.html", "report.json"]
+        "deviation-01-SGP.ply",
+        "deviation-02-DMP-L.ply",
+        "deviation-03-DMP-AL.ply",
+        "report.csv",
+        "report.html",
+        "report.json",
+    ]
     doc = json.loads((out / "report.json").read_text())
-    assert doc["format"] == "lfd-deburr/report@1" and doc["units"] == {"length": "mm", "angle": "deg"}
+    assert doc["format"] == "lfd-deburr/report@1" and doc["units"] == {
+        "length": "mm",
+        "angle": "deg",
+    }
     assert [s["label"] for s in doc["scans"]] == ["SGP", "DMP-L", "DMP-AL"]
     sgp = doc["scans"][0]["metrics"]
-    assert sgp["linear"]["rms"] ** 2 == pytest.approx(sgp["linear"]["mean"] ** 2 + sgp["linear"]["std"] ** 2)
+    assert sgp["linear"]["rms"] ** 2 == pytest.approx(
+        sgp["linear"]["mean"] ** 2 + sgp["linear"]["std"] ** 2
+    )
     assert len(doc["scans"][0]["sha256"]) == 64
     # 0.5 mm bins from y = 0; the line at y = 40 opens bin [40, 40.5): 81 bins.
-    assert len(sgp["profile"]["y"]) == 81 and sgp["flatness"]["minimum_zone"] <= sgp["flatness"]["least_squares"]
+    assert (
+        len(sgp["profile"]["y"]) == 81
+        and sgp["flatness"]["minimum_zone"] <= sgp["flatness"]["least_squares"]
+    )
     rows = list(csv.reader(io.StringIO((out / "report.csv").read_text())))
-    assert rows[0] == ["group", "statistic", "unit", "SGP", "DMP-L", "DMP-AL",
-                       "reduction_DMP-L_vs_SGP_pct", "reduction_DMP-AL_vs_SGP_pct"]
+    assert rows[0] == [
+        "group",
+        "statistic",
+        "unit",
+        "SGP",
+        "DMP-L",
+        "DMP-AL",
+        "reduction_DMP-L_vs_SGP_pct",
+        "reduction_DMP-AL_vs_SGP_pct",
+    ]
     assert rows[1][:3] == ["Linear Error", "MEAN", "mm"]
     assert float(rows[1][3]) == sgp["linear"]["mean"]
     assert float(rows[6][5]) == doc["scans"][2]["metrics"]["angular"]["rms"]
@@ -103,7 +132,9 @@ def test_labels_are_escaped_in_html(tmp_path, process_scans):
 
 def test_bad_input_leaves_no_partial_report(tmp_path, process_scans):
     metres = tmp_path / "metres.ply"
-    write_scan(metres, np.column_stack([np.linspace(0, 0.008, 50), np.linspace(0, 0.04, 50), np.zeros(50)]))
+    write_scan(
+        metres, np.column_stack([np.linspace(0, 0.008, 50), np.linspace(0, 0.04, 50), np.zeros(50)])
+    )
     scans = [process_scans[0], ("m", metres)]
     out = tmp_path / "out"
     with pytest.raises(InputError, match="looks like metres"):
@@ -132,7 +163,9 @@ def test_existing_report_is_only_replaced_on_request(tmp_path, process_scans):
 def test_corners_and_fitted_reference_are_applied(tmp_path, process_scans):
     corners = [[8, 0, 0], [0, 30, 0], [8, 30, 0], [0, 0, 0]]  # r4 -> r2 along +y, 30 mm
     # The reference region is looked up among the points left after the ROI crop.
-    cfg = AnalysisConfig(reference={"type": "fit", "method": "lsq", "region": [0, 8, 20, 30]}, corners=corners)
+    cfg = AnalysisConfig(
+        reference={"type": "fit", "method": "lsq", "region": [0, 8, 20, 30]}, corners=corners
+    )
     rep = build_report(process_scans[:1], tmp_path / "r", cfg)
     scan = rep.document["scans"][0]
     assert scan["roi"]["length"] == pytest.approx(30.0)
@@ -146,19 +179,38 @@ def test_sample_scan_report_renders_in_headless_chromium(tmp_path, process_scans
     # The simulator's sample scans when they are in the checkout, else the synthetic ones.
     scans = [(p.parent.name, p) for p in SAMPLE_SCANS] or process_scans
     out = tmp_path / "report"
-    build_report(scans, out, AnalysisConfig(tolerances={"mean": 0.05, "angle_across": 0.3}),
-                 title="samples", workers=2)
+    build_report(
+        scans,
+        out,
+        AnalysisConfig(tolerances={"mean": 0.05, "angle_across": 0.3}),
+        title="samples",
+        workers=2,
+    )
     # Let the page report how its images decoded: naturalWidth is 0 for a broken image.
     probe = tmp_path / "probe.html"
-    probe.write_text((out / "report.html").read_text().replace(
-        "</body>",
-        "<script>window.addEventListener('load',()=>{document.body.setAttribute('data-widths',"
-        "Array.from(document.images).map(i=>i.naturalWidth).join(','))});</script></body>"))
-    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-             "--disable-background-networking", "--disable-component-update", "--disable-sync",
-             f"--user-data-dir={tmp_path / 'profile'}"]
-    dom = subprocess.run([CHROMIUM, *flags, "--dump-dom", probe.as_uri()],
-                         capture_output=True, text=True, timeout=90).stdout
+    probe.write_text(
+        (out / "report.html")
+        .read_text()
+        .replace(
+            "</body>",
+            "<script>window.addEventListener('load',()=>{document.body.setAttribute('data-widths',"
+            "Array.from(document.images).map(i=>i.naturalWidth).join(','))});</script></body>",
+        )
+    )
+    flags = [
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        f"--user-data-dir={tmp_path / 'profile'}",
+    ]
+    dom = subprocess.run(
+        [CHROMIUM, *flags, "--dump-dom", probe.as_uri()], capture_output=True, text=True, timeout=90
+    ).stdout
     assert 'id="comparison"' in dom and "Linear Error" in dom and "Angular Error" in dom
     for label, _ in scans:
         assert f"<th>{label}</th>" in dom
@@ -169,8 +221,17 @@ def test_sample_scan_report_renders_in_headless_chromium(tmp_path, process_scans
     assert 'id="tolerances"' in dom and "<th>Result</th>" in dom
     assert dom.count('class="verdict"') == len(scans)
     shot = tmp_path / "shot.png"
-    subprocess.run([CHROMIUM, *flags, "--window-size=1100,1400", f"--screenshot={shot}",
-                    (out / "report.html").as_uri()], capture_output=True, timeout=90)
+    subprocess.run(
+        [
+            CHROMIUM,
+            *flags,
+            "--window-size=1100,1400",
+            f"--screenshot={shot}",
+            (out / "report.html").as_uri(),
+        ],
+        capture_output=True,
+        timeout=90,
+    )
     import matplotlib.image
 
     pixels = matplotlib.image.imread(shot)[..., :3]
@@ -192,8 +253,9 @@ def read_ply_vertices(path):
 def test_deviation_ply_holds_every_used_point_with_its_deviation(tmp_path, process_scans):
     from lfd_deburr.metrology import PlaneReference, form_error, read_scan
 
-    rep = build_report(process_scans[:1], tmp_path / "r", AnalysisConfig(
-        reference={"type": "plane", "z": 0.01}))
+    rep = build_report(
+        process_scans[:1], tmp_path / "r", AnalysisConfig(reference={"type": "plane", "z": 0.01})
+    )
     scan = rep.document["scans"][0]
     path = tmp_path / "r" / scan["deviation_file"]
     vertices = read_ply_vertices(path)
@@ -214,7 +276,7 @@ def test_deviation_ply_holds_every_used_point_with_its_deviation(tmp_path, proce
 
 def test_tolerances_give_pass_fail_in_json_csv_and_html(tmp_path, process_scans):
     tol = {"mean": 0.02, "angle_across": 0.1, "max_abs": 0.2, "flatness": 0.2, "angle_along": 0.01}
-    rep = build_report(process_scans, tmp_path / "r", AnalysisConfig(tolerances=tol))
+    build_report(process_scans, tmp_path / "r", AnalysisConfig(tolerances=tol))
     doc = json.loads((tmp_path / "r" / "report.json").read_text())
     verdicts = [s["tolerance"]["pass"] for s in doc["scans"]]
     # SGP leaves 0.07 mm and 0.2°, DMP-L 0.21°; DMP-AL meets every limit.
@@ -237,9 +299,15 @@ def test_tolerances_give_pass_fail_in_json_csv_and_html(tmp_path, process_scans)
         AnalysisConfig(tolerances={"mean": -1.0}).validated()
 
 
-def test_html_holds_the_deviation_map_with_its_scale_and_reads_like_a_report(tmp_path, process_scans):
+def test_html_holds_the_deviation_map_with_its_scale_and_reads_like_a_report(
+    tmp_path, process_scans
+):
     scans = [("SGP", process_scans[0][1], "dataset 'sgp-run' (ds_0001)"), process_scans[1]]
-    build_report(scans, tmp_path / "r", AnalysisConfig(corners=[[8, 0, 0], [0, 40, 0], [8, 40, 0], [0, 0, 0]]))
+    build_report(
+        scans,
+        tmp_path / "r",
+        AnalysisConfig(corners=[[8, 0, 0], [0, 40, 0], [8, 40, 0], [0, 0, 0]]),
+    )
     page = (tmp_path / "r" / "report.html").read_text()
     doc = json.loads((tmp_path / "r" / "report.json").read_text())
     assert page.count("<figure class='deviation-map'>") == 2
@@ -249,7 +317,7 @@ def test_html_holds_the_deviation_map_with_its_scale_and_reads_like_a_report(tmp
     for text in (page, json.dumps(doc)):
         assert str(process_scans[0][1].parent) not in text  # no directory of the server's
     assert 'id="settings"' in page and '"bin_width"' not in page  # a table, not raw JSON
-    assert "y-bin width of δ(y), θ(y)</td><td class=\"stat\">0.5</td>" in page
+    assert 'y-bin width of δ(y), θ(y)</td><td class="stat">0.5</td>' in page
     assert "published reference values" in page
     assert "Table 7" not in page and "thesis" not in page.lower() and "eq. 7" not in page
     # 4 significant digits in the tables; the JSON keeps full precision.

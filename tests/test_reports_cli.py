@@ -42,24 +42,46 @@ def run(*args):
 
 def test_report_command_writes_the_report(tmp_path, scans):
     out = tmp_path / "out"
-    code, stdout, _ = run(scans[0], "--label", f"DMP-L={scans[1]}", "--out", out,
-                          "--title", "Straight", "--bin-width", "1.0", "--corners",
-                          "8,0;0,40;8,40;0,0", "--outliers", "20,3.0")
+    code, stdout, _ = run(
+        scans[0],
+        "--label",
+        f"DMP-L={scans[1]}",
+        "--out",
+        out,
+        "--title",
+        "Straight",
+        "--bin-width",
+        "1.0",
+        "--corners",
+        "8,0;0,40;8,40;0,0",
+        "--outliers",
+        "20,3.0",
+    )
     assert code == 0, stdout
     assert "report written to" in stdout
     doc = json.loads((out / "report.json").read_text())
     assert doc["table"]["labels"] == ["sgp", "DMP-L"]  # folder name for …/sgp/scan.ply
     assert doc["settings"]["bin_width"] == 1.0 and doc["settings"]["outlier_neighbours"] == 20
     mean = doc["table"]["rows"][0]["values"]
-    assert mean == pytest.approx([0.07 + math.tan(math.radians(0.2)) * 4, 0.01 + math.tan(math.radians(0.2)) * 4], abs=0.002)
+    assert mean == pytest.approx(
+        [0.07 + math.tan(math.radians(0.2)) * 4, 0.01 + math.tan(math.radians(0.2)) * 4], abs=0.002
+    )
     assert doc["table"]["rows"][0]["reduction_pct"][1] > 50
 
 
 def test_mesh_reference_with_icp_flag_is_parsed():
-    assert parse_reference("mesh:/a/b:c.stl", icp=True) == {"type": "mesh", "path": "/a/b:c.stl", "icp": True}
+    assert parse_reference("mesh:/a/b:c.stl", icp=True) == {
+        "type": "mesh",
+        "path": "/a/b:c.stl",
+        "icp": True,
+    }
     assert parse_reference("plane:z=0.1") == {"type": "plane", "z": 0.1}
     assert parse_reference("fit:ransac,region=0:2:0:40,threshold=0.01") == {
-        "type": "fit", "method": "ransac", "region": [0, 2, 0, 40], "threshold": 0.01}
+        "type": "fit",
+        "method": "ransac",
+        "region": [0, 2, 0, 40],
+        "threshold": 0.01,
+    }
     assert parse_corners("1,2;3,4,5;6,7;8,9")[1] == [3, 4, 5]
 
 
@@ -94,10 +116,16 @@ def test_unreadable_file(tmp_path, scans):
 
 def test_mixed_units(tmp_path, scans):
     metres = tmp_path / "metres.npy"
-    np.save(metres, np.column_stack([np.linspace(0, 0.008, 99), np.linspace(0, 0.04, 99), np.zeros(99)]))
+    np.save(
+        metres, np.column_stack([np.linspace(0, 0.008, 99), np.linspace(0, 0.04, 99), np.zeros(99)])
+    )
     out = tmp_path / "out"
-    _assert_clean_failure(tmp_path, *run(scans[0], metres, "--out", out, "--workers", "2")[::2],
-                          "looks like metres", out)
+    _assert_clean_failure(
+        tmp_path,
+        *run(scans[0], metres, "--out", out, "--workers", "2")[::2],
+        "looks like metres",
+        out,
+    )
     code, _, err = run(scans[0], "--out", out, "--units", "m")
     _assert_clean_failure(tmp_path, code, err, "only 'mm'", out)
 
@@ -123,11 +151,22 @@ def test_bad_options(tmp_path, scans, args, needle):
 def test_console_script_exit_code_in_a_real_process(tmp_path):
     out = tmp_path / "out"
     proc = subprocess.run(
-        [str(Path(sys.executable).parent / "lfd-deburr"), "report", str(tmp_path / "missing.ply"), "--out", str(out)],
-        capture_output=True, text=True, timeout=120,
+        [
+            str(Path(sys.executable).parent / "lfd-deburr"),
+            "report",
+            str(tmp_path / "missing.ply"),
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert proc.returncode == 2
-    assert proc.stderr.strip().splitlines()[-1].startswith("error: ") and "no such scan file" in proc.stderr
+    assert (
+        proc.stderr.strip().splitlines()[-1].startswith("error: ")
+        and "no such scan file" in proc.stderr
+    )
     assert not out.exists()
 
 
@@ -138,8 +177,9 @@ def test_mesh_reference_and_voxel_down_sampling(tmp_path, scans):
     mesh.compute_triangle_normals()  # STL stores face normals
     assert o3d.io.write_triangle_mesh(str(tmp_path / "cad.stl"), mesh)  # top face at z = 0
     out = tmp_path / "out"
-    code, stdout, err = run(scans[1], "--out", out, "--reference", f"mesh:{tmp_path / 'cad.stl'}",
-                            "--voxel", "1.0")
+    code, stdout, err = run(
+        scans[1], "--out", out, "--reference", f"mesh:{tmp_path / 'cad.stl'}", "--voxel", "1.0"
+    )
     assert code == 0, err
     doc = json.loads((out / "report.json").read_text())
     scan = doc["scans"][0]
@@ -148,7 +188,9 @@ def test_mesh_reference_and_voxel_down_sampling(tmp_path, scans):
     # 1 mm voxels merge pairs of the 0.5 mm-spaced lines; their centroids form new lines.
     assert scan["metrics"]["line_mode"] == "scan-lines"
     assert 38 <= scan["metrics"]["n_lines"] <= 42
-    assert scan["metrics"]["linear"]["mean"] == pytest.approx(0.01 + math.tan(math.radians(0.2)) * 4, abs=0.002)
+    assert scan["metrics"]["linear"]["mean"] == pytest.approx(
+        0.01 + math.tan(math.radians(0.2)) * 4, abs=0.002
+    )
 
 
 HEAVY = ("sklearn", "scipy", "open3d", "matplotlib", "service", "calibration", "fastapi")
@@ -156,14 +198,30 @@ HEAVY = ("sklearn", "scipy", "open3d", "matplotlib", "service", "calibration", "
 
 @pytest.mark.parametrize("argv", [["--help"], ["report", "--help"]])
 def test_help_imports_no_heavy_library(argv):
-    code = ("import sys\nfrom lfd_deburr.cli import app\ntry:\n    app(%r)\nexcept SystemExit:\n"
-            "    pass\nprint(sorted({m.split('.')[0] for m in sys.modules} & set(%r)))" % (argv, HEAVY))
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
-                         cwd=Path(__file__).resolve().parents[1])
+    code = (
+        f"import sys\nfrom lfd_deburr.cli import app\ntry:\n    app({argv!r})\nexcept SystemExit:\n"
+        f"    pass\nprint(sorted({{m.split('.')[0] for m in sys.modules}} & set({HEAVY!r})))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=Path(__file__).resolve().parents[1],
+    )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().splitlines()[-1] == "[]"
     if argv == ["--help"]:
-        for name in ("demo", "simulate", "report", "train", "inspect", "serve", "calibrate", "keys"):
+        for name in (
+            "demo",
+            "simulate",
+            "report",
+            "train",
+            "inspect",
+            "serve",
+            "calibrate",
+            "keys",
+        ):
             assert name in out.stdout
 
 
@@ -185,8 +243,16 @@ def test_lazy_commands_run_and_fail_cleanly():
 
 def test_tolerances_on_the_command_line_and_the_exit_code(tmp_path, scans):
     out = tmp_path / "out"
-    code, stdout, _ = run(scans[0], scans[1], "--out", out, "-t", "mean=0.05", "--tolerance",
-                          "angle_across=0.3,flatness=0.1")
+    code, stdout, _ = run(
+        scans[0],
+        scans[1],
+        "--out",
+        out,
+        "-t",
+        "mean=0.05",
+        "--tolerance",
+        "angle_across=0.3,flatness=0.1",
+    )
     assert code == 1  # sgp leaves 0.084 mm: FAIL; the report is written all the same
     doc = json.loads((out / "report.json").read_text())
     assert doc["tolerances"] == {"mean": 0.05, "angle_across": 0.3, "flatness": 0.1}

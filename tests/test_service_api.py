@@ -14,18 +14,27 @@ import time
 
 import httpx
 import pytest
+from service_support import (
+    ADMIN_KEY,
+    SAMPLES,
+    auth,
+    make_key,
+    serve_for_module,
+    wait_job,
+    zip_dataset,
+)
 from websockets.sync.client import connect
 
 from lfd_deburr.control import Limits, Measurement, flag_names, tip_compensation
 from lfd_deburr.training.artifact import CompensationModel
 from service.routers.sessions import StepFastLane
-from service_support import (
-    ADMIN_KEY, SAMPLES, auth, make_key, serve_for_module, wait_job, zip_dataset)
 
 DT = 0.004
 
 
-@pytest.fixture(scope="module", params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
+@pytest.fixture(
+    scope="module", params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)]
+)
 def server(request, tmp_path_factory):
     yield from serve_for_module(request.param, tmp_path_factory, "lfd")
 
@@ -54,7 +63,9 @@ def _measurements(n: int = 1000):
 
 
 def _expected(artifact: dict, policy="dmp-al", tool_offset=(0.0, 0.0), limits=None):
-    p = CompensationModel.load(artifact).policy(policy, dt=DT, tool_offset=tool_offset, limits=limits)
+    p = CompensationModel.load(artifact).policy(
+        policy, dt=DT, tool_offset=tool_offset, limits=limits
+    )
     return [(seq, *p.step(Measurement(t, fn, ft))) for seq, t, fn, ft in _measurements()]
 
 
@@ -70,26 +81,41 @@ def test_health_and_openapi(client):
     h = httpx.get(f"{client.base_url}/v1/health").json()  # no key needed
     assert h["status"] == "ok" and h["version"]
     spec = client.get("/openapi.json").json()
-    for path in ("/v1/datasets", "/v1/models", "/v1/sessions", "/v1/sessions/{session_id}/step",
-                 "/v1/reports", "/v1/calibrations"):
+    for path in (
+        "/v1/datasets",
+        "/v1/models",
+        "/v1/sessions",
+        "/v1/sessions/{session_id}/step",
+        "/v1/reports",
+        "/v1/calibrations",
+    ):
         assert path in spec["paths"]
     step_out = spec["components"]["schemas"]["StepOut"]["properties"]
     assert "(mm)" in step_out["dz"]["description"] and "(deg)" in step_out["dv"]["description"]
 
 
 def test_upload_zip_and_multipart_give_one_id(server, client):
-    r = client.post("/v1/datasets", files={"bundle": ("ramp-450.zip",
-                                                      zip_dataset(SAMPLES / "ramp-450", "ramp-450"))})
+    r = client.post(
+        "/v1/datasets",
+        files={"bundle": ("ramp-450.zip", zip_dataset(SAMPLES / "ramp-450", "ramp-450"))},
+    )
     assert r.status_code == 201, r.text
     first = r.json()
     assert first["kind"] == "deflection" and first["name"] == "ramp-450"
     folder = SAMPLES / "ramp-450"
-    r = client.post("/v1/datasets", data={"manifest": (folder / "manifest.json").read_text()},
-                    files=[("files", ("forces.csv", (folder / "forces.csv").read_bytes())),
-                           ("files", ("scan.ply", (folder / "scan.ply").read_bytes()))])
+    r = client.post(
+        "/v1/datasets",
+        data={"manifest": (folder / "manifest.json").read_text()},
+        files=[
+            ("files", ("forces.csv", (folder / "forces.csv").read_bytes())),
+            ("files", ("scan.ply", (folder / "scan.ply").read_bytes())),
+        ],
+    )
     assert r.status_code == 200, r.text  # same content: stored already
     assert r.json()["id"] == first["id"] and r.json()["sha256"] == first["sha256"]
-    r = client.post("/v1/datasets", files={"bundle": ("s.zip", zip_dataset(SAMPLES / "straight-450"))})
+    r = client.post(
+        "/v1/datasets", files={"bundle": ("s.zip", zip_dataset(SAMPLES / "straight-450"))}
+    )
     assert r.status_code == 201, r.text
     server.state["ramp"] = first["id"]
     server.state["straight"] = r.json()["id"]
@@ -103,9 +129,15 @@ def test_train_model(server, client):
     cal = client.post("/v1/calibrations", json={"cell_name": "cell-7", "force_limit": 45.0})
     assert cal.status_code == 201, cal.text
     cal = cal.json()
-    r = client.post("/v1/models", json={"name": "ramp", "dataset_ids": [server.state["ramp"]],
-                                        "config": {"estimator": "rbf", "angular": True},
-                                        "calibration_id": cal["id"]})
+    r = client.post(
+        "/v1/models",
+        json={
+            "name": "ramp",
+            "dataset_ids": [server.state["ramp"]],
+            "config": {"estimator": "rbf", "angular": True},
+            "calibration_id": cal["id"],
+        },
+    )
     assert r.status_code == 202, r.text
     assert r.json()["status"] in ("queued", "running")
     model_id = r.json()["id"]
@@ -118,17 +150,27 @@ def test_train_model(server, client):
     artifact = art.json()
     assert artifact["format"] == "lfd-deburr/model@1"
     assert artifact["training"]["datasets"][0]["id"] == server.state["ramp"]
-    assert artifact["training"]["calibration"] == {"hash": cal["content_hash"],
-                                                   "cell_name": "cell-7"}
+    assert artifact["training"]["calibration"] == {
+        "hash": cal["content_hash"],
+        "cell_name": "cell-7",
+    }
     assert artifact["force_limit"] == 45.0 and doc["calibration"]["id"] == cal["id"]
-    missing = client.post("/v1/models", json={"name": "x", "dataset_ids": [server.state["ramp"]],
-                                              "calibration_id": "cal_nope"})
+    missing = client.post(
+        "/v1/models",
+        json={"name": "x", "dataset_ids": [server.state["ramp"]], "calibration_id": "cal_nope"},
+    )
     assert missing.status_code == 404 and missing.json()["field"] == "calibration_id"
     server.state["model"] = model_id
     server.state["artifact"] = artifact
     # a failing job says why
-    r = client.post("/v1/models", json={"name": "bad", "dataset_ids": [server.state["ramp"]],
-                                        "config": {"tau_min": 1.0, "tau_max": 0.5}})
+    r = client.post(
+        "/v1/models",
+        json={
+            "name": "bad",
+            "dataset_ids": [server.state["ramp"]],
+            "config": {"tau_min": 1.0, "tau_max": 0.5},
+        },
+    )
     assert r.status_code == 422 and r.json()["field"].startswith("config")
 
 
@@ -155,7 +197,10 @@ def test_http_session_matches_in_process_policy(server, client):
     lat = summary["latency_us"]
     assert 0 < lat["p50"] <= lat["p99"] <= lat["max"]
     assert summary["flags"].get("force_limit", 0) >= 1
-    assert client.post(f"/v1/sessions/{sid}/step", json={"seq": 2000, "t": 9.0, "fn": 1.0}).status_code == 404
+    assert (
+        client.post(f"/v1/sessions/{sid}/step", json={"seq": 2000, "t": 9.0, "fn": 1.0}).status_code
+        == 404
+    )
 
 
 def test_session_beyond_range_overrides_the_model(server, client):
@@ -167,21 +212,29 @@ def test_session_beyond_range_overrides_the_model(server, client):
     for rule in (None, "extrapolate"):
         body = {} if rule is None else {"beyond_range": rule}
         sid = _open(client, server, policy="dmp-l", **body)["id"]
-        answers = [client.post(f"/v1/sessions/{sid}/step", json={"seq": s, "t": t, "fn": fn,
-                                                                  "ft": ft}).json()
-                   for s, t, fn, ft in steps]
+        answers = [
+            client.post(
+                f"/v1/sessions/{sid}/step", json={"seq": s, "t": t, "fn": fn, "ft": ft}
+            ).json()
+            for s, t, fn, ft in steps
+        ]
         client.delete(f"/v1/sessions/{sid}")
-        p = CompensationModel.load(server.state["artifact"]).policy("dmp-l", dt=DT,
-                                                                    beyond_range=rule)
+        p = CompensationModel.load(server.state["artifact"]).policy(
+            "dmp-l", dt=DT, beyond_range=rule
+        )
         expected = [(s, *p.step(Measurement(t, fn, ft))) for s, t, fn, ft in steps]
         _check(answers, expected)
         assert "extrapolating" in answers[-1]["flags"]
         last[rule] = answers[-1]["dz"]
     assert last["extrapolate"] < last[None] - 0.005  # deeper: the curve goes on rising
-    for body, field in (({"beyond_range": "clip"}, "beyond_range"),
-                        ({"policy": "pid", "beyond_range": "hold"}, "beyond_range")):
-        r = client.post("/v1/sessions", json={"model_id": server.state["model"],
-                                              "policy": "dmp-l", "dt": DT, **body})
+    for body, field in (
+        ({"beyond_range": "clip"}, "beyond_range"),
+        ({"policy": "pid", "beyond_range": "hold"}, "beyond_range"),
+    ):
+        r = client.post(
+            "/v1/sessions",
+            json={"model_id": server.state["model"], "policy": "dmp-l", "dt": DT, **body},
+        )
         assert r.status_code == 422 and r.json()["field"] == field, r.text
 
 
@@ -239,7 +292,7 @@ def test_seq_repeat_stale_gap(server, client):
 def _in_pieces(body: bytes, size: int):
     """``body`` as a chunked upload, a pause between pieces so they arrive apart."""
     for i in range(0, len(body), size):
-        yield body[i:i + size]
+        yield body[i : i + size]
         time.sleep(0.002)
 
 
@@ -251,8 +304,10 @@ def test_http_step_bodies_the_fast_lane_hands_on(server, client):
     sid = _open(client, server)["id"]
     url = f"/v1/sessions/{sid}/step"
     expected = _expected(server.state["artifact"])[:3]
-    msgs = [json.dumps({"seq": s, "t": t, "fn": fn, "ft": ft}).encode()
-            for s, t, fn, ft in _measurements()[:3]]
+    msgs = [
+        json.dumps({"seq": s, "t": t, "fn": fn, "ft": ft}).encode()
+        for s, t, fn, ft in _measurements()[:3]
+    ]
     json_type = {"content-type": "application/json"}
     answers = [client.post(url, content=_in_pieces(msgs[0], 7), headers=json_type).json()]
     padded = msgs[1] + b" " * (StepFastLane.MAX_BODY + 5000)
@@ -281,21 +336,24 @@ def test_calibration_profile_sets_tool_offset(server, client):
     assert session["tool_offset"] == {"dx": 2.0, "dz": -35.0}
     assert session["calibration_hash"] == cal["content_hash"]
     sid = session["id"]
-    answers = [client.post(f"/v1/sessions/{sid}/step",
-                           json={"seq": s, "t": t, "fn": fn, "ft": ft}).json()
-               for s, t, fn, ft in _measurements()[:200]]
+    answers = [
+        client.post(f"/v1/sessions/{sid}/step", json={"seq": s, "t": t, "fn": fn, "ft": ft}).json()
+        for s, t, fn, ft in _measurements()[:200]
+    ]
     expected = _expected(server.state["artifact"], tool_offset=(2.0, -35.0))[:200]
     _check(answers, expected)
     assert any(a["dx"] != 0.0 for a in answers)
     client.delete(f"/v1/sessions/{sid}")
     # Another profile: same tilt, and dx/dz move exactly by the change of the tip
     # kinematics (6.7/6.9 as derived in lfd_deburr.control.compensator).
-    other = client.post("/v1/calibrations", json={"cell_name": "long-tool",
-                                                  "tool_offset": {"dx": 0.0, "dz": 120.0}})
+    other = client.post(
+        "/v1/calibrations", json={"cell_name": "long-tool", "tool_offset": {"dx": 0.0, "dz": 120.0}}
+    )
     sid2 = _open(client, server, calibration_id=other.json()["id"])["id"]
-    answers2 = [client.post(f"/v1/sessions/{sid2}/step",
-                            json={"seq": s, "t": t, "fn": fn, "ft": ft}).json()
-                for s, t, fn, ft in _measurements()[:200]]
+    answers2 = [
+        client.post(f"/v1/sessions/{sid2}/step", json={"seq": s, "t": t, "fn": fn, "ft": ft}).json()
+        for s, t, fn, ft in _measurements()[:200]
+    ]
     client.delete(f"/v1/sessions/{sid2}")
     for a1, a2 in zip(answers, answers2):
         assert a2["dv"] == a1["dv"]
@@ -311,17 +369,29 @@ def test_baseline_session_needs_no_model(client):
     sid = r.json()["id"]
     a = client.post(f"/v1/sessions/{sid}/step", json={"seq": 0, "t": 0.0, "fn": 20.0}).json()
     assert (a["dz"], a["dv"], a["dx"]) == (0.0, 0.0, 0.0)
-    assert client.post("/v1/sessions", json={"policy": "dmp-l", "dt": DT}).json()["field"] == "model_id"
-    assert client.post("/v1/sessions", json={"policy": "warp", "dt": DT}).json()["field"] == "policy"
+    assert (
+        client.post("/v1/sessions", json={"policy": "dmp-l", "dt": DT}).json()["field"]
+        == "model_id"
+    )
+    assert (
+        client.post("/v1/sessions", json={"policy": "warp", "dt": DT}).json()["field"] == "policy"
+    )
     client.delete(f"/v1/sessions/{sid}")
 
 
 def test_report_job(server, client):
-    r = client.post("/v1/reports", json={
-        "scans": [{"dataset_id": server.state["straight"], "label": "SGP"},
-                  {"dataset_id": server.state["ramp"], "label": "ramp"}],
-        "reference": {"type": "plane", "z": 0.0}, "title": "Straight 450 µm",
-        "tolerances": {"mean": 0.05, "angle_across": 5.0}})
+    r = client.post(
+        "/v1/reports",
+        json={
+            "scans": [
+                {"dataset_id": server.state["straight"], "label": "SGP"},
+                {"dataset_id": server.state["ramp"], "label": "ramp"},
+            ],
+            "reference": {"type": "plane", "z": 0.0},
+            "title": "Straight 450 µm",
+            "tolerances": {"mean": 0.05, "angle_across": 5.0},
+        },
+    )
     assert r.status_code == 202, r.text
     rid = r.json()["id"]
     doc = wait_job(client, f"/v1/reports/{rid}")
@@ -335,9 +405,13 @@ def test_report_job(server, client):
     # the tolerances are checked per scan: SGP leaves ≈ 0.07 mm, over the 0.05 mm limit
     assert scans[0]["tolerance"]["checks"]["mean"]["pass"] is False, scans[0]["tolerance"]
     assert scans[0]["tolerance"]["pass"] is False
-    refused = client.post("/v1/reports", json={
-        "scans": [{"dataset_id": server.state["straight"], "label": "SGP"}],
-        "tolerances": {"roughness": 1.0}})
+    refused = client.post(
+        "/v1/reports",
+        json={
+            "scans": [{"dataset_id": server.state["straight"], "label": "SGP"}],
+            "tolerances": {"roughness": 1.0},
+        },
+    )
     assert refused.status_code == 422 and refused.json()["field"] == "tolerances"
     csv_text = client.get(f"/v1/reports/{rid}.csv")
     assert csv_text.status_code == 200 and csv_text.headers["content-type"].startswith("text/csv")
@@ -357,8 +431,9 @@ def test_restart_keeps_datasets_and_models(server, client):
     server.start()
     with httpx.Client(base_url=server.base, headers=auth(), timeout=60) as c:
         assert c.get("/v1/datasets").json()["datasets"] == before_ds
-        assert [m["status"] for m in c.get("/v1/models").json()["models"]] == \
-            [m["status"] for m in before_models]
+        assert [m["status"] for m in c.get("/v1/models").json()["models"]] == [
+            m["status"] for m in before_models
+        ]
         assert c.get(f"/v1/models/{server.state['model']}/artifact").content == artifact
         blobs = server.app.state.lfd.blobs
         for name in blobs.names():
@@ -369,6 +444,8 @@ def test_restart_keeps_datasets_and_models(server, client):
             for row in db.query(DatasetRow):
                 assert hashlib.sha256(blobs.read(row.blob_sha256)).hexdigest() == row.blob_sha256
         # and a model still drives a session after the restart
-        r = c.post("/v1/sessions", json={"model_id": server.state["model"], "policy": "dmp-l", "dt": DT})
+        r = c.post(
+            "/v1/sessions", json={"model_id": server.state["model"], "policy": "dmp-l", "dt": DT}
+        )
         assert r.status_code == 201
         c.delete(f"/v1/sessions/{r.json()['id']}")

@@ -11,11 +11,12 @@ import subprocess
 import httpx
 import jsonschema
 import pytest
+from service_support import ADMIN_KEY, ThreadServer, auth
+from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 from service.schemas import StepIn
 from service.sessions import StepError, parse_step
-from service_support import ADMIN_KEY, ThreadServer, auth
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
@@ -32,13 +33,24 @@ def server(tmp_path_factory):
 def _chromium(tmp_path, *args, url):
     # The network is off for the browser: every name but loopback fails to resolve, and
     # anything that still tries goes to a proxy that is not there (loopback bypasses it).
-    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-             "--disable-background-networking", "--disable-component-update", "--disable-sync",
-             "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1",
-             "--proxy-server=http://127.0.0.1:9", f"--user-data-dir={tmp_path / 'profile'}",
-             "--virtual-time-budget=15000", "--run-all-compositor-stages-before-draw"]
-    return subprocess.run([CHROMIUM, *flags, *args, url], capture_output=True, text=True,
-                          timeout=120)
+    flags = [
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1",
+        "--proxy-server=http://127.0.0.1:9",
+        f"--user-data-dir={tmp_path / 'profile'}",
+        "--virtual-time-budget=15000",
+        "--run-all-compositor-stages-before-draw",
+    ]
+    return subprocess.run(
+        [CHROMIUM, *flags, *args, url], capture_output=True, text=True, timeout=120
+    )
 
 
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium is installed by scripts/setup.sh --test")
@@ -52,8 +64,9 @@ def test_docs_render_the_operations_with_the_network_off(server, tmp_path):
     assert 'data-path="/v1/sessions/{session_id}/step"' in dom
     assert "authorize" in dom  # the bearer scheme's Authorize button
     shot = tmp_path / "docs.png"
-    _chromium(tmp_path, "--window-size=1200,1600", f"--screenshot={shot}",
-              url=f"{server.base}/docs")
+    _chromium(
+        tmp_path, "--window-size=1200,1600", f"--screenshot={shot}", url=f"{server.base}/docs"
+    )
     import matplotlib.image
 
     pixels = matplotlib.image.imread(shot)[..., :3]
@@ -101,17 +114,23 @@ def test_training_settings_are_typed_and_complete(openapi):
     for props in (comp, skill):
         for name, prop in props.items():
             assert prop.get("description"), name
-    assert comp["force_limit"]["exclusiveMinimum"] == 0 and "(N)" in comp["force_limit"]["description"]
+    assert (
+        comp["force_limit"]["exclusiveMinimum"] == 0 and "(N)" in comp["force_limit"]["description"]
+    )
     assert "(s)" in comp["tau_min"]["description"]
     config = _props(openapi, "ModelIn")["config"]
-    assert {r["$ref"].rsplit("/", 1)[1] for r in config["anyOf"]} == {"TrainConfigIn",
-                                                                      "SkillConfigIn"}
+    assert {r["$ref"].rsplit("/", 1)[1] for r in config["anyOf"]} == {
+        "TrainConfigIn",
+        "SkillConfigIn",
+    }
 
 
 def test_report_reference_and_calibration_body_are_typed(openapi):
     ref = _props(openapi, "ReportIn")["reference"]
-    assert {r["$ref"].rsplit("/", 1)[1] for r in ref["anyOf"]} == {"PlaneReferenceIn",
-                                                                   "FitReferenceIn"}
+    assert {r["$ref"].rsplit("/", 1)[1] for r in ref["anyOf"]} == {
+        "PlaneReferenceIn",
+        "FitReferenceIn",
+    }
     for name in ("PlaneReferenceIn", "FitReferenceIn"):
         for field, prop in _props(openapi, name).items():
             assert prop.get("description"), (name, field)
@@ -123,12 +142,16 @@ def test_report_reference_and_calibration_body_are_typed(openapi):
 
 def test_typed_reference_is_checked_with_the_field_named(server):
     with httpx.Client(base_url=server.base, headers=auth(), timeout=30) as c:
-        for reference, field in (({"type": "plane", "z": "0"}, "reference.z"),
-                                 ({"type": "fit", "threshold": -1.0}, "reference.threshold"),
-                                 ({"type": "cone"}, "reference.type"),
-                                 ({"type": "plane", "z": 0.0, "d": 1.0}, "reference.d")):
-            r = c.post("/v1/reports", json={"scans": [{"dataset_id": "ds_x", "label": "A"}],
-                                            "reference": reference})
+        for reference, field in (
+            ({"type": "plane", "z": "0"}, "reference.z"),
+            ({"type": "fit", "threshold": -1.0}, "reference.threshold"),
+            ({"type": "cone"}, "reference.type"),
+            ({"type": "plane", "z": 0.0, "d": 1.0}, "reference.d"),
+        ):
+            r = c.post(
+                "/v1/reports",
+                json={"scans": [{"dataset_id": "ds_x", "label": "A"}], "reference": reference},
+            )
             assert r.status_code == 422 and r.json()["field"] == field, r.text
 
 
@@ -150,7 +173,12 @@ STEP_CASES = [
     {"seq": 1, "t": 0.0, "fn": True},
     {"seq": 1, "t": 0.0, "ft": 1.0},
     {"seq": 1, "t": 0.0, "wrench": [0.0] * 6, "orientation": [0.0, 0.0, -1.0]},
-    {"seq": 1, "t": 0.0, "wrench": [0.0] * 6, "orientation": [[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]},
+    {
+        "seq": 1,
+        "t": 0.0,
+        "wrench": [0.0] * 6,
+        "orientation": [[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]],
+    },
     {"seq": 1, "t": 0.0, "wrench": [0.0] * 6, "orientation": [[1.0, 0, 0], 0.0, 1.0]},
     {"seq": 1, "t": 0.0, "wrench": [0.0] * 6, "orientation": [0.0, 1.0]},
     {"seq": 1, "t": 0.0, "wrench": [0.0] * 5, "orientation": [0.0, 0.0, 1.0]},
@@ -187,12 +215,14 @@ def test_parser_takes_exactly_the_documented_fields():
 
 
 def test_an_error_names_the_seq_it_refuses_whenever_readable():
-    for message, seq in (({"seq": 7, "t": 0.0, "fn": 1.0, "bogus": 1}, 7),
-                         ({"seq": 7, "t": "x", "fn": 1.0}, 7),
-                         ({"seq": 7, "t": 0.0, "fn": 1.0, "type": "nope"}, 7),
-                         ({"seq": -7, "t": 0.0, "fn": 1.0}, -7),
-                         ({"seq": "7", "t": 0.0, "fn": 1.0}, None),
-                         ({"t": 0.0, "fn": 1.0, "bogus": 1}, None)):
+    for message, seq in (
+        ({"seq": 7, "t": 0.0, "fn": 1.0, "bogus": 1}, 7),
+        ({"seq": 7, "t": "x", "fn": 1.0}, 7),
+        ({"seq": 7, "t": 0.0, "fn": 1.0, "type": "nope"}, 7),
+        ({"seq": -7, "t": 0.0, "fn": 1.0}, -7),
+        ({"seq": "7", "t": 0.0, "fn": 1.0}, None),
+        ({"t": 0.0, "fn": 1.0, "bogus": 1}, None),
+    ):
         with pytest.raises(StepError) as err:
             parse_step(json.dumps(message))
         assert err.value.seq == seq, message
@@ -219,8 +249,11 @@ def test_asyncapi_document_validates_a_live_sessions_messages(server):
     for name in ("auth", "step", "authOk", "correction", "skillReference", "error"):
         jsonschema.Draft202012Validator.check_schema(doc["components"]["messages"][name]["payload"])
     step_in, auth_in = _validator(doc, "step"), _validator(doc, "auth")
-    correction, auth_ok, error = (_validator(doc, "correction"), _validator(doc, "authOk"),
-                                  _validator(doc, "error"))
+    correction, auth_ok, error = (
+        _validator(doc, "correction"),
+        _validator(doc, "authOk"),
+        _validator(doc, "error"),
+    )
 
     with httpx.Client(base_url=server.base, headers=auth(), timeout=30) as c:
         session = c.post("/v1/sessions", json={"policy": "pid", "dt": 0.004}).json()
@@ -253,7 +286,7 @@ def test_asyncapi_document_validates_a_live_sessions_messages(server):
             answer = json.loads(second.recv(timeout=10))
             error.validate(answer)
             assert answer["status"] == 409
-            with pytest.raises(Exception):
+            with pytest.raises(ConnectionClosed):
                 second.recv(timeout=10)
             assert second.close_code == 4409
         # closing the session closes the stream with 4404 at its next message
@@ -263,16 +296,17 @@ def test_asyncapi_document_validates_a_live_sessions_messages(server):
         answer = json.loads(ws.recv(timeout=10))
         error.validate(answer)
         assert answer["status"] == 404 and answer["seq"] == 30
-        with pytest.raises(Exception):
+        with pytest.raises(ConnectionClosed):
             ws.recv(timeout=10)
         assert ws.close_code == 4404
     # an unknown key: an error message, then 1008
-    with connect(url, additional_headers={"Authorization": "Bearer lfd_nope"},
-                 open_timeout=10) as ws:
+    with connect(
+        url, additional_headers={"Authorization": "Bearer lfd_nope"}, open_timeout=10
+    ) as ws:
         answer = json.loads(ws.recv(timeout=10))
         error.validate(answer)
         assert answer["status"] == 401 and answer["title"] == "Unauthorized"
-        with pytest.raises(Exception):
+        with pytest.raises(ConnectionClosed):
             ws.recv(timeout=10)
         assert ws.close_code == 1008
 
@@ -281,12 +315,18 @@ def test_error_answers_are_the_same_over_http_and_websocket(server):
     with httpx.Client(base_url=server.base, headers=auth(), timeout=30) as c:
         session = c.post("/v1/sessions", json={"policy": "none", "dt": 0.004}).json()
         bad = '{"seq": 5, "t": 0.01, "fn": 1.0, "torque": 3}'
-        http_answer = c.post(f"/v1/sessions/{session['id']}/step", content=bad,
-                             headers={"Content-Type": "application/json"})
+        http_answer = c.post(
+            f"/v1/sessions/{session['id']}/step",
+            content=bad,
+            headers={"Content-Type": "application/json"},
+        )
         assert http_answer.status_code == 422
         problem = http_answer.json()
-        with connect(f"{server.ws_base}/v1/sessions/{session['id']}/stream",
-                     additional_headers=auth(), open_timeout=10) as ws:
+        with connect(
+            f"{server.ws_base}/v1/sessions/{session['id']}/stream",
+            additional_headers=auth(),
+            open_timeout=10,
+        ) as ws:
             ws.send(bad)
             ws_answer = json.loads(ws.recv(timeout=10))
         c.delete(f"/v1/sessions/{session['id']}")
@@ -304,19 +344,38 @@ def test_asyncapi_document_validates_a_skill_sessions_answers(server):
     with httpx.Client(base_url=server.base, headers=auth(), timeout=60) as c:
         demos = []
         for name in ("demo-1", "demo-2", "demo-3"):
-            r = c.post("/v1/datasets", files={"bundle": (f"{name}.zip", zip_dataset(SAMPLES / name),
-                                                         "application/zip")})
+            r = c.post(
+                "/v1/datasets",
+                files={"bundle": (f"{name}.zip", zip_dataset(SAMPLES / name), "application/zip")},
+            )
             assert r.status_code in (200, 201), r.text
             demos.append(r.json()["id"])
-        job = c.post("/v1/models", json={"name": "skill", "kind": "skill", "dataset_ids": demos,
-                                         "config": {"n_hidden": 8, "mlp_alpha": 0.1,
-                                                    "evaluate": False}}).json()
+        job = c.post(
+            "/v1/models",
+            json={
+                "name": "skill",
+                "kind": "skill",
+                "dataset_ids": demos,
+                "config": {"n_hidden": 8, "mlp_alpha": 0.1, "evaluate": False},
+            },
+        ).json()
         assert wait_job(c, f"/v1/models/{job['id']}")["status"] == "ready"
-        session = c.post("/v1/sessions", json={"model_id": job["id"], "policy": "skill",
-                                               "dt": 0.004, "goal": 15.0, "set_depth": 0.25,
-                                               "duration": 30.0}).json()
-    with connect(f"{server.ws_base}/v1/sessions/{session['id']}/stream",
-                 additional_headers=auth(), open_timeout=10) as ws:
+        session = c.post(
+            "/v1/sessions",
+            json={
+                "model_id": job["id"],
+                "policy": "skill",
+                "dt": 0.004,
+                "goal": 15.0,
+                "set_depth": 0.25,
+                "duration": 30.0,
+            },
+        ).json()
+    with connect(
+        f"{server.ws_base}/v1/sessions/{session['id']}/stream",
+        additional_headers=auth(),
+        open_timeout=10,
+    ) as ws:
         for seq in range(1, 11):
             ws.send(json.dumps({"seq": seq, "t": seq * 0.004, "fn": 10.0, "ft": 3.0}))
             answer = json.loads(ws.recv(timeout=10))

@@ -14,9 +14,7 @@ import zipfile
 
 import httpx
 import pytest
-
-from service_support import (
-    SAMPLES, ThreadServer, auth, postgres_available, wait_job, zip_dataset)
+from service_support import SAMPLES, ThreadServer, auth, postgres_available, wait_job, zip_dataset
 
 TMPFS_BYTES = 4 * 1024 * 1024
 
@@ -26,8 +24,11 @@ def small_disk(tmp_path):
     """A real 4 MiB filesystem (tmpfs; needs root and mount rights)."""
     mnt = tmp_path / "disk"
     mnt.mkdir()
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={TMPFS_BYTES}", "tmpfs", str(mnt)],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", f"size={TMPFS_BYTES}", "tmpfs", str(mnt)],
+        capture_output=True,
+        text=True,
+    )
     if r.returncode != 0:
         pytest.skip(f"cannot mount a small tmpfs here: {r.stderr.strip()}")
     try:
@@ -38,14 +39,17 @@ def small_disk(tmp_path):
 
 def _left_behind(data_dir):
     blobs = data_dir / "blobs"
-    return (sorted(p.name for p in blobs.rglob("*") if p.is_file()),
-            sorted(p.name for p in (data_dir / "tmp").iterdir()))
+    return (
+        sorted(p.name for p in blobs.rglob("*") if p.is_file()),
+        sorted(p.name for p in (data_dir / "tmp").iterdir()),
+    )
 
 
 def test_a_full_disk_is_507_and_leaves_nothing(tmp_path, small_disk):
     # the database lives elsewhere: it is the data directory's disk that fills up
-    srv = ThreadServer(small_disk / "data", f"sqlite:///{tmp_path / 'lfd.sqlite3'}",
-                       job_warm_up=False).start()
+    srv = ThreadServer(
+        small_disk / "data", f"sqlite:///{tmp_path / 'lfd.sqlite3'}", job_warm_up=False
+    ).start()
     try:
         with httpx.Client(base_url=srv.base, headers=auth(), timeout=60) as c:
             before = _left_behind(srv.data_dir)
@@ -61,8 +65,10 @@ def test_a_full_disk_is_507_and_leaves_nothing(tmp_path, small_disk):
             folder = SAMPLES / "ramp-450"
             # rows drawn from a few distinct lines: ~25:1, below the zip-bomb ratio limit
             rng = random.Random(0)
-            rows = [("%d,%d,%d,%d\n" % tuple(rng.randrange(10**6) for _ in range(4))).encode()
-                    for _ in range(16)]
+            rows = [
+                (",".join(str(rng.randrange(10**6)) for _ in range(4)) + "\n").encode()
+                for _ in range(16)
+            ]
             filler = b"".join(rng.choice(rows) for _ in range(2 * TMPFS_BYTES // 26))
             buf = io.BytesIO()
             with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
@@ -80,8 +86,10 @@ def test_a_full_disk_is_507_and_leaves_nothing(tmp_path, small_disk):
             # 3. a training job on a full disk fails saying so (not as the dataset's fault)
             free = os.statvfs(small_disk).f_bavail * os.statvfs(small_disk).f_frsize
             (small_disk / "filler").write_bytes(b"\0" * max(0, free - 16 * 1024))
-            job = c.post("/v1/models", json={"name": "m", "dataset_ids": [r.json()["id"]],
-                                             "config": {"estimator": "rbf"}}).json()
+            job = c.post(
+                "/v1/models",
+                json={"name": "m", "dataset_ids": [r.json()["id"]], "config": {"estimator": "rbf"}},
+            ).json()
             doc = wait_job(c, f"/v1/models/{job['id']}", timeout=120)
             assert doc["status"] == "failed"
             assert doc["error"].startswith("the server's disk is full"), doc["error"]
@@ -125,14 +133,16 @@ def test_health_is_degraded_while_postgres_refuses_connections(tmp_path):
     admin = "host=127.0.0.1 port=5432 user=postgres dbname=postgres"
     with psycopg.connect(admin, autocommit=True) as c:
         c.execute(f"CREATE DATABASE {name}")
-    srv = ThreadServer(tmp_path / "data", f"postgresql+psycopg://postgres@127.0.0.1:5432/{name}",
-                       job_warm_up=False).start()
+    srv = ThreadServer(
+        tmp_path / "data", f"postgresql+psycopg://postgres@127.0.0.1:5432/{name}", job_warm_up=False
+    ).start()
     try:
         assert _wait_status(srv.base, 200)["database"] == "postgresql"
         with psycopg.connect(admin, autocommit=True) as c:
             c.execute(f"ALTER DATABASE {name} ALLOW_CONNECTIONS false")
-            c.execute("SELECT pg_terminate_backend(pid) FROM pg_stat_activity "
-                      "WHERE datname = %s", (name,))
+            c.execute(
+                "SELECT pg_terminate_backend(pid) FROM pg_stat_activity WHERE datname = %s", (name,)
+            )
         doc = _wait_status(srv.base, 503)
         assert doc["status"] == "degraded"
         assert doc["reason"].startswith("the database does not answer"), doc

@@ -10,11 +10,19 @@ import time
 
 import httpx
 import pytest
+from service_support import (
+    SAMPLES,
+    ProcessServer,
+    ThreadServer,
+    auth,
+    drop_schema,
+    new_pg_schema,
+    postgres_available,
+    wait_job,
+    zip_dataset,
+)
 
 from service.jobs import STALE_REASON, worker_info
-from service_support import (
-    SAMPLES, ProcessServer, ThreadServer, auth, drop_schema, new_pg_schema, postgres_available,
-    wait_job, zip_dataset)
 
 
 def _workers(server_pid: int) -> list[int]:
@@ -76,13 +84,17 @@ def test_workers_are_warm_low_priority_and_single_threaded_before_any_job(tmp_pa
 def _train(c: httpx.Client) -> str:
     ds = c.post("/v1/datasets", files={"bundle": ("r.zip", zip_dataset(SAMPLES / "ramp-450"))})
     assert ds.status_code in (200, 201), ds.text
-    r = c.post("/v1/models", json={"name": "m", "dataset_ids": [ds.json()["id"]],
-                                   "config": {"estimator": "rbf"}})
+    r = c.post(
+        "/v1/models",
+        json={"name": "m", "dataset_ids": [ds.json()["id"]], "config": {"estimator": "rbf"}},
+    )
     assert r.status_code == 202, r.text
     return r.json()["id"]
 
 
-@pytest.mark.parametrize("database", ["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
+@pytest.mark.parametrize(
+    "database", ["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)]
+)
 def test_a_frozen_worker_fails_its_job_within_the_lease(tmp_path, database):
     url = schema = None
     if database == "postgres":
@@ -92,8 +104,9 @@ def test_a_frozen_worker_fails_its_job_within_the_lease(tmp_path, database):
     lease = 4.0
     (tmp_path / "data").mkdir()
     # reports share the one worker here: every worker the test freezes holds the job
-    srv = ProcessServer(tmp_path / "data", url, extra_args=["--job-lease", str(lease),
-                                                            "--report-workers", "0"]).start()
+    srv = ProcessServer(
+        tmp_path / "data", url, extra_args=["--job-lease", str(lease), "--report-workers", "0"]
+    ).start()
     stopped = []
     try:
         workers = _workers(srv.proc.pid)

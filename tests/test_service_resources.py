@@ -11,16 +11,17 @@ import time
 
 import httpx
 import pytest
+from service_support import ADMIN_KEY, SAMPLES, auth, serve_for_module, zip_dataset
 from typer.testing import CliRunner
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from service_support import ADMIN_KEY, SAMPLES, auth, serve_for_module, zip_dataset
-
 DT = 0.004
 
 
-@pytest.fixture(scope="module", params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
+@pytest.fixture(
+    scope="module", params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)]
+)
 def server(request, tmp_path_factory):
     yield from serve_for_module(request.param, tmp_path_factory, "res")
 
@@ -44,8 +45,9 @@ def _datasets(server, client) -> tuple[str, str]:
     if "ramp" not in server.state:
         ids = []
         for name in ("ramp-450", "straight-450"):
-            r = client.post("/v1/datasets", files={"bundle": (f"{name}.zip",
-                                                              zip_dataset(SAMPLES / name))})
+            r = client.post(
+                "/v1/datasets", files={"bundle": (f"{name}.zip", zip_dataset(SAMPLES / name))}
+            )
             assert r.status_code in (200, 201), r.text
             ids.append(r.json()["id"])
         server.state["ramp"], server.state["straight"] = ids
@@ -86,8 +88,9 @@ def _all_pages(client, path: str, key: str, **params) -> list[dict]:
 
 
 def _mlp(client, ramp: str) -> str:
-    r = client.post("/v1/models", json={"name": "slow", "dataset_ids": [ramp],
-                                        "config": {"estimator": "mlp"}})
+    r = client.post(
+        "/v1/models", json={"name": "slow", "dataset_ids": [ramp], "config": {"estimator": "mlp"}}
+    )
     assert r.status_code == 202, r.text
     return r.json()["id"]
 
@@ -95,8 +98,9 @@ def _mlp(client, ramp: str) -> str:
 def test_every_list_pages_and_filters(server, client):
     ramp, straight = _datasets(server, client)
     for i in range(3):
-        r = client.post("/v1/calibrations", json={"cell_name": f"cell-{i % 2}",
-                                                  "force_limit": 40.0 + i})
+        r = client.post(
+            "/v1/calibrations", json={"cell_name": f"cell-{i % 2}", "force_limit": 40.0 + i}
+        )
         assert r.status_code == 201, r.text
     # paging one row at a time gives every row once, newest first, as the full list does
     for path, key in (("/v1/datasets", "datasets"), ("/v1/calibrations", "calibrations")):
@@ -104,11 +108,15 @@ def test_every_list_pages_and_filters(server, client):
         paged = _all_pages(client, path, key)
         assert [d["id"] for d in paged] == [d["id"] for d in full] and len(full) >= 2
         assert [d["created"] for d in paged] == sorted((d["created"] for d in paged), reverse=True)
-    assert {d["id"] for d in _all_pages(client, "/v1/datasets", "datasets", kind="deflection")} \
-        == {ramp, straight}
+    assert {d["id"] for d in _all_pages(client, "/v1/datasets", "datasets", kind="deflection")} == {
+        ramp,
+        straight,
+    }
     assert _all_pages(client, "/v1/datasets", "datasets", kind="scan") == []
-    assert {c["cell_name"] for c in _all_pages(client, "/v1/calibrations", "calibrations",
-                                               cell_name="cell-1")} == {"cell-1"}
+    assert {
+        c["cell_name"]
+        for c in _all_pages(client, "/v1/calibrations", "calibrations", cell_name="cell-1")
+    } == {"cell-1"}
     bad = client.get("/v1/models", params={"cursor": "not-a-cursor"})
     assert bad.status_code == 422 and bad.json()["field"] == "cursor"
     assert client.get("/v1/reports", params={"status": "done"}).status_code == 422
@@ -119,13 +127,17 @@ def test_every_list_pages_and_filters(server, client):
     kb, _ = _key(server, "controller", "cell B")
     opened = {}
     for key in (ka, ka, kb):
-        r = httpx.post(f"{server.base}/v1/sessions", headers=auth(key),
-                       json={"policy": "none", "dt": DT})
+        r = httpx.post(
+            f"{server.base}/v1/sessions", headers=auth(key), json={"policy": "none", "dt": DT}
+        )
         assert r.status_code == 201, r.text
         opened.setdefault(key, []).append(r.json()["id"])
     sid = opened[ka][0]
-    httpx.post(f"{server.base}/v1/sessions/{sid}/step", headers=auth(ka),
-               json={"seq": 1, "t": 0.0, "fn": 5.0, "ft": 1.0})
+    httpx.post(
+        f"{server.base}/v1/sessions/{sid}/step",
+        headers=auth(ka),
+        json={"seq": 1, "t": 0.0, "fn": 5.0, "ft": 1.0},
+    )
     assert httpx.delete(f"{server.base}/v1/sessions/{sid}", headers=auth(ka)).status_code == 200
     with httpx.Client(base_url=server.base, headers=auth(ka)) as ca:
         mine = _all_pages(ca, "/v1/sessions", "sessions")
@@ -166,11 +178,13 @@ def test_cancel_running_and_queued_training(server, client):
         assert doc["status"] == "cancelled" and doc["metrics"] == {}
         assert client.get(f"/v1/models/{mid}/artifact").status_code == 409
         assert client.post(f"/v1/models/{mid}/cancel").status_code == 409  # ended already
-    assert {m["id"] for m in client.get("/v1/models", params={"status": "cancelled"})
-            .json()["models"]} >= {running, queued}
+    assert {
+        m["id"] for m in client.get("/v1/models", params={"status": "cancelled"}).json()["models"]
+    } >= {running, queued}
     # the pool was replaced: the next job runs to the end
-    r = client.post("/v1/models", json={"name": "after", "dataset_ids": [ramp],
-                                        "config": {"estimator": "rbf"}})
+    r = client.post(
+        "/v1/models", json={"name": "after", "dataset_ids": [ramp], "config": {"estimator": "rbf"}}
+    )
     doc = _wait(client, f"/v1/models/{r.json()['id']}", ("ready", "failed"))
     assert doc["status"] == "ready", doc
     server.state["rbf"] = doc["id"]
@@ -181,8 +195,9 @@ def test_report_starts_while_mlp_trains_and_can_be_cancelled(server, client):
     ramp, straight = _datasets(server, client)
     fit = _mlp(client, ramp)
     _wait(client, f"/v1/models/{fit}", ("running",))
-    body = {"scans": [{"dataset_id": straight, "label": "SGP"},
-                      {"dataset_id": ramp, "label": "ramp"}]}
+    body = {
+        "scans": [{"dataset_id": straight, "label": "SGP"}, {"dataset_id": ramp, "label": "ramp"}]
+    }
     t0 = time.monotonic()
     rid = client.post("/v1/reports", json=body).json()["id"]
     _wait(client, f"/v1/reports/{rid}", ("running", "ready"), timeout=30.0)
@@ -215,22 +230,26 @@ def test_delete_model_refused_while_a_session_uses_it_and_report_delete(server, 
     ramp, _ = _datasets(server, client)
     mid = server.state.get("rbf")
     if mid is None:
-        r = client.post("/v1/models", json={"name": "d", "dataset_ids": [ramp],
-                                            "config": {"estimator": "rbf"}})
+        r = client.post(
+            "/v1/models", json={"name": "d", "dataset_ids": [ramp], "config": {"estimator": "rbf"}}
+        )
         mid = _wait(client, f"/v1/models/{r.json()['id']}", ("ready",))["id"]
     row_sha = _model_sha(server, mid)
     blobs = server.app.state.lfd.blobs
     assert blobs.exists(row_sha)
-    sid = client.post("/v1/sessions", json={"model_id": mid, "policy": "dmp-l",
-                                            "dt": DT}).json()["id"]
+    sid = client.post("/v1/sessions", json={"model_id": mid, "policy": "dmp-l", "dt": DT}).json()[
+        "id"
+    ]
     r = client.delete(f"/v1/models/{mid}")
     assert r.status_code == 409 and sid in r.json()["detail"], r.text
     client.delete(f"/v1/sessions/{sid}")
     assert client.delete(f"/v1/models/{mid}").status_code == 204
     assert client.get(f"/v1/models/{mid}").status_code == 404
     assert not blobs.exists(row_sha)
-    assert client.post("/v1/sessions", json={"model_id": mid, "policy": "dmp-l",
-                                             "dt": DT}).status_code == 404
+    assert (
+        client.post("/v1/sessions", json={"model_id": mid, "policy": "dmp-l", "dt": DT}).status_code
+        == 404
+    )
     rid = server.state.get("report")
     if rid:
         shas = _report_shas(server, rid)
@@ -255,10 +274,12 @@ def _report_shas(server, rid):
 
 
 def _stream(server, key):
-    sid = httpx.post(f"{server.base}/v1/sessions", headers=auth(key),
-                     json={"policy": "none", "dt": DT}).json()["id"]
-    ws = connect(f"{server.ws_base}/v1/sessions/{sid}/stream",
-                 additional_headers=auth(key), open_timeout=10)
+    sid = httpx.post(
+        f"{server.base}/v1/sessions", headers=auth(key), json={"policy": "none", "dt": DT}
+    ).json()["id"]
+    ws = connect(
+        f"{server.ws_base}/v1/sessions/{sid}/stream", additional_headers=auth(key), open_timeout=10
+    )
     ws.send('{"seq": 1, "t": 0.0, "fn": 5.0, "ft": 1.0}')
     assert '"dz"' in ws.recv(timeout=5)
     return sid, ws
@@ -276,8 +297,11 @@ def test_revoked_key_is_refused_at_once_also_on_an_open_stream(server, client):
     assert ws.close_code == 1008
     gone = client.get("/v1/sessions", params={"status": "revoked"}).json()["sessions"]
     assert sid in {x["id"] for x in gone}
-    step = httpx.post(f"{server.base}/v1/sessions/{sid}/step", headers=auth(key),
-                      json={"seq": 3, "t": 0.008, "fn": 5.0, "ft": 1.0})
+    step = httpx.post(
+        f"{server.base}/v1/sessions/{sid}/step",
+        headers=auth(key),
+        json={"seq": 3, "t": 0.008, "fn": 5.0, "ft": 1.0},
+    )
     assert step.status_code == 401
     assert httpx.get(f"{server.base}/v1/sessions", headers=auth(key)).status_code == 401
 
@@ -318,9 +342,10 @@ def test_revoked_key_is_refused_at_once_also_on_an_open_stream(server, client):
 
 
 def keys_me(server) -> str:
+    from sqlalchemy import select
+
     from service.auth import hash_key
     from service.storage.models import ApiKey
-    from sqlalchemy import select
 
     with server.app.state.lfd.db() as db:
         return db.scalar(select(ApiKey.id).where(ApiKey.key_hash == hash_key(ADMIN_KEY)))
@@ -331,24 +356,32 @@ def test_calibration_toml_upload(server, client, tmp_path):
 
     profile = profile_from_dict({"cell_name": "toml-cell", "force_limit": 38.0})
     path = save_profile(profile, tmp_path / "cell.toml")
-    r = client.post("/v1/calibrations", content=path.read_bytes(),
-                    headers={"Content-Type": "application/toml"})
+    r = client.post(
+        "/v1/calibrations", content=path.read_bytes(), headers={"Content-Type": "application/toml"}
+    )
     assert r.status_code == 201, r.text
     assert r.json()["content_hash"] == profile.content_hash()
     same = client.post("/v1/calibrations", json=profile.model_dump(mode="json"))
     assert same.status_code == 200 and same.json()["id"] == r.json()["id"]
-    bad = client.post("/v1/calibrations", content=b"cell_name = [unclosed",
-                      headers={"Content-Type": "application/toml"})
+    bad = client.post(
+        "/v1/calibrations",
+        content=b"cell_name = [unclosed",
+        headers={"Content-Type": "application/toml"},
+    )
     assert bad.status_code == 422 and "TOML" in bad.json()["detail"]
-    wrong = client.post("/v1/calibrations", content=b"schema_version = 1\nforce_limit = -3\n",
-                        headers={"Content-Type": "application/toml"})
+    wrong = client.post(
+        "/v1/calibrations",
+        content=b"schema_version = 1\nforce_limit = -3\n",
+        headers={"Content-Type": "application/toml"},
+    )
     assert wrong.status_code == 422 and "force_limit" in wrong.json()["field"], wrong.text
 
 
 def test_estimator_all_is_offered(server, client):
     ramp, _ = _datasets(server, client)
-    r = client.post("/v1/models", json={"name": "all", "dataset_ids": [ramp],
-                                        "config": {"estimator": "all"}})
+    r = client.post(
+        "/v1/models", json={"name": "all", "dataset_ids": [ramp], "config": {"estimator": "all"}}
+    )
     assert r.status_code == 202, r.text
     assert r.json()["config"]["estimator"] == "all"
     mid = r.json()["id"]
@@ -366,13 +399,24 @@ def test_a_job_finishing_as_it_is_cancelled_ends_one_way(server, client):
     ramp, _ = _datasets(server, client)
     with state.db() as db:
         for mid in ("md_race_cancel", "md_race_ready"):
-            db.add(ModelRow(id=mid, name="race", dataset_ids=[ramp], config={},
-                            status="running", stage="fitting", progress=0.5, metrics={}))
+            db.add(
+                ModelRow(
+                    id=mid,
+                    name="race",
+                    dataset_ids=[ramp],
+                    config={},
+                    status="running",
+                    stage="fitting",
+                    progress=0.5,
+                    metrics={},
+                )
+            )
         db.commit()
     # cancel first: the worker's 'ready' finds the row no longer running
     assert client.post("/v1/models/md_race_cancel/cancel").json()["status"] == "cancelled"
-    assert not _update(state.settings.url, ModelRow, "md_race_cancel", status="ready",
-                       artifact_sha256="0" * 64)
+    assert not _update(
+        state.settings.url, ModelRow, "md_race_cancel", status="ready", artifact_sha256="0" * 64
+    )
     doc = client.get("/v1/models/md_race_cancel").json()
     assert doc["status"] == "cancelled"
     assert client.get("/v1/models/md_race_cancel/artifact").status_code == 409

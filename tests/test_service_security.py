@@ -10,9 +10,14 @@ import zipfile
 
 import httpx
 import pytest
-
 from service_support import (
-    SAMPLES, ProcessServer, ThreadServer, auth, make_key, wait_health, zip_dataset)
+    SAMPLES,
+    ProcessServer,
+    ThreadServer,
+    auth,
+    make_key,
+    zip_dataset,
+)
 
 LIMIT = 1024 * 1024
 
@@ -39,11 +44,20 @@ def _stored(server):
     return blobs.names(), ids, leftovers, scratch
 
 
-@pytest.mark.parametrize("method, path", [
-    ("GET", "/v1/datasets"), ("POST", "/v1/datasets"), ("GET", "/v1/models"),
-    ("POST", "/v1/models"), ("POST", "/v1/sessions"), ("POST", "/v1/reports"),
-    ("GET", "/v1/calibrations"), ("POST", "/v1/sessions/ss_x/step"), ("DELETE", "/v1/sessions/ss_x"),
-])
+@pytest.mark.parametrize(
+    "method, path",
+    [
+        ("GET", "/v1/datasets"),
+        ("POST", "/v1/datasets"),
+        ("GET", "/v1/models"),
+        ("POST", "/v1/models"),
+        ("POST", "/v1/sessions"),
+        ("POST", "/v1/reports"),
+        ("GET", "/v1/calibrations"),
+        ("POST", "/v1/sessions/ss_x/step"),
+        ("DELETE", "/v1/sessions/ss_x"),
+    ],
+)
 def test_no_key_is_401(server, method, path):
     r = httpx.request(method, server.base + path, json={})
     assert r.status_code == 401
@@ -59,12 +73,19 @@ def test_controller_may_only_drive_sessions(server):
     assert r.status_code == 403 and r.json()["field"] == "Authorization"
     for path in ("/v1/datasets", "/v1/models"):
         assert httpx.get(server.base + path, headers=auth(server.controller)).status_code == 403
-    r = httpx.post(server.base + "/v1/reports", json={"scans": [{"dataset_id": "x", "label": "a"}]},
-                   headers=auth(server.controller))
+    r = httpx.post(
+        server.base + "/v1/reports",
+        json={"scans": [{"dataset_id": "x", "label": "a"}]},
+        headers=auth(server.controller),
+    )
     assert r.status_code == 403
-    r = httpx.post(server.base + "/v1/sessions", json={"policy": "none"}, headers=auth(server.controller))
+    r = httpx.post(
+        server.base + "/v1/sessions", json={"policy": "none"}, headers=auth(server.controller)
+    )
     assert r.status_code == 201
-    r = httpx.post(server.base + "/v1/datasets", files=files, headers=auth(server.engineer), timeout=60)
+    r = httpx.post(
+        server.base + "/v1/datasets", files=files, headers=auth(server.engineer), timeout=60
+    )
     assert r.status_code in (200, 201), r.text
 
 
@@ -77,7 +98,9 @@ def test_a_key_cannot_touch_another_keys_session(server):
     assert httpx.delete(f"{server.base}/v1/sessions/{sid}", headers=b).status_code == 404
     assert httpx.get(f"{server.base}/v1/sessions/{sid}", headers=b).status_code == 404
     # the owner's session was not advanced by the refused step
-    assert httpx.post(f"{server.base}/v1/sessions/{sid}/step", json=step, headers=a).status_code == 200
+    assert (
+        httpx.post(f"{server.base}/v1/sessions/{sid}/step", json=step, headers=a).status_code == 200
+    )
     summary = httpx.delete(f"{server.base}/v1/sessions/{sid}", headers=a).json()
     assert summary["cycles"] == 1
 
@@ -95,32 +118,47 @@ def test_zip_path_traversal_is_refused(server, member):
     folder = SAMPLES / "ramp-450"
     before = _stored(server)
     body = _zip({"manifest.json": (folder / "manifest.json").read_bytes(), member: b"owned"})
-    r = httpx.post(server.base + "/v1/datasets", files={"bundle": ("evil.zip", body)},
-                   headers=auth(server.engineer), timeout=60)
+    r = httpx.post(
+        server.base + "/v1/datasets",
+        files={"bundle": ("evil.zip", body)},
+        headers=auth(server.engineer),
+        timeout=60,
+    )
     assert r.status_code == 422, r.text
     assert member in r.json()["field"] and r.json()["field"].startswith("evil.zip")
     assert _stored(server) == before
-    assert not (server.data_dir / "evil.txt").exists() and not (server.data_dir.parent / "evil.txt").exists()
+    assert (
+        not (server.data_dir / "evil.txt").exists()
+        and not (server.data_dir.parent / "evil.txt").exists()
+    )
 
 
 def test_multipart_file_name_traversal_is_refused(server):
     folder = SAMPLES / "ramp-450"
-    r = httpx.post(server.base + "/v1/datasets", data={"manifest": (folder / "manifest.json").read_text()},
-                   files=[("files", ("../forces.csv", (folder / "forces.csv").read_bytes()))],
-                   headers=auth(server.engineer), timeout=60)
+    r = httpx.post(
+        server.base + "/v1/datasets",
+        data={"manifest": (folder / "manifest.json").read_text()},
+        files=[("files", ("../forces.csv", (folder / "forces.csv").read_bytes()))],
+        headers=auth(server.engineer),
+        timeout=60,
+    )
     assert r.status_code == 422 and r.json()["field"] == "files"
 
 
 def test_upload_over_the_limit_is_413_and_stores_nothing(server):
     before = _stored(server)
     big = b"x" * (LIMIT + 10)
-    r = httpx.post(server.base + "/v1/datasets", files={"bundle": ("big.zip", big)},
-                   headers=auth(server.engineer), timeout=60)
+    r = httpx.post(
+        server.base + "/v1/datasets",
+        files={"bundle": ("big.zip", big)},
+        headers=auth(server.engineer),
+        timeout=60,
+    )
     assert r.status_code == 413 and r.json()["status"] == 413
     assert _stored(server) == before
 
     def chunked():  # no Content-Length: the limit is enforced while streaming
-        yield b"--B\r\nContent-Disposition: form-data; name=\"bundle\"; filename=\"b.zip\"\r\n\r\n"
+        yield b'--B\r\nContent-Disposition: form-data; name="bundle"; filename="b.zip"\r\n\r\n'
         for _ in range(40):
             yield b"y" * 65536
         yield b"\r\n--B--\r\n"
@@ -134,10 +172,13 @@ def test_upload_over_the_limit_is_413_and_stores_nothing(server):
 def test_malformed_uploads_are_4xx(server):
     h = auth(server.engineer)
     assert httpx.post(server.base + "/v1/datasets", json={"a": 1}, headers=h).status_code == 415
-    r = httpx.post(server.base + "/v1/datasets", files={"bundle": ("x.zip", b"not a zip")}, headers=h)
+    r = httpx.post(
+        server.base + "/v1/datasets", files={"bundle": ("x.zip", b"not a zip")}, headers=h
+    )
     assert r.status_code == 422 and r.json()["field"].startswith("x.zip")
-    r = httpx.post(server.base + "/v1/datasets", data={"other": "1"}, headers=h,
-                   files={"nothing": ("a", b"b")})
+    r = httpx.post(
+        server.base + "/v1/datasets", data={"other": "1"}, headers=h, files={"nothing": ("a", b"b")}
+    )
     assert r.status_code == 422
     headers = {**h, "Content-Type": "multipart/form-data; boundary=B"}
     r = httpx.post(server.base + "/v1/datasets", content=b"--B\r\ngarbage", headers=headers)
@@ -149,13 +190,15 @@ def test_sigkill_during_upload_leaves_no_partial_blob(tmp_path):
     srv = ProcessServer(data_dir).start()
     try:
         with httpx.Client(base_url=srv.base, headers=auth(), timeout=60) as c:
-            r = c.post("/v1/datasets", files={"bundle": ("r.zip", zip_dataset(SAMPLES / "ramp-450"))})
+            r = c.post(
+                "/v1/datasets", files={"bundle": ("r.zip", zip_dataset(SAMPLES / "ramp-450"))}
+            )
             assert r.status_code == 201, r.text
             kept = r.json()
         sent = threading.Event()
 
         def slow_body():
-            yield b"--B\r\nContent-Disposition: form-data; name=\"bundle\"; filename=\"s.zip\"\r\n\r\n"
+            yield b'--B\r\nContent-Disposition: form-data; name="bundle"; filename="s.zip"\r\n\r\n'
             for i in range(400):
                 yield b"z" * 65536
                 if i == 10:
@@ -165,8 +208,12 @@ def test_sigkill_during_upload_leaves_no_partial_blob(tmp_path):
 
         def upload():
             try:
-                httpx.post(srv.base + "/v1/datasets", content=slow_body(), timeout=60,
-                           headers={**auth(), "Content-Type": "multipart/form-data; boundary=B"})
+                httpx.post(
+                    srv.base + "/v1/datasets",
+                    content=slow_body(),
+                    timeout=60,
+                    headers={**auth(), "Content-Type": "multipart/form-data; boundary=B"},
+                )
             except httpx.HTTPError:
                 pass
 
@@ -210,8 +257,18 @@ def test_restart_fails_a_job_the_dead_server_left_running(tmp_path):
     engine = make_engine(Settings(data_dir=data_dir).url)
     migrate(engine)
     with make_sessionmaker(engine)() as db:  # what a server killed mid-training leaves
-        db.add(ModelRow(id="md_dead", name="m", dataset_ids=["x"], config={}, status="running",
-                        stage="fit deflection", progress=0.4, metrics={}))
+        db.add(
+            ModelRow(
+                id="md_dead",
+                name="m",
+                dataset_ids=["x"],
+                config={},
+                status="running",
+                stage="fit deflection",
+                progress=0.4,
+                metrics={},
+            )
+        )
         db.commit()
     engine.dispose()
     srv = ThreadServer(data_dir).start()

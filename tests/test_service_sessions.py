@@ -25,21 +25,32 @@ class Exploding(Policy):
 
 
 def _session(policy=None):
-    return LiveSession("ss_t", policy or make_policy("none", dt=0.004), "h", "k",
-                       default_profile(), {})
+    return LiveSession(
+        "ss_t", policy or make_policy("none", dt=0.004), "h", "k", default_profile(), {}
+    )
 
 
-@pytest.mark.parametrize("raw, field", [
-    ("{", "body"), ("[]", "body"), ('{"seq": 1, "t": NaN, "fn": 1}', "body"),
-    ('{"seq": 1, "t": 1e999, "fn": 1}', "t"), ('{"seq": -1, "t": 0, "fn": 1}', "seq"),
-    ('{"seq": 1.5, "t": 0, "fn": 1}', "seq"), ('{"seq": true, "t": 0, "fn": 1}', "seq"),
-    ('{"seq": 99999999999999999999, "t": 0, "fn": 1}', "seq"), ('{"seq": 1, "fn": 1}', "t"),
-    ('{"seq": 1, "t": 0}', "fn"), ('{"seq": 1, "t": 0, "fn": "2"}', "fn"),
-    ('{"seq": 1, "t": 0, "fn": 1, "x": 2}', "x"), ('{"seq": 1, "t": 0, "fn": null}', "fn"),
-    ('{"seq": 1, "t": 0, "wrench": [1, 2, 3]}', "orientation"),
-    ('{"seq": 1, "t": 0, "wrench": [1, 2, 3], "orientation": [0, 0, 1]}', "wrench"),
-    ('{"seq": 1, "t": 1' + "0" * 5000 + ', "fn": 1}', "body"),
-])
+@pytest.mark.parametrize(
+    "raw, field",
+    [
+        ("{", "body"),
+        ("[]", "body"),
+        ('{"seq": 1, "t": NaN, "fn": 1}', "body"),
+        ('{"seq": 1, "t": 1e999, "fn": 1}', "t"),
+        ('{"seq": -1, "t": 0, "fn": 1}', "seq"),
+        ('{"seq": 1.5, "t": 0, "fn": 1}', "seq"),
+        ('{"seq": true, "t": 0, "fn": 1}', "seq"),
+        ('{"seq": 99999999999999999999, "t": 0, "fn": 1}', "seq"),
+        ('{"seq": 1, "fn": 1}', "t"),
+        ('{"seq": 1, "t": 0}', "fn"),
+        ('{"seq": 1, "t": 0, "fn": "2"}', "fn"),
+        ('{"seq": 1, "t": 0, "fn": 1, "x": 2}', "x"),
+        ('{"seq": 1, "t": 0, "fn": null}', "fn"),
+        ('{"seq": 1, "t": 0, "wrench": [1, 2, 3]}', "orientation"),
+        ('{"seq": 1, "t": 0, "wrench": [1, 2, 3], "orientation": [0, 0, 1]}', "wrench"),
+        ('{"seq": 1, "t": 1' + "0" * 5000 + ', "fn": 1}', "body"),
+    ],
+)
 def test_bad_step_messages_name_the_field(raw, field):
     with pytest.raises(StepError) as info:
         parse_step(raw)
@@ -49,8 +60,9 @@ def test_bad_step_messages_name_the_field(raw, field):
 
 def test_good_step_messages():
     assert parse_step(b'{"seq": 3, "t": 1, "fn": 2}') == (3, 1.0, 2.0, 0.0, None, None)
-    seq, t, fn, ft, w, o = parse_step('{"seq": 0, "t": 0.5, "wrench": [0,0,-5,0,0,0], '
-                                      '"orientation": [0, 0, -1]}')
+    seq, t, fn, ft, w, o = parse_step(
+        '{"seq": 0, "t": 0.5, "wrench": [0,0,-5,0,0,0], "orientation": [0, 0, -1]}'
+    )
     assert w == [0, 0, -5, 0, 0, 0] and o == [0, 0, -1]
 
 
@@ -80,8 +92,12 @@ def test_repeat_and_stale():
 
 def test_wrench_steps_use_the_calibration_profile():
     s = _session(Exploding(0.004))
-    out = json.loads(s.handle('{"seq": 1, "t": 0.004, "wrench": [0, 0, -10, 0, 0, 0], '
-                              '"orientation": [[1,0,0],[0,1,0],[0,0,1]]}'))
+    out = json.loads(
+        s.handle(
+            '{"seq": 1, "t": 0.004, "wrench": [0, 0, -10, 0, 0, 0], '
+            '"orientation": [[1,0,0],[0,1,0],[0,0,1]]}'
+        )
+    )
     assert math.isfinite(out["dz"])
     with pytest.raises(StepError):
         s.handle('{"seq": 2, "t": 0.008, "wrench": [0, 0, -10, 0, 0, 0], "orientation": [0, 0, 0]}')

@@ -13,14 +13,13 @@ import json
 
 import httpx
 import pytest
+from service_support import SAMPLES, auth, serve_for_module, wait_job, zip_dataset
 from websockets.sync.client import connect
 
 from calibration.profile import default_profile
 from lfd_deburr.control import Flag, flag_names
 from lfd_deburr.skills import load_skill
 from service.sessions import LiveSession, SkillAnswers
-from service_support import (
-    SAMPLES, auth, serve_for_module, wait_job, zip_dataset)
 
 DT = 0.004
 #: fixed network settings and no hold-out metrics: a fit of a few seconds
@@ -28,7 +27,9 @@ FAST = {"n_hidden": 8, "mlp_alpha": 0.1, "evaluate": False}
 EXECUTION = {"goal": 15.0, "set_depth": 0.25, "duration": 30.0}
 
 
-@pytest.fixture(scope="module", params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)])
+@pytest.fixture(
+    scope="module", params=["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)]
+)
 def server(request, tmp_path_factory):
     yield from serve_for_module(request.param, tmp_path_factory, "lfd-skill")
 
@@ -70,8 +71,12 @@ def _check(answers, expected):
         assert got["seq"] == seq
         assert set(got) == {"seq", "p", "dc", "p_rate", "dc_rate", "flags"}
         # identical floats
-        assert (got["p"], got["dc"], got["p_rate"], got["dc_rate"]) == \
-            (ref.p, ref.dc, ref.p_rate, ref.dc_rate)
+        assert (got["p"], got["dc"], got["p_rate"], got["dc_rate"]) == (
+            ref.p,
+            ref.dc,
+            ref.p_rate,
+            ref.dc_rate,
+        )
         assert got["flags"] == flag_names(ref.flags)
 
 
@@ -86,15 +91,24 @@ def test_train_skill_model(server, client):
     demos = [_upload(client, SAMPLES / f"demo-{i}") for i in (1, 2, 3)]
     assert {d["kind"] for d in demos} == {"demonstration"}
     server.state["demos"] = [d["id"] for d in demos]
-    r = client.post("/v1/models", json={"name": "deburr-skill", "kind": "skill",
-                                        "dataset_ids": server.state["demos"], "config": FAST})
+    r = client.post(
+        "/v1/models",
+        json={
+            "name": "deburr-skill",
+            "kind": "skill",
+            "dataset_ids": server.state["demos"],
+            "config": FAST,
+        },
+    )
     assert r.status_code == 202, r.text
     assert r.json()["kind"] == "skill" and r.json()["config"] == FAST  # only what was given
     model_id = r.json()["id"]
     doc = wait_job(client, f"/v1/models/{model_id}")
     assert doc["status"] == "ready", doc
     assert doc["kind"] == "skill" and doc["progress"] == 1.0 and "selection" in doc["metrics"]
-    assert {m["id"]: m["kind"] for m in client.get("/v1/models").json()["models"]}[model_id] == "skill"
+    assert {m["id"]: m["kind"] for m in client.get("/v1/models").json()["models"]}[
+        model_id
+    ] == "skill"
     artifact = client.get(f"/v1/models/{model_id}/artifact").json()
     assert artifact["format"] == "lfd-deburr/skill@1"
     assert [d["id"] for d in artifact["training"]["datasets"]] == server.state["demos"]
@@ -159,39 +173,63 @@ def test_skill_session_seq_rules(server, client):
 def test_wrong_dataset_kinds(server, client):
     deflection = _upload(client, SAMPLES / "ramp-450")["id"]
     demos = server.state["demos"]
-    r = client.post("/v1/models", json={"name": "x", "kind": "skill",
-                                        "dataset_ids": [demos[0], deflection]})
+    r = client.post(
+        "/v1/models", json={"name": "x", "kind": "skill", "dataset_ids": [demos[0], deflection]}
+    )
     assert r.status_code == 422 and r.json()["field"] == "dataset_ids.1", r.text
     r = client.post("/v1/models", json={"name": "x", "dataset_ids": [deflection, demos[1]]})
     assert r.status_code == 422 and r.json()["field"] == "dataset_ids.1", r.text
-    r = client.post("/v1/models", json={"name": "x", "kind": "compensation", "dataset_ids": [demos[0]]})
+    r = client.post(
+        "/v1/models", json={"name": "x", "kind": "compensation", "dataset_ids": [demos[0]]}
+    )
     assert r.status_code == 422 and r.json()["field"] == "dataset_ids.0", r.text
     r = client.post("/v1/models", json={"name": "x", "kind": "dmp", "dataset_ids": demos})
     assert r.status_code == 422 and r.json()["field"] == "kind", r.text
     server.state["deflection"] = deflection
 
 
-@pytest.mark.parametrize("config, field", [
-    ({"n_basis": 1}, "config.n_basis"), ({"alpha_z": -1.0}, "config.alpha_z"),
-    ({"n_hidden": "many"}, "config.n_hidden"), ({"estimator": "rbf"}, "config.estimator"),
-    ({"warp": 1}, "config.warp"), ({"cv_alpha": "x"}, "config.cv_alpha"),
-    ({"overlap": 1.5}, "config.overlap"),
-])
+@pytest.mark.parametrize(
+    "config, field",
+    [
+        ({"n_basis": 1}, "config.n_basis"),
+        ({"alpha_z": -1.0}, "config.alpha_z"),
+        ({"n_hidden": "many"}, "config.n_hidden"),
+        ({"estimator": "rbf"}, "config.estimator"),
+        ({"warp": 1}, "config.warp"),
+        ({"cv_alpha": "x"}, "config.cv_alpha"),
+        ({"overlap": 1.5}, "config.overlap"),
+    ],
+)
 def test_bad_skill_config_names_the_field(server, client, config, field):
-    r = client.post("/v1/models", json={"name": "x", "kind": "skill",
-                                        "dataset_ids": server.state["demos"], "config": config})
+    r = client.post(
+        "/v1/models",
+        json={"name": "x", "kind": "skill", "dataset_ids": server.state["demos"], "config": config},
+    )
     assert r.status_code == 422, r.text
     assert r.json()["field"] == field
 
 
-@pytest.mark.parametrize("change, field", [
-    ({"goal": None}, "goal"), ({"set_depth": None}, "set_depth"), ({"duration": None}, "duration"),
-    ({"set_depth": -0.1}, "set_depth"), ({"set_depth": 0.0}, "set_depth"),
-    ({"duration": 0.0}, "duration"), ({"goal": 1e9}, "goal"), ({"goal": "far"}, "goal"),
-    ({"start": 1e9}, "start"), ({"depth_start": 1e3}, "depth_start"), ({"coupled": "maybe"}, "coupled"),
-    ({"limits": {"max_dz": 0.5}}, "limits"), ({"tool_offset": {"dx": 1.0}}, "tool_offset"),
-    ({"params": {"kp": 1.0}}, "params"), ({"dt": 0.0}, "dt"), ({"model_id": None}, "model_id"),
-])
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        ({"goal": None}, "goal"),
+        ({"set_depth": None}, "set_depth"),
+        ({"duration": None}, "duration"),
+        ({"set_depth": -0.1}, "set_depth"),
+        ({"set_depth": 0.0}, "set_depth"),
+        ({"duration": 0.0}, "duration"),
+        ({"goal": 1e9}, "goal"),
+        ({"goal": "far"}, "goal"),
+        ({"start": 1e9}, "start"),
+        ({"depth_start": 1e3}, "depth_start"),
+        ({"coupled": "maybe"}, "coupled"),
+        ({"limits": {"max_dz": 0.5}}, "limits"),
+        ({"tool_offset": {"dx": 1.0}}, "tool_offset"),
+        ({"params": {"kp": 1.0}}, "params"),
+        ({"dt": 0.0}, "dt"),
+        ({"model_id": None}, "model_id"),
+    ],
+)
 def test_bad_skill_session_parameters_name_the_field(server, client, change, field):
     body = {"model_id": server.state["skill"], "policy": "skill", "dt": DT, **EXECUTION}
     for key, value in change.items():
@@ -206,15 +244,24 @@ def test_bad_skill_session_parameters_name_the_field(server, client, change, fie
 
 def test_policy_and_model_kind_must_match(server, client):
     for policy in ("dmp-l", "dmp-al"):
-        r = client.post("/v1/sessions", json={"model_id": server.state["skill"], "policy": policy, "dt": DT})
+        r = client.post(
+            "/v1/sessions", json={"model_id": server.state["skill"], "policy": policy, "dt": DT}
+        )
         assert r.status_code == 422 and r.json()["field"] == "policy", r.text
     # a compensation model (its status does not matter: the kind is checked first)
-    r = client.post("/v1/models", json={"name": "comp", "dataset_ids": [server.state["deflection"]],
-                                        "config": {"estimator": "rbf", "angular": False}})
+    r = client.post(
+        "/v1/models",
+        json={
+            "name": "comp",
+            "dataset_ids": [server.state["deflection"]],
+            "config": {"estimator": "rbf", "angular": False},
+        },
+    )
     assert r.status_code == 202 and r.json()["kind"] == "compensation", r.text
     assert client.get(f"/v1/models/{r.json()['id']}").json()["kind"] == "compensation"
-    r = client.post("/v1/sessions", json={"model_id": r.json()["id"], "policy": "skill", "dt": DT,
-                                          **EXECUTION})
+    r = client.post(
+        "/v1/sessions", json={"model_id": r.json()["id"], "policy": "skill", "dt": DT, **EXECUTION}
+    )
     assert r.status_code == 422 and r.json()["field"] == "policy", r.text
     # skill parameters on a correction policy
     r = client.post("/v1/sessions", json={"policy": "none", "dt": DT, "goal": 3.0})
@@ -238,8 +285,14 @@ def test_skill_session_never_crashes():
     policy = _FlakySkill()
     s = LiveSession("ss_t", policy, "h", "k", default_profile(), {}, SkillAnswers(policy))
     first_boom = json.loads(s.step(1, 0.004, 35.0, 1.0))  # before any good cycle: the start
-    assert first_boom == {"seq": 1, "p": 2.0, "dc": 0.1, "p_rate": 0.0, "dc_rate": 0.0,
-                          "flags": ["model_error"]}
+    assert first_boom == {
+        "seq": 1,
+        "p": 2.0,
+        "dc": 0.1,
+        "p_rate": 0.0,
+        "dc_rate": 0.0,
+        "flags": ["model_error"],
+    }
     good = json.loads(s.step(2, 0.008, 10.0, 1.0))
     assert good["flags"] == [] and good["p"] == 2.008
     boom = json.loads(s.step(3, 0.012, 35.0, 1.0))

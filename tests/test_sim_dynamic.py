@@ -57,8 +57,9 @@ def test_grinding_matches_the_static_plant_at_rest():
     """Standard process on straight 450 µm: the quasi-static force of the static plant
     (≈ 20.8 N) and its material left (Fn / K_z)."""
     prof = straight(0.45, length=6.0)
-    tr = DynamicCell(DynamicCellConfig(noise_std=0.0)).run(None, 8.0, profile=prof,
-                                                         z_nominal=0.0, z0=0.0, y0=-0.1)
+    tr = DynamicCell(DynamicCellConfig(noise_std=0.0)).run(
+        None, 8.0, profile=prof, z_nominal=0.0, z0=0.0, y0=-0.1
+    )
     static = run_pass(straight(0.45, length=6.0), None, SimConfig(), seed=0)
     steady = tr.fn[(tr.y > 2.0) & (tr.y < 5.0)]
     assert np.mean(steady) == pytest.approx(np.mean(static.log.fn[static.log.fn > 5]), rel=0.05)
@@ -75,14 +76,16 @@ def test_plunging_costs_force_eq_2_21():
     # the v_n term: plunging into the material needs far more force than the cutting term
     # k_c · depth alone (the wheel starts on the surface, the servo pulls it 0.45 mm down)
     cfg = DynamicCellConfig(noise_std=0.0)
-    tr = DynamicCell(cfg).run(None, 0.2, profile=straight(0.45, length=6.0), z_nominal=0.0,
-                              z0=0.45, y0=1.0)
+    tr = DynamicCell(cfg).run(
+        None, 0.2, profile=straight(0.45, length=6.0), z_nominal=0.0, z0=0.45, y0=1.0
+    )
     cutting = cfg.k_c * (0.45 - tr.z[5:])
     assert np.all(tr.fn[5:] > 2.0 * cutting)
     # without the term the wheel sinks in at the servo's own speed
     cfg0 = DynamicCellConfig(noise_std=0.0, plunge_coefficient=0.0)
-    tr0 = DynamicCell(cfg0).run(None, 0.2, profile=straight(0.45, length=6.0),
-                                z_nominal=0.0, z0=0.45, y0=1.0)
+    tr0 = DynamicCell(cfg0).run(
+        None, 0.2, profile=straight(0.45, length=6.0), z_nominal=0.0, z0=0.45, y0=1.0
+    )
     assert tr0.z[-1] < 0.5 * tr.z[-1]
 
 
@@ -163,7 +166,7 @@ def test_claim_002_integral_schemes_regulate_the_force(bench):
 
 def test_claim_000_hybrid_impedance_holds_the_force_on_burrs(bench):
     r = bench.experiment_000(30.0)
-    for burr, row in r.items():
+    for row in r.values():
         assert row["hybrid-impedance"]["rms_force_error"] < row["impedance"]["rms_force_error"]
         assert math.isfinite(row["hybrid-impedance"]["form_error"])
     for burr in ("sinusoidal", "large upset"):

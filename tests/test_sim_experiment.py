@@ -7,7 +7,12 @@ from lfd_deburr.control import make_policy
 from lfd_deburr.reports.thesis import THESIS_TABLES, thesis_figures
 from lfd_deburr.sim import SimConfig
 from lfd_deburr.sim.experiment import (
-    PROCESSES, WORKPIECES, run_experiment, summarise_runs, workpiece)
+    PROCESSES,
+    WORKPIECES,
+    run_experiment,
+    summarise_runs,
+    workpiece,
+)
 
 
 def test_workpieces_are_the_thesis_profiles():
@@ -22,11 +27,21 @@ def test_workpieces_are_the_thesis_profiles():
 def test_run_experiment_measures_every_pass():
     cfg = SimConfig()
     seen = []
-    records = run_experiment(lambda p: make_policy(p, cfg.dt), ["straight-450"],
-                             ["none", "pid"], cfg, seeds=[1, 2], length=6.0,
-                             on_pass=seen.append)
-    assert [(r.process, r.seed) for r in records] == [("none", 1), ("pid", 1), ("none", 2),
-                                                       ("pid", 2)]
+    records = run_experiment(
+        lambda p: make_policy(p, cfg.dt),
+        ["straight-450"],
+        ["none", "pid"],
+        cfg,
+        seeds=[1, 2],
+        length=6.0,
+        on_pass=seen.append,
+    )
+    assert [(r.process, r.seed) for r in records] == [
+        ("none", 1),
+        ("pid", 1),
+        ("none", 2),
+        ("pid", 2),
+    ]
     assert seen == records and records[0].label == PROCESSES["none"] == "SGP"
     sgp = [r for r in records if r.process == "none"]
     assert all(0.05 < r.metrics["linear_mean"] < 0.09 for r in sgp)
@@ -35,5 +50,6 @@ def test_run_experiment_measures_every_pass():
     mean, spread = stats[("straight-450", "none")]["linear_rms"]
     assert mean == pytest.approx(np.mean(values))
     assert spread == pytest.approx(np.std(values, ddof=1))
-    assert stats[("straight-450", "pid")]["mean_fn"][0] > stats[("straight-450", "none")][
-        "mean_fn"][0]
+    assert (
+        stats[("straight-450", "pid")]["mean_fn"][0] > stats[("straight-450", "none")]["mean_fn"][0]
+    )

@@ -74,7 +74,9 @@ def test_standard_process_matches_the_closed_form(sgp_and_ideal):
     # the machined surface is the tool line: raised by δ and tilted by +θ (docs/design.md §3)
     z = sgp.machined_height(np.array([-4.0, 0.0, 4.0]), 20.0)
     theta = math.radians(cfg.angular_compliance * k_eff * 0.45)
-    np.testing.assert_allclose(z, k_eff * 0.45 / cfg.stiffness + np.array([-4, 0, 4]) * math.tan(theta))
+    np.testing.assert_allclose(
+        z, k_eff * 0.45 / cfg.stiffness + np.array([-4, 0, 4]) * math.tan(theta)
+    )
 
 
 def test_air_before_the_workpiece_has_no_force(sgp_and_ideal):
@@ -110,8 +112,13 @@ def test_cutting_stiffness_from_the_removal_parameter():
     # eq. 2.21 with v_n = 0: k_c = v_t b / Λ_m
     assert cutting_stiffness(0.5, 8.0, 4.0 / 55.0) == pytest.approx(55.0)
     explicit = run_pass(straight(0.45, length=2.0), None, SimConfig(), seed=1, scan=False)
-    derived = run_pass(straight(0.45, length=2.0), None,
-                       SimConfig(removal_parameter=4.0 / 55.0, k_c=1.0), seed=1, scan=False)
+    derived = run_pass(
+        straight(0.45, length=2.0),
+        None,
+        SimConfig(removal_parameter=4.0 / 55.0, k_c=1.0),
+        seed=1,
+        scan=False,
+    )
     np.testing.assert_allclose(derived.log.fn_true, explicit.log.fn_true, rtol=1e-12)
 
 
@@ -126,8 +133,9 @@ def test_tool_wear_raises_the_force_along_the_pass():
 
 def test_sensor_lag_delays_the_measured_force():
     fast = run_pass(straight(0.45, length=2.0), None, SimConfig(force_noise=0.0), scan=False)
-    slow = run_pass(straight(0.45, length=2.0), None,
-                    SimConfig(force_noise=0.0, sensor_lag=0.05), scan=False)
+    slow = run_pass(
+        straight(0.45, length=2.0), None, SimConfig(force_noise=0.0, sensor_lag=0.05), scan=False
+    )
     k0 = int(np.argmax(fast.log.fn_true > 0))
     assert fast.log.fn[k0] == pytest.approx(fast.log.fn_true[k0])
     tau_cycles = int(0.05 / 0.004)
@@ -139,8 +147,12 @@ def test_sensor_lag_delays_the_measured_force():
 
 def test_nonlinear_stiffness_deflects_more():
     lin = run_pass(straight(0.45, length=2.0), None, SimConfig(force_noise=0.0), scan=False)
-    nonlin = run_pass(straight(0.45, length=2.0), None,
-                      SimConfig(force_noise=0.0, stiffness_quadratic=2e-5), scan=False)
+    nonlin = run_pass(
+        straight(0.45, length=2.0),
+        None,
+        SimConfig(force_noise=0.0, stiffness_quadratic=2e-5),
+        scan=False,
+    )
     on = lin.on_material()
     assert nonlin.log.deflection[on].mean() > lin.log.deflection[on].mean()
     law = DeflectionLaw(290.0, 0.01, 2e-5)
@@ -157,8 +169,13 @@ def _residual(plant, height, z_tip, v_cmd, x_tip, fn):
 
 
 @settings(max_examples=150, deadline=None)
-@given(height=st.floats(-0.2, 1.5), z_tip=st.floats(-0.5, 0.5), v_cmd=st.floats(-20.0, 20.0),
-       x_tip=st.floats(-2.0, 2.0), q=st.sampled_from([0.0, 1e-4]))
+@given(
+    height=st.floats(-0.2, 1.5),
+    z_tip=st.floats(-0.5, 0.5),
+    v_cmd=st.floats(-20.0, 20.0),
+    x_tip=st.floats(-2.0, 2.0),
+    q=st.sampled_from([0.0, 1e-4]),
+)
 def test_force_solves_the_fixed_point(height, z_tip, v_cmd, x_tip, q):
     plant = Plant(SimConfig(stiffness_quadratic=q), straight(0.45))
     fn = plant.solve_force(height, z_tip, v_cmd, x_tip, plant.k_c)

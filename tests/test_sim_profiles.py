@@ -30,8 +30,9 @@ def test_ramp_trapezoid_sinusoid_shapes():
     r = ramped(0.45, start_depth=0.05)
     np.testing.assert_allclose(r.height([0.0, 20.0, 40.0]), [0.05, 0.25, 0.45])
     t = trapezoidal(0.45, rise_fraction=0.25)
-    np.testing.assert_allclose(t.height([0.0, 5.0, 10.0, 20.0, 30.0, 40.0]),
-                               [0.0, 0.225, 0.45, 0.45, 0.45, 0.0])
+    np.testing.assert_allclose(
+        t.height([0.0, 5.0, 10.0, 20.0, 30.0, 40.0]), [0.0, 0.225, 0.45, 0.45, 0.45, 0.0]
+    )
     s = sinusoidal(0.40, period=20.0)
     h = s.height(np.linspace(0, 40, 4001))
     assert h.max() == pytest.approx(0.40) and h.min() == pytest.approx(0.20, abs=1e-6)
@@ -50,7 +51,9 @@ def test_random_burrs_have_the_source_statistics():
 
 def test_large_upsets_have_three_pulses():
     p = large_upsets(mean_burr_height=0.0)
-    np.testing.assert_allclose(p.height([5.0, 15.0, 35.0, 45.0, 65.0, 85.0]), [0.4, 1.0, 0.4, 1.0, 0.4, 1.0])
+    np.testing.assert_allclose(
+        p.height([5.0, 15.0, 35.0, 45.0, 65.0, 85.0]), [0.4, 1.0, 0.4, 1.0, 0.4, 1.0]
+    )
     high = p.heights > 0.7
     assert np.count_nonzero(np.diff(high.astype(int)) == 1) == 3
 

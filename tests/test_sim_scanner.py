@@ -20,8 +20,15 @@ def _tilted(angle_deg, offset):
 
 
 def test_scan_grid_and_exact_form_error_without_noise():
-    scan = scan_surface(_tilted(0.3, 0.05), length=10.0, width=8.0, line_spacing=0.5,
-                        point_spacing=0.1, roughness=0.0, noise=0.0)
+    scan = scan_surface(
+        _tilted(0.3, 0.05),
+        length=10.0,
+        width=8.0,
+        line_spacing=0.5,
+        point_spacing=0.1,
+        roughness=0.0,
+        noise=0.0,
+    )
     assert scan.lines().shape == (21, 81, 3)
     np.testing.assert_allclose(scan.line_y, np.arange(0, 10.01, 0.5))
     np.testing.assert_allclose(np.diff(scan.lines()[0, :, 0]), 0.1)
@@ -32,8 +39,14 @@ def test_scan_grid_and_exact_form_error_without_noise():
 
 
 def test_roughness_and_noise_add_in_quadrature():
-    scan = scan_surface(_tilted(0.0, 0.0), length=40.0, width=8.0, roughness=0.008,
-                        noise=0.006, rng=np.random.default_rng(1))
+    scan = scan_surface(
+        _tilted(0.0, 0.0),
+        length=40.0,
+        width=8.0,
+        roughness=0.008,
+        noise=0.006,
+        rng=np.random.default_rng(1),
+    )
     assert scan.points[:, 2].std() == pytest.approx(0.010, rel=0.03)
 
 
@@ -77,9 +90,26 @@ def test_dataset_folder_follows_the_manifest_format(tmp_path):
 
 def test_simulate_command_writes_a_dataset(tmp_path):
     out = tmp_path / "pid-run"
-    res = CliRunner().invoke(app, ["simulate", "--profile", "sinusoidal", "--length", "4",
-                                   "--policy", "pid", "--policy-param", "force_ref=20",
-                                   "--param", "n_x=41", "--seed", "3", "--out", str(out)])
+    res = CliRunner().invoke(
+        app,
+        [
+            "simulate",
+            "--profile",
+            "sinusoidal",
+            "--length",
+            "4",
+            "--policy",
+            "pid",
+            "--policy-param",
+            "force_ref=20",
+            "--param",
+            "n_x=41",
+            "--seed",
+            "3",
+            "--out",
+            str(out),
+        ],
+    )
     assert res.exit_code == 0, res.output
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["name"] == "pid-run"
@@ -90,8 +120,9 @@ def test_simulate_command_writes_a_dataset(tmp_path):
 
 
 def test_simulate_command_names_a_bad_parameter(tmp_path):
-    res = CliRunner().invoke(app, ["simulate", "--param", "stiffness=-5",
-                                   "--out", str(tmp_path / "x")])
+    res = CliRunner().invoke(
+        app, ["simulate", "--param", "stiffness=-5", "--out", str(tmp_path / "x")]
+    )
     assert res.exit_code == 2
     assert "stiffness" in res.output
     res = CliRunner().invoke(app, ["simulate", "--width", "0", "--out", str(tmp_path / "y")])
@@ -100,8 +131,19 @@ def test_simulate_command_names_a_bad_parameter(tmp_path):
 
 
 def test_calibration_set_writes_every_standard_run(tmp_path):
-    res = CliRunner().invoke(app, ["simulate", "--calibration-set", "--log-every", "50",
-                                   "--param", "scan_line_spacing=2", "--out", str(tmp_path)])
+    res = CliRunner().invoke(
+        app,
+        [
+            "simulate",
+            "--calibration-set",
+            "--log-every",
+            "50",
+            "--param",
+            "scan_line_spacing=2",
+            "--out",
+            str(tmp_path),
+        ],
+    )
     assert res.exit_code == 0, res.output
     for name in STANDARD_SET:
         manifest = json.loads((tmp_path / name / "manifest.json").read_text())

@@ -9,8 +9,14 @@ import pytest
 from lfd_deburr.control import Flag
 from lfd_deburr.errors import InputError
 from lfd_deburr.sim.demonstrator import demonstration_set
-from lfd_deburr.skills import (Demonstration, SkillDMP, load_skill, read_demonstration,
-                               train_skill, write_demonstration)
+from lfd_deburr.skills import (
+    Demonstration,
+    SkillDMP,
+    load_skill,
+    read_demonstration,
+    train_skill,
+    write_demonstration,
+)
 
 CONFIG = {"n_hidden": 4, "mlp_alpha": 1.0, "n_samples": 200}
 
@@ -27,21 +33,38 @@ def skill(demos):
 
 def _demo(**changes):
     t = np.linspace(0.0, 10.0, 100)
-    cols = {"t": t, "p": t.copy(), "dc": np.full(100, 0.3), "fn": np.full(100, 10.0),
-            "ft": np.full(100, 3.5), "name": "bad"}
+    cols = {
+        "t": t,
+        "p": t.copy(),
+        "dc": np.full(100, 0.3),
+        "fn": np.full(100, 10.0),
+        "ft": np.full(100, 3.5),
+        "name": "bad",
+    }
     cols.update(changes)
     return Demonstration(**cols)
 
 
-@pytest.mark.parametrize("changes, field", [
-    ({"t": np.linspace(0, 1, 5), "p": np.arange(5.0), "dc": np.zeros(5), "fn": np.ones(5),
-      "ft": np.ones(5)}, "bad.t"),
-    ({"t": np.r_[np.linspace(0, 5, 50), np.linspace(4, 9, 50)]}, "bad.t[50]"),
-    ({"p": np.full(100, 3.0)}, "bad.p"),
-    ({"fn": None}, "bad.fn"),
-    ({"ft": np.r_[np.ones(10), np.nan, np.ones(89)]}, "bad.ft[10]"),
-    ({"dc": np.ones(99)}, "bad.dc"),
-])
+@pytest.mark.parametrize(
+    "changes, field",
+    [
+        (
+            {
+                "t": np.linspace(0, 1, 5),
+                "p": np.arange(5.0),
+                "dc": np.zeros(5),
+                "fn": np.ones(5),
+                "ft": np.ones(5),
+            },
+            "bad.t",
+        ),
+        ({"t": np.r_[np.linspace(0, 5, 50), np.linspace(4, 9, 50)]}, "bad.t[50]"),
+        ({"p": np.full(100, 3.0)}, "bad.p"),
+        ({"fn": None}, "bad.fn"),
+        ({"ft": np.r_[np.ones(10), np.nan, np.ones(89)]}, "bad.ft[10]"),
+        ({"dc": np.ones(99)}, "bad.dc"),
+    ],
+)
 def test_bad_demonstrations_raise_naming_demo_and_field(changes, field):
     with pytest.raises(InputError) as err:
         SkillDMP(CONFIG).fit([_demo(**changes)])
@@ -98,8 +121,12 @@ def test_policy_matches_skill_step(skill, demos):
 def test_policy_never_raises_on_bad_measurements(skill):
     policy = skill.policy(0.004)
     first = policy.step(0.004, 12.0, 4.0)
-    for bad in ((0.008, math.nan, 4.0), (0.008, 12.0, math.inf), (math.nan, 1.0, 1.0),
-                (0.008, "x", 1.0)):
+    for bad in (
+        (0.008, math.nan, 4.0),
+        (0.008, 12.0, math.inf),
+        (math.nan, 1.0, 1.0),
+        (0.008, "x", 1.0),
+    ):
         ref = policy.step(*bad)
         assert ref.flags == Flag.INVALID_INPUT and ref.p == first.p and ref.dc == first.dc
     assert policy.step(0.004, 12.0, 4.0).flags == Flag.STALE
@@ -120,22 +147,27 @@ def test_dataset_round_trip_and_train_load(tmp_path, demos):
     np.testing.assert_allclose(back.p, demos[0].p, atol=1e-6)
     assert json.loads((folders[0] / "manifest.json").read_text())["kind"] == "demonstration"
     stages = []
-    artifact = train_skill(folders, {**CONFIG, "evaluate": False},
-                           progress=lambda stage, f: stages.append((stage, f)),
-                           calibration={"hash": "sha256:abc", "cell_name": "cell-7"})
+    artifact = train_skill(
+        folders,
+        {**CONFIG, "evaluate": False},
+        progress=lambda stage, f: stages.append((stage, f)),
+        calibration={"hash": "sha256:abc", "cell_name": "cell-7"},
+    )
     assert [s for s, _ in stages] == ["fit", "select coupling", "done"]
     assert [f for _, f in stages] == sorted(f for _, f in stages) and stages[-1][1] == 1.0
     assert artifact["training"]["calibration"] == {"hash": "sha256:abc", "cell_name": "cell-7"}
-    assert artifact["metrics"]["coupling_selection"]["coupled_systems"] == \
-        artifact["coupled_systems"]
+    assert (
+        artifact["metrics"]["coupling_selection"]["coupled_systems"] == artifact["coupled_systems"]
+    )
     policy = load_skill(json.loads(json.dumps(artifact)), dt=0.004)
     ref = policy.step(0.004, 10.0, 3.5)
     assert math.isfinite(ref.p) and ref.flags == Flag.NONE
 
 
 def test_cross_validated_network(demos):
-    artifact = train_skill(demos, {"n_samples": 100, "cv_hidden": [4], "cv_alpha": [0.1, 10.0],
-                                   "evaluate": False})
+    artifact = train_skill(
+        demos, {"n_samples": 100, "cv_hidden": [4], "cv_alpha": [0.1, 10.0], "evaluate": False}
+    )
     sel = artifact["metrics"]["selection"]
     assert sel["tangential"]["alpha"] in (0.1, 10.0) and sel["tangential"]["grouped"]
     assert sel["normal"]["cv_rmse"] > 0

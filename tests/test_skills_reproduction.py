@@ -36,9 +36,11 @@ def test_heldout_reproduction_tangential_better_normal_within_tolerance(skill, h
                 mse[system][model].append(m[system][model])
     t_dmp, t_cpl = np.mean(mse["tangential"]["dmp"]), np.mean(mse["tangential"]["coupled"])
     n_dmp, n_cpl = np.mean(mse["normal"]["dmp"]), np.mean(mse["normal"]["coupled"])
-    print(f"\nheld-out MSE (mm²)  tangential {t_dmp:.4f} -> {t_cpl:.4f} ({t_cpl / t_dmp - 1:+.0%})"
-          f"  [thesis 0.4154 -> 0.2783, -33%]\n"
-          f"                    normal     {n_dmp:.6f} -> {n_cpl:.6f}  [thesis 0.0532 -> 0.0512]")
+    print(
+        f"\nheld-out MSE (mm²)  tangential {t_dmp:.4f} -> {t_cpl:.4f} ({t_cpl / t_dmp - 1:+.0%})"
+        f"  [thesis 0.4154 -> 0.2783, -33%]\n"
+        f"                    normal     {n_dmp:.6f} -> {n_cpl:.6f}  [thesis 0.0532 -> 0.0512]"
+    )
     assert skill.coupled_systems[1]  # the force term earns its place in the feed
     assert t_cpl < 0.9 * t_dmp  # at least 10 % lower on held-out demonstrations
     assert n_cpl <= n_dmp * (1 + 1e-9)  # and no worse in depth

@@ -33,8 +33,9 @@ def model_file(tmp_path_factory):
     cfg = folder / "cfg.json"
     cfg.write_text(json.dumps({"tau_count": 8}))
     out = folder / "model.json"
-    code, stdout, stderr = _run("train", bundle, SAMPLES / "straight-450", "--out", out,
-                                "--config", cfg)
+    code, stdout, stderr = _run(
+        "train", bundle, SAMPLES / "straight-450", "--out", out, "--config", cfg
+    )
     assert code == 0, stderr
     assert "deflection" in stdout and "wrote" in stdout and "group-kfold" in stdout
     return out
@@ -66,8 +67,9 @@ def test_inspect_prints_and_plots(model_file, tmp_path):
 
 def test_no_angular(tmp_path):
     out = tmp_path / "m.json"
-    code, _, stderr = _run("train", SAMPLES / "ramp-450", "--out", out, "--no-angular",
-                           "--estimator", "rbf")
+    code, _, stderr = _run(
+        "train", SAMPLES / "ramp-450", "--out", out, "--no-angular", "--estimator", "rbf"
+    )
     assert code == 0, stderr
     art = json.loads(out.read_text())
     assert art["deviation"] is None and art["metrics"]["cv"]["method"] == "kfold"
@@ -79,20 +81,41 @@ def test_calibration_profile_sets_the_force_limit_and_is_recorded(tmp_path):
     profile = default_profile().updated(cell_name="cell-7", force_limit=45.0)
     path = save_profile(profile, tmp_path / "cell.toml")
     out = tmp_path / "m.json"
-    code, _, stderr = _run("train", SAMPLES / "ramp-450", "--out", out, "--no-angular",
-                           "--estimator", "rbf", "--calibration", path)
+    code, _, stderr = _run(
+        "train",
+        SAMPLES / "ramp-450",
+        "--out",
+        out,
+        "--no-angular",
+        "--estimator",
+        "rbf",
+        "--calibration",
+        path,
+    )
     assert code == 0, stderr
     art = json.loads(out.read_text())
     assert art["force_limit"] == 45.0
-    assert art["training"]["calibration"] == {"hash": profile.content_hash(),
-                                              "cell_name": "cell-7"}
+    assert art["training"]["calibration"] == {"hash": profile.content_hash(), "cell_name": "cell-7"}
     # An explicit --force-limit wins over the profile's.
-    code, _, stderr = _run("train", SAMPLES / "ramp-450", "--out", out, "--no-angular",
-                           "--estimator", "rbf", "--calibration", path, "--force-limit", 42)
+    code, _, stderr = _run(
+        "train",
+        SAMPLES / "ramp-450",
+        "--out",
+        out,
+        "--no-angular",
+        "--estimator",
+        "rbf",
+        "--calibration",
+        path,
+        "--force-limit",
+        42,
+    )
     assert code == 0, stderr
     assert json.loads(out.read_text())["force_limit"] == 42.0
-    _one_line_error(*_run("train", SAMPLES / "ramp-450", "--out", out, "--calibration",
-                          tmp_path / "nope.toml"), "nope.toml")
+    _one_line_error(
+        *_run("train", SAMPLES / "ramp-450", "--out", out, "--calibration", tmp_path / "nope.toml"),
+        "nope.toml",
+    )
 
 
 def _one_line_error(code, stdout, stderr, *words):
@@ -113,12 +136,24 @@ def test_bad_input_one_line_exit_2_no_file(tmp_path):
     lines = csv.read_text().splitlines()
     lines[5] = lines[5].replace(lines[5].split(",")[2], "nan", 1)
     csv.write_text("\n".join(lines))
-    _one_line_error(*_run("train", SAMPLES / "ramp-450", broken, "--out", out),
-                    "forces.csv:row 6:fn")
-    _one_line_error(*_run("train", SAMPLES / "ramp-450", "--out", out, "--estimator", "svm"),
-                    "config.estimator")
-    _one_line_error(*_run("train", SAMPLES / "ramp-450", "--out", tmp_path / "no" / "m.json",
-                          "--no-angular", "--estimator", "rbf"), "--out")
+    _one_line_error(
+        *_run("train", SAMPLES / "ramp-450", broken, "--out", out), "forces.csv:row 6:fn"
+    )
+    _one_line_error(
+        *_run("train", SAMPLES / "ramp-450", "--out", out, "--estimator", "svm"), "config.estimator"
+    )
+    _one_line_error(
+        *_run(
+            "train",
+            SAMPLES / "ramp-450",
+            "--out",
+            tmp_path / "no" / "m.json",
+            "--no-angular",
+            "--estimator",
+            "rbf",
+        ),
+        "--out",
+    )
     assert not out.exists() and not list(tmp_path.glob(".m.json*"))
     bad = tmp_path / "bad.json"
     bad.write_text("{}")

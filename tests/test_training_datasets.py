@@ -15,8 +15,13 @@ from hypothesis import strategies as st
 
 from lfd_deburr.errors import InputError
 from lfd_deburr.training.datasets import (
-    export_json_schemas, manifest_json_schema, read_dataset, read_manifest, read_table,
-    safe_extract_zip)
+    export_json_schemas,
+    manifest_json_schema,
+    read_dataset,
+    read_manifest,
+    read_table,
+    safe_extract_zip,
+)
 
 SAMPLES = Path(__file__).resolve().parents[1] / "data" / "samples"
 
@@ -150,8 +155,9 @@ def test_no_overlap_in_y(sample):
     assert e.field == "forces.csv:y" and "overlap" in e.message
 
 
-@pytest.mark.parametrize("key,value", [("length", "m"), ("force", "kN"), ("time", "ms"),
-                                       ("angle", "rad")])
+@pytest.mark.parametrize(
+    "key,value", [("length", "m"), ("force", "kN"), ("time", "ms"), ("angle", "rad")]
+)
 def test_unknown_units(sample, key, value):
     m = _manifest(sample)
     m["units"][key] = value
@@ -190,8 +196,9 @@ def _zip_with(path: Path, members: dict[str, bytes]) -> Path:
     return path
 
 
-@pytest.mark.parametrize("name", ["../evil.txt", "a/../../evil.txt", "/abs.txt",
-                                  "C:/win.txt", "a\\..\\b.txt"])
+@pytest.mark.parametrize(
+    "name", ["../evil.txt", "a/../../evil.txt", "/abs.txt", "C:/win.txt", "a\\..\\b.txt"]
+)
 def test_zip_escaping_paths_refused(tmp_path, name):
     z = _zip_with(tmp_path / "bad.zip", {"manifest.json": b"{}", name: b"x"})
     dest = tmp_path / "out"
@@ -240,7 +247,7 @@ def test_zip_lying_header_caught_on_actual_bytes(tmp_path):
     # patch the declared uncompressed size (local header offset 22, central dir entry + 24)
     raw[22:26] = (1000).to_bytes(4, "little")
     cd = raw.rfind(b"PK\x01\x02")
-    raw[cd + 24:cd + 28] = (1000).to_bytes(4, "little")
+    raw[cd + 24 : cd + 28] = (1000).to_bytes(4, "little")
     z.write_bytes(bytes(raw))
     with pytest.raises(InputError) as info:
         safe_extract_zip(z, tmp_path / "o", max_member_bytes=100_000)
@@ -260,9 +267,13 @@ def test_demonstration_and_scan_kinds(tmp_path):
     t = np.arange(50) * 0.01
     rows = np.column_stack([t, 0.5 * t, 0.1 + 0 * t, 10 + t, 3 + t])
     np.savetxt(demo / "traj.csv", rows, delimiter=",", header="t,p,dc,fn,ft", comments="")
-    m = {"format": "lfd-deburr/dataset@1", "kind": "demonstration", "name": "demo 1",
-         "units": {"length": "mm", "angle": "deg", "force": "N", "time": "s"},
-         "trajectory": "traj.csv"}
+    m = {
+        "format": "lfd-deburr/dataset@1",
+        "kind": "demonstration",
+        "name": "demo 1",
+        "units": {"length": "mm", "angle": "deg", "force": "N", "time": "s"},
+        "trajectory": "traj.csv",
+    }
     _write_manifest(demo, m)
     ds = read_dataset(demo)
     assert ds.summary()["n_samples"] == 50 and ds.trajectory["dc"][0] == pytest.approx(0.1)
@@ -272,9 +283,17 @@ def test_demonstration_and_scan_kinds(tmp_path):
     scan = tmp_path / "scan"
     scan.mkdir()
     shutil.copy(SAMPLES / "straight-450" / "scan.ply", scan / "s.ply")
-    _write_manifest(scan, {"format": "lfd-deburr/dataset@1", "kind": "scan", "name": "s",
-                           "units": m["units"], "scan": "s.ply",
-                           "reference": {"type": "plane", "z": 0.0}})
+    _write_manifest(
+        scan,
+        {
+            "format": "lfd-deburr/dataset@1",
+            "kind": "scan",
+            "name": "s",
+            "units": m["units"],
+            "scan": "s.ply",
+            "reference": {"type": "plane", "z": 0.0},
+        },
+    )
     ds = read_dataset(scan)
     assert ds.kind == "scan" and ds.summary()["n_scan_points"] > 10_000
     assert ds.reference().to_dict()["c"] == 0.0
@@ -294,8 +313,9 @@ def test_schemas_exported_and_current(tmp_path):
     written = export_json_schemas(tmp_path)
     committed = Path(__file__).resolve().parents[1] / "data" / "schema"
     for p in written:
-        assert json.loads(p.read_text()) == json.loads((committed / p.name).read_text()), \
+        assert json.loads(p.read_text()) == json.loads((committed / p.name).read_text()), (
             f"data/schema/{p.name} is stale: run python -m lfd_deburr.training.datasets"
+        )
     assert "oneOf" in manifest_json_schema()
     assert read_manifest(_sample_manifest()).kind == "deflection"
 
@@ -346,16 +366,19 @@ def test_csv_line_too_long_is_refused(sample):
     assert e.field == "forces.csv:row 5" and "longer than 65536" in e.message
 
 
-@pytest.mark.parametrize("meta, field, phrase", [
-    ('{"a": 1e309}', "manifest.json:meta.a", "overflows to infinity"),
-    ('{"a": [0, -1e999]}', "manifest.json:meta.a.1", "overflows to infinity"),
-    ('{"a": Infinity}', "manifest.json:meta.a", "Infinity"),
-    ('{"a": NaN}', "manifest.json:meta.a", "NaN"),
-    ('{"n": ' + "1" * 5000 + "}", "manifest.json:meta.n", "5000 digits"),
-    ('{"n": -' + "1" * 31 + "}", "manifest.json:meta.n", "31 digits"),
-    ("[" * 100_000 + "]" * 100_000, "manifest.json", "nested 100001 levels deep"),
-    ('{"a": ' * 40 + "1" + "}" * 40, "manifest.json", "at most 32"),
-])
+@pytest.mark.parametrize(
+    "meta, field, phrase",
+    [
+        ('{"a": 1e309}', "manifest.json:meta.a", "overflows to infinity"),
+        ('{"a": [0, -1e999]}', "manifest.json:meta.a.1", "overflows to infinity"),
+        ('{"a": Infinity}', "manifest.json:meta.a", "Infinity"),
+        ('{"a": NaN}', "manifest.json:meta.a", "NaN"),
+        ('{"n": ' + "1" * 5000 + "}", "manifest.json:meta.n", "5000 digits"),
+        ('{"n": -' + "1" * 31 + "}", "manifest.json:meta.n", "31 digits"),
+        ("[" * 100_000 + "]" * 100_000, "manifest.json", "nested 100001 levels deep"),
+        ('{"a": ' * 40 + "1" + "}" * 40, "manifest.json", "at most 32"),
+    ],
+)
 def test_manifest_json_limits(sample, meta, field, phrase):
     text = (sample / "manifest.json").read_text().rstrip()
     (sample / "manifest.json").write_text(text[:-1] + f', "meta": {meta}}}')
@@ -369,8 +392,8 @@ def test_manifest_json_limits_on_a_dict_and_in_range_values_kept(sample):
     with pytest.raises(InputError) as info:
         read_manifest(m)
     assert info.value.field == "manifest.json:meta.gain"
-    m["meta"] = {"gain": 1.7e308, "n": 10 ** 29, "deep": [[[[1]]]], "s": "[[[[{{{{"}
-    assert read_manifest(m).meta["n"] == 10 ** 29
+    m["meta"] = {"gain": 1.7e308, "n": 10**29, "deep": [[[[1]]]], "s": "[[[[{{{{"}
+    assert read_manifest(m).meta["n"] == 10**29
     assert read_manifest(json.dumps(m)).meta == m["meta"]
 
 
@@ -389,9 +412,9 @@ def test_zip_bomb_refused_on_the_ratio_declared_or_actual(tmp_path):
     raw = bytearray(z.read_bytes())
     cd = raw.rfind(b"PK\x01\x02")
     at = raw.find(b"big.csv") - 30  # the member's local header
-    packed = int.from_bytes(raw[at + 18:at + 22], "little")
+    packed = int.from_bytes(raw[at + 18 : at + 22], "little")
     for pos in (at + 22, cd + 24):
-        raw[pos:pos + 4] = (packed * 2).to_bytes(4, "little")  # "2:1"
+        raw[pos : pos + 4] = (packed * 2).to_bytes(4, "little")  # "2:1"
     z.write_bytes(bytes(raw))
     with pytest.raises(InputError) as info:
         safe_extract_zip(z, tmp_path / "o4")
@@ -402,13 +425,23 @@ def test_zip_bomb_refused_on_the_ratio_declared_or_actual(tmp_path):
 def test_truncated_scan_in_a_dataset_names_the_file(tmp_path):
     d = tmp_path / "s"
     d.mkdir()
-    (d / "manifest.json").write_text(json.dumps({
-        "format": "lfd-deburr/dataset@1", "kind": "scan", "name": "s",
-        "units": {"length": "mm", "angle": "deg", "force": "N", "time": "s"}, "scan": "scan.ply"}))
+    (d / "manifest.json").write_text(
+        json.dumps(
+            {
+                "format": "lfd-deburr/dataset@1",
+                "kind": "scan",
+                "name": "s",
+                "units": {"length": "mm", "angle": "deg", "force": "N", "time": "s"},
+                "scan": "scan.ply",
+            }
+        )
+    )
     pts = np.column_stack([np.linspace(0, 8, 600), np.linspace(0, 40, 600), np.zeros(600)])
-    (d / "scan.ply").write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 1000\n"
-                                 b"property double x\nproperty double y\nproperty double z\n"
-                                 b"end_header\n" + pts.tobytes())
+    (d / "scan.ply").write_bytes(
+        b"ply\nformat binary_little_endian 1.0\nelement vertex 1000\n"
+        b"property double x\nproperty double y\nproperty double z\n"
+        b"end_header\n" + pts.tobytes()
+    )
     seen = []
     with pytest.raises(InputError) as info:
         read_dataset(d, on_read=seen.append)
@@ -434,6 +467,7 @@ def _scale_fn(factor: float):
             cells[i] = repr(float(cells[i]) * factor)
             out.append(",".join(cells))
         return header, out
+
     return transform
 
 

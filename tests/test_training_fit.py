@@ -43,8 +43,9 @@ def sim_runs(tmp_path_factory):
 @pytest.fixture(scope="session")
 def trained(sim_runs):
     stages = []
-    artifact = train([sim_runs[n][1] for n in TRAIN], TrainConfig(),
-                     progress=lambda s, f: stages.append((s, f)))
+    artifact = train(
+        [sim_runs[n][1] for n in TRAIN], TrainConfig(), progress=lambda s, f: stages.append((s, f))
+    )
     return artifact, stages
 
 
@@ -97,8 +98,13 @@ def test_provenance_and_metrics(sim_runs, trained):
     json.dumps(artifact, allow_nan=False)
     fractions = [f for _, f in stages]
     assert fractions == sorted(fractions) and stages[-1] == ("done", 1.0)
-    assert {s for s, _ in stages} >= {"read", "align", "fit deflection", "fit deviation",
-                                      "tau replay"}
+    assert {s for s, _ in stages} >= {
+        "read",
+        "align",
+        "fit deflection",
+        "fit deviation",
+        "tau replay",
+    }
 
 
 def _with_tau(artifact: dict, tau_z: float, tau_v: float) -> dict:
@@ -127,10 +133,10 @@ def test_round_trip_file_policy_bit_for_bit(tmp_path, sim_runs, trained):
     log = sim_runs["sinusoidal"][0].log
     for name in ("dmp-l", "dmp-al"):
         limits = Limits(max_dz=0.5, max_rate=5.0)
-        from_file = load_policy(path, policy=name, dt=0.004, tool_offset=(1.0, 30.0),
-                                limits=limits)
+        from_file = load_policy(path, policy=name, dt=0.004, tool_offset=(1.0, 30.0), limits=limits)
         in_memory = CompensationModel(CompensationModel.load(artifact).artifact).policy(
-            name, dt=0.004, tool_offset=(1.0, 30.0), limits=limits)
+            name, dt=0.004, tool_offset=(1.0, 30.0), limits=limits
+        )
         a = [from_file.step(Measurement(t, fn, ft)) for t, fn, ft in zip(log.t, log.fn, log.ft)]
         b = [in_memory.step(Measurement(t, fn, ft)) for t, fn, ft in zip(log.t, log.fn, log.ft)]
         assert a == b  # float equality of every dz, dv, dx and the flags
@@ -151,8 +157,7 @@ def test_alignment_trim_rule_and_pairs(sim_runs):
 
 
 def test_single_dataset_falls_back_to_kfold(sim_runs):
-    artifact = train([sim_runs["ramp"][1]], {"estimator": "rbf", "angular": False,
-                                              "tau_count": 4})
+    artifact = train([sim_runs["ramp"][1]], {"estimator": "rbf", "angular": False, "tau_count": 4})
     cv = artifact["metrics"]["cv"]
     assert cv["method"] == "kfold" and "single dataset" in cv["note"]
     assert artifact["deviation"] is None
@@ -173,9 +178,17 @@ def test_bad_inputs(sim_runs, tmp_path):
     scan_only = tmp_path / "scan"
     scan_only.mkdir()
     (scan_only / "s.ply").write_bytes((Path(sim_runs["ramp"][1]) / "scan.ply").read_bytes())
-    (scan_only / "manifest.json").write_text(json.dumps({
-        "format": "lfd-deburr/dataset@1", "kind": "scan", "name": "s", "scan": "s.ply",
-        "units": {"length": "mm", "angle": "deg", "force": "N", "time": "s"}}))
+    (scan_only / "manifest.json").write_text(
+        json.dumps(
+            {
+                "format": "lfd-deburr/dataset@1",
+                "kind": "scan",
+                "name": "s",
+                "scan": "s.ply",
+                "units": {"length": "mm", "angle": "deg", "force": "N", "time": "s"},
+            }
+        )
+    )
     with pytest.raises(InputError, match="deflection"):
         train([scan_only])
 

@@ -37,9 +37,9 @@ import socket
 import struct
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 from lfd_deburr.cell import netft
 from lfd_deburr.cell.frames import CorrectionFrame, WrenchToForces
@@ -47,8 +47,14 @@ from lfd_deburr.cell.rsi import RsiConfig, RsiError, format_sen, parse_rob
 from lfd_deburr.control.base import Correction, Flag, Measurement, Policy
 from lfd_deburr.errors import InputError
 
-__all__ = ["BridgeConfig", "Bridge", "PassLog", "PASS_LOG_COLUMNS", "parse_address",
-           "check_calibration"]
+__all__ = [
+    "BridgeConfig",
+    "Bridge",
+    "PassLog",
+    "PASS_LOG_COLUMNS",
+    "parse_address",
+    "check_calibration",
+]
 
 #: Columns of the pass log's CSV (units: s, N, mm, deg, mm, bit set, µs).
 PASS_LOG_COLUMNS = ("counter", "t", "fn", "ft", "dz", "dv", "dx", "flags", "answer_us")
@@ -61,13 +67,14 @@ _CMSG_SPACE = socket.CMSG_SPACE(_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE")
 _ZERO = Correction()
 
 
-def parse_address(text: str, scheme: str, default_port: int | None = None,
-                  field_name: str = "address") -> tuple[str, int]:
+def parse_address(
+    text: str, scheme: str, default_port: int | None = None, field_name: str = "address"
+) -> tuple[str, int]:
     """``"rsi://HOST:PORT"`` → ``(HOST, PORT)``; :class:`InputError` naming ``field_name``."""
     prefix = f"{scheme}://"
     if not text.startswith(prefix):
         raise InputError(field_name, f"must look like {prefix}HOST:PORT, got {text!r}")
-    rest = text[len(prefix):]
+    rest = text[len(prefix) :]
     host, sep, port = rest.rpartition(":")
     if not sep:
         host, port = rest, ""
@@ -91,11 +98,16 @@ def check_calibration(model_hash: str | None, profile_hash: str, accept_mismatch
     if model_hash == profile_hash:
         return ""
     if accept_mismatch:
-        return (f"warning: the model was trained with calibration {model_hash}, the cell "
-                f"runs {profile_hash} (accepted by --accept-calibration-mismatch)")
-    raise InputError("calibration", f"the model was trained with calibration {model_hash} "
-                     f"but --calibration is {profile_hash}; recalibrate, retrain, or pass "
-                     f"--accept-calibration-mismatch")
+        return (
+            f"warning: the model was trained with calibration {model_hash}, the cell "
+            f"runs {profile_hash} (accepted by --accept-calibration-mismatch)"
+        )
+    raise InputError(
+        "calibration",
+        f"the model was trained with calibration {model_hash} "
+        f"but --calibration is {profile_hash}; recalibrate, retrain, or pass "
+        f"--accept-calibration-mismatch",
+    )
 
 
 @dataclass
@@ -164,8 +176,14 @@ class BridgeConfig:
             self.rsi.check(self.relative, self.frame.needed_axes())
             if self.ft is None:
                 raise InputError("ft", "RSI without an F/T sensor: give --ft netft://HOST")
-        for name in ("ft_hold_s", "ft_ramp_s", "controller_timeout_s", "start_timeout_s",
-                     "counts_per_force", "counts_per_torque"):
+        for name in (
+            "ft_hold_s",
+            "ft_ramp_s",
+            "controller_timeout_s",
+            "start_timeout_s",
+            "counts_per_force",
+            "counts_per_torque",
+        ):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise InputError(name, f"must be > 0, got {value!r}")
@@ -199,28 +217,34 @@ class PassLog:
         self.rows = 0
         self._flush_every = max(1, int(flush_every))
         self._pending: list[str] = []
-        self._fd = os.open(self.folder / "pass.csv", os.O_WRONLY | os.O_CREAT | os.O_TRUNC,
-                           0o644)
+        self._fd = os.open(self.folder / "pass.csv", os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         os.write(self._fd, (",".join(PASS_LOG_COLUMNS) + "\n").encode("ascii"))
         self._write_manifest({"status": "open"})
 
     def _write_manifest(self, extra: dict) -> None:
-        manifest = {"format": "lfd-deburr/dataset@1", "kind": "pass-log",
-                    "name": self.meta.get("name", self.folder.name),
-                    "units": {"length": "mm", "angle": "deg", "force": "N", "time": "s"},
-                    "log": "pass.csv", "columns": list(PASS_LOG_COLUMNS),
-                    "meta": {**self.meta, **extra}}
+        manifest = {
+            "format": "lfd-deburr/dataset@1",
+            "kind": "pass-log",
+            "name": self.meta.get("name", self.folder.name),
+            "units": {"length": "mm", "angle": "deg", "force": "N", "time": "s"},
+            "log": "pass.csv",
+            "columns": list(PASS_LOG_COLUMNS),
+            "meta": {**self.meta, **extra},
+        }
         tmp = self.folder / ".manifest.json.tmp"
         tmp.write_text(json.dumps(manifest, indent=2, allow_nan=False), encoding="utf-8")
         os.replace(tmp, self.folder / "manifest.json")
 
-    def row(self, counter: int, t: float, fn: float, ft: float, c: Correction,
-            answer_us: float) -> None:
+    def row(
+        self, counter: int, t: float, fn: float, ft: float, c: Correction, answer_us: float
+    ) -> None:
         """Append one cycle (s, N, N, correction in mm/deg/mm + flags, µs)."""
         fn = fn if math.isfinite(fn) else 0.0
         ft = ft if math.isfinite(ft) else 0.0
-        self._pending.append(f"{counter},{t:.6f},{fn:.5g},{ft:.5g},{c[0]:.7g},{c[1]:.7g},"
-                             f"{c[2]:.7g},{int(c[3])},{answer_us:.0f}\n")
+        self._pending.append(
+            f"{counter},{t:.6f},{fn:.5g},{ft:.5g},{c[0]:.7g},{c[1]:.7g},"
+            f"{c[2]:.7g},{int(c[3])},{answer_us:.0f}\n"
+        )
         self.rows += 1
         if len(self._pending) >= self._flush_every:
             self.flush()
@@ -252,21 +276,34 @@ class Bridge:
         ``status(counters)`` about 4 times a second (the CLI's live line).
     """
 
-    def __init__(self, config: BridgeConfig, policy: Policy,
-                 status: Callable[[dict], None] | None = None):
+    def __init__(
+        self, config: BridgeConfig, policy: Policy, status: Callable[[dict], None] | None = None
+    ):
         self.config = config
         self.policy = policy
         self.status = status
-        self.counters = {"cycles": 0, "malformed": 0, "foreign": 0, "repeated": 0,
-                         "stale": 0, "ramped": 0, "ft_samples": 0, "ft_malformed": 0,
-                         "late_answers": 0, "last_fn": 0.0, "flags": 0}
+        self.counters = {
+            "cycles": 0,
+            "malformed": 0,
+            "foreign": 0,
+            "repeated": 0,
+            "stale": 0,
+            "ramped": 0,
+            "ft_samples": 0,
+            "ft_malformed": 0,
+            "late_answers": 0,
+            "last_fn": 0.0,
+            "flags": 0,
+        }
         if config.rsi is not None:  # the answer's fixed parts, built once
             self._rsi_layout = config.rsi.layout()
             values = {e.tag: ("" if e.type == "STRING" else 0) for e in config.rsi.receive}
             unknown = set(config.rsi_values) - set(values)
             if unknown:
-                raise InputError(f"rsi.values.{sorted(unknown)[0]}",
-                                 "not a RECEIVE element of the RSI configuration")
+                raise InputError(
+                    f"rsi.values.{sorted(unknown)[0]}",
+                    "not a RECEIVE element of the RSI configuration",
+                )
             values.update(config.rsi_values)
             self._rsi_values = values
         self._ft_addr = None
@@ -379,19 +416,24 @@ class Bridge:
         self._sent_frame = (0.0,) * 6
         reason = "controller timeout"
         # opened before the first packet, so cycle 0 does not wait for the file system
-        self.log = PassLog(cfg.log_dir, {**cfg.meta, "protocol": cfg.protocol,
-                                         "relative": cfg.relative, "dt": cfg.dt},
-                           cfg.flush_every)
+        self.log = PassLog(
+            cfg.log_dir,
+            {**cfg.meta, "protocol": cfg.protocol, "relative": cfg.relative, "dt": cfg.dt},
+            cfg.flush_every,
+        )
         try:
             while True:
                 now = time.monotonic()
-                limit = (cfg.start_timeout_s if last_packet is None else cfg.controller_timeout_s)
+                limit = cfg.start_timeout_s if last_packet is None else cfg.controller_timeout_s
                 since = now - (started if last_packet is None else last_packet)
                 if since >= limit:
                     reason = "no controller packet" if last_packet is None else reason
                     break
-                if self.ft_sock is not None and now - self._ft_time > 1.0 \
-                        and now - last_ft_request > 1.0:
+                if (
+                    self.ft_sock is not None
+                    and now - self._ft_time > 1.0
+                    and now - last_ft_request > 1.0
+                ):
                     self._start_ft()
                     last_ft_request = now
                 if self.status is not None and now - last_status > 0.25:
@@ -407,8 +449,7 @@ class Bridge:
                     while True:
                         try:
                             if self._ft_stamped:
-                                data, anc, _, addr = self.robot_sock.recvmsg(65536,
-                                                                             _CMSG_SPACE)
+                                data, anc, _, addr = self.robot_sock.recvmsg(65536, _CMSG_SPACE)
                             else:
                                 data, addr = self.robot_sock.recvfrom(65536)
                         except (BlockingIOError, InterruptedError):
@@ -419,8 +460,7 @@ class Bridge:
                         # when the packet arrived (monotonic): the F/T sample's age is
                         # taken against it, so a bridge delayed by its host does not call
                         # a sample that came with the packet stale
-                        self._packet_time = _arrival(anc) if self._ft_stamped \
-                            else time.monotonic()
+                        self._packet_time = _arrival(anc) if self._ft_stamped else time.monotonic()
                         if controller is not None and addr != controller:
                             self.counters["foreign"] += 1
                             continue
@@ -432,8 +472,10 @@ class Bridge:
                             last_packet = time.monotonic()
         finally:
             sel.close()
-            summary = {"end": reason, **{k: v for k, v in self.counters.items()
-                                         if k not in ("last_fn", "flags")}}
+            summary = {
+                "end": reason,
+                **{k: v for k, v in self.counters.items() if k not in ("last_fn", "flags")},
+            }
             if self.log is not None:
                 self.log.close(summary)
         return summary

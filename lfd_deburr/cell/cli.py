@@ -28,7 +28,6 @@ import json
 import sys
 import tomllib
 from pathlib import Path
-from typing import Optional
 
 import typer
 
@@ -36,9 +35,20 @@ from lfd_deburr.errors import InputError
 
 __all__ = ["bridge", "cell_sim"]
 
-_BRIDGE_KEYS = {"relative", "frame", "tcp", "tool_rotation_to_process", "counts_per_force",
-                "counts_per_torque", "gravity_in_sensor", "ft_hold_s", "ft_ramp_s",
-                "controller_timeout_s", "start_timeout_s", "flush_every"}
+_BRIDGE_KEYS = {
+    "relative",
+    "frame",
+    "tcp",
+    "tool_rotation_to_process",
+    "counts_per_force",
+    "counts_per_torque",
+    "gravity_in_sensor",
+    "ft_hold_s",
+    "ft_ramp_s",
+    "controller_timeout_s",
+    "start_timeout_s",
+    "flush_every",
+}
 
 
 def _fail(error: InputError) -> None:
@@ -46,7 +56,7 @@ def _fail(error: InputError) -> None:
     raise typer.Exit(2)
 
 
-def _cell_file(path: Optional[Path]) -> dict:
+def _cell_file(path: Path | None) -> dict:
     if path is None:
         return {"bridge": {}, "rsi": {}}
     try:
@@ -68,7 +78,7 @@ def _cell_file(path: Optional[Path]) -> dict:
     return {"bridge": bridge, "rsi": rsi}
 
 
-def _profile(calibration: Optional[Path]):
+def _profile(calibration: Path | None):
     # App layer only: the library proper never imports the calibration package.
     from calibration.profile import default_profile, load_profile
 
@@ -96,11 +106,16 @@ def _forces(cell: dict, profile):
     from lfd_deburr.cell.frames import WrenchToForces
 
     s = profile.ft_sensor
-    return WrenchToForces(s.rotation_to_process, s.bias, s.tool_mass, s.tool_com,
-                          cell["bridge"].get("gravity_in_sensor", (0.0, 0.0, -1.0)))
+    return WrenchToForces(
+        s.rotation_to_process,
+        s.bias,
+        s.tool_mass,
+        s.tool_com,
+        cell["bridge"].get("gravity_in_sensor", (0.0, 0.0, -1.0)),
+    )
 
 
-def _parse_limits(text: Optional[str]):
+def _parse_limits(text: str | None):
     if not text:
         return None
     from lfd_deburr.control.limits import Limits
@@ -124,47 +139,71 @@ def _status_line(counters: dict) -> None:
     from lfd_deburr.control.base import flag_names
 
     names = ",".join(flag_names(counters["flags"])) or "-"
-    sys.stderr.write(f"\rcycles {counters['cycles']}  late {counters['late_answers']}  "
-                     f"stale {counters['stale']}  dropped {counters['malformed']}+"
-                     f"{counters['foreign']}  flags {names}  fn {counters['last_fn']:.2f} N   ")
+    sys.stderr.write(
+        f"\rcycles {counters['cycles']}  late {counters['late_answers']}  "
+        f"stale {counters['stale']}  dropped {counters['malformed']}+"
+        f"{counters['foreign']}  flags {names}  fn {counters['last_fn']:.2f} N   "
+    )
     sys.stderr.flush()
 
 
 def bridge(
-    robot: str = typer.Option(..., help="rsi://HOST:PORT or egm://HOST:PORT: where the bridge "
-                              "listens for the controller."),
-    ft: str = typer.Option(..., help="netft://HOST[:PORT] (default port 49152), or 'robot' "
-                           "(EGM: forces in the controller's measuredForce)."),
-    model: Optional[Path] = typer.Option(None, help="Model artifact (JSON), for dmp-l/dmp-al."),
+    robot: str = typer.Option(
+        ..., help="rsi://HOST:PORT or egm://HOST:PORT: where the bridge listens for the controller."
+    ),
+    ft: str = typer.Option(
+        ...,
+        help="netft://HOST[:PORT] (default port 49152), or 'robot' "
+        "(EGM: forces in the controller's measuredForce).",
+    ),
+    model: Path | None = typer.Option(None, help="Model artifact (JSON), for dmp-l/dmp-al."),
     policy: str = typer.Option("dmp-al", help="dmp-l, dmp-al or a baseline (none, pid, ...)."),
-    calibration: Optional[Path] = typer.Option(None, help="Cell calibration profile (TOML): "
-                                               "frames, tool offset, F/T bias."),
+    calibration: Path | None = typer.Option(
+        None, help="Cell calibration profile (TOML): frames, tool offset, F/T bias."
+    ),
     accept_calibration_mismatch: bool = typer.Option(
-        False, "--accept-calibration-mismatch", help="Run a model trained with another "
-        "calibration profile."),
-    rsi_config: Optional[Path] = typer.Option(None, help="The cell's RSI_EthernetConfig.xml "
-                                              "(RSI: the contract of the answer)."),
-    cell: Optional[Path] = typer.Option(None, help="Cell file (TOML): [bridge] and [rsi.values]."),
-    relative: Optional[bool] = typer.Option(None, "--relative/--absolute", help="Corrections as "
-                                            "per-cycle increments or full values (default: the "
-                                            "cell file's, else absolute)."),
+        False,
+        "--accept-calibration-mismatch",
+        help="Run a model trained with another calibration profile.",
+    ),
+    rsi_config: Path | None = typer.Option(
+        None, help="The cell's RSI_EthernetConfig.xml (RSI: the contract of the answer)."
+    ),
+    cell: Path | None = typer.Option(None, help="Cell file (TOML): [bridge] and [rsi.values]."),
+    relative: bool | None = typer.Option(
+        None,
+        "--relative/--absolute",
+        help="Corrections as "
+        "per-cycle increments or full values (default: the "
+        "cell file's, else absolute).",
+    ),
     dt: float = typer.Option(0.004, help="Controller cycle (s)."),
-    limits: Optional[str] = typer.Option(None, help="max_dz=…,max_rate=…,max_dv=…,"
-                                         "max_dv_rate=… (mm, mm/s, deg, deg/s)."),
+    limits: str | None = typer.Option(
+        None, help="max_dz=…,max_rate=…,max_dv=…,max_dv_rate=… (mm, mm/s, deg, deg/s)."
+    ),
     log_dir: Path = typer.Option(Path("pass-log"), help="Folder of the pass log."),
-    once: bool = typer.Option(True, "--once/--serve", help="End after one pass (default) or "
-                              "serve pass after pass (log folders numbered)."),
+    once: bool = typer.Option(
+        True,
+        "--once/--serve",
+        help="End after one pass (default) or serve pass after pass (log folders numbered).",
+    ),
     quiet: bool = typer.Option(False, help="No live status line."),
-    service: Optional[str] = typer.Option(None, help="Service URL: the model by --model-id "
-                                          "(fetched once, sha256 checked, cached) and the "
-                                          "pass log uploaded when the pass ends."),
-    model_id: Optional[str] = typer.Option(None, help="Model id on --service."),
-    key: Optional[str] = typer.Option(None, envvar="LFD_KEY", help="API key for --service "
-                                      "(or LFD_KEY)."),
-    cache_dir: Path = typer.Option(Path.home() / ".cache" / "lfd-deburr" / "models",
-                                   help="Where fetched artifacts are kept."),
-    metrics: Optional[str] = typer.Option(None, help="HOST:PORT to serve /metrics "
-                                          "(Prometheus text); off by default."),
+    service: str | None = typer.Option(
+        None,
+        help="Service URL: the model by --model-id "
+        "(fetched once, sha256 checked, cached) and the "
+        "pass log uploaded when the pass ends.",
+    ),
+    model_id: str | None = typer.Option(None, help="Model id on --service."),
+    key: str | None = typer.Option(
+        None, envvar="LFD_KEY", help="API key for --service (or LFD_KEY)."
+    ),
+    cache_dir: Path = typer.Option(
+        Path.home() / ".cache" / "lfd-deburr" / "models", help="Where fetched artifacts are kept."
+    ),
+    metrics: str | None = typer.Option(
+        None, help="HOST:PORT to serve /metrics (Prometheus text); off by default."
+    ),
 ) -> None:
     """Bridge a robot controller (KUKA RSI, ABB EGM) and an F/T sensor to a policy."""
     from lfd_deburr.cell.bridge import Bridge, BridgeConfig, check_calibration, parse_address
@@ -190,8 +229,10 @@ def bridge(
             from lfd_deburr.cell.remote import fetch_artifact
 
             model, sha, fetched = fetch_artifact(service, model_id, key, cache_dir)
-            typer.echo(f"model {model_id}: {'fetched' if fetched else 'cached'} "
-                       f"(sha256 {sha[:12]}…)", err=True)
+            typer.echo(
+                f"model {model_id}: {'fetched' if fetched else 'cached'} (sha256 {sha[:12]}…)",
+                err=True,
+            )
         if policy in ("dmp-l", "dmp-al"):
             if model is None:
                 raise InputError("--model", f"policy {policy!r} needs a model artifact")
@@ -200,12 +241,16 @@ def bridge(
             art = read_artifact(model)
             model_hash = (art.training.get("calibration") or {}).get("hash")
             source = art.model_dump(mode="json")
-        note = check_calibration(model_hash, profile.content_hash(),
-                                 accept_calibration_mismatch) if source is not None else ""
+        note = (
+            check_calibration(model_hash, profile.content_hash(), accept_calibration_mismatch)
+            if source is not None
+            else ""
+        )
         if note:
             typer.echo(note, err=True)
-        pol = load_policy(source, policy=policy, dt=dt, tool_offset=(profile.d_x, profile.d_z),
-                          limits=lim)
+        pol = load_policy(
+            source, policy=policy, dt=dt, tool_offset=(profile.d_x, profile.d_z), limits=lim
+        )
         rsi = None
         if scheme == "rsi":
             if rsi_config is None:
@@ -215,15 +260,39 @@ def bridge(
             rsi = read_rsi_config(rsi_config)
         b = cell_cfg["bridge"]
         rel = b.get("relative", False) if relative is None else relative
-        options = {k: b[k] for k in ("counts_per_force", "counts_per_torque", "ft_hold_s",
-                                     "ft_ramp_s", "controller_timeout_s", "start_timeout_s",
-                                     "flush_every") if k in b}
-        meta = {"policy": policy, "model": str(model) if model else None,
-                "calibration_hash": profile.content_hash(), "cell_name": profile.cell_name}
-        config = BridgeConfig(scheme, robot_addr, ft_addr, dt=dt, relative=rel, frame=frame,
-                              forces=_forces(cell_cfg, profile), rsi=rsi,
-                              rsi_values=cell_cfg["rsi"].get("values", {}), log_dir=log_dir,
-                              meta=meta, **options)
+        options = {
+            k: b[k]
+            for k in (
+                "counts_per_force",
+                "counts_per_torque",
+                "ft_hold_s",
+                "ft_ramp_s",
+                "controller_timeout_s",
+                "start_timeout_s",
+                "flush_every",
+            )
+            if k in b
+        }
+        meta = {
+            "policy": policy,
+            "model": str(model) if model else None,
+            "calibration_hash": profile.content_hash(),
+            "cell_name": profile.cell_name,
+        }
+        config = BridgeConfig(
+            scheme,
+            robot_addr,
+            ft_addr,
+            dt=dt,
+            relative=rel,
+            frame=frame,
+            forces=_forces(cell_cfg, profile),
+            rsi=rsi,
+            rsi_values=cell_cfg["rsi"].get("values", {}),
+            log_dir=log_dir,
+            meta=meta,
+            **options,
+        )
         bridge_ = Bridge(config, pol, status=None if quiet else _status_line)
         metrics_server = None
         if metrics is not None:
@@ -233,20 +302,22 @@ def bridge(
             if not mport.isdigit():
                 raise InputError("--metrics", f"must be HOST:PORT, got {metrics!r}")
             try:
-                metrics_server = serve_metrics(bridge_.counters, mhost or "127.0.0.1",
-                                               int(mport))
+                metrics_server = serve_metrics(bridge_.counters, mhost or "127.0.0.1", int(mport))
             except OSError as exc:
                 bridge_.close()
-                raise InputError("--metrics", f"cannot listen on {metrics}: "
-                                 f"{exc.strerror or exc}") from None
+                raise InputError(
+                    "--metrics", f"cannot listen on {metrics}: {exc.strerror or exc}"
+                ) from None
     except InputError as error:
         _fail(error)
     except OSError as exc:
         typer.echo(f"error: --robot: cannot listen on {robot}: {exc.strerror or exc}", err=True)
-        raise typer.Exit(2)
-    typer.echo(f"bridge: listening on {scheme}://{bridge_.address[0]}:{bridge_.address[1]}, "
-               f"policy {policy}, {'relative' if config.relative else 'absolute'} corrections",
-               err=True)
+        raise typer.Exit(2) from None
+    typer.echo(
+        f"bridge: listening on {scheme}://{bridge_.address[0]}:{bridge_.address[1]}, "
+        f"policy {policy}, {'relative' if config.relative else 'absolute'} corrections",
+        err=True,
+    )
     n = 0
     try:
         while True:
@@ -263,8 +334,7 @@ def bridge(
                     uploaded = upload_pass_log(service, key, config.log_dir).get("id")
                 except InputError as error:  # the log stays on disk: say so, do not crash
                     typer.echo(f"warning: {error}; the log is in {config.log_dir}", err=True)
-            typer.echo(json.dumps({"log": str(config.log_dir), "uploaded": uploaded,
-                                   **summary}))
+            typer.echo(json.dumps({"log": str(config.log_dir), "uploaded": uploaded, **summary}))
             n += 1 if summary.get("cycles") else 0  # an empty wait reuses its folder
             if once:
                 break
@@ -279,21 +349,24 @@ def bridge(
 def cell_sim(
     protocol: str = typer.Option("rsi", help="rsi or egm: what the fake controller speaks."),
     ft_kind: str = typer.Option("netft", "--ft", help="netft: a fake Net F/T sensor."),
-    bridge_at: str = typer.Option("127.0.0.1:49152", "--bridge", help="HOST:PORT the bridge "
-                                  "listens on."),
+    bridge_at: str = typer.Option(
+        "127.0.0.1:49152", "--bridge", help="HOST:PORT the bridge listens on."
+    ),
     ft_listen: str = typer.Option("127.0.0.2:49152", help="HOST:PORT of the fake sensor."),
     profile: str = typer.Option("ramped", help="Workpiece profile (as `simulate`)."),
     length: float = typer.Option(10.0, help="Workpiece length (mm)."),
-    depth: Optional[float] = typer.Option(None, help="Profile depth (mm)."),
+    depth: float | None = typer.Option(None, help="Profile depth (mm)."),
     seed: int = typer.Option(0, help="Seed of the force noise and the scanner."),
     param: list[str] = typer.Option([], "--param", help="Simulator parameters KEY=VALUE."),
-    calibration: Optional[Path] = typer.Option(None, help="Cell calibration profile (TOML): "
-                                               "the same as the bridge's."),
-    cell: Optional[Path] = typer.Option(None, help="Cell file (TOML): the same as the bridge's."),
-    relative: Optional[bool] = typer.Option(None, "--relative/--absolute"),
-    answer_timeout: Optional[float] = typer.Option(None, help="How long an answer may take "
-                                                   "(s); default: until the next cycle."),
-    out: Optional[Path] = typer.Option(None, help="Write the pass as a deflection dataset."),
+    calibration: Path | None = typer.Option(
+        None, help="Cell calibration profile (TOML): the same as the bridge's."
+    ),
+    cell: Path | None = typer.Option(None, help="Cell file (TOML): the same as the bridge's."),
+    relative: bool | None = typer.Option(None, "--relative/--absolute"),
+    answer_timeout: float | None = typer.Option(
+        None, help="How long an answer may take (s); default: until the next cycle."
+    ),
+    out: Path | None = typer.Option(None, help="Write the pass as a deflection dataset."),
 ) -> None:
     """Run the simulated plant as a fake controller + fake F/T sensor over loopback UDP."""
     from lfd_deburr.cell.sim import FakeCell
@@ -311,8 +384,7 @@ def cell_sim(
         prof = _profile(calibration)
         frame = _frame(cell_cfg, prof)
         overrides = parse_assignments(param, "param")
-        config = SimConfig().replace(tool_offset_x=prof.d_x, tool_offset_z=prof.d_z,
-                                     **overrides)
+        config = SimConfig().replace(tool_offset_x=prof.d_x, tool_offset_z=prof.d_z, **overrides)
         params = {"length": length} | ({"depth": depth} if depth is not None else {})
         part = make_profile(profile, **params)
         b = cell_cfg["bridge"]
@@ -321,24 +393,30 @@ def cell_sim(
         fhost, _, fport = ft_listen.rpartition(":")
         if not port.isdigit() or not fport.isdigit():
             raise InputError("--bridge", "addresses are HOST:PORT")
-        fake = FakeCell(protocol, (host, int(port)), (fhost, int(fport)), relative=rel,
-                        frame=frame, counts_per_force=b.get("counts_per_force", 1e6),
-                        counts_per_torque=b.get("counts_per_torque", 1e6),
-                        answer_timeout=answer_timeout)
+        fake = FakeCell(
+            protocol,
+            (host, int(port)),
+            (fhost, int(fport)),
+            relative=rel,
+            frame=frame,
+            counts_per_force=b.get("counts_per_force", 1e6),
+            counts_per_torque=b.get("counts_per_torque", 1e6),
+            answer_timeout=answer_timeout,
+        )
     except InputError as error:
         _fail(error)
     except OSError as exc:
-        typer.echo(f"error: --ft-listen: cannot listen on {ft_listen}: {exc.strerror or exc}",
-                   err=True)
-        raise typer.Exit(2)
-    typer.echo(f"cell-sim: F/T sensor on netft://{ft_listen}, waiting for the bridge ...",
-               err=True)
+        typer.echo(
+            f"error: --ft-listen: cannot listen on {ft_listen}: {exc.strerror or exc}", err=True
+        )
+        raise typer.Exit(2) from None
+    typer.echo(f"cell-sim: F/T sensor on netft://{ft_listen}, waiting for the bridge ...", err=True)
     try:
         fake.wait_for_bridge(timeout=120.0)
         run = fake.run(part, config, seed=seed)
     except TimeoutError as exc:
         typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(1)
+        raise typer.Exit(1) from None
     finally:
         fake.close()
     if out is not None:
@@ -346,6 +424,15 @@ def cell_sim(
 
         write_deflection_dataset(run.result, out, out.name, {}, 1)
     metrics = plane_form_error(run.result.scan)
-    typer.echo(json.dumps({"cycles": len(run.result.log), "answers": run.answers,
-                           "missing": run.missing, "late": run.late, "garbage": run.garbage,
-                           **metrics}))
+    typer.echo(
+        json.dumps(
+            {
+                "cycles": len(run.result.log),
+                "answers": run.answers,
+                "missing": run.missing,
+                "late": run.late,
+                "garbage": run.garbage,
+                **metrics,
+            }
+        )
+    )

@@ -14,9 +14,19 @@ from google.protobuf.message import DecodeError
 
 from lfd_deburr.cell import egm_pb2 as pb
 
-__all__ = ["EgmError", "MAX_PACKET", "MSGTYPE_DATA", "MSGTYPE_CORRECTION",
-           "MSGTYPE_PATH_CORRECTION", "parse_robot", "encode_robot", "encode_sensor",
-           "encode_path_correction", "parse_sensor", "pb"]
+__all__ = [
+    "EgmError",
+    "MAX_PACKET",
+    "MSGTYPE_DATA",
+    "MSGTYPE_CORRECTION",
+    "MSGTYPE_PATH_CORRECTION",
+    "parse_robot",
+    "encode_robot",
+    "encode_sensor",
+    "encode_path_correction",
+    "parse_sensor",
+    "pb",
+]
 
 MAX_PACKET = 16384
 MSGTYPE_DATA = pb.EgmHeader.MSGTYPE_DATA  # 2

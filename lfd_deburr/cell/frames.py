@@ -40,11 +40,13 @@ def rotation_zyx(a: float, b: float, c: float) -> np.ndarray:
     ca, sa = math.cos(a * _DEG), math.sin(a * _DEG)
     cb, sb = math.cos(b * _DEG), math.sin(b * _DEG)
     cc, sc = math.cos(c * _DEG), math.sin(c * _DEG)
-    return np.array([
-        [ca * cb, ca * sb * sc - sa * cc, ca * sb * cc + sa * sc],
-        [sa * cb, sa * sb * sc + ca * cc, sa * sb * cc - ca * sc],
-        [-sb, cb * sc, cb * cc],
-    ])
+    return np.array(
+        [
+            [ca * cb, ca * sb * sc - sa * cc, ca * sb * cc + sa * sc],
+            [sa * cb, sa * sb * sc + ca * cc, sa * sb * cc - ca * sc],
+            [-sb, cb * sc, cb * cc],
+        ]
+    )
 
 
 def euler_zyx(r: np.ndarray) -> tuple[float, float, float]:
@@ -120,8 +122,16 @@ class CorrectionFrame:
         rot = r @ _tilt(dv) @ r.T
         return rot, t
 
-    def to_frame(self, dz: float, dv: float, dx: float, _sin=math.sin, _cos=math.cos,
-                 _atan2=math.atan2, _asin=math.asin) -> tuple:
+    def to_frame(
+        self,
+        dz: float,
+        dv: float,
+        dx: float,
+        _sin=math.sin,
+        _cos=math.cos,
+        _atan2=math.atan2,
+        _asin=math.asin,
+    ) -> tuple:
         """(X, Y, Z, A, B, C): mm and deg, R = Rz(A)·Ry(B)·Rx(C).
 
         The per-cycle path: plain floats (a 3×3 numpy product costs more than the whole
@@ -146,8 +156,14 @@ class CorrectionFrame:
         q22 = m20 * r20 + m21 * r21 + m22 * r22
         b = -q20
         b = 1.0 if b > 1.0 else (-1.0 if b < -1.0 else b)
-        return (r00 * tx + r02 * tz, r10 * tx + r12 * tz, r20 * tx + r22 * tz,
-                _atan2(q10, q00) / _DEG, _asin(b) / _DEG, _atan2(q21, q22) / _DEG)
+        return (
+            r00 * tx + r02 * tz,
+            r10 * tx + r12 * tz,
+            r20 * tx + r22 * tz,
+            _atan2(q10, q00) / _DEG,
+            _asin(b) / _DEG,
+            _atan2(q21, q22) / _DEG,
+        )
 
     def from_frame(self, x: float, y: float, z: float, a: float, b: float, c: float) -> tuple:
         """The process-frame (dz, dv, dx) of a correction given in the frame (inverse of
@@ -190,9 +206,15 @@ class WrenchToForces:
         m/s².
     """
 
-    def __init__(self, rotation_to_process=np.eye(3), bias=(0.0,) * 6, tool_mass=0.0,
-                 tool_com=(0.0, 0.0, 0.0), gravity_in_sensor=(0.0, 0.0, -1.0),
-                 gravity=9.80665):
+    def __init__(
+        self,
+        rotation_to_process=np.eye(3),
+        bias=(0.0,) * 6,
+        tool_mass=0.0,
+        tool_com=(0.0, 0.0, 0.0),
+        gravity_in_sensor=(0.0, 0.0, -1.0),
+        gravity=9.80665,
+    ):
         r = _rotation(rotation_to_process, "rotation_to_process")
         down = np.asarray(gravity_in_sensor, dtype=float)
         if down.shape != (3,) or not np.isfinite(down).all() or np.linalg.norm(down) == 0.0:
@@ -211,5 +233,4 @@ class WrenchToForces:
         fy = wrench[1] - self._f0[1]
         fz = wrench[2] - self._f0[2]
         rz, ry = self._rz, self._ry
-        return (rz[0] * fx + rz[1] * fy + rz[2] * fz,
-                -(ry[0] * fx + ry[1] * fy + ry[2] * fz))
+        return (rz[0] * fx + rz[1] * fy + rz[2] * fz, -(ry[0] * fx + ry[1] * fy + ry[2] * fz))

@@ -12,9 +12,21 @@ from __future__ import annotations
 import struct
 from typing import NamedTuple
 
-__all__ = ["RDT_PORT", "RDT_HEADER", "CMD_STOP", "CMD_START", "CMD_BIAS", "RdtError",
-           "RdtRecord", "encode_request", "decode_request", "encode_record", "decode_record",
-           "REQUEST_SIZE", "RECORD_SIZE"]
+__all__ = [
+    "RDT_PORT",
+    "RDT_HEADER",
+    "CMD_STOP",
+    "CMD_START",
+    "CMD_BIAS",
+    "RdtError",
+    "RdtRecord",
+    "encode_request",
+    "decode_request",
+    "encode_record",
+    "decode_record",
+    "REQUEST_SIZE",
+    "RECORD_SIZE",
+]
 
 RDT_PORT = 49152
 RDT_HEADER = 0x1234
@@ -25,7 +37,7 @@ _REQUEST = struct.Struct(">HHI")
 _RECORD = struct.Struct(">IIIiiiiii")
 REQUEST_SIZE = _REQUEST.size  # 8
 RECORD_SIZE = _RECORD.size  # 36
-_INT32 = 2 ** 31
+_INT32 = 2**31
 
 
 class RdtError(ValueError):
@@ -43,8 +55,14 @@ class RdtRecord(NamedTuple):
     def wrench(self, counts_per_force: float, counts_per_torque: float) -> tuple:
         """The wrench in N (Fx, Fy, Fz) and N·m (Tx, Ty, Tz)."""
         c = self.counts
-        return (c[0] / counts_per_force, c[1] / counts_per_force, c[2] / counts_per_force,
-                c[3] / counts_per_torque, c[4] / counts_per_torque, c[5] / counts_per_torque)
+        return (
+            c[0] / counts_per_force,
+            c[1] / counts_per_force,
+            c[2] / counts_per_force,
+            c[3] / counts_per_torque,
+            c[4] / counts_per_torque,
+            c[5] / counts_per_torque,
+        )
 
 
 def encode_request(command: int, count: int = 0) -> bytes:
@@ -65,8 +83,9 @@ def decode_request(data: bytes) -> tuple[int, int]:
 def encode_record(rdt_sequence: int, ft_sequence: int, status: int, counts) -> bytes:
     """The 36-byte record; counts are clipped to int32 (a saturated sensor, not a crash)."""
     c = [max(-_INT32, min(_INT32 - 1, int(round(v)))) for v in counts]
-    return _RECORD.pack(rdt_sequence & 0xFFFFFFFF, ft_sequence & 0xFFFFFFFF,
-                        status & 0xFFFFFFFF, *c)
+    return _RECORD.pack(
+        rdt_sequence & 0xFFFFFFFF, ft_sequence & 0xFFFFFFFF, status & 0xFFFFFFFF, *c
+    )
 
 
 def decode_record(data: bytes) -> RdtRecord:

@@ -40,8 +40,9 @@ def _write_atomic(path: Path, data: bytes) -> None:
         raise
 
 
-def fetch_artifact(base_url: str, model_id: str, key: str, cache_dir: Path,
-                   timeout: float = 30.0) -> tuple[Path, str, bool]:
+def fetch_artifact(
+    base_url: str, model_id: str, key: str, cache_dir: Path, timeout: float = 30.0
+) -> tuple[Path, str, bool]:
     """The artifact of a ready model: from the cache if it holds it intact, else from the
     service (``GET /v1/models/{id}/artifact``), its sha256 checked against the service's
     ETag, then cached (written atomically).
@@ -74,21 +75,24 @@ def fetch_artifact(base_url: str, model_id: str, key: str, cache_dir: Path,
         with httpx.Client(timeout=timeout, headers=headers) as client:
             doc = client.get(f"{base}/v1/models/{model_id}")
             if doc.status_code != 200:
-                raise InputError("--model-id", f"the service answered {doc.status_code}: "
-                                 f"{doc.text[:300]}")
+                raise InputError(
+                    "--model-id", f"the service answered {doc.status_code}: {doc.text[:300]}"
+                )
             status = doc.json().get("status")
             if status != "ready":
                 raise InputError("--model-id", f"model {model_id} is {status}, not ready")
             with client.stream("GET", f"{base}/v1/models/{model_id}/artifact") as r:
                 if r.status_code != 200:
-                    raise InputError("--model-id", f"the artifact: the service answered "
-                                     f"{r.status_code}")
+                    raise InputError(
+                        "--model-id", f"the artifact: the service answered {r.status_code}"
+                    )
                 chunks, size = [], 0
                 for chunk in r.iter_bytes():
                     size += len(chunk)
                     if size > MAX_ARTIFACT_BYTES:
-                        raise InputError("--model-id", f"artifact larger than "
-                                         f"{MAX_ARTIFACT_BYTES} bytes")
+                        raise InputError(
+                            "--model-id", f"artifact larger than {MAX_ARTIFACT_BYTES} bytes"
+                        )
                     chunks.append(chunk)
                 etag = r.headers.get("ETag", "").strip('"')
     except httpx.HTTPError as exc:
@@ -98,8 +102,9 @@ def fetch_artifact(base_url: str, model_id: str, key: str, cache_dir: Path,
     if not etag:
         raise InputError("--service", "the artifact came without its sha256 (ETag)")
     if sha != etag:
-        raise InputError("--service", f"artifact sha256 {sha} does not match the service's "
-                         f"{etag}: refused")
+        raise InputError(
+            "--service", f"artifact sha256 {sha} does not match the service's {etag}: refused"
+        )
     cache_dir.mkdir(parents=True, exist_ok=True)
     _write_atomic(cached, data)
     _write_atomic(recorded, (sha + "\n").encode())
@@ -115,16 +120,17 @@ def upload_pass_log(base_url: str, key: str, folder: Path, timeout: float = 60.0
     manifest = (folder / "manifest.json").read_text(encoding="utf-8")
     log = json.loads(manifest)["log"]
     try:
-        r = httpx.post(f"{base_url.rstrip('/')}/v1/datasets",
-                       headers={"Authorization": f"Bearer {key}"},
-                       data={"manifest": manifest},
-                       files=[("files", (log, (folder / log).read_bytes(), "text/csv"))],
-                       timeout=timeout)
+        r = httpx.post(
+            f"{base_url.rstrip('/')}/v1/datasets",
+            headers={"Authorization": f"Bearer {key}"},
+            data={"manifest": manifest},
+            files=[("files", (log, (folder / log).read_bytes(), "text/csv"))],
+            timeout=timeout,
+        )
     except httpx.HTTPError as exc:
         raise InputError("--service", f"cannot upload the pass log: {exc}") from None
     if r.status_code not in (200, 201):
-        raise InputError("--service", f"the pass log was refused ({r.status_code}): "
-                         f"{r.text[:300]}")
+        raise InputError("--service", f"the pass log was refused ({r.status_code}): {r.text[:300]}")
     return r.json()
 
 
@@ -141,8 +147,7 @@ def serve_metrics(counters: dict, host: str, port: int) -> ThreadingHTTPServer:
             for name, value in list(counters.items()):
                 if isinstance(value, (int, float)) and name != "flags":
                     kind = "gauge" if name == "last_fn" else "counter"
-                    metric = f"lfd_bridge_{name}" + ("_newtons" if name == "last_fn"
-                                                    else "_total")
+                    metric = f"lfd_bridge_{name}" + ("_newtons" if name == "last_fn" else "_total")
                     lines.append(f"# TYPE {metric} {kind}\n{metric} {float(value):g}")
             body = ("\n".join(lines) + "\n").encode()
             self.send_response(200)

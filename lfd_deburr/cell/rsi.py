@@ -28,9 +28,20 @@ from xml.parsers import expat
 
 from lfd_deburr.errors import InputError
 
-__all__ = ["MAX_PACKET", "RsiError", "RsiPacket", "RsiElement", "RsiConfig", "parse_xml",
-           "parse_rob", "format_sen", "format_rob", "read_rsi_config", "parse_rsi_config",
-           "CORRECTION_AXES"]
+__all__ = [
+    "MAX_PACKET",
+    "RsiError",
+    "RsiPacket",
+    "RsiElement",
+    "RsiConfig",
+    "parse_xml",
+    "parse_rob",
+    "format_sen",
+    "format_rob",
+    "read_rsi_config",
+    "parse_rsi_config",
+    "CORRECTION_AXES",
+]
 
 #: Largest packet read (bytes); RSI packets are a few hundred bytes.
 MAX_PACKET = 8192
@@ -133,7 +144,7 @@ def parse_rob(data: bytes) -> RsiPacket:
     if "IPOC" not in elements:
         raise RsiError("no <IPOC>")
     text = elements["IPOC"][1]
-    if not text.isdigit() or len(text) > 20 or int(text) >= 2 ** 64:
+    if not text.isdigit() or len(text) > 20 or int(text) >= 2**64:
         raise RsiError(f"IPOC {text[:30]!r} is not an unsigned integer")
     return RsiPacket(int(text), attrs.get("Type", ""), elements)
 
@@ -148,8 +159,13 @@ def _number(value, type_: str) -> str:
         return str(int(value))
     if type_ == "BOOL":
         return "1" if value else "0"
-    return str(value).replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;") \
+    return (
+        str(value)
+        .replace("&", "&amp;")
+        .replace("<", "&lt;")
+        .replace(">", "&gt;")
         .replace('"', "&quot;")
+    )
 
 
 def format_sen(sentype: str, ipoc: int, values: dict, layout: list[tuple[str, list]]) -> bytes:
@@ -250,25 +266,36 @@ class RsiConfig:
         """
         korr = self.correction_elements()
         if not korr:
-            raise InputError(f"{self.source}:RECEIVE", "has no correction element "
-                             "(RKorr.X … RKorr.C): the bridge has nothing to send the robot")
+            raise InputError(
+                f"{self.source}:RECEIVE",
+                "has no correction element "
+                "(RKorr.X … RKorr.C): the bridge has nothing to send the robot",
+            )
         for axis in needed_axes:
             if axis not in korr:
-                raise InputError(f"{self.source}:RKorr.{axis}",
-                                 "missing: the correction frame maps the process-frame "
-                                 "correction onto this axis")
-        for axis, e in korr.items():
+                raise InputError(
+                    f"{self.source}:RKorr.{axis}",
+                    "missing: the correction frame maps the process-frame "
+                    "correction onto this axis",
+                )
+        for e in korr.values():
             if e.type != "DOUBLE":
                 raise InputError(f"{self.source}:{e.tag}", f"TYPE must be DOUBLE, got {e.type}")
             if relative and e.holdon == 1:
-                raise InputError(f"{self.source}:{e.tag}", 'HOLDON="1" with relative '
-                                 "corrections: on a late packet RSI applies the last "
-                                 'increment again; set HOLDON="0"')
+                raise InputError(
+                    f"{self.source}:{e.tag}",
+                    'HOLDON="1" with relative '
+                    "corrections: on a late packet RSI applies the last "
+                    'increment again; set HOLDON="0"',
+                )
             if not relative and e.holdon != 1:
-                raise InputError(f"{self.source}:{e.tag}", 'HOLDON="0" with absolute '
-                                 "corrections: on a single late packet RSI sets the "
-                                 "correction to zero and the robot jumps back; set "
-                                 'HOLDON="1" or use relative corrections')
+                raise InputError(
+                    f"{self.source}:{e.tag}",
+                    'HOLDON="0" with absolute '
+                    "corrections: on a single late packet RSI sets the "
+                    "correction to zero and the robot jumps back; set "
+                    'HOLDON="1" or use relative corrections',
+                )
 
 
 def _elements(node, source: str, section: str) -> tuple:
@@ -283,13 +310,18 @@ def _elements(node, source: str, section: str) -> tuple:
                 raise InputError(f"{source}:{section}", "an <ELEMENT> has no TAG")
             type_ = attrs.get("TYPE", "").upper()
             if type_ not in _TYPES:
-                raise InputError(f"{source}:{name}", f"unknown TYPE {attrs.get('TYPE')!r}; "
-                                 f"the bridge serves {', '.join(_TYPES)}")
+                raise InputError(
+                    f"{source}:{name}",
+                    f"unknown TYPE {attrs.get('TYPE')!r}; the bridge serves {', '.join(_TYPES)}",
+                )
             holdon = attrs.get("HOLDON")
             if holdon not in (None, "0", "1"):
                 raise InputError(f"{source}:{name}", f"HOLDON must be 0 or 1, got {holdon!r}")
-            out.append(RsiElement(name, type_, attrs.get("INDX", ""),
-                                  None if holdon is None else int(holdon)))
+            out.append(
+                RsiElement(
+                    name, type_, attrs.get("INDX", ""), None if holdon is None else int(holdon)
+                )
+            )
     return tuple(out)
 
 
@@ -311,8 +343,14 @@ def parse_rsi_config(data: bytes, source: str = "rsi-config") -> RsiConfig:
         raise InputError(f"{source}:RECEIVE", "missing: the bridge must know what to answer")
     receive = _elements(sections["RECEIVE"], source, "RECEIVE")
     port = config.get("PORT")
-    return RsiConfig(sentype, send, receive, source, config.get("IP_NUMBER", ""),
-                     int(port) if port and port.isdigit() else None)
+    return RsiConfig(
+        sentype,
+        send,
+        receive,
+        source,
+        config.get("IP_NUMBER", ""),
+        int(port) if port and port.isdigit() else None,
+    )
 
 
 def read_rsi_config(path) -> RsiConfig:
@@ -321,8 +359,9 @@ def read_rsi_config(path) -> RsiConfig:
     try:
         data = path.read_bytes()
     except OSError as exc:
-        raise InputError(str(path), f"cannot read the RSI configuration: "
-                         f"{exc.strerror or exc}") from None
+        raise InputError(
+            str(path), f"cannot read the RSI configuration: {exc.strerror or exc}"
+        ) from None
     if len(data) > 1_000_000:
         raise InputError(str(path), "larger than 1 MB: not an RSI configuration")
     return parse_rsi_config(data, path.name)

@@ -91,10 +91,19 @@ class FakeCell:
         cell whose sensor is wired to the controller; no RDT stream.
     """
 
-    def __init__(self, protocol: str, bridge, ft_bind=("127.0.0.1", 0), relative=False,
-                 frame: CorrectionFrame | None = None, counts_per_force=1_000_000.0,
-                 counts_per_torque=1_000_000.0, answer_timeout: float | None = None,
-                 realtime: bool = True, ft_in_robot: bool = False):
+    def __init__(
+        self,
+        protocol: str,
+        bridge,
+        ft_bind=("127.0.0.1", 0),
+        relative=False,
+        frame: CorrectionFrame | None = None,
+        counts_per_force=1_000_000.0,
+        counts_per_torque=1_000_000.0,
+        answer_timeout: float | None = None,
+        realtime: bool = True,
+        ft_in_robot: bool = False,
+    ):
         self.protocol = protocol
         self.bridge = tuple(bridge)
         self.relative = relative
@@ -154,24 +163,46 @@ class FakeCell:
         c = msg.planned.cartesian
         return msg.header.seqno, (c.pos.x, c.pos.y, c.pos.z, c.euler.z, c.euler.y, c.euler.x)
 
-    def run(self, profile: Profile, config: SimConfig | None = None, seed: int = 0,
-            scan: bool = True, on_cycle=None) -> CellRun:
+    def run(
+        self,
+        profile: Profile,
+        config: SimConfig | None = None,
+        seed: int = 0,
+        scan: bool = True,
+        on_cycle=None,
+    ) -> CellRun:
         """Machine ``profile`` once through the bridge (see the module doc)."""
         config = SimConfig() if config is None else config
         dt = config.dt
         n = config.n_cycles(profile.length)
         seeds = np.random.SeedSequence(seed).spawn(3)
         sensor_rng, scan_rng, _ = (np.random.default_rng(s) for s in seeds)
-        noise = sensor_rng.normal(0.0, config.force_noise, size=(n, 2)) if config.force_noise \
+        noise = (
+            sensor_rng.normal(0.0, config.force_noise, size=(n, 2))
+            if config.force_noise
             else np.zeros((n, 2))
+        )
         plant = Plant(config, profile)
         sensor = ForceSensor(dt, config.sensor_lag, noise)
         t_all = np.arange(n) * dt
         y_all = -config.lead_in + config.feed * t_all
         heights = profile.height(y_all).tolist()
-        cols = {c: [0.0] * n for c in ("fn", "ft", "dz", "dv", "dx", "fn_true", "ft_true",
-                                        "deflection", "deviation", "line_offset",
-                                        "line_slope")}
+        cols = {
+            c: [0.0] * n
+            for c in (
+                "fn",
+                "ft",
+                "dz",
+                "dv",
+                "dx",
+                "fn_true",
+                "ft_true",
+                "deflection",
+                "deviation",
+                "line_offset",
+                "line_slope",
+            )
+        }
         run = CellRun(result=None)
         sel = selectors.DefaultSelector()
         sel.register(self.ctrl, selectors.EVENT_READ)
@@ -194,15 +225,25 @@ class FakeCell:
             pending = None
             st = plant.cycle(float(t_all[k]), heights[k], dz, dv, dx)
             fn, ft = sensor.read(k, st.fn, st.ft)
-            for name, v in (("fn", fn), ("ft", ft), ("dz", dz), ("dv", dv), ("dx", dx),
-                            ("fn_true", st.fn), ("ft_true", st.ft),
-                            ("deflection", st.deflection), ("deviation", st.deviation),
-                            ("line_offset", st.line_offset), ("line_slope", st.line_slope)):
+            for name, v in (
+                ("fn", fn),
+                ("ft", ft),
+                ("dz", dz),
+                ("dv", dv),
+                ("dx", dx),
+                ("fn_true", st.fn),
+                ("ft_true", st.ft),
+                ("deflection", st.deflection),
+                ("deviation", st.deviation),
+                ("line_offset", st.line_offset),
+                ("line_slope", st.line_slope),
+            ):
                 cols[name][k] = v
             if self.ft_client is not None and not self.pause_ft and not self.ft_in_robot:
                 # the sensor frame is the process frame here: fn = F_z, ft = −F_y
-                record = netft.encode_record(k, k, 0, (0.0, -ft * self.cpf, fn * self.cpf,
-                                                       0.0, 0.0, 0.0))
+                record = netft.encode_record(
+                    k, k, 0, (0.0, -ft * self.cpf, fn * self.cpf, 0.0, 0.0, 0.0)
+                )
                 try:
                     self.ft.sendto(record, self.ft_client)
                 except OSError:
@@ -210,15 +251,24 @@ class FakeCell:
             tm = int(round(k * dt * 1000.0))  # the controller's clock (ms)
             if self.protocol == "rsi":
                 counter = ipoc0 + tm
-                packet = format_rob(counter, {"RIst": {"X": 0.0, "Y": float(y_all[k]),
-                                                       "Z": 0.0, "A": 0.0, "B": 0.0,
-                                                       "C": 0.0},
-                                              "Delay": {"D": 0}})
+                packet = format_rob(
+                    counter,
+                    {
+                        "RIst": {
+                            "X": 0.0,
+                            "Y": float(y_all[k]),
+                            "Z": 0.0,
+                            "A": 0.0,
+                            "B": 0.0,
+                            "C": 0.0,
+                        },
+                        "Delay": {"D": 0},
+                    },
+                )
             else:
                 counter = k + 1
                 force = (0.0, -ft, fn, 0.0, 0.0, 0.0) if self.ft_in_robot else None
-                packet = egm.encode_robot(counter, tm, pos=(0.0, float(y_all[k]), 0.0),
-                                          force=force)
+                packet = egm.encode_robot(counter, tm, pos=(0.0, float(y_all[k]), 0.0), force=force)
             run.counters.append(counter)
             sent_at = time.monotonic()
             if not (self.drop_every and k % self.drop_every == self.drop_every - 1):
@@ -271,4 +321,3 @@ class FakeCell:
         post = _scan(result.machined_height, profile, config, scan_rng) if scan else None
         run.result = PassResult(profile, config, seed, result.policy_name, log, post)
         return run
-

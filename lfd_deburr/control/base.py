@@ -209,7 +209,7 @@ class Policy(ABC):
     def _step(self, elapsed: float, fn: float, ft: float) -> Correction:
         """The control law: ``elapsed`` (s) since the last cycle, forces (N), finite."""
 
-    def _reset(self) -> None:
+    def _reset(self) -> None:  # noqa: B027 (an optional hook: stateless laws keep it)
         """Reset subclass state (called by :meth:`reset`)."""
 
 

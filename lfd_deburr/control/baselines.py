@@ -45,8 +45,15 @@ from lfd_deburr.control.base import Correction, Flag, Policy
 from lfd_deburr.control.limits import bound
 from lfd_deburr.errors import InputError
 
-__all__ = ["PIDForceControl", "ADRCForceControl", "SwitchingControl", "AdmittanceControl",
-           "BASELINES", "DEFAULT_FORCE_REF", "DEFAULT_PLANT_GAIN"]
+__all__ = [
+    "PIDForceControl",
+    "ADRCForceControl",
+    "SwitchingControl",
+    "AdmittanceControl",
+    "BASELINES",
+    "DEFAULT_FORCE_REF",
+    "DEFAULT_PLANT_GAIN",
+]
 
 #: Default normal-force reference (N): k_c · h0 = 55 N/mm × 0.45 mm (see the module doc).
 DEFAULT_FORCE_REF = 24.75
@@ -76,17 +83,28 @@ class _ForceBaseline(Policy):
 
     #: plausible range (lo, hi) of each parameter, in the unit of the class's doc
     _ranges: dict[str, tuple[float, float]] = {
-        "force_ref": (0.0, 500.0), "contact_force": (0.0, 100.0), "max_offset": (0.0, 5.0)}
+        "force_ref": (0.0, 500.0),
+        "contact_force": (0.0, 100.0),
+        "max_offset": (0.0, 5.0),
+    }
 
-    def __init__(self, dt: float, force_ref: float = DEFAULT_FORCE_REF,
-                 contact_force: float = 2.0, max_offset: float = 1.0, limits=None):
+    def __init__(
+        self,
+        dt: float,
+        force_ref: float = DEFAULT_FORCE_REF,
+        contact_force: float = 2.0,
+        max_offset: float = 1.0,
+        limits=None,
+    ):
         super().__init__(dt, limits)
         self.force_ref = positive_float(force_ref, "force_ref")
         self.contact_force = nonnegative_float(contact_force, "contact_force")
         self.max_offset = positive_float(max_offset, "max_offset")
         if self.contact_force >= self.force_ref:
-            raise InputError("contact_force",
-                             f"must be below force_ref ({self.force_ref} N), got {contact_force}")
+            raise InputError(
+                "contact_force",
+                f"must be below force_ref ({self.force_ref} N), got {contact_force}",
+            )
         self._offset_limit = min(self.max_offset, self.limits.max_dz)
         self._rate_step = self.limits.max_rate * self.dt  # mm per answer
 
@@ -98,8 +116,13 @@ class _ForceBaseline(Policy):
         """Check and set a subclass's parameters (N, mm, s as in its doc): each finite and
         of its sign (``_positive``, ``_signed``, else >= 0), then all within ``_ranges``."""
         for name, value in values.items():
-            check = (positive_float if name in self._positive else
-                     finite_float if name in self._signed else nonnegative_float)
+            check = (
+                positive_float
+                if name in self._positive
+                else finite_float
+                if name in self._signed
+                else nonnegative_float
+            )
             setattr(self, name, check(value, name))
         self._check_ranges()
 
@@ -160,12 +183,26 @@ class PIDForceControl(_ForceBaseline):
     name = "pid"
     _positive = ("tau_d",)
     _param_names = _ForceBaseline._param_names + ("kp", "ki", "kd", "tau_d")
-    _ranges = {**_ForceBaseline._ranges, "kp": (0.0, 1.0), "ki": (0.0, 100.0),
-               "kd": (0.0, 1.0), "tau_d": (1e-4, 10.0)}
+    _ranges = {
+        **_ForceBaseline._ranges,
+        "kp": (0.0, 1.0),
+        "ki": (0.0, 100.0),
+        "kd": (0.0, 1.0),
+        "tau_d": (1e-4, 10.0),
+    }
 
-    def __init__(self, dt: float = 0.004, force_ref: float = DEFAULT_FORCE_REF,
-                 kp: float = 0.002, ki: float = 0.54, kd: float = 0.0, tau_d: float = 0.02,
-                 contact_force: float = 2.0, max_offset: float = 1.0, limits=None):
+    def __init__(
+        self,
+        dt: float = 0.004,
+        force_ref: float = DEFAULT_FORCE_REF,
+        kp: float = 0.002,
+        ki: float = 0.54,
+        kd: float = 0.0,
+        tau_d: float = 0.02,
+        contact_force: float = 2.0,
+        max_offset: float = 1.0,
+        limits=None,
+    ):
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
         self._set_params(kp=kp, ki=ki, kd=kd, tau_d=tau_d)
         self._reset()
@@ -235,13 +272,24 @@ class ADRCForceControl(_ForceBaseline):
     _positive = ("omega_c", "omega_o")
     _signed = ("b0",)
     _param_names = _ForceBaseline._param_names + ("omega_c", "omega_o", "b0")
-    _ranges = {**_ForceBaseline._ranges, "omega_c": (0.0, 1e3), "omega_o": (0.0, 1e4),
-               "b0": (-1e5, 1e5)}
+    _ranges = {
+        **_ForceBaseline._ranges,
+        "omega_c": (0.0, 1e3),
+        "omega_o": (0.0, 1e4),
+        "b0": (-1e5, 1e5),
+    }
 
-    def __init__(self, dt: float = 0.004, force_ref: float = DEFAULT_FORCE_REF,
-                 omega_c: float = 15.0, omega_o: float = 60.0,
-                 b0: float = -DEFAULT_PLANT_GAIN, contact_force: float = 2.0,
-                 max_offset: float = 1.0, limits=None):
+    def __init__(
+        self,
+        dt: float = 0.004,
+        force_ref: float = DEFAULT_FORCE_REF,
+        omega_c: float = 15.0,
+        omega_o: float = 60.0,
+        b0: float = -DEFAULT_PLANT_GAIN,
+        contact_force: float = 2.0,
+        max_offset: float = 1.0,
+        limits=None,
+    ):
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
         self._set_params(omega_c=omega_c, omega_o=omega_o, b0=b0)
         if abs(self.b0) < 1e-3:
@@ -317,12 +365,28 @@ class SwitchingControl(_ForceBaseline):
 
     name = "switching"
     _param_names = _ForceBaseline._param_names + ("kp", "kd", "kf", "kfi", "kv")
-    _ranges = {**_ForceBaseline._ranges, "kp": (0.0, 1e6), "kd": (0.0, 1e4),
-               "kf": (0.0, 1e4), "kfi": (0.0, 1e5), "kv": (0.0, 1e4)}
+    _ranges = {
+        **_ForceBaseline._ranges,
+        "kp": (0.0, 1e6),
+        "kd": (0.0, 1e4),
+        "kf": (0.0, 1e4),
+        "kfi": (0.0, 1e5),
+        "kv": (0.0, 1e4),
+    }
 
-    def __init__(self, dt: float = 0.004, force_limit: float = 20.0, kp: float = 400.0,
-                 kd: float = 40.0, kf: float = 8.0, kfi: float = 40.0, kv: float = 40.0,
-                 contact_force: float = 2.0, max_offset: float = 1.0, limits=None):
+    def __init__(
+        self,
+        dt: float = 0.004,
+        force_limit: float = 20.0,
+        kp: float = 400.0,
+        kd: float = 40.0,
+        kf: float = 8.0,
+        kfi: float = 40.0,
+        kv: float = 40.0,
+        contact_force: float = 2.0,
+        max_offset: float = 1.0,
+        limits=None,
+    ):
         super().__init__(dt, force_limit, contact_force, max_offset, limits)
         self._set_params(kp=kp, kd=kd, kf=kf, kfi=kfi, kv=kv)
         self._reset()
@@ -403,13 +467,26 @@ class AdmittanceControl(_ForceBaseline):
     _positive = ("mass",)
     _signed = ("eta",)
     _param_names = _ForceBaseline._param_names + ("mass", "damping", "stiffness", "eta")
-    _ranges = {**_ForceBaseline._ranges, "mass": (1e-6, 1e3), "damping": (0.0, 1e4),
-               "stiffness": (0.0, 1e5), "eta": (-100.0, 1.0)}
+    _ranges = {
+        **_ForceBaseline._ranges,
+        "mass": (1e-6, 1e3),
+        "damping": (0.0, 1e4),
+        "stiffness": (0.0, 1e5),
+        "eta": (-100.0, 1.0),
+    }
 
-    def __init__(self, dt: float = 0.004, force_ref: float = DEFAULT_FORCE_REF,
-                 mass: float = 0.02, damping: float = 2.0, stiffness: float = 10.0,
-                 eta: float = 0.0, contact_force: float = 2.0, max_offset: float = 1.0,
-                 limits=None):
+    def __init__(
+        self,
+        dt: float = 0.004,
+        force_ref: float = DEFAULT_FORCE_REF,
+        mass: float = 0.02,
+        damping: float = 2.0,
+        stiffness: float = 10.0,
+        eta: float = 0.0,
+        contact_force: float = 2.0,
+        max_offset: float = 1.0,
+        limits=None,
+    ):
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
         self._set_params(mass=mass, damping=damping, stiffness=stiffness, eta=eta)
         if self.eta >= 1.0:

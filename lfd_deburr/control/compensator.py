@@ -64,8 +64,9 @@ _UNCERTAIN = int(Flag.UNCERTAIN)
 _new_correction = functools.partial(tuple.__new__, Correction)
 
 
-def tip_compensation(dv: float, d_x: float, d_z: float, _rad=math.pi / 180.0,
-                     _cos=math.cos, _sin=math.sin) -> tuple[float, float]:
+def tip_compensation(
+    dv: float, d_x: float, d_z: float, _rad=math.pi / 180.0, _cos=math.cos, _sin=math.sin
+) -> tuple[float, float]:
     """Translation (Δx, Δz) in mm that keeps the tool tip fixed when the robot tilts by dv.
 
     Parameters
@@ -80,8 +81,9 @@ def tip_compensation(dv: float, d_x: float, d_z: float, _rad=math.pi / 180.0,
     return d_x * (1.0 - c) + d_z * s, -d_x * s + d_z * (1.0 - c)
 
 
-def first_order_step(state: float, f: float, elapsed: float, tau: float, alpha: float = 1.0,
-                     goal: float = 0.0) -> float:
+def first_order_step(
+    state: float, f: float, elapsed: float, tau: float, alpha: float = 1.0, goal: float = 0.0
+) -> float:
     """One exact step of ``τ ṡ = α (g − s) + f`` with ``f`` held over ``elapsed`` (s).
 
     ``s ← s_ss + (s − s_ss) exp(−α elapsed / τ)`` with ``s_ss = g + f / α``; stable for any
@@ -119,10 +121,19 @@ class DeflectionCompensator(Policy):
         The deflection state z0 (mm) and deviation state v (deg) now.
     """
 
-    def __init__(self, deflection: ForceTable, dt: float, tau_z: float, alpha_z: float = 1.0,
-                 deviation: ForceTable | None = None, tau_v: float | None = None,
-                 alpha_v: float = 1.0, tool_offset=(0.0, 0.0), limits: Limits | None = None,
-                 angular: bool = True):
+    def __init__(
+        self,
+        deflection: ForceTable,
+        dt: float,
+        tau_z: float,
+        alpha_z: float = 1.0,
+        deviation: ForceTable | None = None,
+        tau_v: float | None = None,
+        alpha_v: float = 1.0,
+        tool_offset=(0.0, 0.0),
+        limits: Limits | None = None,
+        angular: bool = True,
+    ):
         super().__init__(dt, limits)
         if angular and deviation is None:
             raise InputError("deviation", "DMP-AL needs a deviation model (f_grind,v)")

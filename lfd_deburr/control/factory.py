@@ -25,9 +25,15 @@ def policy_names() -> list[str]:
     return [*MODEL_POLICIES, *_baselines()]
 
 
-def make_policy(name: str, dt: float = 0.004, model=None, tool_offset=(0.0, 0.0),
-                limits: Limits | None = None, beyond_range: str | None = None,
-                **params) -> Policy:
+def make_policy(
+    name: str,
+    dt: float = 0.004,
+    model=None,
+    tool_offset=(0.0, 0.0),
+    limits: Limits | None = None,
+    beyond_range: str | None = None,
+    **params,
+) -> Policy:
     """Build a policy by name.
 
     Parameters
@@ -53,11 +59,13 @@ def make_policy(name: str, dt: float = 0.004, model=None, tool_offset=(0.0, 0.0)
             raise InputError("model", f"policy {name!r} needs a trained model")
         if params:
             raise InputError("params", f"policy {name!r} takes no parameters {sorted(params)}")
-        return model.policy(name, dt=dt, tool_offset=tool_offset, limits=limits,
-                            beyond_range=beyond_range)
+        return model.policy(
+            name, dt=dt, tool_offset=tool_offset, limits=limits, beyond_range=beyond_range
+        )
     if beyond_range is not None:
-        raise InputError("beyond_range", f"applies to the model policies {list(MODEL_POLICIES)}, "
-                                         f"not {name!r}")
+        raise InputError(
+            "beyond_range", f"applies to the model policies {list(MODEL_POLICIES)}, not {name!r}"
+        )
     baselines = _baselines()
     if name not in baselines:
         raise InputError("policy", f"unknown policy {name!r}; choose one of {policy_names()}")
@@ -69,8 +77,14 @@ def make_policy(name: str, dt: float = 0.004, model=None, tool_offset=(0.0, 0.0)
         raise InputError("params", f"bad parameters for {name!r}: {exc}") from None
 
 
-def load_policy(source, policy: str = "dmp-al", dt: float = 0.004, tool_offset=(0.0, 0.0),
-                limits: Limits | None = None, beyond_range: str | None = None) -> Policy:
+def load_policy(
+    source,
+    policy: str = "dmp-al",
+    dt: float = 0.004,
+    tool_offset=(0.0, 0.0),
+    limits: Limits | None = None,
+    beyond_range: str | None = None,
+) -> Policy:
     """Load a model artifact (path or dict) and make one policy from it.
 
     ``beyond_range`` (``"hold"``, ``"extrapolate"``) overrides the artifact's rule between
@@ -85,5 +99,11 @@ def load_policy(source, policy: str = "dmp-al", dt: float = 0.004, tool_offset=(
 
     if policy not in MODEL_POLICIES:
         return make_policy(policy, dt=dt, limits=limits, beyond_range=beyond_range)
-    return make_policy(policy, dt=dt, model=CompensationModel.load(source),
-                       tool_offset=tool_offset, limits=limits, beyond_range=beyond_range)
+    return make_policy(
+        policy,
+        dt=dt,
+        model=CompensationModel.load(source),
+        tool_offset=tool_offset,
+        limits=limits,
+        beyond_range=beyond_range,
+    )

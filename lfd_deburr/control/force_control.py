@@ -55,10 +55,21 @@ from lfd_deburr.control.baselines import DEFAULT_FORCE_REF, AdmittanceControl, _
 from lfd_deburr.control.limits import DEFAULT_LIMITS, Limits, bound
 from lfd_deburr.errors import InputError
 
-__all__ = ["ImpedanceControl", "HybridImpedanceControl", "MPOImpedanceControl",
-           "StiffnessControl", "ForceInnerLoopControl", "ParallelControl", "TorqueImpedance",
-           "TDEIVFControl", "NACControl", "IFBICControl", "SVFControl", "FORCE_CONTROL",
-           "TORQUE_LAWS"]
+__all__ = [
+    "ImpedanceControl",
+    "HybridImpedanceControl",
+    "MPOImpedanceControl",
+    "StiffnessControl",
+    "ForceInnerLoopControl",
+    "ParallelControl",
+    "TorqueImpedance",
+    "TDEIVFControl",
+    "NACControl",
+    "IFBICControl",
+    "SVFControl",
+    "FORCE_CONTROL",
+    "TORQUE_LAWS",
+]
 
 _NONE = Flag.NONE
 #: largest horizon × candidates of the MPO law (predicted steps per control cycle)
@@ -70,11 +81,14 @@ class _SecondOrder(_ForceBaseline):
 
     _positive = ("mass",)
     _param_names = _ForceBaseline._param_names + ("mass", "damping", "stiffness")
-    _ranges = {**_ForceBaseline._ranges, "mass": (1e-6, 1e3), "damping": (0.0, 1e4),
-               "stiffness": (0.0, 1e5)}
+    _ranges = {
+        **_ForceBaseline._ranges,
+        "mass": (1e-6, 1e3),
+        "damping": (0.0, 1e4),
+        "stiffness": (0.0, 1e5),
+    }
 
-    def __init__(self, dt, force_ref, mass, damping, stiffness, contact_force, max_offset,
-                 limits):
+    def __init__(self, dt, force_ref, mass, damping, stiffness, contact_force, max_offset, limits):
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
         self._set_params(mass=mass, damping=damping, stiffness=stiffness)
         self._reset()
@@ -124,11 +138,18 @@ class ImpedanceControl(_SecondOrder):
 
     name = "impedance"
 
-    def __init__(self, dt: float = 0.004, force_ref: float = DEFAULT_FORCE_REF,
-                 mass: float = 0.02, damping: float = 2.0, stiffness: float = 30.0,
-                 contact_force: float = 2.0, max_offset: float = 1.0, limits=None):
-        super().__init__(dt, force_ref, mass, damping, stiffness, contact_force, max_offset,
-                         limits)
+    def __init__(
+        self,
+        dt: float = 0.004,
+        force_ref: float = DEFAULT_FORCE_REF,
+        mass: float = 0.02,
+        damping: float = 2.0,
+        stiffness: float = 30.0,
+        contact_force: float = 2.0,
+        max_offset: float = 1.0,
+        limits=None,
+    ):
+        super().__init__(dt, force_ref, mass, damping, stiffness, contact_force, max_offset, limits)
 
     def _target(self, fn: float) -> tuple[float, float]:
         return (fn if fn >= self.contact_force else 0.0), self.stiffness
@@ -160,11 +181,18 @@ class HybridImpedanceControl(_SecondOrder):
 
     name = "hybrid-impedance"
 
-    def __init__(self, dt: float = 0.004, force_ref: float = DEFAULT_FORCE_REF,
-                 mass: float = 0.01, damping: float = 2.0, stiffness: float = 30.0,
-                 contact_force: float = 2.0, max_offset: float = 1.0, limits=None):
-        super().__init__(dt, force_ref, mass, damping, stiffness, contact_force, max_offset,
-                         limits)
+    def __init__(
+        self,
+        dt: float = 0.004,
+        force_ref: float = DEFAULT_FORCE_REF,
+        mass: float = 0.01,
+        damping: float = 2.0,
+        stiffness: float = 30.0,
+        contact_force: float = 2.0,
+        max_offset: float = 1.0,
+        limits=None,
+    ):
+        super().__init__(dt, force_ref, mass, damping, stiffness, contact_force, max_offset, limits)
         if self.damping <= 0.0:
             raise InputError("damping", "must be > 0 (the force loop needs damping)")
 
@@ -222,27 +250,54 @@ class MPOImpedanceControl(AdmittanceControl):
     """
 
     name = "mpo-impedance"
-    _param_names = AdmittanceControl._param_names + ("horizon", "k_env", "k_min", "k_max",
-                                                     "candidates")
-    _ranges = {**AdmittanceControl._ranges, "horizon": (1, 200), "k_env": (1e-3, 1e6),
-               "k_min": (0.0, 1e5), "k_max": (0.0, 1e5), "candidates": (3, 200)}
+    _param_names = AdmittanceControl._param_names + (
+        "horizon",
+        "k_env",
+        "k_min",
+        "k_max",
+        "candidates",
+    )
+    _ranges = {
+        **AdmittanceControl._ranges,
+        "horizon": (1, 200),
+        "k_env": (1e-3, 1e6),
+        "k_min": (0.0, 1e5),
+        "k_max": (0.0, 1e5),
+        "candidates": (3, 200),
+    }
 
-    def __init__(self, dt: float = 0.01, force_ref: float = 20.0, mass: float = 0.005,
-                 damping: float = 0.6, stiffness: float = 1.0, eta: float = 0.0,
-                 horizon: int = 20, k_env: float = 20.0, k_min: float = 0.05,
-                 k_max: float = 5.0, candidates: int = 24, contact_force: float = 2.0,
-                 max_offset: float = 1.0, limits=None):
+    def __init__(
+        self,
+        dt: float = 0.01,
+        force_ref: float = 20.0,
+        mass: float = 0.005,
+        damping: float = 0.6,
+        stiffness: float = 1.0,
+        eta: float = 0.0,
+        horizon: int = 20,
+        k_env: float = 20.0,
+        k_min: float = 0.05,
+        k_max: float = 5.0,
+        candidates: int = 24,
+        contact_force: float = 2.0,
+        max_offset: float = 1.0,
+        limits=None,
+    ):
         self.horizon = positive_int(horizon, "horizon")
         self.k_env = positive_float(k_env, "k_env")
         self.k_min = positive_float(k_min, "k_min")
         self.k_max = positive_float(k_max, "k_max")
         self.candidates = positive_int(candidates, "candidates", minimum=3)
-        super().__init__(dt, force_ref, mass, damping, stiffness, eta, contact_force,
-                         max_offset, limits)
+        super().__init__(
+            dt, force_ref, mass, damping, stiffness, eta, contact_force, max_offset, limits
+        )
         if self.horizon * self.candidates > _MPO_BUDGET:
             # the prediction runs every cycle: bound its cost (≈ 1 µs per predicted step)
-            raise InputError("horizon", f"horizon × candidates must be <= {_MPO_BUDGET}, got "
-                                        f"{self.horizon} × {self.candidates}")
+            raise InputError(
+                "horizon",
+                f"horizon × candidates must be <= {_MPO_BUDGET}, got "
+                f"{self.horizon} × {self.candidates}",
+            )
         if self.k_min >= self.k_max:
             raise InputError("k_min", f"must be below k_max ({self.k_max}), got {k_min}")
         ratio = (self.k_max / self.k_min) ** (1.0 / (self.candidates - 1))
@@ -317,9 +372,16 @@ class StiffnessControl(_ForceBaseline):
     _param_names = _ForceBaseline._param_names + ("k_p", "tau")
     _ranges = {**_ForceBaseline._ranges, "k_p": (1e-3, 1e5), "tau": (1e-4, 10.0)}
 
-    def __init__(self, dt: float = 0.004, force_ref: float = DEFAULT_FORCE_REF,
-                 k_p: float = 30.0, tau: float = 0.01, contact_force: float = 2.0,
-                 max_offset: float = 1.0, limits=None):
+    def __init__(
+        self,
+        dt: float = 0.004,
+        force_ref: float = DEFAULT_FORCE_REF,
+        k_p: float = 30.0,
+        tau: float = 0.01,
+        contact_force: float = 2.0,
+        max_offset: float = 1.0,
+        limits=None,
+    ):
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
         self._set_params(k_p=k_p, tau=tau)
         self._reset()
@@ -366,12 +428,19 @@ class ForceInnerLoopControl(_ForceBaseline):
 
     name = "force-inner"
     _param_names = _ForceBaseline._param_names + ("kv", "kf", "ki")
-    _ranges = {**_ForceBaseline._ranges, "kv": (0.0, 1e4), "kf": (0.0, 1e4),
-               "ki": (0.0, 1e5)}
+    _ranges = {**_ForceBaseline._ranges, "kv": (0.0, 1e4), "kf": (0.0, 1e4), "ki": (0.0, 1e5)}
 
-    def __init__(self, dt: float = 0.004, force_ref: float = DEFAULT_FORCE_REF,
-                 kv: float = 40.0, kf: float = 4.0, ki: float = 20.0,
-                 contact_force: float = 2.0, max_offset: float = 1.0, limits=None):
+    def __init__(
+        self,
+        dt: float = 0.004,
+        force_ref: float = DEFAULT_FORCE_REF,
+        kv: float = 40.0,
+        kf: float = 4.0,
+        ki: float = 20.0,
+        contact_force: float = 2.0,
+        max_offset: float = 1.0,
+        limits=None,
+    ):
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
         self._set_params(kv=kv, kf=kf, ki=ki)
         self._reset()
@@ -428,12 +497,19 @@ class ParallelControl(_ForceBaseline):
 
     name = "parallel"
     _param_names = _ForceBaseline._param_names + ("kf", "ki", "k_p")
-    _ranges = {**_ForceBaseline._ranges, "kf": (0.0, 1.0), "ki": (0.0, 100.0),
-               "k_p": (0.0, 1e4)}
+    _ranges = {**_ForceBaseline._ranges, "kf": (0.0, 1.0), "ki": (0.0, 100.0), "k_p": (0.0, 1e4)}
 
-    def __init__(self, dt: float = 0.004, force_ref: float = DEFAULT_FORCE_REF,
-                 kf: float = 0.004, ki: float = 0.4, k_p: float = 0.0,
-                 contact_force: float = 2.0, max_offset: float = 1.0, limits=None):
+    def __init__(
+        self,
+        dt: float = 0.004,
+        force_ref: float = DEFAULT_FORCE_REF,
+        kf: float = 0.004,
+        ki: float = 0.4,
+        k_p: float = 0.0,
+        contact_force: float = 2.0,
+        max_offset: float = 1.0,
+        limits=None,
+    ):
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
         self._set_params(kf=kf, ki=ki, k_p=k_p)
         self._reset()
@@ -488,16 +564,38 @@ class TorqueImpedance(Policy):
     """
 
     name = "torque-impedance"
-    _param_names = ("dt", "mass", "damping", "stiffness", "damping_contact",
-                    "contact_torque", "max_torque", "max_torque_rate")
-    _ranges = {"mass": (1e-4, 1e3), "damping": (0.0, 1e5), "stiffness": (0.0, 1e6),
-               "damping_contact": (0.0, 1e5), "contact_torque": (0.0, 1e3),
-               "max_torque": (1e-3, 1e4), "max_torque_rate": (1e-3, 1e8)}
+    _param_names = (
+        "dt",
+        "mass",
+        "damping",
+        "stiffness",
+        "damping_contact",
+        "contact_torque",
+        "max_torque",
+        "max_torque_rate",
+    )
+    _ranges = {
+        "mass": (1e-4, 1e3),
+        "damping": (0.0, 1e5),
+        "stiffness": (0.0, 1e6),
+        "damping_contact": (0.0, 1e5),
+        "contact_torque": (0.0, 1e3),
+        "max_torque": (1e-3, 1e4),
+        "max_torque_rate": (1e-3, 1e8),
+    }
 
-    def __init__(self, dt: float = 0.001, mass: float = 1.0, damping: float = 20.0,
-                 stiffness: float = 100.0, damping_contact: float = 120.0,
-                 contact_torque: float = 0.5, max_torque: float = 239.0,
-                 max_torque_rate: float = 1e6, limits: Limits | None = None):
+    def __init__(
+        self,
+        dt: float = 0.001,
+        mass: float = 1.0,
+        damping: float = 20.0,
+        stiffness: float = 100.0,
+        damping_contact: float = 120.0,
+        contact_torque: float = 0.5,
+        max_torque: float = 239.0,
+        max_torque_rate: float = 1e6,
+        limits: Limits | None = None,
+    ):
         super().__init__(dt, limits if limits is not None else DEFAULT_LIMITS)
         self.mass = positive_float(mass, "mass")
         self.damping = nonnegative_float(damping, "damping")
@@ -533,8 +631,12 @@ class TorqueImpedance(Policy):
         m, b, k = self.mass / 1000.0, self.damping / 1000.0, self.stiffness / 1000.0
         accel = (fn - b * self._v - k * self._x) / m
         self._v += accel * elapsed
-        x, bits = bound(self._x + self._v * elapsed, self._last.dz, self.limits.max_dz,
-                        self.limits.max_rate * self.dt)
+        x, bits = bound(
+            self._x + self._v * elapsed,
+            self._last.dz,
+            self.limits.max_dz,
+            self.limits.max_rate * self.dt,
+        )
         if bits:
             self._v = 0.0
         self._x = x
@@ -680,8 +782,14 @@ class SVFControl(TorqueImpedance):
 #: Position-offset laws registered as product policies (the factory adds them).
 FORCE_CONTROL: dict[str, type[Policy]] = {
     cls.name: cls
-    for cls in (ImpedanceControl, HybridImpedanceControl, MPOImpedanceControl,
-                StiffnessControl, ForceInnerLoopControl, ParallelControl)
+    for cls in (
+        ImpedanceControl,
+        HybridImpedanceControl,
+        MPOImpedanceControl,
+        StiffnessControl,
+        ForceInnerLoopControl,
+        ParallelControl,
+    )
 }
 #: Source 004's torque laws (for :class:`~lfd_deburr.sim.dynamic.FrictionJoint`).
 TORQUE_LAWS: dict[str, type[TorqueImpedance]] = {

@@ -35,8 +35,13 @@ __all__ = ["Limits", "SkillLimits", "OutputClamp", "bound", "DEFAULT_LIMITS", "L
 
 #: Largest value each limit may be set to (a typo must not disable a limit): mm, mm/s,
 #: deg, deg/s, cycles. ``inf`` is allowed only through :meth:`Limits.unbounded`.
-LIMIT_CEILINGS = {"max_dz": 10.0, "max_rate": 100.0, "max_dv": 10.0, "max_dv_rate": 100.0,
-                  "max_gap_cycles": 1000}
+LIMIT_CEILINGS = {
+    "max_dz": 10.0,
+    "max_rate": 100.0,
+    "max_dv": 10.0,
+    "max_dv_rate": 100.0,
+    "max_gap_cycles": 1000,
+}
 
 _CLAMPED = int(Flag.CLAMPED)
 _MODEL_ERROR = int(Flag.MODEL_ERROR)
@@ -88,7 +93,7 @@ class Limits:
         _check_gap_cycles(self.max_gap_cycles)
 
     @classmethod
-    def unbounded(cls) -> "Limits":
+    def unbounded(cls) -> Limits:
         """No magnitude or rate limit: for offline replay of recorded runs only, never for
         a policy whose answers reach a robot."""
         obj = cls.__new__(cls)

@@ -17,6 +17,15 @@ from lfd_deburr.dmp.rhythmic import RhythmicDMP
 from lfd_deburr.dmp.transformation import TransformationSystem, integrate
 
 __all__ = [
-    "CanonicalSystem", "DiscreteDMP", "ForceCoupledDMP", "GaussianBasis", "PhaseOscillator", "RhythmicDMP",
-    "TransformationSystem", "VonMisesBasis", "integrate", "least_squares_weights", "lwr_weights",
+    "CanonicalSystem",
+    "DiscreteDMP",
+    "ForceCoupledDMP",
+    "GaussianBasis",
+    "PhaseOscillator",
+    "RhythmicDMP",
+    "TransformationSystem",
+    "VonMisesBasis",
+    "integrate",
+    "least_squares_weights",
+    "lwr_weights",
 ]

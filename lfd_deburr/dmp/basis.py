@@ -119,8 +119,9 @@ def lwr_weights(psi: np.ndarray, s: np.ndarray, f_target: np.ndarray, ridge: flo
     return num / den
 
 
-def least_squares_weights(psi: np.ndarray, s: np.ndarray, f_target: np.ndarray,
-                          ridge: float = 1e-10) -> np.ndarray:
+def least_squares_weights(
+    psi: np.ndarray, s: np.ndarray, f_target: np.ndarray, ridge: float = 1e-10
+) -> np.ndarray:
     """Weights of the normalised mixture that best reproduce ``f_target`` (least squares).
 
     Per DoF ``d`` the model is ``f(t) = Σ_i φ_i(t) w_id · s_d(t)`` with the normalised
@@ -153,7 +154,7 @@ def least_squares_weights(psi: np.ndarray, s: np.ndarray, f_target: np.ndarray,
     n = phi.shape[1]
     weights = np.zeros((n, n_dims))
     for d in range(n_dims):
-        A = phi * s[:, d:d + 1]
+        A = phi * s[:, d : d + 1]
         G = A.T @ A
         scale = np.trace(G) / n
         if not scale > 0.0:  # no regressor at all for this DoF: nothing to learn

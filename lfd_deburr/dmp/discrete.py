@@ -73,9 +73,15 @@ class DiscreteDMP:
     >>> t2, Y2 = dmp.rollout(dt=0.001, goal=[1.0, 0.5])            # doctest: +SKIP
     """
 
-    def __init__(self, n_dims: int = 1, n_basis: int = 20, alpha_z: float = 25.0,
-                 beta_z: float | None = None, alpha_x: float | None = None,
-                 overlap: float = 0.5):
+    def __init__(
+        self,
+        n_dims: int = 1,
+        n_basis: int = 20,
+        alpha_z: float = 25.0,
+        beta_z: float | None = None,
+        alpha_x: float | None = None,
+        overlap: float = 0.5,
+    ):
         self.n_dims = positive_int(n_dims, "n_dims")
         self.n_basis = positive_int(n_basis, "n_basis", minimum=2)
         self.system = TransformationSystem(alpha_z, beta_z)
@@ -94,7 +100,7 @@ class DiscreteDMP:
         self._step = self._sync = None
 
     # -- learning ---------------------------------------------------------------------
-    def fit(self, t, Y) -> "DiscreteDMP":
+    def fit(self, t, Y) -> DiscreteDMP:
         """Learn the forcing term from a demonstration.
 
         Parameters

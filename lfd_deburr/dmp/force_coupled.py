@@ -44,11 +44,13 @@ def _as_scalar_term(term, dof: int) -> Callable[[float, float], float]:
         def from_estimator(fn, ft, _m=term, _two=n_features == 2):
             X = np.array([[fn, ft]]) if _two else np.array([[fn]])
             return float(np.ravel(_m.predict(X))[0])
+
         return from_estimator
     if callable(term):
         return lambda fn, ft: float(term(fn, ft))
-    raise InputError(f"f_grind[{dof}]", f"must be a callable, an estimator or None, "
-                                        f"got {type(term).__name__}")
+    raise InputError(
+        f"f_grind[{dof}]", f"must be a callable, an estimator or None, got {type(term).__name__}"
+    )
 
 
 class ForceCoupledDMP(DiscreteDMP):
@@ -72,21 +74,28 @@ class ForceCoupledDMP(DiscreteDMP):
             self._grind_list = lambda fn, ft: [term(fn, ft) for term in terms]
         elif hasattr(f_grind, "predict"):
             if self.n_dims != 1:
-                raise InputError("f_grind", "one estimator couples one DoF; pass a sequence "
-                                            f"of {self.n_dims} entries")
+                raise InputError(
+                    "f_grind",
+                    f"one estimator couples one DoF; pass a sequence of {self.n_dims} entries",
+                )
             term = _as_scalar_term(f_grind, 0)
             self._grind_list = lambda fn, ft: [term(fn, ft)]
         elif callable(f_grind):
+
             def vector(fn, ft):
                 out = np.asarray(f_grind(fn, ft), dtype=float).reshape(-1)
                 if out.shape != (self.n_dims,):
-                    raise InputError("f_grind", f"returned shape {out.shape}, expected "
-                                                f"({self.n_dims},)")
+                    raise InputError(
+                        "f_grind", f"returned shape {out.shape}, expected ({self.n_dims},)"
+                    )
                 return out
+
             self._grind_list = lambda fn, ft: vector(fn, ft).tolist()
         else:
-            raise InputError("f_grind", f"must be a callable, an estimator or a sequence, "
-                                        f"got {type(f_grind).__name__}")
+            raise InputError(
+                "f_grind",
+                f"must be a callable, an estimator or a sequence, got {type(f_grind).__name__}",
+            )
 
     def grind_term(self, fn: float, ft: float = 0.0) -> np.ndarray:
         """f_grind(Fn, Ft) (n_dims,) for forces in N; InputError names a non-finite force."""
@@ -157,5 +166,4 @@ class ForceCoupledDMP(DiscreteDMP):
         self.reset(start, goal, duration)
         if forces is None:
             return integrate(lambda t, y: self.step(dt)[0], self._y, self._tau_run, dt)
-        return integrate(lambda t, y: self.step(dt, *forces(t, y))[0], self._y,
-                         self._tau_run, dt)
+        return integrate(lambda t, y: self.step(dt, *forces(t, y))[0], self._y, self._tau_run, dt)

@@ -58,8 +58,9 @@ class RhythmicDMP:
         Period (s); ``tau = period / 2π``.
     """
 
-    def __init__(self, n_dims: int = 1, n_basis: int = 25, alpha_z: float = 25.0,
-                 beta_z: float | None = None):
+    def __init__(
+        self, n_dims: int = 1, n_basis: int = 25, alpha_z: float = 25.0, beta_z: float | None = None
+    ):
         self.n_dims = positive_int(n_dims, "n_dims")
         self.n_basis = positive_int(n_basis, "n_basis", minimum=2)
         self.system = TransformationSystem(alpha_z, beta_z)
@@ -83,7 +84,7 @@ class RhythmicDMP:
         """Time constant τ = period / 2π (s)."""
         return self.period / (2.0 * math.pi)
 
-    def fit(self, t, Y, period: float | None = None) -> "RhythmicDMP":
+    def fit(self, t, Y, period: float | None = None) -> RhythmicDMP:
         """Learn one period of the forcing term.
 
         Parameters
@@ -138,8 +139,9 @@ class RhythmicDMP:
         self._g[:] = self.anchor if anchor is None else finite_array(anchor, "anchor").reshape(-1)
         shift = self._g - self.anchor
         self._y[:] = (self._y_start + shift) if start is None else finite_array(start, "start")
-        self._tau_run = self.tau if period is None else positive_float(period, "period") / (
-            2.0 * math.pi)
+        self._tau_run = (
+            self.tau if period is None else positive_float(period, "period") / (2.0 * math.pi)
+        )
         # z = τ ẏ is invariant under temporal scaling: the same z starts a slower cycle.
         self._z[:] = self._z_start if start is None else 0.0
         self._r = float(amplitude)
@@ -158,8 +160,13 @@ class RhythmicDMP:
         n = self.n_dims
         system, oscillator = self.system, self.oscillator
         inv_ab = 1.0 / (system.alpha_z * system.beta_z)
-        kernels = tuple(zip(np.cos(self.basis.centres).tolist(),
-                            np.sin(self.basis.centres).tolist(), self.basis.widths.tolist()))
+        kernels = tuple(
+            zip(
+                np.cos(self.basis.centres).tolist(),
+                np.sin(self.basis.centres).tolist(),
+                self.basis.widths.tolist(),
+            )
+        )
         columns = tuple(tuple(self.weights[:, j].tolist()) for j in range(n))
         r_ab = self._r * inv_ab
         tau = self._tau_run
@@ -250,6 +257,9 @@ class RhythmicDMP:
         """Integrate for ``duration`` (s; one period by default); returns ``t`` (T,), ``Y``."""
         dt = positive_float(dt, "dt")
         self.reset(**reset_kwargs)
-        duration = 2.0 * math.pi * self._tau_run if duration is None else positive_float(
-            duration, "duration")
+        duration = (
+            2.0 * math.pi * self._tau_run
+            if duration is None
+            else positive_float(duration, "duration")
+        )
         return integrate(lambda t, y: self.step(dt)[0], self._y, duration, dt)

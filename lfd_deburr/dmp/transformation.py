@@ -72,8 +72,9 @@ class TransformationSystem:
             self._key = key
         return self._phi
 
-    def step(self, y: np.ndarray, z: np.ndarray, g: np.ndarray, f: np.ndarray, dt: float,
-             tau: float) -> None:
+    def step(
+        self, y: np.ndarray, z: np.ndarray, g: np.ndarray, f: np.ndarray, dt: float, tau: float
+    ) -> None:
         """Advance ``y`` and ``z`` (n_dims,) in place by ``dt`` (s) with forcing ``f`` held.
 
         With f constant the equilibrium is ``y* = g + f / (α_z β_z)``; the deviation

@@ -75,12 +75,14 @@ class ForceModel(RegressorMixin, BaseEstimator):
         if not limit > 0:
             raise InputError("force_limit", f"must be > 0 N, got {limit}")
         if X[:, 0].max() >= limit:
-            raise InputError("X", f"training forces reach the force limit {limit} N "
-                                  f"(max Fn = {X[:, 0].max():.3g} N): raise force_limit")
+            raise InputError(
+                "X",
+                f"training forces reach the force limit {limit} N "
+                f"(max Fn = {X[:, 0].max():.3g} N): raise force_limit",
+            )
         self.n_features_in_ = X.shape[1]
         self.fn_range_ = (float(X[:, 0].min()), float(X[:, 0].max()))
-        self.ft_range_ = (float(X[:, 1].min()), float(X[:, 1].max())) if X.shape[1] == 2 \
-            else None
+        self.ft_range_ = (float(X[:, 1].min()), float(X[:, 1].max())) if X.shape[1] == 2 else None
         self.ft_ratio_ = self._ft_ratio(X)
         if self.anchors:
             X, y = self._with_anchors(X, y)
@@ -135,8 +137,9 @@ class ForceModel(RegressorMixin, BaseEstimator):
                 i = int(np.argmax(out))
                 lo, hi = self.valid_fn_range
                 raise OutOfRangeError(
-                    f"X[{i}, 0]", f"Fn = {X[i, 0]:.4g} N is outside the training range "
-                                  f"[{lo:.4g}, {hi:.4g}] N")
+                    f"X[{i}, 0]",
+                    f"Fn = {X[i, 0]:.4g} N is outside the training range [{lo:.4g}, {hi:.4g}] N",
+                )
         limit = float(self.force_limit)
         Xs = X / limit
         f = self._predict_raw(Xs)
@@ -185,8 +188,9 @@ class ForceModel(RegressorMixin, BaseEstimator):
     def _load_state(self, state: dict) -> None:
         self.n_features_in_ = int(state["n_features_in"])
         self.fn_range_ = tuple(float(v) for v in state["fn_range"])
-        self.ft_range_ = None if state["ft_range"] is None else tuple(
-            float(v) for v in state["ft_range"])
+        self.ft_range_ = (
+            None if state["ft_range"] is None else tuple(float(v) for v in state["ft_range"])
+        )
         self.ft_ratio_ = float(state["ft_ratio"])
 
     def _finish_load(self) -> None:

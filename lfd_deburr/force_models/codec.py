@@ -30,8 +30,12 @@ def model_to_dict(model: ForceModel) -> dict[str, Any]:
     """Encode a fitted force model as a JSON-ready dict."""
     if not hasattr(model, "fn_range_"):
         raise InputError("model", "is not fitted: fit it before encoding")
-    return {"format": FORMAT, "kind": model.kind, "params": model.get_params(),
-            "state": model._state()}
+    return {
+        "format": FORMAT,
+        "kind": model.kind,
+        "params": model.get_params(),
+        "state": model._state(),
+    }
 
 
 def model_from_dict(data: dict[str, Any]) -> ForceModel:

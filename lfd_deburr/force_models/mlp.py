@@ -57,8 +57,15 @@ class MLPForceModel(ForceModel):
 
     kind = "mlp"
 
-    def __init__(self, n_hidden: int = 10, alpha: float = 1e-3, activation: str = "tanh",
-                 random_state: int = 0, force_limit: float = 40.0, anchors: bool = True):
+    def __init__(
+        self,
+        n_hidden: int = 10,
+        alpha: float = 1e-3,
+        activation: str = "tanh",
+        random_state: int = 0,
+        force_limit: float = 40.0,
+        anchors: bool = True,
+    ):
         self.n_hidden = n_hidden
         self.alpha = alpha
         self.activation = activation
@@ -68,14 +75,18 @@ class MLPForceModel(ForceModel):
 
     def _fit_raw(self, Xs, y):
         if self.activation not in _ACTIVATIONS:
-            raise InputError("activation", f"must be one of {sorted(_ACTIVATIONS)}, "
-                                           f"got {self.activation!r}")
+            raise InputError(
+                "activation", f"must be one of {sorted(_ACTIVATIONS)}, got {self.activation!r}"
+            )
         self.y_mean_ = float(y.mean())
         self.y_scale_ = float(y.std()) or 1.0
         net = MLPRegressor(
             hidden_layer_sizes=(positive_int(self.n_hidden, "n_hidden"),),
-            activation=self.activation, solver="lbfgs", alpha=float(self.alpha),
-            max_iter=2000, random_state=self.random_state,
+            activation=self.activation,
+            solver="lbfgs",
+            alpha=float(self.alpha),
+            max_iter=2000,
+            random_state=self.random_state,
         )
         with warnings.catch_warnings():
             # L-BFGS stopping at max_iter on noisy data is expected, not an error.
@@ -85,13 +96,19 @@ class MLPForceModel(ForceModel):
         self.biases_ = [np.asarray(b, dtype=float) for b in net.intercepts_]
 
     def _predict_raw(self, Xs):
-        return _forward(Xs, self.weights_, self.biases_, self.activation) * self.y_scale_ \
+        return (
+            _forward(Xs, self.weights_, self.biases_, self.activation) * self.y_scale_
             + self.y_mean_
+        )
 
     def _state(self):
-        return {**super()._state(), "y_mean": self.y_mean_, "y_scale": self.y_scale_,
-                "weights": [W.tolist() for W in self.weights_],
-                "biases": [b.tolist() for b in self.biases_]}
+        return {
+            **super()._state(),
+            "y_mean": self.y_mean_,
+            "y_scale": self.y_scale_,
+            "weights": [W.tolist() for W in self.weights_],
+            "biases": [b.tolist() for b in self.biases_],
+        }
 
     def _load_state(self, state):
         super()._load_state(state)

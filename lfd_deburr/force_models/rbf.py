@@ -71,8 +71,14 @@ class RBFForceModel(ForceModel):
 
     kind = "rbf"
 
-    def __init__(self, n_basis: int = 8, width: float = 1.0, alpha: float = 1e-3,
-                 force_limit: float = 40.0, anchors: bool = True):
+    def __init__(
+        self,
+        n_basis: int = 8,
+        width: float = 1.0,
+        alpha: float = 1e-3,
+        force_limit: float = 40.0,
+        anchors: bool = True,
+    ):
         self.n_basis = n_basis
         self.width = width
         self.alpha = alpha
@@ -80,8 +86,9 @@ class RBFForceModel(ForceModel):
         self.anchors = anchors
 
     def _features(self, Xs):
-        return rbf_features(Xs, positive_int(self.n_basis, "n_basis", 2),
-                            positive_float(self.width, "width"))
+        return rbf_features(
+            Xs, positive_int(self.n_basis, "n_basis", 2), positive_float(self.width, "width")
+        )
 
     def _fit_raw(self, Xs, y):
         # Ridge on standardised targets, so alpha means the same for mm and deg. The
@@ -124,8 +131,9 @@ class BayesForceModel(RBFForceModel):
 
     kind = "bayes"
 
-    def __init__(self, n_basis: int = 8, width: float = 1.0, force_limit: float = 40.0,
-                 anchors: bool = True):
+    def __init__(
+        self, n_basis: int = 8, width: float = 1.0, force_limit: float = 40.0, anchors: bool = True
+    ):
         self.n_basis = n_basis
         self.width = width
         self.force_limit = force_limit
@@ -146,8 +154,12 @@ class BayesForceModel(RBFForceModel):
         return np.sqrt(var)
 
     def _state(self):
-        return {**super()._state(), "sigma": self.sigma_.tolist(),
-                "noise_precision": self.noise_precision_, "training_std": self.training_std_}
+        return {
+            **super()._state(),
+            "sigma": self.sigma_.tolist(),
+            "noise_precision": self.noise_precision_,
+            "training_std": self.training_std_,
+        }
 
     def _load_state(self, state):
         super()._load_state(state)

@@ -54,9 +54,17 @@ class Selection:
     grouped: bool = False
 
 
-def select_force_model(X, y, groups=None, estimator: str = "auto", force_limit: float = 40.0,
-                       cv: int = 5, grids: dict | None = None,
-                       random_state: int = 0, scoring=None) -> Selection:
+def select_force_model(
+    X,
+    y,
+    groups=None,
+    estimator: str = "auto",
+    force_limit: float = 40.0,
+    cv: int = 5,
+    grids: dict | None = None,
+    random_state: int = 0,
+    scoring=None,
+) -> Selection:
     """Pick the estimator and hyper-parameters with the lowest cross-validated RMSE.
 
     Parameters
@@ -89,8 +97,9 @@ def select_force_model(X, y, groups=None, estimator: str = "auto", force_limit: 
     cv = positive_int(cv, "cv", minimum=2)
     kinds = list(FORCE_MODELS) if estimator == "auto" else [estimator]
     if any(k not in FORCE_MODELS for k in kinds):
-        raise InputError("estimator", f"must be 'auto' or one of {sorted(FORCE_MODELS)}, "
-                                      f"got {estimator!r}")
+        raise InputError(
+            "estimator", f"must be 'auto' or one of {sorted(FORCE_MODELS)}, got {estimator!r}"
+        )
     grids = {**DEFAULT_GRIDS, **(grids or {})}
     if groups is not None:
         groups = np.asarray(groups)
@@ -111,13 +120,23 @@ def select_force_model(X, y, groups=None, estimator: str = "auto", force_limit: 
         base = FORCE_MODELS[kind](force_limit=force_limit)
         if "random_state" in base.get_params():
             base.set_params(random_state=random_state)
-        search = GridSearchCV(base, grids[kind], cv=splitter,
-                              scoring=scoring or "neg_root_mean_squared_error",
-                              error_score="raise")
+        search = GridSearchCV(
+            base,
+            grids[kind],
+            cv=splitter,
+            scoring=scoring or "neg_root_mean_squared_error",
+            error_score="raise",
+        )
         search.fit(X, y, groups=groups)
         scores[kind] = float(-search.best_score_)
         if best is None or scores[kind] < scores[best[0]]:
             best = (kind, search.best_estimator_, search.best_params_)
     kind, model, params = best
-    return Selection(model=model, kind=kind, params=dict(params), cv_rmse=scores,
-                     n_splits=splitter.get_n_splits(), grouped=groups is not None)
+    return Selection(
+        model=model,
+        kind=kind,
+        params=dict(params),
+        cv_rmse=scores,
+        n_splits=splitter.get_n_splits(),
+        grouped=groups is not None,
+    )

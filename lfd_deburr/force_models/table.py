@@ -52,9 +52,14 @@ def check_beyond_range(value, field: str = "beyond_range") -> str:
     return value
 
 
-def shape_along_fn(values: np.ndarray, fn: np.ndarray, fn_range: tuple[float, float],
-                   force_limit: float, beyond_range: str = "hold",
-                   monotone: bool = True) -> np.ndarray:
+def shape_along_fn(
+    values: np.ndarray,
+    fn: np.ndarray,
+    fn_range: tuple[float, float],
+    force_limit: float,
+    beyond_range: str = "hold",
+    monotone: bool = True,
+) -> np.ndarray:
     """Apply the run-time rule (module docstring) to model values on an Fn grid.
 
     Parameters
@@ -133,8 +138,13 @@ class ForceTable:
         over the training samples; inf when the model has no predictive std.
     """
 
-    def __init__(self, model: ForceModel, nodes: int | None = None,
-                 beyond_range: str = "hold", monotone: bool = True):
+    def __init__(
+        self,
+        model: ForceModel,
+        nodes: int | None = None,
+        beyond_range: str = "hold",
+        monotone: bool = True,
+    ):
         self.model = model
         self.force_limit = float(model.force_limit)
         self.two_inputs = model.n_features_in_ == 2
@@ -167,10 +177,12 @@ class ForceTable:
         shape = (n, n) if self.two_inputs else (n,)
         raw = raw.reshape(shape)
         # the range rule without the envelope: what max_error compares against
-        self._ruled = shape_along_fn(raw, grid, model.fn_range_, self.force_limit,
-                                     self.beyond_range, monotone=False)
-        values = shape_along_fn(raw, grid, model.fn_range_, self.force_limit,
-                                self.beyond_range, self.monotone)
+        self._ruled = shape_along_fn(
+            raw, grid, model.fn_range_, self.force_limit, self.beyond_range, monotone=False
+        )
+        values = shape_along_fn(
+            raw, grid, model.fn_range_, self.force_limit, self.beyond_range, self.monotone
+        )
         self._values = array("d", values.ravel())
         self.evaluate = self._make_evaluator()
 
@@ -189,6 +201,7 @@ class ForceTable:
         v, n, scale = self._values, self._n, self._scale
         n1 = n - 1
         if not self.two_inputs:
+
             def evaluate(fn: float, ft: float = 0.0) -> float:
                 u = fn * scale
                 if u <= 0.0 or u >= n1:
@@ -196,6 +209,7 @@ class ForceTable:
                 i = int(u)
                 lo = v[i]
                 return lo + (v[i + 1] - lo) * (u - i)
+
             return evaluate
 
         w_max = n1 - 1e-9
@@ -215,6 +229,7 @@ class ForceTable:
             k += n
             bottom = v[k] + (v[k + 1] - v[k]) * b
             return top + (bottom - top) * a
+
         return evaluate
 
     def __call__(self, fn: float, ft: float = 0.0) -> float:

@@ -87,8 +87,9 @@ def before_height(before: np.ndarray, x, y, neighbours: int = 8, max_distance: f
     out = np.empty(q_all.shape[0])
     # Chunks bound the (chunk, k, 3) work arrays to a few tens of MB for any cloud size.
     for start in range(0, q_all.shape[0], 100_000):
-        out[start:start + 100_000] = _local_heights(tree, before, q_all[start:start + 100_000],
-                                                    k, max_distance)
+        out[start : start + 100_000] = _local_heights(
+            tree, before, q_all[start : start + 100_000], k, max_distance
+        )
     return out
 
 
@@ -122,8 +123,9 @@ def _local_heights(tree, before, q, k, max_distance):
     return height
 
 
-def material_removed(before, after, *, neighbours: int = 8,
-                     max_distance: float = 0.5) -> MaterialRemoved:
+def material_removed(
+    before, after, *, neighbours: int = 8, max_distance: float = 0.5
+) -> MaterialRemoved:
     """Material removed from ``before`` to ``after`` (both (N, 3) in mm, one frame).
 
     Parameters

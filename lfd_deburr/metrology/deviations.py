@@ -17,8 +17,9 @@ import numpy as np
 from lfd_deburr.errors import InputError
 
 #: The vertex record of a deviation PLY (little-endian, no padding).
-DEVIATION_DTYPE = np.dtype([("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("deviation", "<f4"),
-                            ("scalar_deviation", "<f4")])
+DEVIATION_DTYPE = np.dtype(
+    [("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("deviation", "<f4"), ("scalar_deviation", "<f4")]
+)
 
 
 def deviation_ply_bytes(points, deviation, comment: str = "") -> bytes:
@@ -40,8 +41,9 @@ def deviation_ply_bytes(points, deviation, comment: str = "") -> bytes:
     pts = np.asarray(points, dtype=np.float64)
     dev = np.asarray(deviation, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3 or dev.shape != (pts.shape[0],):
-        raise InputError("deviation", f"needs points (N, 3) and deviations (N,), got "
-                         f"{pts.shape} and {dev.shape}")
+        raise InputError(
+            "deviation", f"needs points (N, 3) and deviations (N,), got {pts.shape} and {dev.shape}"
+        )
     record = np.empty(pts.shape[0], dtype=DEVIATION_DTYPE)
     record["x"], record["y"], record["z"] = pts[:, 0], pts[:, 1], pts[:, 2]
     record["deviation"] = dev

@@ -102,11 +102,15 @@ def read_e57(path: str | os.PathLike) -> np.ndarray:
         for i in range(e57.scan_count):
             header = e57.get_header(i)
             if "cartesianX" not in header.point_fields:
-                raise InputError(str(p), f"scan {i} holds no Cartesian x, y, z (spherical "
-                                 "coordinates only); convert it to Cartesian first")
+                raise InputError(
+                    str(p),
+                    f"scan {i} holds no Cartesian x, y, z (spherical "
+                    "coordinates only); convert it to Cartesian first",
+                )
             scan = e57.read_scan(i, ignore_missing_fields=True, transform=True)
-            parts.append(np.column_stack([scan["cartesianX"], scan["cartesianY"],
-                                          scan["cartesianZ"]]))
+            parts.append(
+                np.column_stack([scan["cartesianX"], scan["cartesianY"], scan["cartesianZ"]])
+            )
     except InputError:
         raise
     except Exception as exc:

@@ -27,7 +27,6 @@ from pathlib import Path
 import numpy as np
 
 from lfd_deburr.errors import InputError
-
 from lfd_deburr.metrology import formats
 
 OPEN3D_SUFFIXES = (".ply", ".pcd", ".xyz", ".xyzn", ".xyzrgb", ".pts")
@@ -58,10 +57,22 @@ MAX_COLUMNS = 64
 _BLOCK_BYTES = 1 << 20
 
 _PLY_TYPES = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
-    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
-    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
 }
 
 
@@ -80,8 +91,9 @@ def check_units(units: str, field: str = "units") -> str:
     return units
 
 
-def check_points(points, field: str = "points", *, check_extent: bool = True,
-                 allow_nonfinite: bool = False) -> np.ndarray:
+def check_points(
+    points, field: str = "points", *, check_extent: bool = True, allow_nonfinite: bool = False
+) -> np.ndarray:
     """Validate a point cloud and return it as a C-contiguous ``(N, 3)`` float64 array.
 
     Parameters
@@ -162,10 +174,18 @@ def _split(text: str, delimiter: str | None) -> list[str]:
     return text.split(delimiter) if delimiter is not None else text.split()
 
 
-def read_rows(fh, *, first_line: int = 1, delimiter: str | None = None,
-              ncols: int | None = None, count: int | None = None,
-              max_rows: int = MAX_POINTS, blank: str = "error", comment: str | None = None,
-              max_line: int = MAX_LINE_CHARS) -> np.ndarray:
+def read_rows(
+    fh,
+    *,
+    first_line: int = 1,
+    delimiter: str | None = None,
+    ncols: int | None = None,
+    count: int | None = None,
+    max_rows: int = MAX_POINTS,
+    blank: str = "error",
+    comment: str | None = None,
+    max_line: int = MAX_LINE_CHARS,
+) -> np.ndarray:
     """Parse numeric text rows from an open binary file, streaming, with bounded memory.
 
     The file is read in blocks of about 1 MiB cut at line ends; a block with no blank or
@@ -219,14 +239,18 @@ def read_rows(fh, *, first_line: int = 1, delimiter: str | None = None,
             cut = buf.rfind(b"\n")
             if cut < 0:
                 if len(buf) > max_line + 1:
-                    raise RowProblem(state["line"] + 1, None,
-                                     f"is longer than {max_line} characters")
+                    raise RowProblem(
+                        state["line"] + 1, None, f"is longer than {max_line} characters"
+                    )
                 tail = buf
                 continue
-            body, tail = buf[:cut], buf[cut + 1:]
+            body, tail = buf[:cut], buf[cut + 1 :]
             if len(tail) > max_line + 1:
-                raise RowProblem(state["line"] + body.count(b"\n") + 2, None,
-                                 f"is longer than {max_line} characters")
+                raise RowProblem(
+                    state["line"] + body.count(b"\n") + 2,
+                    None,
+                    f"is longer than {max_line} characters",
+                )
         if b"\r" in body:
             body = body.replace(b"\r\n", b"\n").removesuffix(b"\r")
         _rows_block(body, blocks, state, delimiter, count, max_rows, blank, comment, max_line)
@@ -237,8 +261,9 @@ def read_rows(fh, *, first_line: int = 1, delimiter: str | None = None,
     return blocks[0] if len(blocks) == 1 else np.concatenate(blocks)
 
 
-def _rows_block(body: bytes, blocks, state, delimiter, count, max_rows, blank, comment,
-                max_line) -> None:
+def _rows_block(
+    body: bytes, blocks, state, delimiter, count, max_rows, blank, comment, max_line
+) -> None:
     """Parse one block of whole lines (``body``, no final line end) into ``blocks``."""
     first = state["line"] + 1
     ends = np.flatnonzero(np.frombuffer(body, np.uint8) == 10)
@@ -246,8 +271,8 @@ def _rows_block(body: bytes, blocks, state, delimiter, count, max_rows, blank, c
     if count is not None and state["rows"] + n > count:
         # the declared rows end inside this block: what follows is not ours to read
         n = count - state["rows"]
-        body = body[:ends[n - 1]]
-        ends = ends[:n - 1]
+        body = body[: ends[n - 1]]
+        ends = ends[: n - 1]
     lengths = np.diff(ends, prepend=-1, append=len(body)) - 1
     if lengths.size and lengths.max() > max_line:
         i = int(np.argmax(lengths > max_line))
@@ -262,10 +287,16 @@ def _rows_block(body: bytes, blocks, state, delimiter, count, max_rows, blank, c
         try:
             with warnings.catch_warnings():  # an empty block is the slow lane's to name
                 warnings.simplefilter("ignore")
-                block = np.loadtxt(_io.StringIO(text), delimiter=delimiter, dtype=np.float64,
-                                   ndmin=2, comments=None)
-            if block.shape[0] != n or (state["ncols"] is not None
-                                       and block.shape[1] != state["ncols"]):
+                block = np.loadtxt(
+                    _io.StringIO(text),
+                    delimiter=delimiter,
+                    dtype=np.float64,
+                    ndmin=2,
+                    comments=None,
+                )
+            if block.shape[0] != n or (
+                state["ncols"] is not None and block.shape[1] != state["ncols"]
+            ):
                 block = None
         except ValueError:
             block = None
@@ -347,8 +378,11 @@ def _header_lines(path: Path, label: str, magic: bytes | None, end: bytes | None
     except OSError as exc:
         raise InputError(label, f"cannot read: {exc}") from None
     if magic is not None and not head.startswith(magic):
-        raise InputError(label, f"not a {magic.strip().decode().upper()} file: it does not "
-                         f"start with {magic.strip().decode()!r}")
+        raise InputError(
+            label,
+            f"not a {magic.strip().decode().upper()} file: it does not "
+            f"start with {magic.strip().decode()!r}",
+        )
     lines = []
     pos = 0
     while True:
@@ -356,13 +390,19 @@ def _header_lines(path: Path, label: str, magic: bytes | None, end: bytes | None
         stop = nl if nl >= 0 else len(head)
         if stop - pos > MAX_HEADER_LINE_CHARS:
             length = f"{stop - pos}{'' if nl >= 0 else ' or more'}"
-            raise InputError(label, f"header line {len(lines) + 1} is longer than "
-                             f"{MAX_HEADER_LINE_CHARS} characters ({length}); refused before "
-                             "any reader sees it")
+            raise InputError(
+                label,
+                f"header line {len(lines) + 1} is longer than "
+                f"{MAX_HEADER_LINE_CHARS} characters ({length}); refused before "
+                "any reader sees it",
+            )
         if nl < 0:
             what = "end_header" if end is not None else "DATA line"
-            raise InputError(label, f"no {what} in the first {MAX_HEADER_BYTES} bytes: "
-                             "the header is missing, cut off or too large")
+            raise InputError(
+                label,
+                f"no {what} in the first {MAX_HEADER_BYTES} bytes: "
+                "the header is missing, cut off or too large",
+            )
         try:
             line = head[pos:nl].decode("ascii").rstrip("\r")
         except UnicodeDecodeError:
@@ -370,7 +410,8 @@ def _header_lines(path: Path, label: str, magic: bytes | None, end: bytes | None
         lines.append(line)
         pos = nl + 1
         if (end is not None and line.strip() == end.decode()) or (
-                end is None and line.lstrip().upper().startswith("DATA")):
+            end is None and line.lstrip().upper().startswith("DATA")
+        ):
             return lines, pos
 
 
@@ -388,18 +429,24 @@ def _ply_header(path: Path, label: str):
         if not words or words[0] in ("comment", "obj_info"):
             continue
         if any(len(w) > MAX_HEADER_WORD_CHARS for w in words):
-            raise InputError(label, f"header line {i} has a word longer than "
-                             f"{MAX_HEADER_WORD_CHARS} characters")
+            raise InputError(
+                label, f"header line {i} has a word longer than {MAX_HEADER_WORD_CHARS} characters"
+            )
         key = words[0]
         if key == "format":
-            if len(words) != 3 or words[1] not in ("ascii", "binary_little_endian",
-                                                   "binary_big_endian"):
+            if len(words) != 3 or words[1] not in (
+                "ascii",
+                "binary_little_endian",
+                "binary_big_endian",
+            ):
                 raise InputError(label, f"header line {i}: unknown format {line.strip()!r}")
             fmt = words[1]
         elif key == "element":
             if len(words) != 3 or not words[2].isdigit() or len(words[2]) > 12:
-                raise InputError(label, f"header line {i}: expected 'element NAME COUNT', "
-                                 f"got {line.strip()[:80]!r}")
+                raise InputError(
+                    label,
+                    f"header line {i}: expected 'element NAME COUNT', got {line.strip()[:80]!r}",
+                )
             elements.append((words[1], int(words[2]), []))
         elif key == "property":
             if not elements:
@@ -407,8 +454,12 @@ def _ply_header(path: Path, label: str):
             props = elements[-1][2]
             if len(props) >= MAX_COLUMNS:
                 raise InputError(label, f"header line {i}: more than {MAX_COLUMNS} properties")
-            if len(words) == 5 and words[1] == "list" and words[2] in _PLY_TYPES \
-                    and words[3] in _PLY_TYPES:
+            if (
+                len(words) == 5
+                and words[1] == "list"
+                and words[2] in _PLY_TYPES
+                and words[3] in _PLY_TYPES
+            ):
                 props.append((words[4], (_PLY_TYPES[words[2]], _PLY_TYPES[words[3]])))
             elif len(words) == 3 and words[1] in _PLY_TYPES:
                 props.append((words[2], _PLY_TYPES[words[1]]))
@@ -438,13 +489,13 @@ def _vertex_element(elements, label):
             names = [p[0] for p in props]
             missing = [c for c in "xyz" if c not in names]
             if missing:
-                raise InputError(label, f"the vertex element has no {', '.join(missing)} "
-                                 "property")
+                raise InputError(label, f"the vertex element has no {', '.join(missing)} property")
             if any(isinstance(t, tuple) for n, t in props if n in "xyz"):
                 raise InputError(label, "x, y, z must be scalar properties, not lists")
             if count > MAX_POINTS:
-                raise InputError(label, f"declares {count} vertices, at most {MAX_POINTS} "
-                                 "are accepted")
+                raise InputError(
+                    label, f"declares {count} vertices, at most {MAX_POINTS} are accepted"
+                )
             return k
     raise InputError(label, "the header declares no 'vertex' element")
 
@@ -489,9 +540,12 @@ def check_ply(path: str | os.PathLike, label: str | None = None) -> dict:
         if per and need + count * per > body:
             holds = max(0, body - need) // per
             plural = "vertices" if name == "vertex" else f"{name} elements"
-            raise InputError(label, f"truncated: declares {count} {plural}, holds "
-                             f"{'at most ' if lists else ''}{holds} ({body} bytes after "
-                             f"the header, {'at least ' if lists else ''}{need + count * per} needed)")
+            raise InputError(
+                label,
+                f"truncated: declares {count} {plural}, holds "
+                f"{'at most ' if lists else ''}{holds} ({body} bytes after "
+                f"the header, {'at least ' if lists else ''}{need + count * per} needed)",
+            )
         need += count * per
     return info
 
@@ -522,14 +576,12 @@ def _read_ply(path: Path, label: str) -> np.ndarray:
                     if text is not None and len(text) > MAX_LINE_CHARS:
                         raise RowProblem(first, None, f"is longer than {MAX_LINE_CHARS} characters")
                     first += 1
-                data = read_rows(fh, first_line=first, ncols=len(props), count=count,
-                                 blank="error")
+                data = read_rows(fh, first_line=first, ncols=len(props), count=count, blank="error")
         except (UnicodeDecodeError, RowProblem) as exc:
             raise _ascii_body_error(exc, label, f"{count} vertices") from None
         return data[:, cols]
     endian = "<" if fmt == "binary_little_endian" else ">"
-    offset = info["header_bytes"] + sum(c * _ply_dtype(ps, endian).itemsize
-                                        for _, c, ps in before)
+    offset = info["header_bytes"] + sum(c * _ply_dtype(ps, endian).itemsize for _, c, ps in before)
     dtype = _ply_dtype(props, endian)
     try:
         data = np.fromfile(path, dtype=dtype, count=count, offset=offset)
@@ -549,8 +601,18 @@ def _count_header_lines(path: Path, size: int) -> int:
 
 
 # -- PCD -------------------------------------------------------------------------------------
-_PCD_TYPES = {("F", 4): "f4", ("F", 8): "f8", ("I", 1): "i1", ("I", 2): "i2", ("I", 4): "i4",
-              ("I", 8): "i8", ("U", 1): "u1", ("U", 2): "u2", ("U", 4): "u4", ("U", 8): "u8"}
+_PCD_TYPES = {
+    ("F", 4): "f4",
+    ("F", 8): "f8",
+    ("I", 1): "i1",
+    ("I", 2): "i2",
+    ("I", 4): "i4",
+    ("I", 8): "i8",
+    ("U", 1): "u1",
+    ("U", 2): "u2",
+    ("U", 4): "u4",
+    ("U", 8): "u8",
+}
 
 
 def check_pcd(path: str | os.PathLike, label: str | None = None) -> dict:
@@ -566,7 +628,7 @@ def check_pcd(path: str | os.PathLike, label: str | None = None) -> dict:
     label = str(path) if label is None else label
     lines, size = _header_lines(p, label, None, None)
     head: dict[str, list[str]] = {}
-    for i, line in enumerate(lines, start=1):
+    for line in lines:
         words = line.split()
         if not words or words[0].startswith("#"):
             continue
@@ -585,10 +647,14 @@ def check_pcd(path: str | os.PathLike, label: str | None = None) -> dict:
         raise InputError(label, "FIELDS, SIZE, TYPE and COUNT have different lengths")
     fields = []
     for name, s, t, c in zip(names, sizes, types, counts):
-        if not (s.isdigit() and c.isdigit()) or (t.upper(), int(s)) not in _PCD_TYPES \
-                or not 1 <= int(c) <= MAX_COLUMNS:
-            raise InputError(label, f"field {name[:40]!r}: unsupported SIZE {s[:8]}, TYPE "
-                             f"{t[:8]}, COUNT {c[:8]}")
+        if (
+            not (s.isdigit() and c.isdigit())
+            or (t.upper(), int(s)) not in _PCD_TYPES
+            or not 1 <= int(c) <= MAX_COLUMNS
+        ):
+            raise InputError(
+                label, f"field {name[:40]!r}: unsupported SIZE {s[:8]}, TYPE {t[:8]}, COUNT {c[:8]}"
+            )
         fields.append((name, _PCD_TYPES[(t.upper(), int(s))], int(c)))
     missing = [c for c in "xyz" if c not in names]
     if missing:
@@ -604,8 +670,11 @@ def check_pcd(path: str | os.PathLike, label: str | None = None) -> dict:
     body = p.stat().st_size - size
     record = sum(np.dtype(t).itemsize * c for _, t, c in fields)
     if data == "binary" and points * record > body:
-        raise InputError(label, f"truncated: declares {points} points, holds {body // record} "
-                         f"({body} bytes after the header, {points * record} needed)")
+        raise InputError(
+            label,
+            f"truncated: declares {points} points, holds {body // record} "
+            f"({body} bytes after the header, {points * record} needed)",
+        )
     if data == "binary_compressed":
         with open(p, "rb") as fh:
             fh.seek(size)
@@ -614,11 +683,19 @@ def check_pcd(path: str | os.PathLike, label: str | None = None) -> dict:
             raise InputError(label, "truncated: the compressed data has no size header")
         packed, unpacked = np.frombuffer(sizes8, "<u4")
         if int(unpacked) != points * record or int(packed) > body - 8:
-            raise InputError(label, f"truncated or corrupt: declares {points} points "
-                             f"({points * record} bytes), the compressed block says "
-                             f"{int(unpacked)} bytes from {int(packed)} of {body - 8} present")
-    return {"fields": fields, "points": points, "data": data, "header_bytes": size,
-            "header_lines": len(lines)}
+            raise InputError(
+                label,
+                f"truncated or corrupt: declares {points} points "
+                f"({points * record} bytes), the compressed block says "
+                f"{int(unpacked)} bytes from {int(packed)} of {body - 8} present",
+            )
+    return {
+        "fields": fields,
+        "points": points,
+        "data": data,
+        "header_bytes": size,
+        "header_lines": len(lines),
+    }
 
 
 def _read_pcd(path: Path, label: str) -> np.ndarray:
@@ -632,14 +709,19 @@ def _read_pcd(path: Path, label: str) -> np.ndarray:
     if info["data"] == "ascii":
         try:
             with open_data_file(path, label, info["header_bytes"]) as fh:
-                data = read_rows(fh, first_line=info["header_lines"] + 1, ncols=at,
-                                 count=points, blank="error")
+                data = read_rows(
+                    fh, first_line=info["header_lines"] + 1, ncols=at, count=points, blank="error"
+                )
         except (UnicodeDecodeError, RowProblem) as exc:
             raise _ascii_body_error(exc, label, f"{points} points") from None
         return data[:, [starts[c] for c in "xyz"]]
     if info["data"] == "binary":
-        dtype = np.dtype([(f"f{i}", "<" + t, (c,)) if c > 1 else (f"f{i}", "<" + t)
-                          for i, (_, t, c) in enumerate(fields)])
+        dtype = np.dtype(
+            [
+                (f"f{i}", "<" + t, (c,)) if c > 1 else (f"f{i}", "<" + t)
+                for i, (_, t, c) in enumerate(fields)
+            ]
+        )
         data = np.fromfile(path, dtype=dtype, count=points, offset=info["header_bytes"])
         if data.shape[0] != points:
             raise InputError(label, f"truncated: declares {points} points, holds {data.shape[0]}")
@@ -682,18 +764,23 @@ def _read_xyz_family(path: Path, label: str) -> np.ndarray:
                 head = (read_line(fh) or "").strip()
                 first = 2
                 if not head.isdigit() or len(head) > 12:
-                    raise InputError(label, "corrupt data at line 1: a PTS file starts with "
-                                     f"its point count, got {head[:40]!r}")
+                    raise InputError(
+                        label,
+                        "corrupt data at line 1: a PTS file starts with "
+                        f"its point count, got {head[:40]!r}",
+                    )
                 count = int(head)
                 if count > MAX_POINTS:
-                    raise InputError(label, f"declares {count} points, at most {MAX_POINTS} "
-                                     "are accepted")
+                    raise InputError(
+                        label, f"declares {count} points, at most {MAX_POINTS} are accepted"
+                    )
             # comment and trailing blank lines are allowed, so the count is checked after
             data = read_rows(fh, first_line=first, blank="trailing", comment="#")
             if count is not None:
                 if data.shape[0] < count:
-                    raise InputError(label, f"truncated: declares {count} points, holds only "
-                                     f"{data.shape[0]}")
+                    raise InputError(
+                        label, f"truncated: declares {count} points, holds only {data.shape[0]}"
+                    )
                 data = data[:count]
     except UnicodeDecodeError:
         raise InputError(label, "not a text file (not UTF-8)") from None
@@ -720,8 +807,10 @@ def _read_csv(path: Path, label: str | None = None) -> np.ndarray:
                     raise InputError(label, "the CSV file has no points")
                 line_no += 1
                 if len(text) > MAX_LINE_CHARS:
-                    raise InputError(label, f"corrupt data at line {line_no}: longer than "
-                                     f"{MAX_LINE_CHARS} characters")
+                    raise InputError(
+                        label,
+                        f"corrupt data at line {line_no}: longer than {MAX_LINE_CHARS} characters",
+                    )
                 if text.strip() and not text.lstrip().startswith("#"):
                     header = text
                     break
@@ -739,25 +828,35 @@ def _read_csv(path: Path, label: str | None = None) -> np.ndarray:
                 head = None
                 start = line_no + 1
             try:
-                body = read_rows(fh, first_line=start, delimiter=delim,
-                                 ncols=None if head is None else head.shape[1],
-                                 blank="skip", comment="#")
+                body = read_rows(
+                    fh,
+                    first_line=start,
+                    delimiter=delim,
+                    ncols=None if head is None else head.shape[1],
+                    blank="skip",
+                    comment="#",
+                )
             except RowProblem as exc:
-                raise InputError(label, f"cannot parse x, y, z columns: corrupt data at line "
-                                 f"{exc.line}: {exc.message}") from None
+                raise InputError(
+                    label,
+                    f"cannot parse x, y, z columns: corrupt data at line {exc.line}: {exc.message}",
+                ) from None
     except UnicodeDecodeError:
         raise InputError(label, "cannot read the CSV file: not UTF-8 text") from None
     if head is not None:
-        body = head if body.shape[0] == 0 else (
-            np.concatenate([head, body]) if body.shape[1] == head.shape[1] else None)
+        body = (
+            head
+            if body.shape[0] == 0
+            else (np.concatenate([head, body]) if body.shape[1] == head.shape[1] else None)
+        )
         if body is None:
-            raise InputError(label, "cannot parse x, y, z columns: rows have different "
-                             "numbers of values")
+            raise InputError(
+                label, "cannot parse x, y, z columns: rows have different numbers of values"
+            )
     if body.shape[0] == 0:
         raise InputError(label, "the CSV file has a header but no points")
     if body.shape[1] <= max(columns):
-        raise InputError(label, f"cannot parse x, y, z columns: rows have {body.shape[1]} "
-                         "values")
+        raise InputError(label, f"cannot parse x, y, z columns: rows have {body.shape[1]} values")
     return body[:, columns]
 
 
@@ -772,8 +871,7 @@ def _read_npy(path: Path, label: str | None = None) -> np.ndarray:
     if not np.issubdtype(data.dtype, np.number):
         raise InputError(label, f"must hold numbers, got dtype {data.dtype}")
     if data.shape[0] > MAX_POINTS:
-        raise InputError(label, f"holds {data.shape[0]} points, at most {MAX_POINTS} "
-                         "are accepted")
+        raise InputError(label, f"holds {data.shape[0]} points, at most {MAX_POINTS} are accepted")
     return np.array(data[:, :3])
 
 
@@ -783,8 +881,9 @@ def _precheck_enabled() -> bool:
     return os.environ.get("LFD_UNSAFE_OPEN3D_PLY") != "1"
 
 
-def read_scan(path: str | os.PathLike, units: str = "mm", *,
-              allow_nonfinite: bool = False) -> np.ndarray:
+def read_scan(
+    path: str | os.PathLike, units: str = "mm", *, allow_nonfinite: bool = False
+) -> np.ndarray:
     """Read a scan file as an ``(N, 3)`` array of x, y, z in mm.
 
     Parameters

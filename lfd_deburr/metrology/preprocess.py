@@ -64,7 +64,7 @@ class RegionOfInterest:
         scan_direction=None,
         z_margin: float | None = None,
         rectangle_tolerance: float = 0.05,
-    ) -> "RegionOfInterest":
+    ) -> RegionOfInterest:
         """Build the ROI from the corner points r1..r4.
 
         Parameters
@@ -239,9 +239,7 @@ def crop_to_corners(
     return pts[inside], roi
 
 
-def remove_statistical_outliers(
-    points, neighbours: int = 20, std_ratio: float = 2.0
-) -> np.ndarray:
+def remove_statistical_outliers(points, neighbours: int = 20, std_ratio: float = 2.0) -> np.ndarray:
     """Drop points whose mean distance to their neighbours is unusually large (Open3D).
 
     Parameters

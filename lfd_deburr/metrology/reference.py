@@ -88,8 +88,10 @@ def _select_region(points: np.ndarray, region) -> np.ndarray:
             if x1 <= x0 or y1 <= y0:
                 raise InputError("region", "must be (x_min, x_max, y_min, y_max) with min < max")
             mask = (
-                (points[:, 0] >= x0) & (points[:, 0] <= x1)
-                & (points[:, 1] >= y0) & (points[:, 1] <= y1)
+                (points[:, 0] >= x0)
+                & (points[:, 0] <= x1)
+                & (points[:, 1] >= y0)
+                & (points[:, 1] <= y1)
             )
         else:
             raise InputError(
@@ -128,12 +130,12 @@ class PlaneReference(Reference):
             finite_float(getattr(self, name), name)
 
     @classmethod
-    def at_height(cls, z_ref: float = 0.0) -> "PlaneReference":
+    def at_height(cls, z_ref: float = 0.0) -> PlaneReference:
         """The horizontal plane ``z = z_ref`` (mm)."""
         return cls(0.0, 0.0, finite_float(z_ref, "z_ref"))
 
     @classmethod
-    def from_normal(cls, normal, point) -> "PlaneReference":
+    def from_normal(cls, normal, point) -> PlaneReference:
         """The plane through ``point`` (3,) mm with normal ``normal`` (3,).
 
         The plane must not be vertical (the error is measured along z, docs/design.md §4.7).
@@ -156,7 +158,7 @@ class PlaneReference(Reference):
         ransac_threshold: float = 0.02,
         ransac_iterations: int = 1000,
         seed: int = 0,
-    ) -> "PlaneReference":
+    ) -> PlaneReference:
         """Fit the plane to the points of a reference region of a scan.
 
         Parameters

@@ -49,6 +49,7 @@ TOLERANCES = {
     "angle_along": ("|MEAN| of the angle along the feed", "deg"),
 }
 
+
 def validate_tolerances(tolerances) -> dict | None:
     """Check ``{key: limit}`` (keys of :data:`TOLERANCES`, limits > 0 in mm/deg)."""
     if tolerances is None:
@@ -163,7 +164,7 @@ class AnalysisConfig:
     tolerances: dict | None = None
     export_deviations: bool = True
 
-    def validated(self) -> "AnalysisConfig":
+    def validated(self) -> AnalysisConfig:
         """A copy with every field checked and normalised; raises :class:`InputError`."""
         corners = None
         if self.corners is not None:
@@ -184,10 +185,14 @@ class AnalysisConfig:
             if self.outlier_neighbours is None
             else positive_int(self.outlier_neighbours, "outlier_neighbours", minimum=2),
             outlier_std_ratio=positive_float(self.outlier_std_ratio, "outlier_std_ratio"),
-            voxel_size=None if self.voxel_size is None else positive_float(self.voxel_size, "voxel_size"),
+            voxel_size=None
+            if self.voxel_size is None
+            else positive_float(self.voxel_size, "voxel_size"),
             bin_width=positive_float(self.bin_width, "bin_width"),
             bin_origin=finite_float(self.bin_origin, "bin_origin"),
-            line_width=None if self.line_width is None else positive_float(self.line_width, "line_width"),
+            line_width=None
+            if self.line_width is None
+            else positive_float(self.line_width, "line_width"),
             column_width=None
             if self.column_width is None
             else positive_float(self.column_width, "column_width"),
@@ -417,8 +422,9 @@ def prepare_points(points, config: AnalysisConfig, field: str = "points"):
     return pts, roi, counts, warnings
 
 
-def analyse_points(points, label: str, config: AnalysisConfig, *, source: str = "points",
-                   sha256: str = "") -> ScanSummary:
+def analyse_points(
+    points, label: str, config: AnalysisConfig, *, source: str = "points", sha256: str = ""
+) -> ScanSummary:
     """Run an array through the pipeline (see the module docstring for the order).
 
     Parameters
@@ -439,7 +445,9 @@ def analyse_points(points, label: str, config: AnalysisConfig, *, source: str = 
     ScanSummary
     """
     pts, roi, counts, warnings = prepare_points(points, config, source)
-    scan_direction = roi.along.tolist() if roi is not None else (config.scan_direction or [0.0, 1.0, 0.0])
+    scan_direction = (
+        roi.along.tolist() if roi is not None else (config.scan_direction or [0.0, 1.0, 0.0])
+    )
     try:
         # The reference comes after the clean-up: a plane fitted to stock outside the ROI,
         # spatter or outliers would tilt and shift every metric.
@@ -496,8 +504,14 @@ def read_points(path, units: str = "mm") -> np.ndarray:
     return read_scan(path, units=units, allow_nonfinite=True)
 
 
-def analyse_scan(path, label: str, config: AnalysisConfig, source: str | None = None,
-                 before=None, before_source: str | None = None) -> ScanSummary:
+def analyse_scan(
+    path,
+    label: str,
+    config: AnalysisConfig,
+    source: str | None = None,
+    before=None,
+    before_source: str | None = None,
+) -> ScanSummary:
     """Run one scan file through the pipeline.
 
     Parameters
@@ -551,8 +565,13 @@ def display_name(path: Path) -> str:
     return f"{p.parent.name}/{p.name}" if p.stem == "scan" and p.parent.name else p.name
 
 
-def add_material_removed(summary: ScanSummary, after_points, before, config: AnalysisConfig,
-                         before_source: str | None = None) -> None:
+def add_material_removed(
+    summary: ScanSummary,
+    after_points,
+    before,
+    config: AnalysisConfig,
+    before_source: str | None = None,
+) -> None:
     """Put the material removed since scan ``before`` (a path) into ``summary``."""
     from lfd_deburr.metrology.compare import material_removed
 
@@ -576,8 +595,14 @@ def add_material_removed(summary: ScanSummary, after_points, before, config: Ana
         )
 
 
-def analyse_scan_safely(path: str, label: str, config: AnalysisConfig, source: str | None = None,
-                        before=None, before_source: str | None = None):
+def analyse_scan_safely(
+    path: str,
+    label: str,
+    config: AnalysisConfig,
+    source: str | None = None,
+    before=None,
+    before_source: str | None = None,
+):
     """:func:`analyse_scan` for a worker process: an InputError comes back as data.
 
     ``InputError`` takes two constructor arguments, so it does not survive the trip back

@@ -14,11 +14,11 @@ import os
 import re
 import shutil
 import tempfile
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Callable
 
 from lfd_deburr import __version__
 from lfd_deburr._validation import positive_int
@@ -99,7 +99,7 @@ def _check_before(before, labels) -> dict:
     """``{label: path | (path, source)}`` as ``{label: (Path, source)}``, checked."""
     out = {}
     for label, item in (before or {}).items():
-        path, source = (item if isinstance(item, (tuple, list)) else (item, None))
+        path, source = item if isinstance(item, (tuple, list)) else (item, None)
         p = Path(path)
         if label not in labels:
             raise InputError("before", f"{label!r} is not the label of a scan in this report")
@@ -109,8 +109,13 @@ def _check_before(before, labels) -> dict:
     return out
 
 
-def _run(scans, config: AnalysisConfig, workers: int, on_done: Callable[[str], None] | None,
-         before: dict | None = None):
+def _run(
+    scans,
+    config: AnalysisConfig,
+    workers: int,
+    on_done: Callable[[str], None] | None,
+    before: dict | None = None,
+):
     before = before or {}
     results: dict[str, ScanSummary] = {}
     errors: list[tuple[str, str]] = []
@@ -134,8 +139,14 @@ def _run(scans, config: AnalysisConfig, workers: int, on_done: Callable[[str], N
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=min(workers, len(scans)), mp_context=ctx) as pool:
             futures = {
-                pool.submit(analyse_scan_safely, str(path), label, config, source,
-                            *before.get(label, (None, None))): label
+                pool.submit(
+                    analyse_scan_safely,
+                    str(path),
+                    label,
+                    config,
+                    source,
+                    *before.get(label, (None, None)),
+                ): label
                 for label, path, source in scans
             }
             for future in as_completed(futures):
@@ -238,7 +249,7 @@ def build_report(
         d = s.to_dict()
         d["deviation_file"] = deviation_file_name(i, s.label) if s.deviation_ply else None
         scan_docs.append(d)
-    created = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    created = datetime.now(UTC).isoformat(timespec="seconds")
     document = {
         "format": REPORT_FORMAT,
         "title": title,
@@ -262,17 +273,22 @@ def build_report(
         ],
         "removal_scale": rscale,
         "removal_maps": [
-            (s.label, s.before_source,
-             height_map_png(s.removal_map[0], s.removal_map[1], s.label, rscale, removal=True))
-            for s in summaries if s.removal_map
+            (
+                s.label,
+                s.before_source,
+                height_map_png(s.removal_map[0], s.removal_map[1], s.label, rscale, removal=True),
+            )
+            for s in summaries
+            if s.removal_map
         ],
         "profiles": profiles_png([(s.label, s.metrics["profile"]) for s in summaries]),
         "histogram": histogram_png(
             [(s.label, s.histogram_counts, s.histogram_edges) for s in summaries]
         ),
     }
-    page = render_html(table, document["scans"], images, cfg.to_dict(), created, __version__,
-                       document["warnings"])
+    page = render_html(
+        table, document["scans"], images, cfg.to_dict(), created, __version__, document["warnings"]
+    )
     files = {
         "report.json": (json.dumps(document, indent=2, allow_nan=False) + "\n").encode(),
         "report.csv": table.to_csv().encode(),

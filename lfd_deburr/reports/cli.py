@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import List, Optional
 
 import typer
 
@@ -106,61 +105,95 @@ def _labelled_scans(scans: list[Path], labels: list[str]) -> list[tuple[str, Pat
 
 
 def report(
-    scans: Optional[List[Path]] = typer.Argument(
-        None, help="Scan files (PLY, PCD, XYZ, CSV, NPY, E57, LAS/LAZ; mm; E57 in m is scaled). Label: the file stem, or the "
-        "folder name for …/NAME/scan.ply. Listed before the --label scans."
+    scans: list[Path] | None = typer.Argument(
+        None,
+        help="Scan files (PLY, PCD, XYZ, CSV, NPY, E57, LAS/LAZ; mm; E57 in m is scaled). Label: the file stem, or the "
+        "folder name for …/NAME/scan.ply. Listed before the --label scans.",
     ),
-    label: List[str] = typer.Option(
-        [], "--label", "-l", help="A labelled scan NAME=SCAN (repeatable); the first column "
-        "is the baseline of the % reductions."
+    label: list[str] = typer.Option(
+        [],
+        "--label",
+        "-l",
+        help="A labelled scan NAME=SCAN (repeatable); the first column "
+        "is the baseline of the % reductions.",
     ),
     out: Path = typer.Option(..., "--out", "-o", help="Report directory (created)."),
-    before: List[str] = typer.Option(
-        [], "--before", help="LABEL=SCAN: the scan of LABEL's part before its pass "
-        "(repeatable); the report adds the material removed (map and statistics)."
+    before: list[str] = typer.Option(
+        [],
+        "--before",
+        help="LABEL=SCAN: the scan of LABEL's part before its pass "
+        "(repeatable); the report adds the material removed (map and statistics).",
     ),
     reference: str = typer.Option("plane:z=0", "--reference", "-r", help=REFERENCE_HELP),
     icp: bool = typer.Option(False, "--icp", help="Register each scan to the mesh by ICP first."),
-    corners: Optional[str] = typer.Option(
-        None, help="ROI corners r1..r4 (thesis 6.1.1) as 'x,y,z;x,y,z;x,y,z;x,y,z' in mm; "
-        "r4 -> r2 is the scanning direction."
+    corners: str | None = typer.Option(
+        None,
+        help="ROI corners r1..r4 (thesis 6.1.1) as 'x,y,z;x,y,z;x,y,z;x,y,z' in mm; "
+        "r4 -> r2 is the scanning direction.",
     ),
-    scan_direction: Optional[str] = typer.Option(
+    scan_direction: str | None = typer.Option(
         None, help="Scanning direction 'x,y,z' (default: r4 -> r2, or +y without corners)."
     ),
-    z_margin: Optional[float] = typer.Option(None, help="ROI half-height about the corners' plane (mm)."),
-    outliers: Optional[str] = typer.Option(
+    z_margin: float | None = typer.Option(
+        None, help="ROI half-height about the corners' plane (mm)."
+    ),
+    outliers: str | None = typer.Option(
         None, help="Statistical outlier removal 'NEIGHBOURS,STD_RATIO', e.g. '20,2.0'."
     ),
-    voxel: Optional[float] = typer.Option(None, help="Voxel down-sampling edge (mm)."),
+    voxel: float | None = typer.Option(None, help="Voxel down-sampling edge (mm)."),
     bin_width: float = typer.Option(0.5, help="y-bin width of the δ(y), θ(y) profiles (mm)."),
-    line_width: Optional[float] = typer.Option(
+    line_width: float | None = typer.Option(
         None, help="y-bin width used as lines for the angular error (default: the scanner's lines)."
     ),
-    column_width: Optional[float] = typer.Option(
-        None, help="x-bin width used as columns for the angle along the feed (default: the "
-        "scanner's columns, else --bin-width)."
+    column_width: float | None = typer.Option(
+        None,
+        help="x-bin width used as columns for the angle along the feed (default: the "
+        "scanner's columns, else --bin-width).",
     ),
     desired_angle: float = typer.Option(0.0, help="Desired surface angle across x (deg)."),
     minimum_zone: bool = typer.Option(True, help="Compute the minimum-zone flatness."),
     units: str = typer.Option("mm", help="Units of the scan files (only mm)."),
     strict: bool = typer.Option(
-        False, "--strict", help="Refuse a scan holding NaN/inf points (default: drop and count them)."
+        False,
+        "--strict",
+        help="Refuse a scan holding NaN/inf points (default: drop and count them).",
     ),
-    tolerance: List[str] = typer.Option([], "--tolerance", "-t", help=TOLERANCE_HELP),
+    tolerance: list[str] = typer.Option([], "--tolerance", "-t", help=TOLERANCE_HELP),
     deviations: bool = typer.Option(
         True, help="Write deviation-NN-LABEL.ply per scan (scalar field 'deviation', mm)."
     ),
     title: str = typer.Option("", help="Profile name for the table, e.g. 'Straight 450 µm'."),
-    workers: int = typer.Option(1, "--workers", "-w", help="Scans analysed in parallel (processes)."),
+    workers: int = typer.Option(
+        1, "--workers", "-w", help="Scans analysed in parallel (processes)."
+    ),
     overwrite: bool = typer.Option(False, help="Replace an existing report directory."),
 ) -> None:
     """Form-error report of labelled scans: report.html, report.json, report.csv (mm, deg)."""
     try:
         passed = _report(
-            scans or [], label, out, before, reference, icp, corners, scan_direction, z_margin,
-            outliers, voxel, bin_width, line_width, column_width, desired_angle, minimum_zone,
-            units, strict, tolerance, deviations, title, workers, overwrite,
+            scans or [],
+            label,
+            out,
+            before,
+            reference,
+            icp,
+            corners,
+            scan_direction,
+            z_margin,
+            outliers,
+            voxel,
+            bin_width,
+            line_width,
+            column_width,
+            desired_angle,
+            minimum_zone,
+            units,
+            strict,
+            tolerance,
+            deviations,
+            title,
+            workers,
+            overwrite,
         )
     except InputError as exc:
         print(f"error: {exc}".replace("\n", " "), file=sys.stderr)
@@ -170,9 +203,29 @@ def report(
 
 
 def _report(
-    scans, label, out, before, reference, icp, corners, scan_direction, z_margin, outliers, voxel,
-    bin_width, line_width, column_width, desired_angle, minimum_zone, units, strict, tolerance,
-    deviations, title, workers, overwrite,
+    scans,
+    label,
+    out,
+    before,
+    reference,
+    icp,
+    corners,
+    scan_direction,
+    z_margin,
+    outliers,
+    voxel,
+    bin_width,
+    line_width,
+    column_width,
+    desired_angle,
+    minimum_zone,
+    units,
+    strict,
+    tolerance,
+    deviations,
+    title,
+    workers,
+    overwrite,
 ) -> None:
     from concurrent.futures.process import BrokenProcessPool
 
@@ -194,7 +247,9 @@ def _report(
     config = AnalysisConfig(
         reference=parse_reference(reference, icp),
         corners=None if corners is None else parse_corners(corners),
-        scan_direction=None if scan_direction is None else _floats(scan_direction, "--scan-direction", 3),
+        scan_direction=None
+        if scan_direction is None
+        else _floats(scan_direction, "--scan-direction", 3),
         z_margin=z_margin,
         outlier_neighbours=neighbours,
         outlier_std_ratio=ratio,
@@ -241,7 +296,9 @@ def _report(
                 on_scan_done=lambda name: progress.update(task, advance=1, description=name),
             )
         except BrokenProcessPool:
-            raise InputError("--workers", "a worker process died (out of memory?); try fewer workers") from None
+            raise InputError(
+                "--workers", "a worker process died (out of memory?); try fewer workers"
+            ) from None
 
     for line in result.document["warnings"]:
         print(f"warning: {line}", file=sys.stderr)
@@ -251,17 +308,26 @@ def _report(
         table.add_column(name, justify="right")
     for row in result.table.rows:
         # escape(): rich would take "[mm]" for a style tag and print nothing.
-        table.add_row(escape(f"{row.group} {row.statistic} [{row.unit}]"),
-                      *("—" if v is None else f"{v:.4g}" for v in row.values))
+        table.add_row(
+            escape(f"{row.group} {row.statistic} [{row.unit}]"),
+            *("—" if v is None else f"{v:.4g}" for v in row.values),
+        )
     for row in result.table.extra_rows:
         if row.unit:
-            table.add_row(escape(f"{row.group} {row.statistic} [{row.unit}]"),
-                          *("—" if v is None else f"{v:.4g}" for v in row.values))
+            table.add_row(
+                escape(f"{row.group} {row.statistic} [{row.unit}]"),
+                *("—" if v is None else f"{v:.4g}" for v in row.values),
+            )
     for row in result.table.tolerance_rows:
-        name = ("PASS/FAIL overall" if row.limit is None
-                else f"tolerance {row.key} ≤ {row.limit:g} [{row.unit}]")
+        name = (
+            "PASS/FAIL overall"
+            if row.limit is None
+            else f"tolerance {row.key} ≤ {row.limit:g} [{row.unit}]"
+        )
         table.add_row(escape(name), *("PASS" if ok else "FAIL" for ok in row.passes))
     Console().print(table)
-    print(f"report written to {result.out_dir}/ (report.html, report.json, report.csv"
-          f"{', deviation PLYs' if deviations else ''})")
+    print(
+        f"report written to {result.out_dir}/ (report.html, report.json, report.csv"
+        f"{', deviation PLYs' if deviations else ''})"
+    )
     return result.document["pass"]

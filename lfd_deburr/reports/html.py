@@ -75,13 +75,11 @@ def _table_html(table: ComparisonTable) -> str:
             css = "" if r is None else ("better" if r > 0 else "worse")
             sign = "" if r is None or r < 0 else "+"
             red = "—" if r is None else f"{r:.1f}"
-            cells.append(
-                f'<td>{_fmt(v)}<span class="red {css}">{sign}{red} %</span></td>'
-            )
+            cells.append(f'<td>{_fmt(v)}<span class="red {css}">{sign}{red} %</span></td>')
         body.append("<tr>" + "".join(cells) + "</tr>")
     return (
         '<div class="scroll"><table id="comparison">'
-        f'<thead>{head}</thead><tbody>{"".join(body)}</tbody></table></div>'
+        f"<thead>{head}</thead><tbody>{''.join(body)}</tbody></table></div>"
     )
 
 
@@ -103,15 +101,17 @@ def _extra_html(table: ComparisonTable) -> str:
         )
     return (
         f'<div class="scroll"><table id="extra"><thead>{head}</thead>'
-        f'<tbody>{"".join(rows)}</tbody></table></div>'
+        f"<tbody>{''.join(rows)}</tbody></table></div>"
     )
 
 
 def _tolerance_html(table: ComparisonTable) -> str:
     e = html.escape
     if not table.tolerance_rows:
-        return ('<p class="meta">No tolerances given: no PASS/FAIL (set them with '
-                '<code>--tolerance NAME=LIMIT</code> or <code>AnalysisConfig.tolerances</code>).</p>')
+        return (
+            '<p class="meta">No tolerances given: no PASS/FAIL (set them with '
+            "<code>--tolerance NAME=LIMIT</code> or <code>AnalysisConfig.tolerances</code>).</p>"
+        )
     head = (
         '<tr><th class="left">Tolerance</th><th>Limit</th><th class="left">Unit</th>'
         + "".join(f"<th>{e(label)}</th>" for label in table.labels)
@@ -126,10 +126,14 @@ def _tolerance_html(table: ComparisonTable) -> str:
             cells.append(f'<td class="{word.lower()}">{shown}<b>{word}</b></td>')
         limit = "" if row.limit is None else f"≤ {_fmt(row.limit)}"
         name = "Overall" if row.limit is None else row.description
-        rows.append(f'<tr><td class="stat">{e(name)}</td><td>{limit}</td>'
-                    f'<td class="stat">{e(row.unit)}</td>{"".join(cells)}</tr>')
-    return (f'<div class="scroll"><table id="tolerances"><thead>{head}</thead>'
-            f'<tbody>{"".join(rows)}</tbody></table></div>')
+        rows.append(
+            f'<tr><td class="stat">{e(name)}</td><td>{limit}</td>'
+            f'<td class="stat">{e(row.unit)}</td>{"".join(cells)}</tr>'
+        )
+    return (
+        f'<div class="scroll"><table id="tolerances"><thead>{head}</thead>'
+        f"<tbody>{''.join(rows)}</tbody></table></div>"
+    )
 
 
 _SETTING_NAMES = {
@@ -169,18 +173,28 @@ def _reference_text(ref: dict) -> str:
     kind = ref.get("type")
     if kind == "plane":
         src = ref.get("source", "given")
-        how = {"given": "given", "lsq": "least-squares fit to the cleaned scan",
-               "ransac": "RANSAC fit to the cleaned scan"}.get(src, src)
+        how = {
+            "given": "given",
+            "lsq": "least-squares fit to the cleaned scan",
+            "ransac": "RANSAC fit to the cleaned scan",
+        }.get(src, src)
+
         def term(v, suffix):
             sign = "−" if v < 0 else "+"
             return f" {sign} {_fmt(abs(v))}{suffix}"
 
-        return (f"plane z = {_fmt(ref['a'])}·x{term(ref['b'], '·y')}{term(ref['c'], '')} mm "
-                f"({how})").replace("= -", "= −")
+        return (
+            f"plane z = {_fmt(ref['a'])}·x{term(ref['b'], '·y')}{term(ref['c'], '')} mm ({how})"
+        ).replace("= -", "= −")
     if kind == "fit":
         region = ref.get("region")
-        where = "the whole cleaned scan" if region is None else (
-            f"x {_fmt(region[0])}…{_fmt(region[1])}, y {_fmt(region[2])}…{_fmt(region[3])} mm")
+        where = (
+            "the whole cleaned scan"
+            if region is None
+            else (
+                f"x {_fmt(region[0])}…{_fmt(region[1])}, y {_fmt(region[2])}…{_fmt(region[3])} mm"
+            )
+        )
         return f"plane fitted per scan ({ref.get('method')}) on {where}"
     if kind == "mesh":
         from pathlib import Path
@@ -192,8 +206,10 @@ def _reference_text(ref: dict) -> str:
 
 def _settings_html(settings: dict) -> str:
     e = html.escape
-    rows = [f'<tr><td class="stat">reference</td><td class="stat">'
-            f'{e(_reference_text(settings.get("reference") or {}))}</td><td class="stat"></td></tr>']
+    rows = [
+        f'<tr><td class="stat">reference</td><td class="stat">'
+        f'{e(_reference_text(settings.get("reference") or {}))}</td><td class="stat"></td></tr>'
+    ]
     for key, (name, unit) in _SETTING_NAMES.items():
         if key not in settings:
             continue
@@ -202,24 +218,35 @@ def _settings_html(settings: dict) -> str:
             continue
         text = _value_text(value)
         if value is None and key in ("line_width", "column_width"):
-            text = "the scanner's own lines" if key == "line_width" else "the scanner's own columns, else the y-bin width"
+            text = (
+                "the scanner's own lines"
+                if key == "line_width"
+                else "the scanner's own columns, else the y-bin width"
+            )
         if value is None and key == "scan_direction":
             text = "r4 → r2 of the corners, else +y"
         if value is None and key in ("corners", "z_margin"):
             text = "whole scan" if key == "corners" else "unbounded"
-        rows.append(f'<tr><td class="stat">{e(name)}</td><td class="stat">{e(text)}</td>'
-                    f'<td class="stat">{e(unit)}</td></tr>')
+        rows.append(
+            f'<tr><td class="stat">{e(name)}</td><td class="stat">{e(text)}</td>'
+            f'<td class="stat">{e(unit)}</td></tr>'
+        )
     tol = settings.get("tolerances") or {}
     if tol:
         from lfd_deburr.reports.analysis import TOLERANCES
 
         for key, limit in tol.items():
             desc, unit = TOLERANCES[key]
-            rows.append(f'<tr><td class="stat">tolerance: {e(desc)}</td><td class="stat">≤ '
-                        f'{_fmt(limit)}</td><td class="stat">{e(unit)}</td></tr>')
-    return ('<table id="settings"><thead><tr><th class="left">Setting</th><th class="left">'
-            'Value</th><th class="left">Unit</th></tr></thead><tbody>'
-            + "".join(rows) + "</tbody></table>")
+            rows.append(
+                f'<tr><td class="stat">tolerance: {e(desc)}</td><td class="stat">≤ '
+                f'{_fmt(limit)}</td><td class="stat">{e(unit)}</td></tr>'
+            )
+    return (
+        '<table id="settings"><thead><tr><th class="left">Setting</th><th class="left">'
+        'Value</th><th class="left">Unit</th></tr></thead><tbody>'
+        + "".join(rows)
+        + "</tbody></table>"
+    )
 
 
 def render_html(
@@ -278,9 +305,11 @@ def render_html(
         for s in scans
     )
     vmax = images.get("deviation_scale", 0.0)
-    scale = (f"Colour scale (the same for every scan): blue −{_fmt(vmax)} mm (below the "
-             f"reference) — white 0 — red +{_fmt(vmax)} mm (material left above it); "
-             "diverging map RdBu, each cell the mean e of its points, grey where no point fell.")
+    scale = (
+        f"Colour scale (the same for every scan): blue −{_fmt(vmax)} mm (below the "
+        f"reference) — white 0 — red +{_fmt(vmax)} mm (material left above it); "
+        "diverging map RdBu, each cell the mean e of its points, grey where no point fell."
+    )
     maps = "".join(
         f"<figure class='deviation-map'>{_img(png, f'deviation map {label}')}"
         f"<figcaption>Deviation map, {e(label)}: e = z − z_ref (mm). {e(scale)}</figcaption>"
@@ -290,24 +319,37 @@ def render_html(
     removal = ""
     if images.get("removal_maps"):
         rmax = images.get("removal_scale", 0.0)
-        rscale = (f"Colour scale (the same for every comparison): red +{_fmt(rmax)} mm "
-                  f"(material removed) — white 0 — blue −{_fmt(rmax)} mm (surface higher "
-                  "after than before); each cell the mean r of its points.")
-        removal = "<h2>Material removed (before → after)</h2>" + "".join(
-            f"<figure class='removal-map'>{_img(png, f'material removed {label}')}"
-            f"<figcaption>Material removed, {e(label)}: r = z_before − z_after (mm), "
-            f"before scan {e(bsrc)}, height of the before surface from a least-squares "
-            f"plane through its 8 nearest points. {e(rscale)}</figcaption></figure>"
-            for label, bsrc, png in images["removal_maps"]
-        ) + ('<p class="meta">Its statistics are the "Material removed" rows of the table '
-             "above.</p>")
+        rscale = (
+            f"Colour scale (the same for every comparison): red +{_fmt(rmax)} mm "
+            f"(material removed) — white 0 — blue −{_fmt(rmax)} mm (surface higher "
+            "after than before); each cell the mean r of its points."
+        )
+        removal = (
+            "<h2>Material removed (before → after)</h2>"
+            + "".join(
+                f"<figure class='removal-map'>{_img(png, f'material removed {label}')}"
+                f"<figcaption>Material removed, {e(label)}: r = z_before − z_after (mm), "
+                f"before scan {e(bsrc)}, height of the before surface from a least-squares "
+                f"plane through its 8 nearest points. {e(rscale)}</figcaption></figure>"
+                for label, bsrc, png in images["removal_maps"]
+            )
+            + (
+                '<p class="meta">Its statistics are the "Material removed" rows of the table '
+                "above.</p>"
+            )
+        )
     warn = ""
     if warnings:
-        warn = ('<div class="warn" id="warnings"><b>Warnings</b><ul>'
-                + "".join(f"<li>{e(w)}</li>" for w in warnings) + "</ul></div>")
-    floor = ("published reference values for an “almost flat surface” (the best surface the "
-             "original cell achieved): STD 0.0096 mm and 0.0172°")
-    title = (' — ' + e(table.title)) if table.title else ''
+        warn = (
+            '<div class="warn" id="warnings"><b>Warnings</b><ul>'
+            + "".join(f"<li>{e(w)}</li>" for w in warnings)
+            + "</ul></div>"
+        )
+    floor = (
+        "published reference values for an “almost flat surface” (the best surface the "
+        "original cell achieved): STD 0.0096 mm and 0.0172°"
+    )
+    title = (" — " + e(table.title)) if table.title else ""
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
 <meta name="viewport" content="width=device-width, initial-scale=1">

@@ -6,6 +6,7 @@ import io
 
 import matplotlib
 import numpy as np
+
 # Figures are made directly, not through pyplot: no global figure registry to close, no
 # backend to select (savefig renders PNG with Agg), and ~0.3 s less start-up for the CLI.
 from matplotlib.figure import Figure
@@ -45,8 +46,9 @@ def deviation_scale(grids) -> float:
     return vmax if vmax > 0 else 1e-3
 
 
-def height_map_png(grid: np.ndarray, extent, label: str, vmax: float | None = None,
-                   removal: bool = False) -> bytes:
+def height_map_png(
+    grid: np.ndarray, extent, label: str, vmax: float | None = None, removal: bool = False
+) -> bytes:
     """Deviation map: mean e(x, y) per cell of one scan (mm), y (feed) horizontal.
 
     Parameters

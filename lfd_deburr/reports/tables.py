@@ -187,17 +187,32 @@ def _tolerance_rows(tolerances: list) -> list:
     rows = []
     for key in tolerances[0]["checks"]:
         checks = [t["checks"][key] for t in tolerances]
-        rows.append(ToleranceRow(
-            key, TOLERANCES[key][0], checks[0]["unit"], checks[0]["limit"],
-            [c["value"] for c in checks], [c["pass"] for c in checks],
-        ))
-    rows.append(ToleranceRow("overall", "every tolerance met", "", None,
-                             [None] * len(tolerances), [t["pass"] for t in tolerances]))
+        rows.append(
+            ToleranceRow(
+                key,
+                TOLERANCES[key][0],
+                checks[0]["unit"],
+                checks[0]["limit"],
+                [c["value"] for c in checks],
+                [c["pass"] for c in checks],
+            )
+        )
+    rows.append(
+        ToleranceRow(
+            "overall",
+            "every tolerance met",
+            "",
+            None,
+            [None] * len(tolerances),
+            [t["pass"] for t in tolerances],
+        )
+    )
     return rows
 
 
-def comparison_table(labels: list[str], metrics: list[dict], title: str = "",
-                     tolerances: list | None = None) -> ComparisonTable:
+def comparison_table(
+    labels: list[str], metrics: list[dict], title: str = "", tolerances: list | None = None
+) -> ComparisonTable:
     """Build the comparison table.
 
     Parameters
@@ -217,7 +232,13 @@ def comparison_table(labels: list[str], metrics: list[dict], title: str = "",
     """
     rows = [_make_row(s, metrics, True) for s in THESIS_ROWS + ALONG_ROWS]
     extra = [_make_row(s, metrics, s[3] != "") for s in EXTRA_ROWS]
-    extra = [r for r in extra
-             if r.group not in _OPTIONAL_GROUPS or any(v is not None for v in r.values)]
-    return ComparisonTable(title=title, labels=list(labels), rows=rows, extra_rows=extra,
-                           tolerance_rows=_tolerance_rows(tolerances or []))
+    extra = [
+        r for r in extra if r.group not in _OPTIONAL_GROUPS or any(v is not None for v in r.values)
+    ]
+    return ComparisonTable(
+        title=title,
+        labels=list(labels),
+        rows=rows,
+        extra_rows=extra,
+        tolerance_rows=_tolerance_rows(tolerances or []),
+    )

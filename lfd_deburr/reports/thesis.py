@@ -17,8 +17,10 @@ __all__ = ["THESIS_TABLES", "THESIS_BASELINES", "ALMOST_FLAT", "thesis_figures"]
 
 
 def _stats(lm, ls, lr, am, as_, ar):
-    return {"linear": {"mean": lm, "std": ls, "rms": lr},
-            "angular": {"mean": am, "std": as_, "rms": ar}}
+    return {
+        "linear": {"mean": lm, "std": ls, "rms": lr},
+        "angular": {"mean": am, "std": as_, "rms": ar},
+    }
 
 
 #: Table 7.1: the best surface the thesis's setup achieves (many passes), the noise floor.
@@ -53,10 +55,16 @@ THESIS_TABLES: dict[str, dict[str, dict]] = {
 #: Tables 7.7–7.8 (Donder's cell, not profile-specific): RMS of form (mm) and the surface
 #: angle over eight lines, mean and STD (deg).
 THESIS_BASELINES: dict[str, dict] = {
-    "PID": {"linear": {"rms": 0.042}, "angular": {"mean": -0.119, "std": 0.035},
-            "note": "PID, Fn = 7.5 N (Tables 7.7-7.8)"},
-    "ADRC": {"linear": {"rms": 0.065}, "angular": {"mean": -0.131, "std": 0.031},
-             "note": "ADRC, Fn = 7.5 N (Tables 7.7-7.8)"},
+    "PID": {
+        "linear": {"rms": 0.042},
+        "angular": {"mean": -0.119, "std": 0.035},
+        "note": "PID, Fn = 7.5 N (Tables 7.7-7.8)",
+    },
+    "ADRC": {
+        "linear": {"rms": 0.065},
+        "angular": {"mean": -0.131, "std": 0.031},
+        "note": "ADRC, Fn = 7.5 N (Tables 7.7-7.8)",
+    },
 }
 
 

@@ -1,8 +1,8 @@
 """``lfd-deburr simulate``: machine a profile in the simulated cell, write a deflection dataset.
 
-    lfd-deburr simulate --profile straight --depth 0.45 --out runs/straight-450
-    lfd-deburr simulate --profile ramped --policy pid --seed 7 --out runs/ramped-pid
-    lfd-deburr simulate --calibration-set --out data/samples --log-every 10
+lfd-deburr simulate --profile straight --depth 0.45 --out runs/straight-450
+lfd-deburr simulate --profile ramped --policy pid --seed 7 --out runs/ramped-pid
+lfd-deburr simulate --calibration-set --out data/samples --log-every 10
 """
 
 from __future__ import annotations
@@ -54,17 +54,30 @@ def make_sim_policy(name: str, dt: float, config, params: dict):
     if name == "ideal":
         return IdealCompensator(config, dt=dt, **params)
     if name not in BASELINES:
-        raise InputError("policy", f"unknown policy {name!r}; choose none, ideal or one of "
-                         f"{', '.join(BASELINES)}")
+        raise InputError(
+            "policy",
+            f"unknown policy {name!r}; choose none, ideal or one of {', '.join(BASELINES)}",
+        )
     try:
         return BASELINES[name](dt=dt, **params)
     except TypeError as exc:
         raise InputError("param", f"bad parameters for {name!r}: {exc}") from None
 
 
-def _run_one(name: str, profile_name: str, profile_params: dict, policy_name: str,
-             policy_params: dict, config, seed: int, out: Path, log_every: int,
-             pre_scan: bool, progress, task) -> dict:
+def _run_one(
+    name: str,
+    profile_name: str,
+    profile_params: dict,
+    policy_name: str,
+    policy_params: dict,
+    config,
+    seed: int,
+    out: Path,
+    log_every: int,
+    pre_scan: bool,
+    progress,
+    task,
+) -> dict:
     from lfd_deburr.sim.dataset import write_deflection_dataset
     from lfd_deburr.sim.profiles import make_profile
     from lfd_deburr.sim.runner import run_pass
@@ -82,37 +95,58 @@ def _run_one(name: str, profile_name: str, profile_params: dict, policy_name: st
     write_deflection_dataset(result, out, name, params, log_every)
     metrics = plane_form_error(result.scan)
     on = result.on_material()
-    return {"name": name, "folder": str(out), "mean_fn": float(result.log.fn[on].mean()),
-            **metrics}
+    return {"name": name, "folder": str(out), "mean_fn": float(result.log.fn[on].mean()), **metrics}
 
 
 def simulate(
-    profile: str = typer.Option("straight", help="straight, ramped, trapezoidal, sinusoidal, "
-                                "random_burrs, large_upsets or scallops."),
-    depth: float = typer.Option(None, help="Profile depth h0 (mm); the profile's default "
-                                "when omitted (0.45; 0.40 sinusoidal)."),
+    profile: str = typer.Option(
+        "straight",
+        help="straight, ramped, trapezoidal, sinusoidal, random_burrs, large_upsets or scallops.",
+    ),
+    depth: float = typer.Option(
+        None,
+        help="Profile depth h0 (mm); the profile's default when omitted (0.45; 0.40 sinusoidal).",
+    ),
     length: float = typer.Option(None, help="Workpiece length along the feed (mm)."),
     width: float = typer.Option(None, help="Width of cut (mm)."),
-    profile_param: list[str] = typer.Option([], "--profile-param", help="More profile "
-                                            "parameters, KEY=VALUE (e.g. period=10)."),
-    policy: str = typer.Option("none", help="none (standard process), pid, adrc, switching, "
-                               "admittance, or ideal (knows the true deflection)."),
-    policy_param: list[str] = typer.Option([], "--policy-param", help="Policy gains, "
-                                           "KEY=VALUE (e.g. force_ref=20)."),
-    param: list[str] = typer.Option([], "--param", help="Simulator parameters, KEY=VALUE "
-                                    "(any SimConfig field, e.g. stiffness=250)."),
+    profile_param: list[str] = typer.Option(
+        [], "--profile-param", help="More profile parameters, KEY=VALUE (e.g. period=10)."
+    ),
+    policy: str = typer.Option(
+        "none",
+        help="none (standard process), pid, adrc, switching, "
+        "admittance, or ideal (knows the true deflection).",
+    ),
+    policy_param: list[str] = typer.Option(
+        [], "--policy-param", help="Policy gains, KEY=VALUE (e.g. force_ref=20)."
+    ),
+    param: list[str] = typer.Option(
+        [],
+        "--param",
+        help="Simulator parameters, KEY=VALUE (any SimConfig field, e.g. stiffness=250).",
+    ),
     seed: int = typer.Option(0, help="Seed of the force noise and the scanner."),
-    out: Path = typer.Option(..., help="Output folder (the dataset; with --calibration-set, "
-                             "the parent of one folder per run)."),
+    out: Path = typer.Option(
+        ...,
+        help="Output folder (the dataset; with --calibration-set, "
+        "the parent of one folder per run).",
+    ),
     name: str = typer.Option(None, help="Dataset name (default: the folder's name)."),
     log_every: int = typer.Option(1, help="Write one control cycle in N to forces.csv."),
     pre_scan: bool = typer.Option(False, help="Also scan before machining (pre_scan.ply)."),
-    calibration_set: bool = typer.Option(False, "--calibration-set", help="Write the "
-                                         "standard sample set (ramp-450, straight-450, "
-                                         "ramped-450, trapezoidal-450, sinusoidal-400)."),
-    calibration: Path = typer.Option(None, help="Cell calibration profile (TOML): the "
-                                     "simulated cell takes its tool offset and scan line "
-                                     "spacing (--param still overrides)."),
+    calibration_set: bool = typer.Option(
+        False,
+        "--calibration-set",
+        help="Write the "
+        "standard sample set (ramp-450, straight-450, "
+        "ramped-450, trapezoidal-450, sinusoidal-400).",
+    ),
+    calibration: Path = typer.Option(
+        None,
+        help="Cell calibration profile (TOML): the "
+        "simulated cell takes its tool offset and scan line "
+        "spacing (--param still overrides).",
+    ),
 ) -> None:
     """Machine a profile in the simulated cell and write a deflection dataset folder."""
     from rich.console import Console
@@ -147,14 +181,32 @@ def simulate(
                     prof_params[key] = value
             runs.append((name or out.name, profile, prof_params, seed, out))
         rows = []
-        with Progress(TextColumn("{task.description}"), BarColumn(),
-                      TextColumn("{task.completed}/{task.total} cycles"), TimeElapsedColumn(),
-                      console=console, transient=False) as progress:
+        with Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            TextColumn("{task.completed}/{task.total} cycles"),
+            TimeElapsedColumn(),
+            console=console,
+            transient=False,
+        ) as progress:
             task = progress.add_task("simulate", total=None)
             for run_name, prof, prof_params, run_seed, folder in runs:
-                rows.append(_run_one(run_name, prof, prof_params, policy, policy_params,
-                                     config, run_seed, folder, log_every, pre_scan,
-                                     progress, task))
+                rows.append(
+                    _run_one(
+                        run_name,
+                        prof,
+                        prof_params,
+                        policy,
+                        policy_params,
+                        config,
+                        run_seed,
+                        folder,
+                        log_every,
+                        pre_scan,
+                        progress,
+                        task,
+                    )
+                )
     except InputError as exc:
         console.print(f"[red]error:[/red] {exc}")
         raise typer.Exit(2) from None
@@ -162,6 +214,11 @@ def simulate(
     for col in ("dataset", "mean Fn [N]", "mean e [mm]", "RMS e [mm]", "mean angle [deg]"):
         table.add_column(col)
     for r in rows:
-        table.add_row(r["folder"], f"{r['mean_fn']:.2f}", f"{r['linear_mean']:.4f}",
-                      f"{r['linear_rms']:.4f}", f"{r['angle_mean']:.4f}")
+        table.add_row(
+            r["folder"],
+            f"{r['mean_fn']:.2f}",
+            f"{r['linear_mean']:.4f}",
+            f"{r['linear_rms']:.4f}",
+            f"{r['angle_mean']:.4f}",
+        )
     console.print(table)

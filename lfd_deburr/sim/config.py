@@ -122,26 +122,39 @@ class SimConfig:
 
     def __post_init__(self) -> None:
         checks = {
-            "feed": positive_float, "dt": positive_float, "k_c": positive_float,
-            "friction": nonnegative_float, "stiffness": positive_float,
-            "stiffness_quadratic": nonnegative_float, "angular_compliance": finite_float,
-            "force_noise": nonnegative_float, "sensor_lag": nonnegative_float,
-            "wear_rate": nonnegative_float, "lead_in": nonnegative_float,
-            "tool_offset_x": finite_float, "tool_offset_z": finite_float,
-            "roughness": nonnegative_float, "scanner_noise": nonnegative_float,
-            "scan_line_spacing": positive_float, "scan_point_spacing": positive_float,
+            "feed": positive_float,
+            "dt": positive_float,
+            "k_c": positive_float,
+            "friction": nonnegative_float,
+            "stiffness": positive_float,
+            "stiffness_quadratic": nonnegative_float,
+            "angular_compliance": finite_float,
+            "force_noise": nonnegative_float,
+            "sensor_lag": nonnegative_float,
+            "wear_rate": nonnegative_float,
+            "lead_in": nonnegative_float,
+            "tool_offset_x": finite_float,
+            "tool_offset_z": finite_float,
+            "roughness": nonnegative_float,
+            "scanner_noise": nonnegative_float,
+            "scan_line_spacing": positive_float,
+            "scan_point_spacing": positive_float,
             "fixed_point_tol": positive_float,
         }
         for name, check in checks.items():
             object.__setattr__(self, name, check(getattr(self, name), name))
         object.__setattr__(self, "n_x", positive_int(self.n_x, "n_x", minimum=3))
         if self.removal_parameter is not None:
-            object.__setattr__(self, "removal_parameter",
-                               positive_float(self.removal_parameter, "removal_parameter"))
+            object.__setattr__(
+                self,
+                "removal_parameter",
+                positive_float(self.removal_parameter, "removal_parameter"),
+            )
         if abs(self.angular_compliance) * 1000.0 >= 45.0:
             # 1 kN would tilt the tool by 45°: not a compliance, a typo (rad vs deg?)
-            raise InputError("angular_compliance",
-                             f"{self.angular_compliance} deg/N is implausibly large")
+            raise InputError(
+                "angular_compliance", f"{self.angular_compliance} deg/N is implausibly large"
+            )
 
     # -- derived -----------------------------------------------------------------------
     def cutting_stiffness(self, width: float) -> float:
@@ -154,8 +167,11 @@ class SimConfig:
         """Raise unless a pass of ``length`` mm (plus lead-in) lasts more than one cycle."""
         duration = (length + self.lead_in) / self.feed
         if self.dt >= duration:
-            raise InputError("dt", f"must be shorter than one pass: dt = {self.dt} s but "
-                             f"(length + lead_in) / feed = {duration:g} s")
+            raise InputError(
+                "dt",
+                f"must be shorter than one pass: dt = {self.dt} s but "
+                f"(length + lead_in) / feed = {duration:g} s",
+            )
 
     def n_cycles(self, length: float) -> int:
         """Control cycles of one pass over ``length`` mm after the lead-in."""

@@ -33,8 +33,13 @@ STANDARD_SET: dict[str, tuple[str, dict, int]] = {
 }
 
 
-def manifest_for(result: PassResult, name: str, policy_params: dict | None = None,
-                 log_every: int = 1, pre_scan: bool = False) -> dict:
+def manifest_for(
+    result: PassResult,
+    name: str,
+    policy_params: dict | None = None,
+    log_every: int = 1,
+    pre_scan: bool = False,
+) -> dict:
     """The ``manifest.json`` content of a pass (a JSON-serialisable dict).
 
     Parameters
@@ -84,8 +89,13 @@ def manifest_for(result: PassResult, name: str, policy_params: dict | None = Non
     return manifest
 
 
-def write_deflection_dataset(result: PassResult, folder: str | os.PathLike, name: str,
-                             policy_params: dict | None = None, log_every: int = 1) -> Path:
+def write_deflection_dataset(
+    result: PassResult,
+    folder: str | os.PathLike,
+    name: str,
+    policy_params: dict | None = None,
+    log_every: int = 1,
+) -> Path:
     """Write ``result`` as a deflection dataset in ``folder`` (created); return the folder.
 
     Parameters

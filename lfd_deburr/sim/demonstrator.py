@@ -38,8 +38,14 @@ from lfd_deburr.sim.plant import ForceSensor, Plant
 from lfd_deburr.sim.profiles import Profile
 from lfd_deburr.skills.demonstration import Demonstration
 
-__all__ = ["ExpertConfig", "bumpy_stock", "demonstrate", "demonstration_set", "execute_skill",
-           "SAMPLE_SET"]
+__all__ = [
+    "ExpertConfig",
+    "bumpy_stock",
+    "demonstrate",
+    "demonstration_set",
+    "execute_skill",
+    "SAMPLE_SET",
+]
 
 #: Minimum fraction of the nominal removal rate's force at a standstill (see module doc).
 _MIN_SPEED_FRACTION = 0.2
@@ -89,17 +95,36 @@ class ExpertConfig:
     stop_tolerance: float = 0.005
 
     def __post_init__(self):
-        for name in ("feed", "set_depth", "decel_distance", "reaction_lag", "hand_lag",
-                     "depth_lag", "variability_time", "stop_tolerance"):
+        for name in (
+            "feed",
+            "set_depth",
+            "decel_distance",
+            "reaction_lag",
+            "hand_lag",
+            "depth_lag",
+            "variability_time",
+            "stop_tolerance",
+        ):
             positive_float(getattr(self, name), name)
-        for name in ("feed_sensitivity", "depth_sensitivity", "speed_variability",
-                     "depth_variability", "position_noise"):
+        for name in (
+            "feed_sensitivity",
+            "depth_sensitivity",
+            "speed_variability",
+            "depth_variability",
+            "position_noise",
+        ):
             nonnegative_float(getattr(self, name), name)
 
 
-def bumpy_stock(set_depth: float = 0.3, length: float = 20.0, width: float = 8.0,
-                n_bumps: int = 3, bump_height=(0.04, 0.16), bump_width=(0.6, 1.6),
-                seed: int = 0) -> Profile:
+def bumpy_stock(
+    set_depth: float = 0.3,
+    length: float = 20.0,
+    width: float = 8.0,
+    n_bumps: int = 3,
+    bump_height=(0.04, 0.16),
+    bump_width=(0.6, 1.6),
+    seed: int = 0,
+) -> Profile:
     """Stock of constant excess ``set_depth`` with ``n_bumps`` Gaussian burrs on top.
 
     Parameters
@@ -131,8 +156,15 @@ def bumpy_stock(set_depth: float = 0.3, length: float = 20.0, width: float = 8.0
         a = rng.uniform(*bump_height)
         s = rng.uniform(*bump_width)
         h += a * np.exp(-0.5 * ((ys - c) / s) ** 2)
-    params = {"set_depth": set_depth, "length": length, "width": width, "n_bumps": int(n_bumps),
-              "bump_height": list(bump_height), "bump_width": list(bump_width), "seed": seed}
+    params = {
+        "set_depth": set_depth,
+        "length": length,
+        "width": width,
+        "n_bumps": int(n_bumps),
+        "bump_height": list(bump_height),
+        "bump_width": list(bump_width),
+        "seed": seed,
+    }
     return Profile("bumpy", float(h.max()), length, width, ys, h, params)
 
 
@@ -157,6 +189,7 @@ def _height_lookup(profile: Profile):
         i = min(bisect.bisect_right(ys, y) - 1, last - 1)
         w = (y - ys[i]) / (ys[i + 1] - ys[i])
         return hs[i] + (hs[i + 1] - hs[i]) * w
+
     return height
 
 
@@ -165,9 +198,16 @@ def _reference_force(plant: Plant, set_depth: float) -> float:
     return plant.solve_force(set_depth, 0.0, 0.0, 0.0, plant.k_c)
 
 
-def demonstrate(profile: Profile, start: float = 0.0, goal: float | None = None,
-                expert: ExpertConfig | None = None, config: SimConfig | None = None,
-                seed: int = 0, log_every: int = 5, name: str = "demo") -> Demonstration:
+def demonstrate(
+    profile: Profile,
+    start: float = 0.0,
+    goal: float | None = None,
+    expert: ExpertConfig | None = None,
+    config: SimConfig | None = None,
+    seed: int = 0,
+    log_every: int = 5,
+    name: str = "demo",
+) -> Demonstration:
     """Simulate one expert pass over ``profile`` from ``start`` to ``goal`` (mm along y).
 
     Parameters
@@ -226,8 +266,7 @@ def demonstrate(profile: Profile, start: float = 0.0, goal: float | None = None,
         remaining = goal - p
         if remaining <= expert.stop_tolerance:
             if k % log_every:
-                rows.append((k * dt, p + pos_noise[k, 0], dc + pos_noise[k, 1], fn_meas,
-                             ft_meas))
+                rows.append((k * dt, p + pos_noise[k, 0], dc + pos_noise[k, 1], fn_meas, ft_meas))
             break
         felt = keep_r * felt + (1.0 - keep_r) * fn_meas
         excess = max(0.0, felt / f_ref - 1.0)
@@ -243,10 +282,18 @@ def demonstrate(profile: Profile, start: float = 0.0, goal: float | None = None,
     else:
         raise InputError("expert", f"the pass did not reach the goal in {n_max * dt:.1f} s")
     t, ps, dcs, fns, fts = (np.array(c) for c in zip(*rows))
-    meta = {"simulator": {"seed": seed, "start": start, "goal": goal,
-                          "profile": {"name": profile.name, **profile.params},
-                          "expert": asdict(expert), "config": config.to_dict(),
-                          "log_every": log_every, "reference_force": f_ref}}
+    meta = {
+        "simulator": {
+            "seed": seed,
+            "start": start,
+            "goal": goal,
+            "profile": {"name": profile.name, **profile.params},
+            "expert": asdict(expert),
+            "config": config.to_dict(),
+            "log_every": log_every,
+            "reference_force": f_ref,
+        }
+    }
     return Demonstration(t, ps, dcs, fns, fts, name=name, meta=meta)
 
 
@@ -259,9 +306,14 @@ SAMPLE_SET: dict[str, tuple[int, float, float]] = {
 }
 
 
-def demonstration_set(n: int, seed: int = 0, expert: ExpertConfig | None = None,
-                      config: SimConfig | None = None, length: float = 20.0,
-                      log_every: int = 5) -> list[Demonstration]:
+def demonstration_set(
+    n: int,
+    seed: int = 0,
+    expert: ExpertConfig | None = None,
+    config: SimConfig | None = None,
+    length: float = 20.0,
+    log_every: int = 5,
+) -> list[Demonstration]:
     """``n`` demonstrations on different bumpy stocks, starts and goals (deterministic).
 
     Parameters
@@ -290,13 +342,29 @@ def demonstration_set(n: int, seed: int = 0, expert: ExpertConfig | None = None,
         start = float(rng.uniform(0.0, 0.8))
         goal = float(rng.uniform(length - 3.0, length - 1.0))
         profile = bumpy_stock(expert.set_depth, length, seed=seed * 1000 + i)
-        demos.append(demonstrate(profile, start, goal, expert, config, seed=seed * 1000 + i,
-                                 log_every=log_every, name=f"demo-{seed}-{i}"))
+        demos.append(
+            demonstrate(
+                profile,
+                start,
+                goal,
+                expert,
+                config,
+                seed=seed * 1000 + i,
+                log_every=log_every,
+                name=f"demo-{seed}-{i}",
+            )
+        )
     return demos
 
 
-def execute_skill(policy, profile: Profile, expert: ExpertConfig | None = None,
-                  config: SimConfig | None = None, seed: int = 0, duration: float | None = None):
+def execute_skill(
+    policy,
+    profile: Profile,
+    expert: ExpertConfig | None = None,
+    config: SimConfig | None = None,
+    seed: int = 0,
+    duration: float | None = None,
+):
     """Run a skill policy through the plant in closed loop (the skill replaces the expert).
 
     Each cycle the plant's force at the skill's current reference (p, D_c) is sensed and
@@ -327,8 +395,7 @@ def execute_skill(policy, profile: Profile, expert: ExpertConfig | None = None,
     config = config or SimConfig()
     dt = config.dt
     plant = Plant(config, profile)
-    duration = 1.2 * policy.duration if duration is None else positive_float(duration,
-                                                                            "duration")
+    duration = 1.2 * policy.duration if duration is None else positive_float(duration, "duration")
     n = int(round(duration / dt))
     rng = np.random.default_rng(seed)
     sensor = ForceSensor(dt, config.sensor_lag, rng.normal(0.0, config.force_noise, (n, 2)))
@@ -345,7 +412,14 @@ def execute_skill(policy, profile: Profile, expert: ExpertConfig | None = None,
         fn_meas, ft_meas = sensor.read(k, fn, config.friction * fn)
         ref = policy.step(t, fn_meas, ft_meas)
         p, dc, p_rate, dc_rate = ref.p, ref.dc, ref.p_rate, ref.dc_rate
-        for key, value in (("t", t), ("p", p), ("dc", dc), ("p_rate", p_rate),
-                           ("dc_rate", dc_rate), ("fn", fn_meas), ("ft", ft_meas)):
+        for key, value in (
+            ("t", t),
+            ("p", p),
+            ("dc", dc),
+            ("p_rate", p_rate),
+            ("dc_rate", dc_rate),
+            ("fn", fn_meas),
+            ("ft", ft_meas),
+        ):
             out[key][k] = value
     return out

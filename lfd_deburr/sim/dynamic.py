@@ -56,8 +56,8 @@ Parameters each paper used, and where ours differ (our cell is not theirs):
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Callable
 
 import numpy as np
 
@@ -65,9 +65,19 @@ from lfd_deburr._validation import nonnegative_float, positive_float, positive_i
 from lfd_deburr.control.base import Measurement, Policy
 from lfd_deburr.errors import InputError
 
-__all__ = ["DynamicCellConfig", "DynamicCell", "DynamicTrace", "FrictionJointConfig",
-           "FrictionJoint", "JointTrace", "force_metrics", "quintic_segments",
-           "PAPER_001", "PAPER_002", "PAPER_000"]
+__all__ = [
+    "DynamicCellConfig",
+    "DynamicCell",
+    "DynamicTrace",
+    "FrictionJointConfig",
+    "FrictionJoint",
+    "JointTrace",
+    "force_metrics",
+    "quintic_segments",
+    "PAPER_001",
+    "PAPER_002",
+    "PAPER_000",
+]
 
 
 @dataclass(frozen=True)
@@ -127,8 +137,16 @@ class DynamicCellConfig:
     plunge_coefficient: float = 0.285
 
     def __post_init__(self):
-        for name in ("dt", "mass", "servo_stiffness", "env_stiffness", "feed", "width",
-                     "wheel_diameter", "removal_parameter"):
+        for name in (
+            "dt",
+            "mass",
+            "servo_stiffness",
+            "env_stiffness",
+            "feed",
+            "width",
+            "wheel_diameter",
+            "removal_parameter",
+        ):
             object.__setattr__(self, name, positive_float(getattr(self, name), name))
         for name in ("damping", "servo_damping", "noise_std", "plunge_coefficient"):
             object.__setattr__(self, name, nonnegative_float(getattr(self, name), name))
@@ -143,14 +161,19 @@ class DynamicCellConfig:
 
 
 #: Source 001's experiment: wall K_ext = 20 N/mm, 10 ms sampling.
-PAPER_001 = DynamicCellConfig(dt=0.01, substeps=20, mode="wall", env_stiffness=20.0,
-                              noise_std=0.2)
+PAPER_001 = DynamicCellConfig(dt=0.01, substeps=20, mode="wall", env_stiffness=20.0, noise_std=0.2)
 #: Source 002's case study in our units: a compliant surface (wall mode) of 20 N/mm, 4 ms.
-PAPER_002 = DynamicCellConfig(dt=0.004, substeps=8, mode="wall", env_stiffness=20.0,
-                              noise_std=0.2)
+PAPER_002 = DynamicCellConfig(dt=0.004, substeps=8, mode="wall", env_stiffness=20.0, noise_std=0.2)
 #: Source 000's ETG grinding (v_t = 12 mm/s, b = 10 mm, Λ_m = 0.535 mm³/(s·N)).
-PAPER_000 = DynamicCellConfig(dt=0.004, substeps=8, mode="grind", feed=12.0, width=10.0,
-                              removal_parameter=0.53484, noise_std=0.5)
+PAPER_000 = DynamicCellConfig(
+    dt=0.004,
+    substeps=8,
+    mode="grind",
+    feed=12.0,
+    width=10.0,
+    removal_parameter=0.53484,
+    noise_std=0.5,
+)
 
 
 @dataclass
@@ -202,8 +225,7 @@ class DynamicTrace:
         (same scanner as the static plant; ``scanner`` are its keyword arguments)."""
         from lfd_deburr.sim.scanner import scan_surface
 
-        return scan_surface(self.surface, float(self.cut_y[-1]), self.width, rng=rng,
-                            **scanner)
+        return scan_surface(self.surface, float(self.cut_y[-1]), self.width, rng=rng, **scanner)
 
     def form_error(self) -> float:
         """Mean |material left| over the machined span (mm); NaN in wall mode."""
@@ -222,10 +244,18 @@ class DynamicCell:
     def __init__(self, config: DynamicCellConfig | None = None):
         self.config = config if config is not None else DynamicCellConfig()
 
-    def run(self, policy: Policy | None, duration: float, *,
-            surface: Callable[[float, float], float] | None = None, profile=None,
-            z_nominal: Callable[[float], float] | float = 0.0, z0: float = 1.0,
-            y0: float = 0.0, seed: int = 0) -> DynamicTrace:
+    def run(
+        self,
+        policy: Policy | None,
+        duration: float,
+        *,
+        surface: Callable[[float, float], float] | None = None,
+        profile=None,
+        z_nominal: Callable[[float], float] | float = 0.0,
+        z0: float = 1.0,
+        y0: float = 0.0,
+        seed: int = 0,
+    ) -> DynamicTrace:
         """Run ``policy`` for ``duration`` seconds.
 
         Parameters
@@ -316,12 +346,23 @@ class DynamicCell:
             cut_y, cut_z = ys[keep], top[keep]
         else:
             left = np.full(n, np.nan)
-        return DynamicTrace(out["t"], out["fn"], out["fm"], out["z"], out["dz"], out["y"], left,
-                            cut_y, cut_z, float(profile.width) if grind else cfg.width)
+        return DynamicTrace(
+            out["t"],
+            out["fn"],
+            out["fm"],
+            out["z"],
+            out["dz"],
+            out["y"],
+            left,
+            cut_y,
+            cut_z,
+            float(profile.width) if grind else cfg.width,
+        )
 
 
-def force_metrics(t, f, target: float, t_start: float | None = None, band: float = 0.05,
-                  tail: float = 0.2) -> dict:
+def force_metrics(
+    t, f, target: float, t_start: float | None = None, band: float = 0.05, tail: float = 0.2
+) -> dict:
     """The papers' force metrics of one response.
 
     Parameters
@@ -360,11 +401,13 @@ def force_metrics(t, f, target: float, t_start: float | None = None, band: float
         last = np.flatnonzero(outside)[-1]
         settling = float(ts[last + 1] - t_start)
     n_tail = max(1, int(len(fs) * tail))
-    return {"settling": settling,
-            "overshoot": float(max(0.0, fs.max() - target)),
-            "steady_error": float(np.mean(fs[-n_tail:]) - target),
-            "rms_error": float(np.sqrt(np.mean((fs - target) ** 2))),
-            "impact": float(fs.max())}
+    return {
+        "settling": settling,
+        "overshoot": float(max(0.0, fs.max() - target)),
+        "steady_error": float(np.mean(fs[-n_tail:]) - target),
+        "rms_error": float(np.sqrt(np.mean((fs - target) ** 2))),
+        "impact": float(fs.max()),
+    }
 
 
 # ---------------------------------------------------------------------------- [5]
@@ -424,7 +467,7 @@ class FrictionJointConfig:
         if self.stiction < self.coulomb:
             raise InputError("stiction", "must be >= coulomb")
 
-    def without_friction(self) -> "FrictionJointConfig":
+    def without_friction(self) -> FrictionJointConfig:
         """The same joint with only viscous friction."""
         return replace(self, coulomb=0.0, stiction=0.0)
 
@@ -483,8 +526,14 @@ class FrictionJoint:
     def __init__(self, config: FrictionJointConfig | None = None):
         self.config = config if config is not None else FrictionJointConfig()
 
-    def run(self, law, trajectory: Callable[[float], tuple[float, float, float]],
-            duration: float, q0: float = 0.0, seed: int = 0) -> JointTrace:
+    def run(
+        self,
+        law,
+        trajectory: Callable[[float], tuple[float, float, float]],
+        duration: float,
+        q0: float = 0.0,
+        seed: int = 0,
+    ) -> JointTrace:
         """Run the torque law ``law`` (an object with ``reset()`` and
         ``torque(t, q, qd, qdd, tau_s, tau_prev, q_d, qd_d, qdd_d, dt)``) along
         ``trajectory`` (t -> desired θ, θ̇, θ̈) for ``duration`` s."""

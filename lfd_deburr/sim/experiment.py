@@ -19,8 +19,7 @@ from lfd_deburr.sim.profiles import Profile, make_profile
 from lfd_deburr.sim.runner import PassResult, run_pass
 from lfd_deburr.sim.scanner import plane_form_error
 
-__all__ = ["WORKPIECES", "PROCESSES", "PassRecord", "workpiece", "run_experiment",
-           "summarise_runs"]
+__all__ = ["WORKPIECES", "PROCESSES", "PassRecord", "workpiece", "run_experiment", "summarise_runs"]
 
 #: The workpieces of thesis Fig. 6.5 / Tables 7.2–7.6: name → (profile, parameters).
 WORKPIECES: dict[str, tuple[str, dict]] = {
@@ -33,8 +32,13 @@ WORKPIECES: dict[str, tuple[str, dict]] = {
 
 #: Policy name → the process label of the thesis's tables (SGP = standard process).
 PROCESSES: dict[str, str] = {
-    "none": "SGP", "dmp-l": "DMP-L", "dmp-al": "DMP-AL", "pid": "PID", "adrc": "ADRC",
-    "switching": "Switching", "admittance": "Admittance",
+    "none": "SGP",
+    "dmp-l": "DMP-L",
+    "dmp-al": "DMP-AL",
+    "pid": "PID",
+    "adrc": "ADRC",
+    "switching": "Switching",
+    "admittance": "Admittance",
 }
 
 
@@ -75,11 +79,16 @@ class PassRecord:
     result: PassResult = field(repr=False)
 
 
-def run_experiment(make_policy: Callable[[str], Policy], workpieces: Iterable[str],
-                   processes: Iterable[str], config: SimConfig | None = None,
-                   seeds: Iterable[int] = (0,), length: float | None = None,
-                   on_pass: Callable[[PassRecord], None] | None = None,
-                   labels: dict[str, str] | None = None) -> list[PassRecord]:
+def run_experiment(
+    make_policy: Callable[[str], Policy],
+    workpieces: Iterable[str],
+    processes: Iterable[str],
+    config: SimConfig | None = None,
+    seeds: Iterable[int] = (0,),
+    length: float | None = None,
+    on_pass: Callable[[PassRecord], None] | None = None,
+    labels: dict[str, str] | None = None,
+) -> list[PassRecord]:
     """Machine every workpiece with every process (and seed), scan and measure it.
 
     Parameters
@@ -112,9 +121,15 @@ def run_experiment(make_policy: Callable[[str], Policy], workpieces: Iterable[st
             for process in processes:
                 result = run_pass(profile, make_policy(process), config, seed=seed)
                 on = result.on_material()
-                record = PassRecord(name, process, labels[process], seed,
-                                    plane_form_error(result.scan),
-                                    float(result.log.fn[on].mean()), result)
+                record = PassRecord(
+                    name,
+                    process,
+                    labels[process],
+                    seed,
+                    plane_form_error(result.scan),
+                    float(result.log.fn[on].mean()),
+                    result,
+                )
                 records.append(record)
                 if on_pass is not None:
                     on_pass(record)
@@ -129,8 +144,11 @@ def summarise_runs(records: list[PassRecord]) -> dict[tuple[str, str], dict[str,
     out = {}
     for key, rs in groups.items():
         keys = [*rs[0].metrics, "mean_fn"]
-        values = {k: np.array([r.metrics[k] if k != "mean_fn" else r.mean_fn for r in rs])
-                  for k in keys}
-        out[key] = {k: (float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0)
-                    for k, v in values.items()}
+        values = {
+            k: np.array([r.metrics[k] if k != "mean_fn" else r.mean_fn for r in rs]) for k in keys
+        }
+        out[key] = {
+            k: (float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0)
+            for k, v in values.items()
+        }
     return out

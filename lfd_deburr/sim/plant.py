@@ -31,8 +31,15 @@ from lfd_deburr.errors import LfdDeburrError
 from lfd_deburr.sim.config import SimConfig
 from lfd_deburr.sim.profiles import Profile
 
-__all__ = ["DeflectionLaw", "ToolState", "Plant", "ForceSensor", "tool_tip", "machined_height",
-           "SimulationError"]
+__all__ = [
+    "DeflectionLaw",
+    "ToolState",
+    "Plant",
+    "ForceSensor",
+    "tool_tip",
+    "machined_height",
+    "SimulationError",
+]
 
 _DEG = math.pi / 180.0
 
@@ -82,8 +89,9 @@ class DeflectionLaw:
         return 1.0 / self.stiffness + 2.0 * self.quadratic * fn
 
 
-def tool_tip(dz: float, dv: float, dx: float, offset_x: float, offset_z: float
-             ) -> tuple[float, float]:
+def tool_tip(
+    dz: float, dv: float, dx: float, offset_x: float, offset_z: float
+) -> tuple[float, float]:
     """Where a commanded correction puts the tool tip, (x_tip, z_tip) in mm.
 
     The robot translates by (dx, dz) and rotates by dv about its own origin; the tip sits
@@ -189,8 +197,9 @@ class Plant:
         offset = z_tip + delta - x_tip * slope
         return ToolState(fn, cfg.friction * fn, delta, theta, offset, slope, fn / k_c)
 
-    def solve_force(self, height: float, z_tip: float, v_cmd: float, x_tip: float,
-                    k_c: float) -> float:
+    def solve_force(
+        self, height: float, z_tip: float, v_cmd: float, x_tip: float, k_c: float
+    ) -> float:
         """The normal force Fn (N) consistent with the deflection it causes.
 
         Solves ``g(F) = F − k_c · mean_x max(0, h − z_tip − δ(F) − (x − x_tip) tan(v + θ(F))) = 0``.
@@ -304,8 +313,9 @@ class ForceSensor:
         return self._fn + noise[0], self._ft + noise[1]
 
 
-def machined_height(x, y, profile: Profile, cycle_y: np.ndarray, line_offset: np.ndarray,
-                    line_slope: np.ndarray) -> np.ndarray:
+def machined_height(
+    x, y, profile: Profile, cycle_y: np.ndarray, line_offset: np.ndarray, line_slope: np.ndarray
+) -> np.ndarray:
     """The machined surface z (mm) at ``(x, y)`` after a pass, noise-free.
 
     Each feed position y was cut by the cycle whose tool passed it; the tool lines of the

@@ -114,12 +114,20 @@ def straight(depth: float = 0.45, length: float = 40.0, width: float = 8.0) -> P
     """
     depth, length, width = _geometry(depth, length, width)
     ys = np.array([0.0, length])
-    return Profile("straight", depth, length, width, ys, np.full(2, depth),
-                   {"depth": depth, "length": length, "width": width})
+    return Profile(
+        "straight",
+        depth,
+        length,
+        width,
+        ys,
+        np.full(2, depth),
+        {"depth": depth, "length": length, "width": width},
+    )
 
 
-def ramped(depth: float = 0.45, length: float = 40.0, width: float = 8.0,
-           start_depth: float = 0.0) -> Profile:
+def ramped(
+    depth: float = 0.45, length: float = 40.0, width: float = 8.0, start_depth: float = 0.0
+) -> Profile:
     """Linear ramp from ``start_depth`` at y = 0 to h0 at y = length (Fig. 6.5b).
 
     The calibration run of thesis §6.1 is such a ramp (initial height h1, final h2): it
@@ -137,14 +145,20 @@ def ramped(depth: float = 0.45, length: float = 40.0, width: float = 8.0,
     depth, length, width = _geometry(depth, length, width)
     start_depth = nonnegative_float(start_depth, "start_depth")
     ys = np.array([0.0, length])
-    return Profile("ramped", max(depth, start_depth), length, width, ys,
-                   np.array([start_depth, depth]),
-                   {"depth": depth, "length": length, "width": width,
-                    "start_depth": start_depth})
+    return Profile(
+        "ramped",
+        max(depth, start_depth),
+        length,
+        width,
+        ys,
+        np.array([start_depth, depth]),
+        {"depth": depth, "length": length, "width": width, "start_depth": start_depth},
+    )
 
 
-def trapezoidal(depth: float = 0.45, length: float = 40.0, width: float = 8.0,
-                rise_fraction: float = 1.0 / 3.0) -> Profile:
+def trapezoidal(
+    depth: float = 0.45, length: float = 40.0, width: float = 8.0, rise_fraction: float = 1.0 / 3.0
+) -> Profile:
     """Rise from 0 to h0, plateau, fall back to 0 (Fig. 6.5c: "a mixture of the first two").
 
     Parameters
@@ -162,14 +176,24 @@ def trapezoidal(depth: float = 0.45, length: float = 40.0, width: float = 8.0,
         raise InputError("rise_fraction", f"must be <= 0.5, got {rise_fraction}")
     a = rise_fraction * length
     ys = np.array([0.0, a, length - a, length])
-    return Profile("trapezoidal", depth, length, width, ys,
-                   np.array([0.0, depth, depth, 0.0]),
-                   {"depth": depth, "length": length, "width": width,
-                    "rise_fraction": rise_fraction})
+    return Profile(
+        "trapezoidal",
+        depth,
+        length,
+        width,
+        ys,
+        np.array([0.0, depth, depth, 0.0]),
+        {"depth": depth, "length": length, "width": width, "rise_fraction": rise_fraction},
+    )
 
 
-def sinusoidal(depth: float = 0.40, length: float = 40.0, width: float = 8.0,
-               period: float = 20.0, amplitude: float | None = None) -> Profile:
+def sinusoidal(
+    depth: float = 0.40,
+    length: float = 40.0,
+    width: float = 8.0,
+    period: float = 20.0,
+    amplitude: float | None = None,
+) -> Profile:
     """h(y) = h0 − A (1 − cos(2π y / period)) (Fig. 6.5d): peaks of h0, valleys of h0 − 2A.
 
     Parameters
@@ -191,13 +215,26 @@ def sinusoidal(depth: float = 0.40, length: float = 40.0, width: float = 8.0,
         raise InputError("amplitude", f"2·amplitude must be <= depth ({depth}), got {amplitude}")
     ys = _grid(length, min(0.01, period / 200.0))
     h = depth - amplitude * (1.0 - np.cos(2.0 * np.pi * ys / period))
-    return Profile("sinusoidal", depth, length, width, ys, h,
-                   {"depth": depth, "length": length, "width": width,
-                    "period": period, "amplitude": amplitude})
+    return Profile(
+        "sinusoidal",
+        depth,
+        length,
+        width,
+        ys,
+        h,
+        {
+            "depth": depth,
+            "length": length,
+            "width": width,
+            "period": period,
+            "amplitude": amplitude,
+        },
+    )
 
 
-def _burr_train(ys: np.ndarray, mean_height: float, frequency: float,
-                rng: np.random.Generator) -> np.ndarray:
+def _burr_train(
+    ys: np.ndarray, mean_height: float, frequency: float, rng: np.random.Generator
+) -> np.ndarray:
     """Random-height sinusoidal burrs ([2] eq. 4.1): one hump every 1/f_b mm.
 
     Eq. 4.1 writes ``h_b(rand) sin(2π f_b x_t)`` for ``0 <= x_t <= 0.5 mm`` with
@@ -213,9 +250,14 @@ def _burr_train(ys: np.ndarray, mean_height: float, frequency: float,
     return heights[index] * np.sin(np.pi * phase)
 
 
-def random_burrs(depth: float = 0.5, length: float = 40.0, width: float = 8.0,
-                 mean_burr_height: float = 0.05, burr_frequency: float = 2.0,
-                 seed: int = 0) -> Profile:
+def random_burrs(
+    depth: float = 0.5,
+    length: float = 40.0,
+    width: float = 8.0,
+    mean_burr_height: float = 0.05,
+    burr_frequency: float = 2.0,
+    seed: int = 0,
+) -> Profile:
     """A smooth edge at h_c plus random-height sinusoidal burrs ([2] eq. 4.1).
 
     Parameters
@@ -237,17 +279,36 @@ def random_burrs(depth: float = 0.5, length: float = 40.0, width: float = 8.0,
     ys = _grid(length, min(0.01, 0.05 / burr_frequency))
     rng = np.random.default_rng(seed)
     h = depth + _burr_train(ys, mean_burr_height, burr_frequency, rng)
-    return Profile("random_burrs", float(h.max()), length, width, ys, h,
-                   {"depth": depth, "length": length, "width": width,
-                    "mean_burr_height": mean_burr_height,
-                    "burr_frequency": burr_frequency, "seed": seed})
+    return Profile(
+        "random_burrs",
+        float(h.max()),
+        length,
+        width,
+        ys,
+        h,
+        {
+            "depth": depth,
+            "length": length,
+            "width": width,
+            "mean_burr_height": mean_burr_height,
+            "burr_frequency": burr_frequency,
+            "seed": seed,
+        },
+    )
 
 
-def large_upsets(depth: float = 0.4, length: float = 90.0, width: float = 8.0,
-                 upset_height: float = 0.6, upset_width: float = 20.0,
-                 upset_gap: float = 10.0, n_upsets: int = 3,
-                 mean_burr_height: float = 0.04, burr_frequency: float = 2.0,
-                 seed: int = 0) -> Profile:
+def large_upsets(
+    depth: float = 0.4,
+    length: float = 90.0,
+    width: float = 8.0,
+    upset_height: float = 0.6,
+    upset_width: float = 20.0,
+    upset_gap: float = 10.0,
+    n_upsets: int = 3,
+    mean_burr_height: float = 0.04,
+    burr_frequency: float = 2.0,
+    seed: int = 0,
+) -> Profile:
     """Rough edge with large step-up/step-down upsets ([2] Fig. 4.4).
 
     Random-height sinusoidal burrs (h_a = 0.04 mm, 2 burrs/mm) on a base depth of
@@ -284,16 +345,35 @@ def large_upsets(depth: float = 0.4, length: float = 90.0, width: float = 8.0,
     for k in range(int(n_upsets)):
         start = upset_gap + k * (upset_width + upset_gap)
         h = h + np.where((ys >= start) & (ys < start + upset_width), upset_height, 0.0)
-    return Profile("large_upsets", float(h.max()), length, width, ys, h,
-                   {"depth": depth, "length": length, "width": width,
-                    "upset_height": upset_height, "upset_width": upset_width,
-                    "upset_gap": upset_gap, "n_upsets": int(n_upsets),
-                    "mean_burr_height": mean_burr_height,
-                    "burr_frequency": burr_frequency, "seed": seed})
+    return Profile(
+        "large_upsets",
+        float(h.max()),
+        length,
+        width,
+        ys,
+        h,
+        {
+            "depth": depth,
+            "length": length,
+            "width": width,
+            "upset_height": upset_height,
+            "upset_width": upset_width,
+            "upset_gap": upset_gap,
+            "n_upsets": int(n_upsets),
+            "mean_burr_height": mean_burr_height,
+            "burr_frequency": burr_frequency,
+            "seed": seed,
+        },
+    )
 
 
-def scallops(depth: float = 0.3, length: float = 40.0, width: float = 8.0,
-             ball_diameter: float = 30.0, pass_span: float = 5.0) -> Profile:
+def scallops(
+    depth: float = 0.3,
+    length: float = 40.0,
+    width: float = 8.0,
+    ball_diameter: float = 30.0,
+    pass_span: float = 5.0,
+) -> Profile:
     """The scallop contour a ball-end mill leaves ([2] Fig. 4.5), on a base depth.
 
     Each pass of a ball of radius R leaves a circular arc; passes ``pass_span`` apart
@@ -321,9 +401,21 @@ def scallops(depth: float = 0.3, length: float = 40.0, width: float = 8.0,
     ys = _grid(length, min(0.01, pass_span / 200.0))
     offset = (ys % pass_span) - pass_span / 2.0  # distance from the nearest pass centre
     h = depth + radius - np.sqrt(radius**2 - offset**2)
-    return Profile("scallops", float(h.max()), length, width, ys, h,
-                   {"depth": depth, "length": length, "width": width,
-                    "ball_diameter": ball_diameter, "pass_span": pass_span})
+    return Profile(
+        "scallops",
+        float(h.max()),
+        length,
+        width,
+        ys,
+        h,
+        {
+            "depth": depth,
+            "length": length,
+            "width": width,
+            "ball_diameter": ball_diameter,
+            "pass_span": pass_span,
+        },
+    )
 
 
 #: Profile factories by name (the CLI's ``--profile``).
@@ -349,10 +441,10 @@ def make_profile(name: str, **params) -> Profile:
     try:
         factory = PROFILES[name]
     except KeyError:
-        raise InputError("profile", f"unknown profile {name!r}; choose one of "
-                         f"{', '.join(PROFILES)}") from None
+        raise InputError(
+            "profile", f"unknown profile {name!r}; choose one of {', '.join(PROFILES)}"
+        ) from None
     try:
         return factory(**params)
     except TypeError as exc:  # an unknown keyword
         raise InputError("profile", str(exc)) from None
-

@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -92,8 +92,14 @@ class ForceLog:
             raise InputError("every", f"must be an integer >= 1, got {every!r}")
         columns = FORCE_COLUMNS + (TRUTH_COLUMNS if truth else ())
         # 7 significant digits: well below the sensor noise and the scanner's resolution
-        np.savetxt(path, self.table(columns, every), delimiter=",", header=",".join(columns),
-                   comments="", fmt="%.7g")
+        np.savetxt(
+            path,
+            self.table(columns, every),
+            delimiter=",",
+            header=",".join(columns),
+            comments="",
+            fmt="%.7g",
+        )
         return Path(path)
 
 
@@ -124,17 +130,24 @@ class PassResult:
 
     def machined_height(self, x, y) -> np.ndarray:
         """Noise-free machined surface z (mm) at ``(x, y)`` (mm); see :func:`machined_height`."""
-        return machined_height(x, y, self.profile, self.log.y, self.log.line_offset,
-                               self.log.line_slope)
+        return machined_height(
+            x, y, self.profile, self.log.y, self.log.line_offset, self.log.line_slope
+        )
 
     def on_material(self) -> np.ndarray:
         """Boolean mask (n_cycles,) of the cycles with the tool over the workpiece."""
         return (self.log.y >= 0.0) & (self.log.y <= self.profile.length)
 
 
-def run_pass(profile: Profile, policy: Policy | None = None, config: SimConfig | None = None,
-             seed: int = 0, scan: bool = True, pre_scan: bool = False,
-             progress: Callable[[int, int], None] | None = None) -> PassResult:
+def run_pass(
+    profile: Profile,
+    policy: Policy | None = None,
+    config: SimConfig | None = None,
+    seed: int = 0,
+    scan: bool = True,
+    pre_scan: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+) -> PassResult:
     """Machine ``profile`` once under ``policy`` and (optionally) scan the result.
 
     Parameters
@@ -170,8 +183,11 @@ def run_pass(profile: Profile, policy: Policy | None = None, config: SimConfig |
     n = config.n_cycles(profile.length)
     seeds = np.random.SeedSequence(seed).spawn(3)
     sensor_rng, scan_rng, pre_scan_rng = (np.random.default_rng(s) for s in seeds)
-    noise = sensor_rng.normal(0.0, config.force_noise, size=(n, 2)) if config.force_noise \
+    noise = (
+        sensor_rng.normal(0.0, config.force_noise, size=(n, 2))
+        if config.force_noise
         else np.zeros((n, 2))
+    )
 
     plant = Plant(config, profile)
     sensor = ForceSensor(config.dt, config.sensor_lag, noise)
@@ -180,13 +196,28 @@ def run_pass(profile: Profile, policy: Policy | None = None, config: SimConfig |
     heights = profile.height(y_all).tolist()
     policy.reset()
 
-    out = {name: [0.0] * n for name in ("fn", "ft", "dz", "dv", "dx", "fn_true", "ft_true",
-                                        "deflection", "deviation", "line_offset", "line_slope")}
+    out = {
+        name: [0.0] * n
+        for name in (
+            "fn",
+            "ft",
+            "dz",
+            "dv",
+            "dx",
+            "fn_true",
+            "ft_true",
+            "deflection",
+            "deviation",
+            "line_offset",
+            "line_slope",
+        )
+    }
     flags = [0] * n
     fn_log, ft_log, dz_log, dv_log, dx_log = (out[c] for c in ("fn", "ft", "dz", "dv", "dx"))
     fnt_log, ftt_log, dl_log, dev_log, off_log, slp_log = (
-        out[c] for c in ("fn_true", "ft_true", "deflection", "deviation", "line_offset",
-                         "line_slope"))
+        out[c]
+        for c in ("fn_true", "ft_true", "deflection", "deviation", "line_offset", "line_slope")
+    )
     times = t_all.tolist()
     cycle, read, step = plant.cycle, sensor.read, policy.step
     isfinite = math.isfinite
@@ -211,8 +242,10 @@ def run_pass(profile: Profile, policy: Policy | None = None, config: SimConfig |
         c = step(Measurement(t, fn, ft))
         dz, dv, dx, flag = c
         if not (isfinite(dz) and isfinite(dv) and isfinite(dx)):
-            raise SimulationError(f"policy {policy.name!r} returned a non-finite correction "
-                                  f"({dz}, {dv}, {dx}) at t = {t:g} s")
+            raise SimulationError(
+                f"policy {policy.name!r} returned a non-finite correction "
+                f"({dz}, {dv}, {dx}) at t = {t:g} s"
+            )
         if progress is not None and (k + 1) % 1000 == 0:
             progress(k + 1, n)
     if progress is not None:
@@ -230,5 +263,13 @@ def run_pass(profile: Profile, policy: Policy | None = None, config: SimConfig |
 
 
 def _scan(surface, profile: Profile, config: SimConfig, rng: np.random.Generator) -> Scan:
-    return scan_surface(surface, profile.length, profile.width, config.scan_line_spacing,
-                        config.scan_point_spacing, config.roughness, config.scanner_noise, rng)
+    return scan_surface(
+        surface,
+        profile.length,
+        profile.width,
+        config.scan_line_spacing,
+        config.scan_point_spacing,
+        config.roughness,
+        config.scanner_noise,
+        rng,
+    )

@@ -9,9 +9,9 @@ header ``x,y,z``.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -44,10 +44,16 @@ class Scan:
         return self.points.reshape(len(self.line_y), self.n_per_line, 3)
 
 
-def scan_surface(surface: Callable[[np.ndarray, np.ndarray], np.ndarray], length: float,
-                 width: float, line_spacing: float = 0.2, point_spacing: float = 0.1,
-                 roughness: float = 0.008, noise: float = 0.002,
-                 rng: np.random.Generator | None = None) -> Scan:
+def scan_surface(
+    surface: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    length: float,
+    width: float,
+    line_spacing: float = 0.2,
+    point_spacing: float = 0.1,
+    roughness: float = 0.008,
+    noise: float = 0.002,
+    rng: np.random.Generator | None = None,
+) -> Scan:
     """Scan ``surface`` over ``y ∈ [0, length]``, ``x ∈ [-width/2, width/2]``.
 
     Parameters
@@ -146,12 +152,15 @@ def plane_form_error(scan: Scan, z_ref: float = 0.0, angle_ref: float = 0.0) -> 
     """
     from lfd_deburr.metrology import PlaneReference, form_error
 
-    fe = form_error(scan.points, PlaneReference.at_height(z_ref), desired_angle=angle_ref,
-                    minimum_zone=False)
+    fe = form_error(
+        scan.points, PlaneReference.at_height(z_ref), desired_angle=angle_ref, minimum_zone=False
+    )
     lin, ang = fe.linear, fe.angular
     return {
-        "linear_mean": float(lin.mean), "linear_std": float(lin.std),
+        "linear_mean": float(lin.mean),
+        "linear_std": float(lin.std),
         "linear_rms": float(lin.rms),
-        "angle_mean": float(ang.mean), "angle_std": float(ang.std),
+        "angle_mean": float(ang.mean),
+        "angle_std": float(ang.std),
         "angle_rms": float(ang.rms),
     }

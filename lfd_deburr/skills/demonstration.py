@@ -26,8 +26,15 @@ import numpy as np
 
 from lfd_deburr.errors import InputError
 
-__all__ = ["COLUMNS", "DATASET_FORMAT", "Demonstration", "as_demonstration",
-           "read_demonstration", "write_demonstration", "MIN_SAMPLES"]
+__all__ = [
+    "COLUMNS",
+    "DATASET_FORMAT",
+    "Demonstration",
+    "as_demonstration",
+    "read_demonstration",
+    "write_demonstration",
+    "MIN_SAMPLES",
+]
 
 #: Columns a demonstration's CSV must start with, in this order.
 COLUMNS = ("t", "p", "dc", "fn", "ft")
@@ -85,8 +92,10 @@ class Demonstration:
         for column in COLUMNS:
             values = getattr(self, column)
             if values is None:
-                raise InputError(f"{name}.{column}", "is missing: a demonstration needs "
-                                                     f"the columns {', '.join(COLUMNS)}")
+                raise InputError(
+                    f"{name}.{column}",
+                    f"is missing: a demonstration needs the columns {', '.join(COLUMNS)}",
+                )
             try:
                 arr = np.asarray(values, dtype=float)
             except (TypeError, ValueError):
@@ -102,20 +111,27 @@ class Demonstration:
         n = arrays["t"].size
         for column in COLUMNS[1:]:
             if arrays[column].size != n:
-                raise InputError(f"{name}.{column}", f"has {arrays[column].size} samples but "
-                                                     f"t has {n}")
+                raise InputError(
+                    f"{name}.{column}", f"has {arrays[column].size} samples but t has {n}"
+                )
         if n < MIN_SAMPLES:
-            raise InputError(f"{name}.t", f"too short: {n} samples, at least {MIN_SAMPLES} "
-                                          "are needed")
+            raise InputError(
+                f"{name}.t", f"too short: {n} samples, at least {MIN_SAMPLES} are needed"
+            )
         steps = np.diff(arrays["t"])
         if (steps <= 0).any():
             i = int(np.argmax(steps <= 0)) + 1
-            raise InputError(f"{name}.t[{i}]", "times must increase strictly; "
-                                               f"{arrays['t'][i]} follows {arrays['t'][i - 1]}")
+            raise InputError(
+                f"{name}.t[{i}]",
+                f"times must increase strictly; {arrays['t'][i]} follows {arrays['t'][i - 1]}",
+            )
         travel = abs(arrays["p"][-1] - arrays["p"][0])
         if travel < MIN_TRAVEL:
-            raise InputError(f"{name}.p", f"the position does not move (travel {travel:.3g} mm "
-                                          f"< {MIN_TRAVEL} mm): nothing to learn")
+            raise InputError(
+                f"{name}.p",
+                f"the position does not move (travel {travel:.3g} mm "
+                f"< {MIN_TRAVEL} mm): nothing to learn",
+            )
         return Demonstration(**arrays, name=name, meta=dict(self.meta))
 
 
@@ -140,17 +156,23 @@ def as_demonstration(item, index: int = 0) -> Demonstration:
         demo = item
     elif isinstance(item, dict):
         name = str(item.get("name") or f"demo[{index}]")
-        demo = Demonstration(*(item.get(c) for c in COLUMNS), name=name,
-                             meta=dict(item.get("meta") or {}))
+        demo = Demonstration(
+            *(item.get(c) for c in COLUMNS), name=name, meta=dict(item.get("meta") or {})
+        )
     elif isinstance(item, (str, os.PathLike)):
         demo = read_demonstration(item)
     elif isinstance(getattr(item, "trajectory", None), dict):  # a training.datasets.Dataset
         columns = item.trajectory
-        demo = Demonstration(*(columns.get(c) for c in COLUMNS),
-                             name=str(getattr(item.manifest, "name", "") or f"demo[{index}]"))
+        demo = Demonstration(
+            *(columns.get(c) for c in COLUMNS),
+            name=str(getattr(item.manifest, "name", "") or f"demo[{index}]"),
+        )
     else:
-        raise InputError(f"demos[{index}]", "must be a Demonstration, a mapping of columns or "
-                                            f"a dataset folder, got {type(item).__name__}")
+        raise InputError(
+            f"demos[{index}]",
+            "must be a Demonstration, a mapping of columns or "
+            f"a dataset folder, got {type(item).__name__}",
+        )
     return demo.validated()
 
 
@@ -186,12 +208,14 @@ def write_demonstration(demo: Demonstration, folder, decimals: int = 6) -> Path:
         "name": demo.name,
         "units": {"length": "mm", "angle": "deg", "force": "N", "time": "s"},
         "description": "haptic demonstration: t (s), p = tool position along the feed y "
-                       "(mm), dc = depth of cut into the material (mm), fn, ft (N)",
+        "(mm), dc = depth of cut into the material (mm), fn, ft (N)",
         "trajectory": "trajectory.csv",
         **({"simulator": demo.meta["simulator"]} if "simulator" in demo.meta else {}),
     }
-    for fname, text in (("trajectory.csv", buf.getvalue()),
-                        ("manifest.json", json.dumps(manifest, indent=2) + "\n")):
+    for fname, text in (
+        ("trajectory.csv", buf.getvalue()),
+        ("manifest.json", json.dumps(manifest, indent=2) + "\n"),
+    ):
         tmp = folder / f".{fname}.tmp"
         tmp.write_text(text)
         os.replace(tmp, folder / fname)
@@ -216,8 +240,9 @@ def read_demonstration(folder) -> Demonstration:
     try:
         manifest = json.loads(path.read_text())
     except FileNotFoundError:
-        raise InputError(str(path), "not found: a demonstration dataset needs a manifest.json") \
-            from None
+        raise InputError(
+            str(path), "not found: a demonstration dataset needs a manifest.json"
+        ) from None
     except json.JSONDecodeError as exc:
         raise InputError(str(path), f"is not valid JSON ({exc})") from None
     if manifest.get("kind") != "demonstration":
@@ -227,8 +252,9 @@ def read_demonstration(folder) -> Demonstration:
     try:
         text = csv_path.read_text()
     except FileNotFoundError:
-        raise InputError(str(csv_path), "not found (named by the manifest's 'trajectory')") \
-            from None
+        raise InputError(
+            str(csv_path), "not found (named by the manifest's 'trajectory')"
+        ) from None
     rows = list(csv.reader(io.StringIO(text)))
     if not rows:
         raise InputError(str(csv_path), "is empty")
@@ -236,8 +262,10 @@ def read_demonstration(folder) -> Demonstration:
     columns = {}
     for column in COLUMNS:
         if column not in header:
-            raise InputError(f"{name}.{column}", f"column missing from {csv_path.name} "
-                                                 f"(header: {','.join(header)})")
+            raise InputError(
+                f"{name}.{column}",
+                f"column missing from {csv_path.name} (header: {','.join(header)})",
+            )
         columns[column] = header.index(column)
     data = {c: np.empty(len(rows) - 1) for c in COLUMNS}
     for r, row in enumerate(rows[1:]):
@@ -245,7 +273,9 @@ def read_demonstration(folder) -> Demonstration:
             try:
                 data[column][r] = float(row[j]) if row[j].strip() else np.nan
             except (ValueError, IndexError):
-                raise InputError(f"{csv_path.name}:{r + 2}:{column}",
-                                 f"not a number: {row[j] if j < len(row) else ''!r}") from None
+                raise InputError(
+                    f"{csv_path.name}:{r + 2}:{column}",
+                    f"not a number: {row[j] if j < len(row) else ''!r}",
+                ) from None
     meta = {"simulator": manifest["simulator"]} if "simulator" in manifest else {}
     return Demonstration(**data, name=name, meta=meta)

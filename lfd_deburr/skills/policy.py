@@ -31,8 +31,8 @@ from typing import NamedTuple
 from lfd_deburr._validation import finite_float, positive_float
 from lfd_deburr.control.base import _FLAG_BY_BITS, Flag
 from lfd_deburr.control.limits import SkillLimits, bound
-from lfd_deburr.errors import InputError
 from lfd_deburr.dmp.transformation import TransformationSystem
+from lfd_deburr.errors import InputError
 
 __all__ = ["SkillReference", "SkillPolicy"]
 
@@ -108,8 +108,18 @@ class SkillPolicy:
 
     name = "skill"
 
-    def __init__(self, skill, dt: float, start=None, goal=None, depth_start=None,
-                 set_depth=None, duration=None, coupled: bool = True, limits=None):
+    def __init__(
+        self,
+        skill,
+        dt: float,
+        start=None,
+        goal=None,
+        depth_start=None,
+        set_depth=None,
+        duration=None,
+        coupled: bool = True,
+        limits=None,
+    ):
         skill._check_fitted()
         self.skill = skill
         self.dt = positive_float(dt, "dt")
@@ -124,12 +134,12 @@ class SkillPolicy:
         self._system = TransformationSystem(skill.dmp.system.alpha_z, skill.dmp.system.beta_z)
         self.reset(start, goal, depth_start, set_depth, duration)
 
-    def reset(self, start=None, goal=None, depth_start=None, set_depth=None,
-              duration=None) -> None:
+    def reset(self, start=None, goal=None, depth_start=None, set_depth=None, duration=None) -> None:
         """Start a new execution (arguments as for the constructor)."""
         y0, g = self.skill._targets(start, goal, depth_start, set_depth)
-        self.duration = self.skill.dmp.tau if duration is None else positive_float(duration,
-                                                                                   "duration")
+        self.duration = (
+            self.skill.dmp.tau if duration is None else positive_float(duration, "duration")
+        )
         self._step, self._read = self._compile(y0, g, self.duration)
         self._last = _new_reference((float(y0[1]), float(y0[0]), 0.0, 0.0, Flag.NONE, 0.0))
         self._t_prev = math.nan
@@ -265,8 +275,9 @@ class SkillPolicy:
         # x − x is 0.0 for a finite float and NaN for NaN/±inf (as in Policy.step)
         if (t - t) + (fn - fn) + (ft - ft) != 0.0:
             last = self._last
-            return _new_reference((last.p, last.dc, last.p_rate, last.dc_rate, _INVALID,
-                                   last.phase))
+            return _new_reference(
+                (last.p, last.dc, last.p_rate, last.dc_rate, _INVALID, last.phase)
+            )
         t_prev = self._t_prev
         if t_prev != t_prev:  # first cycle: one nominal period
             elapsed = self.dt
@@ -274,8 +285,9 @@ class SkillPolicy:
             elapsed = t - t_prev
             if elapsed <= 0.0:
                 last = self._last
-                return _new_reference((last.p, last.dc, last.p_rate, last.dc_rate, _STALE,
-                                       last.phase))
+                return _new_reference(
+                    (last.p, last.dc, last.p_rate, last.dc_rate, _STALE, last.phase)
+                )
         gap = 0
         max_elapsed = self.limits.max_gap_cycles * self.dt
         if elapsed > max_elapsed:
@@ -288,8 +300,16 @@ class SkillPolicy:
             if (p - p) + (dc - dc) + (p_rate - p_rate) + (dc_rate - dc_rate) != 0.0:
                 raise ArithmeticError("non-finite reference")
         except Exception:  # never kill the control loop
-            return _new_reference((last.p, last.dc, last.p_rate, last.dc_rate,
-                                   _FLAG_BY_BITS[_MODEL_ERROR_BIT | gap], last.phase))
+            return _new_reference(
+                (
+                    last.p,
+                    last.dc,
+                    last.p_rate,
+                    last.dc_rate,
+                    _FLAG_BY_BITS[_MODEL_ERROR_BIT | gap],
+                    last.phase,
+                )
+            )
         ref = self._bound(ref, last, gap)
         self._last = ref
         return ref
@@ -309,5 +329,6 @@ class SkillPolicy:
 
     def run(self, times, fn, ft):
         """Step through arrays of times (s) and forces (N); list of :class:`SkillReference`."""
-        return [self.step(finite_float(t, "t"), float(a), float(b))
-                for t, a, b in zip(times, fn, ft)]
+        return [
+            self.step(finite_float(t, "t"), float(a), float(b)) for t, a, b in zip(times, fn, ft)
+        ]

@@ -53,7 +53,6 @@ Two deliberate departures from the literal text, both documented where they act:
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -65,12 +64,23 @@ from lfd_deburr._validation import finite_float, positive_float
 from lfd_deburr.dmp import DiscreteDMP
 from lfd_deburr.dmp.basis import lwr_weights
 from lfd_deburr.errors import InputError
-from lfd_deburr.force_models import MLPForceModel, model_from_dict, model_to_dict, \
-    select_force_model
+from lfd_deburr.force_models import (
+    MLPForceModel,
+    model_from_dict,
+    model_to_dict,
+    select_force_model,
+)
 from lfd_deburr.skills.demonstration import Demonstration, as_demonstration
 
-__all__ = ["NORMAL", "TANGENTIAL", "SYSTEMS", "SKILL_FORMAT", "SkillConfig", "SkillDMP",
-           "config_from"]
+__all__ = [
+    "NORMAL",
+    "TANGENTIAL",
+    "SYSTEMS",
+    "SKILL_FORMAT",
+    "SkillConfig",
+    "SkillDMP",
+    "config_from",
+]
 
 #: Column of each system in the 2-DoF state ``[D_c, p]``.
 NORMAL, TANGENTIAL = 0, 1
@@ -97,12 +107,18 @@ class SkillConfig(BaseModel):
     cv_hidden: list[int] = Field([4, 8, 16], description="hidden units searched")
     cv_alpha: list[float] = Field([1e-2, 1e-1, 1.0, 10.0], description="L2 penalties searched")
     cv_folds: int = Field(5, ge=2, description="folds (≤ number of demonstrations)")
-    contact_force: float = Field(2.0, ge=0, description="Fn (N) below which the tool is not "
-                                 "in contact: f^Deb fades to 0 and is not fitted there")
-    force_fade: float = Field(0.15, ge=0, le=1,
-                              description="fraction of τ over which γ fades to 0")
-    select_coupling: bool = Field(True, description="train_skill: keep a system's force term "
-                                  "only where it lowers the leave-one-demo-out MSE")
+    contact_force: float = Field(
+        2.0,
+        ge=0,
+        description="Fn (N) below which the tool is not "
+        "in contact: f^Deb fades to 0 and is not fitted there",
+    )
+    force_fade: float = Field(0.15, ge=0, le=1, description="fraction of τ over which γ fades to 0")
+    select_coupling: bool = Field(
+        True,
+        description="train_skill: keep a system's force term "
+        "only where it lowers the leave-one-demo-out MSE",
+    )
     random_state: int = Field(0, description="seed of the network initialisation")
     evaluate: bool = Field(True, description="train_skill: leave-one-demo-out metrics")
     eval_dt: float = Field(0.02, gt=0, description="rollout step of the metrics (s)")
@@ -184,8 +200,7 @@ class SkillDMP:
         y0, g = Y[0].copy(), Y[-1].copy()
         f_target, _ = self.dmp.system.forcing_target(t, Y, g, tau)
         x = self.dmp.canonical.phase(t, tau)
-        return {"t": t, "Y": Y, "F": F, "x": x, "f_target": f_target, "y0": y0, "g": g,
-                "tau": tau}
+        return {"t": t, "Y": Y, "F": F, "x": x, "f_target": f_target, "y0": y0, "g": g, "tau": tau}
 
     def fit(self, demos) -> SkillDMP:
         """Learn f^DMP (LWR, pooled) and f^Deb (MLP on the residual) from demonstrations.
@@ -207,9 +222,12 @@ class SkillDMP:
         too_high = [d for d in demos if max(d.fn.max(), d.ft.max()) >= c.force_limit]
         if too_high:
             d = too_high[0]
-            raise InputError(f"{d.name}.fn", f"forces reach the force limit {c.force_limit} N "
-                                             f"(max {max(d.fn.max(), d.ft.max()):.3g} N): raise "
-                                             "config.force_limit")
+            raise InputError(
+                f"{d.name}.fn",
+                f"forces reach the force limit {c.force_limit} N "
+                f"(max {max(d.fn.max(), d.ft.max()):.3g} N): raise "
+                "config.force_limit",
+            )
         prepared = [self._prepare(d) for d in demos]
         psi = np.vstack([self.dmp.basis(p["x"]) for p in prepared])
         s = np.vstack([p["x"][:, None] * (p["g"] - p["y0"]) for p in prepared])
@@ -219,8 +237,9 @@ class SkillDMP:
         dmp.start = np.mean([p["y0"] for p in prepared], axis=0)
         dmp.goal = np.mean([p["g"] for p in prepared], axis=0)
         dmp.tau = float(np.mean([p["tau"] for p in prepared]))
-        residual = np.vstack([p["f_target"] - dmp.forcing(p["x"], p["y0"], p["g"])
-                              for p in prepared])
+        residual = np.vstack(
+            [p["f_target"] - dmp.forcing(p["x"], p["y0"], p["g"]) for p in prepared]
+        )
         X = np.vstack([p["F"] for p in prepared])
         groups = np.concatenate([np.full(len(p["t"]), i) for i, p in enumerate(prepared)])
         # Out of contact the expert feels no force, so there is no reaction to learn; those
@@ -228,15 +247,24 @@ class SkillDMP:
         # means the start of the pass" instead.
         contact = X[:, 0] >= c.contact_force
         if contact.sum() < 10:
-            raise InputError("demos", f"fewer than 10 samples with Fn ≥ {c.contact_force} N "
-                                      "(config.contact_force): no force to learn from")
+            raise InputError(
+                "demos",
+                f"fewer than 10 samples with Fn ≥ {c.contact_force} N "
+                "(config.contact_force): no force to learn from",
+            )
         X, residual, groups = X[contact], residual[contact], groups[contact]
-        self.force_models = [self._fit_force_model(X, residual[:, d], groups, d)
-                             for d in range(2)]
+        self.force_models = [self._fit_force_model(X, residual[:, d], groups, d) for d in range(2)]
         self.fn_range = (float(X[:, 0].min()), float(X[:, 0].max()))
         self.ft_range = (float(X[:, 1].min()), float(X[:, 1].max()))
-        self.demos = [{"name": d.name, "duration": p["tau"], "start": p["y0"].tolist(),
-                       "goal": p["g"].tolist()} for d, p in zip(demos, prepared)]
+        self.demos = [
+            {
+                "name": d.name,
+                "duration": p["tau"],
+                "start": p["y0"].tolist(),
+                "goal": p["g"].tolist(),
+            }
+            for d, p in zip(demos, prepared)
+        ]
         self._table = None
         self.reset()
         return self
@@ -246,22 +274,40 @@ class SkillDMP:
         c = self.config
         n_groups = len(np.unique(groups))
         if c.n_hidden is not None and c.mlp_alpha is not None:
-            model = MLPForceModel(n_hidden=c.n_hidden, alpha=c.mlp_alpha, anchors=False,
-                                  force_limit=c.force_limit, random_state=c.random_state)
-            self.selection[SYSTEMS[system]] = {"n_hidden": c.n_hidden, "alpha": c.mlp_alpha,
-                                               "cv_rmse": None}
+            model = MLPForceModel(
+                n_hidden=c.n_hidden,
+                alpha=c.mlp_alpha,
+                anchors=False,
+                force_limit=c.force_limit,
+                random_state=c.random_state,
+            )
+            self.selection[SYSTEMS[system]] = {
+                "n_hidden": c.n_hidden,
+                "alpha": c.mlp_alpha,
+                "cv_rmse": None,
+            }
             return model.fit(X, y)
-        grid = {"n_hidden": [c.n_hidden] if c.n_hidden else list(c.cv_hidden),
-                "alpha": [c.mlp_alpha] if c.mlp_alpha else list(c.cv_alpha),
-                "anchors": [False]}
-        sel = select_force_model(X, y, groups=groups if n_groups >= 2 else None,
-                                 estimator="mlp", force_limit=c.force_limit,
-                                 cv=min(c.cv_folds, n_groups) if n_groups >= 2 else c.cv_folds,
-                                 grids={"mlp": grid}, random_state=c.random_state)
-        self.selection[SYSTEMS[system]] = {"n_hidden": sel.params["n_hidden"],
-                                           "alpha": sel.params["alpha"],
-                                           "cv_rmse": sel.cv_rmse["mlp"],
-                                           "grouped": sel.grouped}
+        grid = {
+            "n_hidden": [c.n_hidden] if c.n_hidden else list(c.cv_hidden),
+            "alpha": [c.mlp_alpha] if c.mlp_alpha else list(c.cv_alpha),
+            "anchors": [False],
+        }
+        sel = select_force_model(
+            X,
+            y,
+            groups=groups if n_groups >= 2 else None,
+            estimator="mlp",
+            force_limit=c.force_limit,
+            cv=min(c.cv_folds, n_groups) if n_groups >= 2 else c.cv_folds,
+            grids={"mlp": grid},
+            random_state=c.random_state,
+        )
+        self.selection[SYSTEMS[system]] = {
+            "n_hidden": sel.params["n_hidden"],
+            "alpha": sel.params["alpha"],
+            "cv_rmse": sel.cv_rmse["mlp"],
+            "grouped": sel.grouped,
+        }
         return sel.model
 
     def _check_fitted(self) -> None:
@@ -300,8 +346,12 @@ class SkillDMP:
         scalar = np.ndim(fn) == 0 and np.ndim(ft) == 0
         fc, tc, _ = self.clamp_forces(np.atleast_1d(fn), np.atleast_1d(ft))
         X = np.column_stack([fc.ravel(), tc.ravel()])
-        out = np.column_stack([m.predict(X) if on else np.zeros(X.shape[0])
-                               for m, on in zip(self.force_models, self.coupled_systems)])
+        out = np.column_stack(
+            [
+                m.predict(X) if on else np.zeros(X.shape[0])
+                for m, on in zip(self.force_models, self.coupled_systems)
+            ]
+        )
         out *= self.contact_weight(np.atleast_1d(fn).ravel())[:, None]
         return out[0] if scalar else out
 
@@ -340,8 +390,7 @@ class SkillDMP:
             g[NORMAL] = finite_float(set_depth, "set_depth")
         return y0, g
 
-    def reset(self, start=None, goal=None, depth_start=None, set_depth=None,
-              duration=None) -> None:
+    def reset(self, start=None, goal=None, depth_start=None, set_depth=None, duration=None) -> None:
         """Prepare an execution (defaults: the demonstrations' mean start, goal, duration).
 
         Parameters
@@ -373,8 +422,17 @@ class SkillDMP:
         y, yd = self.dmp.step(dt, coupling=coupling)
         return y.copy(), yd.copy()
 
-    def rollout(self, dt: float = 0.01, start=None, goal=None, depth_start=None,
-                set_depth=None, duration=None, forces=None, coupled: bool = True):
+    def rollout(
+        self,
+        dt: float = 0.01,
+        start=None,
+        goal=None,
+        depth_start=None,
+        set_depth=None,
+        duration=None,
+        forces=None,
+        coupled: bool = True,
+    ):
         """Integrate a whole execution.
 
         Parameters
@@ -425,10 +483,16 @@ class SkillDMP:
         """
         demo = as_demonstration(demo)
         t0 = demo.t - demo.t[0]
-        t, Y = self.rollout(self.config.eval_dt if dt is None else dt,
-                            start=demo.p[0], goal=demo.p[-1], depth_start=demo.dc[0],
-                            set_depth=demo.dc[-1], duration=demo.duration,
-                            forces=(t0, demo.fn, demo.ft), coupled=coupled)
+        t, Y = self.rollout(
+            self.config.eval_dt if dt is None else dt,
+            start=demo.p[0],
+            goal=demo.p[-1],
+            depth_start=demo.dc[0],
+            set_depth=demo.dc[-1],
+            duration=demo.duration,
+            forces=(t0, demo.fn, demo.ft),
+            coupled=coupled,
+        )
         return np.column_stack([np.interp(t0, t, Y[:, d]) for d in range(2)])
 
     def reproduction_mse(self, demo, dt: float | None = None) -> dict:
@@ -487,15 +551,17 @@ class SkillDMP:
         if not isinstance(data, dict):
             raise InputError("skill", "must be a JSON object")
         if data.get("format") != SKILL_FORMAT:
-            raise InputError("skill.format", f"must be {SKILL_FORMAT!r}, got "
-                                             f"{data.get('format')!r}")
+            raise InputError(
+                "skill.format", f"must be {SKILL_FORMAT!r}, got {data.get('format')!r}"
+            )
         skill = cls(data.get("config") or {})
         n = skill.config.n_basis
         try:
             weights = np.asarray(data["weights"], dtype=float)
             if weights.shape != (n, 2) or not np.isfinite(weights).all():
-                raise InputError("skill.weights", f"must be finite, shape ({n}, 2), got "
-                                                  f"{weights.shape}")
+                raise InputError(
+                    "skill.weights", f"must be finite, shape ({n}, 2), got {weights.shape}"
+                )
             skill.dmp.weights = weights
             skill.dmp.start = np.asarray(data["start"], dtype=float).reshape(2)
             skill.dmp.goal = np.asarray(data["goal"], dtype=float).reshape(2)
@@ -508,10 +574,12 @@ class SkillDMP:
             skill.force_models = [model_from_dict(m) for m in models]
             skill.selection = dict(data.get("selection") or {})
             coupled = data.get("coupled_systems", [True, True])
-            if (not isinstance(coupled, list) or len(coupled) != 2
-                    or not all(isinstance(v, bool) for v in coupled)):
-                raise InputError("skill.coupled_systems", "must be 2 booleans (normal, "
-                                                          "tangential)")
+            if (
+                not isinstance(coupled, list)
+                or len(coupled) != 2
+                or not all(isinstance(v, bool) for v in coupled)
+            ):
+                raise InputError("skill.coupled_systems", "must be 2 booleans (normal, tangential)")
             skill.coupled_systems = coupled
             skill.demos = list(data.get("demos") or [])
         except KeyError as exc:

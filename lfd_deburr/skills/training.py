@@ -18,10 +18,10 @@ from typing import Any
 import numpy as np
 
 from lfd_deburr.errors import InputError
-from lfd_deburr.training.artifact import calibration_ref
 from lfd_deburr.skills.demonstration import as_demonstration
 from lfd_deburr.skills.policy import SkillPolicy
 from lfd_deburr.skills.skill import SYSTEMS, SkillDMP, config_from
+from lfd_deburr.training.artifact import calibration_ref
 
 __all__ = ["train_skill", "load_skill", "holdout_metrics", "select_coupling"]
 
@@ -47,7 +47,7 @@ def holdout_metrics(demos, config) -> dict[str, Any]:
     """
     per = {name: {"dmp": [], "coupled": []} for name in SYSTEMS}
     for k, held in enumerate(demos):
-        rest = demos[:k] + demos[k + 1:]
+        rest = demos[:k] + demos[k + 1 :]
         skill = SkillDMP(config).fit(rest)
         mse = skill.reproduction_mse(held)
         for name in SYSTEMS:
@@ -56,18 +56,23 @@ def holdout_metrics(demos, config) -> dict[str, Any]:
     out: dict[str, Any] = {"folds": len(demos), "unit": "mm^2"}
     for name in SYSTEMS:
         dmp, coupled = float(np.mean(per[name]["dmp"])), float(np.mean(per[name]["coupled"]))
-        out[name] = {"dmp": dmp, "coupled": coupled,
-                     "change": (coupled - dmp) / dmp if dmp > 0 else 0.0,
-                     "per_fold": {key: [float(v) for v in vals]
-                                  for key, vals in per[name].items()}}
+        out[name] = {
+            "dmp": dmp,
+            "coupled": coupled,
+            "change": (coupled - dmp) / dmp if dmp > 0 else 0.0,
+            "per_fold": {key: [float(v) for v in vals] for key, vals in per[name].items()},
+        }
     return out
 
 
 def _fixed(config, skill: SkillDMP):
     """The config with the network's hyper-parameters fixed at what ``skill`` chose."""
-    return config.model_copy(update={
-        "n_hidden": config.n_hidden or skill.selection["tangential"]["n_hidden"],
-        "mlp_alpha": config.mlp_alpha or skill.selection["tangential"]["alpha"]})
+    return config.model_copy(
+        update={
+            "n_hidden": config.n_hidden or skill.selection["tangential"]["n_hidden"],
+            "mlp_alpha": config.mlp_alpha or skill.selection["tangential"]["alpha"],
+        }
+    )
 
 
 def select_coupling(skill: SkillDMP, demos) -> dict[str, Any]:
@@ -88,15 +93,15 @@ def select_coupling(skill: SkillDMP, demos) -> dict[str, Any]:
     if len(demos) < 3:
         raise InputError("demos", "selecting the coupling needs at least 3 demonstrations")
     metrics = holdout_metrics(demos, _fixed(skill.config, skill))
-    skill.coupled_systems = [metrics[name]["coupled"] < metrics[name]["dmp"]
-                             for name in SYSTEMS]
+    skill.coupled_systems = [metrics[name]["coupled"] < metrics[name]["dmp"] for name in SYSTEMS]
     skill._table = None
     skill.reset()
     return {**metrics, "coupled_systems": list(skill.coupled_systems)}
 
 
-def train_skill(datasets_or_demos, config=None, dataset_refs=(), progress=None,
-                calibration: dict | None = None) -> dict[str, Any]:
+def train_skill(
+    datasets_or_demos, config=None, dataset_refs=(), progress=None, calibration: dict | None = None
+) -> dict[str, Any]:
     """Fit a skill on demonstrations and return its JSON artifact.
 
     Parameters
@@ -122,6 +127,7 @@ def train_skill(datasets_or_demos, config=None, dataset_refs=(), progress=None,
         JSON-ready: the skill (``format`` ``lfd-deburr/skill@1``), ``created``,
         ``training`` and ``metrics``.
     """
+
     def report(stage: str, fraction: float) -> None:
         if progress is not None:
             progress(stage, fraction)
@@ -137,18 +143,21 @@ def train_skill(datasets_or_demos, config=None, dataset_refs=(), progress=None,
         report("select coupling", 0.4)
         metrics["coupling_selection"] = select_coupling(skill, demos)
     artifact = skill.to_dict()
-    artifact["created"] = _dt.datetime.now(_dt.timezone.utc).isoformat()
+    artifact["created"] = _dt.datetime.now(_dt.UTC).isoformat()
     artifact["training"] = {
-        "demonstrations": [{"name": d.name, "samples": int(d.t.size),
-                            "duration_s": d.duration} for d in demos],
+        "demonstrations": [
+            {"name": d.name, "samples": int(d.t.size), "duration_s": d.duration} for d in demos
+        ],
         "datasets": [dict(r) for r in dataset_refs],
-        "fn_range": list(skill.fn_range), "ft_range": list(skill.ft_range),
+        "fn_range": list(skill.fn_range),
+        "ft_range": list(skill.ft_range),
         "calibration": calibration_ref(calibration),
     }
     if config.evaluate and len(demos) >= 2:
         report("hold-out", 0.7)
         metrics["holdout"] = metrics.get("coupling_selection") or holdout_metrics(
-            demos, _fixed(config, skill))
+            demos, _fixed(config, skill)
+        )
     artifact["metrics"] = metrics
     report("done", 1.0)
     return artifact

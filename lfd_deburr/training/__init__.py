@@ -9,12 +9,21 @@ validating subprocess) does not load scikit-learn.
 """
 
 _LAZY = {
-    "ARTIFACT_FORMAT": "artifact", "CompensationModel": "artifact", "ModelArtifact": "artifact",
-    "build_artifact": "artifact", "read_artifact": "artifact",
-    "Dataset": "datasets", "read_dataset": "datasets", "safe_extract_zip": "datasets",
-    "read_manifest": "datasets", "DATASET_FORMAT": "datasets",
-    "align_dataset": "alignment", "pool_pairs": "alignment",
-    "TrainConfig": "fitting", "train": "fitting", "replay_rmse": "fitting",
+    "ARTIFACT_FORMAT": "artifact",
+    "CompensationModel": "artifact",
+    "ModelArtifact": "artifact",
+    "build_artifact": "artifact",
+    "read_artifact": "artifact",
+    "Dataset": "datasets",
+    "read_dataset": "datasets",
+    "safe_extract_zip": "datasets",
+    "read_manifest": "datasets",
+    "DATASET_FORMAT": "datasets",
+    "align_dataset": "alignment",
+    "pool_pairs": "alignment",
+    "TrainConfig": "fitting",
+    "train": "fitting",
+    "replay_rmse": "fitting",
 }
 
 __all__ = list(_LAZY)

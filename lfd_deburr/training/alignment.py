@@ -34,9 +34,11 @@ from lfd_deburr.errors import InputError
 
 __all__ = ["RunPairs", "TrainingPairs", "align_dataset", "pool_pairs", "TRIM_RULE"]
 
-TRIM_RULE = ("keep y bins lying wholly inside [first, last] force sample with Fn >= "
-             "contact_fn, shrunk by trim_mm at each end, with every force sample in the bin "
-             "in contact and at least min_force_samples samples")
+TRIM_RULE = (
+    "keep y bins lying wholly inside [first, last] force sample with Fn >= "
+    "contact_fn, shrunk by trim_mm at each end, with every force sample in the bin "
+    "in contact and at least min_force_samples samples"
+)
 
 
 @dataclass(frozen=True)
@@ -89,12 +91,16 @@ class RunPairs:
 
     def summary(self) -> dict:
         """JSON-ready facts: pairs kept, spans (mm), force range (N)."""
-        return {"dataset": self.dataset_id, "name": self.name, "n_pairs": self.n_pairs,
-                "n_bins_scanned": self.n_bins_scanned,
-                "y_kept_mm": [float(self.y[0]), float(self.y[-1])],
-                "contact_span_mm": [float(v) for v in self.contact_span],
-                "fn_range_n": [float(self.fn.min()), float(self.fn.max())],
-                "n_force_samples": int(self.t.size)}
+        return {
+            "dataset": self.dataset_id,
+            "name": self.name,
+            "n_pairs": self.n_pairs,
+            "n_bins_scanned": self.n_bins_scanned,
+            "y_kept_mm": [float(self.y[0]), float(self.y[-1])],
+            "contact_span_mm": [float(v) for v in self.contact_span],
+            "fn_range_n": [float(self.fn.min()), float(self.fn.max())],
+            "n_force_samples": int(self.t.size),
+        }
 
 
 @dataclass(frozen=True)
@@ -140,9 +146,14 @@ def _bin_means(k: np.ndarray, values: list[np.ndarray], keys: np.ndarray):
     return count[sel], out
 
 
-def align_dataset(dataset, bin_width: float = 0.5, trim_mm: float = 1.0,
-                  contact_fn: float = 1.0, min_force_samples: int = 1,
-                  dataset_id: str | None = None) -> RunPairs:
+def align_dataset(
+    dataset,
+    bin_width: float = 0.5,
+    trim_mm: float = 1.0,
+    contact_fn: float = 1.0,
+    min_force_samples: int = 1,
+    dataset_id: str | None = None,
+) -> RunPairs:
     """Training pairs of one ``deflection`` dataset (see the module docstring for the rule).
 
     Parameters
@@ -172,8 +183,11 @@ def align_dataset(dataset, bin_width: float = 0.5, trim_mm: float = 1.0,
     from lfd_deburr.metrology import crop_to_corners, form_error
 
     if dataset.kind != "deflection":
-        raise InputError("kind", f"dataset {dataset.name!r} is a {dataset.kind!r} dataset; "
-                                 "training needs 'deflection' datasets (forces + scan)")
+        raise InputError(
+            "kind",
+            f"dataset {dataset.name!r} is a {dataset.kind!r} dataset; "
+            "training needs 'deflection' datasets (forces + scan)",
+        )
     width = positive_float(bin_width, "bin_width")
     trim = nonnegative_float(trim_mm, "trim_mm")
     contact = positive_float(contact_fn, "contact_fn")
@@ -184,15 +198,25 @@ def align_dataset(dataset, bin_width: float = 0.5, trim_mm: float = 1.0,
     points = dataset.scan_points
     if m.roi is not None:
         points, _ = crop_to_corners(points, np.asarray(m.roi), scan_direction=m.scan_direction)
-    fe = form_error(points, dataset.reference(), scan_direction=m.scan_direction,
-                    normal=m.normal, bin_width=width, bin_origin=0.0, minimum_zone=False)
+    fe = form_error(
+        points,
+        dataset.reference(),
+        scan_direction=m.scan_direction,
+        normal=m.normal,
+        bin_width=width,
+        bin_origin=0.0,
+        minimum_zone=False,
+    )
     prof = fe.profile
 
     log_y, fn, ft = forces["y"], forces["fn"], forces["ft"]
     in_contact = fn >= contact
     if not in_contact.any():
-        raise InputError(f"{m.forces}:fn", f"never reaches the contact force {contact} N "
-                         f"(max {fn.max():.4g} N): no machining in this run")
+        raise InputError(
+            f"{m.forces}:fn",
+            f"never reaches the contact force {contact} N "
+            f"(max {fn.max():.4g} N): no machining in this run",
+        )
     y_first, y_last = float(log_y[in_contact].min()), float(log_y[in_contact].max())
 
     # bin k spans [k w, (k+1) w): the profile's centres are (k + 1/2) w (bin_origin = 0)
@@ -204,20 +228,39 @@ def align_dataset(dataset, bin_width: float = 0.5, trim_mm: float = 1.0,
     dz_b = means[3] if "dz" in forces else 0.0
     dv_b = means[3 + ("dz" in forces)] if "dv" in forces else 0.0
     lo_edge, hi_edge = keys * width, (keys + 1) * width
-    keep = ((count >= min_samples) & (lo_edge >= y_first + trim) & (hi_edge <= y_last - trim)
-            & (off_b == 0.0))
+    keep = (
+        (count >= min_samples)
+        & (lo_edge >= y_first + trim)
+        & (hi_edge <= y_last - trim)
+        & (off_b == 0.0)
+    )
     if not keep.any():
-        raise InputError(f"{m.forces}:y", f"dataset {dataset.name!r}: no y bin of {width} mm "
-                         f"left inside the contact span {y_first:.4g}..{y_last:.4g} mm after "
-                         f"trimming {trim} mm at each end; check that the force log's y and "
-                         "the scan's y are the same coordinate")
+        raise InputError(
+            f"{m.forces}:y",
+            f"dataset {dataset.name!r}: no y bin of {width} mm "
+            f"left inside the contact span {y_first:.4g}..{y_last:.4g} mm after "
+            f"trimming {trim} mm at each end; check that the force log's y and "
+            "the scan's y are the same coordinate",
+        )
     delta = prof.delta - dz_b
     theta = prof.theta - dv_b
     return RunPairs(
-        dataset_id=label, name=dataset.name, y=prof.y[keep], fn=fn_b[keep], ft=ft_b[keep],
-        delta=delta[keep], theta=theta[keep],
-        count=count[keep], bin_width=width, t=forces["t"], log_y=log_y, log_fn=fn,
-        log_ft=ft, contact_span=(y_first, y_last), n_bins_scanned=int(prof.y.size))
+        dataset_id=label,
+        name=dataset.name,
+        y=prof.y[keep],
+        fn=fn_b[keep],
+        ft=ft_b[keep],
+        delta=delta[keep],
+        theta=theta[keep],
+        count=count[keep],
+        bin_width=width,
+        t=forces["t"],
+        log_y=log_y,
+        log_fn=fn,
+        log_ft=ft,
+        contact_span=(y_first, y_last),
+        n_bins_scanned=int(prof.y.size),
+    )
 
 
 def pool_pairs(runs: list[RunPairs]) -> TrainingPairs:
@@ -230,4 +273,5 @@ def pool_pairs(runs: list[RunPairs]) -> TrainingPairs:
         ft=np.concatenate([r.ft for r in runs]),
         delta=np.concatenate([r.delta for r in runs]),
         theta=np.concatenate([r.theta for r in runs]),
-        group=np.concatenate([np.full(r.n_pairs, i) for i, r in enumerate(runs)]))
+        group=np.concatenate([np.full(r.n_pairs, i) for i, r in enumerate(runs)]),
+    )

@@ -30,8 +30,16 @@ from lfd_deburr.force_models.base import ForceModel
 from lfd_deburr.force_models.codec import model_from_dict, model_to_dict
 from lfd_deburr.force_models.table import ForceTable, check_beyond_range
 
-__all__ = ["ARTIFACT_FORMAT", "CompensatorSpec", "DatasetRef", "ModelArtifact",
-           "CompensationModel", "build_artifact", "calibration_ref", "read_artifact"]
+__all__ = [
+    "ARTIFACT_FORMAT",
+    "CompensatorSpec",
+    "DatasetRef",
+    "ModelArtifact",
+    "CompensationModel",
+    "build_artifact",
+    "calibration_ref",
+    "read_artifact",
+]
 
 ARTIFACT_FORMAT = "lfd-deburr/model@1"
 
@@ -61,16 +69,19 @@ class ModelArtifact(BaseModel):
 
     format: Literal["lfd-deburr/model@1"] = ARTIFACT_FORMAT
     library_version: str = __version__
-    created: str = Field(default_factory=lambda: _dt.datetime.now(_dt.timezone.utc).isoformat())
+    created: str = Field(default_factory=lambda: _dt.datetime.now(_dt.UTC).isoformat())
     force_limit: float = Field(40.0, gt=0, description="cell force limit (N)")
     beyond_range: Literal["hold", "extrapolate"] = Field(
-        "hold", description="between the top of the training force range and the force "
+        "hold",
+        description="between the top of the training force range and the force "
         "limit: hold the value at the top ('hold') or follow the fitted curve "
-        "('extrapolate'); no correction at or above the limit")
+        "('extrapolate'); no correction at or above the limit",
+    )
     deflection: CompensatorSpec = Field(description="f_grind,z: deflection δ (mm) from force")
     deviation: CompensatorSpec | None = Field(None, description="f_grind,v: deviation θ (deg)")
-    training: dict[str, Any] = Field(default_factory=dict,
-                                     description="datasets, force ranges, hyper-parameters")
+    training: dict[str, Any] = Field(
+        default_factory=dict, description="datasets, force ranges, hyper-parameters"
+    )
     metrics: dict[str, Any] = Field(default_factory=dict, description="CV and replay scores")
 
     @field_validator("deflection", "deviation")
@@ -94,10 +105,18 @@ def calibration_ref(calibration: dict | None) -> dict | None:
     return {"hash": calibration["hash"], "cell_name": str(calibration.get("cell_name", ""))}
 
 
-def build_artifact(deflection: ForceModel, tau_z: float, deviation: ForceModel | None = None,
-                   tau_v: float | None = None, alpha_z: float = 1.0, alpha_v: float = 1.0,
-                   datasets=(), training: dict | None = None,
-                   metrics: dict | None = None, beyond_range: str = "hold") -> dict[str, Any]:
+def build_artifact(
+    deflection: ForceModel,
+    tau_z: float,
+    deviation: ForceModel | None = None,
+    tau_v: float | None = None,
+    alpha_z: float = 1.0,
+    alpha_v: float = 1.0,
+    datasets=(),
+    training: dict | None = None,
+    metrics: dict | None = None,
+    beyond_range: str = "hold",
+) -> dict[str, Any]:
     """Assemble an artifact dict from fitted force models and compensator constants.
 
     Parameters
@@ -121,15 +140,22 @@ def build_artifact(deflection: ForceModel, tau_z: float, deviation: ForceModel |
     """
     spec_v = None
     if deviation is not None:
-        spec_v = CompensatorSpec(model=model_to_dict(deviation),
-                                 tau=tau_z if tau_v is None else tau_v, alpha=alpha_v)
-    info = {"datasets": [DatasetRef(**d).model_dump() for d in datasets],
-            "fn_range": list(deflection.fn_range_), **(training or {})}
-    art = ModelArtifact(force_limit=float(deflection.force_limit),
-                        beyond_range=check_beyond_range(beyond_range),
-                        deflection=CompensatorSpec(model=model_to_dict(deflection), tau=tau_z,
-                                                   alpha=alpha_z),
-                        deviation=spec_v, training=info, metrics=metrics or {})
+        spec_v = CompensatorSpec(
+            model=model_to_dict(deviation), tau=tau_z if tau_v is None else tau_v, alpha=alpha_v
+        )
+    info = {
+        "datasets": [DatasetRef(**d).model_dump() for d in datasets],
+        "fn_range": list(deflection.fn_range_),
+        **(training or {}),
+    }
+    art = ModelArtifact(
+        force_limit=float(deflection.force_limit),
+        beyond_range=check_beyond_range(beyond_range),
+        deflection=CompensatorSpec(model=model_to_dict(deflection), tau=tau_z, alpha=alpha_z),
+        deviation=spec_v,
+        training=info,
+        metrics=metrics or {},
+    )
     return art.model_dump(mode="json")
 
 
@@ -178,19 +204,28 @@ class CompensationModel:
         rule = self.beyond_range if beyond_range is None else check_beyond_range(beyond_range)
         pair = self._tables.get(rule)
         if pair is None:
-            pair = (ForceTable(self.deflection_model, beyond_range=rule),
-                    None if self.deviation_model is None else
-                    ForceTable(self.deviation_model, beyond_range=rule))
+            pair = (
+                ForceTable(self.deflection_model, beyond_range=rule),
+                None
+                if self.deviation_model is None
+                else ForceTable(self.deviation_model, beyond_range=rule),
+            )
             self._tables[rule] = pair  # one dict store: safe if two threads race here
         return pair
 
     @classmethod
-    def load(cls, source) -> "CompensationModel":
+    def load(cls, source) -> CompensationModel:
         """From a path to an artifact JSON file, or an artifact dict."""
         return cls(read_artifact(source))
 
-    def policy(self, name: str = "dmp-al", dt: float = 0.004, tool_offset=(0.0, 0.0),
-               limits=None, beyond_range: str | None = None):
+    def policy(
+        self,
+        name: str = "dmp-al",
+        dt: float = 0.004,
+        tool_offset=(0.0, 0.0),
+        limits=None,
+        beyond_range: str | None = None,
+    ):
         """A fresh DMP-L (``"dmp-l"``) or DMP-AL (``"dmp-al"``) policy on this model.
 
         ``beyond_range`` overrides the artifact's rule (``"hold"`` or ``"extrapolate"``)
@@ -202,13 +237,22 @@ class CompensationModel:
             raise InputError("policy", f"a model drives 'dmp-l' or 'dmp-al', got {name!r}")
         angular = name == "dmp-al"
         if angular and self.deviation_table is None:
-            raise InputError("policy", "'dmp-al' needs a model trained with a deviation "
-                                       "(angular) term; this one has none: use 'dmp-l'")
+            raise InputError(
+                "policy",
+                "'dmp-al' needs a model trained with a deviation "
+                "(angular) term; this one has none: use 'dmp-l'",
+            )
         table_z, table_v = self.tables(beyond_range)
         art = self.artifact
         return DeflectionCompensator(
-            table_z, dt, tau_z=art.deflection.tau, alpha_z=art.deflection.alpha,
+            table_z,
+            dt,
+            tau_z=art.deflection.tau,
+            alpha_z=art.deflection.alpha,
             deviation=table_v if angular else None,
             tau_v=art.deviation.tau if angular else None,
             alpha_v=art.deviation.alpha if angular else 1.0,
-            tool_offset=tool_offset, limits=limits, angular=angular)
+            tool_offset=tool_offset,
+            limits=limits,
+            angular=angular,
+        )

@@ -14,7 +14,6 @@ import json
 import os
 import tempfile
 from pathlib import Path
-from typing import List, Optional
 
 import numpy as np
 import typer
@@ -40,34 +39,46 @@ def write_atomic(path: Path, data: bytes, field: str = "--out") -> None:
 
 
 def _fail(console, exc: InputError):
-    console.print(f"error: {exc.field}: {exc.message}", markup=False, highlight=False,
-                  soft_wrap=True)
+    console.print(
+        f"error: {exc.field}: {exc.message}", markup=False, highlight=False, soft_wrap=True
+    )
     raise typer.Exit(2)
 
 
 def train(
-    datasets: List[Path] = typer.Argument(..., help="Deflection datasets: folders or .zip."),
+    datasets: list[Path] = typer.Argument(..., help="Deflection datasets: folders or .zip."),
     out: Path = typer.Option(..., "--out", "-o", help="Model artifact to write (JSON)."),
-    estimator: str = typer.Option("auto", help="auto (rbf and bayes compared by grouped "
-                                  "CV), all (also mlp; slow), rbf, bayes or mlp."),
-    angular: bool = typer.Option(True, "--angular/--no-angular",
-                                 help="Also learn the angular deviation (DMP-AL)."),
-    force_limit: Optional[float] = typer.Option(
-        None, help="Cell force limit L (N): no correction at or above it (default: the "
-                   "calibration profile's, else 40)."),
-    beyond_range: Optional[str] = typer.Option(
-        None, help="Between the top of the training force range and L: hold (default) "
-                   "or extrapolate."),
-    force: bool = typer.Option(False, "--force", help="Train even when the loop gain "
-                               "k_c·dδ̂/dFn is above 0.9."),
+    estimator: str = typer.Option(
+        "auto",
+        help="auto (rbf and bayes compared by grouped "
+        "CV), all (also mlp; slow), rbf, bayes or mlp.",
+    ),
+    angular: bool = typer.Option(
+        True, "--angular/--no-angular", help="Also learn the angular deviation (DMP-AL)."
+    ),
+    force_limit: float | None = typer.Option(
+        None,
+        help="Cell force limit L (N): no correction at or above it (default: the "
+        "calibration profile's, else 40).",
+    ),
+    beyond_range: str | None = typer.Option(
+        None,
+        help="Between the top of the training force range and L: hold (default) or extrapolate.",
+    ),
+    force: bool = typer.Option(
+        False, "--force", help="Train even when the loop gain k_c·dδ̂/dFn is above 0.9."
+    ),
     bin_width: float = typer.Option(0.5, help="y bin width of δ(y), θ(y) (mm)."),
     trim: float = typer.Option(1.0, help="Trim inside each end of the contact span (mm)."),
     inputs: str = typer.Option("fn", help="Force inputs: fn (thesis 6.2) or fn_ft."),
-    config: Optional[Path] = typer.Option(None, help="JSON file with more TrainConfig "
-                                          "fields (overridden by the options above)."),
-    calibration: Optional[Path] = typer.Option(
-        None, help="Cell calibration profile (TOML) the data were recorded with: its "
-                   "force limit is used and its content hash recorded in the artifact."),
+    config: Path | None = typer.Option(
+        None, help="JSON file with more TrainConfig fields (overridden by the options above)."
+    ),
+    calibration: Path | None = typer.Option(
+        None,
+        help="Cell calibration profile (TOML) the data were recorded with: its "
+        "force limit is used and its content hash recorded in the artifact.",
+    ),
 ) -> None:
     """Train DMP-L/DMP-AL compensation models from deflection datasets (docs/design.md §4.4–4.5)."""
     from rich.console import Console
@@ -97,8 +108,9 @@ def train(
             calibration_ref = {"hash": profile.content_hash(), "cell_name": profile.cell_name}
             if force_limit is None:
                 force_limit = profile.force_limit
-        options.update(estimator=estimator, angular=angular, bin_width=bin_width,
-                       trim_mm=trim, inputs=inputs)
+        options.update(
+            estimator=estimator, angular=angular, bin_width=bin_width, trim_mm=trim, inputs=inputs
+        )
         if force_limit is not None:
             options["force_limit"] = force_limit
         if beyond_range is not None:
@@ -109,16 +121,26 @@ def train(
         if out.exists() and out.is_dir():
             raise InputError("--out", f"{out} is a folder; give a file name like model.json")
         timings: dict = {}
-        with Progress(TextColumn("{task.description:<16}"), BarColumn(),
-                      TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(),
-                      console=err, transient=True) as bar:
+        with Progress(
+            TextColumn("{task.description:<16}"),
+            BarColumn(),
+            TextColumn("{task.percentage:>3.0f}%"),
+            TimeElapsedColumn(),
+            console=err,
+            transient=True,
+        ) as bar:
             task = bar.add_task("read", total=1.0)
 
             def progress(stage: str, fraction: float) -> None:
                 bar.update(task, description=stage, completed=fraction)
 
-            artifact = train_model([Path(d) for d in datasets], cfg, progress=progress,
-                                   timings=timings, calibration=calibration_ref)
+            artifact = train_model(
+                [Path(d) for d in datasets],
+                cfg,
+                progress=progress,
+                timings=timings,
+                calibration=calibration_ref,
+            )
         write_atomic(out, (json.dumps(artifact, indent=1) + "\n").encode())
     except InputError as exc:
         _fail(err, exc)
@@ -135,8 +157,11 @@ def _fmt(x, digits=4) -> str:
 def _summary_table(artifact: dict, Table):
     tr = artifact.get("training", {})
     m = artifact.get("metrics", {})
-    table = Table(title=f"model artifact ({artifact['format']}, lfd-deburr "
-                        f"{artifact.get('library_version', '?')})", show_header=True)
+    table = Table(
+        title=f"model artifact ({artifact['format']}, lfd-deburr "
+        f"{artifact.get('library_version', '?')})",
+        show_header=True,
+    )
     table.add_column("")
     table.add_column("deflection f_grind,z (mm)")
     table.add_column("deviation f_grind,v (deg)")
@@ -148,32 +173,46 @@ def _summary_table(artifact: dict, Table):
         scores = d.get(f"cv_rmse_{unit}", {})
         return ", ".join(f"{k} {_fmt(v)}" for k, v in scores.items()) or "—"
 
-    table.add_row("estimator", f"{dz.get('estimator', '?')} {dz.get('params', '')}",
-                  f"{dv.get('estimator')} {dv.get('params', '')}" if dv else "—")
+    table.add_row(
+        "estimator",
+        f"{dz.get('estimator', '?')} {dz.get('params', '')}",
+        f"{dv.get('estimator')} {dv.get('params', '')}" if dv else "—",
+    )
     table.add_row("CV RMSE", cv(dz, "mm"), cv(dv, "deg") if dv else "—")
     table.add_row("train RMSE", _fmt(dz.get("train_rmse_mm")), _fmt(dv.get("train_rmse_deg")))
-    table.add_row("τ (s)", _fmt(artifact["deflection"]["tau"]),
-                  _fmt(dev["tau"]) if dev else "—")
-    table.add_row("replay RMSE at τ", _fmt(tau.get("rmse_z_at_tau_mm")),
-                  _fmt(tau.get("rmse_v_at_tau_deg")))
+    table.add_row("τ (s)", _fmt(artifact["deflection"]["tau"]), _fmt(dev["tau"]) if dev else "—")
+    table.add_row(
+        "replay RMSE at τ", _fmt(tau.get("rmse_z_at_tau_mm")), _fmt(tau.get("rmse_v_at_tau_deg"))
+    )
     table.add_row("α", _fmt(artifact["deflection"]["alpha"]), _fmt(dev["alpha"]) if dev else "—")
     fn = tr.get("fn_range", [None, None])
     table.add_row("training Fn (N)", f"{_fmt(fn[0])} … {_fmt(fn[1])}", "")
     table.add_row("force limit (N)", _fmt(artifact.get("force_limit")), "")
-    table.add_row("beyond the range", artifact.get("beyond_range", "hold"),
-                  "up to the force limit; 0 at and above it")
+    table.add_row(
+        "beyond the range",
+        artifact.get("beyond_range", "hold"),
+        "up to the force limit; 0 at and above it",
+    )
     gain = m.get("loop_gain") or {}
     if gain:
-        table.add_row("loop gain k_c·dδ̂/dFn", f"{_fmt(gain.get('value'), 3)} "
-                      f"({gain.get('status', '?')})",
-                      f"k_c {_fmt(gain.get('k_c_n_per_mm'), 3)} N/mm, dδ̂/dFn ≤ "
-                      f"{_fmt(gain.get('max_slope_mm_per_n'), 3)} mm/N")
+        table.add_row(
+            "loop gain k_c·dδ̂/dFn",
+            f"{_fmt(gain.get('value'), 3)} ({gain.get('status', '?')})",
+            f"k_c {_fmt(gain.get('k_c_n_per_mm'), 3)} N/mm, dδ̂/dFn ≤ "
+            f"{_fmt(gain.get('max_slope_mm_per_n'), 3)} mm/N",
+        )
     cvi = m.get("cv", {})
-    table.add_row("cross-validation", f"{cvi.get('method', '?')}, {cvi.get('n_splits', '?')} "
-                  "folds", cvi.get("note", ""))
+    table.add_row(
+        "cross-validation",
+        f"{cvi.get('method', '?')}, {cvi.get('n_splits', '?')} folds",
+        cvi.get("note", ""),
+    )
     for d in tr.get("datasets", []):
-        table.add_row("dataset", f"{d.get('name', '')} ({d.get('id', '')})",
-                      f"sha256 {d.get('sha256', '')[:16]}…")
+        table.add_row(
+            "dataset",
+            f"{d.get('name', '')} ({d.get('id', '')})",
+            f"sha256 {d.get('sha256', '')[:16]}…",
+        )
     table.add_row("pairs", str(tr.get("n_pairs", "?")), "")
     return table
 
@@ -210,22 +249,39 @@ def plot_artifact(artifact: dict, path: Path) -> None:
     lo, hi = model.deflection_model.fn_range_
     for ax, (label, m, table, key) in zip(axes[0], panels):
         if pairs.get(key):
-            ax.scatter(pairs["fn"], pairs[key], s=8, c="tab:red", alpha=0.6,
-                       label="training data")
-        ax.axvspan(lo, hi, color="0.9", zorder=0,
-                   label=f"training force range {lo:.3g}–{hi:.3g} N")
+            ax.scatter(pairs["fn"], pairs[key], s=8, c="tab:red", alpha=0.6, label="training data")
+        ax.axvspan(lo, hi, color="0.9", zorder=0, label=f"training force range {lo:.3g}–{hi:.3g} N")
         beyond = grid >= hi
-        ax.plot(grid[beyond], m.predict(X[beyond]), color="tab:blue", lw=1, ls="--",
-                label="fitted curve beyond the range (extrapolate)")
+        ax.plot(
+            grid[beyond],
+            m.predict(X[beyond]),
+            color="tab:blue",
+            lw=1,
+            ls="--",
+            label="fitted curve beyond the range (extrapolate)",
+        )
         used = table.curve(grid, ratio * grid if two else None)
-        ax.plot(np.r_[grid, limit, limit, 1.08 * limit], np.r_[used, used[-1], 0.0, 0.0],
-                color="tab:blue", lw=2, label=f"used by the compensator (beyond_range={rule})")
+        ax.plot(
+            np.r_[grid, limit, limit, 1.08 * limit],
+            np.r_[used, used[-1], 0.0, 0.0],
+            color="tab:blue",
+            lw=2,
+            label=f"used by the compensator (beyond_range={rule})",
+        )
         if rule == "hold":
             top = float(table.curve([hi], [ratio * hi] if two else None)[0])
-            ax.annotate("hold", (0.5 * (hi + limit), top), textcoords="offset points",
-                        xytext=(0, 6), ha="center", fontsize=8, color="tab:blue")
-        ax.axvline(limit, color="tab:orange", lw=1.5,
-                   label=f"force limit L = {limit:g} N: correction → 0")
+            ax.annotate(
+                "hold",
+                (0.5 * (hi + limit), top),
+                textcoords="offset points",
+                xytext=(0, 6),
+                ha="center",
+                fontsize=8,
+                color="tab:blue",
+            )
+        ax.axvline(
+            limit, color="tab:orange", lw=1.5, label=f"force limit L = {limit:g} N: correction → 0"
+        )
         ax.plot([0.0], [0.0], "kx", ms=9, mew=2, label="anchor f(0) = 0")
         ax.set_xlim(0.0, 1.08 * limit)
         ax.set_xlabel("normal force Fn (N)")
@@ -243,8 +299,9 @@ def plot_artifact(artifact: dict, path: Path) -> None:
 
 def inspect(
     model: Path = typer.Argument(..., help="Model artifact (JSON)."),
-    plot: Optional[Path] = typer.Option(None, help="Write the fitted curves over the "
-                                        "training pairs to this PNG."),
+    plot: Path | None = typer.Option(
+        None, help="Write the fitted curves over the training pairs to this PNG."
+    ),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ) -> None:
     """Print a model artifact's summary; optionally plot its curves (thesis Figs. 7.1/7.2)."""
@@ -262,8 +319,10 @@ def inspect(
     except InputError as exc:
         _fail(err, exc)
     if as_json:
-        summary = {k: artifact[k] for k in ("format", "library_version", "created",
-                                            "force_limit", "beyond_range")}
+        summary = {
+            k: artifact[k]
+            for k in ("format", "library_version", "created", "force_limit", "beyond_range")
+        }
         summary["deflection"] = {k: artifact["deflection"][k] for k in ("tau", "alpha")}
         if artifact.get("deviation"):
             summary["deviation"] = {k: artifact["deviation"][k] for k in ("tau", "alpha")}

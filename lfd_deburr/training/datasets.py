@@ -37,24 +37,48 @@ import os
 import shutil
 import stat
 import tempfile
-from abc import abstractmethod
 import zipfile
+from abc import abstractmethod
 from pathlib import Path, PurePosixPath
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import (BaseModel, ConfigDict, Field, TypeAdapter, ValidationError,
-                      field_validator, model_validator)
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    TypeAdapter,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from lfd_deburr.errors import InputError
 
 __all__ = [
-    "DATASET_FORMAT", "MANIFEST_NAME", "FORCE_REQUIRED", "FORCE_OPTIONAL",
-    "TRAJECTORY_REQUIRED", "Units", "Process", "PlaneReferenceSpec", "FitReferenceSpec",
+    "DATASET_FORMAT",
+    "MANIFEST_NAME",
+    "FORCE_REQUIRED",
+    "FORCE_OPTIONAL",
+    "TRAJECTORY_REQUIRED",
+    "Units",
+    "Process",
+    "PlaneReferenceSpec",
+    "FitReferenceSpec",
     "MeshReferenceSpec",
-    "DeflectionManifest", "DemonstrationManifest", "ScanManifest", "Manifest",
-    "Dataset", "read_dataset", "read_manifest", "read_table", "safe_extract_zip",
-    "manifest_json_schema", "export_json_schemas", "canonical_json", "parse_json",
+    "DeflectionManifest",
+    "DemonstrationManifest",
+    "ScanManifest",
+    "Manifest",
+    "Dataset",
+    "read_dataset",
+    "read_manifest",
+    "read_table",
+    "safe_extract_zip",
+    "manifest_json_schema",
+    "export_json_schemas",
+    "canonical_json",
+    "parse_json",
     "check_json_value",
 ]
 
@@ -161,7 +185,8 @@ class FitReferenceSpec(BaseModel):
     type: Literal["fit"]
     method: Literal["lsq", "ransac"] = "lsq"
     region: tuple[float, float, float, float] | None = Field(
-        None, description="[x_min, x_max, y_min, y_max] (mm) of the points to fit")
+        None, description="[x_min, x_max, y_min, y_max] (mm) of the points to fit"
+    )
     threshold: float = Field(0.02, gt=0, description="RANSAC inlier distance (mm)")
 
 
@@ -183,8 +208,9 @@ class MeshReferenceSpec(BaseModel):
         return _check_member_name(v, MESH_SUFFIXES)
 
 
-ReferenceSpec = Annotated[Union[PlaneReferenceSpec, FitReferenceSpec, MeshReferenceSpec],
-                          Field(discriminator="type")]
+ReferenceSpec = Annotated[
+    PlaneReferenceSpec | FitReferenceSpec | MeshReferenceSpec, Field(discriminator="type")
+]
 
 
 class _ManifestBase(BaseModel):
@@ -196,7 +222,8 @@ class _ManifestBase(BaseModel):
     description: str = Field("", max_length=10_000)
     meta: dict[str, Any] = Field(default_factory=dict, description="free-form metadata")
     simulator: dict[str, Any] | None = Field(
-        None, description="simulator parameters and seed, when the data is simulated")
+        None, description="simulator parameters and seed, when the data is simulated"
+    )
 
     @abstractmethod
     def file_fields(self) -> dict[str, str]:
@@ -207,14 +234,20 @@ class _ScanFields(BaseModel):
     scan: str = Field(description="point cloud of the (machined) surface, process frame, mm")
     pre_scan: str | None = Field(None, description="point cloud before machining")
     scan_direction: tuple[float, float, float] = Field(
-        (0.0, 1.0, 0.0), description="process y (feed/scanning direction) in scan coordinates")
+        (0.0, 1.0, 0.0), description="process y (feed/scanning direction) in scan coordinates"
+    )
     normal: tuple[float, float, float] = Field(
-        (0.0, 0.0, 1.0), description="process z (outward normal) in scan coordinates")
-    reference: ReferenceSpec = Field(default_factory=PlaneReferenceSpec,
-                                     description="desired surface")
+        (0.0, 0.0, 1.0), description="process z (outward normal) in scan coordinates"
+    )
+    reference: ReferenceSpec = Field(
+        default_factory=PlaneReferenceSpec, description="desired surface"
+    )
     roi: list[tuple[float, float, float]] | None = Field(
-        None, min_length=4, max_length=4,
-        description="corners r1..r4 (mm) of the region to evaluate (thesis 6.1.1)")
+        None,
+        min_length=4,
+        max_length=4,
+        description="corners r1..r4 (mm) of the region to evaluate (thesis 6.1.1)",
+    )
 
     @field_validator("scan", "pre_scan")
     @classmethod
@@ -287,8 +320,9 @@ class PassLogManifest(_ManifestBase):
     kind: Literal["pass-log"]
     process: Process | None = None
     log: str = Field(description="CSV with counter,t,fn,ft,dz,dv,dx,flags (+ answer_us, ...)")
-    columns: list[str] | None = Field(None, max_length=64,
-                                      description="the log's columns, as written (informative)")
+    columns: list[str] | None = Field(
+        None, max_length=64, description="the log's columns, as written (informative)"
+    )
 
     @field_validator("log")
     @classmethod
@@ -299,11 +333,17 @@ class PassLogManifest(_ManifestBase):
         return {"log": self.log}
 
 
-Manifest = Annotated[Union[DeflectionManifest, DemonstrationManifest, ScanManifest,
-                           PassLogManifest], Field(discriminator="kind")]
+Manifest = Annotated[
+    DeflectionManifest | DemonstrationManifest | ScanManifest | PassLogManifest,
+    Field(discriminator="kind"),
+]
 _MANIFEST_ADAPTER = TypeAdapter(Manifest)
-_KINDS = {"deflection": DeflectionManifest, "demonstration": DemonstrationManifest,
-          "scan": ScanManifest, "pass-log": PassLogManifest}
+_KINDS = {
+    "deflection": DeflectionManifest,
+    "demonstration": DemonstrationManifest,
+    "scan": ScanManifest,
+    "pass-log": PassLogManifest,
+}
 
 
 def manifest_json_schema(kind: str | None = None) -> dict:
@@ -334,8 +374,9 @@ def export_json_schemas(folder: str | os.PathLike) -> list[Path]:
 
 def canonical_json(data: Any) -> bytes:
     """Deterministic JSON bytes (sorted keys, no spaces): equal content, equal bytes."""
-    return json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=False,
-                      allow_nan=False).encode("utf-8")
+    return json.dumps(
+        data, sort_keys=True, separators=(",", ":"), ensure_ascii=False, allow_nan=False
+    ).encode("utf-8")
 
 
 def _pydantic_field(exc: ValidationError, prefix: str) -> InputError:
@@ -347,8 +388,10 @@ def _pydantic_field(exc: ValidationError, prefix: str) -> InputError:
     where = ".".join(loc) or "manifest"
     msg = err["msg"]
     if err["type"] == "literal_error" and loc and loc[0] == "units":
-        msg = (f"{msg}, got {err.get('input')!r}: units are fixed to mm, deg, N, s "
-               "(docs/design.md §3); convert the data, the library does not")
+        msg = (
+            f"{msg}, got {err.get('input')!r}: units are fixed to mm, deg, N, s "
+            "(docs/design.md §3); convert the data, the library does not"
+        )
     elif err["type"] == "extra_forbidden":
         msg = "unknown field (put free-form data under 'meta')"
     elif err["type"] == "union_tag_invalid" or (err["type"] == "union_tag_not_found"):
@@ -365,8 +408,9 @@ def read_manifest(source) -> DeflectionManifest | DemonstrationManifest | ScanMa
         ``"manifest.json"`` for unreadable JSON, ``"manifest.json:<field>"`` for a bad field.
     """
     prefix = MANIFEST_NAME
-    if isinstance(source, os.PathLike) or (isinstance(source, str) and not
-                                           source.lstrip().startswith("{")):
+    if isinstance(source, os.PathLike) or (
+        isinstance(source, str) and not source.lstrip().startswith("{")
+    ):
         path = Path(source)
         if not path.is_file():
             raise InputError(prefix, f"missing: no {MANIFEST_NAME} in the dataset ({path})")
@@ -448,20 +492,29 @@ def check_json_value(data: Any, label: str, max_depth: int = MAX_JSON_DEPTH) -> 
         value, path, depth = stack.pop()
         if isinstance(value, (dict, list)):
             if depth > max_depth:
-                raise InputError(f"{label}:{_where(path)}" if path else label,
-                                 f"nested deeper than {max_depth} levels")
+                raise InputError(
+                    f"{label}:{_where(path)}" if path else label,
+                    f"nested deeper than {max_depth} levels",
+                )
             items = value.items() if isinstance(value, dict) else enumerate(value)
             for k, v in items:
                 stack.append((v, path + [k], depth + 1))
         elif isinstance(value, _Bad):
             raise InputError(f"{label}:{_where(path)}" if path else label, value.message)
         elif isinstance(value, float) and not math.isfinite(value):
-            raise InputError(f"{label}:{_where(path)}" if path else label,
-                             f"must be a finite number, got {value}")
-        elif isinstance(value, int) and not isinstance(value, bool) and \
-                abs(value) >= 10 ** MAX_JSON_INT_DIGITS:
-            raise InputError(f"{label}:{_where(path)}" if path else label,
-                             f"an integer of more than {MAX_JSON_INT_DIGITS} digits")
+            raise InputError(
+                f"{label}:{_where(path)}" if path else label,
+                f"must be a finite number, got {value}",
+            )
+        elif (
+            isinstance(value, int)
+            and not isinstance(value, bool)
+            and abs(value) >= 10**MAX_JSON_INT_DIGITS
+        ):
+            raise InputError(
+                f"{label}:{_where(path)}" if path else label,
+                f"an integer of more than {MAX_JSON_INT_DIGITS} digits",
+            )
 
 
 def parse_json(source: str | bytes, label: str, max_depth: int = MAX_JSON_DEPTH) -> Any:
@@ -485,8 +538,9 @@ def parse_json(source: str | bytes, label: str, max_depth: int = MAX_JSON_DEPTH)
     if depth > max_depth:
         raise InputError(label, f"nested {depth} levels deep, at most {max_depth}")
     try:
-        data = json.loads(source, parse_constant=_bad_constant, parse_float=_checked_float,
-                          parse_int=_checked_int)
+        data = json.loads(
+            source, parse_constant=_bad_constant, parse_float=_checked_float, parse_int=_checked_int
+        )
     except (json.JSONDecodeError, RecursionError, ValueError) as exc:
         raise InputError(label, f"not valid JSON ({exc})") from None
     check_json_value(data, label, max_depth)
@@ -494,9 +548,13 @@ def parse_json(source: str | bytes, label: str, max_depth: int = MAX_JSON_DEPTH)
 
 
 # -- tables (forces, trajectories) ----------------------------------------------------------
-def read_table(path: str | os.PathLike, required: tuple[str, ...] = FORCE_REQUIRED,
-               label: str | None = None, increasing: str | None = "t",
-               min_rows: int = 2) -> dict[str, np.ndarray]:
+def read_table(
+    path: str | os.PathLike,
+    required: tuple[str, ...] = FORCE_REQUIRED,
+    label: str | None = None,
+    increasing: str | None = "t",
+    min_rows: int = 2,
+) -> dict[str, np.ndarray]:
     """Read a numeric table with a header row (CSV; Parquet when pyarrow is installed).
 
     Parameters
@@ -533,23 +591,29 @@ def read_table(path: str | os.PathLike, required: tuple[str, ...] = FORCE_REQUIR
         names, data, first_row = _read_csv_table(path, label)
     missing = [c for c in required if c not in names]
     if missing:
-        raise InputError(f"{label}:header", f"missing column(s) {', '.join(missing)}; "
-                         f"required: {','.join(required)}; found: {','.join(names)}")
+        raise InputError(
+            f"{label}:header",
+            f"missing column(s) {', '.join(missing)}; "
+            f"required: {','.join(required)}; found: {','.join(names)}",
+        )
     if data.shape[0] < min_rows:
         raise InputError(label, f"needs at least {min_rows} data rows, got {data.shape[0]}")
     bad = ~np.isfinite(data)
     if bad.any():
         r, c = (int(i) for i in np.argwhere(bad)[0])
-        raise InputError(f"{label}:row {r + first_row}:{names[c]}",
-                         f"must be a finite number, got {data[r, c]}")
+        raise InputError(
+            f"{label}:row {r + first_row}:{names[c]}", f"must be a finite number, got {data[r, c]}"
+        )
     cols = {n: np.ascontiguousarray(data[:, i]) for i, n in enumerate(names)}
     if increasing is not None and increasing in cols:
         steps = np.diff(cols[increasing])
         if (steps <= 0).any():
             i = int(np.argmax(steps <= 0)) + 1
-            raise InputError(f"{label}:row {i + first_row}:{increasing}",
-                             f"must increase strictly; {cols[increasing][i]:.9g} follows "
-                             f"{cols[increasing][i - 1]:.9g}")
+            raise InputError(
+                f"{label}:row {i + first_row}:{increasing}",
+                f"must increase strictly; {cols[increasing][i]:.9g} follows "
+                f"{cols[increasing][i - 1]:.9g}",
+            )
     return cols
 
 
@@ -567,8 +631,14 @@ def _check_header(names: list[str], label: str) -> list[str]:
 
 def _read_csv_table(path: Path, label: str):
     # streamed line by line: memory is bounded by the rows kept, not by the file
-    from lfd_deburr.metrology.io import (MAX_COLUMNS, MAX_LINE_CHARS, RowProblem, read_line,
-                                         open_data_file, read_rows)
+    from lfd_deburr.metrology.io import (
+        MAX_COLUMNS,
+        MAX_LINE_CHARS,
+        RowProblem,
+        open_data_file,
+        read_line,
+        read_rows,
+    )
 
     try:
         with open_data_file(path, label) as fh:
@@ -580,34 +650,45 @@ def _read_csv_table(path: Path, label: str):
             _check_separator(header, label)
             names = _check_header(header.split(","), label)
             if len(names) > MAX_COLUMNS:
-                raise InputError(f"{label}:header", f"has {len(names)} columns, at most "
-                                 f"{MAX_COLUMNS}")
+                raise InputError(
+                    f"{label}:header", f"has {len(names)} columns, at most {MAX_COLUMNS}"
+                )
             try:
                 float(names[0])
                 numeric_header = True
             except ValueError:
                 numeric_header = False
             if numeric_header:
-                raise InputError(f"{label}:header", "the first row must name the columns "
-                                 f"(e.g. {','.join(FORCE_REQUIRED)}), got numbers")
+                raise InputError(
+                    f"{label}:header",
+                    "the first row must name the columns "
+                    f"(e.g. {','.join(FORCE_REQUIRED)}), got numbers",
+                )
             # trailing blank lines are allowed; a blank line inside the data is an error
             # of its row
             try:
-                data = read_rows(fh, first_line=2, delimiter=",", ncols=len(names),
-                                 max_rows=max(1, MAX_TABLE_CELLS // len(names)),
-                                 blank="trailing")
+                data = read_rows(
+                    fh,
+                    first_line=2,
+                    delimiter=",",
+                    ncols=len(names),
+                    max_rows=max(1, MAX_TABLE_CELLS // len(names)),
+                    blank="trailing",
+                )
             except RowProblem as exc:
                 where = f"{label}:row {exc.line}"
                 if exc.column is not None and exc.column >= 0:
                     raise InputError(f"{where}:{names[exc.column]}", exc.message) from None
                 if exc.message.startswith("has "):
-                    count = exc.message.split(', expected')[0]
+                    count = exc.message.split(", expected")[0]
                     hint = ""
                     if _value_count(count) > len(names):
-                        hint = ("; decimal commas (0,25) split a number in two: write "
-                                "decimals with '.'")
-                    raise InputError(where, f"{count}, the header has {len(names)} "
-                                     f"columns{hint}") from None
+                        hint = (
+                            "; decimal commas (0,25) split a number in two: write decimals with '.'"
+                        )
+                    raise InputError(
+                        where, f"{count}, the header has {len(names)} columns{hint}"
+                    ) from None
                 raise InputError(where, exc.message) from None
     except UnicodeDecodeError:
         raise InputError(label, "not a UTF-8 text CSV file") from None
@@ -622,9 +703,12 @@ def _check_separator(header: str, label: str) -> None:
         return
     for sep, name in ((";", "';'"), ("\t", "tab")):
         if sep in header:
-            raise InputError(f"{label}:header", f"the file is {name}-separated; lfd-deburr "
-                             "reads comma-separated CSV with '.' decimals (export as "
-                             "'CSV, comma-delimited')")
+            raise InputError(
+                f"{label}:header",
+                f"the file is {name}-separated; lfd-deburr "
+                "reads comma-separated CSV with '.' decimals (export as "
+                "'CSV, comma-delimited')",
+            )
 
 
 def _value_count(text: str) -> int:
@@ -658,20 +742,28 @@ def check_force_plausibility(table: dict, label: str) -> None:
     fn = table["fn"]
     peak = float(np.abs(fn).max()) if fn.size else 0.0
     if 0.0 < peak < KILONEWTON_HINT_N:
-        raise InputError(f"{label}:fn", f"fn never exceeds {KILONEWTON_HINT_N:g} N (largest "
-                         f"|fn| = {peak:.4g}): is it in kN? Forces are in N")
+        raise InputError(
+            f"{label}:fn",
+            f"fn never exceeds {KILONEWTON_HINT_N:g} N (largest "
+            f"|fn| = {peak:.4g}): is it in kN? Forces are in N",
+        )
     negative = float(np.mean(fn < -NEGATIVE_FN_NOISE_N)) if fn.size else 0.0
     if negative >= NEGATIVE_FN_SHARE:
-        raise InputError(f"{label}:fn", f"fn is negative in {100 * negative:.0f} % of rows: "
-                         "is the sign flipped? fn is positive (N) while the tool presses on "
-                         "the material")
+        raise InputError(
+            f"{label}:fn",
+            f"fn is negative in {100 * negative:.0f} % of rows: "
+            "is the sign flipped? fn is positive (N) while the tool presses on "
+            "the material",
+        )
 
 
 def _read_parquet(path: Path, label: str):
     # Parquet is optional: the project does not depend on pyarrow; CSV is the format.
     if importlib.util.find_spec("pyarrow") is None:
-        raise InputError(label, "Parquet needs the 'pyarrow' package, which is not installed; "
-                         "give the table as CSV")
+        raise InputError(
+            label,
+            "Parquet needs the 'pyarrow' package, which is not installed; give the table as CSV",
+        )
     import pyarrow.parquet as pq  # pragma: no cover - not installed in this project
 
     try:  # pragma: no cover
@@ -680,8 +772,12 @@ def _read_parquet(path: Path, label: str):
         raise InputError(label, f"not a readable Parquet file: {exc}") from None
     names = _check_header(list(table.column_names), label)  # pragma: no cover
     try:  # pragma: no cover
-        data = np.column_stack([np.asarray(table.column(i).to_numpy(), dtype=np.float64)
-                                for i in range(table.num_columns)])
+        data = np.column_stack(
+            [
+                np.asarray(table.column(i).to_numpy(), dtype=np.float64)
+                for i in range(table.num_columns)
+            ]
+        )
     except (TypeError, ValueError) as exc:  # pragma: no cover
         raise InputError(label, f"has a non-numeric column: {exc}") from None
     return names, data, 2  # pragma: no cover
@@ -707,15 +803,20 @@ def _over_ratio(size: int, packed: int, max_ratio: float | None) -> bool:
 
 
 def _ratio_message(size: int, packed: int, max_ratio: float) -> str:
-    return (f"refused: {size} bytes from {packed} compressed bytes is a ratio over "
-            f"{max_ratio:g}:1 (a zip bomb?); at most {max_ratio:g}:1 per member")
+    return (
+        f"refused: {size} bytes from {packed} compressed bytes is a ratio over "
+        f"{max_ratio:g}:1 (a zip bomb?); at most {max_ratio:g}:1 per member"
+    )
 
 
-def safe_extract_zip(zip_path: str | os.PathLike, dest_dir: str | os.PathLike,
-                     max_member_bytes: int = MAX_MEMBER_BYTES,
-                     max_total_bytes: int = MAX_TOTAL_BYTES,
-                     max_members: int = MAX_MEMBERS,
-                     max_ratio: float | None = MAX_RATIO) -> list[Path]:
+def safe_extract_zip(
+    zip_path: str | os.PathLike,
+    dest_dir: str | os.PathLike,
+    max_member_bytes: int = MAX_MEMBER_BYTES,
+    max_total_bytes: int = MAX_TOTAL_BYTES,
+    max_members: int = MAX_MEMBERS,
+    max_ratio: float | None = MAX_RATIO,
+) -> list[Path]:
     """Extract a zip bundle into ``dest_dir`` without trusting anything in it.
 
     Refused: absolute paths, ``..`` components, backslashes, symlinks and other special
@@ -786,15 +887,20 @@ def safe_extract_zip(zip_path: str | os.PathLike, dest_dir: str | os.PathLike,
                 raise InputError(f"{label}:{name}", "refused: duplicate member name")
             seen.add(key)
             if info.file_size > max_member_bytes:
-                raise InputError(f"{label}:{name}", f"refused: {info.file_size} bytes "
-                                 f"uncompressed, at most {max_member_bytes} per member")
+                raise InputError(
+                    f"{label}:{name}",
+                    f"refused: {info.file_size} bytes "
+                    f"uncompressed, at most {max_member_bytes} per member",
+                )
             declared += info.file_size
             if declared > max_total_bytes:
-                raise InputError(label, f"refused: more than {max_total_bytes} bytes "
-                                 "uncompressed in total")
+                raise InputError(
+                    label, f"refused: more than {max_total_bytes} bytes uncompressed in total"
+                )
             if _over_ratio(info.file_size, info.compress_size, max_ratio):
-                raise InputError(f"{label}:{name}", _ratio_message(
-                    info.file_size, info.compress_size, max_ratio))
+                raise InputError(
+                    f"{label}:{name}", _ratio_message(info.file_size, info.compress_size, max_ratio)
+                )
         total = 0
         for info in infos:
             target = (root / info.filename).resolve()
@@ -815,24 +921,37 @@ def safe_extract_zip(zip_path: str | os.PathLike, dest_dir: str | os.PathLike,
                         total += len(chunk)
                         # the declared size may lie: count what actually comes out
                         if size > max_member_bytes or size > info.file_size:
-                            raise InputError(f"{label}:{info.filename}", "refused: "
-                                             "decompresses to more bytes than declared or "
-                                             f"allowed ({max_member_bytes})")
+                            raise InputError(
+                                f"{label}:{info.filename}",
+                                "refused: "
+                                "decompresses to more bytes than declared or "
+                                f"allowed ({max_member_bytes})",
+                            )
                         if total > max_total_bytes:
-                            raise InputError(label, f"refused: more than {max_total_bytes} "
-                                             "bytes uncompressed in total")
+                            raise InputError(
+                                label,
+                                f"refused: more than {max_total_bytes} bytes uncompressed in total",
+                            )
                         if _over_ratio(size, info.compress_size, max_ratio):
-                            raise InputError(f"{label}:{info.filename}", _ratio_message(
-                                size, info.compress_size, max_ratio))
+                            raise InputError(
+                                f"{label}:{info.filename}",
+                                _ratio_message(size, info.compress_size, max_ratio),
+                            )
                         dst.write(chunk)
             except InputError:
                 target.unlink(missing_ok=True)
                 raise
             except FileExistsError:
-                raise InputError(f"{label}:{info.filename}",
-                                 "refused: the destination already has this file") from None
-            except (zipfile.BadZipFile, OSError, EOFError, RuntimeError,
-                    NotImplementedError) as exc:
+                raise InputError(
+                    f"{label}:{info.filename}", "refused: the destination already has this file"
+                ) from None
+            except (
+                zipfile.BadZipFile,
+                OSError,
+                EOFError,
+                RuntimeError,
+                NotImplementedError,
+            ) as exc:
                 target.unlink(missing_ok=True)
                 raise InputError(f"{label}:{info.filename}", f"cannot extract: {exc}") from None
             written.append(target)
@@ -864,9 +983,19 @@ class Dataset:
         The scans (mm, scan coordinates).
     """
 
-    def __init__(self, manifest, root: Path, files: dict[str, Path], sha256: str,
-                 forces=None, trajectory=None, scan_points=None, pre_scan_points=None,
-                 owned_dir: Path | None = None, log=None):
+    def __init__(
+        self,
+        manifest,
+        root: Path,
+        files: dict[str, Path],
+        sha256: str,
+        forces=None,
+        trajectory=None,
+        scan_points=None,
+        pre_scan_points=None,
+        owned_dir: Path | None = None,
+        log=None,
+    ):
         self.manifest = manifest
         self.root = root
         self.files = files
@@ -931,8 +1060,11 @@ class Dataset:
     def summary(self) -> dict[str, Any]:
         """JSON-ready facts about the dataset (counts, ranges in mm, N, s; file sizes)."""
         out: dict[str, Any] = {
-            "format": DATASET_FORMAT, "kind": self.kind, "name": self.name,
-            "sha256": self.sha256, "id": self.id,
+            "format": DATASET_FORMAT,
+            "kind": self.kind,
+            "name": self.name,
+            "sha256": self.sha256,
+            "id": self.id,
             "files": {n: {"bytes": p.stat().st_size} for n, p in self.files.items()},
         }
         proc = getattr(self.manifest, "process", None)
@@ -944,27 +1076,52 @@ class Dataset:
 
         if self.forces is not None:
             f = self.forces
-            out.update({"n_force_samples": int(f["t"].size), "t_range_s": rng(f["t"]),
-                        "y_range_mm": rng(f["y"]), "fn_range_n": rng(f["fn"]),
-                        "ft_range_n": rng(f["ft"]), "force_columns": list(f)})
+            out.update(
+                {
+                    "n_force_samples": int(f["t"].size),
+                    "t_range_s": rng(f["t"]),
+                    "y_range_mm": rng(f["y"]),
+                    "fn_range_n": rng(f["fn"]),
+                    "ft_range_n": rng(f["ft"]),
+                    "force_columns": list(f),
+                }
+            )
         if self.trajectory is not None:
             f = self.trajectory
-            out.update({"n_samples": int(f["t"].size), "t_range_s": rng(f["t"]),
-                        "p_range_mm": rng(f["p"]), "dc_range_mm": rng(f["dc"]),
-                        "fn_range_n": rng(f["fn"]), "ft_range_n": rng(f["ft"]),
-                        "columns": list(f)})
+            out.update(
+                {
+                    "n_samples": int(f["t"].size),
+                    "t_range_s": rng(f["t"]),
+                    "p_range_mm": rng(f["p"]),
+                    "dc_range_mm": rng(f["dc"]),
+                    "fn_range_n": rng(f["fn"]),
+                    "ft_range_n": rng(f["ft"]),
+                    "columns": list(f),
+                }
+            )
         if self.log is not None:
             f = self.log
-            out.update({"n_cycles": int(f["t"].size), "t_range_s": rng(f["t"]),
-                        "fn_range_n": rng(f["fn"]), "dz_range_mm": rng(f["dz"]),
-                        "dv_range_deg": rng(f["dv"]), "columns": list(f)})
+            out.update(
+                {
+                    "n_cycles": int(f["t"].size),
+                    "t_range_s": rng(f["t"]),
+                    "fn_range_n": rng(f["fn"]),
+                    "dz_range_mm": rng(f["dz"]),
+                    "dv_range_deg": rng(f["dv"]),
+                    "columns": list(f),
+                }
+            )
         if self.scan_points is not None:
             across, along, _ = self.scan_frame()
             finite = np.isfinite(self.scan_points).all(axis=1)
             pts = self.scan_points[finite]
-            out.update({"n_scan_points": int(self.scan_points.shape[0]),
-                        "scan_y_range_mm": rng(pts @ along),
-                        "scan_x_range_mm": rng(pts @ across)})
+            out.update(
+                {
+                    "n_scan_points": int(self.scan_points.shape[0]),
+                    "scan_y_range_mm": rng(pts @ along),
+                    "scan_x_range_mm": rng(pts @ across),
+                }
+            )
             if not finite.all():
                 out["n_nonfinite_points"] = int((~finite).sum())
         if self.pre_scan_points is not None:
@@ -979,8 +1136,10 @@ def _find_root(folder: Path) -> Path:
     subs = [p for p in folder.iterdir() if p.is_dir() and not p.name.startswith("__MACOSX")]
     if len(subs) == 1 and (subs[0] / MANIFEST_NAME).is_file():
         return subs[0]
-    raise InputError(MANIFEST_NAME, "missing: the dataset has no manifest.json at its top "
-                     "level (or in its only folder)")
+    raise InputError(
+        MANIFEST_NAME,
+        "missing: the dataset has no manifest.json at its top level (or in its only folder)",
+    )
 
 
 def _content_hash(manifest_data: dict, files: dict[str, Path]) -> str:
@@ -1008,19 +1167,24 @@ def _read_points(path: Path, label: str, allow_nonfinite: bool = False) -> np.nd
         raise InputError(label, exc.message) from None
 
 
-def _check_overlap(forces: dict, points: np.ndarray, along: np.ndarray, forces_name: str,
-                   scan_name: str) -> None:
+def _check_overlap(
+    forces: dict, points: np.ndarray, along: np.ndarray, forces_name: str, scan_name: str
+) -> None:
     y_f = forces["y"]
     y_s = points @ along
     lo, hi = max(y_f.min(), y_s.min()), min(y_f.max(), y_s.max())
     if not hi > lo:
-        raise InputError(f"{forces_name}:y", f"the force log (y {y_f.min():.6g} .. "
-                         f"{y_f.max():.6g} mm) and {scan_name} (y {y_s.min():.6g} .. "
-                         f"{y_s.max():.6g} mm along the scan direction) do not overlap in y")
+        raise InputError(
+            f"{forces_name}:y",
+            f"the force log (y {y_f.min():.6g} .. "
+            f"{y_f.max():.6g} mm) and {scan_name} (y {y_s.min():.6g} .. "
+            f"{y_s.max():.6g} mm along the scan direction) do not overlap in y",
+        )
 
 
-def read_dataset(path: str | os.PathLike, extract_to: str | os.PathLike | None = None,
-                 on_read=None, **zip_limits) -> Dataset:
+def read_dataset(
+    path: str | os.PathLike, extract_to: str | os.PathLike | None = None, on_read=None, **zip_limits
+) -> Dataset:
     """Read and validate a dataset folder or ``.zip`` bundle.
 
     Parameters
@@ -1087,8 +1251,9 @@ def _read_folder(folder: Path, owned: Path | None, on_read=None) -> Dataset:
     for role, name in names.items():
         p = root / name
         if not p.is_file():
-            raise InputError(name, f"missing: the manifest's {role!r} names it but the "
-                             "dataset has no such file")
+            raise InputError(
+                name, f"missing: the manifest's {role!r} names it but the dataset has no such file"
+            )
         rp = p.resolve()
         if resolved_root not in rp.parents:  # a symlink inside a plain folder
             raise InputError(name, "refused: resolves outside the dataset folder")
@@ -1100,27 +1265,39 @@ def _read_folder(folder: Path, owned: Path | None, on_read=None) -> Dataset:
         check_force_plausibility(forces, manifest.forces)
     elif manifest.kind == "demonstration":
         reading(manifest.trajectory)
-        trajectory = read_table(files[manifest.trajectory], TRAJECTORY_REQUIRED,
-                                label=manifest.trajectory, min_rows=3)
+        trajectory = read_table(
+            files[manifest.trajectory], TRAJECTORY_REQUIRED, label=manifest.trajectory, min_rows=3
+        )
         check_force_plausibility(trajectory, manifest.trajectory)
     elif manifest.kind == "pass-log":
         reading(manifest.log)
-        log = read_table(files[manifest.log], PASS_LOG_REQUIRED, label=manifest.log,
-                         increasing=None, min_rows=1)
+        log = read_table(
+            files[manifest.log], PASS_LOG_REQUIRED, label=manifest.log, increasing=None, min_rows=1
+        )
     if manifest.kind in ("deflection", "scan"):
         reading(manifest.scan)
         # a scanner's no-return points (NaN/inf) are kept in a report-only scan: the report
         # drops and counts them (or refuses the scan when asked to be strict); training
         # data must be finite
-        scan_points = _read_points(files[manifest.scan], manifest.scan,
-                                   allow_nonfinite=manifest.kind == "scan")
+        scan_points = _read_points(
+            files[manifest.scan], manifest.scan, allow_nonfinite=manifest.kind == "scan"
+        )
         if manifest.pre_scan:
             reading(manifest.pre_scan)
             pre_points = _read_points(files[manifest.pre_scan], manifest.pre_scan)
     manifest_data = manifest.model_dump(mode="json")
-    ds = Dataset(manifest, root, files, _content_hash(manifest_data, files), forces=forces,
-                 trajectory=trajectory, scan_points=scan_points, pre_scan_points=pre_points,
-                 owned_dir=owned, log=log)
+    ds = Dataset(
+        manifest,
+        root,
+        files,
+        _content_hash(manifest_data, files),
+        forces=forces,
+        trajectory=trajectory,
+        scan_points=scan_points,
+        pre_scan_points=pre_points,
+        owned_dir=owned,
+        log=log,
+    )
     if forces is not None:
         _, along, _ = ds.scan_frame()
         _check_overlap(forces, scan_points, along, manifest.forces, manifest.scan)

@@ -36,8 +36,9 @@ from __future__ import annotations
 import math
 import os
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Callable, Literal, Sequence
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -45,11 +46,28 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from lfd_deburr import __version__
 from lfd_deburr.errors import InputError
 from lfd_deburr.training.alignment import (
-    TRIM_RULE, RunPairs, TrainingPairs, align_dataset, pool_pairs)
+    TRIM_RULE,
+    RunPairs,
+    TrainingPairs,
+    align_dataset,
+    pool_pairs,
+)
 
-__all__ = ["TrainConfig", "train", "replay_rmse", "tau_grid", "fit_models", "FitResult",
-           "interpolation_rmse_score", "AUTO_ESTIMATORS", "MAX_STORED_PAIRS", "loop_gain",
-           "estimate_cutting_stiffness", "LOOP_GAIN_WARN", "LOOP_GAIN_REFUSE"]
+__all__ = [
+    "TrainConfig",
+    "train",
+    "replay_rmse",
+    "tau_grid",
+    "fit_models",
+    "FitResult",
+    "interpolation_rmse_score",
+    "AUTO_ESTIMATORS",
+    "MAX_STORED_PAIRS",
+    "loop_gain",
+    "estimate_cutting_stiffness",
+    "LOOP_GAIN_WARN",
+    "LOOP_GAIN_REFUSE",
+]
 
 #: Estimators compared by ``estimator="auto"``. The MLP is left out of "auto" because its
 #: L-BFGS fits take 1–4.5 s each on ~200 pairs (measured on this 2-core machine), so its
@@ -76,26 +94,42 @@ class TrainConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     estimator: Literal["auto", "all", "rbf", "bayes", "mlp"] = Field(
-        "auto", description="force model: one estimator, 'auto' (rbf and bayes compared by "
+        "auto",
+        description="force model: one estimator, 'auto' (rbf and bayes compared by "
         "cross-validation) or 'all' (rbf, bayes and mlp compared; the MLP's L-BFGS fits "
-        "take seconds each, so 'all' is ~20x slower)")
+        "take seconds each, so 'all' is ~20x slower)",
+    )
     angular: bool = Field(True, description="also learn f_grind,v (deviation, for DMP-AL)")
     inputs: Literal["fn", "fn_ft"] = Field(
-        "fn", description="force inputs: Fn alone (thesis 6.2) or (Fn, Ft)")
-    force_limit: float = Field(40.0, gt=0, description="cell force limit L (N): no "
-                               "correction at or above it; training forces must stay below")
+        "fn", description="force inputs: Fn alone (thesis 6.2) or (Fn, Ft)"
+    )
+    force_limit: float = Field(
+        40.0,
+        gt=0,
+        description="cell force limit L (N): no "
+        "correction at or above it; training forces must stay below",
+    )
     beyond_range: Literal["hold", "extrapolate"] = Field(
-        "hold", description="between the top of the training force range and the force "
+        "hold",
+        description="between the top of the training force range and the force "
         "limit: hold the correction at its value at the top ('hold') or follow the fitted "
-        "curve ('extrapolate'); a session may override it")
-    force: bool = Field(False, description="train even when the loop gain k_c·dδ̂/dFn "
-                        "exceeds 0.9 (the compensated pass may not converge)")
+        "curve ('extrapolate'); a session may override it",
+    )
+    force: bool = Field(
+        False,
+        description="train even when the loop gain k_c·dδ̂/dFn "
+        "exceeds 0.9 (the compensated pass may not converge)",
+    )
     bin_width: float = Field(0.5, gt=0, le=50, description="y bin width of δ(y), θ(y) (mm)")
     trim_mm: float = Field(1.0, ge=0, description="trimmed inside each end of contact (mm)")
     contact_fn: float = Field(1.0, gt=0, description="force from which the tool is in contact (N)")
     min_force_samples: int = Field(1, ge=1, description="fewest force samples per bin")
-    cv_folds: int = Field(5, ge=2, le=20, description="cross-validation folds (at most the "
-                          "number of datasets when grouped)")
+    cv_folds: int = Field(
+        5,
+        ge=2,
+        le=20,
+        description="cross-validation folds (at most the number of datasets when grouped)",
+    )
     # Each τ costs one replay of every log through the compensator (~3–10 µs per sample on
     # this machine, idle to loaded), the largest stage of a training job; 12 values over
     # 2.7 decades (a factor 1.76 between neighbours) keep 3 × 10,000 samples to a few
@@ -105,10 +139,18 @@ class TrainConfig(BaseModel):
     tau_count: int = Field(12, ge=2, le=400, description="τ values, log-spaced")
     alpha_z: float = Field(1.0, gt=0, description="gain α_z (1: steady state = δ̂)")
     alpha_v: float = Field(1.0, gt=0, description="gain α_v")
-    dt: float | None = Field(None, gt=0, description="nominal control period of the replay "
-                             "(s); the median step of each force log by default")
-    max_pairs: int = Field(20_000, ge=10, description="pairs used for fitting (evenly "
-                           "subsampled beyond; bins are few, this guards huge bin counts)")
+    dt: float | None = Field(
+        None,
+        gt=0,
+        description="nominal control period of the replay "
+        "(s); the median step of each force log by default",
+    )
+    max_pairs: int = Field(
+        20_000,
+        ge=10,
+        description="pairs used for fitting (evenly "
+        "subsampled beyond; bins are few, this guards huge bin counts)",
+    )
     random_state: int = 0
 
     @model_validator(mode="after")
@@ -178,8 +220,12 @@ def _subsample(n: int, cap: int) -> np.ndarray:
     return np.arange(n) if n <= cap else np.unique(np.linspace(0, n - 1, cap).astype(int))
 
 
-def fit_models(pairs: TrainingPairs, config: TrainConfig,
-               progress: Progress | None = None, timings: dict | None = None) -> FitResult:
+def fit_models(
+    pairs: TrainingPairs,
+    config: TrainConfig,
+    progress: Progress | None = None,
+    timings: dict | None = None,
+) -> FitResult:
     """Select and fit f_grind,z (and f_grind,v if ``config.angular``) on pooled pairs.
 
     Parameters
@@ -200,23 +246,38 @@ def fit_models(pairs: TrainingPairs, config: TrainConfig,
     n_groups = len(pairs.runs)
     groups = pairs.group[idx] if n_groups >= 2 else None
     if groups is not None:
-        cv_info = {"method": "group-kfold", "groups": "dataset", "n_groups": n_groups,
-                   "n_splits": min(config.cv_folds, n_groups),
-                   "scoring": "RMSE on the held-out datasets' pairs inside the fold's "
-                              "training force range (interpolation_rmse_score)",
-                   "note": "scores are on datasets left out of the fit"}
+        cv_info = {
+            "method": "group-kfold",
+            "groups": "dataset",
+            "n_groups": n_groups,
+            "n_splits": min(config.cv_folds, n_groups),
+            "scoring": "RMSE on the held-out datasets' pairs inside the fold's "
+            "training force range (interpolation_rmse_score)",
+            "note": "scores are on datasets left out of the fit",
+        }
     else:
-        cv_info = {"method": "kfold", "n_splits": config.cv_folds,
-                   "note": "single dataset: grouped cross-validation needs 2 or more "
-                           "datasets, so the folds are shuffled bins of the one run and "
-                           "the scores are optimistic (not on an unseen run)",
-                   "scoring": "RMSE"}
+        cv_info = {
+            "method": "kfold",
+            "n_splits": config.cv_folds,
+            "note": "single dataset: grouped cross-validation needs 2 or more "
+            "datasets, so the folds are shuffled bins of the one run and "
+            "the scores are optimistic (not on an unseen run)",
+            "scoring": "RMSE",
+        }
     if X[:, 0].max() >= config.force_limit:
-        raise InputError("config.force_limit", f"training forces reach {X[:, 0].max():.4g} N, "
-                         f"at or above the force limit {config.force_limit} N")
+        raise InputError(
+            "config.force_limit",
+            f"training forces reach {X[:, 0].max():.4g} N, "
+            f"at or above the force limit {config.force_limit} N",
+        )
 
-    kinds = AUTO_ESTIMATORS if config.estimator == "auto" else \
-        ALL_ESTIMATORS if config.estimator == "all" else (config.estimator,)
+    kinds = (
+        AUTO_ESTIMATORS
+        if config.estimator == "auto"
+        else ALL_ESTIMATORS
+        if config.estimator == "all"
+        else (config.estimator,)
+    )
     cv_info["estimators_compared"] = list(kinds)
 
     def select(y, stage):
@@ -225,11 +286,16 @@ def fit_models(pairs: TrainingPairs, config: TrainConfig,
             if progress:
                 progress(stage, j / len(kinds))
             try:
-                sel = select_force_model(X, y[idx], groups=groups, estimator=kind,
-                                         force_limit=config.force_limit, cv=config.cv_folds,
-                                         random_state=config.random_state,
-                                         scoring=interpolation_rmse_score if groups is not None
-                                         else None)
+                sel = select_force_model(
+                    X,
+                    y[idx],
+                    groups=groups,
+                    estimator=kind,
+                    force_limit=config.force_limit,
+                    cv=config.cv_folds,
+                    random_state=config.random_state,
+                    scoring=interpolation_rmse_score if groups is not None else None,
+                )
             except InputError as exc:
                 raise InputError(f"{stage}:{exc.field}", exc.message) from None
             if best is None:
@@ -258,9 +324,15 @@ def fit_models(pairs: TrainingPairs, config: TrainConfig,
 def _candidate(fit: FitResult, tau_z: float, tau_v: float, config: TrainConfig) -> dict:
     from lfd_deburr.training.artifact import build_artifact
 
-    return build_artifact(fit.z.model, tau_z, fit.v.model if fit.v else None, tau_v,
-                          alpha_z=config.alpha_z, alpha_v=config.alpha_v,
-                          beyond_range=config.beyond_range)
+    return build_artifact(
+        fit.z.model,
+        tau_z,
+        fit.v.model if fit.v else None,
+        tau_v,
+        alpha_z=config.alpha_z,
+        alpha_v=config.alpha_v,
+        beyond_range=config.beyond_range,
+    )
 
 
 def estimate_cutting_stiffness(runs: Sequence[RunPairs], loaded: Sequence) -> dict:
@@ -289,8 +361,14 @@ def estimate_cutting_stiffness(runs: Sequence[RunPairs], loaded: Sequence) -> di
         process = getattr(ds.manifest, "process", None)
         depth = getattr(process, "set_depth_mm", None)
         if not depth or run.fn.size == 0:
-            per_run.append({"dataset": run.dataset_id, "k_c_n_per_mm": None,
-                            "set_depth_mm": depth, "n_bins": 0})
+            per_run.append(
+                {
+                    "dataset": run.dataset_id,
+                    "k_c_n_per_mm": None,
+                    "set_depth_mm": depth,
+                    "n_bins": 0,
+                }
+            )
             continue
         dz_bin = np.zeros_like(run.y)
         forces = ds.forces or {}
@@ -301,20 +379,30 @@ def estimate_cutting_stiffness(runs: Sequence[RunPairs], loaded: Sequence) -> di
             want = np.floor(run.y / w).astype(np.int64)
             pos = np.searchsorted(want, idx).clip(0, want.size - 1)
             hit = want[pos] == idx  # samples in a kept bin
-            sums = np.bincount(pos[hit], weights=np.asarray(forces["dz"], float)[hit],
-                               minlength=want.size)
+            sums = np.bincount(
+                pos[hit], weights=np.asarray(forces["dz"], float)[hit], minlength=want.size
+            )
             counts = np.bincount(pos[hit], minlength=want.size).astype(float)
             dz_bin = np.divide(sums, counts, out=np.zeros_like(sums), where=counts > 0)
         engaged = depth - (run.delta + dz_bin)
         top = (run.fn >= np.quantile(run.fn, KC_TOP_QUANTILE)) & (engaged > 0.0)
         k_c = float(run.fn[top].sum() / engaged[top].sum()) if top.any() else None
-        per_run.append({"dataset": run.dataset_id, "k_c_n_per_mm": k_c,
-                        "set_depth_mm": float(depth), "n_bins": int(top.sum())})
+        per_run.append(
+            {
+                "dataset": run.dataset_id,
+                "k_c_n_per_mm": k_c,
+                "set_depth_mm": float(depth),
+                "n_bins": int(top.sum()),
+            }
+        )
     values = [r["k_c_n_per_mm"] for r in per_run if r["k_c_n_per_mm"] is not None]
-    return {"k_c_n_per_mm": max(values) if values else None,
-            "method": "per run: sum Fn / sum (set depth - machined height) over the bins "
-                      f"with Fn >= the run's {KC_TOP_QUANTILE:.0%} quantile; the largest run "
-                      "value", "runs": per_run}
+    return {
+        "k_c_n_per_mm": max(values) if values else None,
+        "method": "per run: sum Fn / sum (set depth - machined height) over the bins "
+        f"with Fn >= the run's {KC_TOP_QUANTILE:.0%} quantile; the largest run "
+        "value",
+        "runs": per_run,
+    }
 
 
 def loop_gain(deflection_table, k_c: float | None) -> dict:
@@ -335,10 +423,14 @@ def loop_gain(deflection_table, k_c: float | None) -> dict:
     slopes = np.diff(curve) / np.diff(fn)
     j = int(np.argmax(slopes))
     slope = float(slopes[j])
-    return {"value": None if k_c is None else float(k_c * slope),
-            "k_c_n_per_mm": k_c, "max_slope_mm_per_n": slope,
-            "at_fn_n": float(0.5 * (fn[j] + fn[j + 1])),
-            "warn_above": LOOP_GAIN_WARN, "refuse_above": LOOP_GAIN_REFUSE}
+    return {
+        "value": None if k_c is None else float(k_c * slope),
+        "k_c_n_per_mm": k_c,
+        "max_slope_mm_per_n": slope,
+        "at_fn_n": float(0.5 * (fn[j] + fn[j + 1])),
+        "warn_above": LOOP_GAIN_WARN,
+        "refuse_above": LOOP_GAIN_REFUSE,
+    }
 
 
 def _check_loop_gain(fit: FitResult, runs, loaded, config: TrainConfig) -> tuple[dict, list]:
@@ -352,20 +444,34 @@ def _check_loop_gain(fit: FitResult, runs, loaded, config: TrainConfig) -> tuple
     warnings = []
     value = gain["value"]
     if value is None:
-        warnings.append("loop gain unknown: no dataset states process.set_depth_mm, so the "
-                        "cutting stiffness k_c could not be estimated")
+        warnings.append(
+            "loop gain unknown: no dataset states process.set_depth_mm, so the "
+            "cutting stiffness k_c could not be estimated"
+        )
     elif value > LOOP_GAIN_REFUSE and not config.force:
-        raise InputError("config.force", f"loop gain k_c·dδ̂/dFn = {value:.2f} (k_c = "
-                         f"{gain['k_c_n_per_mm']:.3g} N/mm, dδ̂/dFn up to "
-                         f"{gain['max_slope_mm_per_n']:.3g} mm/N) is above "
-                         f"{LOOP_GAIN_REFUSE}: the compensated pass may not converge. Check "
-                         "the data (set depth, units), or set force: true to train anyway")
+        raise InputError(
+            "config.force",
+            f"loop gain k_c·dδ̂/dFn = {value:.2f} (k_c = "
+            f"{gain['k_c_n_per_mm']:.3g} N/mm, dδ̂/dFn up to "
+            f"{gain['max_slope_mm_per_n']:.3g} mm/N) is above "
+            f"{LOOP_GAIN_REFUSE}: the compensated pass may not converge. Check "
+            "the data (set depth, units), or set force: true to train anyway",
+        )
     elif value > LOOP_GAIN_WARN:
-        warnings.append(f"loop gain k_c·dδ̂/dFn = {value:.2f} is above {LOOP_GAIN_WARN}: "
-                        "the compensated pass converges slowly and amplifies force noise"
-                        + (" (trained with force: true)" if value > LOOP_GAIN_REFUSE else ""))
-    gain["status"] = ("unknown" if value is None else "forced" if value > LOOP_GAIN_REFUSE
-                      else "warning" if value > LOOP_GAIN_WARN else "ok")
+        warnings.append(
+            f"loop gain k_c·dδ̂/dFn = {value:.2f} is above {LOOP_GAIN_WARN}: "
+            "the compensated pass converges slowly and amplifies force noise"
+            + (" (trained with force: true)" if value > LOOP_GAIN_REFUSE else "")
+        )
+    gain["status"] = (
+        "unknown"
+        if value is None
+        else "forced"
+        if value > LOOP_GAIN_REFUSE
+        else "warning"
+        if value > LOOP_GAIN_WARN
+        else "ok"
+    )
     return gain, warnings
 
 
@@ -374,8 +480,9 @@ def _replay_window(run: RunPairs) -> np.ndarray:
     return (run.log_y >= run.y[0]) & (run.log_y <= run.y[-1])
 
 
-def replay_rmse(artifact: dict, runs: Sequence[RunPairs], dt: float | None = None,
-                angular: bool | None = None) -> tuple[float, float | None]:
+def replay_rmse(
+    artifact: dict, runs: Sequence[RunPairs], dt: float | None = None, angular: bool | None = None
+) -> tuple[float, float | None]:
     """Replay each run's recorded force log through the compensator of ``artifact``.
 
     The policy is built as the service builds it (``CompensationModel(...).policy``,
@@ -436,31 +543,51 @@ def _read(item, i: int):
         try:
             return read_dataset(item)
         except InputError as exc:
-            raise InputError(f"{Path(item).name}:{exc.field}" if not
-                             exc.field.startswith(Path(item).name) else exc.field,
-                             exc.message) from None
+            raise InputError(
+                f"{Path(item).name}:{exc.field}"
+                if not exc.field.startswith(Path(item).name)
+                else exc.field,
+                exc.message,
+            ) from None
     raise InputError(f"datasets[{i}]", f"must be a Dataset or a path, got {type(item).__name__}")
 
 
 def _stored_pairs(pairs: TrainingPairs) -> dict:
     idx = _subsample(pairs.fn.size, MAX_STORED_PAIRS)
     r = lambda a: [round(float(x), 7) for x in a[idx]]  # noqa: E731
-    return {"units": {"fn": "N", "ft": "N", "delta": "mm", "theta": "deg"},
-            "fn": r(pairs.fn), "ft": r(pairs.ft), "delta": r(pairs.delta),
-            "theta": r(pairs.theta), "dataset": [int(g) for g in pairs.group[idx]]}
+    return {
+        "units": {"fn": "N", "ft": "N", "delta": "mm", "theta": "deg"},
+        "fn": r(pairs.fn),
+        "ft": r(pairs.ft),
+        "delta": r(pairs.delta),
+        "theta": r(pairs.theta),
+        "dataset": [int(g) for g in pairs.group[idx]],
+    }
 
 
 def _selection_metrics(sel, pairs_y, X, unit: str) -> dict:
     pred = sel.model.predict(X)
-    return {"estimator": sel.kind, "params": {k: (v if isinstance(v, (int, float, str, bool))
-                                                  else str(v)) for k, v in sel.params.items()},
-            f"cv_rmse_{unit}": sel.cv_rmse, "n_splits": sel.n_splits, "grouped": sel.grouped,
-            f"train_rmse_{unit}": float(np.sqrt(np.mean((pred - pairs_y) ** 2)))}
+    return {
+        "estimator": sel.kind,
+        "params": {
+            k: (v if isinstance(v, (int, float, str, bool)) else str(v))
+            for k, v in sel.params.items()
+        },
+        f"cv_rmse_{unit}": sel.cv_rmse,
+        "n_splits": sel.n_splits,
+        "grouped": sel.grouped,
+        f"train_rmse_{unit}": float(np.sqrt(np.mean((pred - pairs_y) ** 2))),
+    }
 
 
-def train(datasets: Sequence, config: TrainConfig | dict | None = None,
-          progress: Progress | None = None, dataset_ids: Sequence[str] | None = None,
-          timings: dict | None = None, calibration: dict | None = None) -> dict[str, Any]:
+def train(
+    datasets: Sequence,
+    config: TrainConfig | dict | None = None,
+    progress: Progress | None = None,
+    dataset_ids: Sequence[str] | None = None,
+    timings: dict | None = None,
+    calibration: dict | None = None,
+) -> dict[str, Any]:
     """Train a compensation model artifact from deflection datasets.
 
     Parameters
@@ -524,8 +651,15 @@ def train(datasets: Sequence, config: TrainConfig | dict | None = None,
             ds.close()
 
 
-def _train_loaded(loaded, cfg: TrainConfig, report, dataset_ids, timings: dict,
-                  t0: float, calibration: dict | None = None) -> dict[str, Any]:
+def _train_loaded(
+    loaded,
+    cfg: TrainConfig,
+    report,
+    dataset_ids,
+    timings: dict,
+    t0: float,
+    calibration: dict | None = None,
+) -> dict[str, Any]:
     from lfd_deburr.training.artifact import build_artifact, calibration_ref
 
     n_ds = len(loaded)
@@ -536,14 +670,25 @@ def _train_loaded(loaded, cfg: TrainConfig, report, dataset_ids, timings: dict,
         report("align", 0.1 + 0.1 * i / n_ds)
         label = dataset_ids[i] if dataset_ids is not None else ds.id
         try:
-            runs.append(align_dataset(ds, cfg.bin_width, cfg.trim_mm, cfg.contact_fn,
-                                      cfg.min_force_samples, dataset_id=label))
+            runs.append(
+                align_dataset(
+                    ds,
+                    cfg.bin_width,
+                    cfg.trim_mm,
+                    cfg.contact_fn,
+                    cfg.min_force_samples,
+                    dataset_id=label,
+                )
+            )
         except InputError as exc:
             raise InputError(f"{ds.name}:{exc.field}", exc.message) from None
     pairs = pool_pairs(runs)
     if pairs.fn.size < 2 * cfg.cv_folds:
-        raise InputError("datasets", f"only {pairs.fn.size} training pairs after alignment; "
-                         f"need at least {2 * cfg.cv_folds} (longer runs or a finer bin_width)")
+        raise InputError(
+            "datasets",
+            f"only {pairs.fn.size} training pairs after alignment; "
+            f"need at least {2 * cfg.cv_folds} (longer runs or a finer bin_width)",
+        )
     timings["align"] = time.perf_counter() - t1
 
     def fit_progress(stage, frac):
@@ -556,8 +701,12 @@ def _train_loaded(loaded, cfg: TrainConfig, report, dataset_ids, timings: dict,
 
     gain, warnings = _check_loop_gain(fit, runs, loaded, cfg)
     if warnings:  # a short stage (the service keeps 64 characters); the text is in metrics
-        report("warning: loop gain unknown" if gain["value"] is None else
-               f"warning: loop gain {gain['value']:.2f} > {LOOP_GAIN_WARN}", 0.8)
+        report(
+            "warning: loop gain unknown"
+            if gain["value"] is None
+            else f"warning: loop gain {gain['value']:.2f} > {LOOP_GAIN_WARN}",
+            0.8,
+        )
 
     t3 = time.perf_counter()
     taus = tau_grid(cfg)
@@ -578,19 +727,27 @@ def _train_loaded(loaded, cfg: TrainConfig, report, dataset_ids, timings: dict,
         "deflection": _selection_metrics(fit.z, pairs.delta, X, "mm"),
         "tau_replay": {
             "method": "replay of the recorded Fn(t) through the compensator, RMSE of the "
-                      "state against the measured δ(y(t)), θ(y(t)) (thesis 6.2.1)",
-            "tau_s": [float(t) for t in taus], "rmse_z_mm": rmse_z,
-            "tau_z": tau_z, "rmse_z_at_tau_mm": rmse_z[jz],
-            "at_grid_edge_z": jz in (0, len(taus) - 1)},
+            "state against the measured δ(y(t)), θ(y(t)) (thesis 6.2.1)",
+            "tau_s": [float(t) for t in taus],
+            "rmse_z_mm": rmse_z,
+            "tau_z": tau_z,
+            "rmse_z_at_tau_mm": rmse_z[jz],
+            "at_grid_edge_z": jz in (0, len(taus) - 1),
+        },
         "loop_gain": gain,
         "warnings": warnings,
     }
     if cfg.angular:
         jv = int(np.argmin(rmse_v))
         metrics["deviation"] = _selection_metrics(fit.v, pairs.theta, X, "deg")
-        metrics["tau_replay"].update({"rmse_v_deg": rmse_v, "tau_v": tau_v,
-                                      "rmse_v_at_tau_deg": rmse_v[jv],
-                                      "at_grid_edge_v": jv in (0, len(taus) - 1)})
+        metrics["tau_replay"].update(
+            {
+                "rmse_v_deg": rmse_v,
+                "tau_v": tau_v,
+                "rmse_v_at_tau_deg": rmse_v[jv],
+                "at_grid_edge_v": jv in (0, len(taus) - 1),
+            }
+        )
     training = {
         "config": cfg.model_dump(mode="json"),
         "inputs": ["fn"] if cfg.inputs == "fn" else ["fn", "ft"],
@@ -598,19 +755,33 @@ def _train_loaded(loaded, cfg: TrainConfig, report, dataset_ids, timings: dict,
         "delta_range_mm": [float(pairs.delta.min()), float(pairs.delta.max())],
         "theta_range_deg": [float(pairs.theta.min()), float(pairs.theta.max())],
         "n_pairs": int(pairs.fn.size),
-        "alignment": {"rule": TRIM_RULE, "bin_width_mm": cfg.bin_width,
-                      "trim_mm": cfg.trim_mm, "contact_fn_n": cfg.contact_fn,
-                      "runs": [r.summary() for r in runs]},
+        "alignment": {
+            "rule": TRIM_RULE,
+            "bin_width_mm": cfg.bin_width,
+            "trim_mm": cfg.trim_mm,
+            "contact_fn_n": cfg.contact_fn,
+            "runs": [r.summary() for r in runs],
+        },
         "pairs": _stored_pairs(pairs),
         "library_version": __version__,
         "calibration": calibration_ref(calibration),
     }
-    refs = [{"id": run.dataset_id, "sha256": ds.sha256, "name": ds.name}
-            for run, ds in zip(runs, loaded)]
-    artifact = build_artifact(fit.z.model, tau_z, fit.v.model if fit.v else None, tau_v,
-                              alpha_z=cfg.alpha_z, alpha_v=cfg.alpha_v, datasets=refs,
-                              training=training, metrics=metrics,
-                              beyond_range=cfg.beyond_range)
+    refs = [
+        {"id": run.dataset_id, "sha256": ds.sha256, "name": ds.name}
+        for run, ds in zip(runs, loaded)
+    ]
+    artifact = build_artifact(
+        fit.z.model,
+        tau_z,
+        fit.v.model if fit.v else None,
+        tau_v,
+        alpha_z=cfg.alpha_z,
+        alpha_v=cfg.alpha_v,
+        datasets=refs,
+        training=training,
+        metrics=metrics,
+        beyond_range=cfg.beyond_range,
+    )
     timings["total"] = time.perf_counter() - t0
     report("done", 1.0)
     return artifact

@@ -28,18 +28,34 @@ router = APIRouter(tags=["calibrations"], responses=PROBLEM_RESPONSES)
 
 
 def _out(row: CalibrationRow) -> CalibrationOut:
-    return CalibrationOut(id=row.id, content_hash=row.content_hash, cell_name=row.cell_name,
-                          profile=row.profile, created=iso(row.created))
+    return CalibrationOut(
+        id=row.id,
+        content_hash=row.content_hash,
+        cell_name=row.cell_name,
+        profile=row.profile,
+        created=iso(row.created),
+    )
 
 
 _TOML_TYPES = ("application/toml", "text/toml", "application/x-toml")
-_BODY = {"required": True, "content": {
-    "application/json": {"schema": {"type": "object", "description":
-                                    "a calibration profile (keys as in "
-                                    "calibration/profiles/default.toml)"}},
-    "application/toml": {"schema": {"type": "string", "description":
-                                    "the profile TOML file as 'lfd-deburr calibrate' "
-                                    "writes it (UTF-8)"}}}}
+_BODY = {
+    "required": True,
+    "content": {
+        "application/json": {
+            "schema": {
+                "type": "object",
+                "description": "a calibration profile (keys as in "
+                "calibration/profiles/default.toml)",
+            }
+        },
+        "application/toml": {
+            "schema": {
+                "type": "string",
+                "description": "the profile TOML file as 'lfd-deburr calibrate' writes it (UTF-8)",
+            }
+        },
+    },
+}
 
 
 def _profile_body(content_type: str, raw: bytes) -> dict:
@@ -55,12 +71,16 @@ def _profile_body(content_type: str, raw: bytes) -> dict:
         except tomllib.TOMLDecodeError as exc:
             raise Problem(422, f"not valid TOML: {exc}", "body") from None
         if "schema_version" not in data:
-            raise Problem(422, f"missing; expected schema_version = {SCHEMA_VERSION}",
-                          "schema_version")
+            raise Problem(
+                422, f"missing; expected schema_version = {SCHEMA_VERSION}", "schema_version"
+            )
         return data
     if media not in ("application/json", ""):
-        raise Problem(415, f"send the profile as application/json or application/toml, "
-                           f"not {media!r}", "Content-Type")
+        raise Problem(
+            415,
+            f"send the profile as application/json or application/toml, not {media!r}",
+            "Content-Type",
+        )
     try:
         data = json.loads(text)
     except ValueError as exc:
@@ -70,11 +90,19 @@ def _profile_body(content_type: str, raw: bytes) -> dict:
     return data
 
 
-@router.post("/v1/calibrations", status_code=201, response_model=CalibrationOut,
-             openapi_extra={"requestBody": _BODY}, summary="Store a calibration profile")
-async def create_calibration(request: Request, response: Response,
-                             _: Principal = Depends(require("engineer")),
-                             db: Session = Depends(get_db)) -> CalibrationOut:
+@router.post(
+    "/v1/calibrations",
+    status_code=201,
+    response_model=CalibrationOut,
+    openapi_extra={"requestBody": _BODY},
+    summary="Store a calibration profile",
+)
+async def create_calibration(
+    request: Request,
+    response: Response,
+    _: Principal = Depends(require("engineer")),
+    db: Session = Depends(get_db),
+) -> CalibrationOut:
     """Validate and store a profile (JSON, or the TOML of ``lfd-deburr calibrate`` with
     ``Content-Type: application/toml``); the same values twice give the same id (200)."""
     profile = _profile_body(request.headers.get("content-type", ""), await request.body())
@@ -91,19 +119,25 @@ def _store(response: Response, profile: dict, db: Session) -> CalibrationOut:
     if row is not None:
         response.status_code = 200
         return _out(row)
-    row = CalibrationRow(id="cal_" + content_hash.split(":")[1][:16], content_hash=content_hash,
-                         cell_name=checked.cell_name, profile=checked.model_dump(mode="json"))
+    row = CalibrationRow(
+        id="cal_" + content_hash.split(":")[1][:16],
+        content_hash=content_hash,
+        cell_name=checked.cell_name,
+        profile=checked.model_dump(mode="json"),
+    )
     db.add(row)
     db.commit()
     return _out(row)
 
 
 @router.get("/v1/calibrations", response_model=CalibrationList, summary="List calibration profiles")
-def list_calibrations(cell_name: str | None = Query(None, max_length=200,
-                                                    description="only this cell's profiles"),
-                      limit: int = LIMIT, cursor: str | None = CURSOR,
-                      _: Principal = Depends(require("engineer", "controller")),
-                      db: Session = Depends(get_db)) -> CalibrationList:
+def list_calibrations(
+    cell_name: str | None = Query(None, max_length=200, description="only this cell's profiles"),
+    limit: int = LIMIT,
+    cursor: str | None = CURSOR,
+    _: Principal = Depends(require("engineer", "controller")),
+    db: Session = Depends(get_db),
+) -> CalibrationList:
     """Stored profiles, newest first, a page at a time (``next_cursor`` for the next)."""
     stmt = select(CalibrationRow)
     if cell_name is not None:
@@ -112,10 +146,16 @@ def list_calibrations(cell_name: str | None = Query(None, max_length=200,
     return CalibrationList(calibrations=[_out(r) for r in rows], next_cursor=after)
 
 
-@router.get("/v1/calibrations/{calibration_id}", response_model=CalibrationOut,
-            summary="Get a calibration profile")
-def get_calibration(calibration_id: str, _: Principal = Depends(require("engineer", "controller")),
-                    db: Session = Depends(get_db)) -> CalibrationOut:
+@router.get(
+    "/v1/calibrations/{calibration_id}",
+    response_model=CalibrationOut,
+    summary="Get a calibration profile",
+)
+def get_calibration(
+    calibration_id: str,
+    _: Principal = Depends(require("engineer", "controller")),
+    db: Session = Depends(get_db),
+) -> CalibrationOut:
     """One profile by id."""
     row = get_or_404(db, CalibrationRow, calibration_id, "calibration")
     return _out(row)

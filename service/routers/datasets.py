@@ -15,7 +15,6 @@ import os
 import re
 import zipfile
 from pathlib import Path
-
 from typing import Literal
 
 from fastapi import APIRouter, Depends, Query, Request, Response
@@ -41,23 +40,42 @@ router = APIRouter(tags=["datasets"], responses=PROBLEM_RESPONSES)
 
 _UPLOAD_BODY = {
     "required": True,
-    "content": {"multipart/form-data": {"schema": {
-        "type": "object",
-        "properties": {
-            "bundle": {"type": "string", "format": "binary",
-                       "description": "a .zip holding manifest.json and the files it names"},
-            "manifest": {"type": "string",
-                         "description": "manifest.json text (instead of bundle)"},
-            "files": {"type": "array", "items": {"type": "string", "format": "binary"},
-                      "description": "one part per file the manifest names (file name as in the manifest)"},
-        },
-    }}},
+    "content": {
+        "multipart/form-data": {
+            "schema": {
+                "type": "object",
+                "properties": {
+                    "bundle": {
+                        "type": "string",
+                        "format": "binary",
+                        "description": "a .zip holding manifest.json and the files it names",
+                    },
+                    "manifest": {
+                        "type": "string",
+                        "description": "manifest.json text (instead of bundle)",
+                    },
+                    "files": {
+                        "type": "array",
+                        "items": {"type": "string", "format": "binary"},
+                        "description": "one part per file the manifest names (file name as in the manifest)",
+                    },
+                },
+            }
+        }
+    },
 }
 
 
 def _out(row: DatasetRow) -> DatasetOut:
-    return DatasetOut(id=row.id, kind=row.kind, name=row.name, sha256=row.sha256,
-                      summary=row.summary, size=row.size, created=iso(row.created))
+    return DatasetOut(
+        id=row.id,
+        kind=row.kind,
+        name=row.name,
+        sha256=row.sha256,
+        summary=row.summary,
+        size=row.size,
+        created=iso(row.created),
+    )
 
 
 def _assemble(upload: Upload, state) -> tuple[Path, Path | None, str]:
@@ -65,7 +83,11 @@ def _assemble(upload: Upload, state) -> tuple[Path, Path | None, str]:
     folder; a bundle is unpacked into the folder by the validating subprocess."""
     bundles = [p for p in upload.files if p.field == "bundle"]
     if bundles:
-        if len(bundles) > 1 or "manifest" in upload.fields or any(p.field == "files" for p in upload.files):
+        if (
+            len(bundles) > 1
+            or "manifest" in upload.fields
+            or any(p.field == "files" for p in upload.files)
+        ):
             raise Problem(422, "give one 'bundle', or 'manifest' + 'files', not both", "bundle")
         # name the zip as the client did, so errors read "ramp.zip:member"
         label = bundles[0].filename.replace("\\", "/").rsplit("/", 1)[-1] or "bundle.zip"
@@ -77,8 +99,9 @@ def _assemble(upload: Upload, state) -> tuple[Path, Path | None, str]:
         return upload.folder / "dataset", zip_path, label
     manifest_parts = [p for p in upload.files if p.field == "manifest"]
     if "manifest" not in upload.fields and not manifest_parts:
-        raise Problem(422, "multipart field 'bundle' (a .zip) or 'manifest' (+ 'files') is required",
-                      "bundle")
+        raise Problem(
+            422, "multipart field 'bundle' (a .zip) or 'manifest' (+ 'files') is required", "bundle"
+        )
     if len(manifest_parts) + ("manifest" in upload.fields) > 1:
         raise Problem(422, "'manifest' given twice", "manifest")
     dest = upload.folder / "dataset"
@@ -88,7 +111,8 @@ def _assemble(upload: Upload, state) -> tuple[Path, Path | None, str]:
     else:
         (dest / "manifest.json").write_text(upload.fields["manifest"], encoding="utf-8")
     unknown = sorted(set(upload.fields) - {"manifest"}) + sorted(
-        {p.field for p in upload.files} - {"files", "manifest"})
+        {p.field for p in upload.files} - {"files", "manifest"}
+    )
     if unknown:
         raise Problem(422, f"unknown multipart field {unknown[0]!r}", unknown[0])
     for part in upload.files:
@@ -112,11 +136,15 @@ def _check_ratio(bundle: Path) -> None:
 
     with zipfile.ZipFile(bundle) as zf:
         for info in zf.infolist():
-            if info.file_size > RATIO_FLOOR_BYTES and \
-                    info.file_size > MAX_RATIO * max(info.compress_size, 1):
-                raise Problem(422, f"{info.filename} compresses more than {MAX_RATIO:g}:1 "
-                              "(repeated content?); stored bundles are held to that limit",
-                              info.filename)
+            if info.file_size > RATIO_FLOOR_BYTES and info.file_size > MAX_RATIO * max(
+                info.compress_size, 1
+            ):
+                raise Problem(
+                    422,
+                    f"{info.filename} compresses more than {MAX_RATIO:g}:1 "
+                    "(repeated content?); stored bundles are held to that limit",
+                    info.filename,
+                )
 
 
 def _store(upload: Upload, state) -> tuple[DatasetRow, bool]:
@@ -134,8 +162,10 @@ def _store(upload: Upload, state) -> tuple[DatasetRow, bool]:
     try:
         with os.fdopen(fd, "wb") as fh:
             with zipfile.ZipFile(fh, "w", zipfile.ZIP_DEFLATED) as zf:
-                members = {"manifest.json": ds["root"] / "manifest.json",
-                           **{name: Path(p) for name, p in ds["files"].items()}}
+                members = {
+                    "manifest.json": ds["root"] / "manifest.json",
+                    **{name: Path(p) for name, p in ds["files"].items()},
+                }
                 for name in sorted(members):
                     info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
                     info.compress_type = zipfile.ZIP_DEFLATED
@@ -154,8 +184,15 @@ def _store(upload: Upload, state) -> tuple[DatasetRow, bool]:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    row = DatasetRow(id=ds["id"], sha256=ds["sha256"], kind=ds["kind"], name=ds["name"],
-                     summary=summary, blob_sha256=blob_sha, size=size)
+    row = DatasetRow(
+        id=ds["id"],
+        sha256=ds["sha256"],
+        kind=ds["kind"],
+        name=ds["name"],
+        summary=summary,
+        blob_sha256=blob_sha,
+        size=size,
+    )
     with state.db() as db:
         db.add(row)
         try:
@@ -166,17 +203,22 @@ def _store(upload: Upload, state) -> tuple[DatasetRow, bool]:
     return row, True
 
 
-@router.post("/v1/datasets", status_code=201, response_model=DatasetOut,
-             openapi_extra={"requestBody": _UPLOAD_BODY}, summary="Upload a dataset")
-async def upload_dataset(request: Request,
-                         _: Principal = Depends(require("engineer"))) -> Response:
+@router.post(
+    "/v1/datasets",
+    status_code=201,
+    response_model=DatasetOut,
+    openapi_extra={"requestBody": _UPLOAD_BODY},
+    summary="Upload a dataset",
+)
+async def upload_dataset(request: Request, _: Principal = Depends(require("engineer"))) -> Response:
     """Multipart: ``bundle`` (a .zip), or ``manifest`` (JSON text) plus one ``files`` part
     per file it names. 201 with the new dataset; 200 if the same content is stored already;
     413 over the size limit (nothing stored); 422 naming the bad file, member or field,
     also when a reader crashed or ran out of memory or time in the validating subprocess."""
     state = request.app.state.lfd
-    upload = await receive_multipart(request, state.settings.scratch_dir,
-                                     state.settings.max_upload_bytes)
+    upload = await receive_multipart(
+        request, state.settings.scratch_dir, state.settings.max_upload_bytes
+    )
     try:
         row, created = await run_in_threadpool(_store, upload, state)
     finally:
@@ -185,12 +227,17 @@ async def upload_dataset(request: Request,
 
 
 @router.get("/v1/datasets", response_model=DatasetList, summary="List datasets")
-def list_datasets(kind: Literal["deflection", "demonstration", "scan", "pass-log"] | None = Query(
-                      None, description="only datasets of this kind (datasets have no job "
-                                        "status: a stored dataset is complete)"),
-                  limit: int = LIMIT, cursor: str | None = CURSOR,
-                  _: Principal = Depends(require("engineer")),
-                  db: Session = Depends(get_db)) -> DatasetList:
+def list_datasets(
+    kind: Literal["deflection", "demonstration", "scan", "pass-log"] | None = Query(
+        None,
+        description="only datasets of this kind (datasets have no job "
+        "status: a stored dataset is complete)",
+    ),
+    limit: int = LIMIT,
+    cursor: str | None = CURSOR,
+    _: Principal = Depends(require("engineer")),
+    db: Session = Depends(get_db),
+) -> DatasetList:
     """Datasets, newest first, a page at a time (``next_cursor`` for the next)."""
     stmt = select(DatasetRow)
     if kind is not None:
@@ -200,20 +247,28 @@ def list_datasets(kind: Literal["deflection", "demonstration", "scan", "pass-log
 
 
 @router.get("/v1/datasets/{dataset_id}", response_model=DatasetOut, summary="Get a dataset")
-def get_dataset(dataset_id: str, _: Principal = Depends(require("engineer")),
-                db: Session = Depends(get_db)) -> DatasetOut:
+def get_dataset(
+    dataset_id: str, _: Principal = Depends(require("engineer")), db: Session = Depends(get_db)
+) -> DatasetOut:
     """One dataset by id."""
     row = get_or_404(db, DatasetRow, dataset_id, "dataset")
     return _out(row)
 
 
 @router.delete("/v1/datasets/{dataset_id}", status_code=204, summary="Delete a dataset")
-def delete_dataset(request: Request, dataset_id: str, _: Principal = Depends(require("engineer")),
-                   db: Session = Depends(get_db)) -> Response:
+def delete_dataset(
+    request: Request,
+    dataset_id: str,
+    _: Principal = Depends(require("engineer")),
+    db: Session = Depends(get_db),
+) -> Response:
     """Remove a dataset and its bundle (models trained on it keep their artifacts)."""
     row = get_or_404(db, DatasetRow, dataset_id, "dataset")
-    busy = [m.id for m in db.scalars(select(ModelRow).where(ModelRow.status.in_(("queued", "running"))))
-            if dataset_id in (m.dataset_ids or [])]
+    busy = [
+        m.id
+        for m in db.scalars(select(ModelRow).where(ModelRow.status.in_(("queued", "running"))))
+        if dataset_id in (m.dataset_ids or [])
+    ]
     if busy:
         raise Problem(409, f"model {busy[0]} is training on this dataset", "dataset_id")
     blob = row.blob_sha256
@@ -222,5 +277,3 @@ def delete_dataset(request: Request, dataset_id: str, _: Principal = Depends(req
     if db.scalar(select(DatasetRow).where(DatasetRow.blob_sha256 == blob)) is None:
         request.app.state.lfd.blobs.delete(blob)
     return Response(status_code=204)
-
-

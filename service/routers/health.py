@@ -52,16 +52,22 @@ class _Probe:
             if time.monotonic() - self.at > CACHE_S:
                 try:
                     self.reason = await asyncio.wait_for(
-                        run_in_threadpool(_check_database, state), DB_TIMEOUT_S)
-                except asyncio.TimeoutError:
+                        run_in_threadpool(_check_database, state), DB_TIMEOUT_S
+                    )
+                except TimeoutError:
                     self.reason = f"the database did not answer within {DB_TIMEOUT_S:g} s"
                 self.at = time.monotonic()
             return self.reason
 
 
-@router.get("/v1/health", response_model=Health, summary="Service status and version",
-            responses={503: {"model": Health, "description": "degraded: the database does "
-                                                              "not answer (see reason)"}})
+@router.get(
+    "/v1/health",
+    response_model=Health,
+    summary="Service status and version",
+    responses={
+        503: {"model": Health, "description": "degraded: the database does not answer (see reason)"}
+    },
+)
 async def health(request: Request):
     """``ok`` (200) while the service and its database answer; ``degraded`` (503) with the
     reason when the database does not. No key needed."""
@@ -70,9 +76,13 @@ async def health(request: Request):
     if probe is None:
         probe = request.app.state.health_probe = _Probe()
     reason = await probe.reason_for(state)
-    body = Health(status="degraded" if reason else "ok", version=__version__,
-                  database=state.engine.dialect.name, sessions=len(state.sessions),
-                  reason=reason)
+    body = Health(
+        status="degraded" if reason else "ok",
+        version=__version__,
+        database=state.engine.dialect.name,
+        sessions=len(state.sessions),
+        reason=reason,
+    )
     if reason:
         return JSONResponse(body.model_dump(mode="json"), status_code=503)
     return body

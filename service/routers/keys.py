@@ -23,16 +23,26 @@ router = APIRouter(tags=["keys"], responses=PROBLEM_RESPONSES)
 
 def key_out(row: ApiKey) -> KeyOut:
     """The public view of a key row."""
-    return KeyOut(id=row.id, role=row.role, name=row.name or "", revoked=bool(row.revoked),
-                  created=iso(row.created), last_used=iso(row.last_used) or None)
+    return KeyOut(
+        id=row.id,
+        role=row.role,
+        name=row.name or "",
+        revoked=bool(row.revoked),
+        created=iso(row.created),
+        last_used=iso(row.last_used) or None,
+    )
 
 
 @router.get("/v1/keys", response_model=KeyList, summary="List API keys")
-def list_keys(status: Literal["active", "revoked"] | None = Query(
-                  None, description="only active or only revoked keys"),
-              limit: int = LIMIT, cursor: str | None = CURSOR,
-              _: Principal = Depends(require("admin")),
-              db: Session = Depends(get_db)) -> KeyList:
+def list_keys(
+    status: Literal["active", "revoked"] | None = Query(
+        None, description="only active or only revoked keys"
+    ),
+    limit: int = LIMIT,
+    cursor: str | None = CURSOR,
+    _: Principal = Depends(require("admin")),
+    db: Session = Depends(get_db),
+) -> KeyList:
     """Keys (never the key text): role, name, created, last used (to the minute)."""
     stmt = select(ApiKey)
     if status is not None:
@@ -42,8 +52,12 @@ def list_keys(status: Literal["active", "revoked"] | None = Query(
 
 
 @router.delete("/v1/keys/{key_id}", response_model=KeyOut, summary="Revoke an API key")
-async def revoke(request: Request, key_id: str, who: Principal = Depends(require("admin")),
-                 db: Session = Depends(get_db)) -> KeyOut:
+async def revoke(
+    request: Request,
+    key_id: str,
+    who: Principal = Depends(require("admin")),
+    db: Session = Depends(get_db),
+) -> KeyOut:
     """Revoke a key: from now on it gets 401; its open sessions close (status
     ``revoked``) and their WebSocket streams with 1008, at once. An admin cannot revoke
     the key it calls with."""

@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import math
 import secrets
-
 from typing import Literal
 
 from fastapi import APIRouter, Depends, Query, Request, Response
@@ -34,10 +33,20 @@ router.include_router(_keys.router)
 
 
 def _out(row: ModelRow) -> ModelOut:
-    return ModelOut(id=row.id, kind=row.kind or "compensation", name=row.name, status=row.status, stage=row.stage or "",
-                    progress=row.progress or 0.0, error=row.error, metrics=row.metrics or {},
-                    dataset_ids=row.dataset_ids, config=row.config or {},
-                    calibration=row.calibration, created=iso(row.created))
+    return ModelOut(
+        id=row.id,
+        kind=row.kind or "compensation",
+        name=row.name,
+        status=row.status,
+        stage=row.stage or "",
+        progress=row.progress or 0.0,
+        error=row.error,
+        metrics=row.metrics or {},
+        dataset_ids=row.dataset_ids,
+        config=row.config or {},
+        calibration=row.calibration,
+        created=iso(row.created),
+    )
 
 
 #: the dataset kind each model kind trains on
@@ -93,10 +102,15 @@ def check_config(config: dict) -> dict:
         raise Problem(422, str(exc), "config") from None
 
 
-@router.post("/v1/models", status_code=202, response_model=ModelOut,
-             summary="Train a model (a job)")
-def create_model(request: Request, body: ModelIn, _: Principal = Depends(require("engineer")),
-                 db: Session = Depends(get_db)) -> ModelOut:
+@router.post(
+    "/v1/models", status_code=202, response_model=ModelOut, summary="Train a model (a job)"
+)
+def create_model(
+    request: Request,
+    body: ModelIn,
+    _: Principal = Depends(require("engineer")),
+    db: Session = Depends(get_db),
+) -> ModelOut:
     """Queue a training job; poll ``GET /v1/models/{id}``.
 
     Kind ``compensation`` (default) trains on ``deflection`` datasets, kind ``skill`` on
@@ -107,9 +121,12 @@ def create_model(request: Request, body: ModelIn, _: Principal = Depends(require
         if row is None:
             raise Problem(404, f"no dataset {dataset_id!r}", f"dataset_ids.{i}")
         if row.kind != needed:
-            raise Problem(422, f"dataset {dataset_id!r} is a {row.kind!r} dataset; a "
-                               f"{body.kind!r} model trains on {needed!r} datasets",
-                          f"dataset_ids.{i}")
+            raise Problem(
+                422,
+                f"dataset {dataset_id!r} is a {row.kind!r} dataset; a "
+                f"{body.kind!r} model trains on {needed!r} datasets",
+                f"dataset_ids.{i}",
+            )
     if len(set(body.dataset_ids)) != len(body.dataset_ids):
         raise Problem(422, "a dataset is listed twice", "dataset_ids")
     if body.kind == "skill":
@@ -123,9 +140,18 @@ def create_model(request: Request, body: ModelIn, _: Principal = Depends(require
         if "force_limit" not in config and "force_limit" in cal.profile:
             config["force_limit"] = float(cal.profile["force_limit"])
     config = check_skill_config(config) if body.kind == "skill" else check_config(config)
-    row = ModelRow(id="md_" + secrets.token_hex(8), kind=body.kind, name=body.name,
-                   dataset_ids=list(body.dataset_ids), config=config, status="queued",
-                   stage="queued", progress=0.0, metrics={}, calibration=calibration)
+    row = ModelRow(
+        id="md_" + secrets.token_hex(8),
+        kind=body.kind,
+        name=body.name,
+        dataset_ids=list(body.dataset_ids),
+        config=config,
+        status="queued",
+        stage="queued",
+        progress=0.0,
+        metrics={},
+        calibration=calibration,
+    )
     db.add(row)
     db.commit()
     request.app.state.lfd.jobs.submit("train", row.id)
@@ -133,12 +159,16 @@ def create_model(request: Request, body: ModelIn, _: Principal = Depends(require
 
 
 @router.get("/v1/models", response_model=ModelList, summary="List models")
-def list_models(status: JobStatus | None = Query(None, description="only models in this state"),
-                kind: Literal["compensation", "skill"] | None = Query(
-                    None, description="only models of this kind"),
-                limit: int = LIMIT, cursor: str | None = CURSOR,
-                _: Principal = Depends(require("engineer")),
-                db: Session = Depends(get_db)) -> ModelList:
+def list_models(
+    status: JobStatus | None = Query(None, description="only models in this state"),
+    kind: Literal["compensation", "skill"] | None = Query(
+        None, description="only models of this kind"
+    ),
+    limit: int = LIMIT,
+    cursor: str | None = CURSOR,
+    _: Principal = Depends(require("engineer")),
+    db: Session = Depends(get_db),
+) -> ModelList:
     """Models, newest first, a page at a time (``next_cursor`` for the next)."""
     stmt = select(ModelRow)
     if status is not None:
@@ -158,14 +188,24 @@ def cancel_job(request: Request, db: Session, row, kind: str, what: str):
             return db.get(type(row), row.id)
         db.expire_all()
         status = db.get(type(row), row.id).status
-    raise Problem(409, f"{what} {row.id} is {status}: only a queued or running job can be "
-                       "cancelled", f"{what}_id")
+    raise Problem(
+        409,
+        f"{what} {row.id} is {status}: only a queued or running job can be cancelled",
+        f"{what}_id",
+    )
 
 
-@router.post("/v1/models/{model_id}/cancel", response_model=ModelOut,
-             summary="Cancel a queued or running training job")
-def cancel_model(request: Request, model_id: str, _: Principal = Depends(require("engineer")),
-                 db: Session = Depends(get_db)) -> ModelOut:
+@router.post(
+    "/v1/models/{model_id}/cancel",
+    response_model=ModelOut,
+    summary="Cancel a queued or running training job",
+)
+def cancel_model(
+    request: Request,
+    model_id: str,
+    _: Principal = Depends(require("engineer")),
+    db: Session = Depends(get_db),
+) -> ModelOut:
     """Status ``cancelled``; a running fit's worker is stopped at once (within 2 s), no
     artifact is kept. 409 when the job has ended already (ready, failed, cancelled)."""
     row = get_or_404(db, ModelRow, model_id, "model")
@@ -174,13 +214,18 @@ def cancel_model(request: Request, model_id: str, _: Principal = Depends(require
 
 def sessions_using(state, model_id: str) -> list[str]:
     """Ids of the open sessions driven by model ``model_id``."""
-    return [s.id for s in list(state.sessions.sessions.values())
-            if s.info.get("model_id") == model_id]
+    return [
+        s.id for s in list(state.sessions.sessions.values()) if s.info.get("model_id") == model_id
+    ]
 
 
 @router.delete("/v1/models/{model_id}", status_code=204, summary="Delete a model")
-def delete_model(request: Request, model_id: str, _: Principal = Depends(require("engineer")),
-                 db: Session = Depends(get_db)) -> Response:
+def delete_model(
+    request: Request,
+    model_id: str,
+    _: Principal = Depends(require("engineer")),
+    db: Session = Depends(get_db),
+) -> Response:
     """Remove a model and its artifact (unless another row uses the same blob). 409 while
     its job is queued or running (cancel it first) or an open session uses it."""
     from service.jobs import blob_in_use
@@ -191,8 +236,9 @@ def delete_model(request: Request, model_id: str, _: Principal = Depends(require
         raise Problem(409, f"model {model_id} is {row.status}; cancel it first", "model_id")
     busy = sessions_using(state, model_id)
     if busy:
-        raise Problem(409, f"open session {busy[0]} uses model {model_id}; close it first",
-                      "model_id")
+        raise Problem(
+            409, f"open session {busy[0]} uses model {model_id}; close it first", "model_id"
+        )
     sha = row.artifact_sha256
     db.delete(row)
     db.commit()
@@ -203,23 +249,36 @@ def delete_model(request: Request, model_id: str, _: Principal = Depends(require
 
 
 @router.get("/v1/models/{model_id}", response_model=ModelOut, summary="Model and job status")
-def get_model(model_id: str, _: Principal = Depends(require("engineer")),
-              db: Session = Depends(get_db)) -> ModelOut:
+def get_model(
+    model_id: str, _: Principal = Depends(require("engineer")), db: Session = Depends(get_db)
+) -> ModelOut:
     """Status queued / running / ready / failed, progress, metrics, and why it failed."""
     row = get_or_404(db, ModelRow, model_id, "model")
     return _out(row)
 
 
-@router.get("/v1/models/{model_id}/artifact", summary="The model artifact (JSON)",
-            responses={200: {"content": {"application/json": {}},
-                             "description": "lfd-deburr/model@1 (compensation) or "
-                                            "lfd-deburr/skill@1 (skill) artifact"}})
-def get_artifact(request: Request, model_id: str, _: Principal = Depends(require("engineer")),
-                 db: Session = Depends(get_db)) -> Response:
+@router.get(
+    "/v1/models/{model_id}/artifact",
+    summary="The model artifact (JSON)",
+    responses={
+        200: {
+            "content": {"application/json": {}},
+            "description": "lfd-deburr/model@1 (compensation) or "
+            "lfd-deburr/skill@1 (skill) artifact",
+        }
+    },
+)
+def get_artifact(
+    request: Request,
+    model_id: str,
+    _: Principal = Depends(require("engineer")),
+    db: Session = Depends(get_db),
+) -> Response:
     """The JSON artifact of a ready model (409 until it is ready)."""
     row = get_or_404(db, ModelRow, model_id, "model")
     if row.status != "ready" or not row.artifact_sha256:
         raise Problem(409, f"model {model_id} is {row.status}, not ready", "model_id")
     data = request.app.state.lfd.blobs.read(row.artifact_sha256)
-    return Response(data, media_type="application/json",
-                    headers={"ETag": f'"{row.artifact_sha256}"'})
+    return Response(
+        data, media_type="application/json", headers={"ETag": f'"{row.artifact_sha256}"'}
+    )

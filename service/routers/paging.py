@@ -24,8 +24,11 @@ __all__ = ["LIMIT", "CURSOR", "page", "encode_cursor", "decode_cursor"]
 DEFAULT_LIMIT, MAX_LIMIT = 50, 500
 
 LIMIT = Query(DEFAULT_LIMIT, ge=1, le=MAX_LIMIT, description="rows per page (count)")
-CURSOR = Query(None, max_length=200,
-               description="'next_cursor' of the previous page (opaque); omit for the first")
+CURSOR = Query(
+    None,
+    max_length=200,
+    description="'next_cursor' of the previous page (opaque); omit for the first",
+)
 
 
 def encode_cursor(created: _dt.datetime | None, row_id: str) -> str:
@@ -43,11 +46,12 @@ def decode_cursor(cursor: str) -> tuple[_dt.datetime, str]:
             raise ValueError
         when = _dt.datetime.fromisoformat(created)
         if when.tzinfo is None:
-            when = when.replace(tzinfo=_dt.timezone.utc)
+            when = when.replace(tzinfo=_dt.UTC)
     except (ValueError, TypeError, UnicodeDecodeError):
-        raise Problem(422, "not a cursor of this list; pass 'next_cursor' as it was "
-                           "given", "cursor") from None
-    return when.astimezone(_dt.timezone.utc), row_id
+        raise Problem(
+            422, "not a cursor of this list; pass 'next_cursor' as it was given", "cursor"
+        ) from None
+    return when.astimezone(_dt.UTC), row_id
 
 
 def page(db, stmt, table, limit: int, cursor: str | None) -> tuple[list, str | None]:
@@ -55,10 +59,10 @@ def page(db, stmt, table, limit: int, cursor: str | None) -> tuple[list, str | N
     the cursor of the next page (None on the last page)."""
     if cursor:
         created, row_id = decode_cursor(cursor)
-        stmt = stmt.where(or_(table.created < created,
-                              and_(table.created == created, table.id < row_id)))
-    rows = list(db.scalars(stmt.order_by(table.created.desc(), table.id.desc())
-                           .limit(limit + 1)))
+        stmt = stmt.where(
+            or_(table.created < created, and_(table.created == created, table.id < row_id))
+        )
+    rows = list(db.scalars(stmt.order_by(table.created.desc(), table.id.desc()).limit(limit + 1)))
     if len(rows) <= limit:
         return rows, None
     last = rows[limit - 1]

@@ -22,8 +22,11 @@ from service.storage.models import DatasetRow, ReportRow
 
 router = APIRouter(tags=["reports"], responses=PROBLEM_RESPONSES)
 
-_MEDIA = {"json": "application/json", "csv": "text/csv; charset=utf-8",
-          "html": "text/html; charset=utf-8"}
+_MEDIA = {
+    "json": "application/json",
+    "csv": "text/csv; charset=utf-8",
+    "html": "text/html; charset=utf-8",
+}
 
 
 def _row(db: Session, report_id: str) -> ReportRow:
@@ -35,15 +38,29 @@ def _out(state, row: ReportRow, with_result: bool = True) -> ReportOut:
     result = None
     if with_result and row.status == "ready" and row.json_sha256:
         result = json.loads(state.blobs.read(row.json_sha256))
-    return ReportOut(id=row.id, status=row.status, stage=row.stage or "",
-                     progress=row.progress or 0.0, error=row.error, result=result,
-                     created=iso(row.created))
+    return ReportOut(
+        id=row.id,
+        status=row.status,
+        stage=row.stage or "",
+        progress=row.progress or 0.0,
+        error=row.error,
+        result=result,
+        created=iso(row.created),
+    )
 
 
-@router.post("/v1/reports", status_code=202, response_model=ReportOut,
-             summary="Run a batch form-error report (a job)")
-def create_report(request: Request, body: ReportIn, _: Principal = Depends(require("engineer")),
-                  db: Session = Depends(get_db)) -> ReportOut:
+@router.post(
+    "/v1/reports",
+    status_code=202,
+    response_model=ReportOut,
+    summary="Run a batch form-error report (a job)",
+)
+def create_report(
+    request: Request,
+    body: ReportIn,
+    _: Principal = Depends(require("engineer")),
+    db: Session = Depends(get_db),
+) -> ReportOut:
     """Queue a report over scans of stored datasets; the first scan is the baseline."""
     from lfd_deburr.reports import validate_reference_spec
     from lfd_deburr.reports.analysis import validate_tolerances
@@ -52,14 +69,20 @@ def create_report(request: Request, body: ReportIn, _: Principal = Depends(requi
     for i, scan in enumerate(body.scans):
         row = get_or_404(db, DatasetRow, scan.dataset_id, "dataset", f"scans.{i}.dataset_id")
         if row.kind not in ("deflection", "scan"):
-            raise Problem(422, f"dataset {scan.dataset_id!r} ({row.kind}) holds no scan",
-                          f"scans.{i}.dataset_id")
+            raise Problem(
+                422,
+                f"dataset {scan.dataset_id!r} ({row.kind}) holds no scan",
+                f"scans.{i}.dataset_id",
+            )
         if scan.label in labels:
             raise Problem(422, f"label {scan.label!r} is used twice", f"scans.{i}.label")
         labels.add(scan.label)
     if body.reference.get("type") == "mesh":
-        raise Problem(422, "a mesh reference is not available over the API; use 'plane' or 'fit'",
-                      "reference.type")
+        raise Problem(
+            422,
+            "a mesh reference is not available over the API; use 'plane' or 'fit'",
+            "reference.type",
+        )
     try:
         reference = validate_reference_spec(body.reference)
     except InputError as exc:
@@ -69,10 +92,20 @@ def create_report(request: Request, body: ReportIn, _: Principal = Depends(requi
         tolerances = validate_tolerances(body.tolerances)
     except InputError as exc:
         raise Problem(422, exc.message, "tolerances") from None
-    request_doc = {"scans": [s.model_dump() for s in body.scans], "reference": reference,
-                   "title": body.title, "tolerances": tolerances, "strict": body.strict}
-    row = ReportRow(id="rp_" + secrets.token_hex(8), request=request_doc, status="queued",
-                    stage="queued", progress=0.0)
+    request_doc = {
+        "scans": [s.model_dump() for s in body.scans],
+        "reference": reference,
+        "title": body.title,
+        "tolerances": tolerances,
+        "strict": body.strict,
+    }
+    row = ReportRow(
+        id="rp_" + secrets.token_hex(8),
+        request=request_doc,
+        status="queued",
+        stage="queued",
+        progress=0.0,
+    )
     db.add(row)
     db.commit()
     request.app.state.lfd.jobs.submit("report", row.id)
@@ -87,43 +120,71 @@ def _file(request: Request, db: Session, report_id: str, ext: str) -> Response:
     return Response(request.app.state.lfd.blobs.read(sha), media_type=_MEDIA[ext])
 
 
-@router.get("/v1/reports/{report_id}.html", summary="The report as a self-contained HTML page",
-            responses={200: {"content": {"text/html": {}}, "description": "report.html"}})
-def report_html(request: Request, report_id: str, _: Principal = Depends(require("engineer")),
-                db: Session = Depends(get_db)) -> Response:
+@router.get(
+    "/v1/reports/{report_id}.html",
+    summary="The report as a self-contained HTML page",
+    responses={200: {"content": {"text/html": {}}, "description": "report.html"}},
+)
+def report_html(
+    request: Request,
+    report_id: str,
+    _: Principal = Depends(require("engineer")),
+    db: Session = Depends(get_db),
+) -> Response:
     """report.html (409 until ready)."""
     return _file(request, db, report_id, "html")
 
 
-@router.get("/v1/reports/{report_id}.csv", summary="The comparison table as CSV",
-            responses={200: {"content": {"text/csv": {}}, "description": "report.csv (mm, deg)"}})
-def report_csv(request: Request, report_id: str, _: Principal = Depends(require("engineer")),
-               db: Session = Depends(get_db)) -> Response:
+@router.get(
+    "/v1/reports/{report_id}.csv",
+    summary="The comparison table as CSV",
+    responses={200: {"content": {"text/csv": {}}, "description": "report.csv (mm, deg)"}},
+)
+def report_csv(
+    request: Request,
+    report_id: str,
+    _: Principal = Depends(require("engineer")),
+    db: Session = Depends(get_db),
+) -> Response:
     """report.csv (409 until ready)."""
     return _file(request, db, report_id, "csv")
 
 
-@router.get("/v1/reports/{report_id}.json", summary="The report document as JSON",
-            responses={200: {"content": {"application/json": {}}, "description": "report.json"}})
-def report_json(request: Request, report_id: str, _: Principal = Depends(require("engineer")),
-                db: Session = Depends(get_db)) -> Response:
+@router.get(
+    "/v1/reports/{report_id}.json",
+    summary="The report document as JSON",
+    responses={200: {"content": {"application/json": {}}, "description": "report.json"}},
+)
+def report_json(
+    request: Request,
+    report_id: str,
+    _: Principal = Depends(require("engineer")),
+    db: Session = Depends(get_db),
+) -> Response:
     """report.json (409 until ready)."""
     return _file(request, db, report_id, "json")
 
 
 @router.get("/v1/reports/{report_id}", response_model=ReportOut, summary="Report job status")
-def get_report(request: Request, report_id: str, _: Principal = Depends(require("engineer")),
-               db: Session = Depends(get_db)) -> ReportOut:
+def get_report(
+    request: Request,
+    report_id: str,
+    _: Principal = Depends(require("engineer")),
+    db: Session = Depends(get_db),
+) -> ReportOut:
     """Status, progress, error; ``result`` (report.json) once ready."""
     return _out(request.app.state.lfd, _row(db, report_id))
 
 
 @router.get("/v1/reports", response_model=ReportList, summary="List reports")
-def list_reports(request: Request,
-                 status: JobStatus | None = Query(None, description="only reports in this state"),
-                 limit: int = LIMIT, cursor: str | None = CURSOR,
-                 _: Principal = Depends(require("engineer")),
-                 db: Session = Depends(get_db)) -> ReportList:
+def list_reports(
+    request: Request,
+    status: JobStatus | None = Query(None, description="only reports in this state"),
+    limit: int = LIMIT,
+    cursor: str | None = CURSOR,
+    _: Principal = Depends(require("engineer")),
+    db: Session = Depends(get_db),
+) -> ReportList:
     """Reports, newest first, a page at a time (``next_cursor`` for the next); without
     ``result`` (``GET /v1/reports/{id}`` has it)."""
     stmt = select(ReportRow)
@@ -131,14 +192,20 @@ def list_reports(request: Request,
         stmt = stmt.where(ReportRow.status == status)
     rows, after = page(db, stmt, ReportRow, limit, cursor)
     state = request.app.state.lfd
-    return ReportList(reports=[_out(state, r, with_result=False) for r in rows],
-                      next_cursor=after)
+    return ReportList(reports=[_out(state, r, with_result=False) for r in rows], next_cursor=after)
 
 
-@router.post("/v1/reports/{report_id}/cancel", response_model=ReportOut,
-             summary="Cancel a queued or running report job")
-def cancel_report(request: Request, report_id: str, _: Principal = Depends(require("engineer")),
-                  db: Session = Depends(get_db)) -> ReportOut:
+@router.post(
+    "/v1/reports/{report_id}/cancel",
+    response_model=ReportOut,
+    summary="Cancel a queued or running report job",
+)
+def cancel_report(
+    request: Request,
+    report_id: str,
+    _: Principal = Depends(require("engineer")),
+    db: Session = Depends(get_db),
+) -> ReportOut:
     """Status ``cancelled``; a running report's worker is stopped at once (within 2 s), no
     files are kept. 409 when the job has ended already."""
     row = _row(db, report_id)
@@ -146,8 +213,12 @@ def cancel_report(request: Request, report_id: str, _: Principal = Depends(requi
 
 
 @router.delete("/v1/reports/{report_id}", status_code=204, summary="Delete a report")
-def delete_report(request: Request, report_id: str, _: Principal = Depends(require("engineer")),
-                  db: Session = Depends(get_db)) -> Response:
+def delete_report(
+    request: Request,
+    report_id: str,
+    _: Principal = Depends(require("engineer")),
+    db: Session = Depends(get_db),
+) -> Response:
     """Remove a report and its files (those no other row uses). 409 while its job is queued
     or running (cancel it first)."""
     from service.jobs import blob_in_use

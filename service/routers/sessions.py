@@ -17,7 +17,6 @@ import contextlib
 import dataclasses
 import json
 import threading
-
 from typing import Literal
 
 from fastapi import APIRouter, Depends, Query, Request, Response, WebSocket, WebSocketDisconnect
@@ -33,17 +32,33 @@ from service.problems import Problem, problem_response
 from service.routers._common import get_or_404, iso
 from service.routers.paging import CURSOR, LIMIT, page
 from service.schemas import (
-    PROBLEM_RESPONSES, SessionIn, SessionList, SessionListItem, SessionOut, SessionSummary,
-    SkillStepOut, StepIn, StepOut)
+    PROBLEM_RESPONSES,
+    SessionIn,
+    SessionList,
+    SessionListItem,
+    SessionOut,
+    SessionSummary,
+    SkillStepOut,
+    StepIn,
+    StepOut,
+)
 from service.sessions import (
-    CorrectionAnswers, LiveSession, SkillAnswers, StepError, error_message, readable_seq)
+    CorrectionAnswers,
+    LiveSession,
+    SkillAnswers,
+    StepError,
+    error_message,
+    readable_seq,
+)
 from service.storage.models import CalibrationRow, ModelRow, SessionRow
 
 router = APIRouter(tags=["sessions"], responses=PROBLEM_RESPONSES)
 
 _MODEL_LOCK = threading.Lock()
-_STEP_BODY = {"required": True,
-              "content": {"application/json": {"schema": StepIn.model_json_schema()}}}
+_STEP_BODY = {
+    "required": True,
+    "content": {"application/json": {"schema": StepIn.model_json_schema()}},
+}
 _JSON = "application/json"
 AUTH_TIMEOUT_S = 10.0
 #: close code for a second stream on a session that one drives already
@@ -86,8 +101,12 @@ def _ready_model(db, body: SessionIn, kind: str) -> ModelRow:
     row_kind = row.kind or "compensation"
     if row_kind != kind:
         fits = "'skill'" if row_kind == "skill" else "'dmp-l' or 'dmp-al'"
-        raise Problem(422, f"model {body.model_id} is a {row_kind!r} model: it drives policy "
-                           f"{fits}, not {body.policy!r}", "policy")
+        raise Problem(
+            422,
+            f"model {body.model_id} is a {row_kind!r} model: it drives policy "
+            f"{fits}, not {body.policy!r}",
+            "policy",
+        )
     if row.status != "ready":
         raise Problem(409, f"model {body.model_id} is {row.status}, not ready", "model_id")
     return row
@@ -116,25 +135,43 @@ def _skill_policy(state, db, body: SessionIn):
     skill = _loaded_model(state, _ready_model(db, body, "skill"))
     try:
         with _MODEL_LOCK:  # builds (and caches) the skill's tables once
-            policy = SkillPolicy(skill, body.dt, start=body.start, goal=body.goal,
-                                 depth_start=body.depth_start, set_depth=body.set_depth,
-                                 duration=body.duration, coupled=body.coupled)
+            policy = SkillPolicy(
+                skill,
+                body.dt,
+                start=body.start,
+                goal=body.goal,
+                depth_start=body.depth_start,
+                set_depth=body.set_depth,
+                duration=body.duration,
+                coupled=body.coupled,
+            )
     except InputError as exc:
         raise Problem(422, exc.message, exc.field) from None
-    targets = {"start": policy.position, "goal": body.goal, "depth_start": policy.depth,
-               "set_depth": body.set_depth, "duration": policy.duration,
-               "coupled": body.coupled}
+    targets = {
+        "start": policy.position,
+        "goal": body.goal,
+        "depth_start": policy.depth,
+        "set_depth": body.set_depth,
+        "duration": policy.duration,
+        "coupled": body.coupled,
+    }
     return policy, targets
 
 
 def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSession:
     if body.policy != SKILL_POLICY and body.policy not in policy_names():
-        raise Problem(422, f"unknown policy {body.policy!r}; choose one of "
-                           f"{[*policy_names(), SKILL_POLICY]}", "policy")
+        raise Problem(
+            422,
+            f"unknown policy {body.policy!r}; choose one of {[*policy_names(), SKILL_POLICY]}",
+            "policy",
+        )
     _check_fields(body)
     if body.beyond_range is not None and body.policy not in MODEL_POLICIES:
-        raise Problem(422, f"beyond_range applies to {list(MODEL_POLICIES)}, not "
-                           f"{body.policy!r}", "beyond_range")
+        raise Problem(
+            422,
+            f"beyond_range applies to {list(MODEL_POLICIES)}, not {body.policy!r}",
+            "beyond_range",
+        )
     model = None
     skill_targets = None
     with state.db() as db:
@@ -160,42 +197,76 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
                 except InputError as exc:
                     raise Problem(422, exc.message, f"limits.{exc.field}") from None
             try:
-                policy = make_policy(body.policy, dt=body.dt, model=model, tool_offset=offset,
-                                     limits=limits, beyond_range=body.beyond_range,
-                                     **body.params)
+                policy = make_policy(
+                    body.policy,
+                    dt=body.dt,
+                    model=model,
+                    tool_offset=offset,
+                    limits=limits,
+                    beyond_range=body.beyond_range,
+                    **body.params,
+                )
             except InputError as exc:
-                field = exc.field if exc.field in ("policy", "model", "dt", "beyond_range") \
+                field = (
+                    exc.field
+                    if exc.field in ("policy", "model", "dt", "beyond_range")
                     else f"params.{exc.field}"
+                )
                 raise Problem(422, exc.message, field) from None
             answers = CorrectionAnswers(policy)
         else:
             answers = SkillAnswers(policy)
         uses_model = model is not None or skill_targets is not None
-        limits_used = (dataclasses.asdict(policy.limits) if skill_targets is None
-                       else {f"skill_{k}": v for k, v in dataclasses.asdict(policy.limits).items()})
-        info = {"policy": body.policy, "model_id": body.model_id if uses_model else None,
-                "limits": limits_used,
-                "dt": body.dt, "tool_offset": {"dx": offset[0], "dz": offset[1]},
-                "calibration_hash": profile.content_hash(),
-                "idle_timeout_s": state.settings.session_idle_s, "skill": skill_targets}
-        db.add(SessionRow(id=session_id, key_id=who.key_id, model_id=info["model_id"],
-                          policy=body.policy, dt=body.dt, calibration_hash=info["calibration_hash"],
-                          settings={"tool_offset": info["tool_offset"],
-                                    "limits": body.limits.model_dump() if body.limits else None,
-                                    "calibration_id": body.calibration_id,
-                                    "params": body.params, "skill": skill_targets,
-                                    "beyond_range": body.beyond_range},
-                          status="open", cycles=0))
+        limits_used = (
+            dataclasses.asdict(policy.limits)
+            if skill_targets is None
+            else {f"skill_{k}": v for k, v in dataclasses.asdict(policy.limits).items()}
+        )
+        info = {
+            "policy": body.policy,
+            "model_id": body.model_id if uses_model else None,
+            "limits": limits_used,
+            "dt": body.dt,
+            "tool_offset": {"dx": offset[0], "dz": offset[1]},
+            "calibration_hash": profile.content_hash(),
+            "idle_timeout_s": state.settings.session_idle_s,
+            "skill": skill_targets,
+        }
+        db.add(
+            SessionRow(
+                id=session_id,
+                key_id=who.key_id,
+                model_id=info["model_id"],
+                policy=body.policy,
+                dt=body.dt,
+                calibration_hash=info["calibration_hash"],
+                settings={
+                    "tool_offset": info["tool_offset"],
+                    "limits": body.limits.model_dump() if body.limits else None,
+                    "calibration_id": body.calibration_id,
+                    "params": body.params,
+                    "skill": skill_targets,
+                    "beyond_range": body.beyond_range,
+                },
+                status="open",
+                cycles=0,
+            )
+        )
         db.commit()
     session = LiveSession(session_id, policy, who.key_hash, who.key_id, profile, info, answers)
     session.max_time_jump = state.settings.step_time_window_s
     return session
 
 
-@router.post("/v1/sessions", status_code=201, response_model=SessionOut,
-             summary="Open a session (correction or skill policy)")
-async def create_session(request: Request, body: SessionIn,
-                         who: Principal = Depends(require("controller", "engineer"))) -> SessionOut:
+@router.post(
+    "/v1/sessions",
+    status_code=201,
+    response_model=SessionOut,
+    summary="Open a session (correction or skill policy)",
+)
+async def create_session(
+    request: Request, body: SessionIn, who: Principal = Depends(require("controller", "engineer"))
+) -> SessionOut:
     """Load a ready model into a policy for one robot: a ``compensation`` model into
     ``dmp-l``/``dmp-al`` (or a baseline by name, no model), or a ``skill`` model into
     ``skill`` with the execution's ``goal`` (mm), ``set_depth`` (mm), ``duration`` (s) and
@@ -217,8 +288,12 @@ async def owned_session(session_id: str, request: Request) -> LiveSession:
     """
     key = bearer_key(request.headers.get("authorization"))
     if key is None:
-        raise Problem(401, "missing 'Authorization: Bearer <key>' header", "Authorization",
-                      headers={"WWW-Authenticate": "Bearer"})
+        raise Problem(
+            401,
+            "missing 'Authorization: Bearer <key>' header",
+            "Authorization",
+            headers={"WWW-Authenticate": "Bearer"},
+        )
     digest = hash_key(key)
     session = request.app.state.lfd.sessions.owned(session_id, digest)
     if session is None or digest in request.app.state.keys.revoked:
@@ -227,16 +302,23 @@ async def owned_session(session_id: str, request: Request) -> LiveSession:
     return session
 
 
-@router.post("/v1/sessions/{session_id}/step", response_model=StepOut | SkillStepOut,
-             openapi_extra={"requestBody": _STEP_BODY}, summary="One control cycle")
+@router.post(
+    "/v1/sessions/{session_id}/step",
+    response_model=StepOut | SkillStepOut,
+    openapi_extra={"requestBody": _STEP_BODY},
+    summary="One control cycle",
+)
 async def step(request: Request, session: LiveSession = Depends(owned_session)) -> Response:
     """``{seq, t, fn, ft}`` (t in s, forces in N; or ``wrench`` + ``orientation``) in;
     out ``{seq, dz, dv, dx, flags}`` (mm, deg, mm) for a correction policy, or the next
     reference ``{seq, p, dc, p_rate, dc_rate, flags}`` (mm, mm/s) for ``skill``. A repeated
     ``seq`` is answered from cache; an older one is flagged ``stale``."""
     if session.streaming:
-        raise Problem(409, f"session {session.id} is driven by its WebSocket stream; "
-                           "one driver at a time", "session_id")
+        raise Problem(
+            409,
+            f"session {session.id} is driven by its WebSocket stream; one driver at a time",
+            "session_id",
+        )
     body = await request.body()
     try:
         text = session.handle(body)
@@ -271,9 +353,13 @@ class StepFastLane:
         if scope["type"] != "http" or scope["method"] != "POST":
             return await self.app(scope, receive, send)
         path = scope["path"]
-        session_id = path[len(self._PREFIX):-len(self._SUFFIX)]
-        if (not path.startswith(self._PREFIX) or not path.endswith(self._SUFFIX)
-                or not session_id or "/" in session_id):
+        session_id = path[len(self._PREFIX) : -len(self._SUFFIX)]
+        if (
+            not path.startswith(self._PREFIX)
+            or not path.endswith(self._SUFFIX)
+            or not session_id
+            or "/" in session_id
+        ):
             return await self.app(scope, receive, send)
         session = None
         for name, value in scope["headers"]:
@@ -282,8 +368,11 @@ class StepFastLane:
                 if key is not None:
                     session = scope["app"].state.lfd.sessions.owned(session_id, hash_key(key))
                 break
-        if (session is None or session.streaming
-                or session.key_hash in scope["app"].state.keys.revoked):  # the route: 401
+        if (
+            session is None
+            or session.streaming
+            or session.key_hash in scope["app"].state.keys.revoked
+        ):  # the route: 401
             return await self.app(scope, receive, send)
         chunks = []
         size = 0
@@ -305,9 +394,13 @@ class StepFastLane:
             except StepError:
                 answer = None
             if answer is not None:
-                await send({"type": "http.response.start", "status": 200,
-                            "headers": [*self._HEADERS,
-                                        (b"content-length", str(len(answer)).encode())]})
+                await send(
+                    {
+                        "type": "http.response.start",
+                        "status": 200,
+                        "headers": [*self._HEADERS, (b"content-length", str(len(answer)).encode())],
+                    }
+                )
                 await send({"type": "http.response.body", "body": answer})
                 return
         await self.app(scope, _replay(body, more, receive), send)
@@ -328,11 +421,15 @@ def _replay(body: bytes, more: bool, receive):
 
 
 @router.get("/v1/sessions", response_model=SessionList, summary="List sessions")
-def list_sessions(request: Request,
-                  status: Literal["open", "closed", "expired", "lost", "revoked"] | None = Query(
-                      None, description="only sessions in this state"),
-                  limit: int = LIMIT, cursor: str | None = CURSOR,
-                  who: Principal = Depends(require("controller", "engineer"))) -> SessionList:
+def list_sessions(
+    request: Request,
+    status: Literal["open", "closed", "expired", "lost", "revoked"] | None = Query(
+        None, description="only sessions in this state"
+    ),
+    limit: int = LIMIT,
+    cursor: str | None = CURSOR,
+    who: Principal = Depends(require("controller", "engineer")),
+) -> SessionList:
     """Sessions, open and closed, newest first, a page at a time (``next_cursor`` for the
     next): the caller's own (an admin key: everyone's). An open session's summary is live,
     a closed one's as stored when it closed."""
@@ -348,18 +445,29 @@ def list_sessions(request: Request,
     items = []
     for row in rows:
         session = live.get(row.id)
-        summary = session.summary() if session is not None and row.status == "open" \
-            else row.summary
-        items.append(SessionListItem(
-            id=row.id, status=row.status, policy=row.policy, model_id=row.model_id,
-            key_id=row.key_id, dt=row.dt, created=iso(row.created),
-            closed=iso(row.closed) or None,
-            cycles=summary["cycles"] if summary else row.cycles, summary=summary))
+        summary = session.summary() if session is not None and row.status == "open" else row.summary
+        items.append(
+            SessionListItem(
+                id=row.id,
+                status=row.status,
+                policy=row.policy,
+                model_id=row.model_id,
+                key_id=row.key_id,
+                dt=row.dt,
+                created=iso(row.created),
+                closed=iso(row.closed) or None,
+                cycles=summary["cycles"] if summary else row.cycles,
+                summary=summary,
+            )
+        )
     return SessionList(sessions=items, next_cursor=after)
 
 
-@router.get("/v1/sessions/{session_id}", response_model=SessionSummary,
-            summary="Live statistics of an open session")
+@router.get(
+    "/v1/sessions/{session_id}",
+    response_model=SessionSummary,
+    summary="Live statistics of an open session",
+)
 async def get_session(session: LiveSession = Depends(owned_session)) -> dict:
     """Cycles, flag counts and latency so far."""
     return session.summary()
@@ -381,10 +489,14 @@ async def closable_session(session_id: str, request: Request) -> LiveSession:
         raise
 
 
-@router.delete("/v1/sessions/{session_id}", response_model=SessionSummary,
-               summary="Close a session; its summary")
-async def delete_session(request: Request,
-                         session: LiveSession = Depends(closable_session)) -> dict:
+@router.delete(
+    "/v1/sessions/{session_id}",
+    response_model=SessionSummary,
+    summary="Close a session; its summary",
+)
+async def delete_session(
+    request: Request, session: LiveSession = Depends(closable_session)
+) -> dict:
     """Close the session (its own key, or an admin key for any session): cycles, flag
     counts, policy-step latency p50/p99/max (µs). A stream driving it is closed with 4404."""
     return await request.app.state.lfd.sessions.close(request.app.state.lfd, session, "closed")
@@ -436,13 +548,19 @@ async def stream(websocket: WebSocket, session_id: str) -> None:
             try:
                 first = await asyncio.wait_for(websocket.receive_text(), AUTH_TIMEOUT_S)
                 msg = json.loads(first)
-                key = msg.get("key") if isinstance(msg, dict) and msg.get("type") == "auth" else None
-            except (asyncio.TimeoutError, ValueError, KeyError, TypeError):
+                key = (
+                    msg.get("key") if isinstance(msg, dict) and msg.get("type") == "auth" else None
+                )
+            except (TimeoutError, ValueError, KeyError, TypeError):
                 key = None
             if not isinstance(key, str) or not key:
-                await websocket.send_text(_ws_error(401, "send {\"type\": \"auth\", \"key\": ...} "
-                                                         "first or use the Authorization header",
-                                                    "key"))
+                await websocket.send_text(
+                    _ws_error(
+                        401,
+                        'send {"type": "auth", "key": ...} first or use the Authorization header',
+                        "key",
+                    )
+                )
                 await websocket.close(code=1008)
                 return
         session = state.sessions.owned(session_id, hash_key(key))
@@ -452,14 +570,19 @@ async def stream(websocket: WebSocket, session_id: str) -> None:
                 await websocket.send_text(_ws_error(401, "unknown or revoked API key", "key"))
                 await websocket.close(code=1008)
             else:
-                await websocket.send_text(_ws_error(404, f"no open session {session_id!r} for "
-                                                         "this key", "session_id"))
+                await websocket.send_text(
+                    _ws_error(404, f"no open session {session_id!r} for this key", "session_id")
+                )
                 await websocket.close(code=4404)
             return
         if session.streaming:
-            await websocket.send_text(_ws_error(409, f"session {session_id} is driven by "
-                                                     "another stream; one at a time",
-                                                "session_id"))
+            await websocket.send_text(
+                _ws_error(
+                    409,
+                    f"session {session_id} is driven by another stream; one at a time",
+                    "session_id",
+                )
+            )
             await websocket.close(code=STREAM_BUSY_CODE)
             return
         session.streaming = True
@@ -473,8 +596,9 @@ async def stream(websocket: WebSocket, session_id: str) -> None:
         return
 
 
-async def _drive(websocket: WebSocket, session: LiveSession, session_id: str,
-                 by_message: bool) -> None:
+async def _drive(
+    websocket: WebSocket, session: LiveSession, session_id: str, by_message: bool
+) -> None:
     """The per-cycle loop of one stream (it alone drives ``session`` meanwhile)."""
     if by_message:
         await websocket.send_text('{"type":"auth","ok":true}')
@@ -504,8 +628,11 @@ async def _drive(websocket: WebSocket, session: LiveSession, session_id: str,
                 await websocket.close(code=1008)
             return
         if not session.open:
-            await websocket.send_text(_ws_error(404, f"session {session_id} is {session.status}",
-                                                "session_id", _seq_of(raw)))
+            await websocket.send_text(
+                _ws_error(
+                    404, f"session {session_id} is {session.status}", "session_id", _seq_of(raw)
+                )
+            )
             await websocket.close(code=4404)
             return
         try:

@@ -12,13 +12,21 @@ from typing import Any
 from sqlalchemy import JSON, BigInteger, DateTime, Float, ForeignKey, Integer, String, Text
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
-__all__ = ["Base", "ApiKey", "DatasetRow", "ModelRow", "ReportRow", "CalibrationRow",
-           "SessionRow", "utcnow"]
+__all__ = [
+    "Base",
+    "ApiKey",
+    "DatasetRow",
+    "ModelRow",
+    "ReportRow",
+    "CalibrationRow",
+    "SessionRow",
+    "utcnow",
+]
 
 
 def utcnow() -> _dt.datetime:
     """Now, timezone-aware UTC."""
-    return _dt.datetime.now(_dt.timezone.utc)
+    return _dt.datetime.now(_dt.UTC)
 
 
 class Base(DeclarativeBase):
@@ -65,8 +73,9 @@ class ModelRow(Base):
     id: Mapped[str] = mapped_column(String(40), primary_key=True)
     #: "compensation" (deflection datasets → DMP-L/AL policies) or "skill" (demonstration
     #: datasets → the human-skill DMP, session policy "skill")
-    kind: Mapped[str] = mapped_column(String(16), default="compensation",
-                                      server_default="compensation")
+    kind: Mapped[str] = mapped_column(
+        String(16), default="compensation", server_default="compensation"
+    )
     name: Mapped[str] = mapped_column(String(200))
     dataset_ids: Mapped[list[str]] = mapped_column(JSON)
     config: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)

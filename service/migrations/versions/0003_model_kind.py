@@ -4,6 +4,7 @@ Revision ID: 0003
 Revises: 0002
 Create Date: 2026-12-14
 """
+
 import sqlalchemy as sa
 from alembic import op
 
@@ -15,8 +16,9 @@ depends_on = None
 
 def upgrade() -> None:
     with op.batch_alter_table("models") as batch:
-        batch.add_column(sa.Column("kind", sa.String(16), nullable=False,
-                                   server_default="compensation"))
+        batch.add_column(
+            sa.Column("kind", sa.String(16), nullable=False, server_default="compensation")
+        )
 
 
 def downgrade() -> None:

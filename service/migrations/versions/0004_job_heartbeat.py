@@ -4,6 +4,7 @@ Revision ID: 0004
 Revises: 0003
 Create Date: 2026-12-16
 """
+
 import sqlalchemy as sa
 from alembic import op
 

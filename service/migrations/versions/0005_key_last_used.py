@@ -6,6 +6,7 @@ Revision ID: 0005
 Revises: 0004
 Create Date: 2026-12-16
 """
+
 import sqlalchemy as sa
 from alembic import op
 
