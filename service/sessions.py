@@ -16,8 +16,9 @@ disk and no lock. Per cycle:
   answering ``stale`` for ever.
 - Corrections are bounded by the policy's output clamp (flag ``clamped``), whatever the
   policy: :mod:`lfd_deburr.control.limits`.
-- Never crash: any exception in the policy gives the last answer flagged
-  ``model_error`` (the policy already does this; the session adds a second guard).
+- Never crash: the policy's own guarded step (:class:`lfd_deburr.control.base.GuardedStep`)
+  answers a failing or non-finite law with the last answer flagged ``model_error``; the
+  session only catches a policy object that raises despite that contract (same answer).
 
 Messages are read and answers written with orjson (C, shortest round-trip floats: the
 numbers a client reads back are the policy's, bit for bit); a message orjson refuses is read
@@ -245,8 +246,8 @@ class CorrectionAnswers:
 
     ``advance(t, fn, ft)`` steps the policy (t in s, forces in N) and returns
     ``(values, flag bits)``, ``values[:3]`` being ``(dz, dv, dx)``; ``render(seq, values,
-    bits)`` is the answer text ``{seq, dz, dv, dx, flags}`` (dz, dx in mm, dv in deg). A
-    non-finite correction raises.
+    bits)`` is the answer text ``{seq, dz, dv, dx, flags}`` (dz, dx in mm, dv in deg). The
+    values are finite: the policy's output clamp holds the last answer otherwise.
     """
 
     __slots__ = ("advance", "initial")
@@ -256,10 +257,7 @@ class CorrectionAnswers:
 
         def advance(t, fn, ft):
             c = policy_step(_new_measurement((t, fn, ft)))
-            dz, dv, dx, flags = c
-            if (dz - dz) + (dv - dv) + (dx - dx) != 0.0:
-                raise ArithmeticError("non-finite correction")
-            return c, flags  # an IntFlag of the 7 bits: indexes like its int
+            return c, c[3]  # flags: an IntFlag of the 8 bits, indexes like its int
 
         self.advance = advance
         #: held before the first cycle: no correction
@@ -283,7 +281,8 @@ class SkillAnswers:
 
     ``advance(t, fn, ft)`` steps the skill (t in s, forces in N) and returns
     ``((p, dc, p_rate, dc_rate), flag bits)``; ``render`` gives ``{seq, p, dc, p_rate,
-    dc_rate, flags}`` (p, dc in mm; rates in mm/s). A non-finite reference raises.
+    dc_rate, flags}`` (p, dc in mm; rates in mm/s). The values are finite: the policy's
+    reference clamp holds the last answer otherwise.
     """
 
     __slots__ = ("advance", "initial")
@@ -293,8 +292,6 @@ class SkillAnswers:
 
         def advance(t, fn, ft):
             p, dc, p_rate, dc_rate, flags, _phase = policy_step(t, fn, ft)
-            if (p - p) + (dc - dc) + (p_rate - p_rate) + (dc_rate - dc_rate) != 0.0:
-                raise ArithmeticError("non-finite reference")
             return (p, dc, p_rate, dc_rate), int(flags) & (FLAG_SETS - 1)
 
         self.advance = advance
@@ -447,7 +444,7 @@ class LiveSession:
         t0 = _perf_ns()
         try:
             values, bits = self._advance(t, fn, ft)
-        except Exception:  # never kill the loop (docs/design.md §7): hold the last answer
+        except Exception:  # a policy raising despite its contract: hold the last answer
             values = self.last
             bits = _MODEL_ERROR
         elapsed = _perf_ns() - t0

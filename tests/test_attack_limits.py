@@ -6,6 +6,7 @@ every policy (DMP-L, DMP-AL with any tool offset, the baselines with any accepte
 human-skill reference), so the bounds hold on each answer and from one answer to the next.
 """
 
+import functools
 import math
 
 import pytest
@@ -22,11 +23,11 @@ from lfd_deburr.control import (
     policy_names,
 )
 from lfd_deburr.control.factory import MODEL_POLICIES
-from lfd_deburr.control.limits import SkillLimits
+from lfd_deburr.control.limits import ReferenceClamp, SkillLimits, bound
 from lfd_deburr.errors import InputError
 from lfd_deburr.force_models import RBFForceModel
 from lfd_deburr.sim.demonstrator import demonstration_set
-from lfd_deburr.skills import SkillDMP, SkillPolicy
+from lfd_deburr.skills import SkillDMP, SkillPolicy, SkillReference
 from lfd_deburr.training import CompensationModel, build_artifact
 
 DT = 0.004
@@ -274,3 +275,42 @@ def test_hold_and_release_pass_the_same_clamp(model):
     answers += [policy.step(Measurement(DT * (201 + k), 30.0, 10.0)) for k in range(20)]
     assert_within(answers, limits)
     assert answers[-1].dz < 0.0  # compensating again, ramping back up
+
+
+_ref_values = st.one_of(
+    st.floats(-5.0, 5.0, allow_nan=False),
+    st.sampled_from([0.0, DT, -DT, 0.02, 2.0, -2.0, 1e6, math.nan, math.inf]),
+)
+
+
+@given(
+    refs=st.lists(st.tuples(_ref_values, _ref_values, _ref_values, _ref_values), max_size=60),
+    max_depth=st.floats(0.05, 2.0),
+    depth_rate=st.sampled_from([0.5, 1.0, 5.0]),
+    feed_rate=st.sampled_from([0.5, 1.0, 5.0, 50.0]),
+    start=st.tuples(st.floats(-3.0, 3.0), st.floats(-0.05, 0.05)),
+)
+def test_reference_clamp_is_bound_on_every_field(refs, max_depth, depth_rate, feed_rate, start):
+    """The skill's clamp skips bound() when it would not act: its answers are exactly those
+    of bound() on p, D_c (from what was sent last) and on both rates (from 0), and a
+    non-finite reference is answered with what was sent last, flagged model_error."""
+    limits = SkillLimits(max_depth=max_depth, max_depth_rate=depth_rate, max_feed_rate=feed_rate)
+    clamp = ReferenceClamp(limits, DT, functools.partial(tuple.__new__, SkillReference))
+    sent = SkillReference(start[0], start[1], 0.0, 0.0, Flag.NONE, 0.0)
+    clamp.reset(sent)
+    for k, (p, dc, p_rate, dc_rate) in enumerate(refs):
+        out = clamp.apply(SkillReference(p, dc, p_rate, dc_rate, Flag.EXTRAPOLATING, k), 0)
+        if not all(math.isfinite(v) for v in (p, dc, p_rate, dc_rate)):
+            assert out[:4] == sent[:4] and out.flags == Flag.MODEL_ERROR
+            continue
+        expected = (
+            bound(p, sent.p, math.inf, feed_rate * DT),
+            bound(dc, sent.dc, max_depth, depth_rate * DT),
+            bound(p_rate, 0.0, feed_rate, math.inf),
+            bound(dc_rate, 0.0, depth_rate, math.inf),
+        )
+        assert out[:4] == tuple(value for value, _ in expected) and out.phase == k
+        clamped = Flag.CLAMPED if any(bits for _, bits in expected) else Flag.NONE
+        assert out.flags == Flag.EXTRAPOLATING | clamped
+        sent = out
+    assert clamp.last() == sent

@@ -303,3 +303,31 @@ def test_read_artifact_rejects_bad_json(tmp_path):
     path.write_text("{not json")
     with pytest.raises(InputError, match="artifact"):
         read_artifact(path)
+
+
+def test_the_compensators_law_cannot_recurse(models):
+    """The class's ``_step`` is the compiled closure built in ``__init__``/``reset``, never a
+    call back into itself: without the closure it fails at once (it used to recurse until
+    RecursionError), and with it it is the very law ``step`` runs."""
+
+    class Uncompiled(DeflectionCompensator):
+        def _reset(self) -> None:  # a subclass that forgets to build the closure
+            pass
+
+    broken = Uncompiled(ForceTable(models[0]), DT, tau_z=0.05, angular=False)
+    with pytest.raises(AttributeError):
+        broken._step(DT, 10.0, 0.0)
+    assert broken.step(Measurement(DT, 10.0, 0.0)).flags == Flag.MODEL_ERROR  # still answers
+
+    forces = (10.0, 20.0, 25.0)
+    policy = DeflectionCompensator(
+        ForceTable(models[0]), DT, tau_z=0.05, angular=False, limits=Limits.unbounded()
+    )
+    twin = DeflectionCompensator(
+        ForceTable(models[0]), DT, tau_z=0.05, angular=False, limits=Limits.unbounded()
+    )
+    via_law = [policy._step(DT, fn, 0.35 * fn) for fn in forces]
+    via_step = run(twin, forces)
+    assert [c.dz for c in via_law] == [c.dz for c in via_step]
+    policy.reset()  # a new closure: fresh state
+    assert policy.state == (0.0, 0.0)

@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from lfd_deburr.dmp import DiscreteDMP, ForceCoupledDMP, RhythmicDMP
+from lfd_deburr.dmp.transformation import TransformationSystem
 from lfd_deburr.errors import InputError
 
 #: reproduction bound: RMSE of the rollout against the demo, as a fraction of its range,
@@ -247,6 +248,30 @@ def test_exact_integration_is_stable_for_large_steps(dt):
     assert np.isfinite(Yr).all()
     assert np.abs(Yr).max() < 10.0
     assert abs(Yr[-1, 0] - 1.0) < 1e-2
+
+
+@settings(max_examples=25)
+@given(dt=st.floats(1e-4, 0.5), tau=st.floats(0.1, 20.0), alpha=st.floats(1.0, 50.0))
+def test_transition_is_the_exact_critically_damped_step(dt, tau, alpha):
+    """``TransformationSystem.transition`` (used by the compiled DMP and skill steps) is the
+    closed-form solution of the unforced system at β_z = α_z/4 (critical damping, ω = α_z /
+    2τ): e(t) = (e0 + (z0/τ + ω e0) t) exp(−ω t), z = τ ė."""
+    system = TransformationSystem(alpha)
+    p00, p01, p10, p11 = system.transition(dt, tau)
+    w = alpha / (2.0 * tau)
+    decay = math.exp(-w * dt)
+    expected = (
+        (1 + w * dt) * decay,
+        dt / tau * decay,
+        -tau * w * w * dt * decay,
+        (1 - w * dt) * decay,
+    )
+    np.testing.assert_allclose((p00, p01, p10, p11), expected, rtol=1e-9, atol=1e-12)
+    # step() applies the same coefficients to arrays (g = f = 0: e = y)
+    y, z = np.array([1.0, -0.3]), np.array([0.5, 2.0])
+    system.step(y, z, np.zeros(2), np.zeros(2), dt, tau)
+    np.testing.assert_allclose(y, [p00 * 1.0 + p01 * 0.5, p00 * -0.3 + p01 * 2.0], atol=1e-15)
+    np.testing.assert_allclose(z, [p10 * 1.0 + p11 * 0.5, p10 * -0.3 + p11 * 2.0], atol=1e-15)
 
 
 def test_rhythmic_reproduces_several_periods():

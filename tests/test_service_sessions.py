@@ -78,6 +78,25 @@ def test_never_crash_holds_the_last_correction():
     assert summary["cycles"] == 3 and summary["flags"] == {"model_error": 1}
 
 
+class _ContractBreaker:
+    """Not a GuardedStep: a policy object whose step itself raises above 30 N."""
+
+    def step(self, m):
+        if m.fn > 30.0:
+            raise RuntimeError("step blew up")
+        return Correction(-0.01 * m.fn, 0.0, 0.0, Flag.NONE)
+
+
+def test_a_policy_raising_despite_the_contract_is_caught_at_the_edge():
+    """The session's one guard of its own: the last answer again, flagged model_error."""
+    s = _session(_ContractBreaker())
+    first = json.loads(s.step(1, 0.004, 10.0, 1.0))
+    boom = json.loads(s.step(2, 0.008, 35.0, 1.0))
+    assert boom == {**first, "seq": 2, "flags": ["model_error"]}
+    assert json.loads(s.step(3, 0.012, 20.0, 1.0))["dz"] == -0.2
+    assert s.summary()["flags"] == {"model_error": 1}
+
+
 def test_repeat_and_stale():
     s = _session(Exploding(0.004))
     a = s.step(5, 0.02, 10.0, 0.0)

@@ -6,12 +6,15 @@ import math
 import numpy as np
 import pytest
 
-from lfd_deburr.control import Flag
+from lfd_deburr.control import Flag, make_policy
+from lfd_deburr.control.base import GuardedStep
 from lfd_deburr.errors import InputError
 from lfd_deburr.sim.demonstrator import demonstration_set
 from lfd_deburr.skills import (
     Demonstration,
     SkillDMP,
+    SkillPolicy,
+    SkillReference,
     load_skill,
     read_demonstration,
     train_skill,
@@ -199,3 +202,37 @@ def test_written_dataset_passes_the_dataset_schema(tmp_path, demos):
     assert dataset.manifest.kind == "demonstration"
     back = SkillDMP(CONFIG).fit([dataset, demos[1]])  # a loaded Dataset is accepted too
     assert back.demos[0]["name"] == demos[0].name
+
+
+class _FailingSkillPolicy(SkillPolicy):
+    """The real skill policy with a law that fails at high force: it raises above 40 N and
+    returns a non-finite reference above 50 N (a model gone wrong)."""
+
+    def _compile(self, y0, g, tau):
+        law, read = super()._compile(y0, g, tau)
+
+        def failing(elapsed, fn, ft):
+            if fn > 50.0:
+                return SkillReference(math.nan, 0.0, 0.0, 0.0, Flag.NONE, 0.0)
+            if fn > 40.0:
+                raise ZeroDivisionError("model blew up")
+            return law(elapsed, fn, ft)
+
+        return failing, read
+
+
+def test_skill_and_correction_policies_share_one_guarded_step(skill):
+    """A failing law is answered with the previous reference and model_error (plus gap when
+    the gap was clipped), never an exception; hold() repeats it flagged stale."""
+    policy = _FailingSkillPolicy(skill, 0.004)
+    assert isinstance(policy, GuardedStep) and isinstance(make_policy("none", 0.004), GuardedStep)
+    good = policy.step(0.004, 12.0, 4.0)
+    for k, fn in enumerate((45.0, 55.0)):
+        boom = policy.step(0.008 + 0.004 * k, fn, 4.0)
+        assert boom.flags == Flag.MODEL_ERROR
+        assert boom[:4] == good[:4] and boom.phase == good.phase
+    assert policy.step(1.0, 45.0, 4.0).flags == Flag.MODEL_ERROR | Flag.GAP
+    held = policy.hold()
+    assert held[:4] == good[:4] and held.flags == Flag.STALE
+    after = policy.step(1.004, 12.0, 4.0)
+    assert not after.flags & Flag.MODEL_ERROR and after.phase > good.phase

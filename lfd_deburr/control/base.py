@@ -15,9 +15,20 @@ import enum
 import functools
 import math
 from abc import ABC, abstractmethod
-from typing import NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
-__all__ = ["Flag", "Measurement", "Correction", "Policy", "NullPolicy", "flag_names"]
+__all__ = [
+    "Flag",
+    "FLAG_SETS",
+    "FLAG_BY_BITS",
+    "Measurement",
+    "Correction",
+    "GuardedStep",
+    "Policy",
+    "NullPolicy",
+    "flag_names",
+]
 
 
 class Flag(enum.IntFlag):
@@ -36,8 +47,10 @@ class Flag(enum.IntFlag):
 
 #: number of distinct flag sets (all bits of :class:`Flag`)
 FLAG_SETS = 256
-#: Flag values indexed by their bits, so the per-cycle path builds no enum member.
-_FLAG_BY_BITS: tuple[Flag, ...] = tuple(Flag(bits) for bits in range(FLAG_SETS))
+#: The :class:`Flag` of each bit set: ``FLAG_BY_BITS[bits] is Flag(bits)`` for ``0 <= bits <
+#: FLAG_SETS``. Per-cycle code combines flags as plain ints (IntFlag arithmetic costs about a
+#: microsecond) and turns the result into a Flag with one tuple index.
+FLAG_BY_BITS: tuple[Flag, ...] = tuple(Flag(bits) for bits in range(FLAG_SETS))
 
 
 def flag_names(flags: int) -> list[str]:
@@ -86,29 +99,116 @@ class Correction(NamedTuple):
 
 
 ZERO_CORRECTION = Correction()
-# NamedTuple's generated __new__ costs ~0.5 µs; tuple.__new__ builds the same object.
+# NamedTuple's generated __new__ is slower than tuple.__new__, which builds the same object
+# (benchmarks/README.md, "Per-cycle idioms").
 _new_correction = functools.partial(tuple.__new__, Correction)
-_INVALID = _FLAG_BY_BITS[Flag.INVALID_INPUT]
-_STALE = _FLAG_BY_BITS[Flag.STALE]
+_INVALID = FLAG_BY_BITS[Flag.INVALID_INPUT]
+_STALE = FLAG_BY_BITS[Flag.STALE]
 _MODEL_ERROR = int(Flag.MODEL_ERROR)
 _GAP = int(Flag.GAP)
 
 
-class Policy(ABC):
-    """A control law run once per control cycle.
+class GuardedStep:
+    """One control cycle under the contract every policy keeps: it never raises.
 
-    Subclasses implement :meth:`_step`; :meth:`step` adds the guarantees every policy
-    shares:
+    :meth:`_advance` is the one guarded step, used by :meth:`Policy.step` (answers are
+    :class:`Correction`) and by the human-skill policy
+    (:class:`~lfd_deburr.skills.policy.SkillPolicy`, answers are references):
 
-    - a measurement with a non-finite value, or whose time does not advance, never reaches
-      the control law and never raises — the previous correction is repeated with
+    - a measurement with a non-finite value (or not a number), or whose time does not
+      advance, never reaches the law — the previous answer is repeated with
       :attr:`Flag.INVALID_INPUT` or :attr:`Flag.STALE`;
-    - a gap between measurements is integrated over at most ``limits.max_gap_cycles``
-      nominal periods (flag :attr:`Flag.GAP` when it was longer);
+    - a gap between measurements is integrated over at most ``max_gap_cycles`` nominal
+      periods (flag :attr:`Flag.GAP` when it was longer);
     - a law that raises, or returns a non-finite value, is answered with the previous
-      correction and :attr:`Flag.MODEL_ERROR`;
-    - what is returned has passed the :class:`~lfd_deburr.control.limits.OutputClamp` of
-      ``limits``: bounded in magnitude and in change per answer, whatever the law did.
+      answer and :attr:`Flag.MODEL_ERROR`;
+    - what is returned has passed the output clamp (:mod:`lfd_deburr.control.limits`):
+      bounded in magnitude and in change per answer, whatever the law did.
+
+    A subclass calls ``GuardedStep.__init__`` and then :meth:`_restart` with its first
+    answer before any step, sets ``self._step_law`` (``law(elapsed, fn, ft) -> answer``, the
+    control law with ``elapsed`` in s since the last cycle and finite forces in N), and
+    defines :meth:`_flagged`.
+
+    Parameters
+    ----------
+    dt : float
+        Nominal control period (s), > 0.
+    clamp : OutputClamp or ReferenceClamp
+        The last stage: ``apply(answer, extra_bits)`` bounds the law's answer, adds the flag
+        bits ``extra_bits`` and holds the last answer (``model_error``) for a non-finite
+        one; ``reset(start)``.
+    max_gap_cycles : int
+        Longest gap integrated, in nominal periods (>= 1).
+    """
+
+    #: the control law the guard calls: ``(elapsed s, fn N, ft N) -> answer``
+    _step_law: Callable[[float, float, float], Any]
+    #: the answer sent last (held by the guards)
+    _last: Any
+
+    def __init__(self, dt: float, clamp: Any, max_gap_cycles: int):
+        from lfd_deburr._validation import positive_float
+
+        self.dt = positive_float(dt, "dt")
+        self._max_elapsed = max_gap_cycles * self.dt
+        self._output_clamp = clamp
+        self._send = clamp.apply
+        self._t_prev = math.nan
+
+    def _restart(self, start: Any) -> None:
+        """Forget the time of the last cycle; ``start`` counts as the answer sent last."""
+        self._last = start
+        self._t_prev = math.nan
+        self._output_clamp.reset(start)
+
+    def _advance(self, t: float, fn: float, ft: float) -> Any:
+        """The guarded step: time ``t`` (s), forces ``fn``, ``ft`` (N) in, the answer out."""
+        try:
+            # x − x is 0.0 for a finite float and NaN for NaN/±inf: one test for all three.
+            bad = (t - t) + (fn - fn) + (ft - ft) != 0.0
+        except TypeError:  # not a number at all
+            bad = True
+        if bad:
+            return self._flagged(self._last, _INVALID)
+        t_prev = self._t_prev
+        gap = 0
+        if t_prev != t_prev:  # first cycle (NaN): integrate over one nominal period
+            elapsed = self.dt
+        else:
+            elapsed = t - t_prev
+            if elapsed <= 0.0:
+                return self._flagged(self._last, _STALE)
+            if elapsed > self._max_elapsed:
+                elapsed, gap = self._max_elapsed, _GAP
+        self._t_prev = t
+        try:
+            answer = self._send(self._step_law(elapsed, fn, ft), gap)
+        except Exception:  # never kill the control loop
+            return self._flagged(self._last, FLAG_BY_BITS[_MODEL_ERROR | gap])
+        self._last = answer
+        return answer
+
+    def hold(self) -> Any:
+        """A cycle without a usable measurement (e.g. the F/T sample is too old): the last
+        answer again, flagged ``stale``; the control law does not step."""
+        return self._flagged(self._last, _STALE)
+
+    @staticmethod
+    def _flagged(answer: Any, flags: Flag) -> Any:
+        """``answer`` with its flags replaced by ``flags`` (same values)."""
+        raise NotImplementedError
+
+
+class Policy(GuardedStep, ABC):
+    """A control law run once per control cycle: one measurement in, one correction out.
+
+    Subclasses implement :meth:`_step`; :meth:`step` adds the guarantees of
+    :class:`GuardedStep` — never raises; a non-finite or non-advancing measurement repeats
+    the previous correction (``invalid_input``, ``stale``); a gap is integrated over at
+    most ``limits.max_gap_cycles`` periods (``gap``); a law that raises or returns a
+    non-finite value is answered with the previous correction (``model_error``); what is
+    returned has passed the :class:`~lfd_deburr.control.limits.OutputClamp` of ``limits``.
 
     Parameters
     ----------
@@ -127,7 +227,7 @@ class Policy(ABC):
         from lfd_deburr._validation import positive_float
         from lfd_deburr.control.limits import DEFAULT_LIMITS, Limits, OutputClamp
 
-        self.dt = positive_float(dt, "dt")
+        dt = positive_float(dt, "dt")
         if limits is None:
             limits = DEFAULT_LIMITS
         elif not isinstance(limits, Limits):
@@ -135,17 +235,14 @@ class Policy(ABC):
 
             raise InputError("limits", f"must be a Limits, got {type(limits).__name__}")
         self.limits = limits
-        self._max_elapsed = limits.max_gap_cycles * self.dt
-        self._output_clamp = OutputClamp(limits, self.dt)
-        self._send = self._output_clamp.apply
-        self._last = ZERO_CORRECTION
-        self._t_prev = math.nan
+        super().__init__(dt, OutputClamp(limits, dt), limits.max_gap_cycles)
+        # the law the guard calls; a subclass that compiles its law replaces it
+        self._step_law = self._step
+        self._restart(ZERO_CORRECTION)
 
     def reset(self) -> None:
         """Forget all state: the next step is the first of a new pass."""
-        self._last = ZERO_CORRECTION
-        self._t_prev = math.nan
-        self._output_clamp.reset()
+        self._restart(ZERO_CORRECTION)
         self._reset()
 
     def step(self, m: Measurement) -> Correction:
@@ -162,48 +259,20 @@ class Policy(ABC):
             ``dz`` (mm), ``dv`` (deg), ``dx`` (mm) and flags, within ``limits``.
         """
         t, fn, ft = m
-        try:
-            # x − x is 0.0 for a finite float and NaN for NaN/±inf: one test for all three.
-            bad = (t - t) + (fn - fn) + (ft - ft) != 0.0
-        except TypeError:  # not a number at all
-            bad = True
-        if bad:
-            last = self._last
-            return _new_correction((last.dz, last.dv, last.dx, _INVALID))
-        t_prev = self._t_prev
-        gap = 0
-        if t_prev != t_prev:  # first cycle (NaN): integrate over one nominal period
-            elapsed = self.dt
-        else:
-            elapsed = t - t_prev
-            if elapsed <= 0.0:
-                last = self._last
-                return _new_correction((last.dz, last.dv, last.dx, _STALE))
-            if elapsed > self._max_elapsed:
-                elapsed, gap = self._max_elapsed, _GAP
-        self._t_prev = t
-        try:
-            c = self._step(elapsed, fn, ft)
-        except Exception:  # never kill the control loop
-            last = self._last
-            return _new_correction((last.dz, last.dv, last.dx, _FLAG_BY_BITS[_MODEL_ERROR | gap]))
-        c = self._send(c, gap)
-        self._last = c
+        c: Correction = self._advance(t, fn, ft)
         return c
-
-    def hold(self) -> Correction:
-        """A cycle without a usable measurement (e.g. the F/T sample is too old): the last
-        correction again, flagged ``stale``; the control law does not step."""
-        last = self._last
-        return _new_correction((last.dz, last.dv, last.dx, _STALE))
 
     def release(self) -> Correction:
         """A cycle that takes the correction toward zero at the rate limit (the measurement
         is lost for longer), flagged ``stale``; through the same output clamp as
         :meth:`step`, so a later step resumes from what was sent, never with a jump."""
-        c = self._send(ZERO_CORRECTION, int(Flag.STALE))
+        c: Correction = self._send(ZERO_CORRECTION, int(Flag.STALE))
         self._last = c
         return c
+
+    @staticmethod
+    def _flagged(answer: Correction, flags: Flag) -> Correction:
+        return _new_correction((answer[0], answer[1], answer[2], flags))
 
     @abstractmethod
     def _step(self, elapsed: float, fn: float, ft: float) -> Correction:

@@ -43,8 +43,7 @@ import functools
 import math
 
 from lfd_deburr._validation import finite_float, positive_float
-from lfd_deburr.control.base import _FLAG_BY_BITS as _FLAGS
-from lfd_deburr.control.base import Correction, Flag, Policy
+from lfd_deburr.control.base import FLAG_BY_BITS, Correction, Flag, Policy
 from lfd_deburr.control.limits import Limits, bound
 from lfd_deburr.errors import InputError
 from lfd_deburr.force_models.table import ForceTable
@@ -60,7 +59,7 @@ _INF = float("inf")
 _FORCE_LIMIT = int(Flag.FORCE_LIMIT)
 _EXTRAPOLATING = int(Flag.EXTRAPOLATING)
 _UNCERTAIN = int(Flag.UNCERTAIN)
-# NamedTuple's generated __new__ costs ~0.5 µs; tuple.__new__ builds the same object.
+# tuple.__new__ builds the same object as NamedTuple's slower generated __new__.
 _new_correction = functools.partial(tuple.__new__, Correction)
 
 
@@ -154,7 +153,9 @@ class DeflectionCompensator(Policy):
         return self._read_state()
 
     def _reset(self) -> None:
-        self._step, self._read_state = self._compile()
+        # a fresh closure is fresh state (z0 = v = 0); the guard calls it directly
+        self._compiled, self._read_state = self._compile()
+        self._step_law = self._compiled
 
     def _compile(self):
         """Build the per-cycle law as a closure over local constants and state cells."""
@@ -175,7 +176,7 @@ class DeflectionCompensator(Policy):
         ft_hi = table_z.valid_ft_hi if table_z.two_inputs else _INF
         std_threshold, std_z = table_z.std_threshold, table_z.std
         has_std = std_threshold != _INF
-        exp, flags_by_bits, new, tip = math.exp, _FLAGS, _new_correction, tip_compensation
+        exp, flags_by_bits, new, tip = math.exp, FLAG_BY_BITS, _new_correction, tip_compensation
         z0 = v = 0.0  # deflection (mm) and deviation (deg) states, g = 0
         dv_prev = 0.0  # the tilt sent last (deg), for its rate bound
 
@@ -219,9 +220,10 @@ class DeflectionCompensator(Policy):
         return step, read_state
 
     def _step(self, elapsed: float, fn: float, ft: float) -> Correction:
-        # Shadowed per instance by the closure that _reset() compiles; kept so the class
-        # satisfies the Policy interface and reads as one.
-        return self._step(elapsed, fn, ft)
+        """The law: the closure :meth:`_compile` built in ``__init__`` / :meth:`reset`.
+        :meth:`step` calls that closure directly (``self._step_law``); this method is the same
+        law for callers of the :class:`Policy` interface and never calls itself."""
+        return self._compiled(elapsed, fn, ft)
 
 
 def _tool_offset(value, field: str) -> float:

@@ -2,9 +2,10 @@
 
 Every value a policy hands to a robot controller passes :class:`OutputClamp` as the last
 thing :meth:`Policy.step <lfd_deburr.control.base.Policy.step>` does, whatever the control
-law: DMP-L, DMP-AL, the force-control baselines (the human-skill policy clamps its reference
-with the same :func:`bound`). The bounds are on the *values sent*, after every kinematic
-term, and per answer:
+law: DMP-L, DMP-AL, the force-control baselines. The human-skill policy's reference passes
+:class:`ReferenceClamp` (the same :func:`bound`, on p and D_c) through the same guarded step
+(:class:`~lfd_deburr.control.base.GuardedStep`). The bounds are on the *values sent*, after
+every kinematic term, and per answer:
 
 - ``|dz| <= max_dz`` and ``|dx| <= max_dz`` (mm);
 - ``|dv| <= max_dv`` (deg);
@@ -25,13 +26,23 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from lfd_deburr._validation import positive_float
-from lfd_deburr.control.base import _FLAG_BY_BITS, Correction, Flag
+from lfd_deburr.control.base import FLAG_BY_BITS, ZERO_CORRECTION, Correction, Flag
 from lfd_deburr.errors import InputError
 
-__all__ = ["Limits", "SkillLimits", "OutputClamp", "bound", "DEFAULT_LIMITS", "LIMIT_CEILINGS"]
+__all__ = [
+    "Limits",
+    "SkillLimits",
+    "OutputClamp",
+    "ReferenceClamp",
+    "bound",
+    "DEFAULT_LIMITS",
+    "LIMIT_CEILINGS",
+]
 
 #: Largest value each limit may be set to (a typo must not disable a limit): mm, mm/s,
 #: deg, deg/s, cycles. ``inf`` is allowed only through :meth:`Limits.unbounded`.
@@ -139,7 +150,8 @@ class OutputClamp:
         ``max_dv_rate · dt`` (deg).
 
     ``apply(c, extra_bits)`` takes the law's :class:`Correction` and flag bits to add (int)
-    and returns the correction to send; the clamp remembers what it sent (``last()``).
+    and returns the correction to send; the clamp remembers what it sent (``last()``);
+    ``reset(start=ZERO_CORRECTION)`` makes ``start`` the correction sent last.
     """
 
     __slots__ = ("limits", "dt", "apply", "reset", "last")
@@ -153,7 +165,7 @@ class OutputClamp:
         lim = self.limits
         max_dz, max_dv = lim.max_dz, lim.max_dv
         step_z, step_v = lim.max_rate * self.dt, lim.max_dv_rate * self.dt
-        new, flags_by_bits, bound_ = _new_correction, _FLAG_BY_BITS, bound
+        new, flags_by_bits, bound_ = _new_correction, FLAG_BY_BITS, bound
         pz = pv = px = 0.0  # what was sent last (mm, deg, mm)
         sent = Correction()
 
@@ -179,10 +191,10 @@ class OutputClamp:
             sent = c
             return c
 
-        def reset() -> None:
+        def reset(start: Correction = ZERO_CORRECTION) -> None:
             nonlocal pz, pv, px, sent
-            pz = pv = px = 0.0
-            sent = Correction()
+            pz, pv, px = start[0], start[1], start[2]
+            sent = start
 
         def last() -> Correction:
             return sent
@@ -222,3 +234,79 @@ class SkillLimits:
                 raise InputError(name, f"must be <= {ceiling:g}, got {value:g}")
             object.__setattr__(self, name, value)
         _check_gap_cycles(self.max_gap_cycles)
+
+
+class ReferenceClamp:
+    """The last stage of the human-skill policy: bounds the reference it sends.
+
+    Per answer, with ``dt`` the nominal period: ``|Δp| <= max_feed_rate · dt``, ``|ΔD_c| <=
+    max_depth_rate · dt`` and ``|D_c| <= max_depth`` (mm); ``|ṗ| <= max_feed_rate`` and
+    ``|Ḋ_c| <= max_depth_rate`` (mm/s); each by :func:`bound`, flagged ``clamped`` where it
+    acted. A non-finite reference is answered with the one sent last and ``model_error``.
+
+    Parameters
+    ----------
+    limits : SkillLimits
+        The bounds.
+    dt : float
+        Nominal control period (s).
+    new : callable
+        Builds the answer from ``(p, dc, p_rate, dc_rate, flags, phase)`` (the skill's
+        reference type, which lives above this package).
+
+    ``apply(ref, extra_bits)``, ``reset(start)`` and ``last()`` as for :class:`OutputClamp`;
+    the fields of ``ref`` are ``p, dc, p_rate, dc_rate, flags, phase``.
+    """
+
+    __slots__ = ("limits", "dt", "apply", "reset", "last")
+
+    def __init__(self, limits: SkillLimits, dt: float, new: Callable[[tuple[Any, ...]], Any]):
+        self.limits = limits
+        self.dt = positive_float(dt, "dt")
+        self._compile(new)
+
+    def _compile(self, new: Callable[[tuple[Any, ...]], Any]) -> None:
+        lim = self.limits
+        max_dc, max_p_rate, max_dc_rate = lim.max_depth, lim.max_feed_rate, lim.max_depth_rate
+        step_p, step_dc = max_p_rate * self.dt, max_dc_rate * self.dt
+        flags_by_bits, bound_, inf = FLAG_BY_BITS, bound, math.inf
+        sent = new((0.0, 0.0, 0.0, 0.0, Flag.NONE, 0.0))
+        lp = ldc = 0.0  # p and D_c sent last (mm)
+
+        def clamp(ref: Any, extra: int) -> Any:
+            nonlocal sent, lp, ldc
+            p, dc, p_rate, dc_rate, flags, phase = ref
+            if (p - p) + (dc - dc) + (p_rate - p_rate) + (dc_rate - dc_rate) != 0.0:
+                last = sent
+                held = (last[0], last[1], last[2], last[3])
+                return new((*held, flags_by_bits[_MODEL_ERROR | extra], last[5]))
+            # each test is the condition under which bound() changes the value: the same
+            # answers as calling it on every field, without four calls per cycle
+            bits = extra
+            if p - lp > step_p or lp - p > step_p:
+                p, b = bound_(p, lp, inf, step_p)
+                bits |= b
+            if dc - ldc > step_dc or ldc - dc > step_dc or dc > max_dc or dc < -max_dc:
+                dc, b = bound_(dc, ldc, max_dc, step_dc)
+                bits |= b
+            if p_rate > max_p_rate or p_rate < -max_p_rate:
+                p_rate, b = bound_(p_rate, 0.0, max_p_rate, inf)
+                bits |= b
+            if dc_rate > max_dc_rate or dc_rate < -max_dc_rate:
+                dc_rate, b = bound_(dc_rate, 0.0, max_dc_rate, inf)
+                bits |= b
+            if bits:
+                ref = new((p, dc, p_rate, dc_rate, flags_by_bits[int(flags) | bits], phase))
+            sent, lp, ldc = ref, p, dc
+            return ref
+
+        def reset(start: Any) -> None:
+            nonlocal sent, lp, ldc
+            sent, lp, ldc = start, start[0], start[1]
+
+        def last() -> Any:
+            return sent
+
+        self.apply = clamp
+        self.reset = reset
+        self.last = last

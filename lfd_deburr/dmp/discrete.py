@@ -166,7 +166,7 @@ class DiscreteDMP:
 
         Constants: kernel centres and negated widths, one weight column per DoF, the goal,
         ``(g − y0) / (α_z β_z)`` per DoF, and the transition of the last ``dt`` (a new
-        ``dt`` recomputes it through :meth:`TransformationSystem._transition`, cached).
+        ``dt`` recomputes it through :meth:`TransformationSystem.transition`, cached).
         State cells: the phase and ``y, z`` per DoF, read from the current state, so a
         compile resumes where :meth:`step_reference` left off. Each step writes ``y`` and
         ``ẏ`` into the two arrays it returns and the phase into ``canonical.x``;
@@ -182,7 +182,7 @@ class DiscreteDMP:
         tau = self._tau_run
         inv_tau = 1.0 / tau
         alpha_x = canonical.alpha_x
-        transition = system._transition
+        transition = system.transition
         y = self._y.tolist()
         z = self._z.tolist()
         y_out, yd_out = self._y, self._yd

@@ -171,7 +171,7 @@ class RhythmicDMP:
         r_ab = self._r * inv_ab
         tau = self._tau_run
         inv_tau = 1.0 / tau
-        transition = system._transition
+        transition = system.transition
         y = self._y.tolist()
         z = self._z.tolist()
         y_out, yd_out, z_arr = self._y, self._yd, self._z

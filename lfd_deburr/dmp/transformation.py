@@ -61,8 +61,28 @@ class TransformationSystem:
         f = tau**2 * Ydd - self.alpha_z * (self.beta_z * (g - Y) - tau * Yd)
         return f, Yd
 
-    def _transition(self, dt: float, tau: float):
-        """State-transition coefficients of ``[e, z]`` over ``dt`` (cached per dt, τ)."""
+    def transition(self, dt: float, tau: float) -> tuple[float, float, float, float]:
+        """Exact state transition of the unforced system over one step (zero-order hold).
+
+        With the forcing term held, the deviation from equilibrium ``e = y − y*`` (``y* = g
+        + f / (α_z β_z)``) and ``z`` evolve as ``[e, z](t + dt) = P [e, z](t)`` with ``P =
+        expm(A dt)``, ``A = [[0, 1/τ], [−α_z β_z / τ, −α_z / τ]]`` (thesis 3.1–3.2).
+        :meth:`step` applies it to arrays; the compiled DMP and skill closures apply it to
+        scalars, so all share this one matrix exponential.
+
+        Parameters
+        ----------
+        dt : float
+            Step (s).
+        tau : float
+            Time constant τ (s).
+
+        Returns
+        -------
+        (p00, p01, p10, p11) : tuple of float
+            ``P`` row by row (dimensionless: ``e`` and ``z`` share the position unit).
+            The last ``(dt, τ)`` is cached: a loop at a fixed step computes ``expm`` once.
+        """
         key = (dt, tau)
         if key != self._key:
             a, b = self.alpha_z, self.beta_z
@@ -80,7 +100,7 @@ class TransformationSystem:
         With f constant the equilibrium is ``y* = g + f / (α_z β_z)``; the deviation
         ``e = y − y*`` and ``z`` evolve by the exact transition matrix.
         """
-        p00, p01, p10, p11 = self._transition(dt, tau)
+        p00, p01, p10, p11 = self.transition(dt, tau)
         y_eq = g + f / (self.alpha_z * self.beta_z)
         e = y - y_eq
         e_new = p00 * e + p01 * z

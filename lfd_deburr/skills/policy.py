@@ -2,19 +2,20 @@
 
 Unlike a :class:`lfd_deburr.control.Policy`, whose answer is a *correction* of a nominal
 pose, the skill produces the *reference* itself: the feed position p (mm), the depth of cut
-D_c (mm) and their rates (mm/s). :meth:`SkillPolicy.step` keeps the guarantees of
-:meth:`Policy.step <lfd_deburr.control.base.Policy.step>` — a NaN/inf measurement or one
-whose time does not advance never reaches the equations and never raises; the previous
+D_c (mm) and their rates (mm/s). Both step through the one guarded step of
+:class:`~lfd_deburr.control.base.GuardedStep`, so :meth:`SkillPolicy.step` keeps the same
+guarantees with the same :class:`~lfd_deburr.control.Flag` bits — a NaN/inf measurement or
+one whose time does not advance never reaches the equations and never raises; the previous
 reference is repeated with ``INVALID_INPUT`` / ``STALE``; a failure inside is answered with
-the previous reference and ``MODEL_ERROR`` — with the same :class:`~lfd_deburr.control.Flag`
-bits.
+the previous reference and ``MODEL_ERROR``; every answer has passed the
+:class:`~lfd_deburr.control.limits.ReferenceClamp` of its :class:`SkillLimits`.
 
-The per-cycle law is :meth:`SkillDMP.step <lfd_deburr.skills.skill.SkillDMP.step>`
-specialised into a closure over local constants, because a numpy call costs about a
-microsecond and the whole cycle has a budget of ~20 µs:
+The per-cycle law is :meth:`SkillDMP.step <lfd_deburr.skills.skill.SkillDMP.step>` (the
+short reference) specialised into a closure over local constants, because a numpy call
+costs more than the whole closure (figures in benchmarks/README.md):
 
 - the exact ZOH transition of the transformation system comes from
-  :meth:`TransformationSystem._transition` (the one matrix exponential), applied to scalars;
+  :meth:`TransformationSystem.transition` (the one matrix exponential), applied to scalars;
 - f^DMP(x)/(g − y0) and the gate γ are tabulated against normalised time ``s = t/τ``
   (:meth:`SkillDMP.phase_table`), f^Deb on a grid over the training forces
   (:meth:`SkillDMP.force_table`), both interpolated linearly with plain float arithmetic.
@@ -29,20 +30,15 @@ import math
 from typing import NamedTuple
 
 from lfd_deburr._validation import finite_float, positive_float
-from lfd_deburr.control.base import _FLAG_BY_BITS, Flag
-from lfd_deburr.control.limits import SkillLimits, bound
+from lfd_deburr.control.base import FLAG_BY_BITS, Flag, GuardedStep
+from lfd_deburr.control.limits import ReferenceClamp, SkillLimits
 from lfd_deburr.dmp.transformation import TransformationSystem
 from lfd_deburr.errors import InputError
 
 __all__ = ["SkillReference", "SkillPolicy"]
 
-_INVALID = _FLAG_BY_BITS[Flag.INVALID_INPUT]
-_STALE = _FLAG_BY_BITS[Flag.STALE]
-_MODEL_ERROR = _FLAG_BY_BITS[Flag.MODEL_ERROR]
 _EXTRAPOLATING = int(Flag.EXTRAPOLATING)
 _FORCE_LIMIT = int(Flag.FORCE_LIMIT)
-_GAP = int(Flag.GAP)
-_MODEL_ERROR_BIT = int(Flag.MODEL_ERROR)
 
 
 class SkillReference(NamedTuple):
@@ -76,7 +72,33 @@ class SkillReference(NamedTuple):
 _new_reference = functools.partial(tuple.__new__, SkillReference)
 
 
-class SkillPolicy:
+def _phase_lookup(phase_table) -> tuple:
+    """Constants for linear interpolation in :meth:`SkillDMP.phase_table`: the grid's
+    index scale and last index, then f^DMP/(g − y0) and γ per system as float lists
+    (normal, tangential)."""
+    s_grid, shape, gate = phase_table
+    s_last = s_grid.size - 1
+    columns = (shape[:, 0], shape[:, 1], gate[:, 0], gate[:, 1])
+    return (s_last / float(s_grid[-1]), s_last, *(c.tolist() for c in columns))
+
+
+def _force_lookup(force_table) -> tuple:
+    """Constants for bilinear interpolation in :meth:`SkillDMP.force_table` (N → f^Deb):
+    nodes per axis, last node, Fn and Ft grid origins (N) and scales (1/N), then the
+    normal and tangential values flattened row by row (Fn rows, Ft columns)."""
+    fn_grid, ft_grid, values = force_table
+    n_f = fn_grid.size
+    f_last = n_f - 1
+    fn_lo, fn_hi = float(fn_grid[0]), float(fn_grid[-1])
+    ft_lo, ft_hi = float(ft_grid[0]), float(ft_grid[-1])
+    fn_scale = f_last / (fn_hi - fn_lo) if fn_hi > fn_lo else 0.0
+    ft_scale = f_last / (ft_hi - ft_lo) if ft_hi > ft_lo else 0.0
+    v_n = values[:, :, 0].ravel().tolist()
+    v_t = values[:, :, 1].ravel().tolist()
+    return n_f, f_last, fn_lo, fn_scale, ft_lo, ft_scale, v_n, v_t
+
+
+class SkillPolicy(GuardedStep):
     """A fitted :class:`~lfd_deburr.skills.skill.SkillDMP` run one control cycle at a time.
 
     Parameters
@@ -104,6 +126,9 @@ class SkillPolicy:
         p and D_c now (mm).
     duration : float
         τ of the current execution (s).
+
+    :meth:`hold` (from :class:`~lfd_deburr.control.base.GuardedStep`) repeats the last
+    reference flagged ``stale``, for a cycle without a usable measurement.
     """
 
     name = "skill"
@@ -122,15 +147,16 @@ class SkillPolicy:
     ):
         skill._check_fitted()
         self.skill = skill
-        self.dt = positive_float(dt, "dt")
+        dt = positive_float(dt, "dt")
         if limits is None:
             limits = SkillLimits()
         elif not isinstance(limits, SkillLimits):
             raise InputError("limits", f"must be a SkillLimits, got {type(limits).__name__}")
         self.limits = limits
+        super().__init__(dt, ReferenceClamp(limits, dt, _new_reference), limits.max_gap_cycles)
         self.coupled = bool(coupled)
-        self._phase = skill.phase_table()
-        self._forces = skill.force_table()
+        self._phase = _phase_lookup(skill.phase_table())
+        self._forces = _force_lookup(skill.force_table())
         self._system = TransformationSystem(skill.dmp.system.alpha_z, skill.dmp.system.beta_z)
         self.reset(start, goal, depth_start, set_depth, duration)
 
@@ -140,9 +166,8 @@ class SkillPolicy:
         self.duration = (
             self.skill.dmp.tau if duration is None else positive_float(duration, "duration")
         )
-        self._step, self._read = self._compile(y0, g, self.duration)
-        self._last = _new_reference((float(y0[1]), float(y0[0]), 0.0, 0.0, Flag.NONE, 0.0))
-        self._t_prev = math.nan
+        self._step_law, self._read = self._compile(y0, g, self.duration)
+        self._restart(_new_reference((float(y0[1]), float(y0[0]), 0.0, 0.0, Flag.NONE, 0.0)))
 
     @property
     def position(self) -> float:
@@ -153,44 +178,34 @@ class SkillPolicy:
         return self._read()[0]
 
     def _compile(self, y0, g, tau: float):
-        """The per-cycle law as a closure over local constants and state cells."""
-        s_grid, shape, gate = self._phase
-        fn_grid, ft_grid, values = self._forces
-        n_s = s_grid.size
-        s_scale = (n_s - 1) / float(s_grid[-1])
-        shape_n = [float(v) for v in shape[:, 0]]
-        shape_t = [float(v) for v in shape[:, 1]]
-        gate_n = [float(v) for v in gate[:, 0]]
-        gate_t = [float(v) for v in gate[:, 1]]
-        n_f = fn_grid.size
-        fn_lo, fn_hi = float(fn_grid[0]), float(fn_grid[-1])
-        ft_lo, ft_hi = float(ft_grid[0]), float(ft_grid[-1])
-        fn_scale = (n_f - 1) / (fn_hi - fn_lo) if fn_hi > fn_lo else 0.0
-        ft_scale = (n_f - 1) / (ft_hi - ft_lo) if ft_hi > ft_lo else 0.0
-        v_n = [float(v) for v in values[:, :, 0].ravel()]
-        v_t = [float(v) for v in values[:, :, 1].ravel()]
-        f_last = n_f - 1
+        """The per-cycle law as a closure over local constants and state cells.
+
+        The closure is long on purpose (one call per cycle, no helper calls); its reference
+        is the short :meth:`SkillDMP.step`, which ``test_policy_matches_skill_step`` holds
+        it to.
+        """
+        s_scale, s_last, shape_n, shape_t, gate_n, gate_t = self._phase
+        n_f, f_last, fn_lo, fn_scale, ft_lo, ft_scale, v_n, v_t = self._forces
         train_fn_lo, train_fn_hi = self.skill.fn_range
         train_ft_lo, train_ft_hi = self.skill.ft_range
         force_limit = self.skill.config.force_limit
         system = self._system
         dt = self.dt
         alpha_beta = system.alpha_z * system.beta_z
-        nominal = system._transition(dt, tau)
+        nominal = system.transition(dt, tau)
         tol_dt = 1e-9 * dt
         coupled = self.coupled
         amp_n = float(g[0] - y0[0])
         amp_t = float(g[1] - y0[1])
         g_n, g_t = float(g[0]), float(g[1])
         inv_tau = 1.0 / tau
-        s_last = n_s - 1
         y_n, y_t = float(y0[0]), float(y0[1])
         z_n = z_t = 0.0
         s = 0.0
         new = _new_reference
-        flags_by_bits = _FLAG_BY_BITS
+        flags_by_bits = FLAG_BY_BITS
 
-        def step(elapsed: float, fn: float, ft: float):
+        def law(elapsed: float, fn: float, ft: float):
             nonlocal y_n, y_t, z_n, z_t, s
             # phase-driven forcing f^DMP and gate γ at the phase *before* the step, as
             # DiscreteDMP.step evaluates them
@@ -231,11 +246,11 @@ class SkillPolicy:
                 bot = v_t[k2] + (v_t[k2 + 1] - v_t[k2]) * b
                 f_t += (top + (bot - top) * a) * ga_t
             # a cycle within 1 ppb of the nominal period is nominal: controller clocks jitter
-            # in the last bits, and a matrix exponential per cycle would cost 30 µs
+            # in the last bits, and a matrix exponential per cycle would blow the budget
             if -tol_dt <= elapsed - dt <= tol_dt:
                 p00, p01, p10, p11 = nominal
             else:
-                p00, p01, p10, p11 = system._transition(elapsed, tau)
+                p00, p01, p10, p11 = system.transition(elapsed, tau)
             # exact ZOH step of TransformationSystem.step, per system
             eq = g_n + f_n / alpha_beta
             e = y_n - eq
@@ -251,7 +266,7 @@ class SkillPolicy:
         def read():
             return y_n, y_t, z_n * inv_tau, z_t * inv_tau, s
 
-        return step, read
+        return law, read
 
     def step(self, t: float, fn: float, ft: float = 0.0) -> SkillReference:
         """Advance one control cycle with this cycle's measurement.
@@ -266,66 +281,17 @@ class SkillPolicy:
         Returns
         -------
         SkillReference
-            p, D_c (mm), ṗ, Ḋ_c (mm/s), flags, phase.
+            p, D_c (mm), ṗ, Ḋ_c (mm/s), flags, phase; within :attr:`limits`.
         """
         try:  # plain floats: a numpy scalar would make every later operation 10× slower
             t, fn, ft = float(t), float(fn), float(ft)
         except (TypeError, ValueError, OverflowError):
-            t = fn = ft = math.nan
-        # x − x is 0.0 for a finite float and NaN for NaN/±inf (as in Policy.step)
-        if (t - t) + (fn - fn) + (ft - ft) != 0.0:
-            last = self._last
-            return _new_reference(
-                (last.p, last.dc, last.p_rate, last.dc_rate, _INVALID, last.phase)
-            )
-        t_prev = self._t_prev
-        if t_prev != t_prev:  # first cycle: one nominal period
-            elapsed = self.dt
-        else:
-            elapsed = t - t_prev
-            if elapsed <= 0.0:
-                last = self._last
-                return _new_reference(
-                    (last.p, last.dc, last.p_rate, last.dc_rate, _STALE, last.phase)
-                )
-        gap = 0
-        max_elapsed = self.limits.max_gap_cycles * self.dt
-        if elapsed > max_elapsed:
-            elapsed, gap = max_elapsed, _GAP
-        self._t_prev = t
-        last = self._last
-        try:
-            ref = self._step(elapsed, fn, ft)
-            p, dc, p_rate, dc_rate, flags, phase = ref
-            if (p - p) + (dc - dc) + (p_rate - p_rate) + (dc_rate - dc_rate) != 0.0:
-                raise ArithmeticError("non-finite reference")
-        except Exception:  # never kill the control loop
-            return _new_reference(
-                (
-                    last.p,
-                    last.dc,
-                    last.p_rate,
-                    last.dc_rate,
-                    _FLAG_BY_BITS[_MODEL_ERROR_BIT | gap],
-                    last.phase,
-                )
-            )
-        ref = self._bound(ref, last, gap)
-        self._last = ref
-        return ref
+            t = fn = ft = math.nan  # refused by the guard as invalid input
+        return self._advance(t, fn, ft)
 
-    def _bound(self, ref: SkillReference, last: SkillReference, gap: int) -> SkillReference:
-        """The reference within :attr:`limits` (change per answer, |D_c|, |rates|)."""
-        lim, dt = self.limits, self.dt
-        p, dc, p_rate, dc_rate, flags, phase = ref
-        p, b_p = bound(p, last.p, math.inf, lim.max_feed_rate * dt)
-        dc, b_dc = bound(dc, last.dc, lim.max_depth, lim.max_depth_rate * dt)
-        p_rate, b_pr = bound(p_rate, 0.0, lim.max_feed_rate, math.inf)
-        dc_rate, b_dr = bound(dc_rate, 0.0, lim.max_depth_rate, math.inf)
-        bits = gap | b_p | b_dc | b_pr | b_dr
-        if not bits:
-            return ref
-        return _new_reference((p, dc, p_rate, dc_rate, _FLAG_BY_BITS[int(flags) | bits], phase))
+    @staticmethod
+    def _flagged(answer: SkillReference, flags: Flag) -> SkillReference:
+        return _new_reference((answer[0], answer[1], answer[2], answer[3], flags, answer[5]))
 
     def run(self, times, fn, ft):
         """Step through arrays of times (s) and forces (N); list of :class:`SkillReference`."""
