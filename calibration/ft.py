@@ -245,6 +245,57 @@ def identify_ft(
         every unknown observable (all the same, or only on one line such as up/down), an
         ill-conditioned fit, or a fitted mass <= 0 (a flipped sign convention).
     """
+    wrench, down = _check_readings(wrenches, orientations)
+    n = wrench.shape[0]
+    g = finite_float(gravity, "gravity")
+    spread = _check_spread(down, finite_float(min_spread_deg, "min_spread_deg"))
+    eye = np.broadcast_to(np.eye(3), (n, 3, 3))
+    force_design = np.concatenate([eye, g * down[:, :, None]], axis=2).reshape(3 * n, 4)
+    # Torque in N·m with q = m·c in kg·m: t = b_t − g [u]ₓ q.
+    torque_design = np.concatenate([eye, -g * _skew(down)], axis=2).reshape(3 * n, 6)
+    force_condition = _check_condition("force", force_design)
+    torque_condition = _check_condition("torque", torque_design)
+    force_solution, force_residual, force_cov = _solve(force_design, wrench[:, :3])
+    torque_solution, torque_residual, torque_cov = _solve(torque_design, wrench[:, 3:])
+    mass = float(force_solution[3])
+    if not mass > 0.0:
+        raise InputError(
+            "wrench",
+            f"the fitted tool mass is {mass:.4g} kg (<= 0): the readings must be the force on "
+            f"the tool and the orientation's gravity must point down; check the signs",
+        )
+    q = torque_solution[3:]  # kg·m
+    mass_se, com_se = _std_errors(mass, q, force_cov, torque_cov)
+    params = FTParams(
+        bias=np.concatenate([force_solution[:3], torque_solution[:3]]),
+        mass=mass,
+        com=q / mass * 1000.0,
+    )
+    return FTCalibration(
+        params=params,
+        force_residuals=force_residual.reshape(n, 3),
+        torque_residuals=torque_residual.reshape(n, 3),
+        force_rms=float(np.sqrt(np.mean(force_residual**2))),
+        torque_rms=float(np.sqrt(np.mean(torque_residual**2))),
+        mass_std_error=mass_se,
+        com_std_error=com_se,
+        orientation_spread_deg=spread,
+        force_condition=force_condition,
+        torque_condition=torque_condition,
+    )
+
+
+def _std_errors(mass: float, q: np.ndarray, force_cov, torque_cov) -> tuple[float, np.ndarray]:
+    """Standard errors of the mass (kg) and of the centre of mass c = q / m (mm, shape
+    (3,)) by first-order error propagation, from the two fits' covariances."""
+    mass_se = float(np.sqrt(force_cov[3, 3]))
+    q_se = np.sqrt(np.diag(torque_cov)[3:])
+    return mass_se, 1000.0 * np.sqrt((q_se / mass) ** 2 + (q * mass_se / mass**2) ** 2)
+
+
+def _check_readings(wrenches, orientations) -> tuple[np.ndarray, np.ndarray]:
+    """The readings as ``(wrench (N, 6), gravity direction per reading (N, 3))``; at least
+    3 readings, finite, one orientation per reading (InputError naming the field)."""
     wrench = finite_array(wrenches, "wrench")
     if wrench.ndim != 2 or wrench.shape[1] != 6:
         raise InputError(
@@ -263,9 +314,12 @@ def identify_ft(
             "orientation",
             f"needs one orientation per reading ({n}); got shape {np.shape(orientations)}",
         )
-    g = finite_float(gravity, "gravity")
-    min_spread = finite_float(min_spread_deg, "min_spread_deg")
+    return wrench, down
 
+
+def _check_spread(down: np.ndarray, min_spread: float) -> np.ndarray:
+    """The RMS spread (deg) of the gravity directions, shape (3,); InputError unless it is
+    >= ``min_spread`` along two independent directions (every unknown observable)."""
     spread = _spread_deg(down)
     spans = int(np.sum(spread >= min_spread))
     if spans < 2:
@@ -277,68 +331,34 @@ def identify_ft(
             "orientation",
             f"needs readings at >= 3 orientations whose gravity directions differ by >= "
             f"{min_spread:g} deg in two independent directions (e.g. tool down, tilted about "
-            f"x, tilted about y); got {n} readings with gravity directions along {described} "
-            f"(RMS spread {spread[0]:.2g}, {spread[1]:.2g} deg)",
+            f"x, tilted about y); got {down.shape[0]} readings with gravity directions along "
+            f"{described} (RMS spread {spread[0]:.2g}, {spread[1]:.2g} deg)",
         )
+    return spread
 
-    eye = np.broadcast_to(np.eye(3), (n, 3, 3))
-    force_design = np.concatenate([eye, g * down[:, :, None]], axis=2).reshape(3 * n, 4)
-    # Torque in N·m with q = m·c in kg·m: t = b_t − g [u]ₓ q.
-    torque_design = np.concatenate([eye, -g * _skew(down)], axis=2).reshape(3 * n, 6)
-    force_condition = _condition(force_design)
-    torque_condition = _condition(torque_design)
-    for name, condition in (("force", force_condition), ("torque", torque_condition)):
-        if not condition < _MAX_CONDITION:
-            raise InputError(
-                "orientation",
-                f"the {name} fit is ill-conditioned (condition number {condition:.3g}); use "
-                f"orientations further apart",
-            )
 
-    force_rhs = wrench[:, :3].reshape(3 * n)
-    torque_rhs = wrench[:, 3:].reshape(3 * n)
-    force_solution, *_ = np.linalg.lstsq(force_design, force_rhs, rcond=None)
-    torque_solution, *_ = np.linalg.lstsq(torque_design, torque_rhs, rcond=None)
-    mass = float(force_solution[3])
-    if not mass > 0.0:
+def _check_condition(name: str, design: np.ndarray) -> float:
+    """The condition number of the ``name`` fit's design; InputError when ill-conditioned."""
+    condition = _condition(design)
+    if not condition < _MAX_CONDITION:
         raise InputError(
-            "wrench",
-            f"the fitted tool mass is {mass:.4g} kg (<= 0): the readings must be the force on "
-            f"the tool and the orientation's gravity must point down; check the signs",
+            "orientation",
+            f"the {name} fit is ill-conditioned (condition number {condition:.3g}); use "
+            f"orientations further apart",
         )
-    q = torque_solution[3:]  # kg·m
-    com_mm = q / mass * 1000.0
+    return condition
 
-    force_residual = force_rhs - force_design @ force_solution
-    torque_residual = torque_rhs - torque_design @ torque_solution
-    force_dof = 3 * n - 4
-    torque_dof = 3 * n - 6
-    force_cov = np.linalg.inv(force_design.T @ force_design) * (
-        force_residual @ force_residual / force_dof if force_dof else 0.0
-    )
-    torque_cov = np.linalg.inv(torque_design.T @ torque_design) * (
-        torque_residual @ torque_residual / torque_dof if torque_dof else 0.0
-    )
-    mass_se = float(np.sqrt(force_cov[3, 3]))
-    # c = q / m: first-order error propagation, in mm.
-    q_se = np.sqrt(np.diag(torque_cov)[3:])
-    com_se = 1000.0 * np.sqrt((q_se / mass) ** 2 + (q * mass_se / mass**2) ** 2)
 
-    params = FTParams(
-        bias=np.concatenate([force_solution[:3], torque_solution[:3]]), mass=mass, com=com_mm
-    )
-    return FTCalibration(
-        params=params,
-        force_residuals=force_residual.reshape(n, 3),
-        torque_residuals=torque_residual.reshape(n, 3),
-        force_rms=float(np.sqrt(np.mean(force_residual**2))),
-        torque_rms=float(np.sqrt(np.mean(torque_residual**2))),
-        mass_std_error=mass_se,
-        com_std_error=com_se,
-        orientation_spread_deg=spread,
-        force_condition=force_condition,
-        torque_condition=torque_condition,
-    )
+def _solve(design: np.ndarray, readings: np.ndarray):
+    """Least squares of ``design x = readings`` (readings (N, 3), flattened row by row):
+    ``(x, residual (3N,), covariance of x)``, the covariance scaled by the residual
+    variance (zero when the fit has no degrees of freedom left)."""
+    rhs = readings.reshape(-1)
+    solution, *_ = np.linalg.lstsq(design, rhs, rcond=None)
+    residual = rhs - design @ solution
+    dof = design.shape[0] - design.shape[1]
+    cov = np.linalg.inv(design.T @ design) * (residual @ residual / dof if dof else 0.0)
+    return solution, residual, cov
 
 
 def _params(params) -> FTParams:

@@ -485,70 +485,15 @@ def form_error(
     linear = error_stats(e)
     extremes = error_extremes(e)
 
-    # Angular error over the scan lines across x (Fig. 6.4).
-    structured = scan_line_ids(y) if line_width is None else None
-    if structured is not None:
-        line_group, n_lines = structured
-        line_mode = "scan-lines"
-    else:
-        lw = width if line_width is None else positive_float(line_width, "line_width")
-        line_group, n_lines, _ = bin_ids(y, lw, origin)
-        line_mode = "bins"
-    lines = fit_lines(line_group, n_lines, x, y, e, min_pts)
-    if not lines.valid.any():
-        raise InputError(
-            "line_width",
-            f"no scan line has {min_pts} or more points spread across x; "
-            "give a wider line_width or a denser scan",
-        )
-    line_angle = lines.angle_deg[lines.valid] - desired
-    line_y = lines.mean_y[lines.valid]
-    angular = error_stats(line_angle)
-
-    # Angle along the feed: the same fit on columns of points along y (tilt about x).
-    structured_x = scan_line_ids(x) if column_width is None else None
-    if structured_x is not None:
-        column_group, n_columns = structured_x
-        column_mode = "scan-columns"
-    else:
-        cw = width if column_width is None else positive_float(column_width, "column_width")
-        column_group, n_columns, _ = bin_ids(x, cw, float(x.min()))
-        column_mode = "bins"
-    # fit_lines regresses e on its 4th argument: pass y there, x as the group's position.
-    columns = fit_lines(column_group, n_columns, y, x, e, min_pts)
-    column_angle = columns.angle_deg[columns.valid]
-    column_x = columns.mean_y[columns.valid]
+    line_y, line_angle, line_mode = _angles_across(x, y, e, line_width, width, origin, min_pts)
+    line_angle = line_angle - desired
+    column_x, column_angle, column_mode = _angles_along(x, y, e, column_width, width, min_pts)
     angular_along = error_stats(column_angle) if column_angle.size else None
-
-    # δ(y), θ(y) on aligned bins: the same line fit, grouped by bin.
-    group, n_bins, k_first = bin_ids(y, width, origin)
-    bins = fit_lines(group, n_bins, x, y, e, min_pts)
-    keep = bins.valid
-    centres = origin + (k_first + np.flatnonzero(keep) + 0.5) * width
-    profile = Profile(
-        y=centres,
-        delta=bins.mean_e[keep],
-        theta=bins.angle_deg[keep] - desired,
-        count=bins.count[keep],
-        bin_width=width,
-        bin_origin=origin,
-    )
-
-    # Flatness and areal parameters about the least-squares plane of e over (x, y).
-    if pts.shape[0] >= 3 and np.ptp(x) > 0 and np.ptp(y) > 0:
-        a, b, c = fit_plane_lstsq(np.column_stack([x, y, e]))
-        r = e - (a * x + b * y + c)
-    else:
-        r = e - e.mean()
-    flat_ls = float(np.ptp(r))
-    flat_mz = minimum_zone_flatness(x, y, r) if minimum_zone else float("nan")
-    flatness = Flatness(least_squares=flat_ls, minimum_zone=flat_mz)
-    sa = float(np.mean(np.abs(r)))
-    sq = float(np.sqrt(np.mean(r * r)))
-
+    profile = _profile(x, y, e, width, origin, desired, min_pts)
+    flatness, sa, sq = _areal(x, y, e, minimum_zone)
     return FormError(
         linear=linear,
-        angular=angular,
+        angular=error_stats(line_angle),
         profile=profile,
         flatness=flatness,
         sa=sa,
@@ -566,6 +511,74 @@ def form_error(
         y=y,
         e=e,
     )
+
+
+def _angles_across(x, y, e, line_width, width: float, origin: float, min_pts: int):
+    """The angular error's lines across x (Fig. 6.4): ``(mean y (mm), angle (deg) of the
+    line fit of e over x, mode)`` per line with enough points; InputError when none has."""
+    group, n_lines, mode = _groups(y, line_width, "line_width", width, origin, "lines")
+    lines = fit_lines(group, n_lines, x, y, e, min_pts)
+    if not lines.valid.any():
+        raise InputError(
+            "line_width",
+            f"no scan line has {min_pts} or more points spread across x; "
+            "give a wider line_width or a denser scan",
+        )
+    return lines.mean_y[lines.valid], lines.angle_deg[lines.valid], mode
+
+
+def _angles_along(x, y, e, column_width, width: float, min_pts: int):
+    """The angle along the feed: the same fit on columns of points along y (tilt about
+    x); ``(mean x (mm), angle (deg), mode)`` per column with enough points."""
+    group, n_columns, mode = _groups(
+        x, column_width, "column_width", width, float(x.min()), "columns"
+    )
+    # fit_lines regresses e on its 4th argument: pass y there, x as the group's position.
+    columns = fit_lines(group, n_columns, y, x, e, min_pts)
+    return columns.mean_y[columns.valid], columns.angle_deg[columns.valid], mode
+
+
+def _groups(coord, width_arg, field: str, width: float, origin: float, kind: str):
+    """Group points into lines (or columns) along ``coord`` (mm): the scanner's own when
+    ``width_arg`` is None and the points came as distinct lines, else bins of
+    ``width_arg`` (``width`` by default) from ``origin``. ``(group id per point, number
+    of groups, mode)``, mode ``"scan-lines"``/``"scan-columns"`` or ``"bins"``."""
+    structured = scan_line_ids(coord) if width_arg is None else None
+    if structured is not None:
+        group, n = structured
+        return group, n, f"scan-{kind}"
+    w = width if width_arg is None else positive_float(width_arg, field)
+    group, n, _ = bin_ids(coord, w, origin)
+    return group, n, "bins"
+
+
+def _profile(x, y, e, width: float, origin: float, desired: float, min_pts: int) -> Profile:
+    """δ(y), θ(y) on aligned bins of ``width`` from ``origin`` (mm): the line fit of the
+    angular error, grouped by bin; bins with fewer than ``min_pts`` points left out."""
+    group, n_bins, k_first = bin_ids(y, width, origin)
+    bins = fit_lines(group, n_bins, x, y, e, min_pts)
+    keep = bins.valid
+    return Profile(
+        y=origin + (k_first + np.flatnonzero(keep) + 0.5) * width,
+        delta=bins.mean_e[keep],
+        theta=bins.angle_deg[keep] - desired,
+        count=bins.count[keep],
+        bin_width=width,
+        bin_origin=origin,
+    )
+
+
+def _areal(x, y, e, minimum_zone: bool) -> tuple[Flatness, float, float]:
+    """Flatness (least squares and, when asked, minimum zone) and Sa, Sq (mm) of ``e``
+    about its least-squares plane over (x, y) (about its mean when there is no area)."""
+    if x.size >= 3 and np.ptp(x) > 0 and np.ptp(y) > 0:
+        a, b, c = fit_plane_lstsq(np.column_stack([x, y, e]))
+        r = e - (a * x + b * y + c)
+    else:
+        r = e - e.mean()
+    flat_mz = minimum_zone_flatness(x, y, r) if minimum_zone else float("nan")
+    flatness = Flatness(least_squares=float(np.ptp(r)), minimum_zone=flat_mz)
+    return flatness, float(np.mean(np.abs(r))), float(np.sqrt(np.mean(r * r)))
 
 
 def error_extremes(e) -> dict:

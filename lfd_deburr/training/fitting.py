@@ -660,14 +660,59 @@ def _train_loaded(
     t0: float,
     calibration: dict | None = None,
 ) -> dict[str, Any]:
+    """The stages after reading: align, fit f_grind, check the loop gain, choose τ by
+    replay, build the artifact; ``timings`` gets each stage's wall time (s)."""
     from lfd_deburr.training.artifact import build_artifact, calibration_ref
 
-    n_ds = len(loaded)
-
     t1 = time.perf_counter()
+    runs, pairs = _align_all(loaded, cfg, report, dataset_ids)
+    timings["align"] = time.perf_counter() - t1
+
+    def fit_progress(stage, frac):
+        base = 0.2 if stage == "fit deflection" else 0.5
+        report(stage, base + 0.3 * frac)
+
+    t2 = time.perf_counter()
+    fit = fit_models(pairs, cfg, fit_progress, timings)
+    timings["fit"] = time.perf_counter() - t2
+    gain, warnings = _check_loop_gain(fit, runs, loaded, cfg)
+    if warnings:  # a short stage (the service keeps 64 characters); the text is in metrics
+        report(
+            "warning: loop gain unknown"
+            if gain["value"] is None
+            else f"warning: loop gain {gain['value']:.2f} > {LOOP_GAIN_WARN}",
+            0.8,
+        )
+    t3 = time.perf_counter()
+    replay = _tau_replay(fit, runs, cfg, report)
+    timings["tau"] = time.perf_counter() - t3
+    refs = [
+        {"id": run.dataset_id, "sha256": ds.sha256, "name": ds.name}
+        for run, ds in zip(runs, loaded)
+    ]
+    artifact = build_artifact(
+        fit.z.model,
+        replay["tau_z"],
+        fit.v.model if fit.v else None,
+        replay.get("tau_v"),
+        alpha_z=cfg.alpha_z,
+        alpha_v=cfg.alpha_v,
+        datasets=refs,
+        training=_training_record(cfg, pairs, runs, calibration_ref(calibration)),
+        metrics=_metrics(fit, pairs, cfg, replay, gain, warnings),
+        beyond_range=cfg.beyond_range,
+    )
+    timings["total"] = time.perf_counter() - t0
+    report("done", 1.0)
+    return artifact
+
+
+def _align_all(loaded, cfg: TrainConfig, report, dataset_ids):
+    """Each dataset's force/scan pairs (progress 0.1–0.2); ``(runs, pooled pairs)``.
+    InputError names the dataset, or ``datasets`` when too few pairs are left."""
     runs = []
     for i, ds in enumerate(loaded):
-        report("align", 0.1 + 0.1 * i / n_ds)
+        report("align", 0.1 + 0.1 * i / len(loaded))
         label = dataset_ids[i] if dataset_ids is not None else ds.id
         try:
             runs.append(
@@ -689,26 +734,12 @@ def _train_loaded(
             f"only {pairs.fn.size} training pairs after alignment; "
             f"need at least {2 * cfg.cv_folds} (longer runs or a finer bin_width)",
         )
-    timings["align"] = time.perf_counter() - t1
+    return runs, pairs
 
-    def fit_progress(stage, frac):
-        base = 0.2 if stage == "fit deflection" else 0.5
-        report(stage, base + 0.3 * frac)
 
-    t2 = time.perf_counter()
-    fit = fit_models(pairs, cfg, fit_progress, timings)
-    timings["fit"] = time.perf_counter() - t2
-
-    gain, warnings = _check_loop_gain(fit, runs, loaded, cfg)
-    if warnings:  # a short stage (the service keeps 64 characters); the text is in metrics
-        report(
-            "warning: loop gain unknown"
-            if gain["value"] is None
-            else f"warning: loop gain {gain['value']:.2f} > {LOOP_GAIN_WARN}",
-            0.8,
-        )
-
-    t3 = time.perf_counter()
+def _tau_replay(fit, runs, cfg: TrainConfig, report) -> dict[str, Any]:
+    """τ_z (and τ_v) of least replay RMSE over :func:`tau_grid` (progress 0.8–0.99): the
+    metrics' ``tau_replay`` block (thesis 6.2.1)."""
     taus = tau_grid(cfg)
     rmse_z, rmse_v = [], []
     for j, tau in enumerate(taus):
@@ -717,38 +748,44 @@ def _train_loaded(
         rmse_z.append(rz)
         rmse_v.append(rv)
     jz = int(np.argmin(rmse_z))
-    tau_z = float(taus[jz])
-    tau_v = float(taus[int(np.argmin(rmse_v))]) if cfg.angular else None
-    timings["tau"] = time.perf_counter() - t3
+    replay: dict[str, Any] = {
+        "method": "replay of the recorded Fn(t) through the compensator, RMSE of the "
+        "state against the measured δ(y(t)), θ(y(t)) (thesis 6.2.1)",
+        "tau_s": [float(t) for t in taus],
+        "rmse_z_mm": rmse_z,
+        "tau_z": float(taus[jz]),
+        "rmse_z_at_tau_mm": rmse_z[jz],
+        "at_grid_edge_z": jz in (0, len(taus) - 1),
+    }
+    if cfg.angular:
+        jv = int(np.argmin(rmse_v))
+        replay["rmse_v_deg"] = rmse_v
+        replay["tau_v"] = float(taus[jv])
+        replay["rmse_v_at_tau_deg"] = rmse_v[jv]
+        replay["at_grid_edge_v"] = jv in (0, len(taus) - 1)
+    return replay
 
+
+def _metrics(fit, pairs, cfg: TrainConfig, replay, gain, warnings) -> dict[str, Any]:
+    """The artifact's ``metrics``: cross-validation, selection metrics per model, the τ
+    replay, the loop gain and the warnings."""
     X = pairs.X(cfg.inputs)
     metrics: dict[str, Any] = {
         "cv": fit.cv_info,
         "deflection": _selection_metrics(fit.z, pairs.delta, X, "mm"),
-        "tau_replay": {
-            "method": "replay of the recorded Fn(t) through the compensator, RMSE of the "
-            "state against the measured δ(y(t)), θ(y(t)) (thesis 6.2.1)",
-            "tau_s": [float(t) for t in taus],
-            "rmse_z_mm": rmse_z,
-            "tau_z": tau_z,
-            "rmse_z_at_tau_mm": rmse_z[jz],
-            "at_grid_edge_z": jz in (0, len(taus) - 1),
-        },
+        "tau_replay": replay,
         "loop_gain": gain,
         "warnings": warnings,
     }
     if cfg.angular:
-        jv = int(np.argmin(rmse_v))
         metrics["deviation"] = _selection_metrics(fit.v, pairs.theta, X, "deg")
-        metrics["tau_replay"].update(
-            {
-                "rmse_v_deg": rmse_v,
-                "tau_v": tau_v,
-                "rmse_v_at_tau_deg": rmse_v[jv],
-                "at_grid_edge_v": jv in (0, len(taus) - 1),
-            }
-        )
-    training = {
+    return metrics
+
+
+def _training_record(cfg: TrainConfig, pairs, runs, calibration_ref) -> dict[str, Any]:
+    """The artifact's ``training``: config, input and value ranges, alignment, the pairs
+    kept, library version and the calibration it was trained under."""
+    return {
         "config": cfg.model_dump(mode="json"),
         "inputs": ["fn"] if cfg.inputs == "fn" else ["fn", "ft"],
         "ft_range": [float(pairs.ft.min()), float(pairs.ft.max())],
@@ -764,24 +801,5 @@ def _train_loaded(
         },
         "pairs": _stored_pairs(pairs),
         "library_version": __version__,
-        "calibration": calibration_ref(calibration),
+        "calibration": calibration_ref,
     }
-    refs = [
-        {"id": run.dataset_id, "sha256": ds.sha256, "name": ds.name}
-        for run, ds in zip(runs, loaded)
-    ]
-    artifact = build_artifact(
-        fit.z.model,
-        tau_z,
-        fit.v.model if fit.v else None,
-        tau_v,
-        alpha_z=cfg.alpha_z,
-        alpha_v=cfg.alpha_v,
-        datasets=refs,
-        training=training,
-        metrics=metrics,
-        beyond_range=cfg.beyond_range,
-    )
-    timings["total"] = time.perf_counter() - t0
-    report("done", 1.0)
-    return artifact
