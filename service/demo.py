@@ -15,10 +15,10 @@
    against SGP and against the best baseline, the δ(y)/θ(y) overlays of SGP, DMP-L and
    DMP-AL and a chart of the reductions), the service's reports, and ``demo.json``.
 
-Why the split: a 40 mm pass (20,501 cycles) over the WebSocket costs ≈ 3 CPU-seconds of
-client and service and ≈ 4 s of wall time on a 2-core machine, the same pass in-process
-≈ 0.2 s. All 35 passes over the socket made a newcomer's first run 2–9 minutes, and the
-25 baseline sessions showed nothing about the service that the 10 DMP sessions do not.
+Why the split: a pass over the WebSocket costs many times the CPU and wall time of the same
+pass in-process (figures in benchmarks/README.md). All 35 passes over the socket made a
+newcomer's first run minutes long, and the 25 baseline sessions showed nothing about the
+service that the 10 DMP sessions do not.
 
 The service runs in its own process; the passes run :data:`PARALLEL_PASSES` at a time, each
 in a worker process of its own, so the cells' simulation and client code overlap with the
@@ -222,6 +222,18 @@ def _machine(
         }
 
 
+class _Laps:
+    """Wall time per stage (s), in the order the stages ran (``demo.json``'s timings)."""
+
+    def __init__(self) -> None:
+        self.timings: dict[str, float] = {}
+
+    def lap(self, stage: str, since: float) -> float:
+        now = time.monotonic()
+        self.timings[stage] = round(now - since, 2)
+        return now
+
+
 def run_demo(
     out: Path = Path("demo-out"),
     workpieces=tuple(WORKPIECES),
@@ -255,86 +267,107 @@ def run_demo(
     console = console or Console()
     started = time.monotonic()
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    work = out / "work"  # the service's data directory and scratch: fresh every run
-    shutil.rmtree(work, ignore_errors=True)
-    work.mkdir()
+    work = _fresh_work(out)
     data_dir = Path(data_dir) if data_dir is not None else work / "service-data"
     admin_key = secrets.token_urlsafe(24)
     config = SimConfig()
-    timings: dict[str, float] = {}
-
-    def lap(stage: str, since: float) -> float:
-        now = time.monotonic()
-        timings[stage] = round(now - since, 2)
-        return now
-
-    # The pass workers import the simulator (≈ 2 CPU-s each, scikit-learn included) while
-    # the service starts and the model trains, instead of after; entered (and shut down)
-    # with the machining below, or at exit if the demo fails before it.
-    pool = ProcessPoolExecutor(PARALLEL_PASSES, mp_context=get_context("spawn"))
-    for _ in range(PARALLEL_PASSES):
-        pool.submit(_warm)
+    laps = _Laps()
+    pool = _warm_pool()
     with service_process(data_dir, admin_key, port=port) as url:
         console.print(f"service on {url} (data in {data_dir})")
         client = Client(url, admin_key)
         t = time.monotonic()
-        calib = [client.upload_dataset(f) for f in _calibration_folders(work, seed)]
-        console.print(f"uploaded calibration runs {[c['id'] for c in calib]} over HTTP")
-        t = lap("upload calibration", t)
+        model, t = _train_model(client, work, seed, console, laps, t)
+        run = _Machining(url, admin_key, model["id"], workpieces, processes, seed, length, config)
+        passes, report_ids, t = run.all(client, pool, work / "parts", console, laps, t)
+        results, profiles = _collect_reports(client, report_ids, passes, workpieces, out)
+        laps.lap("reports (the rest)", t)
+        client.close()
+    rows = experiment_rows(results)
+    document = _write_outputs(out, rows, passes, profiles, workpieces, model, config, laps)
+    document["total_s"] = round(time.monotonic() - started, 1)
+    (out / "demo.json").write_text(json.dumps(document, indent=2, default=str))
+    shutil.rmtree(work / "parts", ignore_errors=True)
+    local = {p["label"] for p in passes if p["where"] == WHERE[False]}
+    _print_summary(console, rows, local)
+    stages = ", ".join(f"{k}: {v} s" for k, v in laps.timings.items())
+    console.print(
+        f"\nreport: {(out / 'index.html').resolve()}  (total {document['total_s']} s; {stages})"
+    )
+    return document
 
-        job = client.train("demo", [c["id"] for c in calib], {"estimator": "auto"})
-        with Progress(
-            TextColumn("training {task.fields[stage]}"),
-            BarColumn(),
-            TimeElapsedColumn(),
-            console=console,
-            transient=True,
-        ) as bar:
-            task = bar.add_task("train", total=1.0, stage="queued")
-            model = client.wait(
-                f"/v1/models/{job['id']}",
-                on_status=lambda b: bar.update(
-                    task, completed=b.get("progress", 0.0), stage=b.get("stage", "")
-                ),
-            )
-        console.print(f"model {model['id']} ready")
-        t = lap("train", t)
 
-        # Two stages, one after the other, so each has its own time in demo.json: the
-        # comparison processes in-process (seconds), then the product's policies over the
-        # service, one workpiece after the other. A workpiece's batch report starts as soon
-        # as its last part is uploaded; the service's job worker runs it at idle priority,
-        # in the CPU time the WebSocket round trips leave.
-        parts = work / "parts"
+def _fresh_work(out: Path) -> Path:
+    """``out`` created; its ``work`` folder (the service's data directory and scratch)
+    emptied: fresh every run."""
+    out.mkdir(parents=True, exist_ok=True)
+    work = out / "work"
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir()
+    return work
+
+
+def _warm_pool() -> ProcessPoolExecutor:
+    """The pass workers, started now: they import the simulator (≈ 2 CPU-s each,
+    scikit-learn included) while the service starts and the model trains, instead of
+    after; entered (and shut down) with the machining, or at exit if the demo fails
+    before it."""
+    pool = ProcessPoolExecutor(PARALLEL_PASSES, mp_context=get_context("spawn"))
+    for _ in range(PARALLEL_PASSES):
+        pool.submit(_warm)
+    return pool
+
+
+def _train_model(client, work: Path, seed: int, console, laps: _Laps, t: float):
+    """Upload the calibration runs and train the demo's model through the API, with a
+    progress bar; ``(model, time of the lap's end)``."""
+    calib = [client.upload_dataset(f) for f in _calibration_folders(work, seed)]
+    console.print(f"uploaded calibration runs {[c['id'] for c in calib]} over HTTP")
+    t = laps.lap("upload calibration", t)
+    job = client.train("demo", [c["id"] for c in calib], {"estimator": "auto"})
+    with Progress(
+        TextColumn("training {task.fields[stage]}"),
+        BarColumn(),
+        TimeElapsedColumn(),
+        console=console,
+        transient=True,
+    ) as bar:
+        task = bar.add_task("train", total=1.0, stage="queued")
+        model = client.wait(
+            f"/v1/models/{job['id']}",
+            on_status=lambda b: bar.update(
+                task, completed=b.get("progress", 0.0), stage=b.get("stage", "")
+            ),
+        )
+    console.print(f"model {model['id']} ready")
+    return model, laps.lap("train", t)
+
+
+class _Machining:
+    """Every pass of the demo, in two stages, one after the other, so each has its own
+    time in demo.json: the comparison processes in-process (seconds), then the product's
+    policies over the service, one workpiece after the other. A workpiece's batch report
+    starts as soon as its last part is uploaded; the service's job worker runs it at idle
+    priority, in the CPU time the WebSocket round trips leave."""
+
+    def __init__(self, url, admin_key, model_id, workpieces, processes, seed, length, config):
+        self.url, self.admin_key, self.model_id = url, admin_key, model_id
+        self.workpieces, self.processes = workpieces, processes
+        self.seed, self.length, self.config = seed, length, config
+        self.passes: list[dict] = []
+        self.report_ids: dict[str, str] = {}
+
+    def all(self, client, pool, parts: Path, console, laps: _Laps, t: float):
+        """Machine and upload every part; ``(passes in workpiece × process order, report
+        job id per workpiece, time of the last lap's end)``."""
+        pairs = [(n, p) for n in self.workpieces for p in self.processes]
         stages = [
-            (False, [(n, p) for n in workpieces for p in processes if p not in SERVICE_PROCESSES]),
-            (True, [(n, p) for n in workpieces for p in processes if p in SERVICE_PROCESSES]),
+            (False, [(n, p) for n, p in pairs if p not in SERVICE_PROCESSES]),
+            (True, [(n, p) for n, p in pairs if p in SERVICE_PROCESSES]),
         ]
-        left = {name: len(processes) for name in workpieces}
-        passes: list[dict] = []
-        report_ids: dict[str, str] = {}
-
-        def start_report(name: str) -> None:
-            mine = sorted(
-                (p for p in passes if p["workpiece"] == name),
-                key=lambda p: processes.index(p["process"]),
-            )
-            job = client.report(
-                [{"dataset_id": p["dataset_id"], "label": p["label"]} for p in mine], title=name
-            )
-            report_ids[name] = job["id"]
-
-        with (
-            Progress(
-                TextColumn("{task.description}"),
-                BarColumn(),
-                MofNCompleteColumn(),
-                TimeElapsedColumn(),
-                console=console,
-            ) as bar,
-            pool,
-        ):
+        left = {name: len(self.processes) for name in self.workpieces}
+        columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn())
+        with Progress(*columns, TimeElapsedColumn(), console=console) as bar, pool:
             tasks = {
                 over: bar.add_task(
                     f"machining {'over WebSocket' if over else 'in-process'}", total=len(jobs)
@@ -345,67 +378,67 @@ def run_demo(
             for over, jobs in stages:
                 if not jobs:
                     continue
-                futures = [
-                    pool.submit(
-                        _machine,
-                        url,
-                        admin_key,
-                        model["id"],
-                        name,
-                        process,
-                        seed,
-                        length,
-                        config,
-                        parts,
-                        over,
-                    )
-                    for name, process in jobs
-                ]
-                for f in as_completed(futures):
-                    done_pass = f.result()
-                    passes.append(done_pass)
+                for done in as_completed([self._submit(pool, parts, over, *j) for j in jobs]):
+                    done_pass = done.result()
+                    self.passes.append(done_pass)
                     bar.advance(tasks[over])
                     left[done_pass["workpiece"]] -= 1
                     if left[done_pass["workpiece"]] == 0:
-                        start_report(done_pass["workpiece"])
-                t = lap(
-                    f"machine {'over the service' if over else 'in-process'} and upload parts", t
-                )
-        order = {
-            (n, p): i for i, (n, p) in enumerate((n, p) for n in workpieces for p in processes)
-        }
-        passes.sort(key=lambda p: order[p["workpiece"], p["process"]])
+                        self._start_report(client, done_pass["workpiece"])
+                where = "over the service" if over else "in-process"
+                t = laps.lap(f"machine {where} and upload parts", t)
+        order = {pair: i for i, pair in enumerate(pairs)}
+        self.passes.sort(key=lambda p: order[p["workpiece"], p["process"]])
+        return self.passes, self.report_ids, t
 
-        reports_dir = out / "reports"
-        reports_dir.mkdir(exist_ok=True)
-        results: dict[str, dict] = {}
-        profiles: dict[str, list] = {}
-        for name in workpieces:
-            done = client.wait(f"/v1/reports/{report_ids[name]}")
-            for ext in ("html", "csv"):
-                (reports_dir / f"{name}.{ext}").write_text(
-                    client.get_text(f"/v1/reports/{report_ids[name]}.{ext}")
-                )
-            (reports_dir / f"{name}.json").write_text(json.dumps(done["result"], indent=2))
-            fn = {p["label"]: p["mean_fn"] for p in passes if p["workpiece"] == name}
-            results[name] = {
-                s["label"]: {
-                    "linear": s["metrics"]["linear"],
-                    "angular": s["metrics"]["angular"],
-                    "mean_fn": fn[s["label"]],
-                }
-                for s in done["result"]["scans"]
+    def _submit(self, pool, parts: Path, over: bool, name: str, process: str):
+        args = (self.url, self.admin_key, self.model_id, name, process, self.seed, self.length)
+        return pool.submit(_machine, *args, self.config, parts, over)
+
+    def _start_report(self, client, name: str) -> None:
+        mine = sorted(
+            (p for p in self.passes if p["workpiece"] == name),
+            key=lambda p: self.processes.index(p["process"]),
+        )
+        job = client.report(
+            [{"dataset_id": p["dataset_id"], "label": p["label"]} for p in mine], title=name
+        )
+        self.report_ids[name] = job["id"]
+
+
+def _collect_reports(client, report_ids, passes, workpieces, out: Path):
+    """Wait for each workpiece's batch report, save its HTML/CSV/JSON under
+    ``out/reports``; ``(metrics per workpiece and label, δ/θ profiles to overlay)``."""
+    reports_dir = out / "reports"
+    reports_dir.mkdir(exist_ok=True)
+    results: dict[str, dict] = {}
+    profiles: dict[str, list] = {}
+    for name in workpieces:
+        done = client.wait(f"/v1/reports/{report_ids[name]}")
+        for ext in ("html", "csv"):
+            (reports_dir / f"{name}.{ext}").write_text(
+                client.get_text(f"/v1/reports/{report_ids[name]}.{ext}")
+            )
+        (reports_dir / f"{name}.json").write_text(json.dumps(done["result"], indent=2))
+        fn = {p["label"]: p["mean_fn"] for p in passes if p["workpiece"] == name}
+        scans = done["result"]["scans"]
+        results[name] = {
+            s["label"]: {
+                "linear": s["metrics"]["linear"],
+                "angular": s["metrics"]["angular"],
+                "mean_fn": fn[s["label"]],
             }
-            # The service's own δ(y)/θ(y) bins, for the page's overlays.
-            profiles[name] = [
-                (s["label"], s["metrics"]["profile"])
-                for s in done["result"]["scans"]
-                if s["label"] in OVERLAID
-            ]
-        lap("reports (the rest)", t)
-        client.close()
+            for s in scans
+        }
+        # The service's own δ(y)/θ(y) bins, for the page's overlays.
+        profiles[name] = [
+            (s["label"], s["metrics"]["profile"]) for s in scans if s["label"] in OVERLAID
+        ]
+    return results, profiles
 
-    rows = experiment_rows(results)
+
+def _notes(passes, config) -> list[str]:
+    """The page's notes: where each process ran, and how the baselines were tuned."""
     remote = [p for p in passes if p["where"] == WHERE[True]]
     local = [p for p in passes if p["where"] == WHERE[False]]
     notes = [f"Model trained through the API on {', '.join(CALIBRATION_RUNS)}."]
@@ -432,17 +465,23 @@ def run_demo(
         "others the excess material differs and force control cuts too deep or too "
         "little."
     )
+    return notes
+
+
+def _write_outputs(out: Path, rows, passes, profiles, workpieces, model, config, laps) -> dict:
+    """Write ``index.html``; return ``demo.json``'s content (``total_s`` still to add)."""
     page = render_experiment_html(
         rows,
         {n: f"reports/{n}.html" for n in workpieces},
-        notes=notes,
+        notes=_notes(passes, config),
         profiles=profiles,
         where={p["label"]: p["where"] for p in passes},
     )
     (out / "index.html").write_text(page)
-    document = {
-        "timings_s": timings,
-        "total_s": round(time.monotonic() - started, 1),
+    groups = {over: [p for p in passes if p["where"] == WHERE[over]] for over in (True, False)}
+    return {
+        "timings_s": laps.timings,
+        "total_s": None,
         # per way a pass ran: summed over its passes (s), the machining's wall time,
         # the worker's CPU time for it (not the service's) and the part's upload
         "machine_s": {
@@ -450,21 +489,13 @@ def run_demo(
                 k: round(sum(p[k] for p in group), 2)
                 for k in ("machine_s", "machine_cpu_s", "upload_s")
             }
-            for over, group in ((True, remote), (False, local))
+            for over, group in groups.items()
             if group
         },
         "model": {"id": model["id"], "metrics": model.get("metrics", {})},
         "passes": passes,
         "rows": [r.to_dict() for r in rows],
     }
-    (out / "demo.json").write_text(json.dumps(document, indent=2, default=str))
-    shutil.rmtree(work / "parts", ignore_errors=True)
-    _print_summary(console, rows, {p["label"] for p in local})
-    stages = ", ".join(f"{k}: {v} s" for k, v in timings.items())
-    console.print(
-        f"\nreport: {(out / 'index.html').resolve()}  (total {document['total_s']} s; {stages})"
-    )
-    return document
 
 
 def _print_summary(console: Console, rows, in_process=frozenset()) -> None:
