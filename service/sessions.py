@@ -72,7 +72,7 @@ _STEP_TYPES = ("step",)
 _loads = orjson.loads
 _dumps = orjson.dumps
 _JSONDecodeError = orjson.JSONDecodeError
-# NamedTuple's generated __new__ costs ~0.5 µs; tuple.__new__ builds the same object.
+# tuple.__new__ builds the same object as NamedTuple's slower __new__ (benchmarks/README.md).
 _new_measurement = functools.partial(tuple.__new__, Measurement)
 _perf_ns = time.perf_counter_ns
 _monotonic = time.monotonic

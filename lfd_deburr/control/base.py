@@ -48,8 +48,8 @@ class Flag(enum.IntFlag):
 #: number of distinct flag sets (all bits of :class:`Flag`)
 FLAG_SETS = 256
 #: The :class:`Flag` of each bit set: ``FLAG_BY_BITS[bits] is Flag(bits)`` for ``0 <= bits <
-#: FLAG_SETS``. Per-cycle code combines flags as plain ints (IntFlag arithmetic costs about a
-#: microsecond) and turns the result into a Flag with one tuple index.
+#: FLAG_SETS``. Per-cycle code combines flags as plain ints (IntFlag arithmetic is slow:
+#: benchmarks/README.md, timing figures) and turns the result into a Flag by one index.
 FLAG_BY_BITS: tuple[Flag, ...] = tuple(Flag(bits) for bits in range(FLAG_SETS))
 
 
@@ -99,8 +99,7 @@ class Correction(NamedTuple):
 
 
 ZERO_CORRECTION = Correction()
-# NamedTuple's generated __new__ is slower than tuple.__new__, which builds the same object
-# (benchmarks/README.md, "Per-cycle idioms").
+# tuple.__new__ builds the same object as NamedTuple's slower __new__ (benchmarks/README.md).
 _new_correction = functools.partial(tuple.__new__, Correction)
 _INVALID = FLAG_BY_BITS[Flag.INVALID_INPUT]
 _STALE = FLAG_BY_BITS[Flag.STALE]

@@ -55,11 +55,11 @@ __all__ = ["Limits", "DeflectionCompensator", "first_order_step", "tip_compensat
 MAX_TOOL_OFFSET = 2000.0
 
 _INF = float("inf")
-# Plain ints: IntFlag arithmetic costs microseconds, too much for the per-cycle path.
+# Plain ints: IntFlag arithmetic is too slow for the per-cycle path (benchmarks/README.md).
 _FORCE_LIMIT = int(Flag.FORCE_LIMIT)
 _EXTRAPOLATING = int(Flag.EXTRAPOLATING)
 _UNCERTAIN = int(Flag.UNCERTAIN)
-# tuple.__new__ builds the same object as NamedTuple's slower generated __new__.
+# tuple.__new__ builds the same object as NamedTuple's slower __new__ (benchmarks/README.md).
 _new_correction = functools.partial(tuple.__new__, Correction)
 
 

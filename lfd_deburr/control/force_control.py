@@ -292,7 +292,7 @@ class MPOImpedanceControl(AdmittanceControl):
             dt, force_ref, mass, damping, stiffness, eta, contact_force, max_offset, limits
         )
         if self.horizon * self.candidates > _MPO_BUDGET:
-            # the prediction runs every cycle: bound its cost (≈ 1 µs per predicted step)
+            # the prediction runs every cycle: bound its cost (figure: benchmarks/README.md)
             raise InputError(
                 "horizon",
                 f"horizon × candidates must be <= {_MPO_BUDGET}, got "

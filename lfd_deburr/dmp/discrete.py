@@ -11,9 +11,9 @@ The weights are fitted by least squares on the normalised mixture
 
 :meth:`DiscreteDMP.step` is :meth:`DiscreteDMP.step_reference` (the numpy statement of the
 equations) specialised at :meth:`~DiscreteDMP.reset` into a closure over plain-float
-constants and state cells, because a numpy call costs about a microsecond and a control
-cycle has a budget of a few; ``test_compiled_step_matches_reference`` holds the two together
-to 1e-12.
+constants and state cells, because numpy calls on small arrays cost a large part of a
+control cycle's budget (figures in benchmarks/README.md);
+``test_compiled_step_matches_reference`` holds the two together to 1e-12.
 
 Where the product uses it: the human-skill DMP (:mod:`lfd_deburr.skills.skill`) is one
 2-DoF ``DiscreteDMP`` (``[D_c, p]``) stepped with its force term as ``coupling``.

@@ -1,6 +1,6 @@
 """Real-time evaluation of a force model: a dense table with linear interpolation.
 
-A scikit-learn ``predict`` costs tens of microseconds; a control cycle has a few. At load
+A scikit-learn ``predict`` costs more than a control cycle's budget (benchmarks/README.md). At load
 time the model is sampled on a fine grid over [0, L] (and [0, L] in Ft for a two-input
 model) and each cycle interpolates it with plain float arithmetic — no allocation, no numpy
 call. :meth:`ForceTable.max_error` measures the interpolation error against ``predict``

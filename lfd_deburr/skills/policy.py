@@ -283,7 +283,7 @@ class SkillPolicy(GuardedStep):
         SkillReference
             p, D_c (mm), ṗ, Ḋ_c (mm/s), flags, phase; within :attr:`limits`.
         """
-        try:  # plain floats: a numpy scalar would make every later operation 10× slower
+        try:  # plain floats: numpy scalars slow every later operation (benchmarks/README.md)
             t, fn, ft = float(t), float(fn), float(ft)
         except (TypeError, ValueError, OverflowError):
             t = fn = ft = math.nan  # refused by the guard as invalid input

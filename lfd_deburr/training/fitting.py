@@ -130,10 +130,10 @@ class TrainConfig(BaseModel):
         le=20,
         description="cross-validation folds (at most the number of datasets when grouped)",
     )
-    # Each τ costs one replay of every log through the compensator (~3–10 µs per sample on
-    # this machine, idle to loaded), the largest stage of a training job; 12 values over
-    # 2.7 decades (a factor 1.76 between neighbours) keep 3 × 10,000 samples to a few
-    # seconds. Below 2.5 control periods (4 ms) τ only follows the force noise.
+    # Each τ costs one replay of every log through the compensator (per-sample cost in
+    # benchmarks/README.md), the largest stage of a training job; 12 values over 2.7
+    # decades (a factor 1.76 between neighbours) keep it short. Below 2.5 control periods
+    # (4 ms) τ only follows the force noise.
     tau_min: float = Field(0.01, gt=0, description="smallest τ of the replay grid (s)")
     tau_max: float = Field(5.0, gt=0, description="largest τ of the replay grid (s)")
     tau_count: int = Field(12, ge=2, le=400, description="τ values, log-spaced")
