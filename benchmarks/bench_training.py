@@ -20,9 +20,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from lfd_deburr.datasets import read_dataset
 from lfd_deburr.sim import SimConfig, make_profile, run_pass
 from lfd_deburr.sim.dataset import write_deflection_dataset
-from lfd_deburr.training.datasets import read_dataset
 from lfd_deburr.training.fitting import TrainConfig, train
 
 TARGET_S = 10.0

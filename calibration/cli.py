@@ -15,11 +15,12 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from calibration._csv import read_csv
 from calibration.frame import ORIGIN_RULES, workpiece_frame
 from calibration.ft import MIN_ORIENTATION_SPREAD_DEG, STANDARD_GRAVITY, identify_ft
 from calibration.profile import CalibrationProfile, default_profile, load_profile, save_profile
 from calibration.tool import MIN_TILT_SPREAD_DEG, fit_tool_offset
+from lfd_deburr.datasets.tables import Table as CsvTable
+from lfd_deburr.datasets.tables import location, read_table
 from lfd_deburr.errors import InputError
 
 __all__ = ["app"]
@@ -112,6 +113,14 @@ def _save_or_fail(profile: CalibrationProfile, out: Path, console: Console) -> N
         _fail(error)
 
 
+def _read_input(path: Path) -> CsvTable:
+    """An input CSV through the one table reader: a header row, ``#`` comment and blank
+    lines skipped, columns converted when asked (errors ``"<file>:row R:<column>"``)."""
+    return read_table(
+        path, label=path.name, increasing=None, min_rows=1, comment="#", blank="skip", lazy=True
+    )
+
+
 def _fmt(value: float, digits: int = 4) -> str:
     return f"{value:.{digits}g}"
 
@@ -130,7 +139,7 @@ def ft_command(
     """F/T sensor bias, tool mass and centre of mass from static readings (see _FT_HELP)."""
     console = _console()
     try:
-        table = read_csv(input_csv)
+        table = _read_input(input_csv)
         table.require(_FORCE_COLUMNS, "the raw wrench fx,fy,fz in N and tx,ty,tz in N·m")
         wrenches = table.numbers(_FORCE_COLUMNS)
         if table.has(*_GRAVITY_COLUMNS):
@@ -170,7 +179,7 @@ def ft_command(
     residuals.add_column("|Δf| (N)", justify="right")
     residuals.add_column("|Δt| (N·m)", justify="right")
     for line, df, dt in zip(
-        table.line_numbers,
+        table.lines,
         np.linalg.norm(fit.force_residuals, axis=1),
         np.linalg.norm(fit.torque_residuals, axis=1),
     ):
@@ -191,7 +200,7 @@ def tool_command(
     """Tool-tip offset (d_x, d_z) by pivot calibration (see _TOOL_HELP)."""
     console = _console()
     try:
-        table = read_csv(input_csv)
+        table = _read_input(input_csv)
         table.require(["x", "z", "v"], "robot origin x, z in mm and tilt v in deg")
         poses = table.numbers(["x", "z", "v"])
         groups = table.text("point") if table.has("point") else None
@@ -224,7 +233,7 @@ def tool_command(
     residuals.add_column("line", justify="right")
     residuals.add_column("Δx (mm)", justify="right")
     residuals.add_column("Δz (mm)", justify="right")
-    for line, (dx, dz) in zip(table.line_numbers, fit.residuals):
+    for line, (dx, dz) in zip(table.lines, fit.residuals):
         residuals.add_row(str(line), _fmt(dx, 3), _fmt(dz, 3))
     console.print(residuals)
     _save_or_fail(updated, out, console)
@@ -255,19 +264,17 @@ def frame_command(
     """Workpiece process frame from the four edge points r1..r4 (see _FRAME_HELP)."""
     console = _console()
     try:
-        table = read_csv(input_csv)
+        table = _read_input(input_csv)
         table.require(["x", "y", "z"], "the point coordinates in mm")
         points = table.numbers(["x", "y", "z"])
         if len(points) != 4:
-            raise InputError(
-                f"{input_csv.name}: rows", f"needs exactly 4 rows (r1..r4), got {len(points)}"
-            )
+            raise InputError(input_csv.name, f"needs exactly 4 rows (r1..r4), got {len(points)}")
         if table.has("name"):
             names = [name.lower() for name in table.text("name")]
             wanted = ["r1", "r2", "r3", "r4"]
             if sorted(names) != wanted:
                 raise InputError(
-                    f"{input_csv.name}: column name",
+                    location(input_csv.name, None, "name"),
                     f"must name each of r1, r2, r3, r4 once; got {', '.join(names)}",
                 )
             points = points[[names.index(name) for name in wanted]]

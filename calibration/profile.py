@@ -29,7 +29,7 @@ import numpy as np
 import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from lfd_deburr.errors import InputError
+from lfd_deburr.errors import InputError, input_error_from
 
 __all__ = [
     "SCHEMA_VERSION",
@@ -281,18 +281,6 @@ def _normalise_zeros(value: Any) -> Any:
     return value
 
 
-def _input_error(exc: ValidationError, source: str) -> InputError:
-    """An :class:`InputError` naming ``source`` and the first bad key; lists all problems."""
-    problems = []
-    for error in exc.errors():
-        loc = ".".join(str(part) for part in error["loc"]) or "(top level)"
-        problems.append((loc, error["msg"]))
-    first_loc = problems[0][0]
-    field = f"{source}:{first_loc}" if source else first_loc
-    message = "; ".join(f"{loc}: {msg}" for loc, msg in problems)
-    return InputError(field, message)
-
-
 def profile_from_dict(data: dict, source: str = "") -> CalibrationProfile:
     """Validate a profile given as a mapping (e.g. parsed TOML or a JSON request body).
 
@@ -323,7 +311,10 @@ def profile_from_dict(data: dict, source: str = "") -> CalibrationProfile:
     try:
         return CalibrationProfile.model_validate(data)
     except ValidationError as exc:
-        raise _input_error(exc, source) from None
+        # the field names ``source`` and the first bad key; the message lists all problems
+        raise input_error_from(
+            exc, source, separator=":", empty="(top level)", all_problems=True
+        ) from None
 
 
 def default_profile() -> CalibrationProfile:

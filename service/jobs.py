@@ -210,7 +210,7 @@ def _error_text(exc: BaseException) -> str:
 
 def _open_dataset(blobs, row, work: Path):
     """Extract a stored dataset bundle into ``work`` and read it."""
-    from lfd_deburr.training.datasets import read_dataset, safe_extract_zip
+    from lfd_deburr.datasets import read_dataset, safe_extract_zip
 
     dest = work / row.id
     safe_extract_zip(blobs.path(row.blob_sha256), dest)
@@ -534,14 +534,14 @@ def _ready() -> int:
 
 
 #: what :func:`_warm_up` imports (Open3D, scikit-learn, SciPy come with them)
-_HEAVY = ("lfd_deburr.reports", "lfd_deburr.reports.analysis", "lfd_deburr.training.datasets")
+_HEAVY = ("lfd_deburr.reports", "lfd_deburr.reports.analysis", "lfd_deburr.datasets")
 
 
 def _warm_up() -> None:
     """Import the heavy libraries once per worker, so the first job does not pay for it."""
+    import lfd_deburr.datasets  # noqa: F401
     import lfd_deburr.reports  # noqa: F401  (build_report: matplotlib included)
     import lfd_deburr.reports.analysis  # noqa: F401
-    import lfd_deburr.training.datasets  # noqa: F401
     import service.storage.blobs  # noqa: F401
 
     try:

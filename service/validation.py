@@ -6,8 +6,8 @@ process made for this one upload, never the server and its live correction sessi
 :func:`validate_upload` starts ``python -m service.validation`` with a JSON request on
 stdin (paths and limits: no untrusted data crosses the pipe, and nothing is pickled). The
 child limits itself (address space, CPU time, file size, no core dump) before it opens
-anything, unpacks the bundle with :func:`~lfd_deburr.training.datasets.safe_extract_zip`,
-validates it with :func:`~lfd_deburr.training.datasets.read_dataset`, and writes the
+anything, unpacks the bundle with :func:`~lfd_deburr.datasets.safe_extract_zip`,
+validates it with :func:`~lfd_deburr.datasets.read_dataset`, and writes the
 summary as JSON to a result file. The parent waits with a wall-time limit and turns every
 way the child can fail into a 422 problem naming the file it was reading.
 """
@@ -220,8 +220,8 @@ def _limit(memory_bytes: int, cpu_s: float, file_bytes: int) -> None:
 
 
 def _run(request: dict) -> dict:
+    from lfd_deburr.datasets import read_dataset, safe_extract_zip
     from lfd_deburr.errors import InputError
-    from lfd_deburr.training.datasets import read_dataset, safe_extract_zip
 
     current = ["dataset"]
 

@@ -99,8 +99,8 @@ def test_frame_with_named_rows_in_any_order(tmp_path):
             "the same direction",
         ),
         ("tool", ["x", "z", "v"], [[0, 0, 5], [1, 0, 5]], "all 2 poses are at v = 5"),
-        ("tool", ["x", "z", "v"], [[0, 0, 5], [1, "nan", 6]], "line 3, column z"),
-        ("tool", ["x", "z", "v"], [[0, 0, 5], [1, "abc", 6]], "must be a number"),
+        ("tool", ["x", "z", "v"], [[0, 0, 5], [1, "nan", 6]], "in.csv:row 3:z"),
+        ("tool", ["x", "z", "v"], [[0, 0, 5], [1, "abc", 6]], "not a number"),
         ("frame", ["x", "y", "z"], [[0, 0, 0], [0, 1, 0], [0, 2, 0], [0, 3, 0]], "collinear"),
         ("frame", ["x", "y", "z"], [[0, 0, 0], [0, 1, 0], [1, 2, 0]], "exactly 4 rows"),
         (
@@ -124,7 +124,7 @@ def test_bad_input_is_one_line_and_exit_code_2(tmp_path, command, header, rows, 
 
 def test_missing_files_and_bad_base(tmp_path):
     result = _run("tool", tmp_path / "nope.csv", "--out", tmp_path / "o.toml")
-    assert result.exit_code == 2 and "input file not found" in result.output
+    assert result.exit_code == 2 and "nope.csv: missing: no such file" in result.output
     csv = _write_csv(tmp_path / "t.csv", ["x", "z", "v"], [[0, 0, 0], [1, 0, 10]])
     bad_base = tmp_path / "base.toml"
     bad_base.write_text("schema_version = 1\nforce_limit = 0\n")

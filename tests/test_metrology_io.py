@@ -52,8 +52,9 @@ def test_missing_unreadable_and_unsupported_files(tmp_path):
         read_scan(other)
     bad_csv = tmp_path / "bad.csv"
     bad_csv.write_text("x,y,z\n1,2,three\n")
-    with pytest.raises(InputError, match="cannot parse"):
+    with pytest.raises(InputError, match="not a number: 'three'") as info:
         read_scan(bad_csv)
+    assert info.value.field == f"{bad_csv}:row 2:z"  # the one table-error location
     pickled = tmp_path / "obj.npy"
     np.save(pickled, np.array([{"a": 1}], dtype=object), allow_pickle=True)
     with pytest.raises(InputError, match="npy"):
@@ -239,8 +240,9 @@ def test_text_scans_name_the_bad_line(tmp_path, cloud):
     assert np.allclose(read_scan(pts), cloud)
     csv = tmp_path / "s.csv"
     csv.write_text("x,y,z\n" + "\n".join(f"{x},{y},{z}" for x, y, z in cloud[:5]) + "\n1,2,zz\n")
-    with pytest.raises(InputError, match="cannot parse x, y, z columns: corrupt data at line 7"):
+    with pytest.raises(InputError, match="not a number: 'zz'") as info:
         read_scan(csv)
+    assert info.value.field == f"{csv}:row 7:z"
 
 
 def test_point_count_over_the_limit_refused_from_the_header(tmp_path):

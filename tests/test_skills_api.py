@@ -192,7 +192,7 @@ def test_bad_config_and_artifact_name_the_field():
 
 
 def test_written_dataset_passes_the_dataset_schema(tmp_path, demos):
-    from lfd_deburr.training.datasets import read_dataset
+    from lfd_deburr.datasets import read_dataset
 
     folder = write_demonstration(demos[0], tmp_path / "d")
     dataset = read_dataset(folder)

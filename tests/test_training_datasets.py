@@ -13,8 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lfd_deburr.errors import InputError
-from lfd_deburr.training.datasets import (
+from lfd_deburr.datasets import (
     export_json_schemas,
     manifest_json_schema,
     read_dataset,
@@ -22,6 +21,7 @@ from lfd_deburr.training.datasets import (
     read_table,
     safe_extract_zip,
 )
+from lfd_deburr.errors import InputError
 
 SAMPLES = Path(__file__).resolve().parents[1] / "data" / "samples"
 
@@ -314,7 +314,7 @@ def test_schemas_exported_and_current(tmp_path):
     committed = Path(__file__).resolve().parents[1] / "data" / "schema"
     for p in written:
         assert json.loads(p.read_text()) == json.loads((committed / p.name).read_text()), (
-            f"data/schema/{p.name} is stale: run python -m lfd_deburr.training.datasets"
+            f"data/schema/{p.name} is stale: run python -m lfd_deburr.datasets"
         )
     assert "oneOf" in manifest_json_schema()
     assert read_manifest(_sample_manifest()).kind == "deflection"
@@ -505,7 +505,7 @@ def test_semicolon_and_decimal_comma_csv_are_named_as_such(sample, tmp_path):
 
 
 def test_the_sample_forces_pass_the_plausibility_checks():
-    from lfd_deburr.training.datasets import check_force_plausibility
+    from lfd_deburr.datasets import check_force_plausibility
 
     for name in ("ramp-450", "straight-450"):
         ds = read_dataset(SAMPLES / name)

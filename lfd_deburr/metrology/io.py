@@ -18,14 +18,20 @@ Every failure is an :class:`~lfd_deburr.errors.InputError` naming the file.
 
 from __future__ import annotations
 
-import csv
-import io as _io
 import os
-import warnings
 from pathlib import Path
 
 import numpy as np
 
+from lfd_deburr.datasets.tables import read_table
+from lfd_deburr.datasets.text import (
+    MAX_COLUMNS,
+    MAX_LINE_CHARS,
+    RowProblem,
+    open_data_file,
+    read_line,
+    read_rows,
+)
 from lfd_deburr.errors import InputError
 from lfd_deburr.metrology import formats
 
@@ -46,15 +52,8 @@ MAX_HEADER_LINE_CHARS = 1000
 MAX_HEADER_WORD_CHARS = 200
 #: Largest PLY/PCD header (bytes): real headers are a few hundred bytes.
 MAX_HEADER_BYTES = 64 * 1024
-#: Longest data line of a text scan or table (characters).
-MAX_LINE_CHARS = 64 * 1024
 #: Most points a scan may hold (declared or read): 20 M points are 480 MB as float64.
 MAX_POINTS = 20_000_000
-#: Most values per data line / properties per element.
-MAX_COLUMNS = 64
-
-# Text is parsed in blocks of about this many bytes: numpy speed, bounded memory.
-_BLOCK_BYTES = 1 << 20
 
 _PLY_TYPES = {
     "char": "i1",
@@ -158,211 +157,6 @@ def _ascii_body_error(exc: Exception, label: str, declared: str) -> InputError:
     if exc.column == -1:
         return InputError(label, f"truncated: declares {declared}, {exc.message}")
     return InputError(label, f"corrupt data at line {exc.line}: {exc.message}")
-
-
-# -- numeric text rows, streamed -------------------------------------------------------------
-class RowProblem(Exception):
-    """A bad data line met by :func:`read_rows`: ``line`` (1-based line of the file),
-    ``column`` (0-based value index, or None for the whole line) and what is wrong."""
-
-    def __init__(self, line: int, column: int | None, message: str):
-        self.line, self.column, self.message = line, column, message
-        super().__init__(f"line {line}: {message}")
-
-
-def _split(text: str, delimiter: str | None) -> list[str]:
-    return text.split(delimiter) if delimiter is not None else text.split()
-
-
-def read_rows(
-    fh,
-    *,
-    first_line: int = 1,
-    delimiter: str | None = None,
-    ncols: int | None = None,
-    count: int | None = None,
-    max_rows: int = MAX_POINTS,
-    blank: str = "error",
-    comment: str | None = None,
-    max_line: int = MAX_LINE_CHARS,
-) -> np.ndarray:
-    """Parse numeric text rows from an open binary file, streaming, with bounded memory.
-
-    The file is read in blocks of about 1 MiB cut at line ends; a block with no blank or
-    comment line is parsed by numpy in one go, so memory is the rows kept plus one block.
-
-    Parameters
-    ----------
-    fh : binary file
-        Positioned at the first data line (UTF-8 text).
-    first_line : int
-        Line number (1-based, of the whole file) of that first line, for messages.
-    delimiter : str or None
-        Value separator; None splits on white space.
-    ncols : int, optional
-        Values each row must have (default: as many as the first row has).
-    count : int, optional
-        Rows to read exactly (a declared count); the file ending before raises
-        ``RowProblem`` with ``column=-1`` ("holds only M"). Lines after them are not read.
-    max_rows : int
-        Most rows accepted.
-    blank : {"error", "trailing", "skip"}
-        A blank line: always an error, an error unless only blank lines follow it, or skipped.
-    comment : str, optional
-        Lines starting with it (after white space) are skipped.
-    max_line : int
-        Longest line (characters).
-
-    Returns
-    -------
-    numpy.ndarray, shape (rows, ncols), float64
-
-    Raises
-    ------
-    RowProblem
-        The first bad line: too long, blank inside the data, a wrong number of values,
-        a value that is not a number, too many rows, or fewer rows than ``count``.
-    UnicodeDecodeError
-        The text is not UTF-8.
-    """
-    state = {"ncols": ncols, "rows": 0, "line": first_line - 1, "blank_at": None}
-    blocks: list[np.ndarray] = []
-    tail = b""
-    while count is None or state["rows"] < count:
-        data = fh.read(_BLOCK_BYTES)
-        if not data:
-            if not tail:
-                break
-            body, tail = tail, b""
-        else:
-            buf = tail + data
-            cut = buf.rfind(b"\n")
-            if cut < 0:
-                if len(buf) > max_line + 1:
-                    raise RowProblem(
-                        state["line"] + 1, None, f"is longer than {max_line} characters"
-                    )
-                tail = buf
-                continue
-            body, tail = buf[:cut], buf[cut + 1 :]
-            if len(tail) > max_line + 1:
-                raise RowProblem(
-                    state["line"] + body.count(b"\n") + 2,
-                    None,
-                    f"is longer than {max_line} characters",
-                )
-        if b"\r" in body:
-            body = body.replace(b"\r\n", b"\n").removesuffix(b"\r")
-        _rows_block(body, blocks, state, delimiter, count, max_rows, blank, comment, max_line)
-    if count is not None and state["rows"] < count:
-        raise RowProblem(state["line"] + 1, -1, f"holds only {state['rows']}")
-    if not blocks:
-        return np.empty((0, state["ncols"] or 0))
-    return blocks[0] if len(blocks) == 1 else np.concatenate(blocks)
-
-
-def _rows_block(
-    body: bytes, blocks, state, delimiter, count, max_rows, blank, comment, max_line
-) -> None:
-    """Parse one block of whole lines (``body``, no final line end) into ``blocks``."""
-    first = state["line"] + 1
-    ends = np.flatnonzero(np.frombuffer(body, np.uint8) == 10)
-    n = ends.size + 1
-    if count is not None and state["rows"] + n > count:
-        # the declared rows end inside this block: what follows is not ours to read
-        n = count - state["rows"]
-        body = body[: ends[n - 1]]
-        ends = ends[: n - 1]
-    lengths = np.diff(ends, prepend=-1, append=len(body)) - 1
-    if lengths.size and lengths.max() > max_line:
-        i = int(np.argmax(lengths > max_line))
-        raise RowProblem(first + i, None, f"is longer than {max_line} characters")
-    if state["rows"] + n > max_rows:
-        raise RowProblem(first + max_rows - state["rows"], None, f"more than {max_rows} rows")
-    text = body.decode("utf-8")
-    block = None
-    if state["blank_at"] is None:
-        # the fast lane: numpy parses the block at once; a blank or comment line (numpy
-        # would skip it) or a bad value sends it down the slow lane, which names the line
-        try:
-            with warnings.catch_warnings():  # an empty block is the slow lane's to name
-                warnings.simplefilter("ignore")
-                block = np.loadtxt(
-                    _io.StringIO(text),
-                    delimiter=delimiter,
-                    dtype=np.float64,
-                    ndmin=2,
-                    comments=None,
-                )
-            if block.shape[0] != n or (
-                state["ncols"] is not None and block.shape[1] != state["ncols"]
-            ):
-                block = None
-        except ValueError:
-            block = None
-    if block is None:
-        lines = text.split("\n")
-        kept, numbers = [], []
-        for line, row in enumerate(lines, start=first):
-            if not row.strip():
-                if blank == "error":
-                    raise RowProblem(line, None, "blank line inside the data")
-                if blank == "trailing" and state["blank_at"] is None:
-                    state["blank_at"] = line
-                continue
-            if comment is not None and row.lstrip().startswith(comment):
-                continue
-            if state["blank_at"] is not None:
-                raise RowProblem(state["blank_at"], None, "blank line inside the data")
-            kept.append(row)
-            numbers.append(line)
-        if kept:
-            if state["ncols"] is None:
-                state["ncols"] = len(_split(kept[0], delimiter))
-            block = _parse_slowly(kept, numbers, delimiter, state["ncols"])
-    state["line"] += n
-    if block is None:
-        return
-    if state["ncols"] is None:
-        state["ncols"] = block.shape[1]
-    if block.shape[1] > MAX_COLUMNS:
-        raise RowProblem(first, None, f"has {block.shape[1]} values, at most {MAX_COLUMNS}")
-    state["rows"] += block.shape[0]
-    blocks.append(block)
-
-
-def _parse_slowly(lines, numbers, delimiter, ncols) -> np.ndarray:
-    """Row by row: name the first bad line and value."""
-    out = np.empty((len(lines), ncols))
-    for i, (text, line) in enumerate(zip(lines, numbers)):
-        cells = _split(text, delimiter)
-        if len(cells) != ncols:
-            raise RowProblem(line, None, f"has {len(cells)} values, expected {ncols}")
-        for j, cell in enumerate(cells):
-            try:
-                out[i, j] = float(cell)
-            except ValueError:
-                raise RowProblem(line, j, f"not a number: {cell.strip()[:40]!r}") from None
-    return out
-
-
-def open_data_file(path: Path, label: str, offset: int = 0):
-    """The file as binary, at ``offset`` (at 0: after a UTF-8 byte-order mark)."""
-    try:
-        fh = open(path, "rb")
-    except OSError as exc:
-        raise InputError(label, f"cannot read: {exc}") from None
-    fh.seek(offset)
-    if offset == 0 and fh.read(3) != b"\xef\xbb\xbf":
-        fh.seek(0)
-    return fh
-
-
-def read_line(fh, max_line: int = MAX_LINE_CHARS) -> str | None:
-    """The next line as text without its end, or None at the end of the file; a line over
-    ``max_line`` characters comes back longer than that (the caller refuses it)."""
-    raw = fh.readline(max_line + 2)
-    return None if not raw else raw.decode("utf-8").rstrip("\r\n")
 
 
 # -- PLY -------------------------------------------------------------------------------------
@@ -775,7 +569,9 @@ def _read_xyz_family(path: Path, label: str) -> np.ndarray:
                         label, f"declares {count} points, at most {MAX_POINTS} are accepted"
                     )
             # comment and trailing blank lines are allowed, so the count is checked after
-            data = read_rows(fh, first_line=first, blank="trailing", comment="#")
+            data = read_rows(
+                fh, first_line=first, blank="trailing", comment="#", max_rows=MAX_POINTS
+            )
             if count is not None:
                 if data.shape[0] < count:
                     raise InputError(
@@ -795,69 +591,29 @@ def _read_xyz_family(path: Path, label: str) -> np.ndarray:
     return data[:, :3]
 
 
-def _read_csv(path: Path, label: str | None = None) -> np.ndarray:
-    label = str(path) if label is None else label
-    try:
-        with open_data_file(path, label) as fh:
-            header = None
-            line_no = 0
-            while True:  # the first line that is not blank or a comment
-                text = read_line(fh)
-                if text is None:
-                    raise InputError(label, "the CSV file has no points")
-                line_no += 1
-                if len(text) > MAX_LINE_CHARS:
-                    raise InputError(
-                        label,
-                        f"corrupt data at line {line_no}: longer than {MAX_LINE_CHARS} characters",
-                    )
-                if text.strip() and not text.lstrip().startswith("#"):
-                    header = text
-                    break
-            delim = ";" if header.count(";") > header.count(",") else ","
-            first = next(csv.reader([header], delimiter=delim))
-            columns = [0, 1, 2]
-            try:
-                head = np.array([[float(v) for v in first]])
-                start = line_no
-            except ValueError:
-                # A header row: take the columns named x, y, z (any case), else the first three.
-                names = [c.strip().lower() for c in first]
-                if all(k in names for k in ("x", "y", "z")):
-                    columns = [names.index(k) for k in ("x", "y", "z")]
-                head = None
-                start = line_no + 1
-            try:
-                body = read_rows(
-                    fh,
-                    first_line=start,
-                    delimiter=delim,
-                    ncols=None if head is None else head.shape[1],
-                    blank="skip",
-                    comment="#",
-                )
-            except RowProblem as exc:
-                raise InputError(
-                    label,
-                    f"cannot parse x, y, z columns: corrupt data at line {exc.line}: {exc.message}",
-                ) from None
-    except UnicodeDecodeError:
-        raise InputError(label, "cannot read the CSV file: not UTF-8 text") from None
-    if head is not None:
-        body = (
-            head
-            if body.shape[0] == 0
-            else (np.concatenate([head, body]) if body.shape[1] == head.shape[1] else None)
-        )
-        if body is None:
-            raise InputError(
-                label, "cannot parse x, y, z columns: rows have different numbers of values"
-            )
-    if body.shape[0] == 0:
+def _read_csv(path: Path, label: str) -> np.ndarray:
+    """x, y, z of a CSV scan through the one table reader: columns named x, y, z (any case,
+    any order), else the first three; the header is optional, ';' or ',' separated, '#'
+    comment and blank lines are skipped; NaN/inf are left to :func:`check_points`."""
+    table = read_table(
+        path,
+        label=label,
+        increasing=None,
+        min_rows=0,
+        finite=False,
+        delimiter="auto",
+        header=None,
+        comment="#",
+        blank="skip",
+    )
+    if table.n_rows == 0:
         raise InputError(label, "the CSV file has a header but no points")
-    if body.shape[1] <= max(columns):
-        raise InputError(label, f"cannot parse x, y, z columns: rows have {body.shape[1]} values")
-    return body[:, columns]
+    columns = ["x", "y", "z"] if table.has("x", "y", "z") else table.header[:3]
+    if len(columns) < 3:
+        raise InputError(
+            label, f"needs at least 3 values (x, y, z) per row, got {len(table.header)}"
+        )
+    return table.numbers(columns)
 
 
 def _read_npy(path: Path, label: str | None = None) -> np.ndarray:

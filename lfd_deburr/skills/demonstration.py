@@ -8,9 +8,11 @@ the stock surface, so *into* the material along −z) and the grinding forces ``
 On disk a demonstration is a dataset folder in the style of docs/design.md §7: ``manifest.json``
 with ``"kind": "demonstration"`` naming a CSV (``"trajectory": "trajectory.csv"``) with the
 columns ``t,p,dc,fn,ft`` (more columns allowed) — the schema of
-:class:`lfd_deburr.training.datasets.DemonstrationManifest`, which validates what
-:func:`write_demonstration` writes. :func:`as_demonstration` also takes a loaded
-:class:`lfd_deburr.training.datasets.Dataset` (its ``trajectory`` arrays).
+:class:`lfd_deburr.datasets.DemonstrationManifest`, which validates what
+:func:`write_demonstration` writes; :func:`read_demonstration` reads one through
+:func:`lfd_deburr.datasets.read_dataset` (manifest, units and table checks included).
+:func:`as_demonstration` also takes a loaded :class:`lfd_deburr.datasets.Dataset` (its
+``trajectory`` arrays).
 """
 
 from __future__ import annotations
@@ -24,6 +26,14 @@ from pathlib import Path
 
 import numpy as np
 
+from lfd_deburr.datasets import (
+    DATASET_FORMAT,
+    MANIFEST_NAME,
+    TRAJECTORY_REQUIRED,
+    UNITS,
+    Dataset,
+    read_dataset,
+)
 from lfd_deburr.errors import InputError
 
 __all__ = [
@@ -36,9 +46,8 @@ __all__ = [
     "MIN_SAMPLES",
 ]
 
-#: Columns a demonstration's CSV must start with, in this order.
-COLUMNS = ("t", "p", "dc", "fn", "ft")
-DATASET_FORMAT = "lfd-deburr/dataset@1"
+#: Columns a demonstration's CSV must hold (the dataset schema's), written in this order.
+COLUMNS = TRAJECTORY_REQUIRED
 #: Fewest samples a demonstration may have: the forcing target needs second derivatives,
 #: and fewer samples than basis functions leave kernels without data.
 MIN_SAMPLES = 20
@@ -142,7 +151,7 @@ def as_demonstration(item, index: int = 0) -> Demonstration:
     ----------
     item : Demonstration, dict, Dataset or path-like
         ``{"t", "p", "dc", "fn", "ft"}`` arrays (optional ``"name"``), a loaded
-        ``demonstration`` :class:`~lfd_deburr.training.datasets.Dataset`, or a folder
+        ``demonstration`` :class:`~lfd_deburr.datasets.Dataset`, or a folder
         holding ``manifest.json``.
     index : int
         Position in the caller's list, for the default name ``demo[index]``.
@@ -161,12 +170,8 @@ def as_demonstration(item, index: int = 0) -> Demonstration:
         )
     elif isinstance(item, (str, os.PathLike)):
         demo = read_demonstration(item)
-    elif isinstance(getattr(item, "trajectory", None), dict):  # a training.datasets.Dataset
-        columns = item.trajectory
-        demo = Demonstration(
-            *(columns.get(c) for c in COLUMNS),
-            name=str(getattr(item.manifest, "name", "") or f"demo[{index}]"),
-        )
+    elif isinstance(item, Dataset) and item.trajectory is not None:
+        demo = _from_dataset(item, str(item.name or f"demo[{index}]"))
     else:
         raise InputError(
             f"demos[{index}]",
@@ -206,7 +211,7 @@ def write_demonstration(demo: Demonstration, folder, decimals: int = 6) -> Path:
         "format": DATASET_FORMAT,
         "kind": "demonstration",
         "name": demo.name,
-        "units": {"length": "mm", "angle": "deg", "force": "N", "time": "s"},
+        "units": dict(UNITS),
         "description": "haptic demonstration: t (s), p = tool position along the feed y "
         "(mm), dc = depth of cut into the material (mm), fn, ft (N)",
         "trajectory": "trajectory.csv",
@@ -214,7 +219,7 @@ def write_demonstration(demo: Demonstration, folder, decimals: int = 6) -> Path:
     }
     for fname, text in (
         ("trajectory.csv", buf.getvalue()),
-        ("manifest.json", json.dumps(manifest, indent=2) + "\n"),
+        (MANIFEST_NAME, json.dumps(manifest, indent=2) + "\n"),
     ):
         tmp = folder / f".{fname}.tmp"
         tmp.write_text(text)
@@ -223,59 +228,38 @@ def write_demonstration(demo: Demonstration, folder, decimals: int = 6) -> Path:
 
 
 def read_demonstration(folder) -> Demonstration:
-    """Read a demonstration dataset folder (``manifest.json`` + its CSV).
+    """Read a demonstration dataset (``manifest.json`` + its CSV) through :func:`read_dataset`.
+
+    The manifest is validated (kind, fixed units, file names) and the trajectory read by
+    the one table reader, so errors name the place as every dataset's do
+    (``"trajectory.csv:row 12:t"``, ``"manifest.json:units.length"``).
 
     Parameters
     ----------
     folder : path-like
-        Folder holding ``manifest.json`` with ``"kind": "demonstration"``.
+        Folder (or ``.zip``) holding ``manifest.json`` with ``"kind": "demonstration"``.
 
     Returns
     -------
     Demonstration
-        Not yet validated (:meth:`Demonstration.validated` names any bad field).
+        Not yet validated (:meth:`Demonstration.validated` checks length and travel).
+
+    Raises
+    ------
+    InputError
+        Another kind of dataset, or any problem :func:`read_dataset` names.
     """
-    folder = Path(folder)
-    path = folder / "manifest.json"
-    try:
-        manifest = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError(
-            str(path), "not found: a demonstration dataset needs a manifest.json"
-        ) from None
-    except json.JSONDecodeError as exc:
-        raise InputError(str(path), f"is not valid JSON ({exc})") from None
-    if manifest.get("kind") != "demonstration":
-        raise InputError(f"{path}:kind", f"must be 'demonstration', got {manifest.get('kind')!r}")
-    name = str(manifest.get("name") or folder.name)
-    csv_path = folder / str(manifest.get("trajectory", "trajectory.csv"))
-    try:
-        text = csv_path.read_text()
-    except FileNotFoundError:
-        raise InputError(
-            str(csv_path), "not found (named by the manifest's 'trajectory')"
-        ) from None
-    rows = list(csv.reader(io.StringIO(text)))
-    if not rows:
-        raise InputError(str(csv_path), "is empty")
-    header = [h.strip() for h in rows[0]]
-    columns = {}
-    for column in COLUMNS:
-        if column not in header:
+    with read_dataset(folder) as dataset:
+        if dataset.kind != "demonstration":
             raise InputError(
-                f"{name}.{column}",
-                f"column missing from {csv_path.name} (header: {','.join(header)})",
+                f"{MANIFEST_NAME}:kind", f"must be 'demonstration', got {dataset.kind!r}"
             )
-        columns[column] = header.index(column)
-    data = {c: np.empty(len(rows) - 1) for c in COLUMNS}
-    for r, row in enumerate(rows[1:]):
-        for column, j in columns.items():
-            try:
-                data[column][r] = float(row[j]) if row[j].strip() else np.nan
-            except (ValueError, IndexError):
-                raise InputError(
-                    f"{csv_path.name}:{r + 2}:{column}",
-                    f"not a number: {row[j] if j < len(row) else ''!r}",
-                ) from None
-    meta = {"simulator": manifest["simulator"]} if "simulator" in manifest else {}
-    return Demonstration(**data, name=name, meta=meta)
+        return _from_dataset(dataset, str(dataset.name or Path(folder).name))
+
+
+def _from_dataset(dataset, name: str) -> Demonstration:
+    """The demonstration of a loaded ``demonstration`` dataset (its trajectory columns)."""
+    columns = dataset.trajectory
+    simulator = dataset.manifest.simulator
+    meta = {"simulator": simulator} if simulator is not None else {}
+    return Demonstration(*(columns.get(c) for c in COLUMNS), name=name, meta=meta)

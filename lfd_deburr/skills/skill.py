@@ -63,7 +63,7 @@ from lfd_deburr import __version__
 from lfd_deburr._validation import finite_float, positive_float
 from lfd_deburr.dmp import DiscreteDMP
 from lfd_deburr.dmp.basis import lwr_weights
-from lfd_deburr.errors import InputError
+from lfd_deburr.errors import InputError, input_error_from
 from lfd_deburr.force_models import (
     MLPForceModel,
     model_from_dict,
@@ -135,9 +135,7 @@ def config_from(config) -> SkillConfig:
     try:
         return SkillConfig(**config)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        field = "config." + ".".join(str(p) for p in err["loc"])
-        raise InputError(field, err["msg"]) from None
+        raise input_error_from(exc, "config") from None
 
 
 def _smoothstep(u):

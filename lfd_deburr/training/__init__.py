@@ -4,7 +4,7 @@
     artifact = train(["data/samples/ramp-450", "data/samples/straight-450"], TrainConfig())
 
 Every module is loaded on first use, so importing this package stays light and free of
-cycles: reading a dataset (:mod:`~lfd_deburr.training.datasets`, e.g. in the service's
+cycles: reading a dataset (:mod:`lfd_deburr.datasets`, e.g. in the service's
 validating subprocess) does not load scikit-learn.
 """
 
@@ -14,11 +14,11 @@ _LAZY = {
     "ModelArtifact": "artifact",
     "build_artifact": "artifact",
     "read_artifact": "artifact",
-    "Dataset": "datasets",
-    "read_dataset": "datasets",
-    "safe_extract_zip": "datasets",
-    "read_manifest": "datasets",
-    "DATASET_FORMAT": "datasets",
+    "Dataset": "lfd_deburr.datasets",
+    "read_dataset": "lfd_deburr.datasets",
+    "safe_extract_zip": "lfd_deburr.datasets",
+    "read_manifest": "lfd_deburr.datasets",
+    "DATASET_FORMAT": "lfd_deburr.datasets",
     "align_dataset": "alignment",
     "pool_pairs": "alignment",
     "TrainConfig": "fitting",
@@ -33,6 +33,7 @@ def __getattr__(name):
     if name in _LAZY:
         import importlib
 
-        module = importlib.import_module(f"lfd_deburr.training.{_LAZY[name]}")
+        where = _LAZY[name]  # a training module, or the full name of another package
+        module = importlib.import_module(where if "." in where else f"lfd_deburr.training.{where}")
         return getattr(module, name)
     raise AttributeError(f"module 'lfd_deburr.training' has no attribute {name!r}")

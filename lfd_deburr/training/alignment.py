@@ -159,7 +159,7 @@ def align_dataset(
     Parameters
     ----------
     dataset : Dataset
-        From :func:`lfd_deburr.training.datasets.read_dataset`, kind ``deflection``.
+        From :func:`lfd_deburr.datasets.read_dataset`, kind ``deflection``.
     bin_width : float
         y bin width (mm) of δ(y), θ(y) and of the force resampling.
     trim_mm : float

@@ -25,7 +25,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from lfd_deburr import __version__
-from lfd_deburr.errors import InputError
+from lfd_deburr.errors import InputError, input_error_from
 from lfd_deburr.force_models.base import ForceModel
 from lfd_deburr.force_models.codec import model_from_dict, model_to_dict
 from lfd_deburr.force_models.table import ForceTable, check_beyond_range
@@ -176,9 +176,7 @@ def read_artifact(source) -> ModelArtifact:
     try:
         return ModelArtifact.model_validate(data)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        field = ".".join(str(p) for p in err["loc"]) or "artifact"
-        raise InputError(field, err["msg"]) from None
+        raise input_error_from(exc, empty="artifact") from None
 
 
 class CompensationModel:

@@ -5,7 +5,7 @@
 
 Stages (each reported to ``progress(stage, fraction)``):
 
-1. ``read``: each dataset read and validated (:func:`~lfd_deburr.training.datasets.read_dataset`).
+1. ``read``: each dataset read and validated (:func:`~lfd_deburr.datasets.read_dataset`).
 2. ``align``: (Fn, Ft) ↔ (δ, θ) pairs per dataset (:mod:`~lfd_deburr.training.alignment`).
 3. ``fit deflection`` / ``fit deviation``: f_grind,z and f_grind,v by
    :func:`~lfd_deburr.force_models.select_force_model`, grouped cross-validation with one
@@ -44,7 +44,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from lfd_deburr import __version__
-from lfd_deburr.errors import InputError
+from lfd_deburr.errors import InputError, input_error_from
 from lfd_deburr.training.alignment import (
     TRIM_RULE,
     RunPairs,
@@ -169,9 +169,7 @@ def _config(config) -> TrainConfig:
         try:
             return TrainConfig.model_validate(config)
         except ValidationError as exc:
-            err = exc.errors()[0]
-            field = ".".join(str(p) for p in err["loc"]) or "config"
-            raise InputError(f"config.{field}", err["msg"]) from None
+            raise input_error_from(exc, "config") from None
     raise InputError("config", f"must be a TrainConfig or a dict, got {type(config).__name__}")
 
 
@@ -535,7 +533,7 @@ def replay_rmse(
 
 
 def _read(item, i: int):
-    from lfd_deburr.training.datasets import Dataset, read_dataset
+    from lfd_deburr.datasets import Dataset, read_dataset
 
     if isinstance(item, Dataset):
         return item

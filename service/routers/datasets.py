@@ -1,7 +1,7 @@
 """``/v1/datasets``: upload (a zip bundle, or a manifest plus files), list, get, delete.
 
 An upload is streamed to a scratch folder in the data directory (size-limited), unpacked
-and validated by :func:`lfd_deburr.training.datasets.read_dataset` in a throw-away
+and validated by :func:`lfd_deburr.datasets.read_dataset` in a throw-away
 subprocess with memory and time limits (:mod:`service.validation`: a reader that crashes
 costs that process, not the server), and stored as one canonical zip blob (manifest.json
 and the files it names, in name order). The dataset id is the content id
@@ -132,13 +132,11 @@ def _assemble(upload: Upload, state) -> tuple[Path, Path | None, str]:
 def _check_ratio(bundle: Path) -> None:
     """Refuse content the job workers would refuse to unpack: a stored member over the
     library's compression-ratio limit (only a multipart upload can get here with one)."""
-    from lfd_deburr.training.datasets import MAX_RATIO, RATIO_FLOOR_BYTES
+    from lfd_deburr.datasets import MAX_RATIO, over_ratio
 
     with zipfile.ZipFile(bundle) as zf:
         for info in zf.infolist():
-            if info.file_size > RATIO_FLOOR_BYTES and info.file_size > MAX_RATIO * max(
-                info.compress_size, 1
-            ):
+            if over_ratio(info.file_size, info.compress_size, MAX_RATIO):
                 raise Problem(
                     422,
                     f"{info.filename} compresses more than {MAX_RATIO:g}:1 "

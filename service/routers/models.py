@@ -17,7 +17,7 @@ from fastapi import APIRouter, Depends, Query, Request, Response
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from lfd_deburr.errors import InputError
+from lfd_deburr.errors import InputError, input_error_from
 from service.auth import Principal, require
 from service.deps import get_db
 from service.problems import Problem
@@ -94,11 +94,9 @@ def check_config(config: dict) -> dict:
     except TypeError as exc:
         raise Problem(422, f"bad training settings: {exc}", "config") from None
     except ValueError as exc:  # pydantic ValidationError is a ValueError
-        errors = getattr(exc, "errors", None)
-        if callable(errors):
-            first = errors()[0]
-            field = ".".join(str(p) for p in first.get("loc", ())) or "config"
-            raise Problem(422, first.get("msg", str(exc)), f"config.{field}") from None
+        if callable(getattr(exc, "errors", None)):
+            err = input_error_from(exc, "config")
+            raise Problem(422, err.message, err.field) from None
         raise Problem(422, str(exc), "config") from None
 
 
