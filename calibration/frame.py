@@ -27,6 +27,7 @@ import numpy as np
 
 from lfd_deburr._validation import finite_array
 from lfd_deburr.errors import InputError
+from lfd_deburr.metrology.preprocess import corner_frame
 
 __all__ = [
     "WorkpieceFrame",
@@ -38,11 +39,13 @@ __all__ = [
 
 ORIGIN_RULES = ("scan_start", "centroid", "r4")
 
-# Two corners closer than this fraction of the points' extent count as coincident.
+# Tolerances of the frame (see lfd_deburr.metrology.preprocess.corner_frame): two corners
+# closer than 1e-6 of the points' extent coincide; a second principal extent below 1e-3 of
+# the first is collinear (a 40 mm line with 0.04 mm of scatter gives no usable normal); an
+# outward hint within 1e-3 (cosine) of the plane cannot tell the sides apart.
 _RELATIVE_TOLERANCE = 1e-6
-# The points' second principal extent below this fraction of the first: collinear (a
-# 40 mm line with 0.04 mm of scatter gives no usable normal).
 _COLLINEAR_RATIO = 1e-3
+_OUTWARD_MIN_COS = 1e-3
 
 
 @dataclass(frozen=True)
@@ -161,51 +164,14 @@ def workpiece_frame(
         )
     if origin not in ORIGIN_RULES:
         raise InputError("origin", f"must be one of {', '.join(ORIGIN_RULES)}; got {origin!r}")
-    hint = finite_array(outward, "outward", ndim=1)
-    if hint.shape != (3,) or np.linalg.norm(hint) == 0.0:
-        raise InputError("outward", f"must be a non-zero 3-vector, got {hint.tolist()}")
-
-    extent = float(np.max(np.linalg.norm(points - points.mean(axis=0), axis=1)))
-    tolerance = _RELATIVE_TOLERANCE * max(extent, 1.0)
-    for i in range(4):
-        for j in range(i + 1, 4):
-            if np.linalg.norm(points[i] - points[j]) <= tolerance:
-                raise InputError(
-                    f"r{j + 1}",
-                    f"coincides with r{i + 1} ({points[i].tolist()}); the frame needs four "
-                    f"distinct points spanning a plane",
-                )
-    centroid = points.mean(axis=0)
-    _, singular, vt = np.linalg.svd(points - centroid)
-    if singular[1] <= _COLLINEAR_RATIO * singular[0]:
-        raise InputError(
-            "corners",
-            f"r1..r4 are (nearly) collinear: their width across the line is "
-            f"{singular[1] / singular[0]:.2g} of their length (< {_COLLINEAR_RATIO:g}), so they "
-            f"do not span a plane and the surface normal is undefined; measure points on "
-            f"different edges of the surface",
-        )
-    normal = vt[2]
-    hint_unit = hint / np.linalg.norm(hint)
-    alignment = float(normal @ hint_unit)
-    if abs(alignment) < 1e-3:
-        raise InputError(
-            "outward",
-            f"lies in the workpiece plane (normal {normal.round(6).tolist()}), so it cannot "
-            f"tell the outward side",
-        )
-    z_axis = normal if alignment > 0 else -normal
-
-    scan = points[1] - points[3]  # r4 → r2
-    in_plane = scan - (scan @ z_axis) * z_axis
-    if np.linalg.norm(in_plane) <= tolerance:
-        raise InputError(
-            "r2",
-            "r2 − r4 (the scanning direction) is along the surface normal; r2 and r4 must be "
-            "apart within the surface",
-        )
-    y_axis = in_plane / np.linalg.norm(in_plane)
-    x_axis = np.cross(y_axis, z_axis)
+    axes = corner_frame(
+        points,
+        outward,
+        coincident_tolerance=_RELATIVE_TOLERANCE,
+        collinear_ratio=_COLLINEAR_RATIO,
+        outward_min_cos=_OUTWARD_MIN_COS,
+    )
+    centroid, x_axis, y_axis, z_axis = axes.centroid, axes.across, axes.along, axes.normal
     rotation = np.column_stack([x_axis, y_axis, z_axis])
 
     if origin == "centroid":
@@ -217,7 +183,7 @@ def workpiece_frame(
 
     transform = rigid_transform(rotation, frame_origin)
     corners_process = apply_transform(transform, points)
-    residuals = (points - centroid) @ z_axis
+    residuals = axes.residuals
     return WorkpieceFrame(
         origin=frame_origin,
         rotation=rotation,

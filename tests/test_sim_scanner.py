@@ -10,9 +10,9 @@ import pytest
 from typer.testing import CliRunner
 
 from lfd_deburr.cli import app
+from lfd_deburr.metrology import write_scan
 from lfd_deburr.sim import SimConfig, plane_form_error, run_pass, scan_surface, straight
 from lfd_deburr.sim.dataset import STANDARD_SET, write_deflection_dataset
-from lfd_deburr.sim.scanner import write_csv, write_ply
 
 
 def _tilted(angle_deg, offset):
@@ -54,10 +54,10 @@ def test_ply_and_csv_round_trip(tmp_path):
     import open3d as o3d
 
     scan = scan_surface(_tilted(0.2, 0.07), 4.0, 8.0, rng=np.random.default_rng(2))
-    ply = write_ply(scan, tmp_path / "scan.ply")
+    ply = write_scan(tmp_path / "scan.ply", scan.points)  # the one scan writer
     back = np.asarray(o3d.io.read_point_cloud(str(ply)).points)
     np.testing.assert_allclose(back, scan.points)
-    csv = write_csv(scan, tmp_path / "scan.csv")
+    csv = write_scan(tmp_path / "scan.csv", scan.points)
     assert csv.read_text().splitlines()[0] == "x,y,z"
     np.testing.assert_allclose(np.loadtxt(csv, delimiter=",", skiprows=1), scan.points, atol=1e-6)
 

@@ -31,6 +31,137 @@ def unit_vector(vector, field: str) -> np.ndarray:
     return v / norm
 
 
+#: Default tolerances of :func:`corner_frame` (relative; see its parameters).
+COINCIDENT_TOLERANCE = 1e-6
+COLLINEAR_RATIO = 1e-3
+OUTWARD_MIN_COS = 1e-3
+
+
+@dataclass(frozen=True)
+class CornerFrame:
+    """The process-frame axes of four corner points r1..r4 (:func:`corner_frame`).
+
+    Attributes
+    ----------
+    centroid : numpy.ndarray, shape (3,)
+        Mean of r1..r4 (mm).
+    across, along, normal : numpy.ndarray, shape (3,)
+        Right-handed unit axes x, y, z (``across = along × normal``): y the scanning
+        direction in the corners' plane, z the plane's normal on the outward side.
+    residuals : numpy.ndarray, shape (4,)
+        Signed distance of r1..r4 from the least-squares plane along ``normal`` (mm).
+    """
+
+    centroid: np.ndarray
+    across: np.ndarray
+    along: np.ndarray
+    normal: np.ndarray
+    residuals: np.ndarray
+
+
+def corner_frame(
+    points: np.ndarray,
+    outward=(0.0, 0.0, 1.0),
+    scan_direction=None,
+    *,
+    coincident_tolerance: float = COINCIDENT_TOLERANCE,
+    collinear_ratio: float = COLLINEAR_RATIO,
+    outward_min_cos: float = OUTWARD_MIN_COS,
+) -> CornerFrame:
+    """The process frame's axes from the four points r1..r4 on a surface (thesis 6.1.1).
+
+    z is the normal of the least-squares plane through the points, signed toward
+    ``outward``; y is the scanning direction r4 → r2 (or ``scan_direction``) projected into
+    that plane; x = y × z (docs/design.md §3). The one frame-from-corners computation of
+    the project: :meth:`RegionOfInterest.from_corners` and ``calibration.frame`` use it.
+
+    Parameters
+    ----------
+    points : numpy.ndarray, shape (4, 3)
+        r1, r2, r3, r4 (mm), finite.
+    outward : array_like, shape (3,)
+        A direction on the outward side of the surface (toward the scanner).
+    scan_direction : array_like, shape (3,), optional
+        Overrides r4 → r2 as the scanning direction.
+    coincident_tolerance : float
+        Two points closer than this fraction of the points' extent (at least 1 mm) are one
+        point; a scanning direction within this fraction of its length of the normal is
+        refused.
+    collinear_ratio : float
+        Refuse points whose second principal extent is at most this fraction of the first
+        (calibration: 1e-3, a 40 mm line with 0.04 mm of scatter gives no usable normal).
+    outward_min_cos : float
+        Refuse an ``outward`` direction whose cosine with the normal is below this (it
+        lies in the plane and cannot tell the sides apart); 0 never refuses.
+
+    Returns
+    -------
+    CornerFrame
+
+    Raises
+    ------
+    InputError
+        ``"r<j>"`` for a point that coincides with another, ``"corners"`` for collinear
+        points, ``"outward"`` for a direction in the plane, ``"r2"`` (or
+        ``"scan_direction"``) for a scanning direction along the normal.
+    """
+    extent = float(np.max(np.linalg.norm(points - points.mean(axis=0), axis=1)))
+    tolerance = coincident_tolerance * max(extent, 1.0)
+    for i in range(4):
+        for j in range(i + 1, 4):
+            if np.linalg.norm(points[i] - points[j]) <= tolerance:
+                raise InputError(
+                    f"r{j + 1}",
+                    f"coincides with r{i + 1} ({points[i].tolist()}); the frame needs four "
+                    "distinct points spanning a plane",
+                )
+    centroid = points.mean(axis=0)
+    _, singular, vt = np.linalg.svd(points - centroid)
+    if singular[1] <= collinear_ratio * singular[0]:
+        raise InputError(
+            "corners",
+            f"r1..r4 are (nearly) collinear: their width across the line is "
+            f"{singular[1] / singular[0]:.2g} of their length (< {collinear_ratio:g}), so they "
+            "do not span a plane and the surface normal is undefined; measure points on "
+            "different edges of the surface",
+        )
+    normal = _outward_normal(vt[2], outward, outward_min_cos)
+    if scan_direction is None:
+        along, field = points[1] - points[3], "r2"  # r4 → r2
+    else:
+        along, field = unit_vector(scan_direction, "scan_direction"), "scan_direction"
+    in_plane = along - (along @ normal) * normal
+    if np.linalg.norm(in_plane) <= coincident_tolerance * max(np.linalg.norm(along), 1.0):
+        raise InputError(
+            field,
+            "the scanning direction (r4 -> r2) is along the surface normal; it must run "
+            "within the surface",
+        )
+    along = in_plane / np.linalg.norm(in_plane)
+    return CornerFrame(
+        centroid=centroid,
+        across=np.cross(along, normal),
+        along=along,
+        normal=normal,
+        residuals=(points - centroid) @ normal,
+    )
+
+
+def _outward_normal(normal: np.ndarray, outward, min_cos: float) -> np.ndarray:
+    """``normal`` signed so that it points toward ``outward``."""
+    hint = finite_array(outward, "outward", ndim=1)
+    if hint.shape != (3,) or np.linalg.norm(hint) == 0.0:
+        raise InputError("outward", f"must be a non-zero 3-vector, got {hint.tolist()}")
+    alignment = float(normal @ (hint / np.linalg.norm(hint)))
+    if abs(alignment) < min_cos:
+        raise InputError(
+            "outward",
+            f"lies in the workpiece plane (normal {normal.round(6).tolist()}), so it cannot "
+            "tell the outward side",
+        )
+    return -normal if alignment < 0 else normal
+
+
 @dataclass(frozen=True)
 class RegionOfInterest:
     """An oriented box on the machined surface.
@@ -89,26 +220,12 @@ class RegionOfInterest:
             pts = np.column_stack([pts, np.zeros(4)])
         if pts.shape != (4, 3):
             raise InputError("corners", f"needs four points r1..r4 as (4, 3), got {pts.shape}")
-        centre = pts.mean(axis=0)
-        _, sing, vt = np.linalg.svd(pts - centre)
-        span = float(np.ptp(pts, axis=0).max())
-        if span <= 0 or sing[1] < 1e-9 * max(span, 1.0):
-            raise InputError("corners", "r1..r4 are coincident or collinear; they span no area")
-        normal = vt[2]
-        # The process frame's z points out of the material (docs/design.md §3): keep that side up.
-        if normal @ _PROCESS_Z < 0:
-            normal = -normal
-        if scan_direction is None:
-            along = pts[1] - pts[3]
-            field = "corners"
-        else:
-            along = unit_vector(scan_direction, "scan_direction")
-            field = "scan_direction"
-        along = along - (along @ normal) * normal
-        if np.linalg.norm(along) < 1e-9 * max(span, 1.0):
-            raise InputError(field, "the scanning direction is normal to the corners' plane")
-        along = along / np.linalg.norm(along)
-        across = np.cross(along, normal)
+        # r1..r4 of a ROI are only refused when they span no area (1e-9), and a tilted
+        # surface keeps the side facing process +z up (docs/design.md §3)
+        frame = corner_frame(
+            pts, _PROCESS_Z, scan_direction, collinear_ratio=1e-9, outward_min_cos=0.0
+        )
+        centre, across, along, normal = frame.centroid, frame.across, frame.along, frame.normal
         local = (pts - centre) @ np.column_stack([across, along])
         lo, hi = local.min(axis=0), local.max(axis=0)
         box_area = float(np.prod(hi - lo))

@@ -32,7 +32,7 @@ from lfd_deburr.sim.profiles import (
     trapezoidal,
 )
 from lfd_deburr.sim.runner import FORCE_COLUMNS, ForceLog, PassResult, run_pass
-from lfd_deburr.sim.scanner import Scan, plane_form_error, scan_surface, write_csv, write_ply
+from lfd_deburr.sim.scanner import Scan, plane_form_error, scan_surface
 
 __all__ = [
     "DynamicCell",
@@ -64,6 +64,4 @@ __all__ = [
     "sinusoidal",
     "straight",
     "trapezoidal",
-    "write_csv",
-    "write_ply",
 ]

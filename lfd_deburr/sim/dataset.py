@@ -13,8 +13,8 @@ import os
 from pathlib import Path
 
 from lfd_deburr.errors import InputError
+from lfd_deburr.metrology.io import write_scan
 from lfd_deburr.sim.runner import PassResult
-from lfd_deburr.sim.scanner import write_ply
 
 __all__ = ["DATASET_FORMAT", "manifest_for", "write_deflection_dataset", "STANDARD_SET"]
 
@@ -123,10 +123,10 @@ def write_deflection_dataset(
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     result.log.to_csv(folder / "forces.csv", every=log_every)
-    write_ply(result.scan, folder / "scan.ply")
+    write_scan(folder / "scan.ply", result.scan.points)
     has_pre = result.pre_scan is not None
     if has_pre:
-        write_ply(result.pre_scan, folder / "pre_scan.ply")
+        write_scan(folder / "pre_scan.ply", result.pre_scan.points)
     manifest = manifest_for(result, name, policy_params, log_every, has_pre)
     (folder / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
     return folder

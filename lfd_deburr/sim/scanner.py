@@ -8,17 +8,15 @@ header ``x,y,z``.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from lfd_deburr._validation import nonnegative_float, positive_float
 from lfd_deburr.errors import InputError
 
-__all__ = ["Scan", "scan_surface", "write_ply", "write_csv", "plane_form_error"]
+__all__ = ["Scan", "scan_surface", "plane_form_error"]
 
 
 @dataclass(frozen=True)
@@ -98,34 +96,6 @@ def scan_surface(
         Z = Z + rng.normal(0.0, sigma, size=Z.shape)
     points = np.column_stack([X.ravel(), Y.ravel(), Z.ravel()])
     return Scan(points, line_y, n_x)
-
-
-def write_ply(scan: Scan | np.ndarray, path: str | os.PathLike) -> Path:
-    """Write the points as a binary PLY through Open3D; return the path.
-
-    Parameters
-    ----------
-    scan : Scan or numpy.ndarray, shape (n, 3)
-        Points (mm).
-    path : path-like
-        Destination ``.ply`` file (its folder must exist).
-    """
-    import open3d as o3d  # heavy: only when a file is written
-
-    points = scan.points if isinstance(scan, Scan) else np.asarray(scan, dtype=float)
-    path = Path(path)
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    if not o3d.io.write_point_cloud(str(path), cloud, write_ascii=False):
-        raise OSError(f"Open3D could not write {path}")
-    return path
-
-
-def write_csv(scan: Scan | np.ndarray, path: str | os.PathLike) -> Path:
-    """Write the points as CSV with header ``x,y,z`` (mm, 6 decimals: 1 nm); return the path."""
-    points = scan.points if isinstance(scan, Scan) else np.asarray(scan, dtype=float)
-    path = Path(path)
-    np.savetxt(path, points, delimiter=",", header="x,y,z", comments="", fmt="%.6f")
-    return path
 
 
 def plane_form_error(scan: Scan, z_ref: float = 0.0, angle_ref: float = 0.0) -> dict:
