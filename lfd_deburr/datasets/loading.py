@@ -361,6 +361,8 @@ def read_dataset(
 
 
 def _read_folder(folder: Path, owned: Path | None, on_read=None) -> Dataset:
+    """Manifest, named files, their arrays, the hash: the stages of :func:`read_dataset`."""
+
     def reading(name: str) -> None:
         if on_read is not None:
             on_read(name)
@@ -368,7 +370,24 @@ def _read_folder(folder: Path, owned: Path | None, on_read=None) -> Dataset:
     root = _find_root(folder)
     reading(MANIFEST_NAME)
     manifest = read_manifest(root / MANIFEST_NAME)
-    names = manifest.file_fields()
+    files = _named_files(root, manifest.file_fields())
+    arrays = {**_read_tables(manifest, files, reading), **_read_scans(manifest, files, reading)}
+    ds = Dataset(
+        manifest,
+        root,
+        files,
+        _content_hash(manifest.model_dump(mode="json"), files),
+        owned_dir=owned,
+        **arrays,
+    )
+    if ds.forces is not None:
+        _, along, _ = ds.scan_frame()
+        _check_overlap(ds.forces, ds.scan_points, along, manifest.forces, manifest.scan)
+    return ds
+
+
+def _named_files(root: Path, names: dict[str, str]) -> dict[str, Path]:
+    """File name → path of every file the manifest names (present, inside ``root``)."""
     files: dict[str, Path] = {}
     resolved_root = root.resolve()
     for role, name in names.items():
@@ -377,51 +396,49 @@ def _read_folder(folder: Path, owned: Path | None, on_read=None) -> Dataset:
             raise InputError(
                 name, f"missing: the manifest's {role!r} names it but the dataset has no such file"
             )
-        rp = p.resolve()
-        if resolved_root not in rp.parents:  # a symlink inside a plain folder
+        if resolved_root not in p.resolve().parents:  # a symlink inside a plain folder
             raise InputError(name, "refused: resolves outside the dataset folder")
         files[name] = p
-    forces = trajectory = scan_points = pre_points = log = None
+    return files
+
+
+def _read_tables(manifest, files: dict[str, Path], reading) -> dict[str, Any]:
+    """The kind's table: ``forces``, ``trajectory`` or ``log`` (checked for unit and sign)."""
     if manifest.kind == "deflection":
-        reading(manifest.forces)
-        forces = read_table(files[manifest.forces], FORCE_REQUIRED, label=manifest.forces)
-        check_force_plausibility(forces, manifest.forces)
+        role, name, required, extra = "forces", manifest.forces, FORCE_REQUIRED, {}
     elif manifest.kind == "demonstration":
-        reading(manifest.trajectory)
-        trajectory = read_table(
-            files[manifest.trajectory], TRAJECTORY_REQUIRED, label=manifest.trajectory, min_rows=3
+        role, name, required, extra = (
+            "trajectory",
+            manifest.trajectory,
+            TRAJECTORY_REQUIRED,
+            {"min_rows": 3},
         )
-        check_force_plausibility(trajectory, manifest.trajectory)
     elif manifest.kind == "pass-log":
-        reading(manifest.log)
-        log = read_table(
-            files[manifest.log], PASS_LOG_REQUIRED, label=manifest.log, increasing=None, min_rows=1
-        )
-    if manifest.kind in ("deflection", "scan"):
-        reading(manifest.scan)
-        # a scanner's no-return points (NaN/inf) are kept in a report-only scan: the report
-        # drops and counts them (or refuses the scan when asked to be strict); training
-        # data must be finite
-        scan_points = _read_points(
+        role, name = "log", manifest.log
+        required, extra = PASS_LOG_REQUIRED, {"increasing": None, "min_rows": 1}
+    else:
+        return {}
+    reading(name)
+    table = read_table(files[name], required, label=name, **extra)
+    if role != "log":
+        check_force_plausibility(table, name)
+    return {role: table}
+
+
+def _read_scans(manifest, files: dict[str, Path], reading) -> dict[str, Any]:
+    """``scan_points`` (and ``pre_scan_points``) of a deflection or scan dataset."""
+    if manifest.kind not in ("deflection", "scan"):
+        return {}
+    reading(manifest.scan)
+    # a scanner's no-return points (NaN/inf) are kept in a report-only scan: the report
+    # drops and counts them (or refuses the scan when asked to be strict); training
+    # data must be finite
+    out = {
+        "scan_points": _read_points(
             files[manifest.scan], manifest.scan, allow_nonfinite=manifest.kind == "scan"
         )
-        if manifest.pre_scan:
-            reading(manifest.pre_scan)
-            pre_points = _read_points(files[manifest.pre_scan], manifest.pre_scan)
-    manifest_data = manifest.model_dump(mode="json")
-    ds = Dataset(
-        manifest,
-        root,
-        files,
-        _content_hash(manifest_data, files),
-        forces=forces,
-        trajectory=trajectory,
-        scan_points=scan_points,
-        pre_scan_points=pre_points,
-        owned_dir=owned,
-        log=log,
-    )
-    if forces is not None:
-        _, along, _ = ds.scan_frame()
-        _check_overlap(forces, scan_points, along, manifest.forces, manifest.scan)
-    return ds
+    }
+    if manifest.pre_scan:
+        reading(manifest.pre_scan)
+        out["pre_scan_points"] = _read_points(files[manifest.pre_scan], manifest.pre_scan)
+    return out

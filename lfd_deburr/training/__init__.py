@@ -1,4 +1,4 @@
-"""Training: dataset schemas and loaders, force/scan alignment, fitting, model artifacts.
+"""Training: force/scan alignment, fitting, model artifacts (datasets: :mod:`lfd_deburr.datasets`).
 
     from lfd_deburr.training import read_dataset, train, TrainConfig
     artifact = train(["data/samples/ramp-450", "data/samples/straight-450"], TrainConfig())
