@@ -18,6 +18,7 @@ from fastapi import Request
 from python_multipart.exceptions import FormParserError
 from python_multipart.multipart import MultipartParser, parse_options_header
 
+from lfd_deburr.datasets.bundle import member_problem
 from service.problems import Problem
 
 __all__ = ["UploadedPart", "Upload", "receive_multipart", "safe_relative_name"]
@@ -56,7 +57,8 @@ def safe_relative_name(name: str, field_name: str) -> str:
     if not name or not _NAME_OK.match(name):
         raise Problem(422, f"bad file name {name!r}", field_name)
     parts = PurePosixPath(name).parts
-    if name.startswith("/") or any(p in ("..", ".") for p in parts) or not parts:
+    # the path rules of zip members (absolute, '..', backslash), and no '.' parts
+    if member_problem(name) or "." in parts or not parts:
         raise Problem(
             422, f"refused file name {name!r}: absolute or escapes the folder", field_name
         )
