@@ -10,8 +10,10 @@ anything is allocated for it, and read with bounded memory:
   only what numpy cannot (list properties before the vertices, compressed PCD), and only
   after the same header checks: its PLY reader aborts the process on a header line over
   1,024 characters and pads a short body with garbage.
-- XYZ, XYZN, XYZRGB, PTS and CSV are parsed line by line (a line at most
-  :data:`MAX_LINE_CHARS`), a bad value named by its line; NPY by numpy (never with pickle).
+- XYZ, XYZN, XYZRGB and PTS are parsed line by line (a line at most
+  :data:`~lfd_deburr.datasets.text.MAX_LINE_CHARS`), a bad value named by its line; CSV
+  by the project's one table reader (:func:`lfd_deburr.datasets.read_table`, errors
+  ``"<file>:row R:<column>"``); NPY by numpy (never with pickle).
 
 Every failure is an :class:`~lfd_deburr.errors.InputError` naming the file.
 """
