@@ -132,3 +132,29 @@ def test_voxel_down_sampling_reduces_density():
     assert np.allclose(down[:, 2], 0.0)
     with pytest.raises(InputError, match="voxel_size"):
         voxel_down_sample(pts, -1)
+
+
+def test_one_corner_frame_for_roi_and_calibration_with_its_tolerance():
+    """ROI and calibration frame share corner_frame: same axes; the collinearity tolerance
+    is the callers' parameter (calibration refuses 1e-3, the ROI only no area at all)."""
+    from calibration.frame import workpiece_frame
+    from lfd_deburr.metrology.preprocess import corner_frame
+
+    corners, along, across, _ = rectangle(25)
+    roi = RegionOfInterest.from_corners(corners)
+    frame = workpiece_frame(corners)
+    np.testing.assert_allclose(
+        frame.rotation, np.column_stack([across, along, [0, 0, 1]]), atol=1e-12
+    )
+    np.testing.assert_allclose(
+        np.column_stack([roi.across, roi.along, roi.normal]), frame.rotation, atol=1e-12
+    )
+    thin = np.array([[0.02, 0.0, 0.0], [0.0, 40.0, 0.0], [0.02, 40.0, 0.0], [0.0, 0.0, 0.0]])
+    with pytest.raises(InputError, match="collinear"):
+        corner_frame(thin)  # 0.02 mm across 40 mm: below the default ratio 1e-3
+    with pytest.raises(InputError, match="collinear"):
+        workpiece_frame(thin)
+    np.testing.assert_allclose(corner_frame(thin, collinear_ratio=1e-9).along, [0, 1, 0], atol=1e-3)
+    assert RegionOfInterest.from_corners(thin).width == pytest.approx(0.02)
+    with pytest.raises(InputError, match="outward side"):
+        corner_frame(corners, outward=(1.0, 0.0, 0.0))  # in the plane z = 0
