@@ -57,8 +57,8 @@ while True:
 
 
 def _model(path: Path) -> Path:
+    from lfd_deburr.control import build_artifact
     from lfd_deburr.force_models import RBFForceModel
-    from lfd_deburr.training import build_artifact
 
     rng = np.random.default_rng(0)
     fn = rng.uniform(3.0, 30.0, 300)

@@ -22,9 +22,8 @@ import time
 
 import numpy as np
 
-from lfd_deburr.control import Measurement, load_policy
+from lfd_deburr.control import Measurement, build_artifact, load_policy
 from lfd_deburr.force_models import RBFForceModel
-from lfd_deburr.training import build_artifact
 
 TARGET_MEDIAN_US = 5.0
 DT = 0.004

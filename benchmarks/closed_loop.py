@@ -22,11 +22,10 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from lfd_deburr.control import make_policy
+from lfd_deburr.control import CompensationModel, make_policy
 from lfd_deburr.reports.thesis import thesis_figures
 from lfd_deburr.sim import IdealCompensator, SimConfig
 from lfd_deburr.sim.experiment import PROCESSES, WORKPIECES, run_experiment, summarise_runs
-from lfd_deburr.training import CompensationModel
 from lfd_deburr.training.datasets import read_dataset
 from lfd_deburr.training.fitting import train
 

@@ -1,6 +1,6 @@
 """``lfd-deburr serve`` and ``lfd-deburr keys``: run the service, manage API keys.
 
-Registered on the root command by :mod:`lfd_deburr.cli` (inside a function: only the app
+Registered on the root command by :mod:`lfd_app.cli` (inside a function: only the app
 layer imports the service). Both honour ``LFD_DATABASE_URL`` and ``LFD_ADMIN_KEY``.
 """
 

@@ -26,8 +26,8 @@ def free_udp_port() -> int:
 
 def write_model(path: Path, calibration_hash: str | None) -> Path:
     """A DMP-AL artifact fitted to the simulator's own deflection law (K_z 290, c_θ 0.01)."""
+    from lfd_deburr.control import build_artifact
     from lfd_deburr.force_models import RBFForceModel
-    from lfd_deburr.training import build_artifact
 
     rng = np.random.default_rng(0)
     fn = rng.uniform(3.0, 30.0, 300)

@@ -146,7 +146,7 @@ class ProcessServer:
             [
                 sys.executable,
                 "-c",
-                "from lfd_deburr.cli import main; main()",
+                "from lfd_app.cli import main; main()",
                 "serve",
                 "--host",
                 "127.0.0.1",

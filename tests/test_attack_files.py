@@ -504,7 +504,7 @@ def test_cli_report_refuses_a_truncated_scan(tmp_path):
         [
             sys.executable,
             "-c",
-            "from lfd_deburr.cli import main; main()",
+            "from lfd_app.cli import main; main()",
             "report",
             str(scan),
             "--out",

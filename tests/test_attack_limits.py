@@ -13,11 +13,13 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from lfd_deburr.control import (
+    CompensationModel,
     Correction,
     Flag,
     Limits,
     Measurement,
     Policy,
+    build_artifact,
     make_policy,
     policy_names,
 )
@@ -27,7 +29,6 @@ from lfd_deburr.errors import InputError
 from lfd_deburr.force_models import RBFForceModel
 from lfd_deburr.sim.demonstrator import demonstration_set
 from lfd_deburr.skills import SkillDMP, SkillPolicy
-from lfd_deburr.training import CompensationModel, build_artifact
 
 DT = 0.004
 EPS = 1e-12

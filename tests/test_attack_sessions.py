@@ -20,8 +20,8 @@ from service_support import auth, make_key, serve_for_module
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
+from lfd_deburr.control import build_artifact
 from lfd_deburr.force_models import RBFForceModel
-from lfd_deburr.training import build_artifact
 
 DT = 0.004
 

@@ -11,20 +11,21 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from lfd_deburr.cli import app
+from lfd_app.cli import app
 from lfd_deburr.control import (
     DeflectionCompensator,
     Flag,
     Limits,
     Measurement,
+    build_artifact,
     load_policy,
     make_policy,
+    read_artifact,
 )
 from lfd_deburr.errors import InputError
 from lfd_deburr.force_models import BayesForceModel, ForceTable, MLPForceModel, RBFForceModel
 from lfd_deburr.sim import SimConfig, make_profile, run_pass
 from lfd_deburr.sim.dataset import write_deflection_dataset
-from lfd_deburr.training import build_artifact, read_artifact
 from lfd_deburr.training.fitting import train
 
 DT = 0.004

@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 from calibration.ft import STANDARD_GRAVITY
 from calibration.profile import default_profile, load_profile, save_profile
 from calibration.tool import tilt_rotation
-from lfd_deburr.cli import app
+from lfd_app.cli import app
 
 runner = CliRunner()
 

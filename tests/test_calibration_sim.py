@@ -28,9 +28,9 @@ def test_profile_sets_the_cell_geometry():
 
 def truth_model(cfg):
     """Deflection/deviation models fitted on a short ramp run's true tool deflection."""
+    from lfd_deburr.control import CompensationModel, build_artifact
     from lfd_deburr.force_models import RBFForceModel
     from lfd_deburr.sim import ramped
-    from lfd_deburr.training import CompensationModel, build_artifact
 
     log = run_pass(ramped(0.6, length=15.0), None, cfg, seed=1, scan=False).log
     on = log.fn > 1.0

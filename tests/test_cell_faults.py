@@ -39,7 +39,7 @@ CONFIG = SimConfig(tool_offset_x=40.0, lead_in=0.2)
 
 
 def _frame(files):
-    from lfd_deburr.cell.cli import _cell_file, _frame
+    from lfd_app.cell import _cell_file, _frame
 
     return _frame(_cell_file(files["cell"]), files["profile"])
 

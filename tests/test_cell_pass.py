@@ -37,7 +37,7 @@ METRICS = ("linear_mean", "linear_std", "linear_rms", "angle_mean", "angle_std",
 
 
 def _frame(files):
-    from lfd_deburr.cell.cli import _cell_file, _frame
+    from lfd_app.cell import _cell_file, _frame
 
     return _frame(_cell_file(files["cell"]), files["profile"])
 

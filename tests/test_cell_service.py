@@ -75,7 +75,7 @@ def test_artifact_fetched_once_checked_and_cached(service, tmp_path):
 def test_bridge_with_the_service_runs_a_pass_and_hands_over_its_log(service, tmp_path):
     (tmp_path / "cell").mkdir()
     files = write_cell(tmp_path / "cell", tool_offset=(0.0, 0.0), yaw_deg=0.0)
-    from lfd_deburr.cell.cli import _cell_file, _frame
+    from lfd_app.cell import _cell_file, _frame
 
     cell = FakeCell(
         "rsi",

@@ -9,21 +9,23 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from lfd_deburr.control import (
+    CompensationModel,
     DeflectionCompensator,
     Flag,
     Limits,
     Measurement,
     NullPolicy,
+    build_artifact,
     first_order_step,
     flag_names,
     load_policy,
     make_policy,
     policy_names,
+    read_artifact,
     tip_compensation,
 )
 from lfd_deburr.errors import InputError
 from lfd_deburr.force_models import BayesForceModel, ForceTable, RBFForceModel
-from lfd_deburr.training import CompensationModel, build_artifact, read_artifact
 
 K_Z, C_THETA = 290.0, 0.01  # N/mm and deg/N: the simulator's default cell
 DT = 0.004

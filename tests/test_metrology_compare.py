@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from lfd_deburr.cli import app
+from lfd_app.cli import app
 from lfd_deburr.errors import InputError
 from lfd_deburr.metrology import write_scan
 from lfd_deburr.metrology.compare import material_removed

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from lfd_deburr.cli import app
+from lfd_app.cli import app
 from lfd_deburr.errors import InputError
 from lfd_deburr.metrology import write_scan
 from lfd_deburr.reports import AnalysisConfig, build_report

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from lfd_deburr.cli import app
+from lfd_app.cli import app
+from lfd_app.report import parse_corners, parse_reference
 from lfd_deburr.metrology import write_scan
-from lfd_deburr.reports.cli import parse_corners, parse_reference
 
 runner = CliRunner()
 
@@ -199,7 +199,7 @@ HEAVY = ("sklearn", "scipy", "open3d", "matplotlib", "service", "calibration", "
 @pytest.mark.parametrize("argv", [["--help"], ["report", "--help"]])
 def test_help_imports_no_heavy_library(argv):
     code = (
-        f"import sys\nfrom lfd_deburr.cli import app\ntry:\n    app({argv!r})\nexcept SystemExit:\n"
+        f"import sys\nfrom lfd_app.cli import app\ntry:\n    app({argv!r})\nexcept SystemExit:\n"
         f"    pass\nprint(sorted({{m.split('.')[0] for m in sys.modules}} & set({HEAVY!r})))"
     )
     out = subprocess.run(
@@ -226,7 +226,7 @@ def test_help_imports_no_heavy_library(argv):
 
 
 def test_lazy_short_help_is_the_commands_own():
-    from lfd_deburr.cli import LAZY_COMMANDS, load_command
+    from lfd_app.cli import LAZY_COMMANDS, load_command
 
     for name, (_, _, _, short) in LAZY_COMMANDS.items():
         cmd = load_command(name)

@@ -26,7 +26,7 @@ from service_support import (
 from websockets.sync.client import connect
 
 from lfd_deburr.control import Limits, Measurement, flag_names, tip_compensation
-from lfd_deburr.training.artifact import CompensationModel
+from lfd_deburr.control.artifact import CompensationModel
 from service.routers.sessions import StepFastLane
 
 DT = 0.004

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from lfd_deburr.cli import app
+from lfd_app.cli import app
 from lfd_deburr.sim import SimConfig, plane_form_error, run_pass, scan_surface, straight
 from lfd_deburr.sim.dataset import STANDARD_SET, write_deflection_dataset
 from lfd_deburr.sim.scanner import write_csv, write_ply

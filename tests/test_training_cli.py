@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from lfd_deburr.cli import app
+from lfd_app.cli import app
 from lfd_deburr.control import Measurement, load_policy
 
 SAMPLES = Path(__file__).resolve().parents[1] / "data" / "samples"

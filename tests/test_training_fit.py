@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from lfd_deburr.control import Limits, Measurement, load_policy
+from lfd_deburr.control.artifact import CompensationModel
 from lfd_deburr.errors import InputError
 from lfd_deburr.sim import make_profile, run_pass
 from lfd_deburr.sim.dataset import write_deflection_dataset
 from lfd_deburr.training.alignment import align_dataset
-from lfd_deburr.training.artifact import CompensationModel
 from lfd_deburr.training.datasets import read_dataset
 from lfd_deburr.training.fitting import TrainConfig, replay_rmse, train
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from lfd_deburr.control.artifact import CompensationModel
 from lfd_deburr.control.base import NullPolicy, Policy
 from lfd_deburr.control.baselines import BASELINES
 from lfd_deburr.control.limits import Limits
@@ -95,8 +96,6 @@ def load_policy(
     >>> policy = load_policy("model.json", policy="dmp-al", dt=0.004)   # doctest: +SKIP
     >>> c = policy.step(Measurement(t=0.004, fn=20.0, ft=7.0))           # doctest: +SKIP
     """
-    from lfd_deburr.training.artifact import CompensationModel
-
     if policy not in MODEL_POLICIES:
         return make_policy(policy, dt=dt, limits=limits, beyond_range=beyond_range)
     return make_policy(

@@ -17,11 +17,11 @@ from typing import Any
 
 import numpy as np
 
+from lfd_deburr.control.artifact import calibration_ref
 from lfd_deburr.errors import InputError
 from lfd_deburr.skills.demonstration import as_demonstration
 from lfd_deburr.skills.policy import SkillPolicy
 from lfd_deburr.skills.skill import SYSTEMS, SkillDMP, config_from
-from lfd_deburr.training.artifact import calibration_ref
 
 __all__ = ["train_skill", "load_skill", "holdout_metrics", "select_coupling"]
 
@@ -119,7 +119,7 @@ def train_skill(
         ``done``, fraction of the whole job in [0, 1].
     calibration : dict, optional
         ``{"hash", "cell_name"}`` of the cell's calibration profile, recorded in
-        ``training`` (see :func:`lfd_deburr.training.artifact.calibration_ref`).
+        ``training`` (see :func:`lfd_deburr.control.artifact.calibration_ref`).
 
     Returns
     -------

@@ -322,7 +322,7 @@ def fit_models(
 
 
 def _candidate(fit: FitResult, tau_z: float, tau_v: float, config: TrainConfig) -> dict:
-    from lfd_deburr.training.artifact import build_artifact
+    from lfd_deburr.control.artifact import build_artifact
 
     return build_artifact(
         fit.z.model,
@@ -507,7 +507,7 @@ def replay_rmse(
         Pooled RMSE of z0 − δ (mm) and v − θ (deg).
     """
     from lfd_deburr.control import Limits, Measurement
-    from lfd_deburr.training.artifact import CompensationModel
+    from lfd_deburr.control.artifact import CompensationModel
 
     model = CompensationModel.load(artifact)
     if angular is None:
@@ -660,7 +660,7 @@ def _train_loaded(
     t0: float,
     calibration: dict | None = None,
 ) -> dict[str, Any]:
-    from lfd_deburr.training.artifact import build_artifact, calibration_ref
+    from lfd_deburr.control.artifact import build_artifact, calibration_ref
 
     n_ds = len(loaded)
 

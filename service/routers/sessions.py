@@ -86,7 +86,7 @@ def _loaded_model(state, row: ModelRow):
 
                 model = SkillDMP.from_dict(artifact)
             else:
-                from lfd_deburr.training.artifact import CompensationModel
+                from lfd_deburr.control.artifact import CompensationModel
 
                 model = CompensationModel.load(artifact)
             state.models[row.id] = model

@@ -1,9 +1,10 @@
 """The ``lfd-deburr`` command.
 
-Each sub-command lives beside the code it drives (``lfd_deburr/<part>/cli.py`` or here when
-it is small) and is registered on :data:`app` below, by module name: a sub-command's module
-(and whatever it pulls in: scikit-learn, SciPy, Open3D, the service) is imported only when
-that sub-command runs or prints its own help, so ``lfd-deburr --help`` starts at once.
+Each sub-command lives in a module of this package (``lfd_app/<command>.py``), in the
+service's or calibration's own ``cli`` module, or here when it is small, and is registered on
+:data:`app` below by module name: a sub-command's module (and whatever it pulls in:
+scikit-learn, SciPy, Open3D, the service) is imported only when that sub-command runs or
+prints its own help, so ``lfd-deburr --help`` starts at once.
 """
 
 from __future__ import annotations
@@ -20,43 +21,43 @@ from typer.core import TyperGroup
 #: keeps it equal to the command's own.
 LAZY_COMMANDS = {
     "simulate": (
-        "lfd_deburr.sim.cli",
+        "lfd_app.simulate",
         "simulate",
         "command",
         "Machine a profile in the simulated cell and write a deflection dataset folder.",
     ),
     "report": (
-        "lfd_deburr.reports.cli",
+        "lfd_app.report",
         "report",
         "command",
         "Form-error report of labelled scans: report.html, report.json, report.csv (mm, deg).",
     ),
     "train": (
-        "lfd_deburr.training.cli",
+        "lfd_app.train",
         "train",
         "command",
         "Train DMP-L/DMP-AL compensation models from deflection datasets (docs/design.md §4.4–4.5).",
     ),
     "inspect": (
-        "lfd_deburr.training.cli",
+        "lfd_app.train",
         "inspect",
         "command",
         "Print a model artifact's summary; optionally plot its curves (thesis Figs. 7.1/7.2).",
     ),
     "bridge": (
-        "lfd_deburr.cell.cli",
+        "lfd_app.cell",
         "bridge",
         "command",
         "Bridge a robot controller (KUKA RSI, ABB EGM) and an F/T sensor to a policy.",
     ),
     "cell-sim": (
-        "lfd_deburr.cell.cli",
+        "lfd_app.cell",
         "cell_sim",
         "command",
         "Run the simulated plant as a fake controller + fake F/T sensor over loopback UDP.",
     ),
-    # `serve`, `keys` and `calibrate` live in the service and calibration packages, which
-    # sit above the library (docs/design.md §6): named here, imported only when run.
+    # `serve`, `keys` and `calibrate` live in the service and calibration packages
+    # (docs/design.md §6): named here, imported only when run.
     "serve": (
         "service.cli",
         "serve",
@@ -160,7 +161,7 @@ def demo(
     ),
 ) -> None:
     """The end-to-end demo: service, uploads, training, WebSocket sessions, batch reports."""
-    # App layer: the demo drives the service, which the library proper never imports.
+    # The demo drives the service: imported here, when it runs, to keep --help light.
     from lfd_deburr.sim.experiment import PROCESSES, WORKPIECES
     from service.demo import run_demo
 

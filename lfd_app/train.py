@@ -231,7 +231,7 @@ def plot_artifact(artifact: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from lfd_deburr.training.artifact import CompensationModel
+    from lfd_deburr.control.artifact import CompensationModel
 
     model = CompensationModel.load(artifact)
     pairs = artifact.get("training", {}).get("pairs") or {}
@@ -308,7 +308,7 @@ def inspect(
     from rich.console import Console
     from rich.table import Table
 
-    from lfd_deburr.training.artifact import read_artifact
+    from lfd_deburr.control.artifact import read_artifact
 
     err = Console(stderr=True)
     console = Console()

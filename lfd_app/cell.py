@@ -236,7 +236,7 @@ def bridge(
         if policy in ("dmp-l", "dmp-al"):
             if model is None:
                 raise InputError("--model", f"policy {policy!r} needs a model artifact")
-            from lfd_deburr.training.artifact import read_artifact
+            from lfd_deburr.control.artifact import read_artifact
 
             art = read_artifact(model)
             model_hash = (art.training.get("calibration") or {}).get("hash")
@@ -369,8 +369,8 @@ def cell_sim(
     out: Path | None = typer.Option(None, help="Write the pass as a deflection dataset."),
 ) -> None:
     """Run the simulated plant as a fake controller + fake F/T sensor over loopback UDP."""
+    from lfd_app.simulate import parse_assignments
     from lfd_deburr.cell.sim import FakeCell
-    from lfd_deburr.sim.cli import parse_assignments
     from lfd_deburr.sim.config import SimConfig
     from lfd_deburr.sim.profiles import make_profile
     from lfd_deburr.sim.scanner import plane_form_error

@@ -25,6 +25,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from lfd_deburr import __version__
+from lfd_deburr.control.compensator import DeflectionCompensator
 from lfd_deburr.errors import InputError
 from lfd_deburr.force_models.base import ForceModel
 from lfd_deburr.force_models.codec import model_from_dict, model_to_dict
@@ -231,8 +232,6 @@ class CompensationModel:
         ``beyond_range`` overrides the artifact's rule (``"hold"`` or ``"extrapolate"``)
         between the top of the training force range and the force limit.
         """
-        from lfd_deburr.control.compensator import DeflectionCompensator
-
         if name not in ("dmp-l", "dmp-al"):
             raise InputError("policy", f"a model drives 'dmp-l' or 'dmp-al', got {name!r}")
         angular = name == "dmp-al"
