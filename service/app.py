@@ -111,9 +111,12 @@ def create_app(settings: Settings) -> FastAPI:
         redoc_url=None,
     )
     from service.edge import RequestEdge
-    from service.routers.sessions import StepFastLane
+    from service.fastlane import StepFastLane, route_of
+    from service.routers.sessions import router as session_router
+    from service.routers.sessions import step
 
-    app.add_middleware(StepFastLane)
+    if settings.step_fast_lane:
+        app.add_middleware(StepFastLane, route=route_of(session_router, step))
     # added last, so it runs first: body limits and upload auth before anything reads a body
     app.add_middleware(RequestEdge, settings=settings)
     app.state.lfd = state

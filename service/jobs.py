@@ -533,6 +533,19 @@ def _ready() -> int:
     return os.getpid()
 
 
+def pool_workers(pool: ProcessPoolExecutor | None) -> list:
+    """The worker processes (``multiprocessing.Process``) of ``pool``; [] for None or once
+    it is shut down.
+
+    The executor has no public list of them (nor, before Python 3.14, a way to terminate
+    them); CPython keeps them in ``_processes`` (pid → Process, None after shut-down). This
+    is the one place that reads it; ``tests/test_service_pins.py`` pins the behaviour.
+    """
+    if pool is None:
+        return []
+    return list((pool._processes or {}).values())
+
+
 #: what :func:`_warm_up` imports (Open3D, scikit-learn, SciPy come with them)
 _HEAVY = ("lfd_deburr.reports", "lfd_deburr.reports.analysis", "lfd_deburr.training.datasets")
 
@@ -681,8 +694,7 @@ class JobPool:
         names = [name] if name else list(self._pools)
         out = []
         for n in names:
-            pool = self._pools.get(n)
-            out += list(getattr(pool, "_processes", {}).values()) if pool else []
+            out += pool_workers(self._pools.get(n))
         return out
 
     def worker_pids(self, kind: str | None = None) -> list[int]:
@@ -930,7 +942,7 @@ class JobPool:
         # executor has no public way to), then let the executor tidy up.
         processes = []
         for pool in pools:
-            processes += list(getattr(pool, "_processes", {}).values())
+            processes += pool_workers(pool)
             pool.shutdown(wait=False, cancel_futures=True)
         for process in processes:
             if process.is_alive():

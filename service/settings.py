@@ -89,6 +89,10 @@ class Settings:
     step_time_window_s : float
         A step whose ``t`` is more than this (s) after the session's last cycle is refused
         (422 naming ``t``); the session is unchanged.
+    step_fast_lane : bool
+        Answer plain successful HTTP steps before FastAPI's routing
+        (:class:`service.fastlane.StepFastLane`, the same answers in a tenth of the time);
+        False sends every step through the route.
     max_body_bytes : int
         Largest request body (bytes) of every route but the uploads (which have
         ``max_upload_bytes``); larger → 413 before it is read.
@@ -154,6 +158,7 @@ class Settings:
     # -- correction sessions: quotas and clocks
     max_sessions_per_key: int = 8
     step_time_window_s: float = 60.0
+    step_fast_lane: bool = True
     # -- the HTTP edge: body caps and slow clients
     max_body_bytes: int = 64 * 1024
     body_timeout_s: float = 10.0

@@ -239,3 +239,38 @@ def serve_for_module(database: str, tmp_path_factory, prefix: str, **settings):
         srv.stop()
         if schema:
             drop_schema(schema)
+
+
+def register_model(srv: ThreadServer, model_id: str) -> str:
+    """A ready compensation model ``model_id`` in ``srv``'s own store (what a finished
+    training job leaves: the JSON artifact as a blob and a ``ready`` row), fitted in a few
+    ms to a linear δ(fn) and θ(fn) with noise."""
+    import json
+
+    import numpy as np
+
+    from lfd_deburr.control import build_artifact
+    from lfd_deburr.force_models import RBFForceModel
+    from service.storage.models import ModelRow
+
+    rng = np.random.default_rng(0)
+    fn = rng.uniform(3.0, 30.0, 300)
+    deflection = RBFForceModel().fit(fn[:, None], fn / 290.0 + rng.normal(0, 0.002, 300))
+    deviation = RBFForceModel().fit(fn[:, None], 0.01 * fn + rng.normal(0, 0.005, 300))
+    artifact = build_artifact(deflection, tau_z=0.05, deviation=deviation, tau_v=0.08)
+    state = srv.app.state.lfd
+    sha = state.blobs.put_bytes(json.dumps(artifact, sort_keys=True).encode())
+    with state.db() as db:
+        db.add(
+            ModelRow(
+                id=model_id,
+                name=model_id,
+                dataset_ids=[],
+                config={},
+                status="ready",
+                artifact_sha256=sha,
+                progress=1.0,
+            )
+        )
+        db.commit()
+    return model_id

@@ -14,14 +14,10 @@ import math
 import time
 
 import httpx
-import numpy as np
 import pytest
-from service_support import auth, make_key, serve_for_module
+from service_support import auth, make_key, register_model, serve_for_module
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
-
-from lfd_deburr.control import build_artifact
-from lfd_deburr.force_models import RBFForceModel
 
 DT = 0.004
 
@@ -39,36 +35,8 @@ def server(request, tmp_path_factory):
         job_warm_up=False,
     ):
         srv.controller = make_key(srv.base, "controller", srv.data_dir, srv.database_url)
-        srv.model_id = _register_model(srv)
+        srv.model_id = register_model(srv, "md_attack")
         yield srv
-
-
-def _register_model(srv) -> str:
-    """A ready compensation model in the server's own store (what a finished training job
-    leaves: the JSON artifact as a blob and a ``ready`` row)."""
-    from service.storage.models import ModelRow
-
-    rng = np.random.default_rng(0)
-    fn = rng.uniform(3.0, 30.0, 300)
-    deflection = RBFForceModel().fit(fn[:, None], fn / 290.0 + rng.normal(0, 0.002, 300))
-    deviation = RBFForceModel().fit(fn[:, None], 0.01 * fn + rng.normal(0, 0.005, 300))
-    artifact = build_artifact(deflection, tau_z=0.05, deviation=deviation, tau_v=0.08)
-    state = srv.app.state.lfd
-    sha = state.blobs.put_bytes(json.dumps(artifact, sort_keys=True).encode())
-    with state.db() as db:
-        db.add(
-            ModelRow(
-                id="md_attack",
-                name="attack",
-                dataset_ids=[],
-                config={},
-                status="ready",
-                artifact_sha256=sha,
-                progress=1.0,
-            )
-        )
-        db.commit()
-    return "md_attack"
 
 
 @pytest.fixture()

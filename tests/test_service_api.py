@@ -27,7 +27,7 @@ from websockets.sync.client import connect
 
 from lfd_deburr.control import Limits, Measurement, flag_names, tip_compensation
 from lfd_deburr.control.artifact import CompensationModel
-from service.routers.sessions import StepFastLane
+from service.fastlane import StepFastLane
 
 DT = 0.004
 

@@ -6,8 +6,9 @@ model) answers the next reference ``{seq, p, dc, p_rate, dc_rate, flags}``.
 
 The step routes are the per-cycle path: no database, no disk, no thread hop. The caller's
 key is checked by comparing its sha256 with the one that opened the session. Over HTTP,
-:class:`StepFastLane` answers the plain successful steps before FastAPI's routing and
-dependency machinery (most of an HTTP step's server time); the route answers the rest.
+:class:`service.fastlane.StepFastLane` answers the plain successful steps before FastAPI's
+routing and dependency machinery (most of an HTTP step's server time); the route answers the
+rest, and the stream loop reads its messages through :func:`service.fastlane.asgi_channel`.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from lfd_deburr.control import Limits, make_policy, policy_names
 from lfd_deburr.control.factory import MODEL_POLICIES
 from lfd_deburr.errors import InputError
 from service.auth import Principal, authenticate, bearer_key, hash_key, require
+from service.fastlane import asgi_channel
 from service.problems import Problem, problem_response
 from service.routers._common import get_or_404, iso
 from service.routers.paging import CURSOR, LIMIT, page
@@ -328,98 +330,6 @@ async def step(request: Request, session: LiveSession = Depends(owned_session)) 
     return Response(text, media_type=_JSON)
 
 
-class StepFastLane:
-    """ASGI middleware: answers a well-formed ``POST /v1/sessions/{id}/step`` of an open
-    session's own key itself, in a few tens of µs instead of FastAPI's few hundred.
-
-    It is the per-cycle path's shortcut, not a second implementation: the answer is the
-    same :meth:`LiveSession.handle`, and everything that is not a plain success — no or a
-    wrong key, an unknown session, a body that :meth:`~LiveSession.handle` refuses, a
-    body over :attr:`MAX_BODY` bytes — goes on, body and all, to the :func:`step` route,
-    which answers it as documented. (A refused message changes no session state, so the
-    route reading it again gives the same 422.)
-    """
-
-    #: larger step bodies (never a real one) are left to the route
-    MAX_BODY = 64 * 1024
-    _PREFIX = "/v1/sessions/"
-    _SUFFIX = "/step"
-    _HEADERS = [(b"content-type", b"application/json")]
-
-    def __init__(self, app):
-        self.app = app
-
-    async def __call__(self, scope, receive, send) -> None:
-        if scope["type"] != "http" or scope["method"] != "POST":
-            return await self.app(scope, receive, send)
-        path = scope["path"]
-        session_id = path[len(self._PREFIX) : -len(self._SUFFIX)]
-        if (
-            not path.startswith(self._PREFIX)
-            or not path.endswith(self._SUFFIX)
-            or not session_id
-            or "/" in session_id
-        ):
-            return await self.app(scope, receive, send)
-        session = None
-        for name, value in scope["headers"]:
-            if name == b"authorization":
-                key = bearer_key(value.decode("latin-1"))
-                if key is not None:
-                    session = scope["app"].state.lfd.sessions.owned(session_id, hash_key(key))
-                break
-        if (
-            session is None
-            or session.streaming
-            or session.key_hash in scope["app"].state.keys.revoked
-        ):  # the route: 401
-            return await self.app(scope, receive, send)
-        chunks = []
-        size = 0
-        more = True
-        while more:
-            message = await receive()
-            if message["type"] != "http.request":  # the client went away
-                return
-            chunk = message.get("body", b"")
-            chunks.append(chunk)
-            size += len(chunk)
-            more = message.get("more_body", False)
-            if size > self.MAX_BODY:
-                break
-        body = b"".join(chunks)
-        if not more:
-            try:
-                answer = session.handle(body).encode()
-            except StepError:
-                answer = None
-            if answer is not None:
-                await send(
-                    {
-                        "type": "http.response.start",
-                        "status": 200,
-                        "headers": [*self._HEADERS, (b"content-length", str(len(answer)).encode())],
-                    }
-                )
-                await send({"type": "http.response.body", "body": answer})
-                return
-        await self.app(scope, _replay(body, more, receive), send)
-
-
-def _replay(body: bytes, more: bool, receive):
-    """An ASGI ``receive`` that gives ``body`` (already read) first, then the rest."""
-    sent = False
-
-    async def replay():
-        nonlocal sent
-        if not sent:
-            sent = True
-            return {"type": "http.request", "body": body, "more_body": more}
-        return await receive()
-
-    return replay
-
-
 @router.get("/v1/sessions", response_model=SessionList, summary="List sessions")
 def list_sessions(
     request: Request,
@@ -605,8 +515,7 @@ async def _drive(
     # The raw ASGI callables: Starlette's wrappers re-check the connection state on every
     # message, which the per-cycle path pays 1 kHz × sessions times; this loop keeps the
     # state itself (it returns on disconnect and after any close).
-    receive = websocket._receive
-    send = websocket._send
+    receive, send = asgi_channel(websocket)
     handle = session.handle
     # the revoked keys' hashes, kept in memory by the key ring: a set lookup per message,
     # no database query (a revocation by another process arrives within key_refresh_s)
