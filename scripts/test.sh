@@ -1,6 +1,19 @@
 #!/usr/bin/env bash
-# Quick-start command 2: set up what is missing (test extras included), then run the whole suite.
+# Quick-start command 2: set up what is missing (test extras included), check lint, format,
+# import contracts and types, then run the whole suite. Any failing step fails the script.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh --test
+step() { printf '\033[1m[test]\033[0m %s\n' "$*" >&2; }
+# this checkout first on the path, so the checks read these files
+export PYTHONPATH="$PWD${PYTHONPATH:+:$PYTHONPATH}"
+step "ruff check"
+.venv/bin/ruff check .
+step "ruff format --check"
+.venv/bin/ruff format --check .
+step "lint-imports (import contracts, pyproject.toml [tool.importlinter])"
+.venv/bin/lint-imports --no-logo
+step "mypy (strict: lfd_deburr.dmp, force_models, control)"
+.venv/bin/mypy
+step "pytest"
 exec .venv/bin/python -m pytest "$@"

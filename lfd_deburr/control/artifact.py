@@ -19,13 +19,15 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Final, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from lfd_deburr import __version__
 from lfd_deburr.control.compensator import DeflectionCompensator
+from lfd_deburr.control.limits import Limits
 from lfd_deburr.errors import InputError
 from lfd_deburr.force_models.base import ForceModel
 from lfd_deburr.force_models.codec import model_from_dict, model_to_dict
@@ -42,7 +44,9 @@ __all__ = [
     "read_artifact",
 ]
 
-ARTIFACT_FORMAT = "lfd-deburr/model@1"
+ARTIFACT_FORMAT: Final = "lfd-deburr/model@1"
+#: a model's (deflection, deviation) tables; deviation None without the angular term
+TablePair = tuple[ForceTable, ForceTable | None]
 
 
 class CompensatorSpec(BaseModel):
@@ -87,13 +91,13 @@ class ModelArtifact(BaseModel):
 
     @field_validator("deflection", "deviation")
     @classmethod
-    def _decodable(cls, spec):
+    def _decodable(cls, spec: CompensatorSpec | None) -> CompensatorSpec | None:
         if spec is not None:
             model_from_dict(spec.model)  # raises InputError naming the bad field
         return spec
 
 
-def calibration_ref(calibration: dict | None) -> dict | None:
+def calibration_ref(calibration: dict[str, Any] | None) -> dict[str, str] | None:
     """Provenance record of the cell calibration profile a model was trained for.
 
     ``calibration`` is ``{"hash": profile.content_hash(), "cell_name": ...}`` (the library
@@ -113,9 +117,9 @@ def build_artifact(
     tau_v: float | None = None,
     alpha_z: float = 1.0,
     alpha_v: float = 1.0,
-    datasets=(),
-    training: dict | None = None,
-    metrics: dict | None = None,
+    datasets: Iterable[dict[str, Any]] = (),
+    training: dict[str, Any] | None = None,
+    metrics: dict[str, Any] | None = None,
     beyond_range: str = "hold",
 ) -> dict[str, Any]:
     """Assemble an artifact dict from fitted force models and compensator constants.
@@ -160,7 +164,7 @@ def build_artifact(
     return art.model_dump(mode="json")
 
 
-def read_artifact(source) -> ModelArtifact:
+def read_artifact(source: str | Path | dict[str, Any]) -> ModelArtifact:
     """Validate an artifact given as a path (str/Path) to a JSON file, or as a dict."""
     if isinstance(source, (str, Path)):
         path = Path(source)
@@ -189,17 +193,17 @@ class CompensationModel:
     tables (one per robot session).
     """
 
-    def __init__(self, artifact: ModelArtifact):
+    def __init__(self, artifact: ModelArtifact) -> None:
         self.artifact = artifact
         self.beyond_range = artifact.beyond_range
         self.deflection_model = model_from_dict(artifact.deflection.model)
-        self.deviation_model = None
+        self.deviation_model: ForceModel | None = None
         if artifact.deviation is not None:
             self.deviation_model = model_from_dict(artifact.deviation.model)
-        self._tables: dict[str, tuple] = {}
+        self._tables: dict[str, TablePair] = {}
         self.deflection_table, self.deviation_table = self.tables()
 
-    def tables(self, beyond_range: str | None = None) -> tuple:
+    def tables(self, beyond_range: str | None = None) -> TablePair:
         """``(deflection, deviation)`` :class:`ForceTable` for a ``beyond_range`` rule (the
         artifact's by default), built once per rule and shared; deviation None without."""
         rule = self.beyond_range if beyond_range is None else check_beyond_range(beyond_range)
@@ -215,7 +219,7 @@ class CompensationModel:
         return pair
 
     @classmethod
-    def load(cls, source) -> CompensationModel:
+    def load(cls, source: str | Path | dict[str, Any]) -> CompensationModel:
         """From a path to an artifact JSON file, or an artifact dict."""
         return cls(read_artifact(source))
 
@@ -223,10 +227,10 @@ class CompensationModel:
         self,
         name: str = "dmp-al",
         dt: float = 0.004,
-        tool_offset=(0.0, 0.0),
-        limits=None,
+        tool_offset: tuple[float, float] = (0.0, 0.0),
+        limits: Limits | None = None,
         beyond_range: str | None = None,
-    ):
+    ) -> DeflectionCompensator:
         """A fresh DMP-L (``"dmp-l"``) or DMP-AL (``"dmp-al"``) policy on this model.
 
         ``beyond_range`` overrides the artifact's rule (``"hold"`` or ``"extrapolate"``)
@@ -243,14 +247,15 @@ class CompensationModel:
             )
         table_z, table_v = self.tables(beyond_range)
         art = self.artifact
+        dev = art.deviation if angular else None  # not None: checked above
         return DeflectionCompensator(
             table_z,
             dt,
             tau_z=art.deflection.tau,
             alpha_z=art.deflection.alpha,
             deviation=table_v if angular else None,
-            tau_v=art.deviation.tau if angular else None,
-            alpha_v=art.deviation.alpha if angular else 1.0,
+            tau_v=None if dev is None else dev.tau,
+            alpha_v=1.0 if dev is None else dev.alpha,
             tool_offset=tool_offset,
             limits=limits,
             angular=angular,

@@ -15,7 +15,10 @@ import enum
 import functools
 import math
 from abc import ABC, abstractmethod
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
+
+if TYPE_CHECKING:  # imported at run time inside __init__ (limits imports this module)
+    from lfd_deburr.control.limits import Limits
 
 __all__ = ["Flag", "Measurement", "Correction", "Policy", "NullPolicy", "flag_names"]
 
@@ -42,7 +45,7 @@ _FLAG_BY_BITS: tuple[Flag, ...] = tuple(Flag(bits) for bits in range(FLAG_SETS))
 
 def flag_names(flags: int) -> list[str]:
     """Wire names (``"force_limit"``, ``"clamped"``, ...) of the bits set in ``flags``."""
-    return [f.name.lower() for f in Flag if f and flags & f]
+    return [str(f.name).lower() for f in Flag if f and flags & f]  # members have names
 
 
 class Measurement(NamedTuple):
@@ -123,7 +126,7 @@ class Policy(ABC):
     #: name used by :func:`lfd_deburr.control.make_policy` and on the wire
     name: str = "policy"
 
-    def __init__(self, dt: float, limits=None):
+    def __init__(self, dt: float, limits: Limits | None = None) -> None:
         from lfd_deburr._validation import positive_float
         from lfd_deburr.control.limits import DEFAULT_LIMITS, Limits, OutputClamp
 

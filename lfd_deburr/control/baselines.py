@@ -39,10 +39,11 @@ are chosen against it at dt = 4 ms (see each class).
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from lfd_deburr._validation import finite_float, nonnegative_float, positive_float
 from lfd_deburr.control.base import Correction, Flag, Policy
-from lfd_deburr.control.limits import bound
+from lfd_deburr.control.limits import Limits, bound
 from lfd_deburr.errors import InputError
 
 __all__ = [
@@ -94,8 +95,8 @@ class _ForceBaseline(Policy):
         force_ref: float = DEFAULT_FORCE_REF,
         contact_force: float = 2.0,
         max_offset: float = 1.0,
-        limits=None,
-    ):
+        limits: Limits | None = None,
+    ) -> None:
         super().__init__(dt, limits)
         self.force_ref = positive_float(force_ref, "force_ref")
         self.contact_force = nonnegative_float(contact_force, "contact_force")
@@ -112,7 +113,7 @@ class _ForceBaseline(Policy):
     _positive: tuple[str, ...] = ()
     _signed: tuple[str, ...] = ()
 
-    def _set_params(self, **values) -> None:
+    def _set_params(self, **values: float) -> None:
         """Check and set a subclass's parameters (N, mm, s as in its doc): each finite and
         of its sign (``_positive``, ``_signed``, else >= 0), then all within ``_ranges``."""
         for name, value in values.items():
@@ -140,7 +141,7 @@ class _ForceBaseline(Policy):
         dz, bits = bound(dz, self._last.dz, self._offset_limit, self._rate_step)
         return dz, (_CLAMPED if bits else _NONE)
 
-    def get_params(self) -> dict:
+    def get_params(self) -> dict[str, Any]:
         """The constructor's parameters (for manifests and the service)."""
         return {k: getattr(self, k) for k in self._param_names}
 
@@ -191,6 +192,12 @@ class PIDForceControl(_ForceBaseline):
         "tau_d": (1e-4, 10.0),
     }
 
+    # parameters, checked and set by _set_params
+    kp: float
+    ki: float
+    kd: float
+    tau_d: float
+
     def __init__(
         self,
         dt: float = 0.004,
@@ -201,8 +208,8 @@ class PIDForceControl(_ForceBaseline):
         tau_d: float = 0.02,
         contact_force: float = 2.0,
         max_offset: float = 1.0,
-        limits=None,
-    ):
+        limits: Limits | None = None,
+    ) -> None:
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
         self._set_params(kp=kp, ki=ki, kd=kd, tau_d=tau_d)
         self._reset()
@@ -279,6 +286,11 @@ class ADRCForceControl(_ForceBaseline):
         "b0": (-1e5, 1e5),
     }
 
+    # parameters, checked and set by _set_params
+    omega_c: float
+    omega_o: float
+    b0: float
+
     def __init__(
         self,
         dt: float = 0.004,
@@ -288,8 +300,8 @@ class ADRCForceControl(_ForceBaseline):
         b0: float = -DEFAULT_PLANT_GAIN,
         contact_force: float = 2.0,
         max_offset: float = 1.0,
-        limits=None,
-    ):
+        limits: Limits | None = None,
+    ) -> None:
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
         self._set_params(omega_c=omega_c, omega_o=omega_o, b0=b0)
         if abs(self.b0) < 1e-3:
@@ -374,6 +386,13 @@ class SwitchingControl(_ForceBaseline):
         "kv": (0.0, 1e4),
     }
 
+    # parameters, checked and set by _set_params
+    kp: float
+    kd: float
+    kf: float
+    kfi: float
+    kv: float
+
     def __init__(
         self,
         dt: float = 0.004,
@@ -385,8 +404,8 @@ class SwitchingControl(_ForceBaseline):
         kv: float = 40.0,
         contact_force: float = 2.0,
         max_offset: float = 1.0,
-        limits=None,
-    ):
+        limits: Limits | None = None,
+    ) -> None:
         super().__init__(dt, force_limit, contact_force, max_offset, limits)
         self._set_params(kp=kp, kd=kd, kf=kf, kfi=kfi, kv=kv)
         self._reset()
@@ -475,6 +494,12 @@ class AdmittanceControl(_ForceBaseline):
         "eta": (-100.0, 1.0),
     }
 
+    # parameters, checked and set by _set_params
+    mass: float
+    damping: float
+    stiffness: float
+    eta: float
+
     def __init__(
         self,
         dt: float = 0.004,
@@ -485,8 +510,8 @@ class AdmittanceControl(_ForceBaseline):
         eta: float = 0.0,
         contact_force: float = 2.0,
         max_offset: float = 1.0,
-        limits=None,
-    ):
+        limits: Limits | None = None,
+    ) -> None:
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
         self._set_params(mass=mass, damping=damping, stiffness=stiffness, eta=eta)
         if self.eta >= 1.0:

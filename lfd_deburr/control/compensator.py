@@ -41,6 +41,8 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
+from typing import Any
 
 from lfd_deburr._validation import finite_float, positive_float
 from lfd_deburr.control.base import _FLAG_BY_BITS as _FLAGS
@@ -65,7 +67,12 @@ _new_correction = functools.partial(tuple.__new__, Correction)
 
 
 def tip_compensation(
-    dv: float, d_x: float, d_z: float, _rad=math.pi / 180.0, _cos=math.cos, _sin=math.sin
+    dv: float,
+    d_x: float,
+    d_z: float,
+    _rad: float = math.pi / 180.0,
+    _cos: Callable[[float], float] = math.cos,
+    _sin: Callable[[float], float] = math.sin,
 ) -> tuple[float, float]:
     """Translation (Δx, Δz) in mm that keeps the tool tip fixed when the robot tilts by dv.
 
@@ -130,10 +137,10 @@ class DeflectionCompensator(Policy):
         deviation: ForceTable | None = None,
         tau_v: float | None = None,
         alpha_v: float = 1.0,
-        tool_offset=(0.0, 0.0),
+        tool_offset: tuple[float, float] = (0.0, 0.0),
         limits: Limits | None = None,
         angular: bool = True,
-    ):
+    ) -> None:
         super().__init__(dt, limits)
         if angular and deviation is None:
             raise InputError("deviation", "DMP-AL needs a deviation model (f_grind,v)")
@@ -154,9 +161,12 @@ class DeflectionCompensator(Policy):
         return self._read_state()
 
     def _reset(self) -> None:
-        self._step, self._read_state = self._compile()
+        # the compiled closure shadows the method per instance (the per-cycle path)
+        self._step, self._read_state = self._compile()  # type: ignore[method-assign,assignment]
 
-    def _compile(self):
+    def _compile(
+        self,
+    ) -> tuple[Callable[[float, float, float], Correction], Callable[[], tuple[float, float]]]:
         """Build the per-cycle law as a closure over local constants and state cells."""
         table_z, table_v = self.deflection, self.deviation
         f_z = table_z.evaluate
@@ -202,7 +212,7 @@ class DeflectionCompensator(Policy):
                 z0 = target + (z0 - target) * (decay_z if nominal else exp(-rate_z * elapsed))
                 if not angular:
                     return new((-z0, 0.0, 0.0, flags_by_bits[flags]))
-                target = f_v(fn, ft) * inv_alpha_v
+                target = f_v(fn, ft) * inv_alpha_v  # type: ignore[misc]  # angular: f_v set
                 v = target + (v - target) * (decay_v if nominal else exp(-rate_v * elapsed))
             dz = -z0
             dv, bits_v = bound(-v, dv_prev, max_dv, step_v)
@@ -224,7 +234,7 @@ class DeflectionCompensator(Policy):
         return self._step(elapsed, fn, ft)
 
 
-def _tool_offset(value, field: str) -> float:
+def _tool_offset(value: Any, field: str) -> float:
     """A tool-tip offset coordinate (mm), finite and within ±:data:`MAX_TOOL_OFFSET`."""
     out = finite_float(value, field)
     if abs(out) > MAX_TOOL_OFFSET:

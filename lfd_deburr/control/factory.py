@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Any
+
 from lfd_deburr.control.artifact import CompensationModel
 from lfd_deburr.control.base import NullPolicy, Policy
 from lfd_deburr.control.baselines import BASELINES
@@ -29,11 +32,11 @@ def policy_names() -> list[str]:
 def make_policy(
     name: str,
     dt: float = 0.004,
-    model=None,
-    tool_offset=(0.0, 0.0),
+    model: CompensationModel | None = None,
+    tool_offset: tuple[float, float] = (0.0, 0.0),
     limits: Limits | None = None,
     beyond_range: str | None = None,
-    **params,
+    **params: Any,
 ) -> Policy:
     """Build a policy by name.
 
@@ -79,10 +82,10 @@ def make_policy(
 
 
 def load_policy(
-    source,
+    source: str | Path | dict[str, Any],
     policy: str = "dmp-al",
     dt: float = 0.004,
-    tool_offset=(0.0, 0.0),
+    tool_offset: tuple[float, float] = (0.0, 0.0),
     limits: Limits | None = None,
     beyond_range: str | None = None,
 ) -> Policy:

@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import math
 from abc import abstractmethod
+from typing import Any
 
 from lfd_deburr._validation import nonnegative_float, positive_float, positive_int
 from lfd_deburr.control.base import Correction, Flag, Policy
@@ -88,7 +89,22 @@ class _SecondOrder(_ForceBaseline):
         "stiffness": (0.0, 1e5),
     }
 
-    def __init__(self, dt, force_ref, mass, damping, stiffness, contact_force, max_offset, limits):
+    # parameters, checked and set by _set_params
+    mass: float
+    damping: float
+    stiffness: float
+
+    def __init__(
+        self,
+        dt: float,
+        force_ref: float,
+        mass: float,
+        damping: float,
+        stiffness: float,
+        contact_force: float,
+        max_offset: float,
+        limits: Limits | None,
+    ) -> None:
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
         self._set_params(mass=mass, damping=damping, stiffness=stiffness)
         self._reset()
@@ -147,8 +163,8 @@ class ImpedanceControl(_SecondOrder):
         stiffness: float = 30.0,
         contact_force: float = 2.0,
         max_offset: float = 1.0,
-        limits=None,
-    ):
+        limits: Limits | None = None,
+    ) -> None:
         super().__init__(dt, force_ref, mass, damping, stiffness, contact_force, max_offset, limits)
 
     def _target(self, fn: float) -> tuple[float, float]:
@@ -190,8 +206,8 @@ class HybridImpedanceControl(_SecondOrder):
         stiffness: float = 30.0,
         contact_force: float = 2.0,
         max_offset: float = 1.0,
-        limits=None,
-    ):
+        limits: Limits | None = None,
+    ) -> None:
         super().__init__(dt, force_ref, mass, damping, stiffness, contact_force, max_offset, limits)
         if self.damping <= 0.0:
             raise InputError("damping", "must be > 0 (the force loop needs damping)")
@@ -281,8 +297,8 @@ class MPOImpedanceControl(AdmittanceControl):
         candidates: int = 24,
         contact_force: float = 2.0,
         max_offset: float = 1.0,
-        limits=None,
-    ):
+        limits: Limits | None = None,
+    ) -> None:
         self.horizon = positive_int(horizon, "horizon")
         self.k_env = positive_float(k_env, "k_env")
         self.k_min = positive_float(k_min, "k_min")
@@ -309,7 +325,7 @@ class MPOImpedanceControl(AdmittanceControl):
         if hasattr(self, "_k0"):
             self.stiffness = self._k0
 
-    def get_params(self) -> dict:
+    def get_params(self) -> dict[str, Any]:
         """The constructor's parameters (``stiffness`` is K_d0, not the adapted K_d)."""
         params = super().get_params()
         params["stiffness"] = self._k0
@@ -372,6 +388,10 @@ class StiffnessControl(_ForceBaseline):
     _param_names = _ForceBaseline._param_names + ("k_p", "tau")
     _ranges = {**_ForceBaseline._ranges, "k_p": (1e-3, 1e5), "tau": (1e-4, 10.0)}
 
+    # parameters, checked and set by _set_params
+    k_p: float
+    tau: float
+
     def __init__(
         self,
         dt: float = 0.004,
@@ -380,8 +400,8 @@ class StiffnessControl(_ForceBaseline):
         tau: float = 0.01,
         contact_force: float = 2.0,
         max_offset: float = 1.0,
-        limits=None,
-    ):
+        limits: Limits | None = None,
+    ) -> None:
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
         self._set_params(k_p=k_p, tau=tau)
         self._reset()
@@ -430,6 +450,11 @@ class ForceInnerLoopControl(_ForceBaseline):
     _param_names = _ForceBaseline._param_names + ("kv", "kf", "ki")
     _ranges = {**_ForceBaseline._ranges, "kv": (0.0, 1e4), "kf": (0.0, 1e4), "ki": (0.0, 1e5)}
 
+    # parameters, checked and set by _set_params
+    kv: float
+    kf: float
+    ki: float
+
     def __init__(
         self,
         dt: float = 0.004,
@@ -439,8 +464,8 @@ class ForceInnerLoopControl(_ForceBaseline):
         ki: float = 20.0,
         contact_force: float = 2.0,
         max_offset: float = 1.0,
-        limits=None,
-    ):
+        limits: Limits | None = None,
+    ) -> None:
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
         self._set_params(kv=kv, kf=kf, ki=ki)
         self._reset()
@@ -499,6 +524,11 @@ class ParallelControl(_ForceBaseline):
     _param_names = _ForceBaseline._param_names + ("kf", "ki", "k_p")
     _ranges = {**_ForceBaseline._ranges, "kf": (0.0, 1.0), "ki": (0.0, 100.0), "k_p": (0.0, 1e4)}
 
+    # parameters, checked and set by _set_params
+    kf: float
+    ki: float
+    k_p: float
+
     def __init__(
         self,
         dt: float = 0.004,
@@ -508,8 +538,8 @@ class ParallelControl(_ForceBaseline):
         k_p: float = 0.0,
         contact_force: float = 2.0,
         max_offset: float = 1.0,
-        limits=None,
-    ):
+        limits: Limits | None = None,
+    ) -> None:
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
         self._set_params(kf=kf, ki=ki, k_p=k_p)
         self._reset()
@@ -564,7 +594,7 @@ class TorqueImpedance(Policy):
     """
 
     name = "torque-impedance"
-    _param_names = (
+    _param_names: tuple[str, ...] = (
         "dt",
         "mass",
         "damping",
@@ -614,7 +644,7 @@ class TorqueImpedance(Policy):
     def _check_gains(self) -> None:
         """Subclasses validate their own gains here."""
 
-    def get_params(self) -> dict:
+    def get_params(self) -> dict[str, Any]:
         """The constructor's parameters."""
         return {k: getattr(self, k) for k in self._param_names}
 
@@ -643,12 +673,26 @@ class TorqueImpedance(Policy):
         return Correction(x, 0.0, 0.0, Flag.CLAMPED if bits else _NONE)
 
     # -- torque interface ----------------------------------------------------------------
-    def _impedance_accel(self, q, qd, tau_s, q_d, qd_d, qdd_d) -> float:
+    def _impedance_accel(
+        self, q: float, qd: float, tau_s: float, q_d: float, qd_d: float, qdd_d: float
+    ) -> float:
         """θ̈_d + M_d⁻¹(τ_s + K_d(θ_d − θ) + B_d(θ̇_d − θ̇)) (rad/s²)."""
         b = self.damping_contact if abs(tau_s) > self.contact_torque else self.damping
-        return qdd_d + (tau_s + self.stiffness * (q_d - q) + b * (qd_d - qd)) / self.mass
+        return float(qdd_d + (tau_s + self.stiffness * (q_d - q) + b * (qd_d - qd)) / self.mass)
 
-    def torque(self, t, q, qd, qdd, tau_s, tau_prev, q_d, qd_d, qdd_d, dt) -> float:
+    def torque(
+        self,
+        t: float,
+        q: float,
+        qd: float,
+        qdd: float,
+        tau_s: float,
+        tau_prev: float,
+        q_d: float,
+        qd_d: float,
+        qdd_d: float,
+        dt: float,
+    ) -> float:
         """Actuator torque (N·m) for one cycle.
 
         Parameters
@@ -682,7 +726,18 @@ class TorqueImpedance(Policy):
         return tau
 
     @abstractmethod
-    def _law(self, u, q, qd, qdd, tau_s, tau_prev, q_d, qd_d, dt) -> float:
+    def _law(
+        self,
+        u: float,
+        q: float,
+        qd: float,
+        qdd: float,
+        tau_s: float,
+        tau_prev: float,
+        q_d: float,
+        qd_d: float,
+        dt: float,
+    ) -> float:
         """The joint torque (N·m) of this control law for the ideal impedance acceleration
         ``u`` (rad/s²) and the measured joint state, torque and target of this sample."""
 
@@ -709,12 +764,25 @@ class TDEIVFControl(TorqueImpedance):
     _param_names = TorqueImpedance._param_names + ("m_bar", "gamma")
     _ranges = {**TorqueImpedance._ranges, "m_bar": (1e-4, 1e3), "gamma": (0.0, 1e4)}
 
-    def __init__(self, dt: float = 0.001, m_bar: float = 0.15, gamma: float = 20.0, **kw):
+    def __init__(
+        self, dt: float = 0.001, m_bar: float = 0.15, gamma: float = 20.0, **kw: Any
+    ) -> None:
         self.m_bar = positive_float(m_bar, "m_bar")
         self.gamma = nonnegative_float(gamma, "gamma")
         super().__init__(dt, **kw)
 
-    def _law(self, u, q, qd, qdd, tau_s, tau_prev, q_d, qd_d, dt):
+    def _law(
+        self,
+        u: float,
+        q: float,
+        qd: float,
+        qdd: float,
+        tau_s: float,
+        tau_prev: float,
+        q_d: float,
+        qd_d: float,
+        dt: float,
+    ) -> float:
         return tau_prev - self.m_bar * qdd + self.m_bar * (u + self.gamma * (self._w_ideal - qd))
 
 
@@ -724,7 +792,7 @@ class IFBICControl(TDEIVFControl):
 
     name = "ifbic"
 
-    def __init__(self, dt: float = 0.001, m_bar: float = 0.15, **kw):
+    def __init__(self, dt: float = 0.001, m_bar: float = 0.15, **kw: Any) -> None:
         super().__init__(dt, m_bar=m_bar, gamma=0.0, **kw)
 
 
@@ -746,11 +814,22 @@ class NACControl(TorqueImpedance):
     _param_names = TorqueImpedance._param_names + ("gv",)
     _ranges = {**TorqueImpedance._ranges, "gv": (0.0, 1e5)}
 
-    def __init__(self, dt: float = 0.001, gv: float = 98.0, **kw):
+    def __init__(self, dt: float = 0.001, gv: float = 98.0, **kw: Any) -> None:
         self.gv = nonnegative_float(gv, "gv")
         super().__init__(dt, **kw)
 
-    def _law(self, u, q, qd, qdd, tau_s, tau_prev, q_d, qd_d, dt):
+    def _law(
+        self,
+        u: float,
+        q: float,
+        qd: float,
+        qdd: float,
+        tau_s: float,
+        tau_prev: float,
+        q_d: float,
+        qd_d: float,
+        dt: float,
+    ) -> float:
         b = self.damping_contact if abs(tau_s) > self.contact_torque else self.damping
         spring_damper = self.stiffness * (q_d - q) + b * (qd_d - qd)
         self._w_cmd += dt * (tau_s + spring_damper) / self.mass
@@ -771,11 +850,22 @@ class SVFControl(TorqueImpedance):
     _param_names = TorqueImpedance._param_names + ("ks",)
     _ranges = {**TorqueImpedance._ranges, "ks": (0.0, 1e5)}
 
-    def __init__(self, dt: float = 0.001, ks: float = 85.0, **kw):
+    def __init__(self, dt: float = 0.001, ks: float = 85.0, **kw: Any) -> None:
         self.ks = nonnegative_float(ks, "ks")
         super().__init__(dt, **kw)
 
-    def _law(self, u, q, qd, qdd, tau_s, tau_prev, q_d, qd_d, dt):
+    def _law(
+        self,
+        u: float,
+        q: float,
+        qd: float,
+        qdd: float,
+        tau_s: float,
+        tau_prev: float,
+        q_d: float,
+        qd_d: float,
+        dt: float,
+    ) -> float:
         return self.ks * (self._w_ideal - qd)
 
 

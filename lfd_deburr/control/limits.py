@@ -26,6 +26,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
+from typing import Any
 
 from lfd_deburr._validation import positive_float
 from lfd_deburr.control.base import _FLAG_BY_BITS, Correction, Flag
@@ -48,7 +49,7 @@ _MODEL_ERROR = int(Flag.MODEL_ERROR)
 _new_correction = functools.partial(tuple.__new__, Correction)
 
 
-def _check_gap_cycles(gap) -> None:
+def _check_gap_cycles(gap: Any) -> None:
     """``max_gap_cycles`` must be an integer 1 .. its ceiling (InputError naming it)."""
     top = LIMIT_CEILINGS["max_gap_cycles"]
     if isinstance(gap, bool) or not isinstance(gap, int) or not 1 <= gap <= top:
@@ -80,7 +81,7 @@ class Limits:
     max_dv_rate: float = 5.0
     max_gap_cycles: int = 10
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         unbounded = getattr(self, "_unbounded", False)
         for name in ("max_dz", "max_rate", "max_dv", "max_dv_rate"):
             value = getattr(self, name)
@@ -108,7 +109,7 @@ class Limits:
 DEFAULT_LIMITS = Limits()
 
 
-def bound(value: float, previous: float, max_abs: float, max_step: float):
+def bound(value: float, previous: float, max_abs: float, max_step: float) -> tuple[float, int]:
     """``value`` limited to ±max_step from ``previous``, then to ±max_abs.
 
     With ``|previous| <= max_abs`` both hold afterwards (the second clip moves the value
@@ -214,7 +215,7 @@ class SkillLimits:
     max_feed_rate: float = 50.0
     max_gap_cycles: int = 10
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         ceilings = {"max_depth": 10.0, "max_depth_rate": 100.0, "max_feed_rate": 1000.0}
         for name, ceiling in ceilings.items():
             value = positive_float(getattr(self, name), name)

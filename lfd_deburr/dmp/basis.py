@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from lfd_deburr._validation import positive_float, positive_int
 from lfd_deburr.errors import InputError
@@ -65,10 +66,10 @@ class GaussianBasis:
         gaps = np.append(gaps, gaps[-1])
         self.widths = -math.log(overlap) / gaps**2
 
-    def __call__(self, x) -> np.ndarray:
+    def __call__(self, x: ArrayLike) -> np.ndarray:
         """Activations ψ (…, n_basis) at phase values ``x`` (…)."""
-        x = np.asarray(x, dtype=float)[..., None]
-        return np.exp(-self.widths * (x - self.centres) ** 2)
+        xs = np.asarray(x, dtype=np.float64)[..., None]
+        return np.exp(-self.widths * (xs - self.centres) ** 2)
 
 
 class VonMisesBasis:
@@ -88,13 +89,15 @@ class VonMisesBasis:
         h = 2.5 * self.n_basis if width is None else positive_float(width, "width")
         self.widths = np.full(self.n_basis, h)
 
-    def __call__(self, phi) -> np.ndarray:
+    def __call__(self, phi: ArrayLike) -> np.ndarray:
         """Activations ψ (…, n_basis) at phases ``phi`` (rad) (…)."""
-        phi = np.asarray(phi, dtype=float)[..., None]
-        return np.exp(self.widths * (np.cos(phi - self.centres) - 1.0))
+        phis = np.asarray(phi, dtype=np.float64)[..., None]
+        return np.exp(self.widths * (np.cos(phis - self.centres) - 1.0))
 
 
-def lwr_weights(psi: np.ndarray, s: np.ndarray, f_target: np.ndarray, ridge: float = 1e-10):
+def lwr_weights(
+    psi: np.ndarray, s: np.ndarray, f_target: np.ndarray, ridge: float = 1e-10
+) -> np.ndarray:
     """Locally weighted regression of the forcing-term weights (thesis 3.12–3.13, 5.14).
 
     Parameters
@@ -114,9 +117,10 @@ def lwr_weights(psi: np.ndarray, s: np.ndarray, f_target: np.ndarray, ridge: flo
     """
     if s.ndim == 1:
         s = s[:, None]
-    num = psi.T @ (s * f_target)
-    den = psi.T @ (s * s) + ridge
-    return num / den
+    num: np.ndarray = psi.T @ (s * f_target)
+    den: np.ndarray = psi.T @ (s * s) + ridge
+    out: np.ndarray = num / den
+    return out
 
 
 def least_squares_weights(

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from lfd_deburr._validation import positive_float
 
@@ -30,13 +31,13 @@ class CanonicalSystem:
         self.alpha_x = positive_float(alpha_x, "alpha_x")
         self.x = 1.0
 
-    def phase(self, t, tau: float) -> np.ndarray:
+    def phase(self, t: ArrayLike, tau: float) -> np.ndarray:
         """Phase at times ``t`` (s) for duration ``tau`` (s); shape of ``t``."""
-        return np.exp(-self.alpha_x * np.asarray(t, dtype=float) / tau)
+        return np.exp(-self.alpha_x * np.asarray(t, dtype=np.float64) / tau)
 
-    def time_of_phase(self, x, tau: float) -> np.ndarray:
+    def time_of_phase(self, x: ArrayLike, tau: float) -> np.ndarray:
         """Inverse of :meth:`phase`: time (s) at which the phase equals ``x`` (0 < x ≤ 1)."""
-        return -np.log(np.asarray(x, dtype=float)) * tau / self.alpha_x
+        return -np.log(np.asarray(x, dtype=np.float64)) * tau / self.alpha_x
 
     def reset(self) -> None:
         """Start a new movement: ``x = 1``."""
@@ -51,11 +52,11 @@ class CanonicalSystem:
 class PhaseOscillator:
     """Phase ``φ`` (rad) of a rhythmic DMP, ``τ φ̇ = 1``; one period is ``2π τ`` seconds."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.phi = 0.0
 
     @staticmethod
-    def phase(t, tau: float) -> np.ndarray:
+    def phase(t: ArrayLike, tau: float) -> np.ndarray:
         """Phase (rad) at times ``t`` (s) for ``tau = period / 2π`` (s)."""
         return np.asarray(t, dtype=float) / tau
 

@@ -22,9 +22,12 @@ Where the product uses it: the human-skill DMP (:mod:`lfd_deburr.skills.skill`) 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from operator import mul
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from lfd_deburr._validation import finite_array, positive_float, positive_int, trajectory
 from lfd_deburr.dmp.basis import GaussianBasis, least_squares_weights
@@ -33,6 +36,9 @@ from lfd_deburr.dmp.transformation import TransformationSystem, integrate
 from lfd_deburr.errors import InputError
 
 __all__ = ["DiscreteDMP"]
+
+#: a compiled step: ``(dt, coupling) -> (y, yd)``
+StepFn = Callable[[float, Any], tuple[np.ndarray, np.ndarray]]
 
 
 class DiscreteDMP:
@@ -81,15 +87,16 @@ class DiscreteDMP:
         beta_z: float | None = None,
         alpha_x: float | None = None,
         overlap: float = 0.5,
-    ):
+    ) -> None:
         self.n_dims = positive_int(n_dims, "n_dims")
         self.n_basis = positive_int(n_basis, "n_basis", minimum=2)
         self.system = TransformationSystem(alpha_z, beta_z)
         self.canonical = CanonicalSystem(alpha_z / 3.0 if alpha_x is None else alpha_x)
         self.basis = GaussianBasis(self.n_basis, self.canonical.alpha_x, overlap)
         self.weights: np.ndarray | None = None
-        self.start = self.goal = None
-        self.tau = None
+        self.start: np.ndarray | None = None
+        self.goal: np.ndarray | None = None
+        self.tau: float | None = None
         # Run-time state (reset() sets it).
         self._y = np.zeros(self.n_dims)
         self._z = np.zeros(self.n_dims)
@@ -97,10 +104,11 @@ class DiscreteDMP:
         self._y0 = np.zeros(self.n_dims)
         self._g = np.zeros(self.n_dims)
         self._tau_run = 1.0
-        self._step = self._sync = None
+        self._step: StepFn | None = None
+        self._sync: Callable[[], None] | None = None
 
     # -- learning ---------------------------------------------------------------------
-    def fit(self, t, Y) -> DiscreteDMP:
+    def fit(self, t: ArrayLike, Y: ArrayLike) -> DiscreteDMP:
         """Learn the forcing term from a demonstration.
 
         Parameters
@@ -114,34 +122,47 @@ class DiscreteDMP:
         -------
         self
         """
-        t, Y = trajectory(t, Y, self.n_dims)
-        t = t - t[0]
-        tau = float(t[-1])
-        y0, g = Y[0].copy(), Y[-1].copy()
-        f_target, _ = self.system.forcing_target(t, Y, g, tau)
-        x = self.canonical.phase(t, tau)
+        times, Ys = trajectory(t, Y, self.n_dims)
+        ts: np.ndarray = times - times[0]
+        tau = float(ts[-1])
+        y0, g = Ys[0].copy(), Ys[-1].copy()
+        f_target, _ = self.system.forcing_target(ts, Ys, g, tau)
+        x = self.canonical.phase(ts, tau)
         s = x[:, None] * (g - y0)
         self.weights = least_squares_weights(self.basis(x), s, f_target)
         self.start, self.goal, self.tau = y0, g, tau
         self.reset()
         return self
 
-    def _check_fitted(self) -> None:
-        if self.weights is None:
+    def _fitted(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """``(weights, start, goal, tau)`` of the fit; InputError before :meth:`fit`."""
+        if self.weights is None or self.start is None or self.goal is None or self.tau is None:
             raise InputError("dmp", "is not fitted yet: call fit(t, Y) first")
+        return self.weights, self.start, self.goal, self.tau
 
-    def forcing(self, x, start=None, goal=None) -> np.ndarray:
+    def _check_fitted(self) -> None:
+        self._fitted()
+
+    def forcing(
+        self, x: ArrayLike, start: ArrayLike | None = None, goal: ArrayLike | None = None
+    ) -> np.ndarray:
         """Forcing term f(x) (…, n_dims) at phase(s) ``x`` for a start and goal."""
-        self._check_fitted()
-        y0 = self.start if start is None else np.asarray(start, float)
-        g = self.goal if goal is None else np.asarray(goal, float)
-        x = np.asarray(x, dtype=float)
-        psi = self.basis(x)
-        shape = (g - y0) * x[..., None]
-        return (psi @ self.weights) / psi.sum(axis=-1, keepdims=True) * shape
+        weights, fit_start, fit_goal, _ = self._fitted()
+        y0 = fit_start if start is None else np.asarray(start, float)
+        g = fit_goal if goal is None else np.asarray(goal, float)
+        xs = np.asarray(x, dtype=np.float64)
+        psi = self.basis(xs)
+        shape = (g - y0) * xs[..., None]
+        out: np.ndarray = (psi @ weights) / psi.sum(axis=-1, keepdims=True) * shape
+        return out
 
     # -- execution --------------------------------------------------------------------
-    def reset(self, start=None, goal=None, duration=None) -> None:
+    def reset(
+        self,
+        start: ArrayLike | None = None,
+        goal: ArrayLike | None = None,
+        duration: float | None = None,
+    ) -> None:
         """Prepare a new execution.
 
         Parameters
@@ -151,17 +172,17 @@ class DiscreteDMP:
         duration : float, optional
             Movement duration τ (s); the demonstrated one by default (temporal scaling).
         """
-        self._check_fitted()
-        self._y0[:] = self.start if start is None else finite_array(start, "start").reshape(-1)
-        self._g[:] = self.goal if goal is None else finite_array(goal, "goal").reshape(-1)
-        self._tau_run = self.tau if duration is None else positive_float(duration, "duration")
+        _, fit_start, fit_goal, fit_tau = self._fitted()
+        self._y0[:] = fit_start if start is None else finite_array(start, "start").reshape(-1)
+        self._g[:] = fit_goal if goal is None else finite_array(goal, "goal").reshape(-1)
+        self._tau_run = fit_tau if duration is None else positive_float(duration, "duration")
         self._y[:] = self._y0
         self._z[:] = 0.0
         self._yd[:] = 0.0
         self.canonical.reset()
         self._step, self._sync = self._compile()
 
-    def _compile(self):
+    def _compile(self) -> tuple[StepFn, Callable[[], None]]:
         """The per-cycle law of :meth:`step_reference` as a closure over plain floats.
 
         Constants: kernel centres and negated widths, one weight column per DoF, the goal,
@@ -173,8 +194,9 @@ class DiscreteDMP:
         ``sync()`` writes ``z`` back (only :meth:`step_reference` needs it).
         """
         n = self.n_dims
+        weights = self._fitted()[0]
         kernels = tuple(zip(self.basis.centres.tolist(), (-self.basis.widths).tolist()))
-        columns = tuple(tuple(self.weights[:, j].tolist()) for j in range(n))
+        columns = tuple(tuple(weights[:, j].tolist()) for j in range(n))
         system, canonical = self.system, self.canonical
         inv_ab = 1.0 / (system.alpha_z * system.beta_z)
         goal = self._g.tolist()
@@ -190,9 +212,9 @@ class DiscreteDMP:
         dims = tuple(zip(range(n), goal, scale, columns))
         exp, total = math.exp, sum
         x = canonical.x
-        cached = [math.nan, 1.0, (1.0, 0.0, 0.0, 1.0)]  # dt, phase decay, transition
+        cached: list[Any] = [math.nan, 1.0, (1.0, 0.0, 0.0, 1.0)]  # dt, decay, transition
 
-        def step(dt, coupling=None):
+        def step(dt: float, coupling: Any = None) -> tuple[np.ndarray, np.ndarray]:
             nonlocal x
             if dt != cached[0]:
                 if not dt > 0.0:  # also NaN
@@ -215,7 +237,7 @@ class DiscreteDMP:
             canonical.x = x
             return y_out, yd_out
 
-        def sync():
+        def sync() -> None:
             z_arr[:] = z
 
         return step, sync
@@ -223,9 +245,10 @@ class DiscreteDMP:
     def _forcing_now(self) -> np.ndarray:
         x = self.canonical.x
         psi = np.exp(-self.basis.widths * (x - self.basis.centres) ** 2)
-        return (psi @ self.weights) * (x / psi.sum()) * (self._g - self._y0)
+        out: np.ndarray = (psi @ self._fitted()[0]) * (x / psi.sum()) * (self._g - self._y0)
+        return out
 
-    def step(self, dt: float, coupling=None):
+    def step(self, dt: float, coupling: Any = None) -> tuple[np.ndarray, np.ndarray]:
         """Advance one control cycle (the compiled form of :meth:`step_reference`).
 
         Parameters
@@ -249,20 +272,28 @@ class DiscreteDMP:
         step = self._step
         if step is None:
             self._check_fitted()
-            self.reset()
-            step = self._step
+            step = self._reset_step()
         return step(dt, coupling)
 
-    def step_reference(self, dt: float, coupling=None):
+    def _reset_step(self) -> StepFn:
+        """:meth:`reset` with the defaults; the compiled step it makes."""
+        self.reset()
+        assert self._step is not None  # reset() compiles it
+        return self._step
+
+    def step_reference(self, dt: float, coupling: Any = None) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`step` as numpy equations: the reference the compiled step is held to.
 
         Same arguments; returns ``y`` (a view of the state) and a new ``yd`` array.
         Interleaving with :meth:`step` is allowed (both continue the same state).
         """
         self._check_fitted()
-        if self._step is None:
-            self.reset()
-        self._sync()
+        sync = self._sync
+        if sync is None:
+            self._reset_step()
+            sync = self._sync
+            assert sync is not None  # reset() compiles it
+        sync()
         if not dt > 0.0:
             raise InputError("dt", f"must be > 0, got {dt}")
         f = self._forcing_now()
@@ -275,7 +306,13 @@ class DiscreteDMP:
         self._step, self._sync = self._compile()
         return self._y, self._z / tau
 
-    def rollout(self, dt: float = 0.001, start=None, goal=None, duration=None):
+    def rollout(
+        self,
+        dt: float = 0.001,
+        start: ArrayLike | None = None,
+        goal: ArrayLike | None = None,
+        duration: float | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Integrate a whole movement.
 
         Parameters

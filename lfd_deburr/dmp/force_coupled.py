@@ -23,8 +23,10 @@ users who learn a motion *and* its force reaction per DoF.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from lfd_deburr._validation import finite_float, positive_float
 from lfd_deburr.dmp.discrete import DiscreteDMP
@@ -34,14 +36,16 @@ from lfd_deburr.errors import InputError
 __all__ = ["ForceCoupledDMP"]
 
 
-def _as_scalar_term(term, dof: int) -> Callable[[float, float], float]:
+def _as_scalar_term(term: Any, dof: int) -> Callable[[float, float], float]:
     """One DoF's coupling as ``(fn, ft) -> float``."""
     if term is None:
         return lambda fn, ft: 0.0
     if hasattr(term, "predict"):
         n_features = getattr(term, "n_features_in_", 1)
 
-        def from_estimator(fn, ft, _m=term, _two=n_features == 2):
+        def from_estimator(
+            fn: float, ft: float, _m: Any = term, _two: bool = n_features == 2
+        ) -> float:
             X = np.array([[fn, ft]]) if _two else np.array([[fn]])
             return float(np.ravel(_m.predict(X))[0])
 
@@ -65,8 +69,9 @@ class ForceCoupledDMP(DiscreteDMP):
         Passed to :class:`DiscreteDMP` (``n_dims``, ``n_basis``, ``alpha_z``, ...).
     """
 
-    def __init__(self, f_grind, **dmp_params):
+    def __init__(self, f_grind: Any, **dmp_params: Any) -> None:
         super().__init__(**dmp_params)
+        self._grind_list: Callable[[float, float], list[float]]
         if isinstance(f_grind, Sequence) and not isinstance(f_grind, (str, bytes)):
             if len(f_grind) != self.n_dims:
                 raise InputError("f_grind", f"has {len(f_grind)} entries for n_dims={self.n_dims}")
@@ -82,7 +87,7 @@ class ForceCoupledDMP(DiscreteDMP):
             self._grind_list = lambda fn, ft: [term(fn, ft)]
         elif callable(f_grind):
 
-            def vector(fn, ft):
+            def vector(fn: float, ft: float) -> np.ndarray:
                 out = np.asarray(f_grind(fn, ft), dtype=float).reshape(-1)
                 if out.shape != (self.n_dims,):
                     raise InputError(
@@ -103,7 +108,10 @@ class ForceCoupledDMP(DiscreteDMP):
         ft = finite_float(ft, "ft")
         return np.array(self._grind_list(fn, ft), dtype=float)
 
-    def step(self, dt: float, fn: float = 0.0, ft: float = 0.0, coupling=None):
+    # The measured forces come before ``coupling``: not the parent's signature, by design.
+    def step(  # type: ignore[override]
+        self, dt: float, fn: float = 0.0, ft: float = 0.0, coupling: Any = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Advance one control cycle of ``dt`` (s) with the measured forces (N).
 
         Parameters
@@ -134,18 +142,26 @@ class ForceCoupledDMP(DiscreteDMP):
         step = self._step
         if step is None:
             self._check_fitted()
-            self.reset()
-            step = self._step
+            step = self._reset_step()
         return step(dt, term)
 
-    def step_reference(self, dt: float, fn: float = 0.0, ft: float = 0.0, coupling=None):
+    def step_reference(  # type: ignore[override]  # forces first, as in step()
+        self, dt: float, fn: float = 0.0, ft: float = 0.0, coupling: Any = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`step` as numpy equations (the reference the compiled path is held to)."""
         term = self.grind_term(fn, ft)
         if coupling is not None:
             term = term + coupling
         return DiscreteDMP.step_reference(self, dt, coupling=term)
 
-    def rollout(self, dt: float = 0.001, start=None, goal=None, duration=None, forces=None):
+    def rollout(
+        self,
+        dt: float = 0.001,
+        start: ArrayLike | None = None,
+        goal: ArrayLike | None = None,
+        duration: float | None = None,
+        forces: Callable[[float, np.ndarray], tuple[float, float]] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Integrate a whole movement under a force signal.
 
         Parameters

@@ -20,13 +20,17 @@ step guarantees.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from operator import mul
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from lfd_deburr._validation import finite_array, positive_float, positive_int, trajectory
 from lfd_deburr.dmp.basis import VonMisesBasis, least_squares_weights
 from lfd_deburr.dmp.canonical import PhaseOscillator
+from lfd_deburr.dmp.discrete import StepFn
 from lfd_deburr.dmp.transformation import TransformationSystem, integrate
 from lfd_deburr.errors import InputError
 
@@ -60,31 +64,32 @@ class RhythmicDMP:
 
     def __init__(
         self, n_dims: int = 1, n_basis: int = 25, alpha_z: float = 25.0, beta_z: float | None = None
-    ):
+    ) -> None:
         self.n_dims = positive_int(n_dims, "n_dims")
         self.n_basis = positive_int(n_basis, "n_basis", minimum=2)
         self.system = TransformationSystem(alpha_z, beta_z)
         self.oscillator = PhaseOscillator()
         self.basis = VonMisesBasis(self.n_basis)
-        self.weights = None
-        self.anchor = None
-        self.period = None
+        self.weights: np.ndarray | None = None
+        self.anchor: np.ndarray | None = None
+        self.period: float | None = None
         self._y = np.zeros(self.n_dims)
         self._z = np.zeros(self.n_dims)
         self._g = np.zeros(self.n_dims)
         self._r = 1.0
         self._tau_run = 1.0
-        self._y_start = None
-        self._z_start = None
+        self._y_start: np.ndarray | None = None
+        self._z_start: np.ndarray | None = None
         self._yd = np.zeros(self.n_dims)
-        self._step = self._sync = None
+        self._step: StepFn | None = None
+        self._sync: Callable[[], None] | None = None
 
     @property
     def tau(self) -> float:
         """Time constant τ = period / 2π (s)."""
-        return self.period / (2.0 * math.pi)
+        return self._fitted()[3] / (2.0 * math.pi)
 
-    def fit(self, t, Y, period: float | None = None) -> RhythmicDMP:
+    def fit(self, t: ArrayLike, Y: ArrayLike, period: float | None = None) -> RhythmicDMP:
         """Learn one period of the forcing term.
 
         Parameters
@@ -101,26 +106,43 @@ class RhythmicDMP:
         -------
         self
         """
-        t, Y = trajectory(t, Y, self.n_dims)
-        t = t - t[0]
-        period = float(t[-1]) if period is None else positive_float(period, "period")
-        if period > t[-1] * (1 + 1e-9):
-            raise InputError("period", f"{period} s is longer than the demonstration ({t[-1]} s)")
+        times, Ys = trajectory(t, Y, self.n_dims)
+        ts: np.ndarray = times - times[0]
+        period = float(ts[-1]) if period is None else positive_float(period, "period")
+        if period > ts[-1] * (1 + 1e-9):
+            raise InputError("period", f"{period} s is longer than the demonstration ({ts[-1]} s)")
         tau = period / (2.0 * math.pi)
-        g = 0.5 * (Y.max(axis=0) + Y.min(axis=0))
-        f_target, Yd = self.system.forcing_target(t, Y, g, tau)
-        phi = self.oscillator.phase(t, tau) % (2.0 * math.pi)
-        self.weights = least_squares_weights(self.basis(phi), np.ones(t.shape[0]), f_target)
+        g = 0.5 * (Ys.max(axis=0) + Ys.min(axis=0))
+        f_target, Yd = self.system.forcing_target(ts, Ys, g, tau)
+        phi = self.oscillator.phase(ts, tau) % (2.0 * math.pi)
+        self.weights = least_squares_weights(self.basis(phi), np.ones(ts.shape[0]), f_target)
         self.anchor, self.period = g, period
-        self._y_start, self._z_start = Y[0].copy(), tau * Yd[0]
+        self._y_start, self._z_start = Ys[0].copy(), tau * Yd[0]
         self.reset()
         return self
 
-    def _check_fitted(self):
-        if self.weights is None:
+    def _fitted(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, np.ndarray]:
+        """``(weights, anchor, y_start, period, z_start)``; InputError before :meth:`fit`."""
+        if (
+            self.weights is None
+            or self.anchor is None
+            or self._y_start is None
+            or self.period is None
+            or self._z_start is None
+        ):
             raise InputError("dmp", "is not fitted yet: call fit(t, Y) first")
+        return self.weights, self.anchor, self._y_start, self.period, self._z_start
 
-    def reset(self, start=None, anchor=None, period=None, amplitude: float = 1.0) -> None:
+    def _check_fitted(self) -> None:
+        self._fitted()
+
+    def reset(
+        self,
+        start: ArrayLike | None = None,
+        anchor: ArrayLike | None = None,
+        period: float | None = None,
+        amplitude: float = 1.0,
+    ) -> None:
         """Prepare a new execution from the demonstrated state at phase 0.
 
         Parameters
@@ -135,21 +157,21 @@ class RhythmicDMP:
         amplitude : float
             r of 3.11; scales the forcing term.
         """
-        self._check_fitted()
-        self._g[:] = self.anchor if anchor is None else finite_array(anchor, "anchor").reshape(-1)
-        shift = self._g - self.anchor
-        self._y[:] = (self._y_start + shift) if start is None else finite_array(start, "start")
+        _, fit_anchor, y_start, _, z_start = self._fitted()
+        self._g[:] = fit_anchor if anchor is None else finite_array(anchor, "anchor").reshape(-1)
+        shift = self._g - fit_anchor
+        self._y[:] = (y_start + shift) if start is None else finite_array(start, "start")
         self._tau_run = (
             self.tau if period is None else positive_float(period, "period") / (2.0 * math.pi)
         )
         # z = τ ẏ is invariant under temporal scaling: the same z starts a slower cycle.
-        self._z[:] = self._z_start if start is None else 0.0
+        self._z[:] = z_start if start is None else 0.0
         self._r = float(amplitude)
         self._yd[:] = self._z / self._tau_run
         self.oscillator.reset(0.0)
         self._step, self._sync = self._compile()
 
-    def _compile(self):
+    def _compile(self) -> tuple[StepFn, Callable[[], None]]:
         """The per-cycle law of :meth:`step_reference` as a closure over plain floats.
 
         Constants: ``cos c_i``, ``sin c_i`` and the concentration per kernel, one weight
@@ -167,7 +189,8 @@ class RhythmicDMP:
                 self.basis.widths.tolist(),
             )
         )
-        columns = tuple(tuple(self.weights[:, j].tolist()) for j in range(n))
+        weights = self._fitted()[0]
+        columns = tuple(tuple(weights[:, j].tolist()) for j in range(n))
         r_ab = self._r * inv_ab
         tau = self._tau_run
         inv_tau = 1.0 / tau
@@ -179,9 +202,9 @@ class RhythmicDMP:
         exp, cos, sin, total = math.exp, math.cos, math.sin, sum
         two_pi = 2.0 * math.pi
         phi = oscillator.phi
-        cached = [math.nan, (1.0, 0.0, 0.0, 1.0)]  # dt, transition
+        cached: list[Any] = [math.nan, (1.0, 0.0, 0.0, 1.0)]  # dt, transition
 
-        def step(dt, coupling=None):
+        def step(dt: float, coupling: Any = None) -> tuple[np.ndarray, np.ndarray]:
             nonlocal phi
             if dt != cached[0]:
                 if not dt > 0.0:  # also NaN
@@ -205,12 +228,12 @@ class RhythmicDMP:
             oscillator.phi = phi
             return y_out, yd_out
 
-        def sync():
+        def sync() -> None:
             z_arr[:] = z
 
         return step, sync
 
-    def step(self, dt: float, coupling=None):
+    def step(self, dt: float, coupling: Any = None) -> tuple[np.ndarray, np.ndarray]:
         """Advance one cycle of ``dt`` (s) (the compiled form of :meth:`step_reference`).
 
         Parameters
@@ -229,21 +252,29 @@ class RhythmicDMP:
         step = self._step
         if step is None:
             self._check_fitted()
-            self.reset()
-            step = self._step
+            step = self._reset_step()
         return step(dt, coupling)
 
-    def step_reference(self, dt: float, coupling=None):
+    def _reset_step(self) -> StepFn:
+        """:meth:`reset` with the defaults; the compiled step it makes."""
+        self.reset()
+        assert self._step is not None  # reset() compiles it
+        return self._step
+
+    def step_reference(self, dt: float, coupling: Any = None) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`step` as numpy equations; returns ``(y, yd)`` (y a view of the state)."""
-        self._check_fitted()
-        if self._step is None:
-            self.reset()
-        self._sync()
+        weights = self._fitted()[0]
+        sync = self._sync
+        if sync is None:
+            self._reset_step()
+            sync = self._sync
+            assert sync is not None  # reset() compiles it
+        sync()
         if not dt > 0.0:
             raise InputError("dt", f"must be > 0, got {dt}")
         phi = self.oscillator.phi
         psi = np.exp(self.basis.widths * (np.cos(phi - self.basis.centres) - 1.0))
-        f = (psi @ self.weights) * (self._r / psi.sum())
+        f = (psi @ weights) * (self._r / psi.sum())
         if coupling is not None:
             f = f + coupling
         tau = self._tau_run
@@ -253,7 +284,9 @@ class RhythmicDMP:
         self._step, self._sync = self._compile()
         return self._y, self._z / tau
 
-    def rollout(self, dt: float = 0.001, duration: float | None = None, **reset_kwargs):
+    def rollout(
+        self, dt: float = 0.001, duration: float | None = None, **reset_kwargs: Any
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Integrate for ``duration`` (s; one period by default); returns ``t`` (T,), ``Y``."""
         dt = positive_float(dt, "dt")
         self.reset(**reset_kwargs)

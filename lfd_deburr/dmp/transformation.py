@@ -9,6 +9,8 @@ the matrix exponential of the 2×2 system matrix, so it is stable for any time s
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from scipy.linalg import expm
 
@@ -31,10 +33,12 @@ class TransformationSystem:
     def __init__(self, alpha_z: float = 25.0, beta_z: float | None = None):
         self.alpha_z = positive_float(alpha_z, "alpha_z")
         self.beta_z = self.alpha_z / 4.0 if beta_z is None else positive_float(beta_z, "beta_z")
-        self._key = None
+        self._key: tuple[float, float] | None = None
         self._phi = (1.0, 0.0, 0.0, 1.0)
 
-    def forcing_target(self, t: np.ndarray, Y: np.ndarray, g: np.ndarray, tau: float):
+    def forcing_target(
+        self, t: np.ndarray, Y: np.ndarray, g: np.ndarray, tau: float
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Forcing term that makes the system follow ``Y`` (thesis 3.14, corrected).
 
         ``f_target = τ² ÿ − α_z (β_z (g − y) − τ ẏ)``.
@@ -61,7 +65,7 @@ class TransformationSystem:
         f = tau**2 * Ydd - self.alpha_z * (self.beta_z * (g - Y) - tau * Yd)
         return f, Yd
 
-    def _transition(self, dt: float, tau: float):
+    def _transition(self, dt: float, tau: float) -> tuple[float, float, float, float]:
         """State-transition coefficients of ``[e, z]`` over ``dt`` (cached per dt, τ)."""
         key = (dt, tau)
         if key != self._key:
@@ -89,7 +93,12 @@ class TransformationSystem:
         np.add(e_new, y_eq, out=y)
 
 
-def integrate(advance, y_first: np.ndarray, duration: float, dt: float):
+def integrate(
+    advance: Callable[[float, np.ndarray], np.ndarray],
+    y_first: np.ndarray,
+    duration: float,
+    dt: float,
+) -> tuple[np.ndarray, np.ndarray]:
     """Run ``advance(t, y) -> y_next`` from ``y_first`` for ``duration`` (s) in steps ``dt``.
 
     Returns

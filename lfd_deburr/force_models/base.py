@@ -18,7 +18,10 @@ fitted curve itself.
 
 from __future__ import annotations
 
+from typing import Any, Self, cast
+
 import numpy as np
+from numpy.typing import ArrayLike
 from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.utils.validation import check_is_fitted
 
@@ -28,27 +31,29 @@ from lfd_deburr.errors import InputError, OutOfRangeError
 __all__ = ["ForceModel", "check_forces", "check_training_pairs"]
 
 FEATURE_NAMES = ("fn", "ft")
+#: a force range (lo, hi) in N
+Range = tuple[float, float]
 
 
-def check_forces(X, n_features: int | None = None) -> np.ndarray:
+def check_forces(X: ArrayLike, n_features: int | None = None) -> np.ndarray:
     """``X`` as a float array (n, 1 | 2) of forces (N); raise naming the bad row/column."""
-    X = finite_array(X, "X")
-    if X.ndim == 1:
-        X = X[:, None]
-    if X.ndim != 2 or X.shape[1] not in (1, 2):
-        raise InputError("X", f"must have shape (n, 1) [Fn] or (n, 2) [Fn, Ft], got {X.shape}")
-    if n_features is not None and X.shape[1] != n_features:
-        raise InputError("X", f"has {X.shape[1]} columns; the model was fitted on {n_features}")
-    return X
+    A = finite_array(X, "X")
+    if A.ndim == 1:
+        A = A[:, None]
+    if A.ndim != 2 or A.shape[1] not in (1, 2):
+        raise InputError("X", f"must have shape (n, 1) [Fn] or (n, 2) [Fn, Ft], got {A.shape}")
+    if n_features is not None and A.shape[1] != n_features:
+        raise InputError("X", f"has {A.shape[1]} columns; the model was fitted on {n_features}")
+    return A
 
 
-def check_training_pairs(X, y) -> tuple[np.ndarray, np.ndarray]:
+def check_training_pairs(X: ArrayLike, y: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """Forces ``X`` (n, 1 | 2) in N and targets ``y`` (n,), checked to match row for row."""
-    X = check_forces(X)
-    y = finite_array(y, "y", ndim=1)
-    if y.shape[0] != X.shape[0]:
-        raise InputError("y", f"has {y.shape[0]} values but X has {X.shape[0]} rows")
-    return X, y
+    A = check_forces(X)
+    b = finite_array(y, "y", ndim=1)
+    if b.shape[0] != A.shape[0]:
+        raise InputError("y", f"has {b.shape[0]} values but X has {A.shape[0]} rows")
+    return A, b
 
 
 class ForceModel(RegressorMixin, BaseEstimator):
@@ -59,9 +64,15 @@ class ForceModel(RegressorMixin, BaseEstimator):
     """
 
     kind = "base"
+    # fitted attributes (scikit-learn's trailing underscore), set by fit() or a load
+    n_features_in_: int
+    fn_range_: tuple[float, float]
+    ft_range_: tuple[float, float] | None
+    ft_ratio_: float
+    anchor_value_: float
 
     # -- fitting ------------------------------------------------------------------------
-    def fit(self, X, y):
+    def fit(self, X: ArrayLike, y: ArrayLike) -> Self:
         """Fit on forces ``X`` (n, 1 | 2) in N and targets ``y`` (n,) in mm or deg.
 
         Returns
@@ -102,13 +113,15 @@ class ForceModel(RegressorMixin, BaseEstimator):
         contact = X[:, 0] > 1e-6 * max(1.0, X[:, 0].max())
         return float(np.median(X[contact, 1] / X[contact, 0])) if contact.any() else 0.0
 
-    def _with_anchors(self, X: np.ndarray, y: np.ndarray):
+    def _with_anchors(self, X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Append pseudo samples f(0) = 0 (thesis §7.1), ~2 % of n."""
         k = max(1, int(round(0.02 * X.shape[0])))
         return np.vstack([X, np.zeros((k, X.shape[1]))]), np.concatenate([y, np.zeros(k)])
 
     # -- prediction ---------------------------------------------------------------------
-    def predict(self, X, return_std: bool = False, strict: bool = False):
+    def predict(
+        self, X: ArrayLike, return_std: bool = False, strict: bool = False
+    ) -> Any:  # ndarray, or (ndarray, ndarray) with return_std
         """Predicted deflection (mm) or deviation (deg) for forces ``X`` (n, 1 | 2) in N.
 
         The fitted curve, also beyond the training range (the run-time rule for forces
@@ -159,14 +172,14 @@ class ForceModel(RegressorMixin, BaseEstimator):
         lo, hi = self.fn_range_
         return (min(0.0, lo) if self.anchors else lo), hi
 
-    def extrapolating(self, X) -> np.ndarray:
+    def extrapolating(self, X: ArrayLike) -> np.ndarray:
         """Boolean mask (n,): the force lies outside the training range."""
         check_is_fitted(self, "fn_range_")
-        X = check_forces(X, self.n_features_in_)
+        A = check_forces(X, self.n_features_in_)
         lo, hi = self.valid_fn_range
-        out = (X[:, 0] < lo) | (X[:, 0] > hi)
+        out: np.ndarray = (A[:, 0] < lo) | (A[:, 0] > hi)
         if self.ft_range_ is not None:
-            out |= (X[:, 1] < min(0.0, self.ft_range_[0])) | (X[:, 1] > self.ft_range_[1])
+            out |= (A[:, 1] < min(0.0, self.ft_range_[0])) | (A[:, 1] > self.ft_range_[1])
         return out
 
     # -- hooks ---------------------------------------------------------------------------
@@ -176,7 +189,7 @@ class ForceModel(RegressorMixin, BaseEstimator):
     def _predict_raw(self, Xs: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
         raise TypeError(f"{type(self).__name__} must implement _predict_raw")
 
-    def _state(self) -> dict:
+    def _state(self) -> dict[str, Any]:
         """Fitted attributes as JSON-ready values (see :mod:`lfd_deburr.force_models.codec`)."""
         return {
             "n_features_in": self.n_features_in_,
@@ -185,11 +198,14 @@ class ForceModel(RegressorMixin, BaseEstimator):
             "ft_ratio": self.ft_ratio_,
         }
 
-    def _load_state(self, state: dict) -> None:
+    def _load_state(self, state: dict[str, Any]) -> None:
         self.n_features_in_ = int(state["n_features_in"])
-        self.fn_range_ = tuple(float(v) for v in state["fn_range"])
+        # as _state() wrote them: two floats each
+        self.fn_range_ = cast(Range, tuple(float(v) for v in state["fn_range"]))
         self.ft_range_ = (
-            None if state["ft_range"] is None else tuple(float(v) for v in state["ft_range"])
+            None
+            if state["ft_range"] is None
+            else cast(Range, tuple(float(v) for v in state["ft_range"]))
         )
         self.ft_ratio_ = float(state["ft_ratio"])
 

@@ -9,6 +9,8 @@ one did without reconstructing scikit-learn internals.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from sklearn.exceptions import ConvergenceWarning
@@ -20,20 +22,23 @@ from lfd_deburr.force_models.base import ForceModel
 
 __all__ = ["MLPForceModel"]
 
-_ACTIVATIONS = {
+_ACTIVATIONS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
     "tanh": np.tanh,
     "relu": lambda a: np.maximum(a, 0.0),
     "logistic": lambda a: 1.0 / (1.0 + np.exp(-a)),
 }
 
 
-def _forward(Xs, weights, biases, activation):
+def _forward(
+    Xs: np.ndarray, weights: list[np.ndarray], biases: list[np.ndarray], activation: str
+) -> np.ndarray:
     """Hidden layers with ``activation``, linear output; returns (n,)."""
     act = _ACTIVATIONS[activation]
     a = Xs
     for W, b in zip(weights[:-1], biases[:-1]):
         a = act(a @ W + b)
-    return (a @ weights[-1] + biases[-1]).ravel()
+    out: np.ndarray = (a @ weights[-1] + biases[-1]).ravel()
+    return out
 
 
 class MLPForceModel(ForceModel):
@@ -65,7 +70,7 @@ class MLPForceModel(ForceModel):
         random_state: int = 0,
         force_limit: float = 40.0,
         anchors: bool = True,
-    ):
+    ) -> None:
         self.n_hidden = n_hidden
         self.alpha = alpha
         self.activation = activation
@@ -73,7 +78,7 @@ class MLPForceModel(ForceModel):
         self.force_limit = force_limit
         self.anchors = anchors
 
-    def _fit_raw(self, Xs, y):
+    def _fit_raw(self, Xs: np.ndarray, y: np.ndarray) -> None:
         if self.activation not in _ACTIVATIONS:
             raise InputError(
                 "activation", f"must be one of {sorted(_ACTIVATIONS)}, got {self.activation!r}"
@@ -95,13 +100,13 @@ class MLPForceModel(ForceModel):
         self.weights_ = [np.asarray(W, dtype=float) for W in net.coefs_]
         self.biases_ = [np.asarray(b, dtype=float) for b in net.intercepts_]
 
-    def _predict_raw(self, Xs):
+    def _predict_raw(self, Xs: np.ndarray) -> np.ndarray:
         return (
             _forward(Xs, self.weights_, self.biases_, self.activation) * self.y_scale_
             + self.y_mean_
         )
 
-    def _state(self):
+    def _state(self) -> dict[str, Any]:
         return {
             **super()._state(),
             "y_mean": self.y_mean_,
@@ -110,7 +115,7 @@ class MLPForceModel(ForceModel):
             "biases": [b.tolist() for b in self.biases_],
         }
 
-    def _load_state(self, state):
+    def _load_state(self, state: dict[str, Any]) -> None:
         super()._load_state(state)
         self.y_mean_ = float(state["y_mean"])
         self.y_scale_ = float(state["y_scale"])

@@ -11,6 +11,8 @@ thesis ch. 5) and gives a predictive standard deviation.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from sklearn.linear_model import BayesianRidge, Ridge
 
@@ -47,7 +49,8 @@ def rbf_features(Xs: np.ndarray, n_basis: int, width: float) -> np.ndarray:
     # Subtract the row max before exp so far-away forces do not underflow to 0/0.
     log_psi -= log_psi.max(axis=1, keepdims=True)
     psi = np.exp(log_psi)
-    return psi / psi.sum(axis=1, keepdims=True)
+    out: np.ndarray = psi / psi.sum(axis=1, keepdims=True)
+    return out
 
 
 class RBFForceModel(ForceModel):
@@ -78,19 +81,19 @@ class RBFForceModel(ForceModel):
         alpha: float = 1e-3,
         force_limit: float = 40.0,
         anchors: bool = True,
-    ):
+    ) -> None:
         self.n_basis = n_basis
         self.width = width
         self.alpha = alpha
         self.force_limit = force_limit
         self.anchors = anchors
 
-    def _features(self, Xs):
+    def _features(self, Xs: np.ndarray) -> np.ndarray:
         return rbf_features(
             Xs, positive_int(self.n_basis, "n_basis", 2), positive_float(self.width, "width")
         )
 
-    def _fit_raw(self, Xs, y):
+    def _fit_raw(self, Xs: np.ndarray, y: np.ndarray) -> None:
         # Ridge on standardised targets, so alpha means the same for mm and deg. The
         # features sum to 1, so un-standardising is exact: coef = w · scale + mean.
         mean, scale = float(y.mean()), float(y.std()) or 1.0
@@ -98,13 +101,14 @@ class RBFForceModel(ForceModel):
         ridge.fit(self._features(Xs), (y - mean) / scale)
         self.coef_ = ridge.coef_.astype(float) * scale + mean
 
-    def _predict_raw(self, Xs):
-        return self._features(Xs) @ self.coef_
+    def _predict_raw(self, Xs: np.ndarray) -> np.ndarray:
+        out: np.ndarray = self._features(Xs) @ self.coef_
+        return out
 
-    def _state(self):
+    def _state(self) -> dict[str, Any]:
         return {**super()._state(), "coef": self.coef_.tolist()}
 
-    def _load_state(self, state):
+    def _load_state(self, state: dict[str, Any]) -> None:
         super()._load_state(state)
         self.coef_ = np.asarray(state["coef"], dtype=float)
 
@@ -133,13 +137,13 @@ class BayesForceModel(RBFForceModel):
 
     def __init__(
         self, n_basis: int = 8, width: float = 1.0, force_limit: float = 40.0, anchors: bool = True
-    ):
+    ) -> None:
         self.n_basis = n_basis
         self.width = width
         self.force_limit = force_limit
         self.anchors = anchors
 
-    def _fit_raw(self, Xs, y):
+    def _fit_raw(self, Xs: np.ndarray, y: np.ndarray) -> None:
         br = BayesianRidge(fit_intercept=False, max_iter=1000)
         br.fit(self._features(Xs), y)
         self.coef_ = br.coef_.astype(float)
@@ -148,12 +152,13 @@ class BayesForceModel(RBFForceModel):
         # Predictive std where the data are: the yardstick of "uncertain" elsewhere.
         self.training_std_ = float(np.quantile(self._predict_std(Xs), 0.95))
 
-    def _predict_std(self, Xs):
+    def _predict_std(self, Xs: np.ndarray) -> np.ndarray:
         phi = self._features(Xs)
         var = np.einsum("ij,jk,ik->i", phi, self.sigma_, phi) + 1.0 / self.noise_precision_
-        return np.sqrt(var)
+        out: np.ndarray = np.sqrt(var)
+        return out
 
-    def _state(self):
+    def _state(self) -> dict[str, Any]:
         return {
             **super()._state(),
             "sigma": self.sigma_.tolist(),
@@ -161,7 +166,7 @@ class BayesForceModel(RBFForceModel):
             "training_std": self.training_std_,
         }
 
-    def _load_state(self, state):
+    def _load_state(self, state: dict[str, Any]) -> None:
         super()._load_state(state)
         self.sigma_ = np.asarray(state["sigma"], dtype=float)
         self.noise_precision_ = float(state["noise_precision"])

@@ -6,9 +6,12 @@ grouped, so the score is measured on runs the model has never seen.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 from sklearn.model_selection import GridSearchCV, GroupKFold, KFold
 
 from lfd_deburr._validation import positive_int
@@ -19,7 +22,7 @@ from lfd_deburr.force_models.codec import FORCE_MODELS
 __all__ = ["DEFAULT_GRIDS", "Selection", "select_force_model"]
 
 #: hyper-parameter grids searched per estimator
-DEFAULT_GRIDS: dict[str, dict[str, list]] = {
+DEFAULT_GRIDS: dict[str, dict[str, list[Any]]] = {
     "rbf": {"n_basis": [4, 6, 8, 12], "width": [0.5, 1.0, 1.5], "alpha": [1e-4, 1e-2, 1.0]},
     "bayes": {"n_basis": [4, 6, 8, 12], "width": [0.5, 1.0, 1.5]},
     "mlp": {"n_hidden": [5, 10, 20], "alpha": [1e-4, 1e-2, 1.0]},
@@ -48,22 +51,22 @@ class Selection:
 
     model: ForceModel
     kind: str
-    params: dict
+    params: dict[str, Any]
     cv_rmse: dict[str, float] = field(default_factory=dict)
     n_splits: int = 0
     grouped: bool = False
 
 
 def select_force_model(
-    X,
-    y,
-    groups=None,
+    X: ArrayLike,
+    y: ArrayLike,
+    groups: ArrayLike | None = None,
     estimator: str = "auto",
     force_limit: float = 40.0,
     cv: int = 5,
-    grids: dict | None = None,
+    grids: dict[str, dict[str, list[Any]]] | None = None,
     random_state: int = 0,
-    scoring=None,
+    scoring: Callable[..., float] | None = None,
 ) -> Selection:
     """Pick the estimator and hyper-parameters with the lowest cross-validated RMSE.
 
@@ -114,7 +117,7 @@ def select_force_model(
             raise InputError("X", f"needs at least {2 * cv} samples for {cv}-fold CV")
         splitter = KFold(n_splits=cv, shuffle=True, random_state=random_state)
 
-    best = None
+    best: tuple[str, ForceModel, dict[str, Any]] | None = None
     scores: dict[str, float] = {}
     for kind in kinds:
         base = FORCE_MODELS[kind](force_limit=force_limit)
@@ -131,6 +134,7 @@ def select_force_model(
         scores[kind] = float(-search.best_score_)
         if best is None or scores[kind] < scores[best[0]]:
             best = (kind, search.best_estimator_, search.best_params_)
+    assert best is not None  # kinds is never empty
     kind, model, params = best
     return Selection(
         model=model,

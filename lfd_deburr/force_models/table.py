@@ -33,8 +33,11 @@ is monotone, so the per-cycle value is too.
 from __future__ import annotations
 
 from array import array
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from lfd_deburr.errors import InputError
 from lfd_deburr.force_models.base import ForceModel
@@ -45,11 +48,11 @@ __all__ = ["BEYOND_RANGE", "ForceTable", "check_beyond_range", "shape_along_fn"]
 BEYOND_RANGE = ("hold", "extrapolate")
 
 
-def check_beyond_range(value, field: str = "beyond_range") -> str:
+def check_beyond_range(value: Any, field: str = "beyond_range") -> str:
     """``value`` if it is one of :data:`BEYOND_RANGE`, else :class:`InputError` on ``field``."""
     if value not in BEYOND_RANGE:
         raise InputError(field, f"must be one of {list(BEYOND_RANGE)}, got {value!r}")
-    return value
+    return str(value)
 
 
 def shape_along_fn(
@@ -144,14 +147,14 @@ class ForceTable:
         nodes: int | None = None,
         beyond_range: str = "hold",
         monotone: bool = True,
-    ):
+    ) -> None:
         self.model = model
         self.force_limit = float(model.force_limit)
         self.two_inputs = model.n_features_in_ == 2
         self.valid_fn_range = model.valid_fn_range
         self.beyond_range = check_beyond_range(beyond_range)
         self.monotone = bool(monotone)
-        ft_hi = model.ft_range_[1] if self.two_inputs else 0.0
+        ft_hi = model.ft_range_[1] if model.ft_range_ is not None and self.two_inputs else 0.0
         self.valid_ft_hi = ft_hi
         n = nodes or (257 if self.two_inputs else 4097)
         self._n = n
@@ -169,7 +172,7 @@ class ForceTable:
             # A query whose predictive std exceeds 3× the std where the data were is a guess
             # (a gap in the training forces, or beyond them).
             self.std_threshold = 3.0 * model.training_std_
-            self._std = array("d", std)
+            self._std: array[float] | None = array("d", std)
         else:
             raw = model.predict(X)
             self.std_threshold = float("inf")
@@ -183,26 +186,26 @@ class ForceTable:
         values = shape_along_fn(
             raw, grid, model.fn_range_, self.force_limit, self.beyond_range, self.monotone
         )
-        self._values = array("d", values.ravel())
+        self._values: array[float] = array("d", values.ravel())
         self.evaluate = self._make_evaluator()
 
-    def curve(self, fn, ft=None) -> np.ndarray:
+    def curve(self, fn: ArrayLike, ft: ArrayLike | None = None) -> np.ndarray:
         """Table values (what the compensator uses) at the forces ``fn`` (N), vectorised
         over a loop of :meth:`evaluate`; ``ft`` defaults to 0, or to r·Fn (the data's median
         Ft/Fn) for a two-input model."""
-        fn = np.atleast_1d(np.asarray(fn, dtype=float))
+        fns = np.atleast_1d(np.asarray(fn, dtype=float))
         if ft is None:
-            ft = self.model.ft_ratio_ * fn if self.two_inputs else np.zeros_like(fn)
-        ft = np.broadcast_to(np.asarray(ft, dtype=float), fn.shape)
-        return np.array([self.evaluate(a, b) for a, b in zip(fn.tolist(), ft.tolist())])
+            ft = self.model.ft_ratio_ * fns if self.two_inputs else np.zeros_like(fns)
+        fts = np.broadcast_to(np.asarray(ft, dtype=float), fns.shape)
+        return np.array([self.evaluate(a, b) for a, b in zip(fns.tolist(), fts.tolist())])
 
-    def _make_evaluator(self):
+    def _make_evaluator(self) -> Callable[[float, float], float]:
         """A closure ``(fn, ft) -> value``: locals instead of attribute look-ups (~3× faster)."""
         v, n, scale = self._values, self._n, self._scale
         n1 = n - 1
         if not self.two_inputs:
 
-            def evaluate(fn: float, ft: float = 0.0) -> float:
+            def evaluate_1(fn: float, ft: float = 0.0) -> float:
                 u = fn * scale
                 if u <= 0.0 or u >= n1:
                     return 0.0
@@ -210,7 +213,7 @@ class ForceTable:
                 lo = v[i]
                 return lo + (v[i + 1] - lo) * (u - i)
 
-            return evaluate
+            return evaluate_1
 
         w_max = n1 - 1e-9
 
