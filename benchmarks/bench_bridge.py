@@ -102,7 +102,7 @@ def run_phase(protocol: str, dt: float, seconds: float, tmp: Path, model: Path) 
     cmd = [
         sys.executable,
         "-m",
-        "lfd_deburr",
+        "lfd_app",
         "bridge",
         "--robot",
         f"{protocol}://127.0.0.1:{port}",

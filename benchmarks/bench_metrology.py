@@ -65,7 +65,7 @@ def cli_run(ply: Path, out: Path, extra: list[str]) -> float:
         [
             sys.executable,
             "-m",
-            "lfd_deburr",
+            "lfd_app",
             "report",
             str(ply),
             "--out",

@@ -90,7 +90,7 @@ def service_process(data_dir: Path, admin_key: str, timeout: float = 60.0, port:
         [
             sys.executable,
             "-m",
-            "lfd_deburr",
+            "lfd_app",
             "serve",
             "--host",
             "127.0.0.1",

@@ -90,7 +90,7 @@ def bridge_command(
     cmd = [
         sys.executable,
         "-m",
-        "lfd_deburr",
+        "lfd_app",
         "bridge",
         "--robot",
         f"{protocol}://{LOOPBACK}:{port}",
