@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Any
+
+from lfd_deburr.control.artifact import CompensationModel
 from lfd_deburr.control.base import NullPolicy, Policy
 from lfd_deburr.control.baselines import BASELINES
 from lfd_deburr.control.limits import Limits
@@ -28,11 +32,11 @@ def policy_names() -> list[str]:
 def make_policy(
     name: str,
     dt: float = 0.004,
-    model=None,
-    tool_offset=(0.0, 0.0),
+    model: CompensationModel | None = None,
+    tool_offset: tuple[float, float] = (0.0, 0.0),
     limits: Limits | None = None,
     beyond_range: str | None = None,
-    **params,
+    **params: Any,
 ) -> Policy:
     """Build a policy by name.
 
@@ -78,10 +82,10 @@ def make_policy(
 
 
 def load_policy(
-    source,
+    source: str | Path | dict[str, Any],
     policy: str = "dmp-al",
     dt: float = 0.004,
-    tool_offset=(0.0, 0.0),
+    tool_offset: tuple[float, float] = (0.0, 0.0),
     limits: Limits | None = None,
     beyond_range: str | None = None,
 ) -> Policy:
@@ -95,8 +99,6 @@ def load_policy(
     >>> policy = load_policy("model.json", policy="dmp-al", dt=0.004)   # doctest: +SKIP
     >>> c = policy.step(Measurement(t=0.004, fn=20.0, ft=7.0))           # doctest: +SKIP
     """
-    from lfd_deburr.training.artifact import CompensationModel
-
     if policy not in MODEL_POLICIES:
         return make_policy(policy, dt=dt, limits=limits, beyond_range=beyond_range)
     return make_policy(

@@ -320,7 +320,7 @@ def fit_models(
 
 
 def _candidate(fit: FitResult, tau_z: float, tau_v: float, config: TrainConfig) -> dict:
-    from lfd_deburr.training.artifact import build_artifact
+    from lfd_deburr.control.artifact import build_artifact
 
     return build_artifact(
         fit.z.model,
@@ -505,7 +505,7 @@ def replay_rmse(
         Pooled RMSE of z0 − δ (mm) and v − θ (deg).
     """
     from lfd_deburr.control import Limits, Measurement
-    from lfd_deburr.training.artifact import CompensationModel
+    from lfd_deburr.control.artifact import CompensationModel
 
     model = CompensationModel.load(artifact)
     if angular is None:
@@ -660,7 +660,7 @@ def _train_loaded(
 ) -> dict[str, Any]:
     """The stages after reading: align, fit f_grind, check the loop gain, choose τ by
     replay, build the artifact; ``timings`` gets each stage's wall time (s)."""
-    from lfd_deburr.training.artifact import build_artifact, calibration_ref
+    from lfd_deburr.control.artifact import build_artifact, calibration_ref
 
     t1 = time.perf_counter()
     runs, pairs = _align_all(loaded, cfg, report, dataset_ids)
