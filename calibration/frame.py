@@ -39,14 +39,6 @@ __all__ = [
 
 ORIGIN_RULES = ("scan_start", "centroid", "r4")
 
-# Tolerances of the frame (see lfd_deburr.metrology.preprocess.corner_frame): two corners
-# closer than 1e-6 of the points' extent coincide; a second principal extent below 1e-3 of
-# the first is collinear (a 40 mm line with 0.04 mm of scatter gives no usable normal); an
-# outward hint within 1e-3 (cosine) of the plane cannot tell the sides apart.
-_RELATIVE_TOLERANCE = 1e-6
-_COLLINEAR_RATIO = 1e-3
-_OUTWARD_MIN_COS = 1e-3
-
 
 @dataclass(frozen=True)
 class WorkpieceFrame:
@@ -164,13 +156,7 @@ def workpiece_frame(
         )
     if origin not in ORIGIN_RULES:
         raise InputError("origin", f"must be one of {', '.join(ORIGIN_RULES)}; got {origin!r}")
-    axes = corner_frame(
-        points,
-        outward,
-        coincident_tolerance=_RELATIVE_TOLERANCE,
-        collinear_ratio=_COLLINEAR_RATIO,
-        outward_min_cos=_OUTWARD_MIN_COS,
-    )
+    axes = corner_frame(points, outward)  # the default tolerances (see corner_frame)
     centroid, x_axis, y_axis, z_axis = axes.centroid, axes.across, axes.along, axes.normal
     rotation = np.column_stack([x_axis, y_axis, z_axis])
 
