@@ -42,6 +42,7 @@ import json
 import logging
 import multiprocessing
 import os
+import secrets
 import shutil
 import signal
 import tempfile
@@ -74,6 +75,8 @@ RESTART_REASON = "the server stopped while this job was running; submit it again
 #: why :meth:`JobPool.sweep` failed a job (formatted with the lease, s)
 STALE_REASON = "the worker stopped answering (no heartbeat for {lease:g} s)"
 CANCEL_REASON = "cancelled on request"
+#: the stage of a fanned-out report while its scans are analysed (by tasks of their own)
+FANOUT_STAGE = "analysing scans"
 #: job kinds and their pools
 KINDS = ("train", "report")
 
@@ -100,14 +103,21 @@ def _db(url: str):
     return _WORKER_ENGINES[url]
 
 
-def _update(url: str, table, row_id: str, only_if_running: bool = True, **values) -> bool:
+def _update(
+    url: str, table, row_id: str, only_if_running: bool = True, claim=None, **values
+) -> bool:
     """Write job fields; skipped once the row is no longer running (e.g. cancelled, or a
     restarted server failed it: an orphaned worker's late result must not overwrite that).
     One conditional ``UPDATE``, so a concurrent cancel either lands first (nothing written
-    here) or after (it finds the row no longer running). True if the row was written."""
+    here) or after (it finds the row no longer running). With ``claim`` ((owner, attempt)
+    of the claim this process holds) only while that claim holds: after a lost worker's
+    job was given to another worker, the first one's late writes change nothing. True if
+    the row was written."""
     stmt = update(table).where(table.id == row_id)
     if only_if_running:
         stmt = stmt.where(table.status == "running")
+    if claim is not None:
+        stmt = stmt.where(table.owner == claim[0], table.attempts == claim[1])
     with _db(url)() as db:
         done = db.execute(stmt.values(**values))
         db.commit()
@@ -117,8 +127,9 @@ def _update(url: str, table, row_id: str, only_if_running: bool = True, **values
 class _Progress:
     """Throttled progress writer: at most one database write per ``period`` (s)."""
 
-    def __init__(self, url, table, row_id, period=0.25):
+    def __init__(self, url, table, row_id, period=0.25, claim=None):
         self.url, self.table, self.row_id, self.period = url, table, row_id, period
+        self.claim = claim
         self.last = 0.0
 
     def __call__(self, stage: str, fraction: float) -> None:
@@ -134,6 +145,7 @@ class _Progress:
             self.url,
             self.table,
             self.row_id,
+            claim=self.claim,
             stage=str(stage)[:64],
             progress=fraction,
             heartbeat=_now(),
@@ -152,8 +164,9 @@ class _Heartbeat:
     ``poll`` (s): once the job is no longer running (cancelled), it removes ``scratch`` and
     ends this worker process at once (the server replaces it)."""
 
-    def __init__(self, url, table, row_id, period, poll=None, scratch=None):
+    def __init__(self, url, table, row_id, period, poll=None, scratch=None, claim=None):
         self.url, self.table, self.row_id, self.period = url, table, row_id, period
+        self.claim = claim
         self.poll = min(period, poll or period)
         self.scratch = scratch
         self._stop = threading.Event()
@@ -174,18 +187,26 @@ class _Heartbeat:
                 with _db(self.url)() as db:
                     if time.monotonic() - last_beat >= self.period:
                         last_beat = time.monotonic()
-                        done = db.execute(
-                            update(self.table)
-                            .where(self.table.id == self.row_id, self.table.status == "running")
-                            .values(heartbeat=_now())
+                        stmt = update(self.table).where(
+                            self.table.id == self.row_id, self.table.status == "running"
                         )
+                        if self.claim is not None:
+                            stmt = stmt.where(
+                                self.table.owner == self.claim[0],
+                                self.table.attempts == self.claim[1],
+                            )
+                        done = db.execute(stmt.values(heartbeat=_now()))
                         db.commit()
                         running = bool(done.rowcount)
                     else:
-                        status = db.scalar(
-                            select(self.table.status).where(self.table.id == self.row_id)
-                        )
-                        running = status == "running"
+                        row = db.execute(
+                            select(self.table.status, self.table.owner, self.table.attempts).where(
+                                self.table.id == self.row_id
+                            )
+                        ).first()
+                        running = row is not None and row[0] == "running"
+                        if running and self.claim is not None:
+                            running = (row[1], row[2]) == tuple(self.claim)
             except Exception:  # a database hiccup: the next beat tries again
                 log.debug("heartbeat of %s failed", self.row_id, exc_info=True)
                 continue
@@ -227,54 +248,112 @@ def _train_skill(datasets, rows, ids, config, calibration, progress) -> dict:
     )
 
 
-def _run_job(settings: Settings, row_type, job_id: str, stage: str, load, work) -> str:
+def claim_job(db, row_type, job_id: str, owner: str, stage: str):
+    """Claim queued job ``job_id`` for ``owner``: one conditional ``UPDATE ... WHERE id =
+    :id AND status = 'queued'`` that also counts the attempt, so of any number of workers
+    handed the same job exactly one gets it; then the attempt is logged. Returns the
+    claimed row, or None (gone, cancelled, or claimed by another worker)."""
+    from service.storage.models import utcnow
+
+    started = utcnow()
+    claimed = db.execute(
+        update(row_type)
+        .where(row_type.id == job_id, row_type.status == "queued")
+        .values(
+            status="running",
+            started=started,
+            stage=stage,
+            heartbeat=started,
+            worker_pid=os.getpid(),
+            owner=owner,
+            attempts=row_type.attempts + 1,
+        )
+    )
+    db.commit()
+    if not claimed.rowcount:
+        return None
+    row = db.get(row_type, job_id, populate_existing=True)
+    entry = {"attempt": row.attempts, "owner": owner, "pid": os.getpid(), "started": _iso(started)}
+    db.execute(
+        update(row_type)
+        .where(row_type.id == job_id, row_type.owner == owner, row_type.attempts == row.attempts)
+        .values(attempt_log=[*(row.attempt_log or []), entry])
+    )
+    db.commit()
+    log.info(
+        "claimed %s %s (attempt %d) as %s", row_type.__tablename__, job_id, row.attempts, owner
+    )
+    return db.get(row_type, job_id, populate_existing=True)
+
+
+def _iso(t) -> str:
+    return t.isoformat(timespec="milliseconds")
+
+
+def _log_outcome(attempt_log, attempt: int, outcome: str, reason: str | None = None) -> list:
+    """``attempt_log`` with attempt ``attempt``'s record closed (``ended``, ``outcome``)."""
+    out = []
+    for entry in attempt_log or []:
+        entry = dict(entry)
+        if entry.get("attempt") == attempt and "outcome" not in entry:
+            entry.update(ended=_iso(_now()), outcome=outcome)
+            if reason:
+                entry["reason"] = reason
+        out.append(entry)
+    return out
+
+
+def _run_job(
+    settings: Settings, row_type, job_id: str, stage: str, load, work, owner: str | None = None
+) -> str:
     """Claim a queued job row, run it, record ``ready`` (with ``work``'s fields) or why it
     failed; returns the final status (``skipped`` when the row is gone or not queued).
 
     ``load(db, row)`` reads what the job needs while the row is claimed (plain values);
     ``work(loaded, blobs, scratch, progress)`` does the job in a scratch directory (removed
-    afterwards) and returns the row fields to store.
+    afterwards) and returns the row fields to store. ``owner`` (``<instance>/<run>``) is
+    recorded with the attempt; every later write holds only while this claim does.
     """
-    from service.storage.blobs import BlobStore
+    from service.storage.blobs import open_blob_store
     from service.storage.models import utcnow
 
     url = settings.url
+    owner = owner or f"{settings.instance_id}/{os.getpid()}"
     what = row_type.__tablename__
+    settings.scratch_dir.mkdir(parents=True, exist_ok=True)
     scratch = Path(tempfile.mkdtemp(prefix=f"{what}-{job_id}-", dir=settings.scratch_dir))
-    blobs = BlobStore(settings.blob_dir)
+    blobs = open_blob_store(settings)
+    claim = None
     try:
         with _db(url)() as db:
             # the claim is conditional: a cancel of the queued job may land meanwhile
-            started = utcnow()
-            claimed = db.execute(
-                update(row_type)
-                .where(row_type.id == job_id, row_type.status == "queued")
-                .values(
-                    status="running",
-                    started=started,
-                    stage=stage,
-                    heartbeat=started,
-                    worker_pid=os.getpid(),
-                )
-            )
-            db.commit()
-            row = db.get(row_type, job_id) if claimed.rowcount else None
+            row = claim_job(db, row_type, job_id, owner, stage)
             if row is None:
                 return "skipped"
+            claim = (owner, row.attempts)
+            attempt_log = list(row.attempt_log or [])
             loaded = load(db, row)
         _limit_threads(settings.job_blas_threads)  # libraries a job loaded late included
         with _Heartbeat(
-            url, row_type, job_id, settings.job_heartbeat_s, settings.job_cancel_poll_s, scratch
+            url,
+            row_type,
+            job_id,
+            settings.job_heartbeat_s,
+            settings.job_cancel_poll_s,
+            scratch,
+            claim,
         ):
-            fields = work(loaded, blobs, scratch, _Progress(url, row_type, job_id))
+            fields = work(loaded, blobs, scratch, _Progress(url, row_type, job_id, claim=claim))
         if _update(
             url,
             row_type,
             job_id,
+            claim=claim,
             status="ready",
             progress=1.0,
             stage="done",
             finished=utcnow(),
+            attempt_log=_log_outcome(attempt_log, claim[1], "ready"),
             **fields,
         ):
             return "ready"
@@ -286,12 +365,29 @@ def _run_job(settings: Settings, row_type, job_id: str, stage: str, load, work) 
         return "skipped"
     except BaseException as exc:  # noqa: BLE001 - a failed job says why
         log.info("%s %s failed: %s", what, job_id, traceback.format_exc())
+        if claim is None:
+            raise
+        error = _error_text(exc)[:4000]
         _update(
-            url, row_type, job_id, status="failed", error=_error_text(exc)[:4000], finished=utcnow()
+            url,
+            row_type,
+            job_id,
+            claim=claim,
+            status="failed",
+            error=error,
+            finished=utcnow(),
+            attempt_log=_log_outcome(attempt_log, claim[1], "failed", error),
         )
         return "failed"
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _job_tables() -> tuple:
+    """The tables whose rows are jobs (status, heartbeat, attempts, owner)."""
+    from service.storage.models import ModelRow, ReportRow, ReportScanRow
+
+    return (ModelRow, ReportRow, ReportScanRow)
 
 
 def blob_in_use(db, sha256: str, ignore=None) -> bool:
@@ -322,7 +418,7 @@ def _datasets_by_id(db, ids) -> dict:
     return {r.id: r for r in db.scalars(select(DatasetRow).where(DatasetRow.id.in_(ids)))}
 
 
-def run_training(settings: Settings, model_id: str) -> str:
+def run_training(settings: Settings, model_id: str, owner: str | None = None) -> str:
     """Train model ``model_id`` (a ``models`` row) of its kind; returns its final status.
 
     Kind ``compensation``: :func:`lfd_deburr.training.fitting.train`; kind ``skill``:
@@ -362,10 +458,10 @@ def run_training(settings: Settings, model_id: str) -> str:
         text = json.dumps(artifact, sort_keys=True, allow_nan=False).encode()
         return {"artifact_sha256": blobs.put_bytes(text), "metrics": artifact.get("metrics", {})}
 
-    return _run_job(settings, ModelRow, model_id, "loading datasets", load, work)
+    return _run_job(settings, ModelRow, model_id, "loading datasets", load, work, owner)
 
 
-def run_report(settings: Settings, report_id: str) -> str:
+def run_report(settings: Settings, report_id: str, owner: str | None = None) -> str:
     """Build report ``report_id`` (a ``reports`` row); returns its final status."""
     from lfd_deburr.reports import AnalysisConfig, build_report
     from service.storage.models import ReportRow
@@ -411,7 +507,7 @@ def run_report(settings: Settings, report_id: str) -> str:
         shas = {ext: blobs.put_file(out / f"report.{ext}")[0] for ext in ("json", "csv", "html")}
         return {"json_sha256": shas["json"], "csv_sha256": shas["csv"], "html_sha256": shas["html"]}
 
-    return _run_job(settings, ReportRow, report_id, "loading scans", load, work)
+    return _run_job(settings, ReportRow, report_id, "loading scans", load, work, owner)
 
 
 def _watch_parent(parent_pid: int) -> None:
@@ -603,6 +699,8 @@ class JobPool:
         self._db_ok_since: float | None = None  # monotonic s: the sweeper's database answers
         self._stop_event = threading.Event()
         self._key_watch: threading.Thread | None = None
+        #: ``<instance id>/<run>``: the owner of every job this process (or its pool) claims
+        self.owner = f"{settings.instance_id}/{secrets.token_hex(4)}"
         self.worker_cpus = settings.worker_cpus
         if (
             self.worker_cpus is None
@@ -744,14 +842,17 @@ class JobPool:
             os.kill(pid, signal.SIGKILL)
 
     def sweep(self, state) -> list[str]:
-        """Fail every running job whose heartbeat is older than ``job_lease_s``, with the
-        reason, and kill its worker if it is one of ours (a frozen worker would hold its
-        place in the pool for good); returns the ids failed.
+        """Take back every running job whose heartbeat is older than ``job_lease_s``: kill
+        its worker if it is one of ours (a frozen worker would hold its place in the pool
+        for good), then queue it again for another worker while it has attempts left
+        (``job_max_attempts``), else fail it, with the reason in its attempt log; returns
+        the ids taken back.
 
-        Each failure is one conditional ``UPDATE ... WHERE status = 'running' AND
-        heartbeat < cutoff``: a job that finished or beat meanwhile is left alone.
+        Each is one conditional ``UPDATE ... WHERE status = 'running' AND attempts = :n AND
+        heartbeat < cutoff``: a job that finished, beat or was taken back by another
+        instance meanwhile is left alone. A fanned-out report's liveness is its scans'.
         """
-        from service.storage.models import ModelRow, ReportRow, utcnow
+        from service.storage.models import utcnow
 
         lease = self.settings.job_lease_s
         now = utcnow()
@@ -759,7 +860,7 @@ class JobPool:
         reason = STALE_REASON.format(lease=lease)
         failed = []
         with state.db() as db:
-            for table in (ModelRow, ReportRow):
+            for table in _job_tables():
                 stale = and_(
                     table.status == "running",
                     or_(
@@ -767,8 +868,14 @@ class JobPool:
                         and_(table.heartbeat.is_(None), table.started < cutoff),
                     ),
                 )
+                if hasattr(table, "scans_total"):  # waiting for its scans is not being stale
+                    stale = and_(stale, or_(table.scans_total == 0, table.stage != FANOUT_STAGE))
                 try:
-                    rows = db.execute(select(table.id, table.worker_pid).where(stale)).all()
+                    rows = db.execute(
+                        select(table.id, table.worker_pid, table.attempts, table.attempt_log).where(
+                            stale
+                        )
+                    ).all()
                 except Exception:
                     self._db_ok_since = None
                     raise
@@ -782,56 +889,121 @@ class JobPool:
                 # its row's lock (PostgreSQL waits for it for ever); its death ends that
                 # transaction, and the conditional update below then goes through.
                 ours = set(self.worker_pids())
-                for _, pid in rows:
-                    if pid in ours:
+                for row in rows:
+                    if row.worker_pid in ours:
                         with contextlib.suppress(OSError):
-                            os.kill(pid, signal.SIGKILL)
-                for row_id, _pid in rows:
+                            os.kill(row.worker_pid, signal.SIGKILL)
+                for row in rows:
                     try:
                         _bounded_lock_wait(db)
-                        done = db.execute(
-                            update(table)
-                            .where(table.id == row_id, stale)
-                            .values(status="failed", error=reason, finished=now)
-                        )
-                        db.commit()
+                        outcome = self.recover(db, table, row, reason, stale)
                     except OperationalError:  # still locked by a worker not ours: next sweep
                         db.rollback()
                         log.warning(
                             "%s %s is stale but locked; retrying at the next sweep",
                             table.__tablename__,
-                            row_id,
+                            row.id,
                         )
                         continue
-                    if done.rowcount:
-                        log.warning("%s %s failed: %s", table.__tablename__, row_id, reason)
-                        failed.append(row_id)
+                    if outcome:
+                        log.warning(
+                            "%s %s %s: %s",
+                            table.__tablename__,
+                            row.id,
+                            "queued again" if outcome == "queued" else "failed",
+                            reason,
+                        )
+                        failed.append(row.id)
         return failed
 
-    def start(self, state) -> None:
-        """Recover after a restart: fail jobs left running, resubmit queued ones; start the
-        thread that reads keys revoked by another process (:meth:`watch_keys`)."""
-        from service.storage.models import ModelRow, ReportRow, utcnow
+    def recover(self, db, table, row, reason: str, *where) -> str | None:
+        """Take job ``row`` (id, attempts, attempt_log) back from a lost worker: queued
+        again while it has attempts left, else failed with ``reason``; the attempt's record
+        gets ``outcome: "lost"`` and the reason. One conditional ``UPDATE`` (on ``running``,
+        the attempt number and ``where``); returns the new status, or None when the row had
+        moved on meanwhile. A job queued again is submitted (:meth:`resubmit`)."""
+        from service.storage.models import utcnow
 
+        retry = (row.attempts or 0) < self.settings.job_max_attempts
+        values = {"attempt_log": _log_outcome(row.attempt_log, row.attempts, "lost", reason)}
+        if retry:
+            values.update(status="queued", stage="queued", progress=0.0, heartbeat=None)
+        else:
+            values.update(status="failed", error=reason, finished=utcnow())
+        done = db.execute(
+            update(table)
+            .where(
+                table.id == row.id,
+                table.status == "running",
+                table.attempts == row.attempts,
+                *where,
+            )
+            .values(**values)
+        )
+        db.commit()
+        if not done.rowcount:
+            return None
+        if retry:
+            self.resubmit(table, row.id)
+        return "queued" if retry else "failed"
+
+    def resubmit(self, table, job_id: str) -> None:
+        """Submit again a job :meth:`recover` queued again."""
+        kind = {"models": "train", "reports": "report"}.get(table.__tablename__)
+        if kind is not None:
+            self.submit(kind, job_id)
+
+    #: whether this process's start-up takes back jobs its own previous run left running
+    #: (an API instance with the task engine runs none)
+    owns_jobs = True
+
+    def start(self, state) -> None:
+        """Recover after a restart: take back the jobs a previous run of this instance
+        (same ``instance_id``) left running (:meth:`recover`: queued again, or failed with
+        :data:`RESTART_REASON` once out of attempts), resubmit queued ones; start the
+        thread that reads keys revoked by another process (:meth:`watch_keys`).
+
+        A job another live instance or worker owns is never touched here: only its lease
+        running out (:meth:`sweep`) makes it anyone else's business.
+        """
         keys = getattr(state, "keys", None)
         if keys is not None and self._key_watch is None:
             self._key_watch = threading.Thread(
                 target=self.watch_keys, args=(keys,), daemon=True, name="lfd-key-watch"
             )
             self._key_watch.start()
-
+        if not self.owns_jobs:
+            return
+        mine = f"{self.settings.instance_id}/"
+        recovered: set[str] = set()
         with state.db() as db:
             queued = []
-            for table, kind in ((ModelRow, "train"), (ReportRow, "report")):
-                for row in db.scalars(select(table).where(table.status == "running")):
-                    row.status, row.error, row.finished = "failed", RESTART_REASON, utcnow()
-                queued += [
-                    (kind, row.id)
-                    for row in db.scalars(select(table).where(table.status == "queued"))
-                ]
-            db.commit()
-        for kind, job_id in queued:
-            self.submit(kind, job_id)
+            for table in _job_tables():
+                # NULL: left by a server from before owners were recorded
+                left = and_(
+                    table.status == "running",
+                    or_(table.owner.is_(None), table.owner.startswith(mine, autoescape=True)),
+                    or_(table.owner.is_(None), table.owner != self.owner),
+                )
+                rows = db.execute(
+                    select(table.id, table.attempts, table.attempt_log).where(left)
+                ).all()
+                for row in rows:
+                    if self.recover(db, table, row, RESTART_REASON) == "queued":
+                        recovered.add(row.id)
+                if self.resubmits_queued and table.__tablename__ in ("models", "reports"):
+                    kind = "train" if table.__tablename__ == "models" else "report"
+                    queued += [
+                        (kind, i)
+                        for i in db.scalars(select(table.id).where(table.status == "queued"))
+                    ]
+        for kind, job_id in dict.fromkeys(queued):
+            if job_id not in recovered:
+                self.submit(kind, job_id)
+
+    #: whether :meth:`start` submits the queued jobs (the local pool forgets its queue when
+    #: the server stops; the task engine's queue is in the database)
+    resubmits_queued = True
 
     def watch_keys(self, keys) -> None:
         """Every ``key_refresh_s`` until :meth:`stop`: read the revoked keys from the
@@ -857,12 +1029,12 @@ class JobPool:
         with _spawn_env(self.settings.job_blas_threads):
             try:
                 pool = self._executor(name)
-                future = pool.submit(fn, self.settings, job_id)
+                future = pool.submit(fn, self.settings, job_id, self.owner)
             except (BrokenProcessPool, RuntimeError):
                 with self._lock:
                     self._pools[name] = None
                 pool = self._executor(name)
-                future = pool.submit(fn, self.settings, job_id)
+                future = pool.submit(fn, self.settings, job_id, self.owner)
         future.add_done_callback(lambda f: self._done(kind, job_id, f, pool))
 
     def _done(self, kind: str, job_id: str, future, submitted_to=None) -> None:
@@ -903,8 +1075,11 @@ class JobPool:
                     and not self._stopped
                     and (cancel_kill or self._requeued.get(job_id, 0) < 1)
                 )
-                statuses = ("running",) if self._stopped else ("queued", "running")
-                if row is not None and not resubmit:  # conditional: a cancel may land first
+                if row is not None and row.status == "running" and row.owner == self.owner:
+                    # lost mid-job: another attempt (if any is left), conditional on this one
+                    self.recover(db, table, row, reason)
+                elif row is not None and not resubmit and row.status == "queued":
+                    statuses = ("queued",)
                     db.execute(
                         update(table)
                         .where(table.id == job_id, table.status.in_(statuses))

@@ -7,7 +7,8 @@ SQLite in the data directory) and ``LFD_ADMIN_KEY`` (a bootstrap admin key); lim
 job-worker settings as ``LFD_JOB_BLAS_THREADS``, ``LFD_JOB_SCHED_IDLE``, ``LFD_JOB_WARM_UP``,
 ``LFD_JOB_HEARTBEAT_S``, ``LFD_JOB_LEASE_S``, ``LFD_REPORT_WORKERS``, ``LFD_JOB_CANCEL_POLL_S``,
 ``LFD_KEY_REFRESH_S``, ``LFD_EVENT_LOOP_CPUS`` and ``LFD_WORKER_CPUS``
-(CPU lists as ``0,1`` or ``0-3``).
+(CPU lists as ``0,1`` or ``0-3``); the cluster settings as ``LFD_JOB_BACKEND``,
+``LFD_JOB_MAX_ATTEMPTS``, ``LFD_INSTANCE_ID``, ``LFD_ADVERTISED_URL`` and ``LFD_JSON_LOGS``.
 """
 
 from __future__ import annotations
@@ -44,13 +45,17 @@ def _job_env() -> dict:
         ("job_cancel_poll_s", float),
         ("key_refresh_s", float),
         ("job_lease_s", float),
+        ("job_max_attempts", int),
+        ("job_backend", str),
+        ("instance_id", str),
+        ("advertised_url", str),
         ("event_loop_cpus", parse_cpus),
         ("worker_cpus", parse_cpus),
     ):
         value = os.environ.get(f"LFD_{name.upper()}")
         if value:
             out[name] = kind(value)
-    for name in ("job_sched_idle", "job_warm_up"):
+    for name in ("job_sched_idle", "job_warm_up", "json_logs"):
         value = os.environ.get(f"LFD_{name.upper()}")
         if value:
             out[name] = value.strip().lower() not in ("0", "false", "no", "off")
@@ -140,6 +145,23 @@ class Settings:
     key_refresh_s : float
         The server reads the keys revoked by another process (``lfd-deburr keys revoke``)
         this often (s): such a key is refused, and its open streams close, within it.
+    job_backend : str
+        Where jobs run: ``"local"`` (this server's worker pools), ``"procrastinate"`` (the
+        task engine's queues in PostgreSQL, run by ``lfd-deburr worker`` processes), or
+        ``"auto"``: procrastinate on PostgreSQL, local on SQLite (docs/deploy.md).
+    job_max_attempts : int
+        A job whose worker was lost (no heartbeat within ``job_lease_s``, or its server
+        restarted) runs again until it has been claimed this often; then it fails.
+    instance_id : str, optional
+        This instance's stable name (jobs and sessions it owns are recorded under it; a
+        restart under the same name takes back what its previous run left); None: the
+        advertised URL's host:port, else the host name.
+    advertised_url : str, optional
+        The URL clients reach this instance at (``stream_url``/``step_url`` of its
+        sessions, and the 421 answers of other instances); None: from ``serve``'s host and
+        port.
+    json_logs : bool
+        Log one JSON object per line (with request and session ids) instead of text.
     """
 
     data_dir: Path
@@ -176,6 +198,12 @@ class Settings:
     report_workers: int = 1
     job_cancel_poll_s: float = 0.5
     key_refresh_s: float = 1.0
+    # -- many instances on one database (docs/deploy.md) ----------------------------------
+    job_backend: str = "auto"
+    job_max_attempts: int = 3
+    instance_id: str | None = None
+    advertised_url: str | None = None
+    json_logs: bool = False
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -192,6 +220,18 @@ class Settings:
             raise ValueError("job_cancel_poll_s must be > 0")
         if not self.key_refresh_s > 0:
             raise ValueError("key_refresh_s must be > 0")
+        if self.job_backend not in ("auto", "local", "procrastinate"):
+            raise ValueError("job_backend must be auto, local or procrastinate")
+        if self.job_max_attempts < 1:
+            raise ValueError("job_max_attempts must be >= 1")
+        if self.advertised_url:
+            self.advertised_url = self.advertised_url.rstrip("/")
+        if self.instance_id is None:
+            import socket
+            from urllib.parse import urlsplit
+
+            netloc = urlsplit(self.advertised_url).netloc if self.advertised_url else ""
+            self.instance_id = netloc or socket.gethostname()
         if self.job_blas_threads < 1:
             raise ValueError("job_blas_threads must be >= 1")
         if self.job_heartbeat_s is None:
@@ -237,13 +277,25 @@ class Settings:
         return self.database_url or f"sqlite:///{self.data_dir / 'lfd.sqlite3'}"
 
     @property
+    def backend(self) -> str:
+        """The job backend in force: ``"local"`` or ``"procrastinate"``."""
+        if self.job_backend != "auto":
+            return self.job_backend
+        return "procrastinate" if self.url.startswith("postgresql") else "local"
+
+    @property
     def blob_dir(self) -> Path:
         """Root of the content-addressed blob store."""
         return self.data_dir / "blobs"
 
     @property
     def scratch_dir(self) -> Path:
-        """Temporary upload and job directories (same filesystem as the blobs)."""
+        """Temporary upload and job directories (same filesystem as the blobs). With the
+        task engine several instances and workers share the data directory: each gets a
+        directory of its own (start-up empties it), ``tmp/<instance id>``."""
+        if self.backend == "procrastinate":
+            safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in self.instance_id)
+            return self.data_dir / "tmp" / safe
         return self.data_dir / "tmp"
 
     @property

@@ -97,11 +97,13 @@ class ThreadServer:
         from service.app import create_app
         from service.settings import Settings
 
+        # the tests' servers run their jobs in their own pools unless told otherwise
+        kw = {"job_backend": "local", **self.settings_kw}
         settings = Settings(
             data_dir=self.data_dir,
             database_url=self.database_url,
             admin_key=ADMIN_KEY,
-            **self.settings_kw,
+            **kw,
         )
         self.app = create_app(settings)
         config = uvicorn.Config(
@@ -128,20 +130,23 @@ class ThreadServer:
 class ProcessServer:
     """``lfd-deburr serve`` in a subprocess."""
 
-    def __init__(self, data_dir: Path, database_url: str | None = None, extra_args=()):
+    def __init__(
+        self, data_dir: Path, database_url: str | None = None, extra_args=(), env=None, port=None
+    ):
         self.data_dir = Path(data_dir)
         self.database_url = database_url
         self.extra_args = list(extra_args)
-        self.port = free_port()
+        self.env = {"LFD_JOB_BACKEND": "local", **(env or {})}
+        self.port = port or free_port()
         self.base = f"http://127.0.0.1:{self.port}"
         self.proc = None
 
     def start(self) -> ProcessServer:
-        env = dict(os.environ, LFD_ADMIN_KEY=ADMIN_KEY)
+        env = dict(os.environ, LFD_ADMIN_KEY=ADMIN_KEY, **self.env)
         env.pop("LFD_DATABASE_URL", None)
         if self.database_url:
             env["LFD_DATABASE_URL"] = self.database_url
-        self.log = open(self.data_dir.parent / f"server-{self.port}.log", "wb")
+        self.log = open(self.data_dir.parent / f"server-{self.port}.log", "ab")
         self.proc = subprocess.Popen(
             [
                 sys.executable,

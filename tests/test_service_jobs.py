@@ -105,7 +105,9 @@ def test_a_frozen_worker_fails_its_job_within_the_lease(tmp_path, database):
     (tmp_path / "data").mkdir()
     # reports share the one worker here: every worker the test freezes holds the job
     srv = ProcessServer(
-        tmp_path / "data", url, extra_args=["--job-lease", str(lease), "--report-workers", "0"]
+        tmp_path / "data",
+        url,
+        extra_args=["--job-lease", str(lease), "--report-workers", "0", "--job-max-attempts", "1"],
     ).start()
     stopped = []
     try:

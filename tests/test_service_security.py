@@ -271,7 +271,8 @@ def test_restart_fails_a_job_the_dead_server_left_running(tmp_path):
         )
         db.commit()
     engine.dispose()
-    srv = ThreadServer(data_dir).start()
+    # one attempt allowed: the restart ends it (with more, it would run again)
+    srv = ThreadServer(data_dir, job_max_attempts=1).start()
     try:
         doc = httpx.get(f"{srv.base}/v1/models/md_dead", headers=auth()).json()
         assert doc["status"] == "failed" and doc["error"] == RESTART_REASON

@@ -14,8 +14,10 @@ per-point deviation PLY as bytes) rather than the full cloud.
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 from dataclasses import asdict, dataclass, field
+from dataclasses import fields as dataclass_fields
 from pathlib import Path
 
 import numpy as np
@@ -285,6 +287,50 @@ class ScanSummary:
             "roi": self.roi,
             "metrics": self.metrics,
         }
+
+
+_SUMMARY_ARRAYS = ("height_map", "histogram_counts", "histogram_edges")
+
+
+def summary_to_bytes(summary: ScanSummary, tag: str = "") -> bytes:
+    """A :class:`ScanSummary` as ``.npz`` bytes (arrays as arrays, the rest as JSON; no
+    pickle), for a scan analysed on one machine and reported on another. ``tag`` (e.g. a
+    job id) is stored along and ignored when read: equal summaries of two jobs then make
+    two different content-addressed blobs, each removable on its own."""
+    import io
+
+    meta = {
+        f.name: getattr(summary, f.name)
+        for f in dataclass_fields(summary)
+        if f.name not in _SUMMARY_ARRAYS and f.name not in ("deviation_ply", "removal_map")
+    }
+    arrays = {name: np.asarray(getattr(summary, name)) for name in _SUMMARY_ARRAYS}
+    if summary.removal_map is not None:
+        arrays["removal_grid"] = np.asarray(summary.removal_map[0])
+        meta["removal_extent"] = list(summary.removal_map[1])
+    if summary.deviation_ply is not None:
+        arrays["deviation_ply"] = np.frombuffer(summary.deviation_ply, dtype=np.uint8)
+    meta["height_map_extent"] = list(summary.height_map_extent)
+    arrays["meta"] = np.frombuffer(json.dumps(meta, allow_nan=True).encode(), dtype=np.uint8)
+    arrays["tag"] = np.frombuffer(tag.encode(), dtype=np.uint8)
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
+def summary_from_bytes(data: bytes) -> ScanSummary:
+    """The :class:`ScanSummary` :func:`summary_to_bytes` wrote."""
+    import io
+
+    with np.load(io.BytesIO(data), allow_pickle=False) as z:
+        meta = json.loads(bytes(z["meta"]).decode())
+        arrays = {name: z[name] for name in _SUMMARY_ARRAYS}
+        grid = z["removal_grid"] if "removal_grid" in z.files else None
+        ply = bytes(z["deviation_ply"]) if "deviation_ply" in z.files else None
+    extent = meta.pop("removal_extent", None)
+    meta["height_map_extent"] = tuple(meta["height_map_extent"])
+    removal = (grid, tuple(extent)) if grid is not None else None
+    return ScanSummary(**meta, **arrays, deviation_ply=ply, removal_map=removal)
 
 
 def _sha256(path: Path) -> str:

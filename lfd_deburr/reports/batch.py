@@ -240,6 +240,39 @@ def build_report(
 
     befores = _check_before(before, [c[0] for c in checked])
     summaries = _run(checked, cfg, workers, on_scan_done, befores)
+    return write_report(summaries, out, cfg, title=title, overwrite=overwrite)
+
+
+def write_report(
+    summaries: list[ScanSummary],
+    out_dir,
+    config: AnalysisConfig,
+    *,
+    title: str = "",
+    overwrite: bool = False,
+) -> Report:
+    """Write the report directory of scans analysed already (the second half of
+    :func:`build_report`; a service that analyses each scan on another machine calls it
+    with the summaries it gathered).
+
+    Parameters
+    ----------
+    summaries : list of ScanSummary
+        One per process, in report order (the first is the baseline).
+    out_dir : path-like
+        Report directory (see :func:`build_report`).
+    config : AnalysisConfig
+        The validated settings the scans were analysed with.
+    title : str
+        Profile name shown in the table.
+    overwrite : bool
+        Replace an existing non-empty ``out_dir``.
+
+    Returns
+    -------
+    Report
+    """
+    out, cfg = Path(out_dir), config
     labels = [s.label for s in summaries]
     table = comparison_table(
         labels, [s.metrics for s in summaries], title, [s.tolerance for s in summaries]

@@ -14,9 +14,9 @@ import os
 import re
 import tempfile
 from pathlib import Path
-from typing import BinaryIO
+from typing import BinaryIO, Protocol
 
-__all__ = ["BlobStore", "TooLarge", "disk_full", "DISK_FULL_ERRNOS"]
+__all__ = ["BlobStore", "Blobs", "open_blob_store", "TooLarge", "disk_full", "DISK_FULL_ERRNOS"]
 
 _SHA = re.compile(r"^[0-9a-f]{64}$")
 CHUNK = 1024 * 1024
@@ -157,10 +157,19 @@ class BlobStore:
                 digest.update(chunk)
         return digest.hexdigest() == sha256
 
-    def clean_temp(self) -> int:
-        """Remove leftover temporary files (from a crash); returns how many."""
-        n = 0
+    def clean_temp(self, older_than_s: float = 0.0) -> int:
+        """Remove leftover temporary files (from a crash); returns how many. A store that
+        other instances write to at the same time keeps files younger than
+        ``older_than_s`` (s): they may be uploads in progress there."""
+        import time
+
+        n, cutoff = 0, time.time() - older_than_s
         for tmp in self.root.glob(".tmp-*"):
+            try:
+                if older_than_s and tmp.stat().st_mtime > cutoff:
+                    continue
+            except FileNotFoundError:
+                continue
             tmp.unlink(missing_ok=True)
             n += 1
         return n
@@ -168,3 +177,26 @@ class BlobStore:
     def names(self) -> list[str]:
         """Every stored blob's sha256."""
         return sorted(p.name for p in self.root.glob("??/*") if _SHA.match(p.name))
+
+
+class Blobs(Protocol):
+    """What the service needs of a blob store (every instance and worker must see the same
+    blobs: docs/deploy.md says what a shared filesystem or an S3-compatible store needs).
+
+    :class:`BlobStore` (a local or shared directory) is the one implementation today.
+    """
+
+    def exists(self, sha256: str) -> bool: ...
+    def open(self, sha256: str) -> BinaryIO: ...
+    def read(self, sha256: str) -> bytes: ...
+    def put_bytes(self, data: bytes) -> str: ...
+    def put_file(self, src: Path, max_bytes: int | None = None) -> tuple[str, int]: ...
+    def delete(self, sha256: str) -> None: ...
+    def verify(self, sha256: str) -> bool: ...
+    def names(self) -> list[str]: ...
+
+
+def open_blob_store(settings) -> BlobStore:
+    """The blob store of ``settings`` (:class:`service.settings.Settings`): the directory
+    ``settings.blob_dir``, which several instances share when it is on a shared filesystem."""
+    return BlobStore(settings.blob_dir)

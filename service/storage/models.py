@@ -20,6 +20,8 @@ __all__ = [
     "ReportRow",
     "CalibrationRow",
     "SessionRow",
+    "ReportScanRow",
+    "InstanceRow",
     "utcnow",
 ]
 
@@ -94,6 +96,12 @@ class ModelRow(Base):
     heartbeat: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
     #: process id of the worker that claimed the job
     worker_pid: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    #: how many times a worker claimed the job (a retry after a lost worker is one more)
+    attempts: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
+    #: ``<instance id>/<run>`` of the process running (or last running) the job
+    owner: Mapped[str | None] = mapped_column(String(200), nullable=True)
+    #: one record per attempt: ``{"attempt", "owner", "started", "ended", "outcome"}``
+    attempt_log: Mapped[list | None] = mapped_column(JSON, nullable=True)
 
 
 class ReportRow(Base):
@@ -110,6 +118,9 @@ class ReportRow(Base):
     json_sha256: Mapped[str | None] = mapped_column(String(64), nullable=True)
     csv_sha256: Mapped[str | None] = mapped_column(String(64), nullable=True)
     html_sha256: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    #: a fanned-out report: its scans (``report_scans`` rows) and how many are analysed
+    scans_total: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
+    scans_done: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
     created: Mapped[_dt.datetime] = mapped_column(_TS, default=utcnow)
     started: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
     finished: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
@@ -117,6 +128,12 @@ class ReportRow(Base):
     heartbeat: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
     #: process id of the worker that claimed the job
     worker_pid: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    #: how many times a worker claimed the job (a retry after a lost worker is one more)
+    attempts: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
+    #: ``<instance id>/<run>`` of the process running (or last running) the job
+    owner: Mapped[str | None] = mapped_column(String(200), nullable=True)
+    #: one record per attempt: ``{"attempt", "owner", "started", "ended", "outcome"}``
+    attempt_log: Mapped[list | None] = mapped_column(JSON, nullable=True)
 
 
 class CalibrationRow(Base):
@@ -146,3 +163,47 @@ class SessionRow(Base):
     cycles: Mapped[int] = mapped_column(Integer, default=0)
     created: Mapped[_dt.datetime] = mapped_column(_TS, default=utcnow)
     closed: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
+    #: the instance (``Settings.instance_id``) the session lives on
+    instance_id: Mapped[str | None] = mapped_column(String(120), nullable=True)
+
+
+class ReportScanRow(Base):
+    """One scan of a fanned-out report: a job of its own (status as :class:`ModelRow`);
+    its analysis (a :class:`lfd_deburr.reports.analysis.ScanSummary`) is blob
+    ``result_sha256`` once ready."""
+
+    __tablename__ = "report_scans"
+    id: Mapped[str] = mapped_column(String(60), primary_key=True)
+    report_id: Mapped[str] = mapped_column(String(40), index=True)
+    idx: Mapped[int] = mapped_column(Integer)
+    status: Mapped[str] = mapped_column(String(16), default="queued", index=True)
+    stage: Mapped[str] = mapped_column(String(64), default="", server_default="")
+    progress: Mapped[float] = mapped_column(Float, default=0.0, server_default="0")
+    error: Mapped[str | None] = mapped_column(Text, nullable=True)
+    result_sha256: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    created: Mapped[_dt.datetime | None] = mapped_column(_TS, default=utcnow, nullable=True)
+    started: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
+    finished: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
+    heartbeat: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
+    worker_pid: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    #: how many times a worker claimed the job (a retry after a lost worker is one more)
+    attempts: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
+    #: ``<instance id>/<run>`` of the process running (or last running) the job
+    owner: Mapped[str | None] = mapped_column(String(200), nullable=True)
+    #: one record per attempt: ``{"attempt", "owner", "started", "ended", "outcome"}``
+    attempt_log: Mapped[list | None] = mapped_column(JSON, nullable=True)
+
+
+class InstanceRow(Base):
+    """A live (or once live) API instance or worker: one row per run of a process."""
+
+    __tablename__ = "instances"
+    #: ``<instance id>/<run>``: the owner string of the jobs it runs
+    id: Mapped[str] = mapped_column(String(200), primary_key=True)
+    instance_id: Mapped[str] = mapped_column(String(120), index=True)
+    #: "api" or "worker"
+    role: Mapped[str] = mapped_column(String(16))
+    #: the URL clients reach it at (API instances)
+    url: Mapped[str | None] = mapped_column(String(300), nullable=True)
+    started: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
+    heartbeat: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
