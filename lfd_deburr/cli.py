@@ -63,6 +63,12 @@ LAZY_COMMANDS = {
         "command",
         "Run the HTTP/WebSocket service (uvicorn; uvloop and httptools where available).",
     ),
+    "worker": (
+        "service.cli",
+        "worker",
+        "command",
+        "Run training and report jobs from the task engine's queues (PostgreSQL).",
+    ),
     "calibrate": (
         "calibration.cli",
         "app",

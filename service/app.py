@@ -28,6 +28,7 @@ from service.auth import KeyRing, bootstrap_admin
 from service.problems import install as install_problems
 from service.settings import Settings
 from service.storage import BlobStore, make_engine, make_sessionmaker, migrate
+from service.storage.blobs import open_blob_store
 
 __all__ = ["create_app", "AppState"]
 
@@ -47,6 +48,10 @@ class AppState:
     jobs: object
     models: dict = field(default_factory=dict)
     admin_key_file: Path | None = None
+    #: Prometheus metrics (``GET /metrics``)
+    metrics: object = None
+    #: True once start-up is done (``GET /v1/ready``)
+    ready: bool = False
 
 
 def create_app(settings: Settings) -> FastAPI:
@@ -61,7 +66,7 @@ def create_app(settings: Settings) -> FastAPI:
     -------
     FastAPI
     """
-    from service.jobs import JobPool
+    from service.metrics import Metrics
     from service.sessions import SessionRegistry
 
     settings.data_dir.mkdir(parents=True, exist_ok=True)
@@ -71,12 +76,13 @@ def create_app(settings: Settings) -> FastAPI:
         settings=settings,
         engine=engine,
         db=db,
-        blobs=BlobStore(settings.blob_dir),
+        blobs=open_blob_store(settings),
         keys=KeyRing(db),
         sessions=SessionRegistry(
             settings.session_idle_s, settings.max_sessions, settings.max_sessions_per_key
         ),
-        jobs=JobPool(settings),
+        jobs=make_jobs(settings),
+        metrics=Metrics(),
     )
 
     @contextlib.asynccontextmanager
@@ -114,6 +120,10 @@ def create_app(settings: Settings) -> FastAPI:
     from service.routers.sessions import StepFastLane
 
     app.add_middleware(StepFastLane)
+    if settings.json_logs:  # request/session ids in every log line of a request
+        from service.logs import RequestIds
+
+        app.add_middleware(RequestIds)
     # added last, so it runs first: body limits and upload auth before anything reads a body
     app.add_middleware(RequestEdge, settings=settings)
     app.state.lfd = state
@@ -134,7 +144,7 @@ DOCS_ASSETS = "/docs-assets"
 #: the OpenAPI name of the bearer scheme every route but the health check requires
 BEARER_SCHEME = "bearer"
 #: routes anyone may call (no key)
-_OPEN_PATHS = ("/v1/health", "/v1/asyncapi.json")
+_OPEN_PATHS = ("/v1/health", "/v1/ready", "/v1/asyncapi.json")
 
 
 def docs_assets_dir() -> Path:
@@ -255,12 +265,26 @@ def install_docs(app: FastAPI) -> None:
         return JSONResponse(asyncapi_document(app.version))
 
 
+def make_jobs(settings: Settings):
+    """The job backend of ``settings.backend``: this server's worker pools (``local``) or
+    the task engine (``procrastinate``, run by ``lfd-deburr worker``); one interface."""
+    if settings.backend == "procrastinate":
+        from service.taskqueue import QueueJobs
+
+        return QueueJobs(settings)
+    from service.jobs import JobPool
+
+    return JobPool(settings)
+
+
 def _start(state: AppState) -> None:
     migrate(state.engine)
     state.admin_key_file = bootstrap_admin(
         state.db, state.settings.admin_key, state.settings.admin_key_file
     )
-    n = state.blobs.clean_temp()
+    # a store shared with other instances: only what no upload can still be writing
+    shared = state.settings.backend == "procrastinate"
+    n = state.blobs.clean_temp(older_than_s=3600.0 if shared else 0.0)
     scratch = state.settings.scratch_dir
     if scratch.exists():
         shutil.rmtree(scratch, ignore_errors=True)
@@ -276,7 +300,11 @@ def _start(state: AppState) -> None:
         pin_threads(state.settings.event_loop_cpus)
     if state.settings.job_warm_up:
         state.jobs.warm_up()
+    from service.cluster import register
+
+    register(state, state.settings, state.jobs.owner, "api", state.settings.advertised_url)
     state.jobs.start(state)
+    state.ready = True
 
 
 async def _sweep_jobs(state: AppState) -> None:
@@ -286,6 +314,9 @@ async def _sweep_jobs(state: AppState) -> None:
     while True:
         await asyncio.sleep(period)
         try:
+            from service.cluster import beat
+
+            await run_in_threadpool(beat, state, state.jobs.owner)
             await run_in_threadpool(state.jobs.sweep, state)
             failing = False
         except Exception:  # e.g. the database is away: say so once, keep trying
@@ -300,5 +331,7 @@ async def _sweep(state: AppState) -> None:
         await asyncio.sleep(period)
         try:
             await state.sessions.expire(state)
+            if state.metrics is not None:
+                state.metrics.fold_steps(state.sessions)
         except Exception:  # the sweeper must keep running
             log.exception("session sweeper")

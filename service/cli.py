@@ -10,7 +10,7 @@ from pathlib import Path
 
 import typer
 
-__all__ = ["serve", "keys_app"]
+__all__ = ["serve", "keys_app", "worker"]
 
 keys_app = typer.Typer(
     name="keys",
@@ -95,6 +95,21 @@ def serve(
         min=1.0,
         help="fail a running job whose worker sent no heartbeat for this long (s; default 60)",
     ),
+    job_max_attempts: int = typer.Option(
+        None,
+        "--job-max-attempts",
+        min=1,
+        help="runs of a job whose worker was lost before it fails (default 3)",
+    ),
+    advertised_url: str = typer.Option(
+        None,
+        "--advertised-url",
+        help="the URL clients reach this instance at (default http://HOST:PORT; "
+        "LFD_ADVERTISED_URL)",
+    ),
+    json_logs: bool = typer.Option(
+        None, "--json-logs/--text-logs", help="one JSON object per log line (LFD_JSON_LOGS)"
+    ),
     log_level: str = typer.Option("info", help="uvicorn log level"),
 ) -> None:
     """Run the HTTP/WebSocket service (uvicorn; uvloop and httptools where available)."""
@@ -122,8 +137,24 @@ def serve(
         header_timeout_s=header_timeout,
         job_blas_threads=job_blas_threads,
         job_lease_s=job_lease,
+        job_max_attempts=job_max_attempts,
+        advertised_url=advertised_url,
+        json_logs=json_logs,
         **cpus,
     )
+    if not settings.advertised_url:
+        import dataclasses
+
+        # the port is known once bound when 0; a fixed port is known now
+        shown = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
+        settings = dataclasses.replace(
+            settings,
+            advertised_url=f"http://{shown}:{port}" if port else None,
+            instance_id=None if settings.instance_id == _host_name() else settings.instance_id,
+        )
+    from service.logs import configure_logging
+
+    configure_logging(settings.json_logs, log_level)
     engine, db, bootstrap_admin = _prepare(settings)
     key_file = bootstrap_admin(db, settings.admin_key, settings.admin_key_file)
     engine.dispose()
@@ -155,6 +186,68 @@ def serve(
         timeout_graceful_shutdown=5,
     )
     uvicorn.Server(config).run()
+
+
+def _host_name() -> str:
+    import socket
+
+    return socket.gethostname()
+
+
+def worker(
+    queues: str = typer.Option(
+        "train,report", "--queues", help="comma-separated queues to take jobs from"
+    ),
+    concurrency: int = typer.Option(
+        1, "--concurrency", min=1, max=64, help="jobs run at once (one process each)"
+    ),
+    database_url: str = typer.Option(
+        None,
+        "--database-url",
+        help="PostgreSQL URL (default LFD_DATABASE_URL), e.g. postgresql+psycopg://lfd@db:5432/lfd",
+    ),
+    data_dir: Path = typer.Option(
+        Path("./lfd-data"),
+        "--data-dir",
+        help="data directory: the blob store every instance and worker shares, scratch space",
+    ),
+    name: str = typer.Option(
+        None, "--name", help="this worker's stable name (default: host name and pid)"
+    ),
+    job_lease: float = typer.Option(
+        None, "--job-lease", min=1.0, help="a job with no heartbeat for this long is retried (s)"
+    ),
+    json_logs: bool = typer.Option(
+        None, "--json-logs/--text-logs", help="one JSON object per log line (LFD_JSON_LOGS)"
+    ),
+    log_level: str = typer.Option("info", help="log level"),
+) -> None:
+    """Run training and report jobs from the task engine's queues (procrastinate on the
+    service's PostgreSQL database) until SIGTERM/SIGINT; each job runs in a process of its
+    own. Any number of workers on any machines that reach the database and the blob store."""
+    import os
+
+    from service.logs import configure_logging
+    from service.settings import Settings
+    from service.taskqueue import run_worker
+
+    settings = Settings.from_env(
+        data_dir,
+        database_url=database_url,
+        instance_id=name or f"worker-{_host_name()}-{os.getpid()}",
+        job_lease_s=job_lease,
+        json_logs=json_logs,
+        job_backend="procrastinate",
+    )
+    if not settings.url.startswith("postgresql"):
+        typer.echo("error: the worker needs a PostgreSQL --database-url (or LFD_DATABASE_URL)")
+        raise typer.Exit(2)
+    wanted = [q.strip() for q in queues.split(",") if q.strip()]
+    bad = [q for q in wanted if q not in ("train", "report")]
+    if bad or not wanted:
+        raise typer.BadParameter(f"queues are train and report, got {queues!r}")
+    configure_logging(settings.json_logs, log_level)
+    run_worker(settings, wanted, concurrency)
 
 
 @keys_app.command("create")

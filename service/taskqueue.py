@@ -1,0 +1,595 @@
+"""Jobs on the task engine (procrastinate, in the service's PostgreSQL): the backend an API
+instance submits to, and ``lfd-deburr worker``, the processes that run them.
+
+Why procrastinate (docs/deploy.md): the queue lives in the PostgreSQL the service needs
+anyway (no broker to run), jobs are taken with ``SELECT ... FOR UPDATE SKIP LOCKED``, and
+workers are plain processes anywhere that reaches the database.
+
+The engine only says *which row to run*; the job row (``models``, ``reports``,
+``report_scans``) stays the truth about the job. A task claims its row with one conditional
+``UPDATE ... WHERE id = :id AND status = 'queued'`` (:func:`service.jobs.claim_job`), so a
+task delivered twice (a retry, a second instance's recovery) runs the job once; a worker
+that is lost mid-job stops beating, and whoever sweeps first (any API instance or worker)
+queues the row again and defers a new task (:meth:`service.jobs.JobPool.sweep`).
+
+Each job runs in a process of the worker's own (``--concurrency`` of them, spawned once,
+lowest CPU priority as in :mod:`service.jobs`): fitting holds the GIL, a cancelled job's
+process exits at once (its heartbeat thread sees the status), and a killed worker's
+children exit with it.
+
+A batch report fans out: task ``lfd.report`` claims the report, makes one ``report_scans``
+row per scan and defers one ``lfd.report_scan`` task per scan; each scan's analysis is a
+blob; the report's progress counts the scans done, and the scan that completes the set
+defers ``lfd.report_aggregate``, which writes the report's JSON, CSV and HTML.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+
+from sqlalchemy import delete, func, select, update
+
+from service.jobs import (
+    FANOUT_STAGE,
+    JobPool,
+    _db,
+    _error_text,
+    _log_outcome,
+    _open_dataset,
+    _run_job,
+    _spawn_env,
+    _update,
+    _worker_init,
+    claim_job,
+    run_training,
+)
+from service.settings import Settings
+
+__all__ = ["QueueJobs", "run_worker", "conninfo", "TASKS", "queue_depth"]
+
+log = logging.getLogger("service")
+
+#: task name → queue
+TASKS = {
+    "lfd.train": "train",
+    "lfd.report": "report",
+    "lfd.report_scan": "report",
+    "lfd.report_aggregate": "report",
+}
+#: why a job whose worker process died is retried
+DIED_REASON = "the worker process died ({exc})"
+
+
+def conninfo(url: str) -> str:
+    """The libpq URI of SQLAlchemy URL ``url`` (``postgresql+psycopg://`` → ``postgresql://``)."""
+    scheme, sep, rest = url.partition("://")
+    return f"{scheme.split('+')[0]}{sep}{rest}"
+
+
+def _sync_app(settings: Settings):
+    import procrastinate
+
+    app = procrastinate.App(
+        connector=procrastinate.SyncPsycopgConnector(conninfo=conninfo(settings.url))
+    )
+    app.open()
+    return app
+
+
+def queue_depth(db) -> dict[str, int]:
+    """Tasks waiting (``todo``) per queue, from procrastinate's table."""
+    from sqlalchemy import text
+
+    rows = db.execute(
+        text(
+            "SELECT queue_name, count(*) FROM procrastinate_jobs WHERE status = 'todo' "
+            "GROUP BY queue_name"
+        )
+    ).all()
+    return {q: int(n) for q, n in rows}
+
+
+class QueueJobs(JobPool):
+    """The job interface of :class:`service.jobs.JobPool` on the task engine: ``submit``
+    defers a task; ``cancel`` is the same conditional ``UPDATE`` (the worker's process sees
+    it within ``job_cancel_poll_s`` and exits); ``sweep`` takes back jobs of lost workers.
+
+    An API instance runs no job (``owns_jobs`` False: its start-up touches no job row); a
+    worker (:func:`run_worker`) makes one with ``owns_jobs=True`` and its children's pids.
+    """
+
+    resubmits_queued = False  # the queue is in the database
+
+    def __init__(self, settings: Settings, owns_jobs: bool = False, pids=None):
+        super().__init__(settings)
+        self.owns_jobs = owns_jobs
+        self._pids = pids or (lambda: [])
+        self._app = None
+
+    def _deferrer(self, name: str):
+        if self._app is None:
+            with self._lock:
+                if self._app is None:
+                    self._app = _sync_app(self.settings)
+        return self._app.configure_task(name, queue=TASKS[name])
+
+    def defer(self, name: str, **kwargs) -> None:
+        """Defer task ``name`` (:data:`TASKS`) with ``kwargs``."""
+        if self._stopped:
+            return
+        self._deferrer(name).defer(**kwargs)
+
+    def submit(self, kind: str, job_id: str) -> None:
+        self.defer("lfd.train" if kind == "train" else "lfd.report", job_id=job_id)
+
+    def resubmit(self, table, job_id: str) -> None:
+        if table.__tablename__ == "report_scans":
+            self.defer("lfd.report_scan", scan_id=job_id)
+        else:
+            super().resubmit(table, job_id)
+
+    def warm_up(self, timeout: float = 120.0) -> int:
+        return 0
+
+    def worker_pids(self, kind: str | None = None) -> list[int]:
+        return sorted(self._pids())
+
+    def call(self, fn, *args, kind: str = "train"):
+        raise RuntimeError("jobs run in 'lfd-deburr worker' processes with this backend")
+
+    def cancel(self, state, kind: str, job_id: str) -> str | None:
+        status = super().cancel(state, kind, job_id)
+        if status is not None and kind == "report":
+            from service.storage.models import ReportScanRow, utcnow
+
+            with state.db() as db:  # its scans' processes see it and stop
+                db.execute(
+                    update(ReportScanRow)
+                    .where(
+                        ReportScanRow.report_id == job_id,
+                        ReportScanRow.status.in_(("queued", "running")),
+                    )
+                    .values(status="cancelled", stage="cancelled", finished=utcnow())
+                )
+                db.commit()
+        return status
+
+    def stop(self) -> None:
+        self._stopped = True
+        self._stop_event.set()
+        if self._app is not None:
+            with contextlib.suppress(Exception):
+                self._app.close()
+
+
+# -- in a worker's job process -------------------------------------------------------------
+def start_fanout(settings: Settings, report_id: str, owner: str) -> list[str]:
+    """Claim report ``report_id`` and make one queued ``report_scans`` row per scan;
+    returns their ids (to defer), or [] when the report was not queued."""
+    from service.storage.models import ReportRow, ReportScanRow, utcnow
+
+    with _db(settings.url)() as db:
+        row = claim_job(db, ReportRow, report_id, owner, "fanning out")
+        if row is None:
+            return []
+        scans = row.request["scans"]
+        # a retried fan-out starts afresh: the scans of an earlier attempt are dropped
+        db.execute(delete(ReportScanRow).where(ReportScanRow.report_id == report_id))
+        ids = [f"{report_id}-{row.attempts}-{i}" for i in range(len(scans))]
+        now = utcnow()
+        db.add_all(
+            ReportScanRow(
+                id=scan_id,
+                report_id=report_id,
+                idx=i,
+                status="queued",
+                stage="queued",
+                progress=0.0,
+                attempts=0,
+                created=now,
+            )
+            for i, scan_id in enumerate(ids)
+        )
+        db.execute(
+            update(ReportRow)
+            .where(
+                ReportRow.id == report_id,
+                ReportRow.status == "running",
+                ReportRow.owner == owner,
+                ReportRow.attempts == row.attempts,
+            )
+            .values(scans_total=len(ids), scans_done=0, heartbeat=now)
+        )
+        db.commit()
+    return ids
+
+
+def mark_fanned_out(settings: Settings, report_id: str, owner: str) -> None:
+    """All scan tasks deferred: from now on the report's liveness is its scans'."""
+    from service.storage.models import ReportRow
+
+    _update(
+        settings.url,
+        ReportRow,
+        report_id,
+        stage=FANOUT_STAGE,
+        heartbeat=_now(),
+    )
+
+
+def _now():
+    from service.storage.models import utcnow
+
+    return utcnow()
+
+
+def run_report_scan(settings: Settings, scan_id: str, owner: str) -> tuple[str, str | None, bool]:
+    """Analyse one scan of a fanned-out report; (status, report id, whether every scan of
+    the report is now analysed). A scan that fails fails its report, with the reason."""
+    from lfd_deburr.errors import InputError
+    from lfd_deburr.reports.analysis import AnalysisConfig, analyse_scan_safely, summary_to_bytes
+    from service.storage.models import DatasetRow, ReportRow, ReportScanRow, utcnow
+
+    def load(db, scan):
+        report = db.get(ReportRow, scan.report_id)
+        if report is None or report.status != "running":
+            raise LookupError(f"report {scan.report_id} is no longer running")
+        request = dict(report.request)
+        entry = request["scans"][scan.idx]
+        return {"request": request, "entry": entry, "row": db.get(DatasetRow, entry["dataset_id"])}
+
+    def work(job, blobs, scratch, progress):
+        request, entry, row = job["request"], job["entry"], job["row"]
+        if row is None:
+            raise LookupError(f"dataset {entry['dataset_id']} was deleted before the report ran")
+        ds = _open_dataset(blobs, row, scratch)
+        name = getattr(ds.manifest, "scan", None)
+        if not name:
+            raise ValueError(f"dataset {row.id} ({row.kind}) holds no scan")
+        config = _analysis_config(AnalysisConfig, request)
+        source = f"dataset '{row.name}' ({row.id})"
+        status, value = analyse_scan_safely(str(ds.files[name]), entry["label"], config, source)
+        if status != "ok":
+            raise InputError(*value)
+        # tagged with the scan's row: its blob is its own, removed with the report's end
+        return {"result_sha256": blobs.put_bytes(summary_to_bytes(value, tag=scan_id))}
+
+    status = _run_job(settings, ReportScanRow, scan_id, "analysing scan", load, work, owner)
+    with _db(settings.url)() as db:
+        scan = db.get(ReportScanRow, scan_id)
+        if scan is None:
+            return status, None, False
+        rid = scan.report_id
+        if status == "failed":  # the report fails with the scan's reason
+            db.execute(
+                update(ReportRow)
+                .where(ReportRow.id == rid, ReportRow.status == "running")
+                .values(status="failed", error=scan.error, finished=utcnow())
+            )
+            db.execute(
+                update(ReportScanRow)
+                .where(ReportScanRow.report_id == rid, ReportScanRow.status == "queued")
+                .values(status="cancelled", stage="cancelled")
+            )
+            db.commit()
+            return status, rid, False
+        if status != "ready":
+            return status, rid, False
+        # counted, not incremented: a scan counted twice, or a count lost with a dying
+        # worker, is impossible; the count only grows
+        done = db.scalar(
+            select(func.count())
+            .select_from(ReportScanRow)
+            .where(ReportScanRow.report_id == rid, ReportScanRow.status == "ready")
+        )
+        report = db.get(ReportRow, rid)
+        total = report.scans_total or 1
+        db.execute(
+            update(ReportRow)
+            .where(ReportRow.id == rid, ReportRow.status == "running", ReportRow.scans_done < done)
+            .values(scans_done=done, progress=0.9 * done / total, heartbeat=utcnow())
+        )
+        db.commit()
+        return status, rid, done >= report.scans_total
+
+
+def _analysis_config(AnalysisConfig, request):
+    return AnalysisConfig(
+        reference=request.get("reference") or {"type": "plane", "z": 0.0},
+        tolerances=request.get("tolerances"),
+        strict=bool(request.get("strict", False)),
+        export_deviations=False,
+    ).validated()
+
+
+def run_report_aggregate(settings: Settings, report_id: str, owner: str) -> str:
+    """Write the report of a fanned-out report whose scans are all analysed: claimed with
+    one conditional ``UPDATE`` (stage analysing → aggregating), so it runs once."""
+    import shutil
+    import tempfile
+    from pathlib import Path
+
+    from lfd_deburr.reports.analysis import AnalysisConfig, summary_from_bytes
+    from lfd_deburr.reports.batch import write_report
+    from service.jobs import _Heartbeat
+    from service.storage.blobs import open_blob_store
+    from service.storage.models import ReportRow, ReportScanRow, utcnow
+
+    url = settings.url
+    blobs = open_blob_store(settings)
+    with _db(url)() as db:
+        claimed = db.execute(
+            update(ReportRow)
+            .where(
+                ReportRow.id == report_id,
+                ReportRow.status == "running",
+                ReportRow.stage == FANOUT_STAGE,
+                ReportRow.scans_done >= ReportRow.scans_total,
+            )
+            .values(stage="aggregating", owner=owner, heartbeat=utcnow(), worker_pid=os.getpid())
+        )
+        db.commit()
+        if not claimed.rowcount:
+            return "skipped"
+        report = db.get(ReportRow, report_id, populate_existing=True)
+        claim = (owner, report.attempts)
+        attempt_log = list(report.attempt_log or [])
+        request = dict(report.request)
+        shas = list(
+            db.scalars(
+                select(ReportScanRow.result_sha256)
+                .where(ReportScanRow.report_id == report_id, ReportScanRow.status == "ready")
+                .order_by(ReportScanRow.idx)
+            )
+        )
+    settings.scratch_dir.mkdir(parents=True, exist_ok=True)
+    scratch = Path(tempfile.mkdtemp(prefix=f"reports-{report_id}-", dir=settings.scratch_dir))
+    try:
+        with _Heartbeat(
+            url,
+            ReportRow,
+            report_id,
+            settings.job_heartbeat_s,
+            settings.job_cancel_poll_s,
+            scratch,
+            claim,
+        ):
+            summaries = [summary_from_bytes(blobs.read(sha)) for sha in shas]
+            out = scratch / "report"
+            write_report(
+                summaries,
+                out,
+                _analysis_config(AnalysisConfig, request),
+                title=request.get("title", ""),
+            )
+            files = {
+                ext: blobs.put_file(out / f"report.{ext}")[0] for ext in ("json", "csv", "html")
+            }
+        ok = _update(
+            url,
+            ReportRow,
+            report_id,
+            claim=claim,
+            status="ready",
+            progress=1.0,
+            stage="done",
+            finished=utcnow(),
+            json_sha256=files["json"],
+            csv_sha256=files["csv"],
+            html_sha256=files["html"],
+            attempt_log=_log_outcome(attempt_log, claim[1], "ready"),
+        )
+        for sha in set(shas):  # the per-scan analyses were scaffolding
+            blobs.delete(sha)
+        return "ready" if ok else "skipped"
+    except Exception as exc:
+        log.exception("report %s: aggregating failed", report_id)
+        error = _error_text(exc)[:4000]
+        _update(
+            url, ReportRow, report_id, claim=claim, status="failed", error=error, finished=utcnow()
+        )
+        return "failed"
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+# -- the worker process ---------------------------------------------------------------------
+def _slot_init(json_logs: bool, level: str, *args) -> None:
+    """A job process: the worker's logging (to the same output), then
+    :func:`service.jobs._worker_init`."""
+    from service.logs import configure_logging
+
+    configure_logging(json_logs, level)
+    _worker_init(*args)
+
+
+class _Slots:
+    """``n`` job processes, each a one-process pool of its own: a job that ends its process
+    (cancelled, killed, out of memory) costs a new process for that slot only."""
+
+    def __init__(self, settings: Settings, n: int):
+        self.settings = settings
+        self.pools: list[ProcessPoolExecutor | None] = [None] * n
+        self.free: asyncio.Queue[int] = asyncio.Queue()
+        for i in range(n):
+            self.free.put_nowait(i)
+
+    def _pool(self, i: int) -> ProcessPoolExecutor:
+        if self.pools[i] is None:
+            s = self.settings
+            ctx = multiprocessing.get_context("spawn")
+            with _spawn_env(s.job_blas_threads):
+                self.pools[i] = ProcessPoolExecutor(
+                    max_workers=1,
+                    mp_context=ctx,
+                    initializer=_slot_init,
+                    initargs=(
+                        s.json_logs,
+                        logging.getLevelName(logging.getLogger().level),
+                        os.getpid(),
+                        s.job_blas_threads,
+                        s.job_sched_idle,
+                        s.worker_cpus,
+                        None,
+                        s.url,
+                    ),
+                )
+                self.pools[i].submit(os.getpid).result()  # started and warm
+        return self.pools[i]
+
+    def warm(self) -> None:
+        for i in range(len(self.pools)):
+            self._pool(i)
+
+    def pids(self) -> list[int]:
+        out = []
+        for pool in self.pools:
+            procs = getattr(pool, "_processes", None) or {}
+            out += [p.pid for p in list(procs.values()) if p.is_alive()]
+        return out
+
+    async def run(self, fn, *args):
+        i = await self.free.get()
+        try:
+            pool = await asyncio.to_thread(self._pool, i)
+            try:
+                return await asyncio.get_running_loop().run_in_executor(pool, fn, *args)
+            except BrokenProcessPool:
+                self.pools[i] = None
+                with contextlib.suppress(Exception):
+                    pool.shutdown(wait=False, cancel_futures=True)
+                raise
+        finally:
+            self.free.put_nowait(i)
+
+    def stop(self) -> None:
+        for pool in self.pools:
+            if pool is not None:
+                procs = list((getattr(pool, "_processes", None) or {}).values())
+                pool.shutdown(wait=False, cancel_futures=True)
+                for p in procs:
+                    with contextlib.suppress(Exception):
+                        p.terminate()
+
+
+class _State:
+    """What :meth:`JobPool.sweep` and :meth:`JobPool.start` need of an app state."""
+
+    def __init__(self, settings: Settings):
+        self.db = _db(settings.url)
+        self.keys = None
+
+
+def run_worker(settings: Settings, queues: list[str], concurrency: int) -> None:
+    """Run a worker until SIGTERM/SIGINT: ``concurrency`` job processes taking tasks of
+    ``queues`` (``train``, ``report``); it also sweeps lost workers' jobs and registers
+    itself in the ``instances`` table."""
+    import procrastinate
+
+    from service.cluster import beat, register
+    from service.storage import make_engine, migrate
+
+    engine = make_engine(settings.url)
+    migrate(engine)
+    engine.dispose()
+    settings.scratch_dir.mkdir(parents=True, exist_ok=True)
+    slots = _Slots(settings, concurrency)
+    jobs = QueueJobs(settings, owns_jobs=True, pids=slots.pids)
+    owner = jobs.owner
+    state = _State(settings)
+    app = procrastinate.App(
+        connector=procrastinate.PsycopgConnector(conninfo=conninfo(settings.url))
+    )
+
+    async def lost(table, job_id: str, exc: BaseException) -> None:
+        """The job's process died under it: another attempt, if the claim was ours."""
+
+        def recover():
+            with state.db() as db:
+                row = db.get(table, job_id, populate_existing=True)
+                if row is not None and row.status == "running" and row.owner == owner:
+                    jobs.recover(db, table, row, DIED_REASON.format(exc=exc))
+
+        await asyncio.to_thread(recover)
+
+    @app.task(name="lfd.train", queue="train")
+    async def train(job_id: str) -> None:
+        from service.storage.models import ModelRow
+
+        try:
+            await slots.run(run_training, settings, job_id, owner)
+        except BrokenProcessPool as exc:
+            await lost(ModelRow, job_id, exc)
+
+    @app.task(name="lfd.report", queue="report")
+    async def report(job_id: str) -> None:
+        ids = await asyncio.to_thread(start_fanout, settings, job_id, owner)
+        if ids:
+            await asyncio.to_thread(
+                lambda: jobs._deferrer("lfd.report_scan").batch_defer(
+                    *({"scan_id": i} for i in ids)
+                )
+            )
+            await asyncio.to_thread(mark_fanned_out, settings, job_id, owner)
+
+    @app.task(name="lfd.report_scan", queue="report")
+    async def report_scan(scan_id: str) -> None:
+        from service.storage.models import ReportScanRow
+
+        try:
+            _status, rid, complete = await slots.run(run_report_scan, settings, scan_id, owner)
+        except BrokenProcessPool as exc:
+            await lost(ReportScanRow, scan_id, exc)
+            return
+        if complete:
+            await asyncio.to_thread(jobs.defer, "lfd.report_aggregate", report_id=rid)
+
+    @app.task(name="lfd.report_aggregate", queue="report")
+    async def report_aggregate(report_id: str) -> None:
+        from service.storage.models import ReportRow
+
+        try:
+            await slots.run(run_report_aggregate, settings, report_id, owner)
+        except BrokenProcessPool as exc:
+            await lost(ReportRow, report_id, exc)
+
+    async def housekeeping() -> None:
+        period = max(0.2, min(10.0, settings.job_lease_s / 4))
+        while True:
+            try:
+                await asyncio.to_thread(beat, state, owner)
+                await asyncio.to_thread(jobs.sweep, state)
+            except Exception:
+                log.warning("worker housekeeping failed", exc_info=True)
+            await asyncio.sleep(period)
+
+    async def main() -> None:
+        await asyncio.to_thread(slots.warm)
+        await asyncio.to_thread(register, state, settings, owner, "worker", None)
+        await asyncio.to_thread(jobs.start, state)
+        log.info("worker %s ready: queues %s, concurrency %d", owner, ",".join(queues), concurrency)
+        keeper = asyncio.create_task(housekeeping())
+        try:
+            async with app.open_async():
+                await app.run_worker_async(
+                    queues=queues,
+                    concurrency=concurrency + 1,  # a fan-out starter never waits for a slot
+                    name=owner,
+                    install_signal_handlers=True,
+                    update_heartbeat_interval=max(1.0, settings.job_heartbeat_s),
+                    stalled_worker_timeout=settings.job_lease_s,
+                    delete_jobs="successful",
+                )
+        finally:
+            keeper.cancel()
+            slots.stop()
+            jobs.stop()
+
+    with contextlib.suppress(KeyboardInterrupt):
+        asyncio.run(main())
