@@ -490,6 +490,14 @@ class SessionOut(_Out):
     skill: SkillTargetsOut | None = Field(
         None, description="policy 'skill': the execution's start, goal and duration in use"
     )
+    step_url: str | None = Field(
+        None,
+        description="where to POST this session's steps: the instance it lives on (another "
+        "instance answers 421 with this URL)",
+    )
+    stream_url: str | None = Field(
+        None, description="this session's WebSocket stream on the instance it lives on"
+    )
 
 
 class StepIn(_In):

@@ -86,3 +86,42 @@ async def health(request: Request):
     if reason:
         return JSONResponse(body.model_dump(mode="json"), status_code=503)
     return body
+
+
+@router.get(
+    "/v1/ready",
+    response_model=Health,
+    summary="Readiness: started and the database answers",
+    responses={503: {"model": Health, "description": "not ready yet, or the database is away"}},
+)
+async def ready(request: Request):
+    """``ok`` (200) once start-up is done (migrations, job recovery, workers warm) and the
+    database answers; 503 with the reason otherwise. For an orchestrator's readiness
+    probe (send traffic only when 200); ``/v1/health`` is the liveness probe. No key."""
+    state = request.app.state.lfd
+    reason = None if getattr(state, "ready", True) else "starting"
+    if reason is None:
+        probe = getattr(request.app.state, "health_probe", None)
+        if probe is None:
+            probe = request.app.state.health_probe = _Probe()
+        reason = await probe.reason_for(state)
+    body = Health(
+        status="degraded" if reason else "ok",
+        version=__version__,
+        database=state.engine.dialect.name,
+        sessions=len(state.sessions),
+        reason=reason,
+    )
+    if reason:
+        return JSONResponse(body.model_dump(mode="json"), status_code=503)
+    return body
+
+
+@router.get("/metrics", include_in_schema=False)
+async def metrics(request: Request):
+    """Prometheus metrics (text exposition format): see :mod:`service.metrics`. No key."""
+    from fastapi.responses import Response
+
+    state = request.app.state.lfd
+    body = await run_in_threadpool(state.metrics.collect, state)
+    return Response(body, media_type="text/plain; version=0.0.4; charset=utf-8")

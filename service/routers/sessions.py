@@ -250,6 +250,7 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
                 },
                 status="open",
                 cycles=0,
+                instance_id=state.settings.instance_id,
             )
         )
         db.commit()
@@ -277,7 +278,26 @@ async def create_session(
     registry.check_room(who.key_hash)
     session = await run_in_threadpool(_prepare, state, body, who, registry.new_id())
     registry.add(session)
-    return SessionOut(id=session.id, **session.info)
+    return SessionOut(id=session.id, **session.info, **session_urls(state, session.id))
+
+
+def session_urls(state, session_id: str) -> dict:
+    """``step_url`` and ``stream_url`` of a session on this instance (its advertised URL)."""
+    base = state.settings.advertised_url
+    if not base:
+        return {}
+    ws = "wss" + base[5:] if base.startswith("https") else "ws" + base[4:]
+    return {
+        "step_url": f"{base}/v1/sessions/{session_id}/step",
+        "stream_url": f"{ws}/v1/sessions/{session_id}/stream",
+    }
+
+
+def _misdirected(state, session_id: str, key_id: str) -> str | None:
+    """The owner instance's base URL when open session ``session_id`` lives elsewhere."""
+    from service.cluster import session_home
+
+    return session_home(state, session_id, key_id)
 
 
 async def owned_session(session_id: str, request: Request) -> LiveSession:
@@ -297,7 +317,18 @@ async def owned_session(session_id: str, request: Request) -> LiveSession:
     digest = hash_key(key)
     session = request.app.state.lfd.sessions.owned(session_id, digest)
     if session is None or digest in request.app.state.keys.revoked:
-        await run_in_threadpool(authenticate, request)  # 401 for an unknown or revoked key
+        who = await run_in_threadpool(authenticate, request)  # 401 for an unknown key
+        state = request.app.state.lfd
+        home = await run_in_threadpool(_misdirected, state, session_id, who.key_id)
+        if home is not None:  # it lives on another instance: never a new state here
+            url = f"{home}{request.url.path}"
+            raise Problem(
+                421,
+                f"session {session_id} lives on another instance: use {url}",
+                "session_id",
+                headers={"Location": url},
+                location=url,
+            )
         raise Problem(404, f"no open session {session_id!r} for this key", "session_id")
     return session
 
@@ -570,6 +601,19 @@ async def stream(websocket: WebSocket, session_id: str) -> None:
                 await websocket.send_text(_ws_error(401, "unknown or revoked API key", "key"))
                 await websocket.close(code=1008)
             else:
+                home = await run_in_threadpool(_misdirected, state, session_id, known.key_id)
+                if home is not None:
+                    ws = "wss" + home[5:] if home.startswith("https") else "ws" + home[4:]
+                    url = f"{ws}/v1/sessions/{session_id}/stream"
+                    await websocket.send_text(
+                        _ws_error(
+                            421,
+                            f"session {session_id} lives on another instance: use {url}",
+                            "session_id",
+                        )
+                    )
+                    await websocket.close(code=4421)
+                    return
                 await websocket.send_text(
                     _ws_error(404, f"no open session {session_id!r} for this key", "session_id")
                 )

@@ -1,0 +1,133 @@
+"""Prometheus metrics at ``GET /metrics`` (prometheus-client's text format; no key, like
+the health check: serve it on the cell network only, docs/deploy.md).
+
+- ``lfd_step_latency_seconds`` (histogram): policy-step latency of every correction cycle.
+  Nothing is added to the per-cycle path: each session already keeps its latencies in a
+  ring (:class:`service.sessions.LiveSession`); :meth:`Metrics.fold_steps` moves the
+  samples not seen yet into the histogram, off the step path (at each scrape and with the
+  idle-session sweeper, so at most a ring's worth is lost of a session that closes between
+  two folds).
+- ``lfd_sessions_open`` (gauge): open sessions on this instance.
+- ``lfd_job_queue_depth`` (gauge, ``queue``): jobs waiting (task-engine tasks, or queued
+  rows with the local pool).
+- ``lfd_job_duration_seconds`` (histogram, ``kind``, ``status``): run time of the jobs that
+  ended since the previous scrape, read from the database (so with several instances it is
+  the cluster's, once per instance: aggregate with ``max``, not ``sum``).
+"""
+
+from __future__ import annotations
+
+import threading
+
+from sqlalchemy import func, select
+
+__all__ = ["Metrics"]
+
+#: step latency buckets (s): 5 µs … 10 ms (a 1 kHz cycle is 1 ms; 250 Hz 4 ms)
+STEP_BUCKETS = (5e-6, 1e-5, 2e-5, 5e-5, 1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 4e-3, 1e-2)
+JOB_BUCKETS = (1, 2, 5, 10, 30, 60, 120, 300, 600, 1800, 3600)
+
+
+class Metrics:
+    """This instance's metrics (a registry of its own: several apps in one process, as in
+    the tests, do not collide)."""
+
+    def __init__(self):
+        from prometheus_client import CollectorRegistry, Gauge, Histogram
+
+        self.registry = CollectorRegistry(auto_describe=True)
+        self.step_latency = Histogram(
+            "lfd_step_latency_seconds",
+            "policy-step latency of a correction cycle",
+            buckets=STEP_BUCKETS,
+            registry=self.registry,
+        )
+        self.sessions = Gauge(
+            "lfd_sessions_open", "open correction sessions on this instance", registry=self.registry
+        )
+        self.queue_depth = Gauge(
+            "lfd_job_queue_depth", "jobs waiting to run", ["queue"], registry=self.registry
+        )
+        self.job_duration = Histogram(
+            "lfd_job_duration_seconds",
+            "run time of ended jobs (s)",
+            ["kind", "status"],
+            buckets=JOB_BUCKETS,
+            registry=self.registry,
+        )
+        self._seen: dict[str, int] = {}  # session id → cycles folded so far
+        self._jobs_since = None
+        self._lock = threading.Lock()
+
+    def fold_steps(self, sessions) -> int:
+        """Move the step latencies recorded since the last fold into the histogram;
+        returns how many samples were added."""
+        from service.sessions import LATENCY_RING
+
+        added = 0
+        with self._lock:
+            live = dict(sessions.sessions)
+            for sid, s in live.items():
+                n, seen = s.cycles, self._seen.get(sid, 0)
+                if n <= seen:
+                    continue
+                ring, first = s.latency, max(seen, n - LATENCY_RING)
+                observe = self.step_latency.observe
+                for i in range(first, n):
+                    observe(ring[i % LATENCY_RING] * 1e-9)
+                added += n - first
+                self._seen[sid] = n
+            for sid in [k for k in self._seen if k not in live]:
+                del self._seen[sid]
+        return added
+
+    def collect(self, state) -> bytes:
+        """Refresh the gauges and job durations, fold the steps; the text exposition."""
+        from prometheus_client import generate_latest
+
+        self.fold_steps(state.sessions)
+        self.sessions.set(len(state.sessions))
+        with state.db() as db:
+            for queue, n in _queue_depth(state, db).items():
+                self.queue_depth.labels(queue=queue).set(n)
+            self._fold_jobs(db)
+        return generate_latest(self.registry)
+
+    def _fold_jobs(self, db) -> None:
+        from service.storage.models import ModelRow, ReportRow, utcnow
+
+        now = utcnow()
+        since = self._jobs_since
+        self._jobs_since = now
+        if since is None:  # the first scrape starts the count
+            return
+        for table, kind in ((ModelRow, "train"), (ReportRow, "report")):
+            rows = db.execute(
+                select(table.status, table.started, table.finished).where(
+                    table.finished > since, table.finished <= now, table.started.is_not(None)
+                )
+            ).all()
+            for status, started, finished in rows:
+                seconds = (_aware(finished) - _aware(started)).total_seconds()
+                self.job_duration.labels(kind=kind, status=status).observe(max(0.0, seconds))
+
+
+def _aware(t):
+    import datetime as _dt
+
+    return t if t.tzinfo else t.replace(tzinfo=_dt.UTC)
+
+
+def _queue_depth(state, db) -> dict[str, int]:
+    if state.settings.backend == "procrastinate":
+        from service.taskqueue import queue_depth
+
+        out = {"train": 0, "report": 0}
+        out.update(queue_depth(db))
+        return out
+    from service.storage.models import ModelRow, ReportRow
+
+    return {
+        "train": db.scalar(select(func.count()).where(ModelRow.status == "queued")) or 0,
+        "report": db.scalar(select(func.count()).where(ReportRow.status == "queued")) or 0,
+    }
