@@ -29,6 +29,8 @@ CLOSE_CODES = {
     "while streaming; an error message with status 404 comes first",
     4409: "another stream drives this session already (one driver at a time); an error "
     "message with status 409 comes first",
+    4421: "the session lives on another instance; an error message with status 421 and "
+    "the stream URL to use comes first (docs/deploy.md)",
 }
 
 _MESSAGES = {
@@ -132,7 +134,7 @@ def _document(version: str) -> dict:
             "refuse": {
                 "action": "send",
                 "channel": {"$ref": "#/channels/stream"},
-                "summary": "An error before the close (1008, 4404, 4409)",
+                "summary": "An error before the close (1008, 4404, 4409, 4421)",
                 "messages": ref("error"),
             },
         },

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import threading
 
+import numpy as np
 from sqlalchemy import func, select
 
 __all__ = ["Metrics"]
@@ -36,12 +37,13 @@ class Metrics:
         from prometheus_client import CollectorRegistry, Gauge, Histogram
 
         self.registry = CollectorRegistry(auto_describe=True)
-        self.step_latency = Histogram(
-            "lfd_step_latency_seconds",
-            "policy-step latency of a correction cycle",
-            buckets=STEP_BUCKETS,
-            registry=self.registry,
-        )
+        # the step histogram's counts, filled in bulk by fold_steps (numpy), exposed by a
+        # collector of our own: one observe() per sample would cost µs each (measured
+        # 1-4 µs), 0.3 s of event loop for a minute of one 1 kHz session
+        self._step_counts = np.zeros(len(STEP_BUCKETS) + 1, dtype=np.int64)
+        self._step_sum = 0.0
+        self._edges_ns = np.asarray(STEP_BUCKETS) * 1e9
+        self.registry.register(_StepCollector(self))
         self.sessions = Gauge(
             "lfd_sessions_open", "open correction sessions on this instance", registry=self.registry
         )
@@ -71,10 +73,19 @@ class Metrics:
                 n, seen = s.cycles, self._seen.get(sid, 0)
                 if n <= seen:
                     continue
-                ring, first = s.latency, max(seen, n - LATENCY_RING)
-                observe = self.step_latency.observe
-                for i in range(first, n):
-                    observe(ring[i % LATENCY_RING] * 1e-9)
+                first = max(seen, n - LATENCY_RING)
+                ring = np.frombuffer(s.latency, dtype=np.int64)
+                lo, hi = first % LATENCY_RING, n % LATENCY_RING
+                if n - first == LATENCY_RING:
+                    ns = ring.copy()
+                elif lo < hi:
+                    ns = ring[lo:hi].copy()
+                else:  # wrapped around the ring's end
+                    ns = np.concatenate((ring[lo:], ring[:hi]))
+                # bucket i counts le = STEP_BUCKETS[i]; the last one is +Inf
+                idx = np.searchsorted(self._edges_ns, ns, side="left")
+                self._step_counts += np.bincount(idx, minlength=len(self._step_counts))
+                self._step_sum += float(ns.sum()) * 1e-9
                 added += n - first
                 self._seen[sid] = n
             for sid in [k for k in self._seen if k not in live]:
@@ -110,6 +121,33 @@ class Metrics:
             for status, started, finished in rows:
                 seconds = (_aware(finished) - _aware(started)).total_seconds()
                 self.job_duration.labels(kind=kind, status=status).observe(max(0.0, seconds))
+
+
+class _StepCollector:
+    """Exposes :class:`Metrics`' bulk-filled step histogram (prometheus-client's public
+    custom-collector interface)."""
+
+    def __init__(self, metrics: Metrics):
+        self.metrics = metrics
+
+    def describe(self):
+        return []
+
+    def collect(self):
+        from prometheus_client.core import HistogramMetricFamily
+
+        m = self.metrics
+        with m._lock:
+            cumulative = np.cumsum(m._step_counts)
+            total = m._step_sum
+        buckets = [(repr(le), int(c)) for le, c in zip(STEP_BUCKETS, cumulative[:-1])]
+        buckets.append(("+Inf", int(cumulative[-1])))
+        yield HistogramMetricFamily(
+            "lfd_step_latency_seconds",
+            "policy-step latency of a correction cycle",
+            buckets=buckets,
+            sum_value=total,
+        )
 
 
 def _aware(t):

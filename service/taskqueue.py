@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import datetime as _dt
 import logging
 import multiprocessing
 import os
@@ -136,6 +137,52 @@ class QueueJobs(JobPool):
 
     def warm_up(self, timeout: float = 120.0) -> int:
         return 0
+
+    def sweep(self, state) -> list[str]:
+        """:meth:`JobPool.sweep`, then finish what a lost worker left of a fan-out: a
+        report whose scans are all analysed but whose aggregate was never deferred (or
+        whose failed scan did not fail it yet), once its heartbeat is past the lease."""
+        from service.storage.models import ReportRow, ReportScanRow, utcnow
+
+        taken = super().sweep(state)
+        cutoff = utcnow() - _dt.timedelta(seconds=self.settings.job_lease_s)
+        with state.db() as db:
+            stuck = db.execute(
+                select(ReportRow.id, ReportRow.scans_total).where(
+                    ReportRow.status == "running",
+                    ReportRow.stage == FANOUT_STAGE,
+                    ReportRow.heartbeat < cutoff,
+                )
+            ).all()
+            for rid, total in stuck:
+                counts = dict(
+                    db.execute(
+                        select(ReportScanRow.status, func.count())
+                        .where(ReportScanRow.report_id == rid)
+                        .group_by(ReportScanRow.status)
+                    ).all()
+                )
+                if counts.get("failed"):
+                    error = db.scalar(
+                        select(ReportScanRow.error)
+                        .where(ReportScanRow.report_id == rid, ReportScanRow.status == "failed")
+                        .limit(1)
+                    )
+                    db.execute(
+                        update(ReportRow)
+                        .where(ReportRow.id == rid, ReportRow.status == "running")
+                        .values(status="failed", error=error, finished=utcnow())
+                    )
+                    db.commit()
+                elif counts.get("ready", 0) >= total:
+                    db.execute(
+                        update(ReportRow)
+                        .where(ReportRow.id == rid, ReportRow.status == "running")
+                        .values(scans_done=total, heartbeat=utcnow())
+                    )
+                    db.commit()
+                    self.defer("lfd.report_aggregate", report_id=rid)
+        return taken
 
     def worker_pids(self, kind: str | None = None) -> list[int]:
         return sorted(self._pids())

@@ -13,6 +13,7 @@ import signal
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import httpx
@@ -30,7 +31,7 @@ from service_support import (
 pytestmark = pytest.mark.postgres
 
 LEASE = 4.0
-#: a training job of about a second, and one of ten or more (five datasets, 400 τ values)
+#: a training job of about a second, and one of several seconds (400 τ values per dataset)
 QUICK = {"estimator": "rbf", "cv_folds": 2, "tau_count": 2, "angular": False}
 SLOW = {"estimator": "rbf", "cv_folds": 2, "tau_count": 400, "angular": False}
 DEFLECTION = ("ramp-450", "ramped-450", "sinusoidal-400", "straight-450", "trapezoidal-450")
@@ -158,11 +159,14 @@ def cluster(tmp_path_factory):
             srv = ProcessServer(data, url, env=ENV)
             srv.extra_args = ["--advertised-url", srv.base]
             apis.append(srv)
-        for srv in apis:
-            procs.append(srv.start())
         workers = [Worker(n, data, url, root) for n in ("w1", "w2")]
-        for w in workers:
-            procs.append(w.start(db))
+        # all four start at once (each waits for its own readiness)
+        with ThreadPoolExecutor(4) as pool:
+            started = [pool.submit(srv.start) for srv in apis]
+            started += [pool.submit(w.start, db) for w in workers]
+        procs += [*apis, *workers]
+        for f in started:
+            f.result()
         yield {"apis": apis, "workers": workers, "db": db, "url": url}
     finally:
         for p in procs:
@@ -279,7 +283,7 @@ def test_a_worker_killed_mid_job_has_its_job_retried_on_the_other(cluster, datas
     a, b = cluster["apis"]
     w1, w2 = cluster["workers"]
     with _client(a) as ca:
-        model = _train(ca, datasets, SLOW, DEFLECTION)
+        model = _train(ca, datasets, SLOW)
         row = _running(cluster, ca, model)
         victim = w1 if row.owner == w1.run_id else w2
         other = w2 if victim is w1 else w1
@@ -294,7 +298,7 @@ def test_a_worker_killed_mid_job_has_its_job_retried_on_the_other(cluster, datas
     assert first["owner"] == victim.run_id and first["outcome"] == "lost"
     assert first["reason"] == STALE_REASON.format(lease=LEASE)
     assert second["owner"] == other.run_id and second["outcome"] == "ready"
-    victim.start(cluster["db"])  # back for the next tests, under a new run id
+    # (the other worker alone runs the next tests' jobs)
 
 
 def test_restarting_an_api_instance_leaves_jobs_running_elsewhere_alone(cluster, datasets):
@@ -302,11 +306,12 @@ def test_restarting_an_api_instance_leaves_jobs_running_elsewhere_alone(cluster,
 
     a, b = cluster["apis"]
     with _client(b) as cb:
-        model = _train(cb, datasets, SLOW, DEFLECTION)
+        model = _train(cb, datasets, SLOW, DEFLECTION[:3])
         before = _running(cluster, cb, model)
         a.kill()  # the old bug: a starting instance failed every running job
         a.start()
-        assert _row(cluster, ModelRow, model).status in ("running", "ready")
+        # still running when the restarted instance is up (else this proves nothing)
+        assert _row(cluster, ModelRow, model).status == "running"
         doc = _wait(cb, f"/v1/models/{model}", ("ready", "failed"))
     assert doc["status"] == "ready", doc
     row = _row(cluster, ModelRow, model)
@@ -317,7 +322,7 @@ def test_restarting_an_api_instance_leaves_jobs_running_elsewhere_alone(cluster,
 def test_a_cancel_through_either_instance_reaches_the_running_job(cluster, datasets):
     a, b = cluster["apis"]
     with _client(a) as ca, _client(b) as cb:
-        model = _train(ca, datasets, SLOW, DEFLECTION)
+        model = _train(ca, datasets, SLOW)
         row = _running(cluster, ca, model)
         pid = row.worker_pid
         t0 = time.monotonic()

@@ -55,5 +55,11 @@ def migrate(engine: Engine) -> None:
     cfg = Config()
     cfg.set_main_option("script_location", str(MIGRATIONS_DIR))
     with engine.begin() as connection:
+        if connection.dialect.name == "postgresql":
+            # instances and workers starting together: one migrates, the others wait for
+            # it and then find nothing to do (the lock ends with the transaction)
+            from sqlalchemy import text
+
+            connection.execute(text("SELECT pg_advisory_xact_lock(7260514301)"))
         cfg.attributes["connection"] = connection
         command.upgrade(cfg, "head")
