@@ -7,15 +7,22 @@ fork) and kept for the server's life.
 
 Job state lives in the database (``models`` and ``reports`` rows: status queued / running /
 ready / failed, stage, progress 0–1, error), written by the worker itself, so it survives
-polling, the worker and the server. At start-up a job a dead server left ``running`` is
-failed with a reason, and ``queued`` jobs are submitted again.
+polling, the worker and the server. Every transition is one conditional ``UPDATE`` (the
+claim: ``... WHERE id = :id AND status = 'queued'``, counting the attempt and recording the
+owner ``<instance id>/<run>``; every later write: ``... AND owner = :me AND attempts = :n``),
+so a job runs once however often it is handed out. At start-up the jobs *this* instance's
+previous run left ``running`` are taken back (run again while ``job_max_attempts`` allows,
+else failed with a reason), and ``queued`` jobs are submitted again; jobs another instance
+owns are left alone. The same interface runs jobs on the task engine (procrastinate) when
+the service runs on PostgreSQL: :mod:`service.taskqueue`.
 
 Workers must not starve the control loop: each runs at the lowest CPU priority (nice 19 and
 ``SCHED_IDLE`` where the kernel allows), with ``job_blas_threads`` BLAS/OpenMP threads
 (default 1), optionally pinned to ``worker_cpus``; the pool is started and its heavy imports
 done during the server's start-up. A running job's worker writes a heartbeat every
-``job_heartbeat_s``; :meth:`JobPool.sweep` fails a job whose heartbeat is older than
-``job_lease_s`` (the worker was killed, frozen, or lost the database) and kills that worker.
+``job_heartbeat_s``; :meth:`JobPool.sweep` takes back a job whose heartbeat is older than
+``job_lease_s`` (the worker was killed, frozen, or lost the database; it is queued again or,
+out of attempts, failed) and kills that worker.
 
 Training and reports have their own pools (``job_workers`` and ``report_workers``
 processes), so a report starts while a long fit runs.

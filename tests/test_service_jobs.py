@@ -151,10 +151,11 @@ def _allowed_cpus(pid: int, tid: int | None = None) -> str:
     raise AssertionError(path)
 
 
-def test_kill_9_of_a_worker_fails_its_job_only(tmp_path):
-    """The job that was running fails with the reason; the one queued behind it had not
-    started and runs in the new pool (it used to be failed with the same reason). The server
-    runs pinned with ``--event-loop-cpus``: its threads on that CPU, the workers on the rest."""
+def test_kill_9_of_a_worker_retries_its_job_only(tmp_path):
+    """The job that was running is taken back with the reason in its attempt log and runs
+    again in the new pool (attempt 2); the one queued behind it had not started and runs
+    once. The server runs pinned with ``--event-loop-cpus``: its threads on that CPU, the
+    workers on the rest."""
     (tmp_path / "data").mkdir()
     cpus = sorted(os.sched_getaffinity(0))
     pin = ["--event-loop-cpus", str(cpus[0])] if len(cpus) > 1 else []
@@ -177,9 +178,22 @@ def test_kill_9_of_a_worker_fails_its_job_only(tmp_path):
             assert c.get(f"/v1/models/{second}").json()["status"] == "queued"
             for w in _workers(srv.proc.pid):
                 os.kill(w, signal.SIGKILL)
-            doc = wait_job(c, f"/v1/models/{first}", timeout=30)
-            assert doc["status"] == "failed" and "worker process died" in doc["error"], doc
-            doc = wait_job(c, f"/v1/models/{second}", timeout=180)
+            doc = wait_job(c, f"/v1/models/{first}", timeout=240)
             assert doc["status"] == "ready", doc
+            doc = wait_job(c, f"/v1/models/{second}", timeout=240)
+            assert doc["status"] == "ready", doc
+        from service.settings import Settings
+        from service.storage import make_engine, make_sessionmaker
+        from service.storage.models import ModelRow
+
+        engine = make_engine(Settings(data_dir=tmp_path / "data").url)
+        with make_sessionmaker(engine)() as db:
+            one, two = db.get(ModelRow, first), db.get(ModelRow, second)
+        engine.dispose()
+        assert one.attempts == 2, one.attempt_log
+        lost, ran = one.attempt_log
+        assert lost["outcome"] == "lost" and "worker process died" in lost["reason"]
+        assert ran["outcome"] == "ready"
+        assert two.attempts == 1 and [e["outcome"] for e in two.attempt_log] == ["ready"]
     finally:
         srv.stop()
