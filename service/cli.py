@@ -222,9 +222,11 @@ def worker(
     ),
     log_level: str = typer.Option("info", help="log level"),
 ) -> None:
-    """Run training and report jobs from the task engine's queues (procrastinate on the
-    service's PostgreSQL database) until SIGTERM/SIGINT; each job runs in a process of its
-    own. Any number of workers on any machines that reach the database and the blob store."""
+    """Run training and report jobs from the task engine's queues (PostgreSQL).
+
+    procrastinate on the service's PostgreSQL database, until SIGTERM/SIGINT; each job runs
+    in a process of its own. Any number of workers on any machines that reach the database
+    and the blob store (docs/deploy.md)."""
     import os
 
     from service.logs import configure_logging

@@ -258,8 +258,8 @@ def _train_skill(datasets, rows, ids, config, calibration, progress) -> dict:
 def claim_job(db, row_type, job_id: str, owner: str, stage: str):
     """Claim queued job ``job_id`` for ``owner``: one conditional ``UPDATE ... WHERE id =
     :id AND status = 'queued'`` that also counts the attempt, so of any number of workers
-    handed the same job exactly one gets it; then the attempt is logged. Returns the
-    claimed row, or None (gone, cancelled, or claimed by another worker)."""
+    handed the same job exactly one gets it; the attempt is logged in the same transaction.
+    Returns the claimed row, or None (gone, cancelled, or claimed by another worker)."""
     from service.storage.models import utcnow
 
     started = utcnow()
@@ -276,14 +276,15 @@ def claim_job(db, row_type, job_id: str, owner: str, stage: str):
             attempts=row_type.attempts + 1,
         )
     )
-    db.commit()
     if not claimed.rowcount:
+        db.rollback()
         return None
+    # still the claim's transaction (the row is locked): nobody sees the claim unlogged
     row = db.get(row_type, job_id, populate_existing=True)
     entry = {"attempt": row.attempts, "owner": owner, "pid": os.getpid(), "started": _iso(started)}
     db.execute(
         update(row_type)
-        .where(row_type.id == job_id, row_type.owner == owner, row_type.attempts == row.attempts)
+        .where(row_type.id == job_id)
         .values(attempt_log=[*(row.attempt_log or []), entry])
     )
     db.commit()
@@ -299,14 +300,19 @@ def _iso(t) -> str:
 
 def _log_outcome(attempt_log, attempt: int, outcome: str, reason: str | None = None) -> list:
     """``attempt_log`` with attempt ``attempt``'s record closed (``ended``, ``outcome``)."""
-    out = []
+    out, found = [], False
     for entry in attempt_log or []:
         entry = dict(entry)
         if entry.get("attempt") == attempt and "outcome" not in entry:
             entry.update(ended=_iso(_now()), outcome=outcome)
             if reason:
                 entry["reason"] = reason
+            found = True
         out.append(entry)
+    if not found:  # a record written before attempts were logged
+        out.append({"attempt": attempt, "ended": _iso(_now()), "outcome": outcome})
+        if reason:
+            out[-1]["reason"] = reason
     return out
 
 
@@ -931,7 +937,8 @@ class JobPool:
         moved on meanwhile. A job queued again is submitted (:meth:`resubmit`)."""
         from service.storage.models import utcnow
 
-        retry = (row.attempts or 0) < self.settings.job_max_attempts
+        # a running job was claimed at least once (0: claimed before attempts were counted)
+        retry = max(row.attempts or 0, 1) < self.settings.job_max_attempts
         values = {"attempt_log": _log_outcome(row.attempt_log, row.attempts, "lost", reason)}
         if retry:
             values.update(status="queued", stage="queued", progress=0.0, heartbeat=None)
