@@ -554,6 +554,9 @@ def run_worker(settings: Settings, queues: list[str], concurrency: int) -> None:
         connector=procrastinate.PsycopgConnector(conninfo=conninfo(settings.url))
     )
 
+    # a task that raised (the database away a moment) runs again: the claim makes that safe
+    retry = procrastinate.RetryStrategy(max_attempts=5, wait=2)
+
     async def lost(table, job_id: str, exc: BaseException) -> None:
         """The job's process died under it: another attempt, if the claim was ours."""
 
@@ -565,7 +568,7 @@ def run_worker(settings: Settings, queues: list[str], concurrency: int) -> None:
 
         await asyncio.to_thread(recover)
 
-    @app.task(name="lfd.train", queue="train")
+    @app.task(name="lfd.train", queue="train", retry=retry)
     async def train(job_id: str) -> None:
         from service.storage.models import ModelRow
 
@@ -574,7 +577,7 @@ def run_worker(settings: Settings, queues: list[str], concurrency: int) -> None:
         except BrokenProcessPool as exc:
             await lost(ModelRow, job_id, exc)
 
-    @app.task(name="lfd.report", queue="report")
+    @app.task(name="lfd.report", queue="report", retry=retry)
     async def report(job_id: str) -> None:
         ids = await asyncio.to_thread(start_fanout, settings, job_id, owner)
         if ids:
@@ -585,7 +588,7 @@ def run_worker(settings: Settings, queues: list[str], concurrency: int) -> None:
             )
             await asyncio.to_thread(mark_fanned_out, settings, job_id, owner)
 
-    @app.task(name="lfd.report_scan", queue="report")
+    @app.task(name="lfd.report_scan", queue="report", retry=retry)
     async def report_scan(scan_id: str) -> None:
         from service.storage.models import ReportScanRow
 
@@ -597,7 +600,7 @@ def run_worker(settings: Settings, queues: list[str], concurrency: int) -> None:
         if complete:
             await asyncio.to_thread(jobs.defer, "lfd.report_aggregate", report_id=rid)
 
-    @app.task(name="lfd.report_aggregate", queue="report")
+    @app.task(name="lfd.report_aggregate", queue="report", retry=retry)
     async def report_aggregate(report_id: str) -> None:
         from service.storage.models import ReportRow
 
@@ -632,6 +635,9 @@ def run_worker(settings: Settings, queues: list[str], concurrency: int) -> None:
                     update_heartbeat_interval=max(1.0, settings.job_heartbeat_s),
                     stalled_worker_timeout=settings.job_lease_s,
                     delete_jobs="successful",
+                    # SIGTERM: running jobs get this long to end; then their processes stop
+                    # and their leases bring them back elsewhere
+                    shutdown_graceful_timeout=30.0,
                 )
         finally:
             keeper.cancel()

@@ -227,8 +227,18 @@ def delete_report(
     if row.status in ("queued", "running"):
         raise Problem(409, f"report {report_id} is {row.status}; cancel it first", "report_id")
     shas = {row.json_sha256, row.csv_sha256, row.html_sha256} - {None}
+    from sqlalchemy import delete
+
+    from service.storage.models import ReportScanRow
+
+    # a fanned-out report's scans (a cancelled or failed one may still hold analyses)
+    scans = db.scalars(select(ReportScanRow).where(ReportScanRow.report_id == report_id)).all()
+    scan_shas = {s.result_sha256 for s in scans} - {None}
+    db.execute(delete(ReportScanRow).where(ReportScanRow.report_id == report_id))
     db.delete(row)
     db.commit()
+    for sha in scan_shas:  # each tagged with its own scan row: no other row uses it
+        request.app.state.lfd.blobs.delete(sha)
     for sha in shas:
         if not blob_in_use(db, sha):
             request.app.state.lfd.blobs.delete(sha)
