@@ -32,7 +32,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from benchmarks.bench_service import _cpu_s, _free_port, _wait  # noqa: E402
+from bench_service import _cpu_s, _free_port, _wait  # noqa: E402  (this folder)
 
 KEY = "lfd_bench_admin_" + secrets.token_hex(8)
 P99_LIMIT_S = 0.004
@@ -52,6 +52,7 @@ def _serve(data: Path, url: str, log_dir: Path) -> tuple[subprocess.Popen, str]:
     port = _free_port()
     base = f"http://127.0.0.1:{port}"
     env = dict(os.environ, LFD_ADMIN_KEY=KEY, LFD_DATABASE_URL=url, LFD_JOB_BACKEND="procrastinate")
+    env["LFD_MAX_SESSIONS_PER_KEY"] = "1000"  # all the robots share one key here
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -113,7 +114,9 @@ class Robot:
         return out, missed
 
 
-async def _ramp(bases: list[str], pids: list[int], rate: float, level_s: float, most: int):
+async def _ramp(
+    bases: list[str], pids: list[int], rate: float, level_s: float, most: int, p99_only: bool
+):
     import httpx
 
     stop = asyncio.Event()
@@ -142,12 +145,13 @@ async def _ramp(bases: list[str], pids: list[int], rate: float, level_s: float, 
             p99 = rtts[int(0.99 * (len(rtts) - 1))] if rtts else float("nan")
             miss = missed / max(1, len(rtts))
             cpu_us = (cpu1 - cpu0) / max(1, len(rtts)) * 1e6
-            ok = p99 <= P99_LIMIT_S and miss <= MISS_LIMIT
+            ok = p99 <= P99_LIMIT_S and (p99_only or miss <= MISS_LIMIT)
             levels.append((n, len(rtts), p99, miss, cpu_us, ok))
+            worst = rtts[-1] if rtts else float("nan")
             print(
                 f"  {n:3d} sessions: {len(rtts):6d} answers, p99 {p99 * 1e3:6.2f} ms, "
-                f"missed {100 * miss:6.3f} %, server CPU {cpu_us:6.1f} µs/message"
-                + ("" if ok else "  <- over the limit"),
+                f"max {worst * 1e3:6.1f} ms, missed {100 * miss:6.3f} %, "
+                f"server CPU {cpu_us:6.1f} µs/message" + ("" if ok else "  <- over the limit"),
                 flush=True,
             )
             if not ok:
@@ -162,11 +166,28 @@ async def _ramp(bases: list[str], pids: list[int], rate: float, level_s: float, 
     return good[-1] if good else None, levels
 
 
+def _run(coro):
+    """``asyncio.run`` on uvloop where installed (its timers wake on time; the default
+    loop's can be a millisecond late, which is a quarter of a 250 Hz cycle)."""
+    try:
+        import uvloop
+
+        return uvloop.run(coro)
+    except ImportError:
+        return asyncio.run(coro)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rate", type=float, default=250.0, help="cycle rate per session (Hz)")
-    parser.add_argument("--level-s", type=float, default=3.0, help="seconds measured per level")
+    parser.add_argument("--level-s", type=float, default=6.0, help="seconds measured per level")
     parser.add_argument("--max-sessions", type=int, default=64)
+    parser.add_argument(
+        "--p99-only",
+        action="store_true",
+        help="the knee by the p99 limit alone (missed cycles printed, not a limit): on a "
+        "shared host whose stalls miss cycles with one session already",
+    )
     args = parser.parse_args()
     name = "lfd_capacity_" + secrets.token_hex(4)
     _pg(f"CREATE DATABASE {name}")
@@ -178,13 +199,14 @@ def main() -> None:
             procs = [_serve(tmp / "data", url, tmp) for _ in range(count)]
             try:
                 print(f"{count} instance(s), sessions at {args.rate:g} Hz:", flush=True)
-                knee, _ = asyncio.run(
+                knee, _ = _run(
                     _ramp(
                         [b for _, b in procs],
                         [p.pid for p, _ in procs],
                         args.rate,
                         args.level_s,
                         args.max_sessions,
+                        args.p99_only,
                     )
                 )
                 knees[count] = knee
