@@ -231,7 +231,8 @@ def main() -> None:
         print(
             f"\nOne instance on this {os.cpu_count()}-core machine (load average {load:.1f}, the "
             f"robots' client on the same cores) serves {one[0]} cells at {args.rate:g} Hz within "
-            f"p99 ≤ 4 ms and ≤ 0.1 % missed cycles; at {one[4]:.0f} µs of server CPU per "
+            f"p99 ≤ 4 ms{'' if args.p99_only else ' and ≤ 0.1 % missed cycles'} "
+            f"({100 * one[3]:.2f} % missed there); at {one[4]:.0f} µs of server CPU per "
             f"message one core's worth is about {cpu_bound} cells (the event loop is one "
             "thread: one core per instance, so a 2-core host runs two instances)."
         )
