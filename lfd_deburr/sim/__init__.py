@@ -9,7 +9,7 @@ The dynamic cell (:mod:`lfd_deburr.sim.dynamic`) adds inertia for the force-cont
 transients: ``DynamicCell(DynamicCellConfig()).run(policy, 2.0, profile=straight(0.45))``.
 """
 
-from lfd_deburr.sim.config import SimConfig, cutting_stiffness
+from lfd_deburr.sim.config import SimConfig, cutting_stiffness, learning_cell
 from lfd_deburr.sim.dynamic import (
     DynamicCell,
     DynamicCellConfig,
@@ -50,6 +50,7 @@ __all__ = [
     "Profile",
     "Scan",
     "SimConfig",
+    "learning_cell",
     "SimulationError",
     "cutting_stiffness",
     "large_upsets",

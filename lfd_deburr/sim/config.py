@@ -12,10 +12,12 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from lfd_deburr._validation import finite_float, nonnegative_float, positive_float, positive_int
 from lfd_deburr.errors import InputError
 
-__all__ = ["SimConfig", "cutting_stiffness"]
+__all__ = ["SimConfig", "cutting_stiffness", "learning_cell"]
 
 
 def cutting_stiffness(feed: float, width: float, removal_parameter: float) -> float:
@@ -79,6 +81,21 @@ class SimConfig:
     wear_rate : float
         Tool-wear drift of k_c (1/s): k_c(t) = k_c (1 + wear_rate · t); a dulling wheel
         needs more force for the same removal (Λ_m falls). >= 0, 0 = off.
+    stiffness_variation : float
+        Pose-dependent stiffness (fraction, 0 <= a < 0.5): K_z(y) = K_z (1 + a sin(2π y / P)),
+        the robot's stiffness changing with its pose along the path (0 = off).
+    stiffness_period : float
+        Period P (mm) of that variation along y, > 0.
+    fixture_stiffness : float
+        Stiffness of the fixture at its softest point (N/mm), >= 0 (0 = rigid fixture).
+        The part is held at y = 0 and y = span and gives most half-way (a beam on two
+        supports): its compliance sin(π y / span) / K_f (0 outside the span) adds to the
+        robot's, δ(Fn) = Fn / K_z(y) + Fn sin(π y / span) / K_f + q Fn².
+    fixture_span : float
+        Distance (mm) between the supports, > 0.
+    wear_per_pass : float
+        Tool wear between passes (fraction per pass, >= 0): pass k (0-based) runs with
+        k_c (1 + wear_per_pass)^k (:meth:`for_pass`).
     n_x : int
         Points across the width the plant resolves (>= 3; odd keeps x = 0 on the grid).
     lead_in : float
@@ -110,6 +127,11 @@ class SimConfig:
     force_noise: float = 0.2
     sensor_lag: float = 0.0
     wear_rate: float = 0.0
+    stiffness_variation: float = 0.0
+    stiffness_period: float = 40.0
+    fixture_stiffness: float = 0.0
+    fixture_span: float = 40.0
+    wear_per_pass: float = 0.0
     n_x: int = 81
     lead_in: float = 1.0
     tool_offset_x: float = 0.0
@@ -132,6 +154,11 @@ class SimConfig:
             "force_noise": nonnegative_float,
             "sensor_lag": nonnegative_float,
             "wear_rate": nonnegative_float,
+            "stiffness_variation": nonnegative_float,
+            "stiffness_period": positive_float,
+            "fixture_stiffness": nonnegative_float,
+            "fixture_span": positive_float,
+            "wear_per_pass": nonnegative_float,
             "lead_in": nonnegative_float,
             "tool_offset_x": finite_float,
             "tool_offset_z": finite_float,
@@ -150,6 +177,10 @@ class SimConfig:
                 "removal_parameter",
                 positive_float(self.removal_parameter, "removal_parameter"),
             )
+        if self.stiffness_variation >= 0.5:
+            raise InputError(
+                "stiffness_variation", f"must be < 0.5 (a fraction), got {self.stiffness_variation}"
+            )
         if abs(self.angular_compliance) * 1000.0 >= 45.0:
             # 1 kN would tilt the tool by 45°: not a compliance, a typo (rad vs deg?)
             raise InputError(
@@ -162,6 +193,33 @@ class SimConfig:
         if self.removal_parameter is None:
             return self.k_c
         return cutting_stiffness(self.feed, width, self.removal_parameter)
+
+    @property
+    def pose_dependent(self) -> bool:
+        """Whether the deflection law changes along y (stiffness variation or a fixture)."""
+        return self.stiffness_variation != 0.0 or self.fixture_stiffness != 0.0
+
+    def stiffness_at(self, y):
+        """K_z (N/mm) of robot and fixture in series at feed position ``y`` (mm); scalar or
+        array alike."""
+        y = np.asarray(y, dtype=np.float64)
+        k_robot = self.stiffness * (
+            1.0 + self.stiffness_variation * np.sin(2.0 * np.pi * y / self.stiffness_period)
+        )
+        if self.fixture_stiffness == 0.0:
+            return k_robot
+        bend = np.sin(np.pi * np.clip(y / self.fixture_span, 0.0, 1.0))
+        return 1.0 / (1.0 / k_robot + bend / self.fixture_stiffness)
+
+    def for_pass(self, k: int) -> SimConfig:
+        """The cell in pass ``k`` (0-based) of a series on one tool: k_c worn by
+        ``(1 + wear_per_pass)^k``."""
+        k = int(k)
+        if k < 0:
+            raise InputError("pass", f"must be >= 0, got {k}")
+        if self.wear_per_pass == 0.0 or k == 0:
+            return self
+        return self.replace(k_c=self.k_c * (1.0 + self.wear_per_pass) ** k)
 
     def check_pass(self, length: float) -> None:
         """Raise unless a pass of ``length`` mm (plus lead-in) lasts more than one cycle."""
@@ -195,3 +253,18 @@ class SimConfig:
     def replace(self, **changes) -> SimConfig:
         """A copy with ``changes`` applied (validated again)."""
         return SimConfig.from_dict({**self.to_dict(), **changes})
+
+
+def learning_cell(**changes) -> SimConfig:
+    """The cell of learning across passes (docs/design.md §10): the thesis's defaults plus
+    what a force-only model cannot see — the robot's stiffness varying ±15 % along the
+    path (one period over a 40 mm part), a part on two supports 40 mm apart that gives
+    1000 N/mm half-way, and tool wear raising k_c 3 % per pass. Not the default cell."""
+    base = {
+        "stiffness_variation": 0.15,
+        "stiffness_period": 40.0,
+        "fixture_stiffness": 1000.0,
+        "fixture_span": 40.0,
+        "wear_per_pass": 0.03,
+    }
+    return SimConfig(**{**base, **changes})

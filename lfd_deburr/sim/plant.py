@@ -76,6 +76,14 @@ class DeflectionLaw:
         """The law of a :class:`SimConfig` (its stiffness, stiffness_quadratic, c_θ)."""
         return cls(config.stiffness, config.angular_compliance, config.stiffness_quadratic)
 
+    @classmethod
+    def at(cls, config: SimConfig, y: float) -> DeflectionLaw:
+        """The law at feed position ``y`` (mm) of a pose-dependent cell: K_z(y) of robot
+        and fixture in series (:meth:`SimConfig.stiffness_at`)."""
+        return cls(
+            float(config.stiffness_at(y)), config.angular_compliance, config.stiffness_quadratic
+        )
+
     def deflection(self, fn):
         """Normal deflection δ (mm) at normal force ``fn`` (N); scalar or array alike."""
         return fn / self.stiffness + self.quadratic * fn * fn
@@ -166,12 +174,22 @@ class Plant:
         self.x = np.linspace(-profile.width / 2.0, profile.width / 2.0, config.n_x)
         self.half_width = profile.width / 2.0
         self._linear = config.stiffness_quadratic == 0.0
+        self._pose_dependent = config.pose_dependent
+
+    def law_at(self, y: float) -> DeflectionLaw:
+        """The deflection law at feed position ``y`` (mm): K_z(y) of a pose-dependent cell
+        (:meth:`SimConfig.stiffness_at`), else :attr:`law`."""
+        if not self._pose_dependent:
+            return self.law
+        return DeflectionLaw.at(self.config, y)
 
     def cutting_stiffness(self, t: float) -> float:
         """k_c (N/mm) at time ``t`` (s), with the tool-wear drift if enabled."""
         return self.k_c * (1.0 + self.config.wear_rate * t)
 
-    def cycle(self, t: float, height: float, dz: float, dv: float, dx: float) -> ToolState:
+    def cycle(
+        self, t: float, height: float, dz: float, dv: float, dx: float, y: float = 0.0
+    ) -> ToolState:
         """Solve one control cycle.
 
         Parameters
@@ -182,6 +200,8 @@ class Plant:
             Unmachined surface height under the tool (mm); ``-inf`` in air.
         dz, dv, dx : float
             The correction in force this cycle (mm, deg, mm), added to the nominal pose.
+        y : float
+            Feed position of the tool (mm), for a pose-dependent stiffness.
 
         Returns
         -------
@@ -190,15 +210,22 @@ class Plant:
         cfg = self.config
         x_tip, z_tip = tool_tip(dz, dv, dx, cfg.tool_offset_x, cfg.tool_offset_z)
         k_c = self.cutting_stiffness(t)
-        fn = self.solve_force(height, z_tip, dv, x_tip, k_c)
-        delta = self.law.deflection(fn)
-        theta = self.law.deviation(fn)
+        law = self.law_at(y) if self._pose_dependent else self.law
+        fn = self.solve_force(height, z_tip, dv, x_tip, k_c, law)
+        delta = law.deflection(fn)
+        theta = law.deviation(fn)
         slope = math.tan((dv + theta) * _DEG)
         offset = z_tip + delta - x_tip * slope
         return ToolState(fn, cfg.friction * fn, delta, theta, offset, slope, fn / k_c)
 
     def solve_force(
-        self, height: float, z_tip: float, v_cmd: float, x_tip: float, k_c: float
+        self,
+        height: float,
+        z_tip: float,
+        v_cmd: float,
+        x_tip: float,
+        k_c: float,
+        law: DeflectionLaw | None = None,
     ) -> float:
         """The normal force Fn (N) consistent with the deflection it causes.
 
@@ -218,6 +245,8 @@ class Plant:
             Commanded tilt (deg).
         k_c : float
             Cutting stiffness this cycle (N/mm).
+        law : DeflectionLaw, optional
+            The deflection law this cycle (:meth:`law_at`); :attr:`law` by default.
 
         Returns
         -------
@@ -229,16 +258,17 @@ class Plant:
         reach = height - z_tip
         if reach != reach:
             raise SimulationError("non-finite tool position")
-        law = self.law
+        law = self.law if law is None else law
         if self._linear and x_tip == 0.0 and reach > 0.0:
             fn = k_c * reach / (1.0 + k_c / law.stiffness)
             slope = math.tan((v_cmd + law.angular_compliance * fn) * _DEG)
             if reach - fn / law.stiffness - self.half_width * abs(slope) >= 0.0:
                 return fn
-        return self._solve_newton(reach, v_cmd, x_tip, k_c)
+        return self._solve_newton(reach, v_cmd, x_tip, k_c, law)
 
-    def _solve_newton(self, reach: float, v_cmd: float, x_tip: float, k_c: float) -> float:
-        law = self.law
+    def _solve_newton(
+        self, reach: float, v_cmd: float, x_tip: float, k_c: float, law: DeflectionLaw
+    ) -> float:
         xr = self.x - x_tip
         n = xr.size
         c_rad = law.angular_compliance * _DEG

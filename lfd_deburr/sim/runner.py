@@ -220,12 +220,16 @@ def run_pass(
     )
     times = t_all.tolist()
     cycle, read, step = plant.cycle, sensor.read, policy.step
+    # a policy that takes the path coordinate (a feedforward u(y), docs/design.md §10) is
+    # told the y of each measurement, as a controller sending ``y`` would
+    step_at = getattr(policy, "step_at", None)
+    ys = y_all.tolist()
     isfinite = math.isfinite
     dz = dv = dx = 0.0
     flag = 0
     for k in range(n):
         t = times[k]
-        st = cycle(t, heights[k], dz, dv, dx)
+        st = cycle(t, heights[k], dz, dv, dx, ys[k])
         fn, ft = read(k, st.fn, st.ft)
         fn_log[k] = fn
         ft_log[k] = ft
@@ -239,7 +243,11 @@ def run_pass(
         dev_log[k] = st.deviation
         off_log[k] = st.line_offset
         slp_log[k] = st.line_slope
-        c = step(Measurement(t, fn, ft))
+        c = (
+            step(Measurement(t, fn, ft))
+            if step_at is None
+            else step_at(Measurement(t, fn, ft), ys[k])
+        )
         dz, dv, dx, flag = c
         if not (isfinite(dz) and isfinite(dv) and isfinite(dx)):
             raise SimulationError(

@@ -263,15 +263,28 @@ def align_dataset(
     )
 
 
-def pool_pairs(runs: list[RunPairs]) -> TrainingPairs:
-    """Concatenate the pairs of several runs, with the run index as group label."""
+def pool_pairs(runs: list[RunPairs], repeats: list[int] | None = None) -> TrainingPairs:
+    """Concatenate the pairs of several runs, with the run index as group label.
+
+    ``repeats`` (one int >= 1 per run) counts a run's pairs that many times: the weight of
+    newer passes in a refit (:func:`lfd_deburr.learning.pass_weights`)."""
     if not runs:
         raise InputError("datasets", "no dataset to train on")
+    if repeats is None:
+        repeats = [1] * len(runs)
+    if len(repeats) != len(runs) or any(int(r) < 1 for r in repeats):
+        raise InputError("weights", f"needs one integer >= 1 per dataset ({len(runs)})")
+
+    def cat(attr):
+        return np.concatenate([np.tile(getattr(r, attr), int(k)) for r, k in zip(runs, repeats)])
+
     return TrainingPairs(
         runs=list(runs),
-        fn=np.concatenate([r.fn for r in runs]),
-        ft=np.concatenate([r.ft for r in runs]),
-        delta=np.concatenate([r.delta for r in runs]),
-        theta=np.concatenate([r.theta for r in runs]),
-        group=np.concatenate([np.full(r.n_pairs, i) for i, r in enumerate(runs)]),
+        fn=cat("fn"),
+        ft=cat("ft"),
+        delta=cat("delta"),
+        theta=cat("theta"),
+        group=np.concatenate(
+            [np.full(r.n_pairs * int(k), i) for i, (r, k) in enumerate(zip(runs, repeats))]
+        ),
     )

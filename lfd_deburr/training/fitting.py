@@ -587,6 +587,8 @@ def train(
     dataset_ids: Sequence[str] | None = None,
     timings: dict | None = None,
     calibration: dict | None = None,
+    weights: Sequence[int] | None = None,
+    lineage: dict | None = None,
 ) -> dict[str, Any]:
     """Train a compensation model artifact from deflection datasets.
 
@@ -608,6 +610,12 @@ def train(
         The cell calibration profile the data came from, recorded in the artifact's
         provenance: ``{"hash": profile.content_hash(), "cell_name": ...}`` (the library
         does not read profiles; ``calibration`` and the service do).
+    weights : sequence of int, optional
+        Repeats of each dataset's pairs in the fit (>= 1; newest passes highest in a
+        refine, :func:`lfd_deburr.learning.pass_weights`); all 1 by default.
+    lineage : dict, optional
+        A refine's provenance (``parent`` model, ``passes``: the pass-derived datasets,
+        ``forgetting``), recorded as ``training.refined_from``.
 
     Returns
     -------
@@ -645,7 +653,9 @@ def train(
             if loaded[-1] is not item:
                 opened.append(loaded[-1])
         timings["read"] = time.perf_counter() - t0
-        return _train_loaded(loaded, cfg, report, dataset_ids, timings, t0, calibration)
+        return _train_loaded(
+            loaded, cfg, report, dataset_ids, timings, t0, calibration, weights, lineage
+        )
     finally:
         for ds in opened:  # temporary extractions of zips this call read
             ds.close()
@@ -659,6 +669,8 @@ def _train_loaded(
     timings: dict,
     t0: float,
     calibration: dict | None = None,
+    weights: Sequence[int] | None = None,
+    lineage: dict | None = None,
 ) -> dict[str, Any]:
     from lfd_deburr.training.artifact import build_artifact, calibration_ref
 
@@ -682,7 +694,7 @@ def _train_loaded(
             )
         except InputError as exc:
             raise InputError(f"{ds.name}:{exc.field}", exc.message) from None
-    pairs = pool_pairs(runs)
+    pairs = pool_pairs(runs, None if weights is None else [int(w) for w in weights])
     if pairs.fn.size < 2 * cfg.cv_folds:
         raise InputError(
             "datasets",
@@ -766,6 +778,10 @@ def _train_loaded(
         "library_version": __version__,
         "calibration": calibration_ref(calibration),
     }
+    if weights is not None:
+        training["weights"] = [int(w) for w in weights]
+    if lineage is not None:
+        training["refined_from"] = dict(lineage)
     refs = [
         {"id": run.dataset_id, "sha256": ds.sha256, "name": ds.name}
         for run, ds in zip(runs, loaded)

@@ -1,0 +1,157 @@
+"""The pass log: one row per control cycle, the one format of the bridge's ``pass-log``
+datasets and of the service's session logs (docs/design.md §10).
+
+Columns ``counter`` (the controller's IPOC / seqno, or the session's ``seq``), ``t`` (s),
+``y`` (mm, the path coordinate; only when the client sends it), ``fn``, ``ft`` (N), ``dz``,
+``dv``, ``dx`` (mm, deg, mm: the answer to that row's measurement), ``flags`` (bits) and
+``answer_us`` (µs). Read back with :func:`lfd_deburr.training.datasets.read_dataset` (kind
+``pass-log``).
+
+:class:`SessionLog` keeps a session's rows in one preallocated array: a cycle writes one row
+and allocates nothing; rows beyond its capacity are counted, not kept.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from lfd_deburr.errors import InputError
+
+__all__ = [
+    "PASS_LOG_COLUMNS",
+    "PASS_LOG_FORMATS",
+    "format_pass_log_row",
+    "pass_log_columns",
+    "pass_log_csv",
+    "pass_log_manifest",
+    "SessionLog",
+]
+
+#: every column a pass log may have, in file order (``y`` only when known)
+PASS_LOG_COLUMNS = ("counter", "t", "y", "fn", "ft", "dz", "dv", "dx", "flags", "answer_us")
+#: the text format of each column (7 significant digits for corrections: below 1 nm)
+PASS_LOG_FORMATS = {
+    "counter": "{:d}",
+    "t": "{:.6f}",
+    "y": "{:.6f}",
+    "fn": "{:.5g}",
+    "ft": "{:.5g}",
+    "dz": "{:.7g}",
+    "dv": "{:.7g}",
+    "dx": "{:.7g}",
+    "flags": "{:d}",
+    "answer_us": "{:.0f}",
+}
+
+
+def pass_log_columns(with_y: bool) -> tuple[str, ...]:
+    """The columns of a log with or without the path coordinate ``y``."""
+    return PASS_LOG_COLUMNS if with_y else tuple(c for c in PASS_LOG_COLUMNS if c != "y")
+
+
+def _row_format(with_y: bool) -> str:
+    return ",".join(PASS_LOG_FORMATS[c] for c in pass_log_columns(with_y)) + "\n"
+
+
+_ROW = _row_format(False)
+_ROW_Y = _row_format(True)
+
+
+def format_pass_log_row(
+    counter: int,
+    t: float,
+    fn: float,
+    ft: float,
+    dz: float,
+    dv: float,
+    dx: float,
+    flags: int,
+    answer_us: float,
+    y: float | None = None,
+) -> str:
+    """One log line (with its newline); non-finite forces are written as 0 (the log must
+    stay a readable table)."""
+    fn = fn if math.isfinite(fn) else 0.0
+    ft = ft if math.isfinite(ft) else 0.0
+    if y is None:
+        return _ROW.format(counter, t, fn, ft, dz, dv, dx, int(flags), answer_us)
+    return _ROW_Y.format(counter, t, y, fn, ft, dz, dv, dx, int(flags), answer_us)
+
+
+def pass_log_csv(rows: np.ndarray, with_y: bool) -> bytes:
+    """A whole log as CSV bytes (header + one line per row).
+
+    Parameters
+    ----------
+    rows : numpy.ndarray, shape (n, 10)
+        Columns in :data:`PASS_LOG_COLUMNS` order (``y`` ignored unless ``with_y``).
+    with_y : bool
+        Write the ``y`` column.
+    """
+    cols = pass_log_columns(with_y)
+    out = [",".join(cols) + "\n"]
+    for r in rows.tolist():
+        y = r[2] if with_y else None
+        out.append(
+            format_pass_log_row(int(r[0]), r[1], r[3], r[4], r[5], r[6], r[7], int(r[8]), r[9], y)
+        )
+    return "".join(out).encode("ascii")
+
+
+def pass_log_manifest(name: str, meta: dict, with_y: bool, log: str = "pass.csv") -> dict:
+    """The ``manifest.json`` of a ``pass-log`` dataset (format ``lfd-deburr/dataset@1``)."""
+    return {
+        "format": "lfd-deburr/dataset@1",
+        "kind": "pass-log",
+        "name": name,
+        "units": {"length": "mm", "angle": "deg", "force": "N", "time": "s"},
+        "log": log,
+        "columns": list(pass_log_columns(with_y)),
+        "meta": dict(meta),
+    }
+
+
+class SessionLog:
+    """A session's per-cycle log in one preallocated array (bounded, no per-row allocation).
+
+    Parameters
+    ----------
+    capacity : int
+        Rows kept (>= 1); later rows are counted in :attr:`dropped`. ``np.empty`` touches
+        no memory until rows are written, so a short session costs little.
+    """
+
+    __slots__ = ("rows", "n", "dropped", "capacity", "with_y", "write")
+
+    def __init__(self, capacity: int):
+        if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
+            raise InputError("session_log_rows", f"must be an integer >= 1, got {capacity!r}")
+        self.capacity = capacity
+        self.rows = np.empty((capacity, len(PASS_LOG_COLUMNS)), dtype=np.float64)
+        self.n = 0
+        self.dropped = 0
+        #: every row so far had a ``y``
+        self.with_y = True
+        rows = self.rows
+
+        def write(seq, t, y, fn, ft, dz, dv, dx, flags, answer_ns) -> None:
+            n = self.n
+            if n < capacity:
+                rows[n] = (seq, t, y, fn, ft, dz, dv, dx, flags, answer_ns * 1e-3)
+                self.n = n + 1
+                if y != y:  # NaN: this cycle had no y
+                    self.with_y = False
+            else:
+                self.dropped += 1
+
+        self.write = write
+
+    def table(self) -> np.ndarray:
+        """The rows written, shape (n, 10) (a view)."""
+        return self.rows[: self.n]
+
+    def csv(self) -> bytes:
+        """The log as pass-log CSV (``y`` only when every row had one)."""
+        return pass_log_csv(self.table(), self.with_y and self.n > 0)
