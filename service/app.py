@@ -121,9 +121,9 @@ def create_app(settings: Settings) -> FastAPI:
     app.state.keys = state.keys
     install_problems(app)
 
-    from service.routers import calibrations, datasets, health, models, reports, sessions
+    from service.routers import calibrations, datasets, health, models, passes, reports, sessions
 
-    for module in (health, datasets, models, sessions, reports, calibrations):
+    for module in (health, datasets, models, sessions, passes, reports, calibrations):
         app.include_router(module.router)
     install_docs(app)
     return app

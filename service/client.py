@@ -56,6 +56,7 @@ __all__ = [
     "Stream",
     "AsyncStream",
     "RemotePolicy",
+    "RemotePathPolicy",
     "zip_folder",
     "DONE",
     "FAILED",
@@ -171,12 +172,18 @@ def _ws_url(base_url: str, session_id: str) -> str:
     return base_url.replace("http", "ws", 1) + f"/v1/sessions/{session_id}/stream"
 
 
-def _step_message(seq: int, t: float, fn: float, ft: float) -> str:
+def _step_message(seq: int, t: float, fn: float, ft: float, y: float | None = None) -> str:
     t, fn, ft = float(t), float(fn), float(ft)
     if not (math.isfinite(t) and math.isfinite(fn) and math.isfinite(ft)):
         # JSON has no inf/NaN: a controller sending one has a fault worth stopping on
         raise ValueError(f"seq {seq}: t, fn and ft must be finite, got {t}, {fn}, {ft}")
-    return f'{{"seq":{int(seq)},"t":{float(t)!r},"fn":{float(fn)!r},"ft":{float(ft)!r}}}'
+    text = f'{{"seq":{int(seq)},"t":{float(t)!r},"fn":{float(fn)!r},"ft":{float(ft)!r}'
+    if y is None:
+        return text + "}"
+    y = float(y)
+    if not math.isfinite(y):
+        raise ValueError(f"seq {seq}: y must be finite, got {y}")
+    return text + f',"y":{y!r}}}'
 
 
 def _step_answer(seq: int, text) -> dict:
@@ -321,16 +328,59 @@ class Client:
         """``POST /v1/sessions`` with ``model_id``, ``policy``, ``dt``, ... ; ``{id, ...}``."""
         return _answer(self.request("POST", "/v1/sessions", json=body))
 
-    def step(self, session_id: str, seq: int, t: float, fn: float, ft: float = 0.0) -> dict:
-        """One cycle over HTTP (t in s, forces in N); ``{seq, dz, dv, dx, flags}``. For a
-        1 kHz loop use :meth:`stream`."""
+    def step(
+        self,
+        session_id: str,
+        seq: int,
+        t: float,
+        fn: float,
+        ft: float = 0.0,
+        y: float | None = None,
+    ) -> dict:
+        """One cycle over HTTP (t in s, forces in N, optional path coordinate y in mm);
+        ``{seq, dz, dv, dx, flags}``. For a 1 kHz loop use :meth:`stream`."""
         return _answer(
             self.http.post(
                 f"/v1/sessions/{session_id}/step",
-                content=_step_message(seq, t, fn, ft),
+                content=_step_message(seq, t, fn, ft, y),
                 headers={"Content-Type": "application/json"},
             )
         )
+
+    def session_log(self, session_id: str) -> str:
+        """``GET /v1/sessions/{id}/log``: the pass-log CSV text."""
+        return self.get_text(f"/v1/sessions/{session_id}/log")
+
+    def attach_scan(self, session_id: str, scan, **fields) -> dict:
+        """``POST /v1/sessions/{id}/scan`` with the scan file ``scan`` (path) and optional
+        ``gain``, ``smooth_mm``, ``name``; ``{session_id, dataset, feedforward}``."""
+        from pathlib import Path
+
+        path = Path(scan)
+        with open(path, "rb") as fh:
+            return _answer(
+                self.request(
+                    "POST",
+                    f"/v1/sessions/{session_id}/scan",
+                    files={"scan": (path.name, fh.read())},
+                    data={k: str(v) for k, v in fields.items()},
+                )
+            )
+
+    def refine(
+        self,
+        model_id: str,
+        session_ids: list[str],
+        forgetting: float | None = None,
+        name: str | None = None,
+    ) -> dict:
+        """``POST /v1/models/{id}/refine``: the new model's job (poll with :meth:`wait`)."""
+        body: dict = {"session_ids": list(session_ids)}
+        if forgetting is not None:
+            body["forgetting"] = forgetting
+        if name is not None:
+            body["name"] = name
+        return _answer(self.request("POST", f"/v1/models/{model_id}/refine", json=body))
 
     def stream(self, session_id: str, open_timeout: float = 10.0) -> Stream:
         """The session's WebSocket (see :class:`Stream`)."""
@@ -522,9 +572,10 @@ class Stream:
             )
         )
 
-    def step(self, seq: int, t: float, fn: float, ft: float = 0.0) -> dict:
-        """Send one cycle's measurement (t in s, forces in N); the answer (a dict)."""
-        self.ws.send(_step_message(seq, t, fn, ft))
+    def step(self, seq: int, t: float, fn: float, ft: float = 0.0, y: float | None = None) -> dict:
+        """Send one cycle's measurement (t in s, forces in N, optional y in mm); the answer
+        (a dict)."""
+        self.ws.send(_step_message(seq, t, fn, ft, y))
         return _step_answer(seq, self.ws.recv(timeout=self.recv_timeout))
 
     def close(self) -> None:
@@ -628,3 +679,18 @@ class RemotePolicy:
 
     def close(self) -> None:
         self._stream.close()
+
+
+class RemotePathPolicy(RemotePolicy):
+    """:class:`RemotePolicy` that also sends each measurement's path coordinate ``y``
+    (mm): the simulator calls :meth:`step_at`. For sessions that log y for learning
+    across passes or use learning ``iterate`` (docs/design.md §10)."""
+
+    def step_at(self, m, y: float):
+        """This cycle's measurement and where along the path it was taken (mm)."""
+        self._seq += 1
+        answer = self._stream.step(self._seq, m.t, m.fn, m.ft, y)
+        flags = self._none
+        for name in answer["flags"]:
+            flags |= self._flags[name]
+        return self._correction(answer["dz"], answer["dv"], answer["dx"], flags)

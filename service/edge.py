@@ -7,7 +7,8 @@ Two layers, both before anything parses a request:
 
   * a body on a ``/v1`` route (not ``/v1/health``) without an ``Authorization`` header →
     401 at once (FastAPI reads and parses a body before it checks the key);
-  * an upload route (``POST /v1/datasets``) checks the key and its role first (the key
+  * an upload route (``POST /v1/datasets``, ``POST /v1/sessions/{id}/scan``) checks the
+    key and its role first (the key
     lookup may touch the database: in a worker thread) → 401 / 403 at once;
   * a declared ``Content-Length`` over the route's limit → 413 at once; a chunked body is
     counted as it arrives and cut at the limit with 413. The limit is
@@ -47,6 +48,10 @@ __all__ = ["RequestEdge", "UPLOAD_ROUTES", "header_timeout_protocol"]
 UPLOAD_ROUTES: dict[tuple[str, str], tuple[str, ...]] = {
     ("POST", "/v1/datasets"): ("engineer",),
 }
+#: upload routes with an id in the path: (method, prefix, suffix) → roles
+UPLOAD_PATTERNS: dict[tuple[str, str, str], tuple[str, ...]] = {
+    ("POST", "/v1/sessions/", "/scan"): ("controller", "engineer"),
+}
 #: a body here needs no key
 _OPEN_PATHS = frozenset({"/v1/health"})
 _CLOSE = {"Connection": "close"}
@@ -75,6 +80,10 @@ class RequestEdge:
         self.body_timeout = settings.body_timeout_s
         self.min_rate = settings.min_body_rate
         self._uploads = {route: require(*roles) for route, roles in UPLOAD_ROUTES.items()}
+        self._upload_patterns = [
+            (method, prefix, suffix, require(*roles))
+            for (method, prefix, suffix), roles in UPLOAD_PATTERNS.items()
+        ]
         self.watch = _Watch(min(0.25, self.body_timeout / 4))
 
     async def __call__(self, scope, receive, send) -> None:
@@ -95,6 +104,15 @@ class RequestEdge:
         has_body = chunked or bool(length)
         path = scope["path"]
         check = self._uploads.get((scope["method"], path))
+        if check is None:
+            for method, prefix, suffix, pattern_check in self._upload_patterns:
+                if (
+                    scope["method"] == method
+                    and path.startswith(prefix)
+                    and path.endswith(suffix)
+                    and "/" not in path[len(prefix) : -len(suffix)]
+                ):
+                    check = pattern_check
         try:
             if check is not None:
                 # the key lookup may query the database: not on the event loop

@@ -297,11 +297,13 @@ def _run_job(settings: Settings, row_type, job_id: str, stage: str, load, work) 
 def blob_in_use(db, sha256: str, ignore=None) -> bool:
     """Whether any dataset, model or report row (but ``ignore``, a row object) refers to
     blob ``sha256``."""
-    from service.storage.models import DatasetRow, ModelRow, ReportRow
+    from service.storage.models import DatasetRow, ModelRow, ReportRow, SessionRow
 
     columns = (
         DatasetRow.blob_sha256,
         ModelRow.artifact_sha256,
+        ModelRow.feedforward_sha256,
+        SessionRow.log_sha256,
         ReportRow.json_sha256,
         ReportRow.csv_sha256,
         ReportRow.html_sha256,
@@ -337,6 +339,7 @@ def run_training(settings: Settings, model_id: str) -> str:
             "config": dict(model.config),
             "calibration": model.calibration,
             "kind": model.kind or "compensation",
+            "lineage": model.lineage,
         }
 
     def work(job, blobs, scratch, progress):
@@ -358,6 +361,9 @@ def run_training(settings: Settings, model_id: str) -> str:
                 progress=progress,
                 dataset_ids=ids,
                 calibration=job["calibration"],
+                # a refine (docs/design.md §10): newest passes weighted highest
+                weights=(job["lineage"] or {}).get("weights"),
+                lineage=job["lineage"],
             )
         text = json.dumps(artifact, sort_keys=True, allow_nan=False).encode()
         return {"artifact_sha256": blobs.put_bytes(text), "metrics": artifact.get("metrics", {})}

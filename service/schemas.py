@@ -304,6 +304,52 @@ class ModelOut(_Out):
         None, description="calibration profile used: id, content hash, cell name"
     )
     created: str = Field(description="time the job was queued (ISO 8601, UTC)")
+    lineage: dict[str, Any] | None = Field(
+        None,
+        description="a refined model's provenance: parent (model id), sessions, passes (the "
+        "pass-derived datasets, oldest first), forgetting, weights (repeats per dataset)",
+    )
+    feedforward_version: int | None = Field(
+        None, description="version of the model's feedforward u(y) (iterate), null: none yet"
+    )
+
+
+class RefineIn(_In):
+    """Retrain a model on its datasets plus the passes of finished sessions (docs/design.md
+    §10)."""
+
+    session_ids: list[str] = Field(
+        min_length=1, max_length=100, description="sessions with a scan attached, oldest first"
+    )
+    forgetting: float | None = Field(
+        None,
+        gt=0,
+        le=1,
+        description="forgetting factor λ (0 < λ <= 1): a dataset k passes older than the newest "
+        "weighs λ^k; default: pass j of n counts j + 1 times, calibration runs once",
+    )
+    name: str | None = Field(None, min_length=1, max_length=200, description="new model's name")
+
+
+class FeedforwardOut(_Out):
+    """The feedforward u(y) of a model after a scan updated it."""
+
+    model_id: str = Field(description="the model it belongs to")
+    version: int = Field(description="updates applied (count)")
+    gain: float = Field(description="learning gain L of the update")
+    smooth_mm: float = Field(description="length of the update's moving average (mm)")
+    error_rms_mm: float = Field(description="RMS of the pass's error profile e(y) (mm)")
+    u_max_mm: float = Field(description="largest |u| (mm)")
+
+
+class ScanOut(_Out):
+    """What a post-pass scan produced."""
+
+    session_id: str = Field(description="the pass")
+    dataset: DatasetOut = Field(description="the derived 'deflection' dataset")
+    feedforward: FeedforwardOut | None = Field(
+        None, description="the model's updated u(y), for a session that used 'iterate'"
+    )
 
 
 class ModelList(_Out):
@@ -457,6 +503,12 @@ class SessionIn(_In):
     coupled: bool = Field(
         True, description="policy 'skill': feel the measured forces (false: the phase-only DMP)"
     )
+    learning: Literal["iterate"] | None = Field(
+        None,
+        description="'iterate' (policies 'dmp-l', 'dmp-al'): add the model's feedforward u(y) "
+        "(mm), read at each step's y, to dz inside the same limits; every step must then "
+        "send y (docs/design.md §10)",
+    )
 
 
 class SkillTargetsOut(_Out):
@@ -489,6 +541,12 @@ class SessionOut(_Out):
     )
     skill: SkillTargetsOut | None = Field(
         None, description="policy 'skill': the execution's start, goal and duration in use"
+    )
+    learning: str | None = Field(
+        None, description="'iterate': the model's feedforward u(y) is added to dz"
+    )
+    feedforward_version: int | None = Field(
+        None, description="with 'iterate': the version of u(y) in use (0: none learnt yet)"
     )
 
 
@@ -525,6 +583,11 @@ class StepIn(_In):
         )
     )
     type: Literal["step"] = Field(None, description="optional message tag: 'step'")
+    y: float = Field(
+        None,
+        description="path coordinate of the measurement (mm, finite): logged, and where a "
+        "session with learning 'iterate' reads its feedforward u(y); required there",
+    )
 
     # the rule of _one_source below, for JSON Schema readers (the AsyncAPI document)
     model_config = ConfigDict(

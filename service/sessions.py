@@ -47,6 +47,7 @@ __all__ = [
     "SessionRegistry",
     "StepError",
     "parse_step",
+    "parse_step_full",
     "mark_lost_sessions",
     "error_message",
     "readable_seq",
@@ -75,6 +76,7 @@ _JSONDecodeError = orjson.JSONDecodeError
 _new_measurement = functools.partial(tuple.__new__, Measurement)
 _perf_ns = time.perf_counter_ns
 _monotonic = time.monotonic
+_NAN = math.nan
 
 
 class StepError(Exception):
@@ -148,6 +150,17 @@ def parse_step(raw) -> tuple:
     StepError
         Naming the field.
     """
+    return parse_step_full(raw)[:6]
+
+
+def parse_step_full(raw) -> tuple:
+    """:func:`parse_step` plus the optional path coordinate.
+
+    Returns
+    -------
+    (seq, t, fn, ft, wrench, orientation, y)
+        As :func:`parse_step`; ``y`` (mm) or NaN when the message has none.
+    """
     try:
         d = _loads(raw)
     except _JSONDecodeError:  # read again for an error that says what is wrong
@@ -160,16 +173,18 @@ def parse_step(raw) -> tuple:
     t = d.get("t")
     fn = d.get("fn")
     ft = d.get("ft", 0.0)
+    y = d.get("y", 0.0)
     if (
         type(seq) is int
         and type(t) is float
         and type(fn) is float
         and type(ft) is float
-        and len(d) == (4 if "ft" in d else 3)
+        and type(y) is float
+        and len(d) == 3 + ("ft" in d) + ("y" in d)
         and 0 <= seq <= MAX_SEQ
-        and (t - t) + (fn - fn) + (ft - ft) == 0.0
+        and (t - t) + (fn - fn) + (ft - ft) + (y - y) == 0.0
     ):
-        return seq, t, fn, ft, None, None
+        return seq, t, fn, ft, None, None, (y if "y" in d else _NAN)
     seq = readable_seq(d)  # named in every error below when it is readable
     if not d.keys() <= _ALLOWED:
         extra = sorted(set(d) - _ALLOWED)[0]
@@ -186,12 +201,13 @@ def parse_step(raw) -> tuple:
     if "t" not in d:
         raise StepError("t", "field required", seq)
     t = _number(d, "t", seq)
+    y = _number(d, "y", seq) if "y" in d else _NAN
     if "fn" in d:
         fn = _number(d, "fn", seq)
         ft = _number(d, "ft", seq) if "ft" in d else 0.0
         if "wrench" in d or "orientation" in d:
             raise StepError("wrench", "give fn/ft or wrench + orientation, not both", seq)
-        return seq, t, fn, ft, None, None
+        return seq, t, fn, ft, None, None, y
     if "wrench" not in d:
         raise StepError("fn", "field required (or wrench + orientation)", seq)
     if "ft" in d:
@@ -217,7 +233,7 @@ def parse_step(raw) -> tuple:
                 _check_finite(row[j], f"orientation[{i}][{j}]", seq)
         else:
             _check_finite(row, f"orientation[{i}]", seq)
-    return seq, t, None, None, wrench, orientation
+    return seq, t, None, None, wrench, orientation, y
 
 
 def _strict_decode(raw):
@@ -243,23 +259,39 @@ def _check_finite(v, field: str, seq) -> None:
 class CorrectionAnswers:
     """Answers of a correction policy (:class:`lfd_deburr.control.Policy`).
 
-    ``advance(t, fn, ft)`` steps the policy (t in s, forces in N) and returns
-    ``(values, flag bits)``, ``values[:3]`` being ``(dz, dv, dx)``; ``render(seq, values,
-    bits)`` is the answer text ``{seq, dz, dv, dx, flags}`` (dz, dx in mm, dv in deg). A
-    non-finite correction raises.
+    ``advance(t, fn, ft, y)`` steps the policy (t in s, forces in N, y in mm or NaN) and
+    returns ``(values, flag bits)``, ``values[:3]`` being ``(dz, dv, dx)``; ``render(seq,
+    values, bits)`` is the answer text ``{seq, dz, dv, dx, flags}`` (dz, dx in mm, dv in
+    deg). A non-finite correction raises. A policy with a feedforward u(y)
+    (:class:`lfd_deburr.learning.IteratePolicy`) is stepped at ``y``.
     """
 
     __slots__ = ("advance", "initial")
 
+    #: the session's per-cycle log holds these answers (pass-log columns dz, dv, dx)
+    logged = True
+
     def __init__(self, policy):
         policy_step = policy.step
+        step_at = getattr(policy, "step_at", None)
 
-        def advance(t, fn, ft):
-            c = policy_step(_new_measurement((t, fn, ft)))
-            dz, dv, dx, flags = c
-            if (dz - dz) + (dv - dv) + (dx - dx) != 0.0:
-                raise ArithmeticError("non-finite correction")
-            return c, flags  # an IntFlag of the 7 bits: indexes like its int
+        if step_at is None:
+
+            def advance(t, fn, ft, y):
+                c = policy_step(_new_measurement((t, fn, ft)))
+                dz, dv, dx, flags = c
+                if (dz - dz) + (dv - dv) + (dx - dx) != 0.0:
+                    raise ArithmeticError("non-finite correction")
+                return c, flags  # an IntFlag of the 7 bits: indexes like its int
+
+        else:
+
+            def advance(t, fn, ft, y):
+                c = step_at(_new_measurement((t, fn, ft)), y)
+                dz, dv, dx, flags = c
+                if (dz - dz) + (dv - dv) + (dx - dx) != 0.0:
+                    raise ArithmeticError("non-finite correction")
+                return c, flags
 
         self.advance = advance
         #: held before the first cycle: no correction
@@ -281,17 +313,20 @@ class CorrectionAnswers:
 class SkillAnswers:
     """Answers of the human-skill policy (:class:`lfd_deburr.skills.SkillPolicy`).
 
-    ``advance(t, fn, ft)`` steps the skill (t in s, forces in N) and returns
+    ``advance(t, fn, ft, y)`` steps the skill (t in s, forces in N; y unused) and returns
     ``((p, dc, p_rate, dc_rate), flag bits)``; ``render`` gives ``{seq, p, dc, p_rate,
     dc_rate, flags}`` (p, dc in mm; rates in mm/s). A non-finite reference raises.
     """
 
     __slots__ = ("advance", "initial")
 
+    #: a reference, not a correction: not in the pass-log format
+    logged = False
+
     def __init__(self, policy):
         policy_step = policy.step
 
-        def advance(t, fn, ft):
+        def advance(t, fn, ft, y):
             p, dc, p_rate, dc_rate, flags, _phase = policy_step(t, fn, ft)
             if (p - p) + (dc - dc) + (p_rate - p_rate) + (dc_rate - dc_rate) != 0.0:
                 raise ArithmeticError("non-finite reference")
@@ -331,6 +366,11 @@ class LiveSession:
     answers : CorrectionAnswers or SkillAnswers, optional
         How the policy is stepped and its answer shaped; default
         ``CorrectionAnswers(policy)``.
+    log_rows : int, optional
+        Keep a per-cycle log of this many rows (:class:`lfd_deburr.learning.SessionLog`;
+        correction policies only); None: no log.
+    needs_y : bool
+        Every step must send ``y`` (a session with learning ``iterate``): 422 naming ``y``.
     """
 
     __slots__ = (
@@ -358,12 +398,26 @@ class LiveSession:
         "t_last",
         "max_time_jump",
         "streaming",
+        "log",
+        "_log_write",
+        "needs_y",
     )
 
     #: default for :attr:`max_time_jump` (s): a pause longer than this is a new pass
     MAX_TIME_JUMP_S = 60.0
 
-    def __init__(self, session_id, policy, key_hash, key_id, profile, info, answers=None):
+    def __init__(
+        self,
+        session_id,
+        policy,
+        key_hash,
+        key_id,
+        profile,
+        info,
+        answers=None,
+        log_rows: int | None = None,
+        needs_y: bool = False,
+    ):
         self.id = session_id
         self.policy = policy
         self.key_hash = key_hash
@@ -393,6 +447,14 @@ class LiveSession:
         self.max_time_jump = self.MAX_TIME_JUMP_S
         #: a WebSocket stream drives the session now (one at a time; HTTP steps refused)
         self.streaming = False
+        #: the per-cycle log (docs/design.md §10), or None
+        self.log = None
+        if log_rows is not None and answers.logged:
+            from lfd_deburr.learning.passlog import SessionLog
+
+            self.log = SessionLog(log_rows)
+        self._log_write = None if self.log is None else self.log.write
+        self.needs_y = bool(needs_y)
 
     def handle(self, raw) -> str:
         """One step message in (JSON text/bytes), the answer out (JSON text).
@@ -402,10 +464,10 @@ class LiveSession:
         StepError
             For a message that cannot be used (422).
         """
-        seq, t, fn, ft, wrench, orientation = parse_step(raw)
+        seq, t, fn, ft, wrench, orientation, y = parse_step_full(raw)
         if wrench is not None:
             fn, ft = self._forces(wrench, orientation, seq)
-        return self.step(seq, t, fn, ft)
+        return self.step(seq, t, fn, ft, y)
 
     def _forces(self, wrench, orientation, seq):
         from calibration.ft import process_forces_from_raw
@@ -423,10 +485,10 @@ class LiveSession:
         except (ValueError, TypeError, ArithmeticError) as exc:
             raise StepError("orientation", f"cannot use wrench/orientation ({exc})", seq) from None
 
-    def step(self, seq: int, t: float, fn: float, ft: float) -> str:
+    def step(self, seq: int, t: float, fn: float, ft: float, y: float = _NAN) -> str:
         """Advance one cycle (or answer a repeat / stale ``seq``); the answer's JSON text.
 
-        ``t`` in s, ``fn``/``ft`` in N."""
+        ``t`` in s, ``fn``/``ft`` in N, ``y`` (mm, the path coordinate) or NaN."""
         self.last_active = _monotonic()
         if seq <= self.last_seq:
             if seq == self.last_seq:
@@ -444,9 +506,16 @@ class LiveSession:
                 "(a clock fault?): open a new session for a new pass",
                 seq,
             )
+        if y != y and self.needs_y:
+            raise StepError(
+                "y",
+                "field required: this session uses learning 'iterate', which reads the "
+                "feedforward u(y) at the path coordinate y (mm) of every step",
+                seq,
+            )
         t0 = _perf_ns()
         try:
-            values, bits = self._advance(t, fn, ft)
+            values, bits = self._advance(t, fn, ft, y)
         except Exception:  # never kill the loop (docs/design.md §7): hold the last answer
             values = self.last
             bits = _MODEL_ERROR
@@ -457,6 +526,9 @@ class LiveSession:
             self.max_ns = elapsed
         self.cycles = n + 1
         self.flag_counts[bits] += 1
+        log_write = self._log_write
+        if log_write is not None:
+            log_write(seq, t, y, fn, ft, values[0], values[1], values[2], bits, elapsed)
         self.last = values
         self.last_seq = seq
         if not t <= t_last:  # advanced (or the first cycle: t_last is NaN)
@@ -489,6 +561,11 @@ class LiveSession:
             "latency_us": latency,
             "duration_s": time.time() - self.opened,
             **self.info,
+            **(
+                {}
+                if self.log is None
+                else {"log": {"rows": self.log.n, "dropped": self.log.dropped}}
+            ),
         }
 
 
@@ -512,6 +589,8 @@ class SessionRegistry:
         self.sessions: dict[str, LiveSession] = {}
         #: summaries of closed sessions not stored yet (database down): id -> (status, summary)
         self.unsaved: dict[str, tuple[str, dict]] = {}
+        #: the per-cycle logs of those sessions (stored as blobs with the summary)
+        self.unsaved_logs: dict = {}
 
     def __len__(self) -> int:
         return len(self.sessions)
@@ -556,6 +635,8 @@ class SessionRegistry:
         session.status = status
         summary = session.summary()
         self.unsaved[session.id] = (status, summary)
+        if session.log is not None:
+            self.unsaved_logs[session.id] = session.log
         await self.flush(state)
         return summary
 
@@ -563,7 +644,14 @@ class SessionRegistry:
         """Store the summaries kept in :attr:`unsaved`; those that fail stay for later."""
         for session_id, (status, summary) in list(self.unsaved.items()):
             try:
-                await run_in_threadpool(_store_summary, state, session_id, status, summary)
+                await run_in_threadpool(
+                    _store_summary,
+                    state,
+                    session_id,
+                    status,
+                    summary,
+                    self.unsaved_logs.get(session_id),
+                )
             except Exception as exc:  # database down: keep it, say so once per attempt
                 log.warning(
                     "session %s summary not stored yet (%s); will retry",
@@ -572,6 +660,7 @@ class SessionRegistry:
                 )
                 return
             self.unsaved.pop(session_id, None)
+            self.unsaved_logs.pop(session_id, None)
 
     async def expire(self, state) -> None:
         """Close sessions idle for longer than ``idle_s``; retry unsaved summaries."""
@@ -591,9 +680,11 @@ class SessionRegistry:
                 log.exception("closing session %s (%s)", s.id, reason)
 
 
-def _store_summary(state, session_id: str, status: str, summary: dict) -> None:
+def _store_summary(state, session_id: str, status: str, summary: dict, log=None) -> None:
     from service.storage.models import SessionRow, utcnow
 
+    # the log first: a blob no row names yet is harmless, a row naming no blob is not
+    log_sha = state.blobs.put_bytes(log.csv()) if log is not None else None
     with state.db() as db:
         row = db.get(SessionRow, session_id)
         if row is not None:
@@ -601,6 +692,8 @@ def _store_summary(state, session_id: str, status: str, summary: dict) -> None:
             row.summary = summary
             row.cycles = summary["cycles"]
             row.closed = utcnow()
+            if log_sha is not None:
+                row.log_sha256 = log_sha
             db.commit()
 
 

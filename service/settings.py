@@ -140,6 +140,17 @@ class Settings:
     key_refresh_s : float
         The server reads the keys revoked by another process (``lfd-deburr keys revoke``)
         this often (s): such a key is refused, and its open streams close, within it.
+    session_log_rows : int
+        Cycles of its per-cycle log a session keeps (docs/design.md §10), in one array
+        allocated when it opens (80 B a row, touched as rows are written); later cycles are
+        counted, not kept. The default holds a 40 mm pass at 0.5 mm/s stepped at 1 kHz
+        (80,000 cycles) with its lead-in.
+    ilc_gain : float
+        Learning gain L of the feedforward update u ← Q[u − L·e] (0 < L <= 1), when a scan
+        request does not give one (docs/design.md §10).
+    ilc_smooth_mm : float
+        Length (mm) of the moving average Q of that update, when a scan request does not
+        give one.
     """
 
     data_dir: Path
@@ -176,6 +187,10 @@ class Settings:
     report_workers: int = 1
     job_cancel_poll_s: float = 0.5
     key_refresh_s: float = 1.0
+    # -- learning across passes: session logs, the feedforward u(y)
+    session_log_rows: int = 100_000
+    ilc_gain: float = 0.5
+    ilc_smooth_mm: float = 2.0
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -192,6 +207,12 @@ class Settings:
             raise ValueError("job_cancel_poll_s must be > 0")
         if not self.key_refresh_s > 0:
             raise ValueError("key_refresh_s must be > 0")
+        if self.session_log_rows < 1:
+            raise ValueError("session_log_rows must be >= 1")
+        if not 0 < self.ilc_gain <= 1:
+            raise ValueError("ilc_gain must be in (0, 1]")
+        if not self.ilc_smooth_mm > 0:
+            raise ValueError("ilc_smooth_mm must be > 0")
         if self.job_blas_threads < 1:
             raise ValueError("job_blas_threads must be >= 1")
         if self.job_heartbeat_s is None:

@@ -27,6 +27,7 @@ __all__ = [
     "pass_log_csv",
     "pass_log_manifest",
     "SessionLog",
+    "read_pass_log",
 ]
 
 #: every column a pass log may have, in file order (``y`` only when known)
@@ -155,3 +156,15 @@ class SessionLog:
     def csv(self) -> bytes:
         """The log as pass-log CSV (``y`` only when every row had one)."""
         return pass_log_csv(self.table(), self.with_y and self.n > 0)
+
+
+def read_pass_log(path) -> dict[str, np.ndarray]:
+    """Read a pass-log CSV (the bridge's or a session's): column → (n,) float64 array.
+
+    The reader of every table (:func:`lfd_deburr.training.datasets.read_table`): the
+    required columns (``counter``, ``t``, ``fn``, ``ft``, ``dz``, ``dv``, ``dx``,
+    ``flags``) must be there, every value finite; ``y`` and ``answer_us`` when written.
+    """
+    from lfd_deburr.training.datasets import PASS_LOG_REQUIRED, read_table
+
+    return read_table(path, PASS_LOG_REQUIRED, increasing=None, min_rows=1)

@@ -1126,6 +1126,9 @@ class Dataset:
                 out["n_nonfinite_points"] = int((~finite).sum())
         if self.pre_scan_points is not None:
             out["n_pre_scan_points"] = int(self.pre_scan_points.shape[0])
+        derived = self.manifest.meta.get("derived_from")
+        if isinstance(derived, dict):  # a pass-derived dataset's provenance (design §10)
+            out["derived_from"] = derived
         return out
 
 

@@ -78,6 +78,10 @@ def _out(row: DatasetRow) -> DatasetOut:
     )
 
 
+#: the API form of a dataset row (for the routes that derive datasets)
+dataset_out = _out
+
+
 def _assemble(upload: Upload, state) -> tuple[Path, Path | None, str]:
     """(dataset folder, zip bundle or None, bundle label) inside the upload's scratch
     folder; a bundle is unpacked into the folder by the validating subprocess."""
@@ -150,7 +154,16 @@ def _check_ratio(bundle: Path) -> None:
 def _store(upload: Upload, state) -> tuple[DatasetRow, bool]:
     """Validate and store an upload; (row, created)."""
     folder, zip_path, label = _assemble(upload, state)
-    ds = validate_upload(folder, upload.folder, state.settings, zip_path, label)
+    return store_folder(state, folder, upload.folder, zip_path, label)
+
+
+def store_folder(
+    state, folder: Path, scratch: Path, zip_path: Path | None = None, label: str = ""
+) -> tuple[DatasetRow, bool]:
+    """Validate a dataset folder (or a bundle to unpack into it) in the validating
+    subprocess and store it as a canonical bundle; (row, created). ``scratch`` holds the
+    validation's files (the caller removes it)."""
+    ds = validate_upload(folder, scratch, state.settings, zip_path, label)
     with state.db() as db:
         row = db.scalar(select(DatasetRow).where(DatasetRow.sha256 == ds["sha256"]))
         if row is not None:

@@ -93,6 +93,15 @@ def _loaded_model(state, row: ModelRow):
         return model
 
 
+def _feedforward(state, sha256: str | None):
+    """The feedforward u(y) of blob ``sha256`` (a model's), or u = 0 when it has none yet."""
+    from lfd_deburr.learning import Feedforward
+
+    if sha256 is None:
+        return Feedforward.zeros(0.0, 1.0)
+    return Feedforward.from_dict(json.loads(state.blobs.read(sha256)))
+
+
 def _ready_model(db, body: SessionIn, kind: str) -> ModelRow:
     """The ready model row of ``body.model_id``, of ``kind`` (422 naming ``policy`` if not)."""
     if not body.model_id:
@@ -166,6 +175,12 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
             "policy",
         )
     _check_fields(body)
+    if body.learning is not None and body.policy not in MODEL_POLICIES:
+        raise Problem(
+            422,
+            f"learning {body.learning!r} applies to {list(MODEL_POLICIES)}, not {body.policy!r}",
+            "learning",
+        )
     if body.beyond_range is not None and body.policy not in MODEL_POLICIES:
         raise Problem(
             422,
@@ -174,11 +189,16 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
         )
     model = None
     skill_targets = None
+    feedforward = feedforward_sha = None
     with state.db() as db:
         if body.policy == SKILL_POLICY:
             policy, skill_targets = _skill_policy(state, db, body)
         elif body.policy in MODEL_POLICIES:
-            model = _loaded_model(state, _ready_model(db, body, "compensation"))
+            model_row = _ready_model(db, body, "compensation")
+            model = _loaded_model(state, model_row)
+            if body.learning == "iterate":
+                feedforward_sha = model_row.feedforward_sha256
+                feedforward = _feedforward(state, feedforward_sha)
         if body.calibration_id:
             cal = get_or_404(db, CalibrationRow, body.calibration_id, "calibration")
             profile = profile_from_dict(cal.profile, "calibration")
@@ -213,6 +233,10 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
                     else f"params.{exc.field}"
                 )
                 raise Problem(422, exc.message, field) from None
+            if feedforward is not None:
+                from lfd_deburr.learning import IteratePolicy
+
+                policy = IteratePolicy(policy, feedforward)
             answers = CorrectionAnswers(policy)
         else:
             answers = SkillAnswers(policy)
@@ -231,6 +255,8 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
             "calibration_hash": profile.content_hash(),
             "idle_timeout_s": state.settings.session_idle_s,
             "skill": skill_targets,
+            "learning": body.learning,
+            "feedforward_version": None if feedforward is None else feedforward.version,
         }
         db.add(
             SessionRow(
@@ -247,13 +273,25 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
                     "params": body.params,
                     "skill": skill_targets,
                     "beyond_range": body.beyond_range,
+                    "learning": body.learning,
+                    "feedforward_sha256": feedforward_sha,
                 },
                 status="open",
                 cycles=0,
             )
         )
         db.commit()
-    session = LiveSession(session_id, policy, who.key_hash, who.key_id, profile, info, answers)
+    session = LiveSession(
+        session_id,
+        policy,
+        who.key_hash,
+        who.key_id,
+        profile,
+        info,
+        answers,
+        log_rows=state.settings.session_log_rows,
+        needs_y=feedforward is not None,
+    )
     session.max_time_jump = state.settings.step_time_window_s
     return session
 

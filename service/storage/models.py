@@ -94,6 +94,13 @@ class ModelRow(Base):
     heartbeat: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
     #: process id of the worker that claimed the job
     worker_pid: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    #: a refined model's provenance: {"parent", "sessions", "passes", "forgetting",
+    #: "weights"} (docs/design.md §10), or None
+    lineage: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    #: blob of the model's feedforward u(y) (``lfd-deburr/feedforward@1``), or None
+    feedforward_sha256: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    #: its version (updates applied), None without one
+    feedforward_version: Mapped[int | None] = mapped_column(Integer, nullable=True)
 
 
 class ReportRow(Base):
@@ -146,3 +153,7 @@ class SessionRow(Base):
     cycles: Mapped[int] = mapped_column(Integer, default=0)
     created: Mapped[_dt.datetime] = mapped_column(_TS, default=utcnow)
     closed: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
+    #: blob of the per-cycle log (pass-log CSV), stored when the session closes
+    log_sha256: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    #: the ``deflection`` dataset derived from the log and the post-pass scan
+    derived_dataset_id: Mapped[str | None] = mapped_column(String(40), nullable=True)

@@ -1,0 +1,369 @@
+"""Learning across passes (docs/design.md §10): a session's per-cycle log, the post-pass
+scan that turns it into a ``deflection`` dataset (and updates the model's feedforward u(y)
+for a session that iterated), and ``refine``: a model retrained on its datasets plus passes.
+
+The scan is untrusted like every upload: it is streamed to a scratch folder, written next
+to the session's log as a dataset folder and validated by the same subprocess as
+``POST /v1/datasets`` (:func:`service.routers.datasets.store_folder`) before anything reads
+it in the server.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import secrets
+from pathlib import Path
+
+from fastapi import APIRouter, Depends, Request, Response
+from fastapi.responses import JSONResponse
+from starlette.concurrency import run_in_threadpool
+
+from lfd_deburr.errors import InputError
+from service.auth import Principal, require
+from service.problems import Problem
+from service.routers._common import get_or_404
+from service.schemas import PROBLEM_RESPONSES, FeedforwardOut, ModelOut, RefineIn, ScanOut
+from service.storage.models import DatasetRow, ModelRow, SessionRow
+from service.uploads import receive_multipart
+
+router = APIRouter(tags=["learning"], responses=PROBLEM_RESPONSES)
+
+_SCAN_BODY = {
+    "required": True,
+    "content": {
+        "multipart/form-data": {
+            "schema": {
+                "type": "object",
+                "required": ["scan"],
+                "properties": {
+                    "scan": {
+                        "type": "string",
+                        "format": "binary",
+                        "description": "the part's scan after the pass (PLY, PCD, XYZ, CSV, "
+                        "NPY; x, y, z in mm in the process frame)",
+                    },
+                    "gain": {"type": "number", "description": "learning gain L, 0 < L <= 1"},
+                    "smooth_mm": {"type": "number", "description": "length of Q (mm), > 0"},
+                    "name": {"type": "string", "description": "the derived dataset's name"},
+                },
+            }
+        }
+    },
+}
+_SCAN_FIELDS = ("gain", "smooth_mm", "name")
+
+
+def _visible_row(db, session_id: str, who: Principal) -> SessionRow:
+    """The session row if the caller may read it: the key that opened it, or an engineer
+    or admin key; 404 otherwise (a controller key learns nothing of other keys' sessions)."""
+    row = db.get(SessionRow, session_id)
+    if row is None or (row.key_id != who.key_id and who.role not in ("engineer", "admin")):
+        raise Problem(404, f"no session {session_id!r} for this key", "session_id")
+    return row
+
+
+def _log_csv(state, row: SessionRow) -> bytes | None:
+    """The session's log as pass-log CSV: live while it is open, else as stored."""
+    live = state.sessions.sessions.get(row.id)
+    if live is not None and live.log is not None:
+        return live.log.csv()
+    pending = state.sessions.unsaved_logs.get(row.id)
+    if pending is not None:
+        return pending.csv()
+    if row.log_sha256:
+        return state.blobs.read(row.log_sha256)
+    return None
+
+
+@router.get(
+    "/v1/sessions/{session_id}/log",
+    summary="A session's per-cycle log (pass-log CSV)",
+    responses={200: {"content": {"text/csv": {}}, "description": "the pass log"}},
+)
+def get_log(
+    request: Request, session_id: str, who: Principal = Depends(require("controller", "engineer"))
+) -> Response:
+    """One row per integrated cycle: ``counter`` (the step's seq), ``t`` (s), ``y`` (mm,
+    when every step sent it), ``fn``, ``ft`` (N), ``dz``, ``dv``, ``dx`` (the answer: mm,
+    deg, mm), ``flags`` (bits), ``answer_us`` (the policy's step time, µs) — the format of
+    the bridge's ``pass-log`` datasets. Readable while the session is open; stored when it
+    closes. 404 for a session without a log (policy ``skill``, or lost in a restart)."""
+    state = request.app.state.lfd
+    with state.db() as db:
+        row = _visible_row(db, session_id, who)
+        data = _log_csv(state, row)
+    if data is None:
+        raise Problem(404, f"session {session_id} has no per-cycle log", "session_id")
+    return Response(
+        data,
+        media_type="text/csv",
+        headers={"Content-Disposition": f'attachment; filename="{session_id}.csv"'},
+    )
+
+
+def _number_field(fields: dict, name: str, default: float) -> float:
+    if name not in fields:
+        return default
+    try:
+        value = float(fields[name])
+    except ValueError:
+        raise Problem(422, f"must be a number, got {fields[name]!r}", name) from None
+    if not math.isfinite(value):
+        raise Problem(422, "must be a finite number", name)
+    return value
+
+
+def _read_log(data: bytes, folder: Path) -> dict:
+    from lfd_deburr.learning.passlog import read_pass_log
+
+    path = folder / "session-log.csv"
+    path.write_bytes(data)
+    return read_pass_log(path)
+
+
+def _attach_scan(state, session_id: str, who: Principal, upload) -> dict:
+    from lfd_deburr.learning import error_profile, update_feedforward
+    from lfd_deburr.learning.passes import write_pass_dataset
+    from lfd_deburr.training.datasets import SCAN_SUFFIXES, read_dataset
+    from service.routers.datasets import dataset_out, store_folder
+    from service.routers.sessions import _feedforward
+
+    unknown = sorted(set(upload.fields) - set(_SCAN_FIELDS)) + sorted(
+        {p.field for p in upload.files} - {"scan"}
+    )
+    if unknown:
+        raise Problem(422, f"unknown multipart field {unknown[0]!r}", unknown[0])
+    scans = [p for p in upload.files if p.field == "scan"]
+    if len(scans) != 1:
+        raise Problem(422, "give the scan as one multipart file field 'scan'", "scan")
+    suffix = Path(scans[0].filename).suffix.lower()
+    if suffix not in SCAN_SUFFIXES:
+        raise Problem(
+            422, f"a scan file ends in one of {list(SCAN_SUFFIXES)}, got {suffix!r}", "scan"
+        )
+    gain = _number_field(upload.fields, "gain", state.settings.ilc_gain)
+    smooth_mm = _number_field(upload.fields, "smooth_mm", state.settings.ilc_smooth_mm)
+    if not 0.0 < gain <= 1.0:
+        raise Problem(422, f"must be in (0, 1], got {gain:g}", "gain")
+    if not smooth_mm > 0.0:
+        raise Problem(422, f"must be > 0, got {smooth_mm:g}", "smooth_mm")
+    with state.db() as db:
+        row = _visible_row(db, session_id, who)
+        if row.status == "open":
+            raise Problem(
+                409, f"session {session_id} is open: close it (DELETE) after the pass", "session_id"
+            )
+        data = _log_csv(state, row)
+        settings = dict(row.settings or {})
+        model_id, policy = row.model_id, row.policy
+    if data is None:
+        raise Problem(422, f"session {session_id} has no per-cycle log", "session_id")
+    try:
+        log = _read_log(data, upload.folder)
+    except InputError as exc:
+        raise Problem(422, f"the session's log: {exc.message}", "session_id") from None
+    if "y" not in log:
+        raise Problem(
+            422,
+            "the session's steps did not all send the path coordinate y (mm): its log "
+            "cannot be matched to a scan",
+            "y",
+        )
+    scan_path = scans[0].path
+    digest = hashlib.sha256()
+    with open(scan_path, "rb") as fh:
+        while chunk := fh.read(1 << 20):
+            digest.update(chunk)
+    scan_sha = digest.hexdigest()
+    provenance = {
+        "session_id": session_id,
+        "model_id": model_id,
+        "policy": policy,
+        "learning": settings.get("learning"),
+        "feedforward_sha256": settings.get("feedforward_sha256"),
+        "scan_sha256": scan_sha,
+    }
+    name = upload.fields.get("name") or f"pass {session_id}"
+    folder = upload.folder / "dataset"
+    staged = upload.folder / f"scan{suffix}"
+    scan_path.rename(staged)
+    try:
+        write_pass_dataset(folder, log, staged, name[:200], provenance)
+    except InputError as exc:
+        raise Problem(422, exc.message, exc.field) from None
+    ds_row, _created = store_folder(state, folder, upload.folder)
+    feedforward_out = None
+    with state.db() as db:
+        srow = db.get(SessionRow, session_id)
+        srow.derived_dataset_id = ds_row.id
+        db.commit()
+    if settings.get("learning") == "iterate" and model_id is not None:
+        # the bytes were read by the validating subprocess above: the same reader, here
+        with read_dataset(folder) as ds:
+            m = ds.manifest
+            y, e, _theta = error_profile(ds.scan_points, ds.reference(), m.scan_direction, m.normal)
+        previous = _feedforward(state, settings.get("feedforward_sha256"))
+        if previous.version == 0:
+            previous = None  # u = 0 on the scan's own grid
+        try:
+            new = update_feedforward(
+                previous,
+                y,
+                e,
+                gain,
+                smooth_mm,
+                source={"session_id": session_id, "scan_sha256": scan_sha, "dataset": ds_row.id},
+            )
+        except InputError as exc:
+            raise Problem(422, exc.message, "scan") from None
+        text = json.dumps(new.to_dict(), sort_keys=True, allow_nan=False).encode()
+        sha = state.blobs.put_bytes(text)
+        with state.db() as db:
+            mrow = db.get(ModelRow, model_id)
+            if mrow is None:
+                raise Problem(409, f"model {model_id} was deleted", "model_id")
+            mrow.feedforward_sha256 = sha
+            mrow.feedforward_version = new.version
+            db.commit()
+        feedforward_out = FeedforwardOut(
+            model_id=model_id,
+            version=new.version,
+            gain=new.gain,
+            smooth_mm=new.smooth_mm,
+            error_rms_mm=new.history[-1]["error_rms_mm"],
+            u_max_mm=float(abs(new.u).max()),
+        )
+    return ScanOut(
+        session_id=session_id, dataset=dataset_out(ds_row), feedforward=feedforward_out
+    ).model_dump(mode="json")
+
+
+@router.post(
+    "/v1/sessions/{session_id}/scan",
+    status_code=201,
+    response_model=ScanOut,
+    openapi_extra={"requestBody": _SCAN_BODY},
+    summary="Attach the post-pass scan: a derived deflection dataset",
+)
+async def attach_scan(
+    request: Request, session_id: str, who: Principal = Depends(require("controller", "engineer"))
+) -> Response:
+    """Multipart ``scan`` (the part after the pass) for a closed session whose steps sent
+    ``y``: builds a ``deflection`` dataset from the session's log and the scan — δ(y) =
+    e(y) − dz(y), θ(y) = θ_e(y) − dv(y) over the forces the pass visited, at training's
+    alignment — with provenance (session, model, scan sha256) in ``meta.derived_from``. For
+    a session with learning ``iterate`` it also updates the model's feedforward u(y) (the
+    one the session ran with) by u ← Q[u − L·e]: ``gain`` L and ``smooth_mm`` default to
+    the server's settings. 409 while the session is open; 422 naming ``y`` when its steps
+    did not send y, or the scan's field when the file is refused."""
+    state = request.app.state.lfd
+    upload = await receive_multipart(
+        request, state.settings.scratch_dir, state.settings.max_upload_bytes
+    )
+    try:
+        out = await run_in_threadpool(_attach_scan, state, session_id, who, upload)
+    finally:
+        await run_in_threadpool(upload.discard)
+    return JSONResponse(out, status_code=201)
+
+
+def _refine(state, model_id: str, body: RefineIn) -> ModelRow:
+    from lfd_deburr.learning import pass_weights
+
+    with state.db() as db:
+        parent = get_or_404(db, ModelRow, model_id, "model")
+        if (parent.kind or "compensation") != "compensation":
+            raise Problem(422, f"model {model_id} is a {parent.kind!r} model", "model_id")
+        if parent.status != "ready":
+            raise Problem(409, f"model {model_id} is {parent.status}, not ready", "model_id")
+        if len(set(body.session_ids)) != len(body.session_ids):
+            raise Problem(422, "a session is listed twice", "session_ids")
+        passes = []
+        for i, sid in enumerate(body.session_ids):
+            srow = db.get(SessionRow, sid)
+            if srow is None:
+                raise Problem(404, f"no session {sid!r}", f"session_ids.{i}")
+            if not srow.derived_dataset_id or db.get(DatasetRow, srow.derived_dataset_id) is None:
+                raise Problem(
+                    422,
+                    f"session {sid} has no scan attached (POST /v1/sessions/{sid}/scan)",
+                    f"session_ids.{i}",
+                )
+            passes.append(srow.derived_dataset_id)
+        earlier = list((parent.lineage or {}).get("passes", []))
+        calibration = [d for d in parent.dataset_ids if d not in earlier and d not in passes]
+        all_passes = [d for d in earlier if d not in passes] + passes
+        weights = pass_weights(len(calibration), len(all_passes), body.forgetting)
+        lineage = {
+            "parent": parent.id,
+            "sessions": list(body.session_ids),
+            "passes": all_passes,
+            "forgetting": body.forgetting,
+            "weights": weights,
+        }
+        row = ModelRow(
+            id="md_" + secrets.token_hex(8),
+            kind="compensation",
+            name=body.name or f"{parent.name} refined",
+            dataset_ids=[*calibration, *all_passes],
+            config=dict(parent.config or {}),
+            status="queued",
+            stage="queued",
+            progress=0.0,
+            metrics={},
+            calibration=parent.calibration,
+            lineage=lineage,
+            # the feedforward learnt so far carries over (u corrects what the model
+            # does not see; a better model leaves it less to do, and it keeps learning)
+            feedforward_sha256=parent.feedforward_sha256,
+            feedforward_version=parent.feedforward_version,
+        )
+        db.add(row)
+        db.commit()
+        db.refresh(row)
+        return row
+
+
+@router.post(
+    "/v1/models/{model_id}/refine",
+    status_code=202,
+    response_model=ModelOut,
+    summary="Retrain a model on its datasets plus passes (a job)",
+)
+async def refine_model(
+    request: Request, model_id: str, body: RefineIn, _: Principal = Depends(require("engineer"))
+) -> ModelOut:
+    """A training job on the parent's datasets plus the datasets derived from the
+    ``session_ids``' scans (oldest first): newest weighted highest (pass j of n counts
+    j + 1 times, calibration runs once; with ``forgetting`` λ a dataset k passes older than
+    the newest weighs λ^k). The new model's ``lineage`` names its parent, the sessions and
+    every pass it was trained on (a refine of a refined model keeps the earlier passes); its
+    feedforward u(y) starts from the parent's. Poll ``GET /v1/models/{id}``."""
+    from service.routers.models import _out
+
+    state = request.app.state.lfd
+    row = await run_in_threadpool(_refine, state, model_id, body)
+    state.jobs.submit("train", row.id)
+    return _out(row)
+
+
+@router.get(
+    "/v1/models/{model_id}/feedforward",
+    summary="The model's feedforward u(y) (JSON)",
+    responses={200: {"content": {"application/json": {}}, "description": "feedforward@1"}},
+)
+def get_feedforward(
+    request: Request, model_id: str, _: Principal = Depends(require("engineer"))
+) -> Response:
+    """``lfd-deburr/feedforward@1``: ``y0``, ``dy`` (mm), ``u`` (mm), ``version``,
+    ``gain``, ``smooth_mm`` and ``history`` (one entry per update: session, scan sha256,
+    error RMS). 404 while the model has none (no scan of an ``iterate`` session yet)."""
+    state = request.app.state.lfd
+    with state.db() as db:
+        row = get_or_404(db, ModelRow, model_id, "model")
+        sha = row.feedforward_sha256
+    if not sha:
+        raise Problem(404, f"model {model_id} has no feedforward yet", "model_id")
+    return Response(state.blobs.read(sha), media_type="application/json")

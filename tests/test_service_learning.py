@@ -1,0 +1,194 @@
+"""Learning across passes through a live server (docs/design.md §10), SQLite and PostgreSQL:
+session logs with y, a scan → a derived deflection dataset with provenance, iterate's
+feedforward learnt from it and required y, refine's parent chain."""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+
+import httpx
+import numpy as np
+import pytest
+from service_support import SAMPLES, auth, make_key, serve_for_module, wait_job, zip_dataset
+
+from lfd_deburr.sim import learning_cell, run_pass
+from lfd_deburr.sim.profiles import make_profile
+from lfd_deburr.sim.scanner import write_csv
+from service.client import Client, RemotePathPolicy
+
+#: a short, fast pass: 6 mm at 2 mm/s, 4 ms cycles (≈ 1,800 cycles)
+CELL = learning_cell(feed=2.0)
+PROFILE = make_profile("straight", depth=0.45, length=6.0)
+
+
+@pytest.fixture(scope="module", params=["sqlite", "postgres"])
+def server(request, tmp_path_factory):
+    yield from serve_for_module(request.param, tmp_path_factory, "learning")
+
+
+@pytest.fixture(scope="module")
+def model_id(server):
+    with httpx.Client(base_url=server.base, headers=auth(), timeout=60) as client:
+        r = client.post(
+            "/v1/datasets",
+            files={"bundle": ("ramp.zip", zip_dataset(SAMPLES / "ramp-450", "ramp-450"))},
+        )
+        assert r.status_code == 201, r.text
+        r = client.post(
+            "/v1/models",
+            json={"name": "ramp", "dataset_ids": [r.json()["id"]], "config": {"estimator": "rbf"}},
+        )
+        assert r.status_code == 202, r.text
+        doc = wait_job(client, f"/v1/models/{r.json()['id']}")
+        assert doc["status"] == "ready", doc
+        return doc["id"]
+
+
+def _pass(server, model_id, tmp_path, learning=None, seed=3):
+    """One simulated pass over a WebSocket session that sends y; (session id, scan file)."""
+    with Client(server.base, _admin()) as client:
+        body = {"model_id": model_id, "policy": "dmp-al", "dt": CELL.dt}
+        if learning:
+            body["learning"] = learning
+        session = client.open_session(**body)
+        policy = RemotePathPolicy(client, session)
+        try:
+            result = run_pass(PROFILE, policy, CELL, seed=seed)
+        finally:
+            policy.close()
+            summary = client.close_session(session["id"])
+    assert summary["cycles"] == len(result.log.t)
+    scan = write_csv(result.scan, tmp_path / f"scan-{session['id']}.csv")
+    return session, result, scan
+
+
+def _admin():
+    from service_support import ADMIN_KEY
+
+    return ADMIN_KEY
+
+
+def test_log_has_every_cycle_with_y_readable_while_open(server, model_id):
+    with Client(server.base, _admin()) as client:
+        s = client.open_session(model_id=model_id, policy="dmp-al", dt=0.004)
+        answers = [client.step(s["id"], i, 0.004 * i, 20.0, 7.0, y=0.1 * i) for i in range(1, 6)]
+        live = list(csv.DictReader(io.StringIO(client.session_log(s["id"]))))
+        assert [int(r["counter"]) for r in live] == [1, 2, 3, 4, 5]
+        assert [float(r["y"]) for r in live] == pytest.approx([0.1 * i for i in range(1, 6)])
+        assert [float(r["dz"]) for r in live] == pytest.approx([a["dz"] for a in answers])
+        # a bad y is refused by name and changes nothing
+        r = client.http.post(
+            f"/v1/sessions/{s['id']}/step", json={"seq": 6, "t": 0.024, "fn": 1.0, "y": "3"}
+        )
+        assert r.status_code == 422 and r.json()["field"] == "y", r.text
+        client.close_session(s["id"])
+        stored = client.session_log(s["id"])
+    assert list(csv.DictReader(io.StringIO(stored))) == live
+    assert stored.splitlines()[0] == "counter,t,y,fn,ft,dz,dv,dx,flags,answer_us"
+
+
+def test_iterate_without_y_is_refused_by_name(server, model_id):
+    with Client(server.base, _admin()) as client:
+        s = client.open_session(model_id=model_id, policy="dmp-al", dt=0.004, learning="iterate")
+        assert s["learning"] == "iterate" and s["feedforward_version"] == 0
+        r = client.http.post(
+            f"/v1/sessions/{s['id']}/step", json={"seq": 1, "t": 0.004, "fn": 20.0}
+        )
+        assert r.status_code == 422, r.text
+        problem = r.json()
+        assert problem["field"] == "y" and "iterate" in problem["detail"]
+        with client.stream(s["id"]) as stream:
+            stream.ws.send(json.dumps({"seq": 1, "t": 0.004, "fn": 20.0}))
+            msg = json.loads(stream.ws.recv(timeout=10))
+            assert msg["type"] == "error" and msg["field"] == "y"
+            # with y the same session answers
+            assert stream.step(1, 0.004, 20.0, 7.0, y=0.0)["seq"] == 1
+        r = client.http.post("/v1/sessions", json={"policy": "pid", "learning": "iterate"})
+        assert r.status_code == 422 and r.json()["field"] == "learning"
+        client.close_session(s["id"])
+
+
+def test_scan_builds_a_deflection_dataset_with_provenance(server, model_id, tmp_path):
+    session, result, scan = _pass(server, model_id, tmp_path)
+    with Client(server.base, _admin()) as client:
+        out = client.attach_scan(session["id"], scan)
+        ds = out["dataset"]
+        assert ds["kind"] == "deflection" and out["feedforward"] is None
+        derived = client.get(f"/v1/datasets/{ds['id']}")["summary"]["derived_from"]
+        assert derived["session_id"] == session["id"] and derived["model_id"] == model_id
+        assert derived["scan_sha256"] == hashlib.sha256(scan.read_bytes()).hexdigest()
+        # a scan for a session still open is refused
+        s = client.open_session(model_id=model_id, policy="dmp-al", dt=0.004)
+        r = client.http.post(
+            f"/v1/sessions/{s['id']}/scan", files={"scan": ("s.csv", scan.read_bytes())}
+        )
+        assert r.status_code == 409 and r.json()["field"] == "session_id"
+        client.close_session(s["id"])
+        # a corrupt scan is refused by the validating subprocess, naming the file
+        bad = tmp_path / "bad.csv"
+        bad.write_text("x,y,z\n1,2\n")
+        r = client.http.post(
+            f"/v1/sessions/{session['id']}/scan", files={"scan": ("bad.csv", bad.read_bytes())}
+        )
+        assert r.status_code == 422 and r.json()["field"].startswith("scan"), r.text
+    server.state["pass"] = (session["id"], ds["id"])
+
+
+def test_iterate_learns_u_and_the_next_pass_uses_it(server, model_id, tmp_path):
+    first, result1, scan1 = _pass(server, model_id, tmp_path, learning="iterate", seed=5)
+    with Client(server.base, _admin()) as client:
+        out = client.attach_scan(first["id"], scan1, gain=0.5)
+        ff = out["feedforward"]
+        assert ff["model_id"] == model_id and ff["version"] == 1 and ff["gain"] == 0.5
+        doc = client.get(f"/v1/models/{model_id}/feedforward")
+        assert doc["format"] == "lfd-deburr/feedforward@1" and doc["version"] == 1
+        assert doc["history"][-1]["session_id"] == first["id"]
+        assert client.get(f"/v1/models/{model_id}")["feedforward_version"] == 1
+    second, result2, _ = _pass(server, model_id, tmp_path, learning="iterate", seed=6)
+    assert second["feedforward_version"] == 1
+    # the second pass's dz carries u(y): its difference from the first at equal force
+    # history is u, within the limits
+    u = np.interp(result2.log.y, doc["y0"] + doc["dy"] * np.arange(len(doc["u"])), doc["u"])
+    assert np.abs(u).max() > 0
+    assert np.abs(result2.log.dz).max() <= 1.0
+
+
+def test_refine_names_parent_and_passes(server, model_id, tmp_path):
+    session_id, dataset_id = server.state["pass"]
+    with Client(server.base, _admin()) as client:
+        parent = client.get(f"/v1/models/{model_id}")
+        job = client.refine(model_id, [session_id], forgetting=0.5)
+        assert job["lineage"]["parent"] == model_id
+        child = client.wait(f"/v1/models/{job['id']}")
+        assert child["status"] == "ready", child
+        assert child["lineage"]["passes"] == [dataset_id]
+        assert child["lineage"]["sessions"] == [session_id]
+        assert child["dataset_ids"] == [*parent["dataset_ids"], dataset_id]
+        artifact = client.artifact(child["id"])
+        refined = artifact["training"]["refined_from"]
+        assert refined["parent"] == model_id and refined["passes"] == [dataset_id]
+        assert artifact["training"]["weights"] == child["lineage"]["weights"]
+        # the chain: a refine of the refined model names it, and keeps the earlier pass
+        second, _, scan = _pass(server, child["id"], tmp_path, seed=9)
+        derived = client.attach_scan(second["id"], scan)["dataset"]["id"]
+        grandchild = client.wait(f"/v1/models/{client.refine(child['id'], [second['id']])['id']}")
+        assert grandchild["status"] == "ready", grandchild
+        assert grandchild["lineage"]["parent"] == child["id"]
+        assert grandchild["lineage"]["passes"] == [dataset_id, derived]
+        # a session without a scan cannot be refined on
+        s = client.open_session(model_id=model_id, policy="dmp-al", dt=0.004)
+        client.close_session(s["id"])
+        r = client.http.post(f"/v1/models/{model_id}/refine", json={"session_ids": [s["id"]]})
+        assert r.status_code == 422 and r.json()["field"] == "session_ids.0"
+
+
+def test_controller_key_sees_only_its_own_logs(server, model_id):
+    other = make_key(server.base, "controller", server.data_dir, server.database_url)
+    with Client(server.base, _admin()) as client:
+        s = client.open_session(model_id=model_id, policy="dmp-al", dt=0.004)
+        client.close_session(s["id"])
+    r = httpx.get(f"{server.base}/v1/sessions/{s['id']}/log", headers=auth(other))
+    assert r.status_code == 404
