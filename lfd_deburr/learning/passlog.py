@@ -43,7 +43,7 @@ PASS_LOG_FORMATS = {
     "dv": "{:.7g}",
     "dx": "{:.7g}",
     "flags": "{:d}",
-    "answer_us": "{:.0f}",
+    "answer_us": "{:.4g}",
 }
 
 

@@ -79,6 +79,21 @@ def train(
         help="Cell calibration profile (TOML) the data were recorded with: its "
         "force limit is used and its content hash recorded in the artifact.",
     ),
+    refine: Path | None = typer.Option(
+        None,
+        help="Refine this model artifact (docs/design.md §10): DATASETS are its training "
+        "datasets, --pass the new pass-derived ones; its training settings are reused.",
+    ),
+    passes: list[Path] = typer.Option(
+        [],
+        "--pass",
+        help="With --refine: a pass-derived deflection dataset (repeat, oldest first).",
+    ),
+    forgetting: float | None = typer.Option(
+        None,
+        help="With --refine: forgetting factor λ in (0, 1]; a dataset k passes older than the "
+        "newest weighs λ^k (default: pass j counts j + 1 times, calibration runs once).",
+    ),
 ) -> None:
     """Train DMP-L/DMP-AL compensation models from deflection datasets (docs/design.md §4.4–4.5)."""
     from rich.console import Console
@@ -92,6 +107,11 @@ def train(
     console = Console()
     try:
         options = {}
+        lineage = weights = None
+        if refine is not None:
+            datasets, options, weights, lineage = _refine_plan(refine, datasets, passes, forgetting)
+        elif passes or forgetting is not None:
+            raise InputError("--pass", "--pass and --forgetting go with --refine")
         if config is not None:
             try:
                 options = json.loads(Path(config).read_text())
@@ -108,9 +128,14 @@ def train(
             calibration_ref = {"hash": profile.content_hash(), "cell_name": profile.cell_name}
             if force_limit is None:
                 force_limit = profile.force_limit
-        options.update(
-            estimator=estimator, angular=angular, bin_width=bin_width, trim_mm=trim, inputs=inputs
-        )
+        if refine is None:  # a refine keeps the parent's settings
+            options.update(
+                estimator=estimator,
+                angular=angular,
+                bin_width=bin_width,
+                trim_mm=trim,
+                inputs=inputs,
+            )
         if force_limit is not None:
             options["force_limit"] = force_limit
         if beyond_range is not None:
@@ -140,6 +165,8 @@ def train(
                 progress=progress,
                 timings=timings,
                 calibration=calibration_ref,
+                weights=weights,
+                lineage=lineage,
             )
         write_atomic(out, (json.dumps(artifact, indent=1) + "\n").encode())
     except InputError as exc:
@@ -148,6 +175,59 @@ def train(
     for text in artifact.get("metrics", {}).get("warnings", []):
         err.print(f"warning: {text}", markup=False, highlight=False, soft_wrap=True)
     console.print(f"wrote {out} ({timings.get('total', 0.0):.1f} s)", markup=False)
+
+
+def _refine_plan(parent_path: Path, datasets: list[Path], passes: list[Path], forgetting):
+    """(datasets in order, the parent's training options, weights, lineage) of a refine.
+
+    ``datasets`` must be the parent's training datasets (matched by sha256): those that were
+    passes of the parent's own refine stay passes (in their order), the others are
+    calibration runs; ``passes`` follow, oldest first."""
+    import hashlib
+
+    from lfd_deburr.learning import pass_weights
+    from lfd_deburr.training.datasets import read_dataset
+
+    if not passes:
+        raise InputError("--pass", "a refine needs at least one pass-derived dataset")
+    try:
+        raw = Path(parent_path).read_bytes()
+        parent = json.loads(raw)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError("--refine", f"{parent_path} is not a readable artifact ({exc})") from None
+    if not isinstance(parent, dict) or parent.get("format") != "lfd-deburr/model@1":
+        raise InputError("--refine", f"{parent_path} is not an lfd-deburr/model@1 artifact")
+    training = parent.get("training", {})
+    known = {d.get("sha256") for d in training.get("datasets", [])}
+    earlier = list((training.get("refined_from") or {}).get("passes", []))
+    calibration, old_passes = [], {}
+    for path in datasets:
+        with read_dataset(path) as ds:
+            sha = ds.sha256
+        if sha not in known:
+            raise InputError(str(path), "is not one of the parent model's training datasets")
+        if sha in earlier:
+            old_passes[sha] = path
+        else:
+            calibration.append(path)
+    missing = [sha[:12] for sha in earlier if sha not in old_passes]
+    if missing:
+        raise InputError("datasets", f"the parent's earlier passes {missing} are not given")
+    new_shas = []
+    for path in passes:
+        with read_dataset(path) as ds:
+            new_shas.append(ds.sha256)
+    ordered = [*calibration, *(old_passes[s] for s in earlier), *passes]
+    weights = pass_weights(len(calibration), len(earlier) + len(passes), forgetting)
+    lineage = {
+        "parent": hashlib.sha256(raw).hexdigest(),
+        "parent_file": Path(parent_path).name,
+        "passes": [*earlier, *new_shas],
+        "forgetting": forgetting,
+        "weights": weights,
+    }
+    options = dict(training.get("config") or {})
+    return ordered, options, weights, lineage
 
 
 def _fmt(x, digits=4) -> str:
