@@ -30,74 +30,14 @@ from pathlib import Path
 
 import numpy as np
 
-from lfd_deburr.control import make_policy
-from lfd_deburr.learning import IteratePolicy, error_profile, pass_weights, update_feedforward
-from lfd_deburr.learning.passes import write_pass_dataset
-from lfd_deburr.sim import IdealCompensator, learning_cell, plane_form_error, run_pass
-from lfd_deburr.sim.dataset import write_deflection_dataset
+from lfd_deburr.learning.series import (
+    FULL_CALIBRATION,
+    SHORT_CALIBRATION,
+    calibrate,
+    run_series,
+)
+from lfd_deburr.sim import learning_cell
 from lfd_deburr.sim.profiles import make_profile
-from lfd_deburr.sim.scanner import write_csv
-from lfd_deburr.training import CompensationModel
-from lfd_deburr.training.datasets import read_dataset
-from lfd_deburr.training.fitting import train
-
-#: calibration runs: name -> (profile, parameters, seed)
-FULL_CALIBRATION = {
-    "ramp-750": ("ramped", {"depth": 0.75, "start_depth": 0.0}, 450),
-    "straight-450": ("straight", {"depth": 0.45}, 1),
-}
-SHORT_CALIBRATION = {
-    "ramp-300": ("ramped", {"depth": 0.30, "start_depth": 0.0}, 450),
-    "straight-300": ("straight", {"depth": 0.30}, 1),
-}
-
-
-def calibrate(cell, runs: dict, folder: Path, length: float) -> list:
-    """Machine the calibration runs uncompensated on the fresh tool; their datasets."""
-    out = []
-    for name, (kind, params, seed) in runs.items():
-        profile = make_profile(kind, length=length, **params)
-        result = run_pass(profile, None, cell, seed=seed)
-        out.append(read_dataset(write_deflection_dataset(result, folder / name, name)))
-    return out
-
-
-def run_series(mode: str, cell, calibration: list, passes: int, length: float, folder: Path):
-    """Machine the production part ``passes`` times; one dict of metrics per pass."""
-    profile = make_profile("straight", depth=0.45, length=length)
-    model = CompensationModel.load(train(calibration))
-    feedforward = None
-    derived = []
-    rows = []
-    for k in range(passes):
-        cfg = cell.for_pass(k)
-        seed = 100 + k
-        policy = make_policy("dmp-al", cfg.dt, model=model)
-        if mode == "iterate" and feedforward is not None:
-            policy = IteratePolicy(policy, feedforward)
-        result = run_pass(profile, policy, cfg, seed=seed)
-        metrics = plane_form_error(result.scan)
-        floor = plane_form_error(run_pass(profile, IdealCompensator(cfg), cfg, seed=seed).scan)
-        rows.append({"pass": k + 1, **metrics, "floor_rms": floor["linear_rms"]})
-        if mode == "iterate":
-            y, e, _ = error_profile(result.scan.points)
-            feedforward = update_feedforward(feedforward, y, e, source={"pass": k + 1})
-        else:
-            log = result.log
-            scan_file = write_csv(result.scan, folder / f"scan-{k + 1}.csv")
-            columns = {c: getattr(log, c) for c in ("t", "y", "fn", "ft", "dz", "dv", "dx")}
-            ds_folder = write_pass_dataset(
-                folder / f"pass-{k + 1}",
-                columns,
-                scan_file,
-                f"pass {k + 1}",
-                {"pass": k + 1},
-                answered=False,
-            )
-            derived.append(read_dataset(ds_folder))
-            weights = pass_weights(len(calibration), len(derived))
-            model = CompensationModel.load(train([*calibration, *derived], weights=weights))
-    return rows
 
 
 def main() -> None:
@@ -113,7 +53,8 @@ def main() -> None:
         for mode, runs in (("iterate", FULL_CALIBRATION), ("refine", SHORT_CALIBRATION)):
             folder = tmp / mode
             calibration = calibrate(cell, runs, folder, args.length)
-            results[mode] = run_series(mode, cell, calibration, args.passes, args.length, folder)
+            profile = make_profile("straight", depth=0.45, length=args.length)
+            results[mode] = run_series(mode, cell, calibration, args.passes, profile, folder)
     print(f"learning cell, straight 450 µm × {args.length:g} mm, DMP-AL; ", end="")
     print(f"{time.perf_counter() - start:.0f} s")
     print()

@@ -1,0 +1,132 @@
+"""Passes in series on the simulated learning cell, in-process (docs/design.md §10): the
+experiment behind ``benchmarks/bench_passes.py`` and the learning tests.
+
+The same workpiece is machined ``passes`` times under DMP-AL, pass k on the cell as worn
+by k passes (:meth:`SimConfig.for_pass`) and on its own noise seed; after each pass its
+scan either updates the feedforward u(y) (``iterate``) or is added to the training data of
+a refit (``refine``), for the next pass.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from lfd_deburr.control import make_policy
+from lfd_deburr.learning.ilc import (
+    DEFAULT_GAIN,
+    DEFAULT_SMOOTH_MM,
+    IteratePolicy,
+    update_feedforward,
+)
+from lfd_deburr.learning.passes import error_profile, pass_weights, write_pass_dataset
+from lfd_deburr.sim.config import SimConfig
+from lfd_deburr.sim.dataset import write_deflection_dataset
+from lfd_deburr.sim.oracle import IdealCompensator
+from lfd_deburr.sim.profiles import Profile, make_profile
+from lfd_deburr.sim.runner import run_pass
+from lfd_deburr.sim.scanner import plane_form_error, write_csv
+
+__all__ = ["FULL_CALIBRATION", "SHORT_CALIBRATION", "calibrate", "run_series"]
+
+#: calibration runs that cover the production force (straight 450 µm compensated, ≈ 25 N,
+#: rising with wear): name -> (profile, parameters, seed)
+FULL_CALIBRATION = {
+    "ramp-750": ("ramped", {"depth": 0.75, "start_depth": 0.0}, 450),
+    "straight-450": ("straight", {"depth": 0.45}, 1),
+}
+#: calibration runs that stop short of it (Fn up to ≈ 18 N)
+SHORT_CALIBRATION = {
+    "ramp-300": ("ramped", {"depth": 0.30, "start_depth": 0.0}, 450),
+    "straight-300": ("straight", {"depth": 0.30}, 1),
+}
+
+
+def calibrate(cell: SimConfig, runs: dict, folder: Path, length: float) -> list:
+    """Machine ``runs`` uncompensated on the fresh tool; their deflection datasets (read)."""
+    from lfd_deburr.training.datasets import read_dataset
+
+    out = []
+    for name, (kind, params, seed) in runs.items():
+        profile = make_profile(kind, length=length, **params)
+        result = run_pass(profile, None, cell, seed=seed)
+        out.append(read_dataset(write_deflection_dataset(result, Path(folder) / name, name)))
+    return out
+
+
+def run_series(
+    mode: str,
+    cell: SimConfig,
+    calibration: list,
+    passes: int,
+    profile: Profile,
+    folder: Path,
+    train_config: dict | None = None,
+    gain: float = DEFAULT_GAIN,
+    smooth_mm: float = DEFAULT_SMOOTH_MM,
+) -> list[dict]:
+    """Machine ``profile`` ``passes`` times learning by ``mode``.
+
+    Parameters
+    ----------
+    mode : {"iterate", "refine", "none"}
+        What each pass's scan is used for ("none": nothing, the baseline).
+    cell : SimConfig
+        The cell (its ``for_pass(k)`` for pass k, 0-based).
+    calibration : list of Dataset
+        The first model's training data.
+    passes : int
+    profile : Profile
+    folder : Path
+        Scratch for the pass-derived datasets (``refine``).
+    train_config : dict, optional
+        Training options of every fit.
+
+    Returns
+    -------
+    list of dict
+        Per pass: ``pass`` (1-based), :func:`plane_form_error`'s metrics (mm, deg),
+        ``floor_rms`` (the ideal compensator's RMS on the same cell, seed and wear, mm).
+    """
+    from lfd_deburr.training import CompensationModel
+    from lfd_deburr.training.datasets import read_dataset
+    from lfd_deburr.training.fitting import train
+
+    model = CompensationModel.load(train(calibration, train_config))
+    Path(folder).mkdir(parents=True, exist_ok=True)
+    feedforward = None
+    derived = []
+    rows = []
+    for k in range(passes):
+        cfg = cell.for_pass(k)
+        seed = 100 + k
+        policy = make_policy("dmp-al", cfg.dt, model=model)
+        if mode == "iterate" and feedforward is not None:
+            policy = IteratePolicy(policy, feedforward)
+        result = run_pass(profile, policy, cfg, seed=seed)
+        floor = plane_form_error(run_pass(profile, IdealCompensator(cfg), cfg, seed=seed).scan)
+        rows.append(
+            {"pass": k + 1, **plane_form_error(result.scan), "floor_rms": floor["linear_rms"]}
+        )
+        if mode == "iterate":
+            y, e, _ = error_profile(result.scan.points)
+            feedforward = update_feedforward(
+                feedforward, y, e, gain, smooth_mm, source={"pass": k + 1}
+            )
+        elif mode == "refine" and k + 1 < passes:
+            log = result.log
+            scan_file = write_csv(result.scan, Path(folder) / f"scan-{k + 1}.csv")
+            columns = {c: getattr(log, c) for c in ("t", "y", "fn", "ft", "dz", "dv", "dx")}
+            ds_folder = write_pass_dataset(
+                Path(folder) / f"pass-{k + 1}",
+                columns,
+                scan_file,
+                f"pass {k + 1}",
+                {"pass": k + 1},
+                answered=False,  # the simulator logs the correction in force
+            )
+            derived.append(read_dataset(ds_folder))
+            weights = pass_weights(len(calibration), len(derived))
+            model = CompensationModel.load(
+                train([*calibration, *derived], train_config, weights=weights)
+            )
+    return rows

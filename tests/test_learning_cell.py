@@ -1,0 +1,54 @@
+"""What learning across passes achieves on the simulated learning cell (docs/design.md §10):
+pose-dependent stiffness (±15 % along y), a fixture on two supports, tool wear 3 % per
+pass; a straight 450 µm part, 40 mm, DMP-AL, one noise seed per pass.
+
+- iterate: after 3 passes (pass 4) the RMS is within 1.15× the noise floor (the ideal
+  compensator that knows K_z(y), same cell, seed and wear) and at most 0.7× pass 1's; the
+  RMS does not increase in at least 4 of the 5 steps between 6 passes;
+- refine alone, from calibration runs that stop short of the production force: pass 2 is
+  better than pass 1.
+
+``benchmarks/bench_passes.py`` prints the same series as a table.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lfd_deburr.learning.series import FULL_CALIBRATION, SHORT_CALIBRATION, calibrate, run_series
+from lfd_deburr.sim import learning_cell
+from lfd_deburr.sim.profiles import make_profile
+
+LENGTH = 40.0
+#: a quicker fit than the default (fewer τ): the bars hold with it too
+TRAIN = {"estimator": "rbf", "tau_count": 6}
+
+
+@pytest.fixture(scope="module")
+def cell():
+    return learning_cell()
+
+
+@pytest.fixture(scope="module")
+def part():
+    return make_profile("straight", depth=0.45, length=LENGTH)
+
+
+def test_iterate_reaches_the_noise_floor(cell, part, tmp_path):
+    calibration = calibrate(cell, FULL_CALIBRATION, tmp_path / "cal", LENGTH)
+    rows = run_series("iterate", cell, calibration, 6, part, tmp_path / "it", TRAIN)
+    rms = np.array([r["linear_rms"] for r in rows])
+    after3 = rows[3]
+    assert after3["linear_rms"] <= 1.15 * after3["floor_rms"], rows
+    assert after3["linear_rms"] <= 0.7 * rms[0], rows
+    assert int((np.diff(rms) <= 0).sum()) >= 4, rms
+
+
+def test_refine_improves_the_second_pass(cell, part, tmp_path):
+    calibration = calibrate(cell, SHORT_CALIBRATION, tmp_path / "cal", LENGTH)
+    top = max(float(ds.forces["fn"].max()) for ds in calibration)
+    rows = run_series("refine", cell, calibration, 2, part, tmp_path / "rf", TRAIN)
+    assert rows[1]["linear_rms"] < rows[0]["linear_rms"], rows
+    assert abs(rows[1]["linear_mean"]) < abs(rows[0]["linear_mean"]), rows
+    assert top < 20.0  # the calibration stopped short of the ≈ 25 N of production
