@@ -46,6 +46,7 @@ from lfd_deburr.cell.frames import CorrectionFrame, WrenchToForces
 from lfd_deburr.cell.rsi import RsiConfig, RsiError, format_sen, parse_rob
 from lfd_deburr.control.base import Correction, Flag, Measurement, Policy
 from lfd_deburr.errors import InputError
+from lfd_deburr.learning.passlog import format_pass_log_row, pass_log_columns
 
 __all__ = [
     "BridgeConfig",
@@ -56,8 +57,10 @@ __all__ = [
     "check_calibration",
 ]
 
-#: Columns of the pass log's CSV (units: s, N, mm, deg, mm, bit set, µs).
-PASS_LOG_COLUMNS = ("counter", "t", "fn", "ft", "dz", "dv", "dx", "flags", "answer_us")
+#: Columns of the pass log's CSV without a path coordinate (units: s, N, mm, deg, mm, bit
+#: set, µs); with ``path_feed`` a ``y`` column (mm) follows ``t``. One format with the
+#: service's session logs: :mod:`lfd_deburr.learning.passlog`.
+PASS_LOG_COLUMNS = pass_log_columns(False)
 _STALE = int(Flag.STALE)
 _KORR_TAGS = tuple(f"RKorr.{axis}" for axis in "XYZABC")
 # Linux: SO_TIMESTAMPNS (35) stamps each datagram with its arrival (struct timespec)
@@ -146,6 +149,12 @@ class BridgeConfig:
         Cycles between flushes of the log.
     meta : dict
         Recorded in the log's manifest (policy, model, calibration hash, ...).
+    path_feed : float or None
+        Feed along the path (mm/s): the bridge then knows each cycle's path coordinate
+        ``y = path_start + path_feed · t`` (mm), logs it, and steps a policy with a
+        feedforward u(y) (:class:`lfd_deburr.learning.IteratePolicy`) at it. None: no y.
+    path_start : float
+        y (mm) at the controller's first packet.
     """
 
     protocol: str
@@ -166,6 +175,8 @@ class BridgeConfig:
     log_dir: Path = Path("pass-log")
     flush_every: int = 25
     meta: dict = field(default_factory=dict)
+    path_feed: float | None = None
+    path_start: float = 0.0
 
     def __post_init__(self):
         if self.protocol not in ("rsi", "egm"):
@@ -189,6 +200,12 @@ class BridgeConfig:
                 raise InputError(name, f"must be > 0, got {value!r}")
         if self.ft_ramp_s < self.ft_hold_s:
             raise InputError("ft_ramp_s", "must be >= ft_hold_s")
+        if self.path_feed is not None and not (
+            isinstance(self.path_feed, (int, float)) and math.isfinite(self.path_feed)
+        ):
+            raise InputError("path_feed", f"must be a finite number (mm/s), got {self.path_feed!r}")
+        if not (isinstance(self.path_start, (int, float)) and math.isfinite(self.path_start)):
+            raise InputError("path_start", f"must be a finite number (mm), got {self.path_start!r}")
 
 
 def _arrival(anc) -> float:
@@ -210,40 +227,45 @@ class PassLog:
     (one ``write`` every ``flush_every`` rows), so a killed bridge leaves a readable log up
     to its last flushed row, never half a row."""
 
-    def __init__(self, folder: Path, meta: dict, flush_every: int = 25):
+    def __init__(self, folder: Path, meta: dict, flush_every: int = 25, with_y: bool = False):
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.meta = dict(meta)
         self.rows = 0
+        self.with_y = bool(with_y)
         self._flush_every = max(1, int(flush_every))
         self._pending: list[str] = []
         self._fd = os.open(self.folder / "pass.csv", os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-        os.write(self._fd, (",".join(PASS_LOG_COLUMNS) + "\n").encode("ascii"))
+        header = ",".join(pass_log_columns(self.with_y)) + "\n"
+        os.write(self._fd, header.encode("ascii"))
         self._write_manifest({"status": "open"})
 
     def _write_manifest(self, extra: dict) -> None:
-        manifest = {
-            "format": "lfd-deburr/dataset@1",
-            "kind": "pass-log",
-            "name": self.meta.get("name", self.folder.name),
-            "units": {"length": "mm", "angle": "deg", "force": "N", "time": "s"},
-            "log": "pass.csv",
-            "columns": list(PASS_LOG_COLUMNS),
-            "meta": {**self.meta, **extra},
-        }
+        from lfd_deburr.learning.passlog import pass_log_manifest
+
+        manifest = pass_log_manifest(
+            self.meta.get("name", self.folder.name), {**self.meta, **extra}, self.with_y
+        )
         tmp = self.folder / ".manifest.json.tmp"
         tmp.write_text(json.dumps(manifest, indent=2, allow_nan=False), encoding="utf-8")
         os.replace(tmp, self.folder / "manifest.json")
 
     def row(
-        self, counter: int, t: float, fn: float, ft: float, c: Correction, answer_us: float
+        self,
+        counter: int,
+        t: float,
+        fn: float,
+        ft: float,
+        c: Correction,
+        answer_us: float,
+        y: float | None = None,
     ) -> None:
-        """Append one cycle (s, N, N, correction in mm/deg/mm + flags, µs)."""
-        fn = fn if math.isfinite(fn) else 0.0
-        ft = ft if math.isfinite(ft) else 0.0
+        """Append one cycle (s, N, N, correction in mm/deg/mm + flags, µs; y in mm when the
+        log has a y column)."""
         self._pending.append(
-            f"{counter},{t:.6f},{fn:.5g},{ft:.5g},{c[0]:.7g},{c[1]:.7g},"
-            f"{c[2]:.7g},{int(c[3])},{answer_us:.0f}\n"
+            format_pass_log_row(
+                counter, t, fn, ft, c[0], c[1], c[2], c[3], answer_us, y if self.with_y else None
+            )
         )
         self.rows += 1
         if len(self._pending) >= self._flush_every:
@@ -282,6 +304,12 @@ class Bridge:
         self.config = config
         self.policy = policy
         self.status = status
+        # a feedforward u(y) policy is stepped at the path coordinate, when the bridge
+        # knows it (docs/design.md §10)
+        step_at = getattr(policy, "step_at", None)
+        if step_at is not None and config.path_feed is None:
+            raise InputError("path_feed", "a policy with a feedforward u(y) needs --path-feed")
+        self._step_at = step_at
         self.counters = {
             "cycles": 0,
             "malformed": 0,
@@ -420,6 +448,7 @@ class Bridge:
             cfg.log_dir,
             {**cfg.meta, "protocol": cfg.protocol, "relative": cfg.relative, "dt": cfg.dt},
             cfg.flush_every,
+            with_y=cfg.path_feed is not None,
         )
         try:
             while True:
@@ -521,6 +550,8 @@ class Bridge:
         elif age > cfg.ft_hold_s:
             c = self.policy.hold()
             self.counters["stale"] += 1
+        elif self._step_at is not None:
+            c = self._step_at(Measurement(t, fn, ft), cfg.path_start + cfg.path_feed * t)
         else:
             c = self.policy.step(Measurement(t, fn, ft))
         values = cfg.frame.to_frame(c[0], c[1], c[2])
@@ -542,7 +573,8 @@ class Bridge:
         self.counters["cycles"] += 1
         self.counters["last_fn"] = fn
         self.counters["flags"] = int(c[3])
-        self.log.row(counter, t, fn, ft, c, answer_us)
+        y = cfg.path_start + cfg.path_feed * t if cfg.path_feed is not None else None
+        self.log.row(counter, t, fn, ft, c, answer_us, y)
         return True
 
     def _encode(self, counter: int, packet, out: tuple) -> bytes:

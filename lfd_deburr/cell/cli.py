@@ -204,6 +204,17 @@ def bridge(
     metrics: str | None = typer.Option(
         None, help="HOST:PORT to serve /metrics (Prometheus text); off by default."
     ),
+    path_feed: float | None = typer.Option(
+        None,
+        help="Feed along the path (mm/s): the pass log gets y = --path-start + feed·t (mm), "
+        "for learning across passes.",
+    ),
+    path_start: float = typer.Option(0.0, help="y (mm) at the controller's first packet."),
+    feedforward: Path | None = typer.Option(
+        None,
+        help="A model's feedforward u(y) (JSON, GET /v1/models/{id}/feedforward): added to "
+        "dz at y inside the same limits (learning 'iterate'; needs --path-feed).",
+    ),
 ) -> None:
     """Bridge a robot controller (KUKA RSI, ABB EGM) and an F/T sensor to a policy."""
     from lfd_deburr.cell.bridge import Bridge, BridgeConfig, check_calibration, parse_address
@@ -251,6 +262,20 @@ def bridge(
         pol = load_policy(
             source, policy=policy, dt=dt, tool_offset=(profile.d_x, profile.d_z), limits=lim
         )
+        if feedforward is not None:
+            import json
+
+            from lfd_deburr.learning import Feedforward, IteratePolicy
+
+            if source is None:
+                raise InputError("--feedforward", "goes with a dmp-l/dmp-al model")
+            if path_feed is None:
+                raise InputError("--path-feed", "--feedforward needs the path coordinate")
+            try:
+                ff = Feedforward.from_dict(json.loads(Path(feedforward).read_text()))
+            except (OSError, UnicodeDecodeError, ValueError) as exc:
+                raise InputError("--feedforward", f"cannot read {feedforward}: {exc}") from None
+            pol = IteratePolicy(pol, ff)
         rsi = None
         if scheme == "rsi":
             if rsi_config is None:
@@ -291,6 +316,8 @@ def bridge(
             rsi_values=cell_cfg["rsi"].get("values", {}),
             log_dir=log_dir,
             meta=meta,
+            path_feed=path_feed,
+            path_start=path_start,
             **options,
         )
         bridge_ = Bridge(config, pol, status=None if quiet else _status_line)
