@@ -158,9 +158,28 @@ def demo(
         "--data-dir",
         help="the service's data directory, kept after the run (default: a fresh one in OUT/work)",
     ),
+    passes: int = typer.Option(
+        None,
+        min=1,
+        max=50,
+        help="learning across passes instead: machine one part N times on the learning cell "
+        "with refine and iterate through the service; the page plots error vs pass",
+    ),
 ) -> None:
     """The end-to-end demo: service, uploads, training, WebSocket sessions, batch reports."""
     # App layer: the demo drives the service, which the library proper never imports.
+    if passes is not None:
+        if workpiece or process:
+            typer.echo(
+                "error: --passes machines one straight part: no --workpiece/--process", err=True
+            )
+            raise typer.Exit(2)
+        from service.demo_passes import run_passes_demo
+
+        run_passes_demo(
+            out=out, passes=passes, length=length, seed=seed, port=port, data_dir=data_dir
+        )
+        return
     from lfd_deburr.sim.experiment import PROCESSES, WORKPIECES
     from service.demo import run_demo
 

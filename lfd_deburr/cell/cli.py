@@ -263,8 +263,6 @@ def bridge(
             source, policy=policy, dt=dt, tool_offset=(profile.d_x, profile.d_z), limits=lim
         )
         if feedforward is not None:
-            import json
-
             from lfd_deburr.learning import Feedforward, IteratePolicy
 
             if source is None:

@@ -315,10 +315,8 @@ def _refine(state, model_id: str, body: RefineIn) -> ModelRow:
             metrics={},
             calibration=parent.calibration,
             lineage=lineage,
-            # the feedforward learnt so far carries over (u corrects what the model
-            # does not see; a better model leaves it less to do, and it keeps learning)
-            feedforward_sha256=parent.feedforward_sha256,
-            feedforward_version=parent.feedforward_version,
+            # no feedforward: the parent's u(y) cancelled the parent's residual error, which
+            # the refit changes (docs/design.md §10); the new model's iterate starts at 0
         )
         db.add(row)
         db.commit()
@@ -339,8 +337,9 @@ async def refine_model(
     ``session_ids``' scans (oldest first): newest weighted highest (pass j of n counts
     j + 1 times, calibration runs once; with ``forgetting`` λ a dataset k passes older than
     the newest weighs λ^k). The new model's ``lineage`` names its parent, the sessions and
-    every pass it was trained on (a refine of a refined model keeps the earlier passes); its
-    feedforward u(y) starts from the parent's. Poll ``GET /v1/models/{id}``."""
+    every pass it was trained on (a refine of a refined model keeps the earlier passes). It
+    has no feedforward u(y) yet: the parent's cancelled the parent's residual error, not the
+    new model's. Poll ``GET /v1/models/{id}``."""
     from service.routers.models import _out
 
     state = request.app.state.lfd

@@ -1,0 +1,149 @@
+"""``lfd-deburr demo --passes N``: learning across passes end to end (docs/design.md §10).
+
+On the simulated learning cell (:func:`lfd_deburr.sim.learning_cell`: the robot's stiffness
+varies ±15 % along y, a fixture gives, the tool wears 3 % per pass):
+
+1. start the service; upload two calibration runs that stop short of the production force
+   (ramp to 0.30 mm, straight 0.30 mm) and train a model through the API;
+2. machine the same straight 450 µm workpiece N times, every cycle's correction from a
+   WebSocket session with learning ``iterate`` that sends y (:class:`RemotePathPolicy`);
+3. after each pass: close the session and ``POST /v1/sessions/{id}/scan`` the part's scan
+   (a derived deflection dataset, and the model's feedforward u(y) updated); after the
+   first pass also ``POST /v1/models/{id}/refine`` on it, and the passes after run the
+   refined model, iterating its own u(y) from zero.
+
+Why refine once: pass 1 ran without a feedforward, so its pairs (Fn, δ) are what a
+force model can learn from; the passes after it run with u(y), which pushes the tool
+deeper where the robot is softer, so the force rises exactly where δ does — a refit on
+them reads the pose-dependent deflection as a steep force dependence (the training's loop
+gain check then refuses the model, as it should). Iterate is the learner for what varies
+along the path.
+4. write ``index.html`` (error vs pass: mean, RMS, angle, with the noise floor) and
+   ``demo.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import secrets
+import shutil
+import time
+from pathlib import Path
+
+from rich.console import Console
+
+from lfd_deburr.learning.series import SHORT_CALIBRATION
+from lfd_deburr.reports.passes import render_passes_html
+from lfd_deburr.sim import IdealCompensator, learning_cell, run_pass
+from lfd_deburr.sim.dataset import write_deflection_dataset
+from lfd_deburr.sim.profiles import make_profile
+from lfd_deburr.sim.scanner import plane_form_error, write_csv
+from service.client import Client, RemotePathPolicy
+
+__all__ = ["run_passes_demo"]
+
+
+def run_passes_demo(
+    out: Path = Path("demo-out"),
+    passes: int = 5,
+    length: float | None = None,
+    seed: int = 0,
+    console: Console | None = None,
+    port: int | None = None,
+    data_dir: Path | None = None,
+) -> dict:
+    """Run the learning-across-passes demo; return ``demo.json``'s content (see the module
+    doc). ``length`` shortens the part (mm, default 40); pass k runs on noise seed
+    ``100 + seed + k``."""
+    from service.demo import service_process
+
+    console = console or Console()
+    started = time.monotonic()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    work = out / "work"
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir()
+    data_dir = Path(data_dir) if data_dir is not None else work / "service-data"
+    admin_key = secrets.token_urlsafe(24)
+    cell = learning_cell()
+    length = 40.0 if length is None else float(length)
+    part = make_profile("straight", depth=0.45, length=length)
+    rows: list[dict] = []
+    floor: list[float] = []
+    with service_process(data_dir, admin_key, port=port) as url, Client(url, admin_key) as client:
+        console.print(f"service on {url} (data in {data_dir})")
+        calib = []
+        for name, (kind, params, run_seed) in SHORT_CALIBRATION.items():
+            result = run_pass(
+                make_profile(kind, length=length, **params), None, cell, seed=run_seed + seed
+            )
+            folder = write_deflection_dataset(result, work / "calibration" / name, name)
+            calib.append(client.upload_dataset(folder)["id"])
+        job = client.train("learning demo", calib, {"estimator": "rbf"})
+        model = client.wait(f"/v1/models/{job['id']}")
+        console.print(f"model {model['id']} trained on {calib} (calibration short of production)")
+        for k in range(passes):
+            cfg = cell.for_pass(k)
+            pass_seed = 100 + seed + k
+            session = client.open_session(
+                model_id=model["id"], policy="dmp-al", dt=cfg.dt, learning="iterate"
+            )
+            policy = RemotePathPolicy(client, session)
+            try:
+                result = run_pass(part, policy, cfg, seed=pass_seed)
+            finally:
+                policy.close()
+                client.close_session(session["id"])
+            scan = write_csv(result.scan, work / f"scan-{k + 1}.csv")
+            attached = client.attach_scan(session["id"], scan)
+            metrics = plane_form_error(result.scan)
+            ideal = run_pass(part, IdealCompensator(cfg), cfg, seed=pass_seed)
+            floor.append(plane_form_error(ideal.scan)["linear_rms"])
+            on = result.on_material()
+            rows.append(
+                {
+                    "pass": k + 1,
+                    **metrics,
+                    "mean_fn": float(result.log.fn[on].mean()),
+                    "model_id": model["id"],
+                    "session_id": session["id"],
+                    "dataset_id": attached["dataset"]["id"],
+                    "feedforward_version": session["feedforward_version"],
+                }
+            )
+            console.print(
+                f"pass {k + 1}: mean {metrics['linear_mean']:+.4f} mm, RMS "
+                f"{metrics['linear_rms']:.4f} mm (floor {floor[-1]:.4f}), angle "
+                f"{metrics['angle_mean']:+.4f}°  [model {model['id']}, u(y) v"
+                f"{session['feedforward_version']}]"
+            )
+            if k == 0 and passes > 1:
+                job = client.refine(model["id"], [session["id"]])
+                model = client.wait(f"/v1/models/{job['id']}")
+                if model["status"] != "ready":
+                    raise RuntimeError(f"refine {model['id']} {model['status']}: {model['error']}")
+    notes = [
+        "The simulated learning cell: the robot's stiffness varies ±15 % along the path, the "
+        "part sits on a fixture that gives, the tool wears 3 % in cutting stiffness per pass. "
+        "The first model was trained through the API on calibration runs that stop short of "
+        "the production force.",
+        "Every pass ran over the service (a WebSocket session with learning 'iterate', y sent "
+        "each cycle); after it the scan was attached to the session (a derived deflection "
+        "dataset and an update of the feedforward u(y)). After pass 1 the model was refined on "
+        "it (refine); from pass 2 on the refined model ran and its u(y) was learnt pass "
+        "to pass (iterate).",
+        "The dashed line is the noise floor: the ideal compensator that knows the stiffness "
+        "at every y, on the same cell, seed and wear.",
+    ]
+    page = render_passes_html({"refine after pass 1, then iterate": rows}, notes=notes, floor=floor)
+    (out / "index.html").write_text(page)
+    document = {
+        "total_s": round(time.monotonic() - started, 1),
+        "passes": rows,
+        "floor_rms": floor,
+        "cell": cell.to_dict(),
+    }
+    (out / "demo.json").write_text(json.dumps(document, indent=2))
+    console.print(f"\nreport: {(out / 'index.html').resolve()}  (total {document['total_s']} s)")
+    return document

@@ -1,0 +1,39 @@
+"""``lfd-deburr demo --passes N``: one part machined N times through the service on the
+learning cell, refine after the first pass, iterate after; the page plots error vs pass."""
+
+import json
+import subprocess
+import sys
+
+
+def test_passes_demo_through_the_service(tmp_path):
+    out = tmp_path / "demo"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "lfd_deburr",
+            "demo",
+            "--passes",
+            "3",
+            "--length",
+            "12",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    doc = json.loads((out / "demo.json").read_text())
+    rows = doc["passes"]
+    assert [r["pass"] for r in rows] == [1, 2, 3]
+    # refine on pass 1 (calibration short of the production force) improves pass 2
+    assert rows[1]["linear_rms"] < rows[0]["linear_rms"]
+    assert rows[1]["model_id"] != rows[0]["model_id"]
+    # pass 3 ran the refined model with the u(y) its pass 2 taught it
+    assert rows[2]["model_id"] == rows[1]["model_id"] and rows[2]["feedforward_version"] == 1
+    page = (out / "index.html").read_text()
+    assert "id='passes'" in page and "data:image/png;base64," in page
+    assert "refine after pass 1, then iterate" in page
