@@ -55,6 +55,12 @@ def main() -> None:
     print(f"{'with session logs' if logs else 'without session logs'}; {n} cycles per run")
     for with_y in (False, True):
         msgs = messages(with_y)
+        label = "with y   " if with_y else "without y"
+        try:
+            session().handle(msgs[0])
+        except Exception as exc:  # a checkout whose steps take no y
+            print(f"  {label}: refused ({type(exc).__name__}: {exc})")
+            continue
         runs = []
         for _ in range(args.repeats):
             s = session()
@@ -64,9 +70,8 @@ def main() -> None:
                 handle(m)
             runs.append((time.perf_counter_ns() - t0) / n)
             assert s.cycles == n
-        label = "with y   " if with_y else "without y"
         print(
-            f"  {label}: median {statistics.median(runs):.0f} ns/message "
+            f"  {label}: min {min(runs):.0f}, median {statistics.median(runs):.0f} ns/message "
             f"(runs: {', '.join(f'{r:.0f}' for r in runs)})"
         )
 
