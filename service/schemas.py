@@ -690,6 +690,10 @@ class SessionSummary(_Out):
         description="policy step time measured on the server: p50, p99, max (µs)"
     )
     duration_s: float = Field(description="time from open to close (s)")
+    log: dict[str, int] | None = Field(
+        None,
+        description="the per-cycle log: rows kept, dropped (counts; beyond session_log_rows)",
+    )
 
 
 # -- reports ------------------------------------------------------------------------------

@@ -84,7 +84,8 @@ def test_log_has_every_cycle_with_y_readable_while_open(server, model_id):
             f"/v1/sessions/{s['id']}/step", json={"seq": 6, "t": 0.024, "fn": 1.0, "y": "3"}
         )
         assert r.status_code == 422 and r.json()["field"] == "y", r.text
-        client.close_session(s["id"])
+        summary = client.close_session(s["id"])
+        assert summary["log"] == {"rows": 5, "dropped": 0}
         stored = client.session_log(s["id"])
     assert list(csv.DictReader(io.StringIO(stored))) == live
     assert stored.splitlines()[0] == "counter,t,y,fn,ft,dz,dv,dx,flags,answer_us"
