@@ -121,6 +121,13 @@ def test_scan_builds_a_deflection_dataset_with_provenance(server, model_id, tmp_
         derived = client.get(f"/v1/datasets/{ds['id']}")["summary"]["derived_from"]
         assert derived["session_id"] == session["id"] and derived["model_id"] == model_id
         assert derived["scan_sha256"] == hashlib.sha256(scan.read_bytes()).hexdigest()
+        # a mesh reference (a file the upload does not hold) is refused by name
+        r = client.http.post(
+            f"/v1/sessions/{session['id']}/scan",
+            files={"scan": ("s.csv", scan.read_bytes())},
+            data={"reference": json.dumps({"type": "mesh", "path": "/etc/passwd"})},
+        )
+        assert r.status_code == 422 and r.json()["field"] == "reference", r.text
         # a scan for a session still open is refused
         s = client.open_session(model_id=model_id, policy="dmp-al", dt=0.004)
         r = client.http.post(

@@ -47,12 +47,22 @@ _SCAN_BODY = {
                     "gain": {"type": "number", "description": "learning gain L, 0 < L <= 1"},
                     "smooth_mm": {"type": "number", "description": "length of Q (mm), > 0"},
                     "name": {"type": "string", "description": "the derived dataset's name"},
+                    "scan_direction": {
+                        "type": "string",
+                        "description": "JSON [x, y, z]: process y in scan coordinates "
+                        "(default [0, 1, 0])",
+                    },
+                    "reference": {
+                        "type": "string",
+                        "description": "JSON: the desired surface, as a deflection "
+                        "manifest's reference (default the plane z = 0)",
+                    },
                 },
             }
         }
     },
 }
-_SCAN_FIELDS = ("gain", "smooth_mm", "name")
+_SCAN_FIELDS = ("gain", "smooth_mm", "name", "scan_direction", "reference")
 
 
 def _visible_row(db, session_id: str, who: Principal) -> SessionRow:
@@ -113,6 +123,17 @@ def _number_field(fields: dict, name: str, default: float) -> float:
     if not math.isfinite(value):
         raise Problem(422, "must be a finite number", name)
     return value
+
+
+def _json_field(fields: dict, name: str, default):
+    """A multipart text field holding JSON (checked again with the manifest, in the
+    validating subprocess)."""
+    if name not in fields:
+        return default
+    try:
+        return json.loads(fields[name])
+    except ValueError as exc:
+        raise Problem(422, f"must be JSON text ({exc})", name) from None
 
 
 def _read_log(data: bytes, folder: Path) -> dict:
@@ -189,8 +210,21 @@ def _attach_scan(state, session_id: str, who: Principal, upload) -> dict:
     folder = upload.folder / "dataset"
     staged = upload.folder / f"scan{suffix}"
     scan_path.rename(staged)
+    direction = _json_field(upload.fields, "scan_direction", [0, 1, 0])
+    if not (
+        isinstance(direction, list)
+        and len(direction) == 3
+        and all(isinstance(v, (int, float)) and math.isfinite(v) for v in direction)
+    ):
+        raise Problem(422, "must be three finite numbers [x, y, z]", "scan_direction")
+    reference = _json_field(upload.fields, "reference", None)
+    if reference is not None and (
+        not isinstance(reference, dict) or reference.get("type") not in ("plane", "fit")
+    ):
+        # a mesh would be one more file to upload and validate: not taken here
+        raise Problem(422, "must be a 'plane' or 'fit' reference (JSON object)", "reference")
     try:
-        write_pass_dataset(folder, log, staged, name[:200], provenance)
+        write_pass_dataset(folder, log, staged, name[:200], provenance, direction, reference)
     except InputError as exc:
         raise Problem(422, exc.message, exc.field) from None
     ds_row, _created = store_folder(state, folder, upload.folder)
