@@ -157,11 +157,38 @@ def test_iterate_learns_u_and_the_next_pass_uses_it(server, model_id, tmp_path):
         assert client.get(f"/v1/models/{model_id}")["feedforward_version"] == 1
     second, result2, _ = _pass(server, model_id, tmp_path, learning="iterate", seed=6)
     assert second["feedforward_version"] == 1
-    # the second pass's dz carries u(y): its difference from the first at equal force
-    # history is u, within the limits
-    u = np.interp(result2.log.y, doc["y0"] + doc["dy"] * np.arange(len(doc["u"])), doc["u"])
-    assert np.abs(u).max() > 0
-    assert np.abs(result2.log.dz).max() <= 1.0
+    grid = doc["y0"] + doc["dy"] * np.arange(len(doc["u"]))
+    assert np.abs(doc["u"]).max() > 1e-4
+    with Client(server.base, _admin()) as client:
+        # the same measurements to a plain and an iterate session: the answers differ by
+        # u(y) interpolated at each step's y (inside the limits)
+        plain = client.open_session(model_id=model_id, policy="dmp-al", dt=0.004)
+        it = client.open_session(model_id=model_id, policy="dmp-al", dt=0.004, learning="iterate")
+        ys = np.linspace(-1.0, 7.0, 60)
+        for i, y in enumerate(ys, start=1):
+            a = client.step(plain["id"], i, 0.004 * i, 22.0, 7.7, y=float(y))
+            b = client.step(it["id"], i, 0.004 * i, 22.0, 7.7, y=float(y))
+            if i > 10:  # past the rate limit's ramp
+                assert b["dz"] - a["dz"] == pytest.approx(np.interp(y, grid, doc["u"]), abs=1e-9)
+                assert b["dv"] == a["dv"]
+        # tight limits hold for the sum, whatever y does
+        tight = client.open_session(
+            model_id=model_id,
+            policy="dmp-al",
+            dt=0.004,
+            learning="iterate",
+            limits={"max_dz": 0.01, "max_rate": 0.5},
+        )
+        previous = 0.0
+        rng = np.random.default_rng(0)
+        for i in range(1, 80):
+            y = float(rng.uniform(-5.0, 10.0))
+            c = client.step(tight["id"], i, 0.004 * i, float(rng.uniform(0, 45)), 5.0, y=y)
+            assert abs(c["dz"]) <= 0.01 + 1e-12
+            assert abs(c["dz"] - previous) <= 0.5 * 0.004 + 1e-12
+            previous = c["dz"]
+        for s in (plain, it, tight):
+            client.close_session(s["id"])
 
 
 def test_refine_names_parent_and_passes(server, model_id, tmp_path):
