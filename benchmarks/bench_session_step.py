@@ -27,8 +27,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from calibration.profile import default_profile
-    from lfd_deburr.control import make_policy
-    from lfd_deburr.training import CompensationModel
+    from lfd_deburr.control import CompensationModel, make_policy
     from lfd_deburr.training.fitting import train
     from service.sessions import LiveSession
 

@@ -33,11 +33,12 @@ from pathlib import Path
 from rich.console import Console
 
 from lfd_deburr.learning.series import SHORT_CALIBRATION
+from lfd_deburr.metrology import write_scan
 from lfd_deburr.reports.passes import render_passes_html
 from lfd_deburr.sim import IdealCompensator, learning_cell, run_pass
 from lfd_deburr.sim.dataset import write_deflection_dataset
 from lfd_deburr.sim.profiles import make_profile
-from lfd_deburr.sim.scanner import plane_form_error, write_csv
+from lfd_deburr.sim.scanner import plane_form_error
 from service.client import Client, RemotePathPolicy
 
 __all__ = ["run_passes_demo"]
@@ -95,7 +96,7 @@ def run_passes_demo(
             finally:
                 policy.close()
                 client.close_session(session["id"])
-            scan = write_csv(result.scan, work / f"scan-{k + 1}.csv")
+            scan = write_scan(work / f"scan-{k + 1}.csv", result.scan.points)
             attached = client.attach_scan(session["id"], scan)
             metrics = plane_form_error(result.scan)
             ideal = run_pass(part, IdealCompensator(cfg), cfg, seed=pass_seed)

@@ -13,6 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from lfd_deburr.control import Limits, Measurement, NullPolicy
+from lfd_deburr.datasets import read_dataset
 from lfd_deburr.errors import InputError
 from lfd_deburr.learning import (
     Feedforward,
@@ -27,7 +28,6 @@ from lfd_deburr.sim import SimConfig, learning_cell
 from lfd_deburr.sim.plant import DeflectionLaw, Plant
 from lfd_deburr.sim.profiles import make_profile
 from lfd_deburr.training.alignment import align_dataset
-from lfd_deburr.training.datasets import read_dataset
 
 BIN = 0.5
 
@@ -212,7 +212,7 @@ def test_cli_refine_names_parent_and_pass(tmp_path):
 
     from typer.testing import CliRunner
 
-    from lfd_deburr.cli import app
+    from lfd_app.cli import app
 
     samples = Path(__file__).resolve().parents[1] / "data" / "samples"
     runner = CliRunner()

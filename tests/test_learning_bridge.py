@@ -14,12 +14,12 @@ from lfd_deburr.cell.bridge import Bridge, BridgeConfig
 from lfd_deburr.cell.rsi import read_rsi_config
 from lfd_deburr.cell.sim import FakeCell
 from lfd_deburr.control import NullPolicy
+from lfd_deburr.datasets import read_dataset
 from lfd_deburr.errors import InputError
 from lfd_deburr.learning import Feedforward, IteratePolicy
 from lfd_deburr.learning.passlog import PASS_LOG_COLUMNS
 from lfd_deburr.sim.config import SimConfig
 from lfd_deburr.sim.profiles import make_profile
-from lfd_deburr.training.datasets import read_dataset
 
 
 def test_bridge_logs_y_and_adds_the_feedforward(tmp_path):

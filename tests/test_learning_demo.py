@@ -12,7 +12,7 @@ def test_passes_demo_through_the_service(tmp_path):
         [
             sys.executable,
             "-m",
-            "lfd_deburr",
+            "lfd_app",
             "demo",
             "--passes",
             "3",

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 from service_support import SAMPLES, auth, make_key, serve_for_module, wait_job, zip_dataset
 
+from lfd_deburr.metrology import write_scan
 from lfd_deburr.sim import learning_cell, run_pass
 from lfd_deburr.sim.profiles import make_profile
-from lfd_deburr.sim.scanner import write_csv
 from service.client import Client, RemotePathPolicy
 
 #: a short, fast pass: 6 mm at 2 mm/s, 4 ms cycles (≈ 1,800 cycles)
@@ -61,7 +61,7 @@ def _pass(server, model_id, tmp_path, learning=None, seed=3):
             policy.close()
             summary = client.close_session(session["id"])
     assert summary["cycles"] == len(result.log.t)
-    scan = write_csv(result.scan, tmp_path / f"scan-{session['id']}.csv")
+    scan = write_scan(tmp_path / f"scan-{session['id']}.csv", result.scan.points)
     return session, result, scan
 
 

@@ -41,10 +41,11 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
+from typing import Any
 
 from lfd_deburr._validation import finite_float, positive_float
-from lfd_deburr.control.base import _FLAG_BY_BITS as _FLAGS
-from lfd_deburr.control.base import Correction, Flag, Policy
+from lfd_deburr.control.base import FLAG_BY_BITS, Correction, Flag, Policy
 from lfd_deburr.control.limits import Limits, bound
 from lfd_deburr.errors import InputError
 from lfd_deburr.force_models.table import ForceTable
@@ -56,16 +57,21 @@ __all__ = ["Limits", "DeflectionCompensator", "first_order_step", "tip_compensat
 MAX_TOOL_OFFSET = 2000.0
 
 _INF = float("inf")
-# Plain ints: IntFlag arithmetic costs microseconds, too much for the per-cycle path.
+# Plain ints: IntFlag arithmetic is too slow for the per-cycle path (benchmarks/README.md).
 _FORCE_LIMIT = int(Flag.FORCE_LIMIT)
 _EXTRAPOLATING = int(Flag.EXTRAPOLATING)
 _UNCERTAIN = int(Flag.UNCERTAIN)
-# NamedTuple's generated __new__ costs ~0.5 µs; tuple.__new__ builds the same object.
+# tuple.__new__ builds the same object as NamedTuple's slower __new__ (benchmarks/README.md).
 _new_correction = functools.partial(tuple.__new__, Correction)
 
 
 def tip_compensation(
-    dv: float, d_x: float, d_z: float, _rad=math.pi / 180.0, _cos=math.cos, _sin=math.sin
+    dv: float,
+    d_x: float,
+    d_z: float,
+    _rad: float = math.pi / 180.0,
+    _cos: Callable[[float], float] = math.cos,
+    _sin: Callable[[float], float] = math.sin,
 ) -> tuple[float, float]:
     """Translation (Δx, Δz) in mm that keeps the tool tip fixed when the robot tilts by dv.
 
@@ -130,10 +136,10 @@ class DeflectionCompensator(Policy):
         deviation: ForceTable | None = None,
         tau_v: float | None = None,
         alpha_v: float = 1.0,
-        tool_offset=(0.0, 0.0),
+        tool_offset: tuple[float, float] = (0.0, 0.0),
         limits: Limits | None = None,
         angular: bool = True,
-    ):
+    ) -> None:
         super().__init__(dt, limits)
         if angular and deviation is None:
             raise InputError("deviation", "DMP-AL needs a deviation model (f_grind,v)")
@@ -154,9 +160,13 @@ class DeflectionCompensator(Policy):
         return self._read_state()
 
     def _reset(self) -> None:
-        self._step, self._read_state = self._compile()
+        # a fresh closure is fresh state (z0 = v = 0); the guard calls it directly
+        self._compiled, self._read_state = self._compile()
+        self._step_law = self._compiled
 
-    def _compile(self):
+    def _compile(
+        self,
+    ) -> tuple[Callable[[float, float, float], Correction], Callable[[], tuple[float, float]]]:
         """Build the per-cycle law as a closure over local constants and state cells."""
         table_z, table_v = self.deflection, self.deviation
         f_z = table_z.evaluate
@@ -175,7 +185,7 @@ class DeflectionCompensator(Policy):
         ft_hi = table_z.valid_ft_hi if table_z.two_inputs else _INF
         std_threshold, std_z = table_z.std_threshold, table_z.std
         has_std = std_threshold != _INF
-        exp, flags_by_bits, new, tip = math.exp, _FLAGS, _new_correction, tip_compensation
+        exp, flags_by_bits, new, tip = math.exp, FLAG_BY_BITS, _new_correction, tip_compensation
         z0 = v = 0.0  # deflection (mm) and deviation (deg) states, g = 0
         dv_prev = 0.0  # the tilt sent last (deg), for its rate bound
 
@@ -202,7 +212,7 @@ class DeflectionCompensator(Policy):
                 z0 = target + (z0 - target) * (decay_z if nominal else exp(-rate_z * elapsed))
                 if not angular:
                     return new((-z0, 0.0, 0.0, flags_by_bits[flags]))
-                target = f_v(fn, ft) * inv_alpha_v
+                target = f_v(fn, ft) * inv_alpha_v  # type: ignore[misc]  # angular: f_v set
                 v = target + (v - target) * (decay_v if nominal else exp(-rate_v * elapsed))
             dz = -z0
             dv, bits_v = bound(-v, dv_prev, max_dv, step_v)
@@ -219,12 +229,13 @@ class DeflectionCompensator(Policy):
         return step, read_state
 
     def _step(self, elapsed: float, fn: float, ft: float) -> Correction:
-        # Shadowed per instance by the closure that _reset() compiles; kept so the class
-        # satisfies the Policy interface and reads as one.
-        return self._step(elapsed, fn, ft)
+        """The law: the closure :meth:`_compile` built in ``__init__`` / :meth:`reset`.
+        :meth:`step` calls that closure directly (``self._step_law``); this method is the same
+        law for callers of the :class:`Policy` interface and never calls itself."""
+        return self._compiled(elapsed, fn, ft)
 
 
-def _tool_offset(value, field: str) -> float:
+def _tool_offset(value: Any, field: str) -> float:
     """A tool-tip offset coordinate (mm), finite and within ±:data:`MAX_TOOL_OFFSET`."""
     out = finite_float(value, field)
     if abs(out) > MAX_TOOL_OFFSET:

@@ -270,7 +270,7 @@ class IteratePolicy(Policy):
         self.feedforward = feedforward
         self._u_at = feedforward.evaluator()
         self._u = 0.0
-        self._inner_step = inner._step
+        self._inner_step = inner._step_law
 
     def step_at(self, m, y: float) -> Correction:
         """:meth:`step` with the feedforward at path coordinate ``y`` (mm, finite)."""
@@ -286,5 +286,5 @@ class IteratePolicy(Policy):
 
     def _reset(self) -> None:
         self.inner.reset()
-        self._inner_step = self.inner._step  # a compensator recompiles its law on reset
+        self._inner_step = self.inner._step_law  # a compensator recompiles its law on reset
         self._u = 0.0

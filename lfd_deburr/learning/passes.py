@@ -97,7 +97,7 @@ def write_pass_dataset(
     Returns
     -------
     Path
-        ``folder``; read it with :func:`lfd_deburr.training.datasets.read_dataset`.
+        ``folder``; read it with :func:`lfd_deburr.datasets.read_dataset`.
     """
     forces = forces_in_force(log, answered)
     folder = Path(folder)

@@ -4,7 +4,7 @@ datasets and of the service's session logs (docs/design.md §10).
 Columns ``counter`` (the controller's IPOC / seqno, or the session's ``seq``), ``t`` (s),
 ``y`` (mm, the path coordinate; only when the client sends it), ``fn``, ``ft`` (N), ``dz``,
 ``dv``, ``dx`` (mm, deg, mm: the answer to that row's measurement), ``flags`` (bits) and
-``answer_us`` (µs). Read back with :func:`lfd_deburr.training.datasets.read_dataset` (kind
+``answer_us`` (µs). Read back with :func:`lfd_deburr.datasets.read_dataset` (kind
 ``pass-log``).
 
 :class:`SessionLog` keeps a session's rows in one preallocated array: a cycle writes one row
@@ -173,10 +173,10 @@ class SessionLog:
 def read_pass_log(path) -> dict[str, np.ndarray]:
     """Read a pass-log CSV (the bridge's or a session's): column → (n,) float64 array.
 
-    The reader of every table (:func:`lfd_deburr.training.datasets.read_table`): the
+    The reader of every table (:func:`lfd_deburr.datasets.read_table`): the
     required columns (``counter``, ``t``, ``fn``, ``ft``, ``dz``, ``dv``, ``dx``,
     ``flags``) must be there, every value finite; ``y`` and ``answer_us`` when written.
     """
-    from lfd_deburr.training.datasets import PASS_LOG_REQUIRED, read_table
+    from lfd_deburr.datasets import PASS_LOG_REQUIRED, read_table
 
     return read_table(path, PASS_LOG_REQUIRED, increasing=None, min_rows=1)

@@ -19,12 +19,13 @@ from lfd_deburr.learning.ilc import (
     update_feedforward,
 )
 from lfd_deburr.learning.passes import error_profile, pass_weights, write_pass_dataset
+from lfd_deburr.metrology import write_scan
 from lfd_deburr.sim.config import SimConfig
 from lfd_deburr.sim.dataset import write_deflection_dataset
 from lfd_deburr.sim.oracle import IdealCompensator
 from lfd_deburr.sim.profiles import Profile, make_profile
 from lfd_deburr.sim.runner import run_pass
-from lfd_deburr.sim.scanner import plane_form_error, write_csv
+from lfd_deburr.sim.scanner import plane_form_error
 
 __all__ = ["FULL_CALIBRATION", "SHORT_CALIBRATION", "calibrate", "run_series"]
 
@@ -43,7 +44,7 @@ SHORT_CALIBRATION = {
 
 def calibrate(cell: SimConfig, runs: dict, folder: Path, length: float) -> list:
     """Machine ``runs`` uncompensated on the fresh tool; their deflection datasets (read)."""
-    from lfd_deburr.training.datasets import read_dataset
+    from lfd_deburr.datasets import read_dataset
 
     out = []
     for name, (kind, params, seed) in runs.items():
@@ -87,8 +88,8 @@ def run_series(
         Per pass: ``pass`` (1-based), :func:`plane_form_error`'s metrics (mm, deg),
         ``floor_rms`` (the ideal compensator's RMS on the same cell, seed and wear, mm).
     """
-    from lfd_deburr.training import CompensationModel
-    from lfd_deburr.training.datasets import read_dataset
+    from lfd_deburr.control import CompensationModel
+    from lfd_deburr.datasets import read_dataset
     from lfd_deburr.training.fitting import train
 
     model = CompensationModel.load(train(calibration, train_config))
@@ -114,7 +115,7 @@ def run_series(
             )
         elif mode == "refine" and k + 1 < passes:
             log = result.log
-            scan_file = write_csv(result.scan, Path(folder) / f"scan-{k + 1}.csv")
+            scan_file = write_scan(Path(folder) / f"scan-{k + 1}.csv", result.scan.points)
             columns = {c: getattr(log, c) for c in ("t", "y", "fn", "ft", "dz", "dv", "dx")}
             ds_folder = write_pass_dataset(
                 Path(folder) / f"pass-{k + 1}",

@@ -5,7 +5,7 @@
 
 Stages (each reported to ``progress(stage, fraction)``):
 
-1. ``read``: each dataset read and validated (:func:`~lfd_deburr.training.datasets.read_dataset`).
+1. ``read``: each dataset read and validated (:func:`~lfd_deburr.datasets.read_dataset`).
 2. ``align``: (Fn, Ft) ↔ (δ, θ) pairs per dataset (:mod:`~lfd_deburr.training.alignment`).
 3. ``fit deflection`` / ``fit deviation``: f_grind,z and f_grind,v by
    :func:`~lfd_deburr.force_models.select_force_model`, grouped cross-validation with one
@@ -44,7 +44,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from lfd_deburr import __version__
-from lfd_deburr.errors import InputError
+from lfd_deburr.errors import InputError, input_error_from
 from lfd_deburr.training.alignment import (
     TRIM_RULE,
     RunPairs,
@@ -130,10 +130,10 @@ class TrainConfig(BaseModel):
         le=20,
         description="cross-validation folds (at most the number of datasets when grouped)",
     )
-    # Each τ costs one replay of every log through the compensator (~3–10 µs per sample on
-    # this machine, idle to loaded), the largest stage of a training job; 12 values over
-    # 2.7 decades (a factor 1.76 between neighbours) keep 3 × 10,000 samples to a few
-    # seconds. Below 2.5 control periods (4 ms) τ only follows the force noise.
+    # Each τ costs one replay of every log through the compensator (per-sample cost in
+    # benchmarks/README.md), the largest stage of a training job; 12 values over 2.7
+    # decades (a factor 1.76 between neighbours) keep it short. Below 2.5 control periods
+    # (4 ms) τ only follows the force noise.
     tau_min: float = Field(0.01, gt=0, description="smallest τ of the replay grid (s)")
     tau_max: float = Field(5.0, gt=0, description="largest τ of the replay grid (s)")
     tau_count: int = Field(12, ge=2, le=400, description="τ values, log-spaced")
@@ -169,9 +169,7 @@ def _config(config) -> TrainConfig:
         try:
             return TrainConfig.model_validate(config)
         except ValidationError as exc:
-            err = exc.errors()[0]
-            field = ".".join(str(p) for p in err["loc"]) or "config"
-            raise InputError(f"config.{field}", err["msg"]) from None
+            raise input_error_from(exc, "config") from None
     raise InputError("config", f"must be a TrainConfig or a dict, got {type(config).__name__}")
 
 
@@ -322,7 +320,7 @@ def fit_models(
 
 
 def _candidate(fit: FitResult, tau_z: float, tau_v: float, config: TrainConfig) -> dict:
-    from lfd_deburr.training.artifact import build_artifact
+    from lfd_deburr.control.artifact import build_artifact
 
     return build_artifact(
         fit.z.model,
@@ -507,7 +505,7 @@ def replay_rmse(
         Pooled RMSE of z0 − δ (mm) and v − θ (deg).
     """
     from lfd_deburr.control import Limits, Measurement
-    from lfd_deburr.training.artifact import CompensationModel
+    from lfd_deburr.control.artifact import CompensationModel
 
     model = CompensationModel.load(artifact)
     if angular is None:
@@ -535,7 +533,7 @@ def replay_rmse(
 
 
 def _read(item, i: int):
-    from lfd_deburr.training.datasets import Dataset, read_dataset
+    from lfd_deburr.datasets import Dataset, read_dataset
 
     if isinstance(item, Dataset):
         return item
@@ -672,14 +670,59 @@ def _train_loaded(
     weights: Sequence[int] | None = None,
     lineage: dict | None = None,
 ) -> dict[str, Any]:
-    from lfd_deburr.training.artifact import build_artifact, calibration_ref
-
-    n_ds = len(loaded)
+    """The stages after reading: align, fit f_grind, check the loop gain, choose τ by
+    replay, build the artifact; ``timings`` gets each stage's wall time (s)."""
+    from lfd_deburr.control.artifact import build_artifact, calibration_ref
 
     t1 = time.perf_counter()
+    runs, pairs = _align_all(loaded, cfg, report, dataset_ids, weights)
+    timings["align"] = time.perf_counter() - t1
+
+    def fit_progress(stage, frac):
+        base = 0.2 if stage == "fit deflection" else 0.5
+        report(stage, base + 0.3 * frac)
+
+    t2 = time.perf_counter()
+    fit = fit_models(pairs, cfg, fit_progress, timings)
+    timings["fit"] = time.perf_counter() - t2
+    gain, warnings = _check_loop_gain(fit, runs, loaded, cfg)
+    if warnings:  # a short stage (the service keeps 64 characters); the text is in metrics
+        report(
+            "warning: loop gain unknown"
+            if gain["value"] is None
+            else f"warning: loop gain {gain['value']:.2f} > {LOOP_GAIN_WARN}",
+            0.8,
+        )
+    t3 = time.perf_counter()
+    replay = _tau_replay(fit, runs, cfg, report)
+    timings["tau"] = time.perf_counter() - t3
+    refs = [
+        {"id": run.dataset_id, "sha256": ds.sha256, "name": ds.name}
+        for run, ds in zip(runs, loaded)
+    ]
+    artifact = build_artifact(
+        fit.z.model,
+        replay["tau_z"],
+        fit.v.model if fit.v else None,
+        replay.get("tau_v"),
+        alpha_z=cfg.alpha_z,
+        alpha_v=cfg.alpha_v,
+        datasets=refs,
+        training=_training_record(cfg, pairs, runs, calibration_ref(calibration), weights, lineage),
+        metrics=_metrics(fit, pairs, cfg, replay, gain, warnings),
+        beyond_range=cfg.beyond_range,
+    )
+    timings["total"] = time.perf_counter() - t0
+    report("done", 1.0)
+    return artifact
+
+
+def _align_all(loaded, cfg: TrainConfig, report, dataset_ids, weights=None):
+    """Each dataset's force/scan pairs (progress 0.1–0.2); ``(runs, pooled pairs)``.
+    InputError names the dataset, or ``datasets`` when too few pairs are left."""
     runs = []
     for i, ds in enumerate(loaded):
-        report("align", 0.1 + 0.1 * i / n_ds)
+        report("align", 0.1 + 0.1 * i / len(loaded))
         label = dataset_ids[i] if dataset_ids is not None else ds.id
         try:
             runs.append(
@@ -701,26 +744,12 @@ def _train_loaded(
             f"only {pairs.fn.size} training pairs after alignment; "
             f"need at least {2 * cfg.cv_folds} (longer runs or a finer bin_width)",
         )
-    timings["align"] = time.perf_counter() - t1
+    return runs, pairs
 
-    def fit_progress(stage, frac):
-        base = 0.2 if stage == "fit deflection" else 0.5
-        report(stage, base + 0.3 * frac)
 
-    t2 = time.perf_counter()
-    fit = fit_models(pairs, cfg, fit_progress, timings)
-    timings["fit"] = time.perf_counter() - t2
-
-    gain, warnings = _check_loop_gain(fit, runs, loaded, cfg)
-    if warnings:  # a short stage (the service keeps 64 characters); the text is in metrics
-        report(
-            "warning: loop gain unknown"
-            if gain["value"] is None
-            else f"warning: loop gain {gain['value']:.2f} > {LOOP_GAIN_WARN}",
-            0.8,
-        )
-
-    t3 = time.perf_counter()
+def _tau_replay(fit, runs, cfg: TrainConfig, report) -> dict[str, Any]:
+    """τ_z (and τ_v) of least replay RMSE over :func:`tau_grid` (progress 0.8–0.99): the
+    metrics' ``tau_replay`` block (thesis 6.2.1)."""
     taus = tau_grid(cfg)
     rmse_z, rmse_v = [], []
     for j, tau in enumerate(taus):
@@ -729,37 +758,45 @@ def _train_loaded(
         rmse_z.append(rz)
         rmse_v.append(rv)
     jz = int(np.argmin(rmse_z))
-    tau_z = float(taus[jz])
-    tau_v = float(taus[int(np.argmin(rmse_v))]) if cfg.angular else None
-    timings["tau"] = time.perf_counter() - t3
+    replay: dict[str, Any] = {
+        "method": "replay of the recorded Fn(t) through the compensator, RMSE of the "
+        "state against the measured δ(y(t)), θ(y(t)) (thesis 6.2.1)",
+        "tau_s": [float(t) for t in taus],
+        "rmse_z_mm": rmse_z,
+        "tau_z": float(taus[jz]),
+        "rmse_z_at_tau_mm": rmse_z[jz],
+        "at_grid_edge_z": jz in (0, len(taus) - 1),
+    }
+    if cfg.angular:
+        jv = int(np.argmin(rmse_v))
+        replay["rmse_v_deg"] = rmse_v
+        replay["tau_v"] = float(taus[jv])
+        replay["rmse_v_at_tau_deg"] = rmse_v[jv]
+        replay["at_grid_edge_v"] = jv in (0, len(taus) - 1)
+    return replay
 
+
+def _metrics(fit, pairs, cfg: TrainConfig, replay, gain, warnings) -> dict[str, Any]:
+    """The artifact's ``metrics``: cross-validation, selection metrics per model, the τ
+    replay, the loop gain and the warnings."""
     X = pairs.X(cfg.inputs)
     metrics: dict[str, Any] = {
         "cv": fit.cv_info,
         "deflection": _selection_metrics(fit.z, pairs.delta, X, "mm"),
-        "tau_replay": {
-            "method": "replay of the recorded Fn(t) through the compensator, RMSE of the "
-            "state against the measured δ(y(t)), θ(y(t)) (thesis 6.2.1)",
-            "tau_s": [float(t) for t in taus],
-            "rmse_z_mm": rmse_z,
-            "tau_z": tau_z,
-            "rmse_z_at_tau_mm": rmse_z[jz],
-            "at_grid_edge_z": jz in (0, len(taus) - 1),
-        },
+        "tau_replay": replay,
         "loop_gain": gain,
         "warnings": warnings,
     }
     if cfg.angular:
-        jv = int(np.argmin(rmse_v))
         metrics["deviation"] = _selection_metrics(fit.v, pairs.theta, X, "deg")
-        metrics["tau_replay"].update(
-            {
-                "rmse_v_deg": rmse_v,
-                "tau_v": tau_v,
-                "rmse_v_at_tau_deg": rmse_v[jv],
-                "at_grid_edge_v": jv in (0, len(taus) - 1),
-            }
-        )
+    return metrics
+
+
+def _training_record(
+    cfg: TrainConfig, pairs, runs, calibration_ref, weights=None, lineage=None
+) -> dict[str, Any]:
+    """The artifact's ``training``: config, input and value ranges, alignment, the pairs
+    kept, library version and the calibration it was trained under."""
     training = {
         "config": cfg.model_dump(mode="json"),
         "inputs": ["fn"] if cfg.inputs == "fn" else ["fn", "ft"],
@@ -776,28 +813,10 @@ def _train_loaded(
         },
         "pairs": _stored_pairs(pairs),
         "library_version": __version__,
-        "calibration": calibration_ref(calibration),
+        "calibration": calibration_ref,
     }
     if weights is not None:
         training["weights"] = [int(w) for w in weights]
     if lineage is not None:
         training["refined_from"] = dict(lineage)
-    refs = [
-        {"id": run.dataset_id, "sha256": ds.sha256, "name": ds.name}
-        for run, ds in zip(runs, loaded)
-    ]
-    artifact = build_artifact(
-        fit.z.model,
-        tau_z,
-        fit.v.model if fit.v else None,
-        tau_v,
-        alpha_z=cfg.alpha_z,
-        alpha_v=cfg.alpha_v,
-        datasets=refs,
-        training=training,
-        metrics=metrics,
-        beyond_range=cfg.beyond_range,
-    )
-    timings["total"] = time.perf_counter() - t0
-    report("done", 1.0)
-    return artifact
+    return training

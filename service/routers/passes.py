@@ -145,9 +145,10 @@ def _read_log(data: bytes, folder: Path) -> dict:
 
 
 def _attach_scan(state, session_id: str, who: Principal, upload) -> dict:
+    from lfd_deburr.datasets import read_dataset
+    from lfd_deburr.datasets.manifest import SCAN_SUFFIXES
     from lfd_deburr.learning import error_profile, update_feedforward
     from lfd_deburr.learning.passes import write_pass_dataset
-    from lfd_deburr.training.datasets import SCAN_SUFFIXES, read_dataset
     from service.routers.datasets import dataset_out, store_folder
     from service.routers.sessions import _feedforward
 

@@ -185,8 +185,8 @@ def _refine_plan(parent_path: Path, datasets: list[Path], passes: list[Path], fo
     calibration runs; ``passes`` follow, oldest first."""
     import hashlib
 
+    from lfd_deburr.datasets import read_dataset
     from lfd_deburr.learning import pass_weights
-    from lfd_deburr.training.datasets import read_dataset
 
     if not passes:
         raise InputError("--pass", "a refine needs at least one pass-derived dataset")
@@ -311,7 +311,7 @@ def plot_artifact(artifact: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from lfd_deburr.training.artifact import CompensationModel
+    from lfd_deburr.control.artifact import CompensationModel
 
     model = CompensationModel.load(artifact)
     pairs = artifact.get("training", {}).get("pairs") or {}
@@ -388,7 +388,7 @@ def inspect(
     from rich.console import Console
     from rich.table import Table
 
-    from lfd_deburr.training.artifact import read_artifact
+    from lfd_deburr.control.artifact import read_artifact
 
     err = Console(stderr=True)
     console = Console()
