@@ -585,6 +585,8 @@ def train(
     dataset_ids: Sequence[str] | None = None,
     timings: dict | None = None,
     calibration: dict | None = None,
+    weights: Sequence[int] | None = None,
+    lineage: dict | None = None,
 ) -> dict[str, Any]:
     """Train a compensation model artifact from deflection datasets.
 
@@ -606,6 +608,12 @@ def train(
         The cell calibration profile the data came from, recorded in the artifact's
         provenance: ``{"hash": profile.content_hash(), "cell_name": ...}`` (the library
         does not read profiles; ``calibration`` and the service do).
+    weights : sequence of int, optional
+        Repeats of each dataset's pairs in the fit (>= 1; newest passes highest in a
+        refine, :func:`lfd_deburr.learning.pass_weights`); all 1 by default.
+    lineage : dict, optional
+        A refine's provenance (``parent`` model, ``passes``: the pass-derived datasets,
+        ``forgetting``), recorded as ``training.refined_from``.
 
     Returns
     -------
@@ -643,7 +651,9 @@ def train(
             if loaded[-1] is not item:
                 opened.append(loaded[-1])
         timings["read"] = time.perf_counter() - t0
-        return _train_loaded(loaded, cfg, report, dataset_ids, timings, t0, calibration)
+        return _train_loaded(
+            loaded, cfg, report, dataset_ids, timings, t0, calibration, weights, lineage
+        )
     finally:
         for ds in opened:  # temporary extractions of zips this call read
             ds.close()
@@ -657,13 +667,15 @@ def _train_loaded(
     timings: dict,
     t0: float,
     calibration: dict | None = None,
+    weights: Sequence[int] | None = None,
+    lineage: dict | None = None,
 ) -> dict[str, Any]:
     """The stages after reading: align, fit f_grind, check the loop gain, choose τ by
     replay, build the artifact; ``timings`` gets each stage's wall time (s)."""
     from lfd_deburr.control.artifact import build_artifact, calibration_ref
 
     t1 = time.perf_counter()
-    runs, pairs = _align_all(loaded, cfg, report, dataset_ids)
+    runs, pairs = _align_all(loaded, cfg, report, dataset_ids, weights)
     timings["align"] = time.perf_counter() - t1
 
     def fit_progress(stage, frac):
@@ -696,7 +708,7 @@ def _train_loaded(
         alpha_z=cfg.alpha_z,
         alpha_v=cfg.alpha_v,
         datasets=refs,
-        training=_training_record(cfg, pairs, runs, calibration_ref(calibration)),
+        training=_training_record(cfg, pairs, runs, calibration_ref(calibration), weights, lineage),
         metrics=_metrics(fit, pairs, cfg, replay, gain, warnings),
         beyond_range=cfg.beyond_range,
     )
@@ -705,7 +717,7 @@ def _train_loaded(
     return artifact
 
 
-def _align_all(loaded, cfg: TrainConfig, report, dataset_ids):
+def _align_all(loaded, cfg: TrainConfig, report, dataset_ids, weights=None):
     """Each dataset's force/scan pairs (progress 0.1–0.2); ``(runs, pooled pairs)``.
     InputError names the dataset, or ``datasets`` when too few pairs are left."""
     runs = []
@@ -725,7 +737,7 @@ def _align_all(loaded, cfg: TrainConfig, report, dataset_ids):
             )
         except InputError as exc:
             raise InputError(f"{ds.name}:{exc.field}", exc.message) from None
-    pairs = pool_pairs(runs)
+    pairs = pool_pairs(runs, None if weights is None else [int(w) for w in weights])
     if pairs.fn.size < 2 * cfg.cv_folds:
         raise InputError(
             "datasets",
@@ -780,10 +792,12 @@ def _metrics(fit, pairs, cfg: TrainConfig, replay, gain, warnings) -> dict[str, 
     return metrics
 
 
-def _training_record(cfg: TrainConfig, pairs, runs, calibration_ref) -> dict[str, Any]:
+def _training_record(
+    cfg: TrainConfig, pairs, runs, calibration_ref, weights=None, lineage=None
+) -> dict[str, Any]:
     """The artifact's ``training``: config, input and value ranges, alignment, the pairs
     kept, library version and the calibration it was trained under."""
-    return {
+    training = {
         "config": cfg.model_dump(mode="json"),
         "inputs": ["fn"] if cfg.inputs == "fn" else ["fn", "ft"],
         "ft_range": [float(pairs.ft.min()), float(pairs.ft.max())],
@@ -801,3 +815,8 @@ def _training_record(cfg: TrainConfig, pairs, runs, calibration_ref) -> dict[str
         "library_version": __version__,
         "calibration": calibration_ref,
     }
+    if weights is not None:
+        training["weights"] = [int(w) for w in weights]
+    if lineage is not None:
+        training["refined_from"] = dict(lineage)
+    return training
