@@ -172,6 +172,10 @@ class SessionRow(Base):
     closed: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
     #: the instance (``Settings.instance_id``) the session lives on
     instance_id: Mapped[str | None] = mapped_column(String(120), nullable=True)
+    #: blob of the per-cycle log (pass-log CSV), stored when the session closes
+    log_sha256: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    #: the ``deflection`` dataset derived from the log and the post-pass scan
+    derived_dataset_id: Mapped[str | None] = mapped_column(String(40), nullable=True)
 
 
 class ReportScanRow(Base):
@@ -214,7 +218,3 @@ class InstanceRow(Base):
     url: Mapped[str | None] = mapped_column(String(300), nullable=True)
     started: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
     heartbeat: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
-    #: blob of the per-cycle log (pass-log CSV), stored when the session closes
-    log_sha256: Mapped[str | None] = mapped_column(String(64), nullable=True)
-    #: the ``deflection`` dataset derived from the log and the post-pass scan
-    derived_dataset_id: Mapped[str | None] = mapped_column(String(40), nullable=True)
