@@ -160,6 +160,109 @@ def test_egm_robot_round_trip_and_abb_field_numbers():
     assert bytes([0x4A]) in data  # measuredForce is field 9
 
 
+# Every field the bridge declares: (message, field) -> (number, type, label), as in ABB's
+# egm.proto "sensor interface V1.1" (ros-industrial/abb_libegm, proto/egm.proto).
+_D, _U32, _U64, _BOOL, _ENUM, _MSG = "double", "uint32", "uint64", "bool", "enum", "message"
+ABB_FIELDS = {
+    "EgmHeader": {"seqno": (1, _U32, "opt"), "tm": (2, _U32, "opt"), "mtype": (3, _ENUM, "opt")},
+    "EgmCartesian": {"x": (1, _D, "req"), "y": (2, _D, "req"), "z": (3, _D, "req")},
+    "EgmQuaternion": {
+        "u0": (1, _D, "req"),
+        "u1": (2, _D, "req"),
+        "u2": (3, _D, "req"),
+        "u3": (4, _D, "req"),
+    },
+    "EgmEuler": {"x": (1, _D, "req"), "y": (2, _D, "req"), "z": (3, _D, "req")},
+    "EgmClock": {"sec": (1, _U64, "req"), "usec": (2, _U64, "req")},
+    "EgmPose": {"pos": (1, _MSG, "opt"), "orient": (2, _MSG, "opt"), "euler": (3, _MSG, "opt")},
+    "EgmJoints": {"joints": (1, _D, "rep")},
+    "EgmPlanned": {
+        "joints": (1, _MSG, "opt"),
+        "cartesian": (2, _MSG, "opt"),
+        "externalJoints": (3, _MSG, "opt"),
+        "time": (4, _MSG, "opt"),
+    },
+    "EgmPathCorr": {"pos": (1, _MSG, "req"), "age": (2, _U32, "req")},
+    "EgmFeedBack": {
+        "joints": (1, _MSG, "opt"),
+        "cartesian": (2, _MSG, "opt"),
+        "externalJoints": (3, _MSG, "opt"),
+        "time": (4, _MSG, "opt"),
+    },
+    "EgmMotorState": {"state": (1, _ENUM, "req")},
+    "EgmMCIState": {"state": (1, _ENUM, "req")},
+    "EgmMeasuredForce": {"force": (1, _D, "rep")},
+    "EgmRobot": {
+        "header": (1, _MSG, "opt"),
+        "feedBack": (2, _MSG, "opt"),
+        "planned": (3, _MSG, "opt"),
+        "motorState": (4, _MSG, "opt"),
+        "mciState": (5, _MSG, "opt"),
+        "mciConvergenceMet": (6, _BOOL, "opt"),
+        "measuredForce": (9, _MSG, "opt"),
+    },
+    "EgmSensor": {"header": (1, _MSG, "opt"), "planned": (2, _MSG, "opt")},
+    "EgmSensorPathCorr": {"header": (1, _MSG, "opt"), "pathCorr": (2, _MSG, "opt")},
+}
+ABB_ENUMS = {
+    "MessageType": {
+        "MSGTYPE_UNDEFINED": 0,
+        "MSGTYPE_COMMAND": 1,
+        "MSGTYPE_DATA": 2,
+        "MSGTYPE_CORRECTION": 3,
+        "MSGTYPE_PATH_CORRECTION": 4,
+    },
+    "MotorStateType": {"MOTORS_UNDEFINED": 0, "MOTORS_ON": 1, "MOTORS_OFF": 2},
+    "MCIStateType": {"MCI_UNDEFINED": 0, "MCI_ERROR": 1, "MCI_STOPPED": 2, "MCI_RUNNING": 3},
+}
+
+
+def test_egm_field_numbers_and_types_are_abbs():
+    from google.protobuf.descriptor import FieldDescriptor as F
+
+    types = {
+        F.TYPE_DOUBLE: _D,
+        F.TYPE_UINT32: _U32,
+        F.TYPE_UINT64: _U64,
+        F.TYPE_BOOL: _BOOL,
+        F.TYPE_ENUM: _ENUM,
+        F.TYPE_MESSAGE: _MSG,
+    }
+    file = egm.pb.DESCRIPTOR
+    assert file.package == "abb.egm"  # the full names ABB's tools expect
+    assert set(file.message_types_by_name) == set(ABB_FIELDS)
+    enums = {}
+    for name, fields in ABB_FIELDS.items():
+        message = file.message_types_by_name[name]
+        declared = {}
+        for f in message.fields:
+            label = "rep" if f.is_repeated else ("req" if f.is_required else "opt")
+            declared[f.name] = (f.number, types[f.type], label)
+        assert declared == fields, name
+        for enum in message.enum_types:
+            enums[enum.name] = {v.name: v.number for v in enum.values}
+    assert enums == ABB_ENUMS
+    # the nested message types too (a pose where ABB has a pose, ...)
+    robot = file.message_types_by_name["EgmRobot"]
+    assert robot.fields_by_name["measuredForce"].message_type.name == "EgmMeasuredForce"
+    assert (
+        file.message_types_by_name["EgmPathCorr"].fields_by_name["pos"].message_type.name
+        == "EgmCartesian"
+    )
+
+
+def test_egm_measured_force_is_field_1_of_its_message():
+    # ABB: EgmMeasuredForce { repeated double force = 1; } — packed or not, a controller's
+    # bytes parse into the six values
+    raw = b"".join(struct.pack("<Bd", 0x09, v) for v in (1.0, 2.0, 3.0, 4.0, 5.0, 6.0))
+    header = bytes([0x0A, 6, 0x08, 7, 0x10, 28, 0x18, 2])
+    data = header + bytes([0x4A, len(raw)]) + raw  # EgmRobot.measuredForce (9), unpacked
+    assert list(egm.parse_robot(data).measuredForce.force) == [1, 2, 3, 4, 5, 6]
+    packed = struct.pack("<6d", 1, 2, 3, 4, 5, 6)
+    data = header + bytes([0x4A, len(packed) + 2, 0x0A, len(packed)]) + packed
+    assert list(egm.parse_robot(data).measuredForce.force) == [1, 2, 3, 4, 5, 6]
+
+
 def test_egm_sensor_wire_layout():
     data = egm.encode_sensor(7, 28, (0.5, 0.0, -0.25), (0.0, -0.3, 0.0))
     msg = egm.parse_sensor(data)

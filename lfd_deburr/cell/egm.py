@@ -100,7 +100,6 @@ def encode_robot(seqno: int, tm: int, pos=(0.0, 0.0, 0.0), force=None) -> bytes:
     msg.motorState.state = pb.EgmMotorState.MOTORS_ON
     msg.mciState.state = pb.EgmMCIState.MCI_RUNNING
     if force is not None:
-        msg.measuredForce.fcActive = True
         msg.measuredForce.force.extend(float(f) for f in force)
     return msg.SerializeToString()
 
