@@ -43,6 +43,17 @@ def write_model(path: Path, calibration_hash: str | None) -> Path:
     return path
 
 
+def with_send_elements(xml: bytes, *elements: tuple[str, str]) -> bytes:
+    """An RSI configuration whose SEND list also has ``(TAG, TYPE)`` elements (a force wired
+    to the controller's analog inputs)."""
+    extra = "".join(
+        f'<ELEMENT TAG="{t}" TYPE="{ty}" INDX="{i}" />' for i, (t, ty) in enumerate(elements, 10)
+    )
+    head, sep, tail = xml.partition(b"</ELEMENTS>\n  </SEND>")
+    assert sep, "no SEND list"
+    return head + extra.encode() + sep + tail
+
+
 def write_cell(
     folder: Path,
     relative: bool = False,

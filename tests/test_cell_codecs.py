@@ -146,6 +146,84 @@ def test_config_doctype_and_missing_parts_are_refused():
         rsi.parse_rsi_config(_config(_korr("2")))
 
 
+# -- RSI force elements (--ft robot) ------------------------------------------------------
+
+
+def _send_config(*elements) -> rsi.RsiConfig:
+    from cell_support import with_send_elements
+
+    return rsi.parse_rsi_config(with_send_elements(rsi.SIM_RSI_CONFIG, *elements), "c.xml")
+
+
+def test_force_map_reads_the_controllers_elements():
+    fmap = rsi.RsiForceMap.from_mapping(
+        {
+            "fn": "AnIn.a1",
+            "ft": "ForceT",
+            "fn_counts_per_n": 409.6,
+            "fn_offset": 100.0,
+            "ft_counts_per_n": -50,
+        }
+    )
+    config = _send_config(("AnIn.a1", "DOUBLE"), ("ForceT", "LONG"))
+    fmap.check(config)
+    # the fake controller writes the elements, the bridge reads them back
+    data = rsi.format_rob(7, {"RIst": {"X": 0.0}, **fmap.elements(21.5, 3.0)})
+    assert b'<AnIn a1="8906.400000" />' in data and b"<ForceT>-150.000000</ForceT>" in data
+    assert fmap.read(rsi.parse_rob(data)) == pytest.approx((21.5, 3.0))
+    # a raw value: (counts − offset) / counts per N
+    packet = rsi.parse_rob(b'<Rob><AnIn a1="509.6" /><ForceT>-100</ForceT><IPOC>1</IPOC></Rob>')
+    assert fmap.read(packet) == pytest.approx((1.0, 2.0))
+    # only fn: ft reads 0
+    only = rsi.RsiForceMap("AnIn.a1")
+    assert only.read(packet) == (509.6, 0.0)
+
+
+@pytest.mark.parametrize(
+    "packet",
+    [
+        b"<Rob><IPOC>1</IPOC></Rob>",  # the element is missing
+        b'<Rob><AnIn a2="1" /><IPOC>1</IPOC></Rob>',  # the attribute is missing
+        b'<Rob><AnIn a1="x" /><IPOC>1</IPOC></Rob>',  # not a number
+        b'<Rob><AnIn a1="nan" /><IPOC>1</IPOC></Rob>',  # not finite
+    ],
+)
+def test_force_map_refuses_a_packet_without_a_usable_force(packet):
+    with pytest.raises(rsi.RsiError):
+        rsi.RsiForceMap("AnIn.a1").read(rsi.parse_rob(packet))
+
+
+def test_force_element_the_controller_does_not_send_is_refused_naming_it():
+    config = _send_config(("AnIn.a1", "DOUBLE"))
+    with pytest.raises(InputError, match="does not send") as err:
+        rsi.RsiForceMap("AnIn.a1", "AnIn.a2").check(config)
+    assert err.value.field == "c.xml:AnIn.a2"
+    with pytest.raises(InputError, match="not a number") as err:
+        rsi.RsiForceMap("Name").check(_send_config(("Name", "STRING")))
+    assert err.value.field == "c.xml:Name"
+    # RSI would write AnIn.1 as an attribute named "1": no XML packet can carry it
+    with pytest.raises(InputError, match="not an XML name") as err:
+        rsi.RsiForceMap("AnIn.1").check(_send_config(("AnIn.1", "DOUBLE")))
+    assert err.value.field == "c.xml:AnIn.1"
+
+
+@pytest.mark.parametrize(
+    ("table", "key"),
+    [
+        ({}, "fn"),
+        ({"fn": ""}, "fn"),
+        ({"fn": "A.b", "fn_counts_per_n": 0}, "fn_counts_per_n"),
+        ({"fn": "A.b", "ft_offset": "x"}, "ft_offset"),
+        ({"fn": "A.b", "fn_offset": float("inf")}, "fn_offset"),
+        ({"fn": "A.b", "scale": 1}, "scale"),
+    ],
+)
+def test_force_map_table_errors_name_the_key(table, key):
+    with pytest.raises(InputError) as err:
+        rsi.RsiForceMap.from_mapping(table, "cell.toml:rsi.force")
+    assert err.value.field == f"cell.toml:rsi.force.{key}"
+
+
 # -- EGM --------------------------------------------------------------------------------------
 
 
@@ -276,8 +354,32 @@ def test_egm_sensor_wire_layout():
     rest = data[len(header) :]
     assert rest[0] == 0x12 and rest[2] == 0x12 and rest[4] == 0x0A and rest[5] == 27
     assert rest[6] == 0x09 and struct.unpack("<d", rest[7:15])[0] == 0.5
-    corr = egm.pb.EgmSensorPathCorr.FromString(egm.encode_path_correction(1, 2, (0, 0, 1), 5))
-    assert corr.header.mtype == 4 and corr.pathCorr.age == 5 and corr.pathCorr.pos.z == 1
+
+
+def test_egm_path_correction_round_trip_and_wire_layout():
+    data = egm.encode_path_correction(7, 28, (0.5, -1.0, 0.25), 3.7)
+    msg = egm.parse_path_correction(data)
+    assert (msg.header.seqno, msg.header.tm, msg.header.mtype) == (7, 28, 4)
+    p = msg.pathCorr
+    assert (p.pos.x, p.pos.y, p.pos.z, p.age) == (0.5, -1.0, 0.25, 3)
+    # EgmSensorPathCorr: header 1, pathCorr 2 (0x12); EgmPathCorr: pos 1 (0x0a, 27 bytes:
+    # x 0x09, y 0x11, z 0x19), age 2 (varint: 0x10)
+    header = bytes([0x0A, 6, 0x08, 7, 0x10, 28, 0x18, 4])
+    assert data.startswith(header)
+    rest = data[len(header) :]
+    assert (rest[0], rest[2], rest[3], rest[4]) == (0x12, 0x0A, 27, 0x09)
+    assert struct.unpack("<d", rest[5:13])[0] == 0.5
+    assert rest[31:] == bytes([0x10, 3])
+    # the pose answer is not a path correction, nor the other way round
+    with pytest.raises(egm.EgmError):
+        egm.parse_path_correction(egm.encode_sensor(7, 28, (0, 0, 0), (0, 0, 0)))
+    with pytest.raises(egm.EgmError):
+        egm.parse_sensor(data)
+    # ages: none yet (infinite) is the oldest the field holds; negative and NaN clamp
+    age = egm.parse_path_correction
+    assert age(egm.encode_path_correction(1, 2, (0, 0, 0), math.inf)).pathCorr.age == 2**32 - 1
+    assert age(egm.encode_path_correction(1, 2, (0, 0, 0), -5)).pathCorr.age == 0
+    assert age(egm.encode_path_correction(1, 2, (math.nan, 0, 0), 1)).pathCorr.pos.x == 0.0
 
 
 @pytest.mark.parametrize(

@@ -294,3 +294,184 @@ def test_egm_with_the_force_in_the_controllers_message(tmp_path, cell_files):
     assert (run.missing, run.garbage) == (0, 0) and bridge.counters["stale"] == 0
     assert np.abs(run.result.log.dz - reference.log.dz).max() < 1e-6  # doubles on the wire
     assert np.abs(reference.log.dz).max() > 0.05
+
+
+def _pass_in_thread(config, policy, cell, part, seed):
+    bridge = Bridge(config, policy)
+    cell.bridge = bridge.address
+    thread = threading.Thread(target=bridge.run, daemon=True)
+    thread.start()
+    try:
+        run = cell.run(part, CONFIG, seed=seed, scan=False)
+        thread.join(10)
+    finally:
+        bridge.close()
+        cell.close()
+    return bridge, run
+
+
+def test_rsi_with_the_force_in_the_controllers_packet(tmp_path, cell_files):
+    # the sensor's analog outputs wired to the controller: fn in AnIn.a1, ft in AnIn.a2,
+    # 409.6 counts per N around an offset; no Net F/T stream at all
+    from cell_support import with_send_elements
+
+    from lfd_deburr.cell.rsi import RsiForceMap, parse_rsi_config
+
+    files = cell_files[False]
+    model = write_model(tmp_path / "model.json", None)
+    part = make_profile("ramped", length=1.5)
+    xml = with_send_elements(
+        files["rsi_config"].read_bytes(), ("AnIn.a1", "DOUBLE"), ("AnIn.a2", "DOUBLE")
+    )
+    fmap = RsiForceMap("AnIn.a1", "AnIn.a2", 409.6, 409.6, 2048.0, 2048.0)
+    cell = FakeCell(
+        "rsi",
+        (LOOPBACK, 0),
+        frame=_frame(files),
+        answer_timeout=0.5,
+        realtime=False,
+        ft_in_robot=True,
+        rsi_force=fmap,
+    )
+    config = BridgeConfig(
+        "rsi",
+        (LOOPBACK, 0),
+        None,
+        dt=DT,
+        frame=_frame(files),
+        rsi=parse_rsi_config(xml),
+        rsi_force=fmap,
+        log_dir=tmp_path / "log",
+        controller_timeout_s=0.3,
+    )
+    bridge, run = _pass_in_thread(config, _policy(model), cell, part, 6)
+    assert cell.ft_requests == 0  # nothing asked a Net F/T sensor to stream
+    reference = run_pass(part, _policy(model), CONFIG, seed=6)
+    assert (run.missing, run.garbage) == (0, 0)
+    assert bridge.counters["stale"] == bridge.counters["ft_malformed"] == 0
+    # the force went through the packet's 1e-6 count resolution: the same pass
+    assert np.abs(run.result.log.dz - reference.log.dz).max() < 1e-4
+    assert np.abs(run.result.log.dv - reference.log.dv).max() < 1e-4
+    assert np.abs(reference.log.dz).max() > 0.05
+    _, rows = read_log(tmp_path / "log")
+    assert np.abs(rows[:, 2] - run.result.log.fn).max() < 1e-3  # the logged fn is the sent one
+
+
+def test_rsi_force_element_missing_from_packets_holds_then_ramps(tmp_path, cell_files):
+    # a controller that stops sending the force element: the bridge answers every packet,
+    # counts the packets without a force, and its watchdog holds, then ramps to zero
+    from cell_support import with_send_elements
+
+    from lfd_deburr.cell.rsi import RsiForceMap, parse_rsi_config
+
+    files = cell_files[False]
+    model = write_model(tmp_path / "model.json", None)
+    fmap = RsiForceMap("AnIn.a1")
+    xml = with_send_elements(files["rsi_config"].read_bytes(), ("AnIn.a1", "DOUBLE"))
+    cell = FakeCell(
+        "rsi",
+        (LOOPBACK, 0),
+        frame=_frame(files),
+        answer_timeout=0.5,
+        ft_in_robot=True,
+        rsi_force=RsiForceMap("AnIn.a1"),
+    )  # paced at 4 ms: the force's age is wall-clock time
+    lost = {"from": 150}
+
+    def on_cycle(k, fake):  # from cycle 150 on, the packet carries another element
+        if k + 1 >= lost["from"]:
+            fake.rsi_force = RsiForceMap("AnIn.zz")
+
+    config = BridgeConfig(
+        "rsi",
+        (LOOPBACK, 0),
+        None,
+        dt=DT,
+        frame=_frame(files),
+        rsi=parse_rsi_config(xml),
+        rsi_force=fmap,
+        log_dir=tmp_path / "log",
+        controller_timeout_s=0.3,
+        ft_ramp_s=0.2,
+    )
+    bridge = Bridge(config, _policy(model))
+    cell.bridge = bridge.address
+    thread = threading.Thread(target=bridge.run, daemon=True)
+    thread.start()
+    try:
+        run = cell.run(
+            make_profile("ramped", length=0.5), CONFIG, seed=6, scan=False, on_cycle=on_cycle
+        )
+        thread.join(10)
+    finally:
+        bridge.close()
+        cell.close()
+    n = len(run.result.log)
+    assert (run.missing, run.garbage) == (0, 0)  # every packet answered, none with garbage
+    assert bridge.counters["ft_malformed"] == n - lost["from"]
+    _, rows = read_log(tmp_path / "log")
+    stale = (rows[:, 7].astype(int) & int(Flag.STALE)) != 0
+    # stale once the last force is older than ft_hold_s (3 cycles; a stalled host may
+    # stretch that a little), and from then on
+    assert not stale[: lost["from"]].any() and stale[lost["from"] + 10 :].all()
+    assert bridge.counters["ramped"] > 0
+    dz = np.abs(np.diff(run.result.log.dz[lost["from"] :]))
+    assert dz.max() <= MAX_STEP + 1e-9  # held, then ramped at the rate limit
+
+
+def test_rsi_config_without_the_force_element_is_refused_at_start_up(tmp_path, cell_files):
+    files = cell_files[False]
+    files["cell"].write_text(
+        files["cell"].read_text() + '[rsi.force]\nfn = "AnIn.a1"\nfn_counts_per_n = 409.6\n'
+    )
+    cmd = bridge_command("rsi", free_udp_port(), None, files, None, tmp_path / "log", "none")
+    _, err = start_bridge(cmd).communicate(timeout=60)
+    assert "AnIn.a1" in err and "does not send" in err
+    assert not (tmp_path / "log").exists()
+
+
+def test_egm_path_correction_answers_machine_the_part(tmp_path, cell_files):
+    # position only: DMP-L (no tilt) through EgmSensorPathCorr equals the in-process pass
+    files = cell_files[False]
+    model = write_model(tmp_path / "model.json", None)
+    part = make_profile("ramped", length=1.5)
+    cell = FakeCell(
+        "egm",
+        (LOOPBACK, 0),
+        frame=_frame(files),
+        answer_timeout=0.5,
+        realtime=False,
+        ft_in_robot=True,
+        egm_answer="path",
+    )
+    config = BridgeConfig(
+        "egm",
+        (LOOPBACK, 0),
+        None,
+        dt=DT,
+        frame=_frame(files),
+        egm_answer="path",
+        log_dir=tmp_path / "log",
+        controller_timeout_s=0.3,
+    )
+
+    def dmp_l():
+        return load_policy(str(model), "dmp-l", dt=DT, tool_offset=(40.0, 0.0))
+
+    bridge, run = _pass_in_thread(config, dmp_l(), cell, part, 6)
+    reference = run_pass(part, dmp_l(), CONFIG, seed=6)
+    assert (run.missing, run.garbage, run.echo_mismatch) == (0, 0, 0)
+    assert bridge.counters["tilt_dropped"] == 0
+    assert np.abs(run.result.log.dz - reference.log.dz).max() < 1e-6
+    assert np.abs(reference.log.dz).max() > 0.05
+    assert all(row[4:] == (0.0, 0.0, 0.0) for row in run.wire)  # no orientation on the wire
+
+
+def test_egm_path_correction_with_dmp_al_is_refused(tmp_path, cell_files):
+    files = cell_files[False]
+    files["cell"].write_text(files["cell"].read_text() + 'egm_answer = "path"\n')
+    model = write_model(tmp_path / "model.json", None)
+    cmd = bridge_command("egm", free_udp_port(), None, files, model, tmp_path / "log")
+    proc = start_bridge(cmd)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2 and "--policy" in err and "no orientation" in err

@@ -29,6 +29,7 @@ is on the controller's side: set it so that the controller stops well before the
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import os
@@ -43,7 +44,7 @@ from pathlib import Path
 
 from lfd_deburr.cell import netft
 from lfd_deburr.cell.frames import CorrectionFrame, WrenchToForces
-from lfd_deburr.cell.rsi import RsiConfig, RsiError, format_sen, parse_rob
+from lfd_deburr.cell.rsi import RsiConfig, RsiError, RsiForceMap, format_sen, parse_rob
 from lfd_deburr.control.base import Correction, Flag, Measurement, Policy
 from lfd_deburr.errors import InputError
 
@@ -54,7 +55,16 @@ __all__ = [
     "PASS_LOG_COLUMNS",
     "parse_address",
     "check_calibration",
+    "enter_realtime",
+    "EGM_ANSWERS",
 ]
+
+#: EGM answers: ``"pose"`` (``EgmSensor``, position guidance) or ``"path"``
+#: (``EgmSensorPathCorr``, path correction: position only).
+EGM_ANSWERS = ("pose", "path")
+#: SCHED_FIFO priority of a ``realtime`` bridge: above ordinary tasks, below the kernel's
+#: interrupt threads (50) so the network stack still runs first.
+RT_PRIORITY = 40
 
 #: Columns of the pass log's CSV (units: s, N, mm, deg, mm, bit set, µs).
 PASS_LOG_COLUMNS = ("counter", "t", "fn", "ft", "dz", "dv", "dx", "flags", "answer_us")
@@ -120,8 +130,8 @@ class BridgeConfig:
     robot : (host, port)
         Where the bridge listens for the controller.
     ft : (host, port) or None
-        The Net F/T sensor (None: ``--ft robot``, forces in the controller's message;
-        EGM's ``measuredForce``).
+        The Net F/T sensor (None: ``--ft robot``, forces in the controller's message:
+        EGM's ``measuredForce``, or for RSI the SEND elements ``rsi_force`` names).
     dt : float
         Nominal controller cycle (s).
     relative : bool
@@ -140,6 +150,15 @@ class BridgeConfig:
         The cell's RSI configuration (RSI only).
     rsi_values : dict
         Values of the other RECEIVE elements (``{"DiO": 0}``); zero/empty when absent.
+    rsi_force : RsiForceMap or None
+        RSI with ``ft=None``: which SEND elements carry fn and ft, and their scale.
+    egm_answer : {"pose", "path"}
+        EGM: answer with a pose (position guidance) or a path correction (position only:
+        the tilt dv is not sent, and cycles whose policy asked for one are counted as
+        ``tilt_dropped``).
+    realtime : bool
+        Serve the pass with :func:`enter_realtime` (SCHED_FIFO where permitted) and the
+        garbage collector held off the answer path.
     log_dir : Path
         Where the pass log goes (``pass.csv`` + ``manifest.json``).
     flush_every : int
@@ -163,6 +182,9 @@ class BridgeConfig:
     start_timeout_s: float = 60.0
     rsi: RsiConfig | None = None
     rsi_values: dict = field(default_factory=dict)
+    rsi_force: RsiForceMap | None = None
+    egm_answer: str = "pose"
+    realtime: bool = False
     log_dir: Path = Path("pass-log")
     flush_every: int = 25
     meta: dict = field(default_factory=dict)
@@ -174,8 +196,26 @@ class BridgeConfig:
             if self.rsi is None:
                 raise InputError("rsi-config", "RSI needs the cell's RSI configuration")
             self.rsi.check(self.relative, self.frame.needed_axes())
-            if self.ft is None:
-                raise InputError("ft", "RSI without an F/T sensor: give --ft netft://HOST")
+            if self.ft is None and self.rsi_force is None:
+                raise InputError(
+                    "ft",
+                    "RSI with --ft robot needs [rsi.force] in the cell file (the SEND "
+                    "elements that carry fn and ft); or give --ft netft://HOST",
+                )
+            if self.ft is not None and self.rsi_force is not None:
+                raise InputError(
+                    "rsi.force", "is for --ft robot; the force comes from --ft netft://…"
+                )
+            if self.rsi_force is not None:
+                self.rsi_force.check(self.rsi)
+        elif self.rsi_force is not None:
+            raise InputError("rsi.force", "RSI only: EGM carries the force in measuredForce")
+        if self.egm_answer not in EGM_ANSWERS:
+            raise InputError(
+                "egm_answer", f"must be one of {', '.join(EGM_ANSWERS)}, got {self.egm_answer!r}"
+            )
+        if self.egm_answer != "pose" and self.protocol != "egm":
+            raise InputError("egm_answer", "EGM only")
         for name in (
             "ft_hold_s",
             "ft_ramp_s",
@@ -189,6 +229,35 @@ class BridgeConfig:
                 raise InputError(name, f"must be > 0, got {value!r}")
         if self.ft_ramp_s < self.ft_hold_s:
             raise InputError("ft_ramp_s", "must be >= ft_hold_s")
+
+
+def enter_realtime(priority: int = RT_PRIORITY) -> tuple[Callable[[], None], str]:
+    """Move this process to SCHED_FIFO at ``priority`` where the OS permits it.
+
+    Returns ``(restore, note)``: ``restore()`` puts the old policy back; ``note`` says what
+    was done ("" on success) or why not (not Linux, not permitted), for the operator. A
+    real-time bridge must not spin: its loop blocks in ``recv`` between packets, so it
+    cannot starve the machine.
+    """
+    if not hasattr(os, "sched_setscheduler"):
+        return (lambda: None), "note: --realtime: this OS has no SCHED_FIFO; ordinary scheduling"
+    try:
+        old_policy = os.sched_getscheduler(0)
+        old_param = os.sched_getparam(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        return (lambda: None), (
+            f"note: --realtime: SCHED_FIFO not permitted ({getattr(exc, 'strerror', exc)}); "
+            "ordinary scheduling (give the user CAP_SYS_NICE or an rtprio limit)"
+        )
+
+    def restore() -> None:
+        try:
+            os.sched_setscheduler(0, old_policy, old_param)
+        except OSError:
+            pass
+
+    return restore, ""
 
 
 def _arrival(anc) -> float:
@@ -292,6 +361,7 @@ class Bridge:
             "ft_samples": 0,
             "ft_malformed": 0,
             "late_answers": 0,
+            "tilt_dropped": 0,
             "last_fn": 0.0,
             "flags": 0,
         }
@@ -315,7 +385,6 @@ class Bridge:
         self.robot_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.robot_sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.robot_sock.bind(config.robot)
-        self.robot_sock.setblocking(False)
         self.ft_sock = None
         self._ft_stamped = False
         self._packet_time = time.monotonic()
@@ -340,6 +409,8 @@ class Bridge:
         from lfd_deburr.cell import egm  # protobuf: imported once, not in the first cycle
 
         self._egm = egm
+        self._path = config.egm_answer == "path"
+        self.realtime_note = ""
         # warm the per-cycle path (first calls allocate), so cycle 0 answers in time
         self.config.frame.to_frame(0.0, 0.0, 0.0)
 
@@ -395,20 +466,47 @@ class Bridge:
     def run(self) -> dict:
         """Serve one pass; returns the summary written to the manifest."""
         cfg = self.config
+        restore = None
+        if cfg.realtime:
+            restore, self.realtime_note = enter_realtime()
+        gc_enabled = gc.isenabled()
+        # the collector off the answer path: everything alive now is frozen out of future
+        # collections, and the young generation is collected after an answer (below)
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        try:
+            return self._run()
+        finally:
+            gc.unfreeze()
+            if gc_enabled:
+                gc.enable()
+            if restore is not None:
+                restore()
+
+    def _run(self) -> dict:
+        cfg = self.config
         self.policy.reset()
         self._fn = self._ft = math.nan
         self._ft_time = -math.inf
-        sel = selectors.DefaultSelector()
-        sel.register(self.robot_sock, selectors.EVENT_READ, "robot")
-        if self.ft_sock is not None:
-            if not self._ft_stamped:
-                sel.register(self.ft_sock, selectors.EVENT_READ, "ft")
+        # With kernel time stamps (or no sensor socket) the controller socket is the only
+        # thing to wait on: one blocking recv per packet (a timeout, so the watchdogs run).
+        # Otherwise a selector wakes on either socket.
+        blocking = self.ft_sock is None or self._ft_stamped
+        sel = None
+        if not blocking:
+            self.robot_sock.setblocking(False)
+            sel = selectors.DefaultSelector()
+            sel.register(self.robot_sock, selectors.EVENT_READ, "robot")
+            sel.register(self.ft_sock, selectors.EVENT_READ, "ft")
+        stamped = self._ft_stamped
+        sock = self.robot_sock
         self._start_ft()
         started = time.monotonic()
-        last_packet = None
         last_ft_request = started
         last_status = started
-        controller = None
+        self._controller = None
+        self._last_packet = None
         self._counter0 = None
         self._tm0 = None
         self._last_counter = None
@@ -424,6 +522,7 @@ class Bridge:
         try:
             while True:
                 now = time.monotonic()
+                last_packet = self._last_packet
                 limit = cfg.start_timeout_s if last_packet is None else cfg.controller_timeout_s
                 since = now - (started if last_packet is None else last_packet)
                 if since >= limit:
@@ -439,39 +538,40 @@ class Bridge:
                 if self.status is not None and now - last_status > 0.25:
                     self.status(self.counters)
                     last_status = now
-                events = sel.select(min(0.05, limit - since))
+                wait = min(0.05, limit - since)
+                if blocking:
+                    sock.settimeout(wait)
+                    try:
+                        if stamped:
+                            data, anc, _, addr = sock.recvmsg(65536, _CMSG_SPACE)
+                        else:
+                            data, addr = sock.recvfrom(65536)
+                            anc = None
+                    except TimeoutError:
+                        self._drain_ft()  # no controller packet: keep the sensor's queue short
+                        continue
+                    except (InterruptedError, OSError):
+                        continue
+                    self._on_packet(data, anc, addr, time.perf_counter_ns())
+                    continue
+                events = sel.select(wait)
                 if not events:
-                    self._drain_ft()  # no controller packet: keep the sensor's queue short
+                    self._drain_ft()
                 for key, _ in events:
                     if key.data == "ft":
                         self._drain_ft()
                         continue
                     while True:
                         try:
-                            if self._ft_stamped:
-                                data, anc, _, addr = self.robot_sock.recvmsg(65536, _CMSG_SPACE)
-                            else:
-                                data, addr = self.robot_sock.recvfrom(65536)
+                            data, addr = sock.recvfrom(65536)
                         except (BlockingIOError, InterruptedError):
                             break
                         except OSError:
                             break
-                        t_in = time.perf_counter_ns()
-                        # when the packet arrived (monotonic): the F/T sample's age is
-                        # taken against it, so a bridge delayed by its host does not call
-                        # a sample that came with the packet stale
-                        self._packet_time = _arrival(anc) if self._ft_stamped else time.monotonic()
-                        if controller is not None and addr != controller:
-                            self.counters["foreign"] += 1
-                            continue
-                        self._drain_ft()
-                        if self._serve(data, addr, t_in):
-                            # the first well-formed packet names the controller; junk
-                            # arriving first does not
-                            controller = addr
-                            last_packet = time.monotonic()
+                        self._on_packet(data, None, addr, time.perf_counter_ns())
         finally:
-            sel.close()
+            if sel is not None:
+                sel.close()
             summary = {
                 "end": reason,
                 **{k: v for k, v in self.counters.items() if k not in ("last_fn", "flags")},
@@ -479,6 +579,21 @@ class Bridge:
             if self.log is not None:
                 self.log.close(summary)
         return summary
+
+    def _on_packet(self, data: bytes, anc, addr, t_in: int) -> None:
+        # when the packet arrived (monotonic): the F/T sample's age is taken against it, so
+        # a bridge delayed by its host does not call a sample that came with the packet stale
+        self._packet_time = _arrival(anc) if anc is not None else time.monotonic()
+        if self._controller is not None and addr != self._controller:
+            self.counters["foreign"] += 1
+            return
+        self._drain_ft()
+        if self._serve(data, addr, t_in):
+            # the first well-formed packet names the controller; junk arriving first does not
+            self._controller = addr
+            self._last_packet = time.monotonic()
+            if self.counters["cycles"] % 64 == 0:
+                gc.collect(0)  # after the answer: the young generation only, microseconds
 
     def _decode(self, data: bytes):
         """(counter, t) of a controller packet, or None if it is not one."""
@@ -509,9 +624,16 @@ class Bridge:
             if self._tm0 is None:
                 self._tm0 = packet.header.tm
             t = ((packet.header.tm - self._tm0) & 0xFFFFFFFF) * 1e-3
-        if cfg.ft is None and cfg.protocol == "egm" and len(packet.measuredForce.force) >= 3:
-            self._fn, self._ft = cfg.forces(list(packet.measuredForce.force) + [0.0] * 3)
-            self._ft_time = self._packet_time
+        if cfg.ft is None:
+            if cfg.protocol == "rsi":
+                try:
+                    self._fn, self._ft = cfg.rsi_force.read(packet)
+                    self._ft_time = self._packet_time
+                except RsiError:  # answered all the same: the watchdog ages the last force
+                    self.counters["ft_malformed"] += 1
+            elif len(packet.measuredForce.force) >= 3:
+                self._fn, self._ft = cfg.forces(list(packet.measuredForce.force) + [0.0] * 3)
+                self._ft_time = self._packet_time
         age = self._packet_time - self._ft_time
         fn, ft = self._fn, self._ft
         if age > cfg.ft_ramp_s:
@@ -523,7 +645,12 @@ class Bridge:
             self.counters["stale"] += 1
         else:
             c = self.policy.step(Measurement(t, fn, ft))
-        values = cfg.frame.to_frame(c[0], c[1], c[2])
+        if self._path:  # a path correction carries no orientation
+            if c[1] != 0.0:
+                self.counters["tilt_dropped"] += 1
+            values = cfg.frame.to_frame(c[0], 0.0, c[2])
+        else:
+            values = cfg.frame.to_frame(c[0], c[1], c[2])
         if cfg.relative:
             # the increment as the wire carries it (1e-6), measured from the sum of what was
             # sent, so the controller's running sum never drifts from the correction
@@ -552,6 +679,9 @@ class Bridge:
             for tag, v in zip(_KORR_TAGS, out):
                 values[tag] = v
             return format_sen(cfg.rsi.sentype, counter, values, self._rsi_layout)
+        if self._path:
+            age_ms = (self._packet_time - self._ft_time) * 1000.0
+            return self._egm.encode_path_correction(counter, packet.header.tm, out[:3], age_ms)
         return self._egm.encode_sensor(counter, packet.header.tm, out[:3], (out[5], out[4], out[3]))
 
     def _send(self, answer: bytes, addr) -> None:

@@ -18,8 +18,16 @@ The cell file (``--cell``, TOML) holds what differs per cell (every key optional
     ft_hold_s = 0.012           # F/T older than this: hold, flag stale
     ft_ramp_s = 0.1             # older than this: ramp to zero at the rate limit
     controller_timeout_s = 0.5  # no controller packet this long: the pass ends
+    egm_answer = "pose"         # EGM: "pose" (EgmSensor) or "path" (EgmSensorPathCorr)
     [rsi.values]
     DiO = 0                     # values of the other RECEIVE elements
+    [rsi.force]                 # RSI with --ft robot: the force from SEND elements
+    fn = "AnIn.a1"              # SEND tag of the normal force
+    ft = "AnIn.a2"              # of the tangential force (optional: 0)
+    fn_counts_per_n = 409.6     # the element's counts per N (default 1)
+    ft_counts_per_n = 409.6
+    fn_offset = 0.0             # counts at zero force
+    ft_offset = 0.0
 """
 
 from __future__ import annotations
@@ -48,6 +56,7 @@ _BRIDGE_KEYS = {
     "controller_timeout_s",
     "start_timeout_s",
     "flush_every",
+    "egm_answer",
 }
 
 
@@ -73,8 +82,12 @@ def _cell_file(path: Path | None) -> dict:
     if bad:
         raise InputError(f"{path.name}:bridge.{sorted(bad)[0]}", "unknown key")
     rsi = data.get("rsi", {})
-    if set(rsi) - {"values"}:
-        raise InputError(f"{path.name}:rsi", "only [rsi.values] is read")
+    if set(rsi) - {"values", "force"}:
+        raise InputError(f"{path.name}:rsi", "only [rsi.values] and [rsi.force] are read")
+    if "force" in rsi:
+        from lfd_deburr.cell.rsi import RsiForceMap
+
+        rsi = {**rsi, "force": RsiForceMap.from_mapping(rsi["force"], f"{path.name}:rsi.force")}
     return {"bridge": bridge, "rsi": rsi}
 
 
@@ -204,6 +217,12 @@ def bridge(
     metrics: str | None = typer.Option(
         None, help="HOST:PORT to serve /metrics (Prometheus text); off by default."
     ),
+    realtime: bool = typer.Option(
+        False,
+        "--realtime",
+        help="SCHED_FIFO where permitted (else a note and ordinary scheduling); the "
+        "garbage collector off the answer path.",
+    ),
 ) -> None:
     """Bridge a robot controller (KUKA RSI, ABB EGM) and an F/T sensor to a policy."""
     from lfd_deburr.cell.bridge import Bridge, BridgeConfig, check_calibration, parse_address
@@ -270,9 +289,16 @@ def bridge(
                 "controller_timeout_s",
                 "start_timeout_s",
                 "flush_every",
+                "egm_answer",
             )
             if k in b
         }
+        if options.get("egm_answer") == "path" and policy == "dmp-al":
+            raise InputError(
+                "--policy",
+                "dmp-al tilts the tool, and an EGM path correction carries no orientation: "
+                'use dmp-l, or egm_answer = "pose"',
+            )
         meta = {
             "policy": policy,
             "model": str(model) if model else None,
@@ -289,6 +315,8 @@ def bridge(
             forces=_forces(cell_cfg, profile),
             rsi=rsi,
             rsi_values=cell_cfg["rsi"].get("values", {}),
+            rsi_force=cell_cfg["rsi"].get("force"),
+            realtime=realtime,
             log_dir=log_dir,
             meta=meta,
             **options,
@@ -324,6 +352,8 @@ def bridge(
             if not once:
                 config.log_dir = log_dir / f"pass-{n:04d}"
             summary = bridge_.run()
+            if bridge_.realtime_note and n == 0:
+                typer.echo(bridge_.realtime_note, err=True)
             if not quiet:
                 sys.stderr.write("\n")
             uploaded = None

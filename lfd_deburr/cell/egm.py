@@ -1,5 +1,11 @@
 """ABB EGM: ``EgmRobot`` from the controller, ``EgmSensor`` back (protobuf proto2).
 
+Two answers: position guidance (``EgmSensor``, mtype CORRECTION: a planned Cartesian pose,
+RAPID ``EGMActPose`` + ``EGMRunPose``) or path correction (``EgmSensorPathCorr``, mtype
+PATH_CORRECTION: a position offset (x, y, z) in the path correction frame and the age of the
+measurement it comes from, RAPID ``EGMActMove`` + ``EGMMoveL``/``EGMMoveC``). A path
+correction carries no orientation.
+
 The messages are declared in ``egm.proto`` beside this file with ABB's field numbers;
 ``egm_pb2.py`` is generated from it (the command is in the ``.proto``). A datagram that does
 not parse, or is not an ``EgmRobot`` of type DATA with a sequence number, is an
@@ -25,6 +31,7 @@ __all__ = [
     "encode_sensor",
     "encode_path_correction",
     "parse_sensor",
+    "parse_path_correction",
     "pb",
 ]
 
@@ -74,7 +81,8 @@ def encode_sensor(seqno: int, tm: int, pos, euler) -> bytes:
 
 
 def encode_path_correction(seqno: int, tm: int, pos, age_ms: int) -> bytes:
-    """``EgmSensorPathCorr`` (mtype PATH_CORRECTION): ``pos`` (mm) in the path frame."""
+    """``EgmSensorPathCorr`` (mtype PATH_CORRECTION): ``pos`` (mm, x y z) in the path
+    correction frame, ``age_ms`` the age of the measurement behind it (ms, ≥ 0)."""
     msg = pb.EgmSensorPathCorr()
     h = msg.header
     h.seqno = seqno & 0xFFFFFFFF
@@ -82,7 +90,9 @@ def encode_path_correction(seqno: int, tm: int, pos, age_ms: int) -> bytes:
     h.mtype = MSGTYPE_PATH_CORRECTION
     p = msg.pathCorr
     p.pos.x, p.pos.y, p.pos.z = _finite(*pos)
-    p.age = max(0, int(age_ms)) & 0xFFFFFFFF
+    age = float(age_ms)
+    # no measurement yet (an infinite age) reads as the oldest age the field holds
+    p.age = int(min(max(age, 0.0), 0xFFFFFFFF)) if not math.isnan(age) else 0xFFFFFFFF
     return msg.SerializeToString()
 
 
@@ -113,4 +123,17 @@ def parse_sensor(data: bytes):
         raise EgmError(f"not an EgmSensor: {exc}") from None
     if msg.header.mtype != MSGTYPE_CORRECTION or not msg.planned.HasField("cartesian"):
         raise EgmError("not a CORRECTION with a planned pose")
+    return msg
+
+
+def parse_path_correction(data: bytes):
+    """Decode an ``EgmSensorPathCorr`` (the fake controller's side); :class:`EgmError` if it
+    is not a PATH_CORRECTION with a correction."""
+    msg = pb.EgmSensorPathCorr()
+    try:
+        msg.ParseFromString(data)
+    except (DecodeError, RuntimeError, ValueError) as exc:
+        raise EgmError(f"not an EgmSensorPathCorr: {exc}") from None
+    if msg.header.mtype != MSGTYPE_PATH_CORRECTION or not msg.HasField("pathCorr"):
+        raise EgmError("not a PATH_CORRECTION with a path correction")
     return msg

@@ -41,6 +41,7 @@ __all__ = [
     "read_rsi_config",
     "parse_rsi_config",
     "CORRECTION_AXES",
+    "RsiForceMap",
 ]
 
 #: Largest packet read (bytes); RSI packets are a few hundred bytes.
@@ -323,6 +324,117 @@ def _elements(node, source: str, section: str) -> tuple:
                 )
             )
     return tuple(out)
+
+
+_FORCE_KEYS = ("fn", "ft", "fn_counts_per_n", "ft_counts_per_n", "fn_offset", "ft_offset")
+
+
+@dataclass(frozen=True)
+class RsiForceMap:
+    """Where the force is in the controller's packet (a cell that wires the F/T sensor's
+    analog outputs to the controller: ``--ft robot``).
+
+    ``fn`` and ``ft`` name elements of the configuration's ``<SEND>`` list (``"AnIn.a1"``:
+    attribute ``a1`` of ``<AnIn>``; ``"ForceN"``: the text of ``<ForceN>``); each reads as
+    ``(value − offset) / counts_per_n`` in N. Without ``ft`` the tangential force is 0.
+
+    Attributes
+    ----------
+    fn, ft : str, str or None
+        SEND tags of the normal and tangential force.
+    fn_counts_per_n, ft_counts_per_n : float
+        Counts (the element's unit) per N; negative flips the sign of a channel.
+    fn_offset, ft_offset : float
+        The element's value at zero force (counts).
+    """
+
+    fn: str
+    ft: str | None = None
+    fn_counts_per_n: float = 1.0
+    ft_counts_per_n: float = 1.0
+    fn_offset: float = 0.0
+    ft_offset: float = 0.0
+
+    @classmethod
+    def from_mapping(cls, data: dict, source: str = "rsi.force") -> RsiForceMap:
+        """Build from a cell file's ``[rsi.force]`` table (:class:`InputError` naming the
+        key)."""
+        unknown = set(data) - set(_FORCE_KEYS)
+        if unknown:
+            raise InputError(f"{source}.{sorted(unknown)[0]}", f"unknown key; use {_FORCE_KEYS}")
+        for key in ("fn", "ft"):
+            if key in data and not (isinstance(data[key], str) and data[key]):
+                raise InputError(f"{source}.{key}", "must be the TAG of a SEND element")
+        if "fn" not in data:
+            raise InputError(f"{source}.fn", "missing: the SEND element of the normal force")
+        for key in _FORCE_KEYS[2:]:
+            v = data.get(key, 1.0)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise InputError(f"{source}.{key}", f"must be a finite number, got {v!r}")
+            if key.endswith("per_n") and v == 0:
+                raise InputError(f"{source}.{key}", "must not be 0")
+        return cls(**{k: (float(v) if k not in ("fn", "ft") else v) for k, v in data.items()})
+
+    def tags(self) -> tuple:
+        return (self.fn,) if self.ft is None else (self.fn, self.ft)
+
+    def check(self, config: RsiConfig) -> None:
+        """Refuse (:class:`InputError` naming the element) a force element the controller
+        does not send, a non-numeric one, or a tag no packet can carry."""
+        send = {e.tag: e for e in config.send}
+        for tag in self.tags():
+            element = send.get(tag)
+            if element is None:
+                raise InputError(
+                    f"{config.source}:{tag}",
+                    "is not in SEND: the controller does not send this force element "
+                    f"(it sends {', '.join(sorted(send)) or 'nothing'})",
+                )
+            if tag.startswith("DEF_"):
+                raise InputError(f"{config.source}:{tag}", "a DEF_ element is not a force")
+            if element.type not in ("DOUBLE", "LONG"):
+                raise InputError(f"{config.source}:{tag}", f"TYPE {element.type} is not a number")
+            name, _, attr = tag.partition(".")
+            for part in (name, attr) if attr else (name,):
+                if not (part[0].isalpha() or part[0] == "_") or not all(
+                    ch.isalnum() or ch in "_-" for ch in part
+                ):
+                    raise InputError(
+                        f"{config.source}:{tag}",
+                        f"{part!r} is not an XML name: no packet can carry it "
+                        "(a dotted tag is element.attribute, e.g. AnIn.a1)",
+                    )
+
+    def read(self, packet: RsiPacket) -> tuple[float, float]:
+        """``(fn, ft)`` in N from a controller packet; :class:`RsiError` if an element is
+        missing or not a finite number."""
+        try:
+            fn = (packet.value(self.fn) - self.fn_offset) / self.fn_counts_per_n
+            ft = (
+                0.0
+                if self.ft is None
+                else (packet.value(self.ft) - self.ft_offset) / self.ft_counts_per_n
+            )
+        except (KeyError, ValueError):
+            raise RsiError(f"the packet has no number under {self.tags()}") from None
+        if not (math.isfinite(fn) and math.isfinite(ft)):
+            raise RsiError("a non-finite force")
+        return fn, ft
+
+    def elements(self, fn: float, ft: float) -> dict:
+        """The packet elements that carry ``(fn, ft)`` (the fake controller's side), for
+        :func:`format_rob`."""
+        out: dict = {}
+        pairs = [(self.fn, fn * self.fn_counts_per_n + self.fn_offset)]
+        if self.ft is not None:
+            pairs.append((self.ft, ft * self.ft_counts_per_n + self.ft_offset))
+        for tag, value in pairs:
+            name, _, attr = tag.partition(".")
+            if attr:
+                out.setdefault(name, {})[attr] = value
+            else:
+                out[name] = f"{value:.6f}"
+        return out
 
 
 def parse_rsi_config(data: bytes, source: str = "rsi-config") -> RsiConfig:

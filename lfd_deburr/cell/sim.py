@@ -28,7 +28,7 @@ import numpy as np
 
 from lfd_deburr.cell import egm, netft
 from lfd_deburr.cell.frames import CorrectionFrame
-from lfd_deburr.cell.rsi import RsiError, format_rob, parse_xml
+from lfd_deburr.cell.rsi import RsiError, RsiForceMap, format_rob, parse_xml
 from lfd_deburr.sim.config import SimConfig
 from lfd_deburr.sim.plant import ForceSensor, Plant
 from lfd_deburr.sim.profiles import Profile
@@ -87,8 +87,15 @@ class FakeCell:
         Pace the cycles at ``dt`` of wall-clock time (False: the next packet as soon as the
         answer is in).
     ft_in_robot : bool
-        EGM only: the force goes in the controller's own message (``measuredForce``), as in a
-        cell whose sensor is wired to the controller; no RDT stream.
+        The force goes in the controller's own message, as in a cell whose sensor is wired
+        to the controller; no RDT stream. EGM: ``measuredForce``; RSI: the elements
+        ``rsi_force`` names.
+    rsi_force : RsiForceMap or None
+        RSI with ``ft_in_robot``: where the force goes in ``<Rob>`` and its scale (the
+        bridge reads it back with the same map).
+    egm_answer : {"pose", "path"}
+        EGM: the answer expected, ``EgmSensor`` (a pose) or ``EgmSensorPathCorr`` (a path
+        correction, position only: dv = 0).
     """
 
     def __init__(
@@ -103,6 +110,8 @@ class FakeCell:
         answer_timeout: float | None = None,
         realtime: bool = True,
         ft_in_robot: bool = False,
+        rsi_force: RsiForceMap | None = None,
+        egm_answer: str = "pose",
     ):
         self.protocol = protocol
         self.bridge = tuple(bridge)
@@ -111,7 +120,11 @@ class FakeCell:
         self.cpf, self.cpt = counts_per_force, counts_per_torque
         self.answer_timeout = answer_timeout
         self.realtime = realtime
-        self.ft_in_robot = ft_in_robot  # EGM: the force in EgmRobot.measuredForce, no RDT
+        self.ft_in_robot = ft_in_robot  # the force in the controller's message, no RDT
+        if ft_in_robot and protocol == "rsi" and rsi_force is None:
+            raise ValueError("RSI with the force in <Rob> needs rsi_force")
+        self.rsi_force = rsi_force
+        self.egm_answer = egm_answer
         self.ctrl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.ctrl.bind((self.bridge[0], 0))
         self.ctrl.setblocking(False)
@@ -159,6 +172,10 @@ class FakeCell:
     def _decode_answer(self, data: bytes) -> tuple[int, tuple]:
         if self.protocol == "rsi":
             return _parse_sen(data)
+        if self.egm_answer == "path":
+            msg = egm.parse_path_correction(data)
+            p = msg.pathCorr.pos
+            return msg.header.seqno, (p.x, p.y, p.z, 0.0, 0.0, 0.0)
         msg = egm.parse_sensor(data)
         c = msg.planned.cartesian
         return msg.header.seqno, (c.pos.x, c.pos.y, c.pos.z, c.euler.z, c.euler.y, c.euler.x)
@@ -251,20 +268,20 @@ class FakeCell:
             tm = int(round(k * dt * 1000.0))  # the controller's clock (ms)
             if self.protocol == "rsi":
                 counter = ipoc0 + tm
-                packet = format_rob(
-                    counter,
-                    {
-                        "RIst": {
-                            "X": 0.0,
-                            "Y": float(y_all[k]),
-                            "Z": 0.0,
-                            "A": 0.0,
-                            "B": 0.0,
-                            "C": 0.0,
-                        },
-                        "Delay": {"D": 0},
+                elements = {
+                    "RIst": {
+                        "X": 0.0,
+                        "Y": float(y_all[k]),
+                        "Z": 0.0,
+                        "A": 0.0,
+                        "B": 0.0,
+                        "C": 0.0,
                     },
-                )
+                    "Delay": {"D": 0},
+                }
+                if self.ft_in_robot:  # the sensor's analog outputs, read by the controller
+                    elements.update(self.rsi_force.elements(fn, ft))
+                packet = format_rob(counter, elements)
             else:
                 counter = k + 1
                 force = (0.0, -ft, fn, 0.0, 0.0, 0.0) if self.ft_in_robot else None
