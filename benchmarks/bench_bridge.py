@@ -1,13 +1,14 @@
 """Answer time of the cell bridge over loopback UDP, beside a bare UDP echo (docs/design.md §9).
 
     .venv/bin/python benchmarks/bench_bridge.py [--seconds 60] [--cycles-ms 4,1] [--protocol rsi]
+        [--realtime [--cpu N]]
 
 Starts, on loopback ports of this machine:
 
 1. ``lfd-deburr bridge`` (RSI or EGM, DMP-AL with a model fitted to the simulator's law,
    the default calibration), its F/T from a fake Net F/T sensor in this process;
-2. a bare UDP echo process (non-blocking socket and a selector, as the bridge), which
-   sends each datagram back.
+2. a bare UDP echo process (one blocking recv per datagram, as the bridge), which sends
+   each datagram back.
 
 This process is the controller: every cycle it sends one F/T record (the sensor), then the
 controller packet to the bridge and waits for the answer, then the same bytes to the echo
@@ -15,6 +16,13 @@ and waits for them: the answer time is controller send → answer received, the 
 the same for the bare round trip, measured in the same cycle (a paired comparison: a hiccup
 of the host lands on both alike). Cycles are paced by the deadline clock. One bridge per
 cycle time (its ``--dt``), ``--seconds`` each.
+
+``--realtime`` runs the bridge with ``--realtime`` (SCHED_FIFO where permitted) and, so the
+comparison stays paired, the echo at the same priority and this process (the controller,
+hard real-time in a real cell) one above; without the permission each says so and the run
+goes on with ordinary scheduling. ``--cpu N`` puts all three on CPU N (a cell PC's
+reserved core; on one core a wake-up needs no inter-processor interrupt, which costs tens
+of µs on a virtual machine).
 
 Targets: p99 ≤ 1.3 × the echo's p99, and no answer later than 2 ms at the 4 ms cycle.
 """
@@ -37,22 +45,28 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from lfd_deburr.cell import egm, netft  # noqa: E402
+from lfd_deburr.cell.bridge import RT_PRIORITY  # noqa: E402
 from lfd_deburr.cell.rsi import SIM_RSI_CONFIG, format_rob  # noqa: E402
 
 ECHO = """
-import selectors, socket, sys
+import gc, os, socket, sys
+if len(sys.argv) > 2 and sys.argv[2] != "-":
+    os.sched_setaffinity(0, {int(sys.argv[2])})
+if len(sys.argv) > 1:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(sys.argv[1])))
+    except OSError as exc:
+        print("echo: no SCHED_FIFO:", exc, file=sys.stderr)
+gc.freeze(); gc.disable()
 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-s.bind(("127.0.0.1", 0)); s.setblocking(False)
+s.bind(("127.0.0.1", 0)); s.settimeout(0.05)
 print(s.getsockname()[1], flush=True)
-sel = selectors.DefaultSelector(); sel.register(s, selectors.EVENT_READ)
 while True:
-    sel.select(1.0)
-    while True:
-        try:
-            data, addr = s.recvfrom(65536)
-        except BlockingIOError:
-            break
-        s.sendto(data, addr)
+    try:
+        data, addr = s.recvfrom(65536)
+    except TimeoutError:
+        continue
+    s.sendto(data, addr)
 """
 
 
@@ -94,7 +108,15 @@ def _wait(sock: socket.socket, deadline: float, match) -> float | None:
             return time.perf_counter()
 
 
-def run_phase(protocol: str, dt: float, seconds: float, tmp: Path, model: Path) -> dict:
+def run_phase(
+    protocol: str,
+    dt: float,
+    seconds: float,
+    tmp: Path,
+    model: Path,
+    realtime: bool = False,
+    cpu: int | None = None,
+) -> dict:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     sensor = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sensor.bind(("127.0.0.1", 0))
@@ -121,10 +143,15 @@ def run_phase(protocol: str, dt: float, seconds: float, tmp: Path, model: Path) 
     if protocol == "rsi":
         (tmp / "rsi.xml").write_bytes(SIM_RSI_CONFIG)
         cmd += ["--rsi-config", str(tmp / "rsi.xml")]
+    if realtime:
+        cmd += ["--realtime"] + ([] if cpu is None else ["--cpu", str(cpu)])
     bridge = subprocess.Popen(
         cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
-    echo = subprocess.Popen([sys.executable, "-c", ECHO], stdout=subprocess.PIPE, text=True)
+    echo_cmd = [sys.executable, "-c", ECHO]
+    if realtime:
+        echo_cmd += [str(RT_PRIORITY), "-" if cpu is None else str(cpu)]
+    echo = subprocess.Popen(echo_cmd, stdout=subprocess.PIPE, text=True)
     echo_port = int(echo.stdout.readline())
     ctrl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # to the bridge
     ctrl.bind(("127.0.0.1", 0))
@@ -181,7 +208,9 @@ def run_phase(protocol: str, dt: float, seconds: float, tmp: Path, model: Path) 
         sensor.close()
         echo.kill()
         try:
-            bridge.communicate(timeout=10)
+            _, err = bridge.communicate(timeout=10)
+            if "note: --realtime" in err:
+                print(err.strip().splitlines()[-1], file=sys.stderr)
         except subprocess.TimeoutExpired:
             bridge.kill()
 
@@ -196,6 +225,9 @@ def run_phase(protocol: str, dt: float, seconds: float, tmp: Path, model: Path) 
         }
 
     b, e = stats(bridge_rt), stats(echo_rt)
+    # the bridge's own receive → send time, from its pass log (µs)
+    own = np.loadtxt(tmp / f"log-{protocol}-{dt}" / "pass.csv", delimiter=",", skiprows=1)[:, 8]
+    b["own_p50_us"], b["own_p99_us"] = (float(np.percentile(own, q)) for q in (50, 99))
     return {
         "protocol": protocol,
         "cycle_ms": dt * 1e3,
@@ -211,19 +243,36 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0, help="per cycle time (s)")
     ap.add_argument("--cycles-ms", default="4,1", help="cycle times (ms), comma-separated")
     ap.add_argument("--protocol", default="rsi", choices=("rsi", "egm"))
+    ap.add_argument(
+        "--realtime",
+        action="store_true",
+        help="SCHED_FIFO for the bridge, the echo and this controller (where permitted)",
+    )
+    ap.add_argument("--cpu", type=int, default=None, help="with --realtime: all on this CPU")
     args = ap.parse_args()
+    if args.realtime and args.cpu is not None:
+        os.sched_setaffinity(0, {args.cpu})
+    if args.realtime:
+        try:  # the controller one above the bridge and the echo
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RT_PRIORITY + 1))
+        except (OSError, AttributeError) as exc:
+            print(f"controller: no SCHED_FIFO ({exc}); ordinary scheduling", file=sys.stderr)
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
         model = _model(tmp / "model.json")
         results = []
         for ms in (float(v) for v in args.cycles_ms.split(",")):
-            r = run_phase(args.protocol, ms / 1000.0, args.seconds, tmp, model)
+            r = run_phase(
+                args.protocol, ms / 1000.0, args.seconds, tmp, model, args.realtime, args.cpu
+            )
+            r["realtime"], r["cpu"] = args.realtime, args.cpu
             results.append(r)
             b, e = r["bridge"], r["echo"]
             print(
-                f"{r['protocol']} {ms:g} ms, {r['cycles']} cycles: bridge p50 "
+                f"{r['protocol']}{' realtime' if args.realtime else ''} {ms:g} ms, {r['cycles']} cycles: bridge p50 "
                 f"{b['p50_us']:.0f} µs p99 {b['p99_us']:.0f} µs max {b['max_us']:.0f} µs "
-                f"lost {b['lost']} >2ms {b['over_2ms']} | echo p50 {e['p50_us']:.0f} µs "
+                f"lost {b['lost']} >2ms {b['over_2ms']} (own work p50 {b['own_p50_us']:.0f} µs "
+                f"p99 {b['own_p99_us']:.0f} µs) | echo p50 {e['p50_us']:.0f} µs "
                 f"p99 {e['p99_us']:.0f} µs max {e['max_us']:.0f} µs | p99 ratio "
                 f"{r['p99_ratio']:.2f} (target <= 1.3)",
                 flush=True,

@@ -7,6 +7,8 @@ import struct
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from lfd_deburr.cell import egm, netft, rsi
 from lfd_deburr.cell.frames import CorrectionFrame, WrenchToForces, euler_zyx, rotation_zyx
@@ -33,6 +35,36 @@ def test_rob_round_trip_and_sen_answer():
     assert children["RKorr"][1]["Z"] == "-0.012300"
     assert children["EStr"][2] == 'a<b&"c"'  # escaped on the wire, the same text back
     assert list(children) == ["EStr", "RKorr", "DiO", "IPOC"]  # the configuration's order
+
+
+KORR = tuple(f"RKorr.{a}" for a in "XYZABC")
+finite_or_not = st.floats(allow_nan=True, allow_infinity=True, width=64)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    korr=st.lists(finite_or_not, min_size=6, max_size=6),
+    ipoc=st.integers(0, 2**64 - 1),
+    text=st.text(max_size=12),
+    dio=st.integers(-(2**31), 2**31 - 1),
+)
+def test_compiled_sen_encoder_writes_format_sens_bytes(korr, ipoc, text, dio):
+    config = rsi.parse_rsi_config(rsi.SIM_RSI_CONFIG)
+    values = {e.tag: 0 for e in config.receive} | {"DEF_EStr": text + "{0}", "DiO": dio}
+    encoder = rsi.SenEncoder(config.sentype, config.layout(), values, KORR)
+    want = rsi.format_sen(config.sentype, ipoc, values | dict(zip(KORR, korr)), config.layout())
+    assert encoder(ipoc, korr) == want
+
+
+def test_parse_rob_equals_the_general_parser():
+    data = (
+        b'<Rob Type="KUKA"><RIst X="1.5" Y="-2" /><Txt>  a &amp; b </Txt>'
+        b"<Deep><In>9</In>x</Deep><IPOC>42</IPOC></Rob>"
+    )
+    packet = rsi.parse_rob(data)
+    tag, attrs, kids = rsi.parse_xml(data, max_depth=3)
+    assert (packet.type, packet.ipoc) == (attrs["Type"], 42)
+    assert packet.elements == {k[0]: (k[1], k[2]) for k in kids}
 
 
 BILLION_LAUGHS = (

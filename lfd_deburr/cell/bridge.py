@@ -44,7 +44,7 @@ from pathlib import Path
 
 from lfd_deburr.cell import netft
 from lfd_deburr.cell.frames import CorrectionFrame, WrenchToForces
-from lfd_deburr.cell.rsi import RsiConfig, RsiError, RsiForceMap, format_sen, parse_rob
+from lfd_deburr.cell.rsi import RsiConfig, RsiError, RsiForceMap, SenEncoder, parse_rob
 from lfd_deburr.control.base import Correction, Flag, Measurement, Policy
 from lfd_deburr.errors import InputError
 
@@ -157,8 +157,9 @@ class BridgeConfig:
         the tilt dv is not sent, and cycles whose policy asked for one are counted as
         ``tilt_dropped``).
     realtime : bool
-        Serve the pass with :func:`enter_realtime` (SCHED_FIFO where permitted) and the
-        garbage collector held off the answer path.
+        Serve the pass with :func:`enter_realtime` (SCHED_FIFO where permitted).
+    cpu : int or None
+        With ``realtime``: the CPU the bridge runs on.
     log_dir : Path
         Where the pass log goes (``pass.csv`` + ``manifest.json``).
     flush_every : int
@@ -185,6 +186,7 @@ class BridgeConfig:
     rsi_force: RsiForceMap | None = None
     egm_answer: str = "pose"
     realtime: bool = False
+    cpu: int | None = None
     log_dir: Path = Path("pass-log")
     flush_every: int = 25
     meta: dict = field(default_factory=dict)
@@ -231,33 +233,51 @@ class BridgeConfig:
             raise InputError("ft_ramp_s", "must be >= ft_hold_s")
 
 
-def enter_realtime(priority: int = RT_PRIORITY) -> tuple[Callable[[], None], str]:
-    """Move this process to SCHED_FIFO at ``priority`` where the OS permits it.
+def enter_realtime(
+    priority: int = RT_PRIORITY, cpu: int | None = None
+) -> tuple[Callable[[], None], str]:
+    """Move this process to SCHED_FIFO at ``priority`` where the OS permits it, and onto
+    ``cpu`` if given (a cell PC keeps a core for its real-time process; on the core that
+    also runs the process talking to the bridge, a wake-up needs no inter-processor
+    interrupt).
 
-    Returns ``(restore, note)``: ``restore()`` puts the old policy back; ``note`` says what
-    was done ("" on success) or why not (not Linux, not permitted), for the operator. A
-    real-time bridge must not spin: its loop blocks in ``recv`` between packets, so it
-    cannot starve the machine.
+    Returns ``(restore, note)``: ``restore()`` puts the old policy and CPU set back; ``note``
+    says why something was not done ("" on success), for the operator. A real-time bridge
+    must not spin: its loop blocks in ``recv`` between packets, so it cannot starve the
+    machine.
     """
+    notes = []
+    undo = []
+    if cpu is not None:
+        try:
+            old_cpus = os.sched_getaffinity(0)
+            os.sched_setaffinity(0, {cpu})
+            undo.append(lambda: os.sched_setaffinity(0, old_cpus))
+        except (OSError, AttributeError, ValueError) as exc:
+            notes.append(f"note: --cpu {cpu}: not applied ({getattr(exc, 'strerror', exc)})")
     if not hasattr(os, "sched_setscheduler"):
-        return (lambda: None), "note: --realtime: this OS has no SCHED_FIFO; ordinary scheduling"
-    try:
-        old_policy = os.sched_getscheduler(0)
-        old_param = os.sched_getparam(0)
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (OSError, AttributeError) as exc:
-        return (lambda: None), (
-            f"note: --realtime: SCHED_FIFO not permitted ({getattr(exc, 'strerror', exc)}); "
-            "ordinary scheduling (give the user CAP_SYS_NICE or an rtprio limit)"
-        )
+        notes.append("note: --realtime: this OS has no SCHED_FIFO; ordinary scheduling")
+    else:
+        try:
+            old_policy = os.sched_getscheduler(0)
+            old_param = os.sched_getparam(0)
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            undo.append(lambda: os.sched_setscheduler(0, old_policy, old_param))
+        except (OSError, AttributeError) as exc:
+            notes.append(
+                f"note: --realtime: SCHED_FIFO not permitted "
+                f"({getattr(exc, 'strerror', exc)}); ordinary scheduling (give the user "
+                "CAP_SYS_NICE or an rtprio limit)"
+            )
 
     def restore() -> None:
-        try:
-            os.sched_setscheduler(0, old_policy, old_param)
-        except OSError:
-            pass
+        for step in reversed(undo):
+            try:
+                step()
+            except OSError:
+                pass
 
-    return restore, ""
+    return restore, "; ".join(notes)
 
 
 def _arrival(anc) -> float:
@@ -366,7 +386,6 @@ class Bridge:
             "flags": 0,
         }
         if config.rsi is not None:  # the answer's fixed parts, built once
-            self._rsi_layout = config.rsi.layout()
             values = {e.tag: ("" if e.type == "STRING" else 0) for e in config.rsi.receive}
             unknown = set(config.rsi_values) - set(values)
             if unknown:
@@ -375,7 +394,14 @@ class Bridge:
                     "not a RECEIVE element of the RSI configuration",
                 )
             values.update(config.rsi_values)
-            self._rsi_values = values
+            # the correction axes the controller expects, in X … C order
+            self._korr_index = [i for i, tag in enumerate(_KORR_TAGS) if tag in values]
+            self._sen = SenEncoder(
+                config.rsi.sentype,
+                config.rsi.layout(),
+                values,
+                tuple(_KORR_TAGS[i] for i in self._korr_index),
+            )
         self._ft_addr = None
         if config.ft is not None:
             try:  # datagrams from the sensor are recognised by address: resolve it once
@@ -468,7 +494,7 @@ class Bridge:
         cfg = self.config
         restore = None
         if cfg.realtime:
-            restore, self.realtime_note = enter_realtime()
+            restore, self.realtime_note = enter_realtime(cpu=cfg.cpu)
         gc_enabled = gc.isenabled()
         # the collector off the answer path: everything alive now is frozen out of future
         # collections, and the young generation is collected after an answer (below)
@@ -675,10 +701,7 @@ class Bridge:
     def _encode(self, counter: int, packet, out: tuple) -> bytes:
         cfg = self.config
         if cfg.protocol == "rsi":
-            values = self._rsi_values
-            for tag, v in zip(_KORR_TAGS, out):
-                values[tag] = v
-            return format_sen(cfg.rsi.sentype, counter, values, self._rsi_layout)
+            return self._sen(counter, [out[i] for i in self._korr_index])
         if self._path:
             age_ms = (self._packet_time - self._ft_time) * 1000.0
             return self._egm.encode_path_correction(counter, packet.header.tm, out[:3], age_ms)

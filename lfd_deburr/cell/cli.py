@@ -220,9 +220,9 @@ def bridge(
     realtime: bool = typer.Option(
         False,
         "--realtime",
-        help="SCHED_FIFO where permitted (else a note and ordinary scheduling); the "
-        "garbage collector off the answer path.",
+        help="SCHED_FIFO where permitted (else a note and ordinary scheduling).",
     ),
+    cpu: int | None = typer.Option(None, help="With --realtime: the CPU to run on."),
 ) -> None:
     """Bridge a robot controller (KUKA RSI, ABB EGM) and an F/T sensor to a policy."""
     from lfd_deburr.cell.bridge import Bridge, BridgeConfig, check_calibration, parse_address
@@ -317,6 +317,7 @@ def bridge(
             rsi_values=cell_cfg["rsi"].get("values", {}),
             rsi_force=cell_cfg["rsi"].get("force"),
             realtime=realtime,
+            cpu=cpu,
             log_dir=log_dir,
             meta=meta,
             **options,

@@ -37,6 +37,7 @@ __all__ = [
     "parse_xml",
     "parse_rob",
     "format_sen",
+    "SenEncoder",
     "format_rob",
     "read_rsi_config",
     "parse_rsi_config",
@@ -133,15 +134,59 @@ class RsiPacket:
 
 def parse_rob(data: bytes) -> RsiPacket:
     """Decode a controller packet; raises :class:`RsiError` unless it is a ``<Rob>`` with an
-    integer ``IPOC`` (0 .. 2⁶⁴−1)."""
+    integer ``IPOC`` (0 .. 2⁶⁴−1).
+
+    The per-cycle path: the same refusals as :func:`parse_xml` (depth 3), but the root's
+    children go straight into a dict (no tree to build and freeze), a third of the time.
+    """
     if len(data) > MAX_PACKET:
         raise RsiError(f"packet of {len(data)} bytes (> {MAX_PACKET})")
-    tag, attrs, kids = parse_xml(data, max_depth=3)
+    parser = expat.ParserCreate()
+    parser.StartDoctypeDeclHandler = _refuse
+    parser.EntityDeclHandler = _refuse
+    parser.UnparsedEntityDeclHandler = _refuse
+    parser.ExternalEntityRefHandler = _refuse
+    parser.ProcessingInstructionHandler = _refuse
+    parser.buffer_text = True
+    root: list = []
+    texts: dict = {}
+    attrs_of: dict = {}
+    state = [0, None]  # depth, the child element being read
+
+    def start(tag, attrs):
+        depth = state[0]
+        if depth == 1:
+            state[1] = tag
+            attrs_of[tag] = attrs
+            texts[tag] = []
+        elif depth == 0:
+            root.append((tag, attrs))
+        elif depth >= 3:
+            raise _Refused("nested deeper than 3")
+        state[0] = depth + 1
+
+    def end(_tag):
+        state[0] -= 1
+
+    def chars(text):
+        if state[0] == 2:
+            texts[state[1]].append(text)
+
+    parser.StartElementHandler = start
+    parser.EndElementHandler = end
+    parser.CharacterDataHandler = chars
+    try:
+        parser.Parse(data, True)
+    except expat.ExpatError as exc:
+        raise RsiError(f"not well-formed XML: {exc}") from None
+    except _Refused as exc:
+        raise RsiError(str(exc)) from None
+    if not root:
+        raise RsiError("no root element")
+    tag, attrs = root[0]
     if tag != "Rob":
         raise RsiError(f"root element <{tag}>, not <Rob>")
-    elements = {}
-    for kid_tag, kid_attrs, text, _ in kids:
-        elements[kid_tag] = (kid_attrs, text)
+    elements = {name: (a, "".join(texts[name]).strip()) for name, a in attrs_of.items()}
     if "IPOC" not in elements:
         raise RsiError("no <IPOC>")
     text = elements["IPOC"][1]
@@ -185,6 +230,46 @@ def format_sen(sentype: str, ipoc: int, values: dict, layout: list[tuple[str, li
             parts.append(f"<{element}>{_number(values[tag], t)}</{element}>")
     parts.append(f"<IPOC>{int(ipoc)}</IPOC></Sen>")
     return "".join(parts).encode("ascii", "xmlcharrefreplace")
+
+
+class SenEncoder:
+    """:func:`format_sen` for one configuration, compiled once: everything but the
+    ``dynamic`` tags (DOUBLE elements, e.g. ``RKorr.X … RKorr.C``) and IPOC is rendered in
+    advance, so a cycle is one ``str.format`` (the per-cycle path; a test keeps the bytes
+    equal to :func:`format_sen`'s).
+    """
+
+    def __init__(self, sentype: str, layout: list, values: dict, dynamic: tuple):
+        self.dynamic = tuple(dynamic)
+        index = {tag: i for i, tag in enumerate(self.dynamic)}
+        marker = {tag: f"\x00{i}\x00" for tag, i in index.items()}
+        probe = {**values, **marker}
+        parts = [f'<Sen Type="{_number(sentype, "STRING")}">']
+        for element, attrs in layout:
+            for _, t, tag in attrs:
+                if tag in index and t != "DOUBLE":
+                    raise ValueError(f"{tag}: only DOUBLE elements can be dynamic")
+
+            def text(tag, t):
+                return probe[tag] if tag in index else _number(values[tag], t)
+
+            if attrs and attrs[0][0]:
+                inner = " ".join(f'{a}="{text(tag, t)}"' for a, t, tag in attrs)
+                parts.append(f"<{element} {inner} />")
+            else:
+                _, t, tag = attrs[0]
+                parts.append(f"<{element}>{text(tag, t)}</{element}>")
+        static = "".join(parts).replace("{", "{{").replace("}", "}}")
+        for tag, i in index.items():
+            static = static.replace(marker[tag], "{" + str(i) + ":.6f}")
+        self._template = static + "<IPOC>{" + str(len(self.dynamic)) + "}</IPOC></Sen>"
+
+    def __call__(self, ipoc: int, dynamic_values, _isfinite=math.isfinite) -> bytes:
+        """The answer for ``ipoc`` with the dynamic tags' values (in ``dynamic`` order)."""
+        numbers = [v if _isfinite(v) else 0.0 for v in dynamic_values]
+        if len(numbers) != len(self.dynamic):
+            raise ValueError(f"{len(self.dynamic)} values expected, got {len(numbers)}")
+        return self._template.format(*numbers, int(ipoc)).encode("ascii", "xmlcharrefreplace")
 
 
 def format_rob(ipoc: int, elements: dict, type_: str = "KUKA") -> bytes:
