@@ -1,6 +1,6 @@
 """The method's quality in the simulated cell, in-process, over several seeds (docs/design.md §8).
 
-    .venv/bin/python benchmarks/closed_loop.py [--seeds 3] [--length 40]
+    .venv/bin/python benchmarks/closed_loop.py [--seeds 3] [--length 40] [--thesis-fit]
 
 Trains a model from the committed calibration samples (``data/samples/ramp-450`` and
 ``straight-450``) with the training pipeline, then machines the five workpieces of thesis
@@ -11,11 +11,17 @@ metric beside the thesis's figures, and the bars of docs/design.md §8:
 - DMP-L cuts the mean linear error ≥ 80 % vs SGP on every workpiece;
 - DMP-AL cuts the mean angular error ≥ 60 % vs DMP-L;
 - DMP-AL's linear RMS within 1.3× the noise floor (the ideal compensator's RMS).
+
+``--thesis-fit`` runs the cell of ``lfd_deburr.sim.config.THESIS_SGP_FIT`` (backlash: every
+SGP row within 20 % of the thesis) and trains on calibration runs machined in that cell
+(the standard set's ``ramp-450`` and ``straight-450``, same seeds) instead of the
+committed samples.
 """
 
 from __future__ import annotations
 
 import argparse
+import tempfile
 import time
 from pathlib import Path
 
@@ -24,7 +30,9 @@ from rich.table import Table
 
 from lfd_deburr.control import make_policy
 from lfd_deburr.reports.thesis import thesis_figures
-from lfd_deburr.sim import IdealCompensator, SimConfig
+from lfd_deburr.sim import IdealCompensator, SimConfig, make_profile, run_pass
+from lfd_deburr.sim.config import THESIS_SGP_FIT
+from lfd_deburr.sim.dataset import STANDARD_SET, write_deflection_dataset
 from lfd_deburr.sim.experiment import PROCESSES, WORKPIECES, run_experiment, summarise_runs
 from lfd_deburr.training import CompensationModel
 from lfd_deburr.training.datasets import read_dataset
@@ -33,19 +41,32 @@ from lfd_deburr.training.fitting import train
 SAMPLES = Path(__file__).resolve().parent.parent / "data" / "samples"
 
 
+def _calibration_run(name: str, cfg: SimConfig, folder: Path) -> Path:
+    """Machine the standard set's ``name`` without compensation in ``cfg``'s cell."""
+    kind, params, seed = STANDARD_SET[name]
+    result = run_pass(make_profile(kind, **params), make_policy("none", cfg.dt), cfg, seed=seed)
+    return write_deflection_dataset(result, folder / name, name, {}, 10)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--length", type=float, default=None, help="workpiece length (mm)")
+    parser.add_argument("--thesis-fit", action="store_true", help="the backlash cell")
     args = parser.parse_args()
     console = Console()
 
     start = time.perf_counter()
-    datasets = [read_dataset(SAMPLES / name) for name in ("ramp-450", "straight-450")]
-    model = CompensationModel.load(train(datasets))
+    cfg = SimConfig(**THESIS_SGP_FIT) if args.thesis_fit else SimConfig()
+    with tempfile.TemporaryDirectory() as tmp:
+        folders = [SAMPLES / name for name in ("ramp-450", "straight-450")]
+        if args.thesis_fit:
+            folders = [
+                _calibration_run(name, cfg, Path(tmp)) for name in ("ramp-450", "straight-450")
+            ]
+        datasets = [read_dataset(folder) for folder in folders]
+        model = CompensationModel.load(train(datasets))
     console.print(f"trained on {[d.name for d in datasets]} in {time.perf_counter() - start:.1f} s")
-
-    cfg = SimConfig()
 
     def policy_for(process: str):
         if process == "ideal":

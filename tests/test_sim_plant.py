@@ -21,6 +21,7 @@ from lfd_deburr.sim import (
     run_pass,
     straight,
 )
+from lfd_deburr.sim.config import THESIS_SGP_FIT
 from lfd_deburr.sim.plant import tool_tip
 
 
@@ -60,23 +61,49 @@ def test_ideal_compensator_raises_force_and_removes_the_error(sgp_and_ideal):
     assert err["linear_std"] < 0.012
 
 
-def test_standard_process_matches_the_closed_form(sgp_and_ideal):
+def _flat_force(cfg, depth):
+    """F with F = k_c (depth − δ(F)) on a flat cut, by bisection on the law alone."""
+    law = DeflectionLaw.from_config(cfg)
+    lo, hi = 0.0, cfg.k_c * depth
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if mid < cfg.k_c * (depth - law.deflection(mid)) else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def test_standard_process_matches_the_fixed_point(sgp_and_ideal):
     sgp, _ = sgp_and_ideal
     cfg = sgp.config
-    k_eff = cfg.k_c * cfg.stiffness / (cfg.k_c + cfg.stiffness)
+    fn = _flat_force(cfg, 0.45)
+    delta = float(DeflectionLaw.from_config(cfg).deflection(fn))
     on = sgp.on_material()
-    np.testing.assert_allclose(sgp.log.fn_true[on], k_eff * 0.45, rtol=1e-9)
-    np.testing.assert_allclose(sgp.log.deflection[on], k_eff * 0.45 / cfg.stiffness, rtol=1e-9)
-    np.testing.assert_allclose(sgp.log.deviation[on], cfg.angular_compliance * k_eff * 0.45)
+    np.testing.assert_allclose(sgp.log.fn_true[on], fn, rtol=1e-9)
+    np.testing.assert_allclose(sgp.log.deflection[on], delta, rtol=1e-9)
+    np.testing.assert_allclose(sgp.log.deviation[on], cfg.angular_compliance * fn)
     # the measurement is the truth plus the sensor noise
     noise = sgp.log.fn - sgp.log.fn_true
     assert abs(noise.std() - cfg.force_noise) < 0.01
     # the machined surface is the tool line: raised by δ and tilted by +θ (docs/design.md §3)
     z = sgp.machined_height(np.array([-4.0, 0.0, 4.0]), 20.0)
-    theta = math.radians(cfg.angular_compliance * k_eff * 0.45)
-    np.testing.assert_allclose(
-        z, k_eff * 0.45 / cfg.stiffness + np.array([-4, 0, 4]) * math.tan(theta)
-    )
+    theta = math.radians(cfg.angular_compliance * fn)
+    np.testing.assert_allclose(z, delta + np.array([-4, 0, 4]) * math.tan(theta))
+
+
+def test_backlash_makes_the_thesis_low_force_rows():
+    # [1] Tables 7.2 and 7.4: SGP leaves 0.0701 mm on straight 450 µm but only 0.0139 mm on
+    # straight 300 µm; the fitted law (backlash crossed at ≈ 16.7 N) gives both within 20 %
+    cfg = SimConfig(**THESIS_SGP_FIT)
+    law = DeflectionLaw.from_config(cfg)
+    for depth, thesis in ((0.45, 0.0701), (0.30, 0.0139)):
+        assert float(law.deflection(_flat_force(cfg, depth))) == pytest.approx(thesis, rel=0.2)
+    # δ(0) = 0, monotone, and the slope is the derivative of the law
+    f = np.linspace(0.0, 40.0, 4001)
+    d = law.deflection(f)
+    assert d[0] == 0.0 and (np.diff(d) > 0).all()
+    np.testing.assert_allclose(np.gradient(d, f)[1:-1], law.deflection_slope(f)[1:-1], rtol=1e-3)
+    # a linear cell: backlash 0 is Fn / K_z
+    linear = DeflectionLaw(290.0, 0.01, 0.0, 0.0)
+    assert linear.linear and linear.deflection(29.0) == pytest.approx(0.1)
 
 
 def test_air_before_the_workpiece_has_no_force(sgp_and_ideal):
@@ -155,7 +182,7 @@ def test_nonlinear_stiffness_deflects_more():
     )
     on = lin.on_material()
     assert nonlin.log.deflection[on].mean() > lin.log.deflection[on].mean()
-    law = DeflectionLaw(290.0, 0.01, 2e-5)
+    law = DeflectionLaw.from_config(nonlin.config)
     # consistency: the logged deflection is the law at the logged force
     np.testing.assert_allclose(nonlin.log.deflection, law.deflection(nonlin.log.fn_true))
 
@@ -175,9 +202,10 @@ def _residual(plant, height, z_tip, v_cmd, x_tip, fn):
     v_cmd=st.floats(-20.0, 20.0),
     x_tip=st.floats(-2.0, 2.0),
     q=st.sampled_from([0.0, 1e-4]),
+    backlash=st.sampled_from([0.0, 0.049, 0.2]),
 )
-def test_force_solves_the_fixed_point(height, z_tip, v_cmd, x_tip, q):
-    plant = Plant(SimConfig(stiffness_quadratic=q), straight(0.45))
+def test_force_solves_the_fixed_point(height, z_tip, v_cmd, x_tip, q, backlash):
+    plant = Plant(SimConfig(stiffness_quadratic=q, backlash=backlash), straight(0.45))
     fn = plant.solve_force(height, z_tip, v_cmd, x_tip, plant.k_c)
     assert fn >= 0.0 and math.isfinite(fn)
     assert abs(_residual(plant, height, z_tip, v_cmd, x_tip, fn)) < 1e-6
@@ -197,3 +225,18 @@ def test_rotation_about_the_robot_origin_moves_the_tip():
     # and with the compensating translation the tip stays put
     x_tip, z_tip = tool_tip(-moved[1], v, -moved[0], *d)
     np.testing.assert_allclose([x_tip, z_tip], [0.0, 0.0], atol=1e-12)
+
+
+def test_thesis_fit_matches_every_sgp_row():
+    # [1] Tables 7.2–7.5, SGP mean linear error; full 40 mm passes, one seed (~2 s)
+    from lfd_deburr.sim.experiment import workpiece
+
+    cfg = SimConfig(**THESIS_SGP_FIT)
+    rows = {"straight-450": 0.0701, "ramped-450": 0.0256, "trapezoidal-450": 0.0319}
+    rows["straight-300"] = 0.0139
+    for name, thesis in rows.items():
+        sgp = run_pass(workpiece(name), NullPolicy(cfg.dt), cfg, seed=100)
+        assert plane_form_error(sgp.scan)["linear_mean"] == pytest.approx(thesis, rel=0.2), name
+    # the linear default does not (the reason for the fit): straight 300 µm is 3.4× the thesis
+    lin = run_pass(workpiece("straight-300"), NullPolicy(cfg.dt), SimConfig(), seed=100)
+    assert plane_form_error(lin.scan)["linear_mean"] > 3 * 0.0139

@@ -3,7 +3,10 @@
 Citations [1]–[5] are the numbered references of docs/design.md (References).
 
 Defaults reproduce the thesis's standard process ([1] Table 7.2): with them an
-uncompensated straight 450 µm pass leaves ≈ 0.07 mm and ≈ 0.2° at Fn ≈ 21 N.
+uncompensated straight 450 µm pass leaves ≈ 0.07 mm and ≈ 0.2° at Fn ≈ 21 N. The linear
+law overestimates the low-force rows (straight 300 µm: 0.048 mm against 0.0139);
+:data:`THESIS_SGP_FIT` (stiffer, with gravity-preloaded backlash) puts every SGP row of
+[1] Tables 7.2–7.5 within 20 % (docs/design.md §5).
 """
 
 from __future__ import annotations
@@ -15,7 +18,21 @@ from dataclasses import dataclass
 from lfd_deburr._validation import finite_float, nonnegative_float, positive_float, positive_int
 from lfd_deburr.errors import InputError
 
-__all__ = ["SimConfig", "cutting_stiffness"]
+__all__ = ["SimConfig", "cutting_stiffness", "THESIS_SGP_FIT"]
+
+#: Deflection-law parameters fitted (least squares on the log ratio, then minimax) to the
+#: SGP mean linear errors of [1] Tables 7.2–7.5 (straight 450: 0.0701 mm, ramped 450:
+#: 0.0256, trapezoidal 450: 0.0319, straight 300: 0.0139): ``SimConfig(**THESIS_SGP_FIT)``
+#: gives 0.0683, 0.0220, 0.0372, 0.0164 mm (−3 %, −14 %, +17 %, +18 %). A force-only law
+#: cannot do much better: a ramp and a trapezoid of the same depth see the same forces, so
+#: trapezoid = straight/3 + 2·ramp/3 for any such law, and the thesis rows miss that
+#: identity by 21 %.
+THESIS_SGP_FIT = {
+    "stiffness": 1090.0,
+    "backlash": 0.049,
+    "backlash_force": 16.7,
+    "backlash_width": 0.7,
+}
 
 
 def cutting_stiffness(feed: float, width: float, removal_parameter: float) -> float:
@@ -67,9 +84,18 @@ class SimConfig:
         Grinding friction coefficient μ, Ft = μ Fn, >= 0. Default 0.35, the ratio of the
         the example measurement of docs/design.md §6.1 (Fn 20 N, Ft 7 N); [2] uses 0.7 dry.
     stiffness : float
-        Normal stiffness K_z of the robot + tool (N/mm), > 0: deflection δ = Fn / K_z.
+        Normal stiffness K_z of the robot + tool (N/mm), > 0: deflection δ = Fn / K_z
+        (plus the backlash below); :data:`THESIS_SGP_FIT` has 1090 N/mm with 0.049 mm of
+        backlash at 16.7 ± 0.7 N.
     stiffness_quadratic : float
         Optional non-linearity q (mm/N²), >= 0: δ = Fn / K_z + q Fn² (off by default).
+    backlash : float
+        Gravity-preloaded gear backlash g (mm), >= 0 (0 = a linear cell), crossed when Fn
+        passes ``backlash_force`` (the law: :class:`lfd_deburr.sim.plant.DeflectionLaw`).
+    backlash_force : float
+        F_b (N), >= 0: the force that overcomes the preload.
+    backlash_width : float
+        w (N), > 0: the force range over which the backlash is crossed.
     angular_compliance : float
         c_θ (deg/N): angular deviation θ = c_θ Fn, a tilt in the x–z plane (docs/design.md §3).
     force_noise : float
@@ -106,6 +132,9 @@ class SimConfig:
     friction: float = 0.35
     stiffness: float = 290.0
     stiffness_quadratic: float = 0.0
+    backlash: float = 0.0
+    backlash_force: float = 16.7
+    backlash_width: float = 0.7
     angular_compliance: float = 0.01
     force_noise: float = 0.2
     sensor_lag: float = 0.0
@@ -128,6 +157,9 @@ class SimConfig:
             "friction": nonnegative_float,
             "stiffness": positive_float,
             "stiffness_quadratic": nonnegative_float,
+            "backlash": nonnegative_float,
+            "backlash_force": nonnegative_float,
+            "backlash_width": positive_float,
             "angular_compliance": finite_float,
             "force_noise": nonnegative_float,
             "sensor_lag": nonnegative_float,

@@ -52,10 +52,19 @@ class SimulationError(LfdDeburrError):
 class DeflectionLaw:
     """How far the force pushes the tool: the one place the deflection law is written.
 
-    ``δ(Fn) = Fn / K_z + q Fn²`` (mm, along +z, away from the material) and
-    ``θ(Fn) = c_θ Fn`` (deg, a tilt in the x–z plane, positive from +x toward +z, so the
-    surface left behind slopes by +θ: docs/design.md §3). The plant uses it to deflect the tool; the
-    ideal compensator (:mod:`lfd_deburr.sim.oracle`) uses it to cancel the deflection.
+    ``δ(Fn) = Fn / K_z + q Fn² + g · [S(Fn) − S(0)]``, ``S(F) = ½ (1 + tanh((F − F_b) / w))``
+    (mm, along +z, away from the material) and ``θ(Fn) = c_θ Fn`` (deg, a tilt in the x–z
+    plane, positive from +x toward +z, so the surface left behind slopes by +θ:
+    docs/design.md §3). The plant uses it to deflect the tool; the ideal compensator
+    (:mod:`lfd_deburr.sim.oracle`) uses it to cancel the deflection.
+
+    The g-term is gear backlash preloaded by gravity: below F_b the weight of the arm
+    holds each gear on one flank and the cell is stiff (K_z); when the process force
+    overcomes that preload the joints cross their backlash, moving the tool by g within a
+    few newtons (w: the joints do not all reverse at once). It is what makes the real
+    cell's deflection so non-linear at low force ([1] Tables 7.2–7.5: 0.014 mm at 300 µm,
+    0.070 mm at 450 µm; :data:`lfd_deburr.sim.config.THESIS_SGP_FIT`). Off (g = 0) by
+    default. δ(0) = 0 and δ rises monotonically, so each cycle's force is unique.
 
     Attributes
     ----------
@@ -64,21 +73,51 @@ class DeflectionLaw:
     angular_compliance : float
         c_θ (deg/N).
     quadratic : float
-        q (mm/N²), >= 0; 0 makes the law linear.
+        q (mm/N²), >= 0; 0 and ``backlash`` 0 make the law linear.
+    backlash : float
+        g (mm), >= 0; 0 = no backlash.
+    backlash_force : float
+        F_b (N): the force at which half the backlash is crossed.
+    backlash_width : float
+        w (N), > 0: how gradually it is crossed.
     """
 
     stiffness: float = 290.0
     angular_compliance: float = 0.01
     quadratic: float = 0.0
+    backlash: float = 0.0
+    backlash_force: float = 16.7
+    backlash_width: float = 0.7
+
+    def __post_init__(self):
+        s0 = 0.5 * (1.0 + math.tanh(-self.backlash_force / self.backlash_width))
+        object.__setattr__(self, "_s0", s0)
 
     @classmethod
     def from_config(cls, config: SimConfig) -> DeflectionLaw:
-        """The law of a :class:`SimConfig` (its stiffness, stiffness_quadratic, c_θ)."""
-        return cls(config.stiffness, config.angular_compliance, config.stiffness_quadratic)
+        """The law of a :class:`SimConfig` (stiffness, stiffness_quadratic, backlash, c_θ)."""
+        return cls(
+            config.stiffness,
+            config.angular_compliance,
+            config.stiffness_quadratic,
+            config.backlash,
+            config.backlash_force,
+            config.backlash_width,
+        )
+
+    @property
+    def linear(self) -> bool:
+        """True when δ is Fn / K_z alone."""
+        return self.quadratic == 0.0 and self.backlash == 0.0
 
     def deflection(self, fn):
         """Normal deflection δ (mm) at normal force ``fn`` (N); scalar or array alike."""
-        return fn / self.stiffness + self.quadratic * fn * fn
+        out = fn / self.stiffness + self.quadratic * fn * fn
+        if self.backlash:
+            u = (fn - self.backlash_force) / self.backlash_width
+            tanh = math.tanh if isinstance(u, float) else np.tanh  # a scalar: 10× faster
+            out = out + self.backlash * (0.5 * (1.0 + tanh(u)) - self._s0)
+        return out
 
     def deviation(self, fn):
         """Angular deviation θ (deg) at normal force ``fn`` (N); scalar or array alike."""
@@ -86,7 +125,16 @@ class DeflectionLaw:
 
     def deflection_slope(self, fn):
         """dδ/dFn (mm/N) at ``fn`` (N)."""
-        return 1.0 / self.stiffness + 2.0 * self.quadratic * fn
+        out = 1.0 / self.stiffness + 2.0 * self.quadratic * fn
+        if self.backlash:
+            u = (fn - self.backlash_force) / self.backlash_width
+            c = (
+                math.cosh(min(abs(u), 300.0))
+                if isinstance(u, float)
+                else np.cosh(np.clip(u, -300, 300))
+            )
+            out = out + 0.5 * self.backlash / (self.backlash_width * c * c)
+        return out
 
 
 def tool_tip(
@@ -165,7 +213,7 @@ class Plant:
         self.k_c = config.cutting_stiffness(profile.width)
         self.x = np.linspace(-profile.width / 2.0, profile.width / 2.0, config.n_x)
         self.half_width = profile.width / 2.0
-        self._linear = config.stiffness_quadratic == 0.0
+        self._linear = self.law.linear
 
     def cutting_stiffness(self, t: float) -> float:
         """k_c (N/mm) at time ``t`` (s), with the tool-wear drift if enabled."""
@@ -230,12 +278,38 @@ class Plant:
         if reach != reach:
             raise SimulationError("non-finite tool position")
         law = self.law
-        if self._linear and x_tip == 0.0 and reach > 0.0:
-            fn = k_c * reach / (1.0 + k_c / law.stiffness)
+        if x_tip == 0.0 and reach > 0.0:
+            # every x engaged: the tilt averages out over the symmetric grid and the fixed
+            # point is scalar, F = k_c (reach − δ(F))
+            if self._linear:
+                fn = k_c * reach / (1.0 + k_c / law.stiffness)
+            else:
+                fn = self._solve_scalar(reach, k_c)
             slope = math.tan((v_cmd + law.angular_compliance * fn) * _DEG)
-            if reach - fn / law.stiffness - self.half_width * abs(slope) >= 0.0:
+            if reach - law.deflection(fn) - self.half_width * abs(slope) >= 0.0:
                 return fn
         return self._solve_newton(reach, v_cmd, x_tip, k_c)
+
+    def _solve_scalar(self, reach: float, k_c: float) -> float:
+        """Root of g(F) = F − k_c (reach − δ(F)) on [0, k_c·reach] (g rises: δ does),
+        safeguarded Newton."""
+        law = self.law
+        tol = self.config.fixed_point_tol
+        lo, hi = 0.0, k_c * reach
+        fn = hi / (1.0 + k_c / law.stiffness)  # the linear part's root: a close start
+        for _ in range(100):
+            g = fn - k_c * (reach - law.deflection(fn))
+            if g < 0.0:
+                lo = fn
+            else:
+                hi = fn
+            new = fn - g / (1.0 + k_c * law.deflection_slope(fn))
+            if not (lo < new < hi):
+                new = 0.5 * (lo + hi)
+            if abs(new - fn) <= tol or hi - lo <= tol:
+                return new
+            fn = new
+        return fn  # pragma: no cover - 100 safeguarded steps always reach the tolerance
 
     def _solve_newton(self, reach: float, v_cmd: float, x_tip: float, k_c: float) -> float:
         law = self.law
