@@ -7,6 +7,8 @@ import struct
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from lfd_deburr.cell import egm, netft, rsi
 from lfd_deburr.cell.frames import CorrectionFrame, WrenchToForces, euler_zyx, rotation_zyx
@@ -33,6 +35,36 @@ def test_rob_round_trip_and_sen_answer():
     assert children["RKorr"][1]["Z"] == "-0.012300"
     assert children["EStr"][2] == 'a<b&"c"'  # escaped on the wire, the same text back
     assert list(children) == ["EStr", "RKorr", "DiO", "IPOC"]  # the configuration's order
+
+
+KORR = tuple(f"RKorr.{a}" for a in "XYZABC")
+finite_or_not = st.floats(allow_nan=True, allow_infinity=True, width=64)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    korr=st.lists(finite_or_not, min_size=6, max_size=6),
+    ipoc=st.integers(0, 2**64 - 1),
+    text=st.text(max_size=12),
+    dio=st.integers(-(2**31), 2**31 - 1),
+)
+def test_compiled_sen_encoder_writes_format_sens_bytes(korr, ipoc, text, dio):
+    config = rsi.parse_rsi_config(rsi.SIM_RSI_CONFIG)
+    values = {e.tag: 0 for e in config.receive} | {"DEF_EStr": text + "{0}", "DiO": dio}
+    encoder = rsi.SenEncoder(config.sentype, config.layout(), values, KORR)
+    want = rsi.format_sen(config.sentype, ipoc, values | dict(zip(KORR, korr)), config.layout())
+    assert encoder(ipoc, korr) == want
+
+
+def test_parse_rob_equals_the_general_parser():
+    data = (
+        b'<Rob Type="KUKA"><RIst X="1.5" Y="-2" /><Txt>  a &amp; b </Txt>'
+        b"<Deep><In>9</In>x</Deep><IPOC>42</IPOC></Rob>"
+    )
+    packet = rsi.parse_rob(data)
+    tag, attrs, kids = rsi.parse_xml(data, max_depth=3)
+    assert (packet.type, packet.ipoc) == (attrs["Type"], 42)
+    assert packet.elements == {k[0]: (k[1], k[2]) for k in kids}
 
 
 BILLION_LAUGHS = (
@@ -146,6 +178,84 @@ def test_config_doctype_and_missing_parts_are_refused():
         rsi.parse_rsi_config(_config(_korr("2")))
 
 
+# -- RSI force elements (--ft robot) ------------------------------------------------------
+
+
+def _send_config(*elements) -> rsi.RsiConfig:
+    from cell_support import with_send_elements
+
+    return rsi.parse_rsi_config(with_send_elements(rsi.SIM_RSI_CONFIG, *elements), "c.xml")
+
+
+def test_force_map_reads_the_controllers_elements():
+    fmap = rsi.RsiForceMap.from_mapping(
+        {
+            "fn": "AnIn.a1",
+            "ft": "ForceT",
+            "fn_counts_per_n": 409.6,
+            "fn_offset": 100.0,
+            "ft_counts_per_n": -50,
+        }
+    )
+    config = _send_config(("AnIn.a1", "DOUBLE"), ("ForceT", "LONG"))
+    fmap.check(config)
+    # the fake controller writes the elements, the bridge reads them back
+    data = rsi.format_rob(7, {"RIst": {"X": 0.0}, **fmap.elements(21.5, 3.0)})
+    assert b'<AnIn a1="8906.400000" />' in data and b"<ForceT>-150.000000</ForceT>" in data
+    assert fmap.read(rsi.parse_rob(data)) == pytest.approx((21.5, 3.0))
+    # a raw value: (counts − offset) / counts per N
+    packet = rsi.parse_rob(b'<Rob><AnIn a1="509.6" /><ForceT>-100</ForceT><IPOC>1</IPOC></Rob>')
+    assert fmap.read(packet) == pytest.approx((1.0, 2.0))
+    # only fn: ft reads 0
+    only = rsi.RsiForceMap("AnIn.a1")
+    assert only.read(packet) == (509.6, 0.0)
+
+
+@pytest.mark.parametrize(
+    "packet",
+    [
+        b"<Rob><IPOC>1</IPOC></Rob>",  # the element is missing
+        b'<Rob><AnIn a2="1" /><IPOC>1</IPOC></Rob>',  # the attribute is missing
+        b'<Rob><AnIn a1="x" /><IPOC>1</IPOC></Rob>',  # not a number
+        b'<Rob><AnIn a1="nan" /><IPOC>1</IPOC></Rob>',  # not finite
+    ],
+)
+def test_force_map_refuses_a_packet_without_a_usable_force(packet):
+    with pytest.raises(rsi.RsiError):
+        rsi.RsiForceMap("AnIn.a1").read(rsi.parse_rob(packet))
+
+
+def test_force_element_the_controller_does_not_send_is_refused_naming_it():
+    config = _send_config(("AnIn.a1", "DOUBLE"))
+    with pytest.raises(InputError, match="does not send") as err:
+        rsi.RsiForceMap("AnIn.a1", "AnIn.a2").check(config)
+    assert err.value.field == "c.xml:AnIn.a2"
+    with pytest.raises(InputError, match="not a number") as err:
+        rsi.RsiForceMap("Name").check(_send_config(("Name", "STRING")))
+    assert err.value.field == "c.xml:Name"
+    # RSI would write AnIn.1 as an attribute named "1": no XML packet can carry it
+    with pytest.raises(InputError, match="not an XML name") as err:
+        rsi.RsiForceMap("AnIn.1").check(_send_config(("AnIn.1", "DOUBLE")))
+    assert err.value.field == "c.xml:AnIn.1"
+
+
+@pytest.mark.parametrize(
+    ("table", "key"),
+    [
+        ({}, "fn"),
+        ({"fn": ""}, "fn"),
+        ({"fn": "A.b", "fn_counts_per_n": 0}, "fn_counts_per_n"),
+        ({"fn": "A.b", "ft_offset": "x"}, "ft_offset"),
+        ({"fn": "A.b", "fn_offset": float("inf")}, "fn_offset"),
+        ({"fn": "A.b", "scale": 1}, "scale"),
+    ],
+)
+def test_force_map_table_errors_name_the_key(table, key):
+    with pytest.raises(InputError) as err:
+        rsi.RsiForceMap.from_mapping(table, "cell.toml:rsi.force")
+    assert err.value.field == f"cell.toml:rsi.force.{key}"
+
+
 # -- EGM --------------------------------------------------------------------------------------
 
 
@@ -158,6 +268,109 @@ def test_egm_robot_round_trip_and_abb_field_numbers():
     # tm 2 (0x10), mtype 3 (0x18) = DATA (2)
     assert data.startswith(bytes([0x0A, 6, 0x08, 7, 0x10, 28, 0x18, 2]))
     assert bytes([0x4A]) in data  # measuredForce is field 9
+
+
+# Every field the bridge declares: (message, field) -> (number, type, label), as in ABB's
+# egm.proto "sensor interface V1.1" (ros-industrial/abb_libegm, proto/egm.proto).
+_D, _U32, _U64, _BOOL, _ENUM, _MSG = "double", "uint32", "uint64", "bool", "enum", "message"
+ABB_FIELDS = {
+    "EgmHeader": {"seqno": (1, _U32, "opt"), "tm": (2, _U32, "opt"), "mtype": (3, _ENUM, "opt")},
+    "EgmCartesian": {"x": (1, _D, "req"), "y": (2, _D, "req"), "z": (3, _D, "req")},
+    "EgmQuaternion": {
+        "u0": (1, _D, "req"),
+        "u1": (2, _D, "req"),
+        "u2": (3, _D, "req"),
+        "u3": (4, _D, "req"),
+    },
+    "EgmEuler": {"x": (1, _D, "req"), "y": (2, _D, "req"), "z": (3, _D, "req")},
+    "EgmClock": {"sec": (1, _U64, "req"), "usec": (2, _U64, "req")},
+    "EgmPose": {"pos": (1, _MSG, "opt"), "orient": (2, _MSG, "opt"), "euler": (3, _MSG, "opt")},
+    "EgmJoints": {"joints": (1, _D, "rep")},
+    "EgmPlanned": {
+        "joints": (1, _MSG, "opt"),
+        "cartesian": (2, _MSG, "opt"),
+        "externalJoints": (3, _MSG, "opt"),
+        "time": (4, _MSG, "opt"),
+    },
+    "EgmPathCorr": {"pos": (1, _MSG, "req"), "age": (2, _U32, "req")},
+    "EgmFeedBack": {
+        "joints": (1, _MSG, "opt"),
+        "cartesian": (2, _MSG, "opt"),
+        "externalJoints": (3, _MSG, "opt"),
+        "time": (4, _MSG, "opt"),
+    },
+    "EgmMotorState": {"state": (1, _ENUM, "req")},
+    "EgmMCIState": {"state": (1, _ENUM, "req")},
+    "EgmMeasuredForce": {"force": (1, _D, "rep")},
+    "EgmRobot": {
+        "header": (1, _MSG, "opt"),
+        "feedBack": (2, _MSG, "opt"),
+        "planned": (3, _MSG, "opt"),
+        "motorState": (4, _MSG, "opt"),
+        "mciState": (5, _MSG, "opt"),
+        "mciConvergenceMet": (6, _BOOL, "opt"),
+        "measuredForce": (9, _MSG, "opt"),
+    },
+    "EgmSensor": {"header": (1, _MSG, "opt"), "planned": (2, _MSG, "opt")},
+    "EgmSensorPathCorr": {"header": (1, _MSG, "opt"), "pathCorr": (2, _MSG, "opt")},
+}
+ABB_ENUMS = {
+    "MessageType": {
+        "MSGTYPE_UNDEFINED": 0,
+        "MSGTYPE_COMMAND": 1,
+        "MSGTYPE_DATA": 2,
+        "MSGTYPE_CORRECTION": 3,
+        "MSGTYPE_PATH_CORRECTION": 4,
+    },
+    "MotorStateType": {"MOTORS_UNDEFINED": 0, "MOTORS_ON": 1, "MOTORS_OFF": 2},
+    "MCIStateType": {"MCI_UNDEFINED": 0, "MCI_ERROR": 1, "MCI_STOPPED": 2, "MCI_RUNNING": 3},
+}
+
+
+def test_egm_field_numbers_and_types_are_abbs():
+    from google.protobuf.descriptor import FieldDescriptor as F
+
+    types = {
+        F.TYPE_DOUBLE: _D,
+        F.TYPE_UINT32: _U32,
+        F.TYPE_UINT64: _U64,
+        F.TYPE_BOOL: _BOOL,
+        F.TYPE_ENUM: _ENUM,
+        F.TYPE_MESSAGE: _MSG,
+    }
+    file = egm.pb.DESCRIPTOR
+    assert file.package == "abb.egm"  # the full names ABB's tools expect
+    assert set(file.message_types_by_name) == set(ABB_FIELDS)
+    enums = {}
+    for name, fields in ABB_FIELDS.items():
+        message = file.message_types_by_name[name]
+        declared = {}
+        for f in message.fields:
+            label = "rep" if f.is_repeated else ("req" if f.is_required else "opt")
+            declared[f.name] = (f.number, types[f.type], label)
+        assert declared == fields, name
+        for enum in message.enum_types:
+            enums[enum.name] = {v.name: v.number for v in enum.values}
+    assert enums == ABB_ENUMS
+    # the nested message types too (a pose where ABB has a pose, ...)
+    robot = file.message_types_by_name["EgmRobot"]
+    assert robot.fields_by_name["measuredForce"].message_type.name == "EgmMeasuredForce"
+    assert (
+        file.message_types_by_name["EgmPathCorr"].fields_by_name["pos"].message_type.name
+        == "EgmCartesian"
+    )
+
+
+def test_egm_measured_force_is_field_1_of_its_message():
+    # ABB: EgmMeasuredForce { repeated double force = 1; } — packed or not, a controller's
+    # bytes parse into the six values
+    raw = b"".join(struct.pack("<Bd", 0x09, v) for v in (1.0, 2.0, 3.0, 4.0, 5.0, 6.0))
+    header = bytes([0x0A, 6, 0x08, 7, 0x10, 28, 0x18, 2])
+    data = header + bytes([0x4A, len(raw)]) + raw  # EgmRobot.measuredForce (9), unpacked
+    assert list(egm.parse_robot(data).measuredForce.force) == [1, 2, 3, 4, 5, 6]
+    packed = struct.pack("<6d", 1, 2, 3, 4, 5, 6)
+    data = header + bytes([0x4A, len(packed) + 2, 0x0A, len(packed)]) + packed
+    assert list(egm.parse_robot(data).measuredForce.force) == [1, 2, 3, 4, 5, 6]
 
 
 def test_egm_sensor_wire_layout():
@@ -173,8 +386,32 @@ def test_egm_sensor_wire_layout():
     rest = data[len(header) :]
     assert rest[0] == 0x12 and rest[2] == 0x12 and rest[4] == 0x0A and rest[5] == 27
     assert rest[6] == 0x09 and struct.unpack("<d", rest[7:15])[0] == 0.5
-    corr = egm.pb.EgmSensorPathCorr.FromString(egm.encode_path_correction(1, 2, (0, 0, 1), 5))
-    assert corr.header.mtype == 4 and corr.pathCorr.age == 5 and corr.pathCorr.pos.z == 1
+
+
+def test_egm_path_correction_round_trip_and_wire_layout():
+    data = egm.encode_path_correction(7, 28, (0.5, -1.0, 0.25), 3.7)
+    msg = egm.parse_path_correction(data)
+    assert (msg.header.seqno, msg.header.tm, msg.header.mtype) == (7, 28, 4)
+    p = msg.pathCorr
+    assert (p.pos.x, p.pos.y, p.pos.z, p.age) == (0.5, -1.0, 0.25, 3)
+    # EgmSensorPathCorr: header 1, pathCorr 2 (0x12); EgmPathCorr: pos 1 (0x0a, 27 bytes:
+    # x 0x09, y 0x11, z 0x19), age 2 (varint: 0x10)
+    header = bytes([0x0A, 6, 0x08, 7, 0x10, 28, 0x18, 4])
+    assert data.startswith(header)
+    rest = data[len(header) :]
+    assert (rest[0], rest[2], rest[3], rest[4]) == (0x12, 0x0A, 27, 0x09)
+    assert struct.unpack("<d", rest[5:13])[0] == 0.5
+    assert rest[31:] == bytes([0x10, 3])
+    # the pose answer is not a path correction, nor the other way round
+    with pytest.raises(egm.EgmError):
+        egm.parse_path_correction(egm.encode_sensor(7, 28, (0, 0, 0), (0, 0, 0)))
+    with pytest.raises(egm.EgmError):
+        egm.parse_sensor(data)
+    # ages: none yet (infinite) is the oldest the field holds; negative and NaN clamp
+    age = egm.parse_path_correction
+    assert age(egm.encode_path_correction(1, 2, (0, 0, 0), math.inf)).pathCorr.age == 2**32 - 1
+    assert age(egm.encode_path_correction(1, 2, (0, 0, 0), -5)).pathCorr.age == 0
+    assert age(egm.encode_path_correction(1, 2, (math.nan, 0, 0), 1)).pathCorr.pos.x == 0.0
 
 
 @pytest.mark.parametrize(
