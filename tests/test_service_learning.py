@@ -227,3 +227,21 @@ def test_controller_key_sees_only_its_own_logs(server, model_id):
         client.close_session(s["id"])
     r = httpx.get(f"{server.base}/v1/sessions/{s['id']}/log", headers=auth(other))
     assert r.status_code == 404
+
+
+@pytest.fixture(scope="module")
+def short_log_server(tmp_path_factory):
+    yield from serve_for_module("sqlite", tmp_path_factory, "short-log", session_log_rows=3)
+
+
+def test_a_log_keeps_its_first_rows_and_counts_the_rest(short_log_server):
+    """Beyond ``session_log_rows`` the steps are still answered; the log keeps the first
+    rows, and the summary counts what it did not keep."""
+    with Client(short_log_server.base, _admin()) as client:
+        s = client.open_session(policy="pid", dt=0.004)
+        answers = [client.step(s["id"], i, 0.004 * i, 20.0, 7.0, y=0.1 * i) for i in range(1, 8)]
+        assert len(answers) == 7 and all(a["seq"] == i for i, a in enumerate(answers, start=1))
+        summary = client.close_session(s["id"])
+        assert summary["log"] == {"rows": 3, "dropped": 4}
+        rows = list(csv.DictReader(io.StringIO(client.session_log(s["id"]))))
+    assert [int(r["counter"]) for r in rows] == [1, 2, 3]
