@@ -83,6 +83,7 @@ def validate_upload(
     settings,
     zip_path: Path | None = None,
     zip_label: str = "bundle.zip",
+    error_profile: bool = False,
 ) -> dict:
     """Unpack (a bundle) and validate a dataset in a subprocess; its facts as a dict.
 
@@ -99,12 +100,18 @@ def validate_upload(
         A zip bundle to unpack into ``folder`` first.
     zip_label : str
         The bundle's name in errors (``"ramp.zip:member"``).
+    error_profile : bool
+        Also measure the scan's error profile e(y) there
+        (:func:`lfd_deburr.learning.error_profile`: the metrology pipeline on the
+        untrusted scan, so in the child too).
 
     Returns
     -------
     dict
         ``id``, ``sha256``, ``kind``, ``name``, ``summary``, ``root`` (the folder holding
-        manifest.json) and ``files`` (manifest name → path), paths inside ``folder``.
+        manifest.json) and ``files`` (manifest name → path), paths inside ``folder``; with
+        ``error_profile``, ``profile``: ``(y, e)`` as float arrays (mm; NaN for an empty
+        bin).
 
     Raises
     ------
@@ -118,6 +125,7 @@ def validate_upload(
         "folder": str(folder),
         "zip": None if zip_path is None else str(zip_path),
         "result": str(scratch / "validation.json"),
+        "error_profile": bool(error_profile),
         "memory_bytes": int(settings.validate_memory_bytes),
         "cpu_s": float(settings.validate_timeout_s),
         "limits": {
@@ -198,6 +206,12 @@ def validate_upload(
         if p != base and base not in p.parents:  # the child names only its own files
             raise Problem(422, "the dataset names a file outside its folder", name)
     result["root"], result["files"] = root, files
+    if error_profile:
+        import numpy as np
+
+        prof = result.get("profile") or {}
+        y, e = (np.array(prof.get(k, []), dtype=np.float64) for k in ("y", "e"))
+        result["profile"] = (y, e)
     return result
 
 
@@ -247,7 +261,7 @@ def _run(request: dict) -> dict:
                     MeshReference(ds.root / reference.path)
                 except InputError as exc:
                     raise InputError(reference.path, exc.message) from None
-            return {
+            out = {
                 "ok": True,
                 "id": ds.id,
                 "sha256": ds.sha256,
@@ -257,6 +271,9 @@ def _run(request: dict) -> dict:
                 "root": str(ds.root),
                 "files": {n: str(p) for n, p in ds.files.items()},
             }
+            if request.get("error_profile"):
+                out["profile"] = _error_profile(ds, reading)
+            return out
         finally:
             ds.close()
     except (InputError, OSError) as exc:
@@ -282,6 +299,22 @@ def _run(request: dict) -> dict:
             "message": f"could not read {current[0]}: "
             f"reading needs more memory than the limit of {limit:.0f} MiB; nothing was stored",
         }
+
+
+def _error_profile(ds, reading) -> dict:
+    """e(y) of a dataset's scan as JSON lists (NaN: None), measured in the child."""
+    import math
+
+    from lfd_deburr.learning import error_profile
+
+    m = ds.manifest
+    reading(m.scan)
+    y, e, _theta = error_profile(ds.scan_points, ds.reference(), m.scan_direction, m.normal)
+
+    def plain(values) -> list:
+        return [float(v) if math.isfinite(v) else None for v in values]
+
+    return {"y": plain(y), "e": plain(e)}
 
 
 def main() -> int:

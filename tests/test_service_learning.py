@@ -145,6 +145,28 @@ def test_scan_builds_a_deflection_dataset_with_provenance(server, model_id, tmp_
     server.state["pass"] = (session["id"], ds["id"])
 
 
+def test_a_scan_that_crashes_its_reader_costs_only_the_subprocess(
+    server, model_id, tmp_path, monkeypatch
+):
+    """Open3D's PLY reader aborts (SIGABRT) on an 1100-character header line; reached with
+    the pre-check off, on ``/scan`` it kills only the validating subprocess: 422, and the
+    server's open sessions go on being answered."""
+    from test_attack_files import long_header_ply
+
+    session, _result, _scan = _pass(server, model_id, tmp_path, learning="iterate", seed=7)
+    monkeypatch.setenv("LFD_UNSAFE_OPEN3D_PLY", "1")  # the subprocess inherits it
+    with Client(server.base, _admin()) as client:
+        live = client.open_session(policy="pid", dt=0.004)
+        client.step(live["id"], 1, 0.004, 20.0, 7.0)
+        r = client.http.post(
+            f"/v1/sessions/{session['id']}/scan", files={"scan": ("s.ply", long_header_ply())}
+        )
+        assert r.status_code == 422, r.text
+        assert "buffer overflow" in r.json()["detail"] or "Line too long" in r.json()["detail"]
+        assert client.step(live["id"], 2, 0.008, 20.0, 7.0)["seq"] == 2
+        client.close_session(live["id"])
+
+
 def test_iterate_learns_u_and_the_next_pass_uses_it(server, model_id, tmp_path):
     first, result1, scan1 = _pass(server, model_id, tmp_path, learning="iterate", seed=5)
     with Client(server.base, _admin()) as client:

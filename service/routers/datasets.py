@@ -161,7 +161,12 @@ def store_folder(
     """Validate a dataset folder (or a bundle to unpack into it) in the validating
     subprocess and store it as a canonical bundle; (row, created). ``scratch`` holds the
     validation's files (the caller removes it)."""
-    ds = validate_upload(folder, scratch, state.settings, zip_path, label)
+    return store_validated(state, validate_upload(folder, scratch, state.settings, zip_path, label))
+
+
+def store_validated(state, ds: dict) -> tuple[DatasetRow, bool]:
+    """Store a dataset that :func:`service.validation.validate_upload` accepted (its
+    result ``ds``) as a canonical bundle; (row, created: False if the content was stored)."""
     with state.db() as db:
         row = db.scalar(select(DatasetRow).where(DatasetRow.sha256 == ds["sha256"]))
         if row is not None:

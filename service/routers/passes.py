@@ -4,8 +4,8 @@ for a session that iterated), and ``refine``: a model retrained on its datasets 
 
 The scan is untrusted like every upload: it is streamed to a scratch folder, written next
 to the session's log as a dataset folder and validated by the same subprocess as
-``POST /v1/datasets`` (:func:`service.routers.datasets.store_folder`) before anything reads
-it in the server.
+``POST /v1/datasets`` (:func:`service.validation.validate_upload`), which also measures its
+error profile e(y) for the feedforward update: the server process never parses it.
 """
 
 from __future__ import annotations
@@ -145,12 +145,12 @@ def _read_log(data: bytes, folder: Path) -> dict:
 
 
 def _attach_scan(state, session_id: str, who: Principal, upload) -> dict:
-    from lfd_deburr.datasets import read_dataset
     from lfd_deburr.datasets.manifest import SCAN_SUFFIXES
-    from lfd_deburr.learning import error_profile, update_feedforward
+    from lfd_deburr.learning import update_feedforward
     from lfd_deburr.learning.passes import write_pass_dataset
-    from service.routers.datasets import dataset_out, store_folder
+    from service.routers.datasets import dataset_out, store_validated
     from service.routers.sessions import _feedforward
+    from service.validation import validate_upload
 
     unknown = sorted(set(upload.fields) - set(_SCAN_FIELDS)) + sorted(
         {p.field for p in upload.files} - {"scan"}
@@ -228,17 +228,16 @@ def _attach_scan(state, session_id: str, who: Principal, upload) -> dict:
         write_pass_dataset(folder, log, staged, name[:200], provenance, direction, reference)
     except InputError as exc:
         raise Problem(422, exc.message, exc.field) from None
-    ds_row, _created = store_folder(state, folder, upload.folder)
+    # validated, and its e(y) measured, in the throw-away subprocess: the scan is untrusted
+    validated = validate_upload(folder, upload.folder, state.settings, error_profile=True)
+    ds_row, _created = store_validated(state, validated)
     feedforward_out = None
     with state.db() as db:
         srow = db.get(SessionRow, session_id)
         srow.derived_dataset_id = ds_row.id
         db.commit()
     if settings.get("learning") == "iterate" and model_id is not None:
-        # the bytes were read by the validating subprocess above: the same reader, here
-        with read_dataset(folder) as ds:
-            m = ds.manifest
-            y, e, _theta = error_profile(ds.scan_points, ds.reference(), m.scan_direction, m.normal)
+        y, e = validated["profile"]
         previous = _feedforward(state, settings.get("feedforward_sha256"))
         if previous.version == 0:
             previous = None  # u = 0 on the scan's own grid
