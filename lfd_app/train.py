@@ -66,7 +66,7 @@ def train(
         help="Between the top of the training force range and L: hold (default) or extrapolate.",
     ),
     force: bool = typer.Option(
-        False, "--force", help="Train even when the loop gain k_c·dδ̂/dFn is above 0.9."
+        False, "--force", help="Train even when the loop gain k_c·δ̂′/(1 + k_c·δ̂′) is above 0.9."
     ),
     bin_width: float = typer.Option(0.5, help="y bin width of δ(y), θ(y) (mm)."),
     trim: float = typer.Option(1.0, help="Trim inside each end of the contact span (mm)."),
@@ -276,9 +276,10 @@ def _summary_table(artifact: dict, Table):
     gain = m.get("loop_gain") or {}
     if gain:
         table.add_row(
-            "loop gain k_c·dδ̂/dFn",
+            "loop gain k_c·δ̂′/(1 + k_c·δ̂′)",
             f"{_fmt(gain.get('value'), 3)} ({gain.get('status', '?')})",
-            f"k_c {_fmt(gain.get('k_c_n_per_mm'), 3)} N/mm, dδ̂/dFn ≤ "
+            f"k_c {_fmt(gain.get('k_c_n_per_mm'), 3)} N/mm (k_eff "
+            f"{_fmt(gain.get('k_eff_n_per_mm'), 3)}), dδ̂/dFn ≤ "
             f"{_fmt(gain.get('max_slope_mm_per_n'), 3)} mm/N",
         )
     cvi = m.get("cv", {})

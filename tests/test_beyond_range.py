@@ -26,7 +26,7 @@ from lfd_deburr.errors import InputError
 from lfd_deburr.force_models import BayesForceModel, ForceTable, MLPForceModel, RBFForceModel
 from lfd_deburr.sim import SimConfig, make_profile, run_pass
 from lfd_deburr.sim.dataset import write_deflection_dataset
-from lfd_deburr.training.fitting import train
+from lfd_deburr.training.fitting import LOOP_GAIN_REFUSE, loop_gain, train
 
 DT = 0.004
 L = 40.0
@@ -226,17 +226,28 @@ def test_artifact_round_trip_and_old_artifacts(models, tmp_path):
 # -- the loop gain ----------------------------------------------------------------------
 
 
-def _dataset(root, name, stiffness, profile="straight", depth=0.45, seed=1):
+def _dataset(root, name, stiffness, profile="straight", depth=0.45, seed=1, k_c=55.0):
     params = {"depth": depth, "length": 16.0}
     if profile == "ramped":
         params["start_depth"] = 0.05
-    result = run_pass(
-        make_profile(profile, **params), config=SimConfig(stiffness=stiffness), seed=seed
-    )
+    # linear cells (no backlash), so the gain has a closed form k_c/K_z / (1 + k_c/K_z)
+    cfg = SimConfig(stiffness=stiffness, backlash=0.0, k_c=k_c)
+    result = run_pass(make_profile(profile, **params), config=cfg, seed=seed)
     return write_deflection_dataset(result, root / name, name, log_every=5)
 
 
 FAST = {"estimator": "rbf", "angular": False, "tau_count": 3, "cv_folds": 2}
+
+
+def _gain(k_c, stiffness):
+    """The loop gain of a linear cell: k_c δ′ / (1 + k_c δ′) with δ′ = 1/K_z."""
+    return (k_c / stiffness) / (1.0 + k_c / stiffness)
+
+
+# (k_c N/mm, K_z N/mm) per cell. The gain is k_c δ′/(1 + k_c δ′): 0.5 at k_c δ′ = 1 and 0.9
+# at 9, so warning needs a cell softer than k_c (25 N/mm: 0.69) and refusal one whose
+# deflection takes nearly all the depth (k_c 1100 against 50 N/mm: 0.96)
+CELLS = {"default": (55.0, 290.0), "soft": (55.0, 25.0), "very-soft": (1100.0, 50.0)}
 
 
 @pytest.fixture(scope="module")
@@ -244,25 +255,44 @@ def cells(tmp_path_factory):
     root = tmp_path_factory.mktemp("cells")
     return {
         k: [
-            _dataset(root, f"{k}-ramp", s, "ramped", 0.5, seed=2),
-            _dataset(root, f"{k}-straight", s, seed=3),
+            _dataset(root, f"{k}-ramp", s, "ramped", 0.5, seed=2, k_c=kc),
+            _dataset(root, f"{k}-straight", s, seed=3, k_c=kc),
         ]
-        for k, s in {"default": 290.0, "soft": 90.0, "very-soft": 50.0}.items()
+        for k, (kc, s) in CELLS.items()
     }
+
+
+def test_loop_gain_by_hand():
+    # a table of δ̂ = Fn / 290 (mm) and k_c = 55 N/mm: δ̂′ = 1/290 mm/N, k_c δ̂′ = 0.190,
+    # gain 0.190 / 1.190 = 0.1594, k_eff = 55 / 1.190 = 46.2 N/mm
+    fn = np.linspace(0.0, 30.0, 121)
+    table = ForceTable(RBFForceModel().fit(fn[:, None], fn / 290.0))
+    gain = loop_gain(table, 55.0)
+    s = gain["max_slope_mm_per_n"]
+    assert s == pytest.approx(1.0 / 290.0, rel=0.05)  # the RBF fit's steepest stretch
+    assert gain["value"] == pytest.approx(55.0 * s / (1.0 + 55.0 * s), rel=1e-12)
+    assert gain["value"] == pytest.approx(0.1594, rel=0.05)
+    assert gain["k_c_n_per_mm"] == 55.0  # the engaged-depth estimate, as given
+    assert gain["k_eff_n_per_mm"] == pytest.approx(46.2, rel=0.01)
+    assert gain["value"] == pytest.approx(gain["k_eff_n_per_mm"] * s, rel=1e-12)
+    # a unit slip (δ in µm read as mm): k_c δ̂′ ≈ 190, the gain ≈ 0.995, above the refusal
+    slipped = loop_gain(ForceTable(RBFForceModel().fit(fn[:, None], fn / 0.290)), 55.0)
+    assert slipped["value"] > 0.99 > LOOP_GAIN_REFUSE
+    assert loop_gain(table, None)["value"] is None
 
 
 def test_loop_gain_of_the_default_cell(cells):
     art = train(cells["default"], FAST)
     gain = art["metrics"]["loop_gain"]
-    # k_c = 55 N/mm, dδ/dFn = 1/290 mm/N: 0.19; the fitted curve's steepest stretch on
-    # these short runs is up to ~20 % steeper than the true law
+    # k_c = 55 N/mm, dδ/dFn = 1/290 mm/N: 0.16; the fitted curve's steepest stretch on
+    # these short runs is up to ~30 % steeper than the true law (measured: 20 %)
     assert gain["k_c_n_per_mm"] == pytest.approx(55.0, rel=0.1)
-    assert 0.9 * 55.0 / 290.0 < gain["value"] < 1.3 * 55.0 / 290.0
+    assert 0.9 * _gain(55.0, 290.0) < gain["value"] < _gain(1.3 * 55.0, 290.0)
     assert gain["status"] == "ok" and art["metrics"]["warnings"] == []
 
 
 def test_loop_gain_warns_then_refuses_unless_forced(cells, tmp_path):
-    soft = train(cells["soft"], FAST)  # 55 / 90 ≈ 0.61
+    soft = train(cells["soft"], FAST)  # 2.2 / 3.2 ≈ 0.69
     assert 0.5 < soft["metrics"]["loop_gain"]["value"] < 0.9
     assert soft["metrics"]["loop_gain"]["status"] == "warning"
     assert "loop gain" in soft["metrics"]["warnings"][0]

@@ -21,8 +21,10 @@ Stages (each reported to ``progress(stage, fraction)``):
 
 Between 3 and 4, the **loop gain** (:func:`loop_gain`): the correction feeds back into the
 force (a deeper tool cuts more, the force rises, δ̂ rises), and the pass converges only while
-``k_c · dδ̂/dFn < 1``, with k_c = dFn/dh the cutting stiffness (N/mm) and dδ̂/dFn the largest
-slope of the run-time deflection curve over the training force range. Above
+``k_eff · dδ̂/dFn < 1``, with k_eff = dFn/dh the cutting stiffness seen from the commanded
+depth h, ``k_c / (1 + k_c dδ̂/dFn)`` (k_c per mm of engaged depth, estimated from the runs;
+the plant's own deflection takes up part of a deeper command), so the gain is
+``max k_c δ̂′ / (1 + k_c δ̂′)`` over the training force range. Above
 :data:`LOOP_GAIN_WARN` the metrics carry a warning; above :data:`LOOP_GAIN_REFUSE` training
 stops with an error on ``config.force`` unless ``force: true``.
 
@@ -78,8 +80,9 @@ ALL_ESTIMATORS = ("rbf", "bayes", "mlp")
 #: Training pairs stored in the artifact for ``inspect --plot`` (evenly subsampled beyond).
 MAX_STORED_PAIRS = 2000
 
-#: Loop gain k_c·dδ̂/dFn above which training warns, and above which it refuses unless
-#: ``force``: at 1 the correction's extra cut adds as much deflection as it removes.
+#: Loop gain k_c·δ̂′/(1 + k_c·δ̂′) above which training warns, and above which it refuses
+#: unless ``force``: at 1 the correction's extra cut adds as much deflection as it removes.
+#: 0.5 is k_c·δ̂′ = 1, 0.9 is k_c·δ̂′ = 9 (a slope an order too steep, e.g. a unit slip).
 LOOP_GAIN_WARN = 0.5
 LOOP_GAIN_REFUSE = 0.9
 #: Bins at or above this quantile of a run's force estimate its cutting stiffness.
@@ -117,7 +120,7 @@ class TrainConfig(BaseModel):
     )
     force: bool = Field(
         False,
-        description="train even when the loop gain k_c·dδ̂/dFn "
+        description="train even when the loop gain k_c·δ̂′/(1 + k_c·δ̂′) "
         "exceeds 0.9 (the compensated pass may not converge)",
     )
     bin_width: float = Field(0.5, gt=0, le=50, description="y bin width of δ(y), θ(y) (mm)")
@@ -404,28 +407,58 @@ def estimate_cutting_stiffness(runs: Sequence[RunPairs], loaded: Sequence) -> di
 
 
 def loop_gain(deflection_table, k_c: float | None) -> dict:
-    """Loop gain k_c · max dδ̂/dFn of a run-time deflection table over its training range.
+    """Loop gain of the compensated pass, ``max_F k_c δ̂′(F) / (1 + k_c δ̂′(F))``.
 
-    The slope is taken over 0.25 N steps of the table (what the compensator evaluates,
-    range rule and monotone envelope included) from 0 to the top of the training range.
+    Quasi-static, cycle k cuts ``F_k = k_c (D + δ̂(F_{k−1}) − δ(F_k))`` (the correction is
+    last cycle's δ̂; the plant deflects by δ), so ``dF_k/dF_{k−1} = k_c δ̂′ / (1 + k_c δ′)``:
+    the plant's own compliance divides the gain. δ′ is estimated by the model's own slope
+    δ̂′, which makes the gain ``k_eff δ̂′`` with ``k_eff = dFn/dh = k_c / (1 + k_c δ̂′)`` the
+    cutting stiffness seen from the *commanded* depth h, what a correction changes
+    (docs/design.md §4.5). It tends to 1 as k_c δ̂′ grows (a slope 1000× too steep from a
+    unit slip gives ≈ 1), and is 0.5 where k_c δ̂′ = 1.
+
+    The slope δ̂′ is taken over 0.25 N steps of the table (what the compensator evaluates,
+    range rule and monotone envelope included) from 0 to the top of the training range;
+    the gain is the largest over those steps.
+
+    Parameters
+    ----------
+    deflection_table : ForceTable
+        The run-time deflection curve δ̂(Fn) (mm).
+    k_c : float or None
+        Cutting stiffness per mm of *engaged* depth (N/mm,
+        :func:`estimate_cutting_stiffness`); None when unknown.
 
     Returns
     -------
     dict
-        ``{"value", "k_c_n_per_mm", "max_slope_mm_per_n", "at_fn_n", "warn_above",
-        "refuse_above"}``; ``value`` is None when ``k_c`` is unknown.
+        ``{"value", "k_c_n_per_mm", "k_eff_n_per_mm", "max_slope_mm_per_n", "at_fn_n",
+        "formula", "warn_above", "refuse_above"}``: ``k_c_n_per_mm`` the engaged-depth
+        estimate, ``k_eff_n_per_mm`` = k_c / (1 + k_c δ̂′) and ``max_slope_mm_per_n`` = δ̂′
+        where the gain peaks (``at_fn_n``, N); ``value`` and ``k_eff_n_per_mm`` are None
+        when ``k_c`` is unknown (the slope is then the steepest).
     """
     hi = float(deflection_table.valid_fn_range[1])
     fn = np.linspace(0.0, hi, max(2, int(math.ceil(hi / 0.25)) + 1))
     curve = deflection_table.curve(fn)
     slopes = np.diff(curve) / np.diff(fn)
+    # k δ̂′ / (1 + k δ̂′) rises with δ̂′ (for k > 0), so the steepest step is the worst
     j = int(np.argmax(slopes))
     slope = float(slopes[j])
+    if k_c is None:
+        value = k_eff = None
+    else:
+        loop = k_c * max(slope, 0.0)
+        k_eff = float(k_c / (1.0 + loop))
+        value = float(loop / (1.0 + loop))
     return {
-        "value": None if k_c is None else float(k_c * slope),
+        "value": value,
         "k_c_n_per_mm": k_c,
+        "k_eff_n_per_mm": k_eff,
         "max_slope_mm_per_n": slope,
         "at_fn_n": float(0.5 * (fn[j] + fn[j + 1])),
+        "formula": "max over Fn of k_c*s/(1 + k_c*s), s = d(delta_hat)/dFn; "
+        "= k_eff*s with k_eff = k_c/(1 + k_c*s) = dFn/d(commanded depth)",
         "warn_above": LOOP_GAIN_WARN,
         "refuse_above": LOOP_GAIN_REFUSE,
     }
@@ -449,7 +482,7 @@ def _check_loop_gain(fit: FitResult, runs, loaded, config: TrainConfig) -> tuple
     elif value > LOOP_GAIN_REFUSE and not config.force:
         raise InputError(
             "config.force",
-            f"loop gain k_c·dδ̂/dFn = {value:.2f} (k_c = "
+            f"loop gain k_c·δ̂′/(1 + k_c·δ̂′) = {value:.2f} (k_c = "
             f"{gain['k_c_n_per_mm']:.3g} N/mm, dδ̂/dFn up to "
             f"{gain['max_slope_mm_per_n']:.3g} mm/N) is above "
             f"{LOOP_GAIN_REFUSE}: the compensated pass may not converge. Check "
@@ -457,7 +490,7 @@ def _check_loop_gain(fit: FitResult, runs, loaded, config: TrainConfig) -> tuple
         )
     elif value > LOOP_GAIN_WARN:
         warnings.append(
-            f"loop gain k_c·dδ̂/dFn = {value:.2f} is above {LOOP_GAIN_WARN}: "
+            f"loop gain k_c·δ̂′/(1 + k_c·δ̂′) = {value:.2f} is above {LOOP_GAIN_WARN}: "
             "the compensated pass converges slowly and amplifies force noise"
             + (" (trained with force: true)" if value > LOOP_GAIN_REFUSE else "")
         )
