@@ -1,6 +1,6 @@
 """The method's quality in the simulated cell, in-process, over several seeds (docs/design.md §8).
 
-    .venv/bin/python benchmarks/closed_loop.py [--seeds 3] [--length 40] [--thesis-fit]
+    .venv/bin/python benchmarks/closed_loop.py [--seeds 3] [--length 40] [--linear]
 
 Trains a model from the committed calibration samples (``data/samples/ramp-450`` and
 ``straight-450``) with the training pipeline, then machines the five workpieces of thesis
@@ -12,10 +12,11 @@ metric beside the thesis's figures, and the bars of docs/design.md §8:
 - DMP-AL cuts the mean angular error ≥ 60 % vs DMP-L;
 - DMP-AL's linear RMS within 1.3× the noise floor (the ideal compensator's RMS).
 
-``--thesis-fit`` runs the cell of ``lfd_deburr.sim.config.THESIS_SGP_FIT`` (backlash: every
-SGP row within 20 % of the thesis) and trains on calibration runs machined in that cell
-(the standard set's ``ramp-450`` and ``straight-450``, same seeds) instead of the
-committed samples.
+The default cell's deflection law is ``lfd_deburr.sim.config.THESIS_SGP_FIT`` (backlash:
+every SGP row within 20 % of the thesis). ``--linear`` runs the former default instead, a
+linear cell (K_z = 290 N/mm, no backlash) that matches only straight 450 µm, and trains on
+calibration runs machined in that cell (the standard set's ``ramp-450`` and
+``straight-450``, same seeds) instead of the committed samples.
 """
 
 from __future__ import annotations
@@ -32,7 +33,6 @@ from lfd_deburr.control import CompensationModel, make_policy
 from lfd_deburr.datasets import read_dataset
 from lfd_deburr.reports.thesis import thesis_figures
 from lfd_deburr.sim import IdealCompensator, SimConfig, make_profile, run_pass
-from lfd_deburr.sim.config import THESIS_SGP_FIT
 from lfd_deburr.sim.dataset import STANDARD_SET, write_deflection_dataset
 from lfd_deburr.sim.experiment import PROCESSES, WORKPIECES, run_experiment, summarise_runs
 from lfd_deburr.training.fitting import train
@@ -51,15 +51,17 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--length", type=float, default=None, help="workpiece length (mm)")
-    parser.add_argument("--thesis-fit", action="store_true", help="the backlash cell")
+    parser.add_argument(
+        "--linear", action="store_true", help="the linear cell (K_z = 290 N/mm, no backlash)"
+    )
     args = parser.parse_args()
     console = Console()
 
     start = time.perf_counter()
-    cfg = SimConfig(**THESIS_SGP_FIT) if args.thesis_fit else SimConfig()
+    cfg = SimConfig(stiffness=290.0, backlash=0.0) if args.linear else SimConfig()
     with tempfile.TemporaryDirectory() as tmp:
         folders = [SAMPLES / name for name in ("ramp-450", "straight-450")]
-        if args.thesis_fit:
+        if args.linear:
             folders = [
                 _calibration_run(name, cfg, Path(tmp)) for name in ("ramp-450", "straight-450")
             ]

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from lfd_deburr.control.base import NullPolicy
@@ -91,8 +91,10 @@ def test_standard_process_matches_the_fixed_point(sgp_and_ideal):
 
 def test_backlash_makes_the_thesis_low_force_rows():
     # [1] Tables 7.2 and 7.4: SGP leaves 0.0701 mm on straight 450 µm but only 0.0139 mm on
-    # straight 300 µm; the fitted law (backlash crossed at ≈ 16.7 N) gives both within 20 %
-    cfg = SimConfig(**THESIS_SGP_FIT)
+    # straight 300 µm; the fitted law (backlash crossed at ≈ 16.7 N), the default, gives
+    # both within 20 %
+    cfg = SimConfig()
+    assert {k: getattr(cfg, k) for k in THESIS_SGP_FIT} == dict(THESIS_SGP_FIT)
     law = DeflectionLaw.from_config(cfg)
     for depth, thesis in ((0.45, 0.0701), (0.30, 0.0139)):
         assert float(law.deflection(_flat_force(cfg, depth))) == pytest.approx(thesis, rel=0.2)
@@ -204,6 +206,10 @@ def _residual(plant, height, z_tip, v_cmd, x_tip, fn):
     q=st.sampled_from([0.0, 1e-4]),
     backlash=st.sampled_from([0.0, 0.049, 0.2]),
 )
+# Newton cycled between two points an ulp inside its bracket on this steep backlash
+@example(
+    height=0.691977506036072, z_tip=0.19262386449521318, v_cmd=0.0, x_tip=0.0, q=0.0, backlash=0.2
+)
 def test_force_solves_the_fixed_point(height, z_tip, v_cmd, x_tip, q, backlash):
     plant = Plant(SimConfig(stiffness_quadratic=q, backlash=backlash), straight(0.45))
     fn = plant.solve_force(height, z_tip, v_cmd, x_tip, plant.k_c)
@@ -227,16 +233,17 @@ def test_rotation_about_the_robot_origin_moves_the_tip():
     np.testing.assert_allclose([x_tip, z_tip], [0.0, 0.0], atol=1e-12)
 
 
-def test_thesis_fit_matches_every_sgp_row():
+def test_default_cell_matches_every_sgp_row():
     # [1] Tables 7.2–7.5, SGP mean linear error; full 40 mm passes, one seed (~2 s)
     from lfd_deburr.sim.experiment import workpiece
 
-    cfg = SimConfig(**THESIS_SGP_FIT)
+    cfg = SimConfig()
     rows = {"straight-450": 0.0701, "ramped-450": 0.0256, "trapezoidal-450": 0.0319}
     rows["straight-300"] = 0.0139
     for name, thesis in rows.items():
         sgp = run_pass(workpiece(name), NullPolicy(cfg.dt), cfg, seed=100)
         assert plane_form_error(sgp.scan)["linear_mean"] == pytest.approx(thesis, rel=0.2), name
-    # the linear default does not (the reason for the fit): straight 300 µm is 3.4× the thesis
-    lin = run_pass(workpiece("straight-300"), NullPolicy(cfg.dt), SimConfig(), seed=100)
+    # a linear cell does not (the reason for the fit): straight 300 µm is 3.4× the thesis
+    linear = SimConfig(stiffness=290.0, backlash=0.0)
+    lin = run_pass(workpiece("straight-300"), NullPolicy(cfg.dt), linear, seed=100)
     assert plane_form_error(lin.scan)["linear_mean"] > 3 * 0.0139

@@ -59,13 +59,15 @@ def test_skill_reacts_to_the_force_it_meets(skill):
 
 
 def test_high_force_slows_the_feed(skill):
+    # the force the expert expects at D_c^set = 0.30 mm on the default cell, 15.6 N
+    # (k_c (0.3 mm − δ)), and 19 % above it (was 13.9 and 16.5 N on the linear 290 N/mm cell)
     p = {}
-    for fn in (13.9, 16.5):
+    for fn in (15.6, 18.5):
         policy = skill.policy(0.01)
         for k in range(1, 2001):
             ref = policy.step(k * 0.01, fn, 0.35 * fn)
         p[fn] = ref.p
-    assert p[16.5] < p[13.9] - 0.3
+    assert p[18.5] < p[15.6] - 0.3
 
 
 @settings(max_examples=15)

@@ -55,7 +55,8 @@ def test_sample_reads_and_summarises(sample):
     assert s["n_force_samples"] == 2051
     assert s["n_scan_points"] == ds.scan_points.shape[0] > 10_000
     assert s["y_range_mm"] == [-1.0, 40.0]
-    assert 27 < s["fn_range_n"][1] < 29
+    # the ramp's top: Fn = k_c (0.6 mm − δ(Fn)) ≈ 28.8 N on the default cell, plus noise
+    assert 28 < s["fn_range_n"][1] < 30
     json.dumps(s)  # JSON-ready
     assert set(ds.files) == {"forces.csv", "scan.ply"}
 

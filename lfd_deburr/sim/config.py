@@ -2,18 +2,21 @@
 
 Citations [1]–[5] are the numbered references of docs/design.md (References).
 
-Defaults reproduce the thesis's standard process ([1] Table 7.2): with them an
-uncompensated straight 450 µm pass leaves ≈ 0.07 mm and ≈ 0.2° at Fn ≈ 21 N. The linear
-law overestimates the low-force rows (straight 300 µm: 0.048 mm against 0.0139);
-:data:`THESIS_SGP_FIT` (stiffer, with gravity-preloaded backlash) puts every SGP row of
-[1] Tables 7.2–7.5 within 20 % (docs/design.md §5).
+Defaults reproduce the thesis's standard process ([1] Tables 7.2–7.5): the deflection law
+is :data:`THESIS_SGP_FIT` (a stiff cell with gravity-preloaded backlash), which puts every
+SGP row within 20 % (an uncompensated straight 450 µm pass leaves ≈ 0.07 mm at Fn ≈ 21 N,
+straight 300 µm ≈ 0.016 mm). A linear law cannot give the low-force rows: K_z = 290 N/mm
+with no backlash, the former default, matches straight 450 µm but leaves 0.048 mm on
+straight 300 µm against the thesis's 0.0139 (docs/design.md §5).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from types import MappingProxyType
 
 import numpy as np
 
@@ -22,19 +25,21 @@ from lfd_deburr.errors import InputError
 
 __all__ = ["SimConfig", "cutting_stiffness", "THESIS_SGP_FIT", "learning_cell"]
 
-#: Deflection-law parameters fitted (least squares on the log ratio, then minimax) to the
+#: The default deflection law (:class:`SimConfig`'s ``stiffness`` and ``backlash*``
+#: defaults are read from here), fitted (least squares on the log ratio, then minimax) to the
 #: SGP mean linear errors of [1] Tables 7.2–7.5 (straight 450: 0.0701 mm, ramped 450:
-#: 0.0256, trapezoidal 450: 0.0319, straight 300: 0.0139): ``SimConfig(**THESIS_SGP_FIT)``
-#: gives 0.0683, 0.0220, 0.0372, 0.0164 mm (−3 %, −14 %, +17 %, +18 %). A force-only law
+#: 0.0256, trapezoidal 450: 0.0319, straight 300: 0.0139): the default cell gives 0.0683, 0.0220, 0.0372, 0.0164 mm (−3 %, −14 %, +17 %, +18 %). A force-only law
 #: cannot do much better: a ramp and a trapezoid of the same depth see the same forces, so
 #: trapezoid = straight/3 + 2·ramp/3 for any such law, and the thesis rows miss that
 #: identity by 21 %.
-THESIS_SGP_FIT = {
-    "stiffness": 1090.0,
-    "backlash": 0.049,
-    "backlash_force": 16.7,
-    "backlash_width": 0.7,
-}
+THESIS_SGP_FIT: Mapping[str, float] = MappingProxyType(
+    {
+        "stiffness": 1090.0,
+        "backlash": 0.049,
+        "backlash_force": 16.7,
+        "backlash_width": 0.7,
+    }
+)
 
 
 def cutting_stiffness(feed: float, width: float, removal_parameter: float) -> float:
@@ -87,8 +92,9 @@ class SimConfig:
         the example measurement of docs/design.md §6.1 (Fn 20 N, Ft 7 N); [2] uses 0.7 dry.
     stiffness : float
         Normal stiffness K_z of the robot + tool (N/mm), > 0: deflection δ = Fn / K_z
-        (plus the backlash below); :data:`THESIS_SGP_FIT` has 1090 N/mm with 0.049 mm of
-        backlash at 16.7 ± 0.7 N.
+        (plus the backlash below). Default (:data:`THESIS_SGP_FIT`): 1090 N/mm, with
+        0.049 mm of backlash at 16.7 ± 0.7 N; 290 N/mm with ``backlash=0`` is a linear cell
+        that matches the thesis's straight 450 µm row only.
     stiffness_quadratic : float
         Optional non-linearity q (mm/N²), >= 0: δ = Fn / K_z + q Fn² (off by default).
     backlash : float
@@ -147,11 +153,11 @@ class SimConfig:
     k_c: float = 55.0
     removal_parameter: float | None = None
     friction: float = 0.35
-    stiffness: float = 290.0
+    stiffness: float = THESIS_SGP_FIT["stiffness"]
     stiffness_quadratic: float = 0.0
-    backlash: float = 0.0
-    backlash_force: float = 16.7
-    backlash_width: float = 0.7
+    backlash: float = THESIS_SGP_FIT["backlash"]
+    backlash_force: float = THESIS_SGP_FIT["backlash_force"]
+    backlash_width: float = THESIS_SGP_FIT["backlash_width"]
     angular_compliance: float = 0.01
     force_noise: float = 0.2
     sensor_lag: float = 0.0
@@ -288,11 +294,17 @@ class SimConfig:
 
 
 def learning_cell(**changes) -> SimConfig:
-    """The cell of learning across passes (docs/design.md §10): the thesis's defaults plus
-    what a force-only model cannot see — the robot's stiffness varying ±15 % along the
-    path (one period over a 40 mm part), a part on two supports 40 mm apart that gives
-    1000 N/mm half-way, and tool wear raising k_c 3 % per pass. Not the default cell."""
+    """The cell of learning across passes (docs/design.md §10): a linear robot of 290 N/mm
+    (no backlash) plus what a force-only model cannot see — the robot's stiffness varying
+    ±15 % along the path (one period over a 40 mm part), a part on two supports 40 mm apart
+    that gives 1000 N/mm half-way, and tool wear raising k_c 3 % per pass. Not the default
+    cell."""
+    # The linear 290 N/mm robot, not the default's stiff one with backlash: on the default
+    # (1090 N/mm) ±15 % of K_z moves the tool by only ±0.003 mm at 21 N and pass 1 is
+    # already within 1.6× the noise floor, leaving the passes too little to learn
     base = {
+        "stiffness": 290.0,
+        "backlash": 0.0,
         "stiffness_variation": 0.15,
         "stiffness_period": 40.0,
         "fixture_stiffness": 1000.0,

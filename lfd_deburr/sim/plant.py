@@ -28,7 +28,7 @@ import numpy as np
 
 from lfd_deburr.control.compensator import tip_compensation
 from lfd_deburr.errors import LfdDeburrError
-from lfd_deburr.sim.config import SimConfig
+from lfd_deburr.sim.config import THESIS_SGP_FIT, SimConfig
 from lfd_deburr.sim.profiles import Profile
 
 __all__ = [
@@ -63,8 +63,8 @@ class DeflectionLaw:
     overcomes that preload the joints cross their backlash, moving the tool by g within a
     few newtons (w: the joints do not all reverse at once). It is what makes the real
     cell's deflection so non-linear at low force ([1] Tables 7.2–7.5: 0.014 mm at 300 µm,
-    0.070 mm at 450 µm; :data:`lfd_deburr.sim.config.THESIS_SGP_FIT`). Off (g = 0) by
-    default. δ(0) = 0 and δ rises monotonically, so each cycle's force is unique.
+    0.070 mm at 450 µm; :data:`lfd_deburr.sim.config.THESIS_SGP_FIT`, the default). g = 0
+    gives a linear cell. δ(0) = 0 and δ rises monotonically, so each cycle's force is unique.
 
     Attributes
     ----------
@@ -82,12 +82,13 @@ class DeflectionLaw:
         w (N), > 0: how gradually it is crossed.
     """
 
-    stiffness: float = 290.0
+    # the defaults are the simulator's default cell (:class:`SimConfig`)
+    stiffness: float = THESIS_SGP_FIT["stiffness"]
     angular_compliance: float = 0.01
     quadratic: float = 0.0
-    backlash: float = 0.0
-    backlash_force: float = 16.7
-    backlash_width: float = 0.7
+    backlash: float = THESIS_SGP_FIT["backlash"]
+    backlash_force: float = THESIS_SGP_FIT["backlash_force"]
+    backlash_width: float = THESIS_SGP_FIT["backlash_width"]
 
     def __post_init__(self):
         s0 = 0.5 * (1.0 + math.tanh(-self.backlash_force / self.backlash_width))
@@ -330,17 +331,22 @@ class Plant:
         tol = self.config.fixed_point_tol
         lo, hi = 0.0, k_c * reach
         fn = hi / (1.0 + k_c / law.stiffness)  # the linear part's root: a close start
+        before = last = hi  # the last two steps (rtsafe's rule, below)
         for _ in range(100):
             g = fn - k_c * (reach - law.deflection(fn))
             if g < 0.0:
                 lo = fn
             else:
                 hi = fn
-            new = fn - g / (1.0 + k_c * law.deflection_slope(fn))
-            if not (lo < new < hi):
+            step = g / (1.0 + k_c * law.deflection_slope(fn))
+            new = fn - step
+            # bisect when Newton leaves the bracket or does not halve the step before the
+            # last: on a steep backlash it can cycle between two points an ulp inside it
+            if not (lo < new < hi) or abs(step) > 0.5 * abs(before):
                 new = 0.5 * (lo + hi)
             if abs(new - fn) <= tol or hi - lo <= tol:
                 return new
+            before, last = last, new - fn
             fn = new
         return fn  # pragma: no cover - 100 safeguarded steps always reach the tolerance
 
@@ -376,6 +382,7 @@ class Plant:
         while g_and_slope(hi)[0] < 0.0:  # the tilt grows with F: widen until bracketed
             hi *= 2.0
         fn = 0.5 * (lo + hi)
+        before = last = hi  # the last two steps (rtsafe's rule, as in _solve_scalar)
         for _ in range(100):
             g, dg = g_and_slope(fn)
             if g < 0.0:
@@ -384,10 +391,12 @@ class Plant:
                 hi = fn
             step = g / dg if dg > 0.0 else 0.0
             new = fn - step
-            if not (lo < new < hi):  # Newton left the bracket: bisect
+            # Newton left the bracket, or is not converging (cycling): bisect
+            if not (lo < new < hi) or abs(step) > 0.5 * abs(before):
                 new = 0.5 * (lo + hi)
             if abs(new - fn) <= tol or hi - lo <= tol:
                 return new
+            before, last = last, new - fn
             fn = new
         return fn  # pragma: no cover - 100 safeguarded steps always reach the tolerance
 
