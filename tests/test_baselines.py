@@ -68,7 +68,7 @@ def test_switching_limits_the_force_and_returns_to_position_control():
     r = run_pass(PROFILES["trapezoidal"], policy, CFG, seed=3, scan=False)
     fn = r.log.fn_true
     plateau = (r.log.y > 5.0) & (r.log.y < 7.0)
-    assert abs(fn[plateau].mean() - 15.0) < 0.5  # held at the limit (SGP would be 20.8 N)
+    assert abs(fn[plateau].mean() - 15.0) < 0.5  # held at the limit (SGP would be 21 N)
     assert (r.log.dz[plateau] > 0).all()  # by backing off
     # on the falling flank the force drops below the limit: back on the nominal path
     end = r.log.y > 11.0

@@ -27,7 +27,7 @@ from lfd_deburr.control import (
 from lfd_deburr.errors import InputError
 from lfd_deburr.force_models import BayesForceModel, ForceTable, RBFForceModel
 
-K_Z, C_THETA = 290.0, 0.01  # N/mm and deg/N: the simulator's default cell
+K_Z, C_THETA = 290.0, 0.01  # N/mm and deg/N: a linear cell (the former simulator default)
 DT = 0.004
 
 

@@ -19,7 +19,7 @@ from lfd_deburr.force_models import (
     select_force_model,
 )
 
-K_Z = 290.0  # N/mm: the simulator's default normal stiffness
+K_Z = 290.0  # N/mm: a linear cell (the former simulator default)
 
 
 def deflection_pairs(n=300, seed=0, two_inputs=False, lo=5.0, hi=30.0):
