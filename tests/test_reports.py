@@ -330,3 +330,54 @@ def test_html_holds_the_deviation_map_with_its_scale_and_reads_like_a_report(
 def test_source_names_are_checked(tmp_path, process_scans):
     with pytest.raises(InputError, match="source"):
         build_report([("A", process_scans[0][1], "bad\nname")], tmp_path / "r")
+
+
+def test_a_report_from_its_pieces_is_the_report_build_report_writes(tmp_path, process_scans):
+    """The pieces a service spreads over workers (common scales, one scan's maps at a time,
+    through their blob form) give the very report :func:`build_report` writes."""
+    from lfd_deburr.reports import (
+        ReportOverlays,
+        figures_from_bytes,
+        figures_to_bytes,
+        plots_from_bytes,
+        plots_to_bytes,
+        render_overlays,
+        render_scan_plots,
+        report_scales,
+        write_report,
+    )
+
+    cfg = AnalysisConfig()
+    whole = build_report(process_scans, tmp_path / "whole", cfg, title="t")
+    summaries = whole.scans
+    scales = report_scales(summaries)
+    # each scan drawn on its own (as in a task of its own), then gathered
+    plots = [
+        p
+        for s in summaries
+        for p in plots_from_bytes(plots_to_bytes([render_scan_plots(s, scales)]))
+    ]
+    overlays = figures_from_bytes(figures_to_bytes(vars(render_overlays(summaries))))
+    parts = write_report(
+        summaries,
+        tmp_path / "parts",
+        cfg.validated(),
+        title="t",
+        scales=scales,
+        plots=plots,
+        overlays=ReportOverlays(**overlays),
+    )
+    assert sorted(p.name for p in parts.out_dir.iterdir()) == sorted(
+        p.name for p in whole.out_dir.iterdir()
+    )
+    created = whole.document["created"]
+    for name in ("report.json", "report.csv", "report.html"):
+        a = (whole.out_dir / name).read_text()
+        b = (parts.out_dir / name).read_text().replace(parts.document["created"], created)
+        assert a == b, name
+    # a scale of its own changes the maps: the common one is what makes them comparable
+    own = render_scan_plots(summaries[2], report_scales(summaries[2:]))
+    assert scales != report_scales(summaries[2:])
+    assert own.height_map != plots[2].height_map
+    with pytest.raises(ValueError):
+        write_report(summaries, tmp_path / "bad", cfg.validated(), scales=scales, plots=plots[:1])

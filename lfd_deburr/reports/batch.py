@@ -8,6 +8,7 @@ run never leaves a partial report under the real name.
 
 from __future__ import annotations
 
+import io
 import json
 import multiprocessing
 import os
@@ -19,6 +20,8 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
+
+import numpy as np
 
 from lfd_deburr import __version__
 from lfd_deburr._validation import positive_int
@@ -185,6 +188,113 @@ def _atomic_write_dir(out: Path, files: dict[str, bytes], overwrite: bool) -> No
         raise
 
 
+@dataclass(frozen=True)
+class ReportScales:
+    """The colour limits every map of one report shares (mm): equal colours mean equal
+    values across its scans.
+
+    Attributes
+    ----------
+    deviation : float
+        Symmetric limit of the deviation maps e (mm).
+    removal : float
+        Symmetric limit of the material-removed maps r (mm).
+    """
+
+    deviation: float
+    removal: float
+
+    def to_dict(self) -> dict:
+        return {"deviation": self.deviation, "removal": self.removal}
+
+
+def report_scales(summaries: list[ScanSummary]) -> ReportScales:
+    """The common colour scales of a report's maps (what its per-scan plots share)."""
+    return ReportScales(
+        deviation=deviation_scale([s.height_map for s in summaries]),
+        removal=deviation_scale([s.removal_map[0] for s in summaries if s.removal_map]),
+    )
+
+
+@dataclass(frozen=True)
+class ScanPlots:
+    """One scan's figures in a report (PNG bytes): its deviation map and, with a before
+    scan, its material-removed map."""
+
+    height_map: bytes
+    removal_map: bytes | None = None
+
+
+def render_scan_plots(summary: ScanSummary, scales: ReportScales) -> ScanPlots:
+    """Draw one scan's maps on the report's common ``scales`` (:func:`report_scales`); the
+    costly part of a report, one scan at a time, so it can run wherever the scan does."""
+    s = summary
+    removal = None
+    if s.removal_map:
+        grid, extent = s.removal_map
+        removal = height_map_png(grid, extent, s.label, scales.removal, removal=True)
+    return ScanPlots(
+        height_map=height_map_png(s.height_map, s.height_map_extent, s.label, scales.deviation),
+        removal_map=removal,
+    )
+
+
+@dataclass(frozen=True)
+class ReportOverlays:
+    """The report's two figures of every scan at once (PNG bytes): δ(y), θ(y) profiles and
+    the error histograms, overlaid."""
+
+    profiles: bytes
+    histogram: bytes
+
+
+def render_overlays(summaries: list[ScanSummary]) -> ReportOverlays:
+    """Draw the figures that overlay every scan of a report (independent of the maps, so
+    they can be drawn alongside them)."""
+    return ReportOverlays(
+        profiles=profiles_png([(s.label, s.metrics["profile"]) for s in summaries]),
+        histogram=histogram_png(
+            [(s.label, s.histogram_counts, s.histogram_edges) for s in summaries]
+        ),
+    )
+
+
+def figures_to_bytes(figures: dict[str, bytes], tag: str = "") -> bytes:
+    """Named PNGs as ``.npz`` bytes (no pickle), as :func:`summary_to_bytes` does for a
+    summary, for figures drawn on one machine and put in a report on another; ``tag`` is
+    stored along and ignored when read."""
+    arrays = {f"f_{name}": np.frombuffer(png, dtype=np.uint8) for name, png in figures.items()}
+    arrays["tag"] = np.frombuffer(tag.encode(), dtype=np.uint8)
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
+def figures_from_bytes(data: bytes) -> dict[str, bytes]:
+    """The named PNGs :func:`figures_to_bytes` wrote."""
+    with np.load(io.BytesIO(data), allow_pickle=False) as z:
+        return {k[2:]: bytes(z[k]) for k in z.files if k.startswith("f_")}
+
+
+def plots_to_bytes(plots: list[ScanPlots], tag: str = "") -> bytes:
+    """Scans' plots, in order, as :func:`figures_to_bytes`."""
+    figures = {"n": str(len(plots)).encode()}
+    for i, p in enumerate(plots):
+        figures[f"h{i}"] = p.height_map
+        if p.removal_map is not None:
+            figures[f"r{i}"] = p.removal_map
+    return figures_to_bytes(figures, tag)
+
+
+def plots_from_bytes(data: bytes) -> list[ScanPlots]:
+    """The plots :func:`plots_to_bytes` wrote, in order."""
+    f = figures_from_bytes(data)
+    return [
+        ScanPlots(height_map=f[f"h{i}"], removal_map=f.get(f"r{i}"))
+        for i in range(int(f["n"].decode()))
+    ]
+
+
 def build_report(
     scans,
     out_dir,
@@ -250,10 +360,14 @@ def write_report(
     *,
     title: str = "",
     overwrite: bool = False,
+    scales: ReportScales | None = None,
+    plots: list[ScanPlots] | None = None,
+    overlays: ReportOverlays | None = None,
 ) -> Report:
     """Write the report directory of scans analysed already (the second half of
     :func:`build_report`; a service that analyses each scan on another machine calls it
-    with the summaries it gathered).
+    with the summaries it gathered, and may render each scan's plots there too:
+    :func:`report_scales`, then :func:`render_scan_plots` per scan).
 
     Parameters
     ----------
@@ -267,6 +381,13 @@ def write_report(
         Profile name shown in the table.
     overwrite : bool
         Replace an existing non-empty ``out_dir``.
+    scales : ReportScales, optional
+        The common colour scales; :func:`report_scales` of ``summaries`` by default.
+    plots : list of ScanPlots, optional
+        Each scan's maps (in ``summaries`` order), rendered with ``scales``; rendered here
+        when not given.
+    overlays : ReportOverlays, optional
+        :func:`render_overlays` of ``summaries``; rendered here when not given.
 
     Returns
     -------
@@ -296,28 +417,23 @@ def write_report(
         "scans": scan_docs,
         "warnings": [f"{s.label}: {w}" for s in summaries for w in s.warnings],
     }
-    scale = deviation_scale([s.height_map for s in summaries])
-    rscale = deviation_scale([s.removal_map[0] for s in summaries if s.removal_map])
+    scales = scales or report_scales(summaries)
+    if plots is None:
+        plots = [render_scan_plots(s, scales) for s in summaries]
+    elif len(plots) != len(summaries):
+        raise ValueError(f"{len(plots)} scans' plots for {len(summaries)} scans")
+    overlays = overlays or render_overlays(summaries)
     images = {
-        "deviation_scale": scale,
-        "height_maps": [
-            (s.label, height_map_png(s.height_map, s.height_map_extent, s.label, scale))
-            for s in summaries
-        ],
-        "removal_scale": rscale,
+        "deviation_scale": scales.deviation,
+        "height_maps": [(s.label, p.height_map) for s, p in zip(summaries, plots)],
+        "removal_scale": scales.removal,
         "removal_maps": [
-            (
-                s.label,
-                s.before_source,
-                height_map_png(s.removal_map[0], s.removal_map[1], s.label, rscale, removal=True),
-            )
-            for s in summaries
-            if s.removal_map
+            (s.label, s.before_source, p.removal_map)
+            for s, p in zip(summaries, plots)
+            if p.removal_map is not None
         ],
-        "profiles": profiles_png([(s.label, s.metrics["profile"]) for s in summaries]),
-        "histogram": histogram_png(
-            [(s.label, s.histogram_counts, s.histogram_edges) for s in summaries]
-        ),
+        "profiles": overlays.profiles,
+        "histogram": overlays.histogram,
     }
     page = render_html(
         table, document["scans"], images, cfg.to_dict(), created, __version__, document["warnings"]
