@@ -5,9 +5,11 @@
 
 Needs the PostgreSQL on 127.0.0.1:5432 (trust auth; a database of its own is created and
 dropped). The scans are the sample datasets' scans, repeated under distinct labels. Each
-worker runs one job process (``--concurrency 1``); the figure that should scale with the
-workers is the scan phase (first scan claimed → last scan done); the end-to-end time adds
-the fan-out and the aggregate (one process writes the report and its 2N plots).
+worker runs one job process (``--concurrency 1``). Phases: the scan phase (first scan
+claimed → last scan analysed, one task per scan), the plot phase (first plot chunk claimed →
+last drawn: each scan's deviation map on the common colour scale, ``report_plot_chunk``
+scans per task), then one task draws the two overlay figures and writes JSON/CSV/HTML; the
+end-to-end time is submit → ready.
 """
 
 from __future__ import annotations
@@ -177,30 +179,38 @@ def run(n_scans: int, worker_counts: list[int]) -> dict[int, dict]:
                 total = time.monotonic() - t0
                 if row.status != "ready":
                     raise RuntimeError(f"report {row.status}: {row.error}")
+                span, owners = {}, {}
                 with db() as s:
-                    first, last = s.execute(
-                        select(
-                            func.min(ReportScanRow.started), func.max(ReportScanRow.finished)
-                        ).where(ReportScanRow.report_id == rid)
-                    ).one()
-                    owners = s.scalar(
-                        select(func.count(func.distinct(ReportScanRow.owner))).where(
-                            ReportScanRow.report_id == rid
+                    for phase in ("analyse", "plot"):
+                        where = (ReportScanRow.report_id == rid, ReportScanRow.phase == phase)
+                        first, last = s.execute(
+                            select(
+                                func.min(ReportScanRow.started), func.max(ReportScanRow.finished)
+                            ).where(*where)
+                        ).one()
+                        span[phase] = (last - first).total_seconds()
+                        owners[phase] = s.scalar(
+                            select(func.count(func.distinct(ReportScanRow.owner))).where(*where)
                         )
-                    )
-                scan_phase = (last - first).total_seconds()
+                    written = s.get(ReportRow, rid)
+                write_s = (written.finished - last).total_seconds()
                 results[n] = {
                     "total_s": total,
-                    "scan_s": scan_phase,
-                    "scans_per_s": n_scans / scan_phase,
+                    "scan_s": span["analyse"],
+                    "plot_s": span["plot"],
+                    "write_s": write_s,
+                    "scans_per_s": n_scans / span["analyse"],
                     "end_to_end_scans_per_s": n_scans / total,
-                    "workers_used": owners,
+                    "workers_used": owners["analyse"],
                 }
                 r = results[n]
                 print(
-                    f"{n} worker(s): {n_scans} scans in {scan_phase:.1f} s "
-                    f"({r['scans_per_s']:.2f} scans/s; {owners} worker(s) took scans); "
-                    f"end to end {total:.1f} s ({r['end_to_end_scans_per_s']:.2f} scans/s)",
+                    f"{n} worker(s): {n_scans} scans analysed in {span['analyse']:.1f} s "
+                    f"({r['scans_per_s']:.2f} scans/s; {owners['analyse']} worker(s) took "
+                    f"scans); plots {span['plot']:.1f} s ({owners['plot']} worker(s)); "
+                    f"last plot → written {write_s:.1f} s; end to end {total:.1f} s "
+                    f"({r['end_to_end_scans_per_s']:.2f} scans/s; load average "
+                    f"{os.getloadavg()[0]:.1f})",
                     flush=True,
                 )
             finally:
@@ -220,7 +230,8 @@ def run(n_scans: int, worker_counts: list[int]) -> dict[int, dict]:
             if n != 1:
                 print(
                     f"speed-up {n} vs 1 worker: scan phase "
-                    f"{results[1]['scan_s'] / r['scan_s']:.2f}x, end to end "
+                    f"{results[1]['scan_s'] / r['scan_s']:.2f}x, plot phase "
+                    f"{results[1]['plot_s'] / r['plot_s']:.2f}x, end to end "
                     f"{results[1]['total_s'] / r['total_s']:.2f}x "
                     f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)"
                 )

@@ -84,6 +84,10 @@ STALE_REASON = "the worker stopped answering (no heartbeat for {lease:g} s)"
 CANCEL_REASON = "cancelled on request"
 #: the stage of a fanned-out report while its scans are analysed (by tasks of their own)
 FANOUT_STAGE = "analysing scans"
+#: then while its scans' maps are drawn (by tasks of their own, on the common colour scale)
+PLOT_STAGE = "plotting scans"
+#: the stages in which a fanned-out report's liveness is its tasks', not its own heartbeat
+WAITING_STAGES = (FANOUT_STAGE, PLOT_STAGE)
 #: job kinds and their pools
 KINDS = ("train", "report")
 
@@ -900,7 +904,9 @@ class JobPool:
                     ),
                 )
                 if hasattr(table, "scans_total"):  # waiting for its scans is not being stale
-                    stale = and_(stale, or_(table.scans_total == 0, table.stage != FANOUT_STAGE))
+                    stale = and_(
+                        stale, or_(table.scans_total == 0, table.stage.not_in(WAITING_STAGES))
+                    )
                 try:
                     rows = db.execute(
                         select(table.id, table.worker_pid, table.attempts, table.attempt_log).where(

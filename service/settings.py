@@ -46,6 +46,7 @@ def _job_env() -> dict:
         ("key_refresh_s", float),
         ("job_lease_s", float),
         ("job_max_attempts", int),
+        ("report_plot_chunk", int),
         ("job_backend", str),
         ("instance_id", str),
         ("advertised_url", str),
@@ -156,6 +157,10 @@ class Settings:
     job_max_attempts : int
         A job whose worker was lost (no heartbeat within ``job_lease_s``, or its server
         restarted) runs again until it has been claimed this often; then it fails.
+    report_plot_chunk : int
+        Scans whose maps one plot task of a fanned-out report draws (task backend): small
+        enough to share the plots among the workers, large enough that a task's overhead
+        (claim, reads, one blob) stays small against ~0.2 s of drawing per scan.
     instance_id : str, optional
         This instance's stable name (jobs and sessions it owns are recorded under it; a
         restart under the same name takes back what its previous run left); None: the
@@ -217,6 +222,7 @@ class Settings:
     # -- many instances on one database (docs/deploy.md) ----------------------------------
     job_backend: str = "auto"
     job_max_attempts: int = 3
+    report_plot_chunk: int = 10  # scans per plot task of a fanned-out report
     instance_id: str | None = None
     advertised_url: str | None = None
     json_logs: bool = False
@@ -244,6 +250,8 @@ class Settings:
             raise ValueError("job_backend must be auto, local or procrastinate")
         if self.job_max_attempts < 1:
             raise ValueError("job_max_attempts must be >= 1")
+        if self.report_plot_chunk < 1:
+            raise ValueError("report_plot_chunk must be >= 1")
         if self.advertised_url:
             self.advertised_url = self.advertised_url.rstrip("/")
         if self.instance_id is None:

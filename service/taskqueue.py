@@ -17,10 +17,19 @@ lowest CPU priority as in :mod:`service.jobs`): fitting holds the GIL, a cancell
 process exits at once (its heartbeat thread sees the status), and a killed worker's
 children exit with it.
 
-A batch report fans out: task ``lfd.report`` claims the report, makes one ``report_scans``
-row per scan and defers one ``lfd.report_scan`` task per scan; each scan's analysis is a
-blob; the report's progress counts the scans done, and the scan that completes the set
-defers ``lfd.report_aggregate``, which writes the report's JSON, CSV and HTML.
+A batch report fans out in three phases, each task a ``report_scans`` row of its own (claimed,
+leased and retried as any job):
+
+1. ``lfd.report`` claims the report, makes one ``analyse`` row per scan and defers one
+   ``lfd.report_scan`` task per scan; each scan's analysis is a blob; the report's
+   ``scans_done`` counts the scans analysed (progress 0 → :data:`ANALYSE_SHARE`).
+2. The scan that completes the set defers ``lfd.report_aggregate``: the common colour
+   scales of the report's maps (``reports.plot_plan``), then one ``plot`` row and
+   ``lfd.report_plot`` task per chunk of ``report_plot_chunk`` scans, each drawing its
+   scans' maps into a blob, and one more drawing the two figures that overlay every scan
+   (progress → ``ANALYSE_SHARE + PLOT_SHARE``, by chunks done).
+3. The chunk that completes the set defers ``lfd.report_write``, which writes the report's
+   JSON, CSV and HTML from the analyses and figures (progress 1).
 """
 
 from __future__ import annotations
@@ -38,6 +47,7 @@ from sqlalchemy import delete, func, select, update
 
 from service.jobs import (
     FANOUT_STAGE,
+    PLOT_STAGE,
     JobPool,
     _db,
     _error_text,
@@ -63,7 +73,13 @@ TASKS = {
     "lfd.report": "report",
     "lfd.report_scan": "report",
     "lfd.report_aggregate": "report",
+    "lfd.report_plot": "report",
+    "lfd.report_write": "report",
 }
+#: a fanned-out report's progress when all its scans are analysed, and what its plot phase
+#: adds (the writing of the report is the rest); about the phases' shares of the work
+ANALYSE_SHARE = 0.7
+PLOT_SHARE = 0.25
 #: why a job whose worker process died is retried
 DIED_REASON = "the worker process died ({exc})"
 
@@ -132,7 +148,10 @@ class QueueJobs(JobPool):
 
     def resubmit(self, table, job_id: str) -> None:
         if table.__tablename__ == "report_scans":
-            self.defer("lfd.report_scan", scan_id=job_id)
+            if _is_plot_row(job_id):
+                self.defer("lfd.report_plot", plot_id=job_id)
+            else:
+                self.defer("lfd.report_scan", scan_id=job_id)
         else:
             super().resubmit(table, job_id)
 
@@ -140,29 +159,34 @@ class QueueJobs(JobPool):
         return 0
 
     def sweep(self, state) -> list[str]:
-        """:meth:`JobPool.sweep`, then finish what a lost worker left of a fan-out: a
-        report whose scans are all analysed but whose aggregate was never deferred (or
-        whose failed scan did not fail it yet), once its heartbeat is past the lease."""
+        """:meth:`JobPool.sweep`, then finish what a lost worker left of a fan-out, once the
+        report's heartbeat is past the lease: a phase whose rows are all ready but whose
+        next task was never deferred (it is deferred now), a failed row that did not fail
+        its report yet (it does now), plot rows queued but never deferred (deferred again;
+        a second delivery is harmless, the claim decides)."""
         from service.storage.models import ReportRow, ReportScanRow, utcnow
 
         taken = super().sweep(state)
         cutoff = utcnow() - _dt.timedelta(seconds=self.settings.job_lease_s)
         with state.db() as db:
             stuck = db.execute(
-                select(ReportRow.id, ReportRow.scans_total).where(
+                select(ReportRow.id, ReportRow.scans_total, ReportRow.stage).where(
                     ReportRow.status == "running",
-                    ReportRow.stage == FANOUT_STAGE,
+                    ReportRow.stage.in_((FANOUT_STAGE, PLOT_STAGE)),
                     ReportRow.heartbeat < cutoff,
                 )
             ).all()
-            for rid, total in stuck:
+            for rid, total, stage in stuck:
+                phase = "plot" if stage == PLOT_STAGE else "analyse"
                 counts = dict(
                     db.execute(
                         select(ReportScanRow.status, func.count())
-                        .where(ReportScanRow.report_id == rid)
+                        .where(ReportScanRow.report_id == rid, ReportScanRow.phase == phase)
                         .group_by(ReportScanRow.status)
                     ).all()
                 )
+                if phase == "plot":
+                    total = sum(counts.values())
                 if counts.get("failed"):
                     error = db.scalar(
                         select(ReportScanRow.error)
@@ -175,14 +199,36 @@ class QueueJobs(JobPool):
                         .values(status="failed", error=error, finished=utcnow())
                     )
                     db.commit()
-                elif counts.get("ready", 0) >= total:
+                elif total and counts.get("ready", 0) >= total:
+                    values = {"heartbeat": utcnow()}
+                    if phase == "analyse":
+                        values["scans_done"] = total
                     db.execute(
                         update(ReportRow)
                         .where(ReportRow.id == rid, ReportRow.status == "running")
-                        .values(scans_done=total, heartbeat=utcnow())
+                        .values(**values)
                     )
                     db.commit()
-                    self.defer("lfd.report_aggregate", report_id=rid)
+                    if phase == "analyse":
+                        self.defer("lfd.report_aggregate", report_id=rid)
+                    else:
+                        self.defer("lfd.report_write", report_id=rid)
+                elif phase == "plot" and counts.get("queued"):
+                    queued = db.scalars(
+                        select(ReportScanRow.id).where(
+                            ReportScanRow.report_id == rid,
+                            ReportScanRow.phase == "plot",
+                            ReportScanRow.status == "queued",
+                        )
+                    ).all()
+                    db.execute(
+                        update(ReportRow)
+                        .where(ReportRow.id == rid, ReportRow.status == "running")
+                        .values(heartbeat=utcnow())
+                    )
+                    db.commit()
+                    for plot_id in queued:
+                        self.defer("lfd.report_plot", plot_id=plot_id)
         return taken
 
     def worker_pids(self, kind: str | None = None) -> list[int]:
@@ -282,7 +328,7 @@ def run_report_scan(settings: Settings, scan_id: str, owner: str) -> tuple[str, 
     the report is now analysed). A scan that fails fails its report, with the reason."""
     from lfd_deburr.errors import InputError
     from lfd_deburr.reports.analysis import AnalysisConfig, analyse_scan_safely, summary_to_bytes
-    from service.storage.models import DatasetRow, ReportRow, ReportScanRow, utcnow
+    from service.storage.models import DatasetRow, ReportRow, ReportScanRow
 
     def load(db, scan):
         report = db.get(ReportRow, scan.report_id)
@@ -309,16 +355,30 @@ def run_report_scan(settings: Settings, scan_id: str, owner: str) -> tuple[str, 
         return {"result_sha256": blobs.put_bytes(summary_to_bytes(value, tag=scan_id))}
 
     status = _run_job(settings, ReportScanRow, scan_id, "analysing scan", load, work, owner)
+    return _part_done(settings, scan_id, status)
+
+
+def _is_plot_row(row_id: str) -> bool:
+    """Whether ``report_scans`` row ``row_id`` is a plot chunk (``<report>-<attempt>-p<k>``)."""
+    return row_id.rsplit("-", 1)[-1].startswith("p")
+
+
+def _part_done(settings: Settings, row_id: str, status: str) -> tuple[str, str | None, bool]:
+    """After one ``report_scans`` row ran (status ``status``): a failed row fails its
+    report, with the reason; a ready one moves the report's progress. Returns (status,
+    report id, whether every row of that phase is now ready)."""
+    from service.storage.models import ReportRow, ReportScanRow, utcnow
+
     with _db(settings.url)() as db:
-        scan = db.get(ReportScanRow, scan_id)
-        if scan is None:
+        part = db.get(ReportScanRow, row_id)
+        if part is None:
             return status, None, False
-        rid = scan.report_id
-        if status == "failed":  # the report fails with the scan's reason
+        rid, phase = part.report_id, part.phase
+        if status == "failed":  # the report fails with the row's reason
             db.execute(
                 update(ReportRow)
                 .where(ReportRow.id == rid, ReportRow.status == "running")
-                .values(status="failed", error=scan.error, finished=utcnow())
+                .values(status="failed", error=part.error, finished=utcnow())
             )
             db.execute(
                 update(ReportScanRow)
@@ -329,22 +389,45 @@ def run_report_scan(settings: Settings, scan_id: str, owner: str) -> tuple[str, 
             return status, rid, False
         if status != "ready":
             return status, rid, False
-        # counted, not incremented: a scan counted twice, or a count lost with a dying
+        # counted, not incremented: a row counted twice, or a count lost with a dying
         # worker, is impossible; the count only grows
-        done = db.scalar(
-            select(func.count())
-            .select_from(ReportScanRow)
-            .where(ReportScanRow.report_id == rid, ReportScanRow.status == "ready")
+        counts = dict(
+            db.execute(
+                select(ReportScanRow.status, func.count())
+                .where(ReportScanRow.report_id == rid, ReportScanRow.phase == phase)
+                .group_by(ReportScanRow.status)
+            ).all()
         )
+        done = counts.get("ready", 0)
         report = db.get(ReportRow, rid)
-        total = report.scans_total or 1
-        db.execute(
-            update(ReportRow)
-            .where(ReportRow.id == rid, ReportRow.status == "running", ReportRow.scans_done < done)
-            .values(scans_done=done, progress=0.9 * done / total, heartbeat=utcnow())
-        )
+        if phase == "analyse":
+            total = report.scans_total
+            db.execute(
+                update(ReportRow)
+                .where(
+                    ReportRow.id == rid, ReportRow.status == "running", ReportRow.scans_done < done
+                )
+                .values(
+                    scans_done=done,
+                    progress=ANALYSE_SHARE * done / (total or 1),
+                    heartbeat=utcnow(),
+                )
+            )
+        else:
+            total = sum(counts.values())
+            progress = ANALYSE_SHARE + PLOT_SHARE * done / (total or 1)
+            db.execute(
+                update(ReportRow)
+                .where(
+                    ReportRow.id == rid,
+                    ReportRow.status == "running",
+                    ReportRow.stage == PLOT_STAGE,
+                    ReportRow.progress < progress,
+                )
+                .values(progress=progress, heartbeat=utcnow())
+            )
         db.commit()
-        return status, rid, done >= report.scans_total
+        return status, rid, done >= total
 
 
 def _analysis_config(AnalysisConfig, request):
@@ -356,31 +439,166 @@ def _analysis_config(AnalysisConfig, request):
     ).validated()
 
 
-def run_report_aggregate(settings: Settings, report_id: str, owner: str) -> str:
-    """Write the report of a fanned-out report whose scans are all analysed: claimed with
-    one conditional ``UPDATE`` (stage analysing → aggregating), so it runs once."""
+def _part_shas(db, report_id: str, phase: str, lo: int = 0, hi: int | None = None) -> list:
+    """Result blobs of the ready ``phase`` rows of a report with ``lo <= idx < hi``, by idx."""
+    from service.storage.models import ReportScanRow
+
+    stmt = select(ReportScanRow.result_sha256).where(
+        ReportScanRow.report_id == report_id,
+        ReportScanRow.phase == phase,
+        ReportScanRow.status == "ready",
+        ReportScanRow.idx >= lo,
+    )
+    if hi is not None:
+        stmt = stmt.where(ReportScanRow.idx < hi)
+    return list(db.scalars(stmt.order_by(ReportScanRow.idx)))
+
+
+def plan_plots(settings: Settings, report_id: str) -> list[str]:
+    """Every scan of report ``report_id`` analysed: its maps' common colour scales, then
+    one queued ``plot`` row per chunk of ``report_plot_chunk`` scans; returns their ids
+    (to defer), or [] when the report is not waiting for this (already planned, failed,
+    cancelled). The scales, the stage change and the rows are one transaction, its
+    ``UPDATE`` conditional on the stage: planned once, however often it is delivered."""
+    from lfd_deburr.reports.analysis import summary_from_bytes
+    from lfd_deburr.reports.batch import report_scales
+    from service.storage.blobs import open_blob_store
+    from service.storage.models import ReportRow, ReportScanRow, utcnow
+
+    blobs = open_blob_store(settings)
+    waiting = (
+        ReportRow.id == report_id,
+        ReportRow.status == "running",
+        ReportRow.stage == FANOUT_STAGE,
+        ReportRow.scans_done >= ReportRow.scans_total,
+    )
+    with _db(settings.url)() as db:
+        attempt = db.scalar(select(ReportRow.attempts).where(*waiting))
+        if attempt is None:
+            return []
+        shas = _part_shas(db, report_id, "analyse")
+    # the maps need only the summaries' grids; small, read once here
+    scales = report_scales([summary_from_bytes(blobs.read(sha)) for sha in shas])
+    chunk = settings.report_plot_chunk
+    n_chunks = -(-len(shas) // chunk)
+    # chunks 0 … n−1 of the scans' maps, and chunk n: the two figures overlaying every scan
+    ids = [f"{report_id}-{attempt}-p{k}" for k in range(n_chunks + 1)]
+    with _db(settings.url)() as db:
+        planned = db.execute(
+            update(ReportRow)
+            .where(*waiting, ReportRow.attempts == attempt)
+            .values(
+                stage=PLOT_STAGE,
+                plot_plan={"scales": scales.to_dict(), "chunk": chunk, "chunks": n_chunks},
+                progress=ANALYSE_SHARE,
+                heartbeat=utcnow(),
+            )
+        )
+        if not planned.rowcount:
+            db.rollback()
+            return []
+        now = utcnow()
+        db.add_all(
+            ReportScanRow(
+                id=plot_id,
+                report_id=report_id,
+                idx=k,
+                phase="plot",
+                status="queued",
+                stage="queued",
+                progress=0.0,
+                attempts=0,
+                created=now,
+            )
+            for k, plot_id in enumerate(ids)
+        )
+        db.commit()
+    return ids[-1:] + ids[:-1]  # the longest task first: it ends with the maps
+
+
+def run_report_plot(settings: Settings, plot_id: str, owner: str) -> tuple[str, str | None, bool]:
+    """Draw the maps of one chunk of a fanned-out report's scans on the report's common
+    scales (:func:`lfd_deburr.reports.batch.render_scan_plots`), or (the last chunk) the
+    figures overlaying every scan (:func:`~lfd_deburr.reports.batch.render_overlays`);
+    (status, report id, whether every chunk is now drawn)."""
+    from lfd_deburr.reports.analysis import summary_from_bytes
+    from lfd_deburr.reports.batch import (
+        ReportScales,
+        figures_to_bytes,
+        plots_to_bytes,
+        render_overlays,
+        render_scan_plots,
+    )
+    from service.storage.models import ReportRow, ReportScanRow
+
+    def load(db, part):
+        report = db.get(ReportRow, part.report_id)
+        if report is None or report.status != "running" or report.stage != PLOT_STAGE:
+            raise LookupError(f"report {part.report_id} is no longer plotting")
+        plan = dict(report.plot_plan)
+        overlays = part.idx == plan["chunks"]
+        lo, hi = (
+            (0, None) if overlays else (part.idx * plan["chunk"], (part.idx + 1) * plan["chunk"])
+        )
+        return {
+            "scales": ReportScales(**plan["scales"]),
+            "overlays": overlays,
+            "shas": _part_shas(db, part.report_id, "analyse", lo, hi),
+        }
+
+    def work(job, blobs, scratch, progress):
+        summaries = (summary_from_bytes(blobs.read(sha)) for sha in job["shas"])
+        if job["overlays"]:
+            figures = vars(render_overlays(list(summaries)))
+            return {"result_sha256": blobs.put_bytes(figures_to_bytes(figures, tag=plot_id))}
+        plots = []
+        for i, summary in enumerate(summaries):
+            plots.append(render_scan_plots(summary, job["scales"]))
+            progress("plotting scans", (i + 1) / len(job["shas"]))
+        return {"result_sha256": blobs.put_bytes(plots_to_bytes(plots, tag=plot_id))}
+
+    status = _run_job(settings, ReportScanRow, plot_id, "plotting scans", load, work, owner)
+    return _part_done(settings, plot_id, status)
+
+
+def run_report_write(settings: Settings, report_id: str, owner: str) -> str:
+    """Write the report of a fanned-out report whose scans are all analysed and drawn:
+    claimed with one conditional ``UPDATE`` (stage plotting → writing), so it runs once."""
     import shutil
     import tempfile
     from pathlib import Path
 
+    from sqlalchemy import exists
+
     from lfd_deburr.reports.analysis import AnalysisConfig, summary_from_bytes
-    from lfd_deburr.reports.batch import write_report
+    from lfd_deburr.reports.batch import (
+        ReportOverlays,
+        ReportScales,
+        figures_from_bytes,
+        plots_from_bytes,
+        write_report,
+    )
     from service.jobs import _Heartbeat
     from service.storage.blobs import open_blob_store
     from service.storage.models import ReportRow, ReportScanRow, utcnow
 
     url = settings.url
     blobs = open_blob_store(settings)
+    undrawn = exists().where(
+        ReportScanRow.report_id == report_id,
+        ReportScanRow.phase == "plot",
+        ReportScanRow.status != "ready",
+    )
     with _db(url)() as db:
         claimed = db.execute(
             update(ReportRow)
             .where(
                 ReportRow.id == report_id,
                 ReportRow.status == "running",
-                ReportRow.stage == FANOUT_STAGE,
-                ReportRow.scans_done >= ReportRow.scans_total,
+                ReportRow.stage == PLOT_STAGE,
+                ~undrawn,
             )
-            .values(stage="aggregating", owner=owner, heartbeat=utcnow(), worker_pid=os.getpid())
+            .values(stage="writing report", owner=owner, heartbeat=utcnow(), worker_pid=os.getpid())
         )
         db.commit()
         if not claimed.rowcount:
@@ -389,13 +607,9 @@ def run_report_aggregate(settings: Settings, report_id: str, owner: str) -> str:
         claim = (owner, report.attempts)
         attempt_log = list(report.attempt_log or [])
         request = dict(report.request)
-        shas = list(
-            db.scalars(
-                select(ReportScanRow.result_sha256)
-                .where(ReportScanRow.report_id == report_id, ReportScanRow.status == "ready")
-                .order_by(ReportScanRow.idx)
-            )
-        )
+        scales = ReportScales(**report.plot_plan["scales"])
+        shas = _part_shas(db, report_id, "analyse")
+        plot_shas = _part_shas(db, report_id, "plot")
     settings.scratch_dir.mkdir(parents=True, exist_ok=True)
     scratch = Path(tempfile.mkdtemp(prefix=f"reports-{report_id}-", dir=settings.scratch_dir))
     try:
@@ -409,12 +623,18 @@ def run_report_aggregate(settings: Settings, report_id: str, owner: str) -> str:
             claim,
         ):
             summaries = [summary_from_bytes(blobs.read(sha)) for sha in shas]
+            *chunks, overlays = plot_shas  # by chunk number: the overlays are the last
+            plots = [p for sha in chunks for p in plots_from_bytes(blobs.read(sha))]
+            overlays = ReportOverlays(**figures_from_bytes(blobs.read(overlays)))
             out = scratch / "report"
             write_report(
                 summaries,
                 out,
                 _analysis_config(AnalysisConfig, request),
                 title=request.get("title", ""),
+                scales=scales,
+                plots=plots,
+                overlays=overlays,
             )
             files = {
                 ext: blobs.put_file(out / f"report.{ext}")[0] for ext in ("json", "csv", "html")
@@ -433,11 +653,11 @@ def run_report_aggregate(settings: Settings, report_id: str, owner: str) -> str:
             html_sha256=files["html"],
             attempt_log=_log_outcome(attempt_log, claim[1], "ready"),
         )
-        for sha in set(shas):  # the per-scan analyses were scaffolding
+        for sha in set(shas) | set(plot_shas):  # the analyses and maps were scaffolding
             blobs.delete(sha)
         return "ready" if ok else "skipped"
     except Exception as exc:
-        log.exception("report %s: aggregating failed", report_id)
+        log.exception("report %s: writing failed", report_id)
         error = _error_text(exc)[:4000]
         _update(
             url, ReportRow, report_id, claim=claim, status="failed", error=error, finished=utcnow()
@@ -602,10 +822,33 @@ def run_worker(settings: Settings, queues: list[str], concurrency: int) -> None:
 
     @app.task(name="lfd.report_aggregate", queue="report", retry=retry)
     async def report_aggregate(report_id: str) -> None:
+        # small (the scales of N grids): in the worker's own process, like the fan-out
+        ids = await asyncio.to_thread(plan_plots, settings, report_id)
+        if ids:
+            await asyncio.to_thread(
+                lambda: jobs._deferrer("lfd.report_plot").batch_defer(
+                    *({"plot_id": i} for i in ids)
+                )
+            )
+
+    @app.task(name="lfd.report_plot", queue="report", retry=retry)
+    async def report_plot(plot_id: str) -> None:
+        from service.storage.models import ReportScanRow
+
+        try:
+            _status, rid, complete = await slots.run(run_report_plot, settings, plot_id, owner)
+        except BrokenProcessPool as exc:
+            await lost(ReportScanRow, plot_id, exc)
+            return
+        if complete:
+            await asyncio.to_thread(jobs.defer, "lfd.report_write", report_id=rid)
+
+    @app.task(name="lfd.report_write", queue="report", retry=retry)
+    async def report_write(report_id: str) -> None:
         from service.storage.models import ReportRow
 
         try:
-            await slots.run(run_report_aggregate, settings, report_id, owner)
+            await slots.run(run_report_write, settings, report_id, owner)
         except BrokenProcessPool as exc:
             await lost(ReportRow, report_id, exc)
 

@@ -41,6 +41,8 @@ ENV = {
     "LFD_JOB_HEARTBEAT_S": "0.5",
     # a shared 2-core machine: SCHED_IDLE workers could wait minutes for a CPU
     "LFD_JOB_SCHED_IDLE": "0",
+    # a report of a few scans still draws its maps in several tasks
+    "LFD_REPORT_PLOT_CHUNK": "2",
 }
 
 
@@ -264,16 +266,82 @@ def test_jobs_submitted_to_both_instances_run_exactly_once(cluster, datasets):
             assert row.attempt_log[0]["owner"] in runs
             owners.add(row.owner)
             if what == "reports":
-                scans = s.scalars(select(ReportScanRow).where(ReportScanRow.report_id == job_id))
-                scans = list(scans)
-                assert sorted(x.idx for x in scans) == [0, 1]
-                assert all(x.attempts == 1 and x.status == "ready" for x in scans)
-                owners.update(x.owner for x in scans)
+                parts = s.scalars(select(ReportScanRow).where(ReportScanRow.report_id == job_id))
+                parts = list(parts)
+                # two scans analysed; their maps drawn in one chunk (of 2), the overlays
+                # in another
+                assert sorted((x.phase, x.idx) for x in parts) == [
+                    ("analyse", 0),
+                    ("analyse", 1),
+                    ("plot", 0),
+                    ("plot", 1),
+                ]
+                assert all(x.attempts == 1 and x.status == "ready" for x in parts)
+                owners.update(x.owner for x in parts)
     assert owners <= runs and len(owners) == 2, owners  # both workers took jobs
     # each worker's own log: every job claimed once in all (a duplicate claim would show)
     claims = [j for w in cluster["workers"] for j in w.claims()]
     for _, job_id in submitted:
         assert claims.count(job_id) == 1, job_id
+
+
+def test_a_fanned_out_report_is_the_report_one_process_builds(cluster, datasets, tmp_path):
+    """5 scans, analysed in 5 tasks, their maps drawn in 3 (chunks of 2) on the common
+    colour scale and the overlay figures in a fourth, across both workers: the same files, JSON, CSV and HTML (maps included) as
+    :func:`build_report` in one process on the same scans, but for the time stamp."""
+    import json
+
+    from sqlalchemy import select
+
+    from lfd_deburr.reports import build_report
+    from lfd_deburr.reports.analysis import AnalysisConfig
+    from service.storage.models import DatasetRow, ReportRow, ReportScanRow
+    from service.taskqueue import _analysis_config
+
+    a, b = cluster["apis"]
+    names = DEFLECTION
+    body = {
+        "scans": [{"dataset_id": datasets[n], "label": f"L{i}"} for i, n in enumerate(names)],
+        "title": "fan-out",
+    }
+    with _client(a) as ca, _client(b) as cb:
+        r = ca.post("/v1/reports", json=body)
+        assert r.status_code == 202, r.text
+        rid = r.json()["id"]
+        doc = _wait(cb, f"/v1/reports/{rid}", ("ready", "failed", "cancelled"))
+        assert doc["status"] == "ready" and doc["progress"] == 1.0, doc
+        got = {ext: cb.get(f"/v1/reports/{rid}.{ext}") for ext in ("json", "csv", "html")}
+    assert all(v.status_code == 200 for v in got.values())
+    with cluster["db"]() as s:
+        request = s.get(ReportRow, rid).request
+        parts = list(s.scalars(select(ReportScanRow).where(ReportScanRow.report_id == rid)))
+        rows = {n: s.get(DatasetRow, datasets[n]) for n in names}
+    plots = sorted(x.idx for x in parts if x.phase == "plot")
+    assert plots == [0, 1, 2, 3] and all(x.status == "ready" and x.attempts == 1 for x in parts)
+    scans = [
+        (f"L{i}", SAMPLES / n / "scan.ply", f"dataset '{rows[n].name}' ({rows[n].id})")
+        for i, n in enumerate(names)
+    ]
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):  # as in a job process (job_blas_threads): same sums
+        local = build_report(
+            scans, tmp_path / "one", _analysis_config(AnalysisConfig, request), title="fan-out"
+        )
+    assert sorted(p.name for p in local.out_dir.iterdir()) == [
+        "report.csv",
+        "report.html",
+        "report.json",
+    ]
+    mine = json.loads((local.out_dir / "report.json").read_text())
+    theirs = got["json"].json()
+    created = theirs.pop("created")
+    mine.pop("created")
+    assert theirs == mine
+    assert got["csv"].text == (local.out_dir / "report.csv").read_text()
+    html = (local.out_dir / "report.html").read_text().replace(local.document["created"], created)
+    assert html.count("data:image/png;base64,") == 5 + 2  # a map per scan, two overlays
+    assert got["html"].text == html
 
 
 def test_a_worker_killed_mid_job_has_its_job_retried_on_the_other(cluster, datasets):

@@ -128,6 +128,9 @@ class ReportRow(Base):
     #: a fanned-out report: its scans (``report_scans`` rows) and how many are analysed
     scans_total: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
     scans_done: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
+    #: its plot phase: ``{"scales": {"deviation", "removal"} (mm), "chunk": scans per
+    #: plot task}``, set once every scan is analysed
+    plot_plan: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     created: Mapped[_dt.datetime] = mapped_column(_TS, default=utcnow)
     started: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
     finished: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
@@ -187,6 +190,9 @@ class ReportScanRow(Base):
     id: Mapped[str] = mapped_column(String(60), primary_key=True)
     report_id: Mapped[str] = mapped_column(String(40), index=True)
     idx: Mapped[int] = mapped_column(Integer)
+    #: ``analyse``: scan ``idx``'s analysis (a ScanSummary blob); ``plot``: the maps of
+    #: chunk ``idx`` of the scans (:func:`lfd_deburr.reports.batch.plots_to_bytes` blob)
+    phase: Mapped[str] = mapped_column(String(16), default="analyse", server_default="analyse")
     status: Mapped[str] = mapped_column(String(16), default="queued", index=True)
     stage: Mapped[str] = mapped_column(String(64), default="", server_default="")
     progress: Mapped[float] = mapped_column(Float, default=0.0, server_default="0")
