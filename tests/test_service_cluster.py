@@ -344,6 +344,56 @@ def test_a_fanned_out_report_is_the_report_one_process_builds(cluster, datasets,
     assert got["html"].text == html
 
 
+def test_a_worker_killed_mid_plot_task_has_the_chunk_redrawn_on_the_other(cluster, datasets):
+    """kill -9 of the worker drawing a chunk of a report's maps: the chunk's lease runs out,
+    it is drawn again on the other worker, and the report is written once."""
+    from sqlalchemy import select
+
+    from service.jobs import STALE_REASON
+    from service.storage.models import ReportRow, ReportScanRow
+
+    a, _ = cluster["apis"]
+    workers = cluster["workers"]
+    body = {
+        "scans": [{"dataset_id": datasets[DEFLECTION[i % 5]], "label": f"K{i}"} for i in range(32)]
+    }
+    with _client(a) as ca:
+        r = ca.post("/v1/reports", json=body)
+        assert r.status_code == 202, r.text
+        rid = r.json()["id"]
+        deadline = time.monotonic() + 120
+        victim_row = None
+        while victim_row is None:  # a plot chunk being drawn
+            assert time.monotonic() < deadline, "no plot task was seen running"
+            with cluster["db"]() as s:
+                victim_row = s.scalars(
+                    select(ReportScanRow).where(
+                        ReportScanRow.report_id == rid,
+                        ReportScanRow.phase == "plot",
+                        ReportScanRow.status == "running",
+                    )
+                ).first()
+            time.sleep(0.01)
+        victim = next(w for w in workers if w.run_id == victim_row.owner)
+        other = next(w for w in workers if w is not victim)
+        victim.kill()
+        doc = _wait(ca, f"/v1/reports/{rid}", ("ready", "failed", "cancelled"))
+        assert doc["status"] == "ready", doc
+        assert ca.get(f"/v1/reports/{rid}.html").status_code == 200
+    with cluster["db"]() as s:
+        report = s.get(ReportRow, rid)
+        part = s.get(ReportScanRow, victim_row.id)
+        parts = list(s.scalars(select(ReportScanRow).where(ReportScanRow.report_id == rid)))
+    assert report.attempts == 1 and [e["outcome"] for e in report.attempt_log] == ["ready"]
+    assert len([x for x in parts if x.phase == "plot"]) == 16 + 1
+    assert all(x.status == "ready" for x in parts)
+    first, second = part.attempt_log  # (a chunk draws for ~1 s; the kill comes within ms)
+    assert first["owner"] == victim.run_id and first["outcome"] == "lost"
+    assert first["reason"] == STALE_REASON.format(lease=LEASE)
+    assert second["owner"] == other.run_id and second["outcome"] == "ready"
+    victim.start(cluster["db"])  # both workers again for the next tests
+
+
 def test_a_worker_killed_mid_job_has_its_job_retried_on_the_other(cluster, datasets):
     from service.jobs import STALE_REASON
     from service.storage.models import ModelRow
