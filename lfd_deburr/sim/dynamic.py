@@ -9,8 +9,9 @@ with inertia. This module has two:
 
 :class:`DynamicCell` (sources 000, 001, 002)
     One axis along the outward normal z (docs/design.md §3: z out of the material, mm). A position
-    servo (the robot's joint loop, stiffness ``servo_stiffness`` ≈ the static plant's
-    K_z = 290 N/mm, so the quasi-static deflection Fn/K_z is the same) drives the tool mass::
+    servo (the robot's joint loop, stiffness ``servo_stiffness`` = 290 N/mm: the linear
+    robot the static plant modelled before its thesis fit, which the force-control
+    experiments were tuned on (docs/design.md §5)) drives the tool mass::
 
         m z̈ = K_s (z_cmd − z) − C_s ż − c ż + Fn,       z_cmd = z_nom(t) + dz
 
@@ -95,7 +96,7 @@ class DynamicCellConfig:
     damping : float
         Structural damping c (N·s/mm), >= 0.
     servo_stiffness : float
-        Position-servo stiffness K_s (N/mm), > 0; 290 N/mm = the static plant's K_z.
+        Position-servo stiffness K_s (N/mm), > 0; 290 N/mm: the linear robot of docs/design.md §5.
     servo_damping : float
         Position-servo damping C_s (N·s/mm), >= 0. With the defaults the servo alone has
         ω ≈ 240 rad/s and ζ ≈ 0.7 (5 kg, 290 N/mm, 1.6 + 0.1 N·s/mm).
