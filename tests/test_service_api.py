@@ -19,6 +19,7 @@ from service_support import (
     SAMPLES,
     auth,
     make_key,
+    register_model,
     serve_for_module,
     wait_job,
     zip_dataset,
@@ -204,14 +205,23 @@ def test_http_session_matches_in_process_policy(server, client):
 
 
 def test_session_beyond_range_overrides_the_model(server, client):
-    # Above the model's training range (≤ 27 N) and below the 40 N limit: 'hold' (the
+    # Just above a model's training range (and below its force limit): 'hold' (the
     # model's default) keeps the correction at its top-of-range value, 'extrapolate'
-    # follows the fitted curve; both answer as the in-process policy does.
-    steps = [(k + 1, (k + 1) * DT, 34.0, 12.0) for k in range(150)]
+    # follows the fitted curve; both answer as the in-process policy does. The model is a
+    # near-linear δ(fn) fitted on 3-30 N, whose curve goes on rising past 30 N (a fit to
+    # the sample data may flatten there, and then the two rules agree).
+    model_id = register_model(server, "mdl_beyond_range")
+    artifact = client.get(f"/v1/models/{model_id}/artifact").json()
+    above = float(artifact["training"]["fn_range"][1]) + 2.0
+    steps = [(k + 1, (k + 1) * DT, above, 12.0) for k in range(150)]
     last = {}
     for rule in (None, "extrapolate"):
         body = {} if rule is None else {"beyond_range": rule}
-        sid = _open(client, server, policy="dmp-l", **body)["id"]
+        r = client.post(
+            "/v1/sessions", json={"model_id": model_id, "policy": "dmp-l", "dt": DT, **body}
+        )
+        assert r.status_code == 201, r.text
+        sid = r.json()["id"]
         answers = [
             client.post(
                 f"/v1/sessions/{sid}/step", json={"seq": s, "t": t, "fn": fn, "ft": ft}
@@ -219,14 +229,12 @@ def test_session_beyond_range_overrides_the_model(server, client):
             for s, t, fn, ft in steps
         ]
         client.delete(f"/v1/sessions/{sid}")
-        p = CompensationModel.load(server.state["artifact"]).policy(
-            "dmp-l", dt=DT, beyond_range=rule
-        )
+        p = CompensationModel.load(artifact).policy("dmp-l", dt=DT, beyond_range=rule)
         expected = [(s, *p.step(Measurement(t, fn, ft))) for s, t, fn, ft in steps]
         _check(answers, expected)
         assert "extrapolating" in answers[-1]["flags"]
         last[rule] = answers[-1]["dz"]
-    assert last["extrapolate"] < last[None] - 0.005  # deeper: the curve goes on rising
+    assert last["extrapolate"] < last[None] - 0.003  # deeper: the curve goes on rising
     for body, field in (
         ({"beyond_range": "clip"}, "beyond_range"),
         ({"policy": "pid", "beyond_range": "hold"}, "beyond_range"),
