@@ -328,27 +328,13 @@ class Plant:
     def _solve_scalar(self, reach: float, k_c: float, law: DeflectionLaw) -> float:
         """Root of g(F) = F − k_c (reach − δ(F)) on [0, k_c·reach] (g rises: δ does),
         safeguarded Newton."""
-        tol = self.config.fixed_point_tol
-        lo, hi = 0.0, k_c * reach
-        fn = hi / (1.0 + k_c / law.stiffness)  # the linear part's root: a close start
-        before = last = hi  # the last two steps (rtsafe's rule, below)
-        for _ in range(100):
-            g = fn - k_c * (reach - law.deflection(fn))
-            if g < 0.0:
-                lo = fn
-            else:
-                hi = fn
-            step = g / (1.0 + k_c * law.deflection_slope(fn))
-            new = fn - step
-            # bisect when Newton leaves the bracket or does not halve the step before the
-            # last: on a steep backlash it can cycle between two points an ulp inside it
-            if not (lo < new < hi) or abs(step) > 0.5 * abs(before):
-                new = 0.5 * (lo + hi)
-            if abs(new - fn) <= tol or hi - lo <= tol:
-                return new
-            before, last = last, new - fn
-            fn = new
-        return fn  # pragma: no cover - 100 safeguarded steps always reach the tolerance
+
+        def g_and_slope(fn: float) -> tuple[float, float]:
+            return fn - k_c * (reach - law.deflection(fn)), 1.0 + k_c * law.deflection_slope(fn)
+
+        hi = k_c * reach
+        start = hi / (1.0 + k_c / law.stiffness)  # the linear part's root: a close start
+        return _safeguarded_newton(g_and_slope, 0.0, hi, start, self.config.fixed_point_tol)
 
     def _solve_newton(
         self, reach: float, v_cmd: float, x_tip: float, k_c: float, law: DeflectionLaw
@@ -381,24 +367,32 @@ class Plant:
         hi = max(upper, 1.0)
         while g_and_slope(hi)[0] < 0.0:  # the tilt grows with F: widen until bracketed
             hi *= 2.0
-        fn = 0.5 * (lo + hi)
-        before = last = hi  # the last two steps (rtsafe's rule, as in _solve_scalar)
-        for _ in range(100):
-            g, dg = g_and_slope(fn)
-            if g < 0.0:
-                lo = fn
-            else:
-                hi = fn
-            step = g / dg if dg > 0.0 else 0.0
-            new = fn - step
-            # Newton left the bracket, or is not converging (cycling): bisect
-            if not (lo < new < hi) or abs(step) > 0.5 * abs(before):
-                new = 0.5 * (lo + hi)
-            if abs(new - fn) <= tol or hi - lo <= tol:
-                return new
-            before, last = last, new - fn
-            fn = new
-        return fn  # pragma: no cover - 100 safeguarded steps always reach the tolerance
+        return _safeguarded_newton(g_and_slope, lo, hi, 0.5 * (lo + hi), tol)
+
+
+def _safeguarded_newton(g_and_slope, lo: float, hi: float, x: float, tol: float) -> float:
+    """Root (N) of a rising g on the bracket [lo, hi] (g(lo) < 0 <= g(hi)) from ``x``.
+
+    Newton steps, but bisection when a step leaves the bracket or does not halve the step
+    before the last (rtsafe's rule): on a steep backlash plain Newton can cycle between two
+    points an ulp inside the bracket.
+    """
+    before = last = hi  # the last two steps
+    for _ in range(100):
+        g, dg = g_and_slope(x)
+        if g < 0.0:
+            lo = x
+        else:
+            hi = x
+        step = g / dg if dg > 0.0 else 0.0
+        new = x - step
+        if not (lo < new < hi) or abs(step) > 0.5 * abs(before):
+            new = 0.5 * (lo + hi)
+        if abs(new - x) <= tol or hi - lo <= tol:
+            return new
+        before, last = last, new - x
+        x = new
+    return x  # pragma: no cover - 100 safeguarded steps always reach the tolerance
 
 
 class ForceSensor:
