@@ -71,21 +71,7 @@ class _Probe:
 async def health(request: Request):
     """``ok`` (200) while the service and its database answer; ``degraded`` (503) with the
     reason when the database does not. No key needed."""
-    state = request.app.state.lfd
-    probe = getattr(request.app.state, "health_probe", None)
-    if probe is None:
-        probe = request.app.state.health_probe = _Probe()
-    reason = await probe.reason_for(state)
-    body = Health(
-        status="degraded" if reason else "ok",
-        version=__version__,
-        database=state.engine.dialect.name,
-        sessions=len(state.sessions),
-        reason=reason,
-    )
-    if reason:
-        return JSONResponse(body.model_dump(mode="json"), status_code=503)
-    return body
+    return await _answer(request, starting=False)
 
 
 @router.get(
@@ -98,8 +84,14 @@ async def ready(request: Request):
     """``ok`` (200) once start-up is done (migrations, job recovery, workers warm) and the
     database answers; 503 with the reason otherwise. For an orchestrator's readiness
     probe (send traffic only when 200); ``/v1/health`` is the liveness probe. No key."""
+    return await _answer(request, starting=not getattr(request.app.state.lfd, "ready", True))
+
+
+async def _answer(request: Request, starting: bool):
+    """The health body: 200 ``ok``, or 503 ``degraded`` with the reason (``starting``, or
+    the database probe's)."""
     state = request.app.state.lfd
-    reason = None if getattr(state, "ready", True) else "starting"
+    reason = "starting" if starting else None
     if reason is None:
         probe = getattr(request.app.state, "health_probe", None)
         if probe is None:
