@@ -416,7 +416,8 @@ def test_rsi_force_element_missing_from_packets_holds_then_ramps(tmp_path, cell_
     assert not stale[: lost["from"]].any() and stale[lost["from"] + 10 :].all()
     assert bridge.counters["ramped"] > 0
     dz = np.abs(np.diff(run.result.log.dz[lost["from"] :]))
-    assert dz.max() <= MAX_STEP + 1e-9  # held, then ramped at the rate limit
+    # held, then ramped at the rate limit; the controller sees the wire's values (1e-6 mm each)
+    assert dz.max() <= MAX_STEP + 1e-6
 
 
 def test_rsi_config_without_the_force_element_is_refused_at_start_up(tmp_path, cell_files):
