@@ -110,7 +110,7 @@ _MODEL_ERROR = int(Flag.MODEL_ERROR)
 _GAP = int(Flag.GAP)
 
 
-class GuardedStep:
+class GuardedStep(ABC):
     """One control cycle under the contract every policy keeps: it never raises.
 
     :meth:`_advance` is the one guarded step, used by :meth:`Policy.step` (answers are
@@ -197,9 +197,9 @@ class GuardedStep:
         return self._flagged(self._last, _STALE)
 
     @staticmethod
+    @abstractmethod
     def _flagged(answer: Any, flags: Flag) -> Any:
         """``answer`` with its flags replaced by ``flags`` (same values)."""
-        raise NotImplementedError
 
 
 class Policy(GuardedStep, ABC):
