@@ -46,15 +46,15 @@ if [[ -x .venv/bin/python && $(readlink -f .venv/bin/python) != $(readlink -f "$
 fi
 [[ -x .venv/bin/python ]] || { log "creating .venv with $PY"; "$PY" -m venv .venv; }
 
-# Reinstall only when the lock or the project metadata changed.
+# Reinstall only when the lock, the project metadata or the compiled module's source changed.
 stamp=.venv/.lfd-deburr-installed
-digest=$(cat requirements.lock pyproject.toml | sha256sum | cut -d' ' -f1)
+digest=$(cat requirements.lock pyproject.toml lfd_deburr/cell/_wire.c | sha256sum | cut -d' ' -f1)
 if [[ ! -f $stamp || $(cat "$stamp") != "$digest" ]]; then
   log "installing dependencies from requirements.lock"
   # pip's own notices about this machine's optional local package mirrors are noise here;
   # with pipefail a failing pip still fails the script.
   quiet() { "$@" 2>&1 | { grep -v -e 'is ignored: it is neither a file nor a directory' \
-                                  -e 'BuildBackendWarning: Editable installation' \
+                                  -e 'BuildBackendWarning: Editable installation' -e 'tool.setuptools.ext-modules' -e 'read_configuration(filepath' \
                                   -e 'with strategy, WheelFile' || true; }; }
   quiet .venv/bin/python -m pip install -q --upgrade pip
   quiet .venv/bin/python -m pip install -q -r requirements.lock

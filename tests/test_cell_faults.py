@@ -55,7 +55,7 @@ def _policy(model):
     return load_policy(str(model), "dmp-al", dt=DT, tool_offset=(40.0, 0.0))
 
 
-def _in_thread_bridge(files, model, protocol, relative, log_dir, cell):
+def _in_thread_bridge(files, model, protocol, relative, log_dir, cell, compiled=None):
     config = BridgeConfig(
         protocol,
         (LOOPBACK, 0),
@@ -66,6 +66,7 @@ def _in_thread_bridge(files, model, protocol, relative, log_dir, cell):
         rsi=read_rsi_config(files["rsi_config"]),
         log_dir=log_dir,
         controller_timeout_s=0.3,
+        compiled=compiled,
     )
     bridge = Bridge(config, _policy(model))
     cell.bridge = bridge.address
@@ -142,7 +143,8 @@ def test_stale_ft_holds_then_ramps_to_zero_at_the_rate_limit(tmp_path, cell_file
     assert (run.garbage, run.missing) == (0, 0)
 
 
-def test_dropped_malformed_and_foreign_packets(tmp_path, cell_files):
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "python"])
+def test_dropped_malformed_and_foreign_packets(tmp_path, cell_files, compiled):
     model = write_model(tmp_path / "model.json", None)
     files = cell_files[False]
     cell = FakeCell("rsi", (LOOPBACK, 0), frame=_frame(files), answer_timeout=0.05, realtime=False)
@@ -156,7 +158,10 @@ def test_dropped_malformed_and_foreign_packets(tmp_path, cell_files):
         b"<!DOCTYPE x []><Rob><IPOC>1</IPOC></Rob>",
         b"<Sen Type='x'><IPOC>5</IPOC></Sen>",
     ]
-    bridge, thread, summary = _in_thread_bridge(files, model, "rsi", False, tmp_path / "log", cell)
+    bridge, thread, summary = _in_thread_bridge(
+        files, model, "rsi", False, tmp_path / "log", cell, compiled
+    )
+    assert bridge.compiled is compiled
     ft_port = bridge.ft_sock.getsockname()
 
     def on_cycle(k, c):
@@ -183,6 +188,8 @@ def test_dropped_malformed_and_foreign_packets(tmp_path, cell_files):
     assert (np.diff(rows[:, 0]) == 8).sum() == dropped  # the lost IPOCs are gaps in the log
     assert summary["malformed"] == n // 50 + (n % 50 > 10) + 1
     assert summary["foreign"] >= 2 * (n // 50)
+    # compiled: every well-formed packet took the fast recogniser, junk went to expat
+    assert summary["general_parser"] == (0 if compiled else run.answers)
     with pytest.raises(BlockingIOError):
         intruder.recv(100)  # never answered
     intruder.close()
@@ -310,7 +317,8 @@ def _pass_in_thread(config, policy, cell, part, seed):
     return bridge, run
 
 
-def test_rsi_with_the_force_in_the_controllers_packet(tmp_path, cell_files):
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "python"])
+def test_rsi_with_the_force_in_the_controllers_packet(tmp_path, cell_files, compiled):
     # the sensor's analog outputs wired to the controller: fn in AnIn.a1, ft in AnIn.a2,
     # 409.6 counts per N around an offset; no Net F/T stream at all
     from cell_support import with_send_elements
@@ -343,9 +351,11 @@ def test_rsi_with_the_force_in_the_controllers_packet(tmp_path, cell_files):
         rsi_force=fmap,
         log_dir=tmp_path / "log",
         controller_timeout_s=0.3,
+        compiled=compiled,
     )
     bridge, run = _pass_in_thread(config, _policy(model), cell, part, 6)
     assert cell.ft_requests == 0  # nothing asked a Net F/T sensor to stream
+    assert bridge.counters["general_parser"] == (0 if compiled else bridge.counters["cycles"])
     reference = run_pass(part, _policy(model), CONFIG, seed=6)
     assert (run.missing, run.garbage) == (0, 0)
     assert bridge.counters["stale"] == bridge.counters["ft_malformed"] == 0

@@ -36,13 +36,12 @@ import os
 import selectors
 import socket
 import struct
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from lfd_deburr.cell import netft
+from lfd_deburr.cell import netft, wire
 from lfd_deburr.cell.frames import CorrectionFrame, WrenchToForces
 from lfd_deburr.cell.rsi import RsiConfig, RsiError, RsiForceMap, SenEncoder, parse_rob
 from lfd_deburr.control.base import Correction, Flag, Measurement, Policy
@@ -73,11 +72,10 @@ RT_PRIORITY = 40
 PASS_LOG_COLUMNS = pass_log_columns(False)
 _STALE = int(Flag.STALE)
 _KORR_TAGS = tuple(f"RKorr.{axis}" for axis in "XYZABC")
-# Linux: SO_TIMESTAMPNS (35) stamps each datagram with its arrival (struct timespec)
-_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform == "linux" else None)
-_TIMESPEC = struct.Struct("@qq")
-_CMSG_SPACE = socket.CMSG_SPACE(_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
 _ZERO = Correction()
+#: Linux's PM QoS interface: while a process holds it open with a value written, no CPU
+#: enters an idle state slower to leave than that many µs (see :func:`enter_realtime`).
+CPU_DMA_LATENCY = "/dev/cpu_dma_latency"
 
 
 def parse_address(
@@ -160,7 +158,8 @@ class BridgeConfig:
         the tilt dv is not sent, and cycles whose policy asked for one are counted as
         ``tilt_dropped``).
     realtime : bool
-        Serve the pass with :func:`enter_realtime` (SCHED_FIFO where permitted).
+        Serve the pass with :func:`enter_realtime` (SCHED_FIFO and no deep CPU idle states,
+        where permitted).
     cpu : int or None
         With ``realtime``: the CPU the bridge runs on.
     log_dir : Path
@@ -175,6 +174,9 @@ class BridgeConfig:
         feedforward u(y) (:class:`lfd_deburr.learning.IteratePolicy`) at it. None: no y.
     path_start : float
         y (mm) at the controller's first packet.
+    compiled : bool or None
+        The per-packet wire work (:mod:`lfd_deburr.cell.wire`) compiled (True), in Python
+        (False), or compiled where it is built (None).
     """
 
     protocol: str
@@ -201,6 +203,7 @@ class BridgeConfig:
     meta: dict = field(default_factory=dict)
     path_feed: float | None = None
     path_start: float = 0.0
+    compiled: bool | None = None
 
     def __post_init__(self):
         if self.protocol not in ("rsi", "egm"):
@@ -248,23 +251,39 @@ class BridgeConfig:
             raise InputError("path_feed", f"must be a finite number (mm/s), got {self.path_feed!r}")
         if not (isinstance(self.path_start, (int, float)) and math.isfinite(self.path_start)):
             raise InputError("path_start", f"must be a finite number (mm), got {self.path_start!r}")
+        if self.compiled and not wire.COMPILED:
+            raise InputError("compiled", "the compiled wire module is not built (pip install -e .)")
 
 
 def enter_realtime(
-    priority: int = RT_PRIORITY, cpu: int | None = None
+    priority: int = RT_PRIORITY, cpu: int | None = None, qos_path: str = CPU_DMA_LATENCY
 ) -> tuple[Callable[[], None], str]:
-    """Move this process to SCHED_FIFO at ``priority`` where the OS permits it, and onto
-    ``cpu`` if given (a cell PC keeps a core for its real-time process; on the core that
-    also runs the process talking to the bridge, a wake-up needs no inter-processor
-    interrupt).
+    """Move this process to SCHED_FIFO at ``priority`` where the OS permits it, onto ``cpu``
+    if given (a cell PC keeps a core for its real-time process; on the core that also runs
+    the process talking to the bridge, a wake-up needs no inter-processor interrupt), and
+    hold a PM QoS request of 0 µs on ``qos_path`` (as ``cyclictest`` does): no CPU then
+    sleeps in an idle state that is slow to leave, and on a virtual machine a waiting
+    vCPU polls instead of being halted, so the first instructions after a packet do not
+    run on cold caches (measured: the bridge's own work per packet, p50, halves).
 
-    Returns ``(restore, note)``: ``restore()`` puts the old policy and CPU set back; ``note``
-    says why something was not done ("" on success), for the operator. A real-time bridge
-    must not spin: its loop blocks in ``recv`` between packets, so it cannot starve the
-    machine.
+    Returns ``(restore, note)``: ``restore()`` puts the old policy and CPU set back and
+    drops the QoS request; ``note`` says why something was not done ("" on success), for
+    the operator. A real-time bridge must not spin: its loop blocks in ``recv`` between
+    packets, so it cannot starve the machine (the idle polling yields to any task at once).
     """
     notes = []
     undo = []
+    try:
+        qos = os.open(qos_path, os.O_WRONLY)
+    except OSError as exc:
+        notes.append(f"note: --realtime: no PM QoS request ({qos_path}: {exc.strerror})")
+    else:
+        try:
+            os.write(qos, struct.pack("i", 0))
+            undo.append(lambda: os.close(qos))
+        except OSError as exc:
+            os.close(qos)
+            notes.append(f"note: --realtime: no PM QoS request ({qos_path}: {exc.strerror})")
     if cpu is not None:
         try:
             old_cpus = os.sched_getaffinity(0)
@@ -295,18 +314,6 @@ def enter_realtime(
                 pass
 
     return restore, "; ".join(notes)
-
-
-def _arrival(anc) -> float:
-    """Monotonic time a datagram arrived, from its SO_TIMESTAMPNS ancillary data (the
-    kernel's stamp is wall-clock: its age is carried onto the monotonic clock; a negative
-    age, a clock step, counts as 0); now when there is no stamp."""
-    now = time.monotonic()
-    for level, kind, payload in anc:
-        if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(payload) >= 16:
-            sec, nsec = _TIMESPEC.unpack_from(payload)
-            return now - max(0.0, time.time() - (sec + nsec * 1e-9))
-    return now
 
 
 class PassLog:
@@ -408,6 +415,7 @@ class Bridge:
             "ramped": 0,
             "ft_samples": 0,
             "ft_malformed": 0,
+            "general_parser": 0,  # RSI packets the compiled recogniser left to expat
             "late_answers": 0,
             "tilt_dropped": 0,
             "last_fn": 0.0,
@@ -430,6 +438,13 @@ class Bridge:
                 values,
                 tuple(_KORR_TAGS[i] for i in self._korr_index),
             )
+            # the compiled renderer takes the frame's 6 values, in the template's order
+            self._render_order = tuple(self._korr_index[j] for j in self._sen.order)
+        compiled = wire.COMPILED if config.compiled is None else config.compiled
+        self.compiled = compiled
+        self._scan = wire.scan_rob if compiled else None
+        self._render = wire.render if compiled else None
+        self._force_tags = config.rsi_force.tags() if config.rsi_force is not None else ()
         self._ft_addr = None
         if config.ft is not None:
             try:  # datagrams from the sensor are recognised by address: resolve it once
@@ -455,15 +470,20 @@ class Bridge:
             # their arrival; without them the socket wakes the loop itself.
             try:
                 for sock in (self.ft_sock, self.robot_sock):
-                    sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                    sock.setsockopt(socket.SOL_SOCKET, wire.SO_TIMESTAMPNS, 1)
                 self._ft_stamped = True
             except (OSError, TypeError):
                 self._ft_stamped = False
+        self._robot_io = wire.Datagrams(self.robot_sock, compiled)
+        self._ft_io = wire.Datagrams(self.ft_sock, compiled) if self.ft_sock else None
+        self._ft_key = wire.address_key(self._ft_addr) if self._ft_addr else None
+        self._forces_of_counts = config.forces.of_counts(config.counts_per_force)
         self.log: PassLog | None = None
         from lfd_deburr.cell import egm  # protobuf: imported once, not in the first cycle
 
         self._egm = egm
         self._path = config.egm_answer == "path"
+        self._encode = self._encoder()
         self.realtime_note = ""
         # warm the per-cycle path (first calls allocate), so cycle 0 answers in time
         self.config.frame.to_frame(0.0, 0.0, 0.0)
@@ -487,34 +507,22 @@ class Bridge:
                 pass  # the sensor is not up yet: asked again while no sample arrives
 
     def _drain_ft(self) -> None:
-        sock = self.ft_sock
-        if sock is None:
+        """Read every F/T datagram waiting; the newest record is this cycle's force."""
+        if self._ft_io is None:
             return
-        cfg = self.config
-        stamped = self._ft_stamped
-        while True:
-            try:
-                if stamped:
-                    data, anc, _, addr = sock.recvmsg(256, _CMSG_SPACE)
-                else:
-                    data, addr = sock.recvfrom(256)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError:  # e.g. ICMP port unreachable while the sensor is down
-                return
-            arrived = _arrival(anc) if stamped else time.monotonic()
-            if addr != self._ft_addr:
-                self.counters["foreign"] += 1
-                continue
-            try:
-                rec = netft.decode_record(data)
-            except netft.RdtError:
-                self.counters["ft_malformed"] += 1
-                continue
-            wrench = rec.wrench(cfg.counts_per_force, cfg.counts_per_torque)
-            self._fn, self._ft = cfg.forces(wrench)
-            self._ft_time = arrived
-            self.counters["ft_samples"] += 1
+        newest, arrived, n_ok, n_foreign, n_wrong = self._ft_io.drain_newest(
+            self._ft_key, netft.RECORD_SIZE
+        )
+        counters = self.counters
+        if n_foreign:
+            counters["foreign"] += n_foreign
+        if n_wrong:  # a record is exactly RECORD_SIZE bytes (netft.decode_record)
+            counters["ft_malformed"] += n_wrong
+        if newest is None:
+            return
+        self._fn, self._ft = self._forces_of_counts(*netft.decode_force_counts(newest))
+        self._ft_time = arrived
+        counters["ft_samples"] += n_ok
 
     # -- the pass ---------------------------------------------------------------------------
     def run(self) -> dict:
@@ -553,13 +561,14 @@ class Bridge:
             sel = selectors.DefaultSelector()
             sel.register(self.robot_sock, selectors.EVENT_READ, "robot")
             sel.register(self.ft_sock, selectors.EVENT_READ, "ft")
-        stamped = self._ft_stamped
+        recv = self._robot_io.recv
         sock = self.robot_sock
         self._start_ft()
         started = time.monotonic()
         last_ft_request = started
         last_status = started
-        self._controller = None
+        self._controller = None  # address_key of the controller, once named
+        self._reply_to = None  # its (host, port)
         self._last_packet = None
         self._counter0 = None
         self._tm0 = None
@@ -595,19 +604,14 @@ class Bridge:
                     last_status = now
                 wait = min(0.05, limit - since)
                 if blocking:
-                    sock.settimeout(wait)
                     try:
-                        if stamped:
-                            data, anc, _, addr = sock.recvmsg(65536, _CMSG_SPACE)
-                        else:
-                            data, addr = sock.recvfrom(65536)
-                            anc = None
-                    except TimeoutError:
+                        got = recv(wait)
+                    except OSError:
+                        continue
+                    if got is None:
                         self._drain_ft()  # no controller packet: keep the sensor's queue short
                         continue
-                    except (InterruptedError, OSError):
-                        continue
-                    self._on_packet(data, anc, addr, time.perf_counter_ns())
+                    self._on_packet(got[0], got[1], got[2], time.perf_counter_ns())
                     continue
                 events = sel.select(wait)
                 if not events:
@@ -623,7 +627,9 @@ class Bridge:
                             break
                         except OSError:
                             break
-                        self._on_packet(data, None, addr, time.perf_counter_ns())
+                        self._on_packet(
+                            data, wire.address_key(addr), time.monotonic(), time.perf_counter_ns()
+                        )
         finally:
             if sel is not None:
                 sel.close()
@@ -635,28 +641,49 @@ class Bridge:
                 self.log.close(summary)
         return summary
 
-    def _on_packet(self, data: bytes, anc, addr, t_in: int) -> None:
-        # when the packet arrived (monotonic): the F/T sample's age is taken against it, so
-        # a bridge delayed by its host does not call a sample that came with the packet stale
-        self._packet_time = _arrival(anc) if anc is not None else time.monotonic()
-        if self._controller is not None and addr != self._controller:
+    def _on_packet(self, data: bytes, source: int, arrival: float, t_in: int) -> None:
+        """One controller datagram: ``source`` its :func:`~lfd_deburr.cell.wire.address_key`,
+        ``arrival`` (s, monotonic) when it came, ``t_in`` (ns, perf counter) when read."""
+        # the F/T sample's age is taken against the packet's arrival, so a bridge delayed
+        # by its host does not call a sample that came with the packet stale
+        self._packet_time = arrival
+        if source == self._controller:
+            reply_to = self._reply_to
+        elif self._controller is not None:
             self.counters["foreign"] += 1
             return
+        else:
+            reply_to = wire.key_address(source)
         self._drain_ft()
-        if self._serve(data, addr, t_in):
-            # the first well-formed packet names the controller; junk arriving first does not
-            self._controller = addr
+        if self._serve(data, reply_to, t_in):
+            if self._controller is None:
+                # the first well-formed packet names the controller; junk arriving first
+                # does not
+                self._controller, self._reply_to = source, reply_to
             self._last_packet = time.monotonic()
             if self.counters["cycles"] % 64 == 0:
                 gc.collect(0)  # after the answer: the young generation only, microseconds
 
     def _decode(self, data: bytes):
-        """(counter, t) of a controller packet, or None if it is not one."""
-        if self.config.protocol == "rsi":
-            packet = parse_rob(data)
-            return packet.ipoc, packet
-        msg = self._egm.parse_robot(data)
-        return msg.header.seqno, msg
+        """``(counter, packet)`` of a controller packet (RSI: ``packet`` is the texts of
+        the force tags, or None); :class:`RsiError` / ``EgmError`` if it is not one."""
+        if self.config.protocol != "rsi":
+            msg = self._egm.parse_robot(data)
+            return msg.header.seqno, msg
+        tags = self._force_tags
+        scan = self._scan
+        if scan is not None:  # the compiled recogniser of a canonical packet
+            hit = scan(data, tags) if tags else scan(data)
+            if hit is not None:
+                return hit if tags else (hit, None)
+        packet = parse_rob(data)  # everything else: the general parser decides
+        self.counters["general_parser"] += 1
+        if not tags:
+            return packet.ipoc, None
+        try:
+            return packet.ipoc, tuple(packet.text(tag) for tag in tags)
+        except KeyError:
+            return packet.ipoc, None  # answered all the same; the force counts as malformed
 
     def _serve(self, data: bytes, addr, t_in: int) -> bool:
         cfg = self.config
@@ -682,7 +709,9 @@ class Bridge:
         if cfg.ft is None:
             if cfg.protocol == "rsi":
                 try:
-                    self._fn, self._ft = cfg.rsi_force.read(packet)
+                    if packet is None:
+                        raise RsiError("no force element")
+                    self._fn, self._ft = cfg.rsi_force.read_texts(packet)
                     self._ft_time = self._packet_time
                 except RsiError:  # answered all the same: the watchdog ages the last force
                     self.counters["ft_malformed"] += 1
@@ -730,14 +759,27 @@ class Bridge:
         self.log.row(counter, t, fn, ft, c, answer_us, y)
         return True
 
-    def _encode(self, counter: int, packet, out: tuple) -> bytes:
-        cfg = self.config
-        if cfg.protocol == "rsi":
-            return self._sen(counter, [out[i] for i in self._korr_index])
+    def _encoder(self) -> Callable[[int, object, tuple], bytes]:
+        """The answer's encoder for this bridge, chosen once: ``encode(counter, packet,
+        out)`` with ``out`` the six frame values (mm, deg) to send."""
+        if self.config.protocol == "rsi":
+            sen = self._sen
+            if self._render is not None:  # compiled
+                render, parts, order = self._render, sen.parts, self._render_order
+                return lambda counter, _packet, out: render(parts, out, order, counter)
+            index = self._korr_index
+            return lambda counter, _packet, out: sen(counter, [out[i] for i in index])
+        egm = self._egm
         if self._path:
-            age_ms = (self._packet_time - self._ft_time) * 1000.0
-            return self._egm.encode_path_correction(counter, packet.header.tm, out[:3], age_ms)
-        return self._egm.encode_sensor(counter, packet.header.tm, out[:3], (out[5], out[4], out[3]))
+
+            def path_correction(counter, packet, out):
+                age_ms = (self._packet_time - self._ft_time) * 1000.0
+                return egm.encode_path_correction(counter, packet.header.tm, out[:3], age_ms)
+
+            return path_correction
+        return lambda counter, packet, out: egm.encode_sensor(
+            counter, packet.header.tm, out[:3], (out[5], out[4], out[3])
+        )
 
     def _send(self, answer: bytes, addr) -> None:
         try:

@@ -23,6 +23,7 @@ The library does not read calibration files: the numbers come in as plain values
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -227,10 +228,25 @@ class WrenchToForces:
         # only the process z and y rows are needed: fn = (R f)_z, ft = −(R f)_y
         self._rz = r[2].tolist()
         self._ry = r[1].tolist()
+        self._of_force = self.of_counts(1.0)
+
+    def of_counts(self, counts_per_force: float) -> Callable[[float, float, float], tuple]:
+        """The same map specialised for raw sensor counts: ``f(cx, cy, cz) → (fn, ft)`` with
+        the force ``c / counts_per_force`` (N) — the bridge's per-record path (one closure,
+        no wrench tuple)."""
+        scale = 1.0 / float(counts_per_force)
+        f0x, f0y, f0z = self._f0
+        rz0, rz1, rz2 = self._rz
+        ry0, ry1, ry2 = self._ry
+
+        def forces(cx: float, cy: float, cz: float) -> tuple[float, float]:
+            fx = cx * scale - f0x
+            fy = cy * scale - f0y
+            fz = cz * scale - f0z
+            return rz0 * fx + rz1 * fy + rz2 * fz, -(ry0 * fx + ry1 * fy + ry2 * fz)
+
+        return forces
 
     def __call__(self, wrench) -> tuple[float, float]:
-        fx = wrench[0] - self._f0[0]
-        fy = wrench[1] - self._f0[1]
-        fz = wrench[2] - self._f0[2]
-        rz, ry = self._rz, self._ry
-        return (rz[0] * fx + rz[1] * fy + rz[2] * fz, -(ry[0] * fx + ry[1] * fy + ry[2] * fz))
+        """``(fn, ft)`` (N) of a raw wrench (fx fy fz in N, then torques, unused)."""
+        return self._of_force(wrench[0], wrench[1], wrench[2])

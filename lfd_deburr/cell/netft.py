@@ -24,6 +24,7 @@ __all__ = [
     "decode_request",
     "encode_record",
     "decode_record",
+    "decode_force_counts",
     "REQUEST_SIZE",
     "RECORD_SIZE",
 ]
@@ -35,6 +36,7 @@ CMD_START = 0x0002  #: start real-time streaming
 CMD_BIAS = 0x0042  #: software bias (tare)
 _REQUEST = struct.Struct(">HHI")
 _RECORD = struct.Struct(">IIIiiiiii")
+_FORCE_COUNTS = struct.Struct(">12xiii")  # Fx Fy Fz of a record
 REQUEST_SIZE = _REQUEST.size  # 8
 RECORD_SIZE = _RECORD.size  # 36
 _INT32 = 2**31
@@ -94,3 +96,11 @@ def decode_record(data: bytes) -> RdtRecord:
         raise RdtError(f"record of {len(data)} bytes, not {RECORD_SIZE}")
     r = _RECORD.unpack(data)
     return RdtRecord(r[0], r[1], r[2], r[3:])
+
+
+def decode_force_counts(data: bytes) -> tuple[int, int, int]:
+    """Fx, Fy, Fz (counts) of one record, without the rest (the bridge's per-record path);
+    :class:`RdtError` unless exactly 36 bytes."""
+    if len(data) != RECORD_SIZE:
+        raise RdtError(f"record of {len(data)} bytes, not {RECORD_SIZE}")
+    return _FORCE_COUNTS.unpack_from(data)

@@ -22,6 +22,7 @@ never repaired by the bridge, it only shows as a gap in IPOC.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from xml.parsers import expat
@@ -125,11 +126,16 @@ class RsiPacket:
     type: str
     elements: dict  # tag -> (attrs dict, text)
 
-    def value(self, tag: str) -> float:
-        """The number under ``tag``: ``"RIst.X"`` (an attribute) or ``"DiL"`` (text)."""
+    def text(self, tag: str) -> str:
+        """What is under ``tag``: ``"RIst.X"`` (an attribute) or ``"DiL"`` (the text);
+        KeyError if the packet has no such element or attribute."""
         name, _, attr = tag.partition(".")
         attrs, text = self.elements[name]
-        return float(attrs[attr] if attr else text)
+        return attrs[attr] if attr else text
+
+    def value(self, tag: str) -> float:
+        """The number under ``tag`` (see :meth:`text`)."""
+        return float(self.text(tag))
 
 
 def parse_rob(data: bytes) -> RsiPacket:
@@ -235,8 +241,12 @@ def format_sen(sentype: str, ipoc: int, values: dict, layout: list[tuple[str, li
 class SenEncoder:
     """:func:`format_sen` for one configuration, compiled once: everything but the
     ``dynamic`` tags (DOUBLE elements, e.g. ``RKorr.X … RKorr.C``) and IPOC is rendered in
-    advance, so a cycle is one ``str.format`` (the per-cycle path; a test keeps the bytes
-    equal to :func:`format_sen`'s).
+    advance, so a cycle is one ``str.format`` (a test keeps the bytes equal to
+    :func:`format_sen`'s).
+
+    ``parts`` and ``order`` are the same template for the compiled renderer
+    (:func:`lfd_deburr.cell.wire.render`): the answer is ``parts[0]``, the value of dynamic
+    tag ``order[0]``, ``parts[1]``, …, IPOC, ``parts[-1]``.
     """
 
     def __init__(self, sentype: str, layout: list, values: dict, dynamic: tuple):
@@ -259,10 +269,17 @@ class SenEncoder:
             else:
                 _, t, tag = attrs[0]
                 parts.append(f"<{element}>{text(tag, t)}</{element}>")
-        static = "".join(parts).replace("{", "{{").replace("}", "}}")
-        for tag, i in index.items():
-            static = static.replace(marker[tag], "{" + str(i) + ":.6f}")
-        self._template = static + "<IPOC>{" + str(len(self.dynamic)) + "}</IPOC></Sen>"
+        pieces = re.split("\x00([0-9]+)\x00", "".join(parts) + "<IPOC>")
+        texts, self.order = pieces[0::2], tuple(int(i) for i in pieces[1::2])
+        self.parts = tuple(t.encode("ascii", "xmlcharrefreplace") for t in texts) + (
+            b"</IPOC></Sen>",
+        )
+
+        def escape(t: str) -> str:
+            return t.replace("{", "{{").replace("}", "}}")
+
+        slots = "".join(escape(t) + "{" + str(i) + ":.6f}" for t, i in zip(texts, self.order))
+        self._template = slots + escape(texts[-1]) + "{" + str(len(self.dynamic)) + "}</IPOC></Sen>"
 
     def __call__(self, ipoc: int, dynamic_values, _isfinite=math.isfinite) -> bytes:
         """The answer for ``ipoc`` with the dynamic tags' values (in ``dynamic`` order)."""
@@ -494,13 +511,23 @@ class RsiForceMap:
         """``(fn, ft)`` in N from a controller packet; :class:`RsiError` if an element is
         missing or not a finite number."""
         try:
-            fn = (packet.value(self.fn) - self.fn_offset) / self.fn_counts_per_n
+            texts = tuple(packet.text(tag) for tag in self.tags())
+        except KeyError:
+            raise RsiError(f"the packet has no number under {self.tags()}") from None
+        return self.read_texts(texts)
+
+    def read_texts(self, texts: tuple) -> tuple[float, float]:
+        """``(fn, ft)`` in N from the texts under :meth:`tags` (as
+        :func:`lfd_deburr.cell.wire.scan_rob` gives them); :class:`RsiError` unless each is
+        a finite number."""
+        try:
+            fn = (float(texts[0]) - self.fn_offset) / self.fn_counts_per_n
             ft = (
                 0.0
                 if self.ft is None
-                else (packet.value(self.ft) - self.ft_offset) / self.ft_counts_per_n
+                else (float(texts[1]) - self.ft_offset) / self.ft_counts_per_n
             )
-        except (KeyError, ValueError):
+        except ValueError:
             raise RsiError(f"the packet has no number under {self.tags()}") from None
         if not (math.isfinite(fn) and math.isfinite(ft)):
             raise RsiError("a non-finite force")

@@ -1,0 +1,672 @@
+/* The bridge's per-packet wire work, compiled: receive with the kernel's arrival stamp,
+ * drain the F/T socket to its newest record, recognise a canonical RSI <Rob> packet, render
+ * the <Sen> answer. Nothing here decides anything: every rule (which packet is valid,
+ * what a record means, which correction is sent) stays in Python, and lfd_deburr/cell/wire.py
+ * holds the pure-Python twin of each function, which the tests keep equal to this one.
+ *
+ * Untrusted input: scan_rob reads only inside [data, data + len), accepts a strict ASCII
+ * subset of XML (no DTD, entities, comments, CDATA, PIs, non-ASCII, CR, grandchildren) and
+ * returns None for anything else, so the general parser (expat, rsi.parse_rob) decides.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+
+#include <arpa/inet.h>
+#include <errno.h>
+#include <limits.h>
+#include <math.h>
+#include <netinet/in.h>
+#include <poll.h>
+#include <stdio.h>
+#include <string.h>
+#include <sys/socket.h>
+#include <time.h>
+
+#define MAX_PACKET 8192  /* = rsi.MAX_PACKET */
+#define MAX_ATTRS 32     /* per element; more: not canonical */
+#define MAX_TAGS 8       /* captured SEND tags */
+
+/* ---------------------------------------------------------------- clocks and addresses */
+
+/* a file descriptor argument: -1 with an exception set when it is not one */
+static int
+as_fd(PyObject *value)
+{
+    long fd = PyLong_AsLong(value);
+    if (fd == -1 && PyErr_Occurred())
+        return -1;
+    if (fd < 0 || fd > INT_MAX) {
+        PyErr_SetString(PyExc_ValueError, "not a file descriptor");
+        return -1;
+    }
+    return (int)fd;
+}
+
+static double
+monotonic_s(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + (double)ts.tv_nsec * 1e-9;
+}
+
+/* The monotonic time a datagram arrived: the kernel's SO_TIMESTAMPNS stamp is wall-clock,
+ * so its age is carried onto the monotonic clock (a negative age, a clock step, counts as
+ * 0); now without a stamp. Same rule as wire.arrival_from_stamp. */
+static double
+arrival_s(struct msghdr *msg)
+{
+    double now = monotonic_s();
+#ifdef SO_TIMESTAMPNS
+    struct cmsghdr *c;
+    for (c = CMSG_FIRSTHDR(msg); c != NULL; c = CMSG_NXTHDR(msg, c)) {
+        if (c->cmsg_level == SOL_SOCKET && c->cmsg_type == SO_TIMESTAMPNS &&
+            c->cmsg_len >= CMSG_LEN(sizeof(struct timespec))) {
+            struct timespec stamp, wall;
+            memcpy(&stamp, CMSG_DATA(c), sizeof stamp);
+            clock_gettime(CLOCK_REALTIME, &wall);
+            double age = ((double)wall.tv_sec + (double)wall.tv_nsec * 1e-9) -
+                         ((double)stamp.tv_sec + (double)stamp.tv_nsec * 1e-9);
+            return now - (age > 0.0 ? age : 0.0);
+        }
+    }
+#else
+    (void)msg;
+#endif
+    return now;
+}
+
+/* An IPv4 source as one integer (address << 16 | port): compared every packet, so no
+ * string is built for it (wire.address_key is the same for a (host, port) tuple). */
+static unsigned long long
+address_key(const struct sockaddr_in *a)
+{
+    return ((unsigned long long)ntohl(a->sin_addr.s_addr) << 16) | ntohs(a->sin_port);
+}
+
+/* ------------------------------------------------------------------ recv_stamped(fd, ...) */
+
+PyDoc_STRVAR(recv_stamped_doc,
+"recv_stamped(fd, timeout_s, bufsize) -> (data, source_key, arrival_s) or None\n\n"
+"Wait up to timeout_s (s) for one datagram on the IPv4 UDP socket fd (GIL released) and\n"
+"read it: its bytes, its source as address_key, its arrival on the monotonic clock (s).\n"
+"None on timeout or a transient error (EINTR without a pending signal, ECONNREFUSED).");
+
+static PyObject *
+recv_stamped(PyObject *Py_UNUSED(self), PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 3) {
+        PyErr_SetString(PyExc_TypeError, "recv_stamped(fd, timeout_s, bufsize)");
+        return NULL;
+    }
+    int fd = as_fd(args[0]);
+    double timeout_s = PyFloat_AsDouble(args[1]);
+    Py_ssize_t bufsize = PyLong_AsSsize_t(args[2]);
+    if (PyErr_Occurred())
+        return NULL;
+    if (bufsize <= 0 || bufsize > 65536) {
+        PyErr_SetString(PyExc_ValueError, "bufsize must be 1..65536");
+        return NULL;
+    }
+    int timeout_ms = timeout_s <= 0.0 ? 0 : (int)(timeout_s * 1000.0 + 0.999);
+    unsigned char buf[65536];
+    char control[CMSG_SPACE(sizeof(struct timespec)) + 64];
+    struct sockaddr_in source;
+    struct iovec iov = {buf, (size_t)bufsize};
+    struct msghdr msg;
+    ssize_t n;
+    int ready;
+    struct pollfd pfd = {fd, POLLIN, 0};
+
+    Py_BEGIN_ALLOW_THREADS
+    ready = poll(&pfd, 1, timeout_ms);
+    Py_END_ALLOW_THREADS
+    if (ready < 0) {
+        if (errno == EINTR) {
+            if (PyErr_CheckSignals() < 0)
+                return NULL;
+            Py_RETURN_NONE;
+        }
+        return PyErr_SetFromErrno(PyExc_OSError);
+    }
+    if (ready == 0)
+        Py_RETURN_NONE;
+    memset(&msg, 0, sizeof msg);
+    msg.msg_name = &source;
+    msg.msg_namelen = sizeof source;
+    msg.msg_iov = &iov;
+    msg.msg_iovlen = 1;
+    msg.msg_control = control;
+    msg.msg_controllen = sizeof control;
+    n = recvmsg(fd, &msg, MSG_DONTWAIT);
+    if (n < 0) {
+        if (errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR ||
+            errno == ECONNREFUSED)
+            Py_RETURN_NONE;
+        return PyErr_SetFromErrno(PyExc_OSError);
+    }
+    if (msg.msg_namelen < sizeof source || source.sin_family != AF_INET)
+        Py_RETURN_NONE;
+    double arrived = arrival_s(&msg);
+    PyObject *data = PyBytes_FromStringAndSize((const char *)buf, n);
+    if (data == NULL)
+        return NULL;
+    PyObject *key = PyLong_FromUnsignedLongLong(address_key(&source));
+    PyObject *when = PyFloat_FromDouble(arrived);
+    if (key == NULL || when == NULL) {
+        Py_DECREF(data);
+        Py_XDECREF(key);
+        Py_XDECREF(when);
+        return NULL;
+    }
+    PyObject *out = PyTuple_New(3);
+    if (out == NULL) {
+        Py_DECREF(data);
+        Py_DECREF(key);
+        Py_DECREF(when);
+        return NULL;
+    }
+    PyTuple_SET_ITEM(out, 0, data);
+    PyTuple_SET_ITEM(out, 1, key);
+    PyTuple_SET_ITEM(out, 2, when);
+    return out;
+}
+
+/* ------------------------------------------------------------- drain_newest(fd, key, size) */
+
+PyDoc_STRVAR(drain_newest_doc,
+"drain_newest(fd, source_key, size) -> (newest, arrival_s, n_ok, n_foreign, n_wrong_size)\n\n"
+"Read every datagram waiting on the non-blocking IPv4 UDP socket fd (never waits). A\n"
+"datagram from another source than source_key is counted as foreign, one of another\n"
+"length than size as wrong size; newest is the last of exactly size bytes from the source\n"
+"(None if none) and arrival_s its arrival on the monotonic clock (s; -inf if none).");
+
+static PyObject *
+drain_newest(PyObject *Py_UNUSED(self), PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 3) {
+        PyErr_SetString(PyExc_TypeError, "drain_newest(fd, source_key, size)");
+        return NULL;
+    }
+    int fd = as_fd(args[0]);
+    unsigned long long want = PyLong_AsUnsignedLongLong(args[1]);
+    Py_ssize_t size = PyLong_AsSsize_t(args[2]);
+    if (PyErr_Occurred())
+        return NULL;
+    if (size <= 0 || size > 1024) {
+        PyErr_SetString(PyExc_ValueError, "size must be 1..1024");
+        return NULL;
+    }
+    unsigned char buf[2048], newest[1024];
+    char control[CMSG_SPACE(sizeof(struct timespec)) + 64];
+    long n_ok = 0, n_foreign = 0, n_bad = 0;
+    double arrived = -Py_HUGE_VAL;
+    for (;;) {
+        struct sockaddr_in source;
+        struct iovec iov = {buf, sizeof buf};
+        struct msghdr msg;
+        memset(&msg, 0, sizeof msg);
+        msg.msg_name = &source;
+        msg.msg_namelen = sizeof source;
+        msg.msg_iov = &iov;
+        msg.msg_iovlen = 1;
+        msg.msg_control = control;
+        msg.msg_controllen = sizeof control;
+        ssize_t n = recvmsg(fd, &msg, MSG_DONTWAIT);
+        if (n < 0) {
+            if (errno == EINTR)
+                continue;
+            break; /* EAGAIN: drained; ECONNREFUSED & co: the sensor is down */
+        }
+        if (msg.msg_namelen < sizeof source || source.sin_family != AF_INET ||
+            address_key(&source) != want) {
+            n_foreign++;
+            continue;
+        }
+        if (n != size || (msg.msg_flags & MSG_TRUNC)) {
+            n_bad++;
+            continue;
+        }
+        memcpy(newest, buf, (size_t)size);
+        arrived = arrival_s(&msg);
+        n_ok++;
+    }
+    if (n_ok == 0)
+        return Py_BuildValue("(Odlll)", Py_None, arrived, 0L, n_foreign, n_bad);
+    return Py_BuildValue("(y#dlll)", (const char *)newest, size, arrived, n_ok, n_foreign,
+                         n_bad);
+}
+
+/* ----------------------------------------------------------------- scan_rob(data, tags) */
+
+typedef struct {
+    const unsigned char *s;
+    Py_ssize_t n;
+} span;
+
+static int
+is_ws(unsigned char c)
+{
+    return c == ' ' || c == '\t' || c == '\n';
+}
+
+static int
+is_name_start(unsigned char c)
+{
+    return (c >= 'A' && c <= 'Z') || (c >= 'a' && c <= 'z') || c == '_';
+}
+
+static int
+is_name_char(unsigned char c)
+{
+    return is_name_start(c) || (c >= '0' && c <= '9') || c == '.' || c == '-';
+}
+
+static int
+span_eq(span a, const char *s, Py_ssize_t n)
+{
+    return a.n == n && memcmp(a.s, s, (size_t)n) == 0;
+}
+
+static int
+span_same(span a, span b)
+{
+    return a.n == b.n && memcmp(a.s, b.s, (size_t)a.n) == 0;
+}
+
+typedef struct {
+    const unsigned char *p, *end;
+} cursor;
+
+static void
+skip_ws(cursor *c)
+{
+    while (c->p < c->end && is_ws(*c->p))
+        c->p++;
+}
+
+/* a name at the cursor (ASCII subset of XML's); 0 if there is none */
+static int
+read_name(cursor *c, span *out)
+{
+    if (c->p >= c->end || !is_name_start(*c->p))
+        return 0;
+    out->s = c->p;
+    while (c->p < c->end && is_name_char(*c->p))
+        c->p++;
+    out->n = c->p - out->s;
+    return 1;
+}
+
+/* attributes up to '>' or '/>' (not consumed); 0 when not canonical */
+static int
+read_attrs(cursor *c, span *names, span *values, int *count)
+{
+    int n = 0;
+    for (;;) {
+        const unsigned char *before = c->p;
+        skip_ws(c);
+        if (c->p >= c->end)
+            return 0;
+        if (*c->p == '>' || *c->p == '/')
+            break;
+        if (c->p == before || n >= MAX_ATTRS) /* XML needs white space before a name */
+            return 0;
+        if (!read_name(c, &names[n]))
+            return 0;
+        skip_ws(c);
+        if (c->p >= c->end || *c->p != '=')
+            return 0;
+        c->p++;
+        skip_ws(c);
+        if (c->p >= c->end || (*c->p != '"' && *c->p != '\''))
+            return 0;
+        unsigned char quote = *c->p++;
+        values[n].s = c->p;
+        while (c->p < c->end && *c->p != quote) {
+            /* '<' is an error, '&' a reference, TAB/LF are normalised: the parser decides */
+            if (*c->p == '<' || *c->p == '&' || *c->p == '\t' || *c->p == '\n')
+                return 0;
+            c->p++;
+        }
+        if (c->p >= c->end)
+            return 0;
+        values[n].n = c->p - values[n].s;
+        c->p++;
+        for (int i = 0; i < n; i++) /* a repeated attribute is an error */
+            if (span_same(names[i], names[n]))
+                return 0;
+        n++;
+    }
+    *count = n;
+    return 1;
+}
+
+/* character data up to the next '<' (not consumed); 0 on a reference or "]]>" */
+static int
+read_text(cursor *c, span *out)
+{
+    out->s = c->p;
+    while (c->p < c->end && *c->p != '<') {
+        if (*c->p == '&' || *c->p == ']')
+            return 0;
+        c->p++;
+    }
+    out->n = c->p - out->s;
+    return 1;
+}
+
+static span
+strip(span s)
+{
+    while (s.n > 0 && is_ws(s.s[0])) {
+        s.s++;
+        s.n--;
+    }
+    while (s.n > 0 && is_ws(s.s[s.n - 1]))
+        s.n--;
+    return s;
+}
+
+/* '</' name ws? '>' for the element `name` */
+static int
+read_end_tag(cursor *c, span name)
+{
+    span got;
+    if (c->end - c->p < 2 || c->p[0] != '<' || c->p[1] != '/')
+        return 0;
+    c->p += 2;
+    if (!read_name(c, &got) || !span_same(got, name))
+        return 0;
+    skip_ws(c);
+    if (c->p >= c->end || *c->p != '>')
+        return 0;
+    c->p++;
+    return 1;
+}
+
+/* A wanted SEND tag: element, and attribute (n == 0: the element's text). */
+typedef struct {
+    span element, attr;
+    span value;
+    int found;
+} wanted;
+
+PyDoc_STRVAR(scan_rob_doc,
+"scan_rob(data, tags=()) -> ipoc, (ipoc, texts) or None\n\n"
+"Recognise a canonical RSI controller packet: <Rob ...> whose children are empty elements\n"
+"or elements with text, one of them <IPOC> with an unsigned 64-bit integer, in a strict\n"
+"ASCII subset of XML. Returns its IPOC (int) or, with tags (SEND tags such as 'AnIn.a1'\n"
+"or 'ForceN'), (ipoc, texts): each tag's attribute value or stripped text, the last\n"
+"element of that name counting. None when the packet is not in the subset or a tag is\n"
+"missing: rsi.parse_rob then decides (the same answer, or the RsiError).");
+
+static PyObject *
+scan_rob(PyObject *Py_UNUSED(self), PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs < 1 || nargs > 2) {
+        PyErr_SetString(PyExc_TypeError, "scan_rob(data, tags=())");
+        return NULL;
+    }
+    Py_buffer view;
+    if (PyObject_GetBuffer(args[0], &view, PyBUF_SIMPLE) < 0)
+        return NULL;
+    PyObject *result = NULL;
+    PyObject *tags = nargs == 2 ? args[1] : NULL;
+    Py_ssize_t n_tags = 0;
+    wanted want[MAX_TAGS];
+    PyObject *tag_bytes[MAX_TAGS] = {NULL};
+
+    if (tags != NULL) {
+        if (!PyTuple_Check(tags)) {
+            PyErr_SetString(PyExc_TypeError, "tags must be a tuple of str");
+            goto done;
+        }
+        n_tags = PyTuple_GET_SIZE(tags);
+        if (n_tags > MAX_TAGS) {
+            PyErr_SetString(PyExc_ValueError, "at most 8 tags");
+            goto done;
+        }
+        for (Py_ssize_t i = 0; i < n_tags; i++) {
+            PyObject *t = PyTuple_GET_ITEM(tags, i);
+            if (!PyUnicode_Check(t)) {
+                PyErr_SetString(PyExc_TypeError, "tags must be a tuple of str");
+                goto done;
+            }
+            tag_bytes[i] = PyUnicode_AsASCIIString(t);
+            if (tag_bytes[i] == NULL)
+                goto done;
+            const unsigned char *s = (const unsigned char *)PyBytes_AS_STRING(tag_bytes[i]);
+            Py_ssize_t len = PyBytes_GET_SIZE(tag_bytes[i]);
+            const unsigned char *dot = memchr(s, '.', (size_t)len);
+            want[i].element.s = s;
+            want[i].element.n = dot ? dot - s : len;
+            want[i].attr.s = dot ? dot + 1 : s + len;
+            want[i].attr.n = dot ? len - (dot - s) - 1 : 0;
+            want[i].found = 0;
+        }
+    }
+
+    const unsigned char *data = view.buf;
+    Py_ssize_t len = view.len;
+    if (len > MAX_PACKET)
+        goto not_canonical;
+    for (Py_ssize_t i = 0; i < len; i++) { /* printable ASCII, TAB and LF only */
+        unsigned char ch = data[i];
+        if ((ch < 0x20 && ch != '\t' && ch != '\n') || ch > 0x7e)
+            goto not_canonical;
+    }
+    cursor c = {data, data + len};
+    span root, name, text;
+    span names[MAX_ATTRS], values[MAX_ATTRS];
+    int n_attrs;
+    int have_ipoc = 0;
+    unsigned long long ipoc = 0;
+
+    skip_ws(&c);
+    if (c.p >= c.end || *c.p != '<')
+        goto not_canonical;
+    c.p++;
+    if (!read_name(&c, &root) || !span_eq(root, "Rob", 3))
+        goto not_canonical;
+    if (!read_attrs(&c, names, values, &n_attrs) || *c.p != '>')
+        goto not_canonical;
+    c.p++;
+    for (;;) {
+        if (!read_text(&c, &text) || c.end - c.p < 2) /* text between children: ignored */
+            goto not_canonical;
+        c.p++; /* '<' */
+        if (*c.p == '/') {
+            c.p--;
+            if (!read_end_tag(&c, root))
+                goto not_canonical;
+            break;
+        }
+        if (!read_name(&c, &name) || !read_attrs(&c, names, values, &n_attrs))
+            goto not_canonical;
+        int empty = *c.p == '/';
+        if (empty) {
+            if (c.end - c.p < 2 || c.p[1] != '>')
+                goto not_canonical;
+            c.p += 2;
+            text.s = c.p;
+            text.n = 0;
+        }
+        else {
+            c.p++; /* '>' */
+            if (!read_text(&c, &text) || !read_end_tag(&c, name))
+                goto not_canonical; /* a grandchild, a reference, a mismatched end tag */
+            text = strip(text);
+        }
+        if (span_eq(name, "IPOC", 4)) {
+            /* the last <IPOC> counts, as in the general parser */
+            if (text.n == 0 || text.n > 20)
+                goto not_canonical;
+            unsigned long long v = 0;
+            for (Py_ssize_t i = 0; i < text.n; i++) {
+                unsigned char d = text.s[i];
+                if (d < '0' || d > '9')
+                    goto not_canonical;
+                if (v > (18446744073709551615ULL - (d - '0')) / 10ULL)
+                    goto not_canonical; /* >= 2**64 */
+                v = v * 10ULL + (d - '0');
+            }
+            ipoc = v;
+            have_ipoc = 1;
+        }
+        for (Py_ssize_t i = 0; i < n_tags; i++) {
+            if (!span_same(want[i].element, name))
+                continue;
+            want[i].found = 0; /* the last element of that name counts */
+            if (want[i].attr.n == 0) {
+                want[i].value = text;
+                want[i].found = 1;
+                continue;
+            }
+            for (int a = 0; a < n_attrs; a++) {
+                if (span_same(names[a], want[i].attr)) {
+                    want[i].value = values[a];
+                    want[i].found = 1;
+                }
+            }
+        }
+    }
+    skip_ws(&c);
+    if (c.p != c.end || !have_ipoc)
+        goto not_canonical;
+
+    PyObject *number = PyLong_FromUnsignedLongLong(ipoc);
+    if (number == NULL || tags == NULL) {
+        result = number;
+        goto done;
+    }
+    PyObject *texts = PyTuple_New(n_tags);
+    if (texts == NULL) {
+        Py_DECREF(number);
+        goto done;
+    }
+    for (Py_ssize_t i = 0; i < n_tags; i++) {
+        if (!want[i].found) {
+            Py_DECREF(number);
+            Py_DECREF(texts);
+            goto not_canonical;
+        }
+        PyObject *s = PyUnicode_DecodeASCII((const char *)want[i].value.s, want[i].value.n,
+                                            NULL);
+        if (s == NULL) {
+            Py_DECREF(number);
+            Py_DECREF(texts);
+            goto done;
+        }
+        PyTuple_SET_ITEM(texts, i, s);
+    }
+    result = PyTuple_Pack(2, number, texts);
+    Py_DECREF(number);
+    Py_DECREF(texts);
+    goto done;
+
+not_canonical:
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    for (Py_ssize_t i = 0; i < MAX_TAGS; i++)
+        Py_XDECREF(tag_bytes[i]);
+    PyBuffer_Release(&view);
+    return result;
+}
+
+/* --------------------------------------------- render(parts, values, order, counter) */
+
+PyDoc_STRVAR(render_doc,
+"render(parts, values, order, counter) -> bytes\n\n"
+"parts[0] + f'{values[order[0]]:.6f}' + parts[1] + ... + parts[n] + str(counter) +\n"
+"parts[n + 1], n = len(order): the answer of a compiled RSI template (rsi.SenEncoder's\n"
+"parts and order). A non-finite value is written 0.000000; counter is an int in\n"
+"0 .. 2**64 - 1.");
+
+#define MAX_SLOTS 16
+#define NUMBER_ROOM 330 /* "%.6f" of the largest double: 309 digits, sign, point, 6 */
+
+static PyObject *
+render(PyObject *Py_UNUSED(self), PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 4 || !PyTuple_Check(args[0]) || !PyTuple_Check(args[1]) ||
+        !PyTuple_Check(args[2])) {
+        PyErr_SetString(PyExc_TypeError,
+                        "render(parts: tuple, values: tuple, order: tuple, counter)");
+        return NULL;
+    }
+    PyObject *parts = args[0], *values = args[1], *order = args[2];
+    Py_ssize_t n = PyTuple_GET_SIZE(order), n_values = PyTuple_GET_SIZE(values);
+    if (n > MAX_SLOTS || PyTuple_GET_SIZE(parts) != n + 2) {
+        PyErr_SetString(PyExc_ValueError, "parts must be len(order) + 2 (at most 16 slots)");
+        return NULL;
+    }
+    unsigned long long counter = PyLong_AsUnsignedLongLong(args[3]);
+    if (counter == (unsigned long long)-1 && PyErr_Occurred())
+        return NULL;
+    double numbers[MAX_SLOTS];
+    Py_ssize_t total = 24; /* the counter's digits */
+    for (Py_ssize_t i = 0; i < n; i++) {
+        Py_ssize_t k = PyLong_AsSsize_t(PyTuple_GET_ITEM(order, i));
+        if (k == -1 && PyErr_Occurred())
+            return NULL;
+        if (k < 0 || k >= n_values) {
+            PyErr_SetString(PyExc_IndexError, "order names a value that is not there");
+            return NULL;
+        }
+        double v = PyFloat_AsDouble(PyTuple_GET_ITEM(values, k));
+        if (v == -1.0 && PyErr_Occurred())
+            return NULL;
+        numbers[i] = isfinite(v) ? v : 0.0; /* never NaN/inf on the wire */
+        total += NUMBER_ROOM;
+    }
+    for (Py_ssize_t i = 0; i < n + 2; i++) {
+        PyObject *p = PyTuple_GET_ITEM(parts, i);
+        if (!PyBytes_Check(p)) {
+            PyErr_SetString(PyExc_TypeError, "parts must be bytes");
+            return NULL;
+        }
+        total += PyBytes_GET_SIZE(p);
+    }
+    PyObject *out = PyBytes_FromStringAndSize(NULL, total);
+    if (out == NULL)
+        return NULL;
+    char *start = PyBytes_AS_STRING(out), *w = start;
+    for (Py_ssize_t i = 0; i < n + 2; i++) {
+        PyObject *p = PyTuple_GET_ITEM(parts, i);
+        memcpy(w, PyBytes_AS_STRING(p), (size_t)PyBytes_GET_SIZE(p));
+        w += PyBytes_GET_SIZE(p);
+        if (i < n)
+            w += snprintf(w, NUMBER_ROOM, "%.6f", numbers[i]);
+        else if (i == n)
+            w += snprintf(w, 24, "%llu", counter);
+    }
+    if (_PyBytes_Resize(&out, w - start) < 0)
+        return NULL;
+    return out;
+}
+
+/* ------------------------------------------------------------------------------ module */
+
+static PyMethodDef methods[] = {
+    {"recv_stamped", (PyCFunction)(void (*)(void))recv_stamped, METH_FASTCALL,
+     recv_stamped_doc},
+    {"drain_newest", (PyCFunction)(void (*)(void))drain_newest, METH_FASTCALL,
+     drain_newest_doc},
+    {"scan_rob", (PyCFunction)(void (*)(void))scan_rob, METH_FASTCALL, scan_rob_doc},
+    {"render", (PyCFunction)(void (*)(void))render, METH_FASTCALL, render_doc},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {
+    PyModuleDef_HEAD_INIT, "_wire",
+    "The cell bridge's per-packet wire work, compiled (see lfd_deburr.cell.wire).", -1,
+    methods, NULL, NULL, NULL, NULL,
+};
+
+PyMODINIT_FUNC
+PyInit__wire(void)
+{
+    return PyModule_Create(&module);
+}
