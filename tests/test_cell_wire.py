@@ -182,6 +182,28 @@ def test_rendered_answer_is_the_encoders_byte_for_byte(values, ipoc):
     assert b"nan" not in expected and b"inf" not in expected
 
 
+def _near_ties(k: int, ulps: int) -> float:
+    """A number within a few ulps of k + 0.5 millionths (where rounding is decided)."""
+    v = (k + 0.5) / 1e6
+    for _ in range(abs(ulps)):
+        v = math.nextafter(v, math.inf if ulps > 0 else -math.inf)
+    return v
+
+
+@settings(max_examples=3000, deadline=None)
+@given(
+    st.one_of(
+        st.floats(-1000.0, 1000.0),
+        st.floats(-2e-6, 2e-6),
+        st.builds(_near_ties, st.integers(-(10**9), 10**9), st.integers(-3, 3)),
+        st.floats(-1e12, 1e12),
+    )
+)
+def test_each_number_is_written_as_python_formats_it(v):
+    parts = (b"", b"|", b"")
+    assert wire.render(parts, (v,), (0,), 0) == f"{v:.6f}|0".encode()
+
+
 def test_render_orders_and_escapes_as_the_template_says():
     # a configuration listing the correction out of X..C order, and a STRING to escape
     layout = [
@@ -223,6 +245,9 @@ def _udp(stamped: bool = True) -> socket.socket:
     s.bind(("127.0.0.1", 0))
     if stamped:
         s.setsockopt(socket.SOL_SOCKET, wire.SO_TIMESTAMPNS, 1)
+        # Linux turns arrival stamping on through deferred work when the first socket asks
+        # for it; a datagram arriving before that is stamped when read instead
+        time.sleep(0.05)
     return s
 
 

@@ -587,6 +587,44 @@ PyDoc_STRVAR(render_doc,
 #define MAX_SLOTS 16
 #define NUMBER_ROOM 330 /* "%.6f" of the largest double: 309 digits, sign, point, 6 */
 
+/* Exactly what snprintf(w, NUMBER_ROOM, "%.6f", v) writes, without printf's exact
+ * multi-precision conversion where it is not needed: for |v| < 1000 (every correction),
+ * x = |v| * 1e6 is within 1.2e-7 of the exact product, so unless x is within 1e-6 of a
+ * half-integer, the nearest integer to x is the correctly rounded number of millionths.
+ * Near a tie, and for larger values, printf decides. Returns the length written. */
+static int
+format_fixed6(char *w, double v)
+{
+    double a = fabs(v);
+    if (!(a < 1000.0))
+        return snprintf(w, NUMBER_ROOM, "%.6f", v);
+    double x = a * 1e6;
+    double whole = floor(x);
+    double frac = x - whole;
+    if (fabs(frac - 0.5) < 1e-6)
+        return snprintf(w, NUMBER_ROOM, "%.6f", v);
+    unsigned long long n = (unsigned long long)whole + (frac > 0.5 ? 1ULL : 0ULL);
+    unsigned long long units = n / 1000000ULL, millionths = n % 1000000ULL;
+    char *p = w;
+    if (signbit(v)) /* as printf: "-0.000000" for -0.0 and for -1e-9 */
+        *p++ = '-';
+    char digits[8];
+    int k = 0;
+    do {
+        digits[k++] = (char)('0' + units % 10ULL);
+        units /= 10ULL;
+    } while (units > 0);
+    while (k > 0)
+        *p++ = digits[--k];
+    *p++ = '.';
+    for (int i = 5; i >= 0; i--) {
+        p[i] = (char)('0' + millionths % 10ULL);
+        millionths /= 10ULL;
+    }
+    p += 6;
+    return (int)(p - w);
+}
+
 static PyObject *
 render(PyObject *Py_UNUSED(self), PyObject *const *args, Py_ssize_t nargs)
 {
@@ -638,7 +676,7 @@ render(PyObject *Py_UNUSED(self), PyObject *const *args, Py_ssize_t nargs)
         memcpy(w, PyBytes_AS_STRING(p), (size_t)PyBytes_GET_SIZE(p));
         w += PyBytes_GET_SIZE(p);
         if (i < n)
-            w += snprintf(w, NUMBER_ROOM, "%.6f", numbers[i]);
+            w += format_fixed6(w, numbers[i]);
         else if (i == n)
             w += snprintf(w, 24, "%llu", counter);
     }

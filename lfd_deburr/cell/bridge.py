@@ -570,11 +570,6 @@ class Bridge:
         self._controller = None  # address_key of the controller, once named
         self._reply_to = None  # its (host, port)
         self._last_packet = None
-        self._counter0 = None
-        self._tm0 = None
-        self._last_counter = None
-        self._last_answer = b""
-        self._sent_frame = (0.0,) * 6
         reason = "controller timeout"
         # opened before the first packet, so cycle 0 does not wait for the file system
         self.log = PassLog(
@@ -583,6 +578,7 @@ class Bridge:
             cfg.flush_every,
             with_y=cfg.path_feed is not None,
         )
+        self._serve_packet = self._compile_serve()
         try:
             while True:
                 now = time.monotonic()
@@ -655,7 +651,7 @@ class Bridge:
         else:
             reply_to = wire.key_address(source)
         self._drain_ft()
-        if self._serve(data, reply_to, t_in):
+        if self._serve_packet(data, reply_to, t_in):
             if self._controller is None:
                 # the first well-formed packet names the controller; junk arriving first
                 # does not
@@ -685,79 +681,107 @@ class Bridge:
         except KeyError:
             return packet.ipoc, None  # answered all the same; the force counts as malformed
 
-    def _serve(self, data: bytes, addr, t_in: int) -> bool:
-        cfg = self.config
-        egm = self._egm
-        try:
-            counter, packet = self._decode(data)
-        except (RsiError, egm.EgmError):
-            self.counters["malformed"] += 1
-            return False
-        if counter == self._last_counter:
-            self.counters["repeated"] += 1
-            self._send(self._last_answer, addr)
-            return True
-        if self._counter0 is None:
-            self._counter0 = counter
-        # the controller's clock: IPOC / EGM tm in ms, so t starts at 0 on the first packet
-        if cfg.protocol == "rsi":
-            t = (counter - self._counter0) * 1e-3
-        else:
-            if self._tm0 is None:
-                self._tm0 = packet.header.tm
-            t = ((packet.header.tm - self._tm0) & 0xFFFFFFFF) * 1e-3
-        if cfg.ft is None:
-            if cfg.protocol == "rsi":
+    def _compile_serve(self) -> Callable[[bytes, tuple, int], bool]:
+        """Steps 2–7 of the module doc for one pass, as a closure over this configuration:
+        ``serve(data, reply_to, t_in) → bool`` (False: not a controller packet, dropped).
+        Everything the configuration fixes is decided here once, and the pass's state
+        (first counter, last answer, what relative corrections have sent) lives in the
+        closure: the per-packet path reads locals, not attributes."""
+        cfg, counters, policy, log = self.config, self.counters, self.policy, self.log
+        assert log is not None
+        decode, encode, send = self._decode, self._encode, self._send
+        errors = (RsiError, self._egm.EgmError)
+        rsi, relative, path_only = cfg.protocol == "rsi", cfg.relative, self._path
+        force_in_packet = cfg.ft is None
+        rsi_force, forces = cfg.rsi_force, cfg.forces
+        hold_s, ramp_s, late_us = cfg.ft_hold_s, cfg.ft_ramp_s, cfg.dt * 1e6
+        step, step_at, hold, release = policy.step, self._step_at, policy.hold, policy.release
+        path_start, path_feed = cfg.path_start, cfg.path_feed
+        to_frame, log_row, now_ns = cfg.frame.to_frame, log.row, time.perf_counter_ns
+        counter0 = tm0 = last_counter = None
+        last_answer = b""
+        sent = (0.0,) * 6  # relative: the sum of what was sent, at the wire's resolution
+
+        def serve(data: bytes, reply_to: tuple, t_in: int) -> bool:
+            nonlocal counter0, tm0, last_counter, last_answer, sent
+            try:
+                counter, packet = decode(data)
+            except errors:
+                counters["malformed"] += 1
+                return False
+            if counter == last_counter:  # answered again with the same bytes, not stepped
+                counters["repeated"] += 1
+                send(last_answer, reply_to)
+                return True
+            if counter0 is None:
+                counter0 = counter
+            # the controller's clock: IPOC / EGM tm in ms, t = 0 at the first packet
+            if rsi:
+                t = (counter - counter0) * 1e-3
+            else:
+                if tm0 is None:
+                    tm0 = packet.header.tm
+                t = ((packet.header.tm - tm0) & 0xFFFFFFFF) * 1e-3
+            if force_in_packet:
                 try:
-                    if packet is None:
-                        raise RsiError("no force element")
-                    self._fn, self._ft = cfg.rsi_force.read_texts(packet)
-                    self._ft_time = self._packet_time
+                    if rsi:
+                        if packet is None:
+                            raise RsiError("no force element")
+                        self._fn, self._ft = rsi_force.read_texts(packet)
+                        self._ft_time = self._packet_time
+                    elif len(packet.measuredForce.force) >= 3:
+                        self._fn, self._ft = forces(list(packet.measuredForce.force) + [0.0] * 3)
+                        self._ft_time = self._packet_time
                 except RsiError:  # answered all the same: the watchdog ages the last force
-                    self.counters["ft_malformed"] += 1
-            elif len(packet.measuredForce.force) >= 3:
-                self._fn, self._ft = cfg.forces(list(packet.measuredForce.force) + [0.0] * 3)
-                self._ft_time = self._packet_time
-        age = self._packet_time - self._ft_time
-        fn, ft = self._fn, self._ft
-        if age > cfg.ft_ramp_s:
-            c = self.policy.release()
-            self.counters["ramped"] += 1
-            self.counters["stale"] += 1
-        elif age > cfg.ft_hold_s:
-            c = self.policy.hold()
-            self.counters["stale"] += 1
-        elif self._step_at is not None:
-            c = self._step_at(Measurement(t, fn, ft), cfg.path_start + cfg.path_feed * t)
-        else:
-            c = self.policy.step(Measurement(t, fn, ft))
-        if self._path:  # a path correction carries no orientation
-            if c[1] != 0.0:
-                self.counters["tilt_dropped"] += 1
-            values = cfg.frame.to_frame(c[0], 0.0, c[2])
-        else:
-            values = cfg.frame.to_frame(c[0], c[1], c[2])
-        if cfg.relative:
-            # the increment as the wire carries it (1e-6), measured from the sum of what was
-            # sent, so the controller's running sum never drifts from the correction
-            prev = self._sent_frame
-            out = tuple(round(v - p, 6) for v, p in zip(values, prev))
-            self._sent_frame = tuple(p + o for p, o in zip(prev, out))
-        else:
-            out = values
-        answer = self._encode(counter, packet, out)
-        self._last_counter = counter
-        self._last_answer = answer
-        self._send(answer, addr)
-        answer_us = (time.perf_counter_ns() - t_in) / 1000.0
-        if answer_us > cfg.dt * 1e6:
-            self.counters["late_answers"] += 1
-        self.counters["cycles"] += 1
-        self.counters["last_fn"] = fn
-        self.counters["flags"] = int(c[3])
-        y = cfg.path_start + cfg.path_feed * t if cfg.path_feed is not None else None
-        self.log.row(counter, t, fn, ft, c, answer_us, y)
-        return True
+                    counters["ft_malformed"] += 1
+            age = self._packet_time - self._ft_time
+            fn, ft = self._fn, self._ft
+            if age > ramp_s:
+                c = release()
+                counters["ramped"] += 1
+                counters["stale"] += 1
+            elif age > hold_s:
+                c = hold()
+                counters["stale"] += 1
+            elif step_at is not None:
+                c = step_at(Measurement(t, fn, ft), path_start + path_feed * t)
+            else:
+                c = step(Measurement(t, fn, ft))
+            if path_only:  # a path correction carries no orientation
+                if c[1] != 0.0:
+                    counters["tilt_dropped"] += 1
+                values = to_frame(c[0], 0.0, c[2])
+            else:
+                values = to_frame(c[0], c[1], c[2])
+            if relative:
+                # the increment as the wire carries it (1e-6), measured from the sum of what
+                # was sent, so the controller's running sum never drifts from the correction
+                out = tuple(round(v - p, 6) for v, p in zip(values, sent))
+                sent = tuple(p + o for p, o in zip(sent, out))
+            else:
+                out = values
+            answer = encode(counter, packet, out)
+            last_counter, last_answer = counter, answer
+            send(answer, reply_to)
+            # the bookkeeping after the answer is out
+            answer_us = (now_ns() - t_in) / 1000.0
+            if answer_us > late_us:
+                counters["late_answers"] += 1
+            counters["cycles"] += 1
+            counters["last_fn"] = fn
+            counters["flags"] = int(c[3])
+            log_row(
+                counter,
+                t,
+                fn,
+                ft,
+                c,
+                answer_us,
+                None if path_feed is None else path_start + path_feed * t,
+            )
+            return True
+
+        return serve
 
     def _encoder(self) -> Callable[[int, object, tuple], bytes]:
         """The answer's encoder for this bridge, chosen once: ``encode(counter, packet,
