@@ -325,3 +325,40 @@ def test_compiled_reads_refuse_bad_arguments_cleanly():
         assert _wire.drain_newest(fd, 0, 36)[2] == 0  # nothing to read from it
     finally:
         s.close()
+
+
+@pytest.mark.parametrize("with_ft", [True, False], ids=["netft", "no-sensor"])
+def test_one_cycles_reads_are_the_same_compiled_and_in_python(with_ft):
+    robot, ft, controller, sensor = _udp(), _udp(), _udp(False), _udp(False)
+    key = wire.address_key(sensor.getsockname())
+    readers = {
+        compiled: wire.cycle_reader(
+            wire.Datagrams(robot, compiled),
+            wire.Datagrams(ft, compiled) if with_ft else None,
+            key,
+            netft.RECORD_SIZE,
+        )
+        for compiled in (True, False)
+    }
+    try:
+        got = {}
+        for compiled, read in readers.items():
+            assert read(0.01) is None  # no controller packet: nothing drained either
+            for k in range(3):
+                sensor.sendto(netft.encode_record(k, k, 0, (k, 0, 0, 0, 0, 0)), ft.getsockname())
+            sensor.sendto(b"x" * 10, ft.getsockname())
+            controller.sendto(b"<Rob/>", robot.getsockname())
+            time.sleep(0.02)
+            got[compiled] = read(1.0)
+            assert got[compiled][2] < time.monotonic() - 0.015  # the packet's own stamp
+            if with_ft:
+                assert got[compiled][4] < time.monotonic() - 0.015
+        for g in got.values():
+            assert g[0] == b"<Rob/>" and wire.key_address(g[1]) == controller.getsockname()
+        same = [(g[0], g[1], g[3], g[5], g[6], g[7]) for g in got.values()]
+        assert same[0] == same[1]
+        expected = (netft.encode_record(2, 2, 0, (2, 0, 0, 0, 0, 0)), 3, 0, 1)
+        assert same[0][2:] == (expected if with_ft else (None, 0, 0, 0))
+    finally:
+        for s in (robot, ft, controller, sensor):
+            s.close()

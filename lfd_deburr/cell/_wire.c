@@ -84,7 +84,139 @@ address_key(const struct sockaddr_in *a)
     return ((unsigned long long)ntohl(a->sin_addr.s_addr) << 16) | ntohs(a->sin_port);
 }
 
-/* ------------------------------------------------------------------ recv_stamped(fd, ...) */
+/* ----------------------------------------------------------- reading a controller packet */
+
+#define CONTROL_ROOM (CMSG_SPACE(sizeof(struct timespec)) + 64)
+
+typedef struct {
+    ssize_t n;               /* bytes read */
+    unsigned long long key;  /* source */
+    double arrived;          /* monotonic s */
+} datagram;
+
+/* Wait up to timeout_s for one datagram on fd (GIL released) and read it into buf.
+ * 1: read; 0: timeout or a transient error; -1: exception set. */
+static int
+wait_and_read(int fd, double timeout_s, unsigned char *buf, Py_ssize_t bufsize, datagram *out)
+{
+    int timeout_ms = timeout_s <= 0.0 ? 0 : (int)(timeout_s * 1000.0 + 0.999);
+    char control[CONTROL_ROOM];
+    struct sockaddr_in source;
+    struct iovec iov = {buf, (size_t)bufsize};
+    struct msghdr msg;
+    int ready;
+    struct pollfd pfd = {fd, POLLIN, 0};
+
+    Py_BEGIN_ALLOW_THREADS
+    ready = poll(&pfd, 1, timeout_ms);
+    Py_END_ALLOW_THREADS
+    if (ready < 0) {
+        if (errno == EINTR)
+            return PyErr_CheckSignals() < 0 ? -1 : 0;
+        PyErr_SetFromErrno(PyExc_OSError);
+        return -1;
+    }
+    if (ready == 0)
+        return 0;
+    memset(&msg, 0, sizeof msg);
+    msg.msg_name = &source;
+    msg.msg_namelen = sizeof source;
+    msg.msg_iov = &iov;
+    msg.msg_iovlen = 1;
+    msg.msg_control = control;
+    msg.msg_controllen = sizeof control;
+    out->n = recvmsg(fd, &msg, MSG_DONTWAIT);
+    if (out->n < 0) {
+        if (errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR ||
+            errno == ECONNREFUSED)
+            return 0;
+        PyErr_SetFromErrno(PyExc_OSError);
+        return -1;
+    }
+    if (msg.msg_namelen < sizeof source || source.sin_family != AF_INET)
+        return 0;
+    out->key = address_key(&source);
+    out->arrived = arrival_s(&msg);
+    return 1;
+}
+
+/* ------------------------------------------------------------ draining the F/T socket */
+
+#define DRAIN_BATCH 16
+#define DRAIN_ROOM 2048
+
+typedef struct {
+    unsigned char newest[1024];
+    double arrived; /* of newest; -inf if none */
+    long n_ok, n_foreign, n_wrong;
+} drained;
+
+/* Read every datagram waiting on fd without waiting, a batch per system call (recvmmsg);
+ * keep the newest of exactly `size` bytes from `want`. */
+static void
+drain(int fd, unsigned long long want, Py_ssize_t size, drained *d)
+{
+    static unsigned char bufs[DRAIN_BATCH][DRAIN_ROOM]; /* under the GIL: one caller at a time */
+    char controls[DRAIN_BATCH][CONTROL_ROOM];
+    struct sockaddr_in sources[DRAIN_BATCH];
+    struct iovec iovs[DRAIN_BATCH];
+    struct mmsghdr msgs[DRAIN_BATCH];
+    d->arrived = -Py_HUGE_VAL;
+    d->n_ok = d->n_foreign = d->n_wrong = 0;
+    for (;;) {
+        memset(msgs, 0, sizeof msgs);
+        for (int i = 0; i < DRAIN_BATCH; i++) {
+            iovs[i].iov_base = bufs[i];
+            iovs[i].iov_len = DRAIN_ROOM;
+            msgs[i].msg_hdr.msg_name = &sources[i];
+            msgs[i].msg_hdr.msg_namelen = sizeof sources[i];
+            msgs[i].msg_hdr.msg_iov = &iovs[i];
+            msgs[i].msg_hdr.msg_iovlen = 1;
+            msgs[i].msg_hdr.msg_control = controls[i];
+            msgs[i].msg_hdr.msg_controllen = CONTROL_ROOM;
+        }
+        int got = recvmmsg(fd, msgs, DRAIN_BATCH, MSG_DONTWAIT, NULL);
+        if (got < 0) {
+            if (errno == EINTR)
+                continue;
+            return; /* EAGAIN: drained; ECONNREFUSED & co: the sensor is down */
+        }
+        int newest = -1;
+        for (int i = 0; i < got; i++) {
+            struct msghdr *m = &msgs[i].msg_hdr;
+            if (m->msg_namelen < sizeof sources[i] || sources[i].sin_family != AF_INET ||
+                address_key(&sources[i]) != want)
+                d->n_foreign++;
+            else if ((Py_ssize_t)msgs[i].msg_len != size || (m->msg_flags & MSG_TRUNC))
+                d->n_wrong++;
+            else {
+                newest = i;
+                d->n_ok++;
+            }
+        }
+        if (newest >= 0) {
+            memcpy(d->newest, bufs[newest], (size_t)size);
+            d->arrived = arrival_s(&msgs[newest].msg_hdr);
+        }
+        if (got < DRAIN_BATCH)
+            return;
+    }
+}
+
+/* --------------------------------------------------------------------- the functions */
+
+static int
+read_size(PyObject *value, Py_ssize_t most, const char *what, Py_ssize_t *out)
+{
+    *out = PyLong_AsSsize_t(value);
+    if (*out == -1 && PyErr_Occurred())
+        return -1;
+    if (*out <= 0 || *out > most) {
+        PyErr_Format(PyExc_ValueError, "%s must be 1..%zd", what, most);
+        return -1;
+    }
+    return 0;
+}
 
 PyDoc_STRVAR(recv_stamped_doc,
 "recv_stamped(fd, timeout_s, bufsize) -> (data, source_key, arrival_s) or None\n\n"
@@ -100,86 +232,38 @@ recv_stamped(PyObject *Py_UNUSED(self), PyObject *const *args, Py_ssize_t nargs)
         return NULL;
     }
     int fd = as_fd(args[0]);
+    if (fd < 0)
+        return NULL;
     double timeout_s = PyFloat_AsDouble(args[1]);
-    Py_ssize_t bufsize = PyLong_AsSsize_t(args[2]);
-    if (PyErr_Occurred())
+    Py_ssize_t bufsize;
+    if ((timeout_s == -1.0 && PyErr_Occurred()) ||
+        read_size(args[2], 65536, "bufsize", &bufsize) < 0)
         return NULL;
-    if (bufsize <= 0 || bufsize > 65536) {
-        PyErr_SetString(PyExc_ValueError, "bufsize must be 1..65536");
-        return NULL;
-    }
-    int timeout_ms = timeout_s <= 0.0 ? 0 : (int)(timeout_s * 1000.0 + 0.999);
     unsigned char buf[65536];
-    char control[CMSG_SPACE(sizeof(struct timespec)) + 64];
-    struct sockaddr_in source;
-    struct iovec iov = {buf, (size_t)bufsize};
-    struct msghdr msg;
-    ssize_t n;
-    int ready;
-    struct pollfd pfd = {fd, POLLIN, 0};
-
-    Py_BEGIN_ALLOW_THREADS
-    ready = poll(&pfd, 1, timeout_ms);
-    Py_END_ALLOW_THREADS
-    if (ready < 0) {
-        if (errno == EINTR) {
-            if (PyErr_CheckSignals() < 0)
-                return NULL;
-            Py_RETURN_NONE;
-        }
-        return PyErr_SetFromErrno(PyExc_OSError);
-    }
-    if (ready == 0)
+    datagram got;
+    int status = wait_and_read(fd, timeout_s, buf, bufsize, &got);
+    if (status < 0)
+        return NULL;
+    if (status == 0)
         Py_RETURN_NONE;
-    memset(&msg, 0, sizeof msg);
-    msg.msg_name = &source;
-    msg.msg_namelen = sizeof source;
-    msg.msg_iov = &iov;
-    msg.msg_iovlen = 1;
-    msg.msg_control = control;
-    msg.msg_controllen = sizeof control;
-    n = recvmsg(fd, &msg, MSG_DONTWAIT);
-    if (n < 0) {
-        if (errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR ||
-            errno == ECONNREFUSED)
-            Py_RETURN_NONE;
-        return PyErr_SetFromErrno(PyExc_OSError);
-    }
-    if (msg.msg_namelen < sizeof source || source.sin_family != AF_INET)
-        Py_RETURN_NONE;
-    double arrived = arrival_s(&msg);
-    PyObject *data = PyBytes_FromStringAndSize((const char *)buf, n);
-    if (data == NULL)
-        return NULL;
-    PyObject *key = PyLong_FromUnsignedLongLong(address_key(&source));
-    PyObject *when = PyFloat_FromDouble(arrived);
-    if (key == NULL || when == NULL) {
-        Py_DECREF(data);
-        Py_XDECREF(key);
-        Py_XDECREF(when);
-        return NULL;
-    }
-    PyObject *out = PyTuple_New(3);
-    if (out == NULL) {
-        Py_DECREF(data);
-        Py_DECREF(key);
-        Py_DECREF(when);
-        return NULL;
-    }
-    PyTuple_SET_ITEM(out, 0, data);
-    PyTuple_SET_ITEM(out, 1, key);
-    PyTuple_SET_ITEM(out, 2, when);
-    return out;
+    return Py_BuildValue("(y#Kd)", (const char *)buf, got.n, got.key, got.arrived);
 }
-
-/* ------------------------------------------------------------- drain_newest(fd, key, size) */
 
 PyDoc_STRVAR(drain_newest_doc,
 "drain_newest(fd, source_key, size) -> (newest, arrival_s, n_ok, n_foreign, n_wrong_size)\n\n"
-"Read every datagram waiting on the non-blocking IPv4 UDP socket fd (never waits). A\n"
-"datagram from another source than source_key is counted as foreign, one of another\n"
-"length than size as wrong size; newest is the last of exactly size bytes from the source\n"
-"(None if none) and arrival_s its arrival on the monotonic clock (s; -inf if none).");
+"Read every datagram waiting on the IPv4 UDP socket fd (never waits; a batch per system\n"
+"call). A datagram from another source than source_key is counted as foreign, one of\n"
+"another length than size as wrong size; newest is the last of exactly size bytes from the\n"
+"source (None if none) and arrival_s its arrival on the monotonic clock (s; -inf if none).");
+
+static PyObject *
+drained_tuple(const drained *d, Py_ssize_t size)
+{
+    if (d->n_ok == 0)
+        return Py_BuildValue("(Odlll)", Py_None, d->arrived, 0L, d->n_foreign, d->n_wrong);
+    return Py_BuildValue("(y#dlll)", (const char *)d->newest, size, d->arrived, d->n_ok,
+                         d->n_foreign, d->n_wrong);
+}
 
 static PyObject *
 drain_newest(PyObject *Py_UNUSED(self), PyObject *const *args, Py_ssize_t nargs)
@@ -189,52 +273,66 @@ drain_newest(PyObject *Py_UNUSED(self), PyObject *const *args, Py_ssize_t nargs)
         return NULL;
     }
     int fd = as_fd(args[0]);
+    if (fd < 0)
+        return NULL;
     unsigned long long want = PyLong_AsUnsignedLongLong(args[1]);
-    Py_ssize_t size = PyLong_AsSsize_t(args[2]);
-    if (PyErr_Occurred())
+    Py_ssize_t size;
+    if ((want == (unsigned long long)-1 && PyErr_Occurred()) ||
+        read_size(args[2], 1024, "size", &size) < 0)
         return NULL;
-    if (size <= 0 || size > 1024) {
-        PyErr_SetString(PyExc_ValueError, "size must be 1..1024");
+    drained d;
+    drain(fd, want, size, &d);
+    return drained_tuple(&d, size);
+}
+
+PyDoc_STRVAR(recv_cycle_doc,
+"recv_cycle(fd, timeout_s, bufsize, ft_fd, ft_key, ft_size)\n"
+"    -> (data, source_key, arrival_s, newest, ft_arrival_s, n_ok, n_foreign, n_wrong) or None\n\n"
+"One cycle's reads in one call: recv_stamped(fd, timeout_s, bufsize), then, when a packet\n"
+"came, drain_newest(ft_fd, ft_key, ft_size) (ft_fd < 0: no F/T socket, nothing drained).");
+
+static PyObject *
+recv_cycle(PyObject *Py_UNUSED(self), PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 6) {
+        PyErr_SetString(PyExc_TypeError,
+                        "recv_cycle(fd, timeout_s, bufsize, ft_fd, ft_key, ft_size)");
         return NULL;
     }
-    unsigned char buf[2048], newest[1024];
-    char control[CMSG_SPACE(sizeof(struct timespec)) + 64];
-    long n_ok = 0, n_foreign = 0, n_bad = 0;
-    double arrived = -Py_HUGE_VAL;
-    for (;;) {
-        struct sockaddr_in source;
-        struct iovec iov = {buf, sizeof buf};
-        struct msghdr msg;
-        memset(&msg, 0, sizeof msg);
-        msg.msg_name = &source;
-        msg.msg_namelen = sizeof source;
-        msg.msg_iov = &iov;
-        msg.msg_iovlen = 1;
-        msg.msg_control = control;
-        msg.msg_controllen = sizeof control;
-        ssize_t n = recvmsg(fd, &msg, MSG_DONTWAIT);
-        if (n < 0) {
-            if (errno == EINTR)
-                continue;
-            break; /* EAGAIN: drained; ECONNREFUSED & co: the sensor is down */
-        }
-        if (msg.msg_namelen < sizeof source || source.sin_family != AF_INET ||
-            address_key(&source) != want) {
-            n_foreign++;
-            continue;
-        }
-        if (n != size || (msg.msg_flags & MSG_TRUNC)) {
-            n_bad++;
-            continue;
-        }
-        memcpy(newest, buf, (size_t)size);
-        arrived = arrival_s(&msg);
-        n_ok++;
+    int fd = as_fd(args[0]);
+    if (fd < 0)
+        return NULL;
+    double timeout_s = PyFloat_AsDouble(args[1]);
+    Py_ssize_t bufsize, ft_size;
+    long ft_fd = PyLong_AsLong(args[3]);
+    unsigned long long ft_key = PyLong_AsUnsignedLongLong(args[4]);
+    if (PyErr_Occurred() || read_size(args[2], 65536, "bufsize", &bufsize) < 0 ||
+        read_size(args[5], 1024, "ft_size", &ft_size) < 0)
+        return NULL;
+    if (ft_fd > INT_MAX) {
+        PyErr_SetString(PyExc_ValueError, "ft_fd: not a file descriptor");
+        return NULL;
     }
-    if (n_ok == 0)
-        return Py_BuildValue("(Odlll)", Py_None, arrived, 0L, n_foreign, n_bad);
-    return Py_BuildValue("(y#dlll)", (const char *)newest, size, arrived, n_ok, n_foreign,
-                         n_bad);
+    unsigned char buf[65536];
+    datagram got;
+    int status = wait_and_read(fd, timeout_s, buf, bufsize, &got);
+    if (status < 0)
+        return NULL;
+    if (status == 0)
+        Py_RETURN_NONE;
+    drained d;
+    if (ft_fd >= 0)
+        drain((int)ft_fd, ft_key, ft_size, &d);
+    else {
+        d.arrived = -Py_HUGE_VAL;
+        d.n_ok = d.n_foreign = d.n_wrong = 0;
+    }
+    if (d.n_ok == 0)
+        return Py_BuildValue("(y#KdOdlll)", (const char *)buf, got.n, got.key, got.arrived,
+                             Py_None, d.arrived, 0L, d.n_foreign, d.n_wrong);
+    return Py_BuildValue("(y#Kdy#dlll)", (const char *)buf, got.n, got.key, got.arrived,
+                         (const char *)d.newest, ft_size, d.arrived, d.n_ok, d.n_foreign,
+                         d.n_wrong);
 }
 
 /* ----------------------------------------------------------------- scan_rob(data, tags) */
@@ -692,6 +790,7 @@ static PyMethodDef methods[] = {
      recv_stamped_doc},
     {"drain_newest", (PyCFunction)(void (*)(void))drain_newest, METH_FASTCALL,
      drain_newest_doc},
+    {"recv_cycle", (PyCFunction)(void (*)(void))recv_cycle, METH_FASTCALL, recv_cycle_doc},
     {"scan_rob", (PyCFunction)(void (*)(void))scan_rob, METH_FASTCALL, scan_rob_doc},
     {"render", (PyCFunction)(void (*)(void))render, METH_FASTCALL, render_doc},
     {NULL, NULL, 0, NULL},

@@ -507,22 +507,22 @@ class Bridge:
                 pass  # the sensor is not up yet: asked again while no sample arrives
 
     def _drain_ft(self) -> None:
-        """Read every F/T datagram waiting; the newest record is this cycle's force."""
-        if self._ft_io is None:
-            return
-        newest, arrived, n_ok, n_foreign, n_wrong = self._ft_io.drain_newest(
-            self._ft_key, netft.RECORD_SIZE
-        )
-        counters = self.counters
+        """Read every F/T datagram waiting; the newest record is the force from now on."""
+        if self._ft_io is not None:
+            self._take_ft(*self._ft_io.drain_newest(self._ft_key, netft.RECORD_SIZE))
+
+    def _take_ft(
+        self, newest: bytes | None, arrived: float, n_ok: int, n_foreign: int, n_wrong: int
+    ) -> None:
+        """A drained F/T socket (:meth:`~lfd_deburr.cell.wire.Datagrams.drain_newest`)."""
         if n_foreign:
-            counters["foreign"] += n_foreign
+            self.counters["foreign"] += n_foreign
         if n_wrong:  # a record is exactly RECORD_SIZE bytes (netft.decode_record)
-            counters["ft_malformed"] += n_wrong
-        if newest is None:
-            return
-        self._fn, self._ft = self._forces_of_counts(*netft.decode_force_counts(newest))
-        self._ft_time = arrived
-        counters["ft_samples"] += n_ok
+            self.counters["ft_malformed"] += n_wrong
+        if newest is not None:
+            self._fn, self._ft = self._forces_of_counts(*netft.decode_force_counts(newest))
+            self._ft_time = arrived
+            self.counters["ft_samples"] += n_ok
 
     # -- the pass ---------------------------------------------------------------------------
     def run(self) -> dict:
@@ -561,14 +561,13 @@ class Bridge:
             sel = selectors.DefaultSelector()
             sel.register(self.robot_sock, selectors.EVENT_READ, "robot")
             sel.register(self.ft_sock, selectors.EVENT_READ, "ft")
-        recv = self._robot_io.recv
+        read = wire.cycle_reader(self._robot_io, self._ft_io, self._ft_key or 0, netft.RECORD_SIZE)
+        no_ft = (None, -math.inf, 0, 0, 0)
         sock = self.robot_sock
         self._start_ft()
         started = time.monotonic()
         last_ft_request = started
         last_status = started
-        self._controller = None  # address_key of the controller, once named
-        self._reply_to = None  # its (host, port)
         self._last_packet = None
         reason = "controller timeout"
         # opened before the first packet, so cycle 0 does not wait for the file system
@@ -601,13 +600,13 @@ class Bridge:
                 wait = min(0.05, limit - since)
                 if blocking:
                     try:
-                        got = recv(wait)
+                        got = read(wait)
                     except OSError:
                         continue
                     if got is None:
                         self._drain_ft()  # no controller packet: keep the sensor's queue short
                         continue
-                    self._on_packet(got[0], got[1], got[2], time.perf_counter_ns())
+                    self._serve_packet(got, time.perf_counter_ns())
                     continue
                 events = sel.select(wait)
                 if not events:
@@ -623,9 +622,13 @@ class Bridge:
                             break
                         except OSError:
                             break
-                        self._on_packet(
-                            data, wire.address_key(addr), time.monotonic(), time.perf_counter_ns()
+                        ft = (
+                            no_ft
+                            if self._ft_io is None
+                            else self._ft_io.drain_newest(self._ft_key, netft.RECORD_SIZE)
                         )
+                        got = (data, wire.address_key(addr), time.monotonic(), *ft)
+                        self._serve_packet(got, time.perf_counter_ns())
         finally:
             if sel is not None:
                 sel.close()
@@ -636,29 +639,6 @@ class Bridge:
             if self.log is not None:
                 self.log.close(summary)
         return summary
-
-    def _on_packet(self, data: bytes, source: int, arrival: float, t_in: int) -> None:
-        """One controller datagram: ``source`` its :func:`~lfd_deburr.cell.wire.address_key`,
-        ``arrival`` (s, monotonic) when it came, ``t_in`` (ns, perf counter) when read."""
-        # the F/T sample's age is taken against the packet's arrival, so a bridge delayed
-        # by its host does not call a sample that came with the packet stale
-        self._packet_time = arrival
-        if source == self._controller:
-            reply_to = self._reply_to
-        elif self._controller is not None:
-            self.counters["foreign"] += 1
-            return
-        else:
-            reply_to = wire.key_address(source)
-        self._drain_ft()
-        if self._serve_packet(data, reply_to, t_in):
-            if self._controller is None:
-                # the first well-formed packet names the controller; junk arriving first
-                # does not
-                self._controller, self._reply_to = source, reply_to
-            self._last_packet = time.monotonic()
-            if self.counters["cycles"] % 64 == 0:
-                gc.collect(0)  # after the answer: the young generation only, microseconds
 
     def _decode(self, data: bytes):
         """``(counter, packet)`` of a controller packet (RSI: ``packet`` is the texts of
@@ -681,12 +661,13 @@ class Bridge:
         except KeyError:
             return packet.ipoc, None  # answered all the same; the force counts as malformed
 
-    def _compile_serve(self) -> Callable[[bytes, tuple, int], bool]:
-        """Steps 2–7 of the module doc for one pass, as a closure over this configuration:
-        ``serve(data, reply_to, t_in) → bool`` (False: not a controller packet, dropped).
-        Everything the configuration fixes is decided here once, and the pass's state
-        (first counter, last answer, what relative corrections have sent) lives in the
-        closure: the per-packet path reads locals, not attributes."""
+    def _compile_serve(self) -> Callable[[tuple, int], None]:
+        """Steps 1–7 of the module doc for one pass, as a closure over this configuration:
+        ``serve(got, t_in)`` with ``got`` one cycle's reads
+        (:func:`~lfd_deburr.cell.wire.cycle_reader`) and ``t_in`` (ns, perf counter) when
+        they were done. Everything the configuration fixes is decided here once, and the
+        pass's state (the controller, first counter, last answer, what relative
+        corrections have sent) lives in the closure: the per-packet path reads locals."""
         cfg, counters, policy, log = self.config, self.counters, self.policy, self.log
         assert log is not None
         decode, encode, send = self._decode, self._encode, self._send
@@ -698,21 +679,41 @@ class Bridge:
         step, step_at, hold, release = policy.step, self._step_at, policy.hold, policy.release
         path_start, path_feed = cfg.path_start, cfg.path_feed
         to_frame, log_row, now_ns = cfg.frame.to_frame, log.row, time.perf_counter_ns
+        take_ft, key_address, monotonic = self._take_ft, wire.key_address, time.monotonic
+        controller = reply_to = None  # address_key and (host, port) of the controller
         counter0 = tm0 = last_counter = None
         last_answer = b""
         sent = (0.0,) * 6  # relative: the sum of what was sent, at the wire's resolution
 
-        def serve(data: bytes, reply_to: tuple, t_in: int) -> bool:
-            nonlocal counter0, tm0, last_counter, last_answer, sent
+        def serve(got: tuple, t_in: int) -> None:
+            nonlocal controller, reply_to, counter0, tm0, last_counter, last_answer, sent
+            data, source, arrival, newest = got[0], got[1], got[2], got[3]
+            # the F/T sample's age is taken against the packet's arrival, so a bridge
+            # delayed by its host does not call a sample that came with the packet stale
+            self._packet_time = arrival
+            if newest is not None or got[6] or got[7]:
+                take_ft(*got[3:])
+            if source != controller:
+                if controller is not None:
+                    counters["foreign"] += 1
+                    return
+                to = key_address(source)
+            else:
+                to = reply_to
             try:
                 counter, packet = decode(data)
             except errors:
                 counters["malformed"] += 1
-                return False
+                return
+            if controller is None:
+                # the first well-formed packet names the controller; junk arriving first
+                # does not
+                controller, reply_to = source, to
             if counter == last_counter:  # answered again with the same bytes, not stepped
                 counters["repeated"] += 1
-                send(last_answer, reply_to)
-                return True
+                send(last_answer, to)
+                self._last_packet = monotonic()
+                return
             if counter0 is None:
                 counter0 = counter
             # the controller's clock: IPOC / EGM tm in ms, t = 0 at the first packet
@@ -762,7 +763,8 @@ class Bridge:
                 out = values
             answer = encode(counter, packet, out)
             last_counter, last_answer = counter, answer
-            send(answer, reply_to)
+            send(answer, to)
+            self._last_packet = monotonic()
             # the bookkeeping after the answer is out
             answer_us = (now_ns() - t_in) / 1000.0
             if answer_us > late_us:
@@ -779,7 +781,8 @@ class Bridge:
                 answer_us,
                 None if path_feed is None else path_start + path_feed * t,
             )
-            return True
+            if counters["cycles"] % 64 == 0:
+                gc.collect(0)  # after the answer: the young generation only, microseconds
 
         return serve
 

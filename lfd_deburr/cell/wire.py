@@ -19,6 +19,7 @@ import socket
 import struct
 import sys
 import time
+from collections.abc import Callable
 
 try:
     from lfd_deburr.cell import _wire
@@ -32,6 +33,7 @@ __all__ = [
     "key_address",
     "arrival_from_stamp",
     "Datagrams",
+    "cycle_reader",
     "scan_rob",
     "render",
 ]
@@ -137,6 +139,32 @@ class Datagrams:
                 newest, n_ok = data, n_ok + 1
                 arrived = arrival_from_stamp(anc) if self.stamped else time.monotonic()
         return newest, arrived, n_ok, n_foreign, n_bad
+
+
+_NO_FT = (None, -math.inf, 0, 0, 0)
+
+
+def cycle_reader(
+    robot: Datagrams, ft: Datagrams | None, ft_key: int, ft_size: int
+) -> Callable[[float], tuple | None]:
+    """One cycle's reads: ``read(timeout_s)`` waits for a controller datagram on ``robot``
+    and, when one came, drains ``ft`` (if any) to its newest record of ``ft_size`` bytes
+    from ``ft_key``: ``(data, source_key, arrival_s, newest, ft_arrival_s, n_ok,
+    n_foreign, n_wrong)`` (see :meth:`Datagrams.recv` and :meth:`Datagrams.drain_newest`),
+    or None on timeout. Compiled: one call for both."""
+    if robot.compiled and (ft is None or ft.compiled):
+        fd, ft_fd = robot.sock.fileno(), -1 if ft is None else ft.sock.fileno()
+        recv_cycle = _wire.recv_cycle
+
+        return lambda timeout_s: recv_cycle(fd, timeout_s, 65536, ft_fd, ft_key, ft_size)
+
+    def read(timeout_s: float) -> tuple | None:
+        got = robot.recv(timeout_s)
+        if got is None:
+            return None
+        return got + (_NO_FT if ft is None else ft.drain_newest(ft_key, ft_size))
+
+    return read
 
 
 def _scan_rob_unbuilt(data: bytes, tags: tuple = ()) -> None:
