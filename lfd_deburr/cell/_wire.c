@@ -19,6 +19,7 @@
 #include <poll.h>
 #include <stdio.h>
 #include <string.h>
+#include <sys/mman.h>
 #include <sys/socket.h>
 #include <time.h>
 
@@ -783,6 +784,39 @@ render(PyObject *Py_UNUSED(self), PyObject *const *args, Py_ssize_t nargs)
     return out;
 }
 
+/* ------------------------------------------------------------------- memory locking */
+
+PyDoc_STRVAR(lock_memory_doc,
+"lock_memory(future=True) -> None\n\n"
+"mlockall(MCL_CURRENT | MCL_FUTURE): every page of this process stays resident and new\n"
+"mappings are faulted in when made, so the per-packet path never waits for a page (a\n"
+"real-time process's usual set-up). OSError when not permitted (RLIMIT_MEMLOCK).");
+
+static PyObject *
+lock_memory(PyObject *Py_UNUSED(self), PyObject *const *args, Py_ssize_t nargs)
+{
+    int future = 1;
+    if (nargs > 1) {
+        PyErr_SetString(PyExc_TypeError, "lock_memory(future=True)");
+        return NULL;
+    }
+    if (nargs == 1 && (future = PyObject_IsTrue(args[0])) < 0)
+        return NULL;
+    if (mlockall(MCL_CURRENT | (future ? MCL_FUTURE : 0)) != 0)
+        return PyErr_SetFromErrno(PyExc_OSError);
+    Py_RETURN_NONE;
+}
+
+PyDoc_STRVAR(unlock_memory_doc, "unlock_memory() -> None\n\nmunlockall(): undo lock_memory.");
+
+static PyObject *
+unlock_memory(PyObject *Py_UNUSED(self), PyObject *Py_UNUSED(ignored))
+{
+    if (munlockall() != 0)
+        return PyErr_SetFromErrno(PyExc_OSError);
+    Py_RETURN_NONE;
+}
+
 /* ------------------------------------------------------------------------------ module */
 
 static PyMethodDef methods[] = {
@@ -792,6 +826,8 @@ static PyMethodDef methods[] = {
      drain_newest_doc},
     {"recv_cycle", (PyCFunction)(void (*)(void))recv_cycle, METH_FASTCALL, recv_cycle_doc},
     {"scan_rob", (PyCFunction)(void (*)(void))scan_rob, METH_FASTCALL, scan_rob_doc},
+    {"lock_memory", (PyCFunction)(void (*)(void))lock_memory, METH_FASTCALL, lock_memory_doc},
+    {"unlock_memory", unlock_memory, METH_NOARGS, unlock_memory_doc},
     {"render", (PyCFunction)(void (*)(void))render, METH_FASTCALL, render_doc},
     {NULL, NULL, 0, NULL},
 };

@@ -261,18 +261,31 @@ def enter_realtime(
     """Move this process to SCHED_FIFO at ``priority`` where the OS permits it, onto ``cpu``
     if given (a cell PC keeps a core for its real-time process; on the core that also runs
     the process talking to the bridge, a wake-up needs no inter-processor interrupt), and
-    hold a PM QoS request of 0 µs on ``qos_path`` (as ``cyclictest`` does): no CPU then
+    lock its memory (``mlockall``: no page of the bridge is ever reclaimed or faulted in
+    on the per-packet path), and hold a PM QoS request of 0 µs on ``qos_path`` (as
+    ``cyclictest`` does): no CPU then
     sleeps in an idle state that is slow to leave, and on a virtual machine a waiting
     vCPU polls instead of being halted, so the first instructions after a packet do not
     run on cold caches (measured: the bridge's own work per packet, p50, halves).
 
-    Returns ``(restore, note)``: ``restore()`` puts the old policy and CPU set back and
-    drops the QoS request; ``note`` says why something was not done ("" on success), for
+    Returns ``(restore, note)``: ``restore()`` puts the old policy and CPU set back,
+    unlocks the memory and drops the QoS request; ``note`` says why something was not done ("" on success), for
     the operator. A real-time bridge must not spin: its loop blocks in ``recv`` between
     packets, so it cannot starve the machine (the idle polling yields to any task at once).
     """
     notes = []
     undo = []
+    lock = wire.lock_memory_functions()
+    if lock is None:
+        notes.append("note: --realtime: memory not locked (the compiled wire module is not built)")
+    else:
+        try:
+            lock[0]()
+            undo.append(lock[1])
+        except OSError as exc:
+            notes.append(
+                f"note: --realtime: memory not locked ({exc.strerror}; raise RLIMIT_MEMLOCK)"
+            )
     try:
         qos = os.open(qos_path, os.O_WRONLY)
     except OSError as exc:

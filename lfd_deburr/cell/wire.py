@@ -34,6 +34,7 @@ __all__ = [
     "arrival_from_stamp",
     "Datagrams",
     "cycle_reader",
+    "lock_memory_functions",
     "scan_rob",
     "render",
 ]
@@ -139,6 +140,14 @@ class Datagrams:
                 newest, n_ok = data, n_ok + 1
                 arrived = arrival_from_stamp(anc) if self.stamped else time.monotonic()
         return newest, arrived, n_ok, n_foreign, n_bad
+
+
+def lock_memory_functions() -> tuple[Callable[[], None], Callable[[], None]] | None:
+    """``(lock, unlock)``: ``mlockall(MCL_CURRENT | MCL_FUTURE)`` and ``munlockall()``
+    (OSError when not permitted), or None without the compiled module."""
+    if _wire is None:
+        return None
+    return _wire.lock_memory, _wire.unlock_memory
 
 
 _NO_FT = (None, -math.inf, 0, 0, 0)
