@@ -653,15 +653,16 @@ class Bridge:
                 self.log.close(summary)
         return summary
 
-    def _decode(self, data: bytes):
+    def _decode(self, data: bytes, scan_first: bool = True):
         """``(counter, packet)`` of a controller packet (RSI: ``packet`` is the texts of
-        the force tags, or None); :class:`RsiError` / ``EgmError`` if it is not one."""
+        the force tags, or None); :class:`RsiError` / ``EgmError`` if it is not one.
+        ``scan_first``: try the compiled recogniser before the general parser."""
         if self.config.protocol != "rsi":
             msg = self._egm.parse_robot(data)
             return msg.header.seqno, msg
         tags = self._force_tags
         scan = self._scan
-        if scan is not None:  # the compiled recogniser of a canonical packet
+        if scan is not None and scan_first:  # the compiled recogniser of a canonical packet
             hit = scan(data, tags) if tags else scan(data)
             if hit is not None:
                 return hit if tags else (hit, None)
@@ -683,13 +684,20 @@ class Bridge:
         corrections have sent) lives in the closure: the per-packet path reads locals."""
         cfg, counters, policy, log = self.config, self.counters, self.policy, self.log
         assert log is not None
-        decode, encode, send = self._decode, self._encode, self._send
+        decode, encode, sendto = self._decode, self._encode, self.robot_sock.sendto
+        # the common RSI cycle, compiled end to end: recognise, render
+        scan = self._scan if cfg.protocol == "rsi" and not self._force_tags else None
+        render = self._render if cfg.protocol == "rsi" else None
+        if render is not None:
+            parts, order = self._sen.parts, self._render_order
+        forces_of_counts, decode_force_counts = self._forces_of_counts, netft.decode_force_counts
         errors = (RsiError, self._egm.EgmError)
         rsi, relative, path_only = cfg.protocol == "rsi", cfg.relative, self._path
         force_in_packet = cfg.ft is None
         rsi_force, forces = cfg.rsi_force, cfg.forces
         hold_s, ramp_s, late_us = cfg.ft_hold_s, cfg.ft_ramp_s, cfg.dt * 1e6
-        step, step_at, hold, release = policy.step, self._step_at, policy.hold, policy.release
+        step, step_at = policy.step_values, self._step_at
+        hold, release = policy.hold, policy.release
         path_start, path_feed = cfg.path_start, cfg.path_feed
         to_frame, log_row, now_ns = cfg.frame.to_frame, log.row, time.perf_counter_ns
         take_ft, key_address, monotonic = self._take_ft, wire.key_address, time.monotonic
@@ -704,7 +712,11 @@ class Bridge:
             # the F/T sample's age is taken against the packet's arrival, so a bridge
             # delayed by its host does not call a sample that came with the packet stale
             self._packet_time = arrival
-            if newest is not None or got[6] or got[7]:
+            if newest is not None and not (got[6] or got[7]):  # one record, nothing else
+                self._fn, self._ft = forces_of_counts(*decode_force_counts(newest))
+                self._ft_time = got[4]
+                counters["ft_samples"] += got[5]
+            elif newest is not None or got[6] or got[7]:
                 take_ft(*got[3:])
             if source != controller:
                 if controller is not None:
@@ -713,18 +725,25 @@ class Bridge:
                 to = key_address(source)
             else:
                 to = reply_to
-            try:
-                counter, packet = decode(data)
-            except errors:
-                counters["malformed"] += 1
-                return
+            hit = None if scan is None else scan(data)
+            if hit is not None:
+                counter, packet = hit, None
+            else:
+                try:
+                    counter, packet = decode(data, scan is None)
+                except errors:
+                    counters["malformed"] += 1
+                    return
             if controller is None:
                 # the first well-formed packet names the controller; junk arriving first
                 # does not
                 controller, reply_to = source, to
             if counter == last_counter:  # answered again with the same bytes, not stepped
                 counters["repeated"] += 1
-                send(last_answer, to)
+                try:
+                    sendto(last_answer, to)
+                except OSError:
+                    pass  # the controller is gone: the watchdog ends the pass
                 self._last_packet = monotonic()
                 return
             if counter0 is None:
@@ -760,7 +779,7 @@ class Bridge:
             elif step_at is not None:
                 c = step_at(Measurement(t, fn, ft), path_start + path_feed * t)
             else:
-                c = step(Measurement(t, fn, ft))
+                c = step(t, fn, ft)
             if path_only:  # a path correction carries no orientation
                 if c[1] != 0.0:
                     counters["tilt_dropped"] += 1
@@ -774,9 +793,15 @@ class Bridge:
                 sent = tuple(p + o for p, o in zip(sent, out))
             else:
                 out = values
-            answer = encode(counter, packet, out)
+            if render is not None:
+                answer = render(parts, out, order, counter)
+            else:
+                answer = encode(counter, packet, out)
             last_counter, last_answer = counter, answer
-            send(answer, to)
+            try:
+                sendto(answer, to)
+            except OSError:
+                pass  # the controller is gone: the watchdog ends the pass
             self._last_packet = monotonic()
             # the bookkeeping after the answer is out
             answer_us = (now_ns() - t_in) / 1000.0
@@ -820,9 +845,3 @@ class Bridge:
         return lambda counter, packet, out: egm.encode_sensor(
             counter, packet.header.tm, out[:3], (out[5], out[4], out[3])
         )
-
-    def _send(self, answer: bytes, addr) -> None:
-        try:
-            self.robot_sock.sendto(answer, addr)
-        except OSError:
-            pass  # the controller is gone: the watchdog ends the pass

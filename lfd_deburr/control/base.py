@@ -264,6 +264,10 @@ class Policy(GuardedStep, ABC):
         c: Correction = self._advance(t, fn, ft)
         return c
 
+    #: :meth:`step` for a measurement given as its three values ``(t s, fn N, ft N)``: the
+    #: same guarded step, without building a :class:`Measurement` (a per-packet path's way)
+    step_values = GuardedStep._advance
+
     def release(self) -> Correction:
         """A cycle that takes the correction toward zero at the rate limit (the measurement
         is lost for longer), flagged ``stale``; through the same output clamp as
