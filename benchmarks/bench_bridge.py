@@ -10,12 +10,16 @@ Starts, on loopback ports of this machine:
 2. a bare UDP echo process (one blocking recv per datagram, as the bridge), which sends
    each datagram back.
 
-This process is the controller: every cycle it sends one F/T record (the sensor), then the
-controller packet to the bridge and waits for the answer, then the same bytes to the echo
-and waits for them: the answer time is controller send → answer received, the echo's is
-the same for the bare round trip, measured in the same cycle (a paired comparison: a hiccup
-of the host lands on both alike). Cycles are paced by the deadline clock. One bridge per
-cycle time (its ``--dt``), ``--seconds`` each.
+This process is the controller: every cycle it sends one F/T record (the sensor) and the
+controller packet to the bridge and waits for the answer, and the same record (to a socket
+of its own) and packet to the echo and waits for them, the two SETTLE_S (0.3 ms) apart and
+in turn first. The answer time is controller send → answer received, the echo's is the
+same for the bare round trip, measured in the same cycle (a paired comparison: a hiccup of
+the host lands on both alike). On one shared CPU, back to back, the second round trip
+would include the first responder's work after its answer and find the kernel's path warm;
+the pause and the alternation keep the comparison even. Cycles are paced by the deadline
+clock. One bridge per cycle time (its ``--dt``), ``--seconds``
+each.
 
 ``--realtime`` runs the bridge with ``--realtime`` (SCHED_FIFO where permitted) and, so the
 comparison stays paired, the echo at the same priority and this process (the controller,
@@ -68,6 +72,11 @@ while True:
         continue
     s.sendto(data, addr)
 """
+
+
+#: Between the bridge's answer and the echo's round trip (s): the bridge's work after its
+#: answer (a log row, every 25th a write, every 64th a young-generation collection) is done.
+SETTLE_S = 0.0003
 
 
 def _model(path: Path) -> Path:
@@ -157,6 +166,10 @@ def run_phase(
     ctrl.bind(("127.0.0.1", 0))
     ectl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # to the echo
     ectl.bind(("127.0.0.1", 0))
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # the echo's "sensor record"
+    sink.bind(("127.0.0.1", 0))
+    sink_out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink_address = sink.getsockname()
     try:
         sensor.settimeout(60)
         data, ft_client = sensor.recvfrom(64)  # the bridge asks the sensor to stream
@@ -174,7 +187,7 @@ def run_phase(
             while (left := due - time.perf_counter()) > 0:
                 time.sleep(left if left > 0.0005 else 0)
             fn = 20.0 + np.sin(k * dt)  # a force the policy follows
-            sensor.sendto(netft.encode_record(k, k, 0, (0, -7e6, fn * 1e6, 0, 0, 0)), ft_client)
+            record = netft.encode_record(k, k, 0, (0, -7e6, fn * 1e6, 0, 0, 0))
             if protocol == "rsi":
                 ipoc = 1_000_000 + k * step_ms
                 packet = format_rob(ipoc, {"RIst": {"X": 0.0, "Y": 0.0, "Z": 0.0}})
@@ -191,20 +204,32 @@ def run_phase(
                     except egm.EgmError:
                         return False
 
-            # an answer later than one cycle after its packet is lost
-            sent = time.perf_counter()
-            ctrl.sendto(packet, ("127.0.0.1", port))
-            got = _wait(ctrl, sent + dt, answers)
-            if got is not None:
-                bridge_rt[k] = got - sent
-            sent = time.perf_counter()
-            ectl.sendto(packet, ("127.0.0.1", echo_port))
-            got = _wait(ectl, sent + dt, packet.__eq__)
-            if got is not None:
-                echo_rt[k] = got - sent
+            # Both round trips in one cycle, SETTLE_S apart and in turn first: back to back
+            # on this one CPU the second would wait for the first responder's work after its
+            # answer (the bridge's log row), and the first runs on the caches the idle time
+            # left while the second finds the kernel's UDP path warm. Half a cycle apart they
+            # would sit at different phases of the kernel's tick.
+            for target in ("bridge", "echo") if k % 2 == 0 else ("echo", "bridge"):
+                if target == "bridge":
+                    sensor.sendto(record, ft_client)  # the sensor's record, then the packet
+                    sent = time.perf_counter()
+                    ctrl.sendto(packet, ("127.0.0.1", port))
+                    got = _wait(ctrl, sent + dt, answers)
+                    if got is not None:
+                        bridge_rt[k] = got - sent
+                else:
+                    sink_out.sendto(record, sink_address)  # the same traffic before it
+                    sent = time.perf_counter()
+                    ectl.sendto(packet, ("127.0.0.1", echo_port))
+                    got = _wait(ectl, sent + dt, packet.__eq__)
+                    if got is not None:
+                        echo_rt[k] = got - sent
+                    sink.recv(64)
+                if target == ("bridge", "echo")[k % 2]:
+                    time.sleep(SETTLE_S)  # blocking: a spinning controller starves the others
     finally:
-        ctrl.close()
-        ectl.close()
+        for s in (ctrl, ectl, sink, sink_out):
+            s.close()
         sensor.close()
         echo.kill()
         try:
