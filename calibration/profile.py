@@ -69,6 +69,9 @@ def _check_rotation(matrix: np.ndarray) -> None:
     """Raise ``ValueError`` unless ``matrix`` (3, 3) is orthonormal with det +1."""
     if not np.isfinite(matrix).all():
         raise ValueError("must contain finite numbers only")
+    largest = float(np.max(np.abs(matrix)))
+    if largest > 1.0 + ORTHONORMAL_TOLERANCE:  # no entry of a rotation exceeds 1
+        raise ValueError(f"must be orthonormal (RᵀR = I); an entry is {largest:.3g}, above 1")
     error = float(np.max(np.abs(matrix.T @ matrix - np.eye(3))))
     if error > ORTHONORMAL_TOLERANCE:
         raise ValueError(

@@ -109,6 +109,11 @@ def test_hash_ignores_formatting(tmp_path):
             "ft_sensor.rotation_to_process",
             "orthonormal",
         ),
+        (  # huge entries: refused by magnitude, before RᵀR could overflow
+            "[ft_sensor]\nrotation_to_process = [[1e200, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]\n",
+            "ft_sensor.rotation_to_process",
+            "above 1",
+        ),
         (
             "[ft_sensor]\nrotation_to_process = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]]\n",
             "ft_sensor.rotation_to_process",

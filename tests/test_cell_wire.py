@@ -311,9 +311,11 @@ def test_compiled_reads_refuse_bad_arguments_cleanly():
         from lfd_deburr.cell import _wire
 
         with pytest.raises(ValueError):
-            _wire.recv_stamped(-1, 0.0, 100)
+            _wire.recv_cycle(-1, 0.0, 100, -1, 0, 36)
         with pytest.raises(ValueError):
-            _wire.recv_stamped(s.fileno(), 0.0, 0)
+            _wire.recv_cycle(s.fileno(), 0.0, 0, -1, 0, 36)
+        with pytest.raises(ValueError):
+            _wire.recv_cycle(s.fileno(), 0.0, 100, 2**40, 0, 36)
         with pytest.raises(ValueError):
             _wire.drain_newest(s.fileno(), 0, 5000)
         closed = _udp()
@@ -321,7 +323,7 @@ def test_compiled_reads_refuse_bad_arguments_cleanly():
         closed.close()
         # a closed descriptor is an OSError (EBADF), not a crash
         with pytest.raises(OSError):
-            _wire.recv_stamped(fd, 0.01, 100)
+            _wire.recv_cycle(fd, 0.01, 100, -1, 0, 36)
         assert _wire.drain_newest(fd, 0, 36)[2] == 0  # nothing to read from it
     finally:
         s.close()

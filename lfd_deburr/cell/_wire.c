@@ -219,37 +219,6 @@ read_size(PyObject *value, Py_ssize_t most, const char *what, Py_ssize_t *out)
     return 0;
 }
 
-PyDoc_STRVAR(recv_stamped_doc,
-"recv_stamped(fd, timeout_s, bufsize) -> (data, source_key, arrival_s) or None\n\n"
-"Wait up to timeout_s (s) for one datagram on the IPv4 UDP socket fd (GIL released) and\n"
-"read it: its bytes, its source as address_key, its arrival on the monotonic clock (s).\n"
-"None on timeout or a transient error (EINTR without a pending signal, ECONNREFUSED).");
-
-static PyObject *
-recv_stamped(PyObject *Py_UNUSED(self), PyObject *const *args, Py_ssize_t nargs)
-{
-    if (nargs != 3) {
-        PyErr_SetString(PyExc_TypeError, "recv_stamped(fd, timeout_s, bufsize)");
-        return NULL;
-    }
-    int fd = as_fd(args[0]);
-    if (fd < 0)
-        return NULL;
-    double timeout_s = PyFloat_AsDouble(args[1]);
-    Py_ssize_t bufsize;
-    if ((timeout_s == -1.0 && PyErr_Occurred()) ||
-        read_size(args[2], 65536, "bufsize", &bufsize) < 0)
-        return NULL;
-    unsigned char buf[65536];
-    datagram got;
-    int status = wait_and_read(fd, timeout_s, buf, bufsize, &got);
-    if (status < 0)
-        return NULL;
-    if (status == 0)
-        Py_RETURN_NONE;
-    return Py_BuildValue("(y#Kd)", (const char *)buf, got.n, got.key, got.arrived);
-}
-
 PyDoc_STRVAR(drain_newest_doc,
 "drain_newest(fd, source_key, size) -> (newest, arrival_s, n_ok, n_foreign, n_wrong_size)\n\n"
 "Read every datagram waiting on the IPv4 UDP socket fd (never waits; a batch per system\n"
@@ -289,8 +258,11 @@ drain_newest(PyObject *Py_UNUSED(self), PyObject *const *args, Py_ssize_t nargs)
 PyDoc_STRVAR(recv_cycle_doc,
 "recv_cycle(fd, timeout_s, bufsize, ft_fd, ft_key, ft_size)\n"
 "    -> (data, source_key, arrival_s, newest, ft_arrival_s, n_ok, n_foreign, n_wrong) or None\n\n"
-"One cycle's reads in one call: recv_stamped(fd, timeout_s, bufsize), then, when a packet\n"
-"came, drain_newest(ft_fd, ft_key, ft_size) (ft_fd < 0: no F/T socket, nothing drained).");
+"One cycle's reads in one call. Wait up to timeout_s (s) for one datagram on the IPv4 UDP\n"
+"socket fd (GIL released) and read it: its bytes, its source as address_key, its arrival\n"
+"on the monotonic clock (s); None on timeout or a transient error (EINTR without a pending\n"
+"signal, ECONNREFUSED). When a packet came, then drain_newest(ft_fd, ft_key, ft_size)\n"
+"(ft_fd < 0: no F/T socket, nothing drained).");
 
 static PyObject *
 recv_cycle(PyObject *Py_UNUSED(self), PyObject *const *args, Py_ssize_t nargs)
@@ -820,8 +792,6 @@ unlock_memory(PyObject *Py_UNUSED(self), PyObject *Py_UNUSED(ignored))
 /* ------------------------------------------------------------------------------ module */
 
 static PyMethodDef methods[] = {
-    {"recv_stamped", (PyCFunction)(void (*)(void))recv_stamped, METH_FASTCALL,
-     recv_stamped_doc},
     {"drain_newest", (PyCFunction)(void (*)(void))drain_newest, METH_FASTCALL,
      drain_newest_doc},
     {"recv_cycle", (PyCFunction)(void (*)(void))recv_cycle, METH_FASTCALL, recv_cycle_doc},

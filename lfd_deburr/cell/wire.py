@@ -92,8 +92,13 @@ class Datagrams:
             self.stamped = False
         if self.compiled:
             fd = sock.fileno()
-            recv, drain = _wire.recv_stamped, _wire.drain_newest
-            self.recv = lambda timeout_s, bufsize=65536: recv(fd, timeout_s, bufsize)
+            recv_cycle, drain = _wire.recv_cycle, _wire.drain_newest
+
+            def recv(timeout_s: float, bufsize: int = 65536) -> tuple | None:
+                got = recv_cycle(fd, timeout_s, bufsize, -1, 0, 1)  # no F/T socket
+                return None if got is None else got[:3]
+
+            self.recv = recv
             self.drain_newest = lambda source_key, size: drain(fd, source_key, size)
 
     def recv(self, timeout_s: float, bufsize: int = 65536) -> tuple[bytes, int, float] | None:
