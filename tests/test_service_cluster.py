@@ -376,8 +376,12 @@ def test_a_worker_killed_mid_plot_task_has_the_chunk_redrawn_on_the_other(cluste
             time.sleep(0.01)
         victim = next(w for w in workers if w.run_id == victim_row.owner)
         other = next(w for w in workers if w is not victim)
+        victim_run, other_run = victim.run_id, other.run_id  # a restart takes a new run id
         victim.kill()
-        doc = _wait(ca, f"/v1/reports/{rid}", ("ready", "failed", "cancelled"))
+        try:
+            doc = _wait(ca, f"/v1/reports/{rid}", ("ready", "failed", "cancelled"))
+        finally:  # both workers again for the next tests, whatever happened here
+            victim.start(cluster["db"])
         assert doc["status"] == "ready", doc
         assert ca.get(f"/v1/reports/{rid}.html").status_code == 200
     with cluster["db"]() as s:
@@ -387,11 +391,12 @@ def test_a_worker_killed_mid_plot_task_has_the_chunk_redrawn_on_the_other(cluste
     assert report.attempts == 1 and [e["outcome"] for e in report.attempt_log] == ["ready"]
     assert len([x for x in parts if x.phase == "plot"]) == 16 + 1
     assert all(x.status == "ready" for x in parts)
-    first, second = part.attempt_log  # (a chunk draws for ~1 s; the kill comes within ms)
-    assert first["owner"] == victim.run_id and first["outcome"] == "lost"
+    # (a chunk draws for ~1 s; the kill comes within ms)
+    assert len(part.attempt_log) == 2, part.attempt_log
+    first, second = part.attempt_log
+    assert first["owner"] == victim_run and first["outcome"] == "lost"
     assert first["reason"] == STALE_REASON.format(lease=LEASE)
-    assert second["owner"] == other.run_id and second["outcome"] == "ready"
-    victim.start(cluster["db"])  # both workers again for the next tests
+    assert second["owner"] == other_run and second["outcome"] == "ready"
 
 
 def test_a_worker_killed_mid_job_has_its_job_retried_on_the_other(cluster, datasets):
