@@ -74,6 +74,19 @@ __all__ = [
     "CANCEL_REASON",
     "pin_threads",
     "worker_info",
+    # the job store and runner both backends share (service.taskqueue runs them from
+    # PostgreSQL's queue)
+    "job_db",
+    "update_job",
+    "claim_job",
+    "run_job",
+    "log_outcome",
+    "error_text",
+    "open_dataset",
+    "Heartbeat",
+    "spawn_env",
+    "worker_init",
+    "pool_workers",
 ]
 
 log = logging.getLogger("service")
@@ -106,7 +119,8 @@ _WORKER_ENGINES: dict[str, object] = {}
 
 
 # -- in the worker process -----------------------------------------------------------------
-def _db(url: str):
+def job_db(url: str):
+    """The sessionmaker of the database at ``url``, one per process (a worker's engine)."""
     from service.storage.db import make_engine, make_sessionmaker
 
     if url not in _WORKER_ENGINES:
@@ -114,7 +128,7 @@ def _db(url: str):
     return _WORKER_ENGINES[url]
 
 
-def _update(
+def update_job(
     url: str, table, row_id: str, only_if_running: bool = True, claim=None, **values
 ) -> bool:
     """Write job fields; skipped once the row is no longer running (e.g. cancelled, or a
@@ -129,7 +143,7 @@ def _update(
         stmt = stmt.where(table.status == "running")
     if claim is not None:
         stmt = stmt.where(table.owner == claim[0], table.attempts == claim[1])
-    with _db(url)() as db:
+    with job_db(url)() as db:
         done = db.execute(stmt.values(**values))
         db.commit()
         return bool(done.rowcount)
@@ -152,7 +166,7 @@ class _Progress:
             fraction = min(1.0, max(0.0, float(fraction)))
         except (TypeError, ValueError):
             fraction = 0.0
-        _update(
+        update_job(
             self.url,
             self.table,
             self.row_id,
@@ -169,7 +183,7 @@ def _now():
     return utcnow()
 
 
-class _Heartbeat:
+class Heartbeat:
     """A thread that writes the running job's ``heartbeat`` every ``period`` (s), so the
     server can tell a long fit from a dead or frozen worker, and reads its status every
     ``poll`` (s): once the job is no longer running (cancelled), it removes ``scratch`` and
@@ -195,7 +209,7 @@ class _Heartbeat:
         last_beat = time.monotonic()
         while not self._stop.wait(self.poll):
             try:
-                with _db(self.url)() as db:
+                with job_db(self.url)() as db:
                     if time.monotonic() - last_beat >= self.period:
                         last_beat = time.monotonic()
                         stmt = update(self.table).where(
@@ -228,7 +242,7 @@ class _Heartbeat:
                 os._exit(0)
 
 
-def _error_text(exc: BaseException) -> str:
+def error_text(exc: BaseException) -> str:
     from lfd_deburr.errors import InputError
     from service.storage.blobs import disk_full
 
@@ -240,7 +254,7 @@ def _error_text(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}"
 
 
-def _open_dataset(blobs, row, work: Path):
+def open_dataset(blobs, row, work: Path):
     """Extract a stored dataset bundle into ``work`` and read it."""
     from lfd_deburr.datasets import read_dataset, safe_extract_zip
 
@@ -302,7 +316,7 @@ def _iso(t) -> str:
     return t.isoformat(timespec="milliseconds")
 
 
-def _log_outcome(attempt_log, attempt: int, outcome: str, reason: str | None = None) -> list:
+def log_outcome(attempt_log, attempt: int, outcome: str, reason: str | None = None) -> list:
     """``attempt_log`` with attempt ``attempt``'s record closed (``ended``, ``outcome``)."""
     out, found = [], False
     for entry in attempt_log or []:
@@ -320,7 +334,7 @@ def _log_outcome(attempt_log, attempt: int, outcome: str, reason: str | None = N
     return out
 
 
-def _run_job(
+def run_job(
     settings: Settings, row_type, job_id: str, stage: str, load, work, owner: str | None = None
 ) -> str:
     """Claim a queued job row, run it, record ``ready`` (with ``work``'s fields) or why it
@@ -342,7 +356,7 @@ def _run_job(
     blobs = open_blob_store(settings)
     claim = None
     try:
-        with _db(url)() as db:
+        with job_db(url)() as db:
             # the claim is conditional: a cancel of the queued job may land meanwhile
             row = claim_job(db, row_type, job_id, owner, stage)
             if row is None:
@@ -351,7 +365,7 @@ def _run_job(
             attempt_log = list(row.attempt_log or [])
             loaded = load(db, row)
         _limit_threads(settings.job_blas_threads)  # libraries a job loaded late included
-        with _Heartbeat(
+        with Heartbeat(
             url,
             row_type,
             job_id,
@@ -361,7 +375,7 @@ def _run_job(
             claim,
         ):
             fields = work(loaded, blobs, scratch, _Progress(url, row_type, job_id, claim=claim))
-        if _update(
+        if update_job(
             url,
             row_type,
             job_id,
@@ -370,12 +384,12 @@ def _run_job(
             progress=1.0,
             stage="done",
             finished=utcnow(),
-            attempt_log=_log_outcome(attempt_log, claim[1], "ready"),
+            attempt_log=log_outcome(attempt_log, claim[1], "ready"),
             **fields,
         ):
             return "ready"
         # cancelled (or failed) while finishing: leave no artifact only this job made
-        with _db(url)() as db:
+        with job_db(url)() as db:
             for sha in {v for k, v in fields.items() if k.endswith("sha256") and v}:
                 if not blob_in_use(db, sha):
                     blobs.delete(sha)
@@ -384,8 +398,8 @@ def _run_job(
         log.info("%s %s failed: %s", what, job_id, traceback.format_exc())
         if claim is None:
             raise
-        error = _error_text(exc)[:4000]
-        _update(
+        error = error_text(exc)[:4000]
+        update_job(
             url,
             row_type,
             job_id,
@@ -393,7 +407,7 @@ def _run_job(
             status="failed",
             error=error,
             finished=utcnow(),
-            attempt_log=_log_outcome(attempt_log, claim[1], "failed", error),
+            attempt_log=log_outcome(attempt_log, claim[1], "failed", error),
         )
         return "failed"
     finally:
@@ -460,7 +474,7 @@ def run_training(settings: Settings, model_id: str, owner: str | None = None) ->
         missing = [i for i in ids if i not in rows]
         if missing:
             raise LookupError(f"dataset {missing[0]} was deleted before training started")
-        datasets = [_open_dataset(blobs, rows[i], scratch) for i in ids]
+        datasets = [open_dataset(blobs, rows[i], scratch) for i in ids]
         if job["kind"] == "skill":
             artifact = _train_skill(
                 datasets, rows, ids, job["config"], job["calibration"], progress
@@ -481,7 +495,7 @@ def run_training(settings: Settings, model_id: str, owner: str | None = None) ->
         text = json.dumps(artifact, sort_keys=True, allow_nan=False).encode()
         return {"artifact_sha256": blobs.put_bytes(text), "metrics": artifact.get("metrics", {})}
 
-    return _run_job(settings, ModelRow, model_id, "loading datasets", load, work, owner)
+    return run_job(settings, ModelRow, model_id, "loading datasets", load, work, owner)
 
 
 def run_report(settings: Settings, report_id: str, owner: str | None = None) -> str:
@@ -503,7 +517,7 @@ def run_report(settings: Settings, report_id: str, owner: str | None = None) -> 
             row = rows.get(scan["dataset_id"])
             if row is None:
                 raise LookupError(f"dataset {scan['dataset_id']} was deleted before the report ran")
-            ds = _open_dataset(blobs, row, scratch / f"s{i}")
+            ds = open_dataset(blobs, row, scratch / f"s{i}")
             name = getattr(ds.manifest, "scan", None)
             if not name:
                 raise ValueError(f"dataset {row.id} ({row.kind}) holds no scan")
@@ -530,7 +544,7 @@ def run_report(settings: Settings, report_id: str, owner: str | None = None) -> 
         shas = {ext: blobs.put_file(out / f"report.{ext}")[0] for ext in ("json", "csv", "html")}
         return {"json_sha256": shas["json"], "csv_sha256": shas["csv"], "html_sha256": shas["html"]}
 
-    return _run_job(settings, ReportRow, report_id, "loading scans", load, work, owner)
+    return run_job(settings, ReportRow, report_id, "loading scans", load, work, owner)
 
 
 def _watch_parent(parent_pid: int) -> None:
@@ -588,7 +602,7 @@ def _limit_threads(n: int) -> None:
     threadpool_limits(limits=n)
 
 
-def _worker_init(
+def worker_init(
     parent_pid: int,
     blas_threads: int = 1,
     sched_idle: bool = True,
@@ -613,7 +627,7 @@ def _worker_init(
         # the first job's claim must not pay for SQLAlchemy, the driver and a connection
         # (seconds for a worker at SCHED_IDLE on a busy machine)
         with contextlib.suppress(Exception):
-            with _db(url)() as db:
+            with job_db(url)() as db:
                 db.connection()
     _limit_threads(blas_threads)
     if ready is not None:  # a pipe (a Value's lock would be a named semaphore to leak)
@@ -695,7 +709,7 @@ _ENV_LOCK = threading.Lock()
 
 
 @contextlib.contextmanager
-def _spawn_env(blas_threads: int):
+def spawn_env(blas_threads: int):
     """The thread-count variables set while a worker may be spawned (it inherits them and
     reads them when its NumPy loads, before any code of ours runs there), then restored:
     the server's own libraries are loaded already and keep theirs."""
@@ -769,7 +783,7 @@ class JobPool:
                 pool = self._pools[name] = ProcessPoolExecutor(
                     max_workers=self._size(name),
                     mp_context=ctx,
-                    initializer=_worker_init,
+                    initializer=worker_init,
                     initargs=(
                         os.getpid(),
                         s.job_blas_threads,
@@ -784,7 +798,7 @@ class JobPool:
     def _submit(self, fn, *args, pool: str = "train") -> Future:
         """Submit to a pool (which may start a worker now: with the thread-count
         variables set, so they hold before the worker imports NumPy)."""
-        with _spawn_env(self.settings.job_blas_threads):
+        with spawn_env(self.settings.job_blas_threads):
             return self._executor(pool).submit(fn, *args)
 
     def warm_up(self, timeout: float = 120.0) -> int:
@@ -963,7 +977,7 @@ class JobPool:
 
         # a running job was claimed at least once (0: claimed before attempts were counted)
         retry = max(row.attempts or 0, 1) < self.settings.job_max_attempts
-        values = {"attempt_log": _log_outcome(row.attempt_log, row.attempts, "lost", reason)}
+        values = {"attempt_log": log_outcome(row.attempt_log, row.attempts, "lost", reason)}
         if retry:
             values.update(status="queued", stage="queued", progress=0.0, heartbeat=None)
         else:
@@ -1064,7 +1078,7 @@ class JobPool:
             return
         fn = run_training if kind == "train" else run_report
         name = self._pool_name(kind)
-        with _spawn_env(self.settings.job_blas_threads):
+        with spawn_env(self.settings.job_blas_threads):
             try:
                 pool = self._executor(name)
                 future = pool.submit(fn, self.settings, job_id, self.owner)

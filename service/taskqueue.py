@@ -49,17 +49,17 @@ from service.jobs import (
     FANOUT_STAGE,
     PLOT_STAGE,
     JobPool,
-    _db,
-    _error_text,
-    _log_outcome,
-    _open_dataset,
-    _run_job,
-    _spawn_env,
-    _update,
-    _worker_init,
     claim_job,
+    error_text,
+    job_db,
+    log_outcome,
+    open_dataset,
     pool_workers,
+    run_job,
     run_training,
+    spawn_env,
+    update_job,
+    worker_init,
 )
 from service.settings import Settings
 
@@ -268,7 +268,7 @@ def start_fanout(settings: Settings, report_id: str, owner: str) -> list[str]:
     returns their ids (to defer), or [] when the report was not queued."""
     from service.storage.models import ReportRow, ReportScanRow, utcnow
 
-    with _db(settings.url)() as db:
+    with job_db(settings.url)() as db:
         row = claim_job(db, ReportRow, report_id, owner, "fanning out")
         if row is None:
             return []
@@ -308,7 +308,7 @@ def mark_fanned_out(settings: Settings, report_id: str, owner: str) -> None:
     """All scan tasks deferred: from now on the report's liveness is its scans'."""
     from service.storage.models import ReportRow
 
-    _update(
+    update_job(
         settings.url,
         ReportRow,
         report_id,
@@ -342,7 +342,7 @@ def run_report_scan(settings: Settings, scan_id: str, owner: str) -> tuple[str, 
         request, entry, row = job["request"], job["entry"], job["row"]
         if row is None:
             raise LookupError(f"dataset {entry['dataset_id']} was deleted before the report ran")
-        ds = _open_dataset(blobs, row, scratch)
+        ds = open_dataset(blobs, row, scratch)
         name = getattr(ds.manifest, "scan", None)
         if not name:
             raise ValueError(f"dataset {row.id} ({row.kind}) holds no scan")
@@ -354,7 +354,7 @@ def run_report_scan(settings: Settings, scan_id: str, owner: str) -> tuple[str, 
         # tagged with the scan's row: its blob is its own, removed with the report's end
         return {"result_sha256": blobs.put_bytes(summary_to_bytes(value, tag=scan_id))}
 
-    status = _run_job(settings, ReportScanRow, scan_id, "analysing scan", load, work, owner)
+    status = run_job(settings, ReportScanRow, scan_id, "analysing scan", load, work, owner)
     return _part_done(settings, scan_id, status)
 
 
@@ -369,7 +369,7 @@ def _part_done(settings: Settings, row_id: str, status: str) -> tuple[str, str |
     report id, whether every row of that phase is now ready)."""
     from service.storage.models import ReportRow, ReportScanRow, utcnow
 
-    with _db(settings.url)() as db:
+    with job_db(settings.url)() as db:
         part = db.get(ReportScanRow, row_id)
         if part is None:
             return status, None, False
@@ -472,7 +472,7 @@ def plan_plots(settings: Settings, report_id: str) -> list[str]:
         ReportRow.stage == FANOUT_STAGE,
         ReportRow.scans_done >= ReportRow.scans_total,
     )
-    with _db(settings.url)() as db:
+    with job_db(settings.url)() as db:
         attempt = db.scalar(select(ReportRow.attempts).where(*waiting))
         if attempt is None:
             return []
@@ -483,7 +483,7 @@ def plan_plots(settings: Settings, report_id: str) -> list[str]:
     n_chunks = -(-len(shas) // chunk)
     # chunks 0 … n−1 of the scans' maps, and chunk n: the two figures overlaying every scan
     ids = [f"{report_id}-{attempt}-p{k}" for k in range(n_chunks + 1)]
-    with _db(settings.url)() as db:
+    with job_db(settings.url)() as db:
         planned = db.execute(
             update(ReportRow)
             .where(*waiting, ReportRow.attempts == attempt)
@@ -557,7 +557,7 @@ def run_report_plot(settings: Settings, plot_id: str, owner: str) -> tuple[str, 
             progress("plotting scans", (i + 1) / len(job["shas"]))
         return {"result_sha256": blobs.put_bytes(plots_to_bytes(plots, tag=plot_id))}
 
-    status = _run_job(settings, ReportScanRow, plot_id, "plotting scans", load, work, owner)
+    status = run_job(settings, ReportScanRow, plot_id, "plotting scans", load, work, owner)
     return _part_done(settings, plot_id, status)
 
 
@@ -578,7 +578,7 @@ def run_report_write(settings: Settings, report_id: str, owner: str) -> str:
         plots_from_bytes,
         write_report,
     )
-    from service.jobs import _Heartbeat
+    from service.jobs import Heartbeat
     from service.storage.blobs import open_blob_store
     from service.storage.models import ReportRow, ReportScanRow, utcnow
 
@@ -589,7 +589,7 @@ def run_report_write(settings: Settings, report_id: str, owner: str) -> str:
         ReportScanRow.phase == "plot",
         ReportScanRow.status != "ready",
     )
-    with _db(url)() as db:
+    with job_db(url)() as db:
         claimed = db.execute(
             update(ReportRow)
             .where(
@@ -613,7 +613,7 @@ def run_report_write(settings: Settings, report_id: str, owner: str) -> str:
     settings.scratch_dir.mkdir(parents=True, exist_ok=True)
     scratch = Path(tempfile.mkdtemp(prefix=f"reports-{report_id}-", dir=settings.scratch_dir))
     try:
-        with _Heartbeat(
+        with Heartbeat(
             url,
             ReportRow,
             report_id,
@@ -639,7 +639,7 @@ def run_report_write(settings: Settings, report_id: str, owner: str) -> str:
             files = {
                 ext: blobs.put_file(out / f"report.{ext}")[0] for ext in ("json", "csv", "html")
             }
-        ok = _update(
+        ok = update_job(
             url,
             ReportRow,
             report_id,
@@ -651,15 +651,15 @@ def run_report_write(settings: Settings, report_id: str, owner: str) -> str:
             json_sha256=files["json"],
             csv_sha256=files["csv"],
             html_sha256=files["html"],
-            attempt_log=_log_outcome(attempt_log, claim[1], "ready"),
+            attempt_log=log_outcome(attempt_log, claim[1], "ready"),
         )
         for sha in set(shas) | set(plot_shas):  # the analyses and maps were scaffolding
             blobs.delete(sha)
         return "ready" if ok else "skipped"
     except Exception as exc:
         log.exception("report %s: writing failed", report_id)
-        error = _error_text(exc)[:4000]
-        _update(
+        error = error_text(exc)[:4000]
+        update_job(
             url, ReportRow, report_id, claim=claim, status="failed", error=error, finished=utcnow()
         )
         return "failed"
@@ -670,11 +670,11 @@ def run_report_write(settings: Settings, report_id: str, owner: str) -> str:
 # -- the worker process ---------------------------------------------------------------------
 def _slot_init(json_logs: bool, level: str, *args) -> None:
     """A job process: the worker's logging (to the same output), then
-    :func:`service.jobs._worker_init`."""
+    :func:`service.jobs.worker_init`."""
     from service.logs import configure_logging
 
     configure_logging(json_logs, level)
-    _worker_init(*args)
+    worker_init(*args)
 
 
 class _Slots:
@@ -692,7 +692,7 @@ class _Slots:
         if self.pools[i] is None:
             s = self.settings
             ctx = multiprocessing.get_context("spawn")
-            with _spawn_env(s.job_blas_threads):
+            with spawn_env(s.job_blas_threads):
                 self.pools[i] = ProcessPoolExecutor(
                     max_workers=1,
                     mp_context=ctx,
@@ -749,7 +749,7 @@ class _State:
     """What :meth:`JobPool.sweep` and :meth:`JobPool.start` need of an app state."""
 
     def __init__(self, settings: Settings):
-        self.db = _db(settings.url)
+        self.db = job_db(settings.url)
         self.keys = None
 
 

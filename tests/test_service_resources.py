@@ -392,7 +392,7 @@ def test_estimator_all_is_offered(server, client):
 def test_a_job_finishing_as_it_is_cancelled_ends_one_way(server, client):
     """The cancel and the worker's last write are both conditional UPDATEs: whichever
     lands second changes nothing (rows written here as a worker would have them)."""
-    from service.jobs import _update
+    from service.jobs import update_job
     from service.storage.models import ModelRow
 
     state = server.app.state.lfd
@@ -414,14 +414,14 @@ def test_a_job_finishing_as_it_is_cancelled_ends_one_way(server, client):
         db.commit()
     # cancel first: the worker's 'ready' finds the row no longer running
     assert client.post("/v1/models/md_race_cancel/cancel").json()["status"] == "cancelled"
-    assert not _update(
+    assert not update_job(
         state.settings.url, ModelRow, "md_race_cancel", status="ready", artifact_sha256="0" * 64
     )
     doc = client.get("/v1/models/md_race_cancel").json()
     assert doc["status"] == "cancelled"
     assert client.get("/v1/models/md_race_cancel/artifact").status_code == 409
     # ready first: the cancel is refused and the model stays ready
-    assert _update(state.settings.url, ModelRow, "md_race_ready", status="ready")
+    assert update_job(state.settings.url, ModelRow, "md_race_ready", status="ready")
     r = client.post("/v1/models/md_race_ready/cancel")
     assert r.status_code == 409 and "ready" in r.json()["detail"]
     assert client.get("/v1/models/md_race_ready").json()["status"] == "ready"
