@@ -392,7 +392,7 @@ def test_a_worker_killed_mid_plot_task_has_the_chunk_redrawn_on_the_other(cluste
     assert len([x for x in parts if x.phase == "plot"]) == 16 + 1
     assert all(x.status == "ready" for x in parts)
     # (a chunk draws for ~1 s; the kill comes within ms)
-    assert len(part.attempt_log) == 2, part.attempt_log
+    assert len(part.attempt_log) == 2, (part.attempt_log, part.attempts, part.owner, part.status)
     first, second = part.attempt_log
     assert first["owner"] == victim_run and first["outcome"] == "lost"
     assert first["reason"] == STALE_REASON.format(lease=LEASE)
