@@ -51,11 +51,15 @@ stamp=.venv/.lfd-deburr-installed
 digest=$(cat requirements.lock pyproject.toml lfd_deburr/cell/_wire.c | sha256sum | cut -d' ' -f1)
 if [[ ! -f $stamp || $(cat "$stamp") != "$digest" ]]; then
   log "installing dependencies from requirements.lock"
-  # pip's own notices about this machine's optional local package mirrors are noise here;
-  # with pipefail a failing pip still fails the script.
-  quiet() { "$@" 2>&1 | { grep -v -e 'is ignored: it is neither a file nor a directory' \
-                                  -e 'BuildBackendWarning: Editable installation' -e 'tool.setuptools.ext-modules' -e 'read_configuration(filepath' \
-                                  -e 'with strategy, WheelFile' || true; }; }
+  # pip's own notices about this machine's optional local package mirrors, and
+  # setuptools' boxed notices about editable installs and pyproject ext-modules, are noise
+  # here; with pipefail a failing pip still fails the script.
+  quiet() { "$@" 2>&1 | { grep -v -E -e 'is ignored: it is neither a file nor a directory' \
+                                  -e 'BuildBackendWarning: (Editable installation|`\[tool.setuptools.ext-modules)' \
+                                  -e 'read_configuration\(filepath|with strategy, WheelFile' \
+                                  -e '^ *(!!|\*+)? *$' \
+                                  -e 'Please be careful with folders|name as your package as they may' \
+                            || true; }; }
   quiet .venv/bin/python -m pip install -q --upgrade pip
   quiet .venv/bin/python -m pip install -q -r requirements.lock
   quiet .venv/bin/python -m pip install -q --no-deps -e .

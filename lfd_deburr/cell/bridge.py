@@ -455,8 +455,6 @@ class Bridge:
             self._render_order = tuple(self._korr_index[j] for j in self._sen.order)
         compiled = wire.COMPILED if config.compiled is None else config.compiled
         self.compiled = compiled
-        self._scan = wire.scan_rob if compiled else None
-        self._render = wire.render if compiled else None
         self._force_tags = config.rsi_force.tags() if config.rsi_force is not None else ()
         self._ft_addr = None
         if config.ft is not None:
@@ -468,7 +466,6 @@ class Bridge:
         self.robot_sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.robot_sock.bind(config.robot)
         self.ft_sock = None
-        self._ft_stamped = False
         self._packet_time = time.monotonic()
         if config.ft is not None:
             self.ft_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -481,12 +478,11 @@ class Bridge:
             # With kernel receive time stamps the sensor's datagrams are read when the
             # controller's packet comes (one wake-up per cycle, not two) and still aged by
             # their arrival; without them the socket wakes the loop itself.
-            try:
+            try:  # (wire.Datagrams reads back whether it took)
                 for sock in (self.ft_sock, self.robot_sock):
                     sock.setsockopt(socket.SOL_SOCKET, wire.SO_TIMESTAMPNS, 1)
-                self._ft_stamped = True
             except (OSError, TypeError):
-                self._ft_stamped = False
+                pass
         self._robot_io = wire.Datagrams(self.robot_sock, compiled)
         self._ft_io = wire.Datagrams(self.ft_sock, compiled) if self.ft_sock else None
         self._ft_key = wire.address_key(self._ft_addr) if self._ft_addr else None
@@ -496,6 +492,7 @@ class Bridge:
 
         self._egm = egm
         self._path = config.egm_answer == "path"
+        self._decode = self._decoder()
         self._encode = self._encoder()
         self.realtime_note = ""
         # warm the per-cycle path (first calls allocate), so cycle 0 answers in time
@@ -567,7 +564,7 @@ class Bridge:
         # With kernel time stamps (or no sensor socket) the controller socket is the only
         # thing to wait on: one blocking recv per packet (a timeout, so the watchdogs run).
         # Otherwise a selector wakes on either socket.
-        blocking = self.ft_sock is None or self._ft_stamped
+        blocking = self._ft_io is None or self._ft_io.stamped
         sel = None
         if not blocking:
             self.robot_sock.setblocking(False)
@@ -653,27 +650,47 @@ class Bridge:
                 self.log.close(summary)
         return summary
 
-    def _decode(self, data: bytes, scan_first: bool = True):
-        """``(counter, packet)`` of a controller packet (RSI: ``packet`` is the texts of
-        the force tags, or None); :class:`RsiError` / ``EgmError`` if it is not one.
-        ``scan_first``: try the compiled recogniser before the general parser."""
+    def _decoder(self) -> Callable[[bytes], tuple]:
+        """The packet decoder for this bridge, chosen once: ``decode(data) → (counter,
+        packet)`` (RSI: ``packet`` is the texts of the force tags, or None);
+        :class:`RsiError` / ``EgmError`` if it is not a controller packet. Compiled, an RSI
+        packet goes to the recogniser first and only what it leaves to expat."""
         if self.config.protocol != "rsi":
-            msg = self._egm.parse_robot(data)
-            return msg.header.seqno, msg
-        tags = self._force_tags
-        scan = self._scan
-        if scan is not None and scan_first:  # the compiled recogniser of a canonical packet
-            hit = scan(data, tags) if tags else scan(data)
-            if hit is not None:
-                return hit if tags else (hit, None)
-        packet = parse_rob(data)  # everything else: the general parser decides
-        self.counters["general_parser"] += 1
-        if not tags:
-            return packet.ipoc, None
-        try:
-            return packet.ipoc, tuple(packet.text(tag) for tag in tags)
-        except KeyError:
-            return packet.ipoc, None  # answered all the same; the force counts as malformed
+            parse_robot = self._egm.parse_robot
+
+            def egm(data: bytes) -> tuple:
+                msg = parse_robot(data)
+                return msg.header.seqno, msg
+
+            return egm
+        tags, counters = self._force_tags, self.counters
+
+        def general(data: bytes) -> tuple:
+            packet = parse_rob(data)  # the general parser decides
+            counters["general_parser"] += 1
+            if not tags:
+                return packet.ipoc, None
+            try:
+                return packet.ipoc, tuple(packet.text(tag) for tag in tags)
+            except KeyError:
+                return packet.ipoc, None  # answered all the same; the force is malformed
+
+        if not self.compiled:
+            return general
+        scan = wire.scan_rob
+        if tags:
+
+            def canonical_with_force(data: bytes) -> tuple:
+                hit = scan(data, tags)  # (ipoc, texts)
+                return general(data) if hit is None else hit
+
+            return canonical_with_force
+
+        def canonical(data: bytes) -> tuple:
+            ipoc = scan(data)
+            return general(data) if ipoc is None else (ipoc, None)
+
+        return canonical
 
     def _compile_serve(self) -> Callable[[tuple, int], None]:
         """Steps 1–7 of the module doc for one pass, as a closure over this configuration:
@@ -685,12 +702,6 @@ class Bridge:
         cfg, counters, policy, log = self.config, self.counters, self.policy, self.log
         assert log is not None
         decode, encode, sendto = self._decode, self._encode, self.robot_sock.sendto
-        # the common RSI cycle, compiled end to end: recognise, render
-        scan = self._scan if cfg.protocol == "rsi" and not self._force_tags else None
-        render = self._render if cfg.protocol == "rsi" else None
-        if render is not None:
-            parts, order = self._sen.parts, self._render_order
-        forces_of_counts, decode_force_counts = self._forces_of_counts, netft.decode_force_counts
         errors = (RsiError, self._egm.EgmError)
         rsi, relative, path_only = cfg.protocol == "rsi", cfg.relative, self._path
         force_in_packet = cfg.ft is None
@@ -712,12 +723,8 @@ class Bridge:
             # the F/T sample's age is taken against the packet's arrival, so a bridge
             # delayed by its host does not call a sample that came with the packet stale
             self._packet_time = arrival
-            if newest is not None and not (got[6] or got[7]):  # one record, nothing else
-                self._fn, self._ft = forces_of_counts(*decode_force_counts(newest))
-                self._ft_time = got[4]
-                counters["ft_samples"] += got[5]
-            elif newest is not None or got[6] or got[7]:
-                take_ft(*got[3:])
+            if newest is not None or got[6] or got[7]:  # a record, or foreign / wrong ones
+                take_ft(newest, got[4], got[5], got[6], got[7])
             if source != controller:
                 if controller is not None:
                     counters["foreign"] += 1
@@ -725,15 +732,11 @@ class Bridge:
                 to = key_address(source)
             else:
                 to = reply_to
-            hit = None if scan is None else scan(data)
-            if hit is not None:
-                counter, packet = hit, None
-            else:
-                try:
-                    counter, packet = decode(data, scan is None)
-                except errors:
-                    counters["malformed"] += 1
-                    return
+            try:
+                counter, packet = decode(data)
+            except errors:
+                counters["malformed"] += 1
+                return
             if controller is None:
                 # the first well-formed packet names the controller; junk arriving first
                 # does not
@@ -793,10 +796,7 @@ class Bridge:
                 sent = tuple(p + o for p, o in zip(sent, out))
             else:
                 out = values
-            if render is not None:
-                answer = render(parts, out, order, counter)
-            else:
-                answer = encode(counter, packet, out)
+            answer = encode(counter, packet, out)
             last_counter, last_answer = counter, answer
             try:
                 sendto(answer, to)
@@ -829,8 +829,8 @@ class Bridge:
         out)`` with ``out`` the six frame values (mm, deg) to send."""
         if self.config.protocol == "rsi":
             sen = self._sen
-            if self._render is not None:  # compiled
-                render, parts, order = self._render, sen.parts, self._render_order
+            if self.compiled:
+                render, parts, order = wire.render, sen.parts, self._render_order
                 return lambda counter, _packet, out: render(parts, out, order, counter)
             index = self._korr_index
             return lambda counter, _packet, out: sen(counter, [out[i] for i in index])

@@ -39,6 +39,7 @@ __all__ = [
     "parse_rob",
     "format_sen",
     "SenEncoder",
+    "render_parts",
     "format_rob",
     "read_rsi_config",
     "parse_rsi_config",
@@ -241,11 +242,11 @@ def format_sen(sentype: str, ipoc: int, values: dict, layout: list[tuple[str, li
 class SenEncoder:
     """:func:`format_sen` for one configuration, compiled once: everything but the
     ``dynamic`` tags (DOUBLE elements, e.g. ``RKorr.X … RKorr.C``) and IPOC is rendered in
-    advance, so a cycle is one ``str.format`` (a test keeps the bytes equal to
+    advance, so a cycle only writes the numbers (a test keeps the bytes equal to
     :func:`format_sen`'s).
 
-    ``parts`` and ``order`` are the same template for the compiled renderer
-    (:func:`lfd_deburr.cell.wire.render`): the answer is ``parts[0]``, the value of dynamic
+    ``parts`` and ``order`` are the template (:func:`render_parts`, compiled:
+    :func:`lfd_deburr.cell.wire.render`): the answer is ``parts[0]``, the value of dynamic
     tag ``order[0]``, ``parts[1]``, …, IPOC, ``parts[-1]``.
     """
 
@@ -275,18 +276,25 @@ class SenEncoder:
             b"</IPOC></Sen>",
         )
 
-        def escape(t: str) -> str:
-            return t.replace("{", "{{").replace("}", "}}")
-
-        slots = "".join(escape(t) + "{" + str(i) + ":.6f}" for t, i in zip(texts, self.order))
-        self._template = slots + escape(texts[-1]) + "{" + str(len(self.dynamic)) + "}</IPOC></Sen>"
-
-    def __call__(self, ipoc: int, dynamic_values, _isfinite=math.isfinite) -> bytes:
+    def __call__(self, ipoc: int, dynamic_values) -> bytes:
         """The answer for ``ipoc`` with the dynamic tags' values (in ``dynamic`` order)."""
-        numbers = [v if _isfinite(v) else 0.0 for v in dynamic_values]
-        if len(numbers) != len(self.dynamic):
-            raise ValueError(f"{len(self.dynamic)} values expected, got {len(numbers)}")
-        return self._template.format(*numbers, int(ipoc)).encode("ascii", "xmlcharrefreplace")
+        if len(dynamic_values) != len(self.dynamic):
+            raise ValueError(f"{len(self.dynamic)} values expected, got {len(dynamic_values)}")
+        return render_parts(self.parts, dynamic_values, self.order, ipoc)
+
+
+def render_parts(parts: tuple, values, order: tuple, counter: int) -> bytes:
+    """A compiled answer template: ``parts[0]``, ``values[order[0]]`` as ``%.6f``,
+    ``parts[1]``, …, ``parts[n]``, ``counter``, ``parts[n + 1]`` (n = ``len(order)``); a
+    non-finite value is written 0 (never NaN/inf on the wire). The Python twin of
+    :func:`lfd_deburr.cell.wire.render`."""
+    out = [parts[0]]
+    for k, i in enumerate(order):
+        v = float(values[i])
+        out.append(f"{v if math.isfinite(v) else 0.0:.6f}".encode("ascii"))
+        out.append(parts[k + 1])
+    out[-1] = out[-1] + str(int(counter)).encode("ascii") + parts[-1]
+    return b"".join(out)
 
 
 def format_rob(ipoc: int, elements: dict, type_: str = "KUKA") -> bytes:

@@ -21,6 +21,8 @@ import sys
 import time
 from collections.abc import Callable
 
+from lfd_deburr.cell.rsi import render_parts as _render_python
+
 try:
     from lfd_deburr.cell import _wire
 except ImportError:  # not built (a source tree without `pip install -e .`)
@@ -190,17 +192,6 @@ def _scan_rob_unbuilt(data: bytes, tags: tuple = ()) -> None:
 #: a canonical RSI packet (see ``_wire.c``); None sends the packet to
 #: :func:`lfd_deburr.cell.rsi.parse_rob`, which gives the same answer or the error.
 scan_rob = _wire.scan_rob if _wire is not None else _scan_rob_unbuilt
-
-
-def _render_python(parts: tuple, values: tuple, order: tuple, counter: int) -> bytes:
-    """The Python twin of ``_wire.render``."""
-    out = [parts[0]]
-    for k, i in enumerate(order):
-        v = float(values[i])
-        out.append(f"{v if math.isfinite(v) else 0.0:.6f}".encode("ascii"))
-        out.append(parts[k + 1])
-    out[-1] = out[-1] + str(int(counter)).encode("ascii") + parts[-1]
-    return b"".join(out)
 
 
 #: ``render(parts, values, order, counter)`` → the RSI answer of a compiled template
