@@ -190,6 +190,9 @@ def test_dropped_malformed_and_foreign_packets(tmp_path, cell_files, compiled):
     assert summary["foreign"] >= 2 * (n // 50)
     # compiled: every well-formed packet took the fast recogniser, junk went to expat
     assert summary["general_parser"] == (0 if compiled else run.answers)
+    # compiled: the common cycle was served from receive to send without Python
+    fast = summary["compiled_cycles"]
+    assert fast > 0.9 * run.answers if compiled else fast == 0
     with pytest.raises(BlockingIOError):
         intruder.recv(100)  # never answered
     intruder.close()

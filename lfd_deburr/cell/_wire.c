@@ -23,6 +23,8 @@
 #include <sys/socket.h>
 #include <time.h>
 
+#include "_wire.h"
+
 #define MAX_PACKET 8192  /* = rsi.MAX_PACKET */
 #define MAX_ATTRS 32     /* per element; more: not canonical */
 #define MAX_TAGS 8       /* captured SEND tags */
@@ -463,6 +465,108 @@ typedef struct {
     int found;
 } wanted;
 
+/* The recogniser's core: 1 and the packet's IPOC in *ipoc_out when data[0:len] is a
+ * canonical <Rob> packet (each of the n_tags wanted tags then records whether and where it
+ * was found), 0 when it is not (the general parser decides). Reads only inside the data. */
+static int
+scan_packet(const unsigned char *data, Py_ssize_t len, wanted *want, Py_ssize_t n_tags,
+            unsigned long long *ipoc_out)
+{
+    if (len > MAX_PACKET)
+        return 0;
+    for (Py_ssize_t i = 0; i < len; i++) { /* printable ASCII, TAB and LF only */
+        unsigned char ch = data[i];
+        if ((ch < 0x20 && ch != '\t' && ch != '\n') || ch > 0x7e)
+            return 0;
+    }
+    cursor c = {data, data + len};
+    span root, name, text;
+    span names[MAX_ATTRS], values[MAX_ATTRS];
+    int n_attrs;
+    int have_ipoc = 0;
+    unsigned long long ipoc = 0;
+
+    skip_ws(&c);
+    if (c.p >= c.end || *c.p != '<')
+        return 0;
+    c.p++;
+    if (!read_name(&c, &root) || !span_eq(root, "Rob", 3))
+        return 0;
+    if (!read_attrs(&c, names, values, &n_attrs) || *c.p != '>')
+        return 0;
+    c.p++;
+    for (;;) {
+        if (!read_text(&c, &text) || c.end - c.p < 2) /* text between children: ignored */
+            return 0;
+        c.p++; /* '<' */
+        if (*c.p == '/') {
+            c.p--;
+            if (!read_end_tag(&c, root))
+                return 0;
+            break;
+        }
+        if (!read_name(&c, &name) || !read_attrs(&c, names, values, &n_attrs))
+            return 0;
+        int empty = *c.p == '/';
+        if (empty) {
+            if (c.end - c.p < 2 || c.p[1] != '>')
+                return 0;
+            c.p += 2;
+            text.s = c.p;
+            text.n = 0;
+        }
+        else {
+            c.p++; /* '>' */
+            if (!read_text(&c, &text) || !read_end_tag(&c, name))
+                return 0; /* a grandchild, a reference, a mismatched end tag */
+            text = strip(text);
+        }
+        if (span_eq(name, "IPOC", 4)) {
+            /* the last <IPOC> counts, as in the general parser */
+            if (text.n == 0 || text.n > 20)
+                return 0;
+            unsigned long long v = 0;
+            for (Py_ssize_t i = 0; i < text.n; i++) {
+                unsigned char d = text.s[i];
+                if (d < '0' || d > '9')
+                    return 0;
+                if (v > (18446744073709551615ULL - (d - '0')) / 10ULL)
+                    return 0; /* >= 2**64 */
+                v = v * 10ULL + (d - '0');
+            }
+            ipoc = v;
+            have_ipoc = 1;
+        }
+        for (Py_ssize_t i = 0; i < n_tags; i++) {
+            if (!span_same(want[i].element, name))
+                continue;
+            want[i].found = 0; /* the last element of that name counts */
+            if (want[i].attr.n == 0) {
+                want[i].value = text;
+                want[i].found = 1;
+                continue;
+            }
+            for (int a = 0; a < n_attrs; a++) {
+                if (span_same(names[a], want[i].attr)) {
+                    want[i].value = values[a];
+                    want[i].found = 1;
+                }
+            }
+        }
+    }
+    skip_ws(&c);
+    if (c.p != c.end || !have_ipoc)
+        return 0;
+    *ipoc_out = ipoc;
+    return 1;
+}
+
+int
+lfd_scan_ipoc(const unsigned char *data, Py_ssize_t len, unsigned long long *ipoc)
+{
+    return scan_packet(data, len, NULL, 0, ipoc);
+}
+
 PyDoc_STRVAR(scan_rob_doc,
 "scan_rob(data, tags=()) -> ipoc, (ipoc, texts) or None\n\n"
 "Recognise a canonical RSI controller packet: <Rob ...> whose children are empty elements\n"
@@ -518,92 +622,8 @@ scan_rob(PyObject *Py_UNUSED(self), PyObject *const *args, Py_ssize_t nargs)
         }
     }
 
-    const unsigned char *data = view.buf;
-    Py_ssize_t len = view.len;
-    if (len > MAX_PACKET)
-        goto not_canonical;
-    for (Py_ssize_t i = 0; i < len; i++) { /* printable ASCII, TAB and LF only */
-        unsigned char ch = data[i];
-        if ((ch < 0x20 && ch != '\t' && ch != '\n') || ch > 0x7e)
-            goto not_canonical;
-    }
-    cursor c = {data, data + len};
-    span root, name, text;
-    span names[MAX_ATTRS], values[MAX_ATTRS];
-    int n_attrs;
-    int have_ipoc = 0;
     unsigned long long ipoc = 0;
-
-    skip_ws(&c);
-    if (c.p >= c.end || *c.p != '<')
-        goto not_canonical;
-    c.p++;
-    if (!read_name(&c, &root) || !span_eq(root, "Rob", 3))
-        goto not_canonical;
-    if (!read_attrs(&c, names, values, &n_attrs) || *c.p != '>')
-        goto not_canonical;
-    c.p++;
-    for (;;) {
-        if (!read_text(&c, &text) || c.end - c.p < 2) /* text between children: ignored */
-            goto not_canonical;
-        c.p++; /* '<' */
-        if (*c.p == '/') {
-            c.p--;
-            if (!read_end_tag(&c, root))
-                goto not_canonical;
-            break;
-        }
-        if (!read_name(&c, &name) || !read_attrs(&c, names, values, &n_attrs))
-            goto not_canonical;
-        int empty = *c.p == '/';
-        if (empty) {
-            if (c.end - c.p < 2 || c.p[1] != '>')
-                goto not_canonical;
-            c.p += 2;
-            text.s = c.p;
-            text.n = 0;
-        }
-        else {
-            c.p++; /* '>' */
-            if (!read_text(&c, &text) || !read_end_tag(&c, name))
-                goto not_canonical; /* a grandchild, a reference, a mismatched end tag */
-            text = strip(text);
-        }
-        if (span_eq(name, "IPOC", 4)) {
-            /* the last <IPOC> counts, as in the general parser */
-            if (text.n == 0 || text.n > 20)
-                goto not_canonical;
-            unsigned long long v = 0;
-            for (Py_ssize_t i = 0; i < text.n; i++) {
-                unsigned char d = text.s[i];
-                if (d < '0' || d > '9')
-                    goto not_canonical;
-                if (v > (18446744073709551615ULL - (d - '0')) / 10ULL)
-                    goto not_canonical; /* >= 2**64 */
-                v = v * 10ULL + (d - '0');
-            }
-            ipoc = v;
-            have_ipoc = 1;
-        }
-        for (Py_ssize_t i = 0; i < n_tags; i++) {
-            if (!span_same(want[i].element, name))
-                continue;
-            want[i].found = 0; /* the last element of that name counts */
-            if (want[i].attr.n == 0) {
-                want[i].value = text;
-                want[i].found = 1;
-                continue;
-            }
-            for (int a = 0; a < n_attrs; a++) {
-                if (span_same(names[a], want[i].attr)) {
-                    want[i].value = values[a];
-                    want[i].found = 1;
-                }
-            }
-        }
-    }
-    skip_ws(&c);
-    if (c.p != c.end || !have_ipoc)
+    if (!scan_packet(view.buf, view.len, want, n_tags, &ipoc))
         goto not_canonical;
 
     PyObject *number = PyLong_FromUnsignedLongLong(ipoc);
@@ -655,8 +675,6 @@ PyDoc_STRVAR(render_doc,
 "parts and order). A non-finite value is written 0.000000; counter is an int in\n"
 "0 .. 2**64 - 1.");
 
-#define MAX_SLOTS 16
-#define NUMBER_ROOM 330 /* "%.6f" of the largest double: 309 digits, sign, point, 6 */
 
 /* Exactly what snprintf(w, NUMBER_ROOM, "%.6f", v) writes, without printf's exact
  * multi-precision conversion where it is not needed: for |v| < 1000 (every correction),
@@ -694,6 +712,24 @@ format_fixed6(char *w, double v)
     }
     p += 6;
     return (int)(p - w);
+}
+
+/* The answer into w: parts (a checked tuple of n + 2 bytes) around the n numbers and the
+ * counter. w has room for 24 + n * NUMBER_ROOM + the parts' bytes. Returns the end. */
+char *
+lfd_render_into(char *w, PyObject *parts, const double *numbers, Py_ssize_t n,
+                unsigned long long counter)
+{
+    for (Py_ssize_t i = 0; i < n + 2; i++) {
+        PyObject *p = PyTuple_GET_ITEM(parts, i);
+        memcpy(w, PyBytes_AS_STRING(p), (size_t)PyBytes_GET_SIZE(p));
+        w += PyBytes_GET_SIZE(p);
+        if (i < n)
+            w += format_fixed6(w, numbers[i]);
+        else if (i == n)
+            w += snprintf(w, 24, "%llu", counter);
+    }
+    return w;
 }
 
 static PyObject *
@@ -741,16 +777,8 @@ render(PyObject *Py_UNUSED(self), PyObject *const *args, Py_ssize_t nargs)
     PyObject *out = PyBytes_FromStringAndSize(NULL, total);
     if (out == NULL)
         return NULL;
-    char *start = PyBytes_AS_STRING(out), *w = start;
-    for (Py_ssize_t i = 0; i < n + 2; i++) {
-        PyObject *p = PyTuple_GET_ITEM(parts, i);
-        memcpy(w, PyBytes_AS_STRING(p), (size_t)PyBytes_GET_SIZE(p));
-        w += PyBytes_GET_SIZE(p);
-        if (i < n)
-            w += format_fixed6(w, numbers[i]);
-        else if (i == n)
-            w += snprintf(w, 24, "%llu", counter);
-    }
+    char *start = PyBytes_AS_STRING(out);
+    char *w = lfd_render_into(start, parts, numbers, n, counter);
     if (_PyBytes_Resize(&out, w - start) < 0)
         return NULL;
     return out;
@@ -811,5 +839,10 @@ static struct PyModuleDef module = {
 PyMODINIT_FUNC
 PyInit__wire(void)
 {
-    return PyModule_Create(&module);
+    PyObject *m = PyModule_Create(&module);
+    if (m != NULL && lfd_add_cycle_type(m) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
 }

@@ -42,9 +42,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from lfd_deburr.cell import netft, wire
+from lfd_deburr.cell.cycle import HOLD, RELEASE, STEP, PassState, compiled_cycle
 from lfd_deburr.cell.frames import CorrectionFrame, WrenchToForces
 from lfd_deburr.cell.rsi import RsiConfig, RsiError, RsiForceMap, SenEncoder, parse_rob
-from lfd_deburr.control.base import Correction, Flag, Measurement, Policy
+from lfd_deburr.control.base import Correction, Flag, Policy
 from lfd_deburr.errors import InputError
 from lfd_deburr.learning.passlog import format_pass_log_row, pass_log_columns
 
@@ -429,6 +430,7 @@ class Bridge:
             "ft_samples": 0,
             "ft_malformed": 0,
             "general_parser": 0,  # RSI packets the compiled recogniser left to expat
+            "compiled_cycles": 0,  # cycles the compiled cycle served from receive to send
             "late_answers": 0,
             "tilt_dropped": 0,
             "last_fn": 0.0,
@@ -466,7 +468,6 @@ class Bridge:
         self.robot_sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.robot_sock.bind(config.robot)
         self.ft_sock = None
-        self._packet_time = time.monotonic()
         if config.ft is not None:
             self.ft_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.ft_sock.bind((config.robot[0], 0))
@@ -494,6 +495,7 @@ class Bridge:
         self._path = config.egm_answer == "path"
         self._decode = self._decoder()
         self._encode = self._encoder()
+        self._state, self._fast = self._pass_state()
         self.realtime_note = ""
         # warm the per-cycle path (first calls allocate), so cycle 0 answers in time
         self.config.frame.to_frame(0.0, 0.0, 0.0)
@@ -530,9 +532,46 @@ class Bridge:
         if n_wrong:  # a record is exactly RECORD_SIZE bytes (netft.decode_record)
             self.counters["ft_malformed"] += n_wrong
         if newest is not None:
-            self._fn, self._ft = self._forces_of_counts(*netft.decode_force_counts(newest))
-            self._ft_time = arrived
+            st = self._state
+            st.fn, st.ft = self._forces_of_counts(*netft.decode_force_counts(newest))
+            st.ft_time = arrived
             self.counters["ft_samples"] += n_ok
+
+    def _pass_state(self) -> tuple:
+        """``(state, fast)``: the pass's state and answers (:mod:`lfd_deburr.cell.cycle`),
+        compiled where the cell runs the common cycle (RSI, a DMP-L / DMP-AL policy), and
+        its ``fast`` path where the force comes from a Net F/T socket (else None)."""
+        cfg = self.config
+        if self.compiled and cfg.protocol == "rsi" and self._step_at is None:
+            fd = self.robot_sock.fileno() if self.ft_sock is not None else -1
+            twin = compiled_cycle(
+                self.policy,
+                cfg.frame,
+                cfg.forces,
+                cfg.counts_per_force,
+                self._sen.parts,
+                self._render_order,
+                cfg.relative,
+                fd,
+                cfg.ft_hold_s,
+                cfg.ft_ramp_s,
+            )
+            if twin is not None:
+                return twin, (twin.fast if fd >= 0 else None)
+        path_start, path_feed = cfg.path_start, cfg.path_feed
+        path = None
+        if self._step_at is not None and path_feed is not None:
+            path = lambda t: path_start + path_feed * t  # noqa: E731
+        state = PassState(
+            self.policy,
+            cfg.frame.to_frame,
+            self._encode,
+            cfg.relative,
+            self.counters,
+            path,
+            self._path,
+        )
+        return state, None
 
     # -- the pass ---------------------------------------------------------------------------
     def run(self) -> dict:
@@ -558,9 +597,8 @@ class Bridge:
 
     def _run(self) -> dict:
         cfg = self.config
-        self.policy.reset()
-        self._fn = self._ft = math.nan
-        self._ft_time = -math.inf
+        st = self._state
+        st.reset()  # the policy too
         # With kernel time stamps (or no sensor socket) the controller socket is the only
         # thing to wait on: one blocking recv per packet (a timeout, so the watchdogs run).
         # Otherwise a selector wakes on either socket.
@@ -572,6 +610,7 @@ class Bridge:
             sel.register(self.robot_sock, selectors.EVENT_READ, "robot")
             sel.register(self.ft_sock, selectors.EVENT_READ, "ft")
         read = wire.cycle_reader(self._robot_io, self._ft_io, self._ft_key or 0, netft.RECORD_SIZE)
+        now_ns = time.perf_counter_ns
         no_ft = (None, -math.inf, 0, 0, 0)
         sock = self.robot_sock
         self._start_ft()
@@ -587,7 +626,7 @@ class Bridge:
             cfg.flush_every,
             with_y=cfg.path_feed is not None,
         )
-        self._serve_packet = self._compile_serve()
+        serve, fast, after_fast = self._compile_serve()
         try:
             while True:
                 now = time.monotonic()
@@ -599,7 +638,7 @@ class Bridge:
                     break
                 if (
                     self.ft_sock is not None
-                    and now - self._ft_time > 1.0
+                    and now - st.ft_time > 1.0
                     and now - last_ft_request > 1.0
                 ):
                     self._start_ft()
@@ -616,7 +655,11 @@ class Bridge:
                     if got is None:
                         self._drain_ft()  # no controller packet: keep the sensor's queue short
                         continue
-                    self._serve_packet(got, time.perf_counter_ns())
+                    t_in = now_ns()
+                    if fast is not None and (row := fast(got)) is not None:
+                        after_fast(row, t_in)  # answered: the bookkeeping
+                    else:
+                        serve(got, t_in)
                     continue
                 events = sel.select(wait)
                 if not events:
@@ -638,7 +681,11 @@ class Bridge:
                             else self._ft_io.drain_newest(self._ft_key, netft.RECORD_SIZE)
                         )
                         got = (data, wire.address_key(addr), time.monotonic(), *ft)
-                        self._serve_packet(got, time.perf_counter_ns())
+                        t_in = now_ns()
+                        if fast is not None and (row := fast(got)) is not None:
+                            after_fast(row, t_in)
+                        else:
+                            serve(got, t_in)
         finally:
             if sel is not None:
                 sel.close()
@@ -692,39 +739,58 @@ class Bridge:
 
         return canonical
 
-    def _compile_serve(self) -> Callable[[tuple, int], None]:
-        """Steps 1–7 of the module doc for one pass, as a closure over this configuration:
-        ``serve(got, t_in)`` with ``got`` one cycle's reads
-        (:func:`~lfd_deburr.cell.wire.cycle_reader`) and ``t_in`` (ns, perf counter) when
-        they were done. Everything the configuration fixes is decided here once, and the
-        pass's state (the controller, first counter, last answer, what relative
-        corrections have sent) lives in the closure: the per-packet path reads locals."""
-        cfg, counters, policy, log = self.config, self.counters, self.policy, self.log
+    def _compile_serve(self) -> tuple[Callable[[tuple, int], None], Callable | None, Callable]:
+        """Steps 1–7 of the module doc for one pass, as closures over this configuration:
+        ``(serve, fast, after_fast)``. ``serve(got, t_in)`` handles one cycle's reads
+        (:func:`~lfd_deburr.cell.wire.cycle_reader`) done at ``t_in`` (ns, perf counter);
+        where the pass runs the compiled cycle, ``fast(got)`` first serves the common case
+        (a canonical packet from the controller with a new counter) from receive to send
+        and returns ``row`` for ``after_fast(row, t_in)``, the bookkeeping after the answer
+        is out, or None for ``serve`` to decide (``fast`` is None otherwise). Everything the
+        configuration fixes is decided here once; the pass's state is the
+        :mod:`~lfd_deburr.cell.cycle` state both paths share."""
+        cfg, counters, log, st = self.config, self.counters, self.log, self._state
         assert log is not None
-        decode, encode, sendto = self._decode, self._encode, self.robot_sock.sendto
+        decode, sendto = self._decode, self.robot_sock.sendto
         errors = (RsiError, self._egm.EgmError)
-        rsi, relative, path_only = cfg.protocol == "rsi", cfg.relative, self._path
-        force_in_packet = cfg.ft is None
+        rsi, force_in_packet = cfg.protocol == "rsi", cfg.ft is None
         rsi_force, forces = cfg.rsi_force, cfg.forces
         hold_s, ramp_s, late_us = cfg.ft_hold_s, cfg.ft_ramp_s, cfg.dt * 1e6
-        step, step_at = policy.step_values, self._step_at
-        hold, release = policy.hold, policy.release
+        answer = st.answer
         path_start, path_feed = cfg.path_start, cfg.path_feed
-        to_frame, log_row, now_ns = cfg.frame.to_frame, log.row, time.perf_counter_ns
+        log_row, now_ns = log.row, time.perf_counter_ns
         take_ft, key_address, monotonic = self._take_ft, wire.key_address, time.monotonic
-        controller = reply_to = None  # address_key and (host, port) of the controller
-        counter0 = tm0 = last_counter = None
-        last_answer = b""
-        sent = (0.0,) * 6  # relative: the sum of what was sent, at the wire's resolution
+        reply_to = None  # (host, port) of the controller
+        tm0 = None  # EGM: the controller's clock at the first packet
+
+        def finish(counter: int, t: float, fn: float, ft: float, mode: int, t_in: int) -> None:
+            """The bookkeeping after the answer is out."""
+            self._last_packet = monotonic()
+            answer_us = (now_ns() - t_in) / 1000.0
+            if mode != STEP:
+                counters["stale"] += 1
+                if mode == RELEASE:
+                    counters["ramped"] += 1
+            if answer_us > late_us:
+                counters["late_answers"] += 1
+            counters["cycles"] += 1
+            counters["last_fn"] = fn
+            c = st.correction
+            counters["flags"] = int(c[3])
+            y = None if path_feed is None else path_start + path_feed * t
+            log_row(counter, t, fn, ft, c, answer_us, y)
+            if counters["cycles"] % 64 == 0:
+                gc.collect(0)  # after the answer: the young generation only, microseconds
 
         def serve(got: tuple, t_in: int) -> None:
-            nonlocal controller, reply_to, counter0, tm0, last_counter, last_answer, sent
-            data, source, arrival, newest = got[0], got[1], got[2], got[3]
+            nonlocal reply_to, tm0
+            data, source, newest = got[0], got[1], got[3]
             # the F/T sample's age is taken against the packet's arrival, so a bridge
             # delayed by its host does not call a sample that came with the packet stale
-            self._packet_time = arrival
+            st.packet_time = got[2]
             if newest is not None or got[6] or got[7]:  # a record, or foreign / wrong ones
                 take_ft(newest, got[4], got[5], got[6], got[7])
+            controller = st.controller
             if source != controller:
                 if controller is not None:
                     counters["foreign"] += 1
@@ -740,20 +806,20 @@ class Bridge:
             if controller is None:
                 # the first well-formed packet names the controller; junk arriving first
                 # does not
-                controller, reply_to = source, to
-            if counter == last_counter:  # answered again with the same bytes, not stepped
+                st.controller, reply_to = source, to
+            if counter == st.last_counter:  # answered again with the same bytes, not stepped
                 counters["repeated"] += 1
                 try:
-                    sendto(last_answer, to)
+                    sendto(st.last_answer, to)
                 except OSError:
                     pass  # the controller is gone: the watchdog ends the pass
                 self._last_packet = monotonic()
                 return
-            if counter0 is None:
-                counter0 = counter
+            if st.counter0 is None:
+                st.counter0 = counter
             # the controller's clock: IPOC / EGM tm in ms, t = 0 at the first packet
             if rsi:
-                t = (counter - counter0) * 1e-3
+                t = (counter - st.counter0) * 1e-3
             else:
                 if tm0 is None:
                     tm0 = packet.header.tm
@@ -763,66 +829,32 @@ class Bridge:
                     if rsi:
                         if packet is None:
                             raise RsiError("no force element")
-                        self._fn, self._ft = rsi_force.read_texts(packet)
-                        self._ft_time = self._packet_time
+                        st.fn, st.ft = rsi_force.read_texts(packet)
+                        st.ft_time = st.packet_time
                     elif len(packet.measuredForce.force) >= 3:
-                        self._fn, self._ft = forces(list(packet.measuredForce.force) + [0.0] * 3)
-                        self._ft_time = self._packet_time
+                        st.fn, st.ft = forces(list(packet.measuredForce.force) + [0.0] * 3)
+                        st.ft_time = st.packet_time
                 except RsiError:  # answered all the same: the watchdog ages the last force
                     counters["ft_malformed"] += 1
-            age = self._packet_time - self._ft_time
-            fn, ft = self._fn, self._ft
-            if age > ramp_s:
-                c = release()
-                counters["ramped"] += 1
-                counters["stale"] += 1
-            elif age > hold_s:
-                c = hold()
-                counters["stale"] += 1
-            elif step_at is not None:
-                c = step_at(Measurement(t, fn, ft), path_start + path_feed * t)
-            else:
-                c = step(t, fn, ft)
-            if path_only:  # a path correction carries no orientation
-                if c[1] != 0.0:
-                    counters["tilt_dropped"] += 1
-                values = to_frame(c[0], 0.0, c[2])
-            else:
-                values = to_frame(c[0], c[1], c[2])
-            if relative:
-                # the increment as the wire carries it (1e-6), measured from the sum of what
-                # was sent, so the controller's running sum never drifts from the correction
-                out = tuple(round(v - p, 6) for v, p in zip(values, sent))
-                sent = tuple(p + o for p, o in zip(sent, out))
-            else:
-                out = values
-            answer = encode(counter, packet, out)
-            last_counter, last_answer = counter, answer
+            age = st.packet_time - st.ft_time
+            fn, ft = st.fn, st.ft
+            mode = RELEASE if age > ramp_s else (HOLD if age > hold_s else STEP)
+            out = answer(mode, counter, packet, t, fn, ft)
+            st.last_counter, st.last_answer = counter, out
             try:
-                sendto(answer, to)
+                sendto(out, to)
             except OSError:
                 pass  # the controller is gone: the watchdog ends the pass
-            self._last_packet = monotonic()
-            # the bookkeeping after the answer is out
-            answer_us = (now_ns() - t_in) / 1000.0
-            if answer_us > late_us:
-                counters["late_answers"] += 1
-            counters["cycles"] += 1
-            counters["last_fn"] = fn
-            counters["flags"] = int(c[3])
-            log_row(
-                counter,
-                t,
-                fn,
-                ft,
-                c,
-                answer_us,
-                None if path_feed is None else path_start + path_feed * t,
-            )
-            if counters["cycles"] % 64 == 0:
-                gc.collect(0)  # after the answer: the young generation only, microseconds
+            finish(counter, t, fn, ft, mode, t_in)
 
-        return serve
+        def after_fast(row: tuple, t_in: int) -> None:
+            counter, t, fn, ft, mode, n_ok = row
+            counters["compiled_cycles"] += 1
+            if n_ok:
+                counters["ft_samples"] += n_ok
+            finish(counter, t, fn, ft, mode, t_in)
+
+        return serve, self._fast, after_fast
 
     def _encoder(self) -> Callable[[int, object, tuple], bytes]:
         """The answer's encoder for this bridge, chosen once: ``encode(counter, packet,
@@ -838,7 +870,7 @@ class Bridge:
         if self._path:
 
             def path_correction(counter, packet, out):
-                age_ms = (self._packet_time - self._ft_time) * 1000.0
+                age_ms = (self._state.packet_time - self._state.ft_time) * 1000.0
                 return egm.encode_path_correction(counter, packet.header.tm, out[:3], age_ms)
 
             return path_correction

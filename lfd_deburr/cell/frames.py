@@ -234,10 +234,9 @@ class WrenchToForces:
         """The same map specialised for raw sensor counts: ``f(cx, cy, cz) → (fn, ft)`` with
         the force ``c / counts_per_force`` (N) — the bridge's per-record path (one closure,
         no wrench tuple)."""
-        scale = 1.0 / float(counts_per_force)
-        f0x, f0y, f0z = self._f0
-        rz0, rz1, rz2 = self._rz
-        ry0, ry1, ry2 = self._ry
+        scale, (f0x, f0y, f0z), (rz0, rz1, rz2), (ry0, ry1, ry2) = self.count_coefficients(
+            counts_per_force
+        )
 
         def forces(cx: float, cy: float, cz: float) -> tuple[float, float]:
             fx = cx * scale - f0x
@@ -246,6 +245,13 @@ class WrenchToForces:
             return rz0 * fx + rz1 * fy + rz2 * fz, -(ry0 * fx + ry1 * fy + ry2 * fz)
 
         return forces
+
+    def count_coefficients(self, counts_per_force: float) -> tuple:
+        """``(scale, f0, rz, ry)`` of :meth:`of_counts`: N per count, the force offset (bias
+        and tool weight, 3 values, N) and the process z and y rows of the rotation, with
+        ``fn = rz · (c · scale − f0)`` and ``ft = −(ry · (c · scale − f0))`` — what a
+        compiled twin of the map (:mod:`lfd_deburr.cell.cycle`) is built from."""
+        return 1.0 / float(counts_per_force), tuple(self._f0), tuple(self._rz), tuple(self._ry)
 
     def __call__(self, wrench) -> tuple[float, float]:
         """``(fn, ft)`` (N) of a raw wrench (fx fy fz in N, then torques, unused)."""

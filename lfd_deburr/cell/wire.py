@@ -39,6 +39,7 @@ __all__ = [
     "lock_memory_functions",
     "scan_rob",
     "render",
+    "Cycle",
 ]
 
 #: Whether the compiled module is in use.
@@ -197,3 +198,8 @@ scan_rob = _wire.scan_rob if _wire is not None else _scan_rob_unbuilt
 #: ``render(parts, values, order, counter)`` → the RSI answer of a compiled template
 #: (:class:`lfd_deburr.cell.rsi.SenEncoder`'s ``parts`` and ``order``).
 render = _wire.render if _wire is not None else _render_python
+
+
+#: The compiled cycle (:func:`lfd_deburr.cell.cycle.compiled_cycle` builds it), or None
+#: without the compiled module.
+Cycle = getattr(_wire, "Cycle", None)

@@ -158,6 +158,17 @@ class GuardedStep(ABC):
         self._send = clamp.apply
         self._t_prev = math.nan
 
+    @property
+    def output_clamp(self) -> Any:
+        """The clamp every answer passes (:class:`~lfd_deburr.control.limits.OutputClamp`
+        or :class:`~lfd_deburr.control.limits.ReferenceClamp`)."""
+        return self._output_clamp
+
+    @property
+    def max_elapsed(self) -> float:
+        """The longest time (s) one step integrates over: ``max_gap_cycles`` periods."""
+        return self._max_elapsed
+
     def _restart(self, start: Any) -> None:
         """Forget the time of the last cycle; ``start`` counts as the answer sent last."""
         self._last = start

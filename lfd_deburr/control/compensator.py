@@ -164,6 +164,40 @@ class DeflectionCompensator(Policy):
         self._compiled, self._read_state = self._compile()
         self._step_law = self._compiled
 
+    def law_constants(self) -> dict[str, float]:
+        """The numbers the per-cycle law uses, computed once from the parameters (s⁻¹, mm,
+        deg, N): what :meth:`_compile` closes over, and what a compiled twin of the law
+        (:mod:`lfd_deburr.cell.cycle`) is built from, so both use the same values.
+
+        Keys: ``dt``; ``rate_z``, ``rate_v`` (α/τ, s⁻¹); ``inv_alpha_z``, ``inv_alpha_v``;
+        ``decay_z``, ``decay_v`` (exp(−α dt/τ)); ``d_x``, ``d_z`` (mm); ``max_dv`` and
+        ``step_v`` (deg, the tilt's bounds per answer); ``fn_lo``, ``fn_hi``,
+        ``force_limit``, ``ft_hi`` (N; ``ft_hi`` inf for a one-input model);
+        ``std_threshold`` (inf without a predictive std); ``angular`` (1.0 or 0.0)."""
+        table_z = self.deflection
+        rate_z, rate_v = self.alpha_z / self.tau_z, self.alpha_v / self.tau_v
+        fn_lo, fn_hi = table_z.valid_fn_range
+        lim = self.limits
+        return {
+            "dt": self.dt,
+            "rate_z": rate_z,
+            "rate_v": rate_v,
+            "inv_alpha_z": 1.0 / self.alpha_z,
+            "inv_alpha_v": 1.0 / self.alpha_v,
+            "decay_z": math.exp(-rate_z * self.dt),
+            "decay_v": math.exp(-rate_v * self.dt),
+            "d_x": self.d_x,
+            "d_z": self.d_z,
+            "max_dv": lim.max_dv,
+            "step_v": lim.max_dv_rate * self.dt,
+            "fn_lo": float(fn_lo),
+            "fn_hi": float(fn_hi),
+            "force_limit": table_z.force_limit,
+            "ft_hi": table_z.valid_ft_hi if table_z.two_inputs else _INF,
+            "std_threshold": table_z.std_threshold,
+            "angular": 1.0 if self.deviation is not None else 0.0,
+        }
+
     def _compile(
         self,
     ) -> tuple[Callable[[float, float, float], Correction], Callable[[], tuple[float, float]]]:
@@ -172,18 +206,17 @@ class DeflectionCompensator(Policy):
         f_z = table_z.evaluate
         f_v = table_v.evaluate if table_v is not None else None
         angular = table_v is not None
-        dt = self.dt
-        rate_z, rate_v = self.alpha_z / self.tau_z, self.alpha_v / self.tau_v
-        inv_alpha_z, inv_alpha_v = 1.0 / self.alpha_z, 1.0 / self.alpha_v
-        decay_z, decay_v = math.exp(-rate_z * dt), math.exp(-rate_v * dt)
-        d_x, d_z = self.d_x, self.d_z
+        k = self.law_constants()
+        dt = k["dt"]
+        rate_z, rate_v = k["rate_z"], k["rate_v"]
+        inv_alpha_z, inv_alpha_v = k["inv_alpha_z"], k["inv_alpha_v"]
+        decay_z, decay_v = k["decay_z"], k["decay_v"]
+        d_x, d_z = k["d_x"], k["d_z"]
         has_offset = d_x != 0.0 or d_z != 0.0
-        lim = self.limits
-        max_dv, step_v = lim.max_dv, lim.max_dv_rate * dt  # the tilt's bounds per answer
-        fn_lo, fn_hi = table_z.valid_fn_range
-        force_limit = table_z.force_limit
-        ft_hi = table_z.valid_ft_hi if table_z.two_inputs else _INF
-        std_threshold, std_z = table_z.std_threshold, table_z.std
+        max_dv, step_v = k["max_dv"], k["step_v"]  # the tilt's bounds per answer
+        fn_lo, fn_hi = k["fn_lo"], k["fn_hi"]
+        force_limit, ft_hi = k["force_limit"], k["ft_hi"]
+        std_threshold, std_z = k["std_threshold"], table_z.std
         has_std = std_threshold != _INF
         exp, flags_by_bits, new, tip = math.exp, FLAG_BY_BITS, _new_correction, tip_compensation
         z0 = v = 0.0  # deflection (mm) and deviation (deg) states, g = 0

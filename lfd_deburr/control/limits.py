@@ -161,10 +161,15 @@ class OutputClamp:
         self.dt = positive_float(dt, "dt")
         self._compile()
 
-    def _compile(self) -> None:
+    def bounds(self) -> tuple[float, float, float, float]:
+        """``(max_dz, max_dv, step_z, step_v)``: the magnitude bounds (mm, deg) and the
+        per-answer steps (mm, deg) this clamp applies, computed once (also what a compiled
+        twin of the clamp, :mod:`lfd_deburr.cell.cycle`, is built from)."""
         lim = self.limits
-        max_dz, max_dv = lim.max_dz, lim.max_dv
-        step_z, step_v = lim.max_rate * self.dt, lim.max_dv_rate * self.dt
+        return lim.max_dz, lim.max_dv, lim.max_rate * self.dt, lim.max_dv_rate * self.dt
+
+    def _compile(self) -> None:
+        max_dz, max_dv, step_z, step_v = self.bounds()
         new, flags_by_bits, bound_ = _new_correction, FLAG_BY_BITS, bound
         pz = pv = px = 0.0  # what was sent last (mm, deg, mm)
         sent = Correction()

@@ -199,6 +199,14 @@ class ForceTable:
         fts = np.broadcast_to(np.asarray(ft, dtype=float), fns.shape)
         return np.array([self.evaluate(a, b) for a, b in zip(fns.tolist(), fts.tolist())])
 
+    def tabulated(self) -> tuple[array[float], int, float, array[float] | None]:
+        """The table as :meth:`evaluate` and :meth:`std` read it: ``(values, n, scale,
+        std)`` — the node values (``n`` of them, or ``n × n`` row-major by Fn then Ft, in
+        the model's unit), the nodes per axis, the nodes per N (1/N), and the predictive std
+        per node (None for a model without one). What a compiled twin of the evaluator
+        (:mod:`lfd_deburr.cell.cycle`) reads; not to be modified."""
+        return self._values, self._n, self._scale, self._std
+
     def _make_evaluator(self) -> Callable[[float, float], float]:
         """A closure ``(fn, ft) -> value``: locals instead of attribute look-ups (~3× faster)."""
         v, n, scale = self._values, self._n, self._scale

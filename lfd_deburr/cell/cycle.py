@@ -1,0 +1,238 @@
+"""The pass's state and one cycle's answer, after the reads (bridge module doc, steps 4–6).
+
+:class:`PassState` holds what a pass remembers between controller packets — the
+controller's address, its first and last counter, the bytes answered last, the force
+now — and turns a cycle into the answer's bytes: the policy's step (or the F/T watchdog's
+hold or release, :data:`STEP`, :data:`HOLD`, :data:`RELEASE`), the mapping into the
+controller's frame, the relative increment, the encoder. Every protocol and policy runs
+through it.
+
+For the cycle every KUKA cell runs — RSI, a Net F/T sensor and a DMP-L / DMP-AL
+compensator — :func:`compiled_cycle` builds the compiled twin (``_cycle.c``, in the same
+extension as :mod:`~lfd_deburr.cell.wire`): the same state and :meth:`PassState.answer`,
+plus ``fast(got)``, which serves a canonical packet with a fresh record from receive to
+send without entering the interpreter. The twin is built from the very numbers the Python
+objects use (:meth:`~lfd_deburr.control.compensator.DeflectionCompensator.law_constants`,
+:meth:`~lfd_deburr.control.limits.OutputClamp.bounds`, :meth:`~lfd_deburr.force_models.table.ForceTable.tabulated`,
+:meth:`~lfd_deburr.cell.frames.WrenchToForces.count_coefficients`) and transcribes their
+arithmetic operation for operation; ``tests/test_cell_cycle.py`` holds it to them bit for
+bit, clamp included. While a pass runs on the twin, the policy object itself is not
+stepped (its state is the twin's); the bridge resets both at the start of a pass.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from lfd_deburr.cell import wire
+from lfd_deburr.cell.frames import CorrectionFrame, WrenchToForces
+from lfd_deburr.control.base import Correction, Measurement, Policy
+from lfd_deburr.control.compensator import DeflectionCompensator
+from lfd_deburr.force_models.table import ForceTable
+
+__all__ = ["STEP", "HOLD", "RELEASE", "PassState", "compiled_cycle", "LAW_KEYS"]
+
+#: :meth:`PassState.answer` modes: the policy steps; the last correction is held (the F/T
+#: sample is older than ``ft_hold_s``); the correction is released toward 0 at the rate
+#: limit (older than ``ft_ramp_s``).
+STEP, HOLD, RELEASE = 0, 1, 2
+
+#: The order of :meth:`DeflectionCompensator.law_constants` the compiled law reads.
+LAW_KEYS = (
+    "rate_z",
+    "rate_v",
+    "inv_alpha_z",
+    "inv_alpha_v",
+    "decay_z",
+    "decay_v",
+    "d_x",
+    "d_z",
+    "max_dv",
+    "step_v",
+    "fn_lo",
+    "fn_hi",
+    "force_limit",
+    "ft_hi",
+    "std_threshold",
+    "angular",
+)
+
+
+class PassState:
+    """A pass's state and its answers, in Python (any protocol, any policy).
+
+    Parameters
+    ----------
+    policy : Policy
+        Stepped on (t s, fn N, ft N); its hold / release serve the watchdog's modes.
+    to_frame : callable
+        ``(dz mm, dv deg, dx mm) → (X, Y, Z, A, B, C)`` (:meth:`CorrectionFrame.to_frame`).
+    encode : callable
+        ``(counter, packet, out) → bytes``, ``out`` the six frame values to send.
+    relative : bool
+        Send the increment since the last answer (rounded to the wire's 1e-6) rather than
+        the full value.
+    counters : dict
+        The bridge's counters (``tilt_dropped`` counted here).
+    path : callable, optional
+        ``t (s) → y (mm)``: a policy with ``step_at`` (feedforward u(y)) is stepped there.
+    path_only : bool
+        The answer carries no orientation (EGM path correction): dv is not sent.
+
+    Attributes
+    ----------
+    controller : int or None
+        :func:`~lfd_deburr.cell.wire.address_key` of the controller (set by its first
+        well-formed packet).
+    counter0, last_counter : int or None
+        The pass's first counter (IPOC / seqno) and the one answered last.
+    last_answer : bytes
+        What was sent last (a repeated counter is answered with it again).
+    fn, ft : float
+        The force now (N; NaN before the first sample).
+    ft_time, packet_time : float
+        Monotonic s the force and the controller's last packet came.
+    correction : Correction
+        What the last cycle answered (process frame).
+    """
+
+    __slots__ = (
+        "controller",
+        "counter0",
+        "last_counter",
+        "last_answer",
+        "fn",
+        "ft",
+        "ft_time",
+        "packet_time",
+        "correction",
+        "_policy",
+        "_to_frame",
+        "_encode",
+        "_relative",
+        "_counters",
+        "_path",
+        "_path_only",
+        "_sent",
+    )
+
+    def __init__(
+        self,
+        policy: Policy,
+        to_frame: Callable[[float, float, float], tuple],
+        encode: Callable[[int, Any, tuple], bytes],
+        relative: bool,
+        counters: dict,
+        path: Callable[[float], float] | None = None,
+        path_only: bool = False,
+    ) -> None:
+        self._policy = policy
+        self._to_frame = to_frame
+        self._encode = encode
+        self._relative = bool(relative)
+        self._counters = counters
+        self._path = path
+        self._path_only = bool(path_only)
+        self.packet_time = 0.0
+        self.reset()
+
+    def reset(self) -> None:
+        """The start of a pass: the policy reset, no controller, no force, nothing sent."""
+        self._policy.reset()
+        self.controller = self.counter0 = self.last_counter = None
+        self.last_answer = b""
+        self.fn = self.ft = float("nan")
+        self.ft_time = -float("inf")
+        self.correction = Correction()
+        self._sent = (0.0,) * 6  # relative: the sum of what was sent, at the wire's resolution
+
+    def answer(self, mode: int, counter: int, packet: Any, t: float, fn: float, ft: float) -> bytes:
+        """The answer's bytes for one cycle: ``mode`` (:data:`STEP` at (t s, fn N, ft N),
+        :data:`HOLD`, :data:`RELEASE`), mapped into the frame, relative or absolute, encoded
+        with ``counter`` (and the controller's ``packet``, for EGM)."""
+        policy = self._policy
+        if mode == RELEASE:
+            c = policy.release()
+        elif mode == HOLD:
+            c = policy.hold()
+        elif self._path is not None:
+            c = policy.step_at(Measurement(t, fn, ft), self._path(t))  # type: ignore[attr-defined]
+        else:
+            c = policy.step_values(t, fn, ft)
+        self.correction = c
+        if self._path_only:  # a path correction carries no orientation
+            if c[1] != 0.0:
+                self._counters["tilt_dropped"] += 1
+            values = self._to_frame(c[0], 0.0, c[2])
+        else:
+            values = self._to_frame(c[0], c[1], c[2])
+        if self._relative:
+            # the increment as the wire carries it (1e-6), measured from the sum of what
+            # was sent, so the controller's running sum never drifts from the correction
+            out = tuple(round(v - p, 6) for v, p in zip(values, self._sent))
+            self._sent = tuple(p + o for p, o in zip(self._sent, out))
+        else:
+            out = values
+        return self._encode(counter, packet, out)
+
+
+def _table(table: ForceTable) -> tuple:
+    values, n, scale, std = table.tabulated()
+    return values, n, scale, std, table.two_inputs
+
+
+def compiled_cycle(
+    policy: Policy,
+    frame: CorrectionFrame,
+    forces: WrenchToForces,
+    counts_per_force: float,
+    parts: tuple,
+    order: tuple,
+    relative: bool,
+    fd: int,
+    ft_hold_s: float,
+    ft_ramp_s: float,
+) -> Any | None:
+    """The compiled twin of :class:`PassState` for an RSI cell with a DMP-L / DMP-AL
+    ``policy``, or None where there is none (the module not built, another policy or a
+    subclass, a table that is not a :class:`ForceTable`).
+
+    Parameters
+    ----------
+    policy, frame, relative
+        As for :class:`PassState`; the twin copies the policy's numbers and limits.
+    forces, counts_per_force
+        The Net F/T record's counts → (fn, ft) (N).
+    parts, order
+        The RSI answer's template (:class:`~lfd_deburr.cell.rsi.SenEncoder`'s ``parts``,
+        and the frame value each slot takes, 0..5 for X … C).
+    fd : int
+        The controller socket ``fast`` answers on; −1: no fast path (the force comes in
+        the controller's packet, or no F/T socket).
+    ft_hold_s, ft_ramp_s : float
+        The F/T watchdog's ages (s): hold, then release.
+    """
+    if not wire.COMPILED or type(policy) is not DeflectionCompensator:
+        return None
+    tables = (policy.deflection, policy.deviation)
+    if any(t is not None and type(t) is not ForceTable for t in tables):
+        return None
+    k = policy.law_constants()
+    clamp = policy.output_clamp.bounds()
+    r = frame.process_to_frame
+    scale, f0, rz, ry = forces.count_coefficients(counts_per_force)
+    return wire.Cycle(
+        guard=(policy.dt, policy.max_elapsed),
+        law=tuple(float(k[key]) for key in LAW_KEYS),
+        table_z=_table(policy.deflection),
+        table_v=None if policy.deviation is None else _table(policy.deviation),
+        clamp=clamp,
+        frame=(*r[0], *r[1], *r[2], 1.0 if frame.tcp == "tip" else 0.0, *frame.tool_offset),
+        forces=(scale, *f0, *rz, *ry),
+        parts=tuple(parts),
+        order=tuple(order),
+        relative=bool(relative),
+        fd=int(fd),
+        watchdog=(float(ft_hold_s), float(ft_ramp_s)),
+    )
