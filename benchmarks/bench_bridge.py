@@ -184,8 +184,12 @@ def run_phase(
             if time.perf_counter() - due > dt:  # this process fell behind: re-anchor
                 t0 += time.perf_counter() - due
                 due = t0 + k * dt
+            # Paced by blocking sleeps only: a controller spinning at the top priority on
+            # the bridge's CPU would hold the bridge's work after an answer (its log row)
+            # until the next packet, which a real controller, a machine of its own, never
+            # does. A late wake-up only shifts the cycle; both round trips are still paired.
             while (left := due - time.perf_counter()) > 0:
-                time.sleep(left if left > 0.0005 else 0)
+                time.sleep(left)
             fn = 20.0 + np.sin(k * dt)  # a force the policy follows
             record = netft.encode_record(k, k, 0, (0, -7e6, fn * 1e6, 0, 0, 0))
             if protocol == "rsi":
@@ -251,8 +255,25 @@ def run_phase(
 
     b, e = stats(bridge_rt), stats(echo_rt)
     # the bridge's own receive → send time, from its pass log (µs)
-    own = np.loadtxt(tmp / f"log-{protocol}-{dt}" / "pass.csv", delimiter=",", skiprows=1)[:, 8]
+    log = np.loadtxt(tmp / f"log-{protocol}-{dt}" / "pass.csv", delimiter=",", skiprows=1)
+    own = log[:, 8]
     b["own_p50_us"], b["own_p99_us"] = (float(np.percentile(own, q)) for q in (50, 99))
+    # each late or lost answer beside the bridge's own work on that packet (its log row, by
+    # counter) and the echo's round trip in the same cycle: a late answer with little own
+    # work waited before the bridge read the packet (the host, or the bridge still busy)
+    own_by_counter = dict(zip(log[:, 0].astype(int).tolist(), own.tolist()))
+    late = []
+    for k in np.flatnonzero(~(bridge_rt * 1e3 <= 2.0)).tolist():
+        counter = 1_000_000 + k * step_ms if protocol == "rsi" else k + 1
+        late.append(
+            {
+                "cycle": k,
+                "answer_us": None if np.isnan(bridge_rt[k]) else float(bridge_rt[k] * 1e6),
+                "own_us": own_by_counter.get(counter),
+                "echo_us": None if np.isnan(echo_rt[k]) else float(echo_rt[k] * 1e6),
+            }
+        )
+    b["late"] = late
     return {
         "protocol": protocol,
         "cycle_ms": dt * 1e3,
@@ -261,6 +282,19 @@ def run_phase(
         "echo": e,
         "p99_ratio": b["p99_us"] / e["p99_us"],
     }
+
+
+def _late_line(item: dict) -> str:
+    """One late or lost answer, for the operator."""
+
+    def us(value):
+        return "lost" if value is None else f"{value:.0f} µs"
+
+    return (
+        f"late: cycle {item['cycle']}: answer {us(item['answer_us'])}, the bridge's own work "
+        f"{'(no log row)' if item['own_us'] is None else us(item['own_us'])}, "
+        f"the echo {us(item['echo_us'])}"
+    )
 
 
 def main() -> None:
@@ -302,6 +336,8 @@ def main() -> None:
                 f"{r['p99_ratio']:.2f} (target <= 1.3)",
                 flush=True,
             )
+            for item in b["late"]:
+                print("  " + _late_line(item), flush=True)
         print(json.dumps(results))
 
 

@@ -374,7 +374,7 @@ def test_a_pass_served_compiled_is_the_pass_served_in_python(tmp_path, tables, r
             if row is None:
                 serve(got, 0)
             else:
-                after_fast(row, 0)
+                after_fast(row)
             try:  # a loopback datagram is queued by the time sendto returns
                 answers.append(ctrl.recv(4096))
             except BlockingIOError:
@@ -403,3 +403,35 @@ def test_a_pass_served_compiled_is_the_pass_served_in_python(tmp_path, tables, r
     assert counters_c["stale"] > 40 and counters_c["ramped"] > 0
     assert counters_c["repeated"] > 5 and counters_c["foreign"] > 10
     assert counters_c["malformed"] > 10 and counters_c["ft_malformed"] > 5
+
+
+def test_serve_next_reads_and_answers_the_common_cycle_in_one_call(tmp_path, tables):
+    ctrl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    ctrl.bind((LOOPBACK, 0))
+    ctrl.settimeout(1.0)
+    sensor = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sensor.bind((LOOPBACK, 0))
+    bridge = _bridge(tmp_path, tables, "log", True, False, {"ft": sensor.getsockname()})
+    serve, fast, after_fast = bridge._compile_serve()
+    st_ = bridge._state
+    ft_fd, ft_key = bridge.ft_sock.fileno(), wire.address_key(sensor.getsockname())
+    assert st_.serve_next(0.01, ft_fd, ft_key) is None  # nothing came: a timeout
+    record = netft.encode_record(1, 1, 0, (1e5, 2.2e7, -2.2e7, 0, 0, 0))
+    ft_port = bridge.ft_sock.getsockname()
+    for k, ipoc in enumerate((500, 504, 504, 508)):
+        sensor.sendto(record, ft_port)
+        ctrl.sendto(format_rob(ipoc, {}), bridge.address)
+        row, got = st_.serve_next(1.0, ft_fd, ft_key)
+        if k in (0, 2):  # the first packet names the controller; a repeat: Python decides
+            assert row is None and got[0] == format_rob(ipoc, {})
+            assert got[1] == wire.address_key(ctrl.getsockname()) and got[3] == record
+            serve(got, 0)
+        else:  # the common cycle: answered before the call returned
+            assert got is None and row[0] == ipoc and row[5] == 1 and row[6] > 0.0
+            after_fast(row)
+        assert ctrl.recv(4096) == st_.last_answer
+    assert bridge.counters["compiled_cycles"] == 2 and bridge.counters["repeated"] == 1
+    bridge.log.close({})
+    bridge.close()
+    ctrl.close()
+    sensor.close()

@@ -30,8 +30,10 @@
 #include <math.h>
 #include <netinet/in.h>
 #include <stdint.h>
+#include <limits.h>
 #include <string.h>
 #include <sys/socket.h>
+#include <time.h>
 
 /* control.base.Flag bits */
 #define FORCE_LIMIT 1
@@ -85,11 +87,13 @@ typedef struct {
     double f_scale, f0[3], rz[3], ry[3];
     /* answer */
     PyObject *parts; /* tuple of bytes: the RSI template */
+    char *out;       /* the answer is rendered here (room for any values) */
+    Py_ssize_t out_len;
     Py_ssize_t order[6], n_slots;
     int relative;
     double sent[6];
     /* fast path */
-    int fd, fast;
+    int fd, fast, initialised;
     double hold_s, ramp_s;
     /* the pass's state, shared with the bridge's Python serve */
     int has_controller, has_counter0, has_last_counter;
@@ -342,12 +346,12 @@ round6(double x, double *out)
     return (*out == -1.0 && PyErr_Occurred()) ? -1 : 0;
 }
 
-/* The answer's bytes for one cycle: the policy (mode), the frame, relative increments
- * (from the sum of what was sent, at the wire's resolution), the template. NULL with an
- * exception only if memory or the number formatting fails; the policy's state has then
- * advanced, as when the Python encoder fails after the step. */
-static PyObject *
-answer_bytes(Cycle *c, int mode, unsigned long long counter, double t, double fn, double ft)
+/* One cycle's answer, rendered into c->out (c->out_len bytes): the policy (mode), the
+ * frame, relative increments (from the sum of what was sent, at the wire's resolution),
+ * the template. -1 with an exception only if the number formatting fails (no memory); the
+ * policy's state has then advanced, as when the Python encoder fails after the step. */
+static int
+render_answer(Cycle *c, int mode, unsigned long long counter, double t, double fn, double ft)
 {
     correction k = policy_cycle(c, mode, t, fn, ft);
     double values[6], out[6], numbers[MAX_SLOTS];
@@ -355,28 +359,18 @@ answer_bytes(Cycle *c, int mode, unsigned long long counter, double t, double fn
     if (c->relative) {
         for (int i = 0; i < 6; i++)
             if (round6(values[i] - c->sent[i], &out[i]) < 0)
-                return NULL;
+                return -1;
         for (int i = 0; i < 6; i++)
             c->sent[i] = c->sent[i] + out[i];
     }
     else
         memcpy(out, values, sizeof out);
-    Py_ssize_t room = 24;
     for (Py_ssize_t i = 0; i < c->n_slots; i++) {
         double v = out[c->order[i]];
         numbers[i] = isfinite(v) ? v : 0.0;
-        room += NUMBER_ROOM;
     }
-    for (Py_ssize_t i = 0; i < c->n_slots + 2; i++)
-        room += PyBytes_GET_SIZE(PyTuple_GET_ITEM(c->parts, i));
-    PyObject *bytes = PyBytes_FromStringAndSize(NULL, room);
-    if (bytes == NULL)
-        return NULL;
-    char *start = PyBytes_AS_STRING(bytes);
-    char *end = lfd_render_into(start, c->parts, numbers, c->n_slots, counter);
-    if (_PyBytes_Resize(&bytes, end - start) < 0)
-        return NULL;
-    return bytes;
+    c->out_len = lfd_render_into(c->out, c->parts, numbers, c->n_slots, counter) - c->out;
+    return 0;
 }
 
 static PyObject *
@@ -461,10 +455,11 @@ Cycle_init(Cycle *self, PyObject *args, PyObject *kwargs)
                             "forces", "parts", "order", "relative", "fd", "watchdog", NULL};
     PyObject *guard, *lawk, *tz, *tv, *clampk, *frame, *force, *parts, *order, *watchdog;
     int relative, fd;
-    if (self->parts != NULL) {
+    if (self->initialised) {
         PyErr_SetString(PyExc_TypeError, "a Cycle is built once");
         return -1;
     }
+    self->initialised = 1; /* even if this fails: the half-built parts are freed once */
     if (!PyArg_ParseTupleAndKeywords(args, kwargs, "OOOOOOOOOpiO", names, &guard, &lawk, &tz,
                                      &tv, &clampk, &frame, &force, &parts, &order, &relative,
                                      &fd, &watchdog))
@@ -551,6 +546,14 @@ Cycle_init(Cycle *self, PyObject *args, PyObject *kwargs)
             PyErr_SetString(PyExc_TypeError, "parts must be bytes");
             return -1;
         }
+    Py_ssize_t room = 24 + self->n_slots * NUMBER_ROOM;
+    for (Py_ssize_t i = 0; i < self->n_slots + 2; i++)
+        room += PyBytes_GET_SIZE(PyTuple_GET_ITEM(parts, i));
+    self->out = PyMem_Malloc((size_t)room);
+    if (self->out == NULL) {
+        PyErr_NoMemory();
+        return -1;
+    }
     Py_INCREF(parts);
     self->parts = parts;
     self->relative = relative;
@@ -576,6 +579,7 @@ Cycle_dealloc(Cycle *self)
     release_table(&self->tv);
     Py_XDECREF(self->parts);
     Py_XDECREF(self->last_answer);
+    PyMem_Free(self->out);
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
 
@@ -697,74 +701,60 @@ Cycle_answer(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
     double v[3];
     if (parse_counter(args[1], &counter) < 0 || three_doubles(args + 3, v) < 0)
         return NULL;
-    return answer_bytes(self, (int)mode, counter, v[0], v[1], v[2]);
+    if (render_answer(self, (int)mode, counter, v[0], v[1], v[2]) < 0)
+        return NULL;
+    return PyBytes_FromStringAndSize(self->out, self->out_len);
 }
 
-/* fast(got): the bridge's serve for the common cycle, receive to send. got is
- * wire.cycle_reader's tuple (data, source_key, arrival_s, newest, ft_arrival_s, n_ok,
- * n_foreign, n_wrong). Served when it is a canonical RSI packet from the controller with
- * a new counter after the first, and nothing foreign or malformed came from the sensor:
- * then the record (if any) is taken, the watchdog picks step / hold / release, the answer
- * is sent to the controller, and (counter, t, fn, ft, mode, n_ok) is returned for the
- * bookkeeping after the send. Anything else: None, nothing changed, the Python serve
- * decides. */
-static PyObject *
-Cycle_fast(Cycle *self, PyObject *got)
+static long long
+monotonic_ns(void)
 {
-    if (!self->fast || !self->has_controller || !self->has_counter0 || !PyTuple_Check(got) ||
-        PyTuple_GET_SIZE(got) != 8)
-        Py_RETURN_NONE;
-    PyObject *data = PyTuple_GET_ITEM(got, 0), *newest = PyTuple_GET_ITEM(got, 3);
-    if (!PyBytes_Check(data) || !PyLong_Check(PyTuple_GET_ITEM(got, 1)) ||
-        !PyFloat_Check(PyTuple_GET_ITEM(got, 2)) || !PyFloat_Check(PyTuple_GET_ITEM(got, 4)))
-        Py_RETURN_NONE;
-    unsigned long long source = PyLong_AsUnsignedLongLong(PyTuple_GET_ITEM(got, 1));
-    if (PyErr_Occurred()) {
-        PyErr_Clear();
-        Py_RETURN_NONE;
-    }
-    long n_ok = PyLong_AsLong(PyTuple_GET_ITEM(got, 5));
-    long n_foreign = PyLong_AsLong(PyTuple_GET_ITEM(got, 6));
-    long n_wrong = PyLong_AsLong(PyTuple_GET_ITEM(got, 7));
-    if (PyErr_Occurred()) {
-        PyErr_Clear();
-        Py_RETURN_NONE;
-    }
-    if (source != self->controller || n_foreign != 0 || n_wrong != 0)
-        Py_RETURN_NONE;
-    if (newest != Py_None && (!PyBytes_Check(newest) || PyBytes_GET_SIZE(newest) != RECORD_SIZE))
-        Py_RETURN_NONE;
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts); /* time.perf_counter_ns's clock on Linux */
+    return (long long)ts.tv_sec * 1000000000LL + ts.tv_nsec;
+}
+
+/* The bridge's serve for the common cycle, receive to send: a canonical RSI packet from the
+ * controller with a new counter after the first, and nothing foreign or malformed from the
+ * sensor. Then the record (if any) is taken, the watchdog picks step / hold / release, the
+ * answer is sent to the controller, and *row is (counter, t, fn, ft, mode, n_ok,
+ * answer_us), answer_us from t_read (ns) to the send, for the bookkeeping after it.
+ * 1: served; 0: not the common cycle, nothing changed (the Python serve decides);
+ * -1: exception set. */
+static int
+serve_common(Cycle *self, const unsigned char *data, Py_ssize_t len, unsigned long long source,
+             double arrival, const unsigned char *record, double ft_arrival, long n_ok,
+             long n_foreign, long n_wrong, long long t_read, PyObject **row)
+{
     unsigned long long ipoc;
-    if (!lfd_scan_ipoc((const unsigned char *)PyBytes_AS_STRING(data), PyBytes_GET_SIZE(data),
-                       &ipoc))
-        Py_RETURN_NONE;
+    if (!self->fast || !self->has_controller || !self->has_counter0 ||
+        source != self->controller || n_foreign != 0 || n_wrong != 0 ||
+        !lfd_scan_ipoc(data, len, &ipoc))
+        return 0;
     /* a repeat is answered again by the Python serve; counters past 2**63 (never reached
      * by a controller's ms clock) too, so the difference below fits */
     if ((self->has_last_counter && ipoc == self->last_counter) || ipoc >> 63 ||
         self->counter0 >> 63)
-        Py_RETURN_NONE;
+        return 0;
 
     /* served here from now on: the state changes */
-    self->packet_time = PyFloat_AS_DOUBLE(PyTuple_GET_ITEM(got, 2));
-    if (newest != Py_None) {
-        const unsigned char *b = (const unsigned char *)PyBytes_AS_STRING(newest);
+    self->packet_time = arrival;
+    if (record != NULL) {
         double counts[3];
         for (int i = 0; i < 3; i++) { /* netft._FORCE_COUNTS: >12xiii */
-            const unsigned char *p = b + 12 + 4 * i;
+            const unsigned char *p = record + 12 + 4 * i;
             uint32_t u = ((uint32_t)p[0] << 24) | ((uint32_t)p[1] << 16) |
                          ((uint32_t)p[2] << 8) | (uint32_t)p[3];
             counts[i] = (double)(int32_t)u;
         }
         forces(self, counts[0], counts[1], counts[2], &self->fn, &self->ft);
-        self->ft_time = PyFloat_AS_DOUBLE(PyTuple_GET_ITEM(got, 4));
+        self->ft_time = ft_arrival;
     }
     double t = (double)((long long)ipoc - (long long)self->counter0) * 1e-3;
     double age = self->packet_time - self->ft_time;
     int mode = age > self->ramp_s ? MODE_RELEASE : (age > self->hold_s ? MODE_HOLD : MODE_STEP);
-    PyObject *bytes = answer_bytes(self, mode, ipoc, t, self->fn, self->ft);
-    if (bytes == NULL)
-        return NULL;
-    Py_SETREF(self->last_answer, bytes);
+    if (render_answer(self, mode, ipoc, t, self->fn, self->ft) < 0)
+        return -1;
     self->last_counter = ipoc;
     self->has_last_counter = 1;
     struct sockaddr_in to;
@@ -773,9 +763,98 @@ Cycle_fast(Cycle *self, PyObject *got)
     to.sin_addr.s_addr = htonl((uint32_t)(self->controller >> 16));
     to.sin_port = htons((uint16_t)(self->controller & 0xFFFF));
     /* an error is the controller gone: the watchdog ends the pass, as in Python */
-    (void)sendto(self->fd, PyBytes_AS_STRING(bytes), (size_t)PyBytes_GET_SIZE(bytes),
-                 MSG_DONTWAIT, (struct sockaddr *)&to, sizeof to);
-    return Py_BuildValue("(Kdddil)", ipoc, t, self->fn, self->ft, mode, n_ok);
+    (void)sendto(self->fd, self->out, (size_t)self->out_len, MSG_DONTWAIT,
+                 (struct sockaddr *)&to, sizeof to);
+    double answer_us = (double)(monotonic_ns() - t_read) / 1000.0;
+    /* after the send: what a repeated counter is answered with */
+    PyObject *bytes = PyBytes_FromStringAndSize(self->out, self->out_len);
+    if (bytes == NULL)
+        return -1;
+    Py_SETREF(self->last_answer, bytes);
+    *row = Py_BuildValue("(Kdddild)", ipoc, t, self->fn, self->ft, mode, n_ok, answer_us);
+    return *row == NULL ? -1 : 1;
+}
+
+/* fast(got): serve_common for wire.cycle_reader's tuple (data, source_key, arrival_s,
+ * newest, ft_arrival_s, n_ok, n_foreign, n_wrong): the row, or None. */
+static PyObject *
+Cycle_fast(Cycle *self, PyObject *got)
+{
+    long long t_read = monotonic_ns();
+    if (!PyTuple_Check(got) || PyTuple_GET_SIZE(got) != 8)
+        Py_RETURN_NONE;
+    PyObject *data = PyTuple_GET_ITEM(got, 0), *newest = PyTuple_GET_ITEM(got, 3);
+    if (!PyBytes_Check(data) || !PyLong_Check(PyTuple_GET_ITEM(got, 1)) ||
+        !PyFloat_Check(PyTuple_GET_ITEM(got, 2)) || !PyFloat_Check(PyTuple_GET_ITEM(got, 4)))
+        Py_RETURN_NONE;
+    if (newest != Py_None && (!PyBytes_Check(newest) || PyBytes_GET_SIZE(newest) != RECORD_SIZE))
+        Py_RETURN_NONE;
+    unsigned long long source = PyLong_AsUnsignedLongLong(PyTuple_GET_ITEM(got, 1));
+    long n_ok = PyLong_AsLong(PyTuple_GET_ITEM(got, 5));
+    long n_foreign = PyLong_AsLong(PyTuple_GET_ITEM(got, 6));
+    long n_wrong = PyLong_AsLong(PyTuple_GET_ITEM(got, 7));
+    if (PyErr_Occurred()) {
+        PyErr_Clear();
+        Py_RETURN_NONE;
+    }
+    PyObject *row = NULL;
+    int served = serve_common(
+        self, (const unsigned char *)PyBytes_AS_STRING(data), PyBytes_GET_SIZE(data), source,
+        PyFloat_AS_DOUBLE(PyTuple_GET_ITEM(got, 2)),
+        newest == Py_None ? NULL : (const unsigned char *)PyBytes_AS_STRING(newest),
+        PyFloat_AS_DOUBLE(PyTuple_GET_ITEM(got, 4)), n_ok, n_foreign, n_wrong, t_read, &row);
+    if (served < 0)
+        return NULL;
+    if (served == 0)
+        Py_RETURN_NONE;
+    return row;
+}
+
+/* serve_next(timeout_s, ft_fd, ft_key): wire.recv_cycle and fast in one call, so nothing
+ * between the packet's arrival and the answer runs in the interpreter. */
+static PyObject *
+Cycle_serve_next(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 3) {
+        PyErr_SetString(PyExc_TypeError, "serve_next(timeout_s, ft_fd, ft_key)");
+        return NULL;
+    }
+    double timeout_s = PyFloat_AsDouble(args[0]);
+    long ft_fd = PyLong_AsLong(args[1]);
+    unsigned long long ft_key = PyLong_AsUnsignedLongLong(args[2]);
+    if (PyErr_Occurred())
+        return NULL;
+    if (self->fd < 0 || ft_fd < 0 || ft_fd > INT_MAX) {
+        PyErr_SetString(PyExc_ValueError, "serve_next needs the controller and F/T sockets");
+        return NULL;
+    }
+    unsigned char buf[65536];
+    datagram got;
+    int status = lfd_wait_and_read(self->fd, timeout_s, buf, sizeof buf, &got);
+    if (status < 0)
+        return NULL;
+    if (status == 0)
+        Py_RETURN_NONE;
+    drained d;
+    lfd_drain((int)ft_fd, ft_key, RECORD_SIZE, &d);
+    long long t_read = monotonic_ns();
+    PyObject *row = NULL;
+    int served = serve_common(self, buf, got.n, got.key, got.arrived,
+                              d.n_ok ? d.newest : NULL, d.arrived, d.n_ok, d.n_foreign,
+                              d.n_wrong, t_read, &row);
+    if (served < 0)
+        return NULL;
+    if (served == 1) {
+        PyObject *out = PyTuple_Pack(2, row, Py_None);
+        Py_DECREF(row);
+        return out;
+    }
+    if (d.n_ok == 0)
+        return Py_BuildValue("(O(y#KdOdlll))", Py_None, (const char *)buf, got.n, got.key,
+                             got.arrived, Py_None, d.arrived, 0L, d.n_foreign, d.n_wrong);
+    return Py_BuildValue("(O(y#Kdy#dlll))", Py_None, (const char *)buf, got.n, got.key,
+                         got.arrived, (const char *)d.newest, (Py_ssize_t)RECORD_SIZE,
+                         d.arrived, d.n_ok, d.n_foreign, d.n_wrong);
 }
 
 static PyMethodDef Cycle_methods[] = {
@@ -793,7 +872,12 @@ static PyMethodDef Cycle_methods[] = {
     {"answer", (PyCFunction)(void (*)(void))Cycle_answer, METH_FASTCALL,
      "answer(mode, counter, packet, t, fn, ft) -> bytes: PassState.answer."},
     {"fast", (PyCFunction)Cycle_fast, METH_O,
-     "fast(got) -> (counter, t, fn, ft, mode, n_ok) or None: the common cycle, served."},
+     "fast(got) -> (counter, t, fn, ft, mode, n_ok, answer_us) or None: the common cycle "
+     "of wire.cycle_reader's reads, served (None: not the common cycle, nothing changed)."},
+    {"serve_next", (PyCFunction)(void (*)(void))Cycle_serve_next, METH_FASTCALL,
+     "serve_next(timeout_s, ft_fd, ft_key) -> None | (row, None) | (None, got): wait for "
+     "the controller's packet, drain the F/T socket, and serve the common cycle (row as "
+     "fast's); got (as wire.recv_cycle's) when it is not the common cycle; None on timeout."},
     {NULL, NULL, 0, NULL},
 };
 

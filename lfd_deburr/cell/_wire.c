@@ -91,16 +91,10 @@ address_key(const struct sockaddr_in *a)
 
 #define CONTROL_ROOM (CMSG_SPACE(sizeof(struct timespec)) + 64)
 
-typedef struct {
-    ssize_t n;               /* bytes read */
-    unsigned long long key;  /* source */
-    double arrived;          /* monotonic s */
-} datagram;
-
 /* Wait up to timeout_s for one datagram on fd (GIL released) and read it into buf.
  * 1: read; 0: timeout or a transient error; -1: exception set. */
-static int
-wait_and_read(int fd, double timeout_s, unsigned char *buf, Py_ssize_t bufsize, datagram *out)
+int
+lfd_wait_and_read(int fd, double timeout_s, unsigned char *buf, Py_ssize_t bufsize, datagram *out)
 {
     int timeout_ms = timeout_s <= 0.0 ? 0 : (int)(timeout_s * 1000.0 + 0.999);
     char control[CONTROL_ROOM];
@@ -148,16 +142,10 @@ wait_and_read(int fd, double timeout_s, unsigned char *buf, Py_ssize_t bufsize, 
 #define DRAIN_BATCH 16
 #define DRAIN_ROOM 2048
 
-typedef struct {
-    unsigned char newest[1024];
-    double arrived; /* of newest; -inf if none */
-    long n_ok, n_foreign, n_wrong;
-} drained;
-
 /* Read every datagram waiting on fd without waiting, a batch per system call (recvmmsg);
  * keep the newest of exactly `size` bytes from `want`. */
-static void
-drain(int fd, unsigned long long want, Py_ssize_t size, drained *d)
+void
+lfd_drain(int fd, unsigned long long want, Py_ssize_t size, drained *d)
 {
     static unsigned char bufs[DRAIN_BATCH][DRAIN_ROOM]; /* under the GIL: one caller at a time */
     char controls[DRAIN_BATCH][CONTROL_ROOM];
@@ -253,7 +241,7 @@ drain_newest(PyObject *Py_UNUSED(self), PyObject *const *args, Py_ssize_t nargs)
         read_size(args[2], 1024, "size", &size) < 0)
         return NULL;
     drained d;
-    drain(fd, want, size, &d);
+    lfd_drain(fd, want, size, &d);
     return drained_tuple(&d, size);
 }
 
@@ -290,14 +278,14 @@ recv_cycle(PyObject *Py_UNUSED(self), PyObject *const *args, Py_ssize_t nargs)
     }
     unsigned char buf[65536];
     datagram got;
-    int status = wait_and_read(fd, timeout_s, buf, bufsize, &got);
+    int status = lfd_wait_and_read(fd, timeout_s, buf, bufsize, &got);
     if (status < 0)
         return NULL;
     if (status == 0)
         Py_RETURN_NONE;
     drained d;
     if (ft_fd >= 0)
-        drain((int)ft_fd, ft_key, ft_size, &d);
+        lfd_drain((int)ft_fd, ft_key, ft_size, &d);
     else {
         d.arrived = -Py_HUGE_VAL;
         d.n_ok = d.n_foreign = d.n_wrong = 0;

@@ -8,6 +8,28 @@
 #define MAX_SLOTS 16
 #define NUMBER_ROOM 330 /* "%.6f" of the largest double: 309 digits, sign, point, 6 */
 
+#include <sys/types.h>
+
+typedef struct {
+    ssize_t n;              /* bytes read */
+    unsigned long long key; /* source (address_key) */
+    double arrived;         /* monotonic s */
+} datagram;
+
+typedef struct {
+    unsigned char newest[1024];
+    double arrived; /* of newest; -inf if none */
+    long n_ok, n_foreign, n_wrong;
+} drained;
+
+/* Wait up to timeout_s for one datagram on fd (GIL released) and read it into buf.
+ * 1: read; 0: timeout or a transient error; -1: exception set. */
+int lfd_wait_and_read(int fd, double timeout_s, unsigned char *buf, Py_ssize_t bufsize,
+                      datagram *out);
+
+/* Read every datagram waiting on fd; keep the newest of exactly size bytes from want. */
+void lfd_drain(int fd, unsigned long long want, Py_ssize_t size, drained *d);
+
 /* 1 and the IPOC when data[0:len] is a canonical RSI <Rob> packet (scan_rob's subset),
  * else 0: the general parser decides. */
 int lfd_scan_ipoc(const unsigned char *data, Py_ssize_t len, unsigned long long *ipoc);

@@ -627,6 +627,14 @@ class Bridge:
             with_y=cfg.path_feed is not None,
         )
         serve, fast, after_fast = self._compile_serve()
+        serve_next = None
+        if fast is not None and blocking:
+            serve_next_ = st.serve_next
+            ft_fd, ft_key = self.ft_sock.fileno(), self._ft_key
+
+            def serve_next(timeout_s: float) -> tuple | None:
+                return serve_next_(timeout_s, ft_fd, ft_key)
+
         try:
             while True:
                 now = time.monotonic()
@@ -648,18 +656,19 @@ class Bridge:
                     last_status = now
                 wait = min(0.05, limit - since)
                 if blocking:
-                    try:
-                        got = read(wait)
+                    try:  # compiled: the common cycle is answered inside serve_next
+                        got = read(wait) if serve_next is None else serve_next(wait)
                     except OSError:
                         continue
                     if got is None:
                         self._drain_ft()  # no controller packet: keep the sensor's queue short
                         continue
-                    t_in = now_ns()
-                    if fast is not None and (row := fast(got)) is not None:
-                        after_fast(row, t_in)  # answered: the bookkeeping
-                    else:
-                        serve(got, t_in)
+                    if serve_next is not None:
+                        row, got = got
+                        if row is not None:
+                            after_fast(row)  # answered: the bookkeeping
+                            continue
+                    serve(got, now_ns())
                     continue
                 events = sel.select(wait)
                 if not events:
@@ -683,7 +692,7 @@ class Bridge:
                         got = (data, wire.address_key(addr), time.monotonic(), *ft)
                         t_in = now_ns()
                         if fast is not None and (row := fast(got)) is not None:
-                            after_fast(row, t_in)
+                            after_fast(row)
                         else:
                             serve(got, t_in)
         finally:
@@ -742,13 +751,14 @@ class Bridge:
     def _compile_serve(self) -> tuple[Callable[[tuple, int], None], Callable | None, Callable]:
         """Steps 1–7 of the module doc for one pass, as closures over this configuration:
         ``(serve, fast, after_fast)``. ``serve(got, t_in)`` handles one cycle's reads
-        (:func:`~lfd_deburr.cell.wire.cycle_reader`) done at ``t_in`` (ns, perf counter);
-        where the pass runs the compiled cycle, ``fast(got)`` first serves the common case
+        (:func:`~lfd_deburr.cell.wire.cycle_reader`) done at ``t_in`` (ns, perf counter).
+        Where the pass runs the compiled cycle, ``fast(got)`` first serves the common case
         (a canonical packet from the controller with a new counter) from receive to send
-        and returns ``row`` for ``after_fast(row, t_in)``, the bookkeeping after the answer
-        is out, or None for ``serve`` to decide (``fast`` is None otherwise). Everything the
-        configuration fixes is decided here once; the pass's state is the
-        :mod:`~lfd_deburr.cell.cycle` state both paths share."""
+        and returns ``row`` for ``after_fast(row)``, the bookkeeping after the answer is
+        out, or None for ``serve`` to decide; the blocking loop uses its twin
+        ``serve_next``, which also does the reads (``fast`` is None without a compiled
+        cycle). Everything the configuration fixes is decided here once; the pass's state
+        is the :mod:`~lfd_deburr.cell.cycle` state both paths share."""
         cfg, counters, log, st = self.config, self.counters, self.log, self._state
         assert log is not None
         decode, sendto = self._decode, self.robot_sock.sendto
@@ -763,10 +773,9 @@ class Bridge:
         reply_to = None  # (host, port) of the controller
         tm0 = None  # EGM: the controller's clock at the first packet
 
-        def finish(counter: int, t: float, fn: float, ft: float, mode: int, t_in: int) -> None:
-            """The bookkeeping after the answer is out."""
+        def finish(counter: int, t: float, fn: float, ft: float, mode: int, answer_us: float):
+            """The bookkeeping after the answer is out (``answer_us``: reads done → sent)."""
             self._last_packet = monotonic()
-            answer_us = (now_ns() - t_in) / 1000.0
             if mode != STEP:
                 counters["stale"] += 1
                 if mode == RELEASE:
@@ -845,14 +854,14 @@ class Bridge:
                 sendto(out, to)
             except OSError:
                 pass  # the controller is gone: the watchdog ends the pass
-            finish(counter, t, fn, ft, mode, t_in)
+            finish(counter, t, fn, ft, mode, (now_ns() - t_in) / 1000.0)
 
-        def after_fast(row: tuple, t_in: int) -> None:
-            counter, t, fn, ft, mode, n_ok = row
+        def after_fast(row: tuple) -> None:
+            counter, t, fn, ft, mode, n_ok, answer_us = row
             counters["compiled_cycles"] += 1
             if n_ok:
                 counters["ft_samples"] += n_ok
-            finish(counter, t, fn, ft, mode, t_in)
+            finish(counter, t, fn, ft, mode, answer_us)
 
         return serve, self._fast, after_fast
 
