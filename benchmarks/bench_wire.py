@@ -4,7 +4,9 @@ replaced (its Python twins and expat), in-process.
     .venv/bin/python benchmarks/bench_wire.py [--calls 20000] [--paced-ms 4]
 
 For each piece (recognising an RSI controller packet, rendering the answer, reading one
-cycle: the controller packet over loopback and the F/T socket drained), prints the median
+cycle: the controller packet over loopback and the F/T socket drained, and one cycle's
+answer: the DMP-AL guarded step, its clamp, the frame mapping and the rendered answer,
+compiled ``_cycle.c`` against :class:`~lfd_deburr.cell.cycle.PassState`), prints the median
 and p99 ns per call of the compiled function and of the Python one, and their ratio, twice:
 back to back (hot caches) and paced one call per ``--paced-ms`` ms as the bridge is (cold:
 what the idle time between packets leaves). The paced run interleaves the two
@@ -85,7 +87,38 @@ def _pieces():
 
         return call
 
+    def answers():
+        """The common cycle after the reads: a DMP-AL step, frame, answer; both ways."""
+        from lfd_deburr.cell.cycle import STEP, PassState, compiled_cycle
+        from lfd_deburr.cell.frames import CorrectionFrame, WrenchToForces, rotation_zyx
+        from lfd_deburr.control import DeflectionCompensator
+        from lfd_deburr.force_models import ForceTable, RBFForceModel
+
+        rng = np.random.default_rng(0)
+        fn = rng.uniform(3.0, 30.0, 300)[:, None]
+        z = ForceTable(RBFForceModel().fit(fn, fn[:, 0] / 290.0))
+        v = ForceTable(RBFForceModel().fit(fn, 0.01 * fn[:, 0]))
+        frame = CorrectionFrame(rotation_zyx(0.0, 0.0, 180.0), "tip", (40.0, 0.0))
+
+        def policy():
+            return DeflectionCompensator(z, 0.004, 0.05, deviation=v, tool_offset=(40.0, 0.0))
+
+        twin = compiled_cycle(
+            policy(), frame, WrenchToForces(), 1e6, sen.parts, order, False, -1, 0.012, 0.1
+        )
+        state = PassState(
+            policy(), frame.to_frame, lambda c, _p, o: sen(c, [o[i] for i in index]), False, {}
+        )
+        for one in (twin, state):
+            one.reset()
+
+        def call(one):
+            return lambda k: one.answer(STEP, k, None, k * 0.004, 20.0 + (k % 50) * 0.1, 7.0)
+
+        return timed(call(twin)), timed(call(state))
+
     return {
+        "one cycle's answer: step, frame, render": answers(),
         "recognise an RSI packet (vs expat)": (
             timed(lambda k: wire.scan_rob(packet)),
             timed(lambda k: parse_rob(packet).ipoc),

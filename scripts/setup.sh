@@ -48,7 +48,7 @@ fi
 
 # Reinstall only when the lock, the project metadata or the compiled module's source changed.
 stamp=.venv/.lfd-deburr-installed
-digest=$(cat requirements.lock pyproject.toml lfd_deburr/cell/_wire.c lfd_deburr/cell/_wire.h lfd_deburr/cell/_cycle.c | sha256sum | cut -d' ' -f1)
+digest=$(cat requirements.lock pyproject.toml lfd_deburr/cell/_*.c lfd_deburr/cell/_*.h | sha256sum | cut -d' ' -f1)
 if [[ ! -f $stamp || $(cat "$stamp") != "$digest" ]]; then
   log "installing dependencies from requirements.lock"
   # pip's own notices about this machine's optional local package mirrors, and

@@ -15,7 +15,7 @@ from cell_support import LOOPBACK
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from lfd_deburr.cell import netft, wire
+from lfd_deburr.cell import egm, netft, wire
 from lfd_deburr.cell.bridge import Bridge, BridgeConfig, PassLog
 from lfd_deburr.cell.cycle import HOLD, RELEASE, STEP, PassState, compiled_cycle
 from lfd_deburr.cell.frames import CorrectionFrame, WrenchToForces, rotation_zyx
@@ -292,18 +292,20 @@ def test_bad_construction_is_refused_with_the_part_named(tables):
 # ----------------------------------------------------------- a whole pass, both ways
 
 
-def _bridge(tmp_path, tables, name, compiled, relative, controller):
+def _bridge(tmp_path, tables, name, compiled, relative, controller, protocol="rsi"):
     z, v = tables["two"]
     policy = DeflectionCompensator(z, DT, 0.05, deviation=v, tool_offset=(40.0, 0.0))
     config = BridgeConfig(
-        "rsi",
+        protocol,
         (LOOPBACK, 0),
         controller["ft"],
         dt=DT,
         relative=relative,
         frame=CorrectionFrame(rotation_zyx(10.0, -5.0, 180.0), "tip", (40.0, 0.0)),
         forces=WrenchToForces(rotation_zyx(0.0, 0.0, 30.0), (1.0, -2.0, 3.0, 0, 0, 0), 1.5),
-        rsi=parse_rsi_config(
+        rsi=None
+        if protocol == "egm"
+        else parse_rsi_config(
             SIM_RSI_CONFIG.replace(b'HOLDON="1"', b'HOLDON="0"') if relative else SIM_RSI_CONFIG
         ),
         log_dir=tmp_path / name,
@@ -315,7 +317,7 @@ def _bridge(tmp_path, tables, name, compiled, relative, controller):
     return bridge
 
 
-def _script(seed: int, ctrl_key: int, ft_key: int, other_key: int) -> list[tuple]:
+def _script(seed: int, ctrl_key: int, other_key: int, protocol: str = "rsi") -> list[tuple]:
     """One pass's reads as the bridge's reader returns them: packets every 4 ms with a
     record before each, and the faults — no record for a while (hold, release), repeated
     and skipped IPOCs, junk, packets from another address, foreign and short records."""
@@ -334,14 +336,20 @@ def _script(seed: int, ctrl_key: int, ft_key: int, other_key: int) -> list[tuple
             last_record = record
         foreign = 1 if k % 97 == 5 else 0
         wrong = 1 if k % 89 == 7 else 0
-        data = format_rob(ipoc, {"RIst": {"X": 1.0, "Y": 2.0}})
+        if protocol == "rsi":
+            data = format_rob(ipoc, {"RIst": {"X": 1.0, "Y": 2.0}})
+            junk, odd = b"<Rob><IPOC>1", data.replace(b"<Rob", b"<!-- c --><Rob")
+        else:  # seqno counts packets, tm the controller's ms clock (wrapping past 2**32)
+            data = egm.encode_robot(ipoc // 4, (ipoc - 1_000_000 + 2**32 - 1400) % 2**32)
+            junk = b"\xff\xff\x01"
+            odd = data + data[: data[1] + 2]  # the header twice: merged by the runtime
         source = ctrl_key
         if k % 50 == 20:
-            data = b"<Rob><IPOC>1"  # junk from the controller
+            data = junk  # from the controller
         elif k % 50 == 30:
             source = other_key  # a well-formed packet from elsewhere
         elif k % 50 == 40:
-            data = data.replace(b"<Rob", b"<!-- c --><Rob")  # well-formed, not canonical
+            data = odd  # well-formed, not canonical
         arrival = now + rng.uniform(0, 2e-4)
         ft_arrival = arrival - rng.uniform(1e-5, 1e-3) if record else -math.inf
         got.append(
@@ -353,18 +361,22 @@ def _script(seed: int, ctrl_key: int, ft_key: int, other_key: int) -> list[tuple
     return got
 
 
-@pytest.mark.parametrize("relative", [False, True], ids=["absolute", "relative"])
-def test_a_pass_served_compiled_is_the_pass_served_in_python(tmp_path, tables, relative):
+@pytest.mark.parametrize(
+    "protocol, relative",
+    [("rsi", False), ("rsi", True), ("egm", False), ("egm", True)],
+    ids=["rsi-absolute", "rsi-relative", "egm-absolute", "egm-relative"],
+)
+def test_a_pass_served_compiled_is_the_pass_served_in_python(tmp_path, tables, protocol, relative):
     ctrl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     ctrl.bind((LOOPBACK, 0))
     sensor = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sensor.bind((LOOPBACK, 0))
     peers = {"ft": sensor.getsockname()}
     ctrl_key = wire.address_key(ctrl.getsockname())
-    script = _script(5, ctrl_key, wire.address_key(sensor.getsockname()), ctrl_key + 1)
+    script = _script(5, ctrl_key, ctrl_key + 1, protocol)
     results = {}
     for compiled in (True, False):
-        bridge = _bridge(tmp_path, tables, f"log-{compiled}", compiled, relative, peers)
+        bridge = _bridge(tmp_path, tables, f"log-{compiled}", compiled, relative, peers, protocol)
         serve, fast, after_fast = bridge._compile_serve()
         assert (fast is not None) is compiled
         answers = []
@@ -435,3 +447,157 @@ def test_serve_next_reads_and_answers_the_common_cycle_in_one_call(tmp_path, tab
     bridge.close()
     ctrl.close()
     sensor.close()
+
+
+# ------------------------------------------------------------------------ EGM, compiled
+
+
+def _robot_messages():
+    """EgmRobot messages as controllers send them: any of the declared fields, values of
+    every size, and undeclared fields (a newer controller's)."""
+    pb = egm.pb
+    u32 = st.integers(0, 2**32 - 1)
+    double = st.floats(allow_nan=True, allow_infinity=True)
+
+    @st.composite
+    def build(draw):
+        m = pb.EgmRobot()
+        if draw(st.booleans()) or True:
+            m.header.seqno = draw(u32)
+            if draw(st.booleans()):
+                m.header.tm = draw(u32)
+            m.header.mtype = draw(st.sampled_from([2, 2, 2, 0, 1, 3]))
+        for part in (m.feedBack, m.planned):
+            if draw(st.booleans()):
+                part.cartesian.pos.x, part.cartesian.pos.y, part.cartesian.pos.z = (
+                    draw(double) for _ in "xyz"
+                )
+            if draw(st.booleans()):
+                q = part.cartesian.orient
+                q.u0, q.u1, q.u2, q.u3 = (draw(double) for _ in "0123")
+            if draw(st.booleans()):
+                part.joints.joints.extend(draw(st.lists(double, max_size=7)))
+            if draw(st.booleans()):
+                part.time.sec, part.time.usec = draw(u32), draw(u32)
+        if draw(st.booleans()):
+            m.motorState.state = draw(st.sampled_from([0, 1, 2]))
+        if draw(st.booleans()):
+            m.mciState.state = draw(st.sampled_from([0, 1, 2, 3]))
+        if draw(st.booleans()):
+            m.mciConvergenceMet = draw(st.booleans())
+        if draw(st.booleans()):
+            m.measuredForce.force.extend(draw(st.lists(double, max_size=6)))
+        data = m.SerializeToString()
+        # undeclared fields (10: varint, 11: fixed64, 12: bytes, 13: fixed32)
+        extra = draw(
+            st.lists(
+                st.sampled_from(
+                    [b"\x50\x05", b"\x59" + b"\x01" * 8, b"\x62\x02ab", b"\x6d" + b"\x02" * 4]
+                ),
+                max_size=3,
+            )
+        )
+        return data + b"".join(extra)
+
+    return build()
+
+
+def _runtime(data):
+    try:
+        msg = egm.parse_robot(data)
+    except egm.EgmError:
+        return None
+    return msg.header.seqno, msg.header.tm
+
+
+@settings(max_examples=400, deadline=None)
+@given(data=_robot_messages())
+def test_the_egm_recogniser_agrees_with_the_runtime_on_controller_messages(data):
+    got = wire.scan_egm(data)
+    want = _runtime(data)
+    if want is not None and egm.parse_robot(data).header.mtype == 2:
+        assert got == want  # every well-formed DATA message is recognised, same values
+    else:
+        assert got is None
+
+
+@settings(max_examples=1500, deadline=None)
+@given(
+    data=_robot_messages(),
+    cuts=st.lists(
+        st.tuples(st.integers(0, 400), st.integers(0, 255), st.integers(0, 2)),
+        min_size=1,
+        max_size=4,
+    ),
+)
+def test_the_egm_recogniser_never_accepts_what_the_runtime_refuses(data, cuts):
+    b = bytearray(data)
+    for at, value, how in cuts:  # overwrite, insert, or cut a byte
+        at = at % (len(b) + 1)
+        if how == 0 and at < len(b):
+            b[at] = value
+        elif how == 1:
+            b.insert(at, value)
+        else:
+            del b[at : at + 1]
+    got = wire.scan_egm(bytes(b))
+    if got is not None:
+        assert got == _runtime(bytes(b))  # accepted: the runtime gives the same header
+
+
+def test_the_fake_controllers_egm_messages_are_recognised():
+    for k in (0, 1, 2**31, 2**32 - 1):
+        data = egm.encode_robot(k, k ^ 0x5A5A, (1.0, -2.0, 3.5), force=(1.0, 2.0, 30.0, 0, 0, 0))
+        assert wire.scan_egm(data) == (k, k ^ 0x5A5A)
+    for bad in (b"", b"\x0a\x02\x08\x01", egm.encode_robot(1, 2)[:-3], b"\x0b\x0c"):
+        assert wire.scan_egm(bad) is None  # no mtype DATA; truncated; a group
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    seqno=st.integers(0, 2**40),
+    tm=st.integers(0, 2**40),
+    values=st.tuples(*[st.floats(allow_nan=True, allow_infinity=True)] * 6),
+)
+def test_the_compiled_egm_answer_is_encode_sensors_bytes(seqno, tm, values):
+    pos, eul = values[:3], values[3:]
+    assert wire.render_egm(seqno, tm, *pos, *eul) == egm.encode_sensor(seqno, tm, pos, eul)
+
+
+@settings(
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(p=policy_st, events=st.lists(event_st, min_size=1, max_size=60), relative=st.booleans())
+def test_the_compiled_egm_answer_is_pass_states(tables, p, events, relative):
+    frame = CorrectionFrame(rotation_zyx(5.0, 10.0, 170.0), "tip", (40.0, -120.0))
+    python = PassState(
+        make_policy(tables, p),
+        frame.to_frame,
+        lambda c, packet, out: egm.encode_sensor(
+            c, packet.header.tm, out[:3], (out[5], out[4], out[3])
+        ),
+        relative,
+        {"tilt_dropped": 0},
+    )
+    cycle = compiled_cycle(
+        make_policy(tables, p),
+        frame,
+        WrenchToForces(),
+        1e6,
+        (),
+        (),
+        relative,
+        -1,
+        0.012,
+        0.1,
+        "egm",
+    )
+    python.reset()
+    cycle.reset()
+    t = 0.0
+    for k, (mode, step, fn, ft) in enumerate(events):
+        t += step * DT
+        packet = egm.parse_robot(egm.encode_robot(k + 1, (k * 4 + 2**32 - 8) % 2**32))
+        assert cycle.answer(mode, k + 1, packet, t, fn, ft) == python.answer(
+            mode, k + 1, packet, t, fn, ft
+        )

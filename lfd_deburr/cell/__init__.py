@@ -5,6 +5,9 @@
 - :mod:`lfd_deburr.cell.netft` — ATI Net F/T RDT requests and records;
 - :mod:`lfd_deburr.cell.frames` — process-frame corrections in the controller's frame;
 - :mod:`lfd_deburr.cell.bridge` — the per-cycle loop, watchdog and pass log;
+- :mod:`lfd_deburr.cell.cycle` — the pass's state and one cycle's answer, and the compiled
+  twin of the common RSI cycle;
+- :mod:`lfd_deburr.cell.wire` — the compiled wire work (reads, recogniser, renderer);
 - :mod:`lfd_deburr.cell.sim` — the simulated plant as a fake controller and sensor.
 
 Submodules are imported on use (EGM needs the ``protobuf`` runtime).

@@ -95,9 +95,10 @@ typedef struct {
     /* fast path */
     int fd, fast, initialised;
     double hold_s, ramp_s;
+    int egm; /* the protocol: EGM (EgmSensor answers) or RSI (the template) */
     /* the pass's state, shared with the bridge's Python serve */
-    int has_controller, has_counter0, has_last_counter;
-    unsigned long long controller, counter0, last_counter;
+    int has_controller, has_counter0, has_last_counter, has_tm0;
+    unsigned long long controller, counter0, last_counter, tm0;
     PyObject *last_answer;
     double fn, ft, ft_time, packet_time;
 } Cycle;
@@ -351,7 +352,8 @@ round6(double x, double *out)
  * the template. -1 with an exception only if the number formatting fails (no memory); the
  * policy's state has then advanced, as when the Python encoder fails after the step. */
 static int
-render_answer(Cycle *c, int mode, unsigned long long counter, double t, double fn, double ft)
+render_answer(Cycle *c, int mode, unsigned long long counter, uint32_t tm, double t, double fn,
+              double ft)
 {
     correction k = policy_cycle(c, mode, t, fn, ft);
     double values[6], out[6], numbers[MAX_SLOTS];
@@ -365,6 +367,11 @@ render_answer(Cycle *c, int mode, unsigned long long counter, double t, double f
     }
     else
         memcpy(out, values, sizeof out);
+    if (c->egm) { /* egm.encode_sensor(counter, tm, out[:3], (out[5], out[4], out[3])) */
+        double euler[3] = {out[5], out[4], out[3]};
+        c->out_len = lfd_write_egm_sensor(c->out, (uint32_t)counter, tm, out, euler);
+        return 0;
+    }
     for (Py_ssize_t i = 0; i < c->n_slots; i++) {
         double v = out[c->order[i]];
         numbers[i] = isfinite(v) ? v : 0.0;
@@ -452,17 +459,18 @@ static int
 Cycle_init(Cycle *self, PyObject *args, PyObject *kwargs)
 {
     static char *names[] = {"guard", "law", "table_z", "table_v", "clamp", "frame",
-                            "forces", "parts", "order", "relative", "fd", "watchdog", NULL};
+                            "forces", "parts", "order", "relative", "fd", "watchdog", "egm",
+                            NULL};
     PyObject *guard, *lawk, *tz, *tv, *clampk, *frame, *force, *parts, *order, *watchdog;
-    int relative, fd;
+    int relative, fd, egm = 0;
     if (self->initialised) {
         PyErr_SetString(PyExc_TypeError, "a Cycle is built once");
         return -1;
     }
     self->initialised = 1; /* even if this fails: the half-built parts are freed once */
-    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "OOOOOOOOOpiO", names, &guard, &lawk, &tz,
+    if (!PyArg_ParseTupleAndKeywords(args, kwargs, "OOOOOOOOOpiO|p", names, &guard, &lawk, &tz,
                                      &tv, &clampk, &frame, &force, &parts, &order, &relative,
-                                     &fd, &watchdog))
+                                     &fd, &watchdog, &egm))
         return -1;
     double g[2], k[N_LAW], cl[4], fr[12], fo[10], wd[2];
     if (read_doubles(guard, g, 2, "guard") < 0 || read_doubles(lawk, k, N_LAW, "law") < 0 ||
@@ -546,7 +554,8 @@ Cycle_init(Cycle *self, PyObject *args, PyObject *kwargs)
             PyErr_SetString(PyExc_TypeError, "parts must be bytes");
             return -1;
         }
-    Py_ssize_t room = 24 + self->n_slots * NUMBER_ROOM;
+    self->egm = egm;
+    Py_ssize_t room = EGM_SENSOR_ROOM + 24 + self->n_slots * NUMBER_ROOM;
     for (Py_ssize_t i = 0; i < self->n_slots + 2; i++)
         room += PyBytes_GET_SIZE(PyTuple_GET_ITEM(parts, i));
     self->out = PyMem_Malloc((size_t)room);
@@ -637,7 +646,7 @@ Cycle_reset(Cycle *self, PyObject *Py_UNUSED(ignored))
 {
     policy_reset(self);
     memset(self->sent, 0, sizeof self->sent);
-    self->has_controller = self->has_counter0 = self->has_last_counter = 0;
+    self->has_controller = self->has_counter0 = self->has_last_counter = self->has_tm0 = 0;
     PyObject *empty = PyBytes_FromStringAndSize("", 0);
     if (empty == NULL)
         return NULL;
@@ -684,8 +693,8 @@ Cycle_forces(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
 static PyObject *
 Cycle_answer(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
 {
-    /* answer(mode, counter, packet, t, fn, ft): packet is unused (RSI's answer needs only
-     * the counter); the signature is PassState.answer's */
+    /* answer(mode, counter, packet, t, fn, ft), PassState.answer's signature: packet is
+     * EGM's message (its header.tm is echoed), unused for RSI */
     if (nargs != 6) {
         PyErr_SetString(PyExc_TypeError, "answer(mode, counter, packet, t, fn, ft)");
         return NULL;
@@ -701,7 +710,19 @@ Cycle_answer(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
     double v[3];
     if (parse_counter(args[1], &counter) < 0 || three_doubles(args + 3, v) < 0)
         return NULL;
-    if (render_answer(self, (int)mode, counter, v[0], v[1], v[2]) < 0)
+    uint32_t tm = 0;
+    if (self->egm) { /* packet.header.tm */
+        PyObject *head = PyObject_GetAttrString(args[2], "header");
+        PyObject *value = head == NULL ? NULL : PyObject_GetAttrString(head, "tm");
+        Py_XDECREF(head);
+        if (value == NULL)
+            return NULL;
+        tm = (uint32_t)PyLong_AsUnsignedLongLongMask(value);
+        Py_DECREF(value);
+        if (PyErr_Occurred())
+            return NULL;
+    }
+    if (render_answer(self, (int)mode, counter, tm, v[0], v[1], v[2]) < 0)
         return NULL;
     return PyBytes_FromStringAndSize(self->out, self->out_len);
 }
@@ -727,9 +748,16 @@ serve_common(Cycle *self, const unsigned char *data, Py_ssize_t len, unsigned lo
              long n_foreign, long n_wrong, long long t_read, PyObject **row)
 {
     unsigned long long ipoc;
+    uint32_t seqno = 0, tm = 0;
     if (!self->fast || !self->has_controller || !self->has_counter0 ||
-        source != self->controller || n_foreign != 0 || n_wrong != 0 ||
-        !lfd_scan_ipoc(data, len, &ipoc))
+        source != self->controller || n_foreign != 0 || n_wrong != 0)
+        return 0;
+    if (self->egm) {
+        if (!self->has_tm0 || !lfd_scan_egm(data, len, &seqno, &tm))
+            return 0;
+        ipoc = seqno;
+    }
+    else if (!lfd_scan_ipoc(data, len, &ipoc))
         return 0;
     /* a repeat is answered again by the Python serve; counters past 2**63 (never reached
      * by a controller's ms clock) too, so the difference below fits */
@@ -750,10 +778,12 @@ serve_common(Cycle *self, const unsigned char *data, Py_ssize_t len, unsigned lo
         forces(self, counts[0], counts[1], counts[2], &self->fn, &self->ft);
         self->ft_time = ft_arrival;
     }
-    double t = (double)((long long)ipoc - (long long)self->counter0) * 1e-3;
+    /* the controller's clock, t = 0 at the first packet: IPOC in ms; EGM's tm (ms, mod 2**32) */
+    double t = self->egm ? (double)(uint32_t)(tm - (uint32_t)self->tm0) * 1e-3
+                         : (double)((long long)ipoc - (long long)self->counter0) * 1e-3;
     double age = self->packet_time - self->ft_time;
     int mode = age > self->ramp_s ? MODE_RELEASE : (age > self->hold_s ? MODE_HOLD : MODE_STEP);
-    if (render_answer(self, mode, ipoc, t, self->fn, self->ft) < 0)
+    if (render_answer(self, mode, ipoc, tm, t, self->fn, self->ft) < 0)
         return -1;
     self->last_counter = ipoc;
     self->has_last_counter = 1;
@@ -945,6 +975,18 @@ set_last_counter(Cycle *self, PyObject *value, void *Py_UNUSED(c))
 }
 
 static PyObject *
+get_tm0(Cycle *self, void *Py_UNUSED(c))
+{
+    return get_counter(self->has_tm0, self->tm0);
+}
+
+static int
+set_tm0(Cycle *self, PyObject *value, void *Py_UNUSED(c))
+{
+    return set_counter(value, &self->has_tm0, &self->tm0, "tm0");
+}
+
+static PyObject *
 get_last_answer(Cycle *self, void *Py_UNUSED(c))
 {
     Py_INCREF(self->last_answer);
@@ -981,6 +1023,8 @@ static PyGetSetDef Cycle_getset[] = {
     {"counter0", (getter)get_counter0, (setter)set_counter0, "first counter (IPOC)", NULL},
     {"last_counter", (getter)get_last_counter, (setter)set_last_counter,
      "counter answered last", NULL},
+    {"tm0", (getter)get_tm0, (setter)set_tm0, "EGM: the controller's tm at the first packet",
+     NULL},
     {"last_answer", (getter)get_last_answer, (setter)set_last_answer, "bytes sent last",
      NULL},
     {"correction", (getter)get_correction, NULL,

@@ -815,6 +815,11 @@ static PyMethodDef methods[] = {
     {"lock_memory", (PyCFunction)(void (*)(void))lock_memory, METH_FASTCALL, lock_memory_doc},
     {"unlock_memory", unlock_memory, METH_NOARGS, unlock_memory_doc},
     {"render", (PyCFunction)(void (*)(void))render, METH_FASTCALL, render_doc},
+    {"scan_egm", lfd_scan_egm_py, METH_O,
+     "scan_egm(data) -> (seqno, tm) or None: a canonical EgmRobot of type DATA recognised\n"
+     "(_egm.c); None: egm.parse_robot decides."},
+    {"render_egm", (PyCFunction)(void (*)(void))lfd_render_egm_py, METH_FASTCALL,
+     "render_egm(seqno, tm, x, y, z, ex, ey, ez) -> bytes: egm.encode_sensor's message."},
     {NULL, NULL, 0, NULL},
 };
 

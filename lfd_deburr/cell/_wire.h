@@ -8,6 +8,7 @@
 #define MAX_SLOTS 16
 #define NUMBER_ROOM 330 /* "%.6f" of the largest double: 309 digits, sign, point, 6 */
 
+#include <stdint.h>
 #include <sys/types.h>
 
 typedef struct {
@@ -37,6 +38,16 @@ int lfd_scan_ipoc(const unsigned char *data, Py_ssize_t len, unsigned long long 
 /* render()'s writer: parts (a tuple of n + 2 bytes) around n numbers and the counter. */
 char *lfd_render_into(char *w, PyObject *parts, const double *numbers, Py_ssize_t n,
                       unsigned long long counter);
+
+/* ABB EGM (_egm.c): 1 and the header's seqno and tm when data[0:len] is a canonical
+ * EgmRobot of type DATA, else 0 (the protobuf runtime decides); the EgmSensor answer (a
+ * planned pose: pos mm, euler deg x y z) into out (EGM_SENSOR_ROOM bytes), its length. */
+#define EGM_SENSOR_ROOM 96
+int lfd_scan_egm(const unsigned char *data, Py_ssize_t len, uint32_t *seqno, uint32_t *tm);
+Py_ssize_t lfd_write_egm_sensor(char *out, uint32_t seqno, uint32_t tm, const double pos[3],
+                                const double eul[3]);
+PyObject *lfd_scan_egm_py(PyObject *self, PyObject *arg);
+PyObject *lfd_render_egm_py(PyObject *self, PyObject *const *args, Py_ssize_t nargs);
 
 /* Adds the Cycle type (_cycle.c) to the module. */
 int lfd_add_cycle_type(PyObject *module);

@@ -18,6 +18,11 @@ Per controller packet (the controller's cycle is the bridge's cycle):
    full value (absolute) or the increment since the last answer (relative), and sent;
 7. one row of the pass log is written (flushed every ``flush_every`` cycles).
 
+The pass's state and steps 4–6 are :mod:`lfd_deburr.cell.cycle`'s; on RSI or EGM (pose
+answers) with a Net F/T sensor and a DMP-L / DMP-AL policy its compiled twin serves the
+common cycle (a canonical packet from the controller with a new counter) from receive to
+send, steps 1–6, in one call; everything else comes here.
+
 No controller packet for ``controller_timeout_s`` after the first → the pass ends and the
 log is closed. A bridge restarted mid-pass starts from a zero correction: with relative
 corrections the controller keeps what it had and only the increments resume; with absolute
@@ -403,7 +408,9 @@ class Bridge:
     ----------
     config : BridgeConfig
     policy : Policy
-        Reset at the start; its limits also bound what the bridge sends.
+        Reset at the start; its limits also bound what the bridge sends. A DMP-L / DMP-AL
+        policy runs as its compiled twin (:mod:`lfd_deburr.cell.cycle`, with ``compiled``;
+        not for EGM path corrections): the pass then steps the twin, not this object.
     status : callable, optional
         ``status(counters)`` about 4 times a second (the CLI's live line).
     """
@@ -539,22 +546,25 @@ class Bridge:
 
     def _pass_state(self) -> tuple:
         """``(state, fast)``: the pass's state and answers (:mod:`lfd_deburr.cell.cycle`),
-        compiled where the cell runs the common cycle (RSI, a DMP-L / DMP-AL policy), and
+        compiled where the cell runs the common cycle (RSI or EGM pose answers, a DMP-L /
+        DMP-AL policy), and
         its ``fast`` path where the force comes from a Net F/T socket (else None)."""
         cfg = self.config
-        if self.compiled and cfg.protocol == "rsi" and self._step_at is None:
+        if self.compiled and not self._path and self._step_at is None:
             fd = self.robot_sock.fileno() if self.ft_sock is not None else -1
+            rsi = cfg.protocol == "rsi"
             twin = compiled_cycle(
                 self.policy,
                 cfg.frame,
                 cfg.forces,
                 cfg.counts_per_force,
-                self._sen.parts,
-                self._render_order,
+                self._sen.parts if rsi else (),
+                self._render_order if rsi else (),
                 cfg.relative,
                 fd,
                 cfg.ft_hold_s,
                 cfg.ft_ramp_s,
+                cfg.protocol,
             )
             if twin is not None:
                 return twin, (twin.fast if fd >= 0 else None)
@@ -771,7 +781,6 @@ class Bridge:
         log_row, now_ns = log.row, time.perf_counter_ns
         take_ft, key_address, monotonic = self._take_ft, wire.key_address, time.monotonic
         reply_to = None  # (host, port) of the controller
-        tm0 = None  # EGM: the controller's clock at the first packet
 
         def finish(counter: int, t: float, fn: float, ft: float, mode: int, answer_us: float):
             """The bookkeeping after the answer is out (``answer_us``: reads done → sent)."""
@@ -792,7 +801,7 @@ class Bridge:
                 gc.collect(0)  # after the answer: the young generation only, microseconds
 
         def serve(got: tuple, t_in: int) -> None:
-            nonlocal reply_to, tm0
+            nonlocal reply_to
             data, source, newest = got[0], got[1], got[3]
             # the F/T sample's age is taken against the packet's arrival, so a bridge
             # delayed by its host does not call a sample that came with the packet stale
@@ -830,9 +839,9 @@ class Bridge:
             if rsi:
                 t = (counter - st.counter0) * 1e-3
             else:
-                if tm0 is None:
-                    tm0 = packet.header.tm
-                t = ((packet.header.tm - tm0) & 0xFFFFFFFF) * 1e-3
+                if st.tm0 is None:
+                    st.tm0 = packet.header.tm
+                t = ((packet.header.tm - st.tm0) & 0xFFFFFFFF) * 1e-3
             if force_in_packet:
                 try:
                     if rsi:

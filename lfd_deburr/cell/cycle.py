@@ -7,8 +7,8 @@ hold or release, :data:`STEP`, :data:`HOLD`, :data:`RELEASE`), the mapping into 
 controller's frame, the relative increment, the encoder. Every protocol and policy runs
 through it.
 
-For the cycle every KUKA cell runs — RSI, a Net F/T sensor and a DMP-L / DMP-AL
-compensator — :func:`compiled_cycle` builds the compiled twin (``_cycle.c``, in the same
+For the cycle most cells run — RSI or EGM pose answers, a Net F/T sensor and a DMP-L /
+DMP-AL compensator — :func:`compiled_cycle` builds the compiled twin (``_cycle.c``, in the same
 extension as :mod:`~lfd_deburr.cell.wire`): the same state and :meth:`PassState.answer`,
 plus ``fast(got)``, which serves a canonical packet with a fresh record from receive to
 send without entering the interpreter. The twin is built from the very numbers the Python
@@ -87,6 +87,8 @@ class PassState:
         well-formed packet).
     counter0, last_counter : int or None
         The pass's first counter (IPOC / seqno) and the one answered last.
+    tm0 : int or None
+        EGM: the controller's clock (``header.tm``, ms) at the first packet.
     last_answer : bytes
         What was sent last (a repeated counter is answered with it again).
     fn, ft : float
@@ -101,6 +103,7 @@ class PassState:
         "controller",
         "counter0",
         "last_counter",
+        "tm0",
         "last_answer",
         "fn",
         "ft",
@@ -140,7 +143,7 @@ class PassState:
     def reset(self) -> None:
         """The start of a pass: the policy reset, no controller, no force, nothing sent."""
         self._policy.reset()
-        self.controller = self.counter0 = self.last_counter = None
+        self.controller = self.counter0 = self.last_counter = self.tm0 = None
         self.last_answer = b""
         self.fn = self.ft = float("nan")
         self.ft_time = -float("inf")
@@ -193,10 +196,11 @@ def compiled_cycle(
     fd: int,
     ft_hold_s: float,
     ft_ramp_s: float,
+    protocol: str = "rsi",
 ) -> Any | None:
-    """The compiled twin of :class:`PassState` for an RSI cell with a DMP-L / DMP-AL
-    ``policy``, or None where there is none (the module not built, another policy or a
-    subclass, a table that is not a :class:`ForceTable`).
+    """The compiled twin of :class:`PassState` for an RSI or EGM (pose answers) cell with
+    a DMP-L / DMP-AL ``policy``, or None where there is none (the module not built, another
+    policy or a subclass, a table that is not a :class:`ForceTable`).
 
     Parameters
     ----------
@@ -205,13 +209,15 @@ def compiled_cycle(
     forces, counts_per_force
         The Net F/T record's counts → (fn, ft) (N).
     parts, order
-        The RSI answer's template (:class:`~lfd_deburr.cell.rsi.SenEncoder`'s ``parts``,
-        and the frame value each slot takes, 0..5 for X … C).
+        RSI: the answer's template (:class:`~lfd_deburr.cell.rsi.SenEncoder`'s ``parts``,
+        and the frame value each slot takes, 0..5 for X … C); EGM: unused.
     fd : int
         The controller socket ``fast`` answers on; −1: no fast path (the force comes in
         the controller's packet, or no F/T socket).
     ft_hold_s, ft_ramp_s : float
         The F/T watchdog's ages (s): hold, then release.
+    protocol : {"rsi", "egm"}
+        EGM answers are ``EgmSensor`` poses (:func:`~lfd_deburr.cell.egm.encode_sensor`).
     """
     if not wire.COMPILED or type(policy) is not DeflectionCompensator:
         return None
@@ -230,9 +236,10 @@ def compiled_cycle(
         clamp=clamp,
         frame=(*r[0], *r[1], *r[2], 1.0 if frame.tcp == "tip" else 0.0, *frame.tool_offset),
         forces=(scale, *f0, *rz, *ry),
-        parts=tuple(parts),
-        order=tuple(order),
+        parts=tuple(parts) if protocol == "rsi" else (b"", b""),
+        order=tuple(order) if protocol == "rsi" else (),
         relative=bool(relative),
         fd=int(fd),
         watchdog=(float(ft_hold_s), float(ft_ramp_s)),
+        egm=protocol == "egm",
     )

@@ -39,6 +39,8 @@ __all__ = [
     "lock_memory_functions",
     "scan_rob",
     "render",
+    "scan_egm",
+    "render_egm",
     "Cycle",
 ]
 
@@ -185,7 +187,8 @@ def cycle_reader(
 
 
 def _scan_rob_unbuilt(data: bytes, tags: tuple = ()) -> None:
-    """Without the compiled module every packet goes to the general parser."""
+    """Without the compiled module every packet goes to the general parser (RSI: expat;
+    EGM: the protobuf runtime)."""
     return None
 
 
@@ -199,6 +202,22 @@ scan_rob = _wire.scan_rob if _wire is not None else _scan_rob_unbuilt
 #: (:class:`lfd_deburr.cell.rsi.SenEncoder`'s ``parts`` and ``order``).
 render = _wire.render if _wire is not None else _render_python
 
+
+#: ``scan_egm(data)`` → ``(seqno, tm)`` or None: the compiled recogniser of a canonical ABB
+#: ``EgmRobot`` of type DATA (``_egm.c``); None sends the message to
+#: :func:`lfd_deburr.cell.egm.parse_robot`, which gives the same header or the error.
+scan_egm = _wire.scan_egm if _wire is not None else _scan_rob_unbuilt
+
+
+def _render_egm_python(seqno, tm, x, y, z, ex, ey, ez) -> bytes:
+    from lfd_deburr.cell import egm
+
+    return egm.encode_sensor(seqno, tm, (x, y, z), (ex, ey, ez))
+
+
+#: ``render_egm(seqno, tm, x, y, z, ex, ey, ez)`` → the ``EgmSensor`` answer (a planned pose:
+#: mm, deg), the bytes of :func:`lfd_deburr.cell.egm.encode_sensor`.
+render_egm = _wire.render_egm if _wire is not None else _render_egm_python
 
 #: The compiled cycle (:func:`lfd_deburr.cell.cycle.compiled_cycle` builds it), or None
 #: without the compiled module.
