@@ -241,52 +241,37 @@ def test_only_a_plain_compensator_gets_a_compiled_twin(tables):
 
 
 def test_bad_construction_is_refused_with_the_part_named(tables):
-    with pytest.raises(ValueError, match="law"):
-        wire.Cycle(
-            (DT, DT),
-            (0.0,) * 3,
-            None,
-            None,
-            (1.0,) * 4,
-            (0.0,) * 12,
-            (0.0,) * 10,
-            (b"", b""),
-            (),
-            False,
-            -1,
-            (0.1, 0.2),
-        )
-    values, n, scale, std = tables["one"][0].tabulated()
-    with pytest.raises(ValueError, match="table_z"):
-        wire.Cycle(
-            (DT, DT),
-            (0.0,) * 16,
-            (values, n + 1, scale, None, False),
-            None,
-            (1.0,) * 4,
-            (0.0,) * 12,
-            (0.0,) * 10,
-            (b"", b""),
-            (),
-            False,
-            -1,
-            (0.1, 0.2),
-        )
-    with pytest.raises(ValueError, match="clamp"):
-        wire.Cycle(
-            (DT, DT),
-            (0.0,) * 16,
-            (values, n, scale, None, False),
-            None,
-            (1.0, math.nan, 1.0, 1.0),
-            (0.0,) * 12,
-            (0.0,) * 10,
-            (b"", b""),
-            (),
-            False,
-            -1,
-            (0.1, 0.2),
-        )
+    values, n, scale, _ = tables["one"][0].tabulated()
+    good = {
+        "guard": (DT, DT),
+        "law": (0.0,) * 14 + (math.inf, 0.0),  # no std threshold, DMP-L
+        "table_z": (values, n, scale, None, False),
+        "table_v": None,
+        "clamp": (1.0,) * 4,
+        "frame": (0.0,) * 12,
+        "forces": (0.0,) * 10,
+        "parts": (b"", b""),
+        "order": (),
+        "relative": False,
+        "fd": -1,
+        "watchdog": (0.1, 0.2),
+    }
+    assert wire.Cycle(**good) is not None
+    for name, bad in (
+        ("law", (0.0,) * 3),
+        ("table_z", (values, n, scale, None, True)),  # one input's nodes as a 2-D table
+        ("table_z", (values, n + 1, scale, None, False)),
+        ("clamp", (1.0, math.nan, 1.0, 1.0)),
+        ("guard", (DT, DT / 2)),
+        ("order", (7,)),
+    ):
+        with pytest.raises(ValueError, match=name if name != "order" else "frame value"):
+            wire.Cycle(
+                **{**good, name: bad, **({"parts": (b"", b"", b"")} if name == "order" else {})}
+            )
+    cycle = wire.Cycle(**good)
+    with pytest.raises(TypeError, match="built once"):
+        cycle.__init__(**good)
 
 
 # ----------------------------------------------------------- a whole pass, both ways

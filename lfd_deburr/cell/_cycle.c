@@ -1,7 +1,7 @@
 /* The bridge's common cycle, compiled: a DMP-L / DMP-AL compensator's guarded step (the
- * guard, the law, the output clamp), the frame mapping, relative increments and the RSI
- * answer, and the fast path that serves a canonical RSI packet with a fresh Net F/T record
- * from receive to send without entering the interpreter.
+ * guard, the law, the output clamp), the frame mapping, relative increments and the answer
+ * (RSI's template or EGM's EgmSensor), and the fast path that serves a canonical RSI or EGM
+ * packet with a fresh Net F/T record from receive to send without entering the interpreter.
  *
  * This is a twin, not a second design. Every rule lives in Python and is written there
  * first; each function below transcribes one Python function operation for operation, in
@@ -13,8 +13,8 @@
  *   bound, clamp   control.limits.bound, OutputClamp._compile's clamp
  *   to_frame       cell.frames.CorrectionFrame.to_frame
  *   forces         cell.frames.WrenchToForces.of_counts
- *   answer         cell.cycle.PassState.answer (step/hold/release, frame, relative, render)
- *   fast           cell.bridge's serve for the common case (everything else: None)
+ *   render_answer  cell.cycle.PassState.answer (step/hold/release, frame, relative, render)
+ *   serve_common   cell.bridge's serve for the common case (everything else: not served)
  *
  * tests/test_cell_cycle.py holds each to its Python original bit for bit (hypothesis
  * streams with NaN, stale and gapped times, forces beyond the limit, random limits, tables
