@@ -50,6 +50,7 @@ import logging
 import multiprocessing
 import os
 import secrets
+import select as io_select
 import shutil
 import signal
 import tempfile
@@ -548,11 +549,25 @@ def run_report(settings: Settings, report_id: str, owner: str | None = None) -> 
 
 
 def _watch_parent(parent_pid: int) -> None:
-    """Exit this worker soon after the server process is gone (even after SIGKILL)."""
-    while True:
-        time.sleep(0.5)
-        if os.getppid() != parent_pid:
-            os._exit(3)
+    """Exit this worker the moment the process that started it is gone (even after
+    SIGKILL), so a dead worker's job does not go on to finish under its claim. Waits on a
+    pidfd of the parent (Linux ≥ 5.3: readable when it exits); elsewhere polls the parent
+    pid every 50 ms. (``PR_SET_PDEATHSIG`` would fire when the *thread* that spawned this
+    process ends, and pools spawn from whichever thread submits.)"""
+    try:
+        pidfd = os.pidfd_open(parent_pid)
+    except (AttributeError, OSError):  # no pidfd, or the parent is already gone
+        pidfd = None
+    if pidfd is not None:
+        if os.getppid() == parent_pid:  # the pidfd is of our parent, not a reused pid
+            poller = io_select.poll()
+            poller.register(pidfd, io_select.POLLIN)
+            while not poller.poll():
+                pass
+        os._exit(3)
+    while os.getppid() == parent_pid:
+        time.sleep(0.05)
+    os._exit(3)
 
 
 def _thread_ids() -> list[int]:
@@ -579,10 +594,13 @@ def pin_threads(cpus) -> bool:
     return True
 
 
-def _lowest_priority(sched_idle: bool) -> None:
-    """nice 19 and, where allowed, SCHED_IDLE for every thread of this process; quietly
-    keeps what the kernel refuses (both are per thread on Linux)."""
+def _lowest_priority(sched_idle: bool, keep: tuple = ()) -> None:
+    """nice 19 and, where allowed, SCHED_IDLE for every thread of this process but those in
+    ``keep`` (thread ids); quietly keeps what the kernel refuses (both are per thread on
+    Linux)."""
     for tid in _thread_ids():
+        if tid in keep:
+            continue
         with contextlib.suppress(OSError):
             if tid:
                 os.setpriority(os.PRIO_PROCESS, tid, 19)
@@ -614,14 +632,17 @@ def worker_init(
     CPUs, the thread-count variables (for libraries not loaded yet; the parent sets them
     for the spawn too), the heavy imports and a database connection (``url``), then
     threadpoolctl's limit for what is loaded."""
-    _lowest_priority(sched_idle)
+    # the parent's watch keeps the ordinary priority (it only waits), so a killed parent's
+    # worker exits at once even while its job keeps the machine busy at the lowest one
+    watch = threading.Thread(
+        target=_watch_parent, args=(parent_pid,), daemon=True, name="lfd-parent-watch"
+    )
+    watch.start()
+    _lowest_priority(sched_idle, keep=(watch.native_id,))
     if cpus:
         pin_threads(cpus)
     for name in BLAS_VARS:
         os.environ[name] = str(blas_threads)
-    threading.Thread(
-        target=_watch_parent, args=(parent_pid,), daemon=True, name="lfd-parent-watch"
-    ).start()
     _warm_up()
     if url:
         # the first job's claim must not pay for SQLAlchemy, the driver and a connection

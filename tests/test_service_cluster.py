@@ -349,8 +349,10 @@ def test_a_worker_killed_mid_plot_task_has_the_chunk_redrawn_on_the_other(cluste
     it is drawn again on the other worker, and the report is written once."""
     from sqlalchemy import select
 
+    import datetime as dt
+
     from service.jobs import STALE_REASON
-    from service.storage.models import ReportRow, ReportScanRow
+    from service.storage.models import ReportRow, ReportScanRow, utcnow
 
     a, _ = cluster["apis"]
     workers = cluster["workers"]
@@ -363,14 +365,15 @@ def test_a_worker_killed_mid_plot_task_has_the_chunk_redrawn_on_the_other(cluste
         rid = r.json()["id"]
         deadline = time.monotonic() + 120
         victim_row = None
-        while victim_row is None:  # a plot chunk being drawn
-            assert time.monotonic() < deadline, "no plot task was seen running"
+        while victim_row is None:  # a plot chunk that began drawing just now
+            assert time.monotonic() < deadline, "no plot task was seen starting"
             with cluster["db"]() as s:
                 victim_row = s.scalars(
                     select(ReportScanRow).where(
                         ReportScanRow.report_id == rid,
                         ReportScanRow.phase == "plot",
                         ReportScanRow.status == "running",
+                        ReportScanRow.started > utcnow() - dt.timedelta(seconds=0.3),
                     )
                 ).first()
             time.sleep(0.01)
@@ -391,7 +394,9 @@ def test_a_worker_killed_mid_plot_task_has_the_chunk_redrawn_on_the_other(cluste
     assert report.attempts == 1 and [e["outcome"] for e in report.attempt_log] == ["ready"]
     assert len([x for x in parts if x.phase == "plot"]) == 16 + 1
     assert all(x.status == "ready" for x in parts)
-    # (a chunk draws for ~1 s; the kill comes within ms)
+    # a chunk draws for ~1 s, the kill came within 0.3 s of its start, and the killed
+    # worker's job process follows it at once (service.jobs._watch_parent): no chunk may
+    # end under the dead worker's claim
     assert len(part.attempt_log) == 2, (part.attempt_log, part.attempts, part.owner, part.status)
     first, second = part.attempt_log
     assert first["owner"] == victim_run and first["outcome"] == "lost"

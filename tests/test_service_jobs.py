@@ -197,3 +197,69 @@ def test_kill_9_of_a_worker_retries_its_job_only(tmp_path):
         assert two.attempts == 1 and [e["outcome"] for e in two.attempt_log] == ["ready"]
     finally:
         srv.stop()
+
+
+_ORPHAN_PARENT = """
+import multiprocessing as mp, os
+from service.jobs import worker_init
+
+def child(parent_pid, ready):
+    worker_init(parent_pid, 1, True, None, ready, None)
+    while True:  # a job keeping its CPU busy at the lowest priority
+        pass
+
+if __name__ == "__main__":
+    ctx = mp.get_context("spawn")
+    read, write = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=child, args=(os.getpid(), write), daemon=False)
+    proc.start()
+    read.recv_bytes()
+    print(proc.pid, flush=True)
+    proc.join()
+"""
+
+
+def _gone(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")
+    except OSError:
+        return True
+
+
+def test_a_worker_exits_at_once_when_its_parent_is_killed(tmp_path):
+    """A worker whose server (or `lfd-deburr worker`) is SIGKILLed must not go on to finish
+    its job under the dead process's claim: it waits on a pidfd of its parent from a thread
+    at the ordinary priority, and exits within milliseconds, busy or not."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = tmp_path / "parent.py"
+    script.write_text(_ORPHAN_PARENT)
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    parent = subprocess.Popen(
+        [sys.executable, str(script)], cwd=root, env=env, stdout=subprocess.PIPE, text=True
+    )
+    child = None
+    try:
+        child = int(parent.stdout.readline())
+        tasks = [int(t) for t in os.listdir(f"/proc/{child}/task")]
+        ordinary = [t for t in tasks if os.sched_getscheduler(t) == os.SCHED_OTHER]
+        # the watch alone keeps the ordinary priority; the job's threads are SCHED_IDLE
+        assert len(ordinary) == 1 and len(tasks) > 1, (tasks, ordinary)
+        links = [os.readlink(f"/proc/{child}/fd/{fd}") for fd in os.listdir(f"/proc/{child}/fd")]
+        assert "anon_inode:[pidfd]" in links
+        time.sleep(0.3)  # the job is running
+        parent.send_signal(signal.SIGKILL)
+        parent.wait(5)
+        killed = time.monotonic()
+        while not _gone(child) and time.monotonic() - killed < 5.0:
+            time.sleep(0.005)
+        took = time.monotonic() - killed
+        assert _gone(child) and took < 0.25, f"the orphaned worker lived {took:.3f} s"
+    finally:
+        parent.kill()
+        if child is not None and not _gone(child):
+            os.kill(child, signal.SIGKILL)

@@ -219,7 +219,7 @@ def compiled_cycle(
     protocol : {"rsi", "egm"}
         EGM answers are ``EgmSensor`` poses (:func:`~lfd_deburr.cell.egm.encode_sensor`).
     """
-    if not wire.COMPILED or type(policy) is not DeflectionCompensator:
+    if wire.Cycle is None or type(policy) is not DeflectionCompensator:
         return None
     tables = (policy.deflection, policy.deviation)
     if any(t is not None and type(t) is not ForceTable for t in tables):
