@@ -347,9 +347,9 @@ def test_a_fanned_out_report_is_the_report_one_process_builds(cluster, datasets,
 def test_a_worker_killed_mid_plot_task_has_the_chunk_redrawn_on_the_other(cluster, datasets):
     """kill -9 of the worker drawing a chunk of a report's maps: the chunk's lease runs out,
     it is drawn again on the other worker, and the report is written once."""
-    from sqlalchemy import select
-
     import datetime as dt
+
+    from sqlalchemy import select
 
     from service.jobs import STALE_REASON
     from service.storage.models import ReportRow, ReportScanRow, utcnow
