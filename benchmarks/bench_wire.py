@@ -104,7 +104,7 @@ def _pieces():
             return DeflectionCompensator(z, 0.004, 0.05, deviation=v, tool_offset=(40.0, 0.0))
 
         twin = compiled_cycle(
-            policy(), frame, WrenchToForces(), 1e6, sen.parts, order, False, -1, 0.012, 0.1
+            policy(), frame, WrenchToForces(), 1e6, (sen.parts, order), False, -1, 0.012, 0.1
         )
         state = PassState(
             policy(), frame.to_frame, lambda c, _p, o: sen(c, [o[i] for i in index]), False, {}

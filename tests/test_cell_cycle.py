@@ -116,8 +116,7 @@ def twin(policy, frame=None, relative=False, forces=None, cpf=1e6, fd=-1):
         frame or CorrectionFrame(),
         forces or WrenchToForces(),
         cpf,
-        SEN.parts,
-        SEN.order,
+        (SEN.parts, SEN.order),
         relative,
         fd,
         0.012,
@@ -447,11 +446,10 @@ def _robot_messages():
     @st.composite
     def build(draw):
         m = pb.EgmRobot()
-        if draw(st.booleans()) or True:
-            m.header.seqno = draw(u32)
-            if draw(st.booleans()):
-                m.header.tm = draw(u32)
-            m.header.mtype = draw(st.sampled_from([2, 2, 2, 0, 1, 3]))
+        m.header.seqno = draw(u32)  # parse_robot demands a header with seqno
+        if draw(st.booleans()):
+            m.header.tm = draw(u32)
+        m.header.mtype = draw(st.sampled_from([2, 2, 2, 0, 1, 3]))
         for part in (m.feedBack, m.planned):
             if draw(st.booleans()):
                 part.cartesian.pos.x, part.cartesian.pos.y, part.cartesian.pos.z = (
@@ -569,13 +567,11 @@ def test_the_compiled_egm_answer_is_pass_states(tables, p, events, relative):
         frame,
         WrenchToForces(),
         1e6,
-        (),
-        (),
+        None,  # EGM
         relative,
         -1,
         0.012,
         0.1,
-        "egm",
     )
     python.reset()
     cycle.reset()

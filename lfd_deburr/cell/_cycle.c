@@ -93,7 +93,7 @@ typedef struct {
     int relative;
     double sent[6];
     /* fast path */
-    int fd, fast, initialised;
+    int fd, initialised; /* fd < 0: no fast path */
     double hold_s, ramp_s;
     int egm; /* the protocol: EGM (EgmSensor answers) or RSI (the template) */
     /* the pass's state, shared with the bridge's Python serve */
@@ -567,7 +567,6 @@ Cycle_init(Cycle *self, PyObject *args, PyObject *kwargs)
     self->parts = parts;
     self->relative = relative;
     self->fd = fd;
-    self->fast = fd >= 0;
     self->hold_s = wd[0];
     self->ramp_s = wd[1];
     self->last_answer = PyBytes_FromStringAndSize("", 0);
@@ -749,7 +748,7 @@ serve_common(Cycle *self, const unsigned char *data, Py_ssize_t len, unsigned lo
 {
     unsigned long long ipoc;
     uint32_t seqno = 0, tm = 0;
-    if (!self->fast || !self->has_controller || !self->has_counter0 ||
+    if (self->fd < 0 || !self->has_controller || !self->has_counter0 ||
         source != self->controller || n_foreign != 0 || n_wrong != 0)
         return 0;
     if (self->egm) {

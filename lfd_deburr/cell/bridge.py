@@ -547,24 +547,22 @@ class Bridge:
     def _pass_state(self) -> tuple:
         """``(state, fast)``: the pass's state and answers (:mod:`lfd_deburr.cell.cycle`),
         compiled where the cell runs the common cycle (RSI or EGM pose answers, a DMP-L /
-        DMP-AL policy), and
-        its ``fast`` path where the force comes from a Net F/T socket (else None)."""
+        DMP-AL policy), and its ``fast`` path where the force comes from a Net F/T socket
+        (else None)."""
         cfg = self.config
         if self.compiled and not self._path and self._step_at is None:
             fd = self.robot_sock.fileno() if self.ft_sock is not None else -1
-            rsi = cfg.protocol == "rsi"
+            template = (self._sen.parts, self._render_order) if cfg.protocol == "rsi" else None
             twin = compiled_cycle(
                 self.policy,
                 cfg.frame,
                 cfg.forces,
                 cfg.counts_per_force,
-                self._sen.parts if rsi else (),
-                self._render_order if rsi else (),
+                template,
                 cfg.relative,
                 fd,
                 cfg.ft_hold_s,
                 cfg.ft_ramp_s,
-                cfg.protocol,
             )
             if twin is not None:
                 return twin, (twin.fast if fd >= 0 else None)

@@ -190,13 +190,11 @@ def compiled_cycle(
     frame: CorrectionFrame,
     forces: WrenchToForces,
     counts_per_force: float,
-    parts: tuple,
-    order: tuple,
+    template: tuple | None,
     relative: bool,
     fd: int,
     ft_hold_s: float,
     ft_ramp_s: float,
-    protocol: str = "rsi",
 ) -> Any | None:
     """The compiled twin of :class:`PassState` for an RSI or EGM (pose answers) cell with
     a DMP-L / DMP-AL ``policy``, or None where there is none (the module not built, another
@@ -208,16 +206,15 @@ def compiled_cycle(
         As for :class:`PassState`; the twin copies the policy's numbers and limits.
     forces, counts_per_force
         The Net F/T record's counts → (fn, ft) (N).
-    parts, order
+    template : (parts, order) or None
         RSI: the answer's template (:class:`~lfd_deburr.cell.rsi.SenEncoder`'s ``parts``,
-        and the frame value each slot takes, 0..5 for X … C); EGM: unused.
+        and the frame value each slot takes, 0..5 for X … C). None: EGM, whose answers are
+        ``EgmSensor`` poses (:func:`~lfd_deburr.cell.egm.encode_sensor`).
     fd : int
         The controller socket ``fast`` answers on; −1: no fast path (the force comes in
         the controller's packet, or no F/T socket).
     ft_hold_s, ft_ramp_s : float
         The F/T watchdog's ages (s): hold, then release.
-    protocol : {"rsi", "egm"}
-        EGM answers are ``EgmSensor`` poses (:func:`~lfd_deburr.cell.egm.encode_sensor`).
     """
     if wire.Cycle is None or type(policy) is not DeflectionCompensator:
         return None
@@ -228,6 +225,7 @@ def compiled_cycle(
     clamp = policy.output_clamp.bounds()
     r = frame.process_to_frame
     scale, f0, rz, ry = forces.count_coefficients(counts_per_force)
+    parts, order = template if template is not None else ((b"", b""), ())
     return wire.Cycle(
         guard=(policy.dt, policy.max_elapsed),
         law=tuple(float(k[key]) for key in LAW_KEYS),
@@ -236,10 +234,10 @@ def compiled_cycle(
         clamp=clamp,
         frame=(*r[0], *r[1], *r[2], 1.0 if frame.tcp == "tip" else 0.0, *frame.tool_offset),
         forces=(scale, *f0, *rz, *ry),
-        parts=tuple(parts) if protocol == "rsi" else (b"", b""),
-        order=tuple(order) if protocol == "rsi" else (),
+        parts=tuple(parts),
+        order=tuple(order),
         relative=bool(relative),
         fd=int(fd),
         watchdog=(float(ft_hold_s), float(ft_ramp_s)),
-        egm=protocol == "egm",
+        egm=template is None,
     )
