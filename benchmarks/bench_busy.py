@@ -238,18 +238,26 @@ def _loop(grid, phase, stop, fn, period: float = 0.0):
     return t
 
 
-def _busy(grid, stop, counter, base, headers, model_id, report_id, report_body, bundle):
+#: the busy phase's tools; each has a key of its own (an engineer's)
+BUSY_TOOLS = ("models", "sessions", "reports", "upload", "report job")
+
+
+def _busy(grid, stop, counter, base, keys, model_id, report_id, report_body, bundle):
     import httpx
 
     threads = []
 
+    def headers(tool):
+        return {"Authorization": f"Bearer {keys[tool]}"}
+
     def poller(path):
-        c = httpx.Client(base_url=base, headers=headers, timeout=60)
-        return lambda: counter.http(f"busy GET {path.split('/')[2]}", c.get, path)
+        tool = path.split("/")[2]
+        c = httpx.Client(base_url=base, headers=headers(tool), timeout=60)
+        return lambda: counter.http(f"busy GET {tool}", c.get, path)
 
     for path in (f"/v1/models/{model_id}", "/v1/sessions", f"/v1/reports/{report_id}"):
         threads.append(_loop(grid, "busy", stop, poller(path), period=0.2))
-    up = httpx.Client(base_url=base, headers=headers, timeout=120)
+    up = httpx.Client(base_url=base, headers=headers("upload"), timeout=120)
 
     def upload():
         counter.http(
@@ -260,7 +268,7 @@ def _busy(grid, stop, counter, base, headers, model_id, report_id, report_body, 
         )
 
     threads.append(_loop(grid, "busy", stop, upload, period=2.0))
-    rc = httpx.Client(base_url=base, headers=headers, timeout=60)
+    rc = httpx.Client(base_url=base, headers=headers("report job"), timeout=60)
 
     def reports():
         # one report at a time from each busy block's start; one still running at the
@@ -486,29 +494,36 @@ def main() -> int:
     )
     base, ws_base = f"http://127.0.0.1:{svc_port}", f"ws://127.0.0.1:{svc_port}"
     stop = threading.Event()
+    share: dict = {}
     try:
         _wait(f"http://127.0.0.1:{echo_port}/", echo)
         _wait(f"{base}/v1/ready", svc)
-        hkey = subprocess.run(
-            [
-                sys.executable,
-                "-c",
-                "from lfd_app.cli import main; main()",
-                "keys",
-                "create",
-                "--role",
-                "controller",
-                "--name",
-                "hostile",
-                "--data-dir",
-                str(data),
-            ],
-            env=env,
-            cwd=ROOT,
-            check=True,
-            capture_output=True,
-            text=True,
-        ).stdout.split()[-1]
+
+        def new_key(role: str, name: str) -> str:
+            return subprocess.run(
+                [
+                    sys.executable,
+                    "-c",
+                    "from lfd_app.cli import main; main()",
+                    "keys",
+                    "create",
+                    "--role",
+                    role,
+                    "--name",
+                    name,
+                    "--data-dir",
+                    str(data),
+                ],
+                env=env,
+                cwd=ROOT,
+                check=True,
+                capture_output=True,
+                text=True,
+            ).stdout.split()[-1]
+
+        hkey = new_key("controller", "hostile")
+        # each of the plant's tools with a key of its own, as a plant would give them
+        busy_keys = {tool: new_key("engineer", f"busy {tool}") for tool in BUSY_TOOLS}
         hheaders = {"Authorization": f"Bearer {hkey}"}
         with (
             httpx.Client(base_url=base, headers=headers, timeout=120) as c,
@@ -597,7 +612,7 @@ def main() -> int:
             grid = Grid(start.value, args.rate, warmup, block, nblocks)
             counter = Counter()
             load = _busy(
-                grid, stop, counter, base, headers, model["id"], report["id"], report_body, bundle
+                grid, stop, counter, base, busy_keys, model["id"], report["id"], report_body, bundle
             )
             load += _hostile(
                 grid, stop, counter, base, ws_base, hkey, big_sid, close_sids, hostile_sid
@@ -610,6 +625,13 @@ def main() -> int:
                 p.join(timeout=30)
             for t in load:
                 t.join(timeout=120)
+            # what the server's per-key share did to the load (service/share.py)
+            exposition = httpx.get(f"{base}/metrics", timeout=60).text
+            share = {
+                line.split()[0]: int(float(line.split()[1]))
+                for line in exposition.splitlines()
+                if line.startswith(("lfd_api_held_total ", "lfd_api_refused_total "))
+            }
     finally:
         stop.set()
         for p in (svc, echo):
@@ -623,6 +645,11 @@ def main() -> int:
         import shutil
 
         shutil.rmtree(tmp, ignore_errors=True)
+    print(
+        "the server held {} request(s) for their key's share and refused {} (429)".format(
+            share.get("lfd_api_held_total", 0), share.get("lfd_api_refused_total", 0)
+        )
+    )
     counted_s = rounds * (block - guard) / args.rate
     stats = {p: _stats(raw, p, counted_s) for p in PHASES}
     ideal = args.sessions * args.rate
@@ -681,6 +708,7 @@ def main() -> int:
                 },
                 "ratios": {k: (round(v, 3) if v is not None else None) for k, v in ratios.items()},
                 "load": hostile,
+                "share": share,
             }
         )
     )

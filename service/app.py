@@ -33,6 +33,7 @@ from lfd_deburr import __version__
 from service.auth import KeyRing, bootstrap_admin
 from service.problems import install as install_problems
 from service.settings import Settings
+from service.share import raise_loop_priority
 from service.storage import BlobStore, make_engine, make_sessionmaker, migrate
 from service.storage.blobs import open_blob_store
 
@@ -53,6 +54,8 @@ class AppState:
     sessions: object
     jobs: object
     models: dict = field(default_factory=dict)
+    #: each key's share of the API (:class:`service.share.KeyShare`, set when it is built)
+    share: object = None
     admin_key_file: Path | None = None
     #: Prometheus metrics (``GET /metrics``)
     metrics: object = None
@@ -103,6 +106,9 @@ def create_app(settings: Settings) -> FastAPI:
         # (5 ms by default, five 1 kHz cycles). A shorter one bounds that wait.
         switch = sys.getswitchinterval()
         sys.setswitchinterval(settings.gil_switch_s)
+        # this is the event loop's thread: the sessions' answers before other work
+        priority = raise_loop_priority(settings.loop_nice, settings.loop_realtime)
+        (log.warning if "needs" in priority else log.info)("event loop thread: %s", priority)
         await run_in_threadpool(_start, state)
         # Everything loaded so far (NumPy, scikit-learn, SQLAlchemy, ...) lives for the
         # server's life: move it out of the collector's reach so a full collection during
@@ -147,6 +153,11 @@ def create_app(settings: Settings) -> FastAPI:
         from service.logs import RequestIds
 
         app.add_middleware(RequestIds)
+    from service.share import KeyShare
+
+    # each key's share of the server (per-cycle exempt), inside the edge: a request waiting
+    # for its turn is still under the edge's body and header timeouts
+    app.add_middleware(KeyShare, settings=settings, state=state)
     # added last, so it runs first: body limits and upload auth before anything reads a body
     app.add_middleware(RequestEdge, settings=settings)
     from service.problems import ServerConditions

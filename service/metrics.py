@@ -13,6 +13,8 @@ the health check: serve it on the cell network only, docs/deploy.md).
 - ``lfd_job_duration_seconds`` (histogram, ``kind``, ``status``): run time of the jobs that
   ended since the previous scrape, read from the database (so with several instances it is
   the cluster's, once per instance: aggregate with ``max``, not ``sum``).
+- ``lfd_api_held_total`` / ``lfd_api_refused_total`` (counters): requests that waited for
+  their key's share of the API, and those answered 429 (:class:`service.share.KeyShare`).
 """
 
 from __future__ import annotations
@@ -44,6 +46,8 @@ class Metrics:
         self._step_sum = 0.0
         self._edges_ns = np.asarray(STEP_BUCKETS) * 1e9
         self.registry.register(_StepCollector(self))
+        self._share = None  # the app's KeyShare, seen at the first scrape
+        self.registry.register(_ShareCollector(self))
         self.sessions = Gauge(
             "lfd_sessions_open", "open correction sessions on this instance", registry=self.registry
         )
@@ -102,6 +106,7 @@ class Metrics:
         from prometheus_client import generate_latest
 
         self.fold_steps(state.sessions)
+        self._share = state.share
         self.sessions.set(len(state.sessions))
         with state.db() as db:
             for queue, n in _queue_depth(state, db).items():
@@ -153,6 +158,26 @@ class _StepCollector:
             buckets=buckets,
             sum_value=total,
         )
+
+
+class _ShareCollector:
+    """The per-key share's counters (prometheus-client's custom-collector interface)."""
+
+    def __init__(self, metrics: Metrics):
+        self.metrics = metrics
+
+    def describe(self):
+        return []
+
+    def collect(self):
+        from prometheus_client.core import CounterMetricFamily
+
+        share = self.metrics._share
+        for name, doc, value in (
+            ("lfd_api_held", "requests that waited for their key's share of the API", "held"),
+            ("lfd_api_refused", "requests answered 429: their key over its share", "refused"),
+        ):
+            yield CounterMetricFamily(name, doc, value=getattr(share, value, 0))
 
 
 def _aware(t):

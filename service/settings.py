@@ -4,7 +4,8 @@ Built once by ``lfd-deburr serve`` (or a test) and handed to :func:`service.app.
 Environment variables honoured by :meth:`Settings.from_env`: ``LFD_DATABASE_URL`` (default:
 SQLite in the data directory) and ``LFD_ADMIN_KEY`` (a bootstrap admin key); limits as
 ``LFD_<SETTING>`` (e.g. ``LFD_MAX_UNPACKED_BYTES``, ``LFD_VALIDATE_MEMORY_BYTES``,
-``LFD_MAX_WS_MESSAGE_BYTES``, ``LFD_GIL_SWITCH_S``); the
+``LFD_MAX_WS_MESSAGE_BYTES``, ``LFD_GIL_SWITCH_S``, ``LFD_API_SHARE``, ``LFD_API_CONCURRENCY``,
+``LFD_API_BURST_S``, ``LFD_API_HOLD_S``, ``LFD_LOOP_NICE``, ``LFD_LOOP_REALTIME``); the
 job-worker settings as ``LFD_JOB_BLAS_THREADS``, ``LFD_JOB_SCHED_IDLE``, ``LFD_JOB_WARM_UP``,
 ``LFD_JOB_HEARTBEAT_S``, ``LFD_JOB_LEASE_S``, ``LFD_REPORT_WORKERS``, ``LFD_JOB_CANCEL_POLL_S``,
 ``LFD_KEY_REFRESH_S``, ``LFD_EVENT_LOOP_CPUS`` and ``LFD_WORKER_CPUS``
@@ -133,6 +134,25 @@ class Settings:
     max_ws_message_bytes : int
         Largest WebSocket message (bytes), as ``max_body_bytes`` for HTTP: a larger one
         closes the stream with 1009 before it is read further (a step is < 1 KiB).
+    api_concurrency : int
+        Requests of one key (or, without a key, one client address) in service at once;
+        more wait their turn (:class:`service.share.KeyShare`).
+    api_share : float
+        Fraction of the server's time (0 < share <= 1) one key may use on average: a
+        request's wall time is charged to its key and decays at this many seconds a second.
+    api_burst_s : float
+        Charge (s) a key may run up before its requests wait for its share.
+    api_hold_s : float
+        Longest a request waits for its key's turn (s); one that would wait longer is
+        answered 429 with ``Retry-After`` once it has waited this long.
+    loop_nice : int
+        Nice value of the event loop's thread, which answers the sessions (-20 .. 19;
+        below 0 needs root or ``CAP_SYS_NICE``, else it stays as it was and the start-up
+        log says so); the threads and processes it starts begin at 0.
+    loop_realtime : int
+        0 (default), or a ``SCHED_FIFO`` priority (1 .. 49) for the event loop's thread
+        instead of ``loop_nice``: it then runs before every ordinary task of the machine
+        (a cell PC's setting, like the bridge's ``--realtime``; service/README.md).
     gil_switch_s : float
         The interpreter's thread switch interval (s, ``sys.setswitchinterval``) while the
         service runs: how long the event loop serving the sessions can wait for the GIL
@@ -232,6 +252,13 @@ class Settings:
     header_timeout_s: float = 10.0
     max_ws_message_bytes: int = 64 * 1024
     gil_switch_s: float = 0.0005
+    # -- each key's share of the API, the event loop's priority (service/share.py)
+    api_concurrency: int = 2
+    api_share: float = 0.5
+    api_burst_s: float = 10.0
+    api_hold_s: float = 10.0
+    loop_nice: int = -10
+    loop_realtime: int = 0
     # -- untrusted uploads: zip limits and the validating subprocess
     max_zip_ratio: float = 200.0
     validate_memory_bytes: int = 2048 * MIB
@@ -302,6 +329,18 @@ class Settings:
             raise ValueError("max_ws_message_bytes must be 1 KiB .. 16 MiB")
         if not 1e-5 <= self.gil_switch_s <= 0.1:
             raise ValueError("gil_switch_s must be 1e-5 .. 0.1 s")
+        if self.api_concurrency < 1:
+            raise ValueError("api_concurrency must be >= 1")
+        if not 0 < self.api_share <= 1:
+            raise ValueError("api_share must be in (0, 1]")
+        if not self.api_burst_s >= 0:
+            raise ValueError("api_burst_s must be >= 0")
+        if not self.api_hold_s > 0:
+            raise ValueError("api_hold_s must be > 0")
+        if not -20 <= self.loop_nice <= 19:
+            raise ValueError("loop_nice must be -20 .. 19")
+        if not 0 <= self.loop_realtime <= 49:
+            raise ValueError("loop_realtime must be 0 (off) or a SCHED_FIFO priority 1 .. 49")
         if not 0 < self.ilc_gain <= 1:
             raise ValueError("ilc_gain must be in (0, 1]")
         if not self.ilc_smooth_mm > 0:
@@ -339,6 +378,12 @@ class Settings:
             ("validate_workers", int),
             ("max_ws_message_bytes", int),
             ("gil_switch_s", float),
+            ("api_concurrency", int),
+            ("api_share", float),
+            ("api_burst_s", float),
+            ("api_hold_s", float),
+            ("loop_nice", int),
+            ("loop_realtime", int),
         ):
             value = _env(name, kind)
             if value is not None:

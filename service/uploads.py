@@ -17,6 +17,7 @@ from pathlib import Path, PurePosixPath
 from fastapi import Request
 from python_multipart.exceptions import FormParserError
 from python_multipart.multipart import MultipartParser, parse_options_header
+from starlette.requests import ClientDisconnect
 
 from lfd_deburr.datasets.bundle import member_problem
 from service.problems import Problem
@@ -212,6 +213,12 @@ async def receive_multipart(request: Request, scratch: Path, max_bytes: int) -> 
         state.close()
         upload.discard()
         raise Problem(422, f"malformed multipart body: {exc}", "body") from None
+    except ClientDisconnect:
+        state.close()
+        upload.discard()  # nothing kept; nobody reads this answer, but it is not an error of ours
+        raise Problem(
+            400, "the client closed the connection before the body ended", "body"
+        ) from None
     except BaseException:
         state.close()
         upload.discard()

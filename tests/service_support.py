@@ -68,11 +68,18 @@ def drop_schema(schema: str) -> None:
 TMPFS_BYTES = 4 * 1024 * 1024
 
 
-def wait_health(base: str, timeout: float = 300.0, proc: subprocess.Popen | None = None) -> None:
+def wait_health(
+    base: str,
+    timeout: float = 300.0,
+    proc: subprocess.Popen | None = None,
+    thread: threading.Thread | None = None,
+) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if proc is not None and proc.poll() is not None:
             raise RuntimeError(f"server exited with {proc.returncode}")
+        if thread is not None and not thread.is_alive():
+            raise RuntimeError("the server's thread ended before it was ready (its log above)")
         try:
             # the readiness an orchestrator uses (``lfd-deburr serve`` listens before it)
             if httpx.get(f"{base}/v1/ready", timeout=2).status_code == 200:
@@ -139,7 +146,7 @@ class ThreadServer:
         self.server = uvicorn.Server(config)
         self.thread = threading.Thread(target=self.server.run, daemon=True)
         self.thread.start()
-        wait_health(self.base)
+        wait_health(self.base, thread=self.thread)
         return self
 
     def stop(self) -> None:
