@@ -99,12 +99,18 @@ PROBLEM_RESPONSES: dict[int | str, dict[str, Any]] = {
         },
     }
     for code, desc in (
+        (400, "the body is not what the content type says (e.g. not JSON)"),
         (401, "no or unknown API key"),
         (403, "the key's role may not do this"),
         (404, "no such resource"),
+        (408, "the body or the headers came too slowly"),
         (409, "conflict with the resource's state"),
-        (413, "upload too large"),
+        (413, "body or upload too large"),
+        (415, "the body's content type is not the one the route takes"),
         (422, "invalid request (see `field`)"),
+        (429, "the key's quota of sessions or its share of the API is used (`Retry-After`)"),
+        (503, "the database is unavailable (`Retry-After`)"),
+        (507, "the server's or the database's disk is full"),
     )
 }
 
@@ -247,7 +253,7 @@ class ModelIn(_In):
         "'skill': a human-skill DMP for the 'skill' policy, "
         "trained on 'demonstration' datasets",
     )
-    dataset_ids: list[str] = Field(
+    dataset_ids: list[Annotated[str, Field(min_length=1, max_length=40)]] = Field(
         min_length=1,
         max_length=64,
         description="ids of the datasets to train on: 'deflection' "

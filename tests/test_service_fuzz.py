@@ -10,13 +10,11 @@ others stay. The verdict is schemathesis's exit status and its JUnit report, nev
 its output: its JUnit report names every operation of the schema with no failure, and
 ``warnings.fail-on`` fails the run for an operation that answered only 401/403.
 
-Not yet failed on (shown by the run): ``POST /v1/models`` and ``POST
-/v1/models/{model_id}/refine`` answer only 404, their body's ids (``dataset_ids``,
-``session_ids``) being generated strings that name nothing; ``POST /v1/datasets``, ``POST
-/v1/models``, refine and ``POST /v1/sessions/{session_id}/scan`` mostly reject the
-generated bodies (the schema says less than the validation checks); and some answers'
-status codes are undocumented (400 for a body that is not JSON, 415 for one that is not
-multipart, 200 for a calibration stored already), so ``status_code_conformance`` is off.
+Ids inside bodies (``dataset_ids``, ``session_ids``, ``model_id``, ``scans[].dataset_id``)
+are real in every second generated body (``tests/fuzz_hooks.py``), so those operations are
+reached past their lookups too; an operation that answered only 404 fails the run
+(``missing_test_data``), as does one that answered only 401/403 (``missing_auth``). Every
+status an answer has is documented (``status_code_conformance``).
 
 Bounded: a few examples per operation (schemathesis itself takes about 2 minutes on 2
 loaded cores).
@@ -25,6 +23,7 @@ loaded cores).
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -60,7 +59,7 @@ def _config(operations, ids: dict, own: dict) -> str:
         # an operation that answered only 401/403 (not authenticated) fails the run; only
         # 404 (missing_test_data) and "schema constraints don't match API validation"
         # (validation_mismatch) are still shown, not yet failed on (see the module doc)
-        'fail-on = ["missing_auth"]',
+        'fail-on = ["missing_auth", "missing_test_data"]',
     ]
     for method, path in sorted(operations):
         names = [n for n in ids if "{" + n + "}" in path]
@@ -118,6 +117,7 @@ def _resources(srv, tmp_path: Path) -> tuple[dict, dict]:
             return r.json()["id"]
 
         dataset, dataset_gone = upload("ramp-450"), upload("straight-450")
+        demos = [upload("demo-1"), upload("demo-2")]
         # ready models in the server's store as a finished training job leaves them (a
         # training job is test_service_api's; here it would only cost minutes under load)
         model = register_model(srv, "md_fuzz")
@@ -153,6 +153,13 @@ def _resources(srv, tmp_path: Path) -> tuple[dict, dict]:
         "calibration_id": calibration,
         "key_id": key_id,
     }
+    # ids inside bodies, for the hooks (tests/fuzz_hooks.py)
+    ids["in_bodies"] = {
+        "datasets": [dataset],
+        "skill_datasets": demos,
+        "scanned_sessions": [scanned],
+        "model": model,
+    }
     own = {
         ("DELETE", "/v1/datasets/{dataset_id}"): {"dataset_id": dataset_gone},
         ("DELETE", "/v1/models/{model_id}"): {"model_id": model_gone},
@@ -173,6 +180,7 @@ def test_schemathesis_reaches_every_operation_and_finds_no_server_error(tmp_path
     srv = ThreadServer(tmp_path / "data").start()
     try:
         ids, own = _resources(srv, tmp_path)
+        in_bodies = ids.pop("in_bodies")
         spec = httpx.get(f"{srv.base}/openapi.json").json()
         operations = {(m.upper(), p) for p, ops in spec["paths"].items() for m in ops}
         config = tmp_path / "schemathesis.toml"
@@ -187,10 +195,8 @@ def test_schemathesis_reaches_every_operation_and_finds_no_server_error(tmp_path
                 "run",
                 f"{srv.base}/openapi.json",
                 "--checks",
-                # no 5xx; every answer's body as its schema says (status codes not yet:
-                # some answers, 400/415 for a body that is not JSON or multipart, are
-                # undocumented)
-                "not_a_server_error,response_schema_conformance",
+                # no 5xx; every answer's status documented, its body as its schema says
+                "not_a_server_error,status_code_conformance,response_schema_conformance",
                 "--phases",
                 "examples,coverage,fuzzing",
                 "--mode",
@@ -213,6 +219,12 @@ def test_schemathesis_reaches_every_operation_and_finds_no_server_error(tmp_path
             text=True,
             timeout=900,
             cwd=tmp_path,
+            env=dict(
+                os.environ,
+                SCHEMATHESIS_HOOKS="fuzz_hooks",
+                PYTHONPATH=str(Path(__file__).parent),
+                LFD_FUZZ_IDS=json.dumps(in_bodies),
+            ),
         )
     finally:
         srv.stop()

@@ -93,6 +93,7 @@ def _profile_body(content_type: str, raw: bytes) -> dict:
     "/v1/calibrations",
     status_code=201,
     response_model=CalibrationOut,
+    responses={200: {"model": CalibrationOut, "description": "the same profile, stored already"}},
     openapi_extra={"requestBody": _BODY},
     summary="Store a calibration profile",
 )
