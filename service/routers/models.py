@@ -51,14 +51,6 @@ def _out(row: ModelRow) -> ModelOut:
         feedforward_version=row.feedforward_version,
     )
 
-    from service.app import current_state
-
-    state = current_state()
-    try:
-        return int(json.loads(state.blobs.read(row.feedforward_sha256))["version"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
-
 
 #: the dataset kind each model kind trains on
 DATASET_KIND = {"compensation": "deflection", "skill": "demonstration"}
