@@ -16,7 +16,9 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 
 import httpx
+import pytest
 from service_support import ADMIN_KEY, ProcessServer, auth, make_key, serve_for_module
+from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
 DT = 0.001
@@ -69,7 +71,9 @@ def test_a_key_that_would_wait_past_the_hold_gets_429_with_retry_after(tmp_path_
         api_hold_s=0.5,
     ):
         with httpx.Client(base_url=srv.base, headers=auth(), timeout=120) as c:
-            assert c.post("/v1/sessions", json={"dt": DT, "policy": "none"}).status_code == 201
+            opened = c.post("/v1/sessions", json={"dt": DT, "policy": "none"})
+            assert opened.status_code == 201, opened.text
+            sid = opened.json()["id"]
             answers = [c.get("/v1/sessions") for _ in range(4)]
         refused = [r for r in answers if r.status_code == 429]
         assert refused, [r.status_code for r in answers]
@@ -79,6 +83,15 @@ def test_a_key_that_would_wait_past_the_hold_gets_429_with_retry_after(tmp_path_
         body = r.json()
         assert body["status"] == 429 and body["field"] == "Authorization"
         assert "share" in body["detail"]
+        # a stream's opening is a request like the others: refused in its handshake, 429
+        with pytest.raises(InvalidStatus) as refused_ws:
+            connect(
+                f"{srv.ws_base}/v1/sessions/{sid}/stream",
+                additional_headers=auth(),
+                open_timeout=120,
+            )
+        assert refused_ws.value.response.status_code == 429
+        assert int(refused_ws.value.response.headers["Retry-After"]) >= 1
         # the probes are never held
         assert httpx.get(f"{srv.base}/v1/health", timeout=60).status_code == 200
         assert httpx.get(f"{srv.base}/v1/ready", timeout=60).status_code == 200
