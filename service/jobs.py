@@ -639,18 +639,18 @@ def pin_threads(cpus) -> bool:
     return True
 
 
-def _lowest_priority(sched_idle: bool, keep: tuple = ()) -> None:
-    """nice 19 and, where allowed, SCHED_IDLE for every thread of this process but those in
-    ``keep`` (thread ids); quietly keeps what the kernel refuses (both are per thread on
-    Linux)."""
+def _lowest_priority(sched_idle: bool, keep: tuple = (), nice: int = 19) -> None:
+    """``nice`` (19: the lowest) and, where allowed, SCHED_IDLE for every thread of this
+    process but those in ``keep`` (thread ids); quietly keeps what the kernel refuses (both
+    are per thread on Linux)."""
     for tid in _thread_ids():
         if tid in keep:
             continue
         with contextlib.suppress(OSError):
             if tid:
-                os.setpriority(os.PRIO_PROCESS, tid, 19)
+                os.setpriority(os.PRIO_PROCESS, tid, nice)
             else:
-                os.nice(19)
+                os.nice(max(0, nice - os.nice(0)))
         if sched_idle and hasattr(os, "SCHED_IDLE"):
             with contextlib.suppress(OSError):
                 os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
@@ -668,7 +668,7 @@ def _limit_threads(n: int) -> None:
 def worker_init(
     parent_pid: int,
     blas_threads: int = 1,
-    sched_idle: bool = True,
+    priority: tuple[int, bool] = (19, True),
     cpus=None,
     ready=None,
     url: str | None = None,
@@ -683,7 +683,8 @@ def worker_init(
         target=_watch_parent, args=(parent_pid,), daemon=True, name="lfd-parent-watch"
     )
     watch.start()
-    _lowest_priority(sched_idle, keep=(watch.native_id,))
+    nice, sched_idle = priority  # (nice value, SCHED_IDLE too)
+    _lowest_priority(sched_idle, keep=(watch.native_id,), nice=nice)
     if cpus:
         pin_threads(cpus)
     for name in BLAS_VARS:
@@ -854,7 +855,7 @@ class JobPool:
                     initargs=(
                         os.getpid(),
                         s.job_blas_threads,
-                        s.job_sched_idle,
+                        (s.job_nice, s.job_sched_idle),
                         self.worker_cpus,
                         pipe[1],
                         s.url,

@@ -6,7 +6,7 @@ SQLite in the data directory) and ``LFD_ADMIN_KEY`` (a bootstrap admin key); lim
 ``LFD_<SETTING>`` (e.g. ``LFD_MAX_UNPACKED_BYTES``, ``LFD_VALIDATE_MEMORY_BYTES``,
 ``LFD_MAX_WS_MESSAGE_BYTES``, ``LFD_GIL_SWITCH_S``, ``LFD_API_SHARE``, ``LFD_API_CONCURRENCY``,
 ``LFD_API_BURST_S``, ``LFD_API_HOLD_S``, ``LFD_LOOP_NICE``, ``LFD_LOOP_REALTIME``); the
-job-worker settings as ``LFD_JOB_BLAS_THREADS``, ``LFD_JOB_SCHED_IDLE``, ``LFD_JOB_WARM_UP``,
+job-worker settings as ``LFD_JOB_BLAS_THREADS``, ``LFD_JOB_NICE``, ``LFD_JOB_SCHED_IDLE``, ``LFD_JOB_WARM_UP``,
 ``LFD_JOB_HEARTBEAT_S``, ``LFD_JOB_LEASE_S``, ``LFD_REPORT_WORKERS``, ``LFD_JOB_CANCEL_POLL_S``,
 ``LFD_KEY_REFRESH_S``, ``LFD_EVENT_LOOP_CPUS`` and ``LFD_WORKER_CPUS``
 (CPU lists as ``0,1`` or ``0-3``); the cluster settings as ``LFD_JOB_BACKEND``,
@@ -60,6 +60,7 @@ def _job_env() -> dict:
     out: dict = {}
     for name, kind in (
         ("job_blas_threads", int),
+        ("job_nice", int),
         ("job_heartbeat_s", float),
         ("report_workers", int),
         ("job_cancel_poll_s", float),
@@ -171,8 +172,10 @@ class Settings:
     job_blas_threads : int
         BLAS/OpenMP threads in each job worker (``OMP_NUM_THREADS`` & co. and threadpoolctl);
         1 keeps a fit from spreading over the cores the control loop needs.
+    job_nice : int
+        Nice value of the job workers (0 .. 19; 19, the lowest, by default).
     job_sched_idle : bool
-        Job workers always run at nice 19; with this also under ``SCHED_IDLE`` where the
+        Job workers run at ``job_nice``; with this also under ``SCHED_IDLE`` where the
         kernel allows (they get a core only when nothing else wants it).
     event_loop_cpus : list of int, optional
         CPUs the server process (its event loop and threads) is pinned to; None: all.
@@ -267,6 +270,7 @@ class Settings:
     # -- job workers: CPU priority, threads, placement, liveness --------------------------
     job_blas_threads: int = 1
     job_sched_idle: bool = True
+    job_nice: int = 19
     event_loop_cpus: list[int] | None = None
     worker_cpus: list[int] | None = None
     job_warm_up: bool = True
@@ -345,6 +349,8 @@ class Settings:
             raise ValueError("ilc_gain must be in (0, 1]")
         if not self.ilc_smooth_mm > 0:
             raise ValueError("ilc_smooth_mm must be > 0")
+        if not 0 <= self.job_nice <= 19:
+            raise ValueError("job_nice must be 0 .. 19")
         if self.job_blas_threads < 1:
             raise ValueError("job_blas_threads must be >= 1")
         if self.job_heartbeat_s is None:

@@ -845,7 +845,7 @@ class _Slots:
                         logging.getLevelName(logging.getLogger().level),
                         os.getpid(),
                         s.job_blas_threads,
-                        s.job_sched_idle,
+                        (s.job_nice, s.job_sched_idle),
                         s.worker_cpus,
                         None,
                         s.url,

@@ -15,6 +15,14 @@ settings.register_profile(
 settings.register_profile("ci", parent=settings.get_profile("default"), derandomize=True)
 settings.load_profile("ci" if os.environ.get("CI") else "default")
 
+# The job workers' priority is the product's lowest (nice 19 and SCHED_IDLE: a job never
+# takes a CPU a session wants). Beside CPU hogs in the same session (one autogroup), that
+# priority gets almost no CPU at all, and a test waiting for a fit would wait for the hogs.
+# So the suite's servers and workers (in-process, and every `lfd-deburr serve`/`worker` it
+# starts) run their jobs at nice 0; test_service_jobs checks the default priority itself.
+os.environ.setdefault("LFD_JOB_NICE", "0")
+os.environ.setdefault("LFD_JOB_SCHED_IDLE", "0")
+
 
 @pytest.fixture
 def small_disk(tmp_path):

@@ -127,7 +127,13 @@ class ThreadServer:
         from service.settings import Settings
 
         # the tests' servers run their jobs in their own pools unless told otherwise
-        kw = {"job_backend": "local", **self.settings_kw}
+        kw = {
+            "job_backend": "local",
+            # as the suite's subprocesses (conftest): jobs at nice 0, not under SCHED_IDLE
+            "job_nice": int(os.environ.get("LFD_JOB_NICE", "19")),
+            "job_sched_idle": os.environ.get("LFD_JOB_SCHED_IDLE", "1") not in ("0", "false"),
+            **self.settings_kw,
+        }
         settings = Settings(
             data_dir=self.data_dir,
             database_url=self.database_url,

@@ -58,7 +58,10 @@ def _wait_gone(pid: int, timeout: float) -> None:
 def test_workers_are_warm_low_priority_and_single_threaded_before_any_job(tmp_path):
     cpus = sorted(os.sched_getaffinity(0))
     pinned = cpus[-1:] if len(cpus) > 1 else None
-    srv = ThreadServer(tmp_path / "data", worker_cpus=pinned).start()
+    # the product's default priority (the suite's other servers run jobs at nice 0: conftest)
+    srv = ThreadServer(
+        tmp_path / "data", worker_cpus=pinned, job_nice=19, job_sched_idle=True
+    ).start()
     try:
         wait_warm(srv.base)  # the workers warm after ready, each setting itself up first
         jobs = srv.app.state.lfd.jobs
@@ -208,7 +211,7 @@ import multiprocessing as mp, os
 from service.jobs import worker_init
 
 def child(parent_pid, ready):
-    worker_init(parent_pid, 1, True, None, ready, None)
+    worker_init(parent_pid, 1, (19, True), None, ready, None)
     while True:  # a job keeping its CPU busy at the lowest priority
         pass
 
