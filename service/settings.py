@@ -254,7 +254,7 @@ class Settings:
     min_body_rate: float = 64 * 1024
     header_timeout_s: float = 10.0
     max_ws_message_bytes: int = 64 * 1024
-    gil_switch_s: float = 0.0005
+    gil_switch_s: float = 0.0001
     # -- each key's share of the API, the event loop's priority (service/share.py)
     api_concurrency: int = 2
     api_share: float = 0.5

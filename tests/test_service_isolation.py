@@ -171,7 +171,7 @@ def test_the_log_is_streamed_in_pieces(server, client):
 
 def test_the_service_runs_with_a_short_gil_switch_interval(server):
     """The event loop waits at most this long for a REST handler's thread to let go."""
-    assert sys.getswitchinterval() == pytest.approx(0.0005)
+    assert sys.getswitchinterval() == pytest.approx(0.0001)
 
 
 def test_the_log_pieces_are_the_row_writers_lines():
