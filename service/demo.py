@@ -247,6 +247,23 @@ def _machine(
         }
 
 
+def _machine_keys(data_dir: Path, machines: list[tuple[str, str]]) -> dict:
+    """An engineer key (opens sessions, uploads its part) per ``(workpiece, process)``,
+    written to the service's database as ``lfd-deburr keys create`` does."""
+    from service.auth import create_key
+    from service.settings import Settings
+    from service.storage import make_engine, make_sessionmaker
+
+    engine = make_engine(Settings(data_dir=data_dir, database_url=None).url)
+    try:
+        with make_sessionmaker(engine)() as db:
+            return {
+                m: create_key(db, "engineer", f"demo machine {m[0]} {m[1]}")[0] for m in machines
+            }
+    finally:
+        engine.dispose()
+
+
 class _Waiting(Client):
     """The demo's client: each job waited for up to ``job_timeout`` s, then
     :class:`DemoError`."""
@@ -325,7 +342,12 @@ def run_demo(
         client = _Waiting(url, admin_key, job_timeout)
         t = time.monotonic()
         model, t = _train_model(client, work, seed, console, laps, t)
-        run = _Machining(url, admin_key, model["id"], workpieces, processes, seed, length, config)
+        # each machine with a key of its own, as a plant gives each cell one: a key's share
+        # of the API (service/share.py) is its own, not the other machines'
+        machine_keys = _machine_keys(data_dir, [(n, p) for n in workpieces for p in processes])
+        run = _Machining(
+            url, machine_keys, model["id"], workpieces, processes, seed, length, config
+        )
         passes, report_ids, t = run.all(client, pool, work / "parts", console, laps, t)
         results, profiles = _collect_reports(client, report_ids, passes, workpieces, out)
         laps.lap("reports (the rest)", t)
@@ -397,8 +419,8 @@ class _Machining:
     starts as soon as its last part is uploaded; the service's job worker runs it at idle
     priority, in the CPU time the WebSocket round trips leave."""
 
-    def __init__(self, url, admin_key, model_id, workpieces, processes, seed, length, config):
-        self.url, self.admin_key, self.model_id = url, admin_key, model_id
+    def __init__(self, url, keys, model_id, workpieces, processes, seed, length, config):
+        self.url, self.keys, self.model_id = url, keys, model_id
         self.workpieces, self.processes = workpieces, processes
         self.seed, self.length, self.config = seed, length, config
         self.passes: list[dict] = []
@@ -439,7 +461,8 @@ class _Machining:
         return self.passes, self.report_ids, t
 
     def _submit(self, pool, parts: Path, over: bool, name: str, process: str):
-        args = (self.url, self.admin_key, self.model_id, name, process, self.seed, self.length)
+        key = self.keys[name, process]
+        args = (self.url, key, self.model_id, name, process, self.seed, self.length)
         return pool.submit(_machine, *args, self.config, parts, over)
 
     def _start_report(self, client, name: str) -> None:
