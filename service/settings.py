@@ -4,7 +4,7 @@ Built once by ``lfd-deburr serve`` (or a test) and handed to :func:`service.app.
 Environment variables honoured by :meth:`Settings.from_env`: ``LFD_DATABASE_URL`` (default:
 SQLite in the data directory) and ``LFD_ADMIN_KEY`` (a bootstrap admin key); limits as
 ``LFD_<SETTING>`` (e.g. ``LFD_MAX_UNPACKED_BYTES``, ``LFD_VALIDATE_MEMORY_BYTES``,
-``LFD_MAX_WS_MESSAGE_BYTES``, ``LFD_GIL_SWITCH_S``, ``LFD_API_SHARE``, ``LFD_API_CONCURRENCY``,
+``LFD_MAX_WS_MESSAGE_BYTES``, ``LFD_GIL_SWITCH_S``, ``LFD_API_SHARE``, ``LFD_API_CONCURRENCY``, ``LFD_API_QUEUE``,
 ``LFD_API_BURST_S``, ``LFD_API_HOLD_S``, ``LFD_LOOP_NICE``, ``LFD_LOOP_REALTIME``); the
 job-worker settings as ``LFD_JOB_BLAS_THREADS``, ``LFD_JOB_NICE``, ``LFD_JOB_SCHED_IDLE``, ``LFD_JOB_WARM_UP``,
 ``LFD_JOB_HEARTBEAT_S``, ``LFD_JOB_LEASE_S``, ``LFD_REPORT_WORKERS``, ``LFD_JOB_CANCEL_POLL_S``,
@@ -138,14 +138,16 @@ class Settings:
     api_concurrency : int
         Requests of one key (or, without a key, one client address) in service at once;
         more wait their turn (:class:`service.share.KeyShare`).
+    api_queue : int
+        Requests of one key that may wait for a slot; one more is answered 429 with
+        ``Retry-After`` at once.
     api_share : float
         Fraction of the server's time (0 < share <= 1) one key may use on average: a
         request's wall time is charged to its key and decays at this many seconds a second.
     api_burst_s : float
         Charge (s) a key may run up before its requests wait for its share.
     api_hold_s : float
-        Longest a request waits for its key's turn (s); one that would wait longer is
-        answered 429 with ``Retry-After`` once it has waited this long.
+        Longest a request waits for its key's share of the time (s); it is then served.
     loop_nice : int
         Nice value of the event loop's thread, which answers the sessions (-20 .. 19;
         below 0 needs root or ``CAP_SYS_NICE``, else it stays as it was and the start-up
@@ -257,9 +259,10 @@ class Settings:
     gil_switch_s: float = 0.0001
     # -- each key's share of the API, the event loop's priority (service/share.py)
     api_concurrency: int = 2
+    api_queue: int = 32
     api_share: float = 0.5
     api_burst_s: float = 10.0
-    api_hold_s: float = 10.0
+    api_hold_s: float = 5.0
     loop_nice: int = -10
     loop_realtime: int = 0
     # -- untrusted uploads: zip limits and the validating subprocess
@@ -341,6 +344,8 @@ class Settings:
             raise ValueError("api_burst_s must be >= 0")
         if not self.api_hold_s > 0:
             raise ValueError("api_hold_s must be > 0")
+        if self.api_queue < 0:
+            raise ValueError("api_queue must be >= 0")
         if not -20 <= self.loop_nice <= 19:
             raise ValueError("loop_nice must be -20 .. 19")
         if not 0 <= self.loop_realtime <= 49:
@@ -385,6 +390,7 @@ class Settings:
             ("max_ws_message_bytes", int),
             ("gil_switch_s", float),
             ("api_concurrency", int),
+            ("api_queue", int),
             ("api_share", float),
             ("api_burst_s", float),
             ("api_hold_s", float),

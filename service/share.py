@@ -4,18 +4,20 @@ A correction session is answered on the server's event loop; every REST request 
 key runs on the same two cores (issue 28). Two bounds keep any one key from taking the
 cycle's time:
 
-- :class:`KeyShare` (ASGI middleware, inside the edge's timeouts) gives each caller — a bearer
-  key, or the client's address when it sends none — at most ``api_concurrency`` requests
-  in service at once and, averaged over time, at most ``api_share`` of one server's time:
-  the wall time from a request's admission to its last byte is charged to its key, and
-  the charge decays at ``api_share`` seconds per second. Up to ``api_burst_s`` of charge
-  is free, so an ordinary client never notices; and the share applies only while a
-  correction session is open on this instance (with no cycle to protect, one key may have
-  the whole server). A request over its key's share *waits*
-  for its turn (an ``asyncio`` sleep: no CPU, in arrival order) up to ``api_hold_s``; one
-  that would wait longer is answered 429 with ``Retry-After`` once it has waited. Holding
-  rather than answering at once is the point: a client that loops as fast as the server
-  answers is slowed by its own loop, and costs the server nothing while it waits.
+- :class:`KeyShare` (ASGI middleware, inside the edge's timeouts) gives each caller — a
+  bearer key, or the client's address when it sends none — at most ``api_concurrency``
+  requests in service at once (more wait for a slot in arrival order; beyond
+  ``api_queue`` waiting, 429 with ``Retry-After`` at once) and, averaged over time, at
+  most ``api_share`` of one server's time: the wall time from a request's admission to
+  its last byte is charged to its key, and the charge decays at ``api_share`` seconds per
+  second. Up to ``api_burst_s`` of charge is free, so an ordinary client never notices;
+  and the share counts only while a correction session is open on this instance (with no
+  cycle to protect, one key may have the whole server). A request over its key's share
+  *waits* (an ``asyncio`` sleep: no CPU) for as long as its share needs, at most
+  ``api_hold_s``, and is then served: the share delays, never refuses, because on a slow
+  machine every request is long and a key must not be turned away for its last one.
+  Waiting rather than refusing is also what slows a client that loops as fast as the
+  server answers: its own loop waits, and costs the server nothing meanwhile.
 
   Exempt are the per-cycle path (``POST /v1/sessions/{id}/step`` and the messages of a
   session's stream; a stream's *opening* is charged up to its accept) and the no-key
@@ -75,9 +77,10 @@ class KeyShare:
     app : ASGI app
         The next layer.
     settings : Settings
-        ``api_concurrency`` (requests of one key in service at once), ``api_share``
+        ``api_concurrency`` (requests of one key in service at once), ``api_queue``
+        (requests of one key waiting for a slot; one more is refused, 429), ``api_share``
         (fraction of wall time, 0 < share <= 1), ``api_burst_s`` (s of charge free
-        before a key waits), ``api_hold_s`` (longest wait before 429).
+        before a key waits), ``api_hold_s`` (longest wait for the share).
     state : AppState, optional
         Gets ``share`` = this middleware, for the counters in ``/metrics``.
     """
@@ -92,6 +95,7 @@ class KeyShare:
         self.share = settings.api_share
         self.burst = settings.api_burst_s
         self.hold = settings.api_hold_s
+        self.queue_limit = settings.api_queue
         self.callers: collections.OrderedDict[str, _Caller] = collections.OrderedDict()
         #: requests answered 429 since start (``/metrics``)
         self.refused = 0
@@ -144,29 +148,20 @@ class KeyShare:
         return max(0.0, (caller.charge - self.burst) / self.share)
 
     async def _admit(self, caller: _Caller) -> float | None:
-        """Wait for a slot and the share; the time admitted, or None when the wait would pass
-        ``api_hold_s`` (then it has waited that long, or the remaining wait is certain to)."""
-        loop = asyncio.get_running_loop()
-        start = loop.time()
-        deadline = start + self.hold
+        """Wait for a slot, then for the share (at most ``api_hold_s``); the time admitted,
+        or None when ``api_queue`` requests of the key wait already (refused at once)."""
         waited = False
         if caller.active >= self.concurrency or caller.queue:
+            if len(caller.queue) >= self.queue_limit:
+                return None
             waited = True
-            turn = loop.create_future()
+            turn = asyncio.get_running_loop().create_future()
             caller.queue.append(turn)
             try:
-                await asyncio.wait_for(asyncio.shield(turn), self.hold)
-            except TimeoutError:
+                await turn
+            except BaseException:  # the client left while it waited
                 if turn.done() and not turn.cancelled():
-                    self._release_slot(caller)  # the turn came as the wait ended: pass it on
-                else:
-                    turn.cancel()
-                    with _suppress_value_error():
-                        caller.queue.remove(turn)
-                return None
-            except BaseException:
-                if turn.done() and not turn.cancelled():
-                    self._release_slot(caller)
+                    self._release_slot(caller)  # the slot came as it left: pass it on
                 else:
                     turn.cancel()
                     with _suppress_value_error():
@@ -174,19 +169,14 @@ class KeyShare:
                 raise
         else:
             caller.active += 1
-        # the slot is ours (a releaser handed it over with ``active`` unchanged)
-        now = time.monotonic()
-        pause = self._wait_for_share(caller, now) if self._cycles_running() else 0.0
+        # the slot is ours (a releaser handed it over with ``active`` unchanged). The share
+        # delays, never refuses: a slow machine makes every request long, and a key whose
+        # last request was slow must not be turned away for it
+        pause = self._wait_for_share(caller, time.monotonic()) if self._cycles_running() else 0.0
         if pause > 0:
             waited = True
-            if loop.time() + pause > deadline:
-                remaining = deadline - loop.time()
-                if remaining > 0:
-                    await asyncio.sleep(remaining)
-                self._release_slot(caller)
-                return None
             try:
-                await asyncio.sleep(pause)
+                await asyncio.sleep(min(pause, self.hold))
             except BaseException:
                 self._release_slot(caller)
                 raise
@@ -216,8 +206,9 @@ class KeyShare:
         self._release_slot(caller)
 
     def retry_after(self, caller: _Caller) -> int:
-        """Seconds (whole, >= 1) a refused caller should wait before asking again."""
-        pause = self._wait_for_share(caller, time.monotonic())
+        """Seconds (whole, >= 1) a refused caller should wait before asking again: its
+        share's wait, at least a second."""
+        pause = min(self._wait_for_share(caller, time.monotonic()), self.hold)
         return max(1, math.ceil(pause))
 
     # -- ASGI ----------------------------------------------------------------------------------
@@ -257,8 +248,8 @@ class KeyShare:
 
     async def _refuse(self, scope, receive, send, retry_after: int) -> None:
         detail = (
-            f"this key has used its share of the API (at most {self.concurrency} requests "
-            f"at once, {self.share:.0%} of the server's time); retry in {retry_after} s"
+            f"this key has {self.queue_limit} requests waiting for its share of the API (at "
+            f"most {self.concurrency} in service at once); retry in {retry_after} s"
         )
         body = json.dumps(
             {

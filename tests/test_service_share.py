@@ -56,45 +56,86 @@ def test_a_key_over_its_share_waits_while_another_key_is_answered(tmp_path_facto
             r = httpx.get(f"{srv.base}/v1/sessions", headers=auth(other), timeout=60)
             assert r.status_code == 200
             assert not held.done(), "the greedy key's request was not held"
-            assert held.result(timeout=120).status_code in (200, 429)
-        assert share.held + share.refused >= 1
+            assert held.result(timeout=120).status_code == 200  # delayed, not refused
+        assert share.held >= 1 and share.refused == 0
 
 
-def test_a_key_that_would_wait_past_the_hold_gets_429_with_retry_after(tmp_path_factory):
+def test_the_share_delays_but_never_refuses(tmp_path_factory):
+    # a share whose waits would be minutes: each is cut at the hold and the request served
+    for srv in serve_for_module(
+        "sqlite",
+        tmp_path_factory,
+        "sharehold",
+        job_warm_up=False,
+        api_share=0.0001,
+        api_burst_s=0.0,
+        api_hold_s=0.5,
+    ):
+        share = srv.app.state.lfd.share
+        with httpx.Client(base_url=srv.base, headers=auth(), timeout=120) as c:
+            assert c.post("/v1/sessions", json={"dt": DT, "policy": "none"}).status_code == 201
+            assert all(c.get("/v1/sessions").status_code == 200 for _ in range(4))
+        assert share.held >= 3 and share.refused == 0
+        # the probes are never held
+        assert httpx.get(f"{srv.base}/v1/health", timeout=60).status_code == 200
+        assert httpx.get(f"{srv.base}/v1/ready", timeout=60).status_code == 200
+
+
+def test_a_key_with_its_queue_full_gets_429_with_retry_after_at_once(tmp_path_factory):
     for srv in serve_for_module(
         "sqlite",
         tmp_path_factory,
         "share429",
         job_warm_up=False,
-        api_share=0.001,
-        api_burst_s=0.0,
-        api_hold_s=0.5,
+        api_concurrency=1,
+        api_queue=1,
+        body_timeout_s=120.0,
     ):
+        share = srv.app.state.lfd.share
         with httpx.Client(base_url=srv.base, headers=auth(), timeout=120) as c:
-            opened = c.post("/v1/sessions", json={"dt": DT, "policy": "none"})
-            assert opened.status_code == 201, opened.text
-            sid = opened.json()["id"]
-            answers = [c.get("/v1/sessions") for _ in range(4)]
-        refused = [r for r in answers if r.status_code == 429]
-        assert refused, [r.status_code for r in answers]
-        r = refused[0]
-        assert r.headers["content-type"] == "application/problem+json"
-        assert int(r.headers["retry-after"]) >= 1
-        body = r.json()
-        assert body["status"] == 429 and body["field"] == "Authorization"
-        assert "share" in body["detail"]
-        # a stream's opening is a request like the others: refused in its handshake, 429
-        with pytest.raises(InvalidStatus) as refused_ws:
-            connect(
-                f"{srv.ws_base}/v1/sessions/{sid}/stream",
-                additional_headers=auth(),
-                open_timeout=120,
-            )
-        assert refused_ws.value.response.status_code == 429
-        assert int(refused_ws.value.response.headers["Retry-After"]) >= 1
-        # the probes are never held
-        assert httpx.get(f"{srv.base}/v1/health", timeout=60).status_code == 200
-        assert httpx.get(f"{srv.base}/v1/ready", timeout=60).status_code == 200
+            sid = c.post("/v1/sessions", json={"dt": DT, "policy": "none"}).json()["id"]
+        with contextlib.ExitStack() as stack:
+            sock = _trickle_upload(srv.base, ADMIN_KEY)  # holds the key's one slot
+            stack.callback(sock.close)
+            _wait_until(_slot_taken, share)
+            pool = stack.enter_context(ThreadPoolExecutor(1))
+            queued = pool.submit(httpx.get, f"{srv.base}/v1/datasets", headers=auth(), timeout=120)
+            _wait_until(_someone_waits, share)
+            r = httpx.get(f"{srv.base}/v1/datasets", headers=auth(), timeout=60)
+            assert r.status_code == 429, r.text
+            assert r.headers["content-type"] == "application/problem+json"
+            assert int(r.headers["retry-after"]) >= 1
+            body = r.json()
+            assert body["status"] == 429 and body["field"] == "Authorization"
+            assert "waiting" in body["detail"]
+            # a stream's opening is a request like the others: refused in its handshake
+            with pytest.raises(InvalidStatus) as refused_ws:
+                connect(
+                    f"{srv.ws_base}/v1/sessions/{sid}/stream",
+                    additional_headers=auth(),
+                    open_timeout=120,
+                )
+            assert refused_ws.value.response.status_code == 429
+            assert int(refused_ws.value.response.headers["Retry-After"]) >= 1
+            assert not queued.done()  # still waiting for the slot, not refused
+            sock.close()
+            assert queued.result(timeout=120).status_code == 200
+        assert share.refused == 2
+
+
+def _slot_taken(share) -> bool:
+    return any(caller.active for caller in share.callers.values())
+
+
+def _someone_waits(share) -> bool:
+    return any(caller.queue for caller in share.callers.values())
+
+
+def _wait_until(condition, share, timeout: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition(share):
+        assert time.monotonic() < deadline, "never happened"
+        time.sleep(0.01)
 
 
 def _trickle_upload(base: str, key: str) -> socket.socket:
@@ -136,10 +177,7 @@ def test_a_keys_requests_beyond_its_concurrency_wait_but_its_cycles_do_not(tmp_p
             sock = _trickle_upload(srv.base, ADMIN_KEY)
             stack.callback(sock.close)
             # the upload holds the admin key's one slot (its key checked, its body awaited)
-            deadline = time.monotonic() + 60
-            while not any(caller.active for caller in share.callers.values()):
-                assert time.monotonic() < deadline, "the upload was never admitted"
-                time.sleep(0.01)
+            _wait_until(_slot_taken, share)
             with ThreadPoolExecutor(1) as pool:
                 second = pool.submit(
                     httpx.get, f"{srv.base}/v1/datasets", headers=auth(), timeout=120
