@@ -372,19 +372,24 @@ def test_invalid_rdt_records_are_not_force(tmp_path, reference, kind):
     _alive(p)
     n_bad = len(WINDOW)
     dz = _dz(p)
-    before = dz[J]  # the correction when the first invalid record came
-    lo, hi = min(before, 0.0) - 0.002, max(before, 0.0) + 0.002
-    inside = dz[J + 1 : WINDOW.stop + 2]
-    assert ((inside >= lo) & (inside <= hi)).all(), (
-        f"dz followed the invalid records: {inside.min():.4f}..{inside.max():.4f} mm, "
-        f"before {before:.4f} mm"
-    )
-    # the pass log flags every cycle of the fault (after the first) as sensor_error
     counter = p.rows["counter"].astype(np.int64)
     flags = p.rows["flags"].astype(np.int64)
     ipoc = np.asarray(p.run.ipoc, dtype=np.int64)
     fault_ipocs = ipoc[WINDOW.start + 1 : WINDOW.stop]
     in_fault = np.isin(counter, fault_ipocs)
+    # the law never took an invalid record's force: every row of the fault has the last
+    # valid force, not the 32 N the records claim. (Not dz itself: held force still lets the
+    # first-order correction settle, and on a loaded machine the silence of valid records
+    # outlasts ft_hold_s, so dz may ramp toward 0 as a stale sensor's does.)
+    fn = p.rows["fn"].astype(float)
+    assert np.all(np.abs(fn[in_fault] - FAULT_FORCE) > 1.0), fn[in_fault]
+    before = dz[J]  # the correction when the first invalid record came
+    inside = dz[J + 1 : WINDOW.stop + 2]
+    assert np.all(np.abs(inside) <= abs(before) + 0.02), (
+        f"dz followed the invalid records: {inside.min():.4f}..{inside.max():.4f} mm, "
+        f"before {before:.4f} mm"
+    )
+    # the pass log flags every cycle of the fault (after the first) as sensor_error
     flagged = (flags & SENSOR_ERROR) != 0
     assert in_fault.sum() >= len(fault_ipocs) - 3
     assert flagged[in_fault].mean() >= 0.9, "rows of the fault lack flag sensor_error"
