@@ -1,10 +1,24 @@
-"""The source documents' force-control experiments on the dynamic cell, ours beside theirs.
+"""The sources' force-control claims, each checked on a family of cells it was not tuned on.
 
-    PYTHONPATH=. python benchmarks/bench_force_control.py [--short]
+    PYTHONPATH=. python benchmarks/bench_force_control.py [--cells 8] [--short]
 
-Prints one table per paper: the paper's figure, ours, and whether the *direction* of the
-paper's claim holds on our cell (our cell is not theirs: sizes differ; where a direction
-differs the row says so, and the note under the table says why).
+Every claim is a sentence of its paper turned into a test on one cell; it is run on a
+family of cells drawn once (seed ``SEED``) from the stated ``RANGES`` (environment
+stiffness, axis mass, servo bandwidth, sensor noise, setpoint, friction), and the verdict is
+the share of cells where it holds, with the figures of every cell where it does not. The
+paper's own metric definitions are used (its settling band; a response that is outside the
+band at the end of the record "never settles" and is reported so, never as a number).
+
+One tuning procedure for every law compared (``tuned``): each law keeps the gains it was
+designed with on the experiment's nominal cell (its documented defaults, designed against
+the default plant gain k_eff = 46.2 N/mm, or the paper's values); on another cell every
+force-loop gain is multiplied by ``k_design / k_eff`` (an impedance's mass and damping by
+``k_eff / k_design``), with k_eff = K_env K_s / (K_env + K_s) from the cell's stated
+environment and servo stiffnesses — the loop gain a user sets from a calibration. Nothing
+is tuned per law or per cell. The experiments' paths are scaled the same way: the nominal
+path presses as hard, in units of the target force, on every cell.
+
+About two minutes on one core (``--short``: three cells, shorter runs, ≈ 30 s).
 """
 
 from __future__ import annotations
@@ -12,29 +26,24 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from lfd_deburr.control.baselines import AdmittanceControl, SwitchingControl
-from lfd_deburr.control.force_control import (
-    ForceInnerLoopControl,
-    HybridImpedanceControl,
-    IFBICControl,
-    ImpedanceControl,
-    MPOImpedanceControl,
-    NACControl,
-    ParallelControl,
-    StiffnessControl,
-    SVFControl,
-    TDEIVFControl,
-)
+from lfd_deburr.control import make_policy
+from lfd_deburr.control.baselines import DEFAULT_PLANT_GAIN
+from lfd_deburr.control.force_control import TORQUE_LAWS
 from lfd_deburr.control.limits import Limits
 from lfd_deburr.sim.dynamic import (
     PAPER_000,
     PAPER_001,
     PAPER_002,
     DynamicCell,
+    DynamicCellConfig,
     FrictionJoint,
+    FrictionJointConfig,
     force_metrics,
     quintic_segments,
 )
@@ -42,57 +51,277 @@ from lfd_deburr.sim.profiles import large_upsets, random_burrs, scallops
 
 #: wide limits for the experiments (the papers' steps are larger than a deburring offset)
 WIDE = Limits(max_dz=10.0, max_rate=100.0)
+#: every law may move 5 mm (the papers' walls need more than the 1 mm product default)
+MAX_OFFSET = 5.0
+#: the family's seed, fixed before the first run
+SEED = 31
+
+#: the ranges the family is drawn from (uniform; env_stiffness log-uniform)
+RANGES: dict[str, tuple[float, float]] = {
+    "env_stiffness": (8.0, 50.0),  # N/mm: wall K_env; grind mode scales k_c by K_env / 20
+    "mass": (3.0, 8.0),  # kg, the moving mass of the axis
+    "servo_bandwidth": (150.0, 330.0),  # rad/s, sqrt(K_s / m): K_s from it and the mass
+    "noise": (0.05, 0.5),  # N, force-sensor noise (std)
+    "setpoint": (0.7, 1.3),  # × the paper's target force (000: × its depth of cut)
+    "friction": (0.5, 2.0),  # × the nominal friction (axis damping; 004's Coulomb/stiction)
+}
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One member of the family (units as in :data:`RANGES`)."""
+
+    name: str
+    env_stiffness: float = 20.0
+    mass: float = 5.0
+    servo_bandwidth: float = math.sqrt(290.0 / 0.005)
+    noise: float = 0.2
+    setpoint: float = 1.0
+    friction: float = 1.0
+
+    @property
+    def servo_stiffness(self) -> float:
+        """K_s (N/mm) = ω_s² m."""
+        return self.servo_bandwidth**2 * self.mass / 1000.0
+
+    def dynamic(self, base: DynamicCellConfig) -> DynamicCellConfig:
+        """``base`` (a paper's cell) with this cell's values; the servo damping keeps
+        ζ ≈ 0.7, the axis damping is the friction factor × the base's. The nominal cell is
+        ``base`` itself."""
+        if self == NOMINAL:
+            return base
+        ks, m = self.servo_stiffness, self.mass / 1000.0
+        return replace(
+            base,
+            env_stiffness=self.env_stiffness,
+            removal_parameter=base.removal_parameter * 20.0 / self.env_stiffness,
+            mass=self.mass,
+            servo_stiffness=ks,
+            servo_damping=1.4 * math.sqrt(ks * m),
+            noise_std=self.noise * base.noise_std / 0.2,
+            damping=base.damping * self.friction,
+        )
+
+    def joint(self, base: FrictionJointConfig) -> FrictionJointConfig:
+        """004's joint with this cell's values (no servo: it is torque-driven)."""
+        if self == NOMINAL:
+            return base
+        return replace(
+            base,
+            inertia=base.inertia * self.mass / 5.0,
+            wall_stiffness=base.wall_stiffness * self.env_stiffness / 20.0,
+            torque_noise=base.torque_noise * self.noise / 0.2,
+            viscous=base.viscous * self.friction,
+            coulomb=base.coulomb * self.friction,
+            stiction=base.stiction * self.friction,
+        )
+
+    def row(self) -> str:
+        return (
+            f"K_env {self.env_stiffness:.3g} N/mm, m {self.mass:.3g} kg, "
+            f"ω_s {self.servo_bandwidth:.0f} rad/s (K_s {self.servo_stiffness:.0f} N/mm), "
+            f"noise {self.noise:.2g} N, setpoint ×{self.setpoint:.2f}, "
+            f"friction ×{self.friction:.2f}"
+        )
+
+
+NOMINAL = Cell("nominal")
+
+
+def family(n: int = 8, seed: int = SEED) -> list[Cell]:
+    """``n`` cells drawn from :data:`RANGES` with ``seed``."""
+    rng = np.random.default_rng(seed)
+    cells = []
+    for i in range(n):
+        v = {}
+        for key, (lo, hi) in RANGES.items():
+            u = rng.uniform()
+            v[key] = lo * (hi / lo) ** u if key == "env_stiffness" else lo + (hi - lo) * u
+        cells.append(Cell(f"c{i + 1}", **v))
+    return cells
+
+
+def k_eff(cfg: DynamicCellConfig) -> float:
+    """The force-per-offset gain (N/mm) a quasi-static loop sees on ``cfg``."""
+    k_env = cfg.env_stiffness if cfg.mode == "wall" else cfg.k_c
+    return k_env * cfg.servo_stiffness / (k_env + cfg.servo_stiffness)
+
+
+#: the gains the tuning rule scales: +1 × k_design / k_eff, −1 × k_eff / k_design
+FORCE_GAINS: dict[str, dict[str, int]] = {
+    "pid": {"kp": 1, "ki": 1, "kd": 1},
+    "adrc": {"b0": -1},
+    "switching": {"kf": 1, "kfi": 1},
+    "parallel": {"kf": 1, "ki": 1},
+    "force-inner-velocity": {"kf": 1},
+    "force-inner-position": {"kc": 1, "kic": 1},
+    "parallel-inner": {"kf": 1},
+    "impedance": {"mass": -1, "damping": -1},
+    "hybrid-impedance": {"mass": -1, "damping": -1},
+    "admittance": {"mass": -1, "damping": -1},
+    "mpo-impedance": {"mass": -1, "damping": -1},
+    "stiffness": {},
+}
+
+
+def tuned(name: str, k_design: float, k_cell: float, dt: float, **params):
+    """The law ``name`` with ``params`` (its design on the nominal cell, defaults for the
+    rest) and its force-loop gains scaled from ``k_design`` to ``k_cell`` (N/mm)."""
+    probe = make_policy(name, dt=dt, **params).get_params()
+    ratio = k_design / k_cell
+    for gain, sign in FORCE_GAINS[name].items():
+        params[gain] = probe[gain] * ratio**sign
+    params.setdefault("max_offset", MAX_OFFSET)
+    return make_policy(name, dt=dt, limits=WIDE, **params)
 
 
 # ---------------------------------------------------------------------------- 001
-def experiment_001(duration: float = 5.0, seed: int = 0) -> dict:
-    """Approach an unknown wall (nominal path 1 mm above it, ramping 2 mm into it at
-    5 mm/s), hold 20 N; at 60 % of the run the wall steps 0.2 mm toward the tool (the
-    paper's 20 mm step of its floating base, scaled to our 20 N/mm wall)."""
-    cell = DynamicCell(PAPER_001)
+def experiment_001(duration: float = 5.0, seed: int = 0, cell: Cell | None = None) -> dict:
+    """[3]'s force tracking against a wall: the nominal path starts 1 mm above the wall and
+    ramps into it at 5 mm/s to the depth where the uncompensated force is 2 f_d; at 60 % of
+    the run the wall steps toward the tool by the distance that adds 0.2 f_d ([3]'s 20 mm
+    base step; 0.2 mm on the nominal cell). Fixed impedance (K_d = [3]'s K_d0 = 1 N/mm)
+    against MPO (N = 20); M_d, B_d scaled with the wall by the tuning rule, MPO's contact
+    model K_ext the cell's wall (as [3] identified its K_ext)."""
+    cfg = cell.dynamic(PAPER_001) if cell else PAPER_001
+    f_d = 20.0 * (cell.setpoint if cell else 1.0)
+    k, k0 = k_eff(cfg), k_eff(PAPER_001)
+    depth, step = 2.0 * f_d / k, 0.2 * f_d / k
     t_step = 0.6 * duration
 
     def wall(t, y):
-        return 0.2 if t >= t_step else 0.0
+        return step if t >= t_step else 0.0
 
     def znom(t):
-        return max(1.0 - 5.0 * t, -2.0)
+        return max(1.0 - 5.0 * t, -depth)
 
+    imp = {"force_ref": f_d, "mass": 0.005, "damping": 0.6}
+    laws = {
+        "impedance": tuned("admittance", k0, k, cfg.dt, stiffness=1.0, **imp),
+        "mpo": tuned("mpo-impedance", k0, k, cfg.dt, k_env=cfg.env_stiffness, **imp),
+    }
     out = {}
-    for name, pol in (
-        (
-            "impedance",
-            AdmittanceControl(
-                dt=0.01, force_ref=20.0, mass=0.005, damping=0.6, stiffness=1.0, limits=WIDE
-            ),
-        ),
-        (
-            "mpo",
-            MPOImpedanceControl(
-                dt=0.01,
-                force_ref=20.0,
-                mass=0.005,
-                damping=0.6,
-                stiffness=1.0,
-                horizon=20,
-                limits=WIDE,
-            ),
-        ),
-    ):
-        tr = cell.run(pol, duration, surface=wall, z_nominal=znom, z0=1.0, seed=seed)
+    for name, pol in laws.items():
+        tr = DynamicCell(cfg).run(pol, duration, surface=wall, z_nominal=znom, z0=1.0, seed=seed)
         before = tr.t < t_step
-        m = force_metrics(tr.t[before], tr.fn[before], 20.0)
-        after = ~before
-        m["step_overshoot"] = float(tr.fn[after].max() - 20.0)
+        m = force_metrics(tr.t[before], tr.fn[before], f_d)
+        m["settling_10"] = force_metrics(tr.t[before], tr.fn[before], f_d, band=0.10)["settling"]
+        m["step_overshoot"] = float(tr.fn[~before].max() - f_d)
+        m["target"] = f_d
         out[name] = m
     return out
 
 
+# ---------------------------------------------------------------------------- 002
+#: [4]'s schemes: static model-based compensation (§IV) and dynamic (§V)
+LAWS_002 = (
+    "stiffness",  # §IV-A
+    "impedance",  # §V-A
+    "admittance",  # position-based impedance
+    "parallel",  # §IV-C (§IV-B force control at its default k_p = 0)
+    "force-inner-velocity",  # §V-C
+    "force-inner-position",  # §V-D
+    "parallel-inner",  # §V-E
+)
+
+
+def experiment_002(duration: float = 1.5, seed: int = 0, cell: Cell | None = None) -> dict:
+    """[4]'s case study on a wall: the nominal path approaches from 0.5 mm above at
+    10 mm/s to the depth where the uncompensated force is 1.13 F_ref (1.5 mm into the
+    nominal 20 N/mm wall), each scheme asked for F_ref = 24.75 N × setpoint; then the
+    surface higher than programmed by the distance that adds 0.19 F_ref ([4] raised its
+    box by 25 mm; 0.25 mm on the nominal cell)."""
+    cfg = cell.dynamic(PAPER_002) if cell else PAPER_002
+    f_ref = 24.75 * (cell.setpoint if cell else 1.0)
+    k = k_eff(cfg)
+    depth, raise_by = 1.13 * f_ref / k, 0.19 * f_ref / k
+    out = {}
+    for name in LAWS_002:
+        res = {}
+        for label, height in (("nominal", 0.0), ("raised", raise_by)):
+            pol = tuned(name, DEFAULT_PLANT_GAIN, k, cfg.dt, force_ref=f_ref)
+            tr = DynamicCell(cfg).run(
+                pol,
+                duration,
+                surface=lambda t, y, _h=height: _h,
+                z_nominal=lambda t: max(0.5 - 10.0 * t, -depth),
+                z0=0.5,
+                seed=seed,
+            )
+            res[label] = force_metrics(tr.t, tr.fn, f_ref)
+        out[name] = {
+            "target": f_ref,
+            "steady_error": res["nominal"]["steady_error"],
+            "steady_error_raised": res["raised"]["steady_error"],
+            "peak": res["nominal"]["impact"],
+            "peak_raised": res["raised"]["impact"],
+            "settling": res["nominal"]["settling"],
+        }
+    return out
+
+
+# ---------------------------------------------------------------------------- 000
+def experiment_000(length: float = 60.0, seed: int = 0, cell: Cell | None = None) -> dict:
+    """[2]'s burr models at 12 mm/s on ETG steel: form error (material left), RMS force
+    error about F_ref = k_eff h_c and peak force of the standard process, impedance, hybrid
+    impedance and switching control with its damage limit F_lim = 1.25 F_ref ([2]: position
+    control below the limit, force control at it)."""
+    cfg = cell.dynamic(PAPER_000) if cell else PAPER_000
+    k, k0 = k_eff(cfg), k_eff(PAPER_000)
+    scale = cell.setpoint if cell else 1.0
+    burrs = (
+        ("sinusoidal", random_burrs(0.5 * scale, length=length, seed=seed), 0.5 * scale),
+        (
+            "large upset",
+            large_upsets(0.4 * scale, length=max(length, 90.0), seed=seed),
+            0.4 * scale,
+        ),
+        ("scallop", scallops(0.3 * scale, length=length), 0.3 * scale),
+    )
+    out = {}
+    for burr, prof, hc in burrs:
+        f_ref = k * hc  # the force the standard process holds on the smooth edge
+        duration = prof.length / cfg.feed
+        laws = {
+            "none": None,
+            "impedance": tuned(
+                "impedance",
+                k0,
+                k,
+                cfg.dt,
+                force_ref=f_ref,
+                stiffness=300.0,
+                mass=0.05,
+                damping=10.0,
+            ),
+            "hybrid-impedance": tuned(
+                "hybrid-impedance", k0, k, cfg.dt, force_ref=f_ref, mass=0.02, damping=4.0
+            ),
+            "switching": tuned(
+                "switching", k0, k, cfg.dt, force_limit=1.25 * f_ref, kf=2.0, kfi=10.0
+            ),
+        }
+        row = {}
+        for name, pol in laws.items():
+            tr = DynamicCell(cfg).run(
+                pol, duration, profile=prof, z_nominal=0.0, z0=0.0, y0=0.0, seed=seed
+            )
+            on = tr.fn > 0
+            row[name] = {
+                "f_ref": f_ref,
+                "rms_force_error": float(np.sqrt(np.mean((tr.fn[on] - f_ref) ** 2))),
+                "peak_force": float(tr.fn.max()),
+                "form_error": tr.form_error(),
+            }
+        out[burr] = row
+    return out
+
+
 # ---------------------------------------------------------------------------- 004
-def _trajectory_004(scale: float = 1.0):
+def _trajectory_004(scale: float = 1.0, hold: float = 0.20):
     """004 Fig. 3 in shape: fast free-space swings (0–6 s), then a command through the
-    wall at 0.15 rad to 0.2 rad (impact near 8 s), held there (the realised stiffness is
-    read over 17–20 s)."""
+    wall at 0.15 rad to ``hold`` rad (impact near 8 s), held there (the realised stiffness
+    is read over the last 4 s but one)."""
     s = scale
     pts = [
         (0, 0.0),
@@ -103,220 +332,366 @@ def _trajectory_004(scale: float = 1.0):
         (5 * s, -0.4),
         (6 * s, 0.0),
         (7 * s, 0.0),
-        (8.5 * s, 0.20),
-        (12 * s, 0.20),
-        (16 * s, 0.20),
-        (20 * s, 0.20),
-        (21 * s, 0.20),
+        (8.5 * s, hold),
+        (12 * s, hold),
+        (16 * s, hold),
+        (20 * s, hold),
+        (21 * s, hold),
     ]
     return quintic_segments(pts), 6 * s, 7 * s, (16 * s, 20 * s), 21 * s
 
 
-def experiment_004(scale: float = 1.0, seed: int = 0) -> dict:
-    """Free-space tracking error, impact torque and realised stiffness of the four laws."""
-    traj, t_free, t_contact_from, (t_hold0, t_hold1), duration = _trajectory_004(scale)
-    joint = FrictionJoint()
+def experiment_004(scale: float = 1.0, seed: int = 0, cell: Cell | None = None) -> dict:
+    """Free-space tracking error, impact torque and realised stiffness of [5]'s four laws
+    (their paper gains, torque laws need no plant-gain rule) on a joint with Coulomb
+    friction and stiction; the hold angle is 0.05 rad × setpoint beyond the wall."""
+    cfg = cell.joint(FrictionJointConfig()) if cell else FrictionJointConfig()
+    hold = cfg.wall_angle + 0.05 * (cell.setpoint if cell else 1.0)
+    traj, t_free, t_contact_from, (t_hold0, t_hold1), duration = _trajectory_004(scale, hold)
+    joint = FrictionJoint(cfg)
     out = {}
-    for law in (TDEIVFControl(), NACControl(), IFBICControl(), SVFControl()):
+    for name in ("tde-ivf", "nac", "ifbic", "svf"):
+        law = TORQUE_LAWS[name]()
         tr = joint.run(law, traj, duration, seed=seed)
         free = tr.t < t_free
         err = float(np.max(np.abs(tr.q_desired[free] - tr.q[free])))
         hits = np.flatnonzero(tr.contact & (tr.t >= t_contact_from))
         first = hits[0] if hits.size else len(tr.t) - 1
-        impact = float(np.max(-tr.tau_s[first : first + int(1.0 * scale / joint.config.dt)]))
-        hold = (tr.t >= t_hold0 + 1.0 * scale) & (tr.t < t_hold1)
-        dq = tr.q_desired[hold] - tr.q[hold]
-        k_real = float(np.mean(-tr.tau_s[hold]) / np.mean(dq)) if np.mean(dq) > 0 else math.nan
-        out[law.name] = {"free_error": err, "impact": impact, "stiffness": k_real}
+        impact = float(np.max(-tr.tau_s[first : first + int(1.0 * scale / cfg.dt)]))
+        window = (tr.t >= t_hold0 + 1.0 * scale) & (tr.t < t_hold1)
+        dq = tr.q_desired[window] - tr.q[window]
+        k_real = float(np.mean(-tr.tau_s[window]) / np.mean(dq)) if np.mean(dq) > 0 else math.nan
+        out[name] = {"free_error": err, "impact": impact, "stiffness": k_real}
     return out
 
 
-# ---------------------------------------------------------------------------- 002
-def experiment_002(duration: float = 1.5, seed: int = 0) -> dict:
-    """002's case study on our cell: a compliant surface (wall mode, 20 N/mm), the nominal
-    path approaching from 0.5 mm above it at 10 mm/s to 1.5 mm into it, each scheme asked
-    for 24.75 N; then the surface 0.25 mm higher than programmed (002 raised its box by
-    25 mm) to show which schemes keep the force where the surface is not known."""
-    cell = DynamicCell(PAPER_002)
-    out = {}
-    for name, make in (
-        ("stiffness", lambda: StiffnessControl(k_p=30.0, limits=WIDE)),
-        ("impedance", lambda: ImpedanceControl(limits=WIDE)),
-        ("admittance", lambda: AdmittanceControl(limits=WIDE)),
-        # gains retuned to this 20 N/mm surface (002 tuned each scheme per case)
-        ("force-inner", lambda: ForceInnerLoopControl(kf=10.0, ki=100.0, limits=WIDE)),
-        ("parallel", lambda: ParallelControl(limits=WIDE)),
-    ):
-        res = {}
-        for label, height in (("nominal", 0.0), ("raised", 0.25)):
-            tr = cell.run(
-                make(),
-                duration,
-                surface=lambda t, y, _h=height: _h,
-                z_nominal=lambda t: max(0.5 - 10.0 * t, -1.5),
-                z0=0.5,
-                seed=seed,
-            )
-            res[label] = force_metrics(tr.t, tr.fn, 24.75)
-        out[name] = {
-            "steady_error": res["nominal"]["steady_error"],
-            "steady_error_raised": res["raised"]["steady_error"],
-            "overshoot": res["nominal"]["overshoot"],
-        }
-    return out
+# ---------------------------------------------------------------------------- claims
+def _fmt(v) -> str:
+    if isinstance(v, float) and v == math.inf:
+        return "never"
+    return f"{v:.3g}" if isinstance(v, float) else str(v)
 
 
-# ---------------------------------------------------------------------------- 000
-def experiment_000(length: float = 60.0, seed: int = 0) -> dict:
-    """Source 000's burr models at 12 mm/s on ETG steel (Λ_m = 0.535 mm³/(s·N)): force
-    error about F_ref = k_c h_c and form error (material left) of impedance, hybrid
-    impedance and switching control."""
-    cell = DynamicCell(PAPER_000)
-    kc = PAPER_000.k_c
-    k_eff = kc * PAPER_000.servo_stiffness / (kc + PAPER_000.servo_stiffness)
-    out = {}
-    burrs = (
-        ("sinusoidal", random_burrs(0.5, length=length, seed=seed), 0.5),
-        ("large upset", large_upsets(0.4, length=max(length, 90.0), seed=seed), 0.4),
-        ("scallop", scallops(0.3, length=length), 0.3),
+def _faster(a: float, b: float) -> bool:
+    """``a`` settles and settles sooner than ``b`` (which may never settle)."""
+    return math.isfinite(a) and (a < b)
+
+
+@dataclass(frozen=True)
+class Claim:
+    """One paper sentence as a test of one cell's results."""
+
+    key: str
+    source: str
+    experiment: str
+    holds: Callable[[dict], bool]
+    figures: Callable[[dict], str]
+
+
+def _integral_ok(r: dict, name: str) -> bool:
+    m = r[name]
+    tol = 0.02 * m["target"]
+    return abs(m["steady_error"]) <= tol and abs(m["steady_error_raised"]) <= tol
+
+
+def _moves(r: dict, name: str) -> bool:
+    m = r[name]
+    return abs(m["steady_error_raised"] - m["steady_error"]) > 0.05 * m["target"]
+
+
+def _se(r: dict, name: str) -> str:
+    m = r[name]
+    return (
+        f"{name} steady {_fmt(m['steady_error'])} / raised {_fmt(m['steady_error_raised'])} N "
+        f"(F_ref {m['target']:.3g})"
     )
-    for burr, prof, hc in burrs:
-        f_ref = k_eff * hc  # the force the standard process holds on the smooth edge
-        duration = prof.length / PAPER_000.feed
-        row = {}
-        for name, pol in (
-            ("none", None),
+
+
+def _form(r: dict) -> list[tuple[str, bool, str]]:
+    rows = []
+    for burr, row in r.items():
+        best = min(("impedance", "hybrid-impedance"), key=lambda n: row[n]["form_error"])
+        ok = row["switching"]["form_error"] <= row[best]["form_error"]
+        rows.append(
             (
-                "impedance",
-                ImpedanceControl(
-                    force_ref=f_ref, stiffness=300.0, mass=0.05, damping=10.0, limits=WIDE
-                ),
-            ),
-            (
-                "hybrid-impedance",
-                HybridImpedanceControl(force_ref=f_ref, mass=0.02, damping=4.0, limits=WIDE),
-            ),
-            ("switching", SwitchingControl(force_limit=f_ref, kf=2.0, kfi=10.0, limits=WIDE)),
-        ):
-            tr = cell.run(pol, duration, profile=prof, z_nominal=0.0, z0=0.0, y0=0.0, seed=seed)
-            on = tr.fn > 0
-            row[name] = {
-                "rms_force_error": float(np.sqrt(np.mean((tr.fn[on] - f_ref) ** 2))),
-                "peak_force": float(tr.fn.max()),
-                "form_error": tr.form_error(),
-            }
-        out[burr] = row
+                burr,
+                ok,
+                f"{burr}: switching {row['switching']['form_error']:.3g} vs {best} "
+                f"{row[best]['form_error']:.3g} mm",
+            )
+        )
+    return rows
+
+
+CLAIMS: tuple[Claim, ...] = (
+    Claim(
+        "001-settling",
+        "[3] Fig. 10b: MPO settles into the 5 % band faster than fixed impedance "
+        "(5.27 → 3.79 s, −28.1 %)",
+        "001",
+        lambda r: _faster(r["mpo"]["settling"], r["impedance"]["settling"]),
+        lambda r: (
+            f"impedance {_fmt(r['impedance']['settling'])} s, "
+            f"MPO {_fmt(r['mpo']['settling'])} s (10 % band: {_fmt(r['impedance']['settling_10'])}"
+            f" / {_fmt(r['mpo']['settling_10'])} s); steady error {_fmt(r['impedance']['steady_error'])}"
+            f" / {_fmt(r['mpo']['steady_error'])} N"
+        ),
+    ),
+    Claim(
+        "001-overshoot",
+        "[3]: MPO's overshoot after the base step is lower (14.44 → 10.1 N)",
+        "001",
+        lambda r: r["mpo"]["step_overshoot"] < r["impedance"]["step_overshoot"],
+        lambda r: (
+            f"impedance {_fmt(r['impedance']['step_overshoot'])} N, "
+            f"MPO {_fmt(r['mpo']['step_overshoot'])} N"
+        ),
+    ),
+    Claim(
+        "002-integral",
+        "[4] eqs. 11/14, 35, 41: with an integral on the force error (parallel regulator, "
+        "force with inner position loop, parallel control) f∞ = f_d, wherever the surface "
+        "is (|steady error| <= 2 % on both surfaces)",
+        "002",
+        lambda r: all(
+            _integral_ok(r, n) for n in ("parallel", "force-inner-position", "parallel-inner")
+        ),
+        lambda r: "; ".join(
+            _se(r, n)
+            for n in ("parallel", "force-inner-position", "parallel-inner")
+            if not _integral_ok(r, n)
+        ),
+    ),
+    Claim(
+        "002-static",
+        "[4] eqs. 7, 22: stiffness and impedance control's steady force depends on where "
+        "the surface is (changes by > 5 % of F_ref when it is raised)",
+        "002",
+        lambda r: _moves(r, "stiffness") and _moves(r, "impedance"),
+        lambda r: "; ".join(_se(r, n) for n in ("stiffness", "impedance") if not _moves(r, n)),
+    ),
+    Claim(
+        "002-VC",
+        "[4] eq. 32, Fig. 9: force control with inner velocity loop (P only) does not reach "
+        "the target (|steady error| > 2 %)",
+        "002",
+        lambda r: (
+            abs(r["force-inner-velocity"]["steady_error"])
+            > 0.02 * r["force-inner-velocity"]["target"]
+        ),
+        lambda r: _se(r, "force-inner-velocity"),
+    ),
+    Claim(
+        "002-VD",
+        "[4] §V-D: force control with inner position loop responds faster than §IV-B's "
+        "force control (5 % settling, parallel regulator at k_p = 0)",
+        "002",
+        lambda r: _faster(r["force-inner-position"]["settling"], r["parallel"]["settling"]),
+        lambda r: (
+            f"force-inner-position {_fmt(r['force-inner-position']['settling'])} s, "
+            f"parallel {_fmt(r['parallel']['settling'])} s"
+        ),
+    ),
+    Claim(
+        "002-VE",
+        "[4] §V-E: parallel control's force peak is 'greatly reduced' against the "
+        "parallel regulator's (§IV-C)",
+        "002",
+        lambda r: r["parallel-inner"]["peak"] < r["parallel"]["peak"],
+        lambda r: (
+            f"parallel-inner {_fmt(r['parallel-inner']['peak'])} N, "
+            f"parallel {_fmt(r['parallel']['peak'])} N"
+        ),
+    ),
+    Claim(
+        "002-VE-raised",
+        "[4] §V-E: on the raised surface parallel control's transient force is larger",
+        "002",
+        lambda r: r["parallel-inner"]["peak_raised"] > r["parallel-inner"]["peak"],
+        lambda r: (
+            f"peak {_fmt(r['parallel-inner']['peak'])} N, raised "
+            f"{_fmt(r['parallel-inner']['peak_raised'])} N"
+        ),
+    ),
+    Claim(
+        "000-form",
+        "[2] §IV, ch. V: switching control leaves a more accurate edge than impedance and "
+        "hybrid impedance (smallest form error, each burr model; F_lim = 1.25 F_ref)",
+        "000",
+        lambda r: all(ok for _, ok, _ in _form(r)),
+        lambda r: "; ".join(text for _, ok, text in _form(r) if not ok),
+    ),
+    Claim(
+        "000-limit",
+        "[2] ch. V: switching regulates the force at its limit (peak <= 1.1 F_lim where the "
+        "standard process exceeds F_lim)",
+        "000",
+        lambda r: all(
+            row["switching"]["peak_force"] <= 1.1 * 1.25 * row["switching"]["f_ref"]
+            for row in r.values()
+            if row["none"]["peak_force"] > 1.25 * row["switching"]["f_ref"]
+        ),
+        lambda r: "; ".join(
+            f"{burr}: switching peak {row['switching']['peak_force']:.3g} N, "
+            f"F_lim {1.25 * row['switching']['f_ref']:.3g} N"
+            for burr, row in r.items()
+            if row["none"]["peak_force"] > 1.25 * row["switching"]["f_ref"]
+            and row["switching"]["peak_force"] > 1.1 * 1.25 * row["switching"]["f_ref"]
+        ),
+    ),
+    Claim(
+        "004-free",
+        "[5] Fig. 4: TDE + IVF has the smallest free-space tracking error",
+        "004",
+        lambda r: min(r, key=lambda n: r[n]["free_error"]) == "tde-ivf",
+        lambda r: ", ".join(f"{n} {m['free_error']:.3g} rad" for n, m in r.items()),
+    ),
+    Claim(
+        "004-impact",
+        "[5] Fig. 5: TDE + IVF has the smallest impact torque",
+        "004",
+        lambda r: min(r, key=lambda n: r[n]["impact"]) == "tde-ivf",
+        lambda r: ", ".join(f"{n} {m['impact']:.3g} N·m" for n, m in r.items()),
+    ),
+    Claim(
+        "004-stiffness",
+        "[5] Table III: TDE + IVF realises the target stiffness (100.41 for 100 N·m/rad: "
+        "within 1 %)",
+        "004",
+        lambda r: abs(r["tde-ivf"]["stiffness"] - 100.0) <= 1.0,
+        lambda r: f"tde-ivf K = {_fmt(r['tde-ivf']['stiffness'])} N·m/rad",
+    ),
+    Claim(
+        "004-ivf",
+        "[5] §III: the ideal-velocity feedback removes the friction's error (TDE + IVF "
+        "below IFBIC, TDE alone, in free space)",
+        "004",
+        lambda r: r["tde-ivf"]["free_error"] < r["ifbic"]["free_error"],
+        lambda r: (
+            f"tde-ivf {r['tde-ivf']['free_error']:.3g}, ifbic {r['ifbic']['free_error']:.3g} rad"
+        ),
+    ),
+)
+
+
+def run_family(cells: list[Cell], short: bool = False) -> dict[str, dict[str, dict]]:
+    """Every experiment on every cell: ``{experiment: {cell name: result}}``."""
+    runs = {
+        "001": lambda c: experiment_001(3.0 if short else 5.0, cell=c),
+        "002": lambda c: experiment_002(1.0 if short else 1.5, cell=c),
+        "000": lambda c: experiment_000(30.0 if short else 60.0, cell=c),
+        "004": lambda c: experiment_004(0.5, cell=c),
+    }
+    return {exp: {c.name: run(c) for c in cells} for exp, run in runs.items()}
+
+
+def verdicts(results: dict[str, dict[str, dict]]) -> list[tuple[Claim, int, int, list[str]]]:
+    """``(claim, cells where it holds, cells, failing cells' figures)`` for every claim."""
+    out = []
+    for claim in CLAIMS:
+        per_cell = results[claim.experiment]
+        fails = [
+            f"{name}: {claim.figures(r)}" for name, r in per_cell.items() if not claim.holds(r)
+        ]
+        out.append((claim, len(per_cell) - len(fails), len(per_cell), fails))
     return out
 
 
 NOTES = """
-Notes (why ours differs from the papers):
-- 001: the paper's gains (M_d = 1 kg, B_d = 20 N·s/m, K_d0 = 1000 N/m against K_ext =
-  20 000 N/m) give ζ ≈ 0.07 at ω ≈ 145 rad/s, which a 10 ms loop cannot integrate; ours keep
-  K_d0 = 1 N/mm and K_ext = 20 N/mm but use M_d = 0.005 N·s²/mm, B_d = 0.6 N·s/mm (ζ ≈ 0.95).
-  Fixed impedance then settles only as far as its stiffness lets it (steady error
-  K_d/(K_d + k_eff) of the path's excess force, ≈ 4.5 % here, at the band's edge), MPO
-  drives K_d toward K_min and removes it: the gain is larger than the paper's 28 %, whose
-  settling was dominated by a slow floating base. The 20 mm base step is a 0.2 mm step of
-  our 20 N/mm wall.
-- 004: our friction values are assumed (the paper does not identify them). TDE+IVF has the
-  smallest free-space error; the impact torque is set mostly by the contact damping
-  B_d = 120 and the wall, so TDE+IVF, IFBIC and SVF are within ≈ 1 % of each other (NAC,
-  with no TDE, is clearly worse); which of the three is lowest depends on the seed and the
-  approach speed.
-- 002: the survey's steady-state ordering holds (integral schemes ≈ 0, stiffness/impedance
-  leave an error that moves with the surface). Overshoot: the survey's claim that dynamic
-  compensation limits the transient does not carry over — on a position-controlled axis
-  every scheme already has the servo as its inner loop; our force-with-inner-loop
-  overshoots more than the parallel regulator at the gains used.
-- 000: F_ref is the force the standard process holds on the smooth edge. Hybrid impedance
-  cuts the RMS force error on every burr model; switching helps on sinusoidal burrs and
-  large upsets but not on scallops (it only acts above F_lim). Holding the force does not
-  reduce the form error here: the servo's compliance (290 N/mm at 60–110 N) leaves
-  0.2–0.7 mm, and a constant force leaves a constant deflection.
+Notes (why a claim does not reproduce here; docs/design.md §5):
+- 001-settling: fixed impedance at K_d0 = 1 N/mm leaves a steady error
+  K_d / (K_d + k_eff) of the path's excess force, ≈ 5 % of f_d on the nominal cell: its
+  "settling" is when noise stops crossing the band's edge, so it swings between a few
+  tenths of a second and "never" from cell to cell. MPO starts stiff (K_max, held
+  0.2 s) and settles only once K_d has fallen below ≈ K_d0. Its gain is where
+  fixed impedance sits on the band's edge, not a faster transient.
+- 002-VC: the survey's eq. 32 error is the model-compensation residue η of a
+  torque-controlled arm (p̈ = a − η); on a position-servoed axis the law's acceleration
+  is integrated into the commanded offset, which at rest needs K_F e = 0 exactly: no η,
+  no steady error. Not reproducible on this kind of robot.
+- 004-impact: in the simulated joint the impact torque is set by the contact damping
+  B_d = 120 and the wall; TDE + IVF, IFBIC and SVF differ by a few percent and which is
+  lowest changes with the cell.
 """
-
-
-def _fmt(v):
-    return "inf" if v == math.inf else f"{v:.3g}"
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--short", action="store_true", help="shorter runs (a quick check)")
+    ap.add_argument("--cells", type=int, default=8, help="cells in the family (>= 1)")
+    ap.add_argument("--short", action="store_true", help="three cells, shorter runs")
     args = ap.parse_args(argv)
-    short = args.short
+    if args.cells < 1:
+        ap.error("--cells must be >= 1")
+    n = 3 if args.short else args.cells
+    cells = family(n)
+    print(f"## the family: {n} cells, seed {SEED}, ranges {RANGES}")
+    for c in [NOMINAL, *cells]:
+        print(f"- {c.name}: {c.row()}")
+    t0 = time.perf_counter()
+    results = run_family(cells, short=args.short)
+    nominal = run_family([NOMINAL], short=args.short)
+    elapsed = time.perf_counter() - t0
 
-    print("## 001 — impedance vs impedance via MPO (N = 20), 20 N target, 10 ms")
-    r = experiment_001(3.0 if short else 5.0)
-    imp, mpo = r["impedance"], r["mpo"]
-    gain = (
-        (imp["settling"] - mpo["settling"]) / imp["settling"]
-        if math.isfinite(imp["settling"]) and imp["settling"] > 0
-        else math.nan
-    )
-    print("| metric | paper impedance | paper MPO | ours impedance | ours MPO | direction |")
-    print("|---|---|---|---|---|---|")
-    print(
-        f"| settling to 5 % (s) | 5.27 | 3.79 (−28.1 %) | {_fmt(imp['settling'])} | "
-        f"{_fmt(mpo['settling'])} ({_fmt(100 * gain)} %) | "
-        f"{'holds' if mpo['settling'] < imp['settling'] else 'DIFFERS'} |"
-    )
-    print(
-        f"| overshoot after step (N) | 14.44 | 10.1 (−4.34) | {_fmt(imp['step_overshoot'])} "
-        f"| {_fmt(mpo['step_overshoot'])} | "
-        f"{'holds' if mpo['step_overshoot'] < imp['step_overshoot'] else 'DIFFERS'} |"
-    )
-    print(
-        f"| steady error (N) | — | — | {_fmt(imp['steady_error'])} | "
-        f"{_fmt(mpo['steady_error'])} | |"
-    )
-
-    print("\n## 004 — TDE+IVF vs NAC, IFBIC, SVF, Coulomb friction + stiction, 1 kHz")
-    r = experiment_004(0.5 if short else 1.0)
-    print("| law | max free-space error (rad) | impact torque (N·m) | realised K (N·m/rad) |")
-    print("|---|---|---|---|")
-    for name, m in r.items():
-        print(
-            f"| {name} | {_fmt(m['free_error'])} | {_fmt(m['impact'])} | {_fmt(m['stiffness'])} |"
-        )
-    best_err = min(r, key=lambda k: r[k]["free_error"])
-    best_imp = min(r, key=lambda k: r[k]["impact"])
-    k = r["tde-ivf"]["stiffness"]
-    print(
-        f"paper: TDE+IVF smallest error and impact, K = 100.41 (target 100). ours: smallest "
-        f"error {best_err}, smallest impact {best_imp}, K = {_fmt(k)} "
-        f"({'within' if abs(k - 100) <= 1 else 'OUTSIDE'} 1 %)"
-    )
-
-    print("\n## 002 — steady-state force error and overshoot, target 24.75 N")
-    r = experiment_002(1.0 if short else 1.5)
-    print(
-        "| scheme | steady error (N) | steady error, surface 0.25 mm higher (N) | overshoot (N) |"
-    )
-    print("|---|---|---|---|")
-    for name, m in r.items():
-        print(
-            f"| {name} | {_fmt(m['steady_error'])} | {_fmt(m['steady_error_raised'])} | "
-            f"{_fmt(m['overshoot'])} |"
-        )
-    print(
-        "paper: the integral schemes (force with inner loop, parallel) regulate the force "
-        "exactly; stiffness/impedance/admittance leave an error that depends on where the "
-        "surface is; dynamic compensation (inner loop) limits the transient."
-    )
-
-    print("\n## 000 — impedance vs hybrid impedance vs switching on the burr models")
-    r = experiment_000(30.0 if short else 60.0)
-    print("| burr | law | RMS force error (N) | peak force (N) | form error (mm) |")
+    print("\n## verdicts (share of the family's cells where the claim holds)")
+    print("| claim | paper | nominal cell | family | failing cells |")
     print("|---|---|---|---|---|")
-    for burr, row in r.items():
-        for name, m in row.items():
-            print(
-                f"| {burr} | {name} | {_fmt(m['rms_force_error'])} | "
-                f"{_fmt(m['peak_force'])} | {_fmt(m['form_error'])} |"
+    nominal_v = {c.key: ok for c, ok, _, _ in verdicts(nominal)}
+    for claim, ok, total, fails in verdicts(results):
+        print(
+            f"| {claim.key} | {claim.source} | {'holds' if nominal_v[claim.key] else 'fails'} "
+            f"| {ok}/{total} ({100 * ok / total:.0f} %) | {' · '.join(fails) or '—'} |"
+        )
+
+    print("\n## 001 per cell (5 % band; 'never' = outside the band at the end)")
+    print(
+        "| cell | impedance settling (s) | MPO settling (s) | ratio | 10 % band imp / MPO (s) "
+        "| step overshoot imp / MPO (N) |"
+    )
+    print("|---|---|---|---|---|---|")
+    for name, r in {**nominal["001"], **results["001"]}.items():
+        i, m = r["impedance"], r["mpo"]
+        ratio = m["settling"] / i["settling"] if math.isfinite(i["settling"]) else math.nan
+        print(
+            f"| {name} | {_fmt(i['settling'])} | {_fmt(m['settling'])} | {_fmt(ratio)} | "
+            f"{_fmt(i['settling_10'])} / {_fmt(m['settling_10'])} | "
+            f"{_fmt(i['step_overshoot'])} / {_fmt(m['step_overshoot'])} |"
+        )
+
+    print("\n## 002 per cell: steady error nominal / raised (N), peak (N)")
+    print("| cell | " + " | ".join(LAWS_002) + " |")
+    print("|---" * (len(LAWS_002) + 1) + "|")
+    for name, r in {**nominal["002"], **results["002"]}.items():
+        cols = [
+            f"{_fmt(r[n]['steady_error'])} / {_fmt(r[n]['steady_error_raised'])}, "
+            f"{_fmt(r[n]['peak'])}"
+            for n in LAWS_002
+        ]
+        print(f"| {name} | " + " | ".join(cols) + " |")
+
+    print("\n## 000 per cell: form error (mm) none / impedance / hybrid / switching")
+    print("| cell | sinusoidal | large upset | scallop |")
+    print("|---|---|---|---|")
+    for name, r in {**nominal["000"], **results["000"]}.items():
+        cols = [
+            " / ".join(
+                f"{r[b][n]['form_error']:.3g}"
+                for n in ("none", "impedance", "hybrid-impedance", "switching")
             )
+            for b in ("sinusoidal", "large upset", "scallop")
+        ]
+        print(f"| {name} | " + " | ".join(cols) + " |")
+
+    print("\n## 004 per cell: free-space error (mrad) / impact (N·m) / K (N·m/rad)")
+    print("| cell | tde-ivf | nac | ifbic | svf |")
+    print("|---|---|---|---|---|")
+    for name, r in {**nominal["004"], **results["004"]}.items():
+        cols = [
+            f"{1000 * r[n]['free_error']:.3g} / {r[n]['impact']:.3g} / {_fmt(r[n]['stiffness'])}"
+            for n in ("tde-ivf", "nac", "ifbic", "svf")
+        ]
+        print(f"| {name} | " + " | ".join(cols) + " |")
     print(NOTES)
+    print(f"({elapsed:.0f} s for {n + 1} cells)")
     return 0
 
 

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from lfd_deburr.control import make_policy, policy_names
-from lfd_deburr.control.base import Measurement
+from lfd_deburr.control.base import Flag, Measurement
 from lfd_deburr.control.force_control import (
     FORCE_CONTROL,
     TORQUE_LAWS,
@@ -24,7 +24,28 @@ from lfd_deburr.sim.dynamic import PAPER_002, DynamicCell, force_metrics
 DT = 0.004
 WIDE = Limits(max_dz=10.0, max_rate=100.0)
 #: laws that regulate the force to force_ref (the others only yield to it)
-TRACKING = ("hybrid-impedance", "mpo-impedance", "force-inner", "parallel")
+TRACKING = (
+    "hybrid-impedance",
+    "mpo-impedance",
+    "force-inner-velocity",
+    "force-inner-position",
+    "parallel",
+    "parallel-inner",
+)
+#: every law with a force reference whose state integrates the force error (the
+#: anti-windup must release for each of them)
+INTEGRATING = (
+    "pid",
+    "adrc",
+    "switching",
+    "admittance",
+    "hybrid-impedance",
+    "mpo-impedance",
+    "force-inner-velocity",
+    "force-inner-position",
+    "parallel",
+    "parallel-inner",
+)
 
 
 def _run(policy, forces, dt=DT):
@@ -48,10 +69,14 @@ def test_registered_by_name_in_the_factory():
         ("hybrid-impedance", "damping", 0.0),
         ("mpo-impedance", "horizon", 0),
         ("mpo-impedance", "k_min", 10.0),
-        ("mpo-impedance", "horizon", 200),
+        ("mpo-impedance", "candidates", 101),  # 20 × 101 predicted steps > the budget
         ("stiffness", "k_p", 0.0),
-        ("force-inner", "kv", 1e9),
+        ("force-inner-velocity", "kv", 1e9),
+        ("force-inner-position", "kic", 1e6),
         ("parallel", "ki", 1e6),
+        ("parallel-inner", "kf", -1.0),
+        ("mpo-impedance", "max_step", 0.0),
+        ("mpo-impedance", "hold_time", -1.0),
     ],
 )
 def test_out_of_range_parameter_is_refused_by_name(name, field, value):
@@ -103,14 +128,108 @@ def test_tracking_laws_reach_the_reference(name):
     assert abs(force_metrics(tr.t, tr.fn, 24.75)["steady_error"]) < 0.1 * 24.75
 
 
-def test_mpo_lowers_the_stiffness_when_the_force_is_off():
-    # the path asks for far more force than f_d: the prediction favours the softest K_d
+def _mpo_on_a_wall(policy, duration=4.0, k_env=20.0):
+    """[3]'s approach to a wall (the nominal path ramps from 1 mm above it to 2 mm into it
+    at 5 mm/s) with the law's offset acting directly (Fn = K_ext × penetration, measured one
+    cycle late): the stiffness K_d of every cycle and the forces."""
+    dt, dz, ks, fs = policy.dt, 0.0, [], []
+    for i in range(int(round(duration / dt))):
+        t = i * dt
+        fn = k_env * max(0.0, -(max(1.0 - 5.0 * t, -2.0) + dz))
+        dz = policy.step(Measurement(t + dt, fn)).dz
+        ks.append(policy.current_stiffness)
+        fs.append(fn)
+    return np.array(ks), np.array(fs)
+
+
+def test_mpo_stiffness_starts_at_k_max_and_falls_gradually():
+    """[3] Fig. 11a: K_d held at K_max for a set time after contact, then falling over the
+    optimisation's cycles (not a jump to K_min), each cycle within the trust region."""
     p = MPOImpedanceControl(limits=WIDE)
-    _run(p, [35.0] * 10, dt=0.01)
-    assert p.current_stiffness < 1.0 and p.k_min <= p.current_stiffness <= p.k_max
-    assert p.get_params()["stiffness"] == 1.0  # the manifest names K_d0, not the adapted K_d
+    ks, fs = _mpo_on_a_wall(p)
+    contact = np.flatnonzero(fs >= p.contact_force)[0]
+    hold_cycles = int(p.hold_time / p.dt)
+    assert np.all(ks[: contact + hold_cycles - 1] == p.k_max)  # before and just after contact
+    assert np.all((ks >= p.k_min - 1e-12) & (ks <= p.k_max + 1e-12))
+    step = np.abs(np.diff(np.log(ks)))
+    assert step.max() <= math.log1p(p.max_step) + 1e-9  # gradual: never more than the region
+    assert np.all(np.diff(ks) <= 1e-12)  # the optimiser only lowers it on this approach
+    falling = np.flatnonzero(ks < p.k_max)[0]
+    halved = np.flatnonzero(ks < 0.5 * p.k_max)[0]
+    assert halved - falling >= math.log(2.0) / math.log1p(p.max_step) - 1  # no jump
+    assert ks[-1] < 0.1 * p.k_max  # and it ends far below where it started
+    tail = fs[-int(0.5 / p.dt) :]
+    assert abs(tail.mean() - p.force_ref) < 0.05 * p.force_ref  # the force reaches f_d
+
+
+def test_mpo_parameters_and_reset():
+    p = MPOImpedanceControl(limits=WIDE)
+    assert "stiffness" not in p.get_params() and p.get_params()["k_max"] == 5.0
+    _mpo_on_a_wall(p, duration=2.0)
+    assert p.current_stiffness < p.k_max
     p.reset()
-    assert p.current_stiffness == 1.0
+    assert p.current_stiffness == p.k_max
+
+
+def _hold_then_reverse(name, first, hold_cycles, max_dz):
+    """Drive ``name`` with Fn = F_ref + first (N) for ``hold_cycles`` cycles (it ends held at
+    the offset bound), then with Fn = F_ref − first: the corrections of the second phase and
+    the bound."""
+    limits = Limits(max_dz=max_dz, max_rate=100.0)
+    p = make_policy(name, dt=DT, limits=limits)
+    bound_dz = min(p.max_offset, max_dz)
+    held = _run(p, [p.force_ref + first] * hold_cycles)
+    assert abs(held[-1].dz) == pytest.approx(bound_dz) and held[-1].flags & Flag.CLAMPED
+    t0 = hold_cycles * DT
+    after = [p.step(Measurement(t0 + (i + 1) * DT, p.force_ref - first)) for i in range(60)]
+    return after, bound_dz
+
+
+def _first_off(after, bound_dz, sign):
+    """Index of the first correction off the bound the law was held at (+bound for a force
+    above the reference, ``sign`` > 0), None if it never leaves; a law whose proportional
+    term jumps to the opposite bound has left."""
+    side = 1.0 if sign > 0 else -1.0
+    return next((i for i, c in enumerate(after) if side * c.dz < bound_dz - 1e-9), None)
+
+
+#: cycles a law may take to leave the bound once the error has reversed (ADRC's observer
+#: needs a few to see the new force; every other law leaves on the first)
+RELEASE_CYCLES = 10
+
+
+def _signs(name):
+    # switching integrates only in force mode, entered above F_lim: it is held on the bound
+    # by a force above the limit, never below it (below, its PD returns to the path)
+    return (1.0,) if name == "switching" else (1.0, -1.0)
+
+
+@pytest.mark.parametrize("name,sign", [(n, s) for n in INTEGRATING for s in _signs(n)])
+def test_leaves_the_clamp_when_the_error_reverses(name, sign):
+    """Held on the offset bound for 2 s, then the force error changes sign: off the bound
+    within RELEASE_CYCLES and moving the other way (a frozen integral kept
+    force-inner-position's predecessor at +1 mm for ever)."""
+    after, bound_dz = _hold_then_reverse(name, sign * 15.0, 500, 0.5)
+    off = _first_off(after, bound_dz, sign)
+    assert off is not None and off < RELEASE_CYCLES, (name, [c.dz for c in after[:12]])
+    assert sign * after[-1].dz < sign * after[off].dz  # and it keeps going
+
+
+@pytest.mark.parametrize("name", INTEGRATING)
+@settings(max_examples=25, deadline=None)
+@given(
+    first=st.floats(10.0, 15.0),
+    negative=st.booleans(),
+    hold=st.integers(250, 1500),
+    max_dz=st.floats(0.05, 0.6),
+)
+def test_release_from_the_clamp_is_bounded_whatever_the_hold(name, first, negative, hold, max_dz):
+    """Any error of 10–15 N (the force stays in contact both ways), any hold of 1–6 s, any
+    bound of 0.05–0.6 mm: off the bound within RELEASE_CYCLES of the reversal."""
+    sign = _signs(name)[-1] if negative else 1.0
+    after, bound_dz = _hold_then_reverse(name, sign * first, hold, max_dz)
+    off = _first_off(after, bound_dz, sign)
+    assert off is not None and off < RELEASE_CYCLES
 
 
 _wild = st.one_of(st.floats(-1e6, 1e6), st.sampled_from([math.nan, math.inf, -math.inf]))

@@ -176,6 +176,33 @@ class _ForceBaseline(Policy):
         dz, bits = bound(dz, self._last.dz, self._offset_limit, self._rate_step)
         return dz, (_CLAMPED if bits else _NONE)
 
+    def _anti_windup(self, raw: float, dz: float, new: float, old: float, hold: float) -> float:
+        """The integral ∫e dt (N·s) after a cycle whose law asked ``raw`` (mm) and sent ``dz``.
+
+        Every integrating law here moves dz *down* as its integral grows (e = F_ref − Fn,
+        outward normal), so the integral's push is against the clamp when the clamp cut
+        ``raw`` toward ``dz``. The rule releases for every law:
+
+        - output free: ``new`` (the integrated value);
+        - held at the magnitude bound (±max_offset, ±max_dz) with the integral pushing into
+          it: ``hold``, the value at which the law's force term sends exactly the bound
+          (back-calculation: nothing is stored beyond the bound, so the first cycle whose
+          error reverses moves the tool off it);
+        - held by the rate limit only: ``old`` when integrating would push further into
+          the limit, else ``new`` (conditional integration).
+
+        A freeze alone (the former rule) keeps whatever the integral held when the bound
+        was first reached; on a law that integrates onto an acceleration that stored
+        push can exceed any later error, and the law never leaves the bound.
+        """
+        # +1: the clamp cut the law from above (no bool arithmetic: the values may be numpy's)
+        side = 1.0 if raw > dz else -1.0 if raw < dz else 0.0
+        if side == 0:
+            return new
+        if abs(dz) >= self._offset_limit and (dz > 0.0) == (side > 0):
+            return hold if (new - hold) * side < 0.0 else new
+        return old if (new - old) * side < 0.0 else new
+
     def get_params(self) -> dict[str, Any]:
         """The constructor's parameters (for manifests and the service)."""
         return {k: getattr(self, k) for k in self._param_names}
@@ -192,7 +219,8 @@ class PIDForceControl(_ForceBaseline):
 
     where ``e_f`` is e through a first-order filter of time constant ``tau_d`` (a raw force
     derivative is mostly sensor noise). The integral is frozen in air (Fn < contact_force)
-    and while the output is clamped (anti-windup).
+    and, while the output is clamped, held at the value that sends the bound (anti-windup
+    that releases: :meth:`_ForceBaseline._anti_windup`).
 
     Default gains against the default plant (k_eff ≈ 46 N/mm, one cycle of delay):
     k_eff K_i dt ≈ 0.1 (a closed-loop time constant of ≈ 10 cycles, 40 ms) and
@@ -267,9 +295,12 @@ class PIDForceControl(_ForceBaseline):
         de = (e_f - prev) / elapsed
         self._e_filtered = e_f
         integral = self._integral + e * elapsed
-        dz, flags = self._clamp(-(self.kp * e + self.ki * integral + self.kd * de))
-        if not flags:  # anti-windup: integrate only while the output is free
-            self._integral = integral
+        raw = -(self.kp * e + self.ki * integral + self.kd * de)
+        dz, flags = self._clamp(raw)
+        if flags:  # anti-windup that releases (see _anti_windup)
+            hold = (-dz - self.kp * e - self.kd * de) / self.ki if self.ki > 0.0 else integral
+            integral = self._anti_windup(raw, dz, integral, self._integral, hold)
+        self._integral = integral
         self._dz = dz
         return Correction(dz, 0.0, 0.0, flags)
 
@@ -398,8 +429,10 @@ class SwitchingControl(_ForceBaseline):
     has brought the tool back to the nominal path (dz <= 0) with Fn below the limit, so the
     modes do not chatter around F_lim. In force mode e_f may be positive (3.24 writes
     e_f <= 0, true at the switch); the PI needs both signs to hold the limit. Integrated
-    semi-implicitly (velocity first) with the elapsed time; the integral is frozen while the
-    output is clamped (anti-windup), so a long force spike cannot wind it up without bound.
+    semi-implicitly (velocity first) with the elapsed time. Anti-windup that releases
+    (:meth:`_ForceBaseline._anti_windup`): at the offset bound the integral is held where
+    the PI's push is zero, so a long force spike stores nothing and the law leaves the
+    bound on the first cycle the error reverses.
 
     Default F_lim = 20 N: just below the 20.8 N the standard process reaches on the 450 µm
     profiles, so the baseline actually switches on them (the thesis cell's 40 N limit would
@@ -481,18 +514,21 @@ class SwitchingControl(_ForceBaseline):
         elif self._force_mode and fn < self.force_ref and self._dz <= 0.0:
             self._force_mode = False
         integral = self._integral
+        e_f = self.force_ref - fn
         if self._force_mode:
-            e_f = self.force_ref - fn
             integral += e_f * elapsed
             accel = -self.kv * self._vz - (self.kf * e_f + self.kfi * integral)
         else:
             accel = -self.kd * self._vz - self.kp * self._dz
         self._vz += accel * elapsed
-        dz, flags = self._clamp(self._dz + self._vz * elapsed)
+        raw = self._dz + self._vz * elapsed
+        dz, flags = self._clamp(raw)
         if flags:
             self._vz = 0.0
-        else:  # anti-windup: integrate only while the output is free
-            self._integral = integral
+            if self._force_mode:  # anti-windup that releases (see _anti_windup)
+                hold = -self.kf * e_f / self.kfi if self.kfi > 0.0 else integral
+                integral = self._anti_windup(raw, dz, integral, self._integral, hold)
+        self._integral = integral
         self._dz = dz
         return Correction(dz, 0.0, 0.0, flags)
 

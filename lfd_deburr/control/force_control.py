@@ -18,19 +18,30 @@ Position-offset laws (they send ``dz``; the robot's joint servo is their inner l
   (an integral on the force error: zero steady-state error); in air it relaxes to the
   nominal path.
 - :class:`MPOImpedanceControl` — [3] §III-C: the admittance law of eqs. 15–18
-  (:class:`~lfd_deburr.control.baselines.AdmittanceControl`) whose stiffness K_d(k) is,
-  every cycle, the minimiser of ``J = Σ_{i=k}^{k+N} E_f(i)²`` (eq. 19) over
-  [K_min, K_max] (eq. 20), E_f predicted N cycles ahead with the contact model of eq. 21
-  (``f_e = K_ext (x_c − x_e)``: Fn changes by −K_ext per mm the tool is raised).
+  (:class:`~lfd_deburr.control.baselines.AdmittanceControl`) whose stiffness K_d(k)
+  starts at K_max, is held there for a set contact time, then each cycle is the
+  minimiser of ``J = Σ_{i=k}^{k+N} E_f(i)²`` (eq. 19) within [K_min, K_max] (eq. 20) and
+  a trust region around K_d(k−1), so it falls gradually (Fig. 11a); E_f predicted N
+  cycles ahead with the contact model of eq. 21 (``f_e = K_ext (x_c − x_e)``: Fn changes
+  by −K_ext per mm the tool is raised).
 - :class:`StiffnessControl` — [4] §IV-A: static compensation only, active stiffness
   k_p: at rest ``dz = Fn / k_p`` (the servo's first-order lag ``tau``); no force reference.
-- :class:`ForceInnerLoopControl` — [4] §V-C: an outer PI on the force error sets the
-  acceleration of the inner motion loop, ``dz̈ = −K_V dż − (K_F e + K_I ∫e)``,
-  e = F_ref − Fn.
+- :class:`ForceInnerVelocityControl` — [4] §V-C (eqs. 30–31): a proportional force loop
+  around an inner velocity loop, ``dz̈ = −K_V dż − K_F e``, e = F_ref − Fn.
+- :class:`ForceInnerPositionControl` — [4] §V-D (eqs. 33–34): a PI force loop sets the
+  reference of an inner position loop, ``dz̈ = −K_V dż − K_P (dz + K_C e + K_IC ∫e)``.
 - :class:`ParallelControl` — [4] §IV-C: parallel force/position regulator. The
   position action pulls toward the nominal path, the force PI toward F_ref; the integral
   dominates at steady state. As an offset, ``dz = −(K_F e + K_I ∫e) / (1 + k_p K_F)``,
   acting directly (static compensation: no inner motion dynamics).
+- :class:`ParallelInnerControl` — [4] §V-E (eqs. 36–39): parallel force/position
+  control, a position action on the path plus a force action through ξ,
+  ``ξ̈ + K_B ξ̇ = K_F (f_d − f)``, both through the inner position loop.
+
+[4] §V's laws resolve an acceleration (eq. 17, ``p̈ = a``, the dynamic model-based
+compensation); on a position-controlled robot the offset's acceleration is integrated
+here and the joint servo is the inner loop. Every integrating law releases its integral at
+the offset bound (:meth:`~lfd_deburr.control.baselines._ForceBaseline._anti_windup`).
 
 Torque laws of [5] (a torque-driven joint, rad and N·m; :class:`TorqueImpedance`):
 ``tde-ivf`` (eq. 21), ``nac`` (37), ``ifbic`` (38), ``svf`` (39). Their ``torque`` method
@@ -66,8 +77,10 @@ __all__ = [
     "HybridImpedanceControl",
     "MPOImpedanceControl",
     "StiffnessControl",
-    "ForceInnerLoopControl",
+    "ForceInnerVelocityControl",
+    "ForceInnerPositionControl",
     "ParallelControl",
+    "ParallelInnerControl",
     "TorqueImpedance",
     "TDEIVFControl",
     "NACControl",
@@ -224,28 +237,37 @@ class HybridImpedanceControl(_SecondOrder):
 
 
 class MPOImpedanceControl(AdmittanceControl):
-    """Impedance control via model-prediction optimisation of K_d ([3] §III-C).
+    """Impedance control via model-prediction optimisation of K_d ([3] §III-C, §IV-B).
 
     The law is [3]'s admittance (eqs. 15–18, restated in
     :class:`~lfd_deburr.control.baselines.AdmittanceControl`)::
 
         M_d ẍ_e + B_d ẋ_e + K_d(k) x_e = Fn − f_d,        dz = (1 − η) x_e
 
-    and each cycle K_d(k) minimises (eqs. 19–20)::
+    and K_d(k) minimises (eqs. 19–20)::
 
         J(K_d) = Σ_{i=1}^{N} E_f(k + i)²,   K_min <= K_d <= K_max
 
     with E_f = f_d − f_e predicted by rolling the law N cycles forward from its present
     state under the contact model of eq. 21 (``f̂_e(i) = Fn(k) − K_ext (dz(i) − dz(k))``).
-    J is evaluated on ``candidates`` stiffnesses spaced geometrically over
-    [K_min, K_max] (the paper used a QP solver; a 1-D grid finds the same minimiser to
-    the grid's resolution and cannot fail). K_min > −(1 − η) K_ext keeps eq. 24 stable.
 
-    Defaults: [3]'s K_d0 = 1 N/mm (1000 N/m), K_ext = 20 N/mm (20 000 N/m),
-    f_d = 20 N, N = 20, 10 ms; K_d ∈ [0.05, 5] N/mm. Its M_d = 1 kg, B_d = 20 N·s/m
-    (0.001 N·s²/mm, 0.02 N·s/mm) give ζ ≈ 0.07 at ω ≈ 145 rad/s against K_ext, which a
-    10 ms loop cannot integrate (it oscillates); the defaults keep the stiffnesses and use
-    M_d = 0.005 N·s²/mm, B_d = 0.6 N·s/mm (ζ ≈ 0.95 with K_d0 + K_ext).
+    The schedule is [3]'s Fig. 11a: K_d starts at K_max and is held there for ``hold_time``
+    of contact ("a time when the value of K_d is fixed to K_d^max for a predetermined
+    time", which keeps the motor out of saturation at impact); from then on each cycle's
+    K_d is the minimiser of J within a trust region ``K_d(k−1) / (1 + max_step) ..
+    K_d(k−1) (1 + max_step)`` (``candidates`` stiffnesses spaced geometrically over it),
+    so K_d falls gradually, as a solver warm-started at the last solution moves it. The
+    trust region is ours: [3] used a QP solver and states no rate; without it the
+    minimiser jumps to K_min at the first contact (E_f at rest is K_d x_e, so the softest
+    K_d always wins against a wall far stiffer than K_d) and the law is fixed impedance
+    at K_min. K_min > −(1 − η) K_ext keeps eq. 24 stable.
+
+    Defaults: [3]'s K_ext = 20 N/mm (20 000 N/m), f_d = 20 N, N = 20, 10 ms;
+    K_d ∈ [0.05, 5] N/mm (K_max = 5× [3]'s K_d0 = 1 N/mm), hold 0.2 s, max_step 3 % per
+    cycle (K_max → K_min in ≈ 1.6 s). [3]'s M_d = 1 kg, B_d = 20 N·s/m (0.001 N·s²/mm,
+    0.02 N·s/mm) give ζ ≈ 0.07 at ω ≈ 145 rad/s against K_ext, which a 10 ms loop cannot
+    integrate (it oscillates); the defaults use M_d = 0.005 N·s²/mm, B_d = 0.6 N·s/mm
+    (ζ ≈ 0.95 with K_d0 + K_ext).
 
     Parameters
     ----------
@@ -253,8 +275,8 @@ class MPOImpedanceControl(AdmittanceControl):
         Control period (s) ([3]: 0.01).
     force_ref : float
         f_d (N).
-    mass, damping, stiffness : float
-        M_d (N·s²/mm), B_d (N·s/mm), K_d0 (N/mm: the stiffness before the first contact).
+    mass, damping : float
+        M_d (N·s²/mm), B_d (N·s/mm).
     eta : float
         η (eq. 16), < 1.
     horizon : int
@@ -262,21 +284,27 @@ class MPOImpedanceControl(AdmittanceControl):
     k_env : float
         K_ext (N/mm), the contact model's stiffness, > 0.
     k_min, k_max : float
-        Bounds of K_d (N/mm).
+        Bounds of K_d (N/mm); K_d starts at k_max.
     candidates : int
-        Grid size of the minimisation (3 .. 200); horizon × candidates <= 2000, so one
-        cycle stays well under a millisecond.
+        Stiffnesses tried per cycle over the trust region (3 .. 200); horizon × candidates
+        <= 2000, so one cycle stays well under a millisecond.
+    hold_time : float
+        Contact time (s) during which K_d stays at K_max, >= 0.
+    max_step : float
+        Largest relative change of K_d per cycle (the trust region), > 0.
     contact_force, max_offset : float
         As for every baseline (N, mm).
     """
 
     name = "mpo-impedance"
-    _param_names = AdmittanceControl._param_names + (
+    _param_names = tuple(p for p in AdmittanceControl._param_names if p != "stiffness") + (
         "horizon",
         "k_env",
         "k_min",
         "k_max",
         "candidates",
+        "hold_time",
+        "max_step",
     )
     _ranges = {
         **AdmittanceControl._ranges,
@@ -285,6 +313,8 @@ class MPOImpedanceControl(AdmittanceControl):
         "k_min": (0.0, 1e5),
         "k_max": (0.0, 1e5),
         "candidates": (3, 200),
+        "hold_time": (0.0, 60.0),
+        "max_step": (1e-4, 10.0),
     }
 
     def __init__(
@@ -293,13 +323,14 @@ class MPOImpedanceControl(AdmittanceControl):
         force_ref: float = 20.0,
         mass: float = 0.005,
         damping: float = 0.6,
-        stiffness: float = 1.0,
         eta: float = 0.0,
         horizon: int = 20,
         k_env: float = 20.0,
         k_min: float = 0.05,
         k_max: float = 5.0,
-        candidates: int = 24,
+        candidates: int = 9,
+        hold_time: float = 0.2,
+        max_step: float = 0.03,
         contact_force: float = 2.0,
         max_offset: float = 1.0,
         limits: Limits | None = None,
@@ -309,36 +340,33 @@ class MPOImpedanceControl(AdmittanceControl):
         self.k_min = positive_float(k_min, "k_min")
         self.k_max = positive_float(k_max, "k_max")
         self.candidates = positive_int(candidates, "candidates", minimum=3)
+        self.hold_time = nonnegative_float(hold_time, "hold_time")
+        self.max_step = positive_float(max_step, "max_step")
         super().__init__(
-            dt, force_ref, mass, damping, stiffness, eta, contact_force, max_offset, limits
+            dt, force_ref, mass, damping, self.k_max, eta, contact_force, max_offset, limits
         )
         if self.horizon * self.candidates > _MPO_BUDGET:
             # the prediction runs every cycle: bound its cost (figure: benchmarks/README.md)
             raise InputError(
-                "horizon",
+                "candidates",
                 f"horizon × candidates must be <= {_MPO_BUDGET}, got "
                 f"{self.horizon} × {self.candidates}",
             )
         if self.k_min >= self.k_max:
             raise InputError("k_min", f"must be below k_max ({self.k_max}), got {k_min}")
-        ratio = (self.k_max / self.k_min) ** (1.0 / (self.candidates - 1))
-        self._grid = [self.k_min * ratio**i for i in range(self.candidates)]
-        self._k0 = self.stiffness
+        # the trust region's candidates, as factors of the last K_d
+        c = self.candidates
+        self._factors = [(1.0 + self.max_step) ** (2.0 * i / (c - 1) - 1.0) for i in range(c)]
 
     def _reset(self) -> None:
         super()._reset()
-        if hasattr(self, "_k0"):
-            self.stiffness = self._k0
-
-    def get_params(self) -> dict[str, Any]:
-        """The constructor's parameters (``stiffness`` is K_d0, not the adapted K_d)."""
-        params = super().get_params()
-        params["stiffness"] = self._k0
-        return params
+        self._contact_time = 0.0  # s of contact since the reset
+        if hasattr(self, "k_max"):
+            self.stiffness = self.k_max
 
     @property
     def current_stiffness(self) -> float:
-        """K_d chosen in the last cycle (N/mm)."""
+        """K_d in effect after the last cycle (N/mm)."""
         return self.stiffness
 
     def _predict_cost(self, k: float, fn: float, h: float) -> float:
@@ -356,13 +384,17 @@ class MPOImpedanceControl(AdmittanceControl):
 
     def _step(self, elapsed: float, fn: float, ft: float) -> Correction:
         if fn >= self.contact_force:
-            h = min(elapsed, self.dt)
-            best, best_cost = self.stiffness, math.inf
-            for k in self._grid:
-                c = self._predict_cost(k, fn, h)
-                if c < best_cost:
-                    best, best_cost = k, c
-            self.stiffness = best
+            self._contact_time += elapsed
+            if self._contact_time > self.hold_time:
+                h = min(elapsed, self.dt)
+                k0, lo, hi = self.stiffness, self.k_min, self.k_max
+                best, best_cost = k0, self._predict_cost(k0, fn, h)
+                for factor in self._factors:
+                    k = min(hi, max(lo, k0 * factor))
+                    c = self._predict_cost(k, fn, h)
+                    if c < best_cost:
+                        best, best_cost = k, c
+                self.stiffness = best
         return super()._step(elapsed, fn, ft)
 
 
@@ -422,63 +454,163 @@ class StiffnessControl(_ForceBaseline):
         return Correction(dz, 0.0, 0.0, flags)
 
 
-class ForceInnerLoopControl(_ForceBaseline):
-    """Force control with an inner motion loop ([4] §V-C).
+class _InnerLoop(_ForceBaseline):
+    """Shared state of [4] §V's laws on the offset: the inner loop's position ``dz`` (mm)
+    and velocity ``dż`` (mm/s), integrated semi-implicitly (velocity first). Frozen in air
+    (the offset held, its velocity zeroed); on a clamped cycle the velocity is zeroed (the
+    state is what the robot got) and the law's integral released (see each law)."""
 
-    The outer PI on e = F_ref − Fn sets the acceleration of the inner motion loop, whose
-    velocity feedback K_V damps it (002 eqs. 21–24, along the outward normal)::
+    def _reset(self) -> None:
+        self._dz = 0.0
+        self._vz = 0.0
+        self._integral = 0.0
 
-        dz̈ = −K_V dż − (K_F e + K_I ∫ e dt)
+    def _move(self, accel: float, elapsed: float) -> tuple[float, float, Flag]:
+        """``(raw, dz, flags)``: the offset the acceleration ``accel`` (mm/s²) asks for and
+        the one sent (after the clamp)."""
+        self._vz += accel * elapsed
+        raw = self._dz + self._vz * elapsed
+        dz, flags = self._clamp(raw)
+        if flags:
+            self._vz = 0.0
+        return raw, dz, flags
 
-    Integral action: zero steady-state force error. Frozen in air; anti-windup while
-    clamped. Defaults K_V = 40 s⁻¹, K_F = 4 mm/(N·s²), K_I = 20 mm/(N·s³) (with the
-    default plant k_eff ≈ 46 N/mm: k_eff K_F ≈ 185 s⁻², k_eff K_I ≈ 925 s⁻³;
-    Routh K_V K_F > K_I holds).
+
+class ForceInnerVelocityControl(_InnerLoop):
+    """Force control with inner velocity loop ([4] §V-C, eqs. 30–31).
+
+    ``a = −(k_v/k_a) ṗ + (k_p/k_a) p_f`` with ``p_f = k_c (f_d − f)``: a *proportional*
+    force loop closed around a velocity loop, the acceleration resolved by the dynamic
+    model-based compensation (eq. 17, ``p̈ = a``). Along the outward normal, with
+    K_V = k_v/k_a and K_F = k_p k_c / k_a, e = F_ref − Fn::
+
+        dz̈ = −K_V dż − K_F e
+
+    The survey's steady state (eq. 32) is ``f∞ = f_d − k_a η∞ / (k_p k_c)``: exact but for
+    the model-compensation residue η (unmodelled joint friction). On a position-servoed
+    axis the offset's acceleration is what the law integrates, so at rest e = 0 whatever
+    K_F; the η of eq. 32 is the force a friction or servo bias adds
+    (docs/design.md §5). No integral: nothing winds up; on the clamp the velocity is zeroed.
+
+    Defaults K_V = 60 s⁻¹ ([4]: k_v = 60 N·s/m, k_a = 1 kg), K_F = 27 mm/(N·s²): [4]'s
+    k_p k_c / k_a = 0.125 m/(N·s²) against its ≈ 10 N/mm box is a loop gain K_F k ≈ 1250
+    s⁻² (ω ≈ 35 rad/s, ζ ≈ 0.85); 27 mm/(N·s²) keeps it on the default plant (46 N/mm).
 
     Parameters
     ----------
     dt : float
         Control period (s).
     force_ref : float
-        F_ref (N).
+        f_d (N).
     kv : float
         K_V (1/s), >= 0.
     kf : float
         K_F (mm/(N·s²)), >= 0.
-    ki : float
-        K_I (mm/(N·s³)), >= 0.
     contact_force, max_offset : float
         As for every baseline (N, mm).
     """
 
-    name = "force-inner"
-    _param_names = _ForceBaseline._param_names + ("kv", "kf", "ki")
-    _ranges = {**_ForceBaseline._ranges, "kv": (0.0, 1e4), "kf": (0.0, 1e4), "ki": (0.0, 1e5)}
+    name = "force-inner-velocity"
+    _param_names = _ForceBaseline._param_names + ("kv", "kf")
+    _ranges = {**_ForceBaseline._ranges, "kv": (0.0, 1e4), "kf": (0.0, 1e4)}
 
     # parameters, checked and set by _set_params
     kv: float
     kf: float
-    ki: float
 
     def __init__(
         self,
         dt: float = 0.004,
         force_ref: float = DEFAULT_FORCE_REF,
-        kv: float = 40.0,
-        kf: float = 4.0,
-        ki: float = 20.0,
+        kv: float = 60.0,
+        kf: float = 27.0,
         contact_force: float = 2.0,
         max_offset: float = 1.0,
         limits: Limits | None = None,
     ) -> None:
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
-        self._set_params(kv=kv, kf=kf, ki=ki)
+        self._set_params(kv=kv, kf=kf)
         self._reset()
 
-    def _reset(self) -> None:
-        self._dz = 0.0
-        self._vz = 0.0
-        self._integral = 0.0
+    def _step(self, elapsed: float, fn: float, ft: float) -> Correction:
+        if fn < self.contact_force:
+            self._vz = 0.0
+            return Correction(self._dz, 0.0, 0.0, _NONE)
+        e = self.force_ref - fn
+        _, dz, flags = self._move(-self.kv * self._vz - self.kf * e, elapsed)
+        self._dz = dz
+        return Correction(dz, 0.0, 0.0, flags)
+
+
+class ForceInnerPositionControl(_InnerLoop):
+    """Force control with inner position loop ([4] §V-D, eqs. 33–34).
+
+    ``a = −(k_v/k_a) ṗ + (k_p/k_a)(p_f − p)`` with
+    ``p_f = k_c (f_d − f) + k_ic ∫(f_d − f) dt``: a PI force loop sets the reference of an
+    inner position loop (eq. 35: f∞ = f_d). Along the outward normal (p = −dz, p_f inward),
+    K_V = k_v/k_a, K_P = k_p/k_a, e = F_ref − Fn::
+
+        dz̈ = −K_V dż − K_P (dz + K_C e + K_IC ∫ e dt)
+
+    Anti-windup that releases (:meth:`~lfd_deburr.control.baselines._ForceBaseline._anti_windup`):
+    held at the offset bound, the integral is the value at which ``dz + p_f`` is zero, so
+    nothing is stored beyond the bound and the first cycle whose error reverses leaves it.
+
+    Defaults [4]'s inner loop K_V = 90 s⁻¹, K_P = 2500 s⁻² (k_v = 90 N·s/m, k_p = 2500 N/m,
+    k_a = 1 kg); its force gains (k_c = 0.05 mm/N, k_ic = 15 mm/(N·s)) fail Routh
+    (K_V (1 + K_C k) > K_IC k) on our 46 N/mm plant, so K_C = 0.01 mm/N and
+    K_IC = 1 mm/(N·s): K_C k ≈ 0.5, K_IC k ≈ 46 s⁻¹ (the integral's time constant
+    ≈ 30 ms on the default plant, ≈ 60 ms on a 20 N/mm surface).
+
+    Parameters
+    ----------
+    dt : float
+        Control period (s).
+    force_ref : float
+        f_d (N).
+    kv : float
+        K_V (1/s), >= 0.
+    kp : float
+        K_P (1/s²), >= 0.
+    kc : float
+        K_C (mm/N), >= 0.
+    kic : float
+        K_IC (mm/(N·s)), >= 0.
+    contact_force, max_offset : float
+        As for every baseline (N, mm).
+    """
+
+    name = "force-inner-position"
+    _param_names = _ForceBaseline._param_names + ("kv", "kp", "kc", "kic")
+    _ranges = {
+        **_ForceBaseline._ranges,
+        "kv": (0.0, 1e4),
+        "kp": (0.0, 1e6),
+        "kc": (0.0, 10.0),
+        "kic": (0.0, 1e3),
+    }
+
+    # parameters, checked and set by _set_params
+    kv: float
+    kp: float
+    kc: float
+    kic: float
+
+    def __init__(
+        self,
+        dt: float = 0.004,
+        force_ref: float = DEFAULT_FORCE_REF,
+        kv: float = 90.0,
+        kp: float = 2500.0,
+        kc: float = 0.01,
+        kic: float = 1.0,
+        contact_force: float = 2.0,
+        max_offset: float = 1.0,
+        limits: Limits | None = None,
+    ) -> None:
+        super().__init__(dt, force_ref, contact_force, max_offset, limits)
+        self._set_params(kv=kv, kp=kp, kc=kc, kic=kic)
+        self._reset()
 
     def _step(self, elapsed: float, fn: float, ft: float) -> Correction:
         if fn < self.contact_force:
@@ -486,12 +618,12 @@ class ForceInnerLoopControl(_ForceBaseline):
             return Correction(self._dz, 0.0, 0.0, _NONE)
         e = self.force_ref - fn
         integral = self._integral + e * elapsed
-        self._vz += elapsed * (-self.kv * self._vz - (self.kf * e + self.ki * integral))
-        dz, flags = self._clamp(self._dz + self._vz * elapsed)
+        p_f = self.kc * e + self.kic * integral  # the force loop's reference, inward (mm)
+        raw, dz, flags = self._move(-self.kv * self._vz - self.kp * (self._dz + p_f), elapsed)
         if flags:
-            self._vz = 0.0
-        else:
-            self._integral = integral
+            hold = -(dz + self.kc * e) / self.kic if self.kic > 0.0 else integral
+            integral = self._anti_windup(raw, dz, integral, self._integral, hold)
+        self._integral = integral
         self._dz = dz
         return Correction(dz, 0.0, 0.0, flags)
 
@@ -507,7 +639,8 @@ class ParallelControl(_ForceBaseline):
         dz = −(K_F e + K_I ∫ e dt) / (1 + k_p K_F)
 
     with the spring term folding into the proportional gain. Frozen in air; anti-windup
-    while clamped. Defaults K_F = 0.004 mm/N, K_I = 0.4 mm/(N·s), k_p = 0 (N/mm).
+    that releases (:meth:`~lfd_deburr.control.baselines._ForceBaseline._anti_windup`).
+    Defaults K_F = 0.004 mm/N, K_I = 0.4 mm/(N·s), k_p = 0 (N/mm).
 
     Parameters
     ----------
@@ -558,9 +691,116 @@ class ParallelControl(_ForceBaseline):
             return Correction(self._dz, 0.0, 0.0, _NONE)
         e = self.force_ref - fn
         integral = self._integral + e * elapsed
-        dz, flags = self._clamp(-(self.kf * e + self.ki * integral) / (1.0 + self.k_p * self.kf))
-        if not flags:
-            self._integral = integral
+        gain = 1.0 + self.k_p * self.kf
+        raw = -(self.kf * e + self.ki * integral) / gain
+        dz, flags = self._clamp(raw)
+        if flags:
+            hold = (-dz * gain - self.kf * e) / self.ki if self.ki > 0.0 else integral
+            integral = self._anti_windup(raw, dz, integral, self._integral, hold)
+        self._integral = integral
+        self._dz = dz
+        return Correction(dz, 0.0, 0.0, flags)
+
+
+class ParallelInnerControl(_InnerLoop):
+    """Parallel force/position control ([4] §V-E, eqs. 36–39; the survey's best scheme).
+
+    ``a = a_p + a_f`` with a position action on the path and a force action on ξ::
+
+        a_p = p̈_d + K_V (ṗ_d − ṗ) + K_P (p_d − p)
+        a_f = ξ̈ + K_V ξ̇ + K_P ξ,        ξ̈ + K_B ξ̇ = K_F (f_d − f)
+
+    (K_V = k_v/k_a, K_P = k_p/k_a, K_B = k_b/k_a, K_F = k_f/k_a). The force loop (39) is
+    an integral action on the force error, so it prevails over the position loop at rest
+    (eq. 41: f∞ = f_d) and the position loop makes the offset follow ξ. Along the outward
+    normal (dz = p_d − p's opposite, ζ = −ξ), e = F_ref − Fn::
+
+        ζ̈ = −K_B ζ̇ − K_F e
+        dz̈ = ζ̈ − K_V (dż − ζ̇) − K_P (dz − ζ)
+
+    In air ζ is held (the force trajectory starts at contact, [4] §V-E) and the offset
+    follows it. Anti-windup that releases: held at the offset bound with ζ beyond it, ζ is
+    set to the bound and ζ̇ to 0 (nothing stored beyond the bound); held by the rate
+    limit, ζ does not move further in the clamp's direction.
+
+    Defaults [4]'s K_P = 2500 s⁻², K_V = 90 s⁻¹, K_B = 60 s⁻¹ (k_p = 2500 N/m,
+    k_v = 90 N·s/m, k_b = 60 N·s/m, k_a = 1 kg); [4]'s k_f = 0.125 against its
+    ≈ 10 N/mm box is a loop gain K_F k ≈ 1250 s⁻² (ζ ≈ 0.85); K_F = 27 mm/(N·s²) keeps it
+    on the default plant (46 N/mm).
+
+    Parameters
+    ----------
+    dt : float
+        Control period (s).
+    force_ref : float
+        f_d (N).
+    kp : float
+        K_P (1/s²), >= 0.
+    kv : float
+        K_V (1/s), >= 0.
+    kf : float
+        K_F (mm/(N·s²)), >= 0.
+    kb : float
+        K_B (1/s), >= 0.
+    contact_force, max_offset : float
+        As for every baseline (N, mm).
+    """
+
+    name = "parallel-inner"
+    _param_names = _ForceBaseline._param_names + ("kp", "kv", "kf", "kb")
+    _ranges = {
+        **_ForceBaseline._ranges,
+        "kp": (0.0, 1e6),
+        "kv": (0.0, 1e4),
+        "kf": (0.0, 1e4),
+        "kb": (0.0, 1e4),
+    }
+
+    # parameters, checked and set by _set_params
+    kp: float
+    kv: float
+    kf: float
+    kb: float
+
+    def __init__(
+        self,
+        dt: float = 0.004,
+        force_ref: float = DEFAULT_FORCE_REF,
+        kp: float = 2500.0,
+        kv: float = 90.0,
+        kf: float = 27.0,
+        kb: float = 60.0,
+        contact_force: float = 2.0,
+        max_offset: float = 1.0,
+        limits: Limits | None = None,
+    ) -> None:
+        super().__init__(dt, force_ref, contact_force, max_offset, limits)
+        self._set_params(kp=kp, kv=kv, kf=kf, kb=kb)
+        self._reset()
+
+    def _reset(self) -> None:
+        super()._reset()
+        self._zeta = 0.0  # ζ, the force loop's offset (mm)
+        self._wzeta = 0.0  # ζ̇ (mm/s)
+
+    def _step(self, elapsed: float, fn: float, ft: float) -> Correction:
+        zeta_old = self._zeta
+        if fn < self.contact_force:
+            azeta = 0.0
+            self._wzeta = 0.0
+        else:
+            azeta = -self.kb * self._wzeta - self.kf * (self.force_ref - fn)
+            self._wzeta += azeta * elapsed
+            self._zeta += self._wzeta * elapsed
+        accel = azeta - self.kv * (self._vz - self._wzeta) - self.kp * (self._dz - self._zeta)
+        raw, dz, flags = self._move(accel, elapsed)
+        if flags:
+            side = 1.0 if raw > dz else -1.0 if raw < dz else 0.0
+            if abs(dz) >= self._offset_limit and (dz > 0.0) == (side > 0):
+                if (self._zeta - dz) * side > 0.0:  # ζ beyond the bound: store nothing there
+                    self._zeta, self._wzeta = dz, 0.0
+            elif (self._zeta - zeta_old) * side > 0.0:  # rate limit: ζ no further that way
+                self._zeta, self._wzeta = zeta_old, 0.0
         self._dz = dz
         return Correction(dz, 0.0, 0.0, flags)
 
@@ -883,8 +1123,10 @@ FORCE_CONTROL: dict[str, type[Policy]] = {
         HybridImpedanceControl,
         MPOImpedanceControl,
         StiffnessControl,
-        ForceInnerLoopControl,
+        ForceInnerVelocityControl,
+        ForceInnerPositionControl,
         ParallelControl,
+        ParallelInnerControl,
     )
 }
 #: Source 004's torque laws (for :class:`~lfd_deburr.sim.dynamic.FrictionJoint`).
