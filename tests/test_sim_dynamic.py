@@ -115,6 +115,28 @@ def test_stiction_holds_a_small_torque():
     assert np.all(tr.q == 0.0)
 
 
+def test_stribeck_friction_falls_from_breakaway_to_coulomb():
+    cfg = FrictionJointConfig(stribeck_velocity=0.02)
+    assert cfg.sliding_friction(0.0) == pytest.approx(cfg.stiction)
+    assert cfg.sliding_friction(0.02) < cfg.sliding_friction(0.01) < cfg.stiction
+    assert cfg.sliding_friction(0.2) == pytest.approx(cfg.coulomb, rel=1e-6)
+    assert FrictionJointConfig().sliding_friction(0.001) == FrictionJointConfig().coulomb
+
+    class Push:  # 15 N·m: past the 14 N·m breakaway, then it slides
+        def reset(self):
+            pass
+
+        def torque(self, *a):
+            return 15.0
+
+    # the excess friction at low speed slows the start: less travel in the same time
+    far = FrictionJoint(FrictionJointConfig(wall_angle=10.0)).run(Push(), lambda t: (0, 0, 0), 0.5)
+    near = FrictionJoint(FrictionJointConfig(wall_angle=10.0, stribeck_velocity=0.05)).run(
+        Push(), lambda t: (0, 0, 0), 0.5
+    )
+    assert 0.0 < near.q[-1] < far.q[-1]
+
+
 def test_tde_ivf_realises_the_target_stiffness_and_stays_stable():
     traj = quintic_segments([(0, 0.0), (1.0, 0.20), (3.0, 0.20)])
     tr = FrictionJoint().run(TDEIVFControl(), traj, 3.0)

@@ -33,7 +33,7 @@ with inertia. This module has two:
 
 :class:`FrictionJoint` ([5])
     One revolute joint (rad, N·m) driven by *torque*, with viscous + Coulomb friction and
-    stiction (Karnopp model), against a stiff wall, sampled at 1 kHz with a resolver of the
+    stiction (Karnopp model; optionally a Stribeck curve between them), against a stiff wall, sampled at 1 kHz with a resolver of the
     paper's resolution. The source's controllers are torque laws
     (:class:`~lfd_deburr.control.force_control.TorqueImpedance`); the joint calls their
     ``torque`` method.
@@ -434,6 +434,10 @@ class FrictionJointConfig:
         Breakaway torque (N·m), >= coulomb.
     stick_velocity : float
         Below this |θ̇| (rad/s) the joint can stick (Karnopp band).
+    stribeck_velocity : float
+        v_s (rad/s) of the Stribeck curve: sliding friction
+        ``F_c + (F_s − F_c) exp(−(θ̇ / v_s)²)``, falling from the breakaway torque to the
+        Coulomb level as the joint speeds up; 0 (default) gives Coulomb friction alone.
     wall_angle : float
         Angle of the wall (rad); 004: 0.15. The joint is free below it.
     wall_stiffness : float
@@ -453,6 +457,7 @@ class FrictionJointConfig:
     coulomb: float = 10.0
     stiction: float = 14.0
     stick_velocity: float = 1e-3
+    stribeck_velocity: float = 0.0
     wall_angle: float = 0.15
     wall_stiffness: float = 13500.0
     resolution: float = 2.0 * math.pi / (4096 * 100)
@@ -462,7 +467,14 @@ class FrictionJointConfig:
     def __post_init__(self):
         for name in ("dt", "inertia", "stick_velocity", "wall_stiffness", "max_torque"):
             object.__setattr__(self, name, positive_float(getattr(self, name), name))
-        for name in ("viscous", "coulomb", "stiction", "resolution", "torque_noise"):
+        for name in (
+            "viscous",
+            "coulomb",
+            "stiction",
+            "stribeck_velocity",
+            "resolution",
+            "torque_noise",
+        ):
             object.__setattr__(self, name, nonnegative_float(getattr(self, name), name))
         object.__setattr__(self, "substeps", positive_int(self.substeps, "substeps"))
         if self.stiction < self.coulomb:
@@ -470,7 +482,15 @@ class FrictionJointConfig:
 
     def without_friction(self) -> FrictionJointConfig:
         """The same joint with only viscous friction."""
-        return replace(self, coulomb=0.0, stiction=0.0)
+        return replace(self, coulomb=0.0, stiction=0.0, stribeck_velocity=0.0)
+
+    def sliding_friction(self, v: float) -> float:
+        """Magnitude (N·m) of the dry friction while sliding at ``v`` rad/s: Coulomb, plus
+        the Stribeck excess ``(F_s − F_c) exp(−(v / v_s)²)`` when ``stribeck_velocity`` > 0."""
+        if self.stribeck_velocity > 0.0:
+            dip = math.exp(-((v / self.stribeck_velocity) ** 2))
+            return self.coulomb + (self.stiction - self.coulomb) * dip
+        return self.coulomb
 
 
 @dataclass
@@ -517,7 +537,8 @@ def quintic_segments(points) -> Callable[[float], tuple[float, float, float]]:
 class FrictionJoint:
     """Source 004's 1-DOF experiment: a torque-driven joint with nonlinear friction.
 
-    ``I θ̈ = τ − b θ̇ − F_c sgn θ̇ + τ_s`` while sliding; while |θ̇| < stick_velocity and
+    ``I θ̈ = τ − b θ̇ − F(θ̇) sgn θ̇ + τ_s`` while sliding (F = F_c, or the Stribeck curve
+    of :meth:`FrictionJointConfig.sliding_friction`); while |θ̇| < stick_velocity and
     the net applied torque is below the breakaway torque F_s the joint sticks (Karnopp);
     ``τ_s = −K_w (θ − θ_wall)`` beyond the wall, 0 before it. The controller sees the
     encoder angle (quantised), its finite-difference velocity and acceleration, the sensed
@@ -567,7 +588,7 @@ class FrictionJoint:
                     v = 0.0  # stuck: friction balances the applied torque
                 else:
                     sgn = math.copysign(1.0, v if v != 0.0 else drive)
-                    a = (drive - cfg.coulomb * sgn) / cfg.inertia
+                    a = (drive - cfg.sliding_friction(v) * sgn) / cfg.inertia
                     v_new = v + a * h
                     if v != 0.0 and v_new * v < 0.0:
                         v_new = 0.0  # friction stops the joint, it does not reverse it
