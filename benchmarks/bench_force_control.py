@@ -18,7 +18,8 @@ environment and servo stiffnesses — the loop gain a user sets from a calibrati
 is tuned per law or per cell. The experiments' paths are scaled the same way: the nominal
 path presses as hard, in units of the target force, on every cell.
 
-About two minutes on one core (``--short``: three cells, shorter runs, ≈ 30 s).
+About a minute for the nominal cell and eight others (``--short``: three cells, shorter runs,
+≈ 15 s).
 """
 
 from __future__ import annotations

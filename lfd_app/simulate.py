@@ -38,14 +38,18 @@ def parse_assignments(items: list[str], field: str) -> dict:
 
 
 def make_sim_policy(name: str, dt: float, config, params: dict):
-    """The policy a simulation runs: ``"none"``, a baseline name, or ``"ideal"``.
+    """The policy a simulation runs: ``"none"``, a baseline or force-control law's name
+    (``pid``, ``parallel-inner``, ...), or ``"ideal"``.
 
     ``"ideal"`` is :class:`~lfd_deburr.sim.oracle.IdealCompensator` built from the
     simulator's own config (it knows the true deflection law).
     """
     from lfd_deburr.control.base import NullPolicy
     from lfd_deburr.control.baselines import BASELINES
+    from lfd_deburr.control.force_control import FORCE_CONTROL
     from lfd_deburr.sim.oracle import IdealCompensator
+
+    laws = {**BASELINES, **FORCE_CONTROL}
 
     if name == "none":
         if params:
@@ -53,13 +57,13 @@ def make_sim_policy(name: str, dt: float, config, params: dict):
         return NullPolicy(dt)
     if name == "ideal":
         return IdealCompensator(config, dt=dt, **params)
-    if name not in BASELINES:
+    if name not in laws:
         raise InputError(
             "policy",
-            f"unknown policy {name!r}; choose none, ideal or one of {', '.join(BASELINES)}",
+            f"unknown policy {name!r}; choose none, ideal or one of {', '.join(laws)}",
         )
     try:
-        return BASELINES[name](dt=dt, **params)
+        return laws[name](dt=dt, **params)
     except TypeError as exc:
         raise InputError("param", f"bad parameters for {name!r}: {exc}") from None
 
@@ -114,8 +118,10 @@ def simulate(
     ),
     policy: str = typer.Option(
         "none",
-        help="none (standard process), pid, adrc, switching, "
-        "admittance, or ideal (knows the true deflection).",
+        help="none (standard process), pid, adrc, switching, admittance, a force-control "
+        "law (impedance, hybrid-impedance, mpo-impedance, stiffness, parallel, "
+        "force-inner-velocity, force-inner-position, parallel-inner), or ideal (knows the "
+        "true deflection).",
     ),
     policy_param: list[str] = typer.Option(
         [], "--policy-param", help="Policy gains, KEY=VALUE (e.g. force_ref=20)."

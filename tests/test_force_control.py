@@ -282,3 +282,14 @@ def test_torque_law_policy_interface_is_clamped_and_yields():
     out = _run(p, [40.0] * 300, dt=0.001)
     assert all(abs(c.dz) <= 0.5 and c.dz >= 0.0 for c in out)
     assert out[-1].dz > 0.0
+
+
+def test_every_law_is_reachable_from_the_simulate_command():
+    from lfd_app.simulate import make_sim_policy
+    from lfd_deburr.sim import SimConfig
+
+    for name in FORCE_CONTROL:
+        assert make_sim_policy(name, DT, SimConfig(), {}).name == name
+    with pytest.raises(InputError) as exc:
+        make_sim_policy("force-inner", DT, SimConfig(), {})  # the former mixed law is gone
+    assert exc.value.field == "policy" and "force-inner-position" in str(exc.value)

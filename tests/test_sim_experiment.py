@@ -53,3 +53,29 @@ def test_run_experiment_measures_every_pass():
     assert (
         stats[("straight-450", "pid")]["mean_fn"][0] > stats[("straight-450", "none")]["mean_fn"][0]
     )
+
+
+def test_quoted_baselines_are_stated_once_with_their_source_not_per_workpiece():
+    from lfd_deburr.reports.experiment import (
+        experiment_rows,
+        quoted_baselines_note,
+        render_experiment_html,
+    )
+
+    def stats(rms):
+        return {"mean": rms / 2, "std": rms / 2, "rms": rms}
+
+    metrics = {
+        label: {"linear": stats(lin), "angular": stats(0.1), "mean_fn": 20.0}
+        for label, lin in (("SGP", 0.03), ("DMP-L", 0.005), ("PID", 0.2), ("ADRC", 0.25))
+    }
+    rows = experiment_rows({"ramped-450": metrics, "straight-450": metrics})
+    by = {(r.workpiece, r.label): r for r in rows}
+    assert by[("ramped-450", "SGP")].thesis["linear"]["mean"] == 0.0256  # Table 7.3
+    assert by[("ramped-450", "PID")].thesis is None  # Donder's cell, not this workpiece
+    assert by[("straight-450", "ADRC")].thesis is None
+    page = render_experiment_html(rows)
+    note = quoted_baselines_note()
+    assert "Donder" in note and "7.5 N" in note and "0.042" in note and "0.065" in note
+    assert page.count("[0.042") == 0 and page.count("0.042 mm") == 1  # once, in the note
+    assert "<b>vs SGP</b>" in page and "<b>vs best baseline</b>" in page

@@ -15,13 +15,14 @@ import html
 from dataclasses import dataclass
 
 from lfd_deburr.reports.tables import reduction_percent
-from lfd_deburr.reports.thesis import thesis_figures
+from lfd_deburr.reports.thesis import THESIS_BASELINES, thesis_figures
 
 __all__ = [
     "BASELINE_LABELS",
     "ExperimentRow",
     "experiment_rows",
     "overlay_png",
+    "quoted_baselines_note",
     "reductions_png",
     "render_experiment_html",
 ]
@@ -121,13 +122,34 @@ def experiment_rows(results: dict[str, dict[str, dict]]) -> list[ExperimentRow]:
                         g: {s: metrics[g][s] for s in ("mean", "std", "rms")}
                         for g in ("linear", "angular")
                     },
-                    thesis=thesis_figures(name, label),
+                    # the PID / ADRC figures are one cell's, not this workpiece's: they are
+                    # stated once (quoted_baselines_note), not beside every workpiece
+                    thesis=None if label in THESIS_BASELINES else thesis_figures(name, label),
                     mean_fn=metrics.get("mean_fn"),
                     vs_sgp=_reductions(sgp, metrics) if label != "SGP" else {},
                     vs_best_baseline=vs_best,
                 )
             )
     return rows
+
+
+def quoted_baselines_note() -> str:
+    """One paragraph: the thesis's published PID / ADRC figures with their source and cell.
+
+    They are Tables 7.7–7.8's, measured on Donder's hexapod cell at Fn = 7.5 N, one cell
+    and no profile; the tables here show them nowhere else."""
+    figures = "; ".join(
+        f"{label} linear RMS {f['linear']['rms']:.3f} mm, angular mean "
+        f"{f['angular']['mean']:+.3f}° (STD {f['angular']['std']:.3f}°)"
+        for label, f in THESIS_BASELINES.items()
+    )
+    return (
+        "Published PID and ADRC figures (thesis Tables 7.7–7.8, measured by Donder on a "
+        f"hexapod cell at Fn = 7.5 N, one cell, no workpiece profile): {figures}. They are "
+        "not this cell's or these workpieces' and are not a reproduction target: a constant "
+        "force setpoint removes a constant depth, which no single setpoint turns into the "
+        "ramped or trapezoidal profiles' shape."
+    )
 
 
 def _legend_label(label: str, where: dict[str, str]) -> str:
@@ -292,6 +314,16 @@ def render_experiment_html(
         "(population STD; RMS). "
         "Reductions are 100·(|base| − |ours|)/|base|: positive is better.</p>",
     ]
+    parts.append(
+        "<p>Columns: <b>vs SGP</b> — the reduction of |linear mean| and |angular mean| "
+        "against the standard grinding process on the same workpiece; <b>vs best "
+        "baseline</b> — the reduction of the linear RMS against the force-control "
+        "baseline with the lowest linear RMS on that workpiece (named in brackets). A "
+        "large negative value means the process leaves far more than the base, whose "
+        "figure may be near zero.</p>"
+    )
+    if any(r.label in THESIS_BASELINES for r in rows):
+        parts.append(f"<p class='t'>{html.escape(quoted_baselines_note())}</p>")
     for note in notes or []:
         parts.append(f"<p>{html.escape(note)}</p>")
     if any(r.vs_sgp for r in rows):
