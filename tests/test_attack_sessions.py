@@ -78,6 +78,11 @@ HOSTILE += [(2.0, 1e9), (2.0, 1e9), (2.004, -1e9), (4.0, 20.0)]
         ("adrc", {"max_offset": 5.0, "omega_c": 1000.0}),
         ("switching", {"max_offset": 5.0, "force_limit": 3.0}),
         ("admittance", {"max_offset": 5.0, "stiffness": 0.0, "mass": 1e-6}),
+        # the force-control family's laws with integrators, at their most aggressive
+        ("force-inner-velocity", {"max_offset": 5.0, "kf": 1e4, "kv": 0.0}),
+        ("force-inner-position", {"max_offset": 5.0, "kic": 1e3, "kp": 1e6}),
+        ("parallel-inner", {"max_offset": 5.0, "kf": 1e4, "kb": 0.0}),
+        ("mpo-impedance", {"max_offset": 5.0, "k_min": 1e-3, "max_step": 10.0}),
     ],
 )
 def test_baselines_keep_the_session_limits_over_http(client, policy, params):

@@ -202,6 +202,17 @@ def test_claim_000_switching_leaves_the_smallest_form_error_on_burrs(bench):
         assert row["hybrid-impedance"]["rms_force_error"] < row["impedance"]["rms_force_error"]
 
 
+def test_survey_steady_state_holds_on_cells_it_was_not_tuned_on(bench):
+    """[4]'s steady-state claims on two of the family's cells (other wall, mass, servo,
+    noise, setpoint, friction; the one tuning rule): integral schemes at f_d wherever the
+    surface is, stiffness / impedance control's force moving with it."""
+    claims = {c.key: c for c in bench.CLAIMS}
+    for cell in bench.family(8)[:2]:
+        r = bench.experiment_002(1.0, cell=cell)
+        for key in ("002-integral", "002-static"):
+            assert claims[key].holds(r), (cell.name, key, claims[key].figures(r))
+
+
 def test_family_is_fixed_and_within_its_ranges(bench):
     cells = bench.family(8)
     assert cells == bench.family(8)  # the seed fixes it
