@@ -18,7 +18,7 @@ environment and servo stiffnesses — the loop gain a user sets from a calibrati
 is tuned per law or per cell. The experiments' paths are scaled the same way: the nominal
 path presses as hard, in units of the target force, on every cell.
 
-About a minute for the nominal cell and eight others (``--short``: three cells, shorter runs,
+Under a minute for the nominal cell and eight others (``--short``: three cells, shorter runs,
 ≈ 15 s).
 """
 
@@ -35,7 +35,7 @@ import numpy as np
 
 from lfd_deburr.control import make_policy
 from lfd_deburr.control.baselines import DEFAULT_PLANT_GAIN
-from lfd_deburr.control.force_control import TORQUE_LAWS
+from lfd_deburr.control.force_control import TORQUE_LAWS, MPOImpedanceControl
 from lfd_deburr.control.limits import Limits
 from lfd_deburr.sim.dynamic import (
     PAPER_000,
@@ -207,14 +207,33 @@ def experiment_001(duration: float = 5.0, seed: int = 0, cell: Cell | None = Non
         # [3] gives no K_max: the same law capped at its K_d0, where the fixed law sits
         "mpo-kd0": tuned("mpo-impedance", k0, k, cfg.dt, k_env=cfg.env_stiffness, k_max=1.0, **imp),
     }
+    # [3] Fig. 11a: K_d's fall with the horizon N (read 1 s after the first contact)
+    for n in (10, 30):
+        laws[f"mpo-n{n}"] = tuned(
+            "mpo-impedance", k0, k, cfg.dt, k_env=cfg.env_stiffness, horizon=n, **imp
+        )
     out = {}
     for name, pol in laws.items():
+        k_trace: list[float] = []
+        if isinstance(pol, MPOImpedanceControl):
+            plain = pol.step
+
+            def recorded(m, _step=plain, _pol=pol, _ks=k_trace):
+                c = _step(m)
+                _ks.append(_pol.current_stiffness)
+                return c
+
+            pol.step = recorded  # type: ignore[method-assign]
         tr = DynamicCell(cfg).run(pol, duration, surface=wall, z_nominal=znom, z0=1.0, seed=seed)
         before = tr.t < t_step
         m = force_metrics(tr.t[before], tr.fn[before], f_d)
         m["settling_10"] = force_metrics(tr.t[before], tr.fn[before], f_d, band=0.10)["settling"]
         m["step_overshoot"] = float(tr.fn[~before].max() - f_d)
         m["target"] = f_d
+        if k_trace:
+            hit = np.flatnonzero(tr.fn > 0.0)
+            at = min(len(k_trace) - 1, (hit[0] if hit.size else 0) + int(round(1.0 / cfg.dt)))
+            m["k_1s"] = k_trace[at]
         out[name] = m
     return out
 
@@ -468,6 +487,16 @@ CLAIMS: tuple[Claim, ...] = (
         ),
     ),
     Claim(
+        "001-horizon",
+        "[3] Fig. 11a: the longer the horizon, the faster K_d falls (N = 30 below N = 10, "
+        "1 s after contact, by > 1 %)",
+        "001",
+        lambda r: r["mpo-n30"]["k_1s"] < 0.99 * r["mpo-n10"]["k_1s"],
+        lambda r: (
+            f"K_d at 1 s: N = 10 {r['mpo-n10']['k_1s']:.3g}, N = 30 {r['mpo-n30']['k_1s']:.3g} N/mm"
+        ),
+    ),
+    Claim(
         "001-overshoot",
         "[3]: MPO's overshoot after the base step is lower (14.44 → 10.1 N)",
         "001",
@@ -644,6 +673,9 @@ Notes (why a claim does not reproduce here; docs/design.md §5):
   tenths of a second and "never" from cell to cell. MPO starts stiff (K_max, held
   0.2 s) and settles only once K_d has fallen below ≈ K_d0. Its gain is where
   fixed impedance sits on the band's edge, not a faster transient.
+- 001-horizon: eq. 19's J falls monotonically as K_d falls whenever the tool presses a
+  wall stiffer than K_d (at rest E_f = K_d x_e), so every horizon drives K_d down at the
+  trust region's rate: the schedule's shape is the trust region's, not N's.
 - 002-VC: the survey's eq. 32 error is the model-compensation residue η of a
   torque-controlled arm (p̈ = a − η); on a position-servoed axis the law's acceleration
   is integrated into the commanded offset, which at rest needs K_F e = 0 exactly: no η,

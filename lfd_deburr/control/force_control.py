@@ -713,7 +713,7 @@ class ParallelInnerControl(_InnerLoop):
     (K_V = k_v/k_a, K_P = k_p/k_a, K_B = k_b/k_a, K_F = k_f/k_a). The force loop (39) is
     an integral action on the force error, so it prevails over the position loop at rest
     (eq. 41: f∞ = f_d) and the position loop makes the offset follow ξ. Along the outward
-    normal (dz = p_d − p's opposite, ζ = −ξ), e = F_ref − Fn::
+    normal (dz = p_d − p, ζ = −ξ: both outward), e = F_ref − Fn::
 
         ζ̈ = −K_B ζ̇ − K_F e
         dz̈ = ζ̈ − K_V (dż − ζ̇) − K_P (dz − ζ)
