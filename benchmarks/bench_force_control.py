@@ -57,6 +57,8 @@ MAX_OFFSET = 5.0
 #: the family's seed, fixed before the first run
 SEED = 31
 
+#: dry friction (N) of a family cell's axis at friction ×1 (the papers' cells have none)
+COULOMB = 1.0
 #: v_s (rad/s) of the Stribeck curve of every family cell's joint (the nominal 004 joint
 #: has Coulomb friction and stiction only)
 STRIBECK = 0.02
@@ -67,7 +69,7 @@ RANGES: dict[str, tuple[float, float]] = {
     "servo_bandwidth": (150.0, 330.0),  # rad/s, sqrt(K_s / m): K_s from it and the mass
     "noise": (0.05, 0.5),  # N, force-sensor noise (std)
     "setpoint": (0.7, 1.3),  # × the paper's target force (000: × its depth of cut)
-    "friction": (0.5, 2.0),  # × the nominal friction (axis damping; 004's Coulomb/stiction)
+    "friction": (0.5, 2.0),  # × nominal friction: axis damping and COULOMB; 004's joint
 }
 
 
@@ -90,7 +92,8 @@ class Cell:
 
     def dynamic(self, base: DynamicCellConfig) -> DynamicCellConfig:
         """``base`` (a paper's cell) with this cell's values; the servo damping keeps
-        ζ ≈ 0.7, the axis damping is the friction factor × the base's. The nominal cell is
+        ζ ≈ 0.7, the axis damping is the friction factor × the base's, its dry friction
+        the factor × ``COULOMB``. The nominal cell is
         ``base`` itself."""
         if self == NOMINAL:
             return base
@@ -104,6 +107,7 @@ class Cell:
             servo_damping=1.4 * math.sqrt(ks * m),
             noise_std=self.noise * base.noise_std / 0.2,
             damping=base.damping * self.friction,
+            coulomb=COULOMB * self.friction,
         )
 
     def joint(self, base: FrictionJointConfig) -> FrictionJointConfig:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 import math
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -92,6 +93,18 @@ def test_plunging_costs_force_eq_2_21():
         None, 0.2, profile=straight(0.45, length=6.0), z_nominal=0.0, z0=0.45, y0=1.0
     )
     assert tr0.z[-1] < 0.5 * tr.z[-1]
+
+
+def test_dry_friction_of_the_axis_is_a_deadband_of_the_servo():
+    # 1 N of Coulomb friction against a 290 N/mm servo: commands within ±3.4 µm of where
+    # the axis stands do not move it; a larger one moves it to within that band
+    cfg = DynamicCellConfig(mode="wall", noise_std=0.0, coulomb=1.0)
+    small = DynamicCell(cfg).run(None, 0.3, z_nominal=1.002, z0=1.0)
+    assert np.all(small.z == 1.0)
+    large = DynamicCell(cfg).run(None, 0.3, z_nominal=1.05, z0=1.0)
+    assert 1.05 - 1.0 / 290.0 - 1e-9 <= large.z[-1] <= 1.05 + 1e-9
+    free = DynamicCell(replace(cfg, coulomb=0.0)).run(None, 0.3, z_nominal=1.002, z0=1.0)
+    assert free.z[-1] == pytest.approx(1.002, abs=1e-5)
 
 
 def test_quintic_segments_rest_at_the_points():

@@ -13,7 +13,9 @@ with inertia. This module has two:
     robot the static plant modelled before its thesis fit, which the force-control
     experiments were tuned on (docs/design.md §5)) drives the tool mass::
 
-        m z̈ = K_s (z_cmd − z) − C_s ż − c ż + Fn,       z_cmd = z_nom(t) + dz
+        m z̈ = K_s (z_cmd − z) − C_s ż − c ż − F_c sgn ż + Fn,       z_cmd = z_nom(t) + dz
+
+    (F_c the optional dry friction of the axis, ``coulomb``; it sticks within ±F_c).
 
     ``dz`` is the correction the :class:`~lfd_deburr.control.base.Policy` sends (through the
     one output clamp of :mod:`lfd_deburr.control.limits`, like every policy). Contact:
@@ -81,6 +83,10 @@ __all__ = [
 ]
 
 
+#: Below this |ż| (mm/s) an axis with dry friction can stick (Karnopp band).
+STICK_VELOCITY = 0.01
+
+
 @dataclass(frozen=True)
 class DynamicCellConfig:
     """Parameters of :class:`DynamicCell` (units mm, N, s, kg).
@@ -95,6 +101,10 @@ class DynamicCellConfig:
         Moving mass of the tool axis (kg), > 0.
     damping : float
         Structural damping c (N·s/mm), >= 0.
+    coulomb : float
+        Dry (Coulomb) friction of the axis (N), >= 0; 0 (default) leaves viscous friction
+        only. Karnopp: below ``STICK_VELOCITY`` the axis sticks while the servo's and the
+        contact's force together are within ±coulomb (a deadband of ±coulomb / K_s).
     servo_stiffness : float
         Position-servo stiffness K_s (N/mm), > 0; 290 N/mm: the linear robot of docs/design.md §5.
     servo_damping : float
@@ -126,6 +136,7 @@ class DynamicCellConfig:
     substeps: int = 8
     mass: float = 5.0
     damping: float = 0.1
+    coulomb: float = 0.0
     servo_stiffness: float = 290.0
     servo_damping: float = 1.6
     mode: str = "grind"
@@ -149,7 +160,7 @@ class DynamicCellConfig:
             "removal_parameter",
         ):
             object.__setattr__(self, name, positive_float(getattr(self, name), name))
-        for name in ("damping", "servo_damping", "noise_std", "plunge_coefficient"):
+        for name in ("damping", "coulomb", "servo_damping", "noise_std", "plunge_coefficient"):
             object.__setattr__(self, name, nonnegative_float(getattr(self, name), name))
         object.__setattr__(self, "substeps", positive_int(self.substeps, "substeps"))
         if self.mode not in ("grind", "wall"):
@@ -289,7 +300,7 @@ class DynamicCell:
         n = int(round(duration / cfg.dt))
         h = cfg.dt / cfg.substeps
         m = cfg.mass / 1000.0  # kg → N·s²/mm
-        ks, cs, c = cfg.servo_stiffness, cfg.servo_damping, cfg.damping
+        ks, cs, c, dry = cfg.servo_stiffness, cfg.servo_damping, cfg.damping, cfg.coulomb
         grind = cfg.mode == "grind"
         b_over_lam = cfg.width / cfg.removal_parameter
         plunge = cfg.plunge_coefficient * cfg.wheel_diameter
@@ -328,8 +339,17 @@ class DynamicCell:
                     depth = wall(t, y) - z
                     if depth > 0.0:
                         fn = cfg.env_stiffness * depth
+                drive = ks * (zc - z) + fn
+                if dry and abs(v) < STICK_VELOCITY and abs(drive) <= dry:
+                    v = 0.0  # stuck: the dry friction holds the servo and the contact
+                    t += h
+                    continue
+                if dry:  # sliding (or breaking away): the friction opposes the motion
+                    drive -= dry * math.copysign(1.0, v if v != 0.0 else drive)
                 # semi-implicit: the plunge term only acts on inward motion (v < 0)
-                v_free = (v + h * (ks * (zc - z) + fn) / m) / (1.0 + h * (cs + c) / m)
+                v_free = (v + h * drive / m) / (1.0 + h * (cs + c) / m)
+                if dry and v != 0.0 and v_free * v < 0.0:
+                    v_free = 0.0  # friction stops the axis, it does not reverse it
                 if c_plunge and v_free < 0.0:
                     v = v_free / (1.0 + h * c_plunge / (m + h * (cs + c)))
                     fn += c_plunge * (-v)
