@@ -411,6 +411,8 @@ def experiment_004(scale: float = 1.0, seed: int = 0, cell: Cell | None = None) 
 def _fmt(v) -> str:
     if isinstance(v, float) and v == math.inf:
         return "never"
+    if isinstance(v, float) and v != v:
+        return "—"  # a ratio against a response that never settles
     return f"{v:.3g}" if isinstance(v, float) else str(v)
 
 
