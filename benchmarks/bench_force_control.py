@@ -674,7 +674,8 @@ def verdicts(results: dict[str, dict[str, dict]]) -> list[tuple[Claim, int, int,
 NOTES = """
 Notes (why a claim does not reproduce here; docs/design.md §5):
 - 001-settling: fixed impedance at K_d0 = 1 N/mm leaves a steady error
-  K_d / (K_d + k_eff) of the path's excess force, ≈ 5 % of f_d on the nominal cell: its
+  K_d / (K_d + k_eff) of the path's excess force, ≈ 5 % of f_d on the nominal cell and
+  3–11 % on the family's: its
   "settling" is when noise stops crossing the band's edge, so it swings between a few
   tenths of a second and "never" from cell to cell. MPO starts stiff (K_max, held
   0.2 s) and settles only once K_d has fallen below ≈ K_d0. Its gain is where
@@ -687,16 +688,18 @@ Notes (why a claim does not reproduce here; docs/design.md §5):
   is integrated into the commanded offset, which at rest needs K_F e = 0 exactly: no η,
   no steady error. Not reproducible on this kind of robot.
 - 000-form-upsets: on an upset switching goes to force control at F_lim and backs off
-  the path, leaving the upset's top; impedance yields less at that force (K = 300 N/mm)
-  and the standard process (position control) least: none of the three removes the
-  upset in one pass.
+  the path, leaving the upset's top; impedance (K = 300 N/mm) backs off less, and the
+  standard process (position control throughout) least: none removes the upset in one
+  pass.
 - 002-VD, 002-VE: both act through the same position servo, whose stiffness is the
   "inner loop" of every offset law; [4]'s transient gain is that of inverse dynamics
   on a torque-controlled arm. §V-E's position loop lags its force action (the peak is
   higher, not lower, on most cells).
 - 004-impact: in the simulated joint the impact torque is set by the contact damping
-  B_d = 120 and the wall; TDE + IVF, IFBIC and SVF differ by a few percent and which is
-  lowest changes with the cell.
+  B_d = 120 and the wall; TDE + IVF, IFBIC and SVF are close and which is lowest
+  changes with the cell (SVF or IFBIC up to 20 % lower on 4 of the 8).
+- 004-stiffness: the hold is stick–slip under stiction; TDE + IVF's K is within 2.2 %
+  on every cell (the other laws' too), within 1 % on few.
 """
 
 
