@@ -45,6 +45,8 @@ from lfd_deburr.sim.dynamic import (
     DynamicCellConfig,
     FrictionJoint,
     FrictionJointConfig,
+    TorqueAxis,
+    TorqueAxisConfig,
     force_metrics,
     quintic_segments,
 )
@@ -287,6 +289,36 @@ def experiment_002(duration: float = 1.5, seed: int = 0, cell: Cell | None = Non
             "peak_raised": res["raised"]["impact"],
             "settling": res["nominal"]["settling"],
         }
+    return out
+
+
+#: [4] §V's laws on the torque-driven axis
+LAWS_002_TORQUE = ("force-inner-velocity", "force-inner-position", "parallel-inner")
+#: dry friction (N) of the torque-driven axis at friction ×1, outside the inverse dynamics
+COULOMB_TORQUE = 2.0
+
+
+def experiment_002_torque(duration: float = 1.5, seed: int = 0, cell: Cell | None = None) -> dict:
+    """[4] §V where the survey ran it: a force-driven axis with inverse dynamics (eq. 15)
+    whose model has the viscous friction only (eq. 16), the dry friction left as η
+    (:class:`~lfd_deburr.sim.dynamic.TorqueAxis`). The tool rests on the surface with
+    3 N and is asked for F_ref = 24.75 N × setpoint; the laws' gains by the tuning rule
+    with the surface's own stiffness as the plant gain (no servo in between)."""
+    c = cell or NOMINAL
+    cfg = TorqueAxisConfig(
+        mass=c.mass,
+        viscous=0.1 * c.friction,
+        coulomb=COULOMB_TORQUE * c.friction,
+        env_stiffness=c.env_stiffness,
+        noise_std=c.noise,
+    )
+    f_ref = 24.75 * c.setpoint
+    out = {}
+    for name in LAWS_002_TORQUE:
+        law = tuned(name, DEFAULT_PLANT_GAIN, cfg.env_stiffness, cfg.dt, force_ref=f_ref)
+        tr = TorqueAxis(cfg).run(law, duration, z0=-3.0 / cfg.env_stiffness, seed=seed)
+        m = force_metrics(tr.t, tr.fn, f_ref)
+        out[name] = {"target": f_ref, "steady_error": m["steady_error"], "peak": m["impact"]}
     return out
 
 
@@ -547,6 +579,35 @@ CLAIMS: tuple[Claim, ...] = (
         lambda r: _se(r, "force-inner-velocity"),
     ),
     Claim(
+        "002-VC-torque",
+        "[4] eq. 32 where the survey ran it (force-driven axis, inverse dynamics without "
+        "the dry friction): §V-C misses the target (|steady error| > 2 %)",
+        "002-torque",
+        lambda r: (
+            abs(r["force-inner-velocity"]["steady_error"])
+            > 0.02 * r["force-inner-velocity"]["target"]
+        ),
+        lambda r: (
+            f"force-inner-velocity steady {_fmt(r['force-inner-velocity']['steady_error'])}"
+            f" N (F_ref {r['force-inner-velocity']['target']:.3g})"
+        ),
+    ),
+    Claim(
+        "002-VD-torque",
+        "[4] eqs. 35, 41 on the same axis: the integral of §V-D and §V-E removes it "
+        "(|steady error| <= 2 %)",
+        "002-torque",
+        lambda r: all(
+            abs(r[n]["steady_error"]) <= 0.02 * r[n]["target"]
+            for n in ("force-inner-position", "parallel-inner")
+        ),
+        lambda r: "; ".join(
+            f"{n} steady {_fmt(r[n]['steady_error'])} N (F_ref {r[n]['target']:.3g})"
+            for n in ("force-inner-position", "parallel-inner")
+            if abs(r[n]["steady_error"]) > 0.02 * r[n]["target"]
+        ),
+    ),
+    Claim(
         "002-VD",
         "[4] §V-D: force control with inner position loop responds faster than §IV-B's "
         "force control (5 % settling, parallel regulator at k_p = 0)",
@@ -653,6 +714,7 @@ def run_family(cells: list[Cell], short: bool = False) -> dict[str, dict[str, di
     runs = {
         "001": lambda c: experiment_001(3.0 if short else 5.0, cell=c),
         "002": lambda c: experiment_002(1.0 if short else 1.5, cell=c),
+        "002-torque": lambda c: experiment_002_torque(1.0 if short else 1.5, cell=c),
         "000": lambda c: experiment_000(30.0 if short else 60.0, cell=c),
         "004": lambda c: experiment_004(0.5, cell=c),
     }
@@ -686,7 +748,8 @@ Notes (why a claim does not reproduce here; docs/design.md §5):
 - 002-VC: the survey's eq. 32 error is the model-compensation residue η of a
   torque-controlled arm (p̈ = a − η); on a position-servoed axis the law's acceleration
   is integrated into the commanded offset, which at rest needs K_F e = 0 exactly: no η,
-  no steady error. Not reproducible on this kind of robot.
+  no steady error. On the force-driven axis with inverse dynamics (002-VC-torque) the
+  unmodelled dry friction holds the axis while |m K_F e| <= F_c, and it does reproduce.
 - 000-form-upsets: on an upset switching goes to force control at F_lim and backs off
   the path, leaving the upset's top; impedance (K = 300 N/mm) backs off less, and the
   standard process (position control throughout) least: none removes the upset in one
@@ -773,6 +836,13 @@ def main(argv=None) -> int:
             f"{_fmt(r[n]['peak'])}"
             for n in LAWS_002
         ]
+        print(f"| {name} | " + " | ".join(cols) + " |")
+
+    print("\n## 002 on the force-driven axis (inverse dynamics, dry friction unmodelled)")
+    print("| cell | " + " | ".join(f"{n} steady error (N)" for n in LAWS_002_TORQUE) + " |")
+    print("|---" * (len(LAWS_002_TORQUE) + 1) + "|")
+    for name, r in {**nominal["002-torque"], **results["002-torque"]}.items():
+        cols = [_fmt(r[n]["steady_error"]) for n in LAWS_002_TORQUE]
         print(f"| {name} | " + " | ".join(cols) + " |")
 
     print("\n## 000 per cell: form error (mm) none / impedance / hybrid / switching")

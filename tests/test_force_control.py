@@ -293,3 +293,22 @@ def test_every_law_is_reachable_from_the_simulate_command():
     with pytest.raises(InputError) as exc:
         make_sim_policy("force-inner", DT, SimConfig(), {})  # the former mixed law is gone
     assert exc.value.field == "policy" and "force-inner-position" in str(exc.value)
+
+
+@pytest.mark.parametrize("name", ["force-inner-velocity", "force-inner-position", "parallel-inner"])
+def test_resolved_acceleration_is_the_same_law_as_the_offset(name):
+    """[4] §V's laws on a torque-driven axis (resolved_acceleration, measured state) and as
+    offsets (step, the law's own state) are one equation: integrating the resolved
+    acceleration the way the offset law does gives its offsets."""
+    forces = [30.0 - 0.05 * i for i in range(200)]  # in contact, crossing F_ref
+    offset = make_policy(name, dt=DT, limits=WIDE, max_offset=5.0)
+    out = _run(offset, forces)
+    assert not any(c.flags for c in out)  # never clamped: the plain law throughout
+    sent = [c.dz for c in out]
+    axis = make_policy(name, dt=DT, limits=WIDE, max_offset=5.0)
+    axis.reset()
+    z = vz = 0.0
+    for f, dz in zip(forces, sent, strict=True):
+        vz += axis.resolved_acceleration(z, vz, f, DT) * DT
+        z += vz * DT
+        assert z == pytest.approx(dz, abs=1e-9)

@@ -20,6 +20,8 @@ from lfd_deburr.sim.dynamic import (
     DynamicCellConfig,
     FrictionJoint,
     FrictionJointConfig,
+    TorqueAxis,
+    TorqueAxisConfig,
     force_metrics,
     quintic_segments,
 )
@@ -105,6 +107,44 @@ def test_dry_friction_of_the_axis_is_a_deadband_of_the_servo():
     assert 1.05 - 1.0 / 290.0 - 1e-9 <= large.z[-1] <= 1.05 + 1e-9
     free = DynamicCell(replace(cfg, coulomb=0.0)).run(None, 0.3, z_nominal=1.002, z0=1.0)
     assert free.z[-1] == pytest.approx(1.002, abs=1e-5)
+
+
+def test_torque_axis_inverse_dynamics_resolves_the_acceleration():
+    """[4] eq. 17: with the model exact (no dry friction, no noise; no viscous friction,
+    whose compensation is held over the period), z̈ = a."""
+
+    class Constant:
+        def reset(self):
+            pass
+
+        def resolved_acceleration(self, z, vz, fn, elapsed):
+            return 100.0  # mm/s², outward
+
+    cfg = TorqueAxisConfig(coulomb=0.0, noise_std=0.0, viscous=0.0)
+    tr = TorqueAxis(cfg).run(Constant(), 0.2, z0=1.0)  # in air
+    h = cfg.dt / cfg.substeps  # semi-implicit Euler: off by a·t·h/2 at most
+    assert tr.z[-1] == pytest.approx(1.0 + 0.5 * 100.0 * tr.t[-1] ** 2, abs=100.0 * tr.t[-1] * h)
+    with pytest.raises(InputError):
+        TorqueAxisConfig(mass=0.0)
+
+
+def test_unmodelled_dry_friction_stalls_the_p_only_law_not_the_integral_one():
+    """[4] eq. 32 where the survey has it: §V-C's force error stays where m K_F |e| <= F_c
+    holds the axis; §V-D's integral breaks away and reaches f_d (eq. 35)."""
+    from lfd_deburr.control import make_policy
+
+    err = {}
+    for coulomb in (0.0, 2.0):
+        cfg = TorqueAxisConfig(coulomb=coulomb, noise_std=0.0)
+        for name in ("force-inner-velocity", "force-inner-position"):
+            law = make_policy(name, dt=cfg.dt, force_ref=24.75)
+            tr = TorqueAxis(cfg).run(law, 1.5, z0=-3.0 / cfg.env_stiffness)
+            err[name, coulomb] = force_metrics(tr.t, tr.fn, 24.75)["steady_error"]
+    kf, m = 27.0, TorqueAxisConfig().mass / 1000.0
+    assert abs(err["force-inner-velocity", 0.0]) < 0.1
+    stall = err["force-inner-velocity", 2.0]
+    assert -2.0 / (m * kf) - 0.1 <= stall < -0.5 * 2.0 / (m * kf)  # held near the band's edge
+    assert abs(err["force-inner-position", 2.0]) < 0.02 * 24.75
 
 
 def test_quintic_segments_rest_at_the_points():

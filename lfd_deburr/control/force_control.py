@@ -532,14 +532,27 @@ class ForceInnerVelocityControl(_InnerLoop):
         self._set_params(kv=kv, kf=kf)
         self._reset()
 
+    def _accel(self, z: float, vz: float, e: float) -> float:
+        """Eq. 30–31's a (mm/s²) at offset ``z`` (mm), velocity ``vz`` (mm/s), error e (N)."""
+        return -self.kv * vz - self.kf * e
+
     def _step(self, elapsed: float, fn: float, ft: float) -> Correction:
         if fn < self.contact_force:
             self._vz = 0.0
             return Correction(self._dz, 0.0, 0.0, _NONE)
         e = self.force_ref - fn
-        _, dz, flags = self._move(-self.kv * self._vz - self.kf * e, elapsed)
+        _, dz, flags = self._move(self._accel(self._dz, self._vz, e), elapsed)
         self._dz = dz
         return Correction(dz, 0.0, 0.0, flags)
+
+    def resolved_acceleration(self, z: float, vz: float, fn: float, elapsed: float) -> float:
+        """[4] eq. 17's input ``a`` (mm/s², outward) on a torque-driven axis: this law on the
+        *measured* offset ``z`` (mm) and velocity ``vz`` (mm/s) at force ``fn`` (N), for
+        :class:`~lfd_deburr.sim.dynamic.TorqueAxis` (its inverse dynamics makes
+        z̈ = a − η). In air: ``−K_V vz`` (the law holds, as :meth:`step` does)."""
+        if fn < self.contact_force:
+            return -self.kv * vz
+        return self._accel(z, vz, self.force_ref - fn)
 
 
 class ForceInnerPositionControl(_InnerLoop):
@@ -618,14 +631,30 @@ class ForceInnerPositionControl(_InnerLoop):
             return Correction(self._dz, 0.0, 0.0, _NONE)
         e = self.force_ref - fn
         integral = self._integral + e * elapsed
-        p_f = self.kc * e + self.kic * integral  # the force loop's reference, inward (mm)
-        raw, dz, flags = self._move(-self.kv * self._vz - self.kp * (self._dz + p_f), elapsed)
+        raw, dz, flags = self._move(self._accel(self._dz, self._vz, e, integral), elapsed)
         if flags:
             hold = -(dz + self.kc * e) / self.kic if self.kic > 0.0 else integral
             integral = self._anti_windup(raw, dz, integral, self._integral, hold)
         self._integral = integral
         self._dz = dz
         return Correction(dz, 0.0, 0.0, flags)
+
+    def _accel(self, z: float, vz: float, e: float, integral: float) -> float:
+        """Eq. 33–34's a (mm/s²) at offset ``z`` (mm), velocity ``vz`` (mm/s), error ``e``
+        (N) and ∫e dt (N·s)."""
+        p_f = self.kc * e + self.kic * integral  # the force loop's reference, inward (mm)
+        return -self.kv * vz - self.kp * (z + p_f)
+
+    def resolved_acceleration(self, z: float, vz: float, fn: float, elapsed: float) -> float:
+        """[4] eq. 17's input ``a`` (mm/s², outward) on a torque-driven axis: this law on the
+        *measured* offset ``z`` (mm) and velocity ``vz`` (mm/s) at force ``fn`` (N), its
+        integral advanced by ``elapsed`` (s) (see
+        :meth:`ForceInnerVelocityControl.resolved_acceleration`). In air: ``−K_V vz``."""
+        if fn < self.contact_force:
+            return -self.kv * vz
+        e = self.force_ref - fn
+        self._integral += e * elapsed
+        return self._accel(z, vz, e, self._integral)
 
 
 class ParallelControl(_ForceBaseline):
@@ -783,17 +812,31 @@ class ParallelInnerControl(_InnerLoop):
         self._zeta = 0.0  # ζ, the force loop's offset (mm)
         self._wzeta = 0.0  # ζ̇ (mm/s)
 
+    def _force_action(self, fn: float, elapsed: float) -> float:
+        """Advance eq. 39's ζ by ``elapsed`` (s) at force ``fn`` (N); ζ̈ (mm/s²). In air ζ
+        is held."""
+        if fn < self.contact_force:
+            self._wzeta = 0.0
+            return 0.0
+        azeta = -self.kb * self._wzeta - self.kf * (self.force_ref - fn)
+        self._wzeta += azeta * elapsed
+        self._zeta += self._wzeta * elapsed
+        return azeta
+
+    def _accel(self, z: float, vz: float, azeta: float) -> float:
+        """Eqs. 36–38's a = a_p + a_f (mm/s²) at offset ``z`` (mm), velocity ``vz`` (mm/s)."""
+        return azeta - self.kv * (vz - self._wzeta) - self.kp * (z - self._zeta)
+
+    def resolved_acceleration(self, z: float, vz: float, fn: float, elapsed: float) -> float:
+        """[4] eq. 17's input ``a`` (mm/s², outward) on a torque-driven axis: this law on the
+        *measured* offset ``z`` (mm) and velocity ``vz`` (mm/s) at force ``fn`` (N) (see
+        :meth:`ForceInnerVelocityControl.resolved_acceleration`)."""
+        return self._accel(z, vz, self._force_action(fn, elapsed))
+
     def _step(self, elapsed: float, fn: float, ft: float) -> Correction:
         zeta_old = self._zeta
-        if fn < self.contact_force:
-            azeta = 0.0
-            self._wzeta = 0.0
-        else:
-            azeta = -self.kb * self._wzeta - self.kf * (self.force_ref - fn)
-            self._wzeta += azeta * elapsed
-            self._zeta += self._wzeta * elapsed
-        accel = azeta - self.kv * (self._vz - self._wzeta) - self.kp * (self._dz - self._zeta)
-        raw, dz, flags = self._move(accel, elapsed)
+        azeta = self._force_action(fn, elapsed)
+        raw, dz, flags = self._move(self._accel(self._dz, self._vz, azeta), elapsed)
         if flags:
             side = 1.0 if raw > dz else -1.0 if raw < dz else 0.0
             if abs(dz) >= self._offset_limit and (dz > 0.0) == (side > 0):

@@ -74,6 +74,9 @@ __all__ = [
     "DynamicTrace",
     "FrictionJointConfig",
     "FrictionJoint",
+    "TorqueAxisConfig",
+    "TorqueAxis",
+    "AxisTrace",
     "JointTrace",
     "force_metrics",
     "quintic_segments",
@@ -616,3 +619,111 @@ class FrictionJoint:
                 q += v * h
                 t += h
         return JointTrace(tr["t"], tr["qd"], tr["q"], tr["ts"], tr["tau"], tr["c"].astype(bool))
+
+
+# ---------------------------------------------------------------------------- [4] §V
+
+
+@dataclass(frozen=True)
+class TorqueAxisConfig:
+    """Parameters of :class:`TorqueAxis` (mm, N, s, kg).
+
+    Attributes
+    ----------
+    dt : float
+        Control period (s).
+    substeps : int
+        Integration steps per period.
+    mass : float
+        Moving mass m (kg), known to the inverse dynamics.
+    viscous : float
+        Viscous friction D (N·s/mm), known to it (eq. 16: the model's only friction).
+    coulomb : float
+        Dry friction F_c (N), *not* in the model (the survey's η), >= 0; Karnopp stick
+        below ``STICK_VELOCITY``.
+    env_stiffness : float
+        Surface stiffness (N/mm), > 0.
+    noise_std : float
+        Force-sensor noise (N, std), >= 0; the inverse dynamics feeds the measured force
+        back, so the noise acts on the axis too.
+    max_force : float
+        Actuator bound |u| (N), > 0.
+    """
+
+    dt: float = 0.004
+    substeps: int = 8
+    mass: float = 5.0
+    viscous: float = 0.1
+    coulomb: float = 2.0
+    env_stiffness: float = 20.0
+    noise_std: float = 0.2
+    max_force: float = 500.0
+
+    def __post_init__(self):
+        for name in ("dt", "mass", "env_stiffness", "max_force"):
+            object.__setattr__(self, name, positive_float(getattr(self, name), name))
+        for name in ("viscous", "coulomb", "noise_std"):
+            object.__setattr__(self, name, nonnegative_float(getattr(self, name), name))
+        object.__setattr__(self, "substeps", positive_int(self.substeps, "substeps"))
+
+
+@dataclass
+class AxisTrace:
+    """One run of :class:`TorqueAxis`, per control cycle: time (s), position z (mm,
+    outward), true normal force (N), actuator force u (N)."""
+
+    t: np.ndarray
+    z: np.ndarray
+    fn: np.ndarray
+    u: np.ndarray
+
+
+class TorqueAxis:
+    """[4]'s setting on one axis: a *force*-driven axis with inverse dynamics (eq. 15).
+
+    The survey's §V laws resolve an acceleration ``a``; the inverse dynamics with the
+    viscous friction model (eq. 16) and the measured contact force is::
+
+        u = m a + D ż − Fn_measured,        m z̈ = u + Fn − D ż − F_c sgn ż
+
+    so ``z̈ = a − η`` with η = F_c sgn ż / m (plus the sensor noise): the unmodelled
+    friction of eq. 18. The law is any object with ``reset()`` and
+    ``resolved_acceleration(z, vz, fn, elapsed)`` (the §V laws of
+    :mod:`lfd_deburr.control.force_control`); z is measured from the surface's nominal
+    height (outward), so the law's offset is the position.
+    """
+
+    def __init__(self, config: TorqueAxisConfig | None = None):
+        self.config = config if config is not None else TorqueAxisConfig()
+
+    def run(self, law, duration: float, z0: float = 0.0, seed: int = 0) -> AxisTrace:
+        """Run ``law`` for ``duration`` s from rest at ``z0`` (mm; below 0 the tool
+        presses the surface, Fn = K_env (−z))."""
+        cfg = self.config
+        rng = np.random.default_rng(seed)
+        n = int(round(positive_float(duration, "duration") / cfg.dt))
+        h = cfg.dt / cfg.substeps
+        m = cfg.mass / 1000.0  # kg → N·s²/mm
+        law.reset()
+        z, v, t = float(z0), 0.0, 0.0
+        out = {k: np.empty(n) for k in ("t", "z", "fn", "u")}
+        for k in range(n):
+            fn = cfg.env_stiffness * max(0.0, -z)
+            fm = fn + (cfg.noise_std * rng.standard_normal() if cfg.noise_std else 0.0)
+            a = float(law.resolved_acceleration(z, v, fm, cfg.dt))
+            u = m * a + cfg.viscous * v - fm  # eq. 15 with eq. 16's friction model
+            u = max(-cfg.max_force, min(cfg.max_force, u))
+            out["t"][k], out["z"][k], out["fn"][k], out["u"][k] = t, z, fn, u
+            for _ in range(cfg.substeps):
+                drive = u + cfg.env_stiffness * max(0.0, -z) - cfg.viscous * v
+                if abs(v) < STICK_VELOCITY and abs(drive) <= cfg.coulomb:
+                    v = 0.0  # stuck: the dry friction holds
+                else:
+                    sgn = math.copysign(1.0, v if v != 0.0 else drive)
+                    v_new = v + h * (drive - cfg.coulomb * sgn) / m
+                    if v != 0.0 and v_new * v < 0.0:
+                        v_new = 0.0  # friction stops the axis, it does not reverse it
+                    v = v_new
+                z += v * h
+                t += h
+        return AxisTrace(out["t"], out["z"], out["fn"], out["u"])
