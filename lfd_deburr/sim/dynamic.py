@@ -13,7 +13,9 @@ with inertia. This module has two:
     robot the static plant modelled before its thesis fit, which the force-control
     experiments were tuned on (docs/design.md §5)) drives the tool mass::
 
-        m z̈ = K_s (z_cmd − z) − C_s ż − c ż + Fn,       z_cmd = z_nom(t) + dz
+        m z̈ = K_s (z_cmd − z) − C_s ż − c ż − F_c sgn ż + Fn,       z_cmd = z_nom(t) + dz
+
+    (F_c the optional dry friction of the axis, ``coulomb``; it sticks within ±F_c).
 
     ``dz`` is the correction the :class:`~lfd_deburr.control.base.Policy` sends (through the
     one output clamp of :mod:`lfd_deburr.control.limits`, like every policy). Contact:
@@ -33,7 +35,7 @@ with inertia. This module has two:
 
 :class:`FrictionJoint` ([5])
     One revolute joint (rad, N·m) driven by *torque*, with viscous + Coulomb friction and
-    stiction (Karnopp model), against a stiff wall, sampled at 1 kHz with a resolver of the
+    stiction (Karnopp model; optionally a Stribeck curve between them), against a stiff wall, sampled at 1 kHz with a resolver of the
     paper's resolution. The source's controllers are torque laws
     (:class:`~lfd_deburr.control.force_control.TorqueImpedance`); the joint calls their
     ``torque`` method.
@@ -72,6 +74,9 @@ __all__ = [
     "DynamicTrace",
     "FrictionJointConfig",
     "FrictionJoint",
+    "TorqueAxisConfig",
+    "TorqueAxis",
+    "AxisTrace",
     "JointTrace",
     "force_metrics",
     "quintic_segments",
@@ -79,6 +84,10 @@ __all__ = [
     "PAPER_002",
     "PAPER_000",
 ]
+
+
+#: Below this |ż| (mm/s) an axis with dry friction can stick (Karnopp band).
+STICK_VELOCITY = 0.01
 
 
 @dataclass(frozen=True)
@@ -95,6 +104,10 @@ class DynamicCellConfig:
         Moving mass of the tool axis (kg), > 0.
     damping : float
         Structural damping c (N·s/mm), >= 0.
+    coulomb : float
+        Dry (Coulomb) friction of the axis (N), >= 0; 0 (default) leaves viscous friction
+        only. Karnopp: below ``STICK_VELOCITY`` the axis sticks while the servo's and the
+        contact's force together are within ±coulomb (a deadband of ±coulomb / K_s).
     servo_stiffness : float
         Position-servo stiffness K_s (N/mm), > 0; 290 N/mm: the linear robot of docs/design.md §5.
     servo_damping : float
@@ -126,6 +139,7 @@ class DynamicCellConfig:
     substeps: int = 8
     mass: float = 5.0
     damping: float = 0.1
+    coulomb: float = 0.0
     servo_stiffness: float = 290.0
     servo_damping: float = 1.6
     mode: str = "grind"
@@ -149,7 +163,7 @@ class DynamicCellConfig:
             "removal_parameter",
         ):
             object.__setattr__(self, name, positive_float(getattr(self, name), name))
-        for name in ("damping", "servo_damping", "noise_std", "plunge_coefficient"):
+        for name in ("damping", "coulomb", "servo_damping", "noise_std", "plunge_coefficient"):
             object.__setattr__(self, name, nonnegative_float(getattr(self, name), name))
         object.__setattr__(self, "substeps", positive_int(self.substeps, "substeps"))
         if self.mode not in ("grind", "wall"):
@@ -289,7 +303,7 @@ class DynamicCell:
         n = int(round(duration / cfg.dt))
         h = cfg.dt / cfg.substeps
         m = cfg.mass / 1000.0  # kg → N·s²/mm
-        ks, cs, c = cfg.servo_stiffness, cfg.servo_damping, cfg.damping
+        ks, cs, c, dry = cfg.servo_stiffness, cfg.servo_damping, cfg.damping, cfg.coulomb
         grind = cfg.mode == "grind"
         b_over_lam = cfg.width / cfg.removal_parameter
         plunge = cfg.plunge_coefficient * cfg.wheel_diameter
@@ -328,8 +342,17 @@ class DynamicCell:
                     depth = wall(t, y) - z
                     if depth > 0.0:
                         fn = cfg.env_stiffness * depth
+                drive = ks * (zc - z) + fn
+                if dry and abs(v) < STICK_VELOCITY and abs(drive) <= dry:
+                    v = 0.0  # stuck: the dry friction holds the servo and the contact
+                    t += h
+                    continue
+                if dry:  # sliding (or breaking away): the friction opposes the motion
+                    drive -= dry * math.copysign(1.0, v if v != 0.0 else drive)
                 # semi-implicit: the plunge term only acts on inward motion (v < 0)
-                v_free = (v + h * (ks * (zc - z) + fn) / m) / (1.0 + h * (cs + c) / m)
+                v_free = (v + h * drive / m) / (1.0 + h * (cs + c) / m)
+                if dry and v != 0.0 and v_free * v < 0.0:
+                    v_free = 0.0  # friction stops the axis, it does not reverse it
                 if c_plunge and v_free < 0.0:
                     v = v_free / (1.0 + h * c_plunge / (m + h * (cs + c)))
                     fn += c_plunge * (-v)
@@ -434,6 +457,10 @@ class FrictionJointConfig:
         Breakaway torque (N·m), >= coulomb.
     stick_velocity : float
         Below this |θ̇| (rad/s) the joint can stick (Karnopp band).
+    stribeck_velocity : float
+        v_s (rad/s) of the Stribeck curve: sliding friction
+        ``F_c + (F_s − F_c) exp(−(θ̇ / v_s)²)``, falling from the breakaway torque to the
+        Coulomb level as the joint speeds up; 0 (default) gives Coulomb friction alone.
     wall_angle : float
         Angle of the wall (rad); 004: 0.15. The joint is free below it.
     wall_stiffness : float
@@ -453,6 +480,7 @@ class FrictionJointConfig:
     coulomb: float = 10.0
     stiction: float = 14.0
     stick_velocity: float = 1e-3
+    stribeck_velocity: float = 0.0
     wall_angle: float = 0.15
     wall_stiffness: float = 13500.0
     resolution: float = 2.0 * math.pi / (4096 * 100)
@@ -462,7 +490,14 @@ class FrictionJointConfig:
     def __post_init__(self):
         for name in ("dt", "inertia", "stick_velocity", "wall_stiffness", "max_torque"):
             object.__setattr__(self, name, positive_float(getattr(self, name), name))
-        for name in ("viscous", "coulomb", "stiction", "resolution", "torque_noise"):
+        for name in (
+            "viscous",
+            "coulomb",
+            "stiction",
+            "stribeck_velocity",
+            "resolution",
+            "torque_noise",
+        ):
             object.__setattr__(self, name, nonnegative_float(getattr(self, name), name))
         object.__setattr__(self, "substeps", positive_int(self.substeps, "substeps"))
         if self.stiction < self.coulomb:
@@ -470,7 +505,15 @@ class FrictionJointConfig:
 
     def without_friction(self) -> FrictionJointConfig:
         """The same joint with only viscous friction."""
-        return replace(self, coulomb=0.0, stiction=0.0)
+        return replace(self, coulomb=0.0, stiction=0.0, stribeck_velocity=0.0)
+
+    def sliding_friction(self, v: float) -> float:
+        """Magnitude (N·m) of the dry friction while sliding at ``v`` rad/s: Coulomb, plus
+        the Stribeck excess ``(F_s − F_c) exp(−(v / v_s)²)`` when ``stribeck_velocity`` > 0."""
+        if self.stribeck_velocity > 0.0:
+            dip = math.exp(-((v / self.stribeck_velocity) ** 2))
+            return self.coulomb + (self.stiction - self.coulomb) * dip
+        return self.coulomb
 
 
 @dataclass
@@ -517,7 +560,8 @@ def quintic_segments(points) -> Callable[[float], tuple[float, float, float]]:
 class FrictionJoint:
     """Source 004's 1-DOF experiment: a torque-driven joint with nonlinear friction.
 
-    ``I θ̈ = τ − b θ̇ − F_c sgn θ̇ + τ_s`` while sliding; while |θ̇| < stick_velocity and
+    ``I θ̈ = τ − b θ̇ − F(θ̇) sgn θ̇ + τ_s`` while sliding (F = F_c, or the Stribeck curve
+    of :meth:`FrictionJointConfig.sliding_friction`); while |θ̇| < stick_velocity and
     the net applied torque is below the breakaway torque F_s the joint sticks (Karnopp);
     ``τ_s = −K_w (θ − θ_wall)`` beyond the wall, 0 before it. The controller sees the
     encoder angle (quantised), its finite-difference velocity and acceleration, the sensed
@@ -567,7 +611,7 @@ class FrictionJoint:
                     v = 0.0  # stuck: friction balances the applied torque
                 else:
                     sgn = math.copysign(1.0, v if v != 0.0 else drive)
-                    a = (drive - cfg.coulomb * sgn) / cfg.inertia
+                    a = (drive - cfg.sliding_friction(v) * sgn) / cfg.inertia
                     v_new = v + a * h
                     if v != 0.0 and v_new * v < 0.0:
                         v_new = 0.0  # friction stops the joint, it does not reverse it
@@ -575,3 +619,111 @@ class FrictionJoint:
                 q += v * h
                 t += h
         return JointTrace(tr["t"], tr["qd"], tr["q"], tr["ts"], tr["tau"], tr["c"].astype(bool))
+
+
+# ---------------------------------------------------------------------------- [4] §V
+
+
+@dataclass(frozen=True)
+class TorqueAxisConfig:
+    """Parameters of :class:`TorqueAxis` (mm, N, s, kg).
+
+    Attributes
+    ----------
+    dt : float
+        Control period (s).
+    substeps : int
+        Integration steps per period.
+    mass : float
+        Moving mass m (kg), known to the inverse dynamics.
+    viscous : float
+        Viscous friction D (N·s/mm), known to it (eq. 16: the model's only friction).
+    coulomb : float
+        Dry friction F_c (N), *not* in the model (the survey's η), >= 0; Karnopp stick
+        below ``STICK_VELOCITY``.
+    env_stiffness : float
+        Surface stiffness (N/mm), > 0.
+    noise_std : float
+        Force-sensor noise (N, std), >= 0; the inverse dynamics feeds the measured force
+        back, so the noise acts on the axis too.
+    max_force : float
+        Actuator bound |u| (N), > 0.
+    """
+
+    dt: float = 0.004
+    substeps: int = 8
+    mass: float = 5.0
+    viscous: float = 0.1
+    coulomb: float = 2.0
+    env_stiffness: float = 20.0
+    noise_std: float = 0.2
+    max_force: float = 500.0
+
+    def __post_init__(self):
+        for name in ("dt", "mass", "env_stiffness", "max_force"):
+            object.__setattr__(self, name, positive_float(getattr(self, name), name))
+        for name in ("viscous", "coulomb", "noise_std"):
+            object.__setattr__(self, name, nonnegative_float(getattr(self, name), name))
+        object.__setattr__(self, "substeps", positive_int(self.substeps, "substeps"))
+
+
+@dataclass
+class AxisTrace:
+    """One run of :class:`TorqueAxis`, per control cycle: time (s), position z (mm,
+    outward), true normal force (N), actuator force u (N)."""
+
+    t: np.ndarray
+    z: np.ndarray
+    fn: np.ndarray
+    u: np.ndarray
+
+
+class TorqueAxis:
+    """[4]'s setting on one axis: a *force*-driven axis with inverse dynamics (eq. 15).
+
+    The survey's §V laws resolve an acceleration ``a``; the inverse dynamics with the
+    viscous friction model (eq. 16) and the measured contact force is::
+
+        u = m a + D ż − Fn_measured,        m z̈ = u + Fn − D ż − F_c sgn ż
+
+    so ``z̈ = a − η`` with η = F_c sgn ż / m (plus the sensor noise): the unmodelled
+    friction of eq. 18. The law is any object with ``reset()`` and
+    ``resolved_acceleration(z, vz, fn, elapsed)`` (the §V laws of
+    :mod:`lfd_deburr.control.force_control`); z is measured from the surface's nominal
+    height (outward), so the law's offset is the position.
+    """
+
+    def __init__(self, config: TorqueAxisConfig | None = None):
+        self.config = config if config is not None else TorqueAxisConfig()
+
+    def run(self, law, duration: float, z0: float = 0.0, seed: int = 0) -> AxisTrace:
+        """Run ``law`` for ``duration`` s from rest at ``z0`` (mm; below 0 the tool
+        presses the surface, Fn = K_env (−z))."""
+        cfg = self.config
+        rng = np.random.default_rng(seed)
+        n = int(round(positive_float(duration, "duration") / cfg.dt))
+        h = cfg.dt / cfg.substeps
+        m = cfg.mass / 1000.0  # kg → N·s²/mm
+        law.reset()
+        z, v, t = float(z0), 0.0, 0.0
+        out = {k: np.empty(n) for k in ("t", "z", "fn", "u")}
+        for k in range(n):
+            fn = cfg.env_stiffness * max(0.0, -z)
+            fm = fn + (cfg.noise_std * rng.standard_normal() if cfg.noise_std else 0.0)
+            a = float(law.resolved_acceleration(z, v, fm, cfg.dt))
+            u = m * a + cfg.viscous * v - fm  # eq. 15 with eq. 16's friction model
+            u = max(-cfg.max_force, min(cfg.max_force, u))
+            out["t"][k], out["z"][k], out["fn"][k], out["u"][k] = t, z, fn, u
+            for _ in range(cfg.substeps):
+                drive = u + cfg.env_stiffness * max(0.0, -z) - cfg.viscous * v
+                if abs(v) < STICK_VELOCITY and abs(drive) <= cfg.coulomb:
+                    v = 0.0  # stuck: the dry friction holds
+                else:
+                    sgn = math.copysign(1.0, v if v != 0.0 else drive)
+                    v_new = v + h * (drive - cfg.coulomb * sgn) / m
+                    if v != 0.0 and v_new * v < 0.0:
+                        v_new = 0.0  # friction stops the axis, it does not reverse it
+                    v = v_new
+                z += v * h
+                t += h
+        return AxisTrace(out["t"], out["z"], out["fn"], out["u"])
