@@ -672,11 +672,12 @@ def worker_init(
     cpus=None,
     ready=None,
     url: str | None = None,
+    warm: bool = True,
 ) -> None:
     """Set up a worker: lowest priority first (the imports below already run at it), its
     CPUs, the thread-count variables (for libraries not loaded yet; the parent sets them
-    for the spawn too), the heavy imports and a database connection (``url``), then
-    threadpoolctl's limit for what is loaded."""
+    for the spawn too), the heavy imports (unless ``warm`` is False) and a database
+    connection (``url``), then threadpoolctl's limit for what is loaded."""
     # the parent's watch keeps the ordinary priority (it only waits), so a killed parent's
     # worker exits at once even while its job keeps the machine busy at the lowest one
     watch = threading.Thread(
@@ -689,7 +690,8 @@ def worker_init(
         pin_threads(cpus)
     for name in BLAS_VARS:
         os.environ[name] = str(blas_threads)
-    _warm_up()
+    if warm:
+        _warm_up()
     if url:
         # the first job's claim must not pay for SQLAlchemy, the driver and a connection
         # (seconds for a worker at SCHED_IDLE on a busy machine)

@@ -211,7 +211,8 @@ import multiprocessing as mp, os
 from service.jobs import worker_init
 
 def child(parent_pid, ready):
-    worker_init(parent_pid, 1, (19, True), None, ready, None)
+    # no heavy imports: at SCHED_IDLE beside CPU hogs they would wait for the hogs
+    worker_init(parent_pid, 1, (19, True), None, ready, None, warm=False)
     while True:  # a job keeping its CPU busy at the lowest priority
         pass
 
