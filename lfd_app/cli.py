@@ -30,7 +30,7 @@ LAZY_COMMANDS = {
         "lfd_app.report",
         "report",
         "command",
-        "Form-error report of labelled scans: report.html, report.json, report.csv (mm, deg).",
+        "Form-error report of labelled scans: report.html, report.json, report.csv, report-long.csv (mm, deg).",
     ),
     "train": (
         "lfd_app.train",

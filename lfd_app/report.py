@@ -114,8 +114,13 @@ def report(
         [],
         "--label",
         "-l",
-        help="A labelled scan NAME=SCAN (repeatable); the first column "
-        "is the baseline of the % reductions.",
+        help="A labelled scan NAME=SCAN (repeatable); scans are in production order "
+        "(the order of the control charts).",
+    ),
+    baseline: str | None = typer.Option(
+        None,
+        "--baseline",
+        help="Label of the scan the % reductions are against (no reductions without one).",
     ),
     out: Path = typer.Option(..., "--out", "-o", help="Report directory (created)."),
     before: list[str] = typer.Option(
@@ -151,7 +156,17 @@ def report(
         "scanner's columns, else --bin-width).",
     ),
     desired_angle: float = typer.Option(0.0, help="Desired surface angle across x (deg)."),
-    minimum_zone: bool = typer.Option(True, help="Compute the minimum-zone flatness."),
+    minimum_zone: bool = typer.Option(
+        True, help="Compute the minimum-zone flatness of the raw points."
+    ),
+    flatness: str = typer.Option(
+        "filtered",
+        "--flatness",
+        help="What a flatness tolerance reads: 'filtered' (default: minimum zone of the "
+        "surface averaged over cells of side --flatness-cutoff, so roughness does not fail "
+        "a good part), 'minimum_zone' or 'least_squares' (raw points).",
+    ),
+    flatness_cutoff: float = typer.Option(1.0, help="Cell side of the filtered flatness (mm)."),
     units: str = typer.Option("mm", help="Units of the scan files (only mm)."),
     strict: bool = typer.Option(
         False,
@@ -168,11 +183,14 @@ def report(
     ),
     overwrite: bool = typer.Option(False, help="Replace an existing report directory."),
 ) -> None:
-    """Form-error report of labelled scans: report.html, report.json, report.csv (mm, deg)."""
+    """Form-error report of labelled scans: report.html, report.json, report.csv, report-long.csv (mm, deg)."""
     try:
         passed = _report(
             scans or [],
             label,
+            baseline,
+            flatness,
+            flatness_cutoff,
             out,
             before,
             reference,
@@ -205,6 +223,9 @@ def report(
 def _report(
     scans,
     label,
+    baseline,
+    flatness,
+    flatness_cutoff,
     out,
     before,
     reference,
@@ -235,7 +256,7 @@ def _report(
     from rich.table import Table
 
     from lfd_deburr.reports.analysis import AnalysisConfig
-    from lfd_deburr.reports.batch import build_report, check_scans
+    from lfd_deburr.reports.batch import build_report, check_baseline, check_scans
 
     pairs = _labelled_scans(scans, label)
     neighbours, ratio = None, 2.0
@@ -259,6 +280,8 @@ def _report(
         column_width=column_width,
         desired_angle=desired_angle,
         minimum_zone=minimum_zone,
+        flatness_method=flatness,
+        flatness_cutoff=flatness_cutoff,
         units=units,
         strict=strict,
         tolerances=parse_tolerances(tolerance),
@@ -272,7 +295,12 @@ def _report(
         befores[name.strip()] = Path(path.strip())
     # Check everything before the progress bar starts, so bad input is one clean line.
     check_scans(pairs)
-    config = config.validated()
+    check_baseline(baseline, [p[0] for p in pairs], "--baseline")
+    try:
+        config = config.validated()
+    except InputError as exc:
+        option = {"flatness_method": "--flatness", "flatness_cutoff": "--flatness-cutoff"}
+        raise InputError(option.get(exc.field, exc.field), exc.message) from None
     err = Console(stderr=True)
     with Progress(
         TextColumn("[bold]analysing scans"),
@@ -293,6 +321,7 @@ def _report(
                 workers=workers,
                 overwrite=overwrite,
                 before=befores,
+                baseline=baseline,
                 on_scan_done=lambda name: progress.update(task, advance=1, description=name),
             )
         except BrokenProcessPool:
@@ -326,8 +355,9 @@ def _report(
         )
         table.add_row(escape(name), *("PASS" if ok else "FAIL" for ok in row.passes))
     Console().print(table)
+    print(result.document["summary"]["text"])
     print(
-        f"report written to {result.out_dir}/ (report.html, report.json, report.csv"
-        f"{', deviation PLYs' if deviations else ''})"
+        f"report written to {result.out_dir}/ (report.html, report.json, report.csv, "
+        f"report-long.csv{', deviation PLYs' if deviations else ''})"
     )
     return result.document["pass"]

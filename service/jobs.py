@@ -544,9 +544,26 @@ def run_training(settings: Settings, model_id: str, owner: str | None = None) ->
     return run_job(settings, ModelRow, model_id, "loading datasets", load, work, owner)
 
 
+def report_config(request: dict):
+    """The validated :class:`~lfd_deburr.reports.analysis.AnalysisConfig` of a stored
+    ``POST /v1/reports`` request (one place for the in-process and the fanned-out job)."""
+    from lfd_deburr.reports.analysis import AnalysisConfig
+
+    return AnalysisConfig(
+        reference=request.get("reference") or {"type": "plane", "z": 0.0},
+        tolerances=request.get("tolerances"),
+        strict=bool(request.get("strict", False)),
+        # the per-point PLYs are for the CLI; the service keeps the
+        # report's JSON, CSV and HTML (with the deviation maps)
+        export_deviations=False,
+        # a request stored before the analysis settings existed has none: the defaults
+        **(request.get("analysis") or {}),
+    ).validated()
+
+
 def run_report(settings: Settings, report_id: str, owner: str | None = None) -> str:
     """Build report ``report_id`` (a ``reports`` row); returns its final status."""
-    from lfd_deburr.reports import AnalysisConfig, build_report
+    from lfd_deburr.reports import build_report
     from service.storage.models import ReportRow
 
     def load(db, report):
@@ -576,16 +593,15 @@ def run_report(settings: Settings, report_id: str, owner: str | None = None) -> 
             progress("analysing scans", 0.9 * len(done) / len(scans))
 
         out = scratch / "report"
-        config = AnalysisConfig(
-            reference=request.get("reference") or {"type": "plane", "z": 0.0},
-            tolerances=request.get("tolerances"),
-            strict=bool(request.get("strict", False)),
-            # the per-point PLYs are for the CLI; the service keeps the
-            # report's JSON, CSV and HTML (with the deviation maps)
-            export_deviations=False,
-        )
         build_report(
-            scans, out, config, title=request.get("title", ""), workers=1, on_scan_done=on_done
+            scans,
+            out,
+            report_config(request),
+            title=request.get("title", ""),
+            workers=1,
+            on_scan_done=on_done,
+            baseline=request.get("baseline"),
+            dataset_ids=[s["dataset_id"] for s in request["scans"]],
         )
         shas = {ext: blobs.put_file(out / f"report.{ext}")[0] for ext in ("json", "csv", "html")}
         return {"json_sha256": shas["json"], "csv_sha256": shas["csv"], "html_sha256": shas["html"]}

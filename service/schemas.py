@@ -40,6 +40,7 @@ __all__ = [
     "PlaneReferenceIn",
     "FitReferenceIn",
     "ReportIn",
+    "AnalysisIn",
     "ReportOut",
     "ReportList",
     "CalibrationOut",
@@ -758,10 +759,103 @@ class _ReferenceType(BaseModel):
     type: Literal["plane", "fit"]
 
 
+class CropIn(_In):
+    """The region of interest: the oriented box on four corners (thesis 6.1.1)."""
+
+    corners: list[Annotated[list[float], Field(min_length=3, max_length=3)]] = Field(
+        min_length=4,
+        max_length=4,
+        description="corners r1..r4 as [x, y, z] (mm); r4 → r2 is the scanning direction",
+    )
+    scan_direction: list[float] | None = Field(
+        None, min_length=3, max_length=3, description="scanning direction (default r4 → r2)"
+    )
+    z_margin: float | None = Field(
+        None, gt=0, le=_COORD, description="half-height of the box about the corners' plane (mm)"
+    )
+
+
+class OutliersIn(_In):
+    """Statistical outlier removal (Open3D): a point whose mean distance to its
+    ``neighbours`` nearest exceeds the cloud's mean by ``std_ratio`` standard deviations."""
+
+    neighbours: int = Field(ge=2, le=1000, description="nearest neighbours (count)")
+    std_ratio: float = Field(2.0, gt=0, le=100, description="threshold (standard deviations)")
+
+
+class FlatnessIn(_In):
+    """Which flatness a ``flatness`` tolerance (and the batch statistics) reads."""
+
+    method: Literal["filtered", "minimum_zone", "least_squares"] = Field(
+        "filtered",
+        description="'filtered' (default: minimum zone of the surface averaged over cells "
+        "of side `cutoff`, so roughness does not fail a good part), 'minimum_zone' or "
+        "'least_squares' (peak-to-valley) of the raw points",
+    )
+    cutoff: float = Field(1.0, gt=0, le=1000, description="cell side of the filtered flatness (mm)")
+
+
+class AnalysisIn(_In):
+    """How each scan is cleaned and measured (docs/design.md §4.7, pipeline order: crop →
+    non-finite points → outliers → voxel → reference → metrics)."""
+
+    crop: CropIn | None = Field(None, description="region of interest; the whole scan if absent")
+    outliers: OutliersIn | None = Field(None, description="outlier removal; off if absent")
+    voxel: float | None = Field(
+        None, gt=0, le=100, description="voxel down-sampling edge (mm); off if absent"
+    )
+    flatness: FlatnessIn = Field(default_factory=FlatnessIn, description="flatness method")
+
+    def config_fields(self) -> dict:
+        """The :class:`~lfd_deburr.reports.analysis.AnalysisConfig` fields these set."""
+        out: dict[str, Any] = {
+            "flatness_method": self.flatness.method,
+            "flatness_cutoff": self.flatness.cutoff,
+        }
+        if self.crop is not None:
+            out.update(
+                corners=self.crop.corners,
+                scan_direction=self.crop.scan_direction,
+                z_margin=self.crop.z_margin,
+            )
+        if self.outliers is not None:
+            out.update(
+                outlier_neighbours=self.outliers.neighbours,
+                outlier_std_ratio=self.outliers.std_ratio,
+            )
+        if self.voxel is not None:
+            out["voxel_size"] = self.voxel
+        return out
+
+
+#: AnalysisConfig field -> the ``analysis`` field of ``POST /v1/reports`` that sets it.
+ANALYSIS_FIELDS = {
+    "corners": "analysis.crop.corners",
+    "scan_direction": "analysis.crop.scan_direction",
+    "z_margin": "analysis.crop.z_margin",
+    "outlier_neighbours": "analysis.outliers.neighbours",
+    "outlier_std_ratio": "analysis.outliers.std_ratio",
+    "voxel_size": "analysis.voxel",
+    "flatness_method": "analysis.flatness.method",
+    "flatness_cutoff": "analysis.flatness.cutoff",
+}
+
+
 class ReportIn(_In):
-    """A batch form-error report; the first scan is the baseline of the reductions."""
+    """A batch form-error report over scans in production order (the order of its
+    control charts); reductions only against a named ``baseline``."""
 
     scans: list[ScanIn] = Field(min_length=1, max_length=32, description="scans to compare")
+    baseline: str | None = Field(
+        None,
+        min_length=1,
+        max_length=64,
+        description="label of the scan the % reductions are against; no reductions if absent",
+    )
+    analysis: AnalysisIn = Field(
+        default_factory=AnalysisIn,
+        description="crop, outlier removal, voxel down-sampling and the flatness method",
+    )
     reference: PlaneReferenceIn | FitReferenceIn = Field(
         default_factory=lambda: {"type": "plane", "z": 0.0},
         description="reference surface the form error e is measured from (mm): a plane, "

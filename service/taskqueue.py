@@ -67,6 +67,7 @@ from service.jobs import (
     log_outcome,
     open_dataset,
     pool_workers,
+    report_config,
     run_job,
     run_training,
     spawn_env,
@@ -469,7 +470,7 @@ def run_report_scan(settings: Settings, scan_id: str, owner: str) -> tuple[str, 
     """Analyse one scan of a fanned-out report; (status, report id, whether every scan of
     the report is now analysed). A scan that fails fails its report, with the reason."""
     from lfd_deburr.errors import InputError
-    from lfd_deburr.reports.analysis import AnalysisConfig, analyse_scan_safely, summary_to_bytes
+    from lfd_deburr.reports.analysis import analyse_scan_safely, summary_to_bytes
     from service.storage.models import DatasetRow, ReportRow, ReportScanRow
 
     def load(db, scan):
@@ -488,7 +489,7 @@ def run_report_scan(settings: Settings, scan_id: str, owner: str) -> tuple[str, 
         name = getattr(ds.manifest, "scan", None)
         if not name:
             raise ValueError(f"dataset {row.id} ({row.kind}) holds no scan")
-        config = _analysis_config(AnalysisConfig, request)
+        config = report_config(request)
         source = f"dataset '{row.name}' ({row.id})"
         status, value = analyse_scan_safely(str(ds.files[name]), entry["label"], config, source)
         if status != "ok":
@@ -570,15 +571,6 @@ def _part_done(settings: Settings, row_id: str, status: str) -> tuple[str, str |
             )
         db.commit()
         return status, rid, done >= total
-
-
-def _analysis_config(AnalysisConfig, request):
-    return AnalysisConfig(
-        reference=request.get("reference") or {"type": "plane", "z": 0.0},
-        tolerances=request.get("tolerances"),
-        strict=bool(request.get("strict", False)),
-        export_deviations=False,
-    ).validated()
 
 
 def _part_shas(db, report_id: str, phase: str, lo: int = 0, hi: int | None = None) -> list:
@@ -712,7 +704,7 @@ def run_report_write(settings: Settings, report_id: str, owner: str) -> str:
 
     from sqlalchemy import exists
 
-    from lfd_deburr.reports.analysis import AnalysisConfig, summary_from_bytes
+    from lfd_deburr.reports.analysis import summary_from_bytes
     from lfd_deburr.reports.batch import (
         ReportOverlays,
         ReportScales,
@@ -772,11 +764,13 @@ def run_report_write(settings: Settings, report_id: str, owner: str) -> str:
             write_report(
                 summaries,
                 out,
-                _analysis_config(AnalysisConfig, request),
+                report_config(request),
                 title=request.get("title", ""),
                 scales=scales,
                 plots=plots,
                 overlays=overlays,
+                baseline=request.get("baseline"),
+                dataset_ids=[s["dataset_id"] for s in request["scans"]],
             )
             files = {
                 ext: blobs.put_file(out / f"report.{ext}")[0] for ext in ("json", "csv", "html")

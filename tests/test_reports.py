@@ -44,10 +44,12 @@ def process_scans(tmp_path_factory):
 @pytest.fixture(scope="module")
 def report(process_scans, tmp_path_factory):
     out = tmp_path_factory.mktemp("rep") / "report"
-    return build_report(process_scans, out, AnalysisConfig(), title="Straight 450 µm")
+    return build_report(
+        process_scans, out, AnalysisConfig(), title="Straight 450 µm", baseline="SGP"
+    )
 
 
-def test_reduction_is_against_the_first_column_in_absolute_value():
+def test_reduction_is_against_the_baseline_in_absolute_value():
     assert reduction_percent(0.0701, 0.0091) == pytest.approx(87.0, abs=0.05)  # Table 7.2
     assert reduction_percent(-0.2, 0.1) == pytest.approx(50.0)
     assert reduction_percent(0.1, 0.2) == pytest.approx(-100.0)
@@ -77,12 +79,37 @@ def test_table_has_the_thesis_rows_and_one_column_per_process(report):
             assert r == pytest.approx(100 * (abs(row.values[0]) - abs(v)) / abs(row.values[0]))
 
 
+def test_reductions_only_against_a_named_baseline(tmp_path, process_scans):
+    # no baseline: no reduction anywhere (not "vs the first column")
+    rep = build_report(process_scans, tmp_path / "none", AnalysisConfig())
+    assert all(r is None for row in rep.table.rows for r in row.reductions)
+    header = (tmp_path / "none" / "report.csv").read_text().splitlines()[0]
+    assert "reduction" not in header and rep.document["baseline"] is None
+    page = (tmp_path / "none" / "report.html").read_text()
+    assert 'class="red' not in page and "No baseline named" in page
+    # a baseline in the middle: reductions of the others against it, none at itself
+    rep = build_report(process_scans, tmp_path / "mid", AnalysisConfig(), baseline="DMP-L")
+    mean = rep.table.rows[0]
+    assert mean.reductions[1] is None
+    base = mean.values[1]
+    for i in (0, 2):
+        assert mean.reductions[i] == pytest.approx(
+            100 * (abs(base) - abs(mean.values[i])) / abs(base)
+        )
+    header = (tmp_path / "mid" / "report.csv").read_text().splitlines()[0].split(",")
+    assert header[-2:] == ["reduction_SGP_vs_DMP-L_pct", "reduction_DMP-AL_vs_DMP-L_pct"]
+    with pytest.raises(InputError, match="baseline.*'nope' is not the label"):
+        build_report(process_scans, tmp_path / "bad", AnalysisConfig(), baseline="nope")
+    assert not (tmp_path / "bad").exists()
+
+
 def test_report_files_agree_with_each_other(report):
     out = report.out_dir
     assert sorted(p.name for p in out.iterdir()) == [
         "deviation-01-SGP.ply",
         "deviation-02-DMP-L.ply",
         "deviation-03-DMP-AL.ply",
+        "report-long.csv",
         "report.csv",
         "report.html",
         "report.json",
@@ -213,12 +240,12 @@ def test_sample_scan_report_renders_in_headless_chromium(tmp_path, process_scans
     ).stdout
     assert 'id="comparison"' in dom and "Linear Error" in dom and "Angular Error" in dom
     for label, _ in scans:
-        assert f"<th>{label}</th>" in dom
+        assert f'<td class="stat label">{label}</td>' in dom
     widths = [int(w) for w in dom.split('data-widths="')[1].split('"')[0].split(",")]
     assert len(widths) == len(scans) + 2 and min(widths) > 100
     # The deviation maps (decoded, above) with their stated scale, and the PASS/FAIL column.
     assert dom.count('class="deviation-map"') == len(scans) and "Colour scale" in dom
-    assert 'id="tolerances"' in dom and "<th>Result</th>" in dom
+    assert 'id="batch"' in dom and "<th>Result</th>" in dom
     assert dom.count('class="verdict"') == len(scans)
     shot = tmp_path / "shot.png"
     subprocess.run(
@@ -290,7 +317,7 @@ def test_tolerances_give_pass_fail_in_json_csv_and_html(tmp_path, process_scans)
     assert tol_rows["angle_across <= 0.1"] == ["FAIL", "FAIL", "PASS"]
     assert tol_rows["overall"] == ["FAIL", "FAIL", "PASS"]
     page = (tmp_path / "r" / "report.html").read_text()
-    assert 'id="tolerances"' in page and "<th>Result</th>" in page
+    assert 'id="batch"' in page and "<th>Result</th>" in page
     assert page.count("<td class='verdict'><b class=\"fail\">FAIL</b>") == 2
     assert page.count("<td class='verdict'><b class=\"pass\">PASS</b>") == 1
     with pytest.raises(InputError, match="unknown tolerance"):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 import subprocess
@@ -56,6 +57,8 @@ def test_report_command_writes_the_report(tmp_path, scans):
         "8,0;0,40;8,40;0,0",
         "--outliers",
         "20,3.0",
+        "--baseline",
+        "sgp",
     )
     assert code == 0, stdout
     assert "report written to" in stdout
@@ -140,6 +143,10 @@ def test_mixed_units(tmp_path, scans):
         (["--bin-width", "0"], "bin_width"),
         (["--workers", "0"], "workers"),
         (["--icp"], "--icp"),
+        (["--baseline", "nope"], "--baseline: 'nope' is not the label"),
+        (["--flatness", "best"], "--flatness: must be one of filtered, minimum_zone"),
+        (["--flatness-cutoff", "0"], "--flatness-cutoff"),
+        (["--flatness", "minimum_zone", "--no-minimum-zone"], "needs the minimum-zone"),
     ],
 )
 def test_bad_options(tmp_path, scans, args, needle):
@@ -258,6 +265,13 @@ def test_tolerances_on_the_command_line_and_the_exit_code(tmp_path, scans):
     assert doc["tolerances"] == {"mean": 0.05, "angle_across": 0.3, "flatness": 0.1}
     assert [s["tolerance"]["pass"] for s in doc["scans"]] == [False, True]
     assert "tolerance mean ≤ 0.05 [mm]" in stdout and "Linear Error MEAN [mm]" in stdout
+    assert "1/2 pass" in stdout  # the batch's summary line
+    # the long CSV: one row per scan x metric, and the overall verdict per scan
+    rows = list(csv.DictReader((out / "report-long.csv").open()))
+    flat = [r for r in rows if r["metric"] == "flatness"]
+    assert [r["label"] for r in flat] == ["sgp", "dmpl"] and flat[0]["tolerance"] == "0.1"
+    assert [r["pass"] for r in rows if r["metric"] == "overall"] == ["FAIL", "PASS"]
+    assert float(flat[1]["value"]) == doc["scans"][1]["tolerance"]["checks"]["flatness"]["value"]
     code, _, _ = run(scans[1], "--out", tmp_path / "ok", "-t", "mean=0.05")
     assert code == 0
     code, _, stderr = run(scans[1], "--out", tmp_path / "bad", "-t", "mean")

@@ -136,14 +136,28 @@ class Flatness:
     minimum_zone : float
         Width of the narrowest zone between two parallel planes holding every point;
         never more than ``least_squares``. NaN when not computed.
+    filtered : float
+        Minimum-zone width of the filtered surface: e about its least-squares plane,
+        averaged over square cells of side ``cutoff`` (:func:`filtered_flatness`), so
+        roughness shorter than the cut-off does not count as form. NaN when not computed.
+    cutoff : float or None
+        Cell side of ``filtered`` (mm).
     """
 
     least_squares: float
     minimum_zone: float
+    filtered: float = float("nan")
+    cutoff: float | None = None
 
     def to_dict(self) -> dict:
         mz = None if np.isnan(self.minimum_zone) else self.minimum_zone
-        return {"least_squares": self.least_squares, "minimum_zone": mz}
+        ft = None if np.isnan(self.filtered) else self.filtered
+        return {
+            "least_squares": self.least_squares,
+            "minimum_zone": mz,
+            "filtered": ft,
+            "filter_cutoff": self.cutoff,
+        }
 
 
 @dataclass(frozen=True)
@@ -401,6 +415,58 @@ def minimum_zone_flatness(x, y, r, max_rounds: int = 50, batch: int = 256) -> fl
     return float(np.ptp(r - (a * u + b * v + c)))
 
 
+#: Default cell side of the filtered flatness (mm): longer than grinding roughness
+#: (grit marks, scanner noise; tens of µm) and shorter than the form a tolerance is about.
+FLATNESS_CUTOFF = 1.0
+
+
+def filtered_flatness(x, y, r, cutoff: float = FLATNESS_CUTOFF, min_points: int = 3) -> float:
+    """Minimum-zone flatness (mm) of the surface low-pass filtered at ``cutoff``.
+
+    The heights are averaged over cells of side about ``cutoff`` in x–y (the extent
+    along x and along y cut into whole cells, each 0.5–1.5 cut-offs long; a box
+    filter: roughness of wavelength below the cut-off averages out, the noise of a cell
+    mean falls as 1/sqrt(points)); the minimum zone (:func:`minimum_zone_flatness`) is
+    then taken over the cells' centroids and means. Cells with fewer than ``min_points``
+    points are left out.
+
+    Parameters
+    ----------
+    x, y, r : numpy.ndarray, shape (N,)
+        Coordinates and heights in mm (best given about a least-squares plane).
+    cutoff : float
+        Cell side (mm), > 0.
+    min_points : int
+        Fewest points of a cell that counts.
+
+    Returns
+    -------
+    float
+        Zone width (mm); that of every point when no cell has ``min_points``.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    r = np.asarray(r, dtype=np.float64)
+    cutoff = positive_float(cutoff, "flatness_cutoff")
+
+    def index(c):
+        # whole cells over the extent, each of side within 0.67–2x the cut-off: no sliver
+        # of a few points at the far edge
+        span = float(np.ptp(c))
+        n = max(1, int(round(span / cutoff)))
+        return np.minimum(((c - c.min()) / max(span, 1e-12) * n).astype(np.int64), n - 1), n
+
+    ix, _ = index(x)
+    iy, ny = index(y)
+    _, cell = np.unique(ix * ny + iy, return_inverse=True)
+    count = np.bincount(cell)
+    keep = count >= min_points
+    if not keep.any():
+        return minimum_zone_flatness(x, y, r)
+    mean = lambda v: (np.bincount(cell, v) / count)[keep]  # noqa: E731
+    return minimum_zone_flatness(mean(x), mean(y), mean(r))
+
+
 def _process_frame(scan_direction, normal) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     along = unit_vector(scan_direction, "scan_direction")
     up = unit_vector(normal, "normal")
@@ -425,6 +491,7 @@ def form_error(
     desired_angle: float = 0.0,
     min_points_per_line: int = 3,
     minimum_zone: bool = True,
+    flatness_cutoff: float | None = FLATNESS_CUTOFF,
 ) -> FormError:
     """All form-error metrics of a scan against a reference (docs/design.md §4.7).
 
@@ -455,7 +522,10 @@ def form_error(
     min_points_per_line : int
         Lines and bins with fewer points are left out of the angular error and profiles.
     minimum_zone : bool
-        Also compute the minimum-zone flatness (a linear programme).
+        Also compute the minimum-zone flatness of the raw points (a linear programme).
+    flatness_cutoff : float or None
+        Cell side (mm) of the filtered flatness (:func:`filtered_flatness`); not computed
+        when None.
 
     Returns
     -------
@@ -490,7 +560,8 @@ def form_error(
     column_x, column_angle, column_mode = _angles_along(x, y, e, column_width, width, min_pts)
     angular_along = error_stats(column_angle) if column_angle.size else None
     profile = _profile(x, y, e, width, origin, desired, min_pts)
-    flatness, sa, sq = _areal(x, y, e, minimum_zone)
+    cutoff = None if flatness_cutoff is None else positive_float(flatness_cutoff, "flatness_cutoff")
+    flatness, sa, sq = _areal(x, y, e, minimum_zone, cutoff)
     return FormError(
         linear=linear,
         angular=error_stats(line_angle),
@@ -568,16 +639,22 @@ def _profile(x, y, e, width: float, origin: float, desired: float, min_pts: int)
     )
 
 
-def _areal(x, y, e, minimum_zone: bool) -> tuple[Flatness, float, float]:
-    """Flatness (least squares and, when asked, minimum zone) and Sa, Sq (mm) of ``e``
-    about its least-squares plane over (x, y) (about its mean when there is no area)."""
+def _areal(
+    x, y, e, minimum_zone: bool, cutoff: float | None = None
+) -> tuple[Flatness, float, float]:
+    """Flatness (least squares and, when asked, minimum zone and filtered) and Sa, Sq (mm)
+    of ``e`` about its least-squares plane over (x, y) (about its mean when there is no
+    area)."""
     if x.size >= 3 and np.ptp(x) > 0 and np.ptp(y) > 0:
         a, b, c = fit_plane_lstsq(np.column_stack([x, y, e]))
         r = e - (a * x + b * y + c)
     else:
         r = e - e.mean()
     flat_mz = minimum_zone_flatness(x, y, r) if minimum_zone else float("nan")
-    flatness = Flatness(least_squares=float(np.ptp(r)), minimum_zone=flat_mz)
+    flat_f = float("nan") if cutoff is None else filtered_flatness(x, y, r, cutoff)
+    flatness = Flatness(
+        least_squares=float(np.ptp(r)), minimum_zone=flat_mz, filtered=flat_f, cutoff=cutoff
+    )
     return flatness, float(np.mean(np.abs(r))), float(np.sqrt(np.mean(r * r)))
 
 

@@ -36,6 +36,7 @@ from lfd_deburr.metrology import (
     voxel_down_sample,
 )
 from lfd_deburr.metrology.deviations import deviation_ply_bytes
+from lfd_deburr.metrology.form_error import FLATNESS_CUTOFF
 
 #: Cells of the residual height map along its longer side.
 HEIGHT_MAP_CELLS = 240
@@ -46,9 +47,17 @@ HISTOGRAM_BINS = 80
 TOLERANCES = {
     "mean": ("|MEAN| of the linear error e (mean material left or over-cut)", "mm"),
     "max_abs": ("largest |e| (max of |signed max|, |signed min|)", "mm"),
-    "flatness": ("flatness (minimum zone; least squares when minimum zone is off)", "mm"),
+    "flatness": ("flatness by the report's flatness method (see FLATNESS_METHODS)", "mm"),
     "angle_across": ("|MEAN| of the angle across the feed", "deg"),
     "angle_along": ("|MEAN| of the angle along the feed", "deg"),
+}
+
+#: Flatness methods a ``flatness`` tolerance can be checked against: key -> meaning.
+FLATNESS_METHODS = {
+    "filtered": "minimum zone of the surface averaged over square cells of side "
+    "flatness_cutoff (roughness below the cut-off averages out)",
+    "minimum_zone": "minimum zone of every raw point (roughness and noise count as form)",
+    "least_squares": "peak-to-valley of every raw point about the least-squares plane",
 }
 
 
@@ -69,20 +78,14 @@ def validate_tolerances(tolerances) -> dict | None:
 
 
 def tolerance_value(key: str, metrics: dict) -> float | None:
-    """The measured quantity that tolerance ``key`` limits, from :meth:`FormError.to_dict`."""
-    lin = metrics["linear"]
-    if key == "mean":
-        return abs(lin["mean"])
-    if key == "max_abs":
-        return max(abs(lin["max"]), abs(lin["min"]))
-    if key == "flatness":
-        f = metrics["flatness"]
-        return f["minimum_zone"] if f["minimum_zone"] is not None else f["least_squares"]
-    if key == "angle_across":
-        return abs(metrics["angular"]["mean"])
-    if key == "angle_along":
-        m = metrics["angular_along"]["mean"]
-        return None if m is None else abs(m)
+    """The measured quantity that tolerance ``key`` limits, from :meth:`FormError.to_dict`
+    (with the report's ``flatness.method``): |value| of a signed mean, else the value."""
+    from lfd_deburr.reports.spc import BATCH_METRICS, metric_value
+
+    for m in BATCH_METRICS:
+        if m.tolerance == key:
+            value = metric_value(metrics, m.key)
+            return None if value is None else (abs(value) if m.two_sided else value)
     raise KeyError(key)
 
 
@@ -135,7 +138,14 @@ class AnalysisConfig:
     desired_angle : float
         Desired surface angle across the feed (deg).
     minimum_zone : bool
-        Compute the minimum-zone flatness.
+        Compute the minimum-zone flatness of the raw points.
+    flatness_method : str
+        What a ``flatness`` tolerance is checked against, a key of
+        :data:`FLATNESS_METHODS`: ``"filtered"`` (default: the minimum zone of the surface
+        averaged over cells of side ``flatness_cutoff``, so roughness does not fail a good
+        part), ``"minimum_zone"`` or ``"least_squares"`` (raw points).
+    flatness_cutoff : float
+        Cell side of the filtered flatness (mm), 1 mm by default.
     units : str
         Units of the scan files; only ``"mm"``.
     strict : bool
@@ -161,6 +171,8 @@ class AnalysisConfig:
     column_width: float | None = None
     desired_angle: float = 0.0
     minimum_zone: bool = True
+    flatness_method: str = "filtered"
+    flatness_cutoff: float = FLATNESS_CUTOFF
     units: str = "mm"
     strict: bool = False
     tolerances: dict | None = None
@@ -172,6 +184,17 @@ class AnalysisConfig:
         if self.corners is not None:
             RegionOfInterest.from_corners(self.corners, self.scan_direction, self.z_margin)
             corners = finite_array(self.corners, "corners", ndim=2).tolist()
+        if self.flatness_method not in FLATNESS_METHODS:
+            raise InputError(
+                "flatness_method",
+                f"must be one of {', '.join(FLATNESS_METHODS)}, got {self.flatness_method!r}",
+            )
+        minimum_zone = bool(self.minimum_zone)
+        if self.flatness_method == "minimum_zone" and not minimum_zone:
+            raise InputError(
+                "flatness_method",
+                "'minimum_zone' needs the minimum-zone flatness computed (minimum_zone on)",
+            )
         direction = None
         if self.scan_direction is not None:
             d = finite_array(self.scan_direction, "scan_direction", ndim=1)
@@ -199,7 +222,9 @@ class AnalysisConfig:
             if self.column_width is None
             else positive_float(self.column_width, "column_width"),
             desired_angle=finite_float(self.desired_angle, "desired_angle"),
-            minimum_zone=bool(self.minimum_zone),
+            minimum_zone=minimum_zone,
+            flatness_method=self.flatness_method,
+            flatness_cutoff=positive_float(self.flatness_cutoff, "flatness_cutoff"),
             units=check_units(self.units),
             strict=bool(self.strict),
             tolerances=validate_tolerances(self.tolerances),
@@ -508,6 +533,7 @@ def analyse_points(
             column_width=config.column_width,
             desired_angle=config.desired_angle,
             minimum_zone=config.minimum_zone,
+            flatness_cutoff=config.flatness_cutoff,
         )
     except InputError as exc:
         steps = (
@@ -523,6 +549,8 @@ def analyse_points(
         lo, hi = lo - 1e-3, hi + 1e-3
     counts_h, edges = np.histogram(np.clip(fe.e, lo, hi), bins=HISTOGRAM_BINS, range=(lo, hi))
     metrics = fe.to_dict()
+    # which flatness a tolerance reads (and the batch statistics show)
+    metrics["flatness"]["method"] = config.flatness_method
     ply = deviation_ply_bytes(pts, fe.e, f"{label}: {source}") if config.export_deviations else None
     return ScanSummary(
         label=label,

@@ -1,5 +1,6 @@
-"""Batch form-error reports: many scans in, report.json / report.csv / report.html out,
-and one per-point deviation PLY per scan (scalar field ``deviation``, mm).
+"""Batch form-error reports: many scans in, report.json / report.csv (wide: one column per
+scan) / report-long.csv (one row per scan × metric, :mod:`lfd_deburr.reports.spc`) /
+report.html out, and one per-point deviation PLY per scan (scalar field ``deviation``, mm).
 
 Scans are analysed in a process pool (``workers`` > 1) or in-process. The report is written
 into a temporary directory next to ``out`` and renamed into place at the end, so a failed
@@ -33,7 +34,14 @@ from lfd_deburr.reports.analysis import (
     display_name,
 )
 from lfd_deburr.reports.html import render_html
-from lfd_deburr.reports.plots import deviation_scale, height_map_png, histogram_png, profiles_png
+from lfd_deburr.reports.plots import (
+    control_chart_svg,
+    deviation_scale,
+    height_map_png,
+    histogram_png,
+    profiles_png,
+)
+from lfd_deburr.reports.spc import batch_statistics, batch_summary, long_csv, metric_value
 from lfd_deburr.reports.tables import ComparisonTable, comparison_table
 
 REPORT_FORMAT = "lfd-deburr/report@1"
@@ -305,17 +313,20 @@ def build_report(
     overwrite: bool = False,
     on_scan_done: Callable[[str], None] | None = None,
     before: dict | None = None,
+    baseline: str | None = None,
+    dataset_ids: list | None = None,
 ) -> Report:
     """Analyse labelled scans and write the report directory.
 
     Parameters
     ----------
     scans : iterable of (label, path) or (label, path, source)
-        One scan per process; the first is the baseline of the % reductions. ``source``
-        names the scan in the report (default: the file's own name).
+        One scan per part or process, in production order (the order of the control
+        charts). ``source`` names the scan in the report (default: the file's own name).
     out_dir : path-like
-        Report directory; gets ``report.json``, ``report.csv``, ``report.html`` and, with
-        ``config.export_deviations``, ``deviation-NN-<label>.ply`` per scan.
+        Report directory; gets ``report.json``, ``report.csv``, ``report-long.csv``,
+        ``report.html`` and, with ``config.export_deviations``,
+        ``deviation-NN-<label>.ply`` per scan.
     config : AnalysisConfig, optional
         Pipeline settings (plane z = 0 reference, whole scan, by default).
     title : str
@@ -329,6 +340,10 @@ def build_report(
     before : dict, optional
         ``{label: path}`` or ``{label: (path, source)}``: the scan of that label's part
         before its pass; the report adds the material removed (map and statistics).
+    baseline : str, optional
+        The label the % reductions are against; no reductions without one.
+    dataset_ids : list of str, optional
+        Each scan's dataset id (the service's), shown and in the long CSV.
 
     Returns
     -------
@@ -340,6 +355,7 @@ def build_report(
         Any bad scan or setting; nothing is written then.
     """
     checked = check_scans(scans)
+    check_baseline(baseline, [c[0] for c in checked])
     cfg = (config or AnalysisConfig()).validated()
     workers = positive_int(workers, "workers")
     out = Path(out_dir)
@@ -350,7 +366,49 @@ def build_report(
 
     befores = _check_before(before, [c[0] for c in checked])
     summaries = _run(checked, cfg, workers, on_scan_done, befores)
-    return write_report(summaries, out, cfg, title=title, overwrite=overwrite)
+    return write_report(
+        summaries,
+        out,
+        cfg,
+        title=title,
+        overwrite=overwrite,
+        baseline=baseline,
+        dataset_ids=dataset_ids,
+    )
+
+
+def check_baseline(baseline, labels, field: str = "baseline") -> str | None:
+    """``baseline`` (a label of ``labels``, or None) checked; raises :class:`InputError`
+    naming ``field``."""
+    if baseline is None:
+        return None
+    if not isinstance(baseline, str) or baseline not in labels:
+        raise InputError(field, f"{baseline!r} is not the label of a scan in this report")
+    return baseline
+
+
+def control_charts(summaries: list[ScanSummary], statistics: list[dict]) -> list[tuple]:
+    """The I-MR charts of a report (``(metric, svg)``): every metric with a tolerance, or
+    the MEAN of e, the MEAN angle across and the flatness without tolerances; none below
+    :data:`~lfd_deburr.reports.spc.MIN_CHART_SCANS` scans."""
+    toleranced = [r for r in statistics if "tolerance" in r]
+    chosen = toleranced or [
+        r for r in statistics if r["metric"] in ("linear.mean", "angular.mean", "flatness")
+    ]
+    charts = []
+    for k, row in enumerate(r for r in chosen if r["chart"] is not None):
+        pairs = [(s.label, metric_value(s.metrics, row["metric"])) for s in summaries]
+        pairs = [(lab, v) for lab, v in pairs if v is not None]
+        labels, values = [p[0] for p in pairs], [p[1] for p in pairs]
+        charts.append(
+            (
+                row["metric"],
+                control_chart_svg(
+                    labels, values, row["chart"], row["name"], row["unit"], gid=f"chart{k}"
+                ),
+            )
+        )
+    return charts
 
 
 def write_report(
@@ -363,6 +421,8 @@ def write_report(
     scales: ReportScales | None = None,
     plots: list[ScanPlots] | None = None,
     overlays: ReportOverlays | None = None,
+    baseline: str | None = None,
+    dataset_ids: list | None = None,
 ) -> Report:
     """Write the report directory of scans analysed already (the second half of
     :func:`build_report`; a service that analyses each scan on another machine calls it
@@ -372,7 +432,7 @@ def write_report(
     Parameters
     ----------
     summaries : list of ScanSummary
-        One per process, in report order (the first is the baseline).
+        One per scan, in report (production) order.
     out_dir : path-like
         Report directory (see :func:`build_report`).
     config : AnalysisConfig
@@ -388,6 +448,10 @@ def write_report(
         when not given.
     overlays : ReportOverlays, optional
         :func:`render_overlays` of ``summaries``; rendered here when not given.
+    baseline : str, optional
+        The label the % reductions are against; no reductions without one.
+    dataset_ids : list of str, optional
+        Each scan's dataset id, in ``summaries`` order.
 
     Returns
     -------
@@ -395,14 +459,19 @@ def write_report(
     """
     out, cfg = Path(out_dir), config
     labels = [s.label for s in summaries]
+    check_baseline(baseline, labels)
+    if dataset_ids is not None and len(dataset_ids) != len(summaries):
+        raise ValueError(f"{len(dataset_ids)} dataset ids for {len(summaries)} scans")
     table = comparison_table(
-        labels, [s.metrics for s in summaries], title, [s.tolerance for s in summaries]
+        labels, [s.metrics for s in summaries], title, [s.tolerance for s in summaries], baseline
     )
     scan_docs = []
     for i, s in enumerate(summaries):
-        d = s.to_dict()
+        d = {"scan": i + 1, **s.to_dict()}
+        d["dataset_id"] = None if dataset_ids is None else dataset_ids[i]
         d["deviation_file"] = deviation_file_name(i, s.label) if s.deviation_ply else None
         scan_docs.append(d)
+    statistics = batch_statistics(scan_docs)
     created = datetime.now(UTC).isoformat(timespec="seconds")
     document = {
         "format": REPORT_FORMAT,
@@ -413,6 +482,9 @@ def write_report(
         "settings": cfg.to_dict(),
         "tolerances": cfg.tolerances,
         "pass": None if cfg.tolerances is None else all(s.tolerance["pass"] for s in summaries),
+        "baseline": baseline,
+        "summary": batch_summary(scan_docs, statistics),
+        "statistics": statistics,
         "table": table.to_dict(),
         "scans": scan_docs,
         "warnings": [f"{s.label}: {w}" for s in summaries for w in s.warnings],
@@ -435,12 +507,12 @@ def write_report(
         "profiles": overlays.profiles,
         "histogram": overlays.histogram,
     }
-    page = render_html(
-        table, document["scans"], images, cfg.to_dict(), created, __version__, document["warnings"]
-    )
+    images["control_charts"] = control_charts(summaries, statistics)
+    page = render_html(table, document, images, __version__)
     files = {
         "report.json": (json.dumps(document, indent=2, allow_nan=False) + "\n").encode(),
         "report.csv": table.to_csv().encode(),
+        "report-long.csv": long_csv(document).encode(),
         "report.html": page.encode(),
     }
     for doc, s in zip(scan_docs, summaries):

@@ -6,25 +6,37 @@ import base64
 import html
 import math
 
+from lfd_deburr.reports.spc import MIN_CHART_SCANS
 from lfd_deburr.reports.tables import ComparisonTable
 
 _CSS = """
-body{font-family:system-ui,-apple-system,"Segoe UI",Roboto,sans-serif;margin:2rem auto;
-max-width:1000px;color:#1d2330;padding:0 1rem}
+body{font-family:system-ui,-apple-system,"Segoe UI",Roboto,sans-serif;margin:1.5rem auto;
+max-width:1360px;color:#1d2330;padding:0 1rem}
 h1{font-size:1.5rem;margin-bottom:.2rem} h2{font-size:1.15rem;margin-top:2rem;
 border-bottom:1px solid #d5dae3;padding-bottom:.2rem}
 .meta{color:#5a6272;font-size:.9rem}
-table{border-collapse:collapse;margin:.8rem 0;font-size:.92rem}
-th,td{border:1px solid #c4cad6;padding:.3rem .6rem;text-align:right}
+p.summary{font-size:1.1rem;margin:.8rem 0}
+table{border-collapse:collapse;margin:.8rem 0;font-size:.85rem}
+th,td{border:1px solid #c4cad6;padding:.2rem .45rem;text-align:right}
 th{background:#eef1f6} td.group,td.stat,th.left{text-align:left}
-td.profile{text-align:center;font-weight:600;background:#f7f8fb}
-span.red{display:block;font-size:.78rem;color:#5a6272}
+span.red{display:block;font-size:.75rem;color:#5a6272}
 span.better{color:#146c2e} span.worse{color:#a4221b} div.scroll{overflow-x:auto}
-figure{margin:1rem 0} figure img{max-width:100%;border:1px solid #e1e5ec}
+figure{margin:1rem 0} figure img,figure svg{max-width:100%;height:auto;border:1px solid #e1e5ec}
 figcaption{font-size:.85rem;color:#5a6272}
+div.maps{display:grid;grid-template-columns:repeat(2,minmax(0,1fr));gap:.6rem}
+div.maps figure{margin:0}
 code{font-size:.85rem}
-td.pass,b.pass{color:#146c2e} td.fail,b.fail{color:#a4221b}
+td.pass,b.pass{color:#146c2e} td.fail,b.fail{color:#a4221b} tr.fail td.label{font-weight:700}
 div.warn{border:1px solid #d9a400;background:#fff8e1;padding:.4rem .8rem;margin:1rem 0}
+@page{size:A4 landscape;margin:10mm}
+@media print{
+ body{max-width:none;margin:0;padding:0;font-size:8pt}
+ h2{break-after:avoid;margin-top:1rem} table{font-size:7pt;margin:.4rem 0}
+ th,td{padding:.1rem .25rem}
+ div.scroll{overflow:visible} thead{display:table-header-group}
+ tr,figure{break-inside:avoid} div.maps{grid-template-columns:repeat(3,minmax(0,1fr))}
+ div.warn{break-inside:avoid}
+}
 """
 
 
@@ -50,88 +62,139 @@ def _img(png: bytes, alt: str) -> str:
     return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{data}">'
 
 
-def _table_html(table: ComparisonTable) -> str:
-    """Thesis layout: one column per process; each later column shows its % reduction."""
+def _label_cells(scans: list[dict], i: int) -> str:
     e = html.escape
-    head = (
-        '<tr><th class="left">Profile</th><th class="left" colspan="2">Error Type</th>'
-        + "".join(f"<th>{e(label)}</th>" for label in table.labels)
-        + "</tr>"
+    s = scans[i]
+    return (
+        f"<td>{s.get('scan', i + 1)}</td><td class='stat label'>{e(s['label'])}</td>"
+        f"<td class='stat'>{e(s['source'])}</td>"
+    )
+
+
+_SCAN_HEAD = '<th>#</th><th class="left">Label</th><th class="left">Dataset / scan</th>'
+
+
+def _rows_table(table_id: str, rows_of, table: ComparisonTable, scans, show) -> str:
+    """A table of ``rows_of`` (TableRows) with one row per scan: the rows become columns;
+    under each value its reduction against the baseline, when one is named."""
+    e = html.escape
+    head = _SCAN_HEAD + "".join(
+        f"<th>{e(r.group)}<br>{e(r.statistic)}{(' [' + e(r.unit) + ']') if r.unit else ''}</th>"
+        for r in rows_of
     )
     body = []
-    n = len(table.rows)
-    for i, row in enumerate(table.rows):
+    for i in range(len(table.labels)):
         cells = []
-        if i == 0:
-            cells.append(f'<td class="profile" rowspan="{n}">{e(table.title or "—")}</td>')
-        if i % 3 == 0:
-            unit = "°" if row.unit == "deg" else row.unit
-            cells.append(f'<td class="group" rowspan="3">{e(row.group)} [{e(unit)}]</td>')
-        cells.append(f'<td class="stat">{e(row.statistic)}</td>')
-        for j, (v, r) in enumerate(zip(row.values, row.reductions)):
-            if j == 0:
-                cells.append(f"<td>{_fmt(v)}</td>")
-                continue
-            css = "" if r is None else ("better" if r > 0 else "worse")
-            sign = "" if r is None or r < 0 else "+"
-            red = "—" if r is None else f"{r:.1f}"
-            cells.append(f'<td>{_fmt(v)}<span class="red {css}">{sign}{red} %</span></td>')
-        body.append("<tr>" + "".join(cells) + "</tr>")
+        for r in rows_of:
+            v, red = r.values[i], r.reductions[i]
+            extra = ""
+            if table.baseline is not None and table.labels[i] != table.baseline:
+                css = "" if red is None else ("better" if red > 0 else "worse")
+                sign = "" if red is None or red < 0 else "+"
+                text = "—" if red is None else f"{red:.1f}"
+                extra = f'<span class="red {css}">{sign}{text} %</span>'
+            cells.append(f"<td>{show(r)(v)}{extra}</td>")
+        body.append(f"<tr>{_label_cells(scans, i)}{''.join(cells)}</tr>")
     return (
-        '<div class="scroll"><table id="comparison">'
-        f"<thead>{head}</thead><tbody>{''.join(body)}</tbody></table></div>"
+        f'<div class="scroll"><table id="{table_id}"><thead><tr>{head}</tr></thead>'
+        f"<tbody>{''.join(body)}</tbody></table></div>"
     )
 
 
-def _extra_html(table: ComparisonTable) -> str:
+def _table_html(table: ComparisonTable, scans) -> str:
+    """MEAN/STD/RMS of the linear error and the angles: one row per scan."""
+    return _rows_table("comparison", table.rows, table, scans, lambda r: _fmt)
+
+
+def _extra_html(table: ComparisonTable, scans) -> str:
+    return _rows_table(
+        "extra", table.extra_rows, table, scans, lambda r: _count if r.unit == "" else _fmt
+    )
+
+
+def _batch_html(table: ComparisonTable, scans: list[dict]) -> str:
+    """The batch table: one row per scan, its value and PASS/FAIL per tolerance and
+    overall (without tolerances: the main metrics)."""
     e = html.escape
-    head = (
-        '<tr><th class="left">Metric</th><th class="left">Unit</th>'
-        + "".join(f"<th>{e(label)}</th>" for label in table.labels)
-        + "</tr>"
-    )
-    rows = []
-    for row in table.extra_rows:
-        show = _count if row.unit == "" else _fmt
-        rows.append(
-            f'<tr><td class="stat">{e(row.group)} {e(row.statistic)}</td>'
-            f'<td class="stat">{e(row.unit)}</td>'
-            + "".join(f"<td>{show(v)}</td>" for v in row.values)
-            + "</tr>"
+    tol_rows = list(table.tolerance_rows)
+    if tol_rows:
+        head = _SCAN_HEAD + "".join(
+            f"<th>{e(r.key)}<br>≤ {_fmt(r.limit)} {e(r.unit)}</th>"
+            if r.limit is not None
+            else "<th>Overall</th>"
+            for r in tol_rows
         )
-    return (
-        f'<div class="scroll"><table id="extra"><thead>{head}</thead>'
-        f"<tbody>{''.join(rows)}</tbody></table></div>"
-    )
-
-
-def _tolerance_html(table: ComparisonTable) -> str:
-    e = html.escape
-    if not table.tolerance_rows:
-        return (
-            '<p class="meta">No tolerances given: no PASS/FAIL (set them with '
-            "<code>--tolerance NAME=LIMIT</code> or <code>AnalysisConfig.tolerances</code>).</p>"
-        )
-    head = (
-        '<tr><th class="left">Tolerance</th><th>Limit</th><th class="left">Unit</th>'
-        + "".join(f"<th>{e(label)}</th>" for label in table.labels)
-        + "</tr>"
-    )
-    rows = []
-    for row in table.tolerance_rows:
+    else:
+        head = _SCAN_HEAD + "<th>MEAN e [mm]</th><th>RMS e [mm]</th><th>MEAN angle [deg]</th>"
+    body = []
+    for i, s in enumerate(scans):
         cells = []
-        for v, ok in zip(row.values, row.passes):
+        ok_all = None
+        for r in tol_rows:
+            ok = r.passes[i]
             word = "PASS" if ok else "FAIL"
-            shown = "" if row.limit is None else f"{_fmt(v)} "
-            cells.append(f'<td class="{word.lower()}">{shown}<b>{word}</b></td>')
-        limit = "" if row.limit is None else f"≤ {_fmt(row.limit)}"
-        name = "Overall" if row.limit is None else row.description
+            if r.limit is None:
+                ok_all = ok
+                cells.append(f'<td class="{word.lower()} verdict"><b>{word}</b></td>')
+            else:
+                cells.append(f'<td class="{word.lower()}">{_fmt(r.values[i])} <b>{word}</b></td>')
+        if not tol_rows:
+            m = s["metrics"]
+            cells = [
+                f"<td>{_fmt(m['linear']['mean'])}</td><td>{_fmt(m['linear']['rms'])}</td>"
+                f"<td>{_fmt(m['angular']['mean'])}</td>"
+            ]
+        css = "" if ok_all is None else (" class='pass'" if ok_all else " class='fail'")
+        body.append(f"<tr{css}>{_label_cells(scans, i)}{''.join(cells)}</tr>")
+    return (
+        f'<div class="scroll"><table id="batch"><thead><tr>{head}</tr></thead>'
+        f"<tbody>{''.join(body)}</tbody></table></div>"
+    )
+
+
+def _summary_html(summary: dict) -> str:
+    e = html.escape
+    worst = "; ".join(
+        f"{e(k)}: {e(w['label'])} ({_fmt(w['value'])} {e(w['unit'])})"
+        for k, w in summary["worst"].items()
+    )
+    failing = ""
+    if summary["failing"]:
+        failing = " — failing: " + ", ".join(e(x) for x in summary["failing"])
+    return (
+        f'<p class="summary" id="summary"><b>{e(summary["text"])}</b>{failing}</p>'
+        f'<p class="meta" id="worst">Worst scan per metric (largest |value|): {worst}</p>'
+    )
+
+
+def _statistics_html(statistics: list[dict]) -> str:
+    e = html.escape
+    head = (
+        '<th class="left">Metric</th><th class="left">Unit</th><th>n</th><th>Mean</th>'
+        "<th>σ</th><th>Min</th><th>Max</th><th>Tolerance</th><th>Pass</th><th>Cp</th>"
+        "<th>Cpk</th><th>Pp</th><th>Ppk</th>"
+    )
+    rows = []
+    for r in statistics:
+        if not r["n"]:
+            continue
+        tol = "—"
+        if "tolerance" in r:
+            tol = (
+                f"±{_fmt(r['tolerance'])}" if r["lsl"] is not None else f"≤ {_fmt(r['tolerance'])}"
+            )
+        passes = f"{r['n_pass']}/{r['n_pass'] + r['n_fail']}" if "tolerance" in r else "—"
+        cap = [_fmt(r.get(k), 3) for k in ("cp", "cpk", "pp", "ppk")]
         rows.append(
-            f'<tr><td class="stat">{e(name)}</td><td>{limit}</td>'
-            f'<td class="stat">{e(row.unit)}</td>{"".join(cells)}</tr>'
+            f'<tr><td class="stat">{e(r["name"])} <code>{e(r["metric"])}</code></td>'
+            f'<td class="stat">{e(r["unit"])}</td><td>{r["n"]}</td><td>{_fmt(r["mean"])}</td>'
+            f"<td>{_fmt(r['sigma'])}</td>"
+            f"<td>{_fmt(r['min'])} <span class='red'>{e(r['min_label'])}</span></td>"
+            f"<td>{_fmt(r['max'])} <span class='red'>{e(r['max_label'])}</span></td>"
+            f"<td>{tol}</td><td>{passes}</td>" + "".join(f"<td>{c}</td>" for c in cap) + "</tr>"
         )
     return (
-        f'<div class="scroll"><table id="tolerances"><thead>{head}</thead>'
+        f'<div class="scroll"><table id="statistics"><thead><tr>{head}</tr></thead>'
         f"<tbody>{''.join(rows)}</tbody></table></div>"
     )
 
@@ -148,7 +211,9 @@ _SETTING_NAMES = {
     "line_width": ("line width for the angle across", "mm"),
     "column_width": ("column width for the angle along", "mm"),
     "desired_angle": ("desired angle across", "deg"),
-    "minimum_zone": ("minimum-zone flatness", ""),
+    "minimum_zone": ("minimum-zone flatness of the raw points", ""),
+    "flatness_method": ("flatness a tolerance is checked against", ""),
+    "flatness_cutoff": ("cell side (cut-off) of the filtered flatness", "mm"),
     "units": ("units of the scan files", ""),
     "strict": ("refuse scans with NaN/inf points", ""),
     "export_deviations": ("per-point deviation PLY files", ""),
@@ -249,31 +314,22 @@ def _settings_html(settings: dict) -> str:
     )
 
 
-def render_html(
-    table: ComparisonTable,
-    scans: list[dict],
-    images: dict,
-    settings: dict,
-    created: str,
-    version: str,
-    warnings: list | None = None,
-) -> str:
-    """The report page.
+def render_html(table: ComparisonTable, document: dict, images: dict, version: str) -> str:
+    """The report page: one row per scan throughout, printable on A4 landscape.
 
     Parameters
     ----------
     table : ComparisonTable
-    scans : list of dict
-        :meth:`ScanSummary.to_dict` per scan (with ``deviation_file``), in column order.
+    document : dict
+        The report document (``report.json``): ``scans`` (:meth:`ScanSummary.to_dict`
+        with ``scan``, ``dataset_id``, ``deviation_file``), ``summary``, ``statistics``,
+        ``settings``, ``created``, ``warnings``.
     images : dict
         ``{"height_maps": [(label, png)], "deviation_scale": mm, "profiles": png,
-        "histogram": png}``.
-    settings : dict
-        The analysis settings (shown as a table).
-    created, version : str
-        Time stamp and library version for the header.
-    warnings : list of str, optional
-        Shown in a box at the top (e.g. non-finite points dropped).
+        "histogram": png, "control_charts": [(metric, svg)], "removal_maps": [...],
+        "removal_scale": mm}``.
+    version : str
+        Library version for the header.
 
     Returns
     -------
@@ -281,6 +337,8 @@ def render_html(
         The whole HTML document.
     """
     e = html.escape
+    scans, settings, created = document["scans"], document["settings"], document["created"]
+    warnings = document.get("warnings")
 
     def verdict(s):
         t = s.get("tolerance")
@@ -290,14 +348,14 @@ def render_html(
         return f'<b class="{word.lower()}">{word}</b>'
 
     scan_rows = "".join(
-        f"<tr><td class='stat'>{e(s['label'])}</td><td class='stat'>{e(s['source'])}</td>"
+        f"<tr>{_label_cells(scans, i)}"
         f"<td>{_count(s['counts']['read'])}</td><td>{_count(s['counts']['non_finite'])}</td>"
         f"<td>{_count(s['counts']['outside_roi'])}</td><td>{_count(s['counts']['outliers'])}</td>"
         f"<td>{_count(s['counts']['merged_by_voxel'])}</td><td>{_count(s['n_points_used'])}</td>"
         f"<td class='stat'>{e(s.get('deviation_file') or '—')}</td>"
         f"<td class='verdict'>{verdict(s)}</td>"
-        f"<td class='stat'><code>{e(s['sha256'][:16])}…</code></td></tr>"
-        for s in scans
+        f"<td class='stat'><code>{e(s['sha256'][:12])}…</code></td></tr>"
+        for i, s in enumerate(scans)
     )
     refs = "".join(
         f"<tr><td class='stat'>{e(s['label'])}</td><td class='stat'>"
@@ -312,8 +370,7 @@ def render_html(
     )
     maps = "".join(
         f"<figure class='deviation-map'>{_img(png, f'deviation map {label}')}"
-        f"<figcaption>Deviation map, {e(label)}: e = z − z_ref (mm). {e(scale)}</figcaption>"
-        "</figure>"
+        f"<figcaption>{e(label)}</figcaption></figure>"
         for label, png in images["height_maps"]
     )
     removal = ""
@@ -326,16 +383,18 @@ def render_html(
         )
         removal = (
             "<h2>Material removed (before → after)</h2>"
+            f'<p class="meta">r = z_before − z_after (mm), the height of the before surface '
+            f"from a least-squares plane through its 8 nearest points. {e(rscale)}</p>"
+            '<div class="maps">'
             + "".join(
                 f"<figure class='removal-map'>{_img(png, f'material removed {label}')}"
-                f"<figcaption>Material removed, {e(label)}: r = z_before − z_after (mm), "
-                f"before scan {e(bsrc)}, height of the before surface from a least-squares "
-                f"plane through its 8 nearest points. {e(rscale)}</figcaption></figure>"
+                f"<figcaption>{e(label)}, before scan {e(bsrc)}</figcaption></figure>"
                 for label, bsrc, png in images["removal_maps"]
             )
+            + "</div>"
             + (
-                '<p class="meta">Its statistics are the "Material removed" rows of the table '
-                "above.</p>"
+                '<p class="meta">Its statistics are the "Material removed" columns of the '
+                "extremes table above.</p>"
             )
         )
     warn = ""
@@ -345,10 +404,32 @@ def render_html(
             + "".join(f"<li>{e(w)}</li>" for w in warnings)
             + "</ul></div>"
         )
+    charts = images.get("control_charts") or []
+    chart_html = (
+        "".join(
+            f"<figure class='control-chart' data-metric='{e(metric)}'>{svg}</figure>"
+            for metric, svg in charts
+        )
+        + '<p class="meta">Individual values in report order with centre x̄ and limits '
+        "x̄ ± 2.66·MR̄; moving ranges |x_i − x_(i−1)| with MR̄ and 3.267·MR̄ (AIAG I-MR "
+        "constants). A ringed point lies outside the limits.</p>"
+        if charts
+        else f'<p class="meta">Drawn from {MIN_CHART_SCANS} scans on (this report has '
+        f"{len(scans)}).</p>"
+    )
     floor = (
         "published reference values for an “almost flat surface” (the best surface the "
         "original cell achieved): STD 0.0096 mm and 0.0172°"
     )
+    baseline = table.baseline
+    reductions = (
+        f"Under each value: its reduction against the baseline {e(baseline)}, "
+        "100·(|baseline| − |value|)/|baseline| (positive is better)."
+        if baseline is not None
+        else "No baseline named, so no reductions (name one with "
+        '<code>"baseline": "&lt;label&gt;"</code> or <code>--baseline LABEL</code>).'
+    )
+    method = settings.get("flatness_method", "minimum_zone")
     title = (" — " + e(table.title)) if table.title else ""
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
@@ -357,34 +438,47 @@ def render_html(
 <style>{_CSS}</style></head>
 <body>
 <h1>Form-error report{title}</h1>
-<p class="meta">lfd-deburr {e(version)} · {e(created)} · lengths in mm, angles in degrees ·
-numbers to 4 significant digits (full precision in report.json)</p>
+<p class="meta">lfd-deburr {e(version)} · {e(created)} · {len(scans)} scan(s) · lengths in
+mm, angles in degrees · numbers to 4 significant digits (full precision in report.json)</p>
+{_summary_html(document["summary"])}
 {warn}
-<h2>Pass / fail</h2>
-{_tolerance_html(table)}
+<h2>Results per scan</h2>
+{_batch_html(table, scans)}
+<h2>Batch statistics</h2>
+{_statistics_html(document["statistics"])}
+<p class="meta">σ: sample standard deviation (n − 1). Cp, Cpk from the within-batch
+σ̂ = MR̄/1.128 of the moving ranges, Pp, Ppk from σ. A tolerance on a MEAN (|MEAN| ≤ T)
+is two-sided on the signed MEAN (−T…+T); largest |e| and flatness are one-sided (≤ T:
+Cp and Pp undefined, shown —). Flatness here is the <code>{e(method)}</code> flatness.</p>
+<h2>Control charts</h2>
+{chart_html}
 <h2>Linear and angular error</h2>
-{_table_html(table)}
+{_table_html(table, scans)}
 <p class="meta">MEAN, population STD and RMS. Angle across the feed: lines fitted across
 the scanning direction, positive when the surface rises toward +x. Angle along the feed:
 lines fitted along it (tilt about x), positive when the surface rises toward +y.
-Under each value: its reduction against the first column, 100·(|first| − |value|)/|first|
-(positive is better). For comparison, {floor}.</p>
+{reductions} For comparison, {floor}.</p>
 <h2>Extremes, flatness and areal parameters</h2>
-{_extra_html(table)}
+{_extra_html(table, scans)}
 <p class="meta">Max and min are signed; percentiles P0.1…P99.9 of e by linear
 interpolation. Flatness is measured along z: peak-to-valley about the least-squares plane,
-and the minimum zone (narrowest pair of parallel planes holding every point).</p>
+the minimum zone of every point (narrowest pair of parallel planes holding them all), and
+the filtered flatness: the minimum zone of e averaged over square cells of side
+{_fmt(settings.get("flatness_cutoff"))} mm, so roughness below that cut-off does not count
+as form.</p>
 <h2>Deviation maps</h2>
-{maps}
+<p class="meta">Deviation e = z − z_ref (mm) of each scan. {e(scale)}</p>
+<div class="maps">{maps}</div>
 {removal}
 <h2>Profiles</h2>
-<figure>{_img(images["profiles"], "delta and theta profiles")}
-<figcaption>δ(y): mean error per y bin; θ(y): angle of that bin's line fit.</figcaption></figure>
+<figure>{_img(images["profiles"], "delta and theta profiles, one panel per scan")}
+<figcaption>δ(y): mean error per y bin; θ(y): angle of that bin's line fit; one panel
+per scan on shared axes.</figcaption></figure>
 <h2>Error distribution</h2>
-<figure>{_img(images["histogram"], "error histogram")}</figure>
+<figure>{_img(images["histogram"], "error histograms, one panel per scan")}</figure>
 <h2>Scans</h2>
-<div class="scroll"><table id="scans"><thead><tr><th class="left">Label</th>
-<th class="left">Scan</th><th>Points read</th><th>Non-finite dropped</th><th>Outside ROI</th>
+<div class="scroll"><table id="scans"><thead><tr>{_SCAN_HEAD}
+<th>Points read</th><th>Non-finite dropped</th><th>Outside ROI</th>
 <th>Outliers removed</th><th>Merged by voxel</th><th>Points used</th>
 <th class="left">Deviation PLY</th><th>Result</th><th class="left">SHA-256</th></tr></thead>
 <tbody>{scan_rows}</tbody></table></div>

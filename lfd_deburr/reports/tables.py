@@ -2,8 +2,8 @@
 
 Rows: MEAN, STD, RMS of the linear error (mm), of the angular error across the feed (deg)
 — the thesis's six rows — and of the angle along the feed (deg); one column per labelled
-process, in the order given; then, for every column after the first, the % reduction
-against the first: 100·(|v_first| − |v|)/|v_first| (positive = better). The absolute values
+process, in the order given; then, only when a baseline process is named, the % reduction
+of every other column against it: 100·(|v_base| − |v|)/|v_base| (positive = better). The absolute values
 matter because a MEAN error may be signed. Extra rows: extremes and percentiles of e,
 flatness, Sa/Sq, counts; with tolerances, PASS/FAIL per tolerance and overall.
 """
@@ -38,6 +38,7 @@ EXTRA_ROWS = (
     ("linear.p99_9", "Linear Error", "P99.9", "mm"),
     ("flatness.least_squares", "Flatness", "least squares", "mm"),
     ("flatness.minimum_zone", "Flatness", "minimum zone", "mm"),
+    ("flatness.filtered", "Flatness", "filtered (minimum zone)", "mm"),
     ("sa", "Areal", "Sa", "mm"),
     ("sq", "Areal", "Sq", "mm"),
     ("n_points", "Points", "used", ""),
@@ -73,14 +74,14 @@ def _lookup(metrics: dict, key: str):
 
 @dataclass(frozen=True)
 class TableRow:
-    """One row: a metric over the processes, and reductions vs the first process."""
+    """One row: a metric over the processes, and reductions vs the baseline process."""
 
     key: str
     group: str
     statistic: str
     unit: str
     values: list
-    reductions: list  # same length as values; reductions[0] is None
+    reductions: list  # same length as values; None at the baseline and without one
 
     def to_dict(self) -> dict:
         return {
@@ -122,7 +123,7 @@ class ComparisonTable:
     Attributes
     ----------
     labels : list of str
-        Column labels (processes), first = baseline of the reductions.
+        Column labels (processes).
     rows : list of TableRow
         The six thesis rows, then MEAN/STD/RMS of the angle along the feed.
     extra_rows : list of TableRow
@@ -136,30 +137,36 @@ class ComparisonTable:
     rows: list
     extra_rows: list
     tolerance_rows: list = ()
+    baseline: str | None = None
 
     def to_dict(self) -> dict:
         return {
             "title": self.title,
             "labels": self.labels,
+            "baseline": self.baseline,
             "rows": [r.to_dict() for r in self.rows],
             "extra_rows": [r.to_dict() for r in self.extra_rows],
             "tolerance_rows": [r.to_dict() for r in self.tolerance_rows],
         }
 
     def to_csv(self) -> str:
-        """CSV text: ``group,statistic,unit,<label>...,reduction_vs_<first>_<label>_pct...``."""
+        """CSV text: ``group,statistic,unit,<label>...`` and, with a baseline,
+        ``reduction_<label>_vs_<baseline>_pct`` for every other label (the wide layout;
+        :func:`lfd_deburr.reports.spc.long_csv` is the long one)."""
         buf = io.StringIO()
         writer = csv.writer(buf, lineterminator="\n")
-        first = self.labels[0]
+        others = [i for i, label in enumerate(self.labels) if label != self.baseline]
+        if self.baseline is None:
+            others = []
         writer.writerow(
             ["group", "statistic", "unit", *self.labels]
-            + [f"reduction_{label}_vs_{first}_pct" for label in self.labels[1:]]
+            + [f"reduction_{self.labels[i]}_vs_{self.baseline}_pct" for i in others]
         )
         for row in (*self.rows, *self.extra_rows):
             writer.writerow(
                 [row.group, row.statistic, row.unit]
                 + ["" if v is None else repr(float(v)) for v in row.values]
-                + ["" if r is None else f"{r:.6g}" for r in row.reductions[1:]]
+                + ["" if row.reductions[i] is None else f"{row.reductions[i]:.6g}" for i in others]
             )
         for row in self.tolerance_rows:
             what = "overall" if row.limit is None else f"{row.key} <= {row.limit:g}"
@@ -169,13 +176,14 @@ class ComparisonTable:
         return buf.getvalue()
 
 
-def _make_row(spec, metrics_by_label: list[dict], with_reduction: bool) -> TableRow:
+def _make_row(spec, metrics_by_label: list[dict], base: int | None) -> TableRow:
     key, group, stat, unit = spec
     values = [_lookup(m, key) for m in metrics_by_label]
-    if with_reduction:
-        reductions = [None] + [reduction_percent(values[0], v) for v in values[1:]]
-    else:
-        reductions = [None] * len(values)
+    reductions = [None] * len(values)
+    if base is not None:
+        reductions = [
+            None if i == base else reduction_percent(values[base], v) for i, v in enumerate(values)
+        ]
     return TableRow(key, group, stat, unit, values, reductions)
 
 
@@ -211,7 +219,11 @@ def _tolerance_rows(tolerances: list) -> list:
 
 
 def comparison_table(
-    labels: list[str], metrics: list[dict], title: str = "", tolerances: list | None = None
+    labels: list[str],
+    metrics: list[dict],
+    title: str = "",
+    tolerances: list | None = None,
+    baseline: str | None = None,
 ) -> ComparisonTable:
     """Build the comparison table.
 
@@ -225,13 +237,27 @@ def comparison_table(
         Profile name for the first column (e.g. "Straight 450 µm").
     tolerances : list of dict, optional
         :func:`~lfd_deburr.reports.analysis.check_tolerances` of each process's scan.
+    baseline : str, optional
+        The label the reductions are against; no reductions without one.
 
     Returns
     -------
     ComparisonTable
+
+    Raises
+    ------
+    InputError
+        ``baseline`` is not one of ``labels``.
     """
-    rows = [_make_row(s, metrics, True) for s in THESIS_ROWS + ALONG_ROWS]
-    extra = [_make_row(s, metrics, s[3] != "") for s in EXTRA_ROWS]
+    base = None
+    if baseline is not None:
+        if baseline not in labels:
+            from lfd_deburr.errors import InputError
+
+            raise InputError("baseline", f"{baseline!r} is not the label of a scan in this report")
+        base = list(labels).index(baseline)
+    rows = [_make_row(s, metrics, base) for s in THESIS_ROWS + ALONG_ROWS]
+    extra = [_make_row(s, metrics, base if s[3] != "" else None) for s in EXTRA_ROWS]
     extra = [
         r for r in extra if r.group not in _OPTIONAL_GROUPS or any(v is not None for v in r.values)
     ]
@@ -241,4 +267,5 @@ def comparison_table(
         rows=rows,
         extra_rows=extra,
         tolerance_rows=_tolerance_rows(tolerances or []),
+        baseline=baseline,
     )

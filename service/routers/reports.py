@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import secrets
+from typing import Literal
 
 from fastapi import APIRouter, Depends, Query, Request, Response
 from sqlalchemy import select
@@ -18,7 +19,14 @@ from service.problems import Problem
 from service.routers._common import get_or_404, iso
 from service.routers.models import cancel_job
 from service.routers.paging import CURSOR, LIMIT, page
-from service.schemas import PROBLEM_RESPONSES, JobStatus, ReportIn, ReportList, ReportOut
+from service.schemas import (
+    ANALYSIS_FIELDS,
+    PROBLEM_RESPONSES,
+    JobStatus,
+    ReportIn,
+    ReportList,
+    ReportOut,
+)
 from service.storage.models import DatasetRow, ReportRow
 
 router = APIRouter(tags=["reports"], responses=PROBLEM_RESPONSES, route_class=BoundedJSONRoute)
@@ -62,9 +70,10 @@ def create_report(
     _: Principal = Depends(require("engineer")),
     db: Session = Depends(get_db),
 ) -> ReportOut:
-    """Queue a report over scans of stored datasets; the first scan is the baseline."""
+    """Queue a report over scans of stored datasets, in production order; reductions
+    only against the named ``baseline``."""
     from lfd_deburr.reports import validate_reference_spec
-    from lfd_deburr.reports.analysis import validate_tolerances
+    from lfd_deburr.reports.analysis import AnalysisConfig, validate_tolerances
 
     labels = set()
     for i, scan in enumerate(body.scans):
@@ -93,12 +102,27 @@ def create_report(
         tolerances = validate_tolerances(body.tolerances)
     except InputError as exc:
         raise Problem(422, exc.message, "tolerances") from None
+    if body.baseline is not None and body.baseline not in labels:
+        raise Problem(
+            422,
+            f"{body.baseline!r} is not the label of a scan in this report "
+            f"(labels: {', '.join(sorted(labels))})",
+            "baseline",
+        )
+    analysis = body.analysis.config_fields()
+    try:  # what pydantic cannot see: e.g. corners that span no area
+        AnalysisConfig(**analysis).validated()
+    except InputError as exc:
+        raise Problem(422, exc.message, ANALYSIS_FIELDS.get(exc.field, "analysis")) from None
     request_doc = {
         "scans": [s.model_dump() for s in body.scans],
         "reference": reference,
         "title": body.title,
         "tolerances": tolerances,
         "strict": body.strict,
+        "baseline": body.baseline,
+        # AnalysisConfig's own field names (service.jobs.report_config reads them)
+        "analysis": analysis,
     }
     row = ReportRow(
         id="rp_" + secrets.token_hex(8),
@@ -138,17 +162,39 @@ def report_html(
 
 @router.get(
     "/v1/reports/{report_id}.csv",
-    summary="The comparison table as CSV",
-    responses={200: {"content": {"text/csv": {}}, "description": "report.csv (mm, deg)"}},
+    summary="The report as CSV: wide (one column per scan) or long (one row per scan × metric)",
+    responses={
+        200: {
+            "content": {"text/csv": {}},
+            "description": "wide: report.csv; long: report-long.csv, the columns scan, "
+            "label, dataset_id, metric, value, unit, tolerance, pass (mm, deg)",
+        }
+    },
 )
 def report_csv(
     request: Request,
     report_id: str,
+    layout: Literal["wide", "long"] = Query(
+        "wide",
+        description="'wide': the comparison table, one column per scan; 'long': one row "
+        "per scan × metric, for SPC tools",
+    ),
     _: Principal = Depends(require("engineer")),
     db: Session = Depends(get_db),
 ) -> Response:
-    """report.csv (409 until ready)."""
-    return _file(request, db, report_id, "csv")
+    """report.csv or report-long.csv (409 until ready)."""
+    if layout == "wide":
+        return _file(request, db, report_id, "csv")
+    from lfd_deburr.reports.spc import long_csv
+
+    row = _row(db, report_id)
+    if row.status != "ready":
+        raise Problem(409, f"report {report_id} is {row.status}, not ready", "report_id")
+    document = json.loads(request.app.state.lfd.blobs.read(row.json_sha256))
+    for scan, asked in zip(document["scans"], row.request["scans"]):
+        if not scan.get("dataset_id"):  # a report written before the ids were kept in it
+            scan["dataset_id"] = asked["dataset_id"]
+    return Response(long_csv(document).encode(), media_type=_MEDIA["csv"])
 
 
 @router.get(
