@@ -128,9 +128,11 @@ def control_limits(values) -> dict | None:
 
 
 def _ratio(num: float, den: float | None) -> float | None:
+    """num / den, None where it is undefined (no spread) or beyond a float."""
     if den is None or not den > 0 or not math.isfinite(num):
         return None
-    return num / den
+    q = num / den
+    return q if math.isfinite(q) else None
 
 
 def capability(values, limit: float, two_sided: bool) -> dict:
