@@ -14,6 +14,9 @@ log() { printf '\033[1m[setup]\033[0m %s\n' "$*" >&2; }
 need_apt=()
 ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0' || need_apt+=(libusb-1.0-0)
 if (( want_test )); then
+  # Debian's chromium: the tests drive it directly and through Playwright (the Python
+  # package from requirements.lock, given executable_path=/usr/bin/chromium; it never
+  # downloads a browser of its own)
   command -v chromium >/dev/null 2>&1 || need_apt+=(chromium)
   # the reference tool the metrology is checked against (runs headless, offscreen Qt)
   command -v CloudCompare >/dev/null 2>&1 || need_apt+=(cloudcompare)
