@@ -8,6 +8,7 @@ import csv
 import io
 import json
 import math
+import re
 import statistics
 
 import numpy as np
@@ -131,6 +132,20 @@ def test_html_has_one_row_per_scan_and_the_statistics(batch):
     assert 'id="statistics"' in page and "Cpk" in page
     assert page.count("<figure class='control-chart'") == len(TOL)  # one per tolerance
     assert "@page{size:A4 landscape" in page and "@media print" in page
+
+
+def test_the_same_batch_is_the_same_page(batch, tmp_path):
+    # the charts' SVG carries no date and no random ids: a fanned-out report equals the
+    # one-process one byte for byte (tests/test_service_cluster.py), charts included
+    rep, out = batch
+    scans = [(s.label, out.parent / "scans" / f"{s.label}.ply") for s in rep.scans]
+    again = build_report(scans, tmp_path / "again", AnalysisConfig(tolerances=TOL), title="batch")
+    created = rep.document["created"]
+    page = (tmp_path / "again" / "report.html").read_text()
+    assert page.replace(again.document["created"], created) == (out / "report.html").read_text()
+    assert page.count("<svg") == len(TOL)
+    ids = re.findall(r' id="([^"]+)"', page)
+    assert len(ids) == len(set(ids))  # several inline SVGs, no id twice
 
 
 def test_few_scans_draw_no_control_chart(tmp_path):

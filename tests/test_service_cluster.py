@@ -294,21 +294,27 @@ def test_jobs_submitted_to_both_instances_run_exactly_once(cluster, datasets):
 def test_a_fanned_out_report_is_the_report_one_process_builds(cluster, datasets, tmp_path):
     """5 scans, analysed in 5 tasks, their maps drawn in 3 (chunks of 2) on the common
     colour scale and the overlay figures in a fourth, across both workers: the same files, JSON, CSV and HTML (maps included) as
-    :func:`build_report` in one process on the same scans, but for the time stamp."""
+    :func:`build_report` in one process on the same scans, but for the time stamp; with
+    analysis settings, tolerances and a baseline, the long CSV too."""
     import json
 
     from sqlalchemy import select
 
     from lfd_deburr.reports import build_report
-    from lfd_deburr.reports.analysis import AnalysisConfig
+    from service.jobs import report_config
     from service.storage.models import DatasetRow, ReportRow, ReportScanRow
-    from service.taskqueue import _analysis_config
 
     a, b = cluster["apis"]
     names = DEFLECTION
     body = {
         "scans": [{"dataset_id": datasets[n], "label": f"L{i}"} for i, n in enumerate(names)],
         "title": "fan-out",
+        "baseline": "L3",
+        "tolerances": {"mean": 0.05, "flatness": 0.05},
+        "analysis": {
+            "outliers": {"neighbours": 8, "std_ratio": 3.0},
+            "flatness": {"method": "filtered", "cutoff": 2.0},
+        },
     }
     with _client(a) as ca, _client(b) as cb:
         r = ca.post("/v1/reports", json=body)
@@ -317,6 +323,7 @@ def test_a_fanned_out_report_is_the_report_one_process_builds(cluster, datasets,
         doc = _wait(cb, f"/v1/reports/{rid}", ("ready", "failed", "cancelled"))
         assert doc["status"] == "ready" and doc["progress"] == 1.0, doc
         got = {ext: cb.get(f"/v1/reports/{rid}.{ext}") for ext in ("json", "csv", "html")}
+        got["long"] = ca.get(f"/v1/reports/{rid}.csv", params={"layout": "long"})
     assert all(v.status_code == 200 for v in got.values())
     with cluster["db"]() as s:
         request = s.get(ReportRow, rid).request
@@ -332,9 +339,15 @@ def test_a_fanned_out_report_is_the_report_one_process_builds(cluster, datasets,
 
     with threadpool_limits(limits=1):  # as in a job process (job_blas_threads): same sums
         local = build_report(
-            scans, tmp_path / "one", _analysis_config(AnalysisConfig, request), title="fan-out"
+            scans,
+            tmp_path / "one",
+            report_config(request),
+            title="fan-out",
+            baseline="L3",
+            dataset_ids=[datasets[n] for n in names],
         )
     assert sorted(p.name for p in local.out_dir.iterdir()) == [
+        "report-long.csv",
         "report.csv",
         "report.html",
         "report.json",
@@ -345,6 +358,9 @@ def test_a_fanned_out_report_is_the_report_one_process_builds(cluster, datasets,
     mine.pop("created")
     assert theirs == mine
     assert got["csv"].text == (local.out_dir / "report.csv").read_text()
+    assert got["long"].text == (local.out_dir / "report-long.csv").read_text()
+    assert theirs["settings"]["outlier_neighbours"] == 8
+    assert theirs["settings"]["flatness_cutoff"] == 2.0 and theirs["baseline"] == "L3"
     html = (local.out_dir / "report.html").read_text().replace(local.document["created"], created)
     assert html.count("data:image/png;base64,") == 5 + 2  # a map per scan, two overlays
     assert got["html"].text == html

@@ -222,16 +222,27 @@ def control_chart_svg(
     for k, ax in enumerate((ax_i, ax_m)):
         ax.grid(alpha=0.3)
         ax.tick_params(labelsize="x-small")
-        ax.patch.set_gid(f"{gid}-data-{k}")
+        ax.patch.set_gid(f"data-{k}")
     handles = [h for ax in (ax_i, ax_m) for h in ax.get_legend_handles_labels()[0]]
     names = [n for ax in (ax_i, ax_m) for n in ax.get_legend_handles_labels()[1]]
     legend = fig.legend(
         handles, names, loc="upper left", bbox_to_anchor=(0.81, 0.95), fontsize="x-small"
     )
-    legend.set_gid(f"{gid}-legend")
+    legend.set_gid("legend")
     fig.subplots_adjust(left=0.08, right=0.8, bottom=0.3, top=0.9, hspace=0.15)
     buf = io.StringIO()
-    # no bbox_inches="tight": the legend's place beside the axes is kept as laid out
-    fig.savefig(buf, format="svg")
+    # no bbox_inches="tight": the legend's place beside the axes is kept as laid out. No
+    # date and a fixed hash salt: the same chart is the same bytes (a fanned-out report
+    # equals the one-process one); every id, and every reference to one, is prefixed with
+    # ``gid`` so that several charts inline on one page never share an id.
+    with matplotlib.rc_context({"svg.hashsalt": gid}):
+        fig.savefig(buf, format="svg", metadata={"Date": None})
     text = buf.getvalue()
-    return text[text.index("<svg") :]
+    text = text[text.index("<svg") :]
+    for old, new in (
+        (' id="', f' id="{gid}-'),
+        ('href="#', f'href="#{gid}-'),
+        ("url(#", f"url(#{gid}-"),
+    ):
+        text = text.replace(old, new)
+    return text

@@ -113,7 +113,10 @@ def create_report(
     try:  # what pydantic cannot see: e.g. corners that span no area
         AnalysisConfig(**analysis).validated()
     except InputError as exc:
-        raise Problem(422, exc.message, ANALYSIS_FIELDS.get(exc.field, "analysis")) from None
+        field, message = ANALYSIS_FIELDS.get(exc.field), exc.message
+        if field is None and exc.field in ("r1", "r2", "r3", "r4"):  # the ROI's own names
+            field, message = "analysis.crop.corners", f"{exc.field} {message}"
+        raise Problem(422, message, field or "analysis") from None
     request_doc = {
         "scans": [s.model_dump() for s in body.scans],
         "reference": reference,
