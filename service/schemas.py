@@ -566,6 +566,22 @@ class SessionOut(_Out):
     )
 
 
+def _step_schema(schema: dict) -> None:
+    for prop in schema.get("properties", {}).values():
+        if "default" in prop and prop["default"] is None:
+            del prop["default"]
+    schema["oneOf"] = [
+        {
+            "required": ["fn"],
+            "not": {"anyOf": [{"required": ["wrench"]}, {"required": ["orientation"]}]},
+        },
+        {
+            "required": ["wrench", "orientation"],
+            "not": {"anyOf": [{"required": ["fn"]}, {"required": ["ft"]}]},
+        },
+    ]
+
+
 class StepIn(_In):
     """One control cycle's measurement: ``fn`` (and ``ft``), or a raw ``wrench`` +
     ``orientation``, never both.
@@ -605,21 +621,10 @@ class StepIn(_In):
         "session with learning 'iterate' reads its feedforward u(y); required there",
     )
 
-    # the rule of _one_source below, for JSON Schema readers (the AsyncAPI document)
-    model_config = ConfigDict(
-        json_schema_extra={
-            "oneOf": [
-                {
-                    "required": ["fn"],
-                    "not": {"anyOf": [{"required": ["wrench"]}, {"required": ["orientation"]}]},
-                },
-                {
-                    "required": ["wrench", "orientation"],
-                    "not": {"anyOf": [{"required": ["fn"]}, {"required": ["ft"]}]},
-                },
-            ]
-        }
-    )
+    # for JSON Schema readers (the AsyncAPI and OpenAPI documents): the rule of
+    # _one_source below, and no `"default": null` on the optional fields, which the parser
+    # refuses as null (absent, never null)
+    model_config = ConfigDict(json_schema_extra=lambda schema, _: _step_schema(schema))
 
     @model_validator(mode="after")
     def _one_source(self):

@@ -172,3 +172,28 @@ def test_the_curl_quick_start_gives_the_numbers_it_prints(tmp_path):
         assert g["seq"] == w["seq"] and g["flags"] == w["flags"]
         for k in ("dz", "dv", "dx"):
             assert g[k] == pytest.approx(w[k], rel=1e-9, abs=1e-12), (k, g, w)
+
+
+# -- the AsyncAPI document says what the stream accepts ------------------------------------
+def _allows_null(prop: dict) -> bool:
+    return prop.get("type") == "null" or any(o.get("type") == "null" for o in prop.get("anyOf", []))
+
+
+def test_asyncapi_optional_fields_are_absent_never_null():
+    """The step message's optional fields may be left out but not sent as null (the parser
+    refuses null), so no schema may offer `"default": null` on a field that cannot be
+    null; and the parser does refuse each of them as null."""
+    from service.asyncapi import asyncapi_document
+    from service.sessions import StepError, parse_step_full
+
+    doc = asyncapi_document("test")
+    for name, schema in doc["components"]["schemas"].items():
+        for field, prop in schema.get("properties", {}).items():
+            if prop.get("default", 0) is None:
+                assert _allows_null(prop), (name, field, prop)
+    step = doc["components"]["schemas"]["StepIn"]
+    optional = set(step["properties"]) - set(step.get("required", []))
+    assert {"fn", "ft", "wrench", "orientation", "y"} <= optional
+    for field in sorted(optional - {"type"}):
+        with pytest.raises(StepError):
+            parse_step_full(json.dumps({"seq": 1, "t": 0.004, "fn": 1.0} | {field: None}))
