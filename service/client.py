@@ -146,7 +146,7 @@ def _train_body(name, dataset_ids, config, kind, calibration_id) -> dict:
     return body
 
 
-def _report_body(scans, title, reference, tolerances) -> dict:
+def _report_body(scans, title, reference, tolerances, baseline=None, analysis=None) -> dict:
     body = {
         "scans": list(scans),
         "title": title,
@@ -154,6 +154,10 @@ def _report_body(scans, title, reference, tolerances) -> dict:
     }
     if tolerances is not None:
         body["tolerances"] = tolerances
+    if baseline is not None:
+        body["baseline"] = baseline
+    if analysis is not None:
+        body["analysis"] = analysis
     return body
 
 
@@ -396,13 +400,14 @@ class Client:
         title: str = "",
         reference: dict | None = None,
         tolerances: dict | None = None,
+        baseline: str | None = None,
+        analysis: dict | None = None,
     ) -> dict:
-        """Start a report job on uploaded scans ``[{dataset_id, label}]``; ``{id, status}``."""
-        return _answer(
-            self.request(
-                "POST", "/v1/reports", json=_report_body(scans, title, reference, tolerances)
-            )
-        )
+        """Start a report job on uploaded scans ``[{dataset_id, label}]``; ``{id, status}``.
+        ``baseline``: the label the reductions are against; ``analysis``: crop, outliers,
+        voxel, flatness (docs/api.md, "Reports")."""
+        body = _report_body(scans, title, reference, tolerances, baseline, analysis)
+        return _answer(self.request("POST", "/v1/reports", json=body))
 
     def get_text(self, path: str) -> str:
         """A non-JSON resource (``/v1/reports/{id}.html``, ``.csv``)."""
@@ -523,12 +528,11 @@ class AsyncClient:
         title: str = "",
         reference: dict | None = None,
         tolerances: dict | None = None,
+        baseline: str | None = None,
+        analysis: dict | None = None,
     ) -> dict:
-        return _answer(
-            await self.request(
-                "POST", "/v1/reports", json=_report_body(scans, title, reference, tolerances)
-            )
-        )
+        body = _report_body(scans, title, reference, tolerances, baseline, analysis)
+        return _answer(await self.request("POST", "/v1/reports", json=body))
 
     async def get_text(self, path: str) -> str:
         return _text(await self.request("GET", path))

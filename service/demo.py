@@ -448,7 +448,10 @@ class _Machining:
             key=lambda p: self.processes.index(p["process"]),
         )
         job = client.report(
-            [{"dataset_id": p["dataset_id"], "label": p["label"]} for p in mine], title=name
+            [{"dataset_id": p["dataset_id"], "label": p["label"]} for p in mine],
+            title=name,
+            # the reports' reductions against SGP, as the page's
+            baseline=mine[0]["label"] if mine[0]["process"] == "none" else None,
         )
         self.report_ids[name] = job["id"]
 
