@@ -7,6 +7,7 @@ layer imports the service). Both honour ``LFD_DATABASE_URL`` and ``LFD_ADMIN_KEY
 from __future__ import annotations
 
 import contextlib
+import os
 from pathlib import Path
 
 import typer
@@ -29,9 +30,52 @@ _DATA_DIR = typer.Option(
 )
 
 
+#: whether this command's own lines are JSON log lines (``--json-logs``/``LFD_JSON_LOGS``),
+#: set where the logging is configured; before that, LFD_JSON_LOGS decides
+_json_lines: bool | None = None
+
+
+def _json_wanted() -> bool:
+    if _json_lines is not None:
+        return _json_lines
+    value = os.environ.get("LFD_JSON_LOGS", "")
+    return bool(value) and value.strip().lower() not in ("0", "false", "no", "off")
+
+
+def _configure_logging(json_logs: bool, level: str) -> None:
+    """The process's logging (:func:`service.logs.configure_logging`), and this module's
+    own lines the same way."""
+    global _json_lines
+    from service.logs import configure_logging
+
+    configure_logging(json_logs, level)
+    _json_lines = bool(json_logs)
+
+
+def _say(text: str) -> None:
+    """A start-up line: on stdout, or a JSON log line (logger ``lfd.serve``) when the logs
+    are JSON, so that every line of such a process parses."""
+    if _json_wanted():
+        import logging
+
+        logging.getLogger("lfd.serve").info(text)
+    else:
+        typer.echo(text)
+
+
 def _fail(message: str) -> None:
-    """A start-up error: one line on stderr, exit status 2."""
-    typer.echo(f"error: {message}", err=True)
+    """A start-up error: one line on stderr (a JSON log line when the logs are JSON), exit
+    status 2."""
+    if _json_wanted():
+        import logging
+
+        if _json_lines is None:  # not configured yet: an error in the settings themselves
+            from service.logs import configure_logging
+
+            configure_logging(True)
+        logging.getLogger("lfd.serve").error(f"error: {message}")
+    else:
+        typer.echo(f"error: {message}", err=True)
     raise typer.Exit(2)
 
 
@@ -215,9 +259,7 @@ def serve(
                 advertised_url=f"http://{shown}:{port}" if port else None,
                 instance_id=None if settings.instance_id == _host_name() else settings.instance_id,
             )
-    from service.logs import configure_logging
-
-    configure_logging(settings.json_logs, log_level)
+    _configure_logging(settings.json_logs, log_level)
     # a database that does not answer, a URL of no database we run on, a data directory
     # that cannot be made: start-up mistakes, told at once in one line (PostgreSQL: one
     # connection, before listening; SQLite's file is made by the migration)
@@ -230,7 +272,7 @@ def serve(
         settings.data_dir.mkdir(parents=True, exist_ok=True)
         if scheme == "postgresql":
             _reachable(settings.url)
-    typer.echo(f"database: {settings.url.split('@')[-1] if '@' in settings.url else settings.url}")
+    _say(f"database: {settings.url.split('@')[-1] if '@' in settings.url else settings.url}")
     from service.boot import Boot
     from service.edge import server_config
 
@@ -249,11 +291,11 @@ def serve(
 
     def on_ready(key_file):
         if settings.admin_key:
-            typer.echo("admin key: from LFD_ADMIN_KEY")
+            _say("admin key: from LFD_ADMIN_KEY")
         elif key_file is not None:
-            typer.echo(f"admin key file: {key_file}")
+            _say(f"admin key file: {key_file}")
         else:
-            typer.echo(
+            _say(
                 "admin key: already registered (its key file is gone; "
                 "use 'lfd-deburr keys create --role admin')"
             )
@@ -318,9 +360,6 @@ def worker(
     procrastinate on the service's PostgreSQL database, until SIGTERM/SIGINT; each job runs
     in a process of its own. Any number of workers on any machines that reach the database
     and the blob store (docs/deploy.md)."""
-    import os
-
-    from service.logs import configure_logging
     from service.settings import Settings
     from service.taskqueue import run_worker
 
@@ -342,7 +381,7 @@ def worker(
     with _startup(settings.url):  # the database answers and is migrated before anything runs
         engine, _db, _ = _prepare(settings)
         engine.dispose()
-    configure_logging(settings.json_logs, log_level)
+    _configure_logging(settings.json_logs, log_level)
     run_worker(settings, wanted, concurrency)
 
 

@@ -416,6 +416,10 @@ def server_config(app, settings, **options):
     import uvicorn
     from uvicorn.protocols.http.auto import AutoHTTPProtocol
 
+    if settings.json_logs:
+        # uvicorn's own logging config would give its loggers plain-text handlers again;
+        # without it their lines go through the root's JSON handler (service.logs)
+        options.setdefault("log_config", None)
     return uvicorn.Config(
         app,
         http=header_timeout_protocol(AutoHTTPProtocol, settings.header_timeout_s),

@@ -10,9 +10,11 @@ the health check: serve it on the cell network only, docs/deploy.md).
 - ``lfd_sessions_open`` (gauge): open sessions on this instance.
 - ``lfd_job_queue_depth`` (gauge, ``queue``): jobs waiting (task-engine tasks, or queued
   rows with the local pool).
-- ``lfd_job_duration_seconds`` (histogram, ``kind``, ``status``): run time of the jobs that
-  ended since the previous scrape, read from the database (so with several instances it is
-  the cluster's, once per instance: aggregate with ``max``, not ``sum``).
+- ``lfd_job_duration_seconds`` (histogram, ``kind``, ``status``): run time of every job that
+  ended since this instance started, added at the first scrape after it ended (however short
+  the job, and one that ended before the first scrape too), read from the database (so with
+  several instances it is the cluster's, once per instance: aggregate with ``max``, not
+  ``sum``).
 """
 
 from __future__ import annotations
@@ -60,7 +62,11 @@ class Metrics:
         # session id → (cycles, per-bucket counts, latency sum ns) folded so far
         self._seen: dict[str, tuple] = {}
         self._bucket_of_bin = None
-        self._jobs_since = None
+        # jobs are counted from this instance's start, not from its first scrape: a job
+        # that ends before the first scrape is counted at it
+        from service.storage.models import utcnow
+
+        self._jobs_since = utcnow()
         self._lock = threading.Lock()
 
     def fold_steps(self, sessions) -> int:
@@ -115,8 +121,6 @@ class Metrics:
         now = utcnow()
         since = self._jobs_since
         self._jobs_since = now
-        if since is None:  # the first scrape starts the count
-            return
         for table, kind in ((ModelRow, "train"), (ReportRow, "report")):
             rows = db.execute(
                 select(table.status, table.started, table.finished).where(
