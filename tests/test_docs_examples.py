@@ -197,3 +197,67 @@ def test_asyncapi_optional_fields_are_absent_never_null():
     for field in sorted(optional - {"type"}):
         with pytest.raises(StepError):
             parse_step_full(json.dumps({"seq": 1, "t": 0.004, "fn": 1.0} | {field: None}))
+
+
+# -- the Python quick start of service/README.md ------------------------------------------
+README_PY = (ROOT / "service" / "README.md").read_text().split("## Quick start in Python", 1)[1]
+
+
+def _answer_of(line: str) -> dict:
+    import ast
+
+    return ast.literal_eval(line.split(" ", 1)[1].strip())
+
+
+def test_the_python_quick_start_prints_what_it_says(tmp_path):
+    """The quick start's code, run as a script against a real server: the lines of its
+    documented output that do not depend on timing (the dataset, the last answer of the
+    1000-cycle stream, the cycle count, the async answer) are what it prints."""
+    import os
+    import subprocess
+    import sys
+
+    code = README_PY.split("```python\n", 1)[1].split("```", 1)[0]
+    printed = README_PY.split("python quickstart.py`):\n", 1)[1].lstrip("\n").split("\n\n")[0]
+    want = {line.split()[0]: line.strip() for line in printed.splitlines() if line.strip()}
+    script = tmp_path / "quickstart.py"
+    script.write_text(code)
+    srv = ThreadServer(tmp_path / "qs", job_warm_up=False).start()
+    try:
+        env = dict(os.environ, LFD_URL=srv.base, LFD_KEY=auth()["Authorization"].split()[1])
+        run = subprocess.run(
+            [sys.executable, str(script)],
+            cwd=ROOT,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=900,
+        )
+    finally:
+        srv.stop()
+    assert run.returncode == 0, run.stderr[-2000:]
+    got = {line.split()[0]: line.strip() for line in run.stdout.splitlines() if line.strip()}
+    assert got["dataset"] == want["dataset"]
+    assert got["cycles"].split(" latency")[0] == want["cycles"].split(" latency")[0]
+    for key in ("last", "async"):
+        g, w = (
+            _answer_of(got[key].removeprefix("last ")),
+            _answer_of(want[key].removeprefix("last ")),
+        )
+        assert g["seq"] == w["seq"] and g["flags"] == w["flags"], (g, w)
+        for k in ("dz", "dv", "dx"):
+            assert g[k] == pytest.approx(w[k], rel=1e-9, abs=1e-12), (key, k, g, w)
+
+
+def test_the_documented_report_body_is_what_the_service_takes():
+    """docs/api.md's `POST /v1/reports` example is a body the request schema accepts, and
+    it sets what the text says it does."""
+    from service.schemas import ReportIn
+
+    text = (ROOT / "docs" / "api.md").read_text().split("## Reports\n", 1)[1]
+    example = text.split("):\n\n", 1)[1].split("\n\n", 1)[0]
+    body = ReportIn.model_validate(json.loads(example))
+    fields = body.analysis.config_fields()
+    assert body.baseline == "part-01" and fields["flatness_method"] == "filtered"
+    assert fields["outlier_neighbours"] == 20 and fields["voxel_size"] == 0.05
+    assert len(fields["corners"]) == 4
