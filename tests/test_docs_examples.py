@@ -218,7 +218,8 @@ def test_the_python_quick_start_prints_what_it_says(tmp_path):
     import sys
 
     code = README_PY.split("```python\n", 1)[1].split("```", 1)[0]
-    printed = README_PY.split("python quickstart.py`):\n", 1)[1].lstrip("\n").split("\n\n")[0]
+    after = README_PY.split("python quickstart.py`", 1)[1].split("\n\n", 1)[1]
+    printed = after.split("\n\n", 1)[0]  # the indented block after that sentence
     want = {line.split()[0]: line.strip() for line in printed.splitlines() if line.strip()}
     script = tmp_path / "quickstart.py"
     script.write_text(code)
