@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Set up everything lfd-deburr needs on a fresh Debian machine, idempotently:
-#   system libraries (Open3D needs libusb-1.0-0; the tests need chromium and CloudCompare),
+#   system libraries (Open3D needs libusb-1.0-0; the tests need chromium, CloudCompare and
+#   mosquitto),
 #   a virtual environment in .venv installed from requirements.lock, the project itself.
 # Usage: scripts/setup.sh [--test]     (--test adds what only the test suite needs)
 set -euo pipefail
@@ -17,6 +18,8 @@ if (( want_test )); then
   command -v chromium >/dev/null 2>&1 || need_apt+=(chromium)
   # the reference tool the metrology is checked against (runs headless, offscreen Qt)
   command -v CloudCompare >/dev/null 2>&1 || need_apt+=(cloudcompare)
+  # the MQTT broker the plant-event tests start on a free port (tests/test_service_mqtt.py)
+  [[ -x /usr/sbin/mosquitto ]] || need_apt+=(mosquitto)
 fi
 if (( ${#need_apt[@]} )); then
   if [[ $(id -u) -ne 0 ]]; then

@@ -66,6 +66,8 @@ class AppState:
     #: what still warms once ready (``GET /v1/ready``'s ``warming``): the job workers
     #: (``job workers``) and the model code (``model code``)
     warming: list = field(default_factory=list)
+    #: the MQTT publisher (:class:`service.events.Publisher`) when ``--mqtt`` is given
+    events: object = None
 
 
 def create_app(settings: Settings) -> FastAPI:
@@ -119,6 +121,14 @@ def create_app(settings: Settings) -> FastAPI:
         state.ready = True
         state.step = "ready"
         sweepers = [asyncio.create_task(_sweep(state)), asyncio.create_task(_sweep_jobs(state))]
+        publisher = None
+        if settings.mqtt_url:  # the plant-floor events (service/events.py): off the step path
+            from service import events
+
+            publisher = events.Publisher(settings, engine)
+            publisher.start()
+            state.events = publisher
+            sweepers.append(asyncio.create_task(events.watch(state)))
         try:
             yield
         finally:
@@ -127,6 +137,8 @@ def create_app(settings: Settings) -> FastAPI:
                 with contextlib.suppress(asyncio.CancelledError):
                     await sweeper
             await state.sessions.close_all(state, "server stopped")
+            if publisher is not None:  # what the close wrote goes out if the broker is there
+                await run_in_threadpool(publisher.stop)
             await run_in_threadpool(state.jobs.stop)
             engine.dispose()
             sys.setswitchinterval(switch)

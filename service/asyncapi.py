@@ -1,8 +1,10 @@
-"""The WebSocket stream's contract as an AsyncAPI 3.0 document (``GET /v1/asyncapi.json``).
+"""The WebSocket stream's contract and the plant-floor MQTT events as an AsyncAPI 3.0
+document (``GET /v1/asyncapi.json``).
 
 The payload schemas are the pydantic models of :mod:`service.schemas` — the very ones the
-HTTP step route documents and the stream's parser is tied to — so the document cannot
-describe another protocol than the one served.
+HTTP step route documents and the stream's parser is tied to — and of
+:mod:`service.events`, which build every MQTT payload, so the document cannot describe
+another protocol than the one served.
 """
 
 from __future__ import annotations
@@ -43,6 +45,61 @@ _MESSAGES = {
 }
 
 
+#: the MQTT events: message name → (topic kind, summary)
+_EVENTS = {
+    "cellState": ("state", "The cell's state (retained)"),
+    "sessionOpened": ("session/opened", "A session opened on the cell"),
+    "sessionClosed": ("session/closed", "A session closed"),
+    "passResult": ("pass/result", "A pass's result (its post-pass scan)"),
+    "alarm": ("alarm", "An alarm raised or cleared"),
+    "modelReady": ("model/ready", "A model finished training"),
+}
+
+
+def _event_parts(schemas: dict, messages: dict) -> tuple[dict, dict]:
+    """The MQTT channels and operations (schemas and messages added to the given dicts)."""
+    from service.events import EVENT_MODELS
+
+    channels: dict = {}
+    operations: dict = {}
+    for name, (kind, summary) in _EVENTS.items():
+        model = EVENT_MODELS[kind]
+        schema = model.model_json_schema(ref_template="#/components/schemas/{model}")
+        schemas.update(schema.pop("$defs", {}))
+        schemas[model.__name__] = schema
+        messages[name] = {
+            "name": name,
+            "title": model.__name__,
+            "summary": summary,
+            "description": (model.__doc__ or "").strip(),
+            "contentType": "application/json",
+            "payload": {"$ref": f"#/components/schemas/{model.__name__}"},
+        }
+        retained = kind == "state"
+        channel = kind.replace("/", "_")
+        channels[channel] = {
+            "address": f"lfd/{{site}}/{{cell}}/{kind}",
+            "title": summary,
+            "servers": [{"$ref": "#/servers/broker"}],
+            "parameters": {
+                "site": {"description": "the site (--mqtt-site, LFD_MQTT_SITE)"},
+                "cell": {
+                    "description": "the cell: its calibration profile's cell_name, "
+                    "'default' without one (letters, digits, . _ -; others become _)"
+                },
+            },
+            "messages": {name: {"$ref": f"#/components/messages/{name}"}},
+        }
+        operations[f"publish_{channel}"] = {
+            "action": "send",
+            "channel": {"$ref": f"#/channels/{channel}"},
+            "summary": summary + (", retained" if retained else "") + ", QoS 1",
+            "messages": [{"$ref": f"#/channels/{channel}/messages/{name}"}],
+            "bindings": {"mqtt": {"bindingVersion": "0.2.0", "qos": 1, "retain": retained}},
+        }
+    return channels, operations
+
+
 @functools.lru_cache(maxsize=4)
 def _document(version: str) -> dict:
     schemas: dict = {}
@@ -65,6 +122,7 @@ def _document(version: str) -> dict:
     def ref(*names):
         return [{"$ref": f"#/channels/stream/messages/{n}"} for n in names]
 
+    event_channels, event_operations = _event_parts(schemas, messages)
     return {
         "asyncapi": "3.0.0",
         "info": {
@@ -77,14 +135,34 @@ def _document(version: str) -> dict:
                 "first. A step whose `seq` repeats the last one is answered again from a "
                 "cache; an older `seq` gets the last answer flagged `stale`. A refused step "
                 "is answered with an `error` message and the stream goes on. Units: mm, deg, "
-                "N, N·m, s.\n\nClose codes:\n" + close_codes
+                "N, N·m, s.\n\nClose codes:\n" + close_codes + "\n\nThe plant-floor events "
+                "(`lfd-deburr serve --mqtt`): one JSON message per event on "
+                "`lfd/<site>/<cell>/<kind>`, QoS 1, the cell's state retained, sent in "
+                "the order their causes were recorded, at least once (a repeat has the "
+                "`event_id` seen already); docs/deploy.md."
             ),
         },
         "defaultContentType": "application/json",
+        "servers": {
+            "service": {
+                "host": "{host}",
+                "protocol": "ws",
+                "description": "this service (wss behind TLS)",
+                "variables": {"host": {"default": "127.0.0.1:8000"}},
+            },
+            "broker": {
+                "host": "{broker}",
+                "protocol": "mqtt",
+                "description": "the plant's MQTT broker given to `serve --mqtt` (mqtts for TLS)",
+                "variables": {"broker": {"default": "127.0.0.1:1883"}},
+            },
+        },
         "channels": {
+            **event_channels,
             "stream": {
                 "address": "/v1/sessions/{session_id}/stream",
                 "title": "A session's correction stream",
+                "servers": [{"$ref": "#/servers/service"}],
                 "parameters": {
                     "session_id": {
                         "description": "the id of an open session (from POST /v1/sessions)"
@@ -137,6 +215,7 @@ def _document(version: str) -> dict:
                 "summary": "An error before the close (1008, 4404, 4409, 4421)",
                 "messages": ref("error"),
             },
+            **event_operations,
         },
         "components": {"messages": messages, "schemas": schemas},
     }

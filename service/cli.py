@@ -173,6 +173,16 @@ def serve(
     json_logs: bool = typer.Option(
         None, "--json-logs/--text-logs", help="one JSON object per log line (LFD_JSON_LOGS)"
     ),
+    mqtt: str = typer.Option(
+        None,
+        "--mqtt",
+        help="publish the cells' state and events to this MQTT broker, mqtt://HOST:PORT or "
+        "mqtts://HOST:PORT (LFD_MQTT_URL; credentials and TLS files: LFD_MQTT_* variables, "
+        "docs/deploy.md)",
+    ),
+    mqtt_site: str = typer.Option(
+        None, "--mqtt-site", help="the site's topic level, lfd/<site>/<cell>/... (LFD_MQTT_SITE)"
+    ),
     log_level: str = typer.Option("info", help="uvicorn log level"),
 ) -> None:
     """Run the HTTP/WebSocket service (uvicorn; uvloop and httptools where available)."""
@@ -203,6 +213,8 @@ def serve(
             job_max_attempts=job_max_attempts,
             advertised_url=advertised_url,
             json_logs=json_logs,
+            mqtt_url=mqtt,
+            mqtt_site=mqtt_site,
             **cpus,
         )
         if not settings.advertised_url:

@@ -130,7 +130,7 @@ def job_db(url: str):
 
 
 def update_job(
-    url: str, table, row_id: str, only_if_running: bool = True, claim=None, **values
+    url: str, table, row_id: str, only_if_running: bool = True, claim=None, then=None, **values
 ) -> bool:
     """Write job fields; skipped once the row is no longer running (e.g. cancelled, or a
     restarted server failed it: an orphaned worker's late result must not overwrite that).
@@ -138,7 +138,8 @@ def update_job(
     here) or after (it finds the row no longer running). With ``claim`` ((owner, attempt)
     of the claim this process holds) only while that claim holds: after a lost worker's
     job was given to another worker, the first one's late writes change nothing. True if
-    the row was written."""
+    the row was written. ``then(db, row_id)``, if given, runs in the same transaction once
+    the row was written (e.g. the event that announces it: service/events.py)."""
     stmt = update(table).where(table.id == row_id)
     if only_if_running:
         stmt = stmt.where(table.status == "running")
@@ -146,6 +147,8 @@ def update_job(
         stmt = stmt.where(table.owner == claim[0], table.attempts == claim[1])
     with job_db(url)() as db:
         done = db.execute(stmt.values(**values))
+        if done.rowcount and then is not None:
+            then(db, row_id)
         db.commit()
         return bool(done.rowcount)
 
@@ -339,6 +342,24 @@ def log_outcome(attempt_log, attempt: int, outcome: str, reason: str | None = No
     return out
 
 
+def _announce_ready(settings: Settings):
+    """The ``model/ready`` event of a model, recorded with its ``ready`` status (nothing
+    without ``--mqtt``)."""
+    from service import events
+
+    if not events.enabled(settings):
+        return None
+
+    def then(db, row_id: str) -> None:
+        from service.storage.models import ModelRow
+
+        row = db.get(ModelRow, row_id)
+        if row is not None:
+            events.record(db, settings, events.model_ready(row))
+
+    return then
+
+
 def run_job(
     settings: Settings, row_type, job_id: str, stage: str, load, work, owner: str | None = None
 ) -> str:
@@ -393,6 +414,7 @@ def run_job(
             stage="done",
             finished=utcnow(),
             attempt_log=log_outcome(attempt_log, claim[1], "ready"),
+            then=_announce_ready(settings) if what == "models" else None,
             **fields,
         ):
             return "ready"

@@ -549,6 +549,11 @@ class SessionOut(_Out):
     skill: SkillTargetsOut | None = Field(
         None, description="policy 'skill': the execution's start, goal and duration in use"
     )
+    cell: str | None = Field(
+        None,
+        description="the cell it runs on: its calibration profile's cell_name ('default' "
+        "without one); the MQTT topics' cell (docs/deploy.md)",
+    )
     step_url: str | None = Field(
         None,
         description="where to POST this session's steps: the instance it lives on (another "

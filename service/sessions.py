@@ -28,6 +28,7 @@ again by the standard library, whose errors name what is wrong.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import logging
@@ -56,6 +57,7 @@ __all__ = [
     "readable_seq",
     "CorrectionAnswers",
     "SkillAnswers",
+    "flag_totals",
 ]
 
 log = logging.getLogger("service")
@@ -434,6 +436,7 @@ class LiveSession:
         "log",
         "_log_write",
         "needs_y",
+        "cell",
     )
 
     #: default for :attr:`max_time_jump` (s): a pause longer than this is a new pass
@@ -489,6 +492,8 @@ class LiveSession:
             self.log = SessionLog(log_rows)
         self._log_write = None if self.log is None else self.log.write
         self.needs_y = bool(needs_y)
+        #: the cell it runs on (its calibration's cell_name; service.events' topics)
+        self.cell = info.get("cell") or "default"
 
     def handle(self, raw) -> str:
         """One step message in (JSON text/bytes), the answer out (JSON text).
@@ -586,8 +591,7 @@ class LiveSession:
             latency = {"p50": p50, "p99": p99, "max": top / 1000.0, "samples": n}
         else:
             latency = {"p50": 0.0, "p99": 0.0, "max": 0.0, "samples": 0}
-        per_flag = _FLAG_MATRIX @ np.frombuffer(self.flag_counts, dtype=np.int64)
-        flags = {name: int(c) for (name, _), c in zip(_FLAG_BITS, per_flag) if c}
+        flags = flag_totals(self)
         return {
             "id": self.id,
             "status": self.status,
@@ -603,6 +607,13 @@ class LiveSession:
                 else {"log": {"rows": self.log.n, "dropped": self.log.dropped}}
             ),
         }
+
+
+def flag_totals(session: LiveSession) -> dict[str, int]:
+    """Cycles carrying each flag so far (flag name → count; flags never seen left out).
+    O(flags × bit sets), whatever the session's size."""
+    per_flag = _FLAG_MATRIX @ np.frombuffer(session.flag_counts, dtype=np.int64)
+    return {name: int(c) for (name, _), c in zip(_FLAG_BITS, per_flag) if c}
 
 
 class SessionRegistry:
@@ -717,11 +728,14 @@ class SessionRegistry:
 
 
 def _store_summary(state, session_id: str, status: str, summary: dict, log=None) -> None:
+    # the log first: a blob no row names yet is harmless, a row naming no blob is not
+    from service import events
     from service.storage.models import SessionRow, utcnow
 
-    # the log first: a blob no row names yet is harmless, a row naming no blob is not
     log_sha = state.blobs.put_bytes(log.csv()) if log is not None else None
-    with state.db() as db:
+    publish = events.enabled(state.settings)
+    # ordered with the alarm watcher's state events: the cell's idle comes last
+    with events.ordered() if publish else contextlib.nullcontext(), state.db() as db:
         row = db.get(SessionRow, session_id)
         if row is not None:
             row.status = status
@@ -730,16 +744,25 @@ def _store_summary(state, session_id: str, status: str, summary: dict, log=None)
             row.closed = utcnow()
             if log_sha is not None:
                 row.log_sha256 = log_sha
+            # the plant's session/closed and cell state, with the summary that says it
+            if publish:
+                for event in events.closed_events(state, session_id, status, summary):
+                    events.record(db, state.settings, event)
             db.commit()
 
 
 def mark_lost_sessions(state) -> None:
     """At start-up: sessions a previous server left open are gone; say so in the DB."""
-    from sqlalchemy import update
+    from sqlalchemy import select, update
 
+    from service import events
     from service.storage.models import SessionRow, utcnow
 
     with state.db() as db:
+        if events.enabled(state.settings):  # their cells are idle now (the retained state)
+            cells = db.scalars(select(SessionRow.settings).where(SessionRow.status == "open"))
+            for cell in sorted({(s or {}).get("cell") or "default" for s in cells}):
+                events.record(db, state.settings, events.idle_state(cell))
         db.execute(
             update(SessionRow)
             .where(SessionRow.status == "open")

@@ -10,7 +10,10 @@ job-worker settings as ``LFD_JOB_BLAS_THREADS``, ``LFD_JOB_SCHED_IDLE``, ``LFD_J
 ``LFD_JOB_HEARTBEAT_S``, ``LFD_JOB_LEASE_S``, ``LFD_REPORT_WORKERS``, ``LFD_JOB_CANCEL_POLL_S``,
 ``LFD_KEY_REFRESH_S``, ``LFD_EVENT_LOOP_CPUS`` and ``LFD_WORKER_CPUS``
 (CPU lists as ``0,1`` or ``0-3``); the cluster settings as ``LFD_JOB_BACKEND``,
-``LFD_JOB_MAX_ATTEMPTS``, ``LFD_INSTANCE_ID``, ``LFD_ADVERTISED_URL`` and ``LFD_JSON_LOGS``.
+``LFD_JOB_MAX_ATTEMPTS``, ``LFD_INSTANCE_ID``, ``LFD_ADVERTISED_URL`` and ``LFD_JSON_LOGS``;
+the plant-floor events (service/events.py) as ``LFD_MQTT_URL``, ``LFD_MQTT_SITE``,
+``LFD_MQTT_USERNAME``, ``LFD_MQTT_PASSWORD``, ``LFD_MQTT_CA_FILE``, ``LFD_MQTT_CERT_FILE``,
+``LFD_MQTT_KEY_FILE``, ``LFD_MQTT_CLIENT_ID`` and ``LFD_PASS_TOLERANCE_MM``.
 """
 
 from __future__ import annotations
@@ -230,6 +233,22 @@ class Settings:
     ilc_smooth_mm : float
         Length (mm) of the moving average Q of that update, when a scan request does not
         give one.
+    mqtt_url : str, optional
+        The MQTT broker the plant-floor events go to (``mqtt://HOST:PORT``, or
+        ``mqtts://`` for TLS; docs/deploy.md); None: no events, no outbox rows.
+    mqtt_site : str
+        The site's name, the second level of every topic (``lfd/<site>/<cell>/...``).
+    mqtt_username, mqtt_password : str, optional
+        The broker's credentials (environment only: ``LFD_MQTT_USERNAME``,
+        ``LFD_MQTT_PASSWORD``).
+    mqtt_ca_file, mqtt_cert_file, mqtt_key_file : str, optional
+        TLS (``mqtts://``): the CA bundle that signed the broker's certificate (None: the
+        system's), and this client's certificate and key for a broker that asks for one.
+    mqtt_client_id : str, optional
+        The MQTT client id; None: ``lfd-deburr-<instance id>``.
+    pass_tolerance_mm : float, optional
+        A pass's result is PASS when its scan's largest form error |e| is at most this
+        (mm); None: no verdict.
     """
 
     data_dir: Path
@@ -287,6 +306,16 @@ class Settings:
     session_log_rows: int = 100_000
     ilc_gain: float = 0.5
     ilc_smooth_mm: float = 2.0
+    # -- plant-floor events on MQTT (service/events.py) ------------------------------------
+    mqtt_url: str | None = None
+    mqtt_site: str = "site"
+    mqtt_username: str | None = None
+    mqtt_password: str | None = None
+    mqtt_ca_file: str | None = None
+    mqtt_cert_file: str | None = None
+    mqtt_key_file: str | None = None
+    mqtt_client_id: str | None = None
+    pass_tolerance_mm: float | None = None
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -351,6 +380,7 @@ class Settings:
             self.job_heartbeat_s = min(5.0, self.job_lease_s / 4)
         if not 0 < self.job_heartbeat_s < self.job_lease_s:
             raise ValueError("need 0 < job_heartbeat_s < job_lease_s")
+        self._check_mqtt()
         for name in ("event_loop_cpus", "worker_cpus"):
             cpus = getattr(self, name)
             if cpus is not None:
@@ -358,6 +388,34 @@ class Settings:
                 if not cpus or cpus[0] < 0:
                     raise ValueError(f"{name} must list CPU numbers >= 0")
                 setattr(self, name, cpus)
+
+    def _check_mqtt(self) -> None:
+        """The event settings: a clear error naming the setting (its variable or option)."""
+        if self.pass_tolerance_mm is not None and not (0 < self.pass_tolerance_mm < float("inf")):
+            raise ValueError("LFD_PASS_TOLERANCE_MM (pass_tolerance_mm) must be > 0 (mm)")
+        if not self.mqtt_url:
+            self.mqtt_url = None
+            return
+        from service.events import check_site, parse_mqtt_url
+
+        target = parse_mqtt_url(self.mqtt_url, "--mqtt (LFD_MQTT_URL)")
+        check_site(self.mqtt_site)
+        if self.mqtt_password and not self.mqtt_username:
+            raise ValueError("LFD_MQTT_PASSWORD is set without LFD_MQTT_USERNAME")
+        if (self.mqtt_cert_file is None) != (self.mqtt_key_file is None):
+            raise ValueError("LFD_MQTT_CERT_FILE and LFD_MQTT_KEY_FILE go together")
+        for name in ("mqtt_ca_file", "mqtt_cert_file", "mqtt_key_file"):
+            path = getattr(self, name)
+            if path is None:
+                continue
+            if not target.tls:
+                raise ValueError(
+                    f"LFD_{name.upper()} is set but {self.mqtt_url!r} is not TLS: use mqtts://"
+                )
+            if not Path(path).is_file():
+                raise ValueError(f"LFD_{name.upper()}: {path} is not a readable file")
+        if self.mqtt_client_id is not None and not 1 <= len(self.mqtt_client_id) <= 64:
+            raise ValueError("LFD_MQTT_CLIENT_ID must be 1-64 characters")
 
     @classmethod
     def from_env(cls, data_dir, **overrides) -> Settings:
@@ -389,6 +447,22 @@ class Settings:
             if value is not None:
                 env[name] = value
         env.update(_job_env())
+        for name in (
+            "mqtt_url",
+            "mqtt_site",
+            "mqtt_username",
+            "mqtt_password",
+            "mqtt_ca_file",
+            "mqtt_cert_file",
+            "mqtt_key_file",
+            "mqtt_client_id",
+        ):
+            value = os.environ.get(f"LFD_{name.upper()}")
+            if value:
+                env[name] = value
+        value = _env("pass_tolerance_mm", float)
+        if value is not None:
+            env["pass_tolerance_mm"] = value
         env.update({k: v for k, v in overrides.items() if v is not None})
         return cls(data_dir=data_dir, **env)
 

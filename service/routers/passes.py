@@ -239,9 +239,18 @@ def _attach_scan(state, session_id: str, who: Principal, upload) -> dict:
     validated = validate_upload(folder, upload.folder, state.settings, error_profile=True)
     ds_row, _created = store_validated(state, validated)
     feedforward_out = None
+    from service import events
+
     with state.db() as db:
         srow = db.get(SessionRow, session_id)
         srow.derived_dataset_id = ds_row.id
+        if events.enabled(state.settings):  # the pass's result, with the dataset that holds it
+            y, e = validated["profile"]
+            cell = (srow.summary or {}).get("cell") or "default"
+            result = events.pass_result(
+                state.settings, cell, session_id, ds_row.id, model_id, policy, y, e, scan_sha
+            )
+            events.record(db, state.settings, result)
         db.commit()
     if settings.get("learning") == "iterate" and model_id is not None:
         y, e = validated["profile"]

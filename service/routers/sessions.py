@@ -266,6 +266,8 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
             "skill": skill_targets,
             "learning": body.learning,
             "feedforward_version": None if feedforward is None else feedforward.version,
+            # the plant-floor events' cell (service/events.py, docs/deploy.md)
+            "cell": profile.cell_name,
         }
         db.add(
             SessionRow(
@@ -284,12 +286,18 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
                     "beyond_range": body.beyond_range,
                     "learning": body.learning,
                     "feedforward_sha256": feedforward_sha,
+                    "cell": profile.cell_name,
                 },
                 status="open",
                 cycles=0,
                 instance_id=state.settings.instance_id,
             )
         )
+        from service import events
+
+        if events.enabled(state.settings):  # committed with the session's row, or neither
+            for event in events.opened_events(session_id, info, who.key_id):
+                events.record(db, state.settings, event)
         open_on_model(state, db)  # held against a delete of its model: one of them is refused
     session = LiveSession(
         session_id,

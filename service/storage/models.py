@@ -9,7 +9,17 @@ from __future__ import annotations
 import datetime as _dt
 from typing import Any
 
-from sqlalchemy import JSON, BigInteger, DateTime, Float, ForeignKey, Integer, String, Text
+from sqlalchemy import (
+    JSON,
+    BigInteger,
+    Boolean,
+    DateTime,
+    Float,
+    ForeignKey,
+    Integer,
+    String,
+    Text,
+)
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
 __all__ = [
@@ -22,6 +32,7 @@ __all__ = [
     "SessionRow",
     "ReportScanRow",
     "InstanceRow",
+    "OutboxRow",
     "utcnow",
 ]
 
@@ -224,3 +235,25 @@ class InstanceRow(Base):
     url: Mapped[str | None] = mapped_column(String(300), nullable=True)
     started: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
     heartbeat: Mapped[_dt.datetime | None] = mapped_column(_TS, nullable=True)
+
+
+class OutboxRow(Base):
+    """A plant-floor event not yet acknowledged by the MQTT broker (service/events.py):
+    written in the transaction of its cause, deleted once the broker's PUBACK came; sent in
+    ``id`` order."""
+
+    __tablename__ = "event_outbox"
+    #: ids never reused after the drained rows are deleted (each event's ``event_id``)
+    __table_args__ = {"sqlite_autoincrement": True}
+    id: Mapped[int] = mapped_column(
+        BigInteger().with_variant(Integer, "sqlite"), primary_key=True, autoincrement=True
+    )
+    #: the cell's topic level (``lfd/<site>/<cell>/<kind>``)
+    cell: Mapped[str] = mapped_column(String(100))
+    #: the topic's suffix: ``state``, ``session/opened``, ``pass/result``, ...
+    kind: Mapped[str] = mapped_column(String(32))
+    #: sent with the MQTT retain flag (the cell's state)
+    retained: Mapped[bool] = mapped_column(Boolean, default=False)
+    #: the event's JSON (without ``event_id`` and ``site``, added when it is sent)
+    payload: Mapped[str] = mapped_column(Text)
+    created: Mapped[_dt.datetime] = mapped_column(_TS, default=utcnow)
