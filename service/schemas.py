@@ -36,6 +36,7 @@ __all__ = [
     "StreamAuthOut",
     "StreamErrorOut",
     "SessionSummary",
+    "BeyondRangeOut",
     "ScanIn",
     "PlaneReferenceIn",
     "FitReferenceIn",
@@ -338,6 +339,17 @@ class RefineIn(_In):
     name: str | None = Field(None, min_length=1, max_length=200, description="new model's name")
 
 
+class BeyondRangeOut(_Out):
+    """How much of a pass ran above the model's training force range."""
+
+    rule: str | None = Field(description="the rule used there: 'hold', 'extrapolate', 'slope'")
+    cycles: int = Field(description="cycles flagged 'extrapolating' (count)")
+    share: float = Field(description="their share of the session's cycles (0 .. 1)")
+    warning: str | None = Field(
+        description="above 10 %: what it means and what to do; null otherwise"
+    )
+
+
 class FeedforwardOut(_Out):
     """The feedforward u(y) of a model after a scan updated it."""
 
@@ -347,6 +359,11 @@ class FeedforwardOut(_Out):
     smooth_mm: float = Field(description="length of the update's moving average (mm)")
     error_rms_mm: float = Field(description="RMS of the pass's error profile e(y) (mm)")
     u_max_mm: float = Field(description="largest |u| (mm)")
+    v_max_deg: float | None = Field(
+        None,
+        description="largest |u_v| (deg), the tilt feedforward added to dv (dmp-al); null: "
+        "not learnt",
+    )
 
 
 class ScanOut(_Out):
@@ -356,6 +373,9 @@ class ScanOut(_Out):
     dataset: DatasetOut = Field(description="the derived 'deflection' dataset")
     feedforward: FeedforwardOut | None = Field(
         None, description="the model's updated u(y), for a session that used 'iterate'"
+    )
+    beyond_range_share: BeyondRangeOut | None = Field(
+        None, description="the pass's cycles above the model's training force range"
     )
 
 
@@ -466,7 +486,7 @@ class SessionIn(_In):
     params: dict[str, float] = Field(
         default_factory=dict, description="gains of a baseline policy (units per baseline)"
     )
-    beyond_range: Literal["hold", "extrapolate"] | None = Field(
+    beyond_range: Literal["hold", "extrapolate", "slope"] | None = Field(
         None,
         description="'dmp-l'/'dmp-al': between the top of the model's training force "
         "range and the force limit, hold the correction at its value at the "
@@ -562,6 +582,12 @@ class SessionOut(_Out):
     )
     feedforward_version: int | None = Field(
         None, description="with 'iterate': the version of u(y) in use (0: none learnt yet)"
+    )
+    beyond_range: str | None = Field(
+        None,
+        description="'dmp-l'/'dmp-al': the rule in use above the model's training force "
+        "range ('hold', 'extrapolate', 'slope'); with 'iterate' 'slope' unless the request "
+        "names one",
     )
 
 
@@ -708,6 +734,9 @@ class SessionSummary(_Out):
     log: dict[str, int] | None = Field(
         None,
         description="the per-cycle log: rows kept, dropped (counts; beyond session_log_rows)",
+    )
+    beyond_range_share: BeyondRangeOut | None = Field(
+        None, description="'dmp-l'/'dmp-al': the cycles above the model's training force range"
     )
 
 

@@ -42,6 +42,7 @@ from starlette.concurrency import run_in_threadpool
 
 from lfd_deburr.control import Flag, Measurement, flag_names
 from lfd_deburr.control.base import FLAG_SETS
+from lfd_deburr.learning.ilc import beyond_range_report
 from service.problems import Problem, title
 from service.schemas import MAX_SEQ, StepIn
 
@@ -601,6 +602,15 @@ class LiveSession:
                 {}
                 if self.log is None
                 else {"log": {"rows": self.log.n, "dropped": self.log.dropped}}
+            ),
+            **(
+                {}
+                if self.info.get("beyond_range") is None
+                else {
+                    "beyond_range_share": beyond_range_report(
+                        flags.get("extrapolating", 0), self.cycles, self.info["beyond_range"]
+                    )
+                }
             ),
         }
 

@@ -110,8 +110,8 @@ def validate_upload(
     dict
         ``id``, ``sha256``, ``kind``, ``name``, ``summary``, ``root`` (the folder holding
         manifest.json) and ``files`` (manifest name → path), paths inside ``folder``; with
-        ``error_profile``, ``profile``: ``(y, e)`` as float arrays (mm; NaN for an empty
-        bin).
+        ``error_profile``, ``profile``: ``(y, e, theta)`` as float arrays (mm, mm, deg;
+        NaN for an empty bin).
 
     Raises
     ------
@@ -210,8 +210,8 @@ def validate_upload(
         import numpy as np
 
         prof = result.get("profile") or {}
-        y, e = (np.array(prof.get(k, []), dtype=np.float64) for k in ("y", "e"))
-        result["profile"] = (y, e)
+        y, e, theta = (np.array(prof.get(k, []), dtype=np.float64) for k in ("y", "e", "theta"))
+        result["profile"] = (y, e, theta)
     return result
 
 
@@ -309,12 +309,12 @@ def _error_profile(ds, reading) -> dict:
 
     m = ds.manifest
     reading(m.scan)
-    y, e, _theta = error_profile(ds.scan_points, ds.reference(), m.scan_direction, m.normal)
+    y, e, theta = error_profile(ds.scan_points, ds.reference(), m.scan_direction, m.normal)
 
     def plain(values) -> list:
         return [float(v) if math.isfinite(v) else None for v in values]
 
-    return {"y": plain(y), "e": plain(e)}
+    return {"y": plain(y), "e": plain(e), "theta": plain(theta)}
 
 
 def main() -> int:

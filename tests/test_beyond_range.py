@@ -71,7 +71,7 @@ def _forces(hi):
     quadratic=st.floats(0.0, 5e-5),
     wiggle=st.sampled_from([0.0, 0.002, 0.01]),
     noise=st.floats(0.0, 0.01),
-    beyond=st.sampled_from(["hold", "extrapolate"]),
+    beyond=st.sampled_from(["hold", "extrapolate", "slope"]),
     two=st.booleans(),
 )
 def test_correction_never_decreases_as_the_force_rises(
@@ -338,3 +338,55 @@ def test_inspect_plot_shows_the_rule(cells, tmp_path):
     assert r.exit_code == 0, r.stderr
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "loop gain" in r.stdout and "hold" in r.stdout
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    kind=st.sampled_from(sorted(SMALL)),
+    seed=st.integers(0, 10_000),
+    lo=st.floats(0.2, 10.0),
+    span=st.floats(3.0, 25.0),
+    stiffness=st.floats(100.0, 800.0),
+    quadratic=st.floats(-4e-5, 5e-5),
+    wiggle=st.sampled_from([0.0, 0.002, 0.01]),
+    noise=st.floats(0.0, 0.01),
+    two=st.booleans(),
+)
+def test_slope_beyond_the_range_is_bounded_by_the_mean_compliance(
+    kind, seed, lo, span, stiffness, quadratic, wiggle, noise, two
+):
+    """'slope': above Fn_max the correction rises at most at |f(Fn_max)| / Fn_max per N
+    (never steeper than the mean compliance from 0), so |value(F)| <= M·F / Fn_max with M
+    the largest |value| up to Fn_max — bounded for bounded force, whatever the fit does."""
+    hi = min(lo + span, 36.0)
+    X, y = _pairs(seed, 60, lo, hi, stiffness, quadratic, wiggle, noise, two)
+    table = ForceTable(SMALL[kind]().fit(X, y), beyond_range="slope")
+    top = table.model.fn_range_[1]
+    inside = np.linspace(0.0, top, 201)
+    beyond = np.linspace(top, L - 1e-6, 100)
+    # per Ft column (the rule is along Fn; a two-input model's Ft held inside its range,
+    # M over the columns up to it: the monotone envelope also runs along Ft)
+    ft = 0.3 * top if two else 0.0
+    m = max(
+        np.abs(table.curve(inside, np.full(inside.size, f))).max()
+        for f in np.linspace(0.0, ft, 33 if two else 1)
+    )
+    values = np.abs(table.curve(beyond, np.full(beyond.size, ft)))
+    # (to the table's linear interpolation between its nodes, 0.01 N apart)
+    assert (values <= m * beyond / top * (1 + 1e-3) + 1e-7).all()
+    assert (np.diff(values) >= -1e-12).all()  # never turning back
+
+
+def test_slope_continues_a_linear_cell_and_follows_wear(models):
+    """On a linear cell (δ = Fn / 290 N/mm) the bounded slope is the compliance itself: the
+    correction above the range is the cell's deflection, where 'hold' stays at the top."""
+    deflection, _ = models
+    hi = deflection.fn_range_[1]
+    art = build_artifact(deflection, tau_z=1e-5)
+    slope = load_policy(art, "dmp-l", limits=Limits.unbounded(), beyond_range="slope")
+    held = load_policy(art, "dmp-l", limits=Limits.unbounded())
+    for fn in (hi + 2.0, 36.0, 39.5):
+        c = _steady(slope, fn, 0.0)
+        assert c.flags & Flag.EXTRAPOLATING
+        assert -c.dz == pytest.approx(fn / 290.0, rel=0.03)
+        assert -c.dz > -_steady(held, fn, 0.0).dz + 0.3 * (fn - hi) / 290.0

@@ -252,3 +252,58 @@ def test_cli_refine_names_parent_and_pass(tmp_path):
         ],
     )
     assert r.exit_code == 2 and "straight-450" in r.stderr
+
+
+def test_tilt_feedforward_learns_the_angle_and_round_trips():
+    """u_v ← Q[u_v − L·θ_e] beside u: a constant angle error is halved per pass for L = 0.5
+    (the angle in force is the sum, as for depth), the artifact keeps it, a feedforward
+    written without it reads as u_v = 0, and a bad u_v is refused naming ``v``."""
+    y = np.arange(0.25, 40.0, 0.5)
+    ff = None
+    theta = np.full(y.size, 0.08)
+    for _ in range(4):
+        ff = update_feedforward(ff, y, np.zeros(y.size), tilt=theta)
+        theta = 0.08 + ff.tilt(y)  # the next pass's angle: the plant's plus u_v
+    assert np.abs(theta).max() == pytest.approx(0.08 * 0.5**4, rel=1e-6)
+    back = Feedforward.from_dict(ff.to_dict())
+    assert np.allclose(back.v, ff.v) and back.version == 4
+    plain = ff.to_dict()
+    del plain["v"]
+    assert Feedforward.from_dict(plain).v is None
+    assert (Feedforward.from_dict(plain).tilt(y) == 0.0).all()
+    for bad in ([0.0] * 3, [float("nan")] * y.size, [5.0] * y.size, "x"):
+        with pytest.raises(InputError) as info:
+            Feedforward.from_dict({**ff.to_dict(), "v": bad})
+        assert info.value.field == "v"
+    # the update carries u_v over when a pass gives no angle
+    assert np.allclose(update_feedforward(ff, y, np.zeros(y.size)).v, ff.v)
+
+
+def test_iterate_adds_the_tilt_for_dmp_al_only_and_through_the_clamp():
+    """DMP-AL's dv gets u_v(y) (DMP-L's does not), and the one clamp bounds the sum."""
+    from lfd_deburr.control import build_artifact, load_policy
+    from lfd_deburr.force_models import RBFForceModel
+
+    rng = np.random.default_rng(3)
+    fn = rng.uniform(2.0, 30.0, 200)[:, None]
+    art = build_artifact(
+        RBFForceModel().fit(fn, fn[:, 0] / 290.0),
+        tau_z=1e-5,
+        deviation=RBFForceModel().fit(fn, 0.004 * fn[:, 0]),
+        tau_v=1e-5,
+    )
+    ff = Feedforward(0.0, 0.5, np.full(21, -0.02), version=1, v=np.full(21, -0.05))
+    limits = Limits(max_dv=0.1, max_dv_rate=50.0, max_dz=1.0, max_rate=100.0)
+    for f, cap in ((5.0, False), (20.0, True)):  # dv + u_v inside, then beyond max_dv
+        base = load_policy(art, "dmp-al", limits=limits)
+        wrapped = IteratePolicy(load_policy(art, "dmp-al", limits=limits), ff)
+        assert wrapped.tilt
+        for k in (1, 2):
+            m = Measurement(0.004 * k, f, 0.0)
+            plain, c = base.step(m), wrapped.step_at(m, 3.0)
+        assert c.dz == pytest.approx(plain.dz - 0.02)
+        assert c.dv == pytest.approx(max(plain.dv - 0.05, -0.1) if cap else plain.dv - 0.05)
+        assert (plain.dv - 0.05 < -0.1) == cap
+    dmp_l = IteratePolicy(load_policy(art, "dmp-l", limits=limits), ff)
+    assert not dmp_l.tilt
+    assert dmp_l.step_at(Measurement(0.004, 5.0, 0.0), 3.0).dv == 0.0

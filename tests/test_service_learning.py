@@ -171,6 +171,12 @@ def test_iterate_learns_u_and_the_next_pass_uses_it(server, model_id, tmp_path):
     first, result1, scan1 = _pass(server, model_id, tmp_path, learning="iterate", seed=5)
     with Client(server.base, _admin()) as client:
         out = client.attach_scan(first["id"], scan1, gain=0.5)
+        # the scan's answer says how much of the pass ran above the model's force range
+        beyond = out["beyond_range_share"]
+        flagged = int(((result1.log.flags & 2) != 0).sum())  # Flag.EXTRAPOLATING
+        assert beyond["rule"] == "slope" and beyond["cycles"] == flagged
+        assert beyond["share"] == pytest.approx(flagged / len(result1.log.t))
+        assert (beyond["warning"] is not None) == (beyond["share"] > 0.10)
         ff = out["feedforward"]
         assert ff["model_id"] == model_id and ff["version"] == 1 and ff["gain"] == 0.5
         doc = client.get(f"/v1/models/{model_id}/feedforward")
@@ -181,18 +187,25 @@ def test_iterate_learns_u_and_the_next_pass_uses_it(server, model_id, tmp_path):
     assert second["feedforward_version"] == 1
     grid = doc["y0"] + doc["dy"] * np.arange(len(doc["u"]))
     assert np.abs(doc["u"]).max() > 1e-4
+    # DMP-AL learns the tilt u_v(y) beside u(y), from the scan's line angles
+    assert len(doc["v"]) == len(doc["u"]) and np.abs(doc["v"]).max() > 1e-5
+    assert out["feedforward"]["v_max_deg"] == pytest.approx(np.abs(doc["v"]).max())
     with Client(server.base, _admin()) as client:
         # the same measurements to a plain and an iterate session: the answers differ by
-        # u(y) interpolated at each step's y (inside the limits)
-        plain = client.open_session(model_id=model_id, policy="dmp-al", dt=0.004)
+        # u(y) and u_v(y) interpolated at each step's y (inside the limits); an iterate
+        # session's rule above the model's range is 'slope' unless it names one
+        plain = client.open_session(
+            model_id=model_id, policy="dmp-al", dt=0.004, beyond_range="slope"
+        )
         it = client.open_session(model_id=model_id, policy="dmp-al", dt=0.004, learning="iterate")
+        assert it["beyond_range"] == "slope"
         ys = np.linspace(-1.0, 7.0, 60)
         for i, y in enumerate(ys, start=1):
             a = client.step(plain["id"], i, 0.004 * i, 22.0, 7.7, y=float(y))
             b = client.step(it["id"], i, 0.004 * i, 22.0, 7.7, y=float(y))
             if i > 10:  # past the rate limit's ramp
                 assert b["dz"] - a["dz"] == pytest.approx(np.interp(y, grid, doc["u"]), abs=1e-9)
-                assert b["dv"] == a["dv"]
+                assert b["dv"] - a["dv"] == pytest.approx(np.interp(y, grid, doc["v"]), abs=1e-9)
         # tight limits hold for the sum, whatever y does
         tight = client.open_session(
             model_id=model_id,
@@ -211,6 +224,26 @@ def test_iterate_learns_u_and_the_next_pass_uses_it(server, model_id, tmp_path):
             previous = c["dz"]
         for s in (plain, it, tight):
             client.close_session(s["id"])
+
+
+def test_summary_warns_when_a_pass_runs_beyond_the_force_range(server, model_id):
+    """Steps above the model's training force range (below the force limit) are counted in
+    the summary's ``beyond_range_share``, with a warning above 10 %; inside it, none."""
+    with Client(server.base, _admin()) as client:
+        pairs = client.artifact(model_id)["training"]["pairs"]["fn"]
+        lo, hi = min(pairs), max(pairs)
+        for fn, share in ((0.5 * (lo + hi), 0.0), (0.5 * (hi + 40.0), 1.0)):
+            s = client.open_session(model_id=model_id, policy="dmp-al", dt=0.004)
+            assert s["beyond_range"] == "hold"  # not iterating: the model's own rule
+            for i in range(1, 11):
+                client.step(s["id"], i, 0.004 * i, fn, 0.35 * fn, y=0.1 * i)
+            beyond = client.close_session(s["id"])["beyond_range_share"]
+            assert beyond["share"] == share and beyond["rule"] == "hold"
+            assert beyond["cycles"] == 10 * share
+            if share:
+                assert "above the model's training force range" in beyond["warning"]
+            else:
+                assert beyond["warning"] is None
 
 
 def test_two_cells_on_one_feedforward_never_lose_an_update(server, model_id, tmp_path):

@@ -77,7 +77,7 @@ class ModelArtifact(BaseModel):
     library_version: str = __version__
     created: str = Field(default_factory=lambda: _dt.datetime.now(_dt.UTC).isoformat())
     force_limit: float = Field(40.0, gt=0, description="cell force limit (N)")
-    beyond_range: Literal["hold", "extrapolate"] = Field(
+    beyond_range: Literal["hold", "extrapolate", "slope"] = Field(
         "hold",
         description="between the top of the training force range and the force "
         "limit: hold the value at the top ('hold') or follow the fitted curve "
@@ -143,7 +143,7 @@ def build_artifact(
         ``{"id", "sha256", "name"}`` of each training dataset.
     training, metrics : dict, optional
         Extra provenance and scores.
-    beyond_range : {"hold", "extrapolate"}
+    beyond_range : {"hold", "extrapolate", "slope"}
         The model's default rule between the training range and the force limit.
     """
     from lfd_deburr.force_models.codec import model_to_dict  # the models are here already

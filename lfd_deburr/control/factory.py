@@ -52,7 +52,7 @@ def make_policy(
         Tool-tip offset (d_x, d_z) in mm, for DMP-AL.
     limits : Limits, optional
         Bounds of the corrections sent (every policy; the library defaults when None).
-    beyond_range : {"hold", "extrapolate"}, optional
+    beyond_range : {"hold", "extrapolate", "slope"}, optional
         For the DMP policies: what the correction does between the top of the model's
         training force range and the force limit; the model's own setting when None.
     **params

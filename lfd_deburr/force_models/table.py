@@ -14,7 +14,11 @@ training force range [Fn_lo, Fn_max] and the force limit L:
   the model's value at Fn_lo;
 - ``Fn_lo <= Fn <= Fn_max``: the model;
 - ``Fn_max < Fn < L``: ``beyond_range="hold"`` (default) keeps the value at Fn_max,
-  ``"extrapolate"`` follows the fitted curve; the compensator flags it ``extrapolating``;
+  ``"extrapolate"`` follows the fitted curve, ``"slope"`` continues the straight line from
+  the value at Fn_max with a bounded slope (:func:`bounded_slope`: the model's slope over
+  the top quarter of its range, clipped to [0, f(Fn_max)/Fn_max], the mean compliance from
+  0 — so the model's gain beyond the range never exceeds one it has inside, which the
+  training's loop-gain check accepted); the compensator flags all three ``extrapolating``;
 - ``Fn >= L`` (and ``Fn <= 0``): 0 — no correction at the force limit (the compensator
   then asks for zero and the output clamp brings the correction there at the rate limit).
 
@@ -44,10 +48,18 @@ from lfd_deburr.errors import InputError
 if TYPE_CHECKING:  # for the annotations only: the estimators import scikit-learn
     from lfd_deburr.force_models.base import ForceModel
 
-__all__ = ["BEYOND_RANGE", "ForceTable", "check_beyond_range", "shape_along_fn"]
+__all__ = [
+    "BEYOND_RANGE",
+    "ForceTable",
+    "bounded_slope",
+    "check_beyond_range",
+    "shape_along_fn",
+]
 
 #: What the correction does between the top of the training range and the force limit.
-BEYOND_RANGE = ("hold", "extrapolate")
+BEYOND_RANGE = ("hold", "extrapolate", "slope")
+#: share of the training range (from its top) whose secant is the slope of ``"slope"``
+SLOPE_SPAN = 0.25
 
 
 def check_beyond_range(value: Any, field: str = "beyond_range") -> str:
@@ -55,6 +67,35 @@ def check_beyond_range(value: Any, field: str = "beyond_range") -> str:
     if value not in BEYOND_RANGE:
         raise InputError(field, f"must be one of {list(BEYOND_RANGE)}, got {value!r}")
     return str(value)
+
+
+def bounded_slope(at: Callable[[float], np.ndarray], fn_range: tuple[float, float]) -> np.ndarray:
+    """The slope of ``beyond_range="slope"`` (model unit per N), per column.
+
+    s_top = (f(Fn_max) − f(Fn_max − a)) / a over the top :data:`SLOPE_SPAN` of the range
+    (a = SLOPE_SPAN·(Fn_max − Fn_lo)), clipped in magnitude to [0, |f(Fn_max)| / Fn_max]
+    and given the sign of f(Fn_max): never steeper than the mean compliance from Fn = 0,
+    never turning back.
+
+    Parameters
+    ----------
+    at : callable
+        ``at(fn) -> ndarray, shape (m,)``: model values at one force (N).
+    fn_range : (float, float)
+        Training range [Fn_lo, Fn_max] (N).
+
+    Returns
+    -------
+    ndarray, shape (m,)
+    """
+    lo, hi = (max(0.0, float(v)) for v in fn_range)
+    top = at(hi)
+    if hi <= 0.0:
+        return np.zeros_like(top)
+    span = max(SLOPE_SPAN * (hi - lo), 1e-9)
+    local = (top - at(hi - span)) / span
+    sign = np.where(top < 0.0, -1.0, 1.0)
+    return sign * np.clip(sign * local, 0.0, np.abs(top) / hi)
 
 
 def shape_along_fn(
@@ -77,7 +118,7 @@ def shape_along_fn(
         Training range [Fn_lo, Fn_max] (N) of the data (not counting the f(0) anchor).
     force_limit : float
         L (N).
-    beyond_range : {"hold", "extrapolate"}
+    beyond_range : {"hold", "extrapolate", "slope"}
     monotone : bool
         Apply the monotone envelope.
 
@@ -100,6 +141,9 @@ def shape_along_fn(
         col[below] = fn[below, None] / lo * edge
     if beyond_range == "hold":
         col[fn > hi] = top
+    elif beyond_range == "slope":
+        above = fn > hi
+        col[above] = top + (fn[above, None] - hi) * bounded_slope(at, (lo, hi))
     if monotone:
         # one sign for the whole table: that of the value at the top of the range
         sign = -1.0 if top.mean() < 0.0 else 1.0
@@ -122,9 +166,10 @@ class ForceTable:
         A fitted force model (any estimator).
     nodes : int or None
         Grid points per force axis; 4097 for Fn alone, 257 per axis for (Fn, Ft).
-    beyond_range : {"hold", "extrapolate"}
+    beyond_range : {"hold", "extrapolate", "slope"}
         Between the top of the training range and the force limit: keep the value at the
-        top (``"hold"``) or follow the fitted curve (``"extrapolate"``).
+        top (``"hold"``), follow the fitted curve (``"extrapolate"``) or continue at a
+        bounded slope (``"slope"``, :func:`bounded_slope`).
     monotone : bool
         Apply the monotone envelope (module docstring).
 

@@ -2,11 +2,14 @@
 the iterative-learning feedforward u(y)."""
 
 from lfd_deburr.learning.ilc import (
+    BEYOND_WARN_SHARE,
     DEFAULT_GAIN,
     DEFAULT_SMOOTH_MM,
     FEEDFORWARD_FORMAT,
+    ITERATE_BEYOND_RANGE,
     Feedforward,
     IteratePolicy,
+    beyond_range_report,
     update_feedforward,
 )
 from lfd_deburr.learning.passes import (
@@ -24,6 +27,9 @@ from lfd_deburr.learning.passlog import (
 )
 
 __all__ = [
+    "BEYOND_WARN_SHARE",
+    "ITERATE_BEYOND_RANGE",
+    "beyond_range_report",
     "DEFAULT_GAIN",
     "DEFAULT_SMOOTH_MM",
     "FEEDFORWARD_FORMAT",

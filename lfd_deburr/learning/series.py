@@ -11,10 +11,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from lfd_deburr.control import make_policy
+from lfd_deburr.control import Flag, make_policy
 from lfd_deburr.learning.ilc import (
     DEFAULT_GAIN,
     DEFAULT_SMOOTH_MM,
+    ITERATE_BEYOND_RANGE,
     IteratePolicy,
     update_feedforward,
 )
@@ -64,6 +65,9 @@ def run_series(
     train_config: dict | None = None,
     gain: float = DEFAULT_GAIN,
     smooth_mm: float = DEFAULT_SMOOTH_MM,
+    beyond_range: str | None = None,
+    tilt: bool = True,
+    seed: int = 100,
 ) -> list[dict]:
     """Machine ``profile`` ``passes`` times learning by ``mode``.
 
@@ -81,12 +85,23 @@ def run_series(
         Scratch for the pass-derived datasets (``refine``).
     train_config : dict, optional
         Training options of every fit.
+    gain, smooth_mm : float
+        L and Q's length (mm) of the feedforward updates.
+    beyond_range : {"hold", "extrapolate", "slope"} or None
+        The rule above the model's force range; None: what a session would use — an
+        iterate session's default (:data:`ITERATE_BEYOND_RANGE`) for ``iterate``, the
+        model's own rule otherwise.
+    tilt : bool
+        ``iterate``: also learn the tilt feedforward u_v(y) (DMP-AL's dv).
+    seed : int
+        Pass k (0-based) runs on noise seed ``seed + k``.
 
     Returns
     -------
     list of dict
         Per pass: ``pass`` (1-based), :func:`plane_form_error`'s metrics (mm, deg),
-        ``floor_rms`` (the ideal compensator's RMS on the same cell, seed and wear, mm).
+        ``floor_rms`` (the ideal compensator's RMS on the same cell, seed and wear, mm),
+        ``beyond_share`` (share of the cycles on the part flagged ``extrapolating``).
     """
     from lfd_deburr.control import CompensationModel
     from lfd_deburr.datasets import read_dataset
@@ -94,24 +109,40 @@ def run_series(
 
     model = CompensationModel.load(train(calibration, train_config))
     Path(folder).mkdir(parents=True, exist_ok=True)
+    if beyond_range is None and mode == "iterate":
+        beyond_range = ITERATE_BEYOND_RANGE
     feedforward = None
     derived = []
     rows = []
     for k in range(passes):
         cfg = cell.for_pass(k)
-        seed = 100 + k
-        policy = make_policy("dmp-al", cfg.dt, model=model)
+        pass_seed = seed + k
+        policy = make_policy("dmp-al", cfg.dt, model=model, beyond_range=beyond_range)
         if mode == "iterate" and feedforward is not None:
-            policy = IteratePolicy(policy, feedforward)
-        result = run_pass(profile, policy, cfg, seed=seed)
-        floor = plane_form_error(run_pass(profile, IdealCompensator(cfg), cfg, seed=seed).scan)
+            policy = IteratePolicy(policy, feedforward, tilt=tilt)
+        result = run_pass(profile, policy, cfg, seed=pass_seed)
+        ideal = run_pass(profile, IdealCompensator(cfg), cfg, seed=pass_seed)
+        floor = plane_form_error(ideal.scan)
+        on = result.on_material()
+        beyond = (result.log.flags[on] & int(Flag.EXTRAPOLATING)) != 0
         rows.append(
-            {"pass": k + 1, **plane_form_error(result.scan), "floor_rms": floor["linear_rms"]}
+            {
+                "pass": k + 1,
+                **plane_form_error(result.scan),
+                "floor_rms": floor["linear_rms"],
+                "beyond_share": float(beyond.mean()) if beyond.size else 0.0,
+            }
         )
         if mode == "iterate":
-            y, e, _ = error_profile(result.scan.points)
+            y, e, theta = error_profile(result.scan.points)
             feedforward = update_feedforward(
-                feedforward, y, e, gain, smooth_mm, source={"pass": k + 1}
+                feedforward,
+                y,
+                e,
+                gain,
+                smooth_mm,
+                source={"pass": k + 1},
+                tilt=theta if tilt else None,
             )
         elif mode == "refine" and k + 1 < passes:
             log = result.log

@@ -112,7 +112,7 @@ class TrainConfig(BaseModel):
         description="cell force limit L (N): no "
         "correction at or above it; training forces must stay below",
     )
-    beyond_range: Literal["hold", "extrapolate"] = Field(
+    beyond_range: Literal["hold", "extrapolate", "slope"] = Field(
         "hold",
         description="between the top of the training force range and the force "
         "limit: hold the correction at its value at the top ('hold') or follow the fitted "

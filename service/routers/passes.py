@@ -16,6 +16,7 @@ import math
 import secrets
 from pathlib import Path
 
+import numpy as np
 from fastapi import APIRouter, Depends, Request, Response
 from fastapi.responses import JSONResponse, StreamingResponse
 from sqlalchemy import update
@@ -187,6 +188,7 @@ def _attach_scan(state, session_id: str, who: Principal, upload) -> dict:
         data = None if pieces is None else b"".join(pieces)
         settings = dict(row.settings or {})
         model_id, policy = row.model_id, row.policy
+        summary = dict(row.summary or {})
     if data is None:
         raise Problem(422, f"session {session_id} has no per-cycle log", "session_id")
     try:
@@ -244,10 +246,17 @@ def _attach_scan(state, session_id: str, who: Principal, upload) -> dict:
         srow.derived_dataset_id = ds_row.id
         db.commit()
     if settings.get("learning") == "iterate" and model_id is not None:
-        y, e = validated["profile"]
+        y, e, theta = validated["profile"]
         previous = _feedforward(state, settings.get("feedforward_sha256"))
         if previous.version == 0:
             previous = None  # u = 0 on the scan's own grid
+        # the tilt u_v(y) is learnt for the law that corrects the angle (its dv), from the
+        # scan's line angles when every bin has one
+        tilt = (
+            theta
+            if policy == "dmp-al" and theta.size == e.size and bool(np.isfinite(theta).all())
+            else None
+        )
         try:
             new = update_feedforward(
                 previous,
@@ -256,6 +265,7 @@ def _attach_scan(state, session_id: str, who: Principal, upload) -> dict:
                 gain,
                 smooth_mm,
                 source={"session_id": session_id, "scan_sha256": scan_sha, "dataset": ds_row.id},
+                tilt=tilt,
             )
         except InputError as exc:
             raise Problem(422, exc.message, "scan") from None
@@ -295,9 +305,13 @@ def _attach_scan(state, session_id: str, who: Principal, upload) -> dict:
             smooth_mm=new.smooth_mm,
             error_rms_mm=new.history[-1]["error_rms_mm"],
             u_max_mm=float(abs(new.u).max()),
+            v_max_deg=None if new.v is None else float(abs(new.v).max()),
         )
     return ScanOut(
-        session_id=session_id, dataset=dataset_out(ds_row), feedforward=feedforward_out
+        session_id=session_id,
+        dataset=dataset_out(ds_row),
+        feedforward=feedforward_out,
+        beyond_range_share=summary.get("beyond_range_share"),
     ).model_dump(mode="json")
 
 

@@ -198,6 +198,7 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
         )
     model = None
     skill_targets = None
+    rule = body.beyond_range
     feedforward = feedforward_sha = None
     with state.db() as db:
         if body.policy == SKILL_POLICY:
@@ -225,6 +226,12 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
                     limits = Limits(**given)
                 except InputError as exc:
                     raise Problem(422, exc.message, f"limits.{exc.field}") from None
+            if rule is None and body.learning == "iterate":
+                from lfd_deburr.learning import ITERATE_BEYOND_RANGE
+
+                # an iterate session follows the force above the model's range at a bounded
+                # slope unless it names a rule (docs/design.md §10, measured)
+                rule = ITERATE_BEYOND_RANGE
             try:
                 policy = make_policy(
                     body.policy,
@@ -232,7 +239,7 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
                     model=model,
                     tool_offset=offset,
                     limits=limits,
-                    beyond_range=body.beyond_range,
+                    beyond_range=rule,
                     **body.params,
                 )
             except InputError as exc:
@@ -266,6 +273,9 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
             "skill": skill_targets,
             "learning": body.learning,
             "feedforward_version": None if feedforward is None else feedforward.version,
+            "beyond_range": (
+                None if model is None else (rule if rule is not None else model.beyond_range)
+            ),
         }
         db.add(
             SessionRow(
