@@ -167,6 +167,8 @@ def train(
                 calibration=calibration_ref,
                 weights=weights,
                 lineage=lineage,
+                # a refine is kept back when it would machine worse than its parent
+                parent=None if refine is None else json.loads(Path(refine).read_bytes()),
             )
         write_atomic(out, (json.dumps(artifact, indent=1) + "\n").encode())
     except InputError as exc:

@@ -13,7 +13,9 @@ varies ±15 % along y, a fixture gives, the tool wears 3 % per pass):
    refined model, iterating its own u(y) from zero.
 
 Why refine once: pass 1 ran without a feedforward, so its pairs (Fn, δ) are what a
-force model can learn from; the passes after it run with u(y), which pushes the tool
+force model can learn from — unless the cell's stiffness varies along the path so much that
+force and deflection are anticorrelated along it: then the refine is refused (safe refine,
+docs/design.md §10), the demo says so and the parent model iterates on; the passes after it run with u(y), which pushes the tool
 deeper where the robot is softer, so the force rises exactly where δ does — a refit on
 them reads the pose-dependent deflection as a steep force dependence (the training's loop
 gain check then refuses the model, as it should). Iterate is the learner for what varies
@@ -42,6 +44,12 @@ from lfd_deburr.sim.scanner import plane_form_error
 from service.client import RemotePathPolicy
 
 __all__ = ["run_passes_demo"]
+
+
+def _refused(error: str | None) -> bool:
+    """A refine job's error that is the safe refine's answer (docs/design.md §10), not a
+    failure: the pass cannot teach a force law, or the refit was kept back."""
+    return bool(error) and ("refine cannot learn from it" in error or "kept back" in error)
 
 
 def run_passes_demo(
@@ -76,6 +84,7 @@ def run_passes_demo(
     part = make_profile("straight", depth=0.45, length=length)
     rows: list[dict] = []
     floor: list[float] = []
+    refine_note = None
     with (
         service_process(data_dir, admin_key, start_timeout, port) as url,
         _Waiting(url, admin_key, job_timeout) as client,
@@ -128,9 +137,18 @@ def run_passes_demo(
             )
             if k == 0 and passes > 1:
                 job = client.refine(model["id"], [session["id"]])
-                model = client.wait(f"/v1/models/{job['id']}")
-                if model["status"] != "ready":
-                    raise RuntimeError(f"refine {model['id']} {model['status']}: {model['error']}")
+                refined = client.wait(f"/v1/models/{job['id']}")
+                if refined["status"] == "ready":
+                    model = refined
+                elif _refused(refined.get("error")):
+                    # refused (the pass cannot teach a force law) or kept back (it would
+                    # machine worse): the parent runs on, iterating its own u(y)
+                    refine_note = f"refine after pass 1 not used: {refined['error']}"
+                    console.print(refine_note)
+                else:
+                    raise RuntimeError(
+                        f"refine {refined['id']} {refined['status']}: {refined['error']}"
+                    )
     notes = [
         "The simulated learning cell: the robot's stiffness varies ±15 % along the path, the "
         "part sits on a fixture that gives, the tool wears 3 % in cutting stiffness per pass. "
@@ -144,6 +162,8 @@ def run_passes_demo(
         "The dashed line is the noise floor: the ideal compensator that knows the stiffness "
         "at every y, on the same cell, seed and wear.",
     ]
+    if refine_note is not None:
+        notes.append(refine_note)
     page = render_passes_html({"refine after pass 1, then iterate": rows}, notes=notes, floor=floor)
     (out / "index.html").write_text(page)
     document = {
@@ -151,6 +171,7 @@ def run_passes_demo(
         "passes": rows,
         "floor_rms": floor,
         "cell": cell.to_dict(),
+        "refine": refine_note or "accepted",
     }
     (out / "demo.json").write_text(json.dumps(document, indent=2))
     console.print(f"\nreport: {(out / 'index.html').resolve()}  (total {document['total_s']} s)")

@@ -194,6 +194,7 @@ def _train_config_in():
             "angular": "true/false",
             "inputs": "name",
             "beyond_range": "name",
+            "check_passes": "true/false",
             "force": "true/false",
             "min_force_samples": "count",
             "cv_folds": "count",

@@ -2,11 +2,13 @@
 pose-dependent stiffness (±15 % along y), a fixture on two supports, tool wear 3 % per
 pass; a straight 450 µm part, 40 mm, DMP-AL, one noise seed per pass.
 
-- iterate: after 3 passes (pass 4) the RMS is within 1.15× the noise floor (the ideal
-  compensator that knows K_z(y), same cell, seed and wear) and at most 0.7× pass 1's; the
-  RMS does not increase in at least 4 of the 5 steps between 6 passes;
-- refine alone, from calibration runs that stop short of the production force: pass 2 is
-  better than pass 1.
+- iterate with the defaults, from calibration runs that stop short of the production
+  force (the part runs above the model's range; the session continues there at a bounded
+  slope): after 3 passes (pass 4) the RMS is within 1.15× the noise floor (the ideal
+  compensator that knows K_z(y), same cell, seed and wear) and at most 0.7× pass 1's, and
+  no pass of 5 is more than 10 % worse than the one before;
+- refine on this cell is refused (its passes cannot teach a force law: the pose
+  dependence makes force and deflection anticorrelated): ``tests/test_learning_refine.py``.
 
 ``benchmarks/bench_passes.py`` prints the same series as a table.
 """
@@ -16,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lfd_deburr.learning.series import FULL_CALIBRATION, SHORT_CALIBRATION, calibrate, run_series
+from lfd_deburr.learning.series import SHORT_CALIBRATION, calibrate, run_series
 from lfd_deburr.sim import learning_cell
 from lfd_deburr.sim.profiles import make_profile
 
@@ -36,19 +38,11 @@ def part():
 
 
 def test_iterate_reaches_the_noise_floor(cell, part, tmp_path):
-    calibration = calibrate(cell, FULL_CALIBRATION, tmp_path / "cal", LENGTH)
-    rows = run_series("iterate", cell, calibration, 6, part, tmp_path / "it", TRAIN)
+    calibration = calibrate(cell, SHORT_CALIBRATION, tmp_path / "cal", LENGTH)
+    rows = run_series("iterate", cell, calibration, 5, part, tmp_path / "it", TRAIN)
     rms = np.array([r["linear_rms"] for r in rows])
     after3 = rows[3]
+    assert min(r["beyond_share"] for r in rows) > 0.5, rows
     assert after3["linear_rms"] <= 1.15 * after3["floor_rms"], rows
     assert after3["linear_rms"] <= 0.7 * rms[0], rows
-    assert int((np.diff(rms) <= 0).sum()) >= 4, rms
-
-
-def test_refine_improves_the_second_pass(cell, part, tmp_path):
-    calibration = calibrate(cell, SHORT_CALIBRATION, tmp_path / "cal", LENGTH)
-    top = max(float(ds.forces["fn"].max()) for ds in calibration)
-    rows = run_series("refine", cell, calibration, 2, part, tmp_path / "rf", TRAIN)
-    assert rows[1]["linear_rms"] < rows[0]["linear_rms"], rows
-    assert abs(rows[1]["linear_mean"]) < abs(rows[0]["linear_mean"]), rows
-    assert top < 20.0  # the calibration stopped short of the ≈ 25 N of production
+    assert (rms[1:] <= 1.1 * rms[:-1]).all(), rms

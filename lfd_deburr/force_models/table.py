@@ -95,7 +95,8 @@ def bounded_slope(at: Callable[[float], np.ndarray], fn_range: tuple[float, floa
     span = max(SLOPE_SPAN * (hi - lo), 1e-9)
     local = (top - at(hi - span)) / span
     sign = np.where(top < 0.0, -1.0, 1.0)
-    return sign * np.clip(sign * local, 0.0, np.abs(top) / hi)
+    slope: np.ndarray = sign * np.clip(sign * local, 0.0, np.abs(top) / hi)
+    return slope
 
 
 def shape_along_fn(

@@ -12,6 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from lfd_deburr.control import Flag, make_policy
+from lfd_deburr.errors import InputError
 from lfd_deburr.learning.ilc import (
     DEFAULT_GAIN,
     DEFAULT_SMOOTH_MM,
@@ -73,8 +74,10 @@ def run_series(
 
     Parameters
     ----------
-    mode : {"iterate", "refine", "none"}
-        What each pass's scan is used for ("none": nothing, the baseline).
+    mode : {"iterate", "refine", "refine-iterate", "none"}
+        What each pass's scan is used for ("none": nothing, the baseline;
+        "refine-iterate": pass 1's pairs refit the model — they extend its force range —
+        and the passes after it iterate, u(y) from zero on the refitted model).
     cell : SimConfig
         The cell (its ``for_pass(k)`` for pass k, 0-based).
     calibration : list of Dataset
@@ -101,15 +104,19 @@ def run_series(
     list of dict
         Per pass: ``pass`` (1-based), :func:`plane_form_error`'s metrics (mm, deg),
         ``floor_rms`` (the ideal compensator's RMS on the same cell, seed and wear, mm),
-        ``beyond_share`` (share of the cycles on the part flagged ``extrapolating``).
+        ``beyond_share`` (share of the cycles on the part flagged ``extrapolating``);
+        after a refit (``refine``, ``refine-iterate``) ``refine``: ``"accepted"`` or the
+        refusal (``field: message``: the pass cannot teach a force law, or the refined model
+        was kept back), the next pass then runs the parent.
     """
     from lfd_deburr.control import CompensationModel
     from lfd_deburr.datasets import read_dataset
     from lfd_deburr.training.fitting import train
 
-    model = CompensationModel.load(train(calibration, train_config))
+    artifact = train(calibration, train_config)
+    model = CompensationModel.load(artifact)
     Path(folder).mkdir(parents=True, exist_ok=True)
-    if beyond_range is None and mode == "iterate":
+    if beyond_range is None and mode in ("iterate", "refine-iterate"):
         beyond_range = ITERATE_BEYOND_RANGE
     feedforward = None
     derived = []
@@ -118,7 +125,7 @@ def run_series(
         cfg = cell.for_pass(k)
         pass_seed = seed + k
         policy = make_policy("dmp-al", cfg.dt, model=model, beyond_range=beyond_range)
-        if mode == "iterate" and feedforward is not None:
+        if feedforward is not None:
             policy = IteratePolicy(policy, feedforward, tilt=tilt)
         result = run_pass(profile, policy, cfg, seed=pass_seed)
         ideal = run_pass(profile, IdealCompensator(cfg), cfg, seed=pass_seed)
@@ -133,7 +140,8 @@ def run_series(
                 "beyond_share": float(beyond.mean()) if beyond.size else 0.0,
             }
         )
-        if mode == "iterate":
+        refit = mode == "refine" or (mode == "refine-iterate" and k == 0)
+        if mode == "iterate" or (mode == "refine-iterate" and k > 0):
             y, e, theta = error_profile(result.scan.points)
             feedforward = update_feedforward(
                 feedforward,
@@ -144,7 +152,7 @@ def run_series(
                 source={"pass": k + 1},
                 tilt=theta if tilt else None,
             )
-        elif mode == "refine" and k + 1 < passes:
+        elif refit and k + 1 < passes:
             log = result.log
             scan_file = write_scan(Path(folder) / f"scan-{k + 1}.csv", result.scan.points)
             columns = {c: getattr(log, c) for c in ("t", "y", "fn", "ft", "dz", "dv", "dx")}
@@ -158,7 +166,14 @@ def run_series(
             )
             derived.append(read_dataset(ds_folder))
             weights = pass_weights(len(calibration), len(derived))
-            model = CompensationModel.load(
-                train([*calibration, *derived], train_config, weights=weights)
-            )
+            try:
+                artifact = train(
+                    [*calibration, *derived], train_config, weights=weights, parent=artifact
+                )
+            except InputError as exc:  # refused or kept back: the next pass runs the parent
+                rows[-1]["refine"] = f"{exc.field}: {exc.message}"
+                derived.pop()
+            else:
+                model = CompensationModel.load(artifact)
+                rows[-1]["refine"] = "accepted"
     return rows

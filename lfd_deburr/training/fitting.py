@@ -118,6 +118,13 @@ class TrainConfig(BaseModel):
         "limit: hold the correction at its value at the top ('hold') or follow the fitted "
         "curve ('extrapolate'); a session may override it",
     )
+    check_passes: bool = Field(
+        True,
+        description="refuse a pass-derived dataset (meta.derived_from) that cannot teach a "
+        "force law (force and deflection anticorrelated along it, or the deflection "
+        "following y and not the force), and keep back a refine whose predicted next pass "
+        "is worse than the parent's (docs/design.md §10)",
+    )
     force: bool = Field(
         False,
         description="train even when the loop gain k_c·δ̂′/(1 + k_c·δ̂′) "
@@ -620,6 +627,7 @@ def train(
     calibration: dict | None = None,
     weights: Sequence[int] | None = None,
     lineage: dict | None = None,
+    parent: dict | None = None,
 ) -> dict[str, Any]:
     """Train a compensation model artifact from deflection datasets.
 
@@ -647,6 +655,11 @@ def train(
     lineage : dict, optional
         A refine's provenance (``parent`` model, ``passes``: the pass-derived datasets,
         ``forgetting``), recorded as ``training.refined_from``.
+    parent : dict, optional
+        A refine's parent artifact: with ``config.check_passes`` the new model is kept
+        back (InputError on ``refine``) unless its predicted next pass is no worse than
+        the parent's on held-out blocks of the newest pass (:mod:`lfd_deburr.learning.refine`);
+        the figures are in ``metrics.refine_check``.
 
     Returns
     -------
@@ -660,7 +673,8 @@ def train(
     ------
     InputError
         Bad config or dataset (field names the file and place), no usable pairs; a loop
-        gain above 0.9 without ``force`` (field ``config.force``).
+        gain above 0.9 without ``force`` (field ``config.force``); a pass-derived dataset
+        that cannot teach a force law (``<name>:forces``), a refine kept back (``refine``).
     """
     cfg = _config(config)
     if isinstance(datasets, (str, os.PathLike)) or not len(datasets):
@@ -685,7 +699,7 @@ def train(
                 opened.append(loaded[-1])
         timings["read"] = time.perf_counter() - t0
         return _train_loaded(
-            loaded, cfg, report, dataset_ids, timings, t0, calibration, weights, lineage
+            loaded, cfg, report, dataset_ids, timings, t0, calibration, weights, lineage, parent
         )
     finally:
         for ds in opened:  # temporary extractions of zips this call read
@@ -702,6 +716,7 @@ def _train_loaded(
     calibration: dict | None = None,
     weights: Sequence[int] | None = None,
     lineage: dict | None = None,
+    parent: dict | None = None,
 ) -> dict[str, Any]:
     """The stages after reading: align, fit f_grind, check the loop gain, choose τ by
     replay, build the artifact; ``timings`` gets each stage's wall time (s)."""
@@ -710,6 +725,12 @@ def _train_loaded(
     t1 = time.perf_counter()
     runs, pairs = _align_all(loaded, cfg, report, dataset_ids, weights)
     timings["align"] = time.perf_counter() - t1
+    passes = [i for i, ds in enumerate(loaded) if (ds.manifest.meta or {}).get("derived_from")]
+    refine_check = None
+    if cfg.check_passes and passes:
+        _check_teachable(runs, loaded, passes)
+        if parent is not None:
+            refine_check = _check_next_pass(parent, runs, loaded, weights, cfg, passes[-1])
 
     def fit_progress(stage, frac):
         base = 0.2 if stage == "fit deflection" else 0.5
@@ -742,12 +763,89 @@ def _train_loaded(
         alpha_v=cfg.alpha_v,
         datasets=refs,
         training=_training_record(cfg, pairs, runs, calibration_ref(calibration), weights, lineage),
-        metrics=_metrics(fit, pairs, cfg, replay, gain, warnings),
+        metrics={
+            **_metrics(fit, pairs, cfg, replay, gain, warnings),
+            **({} if refine_check is None else {"refine_check": refine_check}),
+        },
         beyond_range=cfg.beyond_range,
     )
     timings["total"] = time.perf_counter() - t0
     report("done", 1.0)
     return artifact
+
+
+#: what to do with a pass that cannot teach a force law (the refusal's second half)
+_UNTEACHABLE_FIX = (
+    "refine cannot learn from it. Learn what varies along the path with learning "
+    "'iterate' on the parent model instead, and bring the model's range to the production "
+    "force with calibration runs (a ramp) that reach it; config.check_passes = false "
+    "trains on it anyway"
+)
+
+
+def _check_teachable(runs, loaded, passes) -> None:
+    """InputError naming the first pass-derived dataset whose pairs cannot teach a force
+    law (:func:`lfd_deburr.learning.refine.pass_teachability`)."""
+    from lfd_deburr.learning.refine import pass_teachability
+
+    for i in passes:
+        verdict = pass_teachability(runs[i].fn, runs[i].delta, runs[i].y)
+        if verdict["reason"]:
+            raise InputError(f"{loaded[i].name}:forces", f"{verdict['reason']}; {_UNTEACHABLE_FIX}")
+
+
+def _check_next_pass(parent: dict, runs, loaded, weights, cfg: TrainConfig, newest: int):
+    """The refine's acceptance test: f_grind,z refitted without every other block of the
+    newest pass, against the parent, on those blocks; InputError on ``refine`` when the
+    refit's predicted next pass (RMS of δ − δ̂ there, each with its own range rule) is
+    worse. Returns the figures (mm) for the metrics."""
+    import dataclasses
+
+    from lfd_deburr.control.artifact import CompensationModel
+    from lfd_deburr.force_models.table import ForceTable
+    from lfd_deburr.learning.refine import held_out_blocks, next_pass_rms
+
+    run = runs[newest]
+    held = held_out_blocks(run.y)
+    if held.sum() < 2 or (~held).sum() < 2:
+        return {"checked": False, "why": "the newest pass has too few bins to hold out"}
+    keep = ~held
+    part = dataclasses.replace(
+        run,
+        y=run.y[keep],
+        fn=run.fn[keep],
+        ft=run.ft[keep],
+        delta=run.delta[keep],
+        theta=run.theta[keep],
+        count=run.count[keep],
+    )
+    check_runs = [part if i == newest else r for i, r in enumerate(runs)]
+    pooled = pool_pairs(check_runs, None if weights is None else [int(w) for w in weights])
+    fit = fit_models(pooled, cfg.model_copy(update={"angular": False}))
+    refit = ForceTable(fit.z.model, beyond_range=cfg.beyond_range)
+    parent_z, _ = CompensationModel.load(parent).tables()
+    fn, ft = run.fn[held], run.ft[held]
+    ft_in = ft if refit.two_inputs else None
+    refit_rms = next_pass_rms(run.delta[held], refit.curve(fn, ft_in))
+    parent_rms = next_pass_rms(
+        run.delta[held], parent_z.curve(fn, ft if parent_z.two_inputs else None)
+    )
+    out = {
+        "checked": True,
+        "held_out_bins": int(held.sum()),
+        "pass": loaded[newest].name,
+        "refined_rms_mm": refit_rms,
+        "parent_rms_mm": parent_rms,
+    }
+    if refit_rms > parent_rms:
+        raise InputError(
+            "refine",
+            f"kept back: on the held-out half of pass {loaded[newest].name!r} "
+            f"({out['held_out_bins']} bins) the refined model's predicted next-pass RMS is "
+            f"{refit_rms:.4f} mm against the parent's {parent_rms:.4f} mm; keep the parent "
+            "(and learn along the path with learning 'iterate')",
+        )
+    return out
 
 
 def _align_all(loaded, cfg: TrainConfig, report, dataset_ids, weights=None):
