@@ -470,12 +470,19 @@ def _job_tables() -> tuple:
 def blob_in_use(db, sha256: str, ignore=None) -> bool:
     """Whether any dataset, model or report row (but ``ignore``, a row object) refers to
     blob ``sha256``."""
-    from service.storage.models import DatasetRow, ModelRow, ReportRow, SessionRow
+    from service.storage.models import (
+        DatasetRow,
+        FeedforwardRow,
+        ModelRow,
+        ReportRow,
+        SessionRow,
+    )
 
     columns = (
         DatasetRow.blob_sha256,
         ModelRow.artifact_sha256,
         ModelRow.feedforward_sha256,
+        FeedforwardRow.sha256,
         SessionRow.log_sha256,
         ReportRow.json_sha256,
         ReportRow.csv_sha256,
@@ -506,6 +513,8 @@ def run_training(settings: Settings, model_id: str, owner: str | None = None) ->
     from service.storage.models import ModelRow
 
     def load(db, model):
+        parent_id = (model.lineage or {}).get("parent")
+        parent = db.get(ModelRow, parent_id) if parent_id else None
         return {
             "rows": _datasets_by_id(db, model.dataset_ids),
             "ids": list(model.dataset_ids),
@@ -513,6 +522,8 @@ def run_training(settings: Settings, model_id: str, owner: str | None = None) ->
             "calibration": model.calibration,
             "kind": model.kind or "compensation",
             "lineage": model.lineage,
+            # a refine is checked against its parent's predicted next pass (design.md §10)
+            "parent_sha256": None if parent is None else parent.artifact_sha256,
         }
 
     def work(job, blobs, scratch, progress):
@@ -528,6 +539,7 @@ def run_training(settings: Settings, model_id: str, owner: str | None = None) ->
         else:
             from lfd_deburr.training.fitting import train
 
+            sha = job.get("parent_sha256")
             artifact = train(
                 datasets,
                 job["config"],
@@ -537,6 +549,7 @@ def run_training(settings: Settings, model_id: str, owner: str | None = None) ->
                 # a refine (docs/design.md §10): newest passes weighted highest
                 weights=(job["lineage"] or {}).get("weights"),
                 lineage=job["lineage"],
+                parent=None if not sha else json.loads(blobs.read(sha)),
             )
         text = json.dumps(artifact, sort_keys=True, allow_nan=False).encode()
         return {"artifact_sha256": blobs.put_bytes(text), "metrics": artifact.get("metrics", {})}

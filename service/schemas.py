@@ -355,6 +355,7 @@ class FeedforwardOut(_Out):
     """The feedforward u(y) of a model after a scan updated it."""
 
     model_id: str = Field(description="the model it belongs to")
+    cell: str = Field(description="the cell it belongs to")
     version: int = Field(description="updates applied (count)")
     gain: float = Field(description="learning gain L of the update")
     smooth_mm: float = Field(description="length of the update's moving average (mm)")
@@ -484,6 +485,13 @@ class SessionIn(_In):
     calibration_id: str | None = Field(
         None, max_length=40, description="calibration profile (tool offset, F/T sensor)"
     )
+    cell: str | None = Field(
+        None,
+        pattern=r"^[A-Za-z0-9_.:-]{1,120}$",
+        description="with 'iterate': the cell whose feedforward u(y) the session reads and "
+        "its scan updates (one history per model and cell); default "
+        "'calibration:<calibration_id>' when a calibration is named, else 'default'",
+    )
     params: dict[str, float] = Field(
         default_factory=dict, description="gains of a baseline policy (units per baseline)"
     )
@@ -583,6 +591,9 @@ class SessionOut(_Out):
     )
     feedforward_version: int | None = Field(
         None, description="with 'iterate': the version of u(y) in use (0: none learnt yet)"
+    )
+    cell: str | None = Field(
+        None, description="with 'iterate': the cell whose feedforward u(y) is in use"
     )
     beyond_range: str | None = Field(
         None,

@@ -47,12 +47,14 @@ def model_id(server):
         return doc["id"]
 
 
-def _pass(server, model_id, tmp_path, learning=None, seed=3):
+def _pass(server, model_id, tmp_path, learning=None, seed=3, cell=None):
     """One simulated pass over a WebSocket session that sends y; (session id, scan file)."""
     with Client(server.base, _admin()) as client:
         body = {"model_id": model_id, "policy": "dmp-al", "dt": CELL.dt}
         if learning:
             body["learning"] = learning
+        if cell:
+            body["cell"] = cell
         session = client.open_session(**body)
         policy = RemotePathPolicy(client, session)
         try:
@@ -267,6 +269,53 @@ def test_two_cells_on_one_feedforward_never_lose_an_update(server, model_id, tmp
         doc = client.get(f"/v1/models/{model_id}/feedforward")
         assert doc["version"] == ran_with + 1 and doc["history"][-1]["session_id"] == a["id"]
         assert client.get(f"/v1/models/{model_id}")["feedforward_version"] == ran_with + 1
+
+
+def test_two_cells_on_one_model_keep_two_histories(server, model_id, tmp_path):
+    """u(y) belongs to a cell: two cells iterate on one model and post their scans at the
+    same time; each updates its own cell's feedforward (both 201, each version 1, each
+    history naming its own session), the default cell is untouched, the next pass of each
+    cell reads its own, and a scan posted twice is refused naming its cell's version."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    a, _, scan_a = _pass(server, model_id, tmp_path, learning="iterate", seed=21, cell="cell-a")
+    b, _, scan_b = _pass(server, model_id, tmp_path, learning="iterate", seed=22, cell="cell-b")
+    assert (a["cell"], b["cell"]) == ("cell-a", "cell-b")
+    assert a["feedforward_version"] == b["feedforward_version"] == 0
+    with Client(server.base, _admin()) as client:
+        before = client.get(f"/v1/models/{model_id}")["feedforward_version"]
+
+        def post(args):
+            with Client(server.base, _admin()) as c:
+                return c.attach_scan(*args)
+
+        with ThreadPoolExecutor(2) as pool:
+            out_a, out_b = pool.map(post, [(a["id"], scan_a), (b["id"], scan_b)])
+        assert (out_a["feedforward"]["cell"], out_a["feedforward"]["version"]) == ("cell-a", 1)
+        assert (out_b["feedforward"]["cell"], out_b["feedforward"]["version"]) == ("cell-b", 1)
+        doc_a = client.get(f"/v1/models/{model_id}/feedforward?cell=cell-a")
+        doc_b = client.get(f"/v1/models/{model_id}/feedforward?cell=cell-b")
+        assert [h["session_id"] for h in doc_a["history"]] == [a["id"]]
+        assert [h["session_id"] for h in doc_b["history"]] == [b["id"]]
+        assert doc_a["u"] != doc_b["u"]  # two passes, two noise seeds: two updates kept
+        assert client.get(f"/v1/models/{model_id}")["feedforward_version"] == before
+        with pytest.raises(ApiError) as again:
+            client.attach_scan(a["id"], scan_a)
+        assert again.value.status == 409 and "cell 'cell-a' is at version 1" in again.value.detail
+        assert client.get(f"/v1/models/{model_id}/feedforward?cell=cell-a") == doc_a
+        for cell in ("cell-a", "cell-b"):
+            s = client.open_session(
+                model_id=model_id, policy="dmp-al", dt=0.004, learning="iterate", cell=cell
+            )
+            assert s["feedforward_version"] == 1 and s["cell"] == cell
+            client.close_session(s["id"])
+        r = client.http.get(f"/v1/models/{model_id}/feedforward", params={"cell": "cell-z"})
+        assert r.status_code == 404 and r.json()["field"] == "cell"
+        r = client.http.post(
+            "/v1/sessions",
+            json={"model_id": model_id, "policy": "dmp-al", "dt": 0.004, "cell": "cell-a"},
+        )
+        assert r.status_code == 422 and r.json()["field"] == "cell"
 
 
 def test_refine_names_parent_and_passes(server, model_id, tmp_path):

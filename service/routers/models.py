@@ -14,7 +14,7 @@ import secrets
 from typing import Literal
 
 from fastapi import APIRouter, Depends, Query, Request, Response
-from sqlalchemy import select, update
+from sqlalchemy import delete, select, update
 from sqlalchemy.orm import Session
 
 from lfd_deburr.errors import InputError, input_error_from
@@ -26,7 +26,7 @@ from service.routers import keys as _keys
 from service.routers._common import get_or_404, iso
 from service.routers.paging import CURSOR, LIMIT, page
 from service.schemas import PROBLEM_RESPONSES, JobStatus, ModelIn, ModelList, ModelOut
-from service.storage.models import CalibrationRow, DatasetRow, ModelRow
+from service.storage.models import CalibrationRow, DatasetRow, FeedforwardRow, ModelRow
 
 router = APIRouter(tags=["models"], responses=PROBLEM_RESPONSES, route_class=BoundedJSONRoute)
 # the key routes (admin) ride on this router so the app needs no new include
@@ -306,6 +306,8 @@ def delete_model(
         )
     sha = row.artifact_sha256
     db.delete(row)
+    # its feedforwards, every cell's (their blobs are left, as the model's own u(y)'s)
+    db.execute(delete(FeedforwardRow).where(FeedforwardRow.model_id == model_id))
     db.commit()
     state.models.pop(model_id, None)
     if sha and not blob_in_use(db, sha):

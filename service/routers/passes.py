@@ -17,9 +17,10 @@ import secrets
 from pathlib import Path
 
 import numpy as np
-from fastapi import APIRouter, Depends, Request, Response
+from fastapi import APIRouter, Depends, Query, Request, Response
 from fastapi.responses import JSONResponse, StreamingResponse
 from sqlalchemy import update
+from sqlalchemy.exc import IntegrityError
 from starlette.concurrency import run_in_threadpool
 
 from lfd_deburr.errors import InputError
@@ -28,7 +29,13 @@ from service.bodies import BoundedJSONRoute, loads
 from service.problems import Problem
 from service.routers._common import get_or_404
 from service.schemas import PROBLEM_RESPONSES, FeedforwardOut, ModelOut, RefineIn, ScanOut
-from service.storage.models import DatasetRow, ModelRow, SessionRow
+from service.storage.models import (
+    DatasetRow,
+    FeedforwardRow,
+    ModelRow,
+    SessionRow,
+    utcnow,
+)
 from service.uploads import receive_multipart
 
 router = APIRouter(tags=["learning"], responses=PROBLEM_RESPONSES, route_class=BoundedJSONRoute)
@@ -156,7 +163,7 @@ def _attach_scan(state, session_id: str, who: Principal, upload) -> dict:
     from lfd_deburr.learning import update_feedforward
     from lfd_deburr.learning.passes import write_pass_dataset
     from service.routers.datasets import dataset_out, store_validated
-    from service.routers.sessions import _feedforward
+    from service.routers.sessions import _feedforward, feedforward_id
     from service.validation import validate_upload
 
     unknown = sorted(set(upload.fields) - set(_SCAN_FIELDS)) + sorted(
@@ -272,34 +279,53 @@ def _attach_scan(state, session_id: str, who: Principal, upload) -> dict:
         text = json.dumps(new.to_dict(), sort_keys=True, allow_nan=False).encode()
         sha = state.blobs.put_bytes(text)
         ran_with = settings.get("feedforward_sha256")
+        cell = settings.get("cell") or "default"  # a session opened before cells: default
+        key = feedforward_id(model_id, cell)
         with state.db() as db:
-            # conditional on the feedforward this session ran with: two cells (or one scan
-            # posted twice) updating one model never overwrite each other's learning
-            current = ModelRow.feedforward_sha256
-            done = db.execute(
-                update(ModelRow)
-                .where(
-                    ModelRow.id == model_id,
-                    current.is_(None) if ran_with is None else current == ran_with,
+            # conditional on the feedforward this session ran with, on its own cell: two
+            # cells keep two histories, and two passes of one cell (or one scan posted
+            # twice) never overwrite each other's learning
+            if db.get(ModelRow, model_id) is None:
+                raise Problem(409, f"model {model_id} was deleted", "model_id")
+            if ran_with is None:  # the cell's first update: an insert, one of two wins
+                db.add(
+                    FeedforwardRow(
+                        id=key, model_id=model_id, cell=cell, sha256=sha, version=new.version
+                    )
                 )
-                .values(feedforward_sha256=sha, feedforward_version=new.version)
-            ).rowcount
+                try:
+                    db.flush()
+                    done = 1
+                except IntegrityError:
+                    db.rollback()
+                    done = 0
+            else:
+                done = db.execute(
+                    update(FeedforwardRow)
+                    .where(FeedforwardRow.id == key, FeedforwardRow.sha256 == ran_with)
+                    .values(sha256=sha, version=new.version, updated=utcnow())
+                ).rowcount
+            if done and cell == "default":  # the model's own columns: its default cell's
+                db.execute(
+                    update(ModelRow)
+                    .where(ModelRow.id == model_id)
+                    .values(feedforward_sha256=sha, feedforward_version=new.version)
+                )
             db.commit()
             if not done:
-                mrow = db.get(ModelRow, model_id)
-                if mrow is None:
-                    raise Problem(409, f"model {model_id} was deleted", "model_id")
+                current = db.get(FeedforwardRow, key)
                 raise Problem(
                     409,
-                    f"model {model_id}'s feedforward is at version "
-                    f"{mrow.feedforward_version}, this session ran with version "
-                    f"{previous.version if previous is not None else 0}: another pass updated "
-                    "it first (its learning is kept); run the next pass with the current "
-                    "version and post that pass's scan",
+                    f"model {model_id}'s feedforward on cell {cell!r} is at version "
+                    f"{current.version if current is not None else 0}, this session ran "
+                    f"with version {previous.version if previous is not None else 0}: "
+                    "another pass updated it first (its learning is kept); run the next "
+                    "pass with the current version and post that pass's scan",
                     "session_id",
                 )
         feedforward_out = FeedforwardOut(
             model_id=model_id,
+            cell=cell,
             version=new.version,
             gain=new.gain,
             smooth_mm=new.smooth_mm,
@@ -429,15 +455,28 @@ async def refine_model(
     responses={200: {"content": {"application/json": {}}, "description": "feedforward@1"}},
 )
 def get_feedforward(
-    request: Request, model_id: str, _: Principal = Depends(require("engineer", "cell"))
+    request: Request,
+    model_id: str,
+    cell: str = Query(
+        "default",
+        pattern=r"^[A-Za-z0-9_.:-]{1,120}$",
+        description="the cell (as a session's 'cell'; 'calibration:<id>' for a session "
+        "that named a calibration and no cell)",
+    ),
+    _: Principal = Depends(require("engineer", "cell")),
 ) -> Response:
-    """(``engineer`` or ``cell``.) ``lfd-deburr/feedforward@1``: ``y0``, ``dy`` (mm), ``u`` (mm), ``version``,
-    ``gain``, ``smooth_mm`` and ``history`` (one entry per update: session, scan sha256,
-    error RMS). 404 while the model has none (no scan of an ``iterate`` session yet)."""
+    """(``engineer`` or ``cell``.) ``lfd-deburr/feedforward@1`` of the model on ``cell``:
+    ``y0``, ``dy`` (mm), ``u`` (mm), ``v`` (deg, the tilt, once a ``dmp-al`` pass learnt
+    it), ``version``, ``gain``, ``smooth_mm`` and ``history`` (one entry per update:
+    session, scan sha256, error RMS). 404 while it has none (no scan of an ``iterate``
+    session on that cell yet)."""
+    from service.routers.sessions import feedforward_id
+
     state = request.app.state.lfd
     with state.db() as db:
-        row = get_or_404(db, ModelRow, model_id, "model")
-        sha = row.feedforward_sha256
+        get_or_404(db, ModelRow, model_id, "model")
+        row = db.get(FeedforwardRow, feedforward_id(model_id, cell))
+        sha = None if row is None else row.sha256
     if not sha:
-        raise Problem(404, f"model {model_id} has no feedforward yet", "model_id")
+        raise Problem(404, f"model {model_id} has no feedforward on cell {cell!r} yet", "cell")
     return Response(state.blobs.read(sha), media_type="application/json")

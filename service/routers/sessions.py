@@ -54,7 +54,7 @@ from service.sessions import (
     error_message,
     readable_seq,
 )
-from service.storage.models import CalibrationRow, ModelRow, SessionRow
+from service.storage.models import CalibrationRow, FeedforwardRow, ModelRow, SessionRow
 
 router = APIRouter(tags=["sessions"], responses=PROBLEM_RESPONSES, route_class=BoundedJSONRoute)
 
@@ -100,6 +100,19 @@ def _loaded_model(state, row: ModelRow):
                 model = CompensationModel.load(artifact)
             state.models[row.id] = model
         return model
+
+
+def cell_key(body: SessionIn) -> str:
+    """The cell an iterate session's feedforward belongs to: the one it names, else its
+    calibration profile's, else ``default`` (docs/design.md §10)."""
+    if body.cell is not None:
+        return body.cell
+    return f"calibration:{body.calibration_id}" if body.calibration_id else "default"
+
+
+def feedforward_id(model_id: str, cell: str) -> str:
+    """The ``feedforwards`` row id of a model's u(y) on a cell."""
+    return f"{model_id}/{cell}"
 
 
 def _feedforward(state, sha256: str | None):
@@ -199,7 +212,9 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
     model = None
     skill_targets = None
     rule = body.beyond_range
-    feedforward = feedforward_sha = None
+    feedforward = feedforward_sha = cell = None
+    if body.cell is not None and body.learning != "iterate":
+        raise Problem(422, "cell goes with learning 'iterate' (whose u(y) it keys)", "cell")
     with state.db() as db:
         if body.policy == SKILL_POLICY:
             policy, skill_targets = _skill_policy(state, db, body)
@@ -207,7 +222,9 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
             model_row = _ready_model(db, body, "compensation")
             model = _loaded_model(state, model_row)
             if body.learning == "iterate":
-                feedforward_sha = model_row.feedforward_sha256
+                cell = cell_key(body)
+                ff_row = db.get(FeedforwardRow, feedforward_id(model_row.id, cell))
+                feedforward_sha = None if ff_row is None else ff_row.sha256
                 feedforward = _feedforward(state, feedforward_sha)
         if body.calibration_id:
             cal = get_or_404(db, CalibrationRow, body.calibration_id, "calibration")
@@ -273,6 +290,7 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
             "skill": skill_targets,
             "learning": body.learning,
             "feedforward_version": None if feedforward is None else feedforward.version,
+            "cell": cell,
             "beyond_range": (
                 None if model is None else (rule if rule is not None else model.beyond_range)
             ),
@@ -294,6 +312,7 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
                     "beyond_range": body.beyond_range,
                     "learning": body.learning,
                     "feedforward_sha256": feedforward_sha,
+                    "cell": cell,
                 },
                 status="open",
                 cycles=0,

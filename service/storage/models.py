@@ -22,6 +22,7 @@ __all__ = [
     "SessionRow",
     "ReportScanRow",
     "InstanceRow",
+    "FeedforwardRow",
     "utcnow",
 ]
 
@@ -179,6 +180,21 @@ class SessionRow(Base):
     log_sha256: Mapped[str | None] = mapped_column(String(64), nullable=True)
     #: the ``deflection`` dataset derived from the log and the post-pass scan
     derived_dataset_id: Mapped[str | None] = mapped_column(String(40), nullable=True)
+
+
+class FeedforwardRow(Base):
+    """A model's feedforward u(y) on one cell (docs/design.md §10): u belongs to one robot
+    and fixture, so it is keyed by model and cell; the id is ``{model_id}/{cell}``, so two
+    first updates of one cell cannot both be inserted."""
+
+    __tablename__ = "feedforwards"
+    id: Mapped[str] = mapped_column(String(200), primary_key=True)
+    model_id: Mapped[str] = mapped_column(String(40), index=True)
+    cell: Mapped[str] = mapped_column(String(120))
+    #: blob of the ``lfd-deburr/feedforward@1`` JSON
+    sha256: Mapped[str] = mapped_column(String(64))
+    version: Mapped[int] = mapped_column(Integer)
+    updated: Mapped[_dt.datetime] = mapped_column(_TS, default=utcnow)
 
 
 class ReportScanRow(Base):
