@@ -41,7 +41,7 @@ from lfd_deburr.sim import IdealCompensator, learning_cell, run_pass
 from lfd_deburr.sim.dataset import write_deflection_dataset
 from lfd_deburr.sim.profiles import make_profile
 from lfd_deburr.sim.scanner import plane_form_error
-from service.client import RemotePathPolicy
+from service.client import ApiError, RemotePathPolicy
 
 __all__ = ["run_passes_demo"]
 
@@ -137,18 +137,15 @@ def run_passes_demo(
             )
             if k == 0 and passes > 1:
                 job = client.refine(model["id"], [session["id"]])
-                refined = client.wait(f"/v1/models/{job['id']}")
-                if refined["status"] == "ready":
-                    model = refined
-                elif _refused(refined.get("error")):
+                try:
+                    model = client.wait(f"/v1/models/{job['id']}")
+                except ApiError as exc:
+                    if not _refused(exc.detail):
+                        raise
                     # refused (the pass cannot teach a force law) or kept back (it would
                     # machine worse): the parent runs on, iterating its own u(y)
-                    refine_note = f"refine after pass 1 not used: {refined['error']}"
+                    refine_note = f"refine after pass 1 not used: {exc.detail}"
                     console.print(refine_note)
-                else:
-                    raise RuntimeError(
-                        f"refine {refined['id']} {refined['status']}: {refined['error']}"
-                    )
     notes = [
         "The simulated learning cell: the robot's stiffness varies ±15 % along the path, the "
         "part sits on a fixture that gives, the tool wears 3 % in cutting stiffness per pass. "
