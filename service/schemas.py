@@ -36,6 +36,7 @@ __all__ = [
     "StreamAuthOut",
     "StreamErrorOut",
     "SessionSummary",
+    "BeyondRangeOut",
     "ScanIn",
     "PlaneReferenceIn",
     "FitReferenceIn",
@@ -200,6 +201,7 @@ def _train_config_in():
             "angular": "true/false",
             "inputs": "name",
             "beyond_range": "name",
+            "check_passes": "true/false",
             "force": "true/false",
             "min_force_samples": "count",
             "cv_folds": "count",
@@ -345,15 +347,32 @@ class RefineIn(_In):
     name: str | None = Field(None, min_length=1, max_length=200, description="new model's name")
 
 
+class BeyondRangeOut(_Out):
+    """How much of a pass ran above the model's training force range."""
+
+    rule: str | None = Field(description="the rule used there: 'hold', 'extrapolate', 'slope'")
+    cycles: int = Field(description="cycles flagged 'extrapolating' (count)")
+    share: float = Field(description="their share of the session's cycles (0 .. 1)")
+    warning: str | None = Field(
+        description="above 10 %: what it means and what to do; null otherwise"
+    )
+
+
 class FeedforwardOut(_Out):
     """The feedforward u(y) of a model after a scan updated it."""
 
     model_id: str = Field(description="the model it belongs to")
+    cell: str = Field(description="the cell it belongs to")
     version: int = Field(description="updates applied (count)")
     gain: float = Field(description="learning gain L of the update")
     smooth_mm: float = Field(description="length of the update's moving average (mm)")
     error_rms_mm: float = Field(description="RMS of the pass's error profile e(y) (mm)")
     u_max_mm: float = Field(description="largest |u| (mm)")
+    v_max_deg: float | None = Field(
+        None,
+        description="largest |u_v| (deg), the tilt feedforward added to dv (dmp-al); null: "
+        "not learnt",
+    )
 
 
 class ScanOut(_Out):
@@ -363,6 +382,9 @@ class ScanOut(_Out):
     dataset: DatasetOut = Field(description="the derived 'deflection' dataset")
     feedforward: FeedforwardOut | None = Field(
         None, description="the model's updated u(y), for a session that used 'iterate'"
+    )
+    beyond_range_share: BeyondRangeOut | None = Field(
+        None, description="the pass's cycles above the model's training force range"
     )
 
 
@@ -470,10 +492,17 @@ class SessionIn(_In):
     calibration_id: str | None = Field(
         None, max_length=40, description="calibration profile (tool offset, F/T sensor)"
     )
+    cell: str | None = Field(
+        None,
+        pattern=r"^[A-Za-z0-9_.:-]{1,120}$",
+        description="with 'iterate': the cell whose feedforward u(y) the session reads and "
+        "its scan updates (one history per model and cell); default: the calibration "
+        "profile's cell_name ('default' without a calibration)",
+    )
     params: dict[str, float] = Field(
         default_factory=dict, description="gains of a baseline policy (units per baseline)"
     )
-    beyond_range: Literal["hold", "extrapolate"] | None = Field(
+    beyond_range: Literal["hold", "extrapolate", "slope"] | None = Field(
         None,
         description="'dmp-l'/'dmp-al': between the top of the model's training force "
         "range and the force limit, hold the correction at its value at the "
@@ -558,8 +587,9 @@ class SessionOut(_Out):
     )
     cell: str | None = Field(
         None,
-        description="the cell it runs on: its calibration profile's cell_name ('default' "
-        "without one); the MQTT topics' cell (docs/deploy.md)",
+        description="the cell it runs on: the one the request named, else its calibration "
+        "profile's cell_name ('default' without one); with 'iterate' the cell whose "
+        "feedforward u(y) is in use; the MQTT topics' cell (docs/deploy.md)",
     )
     step_url: str | None = Field(
         None,
@@ -574,6 +604,12 @@ class SessionOut(_Out):
     )
     feedforward_version: int | None = Field(
         None, description="with 'iterate': the version of u(y) in use (0: none learnt yet)"
+    )
+    beyond_range: str | None = Field(
+        None,
+        description="'dmp-l'/'dmp-al': the rule in use above the model's training force "
+        "range ('hold', 'extrapolate', 'slope'); with 'iterate' 'slope' unless the request "
+        "names one",
     )
 
 
@@ -725,6 +761,9 @@ class SessionSummary(_Out):
     log: dict[str, int] | None = Field(
         None,
         description="the per-cycle log: rows kept, dropped (counts; beyond session_log_rows)",
+    )
+    beyond_range_share: BeyondRangeOut | None = Field(
+        None, description="'dmp-l'/'dmp-al': the cycles above the model's training force range"
     )
 
 

@@ -54,7 +54,7 @@ from service.sessions import (
     error_message,
     readable_seq,
 )
-from service.storage.models import CalibrationRow, ModelRow, SessionRow
+from service.storage.models import CalibrationRow, FeedforwardRow, ModelRow, SessionRow
 
 router = APIRouter(tags=["sessions"], responses=PROBLEM_RESPONSES, route_class=BoundedJSONRoute)
 
@@ -100,6 +100,18 @@ def _loaded_model(state, row: ModelRow):
                 model = CompensationModel.load(artifact)
             state.models[row.id] = model
         return model
+
+
+def cell_key(body: SessionIn, profile_cell: str) -> str:
+    """A session's cell: the one it names, else its calibration profile's ``cell_name``
+    (``default`` without a calibration). It keys the feedforward u(y) (docs/design.md §10)
+    and names the plant-floor events' topics (docs/deploy.md)."""
+    return body.cell if body.cell is not None else profile_cell
+
+
+def feedforward_id(model_id: str, cell: str) -> str:
+    """The ``feedforwards`` row id of a model's u(y) on a cell."""
+    return f"{model_id}/{cell}"
 
 
 def _feedforward(state, sha256: str | None):
@@ -198,21 +210,26 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
         )
     model = None
     skill_targets = None
+    rule = body.beyond_range
     feedforward = feedforward_sha = None
+    if body.cell is not None and body.learning != "iterate":
+        raise Problem(422, "cell goes with learning 'iterate' (whose u(y) it keys)", "cell")
     with state.db() as db:
+        if body.calibration_id:
+            cal = get_or_404(db, CalibrationRow, body.calibration_id, "calibration")
+            profile = profile_from_dict(cal.profile, "calibration")
+        else:
+            profile = default_profile()
+        cell = cell_key(body, profile.cell_name)
         if body.policy == SKILL_POLICY:
             policy, skill_targets = _skill_policy(state, db, body)
         elif body.policy in MODEL_POLICIES:
             model_row = _ready_model(db, body, "compensation")
             model = _loaded_model(state, model_row)
             if body.learning == "iterate":
-                feedforward_sha = model_row.feedforward_sha256
+                ff_row = db.get(FeedforwardRow, feedforward_id(model_row.id, cell))
+                feedforward_sha = None if ff_row is None else ff_row.sha256
                 feedforward = _feedforward(state, feedforward_sha)
-        if body.calibration_id:
-            cal = get_or_404(db, CalibrationRow, body.calibration_id, "calibration")
-            profile = profile_from_dict(cal.profile, "calibration")
-        else:
-            profile = default_profile()
         if body.tool_offset is not None:
             offset = (body.tool_offset.dx, body.tool_offset.dz)
         else:
@@ -225,6 +242,12 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
                     limits = Limits(**given)
                 except InputError as exc:
                     raise Problem(422, exc.message, f"limits.{exc.field}") from None
+            if rule is None and body.learning == "iterate":
+                from lfd_deburr.learning import ITERATE_BEYOND_RANGE
+
+                # an iterate session follows the force above the model's range at a bounded
+                # slope unless it names a rule (docs/design.md §10, measured)
+                rule = ITERATE_BEYOND_RANGE
             try:
                 policy = make_policy(
                     body.policy,
@@ -232,7 +255,7 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
                     model=model,
                     tool_offset=offset,
                     limits=limits,
-                    beyond_range=body.beyond_range,
+                    beyond_range=rule,
                     **body.params,
                 )
             except InputError as exc:
@@ -266,8 +289,11 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
             "skill": skill_targets,
             "learning": body.learning,
             "feedforward_version": None if feedforward is None else feedforward.version,
-            # the plant-floor events' cell (service/events.py, docs/deploy.md)
-            "cell": profile.cell_name,
+            # its feedforward's cell and its plant-floor events' (cell_key)
+            "cell": cell,
+            "beyond_range": (
+                None if model is None else (rule if rule is not None else model.beyond_range)
+            ),
         }
         db.add(
             SessionRow(
@@ -286,7 +312,7 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
                     "beyond_range": body.beyond_range,
                     "learning": body.learning,
                     "feedforward_sha256": feedforward_sha,
-                    "cell": profile.cell_name,
+                    "cell": cell,
                 },
                 status="open",
                 cycles=0,
