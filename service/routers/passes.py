@@ -254,8 +254,8 @@ def _attach_scan(state, session_id: str, who: Principal, upload) -> dict:
         srow = db.get(SessionRow, session_id)
         srow.derived_dataset_id = ds_row.id
         if events.enabled(state.settings):  # the pass's result, with the dataset that holds it
-            y, e = validated["profile"]
-            cell = (srow.summary or {}).get("cell") or "default"
+            y, e, _theta = validated["profile"]
+            cell = settings.get("cell") or (srow.summary or {}).get("cell") or "default"
             result = events.pass_result(
                 state.settings, cell, session_id, ds_row.id, model_id, policy, y, e, scan_sha
             )
