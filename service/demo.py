@@ -49,7 +49,12 @@ from rich.table import Table
 
 from lfd_deburr.control.base import Flag
 from lfd_deburr.control.factory import MODEL_POLICIES, make_policy
-from lfd_deburr.reports.experiment import experiment_rows, render_experiment_html
+from lfd_deburr.reports.experiment import (
+    experiment_rows,
+    quoted_baselines_note,
+    render_experiment_html,
+)
+from lfd_deburr.reports.thesis import THESIS_BASELINES
 from lfd_deburr.sim import SimConfig, run_pass
 from lfd_deburr.sim.dataset import STANDARD_SET, write_deflection_dataset
 from lfd_deburr.sim.experiment import PROCESSES, WORKPIECES, workpiece
@@ -596,3 +601,13 @@ def _print_summary(console: Console, rows, in_process=frozenset()) -> None:
                 f"{r.mean_fn:.1f}",
             )
         console.print(table)
+    # what the columns mean, once: nothing printed here needs a source file to be read
+    console.print(
+        "Brackets: the thesis's figures for the same workpiece and process. vs SGP: "
+        "100·(|SGP's linear MEAN| − |this one's|)/|SGP's|, the standard grinding process on "
+        "the same workpiece as the base (positive: less error; a large negative value: far "
+        "more error than SGP, whose figure may be near zero). Fn: the pass's mean normal "
+        "force (N). * ran in this process, the rest through the service's sessions."
+    )
+    if any(r.label in THESIS_BASELINES for r in rows):
+        console.print(quoted_baselines_note())
