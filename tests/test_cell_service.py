@@ -170,7 +170,7 @@ def test_a_cell_key_may_fetch_models_and_upload_pass_logs_and_nothing_else(servi
     r = httpx.get(f"{base}/v1/models/{mid}/artifact", headers=cell)
     assert r.status_code == 200 and r.headers["ETag"]
     r = httpx.get(f"{base}/v1/models/{mid}/feedforward", headers=cell)
-    assert r.status_code == 404 and "no feedforward yet" in r.json()["detail"]  # admitted
+    assert r.status_code == 404 and "no feedforward" in r.json()["detail"]  # admitted
     # a dataset that is not a pass log: refused after validation, nothing stored
     with httpx.Client(base_url=base, headers=auth(), timeout=30) as admin:
         before = [d["id"] for d in admin.get("/v1/datasets").json()["datasets"]]
