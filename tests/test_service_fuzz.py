@@ -159,6 +159,7 @@ def _resources(srv, tmp_path: Path) -> tuple[dict, dict]:
         "skill_datasets": demos,
         "scanned_sessions": [scanned],
         "model": model,
+        "calibration": calibration,
     }
     own = {
         ("DELETE", "/v1/datasets/{dataset_id}"): {"dataset_id": dataset_gone},
