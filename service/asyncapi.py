@@ -63,18 +63,7 @@ def _event_parts(schemas: dict, messages: dict) -> tuple[dict, dict]:
     channels: dict = {}
     operations: dict = {}
     for name, (kind, summary) in _EVENTS.items():
-        model = EVENT_MODELS[kind]
-        schema = model.model_json_schema(ref_template="#/components/schemas/{model}")
-        schemas.update(schema.pop("$defs", {}))
-        schemas[model.__name__] = schema
-        messages[name] = {
-            "name": name,
-            "title": model.__name__,
-            "summary": summary,
-            "description": (model.__doc__ or "").strip(),
-            "contentType": "application/json",
-            "payload": {"$ref": f"#/components/schemas/{model.__name__}"},
-        }
+        messages[name] = _message(name, EVENT_MODELS[kind], summary, schemas)
         retained = kind == "state"
         channel = kind.replace("/", "_")
         channels[channel] = {
@@ -84,8 +73,9 @@ def _event_parts(schemas: dict, messages: dict) -> tuple[dict, dict]:
             "parameters": {
                 "site": {"description": "the site (--mqtt-site, LFD_MQTT_SITE)"},
                 "cell": {
-                    "description": "the cell: its calibration profile's cell_name, "
-                    "'default' without one (letters, digits, . _ -; others become _)"
+                    "description": "the session's cell: the one it named, else its "
+                    "calibration profile's cell_name, 'default' without one (letters, "
+                    "digits, . _ -; others become _)"
                 },
             },
             "messages": {name: {"$ref": f"#/components/messages/{name}"}},
@@ -100,22 +90,28 @@ def _event_parts(schemas: dict, messages: dict) -> tuple[dict, dict]:
     return channels, operations
 
 
+def _message(name: str, model, summary: str, schemas: dict) -> dict:
+    """A JSON message of ``model`` (a pydantic class): its schema into ``schemas``, the
+    message object out (the WebSocket's and the broker's alike)."""
+    schema = model.model_json_schema(ref_template="#/components/schemas/{model}")
+    schemas.update(schema.pop("$defs", {}))
+    schemas[model.__name__] = schema
+    return {
+        "name": name,
+        "title": model.__name__,
+        "summary": summary,
+        "description": (model.__doc__ or "").strip(),
+        "contentType": "application/json",
+        "payload": {"$ref": f"#/components/schemas/{model.__name__}"},
+    }
+
+
 @functools.lru_cache(maxsize=4)
 def _document(version: str) -> dict:
     schemas: dict = {}
     messages = {}
     for name, (model, summary) in _MESSAGES.items():
-        schema = model.model_json_schema(ref_template="#/components/schemas/{model}")
-        schemas.update(schema.pop("$defs", {}))
-        schemas[model.__name__] = schema
-        messages[name] = {
-            "name": name,
-            "title": model.__name__,
-            "summary": summary,
-            "description": (model.__doc__ or "").strip(),
-            "contentType": "application/json",
-            "payload": {"$ref": f"#/components/schemas/{model.__name__}"},
-        }
+        messages[name] = _message(name, model, summary, schemas)
     close_codes = "\n".join(f"- `{code}`: {text}" for code, text in CLOSE_CODES.items())
     channel_messages = {name: {"$ref": f"#/components/messages/{name}"} for name in messages}
 

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import contextlib
 import json
 import logging
 import math
@@ -136,15 +137,18 @@ class KeyShare:
                 del self.callers[oldest]
         else:
             self.callers.move_to_end(who)
-            caller.charge = max(0.0, caller.charge - (now - caller.stamp) * self.share)
-            caller.stamp = now
+            self._decay(caller, now)
         return caller
+
+    def _decay(self, caller: _Caller, now: float) -> None:
+        """Let ``caller``'s charge decay at ``api_share`` s a second up to ``now``."""
+        caller.charge = max(0.0, caller.charge - (now - caller.stamp) * self.share)
+        caller.stamp = now
 
     # -- admission ---------------------------------------------------------------------------
     def _wait_for_share(self, caller: _Caller, now: float) -> float:
         """Seconds until ``caller``'s charge is back within the burst (0: now)."""
-        caller.charge = max(0.0, caller.charge - (now - caller.stamp) * self.share)
-        caller.stamp = now
+        self._decay(caller, now)
         return max(0.0, (caller.charge - self.burst) / self.share)
 
     async def _admit(self, caller: _Caller) -> float | None:
@@ -164,7 +168,7 @@ class KeyShare:
                     self._release_slot(caller)  # the slot came as it left: pass it on
                 else:
                     turn.cancel()
-                    with _suppress_value_error():
+                    with contextlib.suppress(ValueError):
                         caller.queue.remove(turn)
                 raise
         else:
@@ -199,8 +203,7 @@ class KeyShare:
 
     def _finish(self, caller: _Caller, admitted: float) -> None:
         now = time.monotonic()
-        caller.charge = max(0.0, caller.charge - (now - caller.stamp) * self.share)
-        caller.stamp = now
+        self._decay(caller, now)
         if self._cycles_running():  # time used with no cycle to protect is not counted
             caller.charge += now - admitted
         self._release_slot(caller)
@@ -279,14 +282,6 @@ class KeyShare:
             return
         await send({"type": "http.response.start", "status": 429, "headers": headers})
         await send({"type": "http.response.body", "body": body})
-
-
-class _suppress_value_error:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, kind, value, tb):
-        return kind is ValueError
 
 
 def raise_loop_priority(nice: int, realtime: int = 0) -> str:
