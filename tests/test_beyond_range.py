@@ -371,9 +371,19 @@ def test_slope_beyond_the_range_is_bounded_by_the_mean_compliance(
         np.abs(table.curve(inside, np.full(inside.size, f))).max()
         for f in np.linspace(0.0, ft, 33 if two else 1)
     )
+    # The rule works on the model's values at the table's nodes, and the table interpolates
+    # between them: at Fn_max it reads a node below (the model) and one above (the slope),
+    # so M is the model's largest |value| at the nodes up to the first one at or above
+    # Fn_max (and Ft), not only the table's value there — on the 0.16 N (Fn, Ft) grid the
+    # two differ by ~1 % where the fit is steep at the top.
+    grid = table.grid
+    fn_nodes = grid[: np.searchsorted(grid, top) + 1]
+    ft_nodes = grid[: np.searchsorted(grid, ft) + 1] if two else np.zeros(1)
+    fn_g, ft_g = np.meshgrid(fn_nodes, ft_nodes, indexing="ij")
+    nodes = np.c_[fn_g.ravel(), ft_g.ravel()] if two else fn_nodes[:, None]
+    m = max(m, float(np.abs(table.model.predict(nodes)).max()))
     values = np.abs(table.curve(beyond, np.full(beyond.size, ft)))
-    # (to the table's linear interpolation between its nodes, 0.01 N apart)
-    assert (values <= m * beyond / top * (1 + 1e-3) + 1e-7).all()
+    assert (values <= m * beyond / top * (1 + 1e-9) + 1e-9).all()
     assert (np.diff(values) >= -1e-12).all()  # never turning back
 
 
