@@ -68,6 +68,10 @@ class AppState:
     warming: list = field(default_factory=list)
     #: the MQTT publisher (:class:`service.events.Publisher`) when ``--mqtt`` is given
     events: object = None
+    #: each cell's last pass (cell's topic level → :func:`service.opcua.remember_pass`'s)
+    last_passes: dict = field(default_factory=dict)
+    #: the OPC UA server (:class:`service.opcua.CellServer`) when ``--opcua`` is given
+    opcua: object = None
 
 
 def create_app(settings: Settings) -> FastAPI:
@@ -112,6 +116,15 @@ def create_app(settings: Settings) -> FastAPI:
         priority = raise_loop_priority(settings.loop_nice, settings.loop_realtime)
         (log.warning if "needs" in priority else log.info)("event loop thread: %s", priority)
         await run_in_threadpool(_start, state)
+        opcua = None
+        if settings.opcua_url:  # the cells on OPC UA (service/opcua.py): its own thread
+            from service.opcua import CellServer
+
+            state.step = "starting the OPC UA server"
+            opcua = CellServer(state, asyncio.get_running_loop())
+            # before the freeze below: its address space lives for the server's life too
+            await run_in_threadpool(opcua.start)
+            state.opcua = opcua
         # Everything loaded so far (NumPy, scikit-learn, SQLAlchemy, ...) lives for the
         # server's life: move it out of the collector's reach so a full collection during
         # a 1 kHz session scans only what the requests allocate (shorter p99 pauses).
@@ -132,6 +145,8 @@ def create_app(settings: Settings) -> FastAPI:
         try:
             yield
         finally:
+            if opcua is not None:
+                await run_in_threadpool(opcua.stop)
             for sweeper in sweepers:
                 sweeper.cancel()
                 with contextlib.suppress(asyncio.CancelledError):

@@ -227,6 +227,13 @@ def serve(
     mqtt_site: str = typer.Option(
         None, "--mqtt-site", help="the site's topic level, lfd/<site>/<cell>/... (LFD_MQTT_SITE)"
     ),
+    opcua: str = typer.Option(
+        None,
+        "--opcua",
+        help="serve each cell's state and last pass on OPC UA at opc.tcp://HOST:PORT "
+        "(Basic256Sha256 SignAndEncrypt, user = any name, password = an API key; "
+        "LFD_OPCUA_URL; docs/deploy.md)",
+    ),
     log_level: str = typer.Option("info", help="uvicorn log level"),
 ) -> None:
     """Run the HTTP/WebSocket service (uvicorn; uvloop and httptools where available)."""
@@ -259,6 +266,7 @@ def serve(
             json_logs=json_logs,
             mqtt_url=mqtt,
             mqtt_site=mqtt_site,
+            opcua_url=opcua,
             **cpus,
         )
         if not settings.advertised_url:

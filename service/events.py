@@ -51,6 +51,9 @@ __all__ = [
     "ModelReadyEvent",
     "EVENT_MODELS",
     "ALARM_FLAGS",
+    "state_of",
+    "scan_alarms",
+    "cell_states",
 ]
 
 log = logging.getLogger("service.events")
@@ -280,13 +283,18 @@ def latency_p99(summary: dict) -> float:
     return float((summary.get("latency_us") or {}).get("p99", 0.0))
 
 
-def _state(cell: str, session_id: str, info: dict, alarms=()) -> CellStateEvent:
+def state_of(alarms) -> Literal["running", "holding", "faulted"]:
+    """A running session's cell state with ``alarms`` active (:data:`ALARM_FLAGS`):
+    faulted over holding over running."""
     states = {ALARM_FLAGS[a] for a in alarms}
-    state = "faulted" if "faulted" in states else "holding" if "holding" in states else "running"
+    return "faulted" if "faulted" in states else "holding" if "holding" in states else "running"
+
+
+def _state(cell: str, session_id: str, info: dict, alarms=()) -> CellStateEvent:
     return CellStateEvent(
         cell=cell,
         time=_now(),
-        state=state,
+        state=state_of(alarms),
         session_id=session_id,
         policy=info.get("policy"),
         model_id=info.get("model_id"),
@@ -491,6 +499,24 @@ def scan_alarms(seen: dict, sessions, now: float) -> list[_Event]:
         if changed:
             events.append(session_state(session, entry.active))
     return events
+
+
+def cell_states(seen: dict, sessions) -> dict[str, tuple[CellStateEvent, object]]:
+    """Each cell's state now, as the ``state`` topic says it: cell (its topic level) →
+    (its state event, the session shown or None).
+
+    ``seen`` is what :func:`scan_alarms` keeps (its active alarms make a session holding
+    or faulted); a cell with several open sessions shows the last opened, as
+    :func:`closed_events` does. Cells without an open session are not listed (idle).
+    """
+    out: dict[str, tuple[CellStateEvent, object]] = {}
+    for session in sessions:
+        if not session.open:
+            continue
+        entry = seen.get(session.id)
+        alarms = () if entry is None else entry.active
+        out[topic_level(session.cell)] = (session_state(session, alarms), session)
+    return out
 
 
 def _alarm(session, flag: str, what: str, count: int) -> AlarmEvent:

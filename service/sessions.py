@@ -59,6 +59,7 @@ __all__ = [
     "CorrectionAnswers",
     "SkillAnswers",
     "flag_totals",
+    "may_close",
 ]
 
 log = logging.getLogger("service")
@@ -624,6 +625,13 @@ def flag_totals(session: LiveSession) -> dict[str, int]:
     O(flags × bit sets), whatever the session's size."""
     per_flag = _FLAG_MATRIX @ np.frombuffer(session.flag_counts, dtype=np.int64)
     return {name: int(c) for (name, _), c in zip(_FLAG_BITS, per_flag) if c}
+
+
+def may_close(who, session: LiveSession) -> bool:
+    """Whether the key ``who`` (a :class:`service.auth.Principal`) may close ``session``:
+    the key that opened it, or an admin key (``DELETE /v1/sessions/{id}``, and OPC UA's
+    ``CloseSession``)."""
+    return who.role == "admin" or session.key_hash == who.key_hash
 
 
 class SessionRegistry:

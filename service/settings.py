@@ -13,7 +13,8 @@ job-worker settings as ``LFD_JOB_BLAS_THREADS``, ``LFD_JOB_NICE``, ``LFD_JOB_SCH
 ``LFD_JOB_MAX_ATTEMPTS``, ``LFD_INSTANCE_ID``, ``LFD_ADVERTISED_URL`` and ``LFD_JSON_LOGS``;
 the plant-floor events (service/events.py) as ``LFD_MQTT_URL``, ``LFD_MQTT_SITE``,
 ``LFD_MQTT_USERNAME``, ``LFD_MQTT_PASSWORD``, ``LFD_MQTT_CA_FILE``, ``LFD_MQTT_CERT_FILE``,
-``LFD_MQTT_KEY_FILE``, ``LFD_MQTT_CLIENT_ID`` and ``LFD_PASS_TOLERANCE_MM``.
+``LFD_MQTT_KEY_FILE``, ``LFD_MQTT_CLIENT_ID`` and ``LFD_PASS_TOLERANCE_MM``; the cells on
+OPC UA (service/opcua.py) as ``LFD_OPCUA_URL`` and ``LFD_OPCUA_ANONYMOUS``.
 """
 
 from __future__ import annotations
@@ -80,7 +81,7 @@ def _job_env() -> dict:
         value = _env(name, kind)
         if value is not None:
             out[name] = value
-    for name in ("job_sched_idle", "job_warm_up", "json_logs"):
+    for name in ("job_sched_idle", "job_warm_up", "json_logs", "opcua_anonymous"):
         value = os.environ.get(f"LFD_{name.upper()}")
         if value:
             out[name] = value.strip().lower() not in ("0", "false", "no", "off")
@@ -254,6 +255,11 @@ class Settings:
     pass_tolerance_mm : float, optional
         A pass's result is PASS when its scan's largest form error |e| is at most this
         (mm); None: no verdict.
+    opcua_url : str, optional
+        Serve the cells on OPC UA at this endpoint (``opc.tcp://HOST:PORT``; service/opcua.py,
+        docs/deploy.md); None: no OPC UA server.
+    opcua_anonymous : bool
+        Admit anonymous OPC UA sessions (read-only); off by default.
     """
 
     data_dir: Path
@@ -323,6 +329,9 @@ class Settings:
     mqtt_key_file: str | None = None
     mqtt_client_id: str | None = None
     pass_tolerance_mm: float | None = None
+    # -- the cells on OPC UA (service/opcua.py) --------------------------------------------
+    opcua_url: str | None = None
+    opcua_anonymous: bool = False
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -392,6 +401,12 @@ class Settings:
         if not 0 < self.job_heartbeat_s < self.job_lease_s:
             raise ValueError("need 0 < job_heartbeat_s < job_lease_s")
         self._check_mqtt()
+        if not self.opcua_url:
+            self.opcua_url = None
+        else:
+            from service.opcua import parse_opcua_url
+
+            parse_opcua_url(self.opcua_url, "--opcua (LFD_OPCUA_URL)")
         for name in ("event_loop_cpus", "worker_cpus"):
             cpus = getattr(self, name)
             if cpus is not None:
@@ -468,6 +483,7 @@ class Settings:
             "mqtt_cert_file",
             "mqtt_key_file",
             "mqtt_client_id",
+            "opcua_url",
         ):
             value = os.environ.get(f"LFD_{name.upper()}")
             if value:

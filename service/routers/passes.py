@@ -253,14 +253,18 @@ def _attach_scan(state, session_id: str, who: Principal, upload) -> dict:
     with state.db() as db:
         srow = db.get(SessionRow, session_id)
         srow.derived_dataset_id = ds_row.id
-        if events.enabled(state.settings):  # the pass's result, with the dataset that holds it
-            y, e, _theta = validated["profile"]
-            cell = settings.get("cell") or (srow.summary or {}).get("cell") or "default"
-            result = events.pass_result(
-                state.settings, cell, session_id, ds_row.id, model_id, policy, y, e, scan_sha
-            )
-            events.record(db, state.settings, result)
+        # the pass's result (a few figures of e(y)): on MQTT with the dataset that holds it,
+        # and the cell's last pass on OPC UA once committed
+        y, e, theta = validated["profile"]
+        cell = settings.get("cell") or (srow.summary or {}).get("cell") or "default"
+        result = events.pass_result(
+            state.settings, cell, session_id, ds_row.id, model_id, policy, y, e, scan_sha
+        )
+        events.record(db, state.settings, result)  # nothing without --mqtt
         db.commit()
+    from service.opcua import remember_pass
+
+    remember_pass(state, cell, result, theta)
     if settings.get("learning") == "iterate" and model_id is not None:
         y, e, theta = validated["profile"]
         previous = _feedforward(state, settings.get("feedforward_sha256"))

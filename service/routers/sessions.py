@@ -52,6 +52,7 @@ from service.sessions import (
     SkillAnswers,
     StepError,
     error_message,
+    may_close,
     readable_seq,
 )
 from service.storage.models import CalibrationRow, FeedforwardRow, ModelRow, SessionRow
@@ -504,7 +505,7 @@ async def closable_session(session_id: str, request: Request) -> LiveSession:
             raise
         who = await run_in_threadpool(authenticate, request)
         session = request.app.state.lfd.sessions.sessions.get(session_id)
-        if who.role == "admin" and session is not None:
+        if session is not None and may_close(who, session):
             return session
         raise
 

@@ -1,0 +1,336 @@
+"""The cells on OPC UA (service/opcua.py, docs/deploy.md) through a live server and
+asyncua's own client over Basic256Sha256 SignAndEncrypt: a cell's state while a session
+runs, its alarm when the measurements go stale, its last pass's figures after the scan,
+the feedforward version the scan made; anonymous and wrong-key logins refused; a
+read-only key, and a key that did not open the session, cannot close it; its own key can.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import subprocess
+import sys
+import time
+
+import httpx
+import numpy as np
+import pytest
+from service_support import ADMIN_KEY, ROOT, ThreadServer, auth, free_port, make_key, register_model
+
+asyncua = pytest.importorskip("asyncua")
+from asyncua import Client, ua  # noqa: E402
+from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256  # noqa: E402
+
+from service.opcua import NAMESPACE, node_id  # noqa: E402
+
+#: a deadline a machine ten times slower than this one still meets (s)
+DEADLINE_S = 60.0
+TOLERANCE_MM = 0.2
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    port = free_port()
+    srv = ThreadServer(
+        tmp_path_factory.mktemp("opcua-server"),
+        opcua_url=f"opc.tcp://127.0.0.1:{port}",
+        pass_tolerance_mm=TOLERANCE_MM,
+        job_warm_up=False,
+    ).start()
+    srv.opcua = f"opc.tcp://127.0.0.1:{port}"
+    srv.keys = {
+        role: make_key(srv.base, role, srv.data_dir, None)
+        for role in ("controller", "cell", "engineer")
+    }
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture(scope="module")
+def client_cert(tmp_path_factory):
+    """A self-signed client application certificate (what an MES brings)."""
+    from asyncua.crypto.cert_gen import setup_self_signed_certificate
+    from cryptography.x509.oid import ExtendedKeyUsageOID
+
+    folder = tmp_path_factory.mktemp("opcua-client")
+    uri = "urn:test:mes"
+    cert, key = folder / "mes-cert.der", folder / "mes-key.pem"
+    asyncio.run(
+        setup_self_signed_certificate(
+            key, cert, uri, "localhost", [ExtendedKeyUsageOID.CLIENT_AUTH], {"commonName": "mes"}
+        )
+    )
+    return uri, cert, key
+
+
+def _client(server, client_cert, password: str | None, user: str = "key") -> Client:
+    uri, cert, key = client_cert
+    client = Client(server.opcua, timeout=DEADLINE_S)
+    client.application_uri = uri
+    if password is not None:
+        client.set_user(user)
+        client.set_password(password)
+    return client
+
+
+async def _secure(client: Client, client_cert) -> None:
+    _uri, cert, key = client_cert
+    await client.set_security(
+        SecurityPolicyBasic256Sha256,
+        certificate=str(cert),
+        private_key=str(key),
+        mode=ua.MessageSecurityMode.SignAndEncrypt,
+    )
+
+
+class Cell:
+    """Reads of one cell's variables over a connected client."""
+
+    def __init__(self, client: Client, ns: int, cell: str):
+        self.client, self.ns, self.cell = client, ns, cell
+
+    async def read(self, path: str):
+        node = self.client.get_node(ua.NodeId(node_id(self.cell, path), self.ns))
+        return await node.read_value()
+
+    async def wait(self, path: str, predicate, what: str):
+        """The value of ``path`` once ``predicate(value)`` holds (the node may not exist
+        until the server's next refresh)."""
+        deadline = time.monotonic() + DEADLINE_S
+        value = None
+        while time.monotonic() < deadline:
+            try:
+                value = await self.read(path)
+            except ua.UaStatusCodeError:  # BadNodeIdUnknown: the cell is not shown yet
+                value = None
+            else:
+                if predicate(value):
+                    return value
+            await asyncio.sleep(0.05)
+        raise AssertionError(f"no {what} within {DEADLINE_S} s; {path} = {value!r}")
+
+    async def close_session(self):
+        obj = self.client.get_node(ua.NodeId(node_id(self.cell), self.ns))
+        method = ua.NodeId(node_id(self.cell, "CloseSession"), self.ns)
+        return await obj.call_method(method)
+
+
+def _calibration(server, cell: str) -> str:
+    from calibration.profile import default_profile
+
+    profile = default_profile().model_dump(mode="json")
+    profile["cell_name"] = cell
+    with httpx.Client(base_url=server.base, headers=auth(), timeout=30) as c:
+        r = c.post("/v1/calibrations", json=profile)
+        assert r.status_code in (200, 201), r.text
+        return r.json()["id"]
+
+
+def _steps(server, key: str, session_id: str, seqs) -> list[dict]:
+    with httpx.Client(base_url=server.base, headers=auth(key), timeout=30) as c:
+        out = []
+        for seq in seqs:
+            r = c.post(
+                f"/v1/sessions/{session_id}/step",
+                json={"seq": seq, "t": 0.004 * seq, "fn": 20.0, "ft": 5.0},
+            )
+            assert r.status_code == 200, r.text
+            out.append(r.json())
+        return out
+
+
+def test_a_pass_seen_through_opcua(server, client_cert, tmp_path):
+    from lfd_deburr.learning import error_profile
+    from lfd_deburr.metrology import write_scan
+    from lfd_deburr.sim import learning_cell, run_pass
+    from lfd_deburr.sim.profiles import make_profile
+    from service.client import Client as Rest
+    from service.client import RemotePathPolicy
+
+    cell = "cell-opc"
+    operator = server.keys["controller"]
+    model_id = register_model(server, "mdl_opcua_pass")
+    calibration_id = _calibration(server, cell)
+    sim_cell = learning_cell(feed=2.0)
+
+    async def scenario():
+        client = _client(server, client_cert, operator)
+        await _secure(client, client_cert)
+        async with client:
+            ns = await client.get_namespace_index(NAMESPACE)
+            c = Cell(client, ns, cell)
+            await c.wait("State", lambda v: v == "idle", "idle cell (its calibration)")
+            with Rest(server.base, operator) as rest:
+                session = await asyncio.to_thread(
+                    rest.open_session,
+                    model_id=model_id,
+                    policy="dmp-al",
+                    dt=sim_cell.dt,
+                    calibration_id=calibration_id,
+                    learning="iterate",
+                )
+                await c.wait("Session/Id", lambda v: v == session["id"], "running session")
+                assert await c.read("State") == "running"
+                assert await c.read("Session/Policy") == "dmp-al"
+                assert await c.read("Session/ModelId") == model_id
+                assert await c.read("Feedforward/CellVersion") == -1  # no u(y) learnt yet
+                policy = RemotePathPolicy(rest, session)
+                try:
+                    result = await asyncio.to_thread(
+                        run_pass,
+                        make_profile("straight", depth=0.45, length=6.0),
+                        policy,
+                        sim_cell,
+                        seed=3,
+                    )
+                finally:
+                    policy.close()
+                cycles = len(result.log.t)
+                await c.wait("Session/Cycles", lambda v: v == cycles, "the pass's cycles")
+                live = rest.request("GET", f"/v1/sessions/{session['id']}").json()
+                assert await c.read("Session/P99Us") == live["latency_us"]["p99"]
+                # the cell's own key closes it through OPC UA, as DELETE would
+                closed = await c.close_session()
+                assert closed == session["id"]
+                await c.wait("State", lambda v: v == "idle", "idle after CloseSession")
+                assert await c.read("Session/Id") == ""
+                listed = rest.request("GET", "/v1/sessions", params={"status": "closed"})
+                assert session["id"] in [s["id"] for s in listed.json()["sessions"]]
+                scan = write_scan(tmp_path / "scan.csv", result.scan.points)
+                out = await asyncio.to_thread(rest.attach_scan, session["id"], scan)
+            dataset_id = out["dataset"]["id"]
+            await c.wait("LastPass/DatasetId", lambda v: v == dataset_id, "the pass's result")
+            y, e, theta = error_profile(result.scan.points)
+            e = e[np.isfinite(e)]
+            theta = theta[np.isfinite(theta)]
+            assert await c.read("LastPass/SessionId") == session["id"]
+            assert await c.read("LastPass/Points") == e.size
+            assert await c.read("LastPass/MeanMm") == pytest.approx(float(e.mean()), abs=1e-9)
+            rms = float(np.sqrt(np.mean(e**2)))
+            assert await c.read("LastPass/RmsMm") == pytest.approx(rms, abs=1e-9)
+            max_abs = float(np.abs(e).max())
+            assert await c.read("LastPass/MaxAbsMm") == pytest.approx(max_abs, abs=1e-9)
+            angle = await c.read("LastPass/AngleMeanDeg")
+            assert angle == pytest.approx(float(theta.mean()), abs=1e-9) and math.isfinite(angle)
+            assert await c.read("LastPass/ToleranceMm") == TOLERANCE_MM
+            verdict = "PASS" if max_abs <= TOLERANCE_MM else "FAIL"
+            assert await c.read("LastPass/Verdict") == verdict
+            # the scan updated the cell's u(y): its first version, read from the database
+            await c.wait("Feedforward/CellVersion", lambda v: v == 1, "the cell's feedforward")
+            assert await c.read("Feedforward/ModelId") == model_id
+            # a report over the pass's dataset is named by the pass
+            with httpx.Client(base_url=server.base, headers=auth(), timeout=30) as h:
+                r = h.post(
+                    "/v1/reports", json={"scans": [{"dataset_id": dataset_id, "label": "pass 1"}]}
+                )
+                assert r.status_code in (200, 201, 202), r.text
+                report_id = r.json()["id"]
+            await c.wait("LastPass/ReportId", lambda v: v == report_id, "the pass's report")
+
+    asyncio.run(scenario())
+
+
+def test_stale_measurements_hold_the_cell_and_raise_its_alarm(server, client_cert):
+    cell = "cell-stale-opc"
+    operator = server.keys["controller"]
+    with httpx.Client(base_url=server.base, headers=auth(operator), timeout=30) as h:
+        r = h.post(
+            "/v1/sessions",
+            json={"policy": "pid", "dt": 0.004, "calibration_id": _calibration(server, cell)},
+        )
+        assert r.status_code == 201, r.text
+        session_id = r.json()["id"]
+
+    async def scenario():
+        client = _client(server, client_cert, operator)
+        await _secure(client, client_cert)
+        async with client:
+            c = Cell(client, await client.get_namespace_index(NAMESPACE), cell)
+            await c.wait("State", lambda v: v == "running", "running cell")
+            assert await c.read("Alarms/StaleSensor") is False
+            await asyncio.to_thread(_steps, server, operator, session_id, range(1, 11))
+            answers = await asyncio.to_thread(_steps, server, operator, session_id, [5, 6])
+            assert all("stale" in a["flags"] for a in answers)
+            await c.wait("State", lambda v: v == "holding", "holding on stale measurements")
+            assert await c.read("Alarms/StaleSensor") is True
+            assert await c.read("Alarms/Active") == "stale"
+            assert await c.read("Alarms/FaultedSensor") is False
+            # fresh samples again: cleared after the MQTT events' one second, running
+            await asyncio.to_thread(_steps, server, operator, session_id, range(11, 15))
+            await c.wait("Alarms/StaleSensor", lambda v: v is False, "cleared stale alarm")
+            assert await c.read("State") == "running"
+
+    asyncio.run(scenario())
+
+
+def test_logins_and_rights(server, client_cert):
+    cell = "cell-rights"
+    operator = server.keys["controller"]
+    with httpx.Client(base_url=server.base, headers=auth(operator), timeout=30) as h:
+        r = h.post(
+            "/v1/sessions",
+            json={"policy": "pid", "dt": 0.004, "calibration_id": _calibration(server, cell)},
+        )
+        assert r.status_code == 201, r.text
+        session_id = r.json()["id"]
+
+    async def refused(password):
+        client = _client(server, client_cert, password)
+        await _secure(client, client_cert)
+        with pytest.raises(ua.UaStatusCodeError) as info:
+            await client.connect()
+        await client.disconnect()  # whatever of the channel was opened
+        return info.value
+
+    async def scenario():
+        anonymous = await refused(None)
+        assert isinstance(
+            anonymous, ua.uaerrors.BadIdentityTokenRejected | ua.uaerrors.BadUserAccessDenied
+        ), anonymous
+        wrong = await refused("lfd_not-a-key-of-this-service")
+        assert isinstance(wrong, ua.uaerrors.BadUserAccessDenied), wrong
+        # a cell key reads, but may not call a method; another controller key may call,
+        # but not close a session it did not open (as DELETE answers it 404)
+        for key in (server.keys["cell"], server.keys["engineer"]):
+            client = _client(server, client_cert, key)
+            await _secure(client, client_cert)
+            async with client:
+                c = Cell(client, await client.get_namespace_index(NAMESPACE), cell)
+                await c.wait("Session/Id", lambda v: v == session_id, "the running session")
+                with pytest.raises(ua.uaerrors.BadUserAccessDenied):
+                    await c.close_session()
+        with httpx.Client(base_url=server.base, headers=auth(operator), timeout=30) as h:
+            assert h.get(f"/v1/sessions/{session_id}").status_code == 200  # still open
+        # an admin key closes any session, as DELETE does
+        client = _client(server, client_cert, ADMIN_KEY)
+        await _secure(client, client_cert)
+        async with client:
+            c = Cell(client, await client.get_namespace_index(NAMESPACE), cell)
+            await c.wait("Session/Id", lambda v: v == session_id, "the running session")
+            assert await c.close_session() == session_id
+            await c.wait("State", lambda v: v == "idle", "idle after the admin's close")
+
+    asyncio.run(scenario())
+
+
+def test_an_unusable_opcua_url_stops_serve_naming_the_option(tmp_path):
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "from lfd_app.cli import main; main()",
+            "serve",
+            "--data-dir",
+            str(tmp_path / "d"),
+            "--opcua",
+            "http://127.0.0.1:4840",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=DEADLINE_S * 2,
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert "--opcua" in proc.stderr and "opc.tcp://" in proc.stderr
+    assert "Traceback" not in proc.stderr
