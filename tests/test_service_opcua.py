@@ -334,3 +334,16 @@ def test_an_unusable_opcua_url_stops_serve_naming_the_option(tmp_path):
     assert proc.returncode == 2, proc.stderr
     assert "--opcua" in proc.stderr and "opc.tcp://" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_every_variable_is_in_the_node_table_of_docs_deploy():
+    from service.opcua import VARIABLES
+
+    text = (ROOT / "docs" / "deploy.md").read_text()
+    section = text.split("## Connecting a plant's MES (OPC UA)", 1)[1].split("\n## ", 1)[0]
+    rows = [line for line in section.splitlines() if line.startswith("| `cells/<cell>/")]
+    for path in [*VARIABLES, "CloseSession"]:
+        group, _, name = path.rpartition("/")
+        prefix = f"`cells/<cell>/{group}/" if group else f"`cells/<cell>/{name}`"
+        assert any(prefix in row and name in row for row in rows), path
+    assert NAMESPACE in section
