@@ -15,5 +15,9 @@ step "lint-imports (import contracts, pyproject.toml [tool.importlinter])"
 .venv/bin/lint-imports --no-logo
 step "mypy (strict: lfd_deburr.dmp, force_models, control)"
 .venv/bin/mypy
-step "pytest"
-exec .venv/bin/python -m pytest "$@"
+step "pytest (4 workers, one module per worker at a time)"
+# Most of the suite's time is waiting: servers starting, workers killed and their leases,
+# real-time passes at the controller's rate. On this 2-core machine the whole suite took
+# 15 min in one process, 10 min on 2 workers and 8 min on 4 (measured, session 9); a
+# module's tests stay together on one worker, so its module-scoped server starts once.
+exec .venv/bin/python -m pytest -n 4 --dist loadfile "$@"
