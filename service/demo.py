@@ -48,6 +48,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from lfd_deburr.control.base import Flag
+from lfd_deburr.control.baselines import FORCE_HOLDING, depth_force_ref
 from lfd_deburr.control.factory import MODEL_POLICIES, make_policy
 from lfd_deburr.reports.experiment import (
     experiment_rows,
@@ -82,6 +83,53 @@ SERVICE_PROCESSES = MODEL_POLICIES
 WHERE = {True: "service", False: "in-process"}
 #: processes whose δ(y), θ(y) the page overlays per workpiece
 OVERLAID = ("SGP", "DMP-L", "DMP-AL")
+
+
+def baseline_setpoints(model: dict, workpieces) -> dict[str, float]:
+    """The force-holding baselines' setpoint per workpiece (N), by the demo's one rule:
+    :func:`~lfd_deburr.control.baselines.depth_force_ref` with the cutting stiffness the
+    calibration measured (the model's ``metrics.loop_gain.k_c_n_per_mm``, N/mm) and the
+    workpiece's nominal depth (its :data:`WORKPIECES` depth, mm).
+
+    Raises
+    ------
+    DemoError
+        When the model's training measured no cutting stiffness (no calibration run had a
+        set depth).
+    """
+    k_c = ((model.get("metrics") or {}).get("loop_gain") or {}).get("k_c_n_per_mm")
+    if k_c is None:
+        raise DemoError(
+            "the model's calibration runs measured no cutting stiffness k_c (no set depth in "
+            "their manifests): the baselines' force setpoint cannot be chosen"
+        )
+    return {name: depth_force_ref(k_c, WORKPIECES[name][1]["depth"]) for name in workpieces}
+
+
+def setpoint_note(model: dict, setpoints: dict[str, float]) -> str:
+    """One line: the rule the baselines' setpoint follows and its value per workpiece."""
+    k_c = model["metrics"]["loop_gain"]["k_c_n_per_mm"]
+    each = "; ".join(
+        f"{name} (h0 = {WORKPIECES[name][1]['depth'] * 1000:.0f} µm): {f:.2f} N"
+        for name, f in setpoints.items()
+    )
+    return (
+        f"PID, ADRC and admittance hold F_ref = k_c · h0, the force that cuts the part's "
+        f"nominal depth h0, with k_c = {k_c:.1f} N/mm the cutting stiffness the calibration "
+        f"runs measured (force per mm of engaged depth, from the model's training): {each}. "
+        "A constant force removes a constant depth, so on the ramped, trapezoidal and "
+        "sinusoidal parts it cuts too deep where the excess is thin. Switching keeps its "
+        f"force limit F_lim = {make_policy('switching').force_ref:g} N (a damage limit, not "
+        "a setpoint)."
+    )
+
+
+def process_params(process: str, setpoint: float | None) -> dict[str, float]:
+    """The gains a demo pass of ``process`` is built with: the setpoint of
+    :func:`baseline_setpoints` for a force-holding baseline, the defaults otherwise."""
+    if setpoint is not None and process in FORCE_HOLDING:
+        return {"force_ref": setpoint}
+    return {}
 
 
 def _free_port() -> int:
@@ -199,6 +247,7 @@ def _machine(
     config: SimConfig,
     parts_dir: Path,
     over_service: bool = True,
+    params: dict[str, float] | None = None,
 ) -> dict:
     """One pass, the part uploaded as a dataset (in a worker process of its own, see the
     module's note).
@@ -206,11 +255,13 @@ def _machine(
     ``over_service``: through a WebSocket session, every cycle's correction from the
     service; otherwise the policy in this process, built by the factory the service's
     sessions use with the same settings (default limits; baselines take no tool offset).
+    ``params``: the policy's gains (a session's ``params``), the same either way.
     """
+    params = dict(params or {})
     with Client(url, key) as client:
         started, cpu = time.monotonic(), time.process_time()
         if over_service:
-            body = {"policy": process, "dt": config.dt}
+            body = {"policy": process, "dt": config.dt, "params": params}
             if process in MODEL_POLICIES:
                 body["model_id"] = model_id
             session = client.open_session(**body)
@@ -223,7 +274,10 @@ def _machine(
             cycles, flags, step_us = summary["cycles"], summary["flags"], summary["latency_us"]
         else:
             result = run_pass(
-                workpiece(name, length), make_policy(process, dt=config.dt), config, seed=seed
+                workpiece(name, length),
+                make_policy(process, dt=config.dt, **params),
+                config,
+                seed=seed,
             )
             cycles, flags, step_us = len(result.log.t), _flag_counts(result.log.flags), None
         machine_s, cpu_s = time.monotonic() - started, time.process_time() - cpu
@@ -239,6 +293,7 @@ def _machine(
             "process": process,
             "label": label,
             "where": WHERE[over_service],
+            "params": params,
             "dataset_id": uploaded["id"],
             "cycles": cycles,
             "log_cycles": len(result.log.t),
@@ -350,20 +405,25 @@ def run_demo(
         # each machine with a key of its own, as a plant gives each cell one: a key's share
         # of the API (service/share.py) is its own, not the other machines'
         machine_keys = _machine_keys(data_dir, [(n, p) for n in workpieces for p in processes])
+        setpoints = baseline_setpoints(model, workpieces)
         run = _Machining(
             url, machine_keys, model["id"], workpieces, processes, seed, length, config
         )
+        run.setpoints = setpoints
         passes, report_ids, t = run.all(client, pool, work / "parts", console, laps, t)
         results, profiles = _collect_reports(client, report_ids, passes, workpieces, out)
         laps.lap("reports (the rest)", t)
         client.close()
     rows = experiment_rows(results)
-    document = _write_outputs(out, rows, passes, profiles, workpieces, model, config, laps)
+    note = setpoint_note(model, setpoints) if set(processes) & set(FORCE_HOLDING) else ""
+    document = _write_outputs(
+        out, rows, passes, profiles, workpieces, model, config, laps, note, setpoints
+    )
     document["total_s"] = round(time.monotonic() - started, 1)
     (out / "demo.json").write_text(json.dumps(document, indent=2, default=str))
     shutil.rmtree(work / "parts", ignore_errors=True)
     local = {p["label"] for p in passes if p["where"] == WHERE[False]}
-    _print_summary(console, rows, local)
+    _print_summary(console, rows, local, note)
     stages = ", ".join(f"{k}: {v} s" for k, v in laps.timings.items())
     console.print(
         f"\nreport: {(out / 'index.html').resolve()}  (total {document['total_s']} s; {stages})"
@@ -430,6 +490,8 @@ class _Machining:
         self.seed, self.length, self.config = seed, length, config
         self.passes: list[dict] = []
         self.report_ids: dict[str, str] = {}
+        #: the force-holding baselines' setpoint per workpiece (N), :func:`baseline_setpoints`
+        self.setpoints: dict[str, float] = {}
 
     def all(self, client, pool, parts: Path, console, laps: _Laps, t: float):
         """Machine and upload every part; ``(passes in workpiece × process order, report
@@ -468,7 +530,8 @@ class _Machining:
     def _submit(self, pool, parts: Path, over: bool, name: str, process: str):
         key = self.keys[name, process]
         args = (self.url, key, self.model_id, name, process, self.seed, self.length)
-        return pool.submit(_machine, *args, self.config, parts, over)
+        params = process_params(process, self.setpoints.get(name))
+        return pool.submit(_machine, *args, self.config, parts, over, params)
 
     def _start_report(self, client, name: str) -> None:
         mine = sorted(
@@ -515,7 +578,7 @@ def _collect_reports(client, report_ids, passes, workpieces, out: Path):
     return results, profiles
 
 
-def _notes(passes, config) -> list[str]:
+def _notes(passes, config, setpoint: str) -> list[str]:
     """The page's notes: where each process ran, and how the baselines were tuned."""
     remote = [p for p in passes if p["where"] == WHERE[True]]
     local = [p for p in passes if p["where"] == WHERE[False]]
@@ -537,21 +600,19 @@ def _notes(passes, config) -> list[str]:
             "bit, and only take longer. Every part, wherever it was machined, was "
             "uploaded and measured by the service's batch report."
         )
-    notes.append(
-        "Baselines hold 24.75 N (PID, ADRC, admittance): the force that leaves a "
-        "straight 450 µm part flat, i.e. tuned on the straight workpiece; on the "
-        "others the excess material differs and force control cuts too deep or too "
-        "little."
-    )
+    if setpoint:
+        notes.append(setpoint)
     return notes
 
 
-def _write_outputs(out: Path, rows, passes, profiles, workpieces, model, config, laps) -> dict:
+def _write_outputs(
+    out: Path, rows, passes, profiles, workpieces, model, config, laps, setpoint, setpoints
+) -> dict:
     """Write ``index.html``; return ``demo.json``'s content (``total_s`` still to add)."""
     page = render_experiment_html(
         rows,
         {n: f"reports/{n}.html" for n in workpieces},
-        notes=_notes(passes, config),
+        notes=_notes(passes, config, setpoint),
         profiles=profiles,
         where={p["label"]: p["where"] for p in passes},
     )
@@ -571,12 +632,15 @@ def _write_outputs(out: Path, rows, passes, profiles, workpieces, model, config,
             if group
         },
         "model": {"id": model["id"], "metrics": model.get("metrics", {})},
+        # the force-holding baselines' setpoint per workpiece (N) and the rule that chose it
+        "baseline_setpoints_n": setpoints,
+        "baseline_setpoint_rule": setpoint,
         "passes": passes,
         "rows": [r.to_dict() for r in rows],
     }
 
 
-def _print_summary(console: Console, rows, in_process=frozenset()) -> None:
+def _print_summary(console: Console, rows, in_process=frozenset(), setpoint: str = "") -> None:
     by_piece: dict[str, list] = {}
     for r in rows:
         by_piece.setdefault(r.workpiece, []).append(r)
@@ -609,5 +673,7 @@ def _print_summary(console: Console, rows, in_process=frozenset()) -> None:
         "more error than SGP, whose figure may be near zero). Fn: the pass's mean normal "
         "force (N). * ran in this process, the rest through the service's sessions."
     )
+    if setpoint:
+        console.print(setpoint)
     if any(r.label in THESIS_BASELINES for r in rows):
         console.print(quoted_baselines_note())

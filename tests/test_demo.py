@@ -9,6 +9,7 @@ overlays and a chart of the reductions.
 """
 
 import base64
+import html
 import json
 import os
 import re
@@ -89,6 +90,18 @@ def test_short_demo_through_the_service_shows_the_method_works(tmp_path):
     for data in images.values():
         assert base64.b64decode(data).startswith(b"\x89PNG\r\n\x1a\n")
     assert "alt='ramped-450: delta and theta of SGP, DMP-L, DMP-AL'" in page
+    # The force-holding baselines' setpoint: the calibration's cutting stiffness × the part's
+    # nominal depth, stated on the page and the console, and what the passes ran with.
+    k_c = doc["model"]["metrics"]["loop_gain"]["k_c_n_per_mm"]
+    assert doc["baseline_setpoints_n"] == {"ramped-450": pytest.approx(k_c * 0.45)}
+    for p in doc["passes"]:
+        held = p["process"] in ("pid", "adrc", "admittance")
+        assert p["params"] == (
+            {"force_ref": doc["baseline_setpoints_n"]["ramped-450"]} if held else {}
+        )
+    rule = doc["baseline_setpoint_rule"]
+    assert "F_ref = k_c · h0" in rule and f"{k_c:.1f} N/mm" in rule
+    assert html.escape(rule) in page and rule.split(":")[0] in " ".join(proc.stdout.split())
     report = (out / "reports" / "ramped-450.html").read_text()
     assert "<table" in report and "data:image/png;base64," in report
     assert (out / "reports" / "ramped-450.csv").read_text().startswith("group,statistic")
@@ -108,10 +121,45 @@ def server(tmp_path_factory):
     srv.stop()
 
 
-@pytest.mark.parametrize("process", ["none", "pid", "adrc", "switching", "admittance"])
-def test_in_process_baselines_leave_the_same_part_as_the_service(server, tmp_path, process):
+def test_the_baselines_setpoint_is_the_calibrations_k_c_times_the_nominal_depth():
+    """The demo's one rule for PID, ADRC and admittance: F_ref = k_c · h0, k_c from the
+    model's training (its calibration runs), h0 the workpiece's nominal depth."""
+    from service.demo import DemoError, baseline_setpoints, process_params, setpoint_note
+
+    names = ["straight-450", "sinusoidal-400", "straight-300"]
+    for k_c in (50.0, 61.0):
+        model = {"metrics": {"loop_gain": {"k_c_n_per_mm": k_c}}}
+        got = baseline_setpoints(model, names)
+        assert got == pytest.approx(
+            {"straight-450": k_c * 0.45, "sinusoidal-400": k_c * 0.40, "straight-300": k_c * 0.30}
+        )
+        note = setpoint_note(model, got)
+        assert (
+            f"k_c = {k_c:.1f} N/mm" in note
+            and f"straight-300 (h0 = 300 µm): {k_c * 0.3:.2f} N" in note
+        )
+        assert process_params("pid", got["straight-300"]) == {"force_ref": got["straight-300"]}
+    # switching's limit is a damage limit, the DMP policies and SGP take no force
+    assert process_params("switching", 15.0) == process_params("dmp-l", 15.0) == {}
+    with pytest.raises(DemoError, match="no cutting stiffness"):
+        baseline_setpoints({"metrics": {"loop_gain": {"k_c_n_per_mm": None}}}, names)
+
+
+@pytest.mark.parametrize(
+    "process, params",
+    [
+        ("none", {}),
+        ("pid", {}),
+        ("pid", {"force_ref": 18.5}),
+        ("adrc", {"force_ref": 18.5}),
+        ("switching", {}),
+        ("admittance", {"force_ref": 18.5}),
+    ],
+)
+def test_in_process_baselines_leave_the_same_part_as_the_service(server, tmp_path, process, params):
     """What the page says of the in-process baselines: the same policy and settings as a
-    service session of that name, so the same part to the last bit, only sooner."""
+    service session of that name (the demo's setpoint included), so the same part to the
+    last bit, only sooner."""
     from lfd_deburr.sim import SimConfig
     from service.demo import _machine
 
@@ -127,6 +175,7 @@ def test_in_process_baselines_leave_the_same_part_as_the_service(server, tmp_pat
             SimConfig(),
             tmp_path / str(over),
             over_service=over,
+            params=params,
         )
         for over in (True, False)
     }
@@ -135,6 +184,7 @@ def test_in_process_baselines_leave_the_same_part_as_the_service(server, tmp_pat
     assert remote["cycles"] == remote["log_cycles"] == local["cycles"] > 1000
     assert local["local_metrics"] == remote["local_metrics"]
     assert local["mean_fn"] == remote["mean_fn"] and local["flags"] == remote["flags"]
+    assert local["params"] == remote["params"] == params
 
 
 def test_demo_port_and_data_dir(tmp_path):

@@ -55,10 +55,46 @@ __all__ = [
     "BASELINES",
     "DEFAULT_FORCE_REF",
     "DEFAULT_PLANT_GAIN",
+    "FORCE_HOLDING",
+    "depth_force_ref",
 ]
 
-#: Default normal-force reference (N): k_c · h0 = 55 N/mm × 0.45 mm (see the module doc).
-DEFAULT_FORCE_REF = 24.75
+#: Baselines whose ``force_ref`` is the normal force they hold (the setpoint
+#: :func:`depth_force_ref` chooses); switching's ``force_limit`` is a damage limit instead.
+FORCE_HOLDING = ("pid", "adrc", "admittance")
+
+
+def depth_force_ref(k_c: float, depth: float) -> float:
+    """The force setpoint that cuts a part's nominal depth: ``F_ref = k_c · h0`` (N).
+
+    The rule a user applies to a force-holding baseline (:data:`FORCE_HOLDING`): a held
+    normal force Fn removes Fn / k_c mm (force ∝ engaged depth, docs/design.md §5), so the
+    force that leaves the desired surface where the excess material is the part's nominal
+    depth h0 is k_c · h0. ``k_c`` is the cutting stiffness the calibration measured
+    (:func:`~lfd_deburr.training.fitting.estimate_cutting_stiffness`, a model's
+    ``metrics.loop_gain.k_c_n_per_mm``). A constant force removes a constant depth: on a
+    profile whose excess varies (ramp, trapezoid, sine) no setpoint leaves it flat.
+
+    Parameters
+    ----------
+    k_c : float
+        Cutting stiffness (N/mm of engaged depth), > 0.
+    depth : float
+        The part's nominal depth h0 (mm), > 0.
+
+    Returns
+    -------
+    float
+        The setpoint (N).
+    """
+    return positive_float(k_c, "k_c") * positive_float(depth, "depth")
+
+
+#: Default normal-force reference (N): the rule of :func:`depth_force_ref` with the
+#: simulator's k_c = 55 N/mm and the standard 0.45 mm (see the module doc).
+DEFAULT_FORCE_REF = depth_force_ref(55.0, 0.45)
+
+
 #: Default force-per-offset gain of the plant (N/mm): k_c K_z / (k_c + K_z), 55 and 290 N/mm.
 DEFAULT_PLANT_GAIN = 55.0 * 290.0 / (55.0 + 290.0)
 
