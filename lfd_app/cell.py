@@ -344,6 +344,7 @@ def bridge(
         )
     from lfd_deburr.cell.bridge import Bridge, BridgeConfig, check_calibration, parse_address
     from lfd_deburr.control import load_policy
+    from lfd_deburr.control.factory import refused_reason
 
     try:
         scheme = robot.partition("://")[0]
@@ -369,6 +370,9 @@ def bridge(
                 f"model {model_id}: {'fetched' if fetched else 'cached'} (sha256 {sha[:12]}…)",
                 err=True,
             )
+        refused = refused_reason(policy)
+        if refused is not None:
+            raise InputError("--policy", refused)
         if policy in ("dmp-l", "dmp-al"):
             if model is None:
                 raise InputError("--model", f"policy {policy!r} needs a model artifact")

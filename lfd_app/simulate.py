@@ -46,6 +46,7 @@ def make_sim_policy(name: str, dt: float, config, params: dict):
     """
     from lfd_deburr.control.base import NullPolicy
     from lfd_deburr.control.baselines import BASELINES
+    from lfd_deburr.control.factory import refused_reason
     from lfd_deburr.control.force_control import FORCE_CONTROL
     from lfd_deburr.sim.oracle import IdealCompensator
 
@@ -57,6 +58,9 @@ def make_sim_policy(name: str, dt: float, config, params: dict):
         return NullPolicy(dt)
     if name == "ideal":
         return IdealCompensator(config, dt=dt, **params)
+    refused = refused_reason(name)
+    if refused is not None:
+        raise InputError("policy", refused)
     if name not in laws:
         raise InputError(
             "policy",

@@ -482,7 +482,10 @@ class SessionIn(_In):
     policy: str = Field(
         "dmp-al",
         max_length=32,
-        description="'dmp-l', 'dmp-al', 'skill' or a baseline ('none', 'pid', ...)",
+        description="'dmp-l', 'dmp-al', 'skill' or a baseline ('none', 'pid', ...); "
+        "source [5]'s joint-torque laws ('tde-ivf', 'nac', 'ifbic', 'svf', "
+        "'torque-impedance') are refused with 422: they command a joint torque, not a "
+        "pose correction (docs/design.md §5)",
     )
     dt: float = Field(0.004, gt=0, le=1.0, description="control period (s)")
     limits: LimitsIn | None = Field(None, description="clamping limits (mm, mm/s, deg, deg/s)")

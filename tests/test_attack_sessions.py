@@ -196,6 +196,20 @@ def test_implausible_settings_are_refused_naming_the_field(client, body, field):
     assert field in fields, doc
 
 
+@pytest.mark.parametrize("law", ["tde-ivf", "nac", "ifbic", "svf", "torque-impedance"])
+def test_a_joint_torque_law_is_refused_naming_policy_and_why(client, law):
+    """[5]'s laws command a joint torque, which a session's pose correction is not: 422
+    naming ``policy`` and the reason, with or without its gains, and no session opened."""
+    before = client.get("/v1/sessions").json()["sessions"]
+    for params in ({}, {"max_torque": 1.0}):
+        r = client.post("/v1/sessions", json={"dt": DT, "policy": law, "params": params})
+        assert r.status_code == 422, r.text
+        doc = r.json()
+        assert doc["field"] == "policy", doc
+        assert "joint-torque law" in doc["detail"] and "use policy 'impedance'" in doc["detail"]
+    assert client.get("/v1/sessions").json()["sessions"] == before
+
+
 def test_one_key_cannot_take_every_session(server, client):
     ids = [_open(client, policy="none") for _ in range(3)]  # the module's quota is 3
     r = client.post("/v1/sessions", json={"dt": DT, "policy": "none"})

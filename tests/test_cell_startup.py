@@ -114,3 +114,14 @@ def test_command_line_numbers_from_outside_are_ascii_only(tmp_path, digits):
     assert result.exit_code == 2 and "error: --bridge" in result.stderr
     result = runner.invoke(app, ["cell-sim", "--ft-listen", f"{LOOPBACK}:{digits}"])
     assert result.exit_code == 2 and "error: --ft-listen" in result.stderr
+
+
+@pytest.mark.parametrize("law", ["tde-ivf", "nac", "ifbic", "svf", "torque-impedance"])
+def test_a_joint_torque_law_is_refused_saying_why(law):
+    """[5]'s laws command a joint torque: the bridge, which sends pose corrections, refuses
+    them by name and reason before it listens (docs/design.md §5)."""
+    result = _bridge("--robot", f"egm://{LOOPBACK}:49152", "--policy", law)
+    assert result.exit_code == 2
+    line = result.stderr.strip()
+    assert len(line.splitlines()) == 1 and line.startswith(f"error: --policy: {law!r}")
+    assert "joint-torque law" in line and "use policy 'impedance'" in line

@@ -312,3 +312,21 @@ def test_resolved_acceleration_is_the_same_law_as_the_offset(name):
         vz += axis.resolved_acceleration(z, vz, f, DT) * DT
         z += vz * DT
         assert z == pytest.approx(dz, abs=1e-9)
+
+
+@pytest.mark.parametrize("law", ["tde-ivf", "nac", "ifbic", "svf", "torque-impedance"])
+def test_joint_torque_laws_are_refused_as_policies_saying_why(law):
+    """[5]'s laws are named, refused with the reason (docs/design.md §5), not 'unknown',
+    and not offered among the policy names."""
+    assert law not in policy_names()
+    with pytest.raises(InputError) as err:
+        make_policy(law, dt=0.004)
+    assert err.value.field == "policy"
+    assert "joint-torque law" in err.value.message and "'impedance'" in err.value.message
+
+
+def test_every_torque_law_is_among_the_refused():
+    from lfd_deburr.control.factory import TORQUE_ONLY
+    from lfd_deburr.control.force_control import TorqueImpedance
+
+    assert set(TORQUE_ONLY) == {TorqueImpedance.name, *TORQUE_LAWS}

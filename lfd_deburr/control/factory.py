@@ -11,10 +11,44 @@ from lfd_deburr.control.baselines import BASELINES
 from lfd_deburr.control.limits import Limits
 from lfd_deburr.errors import InputError
 
-__all__ = ["MODEL_POLICIES", "policy_names", "make_policy", "load_policy"]
+__all__ = [
+    "MODEL_POLICIES",
+    "TORQUE_ONLY",
+    "policy_names",
+    "refused_reason",
+    "make_policy",
+    "load_policy",
+]
 
 #: policies that run a trained compensation model
 MODEL_POLICIES = ("dmp-l", "dmp-al")
+#: Source [5]'s joint-torque laws: named so that a session or the bridge asking for one is
+#: told why it cannot have it (:func:`refused_reason`), not that the name is unknown.
+TORQUE_ONLY = ("tde-ivf", "nac", "ifbic", "svf", "torque-impedance")
+
+
+def refused_reason(name: str) -> str | None:
+    """Why a policy name is refused although the library has a law of that name, or None.
+
+    [5]'s laws compute a joint's actuator torque from the torque applied one sample ago, the
+    joint's measured velocity and acceleration (time-delay estimation, ideal velocity
+    feedback, eqs. 21, 37–39). A session's and the bridge's cycle carries only
+    ``(t, Fn, Ft)`` and answers a pose correction to a position-controlled robot whose joint
+    servo closes the torque loop inside the controller: there is no torque to command and
+    no applied torque or joint acceleration to estimate from. What is left of each law as a
+    pose correction is its target impedance alone, the same for all five, which is policy
+    ``impedance`` (docs/design.md §5).
+    """
+    if name not in TORQUE_ONLY:
+        return None
+    return (
+        f"{name!r} is a joint-torque law of [5] (docs/design.md §5): it commands an actuator "
+        "torque from the torque applied last sample and the joint's measured velocity and "
+        "acceleration, which the correction cycle of a session or the bridge (t, Fn, Ft) does not carry and a "
+        "position-controlled robot does not take; as a pose correction it is its target "
+        "impedance alone, the same for all of tde-ivf, nac, ifbic, svf and "
+        "torque-impedance: use policy 'impedance'"
+    )
 
 
 def _baselines() -> dict[str, type[Policy]]:
@@ -71,6 +105,9 @@ def make_policy(
             "beyond_range", f"applies to the model policies {list(MODEL_POLICIES)}, not {name!r}"
         )
     baselines = _baselines()
+    refused = refused_reason(name)
+    if refused is not None:
+        raise InputError("policy", refused)
     if name not in baselines:
         raise InputError("policy", f"unknown policy {name!r}; choose one of {policy_names()}")
     if "limits" in params:

@@ -48,8 +48,9 @@ Torque laws of [5] (a torque-driven joint, rad and N·m; :class:`TorqueImpedance
 is what :class:`~lfd_deburr.sim.dynamic.FrictionJoint` calls. Through the Policy interface
 (pose offsets for a position-controlled robot) all four send the same thing — the target
 impedance's compliant offset, ``M_d dz̈ + B_d dż + K_d dz = Fn`` — because on such a robot
-the joint servo, not these laws, closes the torque loop. They are therefore not
-registered as product policies; use ``impedance`` for that.
+the joint servo, not these laws, closes the torque loop. They are therefore not session
+or bridge policies: :func:`~lfd_deburr.control.factory.make_policy` refuses them naming
+the reason (:func:`~lfd_deburr.control.factory.refused_reason`); use ``impedance``.
 
 Every value a policy sends passes the output clamp of its ``limits``; the torque laws
 bound their torque to ±``max_torque`` (N·m).

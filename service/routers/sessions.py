@@ -26,7 +26,7 @@ from starlette.concurrency import run_in_threadpool
 
 from calibration.profile import default_profile, profile_from_dict
 from lfd_deburr.control import Limits, make_policy, policy_names
-from lfd_deburr.control.factory import MODEL_POLICIES
+from lfd_deburr.control.factory import MODEL_POLICIES, refused_reason
 from lfd_deburr.errors import InputError
 from service.auth import Principal, authenticate, bearer_key, hash_key, require
 from service.bodies import BoundedJSONRoute
@@ -189,6 +189,9 @@ def _skill_policy(state, db, body: SessionIn):
 
 
 def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSession:
+    refused = refused_reason(body.policy)
+    if refused is not None:
+        raise Problem(422, refused, "policy")
     if body.policy != SKILL_POLICY and body.policy not in policy_names():
         raise Problem(
             422,
