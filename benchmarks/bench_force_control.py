@@ -313,13 +313,33 @@ def experiment_002_torque(duration: float = 1.5, seed: int = 0, cell: Cell | Non
         noise_std=c.noise,
     )
     f_ref = 24.75 * c.setpoint
+    axis, z0 = TorqueAxis(cfg), -3.0 / cfg.env_stiffness
     out = {}
     for name in LAWS_002_TORQUE:
         law = tuned(name, DEFAULT_PLANT_GAIN, cfg.env_stiffness, cfg.dt, force_ref=f_ref)
-        tr = TorqueAxis(cfg).run(law, duration, z0=-3.0 / cfg.env_stiffness, seed=seed)
-        m = force_metrics(tr.t, tr.fn, f_ref)
-        out[name] = {"target": f_ref, "steady_error": m["steady_error"], "peak": m["impact"]}
+        out[name] = _axis_metrics(axis.run(law, duration, z0=z0, seed=seed), f_ref)
+    # §IV-B with static model-based compensation on the same axis (eq. 9): a PD position
+    # loop around the force PI's offset, f_d fed forward. Its PD is §V-D's inner loop
+    # (K_P, K_V) × the axis mass, so both schemes have the same position bandwidth and
+    # differ in the compensation alone; the PI by the tuning rule against what the offset
+    # sees through that loop, K_env K_s / (K_env + K_s).
+    inner = make_policy("force-inner-position").get_params()
+    k_s, k_v = inner["kp"] * cfg.mass / 1000.0, inner["kv"] * cfg.mass / 1000.0
+    k_static = cfg.env_stiffness * k_s / (cfg.env_stiffness + k_s)
+    law = tuned("parallel", DEFAULT_PLANT_GAIN, k_static, cfg.dt, force_ref=f_ref)
+    tr = axis.run_static(law, duration, k_s, k_v, feedforward=f_ref, z0=z0, seed=seed)
+    out["parallel"] = _axis_metrics(tr, f_ref)
     return out
+
+
+def _axis_metrics(tr, f_ref: float) -> dict:
+    m = force_metrics(tr.t, tr.fn, f_ref)
+    return {
+        "target": f_ref,
+        "steady_error": m["steady_error"],
+        "peak": m["impact"],
+        "settling": m["settling"],
+    }
 
 
 # ---------------------------------------------------------------------------- 000
@@ -608,6 +628,40 @@ CLAIMS: tuple[Claim, ...] = (
         ),
     ),
     Claim(
+        "002-IVB-torque",
+        "[4] eq. 11 on the same axis with static model-based compensation (eq. 9: a PD "
+        "position loop around §IV-B's force PI, f_d fed forward): the integral removes "
+        "the unmodelled dry friction's effect (|steady error| <= 2 %)",
+        "002-torque",
+        lambda r: abs(r["parallel"]["steady_error"]) <= 0.02 * r["parallel"]["target"],
+        lambda r: (
+            f"parallel steady {_fmt(r['parallel']['steady_error'])} N "
+            f"(F_ref {r['parallel']['target']:.3g})"
+        ),
+    ),
+    Claim(
+        "002-VD-torque-faster",
+        "[4] §V, §V-D on the same axis: dynamic model-based compensation (§V-D) settles "
+        "faster than static (§IV-B, eq. 9) after a step in f_d from rest in contact",
+        "002-torque",
+        lambda r: _faster(r["force-inner-position"]["settling"], r["parallel"]["settling"]),
+        lambda r: (
+            f"force-inner-position {_fmt(r['force-inner-position']['settling'])} s, "
+            f"parallel (static) {_fmt(r['parallel']['settling'])} s"
+        ),
+    ),
+    Claim(
+        "002-VE-torque",
+        "[4] §V-E on the same axis: parallel control's force peak is lower than the "
+        "static parallel regulator's (§IV-C, eq. 12)",
+        "002-torque",
+        lambda r: r["parallel-inner"]["peak"] < r["parallel"]["peak"],
+        lambda r: (
+            f"parallel-inner {_fmt(r['parallel-inner']['peak'])} N, "
+            f"parallel (static) {_fmt(r['parallel']['peak'])} N"
+        ),
+    ),
+    Claim(
         "002-VD",
         "[4] §V-D: force control with inner position loop responds faster than §IV-B's "
         "force control (5 % settling, parallel regulator at k_p = 0)",
@@ -750,6 +804,12 @@ Notes (why a claim does not reproduce here; docs/design.md §5):
   is integrated into the commanded offset, which at rest needs K_F e = 0 exactly: no η,
   no steady error. On the force-driven axis with inverse dynamics (002-VC-torque) the
   unmodelled dry friction holds the axis while |m K_F e| <= F_c, and it does reproduce.
+- 002-VD-torque-faster, 002-VE-torque: on the force-driven axis §IV-B/§IV-C run as
+  eq. 9 writes them, f_d fed forward through a PD as stiff as §V-D's inner loop. The
+  feedforward puts the step's force on the wall as soon as the PD settles, while §V-D's
+  inner loop waits for its PI's reference: static compensation settles sooner after a
+  step in f_d from rest in contact, and neither scheme overshoots much, so which peak is
+  lower is a matter of hundredths. [4]'s transient advantage is not this experiment's.
 - 000-form-upsets: on an upset switching goes to force control at F_lim and backs off
   the path, leaving the upset's top; impedance (K = 300 N/mm) backs off less, and the
   standard process (position control throughout) least: none removes the upset in one
@@ -838,11 +898,18 @@ def main(argv=None) -> int:
         ]
         print(f"| {name} | " + " | ".join(cols) + " |")
 
-    print("\n## 002 on the force-driven axis (inverse dynamics, dry friction unmodelled)")
-    print("| cell | " + " | ".join(f"{n} steady error (N)" for n in LAWS_002_TORQUE) + " |")
-    print("|---" * (len(LAWS_002_TORQUE) + 1) + "|")
+    print(
+        "\n## 002 on the force-driven axis (dry friction unmodelled): steady error (N), "
+        "settling (s), peak (N); §V inverse dynamics, `parallel` static compensation"
+    )
+    axis_laws = (*LAWS_002_TORQUE, "parallel")
+    print("| cell | " + " | ".join(axis_laws) + " |")
+    print("|---" * (len(axis_laws) + 1) + "|")
     for name, r in {**nominal["002-torque"], **results["002-torque"]}.items():
-        cols = [_fmt(r[n]["steady_error"]) for n in LAWS_002_TORQUE]
+        cols = [
+            f"{_fmt(r[n]['steady_error'])}, {_fmt(r[n]['settling'])}, {_fmt(r[n]['peak'])}"
+            for n in axis_laws
+        ]
         print(f"| {name} | " + " | ".join(cols) + " |")
 
     print("\n## 000 per cell: form error (mm) none / impedance / hybrid / switching")

@@ -147,6 +147,37 @@ def test_unmodelled_dry_friction_stalls_the_p_only_law_not_the_integral_one():
     assert abs(err["force-inner-position", 2.0]) < 0.02 * 24.75
 
 
+def test_static_compensation_rests_where_eq_7_puts_a_pd_and_eq_11_a_force_pi():
+    """[4] §IV on the force-driven axis (``run_static``): with no offset the PD around the
+    nominal path plus a pushed force f_ff rests at eq. 7's spring force
+    k K_s / (k + K_s) · (f_ff / K_s) (the desired position f_ff / K_s into the surface);
+    §IV-B's PI on the offset reaches f_d despite the unmodelled dry friction (eq. 11)."""
+    from lfd_deburr.control import Limits, NullPolicy, make_policy
+
+    cfg = TorqueAxisConfig(coulomb=0.0, noise_std=0.0)
+    k, k_s, f_ff = cfg.env_stiffness, 12.5, 20.0
+    tr = TorqueAxis(cfg).run_static(NullPolicy(cfg.dt), 1.5, k_s, 0.45, feedforward=f_ff)
+    assert tr.fn[-1] == pytest.approx(k * k_s / (k + k_s) * f_ff / k_s, rel=1e-3)
+    assert tr.u[-1] == pytest.approx(-tr.fn[-1], rel=1e-3)  # at rest the drive holds the wall
+    for coulomb in (0.0, 2.0):
+        cfg = TorqueAxisConfig(coulomb=coulomb, noise_std=0.0)
+        # the PI's gains × 46 / 7.7 N/mm, what the offset sees through the PD (the bench's
+        # rule); the offset needs 1.2 mm, past the default 1 mm bound
+        law = make_policy(
+            "parallel",
+            dt=cfg.dt,
+            force_ref=24.75,
+            kf=0.024,
+            ki=2.4,
+            max_offset=5.0,
+            limits=Limits(max_dz=5.0, max_rate=100.0),
+        )
+        tr = TorqueAxis(cfg).run_static(law, 1.5, k_s, 0.45, 24.75, z0=-3.0 / k)
+        assert abs(force_metrics(tr.t, tr.fn, 24.75)["steady_error"]) < 0.02 * 24.75
+    with pytest.raises(InputError):
+        TorqueAxis(cfg).run_static(law, 1.0, 0.0, 0.45)
+
+
 def test_quintic_segments_rest_at_the_points():
     f = quintic_segments([(0, 0.0), (1, 1.0), (2, 0.0)])
     assert f(0.0) == (0.0, 0.0, 0.0) and f(1.0)[0] == pytest.approx(1.0)

@@ -690,7 +690,9 @@ class TorqueAxis:
     friction of eq. 18. The law is any object with ``reset()`` and
     ``resolved_acceleration(z, vz, fn, elapsed)`` (the §V laws of
     :mod:`lfd_deburr.control.force_control`); z is measured from the surface's nominal
-    height (outward), so the law's offset is the position.
+    height (outward), so the law's offset is the position. :meth:`run_static` runs an
+    offset law with the survey's *static* model-based compensation instead (§IV: a PD
+    position loop around the offset and the desired force fed forward).
     """
 
     def __init__(self, config: TorqueAxisConfig | None = None):
@@ -698,29 +700,94 @@ class TorqueAxis:
 
     def run(self, law, duration: float, z0: float = 0.0, seed: int = 0) -> AxisTrace:
         """Run ``law`` for ``duration`` s from rest at ``z0`` (mm; below 0 the tool
-        presses the surface, Fn = K_env (−z))."""
+        presses the surface, Fn = K_env (−z)), through the inverse dynamics (eq. 15)."""
+        cfg = self.config
+        m = cfg.mass / 1000.0  # kg → N·s²/mm
+        law.reset()
+
+        def drive(t: float, z: float, v: float, fm: float) -> float:
+            a = float(law.resolved_acceleration(z, v, fm, cfg.dt))
+            return m * a + cfg.viscous * v - fm  # eq. 15 with eq. 16's friction model
+
+        return self._run(drive, duration, z0, seed)
+
+    def run_static(
+        self,
+        policy: Policy,
+        duration: float,
+        stiffness: float,
+        damping: float,
+        feedforward: float = 0.0,
+        z0: float = 0.0,
+        seed: int = 0,
+    ) -> AxisTrace:
+        """Run an offset law with *static* model-based compensation ([4] §IV, eqs. 5, 9,
+        12 on one axis without gravity): a PD position loop around the offset the policy
+        sends, and the desired force fed forward, no inertia and no measured force::
+
+            u = K_s (dz − z) − K_v ż − f_ff
+
+        ``dz`` is what ``policy.step`` answers this cycle (its output clamp included), so
+        the law is the one the offsets come from. With ``dz`` a force PI's offset and
+        ``f_ff = f_d`` this is eq. 9 (§IV-B: k_p = K_s, k_c, k_ic = the PI's gains) and
+        eq. 12 (§IV-C); with ``dz = 0`` and ``f_ff = 0``, eq. 5 (stiffness control).
+
+        Parameters
+        ----------
+        policy : Policy
+            The offset law (``dz`` in mm, outward).
+        duration : float
+            Run time (s).
+        stiffness, damping : float
+            K_s (N/mm) > 0 and K_v (N·s/mm) >= 0 of the position loop.
+        feedforward : float
+            f_ff (N), pressing into the surface, >= 0.
+        z0 : float
+            Start, at rest (mm).
+        seed : int
+            Noise seed.
+        """
+        k_s = positive_float(stiffness, "stiffness")
+        k_v = nonnegative_float(damping, "damping")
+        f_ff = nonnegative_float(feedforward, "feedforward")
+        policy.reset()
+        step = policy.step_values
+
+        def drive(t: float, z: float, v: float, fm: float) -> float:
+            dz = step(t + self.config.dt, fm, 0.0)[0]
+            return k_s * (dz - z) - k_v * v - f_ff
+
+        return self._run(drive, duration, z0, seed)
+
+    def _run(
+        self,
+        drive: Callable[[float, float, float, float], float],
+        duration: float,
+        z0: float,
+        seed: int,
+    ) -> AxisTrace:
+        """Integrate the axis under ``drive(t s, z mm, ż mm/s, measured Fn N) -> u N``,
+        evaluated once per control period and held over its sub-steps."""
         cfg = self.config
         rng = np.random.default_rng(seed)
         n = int(round(positive_float(duration, "duration") / cfg.dt))
         h = cfg.dt / cfg.substeps
         m = cfg.mass / 1000.0  # kg → N·s²/mm
-        law.reset()
         z, v, t = float(z0), 0.0, 0.0
         out = {k: np.empty(n) for k in ("t", "z", "fn", "u")}
         for k in range(n):
             fn = cfg.env_stiffness * max(0.0, -z)
             fm = fn + (cfg.noise_std * rng.standard_normal() if cfg.noise_std else 0.0)
-            a = float(law.resolved_acceleration(z, v, fm, cfg.dt))
-            u = m * a + cfg.viscous * v - fm  # eq. 15 with eq. 16's friction model
+            u = drive(t, z, v, fm)
             u = max(-cfg.max_force, min(cfg.max_force, u))
             out["t"][k], out["z"][k], out["fn"][k], out["u"][k] = t, z, fn, u
             for _ in range(cfg.substeps):
-                drive = u + cfg.env_stiffness * max(0.0, -z) - cfg.viscous * v
-                if abs(v) < STICK_VELOCITY and abs(drive) <= cfg.coulomb:
+                drive_f = u + cfg.env_stiffness * max(0.0, -z) - cfg.viscous * v
+                if abs(v) < STICK_VELOCITY and abs(drive_f) <= cfg.coulomb:
                     v = 0.0  # stuck: the dry friction holds
                 else:
-                    sgn = math.copysign(1.0, v if v != 0.0 else drive)
-                    v_new = v + h * (drive - cfg.coulomb * sgn) / m
+                    sgn = math.copysign(1.0, v if v != 0.0 else drive_f)
+                    v_new = v + h * (drive_f - cfg.coulomb * sgn) / m
                     if v != 0.0 and v_new * v < 0.0:
                         v_new = 0.0  # friction stops the axis, it does not reverse it
                     v = v_new
