@@ -42,12 +42,13 @@ def refused_reason(name: str) -> str | None:
     if name not in TORQUE_ONLY:
         return None
     return (
-        f"{name!r} is a joint-torque law of [5] (docs/design.md §5): it commands an actuator "
-        "torque from the torque applied last sample and the joint's measured velocity and "
-        "acceleration, which the correction cycle of a session or the bridge (t, Fn, Ft) does not carry and a "
-        "position-controlled robot does not take; as a pose correction it is its target "
-        "impedance alone, the same for all of tde-ivf, nac, ifbic, svf and "
-        "torque-impedance: use policy 'impedance'"
+        f"{name!r} is a joint-torque law of [5] (Jin et al., time-delay estimation with "
+        "ideal velocity feedback; docs/design.md §5): it commands an actuator torque "
+        "from the torque applied last sample and the joint's measured velocity and "
+        "acceleration, which the correction cycle of a session or the bridge (t, Fn, Ft) "
+        "does not carry and a position-controlled robot does not take; as a pose "
+        "correction it is its target impedance alone, the same for all of tde-ivf, nac, "
+        "ifbic, svf and torque-impedance: use policy 'impedance'"
     )
 
 
