@@ -34,7 +34,15 @@ from lfd_deburr.datasets import read_dataset
 from lfd_deburr.reports.thesis import thesis_figures
 from lfd_deburr.sim import IdealCompensator, SimConfig, make_profile, run_pass
 from lfd_deburr.sim.dataset import STANDARD_SET, write_deflection_dataset
-from lfd_deburr.sim.experiment import PROCESSES, WORKPIECES, run_experiment, summarise_runs
+from lfd_deburr.sim.experiment import (
+    PROCESSES,
+    WORKPIECES,
+    baseline_params,
+    baseline_setpoints,
+    run_experiment,
+    setpoint_note,
+    summarise_runs,
+)
 from lfd_deburr.training.fitting import train
 
 SAMPLES = Path(__file__).resolve().parent.parent / "data" / "samples"
@@ -66,21 +74,35 @@ def main() -> None:
                 _calibration_run(name, cfg, Path(tmp)) for name in ("ramp-450", "straight-450")
             ]
         datasets = [read_dataset(folder) for folder in folders]
-        model = CompensationModel.load(train(datasets))
+        artifact = train(datasets)
+        model = CompensationModel.load(artifact)
     console.print(f"trained on {[d.name for d in datasets]} in {time.perf_counter() - start:.1f} s")
+    # the force-holding baselines' setpoint per workpiece: the demo's rule, F_ref = k_c · h0
+    k_c = artifact["metrics"]["loop_gain"]["k_c_n_per_mm"]
+    setpoints = baseline_setpoints(k_c, WORKPIECES)
+    console.print(setpoint_note(k_c, setpoints, make_policy("switching").force_ref))
 
-    def policy_for(process: str):
+    def policy_for(process: str, setpoint: float):
         if process == "ideal":
             return IdealCompensator(cfg, cfg.dt)
-        return make_policy(process, cfg.dt, model=model if process.startswith("dmp") else None)
+        dmp = model if process.startswith("dmp") else None
+        return make_policy(process, cfg.dt, model=dmp, **baseline_params(process, setpoint))
 
     labels = {**PROCESSES, "ideal": "Ideal"}
     processes = [*labels]
     seeds = range(100, 100 + args.seeds)
     start = time.perf_counter()
-    records = run_experiment(
-        policy_for, WORKPIECES, processes, cfg, seeds, args.length, labels=labels
-    )
+    records = []
+    for name in WORKPIECES:
+        records += run_experiment(
+            lambda process, _f=setpoints[name]: policy_for(process, _f),
+            [name],
+            processes,
+            cfg,
+            seeds,
+            args.length,
+            labels=labels,
+        )
     console.print(f"{len(records)} passes in {time.perf_counter() - start:.1f} s")
     stats = summarise_runs(records)
 

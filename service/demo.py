@@ -48,7 +48,6 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from lfd_deburr.control.base import Flag
-from lfd_deburr.control.baselines import FORCE_HOLDING, depth_force_ref
 from lfd_deburr.control.factory import MODEL_POLICIES, make_policy
 from lfd_deburr.reports.experiment import (
     experiment_rows,
@@ -58,7 +57,14 @@ from lfd_deburr.reports.experiment import (
 from lfd_deburr.reports.thesis import THESIS_BASELINES
 from lfd_deburr.sim import SimConfig, run_pass
 from lfd_deburr.sim.dataset import STANDARD_SET, write_deflection_dataset
-from lfd_deburr.sim.experiment import PROCESSES, WORKPIECES, workpiece
+from lfd_deburr.sim.experiment import (
+    PROCESSES,
+    WORKPIECES,
+    baseline_params,
+    baseline_setpoints,
+    setpoint_note,
+    workpiece,
+)
 from lfd_deburr.sim.profiles import make_profile
 from lfd_deburr.sim.scanner import plane_form_error
 from service.client import Client, RemotePolicy
@@ -85,17 +91,15 @@ WHERE = {True: "service", False: "in-process"}
 OVERLAID = ("SGP", "DMP-L", "DMP-AL")
 
 
-def baseline_setpoints(model: dict, workpieces) -> dict[str, float]:
-    """The force-holding baselines' setpoint per workpiece (N), by the demo's one rule:
-    :func:`~lfd_deburr.control.baselines.depth_force_ref` with the cutting stiffness the
-    calibration measured (the model's ``metrics.loop_gain.k_c_n_per_mm``, N/mm) and the
-    workpiece's nominal depth (its :data:`WORKPIECES` depth, mm).
+def model_k_c(model: dict) -> float:
+    """The cutting stiffness (N/mm) the model's calibration runs measured
+    (``metrics.loop_gain.k_c_n_per_mm``), the force-holding baselines' setpoint rule's
+    k_c (:func:`~lfd_deburr.sim.experiment.baseline_setpoints`).
 
     Raises
     ------
     DemoError
-        When the model's training measured no cutting stiffness (no calibration run had a
-        set depth).
+        When the training measured none (no calibration run had a set depth).
     """
     k_c = ((model.get("metrics") or {}).get("loop_gain") or {}).get("k_c_n_per_mm")
     if k_c is None:
@@ -103,33 +107,7 @@ def baseline_setpoints(model: dict, workpieces) -> dict[str, float]:
             "the model's calibration runs measured no cutting stiffness k_c (no set depth in "
             "their manifests): the baselines' force setpoint cannot be chosen"
         )
-    return {name: depth_force_ref(k_c, WORKPIECES[name][1]["depth"]) for name in workpieces}
-
-
-def setpoint_note(model: dict, setpoints: dict[str, float]) -> str:
-    """One line: the rule the baselines' setpoint follows and its value per workpiece."""
-    k_c = model["metrics"]["loop_gain"]["k_c_n_per_mm"]
-    each = "; ".join(
-        f"{name} (h0 = {WORKPIECES[name][1]['depth'] * 1000:.0f} µm): {f:.2f} N"
-        for name, f in setpoints.items()
-    )
-    return (
-        f"PID, ADRC and admittance hold F_ref = k_c · h0, the force that cuts the part's "
-        f"nominal depth h0, with k_c = {k_c:.1f} N/mm the cutting stiffness the calibration "
-        f"runs measured (force per mm of engaged depth, from the model's training): {each}. "
-        "A constant force removes a constant depth, so on the ramped, trapezoidal and "
-        "sinusoidal parts it cuts too deep where the excess is thin. Switching keeps its "
-        f"force limit F_lim = {make_policy('switching').force_ref:g} N (a damage limit, not "
-        "a setpoint)."
-    )
-
-
-def process_params(process: str, setpoint: float | None) -> dict[str, float]:
-    """The gains a demo pass of ``process`` is built with: the setpoint of
-    :func:`baseline_setpoints` for a force-holding baseline, the defaults otherwise."""
-    if setpoint is not None and process in FORCE_HOLDING:
-        return {"force_ref": setpoint}
-    return {}
+    return float(k_c)
 
 
 def _free_port() -> int:
@@ -405,7 +383,8 @@ def run_demo(
         # each machine with a key of its own, as a plant gives each cell one: a key's share
         # of the API (service/share.py) is its own, not the other machines'
         machine_keys = _machine_keys(data_dir, [(n, p) for n in workpieces for p in processes])
-        setpoints = baseline_setpoints(model, workpieces)
+        k_c = model_k_c(model)
+        setpoints = baseline_setpoints(k_c, workpieces)
         run = _Machining(
             url, machine_keys, model["id"], workpieces, processes, seed, length, config
         )
@@ -415,7 +394,9 @@ def run_demo(
         laps.lap("reports (the rest)", t)
         client.close()
     rows = experiment_rows(results)
-    note = setpoint_note(model, setpoints) if set(processes) & set(FORCE_HOLDING) else ""
+    held = {p for p in processes if baseline_params(p, 1.0)}
+    limit = make_policy("switching").force_ref
+    note = setpoint_note(k_c, setpoints, limit) if held else ""
     document = _write_outputs(
         out, rows, passes, profiles, workpieces, model, config, laps, note, setpoints
     )
@@ -530,7 +511,7 @@ class _Machining:
     def _submit(self, pool, parts: Path, over: bool, name: str, process: str):
         key = self.keys[name, process]
         args = (self.url, key, self.model_id, name, process, self.seed, self.length)
-        params = process_params(process, self.setpoints.get(name))
+        params = baseline_params(process, self.setpoints.get(name))
         return pool.submit(_machine, *args, self.config, parts, over, params)
 
     def _start_report(self, client, name: str) -> None:

@@ -124,25 +124,24 @@ def server(tmp_path_factory):
 def test_the_baselines_setpoint_is_the_calibrations_k_c_times_the_nominal_depth():
     """The demo's one rule for PID, ADRC and admittance: F_ref = k_c · h0, k_c from the
     model's training (its calibration runs), h0 the workpiece's nominal depth."""
-    from service.demo import DemoError, baseline_setpoints, process_params, setpoint_note
+    from lfd_deburr.sim.experiment import baseline_params, baseline_setpoints, setpoint_note
+    from service.demo import DemoError, model_k_c
 
     names = ["straight-450", "sinusoidal-400", "straight-300"]
     for k_c in (50.0, 61.0):
         model = {"metrics": {"loop_gain": {"k_c_n_per_mm": k_c}}}
-        got = baseline_setpoints(model, names)
+        got = baseline_setpoints(model_k_c(model), names)
         assert got == pytest.approx(
             {"straight-450": k_c * 0.45, "sinusoidal-400": k_c * 0.40, "straight-300": k_c * 0.30}
         )
-        note = setpoint_note(model, got)
-        assert (
-            f"k_c = {k_c:.1f} N/mm" in note
-            and f"straight-300 (h0 = 300 µm): {k_c * 0.3:.2f} N" in note
-        )
-        assert process_params("pid", got["straight-300"]) == {"force_ref": got["straight-300"]}
+        note = setpoint_note(k_c, got, 20.0)
+        assert f"k_c = {k_c:.1f} N/mm" in note
+        assert f"straight-300 (h0 = 300 µm): {k_c * 0.3:.2f} N" in note
+        assert baseline_params("pid", got["straight-300"]) == {"force_ref": got["straight-300"]}
     # switching's limit is a damage limit, the DMP policies and SGP take no force
-    assert process_params("switching", 15.0) == process_params("dmp-l", 15.0) == {}
+    assert baseline_params("switching", 15.0) == baseline_params("dmp-l", 15.0) == {}
     with pytest.raises(DemoError, match="no cutting stiffness"):
-        baseline_setpoints({"metrics": {"loop_gain": {"k_c_n_per_mm": None}}}, names)
+        model_k_c({"metrics": {"loop_gain": {"k_c_n_per_mm": None}}})
 
 
 @pytest.mark.parametrize(

@@ -14,12 +14,23 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from lfd_deburr.control.base import Policy
+from lfd_deburr.control.baselines import FORCE_HOLDING, depth_force_ref
 from lfd_deburr.sim.config import SimConfig
 from lfd_deburr.sim.profiles import Profile, make_profile
 from lfd_deburr.sim.runner import PassResult, run_pass
 from lfd_deburr.sim.scanner import plane_form_error
 
-__all__ = ["WORKPIECES", "PROCESSES", "PassRecord", "workpiece", "run_experiment", "summarise_runs"]
+__all__ = [
+    "WORKPIECES",
+    "PROCESSES",
+    "PassRecord",
+    "workpiece",
+    "baseline_setpoints",
+    "baseline_params",
+    "setpoint_note",
+    "run_experiment",
+    "summarise_runs",
+]
 
 #: The workpieces of thesis Fig. 6.5 / Tables 7.2–7.6: name → (profile, parameters).
 WORKPIECES: dict[str, tuple[str, dict]] = {
@@ -49,6 +60,40 @@ def workpiece(name: str, length: float | None = None) -> Profile:
     if length is not None:
         params["length"] = length
     return make_profile(kind, **params)
+
+
+def baseline_setpoints(k_c: float, workpieces: Iterable[str]) -> dict[str, float]:
+    """The force-holding baselines' setpoint per workpiece (N), by one rule:
+    :func:`~lfd_deburr.control.baselines.depth_force_ref` with the cutting stiffness ``k_c``
+    (N/mm) the calibration measured (a model's ``metrics.loop_gain.k_c_n_per_mm``) and the
+    workpiece's nominal depth (its :data:`WORKPIECES` depth, mm)."""
+    return {name: depth_force_ref(k_c, WORKPIECES[name][1]["depth"]) for name in workpieces}
+
+
+def baseline_params(process: str, setpoint: float | None) -> dict[str, float]:
+    """The gains a pass of ``process`` is built with: ``force_ref`` = ``setpoint`` (N) for
+    a force-holding baseline (:data:`~lfd_deburr.control.baselines.FORCE_HOLDING`), the
+    defaults otherwise (switching's limit is a damage limit, not a setpoint)."""
+    if setpoint is not None and process in FORCE_HOLDING:
+        return {"force_ref": setpoint}
+    return {}
+
+
+def setpoint_note(k_c: float, setpoints: dict[str, float], force_limit: float) -> str:
+    """One line: the rule of :func:`baseline_setpoints`, ``k_c`` (N/mm), each workpiece's
+    setpoint (N) and switching's ``force_limit`` (N), readable without the sources."""
+    each = "; ".join(
+        f"{name} (h0 = {WORKPIECES[name][1]['depth'] * 1000:.0f} µm): {f:.2f} N"
+        for name, f in setpoints.items()
+    )
+    return (
+        f"PID, ADRC and admittance hold F_ref = k_c · h0, the force that cuts the part's "
+        f"nominal depth h0, with k_c = {k_c:.1f} N/mm the cutting stiffness the calibration "
+        f"runs measured (force per mm of engaged depth, from the model's training): {each}. "
+        "A constant force removes a constant depth, so on the ramped, trapezoidal and "
+        "sinusoidal parts it cuts too deep where the excess is thin. Switching keeps its "
+        f"force limit F_lim = {force_limit:g} N (a damage limit, not a setpoint)."
+    )
 
 
 @dataclass
