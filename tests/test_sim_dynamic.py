@@ -297,6 +297,20 @@ def test_survey_steady_state_holds_on_cells_it_was_not_tuned_on(bench):
             assert claims[key].holds(r), (cell.name, key, claims[key].figures(r))
 
 
+def test_static_and_dynamic_compensation_on_the_force_driven_axis(bench):
+    """[4] §IV against §V where the survey compares them, on two of the family's cells:
+    static §IV-B reaches f_d despite the unmodelled dry friction (eq. 11), and §V-C stalls
+    short of it (eq. 32); what the benchmark reports of the transient (static settles
+    sooner after a step in f_d, its f_d fed forward) is what it measures."""
+    claims = {c.key: c for c in bench.CLAIMS}
+    for cell in bench.family(8)[:2]:
+        r = bench.experiment_002_torque(1.0, cell=cell)
+        for key in ("002-IVB-torque", "002-VC-torque", "002-VD-torque"):
+            assert claims[key].holds(r), (cell.name, key, claims[key].figures(r))
+        assert r["parallel"]["settling"] < r["force-inner-position"]["settling"], r
+        assert not claims["002-VD-torque-faster"].holds(r)
+
+
 def test_family_is_fixed_and_within_its_ranges(bench):
     cells = bench.family(8)
     assert cells == bench.family(8)  # the seed fixes it
