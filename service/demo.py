@@ -57,7 +57,14 @@ from lfd_deburr.reports.experiment import (
 from lfd_deburr.reports.thesis import THESIS_BASELINES
 from lfd_deburr.sim import SimConfig, run_pass
 from lfd_deburr.sim.dataset import STANDARD_SET, write_deflection_dataset
-from lfd_deburr.sim.experiment import PROCESSES, WORKPIECES, workpiece
+from lfd_deburr.sim.experiment import (
+    PROCESSES,
+    WORKPIECES,
+    baseline_params,
+    baseline_setpoints,
+    setpoint_note,
+    workpiece,
+)
 from lfd_deburr.sim.profiles import make_profile
 from lfd_deburr.sim.scanner import plane_form_error
 from service.client import Client, RemotePolicy
@@ -82,6 +89,25 @@ SERVICE_PROCESSES = MODEL_POLICIES
 WHERE = {True: "service", False: "in-process"}
 #: processes whose δ(y), θ(y) the page overlays per workpiece
 OVERLAID = ("SGP", "DMP-L", "DMP-AL")
+
+
+def model_k_c(model: dict) -> float:
+    """The cutting stiffness (N/mm) the model's calibration runs measured
+    (``metrics.loop_gain.k_c_n_per_mm``), the force-holding baselines' setpoint rule's
+    k_c (:func:`~lfd_deburr.sim.experiment.baseline_setpoints`).
+
+    Raises
+    ------
+    DemoError
+        When the training measured none (no calibration run had a set depth).
+    """
+    k_c = ((model.get("metrics") or {}).get("loop_gain") or {}).get("k_c_n_per_mm")
+    if k_c is None:
+        raise DemoError(
+            "the model's calibration runs measured no cutting stiffness k_c (no set depth in "
+            "their manifests): the baselines' force setpoint cannot be chosen"
+        )
+    return float(k_c)
 
 
 def _free_port() -> int:
@@ -199,6 +225,7 @@ def _machine(
     config: SimConfig,
     parts_dir: Path,
     over_service: bool = True,
+    params: dict[str, float] | None = None,
 ) -> dict:
     """One pass, the part uploaded as a dataset (in a worker process of its own, see the
     module's note).
@@ -206,11 +233,13 @@ def _machine(
     ``over_service``: through a WebSocket session, every cycle's correction from the
     service; otherwise the policy in this process, built by the factory the service's
     sessions use with the same settings (default limits; baselines take no tool offset).
+    ``params``: the policy's gains (a session's ``params``), the same either way.
     """
+    params = dict(params or {})
     with Client(url, key) as client:
         started, cpu = time.monotonic(), time.process_time()
         if over_service:
-            body = {"policy": process, "dt": config.dt}
+            body = {"policy": process, "dt": config.dt, "params": params}
             if process in MODEL_POLICIES:
                 body["model_id"] = model_id
             session = client.open_session(**body)
@@ -223,7 +252,10 @@ def _machine(
             cycles, flags, step_us = summary["cycles"], summary["flags"], summary["latency_us"]
         else:
             result = run_pass(
-                workpiece(name, length), make_policy(process, dt=config.dt), config, seed=seed
+                workpiece(name, length),
+                make_policy(process, dt=config.dt, **params),
+                config,
+                seed=seed,
             )
             cycles, flags, step_us = len(result.log.t), _flag_counts(result.log.flags), None
         machine_s, cpu_s = time.monotonic() - started, time.process_time() - cpu
@@ -239,6 +271,7 @@ def _machine(
             "process": process,
             "label": label,
             "where": WHERE[over_service],
+            "params": params,
             "dataset_id": uploaded["id"],
             "cycles": cycles,
             "log_cycles": len(result.log.t),
@@ -350,20 +383,28 @@ def run_demo(
         # each machine with a key of its own, as a plant gives each cell one: a key's share
         # of the API (service/share.py) is its own, not the other machines'
         machine_keys = _machine_keys(data_dir, [(n, p) for n in workpieces for p in processes])
+        k_c = model_k_c(model)
+        setpoints = baseline_setpoints(k_c, workpieces)
         run = _Machining(
             url, machine_keys, model["id"], workpieces, processes, seed, length, config
         )
+        run.setpoints = setpoints
         passes, report_ids, t = run.all(client, pool, work / "parts", console, laps, t)
         results, profiles = _collect_reports(client, report_ids, passes, workpieces, out)
         laps.lap("reports (the rest)", t)
         client.close()
     rows = experiment_rows(results)
-    document = _write_outputs(out, rows, passes, profiles, workpieces, model, config, laps)
+    held = {p for p in processes if baseline_params(p, 1.0)}
+    limit = make_policy("switching").force_ref
+    note = setpoint_note(k_c, setpoints, limit) if held else ""
+    document = _write_outputs(
+        out, rows, passes, profiles, workpieces, model, config, laps, note, setpoints
+    )
     document["total_s"] = round(time.monotonic() - started, 1)
     (out / "demo.json").write_text(json.dumps(document, indent=2, default=str))
     shutil.rmtree(work / "parts", ignore_errors=True)
     local = {p["label"] for p in passes if p["where"] == WHERE[False]}
-    _print_summary(console, rows, local)
+    _print_summary(console, rows, local, note)
     stages = ", ".join(f"{k}: {v} s" for k, v in laps.timings.items())
     console.print(
         f"\nreport: {(out / 'index.html').resolve()}  (total {document['total_s']} s; {stages})"
@@ -430,6 +471,8 @@ class _Machining:
         self.seed, self.length, self.config = seed, length, config
         self.passes: list[dict] = []
         self.report_ids: dict[str, str] = {}
+        #: the force-holding baselines' setpoint per workpiece (N), :func:`baseline_setpoints`
+        self.setpoints: dict[str, float] = {}
 
     def all(self, client, pool, parts: Path, console, laps: _Laps, t: float):
         """Machine and upload every part; ``(passes in workpiece × process order, report
@@ -468,7 +511,8 @@ class _Machining:
     def _submit(self, pool, parts: Path, over: bool, name: str, process: str):
         key = self.keys[name, process]
         args = (self.url, key, self.model_id, name, process, self.seed, self.length)
-        return pool.submit(_machine, *args, self.config, parts, over)
+        params = baseline_params(process, self.setpoints.get(name))
+        return pool.submit(_machine, *args, self.config, parts, over, params)
 
     def _start_report(self, client, name: str) -> None:
         mine = sorted(
@@ -515,7 +559,7 @@ def _collect_reports(client, report_ids, passes, workpieces, out: Path):
     return results, profiles
 
 
-def _notes(passes, config) -> list[str]:
+def _notes(passes, config, setpoint: str) -> list[str]:
     """The page's notes: where each process ran, and how the baselines were tuned."""
     remote = [p for p in passes if p["where"] == WHERE[True]]
     local = [p for p in passes if p["where"] == WHERE[False]]
@@ -537,21 +581,19 @@ def _notes(passes, config) -> list[str]:
             "bit, and only take longer. Every part, wherever it was machined, was "
             "uploaded and measured by the service's batch report."
         )
-    notes.append(
-        "Baselines hold 24.75 N (PID, ADRC, admittance): the force that leaves a "
-        "straight 450 µm part flat, i.e. tuned on the straight workpiece; on the "
-        "others the excess material differs and force control cuts too deep or too "
-        "little."
-    )
+    if setpoint:
+        notes.append(setpoint)
     return notes
 
 
-def _write_outputs(out: Path, rows, passes, profiles, workpieces, model, config, laps) -> dict:
+def _write_outputs(
+    out: Path, rows, passes, profiles, workpieces, model, config, laps, setpoint, setpoints
+) -> dict:
     """Write ``index.html``; return ``demo.json``'s content (``total_s`` still to add)."""
     page = render_experiment_html(
         rows,
         {n: f"reports/{n}.html" for n in workpieces},
-        notes=_notes(passes, config),
+        notes=_notes(passes, config, setpoint),
         profiles=profiles,
         where={p["label"]: p["where"] for p in passes},
     )
@@ -571,12 +613,15 @@ def _write_outputs(out: Path, rows, passes, profiles, workpieces, model, config,
             if group
         },
         "model": {"id": model["id"], "metrics": model.get("metrics", {})},
+        # the force-holding baselines' setpoint per workpiece (N) and the rule that chose it
+        "baseline_setpoints_n": setpoints,
+        "baseline_setpoint_rule": setpoint,
         "passes": passes,
         "rows": [r.to_dict() for r in rows],
     }
 
 
-def _print_summary(console: Console, rows, in_process=frozenset()) -> None:
+def _print_summary(console: Console, rows, in_process=frozenset(), setpoint: str = "") -> None:
     by_piece: dict[str, list] = {}
     for r in rows:
         by_piece.setdefault(r.workpiece, []).append(r)
@@ -609,5 +654,7 @@ def _print_summary(console: Console, rows, in_process=frozenset()) -> None:
         "more error than SGP, whose figure may be near zero). Fn: the pass's mean normal "
         "force (N). * ran in this process, the rest through the service's sessions."
     )
+    if setpoint:
+        console.print(setpoint)
     if any(r.label in THESIS_BASELINES for r in rows):
         console.print(quoted_baselines_note())
