@@ -194,7 +194,7 @@ def create_app(settings: Settings) -> FastAPI:
     app.state.lfd = state
     app.state.db = db
     app.state.keys = state.keys
-    install_problems(app)
+    install_problems(app, postgresql=engine.dialect.name == "postgresql")
 
     from service.routers import calibrations, datasets, health, models, passes, reports, sessions
 

@@ -105,17 +105,20 @@ def _chain(exc: BaseException | None):
         seen += 1
 
 
-def _dbapi_errors() -> tuple:
-    """The driver-level error classes of the databases the service runs on."""
+def _dbapi_errors(postgresql: bool = True) -> tuple:
+    """The driver-level error classes of the databases the service runs on (PostgreSQL's
+    only when ``postgresql``: on SQLite, importing psycopg would cost start-up time for
+    errors that cannot occur)."""
     import sqlite3
 
-    classes = [sqlite3.Error]
-    try:
-        import psycopg
+    classes: list[type] = [sqlite3.Error]
+    if postgresql:
+        try:
+            import psycopg
 
-        classes.append(psycopg.Error)
-    except ImportError:  # pragma: no cover - psycopg comes with the service
-        pass
+            classes.append(psycopg.Error)
+        except ImportError:  # pragma: no cover - psycopg comes with the service
+            pass
     return tuple(classes)
 
 
@@ -374,8 +377,10 @@ async def _unexpected_handler(request: Request, exc: Exception):
     return problem_response(500, "internal error (logged on the server)", None, request.url.path)
 
 
-def install(app: FastAPI) -> None:
-    """Register the problem+json handlers on ``app``."""
+def install(app: FastAPI, postgresql: bool = True) -> None:
+    """Register the problem+json handlers on ``app``; ``postgresql``: it runs on
+    PostgreSQL (its driver's and the task engine's errors are handled too; on SQLite
+    neither is imported: ~0.17 s of start-up)."""
     app.add_exception_handler(Problem, _problem_handler)
     app.add_exception_handler(RequestValidationError, _validation_handler)
     app.add_exception_handler(WebSocketRequestValidationError, _validation_handler)
@@ -386,12 +391,13 @@ def install(app: FastAPI) -> None:
 
     # database errors are answered where they are raised (not by Starlette's last-resort
     # handler, which re-raises): 503 + Retry-After when the database is away, 507 when full
-    for cls in (SQLAlchemyError, *_dbapi_errors()):
+    for cls in (SQLAlchemyError, *_dbapi_errors(postgresql)):
         app.add_exception_handler(cls, _condition_handler)
-    try:
-        from procrastinate.exceptions import ConnectorException
+    if postgresql:  # the task engine (procrastinate) runs on PostgreSQL only
+        try:
+            from procrastinate.exceptions import ConnectorException
 
-        app.add_exception_handler(ConnectorException, _condition_handler)
-    except ImportError:  # pragma: no cover
-        pass
+            app.add_exception_handler(ConnectorException, _condition_handler)
+        except ImportError:  # pragma: no cover
+            pass
     app.add_exception_handler(Exception, _unexpected_handler)

@@ -12,9 +12,19 @@ from sqlalchemy import create_engine, event
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
-__all__ = ["make_engine", "make_sessionmaker", "migrate", "MIGRATIONS_DIR"]
+__all__ = [
+    "make_engine",
+    "make_sessionmaker",
+    "migrate",
+    "at_head",
+    "MIGRATIONS_DIR",
+    "HEAD_REVISION",
+]
 
 MIGRATIONS_DIR = Path(__file__).resolve().parent.parent / "migrations"
+#: the newest migration's revision (a test holds it to Alembic's head): a database stamped
+#: with it needs no Alembic at all, which a restart then does not import (~0.1 s)
+HEAD_REVISION = "0010"
 
 
 def _sqlite_pragmas(dbapi_connection, _record) -> None:
@@ -47,8 +57,25 @@ def make_sessionmaker(engine: Engine) -> sessionmaker[Session]:
     return sessionmaker(engine, expire_on_commit=False)
 
 
+def at_head(engine: Engine) -> bool:
+    """Whether the database is stamped with :data:`HEAD_REVISION` (False when it has no
+    ``alembic_version`` table yet)."""
+    from sqlalchemy import text
+    from sqlalchemy.exc import DBAPIError
+
+    try:
+        with engine.connect() as connection:
+            versions = connection.execute(text("SELECT version_num FROM alembic_version")).all()
+    except DBAPIError:  # no such table: a fresh database
+        return False
+    return [v for (v,) in versions] == [HEAD_REVISION]
+
+
 def migrate(engine: Engine) -> None:
-    """Upgrade the database to the newest migration (idempotent)."""
+    """Upgrade the database to the newest migration (idempotent; without importing Alembic
+    when it is at :data:`HEAD_REVISION` already)."""
+    if at_head(engine):
+        return
     from alembic import command
     from alembic.config import Config
 
