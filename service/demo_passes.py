@@ -34,14 +34,11 @@ from pathlib import Path
 
 from rich.console import Console
 
-from lfd_deburr.learning.series import SHORT_CALIBRATION
-from lfd_deburr.metrology import write_scan
 from lfd_deburr.reports.passes import render_passes_html
-from lfd_deburr.sim import IdealCompensator, learning_cell, run_pass
-from lfd_deburr.sim.dataset import write_deflection_dataset
+from lfd_deburr.sim import learning_cell
 from lfd_deburr.sim.profiles import make_profile
-from lfd_deburr.sim.scanner import plane_form_error
-from service.client import ApiError, RemotePathPolicy
+from service.client import ApiError
+from service.sim_passes import machine_pass, pass_seed, train_on_cell
 
 __all__ = ["run_passes_demo"]
 
@@ -90,53 +87,23 @@ def run_passes_demo(
         _Waiting(url, admin_key, job_timeout) as client,
     ):
         console.print(f"service on {url} (data in {data_dir})")
-        calib = []
-        for name, (kind, params, run_seed) in SHORT_CALIBRATION.items():
-            result = run_pass(
-                make_profile(kind, length=length, **params), None, cell, seed=run_seed + seed
-            )
-            folder = write_deflection_dataset(result, work / "calibration" / name, name)
-            calib.append(client.upload_dataset(folder)["id"])
-        job = client.train("learning demo", calib, {"estimator": "rbf"})
-        model = client.wait(f"/v1/models/{job['id']}")
+        model, calib = train_on_cell(client, cell, length, work, seed, name="learning demo")
         console.print(f"model {model['id']} trained on {calib} (calibration short of production)")
         for k in range(passes):
             cfg = cell.for_pass(k)
-            pass_seed = 100 + seed + k
-            session = client.open_session(
-                model_id=model["id"], policy="dmp-al", dt=cfg.dt, learning="iterate"
+            row = machine_pass(
+                client, model["id"], part, cfg, pass_seed(k, seed), work / f"scan-{k + 1}.csv"
             )
-            policy = RemotePathPolicy(client, session)
-            try:
-                result = run_pass(part, policy, cfg, seed=pass_seed)
-            finally:
-                policy.close()
-                client.close_session(session["id"])
-            scan = write_scan(work / f"scan-{k + 1}.csv", result.scan.points)
-            attached = client.attach_scan(session["id"], scan)
-            metrics = plane_form_error(result.scan)
-            ideal = run_pass(part, IdealCompensator(cfg), cfg, seed=pass_seed)
-            floor.append(plane_form_error(ideal.scan)["linear_rms"])
-            on = result.on_material()
-            rows.append(
-                {
-                    "pass": k + 1,
-                    **metrics,
-                    "mean_fn": float(result.log.fn[on].mean()),
-                    "model_id": model["id"],
-                    "session_id": session["id"],
-                    "dataset_id": attached["dataset"]["id"],
-                    "feedforward_version": session["feedforward_version"],
-                }
-            )
+            floor.append(row["floor_rms"])
+            rows.append({"pass": k + 1, **row})
             console.print(
-                f"pass {k + 1}: mean {metrics['linear_mean']:+.4f} mm, RMS "
-                f"{metrics['linear_rms']:.4f} mm (floor {floor[-1]:.4f}), angle "
-                f"{metrics['angle_mean']:+.4f}°  [model {model['id']}, u(y) v"
-                f"{session['feedforward_version']}]"
+                f"pass {k + 1}: mean {row['linear_mean']:+.4f} mm, RMS "
+                f"{row['linear_rms']:.4f} mm (floor {floor[-1]:.4f}), angle "
+                f"{row['angle_mean']:+.4f}°  [model {model['id']}, u(y) v"
+                f"{row['feedforward_version']}]"
             )
             if k == 0 and passes > 1:
-                job = client.refine(model["id"], [session["id"]])
+                job = client.refine(model["id"], [row["session_id"]])
                 try:
                     model = client.wait(f"/v1/models/{job['id']}")
                 except ApiError as exc:
