@@ -357,6 +357,7 @@ def bridge(
         lim = _parse_limits(limits)
         source = None
         model_hash = None
+        beyond_range = None  # the model's rule above its force range (no model: none)
         if service is not None:
             if model_id is None or key is None:
                 raise InputError("--service", "needs --model-id and --key (or LFD_KEY)")
@@ -376,6 +377,7 @@ def bridge(
 
             art = read_artifact(model)
             model_hash = (art.training.get("calibration") or {}).get("hash")
+            beyond_range = art.beyond_range
             source = art.model_dump(mode="json")
         note = (
             check_calibration(model_hash, profile.content_hash(), accept_calibration_mismatch)
@@ -452,6 +454,7 @@ def bridge(
             meta=meta,
             path_feed=path_feed,
             path_start=path_start,
+            beyond_range=beyond_range,
             **options,
         )
         bridge_ = Bridge(config, pol, status=None if quiet else _status_line)
@@ -500,6 +503,9 @@ def bridge(
                 except InputError as error:  # the log stays on disk: say so, do not crash
                     typer.echo(f"warning: {error}; the log is in {config.log_dir}", err=True)
             typer.echo(json.dumps({"log": str(config.log_dir), "uploaded": uploaded, **summary}))
+            beyond = summary.get("beyond_range_share") or {}
+            if beyond.get("warning"):  # the session summary's warning, for the bridge's pass
+                typer.echo(f"warning: {beyond['warning']}", err=True)
             if summary.get("mode_mismatch"):  # the pass was ended for it: say so plainly, once
                 typer.echo(f"error: {summary['end']}", err=True)
             n += 1 if summary.get("cycles") else 0  # an empty wait reuses its folder

@@ -27,7 +27,7 @@ from cell_support import (
 )
 
 from lfd_deburr.cell.sim import FakeCell
-from lfd_deburr.control import load_policy
+from lfd_deburr.control import Flag, load_policy
 from lfd_deburr.sim.config import SimConfig
 from lfd_deburr.sim.profiles import make_profile
 from lfd_deburr.sim.runner import run_pass
@@ -83,6 +83,13 @@ def test_whole_part_through_the_bridge_equals_the_in_process_run(tmp_path, proto
     assert summary["cycles"] == manifest["meta"]["cycles"] == n
     assert rows[:, 0].astype(np.int64).tolist() == run.counters  # IPOC / seqno as sent
     assert summary["malformed"] == summary["foreign"] == 0
+    # the share of the logged cycles beyond the model's force range, with the model's rule,
+    # and the session summary's warning on stderr above 10 %
+    beyond = summary["beyond_range_share"]
+    flags = rows[:, manifest["columns"].index("flags")].astype(np.int64)
+    assert beyond == manifest["meta"]["beyond_range_share"] and beyond["rule"] == "hold"
+    assert beyond["cycles"] == int(((flags & int(Flag.EXTRAPOLATING)) != 0).sum())
+    assert (f"warning: {beyond['warning']}" in err) == (beyond["share"] > 0.1)
 
     policy = load_policy(str(model), "dmp-al", dt=config.dt, tool_offset=(40.0, 0.0))
     # at the law's times the bridge used (k·dt while the fake controller keeps its cycle;

@@ -71,6 +71,7 @@ from lfd_deburr.cell.rsi import (
 )
 from lfd_deburr.control.base import Correction, Flag, Policy
 from lfd_deburr.errors import InputError
+from lfd_deburr.learning.ilc import beyond_range_report
 from lfd_deburr.learning.passlog import format_pass_log_row, pass_log_columns
 
 __all__ = [
@@ -208,6 +209,12 @@ class BridgeConfig:
         RSI: how much IPOC advances per controller cycle (ms; None: ``round(dt · 1000)``,
         KUKA's +4 per 4 ms). A packet whose IPOC does not continue by a multiple of it is
         answered with a hold and not stepped (docs/cell.md, faults).
+    beyond_range : {"hold", "extrapolate", "slope"} or None
+        The rule of the policy's model above its training force range: the pass's summary
+        (and the log's manifest) then has ``beyond_range_share``, the share of the logged
+        cycles flagged ``extrapolating`` with a warning above 10 %
+        (:func:`~lfd_deburr.learning.beyond_range_report`). None: a policy without a model,
+        no share.
     """
 
     protocol: str
@@ -236,6 +243,7 @@ class BridgeConfig:
     path_start: float = 0.0
     compiled: bool | None = None
     ipoc_step: int | None = None
+    beyond_range: str | None = None
 
     def __post_init__(self):
         if self.protocol not in ("rsi", "egm"):
@@ -370,6 +378,9 @@ def enter_realtime(
     return restore, "; ".join(notes)
 
 
+_EXTRAPOLATING = int(Flag.EXTRAPOLATING)
+
+
 class PassLog:
     """The pass log: ``pass.csv`` (one row per answered cycle) + ``manifest.json``
     (dataset format, kind ``pass-log``). The manifest is written first (``status: open``)
@@ -387,6 +398,7 @@ class PassLog:
         self.folder.mkdir(parents=True, exist_ok=True)
         self.meta = dict(meta)
         self.rows = 0
+        self.extrapolating = 0  # rows flagged extrapolating: the share beyond the force range
         self.with_y = bool(with_y)
         self.columns = (*pass_log_columns(self.with_y), "wire_us")
         self._flush_every = max(1, int(flush_every))
@@ -422,17 +434,11 @@ class PassLog:
         """Append one cycle (s, N, N, correction in mm/deg/mm + flags, µs; y in mm when the
         log has a y column; ``flags`` the row's bits when not the correction's; ``wire_us``
         arrival → sent, µs)."""
+        bits = c[3] if flags is None else flags
+        if bits & _EXTRAPOLATING:
+            self.extrapolating += 1
         line = format_pass_log_row(
-            counter,
-            t,
-            fn,
-            ft,
-            c[0],
-            c[1],
-            c[2],
-            c[3] if flags is None else flags,
-            answer_us,
-            y if self.with_y else None,
+            counter, t, fn, ft, c[0], c[1], c[2], bits, answer_us, y if self.with_y else None
         )
         wire = wire_us if math.isfinite(wire_us) else 0.0
         self._pending.append(f"{line[:-1]},{wire:.4g}\n")
@@ -813,6 +819,10 @@ class Bridge:
                 "end": reason,
                 **{k: v for k, v in self.counters.items() if k not in ("last_fn", "flags")},
             }
+            if self.log is not None and cfg.beyond_range is not None:
+                summary["beyond_range_share"] = beyond_range_report(
+                    self.log.extrapolating, self.log.rows, cfg.beyond_range
+                )
             if self.log is not None:
                 self.log.close(summary)
         return summary
