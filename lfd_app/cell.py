@@ -47,6 +47,7 @@ holds them; docs/cell.md lists them)::
 from __future__ import annotations
 
 import json
+import re
 import sys
 import tomllib
 from pathlib import Path
@@ -520,17 +521,31 @@ def bridge(
 
 
 def cell_sim(
+    ctx: typer.Context,
     protocol: str = typer.Option("rsi", help="rsi or egm: what the fake controller speaks."),
     ft_kind: str = typer.Option("netft", "--ft", help="netft: a fake Net F/T sensor."),
     bridge_at: str = typer.Option(
         "127.0.0.1:49152", "--bridge", help="HOST:PORT the bridge listens on."
     ),
     ft_listen: str = typer.Option("127.0.0.2:49152", help="HOST:PORT of the fake sensor."),
-    profile: str = typer.Option("ramped", help="Workpiece profile (as `simulate`)."),
-    length: float = typer.Option(10.0, help="Workpiece length (mm)."),
+    profile: str | None = typer.Option(
+        None,
+        help="Workpiece profile (as `simulate`); default ramped, with --service straight "
+        "(450 µm deep).",
+    ),
+    length: float | None = typer.Option(
+        None, help="Workpiece length (mm); default 10, with --service 40."
+    ),
     depth: float | None = typer.Option(None, help="Profile depth (mm)."),
-    seed: int = typer.Option(0, help="Seed of the force noise and the scanner."),
-    param: list[str] = typer.Option([], "--param", help="Simulator parameters KEY=VALUE."),
+    seed: int = typer.Option(
+        0, help="Seed of the force noise and the scanner (with --service pass k: 100 + seed + k)."
+    ),
+    param: list[str] = typer.Option(
+        [],
+        "--param",
+        help="Simulator parameters KEY=VALUE (with --service on the learning cell: "
+        "lfd_deburr.sim.learning_cell).",
+    ),
     calibration: Path | None = typer.Option(
         None, help="The calibration profile (calibration.toml): the same as the bridge's."
     ),
@@ -549,9 +564,89 @@ def cell_sim(
     answer_timeout: float | None = typer.Option(
         None, help="How long an answer may take (s); default: until the next cycle."
     ),
-    out: Path | None = typer.Option(None, help="Write the pass as a deflection dataset."),
+    out: Path | None = typer.Option(
+        None,
+        help="Write the pass as a deflection dataset; with --service: a folder for the "
+        "calibration runs, each pass's scan (scan-K.csv) and passes.json (every pass's figures).",
+    ),
+    service: str | None = typer.Option(
+        None,
+        help="Service URL: instead of the UDP cell, machine the part --passes times on the "
+        "simulated learning cell, each pass an 'iterate' session of the documented API (steps "
+        "with y, then POST /v1/sessions/{id}/scan of the simulated scan); prints each pass's "
+        "RMS against the noise floor and the share of cycles beyond the model's force range.",
+    ),
+    key: str | None = typer.Option(
+        None,
+        envvar="LFD_KEY",
+        help="With --service: an API key (or LFD_KEY) of role 'engineer' (to train a model, "
+        "without --model-id) or 'controller' (sessions and scans).",
+    ),
+    model_id: str | None = typer.Option(
+        None,
+        help="With --service: the model the sessions run (DMP-AL); default: train one through "
+        "the API on two simulated calibration runs that stop below the production force.",
+    ),
+    passes: int = typer.Option(5, min=1, max=50, help="With --service: how many passes."),
+    wear: float = typer.Option(
+        3.0,
+        min=0.0,
+        max=100.0,
+        help="With --service: tool wear, the cutting stiffness k_c's growth per pass (%).",
+    ),
+    stiffness_variation: float = typer.Option(
+        15.0,
+        min=0.0,
+        max=49.0,
+        help="With --service: the robot's stiffness varying with its pose, ± this % along the "
+        "path (one period over 40 mm; 0: off).",
+    ),
+    cell_name: str | None = typer.Option(
+        None,
+        help="With --service: the sessions' cell, whose feedforward u(y) they read and their "
+        "scans update (default: the service's, 'default').",
+    ),
+    job_timeout: float = typer.Option(
+        1800.0, min=0.01, help="With --service: how long to wait for the training job (s)."
+    ),
 ) -> None:
-    """Run the simulated plant as a fake controller + fake F/T sensor over loopback UDP."""
+    """Run the simulated plant: a fake controller + F/T sensor over UDP, or passes via --service.
+
+    Without --service: a fake controller and Net F/T sensor on loopback for `lfd-deburr
+    bridge`. With --service URL: learning across passes on the simulated learning cell through
+    the service (docs/design.md §10; `lfd-deburr cell-sim --service URL --passes 5`).
+    """
+    if service is not None or _given(ctx, _SERVICE_ONLY):
+        given = _given(ctx, _UDP_ONLY if service is not None else _SERVICE_ONLY)
+        if service is None:
+            _fail(InputError(given[0], "goes with --service URL"))
+        if given:
+            _fail(
+                InputError(
+                    given[0],
+                    "is the UDP cell's option; with --service the passes run through the "
+                    "service's sessions",
+                )
+            )
+        _cell_sim_service(
+            service,
+            key,
+            model_id,
+            passes,
+            wear,
+            stiffness_variation,
+            cell_name,
+            profile,
+            length,
+            depth,
+            seed,
+            param,
+            out,
+            job_timeout,
+        )
+        return
+    profile = "ramped" if profile is None else profile
+    length = 10.0 if length is None else length
     from lfd_app.simulate import parse_assignments
     from lfd_deburr.cell.sim import FakeCell
     from lfd_deburr.sim.config import SimConfig
@@ -619,6 +714,195 @@ def cell_sim(
     )
 
 
+#: cell-sim's options for the UDP cell only, and for --service only
+_UDP_ONLY = (
+    "protocol",
+    "ft_kind",
+    "bridge_at",
+    "ft_listen",
+    "calibration",
+    "cell",
+    "relative",
+    "answer_timeout",
+)
+_SERVICE_ONLY = (
+    "key",
+    "model_id",
+    "passes",
+    "wear",
+    "stiffness_variation",
+    "cell_name",
+    "job_timeout",
+)
+
+
+def _given(ctx: typer.Context, names: tuple[str, ...]) -> list[str]:
+    """The options (``--name``) of parameters ``names`` given on the command line (not by
+    an environment variable or their default)."""
+    opts = {p.name: p.opts[0] for p in ctx.command.params}
+    return [
+        opts[name]
+        for name in names
+        # by name: typer carries its own copy of click's enum
+        if getattr(ctx.get_parameter_source(name), "name", "DEFAULT") == "COMMANDLINE"
+    ]
+
+
+def _cell_sim_service(
+    url: str,
+    key: str | None,
+    model_id: str | None,
+    passes: int,
+    wear: float,
+    stiffness_variation: float,
+    cell_name: str | None,
+    profile: str | None,
+    length: float | None,
+    depth: float | None,
+    seed: int,
+    param: list[str],
+    out: Path | None,
+    job_timeout: float,
+) -> None:
+    """``cell-sim --service``: the passes of :mod:`service.sim_passes` on the learning cell
+    (wear in % per pass, the stiffness variation in ±%, lengths in mm)."""
+    import tempfile
+
+    import httpx
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from lfd_app.simulate import parse_assignments
+    from lfd_deburr.sim import learning_cell
+    from lfd_deburr.sim.profiles import make_profile
+    from service.client import ApiError, Client
+    from service.sim_passes import machine_pass, pass_seed, train_on_cell
+
+    try:
+        if key is None:
+            raise InputError("--key", "missing: --service needs an API key (--key or LFD_KEY)")
+        if not url.startswith(("http://", "https://")):
+            raise InputError("--service", f"must be an http:// or https:// URL, got {url!r}")
+        overrides = parse_assignments(param, "param")
+        for name, switch in (
+            ("wear_per_pass", "--wear"),
+            ("stiffness_variation", "--stiffness-variation"),
+        ):
+            if name in overrides:
+                raise InputError(f"--param:{name}", f"set it with {switch}")
+        cell = learning_cell(
+            wear_per_pass=wear / 100.0, stiffness_variation=stiffness_variation / 100.0, **overrides
+        )
+        kind = "straight" if profile is None else profile
+        length = 40.0 if length is None else length
+        params = {"length": length}
+        if depth is not None or kind == "straight":
+            params["depth"] = 0.45 if depth is None else depth
+        part = make_profile(kind, **params)
+        cell.check_pass(length)
+        if cell_name is not None and not re.fullmatch(r"[A-Za-z0-9_.:-]{1,120}", cell_name):
+            raise InputError(
+                "--cell-name", f"must be 1-120 of A-Z a-z 0-9 _ . : -, got {cell_name!r}"
+            )
+        if out is not None:
+            try:
+                out.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise InputError(
+                    "--out", f"cannot make the folder: {exc.strerror or exc}"
+                ) from None
+    except InputError as error:
+        _fail(error)
+    console = Console(stderr=True)
+    rows: list[dict] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp) if out is None else out
+        try:
+            with Client(url, key) as client:
+                client.health()  # an unreachable service: said before anything is machined
+                if model_id is None:
+                    console.print("training a model on two simulated calibration runs ...")
+                    try:
+                        model, ids = train_on_cell(
+                            client, cell, length, work, seed, job_timeout, "cell-sim"
+                        )
+                    except TimeoutError as exc:
+                        typer.echo(f"error: {exc} (raise --job-timeout)", err=True)
+                        raise typer.Exit(1) from None
+                    model_id = model["id"]
+                    console.print(f"model {model_id} trained on {', '.join(ids)}")
+                # the pass lines go to stdout; when stdout and the bar share a terminal
+                # they are printed above the bar (a redirected stdout keeps them)
+                live_above = console.is_terminal and sys.stdout.isatty()
+                with Progress(
+                    TextColumn("{task.description}"),
+                    BarColumn(),
+                    TextColumn("{task.percentage:>3.0f} %"),
+                    TimeRemainingColumn(),
+                    console=console,
+                    redirect_stdout=False,
+                    redirect_stderr=False,
+                ) as bar:
+                    task = bar.add_task(f"pass 1/{passes}", total=passes)
+                    for k in range(passes):
+
+                        def progress(done: int, total: int, k: int = k) -> None:
+                            bar.update(task, completed=k + done / total)
+
+                        bar.update(task, description=f"pass {k + 1}/{passes}")
+                        cfg = cell.for_pass(k)
+                        row = machine_pass(
+                            client,
+                            model_id,
+                            part,
+                            cfg,
+                            pass_seed(k, seed),
+                            work / f"scan-{k + 1}.csv",
+                            cell_name,
+                            progress,
+                        )
+                        # k_c grown by (1 + wear)^k: the wear so far (%)
+                        grown = 100.0 * (cfg.k_c / cell.k_c - 1.0)
+                        rows.append({"pass": k + 1, "k_c_growth": grown, **row})
+                        bar.update(task, completed=k + 1)
+                        line, warning = _pass_line(rows[-1], passes)
+                        if live_above:  # a terminal: above the bar, not through it
+                            bar.console.print(line, markup=False, highlight=False)
+                            if warning:
+                                bar.console.print(warning, markup=False, highlight=False)
+                        else:
+                            typer.echo(line)
+                            if warning:
+                                typer.echo(warning, err=True)
+        except ApiError as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(1) from None
+        except (httpx.HTTPError, ConnectionError) as exc:
+            typer.echo(f"error: --service: cannot reach {url}: {exc}", err=True)
+            raise typer.Exit(1) from None
+        except OSError as exc:  # e.g. the WebSocket's answer did not come in time
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(1) from None
+        if out is not None:
+            document = {"model_id": model_id, "cell": cell.to_dict(), "passes": rows}
+            (out / "passes.json").write_text(json.dumps(document, indent=2), encoding="utf-8")
+
+
+def _pass_line(row: dict, passes: int) -> tuple[str, str | None]:
+    """One pass of ``cell-sim --service`` as printed (RMS, floor in mm, the angle in deg, the
+    share beyond the force range), and its warning (None below 10 %)."""
+    beyond = row["beyond_range_share"] or {}
+    line = (
+        f"pass {row['pass']}/{passes} (k_c +{row['k_c_growth']:.1f} %): "
+        f"RMS {row['linear_rms']:.4f} mm, floor {row['floor_rms']:.4f} mm, "
+        f"RMS/floor {row['rms_over_floor']:.2f}, "
+        f"angle {row['angle_mean']:+.4f} deg, beyond range {beyond.get('share', 0.0):.0%} "
+        f"[{row['session_id']}, u(y) v{row['feedforward_version']} -> v{row['feedforward_next']}]"
+    )
+    warning = beyond.get("warning")
+    return line, (f"warning: pass {row['pass']}: {warning}" if warning else None)
+
+
 def bridge_init(
     robot: str = typer.Option(..., help="kuka-rsi or abb-egm: the cell's controller."),
     out: Path = typer.Option(..., help="Folder to write the files into (created)."),
@@ -647,8 +931,6 @@ def bridge_init(
     cell.toml, egm_settings.txt and lfd_correction.mod (RAPID). The bridge accepts them as
     they are (docs/cell.md).
     """
-    import re
-
     from lfd_app.bridge_init import ROBOTS, write_init
 
     try:

@@ -54,7 +54,7 @@ LAZY_COMMANDS = {
         "lfd_app.cell",
         "cell_sim",
         "command",
-        "Run the simulated plant as a fake controller + fake F/T sensor over loopback UDP.",
+        "Run the simulated plant: a fake controller + F/T sensor over UDP, or passes via --service.",
     ),
     # `serve`, `keys` and `calibrate` live in the service and calibration packages
     # (docs/design.md §6): named here, imported only when run.
