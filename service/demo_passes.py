@@ -22,6 +22,10 @@ gain check then refuses the model, as it should). Iterate is the learner for wha
 along the path.
 4. write ``index.html`` (error vs pass: mean, RMS, angle, with the noise floor) and
    ``demo.json``.
+
+The training and each pass (steps 1–3 but the refine) are :mod:`service.sim_passes`'
+(``train_on_cell``, ``machine_pass``): the pass runner ``lfd-deburr cell-sim --service``
+uses too.
 """
 
 from __future__ import annotations
