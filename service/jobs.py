@@ -681,9 +681,18 @@ def pin_threads(cpus) -> bool:
     if not cpus or not hasattr(os, "sched_setaffinity"):
         return False
     try:
-        for tid in _thread_ids():
-            with contextlib.suppress(ProcessLookupError):  # a thread that just ended
-                os.sched_setaffinity(tid, cpus)
+        # until a pass finds no thread it has not pinned: a thread started meanwhile by one
+        # not yet pinned (the warm-up's pool threads) keeps the old mask and is new in the
+        # next pass; one started by a pinned thread inherits the mask
+        pinned: set[int] = set()
+        for _ in range(1000):
+            new = [tid for tid in _thread_ids() if tid not in pinned]
+            if not new:
+                break
+            for tid in new:
+                with contextlib.suppress(ProcessLookupError):  # a thread that just ended
+                    os.sched_setaffinity(tid, cpus)
+                pinned.add(tid)
     except OSError as exc:
         log.warning("could not pin to CPUs %s: %s", sorted(cpus), exc)
         return False
