@@ -28,6 +28,7 @@ import json
 import logging
 import math
 import re
+import ssl
 import threading
 import time
 from typing import Literal
@@ -150,6 +151,10 @@ class PassResultEvent(_Event):
     mean_mm: float | None = Field(None, description="mean form error (mm)")
     rms_mm: float | None = Field(None, description="RMS form error (mm)")
     max_abs_mm: float | None = Field(None, description="largest |e| (mm)")
+    angle_mean_deg: float | None = Field(
+        None, description="mean of the scan's line angles θ(y) (deg; bins with an angle)"
+    )
+    angle_max_abs_deg: float | None = Field(None, description="largest |θ| (deg)")
     tolerance_mm: float | None = Field(
         None, description="the tolerance the result is judged against (mm), if set"
     )
@@ -363,10 +368,11 @@ def closed_events(state, session_id: str, status: str, summary: dict) -> list[_E
 
 
 def pass_result(
-    settings, cell, session_id, dataset_id, model_id, policy, y, e, scan_sha256
+    settings, cell, session_id, dataset_id, model_id, policy, y, e, scan_sha256, theta=None
 ) -> PassResultEvent:
-    """The ``pass/result`` of a scan: figures of its error profile ``e`` (mm) at ``y`` (mm);
-    NaN samples (no scan points there) are left out."""
+    """The result of a pass (its ``pass/result`` event and the cell's ``LastPass`` on OPC
+    UA): figures of its scan's error profile ``e`` (mm) at ``y`` (mm) and of its line angles
+    ``theta`` (deg, None: no angles); NaN samples (no scan points there) are left out."""
     import numpy as np
 
     y = np.asarray(y, dtype=float)
@@ -375,6 +381,12 @@ def pass_result(
     y, e = y[ok], e[ok]
     tolerance = getattr(settings, "pass_tolerance_mm", None)
     figures: dict = {"points": int(e.size)}
+    if theta is not None:
+        theta = np.asarray(theta, dtype=float)
+        theta = theta[np.isfinite(theta)]
+        if theta.size:
+            figures["angle_mean_deg"] = float(theta.mean())
+            figures["angle_max_abs_deg"] = float(np.abs(theta).max())
     if e.size:
         figures.update(
             y_min_mm=float(y.min()),
@@ -581,6 +593,10 @@ class Publisher:
         self._thread: threading.Thread | None = None
         self._client = None
         self._connected = threading.Event()
+        #: the broker answered a connection (CONNACK accepted or refused)
+        self._answered = threading.Event()
+        #: why the broker is not reached (None while it is): the log's and health's text
+        self.problem: str | None = None
         #: messages acknowledged by the broker (for tests and /metrics)
         self.published = 0
         self._lock_conn = None
@@ -633,9 +649,11 @@ class Publisher:
 
         def on_connect(_client, _userdata, _flags, reason, _props):
             if not reason.is_failure:
+                self._refused = None
                 self._connected.set()
             else:
-                log.warning("MQTT broker refused the connection: %s", reason)
+                self._refused = str(reason)
+            self._answered.set()
 
         def on_disconnect(_client, _userdata, _flags, _reason, _props):
             self._connected.clear()
@@ -648,29 +666,67 @@ class Publisher:
         self._drop()
         client = self._make_client()
         self._connected.clear()
+        self._answered.clear()
+        self._refused = None
+        where = f"MQTT broker {self.target.host}:{self.target.port}"
         try:
             client.connect(self.target.host, self.target.port, keepalive=30)
+        except ssl.SSLCertVerificationError as exc:
+            ca = self.settings.mqtt_ca_file or "the system's CAs"
+            self._say(
+                f"{where}: its TLS certificate is not trusted by LFD_MQTT_CA_FILE ({ca}): "
+                f"{exc.verify_message or exc}"
+            )
+            return False
+        except ssl.SSLError as exc:
+            self._say(f"{where}: the TLS handshake failed ({exc}); is it an mqtts:// listener?")
+            return False
         except (OSError, ValueError) as exc:
-            self._say(f"MQTT broker {self.target.host}:{self.target.port} unreachable ({exc})")
+            self._say(f"{where} unreachable ({exc})")
             return False
         client.loop_start()
-        if not self._connected.wait(ACK_TIMEOUT_S):
+        if not self._answered.wait(ACK_TIMEOUT_S) or not self._connected.is_set():
+            # paho would retry a refused login on its own: the retries are ours, slower
             client.loop_stop()
             client.disconnect()
-            self._say("MQTT broker did not accept the connection")
+            refused = self._refused
+            if refused is None:
+                self._say(f"{where} did not answer the connection (no CONNACK)")
+            elif refused in ("Not authorized", "Bad user name or password"):
+                user = self.settings.mqtt_username
+                self._say(
+                    f"{where} refused the login ({refused}) of "
+                    + (f"LFD_MQTT_USERNAME={user!r}" if user else "an anonymous client")
+                    + ": check LFD_MQTT_USERNAME / LFD_MQTT_PASSWORD and the broker's users"
+                )
+            else:
+                self._say(f"{where} refused the connection ({refused})")
             return False
         self._client = client
         if self._failing:
-            log.warning("MQTT broker %s:%d reached again", self.target.host, self.target.port)
+            log.warning("%s reached again; sending the outbox", where)
         self._failing = False
+        self.problem = None
         return True
 
     _failing = False
+    _refused: str | None = None
 
     def _say(self, message: str) -> None:
-        if not self._failing:
+        """Log why the broker is not reached (once per reason) and keep it for health."""
+        if message != self.problem:
             log.warning("%s; events wait in the outbox", message)
+        self.problem = message
         self._failing = True
+
+    def status(self) -> dict:
+        """For ``GET /v1/health``: whether the broker is connected, the messages it
+        acknowledged and why it is not reached (None while it is)."""
+        return {
+            "connected": self._client is not None and self._connected.is_set(),
+            "published": self.published,
+            "reason": self.problem,
+        }
 
     def _drop(self) -> None:
         client, self._client = self._client, None

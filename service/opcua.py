@@ -166,22 +166,11 @@ def node_id(cell: str, path: str = "") -> str:
 
 
 # -- what is shown -------------------------------------------------------------------------
-def remember_pass(state, cell: str, result, theta) -> None:
-    """Keep ``result`` (a :class:`service.events.PassResultEvent`) as cell ``cell``'s last
-    pass, with the figures of its line angles ``theta`` (deg; NaN bins left out)."""
-    import numpy as np
-
-    theta = np.asarray(theta, dtype=float)
-    theta = theta[np.isfinite(theta)]
-    angles = (
-        (float(theta.mean()), float(np.abs(theta).max())) if theta.size else (math.nan, math.nan)
-    )
-    state.last_passes[events.topic_level(cell)] = {
-        "result": result,
-        "cell": cell,
-        "angle_mean_deg": angles[0],
-        "angle_max_abs_deg": angles[1],
-    }
+def remember_pass(state, cell: str, result) -> None:
+    """Keep ``result`` (the :class:`service.events.PassResultEvent` of
+    :func:`service.events.pass_result`, the figures MQTT publishes) as cell ``cell``'s last
+    pass."""
+    state.last_passes[events.topic_level(cell)] = {"result": result, "cell": cell}
 
 
 def _num(v) -> float:
@@ -251,9 +240,9 @@ def cell_values(cell: str, shown, seen: dict, last_pass, facts: dict) -> dict:
             "LastPass/MeanMm": math.nan if result is None else _num(result.mean_mm),
             "LastPass/RmsMm": math.nan if result is None else _num(result.rms_mm),
             "LastPass/MaxAbsMm": math.nan if result is None else _num(result.max_abs_mm),
-            "LastPass/AngleMeanDeg": math.nan if result is None else last_pass["angle_mean_deg"],
+            "LastPass/AngleMeanDeg": math.nan if result is None else _num(result.angle_mean_deg),
             "LastPass/AngleMaxAbsDeg": (
-                math.nan if result is None else last_pass["angle_max_abs_deg"]
+                math.nan if result is None else _num(result.angle_max_abs_deg)
             ),
             "LastPass/ToleranceMm": math.nan if result is None else _num(result.tolerance_mm),
             "LastPass/Verdict": "" if result is None else result.verdict or "",

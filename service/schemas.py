@@ -117,6 +117,18 @@ PROBLEM_RESPONSES: dict[int | str, dict[str, Any]] = {
 }
 
 
+class MqttHealth(_Out):
+    """The plant-floor events' broker (``--mqtt``) as the publisher sees it."""
+
+    connected: bool = Field(description="whether the publisher is connected to the broker")
+    published: int = Field(description="messages the broker acknowledged since start (count)")
+    reason: str | None = Field(
+        default=None,
+        description="why the broker is not reached (unreachable, its TLS certificate not "
+        "trusted, the login refused, ...): the events wait in the outbox meanwhile",
+    )
+
+
 class Health(_Out):
     """Service status: ``ok`` (HTTP 200), or ``degraded`` (HTTP 503) with the reason."""
 
@@ -127,6 +139,11 @@ class Health(_Out):
     database: str = Field(description="database dialect (sqlite or postgresql)")
     sessions: int = Field(description="open correction sessions (count)")
     reason: str | None = Field(default=None, description="why the service is degraded")
+    mqtt: MqttHealth | None = Field(
+        default=None,
+        description="with --mqtt: the events' broker (a broker away leaves status 'ok': the "
+        "events wait in the outbox and are sent once it is back)",
+    )
     warming: list[str] | None = Field(
         default=None,
         description="GET /v1/ready: what still warms up while ready ('job workers': they "

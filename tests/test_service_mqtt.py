@@ -6,127 +6,30 @@ mid-session and started again."""
 
 from __future__ import annotations
 
-import getpass
-import json
-import subprocess
-import threading
 import time
-from pathlib import Path
 
 import httpx
 import jsonschema
 import numpy as np
 import pytest
-from service_support import ADMIN_KEY, ThreadServer, auth, free_port, register_model
+from plant_support import (
+    DEADLINE_S,
+    MOSQUITTO,
+    Broker,
+    Subscriber,
+    calibration,
+    of,
+    open_session,
+    steps,
+)
+from plant_support import close_session as close
+from service_support import ADMIN_KEY, ThreadServer, register_model
 
-MOSQUITTO = Path("/usr/sbin/mosquitto")
 SITE = "plant-1"
-#: a deadline a machine ten times slower than this one still meets (s)
-DEADLINE_S = 60.0
 
 pytestmark = pytest.mark.skipif(
     not MOSQUITTO.exists(), reason="mosquitto is installed by scripts/setup.sh --test"
 )
-
-
-class Broker:
-    """``/usr/sbin/mosquitto`` on a free loopback port, persisting to ``folder`` (so the
-    retained state and a persistent subscriber's queue survive a restart)."""
-
-    def __init__(self, folder: Path):
-        self.folder = folder
-        self.port = free_port()
-        self.conf = folder / "mosquitto.conf"
-        self.conf.write_text(
-            f"listener {self.port} 127.0.0.1\n"
-            "allow_anonymous true\n"
-            "persistence true\n"
-            f"persistence_location {folder}/\n"
-            f"log_dest file {folder}/mosquitto.log\n"
-            # as root it would drop to user mosquitto, who cannot write the test's folder
-            f"user {getpass.getuser()}\n"
-        )
-        self.proc: subprocess.Popen | None = None
-
-    def start(self) -> Broker:
-        import socket
-
-        self.proc = subprocess.Popen([str(MOSQUITTO), "-c", str(self.conf)])
-        deadline = time.monotonic() + DEADLINE_S
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"mosquitto exited with {self.proc.returncode}")
-            try:
-                with socket.create_connection(("127.0.0.1", self.port), timeout=1):
-                    return self
-            except OSError:
-                time.sleep(0.05)
-        raise TimeoutError("mosquitto did not listen")
-
-    def stop(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.terminate()  # SIGTERM: it saves its persistence file first
-            self.proc.wait(timeout=DEADLINE_S)
-        self.proc = None
-
-
-class Subscriber:
-    """A paho client collecting every message on ``topic`` (with its retain flag)."""
-
-    def __init__(self, port: int, topic: str, client_id: str | None = None, persistent=False):
-        import paho.mqtt.client as mqtt
-
-        self.messages: list[tuple[str, dict, bool]] = []
-        self.lock = threading.Lock()
-        self.subscribed = threading.Event()
-        self.client = mqtt.Client(
-            mqtt.CallbackAPIVersion.VERSION2,
-            client_id=client_id or "",
-            clean_session=not persistent,
-            protocol=mqtt.MQTTv311,
-        )
-        self.client.reconnect_delay_set(0.05, 0.5)
-
-        def on_connect(client, _u, _f, reason, _p):
-            if not reason.is_failure:
-                client.subscribe(topic, qos=1)
-
-        def on_subscribe(_c, _u, _mid, _codes, _p):
-            self.subscribed.set()
-
-        def on_message(_c, _u, msg):
-            with self.lock:
-                self.messages.append((msg.topic, json.loads(msg.payload), bool(msg.retain)))
-
-        self.client.on_connect = on_connect
-        self.client.on_subscribe = on_subscribe
-        self.client.on_message = on_message
-        self.client.connect("127.0.0.1", port, keepalive=5)
-        self.client.loop_start()
-        assert self.subscribed.wait(DEADLINE_S), "not subscribed"
-
-    def wait(self, predicate, what: str) -> list:
-        """The messages once ``predicate(messages)`` holds (within :data:`DEADLINE_S`)."""
-        deadline = time.monotonic() + DEADLINE_S
-        while time.monotonic() < deadline:
-            with self.lock:
-                got = list(self.messages)
-            if predicate(got):
-                return got
-            time.sleep(0.02)
-        raise AssertionError(f"no {what} within {DEADLINE_S} s; got {got}")
-
-    def close(self) -> None:
-        self.client.disconnect()
-        self.client.loop_stop()
-
-
-def _of(messages, kind: str, session_id: str | None = None) -> list[dict]:
-    return [
-        m
-        for topic, m, _ in messages
-        if topic.endswith("/" + kind) and (session_id is None or m.get("session_id") == session_id)
-    ]
 
 
 @pytest.fixture(scope="module")
@@ -149,53 +52,6 @@ def server(broker, tmp_path_factory):
     srv.stop()
 
 
-def _calibration(server, cell: str) -> str:
-    """A calibration profile of cell ``cell`` (the default profile's numbers)."""
-    from calibration.profile import default_profile
-
-    profile = default_profile().model_dump(mode="json")
-    profile["cell_name"] = cell
-    with httpx.Client(base_url=server.base, headers=auth(), timeout=30) as c:
-        r = c.post("/v1/calibrations", json=profile)
-        assert r.status_code in (200, 201), r.text
-        return r.json()["id"]
-
-
-def _open(server, cell: str, **body) -> dict:
-    with httpx.Client(base_url=server.base, headers=auth(), timeout=30) as c:
-        r = c.post(
-            "/v1/sessions",
-            json={
-                "policy": "pid",
-                "dt": 0.004,
-                "calibration_id": _calibration(server, cell),
-                **body,
-            },
-        )
-        assert r.status_code == 201, r.text
-        return r.json()
-
-
-def _steps(server, session_id: str, seqs, t0: float = 0.0) -> list[dict]:
-    with httpx.Client(base_url=server.base, headers=auth(), timeout=30) as c:
-        out = []
-        for seq in seqs:
-            r = c.post(
-                f"/v1/sessions/{session_id}/step",
-                json={"seq": seq, "t": t0 + 0.004 * seq, "fn": 20.0, "ft": 5.0},
-            )
-            assert r.status_code == 200, r.text
-            out.append(r.json())
-        return out
-
-
-def _close(server, session_id: str) -> dict:
-    with httpx.Client(base_url=server.base, headers=auth(), timeout=30) as c:
-        r = c.delete(f"/v1/sessions/{session_id}")
-        assert r.status_code == 200, r.text
-        return r.json()
-
-
 def _outbox_rows(server) -> int:
     from sqlalchemy import func, select
 
@@ -215,7 +71,7 @@ def _drained(server) -> None:
 
 def test_a_late_subscriber_sees_the_cells_retained_state(server, broker):
     cell = "cell-retained"
-    session = _open(server, cell)
+    session = open_session(server.base, cell)
     assert session["cell"] == cell
     state_topic = f"lfd/{SITE}/{cell}/state"
     _drained(server)
@@ -231,7 +87,7 @@ def test_a_late_subscriber_sees_the_cells_retained_state(server, broker):
         assert state["policy"] == "pid"
     finally:
         late.close()
-    _close(server, session["id"])
+    close(server.base, session["id"])
     _drained(server)
     later = Subscriber(broker.port, state_topic)
     try:
@@ -254,7 +110,7 @@ def test_session_opened_closed_and_a_pass_result_after_its_scan(server, broker, 
     cell = "cell-pass"
     sub = Subscriber(broker.port, f"lfd/{SITE}/{cell}/#")
     model_id = register_model(server, "mdl_mqtt_pass")
-    calibration_id = _calibration(server, cell)
+    calibration_id = calibration(server.base, cell)
     sim_cell = learning_cell(feed=2.0)
     try:
         with Client(server.base, ADMIN_KEY) as client:
@@ -271,19 +127,23 @@ def test_session_opened_closed_and_a_pass_result_after_its_scan(server, broker, 
                 summary = client.close_session(session["id"])
             scan = write_scan(tmp_path / "scan.csv", result.scan.points)
             out = client.attach_scan(session["id"], scan)
-        got = sub.wait(lambda ms: _of(ms, "pass/result", session["id"]), "pass result")
-        opened = _of(got, "session/opened", session["id"])
-        closed = _of(got, "session/closed", session["id"])
+        got = sub.wait(lambda ms: of(ms, "pass/result", session["id"]), "pass result")
+        opened = of(got, "session/opened", session["id"])
+        closed = of(got, "session/closed", session["id"])
         assert len(opened) == 1 and len(closed) == 1
         assert opened[0]["model_id"] == model_id and opened[0]["policy"] == "dmp-al"
         assert closed[0]["cycles"] == summary["cycles"] == len(result.log.t)
         assert closed[0]["flags"] == summary["flags"]
         assert closed[0]["p99_us"] == summary["latency_us"]["p99"]
-        (res,) = _of(got, "pass/result", session["id"])
+        (res,) = of(got, "pass/result", session["id"])
         assert res["dataset_id"] == out["dataset"]["id"] and res["model_id"] == model_id
         # the figures are the scan's own error profile e(y) (the metrology pipeline's)
-        y, e, _theta = error_profile(result.scan.points)
+        y, e, theta = error_profile(result.scan.points)
         e = e[np.isfinite(e)]
+        theta = theta[np.isfinite(theta)]
+        assert theta.size  # the scan's line angles: their figures too
+        assert res["angle_mean_deg"] == pytest.approx(float(theta.mean()), abs=1e-9)
+        assert res["angle_max_abs_deg"] == pytest.approx(float(np.abs(theta).max()), abs=1e-9)
         assert res["points"] == e.size
         assert res["mean_mm"] == pytest.approx(float(e.mean()), abs=1e-9)
         assert res["rms_mm"] == pytest.approx(float(np.sqrt(np.mean(e**2))), abs=1e-9)
@@ -320,37 +180,37 @@ def test_an_alarm_when_the_measurements_go_stale(server, broker):
     cell = "cell-stale"
     sub = Subscriber(broker.port, f"lfd/{SITE}/{cell}/#")
     try:
-        session = _open(server, cell)
-        _steps(server, session["id"], range(1, 11))
+        session = open_session(server.base, cell)
+        steps(server.base, session["id"], range(1, 11))
         # the sensor's samples stop advancing: older seqs, answered flagged stale
-        answers = _steps(server, session["id"], [5, 6, 7])
+        answers = steps(server.base, session["id"], [5, 6, 7])
         assert all("stale" in a["flags"] for a in answers)
         got = sub.wait(
             lambda ms: (
-                any(m["state"] == "raised" for m in _of(ms, "alarm", session["id"]))
-                and any(m["state"] == "holding" for m in _of(ms, "state"))
+                any(m["state"] == "raised" for m in of(ms, "alarm", session["id"]))
+                and any(m["state"] == "holding" for m in of(ms, "state"))
             ),
             "stale alarm and holding state",
         )
-        (raised,) = [m for m in _of(got, "alarm", session["id"]) if m["state"] == "raised"]
+        (raised,) = [m for m in of(got, "alarm", session["id"]) if m["state"] == "raised"]
         # raised at the watcher's first look after the first stale answer (10 Hz)
         assert raised["alarm"] == "stale" and 1 <= raised["count"] <= 3
-        holding = [m for m in _of(got, "state") if m["state"] == "holding"]
+        holding = [m for m in of(got, "state") if m["state"] == "holding"]
         assert holding[0]["alarms"] == ["stale"] and holding[0]["session_id"] == session["id"]
         # fresh samples again: the alarm clears (after ALARM_CLEAR_S) and the cell runs
-        _steps(server, session["id"], range(11, 15))
+        steps(server.base, session["id"], range(11, 15))
         got = sub.wait(
             lambda ms: (
-                any(m["state"] == "cleared" for m in _of(ms, "alarm", session["id"]))
-                and _of(ms, "state")[-1]["state"] == "running"
+                any(m["state"] == "cleared" for m in of(ms, "alarm", session["id"]))
+                and of(ms, "state")[-1]["state"] == "running"
             ),
             "cleared alarm and running state",
         )
-        (cleared,) = [m for m in _of(got, "alarm", session["id"]) if m["state"] == "cleared"]
+        (cleared,) = [m for m in of(got, "alarm", session["id"]) if m["state"] == "cleared"]
         assert cleared["alarm"] == "stale" and cleared["count"] == 3
-        _close(server, session["id"])
-        got = sub.wait(lambda ms: _of(ms, "session/closed", session["id"]), "closed")
-        assert _of(got, "session/closed", session["id"])[0]["flags"]["stale"] == 3
+        close(server.base, session["id"])
+        got = sub.wait(lambda ms: of(ms, "session/closed", session["id"]), "closed")
+        assert of(got, "session/closed", session["id"])[0]["flags"]["stale"] == 3
     finally:
         sub.close()
 
@@ -359,26 +219,26 @@ def test_broker_stopped_mid_session_every_event_arrives_in_order(server, broker)
     cell = "cell-outage"
     # a persistent subscriber: the broker keeps its queue across the restart
     sub = Subscriber(broker.port, f"lfd/{SITE}/{cell}/#", client_id="mes-outage", persistent=True)
-    first = _open(server, cell)
-    _steps(server, first["id"], range(1, 6))
-    sub.wait(lambda ms: _of(ms, "session/opened", first["id"]), "first opened")
+    first = open_session(server.base, cell)
+    steps(server.base, first["id"], range(1, 6))
+    sub.wait(lambda ms: of(ms, "session/opened", first["id"]), "first opened")
     broker.stop()
     try:
         # the cell goes on while the broker is away: its steps answer, its events wait
-        answers = _steps(server, first["id"], range(6, 50))
+        answers = steps(server.base, first["id"], range(6, 50))
         assert [a["seq"] for a in answers] == list(range(6, 50))
-        _steps(server, first["id"], [10])  # one stale answer: an alarm while away
-        _close(server, first["id"])
-        second = _open(server, cell)
-        _steps(server, second["id"], range(1, 20))
-        _close(server, second["id"])
+        steps(server.base, first["id"], [10])  # one stale answer: an alarm while away
+        close(server.base, first["id"])
+        second = open_session(server.base, cell)
+        steps(server.base, second["id"], range(1, 20))
+        close(server.base, second["id"])
         assert _outbox_rows(server) >= 6  # closed, idle, opened, running, closed, idle
     finally:
         broker.start()
     try:
         got = sub.wait(
             lambda ms: (
-                _of(ms, "session/closed", second["id"]) and _of(ms, "state")[-1]["state"] == "idle"
+                of(ms, "session/closed", second["id"]) and of(ms, "state")[-1]["state"] == "idle"
             ),
             "every event after the outage",
         )
@@ -392,7 +252,7 @@ def test_broker_stopped_mid_session_every_event_arrives_in_order(server, broker)
         ours = [m for _, m, _ in once]
         # none lost: the ids of this cell's events are consecutive from the first opened
         # (every event of the server after it is this cell's: the tests run in turn)
-        start = _of(once, "session/opened", first["id"])[0]["event_id"]
+        start = of(once, "session/opened", first["id"])[0]["event_id"]
         assert [m["event_id"] for m in ours if m["event_id"] >= start] == list(
             range(start, start + len([m for m in ours if m["event_id"] >= start]))
         )
@@ -408,7 +268,7 @@ def test_broker_stopped_mid_session_every_event_arrives_in_order(server, broker)
             ("session/closed", second["id"], None),
         ]
         assert kinds[-1] == ("state", None, "idle")
-        alarms = _of(once, "alarm", first["id"])
+        alarms = of(once, "alarm", first["id"])
         assert [(a["alarm"], a["state"]) for a in alarms][:1] == [("stale", "raised")]
         _drained(server)  # and the outbox empties once the broker acknowledged them
     finally:

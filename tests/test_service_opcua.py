@@ -11,21 +11,26 @@ import asyncio
 import math
 import subprocess
 import sys
-import time
 
 import httpx
 import numpy as np
 import pytest
+from plant_support import (
+    DEADLINE_S,
+    Cell,
+    calibration,
+    make_client_cert,
+    opc_client,
+    steps,
+)
+from plant_support import secure as _secure
 from service_support import ADMIN_KEY, ROOT, ThreadServer, auth, free_port, make_key, register_model
 
 asyncua = pytest.importorskip("asyncua")
-from asyncua import Client, ua  # noqa: E402
-from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256  # noqa: E402
+from asyncua import ua  # noqa: E402
 
-from service.opcua import NAMESPACE, node_id  # noqa: E402
+from service.opcua import NAMESPACE  # noqa: E402
 
-#: a deadline a machine ten times slower than this one still meets (s)
-DEADLINE_S = 60.0
 TOLERANCE_MM = 0.2
 
 
@@ -49,95 +54,15 @@ def server(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def client_cert(tmp_path_factory):
-    """A self-signed client application certificate (what an MES brings)."""
-    from asyncua.crypto.cert_gen import setup_self_signed_certificate
-    from cryptography.x509.oid import ExtendedKeyUsageOID
-
-    folder = tmp_path_factory.mktemp("opcua-client")
-    uri = "urn:test:mes"
-    cert, key = folder / "mes-cert.der", folder / "mes-key.pem"
-    asyncio.run(
-        setup_self_signed_certificate(
-            key, cert, uri, "localhost", [ExtendedKeyUsageOID.CLIENT_AUTH], {"commonName": "mes"}
-        )
-    )
-    return uri, cert, key
+    return make_client_cert(tmp_path_factory.mktemp("opcua-client"))
 
 
-def _client(server, client_cert, password: str | None, user: str = "key") -> Client:
-    uri, cert, key = client_cert
-    client = Client(server.opcua, timeout=DEADLINE_S)
-    client.application_uri = uri
-    if password is not None:
-        client.set_user(user)
-        client.set_password(password)
-    return client
-
-
-async def _secure(client: Client, client_cert) -> None:
-    _uri, cert, key = client_cert
-    await client.set_security(
-        SecurityPolicyBasic256Sha256,
-        certificate=str(cert),
-        private_key=str(key),
-        mode=ua.MessageSecurityMode.SignAndEncrypt,
-    )
-
-
-class Cell:
-    """Reads of one cell's variables over a connected client."""
-
-    def __init__(self, client: Client, ns: int, cell: str):
-        self.client, self.ns, self.cell = client, ns, cell
-
-    async def read(self, path: str):
-        node = self.client.get_node(ua.NodeId(node_id(self.cell, path), self.ns))
-        return await node.read_value()
-
-    async def wait(self, path: str, predicate, what: str):
-        """The value of ``path`` once ``predicate(value)`` holds (the node may not exist
-        until the server's next refresh)."""
-        deadline = time.monotonic() + DEADLINE_S
-        value = None
-        while time.monotonic() < deadline:
-            try:
-                value = await self.read(path)
-            except ua.UaStatusCodeError:  # BadNodeIdUnknown: the cell is not shown yet
-                value = None
-            else:
-                if predicate(value):
-                    return value
-            await asyncio.sleep(0.05)
-        raise AssertionError(f"no {what} within {DEADLINE_S} s; {path} = {value!r}")
-
-    async def close_session(self):
-        obj = self.client.get_node(ua.NodeId(node_id(self.cell), self.ns))
-        method = ua.NodeId(node_id(self.cell, "CloseSession"), self.ns)
-        return await obj.call_method(method)
-
-
-def _calibration(server, cell: str) -> str:
-    from calibration.profile import default_profile
-
-    profile = default_profile().model_dump(mode="json")
-    profile["cell_name"] = cell
-    with httpx.Client(base_url=server.base, headers=auth(), timeout=30) as c:
-        r = c.post("/v1/calibrations", json=profile)
-        assert r.status_code in (200, 201), r.text
-        return r.json()["id"]
+def _client(server, client_cert, password: str | None, user: str = "key"):
+    return opc_client(server.opcua, client_cert, password, user)
 
 
 def _steps(server, key: str, session_id: str, seqs) -> list[dict]:
-    with httpx.Client(base_url=server.base, headers=auth(key), timeout=30) as c:
-        out = []
-        for seq in seqs:
-            r = c.post(
-                f"/v1/sessions/{session_id}/step",
-                json={"seq": seq, "t": 0.004 * seq, "fn": 20.0, "ft": 5.0},
-            )
-            assert r.status_code == 200, r.text
-            out.append(r.json())
-        return out
+    return steps(server.base, session_id, seqs, key)
 
 
 def test_a_pass_seen_through_opcua(server, client_cert, tmp_path):
@@ -151,7 +76,7 @@ def test_a_pass_seen_through_opcua(server, client_cert, tmp_path):
     cell = "cell-opc"
     operator = server.keys["controller"]
     model_id = register_model(server, "mdl_opcua_pass")
-    calibration_id = _calibration(server, cell)
+    calibration_id = calibration(server.base, cell)
     sim_cell = learning_cell(feed=2.0)
 
     async def scenario():
@@ -237,7 +162,7 @@ def test_stale_measurements_hold_the_cell_and_raise_its_alarm(server, client_cer
     with httpx.Client(base_url=server.base, headers=auth(operator), timeout=30) as h:
         r = h.post(
             "/v1/sessions",
-            json={"policy": "pid", "dt": 0.004, "calibration_id": _calibration(server, cell)},
+            json={"policy": "pid", "dt": 0.004, "calibration_id": calibration(server.base, cell)},
         )
         assert r.status_code == 201, r.text
         session_id = r.json()["id"]
@@ -270,7 +195,7 @@ def test_logins_and_rights(server, client_cert):
     with httpx.Client(base_url=server.base, headers=auth(operator), timeout=30) as h:
         r = h.post(
             "/v1/sessions",
-            json={"policy": "pid", "dt": 0.004, "calibration_id": _calibration(server, cell)},
+            json={"policy": "pid", "dt": 0.004, "calibration_id": calibration(server.base, cell)},
         )
         assert r.status_code == 201, r.text
         session_id = r.json()["id"]

@@ -111,6 +111,7 @@ async def _answer(request: Request, starting: bool, ready_probe: bool = False):
         database=state.engine.dialect.name,
         sessions=len(state.sessions),
         reason=reason,
+        mqtt=None if getattr(state, "events", None) is None else state.events.status(),
         warming=list(getattr(state, "warming", ())) if ready_probe else None,
     )
     if reason:

@@ -258,13 +258,13 @@ def _attach_scan(state, session_id: str, who: Principal, upload) -> dict:
         y, e, theta = validated["profile"]
         cell = settings.get("cell") or (srow.summary or {}).get("cell") or "default"
         result = events.pass_result(
-            state.settings, cell, session_id, ds_row.id, model_id, policy, y, e, scan_sha
+            state.settings, cell, session_id, ds_row.id, model_id, policy, y, e, scan_sha, theta
         )
         events.record(db, state.settings, result)  # nothing without --mqtt
         db.commit()
     from service.opcua import remember_pass
 
-    remember_pass(state, cell, result, theta)
+    remember_pass(state, cell, result)
     if settings.get("learning") == "iterate" and model_id is not None:
         y, e, theta = validated["profile"]
         previous = _feedforward(state, settings.get("feedforward_sha256"))
