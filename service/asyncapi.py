@@ -51,6 +51,7 @@ _EVENTS = {
     "sessionOpened": ("session/opened", "A session opened on the cell"),
     "sessionClosed": ("session/closed", "A session closed"),
     "passResult": ("pass/result", "A pass's result (its post-pass scan)"),
+    "passReport": ("pass/report", "A report over a pass's dataset is ready"),
     "alarm": ("alarm", "An alarm raised or cleared"),
     "modelReady": ("model/ready", "A model finished training"),
 }

@@ -48,6 +48,7 @@ __all__ = [
     "SessionOpenedEvent",
     "SessionClosedEvent",
     "PassResultEvent",
+    "PassReportEvent",
     "AlarmEvent",
     "ModelReadyEvent",
     "EVENT_MODELS",
@@ -60,7 +61,15 @@ __all__ = [
 log = logging.getLogger("service.events")
 
 #: the topic suffixes (``lfd/<site>/<cell>/<kind>``); only ``state`` is retained
-KINDS = ("state", "session/opened", "session/closed", "pass/result", "alarm", "model/ready")
+KINDS = (
+    "state",
+    "session/opened",
+    "session/closed",
+    "pass/result",
+    "pass/report",
+    "alarm",
+    "model/ready",
+)
 #: how often :func:`watch` reads the sessions' flags (Hz)
 WATCH_HZ = 10.0
 #: an alarm whose flag was not seen for this long (s) is cleared
@@ -164,6 +173,16 @@ class PassResultEvent(_Event):
     scan_sha256: str = Field(description="sha256 of the scan file posted")
 
 
+class PassReportEvent(_Event):
+    """A form-error report over a pass's dataset is ready (``POST /v1/reports`` named the
+    dataset ``pass/result`` gave): the pass's report id."""
+
+    type: Literal["pass/report"] = "pass/report"
+    session_id: str = Field(description="the pass's session")
+    dataset_id: str = Field(description="the pass's dataset (its pass/result's dataset_id)")
+    report_id: str = Field(description="the report (REST: /v1/reports/{id}, .html, .csv, .json)")
+
+
 class AlarmEvent(_Event):
     """An alarm raised or cleared on the cell's running session."""
 
@@ -189,6 +208,7 @@ EVENT_MODELS: dict[str, type[_Event]] = {
     "session/opened": SessionOpenedEvent,
     "session/closed": SessionClosedEvent,
     "pass/result": PassResultEvent,
+    "pass/report": PassReportEvent,
     "alarm": AlarmEvent,
     "model/ready": ModelReadyEvent,
 }
@@ -408,6 +428,42 @@ def pass_result(
         scan_sha256=scan_sha256,
         **figures,
     )
+
+
+def session_cell(row) -> str:
+    """The cell of a stored session (a ``sessions`` row): the one it ran on."""
+    return (row.settings or {}).get("cell") or (row.summary or {}).get("cell") or "default"
+
+
+def pass_reports(db, row) -> list[PassReportEvent]:
+    """The ``pass/report`` events of a ready report (a ``reports`` row): one per scan of
+    the report that is a pass's dataset (a session's ``derived_dataset_id``)."""
+    from sqlalchemy import select
+
+    from service.storage.models import SessionRow
+
+    datasets = [
+        scan.get("dataset_id")
+        for scan in (row.request or {}).get("scans") or []
+        if isinstance(scan, dict) and scan.get("dataset_id")
+    ]
+    if not datasets:
+        return []
+    sessions = db.scalars(
+        select(SessionRow)
+        .where(SessionRow.derived_dataset_id.in_(datasets))
+        .order_by(SessionRow.created)
+    )
+    return [
+        PassReportEvent(
+            cell=session_cell(s),
+            time=_now(),
+            session_id=s.id,
+            dataset_id=s.derived_dataset_id,
+            report_id=row.id,
+        )
+        for s in sessions
+    ]
 
 
 def model_ready(row) -> ModelReadyEvent:

@@ -81,6 +81,7 @@ __all__ = [
     "update_job",
     "claim_job",
     "run_job",
+    "announce_ready",
     "log_outcome",
     "error_text",
     "open_dataset",
@@ -342,20 +343,26 @@ def log_outcome(attempt_log, attempt: int, outcome: str, reason: str | None = No
     return out
 
 
-def _announce_ready(settings: Settings):
-    """The ``model/ready`` event of a model, recorded with its ``ready`` status (nothing
-    without ``--mqtt``)."""
+def announce_ready(settings: Settings, what: str):
+    """The event of a job's ``ready`` row, recorded with that status (nothing without
+    ``--mqtt``): a model's ``model/ready``, a report's ``pass/report`` per pass it covers."""
     from service import events
 
     if not events.enabled(settings):
         return None
 
     def then(db, row_id: str) -> None:
-        from service.storage.models import ModelRow
+        from service.storage.models import ModelRow, ReportRow
 
-        row = db.get(ModelRow, row_id)
-        if row is not None:
-            events.record(db, settings, events.model_ready(row))
+        if what == "models":
+            row = db.get(ModelRow, row_id)
+            if row is not None:
+                events.record(db, settings, events.model_ready(row))
+            return
+        report = db.get(ReportRow, row_id)
+        if report is not None:
+            for event in events.pass_reports(db, report):
+                events.record(db, settings, event)
 
     return then
 
@@ -414,7 +421,7 @@ def run_job(
             stage="done",
             finished=utcnow(),
             attempt_log=log_outcome(attempt_log, claim[1], "ready"),
-            then=_announce_ready(settings) if what == "models" else None,
+            then=announce_ready(settings, what),
             **fields,
         ):
             return "ready"

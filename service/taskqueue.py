@@ -61,6 +61,7 @@ from service.jobs import (
     FANOUT_STAGE,
     PLOT_STAGE,
     JobPool,
+    announce_ready,
     claim_job,
     error_text,
     job_db,
@@ -788,6 +789,7 @@ def run_report_write(settings: Settings, report_id: str, owner: str) -> str:
             csv_sha256=files["csv"],
             html_sha256=files["html"],
             attempt_log=log_outcome(attempt_log, claim[1], "ready"),
+            then=announce_ready(settings, "reports"),
         )
         for sha in set(shas) | set(plot_shas):  # the analyses and maps were scaffolding
             blobs.delete(sha)

@@ -281,8 +281,9 @@ def serve_for_module(database: str, tmp_path_factory, prefix: str, **settings):
             drop_schema(schema)
 
 
-def register_model(srv: ThreadServer, model_id: str) -> str:
-    """A ready compensation model ``model_id`` in ``srv``'s own store (what a finished
+def register_model(srv: ThreadServer | ProcessServer, model_id: str) -> str:
+    """A ready compensation model ``model_id`` in ``srv``'s own store (a thread server's,
+    or a process server's data directory and database) (what a finished
     training job leaves: the JSON artifact as a blob and a ``ready`` row), fitted in a few
     ms to a linear δ(fn) and θ(fn) with noise."""
     import json
@@ -298,9 +299,19 @@ def register_model(srv: ThreadServer, model_id: str) -> str:
     deflection = RBFForceModel().fit(fn[:, None], fn / 290.0 + rng.normal(0, 0.002, 300))
     deviation = RBFForceModel().fit(fn[:, None], 0.01 * fn + rng.normal(0, 0.005, 300))
     artifact = build_artifact(deflection, tau_z=0.05, deviation=deviation, tau_v=0.08)
-    state = srv.app.state.lfd
-    sha = state.blobs.put_bytes(json.dumps(artifact, sort_keys=True).encode())
-    with state.db() as db:
+    if isinstance(srv, ThreadServer):
+        state = srv.app.state.lfd
+        blobs, db_of, engine = state.blobs, state.db, None
+    else:  # a ProcessServer's store: its data directory and database
+        from service.settings import Settings
+        from service.storage import make_engine, make_sessionmaker
+        from service.storage.blobs import open_blob_store
+
+        settings = Settings(data_dir=srv.data_dir, database_url=srv.database_url)
+        blobs, engine = open_blob_store(settings), make_engine(settings.url)
+        db_of = make_sessionmaker(engine)
+    sha = blobs.put_bytes(json.dumps(artifact, sort_keys=True).encode())
+    with db_of() as db:
         db.add(
             ModelRow(
                 id=model_id,
@@ -313,4 +324,6 @@ def register_model(srv: ThreadServer, model_id: str) -> str:
             )
         )
         db.commit()
+    if engine is not None:
+        engine.dispose()
     return model_id

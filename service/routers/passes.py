@@ -256,7 +256,7 @@ def _attach_scan(state, session_id: str, who: Principal, upload) -> dict:
         # the pass's result (a few figures of e(y)): on MQTT with the dataset that holds it,
         # and the cell's last pass on OPC UA once committed
         y, e, theta = validated["profile"]
-        cell = settings.get("cell") or (srow.summary or {}).get("cell") or "default"
+        cell = events.session_cell(srow)
         result = events.pass_result(
             state.settings, cell, session_id, ds_row.id, model_id, policy, y, e, scan_sha, theta
         )
