@@ -2,8 +2,8 @@
 state and every pass's result, session and model events, alarms.
 
 A cause and its event are one database transaction: the route that opens a session, the
-close that stores its summary, the scan that derives a pass's dataset and the job that
-makes a model ready each add an :class:`~service.storage.models.OutboxRow` to the
+close that stores its summary, the scan that derives a pass's dataset, the job that
+makes a model ready and the one that makes a report over a pass's dataset ready each add an :class:`~service.storage.models.OutboxRow` to the
 transaction that records the cause (:func:`record`). A :class:`Publisher` thread drains
 the outbox in id order, one QoS 1 message at a time, and deletes a row only once the
 broker acknowledged it (PUBACK): while the broker is away the rows wait, and they are
@@ -85,6 +85,8 @@ ALARM_FLAGS = {
 }
 #: longest broker wait for one PUBACK before the connection is dropped and made anew (s)
 ACK_TIMEOUT_S = 10.0
+#: OpenSSL's verify codes of a certificate that names another host or IP address
+_NAME_MISMATCH = (62, 64)
 #: rows read from the outbox at once
 BATCH = 100
 _LEVEL = re.compile(r"[^A-Za-z0-9._-]")
@@ -728,14 +730,23 @@ class Publisher:
         try:
             client.connect(self.target.host, self.target.port, keepalive=30)
         except ssl.SSLCertVerificationError as exc:
-            ca = self.settings.mqtt_ca_file or "the system's CAs"
-            self._say(
-                f"{where}: its TLS certificate is not trusted by LFD_MQTT_CA_FILE ({ca}): "
-                f"{exc.verify_message or exc}"
-            )
+            if exc.verify_code in _NAME_MISMATCH:
+                self._say(
+                    f"{where}: its TLS certificate does not name {self.target.host!r} (its "
+                    f"subject alternative names): {exc.verify_message or exc}"
+                )
+            else:
+                ca = self.settings.mqtt_ca_file or "the system's CAs"
+                self._say(
+                    f"{where}: its TLS certificate is not trusted by LFD_MQTT_CA_FILE ({ca}): "
+                    f"{exc.verify_message or exc}"
+                )
             return False
         except ssl.SSLError as exc:
-            self._say(f"{where}: the TLS handshake failed ({exc}); is it an mqtts:// listener?")
+            self._say(
+                f"{where}: the TLS handshake failed ({exc}): not a TLS listener, or it does "
+                "not take this client's certificate (LFD_MQTT_CERT_FILE)"
+            )
             return False
         except (OSError, ValueError) as exc:
             self._say(f"{where} unreachable ({exc})")
@@ -747,7 +758,8 @@ class Publisher:
             client.disconnect()
             refused = self._refused
             if refused is None:
-                self._say(f"{where} did not answer the connection (no CONNACK)")
+                hint = "" if self.target.tls else "; a TLS listener? then use mqtts://"
+                self._say(f"{where} did not answer the connection (no CONNACK){hint}")
             elif refused in ("Not authorized", "Bad user name or password"):
                 user = self.settings.mqtt_username
                 self._say(
