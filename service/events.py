@@ -715,6 +715,7 @@ class Publisher:
 
         def on_disconnect(_client, _userdata, _flags, _reason, _props):
             self._connected.clear()
+            self._answered.set()  # closed before its CONNACK: no use waiting for one
 
         client.on_connect = on_connect
         client.on_disconnect = on_disconnect

@@ -116,8 +116,8 @@ class Authority:
             .sign(self.key, hashes.SHA256())
         )
         return (
-            self._write(f"{self.name}-server.pem", cert),
-            self._write(f"{self.name}-server.key", cert, key),
+            self._write(f"{self.name}-server-{host}.pem", cert),
+            self._write(f"{self.name}-server-{host}.key", cert, key),
         )
 
 

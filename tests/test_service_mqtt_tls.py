@@ -3,7 +3,9 @@ a real mosquitto on a free port that takes TLS only (a certificate of the test's
 and only the users of its password file. With the right CA and credentials the service
 publishes; with a wrong password or a CA that did not sign the broker's certificate it
 says so (log and ``GET /v1/health``), keeps every event in the outbox, and delivers them
-in order once the broker accepts it or the service is started with the right settings."""
+in order once the broker accepts it or the service is started with the right settings; a
+plain ``mqtt://`` URL to the TLS listener, and a certificate naming another address, are
+said as such."""
 
 from __future__ import annotations
 
@@ -210,3 +212,47 @@ def test_an_untrusted_broker_certificate_keeps_the_events_for_the_next_start(
         wait_until(lambda: outbox_rows(url) == 0, "an empty outbox")
     finally:
         right.stop()
+
+
+def test_a_plain_url_to_a_tls_broker_and_a_certificate_of_another_host_are_named(
+    broker, pki, tmp_path
+):
+    plant, _ = pki
+    plain = ThreadServer(
+        tmp_path / "plain",
+        mqtt_url=f"mqtt://127.0.0.1:{broker.port}",  # the listener speaks TLS only
+        mqtt_site=SITE,
+        mqtt_username=USER,
+        mqtt_password=PASSWORD,
+        job_warm_up=False,
+    ).start()
+    try:
+        _a_session(plain, "cell-plain")
+        reason = wait_until(lambda: _mqtt_health(plain)["reason"], "a reason in health")
+        assert "no CONNACK" in reason and "mqtts://" in reason
+        assert outbox_rows(_url(plain)) == 4
+    finally:
+        plain.stop()
+    # a broker whose certificate (of the right CA) names another address
+    cert, key = plant.server("127.0.0.2")
+    (tmp_path / "other-broker").mkdir()
+    other = Broker(
+        tmp_path / "other-broker", tls=(plant.ca_file, cert, key), users={USER: PASSWORD}
+    ).start()
+    server = None
+    try:
+        server = _server(
+            tmp_path / "srv",
+            other,
+            mqtt_username=USER,
+            mqtt_password=PASSWORD,
+            mqtt_ca_file=str(plant.ca_file),
+        )
+        _a_session(server, "cell-host")
+        reason = wait_until(lambda: _mqtt_health(server)["reason"], "a reason in health")
+        assert "does not name '127.0.0.1'" in reason, reason
+        assert outbox_rows(_url(server)) == 4
+    finally:
+        if server is not None:
+            server.stop()
+        other.stop()
