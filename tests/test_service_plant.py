@@ -191,8 +191,12 @@ def test_the_plant_sees_a_session_a_pass_and_an_alarm_on_mqtt_and_opcua(plant, t
                 assert h.delete(f"/v1/sessions/{stale['id']}").status_code == 200
             await c.wait("State", lambda v: v == "idle", "idle again")
             # every event waits in the outbox meanwhile, and health says why
-            reason = wait_until(lambda: _health_mqtt(srv)["reason"], "the broker's absence")
-            assert "unreachable" in reason and str(broker.port) in reason
+            # ("went away" first if it was sending the pass's alarms when it stopped)
+            reason = wait_until(
+                lambda: "unreachable" in (r := _health_mqtt(srv)["reason"] or "") and r,
+                "the broker's absence",
+            )
+            assert str(broker.port) in reason
             waiting = outbox_rows(database)
             assert waiting >= 9  # S1 closed, idle, result; S2 opened, running, alarm, ...
             broker.start()
