@@ -11,7 +11,6 @@ import datetime as dt
 import getpass
 import ipaddress
 import json
-import os
 import signal
 import socket
 import ssl
@@ -438,8 +437,3 @@ class Cell:
 
         method = ua.NodeId(node_id(self.cell, "CloseSession"), self.ns)
         return await self._node().call_method(method)
-
-
-def environ_without_lfd() -> dict:
-    """This process's environment without ``LFD_*`` settings (a server's own come in)."""
-    return {k: v for k, v in os.environ.items() if not k.startswith("LFD_")}

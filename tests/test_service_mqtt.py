@@ -342,10 +342,26 @@ def test_pass_result_figures_are_bounded_and_agree(errors, tolerance):
 
     e = np.array(errors, dtype=float)
     y = np.arange(e.size) * 0.5
+    theta = 3.0 * e[::-1]  # line angles (deg), NaN where the profile has none
     r = pass_result(
-        SimpleNamespace(pass_tolerance_mm=tolerance), "c", "ss", "ds", None, "pid", y, e, "0" * 64
+        SimpleNamespace(pass_tolerance_mm=tolerance),
+        "c",
+        "ss",
+        "ds",
+        None,
+        "pid",
+        y,
+        e,
+        "0" * 64,
+        theta,
     )
     finite = e[np.isfinite(e)]
+    angles = theta[np.isfinite(theta)]
+    if angles.size:
+        assert abs(r.angle_mean_deg) <= r.angle_max_abs_deg + 1e-12 <= 15.0 + 1e-12
+        assert r.angle_max_abs_deg == float(np.abs(angles).max())
+    else:
+        assert r.angle_mean_deg is None and r.angle_max_abs_deg is None
     assert r.points == finite.size
     if finite.size == 0:
         assert r.rms_mm is None and r.verdict is None
