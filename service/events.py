@@ -2,8 +2,8 @@
 state and every pass's result, session and model events, alarms.
 
 A cause and its event are one database transaction: the route that opens a session, the
-close that stores its summary, the scan that derives a pass's dataset and the job that
-makes a model ready each add an :class:`~service.storage.models.OutboxRow` to the
+close that stores its summary, the scan that derives a pass's dataset, the job that
+makes a model ready and the one that makes a report over a pass's dataset ready each add an :class:`~service.storage.models.OutboxRow` to the
 transaction that records the cause (:func:`record`). A :class:`Publisher` thread drains
 the outbox in id order, one QoS 1 message at a time, and deletes a row only once the
 broker acknowledged it (PUBACK): while the broker is away the rows wait, and they are
@@ -28,6 +28,7 @@ import json
 import logging
 import math
 import re
+import ssl
 import threading
 import time
 from typing import Literal
@@ -47,6 +48,7 @@ __all__ = [
     "SessionOpenedEvent",
     "SessionClosedEvent",
     "PassResultEvent",
+    "PassReportEvent",
     "AlarmEvent",
     "ModelReadyEvent",
     "EVENT_MODELS",
@@ -59,7 +61,15 @@ __all__ = [
 log = logging.getLogger("service.events")
 
 #: the topic suffixes (``lfd/<site>/<cell>/<kind>``); only ``state`` is retained
-KINDS = ("state", "session/opened", "session/closed", "pass/result", "alarm", "model/ready")
+KINDS = (
+    "state",
+    "session/opened",
+    "session/closed",
+    "pass/result",
+    "pass/report",
+    "alarm",
+    "model/ready",
+)
 #: how often :func:`watch` reads the sessions' flags (Hz)
 WATCH_HZ = 10.0
 #: an alarm whose flag was not seen for this long (s) is cleared
@@ -75,6 +85,8 @@ ALARM_FLAGS = {
 }
 #: longest broker wait for one PUBACK before the connection is dropped and made anew (s)
 ACK_TIMEOUT_S = 10.0
+#: OpenSSL's verify codes of a certificate that names another host or IP address
+_NAME_MISMATCH = (62, 64)
 #: rows read from the outbox at once
 BATCH = 100
 _LEVEL = re.compile(r"[^A-Za-z0-9._-]")
@@ -150,6 +162,10 @@ class PassResultEvent(_Event):
     mean_mm: float | None = Field(None, description="mean form error (mm)")
     rms_mm: float | None = Field(None, description="RMS form error (mm)")
     max_abs_mm: float | None = Field(None, description="largest |e| (mm)")
+    angle_mean_deg: float | None = Field(
+        None, description="mean of the scan's line angles θ(y) (deg; bins with an angle)"
+    )
+    angle_max_abs_deg: float | None = Field(None, description="largest |θ| (deg)")
     tolerance_mm: float | None = Field(
         None, description="the tolerance the result is judged against (mm), if set"
     )
@@ -157,6 +173,16 @@ class PassResultEvent(_Event):
         None, description="PASS when max |e| <= tolerance_mm; null without a tolerance"
     )
     scan_sha256: str = Field(description="sha256 of the scan file posted")
+
+
+class PassReportEvent(_Event):
+    """A form-error report over a pass's dataset is ready (``POST /v1/reports`` named the
+    dataset ``pass/result`` gave): the pass's report id."""
+
+    type: Literal["pass/report"] = "pass/report"
+    session_id: str = Field(description="the pass's session")
+    dataset_id: str = Field(description="the pass's dataset (its pass/result's dataset_id)")
+    report_id: str = Field(description="the report (REST: /v1/reports/{id}, .html, .csv, .json)")
 
 
 class AlarmEvent(_Event):
@@ -184,6 +210,7 @@ EVENT_MODELS: dict[str, type[_Event]] = {
     "session/opened": SessionOpenedEvent,
     "session/closed": SessionClosedEvent,
     "pass/result": PassResultEvent,
+    "pass/report": PassReportEvent,
     "alarm": AlarmEvent,
     "model/ready": ModelReadyEvent,
 }
@@ -363,10 +390,11 @@ def closed_events(state, session_id: str, status: str, summary: dict) -> list[_E
 
 
 def pass_result(
-    settings, cell, session_id, dataset_id, model_id, policy, y, e, scan_sha256
+    settings, cell, session_id, dataset_id, model_id, policy, y, e, scan_sha256, theta=None
 ) -> PassResultEvent:
-    """The ``pass/result`` of a scan: figures of its error profile ``e`` (mm) at ``y`` (mm);
-    NaN samples (no scan points there) are left out."""
+    """The result of a pass (its ``pass/result`` event and the cell's ``LastPass`` on OPC
+    UA): figures of its scan's error profile ``e`` (mm) at ``y`` (mm) and of its line angles
+    ``theta`` (deg, None: no angles); NaN samples (no scan points there) are left out."""
     import numpy as np
 
     y = np.asarray(y, dtype=float)
@@ -375,6 +403,12 @@ def pass_result(
     y, e = y[ok], e[ok]
     tolerance = getattr(settings, "pass_tolerance_mm", None)
     figures: dict = {"points": int(e.size)}
+    if theta is not None:
+        theta = np.asarray(theta, dtype=float)
+        theta = theta[np.isfinite(theta)]
+        if theta.size:
+            figures["angle_mean_deg"] = float(theta.mean())
+            figures["angle_max_abs_deg"] = float(np.abs(theta).max())
     if e.size:
         figures.update(
             y_min_mm=float(y.min()),
@@ -396,6 +430,42 @@ def pass_result(
         scan_sha256=scan_sha256,
         **figures,
     )
+
+
+def session_cell(row) -> str:
+    """The cell of a stored session (a ``sessions`` row): the one it ran on."""
+    return (row.settings or {}).get("cell") or (row.summary or {}).get("cell") or "default"
+
+
+def pass_reports(db, row) -> list[PassReportEvent]:
+    """The ``pass/report`` events of a ready report (a ``reports`` row): one per scan of
+    the report that is a pass's dataset (a session's ``derived_dataset_id``)."""
+    from sqlalchemy import select
+
+    from service.storage.models import SessionRow
+
+    datasets = [
+        scan.get("dataset_id")
+        for scan in (row.request or {}).get("scans") or []
+        if isinstance(scan, dict) and scan.get("dataset_id")
+    ]
+    if not datasets:
+        return []
+    sessions = db.scalars(
+        select(SessionRow)
+        .where(SessionRow.derived_dataset_id.in_(datasets))
+        .order_by(SessionRow.created)
+    )
+    return [
+        PassReportEvent(
+            cell=session_cell(s),
+            time=_now(),
+            session_id=s.id,
+            dataset_id=s.derived_dataset_id,
+            report_id=row.id,
+        )
+        for s in sessions
+    ]
 
 
 def model_ready(row) -> ModelReadyEvent:
@@ -581,6 +651,10 @@ class Publisher:
         self._thread: threading.Thread | None = None
         self._client = None
         self._connected = threading.Event()
+        #: the broker answered a connection (CONNACK accepted or refused)
+        self._answered = threading.Event()
+        #: why the broker is not reached (None while it is): the log's and health's text
+        self.problem: str | None = None
         #: messages acknowledged by the broker (for tests and /metrics)
         self.published = 0
         self._lock_conn = None
@@ -633,12 +707,15 @@ class Publisher:
 
         def on_connect(_client, _userdata, _flags, reason, _props):
             if not reason.is_failure:
+                self._refused = None
                 self._connected.set()
             else:
-                log.warning("MQTT broker refused the connection: %s", reason)
+                self._refused = str(reason)
+            self._answered.set()
 
         def on_disconnect(_client, _userdata, _flags, _reason, _props):
             self._connected.clear()
+            self._answered.set()  # closed before its CONNACK: no use waiting for one
 
         client.on_connect = on_connect
         client.on_disconnect = on_disconnect
@@ -648,29 +725,77 @@ class Publisher:
         self._drop()
         client = self._make_client()
         self._connected.clear()
+        self._answered.clear()
+        self._refused = None
+        where = f"MQTT broker {self.target.host}:{self.target.port}"
         try:
             client.connect(self.target.host, self.target.port, keepalive=30)
+        except ssl.SSLCertVerificationError as exc:
+            if exc.verify_code in _NAME_MISMATCH:
+                self._say(
+                    f"{where}: its TLS certificate does not name {self.target.host!r} (its "
+                    f"subject alternative names): {exc.verify_message or exc}"
+                )
+            else:
+                ca = self.settings.mqtt_ca_file or "the system's CAs"
+                self._say(
+                    f"{where}: its TLS certificate is not trusted by LFD_MQTT_CA_FILE ({ca}): "
+                    f"{exc.verify_message or exc}"
+                )
+            return False
+        except ssl.SSLError as exc:
+            self._say(
+                f"{where}: the TLS handshake failed ({exc}): not a TLS listener, or it does "
+                "not take this client's certificate (LFD_MQTT_CERT_FILE)"
+            )
+            return False
         except (OSError, ValueError) as exc:
-            self._say(f"MQTT broker {self.target.host}:{self.target.port} unreachable ({exc})")
+            self._say(f"{where} unreachable ({exc})")
             return False
         client.loop_start()
-        if not self._connected.wait(ACK_TIMEOUT_S):
+        if not self._answered.wait(ACK_TIMEOUT_S) or not self._connected.is_set():
+            # paho would retry a refused login on its own: the retries are ours, slower
             client.loop_stop()
             client.disconnect()
-            self._say("MQTT broker did not accept the connection")
+            refused = self._refused
+            if refused is None:
+                hint = "" if self.target.tls else "; a TLS listener? then use mqtts://"
+                self._say(f"{where} did not answer the connection (no CONNACK){hint}")
+            elif refused in ("Not authorized", "Bad user name or password"):
+                user = self.settings.mqtt_username
+                self._say(
+                    f"{where} refused the login ({refused}) of "
+                    + (f"LFD_MQTT_USERNAME={user!r}" if user else "an anonymous client")
+                    + ": check LFD_MQTT_USERNAME / LFD_MQTT_PASSWORD and the broker's users"
+                )
+            else:
+                self._say(f"{where} refused the connection ({refused})")
             return False
         self._client = client
         if self._failing:
-            log.warning("MQTT broker %s:%d reached again", self.target.host, self.target.port)
+            log.warning("%s reached again; sending the outbox", where)
         self._failing = False
+        self.problem = None
         return True
 
     _failing = False
+    _refused: str | None = None
 
     def _say(self, message: str) -> None:
-        if not self._failing:
+        """Log why the broker is not reached (once per reason) and keep it for health."""
+        if message != self.problem:
             log.warning("%s; events wait in the outbox", message)
+        self.problem = message
         self._failing = True
+
+    def status(self) -> dict:
+        """For ``GET /v1/health``: whether the broker is connected, the messages it
+        acknowledged and why it is not reached (None while it is)."""
+        return {
+            "connected": self._client is not None and self._connected.is_set(),
+            "published": self.published,
+            "reason": self.problem,
+        }
 
     def _drop(self) -> None:
         client, self._client = self._client, None
