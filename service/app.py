@@ -68,6 +68,8 @@ class AppState:
     warming: list = field(default_factory=list)
     #: the MQTT publisher (:class:`service.events.Publisher`) when ``--mqtt`` is given
     events: object = None
+    #: the operator page's live view (:class:`service.live.LiveHub`)
+    live: object = None
 
 
 def create_app(settings: Settings) -> FastAPI:
@@ -82,6 +84,7 @@ def create_app(settings: Settings) -> FastAPI:
     -------
     FastAPI
     """
+    from service.live import LiveHub
     from service.metrics import Metrics
     from service.sessions import SessionRegistry
 
@@ -99,6 +102,7 @@ def create_app(settings: Settings) -> FastAPI:
         ),
         jobs=make_jobs(settings),
         metrics=Metrics(),
+        live=LiveHub(settings.live_streams_per_key, settings.live_streams_max),
     )
 
     @contextlib.asynccontextmanager
@@ -120,7 +124,12 @@ def create_app(settings: Settings) -> FastAPI:
         _start_model_warm_up(state)  # listed in ``warming`` before ready says 200
         state.ready = True
         state.step = "ready"
-        sweepers = [asyncio.create_task(_sweep(state)), asyncio.create_task(_sweep_jobs(state))]
+        sweepers = [
+            asyncio.create_task(_sweep(state)),
+            asyncio.create_task(_sweep_jobs(state)),
+            # the operator page's view (service/live.py): off the step path, like events'
+            asyncio.create_task(state.live.run(state)),
+        ]
         publisher = None
         if settings.mqtt_url:  # the plant-floor events (service/events.py): off the step path
             from service import events
@@ -185,6 +194,9 @@ def create_app(settings: Settings) -> FastAPI:
 
     for module in (health, datasets, models, sessions, passes, reports, calibrations):
         app.include_router(module.router)
+    from service.routers import ui
+
+    ui.install(app)  # the operator page (/ui) and its live feed (/v1/live)
     install_docs(app)
     return app
 

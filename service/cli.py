@@ -291,7 +291,11 @@ def serve(
     def build():
         from service.app import create_app
 
-        return create_app(settings)
+        app = create_app(settings)
+        # the operator page's live streams end when the server stops (else they hold its
+        # graceful shut-down for its whole timeout): the hub looks at uvicorn's flag
+        app.state.lfd.live.exiting = lambda: boot.server is not None and boot.server.should_exit
+        return app
 
     def prepare():
         # beside build()'s imports: a PostgreSQL server's round trips overlap them

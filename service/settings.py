@@ -13,7 +13,8 @@ job-worker settings as ``LFD_JOB_BLAS_THREADS``, ``LFD_JOB_NICE``, ``LFD_JOB_SCH
 ``LFD_JOB_MAX_ATTEMPTS``, ``LFD_INSTANCE_ID``, ``LFD_ADVERTISED_URL`` and ``LFD_JSON_LOGS``;
 the plant-floor events (service/events.py) as ``LFD_MQTT_URL``, ``LFD_MQTT_SITE``,
 ``LFD_MQTT_USERNAME``, ``LFD_MQTT_PASSWORD``, ``LFD_MQTT_CA_FILE``, ``LFD_MQTT_CERT_FILE``,
-``LFD_MQTT_KEY_FILE``, ``LFD_MQTT_CLIENT_ID`` and ``LFD_PASS_TOLERANCE_MM``.
+``LFD_MQTT_KEY_FILE``, ``LFD_MQTT_CLIENT_ID`` and ``LFD_PASS_TOLERANCE_MM``; the operator
+page's live feed as ``LFD_LIVE_STREAMS_PER_KEY`` and ``LFD_LIVE_STREAMS_MAX``.
 """
 
 from __future__ import annotations
@@ -254,6 +255,11 @@ class Settings:
     pass_tolerance_mm : float, optional
         A pass's result is PASS when its scan's largest form error |e| is at most this
         (mm); None: no verdict.
+    live_streams_per_key : int
+        Live streams (``GET /v1/live``, the operator page) one key may hold open at once;
+        one more is refused (429).
+    live_streams_max : int
+        Live streams open at once, all keys (one more: 503).
     """
 
     data_dir: Path
@@ -323,6 +329,9 @@ class Settings:
     mqtt_key_file: str | None = None
     mqtt_client_id: str | None = None
     pass_tolerance_mm: float | None = None
+    # -- the operator page's live feed (service/live.py) -----------------------------------
+    live_streams_per_key: int = 4
+    live_streams_max: int = 32
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -391,6 +400,10 @@ class Settings:
             self.job_heartbeat_s = min(5.0, self.job_lease_s / 4)
         if not 0 < self.job_heartbeat_s < self.job_lease_s:
             raise ValueError("need 0 < job_heartbeat_s < job_lease_s")
+        if self.live_streams_per_key < 1:
+            raise ValueError("LFD_LIVE_STREAMS_PER_KEY (live_streams_per_key) must be >= 1")
+        if self.live_streams_max < 1:
+            raise ValueError("LFD_LIVE_STREAMS_MAX (live_streams_max) must be >= 1")
         self._check_mqtt()
         for name in ("event_loop_cpus", "worker_cpus"):
             cpus = getattr(self, name)
@@ -454,6 +467,8 @@ class Settings:
             ("api_hold_s", float),
             ("loop_nice", int),
             ("loop_realtime", int),
+            ("live_streams_per_key", int),
+            ("live_streams_max", int),
         ):
             value = _env(name, kind)
             if value is not None:

@@ -21,7 +21,8 @@ cycle's time:
 
   Exempt are the per-cycle path (``POST /v1/sessions/{id}/step`` and the messages of a
   session's stream; a stream's *opening* is charged up to its accept) and the no-key
-  probes ``/v1/health`` and ``/v1/ready``.
+  probes ``/v1/health`` and ``/v1/ready``; the operator page's live feed (``/v1/live``,
+  server-sent events) is charged, like a stream's opening, up to its response's start.
 
 - :func:`raise_loop_priority`: the event loop's thread runs at ``loop_nice`` (-10 by
   default, where the process may: root or ``CAP_SYS_NICE``), with ``SCHED_RESET_ON_FORK``
@@ -52,6 +53,9 @@ log = logging.getLogger("service")
 #: probes any monitor may poll without a key, never held
 _EXEMPT_PATHS = frozenset({"/v1/health", "/v1/ready"})
 _STEP_PREFIX, _STEP_SUFFIX = "/v1/sessions/", "/step"
+#: long-lived HTTP responses (server-sent events): charged, like a WebSocket stream, up to
+#: their start only (a page left open must not hold a slot or a share for its life)
+STREAM_PATHS = frozenset({"/v1/live"})
 #: callers remembered at most (least recently seen forgotten first: a flood of made-up keys
 #: cannot grow the table)
 MAX_CALLERS = 4096
@@ -224,17 +228,19 @@ class KeyShare:
         if admitted is None:
             self.refused += 1
             return await self._refuse(scope, receive, send, self.retry_after(caller))
-        if scope["type"] == "http":
+        if scope["type"] == "http" and scope["path"] not in STREAM_PATHS:
             try:
                 return await self.app(scope, receive, send)
             finally:
                 self._finish(caller, admitted)
-        # a stream is charged up to its accept (or its refusal), not for its life
+        # a stream (or a live feed) is charged up to its accept or response start (or its
+        # refusal), not for its life
         finished = False
 
         async def counted_send(message) -> None:
             nonlocal finished
             if not finished and message["type"] in (
+                "http.response.start",
                 "websocket.accept",
                 "websocket.close",
                 "websocket.http.response.start",

@@ -150,6 +150,9 @@ class ThreadServer:
             timeout_graceful_shutdown=2,
         )
         self.server = uvicorn.Server(config)
+        server = self.server
+        # open live streams (/v1/live) end once the server is told to stop, as under serve
+        self.app.state.lfd.live.exiting = lambda: server.should_exit
         self.thread = threading.Thread(target=self.server.run, daemon=True)
         self.thread.start()
         wait_health(self.base, thread=self.thread)

@@ -73,6 +73,17 @@ _SCAN_BODY = {
     },
 }
 _SCAN_FIELDS = ("gain", "smooth_mm", "name", "scan_direction", "reference")
+#: the figures of a pass's result kept in its session's summary (``pass_result``; mm)
+PASS_FIGURES = (
+    "points",
+    "y_min_mm",
+    "y_max_mm",
+    "mean_mm",
+    "rms_mm",
+    "max_abs_mm",
+    "tolerance_mm",
+    "verdict",
+)
 
 
 def _visible_row(db, session_id: str, who: Principal) -> SessionRow:
@@ -253,13 +264,20 @@ def _attach_scan(state, session_id: str, who: Principal, upload) -> dict:
     with state.db() as db:
         srow = db.get(SessionRow, session_id)
         srow.derived_dataset_id = ds_row.id
-        if events.enabled(state.settings):  # the pass's result, with the dataset that holds it
-            y, e, _theta = validated["profile"]
-            cell = settings.get("cell") or (srow.summary or {}).get("cell") or "default"
-            result = events.pass_result(
-                state.settings, cell, session_id, ds_row.id, model_id, policy, y, e, scan_sha
-            )
-            events.record(db, state.settings, result)
+        # the pass's result, with the dataset that holds it: kept in the session's summary
+        # (the operator page's passes) and, with --mqtt, sent as pass/result
+        y, e, _theta = validated["profile"]
+        cell = settings.get("cell") or (srow.summary or {}).get("cell") or "default"
+        result = events.pass_result(
+            state.settings, cell, session_id, ds_row.id, model_id, policy, y, e, scan_sha
+        )
+        srow.summary = {
+            **(srow.summary or {}),
+            "pass_result": result.model_dump(
+                mode="json", include=set(PASS_FIGURES) | {"dataset_id", "time"}
+            ),
+        }
+        events.record(db, state.settings, result)
         db.commit()
     if settings.get("learning") == "iterate" and model_id is not None:
         y, e, theta = validated["profile"]
