@@ -109,6 +109,8 @@ class LiveHub:
         self.exiting = lambda: False
         #: True once :attr:`exiting` said so: every stream ends
         self.closing = False
+        #: scans posted through this server (the page reloads its passes when it moves)
+        self.passes = 0
 
     # -- streams ------------------------------------------------------------------------------
     def open(self, key_hash: str) -> Stream:
@@ -135,6 +137,10 @@ class LiveHub:
         """Forget ``stream`` (its client left)."""
         self.streams.discard(stream)
 
+    def note_pass(self) -> None:
+        """A pass's scan was stored (any thread: one integer written)."""
+        self.passes += 1
+
     # -- the look -----------------------------------------------------------------------------
     def look(self, sessions, now: float) -> None:
         """One look at the open ``sessions``: new alarms kept, and a frame offered to every
@@ -157,7 +163,8 @@ class LiveHub:
     def frame(self, sessions) -> bytes:
         """The page's view now (JSON bytes): ``cells`` (each cell's state as the MQTT
         ``state`` event gives it, plus its open sessions' ids), ``sessions`` (each open
-        session's latest sample) and ``alarms`` (the newest :data:`ALARMS_KEPT`)."""
+        session's latest sample), ``alarms`` (the newest :data:`ALARMS_KEPT`) and
+        ``passes`` (a count of scans posted: the pass list changed when it moves)."""
         self.frames += 1
         cells: dict[str, dict] = {}
         live = []
@@ -183,6 +190,7 @@ class LiveHub:
             {
                 "type": "live",
                 "hz": LIVE_HZ,
+                "passes": self.passes,
                 "cells": sorted(cells.values(), key=lambda c: c["cell"]),
                 "sessions": live,
                 "alarms": list(self.alarms),

@@ -279,6 +279,8 @@ def _attach_scan(state, session_id: str, who: Principal, upload) -> dict:
         }
         events.record(db, state.settings, result)
         db.commit()
+    if state.live is not None:  # the operator page reloads its passes
+        state.live.note_pass()
     if settings.get("learning") == "iterate" and model_id is not None:
         y, e, theta = validated["profile"]
         previous = _feedforward(state, settings.get("feedforward_sha256"))

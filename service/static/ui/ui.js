@@ -11,6 +11,7 @@ const traces = new Map(); // session id -> {t: [], fn: [], ft: [], dz: [], dx: [
 let stream = null; // AbortController of the live stream
 let lastCells = new Map(); // cell -> state (a running -> idle change reloads the passes)
 let timers = [];
+let lastPasses = null; // the frames' count of scans posted: the pass list changed
 
 function key() { return sessionStorage.getItem(KEY); }
 
@@ -165,7 +166,8 @@ function render(frame) {
     if (before && before !== "idle" && c.state === "idle") closed = true;
     lastCells.set(c.cell, c.state);
   }
-  if (closed) loadPasses();
+  if (closed || (lastPasses !== null && frame.passes !== lastPasses)) loadPasses();
+  lastPasses = frame.passes;
   status("live · " + new Date().toLocaleTimeString());
 }
 
