@@ -19,6 +19,7 @@ from starlette.concurrency import run_in_threadpool
 
 from service.auth import Principal, require
 from service.live import known_cells
+from service.problems import Problem
 from service.routers._common import iso
 from service.schemas import PROBLEM_RESPONSES
 from service.storage.models import SessionRow
@@ -49,6 +50,19 @@ _SSE_HEADERS = {
 async def page() -> FileResponse:
     """The operator page (static; the data it shows needs a key)."""
     return FileResponse(STATIC / "index.html", media_type="text/html; charset=utf-8")
+
+
+#: the page's script and style: name → media type (nothing else is served from there)
+ASSETS = {"ui.js": "text/javascript; charset=utf-8", "ui.css": "text/css; charset=utf-8"}
+
+
+@router.get(UI_ASSETS + "/{name}", include_in_schema=False)
+async def asset(name: str) -> FileResponse:
+    """The page's script or style; 404 for any other name."""
+    media = ASSETS.get(name)
+    if media is None:
+        raise Problem(404, f"no asset {name!r}", "name")
+    return FileResponse(STATIC / name, media_type=media, headers={"Cache-Control": "no-cache"})
 
 
 @router.get(
@@ -142,8 +156,5 @@ def passes(
 
 
 def install(app) -> None:
-    """Add the page, its assets (``/ui/assets``) and the live routes to ``app``."""
-    from fastapi.staticfiles import StaticFiles
-
+    """Add the page, its assets (``/ui/assets/…``) and the live routes to ``app``."""
     app.include_router(router)
-    app.mount(UI_ASSETS, StaticFiles(directory=STATIC), name="ui-assets")

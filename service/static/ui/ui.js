@@ -321,7 +321,7 @@ async function loadReports() {
     li.dataset.report = rep.id;
     if (rep.status === "ready") {
       const a = el("a", rep.id);
-      a.href = "/v1/reports/" + encodeURIComponent(rep.id) + "/html";
+      a.href = "/v1/reports/" + encodeURIComponent(rep.id) + ".html";
       a.addEventListener("click", (ev) => { ev.preventDefault(); openReport(rep.id); });
       li.append(a, document.createTextNode(" · " + rep.created.slice(0, 19).replace("T", " ")));
     } else {
@@ -334,7 +334,8 @@ async function loadReports() {
 // a report link needs the key too: fetched with the header, shown from a blob URL
 async function openReport(id) {
   const win = window.open("", "_blank");
-  const r = await api("/v1/reports/" + encodeURIComponent(id) + "/html");
+  const r = await api("/v1/reports/" + encodeURIComponent(id) + ".html");
+  if (!r.ok) { if (win) win.close(); status("report " + id + ": " + (await problemText(r))); return; }
   const blob = new Blob([await r.text()], { type: "text/html" });
   const url = URL.createObjectURL(blob);
   if (win) win.location = url; else location.href = url;
