@@ -281,7 +281,10 @@ function drawPasses(passes) {
   s.append(svg("text", { x: 4, y: H / 2, "font-size": 11, fill: "#5a6372" }, "RMS (mm)"));
   s.append(svg("text", { x: W / 2, y: H - 6, "font-size": 11, fill: "#5a6372" }, "pass"));
   const pts = passes.map((p, i) => [i + 1, p.result ? p.result.rms_mm : null, p]).filter((q) => q[1] !== null && q[1] !== undefined);
-  if (!pts.length) return;
+  if (!pts.length) {
+    s.append(svg("text", { x: W / 2, y: H / 2, "font-size": 12, "text-anchor": "middle", fill: "#7b8594" }, "no pass with a posted scan yet"));
+    return;
+  }
   const hi = Math.max(...pts.map((q) => q[1])) * 1.1 || 1;
   const n = Math.max(passes.length, 2);
   const x = (i) => L + (i - 1) / (n - 1) * (W - L - R - 10) + 5;
