@@ -72,6 +72,8 @@ class AppState:
     last_passes: dict = field(default_factory=dict)
     #: the OPC UA server (:class:`service.opcua.CellServer`) when ``--opcua`` is given
     opcua: object = None
+    #: the operator page's live view (:class:`service.live.LiveHub`)
+    live: object = None
 
 
 def create_app(settings: Settings) -> FastAPI:
@@ -86,6 +88,7 @@ def create_app(settings: Settings) -> FastAPI:
     -------
     FastAPI
     """
+    from service.live import LiveHub
     from service.metrics import Metrics
     from service.sessions import SessionRegistry
 
@@ -103,6 +106,7 @@ def create_app(settings: Settings) -> FastAPI:
         ),
         jobs=make_jobs(settings),
         metrics=Metrics(),
+        live=LiveHub(settings.live_streams_per_key, settings.live_streams_max),
     )
 
     @contextlib.asynccontextmanager
@@ -133,7 +137,12 @@ def create_app(settings: Settings) -> FastAPI:
         _start_model_warm_up(state)  # listed in ``warming`` before ready says 200
         state.ready = True
         state.step = "ready"
-        sweepers = [asyncio.create_task(_sweep(state)), asyncio.create_task(_sweep_jobs(state))]
+        sweepers = [
+            asyncio.create_task(_sweep(state)),
+            asyncio.create_task(_sweep_jobs(state)),
+            # the operator page's view (service/live.py): off the step path, like events'
+            asyncio.create_task(state.live.run(state)),
+        ]
         publisher = None
         if settings.mqtt_url:  # the plant-floor events (service/events.py): off the step path
             from service import events
@@ -200,6 +209,9 @@ def create_app(settings: Settings) -> FastAPI:
 
     for module in (health, datasets, models, sessions, passes, reports, calibrations):
         app.include_router(module.router)
+    from service.routers import ui
+
+    ui.install(app)  # the operator page (/ui) and its live feed (/v1/live)
     install_docs(app)
     return app
 

@@ -14,7 +14,8 @@ job-worker settings as ``LFD_JOB_BLAS_THREADS``, ``LFD_JOB_NICE``, ``LFD_JOB_SCH
 the plant-floor events (service/events.py) as ``LFD_MQTT_URL``, ``LFD_MQTT_SITE``,
 ``LFD_MQTT_USERNAME``, ``LFD_MQTT_PASSWORD``, ``LFD_MQTT_CA_FILE``, ``LFD_MQTT_CERT_FILE``,
 ``LFD_MQTT_KEY_FILE``, ``LFD_MQTT_CLIENT_ID`` and ``LFD_PASS_TOLERANCE_MM``; the cells on
-OPC UA (service/opcua.py) as ``LFD_OPCUA_URL`` and ``LFD_OPCUA_ANONYMOUS``.
+OPC UA (service/opcua.py) as ``LFD_OPCUA_URL`` and ``LFD_OPCUA_ANONYMOUS``; the operator
+page's live feed as ``LFD_LIVE_STREAMS_PER_KEY`` and ``LFD_LIVE_STREAMS_MAX``.
 """
 
 from __future__ import annotations
@@ -260,6 +261,11 @@ class Settings:
         docs/deploy.md); None: no OPC UA server.
     opcua_anonymous : bool
         Admit anonymous OPC UA sessions (read-only); off by default.
+    live_streams_per_key : int
+        Live streams (``GET /v1/live``, the operator page) one key may hold open at once;
+        one more is refused (429).
+    live_streams_max : int
+        Live streams open at once, all keys (one more: 503).
     """
 
     data_dir: Path
@@ -332,6 +338,9 @@ class Settings:
     # -- the cells on OPC UA (service/opcua.py) --------------------------------------------
     opcua_url: str | None = None
     opcua_anonymous: bool = False
+    # -- the operator page's live feed (service/live.py) -----------------------------------
+    live_streams_per_key: int = 4
+    live_streams_max: int = 32
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -400,6 +409,10 @@ class Settings:
             self.job_heartbeat_s = min(5.0, self.job_lease_s / 4)
         if not 0 < self.job_heartbeat_s < self.job_lease_s:
             raise ValueError("need 0 < job_heartbeat_s < job_lease_s")
+        if self.live_streams_per_key < 1:
+            raise ValueError("LFD_LIVE_STREAMS_PER_KEY (live_streams_per_key) must be >= 1")
+        if self.live_streams_max < 1:
+            raise ValueError("LFD_LIVE_STREAMS_MAX (live_streams_max) must be >= 1")
         self._check_mqtt()
         if not self.opcua_url:
             self.opcua_url = None
@@ -469,6 +482,8 @@ class Settings:
             ("api_hold_s", float),
             ("loop_nice", int),
             ("loop_realtime", int),
+            ("live_streams_per_key", int),
+            ("live_streams_max", int),
         ):
             value = _env(name, kind)
             if value is not None:

@@ -73,6 +73,17 @@ _SCAN_BODY = {
     },
 }
 _SCAN_FIELDS = ("gain", "smooth_mm", "name", "scan_direction", "reference")
+#: the figures of a pass's result kept in its session's summary (``pass_result``; mm)
+PASS_FIGURES = (
+    "points",
+    "y_min_mm",
+    "y_max_mm",
+    "mean_mm",
+    "rms_mm",
+    "max_abs_mm",
+    "tolerance_mm",
+    "verdict",
+)
 
 
 def _visible_row(db, session_id: str, who: Principal) -> SessionRow:
@@ -254,17 +265,26 @@ def _attach_scan(state, session_id: str, who: Principal, upload) -> dict:
         srow = db.get(SessionRow, session_id)
         srow.derived_dataset_id = ds_row.id
         # the pass's result (a few figures of e(y)): on MQTT with the dataset that holds it,
-        # and the cell's last pass on OPC UA once committed
+        # the cell's last pass on OPC UA once committed, and kept in the session's summary
+        # (the operator page's passes)
         y, e, theta = validated["profile"]
         cell = events.session_cell(srow)
         result = events.pass_result(
             state.settings, cell, session_id, ds_row.id, model_id, policy, y, e, scan_sha, theta
         )
+        srow.summary = {
+            **(srow.summary or {}),
+            "pass_result": result.model_dump(
+                mode="json", include=set(PASS_FIGURES) | {"dataset_id", "time"}
+            ),
+        }
         events.record(db, state.settings, result)  # nothing without --mqtt
         db.commit()
     from service.opcua import remember_pass
 
     remember_pass(state, cell, result)
+    if state.live is not None:  # the operator page reloads its passes
+        state.live.note_pass()
     if settings.get("learning") == "iterate" and model_id is not None:
         y, e, theta = validated["profile"]
         previous = _feedforward(state, settings.get("feedforward_sha256"))
