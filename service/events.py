@@ -32,9 +32,10 @@ import ssl
 import threading
 import time
 from typing import Literal
-from urllib.parse import urlsplit
 
 from pydantic import BaseModel, ConfigDict, Field
+
+from service.endpoints import parse_endpoint
 
 __all__ = [
     "KINDS",
@@ -234,26 +235,15 @@ def parse_mqtt_url(url: str, name: str = "--mqtt") -> MqttTarget:
         Naming ``name`` and what is wrong (credentials in the URL are refused: they go in
         ``LFD_MQTT_USERNAME`` / ``LFD_MQTT_PASSWORD``, out of process listings).
     """
-    parts = urlsplit(url)
-    if parts.scheme not in ("mqtt", "mqtts"):
-        raise ValueError(f"{name}: {url!r} is not an mqtt://HOST:PORT or mqtts://HOST:PORT URL")
-    if parts.username is not None or parts.password is not None:
-        raise ValueError(
-            f"{name}: give the broker's user and password as LFD_MQTT_USERNAME and "
-            "LFD_MQTT_PASSWORD, not in the URL"
-        )
-    if parts.path not in ("", "/") or parts.query or parts.fragment:
-        raise ValueError(f"{name}: {url!r} has a path or query; give mqtt://HOST:PORT only")
-    if not parts.hostname:
-        raise ValueError(f"{name}: {url!r} names no host")
-    try:
-        port = parts.port
-    except ValueError:
-        raise ValueError(f"{name}: {url!r} has a port that is not 1 .. 65535") from None
-    tls = parts.scheme == "mqtts"
-    if port == 0:
-        raise ValueError(f"{name}: {url!r} has port 0")
-    return MqttTarget(host=parts.hostname, port=port or (8883 if tls else 1883), tls=tls)
+    scheme, host, port = parse_endpoint(
+        url,
+        name,
+        {"mqtt": 1883, "mqtts": 8883},
+        "mqtt://HOST:PORT",
+        "give the broker's user and password as LFD_MQTT_USERNAME and LFD_MQTT_PASSWORD, "
+        "not in the URL",
+    )
+    return MqttTarget(host=host, port=port, tls=scheme == "mqtts")
 
 
 def check_site(site: str) -> str:

@@ -36,11 +36,11 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from urllib.parse import urlsplit
 
 from pydantic import BaseModel
 
 from service import events
+from service.endpoints import parse_endpoint
 
 __all__ = [
     "NAMESPACE",
@@ -140,22 +140,14 @@ def parse_opcua_url(url: str, name: str = "--opcua") -> OpcUaTarget:
     ValueError
         Naming ``name`` and what is wrong.
     """
-    parts = urlsplit(url)
-    if parts.scheme != "opc.tcp":
-        raise ValueError(f"{name}: {url!r} is not an opc.tcp://HOST:PORT URL")
-    if parts.username is not None or parts.password is not None:
-        raise ValueError(f"{name}: {url!r} has credentials; clients log in with API keys")
-    if parts.path not in ("", "/") or parts.query or parts.fragment:
-        raise ValueError(f"{name}: {url!r} has a path or query; give opc.tcp://HOST:PORT only")
-    if not parts.hostname:
-        raise ValueError(f"{name}: {url!r} names no host")
-    try:
-        port = parts.port
-    except ValueError:
-        raise ValueError(f"{name}: {url!r} has a port that is not 1 .. 65535") from None
-    if port == 0:
-        raise ValueError(f"{name}: {url!r} has port 0")
-    return OpcUaTarget(host=parts.hostname, port=port or 4840)
+    _, host, port = parse_endpoint(
+        url,
+        name,
+        {"opc.tcp": 4840},
+        "opc.tcp://HOST:PORT",
+        f"{url!r} has credentials; clients log in with API keys",
+    )
+    return OpcUaTarget(host=host, port=port)
 
 
 def node_id(cell: str, path: str = "") -> str:
