@@ -8,10 +8,18 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    WithJsonSchema,
+    field_validator,
+    model_validator,
+)
 
 from lfd_deburr.control.compensator import MAX_TOOL_OFFSET
 from lfd_deburr.control.limits import LIMIT_CEILINGS
+from lfd_deburr.reports.analysis import TOLERANCES
 
 __all__ = [
     "ProblemDetail",
@@ -244,9 +252,22 @@ TrainConfigIn = _train_config_in()
 SkillConfigIn = _skill_config_in()
 
 
+def _config_by_kind(schema: dict) -> None:
+    # ``config`` is TrainConfigIn or SkillConfigIn as ``kind`` says (the validator below):
+    # said in the schema too, so a body pairing a compensation kind with a skill config is
+    # documented as invalid, as it is refused
+    train, skill = schema["properties"]["config"]["anyOf"]
+    schema["anyOf"] = [
+        {"properties": {"kind": {"const": "compensation"}, "config": dict(train)}},
+        {"properties": {"kind": {"const": "skill"}, "config": dict(skill)}, "required": ["kind"]},
+    ]
+
+
 class ModelIn(_In):
     """Train a model: a compensation model from deflection datasets, or a human-skill DMP
     from demonstration datasets."""
+
+    model_config = ConfigDict(json_schema_extra=_config_by_kind)
 
     name: str = Field(min_length=1, max_length=200, description="a name for people")
     kind: Literal["compensation", "skill"] = Field(
@@ -335,7 +356,11 @@ class RefineIn(_In):
     §10)."""
 
     session_ids: list[str] = Field(
-        min_length=1, max_length=100, description="sessions with a scan attached, oldest first"
+        min_length=1,
+        max_length=100,
+        # each at most once (the route refuses a repeat, naming session_ids)
+        json_schema_extra={"uniqueItems": True},
+        description="sessions with a scan attached, oldest first, each once",
     )
     forgetting: float | None = Field(
         None,
@@ -899,6 +924,19 @@ ANALYSIS_FIELDS = {
 }
 
 
+#: what ``validate_tolerances`` (the route) accepts: its names, each limit > 0
+_TOLERANCES_SCHEMA = {
+    "anyOf": [
+        {
+            "type": "object",
+            "propertyNames": {"enum": list(TOLERANCES)},
+            "additionalProperties": {"type": "number", "exclusiveMinimum": 0},
+        },
+        {"type": "null"},
+    ]
+}
+
+
 class ReportIn(_In):
     """A batch form-error report over scans in production order (the order of its
     control charts); reductions only against a named ``baseline``."""
@@ -920,7 +958,7 @@ class ReportIn(_In):
         "or a plane fitted to each scan",
     )
     title: str = Field("", max_length=200, description="profile name shown in the table")
-    tolerances: dict[str, float] | None = Field(
+    tolerances: Annotated[dict[str, float] | None, WithJsonSchema(_TOLERANCES_SCHEMA)] = Field(
         None,
         description="limits > 0 checked per scan (PASS/FAIL per limit and overall): "
         "'mean' (|MEAN| of e, mm), 'max_abs' (largest |e|, mm), 'flatness' "

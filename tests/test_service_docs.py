@@ -382,3 +382,35 @@ def test_asyncapi_document_validates_a_skill_sessions_answers(server):
             skill_reference.validate(answer)
             with pytest.raises(jsonschema.ValidationError):  # the two answers are told apart
                 correction.validate(answer)
+
+
+def test_body_schemas_say_what_validation_accepts(openapi):
+    """The rules the routes check beyond single fields are in the schemas (so generated
+    valid data is accepted: tests/test_service_fuzz.py fails on validation_mismatch)."""
+    schemas = openapi["components"]["schemas"]
+    # a model's config is the settings of its kind
+    by_kind = {
+        alt["properties"]["kind"]["const"]: alt["properties"]["config"]["$ref"]
+        for alt in schemas["ModelIn"]["anyOf"]
+    }
+    assert by_kind == {
+        "compensation": "#/components/schemas/TrainConfigIn",
+        "skill": "#/components/schemas/SkillConfigIn",
+    }
+    assert schemas["RefineIn"]["properties"]["session_ids"]["uniqueItems"] is True
+    tolerances = schemas["ReportIn"]["properties"]["tolerances"]["anyOf"][0]
+    assert set(tolerances["propertyNames"]["enum"]) == {
+        "mean",
+        "max_abs",
+        "flatness",
+        "angle_across",
+        "angle_along",
+    }
+    upload = openapi["paths"]["/v1/datasets"]["post"]
+    assert "200" in upload["responses"]  # the same content stored already
+    form = upload["requestBody"]["content"]["multipart/form-data"]["schema"]
+    assert form["additionalProperties"] is False
+    assert [alt["required"] for alt in form["oneOf"]] == [["bundle"], ["manifest"]]
+    scan = openapi["paths"]["/v1/sessions/{session_id}/scan"]["post"]["requestBody"]
+    gain = scan["content"]["multipart/form-data"]["schema"]["properties"]["gain"]
+    assert (gain["exclusiveMinimum"], gain["maximum"]) == (0, 1)

@@ -10,14 +10,19 @@ others stay. The verdict is schemathesis's exit status and its JUnit report, nev
 its output: its JUnit report names every operation of the schema with no failure, and
 ``warnings.fail-on`` fails the run for an operation that answered only 401/403.
 
-Ids inside bodies (``dataset_ids``, ``session_ids``, ``model_id``, ``scans[].dataset_id``)
-are real in every second generated body (``tests/fuzz_hooks.py``), so those operations are
-reached past their lookups too; an operation that answered only 404 fails the run
-(``missing_test_data``), as does one that answered only 401/403 (``missing_auth``). Every
-status an answer has is documented (``status_code_conformance``).
+The schemas say what validation accepts (bounds, patterns, enums, a model's ``config`` by
+its ``kind``, a bundle *or* a manifest, unique ``session_ids``, the tolerance names), so
+valid generated data is accepted; what a schema cannot say the hooks
+(``tests/fuzz_hooks.py``) put into a share of the bodies, leaving the rest as generated:
+ids that name stored resources (``dataset_ids``, ``session_ids``, ``model_id``,
+``scans[].dataset_id``), real files (a sample bundle for ``POST /v1/datasets``, the pass's
+scan for ``POST …/scan``, on a session without learning so it may be attached again) and a
+report's ``baseline`` among its labels. The run fails for an operation that answered only
+401/403 (``missing_auth``), only 404 (``missing_test_data``) or refused every valid case
+of a phase (``validation_mismatch``). Every status an answer has is documented
+(``status_code_conformance``). ``LFD_FUZZ_LOG=path`` logs every answer (see the hooks).
 
-Bounded: a few examples per operation (schemathesis itself takes about 2 minutes on 2
-loaded cores).
+Bounded: a few examples per operation; a few real uploads per phase.
 """
 
 from __future__ import annotations
@@ -51,21 +56,28 @@ def _toml(value) -> str:
     return json.dumps(value)  # a JSON string or number is a TOML one
 
 
-def _config(operations, ids: dict, own: dict) -> str:
-    """schemathesis.toml: for each operation with path parameters, their values (the shared
-    ids, or a resource of its own for each ``(method, path)`` in ``own``)."""
-    lines = [
-        "[warnings]",
-        # an operation that answered only 401/403 (not authenticated) fails the run; only
-        # 404 (missing_test_data) and "schema constraints don't match API validation"
-        # (validation_mismatch) are still shown, not yet failed on (see the module doc)
-        'fail-on = ["missing_auth", "missing_test_data"]',
-    ]
+def _path_parameters(operations, ids: dict, own: dict) -> dict:
+    """``{(method, path): {name: value}}`` for each operation with path parameters: the
+    shared ids, or a resource of its own for each ``(method, path)`` in ``own``."""
+    out = {}
     for method, path in sorted(operations):
         names = [n for n in ids if "{" + n + "}" in path]
-        if not names:
-            continue
-        params = {n: own.get((method, path), {}).get(n, ids[n]) for n in names}
+        if names:
+            out[method, path] = {n: own.get((method, path), {}).get(n, ids[n]) for n in names}
+    return out
+
+
+def _config(path_parameters: dict) -> str:
+    """schemathesis.toml: the warnings that fail the run, and each operation's path
+    parameters (:func:`_path_parameters`)."""
+    lines = [
+        "[warnings]",
+        # an operation that answered only 401/403 (not authenticated), only 404 (missing
+        # test data) or refused all its valid data ("schema constraints don't match API
+        # validation") fails the run (see the module doc)
+        'fail-on = ["missing_auth", "missing_test_data", "validation_mismatch"]',
+    ]
+    for (method, path), params in path_parameters.items():
         lines += [
             "",
             "[[operations]]",
@@ -76,9 +88,10 @@ def _config(operations, ids: dict, own: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _iterate_pass(srv, model_id: str, tmp_path: Path) -> str:
-    """A closed ``iterate`` session that sent y, with its scan attached: the model gets a
-    feedforward u(y), the session a derived dataset; its id."""
+def _scanned_pass(srv, model_id: str, tmp_path: Path, learning: str | None) -> tuple[str, Path]:
+    """A closed session that sent y, with its scan attached (the session gets a derived
+    dataset; with ``learning="iterate"`` the model a feedforward u(y)): its id and the scan
+    file."""
     from lfd_deburr.metrology import write_scan
     from lfd_deburr.sim import learning_cell, run_pass
     from lfd_deburr.sim.profiles import make_profile
@@ -86,9 +99,8 @@ def _iterate_pass(srv, model_id: str, tmp_path: Path) -> str:
 
     cell = learning_cell(feed=2.0)
     with Client(srv.base, ADMIN_KEY) as client:
-        session = client.open_session(
-            model_id=model_id, policy="dmp-al", dt=cell.dt, learning="iterate"
-        )
+        opts = {"learning": learning} if learning else {}
+        session = client.open_session(model_id=model_id, policy="dmp-al", dt=cell.dt, **opts)
         policy = RemotePathPolicy(client, session)
         try:
             result = run_pass(
@@ -97,10 +109,10 @@ def _iterate_pass(srv, model_id: str, tmp_path: Path) -> str:
         finally:
             policy.close()
             client.close_session(session["id"])
-        scan = write_scan(tmp_path / "scan.csv", result.scan.points)
+        scan = write_scan(tmp_path / f"scan-{learning}.csv", result.scan.points)
         out = client.attach_scan(session["id"], scan)
-    assert out["feedforward"] is not None, out
-    return session["id"]
+    assert (out["feedforward"] is not None) == (learning == "iterate"), out
+    return session["id"], scan
 
 
 def _resources(srv, tmp_path: Path) -> tuple[dict, dict]:
@@ -122,7 +134,12 @@ def _resources(srv, tmp_path: Path) -> tuple[dict, dict]:
         # training job is test_service_api's; here it would only cost minutes under load)
         model = register_model(srv, "md_fuzz")
         model_gone = register_model(srv, "md_fuzz_delete_me")
-        scanned = _iterate_pass(srv, model, tmp_path)
+        scanned, _ = _scanned_pass(srv, model, tmp_path, "iterate")
+        # no learning: its scan may be attached again and again (an iterate session's
+        # second scan is a 409, its feedforward moved on)
+        rescanned, scan_file = _scanned_pass(srv, model, tmp_path, None)
+        bundle = tmp_path / "bundle.zip"
+        bundle.write_bytes(zip_dataset(SAMPLES / "ramp-450"))  # stored already: a 200
 
         def open_session():
             r = c.post("/v1/sessions", json={"model_id": model, "policy": "dmp-al", "dt": 0.004})
@@ -160,14 +177,16 @@ def _resources(srv, tmp_path: Path) -> tuple[dict, dict]:
         "scanned_sessions": [scanned],
         "model": model,
         "calibration": calibration,
+        # real contents for a share of the valid bodies of the uploads
+        "files": {"bundle": str(bundle), "scan": str(scan_file)},
     }
     own = {
         ("DELETE", "/v1/datasets/{dataset_id}"): {"dataset_id": dataset_gone},
         ("DELETE", "/v1/models/{model_id}"): {"model_id": model_gone},
         ("DELETE", "/v1/sessions/{session_id}"): {"session_id": session_gone},
         ("DELETE", "/v1/reports/{report_id}"): {"report_id": report_gone},
-        # a closed session that sent y: its scan may be attached (again)
-        ("POST", "/v1/sessions/{session_id}/scan"): {"session_id": scanned},
+        # a closed session that sent y, without learning: its scan may be attached again
+        ("POST", "/v1/sessions/{session_id}/scan"): {"session_id": rescanned},
     }
     return ids, own
 
@@ -185,7 +204,10 @@ def test_schemathesis_reaches_every_operation_and_finds_no_server_error(tmp_path
         spec = httpx.get(f"{srv.base}/openapi.json").json()
         operations = {(m.upper(), p) for p, ops in spec["paths"].items() for m in ops}
         config = tmp_path / "schemathesis.toml"
-        config.write_text(_config(operations, ids, own))
+        path_parameters = _path_parameters(operations, ids, own)
+        config.write_text(_config(path_parameters))
+        # the hooks set them again (see tests/fuzz_hooks.py)
+        in_bodies["paths"] = {f"{m} {p}": v for (m, p), v in path_parameters.items()}
         junit = tmp_path / "junit.xml"
         st = str(ST) if ST.exists() else shutil.which("st")
         proc = subprocess.run(

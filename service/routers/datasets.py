@@ -61,6 +61,17 @@ _UPLOAD_BODY = {
                         "description": "one part per file the manifest names (file name as in the manifest)",
                     },
                 },
+                # one form or the other (``_assemble`` refuses both, neither, or another
+                # field): a bundle alone, or a manifest with or without files
+                "additionalProperties": False,
+                "oneOf": [
+                    {"required": ["bundle"], "maxProperties": 1},
+                    {
+                        "required": ["manifest"],
+                        "properties": {"manifest": {}, "files": {}},
+                        "additionalProperties": False,
+                    },
+                ],
             }
         }
     },
@@ -237,6 +248,7 @@ def store_validated(state, ds: dict) -> tuple[DatasetRow, bool]:
     status_code=201,
     response_model=DatasetOut,
     openapi_extra={"requestBody": _UPLOAD_BODY},
+    responses={200: {"model": DatasetOut, "description": "the same content is stored already"}},
     summary="Upload a dataset",
 )
 async def upload_dataset(

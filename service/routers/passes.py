@@ -54,8 +54,17 @@ _SCAN_BODY = {
                         "description": "the part's scan after the pass (PLY, PCD, XYZ, CSV, "
                         "NPY; x, y, z in mm in the process frame)",
                     },
-                    "gain": {"type": "number", "description": "learning gain L, 0 < L <= 1"},
-                    "smooth_mm": {"type": "number", "description": "length of Q (mm), > 0"},
+                    "gain": {
+                        "type": "number",
+                        "exclusiveMinimum": 0,
+                        "maximum": 1,
+                        "description": "learning gain L, 0 < L <= 1",
+                    },
+                    "smooth_mm": {
+                        "type": "number",
+                        "exclusiveMinimum": 0,
+                        "description": "length of Q (mm), > 0",
+                    },
                     "name": {"type": "string", "description": "the derived dataset's name"},
                     "scan_direction": {
                         "type": "string",
@@ -68,7 +77,21 @@ _SCAN_BODY = {
                         "manifest's reference (default the plane z = 0)",
                     },
                 },
-            }
+                "additionalProperties": False,  # another field is refused, naming it
+            },
+            # the file name's suffix picks the reader (.ply, .pcd, .xyz, .csv, .npy, ...)
+            "encoding": {
+                "scan": {
+                    "headers": {
+                        "Content-Disposition": {
+                            "schema": {
+                                "type": "string",
+                                "example": 'form-data; name="scan"; filename="scan.csv"',
+                            }
+                        }
+                    }
+                }
+            },
         }
     },
 }
