@@ -36,6 +36,7 @@ import numpy as np
 from lfd_deburr.control import make_policy
 from lfd_deburr.control.baselines import DEFAULT_PLANT_GAIN
 from lfd_deburr.control.force_control import TORQUE_LAWS, MPOImpedanceControl
+from lfd_deburr.control.gains import GAINS, gain_specs
 from lfd_deburr.control.limits import Limits
 from lfd_deburr.sim.dynamic import (
     PAPER_000,
@@ -158,20 +159,11 @@ def k_eff(cfg: DynamicCellConfig) -> float:
     return k_env * cfg.servo_stiffness / (k_env + cfg.servo_stiffness)
 
 
-#: the gains the tuning rule scales: +1 × k_design / k_eff, −1 × k_eff / k_design
+#: the gains the tuning rule scales: +1 × k_design / k_eff, −1 × k_eff / k_design (each
+#: gain's ``scaling`` in the laws' table, lfd_deburr/control/gains.py)
 FORCE_GAINS: dict[str, dict[str, int]] = {
-    "pid": {"kp": 1, "ki": 1, "kd": 1},
-    "adrc": {"b0": -1},
-    "switching": {"kf": 1, "kfi": 1},
-    "parallel": {"kf": 1, "ki": 1},
-    "force-inner-velocity": {"kf": 1},
-    "force-inner-position": {"kc": 1, "kic": 1},
-    "parallel-inner": {"kf": 1},
-    "impedance": {"mass": -1, "damping": -1},
-    "hybrid-impedance": {"mass": -1, "damping": -1},
-    "admittance": {"mass": -1, "damping": -1},
-    "mpo-impedance": {"mass": -1, "damping": -1},
-    "stiffness": {},
+    law: {n: g.scaling for n, g in gain_specs(table).items() if g.scaling}
+    for law, table in GAINS.items()
 }
 
 

@@ -142,3 +142,24 @@ def test_bad_gains_name_the_field(cls, kwargs, field):
     with pytest.raises(InputError) as info:
         cls(**kwargs)
     assert info.value.field == field
+
+
+def _gain_cases():
+    from lfd_deburr.control.gains import GAINS, gain_specs
+
+    return [(law, g) for law, table in GAINS.items() for g in gain_specs(table).values()]
+
+
+@pytest.mark.parametrize(("law", "spec"), _gain_cases(), ids=lambda v: getattr(v, "name", v))
+def test_every_law_reads_its_gains_from_the_table(law, spec):
+    """The table is the one declaration: the law's default is the table's and a value
+    past the table's range is refused naming the gain."""
+    from lfd_deburr.control import make_policy
+
+    assert make_policy(law).get_params()[spec.name] == spec.default
+    hi = spec.range[1]
+    past = hi * 2 + 1 if hi > 0 else hi + 1
+    with pytest.raises(InputError) as info:
+        make_policy(law, **{spec.name: past})
+    # MPO's K_d starts at k_max, so admittance's range of K_d may name it first
+    assert info.value.field in (spec.name, "stiffness")

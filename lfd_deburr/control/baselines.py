@@ -40,12 +40,24 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from lfd_deburr._validation import finite_float, nonnegative_float, positive_float
 from lfd_deburr.control.base import Correction, Flag, Policy
+from lfd_deburr.control.gains import (
+    ADMITTANCE,
+    ADRC,
+    CONTACT,
+    DEFAULT_PLANT_GAIN,
+    PID,
+    SWITCHING,
+    gain_specs,
+)
 from lfd_deburr.control.limits import Limits, bound
 from lfd_deburr.errors import InputError
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
 
 __all__ = [
     "PIDForceControl",
@@ -93,10 +105,6 @@ def depth_force_ref(k_c: float, depth: float) -> float:
 #: Default normal-force reference (N): the rule of :func:`depth_force_ref` with the
 #: simulator's k_c = 55 N/mm and the standard 0.45 mm (see the module doc).
 DEFAULT_FORCE_REF = depth_force_ref(55.0, 0.45)
-
-
-#: Default force-per-offset gain of the plant (N/mm): k_c K_z / (k_c + K_z), 55 and 290 N/mm.
-DEFAULT_PLANT_GAIN = 55.0 * 290.0 / (55.0 + 290.0)
 
 _NONE = Flag.NONE
 _CLAMPED = Flag.CLAMPED
@@ -155,16 +163,15 @@ class _ForceBaseline(Policy):
     #: plausible range (lo, hi) of each parameter, in the unit of the class's doc
     _ranges: dict[str, tuple[float, float]] = {
         "force_ref": (0.0, 500.0),
-        "contact_force": (0.0, 100.0),
-        "max_offset": (0.0, 5.0),
+        **{n: g.range for n, g in gain_specs(CONTACT).items()},
     }
 
     def __init__(
         self,
         dt: float,
         force_ref: float = DEFAULT_FORCE_REF,
-        contact_force: float = 2.0,
-        max_offset: float = 1.0,
+        contact_force: float = CONTACT.contact_force,
+        max_offset: float = CONTACT.max_offset,
         limits: Limits | None = None,
     ) -> None:
         super().__init__(dt, limits)
@@ -183,6 +190,22 @@ class _ForceBaseline(Policy):
     #: parameters that must be > 0, and those that may be negative (the rest must be >= 0)
     _positive: tuple[str, ...] = ()
     _signed: tuple[str, ...] = ()
+
+    #: the law's table of :mod:`~lfd_deburr.control.gains`; a subclass that names one has
+    #: its ``_param_names``, ``_ranges``, ``_positive`` and ``_signed`` read from it
+    _gains: ClassVar[DataclassInstance | None] = None
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        table = cls.__dict__.get("_gains")
+        if table is None:
+            return
+        specs = gain_specs(table)
+        cls._param_names = _ForceBaseline._param_names + tuple(specs)
+        # the ranges the parent checks stay (MPO keeps admittance's range of its K_d)
+        cls._ranges = {**cls._ranges, **{n: g.range for n, g in specs.items()}}
+        cls._positive = tuple(n for n, g in specs.items() if g.sign == "positive")
+        cls._signed = tuple(n for n, g in specs.items() if g.sign == "signed")
 
     def _set_params(self, **values: float) -> None:
         """Check and set a subclass's parameters (N, mm, s as in its doc): each finite and
@@ -281,15 +304,7 @@ class PIDForceControl(_ForceBaseline):
     """
 
     name = "pid"
-    _positive = ("tau_d",)
-    _param_names = _ForceBaseline._param_names + ("kp", "ki", "kd", "tau_d")
-    _ranges = {
-        **_ForceBaseline._ranges,
-        "kp": (0.0, 1.0),
-        "ki": (0.0, 100.0),
-        "kd": (0.0, 1.0),
-        "tau_d": (1e-4, 10.0),
-    }
+    _gains = PID
 
     # parameters, checked and set by _set_params
     kp: float
@@ -301,12 +316,12 @@ class PIDForceControl(_ForceBaseline):
         self,
         dt: float = 0.004,
         force_ref: float = DEFAULT_FORCE_REF,
-        kp: float = 0.002,
-        ki: float = 0.54,
-        kd: float = 0.0,
-        tau_d: float = 0.02,
-        contact_force: float = 2.0,
-        max_offset: float = 1.0,
+        kp: float = PID.kp,
+        ki: float = PID.ki,
+        kd: float = PID.kd,
+        tau_d: float = PID.tau_d,
+        contact_force: float = CONTACT.contact_force,
+        max_offset: float = CONTACT.max_offset,
         limits: Limits | None = None,
     ) -> None:
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
@@ -378,15 +393,7 @@ class ADRCForceControl(_ForceBaseline):
     """
 
     name = "adrc"
-    _positive = ("omega_c", "omega_o")
-    _signed = ("b0",)
-    _param_names = _ForceBaseline._param_names + ("omega_c", "omega_o", "b0")
-    _ranges = {
-        **_ForceBaseline._ranges,
-        "omega_c": (0.0, 1e3),
-        "omega_o": (0.0, 1e4),
-        "b0": (-1e5, 1e5),
-    }
+    _gains = ADRC
 
     # parameters, checked and set by _set_params
     omega_c: float
@@ -397,11 +404,11 @@ class ADRCForceControl(_ForceBaseline):
         self,
         dt: float = 0.004,
         force_ref: float = DEFAULT_FORCE_REF,
-        omega_c: float = 15.0,
-        omega_o: float = 60.0,
-        b0: float = -DEFAULT_PLANT_GAIN,
-        contact_force: float = 2.0,
-        max_offset: float = 1.0,
+        omega_c: float = ADRC.omega_c,
+        omega_o: float = ADRC.omega_o,
+        b0: float = ADRC.b0,
+        contact_force: float = CONTACT.contact_force,
+        max_offset: float = CONTACT.max_offset,
         limits: Limits | None = None,
     ) -> None:
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
@@ -493,15 +500,7 @@ class SwitchingControl(_ForceBaseline):
     """
 
     name = "switching"
-    _param_names = _ForceBaseline._param_names + ("kp", "kd", "kf", "kfi", "kv")
-    _ranges = {
-        **_ForceBaseline._ranges,
-        "kp": (0.0, 1e6),
-        "kd": (0.0, 1e4),
-        "kf": (0.0, 1e4),
-        "kfi": (0.0, 1e5),
-        "kv": (0.0, 1e4),
-    }
+    _gains = SWITCHING
 
     # parameters, checked and set by _set_params
     kp: float
@@ -514,13 +513,13 @@ class SwitchingControl(_ForceBaseline):
         self,
         dt: float = 0.004,
         force_limit: float = 20.0,
-        kp: float = 400.0,
-        kd: float = 40.0,
-        kf: float = 8.0,
-        kfi: float = 40.0,
-        kv: float = 40.0,
-        contact_force: float = 2.0,
-        max_offset: float = 1.0,
+        kp: float = SWITCHING.kp,
+        kd: float = SWITCHING.kd,
+        kf: float = SWITCHING.kf,
+        kfi: float = SWITCHING.kfi,
+        kv: float = SWITCHING.kv,
+        contact_force: float = CONTACT.contact_force,
+        max_offset: float = CONTACT.max_offset,
         limits: Limits | None = None,
     ) -> None:
         super().__init__(dt, force_limit, contact_force, max_offset, limits)
@@ -606,16 +605,7 @@ class AdmittanceControl(_ForceBaseline):
     """
 
     name = "admittance"
-    _positive = ("mass",)
-    _signed = ("eta",)
-    _param_names = _ForceBaseline._param_names + ("mass", "damping", "stiffness", "eta")
-    _ranges = {
-        **_ForceBaseline._ranges,
-        "mass": (1e-6, 1e3),
-        "damping": (0.0, 1e4),
-        "stiffness": (0.0, 1e5),
-        "eta": (-100.0, 1.0),
-    }
+    _gains: ClassVar[DataclassInstance | None] = ADMITTANCE  # MPO, a subclass, has its own
 
     # parameters, checked and set by _set_params
     mass: float
@@ -627,12 +617,12 @@ class AdmittanceControl(_ForceBaseline):
         self,
         dt: float = 0.004,
         force_ref: float = DEFAULT_FORCE_REF,
-        mass: float = 0.02,
-        damping: float = 2.0,
-        stiffness: float = 10.0,
-        eta: float = 0.0,
-        contact_force: float = 2.0,
-        max_offset: float = 1.0,
+        mass: float = ADMITTANCE.mass,
+        damping: float = ADMITTANCE.damping,
+        stiffness: float = ADMITTANCE.stiffness,
+        eta: float = ADMITTANCE.eta,
+        contact_force: float = CONTACT.contact_force,
+        max_offset: float = CONTACT.max_offset,
         limits: Limits | None = None,
     ) -> None:
         super().__init__(dt, force_ref, contact_force, max_offset, limits)

@@ -70,6 +70,17 @@ from lfd_deburr.control.baselines import (
     _ForceBaseline,
     bounded_law,
 )
+from lfd_deburr.control.gains import (
+    CONTACT,
+    FORCE_INNER_POSITION,
+    FORCE_INNER_VELOCITY,
+    HYBRID_IMPEDANCE,
+    IMPEDANCE,
+    MPO_IMPEDANCE,
+    PARALLEL,
+    PARALLEL_INNER,
+    STIFFNESS,
+)
 from lfd_deburr.control.limits import DEFAULT_LIMITS, Limits, bound
 from lfd_deburr.errors import InputError
 
@@ -99,16 +110,7 @@ _MPO_BUDGET = 2000
 class _SecondOrder(_ForceBaseline):
     """A second-order offset law ``M dz̈ + B dż + K dz = u(Fn)`` (semi-implicit Euler)."""
 
-    _positive = ("mass",)
-    _param_names = _ForceBaseline._param_names + ("mass", "damping", "stiffness")
-    _ranges = {
-        **_ForceBaseline._ranges,
-        "mass": (1e-6, 1e3),
-        "damping": (0.0, 1e4),
-        "stiffness": (0.0, 1e5),
-    }
-
-    # parameters, checked and set by _set_params
+    # parameters, checked and set by _set_params (each law's table: its _gains)
     mass: float
     damping: float
     stiffness: float
@@ -172,16 +174,17 @@ class ImpedanceControl(_SecondOrder):
     """
 
     name = "impedance"
+    _gains = IMPEDANCE
 
     def __init__(
         self,
         dt: float = 0.004,
         force_ref: float = DEFAULT_FORCE_REF,
-        mass: float = 0.02,
-        damping: float = 2.0,
-        stiffness: float = 30.0,
-        contact_force: float = 2.0,
-        max_offset: float = 1.0,
+        mass: float = IMPEDANCE.mass,
+        damping: float = IMPEDANCE.damping,
+        stiffness: float = IMPEDANCE.stiffness,
+        contact_force: float = CONTACT.contact_force,
+        max_offset: float = CONTACT.max_offset,
         limits: Limits | None = None,
     ) -> None:
         super().__init__(dt, force_ref, mass, damping, stiffness, contact_force, max_offset, limits)
@@ -215,16 +218,17 @@ class HybridImpedanceControl(_SecondOrder):
     """
 
     name = "hybrid-impedance"
+    _gains = HYBRID_IMPEDANCE
 
     def __init__(
         self,
         dt: float = 0.004,
         force_ref: float = DEFAULT_FORCE_REF,
-        mass: float = 0.01,
-        damping: float = 2.0,
-        stiffness: float = 30.0,
-        contact_force: float = 2.0,
-        max_offset: float = 1.0,
+        mass: float = HYBRID_IMPEDANCE.mass,
+        damping: float = HYBRID_IMPEDANCE.damping,
+        stiffness: float = HYBRID_IMPEDANCE.stiffness,
+        contact_force: float = CONTACT.contact_force,
+        max_offset: float = CONTACT.max_offset,
         limits: Limits | None = None,
     ) -> None:
         super().__init__(dt, force_ref, mass, damping, stiffness, contact_force, max_offset, limits)
@@ -298,42 +302,24 @@ class MPOImpedanceControl(AdmittanceControl):
     """
 
     name = "mpo-impedance"
-    _param_names = tuple(p for p in AdmittanceControl._param_names if p != "stiffness") + (
-        "horizon",
-        "k_env",
-        "k_min",
-        "k_max",
-        "candidates",
-        "hold_time",
-        "max_step",
-    )
-    _ranges = {
-        **AdmittanceControl._ranges,
-        "horizon": (1, 200),
-        "k_env": (1e-3, 1e6),
-        "k_min": (0.0, 1e5),
-        "k_max": (0.0, 1e5),
-        "candidates": (3, 200),
-        "hold_time": (0.0, 60.0),
-        "max_step": (1e-4, 10.0),
-    }
+    _gains = MPO_IMPEDANCE
 
     def __init__(
         self,
         dt: float = 0.01,
         force_ref: float = 20.0,
-        mass: float = 0.005,
-        damping: float = 0.6,
-        eta: float = 0.0,
-        horizon: int = 20,
-        k_env: float = 20.0,
-        k_min: float = 0.05,
-        k_max: float = 5.0,
-        candidates: int = 9,
-        hold_time: float = 0.2,
-        max_step: float = 0.03,
-        contact_force: float = 2.0,
-        max_offset: float = 1.0,
+        mass: float = MPO_IMPEDANCE.mass,
+        damping: float = MPO_IMPEDANCE.damping,
+        eta: float = MPO_IMPEDANCE.eta,
+        horizon: int = MPO_IMPEDANCE.horizon,
+        k_env: float = MPO_IMPEDANCE.k_env,
+        k_min: float = MPO_IMPEDANCE.k_min,
+        k_max: float = MPO_IMPEDANCE.k_max,
+        candidates: int = MPO_IMPEDANCE.candidates,
+        hold_time: float = MPO_IMPEDANCE.hold_time,
+        max_step: float = MPO_IMPEDANCE.max_step,
+        contact_force: float = CONTACT.contact_force,
+        max_offset: float = CONTACT.max_offset,
         limits: Limits | None = None,
     ) -> None:
         self.horizon = positive_int(horizon, "horizon")
@@ -422,9 +408,7 @@ class StiffnessControl(_ForceBaseline):
     """
 
     name = "stiffness"
-    _positive = ("k_p", "tau")
-    _param_names = _ForceBaseline._param_names + ("k_p", "tau")
-    _ranges = {**_ForceBaseline._ranges, "k_p": (1e-3, 1e5), "tau": (1e-4, 10.0)}
+    _gains = STIFFNESS
 
     # parameters, checked and set by _set_params
     k_p: float
@@ -434,10 +418,10 @@ class StiffnessControl(_ForceBaseline):
         self,
         dt: float = 0.004,
         force_ref: float = DEFAULT_FORCE_REF,
-        k_p: float = 30.0,
-        tau: float = 0.01,
-        contact_force: float = 2.0,
-        max_offset: float = 1.0,
+        k_p: float = STIFFNESS.k_p,
+        tau: float = STIFFNESS.tau,
+        contact_force: float = CONTACT.contact_force,
+        max_offset: float = CONTACT.max_offset,
         limits: Limits | None = None,
     ) -> None:
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
@@ -512,8 +496,7 @@ class ForceInnerVelocityControl(_InnerLoop):
     """
 
     name = "force-inner-velocity"
-    _param_names = _ForceBaseline._param_names + ("kv", "kf")
-    _ranges = {**_ForceBaseline._ranges, "kv": (0.0, 1e4), "kf": (0.0, 1e4)}
+    _gains = FORCE_INNER_VELOCITY
 
     # parameters, checked and set by _set_params
     kv: float
@@ -523,10 +506,10 @@ class ForceInnerVelocityControl(_InnerLoop):
         self,
         dt: float = 0.004,
         force_ref: float = DEFAULT_FORCE_REF,
-        kv: float = 60.0,
-        kf: float = 27.0,
-        contact_force: float = 2.0,
-        max_offset: float = 1.0,
+        kv: float = FORCE_INNER_VELOCITY.kv,
+        kf: float = FORCE_INNER_VELOCITY.kf,
+        contact_force: float = CONTACT.contact_force,
+        max_offset: float = CONTACT.max_offset,
         limits: Limits | None = None,
     ) -> None:
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
@@ -595,14 +578,7 @@ class ForceInnerPositionControl(_InnerLoop):
     """
 
     name = "force-inner-position"
-    _param_names = _ForceBaseline._param_names + ("kv", "kp", "kc", "kic")
-    _ranges = {
-        **_ForceBaseline._ranges,
-        "kv": (0.0, 1e4),
-        "kp": (0.0, 1e6),
-        "kc": (0.0, 10.0),
-        "kic": (0.0, 1e3),
-    }
+    _gains = FORCE_INNER_POSITION
 
     # parameters, checked and set by _set_params
     kv: float
@@ -614,12 +590,12 @@ class ForceInnerPositionControl(_InnerLoop):
         self,
         dt: float = 0.004,
         force_ref: float = DEFAULT_FORCE_REF,
-        kv: float = 90.0,
-        kp: float = 2500.0,
-        kc: float = 0.01,
-        kic: float = 1.0,
-        contact_force: float = 2.0,
-        max_offset: float = 1.0,
+        kv: float = FORCE_INNER_POSITION.kv,
+        kp: float = FORCE_INNER_POSITION.kp,
+        kc: float = FORCE_INNER_POSITION.kc,
+        kic: float = FORCE_INNER_POSITION.kic,
+        contact_force: float = CONTACT.contact_force,
+        max_offset: float = CONTACT.max_offset,
         limits: Limits | None = None,
     ) -> None:
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
@@ -689,8 +665,7 @@ class ParallelControl(_ForceBaseline):
     """
 
     name = "parallel"
-    _param_names = _ForceBaseline._param_names + ("kf", "ki", "k_p")
-    _ranges = {**_ForceBaseline._ranges, "kf": (0.0, 1.0), "ki": (0.0, 100.0), "k_p": (0.0, 1e4)}
+    _gains = PARALLEL
 
     # parameters, checked and set by _set_params
     kf: float
@@ -701,11 +676,11 @@ class ParallelControl(_ForceBaseline):
         self,
         dt: float = 0.004,
         force_ref: float = DEFAULT_FORCE_REF,
-        kf: float = 0.004,
-        ki: float = 0.4,
-        k_p: float = 0.0,
-        contact_force: float = 2.0,
-        max_offset: float = 1.0,
+        kf: float = PARALLEL.kf,
+        ki: float = PARALLEL.ki,
+        k_p: float = PARALLEL.k_p,
+        contact_force: float = CONTACT.contact_force,
+        max_offset: float = CONTACT.max_offset,
         limits: Limits | None = None,
     ) -> None:
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
@@ -777,14 +752,7 @@ class ParallelInnerControl(_InnerLoop):
     """
 
     name = "parallel-inner"
-    _param_names = _ForceBaseline._param_names + ("kp", "kv", "kf", "kb")
-    _ranges = {
-        **_ForceBaseline._ranges,
-        "kp": (0.0, 1e6),
-        "kv": (0.0, 1e4),
-        "kf": (0.0, 1e4),
-        "kb": (0.0, 1e4),
-    }
+    _gains = PARALLEL_INNER
 
     # parameters, checked and set by _set_params
     kp: float
@@ -796,12 +764,12 @@ class ParallelInnerControl(_InnerLoop):
         self,
         dt: float = 0.004,
         force_ref: float = DEFAULT_FORCE_REF,
-        kp: float = 2500.0,
-        kv: float = 90.0,
-        kf: float = 27.0,
-        kb: float = 60.0,
-        contact_force: float = 2.0,
-        max_offset: float = 1.0,
+        kp: float = PARALLEL_INNER.kp,
+        kv: float = PARALLEL_INNER.kv,
+        kf: float = PARALLEL_INNER.kf,
+        kb: float = PARALLEL_INNER.kb,
+        contact_force: float = CONTACT.contact_force,
+        max_offset: float = CONTACT.max_offset,
         limits: Limits | None = None,
     ) -> None:
         super().__init__(dt, force_ref, contact_force, max_offset, limits)
