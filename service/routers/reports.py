@@ -73,7 +73,8 @@ def create_report(
     """Queue a report over scans of stored datasets, in production order; reductions
     only against the named ``baseline``."""
     from lfd_deburr.reports import validate_reference_spec
-    from lfd_deburr.reports.analysis import AnalysisConfig, validate_tolerances
+    from lfd_deburr.reports.analysis import validate_tolerances
+    from service.jobs import report_config
 
     labels = set()
     for i, scan in enumerate(body.scans):
@@ -109,14 +110,6 @@ def create_report(
             f"(labels: {', '.join(sorted(labels))})",
             "baseline",
         )
-    analysis = body.analysis.config_fields()
-    try:  # what pydantic cannot see: e.g. corners that span no area
-        AnalysisConfig(**analysis).validated()
-    except InputError as exc:
-        field, message = ANALYSIS_FIELDS.get(exc.field), exc.message
-        if field is None and exc.field in ("r1", "r2", "r3", "r4"):  # the ROI's own names
-            field, message = "analysis.crop.corners", f"{exc.field} {message}"
-        raise Problem(422, message, field or "analysis") from None
     request_doc = {
         "scans": [s.model_dump() for s in body.scans],
         "reference": reference,
@@ -125,8 +118,15 @@ def create_report(
         "strict": body.strict,
         "baseline": body.baseline,
         # AnalysisConfig's own field names (service.jobs.report_config reads them)
-        "analysis": analysis,
+        "analysis": body.analysis.config_fields(),
     }
+    try:  # what pydantic cannot see (e.g. corners that span no area): the job's own config
+        report_config(request_doc)
+    except InputError as exc:
+        field, message = ANALYSIS_FIELDS.get(exc.field), exc.message
+        if field is None and exc.field in ("r1", "r2", "r3", "r4"):  # the ROI's own names
+            field, message = "analysis.crop.corners", f"{exc.field} {message}"
+        raise Problem(422, message, field or "analysis") from None
     row = ReportRow(
         id="rp_" + secrets.token_hex(8),
         request=request_doc,
