@@ -21,7 +21,6 @@ The transform T (4×4) maps measuring-frame points into the process frame,
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 
@@ -123,7 +122,7 @@ def apply_transform(transform, points) -> np.ndarray:
 def workpiece_frame(
     corners,
     outward=(0.0, 0.0, 1.0),
-    origin: Literal["scan_start", "centroid", "r4"] = "scan_start",
+    origin: str = "scan_start",  # checked by name below (ORIGIN_RULES)
 ) -> WorkpieceFrame:
     """The process frame of a workpiece from its four points r1..r4 (thesis 6.1.1).
 

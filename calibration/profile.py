@@ -23,7 +23,7 @@ import re
 import tempfile
 import tomllib
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Final, Literal
 
 import numpy as np
 import tomli_w
@@ -46,7 +46,7 @@ __all__ = [
 ]
 
 #: Version of the profile schema written to and required in every profile file.
-SCHEMA_VERSION = 1
+SCHEMA_VERSION: Final = 1
 
 #: The documented default profile shipped with the package.
 DEFAULT_PROFILE_PATH = Path(__file__).resolve().parent / "profiles" / "default.toml"

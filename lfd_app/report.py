@@ -247,7 +247,8 @@ def _report(
     title,
     workers,
     overwrite,
-) -> None:
+) -> bool | None:
+    """Build the report; its overall PASS/FAIL (None without tolerances)."""
     from concurrent.futures.process import BrokenProcessPool
 
     from rich.console import Console

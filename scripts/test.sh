@@ -13,7 +13,7 @@ step "ruff format --check"
 .venv/bin/ruff format --check .
 step "lint-imports (import contracts, pyproject.toml [tool.importlinter])"
 .venv/bin/lint-imports --no-logo
-step "mypy (strict: lfd_deburr.dmp, force_models, control)"
+step "mypy (every package; strict: lfd_deburr.dmp, force_models, control; pyproject.toml allow-list)"
 .venv/bin/mypy
 step "pytest (4 workers, one module per worker at a time)"
 # Most of the suite's time is waiting: servers starting, workers killed and their leases,

@@ -25,6 +25,7 @@ import sys
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from fastapi import FastAPI
 from starlette.concurrency import run_in_threadpool
@@ -37,6 +38,17 @@ from service.share import raise_loop_priority
 from service.storage import BlobStore, make_engine, make_sessionmaker, migrate
 from service.storage.blobs import open_blob_store
 
+if TYPE_CHECKING:  # the types only: these modules load when the app is built
+    from sqlalchemy.engine import Engine
+    from sqlalchemy.orm import Session, sessionmaker
+
+    from service.events import Publisher
+    from service.jobs import JobPool
+    from service.metrics import Metrics
+    from service.opcua import CellServer
+    from service.sessions import SessionRegistry
+    from service.share import KeyShare
+
 __all__ = ["create_app", "AppState"]
 
 log = logging.getLogger("service")
@@ -47,18 +59,18 @@ class AppState:
     """Everything the routers share (``app.state.lfd``)."""
 
     settings: Settings
-    engine: object
-    db: object
+    engine: Engine
+    db: sessionmaker[Session]
     blobs: BlobStore
     keys: KeyRing
-    sessions: object
-    jobs: object
+    sessions: SessionRegistry
+    jobs: JobPool
     models: dict = field(default_factory=dict)
     #: each key's share of the API (:class:`service.share.KeyShare`, set when it is built)
-    share: object = None
+    share: KeyShare | None = None
     admin_key_file: Path | None = None
     #: Prometheus metrics (``GET /metrics``)
-    metrics: object = None
+    metrics: Metrics | None = None
     #: True once start-up is done (``GET /v1/ready``)
     ready: bool = False
     #: what start-up is doing now (the 503 reason of ``GET /v1/ready`` meanwhile)
@@ -67,11 +79,11 @@ class AppState:
     #: (``job workers``) and the model code (``model code``)
     warming: list = field(default_factory=list)
     #: the MQTT publisher (:class:`service.events.Publisher`) when ``--mqtt`` is given
-    events: object = None
+    events: Publisher | None = None
     #: each cell's last pass (cell's topic level → :func:`service.opcua.remember_pass`'s)
     last_passes: dict = field(default_factory=dict)
     #: the OPC UA server (:class:`service.opcua.CellServer`) when ``--opcua`` is given
-    opcua: object = None
+    opcua: CellServer | None = None
 
 
 def create_app(settings: Settings) -> FastAPI:
@@ -281,7 +293,7 @@ def install_docs(app: FastAPI) -> None:
             app.openapi_schema = doc
         return app.openapi_schema
 
-    app.openapi = openapi
+    app.openapi = openapi  # type: ignore[method-assign]  # FastAPI's documented override
 
     @app.get("/docs", include_in_schema=False)
     async def swagger_ui():
@@ -295,7 +307,8 @@ def install_docs(app: FastAPI) -> None:
             swagger_ui_parameters={"persistAuthorization": True},
         )
 
-    @app.get(app.swagger_ui_oauth2_redirect_url, include_in_schema=False)
+    # FastAPI's default; never None here (the app is built with it)
+    @app.get(app.swagger_ui_oauth2_redirect_url or "/docs/oauth2-redirect", include_in_schema=False)
     async def swagger_ui_redirect():
         return get_swagger_ui_oauth2_redirect_html()
 

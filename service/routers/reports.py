@@ -88,12 +88,8 @@ def create_report(
         if scan.label in labels:
             raise Problem(422, f"label {scan.label!r} is used twice", f"scans.{i}.label")
         labels.add(scan.label)
-    if body.reference.get("type") == "mesh":
-        raise Problem(
-            422,
-            "a mesh reference is not available over the API; use 'plane' or 'fit'",
-            "reference.type",
-        )
+    # (a mesh reference is refused by ReportIn's validator, which hands the reference on
+    # as the dict the report pipeline reads)
     try:
         reference = validate_reference_spec(body.reference)
     except InputError as exc:
@@ -123,10 +119,10 @@ def create_report(
     try:  # what pydantic cannot see (e.g. corners that span no area): the job's own config
         report_config(request_doc)
     except InputError as exc:
-        field, message = ANALYSIS_FIELDS.get(exc.field), exc.message
-        if field is None and exc.field in ("r1", "r2", "r3", "r4"):  # the ROI's own names
-            field, message = "analysis.crop.corners", f"{exc.field} {message}"
-        raise Problem(422, message, field or "analysis") from None
+        where, message = ANALYSIS_FIELDS.get(exc.field), exc.message
+        if where is None and exc.field in ("r1", "r2", "r3", "r4"):  # the ROI's own names
+            where, message = "analysis.crop.corners", f"{exc.field} {message}"
+        raise Problem(422, message, where or "analysis") from None
     row = ReportRow(
         id="rp_" + secrets.token_hex(8),
         request=request_doc,
@@ -276,7 +272,7 @@ def delete_report(
     row = _row(db, report_id)
     if row.status in ("queued", "running"):
         raise Problem(409, f"report {report_id} is {row.status}; cancel it first", "report_id")
-    shas = {row.json_sha256, row.csv_sha256, row.html_sha256} - {None}
+    shas = {s for s in (row.json_sha256, row.csv_sha256, row.html_sha256) if s is not None}
     from sqlalchemy import delete
 
     from service.storage.models import ReportScanRow
