@@ -82,7 +82,7 @@ def check_json_value(data: Any, label: str, max_depth: int = MAX_JSON_DEPTH) -> 
     InputError
         Field ``"<label>:<path.to.value>"``.
     """
-    stack = [(data, [], 1)]
+    stack: list[tuple[Any, list[Any], int]] = [(data, [], 1)]  # (value, path, depth)
     while stack:
         value, path, depth = stack.pop()
         if isinstance(value, (dict, list)):

@@ -399,7 +399,8 @@ def _read_cells(fh, label, names, start, delimiter, comment, blank, finite) -> T
 
     Blank lines are skipped unless ``blank="error"`` (a lazy table is a small, hand-made file).
     """
-    rows, lines = [], []
+    rows: list[list[str]] = []
+    lines: list[int] = []
     max_rows = max(1, MAX_TABLE_CELLS // len(names))
     line_no = start - 1
     while (text := read_line(fh)) is not None:

@@ -45,7 +45,7 @@ def holdout_metrics(demos, config) -> dict[str, Any]:
         ``{"normal": {"dmp", "coupled", "change"}, "tangential": {...}, "folds": n}``;
         ``change`` is the relative change of the mean MSE (negative = the force term helps).
     """
-    per = {name: {"dmp": [], "coupled": []} for name in SYSTEMS}
+    per: dict[str, dict[str, list[float]]] = {n: {"dmp": [], "coupled": []} for n in SYSTEMS}
     for k, held in enumerate(demos):
         rest = demos[:k] + demos[k + 1 :]
         skill = SkillDMP(config).fit(rest)
