@@ -13,6 +13,8 @@ other block of the newest pass, against the parent on those blocks).
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 __all__ = [
@@ -62,7 +64,7 @@ def pass_teachability(fn, delta, y) -> dict:
         vary: no reason (nothing to mislead a fit).
     """
     fn, delta, y = (np.asarray(v, dtype=np.float64) for v in (fn, delta, y))
-    out = {"r": None, "r2_force": None, "r2_pose": None, "reason": None}
+    out: dict[str, Any] = {"r": None, "r2_force": None, "r2_pose": None, "reason": None}
     if fn.size < MIN_BINS or fn.std() <= 0.0 or delta.std() <= 0.0 or np.ptp(y) <= 0.0:
         return out
     r = float(np.corrcoef(fn, delta)[0, 1])

@@ -210,13 +210,14 @@ class FormError:
     column_x: np.ndarray = field(default_factory=lambda: np.empty(0), repr=False)
     column_angle: np.ndarray = field(default_factory=lambda: np.empty(0), repr=False)
     column_mode: str = ""
-    x: np.ndarray = field(default=None, repr=False)
-    y: np.ndarray = field(default=None, repr=False)
-    e: np.ndarray = field(default=None, repr=False)
+    x: np.ndarray | None = field(default=None, repr=False)
+    y: np.ndarray | None = field(default=None, repr=False)
+    e: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def n_points(self) -> int:
-        return int(self.e.size)
+        """Points the metrics are over (0 when the per-point arrays were not kept)."""
+        return 0 if self.e is None else int(self.e.size)
 
     def to_dict(self, include_profile: bool = True) -> dict:
         """JSON-ready metrics (mm, deg); per-point arrays are left out."""
