@@ -11,6 +11,7 @@ from __future__ import annotations
 import io as _io
 import warnings
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -101,7 +102,8 @@ def read_rows(
     UnicodeDecodeError
         The text is not UTF-8.
     """
-    state = {"ncols": ncols, "rows": 0, "line": first_line - 1, "blank_at": None}
+    # what the blocks share: columns (None: from the first row), rows, line, first blank
+    state: dict[str, Any] = {"ncols": ncols, "rows": 0, "line": first_line - 1, "blank_at": None}
     blocks: list[np.ndarray] = []
     tail = b""
     while count is None or state["rows"] < count:
