@@ -76,8 +76,9 @@ def train_on_cell(
         folder = write_deflection_dataset(result, Path(work) / "calibration" / run, run)
         ids.append(client.upload_dataset(folder)["id"])
     job = client.train(name, ids, {"estimator": "rbf"})
-    wait = {} if timeout is None else {"timeout": timeout}
-    return client.wait(f"/v1/models/{job['id']}", **wait), ids
+    path = f"/v1/models/{job['id']}"
+    model = client.wait(path) if timeout is None else client.wait(path, timeout=timeout)
+    return model, ids
 
 
 def machine_pass(
@@ -127,14 +128,17 @@ def machine_pass(
     session = client.open_session(**body)
     policy = RemotePathPolicy(client, session)
     try:
-        result = run_pass(part, policy, cfg, seed=seed, progress=progress)
+        # a Policy by duck type (step/step_at/reset): the client stays free of the library
+        result = run_pass(part, policy, cfg, seed=seed, progress=progress)  # type: ignore[arg-type]
     finally:
         policy.close()
         summary = client.close_session(session["id"])
+    assert result.scan is not None  # run_pass scans by default
     scan = write_scan(Path(scan_path), result.scan.points)
     attached = client.attach_scan(session["id"], scan)
     metrics = plane_form_error(result.scan)
     ideal = run_pass(part, IdealCompensator(cfg), cfg, seed=seed)
+    assert ideal.scan is not None
     floor = plane_form_error(ideal.scan)["linear_rms"]
     on = result.on_material()
     return {
