@@ -7,7 +7,7 @@ import threading
 
 import numpy as np
 import pytest
-from cell_support import LOOPBACK, free_udp_port, write_model
+from cell_support import LOOPBACK, AtLawTimes, free_udp_port, law_times, write_model
 from typer.testing import CliRunner
 
 from lfd_app.cell import _cell_file, _forces, _frame, _profile
@@ -70,9 +70,14 @@ def _pass(files: dict, protocol: str, port: int, model, tmp_path, relative: bool
     finally:
         bridge.close()
         cell.close()
+    # at the law's times the bridge used (cell_support.AtLawTimes: k·dt on a quiet machine;
+    # on a loaded one the measured controller period moves them)
     reference = run_pass(
         part,
-        load_policy(str(model), "dmp-al", dt=DT, tool_offset=(profile.d_x, profile.d_z)),
+        AtLawTimes(
+            load_policy(str(model), "dmp-al", dt=DT, tool_offset=(profile.d_x, profile.d_z)),
+            law_times(config.log_dir),
+        ),
         CONFIG,
         seed=3,
         scan=False,

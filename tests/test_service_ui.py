@@ -114,6 +114,8 @@ def test_streams_are_limited_per_key_and_hold_no_share_of_the_api(server):
 
 def test_a_client_that_does_not_read_holds_no_queue(server):
     hub = server.app.state.lfd.live
+    # an earlier test's stream may still be closing (a loaded machine): this one is the new one
+    before = set(hub.streams)
     sock = socket.create_connection(("127.0.0.1", server.port), timeout=30)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
     try:
@@ -121,10 +123,10 @@ def test_a_client_that_does_not_read_holds_no_queue(server):
             f"GET /v1/live HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {ADMIN_KEY}\r\n\r\n".encode()
         )
         deadline = time.monotonic() + DEADLINE_S
-        while not hub.streams:
+        while not set(hub.streams) - before:
             assert time.monotonic() < deadline, "the stream did not open"
             time.sleep(0.02)
-        (stalled,) = hub.streams
+        (stalled,) = set(hub.streams) - before
         body = {"policy": "pid", "dt": 0.004, "calibration_id": _calibration(server, "cell-slow")}
         with httpx.Client(base_url=server.base, headers=auth(), timeout=30) as c:
             sid = c.post("/v1/sessions", json=body).json()["id"]
@@ -146,7 +148,7 @@ def test_a_client_that_does_not_read_holds_no_queue(server):
     finally:
         sock.close()
     deadline = time.monotonic() + DEADLINE_S
-    while hub.streams:
+    while stalled in hub.streams:
         assert time.monotonic() < deadline, "the stream of a client gone was kept"
         time.sleep(0.05)
 
