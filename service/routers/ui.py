@@ -72,7 +72,19 @@ async def asset(name: str) -> FileResponse:
     response_class=StreamingResponse,
     responses={
         200: {
-            "content": {"text/event-stream": {"schema": {"type": "string"}}},
+            # one server-sent event (what an SSE client reads): a JSON frame in ``data``
+            "content": {
+                "text/event-stream": {
+                    "schema": {
+                        "type": "object",
+                        "properties": {
+                            "event": {"type": "string", "enum": ["message", "end"]},
+                            "data": {"type": "string", "description": "a JSON frame"},
+                            "retry": {"type": "integer", "minimum": 0},
+                        },
+                    }
+                }
+            },
             "description": "``data:`` lines of JSON frames {type: 'live', cells, sessions, "
             "alarms} at most 10 a second, each sent when something changed; an SSE "
             "comment every 15 s otherwise; a last ``event: end`` frame {reason} when the "
