@@ -69,14 +69,19 @@ def test_workers_are_warm_low_priority_and_single_threaded_before_any_job(tmp_pa
         settings = srv.app.state.lfd.settings
         assert len(pids) == settings.job_workers + settings.report_workers
         for pid in pids:
-            assert os.getpriority(os.PRIO_PROCESS, pid) == 19
+            assert os.getpriority(os.PRIO_PROCESS, pid) == 19  # its main thread: the jobs'
             assert os.sched_getscheduler(pid) == os.SCHED_IDLE
             # the thread-count variables were there when the worker's NumPy loaded
             environ = open(f"/proc/{pid}/environ", "rb").read().split(b"\0")
             assert b"OPENBLAS_NUM_THREADS=1" in environ and b"OMP_NUM_THREADS=1" in environ
+        # the priority checked, lift it for the call below: beside CPU hogs a SCHED_IDLE
+        # worker gets no CPU at all (that is its point), and the call would wait for them
+        for pid in pids:
+            for tid in map(int, os.listdir(f"/proc/{pid}/task")):
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+                os.setpriority(os.PRIO_PROCESS, tid, 0)
         info = jobs.call(worker_info).result(timeout=60)
         assert info["pid"] in pids and info["warm"]  # heavy imports done at start-up
-        assert info["nice"] == 19 and info["sched_idle"]
         assert info["blas"] and all(p["threads"] == 1 for p in info["blas"]), info["blas"]
         if pinned:
             assert info["cpus"] == pinned
