@@ -156,16 +156,21 @@ def test_a_pass_seen_through_opcua(server, client_cert, tmp_path):
     asyncio.run(scenario())
 
 
-def test_stale_measurements_hold_the_cell_and_raise_its_alarm(server, client_cert):
-    cell = "cell-stale-opc"
-    operator = server.keys["controller"]
-    with httpx.Client(base_url=server.base, headers=auth(operator), timeout=30) as h:
+def _open_pid_session(server, key: str, cell: str) -> str:
+    """A PID session of ``key`` on ``cell`` (its calibration stored): its id."""
+    with httpx.Client(base_url=server.base, headers=auth(key), timeout=30) as h:
         r = h.post(
             "/v1/sessions",
             json={"policy": "pid", "dt": 0.004, "calibration_id": calibration(server.base, cell)},
         )
         assert r.status_code == 201, r.text
-        session_id = r.json()["id"]
+        return r.json()["id"]
+
+
+def test_stale_measurements_hold_the_cell_and_raise_its_alarm(server, client_cert):
+    cell = "cell-stale-opc"
+    operator = server.keys["controller"]
+    session_id = _open_pid_session(server, operator, cell)
 
     async def scenario():
         client = _client(server, client_cert, operator)
@@ -192,13 +197,7 @@ def test_stale_measurements_hold_the_cell_and_raise_its_alarm(server, client_cer
 def test_logins_and_rights(server, client_cert):
     cell = "cell-rights"
     operator = server.keys["controller"]
-    with httpx.Client(base_url=server.base, headers=auth(operator), timeout=30) as h:
-        r = h.post(
-            "/v1/sessions",
-            json={"policy": "pid", "dt": 0.004, "calibration_id": calibration(server.base, cell)},
-        )
-        assert r.status_code == 201, r.text
-        session_id = r.json()["id"]
+    session_id = _open_pid_session(server, operator, cell)
 
     async def refused(password):
         client = _client(server, client_cert, password)
