@@ -325,6 +325,8 @@ def test_ipoc_faults_are_counted_and_never_freeze_the_correction(tmp_path, refer
 
 # --- RDT status ------------------------------------------------------------------------------
 WINDOW = range(J, J + 50)  # 200 ms of invalid records
+#: repeated-sequence: cycles of repeats with the true force before those claiming 32 N
+REPEAT_LEAD = 3
 FAULT_FORCE = 32.0  # N: what the invalid records claim (inside the model's range)
 
 
@@ -362,7 +364,13 @@ class RdtPlan:
         if self.base is None:
             self.base = self.sensor.rdt_sequence
         if kind == "repeated-sequence":
-            return Fault(force=FAULT_FORCE, rdt_sequence=self.base)
+            # The bridge reads the newest record each cycle: on a loaded machine the last
+            # good record (sequence base) can still be queued behind the first repeat, which
+            # is then the first record of that sequence the bridge sees, valid as far as it
+            # can tell. So the first repeats carry the true force: what is refused here is a
+            # repeat of a record the bridge has had.
+            force = None if k < J + REPEAT_LEAD else FAULT_FORCE
+            return Fault(force=force, rdt_sequence=self.base)
         return Fault(force=FAULT_FORCE, rdt_sequence=self.base - 1000 + (k - J))
 
 
