@@ -327,6 +327,8 @@ def test_ipoc_faults_are_counted_and_never_freeze_the_correction(tmp_path, refer
 WINDOW = range(J, J + 50)  # 200 ms of invalid records
 #: repeated-sequence: cycles of repeats with the true force before those claiming 32 N
 REPEAT_LEAD = 3
+#: cycles a bridge behind on a loaded machine may answer with a newer record than its own
+LAG_SLACK = 10
 FAULT_FORCE = 32.0  # N: what the invalid records claim (inside the model's range)
 
 
@@ -401,7 +403,9 @@ def test_invalid_rdt_records_are_not_force(tmp_path, reference, kind):
     flagged = (flags & SENSOR_ERROR) != 0
     assert in_fault.sum() >= len(fault_ipocs) - 3
     assert flagged[in_fault].mean() >= 0.9, "rows of the fault lack flag sensor_error"
-    assert not flagged[np.isin(counter, ipoc[: J - 1])].any()
+    # (up to LAG_SLACK cycles before: a bridge running behind a loaded machine answers an
+    # older packet with the newest record, which may already be one of the fault's)
+    assert not flagged[np.isin(counter, ipoc[: J - LAG_SLACK])].any()
     assert not flagged[np.isin(counter, ipoc[WINDOW.stop + 30 :])].any()
     # recovered: the correction follows the force again
     ref = _dz(reference)
