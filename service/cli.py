@@ -237,7 +237,6 @@ def serve(
     log_level: str = typer.Option("info", help="uvicorn log level"),
 ) -> None:
     """Run the HTTP/WebSocket service (uvicorn; uvloop and httptools where available)."""
-    import uvicorn
 
     from service.settings import Settings, parse_cpus
 
@@ -294,7 +293,7 @@ def serve(
             _reachable(settings.url)
     _say(f"database: {settings.url.split('@')[-1] if '@' in settings.url else settings.url}")
     from service.boot import Boot
-    from service.edge import server_config
+    from service.edge import make_server, server_config
 
     def build():
         from service.app import create_app
@@ -339,7 +338,7 @@ def serve(
         log_level=log_level,
         timeout_graceful_shutdown=5,
     )
-    boot.server = uvicorn.Server(config)
+    boot.server = make_server(config)
     boot.server.run()
     if boot.failed:
         raise typer.Exit(1)

@@ -429,3 +429,23 @@ def server_config(app, settings, **options):
         lifespan="on",
         **options,
     )
+
+
+def make_server(config):
+    """The ``uvicorn.Server`` that runs ``lfd-deburr serve``: uvicorn's, except that a stop
+    asked by SIGINT/SIGTERM ends with the process's normal exit once the graceful shut-down
+    is done. (uvicorn raises the signal again after it, whose default action ends the
+    process before the interpreter's exit handlers run; multiprocessing's among them
+    release what the job pools still hold, else its resource tracker warns on stderr.)"""
+    import contextlib
+
+    import uvicorn
+
+    class Server(uvicorn.Server):
+        @contextlib.contextmanager
+        def capture_signals(self):
+            with super().capture_signals():
+                yield
+                self._captured_signals.clear()  # stopped as asked: exit normally
+
+    return Server(config)

@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import gc
 import json
 import logging
 import multiprocessing
@@ -909,6 +910,8 @@ class JobPool:
 
     def _executor(self, name: str = "train") -> ProcessPoolExecutor:
         with self._lock:
+            if self._stopped:  # a late warm-up or submit: no new workers once stopping
+                raise RuntimeError("the job pool is stopped")
             pool = self._pools.get(name)
             if pool is None:
                 ctx = multiprocessing.get_context("spawn")
@@ -943,9 +946,12 @@ class JobPool:
         has done its heavy imports; returns how many are ready."""
         deadline = time.monotonic() + timeout
         futures, wanted = [], {}
-        for name in self._names():
-            wanted[name] = self._size(name)
-            futures += [self._submit(_ready, pool=name) for _ in range(wanted[name])]
+        try:
+            for name in self._names():
+                futures += [self._submit(_ready, pool=name) for _ in range(self._size(name))]
+                wanted[name] = self._size(name)
+        except RuntimeError:  # stopped meanwhile
+            return 0
         done = 0
         for name, n in wanted.items():
             reader, got = self._ready_pipes[name][0], 0
@@ -1238,6 +1244,8 @@ class JobPool:
                 pool = self._executor(name)
                 future = pool.submit(fn, self.settings, job_id, self.owner)
             except (BrokenProcessPool, RuntimeError):
+                if self._stopped:  # queued in the database: a restart submits it
+                    return
                 with self._lock:
                     self._pools[name] = None
                 pool = self._executor(name)
@@ -1319,3 +1327,10 @@ class JobPool:
                 process.terminate()
         for process in processes:
             process.join(timeout=5)
+        # the executors' manager threads notice the dead workers and close their queues;
+        # once they have, the executors can be collected now, which releases their
+        # queues' semaphores (else multiprocessing's resource tracker warns of them on
+        # stderr, past the logs, whenever the executors outlive the interpreter's end)
+        while pools:
+            pools.pop().shutdown(wait=True)
+        gc.collect()
