@@ -30,6 +30,12 @@ the same run (a hiccup of the host lands in one block of one phase, not in a who
    3.5 M-number array, bad UTF-16, 8 M-deep nesting, a long string);
 4. ``echo``: the same clients against the bare echo (the floor).
 
+With ``--echo-under-load`` two more phases follow: ``echo+busy`` and ``echo+hostile``, the
+clients against the bare echo while the API gets the busy and the hostile load. They
+measure what the per-cycle path could at best keep on this host if it ran in a process of
+its own as cheap as the echo, untouched by the API: the share of the latency that the
+host's CPUs (the load's own clients among them) take, which no server design removes.
+
 The server runs with ``--session-idle 3600`` (the filled sessions wait for the run); no
 load request is started that would, taking as long as its last one, end after its block.
 The first ``--guard-ms`` of every block are left out of every phase's figures (what the
@@ -69,6 +75,11 @@ from bench_service import _free_port, _pct, _wait, start_echo  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 PHASES = ("alone", "busy", "hostile", "echo")
+#: ``--echo-under-load``: the echo while the API is busy or attacked
+LOADED_ECHO = ("echo+busy", "echo+hostile")
+#: the load the API gets in each phase
+LOAD = {"alone": None, "busy": "busy", "hostile": "hostile", "echo": None}
+LOAD.update({"echo+busy": "busy", "echo+hostile": "hostile"})
 UV_OPTS = [
     "--loop",
     "uvloop",
@@ -87,7 +98,15 @@ class Grid:
     first ``warmup`` cycles are a warm-up (on the service), then blocks of ``block`` cycles
     cycle through :data:`PHASES`."""
 
-    def __init__(self, start: float, rate: float, warmup: int, block: int, blocks: int):
+    def __init__(
+        self,
+        start: float,
+        rate: float,
+        warmup: int,
+        block: int,
+        blocks: int,
+        phases: tuple[str, ...] = PHASES,
+    ):
         self.start, self.rate, self.warmup, self.block, self.blocks = (
             start,
             rate,
@@ -95,6 +114,7 @@ class Grid:
             block,
             blocks,
         )
+        self.phases = phases
         self.total = warmup + block * blocks
 
     def at(self, i: int) -> tuple[int, int]:
@@ -103,7 +123,7 @@ class Grid:
         return (-1, i) if j < 0 else (j // self.block, j % self.block)
 
     def phase(self, b: int) -> str:
-        return "alone" if b < 0 else PHASES[b % len(PHASES)]
+        return "alone" if b < 0 else self.phases[b % len(self.phases)]
 
     def now(self) -> tuple[int, str, float]:
         """(block, phase, s left in it) now; block ``blocks``: the run is over."""
@@ -122,7 +142,9 @@ def _step_message(seq: int, period: float) -> str:
     return f'{{"seq":{seq},"t":{seq * period!r},"fn":{fn!r},"ft":{0.35 * fn!r}}}'
 
 
-def _client(svc_url, echo_url, headers, rate, warmup, block, blocks, guard, ready, go, start, out):
+def _client(
+    svc_url, echo_url, headers, rate, warmup, block, blocks, guard, ready, go, start, out, phases
+):
     """One controller process: a WebSocket to its session and one to the echo."""
     import contextlib
 
@@ -135,11 +157,11 @@ def _client(svc_url, echo_url, headers, rate, warmup, block, blocks, guard, read
         echo = stack.enter_context(connect(echo_url, compression=None, max_queue=None))
         ready.put(True)
         go.wait()
-        grid = Grid(start.value, rate, warmup, block, blocks)
+        grid = Grid(start.value, rate, warmup, block, blocks, phases)
         period = 1.0 / rate
-        rtts = {p: array("d") for p in PHASES}
-        missed = dict.fromkeys(PHASES, 0)
-        disorder = dict.fromkeys(PHASES, 0)
+        rtts = {p: array("d") for p in phases}
+        missed = dict.fromkeys(phases, 0)
+        disorder = dict.fromkeys(phases, 0)
         seqs = {"svc": 0, "echo": 0}
         i = 0
         while i < grid.total:
@@ -149,7 +171,7 @@ def _client(svc_url, echo_url, headers, rate, warmup, block, blocks, guard, read
                 time.sleep(delay)
             b, k = grid.at(i)
             phase = grid.phase(b)
-            which = "echo" if phase == "echo" else "svc"
+            which = "echo" if phase.startswith("echo") else "svc"
             ws = echo if which == "echo" else svc
             seq = seqs[which] = seqs[which] + 1
             t0 = time.perf_counter()
@@ -208,13 +230,14 @@ class Counter:
         }
 
 
-def _in_phase(grid: Grid, phase: str, stop: threading.Event, margin: float = 0.0) -> bool:
-    """Wait until ``phase`` holds with more than ``margin`` s left; False once the run ends."""
+def _in_phase(grid: Grid, load: str, stop: threading.Event, margin: float = 0.0) -> bool:
+    """Wait until a phase with ``load`` (``LOAD``) holds with more than ``margin`` s left;
+    False once the run ends."""
     while not stop.is_set():
         b, p, left = grid.now()
         if p == "over":
             return False
-        if p == phase and left > margin:
+        if LOAD[p] == load and left > margin:
             return True
         time.sleep(0.005)
     return False
@@ -451,6 +474,11 @@ def main() -> int:
         "--guard-ms", type=float, default=250.0, help="left out at the start of every block (ms)"
     )
     ap.add_argument(
+        "--echo-under-load",
+        action="store_true",
+        help="add the phases echo+busy and echo+hostile (the echo while the API is loaded)",
+    )
+    ap.add_argument(
         "--server-option",
         action="append",
         default=[],
@@ -459,7 +487,9 @@ def main() -> int:
     args = ap.parse_args()
     import httpx
 
+    phases = PHASES + (LOADED_ECHO if args.echo_under_load else ())
     rounds = max(1, math.ceil(args.seconds / args.block_s))
+    hostile_blocks = rounds * sum(LOAD[p] == "hostile" for p in phases)
     block = max(1, round(args.block_s * args.rate))
     guard = min(block - 1, round(args.guard_ms * 1e-3 * args.rate))
     key = "lfd_bench_" + secrets.token_hex(12)
@@ -560,9 +590,11 @@ def main() -> int:
             ctx = mp.get_context("spawn")
             sids = [session(c) for _ in range(args.sessions)]
             big_sid = session(h)
-            close_sids = [session(h) for _ in range(rounds)]
+            close_sids = [session(h) for _ in range(hostile_blocks)]
             t0 = time.perf_counter()
-            with ctx.Pool(1 + rounds) as pool:  # one process per session: as fast as it answers
+            with ctx.Pool(
+                min(4, 1 + hostile_blocks)
+            ) as pool:  # one process per session: as fast as it answers
                 rates = pool.starmap(
                     fill,
                     [
@@ -572,18 +604,18 @@ def main() -> int:
                 )
             hostile_sid = session(h)  # opened now: it must not expire idle meanwhile
             print(
-                f"filled {1 + rounds} hostile sessions with {args.big_cycles} cycles each in "
+                f"filled {1 + hostile_blocks} hostile sessions with {args.big_cycles} cycles each in "
                 f"{time.perf_counter() - t0:.1f} s ({min(rates):.0f}-{max(rates):.0f} cycles/s); "
                 f"a report takes {report_s:.1f} s"
             )
             print(
                 f"{args.sessions} sessions at {args.rate:g} Hz, {rounds} rounds of "
-                f"{len(PHASES)} phases x {args.block_s:g} s blocks ({args.guard_ms:g} ms left "
+                f"{len(phases)} phases x {args.block_s:g} s blocks ({args.guard_ms:g} ms left "
                 f"out at each block's start), loopback, {os.cpu_count()} CPUs"
             )
             ready, out, go, start = ctx.Queue(), ctx.Queue(), ctx.Event(), ctx.Value("d", 0.0)
             warmup = int(args.rate * 0.5)
-            nblocks = rounds * len(PHASES)
+            nblocks = rounds * len(phases)
             procs = [
                 ctx.Process(
                     target=_client,
@@ -600,7 +632,7 @@ def main() -> int:
                         go,
                         start,
                     ),
-                    kwargs={"out": out},
+                    kwargs={"out": out, "phases": phases},
                 )
                 for s in sids
             ]
@@ -609,7 +641,7 @@ def main() -> int:
             for _ in procs:
                 ready.get(timeout=120)
             start.value = time.perf_counter() + 0.3
-            grid = Grid(start.value, args.rate, warmup, block, nblocks)
+            grid = Grid(start.value, args.rate, warmup, block, nblocks, phases)
             counter = Counter()
             load = _busy(
                 grid, stop, counter, base, busy_keys, model["id"], report["id"], report_body, bundle
@@ -651,16 +683,16 @@ def main() -> int:
         )
     )
     counted_s = rounds * (block - guard) / args.rate
-    stats = {p: _stats(raw, p, counted_s) for p in PHASES}
+    stats = {p: _stats(raw, p, counted_s) for p in phases}
     ideal = args.sessions * args.rate
-    print(f"{'phase':<8} {'n':>7} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'answers/s':>10}")
-    for p in PHASES:
+    print(f"{'phase':<12} {'n':>7} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'answers/s':>10}")
+    for p in phases:
         s = stats[p]
         if not s["n"]:
-            print(f"{p:<8} no answers")
+            print(f"{p:<12} no answers")
             continue
         print(
-            f"{p:<8} {s['n']:>7} {s['p50_ms']:8.3f} {s['p99_ms']:8.3f} {s['max_ms']:8.1f} "
+            f"{p:<12} {s['n']:>7} {s['p50_ms']:8.3f} {s['p99_ms']:8.3f} {s['max_ms']:8.1f} "
             f"{s['answers_per_s']:10.0f}  ({100 * s['answers_per_s'] / ideal:.1f} % of "
             f"{ideal:g}; missed {s['missed']}, out of order {s['disorder']})"
         )
@@ -680,9 +712,16 @@ def main() -> int:
         "hostile/alone answers": lambda x: x >= 0.9,
         "alone/echo p99": lambda x: x <= 1.1,
     }
+    if args.echo_under_load:  # no targets: what the host leaves a process of its own
+        ratios["echo+busy/echo p99"] = ratio("echo+busy", "echo")
+        ratios["echo+hostile/echo p99"] = ratio("echo+hostile", "echo")
+        ratios["echo+hostile/echo answers"] = ratio("echo+hostile", "echo", "answers_per_s")
     for name, x in ratios.items():
         if x is None:
             print(f"{name}: n/a")
+            continue
+        if name not in targets:
+            print(f"{name}: {x:.2f} (the floor of any server design on this host)")
             continue
         bound = {"busy/alone p99": "<= 1.2", "hostile/alone p99": "<= 1.5"}.get(
             name, ">= 0.9" if "answers" in name else "<= 1.1"
