@@ -1,7 +1,7 @@
 """Correction sessions while the API is busy or attacked (issue 28), interleaved in one run.
 
     .venv/bin/python benchmarks/bench_busy.py [--seconds 15] [--block-s 5] [--sessions 4]
-        [--rate 1000] [--big-cycles 262144] [--guard-ms 250]
+        [--rate 1000] [--big-cycles 262144] [--guard-ms 250] [--echo-under-load]
 
 Starts ``lfd-deburr serve`` on a temporary SQLite data directory and the bare uvicorn
 WebSocket echo of ``bench_service.py`` (same uvicorn settings), uploads
