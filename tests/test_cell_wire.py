@@ -34,6 +34,36 @@ def test_the_compiled_module_is_built():
     assert wire.render is not wire._render_python
 
 
+def test_pure_python_switch_forces_every_twin():
+    """``LFD_PURE_PYTHON=1`` (the switch the Python path is measured and tested with):
+    the built module is left unused, so every read, recogniser, renderer and the pass's
+    state are the Python twins; without it the same install uses the compiled ones."""
+    import os
+    import subprocess
+    import sys
+
+    probe = (
+        "import socket; from lfd_deburr.cell import wire; "
+        "s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); "
+        "print(wire.COMPILED, wire.Cycle is None, wire.scan_rob is wire._scan_rob_unbuilt, "
+        "wire.render is wire._render_python, wire.Datagrams(s).compiled)"
+    )
+
+    def run(**env):
+        out = subprocess.run(
+            [sys.executable, "-c", probe],
+            env={**os.environ, **env},
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=120,
+        )
+        return out.stdout.split()
+
+    assert run(LFD_PURE_PYTHON="1") == ["False", "True", "True", "True", "False"]
+    assert run(LFD_PURE_PYTHON="0") == ["True", "False", "False", "False", "True"]
+
+
 # -- the RSI recogniser ---------------------------------------------------------------------
 
 NAMES = st.sampled_from(["RIst", "RSol", "AIPos", "Delay", "DiL", "AnIn", "Tech.C1", "a_b-c"])

@@ -7,6 +7,9 @@ install). Nothing compiled decides anything: which packet is valid, what a recor
 and what is sent stay in Python (:mod:`~lfd_deburr.cell.rsi`, :mod:`~lfd_deburr.cell.netft`,
 :mod:`~lfd_deburr.cell.bridge`). Each compiled function has its Python twin here, used when
 the module is not built (``COMPILED`` is False) and held equal to it by the tests.
+``LFD_PURE_PYTHON=1`` in the environment forces the twins (and the pass's Python state,
+:mod:`~lfd_deburr.cell.cycle`) although the module is built: the switch that measures and
+tests the Python path on the same install.
 
 Sources are IPv4 ``(host, port)`` pairs carried as one integer (:func:`address_key`), so a
 packet's source is compared without building a string.
@@ -15,6 +18,7 @@ packet's source is compared without building a string.
 from __future__ import annotations
 
 import math
+import os
 import socket
 import struct
 import sys
@@ -26,6 +30,8 @@ from lfd_deburr.cell.rsi import render_parts as _render_python
 try:
     from lfd_deburr.cell import _wire
 except ImportError:  # not built (a source tree without `pip install -e .`)
+    _wire = None
+if os.environ.get("LFD_PURE_PYTHON") == "1":
     _wire = None
 
 __all__ = [
