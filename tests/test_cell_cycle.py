@@ -241,9 +241,11 @@ def test_only_a_plain_compensator_gets_a_compiled_twin(tables):
 
 def test_bad_construction_is_refused_with_the_part_named(tables):
     values, n, scale, _ = tables["one"][0].tabulated()
+    law = DeflectionCompensator(tables["one"][0], DT, 0.05, angular=False).law_constants()
+    assert law["std_threshold"] == math.inf and law["angular"] == 0.0
     good = {
         "guard": (DT, DT),
-        "law": (0.0,) * 14 + (math.inf, 0.0),  # no std threshold, DMP-L
+        "law": law,
         "table_z": (values, n, scale, None, False),
         "table_v": None,
         "clamp": (1.0,) * 4,
@@ -257,8 +259,16 @@ def test_bad_construction_is_refused_with_the_part_named(tables):
         "counting": (4, DT, 25, 1 / 256),
     }
     assert wire.Cycle(**good) is not None
+    missing = {k: v for k, v in law.items() if k != "decay_z"}
+    for bad, why in (
+        ((0.0,) * 17, "a dict of named numbers"),  # positional: refused
+        (missing, "no 'decay_z'"),
+        ({**law, "gain": 1.0}, "a law parameter it does not know"),
+        ({**law, "dt": 2 * DT}, "dt is not the guard's"),
+    ):
+        with pytest.raises((TypeError, ValueError), match=why):
+            wire.Cycle(**{**good, "law": bad})
     for name, bad in (
-        ("law", (0.0,) * 3),
         ("table_z", (values, n, scale, None, True)),  # one input's nodes as a 2-D table
         ("table_z", (values, n + 1, scale, None, False)),
         ("clamp", (1.0, math.nan, 1.0, 1.0)),

@@ -476,7 +476,58 @@ pass_reset(Cycle *c)
     c->last_sent = -Py_HUGE_VAL;
 }
 
-#define N_LAW 16
+/* The law's numbers, by name: the keys of DeflectionCompensator.law_constants() (Python),
+ * read once when the cycle is built; a key missing, or one this twin does not read, is
+ * refused there, so a change to the law on one side cannot pass unnoticed on the other. */
+enum {
+    L_DT, L_RATE_Z, L_RATE_V, L_INV_ALPHA_Z, L_INV_ALPHA_V, L_DECAY_Z, L_DECAY_V, L_D_X, L_D_Z,
+    L_MAX_DV, L_STEP_V, L_FN_LO, L_FN_HI, L_FORCE_LIMIT, L_FT_HI, L_STD_THRESHOLD, L_ANGULAR,
+    N_LAW
+};
+static const char *const LAW_NAMES[N_LAW] = {
+    [L_DT] = "dt",
+    [L_RATE_Z] = "rate_z",
+    [L_RATE_V] = "rate_v",
+    [L_INV_ALPHA_Z] = "inv_alpha_z",
+    [L_INV_ALPHA_V] = "inv_alpha_v",
+    [L_DECAY_Z] = "decay_z",
+    [L_DECAY_V] = "decay_v",
+    [L_D_X] = "d_x",
+    [L_D_Z] = "d_z",
+    [L_MAX_DV] = "max_dv",
+    [L_STEP_V] = "step_v",
+    [L_FN_LO] = "fn_lo",
+    [L_FN_HI] = "fn_hi",
+    [L_FORCE_LIMIT] = "force_limit",
+    [L_FT_HI] = "ft_hi",
+    [L_STD_THRESHOLD] = "std_threshold",
+    [L_ANGULAR] = "angular",
+};
+
+static int
+read_named(PyObject *map, const char *const *names, double *out, Py_ssize_t n, const char *what)
+{
+    if (!PyDict_Check(map)) {
+        PyErr_Format(PyExc_TypeError, "%s must be a dict of named numbers", what);
+        return -1;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *v = PyDict_GetItemString(map, names[i]); /* borrowed */
+        if (v == NULL) {
+            PyErr_Format(PyExc_ValueError, "%s: no '%s'", what, names[i]);
+            return -1;
+        }
+        out[i] = PyFloat_AsDouble(v);
+        if (out[i] == -1.0 && PyErr_Occurred())
+            return -1;
+    }
+    if (PyDict_Size(map) != n) {
+        PyErr_Format(PyExc_ValueError, "%s: %zd keys, this twin reads %zd (a law parameter it "
+                     "does not know)", what, PyDict_Size(map), n);
+        return -1;
+    }
+    return 0;
+}
 
 static int
 Cycle_init(Cycle *self, PyObject *args, PyObject *kwargs)
@@ -507,7 +558,7 @@ Cycle_init(Cycle *self, PyObject *args, PyObject *kwargs)
     self->dt_config = co[1];
     self->jump_slack = co[2];
     self->period_gain = co[3];
-    if (read_doubles(guard, g, 2, "guard") < 0 || read_doubles(lawk, k, N_LAW, "law") < 0 ||
+    if (read_doubles(guard, g, 2, "guard") < 0 || read_named(lawk, LAW_NAMES, k, N_LAW, "law") < 0 ||
         read_doubles(clampk, cl, 4, "clamp") < 0 || read_doubles(frame, fr, 12, "frame") < 0 ||
         read_doubles(force, fo, 10, "forces") < 0 ||
         read_doubles(watchdog, wd, 2, "watchdog") < 0)
@@ -521,24 +572,28 @@ Cycle_init(Cycle *self, PyObject *args, PyObject *kwargs)
             PyErr_SetString(PyExc_ValueError, "clamp: bounds must be > 0");
             return -1;
         }
+    if (k[L_DT] != g[0]) {
+        PyErr_SetString(PyExc_ValueError, "law: its dt is not the guard's");
+        return -1;
+    }
     self->dt = g[0];
     self->max_elapsed = g[1];
-    self->rate_z = k[0];
-    self->rate_v = k[1];
-    self->inv_alpha_z = k[2];
-    self->inv_alpha_v = k[3];
-    self->decay_z = k[4];
-    self->decay_v = k[5];
-    self->d_x = k[6];
-    self->d_z = k[7];
-    self->law_max_dv = k[8];
-    self->law_step_v = k[9];
-    self->fn_lo = k[10];
-    self->fn_hi = k[11];
-    self->force_limit = k[12];
-    self->ft_hi = k[13];
-    self->std_threshold = k[14];
-    self->angular = k[15] != 0.0;
+    self->rate_z = k[L_RATE_Z];
+    self->rate_v = k[L_RATE_V];
+    self->inv_alpha_z = k[L_INV_ALPHA_Z];
+    self->inv_alpha_v = k[L_INV_ALPHA_V];
+    self->decay_z = k[L_DECAY_Z];
+    self->decay_v = k[L_DECAY_V];
+    self->d_x = k[L_D_X];
+    self->d_z = k[L_D_Z];
+    self->law_max_dv = k[L_MAX_DV];
+    self->law_step_v = k[L_STEP_V];
+    self->fn_lo = k[L_FN_LO];
+    self->fn_hi = k[L_FN_HI];
+    self->force_limit = k[L_FORCE_LIMIT];
+    self->ft_hi = k[L_FT_HI];
+    self->std_threshold = k[L_STD_THRESHOLD];
+    self->angular = k[L_ANGULAR] != 0.0;
     self->has_offset = self->d_x != 0.0 || self->d_z != 0.0;
     self->has_std = self->std_threshold != Py_HUGE_VAL;
     if (read_table(tz, &self->tz, "table_z") < 0)

@@ -38,7 +38,6 @@ __all__ = [
     "RELEASE",
     "PassState",
     "compiled_cycle",
-    "LAW_KEYS",
     "ACCEPT",
     "RESYNC",
     "OLD",
@@ -141,27 +140,6 @@ def _judge(ahead: int, cycles: int, step: int) -> int:
     if ahead // step > 2 * max(cycles, 1) + JUMP_SLACK:
         return JUMP
     return ACCEPT
-
-
-#: The order of :meth:`DeflectionCompensator.law_constants` the compiled law reads.
-LAW_KEYS = (
-    "rate_z",
-    "rate_v",
-    "inv_alpha_z",
-    "inv_alpha_v",
-    "decay_z",
-    "decay_v",
-    "d_x",
-    "d_z",
-    "max_dv",
-    "step_v",
-    "fn_lo",
-    "fn_hi",
-    "force_limit",
-    "ft_hi",
-    "std_threshold",
-    "angular",
-)
 
 
 class PassState:
@@ -361,14 +339,13 @@ def compiled_cycle(
     tables = (policy.deflection, policy.deviation)
     if any(t is not None and type(t) is not ForceTable for t in tables):
         return None
-    k = policy.law_constants()
     clamp = policy.output_clamp.bounds()
     r = frame.process_to_frame
     scale, f0, rz, ry = forces.count_coefficients(counts_per_force)
     parts, order = template if template is not None else ((b"", b""), ())
     return wire.Cycle(
         guard=(policy.dt, policy.max_elapsed),
-        law=tuple(float(k[key]) for key in LAW_KEYS),
+        law=policy.law_constants(),  # by name: the twin refuses a key it does not read
         table_z=_table(policy.deflection),
         table_v=None if policy.deviation is None else _table(policy.deviation),
         clamp=clamp,
