@@ -51,6 +51,9 @@ __all__ = [
     "parse_opcua_url",
     "node_id",
     "remember_pass",
+    "StoredPass",
+    "stored_passes",
+    "newest_passes",
     "cell_values",
     "ensure_certificate",
     "CellServer",
@@ -161,8 +164,92 @@ def node_id(cell: str, path: str = "") -> str:
 def remember_pass(state, cell: str, result) -> None:
     """Keep ``result`` (the :class:`service.events.PassResultEvent` of
     :func:`service.events.pass_result`, the figures MQTT publishes) as cell ``cell``'s last
-    pass."""
+    pass: shown at once, before the database's copy (:func:`stored_passes`) is read."""
     state.last_passes[events.topic_level(cell)] = {"result": result, "cell": cell}
+
+
+@dataclass(frozen=True)
+class StoredPass:
+    """A pass's result as its session's row keeps it (``summary.pass_result``, written by
+    the scan on whichever instance ran the pass): the figures :func:`cell_values` shows,
+    by the names of :class:`service.events.PassResultEvent` (mm, deg; ``time`` ISO 8601)."""
+
+    session_id: str
+    dataset_id: str
+    model_id: str | None
+    time: str
+    points: int
+    mean_mm: float | None
+    rms_mm: float | None
+    max_abs_mm: float | None
+    angle_mean_deg: float | None
+    angle_max_abs_deg: float | None
+    tolerance_mm: float | None
+    verdict: str | None
+
+
+#: the figures of a stored pass besides its ids, time and points
+_STORED_FIGURES = (
+    "mean_mm",
+    "rms_mm",
+    "max_abs_mm",
+    "angle_mean_deg",
+    "angle_max_abs_deg",
+    "tolerance_mm",
+    "verdict",
+)
+#: sessions with a pass result read per refresh of the database facts, newest first: each
+#: cell's newest is among them unless this many newer passes ran on other cells since
+STORED_PASSES = 500
+
+
+def stored_passes(db) -> dict[str, dict]:
+    """Each cell's newest pass in the database (cell's topic level → ``{"result":
+    StoredPass, "cell"}``, as :func:`remember_pass` keeps them): what every instance shows,
+    the passes of sessions on other instances and from before a restart included."""
+    from sqlalchemy import select
+
+    from service.storage.models import SessionRow
+
+    out: dict[str, dict] = {}
+    rows = db.scalars(
+        select(SessionRow)
+        .where(SessionRow.derived_dataset_id.is_not(None))
+        .order_by(SessionRow.closed.desc(), SessionRow.id.desc())
+        .limit(STORED_PASSES)
+    )
+    for row in rows:
+        result = (row.summary or {}).get("pass_result")
+        if not isinstance(result, dict):
+            continue
+        cell = events.session_cell(row)
+        level = events.topic_level(cell)
+        if level in out:
+            continue
+        try:
+            stored = StoredPass(
+                session_id=row.id,
+                dataset_id=str(result.get("dataset_id") or row.derived_dataset_id),
+                model_id=row.model_id,
+                time=str(result.get("time") or ""),
+                points=int(result.get("points") or 0),
+                **{k: result.get(k) for k in _STORED_FIGURES},
+            )
+        except (TypeError, ValueError):  # a summary of another version: not shown
+            continue
+        out[level] = {"result": stored, "cell": cell}
+    return out
+
+
+def newest_passes(stored: dict, remembered: dict) -> dict:
+    """Per cell, the newer of the database's pass (:func:`stored_passes`) and the one this
+    instance remembered (:func:`remember_pass`), by their ``time``."""
+    out = dict(stored)
+    for level, kept in remembered.items():
+        other = out.get(level)
+        if other is None or kept["result"].time >= other["result"].time:
+            out[level] = kept
+    return out
 
 
 def _num(v) -> float:
@@ -260,10 +347,11 @@ def _model_of(shown, last_pass) -> tuple[str | None, str | None]:
     return None, None
 
 
-def read_facts(state, wanted: dict) -> tuple[set[str], dict]:
-    """The database's part (a worker thread): the cells of the stored calibrations, and for
+def read_facts(state, wanted: dict) -> tuple[set[str], dict, dict]:
+    """The database's part (a worker thread): the cells of the stored calibrations, for
     ``wanted`` (cell → (model id, feedforward cell key, last pass dataset id)) the model's
-    and the cell's feedforward versions and the newest report over the pass's dataset."""
+    and the cell's feedforward versions and the newest report over the pass's dataset, and
+    each cell's newest stored pass (:func:`stored_passes`)."""
     from sqlalchemy import select
 
     from service.routers.sessions import feedforward_id
@@ -293,7 +381,8 @@ def read_facts(state, wanted: dict) -> tuple[set[str], dict]:
                 ff = db.get(FeedforwardRow, feedforward_id(model_id, ff_cell or "default"))
                 f["cell_version"] = None if ff is None else ff.version
             facts[cell] = f
-    return cells, facts
+        passes = stored_passes(db)
+    return cells, facts, passes
 
 
 # -- certificates --------------------------------------------------------------------------
@@ -511,6 +600,7 @@ class CellServer:
         seen: dict = {}
         facts: dict = {}
         stored: set[str] = {"default"}
+        stored_pass: dict = {}
         next_facts = 0.0
         facts_task: asyncio.Future | None = None
         failing = False
@@ -520,12 +610,12 @@ class CellServer:
                 events.scan_alarms(seen, sessions, time.monotonic())
                 shown = events.cell_states(seen, sessions)
                 self._shown = shown
-                passes = dict(self.state.last_passes)
-                cells = stored | set(shown) | set(passes)
                 if facts_task is not None and facts_task.done():
-                    stored_now, facts = facts_task.result()
+                    stored_now, facts, stored_pass = facts_task.result()
                     stored = stored_now | {"default"}
                     facts_task = None
+                passes = newest_passes(stored_pass, dict(self.state.last_passes))
+                cells = stored | set(shown) | set(passes)
                 if facts_task is None and time.monotonic() >= next_facts:
                     wanted = {}
                     for cell in cells:

@@ -152,8 +152,37 @@ def test_a_pass_seen_through_opcua(server, client_cert, tmp_path):
                 assert r.status_code in (200, 201, 202), r.text
                 report_id = r.json()["id"]
             await c.wait("LastPass/ReportId", lambda v: v == report_id, "the pass's report")
+            return session["id"], dataset_id, verdict, angle
 
-    asyncio.run(scenario())
+    session_id, dataset_id, verdict, angle = asyncio.run(scenario())
+
+    # another instance on the same database (or this one after a restart) shows the same
+    # last pass: read from the session's row, not from the memory of the instance that ran it
+    port = free_port()
+    other = ThreadServer(
+        server.data_dir,
+        opcua_url=f"opc.tcp://127.0.0.1:{port}",
+        pass_tolerance_mm=TOLERANCE_MM,
+        job_warm_up=False,
+    ).start()
+    try:
+
+        async def elsewhere():
+            client = opc_client(f"opc.tcp://127.0.0.1:{port}", client_cert, operator, "key")
+            await _secure(client, client_cert)
+            async with client:
+                c = Cell(client, await client.get_namespace_index(NAMESPACE), cell)
+                await c.wait("LastPass/SessionId", lambda v: v == session_id, "the stored pass")
+                assert await c.read("LastPass/DatasetId") == dataset_id
+                assert await c.read("LastPass/ModelId") == model_id
+                assert await c.read("LastPass/Verdict") == verdict
+                assert await c.read("LastPass/AngleMeanDeg") == pytest.approx(angle, abs=1e-9)
+                assert await c.read("LastPass/ToleranceMm") == TOLERANCE_MM
+                assert await c.read("State") == "idle"  # no session of its own there
+
+        asyncio.run(elsewhere())
+    finally:
+        other.stop()
 
 
 def _open_pid_session(server, key: str, cell: str) -> str:

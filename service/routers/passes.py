@@ -104,6 +104,8 @@ PASS_FIGURES = (
     "mean_mm",
     "rms_mm",
     "max_abs_mm",
+    "angle_mean_deg",
+    "angle_max_abs_deg",
     "tolerance_mm",
     "verdict",
 )
