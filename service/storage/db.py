@@ -1,14 +1,16 @@
 """Database engine, sessions and migrations (SQLite with WAL by default, or PostgreSQL).
 
 The schema is owned by the Alembic migrations in ``service/migrations``; :func:`migrate`
-runs them programmatically against the configured URL at start-up.
+runs them programmatically against the configured URL at start-up. A fresh SQLite database
+skips them: the models (which a test holds to the migrations' schema) create it, stamped at
+:data:`HEAD_REVISION`, without importing Alembic.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from sqlalchemy import create_engine, event
+from sqlalchemy import Column, MetaData, PrimaryKeyConstraint, String, Table, create_engine, event
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -17,6 +19,7 @@ __all__ = [
     "make_sessionmaker",
     "migrate",
     "at_head",
+    "create_fresh_sqlite",
     "MIGRATIONS_DIR",
     "HEAD_REVISION",
 ]
@@ -71,10 +74,60 @@ def at_head(engine: Engine) -> bool:
     return [v for (v,) in versions] == [HEAD_REVISION]
 
 
+def _alembic_version_table() -> Table:
+    """The ``alembic_version`` table exactly as Alembic makes it (same name, type, key)."""
+    return Table(
+        "alembic_version",
+        MetaData(),
+        Column("version_num", String(32), nullable=False),
+        PrimaryKeyConstraint("version_num", name="alembic_version_pkc"),
+    )
+
+
+def create_fresh_sqlite(engine: Engine) -> bool:
+    """Create the schema of a fresh (table-less) SQLite database from the models and stamp
+    it :data:`HEAD_REVISION`, in one transaction, without Alembic.
+
+    Parameters
+    ----------
+    engine : Engine
+        A SQLite engine from :func:`make_engine`.
+
+    Returns
+    -------
+    bool
+        True when the schema was created; False when the database has tables already (it
+        is left untouched for the migrations).
+    """
+    from sqlalchemy import inspect
+
+    from service.storage.models import Base
+
+    with engine.connect() as connection:
+        # pysqlite runs DDL outside a transaction unless one is open: BEGIN IMMEDIATE makes
+        # the whole schema one commit (a crash leaves a fresh file) and takes the write
+        # lock, so a second process starting on the same file waits and then sees tables
+        connection.exec_driver_sql("BEGIN IMMEDIATE")
+        if inspect(connection).get_table_names():
+            connection.rollback()
+            return False
+        Base.metadata.create_all(connection, checkfirst=False)
+        version = _alembic_version_table()
+        version.create(connection)
+        connection.execute(version.insert().values(version_num=HEAD_REVISION))
+        connection.commit()
+    return True
+
+
 def migrate(engine: Engine) -> None:
     """Upgrade the database to the newest migration (idempotent; without importing Alembic
-    when it is at :data:`HEAD_REVISION` already)."""
+    when it is at :data:`HEAD_REVISION` already, or when it is a fresh SQLite database,
+    which :func:`create_fresh_sqlite` makes from the models in ~0.01 s of CPU instead of the
+    migrations' ~0.17 s)."""
     if at_head(engine):
+        return
+    # (at head after all: another process made it while this one waited for the lock)
+    if engine.dialect.name == "sqlite" and (create_fresh_sqlite(engine) or at_head(engine)):
         return
     from alembic import command
     from alembic.config import Config

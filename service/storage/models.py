@@ -19,6 +19,7 @@ from sqlalchemy import (
     Integer,
     String,
     Text,
+    text,
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
@@ -221,7 +222,9 @@ class ReportScanRow(Base):
     #: chunk ``idx`` of the scans (:func:`lfd_deburr.reports.batch.plots_to_bytes` blob)
     phase: Mapped[str] = mapped_column(String(16), default="analyse", server_default="analyse")
     status: Mapped[str] = mapped_column(String(16), default="queued", index=True)
-    stage: Mapped[str] = mapped_column(String(64), default="", server_default="")
+    #: text("''"), not "": the same DDL (DEFAULT ''), and Alembic's comparison of the
+    #: models with a migrated database reads a plain "" as no default
+    stage: Mapped[str] = mapped_column(String(64), default="", server_default=text("''"))
     progress: Mapped[float] = mapped_column(Float, default=0.0, server_default="0")
     error: Mapped[str | None] = mapped_column(Text, nullable=True)
     result_sha256: Mapped[str | None] = mapped_column(String(64), nullable=True)
