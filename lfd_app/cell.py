@@ -225,94 +225,113 @@ def _status_line(counters: dict) -> None:
     sys.stderr.flush()
 
 
+#: `bridge`'s longer option declarations, named so the command's signature reads at once
+_BRIDGE_ROBOT = typer.Option(
+    None,
+    help="rsi://HOST:PORT or egm://HOST:PORT: where the bridge listens for the controller "
+    "(required; RSI: the same port as <PORT> of --rsi-config).",
+)
+_BRIDGE_FT = typer.Option(
+    None,
+    help="netft://HOST[:PORT] (default port 49152), or 'robot' (EGM: forces in the "
+    "controller's measuredForce; RSI: the SEND elements [rsi.force] of --cell names) "
+    "(required).",
+)
+_BRIDGE_CALIBRATION = typer.Option(
+    None,
+    help="The calibration profile (calibration.toml, from `lfd-deburr calibrate`): "
+    "frames, tool offset, F/T bias. Not the cell file (--cell).",
+)
+_BRIDGE_ACCEPT_CALIBRATION_MISMATCH = typer.Option(
+    False,
+    "--accept-calibration-mismatch",
+    help="Run a model trained with another calibration profile.",
+)
+_BRIDGE_RSI_CONFIG = typer.Option(
+    None, help="The cell's RSI_EthernetConfig.xml (RSI: the contract of the answer)."
+)
+_BRIDGE_CELL = typer.Option(
+    None,
+    help="The cell file (cell.toml, from `lfd-deburr bridge init`): tables [bridge], "
+    "[rsi.values] and [rsi.force], every key optional (docs/cell.md). Not the "
+    "calibration profile (--calibration).",
+)
+_BRIDGE_RELATIVE = typer.Option(
+    None,
+    "--relative/--absolute",
+    help='Corrections as per-cycle increments (KRL RSI_ON(#RELATIVE), HOLDON="0") or '
+    'full values (RSI_ON(#ABSOLUTE), HOLDON="1"); default: relative in the cell '
+    "file's [bridge], else absolute.",
+)
+_BRIDGE_LIMITS = typer.Option(
+    None, help="max_dz=…,max_rate=…,max_dv=…,max_dv_rate=… (mm, mm/s, deg, deg/s)."
+)
+_BRIDGE_ONCE = typer.Option(
+    True,
+    "--once/--serve",
+    help="End after one pass (default) or serve pass after pass (log folders numbered).",
+)
+_BRIDGE_SERVICE = typer.Option(
+    None,
+    help="Service URL: the model by --model-id "
+    "(fetched once, sha256 checked, cached) and the "
+    "pass log uploaded when the pass ends. Needs a key of role 'cell' "
+    "(`lfd-deburr keys create --role cell`).",
+)
+_BRIDGE_KEY = typer.Option(
+    None,
+    envvar="LFD_KEY",
+    help="API key for --service (or LFD_KEY): a 'cell' key may fetch models and "
+    "feedforwards and upload pass logs, nothing else.",
+)
+_BRIDGE_CACHE_DIR = typer.Option(
+    Path.home() / ".cache" / "lfd-deburr" / "models", help="Where fetched artifacts are kept."
+)
+_BRIDGE_METRICS = typer.Option(
+    None, help="HOST:PORT to serve /metrics (Prometheus text); off by default."
+)
+_BRIDGE_PATH_FEED = typer.Option(
+    None,
+    help="Feed along the path (mm/s): the pass log gets y = --path-start + feed·t (mm), "
+    "for learning across passes.",
+)
+_BRIDGE_FEEDFORWARD = typer.Option(
+    None,
+    help="A model's feedforward u(y) (JSON, GET /v1/models/{id}/feedforward): added to "
+    "dz at y inside the same limits (learning 'iterate'; needs --path-feed).",
+)
+_BRIDGE_REALTIME = typer.Option(
+    False,
+    "--realtime",
+    help="SCHED_FIFO where permitted (else a note and ordinary scheduling).",
+)
+
+
 def bridge(
     ctx: typer.Context,
-    robot: str | None = typer.Option(
-        None,
-        help="rsi://HOST:PORT or egm://HOST:PORT: where the bridge listens for the controller "
-        "(required; RSI: the same port as <PORT> of --rsi-config).",
-    ),
-    ft: str | None = typer.Option(
-        None,
-        help="netft://HOST[:PORT] (default port 49152), or 'robot' (EGM: forces in the "
-        "controller's measuredForce; RSI: the SEND elements [rsi.force] of --cell names) "
-        "(required).",
-    ),
+    robot: str | None = _BRIDGE_ROBOT,
+    ft: str | None = _BRIDGE_FT,
     model: Path | None = typer.Option(None, help="Model artifact (JSON), for dmp-l/dmp-al."),
     policy: str = typer.Option("dmp-al", help="dmp-l, dmp-al or a baseline (none, pid, ...)."),
-    calibration: Path | None = typer.Option(
-        None,
-        help="The calibration profile (calibration.toml, from `lfd-deburr calibrate`): "
-        "frames, tool offset, F/T bias. Not the cell file (--cell).",
-    ),
-    accept_calibration_mismatch: bool = typer.Option(
-        False,
-        "--accept-calibration-mismatch",
-        help="Run a model trained with another calibration profile.",
-    ),
-    rsi_config: Path | None = typer.Option(
-        None, help="The cell's RSI_EthernetConfig.xml (RSI: the contract of the answer)."
-    ),
-    cell: Path | None = typer.Option(
-        None,
-        help="The cell file (cell.toml, from `lfd-deburr bridge init`): tables [bridge], "
-        "[rsi.values] and [rsi.force], every key optional (docs/cell.md). Not the "
-        "calibration profile (--calibration).",
-    ),
-    relative: bool | None = typer.Option(
-        None,
-        "--relative/--absolute",
-        help='Corrections as per-cycle increments (KRL RSI_ON(#RELATIVE), HOLDON="0") or '
-        'full values (RSI_ON(#ABSOLUTE), HOLDON="1"); default: relative in the cell '
-        "file's [bridge], else absolute.",
-    ),
+    calibration: Path | None = _BRIDGE_CALIBRATION,
+    accept_calibration_mismatch: bool = _BRIDGE_ACCEPT_CALIBRATION_MISMATCH,
+    rsi_config: Path | None = _BRIDGE_RSI_CONFIG,
+    cell: Path | None = _BRIDGE_CELL,
+    relative: bool | None = _BRIDGE_RELATIVE,
     dt: float = typer.Option(0.004, help="Controller cycle (s)."),
-    limits: str | None = typer.Option(
-        None, help="max_dz=…,max_rate=…,max_dv=…,max_dv_rate=… (mm, mm/s, deg, deg/s)."
-    ),
+    limits: str | None = _BRIDGE_LIMITS,
     log_dir: Path = typer.Option(Path("pass-log"), help="Folder of the pass log."),
-    once: bool = typer.Option(
-        True,
-        "--once/--serve",
-        help="End after one pass (default) or serve pass after pass (log folders numbered).",
-    ),
+    once: bool = _BRIDGE_ONCE,
     quiet: bool = typer.Option(False, help="No live status line."),
-    service: str | None = typer.Option(
-        None,
-        help="Service URL: the model by --model-id "
-        "(fetched once, sha256 checked, cached) and the "
-        "pass log uploaded when the pass ends. Needs a key of role 'cell' "
-        "(`lfd-deburr keys create --role cell`).",
-    ),
+    service: str | None = _BRIDGE_SERVICE,
     model_id: str | None = typer.Option(None, help="Model id on --service."),
-    key: str | None = typer.Option(
-        None,
-        envvar="LFD_KEY",
-        help="API key for --service (or LFD_KEY): a 'cell' key may fetch models and "
-        "feedforwards and upload pass logs, nothing else.",
-    ),
-    cache_dir: Path = typer.Option(
-        Path.home() / ".cache" / "lfd-deburr" / "models", help="Where fetched artifacts are kept."
-    ),
-    metrics: str | None = typer.Option(
-        None, help="HOST:PORT to serve /metrics (Prometheus text); off by default."
-    ),
-    path_feed: float | None = typer.Option(
-        None,
-        help="Feed along the path (mm/s): the pass log gets y = --path-start + feed·t (mm), "
-        "for learning across passes.",
-    ),
+    key: str | None = _BRIDGE_KEY,
+    cache_dir: Path = _BRIDGE_CACHE_DIR,
+    metrics: str | None = _BRIDGE_METRICS,
+    path_feed: float | None = _BRIDGE_PATH_FEED,
     path_start: float = typer.Option(0.0, help="y (mm) at the controller's first packet."),
-    feedforward: Path | None = typer.Option(
-        None,
-        help="A model's feedforward u(y) (JSON, GET /v1/models/{id}/feedforward): added to "
-        "dz at y inside the same limits (learning 'iterate'; needs --path-feed).",
-    ),
-    realtime: bool = typer.Option(
-        False,
-        "--realtime",
-        help="SCHED_FIFO where permitted (else a note and ordinary scheduling).",
-    ),
+    feedforward: Path | None = _BRIDGE_FEEDFORWARD,
+    realtime: bool = _BRIDGE_REALTIME,
     cpu: int | None = typer.Option(None, help="With --realtime: the CPU to run on."),
 ) -> None:
     """Bridge a robot controller (KUKA RSI, ABB EGM) and an F/T sensor to a policy.
@@ -321,20 +340,7 @@ def bridge(
     files (the controller's side and the cell file) that the bridge accepts as they are.
     """
     if ctx.invoked_subcommand is not None:
-        given = [
-            name
-            for name in ctx.params
-            # by name: typer carries its own copy of click's enum
-            if getattr(ctx.get_parameter_source(name), "name", "DEFAULT") != "DEFAULT"
-        ]
-        if given:
-            _fail(
-                InputError(
-                    f"--{given[0].replace('_', '-')}",
-                    f"is the bridge's option; `bridge {ctx.invoked_subcommand}` takes its "
-                    "own after its name",
-                )
-            )
+        _refuse_bridge_options(ctx)
         return
     if robot is None or ft is None:
         _fail(
@@ -343,9 +349,7 @@ def bridge(
                 "missing: `bridge` needs --robot and --ft (or `bridge init` to start a cell)",
             )
         )
-    from lfd_deburr.cell.bridge import Bridge, BridgeConfig, check_calibration, parse_address
-    from lfd_deburr.control import load_policy
-    from lfd_deburr.control.factory import refused_reason
+    from lfd_deburr.cell.bridge import Bridge, parse_address
 
     try:
         scheme = robot.partition("://")[0]
@@ -357,128 +361,32 @@ def bridge(
         profile = _profile(calibration)
         frame = _frame(cell_cfg, profile)
         lim = _parse_limits(limits)
-        source = None
-        model_hash = None
-        beyond_range = None  # the model's rule above its force range (no model: none)
         if service is not None:
-            if model_id is None or key is None:
-                raise InputError("--service", "needs --model-id and --key (or LFD_KEY)")
-            if model is not None:
-                raise InputError("--model", "give --model or --service/--model-id, not both")
-            from lfd_deburr.cell.remote import fetch_artifact
-
-            model, sha, fetched = fetch_artifact(service, model_id, key, cache_dir)
-            typer.echo(
-                f"model {model_id}: {'fetched' if fetched else 'cached'} (sha256 {sha[:12]}…)",
-                err=True,
-            )
-        refused = refused_reason(policy)
-        if refused is not None:
-            raise InputError("--policy", refused)
-        if policy in ("dmp-l", "dmp-al"):
-            if model is None:
-                raise InputError("--model", f"policy {policy!r} needs a model artifact")
-            from lfd_deburr.control.artifact import read_artifact
-
-            art = read_artifact(model)
-            model_hash = (art.training.get("calibration") or {}).get("hash")
-            beyond_range = art.beyond_range
-            source = art.model_dump(mode="json")
-        note = (
-            check_calibration(model_hash, profile.content_hash(), accept_calibration_mismatch)
-            if source is not None
-            else ""
+            model = _fetch_model(service, model_id, key, model, cache_dir)
+        pol, beyond_range = _bridge_policy(
+            policy, model, profile, dt, lim, accept_calibration_mismatch, feedforward, path_feed
         )
-        if note:
-            typer.echo(note, err=True)
-        pol = load_policy(
-            source, policy=policy, dt=dt, tool_offset=(profile.d_x, profile.d_z), limits=lim
-        )
-        if feedforward is not None:
-            from lfd_deburr.learning import Feedforward, IteratePolicy
-
-            if source is None:
-                raise InputError("--feedforward", "goes with a dmp-l/dmp-al model")
-            if path_feed is None:
-                raise InputError("--path-feed", "--feedforward needs the path coordinate")
-            try:
-                ff = Feedforward.from_dict(json.loads(Path(feedforward).read_text()))
-            except (OSError, UnicodeDecodeError, ValueError) as exc:
-                raise InputError("--feedforward", f"cannot read {feedforward}: {exc}") from None
-            pol = IteratePolicy(pol, ff)
-        rsi = None
-        if scheme == "rsi":
-            if rsi_config is None:
-                raise InputError("--rsi-config", "RSI needs the cell's RSI_EthernetConfig.xml")
-            from lfd_deburr.cell.rsi import read_rsi_config
-
-            rsi = read_rsi_config(rsi_config)
-        b = cell_cfg["bridge"]
-        rel = b.get("relative", False) if relative is None else relative
-        options = {
-            k: b[k]
-            for k in (
-                "counts_per_force",
-                "counts_per_torque",
-                "ft_hold_s",
-                "ft_ramp_s",
-                "controller_timeout_s",
-                "start_timeout_s",
-                "flush_every",
-                "egm_answer",
-                "ipoc_step",
-            )
-            if k in b and k in _config_fields(BridgeConfig)
-        }
-        if options.get("egm_answer") == "path" and policy == "dmp-al":
-            raise InputError(
-                "--policy",
-                "dmp-al tilts the tool, and an EGM path correction carries no orientation: "
-                'use dmp-l, or egm_answer = "pose"',
-            )
-        meta = {
-            "policy": policy,
-            "model": str(model) if model else None,
-            "calibration_hash": profile.content_hash(),
-            "cell_name": profile.cell_name,
-        }
-        config = BridgeConfig(
+        config = _bridge_config(
             scheme,
             robot_addr,
             ft_addr,
+            cell_cfg,
+            profile,
+            frame,
+            policy=policy,
+            model=model,
+            rsi_config=rsi_config,
+            relative=relative,
             dt=dt,
-            relative=rel,
-            frame=frame,
-            forces=_forces(cell_cfg, profile),
-            rsi=rsi,
-            rsi_values=cell_cfg["rsi"].get("values", {}),
-            rsi_force=cell_cfg["rsi"].get("force"),
             realtime=realtime,
             cpu=cpu,
             log_dir=log_dir,
-            meta=meta,
             path_feed=path_feed,
             path_start=path_start,
             beyond_range=beyond_range,
-            **options,
         )
         bridge_ = Bridge(config, pol, status=None if quiet else _status_line)
-        metrics_server = None
-        if metrics is not None:
-            from lfd_deburr.cell.remote import serve_metrics
-
-            try:
-                mhost, mport = _host_port(metrics, "--metrics", "127.0.0.1")
-            except InputError:
-                bridge_.close()
-                raise
-            try:
-                metrics_server = serve_metrics(bridge_.counters, mhost, mport)
-            except OSError as exc:
-                bridge_.close()
-                raise InputError(
-                    "--metrics", f"cannot listen on {metrics}: {exc.strerror or exc}"
-                ) from None
+        metrics_server = None if metrics is None else _serve_bridge_metrics(bridge_, metrics)
     except InputError as error:
         _fail(error)
     except OSError as exc:
@@ -489,6 +397,214 @@ def bridge(
         f"policy {policy}, {'relative' if config.relative else 'absolute'} corrections",
         err=True,
     )
+    _bridge_passes(bridge_, config, metrics_server, once, quiet, log_dir, service, key)
+
+
+def _refuse_bridge_options(ctx: typer.Context) -> None:
+    """Exit 2 when an option of the bridge itself is given before a sub-command's name."""
+    given = [
+        name
+        for name in ctx.params
+        # by name: typer carries its own copy of click's enum
+        if getattr(ctx.get_parameter_source(name), "name", "DEFAULT") != "DEFAULT"
+    ]
+    if given:
+        _fail(
+            InputError(
+                f"--{given[0].replace('_', '-')}",
+                f"is the bridge's option; `bridge {ctx.invoked_subcommand}` takes its "
+                "own after its name",
+            )
+        )
+
+
+def _fetch_model(
+    service: str, model_id: str | None, key: str | None, model: Path | None, cache_dir: Path
+) -> Path:
+    """The path of model ``model_id`` fetched from ``service`` (or cached in ``cache_dir``)."""
+    if model_id is None or key is None:
+        raise InputError("--service", "needs --model-id and --key (or LFD_KEY)")
+    if model is not None:
+        raise InputError("--model", "give --model or --service/--model-id, not both")
+    from lfd_deburr.cell.remote import fetch_artifact
+
+    path, sha, fetched = fetch_artifact(service, model_id, key, cache_dir)
+    typer.echo(
+        f"model {model_id}: {'fetched' if fetched else 'cached'} (sha256 {sha[:12]}…)",
+        err=True,
+    )
+    return path
+
+
+def _bridge_policy(
+    policy: str,
+    model: Path | None,
+    profile,
+    dt: float,
+    lim,
+    accept_calibration_mismatch: bool,
+    feedforward: Path | None,
+    path_feed: float | None,
+):
+    """(the policy the bridge runs, the model's rule above its force range or None); the
+    calibration note on stderr when the model was trained with another profile."""
+    from lfd_deburr.cell.bridge import check_calibration
+    from lfd_deburr.control import load_policy
+    from lfd_deburr.control.factory import refused_reason
+
+    source = None
+    model_hash = None
+    beyond_range = None  # the model's rule above its force range (no model: none)
+    refused = refused_reason(policy)
+    if refused is not None:
+        raise InputError("--policy", refused)
+    if policy in ("dmp-l", "dmp-al"):
+        if model is None:
+            raise InputError("--model", f"policy {policy!r} needs a model artifact")
+        from lfd_deburr.control.artifact import read_artifact
+
+        art = read_artifact(model)
+        model_hash = (art.training.get("calibration") or {}).get("hash")
+        beyond_range = art.beyond_range
+        source = art.model_dump(mode="json")
+    note = (
+        check_calibration(model_hash, profile.content_hash(), accept_calibration_mismatch)
+        if source is not None
+        else ""
+    )
+    if note:
+        typer.echo(note, err=True)
+    pol = load_policy(
+        source, policy=policy, dt=dt, tool_offset=(profile.d_x, profile.d_z), limits=lim
+    )
+    if feedforward is not None:
+        from lfd_deburr.learning import Feedforward, IteratePolicy
+
+        if source is None:
+            raise InputError("--feedforward", "goes with a dmp-l/dmp-al model")
+        if path_feed is None:
+            raise InputError("--path-feed", "--feedforward needs the path coordinate")
+        try:
+            ff = Feedforward.from_dict(json.loads(Path(feedforward).read_text()))
+        except (OSError, UnicodeDecodeError, ValueError) as exc:
+            raise InputError("--feedforward", f"cannot read {feedforward}: {exc}") from None
+        pol = IteratePolicy(pol, ff)
+    return pol, beyond_range
+
+
+#: the cell file's [bridge] keys passed to BridgeConfig when it takes them
+_BRIDGE_CONFIG_KEYS = (
+    "counts_per_force",
+    "counts_per_torque",
+    "ft_hold_s",
+    "ft_ramp_s",
+    "controller_timeout_s",
+    "start_timeout_s",
+    "flush_every",
+    "egm_answer",
+    "ipoc_step",
+)
+
+
+def _bridge_config(
+    scheme: str,
+    robot_addr,
+    ft_addr,
+    cell_cfg: dict,
+    profile,
+    frame,
+    *,
+    policy: str,
+    model: Path | None,
+    rsi_config: Path | None,
+    relative: bool | None,
+    dt: float,
+    realtime: bool,
+    cpu: int | None,
+    log_dir: Path,
+    path_feed: float | None,
+    path_start: float,
+    beyond_range,
+):
+    """The :class:`BridgeConfig` of the command's options and the cell file (dt in s, the
+    path feed in mm/s, its start in mm)."""
+    from lfd_deburr.cell.bridge import BridgeConfig
+
+    rsi = None
+    if scheme == "rsi":
+        if rsi_config is None:
+            raise InputError("--rsi-config", "RSI needs the cell's RSI_EthernetConfig.xml")
+        from lfd_deburr.cell.rsi import read_rsi_config
+
+        rsi = read_rsi_config(rsi_config)
+    b = cell_cfg["bridge"]
+    rel = b.get("relative", False) if relative is None else relative
+    options = {k: b[k] for k in _BRIDGE_CONFIG_KEYS if k in b and k in _config_fields(BridgeConfig)}
+    if options.get("egm_answer") == "path" and policy == "dmp-al":
+        raise InputError(
+            "--policy",
+            "dmp-al tilts the tool, and an EGM path correction carries no orientation: "
+            'use dmp-l, or egm_answer = "pose"',
+        )
+    meta = {
+        "policy": policy,
+        "model": str(model) if model else None,
+        "calibration_hash": profile.content_hash(),
+        "cell_name": profile.cell_name,
+    }
+    return BridgeConfig(
+        scheme,
+        robot_addr,
+        ft_addr,
+        dt=dt,
+        relative=rel,
+        frame=frame,
+        forces=_forces(cell_cfg, profile),
+        rsi=rsi,
+        rsi_values=cell_cfg["rsi"].get("values", {}),
+        rsi_force=cell_cfg["rsi"].get("force"),
+        realtime=realtime,
+        cpu=cpu,
+        log_dir=log_dir,
+        meta=meta,
+        path_feed=path_feed,
+        path_start=path_start,
+        beyond_range=beyond_range,
+        **options,
+    )
+
+
+def _serve_bridge_metrics(bridge_, metrics: str):
+    """The /metrics server of ``bridge_``'s counters on ``metrics`` (HOST:PORT); the bridge
+    is closed when it cannot start."""
+    from lfd_deburr.cell.remote import serve_metrics
+
+    try:
+        mhost, mport = _host_port(metrics, "--metrics", "127.0.0.1")
+    except InputError:
+        bridge_.close()
+        raise
+    try:
+        return serve_metrics(bridge_.counters, mhost, mport)
+    except OSError as exc:
+        bridge_.close()
+        raise InputError(
+            "--metrics", f"cannot listen on {metrics}: {exc.strerror or exc}"
+        ) from None
+
+
+def _bridge_passes(
+    bridge_,
+    config,
+    metrics_server,
+    once: bool,
+    quiet: bool,
+    log_dir: Path,
+    service: str | None,
+    key: str | None,
+) -> None:
+    """Run the bridge's pass (or, not ``once``, pass after pass until Ctrl-C): each pass's
+    summary as a JSON line on stdout, its log uploaded to ``service`` when given."""
     n = 0
     try:
         while True:
@@ -524,95 +640,113 @@ def bridge(
             metrics_server.shutdown()
 
 
+#: `cell_sim`'s longer option declarations, named so the command's signature reads at once
+_CELL_SIM_BRIDGE_AT = typer.Option(
+    "127.0.0.1:49152", "--bridge", help="HOST:PORT the bridge listens on."
+)
+_CELL_SIM_PROFILE = typer.Option(
+    None,
+    help="Workpiece profile (as `simulate`); default ramped, with --service straight "
+    "(450 µm deep).",
+)
+_CELL_SIM_LENGTH = typer.Option(None, help="Workpiece length (mm); default 10, with --service 40.")
+_CELL_SIM_SEED = typer.Option(
+    0, help="Seed of the force noise and the scanner (with --service pass k: 100 + seed + k)."
+)
+_CELL_SIM_PARAM = typer.Option(
+    [],
+    "--param",
+    help="Simulator parameters KEY=VALUE (with --service on the learning cell: "
+    "lfd_deburr.sim.learning_cell).",
+)
+_CELL_SIM_CALIBRATION = typer.Option(
+    None, help="The calibration profile (calibration.toml): the same as the bridge's."
+)
+_CELL_SIM_CELL = typer.Option(
+    None,
+    help="The cell file (cell.toml: [bridge], [rsi.values], [rsi.force]): the same as "
+    "the bridge's.",
+)
+_CELL_SIM_RELATIVE = typer.Option(
+    None,
+    "--relative/--absolute",
+    help="The fake controller adds each answer to its correction (RSI_ON(#RELATIVE)) "
+    "or takes it as the correction (RSI_ON(#ABSOLUTE)); default: relative in the "
+    "cell file's [bridge], else absolute. The same as the bridge's.",
+)
+_CELL_SIM_ANSWER_TIMEOUT = typer.Option(
+    None, help="How long an answer may take (s); default: until the next cycle."
+)
+_CELL_SIM_OUT = typer.Option(
+    None,
+    help="Write the pass as a deflection dataset; with --service: a folder for the "
+    "calibration runs, each pass's scan (scan-K.csv) and passes.json (every pass's figures).",
+)
+_CELL_SIM_SERVICE = typer.Option(
+    None,
+    help="Service URL: instead of the UDP cell, machine the part --passes times on the "
+    "simulated learning cell, each pass an 'iterate' session of the documented API (steps "
+    "with y, then POST /v1/sessions/{id}/scan of the simulated scan); prints each pass's "
+    "RMS against the noise floor and the share of cycles beyond the model's force range.",
+)
+_CELL_SIM_KEY = typer.Option(
+    None,
+    envvar="LFD_KEY",
+    help="With --service: an API key (or LFD_KEY) of role 'engineer' (to train a model, "
+    "without --model-id) or 'controller' (sessions and scans).",
+)
+_CELL_SIM_MODEL_ID = typer.Option(
+    None,
+    help="With --service: the model the sessions run (DMP-AL); default: train one through "
+    "the API on two simulated calibration runs that stop below the production force.",
+)
+_CELL_SIM_WEAR = typer.Option(
+    3.0,
+    min=0.0,
+    max=100.0,
+    help="With --service: tool wear, the cutting stiffness k_c's growth per pass (%).",
+)
+_CELL_SIM_STIFFNESS_VARIATION = typer.Option(
+    15.0,
+    min=0.0,
+    max=49.0,
+    help="With --service: the robot's stiffness varying with its pose, ± this % along the "
+    "path (one period over 40 mm; 0: off).",
+)
+_CELL_SIM_CELL_NAME = typer.Option(
+    None,
+    help="With --service: the sessions' cell, whose feedforward u(y) they read and their "
+    "scans update (default: the service's, 'default').",
+)
+_CELL_SIM_JOB_TIMEOUT = typer.Option(
+    1800.0, min=0.01, help="With --service: how long to wait for the training job (s)."
+)
+
+
 def cell_sim(
     ctx: typer.Context,
     protocol: str = typer.Option("rsi", help="rsi or egm: what the fake controller speaks."),
     ft_kind: str = typer.Option("netft", "--ft", help="netft: a fake Net F/T sensor."),
-    bridge_at: str = typer.Option(
-        "127.0.0.1:49152", "--bridge", help="HOST:PORT the bridge listens on."
-    ),
+    bridge_at: str = _CELL_SIM_BRIDGE_AT,
     ft_listen: str = typer.Option("127.0.0.2:49152", help="HOST:PORT of the fake sensor."),
-    profile: str | None = typer.Option(
-        None,
-        help="Workpiece profile (as `simulate`); default ramped, with --service straight "
-        "(450 µm deep).",
-    ),
-    length: float | None = typer.Option(
-        None, help="Workpiece length (mm); default 10, with --service 40."
-    ),
+    profile: str | None = _CELL_SIM_PROFILE,
+    length: float | None = _CELL_SIM_LENGTH,
     depth: float | None = typer.Option(None, help="Profile depth (mm)."),
-    seed: int = typer.Option(
-        0, help="Seed of the force noise and the scanner (with --service pass k: 100 + seed + k)."
-    ),
-    param: list[str] = typer.Option(
-        [],
-        "--param",
-        help="Simulator parameters KEY=VALUE (with --service on the learning cell: "
-        "lfd_deburr.sim.learning_cell).",
-    ),
-    calibration: Path | None = typer.Option(
-        None, help="The calibration profile (calibration.toml): the same as the bridge's."
-    ),
-    cell: Path | None = typer.Option(
-        None,
-        help="The cell file (cell.toml: [bridge], [rsi.values], [rsi.force]): the same as "
-        "the bridge's.",
-    ),
-    relative: bool | None = typer.Option(
-        None,
-        "--relative/--absolute",
-        help="The fake controller adds each answer to its correction (RSI_ON(#RELATIVE)) "
-        "or takes it as the correction (RSI_ON(#ABSOLUTE)); default: relative in the "
-        "cell file's [bridge], else absolute. The same as the bridge's.",
-    ),
-    answer_timeout: float | None = typer.Option(
-        None, help="How long an answer may take (s); default: until the next cycle."
-    ),
-    out: Path | None = typer.Option(
-        None,
-        help="Write the pass as a deflection dataset; with --service: a folder for the "
-        "calibration runs, each pass's scan (scan-K.csv) and passes.json (every pass's figures).",
-    ),
-    service: str | None = typer.Option(
-        None,
-        help="Service URL: instead of the UDP cell, machine the part --passes times on the "
-        "simulated learning cell, each pass an 'iterate' session of the documented API (steps "
-        "with y, then POST /v1/sessions/{id}/scan of the simulated scan); prints each pass's "
-        "RMS against the noise floor and the share of cycles beyond the model's force range.",
-    ),
-    key: str | None = typer.Option(
-        None,
-        envvar="LFD_KEY",
-        help="With --service: an API key (or LFD_KEY) of role 'engineer' (to train a model, "
-        "without --model-id) or 'controller' (sessions and scans).",
-    ),
-    model_id: str | None = typer.Option(
-        None,
-        help="With --service: the model the sessions run (DMP-AL); default: train one through "
-        "the API on two simulated calibration runs that stop below the production force.",
-    ),
+    seed: int = _CELL_SIM_SEED,
+    param: list[str] = _CELL_SIM_PARAM,
+    calibration: Path | None = _CELL_SIM_CALIBRATION,
+    cell: Path | None = _CELL_SIM_CELL,
+    relative: bool | None = _CELL_SIM_RELATIVE,
+    answer_timeout: float | None = _CELL_SIM_ANSWER_TIMEOUT,
+    out: Path | None = _CELL_SIM_OUT,
+    service: str | None = _CELL_SIM_SERVICE,
+    key: str | None = _CELL_SIM_KEY,
+    model_id: str | None = _CELL_SIM_MODEL_ID,
     passes: int = typer.Option(5, min=1, max=50, help="With --service: how many passes."),
-    wear: float = typer.Option(
-        3.0,
-        min=0.0,
-        max=100.0,
-        help="With --service: tool wear, the cutting stiffness k_c's growth per pass (%).",
-    ),
-    stiffness_variation: float = typer.Option(
-        15.0,
-        min=0.0,
-        max=49.0,
-        help="With --service: the robot's stiffness varying with its pose, ± this % along the "
-        "path (one period over 40 mm; 0: off).",
-    ),
-    cell_name: str | None = typer.Option(
-        None,
-        help="With --service: the sessions' cell, whose feedforward u(y) they read and their "
-        "scans update (default: the service's, 'default').",
-    ),
-    job_timeout: float = typer.Option(
-        1800.0, min=0.01, help="With --service: how long to wait for the training job (s)."
-    ),
+    wear: float = _CELL_SIM_WEAR,
+    stiffness_variation: float = _CELL_SIM_STIFFNESS_VARIATION,
+    cell_name: str | None = _CELL_SIM_CELL_NAME,
+    job_timeout: float = _CELL_SIM_JOB_TIMEOUT,
 ) -> None:
     """Run the simulated plant: a fake controller + F/T sensor over UDP, or passes via --service.
 
@@ -651,11 +785,44 @@ def cell_sim(
         return
     profile = "ramped" if profile is None else profile
     length = 10.0 if length is None else length
+    fake, part, config = _fake_cell(
+        protocol,
+        ft_kind,
+        bridge_at,
+        ft_listen,
+        profile,
+        length,
+        depth,
+        param,
+        calibration,
+        cell,
+        relative,
+        answer_timeout,
+    )
+    _run_fake_cell(fake, part, config, seed, ft_listen, out)
+
+
+def _fake_cell(
+    protocol: str,
+    ft_kind: str,
+    bridge_at: str,
+    ft_listen: str,
+    profile: str,
+    length: float,
+    depth: float | None,
+    param: list[str],
+    calibration: Path | None,
+    cell: Path | None,
+    relative: bool | None,
+    answer_timeout: float | None,
+):
+    """(the fake cell listening on ``ft_listen``, the part, the simulator's config) of
+    `cell-sim`'s options (length and depth in mm, the answer timeout in s); exit 2 on bad
+    input."""
     from lfd_app.simulate import parse_assignments
     from lfd_deburr.cell.sim import FakeCell
     from lfd_deburr.sim.config import SimConfig
     from lfd_deburr.sim.profiles import make_profile
-    from lfd_deburr.sim.scanner import plane_form_error
 
     try:
         if protocol not in ("rsi", "egm"):
@@ -690,6 +857,14 @@ def cell_sim(
             f"error: --ft-listen: cannot listen on {ft_listen}: {exc.strerror or exc}", err=True
         )
         raise typer.Exit(2) from None
+    return fake, part, config
+
+
+def _run_fake_cell(fake, part, config, seed: int, ft_listen: str, out: Path | None) -> None:
+    """Machine ``part`` on the fake cell once the bridge is there; its figures as a JSON line
+    on stdout (form errors in mm, deg), the pass as a deflection dataset in ``out``."""
+    from lfd_deburr.sim.scanner import plane_form_error
+
     typer.echo(f"cell-sim: F/T sensor on netft://{ft_listen}, waiting for the bridge ...", err=True)
     try:
         fake.wait_for_bridge(timeout=120.0)
@@ -774,51 +949,17 @@ def _cell_sim_service(
 
     import httpx
     from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from lfd_app.simulate import parse_assignments
-    from lfd_deburr.sim import learning_cell
-    from lfd_deburr.sim.profiles import make_profile
     from service.client import ApiError, Client
-    from service.sim_passes import machine_pass, pass_seed, train_on_cell
+    from service.sim_passes import train_on_cell
 
     try:
-        if key is None:
-            raise InputError("--key", "missing: --service needs an API key (--key or LFD_KEY)")
-        if not url.startswith(("http://", "https://")):
-            raise InputError("--service", f"must be an http:// or https:// URL, got {url!r}")
-        overrides = parse_assignments(param, "param")
-        for name, switch in (
-            ("wear_per_pass", "--wear"),
-            ("stiffness_variation", "--stiffness-variation"),
-        ):
-            if name in overrides:
-                raise InputError(f"--param:{name}", f"set it with {switch}")
-        cell = learning_cell(
-            wear_per_pass=wear / 100.0, stiffness_variation=stiffness_variation / 100.0, **overrides
+        cell, part, length = _learning_cell_pass(
+            url, key, param, wear, stiffness_variation, profile, length, depth, cell_name, out
         )
-        kind = "straight" if profile is None else profile
-        length = 40.0 if length is None else length
-        params = {"length": length}
-        if depth is not None or kind == "straight":
-            params["depth"] = 0.45 if depth is None else depth
-        part = make_profile(kind, **params)
-        cell.check_pass(length)
-        if cell_name is not None and not re.fullmatch(r"[A-Za-z0-9_.:-]{1,120}", cell_name):
-            raise InputError(
-                "--cell-name", f"must be 1-120 of A-Z a-z 0-9 _ . : -, got {cell_name!r}"
-            )
-        if out is not None:
-            try:
-                out.mkdir(parents=True, exist_ok=True)
-            except OSError as exc:
-                raise InputError(
-                    "--out", f"cannot make the folder: {exc.strerror or exc}"
-                ) from None
     except InputError as error:
         _fail(error)
     console = Console(stderr=True)
-    rows: list[dict] = []
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp) if out is None else out
         try:
@@ -835,49 +976,9 @@ def _cell_sim_service(
                         raise typer.Exit(1) from None
                     model_id = model["id"]
                     console.print(f"model {model_id} trained on {', '.join(ids)}")
-                # the pass lines go to stdout; when stdout and the bar share a terminal
-                # they are printed above the bar (a redirected stdout keeps them)
-                live_above = console.is_terminal and sys.stdout.isatty()
-                with Progress(
-                    TextColumn("{task.description}"),
-                    BarColumn(),
-                    TextColumn("{task.percentage:>3.0f} %"),
-                    TimeRemainingColumn(),
-                    console=console,
-                    redirect_stdout=False,
-                    redirect_stderr=False,
-                ) as bar:
-                    task = bar.add_task(f"pass 1/{passes}", total=passes)
-                    for k in range(passes):
-
-                        def progress(done: int, total: int, k: int = k) -> None:
-                            bar.update(task, completed=k + done / total)
-
-                        bar.update(task, description=f"pass {k + 1}/{passes}")
-                        cfg = cell.for_pass(k)
-                        row = machine_pass(
-                            client,
-                            model_id,
-                            part,
-                            cfg,
-                            pass_seed(k, seed),
-                            work / f"scan-{k + 1}.csv",
-                            cell_name,
-                            progress,
-                        )
-                        # k_c grown by (1 + wear)^k: the wear so far (%)
-                        grown = 100.0 * (cfg.k_c / cell.k_c - 1.0)
-                        rows.append({"pass": k + 1, "k_c_growth": grown, **row})
-                        bar.update(task, completed=k + 1)
-                        line, warning = _pass_line(rows[-1], passes)
-                        if live_above:  # a terminal: above the bar, not through it
-                            bar.console.print(line, markup=False, highlight=False)
-                            if warning:
-                                bar.console.print(warning, markup=False, highlight=False)
-                        else:
-                            typer.echo(line)
-                            if warning:
-                                typer.echo(warning, err=True)
+                rows = _machine_passes(
+                    client, console, cell, model_id, part, passes, seed, work, cell_name
+                )
         except ApiError as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(1) from None
@@ -890,6 +991,113 @@ def _cell_sim_service(
         if out is not None:
             document = {"model_id": model_id, "cell": cell.to_dict(), "passes": rows}
             (out / "passes.json").write_text(json.dumps(document, indent=2), encoding="utf-8")
+
+
+def _learning_cell_pass(
+    url: str,
+    key: str | None,
+    param: list[str],
+    wear: float,
+    stiffness_variation: float,
+    profile: str | None,
+    length: float | None,
+    depth: float | None,
+    cell_name: str | None,
+    out: Path | None,
+):
+    """(the learning cell, the part, its length in mm) of ``cell-sim --service``'s options
+    (wear in % per pass, the stiffness variation in ±%); ``out`` is made. InputError on bad
+    input."""
+    from lfd_app.simulate import parse_assignments
+    from lfd_deburr.sim import learning_cell
+    from lfd_deburr.sim.profiles import make_profile
+
+    if key is None:
+        raise InputError("--key", "missing: --service needs an API key (--key or LFD_KEY)")
+    if not url.startswith(("http://", "https://")):
+        raise InputError("--service", f"must be an http:// or https:// URL, got {url!r}")
+    overrides = parse_assignments(param, "param")
+    for name, switch in (
+        ("wear_per_pass", "--wear"),
+        ("stiffness_variation", "--stiffness-variation"),
+    ):
+        if name in overrides:
+            raise InputError(f"--param:{name}", f"set it with {switch}")
+    cell = learning_cell(
+        wear_per_pass=wear / 100.0, stiffness_variation=stiffness_variation / 100.0, **overrides
+    )
+    kind = "straight" if profile is None else profile
+    length = 40.0 if length is None else length
+    params = {"length": length}
+    if depth is not None or kind == "straight":
+        params["depth"] = 0.45 if depth is None else depth
+    part = make_profile(kind, **params)
+    cell.check_pass(length)
+    if cell_name is not None and not re.fullmatch(r"[A-Za-z0-9_.:-]{1,120}", cell_name):
+        raise InputError("--cell-name", f"must be 1-120 of A-Z a-z 0-9 _ . : -, got {cell_name!r}")
+    if out is not None:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InputError("--out", f"cannot make the folder: {exc.strerror or exc}") from None
+    return cell, part, length
+
+
+def _machine_passes(
+    client, console, cell, model_id: str, part, passes: int, seed: int, work: Path, cell_name
+) -> list[dict]:
+    """Machine ``part`` ``passes`` times through the service's sessions under a progress bar
+    on stderr; each pass's line (:func:`_pass_line`) as it ends, its row in the result (the
+    wear so far as ``k_c_growth``, %)."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from service.sim_passes import machine_pass, pass_seed
+
+    rows: list[dict] = []
+    # the pass lines go to stdout; when stdout and the bar share a terminal
+    # they are printed above the bar (a redirected stdout keeps them)
+    live_above = console.is_terminal and sys.stdout.isatty()
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.percentage:>3.0f} %"),
+        TimeRemainingColumn(),
+        console=console,
+        redirect_stdout=False,
+        redirect_stderr=False,
+    ) as bar:
+        task = bar.add_task(f"pass 1/{passes}", total=passes)
+        for k in range(passes):
+
+            def progress(done: int, total: int, k: int = k) -> None:
+                bar.update(task, completed=k + done / total)
+
+            bar.update(task, description=f"pass {k + 1}/{passes}")
+            cfg = cell.for_pass(k)
+            row = machine_pass(
+                client,
+                model_id,
+                part,
+                cfg,
+                pass_seed(k, seed),
+                work / f"scan-{k + 1}.csv",
+                cell_name,
+                progress,
+            )
+            # k_c grown by (1 + wear)^k: the wear so far (%)
+            grown = 100.0 * (cfg.k_c / cell.k_c - 1.0)
+            rows.append({"pass": k + 1, "k_c_growth": grown, **row})
+            bar.update(task, completed=k + 1)
+            line, warning = _pass_line(rows[-1], passes)
+            if live_above:  # a terminal: above the bar, not through it
+                bar.console.print(line, markup=False, highlight=False)
+                if warning:
+                    bar.console.print(warning, markup=False, highlight=False)
+            else:
+                typer.echo(line)
+                if warning:
+                    typer.echo(warning, err=True)
+    return rows
 
 
 def _pass_line(row: dict, passes: int) -> tuple[str, str | None]:

@@ -19,9 +19,6 @@ MAX_LINES = 100
 #: ``"path:qualified name"`` → its length when listed (lines, decorators excluded)
 LONG = {
     "calibration/tool.py:fit_tool_offset": 106,
-    "lfd_app/cell.py:_cell_sim_service": 138,
-    "lfd_app/cell.py:bridge": 297,
-    "lfd_app/cell.py:cell_sim": 192,
     "lfd_app/report.py:_report": 142,
     "lfd_app/report.py:report": 114,
     "lfd_app/simulate.py:simulate": 126,
