@@ -104,83 +104,97 @@ def _labelled_scans(scans: list[Path], labels: list[str]) -> list[tuple[str, Pat
     return pairs
 
 
+#: `report`'s longer option declarations, named so the command's signature reads at once
+_REPORT_SCANS = typer.Argument(
+    None,
+    help="Scan files (PLY, PCD, XYZ, CSV, NPY, E57, LAS/LAZ; mm; E57 in m is scaled). Label: the file stem, or the "
+    "folder name for …/NAME/scan.ply. Listed before the --label scans.",
+)
+_REPORT_LABEL = typer.Option(
+    [],
+    "--label",
+    "-l",
+    help="A labelled scan NAME=SCAN (repeatable); scans are in production order "
+    "(the order of the control charts).",
+)
+_REPORT_BASELINE = typer.Option(
+    None,
+    "--baseline",
+    help="Label of the scan the % reductions are against (no reductions without one).",
+)
+_REPORT_BEFORE = typer.Option(
+    [],
+    "--before",
+    help="LABEL=SCAN: the scan of LABEL's part before its pass "
+    "(repeatable); the report adds the material removed (map and statistics).",
+)
+_REPORT_CORNERS = typer.Option(
+    None,
+    help="ROI corners r1..r4 (thesis 6.1.1) as 'x,y,z;x,y,z;x,y,z;x,y,z' in mm; "
+    "r4 -> r2 is the scanning direction.",
+)
+_REPORT_SCAN_DIRECTION = typer.Option(
+    None, help="Scanning direction 'x,y,z' (default: r4 -> r2, or +y without corners)."
+)
+_REPORT_Z_MARGIN = typer.Option(None, help="ROI half-height about the corners' plane (mm).")
+_REPORT_OUTLIERS = typer.Option(
+    None, help="Statistical outlier removal 'NEIGHBOURS,STD_RATIO', e.g. '20,2.0'."
+)
+_REPORT_LINE_WIDTH = typer.Option(
+    None, help="y-bin width used as lines for the angular error (default: the scanner's lines)."
+)
+_REPORT_COLUMN_WIDTH = typer.Option(
+    None,
+    help="x-bin width used as columns for the angle along the feed (default: the "
+    "scanner's columns, else --bin-width).",
+)
+_REPORT_MINIMUM_ZONE = typer.Option(
+    True, help="Compute the minimum-zone flatness of the raw points."
+)
+_REPORT_FLATNESS = typer.Option(
+    "filtered",
+    "--flatness",
+    help="What a flatness tolerance reads: 'filtered' (default: minimum zone of the "
+    "surface averaged over cells of side --flatness-cutoff, so roughness does not fail "
+    "a good part), 'minimum_zone' or 'least_squares' (raw points).",
+)
+_REPORT_STRICT = typer.Option(
+    False,
+    "--strict",
+    help="Refuse a scan holding NaN/inf points (default: drop and count them).",
+)
+_REPORT_DEVIATIONS = typer.Option(
+    True, help="Write deviation-NN-LABEL.ply per scan (scalar field 'deviation', mm)."
+)
+_REPORT_WORKERS = typer.Option(1, "--workers", "-w", help="Scans analysed in parallel (processes).")
+
+
 def report(
-    scans: list[Path] | None = typer.Argument(
-        None,
-        help="Scan files (PLY, PCD, XYZ, CSV, NPY, E57, LAS/LAZ; mm; E57 in m is scaled). Label: the file stem, or the "
-        "folder name for …/NAME/scan.ply. Listed before the --label scans.",
-    ),
-    label: list[str] = typer.Option(
-        [],
-        "--label",
-        "-l",
-        help="A labelled scan NAME=SCAN (repeatable); scans are in production order "
-        "(the order of the control charts).",
-    ),
-    baseline: str | None = typer.Option(
-        None,
-        "--baseline",
-        help="Label of the scan the % reductions are against (no reductions without one).",
-    ),
+    scans: list[Path] | None = _REPORT_SCANS,
+    label: list[str] = _REPORT_LABEL,
+    baseline: str | None = _REPORT_BASELINE,
     out: Path = typer.Option(..., "--out", "-o", help="Report directory (created)."),
-    before: list[str] = typer.Option(
-        [],
-        "--before",
-        help="LABEL=SCAN: the scan of LABEL's part before its pass "
-        "(repeatable); the report adds the material removed (map and statistics).",
-    ),
+    before: list[str] = _REPORT_BEFORE,
     reference: str = typer.Option("plane:z=0", "--reference", "-r", help=REFERENCE_HELP),
     icp: bool = typer.Option(False, "--icp", help="Register each scan to the mesh by ICP first."),
-    corners: str | None = typer.Option(
-        None,
-        help="ROI corners r1..r4 (thesis 6.1.1) as 'x,y,z;x,y,z;x,y,z;x,y,z' in mm; "
-        "r4 -> r2 is the scanning direction.",
-    ),
-    scan_direction: str | None = typer.Option(
-        None, help="Scanning direction 'x,y,z' (default: r4 -> r2, or +y without corners)."
-    ),
-    z_margin: float | None = typer.Option(
-        None, help="ROI half-height about the corners' plane (mm)."
-    ),
-    outliers: str | None = typer.Option(
-        None, help="Statistical outlier removal 'NEIGHBOURS,STD_RATIO', e.g. '20,2.0'."
-    ),
+    corners: str | None = _REPORT_CORNERS,
+    scan_direction: str | None = _REPORT_SCAN_DIRECTION,
+    z_margin: float | None = _REPORT_Z_MARGIN,
+    outliers: str | None = _REPORT_OUTLIERS,
     voxel: float | None = typer.Option(None, help="Voxel down-sampling edge (mm)."),
     bin_width: float = typer.Option(0.5, help="y-bin width of the δ(y), θ(y) profiles (mm)."),
-    line_width: float | None = typer.Option(
-        None, help="y-bin width used as lines for the angular error (default: the scanner's lines)."
-    ),
-    column_width: float | None = typer.Option(
-        None,
-        help="x-bin width used as columns for the angle along the feed (default: the "
-        "scanner's columns, else --bin-width).",
-    ),
+    line_width: float | None = _REPORT_LINE_WIDTH,
+    column_width: float | None = _REPORT_COLUMN_WIDTH,
     desired_angle: float = typer.Option(0.0, help="Desired surface angle across x (deg)."),
-    minimum_zone: bool = typer.Option(
-        True, help="Compute the minimum-zone flatness of the raw points."
-    ),
-    flatness: str = typer.Option(
-        "filtered",
-        "--flatness",
-        help="What a flatness tolerance reads: 'filtered' (default: minimum zone of the "
-        "surface averaged over cells of side --flatness-cutoff, so roughness does not fail "
-        "a good part), 'minimum_zone' or 'least_squares' (raw points).",
-    ),
+    minimum_zone: bool = _REPORT_MINIMUM_ZONE,
+    flatness: str = _REPORT_FLATNESS,
     flatness_cutoff: float = typer.Option(1.0, help="Cell side of the filtered flatness (mm)."),
     units: str = typer.Option("mm", help="Units of the scan files (only mm)."),
-    strict: bool = typer.Option(
-        False,
-        "--strict",
-        help="Refuse a scan holding NaN/inf points (default: drop and count them).",
-    ),
+    strict: bool = _REPORT_STRICT,
     tolerance: list[str] = typer.Option([], "--tolerance", "-t", help=TOLERANCE_HELP),
-    deviations: bool = typer.Option(
-        True, help="Write deviation-NN-LABEL.ply per scan (scalar field 'deviation', mm)."
-    ),
+    deviations: bool = _REPORT_DEVIATIONS,
     title: str = typer.Option("", help="Profile name for the table, e.g. 'Straight 450 µm'."),
-    workers: int = typer.Option(
-        1, "--workers", "-w", help="Scans analysed in parallel (processes)."
-    ),
+    workers: int = _REPORT_WORKERS,
     overwrite: bool = typer.Option(False, help="Replace an existing report directory."),
 ) -> None:
     """Form-error report of labelled scans: report.html, report.json, report.csv, report-long.csv (mm, deg)."""
@@ -249,23 +263,11 @@ def _report(
     overwrite,
 ) -> bool | None:
     """Build the report; its overall PASS/FAIL (None without tolerances)."""
-    from concurrent.futures.process import BrokenProcessPool
-
-    from rich.console import Console
-    from rich.markup import escape
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-    from rich.table import Table
-
     from lfd_deburr.reports.analysis import AnalysisConfig
-    from lfd_deburr.reports.batch import build_report, check_baseline, check_scans
+    from lfd_deburr.reports.batch import check_baseline, check_scans
 
     pairs = _labelled_scans(scans, label)
-    neighbours, ratio = None, 2.0
-    if outliers is not None:
-        values = _floats(outliers, "--outliers", 2)
-        if not float(values[0]).is_integer():
-            raise InputError("--outliers", "NEIGHBOURS must be a whole number")
-        neighbours, ratio = int(values[0]), values[1]
+    neighbours, ratio = _outlier_filter(outliers)
     config = AnalysisConfig(
         reference=parse_reference(reference, icp),
         corners=None if corners is None else parse_corners(corners),
@@ -288,12 +290,7 @@ def _report(
         tolerances=parse_tolerances(tolerance),
         export_deviations=deviations,
     )
-    befores = {}
-    for item in before:
-        name, eq, path = item.partition("=")
-        if not eq or not name.strip() or not path.strip():
-            raise InputError("--before", f"expected LABEL=SCAN, got {item!r}")
-        befores[name.strip()] = Path(path.strip())
+    befores = _before_scans(before)
     # Check everything before the progress bar starts, so bad input is one clean line.
     check_scans(pairs)
     check_baseline(baseline, [p[0] for p in pairs], "--baseline")
@@ -302,6 +299,41 @@ def _report(
     except InputError as exc:
         option = {"flatness_method": "--flatness", "flatness_cutoff": "--flatness-cutoff"}
         raise InputError(option.get(exc.field, exc.field), exc.message) from None
+    result = _build_with_progress(pairs, out, config, title, workers, overwrite, befores, baseline)
+    _print_report(result, title, deviations)
+    return result.document["pass"]
+
+
+def _outlier_filter(outliers: str | None) -> tuple[int | None, float]:
+    """``--outliers 'NEIGHBOURS,STD_RATIO'`` as (neighbours, ratio); (None, 2.0) without it."""
+    if outliers is None:
+        return None, 2.0
+    values = _floats(outliers, "--outliers", 2)
+    if not float(values[0]).is_integer():
+        raise InputError("--outliers", "NEIGHBOURS must be a whole number")
+    return int(values[0]), values[1]
+
+
+def _before_scans(before: list[str]) -> dict[str, Path]:
+    """``["LABEL=SCAN", ...]`` (``--before``) as ``{LABEL: Path(SCAN)}``."""
+    befores = {}
+    for item in before:
+        name, eq, path = item.partition("=")
+        if not eq or not name.strip() or not path.strip():
+            raise InputError("--before", f"expected LABEL=SCAN, got {item!r}")
+        befores[name.strip()] = Path(path.strip())
+    return befores
+
+
+def _build_with_progress(pairs, out, config, title, workers, overwrite, befores, baseline):
+    """:func:`build_report` under a progress bar on stderr, one step per scan analysed."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from lfd_deburr.reports.batch import build_report
+
     err = Console(stderr=True)
     with Progress(
         TextColumn("[bold]analysing scans"),
@@ -314,7 +346,7 @@ def _report(
     ) as progress:
         task = progress.add_task("", total=len(pairs))
         try:
-            result = build_report(
+            return build_report(
                 pairs,
                 out,
                 config,
@@ -329,6 +361,14 @@ def _report(
             raise InputError(
                 "--workers", "a worker process died (out of memory?); try fewer workers"
             ) from None
+
+
+def _print_report(result, title: str, deviations: bool) -> None:
+    """The warnings on stderr; the form-error table (mm, deg), the summary and where the
+    report was written on stdout."""
+    from rich.console import Console
+    from rich.markup import escape
+    from rich.table import Table
 
     for line in result.document["warnings"]:
         print(f"warning: {line}", file=sys.stderr)
@@ -361,4 +401,3 @@ def _report(
         f"report written to {result.out_dir}/ (report.html, report.json, report.csv, "
         f"report-long.csv{', deviation PLYs' if deviations else ''})"
     )
-    return result.document["pass"]
