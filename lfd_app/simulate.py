@@ -106,57 +106,68 @@ def _run_one(
     return {"name": name, "folder": str(out), "mean_fn": float(result.log.fn[on].mean()), **metrics}
 
 
+#: `simulate`'s longer option declarations, named so the command's signature reads at once
+_SIMULATE_PROFILE = typer.Option(
+    "straight",
+    help="straight, ramped, trapezoidal, sinusoidal, random_burrs, large_upsets or scallops.",
+)
+_SIMULATE_DEPTH = typer.Option(
+    None,
+    help="Profile depth h0 (mm); the profile's default when omitted (0.45; 0.40 sinusoidal).",
+)
+_SIMULATE_PROFILE_PARAM = typer.Option(
+    [], "--profile-param", help="More profile parameters, KEY=VALUE (e.g. period=10)."
+)
+_SIMULATE_POLICY = typer.Option(
+    "none",
+    help="none (standard process), pid, adrc, switching, admittance, a force-control "
+    "law (impedance, hybrid-impedance, mpo-impedance, stiffness, parallel, "
+    "force-inner-velocity, force-inner-position, parallel-inner), or ideal (knows the "
+    "true deflection).",
+)
+_SIMULATE_POLICY_PARAM = typer.Option(
+    [], "--policy-param", help="Policy gains, KEY=VALUE (e.g. force_ref=20)."
+)
+_SIMULATE_PARAM = typer.Option(
+    [],
+    "--param",
+    help="Simulator parameters, KEY=VALUE (any SimConfig field, e.g. stiffness=250).",
+)
+_SIMULATE_OUT = typer.Option(
+    ...,
+    help="Output folder (the dataset; with --calibration-set, the parent of one folder per run).",
+)
+_SIMULATE_CALIBRATION_SET = typer.Option(
+    False,
+    "--calibration-set",
+    help="Write the "
+    "standard sample set (ramp-450, straight-450, "
+    "ramped-450, trapezoidal-450, sinusoidal-400).",
+)
+_SIMULATE_CALIBRATION = typer.Option(
+    None,
+    help="The calibration profile (calibration.toml, TOML): the "
+    "simulated cell takes its tool offset and scan line "
+    "spacing (--param still overrides).",
+)
+
+
 def simulate(
-    profile: str = typer.Option(
-        "straight",
-        help="straight, ramped, trapezoidal, sinusoidal, random_burrs, large_upsets or scallops.",
-    ),
-    depth: float = typer.Option(
-        None,
-        help="Profile depth h0 (mm); the profile's default when omitted (0.45; 0.40 sinusoidal).",
-    ),
+    profile: str = _SIMULATE_PROFILE,
+    depth: float = _SIMULATE_DEPTH,
     length: float = typer.Option(None, help="Workpiece length along the feed (mm)."),
     width: float = typer.Option(None, help="Width of cut (mm)."),
-    profile_param: list[str] = typer.Option(
-        [], "--profile-param", help="More profile parameters, KEY=VALUE (e.g. period=10)."
-    ),
-    policy: str = typer.Option(
-        "none",
-        help="none (standard process), pid, adrc, switching, admittance, a force-control "
-        "law (impedance, hybrid-impedance, mpo-impedance, stiffness, parallel, "
-        "force-inner-velocity, force-inner-position, parallel-inner), or ideal (knows the "
-        "true deflection).",
-    ),
-    policy_param: list[str] = typer.Option(
-        [], "--policy-param", help="Policy gains, KEY=VALUE (e.g. force_ref=20)."
-    ),
-    param: list[str] = typer.Option(
-        [],
-        "--param",
-        help="Simulator parameters, KEY=VALUE (any SimConfig field, e.g. stiffness=250).",
-    ),
+    profile_param: list[str] = _SIMULATE_PROFILE_PARAM,
+    policy: str = _SIMULATE_POLICY,
+    policy_param: list[str] = _SIMULATE_POLICY_PARAM,
+    param: list[str] = _SIMULATE_PARAM,
     seed: int = typer.Option(0, help="Seed of the force noise and the scanner."),
-    out: Path = typer.Option(
-        ...,
-        help="Output folder (the dataset; with --calibration-set, "
-        "the parent of one folder per run).",
-    ),
+    out: Path = _SIMULATE_OUT,
     name: str = typer.Option(None, help="Dataset name (default: the folder's name)."),
     log_every: int = typer.Option(1, help="Write one control cycle in N to forces.csv."),
     pre_scan: bool = typer.Option(False, help="Also scan before machining (pre_scan.ply)."),
-    calibration_set: bool = typer.Option(
-        False,
-        "--calibration-set",
-        help="Write the "
-        "standard sample set (ramp-450, straight-450, "
-        "ramped-450, trapezoidal-450, sinusoidal-400).",
-    ),
-    calibration: Path = typer.Option(
-        None,
-        help="The calibration profile (calibration.toml, TOML): the "
-        "simulated cell takes its tool offset and scan line "
-        "spacing (--param still overrides).",
-    ),
+    calibration_set: bool = _SIMULATE_CALIBRATION_SET,
+    calibration: Path = _SIMULATE_CALIBRATION,
 ) -> None:
     """Machine a profile in the simulated cell and write a deflection dataset folder."""
     from rich.console import Console

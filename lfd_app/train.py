@@ -45,55 +45,67 @@ def _fail(console, exc: InputError):
     raise typer.Exit(2)
 
 
+#: `train`'s longer option declarations, named so the command's signature reads at once
+_TRAIN_ESTIMATOR = typer.Option(
+    "auto",
+    help="auto (rbf and bayes compared by grouped CV), all (also mlp; slow), rbf, bayes or mlp.",
+)
+_TRAIN_ANGULAR = typer.Option(
+    True, "--angular/--no-angular", help="Also learn the angular deviation (DMP-AL)."
+)
+_TRAIN_FORCE_LIMIT = typer.Option(
+    None,
+    help="Cell force limit L (N): no correction at or above it (default: the "
+    "calibration profile's, else 40).",
+)
+_TRAIN_BEYOND_RANGE = typer.Option(
+    None,
+    help="Between the top of the training force range and L: hold (default) or extrapolate.",
+)
+_TRAIN_FORCE = typer.Option(
+    False, "--force", help="Train even when the loop gain k_c·δ̂′/(1 + k_c·δ̂′) is above 0.9."
+)
+_TRAIN_CONFIG = typer.Option(
+    None, help="JSON file with more TrainConfig fields (overridden by the options above)."
+)
+_TRAIN_CALIBRATION = typer.Option(
+    None,
+    help="The calibration profile (calibration.toml) the data were recorded with: its "
+    "force limit is used and its content hash recorded in the artifact.",
+)
+_TRAIN_REFINE = typer.Option(
+    None,
+    help="Refine this model artifact (docs/design.md §10): DATASETS are its training "
+    "datasets, --pass the new pass-derived ones; its training settings are reused.",
+)
+_TRAIN_PASSES = typer.Option(
+    [],
+    "--pass",
+    help="With --refine: a pass-derived deflection dataset (repeat, oldest first).",
+)
+_TRAIN_FORGETTING = typer.Option(
+    None,
+    help="With --refine: forgetting factor λ in (0, 1]; a dataset k passes older than the "
+    "newest weighs λ^k (default: pass j counts j + 1 times, calibration runs once).",
+)
+
+
 def train(
     datasets: list[Path] = typer.Argument(..., help="Deflection datasets: folders or .zip."),
     out: Path = typer.Option(..., "--out", "-o", help="Model artifact to write (JSON)."),
-    estimator: str = typer.Option(
-        "auto",
-        help="auto (rbf and bayes compared by grouped "
-        "CV), all (also mlp; slow), rbf, bayes or mlp.",
-    ),
-    angular: bool = typer.Option(
-        True, "--angular/--no-angular", help="Also learn the angular deviation (DMP-AL)."
-    ),
-    force_limit: float | None = typer.Option(
-        None,
-        help="Cell force limit L (N): no correction at or above it (default: the "
-        "calibration profile's, else 40).",
-    ),
-    beyond_range: str | None = typer.Option(
-        None,
-        help="Between the top of the training force range and L: hold (default) or extrapolate.",
-    ),
-    force: bool = typer.Option(
-        False, "--force", help="Train even when the loop gain k_c·δ̂′/(1 + k_c·δ̂′) is above 0.9."
-    ),
+    estimator: str = _TRAIN_ESTIMATOR,
+    angular: bool = _TRAIN_ANGULAR,
+    force_limit: float | None = _TRAIN_FORCE_LIMIT,
+    beyond_range: str | None = _TRAIN_BEYOND_RANGE,
+    force: bool = _TRAIN_FORCE,
     bin_width: float = typer.Option(0.5, help="y bin width of δ(y), θ(y) (mm)."),
     trim: float = typer.Option(1.0, help="Trim inside each end of the contact span (mm)."),
     inputs: str = typer.Option("fn", help="Force inputs: fn (thesis 6.2) or fn_ft."),
-    config: Path | None = typer.Option(
-        None, help="JSON file with more TrainConfig fields (overridden by the options above)."
-    ),
-    calibration: Path | None = typer.Option(
-        None,
-        help="The calibration profile (calibration.toml) the data were recorded with: its "
-        "force limit is used and its content hash recorded in the artifact.",
-    ),
-    refine: Path | None = typer.Option(
-        None,
-        help="Refine this model artifact (docs/design.md §10): DATASETS are its training "
-        "datasets, --pass the new pass-derived ones; its training settings are reused.",
-    ),
-    passes: list[Path] = typer.Option(
-        [],
-        "--pass",
-        help="With --refine: a pass-derived deflection dataset (repeat, oldest first).",
-    ),
-    forgetting: float | None = typer.Option(
-        None,
-        help="With --refine: forgetting factor λ in (0, 1]; a dataset k passes older than the "
-        "newest weighs λ^k (default: pass j counts j + 1 times, calibration runs once).",
-    ),
+    config: Path | None = _TRAIN_CONFIG,
+    calibration: Path | None = _TRAIN_CALIBRATION,
+    refine: Path | None = _TRAIN_REFINE,
+    passes: list[Path] = _TRAIN_PASSES,
+    forgetting: float | None = _TRAIN_FORGETTING,
 ) -> None:
     """Train DMP-L/DMP-AL compensation models from deflection datasets (docs/design.md §4.4–4.5)."""
     from rich.console import Console
@@ -113,12 +125,7 @@ def train(
         elif passes or forgetting is not None:
             raise InputError("--pass", "--pass and --forgetting go with --refine")
         if config is not None:
-            try:
-                options = json.loads(Path(config).read_text())
-            except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-                raise InputError("--config", f"{config} is not readable JSON ({exc})") from None
-            if not isinstance(options, dict):
-                raise InputError("--config", "must hold a JSON object of TrainConfig fields")
+            options = _config_file(config)
         calibration_ref = None
         if calibration is not None:
             # App layer only: the library proper never imports the calibration package.
@@ -177,6 +184,17 @@ def train(
     for text in artifact.get("metrics", {}).get("warnings", []):
         err.print(f"warning: {text}", markup=False, highlight=False, soft_wrap=True)
     console.print(f"wrote {out} ({timings.get('total', 0.0):.1f} s)", markup=False)
+
+
+def _config_file(config: Path) -> dict:
+    """The TrainConfig fields of ``--config`` (a JSON object)."""
+    try:
+        options = json.loads(Path(config).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError("--config", f"{config} is not readable JSON ({exc})") from None
+    if not isinstance(options, dict):
+        raise InputError("--config", "must hold a JSON object of TrainConfig fields")
+    return options
 
 
 def _refine_plan(parent_path: Path, datasets: list[Path], passes: list[Path], forgetting):

@@ -19,8 +19,6 @@ MAX_LINES = 100
 #: ``"path:qualified name"`` → its length when listed (lines, decorators excluded)
 LONG = {
     "calibration/tool.py:fit_tool_offset": 106,
-    "lfd_app/simulate.py:simulate": 126,
-    "lfd_app/train.py:train": 132,
     "lfd_deburr/cell/bridge.py:Bridge.__init__": 108,
     "lfd_deburr/cell/bridge.py:Bridge._compile_serve": 170,
     "lfd_deburr/cell/bridge.py:Bridge._run": 134,
