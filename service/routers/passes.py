@@ -192,13 +192,10 @@ def _read_log(data: bytes, folder: Path) -> dict:
     return read_pass_log(path)
 
 
-def _attach_scan(state, session_id: str, who: Principal, upload) -> dict:
+def _scan_part(state, upload):
+    """The upload's one ``scan`` file, its suffix and the learning's gain and Q length
+    (mm), checked (422 naming the field otherwise)."""
     from lfd_deburr.datasets.manifest import SCAN_SUFFIXES
-    from lfd_deburr.learning import update_feedforward
-    from lfd_deburr.learning.passes import write_pass_dataset
-    from service.routers.datasets import dataset_out, store_validated
-    from service.routers.sessions import _feedforward, feedforward_id
-    from service.validation import validate_upload
 
     unknown = sorted(set(upload.fields) - set(_SCAN_FIELDS)) + sorted(
         {p.field for p in upload.files} - {"scan"}
@@ -219,6 +216,12 @@ def _attach_scan(state, session_id: str, who: Principal, upload) -> dict:
         raise Problem(422, f"must be in (0, 1], got {gain:g}", "gain")
     if not smooth_mm > 0.0:
         raise Problem(422, f"must be > 0, got {smooth_mm:g}", "smooth_mm")
+    return scans[0], suffix, gain, smooth_mm
+
+
+def _closed_session_log(state, session_id: str, who: Principal, upload):
+    """The closed session's parsed log (with y, mm), its settings, model id, policy and
+    summary; 409 while it is open, 422 without a log or without y."""
     with state.db() as db:
         row = _visible_row(db, session_id, who)
         if row.status == "open":
@@ -243,53 +246,47 @@ def _attach_scan(state, session_id: str, who: Principal, upload) -> dict:
             "cannot be matched to a scan",
             "y",
         )
-    scan_path = scans[0].path
+    return log, settings, model_id, policy, summary
+
+
+def _file_sha256(path: Path) -> str:
+    """The file's SHA-256 (hex), read a MiB at a time."""
     digest = hashlib.sha256()
-    with open(scan_path, "rb") as fh:
+    with open(path, "rb") as fh:
         while chunk := fh.read(1 << 20):
             digest.update(chunk)
-    scan_sha = digest.hexdigest()
-    provenance = {
-        "session_id": session_id,
-        "model_id": model_id,
-        "policy": policy,
-        "learning": settings.get("learning"),
-        "feedforward_sha256": settings.get("feedforward_sha256"),
-        "scan_sha256": scan_sha,
-    }
-    name = upload.fields.get("name") or f"pass {session_id}"
-    folder = upload.folder / "dataset"
-    staged = upload.folder / f"scan{suffix}"
-    scan_path.rename(staged)
-    direction = _json_field(upload.fields, "scan_direction", [0, 1, 0])
+    return digest.hexdigest()
+
+
+def _scan_geometry(fields: dict):
+    """The scan's direction (process y in scan coordinates) and the desired surface's
+    reference (None: the plane z = 0), checked (422 naming the field otherwise)."""
+    direction = _json_field(fields, "scan_direction", [0, 1, 0])
     if not (
         isinstance(direction, list)
         and len(direction) == 3
         and all(isinstance(v, (int, float)) and math.isfinite(v) for v in direction)
     ):
         raise Problem(422, "must be three finite numbers [x, y, z]", "scan_direction")
-    reference = _json_field(upload.fields, "reference", None)
+    reference = _json_field(fields, "reference", None)
     if reference is not None and (
         not isinstance(reference, dict) or reference.get("type") not in ("plane", "fit")
     ):
         # a mesh would be one more file to upload and validate: not taken here
         raise Problem(422, "must be a 'plane' or 'fit' reference (JSON object)", "reference")
-    try:
-        write_pass_dataset(folder, log, staged, name[:200], provenance, direction, reference)
-    except InputError as exc:
-        raise Problem(422, exc.message, exc.field) from None
-    # validated, and its e(y) measured, in the throw-away subprocess: the scan is untrusted
-    validated = validate_upload(folder, upload.folder, state.settings, error_profile=True)
-    ds_row, _created = store_validated(state, validated)
-    feedforward_out = None
+    return direction, reference
+
+
+def _record_pass(state, session_id: str, ds_row, model_id, policy, validated, scan_sha: str):
+    """Link the derived dataset to its session and publish the pass's result (a few
+    figures of e(y)): on MQTT with the dataset that holds it, the cell's last pass on OPC
+    UA once committed, and kept in the session's summary (the operator page's passes)."""
     from service import events
+    from service.opcua import remember_pass
 
     with state.db() as db:
         srow = db.get(SessionRow, session_id)
         srow.derived_dataset_id = ds_row.id
-        # the pass's result (a few figures of e(y)): on MQTT with the dataset that holds it,
-        # the cell's last pass on OPC UA once committed, and kept in the session's summary
-        # (the operator page's passes)
         y, e, theta = validated["profile"]
         cell = events.session_cell(srow)
         result = events.pass_result(
@@ -303,91 +300,163 @@ def _attach_scan(state, session_id: str, who: Principal, upload) -> dict:
         }
         events.record(db, state.settings, result)  # nothing without --mqtt
         db.commit()
-    from service.opcua import remember_pass
-
     remember_pass(state, cell, result)
     if state.live is not None:  # the operator page reloads its passes
         state.live.note_pass()
-    if settings.get("learning") == "iterate" and model_id is not None:
-        y, e, theta = validated["profile"]
-        previous = _feedforward(state, settings.get("feedforward_sha256"))
-        if previous.version == 0:
-            previous = None  # u = 0 on the scan's own grid
-        # the tilt u_v(y) is learnt for the law that corrects the angle (its dv), from the
-        # scan's line angles when every bin has one
-        tilt = (
-            theta
-            if policy == "dmp-al" and theta.size == e.size and bool(np.isfinite(theta).all())
-            else None
-        )
-        try:
-            new = update_feedforward(
-                previous,
-                y,
-                e,
-                gain,
-                smooth_mm,
-                source={"session_id": session_id, "scan_sha256": scan_sha, "dataset": ds_row.id},
-                tilt=tilt,
+
+
+def _store_feedforward(state, model_id: str, cell: str, ran_with, previous, new, sha: str):
+    """Make ``new`` (stored as blob ``sha``) the cell's feedforward, conditional on the one
+    the session ran with (``ran_with``; None: the cell's first); 409 if another pass
+    updated it first, or the model was deleted."""
+    from service.routers.sessions import feedforward_id
+
+    key = feedforward_id(model_id, cell)
+    with state.db() as db:
+        # conditional on the feedforward this session ran with, on its own cell: two
+        # cells keep two histories, and two passes of one cell (or one scan posted
+        # twice) never overwrite each other's learning
+        if db.get(ModelRow, model_id) is None:
+            raise Problem(409, f"model {model_id} was deleted", "model_id")
+        if ran_with is None:  # the cell's first update: an insert, one of two wins
+            db.add(
+                FeedforwardRow(
+                    id=key, model_id=model_id, cell=cell, sha256=sha, version=new.version
+                )
             )
-        except InputError as exc:
-            raise Problem(422, exc.message, "scan") from None
-        text = json.dumps(new.to_dict(), sort_keys=True, allow_nan=False).encode()
-        sha = state.blobs.put_bytes(text)
-        ran_with = settings.get("feedforward_sha256")
-        cell = settings.get("cell") or "default"  # a session opened before cells: default
-        key = feedforward_id(model_id, cell)
-        with state.db() as db:
-            # conditional on the feedforward this session ran with, on its own cell: two
-            # cells keep two histories, and two passes of one cell (or one scan posted
-            # twice) never overwrite each other's learning
-            if db.get(ModelRow, model_id) is None:
-                raise Problem(409, f"model {model_id} was deleted", "model_id")
-            if ran_with is None:  # the cell's first update: an insert, one of two wins
-                db.add(
-                    FeedforwardRow(
-                        id=key, model_id=model_id, cell=cell, sha256=sha, version=new.version
-                    )
-                )
-                try:
-                    db.flush()
-                    done = 1
-                except IntegrityError:
-                    db.rollback()
-                    done = 0
-            else:
-                done = db.execute(
-                    update(FeedforwardRow)
-                    .where(FeedforwardRow.id == key, FeedforwardRow.sha256 == ran_with)
-                    .values(sha256=sha, version=new.version, updated=utcnow())
-                ).rowcount
-            if done and cell == "default":  # the model's own columns: its default cell's
-                db.execute(
-                    update(ModelRow)
-                    .where(ModelRow.id == model_id)
-                    .values(feedforward_sha256=sha, feedforward_version=new.version)
-                )
-            db.commit()
-            if not done:
-                current = db.get(FeedforwardRow, key)
-                raise Problem(
-                    409,
-                    f"model {model_id}'s feedforward on cell {cell!r} is at version "
-                    f"{current.version if current is not None else 0}, this session ran "
-                    f"with version {previous.version if previous is not None else 0}: "
-                    "another pass updated it first (its learning is kept); run the next "
-                    "pass with the current version and post that pass's scan",
-                    "session_id",
-                )
-        feedforward_out = FeedforwardOut(
-            model_id=model_id,
-            cell=cell,
-            version=new.version,
-            gain=new.gain,
-            smooth_mm=new.smooth_mm,
-            error_rms_mm=new.history[-1]["error_rms_mm"],
-            u_max_mm=float(abs(new.u).max()),
-            v_max_deg=None if new.v is None else float(abs(new.v).max()),
+            try:
+                db.flush()
+                done = 1
+            except IntegrityError:
+                db.rollback()
+                done = 0
+        else:
+            done = db.execute(
+                update(FeedforwardRow)
+                .where(FeedforwardRow.id == key, FeedforwardRow.sha256 == ran_with)
+                .values(sha256=sha, version=new.version, updated=utcnow())
+            ).rowcount
+        if done and cell == "default":  # the model's own columns: its default cell's
+            db.execute(
+                update(ModelRow)
+                .where(ModelRow.id == model_id)
+                .values(feedforward_sha256=sha, feedforward_version=new.version)
+            )
+        db.commit()
+        if not done:
+            current = db.get(FeedforwardRow, key)
+            raise Problem(
+                409,
+                f"model {model_id}'s feedforward on cell {cell!r} is at version "
+                f"{current.version if current is not None else 0}, this session ran "
+                f"with version {previous.version if previous is not None else 0}: "
+                "another pass updated it first (its learning is kept); run the next "
+                "pass with the current version and post that pass's scan",
+                "session_id",
+            )
+
+
+def _iterate_feedforward(
+    state,
+    session_id: str,
+    settings: dict,
+    model_id: str,
+    policy: str | None,
+    validated: dict,
+    ds_row,
+    *,
+    gain: float,
+    smooth_mm: float,
+    scan_sha: str,
+) -> FeedforwardOut:
+    """One learning update of the session's cell's feedforward u(y) (mm) from the scan's
+    error profile e(y) (``validated["profile"]``), stored as the cell's current one."""
+    from lfd_deburr.learning import update_feedforward
+    from service.routers.sessions import _feedforward
+
+    y, e, theta = validated["profile"]
+    previous = _feedforward(state, settings.get("feedforward_sha256"))
+    if previous.version == 0:
+        previous = None  # u = 0 on the scan's own grid
+    # the tilt u_v(y) is learnt for the law that corrects the angle (its dv), from the
+    # scan's line angles when every bin has one
+    tilt = (
+        theta
+        if policy == "dmp-al" and theta.size == e.size and bool(np.isfinite(theta).all())
+        else None
+    )
+    try:
+        new = update_feedforward(
+            previous,
+            y,
+            e,
+            gain,
+            smooth_mm,
+            source={"session_id": session_id, "scan_sha256": scan_sha, "dataset": ds_row.id},
+            tilt=tilt,
+        )
+    except InputError as exc:
+        raise Problem(422, exc.message, "scan") from None
+    text = json.dumps(new.to_dict(), sort_keys=True, allow_nan=False).encode()
+    sha = state.blobs.put_bytes(text)
+    cell = settings.get("cell") or "default"  # a session opened before cells: default
+    _store_feedforward(
+        state, model_id, cell, settings.get("feedforward_sha256"), previous, new, sha
+    )
+    return FeedforwardOut(
+        model_id=model_id,
+        cell=cell,
+        version=new.version,
+        gain=new.gain,
+        smooth_mm=new.smooth_mm,
+        error_rms_mm=new.history[-1]["error_rms_mm"],
+        u_max_mm=float(abs(new.u).max()),
+        v_max_deg=None if new.v is None else float(abs(new.v).max()),
+    )
+
+
+def _attach_scan(state, session_id: str, who: Principal, upload) -> dict:
+    from lfd_deburr.learning.passes import write_pass_dataset
+    from service.routers.datasets import dataset_out, store_validated
+    from service.validation import validate_upload
+
+    scan, suffix, gain, smooth_mm = _scan_part(state, upload)
+    log, settings, model_id, policy, summary = _closed_session_log(state, session_id, who, upload)
+    scan_sha = _file_sha256(scan.path)
+    provenance = {
+        "session_id": session_id,
+        "model_id": model_id,
+        "policy": policy,
+        "learning": settings.get("learning"),
+        "feedforward_sha256": settings.get("feedforward_sha256"),
+        "scan_sha256": scan_sha,
+    }
+    name = upload.fields.get("name") or f"pass {session_id}"
+    folder = upload.folder / "dataset"
+    staged = upload.folder / f"scan{suffix}"
+    scan.path.rename(staged)
+    direction, reference = _scan_geometry(upload.fields)
+    try:
+        write_pass_dataset(folder, log, staged, name[:200], provenance, direction, reference)
+    except InputError as exc:
+        raise Problem(422, exc.message, exc.field) from None
+    # validated, and its e(y) measured, in the throw-away subprocess: the scan is untrusted
+    validated = validate_upload(folder, upload.folder, state.settings, error_profile=True)
+    ds_row, _created = store_validated(state, validated)
+    _record_pass(state, session_id, ds_row, model_id, policy, validated, scan_sha)
+    feedforward_out = None
+    if settings.get("learning") == "iterate" and model_id is not None:
+        feedforward_out = _iterate_feedforward(
+            state,
+            session_id,
+            settings,
+            model_id,
+            policy,
+            validated,
+            ds_row,
+            gain=gain,
+            smooth_mm=smooth_mm,
+            scan_sha=scan_sha,
         )
     return ScanOut(
         session_id=session_id,
