@@ -144,130 +144,160 @@ def _prepare(settings):
     return engine, make_sessionmaker(engine), bootstrap_admin
 
 
+# serve's options, named here so that its signature reads as one list
+_HOST = typer.Option("127.0.0.1", help="address to listen on")
+_PORT = typer.Option(8000, min=0, max=65535, help="TCP port (0: any free port)")
+_SESSION_IDLE = typer.Option(
+    300.0, "--session-idle", min=0.01, help="close sessions idle this long (s)"
+)
+_MAX_UPLOAD_MB = typer.Option(256.0, "--max-upload-mb", min=0.001, help="largest upload (MiB)")
+_JOB_WORKERS = typer.Option(1, "--job-workers", min=1, max=8, help="training worker processes")
+_REPORT_WORKERS = typer.Option(
+    None,
+    "--report-workers",
+    min=0,
+    max=8,
+    help="report worker processes, a queue of their "
+    "own (default 1; 0: reports share the "
+    "training workers)",
+)
+_MAX_BODY_KIB = typer.Option(
+    64.0, "--max-body-kib", min=1.0, help="largest request body but uploads (KiB)"
+)
+_BODY_TIMEOUT = typer.Option(
+    10.0,
+    "--body-timeout",
+    min=0.1,
+    help="a request body must arrive within this (s, plus 1 s per 64 KiB)",
+)
+_HEADER_TIMEOUT = typer.Option(
+    10.0,
+    "--header-timeout",
+    min=0.1,
+    help="request line and headers must arrive within this (s)",
+)
+_JOB_BLAS_THREADS = typer.Option(
+    None,
+    "--job-blas-threads",
+    min=1,
+    max=64,
+    help="BLAS/OpenMP threads per job worker (default 1)",
+)
+_EVENT_LOOP_CPUS = typer.Option(
+    None, "--event-loop-cpus", help="pin the server to these CPUs, e.g. '1' or '0,1'"
+)
+_WORKER_CPUS = typer.Option(
+    None,
+    "--worker-cpus",
+    help="pin the job workers to these CPUs (default: all but --event-loop-cpus)",
+)
+_JOB_LEASE = typer.Option(
+    None,
+    "--job-lease",
+    min=1.0,
+    help="fail a running job whose worker sent no heartbeat for this long (s; default 60)",
+)
+_JOB_MAX_ATTEMPTS = typer.Option(
+    None,
+    "--job-max-attempts",
+    min=1,
+    help="runs of a job whose worker was lost before it fails (default 3)",
+)
+_ADVERTISED_URL = typer.Option(
+    None,
+    "--advertised-url",
+    help="the URL clients reach this instance at (default http://HOST:PORT; LFD_ADVERTISED_URL)",
+)
+_JSON_LOGS = typer.Option(
+    None, "--json-logs/--text-logs", help="one JSON object per log line (LFD_JSON_LOGS)"
+)
+_MQTT = typer.Option(
+    None,
+    "--mqtt",
+    help="publish the cells' state and events to this MQTT broker, mqtt://HOST:PORT or "
+    "mqtts://HOST:PORT (LFD_MQTT_URL; credentials and TLS files: LFD_MQTT_* variables, "
+    "docs/deploy.md)",
+)
+_MQTT_SITE = typer.Option(
+    None, "--mqtt-site", help="the site's topic level, lfd/<site>/<cell>/... (LFD_MQTT_SITE)"
+)
+_OPCUA = typer.Option(
+    None,
+    "--opcua",
+    help="serve each cell's state and last pass on OPC UA at opc.tcp://HOST:PORT "
+    "(Basic256Sha256 SignAndEncrypt, user = any name, password = an API key; "
+    "LFD_OPCUA_URL; docs/deploy.md)",
+)
+_SERVE_LOG_LEVEL = typer.Option("info", help="uvicorn log level")
+
+
 def serve(
-    host: str = typer.Option("127.0.0.1", help="address to listen on"),
-    port: int = typer.Option(8000, min=0, max=65535, help="TCP port (0: any free port)"),
+    host: str = _HOST,
+    port: int = _PORT,
     data_dir: Path = _DATA_DIR,
-    session_idle: float = typer.Option(
-        300.0, "--session-idle", min=0.01, help="close sessions idle this long (s)"
-    ),
-    max_upload_mb: float = typer.Option(
-        256.0, "--max-upload-mb", min=0.001, help="largest upload (MiB)"
-    ),
-    job_workers: int = typer.Option(
-        1, "--job-workers", min=1, max=8, help="training worker processes"
-    ),
-    report_workers: int = typer.Option(
-        None,
-        "--report-workers",
-        min=0,
-        max=8,
-        help="report worker processes, a queue of their "
-        "own (default 1; 0: reports share the "
-        "training workers)",
-    ),
-    max_body_kib: float = typer.Option(
-        64.0, "--max-body-kib", min=1.0, help="largest request body but uploads (KiB)"
-    ),
-    body_timeout: float = typer.Option(
-        10.0,
-        "--body-timeout",
-        min=0.1,
-        help="a request body must arrive within this (s, plus 1 s per 64 KiB)",
-    ),
-    header_timeout: float = typer.Option(
-        10.0,
-        "--header-timeout",
-        min=0.1,
-        help="request line and headers must arrive within this (s)",
-    ),
-    job_blas_threads: int = typer.Option(
-        None,
-        "--job-blas-threads",
-        min=1,
-        max=64,
-        help="BLAS/OpenMP threads per job worker (default 1)",
-    ),
-    event_loop_cpus: str = typer.Option(
-        None, "--event-loop-cpus", help="pin the server to these CPUs, e.g. '1' or '0,1'"
-    ),
-    worker_cpus: str = typer.Option(
-        None,
-        "--worker-cpus",
-        help="pin the job workers to these CPUs (default: all but --event-loop-cpus)",
-    ),
-    job_lease: float = typer.Option(
-        None,
-        "--job-lease",
-        min=1.0,
-        help="fail a running job whose worker sent no heartbeat for this long (s; default 60)",
-    ),
-    job_max_attempts: int = typer.Option(
-        None,
-        "--job-max-attempts",
-        min=1,
-        help="runs of a job whose worker was lost before it fails (default 3)",
-    ),
-    advertised_url: str = typer.Option(
-        None,
-        "--advertised-url",
-        help="the URL clients reach this instance at (default http://HOST:PORT; "
-        "LFD_ADVERTISED_URL)",
-    ),
-    json_logs: bool = typer.Option(
-        None, "--json-logs/--text-logs", help="one JSON object per log line (LFD_JSON_LOGS)"
-    ),
-    mqtt: str = typer.Option(
-        None,
-        "--mqtt",
-        help="publish the cells' state and events to this MQTT broker, mqtt://HOST:PORT or "
-        "mqtts://HOST:PORT (LFD_MQTT_URL; credentials and TLS files: LFD_MQTT_* variables, "
-        "docs/deploy.md)",
-    ),
-    mqtt_site: str = typer.Option(
-        None, "--mqtt-site", help="the site's topic level, lfd/<site>/<cell>/... (LFD_MQTT_SITE)"
-    ),
-    opcua: str = typer.Option(
-        None,
-        "--opcua",
-        help="serve each cell's state and last pass on OPC UA at opc.tcp://HOST:PORT "
-        "(Basic256Sha256 SignAndEncrypt, user = any name, password = an API key; "
-        "LFD_OPCUA_URL; docs/deploy.md)",
-    ),
-    log_level: str = typer.Option("info", help="uvicorn log level"),
+    session_idle: float = _SESSION_IDLE,
+    max_upload_mb: float = _MAX_UPLOAD_MB,
+    job_workers: int = _JOB_WORKERS,
+    report_workers: int = _REPORT_WORKERS,
+    max_body_kib: float = _MAX_BODY_KIB,
+    body_timeout: float = _BODY_TIMEOUT,
+    header_timeout: float = _HEADER_TIMEOUT,
+    job_blas_threads: int = _JOB_BLAS_THREADS,
+    event_loop_cpus: str = _EVENT_LOOP_CPUS,
+    worker_cpus: str = _WORKER_CPUS,
+    job_lease: float = _JOB_LEASE,
+    job_max_attempts: int = _JOB_MAX_ATTEMPTS,
+    advertised_url: str = _ADVERTISED_URL,
+    json_logs: bool = _JSON_LOGS,
+    mqtt: str = _MQTT,
+    mqtt_site: str = _MQTT_SITE,
+    opcua: str = _OPCUA,
+    log_level: str = _SERVE_LOG_LEVEL,
 ) -> None:
     """Run the HTTP/WebSocket service (uvicorn; uvloop and httptools where available)."""
+    settings = _serve_settings(
+        host,
+        port,
+        data_dir,
+        (event_loop_cpus, worker_cpus),
+        session_idle_s=session_idle,
+        max_upload_bytes=int(max_upload_mb * 1024 * 1024),
+        job_workers=job_workers,
+        report_workers=report_workers,
+        max_body_bytes=int(max_body_kib * 1024),
+        body_timeout_s=body_timeout,
+        header_timeout_s=header_timeout,
+        job_blas_threads=job_blas_threads,
+        job_lease_s=job_lease,
+        job_max_attempts=job_max_attempts,
+        advertised_url=advertised_url,
+        json_logs=json_logs,
+        mqtt_url=mqtt,
+        mqtt_site=mqtt_site,
+        opcua_url=opcua,
+    )
+    _configure_logging(settings.json_logs, log_level)
+    _check_database(settings)
+    _run_boot(_make_boot(settings), settings, host, port, log_level)
 
+
+def _serve_settings(host: str, port: int, data_dir: Path, cpu_lists, **fields):
+    """:class:`service.settings.Settings` from serve's options (``fields``, in the
+    settings' own names and units) and the environment; ``cpu_lists`` is the text of
+    ``--event-loop-cpus`` and ``--worker-cpus`` (None: not given). Without an advertised
+    URL, ``http://HOST:PORT`` when the port is fixed."""
     from service.settings import Settings, parse_cpus
 
     try:
         cpus = {
             name: parse_cpus(text)
-            for name, text in (("event_loop_cpus", event_loop_cpus), ("worker_cpus", worker_cpus))
+            for name, text in zip(("event_loop_cpus", "worker_cpus"), cpu_lists)
             if text
         }
     except ValueError as exc:
         raise typer.BadParameter(f"a CPU list such as '1' or '0,1': {exc}") from None
     with _startup():
-        settings = Settings.from_env(
-            data_dir,
-            session_idle_s=session_idle,
-            max_upload_bytes=int(max_upload_mb * 1024 * 1024),
-            job_workers=job_workers,
-            report_workers=report_workers,
-            max_body_bytes=int(max_body_kib * 1024),
-            body_timeout_s=body_timeout,
-            header_timeout_s=header_timeout,
-            job_blas_threads=job_blas_threads,
-            job_lease_s=job_lease,
-            job_max_attempts=job_max_attempts,
-            advertised_url=advertised_url,
-            json_logs=json_logs,
-            mqtt_url=mqtt,
-            mqtt_site=mqtt_site,
-            opcua_url=opcua,
-            **cpus,
-        )
+        settings = Settings.from_env(data_dir, **fields, **cpus)
         if not settings.advertised_url:
             import dataclasses
 
@@ -278,10 +308,13 @@ def serve(
                 advertised_url=f"http://{shown}:{port}" if port else None,
                 instance_id=None if settings.instance_id == _host_name() else settings.instance_id,
             )
-    _configure_logging(settings.json_logs, log_level)
-    # a database that does not answer, a URL of no database we run on, a data directory
-    # that cannot be made: start-up mistakes, told at once in one line (PostgreSQL: one
-    # connection, before listening; SQLite's file is made by the migration)
+    return settings
+
+
+def _check_database(settings) -> None:
+    """A database that does not answer, a URL of no database we run on, a data directory
+    that cannot be made: start-up mistakes, told at once in one line (PostgreSQL: one
+    connection, before listening; SQLite's file is made by the migration)."""
     scheme = settings.url.partition("://")[0].split("+")[0]
     if scheme not in ("sqlite", "postgresql"):
         _fail(
@@ -292,8 +325,12 @@ def serve(
         if scheme == "postgresql":
             _reachable(settings.url)
     _say(f"database: {settings.url.split('@')[-1] if '@' in settings.url else settings.url}")
+
+
+def _make_boot(settings):
+    """The :class:`service.boot.Boot` that builds the app and prepares the database (the
+    migration, the admin key) while the server already listens."""
     from service.boot import Boot
-    from service.edge import make_server, server_config
 
     def build():
         from service.app import create_app
@@ -330,6 +367,14 @@ def serve(
         database="postgresql" if settings.url.startswith("postgresql") else "sqlite",
         on_ready=on_ready,
     )
+    return boot
+
+
+def _run_boot(boot, settings, host: str, port: int, log_level: str) -> None:
+    """Serve until stopped (uvicorn, graceful shut-down 5 s); exit status 1 when start-up
+    failed."""
+    from service.edge import make_server, server_config
+
     config = server_config(
         boot,
         settings,
