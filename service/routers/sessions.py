@@ -189,7 +189,8 @@ def _skill_policy(state, db, body: SessionIn):
     return policy, targets
 
 
-def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSession:
+def _check_policy_fields(body: SessionIn) -> None:
+    """422 for a policy refused or unknown, or a field that does not go with it."""
     refused = refused_reason(body.policy)
     if refused is not None:
         raise Problem(422, refused, "policy")
@@ -212,12 +213,95 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
             f"beyond_range applies to {list(MODEL_POLICIES)}, not {body.policy!r}",
             "beyond_range",
         )
+    if body.cell is not None and body.learning != "iterate":
+        raise Problem(422, "cell goes with learning 'iterate' (whose u(y) it keys)", "cell")
+
+
+def _correction_policy(body: SessionIn, model, offset: tuple[float, float], feedforward):
+    """The correction policy of this session (with its feedforward u(y) when it iterates)
+    and the beyond-range rule it runs with (None: the model's own); ``offset`` is the
+    tool offset (dx, dz) in mm. 422 naming the field for limits or params it refuses."""
+    limits = None
+    if body.limits is not None:
+        given = {k: v for k, v in body.limits.model_dump().items() if v is not None}
+        try:
+            limits = Limits(**given)
+        except InputError as exc:
+            raise Problem(422, exc.message, f"limits.{exc.field}") from None
+    rule = body.beyond_range
+    if rule is None and body.learning == "iterate":
+        from lfd_deburr.learning import ITERATE_BEYOND_RANGE
+
+        # an iterate session follows the force above the model's range at a bounded
+        # slope unless it names a rule (docs/design.md §10, measured)
+        rule = ITERATE_BEYOND_RANGE
+    try:
+        policy = make_policy(
+            body.policy,
+            dt=body.dt,
+            model=model,
+            tool_offset=offset,
+            limits=limits,
+            beyond_range=rule,
+            **body.params,
+        )
+    except InputError as exc:
+        field = (
+            exc.field
+            if exc.field in ("policy", "model", "dt", "beyond_range")
+            else f"params.{exc.field}"
+        )
+        raise Problem(422, exc.message, field) from None
+    if feedforward is not None:
+        from lfd_deburr.learning import IteratePolicy
+
+        policy = IteratePolicy(policy, feedforward)
+    return policy, rule
+
+
+def _record_session(
+    state, db, session_id: str, body: SessionIn, who: Principal, info: dict, feedforward_sha
+) -> None:
+    """Add the open session's row (and its opened events with ``--mqtt``: committed with
+    the row, or neither), held against a delete of its model."""
+    from service import events
+
+    db.add(
+        SessionRow(
+            id=session_id,
+            key_id=who.key_id,
+            model_id=info["model_id"],
+            policy=body.policy,
+            dt=body.dt,
+            calibration_hash=info["calibration_hash"],
+            settings={
+                "tool_offset": info["tool_offset"],
+                "limits": body.limits.model_dump() if body.limits else None,
+                "calibration_id": body.calibration_id,
+                "params": body.params,
+                "skill": info["skill"],
+                "beyond_range": body.beyond_range,
+                "learning": body.learning,
+                "feedforward_sha256": feedforward_sha,
+                "cell": info["cell"],
+            },
+            status="open",
+            cycles=0,
+            instance_id=state.settings.instance_id,
+        )
+    )
+    if events.enabled(state.settings):  # committed with the session's row, or neither
+        for event in events.opened_events(session_id, info, who.key_id):
+            events.record(db, state.settings, event)
+    open_on_model(state, db)  # held against a delete of its model: one of them is refused
+
+
+def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSession:
+    _check_policy_fields(body)
     model = None
     skill_targets = None
     rule = body.beyond_range
     feedforward = feedforward_sha = None
-    if body.cell is not None and body.learning != "iterate":
-        raise Problem(422, "cell goes with learning 'iterate' (whose u(y) it keys)", "cell")
     with state.db() as db:
         if body.calibration_id:
             cal = get_or_404(db, CalibrationRow, body.calibration_id, "calibration")
@@ -239,40 +323,7 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
         else:
             offset = (profile.d_x, profile.d_z)
         if skill_targets is None:
-            limits = None
-            if body.limits is not None:
-                given = {k: v for k, v in body.limits.model_dump().items() if v is not None}
-                try:
-                    limits = Limits(**given)
-                except InputError as exc:
-                    raise Problem(422, exc.message, f"limits.{exc.field}") from None
-            if rule is None and body.learning == "iterate":
-                from lfd_deburr.learning import ITERATE_BEYOND_RANGE
-
-                # an iterate session follows the force above the model's range at a bounded
-                # slope unless it names a rule (docs/design.md §10, measured)
-                rule = ITERATE_BEYOND_RANGE
-            try:
-                policy = make_policy(
-                    body.policy,
-                    dt=body.dt,
-                    model=model,
-                    tool_offset=offset,
-                    limits=limits,
-                    beyond_range=rule,
-                    **body.params,
-                )
-            except InputError as exc:
-                field = (
-                    exc.field
-                    if exc.field in ("policy", "model", "dt", "beyond_range")
-                    else f"params.{exc.field}"
-                )
-                raise Problem(422, exc.message, field) from None
-            if feedforward is not None:
-                from lfd_deburr.learning import IteratePolicy
-
-                policy = IteratePolicy(policy, feedforward)
+            policy, rule = _correction_policy(body, model, offset, feedforward)
             answers = CorrectionAnswers(policy)
         else:
             answers = SkillAnswers(policy)
@@ -299,36 +350,7 @@ def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSes
                 None if model is None else (rule if rule is not None else model.beyond_range)
             ),
         }
-        db.add(
-            SessionRow(
-                id=session_id,
-                key_id=who.key_id,
-                model_id=info["model_id"],
-                policy=body.policy,
-                dt=body.dt,
-                calibration_hash=info["calibration_hash"],
-                settings={
-                    "tool_offset": info["tool_offset"],
-                    "limits": body.limits.model_dump() if body.limits else None,
-                    "calibration_id": body.calibration_id,
-                    "params": body.params,
-                    "skill": skill_targets,
-                    "beyond_range": body.beyond_range,
-                    "learning": body.learning,
-                    "feedforward_sha256": feedforward_sha,
-                    "cell": cell,
-                },
-                status="open",
-                cycles=0,
-                instance_id=state.settings.instance_id,
-            )
-        )
-        from service import events
-
-        if events.enabled(state.settings):  # committed with the session's row, or neither
-            for event in events.opened_events(session_id, info, who.key_id):
-                events.record(db, state.settings, event)
-        open_on_model(state, db)  # held against a delete of its model: one of them is refused
+        _record_session(state, db, session_id, body, who, info, feedforward_sha)
     session = LiveSession(
         session_id,
         policy,
