@@ -696,35 +696,22 @@ def run_report_plot(settings: Settings, plot_id: str, owner: str) -> tuple[str, 
     return _part_done(settings, plot_id, status)
 
 
-def run_report_write(settings: Settings, report_id: str, owner: str) -> str:
-    """Write the report of a fanned-out report whose scans are all analysed and drawn:
-    claimed with one conditional ``UPDATE`` (stage plotting → writing), so it runs once."""
-    import shutil
-    import tempfile
-    from pathlib import Path
-
+def _claim_report_write(settings: Settings, report_id: str, owner: str):
+    """Claim the writing of report ``report_id`` with one conditional ``UPDATE`` (stage
+    plotting → writing, every plot chunk drawn); None if another run has it or it is not
+    waiting for this, else what the writing needs of its row: (claim, attempt log,
+    request, common scales, analyses' blobs, plot chunks' blobs)."""
     from sqlalchemy import exists
 
-    from lfd_deburr.reports.analysis import summary_from_bytes
-    from lfd_deburr.reports.batch import (
-        ReportOverlays,
-        ReportScales,
-        figures_from_bytes,
-        plots_from_bytes,
-        write_report,
-    )
-    from service.jobs import Heartbeat, _record_failure
-    from service.storage.blobs import open_blob_store
+    from lfd_deburr.reports.batch import ReportScales
     from service.storage.models import ReportRow, ReportScanRow, utcnow
 
-    url = settings.url
-    blobs = open_blob_store(settings)
     undrawn = exists().where(
         ReportScanRow.report_id == report_id,
         ReportScanRow.phase == "plot",
         ReportScanRow.status != "ready",
     )
-    with job_db(url)() as db:
+    with job_db(settings.url)() as db:
         claimed = db.execute(
             update(ReportRow)
             .where(
@@ -737,14 +724,64 @@ def run_report_write(settings: Settings, report_id: str, owner: str) -> str:
         )
         db.commit()
         if not claimed.rowcount:
-            return "skipped"
+            return None
         report = db.get(ReportRow, report_id, populate_existing=True)
-        claim = (owner, report.attempts)
-        attempt_log = list(report.attempt_log or [])
-        request = dict(report.request)
-        scales = ReportScales(**report.plot_plan["scales"])
-        shas = _part_shas(db, report_id, "analyse")
-        plot_shas = _part_shas(db, report_id, "plot")
+        return (
+            (owner, report.attempts),
+            list(report.attempt_log or []),
+            dict(report.request),
+            ReportScales(**report.plot_plan["scales"]),
+            _part_shas(db, report_id, "analyse"),
+            _part_shas(db, report_id, "plot"),
+        )
+
+
+def _write_report_files(blobs, request: dict, scales, shas, plot_shas, out) -> dict[str, str]:
+    """Write the report into folder ``out`` from its analyses' and plot chunks' blobs (the
+    overlays are the last chunk); returns the blobs of its JSON, CSV and HTML by suffix."""
+    from lfd_deburr.reports.analysis import summary_from_bytes
+    from lfd_deburr.reports.batch import (
+        ReportOverlays,
+        figures_from_bytes,
+        plots_from_bytes,
+        write_report,
+    )
+
+    summaries = [summary_from_bytes(blobs.read(sha)) for sha in shas]
+    *chunks, overlays = plot_shas  # by chunk number: the overlays are the last
+    plots = [p for sha in chunks for p in plots_from_bytes(blobs.read(sha))]
+    overlays = ReportOverlays(**figures_from_bytes(blobs.read(overlays)))
+    write_report(
+        summaries,
+        out,
+        report_config(request),
+        title=request.get("title", ""),
+        scales=scales,
+        plots=plots,
+        overlays=overlays,
+        baseline=request.get("baseline"),
+        dataset_ids=[s["dataset_id"] for s in request["scans"]],
+    )
+    return {ext: blobs.put_file(out / f"report.{ext}")[0] for ext in ("json", "csv", "html")}
+
+
+def run_report_write(settings: Settings, report_id: str, owner: str) -> str:
+    """Write the report of a fanned-out report whose scans are all analysed and drawn:
+    claimed with one conditional ``UPDATE`` (stage plotting → writing), so it runs once."""
+    import shutil
+    import tempfile
+    from pathlib import Path
+
+    from service.jobs import Heartbeat, _record_failure
+    from service.storage.blobs import open_blob_store
+    from service.storage.models import ReportRow, utcnow
+
+    url = settings.url
+    blobs = open_blob_store(settings)
+    claimed = _claim_report_write(settings, report_id, owner)
+    if claimed is None:
+        return "skipped"
+    claim, attempt_log, request, scales, shas, plot_shas = claimed
     settings.scratch_dir.mkdir(parents=True, exist_ok=True)
     scratch = Path(tempfile.mkdtemp(prefix=f"reports-{report_id}-", dir=settings.scratch_dir))
     try:
@@ -757,25 +794,7 @@ def run_report_write(settings: Settings, report_id: str, owner: str) -> str:
             scratch,
             claim,
         ):
-            summaries = [summary_from_bytes(blobs.read(sha)) for sha in shas]
-            *chunks, overlays = plot_shas  # by chunk number: the overlays are the last
-            plots = [p for sha in chunks for p in plots_from_bytes(blobs.read(sha))]
-            overlays = ReportOverlays(**figures_from_bytes(blobs.read(overlays)))
-            out = scratch / "report"
-            write_report(
-                summaries,
-                out,
-                report_config(request),
-                title=request.get("title", ""),
-                scales=scales,
-                plots=plots,
-                overlays=overlays,
-                baseline=request.get("baseline"),
-                dataset_ids=[s["dataset_id"] for s in request["scans"]],
-            )
-            files = {
-                ext: blobs.put_file(out / f"report.{ext}")[0] for ext in ("json", "csv", "html")
-            }
+            files = _write_report_files(blobs, request, scales, shas, plot_shas, scratch / "report")
         ok = update_job(
             url,
             ReportRow,
@@ -892,38 +911,25 @@ class _State:
         self.keys = None
 
 
-def run_worker(settings: Settings, queues: list[str], concurrency: int) -> None:
-    """Run a worker until SIGTERM/SIGINT: ``concurrency`` job processes taking tasks of
-    ``queues`` (``train``, ``report``); it also sweeps lost workers' jobs and registers
-    itself in the ``instances`` table."""
-    import procrastinate
-
-    from service.cluster import beat, register
-    from service.storage import make_engine, migrate
-
-    engine = make_engine(settings.url)
-    migrate(engine)
-    engine.dispose()
-    settings.scratch_dir.mkdir(parents=True, exist_ok=True)
-    slots = _Slots(settings, concurrency)
-    jobs = QueueJobs(settings, owns_jobs=True, pids=slots.pids)
-    owner = jobs.owner
-    state = _State(settings)
-    liveness = Liveness(settings.url)
-    liveness.hold(run_lock_key(owner))  # before any claim: a restart of this name sees it
-    app = procrastinate.App(
-        connector=procrastinate.PsycopgConnector(conninfo=conninfo(settings.url))
-    )
+def _hold_lock_on_register(app, liveness: Liveness) -> None:
+    """Make the procrastinate worker's registration also take its advisory lock, so the
+    lock is held before the worker fetches its first task."""
     register_queue_worker = app.job_manager.register_worker
 
     async def register_and_hold() -> int:
-        # the procrastinate worker's lock is held before it fetches its first task
         worker_id = await register_queue_worker()
         await asyncio.to_thread(liveness.hold, queue_worker_lock_key(worker_id))
         return worker_id
 
     app.job_manager.register_worker = register_and_hold
 
+
+def _register_tasks(app, settings: Settings, slots: _Slots, jobs: QueueJobs, state: _State) -> None:
+    """The worker's tasks (:data:`TASKS`) on procrastinate app ``app``: each job runs in
+    one of ``slots``; a job whose process died under it is given another attempt."""
+    import procrastinate
+
+    owner = jobs.owner
     # a task that raised (the database away a moment) runs again: the claim makes that safe
     retry = procrastinate.RetryStrategy(max_attempts=5, wait=2)
 
@@ -1002,42 +1008,92 @@ def run_worker(settings: Settings, queues: list[str], concurrency: int) -> None:
         except BrokenProcessPool as exc:
             await lost(ReportRow, report_id, exc)
 
-    async def housekeeping() -> None:
-        period = max(0.2, min(10.0, settings.job_lease_s / 4))
-        while True:
-            try:
-                await asyncio.to_thread(liveness.keep)
-                await asyncio.to_thread(beat, state, owner)
-                await asyncio.to_thread(jobs.sweep, state)
-            except Exception:
-                log.warning("worker housekeeping failed", exc_info=True)
-            await asyncio.sleep(period)
 
-    async def main() -> None:
-        await asyncio.to_thread(slots.warm)
-        await asyncio.to_thread(register, state, settings, owner, "worker", None)
-        await asyncio.to_thread(jobs.start, state)
-        log.info("worker %s ready: queues %s, concurrency %d", owner, ",".join(queues), concurrency)
-        keeper = asyncio.create_task(housekeeping())
+async def _housekeeping(
+    settings: Settings, liveness: Liveness, jobs: QueueJobs, state: _State
+) -> None:
+    """Forever, every quarter lease (0.2 to 10 s): keep the worker's locks, beat in the
+    ``instances`` table and sweep lost workers' jobs; a failed round is logged."""
+    from service.cluster import beat
+
+    period = max(0.2, min(10.0, settings.job_lease_s / 4))
+    while True:
         try:
-            async with app.open_async():
-                await app.run_worker_async(
-                    queues=queues,
-                    concurrency=concurrency + 1,  # a fan-out starter never waits for a slot
-                    name=owner,
-                    install_signal_handlers=True,
-                    update_heartbeat_interval=max(1.0, settings.job_heartbeat_s),
-                    stalled_worker_timeout=settings.job_lease_s,
-                    delete_jobs="successful",
-                    # SIGTERM: running jobs get this long to end; then their processes stop
-                    # and their leases bring them back elsewhere
-                    shutdown_graceful_timeout=30.0,
-                )
-        finally:
-            keeper.cancel()
-            slots.stop()
-            jobs.stop()
-            liveness.close()
+            await asyncio.to_thread(liveness.keep)
+            await asyncio.to_thread(beat, state, jobs.owner)
+            await asyncio.to_thread(jobs.sweep, state)
+        except Exception:
+            log.warning("worker housekeeping failed", exc_info=True)
+        await asyncio.sleep(period)
 
+
+async def _work(
+    app,
+    settings: Settings,
+    slots: _Slots,
+    jobs: QueueJobs,
+    liveness: Liveness,
+    state: _State,
+    *,
+    queues: list[str],
+    concurrency: int,
+) -> None:
+    """Warm the job processes, register the worker, then take tasks until SIGTERM/SIGINT;
+    everything the worker holds is let go at the end."""
+    from service.cluster import register
+
+    owner = jobs.owner
+    await asyncio.to_thread(slots.warm)
+    await asyncio.to_thread(register, state, settings, owner, "worker", None)
+    await asyncio.to_thread(jobs.start, state)
+    log.info("worker %s ready: queues %s, concurrency %d", owner, ",".join(queues), concurrency)
+    keeper = asyncio.create_task(_housekeeping(settings, liveness, jobs, state))
+    try:
+        async with app.open_async():
+            await app.run_worker_async(
+                queues=queues,
+                concurrency=concurrency + 1,  # a fan-out starter never waits for a slot
+                name=owner,
+                install_signal_handlers=True,
+                update_heartbeat_interval=max(1.0, settings.job_heartbeat_s),
+                stalled_worker_timeout=settings.job_lease_s,
+                delete_jobs="successful",
+                # SIGTERM: running jobs get this long to end; then their processes stop
+                # and their leases bring them back elsewhere
+                shutdown_graceful_timeout=30.0,
+            )
+    finally:
+        keeper.cancel()
+        slots.stop()
+        jobs.stop()
+        liveness.close()
+
+
+def run_worker(settings: Settings, queues: list[str], concurrency: int) -> None:
+    """Run a worker until SIGTERM/SIGINT: ``concurrency`` job processes taking tasks of
+    ``queues`` (``train``, ``report``); it also sweeps lost workers' jobs and registers
+    itself in the ``instances`` table."""
+    import procrastinate
+
+    from service.storage import make_engine, migrate
+
+    engine = make_engine(settings.url)
+    migrate(engine)
+    engine.dispose()
+    settings.scratch_dir.mkdir(parents=True, exist_ok=True)
+    slots = _Slots(settings, concurrency)
+    jobs = QueueJobs(settings, owns_jobs=True, pids=slots.pids)
+    state = _State(settings)
+    liveness = Liveness(settings.url)
+    liveness.hold(run_lock_key(jobs.owner))  # before any claim: a restart of this name sees it
+    app = procrastinate.App(
+        connector=procrastinate.PsycopgConnector(conninfo=conninfo(settings.url))
+    )
+    _hold_lock_on_register(app, liveness)
+    _register_tasks(app, settings, slots, jobs, state)
     with contextlib.suppress(KeyboardInterrupt):
-        asyncio.run(main())
+        asyncio.run(
+            _work(
+                app, settings, slots, jobs, liveness, state, queues=queues, concurrency=concurrency
+            )
+        )
