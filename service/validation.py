@@ -77,6 +77,107 @@ def _reason(stderr: str) -> str:
     return text[:200]
 
 
+def _child_request(folder: Path, scratch: Path, settings, zip_path, error_profile: bool) -> dict:
+    """The child's JSON request: what to read, where its result goes, its limits."""
+    return {
+        "folder": str(folder),
+        "zip": None if zip_path is None else str(zip_path),
+        "result": str(scratch / "validation.json"),
+        "error_profile": bool(error_profile),
+        "memory_bytes": int(settings.validate_memory_bytes),
+        "cpu_s": float(settings.validate_timeout_s),
+        "limits": {
+            "max_member_bytes": int(settings.max_unpacked_bytes),
+            "max_total_bytes": int(settings.max_unpacked_bytes),
+            "max_members": int(settings.max_zip_members),
+            "max_ratio": float(settings.max_zip_ratio),
+        },
+    }
+
+
+def _child_env() -> dict[str, str]:
+    """The child's environment: this service package importable, one thread per library
+    (thread pools reserve address space the memory limit would count)."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(_ROOT), *filter(None, [env.get("PYTHONPATH")])])
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        env[name] = "1"
+    return env
+
+
+def _run_child(request: dict, scratch: Path, settings, default_name: str) -> int:
+    """Run the child on ``request`` (one of ``validate_workers`` at once), its output in
+    ``scratch/validation.log``; its exit status. 422 naming the file it was reading when
+    it ran past ``validate_timeout_s`` (s; it is killed)."""
+    from service.problems import Problem
+
+    log_path = scratch / "validation.log"
+    timeout = float(settings.validate_timeout_s)
+    with _slots(max(1, int(settings.validate_workers))):
+        with open(log_path, "wb") as log:
+            # -P: the scratch folder (the working directory) must not be on the child's path
+            proc = subprocess.Popen(
+                [sys.executable, "-P", "-m", "service.validation"],
+                stdin=subprocess.PIPE,
+                stdout=log,
+                stderr=log,
+                env=_child_env(),
+                cwd=str(scratch),
+                close_fds=True,
+                start_new_session=True,
+            )
+            try:
+                proc.stdin.write(json.dumps(request).encode())
+                proc.stdin.close()
+            except BrokenPipeError:
+                pass
+            try:
+                return proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+                name = _last_file(_tail(log_path), default_name)
+                raise Problem(
+                    422,
+                    f"could not read {name}: reading took longer than "
+                    f"{timeout:g} s and was stopped; nothing was stored",
+                    name,
+                ) from None
+
+
+def _child_result(request: dict, rc: int, stderr: str, name: str) -> dict:
+    """The child's result when it gave one that says the dataset is valid; 422 naming
+    ``name`` (the file it was reading) when it crashed, gave none or refused the data,
+    ``OSError`` ENOSPC when the disk filled up."""
+    from service.problems import Problem
+
+    result = None
+    try:
+        result = json.loads(Path(request["result"]).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        pass
+    if rc != 0 or not isinstance(result, dict):
+        if rc < 0:
+            why = f"the reader crashed ({_signal_name(-rc)}, signal {-rc})"
+        elif rc == 0:
+            why = "the reader gave no result"
+        else:
+            why = f"the reader exited with status {rc}"
+        detail = _reason(stderr)
+        raise Problem(
+            422,
+            f"could not read {name}: {why}{': ' + detail if detail else ''}; nothing was stored",
+            name,
+        )
+    if result.get("disk_full"):  # the server's condition, not the client's: 507
+        raise OSError(errno.ENOSPC, f"No space left on device (unpacking {name})")
+    if not result.get("ok"):
+        raise Problem(
+            422, str(result.get("message", "invalid dataset")), str(result.get("field", name))
+        )
+    return result
+
+
 def validate_upload(
     folder: Path,
     scratch: Path,
@@ -121,84 +222,12 @@ def validate_upload(
     """
     from service.problems import Problem  # here: the child need not import FastAPI
 
-    request = {
-        "folder": str(folder),
-        "zip": None if zip_path is None else str(zip_path),
-        "result": str(scratch / "validation.json"),
-        "error_profile": bool(error_profile),
-        "memory_bytes": int(settings.validate_memory_bytes),
-        "cpu_s": float(settings.validate_timeout_s),
-        "limits": {
-            "max_member_bytes": int(settings.max_unpacked_bytes),
-            "max_total_bytes": int(settings.max_unpacked_bytes),
-            "max_members": int(settings.max_zip_members),
-            "max_ratio": float(settings.max_zip_ratio),
-        },
-    }
+    request = _child_request(folder, scratch, settings, zip_path, error_profile)
     default_name = zip_label if zip_path is not None else "the dataset"
-    log_path = scratch / "validation.log"
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(_ROOT), *filter(None, [env.get("PYTHONPATH")])])
-    # -P: the scratch folder (the working directory) must not be on the child's path;
-    # one thread per library: thread pools reserve address space the limit would count
-    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        env[name] = "1"
-    timeout = float(settings.validate_timeout_s)
-    with _slots(max(1, int(settings.validate_workers))):
-        with open(log_path, "wb") as log:
-            proc = subprocess.Popen(
-                [sys.executable, "-P", "-m", "service.validation"],
-                stdin=subprocess.PIPE,
-                stdout=log,
-                stderr=log,
-                env=env,
-                cwd=str(scratch),
-                close_fds=True,
-                start_new_session=True,
-            )
-            try:
-                proc.stdin.write(json.dumps(request).encode())
-                proc.stdin.close()
-            except BrokenPipeError:
-                pass
-            try:
-                rc = proc.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-                name = _last_file(_tail(log_path), default_name)
-                raise Problem(
-                    422,
-                    f"could not read {name}: reading took longer than "
-                    f"{timeout:g} s and was stopped; nothing was stored",
-                    name,
-                ) from None
-    stderr = _tail(log_path)
+    rc = _run_child(request, scratch, settings, default_name)
+    stderr = _tail(scratch / "validation.log")
     name = _last_file(stderr, default_name)
-    result = None
-    try:
-        result = json.loads(Path(request["result"]).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        pass
-    if rc != 0 or not isinstance(result, dict):
-        if rc < 0:
-            why = f"the reader crashed ({_signal_name(-rc)}, signal {-rc})"
-        elif rc == 0:
-            why = "the reader gave no result"
-        else:
-            why = f"the reader exited with status {rc}"
-        detail = _reason(stderr)
-        raise Problem(
-            422,
-            f"could not read {name}: {why}{': ' + detail if detail else ''}; nothing was stored",
-            name,
-        )
-    if result.get("disk_full"):  # the server's condition, not the client's: 507
-        raise OSError(errno.ENOSPC, f"No space left on device (unpacking {name})")
-    if not result.get("ok"):
-        raise Problem(
-            422, str(result.get("message", "invalid dataset")), str(result.get("field", name))
-        )
+    result = _child_result(request, rc, stderr, name)
     base = Path(folder).resolve()
     root = Path(result["root"]).resolve()
     files = {n: Path(p).resolve() for n, p in result["files"].items()}
