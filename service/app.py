@@ -89,18 +89,9 @@ class AppState:
     live: LiveHub | None = None
 
 
-def create_app(settings: Settings) -> FastAPI:
-    """Build the app for ``settings`` (nothing starts until the lifespan runs).
-
-    Parameters
-    ----------
-    settings : Settings
-        Data directory, database URL, limits.
-
-    Returns
-    -------
-    FastAPI
-    """
+def _app_state(settings: Settings) -> AppState:
+    """The app's state for ``settings``: database, blobs, keys, sessions, jobs, metrics and
+    the operator page's hub (the data directory made if missing)."""
     from service.live import LiveHub
     from service.metrics import Metrics
     from service.sessions import SessionRegistry
@@ -108,7 +99,7 @@ def create_app(settings: Settings) -> FastAPI:
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     engine = make_engine(settings.url)
     db = make_sessionmaker(engine)
-    state = AppState(
+    return AppState(
         settings=settings,
         engine=engine,
         db=db,
@@ -121,6 +112,12 @@ def create_app(settings: Settings) -> FastAPI:
         metrics=Metrics(),
         live=LiveHub(settings.live_streams_per_key, settings.live_streams_max),
     )
+
+
+def _lifespan(state: AppState):
+    """The app's lifespan: start-up (the event loop's priority, the jobs, OPC UA, the
+    sweepers and MQTT), then on shut-down everything stopped in order."""
+    settings, engine = state.settings, state.engine
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -177,22 +174,18 @@ def create_app(settings: Settings) -> FastAPI:
             engine.dispose()
             sys.setswitchinterval(switch)
 
-    app = FastAPI(
-        title="lfd-deburr",
-        version=__version__,
-        summary="Learning-from-demonstration trajectory compensation for robotic deburring",
-        description="Datasets, training, per-cycle correction sessions and form-error reports. "
-        "Units: mm, deg, N, N·m, s. Errors are RFC 9457 problem+json.",
-        lifespan=lifespan,
-        # served below from the service itself: a cell network has no internet
-        docs_url=None,
-        redoc_url=None,
-    )
+    return lifespan
+
+
+def _add_middleware(app: FastAPI, state: AppState) -> None:
+    """The app's middleware, innermost first: the step fast lane, request ids (JSON logs),
+    each key's share, the edge's limits, the server's conditions as problems."""
     from service.edge import RequestEdge
     from service.fastlane import StepFastLane, route_of
     from service.routers.sessions import router as session_router
     from service.routers.sessions import step
 
+    settings = state.settings
     if settings.step_fast_lane:
         app.add_middleware(StepFastLane, route=route_of(session_router, step))
     if settings.json_logs:  # request/session ids in every log line of a request
@@ -210,10 +203,37 @@ def create_app(settings: Settings) -> FastAPI:
 
     # outermost of ours: a full disk or an absent database is 507/503 from every layer
     app.add_middleware(ServerConditions)
+
+
+def create_app(settings: Settings) -> FastAPI:
+    """Build the app for ``settings`` (nothing starts until the lifespan runs).
+
+    Parameters
+    ----------
+    settings : Settings
+        Data directory, database URL, limits.
+
+    Returns
+    -------
+    FastAPI
+    """
+    state = _app_state(settings)
+    app = FastAPI(
+        title="lfd-deburr",
+        version=__version__,
+        summary="Learning-from-demonstration trajectory compensation for robotic deburring",
+        description="Datasets, training, per-cycle correction sessions and form-error reports. "
+        "Units: mm, deg, N, N·m, s. Errors are RFC 9457 problem+json.",
+        lifespan=_lifespan(state),
+        # served below from the service itself: a cell network has no internet
+        docs_url=None,
+        redoc_url=None,
+    )
+    _add_middleware(app, state)
     app.state.lfd = state
-    app.state.db = db
+    app.state.db = state.db
     app.state.keys = state.keys
-    install_problems(app, postgresql=engine.dialect.name == "postgresql")
+    install_problems(app, postgresql=state.engine.dialect.name == "postgresql")
 
     from service.routers import calibrations, datasets, health, models, passes, reports, sessions
 

@@ -108,37 +108,103 @@ def _message(name: str, model, summary: str, schemas: dict) -> dict:
 
 
 @functools.lru_cache(maxsize=4)
+def _info(version: str) -> dict:
+    """The document's ``info``: what the stream and the plant-floor events are."""
+    close_codes = "\n".join(f"- `{code}`: {text}" for code, text in CLOSE_CODES.items())
+    return {
+        "title": "lfd-deburr correction stream",
+        "version": version,
+        "description": (
+            "One WebSocket per session (`POST /v1/sessions` first), one text message per "
+            "control cycle, answered in order. Authenticate with the `Authorization: "
+            "Bearer <key>` header of the upgrade request, or send an `auth` message "
+            "first. A step whose `seq` repeats the last one is answered again from a "
+            "cache; an older `seq` gets the last answer flagged `stale`. A refused step "
+            "is answered with an `error` message and the stream goes on. Units: mm, deg, "
+            "N, N·m, s.\n\nClose codes:\n" + close_codes + "\n\nThe plant-floor events "
+            "(`lfd-deburr serve --mqtt`): one JSON message per event on "
+            "`lfd/<site>/<cell>/<kind>`, QoS 1, the cell's state retained, sent in "
+            "the order their causes were recorded, at least once (a repeat has the "
+            "`event_id` seen already); docs/deploy.md."
+        ),
+    }
+
+
+def _stream_channel(messages: dict) -> dict:
+    """The ``stream`` channel: a session's WebSocket, carrying ``messages``."""
+    return {
+        "address": "/v1/sessions/{session_id}/stream",
+        "title": "A session's correction stream",
+        "servers": [{"$ref": "#/servers/service"}],
+        "parameters": {
+            "session_id": {"description": "the id of an open session (from POST /v1/sessions)"}
+        },
+        "messages": {name: {"$ref": f"#/components/messages/{name}"} for name in messages},
+        "bindings": {
+            "ws": {
+                "bindingVersion": "0.1.0",
+                "headers": {
+                    "type": "object",
+                    "properties": {
+                        "Authorization": {
+                            "type": "string",
+                            "description": "Bearer <API key> (or send an auth message first)",
+                        }
+                    },
+                },
+            }
+        },
+        "x-close-codes": {str(k): v for k, v in CLOSE_CODES.items()},
+    }
+
+
+def _stream_operations() -> dict:
+    """The stream's operations, from the service's side: it receives steps and sends
+    answers."""
+
+    def ref(*names):
+        return [{"$ref": f"#/channels/stream/messages/{n}"} for n in names]
+
+    return {
+        "authenticate": {
+            "action": "receive",
+            "channel": {"$ref": "#/channels/stream"},
+            "summary": "The key, when the upgrade request had no Authorization header",
+            "messages": ref("auth"),
+            "reply": {
+                "channel": {"$ref": "#/channels/stream"},
+                "messages": ref("authOk", "error"),
+            },
+        },
+        "step": {
+            "action": "receive",
+            "channel": {"$ref": "#/channels/stream"},
+            "summary": "One control cycle: a measurement in, its answer out",
+            "messages": ref("step"),
+            "reply": {
+                "channel": {"$ref": "#/channels/stream"},
+                "messages": ref("correction", "skillReference", "error"),
+            },
+        },
+        "refuse": {
+            "action": "send",
+            "channel": {"$ref": "#/channels/stream"},
+            "summary": "An error before the close (1008, 4404, 4409, 4421)",
+            "messages": ref("error"),
+        },
+    }
+
+
 def _document(version: str) -> dict:
     schemas: dict = {}
     messages = {}
     for name, (model, summary) in _MESSAGES.items():
         messages[name] = _message(name, model, summary, schemas)
-    close_codes = "\n".join(f"- `{code}`: {text}" for code, text in CLOSE_CODES.items())
-    channel_messages = {name: {"$ref": f"#/components/messages/{name}"} for name in messages}
-
-    def ref(*names):
-        return [{"$ref": f"#/channels/stream/messages/{n}"} for n in names]
-
+    stream = _stream_channel(messages)  # before the events' messages join ``messages``
     event_channels, event_operations = _event_parts(schemas, messages)
     return {
         "asyncapi": "3.0.0",
-        "info": {
-            "title": "lfd-deburr correction stream",
-            "version": version,
-            "description": (
-                "One WebSocket per session (`POST /v1/sessions` first), one text message per "
-                "control cycle, answered in order. Authenticate with the `Authorization: "
-                "Bearer <key>` header of the upgrade request, or send an `auth` message "
-                "first. A step whose `seq` repeats the last one is answered again from a "
-                "cache; an older `seq` gets the last answer flagged `stale`. A refused step "
-                "is answered with an `error` message and the stream goes on. Units: mm, deg, "
-                "N, N·m, s.\n\nClose codes:\n" + close_codes + "\n\nThe plant-floor events "
-                "(`lfd-deburr serve --mqtt`): one JSON message per event on "
-                "`lfd/<site>/<cell>/<kind>`, QoS 1, the cell's state retained, sent in "
-                "the order their causes were recorded, at least once (a repeat has the "
-                "`event_id` seen already); docs/deploy.md."
-            ),
-        },
+        "info": _info(version),
         "defaultContentType": "application/json",
         "servers": {
             "service": {
@@ -154,66 +220,8 @@ def _document(version: str) -> dict:
                 "variables": {"broker": {"default": "127.0.0.1:1883"}},
             },
         },
-        "channels": {
-            **event_channels,
-            "stream": {
-                "address": "/v1/sessions/{session_id}/stream",
-                "title": "A session's correction stream",
-                "servers": [{"$ref": "#/servers/service"}],
-                "parameters": {
-                    "session_id": {
-                        "description": "the id of an open session (from POST /v1/sessions)"
-                    }
-                },
-                "messages": channel_messages,
-                "bindings": {
-                    "ws": {
-                        "bindingVersion": "0.1.0",
-                        "headers": {
-                            "type": "object",
-                            "properties": {
-                                "Authorization": {
-                                    "type": "string",
-                                    "description": "Bearer <API key> (or send an "
-                                    "auth message first)",
-                                }
-                            },
-                        },
-                    }
-                },
-                "x-close-codes": {str(k): v for k, v in CLOSE_CODES.items()},
-            },
-        },
-        "operations": {
-            # from the service's side: it receives steps and sends answers
-            "authenticate": {
-                "action": "receive",
-                "channel": {"$ref": "#/channels/stream"},
-                "summary": "The key, when the upgrade request had no Authorization header",
-                "messages": ref("auth"),
-                "reply": {
-                    "channel": {"$ref": "#/channels/stream"},
-                    "messages": ref("authOk", "error"),
-                },
-            },
-            "step": {
-                "action": "receive",
-                "channel": {"$ref": "#/channels/stream"},
-                "summary": "One control cycle: a measurement in, its answer out",
-                "messages": ref("step"),
-                "reply": {
-                    "channel": {"$ref": "#/channels/stream"},
-                    "messages": ref("correction", "skillReference", "error"),
-                },
-            },
-            "refuse": {
-                "action": "send",
-                "channel": {"$ref": "#/channels/stream"},
-                "summary": "An error before the close (1008, 4404, 4409, 4421)",
-                "messages": ref("error"),
-            },
-            **event_operations,
-        },
+        "channels": {**event_channels, "stream": stream},
+        "operations": {**_stream_operations(), **event_operations},
         "components": {"messages": messages, "schemas": schemas},
     }
 
