@@ -38,14 +38,6 @@ LONG = {
     "lfd_deburr/sim/dynamic.py:DynamicCell.run": 123,
     "lfd_deburr/sim/runner.py:run_pass": 129,
     "lfd_deburr/training/alignment.py:align_dataset": 115,
-    "service/app.py:create_app": 135,
-    "service/asyncapi.py:_document": 108,
-    "service/cli.py:serve": 198,
-    "service/routers/passes.py:_attach_scan": 203,
-    "service/routers/sessions.py:_prepare": 153,
-    "service/taskqueue.py:run_report_write": 108,
-    "service/taskqueue.py:run_worker": 149,
-    "service/validation.py:validate_upload": 136,
 }
 
 
