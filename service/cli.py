@@ -9,8 +9,12 @@ from __future__ import annotations
 import contextlib
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
+
+if TYPE_CHECKING:
+    from service.boot import Boot
 
 __all__ = ["serve", "keys_app", "worker"]
 
@@ -327,7 +331,7 @@ def _check_database(settings) -> None:
     _say(f"database: {settings.url.split('@')[-1] if '@' in settings.url else settings.url}")
 
 
-def _make_boot(settings):
+def _make_boot(settings) -> Boot:
     """The :class:`service.boot.Boot` that builds the app and prepares the database (the
     migration, the admin key) while the server already listens."""
     from service.boot import Boot
@@ -370,7 +374,7 @@ def _make_boot(settings):
     return boot
 
 
-def _run_boot(boot, settings, host: str, port: int, log_level: str) -> None:
+def _run_boot(boot: Boot, settings, host: str, port: int, log_level: str) -> None:
     """Serve until stopped (uvicorn, graceful shut-down 5 s); exit status 1 when start-up
     failed."""
     from service.edge import make_server, server_config
