@@ -416,6 +416,9 @@ def _iterate_feedforward(
 
 
 def _attach_scan(state, session_id: str, who: Principal, upload) -> dict:
+    """The scan route's work (in a thread): the session's log and the scan as a validated
+    ``deflection`` dataset, the pass's result, and for an iterating session its cell's
+    feedforward update; the ``ScanOut`` as JSON."""
     from lfd_deburr.learning.passes import write_pass_dataset
     from service.routers.datasets import dataset_out, store_validated
     from service.validation import validate_upload

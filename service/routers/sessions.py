@@ -297,6 +297,7 @@ def _record_session(
 
 
 def _prepare(state, body: SessionIn, who: Principal, session_id: str) -> LiveSession:
+    """The live session for ``body`` (in a thread): its policy built, its row recorded."""
     _check_policy_fields(body)
     model = None
     skill_targets = None
