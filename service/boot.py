@@ -28,6 +28,10 @@ import json
 import logging
 import threading
 import time
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # uvicorn is imported by the command that runs the server, not here
+    import uvicorn
 
 __all__ = ["Boot"]
 
@@ -58,7 +62,8 @@ class Boot:
         self.step = "importing the service"
         self.failed: str | None = None
         self.t0 = time.monotonic()
-        self.server = None  # uvicorn.Server: its config's app is swapped once started
+        #: its config's app is swapped once started
+        self.server: uvicorn.Server | None = None
         self._inner: tuple | None = None  # (task, to_app queue, from_app queue)
 
     # -- the ASGI entry ----------------------------------------------------------------------
