@@ -38,6 +38,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from service.endpoints import parse_endpoint
 
 __all__ = [
+    "PASS_FIGURES",
     "KINDS",
     "MqttTarget",
     "parse_mqtt_url",
@@ -147,6 +148,23 @@ class SessionClosedEvent(_Event):
     flags: dict[str, int] = Field(description="cycles carrying each flag")
     p99_us: float = Field(description="policy step time p99 (µs)")
     duration_s: float = Field(description="open to close (s)")
+
+
+#: the figures of a pass's result (a :class:`PassResultEvent`'s) its session's summary keeps
+#: (``pass_result``, with ``dataset_id`` and ``time``): what the operator page and every
+#: instance's OPC UA read back (mm, deg)
+PASS_FIGURES = (
+    "points",
+    "y_min_mm",
+    "y_max_mm",
+    "mean_mm",
+    "rms_mm",
+    "max_abs_mm",
+    "angle_mean_deg",
+    "angle_max_abs_deg",
+    "tolerance_mm",
+    "verdict",
+)
 
 
 class PassResultEvent(_Event):

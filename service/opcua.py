@@ -171,14 +171,17 @@ def remember_pass(state, cell: str, result) -> None:
 @dataclass(frozen=True)
 class StoredPass:
     """A pass's result as its session's row keeps it (``summary.pass_result``, written by
-    the scan on whichever instance ran the pass): the figures :func:`cell_values` shows,
-    by the names of :class:`service.events.PassResultEvent` (mm, deg; ``time`` ISO 8601)."""
+    the scan on whichever instance ran the pass): the ids, ``time`` (ISO 8601) and
+    :data:`service.events.PASS_FIGURES`, by the names of
+    :class:`service.events.PassResultEvent` (mm, deg), which :func:`cell_values` shows."""
 
     session_id: str
     dataset_id: str
     model_id: str | None
     time: str
     points: int
+    y_min_mm: float | None
+    y_max_mm: float | None
     mean_mm: float | None
     rms_mm: float | None
     max_abs_mm: float | None
@@ -188,16 +191,6 @@ class StoredPass:
     verdict: str | None
 
 
-#: the figures of a stored pass besides its ids, time and points
-_STORED_FIGURES = (
-    "mean_mm",
-    "rms_mm",
-    "max_abs_mm",
-    "angle_mean_deg",
-    "angle_max_abs_deg",
-    "tolerance_mm",
-    "verdict",
-)
 #: sessions with a pass result read per refresh of the database facts, newest first: each
 #: cell's newest is among them unless this many newer passes ran on other cells since
 STORED_PASSES = 500
@@ -232,8 +225,8 @@ def stored_passes(db) -> dict[str, dict]:
                 dataset_id=str(result.get("dataset_id") or row.derived_dataset_id),
                 model_id=row.model_id,
                 time=str(result.get("time") or ""),
+                **{k: result.get(k) for k in events.PASS_FIGURES if k != "points"},
                 points=int(result.get("points") or 0),
-                **{k: result.get(k) for k in _STORED_FIGURES},
             )
         except (TypeError, ValueError):  # a summary of another version: not shown
             continue

@@ -96,19 +96,6 @@ _SCAN_BODY = {
     },
 }
 _SCAN_FIELDS = ("gain", "smooth_mm", "name", "scan_direction", "reference")
-#: the figures of a pass's result kept in its session's summary (``pass_result``; mm)
-PASS_FIGURES = (
-    "points",
-    "y_min_mm",
-    "y_max_mm",
-    "mean_mm",
-    "rms_mm",
-    "max_abs_mm",
-    "angle_mean_deg",
-    "angle_max_abs_deg",
-    "tolerance_mm",
-    "verdict",
-)
 
 
 def _visible_row(db, session_id: str, who: Principal) -> SessionRow:
@@ -297,7 +284,7 @@ def _record_pass(state, session_id: str, ds_row, model_id, policy, validated, sc
         srow.summary = {
             **(srow.summary or {}),
             "pass_result": result.model_dump(
-                mode="json", include=set(PASS_FIGURES) | {"dataset_id", "time"}
+                mode="json", include=set(events.PASS_FIGURES) | {"dataset_id", "time"}
             ),
         }
         events.record(db, state.settings, result)  # nothing without --mqtt
