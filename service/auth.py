@@ -95,13 +95,23 @@ def create_key(
     """
     if role not in ROLES:
         raise ValueError(f"role must be one of {ROLES}, got {role!r}")
+    from sqlalchemy.exc import IntegrityError
+
     key = key or new_key()
     digest = hash_key(key)
     row = db.scalar(select(ApiKey).where(ApiKey.key_hash == digest))
     if row is None:
         row = ApiKey(id="key_" + secrets.token_hex(8), key_hash=digest, role=role, name=name)
         db.add(row)
-        db.commit()
+        try:
+            db.commit()
+        except IntegrityError:
+            # another process stored the same key meanwhile (instances starting together
+            # with one LFD_ADMIN_KEY): theirs is the row, and the key is registered
+            db.rollback()
+            row = db.scalar(select(ApiKey).where(ApiKey.key_hash == digest))
+            if row is None:  # not our key's unique constraint: a real error
+                raise
     return key, row
 
 
