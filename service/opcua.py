@@ -191,9 +191,10 @@ class StoredPass:
     verdict: str | None
 
 
-#: sessions with a pass result read per refresh of the database facts, newest first: each
-#: cell's newest is among them unless this many newer passes ran on other cells since
-STORED_PASSES = 500
+#: sessions with a pass result read per refresh of the database facts (once a second, in
+#: the server's process: kept small, it shares the interpreter with the step path), newest
+#: first: each cell's newest is among them unless this many newer passes ran elsewhere since
+STORED_PASSES = 200
 
 
 def stored_passes(db) -> dict[str, dict]:
@@ -205,8 +206,16 @@ def stored_passes(db) -> dict[str, dict]:
     from service.storage.models import SessionRow
 
     out: dict[str, dict] = {}
-    rows = db.scalars(
-        select(SessionRow)
+    # the five columns it reads, not whole rows (a session's row holds its settings, its
+    # summary and more)
+    rows = db.execute(
+        select(
+            SessionRow.id,
+            SessionRow.model_id,
+            SessionRow.derived_dataset_id,
+            SessionRow.settings,
+            SessionRow.summary,
+        )
         .where(SessionRow.derived_dataset_id.is_not(None))
         .order_by(SessionRow.closed.desc(), SessionRow.id.desc())
         .limit(STORED_PASSES)
